@@ -1,0 +1,47 @@
+"""The `idtool` command: one subcommand per pipeline stage, each a thin layer over a library call.
+
+Bad input ends with one line on stderr, ``idtool: error: <file>:<place>: <problem>``, and exit
+status 2; no traceback, nothing half-written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from . import __version__
+from .commands import simulate
+from .errors import InputError
+
+COMMANDS = (simulate,)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # argparse's own usage errors: same one-line form, status 2
+        self.exit(2, f"idtool: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="idtool", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"idtool {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for module in COMMANDS:
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.run(args) or 0)
+    except InputError as exc:
+        print(f"idtool: error: {exc.line()}", file=sys.stderr)
+        return exc.exit_status
+    except KeyboardInterrupt:
+        print("idtool: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

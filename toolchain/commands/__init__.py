@@ -1,0 +1,1 @@
+"""One module per `idtool` subcommand: argument parsing and printing only."""

@@ -1,0 +1,51 @@
+"""`idtool simulate`: run the networked testbed for one scenario and write its logs."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..sim import SCENARIO_NAMES, parse_load, scenario, simulate, write_outputs
+from ..sim.outputs import check_output_paths
+from ..sim.scenarios import with_extra
+from ..system import load_system
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("simulate", help="simulate the networked testbed for a scenario",
+                       description="Simulate the networked closed loop (each ECU on a simulated CAN bus) "
+                                   "for one scenario of the paper's Table I, and write the sampled CSV "
+                                   "and/or the raw CAN log (the suffix chooses: .csv, .log, .asc).")
+    p.add_argument("--scenario", required=True, metavar="NAME",
+                   help=f"one of {', '.join(SCENARIO_NAMES)}")
+    p.add_argument("--system", default="dc_motor", help="built-in system name or path to a system TOML")
+    p.add_argument("--duration", type=float, default=30.0, help="seconds to simulate (default 30)")
+    p.add_argument("--seed", type=int, default=0, help="random seed; same seed -> identical files")
+    p.add_argument("--load", action="append", metavar="START:STOP:TORQUE[:RAMP]", default=None,
+                   help="load-torque episode in s and N m (repeatable); replaces the scenario's own load")
+    p.add_argument("--no-load", action="store_true", help="remove the scenario's load episodes")
+    p.add_argument("--magnitude", type=float, default=0.10,
+                   help="attack bias relative to the signal's current value (default 0.10 = +10 %%)")
+    p.add_argument("--attack-window", nargs=2, type=float, metavar=("START", "STOP"),
+                   help="attack start and stop in s (default: the middle third of the run)")
+    p.add_argument("-o", "--output", action="append", required=True, metavar="FILE",
+                   help="output file, repeatable: .csv (sampled signals + ground truth), .log or .asc (CAN)")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    check_output_paths(args.output)
+    system = load_system(args.system)
+    chosen = scenario(args.scenario, args.duration, args.magnitude,
+                      tuple(args.attack_window) if args.attack_window else None)
+    if args.no_load:
+        chosen = with_extra(chosen, loads=())
+    if args.load:
+        chosen = with_extra(chosen, loads=tuple(parse_load(text) for text in args.load))
+    result = simulate(system, chosen, args.duration, args.seed)
+    written = write_outputs(result, args.output)
+    injected = sum(f.injected for f in result.frames)
+    print(f"{chosen.name}: {result.samples} samples, {len(result.frames)} frames"
+          f"{f' ({injected} injected)' if injected else ''}")
+    for path in written:
+        print(f"  wrote {path}")
+    return 0

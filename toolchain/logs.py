@@ -1,0 +1,222 @@
+"""One way in for logged data: a CSV or CAN log becomes a table of sampled signals.
+
+:func:`read_log` is what every stage calls. A CAN log is decoded with the system's DBC and its
+frames are aligned to the sample grid: sample k collects the frames in
+[t0 + (k - guard) T, t0 + (k + 1 - guard) T), t0 being the first frame of the sample anchor
+(the plant output), and takes each signal's latest value there. Every frame stays in a frame
+table with its sample index, so duplicated (masqueraded) frames remain visible to later stages.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .can_codec import DecodeError, SignalCodec
+from .canlog import is_can_log, read_frames
+from .errors import InputError
+from .system import SystemDescription
+
+GUARD = 0.2  # fraction of a period a frame may arrive before its sample instant
+TOLERANCE = 0.15  # fraction of a period the sampling may deviate from the grid
+
+
+@dataclass
+class SampledLog:
+    """Sampled signals (column t plus one column per signal name) and, for CAN logs, every frame."""
+
+    source: Path
+    system: SystemDescription
+    samples: pd.DataFrame
+    frames: pd.DataFrame | None = None
+    t0: float = 0.0  # absolute time of sample 0 in the source
+
+    @property
+    def signals(self) -> list[str]:
+        return [c for c in self.samples.columns if c in self.system.signals]
+
+    def frames_per_sample(self) -> pd.DataFrame:
+        """How many frames of each signal arrived in each sample window (masquerade shows here)."""
+        if self.frames is None:
+            raise ValueError("a CSV log has no frame table")
+        counts = {}
+        for name, sig in self.system.signals.items():
+            ks = self.frames.loc[self.frames["can_id"] == sig.can_id, "k"]
+            counts[name] = ks.value_counts().reindex(self.samples.index, fill_value=0)
+        return pd.DataFrame(counts, index=self.samples.index)
+
+
+def read_log(path: str | Path, system: SystemDescription, require: list[str] | None = None,
+             ignore_unknown_ids: bool = False) -> SampledLog:
+    """Load a log into sampled signals. `require` names the signals that must be present
+    (default: every signal of the system). Bad input raises InputError naming file and place."""
+    path = Path(path)
+    required = list(system.signals) if require is None else list(require)
+    for name in required:
+        if name not in system.signals:
+            raise InputError(system.path, f"unknown signal {name!r}", "signals")
+    if path.suffix.lower() == ".csv":
+        return _read_csv(path, system, required)
+    if is_can_log(path):
+        frames = read_frames(path)
+        return frames_to_samples(frames, system, path, required, ignore_unknown_ids)
+    raise InputError(path, f"unknown log format {path.suffix or '(no suffix)'!r}: use .csv or a CAN log "
+                           "(.log, .asc, .blf, .trc, .mf4)")
+
+
+# --- CSV ----------------------------------------------------------------------------------
+
+def _read_csv(path: Path, system: SystemDescription, required: list[str]) -> SampledLog:
+    if not path.is_file():
+        raise InputError(path, "no such file")
+    try:
+        raw = pd.read_csv(path, dtype=str, keep_default_na=False)
+    except pd.errors.EmptyDataError:
+        raise InputError(path, "empty file: no header and no rows") from None
+    except (pd.errors.ParserError, UnicodeDecodeError) as exc:
+        raise InputError(path, f"not a readable CSV: {exc}") from None
+    if raw.empty:
+        raise InputError(path, "no data rows after the header", "line 2")
+    time_col = "t"
+    columns = {time_col: "t"} | {system.signals[n].column: n for n in required}
+    for col, name in columns.items():
+        if col not in raw.columns:
+            what = "the time column" if name == "t" else f"signal {name!r}"
+            raise InputError(path, f"missing column {col!r} for {what} (columns: {', '.join(raw.columns)})", "line 1")
+    table = pd.DataFrame(index=pd.RangeIndex(len(raw), name="k"))
+    for col, name in columns.items():
+        table[name] = _numeric_column(path, raw[col], col)
+    _check_time(path, table["t"].to_numpy(), system.sample_time, first_line=2)
+    for extra in raw.columns:
+        if extra.startswith("true_"):
+            numeric = pd.to_numeric(raw[extra], errors="coerce")
+            table[extra] = numeric if numeric.notna().all() else raw[extra]
+    return SampledLog(path, system, table, None, float(table["t"].iloc[0]))
+
+
+def _numeric_column(path: Path, column: pd.Series, name: str) -> np.ndarray:
+    values = pd.to_numeric(column.str.strip(), errors="coerce").to_numpy(dtype=float)
+    bad = ~np.isfinite(values)
+    if bad.any():
+        i = int(np.argmax(bad))
+        cell = column.iloc[i]
+        problem = "empty cell" if cell.strip() == "" else f"not a finite number: {cell!r}"
+        raise InputError(path, f"column {name!r}: {problem}", f"line {i + 2}")
+    return values
+
+
+def _check_time(path: Path, t: np.ndarray, period: float, first_line: int) -> None:
+    steps = np.diff(t)
+    if steps.size == 0:
+        return
+    for test, problem in ((steps == 0, "duplicated time"), (steps < 0, "time goes backwards")):
+        if test.any():
+            i = int(np.argmax(test))
+            raise InputError(path, f"{problem}: t = {t[i + 1]!r} after t = {t[i]!r}", f"line {i + 1 + first_line}")
+    off = np.abs(steps - period) > TOLERANCE * period
+    if off.any():
+        i = int(np.argmax(off))
+        raise InputError(path, f"non-uniform sampling: step of {steps[i]:.6g} s where the system's sample "
+                               f"time is {period:g} s (tolerance {TOLERANCE:.0%})", f"line {i + 1 + first_line}")
+
+
+def samples_to_csv(log_or_table: SampledLog | pd.DataFrame, system: SystemDescription) -> bytes:
+    """CSV bytes of a sample table, signal columns named as the system description maps them.
+
+    Floats are written in their shortest round-trip form, so reading the file back gives the
+    very same table."""
+    table = log_or_table.samples if isinstance(log_or_table, SampledLog) else log_or_table
+    renamed = table.rename(columns={n: s.column for n, s in system.signals.items()})
+    buf = io.StringIO()
+    renamed.to_csv(buf, index=False, lineterminator="\n")
+    return buf.getvalue().encode("utf-8")
+
+
+# --- CAN logs -----------------------------------------------------------------------------
+
+def frames_to_samples(frames: pd.DataFrame, system: SystemDescription, source: str | Path,
+                      require: list[str] | None = None, ignore_unknown_ids: bool = False) -> SampledLog:
+    """Decode a frame table (t, can_id, data[, place]) and align it to the sample grid."""
+    source = Path(source)
+    required = list(system.signals) if require is None else list(require)
+    codec = SignalCodec(system)
+    frames = frames.sort_values("t", kind="stable").reset_index(drop=True)
+    if "place" not in frames:
+        frames["place"] = [f"frame {i + 1}" for i in range(len(frames))]
+    known = codec.known_ids
+    unknown = ~frames["can_id"].isin(known)
+    if unknown.any():
+        if not ignore_unknown_ids:
+            i = int(np.argmax(unknown.to_numpy()))
+            raise InputError(source, f"frame id 0x{frames['can_id'][i]:X} is not in {system.dbc_path.name} "
+                                     "(use --ignore-unknown-ids to skip such frames)", frames["place"][i])
+        frames = frames[~unknown].reset_index(drop=True)
+
+    values: dict[str, list[float]] = {n: [] for n in system.signals}
+    for row in frames.itertuples(index=False):
+        try:
+            decoded = codec.decode(row.can_id, row.data)
+        except (DecodeError, ValueError) as exc:
+            raise InputError(source, f"frame 0x{row.can_id:X} with {len(row.data)} data bytes does not decode "
+                                     f"per {system.dbc_path.name}: {exc}", row.place) from None
+        for name in values:
+            values[name].append(decoded.get(name, math.nan))
+    for name, column in values.items():
+        frames[name] = column
+
+    period = system.sample_time
+    anchor = system.roles.sample_anchor
+    anchor_id = system.signals[anchor].can_id
+    anchor_t = frames.loc[frames["can_id"] == anchor_id, "t"].to_numpy()
+    if anchor_t.size == 0:
+        raise InputError(source, f"no {system.signals[anchor].message} frames (id 0x{anchor_id:X}), which mark "
+                                 f"the samples of signal {anchor!r}")
+    t0 = float(anchor_t[0])
+    k_all = np.floor((frames["t"].to_numpy() - t0) / period + GUARD).astype(np.int64)
+    frames["k"] = k_all
+    n_samples = int(np.floor((anchor_t[-1] - t0) / period + GUARD)) + 1
+    _check_anchor_grid(source, anchor_t, t0, period, n_samples, anchor)
+
+    samples = pd.DataFrame(index=pd.RangeIndex(n_samples, name="k"))
+    samples["t"] = np.round(samples.index.to_numpy() * period, 9)
+    in_range = (k_all >= 0) & (k_all < n_samples)
+    for name in system.signals:
+        sig_rows = frames[in_range & (frames["can_id"] == system.signals[name].can_id).to_numpy()]
+        if sig_rows.empty:
+            continue
+        latest = sig_rows.groupby("k")[name].last()
+        samples[name] = latest.reindex(samples.index).ffill()
+    missing = [n for n in required if n not in samples]
+    if missing:
+        sig = system.signals[missing[0]]
+        raise InputError(source, f"no frames of signal {missing[0]!r} ({sig.message}, id 0x{sig.can_id:X})")
+    present = [n for n in system.signals if n in samples]
+    first_complete = int(samples[present].notna().all(axis=1).to_numpy().argmax())
+    samples = samples.iloc[first_complete:]
+    if samples[present].isna().any().any() or samples.empty:
+        raise InputError(source, "no sample has a value for every signal")
+    return SampledLog(source, system, samples[["t"] + present], frames, t0)
+
+
+def _check_anchor_grid(source: Path, anchor_t: np.ndarray, t0: float, period: float, n: int, anchor: str) -> None:
+    """Every sample window holds an anchor frame close to its grid instant (extra, injected
+    anchor frames elsewhere in the window are allowed: they are what a masquerade looks like)."""
+    k = np.floor((anchor_t - t0) / period + GUARD).astype(np.int64)
+    deviation = np.abs(anchor_t - (t0 + k * period))
+    best = np.full(n, np.inf)
+    np.minimum.at(best, k, deviation)
+    if np.isinf(best).any():
+        gap = int(np.argmax(np.isinf(best)))
+        raise InputError(source, f"non-uniform sampling: no {anchor!r} frame near t = {t0 + gap * period:.6f} s "
+                                 f"(sample {gap}); the system's sample time is {period:g} s")
+    off = best > TOLERANCE * period
+    if off.any():
+        i = int(np.argmax(off))
+        raise InputError(source, f"non-uniform sampling: the {anchor!r} frame of sample {i} is "
+                                 f"{best[i] * 1e3:.1f} ms off the {period:g} s grid at t = {t0 + i * period:.6f} s "
+                                 f"(tolerance {TOLERANCE:.0%} of a period)")

@@ -1,0 +1,462 @@
+"""The paper's networked DC-motor testbed: each ECU a component exchanging frames on a CAN bus.
+
+Supervisor -> setpoint frame; speed sensor ECU -> encoder speed frame; current sensor ECU ->
+DC current frame; controller ECU (parallel PID with back-calculation anti-windup) -> PWM frame;
+actuator ECU -> H-bridge. The IDS only listens, so the bus log is exactly what it sees.
+Attack primitives hook into the ECUs (internal) or add an attacker node (masquerade).
+
+Every random draw comes from a stream of its own (plant torque ripple, current-sensor noise,
+setpoint profile, excitation) spawned from the seed, and is drawn on a fixed schedule, so the
+same seed gives the same noise whatever attacks a scenario adds: a nominal run and an attacked
+run with one seed differ only by what the attack causes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from ..can_codec import SignalCodec
+from ..errors import InputError
+from ..logs import SampledLog, frames_to_samples
+from ..system import SystemDescription, TomlTable
+from .bus import CanBus, Frame, Scheduler
+from .plant import DCMotor, MotorParameters
+from .scenarios import Attack, Scenario
+
+RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
+
+
+@dataclass(frozen=True)
+class TestbedProfile:
+    """The `[simulator]` section of a system description, validated."""
+
+    motor: MotorParameters
+    pulses_per_revolution: int
+    current_noise_std: float
+    current_adc_lsb: float
+    kp: float
+    ki: float
+    kd: float
+    kb: float
+    output_min: int
+    output_max: int
+    sensor_phase_us: int
+    current_phase_us: int
+    setpoint_phase_us: int
+    controller_phase_us: int
+    controller_compute_us: int
+    actuator_phase_us: int
+    actuator_latency_us: int
+    step_us: int
+
+    @classmethod
+    def from_system(cls, system: SystemDescription) -> "TestbedProfile":
+        top = TomlTable(system.path, system.simulator, "simulator.")
+        model = top.get("model", str)
+        if model != "dc_motor":
+            raise top.fail("model", f"no simulator for model {model!r} (known: dc_motor)")
+        motor_t = top.table("motor")
+        motor = MotorParameters(**{f: _positive(motor_t, f) for f in MotorParameters.__dataclass_fields__
+                                   if f != "torque_noise_std"},
+                                torque_noise_std=_non_negative(motor_t, "torque_noise_std"))
+        motor_t.reject_unknown()
+        enc = top.table("encoder")
+        ppr = enc.get("pulses_per_revolution", int)
+        if ppr <= 0:
+            raise enc.fail("pulses_per_revolution", "must be positive")
+        enc.reject_unknown()
+        cs = top.table("current_sensor")
+        noise, lsb = _non_negative(cs, "noise_std"), _non_negative(cs, "adc_lsb")
+        cs.reject_unknown()
+        ctl = top.table("controller")
+        gains = {k: _non_negative(ctl, k) for k in ("kp", "ki", "kd", "kb")}
+        out_min, out_max = ctl.get("output_min", int), ctl.get("output_max", int)
+        if out_max <= out_min:
+            raise ctl.fail("output_max", "must exceed output_min")
+        ctl.reject_unknown()
+        tim = top.table("timing")
+        period_us = int(round(system.sample_time * 1e6))
+        timing = {}
+        for key in ("sensor_phase_us", "current_phase_us", "setpoint_phase_us", "controller_phase_us",
+                    "controller_compute_us", "actuator_phase_us", "actuator_latency_us"):
+            timing[key] = tim.get(key, int)
+            if not 0 <= timing[key] < period_us:
+                raise tim.fail(key, f"must lie in [0, {period_us}) microseconds (one period)")
+        tim.reject_unknown()
+        phys = top.table("physics")
+        step_us = phys.get("step_us", int, 1000)
+        if not 0 < step_us <= period_us:
+            raise phys.fail("step_us", f"must lie in (0, {period_us}] microseconds")
+        phys.reject_unknown()
+        top.reject_unknown()
+        return cls(
+            motor=motor, pulses_per_revolution=ppr, current_noise_std=noise, current_adc_lsb=lsb,
+            output_min=out_min, output_max=out_max, step_us=step_us, **gains, **timing)
+
+
+def _positive(table: TomlTable, key: str) -> float:
+    value = table.get(key, float)
+    if not math.isfinite(value) or value <= 0:
+        raise table.fail(key, f"must be a positive number, got {value}")
+    return value
+
+
+def _non_negative(table: TomlTable, key: str) -> float:
+    value = table.get(key, float)
+    if not math.isfinite(value) or value < 0:
+        raise table.fail(key, f"must be a non-negative number, got {value}")
+    return value
+
+
+@dataclass
+class SimulationResult:
+    system: SystemDescription
+    scenario: Scenario
+    seed: int
+    samples: int
+    frames: list[Frame]
+    truth: pd.DataFrame  # one row per sample k: ground truth, columns prefixed true_
+    actuations: list[tuple[int, float]]  # (t_us, PWM) each time the H-bridge duty changed
+
+
+class _Ecu:
+    """Common plumbing: a name on the bus and the attacks that hook into this ECU."""
+
+    def __init__(self, name: str, testbed: "Testbed"):
+        self.name = name
+        self.tb = testbed
+
+    def on_frame(self, frame: Frame, t_us: int) -> None:
+        pass
+
+    def send(self, signal: str, value: float, t_us: int) -> None:
+        can_id, data = self.tb.codec.encode(signal, value)
+        self.tb.bus.send(self.name, can_id, data, t_us)
+
+
+class SpeedSensorEcu(_Ecu):
+    """Counts encoder pulses over each period and sends the speed they imply."""
+
+    def __init__(self, name, testbed):
+        super().__init__(name, testbed)
+        self.last_pulses = 0
+        testbed.every_period(testbed.profile.sensor_phase_us, self.sample)
+
+    def sample(self, k: int, t_us: int) -> None:
+        tb = self.tb
+        ppr = tb.profile.pulses_per_revolution
+        pulses = math.floor(tb.motor.angle * ppr / (2.0 * math.pi))
+        count = pulses - self.last_pulses
+        self.last_pulses = pulses
+        speed = count * 60.0 / (ppr * tb.system.sample_time)
+        tb.record_sample(k, count, tb.motor.speed * RPM_PER_RAD_S)
+        speed = tb.attacked("sensor_output", tb.speed_signal, speed, t_us)
+        self.send(tb.speed_signal, speed, t_us)
+
+
+class CurrentSensorEcu(_Ecu):
+    """Samples the filtered shunt-amplifier voltage with noise and ADC quantization."""
+
+    def __init__(self, name, testbed, rng: np.random.Generator):
+        super().__init__(name, testbed)
+        self.rng = rng
+        testbed.every_period(testbed.profile.current_phase_us, self.sample)
+
+    def sample(self, k: int, t_us: int) -> None:
+        p = self.tb.profile
+        raw = self.tb.motor.filtered_current + p.current_noise_std * self.rng.standard_normal()
+        if p.current_adc_lsb > 0:
+            raw = round(raw / p.current_adc_lsb) * p.current_adc_lsb
+        self.send(self.tb.context_signal, raw, t_us)
+
+
+class SupervisorEcu(_Ecu):
+    """Sends the setpoint for each coming period ahead of it (and the first one at t = 0)."""
+
+    def __init__(self, name, testbed, profile: list[tuple[float, float]]):
+        super().__init__(name, testbed)
+        self.profile = profile
+        self.send(testbed.setpoint_signal, self.value(0.0), 0)
+        testbed.every_period(testbed.profile.setpoint_phase_us, self.tick)
+
+    def value(self, t: float) -> float:
+        current = self.profile[0][1]
+        for start, value in self.profile:
+            if start <= t + 1e-9:
+                current = value
+        return current
+
+    def tick(self, k: int, t_us: int) -> None:
+        if k + 1 < self.tb.n_samples:
+            self.send(self.tb.setpoint_signal, self.value((k + 1) * self.tb.system.sample_time), t_us)
+
+
+class ControllerEcu(_Ecu):
+    """Parallel PID with back-calculation anti-windup; integer output clamped to 0..255.
+
+    e_k = r_k - y_k
+    I_k = I_{k-1} + Ts (Ki e_k + Kb (sat(v_{k-1}) - v_{k-1}))
+    v_k = Kp e_k + I_k + Kd (e_k - e_{k-1}) / Ts,    u_k = round(sat(v_k))
+    so the controller is x_k = x_{k-1} + e_k (scaled), u_k = Ki Ts x_k + ... : D = Kp + Ki Ts.
+    In open loop the PID is bypassed and the excitation sequence is sent instead.
+    """
+
+    def __init__(self, name, testbed, excitation: np.ndarray | None):
+        super().__init__(name, testbed)
+        self.excitation = excitation
+        self.setpoint = 0.0
+        self.measured = 0.0
+        self.integral = 0.0
+        self.last_v = 0.0
+        self.last_e = 0.0
+        self.runs = 0
+        if testbed.system.platform.controller_trigger == "periodic_latest":
+            testbed.every_period(testbed.profile.controller_phase_us, lambda k, t: self.compute(t))
+
+    def on_frame(self, frame: Frame, t_us: int) -> None:
+        tb = self.tb
+        values = tb.codec.decode(frame.can_id, frame.data)
+        if tb.setpoint_signal in values:
+            self.setpoint = values[tb.setpoint_signal]
+        if tb.speed_signal in values:
+            self.measured = tb.attacked("controller_input", tb.speed_signal, values[tb.speed_signal], t_us)
+            if tb.system.platform.controller_trigger == "each_frame":
+                tb.scheduler.at(t_us + tb.profile.controller_compute_us, self.compute)
+
+    def compute(self, t_us: int) -> None:
+        tb, p = self.tb, self.tb.profile
+        if self.excitation is not None:
+            k = min(max((t_us - p.sensor_phase_us) // tb.period_us, 0), len(self.excitation) - 1)
+            command = float(self.excitation[k])
+        else:
+            ts = tb.system.sample_time
+            e = self.setpoint - self.measured
+            sat_last = min(max(self.last_v, p.output_min), p.output_max)
+            self.integral += ts * (p.ki * e + p.kb * (sat_last - self.last_v))
+            derivative = p.kd * (e - self.last_e) / ts if self.runs else 0.0
+            v = p.kp * e + self.integral + derivative
+            self.last_v, self.last_e = v, e
+            command = float(math.floor(min(max(v, p.output_min), p.output_max) + 0.5))
+        self.runs += 1
+        command = tb.attacked("controller_output", tb.command_signal, command, t_us)
+        self.send(tb.command_signal, command, t_us)
+
+
+class ActuatorEcu(_Ecu):
+    """Drives the H-bridge with each received command, or the latest one on its own timer."""
+
+    def __init__(self, name, testbed):
+        super().__init__(name, testbed)
+        self.latest: float | None = None
+        self.last_accepted_us: int | None = None
+        if testbed.system.platform.actuator_apply == "latest":
+            testbed.every_period(testbed.profile.actuator_phase_us, self.tick)
+
+    def on_frame(self, frame: Frame, t_us: int) -> None:
+        tb = self.tb
+        values = tb.codec.decode(frame.can_id, frame.data)
+        if tb.command_signal not in values:
+            return
+        min_gap = int(round(tb.system.platform.actuator_min_interval * 1e6))
+        if self.last_accepted_us is not None and t_us - self.last_accepted_us < min_gap:
+            return
+        self.last_accepted_us = t_us
+        command = tb.attacked("actuator_input", tb.command_signal, values[tb.command_signal], t_us)
+        command = float(min(max(round(command), tb.profile.output_min), tb.profile.output_max))
+        if tb.system.platform.actuator_apply == "each_frame":
+            tb.scheduler.at(t_us + tb.profile.actuator_latency_us, lambda t: tb.apply_pwm(command))
+        else:
+            self.latest = command
+
+    def tick(self, k: int, t_us: int) -> None:
+        if self.latest is not None:
+            self.tb.apply_pwm(self.latest)
+
+
+class MasqueradeAttacker(_Ecu):
+    """An extra node sending frames with the victim's id: (1 + magnitude) x the last genuine value."""
+
+    def __init__(self, testbed, attack: Attack):
+        super().__init__("attacker", testbed)
+        self.attack = attack
+        self.last_genuine: float | None = None
+        rate = attack.rate or testbed.system.platform.injection_rate
+        self.interval_us = max(1, int(round(testbed.period_us / rate)))
+        self.can_id = testbed.system.signals[attack.signal].can_id
+        testbed.scheduler.at(int(round(attack.start * 1e6)), self.inject)
+
+    def on_frame(self, frame: Frame, t_us: int) -> None:
+        if frame.can_id == self.can_id:
+            self.last_genuine = self.tb.codec.decode_one(self.attack.signal, frame.can_id, frame.data)
+
+    def inject(self, t_us: int) -> None:
+        if not self.attack.active(t_us * 1e-6):
+            return
+        if self.last_genuine is not None:
+            self.send(self.attack.signal, self.attack.apply(self.last_genuine), t_us)
+        if t_us + self.interval_us < self.tb.n_samples * self.tb.period_us:
+            self.tb.scheduler.at(t_us + self.interval_us, self.inject)
+
+
+class Testbed:
+    """Wires plant, ECUs and bus for one run and advances physics between bus events."""
+
+    def __init__(self, system: SystemDescription, scenario: Scenario, duration: float, seed: int):
+        self.system, self.scenario, self.seed = system, scenario, seed
+        self.profile = TestbedProfile.from_system(system)
+        roles = system.roles
+        self.setpoint_signal = roles.setpoint
+        self.speed_signal = roles.plant_outputs[0]
+        self.command_signal = roles.plant_inputs[0]
+        self.context_signal = roles.context[0] if roles.context else None
+        if self.context_signal is None:
+            raise InputError(system.path, "the DC-motor testbed needs a context (current) signal", "roles.context")
+        for attack in scenario.attacks:
+            if attack.signal not in system.signals:
+                raise InputError(None, f"attack on unknown signal {attack.signal!r}")
+        self.period_us = int(round(system.sample_time * 1e6))
+        self.n_samples = int(round(duration / system.sample_time))
+        if self.n_samples < 2:
+            raise InputError("--duration", f"{duration} s is shorter than two sample periods")
+        streams = np.random.SeedSequence(seed).spawn(4)
+        self.rng_plant, rng_current, rng_setpoint, rng_excitation = (np.random.default_rng(s) for s in streams)
+        self.codec = SignalCodec(system)
+        self.scheduler = Scheduler()
+        self.bus = CanBus(self.scheduler, system.platform.bus_bitrate)
+        self.motor = DCMotor(self.profile.motor)
+        self.pwm = 0.0
+        self.actuations: list[tuple[int, float]] = []
+        self._plant_t = 0
+        self._cell = -1
+        self._cell_torque = 0.0
+        self._pwm_integral = 0.0
+        self._load_integral = 0.0
+        self._window_start = 0
+        self._truth: dict[int, dict[str, float]] = {}
+
+        open_loop = scenario.mode == "open_loop"
+        setpoints = list(scenario.setpoints) if scenario.setpoints else random_setpoints(duration, rng_setpoint)
+        excitation = multilevel_excitation(self.n_samples, rng_excitation) if open_loop else None
+        nodes = [
+            SpeedSensorEcu("speed_sensor", self),
+            CurrentSensorEcu("current_sensor", self, rng_current),
+            ControllerEcu("controller", self, excitation),
+            ActuatorEcu("actuator", self),
+        ]
+        if not open_loop:
+            nodes.insert(0, SupervisorEcu("supervisor", self, setpoints))
+        nodes += [MasqueradeAttacker(self, a) for a in scenario.attacks if a.point == "masquerade"]
+        for node in nodes:
+            self.bus.attach(node)
+
+    def every_period(self, phase_us: int, action) -> None:
+        """Run action(k, t) at k*T + phase for every sample k of the run."""
+        def tick(t_us: int, k: int = 0) -> None:
+            action(k, t_us)
+            if k + 1 < self.n_samples:
+                self.scheduler.at((k + 1) * self.period_us + phase_us, lambda t: tick(t, k + 1))
+        self.scheduler.at(phase_us, tick)
+
+    # --- attacks -------------------------------------------------------------------------
+    def attacked(self, point: str, signal: str, value: float, t_us: int) -> float:
+        for attack in self.scenario.attacks:
+            if attack.point == point and attack.signal == signal and attack.active(t_us * 1e-6):
+                value = attack.apply(value)
+        return value
+
+    # --- physics -------------------------------------------------------------------------
+    def apply_pwm(self, pwm: float) -> None:
+        if pwm != self.pwm:
+            self.actuations.append((self.scheduler.now_us, pwm))
+        self.pwm = pwm
+
+    def advance(self, t_us: int) -> None:
+        """Integrate the plant up to t_us in steps no longer than step_us, on a fixed grid."""
+        step = self.profile.step_us
+        vs = self.profile.motor.supply_voltage / 255.0
+        while self._plant_t < t_us:
+            cell = self._plant_t // step
+            if cell != self._cell:
+                self._cell = cell
+                load = self.scenario.load_torque(cell * step * 1e-6)
+                ripple = self.profile.motor.torque_noise_std * self.rng_plant.standard_normal()
+                self._cell_load, self._cell_torque = load, load + ripple
+            end = min((cell + 1) * step, t_us)
+            dt = end - self._plant_t
+            self.motor.step(dt, vs * self.pwm, self._cell_torque)
+            self._pwm_integral += self.pwm * dt
+            self._load_integral += self._cell_load * dt
+            self._plant_t = end
+
+    def record_sample(self, k: int, count: int, true_rpm: float) -> None:
+        """Called by the speed sensor at each sample instant: closes the previous window."""
+        if k > 0:
+            self._close_window(k - 1)
+        self._truth[k] = {"true_speed": true_rpm, "true_count": float(count)}
+        self._window_start = self._plant_t
+
+    def _close_window(self, k: int) -> None:
+        span = max(self._plant_t - self._window_start, 1)
+        row = self._truth[k]
+        row["true_pwm"] = self._pwm_integral / span
+        row["true_load"] = self._load_integral / span
+        self._pwm_integral = self._load_integral = 0.0
+
+    def run(self) -> SimulationResult:
+        end_us = self.n_samples * self.period_us
+        self.scheduler.run_until(end_us, before_each=self.advance)
+        self._close_window(self.n_samples - 1)
+        truth = pd.DataFrame.from_dict(self._truth, orient="index").sort_index()
+        truth.index.name = "k"
+        ts = self.system.sample_time
+        t0 = self.profile.sensor_phase_us * 1e-6
+        starts = t0 + truth.index.to_numpy() * ts
+        active = []
+        for a in self.scenario.attacks:
+            active.append(((starts + ts > a.start) & (starts < a.stop), f"{a.point}/{a.signal}"))
+        truth["true_attack"] = np.any([m for m, _ in active], axis=0).astype(int) if active else 0
+        truth["true_label"] = [";".join(lbl for m, lbl in active if m[i]) for i in range(len(truth))]
+        return SimulationResult(self.system, self.scenario, self.seed, self.n_samples,
+                                list(self.bus.log), truth, self.actuations)
+
+
+def random_setpoints(duration: float, rng: np.random.Generator) -> list[tuple[float, float]]:
+    """Setpoint steps between 80 and 180 rpm, each held 3 to 8 s (below saturation under load)."""
+    t, steps = 0.0, []
+    while t < duration:
+        steps.append((round(t, 2), float(rng.integers(80, 181))))
+        t += float(rng.uniform(3.0, 8.0))
+    return steps
+
+
+def multilevel_excitation(n: int, rng: np.random.Generator) -> np.ndarray:
+    """Random PWM levels 30..240, each held 1 to 40 samples: rich in both fast and slow content."""
+    out = np.empty(n)
+    k = 0
+    while k < n:
+        hold = int(rng.integers(1, 41))
+        out[k:k + hold] = rng.integers(30, 241)
+        k += hold
+    return out
+
+
+def simulate(system: SystemDescription, scenario: Scenario, duration: float, seed: int = 0) -> SimulationResult:
+    """Run the testbed for `duration` seconds; same inputs and seed -> identical result."""
+    return Testbed(system, scenario, duration, seed).run()
+
+
+def sampled(result: SimulationResult) -> SampledLog:
+    """What the IDS sees (the bus, sampled exactly as a CAN log of the run would be read),
+    joined with the ground truth columns."""
+    frames = pd.DataFrame({"t": [f.t_us / 1e6 for f in result.frames],
+                           "can_id": [f.can_id for f in result.frames],
+                           "data": [f.data for f in result.frames]})
+    sent = {f.can_id for f in result.frames}
+    present = [n for n, s in result.system.signals.items() if s.can_id in sent]
+    log = frames_to_samples(frames, result.system, f"<simulation {result.scenario.name}>", present)
+    log.samples = log.samples.join(result.truth)
+    return log

@@ -1,0 +1,325 @@
+"""The system description: one monitored control system, declared in a TOML file.
+
+Every pipeline stage takes a :class:`SystemDescription` instead of hard-coding the DC motor.
+It names the sample time, the signals and the CAN frames that carry them (with a DBC), the roles
+signals play, the loops the IDS monitors, the ECUs, and the platform semantics that decide how
+duplicated frames are consumed. It is validated on load; every error names the offending key.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cantools
+
+from .errors import InputError
+from .resources import builtin_systems, datasets_dir
+
+LOOP_KINDS = ("plant", "controller", "context")
+ECU_ROLES = ("supervisor", "sensor", "context_sensor", "controller", "actuator", "ids")
+CONTROLLER_TRIGGERS = ("each_frame", "periodic_latest")
+ACTUATOR_APPLY = ("each_frame", "latest")
+
+
+@dataclass(frozen=True)
+class Signal:
+    name: str
+    unit: str
+    can_id: int
+    dbc_signal: str
+    column: str  # its column name in CSV logs
+    message: str  # DBC message name, resolved on load
+
+
+@dataclass(frozen=True)
+class Loop:
+    """A residual generator: a model from `inputs` to `outputs` run by the IDS.
+
+    For a controller loop the model input is the tracking error inputs[0] - inputs[1]
+    (setpoint minus measured output) and the output is the command.
+    """
+
+    name: str
+    kind: str
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Ecu:
+    name: str
+    role: str
+    sends: tuple[str, ...]
+    receives: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Platform:
+    """How ECUs consume frames; this is what makes a masquerade attack do what it does."""
+
+    controller_trigger: str
+    actuator_apply: str
+    actuator_min_interval: float
+    injection_rate: float
+    bus_bitrate: int
+
+
+@dataclass(frozen=True)
+class Roles:
+    setpoint: str
+    plant_inputs: tuple[str, ...]
+    plant_outputs: tuple[str, ...]
+    context: tuple[str, ...]
+    sample_anchor: str
+
+
+@dataclass(frozen=True)
+class SystemDescription:
+    name: str
+    description: str
+    path: Path
+    sample_time: float
+    dbc_path: Path
+    signals: dict[str, Signal]
+    roles: Roles
+    loops: dict[str, Loop]
+    ecus: dict[str, Ecu]
+    platform: Platform
+    simulator: dict[str, Any]
+
+    @property
+    def signal_names(self) -> list[str]:
+        return list(self.signals)
+
+    def load_dbc(self) -> cantools.database.can.Database:
+        return cantools.database.load_file(str(self.dbc_path))
+
+    def signal_by_can_id(self) -> dict[int, list[Signal]]:
+        table: dict[int, list[Signal]] = {}
+        for sig in self.signals.values():
+            table.setdefault(sig.can_id, []).append(sig)
+        return table
+
+    def ecu_with_role(self, role: str) -> Ecu:
+        for ecu in self.ecus.values():
+            if ecu.role == role:
+                return ecu
+        raise InputError(self.path, f"no ECU has role {role!r}", "ecus")
+
+
+class TomlTable:
+    """Typed access to one TOML table, so every error can name its dotted key."""
+
+    def __init__(self, source: Path, data: dict, prefix: str = ""):
+        self.source, self.data, self.prefix = source, data, prefix
+        self.used: set[str] = set()
+
+    def key(self, name: str) -> str:
+        return f"{self.prefix}{name}"
+
+    def fail(self, name: str, problem: str) -> InputError:
+        return InputError(self.source, problem, self.key(name))
+
+    def get(self, name: str, kind: type | tuple[type, ...], default: Any = ...) -> Any:
+        self.used.add(name)
+        if name not in self.data:
+            if default is ...:
+                raise self.fail(name, "missing")
+            return default
+        value = self.data[name]
+        if kind is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if isinstance(value, bool) and kind is not bool:
+            raise self.fail(name, f"expected {_kind_name(kind)}, got a boolean")
+        if not isinstance(value, kind):
+            raise self.fail(name, f"expected {_kind_name(kind)}, got {type(value).__name__}")
+        return value
+
+    def table(self, name: str, default: Any = ...) -> "TomlTable":
+        value = self.get(name, dict, {} if default is not ... else ...)
+        return TomlTable(self.source, value, f"{self.key(name)}.")
+
+    def names(self, name: str, default: Any = ...) -> tuple[str, ...]:
+        value = self.get(name, list, default)
+        if not all(isinstance(v, str) for v in value):
+            raise self.fail(name, "expected a list of signal names")
+        return tuple(value)
+
+    def reject_unknown(self) -> None:
+        unknown = sorted(set(self.data) - self.used)
+        if unknown:
+            raise self.fail(unknown[0], "unknown key")
+
+
+def _kind_name(kind: type | tuple[type, ...]) -> str:
+    names = {str: "a string", int: "an integer", float: "a number", list: "a list", dict: "a table"}
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    return " or ".join(names.get(k, k.__name__) for k in kinds)
+
+
+def resolve_system_path(system: str | Path) -> Path:
+    """A built-in name (``dc_motor``) or a path to a TOML file."""
+    text = str(system)
+    if text in builtin_systems():
+        return datasets_dir() / text / "system.toml"
+    path = Path(text)
+    if path.is_dir():
+        path = path / "system.toml"
+    if not path.is_file():
+        known = ", ".join(builtin_systems()) or "none"
+        raise InputError(text, f"no such system description (built-in systems: {known})")
+    return path
+
+
+def load_system(system: str | Path = "dc_motor") -> SystemDescription:
+    path = resolve_system_path(system)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(path, f"not valid TOML: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(path, f"cannot read: {exc}") from None
+    return parse_system(data, path)
+
+
+def parse_system(data: dict, path: Path) -> SystemDescription:
+    top = TomlTable(path, data)
+    name = top.get("name", str)
+    description = top.get("description", str, "")
+    sample_time = top.get("sample_time", float)
+    if not math.isfinite(sample_time) or sample_time <= 0:
+        raise top.fail("sample_time", f"must be a positive number of seconds, got {sample_time}")
+    dbc_rel = top.get("dbc", str)
+    dbc_path = (path.parent / dbc_rel).resolve()
+    if not dbc_path.is_file():
+        raise top.fail("dbc", f"DBC file {dbc_path} does not exist")
+    try:
+        dbc = cantools.database.load_file(str(dbc_path))
+    except Exception as exc:  # cantools raises many types for malformed files
+        raise InputError(dbc_path, f"not a readable DBC: {exc}") from None
+
+    signals = _parse_signals(top.table("signals"), dbc, dbc_path)
+    roles = _parse_roles(top.table("roles"), signals)
+    loops = _parse_loops(top.table("loops"), signals)
+    ecus = _parse_ecus(top.table("ecus"), signals)
+    platform = _parse_platform(top.table("platform", {}))
+    simulator = top.get("simulator", dict, {})
+    top.reject_unknown()
+    return SystemDescription(
+        name=name,
+        description=description,
+        path=path.resolve(),
+        sample_time=sample_time,
+        dbc_path=dbc_path,
+        signals=signals,
+        roles=roles,
+        loops=loops,
+        ecus=ecus,
+        platform=platform,
+        simulator=simulator,
+    )
+
+
+def _parse_signals(table: TomlTable, dbc, dbc_path: Path) -> dict[str, Signal]:
+    if not table.data:
+        raise InputError(table.source, "at least one signal is required", "signals")
+    signals: dict[str, Signal] = {}
+    columns: dict[str, str] = {}
+    for name in table.data:
+        spec = table.table(name)
+        can_id = spec.get("can_id", int)
+        dbc_signal = spec.get("dbc_signal", str)
+        try:
+            message = dbc.get_message_by_frame_id(can_id)
+        except KeyError:
+            raise spec.fail("can_id", f"frame id 0x{can_id:X} is not in {dbc_path.name}") from None
+        if dbc_signal not in [s.name for s in message.signals]:
+            raise spec.fail("dbc_signal", f"message {message.name} has no signal {dbc_signal!r}")
+        column = spec.get("column", str, name)
+        if column in columns:
+            raise spec.fail("column", f"column {column!r} is also used by signal {columns[column]!r}")
+        columns[column] = name
+        signals[name] = Signal(name, spec.get("unit", str, ""), can_id, dbc_signal, column, message.name)
+        spec.reject_unknown()
+    return signals
+
+
+def _check_signals(table: TomlTable, key: str, names: tuple[str, ...], signals: dict) -> None:
+    for n in names:
+        if n not in signals:
+            raise table.fail(key, f"unknown signal {n!r} (signals: {', '.join(signals)})")
+
+
+def _parse_roles(table: TomlTable, signals: dict[str, Signal]) -> Roles:
+    setpoint = table.get("setpoint", str)
+    _check_signals(table, "setpoint", (setpoint,), signals)
+    fields = {}
+    for key in ("plant_inputs", "plant_outputs", "context"):
+        fields[key] = table.names(key, () if key == "context" else ...)
+        if key != "context" and not fields[key]:
+            raise table.fail(key, "at least one signal is required")
+        _check_signals(table, key, fields[key], signals)
+    anchor = table.get("sample_anchor", str, fields["plant_outputs"][0])
+    _check_signals(table, "sample_anchor", (anchor,), signals)
+    table.reject_unknown()
+    return Roles(setpoint=setpoint, sample_anchor=anchor, **fields)
+
+
+def _parse_loops(table: TomlTable, signals: dict[str, Signal]) -> dict[str, Loop]:
+    if not table.data:
+        raise InputError(table.source, "at least one loop is required", "loops")
+    loops = {}
+    for name in table.data:
+        spec = table.table(name)
+        kind = spec.get("kind", str)
+        if kind not in LOOP_KINDS:
+            raise spec.fail("kind", f"must be one of {', '.join(LOOP_KINDS)}, got {kind!r}")
+        inputs, outputs = spec.names("inputs"), spec.names("outputs")
+        for key, names in (("inputs", inputs), ("outputs", outputs)):
+            if not names:
+                raise spec.fail(key, "at least one signal is required")
+            _check_signals(spec, key, names, signals)
+        if kind == "controller" and len(inputs) != 2:
+            raise spec.fail("inputs", "a controller loop takes [setpoint, measured output]: its input is their difference")
+        loops[name] = Loop(name, kind, inputs, outputs)
+        spec.reject_unknown()
+    return loops
+
+
+def _parse_ecus(table: TomlTable, signals: dict[str, Signal]) -> dict[str, Ecu]:
+    ecus = {}
+    for name in table.data:
+        spec = table.table(name)
+        role = spec.get("role", str)
+        if role not in ECU_ROLES:
+            raise spec.fail("role", f"must be one of {', '.join(ECU_ROLES)}, got {role!r}")
+        sends, receives = spec.names("sends", ()), spec.names("receives", ())
+        _check_signals(spec, "sends", sends, signals)
+        _check_signals(spec, "receives", receives, signals)
+        ecus[name] = Ecu(name, role, sends, receives)
+        spec.reject_unknown()
+    return ecus
+
+
+def _parse_platform(table: TomlTable) -> Platform:
+    trigger = table.get("controller_trigger", str, "each_frame")
+    if trigger not in CONTROLLER_TRIGGERS:
+        raise table.fail("controller_trigger", f"must be one of {', '.join(CONTROLLER_TRIGGERS)}, got {trigger!r}")
+    apply = table.get("actuator_apply", str, "each_frame")
+    if apply not in ACTUATOR_APPLY:
+        raise table.fail("actuator_apply", f"must be one of {', '.join(ACTUATOR_APPLY)}, got {apply!r}")
+    min_interval = table.get("actuator_min_interval", float, 0.0)
+    if not math.isfinite(min_interval) or min_interval < 0:
+        raise table.fail("actuator_min_interval", "must be a non-negative number of seconds")
+    rate = table.get("injection_rate", float, 10.0)
+    if not math.isfinite(rate) or rate <= 0:
+        raise table.fail("injection_rate", "must be a positive number of frames per period")
+    bitrate = table.get("bus_bitrate", int, 500_000)
+    if bitrate <= 0:
+        raise table.fail("bus_bitrate", "must be a positive number of bit/s")
+    table.reject_unknown()
+    return Platform(trigger, apply, min_interval, rate, bitrate)
