@@ -37,8 +37,13 @@ def read_frames(path: str | Path) -> pd.DataFrame:
     suffix = path.suffix.lower()
     if suffix not in READ_SUFFIXES:
         raise InputError(path, f"unknown log format {suffix!r} (CAN logs: {', '.join(READ_SUFFIXES)}; or .csv)")
-    if suffix in (".log", ".txt"):
+    if suffix == ".txt":
         rows = _read_candump_text(path)
+    elif suffix == ".log":
+        try:  # candump -L through python-can is the fast path ...
+            rows = _read_python_can(path)
+        except InputError:  # ... other candump styles, and exact line numbers for errors, through cantools
+            rows = _read_candump_text(path)
     else:
         rows = _read_python_can(path)
     if not rows:
@@ -68,12 +73,16 @@ def _read_candump_text(path: Path) -> list[tuple[float, int, bytes, str]]:
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(path, f"cannot read: {exc}") from None
     rows = []
+    # trailing blanks and lower-case hex are harmless warts of some loggers; cantools' patterns refuse them
+    original = text.splitlines()
+    text = "\n".join(line.rstrip().upper() for line in original)
     parser = cantools.logreader.Parser(io.StringIO(text), tz=dt.timezone.utc)
     for line_no, (line, frame) in enumerate(parser.iterlines(keep_unknowns=True), start=1):
         if not line.strip():
             continue
         if frame is None:
-            raise InputError(path, f"not a candump frame: {line.strip()[:60]!r}", f"line {line_no}")
+            shown = original[line_no - 1].strip()[:60]
+            raise InputError(path, f"not a candump frame: {shown!r}", f"line {line_no}")
         if frame.is_remote_frame:
             continue
         stamp = frame.timestamp

@@ -10,10 +10,10 @@ import argparse
 import sys
 
 from . import __version__
-from .commands import simulate
+from .commands import decode, simulate
 from .errors import InputError
 
-COMMANDS = (simulate,)
+COMMANDS = (simulate, decode)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -117,7 +117,7 @@ def _check_time(path: Path, t: np.ndarray, period: float, first_line: int) -> No
     for test, problem in ((steps == 0, "duplicated time"), (steps < 0, "time goes backwards")):
         if test.any():
             i = int(np.argmax(test))
-            raise InputError(path, f"{problem}: t = {t[i + 1]!r} after t = {t[i]!r}", f"line {i + 1 + first_line}")
+            raise InputError(path, f"{problem}: t = {float(t[i + 1])!r} after t = {float(t[i])!r}", f"line {i + 1 + first_line}")
     off = np.abs(steps - period) > TOLERANCE * period
     if off.any():
         i = int(np.argmax(off))
@@ -157,15 +157,16 @@ def frames_to_samples(frames: pd.DataFrame, system: SystemDescription, source: s
                                      "(use --ignore-unknown-ids to skip such frames)", frames["place"][i])
         frames = frames[~unknown].reset_index(drop=True)
 
-    values: dict[str, list[float]] = {n: [] for n in system.signals}
-    for row in frames.itertuples(index=False):
+    n_frames = len(frames)
+    values = {n: np.full(n_frames, np.nan) for n in system.signals}
+    for i, (can_id, data) in enumerate(zip(frames["can_id"].tolist(), frames["data"].tolist())):
         try:
-            decoded = codec.decode(row.can_id, row.data)
+            decoded = codec.decode(can_id, data)
         except (DecodeError, ValueError) as exc:
-            raise InputError(source, f"frame 0x{row.can_id:X} with {len(row.data)} data bytes does not decode "
-                                     f"per {system.dbc_path.name}: {exc}", row.place) from None
-        for name in values:
-            values[name].append(decoded.get(name, math.nan))
+            raise InputError(source, f"frame 0x{can_id:X} with {len(data)} data bytes does not decode "
+                                     f"per {system.dbc_path.name}: {exc}", frames["place"][i]) from None
+        for name, value in decoded.items():
+            values[name][i] = value
     for name, column in values.items():
         frames[name] = column
 

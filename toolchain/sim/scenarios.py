@@ -72,6 +72,7 @@ class Scenario:
     loads: tuple[LoadEpisode, ...] = ()
     mode: str = "closed_loop"  # or "open_loop": controller bypassed, PWM excitation sent instead
     setpoints: tuple[tuple[float, float], ...] | None = None  # (time, value) steps; None: from the seed
+    excitation: tuple[tuple[float, float], ...] | None = None  # open loop: (time, PWM) steps; None: from the seed
 
     def load_torque(self, t: float) -> float:
         return sum(ep.at(t) for ep in self.loads)

@@ -34,6 +34,8 @@ RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 class TestbedProfile:
     """The `[simulator]` section of a system description, validated."""
 
+    __test__ = False  # not a pytest class, despite the name
+
     motor: MotorParameters
     pulses_per_revolution: int
     current_noise_std: float
@@ -177,22 +179,15 @@ class CurrentSensorEcu(_Ecu):
 class SupervisorEcu(_Ecu):
     """Sends the setpoint for each coming period ahead of it (and the first one at t = 0)."""
 
-    def __init__(self, name, testbed, profile: list[tuple[float, float]]):
+    def __init__(self, name, testbed, per_sample: np.ndarray):
         super().__init__(name, testbed)
-        self.profile = profile
-        self.send(testbed.setpoint_signal, self.value(0.0), 0)
+        self.per_sample = per_sample
+        self.send(testbed.setpoint_signal, float(per_sample[0]), 0)
         testbed.every_period(testbed.profile.setpoint_phase_us, self.tick)
-
-    def value(self, t: float) -> float:
-        current = self.profile[0][1]
-        for start, value in self.profile:
-            if start <= t + 1e-9:
-                current = value
-        return current
 
     def tick(self, k: int, t_us: int) -> None:
         if k + 1 < self.tb.n_samples:
-            self.send(self.tb.setpoint_signal, self.value((k + 1) * self.tb.system.sample_time), t_us)
+            self.send(self.tb.setpoint_signal, float(self.per_sample[k + 1]), t_us)
 
 
 class ControllerEcu(_Ecu):
@@ -305,6 +300,8 @@ class MasqueradeAttacker(_Ecu):
 class Testbed:
     """Wires plant, ECUs and bus for one run and advances physics between bus events."""
 
+    __test__ = False
+
     def __init__(self, system: SystemDescription, scenario: Scenario, duration: float, seed: int):
         self.system, self.scenario, self.seed = system, scenario, seed
         self.profile = TestbedProfile.from_system(system)
@@ -339,8 +336,12 @@ class Testbed:
         self._truth: dict[int, dict[str, float]] = {}
 
         open_loop = scenario.mode == "open_loop"
-        setpoints = list(scenario.setpoints) if scenario.setpoints else random_setpoints(duration, rng_setpoint)
-        excitation = multilevel_excitation(self.n_samples, rng_excitation) if open_loop else None
+        setpoints = step_profile(scenario.setpoints or random_setpoints(duration, rng_setpoint),
+                                 self.n_samples, system.sample_time)
+        excitation = None
+        if open_loop:
+            excitation = (step_profile(scenario.excitation, self.n_samples, system.sample_time)
+                          if scenario.excitation else multilevel_excitation(self.n_samples, rng_excitation))
         nodes = [
             SpeedSensorEcu("speed_sensor", self),
             CurrentSensorEcu("current_sensor", self, rng_current),
@@ -424,13 +425,22 @@ class Testbed:
                                 list(self.bus.log), truth, self.actuations)
 
 
-def random_setpoints(duration: float, rng: np.random.Generator) -> list[tuple[float, float]]:
+def random_setpoints(duration: float, rng: np.random.Generator) -> tuple[tuple[float, float], ...]:
     """Setpoint steps between 80 and 180 rpm, each held 3 to 8 s (below saturation under load)."""
     t, steps = 0.0, []
     while t < duration:
         steps.append((round(t, 2), float(rng.integers(80, 181))))
         t += float(rng.uniform(3.0, 8.0))
-    return steps
+    return tuple(steps)
+
+
+def step_profile(steps: tuple[tuple[float, float], ...], n: int, period: float) -> np.ndarray:
+    """Per-sample values of a (time, value) step profile."""
+    t = np.arange(n) * period
+    out = np.full(n, float(steps[0][1]))
+    for start, value in steps:
+        out[t >= start - 1e-9] = value
+    return out
 
 
 def multilevel_excitation(n: int, rng: np.random.Generator) -> np.ndarray:

@@ -1,0 +1,46 @@
+"""The committed reference logs are exactly what the commands in their README produce."""
+
+from __future__ import annotations
+
+import shlex
+from pathlib import Path
+
+import pytest
+
+from toolchain.cli import main
+from toolchain.logs import read_log
+
+DATASET = Path(__file__).resolve().parents[1] / "datasets" / "dc_motor"
+
+
+def _commands() -> list[list[str]]:
+    lines = [l.strip() for l in (DATASET / "README.md").read_text().splitlines()]
+    return [shlex.split(l)[1:] for l in lines if l.startswith("idtool simulate ")]
+
+
+def test_readme_lists_the_three_reference_logs():
+    outputs = {Path(a).name for cmd in _commands() for i, a in enumerate(cmd) if cmd[i - 1] == "-o"}
+    assert outputs == {"openloop.csv", "nominal.csv", "nominal.log", "load.csv", "load.log"}
+
+
+@pytest.mark.parametrize("command", _commands(), ids=lambda c: c[c.index("--scenario") + 1])
+def test_each_reference_log_is_regenerated_byte_for_byte(command, tmp_path, capsys):
+    redirected, targets = [], []
+    for i, arg in enumerate(command):
+        if i and command[i - 1] == "-o":
+            targets.append(Path(arg))
+            arg = str(tmp_path / Path(arg).name)
+        redirected.append(arg)
+    assert main(redirected) == 0
+    for target in targets:
+        assert (tmp_path / target.name).read_bytes() == (DATASET / target.name).read_bytes(), target.name
+
+
+def test_reference_logs_are_usable(system):
+    openloop = read_log(DATASET / "openloop.csv", system, require=["speed", "pwm", "current"])
+    assert openloop.samples.t.iloc[-1] >= 600 - 0.05
+    assert openloop.samples.pwm.nunique() > 100  # persistently exciting: many levels
+    load = read_log(DATASET / "load.log", system)
+    assert load.samples.current.max() > 1.2  # the load episodes show in the context signal
+    total = sum(p.stat().st_size for p in DATASET.iterdir())
+    assert total < 5e6

@@ -1,0 +1,143 @@
+"""Reading logs: CSV and CAN logs of one run give equal tables; bad input is refused cleanly."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from toolchain.cli import main
+from toolchain.errors import InputError
+from toolchain.logs import read_log
+from toolchain.sim import write_outputs
+
+
+@pytest.fixture(scope="module")
+def s4_files(tmp_path_factory, run):
+    """One masquerade run written as CSV, candump -L and Vector ASC."""
+    folder = tmp_path_factory.mktemp("s4")
+    paths = [folder / "s4.csv", folder / "s4.log", folder / "s4.asc"]
+    write_outputs(run("S4"), paths)
+    return paths
+
+
+def test_csv_and_can_logs_of_one_run_load_into_equal_tables(s4_files, system):
+    csv, log, asc = (read_log(p, system) for p in s4_files)
+    signals = ["t", "setpoint", "speed", "pwm", "current"]
+    for can_log in (log, asc):
+        pd.testing.assert_frame_equal(can_log.samples, csv.samples[signals])
+        assert can_log.frames is not None and len(can_log.frames) > 4 * len(can_log.samples)
+    assert (s4_files[0].parent / "dc_motor.dbc").read_bytes() == system.dbc_path.read_bytes()
+
+
+def test_open_loop_logs_have_no_setpoint_and_say_so(tmp_path, run, system):
+    paths = [tmp_path / "ol.csv", tmp_path / "ol.log"]
+    write_outputs(run("openloop"), paths)
+    need = ["speed", "pwm", "current"]
+    a, b = read_log(paths[0], system, require=need), read_log(paths[1], system, require=need)
+    pd.testing.assert_frame_equal(a.samples[["t"] + need], b.samples)
+    with pytest.raises(InputError, match="missing column 'setpoint'"):
+        read_log(paths[0], system)
+    with pytest.raises(InputError, match="no frames of signal 'setpoint'"):
+        read_log(paths[1], system)
+
+
+def test_duplicated_frames_stay_in_the_frame_table(s4_files, system):
+    log = read_log(s4_files[1], system)
+    counts = log.frames_per_sample()
+    assert counts.speed.max() == 11 and counts.speed.min() == 1
+    assert len(log.frames) == counts.to_numpy().sum()
+
+
+def _csv_lines(s4_files) -> list[str]:
+    return s4_files[0].read_text().splitlines()
+
+
+def _edit_csv(s4_files, tmp_path, edit) -> Path:
+    lines = _csv_lines(s4_files)
+    path = tmp_path / "bad.csv"
+    path.write_text("\n".join(edit(lines)) + "\n")
+    return path
+
+
+def _cell(line: str, col: int, value: str) -> str:
+    cells = line.split(",")
+    cells[col] = value
+    return ",".join(cells)
+
+
+CSV_CASES = {
+    "missing column": (lambda l: [l[0].replace("speed", "velocity", 1)] + l[1:], "line 1", "missing column 'speed'"),
+    "empty cell": (lambda l: l[:5] + [_cell(l[5], 2, "")] + l[6:], "line 6", "column 'speed': empty cell"),
+    "NaN cell": (lambda l: l[:5] + [_cell(l[5], 3, "nan")] + l[6:], "line 6", "column 'pwm': not a finite number"),
+    "non-numeric": (lambda l: l[:7] + [_cell(l[7], 4, "1.2A")] + l[8:], "line 8", "not a finite number: '1.2A'"),
+    "time backwards": (lambda l: l[:9] + [l[10], l[9]] + l[11:], "line 11", "time goes backwards"),
+    "duplicated time": (lambda l: l[:9] + [l[9], l[9]] + l[10:], "line 11", "duplicated time"),
+    "non-uniform": (lambda l: l[:20] + l[22:], "line 21", "non-uniform sampling"),
+    "truncated": (lambda l: l[:30] + [l[30][: len(l[30]) // 3]], "line 31", "empty cell"),
+    "header only": (lambda l: l[:1], "line 2", "no data rows"),
+    "empty": (lambda l: [], None, "empty file"),
+}
+
+
+@pytest.mark.parametrize("case", list(CSV_CASES))
+def test_bad_csv_gives_one_line_status_2_and_writes_nothing(case, s4_files, tmp_path, capsys):
+    edit, place, problem = CSV_CASES[case]
+    path = _edit_csv(s4_files, tmp_path, edit)
+    if case == "empty":
+        path.write_text("")
+    out = tmp_path / "out.csv"
+    status = main(["decode", str(path), "-o", str(out)])
+    err = capsys.readouterr().err
+    assert status == 2
+    assert err.count("\n") == 1 and err.startswith(f"idtool: error: {path}:")
+    if place:
+        assert f"{path}:{place}:" in err
+    assert problem in err
+    assert not out.exists() and list(tmp_path.iterdir()) == [path]
+
+
+def _edit_log(s4_files, tmp_path, edit) -> Path:
+    lines = s4_files[1].read_text().splitlines()
+    path = tmp_path / "bad.log"
+    path.write_text("\n".join(edit(lines)) + ("\n" if lines else ""))
+    return path
+
+
+LOG_CASES = {
+    "unknown id": (lambda l: l[:12] + [re.sub(r" [0-9A-F]{3}#", " 7AB#", l[12])] + l[13:],
+                   "frame id 0x7AB is not in dc_motor.dbc"),
+    "short frame": (lambda l: l[:8] + [re.sub(r"#(..)..", r"#\1", l[8])] + l[9:], "does not decode"),
+    "garbage line": (lambda l: l[:20] + ["this is not candump"] + l[21:], "line 21: not a candump frame"),
+    "truncated": (lambda l: l[:40] + [l[40][:9]], "line 41: not a candump frame"),
+    "empty": (lambda l: [], "no CAN data frames"),
+    "sampling gap": (lambda l: [x for x in l if not (" 110#" in x and x.startswith("(2."))], "non-uniform sampling"),
+}
+
+
+@pytest.mark.parametrize("case", list(LOG_CASES))
+def test_bad_can_log_gives_one_line_status_2_and_writes_nothing(case, s4_files, tmp_path, capsys):
+    edit, problem = LOG_CASES[case]
+    path = _edit_log(s4_files, tmp_path, edit)
+    out = tmp_path / "out.csv"
+    status = main(["decode", str(path), "-o", str(out)])
+    err = capsys.readouterr().err
+    assert status == 2 and err.count("\n") == 1 and err.startswith(f"idtool: error: {path}:")
+    assert problem in err
+    assert not out.exists()
+
+
+def test_unknown_ids_can_be_skipped_on_request(s4_files, tmp_path, system):
+    path = _edit_log(s4_files, tmp_path, LOG_CASES["unknown id"][0])
+    log = read_log(path, system, ignore_unknown_ids=True)
+    assert 0x7AB not in set(log.frames.can_id)
+    assert len(log.samples) == len(read_log(s4_files[1], system).samples)
+
+
+def test_unknown_format_and_missing_file(tmp_path, system):
+    with pytest.raises(InputError, match="unknown log format '.xlsx'"):
+        read_log(tmp_path / "x.xlsx", system)
+    with pytest.raises(InputError, match="no such file"):
+        read_log(tmp_path / "x.csv", system)

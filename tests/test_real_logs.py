@@ -1,0 +1,78 @@
+"""Real logs nobody here made (../shared/datasets/real): read them, or refuse them clearly.
+
+Each test skips, with the path it looked for, where that folder is absent (a user's machine).
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from toolchain.canlog import read_frames
+from toolchain.errors import InputError
+from toolchain.logs import read_log
+from toolchain.system import load_system
+
+from tests.conftest import real_data
+
+MOTEC_SYSTEM = """
+name = "motec_car"
+sample_time = 0.02
+dbc = "{dbc}"
+[signals.speed]
+can_id = 0xD1
+dbc_signal = "SPEED"
+[signals.throttle]
+can_id = 0x140
+dbc_signal = "THROTTLE"
+[roles]
+setpoint = "speed"
+plant_inputs = ["throttle"]
+plant_outputs = ["speed"]
+[loops.plant]
+kind = "plant"
+inputs = ["throttle"]
+outputs = ["speed"]
+[ecus]
+"""
+
+
+def test_real_car_candump_log_decodes_onto_its_sample_grid(tmp_path):
+    log_path = real_data("can", "motec", "can_sample.log")
+    dbc = log_path.parent / "sample_can_spec.dbc"
+    (tmp_path / "system.toml").write_text(MOTEC_SYSTEM.format(dbc=dbc))
+    system = load_system(tmp_path / "system.toml")
+    with pytest.raises(InputError, match="is not in sample_can_spec.dbc.*--ignore-unknown-ids"):
+        read_log(log_path, system)
+    log = read_log(log_path, system, ignore_unknown_ids=True)
+    assert 4400 < len(log.samples) < 4600  # about 90 s at 20 ms
+    assert log.samples.speed.between(0, 100).all()
+
+
+def test_candump_t_style_text_is_read_through_cantools():
+    frames = read_frames(real_data("can", "j1939", "normal.log"))
+    assert len(frames) == 19957 and frames.t.iloc[-1] == pytest.approx(29.997509)
+    assert frames.can_id.max() > 0x7FF  # extended J1939 ids
+
+
+def test_benign_lower_case_log_with_trailing_blanks_is_read():
+    frames = read_frames(real_data("can", "crysys", "S-1-1-benign.log"))
+    assert len(frames) == 17935
+
+
+def test_labelled_log_with_extra_columns_is_refused_at_its_first_line():
+    path = real_data("can", "crysys", "S-1-1-malicious-CONST-msg-mod-0x410.log")
+    with pytest.raises(InputError) as err:
+        read_frames(path)
+    assert err.value.place == "line 1" and "not a candump frame" in err.value.problem
+
+
+def test_mf4_bus_log_is_read():
+    frames = read_frames(real_data("can", "mf4", "css_2F6913DB.MF4"))
+    assert len(frames) == 5588
+
+
+def test_real_motor_csv_with_a_console_banner_is_refused_clearly(system):
+    path = real_data("dc-motor-stm32", "random_input_rsp.csv")
+    with pytest.raises(InputError) as err:
+        read_log(path, system)
+    assert err.value.place == "line 1" and "missing column 't'" in err.value.problem

@@ -1,0 +1,56 @@
+"""`idtool decode`: a CSV or CAN log -> the sampled-signal table every stage works on."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..artifacts import AtomicOutputs
+from ..errors import InputError
+from ..logs import read_log, samples_to_csv
+from ..system import load_system
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("decode", help="decode and sample a log (CAN or CSV) into a signal table",
+                       description="Read a CSV or CAN log (.log, .asc, .blf, .trc, .mf4, candump text), "
+                                   "decode it with the system's DBC, align it to the sample grid and write "
+                                   "the sampled signals as CSV; optionally every frame too.")
+    p.add_argument("log", help="the log file")
+    p.add_argument("--system", default="dc_motor", help="built-in system name or path to a system TOML")
+    p.add_argument("--require", nargs="+", metavar="SIGNAL",
+                   help="signals that must be present (default: every signal of the system)")
+    p.add_argument("--ignore-unknown-ids", action="store_true",
+                   help="skip frames whose id is not in the DBC instead of refusing the log")
+    p.add_argument("-o", "--output", metavar="FILE.csv", help="sampled signals (default: print a summary only)")
+    p.add_argument("--frames", metavar="FILE.csv", help="also write the frame table (CAN logs)")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    for target in (args.output, args.frames):
+        if target and Path(target).suffix.lower() != ".csv":
+            raise InputError(target, "output must be a .csv file")
+    system = load_system(args.system)
+    log = read_log(args.log, system, require=args.require, ignore_unknown_ids=args.ignore_unknown_ids)
+    with AtomicOutputs() as out:
+        if args.output:
+            out.write_bytes(args.output, samples_to_csv(log, system))
+        if args.frames:
+            if log.frames is None:
+                raise InputError(args.log, "a CSV log has no frames: --frames needs a CAN log")
+            table = log.frames.drop(columns=["place"]).assign(data=log.frames["data"].map(bytes.hex))
+            out.write_bytes(args.frames, table.to_csv(index=False, lineterminator="\n").encode())
+    n = len(log.samples)
+    print(f"{args.log}: {n} samples of {', '.join(log.signals)} at {system.sample_time:g} s"
+          + (f", {len(log.frames)} frames" if log.frames is not None else ""))
+    if log.frames is not None:
+        counts = log.frames_per_sample()
+        busy = counts.columns[(counts > 1).any()]
+        for name in busy:
+            extra = int((counts[name] > 1).sum())
+            print(f"  {name}: more than one frame in {extra} of {n} samples (duplicates, e.g. a masquerade)")
+    for target in (args.output, args.frames):
+        if target:
+            print(f"  wrote {target}")
+    return 0
