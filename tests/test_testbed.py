@@ -131,9 +131,9 @@ def test_identified_models_are_close_to_the_papers(system):
     path = Path(__file__).resolve().parents[1] / "datasets" / "dc_motor" / "openloop.csv"
     table = read_log(path, system, require=["speed", "pwm", "current"]).samples.iloc[:3000]
     u, y, i = table.pwm.to_numpy(), table.speed.to_numpy(), table.current.to_numpy()
-    fit = least_squares(lambda th: lfilter([0, th[1]], [1, -th[0]], u)[50:] - y[50:], [0.8, 0.1]).x
+    fit = least_squares(lambda th: lfilter([0, th[1]], [1, -th[0]], u)[50:] - y[50:], [0.8, 0.1], bounds=([0, -1], [0.999, 1])).x
     assert fit[0] == pytest.approx(0.91, abs=0.005) and fit[1] == pytest.approx(0.095, abs=0.003)
     cur = least_squares(lambda th: lfilter([0, th[2], th[3]], [1, -th[0], -th[1]], u)[50:] - i[50:],
-                        [1.6, -0.63, 0.01, -0.01], bounds=([0, -1, -1, -1], [2, 0, 1, 1])).x
+                        [1.6, -0.63, 0.01, -0.01], bounds=([0, -0.99, -1, -1], [2, 0, 1, 1])).x
     poles = sorted(np.roots([1, -cur[0], -cur[1]]).real)
     assert poles[0] == pytest.approx(0.688, abs=0.02) and poles[1] == pytest.approx(0.905, abs=0.02)
