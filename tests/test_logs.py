@@ -76,7 +76,8 @@ CSV_CASES = {
     "time backwards": (lambda l: l[:9] + [l[10], l[9]] + l[11:], "line 11", "time goes backwards"),
     "duplicated time": (lambda l: l[:9] + [l[9], l[9]] + l[10:], "line 11", "duplicated time"),
     "non-uniform": (lambda l: l[:20] + l[22:], "line 21", "non-uniform sampling"),
-    "truncated": (lambda l: l[:30] + [l[30][: len(l[30]) // 3]], "line 31", "empty cell"),
+    "truncated": (lambda l: l[:30] + [l[30][: len(l[30]) // 3]], "line 31", "truncated file?"),
+    "truncated in a required column": (lambda l: l[:30] + [l[30][:8]], "line 31", "truncated file?"),
     "header only": (lambda l: l[:1], "line 2", "no data rows"),
     "empty": (lambda l: [], None, "empty file"),
 }

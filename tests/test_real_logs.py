@@ -76,3 +76,11 @@ def test_real_motor_csv_with_a_console_banner_is_refused_clearly(system):
     with pytest.raises(InputError) as err:
         read_log(path, system)
     assert err.value.place == "line 1" and "missing column 't'" in err.value.problem
+
+
+def test_real_motor_csv_reads_with_its_documented_column_mapping():
+    path = real_data("dc-motor-stm32", "random_input_rsp.csv")
+    log = read_log(path, load_system("stm32_motor"))
+    assert len(log.samples) == 400
+    assert log.samples.t.iloc[0] == pytest.approx(0.01)  # ".010000": the lost leading zero
+    assert log.samples.voltage.between(10.0, 12.3).all()

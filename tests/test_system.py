@@ -44,7 +44,7 @@ def _variant(tmp_path: Path, old: str, new: str) -> Path:
 
 @pytest.mark.parametrize("old, new, key, problem", [
     ('outputs = ["speed"]\n\n[loops.controller]', 'outputs = ["sped"]\n\n[loops.controller]',
-     "loops.plant.outputs", "unknown signal 'sped'"),
+     "loops.speed.outputs", "unknown signal 'sped'"),
     ('plant_inputs = ["pwm"]', 'plant_inputs = ["torque"]', "roles.plant_inputs", "unknown signal 'torque'"),
     ("sample_time = 0.05", "sample_time = 0", "sample_time", "must be a positive number"),
     ("sample_time = 0.05", "sample_time = -1", "sample_time", "must be a positive number"),
@@ -52,7 +52,7 @@ def _variant(tmp_path: Path, old: str, new: str) -> Path:
     ("sample_time = 0.05", "", "sample_time", "missing"),
     ("can_id = 0x110", "can_id = 0x7FF", "signals.speed.can_id", "not in dc_motor.dbc"),
     ('dbc_signal = "Speed"', 'dbc_signal = "Velocity"', "signals.speed.dbc_signal", "no signal 'Velocity'"),
-    ('kind = "plant"', 'kind = "observer"', "loops.plant.kind", "must be one of"),
+    ('kind = "plant"', 'kind = "observer"', "loops.speed.kind", "must be one of"),
     ('inputs = ["setpoint", "speed"]', 'inputs = ["speed"]', "loops.controller.inputs", "[setpoint, measured output]"),
     ('receives = ["speed", "setpoint"]', 'receives = ["spead"]', "ecus.controller.receives", "unknown signal"),
     ('controller_trigger = "each_frame"', 'controller_trigger = "sometimes"', "platform.controller_trigger", "must be one of"),

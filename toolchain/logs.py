@@ -9,6 +9,7 @@ table with its sample index, so duplicated (masqueraded) frames remain visible t
 
 from __future__ import annotations
 
+import csv
 import io
 import math
 from dataclasses import dataclass
@@ -74,24 +75,31 @@ def read_log(path: str | Path, system: SystemDescription, require: list[str] | N
 def _read_csv(path: Path, system: SystemDescription, required: list[str]) -> SampledLog:
     if not path.is_file():
         raise InputError(path, "no such file")
+    layout = system.csv
+    header_line = layout.skip_rows + 1  # 1-based line of the header (or of the first row, with names)
+    first_line = header_line if layout.names else header_line + 1
     try:
-        raw = pd.read_csv(path, dtype=str, keep_default_na=False)
+        raw = pd.read_csv(path, dtype=str, keep_default_na=False, skiprows=layout.skip_rows,
+                          header=None if layout.names else 0, names=list(layout.names) if layout.names else None,
+                          skipinitialspace=True)
     except pd.errors.EmptyDataError:
         raise InputError(path, "empty file: no header and no rows") from None
     except (pd.errors.ParserError, UnicodeDecodeError) as exc:
         raise InputError(path, f"not a readable CSV: {exc}") from None
     if raw.empty:
-        raise InputError(path, "no data rows after the header", "line 2")
-    time_col = "t"
-    columns = {time_col: "t"} | {system.signals[n].column: n for n in required}
+        raise InputError(path, "no data rows after the header", f"line {first_line}")
+    raw.columns = [str(c).strip() for c in raw.columns]
+    columns = {layout.time_column: "t"} | {system.signals[n].column: n for n in required}
     for col, name in columns.items():
         if col not in raw.columns:
             what = "the time column" if name == "t" else f"signal {name!r}"
-            raise InputError(path, f"missing column {col!r} for {what} (columns: {', '.join(raw.columns)})", "line 1")
+            raise InputError(path, f"missing column {col!r} for {what} (columns: {', '.join(raw.columns)})",
+                             f"line {header_line}")
+    _check_field_counts(path, len(raw.columns), first_line)
     table = pd.DataFrame(index=pd.RangeIndex(len(raw), name="k"))
     for col, name in columns.items():
-        table[name] = _numeric_column(path, raw[col], col)
-    _check_time(path, table["t"].to_numpy(), system.sample_time, first_line=2)
+        table[name] = _numeric_column(path, raw[col], col, first_line)
+    _check_time(path, table["t"].to_numpy(), system.sample_time, first_line)
     for extra in raw.columns:
         if extra.startswith("true_"):
             numeric = pd.to_numeric(raw[extra], errors="coerce")
@@ -99,14 +107,23 @@ def _read_csv(path: Path, system: SystemDescription, required: list[str]) -> Sam
     return SampledLog(path, system, table, None, float(table["t"].iloc[0]))
 
 
-def _numeric_column(path: Path, column: pd.Series, name: str) -> np.ndarray:
+def _check_field_counts(path: Path, expected: int, first_line: int) -> None:
+    """pandas pads a row with too few fields silently; a truncated file must not pass."""
+    with open(path, newline="", encoding="utf-8", errors="replace") as fh:
+        for line_no, row in enumerate(csv.reader(fh), start=1):
+            if line_no >= first_line and row and len(row) != expected:
+                raise InputError(path, f"row has {len(row)} fields where the header has {expected} "
+                                       "(truncated file?)", f"line {line_no}")
+
+
+def _numeric_column(path: Path, column: pd.Series, name: str, first_line: int) -> np.ndarray:
     values = pd.to_numeric(column.str.strip(), errors="coerce").to_numpy(dtype=float)
     bad = ~np.isfinite(values)
     if bad.any():
         i = int(np.argmax(bad))
         cell = column.iloc[i]
         problem = "empty cell" if cell.strip() == "" else f"not a finite number: {cell!r}"
-        raise InputError(path, f"column {name!r}: {problem}", f"line {i + 2}")
+        raise InputError(path, f"column {name!r}: {problem}", f"line {i + first_line}")
     return values
 
 

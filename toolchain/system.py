@@ -29,10 +29,10 @@ ACTUATOR_APPLY = ("each_frame", "latest")
 class Signal:
     name: str
     unit: str
-    can_id: int
-    dbc_signal: str
+    can_id: int | None  # None: the signal is only ever logged as CSV (no DBC)
+    dbc_signal: str | None
     column: str  # its column name in CSV logs
-    message: str  # DBC message name, resolved on load
+    message: str | None  # DBC message name, resolved on load
 
 
 @dataclass(frozen=True)
@@ -69,8 +69,17 @@ class Platform:
 
 
 @dataclass(frozen=True)
+class CsvLayout:
+    """How CSV logs of this system are laid out: real exports carry banners and lack headers."""
+
+    time_column: str = "t"
+    skip_rows: int = 0  # lines before the header (or before the data, with `names`)
+    names: tuple[str, ...] | None = None  # column names for a file without a header line
+
+
+@dataclass(frozen=True)
 class Roles:
-    setpoint: str
+    setpoint: str | None
     plant_inputs: tuple[str, ...]
     plant_outputs: tuple[str, ...]
     context: tuple[str, ...]
@@ -83,19 +92,22 @@ class SystemDescription:
     description: str
     path: Path
     sample_time: float
-    dbc_path: Path
+    dbc_path: Path | None
     signals: dict[str, Signal]
     roles: Roles
     loops: dict[str, Loop]
     ecus: dict[str, Ecu]
     platform: Platform
     simulator: dict[str, Any]
+    csv: CsvLayout
 
     @property
     def signal_names(self) -> list[str]:
         return list(self.signals)
 
     def load_dbc(self) -> cantools.database.can.Database:
+        if self.dbc_path is None:
+            raise InputError(self.path, "this system has no DBC, so it cannot read or write CAN logs", "dbc")
         return cantools.database.load_file(str(self.dbc_path))
 
     def signal_by_can_id(self) -> dict[int, list[Signal]]:
@@ -193,14 +205,16 @@ def parse_system(data: dict, path: Path) -> SystemDescription:
     sample_time = top.get("sample_time", float)
     if not math.isfinite(sample_time) or sample_time <= 0:
         raise top.fail("sample_time", f"must be a positive number of seconds, got {sample_time}")
-    dbc_rel = top.get("dbc", str)
-    dbc_path = (path.parent / dbc_rel).resolve()
-    if not dbc_path.is_file():
-        raise top.fail("dbc", f"DBC file {dbc_path} does not exist")
-    try:
-        dbc = cantools.database.load_file(str(dbc_path))
-    except Exception as exc:  # cantools raises many types for malformed files
-        raise InputError(dbc_path, f"not a readable DBC: {exc}") from None
+    dbc_rel = top.get("dbc", str, None)
+    dbc_path, dbc = None, None
+    if dbc_rel is not None:
+        dbc_path = (path.parent / dbc_rel).resolve()
+        if not dbc_path.is_file():
+            raise top.fail("dbc", f"DBC file {dbc_path} does not exist")
+        try:
+            dbc = cantools.database.load_file(str(dbc_path))
+        except Exception as exc:  # cantools raises many types for malformed files
+            raise InputError(dbc_path, f"not a readable DBC: {exc}") from None
 
     signals = _parse_signals(top.table("signals"), dbc, dbc_path)
     roles = _parse_roles(top.table("roles"), signals)
@@ -208,6 +222,7 @@ def parse_system(data: dict, path: Path) -> SystemDescription:
     ecus = _parse_ecus(top.table("ecus"), signals)
     platform = _parse_platform(top.table("platform", {}))
     simulator = top.get("simulator", dict, {})
+    csv = _parse_csv(top.table("csv", {}))
     top.reject_unknown()
     return SystemDescription(
         name=name,
@@ -221,6 +236,7 @@ def parse_system(data: dict, path: Path) -> SystemDescription:
         ecus=ecus,
         platform=platform,
         simulator=simulator,
+        csv=csv,
     )
 
 
@@ -231,19 +247,22 @@ def _parse_signals(table: TomlTable, dbc, dbc_path: Path) -> dict[str, Signal]:
     columns: dict[str, str] = {}
     for name in table.data:
         spec = table.table(name)
-        can_id = spec.get("can_id", int)
-        dbc_signal = spec.get("dbc_signal", str)
-        try:
-            message = dbc.get_message_by_frame_id(can_id)
-        except KeyError:
-            raise spec.fail("can_id", f"frame id 0x{can_id:X} is not in {dbc_path.name}") from None
-        if dbc_signal not in [s.name for s in message.signals]:
-            raise spec.fail("dbc_signal", f"message {message.name} has no signal {dbc_signal!r}")
+        can_id, dbc_signal, message_name = None, None, None
+        if dbc is not None:
+            can_id = spec.get("can_id", int)
+            dbc_signal = spec.get("dbc_signal", str)
+            try:
+                message = dbc.get_message_by_frame_id(can_id)
+            except KeyError:
+                raise spec.fail("can_id", f"frame id 0x{can_id:X} is not in {dbc_path.name}") from None
+            if dbc_signal not in [s.name for s in message.signals]:
+                raise spec.fail("dbc_signal", f"message {message.name} has no signal {dbc_signal!r}")
+            message_name = message.name
         column = spec.get("column", str, name)
         if column in columns:
             raise spec.fail("column", f"column {column!r} is also used by signal {columns[column]!r}")
         columns[column] = name
-        signals[name] = Signal(name, spec.get("unit", str, ""), can_id, dbc_signal, column, message.name)
+        signals[name] = Signal(name, spec.get("unit", str, ""), can_id, dbc_signal, column, message_name)
         spec.reject_unknown()
     return signals
 
@@ -255,8 +274,9 @@ def _check_signals(table: TomlTable, key: str, names: tuple[str, ...], signals: 
 
 
 def _parse_roles(table: TomlTable, signals: dict[str, Signal]) -> Roles:
-    setpoint = table.get("setpoint", str)
-    _check_signals(table, "setpoint", (setpoint,), signals)
+    setpoint = table.get("setpoint", str, None)
+    if setpoint is not None:
+        _check_signals(table, "setpoint", (setpoint,), signals)
     fields = {}
     for key in ("plant_inputs", "plant_outputs", "context"):
         fields[key] = table.names(key, () if key == "context" else ...)
@@ -303,6 +323,18 @@ def _parse_ecus(table: TomlTable, signals: dict[str, Signal]) -> dict[str, Ecu]:
         ecus[name] = Ecu(name, role, sends, receives)
         spec.reject_unknown()
     return ecus
+
+
+def _parse_csv(table: TomlTable) -> CsvLayout:
+    time_column = table.get("time_column", str, "t")
+    skip_rows = table.get("skip_rows", int, 0)
+    if skip_rows < 0:
+        raise table.fail("skip_rows", "must be zero or more lines")
+    names = table.names("names", None) if "names" in table.data else None
+    if names is not None and time_column not in names:
+        raise table.fail("names", f"must include the time column {time_column!r}")
+    table.reject_unknown()
+    return CsvLayout(time_column, skip_rows, names)
 
 
 def _parse_platform(table: TomlTable) -> Platform:

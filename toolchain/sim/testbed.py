@@ -155,7 +155,7 @@ class SpeedSensorEcu(_Ecu):
         count = pulses - self.last_pulses
         self.last_pulses = pulses
         speed = count * 60.0 / (ppr * tb.system.sample_time)
-        tb.record_sample(k, count, tb.motor.speed * RPM_PER_RAD_S)
+        tb.record_sample(k, count)
         speed = tb.attacked("sensor_output", tb.speed_signal, speed, t_us)
         self.send(tb.speed_signal, speed, t_us)
 
@@ -333,6 +333,7 @@ class Testbed:
         self._pwm_integral = 0.0
         self._load_integral = 0.0
         self._window_start = 0
+        self._last_angle = 0.0
         self._truth: dict[int, dict[str, float]] = {}
 
         open_loop = scenario.mode == "open_loop"
@@ -393,11 +394,19 @@ class Testbed:
             self._load_integral += self._cell_load * dt
             self._plant_t = end
 
-    def record_sample(self, k: int, count: int, true_rpm: float) -> None:
-        """Called by the speed sensor at each sample instant: closes the previous window."""
+    def record_sample(self, k: int, count: int) -> None:
+        """Called by the speed sensor at each sample instant: closes the previous window.
+
+        true_speed is the mean shaft speed over the period just counted (what the encoder
+        quantizes: speed - true_speed is pure quantization error); true_current is the
+        current-sense filter output before noise and ADC (what the current sensor measures)."""
         if k > 0:
             self._close_window(k - 1)
-        self._truth[k] = {"true_speed": true_rpm, "true_count": float(count)}
+        angle = self.motor.angle
+        mean_rad_s = (angle - self._last_angle) / self.system.sample_time if k > 0 else 0.0
+        self._last_angle = angle
+        self._truth[k] = {"true_speed": mean_rad_s * RPM_PER_RAD_S, "true_count": float(count),
+                          "true_current": self.motor.filtered_current}
         self._window_start = self._plant_t
 
     def _close_window(self, k: int) -> None:
