@@ -10,10 +10,10 @@ import argparse
 import sys
 
 from . import __version__
-from .commands import decode, simulate
+from .commands import decode, identify, simulate
 from .errors import InputError
 
-COMMANDS = (simulate, decode)
+COMMANDS = (simulate, decode, identify)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -55,7 +55,8 @@ class SampledLog:
 def read_log(path: str | Path, system: SystemDescription, require: list[str] | None = None,
              ignore_unknown_ids: bool = False) -> SampledLog:
     """Load a log into sampled signals. `require` names the signals that must be present
-    (default: every signal of the system). Bad input raises InputError naming file and place."""
+    (default: every signal of the system); the system's other signals come along where the log
+    has them. Bad input raises InputError naming file and place."""
     path = Path(path)
     required = list(system.signals) if require is None else list(require)
     for name in required:
@@ -95,6 +96,8 @@ def _read_csv(path: Path, system: SystemDescription, required: list[str]) -> Sam
             what = "the time column" if name == "t" else f"signal {name!r}"
             raise InputError(path, f"missing column {col!r} for {what} (columns: {', '.join(raw.columns)})",
                              f"line {header_line}")
+    present = {n for n in required} | {n for n, s in system.signals.items() if s.column in raw.columns}
+    columns = {layout.time_column: "t"} | {system.signals[n].column: n for n in system.signals if n in present}
     _check_field_counts(path, len(raw.columns), first_line)
     table = pd.DataFrame(index=pd.RangeIndex(len(raw), name="k"))
     for col, name in columns.items():

@@ -47,6 +47,7 @@ class Loop:
     kind: str
     inputs: tuple[str, ...]
     outputs: tuple[str, ...]
+    structure: tuple[int, int, int] | None = None  # (nb, nf, nk) to fix; None: chosen from the data
 
 
 @dataclass(frozen=True)
@@ -305,7 +306,14 @@ def _parse_loops(table: TomlTable, signals: dict[str, Signal]) -> dict[str, Loop
             _check_signals(spec, key, names, signals)
         if kind == "controller" and len(inputs) != 2:
             raise spec.fail("inputs", "a controller loop takes [setpoint, measured output]: its input is their difference")
-        loops[name] = Loop(name, kind, inputs, outputs)
+        structure = None
+        if "structure" in spec.data:
+            structure = spec.get("structure", list)
+            if len(structure) != 3 or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0
+                                               for v in structure) or structure[0] < 1:
+                raise spec.fail("structure", "expected [nb, nf, nk]: integers, nb >= 1, nf >= 0, nk >= 0")
+            structure = tuple(structure)
+        loops[name] = Loop(name, kind, inputs, outputs, structure)
         spec.reject_unknown()
     return loops
 

@@ -1,0 +1,48 @@
+"""`idtool identify`: models of every monitored loop from logs, and their validation report."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from ..artifacts import AtomicOutputs
+from ..errors import InputError
+from ..ident.identify import METHODS, identify
+from ..ident.report import text_report, write_plots
+from ..system import load_system
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("identify", help="identify the plant, controller and context models from logs",
+                       description="Identify every loop of the system description (plant, controller, "
+                                   "context) as discrete state space from one or more logs, with a "
+                                   "validation report; write generated/model.json.")
+    p.add_argument("logs", nargs="+", metavar="LOG", help="CSV or CAN logs (several are combined)")
+    p.add_argument("--system", default="dc_motor", help="built-in system name or path to a system TOML")
+    p.add_argument("--method", default="auto", choices=METHODS,
+                   help="plant estimator: auto (output error on open-loop logs, setpoint IV on closed-loop "
+                        "ones), oe, iv, arx (biased: for comparison only)")
+    p.add_argument("-o", "--output", default="generated/model.json", metavar="FILE", help="model artifact")
+    p.add_argument("--json", action="store_true", help="print the report as JSON instead of text")
+    p.add_argument("--plot", metavar="DIR", help="write PNGs of measured vs simulated output and residual tests")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if Path(args.output).suffix.lower() != ".json":
+        raise InputError(args.output, "the model artifact must be a .json file")
+    system = load_system(args.system)
+    result = identify(system, args.logs, args.method)
+    with AtomicOutputs() as out:
+        out.write_bytes(args.output, result.to_json_bytes())
+    if args.json:
+        print(json.dumps(json.loads(result.to_json_bytes()), indent=1))
+    else:
+        print(text_report(result))
+        print(f"\nwrote {args.output}")
+    if args.plot:
+        series = {name: res.series for name, res in result.loops.items() if res.series is not None}
+        for path in write_plots(result, Path(args.plot), series):
+            print(f"wrote {path}")
+    return 0

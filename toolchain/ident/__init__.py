@@ -1,0 +1,1 @@
+"""System identification of the monitored loops (`idtool identify`)."""

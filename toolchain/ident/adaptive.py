@@ -1,0 +1,79 @@
+"""Adaptive estimation map: the plant's input gain as a function of the context signal.
+
+The paper makes the speed model's B depend on the DC current, B = d * I_DC + e, so that a load
+(more current, less speed per PWM count) is absorbed by the model instead of raising the
+residual. Here: with the plant's F(q) and B(q) fixed, each window of W samples gets its own gain
+kappa_w from F(q) y = kappa_w B(q) u (least squares; the noise is only in the left side), and
+kappa_w is regressed on the window's mean context value. B(I) = B0 * (d' I + e'); for a
+first-order model this is the paper's B = d I + e with d = d' b, e = e' b.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import lfilter
+
+from .polynomial import PolyModel
+
+WINDOW = 20  # samples: 1 s at 50 ms
+SETTLE = 40  # samples the driving signal must have been constant before a window counts
+
+
+@dataclass
+class AdaptiveMap:
+    d: float  # B = d * context + e, in the units of the model's B (first entry)
+    e: float
+    slope: float  # d' of the relative gain kappa = d' * context + e'
+    intercept: float
+    context: str
+    context_range: tuple[float, float]
+    windows: int
+    r_squared: float
+
+    def to_json(self) -> dict:
+        return {"form": "B(c) = B0 * (slope * c + intercept); first-order: B = d * c + e",
+                "context": self.context, "d": self.d, "e": self.e, "slope": self.slope,
+                "intercept": self.intercept, "context_range": list(self.context_range),
+                "windows": self.windows, "r_squared": self.r_squared}
+
+
+def fit_adaptive_map(plant: PolyModel, segments: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+                     context: str, window: int = WINDOW) -> AdaptiveMap | None:
+    """segments: (u, y, context, driver) arrays; `driver` is what moves the loop (the setpoint in
+    closed loop, the input in open loop). Only windows where the driver has been constant for
+    SETTLE samples count: there the context reflects the load, not acceleration transients.
+    None when the context does not vary enough to fit a map."""
+    gains, levels = [], []
+    for u, y, c, driver in segments:
+        changed = np.flatnonzero(np.diff(driver) != 0) + 1
+        left = lfilter(plant.den, [1.0], y - plant.offset)
+        right = lfilter(plant.num, [1.0], u)
+        skip = len(plant.den) + len(plant.num)
+        for start in range(skip, len(u) - window + 1, window):
+            since = changed[changed <= start + window]
+            if since.size and since[-1] > start - SETTLE:
+                continue
+            sl = slice(start, start + window)
+            energy = right[sl] @ right[sl]
+            if energy <= 1e-9 * window:
+                continue
+            gains.append(left[sl] @ right[sl] / energy)
+            levels.append(float(np.mean(c[sl])))
+    if len(gains) < 10:
+        return None
+    gains, levels = np.array(gains), np.array(levels)
+    lo, hi = np.percentile(levels, [2, 98])
+    spread = hi - lo
+    noise = 1.4826 * np.median(np.abs(np.diff(levels))) / np.sqrt(2)
+    if spread <= 6 * max(noise, 1e-12):
+        return None  # no load episodes: the context hardly moves
+    X = np.column_stack([levels, np.ones_like(levels)])
+    (slope, intercept), *_ = np.linalg.lstsq(X, gains, rcond=None)
+    predicted = X @ np.array([slope, intercept])
+    ss_tot = float(np.sum((gains - gains.mean()) ** 2))
+    r2 = 1.0 - float(np.sum((gains - predicted) ** 2)) / ss_tot if ss_tot > 0 else float("nan")
+    b0 = float(plant.b[0])
+    return AdaptiveMap(float(slope * b0), float(intercept * b0), float(slope), float(intercept), context,
+                       (float(np.min(levels)), float(np.max(levels))), len(gains), r2)

@@ -1,0 +1,447 @@
+"""`identify`: every loop of the system description, from logs, with a validation report.
+
+Per loop the data are split into estimation (first 70 % of each log) and validation (the rest).
+Plant and context loops: delay and orders are chosen on validation data by BIC over
+instrumental-variable fits (fast, consistent), then the chosen structure is estimated by output
+error. On closed-loop logs the plant input is correlated with the noise through the controller:
+if any open-loop log is given it is used alone; otherwise the setpoint serves as the
+instrument (method "iv-setpoint") and the report says so. Controller loops come from
+closed-loop logs by least squares on the unsaturated samples. Plant loops get an adaptive map
+B(context) where the logs contain load episodes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.signal import lfilter
+
+from .. import __version__
+from ..errors import InputError, NumericalError
+from ..logs import SampledLog, read_log
+from ..system import Loop, SystemDescription
+from . import checks
+from .adaptive import AdaptiveMap, fit_adaptive_map
+from .controller import identify_controller
+from .lti import StateSpaceModel, observable_canonical
+from .polynomial import PolyModel, Structure, arx, iv, output_error
+
+HOLDOUT = 0.3
+SELECTION_SAMPLES = 100_000  # order selection looks at most at this many samples per role
+METHODS = ("auto", "oe", "iv", "arx")
+
+
+@dataclass
+class LoopResult:
+    loop: Loop
+    model: StateSpaceModel
+    method: str
+    report: dict[str, Any]
+    series: tuple[np.ndarray, ...] | None = None  # held-out (t, y, simulated, residual, u), for plots
+
+
+@dataclass
+class Identification:
+    system: SystemDescription
+    Ts: float
+    loops: dict[str, LoopResult]
+    adaptive: dict[str, AdaptiveMap]
+    warnings: list[str]
+    sources: list[dict[str, str]]
+
+    def to_json(self) -> dict[str, Any]:
+        models = {}
+        for name, res in self.loops.items():
+            entry = res.model.to_json()
+            entry.update({"kind": res.loop.kind, "method": res.method,
+                          "fit_percent": res.report.get("fit_percent")})
+            models[name] = entry
+        return {
+            "idtool_version": __version__,
+            "system": self.system.name,
+            "Ts": self.Ts,
+            "models": models,
+            "adaptive": {name: amap.to_json() for name, amap in self.adaptive.items()},
+            "validation": {name: res.report for name, res in self.loops.items()},
+            "warnings": list(self.warnings),
+            "source": {"files": self.sources,
+                       "system_sha256": hashlib.sha256(self.system.path.read_bytes()).hexdigest()},
+        }
+
+    def to_json_bytes(self) -> bytes:
+        return (json.dumps(_plain(self.to_json()), indent=1, allow_nan=True) + "\n").encode()
+
+
+def _plain(value):
+    """JSON-ready: numpy scalars and arrays to Python, floats rounded to 12 significant digits
+    (BLAS summation order must not leak into the artifact's bytes)."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, (np.floating, float)):
+        v = float(value)
+        return float(f"{v:.12g}") if np.isfinite(v) else (None if np.isnan(v) else v)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+@dataclass
+class _Split:
+    sources: list[str] = field(default_factory=list)
+    est: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    val: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    val_truth: list[np.ndarray | None] = field(default_factory=list)
+    est_instrument: list[np.ndarray] = field(default_factory=list)
+    est_times: list[np.ndarray] = field(default_factory=list)
+    val_times: list[np.ndarray] = field(default_factory=list)
+
+    @property
+    def n_est(self) -> int:
+        return sum(len(u) for u, _ in self.est)
+
+
+def _split(logs: list[SampledLog], u_of, y_name: str, instrument: str | None = None) -> _Split:
+    out = _Split()
+    for log in logs:
+        table = log.samples
+        n = len(table)
+        cut = int(round(n * (1 - HOLDOUT)))
+        u, y = u_of(table), table[y_name].to_numpy(float)
+        out.sources.append(str(log.source))
+        out.est.append((u[:cut], y[:cut]))
+        out.val.append((u[cut:], y[cut:]))
+        truth = f"true_{y_name}"
+        out.val_truth.append(table[truth].to_numpy(float)[cut:] if truth in table else None)
+        out.est_times.append(table["t"].to_numpy(float)[:cut])
+        out.val_times.append(table["t"].to_numpy(float)[cut:])
+        if instrument is not None:
+            out.est_instrument.append(table[instrument].to_numpy(float)[:cut])
+    return out
+
+
+def sha256_of(path: str | Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def identify(system: SystemDescription, paths: list[str | Path], method: str = "auto") -> Identification:
+    if method not in METHODS:
+        raise InputError("--method", f"unknown method {method!r} (one of {', '.join(METHODS)})")
+    if not paths:
+        raise InputError(None, "no log given")
+    logs = [read_log(p, system, require=[]) for p in paths]
+    warnings: list[str] = []
+    results: dict[str, LoopResult] = {}
+    polys: dict[str, PolyModel] = {}
+    for name, loop in system.loops.items():
+        if loop.kind == "controller":
+            results[name] = _controller_loop(system, loop, logs)
+        else:
+            results[name], polys[name] = _plant_loop(system, loop, logs, method, warnings)
+    adaptive = {}
+    for name, loop in system.loops.items():
+        if loop.kind != "plant" or not system.roles.context:
+            continue
+        context = system.roles.context[0]
+        segs = []
+        for log in _logs_with(logs, {loop.inputs[0], loop.outputs[0], context}):
+            t = log.samples
+            driver = system.roles.setpoint if _is_closed_loop(system, log) else loop.inputs[0]
+            segs.append((t[loop.inputs[0]].to_numpy(float), t[loop.outputs[0]].to_numpy(float),
+                         t[context].to_numpy(float), t[driver].to_numpy(float)))
+        amap = fit_adaptive_map(polys[name], segs, context) if segs else None
+        if amap is None:
+            warnings.append(f"{name}: no load episodes in the logs ({context} hardly varies): adaptive map not fitted")
+        else:
+            adaptive[name] = amap
+            if amap.slope >= 0:
+                warnings.append(f"{name}: adaptive map slope d = {amap.d:.4g} is not negative: more {context} "
+                                "should mean less output per input (load); check the load logs")
+    sources = [{"path": str(p), "sha256": sha256_of(p)} for p in paths]
+    return Identification(system, system.sample_time, results, adaptive, warnings, sources)
+
+
+def _logs_with(logs: list[SampledLog], signals: set[str]) -> list[SampledLog]:
+    return [log for log in logs if signals <= set(log.samples.columns)]
+
+
+def _missing(loop: Loop, signals: set[str], logs: list[SampledLog]) -> InputError:
+    given = ", ".join(str(log.source) for log in logs)
+    return InputError(None, f"loop {loop.name!r} needs signals {', '.join(sorted(signals))} in one log; "
+                            f"no log given has them all (given: {given})")
+
+
+def _is_closed_loop(system: SystemDescription, log: SampledLog) -> bool:
+    setpoint = system.roles.setpoint
+    return setpoint is not None and setpoint in log.samples.columns
+
+
+def _candidates(loop: Loop) -> list[Structure]:
+    if loop.structure:
+        return [Structure(*loop.structure)]
+    return [Structure(nb, nf, nk) for nk in (0, 1, 2) for nf in (1, 2, 3) for nb in (1, 2) if nb <= nf + 1]
+
+
+def _bounded(segments: list[tuple[np.ndarray, ...]], limit: int) -> list[tuple[np.ndarray, ...]]:
+    out, left = [], limit
+    for seg in segments:
+        if left <= 0:
+            break
+        out.append(tuple(a[:left] for a in seg))
+        left -= len(seg[0])
+    return out
+
+
+def _validation_mse(model: PolyModel, val) -> float:
+    sq, n = 0.0, 0
+    for u, y in val:
+        yhat = model.simulate(u, y_init=y)
+        sq += float(np.sum((y - yhat) ** 2))
+        n += len(y)
+    return sq / max(n, 1)
+
+
+def _plant_loop(system: SystemDescription, loop: Loop, logs: list[SampledLog], method: str,
+                warnings: list[str]) -> tuple[LoopResult, PolyModel]:
+    u_name, y_name = loop.inputs[0], loop.outputs[0]
+    usable = _logs_with(logs, {u_name, y_name})
+    if not usable:
+        raise _missing(loop, {u_name, y_name}, logs)
+    open_loop = [log for log in usable if not _is_closed_loop(system, log)]
+    closed = not open_loop
+    chosen_logs = usable if closed else open_loop
+    instrument = system.roles.setpoint if closed else None
+    data = _split(chosen_logs, lambda t: t[u_name].to_numpy(float), y_name, instrument)
+    where = ", ".join(data.sources)
+    u_all = np.concatenate([u for u, _ in data.est])
+    y_all = np.concatenate([y for _, y in data.est])
+
+    candidates = _candidates(loop)
+    checks.require_usable(where, u_name, u_all, y_name, y_all, n_params=max(c.nb + c.nf for c in candidates) + 2,
+                          order=max(c.nf for c in candidates))
+    sel_est = _bounded(data.est, SELECTION_SAMPLES)
+    sel_val = _bounded(data.val, SELECTION_SAMPLES // 2)
+    sel_instr = _bounded([(r,) for r in data.est_instrument], SELECTION_SAMPLES) if closed else None
+    scored = []
+    n_val = sum(len(u) for u, _ in sel_val)
+    for s in candidates:
+        try:
+            m = iv(sel_est, s, [r for (r,) in sel_instr] if closed else None)
+        except NumericalError:
+            continue
+        if not np.all(np.abs(m.poles()) < 1.0):
+            continue
+        mse = _validation_mse(m, sel_val)
+        if not np.isfinite(mse) or mse <= 0:
+            continue
+        bic = n_val * np.log(mse) + (s.nb + s.nf) * np.log(n_val)
+        scored.append((bic, s, mse))
+    if not scored:
+        raise NumericalError(where, f"loop {loop.name!r}: no stable model of any candidate structure fits "
+                                    f"{y_name} from {u_name}")
+    scored.sort(key=lambda r: (r[0], r[1].nb + r[1].nf))
+    structure = scored[0][1]
+
+    use = method if method != "auto" else ("iv" if closed else "oe")
+    if use == "oe":
+        poly = output_error(data.est, structure)
+    elif use == "iv":
+        poly = iv(data.est, structure, data.est_instrument if closed else None)
+    else:
+        poly = arx(data.est, structure)
+        warnings.append(f"{loop.name}: least-squares ARX is biased under output noise; use it only to compare")
+    unstable = np.abs(poly.poles()) >= 1.0
+    if unstable.any():
+        raise NumericalError(where, f"loop {loop.name!r}: identified model is unstable (poles "
+                                    f"{np.round(poly.poles(), 4).tolist()}): the data do not support a stable model")
+    model = observable_canonical(poly, system.sample_time, [u_name], [y_name])
+    report, series = _validate_poly(poly, data, u_name, y_name, closed, scored)
+    report["integrity"] = _integrity(poly, data, use, warnings, loop.name)
+    if closed:
+        report["closed_loop"] = (f"closed-loop data only: plant estimated by instrumental variables with the "
+                                 f"setpoint {system.roles.setpoint!r} as instrument, so the feedback does not bias it")
+    label = {"oe": "output-error (prediction error, H = 1), Gauss-Newton/LM",
+             "iv": "instrumental variables" + (" (setpoint as instrument)" if closed else " (simulated-output instruments)"),
+             "arx": "least-squares ARX (biased under output noise)"}[use]
+    report["method"] = label
+    return LoopResult(loop, model, poly.method if use != "iv" or not closed else "iv-setpoint", report, series), poly
+
+
+def _validate_poly(poly: PolyModel, data: _Split, u_name: str, y_name: str, closed: bool, scored) -> dict:
+    sims, preds, ys, us, truths = [], [], [], [], []
+    for (u, y), truth in zip(data.val, data.val_truth):
+        sims.append(poly.simulate(u, y_init=y))
+        # 1-step equation-error predictor: yhat_k = -f.y_{k-1..} + b.u_{k-nk..} + offset terms
+        pred = y - lfilter(poly.den, [1.0], y - poly.offset) + lfilter(poly.num, [1.0], u)
+        preds.append(pred)
+        ys.append(y)
+        us.append(u)
+        truths.append(truth)
+    y = np.concatenate(ys)
+    sim = np.concatenate(sims)
+    pred = np.concatenate(preds)
+    u = np.concatenate(us)
+    residual = y - sim
+    whole_y, whole_sim = [], []
+    for (ue, ye), (uv, yv) in zip(data.est, data.val):
+        u_log, y_log = np.concatenate([ue, uv]), np.concatenate([ye, yv])
+        whole_y.append(y_log)
+        whole_sim.append(poly.simulate(u_log, y_init=y_log))
+    skip = 10
+    report = {
+        "structure": {"nb": poly.structure.nb, "nf": poly.structure.nf, "nk": poly.structure.nk},
+        "fit_percent": checks.fit_percent(y, sim),
+        "fit_is": "simulation on held-out data (initial state fitted)",
+        "fit_percent_whole_logs": checks.fit_percent(np.concatenate(whole_y), np.concatenate(whole_sim)),
+        "fit_whole_logs_is": "simulation over every sample of the logs, estimation part included",
+        "prediction_fit_percent": checks.fit_percent(y[skip:], pred[skip:]),
+        "prediction_fit_is": "1-step equation-error prediction on held-out data",
+        "validation_samples": int(len(y)),
+        "estimation_samples": int(data.n_est),
+        "residual_std": float(np.std(residual)),
+        "whiteness": checks.whiteness(residual),
+        "independence": checks.independence(u, residual),
+        "parameters": {"b": poly.b.tolist(), "f": poly.f.tolist(), "offset": poly.offset,
+                       "b_std": poly.std()[: poly.structure.nb].tolist(),
+                       "f_std": poly.std()[poly.structure.nb:].tolist()},
+        "poles": [_complex(p) for p in poly.poles()],
+        "dc_gain": poly.dc_gain(),
+        "selection": [{"structure": s.label(), "bic": float(b), "validation_mse": float(m)} for b, s, m in scored[:6]],
+    }
+    if all(t is not None for t in truths):
+        truth = np.concatenate(truths)
+        report["noise_ceiling_percent"] = checks.fit_percent(y, truth)
+        report["fit_to_truth_percent"] = checks.fit_percent(truth, sim)
+    reasons = []
+    if report["fit_percent"] < 50:
+        reasons.append(f"simulation fit {report['fit_percent']:.1f} % < 50 %")
+    if not report["whiteness"]["passed"]:
+        why = ""
+        rho1 = float(np.corrcoef(residual[:-1], residual[1:])[0, 1])
+        if -0.6 < rho1 < -0.3:
+            why = (f"; lag-1 correlation {rho1:.2f}, near -0.5: the signature of a quantized count difference "
+                   "(an encoder), not of model error")
+        reasons.append(f"residuals not white ({report['whiteness']['lags_outside']} of "
+                       f"{report['whiteness']['lags']} lags outside the 99 % band{why})")
+    if not report["independence"]["passed"] and not closed:
+        reasons.append(f"residuals correlate with the input ({report['independence']['lags_outside']} lags)")
+    report["passed"] = report["fit_percent"] >= 50
+    report["verdict"] = ("pass" if not reasons else ("pass with warnings: " if report["passed"] else "fail: ")
+                         + "; ".join(reasons))
+    return report, (np.concatenate(data.val_times), y, sim, residual, u)
+
+
+def _complex(p: complex) -> float | list[float]:
+    p = complex(p)
+    return p.real if abs(p.imag) < 1e-12 else [p.real, p.imag]
+
+
+def _integrity(poly: PolyModel, data: _Split, use: str, warnings: list[str], name: str) -> dict:
+    """Secure model identification: identify each chunk of the training logs on its own and flag
+    chunks whose parameters disagree beyond their uncertainty, and residual outliers."""
+    chunks = []
+    for (u, y), t, source in zip(data.est, data.est_times, data.sources):
+        n_chunks = int(min(8, max(1, len(u) // 400)))
+        if n_chunks < 2:
+            continue
+        edges = np.linspace(0, len(u), n_chunks + 1).astype(int)
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            chunks.append((source, float(t[lo]), float(t[hi - 1]), u[lo:hi], y[lo:hi]))
+    flagged = []
+    worst = 0.0
+    p = poly.structure.nb + poly.structure.nf
+    theta = np.concatenate([poly.b, poly.f])
+    if use == "oe" and chunks:
+        for source, t0, t1, u, y in chunks:
+            try:
+                m = output_error([(u, y)], poly.structure, start=poly, max_iterations=30)
+            except NumericalError:
+                flagged.append({"file": source, "t": [t0, t1], "reason": "unstable on its own"})
+                continue
+            diff = np.concatenate([m.b, m.f]) - theta
+            cov = (m.covariance if m.covariance is not None else np.zeros((p, p)))
+            sd = np.sqrt(np.clip(np.diag(cov), 1e-300, None))
+            z = float(np.max(np.abs(diff) / sd))
+            worst = max(worst, z)
+            if z > 5.0:
+                flagged.append({"file": source, "t": [t0, t1], "max_z": z})
+    residual_outliers = []
+    for (u, y), t, source in zip(data.est, data.est_times, data.sources):
+        r = y - poly.simulate(u, y_init=y)
+        idx = checks.robust_outliers(r[10:]) + 10
+        if len(idx):
+            residual_outliers.append({"file": source, "count": int(len(idx)), "first_t": float(t[idx[0]])})
+    for f in flagged:
+        why = f.get("reason") or "parameters {:.1f} sigma away".format(f["max_z"])
+        warnings.append(f"{name}: training data {f['file']} t = {f['t'][0]:.2f}..{f['t'][1]:.2f} s disagree with "
+                        f"the rest ({why}): an attack or a fault in the training log would corrupt the model")
+    for o in residual_outliers:
+        if o["count"] > 0.001 * data.n_est:
+            warnings.append(f"{name}: {o['count']} residual outliers (> 6 robust sigma) in {o['file']}, "
+                            f"first at t = {o['first_t']:.2f} s")
+    return {"chunks": len(chunks), "max_parameter_z": worst, "flagged_chunks": flagged,
+            "residual_outliers": residual_outliers}
+
+
+def _controller_loop(system: SystemDescription, loop: Loop, logs: list[SampledLog]) -> LoopResult:
+    r_name, y_name = loop.inputs
+    u_name = loop.outputs[0]
+    usable = _logs_with(logs, {r_name, y_name, u_name})
+    if not usable:
+        raise _missing(loop, {r_name, y_name, u_name}, logs)
+    data = _split(usable, lambda t: (t[r_name] - t[y_name]).to_numpy(float), u_name)
+    where = ", ".join(data.sources)
+    limits = _command_limits(system, u_name, np.concatenate([u for _, u in data.est]))
+    e_all = np.concatenate([e for e, _ in data.est])
+    u_all = np.concatenate([u for _, u in data.est])
+    checks.require_usable(where, f"{r_name} - {y_name}", e_all, u_name, u_all, n_params=5, order=2)
+    structure = Structure(*loop.structure) if loop.structure else None
+    fit = identify_controller(data.est, data.val, limits, system.sample_time, where, structure)
+    poly = fit.model
+    model = observable_canonical(poly, system.sample_time, [r_name, y_name], [u_name], input_transform="error")
+    report = {
+        "method": "least squares on unsaturated samples (the controller is deterministic software)",
+        "structure": {"nb": poly.structure.nb, "nf": poly.structure.nf, "nk": 0},
+        "parameters": {"b": poly.b.tolist(), "f": poly.f.tolist(), "b_std": poly.std()[: poly.structure.nb].tolist(),
+                       "f_std": poly.std()[poly.structure.nb:].tolist()},
+        "D": float(model.D[0, 0]),
+        "poles": [_complex(p) for p in poly.poles()],
+        "pid": fit.pid,
+        "rows_used": fit.rows_used,
+        "rows_saturated_excluded": fit.rows_saturated,
+        "command_limits": list(limits) if limits else None,
+        "validation_residual_rms": fit.validation_rms,
+        "rounding_floor_rms": fit.rounding_floor,
+        "candidates": [{"structure": s, "validation_rms": r} for s, r in fit.candidates],
+    }
+    ok = fit.validation_rms <= 3 * fit.rounding_floor + 1e-9
+    report["fit_percent"] = None
+    report["passed"] = bool(model.D[0, 0] != 0)
+    report["verdict"] = ("pass" if ok and report["passed"] else
+                         f"pass with warnings: validation residual {fit.validation_rms:.3g} exceeds 3x the rounding "
+                         f"floor {fit.rounding_floor:.3g} (the law is not exactly linear)" if report["passed"] else
+                         "fail: D = 0, the command does not depend on the current error")
+    return LoopResult(loop, model, poly.method, report)
+
+
+def _command_limits(system: SystemDescription, name: str, u: np.ndarray) -> tuple[float, float] | None:
+    """Saturation limits of a command: the DBC range where there is one, else the observed
+    extremes when the command dwells there."""
+    sig = system.signals[name]
+    if system.dbc_path is not None and sig.can_id is not None:
+        dbc_sig = system.load_dbc().get_message_by_frame_id(sig.can_id).get_signal_by_name(sig.dbc_signal)
+        if dbc_sig.minimum is not None and dbc_sig.maximum is not None:
+            return float(dbc_sig.minimum), float(dbc_sig.maximum)
+    lo, hi = float(np.min(u)), float(np.max(u))
+    dwell = np.mean((u == lo) | (u == hi))
+    return (lo, hi) if dwell > 0.01 else None

@@ -1,0 +1,97 @@
+"""Discrete-time state-space models as idtool stores them (model.json) and hands them on.
+
+A model is x_{k+1} = A x_k + B u_k, y_k = C x_k + D u_k + output_offset, with named inputs and
+outputs. Polynomial models become the observable canonical form, whose first state is the
+(offset-free) output: for the paper's first-order speed model that is exactly
+x_k = a x_{k-1} + b u_{k-1}, y = x. `to_control()` gives a python-control StateSpace.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import control
+import numpy as np
+
+from .polynomial import PolyModel
+
+
+@dataclass
+class StateSpaceModel:
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    Ts: float
+    inputs: list[str]
+    outputs: list[str]
+    output_offset: np.ndarray = field(default_factory=lambda: np.zeros(1))
+    input_transform: str = "identity"  # "error": the input is inputs[0] - inputs[1] (controllers)
+
+    @property
+    def n_states(self) -> int:
+        return self.A.shape[0]
+
+    def poles(self) -> np.ndarray:
+        return np.linalg.eigvals(self.A) if self.n_states else np.zeros(0)
+
+    def dc_gain(self) -> np.ndarray:
+        """Steady-state gain C (I - A)^-1 B + D; inf where A has a pole at 1 (an integrator)."""
+        eye = np.eye(self.n_states)
+        if self.n_states and np.min(np.abs(np.linalg.eigvals(eye - self.A))) < 1e-9:
+            return np.full((self.C.shape[0], self.B.shape[1]), np.inf)
+        return self.C @ np.linalg.solve(eye - self.A, self.B) + self.D if self.n_states else self.D
+
+    def to_control(self) -> control.StateSpace:
+        return control.ss(self.A, self.B, self.C, self.D, self.Ts, inputs=self.inputs, outputs=self.outputs)
+
+    def simulate(self, u: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
+        """Output for input u (N x m or N), from x0 (default zero)."""
+        u = np.atleast_2d(np.asarray(u, float).T).T if np.ndim(u) == 1 else np.asarray(u, float)
+        x = np.zeros(self.n_states) if x0 is None else np.asarray(x0, float)
+        y = np.empty((len(u), self.C.shape[0]))
+        for k in range(len(u)):
+            y[k] = self.C @ x + self.D @ u[k]
+            x = self.A @ x + self.B @ u[k]
+        return y + self.output_offset
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "A": self.A.tolist(), "B": self.B.tolist(), "C": self.C.tolist(), "D": self.D.tolist(),
+            "Ts": self.Ts, "inputs": list(self.inputs), "outputs": list(self.outputs),
+            "output_offset": self.output_offset.tolist(), "input_transform": self.input_transform,
+        }
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> "StateSpaceModel":
+        arr = {k: np.atleast_2d(np.array(data[k], dtype=float)) for k in ("A", "B", "C", "D")}
+        n = len(data["A"])
+        if n == 0:
+            arr["A"], arr["B"] = np.zeros((0, 0)), np.zeros((0, arr["D"].shape[1]))
+            arr["C"] = np.zeros((arr["D"].shape[0], 0))
+        return cls(Ts=float(data["Ts"]), inputs=list(data["inputs"]), outputs=list(data["outputs"]),
+                   output_offset=np.array(data.get("output_offset", [0.0]), float),
+                   input_transform=data.get("input_transform", "identity"), **arr)
+
+
+def observable_canonical(model: PolyModel, Ts: float, inputs: list[str], outputs: list[str],
+                         input_transform: str = "identity") -> StateSpaceModel:
+    """SISO B(q)/F(q) (delay included) -> observable canonical state space."""
+    num, den = model.num, model.den
+    n = max(len(num), len(den)) - 1
+    beta = np.zeros(n + 1)
+    beta[: len(num)] = num
+    alpha = np.zeros(n + 1)
+    alpha[: len(den)] = den
+    d = beta[0]
+    A = np.zeros((n, n))
+    if n:
+        A[:, 0] = -alpha[1:]
+        A[: n - 1, 1:] = np.eye(n - 1)
+    B = (beta[1:] - alpha[1:] * d).reshape(n, 1)
+    C = np.zeros((1, n))
+    if n:
+        C[0, 0] = 1.0
+    return StateSpaceModel(A, B, C, np.array([[d]]), Ts, inputs, outputs,
+                           np.array([model.offset]), input_transform)

@@ -1,0 +1,276 @@
+"""SISO polynomial models y = B(q)/F(q) u + d, estimated from one or more data segments.
+
+Three estimators, because they fail differently:
+- least-squares ARX: fast and linear, but biased when the output is noisy (the noise enters the
+  regressor); used only as a starting point;
+- instrumental variables: linear and consistent under output noise; with the setpoint as the
+  instrument it stays consistent on closed-loop data, where the input is correlated with the
+  noise through the feedback;
+- output error (prediction error with H = 1): Gauss-Newton / Levenberg-Marquardt on the
+  simulation error, gradients computed by filtering, each segment's initial conditions and a
+  common output offset estimated with the parameters. The default: consistent under white
+  output noise, and its cost is the simulation fit users judge the model by.
+
+Every filter runs once per segment over the whole segment (scipy.signal.lfilter, C speed), so
+the cost is linear in the number of samples.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.signal import lfilter
+
+from ..errors import NumericalError
+
+
+@dataclass(frozen=True)
+class Structure:
+    """nb numerator terms after a delay of nk samples, nf denominator terms."""
+
+    nb: int
+    nf: int
+    nk: int
+
+    @property
+    def n_init(self) -> int:
+        """Initial-condition terms per segment: enough to represent any start-up transient."""
+        return max(self.nf, self.nk + self.nb - 1, 1)
+
+    def label(self) -> str:
+        return f"nb={self.nb} nf={self.nf} nk={self.nk}"
+
+
+@dataclass
+class PolyModel:
+    structure: Structure
+    b: np.ndarray  # b_1..b_nb (coefficients of q^-nk .. q^-(nk+nb-1))
+    f: np.ndarray  # f_1..f_nf (F = 1 + f_1 q^-1 + ...)
+    offset: float = 0.0
+    method: str = ""
+    covariance: np.ndarray | None = None  # of [b, f] (the rest are nuisance parameters)
+    noise_variance: float = float("nan")
+    iterations: int = 0
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def num(self) -> np.ndarray:
+        """Numerator in powers of q^-1, delay included."""
+        return np.concatenate([np.zeros(self.structure.nk), self.b])
+
+    @property
+    def den(self) -> np.ndarray:
+        return np.concatenate([[1.0], self.f])
+
+    def poles(self) -> np.ndarray:
+        return np.roots(self.den) if self.structure.nf else np.zeros(0)
+
+    def dc_gain(self) -> float:
+        return float(np.sum(self.b) / np.sum(self.den))
+
+    def std(self) -> np.ndarray:
+        if self.covariance is None:
+            return np.full(self.structure.nb + self.structure.nf, np.nan)
+        return np.sqrt(np.clip(np.diag(self.covariance), 0, None))
+
+    def simulate(self, u: np.ndarray, y_init: np.ndarray | None = None) -> np.ndarray:
+        """Simulated output; with y_init (measured output) the initial conditions are fitted to it."""
+        forced = lfilter(self.num, self.den, u) + self.offset
+        if y_init is None:
+            return forced
+        basis = _init_basis(self.den, len(u), self.structure.n_init)
+        coef, *_ = np.linalg.lstsq(basis, y_init - forced, rcond=None)
+        return forced + basis @ coef
+
+
+def _shift(x: np.ndarray, n: int) -> np.ndarray:
+    if n == 0:
+        return x
+    out = np.zeros_like(x)
+    out[n:] = x[:-n]
+    return out
+
+
+def _init_basis(den: np.ndarray, n: int, n_init: int) -> np.ndarray:
+    """Responses of 1/F to unit impulses at k = 0..n_init-1: they span every start-up transient."""
+    impulse = np.zeros(n)
+    impulse[0] = 1.0
+    h = lfilter([1.0], den, impulse)
+    return np.column_stack([_shift(h, j) for j in range(n_init)])
+
+
+def _regressors(u: np.ndarray, y: np.ndarray, s: Structure) -> tuple[np.ndarray, np.ndarray]:
+    """ARX regression y_k = -f.y_{k-1..} + b.u_{k-nk..}, dropping the first samples."""
+    start = max(s.nf, s.nk + s.nb - 1)
+    cols = [-_shift(y, i) for i in range(1, s.nf + 1)] + [_shift(u, s.nk + i) for i in range(s.nb)]
+    return np.column_stack(cols)[start:], y[start:]
+
+
+def arx(segments: list[tuple[np.ndarray, np.ndarray]], s: Structure) -> PolyModel:
+    """Least-squares ARX with a constant term; biased under output noise (a starting point)."""
+    rows, targets = [], []
+    for u, y in segments:
+        phi, target = _regressors(u, y, s)
+        rows.append(np.column_stack([phi, np.ones(len(target))]))
+        targets.append(target)
+    theta = _solve(np.vstack(rows), np.concatenate(targets), "ARX")
+    return _from_theta(theta, s, "arx")
+
+
+def iv(segments: list[tuple[np.ndarray, np.ndarray]], s: Structure,
+       instruments: list[np.ndarray] | None = None, iterations: int = 2) -> PolyModel:
+    """Instrumental variables. Without `instruments` (open loop): the classic IV with the
+    output simulated from the previous estimate as instrument, started from ARX. With one
+    instrument signal per segment (closed loop: the setpoint), its delayed copies are used."""
+    model = arx(segments, s)
+    for _ in range(iterations if instruments is None else 1):
+        A_rows, b_rows = [], []
+        for idx, (u, y) in enumerate(segments):
+            phi, target = _regressors(u, y, s)
+            if instruments is None:
+                x = lfilter(model.num, model.den, u) if _stable(model.den) else y
+                zeta, _ = _regressors(u, x, s)
+            else:
+                r = instruments[idx]
+                zeta = np.column_stack([_shift(r, i) for i in range(1, s.nf + s.nb + 1)])[-len(target):]
+            zeta = np.column_stack([zeta, np.ones(len(target))])
+            phi = np.column_stack([phi, np.ones(len(target))])
+            A_rows.append(zeta.T @ phi)
+            b_rows.append(zeta.T @ target)
+        theta = _solve(np.sum(A_rows, axis=0), np.sum(b_rows, axis=0), "IV", square=True)
+        model = _from_theta(theta, s, "iv" if instruments is None else "iv-setpoint")
+    return model
+
+
+def _solve(A: np.ndarray, b: np.ndarray, what: str, square: bool = False) -> np.ndarray:
+    if not np.all(np.isfinite(A)) or not np.all(np.isfinite(b)):
+        raise NumericalError(None, f"{what} estimate: data contain non-finite values")
+    if square:
+        cond = np.linalg.cond(A)
+        if not np.isfinite(cond) or cond > 1e12:
+            raise NumericalError(None, f"{what} estimate: singular normal equations (condition {cond:.3g}): "
+                                       "the input does not excite this model structure")
+        return np.linalg.solve(A, b)
+    theta, _, rank, _ = np.linalg.lstsq(A, b, rcond=None)
+    if rank < A.shape[1]:
+        raise NumericalError(None, f"{what} estimate: rank-deficient regression ({rank} of {A.shape[1]}): "
+                                   "the input does not excite this model structure")
+    return theta
+
+
+def _from_theta(theta: np.ndarray, s: Structure, method: str) -> PolyModel:
+    f, b, c = theta[: s.nf], theta[s.nf: s.nf + s.nb], theta[-1]
+    den_sum = 1.0 + np.sum(f)
+    offset = c / den_sum if abs(den_sum) > 1e-9 else 0.0  # ARX constant -> output offset
+    return PolyModel(s, np.array(b, float), np.array(f, float), float(offset), method)
+
+
+def _stable(den: np.ndarray) -> bool:
+    return len(den) == 1 or bool(np.all(np.abs(np.roots(den)) < 1.0))
+
+
+def _stabilize(den: np.ndarray) -> np.ndarray:
+    """Reflect poles on or outside the unit circle inside it: a valid start for output error."""
+    if _stable(den):
+        return den
+    roots = np.roots(den)
+    outside = np.abs(roots) >= 0.999
+    roots[outside] = 0.98 / np.conj(roots[outside])
+    return np.real(np.poly(roots))
+
+
+def output_error(segments: list[tuple[np.ndarray, np.ndarray]], s: Structure,
+                 start: PolyModel | None = None, max_iterations: int = 100,
+                 estimate_offset: bool = True) -> PolyModel:
+    """Output-error model by Levenberg-Marquardt on the simulation error.
+
+    Parameters: b, f, one output offset, and n_init initial-condition terms per segment. The
+    Jacobian comes from filtering: d yhat/d b_i = q^-(nk+i) u / F, d yhat/d f_i = -q^-i (yhat - d)/F,
+    d yhat/d c_j = q^-j impulse / F. Steps that would make F unstable are rejected.
+    """
+    start = start or iv(segments, s)
+    f0 = _stabilize(start.den)[1:]
+    n_seg, n_init = len(segments), s.n_init
+    p_core = s.nb + s.nf
+    theta = np.concatenate([start.b, f0, [start.offset if estimate_offset else 0.0]])
+    # initial conditions from the start model, by linear least squares per segment
+    inits = []
+    model0 = PolyModel(s, theta[: s.nb], theta[s.nb: p_core], theta[p_core])
+    for u, y in segments:
+        basis = _init_basis(model0.den, len(u), n_init)
+        forced = lfilter(model0.num, model0.den, u) + model0.offset
+        inits.append(np.linalg.lstsq(basis, y - forced, rcond=None)[0])
+    theta = np.concatenate([theta, np.concatenate(inits)])
+    n_total = sum(len(u) for u, _ in segments)
+
+    def evaluate(th: np.ndarray, with_jacobian: bool):
+        """Cost, and the normal equations J'J, J'r accumulated segment by segment (the full
+        Jacobian is never held: memory stays at one segment's columns)."""
+        b, f, d = th[: s.nb], th[s.nb: p_core], th[p_core]
+        den = np.concatenate([[1.0], f])
+        num = np.concatenate([np.zeros(s.nk), b])
+        cost, H, g = 0.0, np.zeros((th.size, th.size)), np.zeros(th.size)
+        for idx, (u, y) in enumerate(segments):
+            lo = p_core + 1 + idx * n_init
+            drive = lfilter(num, [1.0], u)
+            drive[:n_init] += th[lo: lo + n_init]
+            yhat0 = lfilter([1.0], den, drive)  # yhat - d
+            r = y - yhat0 - d
+            cost += float(r @ r)
+            if with_jacobian:
+                cols = np.empty((len(u), p_core + 1 + n_init))
+                uf = lfilter([1.0], den, u)
+                for i in range(s.nb):
+                    cols[:, i] = _shift(uf, s.nk + i)
+                yf = lfilter([1.0], den, yhat0)
+                for i in range(s.nf):
+                    cols[:, s.nb + i] = -_shift(yf, i + 1)
+                cols[:, p_core] = 1.0 if estimate_offset else 0.0
+                cols[:, p_core + 1:] = _init_basis(den, len(u), n_init)
+                index = np.r_[0: p_core + 1, lo: lo + n_init]
+                H[np.ix_(index, index)] += cols.T @ cols
+                g[index] += cols.T @ r
+        return cost, H, g
+
+    cost, H, g = evaluate(theta, True)
+    lam, it = 1e-3, 0
+    for it in range(1, max_iterations + 1):
+        diag = np.diag(H).copy()
+        diag[diag <= 0] = 1.0
+        improved = False
+        for _ in range(30):
+            try:
+                step = np.linalg.solve(H + lam * np.diag(diag), g)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            trial = theta + step
+            if not _stable(np.concatenate([[1.0], trial[s.nb: p_core]])):
+                lam *= 4
+                continue
+            cost_new = evaluate(trial, False)[0]
+            if np.isfinite(cost_new) and cost_new < cost:
+                theta, improved = trial, True
+                lam = max(lam / 3, 1e-12)
+                break
+            lam *= 4
+        if not improved:
+            break
+        converged = (cost - cost_new) <= 1e-12 * max(cost, 1e-300) or np.max(np.abs(step)) < 1e-12
+        cost, H, g = evaluate(theta, True)
+        if converged:
+            break
+    dof = max(n_total - theta.size, 1)
+    sigma2 = cost / dof
+    if not estimate_offset:
+        H[p_core, p_core] = 1.0  # the fixed offset's column is zero
+    try:
+        cov_full = sigma2 * np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        cov_full = np.full_like(H, np.nan)
+    model = PolyModel(s, theta[: s.nb].copy(), theta[s.nb: p_core].copy(),
+                      float(theta[p_core]), "oe", cov_full[:p_core, :p_core], sigma2, it)
+    if not _stable(model.den):
+        raise NumericalError(None, f"output-error estimate is unstable (poles {np.round(model.poles(), 4)})")
+    return model
