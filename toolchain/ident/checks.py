@@ -31,9 +31,9 @@ def require_usable(source: str, name_u: str, u: np.ndarray, name_y: str, y: np.n
                                      "exciting (need at least 10 transitions)")
     lags = 2 * order + 1
     centred = u - u.mean()
-    acov = np.array([centred[: n - k] @ centred[k:] / n for k in range(lags)])
+    acov = np.array([centred[: n - k] @ centred[k:] / (n - k) for k in range(lags)])
     eig = np.linalg.eigvalsh(toeplitz(acov))
-    if eig[0] <= 1e-8 * eig[-1]:
+    if eig[0] <= 1e-6 * eig[-1]:
         raise NumericalError(source, f"input {name_u!r} is not persistently exciting of order {lags} "
                                      f"(autocovariance matrix condition {eig[-1] / max(eig[0], 1e-300):.3g})")
     lo, hi = np.min(y), np.max(y)

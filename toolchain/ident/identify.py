@@ -348,7 +348,8 @@ def _complex(p: complex) -> float | list[float]:
 
 def _integrity(poly: PolyModel, data: _Split, use: str, warnings: list[str], name: str) -> dict:
     """Secure model identification: identify each chunk of the training logs on its own and flag
-    chunks whose parameters disagree beyond their uncertainty, and residual outliers."""
+    chunks whose DC gain or slowest pole stands out from the other chunks (more than 8 robust
+    standard deviations and more than 2 %), and residual outliers."""
     chunks = []
     for (u, y), t, source in zip(data.est, data.est_times, data.sources):
         n_chunks = int(min(8, max(1, len(u) // 400)))
@@ -359,8 +360,7 @@ def _integrity(poly: PolyModel, data: _Split, use: str, warnings: list[str], nam
             chunks.append((source, float(t[lo]), float(t[hi - 1]), u[lo:hi], y[lo:hi]))
     flagged = []
     worst = 0.0
-    p = poly.structure.nb + poly.structure.nf
-    theta = np.concatenate([poly.b, poly.f])
+    fits = []
     if use == "oe" and chunks:
         for source, t0, t1, u, y in chunks:
             try:
@@ -368,13 +368,24 @@ def _integrity(poly: PolyModel, data: _Split, use: str, warnings: list[str], nam
             except NumericalError:
                 flagged.append({"file": source, "t": [t0, t1], "reason": "unstable on its own"})
                 continue
-            diff = np.concatenate([m.b, m.f]) - theta
-            cov = (m.covariance if m.covariance is not None else np.zeros((p, p)))
-            sd = np.sqrt(np.clip(np.diag(cov), 1e-300, None))
-            z = float(np.max(np.abs(diff) / sd))
-            worst = max(worst, z)
-            if z > 5.0:
-                flagged.append({"file": source, "t": [t0, t1], "max_z": z})
+            fits.append((source, t0, t1, m.dc_gain(), float(np.max(np.abs(m.poles())))))
+    if len(fits) >= 4:
+        # Compare what is well determined whatever the structure (DC gain, slowest pole), chunk
+        # against chunk: the median is the reference, so a poisoned stretch cannot drag it, and
+        # the spread is the chunks' own (median absolute deviation), not an asymptotic formula.
+        features = np.array([[f[3], f[4]] for f in fits])
+        median = np.median(features, axis=0)
+        spread = 1.4826 * np.median(np.abs(features - median), axis=0)
+        spread = np.maximum(spread, 0.002 * np.abs(median) + 1e-12)
+        for (source, t0, t1, gain, pole), row in zip(fits, features):
+            z = np.abs(row - median) / spread
+            rel = np.abs(row - median) / np.maximum(np.abs(median), 1e-12)
+            worst = max(worst, float(np.max(z)))
+            bad = (z > 8.0) & (rel > 0.02)
+            if bad.any():
+                what = ["DC gain", "slowest pole"][int(np.argmax(np.where(bad, z, -1)))]
+                flagged.append({"file": source, "t": [t0, t1], "feature": what, "robust_z": float(np.max(z)),
+                                "relative_deviation": float(np.max(rel))})
     residual_outliers = []
     for (u, y), t, source in zip(data.est, data.est_times, data.sources):
         r = y - poly.simulate(u, y_init=y)
@@ -382,14 +393,15 @@ def _integrity(poly: PolyModel, data: _Split, use: str, warnings: list[str], nam
         if len(idx):
             residual_outliers.append({"file": source, "count": int(len(idx)), "first_t": float(t[idx[0]])})
     for f in flagged:
-        why = f.get("reason") or "parameters {:.1f} sigma away".format(f["max_z"])
+        why = f.get("reason") or "{} {:.1%} off the other chunks' median, {:.0f} robust sigma".format(
+            f["feature"], f["relative_deviation"], f["robust_z"])
         warnings.append(f"{name}: training data {f['file']} t = {f['t'][0]:.2f}..{f['t'][1]:.2f} s disagree with "
                         f"the rest ({why}): an attack or a fault in the training log would corrupt the model")
     for o in residual_outliers:
         if o["count"] > 0.001 * data.n_est:
             warnings.append(f"{name}: {o['count']} residual outliers (> 6 robust sigma) in {o['file']}, "
                             f"first at t = {o['first_t']:.2f} s")
-    return {"chunks": len(chunks), "max_parameter_z": worst, "flagged_chunks": flagged,
+    return {"chunks": len(chunks), "max_robust_z": worst, "flagged_chunks": flagged,
             "residual_outliers": residual_outliers}
 
 

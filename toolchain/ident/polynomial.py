@@ -125,7 +125,7 @@ def iv(segments: list[tuple[np.ndarray, np.ndarray]], s: Structure,
     instrument signal per segment (closed loop: the setpoint), its delayed copies are used."""
     model = arx(segments, s)
     for _ in range(iterations if instruments is None else 1):
-        A_rows, b_rows = [], []
+        ZtP, Zty, ZtZ, pieces = [], [], [], []
         for idx, (u, y) in enumerate(segments):
             phi, target = _regressors(u, y, s)
             if instruments is None:
@@ -136,10 +136,21 @@ def iv(segments: list[tuple[np.ndarray, np.ndarray]], s: Structure,
                 zeta = np.column_stack([_shift(r, i) for i in range(1, s.nf + s.nb + 1)])[-len(target):]
             zeta = np.column_stack([zeta, np.ones(len(target))])
             phi = np.column_stack([phi, np.ones(len(target))])
-            A_rows.append(zeta.T @ phi)
-            b_rows.append(zeta.T @ target)
-        theta = _solve(np.sum(A_rows, axis=0), np.sum(b_rows, axis=0), "IV", square=True)
+            ZtP.append(zeta.T @ phi)
+            Zty.append(zeta.T @ target)
+            ZtZ.append(zeta.T @ zeta)
+            pieces.append((phi, target))
+        A = np.sum(ZtP, axis=0)
+        theta = _solve(A, np.sum(Zty, axis=0), "IV", square=True)
         model = _from_theta(theta, s, "iv" if instruments is None else "iv-setpoint")
+    # asymptotic covariance sigma^2 (Z'P)^-1 (Z'Z) (P'Z)^-1, sigma^2 from the equation error
+    n = sum(len(t) for _, t in pieces)
+    sigma2 = sum(float(np.sum((t - p @ theta) ** 2)) for p, t in pieces) / max(n - theta.size, 1)
+    Ainv = np.linalg.inv(A)
+    cov = sigma2 * Ainv @ np.sum(ZtZ, axis=0) @ Ainv.T
+    order = list(range(s.nf, s.nf + s.nb)) + list(range(s.nf))  # [f, b, c] -> [b, f]
+    model.covariance = cov[np.ix_(order, order)]
+    model.noise_variance = sigma2
     return model
 
 

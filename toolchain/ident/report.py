@@ -58,8 +58,8 @@ def text_report(result: Identification) -> str:
             lines.append(f"  residuals  whiteness {w['lags_outside']}/{w['lags']} lags outside the 99 % band "
                          f"(max |rho| {w['max_abs']:.3f}); input independence {i['lags_outside']}/{i['lags']}")
             g = r["integrity"]
-            lines.append(f"  integrity  {g['chunks']} chunks identified alone, worst parameter deviation "
-                         f"{g['max_parameter_z']:.1f} sigma, {len(g['flagged_chunks'])} flagged")
+            lines.append(f"  integrity  {g['chunks']} chunks identified alone: largest deviation of a DC gain or "
+                         f"pole {g['max_robust_z']:.1f} robust sigma, {len(g['flagged_chunks'])} chunks flagged")
             if "closed_loop" in r:
                 lines.append(f"  note       {r['closed_loop']}")
         lines.append(f"  verdict    {r['verdict']}")

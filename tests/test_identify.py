@@ -1,0 +1,235 @@
+"""`idtool identify`: estimator accuracy, the reference system's physics, refusals, the artifact."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy.signal import lfilter
+
+from toolchain.cli import main
+from toolchain.errors import InputError, NumericalError
+from toolchain.ident.checks import require_usable
+from toolchain.ident.identify import identify
+from toolchain.ident.lti import StateSpaceModel, observable_canonical
+from toolchain.ident.polynomial import Structure, arx, iv, output_error
+from toolchain.sim import Attack, TestbedProfile, write_outputs, scenario, simulate
+from toolchain.sim.scenarios import with_extra
+from toolchain.system import load_system
+
+from tests.conftest import real_data
+
+DATASET = Path(__file__).resolve().parents[1] / "datasets" / "dc_motor"
+REFERENCE_LOGS = [DATASET / "openloop.csv", DATASET / "nominal.csv", DATASET / "load.csv"]
+
+
+def _first_order_data(n: int, seed: int, a=0.91, b=0.095, sigma=0.05):
+    """The notes' benchmark: u a random 0/1 signal held 1-10 samples, y = x + v."""
+    rng = np.random.default_rng(seed)
+    u = np.zeros(n)
+    k = 0
+    while k < n:
+        hold = int(rng.integers(1, 11))
+        u[k:k + hold] = rng.integers(0, 2)
+        k += hold
+    x = lfilter([0, b], [1, -a], u)
+    return u, x + sigma * rng.standard_normal(n)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_output_error_meets_the_accuracy_target_at_2000_samples(seed):
+    u, y = _first_order_data(2000, seed)
+    model = output_error([(u, y)], Structure(1, 1, 1))
+    assert abs(-model.f[0] - 0.91) <= 0.005
+    assert abs(model.b[0] / 0.095 - 1) <= 0.02
+
+
+def test_least_squares_is_biased_and_so_not_the_default():
+    u, y = _first_order_data(20_000, 0)
+    assert abs(-arx([(u, y)], Structure(1, 1, 1)).f[0] - 0.91) > 0.02
+    assert abs(-iv([(u, y)], Structure(1, 1, 1)).f[0] - 0.91) < 0.005
+
+
+def test_output_error_at_a_million_samples():
+    u, y = _first_order_data(1_000_000, 1)
+    model = output_error([(u, y)], Structure(1, 1, 1))
+    assert abs(-model.f[0] - 0.91) <= 0.001
+    assert model.std()[1] < 1e-4  # the reported uncertainty shrinks with N
+
+
+def test_second_order_poles_and_dc_gain_are_recovered():
+    rng = np.random.default_rng(3)
+    u = np.repeat(rng.integers(0, 2, 3000), 3).astype(float)
+    den = np.poly([0.94, 0.68])
+    num = [0, 0.0602, 0.0392]
+    y = lfilter(num, den, u) + 0.01 * rng.standard_normal(len(u))
+    model = output_error([(u, y)], Structure(2, 2, 1))
+    np.testing.assert_allclose(sorted(model.poles().real), [0.68, 0.94], atol=0.01)
+    assert model.dc_gain() == pytest.approx(sum(num) / den.sum(), rel=0.02)
+
+
+def test_segments_with_their_own_initial_state_and_an_offset_combine():
+    segs = []
+    for seed in range(3):
+        u, y = _first_order_data(1500, seed)
+        x0 = 3.0 * (seed + 1)  # each segment starts from its own state
+        segs.append((u, y + 7.0 + x0 * 0.91 ** np.arange(len(y))))
+    model = output_error(segs, Structure(1, 1, 1))
+    assert abs(-model.f[0] - 0.91) <= 0.005 and model.offset == pytest.approx(7.0, abs=0.05)
+
+
+def test_observable_form_is_the_papers_first_order_model():
+    u, y = _first_order_data(2000, 0)
+    poly = output_error([(u, y)], Structure(1, 1, 1))
+    ss = observable_canonical(poly, 0.05, ["u"], ["y"])
+    assert ss.A[0, 0] == pytest.approx(-poly.f[0]) and ss.B[0, 0] == pytest.approx(poly.b[0])
+    assert ss.C.tolist() == [[1.0]] and ss.D.tolist() == [[0.0]]
+    np.testing.assert_allclose(ss.simulate(u)[:, 0], poly.simulate(u), atol=1e-9)
+    sys = ss.to_control()
+    assert sys.dt == 0.05 and np.allclose(sys.poles(), ss.poles())
+    assert StateSpaceModel.from_json(json.loads(json.dumps(ss.to_json()))).A.tolist() == ss.A.tolist()
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return identify(load_system("dc_motor"), REFERENCE_LOGS)
+
+
+def test_reference_models_match_the_simulators_physics(reference, system):
+    motor = TestbedProfile.from_system(system).motor
+    tau = motor.inertia * motor.resistance / (motor.resistance * motor.viscous_friction
+                                              + motor.torque_constant * motor.back_emf)
+    mech_pole = math.exp(-system.sample_time / tau)
+    gain_rpm_per_pwm = motor.steady_state_speed(motor.supply_voltage / 255) * 60 / (2 * math.pi)
+    speed = reference.loops["speed"].report
+    assert max(np.real(speed["poles"])) == pytest.approx(mech_pole, abs=0.003)
+    assert speed["dc_gain"] == pytest.approx(gain_rpm_per_pwm, rel=0.01)
+    assert speed["fit_percent"] > speed["noise_ceiling_percent"] - 0.5  # as good as the noise allows
+    current = reference.loops["current"].report
+    poles = sorted(np.real(current["poles"]))
+    filter_pole = math.exp(-system.sample_time / motor.current_filter_tau)
+    assert poles[-1] == pytest.approx(mech_pole, abs=0.01) and poles[-2] == pytest.approx(filter_pole, abs=0.02)
+    pid = reference.loops["controller"].report["pid"]
+    assert pid["Kp"] == pytest.approx(2.5, rel=0.01) and pid["Ki"] == pytest.approx(15.5, rel=0.01)
+    assert abs(pid["Kd"]) < 0.01
+    ctrl = reference.loops["controller"].model
+    assert ctrl.D[0, 0] == pytest.approx(2.5 + 15.5 * 0.05, rel=0.01)  # D = Kp + Ki Ts = 3.275
+    assert reference.loops["controller"].report["rows_saturated_excluded"] > 0
+    amap = reference.adaptive["speed"]
+    assert amap.d < 0 and amap.context_range[1] > 1.5
+
+
+def test_closed_loop_plant_uses_the_setpoint_as_instrument(system):
+    result = identify(system, [DATASET / "nominal.csv"])
+    speed = result.loops["speed"]
+    assert speed.method == "iv-setpoint" and "setpoint" in speed.report["closed_loop"]
+    assert max(np.real(speed.report["poles"])) == pytest.approx(0.906, abs=0.01)
+    assert speed.report["dc_gain"] == pytest.approx(1.0556, rel=0.02)
+
+
+def test_model_json_is_deterministic_and_complete(tmp_path, capsys):
+    out1, out2 = tmp_path / "a.json", tmp_path / "b.json"
+    logs = [str(p) for p in REFERENCE_LOGS]
+    assert main(["identify", *logs, "-o", str(out1)]) == 0
+    capsys.readouterr()
+    assert main(["identify", *logs, "-o", str(out2), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["models"]["speed"]["method"] == "oe"
+    assert out1.read_bytes() == out2.read_bytes()
+    data = json.loads(out1.read_text())
+    assert data["Ts"] == 0.05 and set(data["models"]) == {"speed", "controller", "current"}
+    for model in data["models"].values():
+        assert {"A", "B", "C", "D", "inputs", "outputs", "method", "fit_percent"} <= set(model)
+    assert data["models"]["controller"]["D"][0][0] > 3
+    assert data["adaptive"]["speed"]["d"] < 0
+    assert [f["sha256"] for f in data["source"]["files"]] == [
+        __import__("hashlib").sha256(p.read_bytes()).hexdigest() for p in REFERENCE_LOGS]
+
+
+def test_text_report_says_what_each_fit_is(capsys, tmp_path):
+    assert main(["identify", *[str(p) for p in REFERENCE_LOGS], "-o", str(tmp_path / "m.json"),
+                 "--plot", str(tmp_path / "plots")]) == 0
+    out = capsys.readouterr().out
+    assert "simulation on 3600 held-out samples" in out and "1-step prediction (not a simulation)" in out
+    assert "noise ceiling" in out and "Kp = 2.50" in out and "B = d * current + e" in out
+    assert (tmp_path / "plots" / "identify_speed.png").stat().st_size > 10_000
+
+
+def _csv(tmp_path, name, **columns) -> Path:
+    n = len(next(iter(columns.values())))
+    table = pd.DataFrame({"t": np.round(np.arange(n) * 0.05, 9), **columns})
+    path = tmp_path / name
+    table.to_csv(path, index=False)
+    return path
+
+
+def test_refusals_name_the_reason(tmp_path, system):
+    rng = np.random.default_rng(0)
+    n = 3000
+    u, y = _first_order_data(n, 0)
+    cases = {
+        "constant": (dict(pwm=np.full(n, 100.0), speed=rng.normal(size=n), current=rng.normal(size=n)),
+                     "input 'pwm' is constant"),
+        "few transitions": (dict(pwm=np.r_[np.zeros(n // 2), np.ones(n - n // 2)] * 100,
+                                 speed=rng.normal(size=n), current=rng.normal(size=n)), "changes only 1 times"),
+        "too short": (dict(pwm=u[:60] * 100, speed=y[:60], current=y[:60]), "too short"),
+        "saturated": (dict(pwm=u * 100, speed=np.where(u > 0, 255.0, 0.0), current=y), "saturated or constant"),
+    }
+    for name, (columns, problem) in cases.items():
+        path = _csv(tmp_path, f"{name}.csv", **columns)
+        with pytest.raises(NumericalError, match=problem):
+            identify(system, [path])
+
+
+def test_unstable_result_is_refused(tmp_path, system):
+    rng = np.random.default_rng(1)
+    u = np.repeat(rng.integers(0, 2, 500), 4).astype(float)
+    y = lfilter([0, 0.01], [1, -1.01], u)  # a diverging plant
+    path = _csv(tmp_path, "diverging.csv", pwm=u, speed=y, current=y)
+    with pytest.raises(NumericalError, match="unstable"):
+        identify(system, [path])
+
+
+def test_missing_loop_signals_and_cli_errors(tmp_path, capsys):
+    u, y = _first_order_data(3000, 2)
+    path = _csv(tmp_path, "no_current.csv", pwm=u * 100, speed=y)
+    out = tmp_path / "m.json"
+    assert main(["identify", str(path), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "needs signals" in err and not out.exists()
+    assert main(["identify", str(DATASET / "openloop.csv"), "-o", str(out)]) == 2  # no setpoint: no controller
+    assert "loop 'controller' needs signals" in capsys.readouterr().err and not out.exists()
+
+
+def test_pe_order_check():
+    u = np.tile([0.0, 1.0], 500)  # alternates: exciting of order 2 only
+    with pytest.raises(NumericalError, match="not persistently exciting of order"):
+        require_usable("x", "u", u, "y", np.random.default_rng(0).normal(size=1000), 4, order=3)
+
+
+def test_attack_in_the_training_log_is_flagged(tmp_path, system):
+    """Secure model identification: a sensor bias in the middle of an open-loop log."""
+    base = scenario("openloop", 240.0)
+    attacked = with_extra(base, attacks=(Attack("sensor_output", "speed", 120.0, 180.0, 0.10),))
+    path = tmp_path / "poisoned.csv"
+    write_outputs(simulate(system, attacked, 240.0, 11), [path])
+    clean = tmp_path / "clean.csv"
+    write_outputs(simulate(system, base, 240.0, 11), [clean])
+    nominal = DATASET / "nominal.csv"
+    poisoned = identify(system, [path, nominal])
+    assert any("disagree with the rest" in w for w in poisoned.warnings)
+    assert not any("disagree" in w for w in identify(system, [clean, nominal]).warnings)
+    flagged = poisoned.loops["speed"].report["integrity"]["flagged_chunks"]
+    assert flagged and all(f["t"][1] > 120.0 for f in flagged)
+
+
+def test_real_dc_motor_first_order_fit():
+    path = real_data("dc-motor-stm32", "random_input_rsp.csv")
+    result = identify(load_system("stm32_motor"), [path])
+    speed = result.loops["speed"].report
+    assert speed["structure"] == {"nb": 1, "nf": 1, "nk": 1}
+    assert speed["fit_percent_whole_logs"] >= 88.0
+    assert max(speed["poles"]) == pytest.approx(0.84, abs=0.01)
