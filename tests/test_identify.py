@@ -233,3 +233,31 @@ def test_real_dc_motor_first_order_fit():
     assert speed["structure"] == {"nb": 1, "nf": 1, "nk": 1}
     assert speed["fit_percent_whole_logs"] >= 88.0
     assert max(speed["poles"]) == pytest.approx(0.84, abs=0.01)
+
+
+def test_subspace_recovers_a_mimo_system():
+    import control
+
+    from toolchain.ident.subspace import moesp
+
+    rng = np.random.default_rng(0)
+    A = np.array([[0.95, 0.1, 0.0], [0.0, 0.8, 0.0], [0.0, 0.0, 0.6]])
+    B = np.array([[1.0, 0.0], [0.0, 1.0], [0.5, 0.5]])
+    C = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 1.0]])
+    n = 20_000
+    u = np.repeat(rng.standard_normal((n // 4, 2)), 4, axis=0)
+    y = control.forced_response(control.ss(A, B, C, np.zeros((2, 2)), 1), U=u.T).outputs.T
+    y = y + 0.05 * rng.standard_normal(y.shape) + np.array([3.0, -1.0])
+    model = moesp([(u[: n // 2], y[: n // 2]), (u[n // 2:], y[n // 2:])])
+    assert model.A.shape == (3, 3)  # order found from the singular values
+    np.testing.assert_allclose(np.sort(model.poles().real), [0.6, 0.8, 0.95], atol=0.01)
+    true_gain = C @ np.linalg.solve(np.eye(3) - A, B)
+    np.testing.assert_allclose(model.dc_gain(), true_gain, rtol=0.02, atol=0.05)
+    np.testing.assert_allclose(model.offset, [3.0, -1.0], atol=0.1)
+
+
+def test_subspace_method_through_identify_gives_the_second_order_current_model(system):
+    result = identify(system, [DATASET / "openloop.csv", DATASET / "nominal.csv"], method="subspace")
+    current = result.loops["current"]
+    assert current.model.n_states == 2 and current.method == "moesp"
+    np.testing.assert_allclose(sorted(np.real(current.report["poles"])), [0.69, 0.905], atol=0.015)

@@ -33,7 +33,7 @@ from .polynomial import PolyModel, Structure, arx, iv, output_error
 
 HOLDOUT = 0.3
 SELECTION_SAMPLES = 100_000  # order selection looks at most at this many samples per role
-METHODS = ("auto", "oe", "iv", "arx")
+METHODS = ("auto", "oe", "iv", "arx", "subspace")
 
 
 @dataclass
@@ -135,22 +135,32 @@ def sha256_of(path: str | Path) -> str:
 
 
 def identify(system: SystemDescription, paths: list[str | Path], method: str = "auto") -> Identification:
-    if method not in METHODS:
-        raise InputError("--method", f"unknown method {method!r} (one of {', '.join(METHODS)})")
+    """Read the logs and identify every loop (see identify_logs); sources carry each file's SHA-256."""
     if not paths:
         raise InputError(None, "no log given")
     logs = [read_log(p, system, require=[]) for p in paths]
+    result = identify_logs(system, logs, method)
+    result.sources = [{"path": str(p), "sha256": sha256_of(p)} for p in paths]
+    return result
+
+
+def identify_logs(system: SystemDescription, logs: list[SampledLog], method: str = "auto") -> Identification:
+    """Identify every loop of the system from already-read logs."""
+    if method not in METHODS:
+        raise InputError("--method", f"unknown method {method!r} (one of {', '.join(METHODS)})")
     warnings: list[str] = []
     results: dict[str, LoopResult] = {}
     polys: dict[str, PolyModel] = {}
     for name, loop in system.loops.items():
-        if loop.kind == "controller":
+        if loop.kind == "controller" and len(loop.outputs) == 1 and method != "subspace":
             results[name] = _controller_loop(system, loop, logs)
+        elif len(loop.inputs) > 1 or len(loop.outputs) > 1 or method == "subspace":
+            results[name] = _subspace_loop(system, loop, logs)
         else:
             results[name], polys[name] = _plant_loop(system, loop, logs, method, warnings)
     adaptive = {}
     for name, loop in system.loops.items():
-        if loop.kind != "plant" or not system.roles.context:
+        if loop.kind != "plant" or not system.roles.context or name not in polys:
             continue
         context = system.roles.context[0]
         segs = []
@@ -167,7 +177,7 @@ def identify(system: SystemDescription, paths: list[str | Path], method: str = "
             if amap.slope >= 0:
                 warnings.append(f"{name}: adaptive map slope d = {amap.d:.4g} is not negative: more {context} "
                                 "should mean less output per input (load); check the load logs")
-    sources = [{"path": str(p), "sha256": sha256_of(p)} for p in paths]
+    sources = [{"path": str(log.source), "sha256": None} for log in logs]
     return Identification(system, system.sample_time, results, adaptive, warnings, sources)
 
 
@@ -457,3 +467,64 @@ def _command_limits(system: SystemDescription, name: str, u: np.ndarray) -> tupl
     lo, hi = float(np.min(u)), float(np.max(u))
     dwell = np.mean((u == lo) | (u == hi))
     return (lo, hi) if dwell > 0.01 else None
+
+
+def _subspace_loop(system: SystemDescription, loop: Loop, logs: list[SampledLog]) -> LoopResult:
+    """MIMO loops (and --method subspace): PO-MOESP, order from the singular values unless the
+    loop fixes it (structure = [_, n, _])."""
+    from .subspace import moesp
+
+    error_input = loop.kind == "controller"
+    inputs = [f"{loop.inputs[0]} - {loop.inputs[1]}"] if error_input else list(loop.inputs)
+    signals = set(loop.inputs) | set(loop.outputs)
+    usable = _logs_with(logs, signals)
+    if not usable:
+        raise _missing(loop, signals, logs)
+    if loop.kind != "controller":
+        open_loop = [log for log in usable if not _is_closed_loop(system, log)]
+        usable = open_loop or usable
+
+    def u_of(table):
+        if error_input:
+            return (table[loop.inputs[0]] - table[loop.inputs[1]]).to_numpy(float)[:, None]
+        return table[list(loop.inputs)].to_numpy(float)
+
+    est, val = [], []
+    for log in usable:
+        n = len(log.samples)
+        cut = int(round(n * (1 - HOLDOUT)))
+        u, y = u_of(log.samples), log.samples[list(loop.outputs)].to_numpy(float)
+        est.append((u[:cut], y[:cut]))
+        val.append((u[cut:], y[cut:]))
+    where = ", ".join(str(log.source) for log in usable)
+    u_all = np.vstack([u for u, _ in est])
+    for i, name in enumerate(inputs):
+        checks.require_usable(where, name, u_all[:, i], loop.outputs[0], np.vstack([y for _, y in est])[:, 0],
+                              n_params=10, order=4)
+    order = loop.structure[1] if loop.structure else None
+    sub = moesp(est, order=order)
+    if loop.kind != "controller" and np.any(np.abs(sub.poles()) >= 1.0):
+        raise NumericalError(where, f"loop {loop.name!r}: identified model is unstable (poles "
+                                    f"{np.round(sub.poles(), 4).tolist()})")
+    model = StateSpaceModel(sub.A, sub.B, sub.C, sub.D, system.sample_time,
+                            list(loop.inputs), list(loop.outputs), sub.offset,
+                            "error" if error_input else "identity")
+    fits = {}
+    skip = 50
+    for j, name in enumerate(loop.outputs):
+        ys = np.concatenate([y[skip:, j] for _, y in val])
+        sims = np.concatenate([sub.simulate(u)[skip:, j] for u, _ in val])
+        fits[name] = checks.fit_percent(ys, sims)
+    report = {
+        "method": "subspace (PO-MOESP, chunked QR: memory linear in N)",
+        "structure": {"states": int(sub.A.shape[0])},
+        "singular_values": sub.singular_values[:10].tolist(),
+        "fit_percent_per_output": fits,
+        "fit_percent": float(min(fits.values())),
+        "fit_is": f"simulation on held-out data from a zero state, first {skip} samples skipped",
+        "poles": [_complex(p) for p in sub.poles()],
+        "dc_gain": sub.dc_gain().tolist() if loop.kind != "controller" else None,
+    }
+    report["passed"] = report["fit_percent"] >= 50
+    report["verdict"] = "pass" if report["passed"] else f"fail: simulation fit {report['fit_percent']:.1f} % < 50 %"
+    return LoopResult(loop, model, "moesp", report)

@@ -30,6 +30,15 @@ def text_report(result: Identification) -> str:
         lines.append("")
         lines.append(f"{name} ({loop.kind}): {', '.join(loop.inputs)} -> {', '.join(loop.outputs)}")
         lines.append(f"  method     {r['method']}")
+        if "singular_values" in r:
+            lines.append(f"  states     {r['structure']['states']} (singular values {_num(r['singular_values'][:6], 3)})")
+            lines.append(f"  poles      {', '.join(_pole(x) for x in r['poles'])}")
+            if r["dc_gain"] is not None:
+                lines.append(f"  DC gain    {_num(r['dc_gain'])}")
+            fits = ", ".join(f"{k} {v:.2f} %" for k, v in r["fit_percent_per_output"].items())
+            lines.append(f"  fit        {fits} ({r['fit_is']})")
+            lines.append(f"  verdict    {r['verdict']}")
+            continue
         st = r["structure"]
         lines.append(f"  structure  nb={st['nb']} nf={st['nf']} nk={st['nk']}  ({res.model.n_states} states)")
         p = r["parameters"]
