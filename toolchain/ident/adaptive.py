@@ -47,20 +47,27 @@ def fit_adaptive_map(plant: PolyModel, segments: list[tuple[np.ndarray, np.ndarr
     None when the context does not vary enough to fit a map."""
     gains, levels = [], []
     for u, y, c, driver in segments:
-        changed = np.flatnonzero(np.diff(driver) != 0) + 1
         left = lfilter(plant.den, [1.0], y - plant.offset)
         right = lfilter(plant.num, [1.0], u)
         skip = len(plant.den) + len(plant.num)
-        for start in range(skip, len(u) - window + 1, window):
-            since = changed[changed <= start + window]
-            if since.size and since[-1] > start - SETTLE:
-                continue
-            sl = slice(start, start + window)
-            energy = right[sl] @ right[sl]
-            if energy <= 1e-9 * window:
-                continue
-            gains.append(left[sl] @ right[sl] / energy)
-            levels.append(float(np.mean(c[sl])))
+        n_windows = (len(u) - skip) // window
+        if n_windows < 1:
+            continue
+        span = slice(skip, skip + n_windows * window)
+        def per_window(x):
+            return x[span].reshape(n_windows, window).sum(axis=1)
+        energy = per_window(right * right)
+        cross = per_window(left * right)
+        level = per_window(c) / window
+        # steady: the driver has not changed during the window nor in the SETTLE samples before it
+        changes = np.concatenate([[0], np.cumsum(np.diff(driver) != 0)])
+        starts = skip + np.arange(n_windows) * window
+        ends = starts + window - 1
+        steady = changes[ends] == changes[np.maximum(starts - SETTLE, 0)]
+        steady &= starts >= SETTLE
+        keep = steady & (energy > 1e-9 * window)
+        gains.extend((cross[keep] / energy[keep]).tolist())
+        levels.extend(level[keep].tolist())
     if len(gains) < 10:
         return None
     gains, levels = np.array(gains), np.array(levels)

@@ -50,17 +50,19 @@ def _rows(segments, s: Structure, limits: tuple[float, float] | None):
 
 def identify_controller(est: list[tuple[np.ndarray, np.ndarray]], val: list[tuple[np.ndarray, np.ndarray]],
                         limits: tuple[float, float] | None, Ts: float, source: str,
-                        structure: Structure | None = None) -> ControllerFit:
+                        structure: Structure | None = None, selection_samples: int = 40_000) -> ControllerFit:
     """Choose the simplest structure whose validation residual is at the floor that rounding the
     command to an integer explains (a richer model can only fit the rounding noise); failing
     that, the best one."""
     results = []
+    sel_est = [(e[:selection_samples], u[:selection_samples]) for e, u in est]
+    sel_val = [(e[: selection_samples // 2], u[: selection_samples // 2]) for e, u in val]
     for s in ([structure] if structure else CANDIDATES):
-        phi, target, _ = _rows(est, s, limits)
+        phi, target, _ = _rows(sel_est, s, limits)
         if len(target) < 10 * (s.nb + s.nf):
             continue
         theta, *_ = np.linalg.lstsq(phi, target, rcond=None)
-        vphi, vtarget, _ = _rows(val, s, limits)
+        vphi, vtarget, _ = _rows(sel_val, s, limits)
         if len(vtarget) == 0:
             continue
         rms = float(np.sqrt(np.mean((vtarget - vphi @ theta) ** 2)))
@@ -68,8 +70,9 @@ def identify_controller(est: list[tuple[np.ndarray, np.ndarray]], val: list[tupl
     if not results:
         raise NumericalError(source, "no unsaturated stretch of the command long enough to identify the controller")
     at_floor = [r for r in results if r[2] <= 1.1 * _rounding_floor(r[1][: r[0].nf])]
-    s, theta, rms = at_floor[0] if at_floor else min(results, key=lambda r: r[2])
-    phi, target, saturated = _rows(est, s, limits)
+    s, _, rms = at_floor[0] if at_floor else min(results, key=lambda r: r[2])
+    phi, target, saturated = _rows(est, s, limits)  # the chosen structure, on all the data
+    theta, *_ = np.linalg.lstsq(phi, target, rcond=None)
     residual = target - phi @ theta
     sigma2 = float(residual @ residual / max(len(target) - theta.size, 1))
     cov = sigma2 * np.linalg.inv(phi.T @ phi)

@@ -32,7 +32,7 @@ from .lti import StateSpaceModel, observable_canonical
 from .polynomial import PolyModel, Structure, arx, iv, output_error
 
 HOLDOUT = 0.3
-SELECTION_SAMPLES = 100_000  # order selection looks at most at this many samples per role
+SELECTION_SAMPLES = 40_000  # order selection looks at most at this many estimation samples
 METHODS = ("auto", "oe", "iv", "arx", "subspace")
 
 
@@ -255,16 +255,16 @@ def _plant_loop(system: SystemDescription, loop: Loop, logs: list[SampledLog], m
         if not np.isfinite(mse) or mse <= 0:
             continue
         bic = n_val * np.log(mse) + (s.nb + s.nf) * np.log(n_val)
-        scored.append((bic, s, mse))
+        scored.append((bic, s, mse, m))
     if not scored:
         raise NumericalError(where, f"loop {loop.name!r}: no stable model of any candidate structure fits "
                                     f"{y_name} from {u_name}")
     scored.sort(key=lambda r: (r[0], r[1].nb + r[1].nf))
-    structure = scored[0][1]
+    structure, selection_fit = scored[0][1], scored[0][3]
 
     use = method if method != "auto" else ("iv" if closed else "oe")
     if use == "oe":
-        poly = output_error(data.est, structure)
+        poly = output_error(data.est, structure, start=selection_fit)  # started from the selection's IV fit
     elif use == "iv":
         poly = iv(data.est, structure, data.est_instrument if closed else None)
     else:
@@ -326,7 +326,7 @@ def _validate_poly(poly: PolyModel, data: _Split, u_name: str, y_name: str, clos
                        "f_std": poly.std()[poly.structure.nb:].tolist()},
         "poles": [_complex(p) for p in poly.poles()],
         "dc_gain": poly.dc_gain(),
-        "selection": [{"structure": s.label(), "bic": float(b), "validation_mse": float(m)} for b, s, m in scored[:6]],
+        "selection": [{"structure": s.label(), "bic": float(b), "validation_mse": float(m)} for b, s, m, _ in scored[:6]],
     }
     if all(t is not None for t in truths):
         truth = np.concatenate(truths)
@@ -374,7 +374,7 @@ def _integrity(poly: PolyModel, data: _Split, use: str, warnings: list[str], nam
     if use == "oe" and chunks:
         for source, t0, t1, u, y in chunks:
             try:
-                m = output_error([(u, y)], poly.structure, start=poly, max_iterations=30)
+                m = output_error([(u, y)], poly.structure, start=poly, max_iterations=10)
             except NumericalError:
                 flagged.append({"file": source, "t": [t0, t1], "reason": "unstable on its own"})
                 continue

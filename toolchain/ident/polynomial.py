@@ -80,8 +80,11 @@ class PolyModel:
         if y_init is None:
             return forced
         basis = _init_basis(self.den, len(u), self.structure.n_init)
-        coef, *_ = np.linalg.lstsq(basis, y_init - forced, rcond=None)
-        return forced + basis @ coef
+        L = len(basis)
+        coef, *_ = np.linalg.lstsq(basis, (y_init - forced)[:L], rcond=None)
+        out = forced.copy()
+        out[:L] += basis @ coef
+        return out
 
 
 def _shift(x: np.ndarray, n: int) -> np.ndarray:
@@ -93,8 +96,13 @@ def _shift(x: np.ndarray, n: int) -> np.ndarray:
 
 
 def _init_basis(den: np.ndarray, n: int, n_init: int) -> np.ndarray:
-    """Responses of 1/F to unit impulses at k = 0..n_init-1: they span every start-up transient."""
-    impulse = np.zeros(n)
+    """Responses of 1/F to unit impulses at k = 0..n_init-1: they span every start-up transient.
+
+    Only as long as they are not negligible (below 1e-15 of their start): an n x n_init block
+    of almost all zeros would cost as much as the model itself."""
+    radius = float(np.max(np.abs(np.roots(den)))) if len(den) > 1 else 0.0
+    length = n if radius >= 1.0 else int(min(n, n_init + 10 + (np.log(1e-15) / np.log(max(radius, 1e-3)))))
+    impulse = np.zeros(length)
     impulse[0] = 1.0
     h = lfilter([1.0], den, impulse)
     return np.column_stack([_shift(h, j) for j in range(n_init)])
@@ -211,7 +219,7 @@ def output_error(segments: list[tuple[np.ndarray, np.ndarray]], s: Structure,
     for u, y in segments:
         basis = _init_basis(model0.den, len(u), n_init)
         forced = lfilter(model0.num, model0.den, u) + model0.offset
-        inits.append(np.linalg.lstsq(basis, y - forced, rcond=None)[0])
+        inits.append(np.linalg.lstsq(basis, (y - forced)[: len(basis)], rcond=None)[0])
     theta = np.concatenate([theta, np.concatenate(inits)])
     n_total = sum(len(u) for u, _ in segments)
 
@@ -224,24 +232,29 @@ def output_error(segments: list[tuple[np.ndarray, np.ndarray]], s: Structure,
         cost, H, g = 0.0, np.zeros((th.size, th.size)), np.zeros(th.size)
         for idx, (u, y) in enumerate(segments):
             lo = p_core + 1 + idx * n_init
-            drive = lfilter(num, [1.0], u)
-            drive[:n_init] += th[lo: lo + n_init]
-            yhat0 = lfilter([1.0], den, drive)  # yhat - d
+            basis = _init_basis(den, len(u), n_init)
+            L = len(basis)
+            yhat0 = lfilter(num, den, u)  # yhat - d: forced response ...
+            yhat0[:L] += basis @ th[lo: lo + n_init]  # ... plus the start-up transient
             r = y - yhat0 - d
             cost += float(r @ r)
             if with_jacobian:
-                cols = np.empty((len(u), p_core + 1 + n_init))
+                core = np.empty((len(u), p_core + 1))
                 uf = lfilter([1.0], den, u)
                 for i in range(s.nb):
-                    cols[:, i] = _shift(uf, s.nk + i)
+                    core[:, i] = _shift(uf, s.nk + i)
                 yf = lfilter([1.0], den, yhat0)
                 for i in range(s.nf):
-                    cols[:, s.nb + i] = -_shift(yf, i + 1)
-                cols[:, p_core] = 1.0 if estimate_offset else 0.0
-                cols[:, p_core + 1:] = _init_basis(den, len(u), n_init)
-                index = np.r_[0: p_core + 1, lo: lo + n_init]
-                H[np.ix_(index, index)] += cols.T @ cols
-                g[index] += cols.T @ r
+                    core[:, s.nb + i] = -_shift(yf, i + 1)
+                core[:, p_core] = 1.0 if estimate_offset else 0.0
+                ic, ii = np.arange(p_core + 1), np.arange(lo, lo + n_init)
+                H[np.ix_(ic, ic)] += core.T @ core
+                cross = core[:L].T @ basis
+                H[np.ix_(ic, ii)] += cross
+                H[np.ix_(ii, ic)] += cross.T
+                H[np.ix_(ii, ii)] += basis.T @ basis
+                g[ic] += core.T @ r
+                g[ii] += basis.T @ r[:L]
         return cost, H, g
 
     cost, H, g = evaluate(theta, True)

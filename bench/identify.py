@@ -1,0 +1,157 @@
+"""Identification benchmark: all three DC-motor models from 1e6-sample logs, beside SIPPY.
+
+    .venv/bin/python bench/identify.py [--samples 1000000] [--sippy-python .venv-bench/bin/python]
+
+Each tool runs in its own process on the same data (an .npz written here), so time and peak
+memory (max RSS) are measured alike. SIPPY (sippy_unipi==1.0.1, in its own venv: `make bench`
+makes it) identifies the speed model only, by N4SID and by OE; idtool identifies speed, current
+and controller. Accuracy: the speed model's pole and DC gain against the generating model.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.signal import lfilter
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+TRUE_POLE, TRUE_B = 0.9054, (0.0453, 0.0545)  # PWM -> speed (rpm), the testbed's identified model
+TRUE_GAIN = sum(TRUE_B) / (1 - TRUE_POLE)
+
+
+def make_data(n: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """Open-loop PWM excitation -> encoder-quantized speed and noisy current; and a closed-loop
+    stretch for the controller (PI, Kp 2.5, Ki 15.5, rounded and clamped to 0..255)."""
+    rng = np.random.default_rng(seed)
+    holds = rng.integers(1, 41, size=n)
+    levels = rng.integers(30, 241, size=n).astype(float)
+    u = np.repeat(levels, holds)[:n]
+    speed = lfilter([0, *TRUE_B], [1, -TRUE_POLE], u)
+    speed = np.round(speed / 2.0) * 2.0  # 600 ppr over 50 ms: 2 rpm per pulse
+    current = lfilter([0, 0.0069, -0.00687], np.poly([0.905, 0.69]), u) + 0.03 * rng.standard_normal(n)
+    setpoint = np.repeat(rng.integers(80, 181, size=n // 60 + 1).astype(float), 60)[:n]
+    y, integral, last_v = 0.0, 0.0, 0.0
+    x = np.zeros(2)
+    meas, cmd = np.empty(n), np.empty(n)
+    for k in range(n):  # closed loop, sample by sample (rounding and saturation are nonlinear)
+        meas[k] = y
+        e = setpoint[k] - y
+        integral += 0.05 * (15.5 * e + 0.01 * (min(max(last_v, 0.0), 255.0) - last_v))
+        last_v = 2.5 * e + integral
+        cmd[k] = np.floor(min(max(last_v, 0.0), 255.0) + 0.5)
+        y_true = TRUE_POLE * x[0] + TRUE_B[0] * cmd[k] + x[1]
+        x = np.array([y_true, TRUE_B[1] * cmd[k]])
+        y = np.round(x[0] / 2.0) * 2.0
+    return {"u": u, "speed": speed, "current": current, "setpoint": setpoint, "cl_speed": meas, "cl_pwm": cmd}
+
+
+def worker_idtool(path: str) -> dict:
+    import pandas as pd
+
+    from toolchain.ident.identify import identify_logs
+    from toolchain.logs import SampledLog
+    from toolchain.system import load_system
+
+    data = np.load(path)
+    system = load_system("dc_motor")
+    n = len(data["u"])
+    t = np.round(np.arange(n) * 0.05, 9)
+    open_loop = pd.DataFrame({"t": t, "speed": data["speed"], "pwm": data["u"], "current": data["current"]})
+    closed = pd.DataFrame({"t": t, "setpoint": data["setpoint"], "speed": data["cl_speed"], "pwm": data["cl_pwm"]})
+    logs = [SampledLog(Path("open.npz"), system, open_loop), SampledLog(Path("closed.npz"), system, closed)]
+    start = time.perf_counter()
+    result = identify_logs(system, logs)
+    elapsed = time.perf_counter() - start
+    speed = result.loops["speed"].report
+    pid = result.loops["controller"].report["pid"]
+    return {"seconds": elapsed, "pole": float(max(np.real(speed["poles"]))), "gain": float(speed["dc_gain"]),
+            "models": 3, "extra": f"Kp {pid['Kp']:.3f} Ki {pid['Ki']:.3f}"}
+
+
+def worker_sippy(path: str, method: str) -> dict:
+    from sippy_unipi import system_identification
+
+    data = np.load(path)
+    u, y = data["u"], data["speed"]
+    start = time.perf_counter()
+    if method == "N4SID":
+        model = system_identification(y, u, "N4SID", SS_fixed_order=1, SS_f=10, SS_p=10)
+        A, B, C, D = (np.atleast_2d(np.asarray(m)) for m in (model.A, model.B, model.C, model.D))
+        pole = float(np.max(np.abs(np.linalg.eigvals(A))))
+        gain = float((C @ np.linalg.solve(np.eye(A.shape[0]) - A, B) + D)[0, 0])
+    else:
+        model = system_identification(y, u, "OE", OE_orders=[2, 1, 0])
+        num = np.atleast_1d(np.squeeze(model.NUMERATOR))
+        den = np.atleast_1d(np.squeeze(model.DENOMINATOR))
+        pole = float(np.max(np.abs(np.roots(den))))
+        gain = float(np.sum(num) / np.sum(den))
+    return {"seconds": time.perf_counter() - start, "pole": pole, "gain": gain, "models": 1, "extra": ""}
+
+
+def run_worker(python: str, args: list[str], timeout: float) -> dict:
+    """Run one tool in a child process; its own peak memory comes from wait4's rusage."""
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen([python, __file__, "--worker", *args], stdout=out, stderr=err, cwd=ROOT)
+        deadline = time.monotonic() + timeout
+        while True:
+            pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+            if pid:
+                break
+            if time.monotonic() > deadline:
+                proc.kill()
+                os.wait4(proc.pid, 0)
+                return {"error": f"did not finish in {timeout:.0f} s"}
+            time.sleep(0.1)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        out.seek(0)
+        err.seek(0)
+        if proc.returncode != 0:
+            return {"error": (err.read().strip().splitlines() or ["failed"])[-1][:90]}
+        result = json.loads(out.read().strip().splitlines()[-1])
+    result["peak_mb"] = usage.ru_maxrss / 1024.0  # Linux: kilobytes
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--samples", type=int, default=1_000_000)
+    parser.add_argument("--sippy-python", default=str(ROOT / ".venv-bench" / "bin" / "python"))
+    parser.add_argument("--timeout", type=float, default=300.0)
+    parser.add_argument("--worker", nargs="+")
+    args = parser.parse_args()
+    if args.worker:
+        tool, path, *rest = args.worker
+        out = worker_idtool(path) if tool == "idtool" else worker_sippy(path, rest[0])
+        print(json.dumps(out))
+        return
+    with tempfile.TemporaryDirectory() as tmp:
+        path = str(Path(tmp) / "data.npz")
+        np.savez(path, **make_data(args.samples))
+        rows = [("idtool (OE + controller LS + OE, all three models)", run_worker(sys.executable, ["idtool", path], args.timeout))]
+        if Path(args.sippy_python).exists():
+            for method in ("N4SID", "OE"):
+                rows.append((f"SIPPY 1.0.1 {method} (speed model only)",
+                             run_worker(args.sippy_python, ["sippy", path, method], args.timeout)))
+        else:
+            rows.append(("SIPPY", {"error": f"no bench venv at {args.sippy_python} (make bench creates it)"}))
+    print(f"identification of {args.samples:,} samples; true speed pole {TRUE_POLE}, DC gain {TRUE_GAIN:.4f} rpm/PWM")
+    print(f"{'tool':55s} {'time':>9s} {'peak RSS':>9s} {'pole':>8s} {'DC gain':>8s}  notes")
+    for name, r in rows:
+        if "error" in r:
+            print(f"{name:55s} {r['error']}")
+            continue
+        print(f"{name:55s} {r['seconds']:8.2f}s {r['peak_mb']:7.0f}MB {r['pole']:8.4f} {r['gain']:8.4f}  {r['extra']}")
+
+
+if __name__ == "__main__":
+    main()
