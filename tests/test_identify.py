@@ -261,3 +261,16 @@ def test_subspace_method_through_identify_gives_the_second_order_current_model(s
     current = result.loops["current"]
     assert current.model.n_states == 2 and current.method == "moesp"
     np.testing.assert_allclose(sorted(np.real(current.report["poles"])), [0.69, 0.905], atol=0.015)
+
+
+def test_detrend_removes_a_sensor_drift_and_reports_it(tmp_path, system):
+    table = pd.read_csv(DATASET / "openloop.csv")
+    table["speed"] = table["speed"] + 0.05 * table["t"]  # 30 rpm of drift over 10 minutes
+    drifting = tmp_path / "drift.csv"
+    table.to_csv(drifting, index=False)
+    logs = [drifting, DATASET / "nominal.csv"]
+    plain, fixed = identify(system, logs), identify(system, logs, detrend=True)
+    gain = 1.0556
+    assert abs(fixed.loops["speed"].report["dc_gain"] / gain - 1) < 0.01
+    assert abs(fixed.loops["speed"].report["dc_gain"] / gain - 1) < abs(plain.loops["speed"].report["dc_gain"] / gain - 1)
+    assert fixed.trends[str(drifting)]["speed"] == pytest.approx(0.05, rel=0.2)

@@ -23,6 +23,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--method", default="auto", choices=METHODS,
                    help="plant estimator: auto (output error on open-loop logs, setpoint IV on closed-loop "
                         "ones), oe, iv, arx (biased: for comparison only)")
+    p.add_argument("--detrend", action="store_true",
+                   help="remove each log's linear drift from every signal first (slopes reported, not modelled)")
     p.add_argument("-o", "--output", default="generated/model.json", metavar="FILE", help="model artifact")
     p.add_argument("--json", action="store_true", help="print the report as JSON instead of text")
     p.add_argument("--plot", metavar="DIR", help="write PNGs of measured vs simulated output and residual tests")
@@ -33,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     if Path(args.output).suffix.lower() != ".json":
         raise InputError(args.output, "the model artifact must be a .json file")
     system = load_system(args.system)
-    result = identify(system, args.logs, args.method)
+    result = identify(system, args.logs, args.method, args.detrend)
     with AtomicOutputs() as out:
         out.write_bytes(args.output, result.to_json_bytes())
     if args.json:

@@ -53,6 +53,7 @@ class Identification:
     adaptive: dict[str, AdaptiveMap]
     warnings: list[str]
     sources: list[dict[str, str]]
+    trends: dict[str, dict[str, float]] = field(default_factory=dict)  # per log: signal -> slope per s
 
     def to_json(self) -> dict[str, Any]:
         models = {}
@@ -69,6 +70,7 @@ class Identification:
             "adaptive": {name: amap.to_json() for name, amap in self.adaptive.items()},
             "validation": {name: res.report for name, res in self.loops.items()},
             "warnings": list(self.warnings),
+            "detrended": self.trends,
             "source": {"files": self.sources,
                        "system_sha256": hashlib.sha256(self.system.path.read_bytes()).hexdigest()},
         }
@@ -134,21 +136,31 @@ def sha256_of(path: str | Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def identify(system: SystemDescription, paths: list[str | Path], method: str = "auto") -> Identification:
+def identify(system: SystemDescription, paths: list[str | Path], method: str = "auto",
+             detrend: bool = False) -> Identification:
     """Read the logs and identify every loop (see identify_logs); sources carry each file's SHA-256."""
     if not paths:
         raise InputError(None, "no log given")
     logs = [read_log(p, system, require=[]) for p in paths]
-    result = identify_logs(system, logs, method)
+    result = identify_logs(system, logs, method, detrend)
     result.sources = [{"path": str(p), "sha256": sha256_of(p)} for p in paths]
     return result
 
 
-def identify_logs(system: SystemDescription, logs: list[SampledLog], method: str = "auto") -> Identification:
-    """Identify every loop of the system from already-read logs."""
+def identify_logs(system: SystemDescription, logs: list[SampledLog], method: str = "auto",
+                  detrend: bool = False) -> Identification:
+    """Identify every loop of the system from already-read logs.
+
+    Offsets are estimated with each model (output_offset, restored in model.json). With
+    `detrend`, each log's linear drift is removed from every signal first (the mean stays, for
+    the offset); the slopes are reported, not put in the model: a drift in time has no place in
+    a time-invariant model."""
     if method not in METHODS:
         raise InputError("--method", f"unknown method {method!r} (one of {', '.join(METHODS)})")
     warnings: list[str] = []
+    trends: dict[str, dict[str, float]] = {}
+    if detrend:
+        logs, trends = _detrended(system, logs)
     results: dict[str, LoopResult] = {}
     polys: dict[str, PolyModel] = {}
     for name, loop in system.loops.items():
@@ -178,7 +190,25 @@ def identify_logs(system: SystemDescription, logs: list[SampledLog], method: str
                 warnings.append(f"{name}: adaptive map slope d = {amap.d:.4g} is not negative: more {context} "
                                 "should mean less output per input (load); check the load logs")
     sources = [{"path": str(log.source), "sha256": None} for log in logs]
-    return Identification(system, system.sample_time, results, adaptive, warnings, sources)
+    return Identification(system, system.sample_time, results, adaptive, warnings, sources, trends)
+
+
+def _detrended(system: SystemDescription, logs: list[SampledLog]):
+    out, trends = [], {}
+    for log in logs:
+        table = log.samples.copy()
+        t = table["t"].to_numpy(float)
+        centred = t - t.mean()
+        slopes = {}
+        for name in system.signals:
+            if name in table:
+                x = table[name].to_numpy(float)
+                slope = float(centred @ (x - x.mean()) / (centred @ centred))
+                table[name] = x - slope * centred
+                slopes[name] = slope
+        trends[str(log.source)] = slopes
+        out.append(SampledLog(log.source, log.system, table, log.frames, log.t0))
+    return out, trends
 
 
 def _logs_with(logs: list[SampledLog], signals: set[str]) -> list[SampledLog]:
