@@ -10,10 +10,10 @@ import argparse
 import sys
 
 from . import __version__
-from .commands import decode, identify, simulate
+from .commands import calibrate, decode, identify, simulate
 from .errors import InputError
 
-COMMANDS = (simulate, decode, identify)
+COMMANDS = (simulate, decode, identify, calibrate)
 
 
 class _Parser(argparse.ArgumentParser):

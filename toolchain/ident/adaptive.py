@@ -31,12 +31,17 @@ class AdaptiveMap:
     context_range: tuple[float, float]
     windows: int
     r_squared: float
+    additive: float = 0.0  # alternative form: F(q) y = B(q) u + additive * c (a load entering as an input)
+    additive_r_squared: float = float("nan")
 
     def to_json(self) -> dict:
-        return {"form": "B(c) = B0 * (slope * c + intercept); first-order: B = d * c + e",
+        return {"form": "B(c) = B0 * (slope * c + intercept); first-order: B = d * c + e; c is the context "
+                        "indicator (context minus what the context model predicts from the input)",
                 "context": self.context, "d": self.d, "e": self.e, "slope": self.slope,
                 "intercept": self.intercept, "context_range": list(self.context_range),
-                "windows": self.windows, "r_squared": self.r_squared}
+                "windows": self.windows, "r_squared": self.r_squared,
+                "additive": self.additive, "additive_r_squared": self.additive_r_squared,
+                "additive_form": "F(q) y = B(q) u + additive * c: the load as an extra input"}
 
 
 def fit_adaptive_map(plant: PolyModel, segments: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
@@ -45,7 +50,7 @@ def fit_adaptive_map(plant: PolyModel, segments: list[tuple[np.ndarray, np.ndarr
     closed loop, the input in open loop). Only windows where the driver has been constant for
     SETTLE samples count: there the context reflects the load, not acceleration transients.
     None when the context does not vary enough to fit a map."""
-    gains, levels = [], []
+    gains, levels, lefts, rights, cs = [], [], [], [], []
     for u, y, c, driver in segments:
         left = lfilter(plant.den, [1.0], y - plant.offset)
         right = lfilter(plant.num, [1.0], u)
@@ -68,6 +73,9 @@ def fit_adaptive_map(plant: PolyModel, segments: list[tuple[np.ndarray, np.ndarr
         keep = steady & (energy > 1e-9 * window)
         gains.extend((cross[keep] / energy[keep]).tolist())
         levels.extend(level[keep].tolist())
+        lefts.append(per_window(left)[keep] / window)
+        rights.append(per_window(right)[keep] / window)
+        cs.append(level[keep])
     if len(gains) < 10:
         return None
     gains, levels = np.array(gains), np.array(levels)
@@ -82,5 +90,12 @@ def fit_adaptive_map(plant: PolyModel, segments: list[tuple[np.ndarray, np.ndarr
     ss_tot = float(np.sum((gains - gains.mean()) ** 2))
     r2 = 1.0 - float(np.sum((gains - predicted) ** 2)) / ss_tot if ss_tot > 0 else float("nan")
     b0 = float(plant.b[0])
+    # the additive alternative: what B(q) u leaves unexplained, proportional to the context
+    unexplained = np.concatenate(lefts) - np.concatenate(rights)
+    level_all = np.concatenate(cs)
+    additive = float(level_all @ unexplained / (level_all @ level_all))
+    resid = unexplained - additive * level_all
+    ss_u = float(np.sum((unexplained - unexplained.mean()) ** 2))
+    add_r2 = 1.0 - float(resid @ resid) / ss_u if ss_u > 0 else float("nan")
     return AdaptiveMap(float(slope * b0), float(intercept * b0), float(slope), float(intercept), context,
-                       (float(np.min(levels)), float(np.max(levels))), len(gains), r2)
+                       (float(np.min(levels)), float(np.max(levels))), len(gains), r2, additive, add_r2)

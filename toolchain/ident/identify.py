@@ -23,6 +23,8 @@ from scipy.signal import lfilter
 
 from .. import __version__
 from ..errors import InputError, NumericalError
+from ..context import context_loop
+from ..context import indicator as context_indicator
 from ..logs import SampledLog, read_log
 from ..system import Loop, SystemDescription
 from . import checks
@@ -175,12 +177,15 @@ def identify_logs(system: SystemDescription, logs: list[SampledLog], method: str
         if loop.kind != "plant" or not system.roles.context or name not in polys:
             continue
         context = system.roles.context[0]
+        ctx_loop = context_loop(system)
+        ctx_model = results[ctx_loop].model if ctx_loop in results else None
         segs = []
         for log in _logs_with(logs, {loop.inputs[0], loop.outputs[0], context}):
             t = log.samples
             driver = system.roles.setpoint if _is_closed_loop(system, log) else loop.inputs[0]
-            segs.append((t[loop.inputs[0]].to_numpy(float), t[loop.outputs[0]].to_numpy(float),
-                         t[context].to_numpy(float), t[driver].to_numpy(float)))
+            u = t[loop.inputs[0]].to_numpy(float)
+            segs.append((u, t[loop.outputs[0]].to_numpy(float),
+                         context_indicator(ctx_model, u, t[context].to_numpy(float)), t[driver].to_numpy(float)))
         amap = fit_adaptive_map(polys[name], segs, context) if segs else None
         if amap is None:
             warnings.append(f"{name}: no load episodes in the logs ({context} hardly varies): adaptive map not fitted")

@@ -74,10 +74,10 @@ def text_report(result: Identification) -> str:
         lines.append(f"  verdict    {r['verdict']}")
     for name, amap in result.adaptive.items():
         lines.append("")
-        lines.append(f"adaptive estimation map for {name}: B = d * {amap.context} + e with d = {amap.d:.5g}, "
-                     f"e = {amap.e:.5g}")
-        lines.append(f"  fitted on {amap.windows} steady 1 s windows, {amap.context} from "
-                     f"{amap.context_range[0]:.3g} to {amap.context_range[1]:.3g}; R^2 = {amap.r_squared:.2f}")
+        lines.append(f"adaptive estimation map for {name}: B = d * c + e with d = {amap.d:.5g}, e = {amap.e:.5g}, "
+                     f"c = {amap.context} minus what its model predicts from the input (the load's share)")
+        lines.append(f"  fitted on {amap.windows} steady 1 s windows, c from {amap.context_range[0]:.3g} to "
+                     f"{amap.context_range[1]:.3g}; R^2 = {amap.r_squared:.2f}")
     if result.warnings:
         lines.append("")
         lines.extend(f"warning: {w}" for w in result.warnings)

@@ -1,0 +1,160 @@
+"""Calibration building blocks: Kalman gains, ALS, residuals, thresholds, and refusals."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import control
+import numpy as np
+import pytest
+from scipy import stats
+
+from toolchain.cli import main
+from toolchain.detect.calibrate import saturating_residuals
+from toolchain.detect.kalman import per_sample_residuals, steady_state
+from toolchain.detect.noise import als, innovation_mle
+from toolchain.detect.thresholds import clopper_pearson_upper, fixed_threshold, samples_to_confirm
+from toolchain.ident.lti import StateSpaceModel
+from toolchain.logs import read_log
+
+DATASET = Path(__file__).resolve().parents[1] / "datasets" / "dc_motor"
+
+
+def _simulate(A, B, C, Q, R, n, seed):
+    rng = np.random.default_rng(seed)
+    u = np.repeat(rng.standard_normal(n // 5 + 1), 5)[:n]
+    w = rng.multivariate_normal(np.zeros(A.shape[0]), Q, n)
+    v = rng.multivariate_normal(np.zeros(C.shape[0]), R, n)
+    x, y = np.zeros(A.shape[0]), np.empty((n, C.shape[0]))
+    for k in range(n):
+        y[k] = C @ x + v[k]
+        x = A @ x + B[:, 0] * u[k] + w[k]
+    return u, y
+
+
+def test_filter_gain_is_the_filter_form_not_dlqe_predictor_form():
+    A = np.array([[0.95, 0.1], [0.0, 0.7]])
+    B, C, D = np.array([[0.0], [1.0]]), np.array([[1.0, 0.0]]), np.zeros((1, 1))
+    Q, R = np.diag([0.02, 0.05]), np.array([[0.1]])
+    f = steady_state(A, B, C, D, Q, R)
+    L, _, _ = control.dlqe(A, np.eye(2), C, Q, R)
+    np.testing.assert_allclose(f.L, L, rtol=1e-8)  # dlqe's gain is A K, the predictor gain
+    P = np.eye(2)
+    for _ in range(2000):  # an independent computation: the Riccati recursion to convergence
+        S = C @ P @ C.T + R
+        P = A @ (P - P @ C.T @ np.linalg.inv(S) @ C @ P) @ A.T + Q
+    K = P @ C.T @ np.linalg.inv(C @ P @ C.T + R)
+    np.testing.assert_allclose(f.K, K, rtol=1e-8)
+    np.testing.assert_allclose(f.Sigma, C @ P @ C.T + R, rtol=1e-8)
+    assert not np.allclose(f.K, L)
+
+
+def test_vectorized_residuals_equal_the_per_sample_recursion():
+    A, B, C, D = np.array([[0.9]]), np.array([[1.0]]), np.array([[1.0]]), np.array([[0.2]])
+    u, y = _simulate(A, B, C, np.array([[0.01]]), np.array([[0.1]]), 5000, 0)
+    f = steady_state(A, B, C, D, [[0.01]], [[0.1]])
+    np.testing.assert_allclose(f.residuals(u, y), per_sample_residuals(f, u, y), atol=1e-9)
+
+
+def test_als_recovers_scalar_q_and_r_at_1e5():
+    A, B, C, D = np.array([[0.9]]), np.array([[1.0]]), np.array([[1.0]]), np.zeros((1, 1))
+    u, y = _simulate(A, B, C, np.array([[0.01]]), np.array([[0.1]]), 100_000, 0)
+    est = als(A, B, C, D, u, y, None, shape="input")
+    assert est.identifiable
+    assert est.Q[0, 0] == pytest.approx(0.01, rel=0.10) and est.R[0, 0] == pytest.approx(0.1, rel=0.10)
+    mle = innovation_mle(A, B, C, D, u, y, None, np.eye(1), (0.1, 1.0))  # from a poor start
+    assert mle.Q[0, 0] == pytest.approx(0.01, rel=0.10) and mle.R[0, 0] == pytest.approx(0.1, rel=0.10)
+
+
+def test_als_recovers_a_two_state_diagonal_q_on_average():
+    A, B = np.diag([0.9, 0.5]), np.array([[1.0], [1.0]])
+    C, D = np.array([[1.0, 1.0]]), np.zeros((1, 1))
+    estimates = []
+    for seed in range(3):
+        u, y = _simulate(A, B, C, np.diag([0.02, 0.05]), np.array([[0.1]]), 100_000, seed)
+        est = als(A, B, C, D, u, y, None, shape="diagonal")
+        estimates.append([est.Q[0, 0], est.Q[1, 1], est.R[0, 0]])
+    np.testing.assert_allclose(np.mean(estimates, axis=0), [0.02, 0.05, 0.1], rtol=0.10)
+
+
+def test_threshold_facts():
+    assert stats.chi2.isf(1e-6, 1) == pytest.approx(23.93, abs=0.01)
+    assert stats.chi2.isf(1e-6, 2) == pytest.approx(27.63, abs=0.01)
+    assert samples_to_confirm(1e-6) == pytest.approx(2.996e6, rel=0.002)
+    assert samples_to_confirm(1e-6, alarms=1) == pytest.approx(4.74e6, rel=0.002)
+    assert clopper_pearson_upper(0, 2_996_000) == pytest.approx(1e-6, rel=0.01)
+
+
+def test_threshold_on_gaussian_data_meets_p_and_never_claims_more():
+    rng = np.random.default_rng(0)
+    z = rng.standard_normal(200_000) ** 2
+    fit = fixed_threshold(z, 1, 1e-3, rng)
+    assert fit.threshold == pytest.approx(stats.chi2.isf(1e-3, 1), rel=0.05)
+    fresh = rng.standard_normal(1_000_000) ** 2
+    k = int(np.sum(fresh > fit.threshold))
+    lo, hi = stats.beta.ppf([0.0005, 0.9995], [k, k + 1], [1_000_000 - k + 1, 1_000_000 - k])
+    assert lo <= 1e-3 * 1.1 and hi >= 1e-3 * 0.9
+    heavy = rng.standard_t(5, 200_000) ** 2  # non-Gaussian residuals: the tail fit raises the threshold
+    assert fixed_threshold(heavy, 1, 1e-6, rng).threshold > stats.chi2.isf(1e-6, 1)
+    short = fixed_threshold(z[:2400], 1, 1e-6, rng).report
+    assert short["pfa_upper_95"] > 1e-6 and "confirming" in short["claim"]
+
+
+def test_too_few_samples_and_bad_pfa_are_refused():
+    rng = np.random.default_rng(0)
+    with pytest.raises(Exception, match="cannot support P"):
+        fixed_threshold(np.ones(1000), 1, 1e-7, rng)
+    with pytest.raises(Exception, match="strictly between 0 and 1"):
+        fixed_threshold(np.ones(1000), 1, 0.0, rng)
+
+
+def test_controller_residuals_know_the_command_saturates(system):
+    model_json = Path(__file__).resolve().parents[1] / "generated" / "model.json"
+    ctrl = StateSpaceModel.from_json(json.loads(model_json.read_text())["models"]["controller"])
+    f = steady_state(ctrl.A, ctrl.B, ctrl.C, ctrl.D, [[1e-5]], [[1 / 12]])
+    log = read_log(DATASET / "nominal.csv", system).samples
+    e, u = (log.setpoint - log.speed).to_numpy(), log.pwm.to_numpy()
+    r = saturating_residuals(f, e, u, (0.0, 255.0))[:, 0]
+    assert (u == 255).sum() > 5  # the start-up saturates
+    assert np.std(r) < 0.35  # what rounding the command to an integer explains: 0.29
+    linear = f.residuals(e, u)[:, 0]
+    assert np.max(np.abs(linear)) > 20 * np.max(np.abs(r))
+
+
+@pytest.mark.parametrize("args, problem", [
+    (["--pfa", "0"], "strictly between 0 and 1"),
+    (["--pfa", "1"], "strictly between 0 and 1"),
+    (["--pfa", "1e-6", "--model", "{tmp}/none.json"], "no model: run `idtool identify"),
+    (["--pfa", "1e-9"], "cannot support P"),
+])
+def test_calibrate_refuses_bad_input(args, problem, tmp_path, capsys):
+    args = [a.format(tmp=tmp_path) for a in args]
+    out = tmp_path / "cal.json"
+    status = main(["calibrate", str(DATASET / "nominal.csv"), "-o", str(out), *args])
+    err = capsys.readouterr().err
+    assert status == 2 and err.count("\n") == 1 and problem in err and not out.exists()
+
+
+def test_model_of_another_system_is_refused(tmp_path, capsys):
+    other = json.loads((Path(__file__).resolve().parents[1] / "generated" / "model.json").read_text())
+    other["system"] = "lane_keeping"
+    path = tmp_path / "model.json"
+    path.write_text(json.dumps(other))
+    assert main(["calibrate", str(DATASET / "nominal.csv"), "--pfa", "1e-3", "--model", str(path),
+                 "-o", str(tmp_path / "c.json")]) == 2
+    assert "model is of system 'lane_keeping'" in capsys.readouterr().err
+
+
+def test_committed_model_is_what_identify_writes(tmp_path):
+    out = tmp_path / "model.json"
+    root = Path(__file__).resolve().parents[1]
+    import os
+    cwd = os.getcwd()
+    os.chdir(root)
+    try:
+        assert main(["identify", "datasets/dc_motor/openloop.csv", "datasets/dc_motor/nominal.csv",
+                     "datasets/dc_motor/load.csv", "-o", str(out)]) == 0
+    finally:
+        os.chdir(cwd)
+    assert out.read_bytes() == (root / "generated" / "model.json").read_bytes()

@@ -1,0 +1,53 @@
+"""`idtool calibrate`: Kalman Q/R from data and thresholds for a false-alarm target, per loop."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..artifacts import AtomicOutputs
+from ..detect.calibrate import calibrate
+from ..errors import InputError
+from ..system import load_system
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("calibrate", help="tune the Kalman filters and thresholds to a false-alarm target",
+                       description="Configure one detector per monitored loop: steady-state Kalman filter with "
+                                   "Q, R from the data (ALS, cross-checked by innovation ML), a threshold on the "
+                                   "residual power for the per-sample false-alarm probability --pfa, and context "
+                                   "awareness (adaptive estimation or adaptive thresholding) scored on load logs.")
+    p.add_argument("logs", nargs="+", metavar="LOG", help="nominal logs (no load, no attack)")
+    p.add_argument("--pfa", type=float, required=True, help="per-sample false-alarm probability, e.g. 1e-6")
+    p.add_argument("--load", nargs="+", default=[], metavar="LOG", help="logs with load episodes (context)")
+    p.add_argument("--model", default="generated/model.json", help="from idtool identify")
+    p.add_argument("--system", default="dc_motor", help="built-in system name or path to a system TOML")
+    p.add_argument("--seed", type=int, default=0, help="seed of the Monte Carlo and of the simulated S2 check")
+    p.add_argument("-o", "--output", default="generated/calibration.json", metavar="FILE")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if Path(args.output).suffix.lower() != ".json":
+        raise InputError(args.output, "the calibration artifact must be a .json file")
+    system = load_system(args.system)
+    result = calibrate(system, args.model, args.logs, args.load, args.pfa, args.seed)
+    with AtomicOutputs() as out:
+        out.write_bytes(args.output, result.to_json_bytes())
+    for name, det in result.detectors.items():
+        rep = result.reports[name]
+        thr = rep["threshold"]
+        noise = rep["noise"]
+        kind = (f"g = {det.threshold:.4g}" if det.threshold_kind == "fixed"
+                else f"g = {det.threshold_a:.4g} * c + {det.threshold:.4g}")
+        print(f"{name}: Q = {noise['Q'].tolist()}, R = {noise['R'].tolist()} (ML: R = {noise['mle']['R'].tolist()}); "
+              f"paper hand-set {noise['paper_hand_set']}")
+        print(f"  K = {det.filt.K.ravel().round(6).tolist()}, Sigma = {det.filt.Sigma.ravel().round(6).tolist()}, "
+              f"{det.estimation} estimation, {det.threshold_kind} threshold {kind} ({thr['basis']})")
+        print(f"  false alarms: {thr['alarms_on_calibration_data']} in {thr['samples_used']} nominal samples, rate "
+              f"<= {thr['pfa_upper_95']:.2g} at 95 %; {thr.get('claim', '')}")
+        print(f"  consistency: mean NIS {rep['consistency']['mean_nis']:.3f} in {[round(v, 3) for v in rep['consistency']['nis_interval_99']]}"
+              f", Ljung-Box p = {rep['consistency']['ljung_box_p']:.2g}")
+        print(f"  chosen: {rep['chosen']['why']}")
+    print(f"wrote {args.output}")
+    return 0

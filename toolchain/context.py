@@ -1,0 +1,38 @@
+"""The context indicator: how far the context sensor is from what the input alone explains.
+
+The paper's context is the DC current: a load on the shaft raises it. But the current also
+swings with every acceleration, which is no load at all. Subtracting what the identified
+context model (input -> current) predicts from the input leaves the load's share: near zero
+in nominal operation, transients included, and about T_load / Kt under load. Adaptive
+estimation and adaptive thresholding both use this indicator; the IDS computes it the same way.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.signal
+
+from .ident.lti import StateSpaceModel
+from .system import SystemDescription
+
+
+def context_loop(system: SystemDescription) -> str | None:
+    """The loop that models the context sensor from the plant input, if the system has one."""
+    if not system.roles.context:
+        return None
+    for name, loop in system.loops.items():
+        if loop.kind == "context" and loop.outputs[0] == system.roles.context[0]:
+            return name
+    return None
+
+
+def predicted(model: StateSpaceModel, u: np.ndarray) -> np.ndarray:
+    """Open-loop simulation of a SISO model from a zero state (lfilter: linear in N)."""
+    num, den = scipy.signal.ss2tf(model.A, model.B, model.C, model.D)
+    return scipy.signal.lfilter(num[0], den, np.asarray(u, float)) + float(model.output_offset[0])
+
+
+def indicator(model: StateSpaceModel | None, u: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Context minus its input-explained part; the raw context where no context model exists."""
+    c = np.asarray(c, float)
+    return c if model is None else c - predicted(model, u)

@@ -1,0 +1,383 @@
+"""`calibrate`: one detector per monitored loop, tuned from data to a false-alarm target.
+
+Per loop: the steady-state Kalman filter of the identified model, with Q and R from the data
+(ALS, cross-checked by innovation maximum likelihood; physical priors where exact: the
+controller's command is an integer, so R_ctrl = LSB^2 / 12); the threshold on r' Sigma^-1 r for
+the per-sample false-alarm probability P (thresholds.py); and context awareness, both of the
+paper's methods: adaptive estimation (the plant's B from the identified map B(c)) and adaptive
+thresholding (g = a c + b). Each option is scored on the load logs (false alarms) and on a
+simulated S2 attack (detection); the default per loop is the one with fewer false alarms under
+load at equal detection, and the report says so.
+
+Nominal logs give Q, R and the base threshold; load logs, the context-aware parts.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from .. import __version__
+from ..errors import InputError
+from ..context import context_loop
+from ..context import indicator as context_indicator
+from ..ident.lti import StateSpaceModel
+from ..logs import SampledLog, read_log
+from ..system import SystemDescription
+from .kalman import SteadyStateFilter, steady_state
+from .noise import als, innovation_mle, q_basis
+from .thresholds import adaptive_threshold, clopper_pearson_upper, fixed_threshold
+
+TRANSIENT = 100  # samples skipped at the start of each log while the filter converges
+PAPER_HAND_SET = {"speed": {"Q": 0.005, "R": 0.1}, "controller": {"Q": 0.5, "R": 0.0005},
+                  "current": {"Q": "1e-5 I", "R": 0.2}}
+
+
+@dataclass
+class LoopData:
+    u: list[np.ndarray]
+    y: list[np.ndarray]
+    c: list[np.ndarray | None]
+
+
+@dataclass
+class Detector:
+    """What the IDS runs for one loop; `residual_power` is the Python reference of the C."""
+
+    name: str
+    model: StateSpaceModel
+    filt: SteadyStateFilter
+    estimation: str  # "fixed", "adaptive" (the paper's B(c)) or "additive" (c as an extra input)
+    adaptive_map: dict | None
+    threshold_kind: str  # "fixed" or "adaptive"
+    threshold: float
+    threshold_a: float = 0.0
+    context: str | None = None
+    limits: tuple[float, float] | None = None  # command limits (controller loops)
+
+    def input_signal(self, u: np.ndarray, c: np.ndarray | None) -> np.ndarray:
+        if self.estimation == "adaptive" and c is not None:
+            return u * (self.adaptive_map["slope"] * c + self.adaptive_map["intercept"])
+        return u
+
+    def input_matrix(self) -> tuple[np.ndarray, np.ndarray]:
+        """(B, D) of the filter: the additive form adds the context indicator as an input."""
+        if self.estimation == "additive":
+            gain = np.zeros((self.model.A.shape[0], 1))
+            gain[0, 0] = self.adaptive_map["additive"]
+            return np.hstack([self.model.B, gain]), np.hstack([self.model.D, np.zeros((self.model.D.shape[0], 1))])
+        return self.model.B, self.model.D
+
+    def residuals(self, u: np.ndarray, y: np.ndarray, c: np.ndarray | None) -> np.ndarray:
+        if self.limits is not None:
+            return saturating_residuals(self.filt, u, y, self.limits)
+        if self.estimation == "additive":
+            return self.filt.residuals(np.column_stack([u, c]), y, self.model.output_offset)
+        return self.filt.residuals(self.input_signal(u, c), y, self.model.output_offset)
+
+    def residual_power(self, u, y, c) -> np.ndarray:
+        return self.filt.power(self.residuals(u, y, c))
+
+    def thresholds(self, c: np.ndarray | None, n: int) -> np.ndarray:
+        if self.threshold_kind == "adaptive" and c is not None:
+            return self.threshold_a * c + self.threshold
+        return np.full(n, self.threshold)
+
+    def alarms(self, u, y, c) -> np.ndarray:
+        z = self.residual_power(u, y, c)
+        return z > self.thresholds(c, len(z))
+
+
+def saturating_residuals(f: SteadyStateFilter, e: np.ndarray, u: np.ndarray, limits: tuple[float, float]) -> np.ndarray:
+    """Controller residuals that know the command saturates. While the command sits at a limit
+    the law's prediction is clamped to it (no residual when the law asks for at least that
+    much) and the state runs on by the law alone, as the controller's integrator does; the
+    anti-windup is not part of the linear law, so at the first sample after saturation the
+    state is resynchronized to the command. A per-sample recursion: the clamp is nonlinear."""
+    lo, hi = limits
+    e, u = np.asarray(e, float).ravel(), np.asarray(u, float).ravel()
+    A, B, C, D, K = f.A, f.B[:, 0], f.C[0], float(f.D[0, 0]), f.K[:, 0]
+    c_pinv = C / float(C @ C)
+    x = np.zeros(A.shape[0])
+    out = np.empty(len(e))
+    saturated = False
+    for k in range(len(e)):
+        if k:
+            x = A @ x + B * e[k - 1]
+        pred = float(C @ x) + D * e[k]
+        if u[k] <= lo or u[k] >= hi:
+            out[k] = u[k] - min(max(pred, lo), hi)
+            saturated = True
+            continue
+        if saturated:  # leaving saturation: the anti-windup moved the state; take it from the command
+            x = x + c_pinv * (u[k] - pred)
+            out[k] = 0.0
+            saturated = False
+            continue
+        out[k] = u[k] - pred
+        x = x + K * out[k]
+    return out[:, None]
+
+
+@dataclass
+class Calibration:
+    system: SystemDescription
+    pfa: float
+    detectors: dict[str, Detector]
+    reports: dict[str, dict]
+    sources: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        out = {"idtool_version": __version__, "system": self.system.name, "pfa": self.pfa, "detectors": {}}
+        for name, d in self.detectors.items():
+            rep = self.reports[name]
+            out["detectors"][name] = {
+                "inputs": d.model.inputs, "outputs": d.model.outputs, "input_transform": d.model.input_transform,
+                "A": d.filt.A, "B": d.filt.B, "C": d.filt.C, "D": d.filt.D, "output_offset": d.model.output_offset,
+                "Q": d.filt.Q, "R": d.filt.R, "K": d.filt.K, "L": d.filt.L, "P": d.filt.P,
+                "Sigma": d.filt.Sigma, "Sigma_inv": d.filt.Sigma_inv, "dof": d.filt.dof,
+                "threshold": ({"kind": "fixed", "g": d.threshold} if d.threshold_kind == "fixed" else
+                              {"kind": "adaptive", "a": d.threshold_a, "b": d.threshold, "context": d.context}),
+                "estimation": ({"kind": "fixed"} if d.estimation == "fixed" else
+                               {"kind": "adaptive", "context": d.context, "slope": d.adaptive_map["slope"],
+                                "intercept": d.adaptive_map["intercept"], "d": d.adaptive_map["d"],
+                                "e": d.adaptive_map["e"]}),
+                "command_limits": list(d.limits) if d.limits else None,
+                "achieved_pfa": rep["threshold"]["achieved_pfa"],
+                "pfa_upper_95": rep["threshold"]["pfa_upper_95"],
+                "samples_used": rep["threshold"]["samples_used"],
+                "report": rep,
+            }
+        out["source"] = self.sources
+        return out
+
+    def to_json_bytes(self) -> bytes:
+        from ..ident.identify import _plain
+
+        return (json.dumps(_plain(self.to_json()), indent=1) + "\n").encode()
+
+
+def load_model(path: str | Path, system: SystemDescription) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "no model: run `idtool identify LOG ...` first (it writes generated/model.json)")
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(path, f"not a model.json: {exc}") from None
+    if data.get("system") != system.name:
+        raise InputError(path, f"model is of system {data.get('system')!r}, not {system.name!r}: identify "
+                               "this system's logs first, or pass --system")
+    if abs(float(data.get("Ts", -1)) - system.sample_time) > 1e-12:
+        raise InputError(path, f"model sample time {data.get('Ts')} s differs from the system's {system.sample_time} s")
+    missing = [n for n in system.loops if n not in data.get("models", {})]
+    if missing:
+        raise InputError(path, f"model has no loop {missing[0]!r}: identify again with this system")
+    return data
+
+
+def context_of(system: SystemDescription, model_data: dict, table) -> np.ndarray | None:
+    """The context indicator of a log (toolchain.context), or None without a context signal."""
+    if not system.roles.context or system.roles.context[0] not in table:
+        return None
+    ctx_loop = context_loop(system)
+    if ctx_loop is None:
+        return table[system.roles.context[0]].to_numpy(float)
+    ctx_model = StateSpaceModel.from_json(model_data["models"][ctx_loop])
+    return context_indicator(ctx_model, table[ctx_model.inputs[0]].to_numpy(float),
+                             table[system.roles.context[0]].to_numpy(float))
+
+
+def _loop_data(system, model: StateSpaceModel, logs: list[SampledLog], model_data: dict) -> LoopData:
+    out = LoopData([], [], [])
+    for log in logs:
+        t = log.samples
+        needed = set(model.inputs) | set(model.outputs)
+        missing = needed - set(t.columns)
+        if missing:
+            raise InputError(log.source, f"log lacks signal {sorted(missing)[0]!r} that the model of "
+                                         f"{', '.join(model.outputs)} needs (a log of another system?)")
+        if model.input_transform == "error":
+            u = (t[model.inputs[0]] - t[model.inputs[1]]).to_numpy(float)
+        else:
+            u = t[model.inputs[0]].to_numpy(float) if len(model.inputs) == 1 else t[model.inputs].to_numpy(float)
+        y = t[model.outputs[0]].to_numpy(float) if len(model.outputs) == 1 else t[model.outputs].to_numpy(float)
+        out.u.append(u)
+        out.y.append(y)
+        out.c.append(context_of(system, model_data, t))
+    return out
+
+
+def _powers(det: Detector, data: LoopData) -> tuple[np.ndarray, np.ndarray | None]:
+    zs, cs = [], []
+    for u, y, c in zip(data.u, data.y, data.c):
+        zs.append(det.residual_power(u, y, c)[TRANSIENT:])
+        cs.append(None if c is None else c[TRANSIENT:])
+    return np.concatenate(zs), (None if any(c is None for c in cs) else np.concatenate(cs))
+
+
+def _consistency(det: Detector, data: LoopData) -> dict:
+    """Mean NIS inside its chi-square interval, and Ljung-Box whiteness of the innovations."""
+    rs = [det.residuals(u, y, c)[TRANSIENT:] for u, y, c in zip(data.u, data.y, data.c)]
+    r = np.vstack(rs)
+    z = det.filt.power(r)
+    n, dof = len(z), det.filt.dof
+    lo, hi = stats.chi2.ppf([0.005, 0.995], n * dof) / n
+    x = r[:, 0] - r[:, 0].mean()
+    h = 20
+    rho = np.array([x[k:] @ x[:-k] for k in range(1, h + 1)]) / (x @ x)
+    q_lb = n * (n + 2) * float(np.sum(rho ** 2 / (n - np.arange(1, h + 1))))
+    p_lb = float(stats.chi2.sf(q_lb, h))
+    return {"mean_nis": float(z.mean()), "nis_interval_99": [float(lo), float(hi)],
+            "nis_consistent": bool(lo <= z.mean() <= hi), "ljung_box_q": q_lb, "ljung_box_p": p_lb,
+            "white": p_lb > 0.01, "lag1_correlation": float(rho[0])}
+
+
+def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: list[str | Path],
+              load_paths: list[str | Path], pfa: float, seed: int = 0, attack_check: bool = True) -> Calibration:
+    if not 0.0 < pfa < 1.0:
+        raise InputError("--pfa", f"must lie strictly between 0 and 1, got {pfa:g}")
+    model_data = load_model(model_path, system)
+    if not nominal_paths:
+        raise InputError(None, "no nominal log given")
+    nominal = [read_log(p, system, require=[]) for p in nominal_paths]
+    loaded = [read_log(p, system, require=[]) for p in load_paths]
+    rng = np.random.default_rng(seed)
+    context = system.roles.context[0] if system.roles.context else None
+    attack_logs = _attack_logs(system, seed) if attack_check and system.simulator else {}
+    detectors, reports = {}, {}
+    for name, loop in system.loops.items():
+        model = StateSpaceModel.from_json(model_data["models"][name])
+        amap = model_data.get("adaptive", {}).get(name)
+        limits = None
+        if loop.kind == "controller":
+            limits = model_data["validation"][name].get("command_limits")
+            limits = tuple(limits) if limits else None
+        det, rep = _calibrate_loop(system, name, loop.kind, model, amap, limits, context, nominal, loaded,
+                                   attack_logs, pfa, rng, model_data)
+        detectors[name], reports[name] = det, rep
+    sources = {"model_sha256": hashlib.sha256(Path(model_path).read_bytes()).hexdigest(),
+               "nominal": [{"path": str(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest()}
+                           for p in nominal_paths],
+               "load": [{"path": str(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest()}
+                        for p in load_paths], "seed": seed}
+    return Calibration(system, pfa, detectors, reports, sources)
+
+
+def _attack_logs(system: SystemDescription, seed: int) -> dict[str, SampledLog]:
+    """A simulated S2 (internal sensor attack) and S3 (the same under load) run, to score options."""
+    from ..sim import sampled, scenario, simulate
+
+    return {name: sampled(simulate(system, scenario(name, 30.0), 30.0, seed + 1000)) for name in ("S2", "S3")}
+
+
+def _noise(name: str, kind: str, model: StateSpaceModel, data: LoopData, system: SystemDescription,
+           det_input) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Q, R by ALS (cross-checked by innovation MLE), physical priors where they are exact."""
+    A, B, C, D = model.A, model.B, model.C, model.D
+    u = np.concatenate([det_input(u, c) for u, c in zip(data.u, data.c)])
+    y = np.concatenate(data.y)
+    fixed_R = None
+    prior = None
+    if kind == "controller":
+        sig = system.signals[model.outputs[0]]
+        lsb = 1.0
+        if system.dbc_path is not None and sig.can_id is not None:
+            lsb = system.load_dbc().get_message_by_frame_id(sig.can_id).get_signal_by_name(sig.dbc_signal).scale
+        fixed_R = np.atleast_2d(lsb ** 2 / 12.0)
+        prior = f"R = LSB^2 / 12 = {fixed_R[0, 0]:.4g}: the command is rounded to an integer; the controller is " \
+                "software, so Q is whatever the data show (expected near zero)"
+    shape = "diagonal" if kind == "controller" else "input"
+    est = als(A, B, C, D, u, y, model.output_offset, shape=shape, fixed_R=fixed_R)
+    Q, R = est.Q, est.R
+    if kind == "controller":
+        # Software: its process noise is zero but for what the linear law cannot express
+        # (saturation episodes, handled by the residual generator). ALS sees those episodes as
+        # noise, so it is reported, not used; a small Q keeps the filter strictly stable.
+        est.notes.append(f"ALS gives Q = {float(Q[0, 0]):.3g} for the controller, all of it from saturation "
+                         "episodes; the prior Q = 1e-4 R is used")
+        Q = 1e-4 * float(R[0, 0]) * np.eye(A.shape[0])
+    basis = q_basis(A, B, shape)[0] if shape == "input" else np.eye(A.shape[0])
+    q_scalar = float(np.trace(Q) / max(np.trace(basis), 1e-300))
+    mle = innovation_mle(A, B, C, D, u, y, model.output_offset, basis, (q_scalar, float(R[0, 0])), fixed_R)
+    report = {"method": "autocovariance least squares (cvxpy, Q and R >= 0), cross-checked by innovation ML",
+              "Q_shape": shape, "Q": Q, "R": R, "identifiable": est.identifiable, "notes": est.notes,
+              "mle": {"Q": mle.Q, "R": mle.R}, "paper_hand_set": PAPER_HAND_SET.get(name), "prior": prior}
+    return Q, R, report
+
+
+def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, loaded, attack_logs, pfa, rng,
+                    model_data):
+    data_nom = _loop_data(system, model, nominal, model_data)
+    data_load = _loop_data(system, model, loaded, model_data) if loaded else None
+    options = [("fixed", "fixed")]
+    if kind == "plant" and amap is not None and context:
+        options.append(("adaptive", "fixed"))
+        options.append(("additive", "fixed"))
+    if kind != "controller" and context and data_load is not None:
+        options.append(("fixed", "adaptive"))
+    evaluated = []
+    noise_report = None
+    for estimation, threshold_kind in options:
+        probe = Detector(name, model, None, estimation, amap, "fixed", 0.0, context=context, limits=limits)
+        Q, R, nrep = _noise(name, kind, model, data_nom, system, probe.input_signal)
+        noise_report = noise_report or nrep
+        B, D = probe.input_matrix()
+        filt = steady_state(model.A, B, model.C, D, Q, R)
+        det = Detector(name, model, filt, estimation, amap, "fixed", 0.0, context=context, limits=limits)
+        z_nom, c_nom = _powers(det, data_nom)
+        fit = fixed_threshold(z_nom, filt.dof, pfa, rng)
+        det.threshold = fit.threshold
+        threshold_report = fit.report
+        if threshold_kind == "adaptive":
+            z_load, c_load = _powers(det, data_load)
+            a, b, lp = adaptive_threshold(np.concatenate([z_nom, z_load]), np.concatenate([c_nom, c_load]),
+                                          filt.dof, pfa, fit.threshold)
+            det.threshold_kind, det.threshold_a, det.threshold = "adaptive", a, b
+            threshold_report = dict(fit.report, adaptive={"a": a, "b": b, "context": context, **lp})
+        score = {"estimation": estimation, "threshold": threshold_kind}
+        if data_load is not None:
+            alarms = sum(int(det.alarms(u, y, c)[TRANSIENT:].sum()) for u, y, c in zip(data_load.u, data_load.y, data_load.c))
+            n = sum(len(u) - TRANSIENT for u in data_load.u)
+            score.update({"false_alarms_under_load": alarms, "load_samples": n,
+                          "load_false_alarm_rate": alarms / n, "load_fa_upper_95": clopper_pearson_upper(alarms, n)})
+        for scen, log in attack_logs.items():
+            t = log.samples
+            d = _loop_data(system, model, [log], model_data)
+            flags = det.alarms(d.u[0], d.y[0], d.c[0])
+            attacked = t["true_attack"].to_numpy() == 1
+            score[f"{scen}_detection_rate"] = float(flags[attacked].mean()) if attacked.any() else None
+            score[f"{scen}_detected"] = bool(flags[attacked].any())
+            score[f"{scen}_false_alarms_outside_attack"] = int(flags[TRANSIENT:][~attacked[TRANSIENT:]].sum())
+        evaluated.append((det, threshold_report, score))
+    chosen, why = _choose(evaluated)
+    det, threshold_report, _ = chosen
+    report = {"noise": noise_report, "threshold": threshold_report,
+              "consistency": _consistency(det, data_nom), "options": [s for _, _, s in evaluated],
+              "chosen": {"estimation": det.estimation, "threshold": det.threshold_kind, "why": why}}
+    return det, report
+
+
+def _choose(evaluated):
+    """Fewest false alarms under load among the options that detect S2 as well as the best one."""
+    if len(evaluated) == 1:
+        return evaluated[0], "the only option for this loop (no context dependence modelled)"
+    def detection(s):
+        return s.get("S2_detection_rate") or 0.0
+    best_detection = max(detection(s) for _, _, s in evaluated)
+    eligible = [e for e in evaluated if detection(e[2]) >= best_detection - 0.05]
+    chosen = min(eligible, key=lambda e: (e[2].get("load_false_alarm_rate", 0.0), -detection(e[2])))
+    s = chosen[2]
+    others = "; ".join(f"{o['estimation']} estimation + {o['threshold']} threshold: "
+                       f"{o.get('false_alarms_under_load', '-')} false alarms under load, "
+                       f"S2 detected in {100 * detection(o):.0f} % of attack samples"
+                       for _, _, o in evaluated)
+    why = (f"{s['estimation']} estimation + {s['threshold']} threshold has the fewest false alarms under load "
+           f"({s.get('false_alarms_under_load', '-')}) at S2 detection within 5 points of the best ({others})")
+    return chosen, why

@@ -1,0 +1,120 @@
+"""Steady-state Kalman filters and their residuals (innovations), vectorized.
+
+Filter form, as the paper writes it: x_pred = A x_prev + B u_prev; r_k = y_k - C x_pred - D u_k;
+x_k = x_pred + K r_k with K = P C' (C P C' + R)^-1 and P the prior covariance from the discrete
+algebraic Riccati equation (scipy.linalg.solve_discrete_are). python-control's dlqe returns the
+*predictor* gain L = A K, not K: tests check both.
+
+The steady-state filter is an LTI system from (u, y) to r: x_{k+1} = (A - L C) x + (B - L D) u + L y,
+r = y - C x - D u. Residuals of a whole log therefore come from lfilter (C speed), one transfer
+function per (input, output) pair, instead of a per-sample loop. Adaptive estimation (B depends
+on a context signal c: B(c) = B0 (slope c + intercept)) keeps this form: the gain does not depend
+on B, and B(c_k) u_k = B0 v_k with the modified input v_k = (slope c_k + intercept) u_k.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.signal
+
+from ..errors import NumericalError
+
+
+@dataclass
+class SteadyStateFilter:
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    P: np.ndarray  # prior (predicted) error covariance
+    K: np.ndarray  # filter gain
+    Sigma: np.ndarray  # innovation covariance C P C' + R
+
+    @property
+    def L(self) -> np.ndarray:
+        """Predictor gain A K (what python-control's dlqe returns)."""
+        return self.A @ self.K
+
+    @property
+    def Sigma_inv(self) -> np.ndarray:
+        return np.linalg.inv(self.Sigma)
+
+    @property
+    def dof(self) -> int:
+        return self.C.shape[0]
+
+    def residuals(self, u: np.ndarray, y: np.ndarray, offset: np.ndarray | None = None) -> np.ndarray:
+        """Innovations r (N x p) of the steady-state filter from a zero initial state."""
+        u = _columns(u)
+        y = _columns(y) - (0.0 if offset is None else np.asarray(offset, float))
+        n, m, p = self.A.shape[0], u.shape[1], y.shape[1]
+        Af = self.A - self.L @ self.C
+        Bf = np.hstack([self.B - self.L @ self.D, self.L])
+        Cf = -self.C
+        Df = np.hstack([-self.D, np.eye(p)])
+        inputs = np.hstack([u, y])
+        out = np.zeros((len(u), p))
+        for j in range(m + p):
+            if not np.any(inputs[:, j]):
+                continue
+            if n:
+                num, den = scipy.signal.ss2tf(Af, Bf[:, [j]], Cf, Df[:, [j]])
+                for i in range(p):
+                    out[:, i] += scipy.signal.lfilter(num[i], den, inputs[:, j])
+            else:
+                out += np.outer(inputs[:, j], Df[:, j])
+        return out
+
+    def power(self, r: np.ndarray) -> np.ndarray:
+        """Residual power r' Sigma^-1 r per sample (chi-square with p dof when the model holds)."""
+        r = _columns(r)
+        return np.einsum("ki,ij,kj->k", r, self.Sigma_inv, r)
+
+
+def _columns(x: np.ndarray) -> np.ndarray:
+    x = np.asarray(x, float)
+    return x[:, None] if x.ndim == 1 else x
+
+
+def steady_state(A, B, C, D, Q, R) -> SteadyStateFilter:
+    """Steady-state filter for x+ = A x + B u + w (cov Q), y = C x + D u + v (cov R)."""
+    A, B, C, D = (np.atleast_2d(np.asarray(M, float)) for M in (A, B, C, D))
+    Q, R = np.atleast_2d(np.asarray(Q, float)), np.atleast_2d(np.asarray(R, float))
+    n = A.shape[0]
+    if n == 0:
+        P = np.zeros((0, 0))
+        return SteadyStateFilter(A, B, C, D, Q, R, P, np.zeros((0, C.shape[0])), R.copy())
+    if np.min(np.linalg.eigvalsh(R)) <= 0:
+        raise NumericalError(None, "measurement noise covariance R is not positive definite: the innovation "
+                                   "covariance would be singular")
+    try:
+        P = scipy.linalg.solve_discrete_are(A.T, C.T, Q, R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise NumericalError(None, f"no stabilizing Kalman filter for this model and Q, R: {exc}") from None
+    P = 0.5 * (P + P.T)
+    Sigma = C @ P @ C.T + R
+    K = P @ C.T @ np.linalg.inv(Sigma)
+    if np.max(np.abs(np.linalg.eigvals(A - A @ K @ C))) >= 1.0 + 1e-9:
+        raise NumericalError(None, "the Kalman filter is not stable for this model and Q, R")
+    return SteadyStateFilter(A, B, C, D, Q, R, P, K, Sigma)
+
+
+def per_sample_residuals(f: SteadyStateFilter, u: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The same innovations by the paper's two-step recursion, one sample at a time: the
+    reference the vectorized path is checked (and benchmarked) against."""
+    u, y = _columns(u), _columns(y)
+    x = np.zeros(f.A.shape[0])
+    out = np.empty((len(u), f.C.shape[0]))
+    u_prev = np.zeros(u.shape[1])
+    for k in range(len(u)):
+        x_pred = f.A @ x + f.B @ u_prev if k else x
+        r = y[k] - f.C @ x_pred - f.D @ u[k]
+        x = x_pred + f.K @ r
+        out[k] = r
+        u_prev = u[k]
+    return out

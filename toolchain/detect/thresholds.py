@@ -1,0 +1,132 @@
+"""Thresholds on the residual power for a target per-sample false-alarm probability P.
+
+Start from the chi-square tail, g0 = chi2.isf(P, dof) (isf: ppf(1 - P) loses the digits that
+matter at 1e-6), then calibrate on nominal data, because real residuals are not exactly Gaussian:
+the empirical exceedance rate, a generalized-Pareto fit of the tail for probabilities the data
+cannot show directly, and Monte Carlo from the Gaussian noise model (vectorized). The chosen
+threshold is the largest of g0 and what the data say; the report gives the achieved rate on the
+calibration data with its Clopper-Pearson 95 % upper bound, and how many samples it would take
+to confirm P, so that no more is claimed than the data support.
+
+Adaptive thresholding, g(c) = a c + b: the smallest line (on average over the data) that stays
+above the threshold each bin of the context signal needs, a linear program in cvxpy.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+from scipy import stats
+
+from ..errors import NumericalError
+
+TAIL_FRACTION = 0.02  # peaks over the 98th percentile feed the generalized-Pareto fit
+MIN_EXCEEDANCES = 30
+MC_SAMPLES = 10_000_000
+
+
+def samples_to_confirm(pfa: float, alarms: int = 0, confidence: float = 0.95) -> int:
+    """Independent samples with `alarms` exceedances for the Clopper-Pearson bound to reach pfa."""
+    lo, hi = 1, 10
+    while stats.beta.ppf(confidence, alarms + 1, hi - alarms) > pfa:
+        hi *= 2
+    while hi - lo > max(1, hi // 1000):
+        mid = (lo + hi) // 2
+        if stats.beta.ppf(confidence, alarms + 1, mid - alarms) > pfa:
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
+def clopper_pearson_upper(alarms: int, n: int, confidence: float = 0.95) -> float:
+    return 1.0 if n == alarms else float(stats.beta.ppf(confidence, alarms + 1, n - alarms))
+
+
+def gpd_threshold(z: np.ndarray, pfa: float) -> tuple[float | None, dict]:
+    """Threshold with tail probability pfa from a generalized-Pareto fit of the exceedances."""
+    u = float(np.quantile(z, 1.0 - TAIL_FRACTION))
+    excess = z[z > u] - u
+    info = {"tail_start": u, "exceedances": int(excess.size)}
+    if excess.size < MIN_EXCEEDANCES:
+        info["note"] = f"only {excess.size} exceedances: no tail fit"
+        return None, info
+    shape, _, scale = stats.genpareto.fit(excess, floc=0.0)
+    zeta = excess.size / z.size
+    info.update({"shape": float(shape), "scale": float(scale)})
+    if pfa >= zeta:
+        return float(np.quantile(z, 1.0 - pfa)), info
+    return u + float(stats.genpareto.isf(pfa / zeta, shape, loc=0.0, scale=scale)), info
+
+
+def monte_carlo_rate(dof: int, threshold: float, rng: np.random.Generator, n: int = MC_SAMPLES) -> dict:
+    """Exceedance rate of the residual power under the Gaussian noise model, vectorized."""
+    z = np.zeros(n)
+    for _ in range(dof):
+        z += rng.standard_normal(n) ** 2
+    k = int(np.count_nonzero(z > threshold))
+    return {"samples": n, "exceedances": k, "rate": k / n, "upper_95": clopper_pearson_upper(k, n)}
+
+
+@dataclass
+class ThresholdFit:
+    threshold: float
+    report: dict
+
+
+def fixed_threshold(z: np.ndarray, dof: int, pfa: float, rng: np.random.Generator) -> ThresholdFit:
+    if not 0.0 < pfa < 1.0:
+        raise NumericalError("--pfa", f"must lie strictly between 0 and 1, got {pfa}")
+    n = z.size
+    if n < 200 or pfa < 1e-3 / n:
+        raise NumericalError(None, f"{n} calibration samples cannot support P = {pfa:g}: the tail fit may "
+                                   f"extrapolate at most 3 decades below 1/N (P >= {1e-3 / max(n, 1):.2g}); "
+                                   f"give more nominal data")
+    g0 = float(stats.chi2.isf(pfa, dof))
+    g_tail, tail = gpd_threshold(z, pfa)
+    empirical_rate_g0 = float(np.mean(z > g0))
+    threshold = max(g0, g_tail) if g_tail is not None else g0
+    if pfa * n >= 10:  # the data resolve P directly: never below the empirical quantile
+        threshold = max(threshold, float(np.quantile(z, 1.0 - pfa)))
+    k = int(np.count_nonzero(z > threshold))
+    report = {
+        "chi2_isf": g0, "empirical_rate_at_chi2": empirical_rate_g0, "tail": tail, "tail_threshold": g_tail,
+        "threshold": threshold, "samples_used": n, "alarms_on_calibration_data": k,
+        "achieved_pfa": k / n, "pfa_upper_95": clopper_pearson_upper(k, n),
+        "samples_to_confirm_pfa": samples_to_confirm(pfa),
+        "monte_carlo": monte_carlo_rate(dof, threshold, rng),
+        "basis": ("chi-square tail" if threshold == g0 else
+                  "generalized-Pareto tail of the nominal residuals" if threshold == g_tail else "empirical quantile"),
+    }
+    if report["pfa_upper_95"] > pfa:
+        report["claim"] = (f"the data bound the rate only to <= {report['pfa_upper_95']:.2g} (95 %); confirming "
+                           f"{pfa:g} takes about {report['samples_to_confirm_pfa']:.3g} samples without alarm")
+    return ThresholdFit(threshold, report)
+
+
+def adaptive_threshold(z: np.ndarray, context: np.ndarray, dof: int, pfa: float, base: float,
+                       bins: int = 6) -> tuple[float, float, dict]:
+    """g(c) = a c + b, a >= 0, at least `base` everywhere, and at least the threshold each
+    context bin needs (its own tail fit); the smallest such line on average over the data."""
+    edges = np.quantile(context, np.linspace(0.0, 1.0, bins + 1))
+    needs = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        inside = (context >= lo) & (context <= hi)
+        zb = z[inside]
+        if zb.size < 50:
+            continue
+        g_tail, _ = gpd_threshold(zb, pfa)
+        need = max(base, g_tail if g_tail is not None else float(np.max(zb)))
+        needs.append((float(lo), float(hi), need))
+    a, b = cp.Variable(), cp.Variable()
+    constraints = [a >= 0, a * float(np.min(context)) + b >= base]
+    for lo, hi, need in needs:
+        constraints += [a * lo + b >= need, a * hi + b >= need]
+    problem = cp.Problem(cp.Minimize(a * float(np.mean(context)) + b), constraints)
+    problem.solve(solver=cp.CLARABEL)
+    if problem.status not in ("optimal", "optimal_inaccurate"):
+        raise NumericalError(None, f"adaptive threshold LP: {problem.status}")
+    return float(a.value), float(b.value), {"bins": [{"context": [lo, hi], "needed": need} for lo, hi, need in needs]}
