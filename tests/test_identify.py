@@ -120,7 +120,7 @@ def test_reference_models_match_the_simulators_physics(reference, system):
     assert ctrl.D[0, 0] == pytest.approx(2.5 + 15.5 * 0.05, rel=0.01)  # D = Kp + Ki Ts = 3.275
     assert reference.loops["controller"].report["rows_saturated_excluded"] > 0
     amap = reference.adaptive["speed"]
-    assert amap.d < 0 and amap.context_range[1] > 1.5
+    assert amap.d < 0 and amap.context_range[1] > 1.2  # c: the load's share of the current, A
 
 
 def test_closed_loop_plant_uses_the_setpoint_as_instrument(system):
@@ -154,7 +154,7 @@ def test_text_report_says_what_each_fit_is(capsys, tmp_path):
                  "--plot", str(tmp_path / "plots")]) == 0
     out = capsys.readouterr().out
     assert "simulation on 3600 held-out samples" in out and "1-step prediction (not a simulation)" in out
-    assert "noise ceiling" in out and "Kp = 2.50" in out and "B = d * current + e" in out
+    assert "noise ceiling" in out and "Kp = 2.50" in out and "B = d * c + e" in out
     assert (tmp_path / "plots" / "identify_speed.png").stat().st_size > 10_000
 
 
