@@ -35,6 +35,7 @@ from .noise import als, innovation_mle, q_basis
 from .thresholds import adaptive_threshold, clopper_pearson_upper, fixed_threshold
 
 TRANSIENT = 100  # samples skipped at the start of each log while the filter converges
+DETECTION_WINDOW = 10  # an attack counts as detected when an alarm comes within this many samples
 PAPER_HAND_SET = {"speed": {"Q": 0.005, "R": 0.1}, "controller": {"Q": 0.5, "R": 0.0005},
                   "current": {"Q": "1e-5 I", "R": 0.2}}
 
@@ -58,6 +59,7 @@ class Detector:
     threshold_kind: str  # "fixed" or "adaptive"
     threshold: float
     threshold_a: float = 0.0
+    threshold_c0: float = 0.0  # adaptive: g = a * max(c, c0) + b (never below the nominal threshold)
     context: str | None = None
     limits: tuple[float, float] | None = None  # command limits (controller loops)
 
@@ -66,27 +68,38 @@ class Detector:
             return u * (self.adaptive_map["slope"] * c + self.adaptive_map["intercept"])
         return u
 
-    def input_matrix(self) -> tuple[np.ndarray, np.ndarray]:
-        """(B, D) of the filter: the additive form adds the context indicator as an input."""
+    def matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, C, D) the filter runs: the additive form adds the context indicator as an
+        input; the disturbance form adds a random-walk output disturbance state (it tracks what
+        the model misses, a load among it, and lets a sudden change through)."""
+        A, B, C, D = self.model.A, self.model.B, self.model.C, self.model.D
         if self.estimation == "additive":
-            gain = np.zeros((self.model.A.shape[0], 1))
+            gain = np.zeros((A.shape[0], 1))
             gain[0, 0] = self.adaptive_map["additive"]
-            return np.hstack([self.model.B, gain]), np.hstack([self.model.D, np.zeros((self.model.D.shape[0], 1))])
-        return self.model.B, self.model.D
+            return A, np.hstack([B, gain]), C, np.hstack([D, np.zeros((D.shape[0], 1))])
+        if self.estimation == "disturbance":
+            n, p = A.shape[0], C.shape[0]
+            A2 = np.block([[A, np.zeros((n, p))], [np.zeros((p, n)), np.eye(p)]])
+            return A2, np.vstack([B, np.zeros((p, B.shape[1]))]), np.hstack([C, np.eye(p)]), D
+        return A, B, C, D
+
+    def filter_input(self, u: np.ndarray, c: np.ndarray | None) -> np.ndarray:
+        """The input the filter is driven by: u, u scaled by B(c), or [u, c]."""
+        if self.estimation == "additive":
+            return np.column_stack([u, c])
+        return self.input_signal(u, c)
 
     def residuals(self, u: np.ndarray, y: np.ndarray, c: np.ndarray | None) -> np.ndarray:
         if self.limits is not None:
             return saturating_residuals(self.filt, u, y, self.limits)
-        if self.estimation == "additive":
-            return self.filt.residuals(np.column_stack([u, c]), y, self.model.output_offset)
-        return self.filt.residuals(self.input_signal(u, c), y, self.model.output_offset)
+        return self.filt.residuals(self.filter_input(u, c), y, self.model.output_offset)
 
     def residual_power(self, u, y, c) -> np.ndarray:
         return self.filt.power(self.residuals(u, y, c))
 
     def thresholds(self, c: np.ndarray | None, n: int) -> np.ndarray:
         if self.threshold_kind == "adaptive" and c is not None:
-            return self.threshold_a * c + self.threshold
+            return self.threshold_a * np.maximum(c, self.threshold_c0) + self.threshold
         return np.full(n, self.threshold)
 
     def alarms(self, u, y, c) -> np.ndarray:
@@ -95,33 +108,50 @@ class Detector:
 
 
 def saturating_residuals(f: SteadyStateFilter, e: np.ndarray, u: np.ndarray, limits: tuple[float, float]) -> np.ndarray:
-    """Controller residuals that know the command saturates. While the command sits at a limit
-    the law's prediction is clamped to it (no residual when the law asks for at least that
-    much) and the state runs on by the law alone, as the controller's integrator does; the
-    anti-windup is not part of the linear law, so at the first sample after saturation the
-    state is resynchronized to the command. A per-sample recursion: the clamp is nonlinear."""
+    """Controller residuals that know the command saturates.
+
+    While the command sits at a limit, the law's prediction is clamped to it (no residual when
+    the law asks for at least that much) and the state runs on by the law alone, as the
+    controller's integrator does. The anti-windup moved the real state meanwhile, by an amount
+    the linear law does not know: at the first sample after saturation the state covariance is
+    reset to "unknown" and the filter runs time-varying until it is back at its steady state,
+    each residual scaled by sqrt(Sigma_ss / Sigma_k) so that its power stays chi-square. (A
+    plain resynchronization to one command would inherit that command's rounding error as a
+    lasting offset.) A per-sample recursion: the clamp is nonlinear."""
     lo, hi = limits
     e, u = np.asarray(e, float).ravel(), np.asarray(u, float).ravel()
-    A, B, C, D, K = f.A, f.B[:, 0], f.C[0], float(f.D[0, 0]), f.K[:, 0]
-    c_pinv = C / float(C @ C)
+    A, B, C, D = f.A, f.B[:, 0], f.C[0], float(f.D[0, 0])
+    Q, R = f.Q, float(f.R[0, 0])
+    sigma_ss = float(f.Sigma[0, 0])
     x = np.zeros(A.shape[0])
+    P = None  # None: steady state (gain f.K); a matrix: time-varying after a saturation episode
     out = np.empty(len(e))
     saturated = False
     for k in range(len(e)):
         if k:
             x = A @ x + B * e[k - 1]
+            if P is not None:
+                P = A @ P @ A.T + Q
         pred = float(C @ x) + D * e[k]
         if u[k] <= lo or u[k] >= hi:
             out[k] = u[k] - min(max(pred, lo), hi)
             saturated = True
             continue
-        if saturated:  # leaving saturation: the anti-windup moved the state; take it from the command
-            x = x + c_pinv * (u[k] - pred)
-            out[k] = 0.0
+        if saturated:
+            P = np.eye(A.shape[0]) * 1e6 * max(R, 1e-12)
             saturated = False
+        r = u[k] - pred
+        if P is None:
+            out[k] = r
+            x = x + f.K[:, 0] * r
             continue
-        out[k] = u[k] - pred
-        x = x + K * out[k]
+        sigma = float(C @ P @ C) + R
+        gain = P @ C / sigma
+        x = x + gain * r
+        P = P - np.outer(gain, C @ P)
+        out[k] = r * np.sqrt(sigma_ss / sigma)
+        if float(C @ P @ C) + R <= 1.01 * sigma_ss:
+            P = None
     return out[:, None]
 
 
@@ -143,7 +173,8 @@ class Calibration:
                 "Q": d.filt.Q, "R": d.filt.R, "K": d.filt.K, "L": d.filt.L, "P": d.filt.P,
                 "Sigma": d.filt.Sigma, "Sigma_inv": d.filt.Sigma_inv, "dof": d.filt.dof,
                 "threshold": ({"kind": "fixed", "g": d.threshold} if d.threshold_kind == "fixed" else
-                              {"kind": "adaptive", "a": d.threshold_a, "b": d.threshold, "context": d.context}),
+                              {"kind": "adaptive", "a": d.threshold_a, "b": d.threshold, "c0": d.threshold_c0,
+                               "form": "g = a * max(c, c0) + b", "context": d.context}),
                 "estimation": ({"kind": "fixed"} if d.estimation == "fixed" else
                                {"kind": "adaptive", "context": d.context, "slope": d.adaptive_map["slope"],
                                 "intercept": d.adaptive_map["intercept"], "d": d.adaptive_map["d"],
@@ -278,11 +309,11 @@ def _attack_logs(system: SystemDescription, seed: int) -> dict[str, SampledLog]:
 
 
 def _noise(name: str, kind: str, model: StateSpaceModel, data: LoopData, system: SystemDescription,
-           det_input) -> tuple[np.ndarray, np.ndarray, dict]:
+           probe: "Detector") -> tuple[np.ndarray, np.ndarray, dict]:
     """Q, R by ALS (cross-checked by innovation MLE), physical priors where they are exact."""
-    A, B, C, D = model.A, model.B, model.C, model.D
-    u = np.concatenate([det_input(u, c) for u, c in zip(data.u, data.c)])
-    y = np.concatenate(data.y)
+    A, B, C, D = probe.matrices()
+    u = [probe.filter_input(u, c) for u, c in zip(data.u, data.c)]
+    y = list(data.y)
     fixed_R = None
     prior = None
     if kind == "controller":
@@ -294,54 +325,93 @@ def _noise(name: str, kind: str, model: StateSpaceModel, data: LoopData, system:
         prior = f"R = LSB^2 / 12 = {fixed_R[0, 0]:.4g}: the command is rounded to an integer; the controller is " \
                 "software, so Q is whatever the data show (expected near zero)"
     shape = "diagonal" if kind == "controller" else "input"
-    est = als(A, B, C, D, u, y, model.output_offset, shape=shape, fixed_R=fixed_R)
+    basis = None
+    if probe.estimation == "disturbance":
+        n = model.A.shape[0]
+        first = np.zeros_like(A)
+        first[:n, :n] = q_basis(model.A, model.B, "input")[0]
+        walk = np.zeros_like(A)
+        walk[n:, n:] = np.eye(A.shape[0] - n)
+        basis = [first, walk]
+    est = als(A, B, C, D, u, y, model.output_offset, shape=shape, fixed_R=fixed_R, basis=basis)
     Q, R = est.Q, est.R
     if kind == "controller":
-        # Software: its process noise is zero but for what the linear law cannot express
-        # (saturation episodes, handled by the residual generator). ALS sees those episodes as
-        # noise, so it is reported, not used; a small Q keeps the filter strictly stable.
-        est.notes.append(f"ALS gives Q = {float(Q[0, 0]):.3g} for the controller, all of it from saturation "
-                         "episodes; the prior Q = 1e-4 R is used")
-        Q = 1e-4 * float(R[0, 0]) * np.eye(A.shape[0])
-    basis = q_basis(A, B, shape)[0] if shape == "input" else np.eye(A.shape[0])
-    q_scalar = float(np.trace(Q) / max(np.trace(basis), 1e-300))
-    mle = innovation_mle(A, B, C, D, u, y, model.output_offset, basis, (q_scalar, float(R[0, 0])), fixed_R)
+        # Software: no process noise but what the linear law cannot express. ALS sees the
+        # saturation episodes as noise, so its value is reported, not used; Q is instead the
+        # innovation-ML value for the saturation-aware residual generator the IDS runs (it
+        # absorbs the small errors of the identified gains, which an integrator accumulates).
+        q_ml = _controller_q(A, B, C, D, fixed_R, u, y, probe.limits)
+        est.notes.append(f"ALS gives Q = {float(Q[0, 0]):.3g}, inflated by saturation episodes; the "
+                         f"saturation-aware innovation ML gives Q = {q_ml:.3g}, used")
+        Q = q_ml * np.eye(A.shape[0])
+    q_shape = Q / max(float(np.trace(Q)), 1e-300) if float(np.trace(Q)) > 0 else (
+        q_basis(A, B, shape)[0] if shape == "input" else np.eye(A.shape[0]))
+    q_scalar = float(np.trace(Q) / max(np.trace(q_shape), 1e-300))
+    mle = innovation_mle(A, B, C, D, np.concatenate(u), np.concatenate(y), model.output_offset, q_shape,
+                         (q_scalar, float(R[0, 0])), fixed_R)
     report = {"method": "autocovariance least squares (cvxpy, Q and R >= 0), cross-checked by innovation ML",
               "Q_shape": shape, "Q": Q, "R": R, "identifiable": est.identifiable, "notes": est.notes,
               "mle": {"Q": mle.Q, "R": mle.R}, "paper_hand_set": PAPER_HAND_SET.get(name), "prior": prior}
     return Q, R, report
 
 
+def _controller_q(A, B, C, D, R, e_segments, u_segments, limits) -> float:
+    """Innovation ML of a scalar Q for the saturation-aware controller residuals (1-D search)."""
+    from scipy.optimize import minimize_scalar
+
+    r0 = float(R[0, 0])
+
+    def cost(log_q):
+        f = steady_state(A, B, C, D, np.exp(log_q) * np.eye(A.shape[0]), R)
+        total, n = 0.0, 0
+        for e, u in zip(e_segments, u_segments):
+            res = saturating_residuals(f, e, u, limits or (-np.inf, np.inf))[TRANSIENT:, 0]
+            res = res[res != 0.0]
+            total += float(np.sum(res ** 2)) / float(f.Sigma[0, 0]) + len(res) * np.log(float(f.Sigma[0, 0]))
+            n += len(res)
+        return 0.5 * total
+
+    best = minimize_scalar(cost, bounds=(np.log(1e-8 * r0), np.log(10 * r0)), method="bounded",
+                           options={"xatol": 1e-3})
+    return float(np.exp(best.x))
+
+
 def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, loaded, attack_logs, pfa, rng,
                     model_data):
+    """Evaluate every detector option of this loop and keep the default (see module doc).
+
+    Every threshold is calibrated on the nominal logs, so that P holds there. The context-blind
+    option (fixed B, Q and R from nominal data) is the paper's baseline; the context-aware
+    options take Q and R (and the adaptive threshold's slope) from nominal and load logs
+    together: both are normal operation, and the load logs are where the context matters."""
     data_nom = _loop_data(system, model, nominal, model_data)
     data_load = _loop_data(system, model, loaded, model_data) if loaded else None
     options = [("fixed", "fixed")]
-    if kind == "plant" and amap is not None and context:
-        options.append(("adaptive", "fixed"))
-        options.append(("additive", "fixed"))
-    if kind != "controller" and context and data_load is not None:
-        options.append(("fixed", "adaptive"))
+    if kind != "controller" and data_load is not None:
+        if kind == "plant" and amap is not None and context:
+            options += [("adaptive", "fixed"), ("additive", "fixed")]
+        options.append(("disturbance", "fixed"))
+        if context:
+            options += [("fixed", "adaptive"), ("disturbance", "adaptive")]
     evaluated = []
-    noise_report = None
     for estimation, threshold_kind in options:
+        aware = (estimation, threshold_kind) != ("fixed", "fixed")
+        tuning = _merge(data_nom, data_load) if aware else data_nom
         probe = Detector(name, model, None, estimation, amap, "fixed", 0.0, context=context, limits=limits)
-        Q, R, nrep = _noise(name, kind, model, data_nom, system, probe.input_signal)
-        noise_report = noise_report or nrep
-        B, D = probe.input_matrix()
-        filt = steady_state(model.A, B, model.C, D, Q, R)
+        Q, R, noise_report = _noise(name, kind, model, tuning, system, probe)
+        filt = steady_state(*probe.matrices(), Q, R)
         det = Detector(name, model, filt, estimation, amap, "fixed", 0.0, context=context, limits=limits)
         z_nom, c_nom = _powers(det, data_nom)
-        fit = fixed_threshold(z_nom, filt.dof, pfa, rng)
-        det.threshold = fit.threshold
-        threshold_report = fit.report
+        base = fixed_threshold(z_nom, filt.dof, pfa, rng)  # P holds on nominal data
+        det.threshold, threshold_report = base.threshold, base.report
         if threshold_kind == "adaptive":
             z_load, c_load = _powers(det, data_load)
-            a, b, lp = adaptive_threshold(np.concatenate([z_nom, z_load]), np.concatenate([c_nom, c_load]),
-                                          filt.dof, pfa, fit.threshold)
+            a, b, lp = adaptive_threshold(z_load, c_load, c_nom, pfa, base.threshold)
             det.threshold_kind, det.threshold_a, det.threshold = "adaptive", a, b
-            threshold_report = dict(fit.report, adaptive={"a": a, "b": b, "context": context, **lp})
-        score = {"estimation": estimation, "threshold": threshold_kind}
+            det.threshold_c0 = lp["nominal_context_edge"]
+            threshold_report = dict(base.report, adaptive={"a": a, "b": b, "context": context, **lp})
+        score = {"estimation": estimation, "threshold": threshold_kind, "g": det.threshold, "g_slope": det.threshold_a,
+                 "noise_tuned_on": "nominal and load logs" if aware else "nominal logs"}
         if data_load is not None:
             alarms = sum(int(det.alarms(u, y, c)[TRANSIENT:].sum()) for u, y, c in zip(data_load.u, data_load.y, data_load.c))
             n = sum(len(u) - TRANSIENT for u in data_load.u)
@@ -352,32 +422,43 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
             d = _loop_data(system, model, [log], model_data)
             flags = det.alarms(d.u[0], d.y[0], d.c[0])
             attacked = t["true_attack"].to_numpy() == 1
+            first = int(np.argmax(attacked))
+            hits = np.flatnonzero(flags[first:])
             score[f"{scen}_detection_rate"] = float(flags[attacked].mean()) if attacked.any() else None
-            score[f"{scen}_detected"] = bool(flags[attacked].any())
+            score[f"{scen}_delay_samples"] = int(hits[0]) if hits.size else None
+            score[f"{scen}_detected"] = bool(hits.size and hits[0] <= DETECTION_WINDOW)
             score[f"{scen}_false_alarms_outside_attack"] = int(flags[TRANSIENT:][~attacked[TRANSIENT:]].sum())
-        evaluated.append((det, threshold_report, score))
+        evaluated.append((det, {"noise": noise_report, "threshold": threshold_report}, score))
     chosen, why = _choose(evaluated)
-    det, threshold_report, _ = chosen
-    report = {"noise": noise_report, "threshold": threshold_report,
-              "consistency": _consistency(det, data_nom), "options": [s for _, _, s in evaluated],
+    det, parts, _ = chosen
+    report = {**parts, "consistency": _consistency(det, data_nom), "options": [s for _, _, s in evaluated],
               "chosen": {"estimation": det.estimation, "threshold": det.threshold_kind, "why": why}}
     return det, report
 
 
+def _merge(a: LoopData, b: LoopData | None) -> LoopData:
+    return a if b is None else LoopData(a.u + b.u, a.y + b.y, a.c + b.c)
+
+
 def _choose(evaluated):
-    """Fewest false alarms under load among the options that detect S2 as well as the best one."""
+    """Fewest false alarms under load among the options that detect S2 (and S3) within
+    DETECTION_WINDOW samples; ties go to the higher per-sample detection rate."""
     if len(evaluated) == 1:
         return evaluated[0], "the only option for this loop (no context dependence modelled)"
-    def detection(s):
-        return s.get("S2_detection_rate") or 0.0
-    best_detection = max(detection(s) for _, _, s in evaluated)
-    eligible = [e for e in evaluated if detection(e[2]) >= best_detection - 0.05]
-    chosen = min(eligible, key=lambda e: (e[2].get("load_false_alarm_rate", 0.0), -detection(e[2])))
+
+    def detects(s):
+        return all(s.get(f"{k}_detected", True) for k in ("S2", "S3"))
+
+    def label(s):
+        return (f"{s['estimation']} estimation + {s['threshold']} threshold: {s.get('false_alarms_under_load', '-')} "
+                f"false alarms under load, S2 {'detected' if s.get('S2_detected') else 'missed'}"
+                f" (delay {s.get('S2_delay_samples')})")
+
+    eligible = [e for e in evaluated if detects(e[2])] or evaluated
+    chosen = min(eligible, key=lambda e: (e[2].get("load_false_alarm_rate", 0.0), -(e[2].get("S2_detection_rate") or 0.0)))
     s = chosen[2]
-    others = "; ".join(f"{o['estimation']} estimation + {o['threshold']} threshold: "
-                       f"{o.get('false_alarms_under_load', '-')} false alarms under load, "
-                       f"S2 detected in {100 * detection(o):.0f} % of attack samples"
-                       for _, _, o in evaluated)
-    why = (f"{s['estimation']} estimation + {s['threshold']} threshold has the fewest false alarms under load "
-           f"({s.get('false_alarms_under_load', '-')}) at S2 detection within 5 points of the best ({others})")
+    clause = "among the options that detect S2 and S3" if any(detects(e[2]) for e in evaluated) else \
+        "(no option detects S2 on this loop, which is expected where the attack does not reach it)"
+    why = f"{s['estimation']} estimation + {s['threshold']} threshold has the fewest false alarms under load {clause}; " \
+          + "; ".join(label(o) for _, _, o in evaluated)
     return chosen, why

@@ -76,17 +76,21 @@ def _theory(A, C, L, Qs: list[np.ndarray], Rs: list[np.ndarray], lags: int) -> n
 
 
 def als(A, B, C, D, u, y, offset, shape: str = "input", fixed_R: np.ndarray | None = None,
-        start: tuple[np.ndarray, np.ndarray] | None = None, lags: int = LAGS) -> NoiseEstimate:
-    """ALS estimate of Q (and R unless fixed by a physical prior)."""
+        start: tuple[np.ndarray, np.ndarray] | None = None, lags: int = LAGS,
+        basis: list[np.ndarray] | None = None) -> NoiseEstimate:
+    """ALS estimate of Q (and R unless fixed by a physical prior). `basis` (nonnegative weights)
+    overrides `shape`. u, y may be lists of segments: autocovariances are pooled over them."""
     A, B, C = (np.atleast_2d(M) for M in (A, B, C))
     n, p = A.shape[0], C.shape[0]
     Q0, R0 = start or (np.eye(n) * 1e-2, np.eye(p))
     if fixed_R is not None:
         R0 = fixed_R
     initial = steady_state(A, B, C, D, Q0, R0)
-    e = initial.residuals(u, y, offset)[200:]
-    measured = _autocov(e, lags).reshape(-1)
-    Qs = q_basis(A, B, shape)
+    segments = list(zip(u, y)) if isinstance(u, list) else [(u, y)]
+    parts = [initial.residuals(us, ys, offset)[200:] for us, ys in segments]
+    weights = np.array([len(p) for p in parts], float)
+    measured = sum(w * _autocov(p, lags).reshape(-1) for w, p in zip(weights, parts)) / weights.sum()
+    Qs = basis if basis is not None else q_basis(A, B, shape)
     Rs = [] if fixed_R is not None else [np.outer(v, v) for v in np.eye(p)]
     M = _theory(A, C, initial.L, Qs, Rs, lags)
     target = measured.copy()
@@ -98,7 +102,7 @@ def als(A, B, C, D, u, y, offset, shape: str = "input", fixed_R: np.ndarray | No
     rank = np.linalg.matrix_rank(Ms, tol=1e-8 * max(1.0, np.linalg.norm(Ms)))
     theta = cp.Variable(M.shape[1])
     q_part = sum(theta[i] / scale[i] * Qs[i] for i in range(len(Qs)))
-    constraints = [q_part >> 0] if shape == "full" else [theta[: len(Qs)] >= 0]
+    constraints = [q_part >> 0] if shape == "full" and basis is None else [theta[: len(Qs)] >= 0]
     constraints.append(theta[len(Qs):] >= 0)
     problem = cp.Problem(cp.Minimize(cp.sum_squares(Ms @ theta - target)), constraints)
     problem.solve(solver=cp.CLARABEL)

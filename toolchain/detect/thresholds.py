@@ -1,10 +1,11 @@
 """Thresholds on the residual power for a target per-sample false-alarm probability P.
 
 Start from the chi-square tail, g0 = chi2.isf(P, dof) (isf: ppf(1 - P) loses the digits that
-matter at 1e-6), then calibrate on nominal data, because real residuals are not exactly Gaussian:
-the empirical exceedance rate, a generalized-Pareto fit of the tail for probabilities the data
-cannot show directly, and Monte Carlo from the Gaussian noise model (vectorized). The chosen
-threshold is the largest of g0 and what the data say; the report gives the achieved rate on the
+matter at 1e-6), then calibrate on nominal data, because real residuals are not exactly Gaussian (an encoder's
+quantization noise is bounded; a t-like noise is heavier): where the data resolve P (N P >= 10)
+their quantile, within a decade beyond them a generalized-Pareto fit of the tail, and farther
+out the larger of g0 and the tail fit. Monte Carlo from the Gaussian noise model (vectorized)
+is reported beside. The report gives the achieved rate on the
 calibration data with its Clopper-Pearson 95 % upper bound, and how many samples it would take
 to confirm P, so that no more is claimed than the data support.
 
@@ -88,9 +89,13 @@ def fixed_threshold(z: np.ndarray, dof: int, pfa: float, rng: np.random.Generato
     g0 = float(stats.chi2.isf(pfa, dof))
     g_tail, tail = gpd_threshold(z, pfa)
     empirical_rate_g0 = float(np.mean(z > g0))
-    threshold = max(g0, g_tail) if g_tail is not None else g0
-    if pfa * n >= 10:  # the data resolve P directly: never below the empirical quantile
-        threshold = max(threshold, float(np.quantile(z, 1.0 - pfa)))
+    if pfa * n >= 10:  # the data resolve P: their quantile, Gaussian or not
+        threshold, basis = float(np.quantile(z, 1.0 - pfa)), "empirical quantile of the nominal residual power"
+    elif g_tail is not None and pfa * n >= 0.1:  # at most a decade beyond the data: the tail fit
+        threshold, basis = g_tail, "generalized-Pareto tail of the nominal residual power"
+    else:  # far beyond the data: never below the chi-square value
+        threshold = max(g0, g_tail) if g_tail is not None else g0
+        basis = "chi-square tail" if threshold == g0 else "generalized-Pareto tail (above the chi-square value)"
     k = int(np.count_nonzero(z > threshold))
     report = {
         "chi2_isf": g0, "empirical_rate_at_chi2": empirical_rate_g0, "tail": tail, "tail_threshold": g_tail,
@@ -98,8 +103,7 @@ def fixed_threshold(z: np.ndarray, dof: int, pfa: float, rng: np.random.Generato
         "achieved_pfa": k / n, "pfa_upper_95": clopper_pearson_upper(k, n),
         "samples_to_confirm_pfa": samples_to_confirm(pfa),
         "monte_carlo": monte_carlo_rate(dof, threshold, rng),
-        "basis": ("chi-square tail" if threshold == g0 else
-                  "generalized-Pareto tail of the nominal residuals" if threshold == g_tail else "empirical quantile"),
+        "basis": basis,
     }
     if report["pfa_upper_95"] > pfa:
         report["claim"] = (f"the data bound the rate only to <= {report['pfa_upper_95']:.2g} (95 %); confirming "
@@ -107,26 +111,32 @@ def fixed_threshold(z: np.ndarray, dof: int, pfa: float, rng: np.random.Generato
     return ThresholdFit(threshold, report)
 
 
-def adaptive_threshold(z: np.ndarray, context: np.ndarray, dof: int, pfa: float, base: float,
+def adaptive_threshold(z_load: np.ndarray, c_load: np.ndarray, c_nominal: np.ndarray, pfa: float, base: float,
                        bins: int = 6) -> tuple[float, float, dict]:
-    """g(c) = a c + b, a >= 0, at least `base` everywhere, and at least the threshold each
-    context bin needs (its own tail fit); the smallest such line on average over the data."""
-    edges = np.quantile(context, np.linspace(0.0, 1.0, bins + 1))
+    """g(c) = a max(c, c0) + b with a >= 0, c0 the nominal context's upper edge and g(c0) = base,
+    so P still holds in nominal operation; beyond c0 at least the threshold each context bin
+    needs at its middle (its own tail fit on the load logs): the smallest such line on average
+    over the load samples beyond c0, a linear program in cvxpy."""
+    c_edge = float(np.quantile(c_nominal, 0.99))
+    beyond = c_load > c_edge
     needs = []
-    for lo, hi in zip(edges[:-1], edges[1:]):
-        inside = (context >= lo) & (context <= hi)
-        zb = z[inside]
-        if zb.size < 50:
-            continue
-        g_tail, _ = gpd_threshold(zb, pfa)
-        need = max(base, g_tail if g_tail is not None else float(np.max(zb)))
-        needs.append((float(lo), float(hi), need))
+    if beyond.sum() >= 50:
+        edges = np.quantile(c_load[beyond], np.linspace(0.0, 1.0, bins + 1))
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            inside = beyond & (c_load >= lo) & (c_load <= hi)
+            zb = z_load[inside]
+            if zb.size < 50:
+                continue
+            g_tail, _ = gpd_threshold(zb, pfa)
+            needs.append((float(lo), float(hi), max(base, g_tail if g_tail is not None else float(np.max(zb)))))
     a, b = cp.Variable(), cp.Variable()
-    constraints = [a >= 0, a * float(np.min(context)) + b >= base]
-    for lo, hi, need in needs:
-        constraints += [a * lo + b >= need, a * hi + b >= need]
-    problem = cp.Problem(cp.Minimize(a * float(np.mean(context)) + b), constraints)
+    constraints = [a >= 0, a * c_edge + b == base]
+    for lo, hi, need in needs:  # at the bin's middle: a line cannot follow a step at c0
+        constraints.append(a * 0.5 * (lo + hi) + b >= need)
+    mean_beyond = float(np.mean(c_load[beyond])) if beyond.any() else c_edge
+    problem = cp.Problem(cp.Minimize(a * mean_beyond + b), constraints)
     problem.solve(solver=cp.CLARABEL)
     if problem.status not in ("optimal", "optimal_inaccurate"):
         raise NumericalError(None, f"adaptive threshold LP: {problem.status}")
-    return float(a.value), float(b.value), {"bins": [{"context": [lo, hi], "needed": need} for lo, hi, need in needs]}
+    return float(a.value), float(b.value), {"nominal_context_edge": c_edge,
+                                             "bins": [{"context": [lo, hi], "needed": need} for lo, hi, need in needs]}
