@@ -146,15 +146,84 @@ def test_model_of_another_system_is_refused(tmp_path, capsys):
     assert "model is of system 'lane_keeping'" in capsys.readouterr().err
 
 
-def test_committed_model_is_what_identify_writes(tmp_path):
-    out = tmp_path / "model.json"
+def test_committed_artifacts_are_what_the_stages_write(tmp_path, monkeypatch):
+    """generated/ holds the output for the default dataset: regenerated, byte for byte."""
     root = Path(__file__).resolve().parents[1]
-    import os
-    cwd = os.getcwd()
-    os.chdir(root)
-    try:
-        assert main(["identify", "datasets/dc_motor/openloop.csv", "datasets/dc_motor/nominal.csv",
-                     "datasets/dc_motor/load.csv", "-o", str(out)]) == 0
-    finally:
-        os.chdir(cwd)
-    assert out.read_bytes() == (root / "generated" / "model.json").read_bytes()
+    monkeypatch.chdir(root)
+    model, calibration = tmp_path / "model.json", tmp_path / "calibration.json"
+    assert main(["identify", "-o", str(model)]) == 0  # default logs: the system's [datasets]
+    assert model.read_bytes() == (root / "generated" / "model.json").read_bytes()
+    assert main(["calibrate", "--pfa", "1e-6", "--model", "generated/model.json", "-o", str(calibration)]) == 0
+    assert calibration.read_bytes() == (root / "generated" / "calibration.json").read_bytes()
+
+
+REFERENCE = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def reference_calibration(system):
+    from toolchain.detect.calibrate import calibrate
+
+    return calibrate(system, REFERENCE / "generated" / "model.json", [DATASET / "nominal.csv"],
+                     [DATASET / "load.csv"], 1e-6)
+
+
+def _alarm_counts(calibration, system, log):
+    from toolchain.detect.calibrate import TRANSIENT, _loop_data
+
+    model_data = json.loads((REFERENCE / "generated" / "model.json").read_text())
+    counts = {}
+    for name, det in calibration.detectors.items():
+        d = _loop_data(system, det.model, [log], model_data)
+        counts[name] = int(det.alarms(d.u[0], d.y[0], d.c[0])[TRANSIENT:].sum())
+    return counts
+
+
+def test_context_aware_detectors_raise_no_false_alarm_at_1e6(reference_calibration, system):
+    for path in (DATASET / "nominal.csv", DATASET / "load.csv"):
+        counts = _alarm_counts(reference_calibration, system, read_log(path, system))
+        assert counts == {"speed": 0, "controller": 0, "current": 0}, path.name
+    speed = reference_calibration.reports["speed"]
+    assert speed["chosen"]["estimation"] != "fixed" or speed["chosen"]["threshold"] != "fixed"
+    baseline = next(o for o in speed["options"] if o["estimation"] == "fixed" and o["threshold"] == "fixed")
+    assert baseline["false_alarms_under_load"] > 100  # the paper's point: context-blind detection fails under load
+    assert baseline["noise_tuned_on"] == "nominal logs"
+    chosen = next(o for o in speed["options"] if o["estimation"] == speed["chosen"]["estimation"]
+                  and o["threshold"] == speed["chosen"]["threshold"])
+    assert chosen["S2_detected"] and chosen["S2_delay_samples"] <= 3 and chosen["S3_detected"]
+    assert "fewest false alarms under load" in speed["chosen"]["why"]
+
+
+def test_each_detector_meets_p_1e3_on_fresh_nominal_data(tmp_path, system):
+    from toolchain.detect.calibrate import calibrate
+    from toolchain.sim import sampled, scenario, simulate, write_outputs
+    from toolchain.sim.scenarios import parse_load, with_extra
+
+    nominal, load = tmp_path / "nominal.csv", tmp_path / "load.csv"
+    write_outputs(simulate(system, scenario("nominal", 600.0), 600.0, 21), [nominal])
+    loads = tuple(parse_load(t) for t in ("50:150:0.3:0.5", "250:350:0.5:0.5", "450:550:0.6:0.5"))
+    write_outputs(simulate(system, with_extra(scenario("S1", 600.0), loads=loads), 600.0, 22), [load])
+    calibration = calibrate(system, REFERENCE / "generated" / "model.json", [nominal], [load], 1e-3)
+    fresh = sampled(simulate(system, scenario("nominal", 1000.0), 1000.0, 77))
+    n = len(fresh.samples) - 100
+    for name, k in _alarm_counts(calibration, system, fresh).items():
+        lo = stats.beta.ppf(0.025, k, n - k + 1) if k else 0.0
+        hi = stats.beta.ppf(0.975, k + 1, n - k)
+        assert lo <= 1e-3 <= hi, (name, k, n)
+
+
+def test_calibration_artifact_is_complete_and_deterministic(tmp_path, capsys):
+    out1, out2 = tmp_path / "a.json", tmp_path / "b.json"
+    args = ["calibrate", str(DATASET / "nominal.csv"), "--load", str(DATASET / "load.csv"), "--pfa", "1e-6",
+            "--model", str(REFERENCE / "generated" / "model.json")]
+    assert main(args + ["-o", str(out1)]) == 0
+    assert main(args + ["-o", str(out2)]) == 0
+    assert out1.read_bytes() == out2.read_bytes()
+    data = json.loads(out1.read_text())
+    assert data["pfa"] == 1e-6 and set(data["detectors"]) == {"speed", "controller", "current"}
+    for det in data["detectors"].values():
+        assert {"Q", "R", "K", "Sigma", "dof", "threshold", "estimation", "achieved_pfa", "pfa_upper_95",
+                "samples_used"} <= set(det)
+        assert det["threshold"]["kind"] in ("fixed", "adaptive") and det["pfa_upper_95"] > 1e-6
+    out = capsys.readouterr().out
+    assert "paper hand-set" in out and "confirming 1e-06 takes about 3e+06 samples" in out

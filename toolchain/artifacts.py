@@ -8,6 +8,16 @@ from pathlib import Path
 from typing import Callable
 
 
+def display_path(path: str | Path) -> str:
+    """How an artifact names an input file: relative to the working directory when inside it, so
+    that the same command in another checkout writes the same bytes."""
+    p = Path(path)
+    try:
+        return str(p.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(p)
+
+
 class AtomicOutputs:
     """Collects files into temporaries beside their targets; `commit` renames them all in place.
 

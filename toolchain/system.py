@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -101,6 +101,7 @@ class SystemDescription:
     platform: Platform
     simulator: dict[str, Any]
     csv: CsvLayout
+    datasets: dict[str, tuple[Path, ...]] = field(default_factory=dict)  # role -> default logs
 
     @property
     def signal_names(self) -> list[str]:
@@ -116,6 +117,12 @@ class SystemDescription:
         for sig in self.signals.values():
             table.setdefault(sig.can_id, []).append(sig)
         return table
+
+    def default_logs(self, role: str) -> list[Path]:
+        """The logs the system description names for a stage (`[datasets]`), for runs without LOG."""
+        if role not in self.datasets:
+            raise InputError(self.path, f"no log given and the system names no default {role!r} logs", "datasets")
+        return list(self.datasets[role])
 
     def ecu_with_role(self, role: str) -> Ecu:
         for ecu in self.ecus.values():
@@ -224,6 +231,12 @@ def parse_system(data: dict, path: Path) -> SystemDescription:
     platform = _parse_platform(top.table("platform", {}))
     simulator = top.get("simulator", dict, {})
     csv = _parse_csv(top.table("csv", {}))
+    datasets_table = top.table("datasets", {})
+    datasets = {}
+    for role in ("identify", "nominal", "load"):
+        if role in datasets_table.data:
+            datasets[role] = tuple((path.parent / n).resolve() for n in datasets_table.names(role))
+    datasets_table.reject_unknown()
     top.reject_unknown()
     return SystemDescription(
         name=name,
@@ -238,6 +251,7 @@ def parse_system(data: dict, path: Path) -> SystemDescription:
         platform=platform,
         simulator=simulator,
         csv=csv,
+        datasets=datasets,
     )
 
 

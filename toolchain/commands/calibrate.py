@@ -17,9 +17,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                    "Q, R from the data (ALS, cross-checked by innovation ML), a threshold on the "
                                    "residual power for the per-sample false-alarm probability --pfa, and context "
                                    "awareness (adaptive estimation or adaptive thresholding) scored on load logs.")
-    p.add_argument("logs", nargs="+", metavar="LOG", help="nominal logs (no load, no attack)")
+    p.add_argument("logs", nargs="*", metavar="LOG",
+                   help="nominal logs, no load and no attack (default: the system's [datasets] nominal logs)")
     p.add_argument("--pfa", type=float, required=True, help="per-sample false-alarm probability, e.g. 1e-6")
-    p.add_argument("--load", nargs="+", default=[], metavar="LOG", help="logs with load episodes (context)")
+    p.add_argument("--load", nargs="+", default=None, metavar="LOG",
+                   help="logs with load episodes, for context awareness (default: the system's [datasets] load logs)")
     p.add_argument("--model", default="generated/model.json", help="from idtool identify")
     p.add_argument("--system", default="dc_motor", help="built-in system name or path to a system TOML")
     p.add_argument("--seed", type=int, default=0, help="seed of the Monte Carlo and of the simulated S2 check")
@@ -31,7 +33,9 @@ def run(args: argparse.Namespace) -> int:
     if Path(args.output).suffix.lower() != ".json":
         raise InputError(args.output, "the calibration artifact must be a .json file")
     system = load_system(args.system)
-    result = calibrate(system, args.model, args.logs, args.load, args.pfa, args.seed)
+    nominal = args.logs or system.default_logs("nominal")
+    load = args.load if args.load is not None else (system.default_logs("load") if "load" in system.datasets else [])
+    result = calibrate(system, args.model, nominal, load, args.pfa, args.seed)
     with AtomicOutputs() as out:
         out.write_bytes(args.output, result.to_json_bytes())
     for name, det in result.detectors.items():

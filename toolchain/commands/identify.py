@@ -18,7 +18,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                        description="Identify every loop of the system description (plant, controller, "
                                    "context) as discrete state space from one or more logs, with a "
                                    "validation report; write generated/model.json.")
-    p.add_argument("logs", nargs="+", metavar="LOG", help="CSV or CAN logs (several are combined)")
+    p.add_argument("logs", nargs="*", metavar="LOG",
+                   help="CSV or CAN logs, several combined (default: the system's [datasets] identify logs)")
     p.add_argument("--system", default="dc_motor", help="built-in system name or path to a system TOML")
     p.add_argument("--method", default="auto", choices=METHODS,
                    help="plant estimator: auto (output error on open-loop logs, setpoint IV on closed-loop "
@@ -35,7 +36,8 @@ def run(args: argparse.Namespace) -> int:
     if Path(args.output).suffix.lower() != ".json":
         raise InputError(args.output, "the model artifact must be a .json file")
     system = load_system(args.system)
-    result = identify(system, args.logs, args.method, args.detrend)
+    logs = args.logs or system.default_logs("identify")
+    result = identify(system, logs, args.method, args.detrend)
     with AtomicOutputs() as out:
         out.write_bytes(args.output, result.to_json_bytes())
     if args.json:

@@ -24,6 +24,7 @@ import numpy as np
 from scipy import stats
 
 from .. import __version__
+from ..artifacts import display_path
 from ..errors import InputError
 from ..context import context_loop
 from ..context import indicator as context_indicator
@@ -155,6 +156,21 @@ def saturating_residuals(f: SteadyStateFilter, e: np.ndarray, u: np.ndarray, lim
     return out[:, None]
 
 
+def _estimation_json(d: "Detector") -> dict:
+    """How the detector's model adapts: the filter matrices above already include it."""
+    if d.estimation == "fixed":
+        return {"kind": "fixed"}
+    if d.estimation == "disturbance":
+        return {"kind": "disturbance", "form": "model augmented with a random-walk output disturbance "
+                                                "(the last state); C has a 1 for it"}
+    amap = d.adaptive_map
+    if d.estimation == "additive":
+        return {"kind": "additive", "context": d.context, "gain": amap["additive"],
+                "form": "the context indicator is a second input, B[:, 1] = [gain, 0, ...]"}
+    return {"kind": "adaptive", "context": d.context, "slope": amap["slope"], "intercept": amap["intercept"],
+            "d": amap["d"], "e": amap["e"], "form": "u is scaled by (slope * c + intercept): B(c) = B0 (slope c + intercept)"}
+
+
 @dataclass
 class Calibration:
     system: SystemDescription
@@ -175,16 +191,20 @@ class Calibration:
                 "threshold": ({"kind": "fixed", "g": d.threshold} if d.threshold_kind == "fixed" else
                               {"kind": "adaptive", "a": d.threshold_a, "b": d.threshold, "c0": d.threshold_c0,
                                "form": "g = a * max(c, c0) + b", "context": d.context}),
-                "estimation": ({"kind": "fixed"} if d.estimation == "fixed" else
-                               {"kind": "adaptive", "context": d.context, "slope": d.adaptive_map["slope"],
-                                "intercept": d.adaptive_map["intercept"], "d": d.adaptive_map["d"],
-                                "e": d.adaptive_map["e"]}),
+                "estimation": _estimation_json(d),
                 "command_limits": list(d.limits) if d.limits else None,
                 "achieved_pfa": rep["threshold"]["achieved_pfa"],
                 "pfa_upper_95": rep["threshold"]["pfa_upper_95"],
                 "samples_used": rep["threshold"]["samples_used"],
                 "report": rep,
             }
+        ctx = context_loop(self.system)
+        if self.system.roles.context:
+            out["context_indicator"] = {
+                "signal": self.system.roles.context[0], "model_loop": ctx,
+                "form": (f"c = {self.system.roles.context[0]} - the open-loop simulation of detector {ctx!r}'s "
+                         "model (A, B, C, D, output_offset, without its disturbance state) from its input")
+                if ctx else "c = the context signal itself"}
         out["source"] = self.sources
         return out
 
@@ -294,9 +314,9 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
                                    attack_logs, pfa, rng, model_data)
         detectors[name], reports[name] = det, rep
     sources = {"model_sha256": hashlib.sha256(Path(model_path).read_bytes()).hexdigest(),
-               "nominal": [{"path": str(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest()}
+               "nominal": [{"path": display_path(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest()}
                            for p in nominal_paths],
-               "load": [{"path": str(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest()}
+               "load": [{"path": display_path(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest()}
                         for p in load_paths], "seed": seed}
     return Calibration(system, pfa, detectors, reports, sources)
 

@@ -23,6 +23,7 @@ from scipy.signal import lfilter
 
 from .. import __version__
 from ..errors import InputError, NumericalError
+from ..artifacts import display_path
 from ..context import context_loop
 from ..context import indicator as context_indicator
 from ..logs import SampledLog, read_log
@@ -145,7 +146,7 @@ def identify(system: SystemDescription, paths: list[str | Path], method: str = "
         raise InputError(None, "no log given")
     logs = [read_log(p, system, require=[]) for p in paths]
     result = identify_logs(system, logs, method, detrend)
-    result.sources = [{"path": str(p), "sha256": sha256_of(p)} for p in paths]
+    result.sources = [{"path": display_path(p), "sha256": sha256_of(p)} for p in paths]
     return result
 
 
