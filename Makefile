@@ -37,11 +37,12 @@ test: test-venv system-packages
 # The anchors run in a venv of their own so that their pins never touch idtool's.
 .venv-bench/bin/python:
 	$(PYTHON) -m venv .venv-bench
-	.venv-bench/bin/pip install --quiet sippy_unipi==1.0.1
+	.venv-bench/bin/pip install --quiet sippy_unipi==1.0.1 filterpy==2.0.0
 
 bench: venv .venv-bench/bin/python
 	$(BIN)/python bench/run.py
 	$(BIN)/python bench/identify.py --sippy-python .venv-bench/bin/python
+	$(BIN)/python bench/calibrate.py --bench-python .venv-bench/bin/python
 
 # Regenerate the committed reference logs with the commands written in datasets/dc_motor/README.md.
 datasets: venv

@@ -227,3 +227,40 @@ def test_calibration_artifact_is_complete_and_deterministic(tmp_path, capsys):
         assert det["threshold"]["kind"] in ("fixed", "adaptive") and det["pfa_upper_95"] > 1e-6
     out = capsys.readouterr().out
     assert "paper hand-set" in out and "confirming 1e-06 takes about 3e+06 samples" in out
+
+
+def test_cusum_threshold_meets_its_mean_run_length():
+    from toolchain.detect import cusum
+
+    rng = np.random.default_rng(0)
+    tuned = cusum.tune(1e-3, 1.0, rng)
+    assert tuned["monte_carlo_mrl"] == pytest.approx(1000, rel=0.1)  # Siegmund checked by simulation
+    h = cusum.tune(1e-6, 1.0, rng)["h"]
+    s = rng.standard_normal(200_000)
+    s[100_000:] += 0.5  # a shift of half a standard deviation: no single sample stands out
+    flags = cusum.run(s, 0.5, h)
+    assert not flags[:100_000].any() and np.argmax(flags[100_000:]) < 500
+    chi2_first = np.argmax(s[100_000:] ** 2 > stats.chi2.isf(1e-6, 1))
+    assert chi2_first == 0 and not (s[100_000:] ** 2 > stats.chi2.isf(1e-6, 1)).any() or chi2_first > 500
+
+
+def test_a_loop_can_be_forced_to_a_context_option(reference_calibration, system, tmp_path, capsys):
+    data = json.loads((REFERENCE / "generated" / "calibration.json").read_text())
+    assert data["detectors"]["speed"]["report"]["cusum"]["h"] > 0
+    out = tmp_path / "c.json"
+    assert main(["calibrate", "--pfa", "1e-6", str(DATASET / "nominal.csv"), "--load", str(DATASET / "load.csv"),
+                 "--model", str(REFERENCE / "generated" / "model.json"), "--choose", "speed=fixed/adaptive",
+                 "-o", str(out)]) == 0
+    forced = json.loads(out.read_text())["detectors"]["speed"]
+    assert forced["threshold"]["kind"] == "adaptive" and forced["estimation"]["kind"] == "fixed"
+    assert "chosen by the user" in forced["report"]["chosen"]["why"]
+    assert main(["calibrate", "--pfa", "1e-6", "--choose", "speed=magic/fixed", "-o", str(out)]) == 2
+    assert "--choose" in capsys.readouterr().err
+
+
+def test_a_log_of_another_system_is_refused(tmp_path, capsys):
+    log = tmp_path / "other.csv"
+    log.write_text("t,speed,pwm\n" + "".join(f"{k * 0.05:.2f},{k % 7},{k % 5}\n" for k in range(400)))
+    assert main(["calibrate", str(log), "--pfa", "1e-3", "--model", str(REFERENCE / "generated" / "model.json"),
+                 "-o", str(tmp_path / "c.json")]) == 2
+    assert "lacks signal" in capsys.readouterr().err and not (tmp_path / "c.json").exists()

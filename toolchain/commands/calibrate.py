@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..artifacts import AtomicOutputs
-from ..detect.calibrate import calibrate
+from ..detect.calibrate import ESTIMATIONS, THRESHOLDS, calibrate
 from ..errors import InputError
 from ..system import load_system
 
@@ -25,6 +25,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", default="generated/model.json", help="from idtool identify")
     p.add_argument("--system", default="dc_motor", help="built-in system name or path to a system TOML")
     p.add_argument("--seed", type=int, default=0, help="seed of the Monte Carlo and of the simulated S2 check")
+    p.add_argument("--choose", action="append", default=[], metavar="LOOP=ESTIMATION/THRESHOLD",
+                   help="force a loop's context handling, e.g. speed=adaptive/fixed (the paper's adaptive "
+                        "estimation) or speed=fixed/adaptive (adaptive thresholding); estimation: fixed, adaptive, "
+                        "additive, disturbance; threshold: fixed, adaptive")
     p.add_argument("-o", "--output", default="generated/calibration.json", metavar="FILE")
     p.set_defaults(run=run)
 
@@ -33,9 +37,18 @@ def run(args: argparse.Namespace) -> int:
     if Path(args.output).suffix.lower() != ".json":
         raise InputError(args.output, "the calibration artifact must be a .json file")
     system = load_system(args.system)
+    choices = {}
+    for text in args.choose:
+        loop, _, rest = text.partition("=")
+        estimation, _, threshold = rest.partition("/")
+        if loop not in system.loops or estimation not in ESTIMATIONS or threshold not in THRESHOLDS:
+            raise InputError("--choose", f"expected LOOP=ESTIMATION/THRESHOLD with LOOP one of {', '.join(system.loops)}, "
+                                         f"ESTIMATION one of {', '.join(ESTIMATIONS)}, THRESHOLD one of "
+                                         f"{', '.join(THRESHOLDS)}; got {text!r}")
+        choices[loop] = (estimation, threshold)
     nominal = args.logs or system.default_logs("nominal")
     load = args.load if args.load is not None else (system.default_logs("load") if "load" in system.datasets else [])
-    result = calibrate(system, args.model, nominal, load, args.pfa, args.seed)
+    result = calibrate(system, args.model, nominal, load, args.pfa, args.seed, choices=choices)
     with AtomicOutputs() as out:
         out.write_bytes(args.output, result.to_json_bytes())
     for name, det in result.detectors.items():
@@ -53,5 +66,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"  consistency: mean NIS {rep['consistency']['mean_nis']:.3f} in {[round(v, 3) for v in rep['consistency']['nis_interval_99']]}"
               f", Ljung-Box p = {rep['consistency']['ljung_box_p']:.2g}")
         print(f"  chosen: {rep['chosen']['why']}")
+        if not rep["consistency"]["accepted"]:
+            print(f"  warning: {rep['consistency']['verdict']}")
     print(f"wrote {args.output}")
     return 0

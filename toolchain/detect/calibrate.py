@@ -31,12 +31,15 @@ from ..context import indicator as context_indicator
 from ..ident.lti import StateSpaceModel
 from ..logs import SampledLog, read_log
 from ..system import SystemDescription
+from . import cusum
 from .kalman import SteadyStateFilter, steady_state
 from .noise import als, innovation_mle, q_basis
 from .thresholds import adaptive_threshold, clopper_pearson_upper, fixed_threshold
 
 TRANSIENT = 100  # samples skipped at the start of each log while the filter converges
 DETECTION_WINDOW = 10  # an attack counts as detected when an alarm comes within this many samples
+SMALL_ATTACK = 0.03  # the "small" S2 bias the optional CUSUM is shown on
+CUSUM_SHIFT = 1.0  # the optional CUSUM is tuned for a mean shift of one innovation standard deviation
 PAPER_HAND_SET = {"speed": {"Q": 0.005, "R": 0.1}, "controller": {"Q": 0.5, "R": 0.0005},
                   "current": {"Q": "1e-5 I", "R": 0.2}}
 
@@ -251,6 +254,8 @@ def _loop_data(system, model: StateSpaceModel, logs: list[SampledLog], model_dat
         t = log.samples
         needed = set(model.inputs) | set(model.outputs)
         missing = needed - set(t.columns)
+        if system.roles.context and system.roles.context[0] not in t.columns:
+            missing.add(system.roles.context[0])
         if missing:
             raise InputError(log.source, f"log lacks signal {sorted(missing)[0]!r} that the model of "
                                          f"{', '.join(model.outputs)} needs (a log of another system?)")
@@ -277,6 +282,8 @@ def _consistency(det: Detector, data: LoopData) -> dict:
     """Mean NIS inside its chi-square interval, and Ljung-Box whiteness of the innovations."""
     rs = [det.residuals(u, y, c)[TRANSIENT:] for u, y, c in zip(data.u, data.y, data.c)]
     r = np.vstack(rs)
+    if det.limits is not None:  # saturated commands carry no innovation (their residual is exactly 0)
+        r = r[r[:, 0] != 0.0]
     z = det.filt.power(r)
     n, dof = len(z), det.filt.dof
     lo, hi = stats.chi2.ppf([0.005, 0.995], n * dof) / n
@@ -287,11 +294,25 @@ def _consistency(det: Detector, data: LoopData) -> dict:
     p_lb = float(stats.chi2.sf(q_lb, h))
     return {"mean_nis": float(z.mean()), "nis_interval_99": [float(lo), float(hi)],
             "nis_consistent": bool(lo <= z.mean() <= hi), "ljung_box_q": q_lb, "ljung_box_p": p_lb,
-            "white": p_lb > 0.01, "lag1_correlation": float(rho[0])}
+            "white": p_lb > 0.01, "lag1_correlation": float(rho[0]),
+            "accepted": bool(lo <= z.mean() <= hi and p_lb > 0.01),
+            "verdict": ("consistent: mean NIS inside its 99 % chi-square interval and white innovations"
+                        if lo <= z.mean() <= hi and p_lb > 0.01 else
+                        "not consistent: " + "; ".join(
+                            ([f"mean NIS {z.mean():.3f} outside [{lo:.3f}, {hi:.3f}]"] if not lo <= z.mean() <= hi else [])
+                            + ([f"innovations not white (Ljung-Box p = {p_lb:.2g}, lag-1 correlation {rho[0]:.2f}"
+                                + (": a quantized count difference (encoder) looks like this" if -0.7 < rho[0] < -0.35 else "")
+                                + ")"] if p_lb <= 0.01 else [])))}
+
+
+ESTIMATIONS = ("fixed", "adaptive", "additive", "disturbance")
+THRESHOLDS = ("fixed", "adaptive")
 
 
 def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: list[str | Path],
-              load_paths: list[str | Path], pfa: float, seed: int = 0, attack_check: bool = True) -> Calibration:
+              load_paths: list[str | Path], pfa: float, seed: int = 0, attack_check: bool = True,
+              choices: dict[str, tuple[str, str]] | None = None) -> Calibration:
+    """`choices` forces a loop's (estimation, threshold) instead of the scored default."""
     if not 0.0 < pfa < 1.0:
         raise InputError("--pfa", f"must lie strictly between 0 and 1, got {pfa:g}")
     model_data = load_model(model_path, system)
@@ -311,7 +332,7 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
             limits = model_data["validation"][name].get("command_limits")
             limits = tuple(limits) if limits else None
         det, rep = _calibrate_loop(system, name, loop.kind, model, amap, limits, context, nominal, loaded,
-                                   attack_logs, pfa, rng, model_data)
+                                   attack_logs, pfa, rng, model_data, (choices or {}).get(name))
         detectors[name], reports[name] = det, rep
     sources = {"model_sha256": hashlib.sha256(Path(model_path).read_bytes()).hexdigest(),
                "nominal": [{"path": display_path(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest()}
@@ -322,10 +343,12 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
 
 
 def _attack_logs(system: SystemDescription, seed: int) -> dict[str, SampledLog]:
-    """A simulated S2 (internal sensor attack) and S3 (the same under load) run, to score options."""
+    """Simulated S2 (internal sensor attack), S3 (the same under load) and a small S2 (+3 %)."""
     from ..sim import sampled, scenario, simulate
 
-    return {name: sampled(simulate(system, scenario(name, 30.0), 30.0, seed + 1000)) for name in ("S2", "S3")}
+    logs = {name: sampled(simulate(system, scenario(name, 30.0), 30.0, seed + 1000)) for name in ("S2", "S3")}
+    logs["S2_small"] = sampled(simulate(system, scenario("S2", 30.0, magnitude=SMALL_ATTACK), 30.0, seed + 1000))
+    return logs
 
 
 def _noise(name: str, kind: str, model: StateSpaceModel, data: LoopData, system: SystemDescription,
@@ -397,7 +420,7 @@ def _controller_q(A, B, C, D, R, e_segments, u_segments, limits) -> float:
 
 
 def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, loaded, attack_logs, pfa, rng,
-                    model_data):
+                    model_data, forced: tuple[str, str] | None = None):
     """Evaluate every detector option of this loop and keep the default (see module doc).
 
     Every threshold is calibrated on the nominal logs, so that P holds there. The context-blind
@@ -413,6 +436,10 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
         options.append(("disturbance", "fixed"))
         if context:
             options += [("fixed", "adaptive"), ("disturbance", "adaptive")]
+    if forced is not None and forced not in options:
+        available = ", ".join(f"{e}/{t}" for e, t in options)
+        raise InputError("--choose", f"loop {name!r} cannot use {forced[0]}/{forced[1]} with these models and "
+                                     f"logs (available: {available})")
     evaluated = []
     for estimation, threshold_kind in options:
         aware = (estimation, threshold_kind) != ("fixed", "fixed")
@@ -438,6 +465,8 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
             score.update({"false_alarms_under_load": alarms, "load_samples": n,
                           "load_false_alarm_rate": alarms / n, "load_fa_upper_95": clopper_pearson_upper(alarms, n)})
         for scen, log in attack_logs.items():
+            if scen == "S2_small":
+                continue
             t = log.samples
             d = _loop_data(system, model, [log], model_data)
             flags = det.alarms(d.u[0], d.y[0], d.c[0])
@@ -448,12 +477,49 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
             score[f"{scen}_delay_samples"] = int(hits[0]) if hits.size else None
             score[f"{scen}_detected"] = bool(hits.size and hits[0] <= DETECTION_WINDOW)
             score[f"{scen}_false_alarms_outside_attack"] = int(flags[TRANSIENT:][~attacked[TRANSIENT:]].sum())
+        consistency = _consistency(det, tuning)
+        score["consistent"] = consistency["accepted"]
+        score["mean_nis"] = consistency["mean_nis"]
         evaluated.append((det, {"noise": noise_report, "threshold": threshold_report}, score))
     chosen, why = _choose(evaluated)
+    if forced is not None:
+        chosen = next(e for e in evaluated if (e[2]["estimation"], e[2]["threshold"]) == forced)
+        why = f"{forced[0]} estimation + {forced[1]} threshold chosen by the user (--choose); the scored default: {why}"
     det, parts, _ = chosen
     report = {**parts, "consistency": _consistency(det, data_nom), "options": [s for _, _, s in evaluated],
-              "chosen": {"estimation": det.estimation, "threshold": det.threshold_kind, "why": why}}
+              "chosen": {"estimation": det.estimation, "threshold": det.threshold_kind, "why": why},
+              "cusum": _cusum_report(det, data_nom, data_load, pfa, rng, system, model_data, attack_logs)}
     return det, report
+
+
+def _cusum_report(det: Detector, data_nom: LoopData, data_load: LoopData | None, pfa: float, rng,
+                  system=None, model_data=None, attack_logs=None) -> dict:
+    """The optional CUSUM on this loop's normalized residual: tuning and what it does on the logs."""
+    if det.filt.dof != 1:
+        return {"note": "CUSUM is offered for single-output loops"}
+    rep = cusum.tune(pfa, CUSUM_SHIFT, rng)
+    sigma = float(np.sqrt(det.filt.Sigma[0, 0]))
+    for label, data in (("nominal", data_nom), ("load", data_load)):
+        if data is None:
+            continue
+        alarms = 0
+        for u, y, c in zip(data.u, data.y, data.c):
+            s = det.residuals(u, y, c)[TRANSIENT:, 0] / sigma
+            alarms += int(cusum.run(s, rep["kappa"], rep["h"]).sum())
+        rep[f"alarms_on_{label}_logs"] = alarms
+    small = (attack_logs or {}).get("S2_small")
+    if small is not None:
+        d = _loop_data(system, det.model, [small], model_data)
+        attacked = small.samples["true_attack"].to_numpy() == 1
+        first = int(np.argmax(attacked))
+        s = det.residuals(d.u[0], d.y[0], d.c[0])[:, 0] / sigma
+        hits_c = np.flatnonzero(cusum.run(s, rep["kappa"], rep["h"])[first:])
+        hits_x = np.flatnonzero(det.alarms(d.u[0], d.y[0], d.c[0])[first:])
+        rep["small_S2"] = {"bias": SMALL_ATTACK, "cusum_delay_samples": int(hits_c[0]) if hits_c.size else None,
+                           "chi2_delay_samples": int(hits_x[0]) if hits_x.size else None}
+    rep["note"] = ("stateful: alarms come in clusters; the MRL assumes white Gaussian innovations, so the counts "
+                   "on the logs are what to trust where the innovations are not white")
+    return rep
 
 
 def _merge(a: LoopData, b: LoopData | None) -> LoopData:
@@ -462,7 +528,8 @@ def _merge(a: LoopData, b: LoopData | None) -> LoopData:
 
 def _choose(evaluated):
     """Fewest false alarms under load among the options that detect S2 (and S3) within
-    DETECTION_WINDOW samples; ties go to the higher per-sample detection rate."""
+    DETECTION_WINDOW samples; ties go to the higher per-sample detection rate, then to the
+    innovations closest to consistent (mean NIS nearest 1)."""
     if len(evaluated) == 1:
         return evaluated[0], "the only option for this loop (no context dependence modelled)"
 
@@ -475,7 +542,8 @@ def _choose(evaluated):
                 f" (delay {s.get('S2_delay_samples')})")
 
     eligible = [e for e in evaluated if detects(e[2])] or evaluated
-    chosen = min(eligible, key=lambda e: (e[2].get("load_false_alarm_rate", 0.0), -(e[2].get("S2_detection_rate") or 0.0)))
+    chosen = min(eligible, key=lambda e: (e[2].get("load_false_alarm_rate", 0.0), -(e[2].get("S2_detection_rate") or 0.0),
+                                          abs(e[2]["mean_nis"] - 1.0)))
     s = chosen[2]
     clause = "among the options that detect S2 and S3" if any(detects(e[2]) for e in evaluated) else \
         "(no option detects S2 on this loop, which is expected where the attack does not reach it)"
