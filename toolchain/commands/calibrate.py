@@ -67,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
               f", Ljung-Box p = {rep['consistency']['ljung_box_p']:.2g}")
         print(f"  chosen: {rep['chosen']['why']}")
         if not rep["consistency"]["accepted"]:
-            print(f"  warning: {rep['consistency']['verdict']}")
+            print(f"  warning: tuning not accepted ({noise.get('used', 'als')} kept, the closest): "
+                  f"{rep['consistency']['verdict']}")
     print(f"wrote {args.output}")
     return 0

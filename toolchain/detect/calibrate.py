@@ -33,7 +33,7 @@ from ..logs import SampledLog, read_log
 from ..system import SystemDescription
 from . import cusum
 from .kalman import SteadyStateFilter, steady_state
-from .noise import als, innovation_mle, q_basis
+from .noise import als, innovation_mle, q_basis, quantization_step
 from .thresholds import adaptive_threshold, clopper_pearson_upper, fixed_threshold
 
 TRANSIENT = 100  # samples skipped at the start of each log while the filter converges
@@ -376,7 +376,14 @@ def _noise(name: str, kind: str, model: StateSpaceModel, data: LoopData, system:
         walk = np.zeros_like(A)
         walk[n:, n:] = np.eye(A.shape[0] - n)
         basis = [first, walk]
-    est = als(A, B, C, D, u, y, model.output_offset, shape=shape, fixed_R=fixed_R, basis=basis)
+    R_floor = None
+    if kind != "controller":
+        step = quantization_step(np.concatenate(y))
+        if step is not None:
+            R_floor = np.atleast_2d(step ** 2 / 12.0)
+            prior = (f"{model.outputs[0]} lies on a grid of {step:g} (a counting sensor): R >= step^2 / 12 = "
+                     f"{R_floor[0, 0]:.4g}")
+    est = als(A, B, C, D, u, y, model.output_offset, shape=shape, fixed_R=fixed_R, basis=basis, R_floor=R_floor)
     Q, R = est.Q, est.R
     if kind == "controller":
         # Software: no process noise but what the linear law cannot express. ALS sees the
@@ -446,14 +453,14 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
         tuning = _merge(data_nom, data_load) if aware else data_nom
         probe = Detector(name, model, None, estimation, amap, "fixed", 0.0, context=context, limits=limits)
         Q, R, noise_report = _noise(name, kind, model, tuning, system, probe)
-        filt = steady_state(*probe.matrices(), Q, R)
-        det = Detector(name, model, filt, estimation, amap, "fixed", 0.0, context=context, limits=limits)
+        det = _accepted_tuning(name, model, probe, Q, R, noise_report, data_nom, estimation, amap, context, limits)
+        filt = det.filt
         z_nom, c_nom = _powers(det, data_nom)
         base = fixed_threshold(z_nom, filt.dof, pfa, rng)  # P holds on nominal data
         det.threshold, threshold_report = base.threshold, base.report
         if threshold_kind == "adaptive":
             z_load, c_load = _powers(det, data_load)
-            a, b, lp = adaptive_threshold(z_load, c_load, c_nom, pfa, base.threshold)
+            a, b, lp = adaptive_threshold(z_load, c_load, c_nom, pfa, base.threshold, z_nominal=z_nom)
             det.threshold_kind, det.threshold_a, det.threshold = "adaptive", a, b
             det.threshold_c0 = lp["nominal_context_edge"]
             threshold_report = dict(base.report, adaptive={"a": a, "b": b, "context": context, **lp})
@@ -477,7 +484,7 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
             score[f"{scen}_delay_samples"] = int(hits[0]) if hits.size else None
             score[f"{scen}_detected"] = bool(hits.size and hits[0] <= DETECTION_WINDOW)
             score[f"{scen}_false_alarms_outside_attack"] = int(flags[TRANSIENT:][~attacked[TRANSIENT:]].sum())
-        consistency = _consistency(det, tuning)
+        consistency = _consistency(det, data_nom)
         score["consistent"] = consistency["accepted"]
         score["mean_nis"] = consistency["mean_nis"]
         evaluated.append((det, {"noise": noise_report, "threshold": threshold_report}, score))
@@ -520,6 +527,30 @@ def _cusum_report(det: Detector, data_nom: LoopData, data_load: LoopData | None,
     rep["note"] = ("stateful: alarms come in clusters; the MRL assumes white Gaussian innovations, so the counts "
                    "on the logs are what to trust where the innovations are not white")
     return rep
+
+
+def _accepted_tuning(name, model, probe, Q, R, noise_report, nominal, estimation, amap, context, limits) -> Detector:
+    """Accept a tuning only when its innovations are consistent in nominal operation: ALS first,
+    then the innovation-ML values; if neither is, keep the one whose mean NIS is nearest 1 and
+    record that it was not accepted (the report and the command line say why)."""
+    candidates = [("als", Q, R), ("innovation-ml", noise_report["mle"]["Q"], noise_report["mle"]["R"])]
+    tried = []
+    for label, q, r in candidates:
+        try:
+            filt = steady_state(*probe.matrices(), q, r)
+        except Exception:  # an ML value can be degenerate for the augmented models
+            continue
+        det = Detector(name, model, filt, estimation, amap, "fixed", 0.0, context=context, limits=limits)
+        verdict = _consistency(det, nominal)
+        tried.append((label, det, verdict))
+        if verdict["accepted"]:
+            break
+    label, det, verdict = next(((l, d, v) for l, d, v in tried if v["accepted"]), None) or \
+        min(tried, key=lambda t: abs(t[2]["mean_nis"] - 1.0))
+    noise_report["used"] = label
+    noise_report["accepted"] = verdict["accepted"]
+    noise_report["tunings_tried"] = {l: v["verdict"] for l, _, v in tried}
+    return det
 
 
 def _merge(a: LoopData, b: LoopData | None) -> LoopData:

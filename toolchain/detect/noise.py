@@ -50,6 +50,21 @@ def q_basis(A: np.ndarray, B: np.ndarray, shape: str) -> list[np.ndarray]:
     return basis
 
 
+def quantization_step(y: np.ndarray) -> float | None:
+    """The grid a quantized measurement lies on (an encoder's counts), or None.
+
+    The smallest positive difference between distinct values, accepted when every value is a
+    whole multiple of it (to 1e-6) and there are at least 20 distinct levels."""
+    values = np.unique(np.round(np.asarray(y, float).ravel(), 9))
+    if values.size < 20:
+        return None
+    step = float(np.min(np.diff(values)))
+    if step <= 0:
+        return None
+    ratios = (values - values[0]) / step
+    return step if np.max(np.abs(ratios - np.round(ratios))) < 1e-6 else None
+
+
 def _autocov(e: np.ndarray, lags: int) -> np.ndarray:
     e = e - e.mean(axis=0)
     n = len(e)
@@ -77,7 +92,7 @@ def _theory(A, C, L, Qs: list[np.ndarray], Rs: list[np.ndarray], lags: int) -> n
 
 def als(A, B, C, D, u, y, offset, shape: str = "input", fixed_R: np.ndarray | None = None,
         start: tuple[np.ndarray, np.ndarray] | None = None, lags: int = LAGS,
-        basis: list[np.ndarray] | None = None) -> NoiseEstimate:
+        basis: list[np.ndarray] | None = None, R_floor: np.ndarray | None = None) -> NoiseEstimate:
     """ALS estimate of Q (and R unless fixed by a physical prior). `basis` (nonnegative weights)
     overrides `shape`. u, y may be lists of segments: autocovariances are pooled over them."""
     A, B, C = (np.atleast_2d(M) for M in (A, B, C))
@@ -103,7 +118,8 @@ def als(A, B, C, D, u, y, offset, shape: str = "input", fixed_R: np.ndarray | No
     theta = cp.Variable(M.shape[1])
     q_part = sum(theta[i] / scale[i] * Qs[i] for i in range(len(Qs)))
     constraints = [q_part >> 0] if shape == "full" and basis is None else [theta[: len(Qs)] >= 0]
-    constraints.append(theta[len(Qs):] >= 0)
+    r_min = np.zeros(len(Rs)) if R_floor is None else np.diag(np.atleast_2d(R_floor)) * scale[len(Qs):]
+    constraints.append(theta[len(Qs):] >= r_min)  # a physical floor: quantization noise cannot be absent
     problem = cp.Problem(cp.Minimize(cp.sum_squares(Ms @ theta - target)), constraints)
     problem.solve(solver=cp.CLARABEL)
     values = np.asarray(theta.value, float) / scale

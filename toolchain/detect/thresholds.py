@@ -112,7 +112,7 @@ def fixed_threshold(z: np.ndarray, dof: int, pfa: float, rng: np.random.Generato
 
 
 def adaptive_threshold(z_load: np.ndarray, c_load: np.ndarray, c_nominal: np.ndarray, pfa: float, base: float,
-                       bins: int = 6) -> tuple[float, float, dict]:
+                       bins: int = 6, z_nominal: np.ndarray | None = None) -> tuple[float, float, dict]:
     """g(c) = a max(c, c0) + b with a >= 0, c0 the nominal context's upper edge and g(c0) = base,
     so P still holds in nominal operation; beyond c0 at least the threshold each context bin
     needs at its middle (its own tail fit on the load logs): the smallest such line on average
@@ -138,5 +138,14 @@ def adaptive_threshold(z_load: np.ndarray, c_load: np.ndarray, c_nominal: np.nda
     problem.solve(solver=cp.CLARABEL)
     if problem.status not in ("optimal", "optimal_inaccurate"):
         raise NumericalError(None, f"adaptive threshold LP: {problem.status}")
-    return float(a.value), float(b.value), {"nominal_context_edge": c_edge,
+    a_val, b_val = float(a.value), float(b.value)
+    if z_nominal is not None and pfa * z_nominal.size >= 10:
+        # where the data resolve P, set b so that the adaptive threshold itself has rate P on the
+        # nominal data (nominal samples beyond c0 get a higher threshold too), then restore the
+        # bins' needs with the slope
+        mids = [(0.5 * (lo + hi), need) for lo, hi, need in needs]
+        for _ in range(3):
+            b_val = float(np.quantile(z_nominal - a_val * np.maximum(c_nominal, c_edge), 1.0 - pfa))
+            a_val = max([a_val] + [(need - b_val) / mid for mid, need in mids if mid > 0])
+    return a_val, b_val, {"nominal_context_edge": c_edge,
                                              "bins": [{"context": [lo, hi], "needed": need} for lo, hi, need in needs]}
