@@ -26,10 +26,11 @@ system-packages:
 	  fi; \
 	else echo "not root: skipping apt-get of $(APT_PACKAGES)"; fi
 
-# The main job on the embedded default dataset.
+# The main job on the embedded default dataset: simulate, identify, calibrate (into generated/demo/).
 demo: venv
-	$(BIN)/idtool simulate --scenario nominal --duration 30 --seed 2 -o generated/demo/nominal.csv -o generated/demo/nominal.log
 	$(BIN)/idtool simulate --scenario S8 --duration 30 --seed 2 -o generated/demo/S8.csv -o generated/demo/S8.log
+	$(BIN)/idtool identify -o generated/demo/model.json
+	$(BIN)/idtool calibrate --pfa 1e-6 --model generated/demo/model.json -o generated/demo/calibration.json
 
 test: test-venv system-packages
 	$(BIN)/python -m pytest
