@@ -7,6 +7,8 @@ import tempfile
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 
 def display_path(path: str | Path) -> str:
     """How an artifact names an input file: relative to the working directory when inside it, so
@@ -67,3 +69,22 @@ class AtomicOutputs:
             self.commit()
         else:
             self.discard()
+
+
+def json_ready(value):
+    """JSON-ready: numpy scalars and arrays to Python, floats rounded to 12 significant digits
+    (BLAS summation order must not leak into the artifact's bytes)."""
+    if isinstance(value, dict):
+        return {k: json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_ready(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return json_ready(value.tolist())
+    if isinstance(value, (np.floating, float)):
+        v = float(value)
+        return float(f"{v:.12g}") if np.isfinite(v) else (None if np.isnan(v) else v)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value

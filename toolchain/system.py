@@ -112,12 +112,6 @@ class SystemDescription:
             raise InputError(self.path, "this system has no DBC, so it cannot read or write CAN logs", "dbc")
         return cantools.database.load_file(str(self.dbc_path))
 
-    def signal_by_can_id(self) -> dict[int, list[Signal]]:
-        table: dict[int, list[Signal]] = {}
-        for sig in self.signals.values():
-            table.setdefault(sig.can_id, []).append(sig)
-        return table
-
     def default_logs(self, role: str) -> list[Path]:
         """The logs the system description names for a stage (`[datasets]`), for runs without LOG."""
         if role not in self.datasets:

@@ -24,7 +24,7 @@ import numpy as np
 from scipy import stats
 
 from .. import __version__
-from ..artifacts import display_path
+from ..artifacts import display_path, json_ready
 from ..errors import InputError
 from ..context import context_loop
 from ..context import indicator as context_indicator
@@ -212,9 +212,7 @@ class Calibration:
         return out
 
     def to_json_bytes(self) -> bytes:
-        from ..ident.identify import _plain
-
-        return (json.dumps(_plain(self.to_json()), indent=1) + "\n").encode()
+        return (json.dumps(json_ready(self.to_json()), indent=1) + "\n").encode()
 
 
 def load_model(path: str | Path, system: SystemDescription) -> dict:

@@ -18,7 +18,7 @@ import cvxpy as cp
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from .kalman import SteadyStateFilter, steady_state
+from .kalman import steady_state
 
 LAGS = 15
 
@@ -168,7 +168,3 @@ def innovation_mle(A, B, C, D, u, y, offset, Q_shape: np.ndarray, start: tuple[f
     _, q, r = fit(res.x)
     R = fixed_R if fixed_R is not None else r * np.eye(p)
     return NoiseEstimate(q * Q_shape, np.atleast_2d(R), "innovation-mle")
-
-
-def filter_for(A, B, C, D, estimate: NoiseEstimate) -> SteadyStateFilter:
-    return steady_state(A, B, C, D, estimate.Q, estimate.R)

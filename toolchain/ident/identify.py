@@ -23,7 +23,7 @@ from scipy.signal import lfilter
 
 from .. import __version__
 from ..errors import InputError, NumericalError
-from ..artifacts import display_path
+from ..artifacts import display_path, json_ready
 from ..context import context_loop
 from ..context import indicator as context_indicator
 from ..logs import SampledLog, read_log
@@ -79,26 +79,7 @@ class Identification:
         }
 
     def to_json_bytes(self) -> bytes:
-        return (json.dumps(_plain(self.to_json()), indent=1, allow_nan=True) + "\n").encode()
-
-
-def _plain(value):
-    """JSON-ready: numpy scalars and arrays to Python, floats rounded to 12 significant digits
-    (BLAS summation order must not leak into the artifact's bytes)."""
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _plain(value.tolist())
-    if isinstance(value, (np.floating, float)):
-        v = float(value)
-        return float(f"{v:.12g}") if np.isfinite(v) else (None if np.isnan(v) else v)
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.bool_):
-        return bool(value)
-    return value
+        return (json.dumps(json_ready(self.to_json()), indent=1, allow_nan=True) + "\n").encode()
 
 
 @dataclass
