@@ -388,10 +388,12 @@ def _noise(name: str, kind: str, model: StateSpaceModel, data: LoopData, system:
         # saturation episodes as noise, so its value is reported, not used; Q is instead the
         # innovation-ML value for the saturation-aware residual generator the IDS runs (it
         # absorbs the small errors of the identified gains, which an integrator accumulates).
-        q_ml = _controller_q(A, B, C, D, fixed_R, u, y, probe.limits)
+        q_ml, r_ml = _controller_noise(A, B, C, D, fixed_R, u, y, probe.limits)
         est.notes.append(f"ALS gives Q = {float(Q[0, 0]):.3g}, inflated by saturation episodes; the "
-                         f"saturation-aware innovation ML gives Q = {q_ml:.3g}, used")
-        Q = q_ml * np.eye(A.shape[0])
+                         f"saturation-aware innovation ML gives Q = {q_ml:.3g}, R = {r_ml:.4g} (rounding prior "
+                         f"{fixed_R[0, 0]:.4g}), used")
+        Q, R = q_ml * np.eye(A.shape[0]), np.atleast_2d(r_ml)
+        fixed_R = R
     q_shape = Q / max(float(np.trace(Q)), 1e-300) if float(np.trace(Q)) > 0 else (
         q_basis(A, B, shape)[0] if shape == "input" else np.eye(A.shape[0]))
     q_scalar = float(np.trace(Q) / max(np.trace(q_shape), 1e-300))
@@ -403,25 +405,27 @@ def _noise(name: str, kind: str, model: StateSpaceModel, data: LoopData, system:
     return Q, R, report
 
 
-def _controller_q(A, B, C, D, R, e_segments, u_segments, limits) -> float:
-    """Innovation ML of a scalar Q for the saturation-aware controller residuals (1-D search)."""
-    from scipy.optimize import minimize_scalar
+def _controller_noise(A, B, C, D, R_prior, e_segments, u_segments, limits) -> tuple[float, float]:
+    """Innovation ML of scalar (Q, R) for the saturation-aware controller residuals.
 
-    r0 = float(R[0, 0])
+    R starts at the rounding prior LSB^2 / 12, which is exact only when the unrounded command's
+    fraction is uniform; a controller fed quantized measurements rounds a lattice of values, so
+    the data decide."""
+    from scipy.optimize import minimize
 
-    def cost(log_q):
-        f = steady_state(A, B, C, D, np.exp(log_q) * np.eye(A.shape[0]), R)
-        total, n = 0.0, 0
+    def cost(log_qr):
+        f = steady_state(A, B, C, D, np.exp(log_qr[0]) * np.eye(A.shape[0]), [[np.exp(log_qr[1])]])
+        total = 0.0
         for e, u in zip(e_segments, u_segments):
             res = saturating_residuals(f, e, u, limits or (-np.inf, np.inf))[TRANSIENT:, 0]
             res = res[res != 0.0]
             total += float(np.sum(res ** 2)) / float(f.Sigma[0, 0]) + len(res) * np.log(float(f.Sigma[0, 0]))
-            n += len(res)
         return 0.5 * total
 
-    best = minimize_scalar(cost, bounds=(np.log(1e-8 * r0), np.log(10 * r0)), method="bounded",
-                           options={"xatol": 1e-3})
-    return float(np.exp(best.x))
+    r0 = float(np.atleast_2d(R_prior)[0, 0])
+    best = minimize(cost, [np.log(1e-3 * r0), np.log(r0)], method="Nelder-Mead",
+                    options={"xatol": 1e-3, "fatol": 1e-3, "maxiter": 200})
+    return float(np.exp(best.x[0])), float(np.exp(best.x[1]))
 
 
 def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, loaded, attack_logs, pfa, rng,
