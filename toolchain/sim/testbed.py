@@ -330,6 +330,7 @@ class Testbed:
         self._plant_t = 0
         self._cell = -1
         self._cell_torque = 0.0
+        self._cell_load = 0.0
         self._pwm_integral = 0.0
         self._load_integral = 0.0
         self._window_start = 0
