@@ -9,7 +9,6 @@ import pytest
 
 from toolchain.sim import Attack, sampled, scenario, simulate
 from toolchain.sim.scenarios import with_extra
-from toolchain.system import load_system
 
 SPEED, PWM = 0x110, 0x120
 START, STOP = 4.0, 8.0  # the default window for a 12 s run

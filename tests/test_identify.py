@@ -12,7 +12,7 @@ import pytest
 from scipy.signal import lfilter
 
 from toolchain.cli import main
-from toolchain.errors import InputError, NumericalError
+from toolchain.errors import NumericalError
 from toolchain.ident.checks import require_usable
 from toolchain.ident.identify import identify
 from toolchain.ident.lti import StateSpaceModel, observable_canonical

@@ -30,6 +30,7 @@ from ..context import context_loop
 from ..context import indicator as context_indicator
 from ..ident.lti import StateSpaceModel
 from ..logs import SampledLog, read_log
+from ..sim import sampled, scenario, simulate
 from ..system import SystemDescription
 from . import cusum
 from .kalman import SteadyStateFilter, steady_state
@@ -342,8 +343,6 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
 
 def _attack_logs(system: SystemDescription, seed: int) -> dict[str, SampledLog]:
     """Simulated S2 (internal sensor attack), S3 (the same under load) and a small S2 (+3 %)."""
-    from ..sim import sampled, scenario, simulate
-
     logs = {name: sampled(simulate(system, scenario(name, 30.0), 30.0, seed + 1000)) for name in ("S2", "S3")}
     logs["S2_small"] = sampled(simulate(system, scenario("S2", 30.0, magnitude=SMALL_ATTACK), 30.0, seed + 1000))
     return logs
@@ -449,13 +448,16 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
         available = ", ".join(f"{e}/{t}" for e, t in options)
         raise InputError("--choose", f"loop {name!r} cannot use {forced[0]}/{forced[1]} with these models and "
                                      f"logs (available: {available})")
+    attack_data = {scen: (_loop_data(system, model, [log], model_data), log.samples["true_attack"].to_numpy() == 1)
+                   for scen, log in attack_logs.items() if scen != "S2_small"}
     evaluated = []
     for estimation, threshold_kind in options:
         aware = (estimation, threshold_kind) != ("fixed", "fixed")
         tuning = _merge(data_nom, data_load) if aware else data_nom
         probe = Detector(name, model, None, estimation, amap, "fixed", 0.0, context=context, limits=limits)
         Q, R, noise_report = _noise(name, kind, model, tuning, system, probe)
-        det = _accepted_tuning(name, model, probe, Q, R, noise_report, data_nom, estimation, amap, context, limits)
+        det, consistency = _accepted_tuning(name, model, probe, Q, R, noise_report, data_nom, estimation, amap,
+                                            context, limits)
         filt = det.filt
         z_nom, c_nom = _powers(det, data_nom)
         base = fixed_threshold(z_nom, filt.dof, pfa, rng)  # P holds on nominal data
@@ -473,29 +475,24 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
             n = sum(len(u) - TRANSIENT for u in data_load.u)
             score.update({"false_alarms_under_load": alarms, "load_samples": n,
                           "load_false_alarm_rate": alarms / n, "load_fa_upper_95": clopper_pearson_upper(alarms, n)})
-        for scen, log in attack_logs.items():
-            if scen == "S2_small":
-                continue
-            t = log.samples
-            d = _loop_data(system, model, [log], model_data)
+        for scen, (d, attacked) in attack_data.items():
             flags = det.alarms(d.u[0], d.y[0], d.c[0])
-            attacked = t["true_attack"].to_numpy() == 1
             first = int(np.argmax(attacked))
             hits = np.flatnonzero(flags[first:])
             score[f"{scen}_detection_rate"] = float(flags[attacked].mean()) if attacked.any() else None
             score[f"{scen}_delay_samples"] = int(hits[0]) if hits.size else None
             score[f"{scen}_detected"] = bool(hits.size and hits[0] <= DETECTION_WINDOW)
             score[f"{scen}_false_alarms_outside_attack"] = int(flags[TRANSIENT:][~attacked[TRANSIENT:]].sum())
-        consistency = _consistency(det, data_nom)
         score["consistent"] = consistency["accepted"]
         score["mean_nis"] = consistency["mean_nis"]
-        evaluated.append((det, {"noise": noise_report, "threshold": threshold_report}, score))
+        evaluated.append((det, {"noise": noise_report, "threshold": threshold_report, "consistency": consistency},
+                          score))
     chosen, why = _choose(evaluated)
     if forced is not None:
         chosen = next(e for e in evaluated if (e[2]["estimation"], e[2]["threshold"]) == forced)
         why = f"{forced[0]} estimation + {forced[1]} threshold chosen by the user (--choose); the scored default: {why}"
     det, parts, _ = chosen
-    report = {**parts, "consistency": _consistency(det, data_nom), "options": [s for _, _, s in evaluated],
+    report = {**parts, "options": [s for _, _, s in evaluated],
               "chosen": {"estimation": det.estimation, "threshold": det.threshold_kind, "why": why},
               "cusum": _cusum_report(det, data_nom, data_load, pfa, rng, system, model_data, attack_logs)}
     return det, report
@@ -531,7 +528,8 @@ def _cusum_report(det: Detector, data_nom: LoopData, data_load: LoopData | None,
     return rep
 
 
-def _accepted_tuning(name, model, probe, Q, R, noise_report, nominal, estimation, amap, context, limits) -> Detector:
+def _accepted_tuning(name, model, probe, Q, R, noise_report, nominal, estimation, amap, context,
+                     limits) -> tuple[Detector, dict]:
     """Accept a tuning only when its innovations are consistent in nominal operation: ALS first,
     then the innovation-ML values; if neither is, keep the one whose mean NIS is nearest 1 and
     record that it was not accepted (the report and the command line say why)."""
@@ -552,7 +550,7 @@ def _accepted_tuning(name, model, probe, Q, R, noise_report, nominal, estimation
     noise_report["used"] = label
     noise_report["accepted"] = verdict["accepted"]
     noise_report["tunings_tried"] = {l: v["verdict"] for l, _, v in tried}
-    return det
+    return det, verdict
 
 
 def _merge(a: LoopData, b: LoopData | None) -> LoopData:

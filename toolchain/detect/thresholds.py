@@ -15,7 +15,6 @@ above the threshold each bin of the context signal needs, a linear program in cv
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import cvxpy as cp

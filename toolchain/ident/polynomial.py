@@ -210,7 +210,7 @@ def output_error(segments: list[tuple[np.ndarray, np.ndarray]], s: Structure,
     """
     start = start or iv(segments, s)
     f0 = _stabilize(start.den)[1:]
-    n_seg, n_init = len(segments), s.n_init
+    n_init = s.n_init
     p_core = s.nb + s.nf
     theta = np.concatenate([start.b, f0, [start.offset if estimate_offset else 0.0]])
     # initial conditions from the start model, by linear least squares per segment
