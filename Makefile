@@ -26,11 +26,12 @@ system-packages:
 	  fi; \
 	else echo "not root: skipping apt-get of $(APT_PACKAGES)"; fi
 
-# The main job on the embedded default dataset: simulate, identify, calibrate (into generated/demo/).
+# The main job on the embedded default dataset: simulate, identify, calibrate, localize (into generated/demo/).
 demo: venv
 	$(BIN)/idtool simulate --scenario S8 --duration 30 --seed 2 -o generated/demo/S8.csv -o generated/demo/S8.log
 	$(BIN)/idtool identify -o generated/demo/model.json
 	$(BIN)/idtool calibrate --pfa 1e-6 --model generated/demo/model.json -o generated/demo/calibration.json
+	$(BIN)/idtool localize --runs 4 --jobs 2 --model generated/demo/model.json --calibration generated/demo/calibration.json -o generated/demo/localization.json
 
 test: test-venv system-packages
 	$(BIN)/python -m pytest
@@ -44,6 +45,7 @@ bench: venv .venv-bench/bin/python
 	$(BIN)/python bench/run.py
 	$(BIN)/python bench/identify.py --sippy-python .venv-bench/bin/python
 	$(BIN)/python bench/calibrate.py --bench-python .venv-bench/bin/python
+	$(BIN)/python bench/localize.py
 
 # Regenerate the committed reference logs with the commands written in datasets/dc_motor/README.md.
 datasets: venv

@@ -10,10 +10,10 @@ import argparse
 import sys
 
 from . import __version__
-from .commands import calibrate, decode, identify, simulate
+from .commands import calibrate, decode, identify, localize, simulate
 from .errors import InputError
 
-COMMANDS = (simulate, decode, identify, calibrate)
+COMMANDS = (simulate, decode, identify, calibrate, localize)
 
 
 class _Parser(argparse.ArgumentParser):

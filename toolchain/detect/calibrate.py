@@ -581,3 +581,43 @@ def _choose(evaluated):
     why = f"{s['estimation']} estimation + {s['threshold']} threshold has the fewest false alarms under load {clause}; " \
           + "; ".join(label(o) for _, _, o in evaluated)
     return chosen, why
+
+
+def load_detectors(path: str | Path, system: SystemDescription, model_data: dict) -> dict[str, Detector]:
+    """The detectors of a calibration.json, as the IDS runs them (the inverse of to_json)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "no calibration: run `idtool calibrate --pfa P` first (it writes "
+                               "generated/calibration.json)")
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(path, f"not a calibration.json: {exc}") from None
+    if data.get("system") != system.name:
+        raise InputError(path, f"calibration is of system {data.get('system')!r}, not {system.name!r}")
+    detectors = {}
+    for name in system.loops:
+        spec = data.get("detectors", {}).get(name)
+        if spec is None:
+            raise InputError(path, f"no detector for loop {name!r}: calibrate again with this system")
+        m = {k: np.atleast_2d(np.asarray(spec[k], float)) for k in ("A", "B", "C", "D", "Q", "R", "P", "K", "Sigma")}
+        filt = SteadyStateFilter(m["A"], m["B"], m["C"], m["D"], m["Q"], m["R"], m["P"], m["K"], m["Sigma"])
+        est, thr = spec["estimation"], spec["threshold"]
+        amap = None
+        if est["kind"] == "adaptive":
+            amap = {"slope": est["slope"], "intercept": est["intercept"], "d": est["d"], "e": est["e"]}
+        elif est["kind"] == "additive":
+            amap = {"additive": est["gain"]}
+        det = Detector(name, StateSpaceModel.from_json(model_data["models"][name]), filt, est["kind"], amap,
+                       thr["kind"], float(thr["g"] if thr["kind"] == "fixed" else thr["b"]),
+                       context=system.roles.context[0] if system.roles.context else None,
+                       limits=tuple(spec["command_limits"]) if spec.get("command_limits") else None)
+        if thr["kind"] == "adaptive":
+            det.threshold_a, det.threshold_c0 = float(thr["a"]), float(thr["c0"])
+        detectors[name] = det
+    return detectors
+
+
+def loop_data(system: SystemDescription, detector: Detector, log: SampledLog, model_data: dict) -> LoopData:
+    """One log's (u, y, c) for a detector: what it reads from the bus."""
+    return _loop_data(system, detector.model, [log], model_data)

@@ -1,0 +1,125 @@
+"""localize: the table is derived from what the detectors observe, and judged on held-out runs."""
+
+from __future__ import annotations
+
+import functools
+import json
+
+import pytest
+
+from toolchain.cli import main
+from toolchain.localize import localize, to_csv, to_markdown
+from toolchain.localize.montecarlo import plan, run_all, truth
+from toolchain.localize.table import PAPER_TABLE_II, derive, localize as lookup, pattern_of
+from toolchain.system import load_system
+
+from .conftest import REPO
+
+CAL, MODEL = str(REPO / "generated" / "calibration.json"), str(REPO / "generated" / "model.json")
+SMALL = ("nominal", "S1", "S2", "S3", "S10")
+
+
+@functools.lru_cache(maxsize=None)
+def _small(jobs: int = 1) -> dict:
+    return localize(load_system("dc_motor"), "dc_motor", CAL, MODEL, runs=2, seed=3, jobs=jobs,
+                    scenarios=SMALL, duration=20.0)
+
+
+def test_plan_is_deterministic_and_varies_the_runs():
+    a, b = plan(4, 1), plan(4, 1)
+    assert a == b
+    s2 = [s for s in a if s.scenario == "S2"]
+    assert len({s.seed for s in s2}) == 4 and len({s.magnitude for s in s2}) == 4
+    assert all(0.07 <= s.magnitude <= 0.13 for s in a)
+    assert [s.held_out for s in s2] == [False, True, False, True]
+    assert plan(4, 2) != a
+
+
+def test_truth_comes_from_the_attack_point_and_the_victim_ecu(system):
+    assert truth(system, "S2") == {"target": "sensor", "class": "internal", "load": False}
+    assert truth(system, "S5") == {"target": "sensor", "class": "external", "load": True}
+    assert truth(system, "S8") == {"target": "controller", "class": "external", "load": False}
+    assert truth(system, "S6")["target"] == "actuator"
+    assert truth(system, "S1") == {"target": None, "class": None, "load": True}
+
+
+def _record(scenario, pattern, context, held_out=False, target=("sensor", "internal"), load=False):
+    return {"spec": {"scenario": scenario, "held_out": held_out}, "target": target[0], "class": target[1],
+            "load": load, "pattern": dict(zip(("speed", "controller", "current"), pattern)),
+            "context_in_window": context, "delay": 1, "monitored_samples": 100, "false_alarm_events": 0,
+            "baseline": {"delay": None, "false_alarm_events": 0}}
+
+
+def test_rows_follow_the_observations_not_a_fixed_table(system):
+    nominal = {"spec": {"scenario": "nominal", "held_out": False}, "target": None, "class": None, "load": False,
+               "pattern": None, "context_q999": 0.1}
+    records = [nominal, _record("S2", (1, 0, 0), 0.0), _record("S6", (1, 0, 0), 0.0, target=("actuator", "internal")),
+               _record("S3", (1, 0, 0), 0.5, load=True)]
+    table = derive(records, system)
+    rows = {tuple(r["pattern"]): r for r in table["rows"]}
+    assert rows[(1, 0, 0, 0)]["ambiguous"] and rows[(1, 0, 0, 0)]["scenarios"] == ["S2", "S6"]
+    assert rows[(1, 0, 0, 1)]["attack"] == "sensor/internal" and rows[(1, 0, 0, 1)]["load"] == [True]
+    assert any("cannot tell" in n for n in table["notes"])
+    # the same scenario observed differently gives a different table
+    records[2] = _record("S6", (0, 0, 1), 0.0, target=("actuator", "internal"))
+    rows = {tuple(r["pattern"]): r for r in derive(records, system)["rows"]}
+    assert not rows[(1, 0, 0, 0)]["ambiguous"] and rows[(0, 0, 1, 0)]["attack"] == "actuator/internal"
+    assert lookup((0, 0, 1, 0), derive(records, system)["rows"])[0] == "actuator/internal"
+    assert lookup((1, 1, 1, 1), derive(records, system)["rows"])[0] == "unknown pattern"
+    assert lookup(None, [])[0] == "not detected"
+
+
+def test_simulated_table_localizes_sensor_and_controller_attacks():
+    result = _small()
+    rows = {r["attack"]: r for r in result["rows"]}
+    s2 = next(r for r in result["rows"] if "S2" in r["scenarios"])
+    s10 = next(r for r in result["rows"] if "S10" in r["scenarios"])
+    assert s2["pattern"][0] == 1 and s2["pairs"] == [["sensor", "internal"]]
+    assert s10["pattern"][1] == 1 and s10["pairs"] == [["controller", "internal"]]
+    assert "sensor/internal" in rows
+    q = result["quality"]["scenarios"]
+    assert q["S2"]["detection_rate"] == 1.0 and q["S2"]["localization_accuracy"] == 1.0
+    assert q["S2"]["delay_median"] <= 3
+    assert q["S10"]["detection_rate"] == 1.0 and q["S10"]["baseline_detection_rate"] == 0.0  # baseline trusts the controller
+    assert q["nominal"]["false_alarm_events"] == 0
+    assert len(result["paper_table_ii"]) == len(PAPER_TABLE_II)
+    md, csv = to_markdown(result), to_csv(result)
+    assert "Beside the paper's Table II" in md and csv.splitlines()[0].startswith("r_speed,r_controller,r_current")
+
+
+def test_jobs_do_not_change_the_result():
+    assert json.dumps(_small(1), sort_keys=True) == json.dumps(_small(2), sort_keys=True)
+
+
+def test_records_do_not_depend_on_the_process_count():
+    specs = [s for s in plan(2, 5, ("S2", "S12"), 15.0)]
+    assert run_all(specs, "dc_motor", CAL, MODEL, 1) == run_all(specs, "dc_motor", CAL, MODEL, 2)
+
+
+def test_context_flag_uses_the_nominal_band(system):
+    rec = _record("S3", (1, 0, 0), 0.3, load=True)
+    assert pattern_of(rec, system, 0.2)[-1] == 1 and pattern_of(rec, system, 0.4)[-1] == 0
+
+
+@pytest.mark.parametrize("argv, expect", [
+    (["--runs", "1"], "--runs"),
+    (["--calibration", "nope.json"], "nope.json"),
+    (["--jobs", "0"], "--jobs"),
+    (["-o", "table.txt"], "table.txt"),
+])
+def test_bad_input_is_one_line_and_exit_2(argv, expect, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    args = ["localize", "--model", MODEL] + (["--calibration", CAL] if "--calibration" not in argv else []) + argv
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and expect in err[0]
+    assert not list(tmp_path.iterdir())
+
+
+def test_committed_localization_is_what_the_stage_writes(tmp_path, monkeypatch):
+    """generated/localization.{json,md,csv}: regenerated byte for byte (10 runs per scenario)."""
+    monkeypatch.chdir(REPO)
+    out = tmp_path / "localization.json"
+    assert main(["localize", "--runs", "10", "--jobs", "2", "-o", str(out)]) == 0
+    for suffix in (".json", ".md", ".csv"):
+        assert out.with_suffix(suffix).read_bytes() == (REPO / "generated" / f"localization{suffix}").read_bytes()

@@ -1,0 +1,95 @@
+"""`localize`: the attack characterization table derived from Monte Carlo runs of every scenario
+through the calibrated detectors, and how well the IDS detects and localizes with it.
+
+montecarlo.py runs and observes; table.py derives the table, judges held-out runs with it, and
+sets it beside the paper's Table II; this module assembles the artifact and its Markdown/CSV.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+from ..artifacts import display_path, json_ready
+from ..errors import InputError
+from ..system import SystemDescription
+from .montecarlo import PATTERN_WINDOW, SCENARIOS, plan, run_all
+from .table import PAPER_COLUMNS, compare_with_paper, derive, quality
+
+
+def localize(system: SystemDescription, system_arg: str, calibration: str, model: str, runs: int, seed: int,
+             jobs: int = 1, scenarios: tuple[str, ...] = SCENARIOS, duration: float | None = None) -> dict:
+    if runs < 2:
+        raise InputError("--runs", f"need at least 2 runs per scenario (one builds the table, one is held out), got {runs}")
+    for path in (calibration, model):
+        if not Path(path).is_file():
+            raise InputError(path, "missing: run `idtool identify` and `idtool calibrate` first")
+    specs = plan(runs, seed, scenarios) if duration is None else plan(runs, seed, scenarios, duration)
+    records = run_all(specs, system_arg, calibration, model, jobs)
+    table = derive(records, system)
+    return {"system": system.name, **table, "pattern_window_samples": PATTERN_WINDOW,
+            "quality": quality(records, table, system), "paper_table_ii": compare_with_paper(table, system),
+            "platform": {"controller_trigger": system.platform.controller_trigger,
+                         "actuator_apply": system.platform.actuator_apply,
+                         "injection_rate": system.platform.injection_rate},
+            "source": {"calibration": display_path(calibration),
+                       "calibration_sha256": hashlib.sha256(Path(calibration).read_bytes()).hexdigest(),
+                       "model_sha256": hashlib.sha256(Path(model).read_bytes()).hexdigest(),
+                       "runs_per_scenario": runs, "seed": seed, "run_duration_s": specs[0].duration}}
+
+
+def to_json_bytes(result: dict) -> bytes:
+    return (json.dumps(json_ready(result), indent=1) + "\n").encode()
+
+
+def _bits(pattern) -> str:
+    return " | ".join("x" if b else ("?" if b is None else " ") for b in pattern)
+
+
+def to_markdown(result: dict) -> str:
+    sig = result["signals"]
+    lines = [f"# Attack characterization: {result['system']}", "",
+             f"Derived from {result['source']['runs_per_scenario']} Monte Carlo runs per scenario (half build the "
+             f"table, half are held out), seed {result['source']['seed']}; pattern over {result['pattern_window_samples']} "
+             f"samples from the first alarm; context band (nominal runs' 99.9 % quantile) "
+             f"{result['context_band']:.4g}." if result["context_band"] is not None else "", "",
+             "| " + " | ".join(sig) + " | attack | load | scenarios (runs) |",
+             "|" + "---|" * (len(sig) + 3)]
+    for row in result["rows"]:
+        runs = ", ".join(f"{s} ({n})" for s, n in row["runs"].items())
+        load = "/".join("with load" if x else "no load" for x in row["load"])
+        lines.append(f"| {_bits(row['pattern'])} | {row['attack']}{' (ambiguous)' if row['ambiguous'] else ''} | "
+                     f"{load} | {runs} |")
+    lines += ["", "## Notes", ""] + [f"- {n}" for n in result["notes"] or ["none"]]
+    lines += ["", "## Beside the paper's Table II", "",
+              "| paper: " + " | ".join(PAPER_COLUMNS) + " | attack | load | ours | agrees |", "|" + "---|" * 8]
+    for c in result["paper_table_ii"]:
+        ours = "; ".join(f"[{_bits(o['pattern'])}] {', '.join(o['scenarios'])}" for o in c["ours"]) or "not observed"
+        lines.append(f"| {_bits(c['paper_pattern'])} | {c['attack']} | {'yes' if c['load'] else 'no'} | {ours} | "
+                     f"{'yes' if c['agrees'] else 'no'} |")
+    q = result["quality"]
+    lines += ["", f"## Held-out runs ({q['held_out_runs']})", "",
+              "| scenario | runs | detected | delay median | delay p95 | localized | false alarms/h | baseline detected | baseline FA/h |",
+              "|" + "---|" * 9]
+    for s, e in q["scenarios"].items():
+        def f(key, fmt="{:.2f}"):
+            return "-" if e.get(key) is None else fmt.format(e[key])
+        lines.append(f"| {s} | {e['runs']} | {f('detection_rate', '{:.0%}')} | {f('delay_median', '{:.0f}')} | "
+                     f"{f('delay_p95', '{:.1f}')} | {f('localization_accuracy', '{:.0%}')} | "
+                     f"{e['false_alarms_per_hour']:.1f} | {f('baseline_detection_rate', '{:.0%}')} | "
+                     f"{e['baseline_false_alarms_per_hour']:.1f} |")
+    lines += ["", "Baseline: the plant residual alone, fixed B, fixed chi-square threshold, controller trusted.", "",
+              "## Confusion (true -> reported)", ""]
+    for t, c in q["confusion"].items():
+        lines.append(f"- {t}: " + ", ".join(f"{k} {v}" for k, v in c.items()))
+    return "\n".join(lines) + "\n"
+
+
+def to_csv(result: dict) -> str:
+    head = ",".join(result["signals"] + ["attack", "ambiguous", "load", "scenarios"])
+    rows = [",".join([str(b) for b in row["pattern"]] + [f"\"{row['attack']}\"", str(row["ambiguous"]).lower(),
+                                                         "/".join(str(x).lower() for x in row["load"]),
+                                                         " ".join(row["scenarios"])])
+            for row in result["rows"]]
+    return "\n".join([head] + rows) + "\n"

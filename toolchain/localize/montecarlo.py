@@ -1,0 +1,171 @@
+"""Monte Carlo runs of the scenarios through the calibrated detectors: what the IDS observes.
+
+Each run varies what a test campaign would: the seed (noise, setpoint profile, bus phase), the
+attack's magnitude around +10 % and its start, and the load's torque and timing. A run's record
+holds only observations (alarm flags, delays, the context indicator around the first alarm) and
+the ground truth it is judged by; the table is derived from records (table.py), never written.
+"""
+
+from __future__ import annotations
+
+import json
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from ..detect.calibrate import TRANSIENT, Detector, context_of, load_detectors, loop_data
+from ..detect.kalman import steady_state
+from ..sim import sampled, scenario, simulate
+from ..sim.scenarios import ATTACK_POINTS, LoadEpisode
+from ..system import SystemDescription, load_system
+
+ATTACK_SCENARIOS = tuple(f"S{k}" for k in range(2, 14))
+SCENARIOS = ("nominal", "S1") + ATTACK_SCENARIOS
+PATTERN_WINDOW = 10  # samples after the first alarm over which the pattern is collected
+AFTERMATH = 40  # samples after an attack ends whose alarms are its consequence, not false alarms
+RUN_DURATION = 30.0  # s
+MAGNITUDE_RANGE = (0.07, 0.13)  # the attack's relative bias, around the paper's +10 %
+LOAD_TORQUE_RANGE = (0.3, 0.5)  # N m
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    scenario: str
+    seed: int
+    duration: float
+    magnitude: float
+    attack_window: tuple[float, float]
+    load: tuple[float, float, float]  # (start, stop, torque); used when the scenario has a load
+    held_out: bool  # True: judged by the table the other runs built
+
+
+def plan(runs: int, seed: int, scenarios: tuple[str, ...] = SCENARIOS, duration: float = RUN_DURATION) -> list[RunSpec]:
+    """`runs` runs per scenario, alternately building the table and held out for judging it."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for name in scenarios:
+        for i in range(runs):
+            start = float(np.round(rng.uniform(duration / 3.0 - 3.0, duration / 3.0 + 3.0), 2))
+            stop = float(np.round(start + duration / 3.0, 2))
+            load_start = float(np.round(rng.uniform(duration / 10.0, duration / 5.0), 2))
+            out.append(RunSpec(name, int(rng.integers(2 ** 31)), duration,
+                               float(np.round(rng.uniform(*MAGNITUDE_RANGE), 4)), (start, stop),
+                               (load_start, float(np.round(duration - load_start, 2)),
+                                float(np.round(rng.uniform(*LOAD_TORQUE_RANGE), 3))), bool(i % 2)))
+    return out
+
+
+def truth(system: SystemDescription, name: str) -> dict:
+    """(target, class) of a scenario's attack and whether it runs under load."""
+    scen = scenario(name, RUN_DURATION)
+    if not scen.attacks:
+        return {"target": None, "class": None, "load": bool(scen.loads)}
+    attack = scen.attacks[0]
+    victim = next(e.role for e in system.ecus.values() if attack.signal in e.sends)
+    target, klass = attack.target_and_class(victim)
+    return {"target": target, "class": klass, "load": bool(scen.loads)}
+
+
+def baseline_detector(speed: Detector, pfa: float) -> Detector:
+    """What the paper calls the state of the art: the plant residual alone, with the model's
+    fixed B and a fixed chi-square threshold; the controller is trusted (not monitored)."""
+    A, B, C, D = speed.model.A, speed.model.B, speed.model.C, speed.model.D
+    n = A.shape[0]
+    filt = steady_state(A, B, C, D, speed.filt.Q[:n, :n], speed.filt.R)
+    return Detector(speed.name, speed.model, filt, "fixed", None, "fixed",
+                    float(stats.chi2.isf(pfa, filt.dof)), context=speed.context)
+
+
+class Evaluator:
+    """Runs specs through the calibrated detectors (one per process when spread over jobs)."""
+
+    def __init__(self, system_path: str, calibration: str, model: str):
+        self.system = load_system(system_path)
+        self.model_data = json.loads(Path(model).read_text())
+        self.detectors = load_detectors(calibration, self.system, self.model_data)
+        pfa = float(json.loads(Path(calibration).read_text())["pfa"])
+        plant = next(n for n, lp in self.system.loops.items() if lp.kind == "plant")
+        self.baseline = baseline_detector(self.detectors[plant], pfa)
+
+    def scenario_of(self, spec: RunSpec):
+        scen = scenario(spec.scenario, spec.duration, spec.magnitude, spec.attack_window)
+        if scen.loads:
+            start, stop, torque = spec.load
+            scen = replace(scen, loads=(LoadEpisode(start, stop, torque, ramp=0.5),))
+        return scen
+
+    def __call__(self, spec: RunSpec) -> dict:
+        log = sampled(simulate(self.system, self.scenario_of(spec), spec.duration, spec.seed))
+        n = len(log.samples)
+        flags = {}
+        for name, det in self.detectors.items():
+            d = loop_data(self.system, det, log, self.model_data)
+            f = det.alarms(d.u[0], d.y[0], d.c[0])
+            f[:TRANSIENT] = False
+            flags[name] = f
+        plant = self.baseline.name
+        d = loop_data(self.system, self.baseline, log, self.model_data)
+        flags_base = self.baseline.alarms(d.u[0], d.y[0], None)
+        flags_base[:TRANSIENT] = False
+        c = context_of(self.system, self.model_data, log.samples)
+        attacked = log.samples["true_attack"].to_numpy() == 1
+        record = {"spec": asdict(spec), **truth(self.system, spec.scenario), "samples": n,
+                  "plant_loop": plant}
+        record.update(_observe(flags, c, attacked, n))
+        record["baseline"] = _observe({plant: flags_base}, c, attacked, n)
+        return record
+
+
+def _observe(flags: dict[str, np.ndarray], c: np.ndarray | None, attacked: np.ndarray, n: int) -> dict:
+    """First alarm after the attack starts (within the attack and PATTERN_WINDOW after), the
+    pattern over PATTERN_WINDOW samples from it, the context there, and false alarms outside the
+    attack and its AFTERMATH (the loop settling back once the bias is gone)."""
+    any_alarm = np.any(list(flags.values()), axis=0)
+    outside = np.ones(n, bool)
+    outside[:TRANSIENT] = False
+    out = {"first_alarm": None, "delay": None, "pattern": None, "context_in_window": None}
+    if attacked.any():
+        a0, a1 = int(np.argmax(attacked)), int(n - np.argmax(attacked[::-1]))
+        outside[a0:min(a1 + AFTERMATH, n)] = False
+        hits = np.flatnonzero(any_alarm[a0:min(a1 + PATTERN_WINDOW, n)])
+        if hits.size:
+            k = a0 + int(hits[0])
+            window = slice(k, min(k + PATTERN_WINDOW, n))
+            out.update(first_alarm=k, delay=int(hits[0]),
+                       pattern={name: bool(f[window].any()) for name, f in flags.items()},
+                       context_in_window=None if c is None else float(np.median(c[window])))
+    fa = any_alarm & outside
+    out["false_alarm_samples"] = int(fa.sum())
+    out["false_alarm_events"] = int(np.count_nonzero(fa[1:] & ~fa[:-1]) + int(fa[0]))
+    out["monitored_samples"] = int(outside.sum())
+    if c is not None:
+        clean = c[TRANSIENT:]
+        out["context_q999"] = float(np.quantile(clean, 0.999))
+    return out
+
+
+def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str, jobs: int = 1) -> list[dict]:
+    """Records in the order of specs (so the result does not depend on --jobs)."""
+    if jobs <= 1:
+        ev = Evaluator(system_path, calibration, model)
+        return [ev(s) for s in specs]
+    with ProcessPoolExecutor(jobs, initializer=_init, initargs=(system_path, calibration, model)) as pool:
+        return list(pool.map(_run, specs, chunksize=max(1, len(specs) // (4 * jobs))))
+
+
+_EVALUATOR: Evaluator | None = None
+
+
+def _init(system_path: str, calibration: str, model: str) -> None:
+    global _EVALUATOR
+    _EVALUATOR = Evaluator(system_path, calibration, model)
+
+
+def _run(spec: RunSpec) -> dict:
+    return _EVALUATOR(spec)
+
+
+__all__ = ["ATTACK_POINTS", "PATTERN_WINDOW", "RunSpec", "SCENARIOS", "plan", "run_all", "truth"]

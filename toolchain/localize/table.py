@@ -1,0 +1,181 @@
+"""The attack characterization table (the paper's Table II), derived from Monte Carlo records,
+and the quality of localizing with it on held-out runs.
+
+A pattern is one bit per monitored residual (it exceeded its threshold within PATTERN_WINDOW
+samples of the first alarm) plus one for the context (the context indicator above the band
+nominal runs stay in: load present). Each observed pattern becomes a row naming the scenarios
+that produced it and their (target, class) pairs; a row with more than one pair is an
+ambiguity the IDS cannot resolve, stated as such.
+"""
+
+from __future__ import annotations
+
+from collections import Counter, defaultdict
+
+import numpy as np
+
+from ..system import SystemDescription
+
+# The paper's Table II: columns r_speed, r_ctrl, DC current (load), r_DC.
+PAPER_COLUMNS = ("r_speed", "r_ctrl", "DC current", "r_DC")
+PAPER_TABLE_II = (
+    ((1, 0, 0, 0), (("sensor", "internal"), ("actuator", "internal")), False),
+    ((1, 0, 1, 0), (("sensor", "internal"), ("actuator", "internal")), True),
+    ((0, 1, 0, 1), (("sensor", "external"),), False),
+    ((0, 1, 1, 1), (("sensor", "external"),), True),
+    ((0, 1, 0, 0), (("controller", "internal"),), False),
+    ((1, 1, 1, 0), (("controller", "internal"),), True),
+    ((1, 1, 0, 1), (("controller", "external"),), False),
+    ((1, 1, 1, 1), (("controller", "external"),), True),
+)
+
+
+def signal_names(system: SystemDescription) -> list[str]:
+    names = [f"r_{loop}" for loop in system.loops]
+    if system.roles.context:
+        names.append(f"{system.roles.context[0]}_context")
+    return names
+
+
+def context_band(records: list[dict]) -> float | None:
+    """Upper edge of the context indicator in nominal runs: the largest 99.9 % quantile seen."""
+    values = [r["context_q999"] for r in records if r["target"] is None and not r["load"] and "context_q999" in r]
+    return max(values) if values else None
+
+
+def pattern_of(record: dict, system: SystemDescription, band: float | None) -> tuple[int, ...] | None:
+    if record["pattern"] is None:
+        return None
+    bits = [int(record["pattern"][loop]) for loop in system.loops]
+    if system.roles.context:
+        c = record["context_in_window"]
+        bits.append(int(c is not None and band is not None and c > band))
+    return tuple(bits)
+
+
+def label(pairs) -> str:
+    return " or ".join(f"{t}/{k}" for t, k in sorted(pairs)) if pairs else "-"
+
+
+def derive(records: list[dict], system: SystemDescription) -> dict:
+    """Rows from the table-building runs, plus per-scenario detection on those runs."""
+    building = [r for r in records if not r["spec"]["held_out"]]
+    band = context_band(building)
+    groups: dict[tuple, dict] = defaultdict(lambda: {"scenarios": Counter(), "pairs": set(), "load": set()})
+    runs_per_scenario = Counter(r["spec"]["scenario"] for r in building)
+    detected = Counter()
+    for r in building:
+        if r["target"] is None:
+            continue
+        p = pattern_of(r, system, band)
+        if p is None:
+            continue
+        detected[r["spec"]["scenario"]] += 1
+        g = groups[p]
+        g["scenarios"][r["spec"]["scenario"]] += 1
+        g["pairs"].add((r["target"], r["class"]))
+        g["load"].add(r["load"])
+    rows = []
+    for p, g in groups.items():
+        rows.append({"pattern": list(p), "scenarios": sorted(g["scenarios"], key=_scenario_key),
+                     "runs": {s: g["scenarios"][s] for s in sorted(g["scenarios"], key=_scenario_key)},
+                     "target": sorted({t for t, _ in g["pairs"]}), "class": sorted({k for _, k in g["pairs"]}),
+                     "pairs": [list(x) for x in sorted(g["pairs"])], "load": sorted(g["load"]),
+                     "ambiguous": len(g["pairs"]) > 1, "attack": label(g["pairs"])})
+    rows.sort(key=lambda row: (min(_scenario_key(s) for s in row["scenarios"]), row["pattern"]))
+    detection = {s: {"runs": runs_per_scenario[s], "detected": detected[s],
+                     "rate": detected[s] / runs_per_scenario[s] if runs_per_scenario[s] else None}
+                 for s in sorted(runs_per_scenario, key=_scenario_key) if s not in ("nominal", "S1")}
+    return {"signals": signal_names(system), "context_band": band, "rows": rows, "detection": detection,
+            "notes": _notes(rows, detection)}
+
+
+def _scenario_key(name: str) -> int:
+    return int(name[1:]) if name[1:].isdigit() else -1
+
+
+def _notes(rows: list[dict], detection: dict) -> list[str]:
+    notes = []
+    for row in rows:
+        if row["ambiguous"]:
+            notes.append(f"pattern {row['pattern']} is produced by {label([tuple(p) for p in row['pairs']])} "
+                         f"({', '.join(row['scenarios'])}): the IDS cannot tell these apart")
+    scen_rows = Counter(s for row in rows for s in row["scenarios"])
+    for s, n in scen_rows.items():
+        if n > 1:
+            notes.append(f"{s} produces {n} different patterns across runs: localization of it is not stable")
+    for s, d in detection.items():
+        if d["rate"] is not None and d["rate"] < 1.0:
+            notes.append(f"{s} detected in {d['detected']} of {d['runs']} runs ({100 * d['rate']:.0f} %)")
+    return notes
+
+
+def localize(pattern: tuple[int, ...] | None, rows: list[dict]) -> tuple[str, set]:
+    """What the IDS reports for an observed pattern: the row's attack, or why not."""
+    if pattern is None:
+        return "not detected", set()
+    for row in rows:
+        if tuple(row["pattern"]) == pattern:
+            return row["attack"], {tuple(p) for p in row["pairs"]}
+    return "unknown pattern", set()
+
+
+def quality(records: list[dict], table: dict, system: SystemDescription) -> dict:
+    """Detection, false alarms, delay and localization on the held-out runs."""
+    held = [r for r in records if r["spec"]["held_out"]]
+    band, rows = table["context_band"], table["rows"]
+    ts = system.sample_time
+    per: dict[str, dict] = {}
+    confusion: dict[str, Counter] = defaultdict(Counter)
+    for name in sorted({r["spec"]["scenario"] for r in held}, key=_scenario_key):
+        runs = [r for r in held if r["spec"]["scenario"] == name]
+        hours = sum(r["monitored_samples"] for r in runs) * ts / 3600.0
+        entry = {"runs": len(runs), "false_alarms_per_hour": sum(r["false_alarm_events"] for r in runs) / hours,
+                 "false_alarm_events": sum(r["false_alarm_events"] for r in runs), "hours": hours,
+                 "baseline_false_alarms_per_hour": sum(r["baseline"]["false_alarm_events"] for r in runs) / hours}
+        if runs[0]["target"] is not None:
+            delays = [r["delay"] for r in runs if r["delay"] is not None]
+            correct = 0
+            for r in runs:
+                reported, pairs = localize(pattern_of(r, system, band), rows)
+                confusion[label([(r["target"], r["class"])])][reported] += 1
+                correct += (r["target"], r["class"]) in pairs
+            base = [r["baseline"]["delay"] for r in runs if r["baseline"]["delay"] is not None]
+            entry.update({
+                "detection_rate": len(delays) / len(runs),
+                "delay_median": float(np.median(delays)) if delays else None,
+                "delay_p95": float(np.percentile(delays, 95)) if delays else None,
+                "localization_accuracy": correct / len(runs),
+                "baseline_detection_rate": len(base) / len(runs),
+                "baseline_delay_median": float(np.median(base)) if base else None})
+        per[name] = entry
+    attacks = [e for e in per.values() if "detection_rate" in e]
+    summary = {
+        "min_detection_rate": min(e["detection_rate"] for e in attacks) if attacks else None,
+        "min_localization_accuracy": min(e["localization_accuracy"] for e in attacks) if attacks else None,
+        "false_alarms_nominal_and_S1": sum(per[s]["false_alarm_events"] for s in ("nominal", "S1") if s in per),
+        "baseline_missed": sorted((s for s, e in per.items() if e.get("baseline_detection_rate", 1.0) < 0.5),
+                                  key=_scenario_key)}
+    return {"held_out_runs": len(held), "scenarios": per, "summary": summary,
+            "confusion": {t: dict(sorted(c.items())) for t, c in sorted(confusion.items())}}
+
+
+def compare_with_paper(table: dict, system: SystemDescription) -> list[dict]:
+    """Each row of the paper's Table II beside the pattern(s) we observe for the same attack
+    target/class and load. The column order is mapped by loop kind: plant, controller, context
+    signal, context loop."""
+    kinds = {lp.kind: f"r_{name}" for name, lp in system.loops.items()}
+    sig = table["signals"]
+    index = [sig.index(kinds["plant"]), sig.index(kinds["controller"]),
+             len(sig) - 1 if system.roles.context else None, sig.index(kinds["context"]) if "context" in kinds else None]
+    out = []
+    for pattern, pairs, load in PAPER_TABLE_II:
+        ours = []
+        for row in table["rows"]:
+            if load in row["load"] and {tuple(p) for p in row["pairs"]} & set(pairs):
+                ours.append({"pattern": [None if i is None else row["pattern"][i] for i in index],
+                             "scenarios": row["scenarios"], "attack": row["attack"]})
+        same = [o for o in ours if o["pattern"] == list(pattern)]
+        out.append({"paper_pattern": list(pattern), "attack": label(pairs), "load": load, "ours": ours,
+                    "agrees": bool(same) and len(same) == len(ours)})
+    return out
