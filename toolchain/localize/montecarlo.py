@@ -19,7 +19,7 @@ from scipy import stats
 from ..detect.calibrate import TRANSIENT, Detector, context_of, load_detectors, loop_data
 from ..detect.kalman import steady_state
 from ..sim import sampled, scenario, simulate
-from ..sim.scenarios import ATTACK_POINTS, LoadEpisode
+from ..sim.scenarios import LoadEpisode
 from ..system import SystemDescription, load_system
 
 ATTACK_SCENARIOS = tuple(f"S{k}" for k in range(2, 14))
@@ -167,5 +167,3 @@ def _init(system_path: str, calibration: str, model: str) -> None:
 def _run(spec: RunSpec) -> dict:
     return _EVALUATOR(spec)
 
-
-__all__ = ["ATTACK_POINTS", "PATTERN_WINDOW", "RunSpec", "SCENARIOS", "plan", "run_all", "truth"]
