@@ -216,17 +216,24 @@ class Calibration:
         return (json.dumps(json_ready(self.to_json()), indent=1) + "\n").encode()
 
 
-def load_model(path: str | Path, system: SystemDescription) -> dict:
+def _read_artifact(path: str | Path, system: SystemDescription, what: str, how: str) -> dict:
+    """A JSON artifact of this system, or the one-line error saying which stage to run."""
     path = Path(path)
     if not path.is_file():
-        raise InputError(path, "no model: run `idtool identify LOG ...` first (it writes generated/model.json)")
+        raise InputError(path, f"no {what}: {how}")
     try:
         data = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(path, f"not a model.json: {exc}") from None
+        raise InputError(path, f"not a {what}.json: {exc}") from None
     if data.get("system") != system.name:
-        raise InputError(path, f"model is of system {data.get('system')!r}, not {system.name!r}: identify "
-                               "this system's logs first, or pass --system")
+        raise InputError(path, f"{what} is of system {data.get('system')!r}, not {system.name!r}: run the stage "
+                               "again for this system, or pass --system")
+    return data
+
+
+def load_model(path: str | Path, system: SystemDescription) -> dict:
+    data = _read_artifact(path, system, "model", "run `idtool identify LOG ...` first (it writes generated/model.json)")
+    path = Path(path)
     if abs(float(data.get("Ts", -1)) - system.sample_time) > 1e-12:
         raise InputError(path, f"model sample time {data.get('Ts')} s differs from the system's {system.sample_time} s")
     missing = [n for n in system.loops if n not in data.get("models", {})]
@@ -585,16 +592,8 @@ def _choose(evaluated):
 
 def load_detectors(path: str | Path, system: SystemDescription, model_data: dict) -> dict[str, Detector]:
     """The detectors of a calibration.json, as the IDS runs them (the inverse of to_json)."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "no calibration: run `idtool calibrate --pfa P` first (it writes "
-                               "generated/calibration.json)")
-    try:
-        data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(path, f"not a calibration.json: {exc}") from None
-    if data.get("system") != system.name:
-        raise InputError(path, f"calibration is of system {data.get('system')!r}, not {system.name!r}")
+    data = _read_artifact(path, system, "calibration", "run `idtool calibrate --pfa P` first (it writes "
+                                                      "generated/calibration.json)")
     detectors = {}
     for name in system.loops:
         spec = data.get("detectors", {}).get(name)

@@ -12,6 +12,7 @@ import json
 from pathlib import Path
 
 from ..artifacts import display_path, json_ready
+from ..detect.calibrate import load_detectors, load_model
 from ..errors import InputError
 from ..system import SystemDescription
 from .montecarlo import PATTERN_WINDOW, SCENARIOS, plan, run_all
@@ -22,9 +23,7 @@ def localize(system: SystemDescription, system_arg: str, calibration: str, model
              jobs: int = 1, scenarios: tuple[str, ...] = SCENARIOS, duration: float | None = None) -> dict:
     if runs < 2:
         raise InputError("--runs", f"need at least 2 runs per scenario (one builds the table, one is held out), got {runs}")
-    for path in (calibration, model):
-        if not Path(path).is_file():
-            raise InputError(path, "missing: run `idtool identify` and `idtool calibrate` first")
+    load_detectors(calibration, system, load_model(model, system))  # bad input fails here, before any run
     specs = plan(runs, seed, scenarios) if duration is None else plan(runs, seed, scenarios, duration)
     records = run_all(specs, system_arg, calibration, model, jobs)
     table = derive(records, system)

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from ..detect.calibrate import TRANSIENT, Detector, context_of, load_detectors, loop_data
+from ..detect.calibrate import TRANSIENT, Detector, context_of, load_detectors, load_model, loop_data
 from ..detect.kalman import steady_state
 from ..sim import sampled, scenario, simulate
 from ..sim.scenarios import LoadEpisode
@@ -84,7 +84,7 @@ class Evaluator:
 
     def __init__(self, system_path: str, calibration: str, model: str):
         self.system = load_system(system_path)
-        self.model_data = json.loads(Path(model).read_text())
+        self.model_data = load_model(model, self.system)
         self.detectors = load_detectors(calibration, self.system, self.model_data)
         pfa = float(json.loads(Path(calibration).read_text())["pfa"])
         plant = next(n for n, lp in self.system.loops.items() if lp.kind == "plant")
