@@ -77,6 +77,16 @@ def test_masquerade_raises_the_frame_rate_and_the_consumer_receives_both(run, sy
     assert (counts.pwm[during] == counts.speed[during]).all()
 
 
+@pytest.mark.parametrize("start", [12.48, 7.81, 10.82])
+def test_masquerade_starts_at_any_start_time(system, start):
+    """A start whose microseconds round-trip below it in floating point (12.48e6 * 1e-6 <
+    12.48) once ended the injection chain before the first frame: no attack at all."""
+    result = simulate(system, scenario("S8", 20.0, attack_window=(start, start + 2.0)), 20.0, 1)
+    injected = [f for f in result.frames if f.injected]
+    assert len(injected) >= 2.0 / system.sample_time * system.platform.injection_rate * 0.9
+    assert min(f.t_us for f in injected) >= round(start * 1e6)
+
+
 def test_masquerade_frames_carry_the_biased_last_genuine_value(run, system):
     attacked = run("S8")
     last_genuine = None

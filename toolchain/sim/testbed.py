@@ -282,14 +282,17 @@ class MasqueradeAttacker(_Ecu):
         rate = attack.rate or testbed.system.platform.injection_rate
         self.interval_us = max(1, int(round(testbed.period_us / rate)))
         self.can_id = testbed.system.signals[attack.signal].can_id
-        testbed.scheduler.at(int(round(attack.start * 1e6)), self.inject)
+        # the window in whole microseconds: 12.48 s * 1e6 * 1e-6 is 12.479999..., so a float test
+        # at the first injection instant would end the injection chain before it began
+        self.start_us, self.stop_us = int(round(attack.start * 1e6)), int(round(attack.stop * 1e6))
+        testbed.scheduler.at(self.start_us, self.inject)
 
     def on_frame(self, frame: Frame, t_us: int) -> None:
         if frame.can_id == self.can_id:
             self.last_genuine = self.tb.codec.decode_one(self.attack.signal, frame.can_id, frame.data)
 
     def inject(self, t_us: int) -> None:
-        if not self.attack.active(t_us * 1e-6):
+        if not self.start_us <= t_us < self.stop_us:
             return
         if self.last_genuine is not None:
             self.send(self.attack.signal, self.attack.apply(self.last_genuine), t_us)
