@@ -12,7 +12,7 @@ from scipy import stats
 
 from toolchain.cli import main
 from toolchain.detect.calibrate import saturating_residuals
-from toolchain.detect.kalman import per_sample_residuals, steady_state
+from toolchain.detect.kalman import per_sample_residuals, scheduled_residuals, steady_state
 from toolchain.detect.noise import als, innovation_mle
 from toolchain.detect.thresholds import clopper_pearson_upper, fixed_threshold, samples_to_confirm
 from toolchain.ident.lti import StateSpaceModel
@@ -55,6 +55,41 @@ def test_vectorized_residuals_equal_the_per_sample_recursion():
     u, y = _simulate(A, B, C, np.array([[0.01]]), np.array([[0.1]]), 5000, 0)
     f = steady_state(A, B, C, D, [[0.01]], [[0.1]])
     np.testing.assert_allclose(f.residuals(u, y), per_sample_residuals(f, u, y), atol=1e-9)
+
+
+def test_scheduled_filter_is_each_filter_in_its_context_with_the_state_carried_over():
+    A, B, C, D = np.array([[0.9]]), np.array([[1.0]]), np.array([[1.0]]), np.array([[0.0]])
+    u, y = _simulate(A, B, C, np.array([[0.01]]), np.array([[0.1]]), 3000, 1)
+    nominal, loaded = steady_state(A, B, C, D, [[0.01]], [[0.1]]), steady_state(A, B, C, D, [[1.0]], [[0.1]])
+    never, always = np.zeros(len(u), bool), np.ones(len(u), bool)
+    np.testing.assert_allclose(scheduled_residuals(nominal, loaded, u, y, None, never), nominal.residuals(u, y), atol=1e-9)
+    rescale = np.sqrt(nominal.Sigma[0, 0] / loaded.Sigma[0, 0])
+    np.testing.assert_allclose(scheduled_residuals(nominal, loaded, u, y, None, always), loaded.residuals(u, y) * rescale,
+                               atol=1e-9)
+    # a switch keeps the state: right after it the residuals are not those of a filter restarted from zero
+    half = np.arange(len(u)) >= 1500
+    mixed = scheduled_residuals(nominal, loaded, u, y, None, half)
+    np.testing.assert_allclose(mixed[:1500], nominal.residuals(u, y)[:1500], atol=1e-9)
+    restarted = loaded.residuals(u[1500:], y[1500:]) * rescale
+    assert abs(mixed[1500, 0] - restarted[0, 0]) > 1e-3
+    np.testing.assert_allclose(mixed[1700:], (loaded.residuals(u, y) * rescale)[1700:], atol=1e-6)
+
+
+def test_committed_scheduled_detector_reloads_to_the_same_alarms(reference_calibration, system):
+    """load_detectors (what localize and the IDS run) gives the alarms calibrate's detectors give."""
+    from toolchain.detect.calibrate import load_detectors
+
+    model_data = json.loads((REFERENCE / "generated" / "model.json").read_text())
+    loaded = load_detectors(REFERENCE / "generated" / "calibration.json", system, model_data)
+    assert loaded["speed"].load_filt is not None  # the default speed detector schedules its gain by context
+    for path in (DATASET / "load.csv", DATASET / "nominal.csv"):
+        log = read_log(path, system)
+        for name, det in reference_calibration.detectors.items():
+            from toolchain.detect.calibrate import loop_data
+
+            d = loop_data(system, det, log, model_data)
+            np.testing.assert_allclose(loaded[name].residual_power(d.u[0], d.y[0], d.c[0]),
+                                       det.residual_power(d.u[0], d.y[0], d.c[0]), rtol=1e-6, atol=1e-9)
 
 
 def test_als_recovers_scalar_q_and_r_at_1e5():

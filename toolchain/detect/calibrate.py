@@ -25,7 +25,7 @@ from scipy import stats
 
 from .. import __version__
 from ..artifacts import display_path, json_ready
-from ..errors import InputError
+from ..errors import InputError, NumericalError
 from ..context import context_loop
 from ..context import indicator as context_indicator
 from ..ident.lti import StateSpaceModel
@@ -33,10 +33,12 @@ from ..logs import SampledLog, read_log
 from ..sim import sampled, scenario, simulate
 from ..system import SystemDescription
 from . import cusum
-from .kalman import SteadyStateFilter, steady_state
+from .kalman import SteadyStateFilter, scheduled_residuals, steady_state
 from .noise import als, innovation_mle, q_basis, quantization_step
 from .thresholds import adaptive_threshold, clopper_pearson_upper, fixed_threshold
 
+SCHEDULE_MIN_SPAN = 400  # samples: the shortest load span the load-context Q is estimated on
+SCHEDULE_QUANTILE = 0.99  # the load gain runs where the context exceeds this quantile of the nominal context
 TRANSIENT = 100  # samples skipped at the start of each log while the filter converges
 DETECTION_WINDOW = 10  # an attack counts as detected when an alarm comes within this many samples
 SMALL_ATTACK = 0.03  # the "small" S2 bias the optional CUSUM is shown on
@@ -59,7 +61,10 @@ class Detector:
     name: str
     model: StateSpaceModel
     filt: SteadyStateFilter
-    estimation: str  # "fixed", "adaptive" (the paper's B(c)) or "additive" (c as an extra input)
+    # "fixed", "adaptive" (the paper's B(c)), "additive" (c as an extra input), "disturbance"
+    # (a random-walk output disturbance state), "scheduled" / "adaptive-scheduled" (fixed B or
+    # B(c), with the gain of a larger Q where the context says load: load_filt, schedule_c0)
+    estimation: str
     adaptive_map: dict | None
     threshold_kind: str  # "fixed" or "adaptive"
     threshold: float
@@ -67,9 +72,24 @@ class Detector:
     threshold_c0: float = 0.0  # adaptive: g = a * max(c, c0) + b (never below the nominal threshold)
     context: str | None = None
     limits: tuple[float, float] | None = None  # command limits (controller loops)
+    load_filt: SteadyStateFilter | None = None  # scheduled estimation: the filter in load context
+    schedule_c0: float = 0.0  # scheduled estimation: context above this is load
+    schedule_hold: int = 0  # ... and the load gain stays this many samples after it falls below
+
+    def load_context(self, c: np.ndarray) -> np.ndarray:
+        """Where a scheduled detector runs its load gain: c > c0, held schedule_hold samples
+        after (the load's effect outlasts the context crossing back by the plant's settling)."""
+        loaded = c > self.schedule_c0
+        last = np.maximum.accumulate(np.where(loaded, np.arange(len(c)), -(10 ** 9)))
+        return np.arange(len(c)) - last <= self.schedule_hold
+
+    @property
+    def signal_model(self) -> str:
+        """The estimation without its gain schedule: what the matrices and the input are."""
+        return {"scheduled": "fixed", "adaptive-scheduled": "adaptive"}.get(self.estimation, self.estimation)
 
     def input_signal(self, u: np.ndarray, c: np.ndarray | None) -> np.ndarray:
-        if self.estimation == "adaptive" and c is not None:
+        if self.signal_model == "adaptive" and c is not None:
             return u * (self.adaptive_map["slope"] * c + self.adaptive_map["intercept"])
         return u
 
@@ -97,6 +117,9 @@ class Detector:
     def residuals(self, u: np.ndarray, y: np.ndarray, c: np.ndarray | None) -> np.ndarray:
         if self.limits is not None:
             return saturating_residuals(self.filt, u, y, self.limits)
+        if self.load_filt is not None and c is not None:
+            return scheduled_residuals(self.filt, self.load_filt, self.filter_input(u, c), y,
+                                       self.model.output_offset, self.load_context(c))
         return self.filt.residuals(self.filter_input(u, c), y, self.model.output_offset)
 
     def residual_power(self, u, y, c) -> np.ndarray:
@@ -162,13 +185,26 @@ def saturating_residuals(f: SteadyStateFilter, e: np.ndarray, u: np.ndarray, lim
 
 def _estimation_json(d: "Detector") -> dict:
     """How the detector's model adapts: the filter matrices above already include it."""
-    if d.estimation == "fixed":
+    out = _signal_model_json(d)
+    out["kind"] = d.estimation
+    if d.load_filt is not None:
+        f = d.load_filt
+        out["schedule"] = {
+            "context": d.context, "c0": d.schedule_c0, "hold": d.schedule_hold, "Q": f.Q, "K": f.K, "L": f.L, "P": f.P, "Sigma": f.Sigma,
+            "form": "where c > c0 (load), and for `hold` samples after, the filter runs with gain K of this Q "
+                    "(same A, B, C, D, R), the state carried over, and the residual is rescaled by "
+                    "chol(Sigma_nominal) chol(Sigma)^-1"}
+    return out
+
+
+def _signal_model_json(d: "Detector") -> dict:
+    if d.signal_model == "fixed":
         return {"kind": "fixed"}
-    if d.estimation == "disturbance":
+    if d.signal_model == "disturbance":
         return {"kind": "disturbance", "form": "model augmented with a random-walk output disturbance "
                                                 "(the last state); C has a 1 for it"}
     amap = d.adaptive_map
-    if d.estimation == "additive":
+    if d.signal_model == "additive":
         return {"kind": "additive", "context": d.context, "gain": amap["additive"],
                 "form": "the context indicator is a second input, B[:, 1] = [gain, 0, ...]"}
     return {"kind": "adaptive", "context": d.context, "slope": amap["slope"], "intercept": amap["intercept"],
@@ -311,7 +347,7 @@ def _consistency(det: Detector, data: LoopData) -> dict:
                                 + ")"] if p_lb <= 0.01 else [])))}
 
 
-ESTIMATIONS = ("fixed", "adaptive", "additive", "disturbance")
+ESTIMATIONS = ("fixed", "adaptive", "additive", "disturbance", "scheduled", "adaptive-scheduled")
 THRESHOLDS = ("fixed", "adaptive")
 
 
@@ -451,6 +487,10 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
         options.append(("disturbance", "fixed"))
         if context:
             options += [("fixed", "adaptive"), ("disturbance", "adaptive")]
+            if kind == "plant":  # (a context loop's context indicator is its own residual: no schedule)
+                options.append(("scheduled", "fixed"))
+                if amap is not None:
+                    options.append(("adaptive-scheduled", "fixed"))
     if forced is not None and forced not in options:
         available = ", ".join(f"{e}/{t}" for e, t in options)
         raise InputError("--choose", f"loop {name!r} cannot use {forced[0]}/{forced[1]} with these models and "
@@ -459,7 +499,8 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
                    for scen, log in attack_logs.items() if scen != "S2_small"}
     evaluated = []
     for estimation, threshold_kind in options:
-        aware = (estimation, threshold_kind) != ("fixed", "fixed")
+        scheduled = estimation.endswith("scheduled")
+        aware = (estimation, threshold_kind) != ("fixed", "fixed") and not scheduled
         tuning = _merge(data_nom, data_load) if aware else data_nom
         probe = Detector(name, model, None, estimation, amap, "fixed", 0.0, context=context, limits=limits)
         Q, R, noise_report = _noise(name, kind, model, tuning, system, probe)
@@ -469,6 +510,8 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
         z_nom, c_nom = _powers(det, data_nom)
         base = fixed_threshold(z_nom, filt.dof, pfa, rng)  # P holds on nominal data
         det.threshold, threshold_report = base.threshold, base.report
+        if scheduled:
+            noise_report["schedule"] = _schedule(det, data_nom, data_load, pfa, base.threshold)
         if threshold_kind == "adaptive":
             z_load, c_load = _powers(det, data_load)
             a, b, lp = adaptive_threshold(z_load, c_load, c_nom, pfa, base.threshold, z_nominal=z_nom)
@@ -476,7 +519,8 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
             det.threshold_c0 = lp["nominal_context_edge"]
             threshold_report = dict(base.report, adaptive={"a": a, "b": b, "context": context, **lp})
         score = {"estimation": estimation, "threshold": threshold_kind, "g": det.threshold, "g_slope": det.threshold_a,
-                 "noise_tuned_on": "nominal and load logs" if aware else "nominal logs"}
+                 "noise_tuned_on": "nominal and load logs" if aware else (
+                     "nominal logs; the load gain on the load logs" if scheduled else "nominal logs")}
         if data_load is not None:
             alarms = sum(int(det.alarms(u, y, c)[TRANSIENT:].sum()) for u, y, c in zip(data_load.u, data_load.y, data_load.c))
             n = sum(len(u) - TRANSIENT for u in data_load.u)
@@ -503,6 +547,54 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
               "chosen": {"estimation": det.estimation, "threshold": det.threshold_kind, "why": why},
               "cusum": _cusum_report(det, data_nom, data_load, pfa, rng, system, model_data, attack_logs)}
     return det, report
+
+
+def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float, base: float) -> dict:
+    """The load-context gain of a scheduled detector; sets det.load_filt and det.schedule_c0.
+
+    c0 is the nominal logs' 99 % context quantile (the load gain costs 1 % of nominal samples a
+    little sensitivity; a higher c0 lets a load's onset through under the nominal gain). The
+    load gain's Q is the nominal Q plus the smallest multiple of the load spans' ALS shape (R
+    stays: the sensor does not change with the load) for which the load logs stay below the
+    nominal threshold (no alarm on them where they are too short to show P, as always at 1e-6:
+    a tail fit that far out is not to be trusted): as sensitive under load as the target allows."""
+    c_nom = np.concatenate([c[TRANSIENT:] for c in data_nom.c])
+    c0 = float(np.quantile(c_nom, SCHEDULE_QUANTILE))
+    us, ys = [], []
+    for u, y, c in zip(data_load.u, data_load.y, data_load.c):
+        loaded = np.concatenate([[False], c > c0, [False]])
+        edges = np.flatnonzero(np.diff(loaded.astype(int)))
+        for start, stop in zip(edges[::2], edges[1::2]):
+            if stop - start >= SCHEDULE_MIN_SPAN:
+                us.append(det.filter_input(u[start:stop], c[start:stop]))
+                ys.append(y[start:stop])
+    if not us:
+        raise NumericalError(None, f"loop {det.name!r}: no load span of {SCHEDULE_MIN_SPAN} samples beyond the nominal "
+                                   f"context {c0:.4g} in the load logs: the load gain cannot be tuned")
+    A, B, C, D = det.matrices()
+    est = als(A, B, C, D, us, ys, det.model.output_offset, shape="input", fixed_R=det.filt.R)
+    shape = np.eye(A.shape[0]) / A.shape[0]
+    det.schedule_c0 = c0
+    # hold the load gain until an error of the load-context state would have decayed to 1 %
+    # under the model's own dynamics (its slowest pole)
+    slowest = float(np.max(np.abs(np.linalg.eigvals(det.model.A))))
+    det.schedule_hold = int(np.ceil(np.log(0.01) / np.log(slowest))) if 0 < slowest < 1 else SCHEDULE_MIN_SPAN
+
+    def needed(m: float) -> float:
+        det.load_filt = steady_state(A, B, C, D, det.filt.Q + m * shape, det.filt.R)
+        z, _ = _powers(det, data_load)
+        return float(np.max(z)) if z.size * pfa < 1 else float(np.quantile(z, 1.0 - pfa))
+
+    scale = float(np.trace(np.atleast_2d(det.filt.R)))  # Q searched over 1e-8 .. 1e4 times R, on a log scale
+    lo, hi = np.log(1e-8 * scale), np.log(1e4 * scale)
+    for _ in range(20):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if needed(np.exp(mid)) <= base else (mid, hi)
+    needed(np.exp(hi))
+    return {"c0": c0, "hold_samples": det.schedule_hold, "Q_load": det.load_filt.Q, "als_Q_load": est.Q,
+            "load_spans": len(us), "load_samples": int(sum(len(u) for u in us)), "notes": est.notes,
+            "form": "Q_load = Q + m * Q_als / trace(Q_als) (the load spans' ALS shape), m the smallest keeping the "
+                    "load logs' P-threshold <= g"}
 
 
 def _cusum_report(det: Detector, data_nom: LoopData, data_load: LoopData | None, pfa: float, rng,
@@ -603,7 +695,7 @@ def load_detectors(path: str | Path, system: SystemDescription, model_data: dict
         filt = SteadyStateFilter(m["A"], m["B"], m["C"], m["D"], m["Q"], m["R"], m["P"], m["K"], m["Sigma"])
         est, thr = spec["estimation"], spec["threshold"]
         amap = None
-        if est["kind"] == "adaptive":
+        if est["kind"] in ("adaptive", "adaptive-scheduled"):
             amap = {"slope": est["slope"], "intercept": est["intercept"], "d": est["d"], "e": est["e"]}
         elif est["kind"] == "additive":
             amap = {"additive": est["gain"]}
@@ -613,6 +705,12 @@ def load_detectors(path: str | Path, system: SystemDescription, model_data: dict
                        limits=tuple(spec["command_limits"]) if spec.get("command_limits") else None)
         if thr["kind"] == "adaptive":
             det.threshold_a, det.threshold_c0 = float(thr["a"]), float(thr["c0"])
+        if "schedule" in est:
+            sch = {k: np.atleast_2d(np.asarray(est["schedule"][k], float)) for k in ("Q", "K", "P", "Sigma")}
+            det.load_filt = SteadyStateFilter(filt.A, filt.B, filt.C, filt.D, sch["Q"], filt.R, sch["P"], sch["K"],
+                                              sch["Sigma"])
+            det.schedule_c0 = float(est["schedule"]["c0"])
+            det.schedule_hold = int(est["schedule"]["hold"])
         detectors[name] = det
     return detectors
 

@@ -104,6 +104,28 @@ def steady_state(A, B, C, D, Q, R) -> SteadyStateFilter:
     return SteadyStateFilter(A, B, C, D, Q, R, P, K, Sigma)
 
 
+def scheduled_residuals(nominal: SteadyStateFilter, loaded_filter: SteadyStateFilter, u: np.ndarray, y: np.ndarray,
+                        offset: np.ndarray | None, loaded: np.ndarray) -> np.ndarray:
+    """Innovations of a filter whose gain is scheduled by context: the nominal steady-state gain
+    where `loaded` is False, the load gain (same model, a larger Q) where it is True; the state
+    carries over at a switch. Each loaded-context residual is rescaled to the nominal innovation
+    covariance, r <- L_nom L_load^-1 r (Sigma = L L'), so that nominal.power() stays chi-square
+    in both contexts. A per-sample recursion: the filter is time-varying."""
+    u, y = _columns(u), _columns(y) - (0.0 if offset is None else np.asarray(offset, float))
+    A, B, C, D = nominal.A, nominal.B, nominal.C, nominal.D
+    to_nominal = np.linalg.cholesky(nominal.Sigma) @ np.linalg.inv(np.linalg.cholesky(loaded_filter.Sigma))
+    gains = (nominal.K, loaded_filter.K)
+    x = np.zeros(A.shape[0])
+    out = np.empty((len(u), C.shape[0]))
+    for k in range(len(u)):
+        if k:
+            x = A @ x + B @ u[k - 1]
+        r = y[k] - C @ x - D @ u[k]
+        x = x + gains[int(loaded[k])] @ r
+        out[k] = to_nominal @ r if loaded[k] else r
+    return out
+
+
 def per_sample_residuals(f: SteadyStateFilter, u: np.ndarray, y: np.ndarray) -> np.ndarray:
     """The same innovations by the paper's two-step recursion, one sample at a time: the
     reference the vectorized path is checked (and benchmarked) against."""
