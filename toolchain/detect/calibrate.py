@@ -37,7 +37,8 @@ from .kalman import SteadyStateFilter, scheduled_residuals, steady_state
 from .noise import als, innovation_mle, q_basis, quantization_step
 from .thresholds import adaptive_threshold, clopper_pearson_upper, fixed_threshold
 
-SCHEDULE_MIN_SPAN = 400  # samples: the shortest load span the load-context Q is estimated on
+SCHEDULE_MIN_SPAN = 400  # load samples beyond c0 a load log must have for the load gain to be tuned
+SCHEDULE_LEAD = 2  # samples the load gain starts before the context crosses c0: the decision latency
 SCHEDULE_QUANTILE = 0.99  # the load gain runs where the context exceeds this quantile of the nominal context
 TRANSIENT = 100  # samples skipped at the start of each log while the filter converges
 DETECTION_WINDOW = 10  # an attack counts as detected when an alarm comes within this many samples
@@ -75,13 +76,16 @@ class Detector:
     load_filt: SteadyStateFilter | None = None  # scheduled estimation: the filter in load context
     schedule_c0: float = 0.0  # scheduled estimation: context above this is load
     schedule_hold: int = 0  # ... and the load gain stays this many samples after it falls below
+    schedule_lead: int = 0  # ... and starts this many samples before it rises above (the decision latency)
 
     def load_context(self, c: np.ndarray) -> np.ndarray:
         """Where a scheduled detector runs its load gain: c > c0, held schedule_hold samples
         after (the load's effect outlasts the context crossing back by the plant's settling)."""
         loaded = c > self.schedule_c0
-        last = np.maximum.accumulate(np.where(loaded, np.arange(len(c)), -(10 ** 9)))
-        return np.arange(len(c)) - last <= self.schedule_hold
+        k = np.arange(len(c))
+        last = np.maximum.accumulate(np.where(loaded, k, -(10 ** 9)))
+        following = np.minimum.accumulate(np.where(loaded, k, 10 ** 9)[::-1])[::-1]
+        return (k - last <= self.schedule_hold) | (following - k <= self.schedule_lead)
 
     @property
     def signal_model(self) -> str:
@@ -190,8 +194,9 @@ def _estimation_json(d: "Detector") -> dict:
     if d.load_filt is not None:
         f = d.load_filt
         out["schedule"] = {
-            "context": d.context, "c0": d.schedule_c0, "hold": d.schedule_hold, "Q": f.Q, "K": f.K, "L": f.L, "P": f.P, "Sigma": f.Sigma,
-            "form": "where c > c0 (load), and for `hold` samples after, the filter runs with gain K of this Q "
+            "context": d.context, "c0": d.schedule_c0, "lead": d.schedule_lead, "hold": d.schedule_hold, "Q": f.Q, "K": f.K, "L": f.L, "P": f.P, "Sigma": f.Sigma,
+            "form": "where c > c0 (load), from `lead` samples before (the residual at k is final at k + lead) "
+                    "to `hold` samples after, the filter runs with gain K of this Q "
                     "(same A, B, C, D, R), the state carried over, and the residual is rescaled by "
                     "chol(Sigma_nominal) chol(Sigma)^-1"}
     return out
@@ -511,7 +516,7 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
         base = fixed_threshold(z_nom, filt.dof, pfa, rng)  # P holds on nominal data
         det.threshold, threshold_report = base.threshold, base.report
         if scheduled:
-            noise_report["schedule"] = _schedule(det, data_nom, data_load, pfa, base.threshold)
+            noise_report["schedule"] = _schedule(det, data_nom, data_load)
         if threshold_kind == "adaptive":
             z_load, c_load = _powers(det, data_load)
             a, b, lp = adaptive_threshold(z_load, c_load, c_nom, pfa, base.threshold, z_nominal=z_nom)
@@ -549,52 +554,49 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
     return det, report
 
 
-def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float, base: float) -> dict:
-    """The load-context gain of a scheduled detector; sets det.load_filt and det.schedule_c0.
+def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData) -> dict:
+    """The load-context gain of a scheduled detector; sets det.load_filt and its schedule.
 
     c0 is the nominal logs' 99 % context quantile (the load gain costs 1 % of nominal samples a
-    little sensitivity; a higher c0 lets a load's onset through under the nominal gain). The
-    load gain's Q is the nominal Q plus the smallest multiple of the load spans' ALS shape (R
-    stays: the sensor does not change with the load) for which the load logs stay below the
-    nominal threshold (no alarm on them where they are too short to show P, as always at 1e-6:
-    a tail fit that far out is not to be trusted): as sensitive under load as the target allows."""
+    little sensitivity). The load gain runs from SCHEDULE_LEAD samples before the context rises
+    above c0 (a load shows in the speed a sample or two before the current sensor can tell it
+    from noise: the detector decides that many samples late) to `hold` samples after it falls
+    back. Its Q is the nominal Q plus the smallest multiple of the identity (searched on a log
+    scale) for which the load logs' residual powers look nominal: their largest no larger than
+    the 99 % bound of the largest of as many chi-square samples (a tail fit out to 1e-6 on a few
+    load episodes is not to be trusted, and the bare threshold as the bound would fit the load
+    logs exactly and nothing beyond them)."""
     c_nom = np.concatenate([c[TRANSIENT:] for c in data_nom.c])
     c0 = float(np.quantile(c_nom, SCHEDULE_QUANTILE))
-    us, ys = [], []
-    for u, y, c in zip(data_load.u, data_load.y, data_load.c):
-        loaded = np.concatenate([[False], c > c0, [False]])
-        edges = np.flatnonzero(np.diff(loaded.astype(int)))
-        for start, stop in zip(edges[::2], edges[1::2]):
-            if stop - start >= SCHEDULE_MIN_SPAN:
-                us.append(det.filter_input(u[start:stop], c[start:stop]))
-                ys.append(y[start:stop])
-    if not us:
-        raise NumericalError(None, f"loop {det.name!r}: no load span of {SCHEDULE_MIN_SPAN} samples beyond the nominal "
-                                   f"context {c0:.4g} in the load logs: the load gain cannot be tuned")
+    if not any(np.count_nonzero(c > c0) >= SCHEDULE_MIN_SPAN for c in data_load.c):
+        raise NumericalError(None, f"loop {det.name!r}: fewer than {SCHEDULE_MIN_SPAN} load samples beyond the nominal "
+                                   f"context {c0:.4g} in a load log: the load gain cannot be tuned")
     A, B, C, D = det.matrices()
-    est = als(A, B, C, D, us, ys, det.model.output_offset, shape="input", fixed_R=det.filt.R)
-    shape = np.eye(A.shape[0]) / A.shape[0]
-    det.schedule_c0 = c0
+    det.schedule_c0, det.schedule_lead = c0, SCHEDULE_LEAD
     # hold the load gain until an error of the load-context state would have decayed to 1 %
     # under the model's own dynamics (its slowest pole)
     slowest = float(np.max(np.abs(np.linalg.eigvals(det.model.A))))
     det.schedule_hold = int(np.ceil(np.log(0.01) / np.log(slowest))) if 0 < slowest < 1 else SCHEDULE_MIN_SPAN
+    n_load = sum(len(u) - TRANSIENT for u in data_load.u)
+    limit = float(stats.chi2.isf(0.01 / n_load, det.filt.dof))
+    shape = np.eye(A.shape[0]) / A.shape[0]
 
-    def needed(m: float) -> float:
-        det.load_filt = steady_state(A, B, C, D, det.filt.Q + m * shape, det.filt.R)
-        z, _ = _powers(det, data_load)
-        return float(np.max(z)) if z.size * pfa < 1 else float(np.quantile(z, 1.0 - pfa))
+    def worst(q: float) -> float:
+        det.load_filt = steady_state(A, B, C, D, det.filt.Q + q * shape, det.filt.R)
+        return float(np.max(_powers(det, data_load)[0]))
 
-    scale = float(np.trace(np.atleast_2d(det.filt.R)))  # Q searched over 1e-8 .. 1e4 times R, on a log scale
+    scale = float(np.trace(np.atleast_2d(det.filt.R)))  # q searched over 1e-8 .. 1e4 times R
     lo, hi = np.log(1e-8 * scale), np.log(1e4 * scale)
+    if worst(np.exp(hi)) > limit:
+        raise NumericalError(None, f"loop {det.name!r}: no load-context Q brings the load logs' residual power "
+                                   f"below {limit:.3g} (the largest of {n_load} chi-square samples, 99 %)")
     for _ in range(20):
         mid = 0.5 * (lo + hi)
-        lo, hi = (lo, mid) if needed(np.exp(mid)) <= base else (mid, hi)
-    needed(np.exp(hi))
-    return {"c0": c0, "hold_samples": det.schedule_hold, "Q_load": det.load_filt.Q, "als_Q_load": est.Q,
-            "load_spans": len(us), "load_samples": int(sum(len(u) for u in us)), "notes": est.notes,
-            "form": "Q_load = Q + m * Q_als / trace(Q_als) (the load spans' ALS shape), m the smallest keeping the "
-                    "load logs' P-threshold <= g"}
+        lo, hi = (lo, mid) if worst(np.exp(mid)) <= limit else (mid, hi)
+    reached = worst(np.exp(hi))
+    return {"c0": c0, "lead_samples": det.schedule_lead, "hold_samples": det.schedule_hold, "Q_load": det.load_filt.Q,
+            "K_load": det.load_filt.K, "load_max_power": reached, "bound": limit,
+            "form": "Q_load = Q + q I / n, q the smallest with the load logs' largest power <= chi2.isf(0.01 / N, dof)"}
 
 
 def _cusum_report(det: Detector, data_nom: LoopData, data_load: LoopData | None, pfa: float, rng,
@@ -711,6 +713,7 @@ def load_detectors(path: str | Path, system: SystemDescription, model_data: dict
                                               sch["Sigma"])
             det.schedule_c0 = float(est["schedule"]["c0"])
             det.schedule_hold = int(est["schedule"]["hold"])
+            det.schedule_lead = int(est["schedule"]["lead"])
         detectors[name] = det
     return detectors
 

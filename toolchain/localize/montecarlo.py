@@ -114,15 +114,19 @@ class Evaluator:
         attacked = log.samples["true_attack"].to_numpy() == 1
         record = {"spec": asdict(spec), **truth(self.system, spec.scenario), "samples": n,
                   "plant_loop": plant}
-        record.update(_observe(flags, c, attacked, n))
-        record["baseline"] = _observe({plant: flags_base}, c, attacked, n)
+        latency = max(det.schedule_lead for det in self.detectors.values())
+        record.update(_observe(flags, c, attacked, n, latency))
+        record["baseline"] = _observe({plant: flags_base}, c, attacked, n, 0)
         return record
 
 
-def _observe(flags: dict[str, np.ndarray], c: np.ndarray | None, attacked: np.ndarray, n: int) -> dict:
+def _observe(flags: dict[str, np.ndarray], c: np.ndarray | None, attacked: np.ndarray, n: int,
+             latency: int) -> dict:
     """First alarm after the attack starts (within the attack and PATTERN_WINDOW after), the
     pattern over PATTERN_WINDOW samples from it, the context there, and false alarms outside the
-    attack and its AFTERMATH (the loop settling back once the bias is gone)."""
+    attack and its AFTERMATH (the loop settling back once the bias is gone). The delay counts
+    from the attack's first sample to when the IDS can report: the alarm's sample plus the
+    detectors' decision latency (a scheduled detector's lead)."""
     any_alarm = np.any(list(flags.values()), axis=0)
     outside = np.ones(n, bool)
     outside[:TRANSIENT] = False
@@ -134,7 +138,7 @@ def _observe(flags: dict[str, np.ndarray], c: np.ndarray | None, attacked: np.nd
         if hits.size:
             k = a0 + int(hits[0])
             window = slice(k, min(k + PATTERN_WINDOW, n))
-            out.update(first_alarm=k, delay=int(hits[0]),
+            out.update(first_alarm=k, delay=int(hits[0]) + latency,
                        pattern={name: bool(f[window].any()) for name, f in flags.items()},
                        context_in_window=None if c is None else float(np.median(c[window])))
     fa = any_alarm & outside
