@@ -77,15 +77,35 @@ class Detector:
     schedule_c0: float = 0.0  # scheduled estimation: context above this is load
     schedule_hold: int = 0  # ... and the load gain stays this many samples after it falls below
     schedule_lead: int = 0  # ... and starts this many samples before it rises above (the decision latency)
+    load_sign: int = 0  # +1 / -1: the way a load moves the output (its nominal residual); 0: not used
 
-    def load_context(self, c: np.ndarray) -> np.ndarray:
-        """Where a scheduled detector runs its load gain: c > c0, held schedule_hold samples
-        after (the load's effect outlasts the context crossing back by the plant's settling)."""
+    def load_context(self, c: np.ndarray, r_nominal: np.ndarray | None = None) -> np.ndarray:
+        """Where a scheduled detector runs its load gain: c > c0, from schedule_lead samples
+        before to schedule_hold after (the load's effect outlasts the context crossing back by
+        the plant's settling) -- but not from the first sample of an episode at which the fixed-B
+        residual (r_nominal, from fixed_b_residuals) deviates against the load's direction by more than the alarm level to
+        the episode's end: a load cannot do that (an actuator bias also draws more current but
+        drives the output the other way; so does a sensor bias under load)."""
         loaded = c > self.schedule_c0
         k = np.arange(len(c))
         last = np.maximum.accumulate(np.where(loaded, k, -(10 ** 9)))
         following = np.minimum.accumulate(np.where(loaded, k, 10 ** 9)[::-1])[::-1]
-        return (k - last <= self.schedule_hold) | (following - k <= self.schedule_lead)
+        context = (k - last <= self.schedule_hold) | (following - k <= self.schedule_lead)
+        if self.load_sign and r_nominal is not None:
+            level = np.sqrt(self.threshold * float(self.filt.Sigma[0, 0]))
+            opposing = self.load_sign * r_nominal[:, 0] < -level
+            edges = np.flatnonzero(np.diff(np.concatenate([[0], context.astype(int), [0]])))
+            for start, stop in zip(edges[::2], edges[1::2]):
+                hits = np.flatnonzero(opposing[start:stop])
+                if hits.size:
+                    context[start + hits[0]:stop] = False
+        return context
+
+    def fixed_b_residuals(self, u: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """The nominal filter's residuals with the model's own B (no adaptation): how far the
+        output is from what the commands alone explain, whose sign tells a load (always below)
+        from what pushes the output the other way."""
+        return self.filt.residuals(u, y, self.model.output_offset)
 
     @property
     def signal_model(self) -> str:
@@ -122,8 +142,9 @@ class Detector:
         if self.limits is not None:
             return saturating_residuals(self.filt, u, y, self.limits)
         if self.load_filt is not None and c is not None:
+            r_nominal = self.fixed_b_residuals(u, y) if self.load_sign else None
             return scheduled_residuals(self.filt, self.load_filt, self.filter_input(u, c), y,
-                                       self.model.output_offset, self.load_context(c))
+                                       self.model.output_offset, self.load_context(c, r_nominal))
         return self.filt.residuals(self.filter_input(u, c), y, self.model.output_offset)
 
     def residual_power(self, u, y, c) -> np.ndarray:
@@ -194,11 +215,14 @@ def _estimation_json(d: "Detector") -> dict:
     if d.load_filt is not None:
         f = d.load_filt
         out["schedule"] = {
-            "context": d.context, "c0": d.schedule_c0, "lead": d.schedule_lead, "hold": d.schedule_hold, "Q": f.Q, "K": f.K, "L": f.L, "P": f.P, "Sigma": f.Sigma,
+            "context": d.context, "c0": d.schedule_c0, "lead": d.schedule_lead, "hold": d.schedule_hold,
+            "load_sign": d.load_sign, "Q": f.Q, "K": f.K, "L": f.L, "P": f.P, "Sigma": f.Sigma,
             "form": "where c > c0 (load), from `lead` samples before (the residual at k is final at k + lead) "
                     "to `hold` samples after, the filter runs with gain K of this Q "
                     "(same A, B, C, D, R), the state carried over, and the residual is rescaled by "
-                    "chol(Sigma_nominal) chol(Sigma)^-1"}
+                    "chol(Sigma_nominal) chol(Sigma)^-1; not, to the episode's end, from a sample where the nominal "
+                    "filter's residual with the model's own B, r0, has load_sign * r0 < -sqrt(g Sigma_nominal) "
+                    "(a deviation no load makes)"}
     return out
 
 
@@ -577,6 +601,18 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData) -> dict:
     # under the model's own dynamics (its slowest pole)
     slowest = float(np.max(np.abs(np.linalg.eigvals(det.model.A))))
     det.schedule_hold = int(np.ceil(np.log(0.01) / np.log(slowest))) if 0 < slowest < 1 else SCHEDULE_MIN_SPAN
+    # the way a load moves the output: the mean fixed-B residual over the load episodes; the rule
+    # is used only where every episode of the load logs obeys it
+    episodes = []
+    for u, y, c in zip(data_load.u, data_load.y, data_load.c):
+        r = det.fixed_b_residuals(u, y)[:, 0]
+        context = det.load_context(c)
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], context.astype(int), [0]])))
+        episodes += [r[a:b] for a, b in zip(edges[::2], edges[1::2]) if b - a >= det.schedule_hold]
+    mean_load_residual = float(np.mean(np.concatenate(episodes))) if episodes else 0.0
+    sign = int(np.sign(mean_load_residual)) if det.filt.dof == 1 else 0
+    level = np.sqrt(det.threshold * float(det.filt.Sigma[0, 0]))
+    det.load_sign = sign if sign and all(np.min(sign * r) >= -level for r in episodes) else 0
     n_load = sum(len(u) - TRANSIENT for u in data_load.u)
     limit = float(stats.chi2.isf(0.01 / n_load, det.filt.dof))
     shape = np.eye(A.shape[0]) / A.shape[0]
@@ -594,7 +630,8 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData) -> dict:
         mid = 0.5 * (lo + hi)
         lo, hi = (lo, mid) if worst(np.exp(mid)) <= limit else (mid, hi)
     reached = worst(np.exp(hi))
-    return {"c0": c0, "lead_samples": det.schedule_lead, "hold_samples": det.schedule_hold, "Q_load": det.load_filt.Q,
+    return {"c0": c0, "load_sign": det.load_sign, "mean_nominal_residual_under_load": mean_load_residual,
+            "lead_samples": det.schedule_lead, "hold_samples": det.schedule_hold, "Q_load": det.load_filt.Q,
             "K_load": det.load_filt.K, "load_max_power": reached, "bound": limit,
             "form": "Q_load = Q + q I / n, q the smallest with the load logs' largest power <= chi2.isf(0.01 / N, dof)"}
 
@@ -714,6 +751,7 @@ def load_detectors(path: str | Path, system: SystemDescription, model_data: dict
             det.schedule_c0 = float(est["schedule"]["c0"])
             det.schedule_hold = int(est["schedule"]["hold"])
             det.schedule_lead = int(est["schedule"]["lead"])
+            det.load_sign = int(est["schedule"]["load_sign"])
         detectors[name] = det
     return detectors
 
