@@ -75,6 +75,23 @@ def test_scheduled_filter_is_each_filter_in_its_context_with_the_state_carried_o
     np.testing.assert_allclose(mixed[1700:], (loaded.residuals(u, y) * rescale)[1700:], atol=1e-6)
 
 
+def test_load_context_runs_from_lead_to_hold_and_ends_where_no_load_can_explain_the_output(reference_calibration):
+    import dataclasses
+
+    det = dataclasses.replace(reference_calibration.detectors["speed"], schedule_c0=0.5, schedule_lead=2,
+                              schedule_hold=5, load_sign=-1)
+    c = np.zeros(60)
+    c[10:20] = 1.0
+    c[40:55] = 1.0
+    ctx = det.load_context(c)
+    assert ctx[8:25].all() and not ctx[7] and not ctx[25] and ctx[38:60].all()
+    r = np.zeros((60, 1))
+    r[44, 0] = 10 * np.sqrt(det.threshold * det.filt.Sigma[0, 0])  # upward: against a load's direction
+    r[12, 0] = -r[44, 0]  # downward: what a load does
+    ctx = det.load_context(c, r)
+    assert ctx[8:25].all() and ctx[38:44].all() and not ctx[44:].any()
+
+
 def test_committed_scheduled_detector_reloads_to_the_same_alarms(reference_calibration, system):
     """load_detectors (what localize and the IDS run) gives the alarms calibrate's detectors give."""
     from toolchain.detect.calibrate import load_detectors

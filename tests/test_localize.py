@@ -16,7 +16,7 @@ from toolchain.system import load_system
 from .conftest import REPO
 
 CAL, MODEL = str(REPO / "generated" / "calibration.json"), str(REPO / "generated" / "model.json")
-SMALL = ("nominal", "S1", "S2", "S3", "S10")
+SMALL = ("nominal", "S1", "S2", "S3", "S6", "S10")
 
 
 @functools.lru_cache(maxsize=None)
@@ -81,7 +81,8 @@ def test_simulated_table_localizes_sensor_and_controller_attacks():
     assert q["S2"]["detection_rate"] == 1.0 and q["S2"]["localization_accuracy"] == 1.0
     assert q["S2"]["delay_median"] <= 3
     assert q["S10"]["detection_rate"] == 1.0 and q["S10"]["baseline_detection_rate"] == 0.0  # baseline trusts the controller
-    assert q["nominal"]["false_alarm_events"] == 0
+    assert q["nominal"]["false_alarm_events"] == 0 and q["S1"]["false_alarm_events"] == 0
+    assert q["S6"]["detection_rate"] == 1.0  # an actuator bias is not taken for load
     assert len(result["paper_table_ii"]) == len(PAPER_TABLE_II)
     md, csv = to_markdown(result), to_csv(result)
     assert "Beside the paper's Table II" in md and csv.splitlines()[0].startswith("r_speed,r_controller,r_current")
