@@ -102,7 +102,20 @@ def test_context_flag_uses_the_nominal_band(system):
     assert pattern_of(rec, system, 0.2)[-1] == 1 and pattern_of(rec, system, 0.4)[-1] == 0
 
 
+def test_the_table_follows_the_platform_semantics():
+    """Nothing of the table is written by hand: which of a period's duplicated frames the IDS
+    samples changes what an external sensor attack (S4) looks like."""
+    system = load_system("dc_motor")
+    default, first = (localize(system, "dc_motor", CAL, MODEL, runs=2, seed=3, jobs=1, scenarios=("nominal", "S4"),
+                               duration=20.0, platform=p) for p in ((), ("ids_sample=first",)))
+    assert default["rows"][0]["pattern"] != first["rows"][0]["pattern"]
+    assert first["platform"]["ids_sample"] == "first" and first["platform_changes"] == ["ids_sample=first"]
+
+
 @pytest.mark.parametrize("argv, expect", [
+    (["--platform", "ids_sample=middle"], "platform.ids_sample"),
+    (["--platform", "nonsense"], "KEY=VALUE"),
+    (["--platform", "bus_speed=3"], "unknown key"),
     (["--runs", "1"], "--runs"),
     (["--calibration", "nope.json"], "nope.json"),
     (["--jobs", "0"], "--jobs"),

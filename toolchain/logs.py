@@ -209,7 +209,8 @@ def frames_to_samples(frames: pd.DataFrame, system: SystemDescription, source: s
         sig_rows = frames[in_range & (frames["can_id"] == system.signals[name].can_id).to_numpy()]
         if sig_rows.empty:
             continue
-        latest = sig_rows.groupby("k")[name].last()
+        groups = sig_rows.groupby("k")[name]
+        latest = groups.first() if system.platform.ids_sample == "first" else groups.last()
         samples[name] = latest.reindex(samples.index).ffill()
     missing = [n for n in required if n not in samples]
     if missing:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +23,7 @@ LOOP_KINDS = ("plant", "controller", "context")
 ECU_ROLES = ("supervisor", "sensor", "context_sensor", "controller", "actuator", "ids")
 CONTROLLER_TRIGGERS = ("each_frame", "periodic_latest")
 ACTUATOR_APPLY = ("each_frame", "latest")
+IDS_SAMPLE = ("last", "first")
 
 
 @dataclass(frozen=True)
@@ -67,6 +68,9 @@ class Platform:
     actuator_min_interval: float
     injection_rate: float
     bus_bitrate: int
+    # which of a period's frames of one signal the IDS takes as the sample (a masquerade makes
+    # several): the last received before the next sample instant, or the first
+    ids_sample: str = "last"
 
 
 @dataclass(frozen=True)
@@ -369,5 +373,24 @@ def _parse_platform(table: TomlTable) -> Platform:
     bitrate = table.get("bus_bitrate", int, 500_000)
     if bitrate <= 0:
         raise table.fail("bus_bitrate", "must be a positive number of bit/s")
+    ids_sample = table.get("ids_sample", str, "last")
+    if ids_sample not in IDS_SAMPLE:
+        raise table.fail("ids_sample", f"must be one of {', '.join(IDS_SAMPLE)}, got {ids_sample!r}")
     table.reject_unknown()
-    return Platform(trigger, apply, min_interval, rate, bitrate)
+    return Platform(trigger, apply, min_interval, rate, bitrate, ids_sample)
+
+
+def with_platform(system: SystemDescription, settings: list[str]) -> SystemDescription:
+    """The system with some platform semantics changed, from KEY=VALUE texts (as given to
+    --platform), checked by the same rules as the [platform] table."""
+    data = asdict(system.platform)
+    for text in settings:
+        key, sep, value = text.partition("=")
+        if not sep or not key.strip():
+            raise InputError("--platform", f"expected KEY=VALUE, got {text!r}")
+        try:
+            data[key.strip()] = tomllib.loads(f"v = {value.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            data[key.strip()] = value.strip()  # a bare word: a string
+    platform = _parse_platform(TomlTable(Path("--platform"), data, "platform."))
+    return replace(system, platform=platform)

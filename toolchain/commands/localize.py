@@ -24,6 +24,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--calibration", default="generated/calibration.json")
     p.add_argument("--model", default="generated/model.json")
     p.add_argument("--system", default="dc_motor", help="built-in system name or path to a system TOML")
+    p.add_argument("--platform", action="append", default=[], metavar="KEY=VALUE",
+                   help="change a platform semantic of the system description for these runs, e.g. "
+                        "ids_sample=first, controller_trigger=periodic_latest, actuator_apply=latest, "
+                        "injection_rate=1 (repeatable): the derived table follows")
     p.add_argument("-o", "--output", default="generated/localization.json", metavar="FILE",
                    help="the artifact; the same table is written beside it as .md and .csv")
     p.set_defaults(run=run)
@@ -36,7 +40,8 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise InputError("--jobs", f"must be at least 1, got {args.jobs}")
     system = load_system(args.system)
-    result = localize(system, args.system, args.calibration, args.model, args.runs, args.seed, args.jobs)
+    result = localize(system, args.system, args.calibration, args.model, args.runs, args.seed, args.jobs,
+                      platform=tuple(args.platform))
     markdown = to_markdown(result)
     with AtomicOutputs() as out:
         out.write_bytes(out_path, to_json_bytes(result))

@@ -9,29 +9,32 @@ from __future__ import annotations
 
 import hashlib
 import json
+from dataclasses import asdict
 from pathlib import Path
 
 from ..artifacts import display_path, json_ready
 from ..detect.calibrate import load_detectors, load_model
 from ..errors import InputError
-from ..system import SystemDescription
+from ..system import SystemDescription, with_platform
 from .montecarlo import PATTERN_WINDOW, SCENARIOS, plan, run_all
 from .table import PAPER_COLUMNS, compare_with_paper, derive, quality
 
 
 def localize(system: SystemDescription, system_arg: str, calibration: str, model: str, runs: int, seed: int,
-             jobs: int = 1, scenarios: tuple[str, ...] = SCENARIOS, duration: float | None = None) -> dict:
+             jobs: int = 1, scenarios: tuple[str, ...] = SCENARIOS, duration: float | None = None,
+             platform: tuple[str, ...] = ()) -> dict:
+    """`platform`: KEY=VALUE changes of the platform semantics (system.with_platform); the
+    calibration stays the one given (it describes the physics, not how frames are consumed)."""
     if runs < 2:
         raise InputError("--runs", f"need at least 2 runs per scenario (one builds the table, one is held out), got {runs}")
     load_detectors(calibration, system, load_model(model, system))  # bad input fails here, before any run
     specs = plan(runs, seed, scenarios) if duration is None else plan(runs, seed, scenarios, duration)
-    records = run_all(specs, system_arg, calibration, model, jobs)
+    system = with_platform(system, list(platform))
+    records = run_all(specs, system_arg, calibration, model, jobs, tuple(platform))
     table = derive(records, system)
     return {"system": system.name, **table, "pattern_window_samples": PATTERN_WINDOW,
             "quality": quality(records, table, system), "paper_table_ii": compare_with_paper(table, system),
-            "platform": {"controller_trigger": system.platform.controller_trigger,
-                         "actuator_apply": system.platform.actuator_apply,
-                         "injection_rate": system.platform.injection_rate},
+            "platform": asdict(system.platform), "platform_changes": list(platform),
             "source": {"calibration": display_path(calibration),
                        "calibration_sha256": hashlib.sha256(Path(calibration).read_bytes()).hexdigest(),
                        "model_sha256": hashlib.sha256(Path(model).read_bytes()).hexdigest(),

@@ -20,7 +20,7 @@ from ..detect.calibrate import TRANSIENT, Detector, context_of, load_detectors, 
 from ..detect.kalman import steady_state
 from ..sim import sampled, scenario, simulate
 from ..sim.scenarios import LoadEpisode
-from ..system import SystemDescription, load_system
+from ..system import SystemDescription, load_system, with_platform
 
 ATTACK_SCENARIOS = tuple(f"S{k}" for k in range(2, 14))
 SCENARIOS = ("nominal", "S1") + ATTACK_SCENARIOS
@@ -82,8 +82,8 @@ def baseline_detector(speed: Detector, pfa: float) -> Detector:
 class Evaluator:
     """Runs specs through the calibrated detectors (one per process when spread over jobs)."""
 
-    def __init__(self, system_path: str, calibration: str, model: str):
-        self.system = load_system(system_path)
+    def __init__(self, system_path: str, calibration: str, model: str, platform: tuple[str, ...] = ()):
+        self.system = with_platform(load_system(system_path), list(platform))
         self.model_data = load_model(model, self.system)
         self.detectors = load_detectors(calibration, self.system, self.model_data)
         pfa = float(json.loads(Path(calibration).read_text())["pfa"])
@@ -151,21 +151,23 @@ def _observe(flags: dict[str, np.ndarray], c: np.ndarray | None, attacked: np.nd
     return out
 
 
-def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str, jobs: int = 1) -> list[dict]:
-    """Records in the order of specs (so the result does not depend on --jobs)."""
+def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str, jobs: int = 1,
+            platform: tuple[str, ...] = ()) -> list[dict]:
+    """Records in the order of specs (so the result does not depend on --jobs); `platform`:
+    KEY=VALUE changes of the platform semantics the runs are simulated and sampled with."""
     if jobs <= 1:
-        ev = Evaluator(system_path, calibration, model)
+        ev = Evaluator(system_path, calibration, model, platform)
         return [ev(s) for s in specs]
-    with ProcessPoolExecutor(jobs, initializer=_init, initargs=(system_path, calibration, model)) as pool:
+    with ProcessPoolExecutor(jobs, initializer=_init, initargs=(system_path, calibration, model, platform)) as pool:
         return list(pool.map(_run, specs, chunksize=max(1, len(specs) // (4 * jobs))))
 
 
 _EVALUATOR: Evaluator | None = None
 
 
-def _init(system_path: str, calibration: str, model: str) -> None:
+def _init(system_path: str, calibration: str, model: str, platform: tuple[str, ...]) -> None:
     global _EVALUATOR
-    _EVALUATOR = Evaluator(system_path, calibration, model)
+    _EVALUATOR = Evaluator(system_path, calibration, model, platform)
 
 
 def _run(spec: RunSpec) -> dict:
