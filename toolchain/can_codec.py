@@ -24,12 +24,24 @@ class SignalCodec:
             dbc_sig = self.db.get_message_by_frame_id(sig.can_id).get_signal_by_name(sig.dbc_signal)
             self._limits[name] = (dbc_sig.minimum, dbc_sig.maximum)
         self._decode_cache: dict[tuple[int, bytes], dict[str, float]] = {}
+        self._encode_cache: dict[tuple[str, float], tuple[int, bytes]] = {}
 
     @property
     def known_ids(self) -> set[int]:
         return {m.frame_id for m in self.db.messages}
 
     def encode(self, name: str, value: float) -> tuple[int, bytes]:
+        """(can_id, payload) of one signal's frame; memoized on the exact value (a simulation
+        sends the same quantized speeds and integer commands over and over)."""
+        key = (name, value)
+        frame = self._encode_cache.get(key)
+        if frame is None:
+            if len(self._encode_cache) > ENCODE_CACHE_SIZE:
+                self._encode_cache.clear()
+            frame = self._encode_cache[key] = self._encode(name, value)
+        return frame
+
+    def _encode(self, name: str, value: float) -> tuple[int, bytes]:
         lo, hi = self._limits[name]
         if lo is not None and value < lo:
             value = lo
@@ -56,3 +68,4 @@ class SignalCodec:
 
 
 DecodeError = cantools.database.errors.DecodeError
+ENCODE_CACHE_SIZE = 100_000
