@@ -9,6 +9,8 @@ the ground truth it is judged by; the table is derived from records (table.py), 
 from __future__ import annotations
 
 import json
+import multiprocessing
+import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -27,6 +29,7 @@ SCENARIOS = ("nominal", "S1") + ATTACK_SCENARIOS
 PATTERN_WINDOW = 10  # samples after the first alarm over which the pattern is collected
 AFTERMATH = 40  # samples after an attack ends whose alarms are its consequence, not false alarms
 RUN_DURATION = 30.0  # s
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 MAGNITUDE_RANGE = (0.07, 0.13)  # the attack's relative bias, around the paper's +10 %
 LOAD_TORQUE_RANGE = (0.3, 0.5)  # N m
 
@@ -158,8 +161,21 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
     if jobs <= 1:
         ev = Evaluator(system_path, calibration, model, platform)
         return [ev(s) for s in specs]
-    with ProcessPoolExecutor(jobs, initializer=_init, initargs=(system_path, calibration, model, platform)) as pool:
-        return list(pool.map(_run, specs, chunksize=max(1, len(specs) // (4 * jobs))))
+    # one BLAS thread per worker: the runs are the parallelism (two processes each running a
+    # two-thread BLAS on two cores ran no faster than one process); the variables only take
+    # effect in a freshly started interpreter, hence spawn
+    saved = {k: os.environ.get(k) for k in BLAS_THREAD_VARIABLES}
+    os.environ.update({k: "1" for k in BLAS_THREAD_VARIABLES})
+    try:
+        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_init,
+                                 initargs=(system_path, calibration, model, platform)) as pool:
+            return list(pool.map(_run, specs, chunksize=max(1, len(specs) // (4 * jobs))))
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 _EVALUATOR: Evaluator | None = None
