@@ -39,7 +39,7 @@ from .thresholds import adaptive_threshold, clopper_pearson_upper, fixed_thresho
 
 SCHEDULE_MIN_SPAN = 400  # load samples beyond c0 a load log must have for the load gain to be tuned
 SCHEDULE_LEAD = 2  # samples the load gain starts before the context crosses c0: the decision latency
-SCHEDULE_QUANTILE = 0.99  # the load gain runs where the context exceeds this quantile of the nominal context
+SCHEDULE_QUANTILE = 0.999  # the load gain runs where the context exceeds this quantile of the nominal context
 TRANSIENT = 100  # samples skipped at the start of each log while the filter converges
 DETECTION_WINDOW = 10  # an attack counts as detected when an alarm comes within this many samples
 SMALL_ATTACK = 0.03  # the "small" S2 bias the optional CUSUM is shown on
@@ -132,19 +132,24 @@ class Detector:
             return A2, np.vstack([B, np.zeros((p, B.shape[1]))]), np.hstack([C, np.eye(p)]), D
         return A, B, C, D
 
-    def filter_input(self, u: np.ndarray, c: np.ndarray | None) -> np.ndarray:
-        """The input the filter is driven by: u, u scaled by B(c), or [u, c]."""
+    def filter_input(self, u: np.ndarray, c: np.ndarray | None, loaded: np.ndarray | None = None) -> np.ndarray:
+        """The input the filter is driven by: u, u scaled by B(c), or [u, c]. The scheduled form
+        of adaptive estimation takes B(c) only where the context is load (`loaded`; nowhere
+        when not given) and B(0) elsewhere: in nominal context c is sensor noise, which B(c)
+        would feed into the prediction."""
         if self.estimation == "additive":
             return np.column_stack([u, c])
+        if self.estimation == "adaptive-scheduled" and c is not None:
+            c = np.where(loaded, c, 0.0) if loaded is not None else np.zeros_like(c)
         return self.input_signal(u, c)
 
     def residuals(self, u: np.ndarray, y: np.ndarray, c: np.ndarray | None) -> np.ndarray:
         if self.limits is not None:
             return saturating_residuals(self.filt, u, y, self.limits)
         if self.load_filt is not None and c is not None:
-            r_nominal = self.fixed_b_residuals(u, y) if self.load_sign else None
-            return scheduled_residuals(self.filt, self.load_filt, self.filter_input(u, c), y,
-                                       self.model.output_offset, self.load_context(c, r_nominal))
+            loaded = self.load_context(c, self.fixed_b_residuals(u, y) if self.load_sign else None)
+            return scheduled_residuals(self.filt, self.load_filt, self.filter_input(u, c, loaded), y,
+                                       self.model.output_offset, loaded)
         return self.filt.residuals(self.filter_input(u, c), y, self.model.output_offset)
 
     def residual_power(self, u, y, c) -> np.ndarray:
@@ -503,10 +508,12 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
                     model_data, forced: tuple[str, str] | None = None):
     """Evaluate every detector option of this loop and keep the default (see module doc).
 
-    Every threshold is calibrated on the nominal logs, so that P holds there. The context-blind
-    option (fixed B, Q and R from nominal data) is the paper's baseline; the context-aware
-    options take Q and R (and the adaptive threshold's slope) from nominal and load logs
-    together: both are normal operation, and the load logs are where the context matters."""
+    Every threshold is calibrated on the nominal logs, so that P holds there. Q and R come from
+    the nominal logs for the options whose model is the nominal one (fixed B: the paper's
+    context-blind baseline, adaptive thresholding, whose slope the load logs give, and the
+    scheduled gains, whose load gain they give); the options that change the model itself
+    (adaptive, additive, disturbance) take Q and R from nominal and load logs together: both are
+    normal operation, and the load logs are where the context matters."""
     data_nom = _loop_data(system, model, nominal, model_data)
     data_load = _loop_data(system, model, loaded, model_data) if loaded else None
     options = [("fixed", "fixed")]
@@ -529,7 +536,7 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
     evaluated = []
     for estimation, threshold_kind in options:
         scheduled = estimation.endswith("scheduled")
-        aware = (estimation, threshold_kind) != ("fixed", "fixed") and not scheduled
+        aware = estimation not in ("fixed", "scheduled", "adaptive-scheduled")
         tuning = _merge(data_nom, data_load) if aware else data_nom
         probe = Detector(name, model, None, estimation, amap, "fixed", 0.0, context=context, limits=limits)
         Q, R, noise_report = _noise(name, kind, model, tuning, system, probe)
@@ -539,8 +546,11 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
         z_nom, c_nom = _powers(det, data_nom)
         base = fixed_threshold(z_nom, filt.dof, pfa, rng)  # P holds on nominal data
         det.threshold, threshold_report = base.threshold, base.report
-        if scheduled:
-            noise_report["schedule"] = _schedule(det, data_nom, data_load)
+        if scheduled:  # the threshold again, on the nominal logs as the scheduled detector runs them
+            noise_report["schedule"] = _schedule(det, data_nom, data_load, pfa)
+            z_nom, c_nom = _powers(det, data_nom)
+            base = fixed_threshold(z_nom, filt.dof, pfa, rng)
+            det.threshold, threshold_report = base.threshold, base.report
         if threshold_kind == "adaptive":
             z_load, c_load = _powers(det, data_load)
             a, b, lp = adaptive_threshold(z_load, c_load, c_nom, pfa, base.threshold, z_nominal=z_nom)
@@ -578,11 +588,11 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
     return det, report
 
 
-def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData) -> dict:
+def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float) -> dict:
     """The load-context gain of a scheduled detector; sets det.load_filt and its schedule.
 
-    c0 is the nominal logs' 99 % context quantile (the load gain costs 1 % of nominal samples a
-    little sensitivity). The load gain runs from SCHEDULE_LEAD samples before the context rises
+    c0 is the nominal logs' 99.9 % context quantile (with the lead and hold around its rare
+    crossings the load gain runs on about 6 % of the reference nominal log). The load gain runs from SCHEDULE_LEAD samples before the context rises
     above c0 (a load shows in the speed a sample or two before the current sensor can tell it
     from noise: the detector decides that many samples late) to `hold` samples after it falls
     back. Its Q is the nominal Q plus the smallest multiple of the identity (searched on a log
@@ -617,9 +627,12 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData) -> dict:
     limit = float(stats.chi2.isf(0.01 / n_load, det.filt.dof))
     shape = np.eye(A.shape[0]) / A.shape[0]
 
+    resolved = n_load * pfa >= 10  # the load logs show P itself: their rate at the threshold must not exceed it
+
     def worst(q: float) -> float:
         det.load_filt = steady_state(A, B, C, D, det.filt.Q + q * shape, det.filt.R)
-        return float(np.max(_powers(det, data_load)[0]))
+        z = _powers(det, data_load)[0]
+        return float(np.mean(z > det.threshold)) / pfa * limit if resolved else float(np.max(z))
 
     scale = float(np.trace(np.atleast_2d(det.filt.R)))  # q searched over 1e-8 .. 1e4 times R
     lo, hi = np.log(1e-8 * scale), np.log(1e4 * scale)
@@ -697,8 +710,8 @@ def _merge(a: LoopData, b: LoopData | None) -> LoopData:
 
 def _choose(evaluated):
     """Fewest false alarms under load among the options that detect S2 (and S3) within
-    DETECTION_WINDOW samples; ties go to the higher per-sample detection rate, then to the
-    innovations closest to consistent (mean NIS nearest 1)."""
+    DETECTION_WINDOW samples; ties go to the higher per-sample detection rate, then to an
+    accepted (consistent) tuning, then to the mean NIS nearest 1."""
     if len(evaluated) == 1:
         return evaluated[0], "the only option for this loop (no context dependence modelled)"
 
@@ -712,7 +725,7 @@ def _choose(evaluated):
 
     eligible = [e for e in evaluated if detects(e[2])] or evaluated
     chosen = min(eligible, key=lambda e: (e[2].get("load_false_alarm_rate", 0.0), -(e[2].get("S2_detection_rate") or 0.0),
-                                          abs(e[2]["mean_nis"] - 1.0)))
+                                          not e[2]["consistent"], abs(e[2]["mean_nis"] - 1.0)))
     s = chosen[2]
     clause = "among the options that detect S2 and S3" if any(detects(e[2]) for e in evaluated) else \
         "(no option detects S2 on this loop, which is expected where the attack does not reach it)"
