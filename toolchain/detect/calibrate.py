@@ -627,26 +627,29 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float
     limit = float(stats.chi2.isf(0.01 / n_load, det.filt.dof))
     shape = np.eye(A.shape[0]) / A.shape[0]
 
-    resolved = n_load * pfa >= 10  # the load logs show P itself: their rate at the threshold must not exceed it
+    resolved = n_load * pfa >= 10  # the load logs show P itself: their rate at the threshold is the test
 
-    def worst(q: float) -> float:
+    def too_loud(q: float) -> bool:
+        """Sets the load filter for Q + q I / n; True when the load logs do not look nominal."""
         det.load_filt = steady_state(A, B, C, D, det.filt.Q + q * shape, det.filt.R)
         z = _powers(det, data_load)[0]
-        return float(np.mean(z > det.threshold)) / pfa * limit if resolved else float(np.max(z))
+        return bool(np.mean(z > det.threshold) > pfa) if resolved else bool(np.max(z) > limit)
 
     scale = float(np.trace(np.atleast_2d(det.filt.R)))  # q searched over 1e-8 .. 1e4 times R
     lo, hi = np.log(1e-8 * scale), np.log(1e4 * scale)
-    if worst(np.exp(hi)) > limit:
-        raise NumericalError(None, f"loop {det.name!r}: no load-context Q brings the load logs' residual power "
-                                   f"below {limit:.3g} (the largest of {n_load} chi-square samples, 99 %)")
+    criterion = (f"a rate above {pfa:g} at the threshold" if resolved else
+                 f"a residual power above {limit:.3g} (the largest of {n_load} chi-square samples, 99 %)")
+    if too_loud(np.exp(hi)):
+        raise NumericalError(None, f"loop {det.name!r}: every load-context Q leaves the load logs with {criterion}")
     for _ in range(20):
         mid = 0.5 * (lo + hi)
-        lo, hi = (lo, mid) if worst(np.exp(mid)) <= limit else (mid, hi)
-    reached = worst(np.exp(hi))
+        lo, hi = (lo, mid) if not too_loud(np.exp(mid)) else (mid, hi)
+    too_loud(np.exp(hi))
     return {"c0": c0, "load_sign": det.load_sign, "mean_nominal_residual_under_load": mean_load_residual,
             "lead_samples": det.schedule_lead, "hold_samples": det.schedule_hold, "Q_load": det.load_filt.Q,
-            "K_load": det.load_filt.K, "load_max_power": reached, "bound": limit,
-            "form": "Q_load = Q + q I / n, q the smallest with the load logs' largest power <= chi2.isf(0.01 / N, dof)"}
+            "K_load": det.load_filt.K, "load_max_power": float(np.max(_powers(det, data_load)[0])),
+            "criterion": f"the smallest q without {criterion} on the load logs",
+            "form": "Q_load = Q + q I / n"}
 
 
 def _cusum_report(det: Detector, data_nom: LoopData, data_load: LoopData | None, pfa: float, rng,
