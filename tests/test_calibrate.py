@@ -324,3 +324,20 @@ def test_a_log_of_another_system_is_refused(tmp_path, capsys):
     assert main(["calibrate", str(log), "--pfa", "1e-3", "--model", str(REFERENCE / "generated" / "model.json"),
                  "-o", str(tmp_path / "c.json")]) == 2
     assert "lacks signal" in capsys.readouterr().err and not (tmp_path / "c.json").exists()
+
+
+def test_the_consistency_gate_accepts_only_consistent_tunings(reference_calibration, tmp_path, capsys, monkeypatch):
+    """The current loop's tuning is consistent and accepted; the speed and controller loops'
+    innovations are not white (the encoder's and the command's quantization), so they are marked
+    not accepted, and --require-consistent refuses to write such a calibration."""
+    reports = reference_calibration.reports
+    assert reports["current"]["consistency"]["accepted"] and reports["current"]["noise"]["accepted"]
+    for name in ("speed", "controller"):
+        assert not reports[name]["consistency"]["accepted"] and not reports[name]["consistency"]["white"]
+        assert reports[name]["consistency"]["nis_consistent"]  # the innovation variance itself is right
+    monkeypatch.chdir(REFERENCE)
+    out = tmp_path / "calibration.json"
+    assert main(["calibrate", "--pfa", "1e-6", "--require-consistent", "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no tuning accepted" in err[0] and "'speed'" in err[0]
+    assert not out.exists()

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from ..artifacts import AtomicOutputs
 from ..detect.calibrate import ESTIMATIONS, THRESHOLDS, calibrate
-from ..errors import InputError
+from ..errors import InputError, NumericalError
 from ..system import load_system
 
 
@@ -29,6 +29,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="force a loop's context handling, e.g. speed=adaptive/fixed (the paper's adaptive "
                         "estimation) or speed=fixed/adaptive (adaptive thresholding); estimation: fixed, adaptive, "
                         "additive, disturbance; threshold: fixed, adaptive")
+    p.add_argument("--require-consistent", action="store_true",
+                   help="fail (exit 2, nothing written) unless every loop's tuning is accepted: mean NIS inside "
+                        "its interval and Ljung-Box-white innovations on the nominal logs (without it, an "
+                        "unaccepted tuning is kept, marked \"accepted\": false, and warned about)")
     p.add_argument("-o", "--output", default="generated/calibration.json", metavar="FILE")
     p.set_defaults(run=run)
 
@@ -49,6 +53,11 @@ def run(args: argparse.Namespace) -> int:
     nominal = args.logs or system.default_logs("nominal")
     load = args.load if args.load is not None else (system.default_logs("load") if "load" in system.datasets else [])
     result = calibrate(system, args.model, nominal, load, args.pfa, args.seed, choices=choices)
+    rejected = [name for name, rep in result.reports.items() if not rep["consistency"]["accepted"]]
+    if args.require_consistent and rejected:
+        verdict = result.reports[rejected[0]]["consistency"]["verdict"]
+        raise NumericalError(nominal[0], f"loop {rejected[0]!r}: no tuning accepted ({verdict})"
+                                         + (f"; also {', '.join(rejected[1:])}" if rejected[1:] else ""))
     with AtomicOutputs() as out:
         out.write_bytes(args.output, result.to_json_bytes())
     for name, det in result.detectors.items():
