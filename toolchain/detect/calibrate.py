@@ -591,15 +591,17 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
 def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float) -> dict:
     """The load-context gain of a scheduled detector; sets det.load_filt and its schedule.
 
-    c0 is the nominal logs' 99.9 % context quantile (with the lead and hold around its rare
-    crossings the load gain runs on about 6 % of the reference nominal log). The load gain runs from SCHEDULE_LEAD samples before the context rises
-    above c0 (a load shows in the speed a sample or two before the current sensor can tell it
-    from noise: the detector decides that many samples late) to `hold` samples after it falls
-    back. Its Q is the nominal Q plus the smallest multiple of the identity (searched on a log
-    scale) for which the load logs' residual powers look nominal: their largest no larger than
-    the 99 % bound of the largest of as many chi-square samples (a tail fit out to 1e-6 on a few
-    load episodes is not to be trusted, and the bare threshold as the bound would fit the load
-    logs exactly and nothing beyond them)."""
+    Context: c0 is the nominal logs' 99.9 % context quantile; the load gain runs from
+    SCHEDULE_LEAD samples before the context rises above c0 (a load shows in the speed a sample
+    or two before the current sensor can tell it from noise: the detector decides that many
+    samples late) to `hold` samples after it falls back (with both, about 6 % of the reference
+    nominal log). Direction: where every load episode of the load logs moves the fixed-B
+    residual one way, an episode is ended where it moves the other way (load_context).
+    Gain: the nominal Q plus the smallest multiple of the identity (log-scale search) for which
+    the load logs look nominal: where they resolve P, a rate at the threshold of at most P;
+    otherwise their largest residual power within the 99 % bound of the largest of as many
+    chi-square samples (a tail fit out to 1e-6 on a few load episodes is not to be trusted,
+    and the bare threshold as the bound would fit the load logs exactly and nothing beyond)."""
     c_nom = np.concatenate([c[TRANSIENT:] for c in data_nom.c])
     c0 = float(np.quantile(c_nom, SCHEDULE_QUANTILE))
     if not any(np.count_nonzero(c > c0) >= SCHEDULE_MIN_SPAN for c in data_load.c):
@@ -626,7 +628,6 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float
     n_load = sum(len(u) - TRANSIENT for u in data_load.u)
     limit = float(stats.chi2.isf(0.01 / n_load, det.filt.dof))
     shape = np.eye(A.shape[0]) / A.shape[0]
-
     resolved = n_load * pfa >= 10  # the load logs show P itself: their rate at the threshold is the test
 
     def too_loud(q: float) -> bool:
