@@ -85,11 +85,15 @@ def test_load_context_runs_from_lead_to_hold_and_ends_where_no_load_can_explain_
     c[40:55] = 1.0
     ctx = det.load_context(c)
     assert ctx[8:25].all() and not ctx[7] and not ctx[25] and ctx[38:60].all()
+    level = np.sqrt(det.threshold * det.filt.Sigma[0, 0])
     r = np.zeros((60, 1))
-    r[44, 0] = 10 * np.sqrt(det.threshold * det.filt.Sigma[0, 0])  # upward: against a load's direction
-    r[12, 0] = -r[44, 0]  # downward: what a load does
+    r[44:, 0] = 10 * level  # upward from 44 on: against a load's direction, and it stays
+    r[12, 0] = -10 * level  # downward: what a load does
     ctx = det.load_context(c, r)
     assert ctx[8:25].all() and ctx[38:44].all() and not ctx[44:].any()
+    r[50:, 0] = 0.0  # what pushed against the load is gone 6 samples later: the load context returns
+    ctx = det.load_context(c, r)
+    assert not ctx[44:50].any() and ctx[50:].all()
 
 
 def test_committed_scheduled_detector_reloads_to_the_same_alarms(reference_calibration, system):

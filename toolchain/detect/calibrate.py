@@ -39,6 +39,7 @@ from .thresholds import adaptive_threshold, clopper_pearson_upper, fixed_thresho
 
 SCHEDULE_MIN_SPAN = 400  # load samples beyond c0 a load log must have for the load gain to be tuned
 SCHEDULE_LEAD = 2  # samples the load gain starts before the context crosses c0: the decision latency
+SCHEDULE_CHANGE_WINDOW = 5  # samples: the span a load change is judged over (about half the plant's time constant)
 SCHEDULE_QUANTILE = 0.999  # the load gain runs where the context exceeds this quantile of the nominal context
 TRANSIENT = 100  # samples skipped at the start of each log while the filter converges
 DETECTION_WINDOW = 10  # an attack counts as detected when an alarm comes within this many samples
@@ -78,14 +79,19 @@ class Detector:
     schedule_hold: int = 0  # ... and the load gain stays this many samples after it falls below
     schedule_lead: int = 0  # ... and starts this many samples before it rises above (the decision latency)
     load_sign: int = 0  # +1 / -1: the way a load moves the output (its nominal residual); 0: not used
+    load_change_window: int = 0  # samples over which a change against a load's way is judged; 0: not used
 
     def load_context(self, c: np.ndarray, r_nominal: np.ndarray | None = None) -> np.ndarray:
         """Where a scheduled detector runs its load gain: c > c0, from schedule_lead samples
         before to schedule_hold after (the load's effect outlasts the context crossing back by
         the plant's settling) -- but not from the first sample of an episode at which the fixed-B
-        residual (r_nominal, from fixed_b_residuals) deviates against the load's direction by more than the alarm level to
-        the episode's end: a load cannot do that (an actuator bias also draws more current but
-        drives the output the other way; so does a sensor bias under load)."""
+        residual (r_nominal, from fixed_b_residuals) deviates against the load's direction by more
+        than the alarm level, until it moves back the load's way by as much: a load cannot do that (an actuator bias also draws more current but
+        drives the output the other way; so does a sensor bias under load). With
+        load_change_window W, also where, over W samples, that residual moves against the load's
+        way by more than the alarm level while the context rises: a load that grows moves it
+        with the load's way, one that shrinks lowers the context; an actuator bias appearing
+        under load does neither."""
         loaded = c > self.schedule_c0
         k = np.arange(len(c))
         last = np.maximum.accumulate(np.where(loaded, k, -(10 ** 9)))
@@ -93,12 +99,28 @@ class Detector:
         context = (k - last <= self.schedule_hold) | (following - k <= self.schedule_lead)
         if self.load_sign and r_nominal is not None:
             level = np.sqrt(self.threshold * float(self.filt.Sigma[0, 0]))
-            opposing = self.load_sign * r_nominal[:, 0] < -level
+            r = self.load_sign * r_nominal[:, 0]
+            opposing = r < -level
+            restoring = np.zeros(len(r), bool)
+            w = self.load_change_window
+            if w:
+                change = np.zeros(len(r))
+                change[w:] = r[w:] - r[:-w]
+                rising = np.zeros(len(r), bool)
+                rising[w:] = c[w:] > c[:-w]
+                opposing |= (change < -level) & rising
+                restoring = change > level  # back the load's way: what pushed against it is gone
             edges = np.flatnonzero(np.diff(np.concatenate([[0], context.astype(int), [0]])))
             for start, stop in zip(edges[::2], edges[1::2]):
-                hits = np.flatnonzero(opposing[start:stop])
-                if hits.size:
-                    context[start + hits[0]:stop] = False
+                if not opposing[start:stop].any():
+                    continue
+                cancelled = False
+                for k in range(start, stop):
+                    if opposing[k]:
+                        cancelled = True
+                    elif cancelled and restoring[k] and r[k] >= -level:
+                        cancelled = False
+                    context[k] = not cancelled
         return context
 
     def fixed_b_residuals(self, u: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -221,7 +243,7 @@ def _estimation_json(d: "Detector") -> dict:
         f = d.load_filt
         out["schedule"] = {
             "context": d.context, "c0": d.schedule_c0, "lead": d.schedule_lead, "hold": d.schedule_hold,
-            "load_sign": d.load_sign, "Q": f.Q, "K": f.K, "L": f.L, "P": f.P, "Sigma": f.Sigma,
+            "load_sign": d.load_sign, "change_window": d.load_change_window, "Q": f.Q, "K": f.K, "L": f.L, "P": f.P, "Sigma": f.Sigma,
             "form": "where c > c0 (load), from `lead` samples before (the residual at k is final at k + lead) "
                     "to `hold` samples after, the filter runs with gain K of this Q "
                     "(same A, B, C, D, R), the state carried over, and the residual is rescaled by "
@@ -625,6 +647,11 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float
     sign = int(np.sign(mean_load_residual)) if det.filt.dof == 1 else 0
     level = np.sqrt(det.threshold * float(det.filt.Sigma[0, 0]))
     det.load_sign = sign if sign and all(np.min(sign * r) >= -level for r in episodes) else 0
+    if det.load_sign:  # the change rule too, only if it never ends a load episode of the load logs
+        det.load_change_window = SCHEDULE_CHANGE_WINDOW
+        for u, y, c in zip(data_load.u, data_load.y, data_load.c):
+            if (det.load_context(c) & ~det.load_context(c, det.fixed_b_residuals(u, y)))[TRANSIENT:].any():
+                det.load_change_window = 0
     n_load = sum(len(u) - TRANSIENT for u in data_load.u)
     limit = float(stats.chi2.isf(0.01 / n_load, det.filt.dof))
     shape = np.eye(A.shape[0]) / A.shape[0]
@@ -646,7 +673,7 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float
         mid = 0.5 * (lo + hi)
         lo, hi = (lo, mid) if not too_loud(np.exp(mid)) else (mid, hi)
     too_loud(np.exp(hi))
-    return {"c0": c0, "load_sign": det.load_sign, "mean_nominal_residual_under_load": mean_load_residual,
+    return {"c0": c0, "load_sign": det.load_sign, "load_change_window": det.load_change_window, "mean_nominal_residual_under_load": mean_load_residual,
             "lead_samples": det.schedule_lead, "hold_samples": det.schedule_hold, "Q_load": det.load_filt.Q,
             "K_load": det.load_filt.K, "load_max_power": float(np.max(_powers(det, data_load)[0])),
             "criterion": f"the smallest q without {criterion} on the load logs",
@@ -769,6 +796,7 @@ def load_detectors(path: str | Path, system: SystemDescription, model_data: dict
             det.schedule_hold = int(est["schedule"]["hold"])
             det.schedule_lead = int(est["schedule"]["lead"])
             det.load_sign = int(est["schedule"]["load_sign"])
+            det.load_change_window = int(est["schedule"]["change_window"])
         detectors[name] = det
     return detectors
 
