@@ -86,7 +86,8 @@ class Detector:
         before to schedule_hold after (the load's effect outlasts the context crossing back by
         the plant's settling) -- but not from the first sample of an episode at which the fixed-B
         residual (r_nominal, from fixed_b_residuals) deviates against the load's direction by more
-        than the alarm level, until it moves back the load's way by as much: a load cannot do that (an actuator bias also draws more current but
+        than the alarm level, until it moves back the load's way by as much or schedule_hold
+        samples pass without such evidence: a load cannot do that (an actuator bias also draws more current but
         drives the output the other way; so does a sensor bias under load). With
         load_change_window W, also where, over W samples, that residual moves against the load's
         way by more than the alarm level while the context rises: a load that grows moves it
@@ -107,18 +108,18 @@ class Detector:
                 change = np.zeros(len(r))
                 change[w:] = r[w:] - r[:-w]
                 rising = np.zeros(len(r), bool)
-                rising[w:] = c[w:] > c[:-w]
+                rising[w:] = c[w:] - c[:-w] > self.schedule_c0  # beyond the nominal band: not noise
                 opposing |= (change < -level) & rising
                 restoring = change > level  # back the load's way: what pushed against it is gone
             edges = np.flatnonzero(np.diff(np.concatenate([[0], context.astype(int), [0]])))
             for start, stop in zip(edges[::2], edges[1::2]):
                 if not opposing[start:stop].any():
                     continue
-                cancelled = False
+                cancelled, since = False, 0
                 for k in range(start, stop):
                     if opposing[k]:
-                        cancelled = True
-                    elif cancelled and restoring[k] and r[k] >= -level:
+                        cancelled, since = True, k
+                    elif cancelled and ((restoring[k] and r[k] >= -level) or k - since > self.schedule_hold):
                         cancelled = False
                     context[k] = not cancelled
         return context
