@@ -28,7 +28,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--choose", action="append", default=[], metavar="LOOP=ESTIMATION/THRESHOLD",
                    help="force a loop's context handling, e.g. speed=adaptive/fixed (the paper's adaptive "
                         "estimation) or speed=fixed/adaptive (adaptive thresholding); estimation: fixed, adaptive, "
-                        "additive, disturbance; threshold: fixed, adaptive")
+                        "additive, disturbance, scheduled, adaptive-scheduled; threshold: fixed, adaptive")
     p.add_argument("--require-consistent", action="store_true",
                    help="fail (exit 2, nothing written) unless every loop's tuning is accepted: mean NIS inside "
                         "its interval and Ljung-Box-white innovations on the nominal logs (without it, an "
