@@ -157,7 +157,9 @@ def _observe(flags: dict[str, np.ndarray], c: np.ndarray | None, attacked: np.nd
 def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str, jobs: int = 1,
             platform: tuple[str, ...] = ()) -> list[dict]:
     """Records in the order of specs (so the result does not depend on --jobs); `platform`:
-    KEY=VALUE changes of the platform semantics the runs are simulated and sampled with."""
+    KEY=VALUE changes of the platform semantics the runs are simulated and sampled with. With
+    jobs > 1 the workers are spawned, so a script calling this must guard its top level with
+    `if __name__ == "__main__":` (the idtool command and pytest do)."""
     if jobs <= 1:
         ev = Evaluator(system_path, calibration, model, platform)
         return [ev(s) for s in specs]
