@@ -10,6 +10,7 @@ from hypothesis import given, settings, strategies as st
 
 from toolchain.sim import LoadEpisode, Scenario, TestbedProfile, sampled, simulate
 from toolchain.sim.bus import frame_bits
+from toolchain.sim.plant import DCMotor, reference_states
 from toolchain.sim.testbed import step_profile
 
 SPEED, PWM, CURRENT, SETPOINT = 0x110, 0x120, 0x130, 0x140
@@ -137,3 +138,36 @@ def test_identified_models_are_close_to_the_papers(system):
                         [1.6, -0.63, 0.01, -0.01], bounds=([0, -0.99, -1, -1], [2, 0, 1, 1])).x
     poles = sorted(np.roots([1, -cur[0], -cur[1]]).real)
     assert poles[0] == pytest.approx(0.688, abs=0.02) and poles[1] == pytest.approx(0.905, abs=0.02)
+
+
+@settings(max_examples=15, deadline=None)
+@given(changes=st.lists(st.tuples(st.integers(0, 200_000), st.integers(0, 255)), min_size=1, max_size=12),
+       reads=st.lists(st.integers(0, 200_000), min_size=1, max_size=12), seed=st.integers(0, 2 ** 31))
+def test_modal_plant_matches_stepwise_matrix_exponentials(changes, reads, seed, system):
+    """The lazily evaluated plant (modal form, torque response filtered ahead of time) gives the
+    state a step-by-step exact ZOH integration gives, at any read times and duty changes."""
+    profile = TestbedProfile.from_system(system)
+    step = profile.step_us
+    rng = np.random.default_rng(seed)
+    torque = 0.4 * (np.arange(201) > 50) + 0.05 * rng.standard_normal(201)
+    changes = sorted(changes)
+    volts = [(t, profile.motor.supply_voltage / 255.0 * pwm) for t, pwm in changes]
+    reads = sorted(reads)
+    motor = DCMotor(profile.motor, step, torque)
+    events = sorted([(t, 0, v) for t, v in volts] + [(t, 1, None) for t in reads], key=lambda e: e[:2])
+    got = []
+    for t, kind, v in events:
+        if kind == 0:
+            motor.set_voltage(t, v)
+        else:
+            got.append(motor.state(t))
+    want = reference_states(profile.motor, step, torque, volts, reads)
+    scale = np.abs(want).max(axis=0) + 1e-3
+    assert np.all(np.abs(np.array(got) - want) <= 1e-9 * scale)
+
+
+def test_load_profile_ramps_like_its_definition():
+    ep = LoadEpisode(1.0, 3.0, 0.4, ramp=0.5)
+    t = np.array([0.99, 1.0, 1.25, 1.5, 2.0, 3.0, 3.25, 3.5, 4.0])
+    assert np.allclose(ep.at(t), [0, 0, 0.2, 0.4, 0.4, 0.4, 0.2, 0, 0])
+    assert Scenario("x", "x", loads=(ep, ep)).load_torque(t)[2] == pytest.approx(0.4)

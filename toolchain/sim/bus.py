@@ -81,16 +81,13 @@ class Scheduler:
         heapq.heappush(self._queue, (t_us, self._seq, action))
         self._seq += 1
 
-    def run_until(self, end_us: int, before_each: Callable[[int], None] | None = None) -> None:
-        """Run every event before end_us; before_each(t) lets the plant catch up to t first."""
-        while self._queue and self._queue[0][0] < end_us:
-            t_us, _, action = heapq.heappop(self._queue)
-            if before_each is not None:
-                before_each(t_us)
+    def run_until(self, end_us: int) -> None:
+        """Run every event before end_us."""
+        queue = self._queue
+        while queue and queue[0][0] < end_us:
+            t_us, _, action = heapq.heappop(queue)
             self.now_us = t_us
             action(t_us)
-        if before_each is not None:
-            before_each(end_us)
         self.now_us = end_us
 
 

@@ -9,17 +9,21 @@ H-bridge voltage (V) and load torque (N m).
     dtheta/dt = w
     tau_f di_f/dt = i - i_f
 
-The model is linear, so each step uses the exact zero-order-hold discretization (matrix
-exponential) rather than an explicit integrator: a 1 ms step stays exact even though the
-electrical time constant (L/R) is a few ms. T_noise is torque ripple, white at the step size.
+The model is linear and its inputs piecewise constant, so the state is computed exactly (in
+modal coordinates) rather than by an explicit integrator: exact even though the electrical time
+constant (L/R) is a few ms. T_noise is torque ripple, constant over each step of `step_us` and
+white across steps; the load torque is sampled on the same grid.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import expm
+from scipy.signal import lfilter
+
+from ..errors import NumericalError
 
 STATE_NAMES = ("current", "speed", "angle", "filtered_current")
 
@@ -59,44 +63,109 @@ class MotorParameters:
         return (Kt * voltage - R * load_torque) / (R * b + Kt * Ke)
 
 
-@dataclass
 class DCMotor:
-    """The plant: holds the state and advances it under piecewise-constant inputs."""
+    """The plant, advanced lazily: its state is computed only when an ECU reads it.
 
-    params: MotorParameters
-    state: np.ndarray = field(default_factory=lambda: np.zeros(4))
-    _steps: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict, repr=False)
+    The model is linear, so the state is the sum of two responses, each exact in modal
+    coordinates (A = V diag(lambda) V^-1, so exp(A dt) is diagonal there):
+    - the voltage response, which changes only when the H-bridge duty does (a few times per
+      period), propagated from one duty change or read to the next in closed form;
+    - the torque response (load plus ripple, piecewise constant on the step grid), known before
+      the run starts and computed for the whole run at once as one first-order filter per mode.
+    A 60 s run then costs a few thousand small updates instead of 60 000 matrix steps.
+    """
 
-    def _discretization(self, dt_us: int) -> tuple[np.ndarray, np.ndarray]:
-        """Exact ZOH (Phi, Gamma) for a step of dt_us microseconds, cached per step length."""
-        cached = self._steps.get(dt_us)
-        if cached is None:
-            A, B = self.params.continuous()
-            n, m = B.shape
-            block = np.zeros((n + m, n + m))
-            block[:n, :n] = A
-            block[:n, n:] = B
-            exp = expm(block * (dt_us * 1e-6))
-            cached = (exp[:n, :n].copy(), exp[:n, n:].copy())
-            self._steps[dt_us] = cached
-        return cached
+    def __init__(self, params: MotorParameters, step_us: int, cell_torque: np.ndarray):
+        A, B = params.continuous()
+        lam, V = np.linalg.eig(A)
+        if np.linalg.cond(V) > MAX_MODAL_CONDITION:
+            raise NumericalError("the motor parameters give a plant whose modes are (nearly) "
+                                 "repeated; its modal form is ill-conditioned")
+        self.lam, self.V = lam, V
+        Vinv = np.linalg.inv(V)
+        self._b_voltage, b_torque = Vinv @ B[:, 0], Vinv @ B[:, 1]
+        self.step_us = step_us
+        self.cell_torque = np.asarray(cell_torque, float)
+        # modal torque response at each step boundary: q[c+1] = a q[c] + g T[c], q[0] = 0
+        h = step_us * 1e-6
+        a, g = np.exp(lam * h), h * _phi1(lam * h) * b_torque
+        self._q_torque = np.zeros((len(self.cell_torque) + 1, len(lam)), lam.dtype)
+        for i in range(len(lam)):
+            self._q_torque[1:, i] = lfilter([g[i]], [1.0, -a[i]], self.cell_torque.astype(lam.dtype))
+        self._b_torque = b_torque
+        self._q_voltage = np.zeros(len(lam), lam.dtype)
+        self._t_us = 0
+        self._voltage = 0.0
+        self._propagators: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._read: tuple[int, np.ndarray] | None = None
 
-    def step(self, dt_us: int, voltage: float, load_torque: float) -> None:
-        phi, gamma = self._discretization(dt_us)
-        self.state = phi @ self.state + gamma @ np.array([voltage, load_torque])
+    def _propagator(self, dt_us: int) -> tuple[np.ndarray, np.ndarray]:
+        """(exp(lambda dt), dt phi1(lambda dt)) per mode; cached, as a periodic schedule
+        repeats the same few intervals."""
+        found = self._propagators.get(dt_us)
+        if found is None:
+            if len(self._propagators) > PROPAGATOR_CACHE_SIZE:
+                self._propagators.clear()
+            dt = dt_us * 1e-6
+            x = self.lam * dt
+            found = self._propagators[dt_us] = (np.exp(x), dt * _phi1(x))
+        return found
 
-    @property
-    def current(self) -> float:
-        return float(self.state[0])
+    def _voltage_response(self, t_us: int) -> np.ndarray:
+        decay, gain = self._propagator(t_us - self._t_us)
+        return decay * self._q_voltage + gain * (self._b_voltage * self._voltage)
 
-    @property
-    def speed(self) -> float:
-        return float(self.state[1])
+    def set_voltage(self, t_us: int, voltage: float) -> None:
+        """The H-bridge voltage from t_us on (t_us never decreases)."""
+        self._q_voltage = self._voltage_response(t_us)
+        self._t_us, self._voltage = t_us, voltage
+        self._read = None
 
-    @property
-    def angle(self) -> float:
-        return float(self.state[2])
+    def state(self, t_us: int) -> np.ndarray:
+        """[current, speed, angle, filtered_current] at t_us (not before the last set_voltage)."""
+        if t_us < self._t_us:
+            raise ValueError(f"plant read in the past: {t_us} < {self._t_us}")
+        if self._read is not None and self._read[0] == t_us:
+            return self._read[1]  # several ECUs sample at one instant
+        cell = min(t_us // self.step_us, len(self.cell_torque) - 1)
+        decay, gain = self._propagator(t_us - cell * self.step_us)
+        q_torque = decay * self._q_torque[cell] + gain * (self._b_torque * self.cell_torque[cell])
+        state = (self.V @ (self._voltage_response(t_us) + q_torque)).real
+        self._read = (t_us, state)
+        return state
 
-    @property
-    def filtered_current(self) -> float:
-        return float(self.state[3])
+
+def _phi1(x: np.ndarray) -> np.ndarray:
+    """(exp(x) - 1) / x, with its limit 1 at x = 0 (the angle's integrator mode)."""
+    x = np.asarray(x)
+    small = np.abs(x) < 1e-10
+    return np.where(small, 1.0 + x / 2.0, np.expm1(x) / np.where(small, 1.0, x))
+
+
+MAX_MODAL_CONDITION = 1e8
+PROPAGATOR_CACHE_SIZE = 100_000
+
+
+def reference_states(params: MotorParameters, step_us: int, cell_torque: np.ndarray,
+                     voltage_changes: list[tuple[int, float]], reads: list[int]) -> np.ndarray:
+    """The same trajectory by exact ZOH steps of the full state (matrix exponential per piece):
+    slow, kept as the reference DCMotor is tested against."""
+    A, B = params.continuous()
+    n = A.shape[0]
+    block = np.zeros((n + 2, n + 2))
+    block[:n, :n], block[:n, n:] = A, B
+    x, t, voltage, out = np.zeros(n), 0, 0.0, []
+    events = sorted([(tc, 0, v) for tc, v in voltage_changes] + [(tr, 1, None) for tr in reads],
+                    key=lambda e: (e[0], e[1]))
+    for t_event, kind, value in events:
+        while t < t_event:
+            cell = t // step_us
+            end = min((cell + 1) * step_us, t_event)
+            exp = expm(block * ((end - t) * 1e-6))
+            x = exp[:n, :n] @ x + exp[:n, n:] @ np.array([voltage, cell_torque[cell]])
+            t = end
+        if kind == 0:
+            voltage = value
+        else:
+            out.append(x.copy())
+    return np.array(out)

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+import numpy as np
+
 from ..errors import InputError
 
 # Where an internal attack modifies a value, and what the paper calls it (target, class).
@@ -53,15 +55,16 @@ class LoadEpisode:
     torque: float
     ramp: float = 0.0
 
-    def at(self, t: float) -> float:
-        if t < self.start or t >= self.stop + self.ramp:
-            return 0.0
+    def at(self, t: np.ndarray) -> np.ndarray:
+        """Torque at each time of t (s)."""
+        t = np.asarray(t, float)
+        out = np.where((t < self.start) | (t >= self.stop + self.ramp), 0.0, self.torque)
         if self.ramp > 0:
-            if t < self.start + self.ramp:
-                return self.torque * (t - self.start) / self.ramp
-            if t >= self.stop:
-                return self.torque * (1.0 - (t - self.stop) / self.ramp)
-        return self.torque
+            rising = (t >= self.start) & (t < self.start + self.ramp)
+            falling = (t >= self.stop) & (t < self.stop + self.ramp)
+            out = np.where(falling, self.torque * (1.0 - (t - self.stop) / self.ramp), out)
+            out = np.where(rising, self.torque * (t - self.start) / self.ramp, out)  # first, as ramps overlap
+        return out
 
 
 @dataclass(frozen=True)
@@ -74,8 +77,12 @@ class Scenario:
     setpoints: tuple[tuple[float, float], ...] | None = None  # (time, value) steps; None: from the seed
     excitation: tuple[tuple[float, float], ...] | None = None  # open loop: (time, PWM) steps; None: from the seed
 
-    def load_torque(self, t: float) -> float:
-        return sum(ep.at(t) for ep in self.loads)
+    def load_torque(self, t: np.ndarray) -> np.ndarray:
+        """Total load torque (N m) at each time of t (s)."""
+        total = np.zeros(np.shape(t))
+        for ep in self.loads:
+            total = total + ep.at(t)
+        return total
 
 
 DEFAULT_DURATION = 30.0

@@ -151,11 +151,11 @@ class SpeedSensorEcu(_Ecu):
     def sample(self, k: int, t_us: int) -> None:
         tb = self.tb
         ppr = tb.profile.pulses_per_revolution
-        pulses = math.floor(tb.motor.angle * ppr / (2.0 * math.pi))
+        pulses = math.floor(tb.plant_state(t_us)[2] * ppr / (2.0 * math.pi))
         count = pulses - self.last_pulses
         self.last_pulses = pulses
         speed = count * 60.0 / (ppr * tb.system.sample_time)
-        tb.record_sample(k, count)
+        tb.record_sample(k, count, t_us)
         speed = tb.attacked("sensor_output", tb.speed_signal, speed, t_us)
         self.send(tb.speed_signal, speed, t_us)
 
@@ -170,7 +170,7 @@ class CurrentSensorEcu(_Ecu):
 
     def sample(self, k: int, t_us: int) -> None:
         p = self.tb.profile
-        raw = self.tb.motor.filtered_current + p.current_noise_std * self.rng.standard_normal()
+        raw = self.tb.plant_state(t_us)[3] + p.current_noise_std * self.rng.standard_normal()
         if p.current_adc_lsb > 0:
             raw = round(raw / p.current_adc_lsb) * p.current_adc_lsb
         self.send(self.tb.context_signal, raw, t_us)
@@ -301,7 +301,7 @@ class MasqueradeAttacker(_Ecu):
 
 
 class Testbed:
-    """Wires plant, ECUs and bus for one run and advances physics between bus events."""
+    """Wires plant, ECUs and bus for one run; the plant is evaluated when an ECU reads it."""
 
     __test__ = False
 
@@ -327,15 +327,19 @@ class Testbed:
         self.codec = SignalCodec(system)
         self.scheduler = Scheduler()
         self.bus = CanBus(self.scheduler, system.platform.bus_bitrate)
-        self.motor = DCMotor(self.profile.motor)
+        self.end_us = self.n_samples * self.period_us
+        step = self.profile.step_us
+        n_cells = -(-self.end_us // step)
+        cell_starts = np.arange(n_cells) * step * 1e-6
+        # drawn in one go, the ripple is the same sequence one draw per step would give
+        self.cell_load = scenario.load_torque(cell_starts)
+        ripple = self.profile.motor.torque_noise_std * self.rng_plant.standard_normal(n_cells)
+        self.motor = DCMotor(self.profile.motor, step, self.cell_load + ripple)
+        self._load_energy = np.concatenate([[0.0], np.cumsum(self.cell_load * step)])  # N m us at step edges
         self.pwm = 0.0
         self.actuations: list[tuple[int, float]] = []
-        self._plant_t = 0
-        self._cell = -1
-        self._cell_torque = 0.0
-        self._cell_load = 0.0
+        self._pwm_since = 0
         self._pwm_integral = 0.0
-        self._load_integral = 0.0
         self._window_start = 0
         self._last_angle = 0.0
         self._truth: dict[int, dict[str, float]] = {}
@@ -376,54 +380,51 @@ class Testbed:
 
     # --- physics -------------------------------------------------------------------------
     def apply_pwm(self, pwm: float) -> None:
+        t_us = self.scheduler.now_us
         if pwm != self.pwm:
-            self.actuations.append((self.scheduler.now_us, pwm))
+            self.actuations.append((t_us, pwm))
+            self._pwm_integral += self.pwm * (t_us - self._pwm_since)
+            self._pwm_since = t_us
+            self.motor.set_voltage(t_us, self.profile.motor.supply_voltage / 255.0 * pwm)
         self.pwm = pwm
 
-    def advance(self, t_us: int) -> None:
-        """Integrate the plant up to t_us in steps no longer than step_us, on a fixed grid."""
-        step = self.profile.step_us
-        vs = self.profile.motor.supply_voltage / 255.0
-        while self._plant_t < t_us:
-            cell = self._plant_t // step
-            if cell != self._cell:
-                self._cell = cell
-                load = self.scenario.load_torque(cell * step * 1e-6)
-                ripple = self.profile.motor.torque_noise_std * self.rng_plant.standard_normal()
-                self._cell_load, self._cell_torque = load, load + ripple
-            end = min((cell + 1) * step, t_us)
-            dt = end - self._plant_t
-            self.motor.step(dt, vs * self.pwm, self._cell_torque)
-            self._pwm_integral += self.pwm * dt
-            self._load_integral += self._cell_load * dt
-            self._plant_t = end
+    def plant_state(self, t_us: int) -> np.ndarray:
+        """[current, speed, angle, filtered_current] of the motor at t_us."""
+        return self.motor.state(t_us)
 
-    def record_sample(self, k: int, count: int) -> None:
+    def _load_integral(self, t_us: int) -> float:
+        """Integral of the load torque from 0 to t_us (N m us)."""
+        step = self.profile.step_us
+        cell = min(t_us // step, len(self.cell_load) - 1)
+        return float(self._load_energy[cell] + self.cell_load[cell] * (t_us - cell * step))
+
+    def record_sample(self, k: int, count: int, t_us: int) -> None:
         """Called by the speed sensor at each sample instant: closes the previous window.
 
         true_speed is the mean shaft speed over the period just counted (what the encoder
         quantizes: speed - true_speed is pure quantization error); true_current is the
         current-sense filter output before noise and ADC (what the current sensor measures)."""
         if k > 0:
-            self._close_window(k - 1)
-        angle = self.motor.angle
+            self._close_window(k - 1, t_us)
+        state = self.plant_state(t_us)
+        angle = float(state[2])
         mean_rad_s = (angle - self._last_angle) / self.system.sample_time if k > 0 else 0.0
         self._last_angle = angle
         self._truth[k] = {"true_speed": mean_rad_s * RPM_PER_RAD_S, "true_count": float(count),
-                          "true_current": self.motor.filtered_current}
-        self._window_start = self._plant_t
+                          "true_current": float(state[3])}
+        self._window_start = t_us
 
-    def _close_window(self, k: int) -> None:
-        span = max(self._plant_t - self._window_start, 1)
+    def _close_window(self, k: int, t_us: int) -> None:
+        span = max(t_us - self._window_start, 1)
         row = self._truth[k]
-        row["true_pwm"] = self._pwm_integral / span
-        row["true_load"] = self._load_integral / span
-        self._pwm_integral = self._load_integral = 0.0
+        pwm_energy = self._pwm_integral + self.pwm * (t_us - self._pwm_since)
+        row["true_pwm"] = pwm_energy / span
+        row["true_load"] = (self._load_integral(t_us) - self._load_integral(self._window_start)) / span
+        self._pwm_integral, self._pwm_since = 0.0, t_us
 
     def run(self) -> SimulationResult:
-        end_us = self.n_samples * self.period_us
-        self.scheduler.run_until(end_us, before_each=self.advance)
-        self._close_window(self.n_samples - 1)
+        self.scheduler.run_until(self.end_us)
+        self._close_window(self.n_samples - 1, self.end_us)
         truth = pd.DataFrame.from_dict(self._truth, orient="index").sort_index()
         truth.index.name = "k"
         ts = self.system.sample_time
