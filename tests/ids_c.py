@@ -1,0 +1,108 @@
+"""Build and drive the generated C: on the host (sanitizers) and on an ATmega328P under simavr.
+
+Both speak the record format of tests/c/ids_io.h; records go in on stdin, outputs come back on
+stdout, so one driver serves the tests and bench/codegen.py.
+"""
+
+from __future__ import annotations
+
+import shutil
+import struct
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent / "c"
+HOST_FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wdouble-promotion", "-ffp-contract=off",
+              "-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-g"]
+AVR_FLAGS = ["-mmcu=atmega328p", "-Os", "-std=gnu99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wdouble-promotion"]
+
+
+@dataclass
+class CResult:
+    flags: np.ndarray
+    row: np.ndarray
+    status: np.ndarray
+    sample: np.ndarray
+    power: np.ndarray  # float32, records x loops
+    steps: np.ndarray
+    cycles: np.ndarray
+
+
+def step_records(values: np.ndarray) -> bytes:
+    values = np.asarray(values, dtype="<f4")
+    return b"".join(b"S" + row.tobytes() for row in values)
+
+
+def frame_records(frames) -> bytes:
+    out = []
+    for can_id, data, t_us in frames:
+        data = bytes(data)[:8]
+        out.append(b"F" + struct.pack("<IB", can_id & 0xFFFFFFFF, len(data)) + data.ljust(8, b"\0")
+                   + struct.pack("<I", t_us & 0xFFFFFFFF))
+    return b"".join(out)
+
+
+def parse(raw: bytes, loops: int) -> CResult:
+    dtype = np.dtype([("flags", "u1"), ("row", "i1"), ("status", "u1"), ("sample", "<u4"),
+                      ("power", "<f4", (loops,)), ("steps", "<u4"), ("cycles", "<u4")])
+    a = np.frombuffer(raw, dtype=dtype)
+    return CResult(a["flags"], a["row"], a["status"], a["sample"], a["power"], a["steps"], a["cycles"])
+
+
+def build_host(src: Path, out: Path) -> Path:
+    exe = out / "host_harness"
+    subprocess.run(["gcc", *HOST_FLAGS, f"-I{src}", f"-I{HERE}", str(HERE / "host_harness.c"), str(src / "ids.c"),
+                    "-o", str(exe)], check=True, capture_output=True, text=True)
+    return exe
+
+
+def run_host(exe: Path, records: bytes, loops: int) -> CResult:
+    proc = subprocess.run([str(exe)], input=records, capture_output=True,
+                          env={"ASAN_OPTIONS": "detect_leaks=0:abort_on_error=1", "UBSAN_OPTIONS": "halt_on_error=1"})
+    if proc.returncode != 0 or proc.stderr:
+        raise AssertionError(f"host harness failed ({proc.returncode}): {proc.stderr.decode()[:2000]}")
+    return parse(proc.stdout, loops)
+
+
+def avr_tools_missing() -> str | None:
+    for tool in ("avr-gcc", "avr-nm", "avr-size", "gcc", "pkg-config"):
+        if shutil.which(tool) is None:
+            return f"{tool} not installed (make test installs gcc-avr, avr-libc, simavr, libsimavr-dev as root)"
+    if subprocess.run(["pkg-config", "--exists", "simavr"]).returncode != 0:
+        return "libsimavr-dev (pkg-config simavr) not installed"
+    return None
+
+
+@dataclass
+class AvrBuild:
+    elf: Path
+    runner: Path
+    addresses: tuple[int, int, int]
+
+
+def build_avr(src: Path, out: Path) -> AvrBuild:
+    elf = out / "ids_fw.elf"
+    subprocess.run(["avr-gcc", *AVR_FLAGS, f"-I{src}", f"-I{HERE}", str(HERE / "avr_firmware.c"), str(src / "ids.c"),
+                    "-o", str(elf)], check=True, capture_output=True, text=True)
+    cflags = subprocess.run(["pkg-config", "--cflags", "simavr"], check=True, capture_output=True, text=True).stdout.split()
+    runner = out / "avr_runner"
+    subprocess.run(["gcc", "-O2", "-Wall", "-Wextra", "-Werror", *cflags, f"-I{src}", f"-I{HERE}", str(HERE / "avr_runner.c"),
+                    "-o", str(runner), "-lsimavr", "-lelf"], check=True, capture_output=True, text=True)
+    symbols = {}
+    for line in subprocess.run(["avr-nm", str(elf)], check=True, capture_output=True, text=True).stdout.splitlines():
+        parts = line.split()
+        if len(parts) == 3:
+            symbols[parts[2]] = int(parts[0], 16) & 0xFFFF
+    return AvrBuild(elf, runner, tuple(symbols[n] for n in ("ids_mailbox_cmd", "ids_mailbox_in", "ids_mailbox_out")))
+
+
+def run_avr(build: AvrBuild, records: bytes, loops: int, stack_file: Path | None = None) -> CResult:
+    stack_file = stack_file or build.elf.with_suffix(".stack")
+    proc = subprocess.run([str(build.runner), str(build.elf), *map(str, build.addresses), str(stack_file)],
+                          input=records, capture_output=True)
+    if proc.returncode != 0:
+        raise AssertionError(f"avr runner failed ({proc.returncode}): {proc.stderr.decode()[:2000]}")
+    return parse(proc.stdout, loops)

@@ -1,0 +1,13 @@
+"""`idtool codegen`: the IDS ECU's C, rendered from the calibrated configuration.
+
+config.py gathers what the ECU runs (detectors, context indicator, localization table, CAN
+layouts) into one float32 description; reference.py executes that description in numpy.float32,
+one operation at a time in the order the generated C performs them (the oracle the C is tested
+against); render.py fills templates/ with it.
+"""
+
+from .config import IdsConfig, build_config
+from .reference import ReferenceIds
+from .render import render
+
+__all__ = ["IdsConfig", "ReferenceIds", "build_config", "render"]

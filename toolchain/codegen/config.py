@@ -1,0 +1,231 @@
+"""What the IDS ECU runs, gathered from calibration.json, model.json and localization.json.
+
+Every number the C uses is here, already rounded to float32, so that the generated header, the
+float32 reference and the tests read one source. A detector becomes one of three loop kinds:
+- "steady": a steady-state Kalman filter (fixed, adaptive B(c), additive or disturbance model);
+- "scheduled": the same filter with a second gain in load context, the context decided with a
+  lead of `lead` samples and the direction rules of Detector.load_context;
+- "saturating": the controller replica that knows the command saturates (time-varying after).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..artifacts import display_path
+from ..context import context_loop
+from ..detect.calibrate import TRANSIENT, Detector, load_detectors, load_model, _read_artifact
+from ..ident.lti import StateSpaceModel
+from ..logs import read_log
+from ..system import SystemDescription
+
+F32 = np.float32
+JUMP_MARGIN = 4.0  # a sensor value moving more than this many times the largest step seen in the logs is implausible
+RESET_SCALE = 1e6  # after saturation the controller state covariance restarts at RESET_SCALE * R * I (calibrate.py)
+RESYNC_TOLERANCE = 1.01  # ... and the filter is steady again when its innovation variance is within 1 %
+
+
+def f32(x) -> np.ndarray:
+    return np.asarray(x, dtype=np.float64).astype(F32)
+
+
+@dataclass
+class SignalLayout:
+    """One system signal and where its frame carries it (the DBC, via cantools)."""
+
+    name: str
+    can_id: int
+    dlc: int
+    start: int
+    length: int
+    big_endian: bool
+    signed: bool
+    scale: float
+    offset: float
+    minimum: float
+    maximum: float
+    jump_limit: float  # inf: not checked (commands may jump)
+
+
+@dataclass
+class Loop:
+    name: str
+    kind: str  # steady | scheduled | saturating
+    inputs: list[int]  # signal indices of the model inputs
+    error_input: bool  # u = s[inputs[0]] - s[inputs[1]] (a controller's tracking error)
+    output: int  # signal index of the measured output
+    input_form: str  # plain | scaled (u (slope c + intercept)) | additive ([u, c])
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    K: np.ndarray
+    offset: np.ndarray
+    sigma_inv: np.ndarray  # p x p
+    slope: float = 0.0
+    intercept: float = 1.0
+    threshold_adaptive: bool = False
+    g: float = 0.0  # fixed threshold, or b of g = a max(c, c0) + b
+    a: float = 0.0
+    g_c0: float = 0.0
+    # scheduled
+    K_load: np.ndarray | None = None
+    to_nominal: np.ndarray | None = None
+    c0: float = 0.0
+    lead: int = 0
+    hold: int = 0
+    load_sign: int = 0
+    change_window: int = 0
+    level: float = 0.0
+    # saturating
+    lo: float = 0.0
+    hi: float = 0.0
+    Q: np.ndarray | None = None
+    R: float = 0.0
+    P_reset: float = 0.0
+    sigma_resync: float = 0.0
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def m(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def p(self) -> int:
+        return self.C.shape[0]
+
+
+@dataclass
+class ContextModel:
+    """c = context signal - (C x + D u + offset), x+ = A x + B u: the load's share of the current."""
+
+    signal: int
+    input: int
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    offset: float
+
+
+@dataclass
+class IdsConfig:
+    system: str
+    sample_time_us: int
+    ids_sample_last: bool
+    anchor: int
+    signals: list[SignalLayout]
+    loops: list[Loop]
+    context: ContextModel | None
+    warmup: int
+    lead: int
+    pattern_window: int
+    context_band: float
+    patterns: list[list[int]]  # one per localization row, bits in localization.json's "signals" order
+    row_labels: list[str]
+    flag_names: list[str]
+    inputs_sha256: dict[str, str] = field(default_factory=dict)
+    version: str = __version__
+
+    @property
+    def max_change_window(self) -> int:
+        return max([lp.change_window for lp in self.loops] + [1])
+
+
+def _layouts(system: SystemDescription, logs: list) -> list[SignalLayout]:
+    db = system.load_dbc()
+    measured = set(system.roles.plant_outputs) | set(system.roles.context)
+    out = []
+    for name, sig in system.signals.items():
+        msg = db.get_message_by_frame_id(sig.can_id)
+        s = msg.get_signal_by_name(sig.dbc_signal)
+        jump = float("inf")
+        if name in measured:
+            steps = [np.nanmax(np.abs(np.diff(log.samples[name].to_numpy(float)))) for log in logs if name in log.samples]
+            if steps:
+                jump = JUMP_MARGIN * float(max(steps))
+        lo = s.minimum if s.minimum is not None else -np.inf
+        hi = s.maximum if s.maximum is not None else np.inf
+        out.append(SignalLayout(name, sig.can_id, msg.length, s.start, s.length, s.byte_order == "big_endian",
+                                s.is_signed, float(s.scale), float(s.offset), float(lo), float(hi), jump))
+    return out
+
+
+def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
+    model = det.model
+    f = det.filt
+    common = dict(name=det.name, inputs=[index[s] for s in model.inputs], error_input=model.input_transform == "error",
+                  output=index[model.outputs[0]], A=f32(f.A), B=f32(f.B), C=f32(f.C), D=f32(f.D), K=f32(f.K),
+                  offset=f32(model.output_offset), sigma_inv=f32(f.Sigma_inv))
+    form = {"adaptive": "scaled", "additive": "additive"}.get(det.signal_model, "plain")
+    amap = det.adaptive_map or {}
+    loop = Loop(kind="steady", input_form=form, **common,
+                slope=float(F32(amap.get("slope", 0.0))), intercept=float(F32(amap.get("intercept", 1.0))))
+    if det.threshold_kind == "adaptive":
+        loop.threshold_adaptive, loop.a, loop.g_c0 = True, float(F32(det.threshold_a)), float(F32(det.threshold_c0))
+    loop.g = float(F32(det.threshold))
+    if det.limits is not None:
+        loop.kind = "saturating"
+        loop.lo, loop.hi = (float(F32(v)) for v in det.limits)
+        loop.Q, loop.R = f32(f.Q), float(F32(f.R[0, 0]))
+        loop.P_reset = float(F32(RESET_SCALE * max(float(f.R[0, 0]), 1e-12)))
+        loop.sigma_resync = float(F32(RESYNC_TOLERANCE * float(f.Sigma[0, 0])))
+    elif det.load_filt is not None:
+        loop.kind = "scheduled"
+        loop.K_load = f32(det.load_filt.K)
+        loop.to_nominal = f32(np.linalg.cholesky(f.Sigma) @ np.linalg.inv(np.linalg.cholesky(det.load_filt.Sigma)))
+        loop.c0, loop.lead, loop.hold = float(F32(det.schedule_c0)), det.schedule_lead, det.schedule_hold
+        loop.load_sign, loop.change_window = det.load_sign, det.load_change_window
+        loop.level = float(F32(np.sqrt(det.threshold * float(f.Sigma[0, 0]))))
+    return loop
+
+
+def _sha(path: str | Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def build_config(system: SystemDescription, calibration: str | Path, model: str | Path,
+                 localization: str | Path) -> IdsConfig:
+    """The ECU's configuration; every input is checked to be of this system."""
+    model_data = load_model(model, system)
+    detectors = load_detectors(calibration, system, model_data)
+    cal = _read_artifact(calibration, system, "calibration", "run `idtool calibrate` first")
+    loc = _read_artifact(localization, system, "localization", "run `idtool localize` first")
+    names = list(system.signals)
+    index = {n: i for i, n in enumerate(names)}
+    if any(det.model.outputs.__len__() != 1 for det in detectors.values()):
+        raise ValueError("codegen supports single-output loops")  # every loop of the systems we ship
+    loops = [_loop(det, cal["detectors"][name], index) for name, det in detectors.items()]
+    ctx_name = context_loop(system)
+    context = None
+    if system.roles.context:
+        if ctx_name is None:
+            raise ValueError("codegen needs a context model loop for the context indicator")
+        m = StateSpaceModel.from_json(model_data["models"][ctx_name])
+        context = ContextModel(index[system.roles.context[0]], index[m.inputs[0]], f32(m.A), f32(m.B), f32(m.C),
+                               f32(m.D), float(F32(m.output_offset[0])))
+    expected = [f"r_{lp.name}" for lp in loops] + ([f"{system.roles.context[0]}_context"] if context else [])
+    if loc.get("signals") != expected:
+        raise ValueError(f"localization signals {loc.get('signals')} do not match the calibration's loops {expected}")
+    source = cal.get("source", {})
+    logs = [read_log(Path(e["path"]), system, require=[]) for key in ("nominal", "load")
+            for e in source.get(key, []) if Path(e["path"]).is_file()]
+    band = loc.get("context_band")
+    return IdsConfig(
+        system=system.name, sample_time_us=int(round(system.sample_time * 1e6)),
+        ids_sample_last=system.platform.ids_sample == "last", anchor=index[system.roles.sample_anchor],
+        signals=_layouts(system, logs), loops=loops, context=context, warmup=TRANSIENT,
+        lead=max([lp.lead for lp in loops] + [0]), pattern_window=int(loc["pattern_window_samples"]),
+        context_band=float(F32(band if band is not None else np.inf)),
+        patterns=[list(r["pattern"]) for r in loc["rows"]], row_labels=[r["attack"] for r in loc["rows"]],
+        flag_names=expected,
+        inputs_sha256={display_path(p): _sha(p) for p in (calibration, model, localization, system.path)})
