@@ -10,10 +10,10 @@ import argparse
 import sys
 
 from . import __version__
-from .commands import calibrate, decode, identify, localize, simulate
+from .commands import calibrate, codegen, decode, identify, localize, simulate
 from .errors import InputError
 
-COMMANDS = (simulate, decode, identify, calibrate, localize)
+COMMANDS = (simulate, decode, identify, calibrate, localize, codegen)
 
 
 class _Parser(argparse.ArgumentParser):

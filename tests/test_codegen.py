@@ -1,0 +1,230 @@
+"""`idtool codegen`: the generated C against its float32 reference (host with sanitizers, and an
+ATmega328P under simavr), the reference against the double-precision detectors, robust inputs,
+the frame-level entry point, and a fuzz of it."""
+
+from __future__ import annotations
+
+import functools
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from tests import ids_c
+from toolchain.cli import main
+from toolchain.codegen import ReferenceIds, build_config, render
+from toolchain.codegen.reference import STATUS_FILLING, STATUS_INVALID, STATUS_JUMP
+from toolchain.codegen.render import c_float
+from toolchain.detect.calibrate import TRANSIENT, load_detectors, load_model, loop_data
+from toolchain.localize.montecarlo import SCENARIOS
+from toolchain.sim import sampled, scenario, simulate
+from toolchain.system import load_system
+
+REPO = Path(__file__).resolve().parents[1]
+GEN = REPO / "generated"
+TRACE_DURATION = 20.0  # s: attack from 6.7 s to 13.3 s, after the 5 s warm-up
+F32 = np.float32
+
+
+@functools.lru_cache(maxsize=None)
+def _config():
+    system = load_system("dc_motor")
+    return system, build_config(system, GEN / "calibration.json", GEN / "model.json", GEN / "localization.json")
+
+
+@functools.lru_cache(maxsize=None)
+def _trace(name: str):
+    system, _ = _config()
+    log = sampled(simulate(system, scenario(name, TRACE_DURATION), TRACE_DURATION, 11))
+    return log
+
+
+def _values(log) -> np.ndarray:
+    system, _ = _config()
+    return log.samples[list(system.signals)].to_numpy(float).astype(F32)
+
+
+def _reference(values: np.ndarray):
+    _, cfg = _config()
+    ref = ReferenceIds(cfg)
+    return [ref.step(v) for v in values]
+
+
+def _assert_same(c: ids_c.CResult, outs, what: str) -> None:
+    flags = np.array([o.flags for o in outs])
+    rows = np.array([o.row for o in outs])
+    power = np.array([o.power for o in outs], F32)
+    assert np.array_equal(c.flags, flags), f"{what}: flags differ at {np.flatnonzero(c.flags != flags)[:5]}"
+    assert np.array_equal(c.row, rows), f"{what}: rows differ at {np.flatnonzero(c.row != rows)[:5]}"
+    assert np.array_equal(c.status, [o.status for o in outs]), what
+    assert np.array_equal(c.sample, [o.sample for o in outs]), what
+    same_bits = c.power.view(np.uint32) == power.view(np.uint32)
+    assert same_bits.all(), f"{what}: residual powers differ (not bit for bit) at {np.flatnonzero(~same_bits.all(axis=1))[:5]}"
+
+
+@pytest.fixture(scope="module")
+def source(tmp_path_factory):
+    _, cfg = _config()
+    out = tmp_path_factory.mktemp("ids_c")
+    for name, content in render(cfg, "avr").items():
+        (out / name).write_bytes(content)
+    return out
+
+
+@pytest.fixture(scope="module")
+def host(source):
+    return ids_c.build_host(source, source)
+
+
+@pytest.fixture(scope="module")
+def avr(source):
+    missing = ids_c.avr_tools_missing()
+    if missing:
+        pytest.skip(missing)
+    return ids_c.build_avr(source, source)
+
+
+def test_committed_c_is_what_codegen_renders():
+    _, cfg = _config()
+    for target in ("avr", "host"):
+        for name, content in render(cfg, target).items():
+            assert (GEN / target / name).read_bytes() == content, f"generated/{target}/{name} is stale: run idtool codegen"
+
+
+@given(st.floats(width=32, allow_nan=False))
+def test_float_literals_read_back_bit_for_bit(x):
+    text = c_float(x)
+    assert text.endswith("f")
+    if np.isfinite(x):
+        assert F32(float(text[:-1])).tobytes() == F32(x).tobytes()
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_host_build_matches_the_float32_reference_bit_for_bit(name, host):
+    """gcc -std=c99 -Wall -Wextra -Werror -pedantic -Wdouble-promotion -ffp-contract=off with
+    ASan and UBSan: flags, rows, status and residual powers identical on every sample."""
+    values = _values(_trace(name))
+    _assert_same(ids_c.run_host(host, ids_c.step_records(values), len(_config()[1].loops)), _reference(values), name)
+
+
+def test_avr_build_matches_the_float32_reference_bit_for_bit(avr):
+    """avr-gcc -mmcu=atmega328p -Os (float is IEEE single there too) under simavr, every scenario."""
+    _, cfg = _config()
+    for name in SCENARIOS:
+        values = _values(_trace(name))
+        _assert_same(ids_c.run_avr(avr, ids_c.step_records(values), len(cfg.loops)), _reference(values), f"AVR {name}")
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_float32_alarms_are_the_double_detectors_alarms(name):
+    """float32 on the ECU against the calibrated double-precision detectors: the same alarm on every
+    sample except where the double residual power lies within MARGIN of its threshold."""
+    MARGIN = 1e-3
+    system, cfg = _config()
+    log = _trace(name)
+    outs = _reference(_values(log))[cfg.lead:]
+    model_data = load_model(GEN / "model.json", system)
+    detectors = load_detectors(GEN / "calibration.json", system, model_data)
+    assert not any(o.status & (STATUS_JUMP | STATUS_INVALID) for o in outs), "no sample of a scenario is implausible"
+    for i, (lname, det) in enumerate(detectors.items()):
+        d = loop_data(system, det, log, model_data)
+        z = det.residual_power(d.u[0], d.y[0], d.c[0])[: len(outs)]
+        g = det.thresholds(d.c[0], len(z))[: len(outs)]
+        want = z > g
+        want[:TRANSIENT] = False
+        got = np.array([bool(o.flags >> i & 1) for o in outs])
+        differ = np.flatnonzero(got != want)
+        assert all(abs(z[k] - g[k]) <= MARGIN * g[k] for k in differ), f"{name} {lname}: alarms differ at {differ[:5]}"
+
+
+def test_reference_localizes_the_first_alarm_as_the_table_does():
+    """The online lookup (pattern over the window after the first alarm) gives the table's row."""
+    import json
+    loc = json.loads((GEN / "localization.json").read_text())
+    for name in ("S2", "S5", "S10", "S12"):
+        outs = _reference(_values(_trace(name)))
+        rows = [o.row for o in outs if o.row >= 0]
+        assert rows, f"{name} not localized"
+        assert name in loc["rows"][rows[0]]["scenarios"], (name, loc["rows"][rows[0]])
+
+
+def _decoded_f32(log, system) -> np.ndarray:
+    """Samples as the C decodes them: raw * scale + offset in float32."""
+    db = system.load_dbc()
+    cols = []
+    for name, sig in system.signals.items():
+        s = db.get_message_by_frame_id(sig.can_id).get_signal_by_name(sig.dbc_signal)
+        raw = np.round((log.samples[name].to_numpy(float) - s.offset) / s.scale)
+        cols.append(raw.astype(F32) * F32(s.scale) + F32(s.offset))
+    return np.column_stack(cols).astype(F32)
+
+
+@pytest.mark.parametrize("name", ["S3", "S4", "S8"])
+def test_frame_entry_point_samples_like_the_log_reader(name, host):
+    """ids_on_frame over the bus log (masquerades duplicate frames) forms the samples
+    frames_to_samples forms: the steps it runs equal the reference fed those samples."""
+    system, cfg = _config()
+    result = simulate(system, scenario(name, TRACE_DURATION), TRACE_DURATION, 11)
+    log = sampled(result)
+    frames = [(f.can_id, f.data, f.t_us) for f in result.frames]
+    c = ids_c.run_host(host, ids_c.frame_records(frames), len(cfg.loops))
+    new = np.flatnonzero(np.diff(np.concatenate([[0], c.steps])) > 0)
+    assert (np.diff(np.concatenate([[0], c.steps]))[new] == 1).all()
+    outs = _reference(_decoded_f32(log, system))
+    m = len(new)
+    assert m >= len(outs) - 1
+    sub = ids_c.CResult(c.flags[new], c.row[new], c.status[new] & 0x0F, c.sample[new], c.power[new], c.steps[new], c.cycles[new])
+    _assert_same(sub, outs[:m], f"frames {name}")
+    if name == "S4":  # the attacker's duplicates are visible in the status
+        assert (c.status[new] & 32).any()
+
+
+corrupt = st.lists(st.tuples(st.integers(0, 399), st.integers(0, 3),
+                             st.sampled_from([np.nan, np.inf, -np.inf, 1e9, -1e9, 700.0, 40.0])), max_size=12)
+
+
+@settings(max_examples=12, deadline=None)
+@given(corrupt)
+def test_corrupt_inputs_are_flagged_and_never_poison_the_state(host, changes):
+    """NaN, infinities, out-of-range values and jumps: flagged, judged as the reference does, and
+    the filter state stays finite (the powers after the corruption are finite)."""
+    values = _values(_trace("S3"))[:400].copy()
+    for k, j, v in changes:
+        values[k, j] = v
+    outs = _reference(values)
+    c = ids_c.run_host(host, ids_c.step_records(values), len(_config()[1].loops))
+    _assert_same(c, outs, "corrupt")
+    assert np.isfinite(c.power).all()
+    for k, j, v in changes:
+        if not np.isfinite(v) or abs(v) > 1e6:
+            k_out = k + _config()[1].lead
+            if k_out < len(outs):
+                assert outs[k_out].status & STATUS_INVALID or outs[k_out].status & STATUS_FILLING
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from([0x110, 0x120, 0x130, 0x140, 0x7FF, 0, 0x1FFFFFFF, 0x111]),
+                          st.binary(max_size=8), st.integers(0, 2 ** 32 - 1)), max_size=300),
+       st.integers(0, 2 ** 32 - 1))
+def test_fuzzed_frames_cause_no_undefined_behaviour(host, frames, t0):
+    """Random ids, lengths, payloads and times (wrapping, going backwards) under ASan/UBSan."""
+    records = ids_c.frame_records([(i, d, (t0 + t) & 0xFFFFFFFF) for i, d, t in frames])
+    # a length above 8 is refused by the runtime, not read past the payload
+    records += b"F" + struct.pack("<IB", 0x110, 200) + bytes(8) + struct.pack("<I", 5)
+    c = ids_c.run_host(host, records, len(_config()[1].loops))
+    assert len(c.flags) == len(frames) + 1
+    assert np.isfinite(c.power).all()
+
+
+def test_codegen_command_writes_reproducible_files_and_refuses_clearly(tmp_path, capsys):
+    out = tmp_path / "c"
+    assert main(["codegen", "--target", "host", "-o", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["ids.c", "ids.h", "ids_config.h"]
+    assert (out / "ids.c").read_bytes() == (GEN / "host" / "ids.c").read_bytes()
+    assert main(["codegen", "--numeric", "fixed", "-o", str(tmp_path / "f")]) == 2
+    assert main(["codegen", "--localization", str(tmp_path / "none.json"), "-o", str(tmp_path / "g")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(e.startswith("idtool: error: ") for e in err)
+    assert not (tmp_path / "f").exists() and not (tmp_path / "g").exists()
