@@ -46,6 +46,7 @@ bench: venv .venv-bench/bin/python
 	$(BIN)/python bench/identify.py --sippy-python .venv-bench/bin/python
 	$(BIN)/python bench/calibrate.py --bench-python .venv-bench/bin/python
 	$(BIN)/python bench/localize.py
+	$(BIN)/python bench/codegen.py
 
 # Regenerate the committed reference logs with the commands written in datasets/dc_motor/README.md.
 datasets: venv

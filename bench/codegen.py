@@ -1,0 +1,98 @@
+"""IDS ECU cost on an ATmega328P at 16 MHz: `make bench` (or `.venv/bin/python bench/codegen.py`).
+
+Per scenario trace: cycles per ids_step (min/median/max, from simavr, between GPIOR1 marks);
+flash and static RAM of the IDS (avr-size of ids.o; ids_state_t's size), peak stack (RAM
+painted before start-up); and the float operations of one step as the lower bound. The anchors
+are the issue's targets, the budget of one 50 ms period, and a covariance-propagating filter
+(TinyEKF, 4 states) measured on this machine class (../shared/notes/avr-simavr.md; not rerun
+here: it is not packaged for this offline machine).
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from tests import ids_c  # noqa: E402
+from toolchain.codegen import build_config, render  # noqa: E402
+from toolchain.localize.montecarlo import SCENARIOS  # noqa: E402
+from toolchain.sim import sampled, scenario, simulate  # noqa: E402
+from toolchain.system import load_system  # noqa: E402
+
+FLOAT_MUL, FLOAT_ADD = 135, 91  # avr-libc median cycles (notes)
+
+
+def float_ops(cfg) -> tuple[int, int]:
+    """Multiplies and adds of one nominal-path step (no saturation episode, no alarm)."""
+    mul = add = 0
+    if cfg.context is not None:
+        n = cfg.context.A.shape[0]
+        mul += n * n + 2 * n + 1
+        add += n * n + 2 * n + 2
+    for lp in cfg.loops:
+        n, m = lp.n, lp.m
+        filters = 2 if lp.kind == "scheduled" else 1
+        mul += filters * (n * n + n * m + n + m + n) + 2  # time update, residual, measurement update, power
+        add += filters * (n * n + n * m + n + m + n + 2)
+        if lp.input_form == "scaled":
+            mul, add = mul + 1 + m, add + 1
+        if lp.threshold_adaptive:
+            mul, add = mul + 1, add + 1
+    return mul, add
+
+
+def main() -> int:
+    missing = ids_c.avr_tools_missing()
+    if missing:
+        print(f"bench/codegen.py: {missing}")
+        return 1
+    system = load_system("dc_motor")
+    gen = REPO / "generated"
+    cfg = build_config(system, gen / "calibration.json", gen / "model.json", gen / "localization.json")
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp)
+        for name, content in render(cfg, "avr").items():
+            (src / name).write_bytes(content)
+        build = ids_c.build_avr(src, src)
+        obj = src / "ids.o"
+        subprocess.run(["avr-gcc", *ids_c.AVR_FLAGS, "-c", str(src / "ids.c"), "-o", str(obj)], check=True)
+        sizes = {m.group(1): int(m.group(2)) for m in re.finditer(r"^(\.\w+)\s+(\d+)", subprocess.run(
+            ["avr-size", "-A", str(obj)], check=True, capture_output=True, text=True).stdout, re.M)}
+        # the test firmware's .bss is the IDS state plus the mailbox (tests/c/avr_firmware.c)
+        elf_sizes = {m.group(1): int(m.group(2)) for m in re.finditer(r"^(\.\w+)\s+(\d+)", subprocess.run(
+            ["avr-size", "-A", str(build.elf)], check=True, capture_output=True, text=True).stdout, re.M)}
+        mailbox = 1 + 18 + 7 + 4 * len(cfg.loops) + 8
+        state_size = elf_sizes.get(".bss", 0) + elf_sizes.get(".data", 0) - mailbox
+        cycles, stack = [], 0
+        for name in SCENARIOS:
+            log = sampled(simulate(system, scenario(name, 30.0), 30.0, 5))
+            values = log.samples[list(system.signals)].to_numpy(float)
+            res = ids_c.run_avr(build, ids_c.step_records(values), len(cfg.loops), src / "stack.txt")
+            cycles.append(res.cycles[(res.status & 8) == 0])
+            stack = max(stack, int((src / "stack.txt").read_text()))
+    c = np.concatenate(cycles)
+    mul, add = float_ops(cfg)
+    bound = mul * FLOAT_MUL + add * FLOAT_ADD
+    flash = sizes.get(".text", 0) + sizes.get(".data", 0) + sizes.get(".progmem.data", 0)
+    print(f"ATmega328P @ 16 MHz, {len(c)} ids_step calls over {len(SCENARIOS)} scenario traces; "
+          f"{len(cfg.loops)} loops, {sum(lp.n for lp in cfg.loops)} filter states + {cfg.context.A.shape[0]} context states")
+    print(f"{'':34s} {'cycles/step min':>15s} {'median':>8s} {'max':>8s} {'flash B':>8s} {'static RAM B':>12s} {'stack B':>8s}")
+    print(f"{'idtool float32 (measured)':34s} {int(c.min()):15d} {int(np.median(c)):8d} {int(c.max()):8d} {flash:8d} {state_size:12d} {stack:8d}")
+    print(f"{'lower bound: float ops':34s} {bound:15d} {'':8s} {'':8s}   ({mul} mul x {FLOAT_MUL} + {add} add x {FLOAT_ADD})")
+    print(f"{'target (issue 6), float':34s} {5000:15d} {'':8s} {'':8s} {4096:8d} {128:12d}")
+    print(f"{'target (issue 6), fixed':34s} {2500:15d}   (--numeric fixed: not implemented)")
+    print(f"{'TinyEKF 4 states (notes)':34s} {87000:15d}")
+    print(f"{'budget: one 50 ms period':34s} {800000:15d}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
