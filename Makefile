@@ -26,12 +26,13 @@ system-packages:
 	  fi; \
 	else echo "not root: skipping apt-get of $(APT_PACKAGES)"; fi
 
-# The main job on the embedded default dataset: simulate, identify, calibrate, localize (into generated/demo/).
+# The main job on the embedded default dataset: simulate, identify, calibrate, localize, codegen (into generated/demo/).
 demo: venv
 	$(BIN)/idtool simulate --scenario S8 --duration 30 --seed 2 -o generated/demo/S8.csv -o generated/demo/S8.log
 	$(BIN)/idtool identify -o generated/demo/model.json
 	$(BIN)/idtool calibrate --pfa 1e-6 --model generated/demo/model.json -o generated/demo/calibration.json
 	$(BIN)/idtool localize --runs 4 --jobs 2 --model generated/demo/model.json --calibration generated/demo/calibration.json -o generated/demo/localization.json
+	$(BIN)/idtool codegen --target avr --model generated/demo/model.json --calibration generated/demo/calibration.json --localization generated/demo/localization.json -o generated/demo/avr
 
 test: test-venv system-packages
 	$(BIN)/python -m pytest
