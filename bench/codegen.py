@@ -30,23 +30,43 @@ from toolchain.system import load_system  # noqa: E402
 FLOAT_MUL, FLOAT_ADD = 135, 91  # avr-libc median cycles (notes)
 
 
-def float_ops(cfg) -> tuple[int, int]:
-    """Multiplies and adds of one nominal-path step (no saturation episode, no alarm)."""
+def _terms(*matrices) -> tuple[int, int]:
+    """(multiplies, additions) of the unrolled sums over these matrices: a zero entry is no term,
+    a +-1 entry a term without a multiply (toolchain/codegen/render.dot)."""
     mul = add = 0
-    if cfg.context is not None:
-        n = cfg.context.A.shape[0]
-        mul += n * n + 2 * n + 1
-        add += n * n + 2 * n + 2
-    for lp in cfg.loops:
-        n, m = lp.n, lp.m
-        filters = 2 if lp.kind == "scheduled" else 1
-        mul += filters * (n * n + n * m + n + m + n) + 2  # time update, residual, measurement update, power
-        add += filters * (n * n + n * m + n + m + n + 2)
-        if lp.input_form == "scaled":
-            mul, add = mul + 1 + m, add + 1
-        if lp.threshold_adaptive:
-            mul, add = mul + 1, add + 1
+    for M in matrices:
+        a = np.atleast_2d(np.asarray(M, np.float32))
+        for row in a:
+            nz = row[row != 0]
+            mul += int(np.count_nonzero(np.abs(nz) != 1))
+            add += max(len(nz) - 1, 0)
     return mul, add
+
+
+def float_ops(cfg) -> tuple[int, int]:
+    """Multiplies and adds of one nominal-path step as generated (no saturation episode, no
+    alarm): the floor float arithmetic sets, whatever the control code around it costs."""
+    total = [0, 0]
+
+    def count(mul, add):
+        total[0] += mul
+        total[1] += add
+
+    if cfg.context is not None:
+        c = cfg.context
+        count(*_terms(c.A, c.B.T, c.C, c.D))
+        count(0, c.A.shape[0] + 3)  # B u + A x per row, C x + D u, two subtractions
+    for lp in cfg.loops:
+        filters = 2 if lp.kind == "scheduled" else 1
+        for _ in range(filters):
+            count(*_terms(lp.A, lp.B, lp.C, lp.D, lp.K.T))
+            count(0, lp.n + int(np.count_nonzero(lp.K)) + 3)  # row combines, K updates, residual
+        count(2, 0)  # power (r r) s
+        if lp.input_form == "scaled":
+            count(1 + lp.m, 1)
+        if lp.threshold_adaptive:
+            count(1, 1)
+    return total[0], total[1]
 
 
 def main() -> int:

@@ -30,25 +30,37 @@
 
 
 /* context indicator: c = current - (C xc + D pwm + offset), xc+ = A xc + B u */
-static const IDS_FLASH float ids_ctx_A[3][3] = {{1.6260414f, 1.0f, 0.0f}, {-0.6796587f, 0.0f, 1.0f}, {0.024584593f, 0.0f, 0.0f}};
-static const IDS_FLASH float ids_ctx_B[3] = {0.006908301f, -0.006867428f, 0.0f};
-static const IDS_FLASH float ids_ctx_C[3] = {1.0f, 0.0f, 0.0f};
-#define IDS_CTX_D 0.0f
+/* IDS_CTX_A = {{1.6260414f, 1.0f, 0.0f}, {-0.6796587f, 0.0f, 1.0f}, {0.024584593f, 0.0f, 0.0f}} */
+#define IDS_CTX_A_0_0 1.6260414f
+#define IDS_CTX_A_1_0 -0.6796587f
+#define IDS_CTX_A_2_0 0.024584593f
+/* IDS_CTX_B = {0.006908301f, -0.006867428f, 0.0f} */
+#define IDS_CTX_B_0 0.006908301f
+#define IDS_CTX_B_1 -0.006867428f
+/* IDS_CTX_C = {1.0f, 0.0f, 0.0f} */
+/* IDS_CTX_D = {0.0f} */
 #define IDS_CTX_OFFSET 0.0011931875f
 
 
 /* loop 0 "speed": scheduled, input scaled, threshold fixed */
-static const IDS_FLASH float ids_speed_A[2][2] = {{0.9054216f, 1.0f}, {-0.0f, 0.0f}};
-static const IDS_FLASH float ids_speed_B[2][1] = {{0.04529771f}, {0.054546144f}};
-static const IDS_FLASH float ids_speed_C[2] = {1.0f, 0.0f};
-static const IDS_FLASH float ids_speed_D[1] = {0.0f};
-static const IDS_FLASH float ids_speed_K[2] = {5.0951253e-06f, 2.3878152e-07f};
+/* IDS_SPEED_A = {{0.9054216f, 1.0f}, {-0.0f, 0.0f}} */
+#define IDS_SPEED_A_0_0 0.9054216f
+/* IDS_SPEED_B = {{0.04529771f}, {0.054546144f}} */
+#define IDS_SPEED_B_0_0 0.04529771f
+#define IDS_SPEED_B_1_0 0.054546144f
+/* IDS_SPEED_C = {1.0f, 0.0f} */
+/* IDS_SPEED_D = {0.0f} */
+/* IDS_SPEED_K = {5.0951253e-06f, 2.3878152e-07f} */
+#define IDS_SPEED_K_0 5.0951253e-06f
+#define IDS_SPEED_K_1 2.3878152e-07f
 #define IDS_SPEED_OFFSET 0.008887594f
 #define IDS_SPEED_SIGMA_INV 1.223868f
 #define IDS_SPEED_G 23.928127f
 #define IDS_SPEED_SLOPE -0.28669775f
 #define IDS_SPEED_INTERCEPT 1.0013877f
-static const IDS_FLASH float ids_speed_K_load[2] = {0.7193292f, 6.701936e-08f};
+/* IDS_SPEED_K_load = {0.7193292f, 6.701936e-08f} */
+#define IDS_SPEED_K_load_0 0.7193292f
+#define IDS_SPEED_K_load_1 6.701936e-08f
 #define IDS_SPEED_TO_NOMINAL 0.5297851f
 #define IDS_SPEED_C0 0.09436819f
 #define IDS_SPEED_LEAD 2
@@ -58,15 +70,20 @@ static const IDS_FLASH float ids_speed_K_load[2] = {0.7193292f, 6.701936e-08f};
 #define IDS_SPEED_LEVEL 4.4216776f
 
 /* loop 1 "controller": saturating, input plain, threshold fixed */
-static const IDS_FLASH float ids_controller_A[1][1] = {{1.0000052f}};
-static const IDS_FLASH float ids_controller_B[1][1] = {{0.7767459f}};
-static const IDS_FLASH float ids_controller_C[1] = {1.0f};
-static const IDS_FLASH float ids_controller_D[1] = {3.2810612f};
-static const IDS_FLASH float ids_controller_K[1] = {0.104605556f};
+/* IDS_CONTROLLER_A = {{1.0000052f}} */
+#define IDS_CONTROLLER_A_0_0 1.0000052f
+/* IDS_CONTROLLER_B = {{0.7767459f}} */
+#define IDS_CONTROLLER_B_0_0 0.7767459f
+/* IDS_CONTROLLER_C = {1.0f} */
+/* IDS_CONTROLLER_D = {3.2810612f} */
+#define IDS_CONTROLLER_D_0 3.2810612f
+/* IDS_CONTROLLER_K = {0.104605556f} */
+#define IDS_CONTROLLER_K_0 0.104605556f
 #define IDS_CONTROLLER_OFFSET 0.0f
 #define IDS_CONTROLLER_SIGMA_INV 18.22972f
 #define IDS_CONTROLLER_G 23.928127f
-static const IDS_FLASH float ids_controller_Q[1][1] = {{0.0006001927f}};
+/* IDS_CONTROLLER_Q = {{0.0006001927f}} */
+#define IDS_CONTROLLER_Q_0_0 0.0006001927f
 #define IDS_CONTROLLER_LO 0.0f
 #define IDS_CONTROLLER_HI 255.0f
 #define IDS_CONTROLLER_R 0.049117293f
@@ -74,11 +91,19 @@ static const IDS_FLASH float ids_controller_Q[1][1] = {{0.0006001927f}};
 #define IDS_CONTROLLER_SIGMA_RESYNC 0.055404037f
 
 /* loop 2 "current": steady, input plain, threshold g = a max(c, c0) + b */
-#define ids_current_A ids_ctx_A /* the same values */
-static const IDS_FLASH float ids_current_B[3][1] = {{0.006908301f}, {-0.006867428f}, {0.0f}};
-#define ids_current_C ids_ctx_C /* the same values */
-#define ids_current_D ids_speed_D /* the same values */
-static const IDS_FLASH float ids_current_K[3] = {0.045228586f, -0.0452274f, 0.0006646555f};
+/* IDS_CURRENT_A = {{1.6260414f, 1.0f, 0.0f}, {-0.6796587f, 0.0f, 1.0f}, {0.024584593f, 0.0f, 0.0f}} */
+#define IDS_CURRENT_A_0_0 1.6260414f
+#define IDS_CURRENT_A_1_0 -0.6796587f
+#define IDS_CURRENT_A_2_0 0.024584593f
+/* IDS_CURRENT_B = {{0.006908301f}, {-0.006867428f}, {0.0f}} */
+#define IDS_CURRENT_B_0_0 0.006908301f
+#define IDS_CURRENT_B_1_0 -0.006867428f
+/* IDS_CURRENT_C = {1.0f, 0.0f, 0.0f} */
+/* IDS_CURRENT_D = {0.0f} */
+/* IDS_CURRENT_K = {0.045228586f, -0.0452274f, 0.0006646555f} */
+#define IDS_CURRENT_K_0 0.045228586f
+#define IDS_CURRENT_K_1 -0.0452274f
+#define IDS_CURRENT_K_2 0.0006646555f
 #define IDS_CURRENT_OFFSET 0.0011931875f
 #define IDS_CURRENT_SIGMA_INV 1005.4601f
 #define IDS_CURRENT_G -111.55162f

@@ -51,17 +51,17 @@ static uint8_t ids_check(ids_state_t *s, float *v)
 /* 2. the context indicator and the open-loop simulation of the context model */
 static float ids_context(ids_state_t *s, const float *v)
 {
-    float u = v[2], pred = 0.0f, c, xn[3];
-    uint8_t i, j;
-    for (j = 0; j < 3; j++) pred += ids_ctx_C[j] * s->xc[j];
-    pred = pred + IDS_CTX_D * u;
+    const float u = v[2];
+    const float *x = s->xc;
+    float pred, c;
+    const float xn0 = (IDS_CTX_B_0 * u) + (IDS_CTX_A_0_0 * x[0] + x[1]);
+    const float xn1 = (IDS_CTX_B_1 * u) + (IDS_CTX_A_1_0 * x[0] + x[2]);
+    const float xn2 = IDS_CTX_A_2_0 * x[0];
+    pred = x[0];
     c = (v[3] - pred) - IDS_CTX_OFFSET;
-    for (i = 0; i < 3; i++) {
-        float ax = 0.0f;
-        for (j = 0; j < 3; j++) ax += ids_ctx_A[i][j] * s->xc[j];
-        xn[i] = (0.0f + ids_ctx_B[i] * u) + ax;
-    }
-    for (i = 0; i < 3; i++) s->xc[i] = xn[i];
+    s->xc[0] = xn0;
+    s->xc[1] = xn1;
+    s->xc[2] = xn2;
     return c;
 }
 
@@ -69,23 +69,16 @@ static float ids_context(ids_state_t *s, const float *v)
 /* ---- loop 0: speed (scheduled) ---- */
 static void ids_speed_time_update(float *x, const float *v)
 {
-    float xn[2];
-    uint8_t i, j;
-    for (i = 0; i < 2; i++) {
-        float bv = 0.0f, ax = 0.0f;
-        for (j = 0; j < 1; j++) bv += ids_speed_B[i][j] * v[j];
-        for (j = 0; j < 2; j++) ax += ids_speed_A[i][j] * x[j];
-        xn[i] = bv + ax;
-    }
-    for (i = 0; i < 2; i++) x[i] = xn[i];
+    const float xn0 = (IDS_SPEED_B_0_0 * v[0]) + (IDS_SPEED_A_0_0 * x[0] + x[1]);
+    const float xn1 = IDS_SPEED_B_1_0 * v[0];
+    x[0] = xn0;
+    x[1] = xn1;
+    (void)v;
 }
 static float ids_speed_residual(const float *x, const float *v, float y)
 {
-    float dv = 0.0f, cx = 0.0f;
-    uint8_t j;
-    for (j = 0; j < 1; j++) dv += ids_speed_D[j] * v[j];
-    for (j = 0; j < 2; j++) cx += ids_speed_C[j] * x[j];
-    return (y - IDS_SPEED_OFFSET) - (dv + cx);
+    (void)v;
+    return (y - IDS_SPEED_OFFSET) - (x[0]);
 }
 
 static void ids_speed_u(const float *sv, float *u)
@@ -108,8 +101,10 @@ static uint8_t ids_speed_load_context(ids_loop_state_t *ls, const float *u, floa
     uint8_t j, context, opposing, restoring = 0;
     ids_speed_time_update(ls->x0, ls->u0_prev);
     r0 = ids_speed_residual(ls->x0, u, y);
-    if (learn)
-        for (j = 0; j < 2; j++) ls->x0[j] = ls->x0[j] + ids_speed_K[j] * r0;
+    if (learn) {
+        ls->x0[0] = ls->x0[0] + IDS_SPEED_K_0 * r0;
+        ls->x0[1] = ls->x0[1] + IDS_SPEED_K_1 * r0;
+    }
     for (j = 0; j < 1; j++) ls->u0_prev[j] = u[j];
     if (raw_ahead & 1u) { ls->last_loaded = k; ls->has_loaded = 1; }
     context = (ls->has_loaded && k - ls->last_loaded <= IDS_SPEED_HOLD) ||
@@ -117,7 +112,8 @@ static uint8_t ids_speed_load_context(ids_loop_state_t *ls, const float *u, floa
     rr = IDS_SPEED_LOAD_SIGN * r0;
     opposing = rr < -level;
     {
-        uint8_t slot = (uint8_t)(k % IDS_SPEED_W);
+        uint8_t slot = ls->hist_slot; /* holds the value of sample k - W once the ring is full */
+        ls->hist_slot = (uint8_t)(slot + 1u == IDS_SPEED_W ? 0u : slot + 1u);
         if (ls->hist_count >= IDS_SPEED_W) {
             float change = rr - ls->rr_hist[slot];
             uint8_t rising = (c - ls->c_hist[slot]) > IDS_SPEED_C0;
@@ -146,9 +142,13 @@ static float ids_speed_step(ids_loop_state_t *ls, const float *sv, float c, uint
     ids_speed_v(u, loaded ? c : 0.0f, v);
     ids_speed_time_update(ls->x, ls->v_prev);
     r = ids_speed_residual(ls->x, v, y);
-    if (learn)
-        for (j = 0; j < 2; j++)
-            ls->x[j] = ls->x[j] + (loaded ? ids_speed_K_load[j] : ids_speed_K[j]) * r;
+    if (learn && loaded) {
+        ls->x[0] = ls->x[0] + IDS_SPEED_K_load_0 * r;
+        ls->x[1] = ls->x[1] + IDS_SPEED_K_load_1 * r;
+    } else if (learn) {
+        ls->x[0] = ls->x[0] + IDS_SPEED_K_0 * r;
+        ls->x[1] = ls->x[1] + IDS_SPEED_K_1 * r;
+    }
     for (j = 0; j < 1; j++) ls->v_prev[j] = v[j];
     if (loaded) r = IDS_SPEED_TO_NOMINAL * r;
     return (r * r) * IDS_SPEED_SIGMA_INV;
@@ -161,10 +161,11 @@ static void ids_speed_coast(ids_loop_state_t *ls, uint32_t k)
     ids_speed_time_update(ls->x, ls->v_prev);
     ids_speed_time_update(ls->x0, ls->u0_prev);
     {
-        uint8_t slot = (uint8_t)(k % IDS_SPEED_W);
-        uint8_t prev = (uint8_t)((k + IDS_SPEED_W - 1u) % IDS_SPEED_W);
+        uint8_t slot = ls->hist_slot;
+        uint8_t prev = (uint8_t)(slot == 0u ? IDS_SPEED_W - 1u : slot - 1u);
         float rr = ls->hist_count ? ls->rr_hist[prev] : 0.0f, cc = ls->hist_count ? ls->c_hist[prev] : 0.0f;
         if (ls->hist_count < IDS_SPEED_W) ls->hist_count++;
+        ls->hist_slot = (uint8_t)(slot + 1u == IDS_SPEED_W ? 0u : slot + 1u);
         ls->rr_hist[slot] = rr;
         ls->c_hist[slot] = cc;
     }
@@ -173,15 +174,9 @@ static void ids_speed_coast(ids_loop_state_t *ls, uint32_t k)
 /* ---- loop 1: controller (saturating) ---- */
 static void ids_controller_time_update(float *x, const float *v)
 {
-    float xn[1];
-    uint8_t i, j;
-    for (i = 0; i < 1; i++) {
-        float bv = 0.0f, ax = 0.0f;
-        for (j = 0; j < 1; j++) bv += ids_controller_B[i][j] * v[j];
-        for (j = 0; j < 1; j++) ax += ids_controller_A[i][j] * x[j];
-        xn[i] = bv + ax;
-    }
-    for (i = 0; i < 1; i++) x[i] = xn[i];
+    const float xn0 = (IDS_CONTROLLER_B_0_0 * v[0]) + (IDS_CONTROLLER_A_0_0 * x[0]);
+    x[0] = xn0;
+    (void)v;
 }
 
 static void ids_controller_u(const float *sv, float *u)
@@ -191,38 +186,21 @@ static void ids_controller_u(const float *sv, float *u)
 
 static void ids_controller_propagate(float P[3][3])
 {
-    float AP[1][1];
-    uint8_t i, j, t;
-    for (i = 0; i < 1; i++)
-        for (j = 0; j < 1; j++) {
-            float acc = 0.0f;
-            for (t = 0; t < 1; t++) acc += ids_controller_A[i][t] * P[t][j];
-            AP[i][j] = acc;
-        }
-    for (i = 0; i < 1; i++)
-        for (j = 0; j < 1; j++) {
-            float acc = 0.0f;
-            for (t = 0; t < 1; t++) acc += AP[i][t] * ids_controller_A[j][t];
-            P[i][j] = acc + ids_controller_Q[i][j];
-        }
+    const float ap00 = IDS_CONTROLLER_A_0_0 * P[0][0];
+    P[0][0] = (IDS_CONTROLLER_A_0_0 * ap00) + (IDS_CONTROLLER_Q_0_0);
 }
 
 /* the controller replica that knows the command saturates (calibrate.saturating_residuals) */
 static float ids_controller_step(ids_loop_state_t *ls, const float *sv, uint8_t learn)
 {
-    float e[1], y, pred, r, pc[1], cpc, sigma;
+    float e[1], y, pred, r, pc[1], sigma;
     uint8_t i, j;
     ids_controller_u(sv, e);
     ids_controller_time_update(ls->x, ls->v_prev);
     for (j = 0; j < 1; j++) ls->v_prev[j] = e[j];
     if (ls->p_active) ids_controller_propagate(ls->P);
     y = sv[2] - IDS_CONTROLLER_OFFSET;
-    {
-        float dv = 0.0f, cx = 0.0f;
-        for (j = 0; j < 1; j++) dv += ids_controller_D[j] * e[j];
-        for (j = 0; j < 1; j++) cx += ids_controller_C[j] * ls->x[j];
-        pred = dv + cx;
-    }
+    pred = (IDS_CONTROLLER_D_0 * e[0]) + (ls->x[0]);
     if (y <= IDS_CONTROLLER_LO || y >= IDS_CONTROLLER_HI) {
         r = y - ids_clamp(pred, IDS_CONTROLLER_LO, IDS_CONTROLLER_HI);
         ls->saturated = 1;
@@ -236,31 +214,21 @@ static float ids_controller_step(ids_loop_state_t *ls, const float *sv, uint8_t 
     }
     r = y - pred;
     if (!ls->p_active) {
-        if (learn)
-            for (j = 0; j < 1; j++) ls->x[j] = ls->x[j] + ids_controller_K[j] * r;
+        if (learn) {
+            ls->x[0] = ls->x[0] + IDS_CONTROLLER_K_0 * r;
+        }
         return (r * r) * IDS_CONTROLLER_SIGMA_INV;
     }
-    for (i = 0; i < 1; i++) {
-        float acc = 0.0f;
-        for (j = 0; j < 1; j++) acc += ls->P[i][j] * ids_controller_C[j];
-        pc[i] = acc;
-    }
-    cpc = 0.0f;
-    for (j = 0; j < 1; j++) cpc += ids_controller_C[j] * pc[j];
-    sigma = cpc + IDS_CONTROLLER_R; /* >= R > 0 */
+    pc[0] = ls->P[0][0];
+    sigma = (pc[0]) + IDS_CONTROLLER_R; /* >= R > 0 */
     if (learn) {
-        float gain[1], cpc2 = 0.0f;
+        float gain[1];
         for (i = 0; i < 1; i++) gain[i] = pc[i] / sigma;
         for (j = 0; j < 1; j++) ls->x[j] = ls->x[j] + gain[j] * r;
         for (i = 0; i < 1; i++)
             for (j = 0; j < 1; j++) ls->P[i][j] = ls->P[i][j] - gain[i] * pc[j];
-        for (i = 0; i < 1; i++) {
-            float acc = 0.0f;
-            for (j = 0; j < 1; j++) acc += ls->P[i][j] * ids_controller_C[j];
-            pc[i] = acc;
-        }
-        for (j = 0; j < 1; j++) cpc2 += ids_controller_C[j] * pc[j];
-        if (cpc2 + IDS_CONTROLLER_R <= IDS_CONTROLLER_SIGMA_RESYNC) ls->p_active = 0;
+        pc[0] = ls->P[0][0];
+        if ((pc[0]) + IDS_CONTROLLER_R <= IDS_CONTROLLER_SIGMA_RESYNC) ls->p_active = 0;
     }
     return (r * r) / sigma;
 }
@@ -276,23 +244,18 @@ static void ids_controller_coast(ids_loop_state_t *ls, uint32_t k)
 /* ---- loop 2: current (steady) ---- */
 static void ids_current_time_update(float *x, const float *v)
 {
-    float xn[3];
-    uint8_t i, j;
-    for (i = 0; i < 3; i++) {
-        float bv = 0.0f, ax = 0.0f;
-        for (j = 0; j < 1; j++) bv += ids_current_B[i][j] * v[j];
-        for (j = 0; j < 3; j++) ax += ids_current_A[i][j] * x[j];
-        xn[i] = bv + ax;
-    }
-    for (i = 0; i < 3; i++) x[i] = xn[i];
+    const float xn0 = (IDS_CURRENT_B_0_0 * v[0]) + (IDS_CURRENT_A_0_0 * x[0] + x[1]);
+    const float xn1 = (IDS_CURRENT_B_1_0 * v[0]) + (IDS_CURRENT_A_1_0 * x[0] + x[2]);
+    const float xn2 = IDS_CURRENT_A_2_0 * x[0];
+    x[0] = xn0;
+    x[1] = xn1;
+    x[2] = xn2;
+    (void)v;
 }
 static float ids_current_residual(const float *x, const float *v, float y)
 {
-    float dv = 0.0f, cx = 0.0f;
-    uint8_t j;
-    for (j = 0; j < 1; j++) dv += ids_current_D[j] * v[j];
-    for (j = 0; j < 3; j++) cx += ids_current_C[j] * x[j];
-    return (y - IDS_CURRENT_OFFSET) - (dv + cx);
+    (void)v;
+    return (y - IDS_CURRENT_OFFSET) - (x[0]);
 }
 
 static void ids_current_u(const float *sv, float *u)
@@ -316,9 +279,11 @@ static float ids_current_step(ids_loop_state_t *ls, const float *sv, float c, ui
     ids_current_v(u, c, v);
     ids_current_time_update(ls->x, ls->v_prev);
     r = ids_current_residual(ls->x, v, y);
-    if (learn)
-        for (j = 0; j < 3; j++)
-            ls->x[j] = ls->x[j] + ids_current_K[j] * r;
+    if (learn) {
+        ls->x[0] = ls->x[0] + IDS_CURRENT_K_0 * r;
+        ls->x[1] = ls->x[1] + IDS_CURRENT_K_1 * r;
+        ls->x[2] = ls->x[2] + IDS_CURRENT_K_2 * r;
+    }
     for (j = 0; j < 1; j++) ls->v_prev[j] = v[j];
     return (r * r) * IDS_CURRENT_SIGMA_INV;
 }
@@ -372,7 +337,7 @@ static int8_t ids_localize(ids_state_t *s, uint8_t alarms, float c)
 void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
 {
     float v[IDS_SIGNALS], c = 0.0f;
-    uint8_t i, status, raw = 0, learn, flags = 0;
+    uint8_t i, status, raw = 0, learn, flags = 0, k_slot;
     uint32_t n = s->n, k;
     ids_delay_entry_t *e;
     v[0] = in->setpoint;
@@ -382,7 +347,9 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
     status = ids_check(s, v);
     c = ids_context(s, v);
     if (c > IDS_SPEED_C0) raw |= (uint8_t)(1u << 0);
-    e = &s->delay[n % (IDS_LEAD + 1)];
+    e = &s->delay[s->delay_pos];
+    k_slot = (uint8_t)(s->delay_pos == IDS_LEAD ? 0u : s->delay_pos + 1u); /* the oldest: sample n - IDS_LEAD */
+    s->delay_pos = k_slot;
     for (i = 0; i < IDS_SIGNALS; i++) e->values[i] = v[i];
     e->c = c;
     e->status = status;
@@ -395,15 +362,18 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
     out->status = IDS_STATUS_FILLING;
     if (n < IDS_LEAD) return;
     k = n - IDS_LEAD;
-    e = &s->delay[k % (IDS_LEAD + 1)];
+    e = &s->delay[k_slot];
     status = e->status;
     c = e->c;
     learn = status == 0;
     {
         float z = 0.0f, g = IDS_SPEED_G;
         uint8_t ahead = 0, d;
-        for (d = 0; d <= IDS_LEAD; d++)
-            if (s->delay[(k + d) % (IDS_LEAD + 1)].raw_loaded & (1u << 0)) ahead |= (uint8_t)(1u << d);
+        for (d = 0; d <= IDS_LEAD; d++) {
+            uint8_t slot = (uint8_t)(k_slot + d);
+            if (slot > IDS_LEAD) slot = (uint8_t)(slot - (IDS_LEAD + 1u));
+            if (s->delay[slot].raw_loaded & (1u << 0)) ahead |= (uint8_t)(1u << d);
+        }
         if (status & IDS_STATUS_INVALID) ids_speed_coast(&s->loop[0], k);
         else z = ids_speed_step(&s->loop[0], e->values, c, k, ahead, learn);
         out->power[0] = z;

@@ -47,7 +47,7 @@ typedef struct {
     float c_hist[5];
     uint32_t last_loaded;
     uint32_t since;
-    uint8_t hist_count;
+    uint8_t hist_count, hist_slot;
     uint8_t has_loaded, in_context, cancelled, p_active, saturated;
 } ids_loop_state_t;
 
@@ -64,6 +64,7 @@ typedef struct {
     uint8_t have_valid;
     float xc[3];
     ids_delay_entry_t delay[3];
+    uint8_t delay_pos; /* slot of the next sample */
     ids_loop_state_t loop[IDS_LOOPS];
     /* localization */
     uint8_t loc_state, loc_count, loc_quiet, loc_acc;
