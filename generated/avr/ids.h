@@ -5,9 +5,11 @@
 
 #include <stdint.h>
 
-#define IDS_API_VERSION 1
+#define IDS_API_VERSION 2
 #define IDS_SIGNALS 4
 #define IDS_LOOPS 3
+#define IDS_NUMERIC_FLOAT 1
+typedef float ids_value_t;
 
 /* ids_output_t.row */
 #define IDS_ROW_NONE (-1)     /* no alarm */
@@ -23,10 +25,10 @@
 #define IDS_STATUS_FRAME_EXTRA 32u   /* ids_on_frame: a signal had more than one frame this period */
 
 typedef struct {
-    float setpoint;
-    float speed;
-    float pwm;
-    float current;
+    ids_value_t setpoint;
+    ids_value_t speed;
+    ids_value_t pwm;
+    ids_value_t current;
 } ids_input_t;
 
 typedef struct {
@@ -34,17 +36,17 @@ typedef struct {
     int8_t row;      /* index of the matched localization row, or IDS_ROW_* */
     uint8_t status;  /* IDS_STATUS_* bits */
     uint32_t sample; /* index of the sample judged (the input of 2 calls ago) */
-    float power[IDS_LOOPS]; /* residual power r' Sigma^-1 r per loop (speed, controller, current) */
+    ids_value_t power[IDS_LOOPS]; /* residual power r' Sigma^-1 r per loop (speed, controller, current) */
 } ids_output_t;
 
 typedef struct {
-    float x[3];
-    float v_prev[1];
-    float x0[3];      /* scheduled: the nominal filter with the model's own B */
-    float u0_prev[1];
-    float P[3][3]; /* saturating: covariance while re-synchronizing */
-    float rr_hist[5];
-    float c_hist[5];
+    ids_value_t x[3];
+    ids_value_t v_prev[1];
+    ids_value_t x0[3];      /* scheduled: the nominal filter with the model's own B */
+    ids_value_t u0_prev[1];
+    ids_value_t P[3][3]; /* saturating: covariance while re-synchronizing */
+    ids_value_t rr_hist[5];
+    ids_value_t c_hist[5];
     uint32_t last_loaded;
     uint32_t since;
     uint8_t hist_count, hist_slot;
@@ -52,29 +54,29 @@ typedef struct {
 } ids_loop_state_t;
 
 typedef struct {
-    float values[IDS_SIGNALS];
-    float c;
+    ids_value_t values[IDS_SIGNALS];
+    ids_value_t c;
     uint8_t status;
     uint8_t raw_loaded; /* bit i: context above loop i's c0 */
 } ids_delay_entry_t;
 
 typedef struct {
     uint32_t n; /* samples given to ids_step */
-    float last_valid[IDS_SIGNALS];
+    ids_value_t last_valid[IDS_SIGNALS];
     uint8_t have_valid;
-    float xc[3];
+    ids_value_t xc[3];
     ids_delay_entry_t delay[3];
     uint8_t delay_pos; /* slot of the next sample */
     ids_loop_state_t loop[IDS_LOOPS];
     /* localization */
     uint8_t loc_state, loc_count, loc_quiet, loc_acc;
     int8_t loc_row;
-    float loc_c[10];
+    ids_value_t loc_c[10];
     /* ids_on_frame */
     uint8_t started;
     uint32_t period_start_us; /* start of the current period's frame window (sample instant - guard) */
     uint32_t period;          /* index of the current period */
-    float held[IDS_SIGNALS];
+    ids_value_t held[IDS_SIGNALS];
     uint8_t seen;             /* bit i: signal i ever received */
     uint8_t frames[IDS_SIGNALS]; /* frames of each signal in the current period */
     uint32_t frames_ignored;  /* unknown id, short payload, or before the first sample */

@@ -19,6 +19,7 @@ F = np.float32
 Q = 16  # fractional bits of every fixed-point value
 INT32_MAX, INT32_MIN = 2 ** 31 - 1, -(2 ** 31)
 MAX_SHIFT = 46  # coefficients below 2^-32 are zero in Q16 arithmetic
+P_RESET_MAX_FIXED = 30000.0  # the controller covariance reset, capped inside the Q16 range (any value >> R resets)
 
 
 def sat32(v: int) -> int:
@@ -111,6 +112,12 @@ class Float32Arith:
     def half_sum(self, a, b):
         return F(F(a + b) * F(0.5))
 
+    def p_reset(self, v, R):
+        return F(v)
+
+    def downdate(self, P_ij, pc_i, pc_j, sigma, gain_i):
+        return F(P_ij - F(gain_i * pc_j))
+
     def valid(self, v, lo, hi) -> bool:
         return bool(np.isfinite(v) and lo <= v <= hi)
 
@@ -173,16 +180,25 @@ class FixedArith:
         return self.mul_raw(r16 * r16, m, f + 2 * (Q - s_r) - Q)
 
     def power_div(self, r, sigma, sigma_inv) -> int:
-        s_r = residual_shift(sigma_inv)
-        r16 = sat16(r >> s_r)
-        n = (r16 * r16) << (2 * Q - 2 * (Q - s_r))
-        return sat32(n // sigma)
+        """r^2 / sigma at full precision (64-bit): right after a reset sigma is 30000 and a
+        residual of thousands is what makes the power large; the rare path can afford it."""
+        return sat32((r * r) // sigma)
 
     def scale_input(self, u, scale) -> int:
         return self.mul_raw(u, sat16(scale >> 2), 14)
 
     def half_sum(self, a, b) -> int:
         return sat32(a + b) >> 1
+
+    def p_reset(self, v, R) -> int:
+        return to_q16(min(float(v), P_RESET_MAX_FIXED))
+
+    def downdate(self, P_ij, pc_i, pc_j, sigma, gain_i) -> int:
+        """P_ij - pc_i pc_j / sigma from the products, not the rounded gain: right after a reset
+        P is 30000 and the result about R = 0.05, which P - gain pc would lose in Q16."""
+        n = pc_i * pc_j
+        q = abs(n) // sigma
+        return sat32(P_ij - sat32(q if n >= 0 else -q))
 
     def valid(self, v, lo, hi) -> bool:
         return lo <= v <= hi

@@ -272,7 +272,7 @@ class ReferenceIds:
             st.saturated = True
             return a.power(r, lp.sigma_inv[0, 0])
         if st.saturated:
-            reset = a.value(lp.P_reset)
+            reset = a.p_reset(lp.P_reset, lp.R)
             st.P = [[reset if i == j else a.zero for j in range(lp.n)] for i in range(lp.n)]
             st.saturated = False
         r = a.sub(y, pred)
@@ -286,7 +286,7 @@ class ReferenceIds:
         if learn:
             gain = [a.div(pc[i], sigma) for i in range(n)]
             st.x = [a.add(xi, a.mulv(gain[j], r)) for j, xi in enumerate(st.x)]
-            st.P = [[a.sub(st.P[i][j], a.mulv(gain[i], pc[j])) for j in range(n)] for i in range(n)]
+            st.P = [[a.downdate(st.P[i][j], pc[i], pc[j], sigma, gain[i]) for j in range(n)] for i in range(n)]
             pc2 = [self._dot(lp.C[0], st.P[i]) for i in range(n)]
             if a.add(self._dot(lp.C[0], pc2), a.value(lp.R)) <= a.value(lp.sigma_resync):
                 st.P = None

@@ -18,25 +18,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                    "table and the CAN layouts into C: float32, no heap, no stdio, tables in "
                                    "flash on AVR. Identical inputs give byte-identical files.")
     p.add_argument("--target", choices=TARGETS, default="avr")
-    p.add_argument("--numeric", choices=("float", "fixed"), default="float")
+    p.add_argument("--numeric", choices=("float", "fixed"), default="float",
+                   help="float32, or Q16 fixed point (int32 values, int16 coefficients) for 8-bit targets")
     p.add_argument("--calibration", default="generated/calibration.json")
     p.add_argument("--model", default="generated/model.json")
     p.add_argument("--localization", default="generated/localization.json")
     p.add_argument("--system", default="dc_motor", help="built-in system name or path to a system TOML")
-    p.add_argument("-o", "--output", default=None, metavar="DIR", help="default: generated/<target>/")
+    p.add_argument("-o", "--output", default=None, metavar="DIR",
+                   help="default: generated/<target>/ (float) or generated/<target>-fixed/")
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.numeric == "fixed":
-        raise InputError("--numeric", "fixed point is not implemented yet; use --numeric float (see issue 6)")
     system = load_system(args.system)
     try:
         cfg = build_config(system, args.calibration, args.model, args.localization)
-        files = render(cfg, args.target)
+        files = render(cfg, args.target, args.numeric)
     except ValueError as exc:
         raise InputError(args.calibration, str(exc)) from None
-    out_dir = Path(args.output or f"generated/{args.target}")
+    out_dir = Path(args.output or f"generated/{args.target}" + ("-fixed" if args.numeric == "fixed" else ""))
     with AtomicOutputs() as out:
         for name, content in files.items():
             out.write_bytes(out_dir / name, content)
