@@ -23,6 +23,7 @@ sys.path.insert(0, str(REPO))
 
 from tests import ids_c  # noqa: E402
 from toolchain.codegen import build_config, render  # noqa: E402
+from toolchain.codegen.arith import to_q16  # noqa: E402
 from toolchain.localize.montecarlo import SCENARIOS  # noqa: E402
 from toolchain.sim import sampled, scenario, simulate  # noqa: E402
 from toolchain.system import load_system  # noqa: E402
@@ -69,6 +70,37 @@ def float_ops(cfg) -> tuple[int, int]:
     return total[0], total[1]
 
 
+def measure(system, cfg, numeric: str, tmp: Path) -> dict:
+    """Cycles per ids_step over every scenario trace, sizes and peak stack of one build."""
+    src = tmp / numeric
+    src.mkdir()
+    for name, content in render(cfg, "avr", numeric).items():
+        (src / name).write_bytes(content)
+    build = ids_c.build_avr(src, src)
+    obj = src / "ids.o"
+    subprocess.run(["avr-gcc", *ids_c.AVR_FLAGS, "-c", str(src / "ids.c"), "-o", str(obj)], check=True)
+
+    def sizes(path: Path) -> dict[str, int]:
+        text = subprocess.run(["avr-size", "-A", str(path)], check=True, capture_output=True, text=True).stdout
+        return {m.group(1): int(m.group(2)) for m in re.finditer(r"^(\.\w+)\s+(\d+)", text, re.M)}
+
+    obj_sizes, elf_sizes = sizes(obj), sizes(build.elf)
+    # the test firmware's .bss is the IDS state plus the mailbox (tests/c/avr_firmware.c)
+    mailbox = 1 + 18 + 7 + 4 * len(cfg.loops) + 8
+    cycles, stack = [], 0
+    for name in SCENARIOS:
+        log = sampled(simulate(system, scenario(name, 30.0), 30.0, 5))
+        values = log.samples[list(system.signals)].to_numpy(float)
+        if numeric == "fixed":
+            values = np.array([[to_q16(v) for v in row] for row in values], dtype=np.int64)
+        res = ids_c.run_avr(build, ids_c.step_records(values), len(cfg.loops), src / "stack.txt")
+        cycles.append(res.cycles[(res.status & 8) == 0])
+        stack = max(stack, int((src / "stack.txt").read_text()))
+    c = np.concatenate(cycles)
+    return {"cycles": c, "flash": obj_sizes.get(".text", 0) + obj_sizes.get(".data", 0) + obj_sizes.get(".progmem.data", 0),
+            "state": elf_sizes.get(".bss", 0) + elf_sizes.get(".data", 0) - mailbox, "stack": stack}
+
+
 def main() -> int:
     missing = ids_c.avr_tools_missing()
     if missing:
@@ -78,37 +110,20 @@ def main() -> int:
     gen = REPO / "generated"
     cfg = build_config(system, gen / "calibration.json", gen / "model.json", gen / "localization.json")
     with tempfile.TemporaryDirectory() as tmp:
-        src = Path(tmp)
-        for name, content in render(cfg, "avr").items():
-            (src / name).write_bytes(content)
-        build = ids_c.build_avr(src, src)
-        obj = src / "ids.o"
-        subprocess.run(["avr-gcc", *ids_c.AVR_FLAGS, "-c", str(src / "ids.c"), "-o", str(obj)], check=True)
-        sizes = {m.group(1): int(m.group(2)) for m in re.finditer(r"^(\.\w+)\s+(\d+)", subprocess.run(
-            ["avr-size", "-A", str(obj)], check=True, capture_output=True, text=True).stdout, re.M)}
-        # the test firmware's .bss is the IDS state plus the mailbox (tests/c/avr_firmware.c)
-        elf_sizes = {m.group(1): int(m.group(2)) for m in re.finditer(r"^(\.\w+)\s+(\d+)", subprocess.run(
-            ["avr-size", "-A", str(build.elf)], check=True, capture_output=True, text=True).stdout, re.M)}
-        mailbox = 1 + 18 + 7 + 4 * len(cfg.loops) + 8
-        state_size = elf_sizes.get(".bss", 0) + elf_sizes.get(".data", 0) - mailbox
-        cycles, stack = [], 0
-        for name in SCENARIOS:
-            log = sampled(simulate(system, scenario(name, 30.0), 30.0, 5))
-            values = log.samples[list(system.signals)].to_numpy(float)
-            res = ids_c.run_avr(build, ids_c.step_records(values), len(cfg.loops), src / "stack.txt")
-            cycles.append(res.cycles[(res.status & 8) == 0])
-            stack = max(stack, int((src / "stack.txt").read_text()))
-    c = np.concatenate(cycles)
+        results = {numeric: measure(system, cfg, numeric, Path(tmp)) for numeric in ("float", "fixed")}
     mul, add = float_ops(cfg)
     bound = mul * FLOAT_MUL + add * FLOAT_ADD
-    flash = sizes.get(".text", 0) + sizes.get(".data", 0) + sizes.get(".progmem.data", 0)
-    print(f"ATmega328P @ 16 MHz, {len(c)} ids_step calls over {len(SCENARIOS)} scenario traces; "
+    n = len(results["float"]["cycles"])
+    print(f"ATmega328P @ 16 MHz, {n} ids_step calls over {len(SCENARIOS)} scenario traces; "
           f"{len(cfg.loops)} loops, {sum(lp.n for lp in cfg.loops)} filter states + {cfg.context.A.shape[0]} context states")
-    print(f"{'':34s} {'cycles/step min':>15s} {'median':>8s} {'max':>8s} {'flash B':>8s} {'static RAM B':>12s} {'stack B':>8s}")
-    print(f"{'idtool float32 (measured)':34s} {int(c.min()):15d} {int(np.median(c)):8d} {int(c.max()):8d} {flash:8d} {state_size:12d} {stack:8d}")
-    print(f"{'lower bound: float ops':34s} {bound:15d} {'':8s} {'':8s}   ({mul} mul x {FLOAT_MUL} + {add} add x {FLOAT_ADD})")
-    print(f"{'target (issue 6), float':34s} {5000:15d} {'':8s} {'':8s} {4096:8d} {128:12d}")
-    print(f"{'target (issue 6), fixed':34s} {2500:15d}   (--numeric fixed: not implemented)")
+    print(f"{'':34s} {'cycles/step min':>15s} {'median':>8s} {'max':>8s} {'flash B':>8s} {'state B':>8s} {'stack B':>8s}")
+    for numeric, r in results.items():
+        c = r["cycles"]
+        label = "idtool float32 (measured)" if numeric == "float" else "idtool Q16 fixed (measured)"
+        print(f"{label:34s} {int(c.min()):15d} {int(np.median(c)):8d} {int(c.max()):8d} {r['flash']:8d} {r['state']:8d} {r['stack']:8d}")
+    print(f"{'float-op lower bound (float32)':34s} {bound:15d}   ({mul} mul x {FLOAT_MUL} + {add} add x {FLOAT_ADD})")
+    print(f"{'target (issue 6), float':34s} {5000:15d} {'':8s} {'':8s} {4096:8d} {128:8d}")
+    print(f"{'target (issue 6), fixed':34s} {2500:15d} {'':8s} {'':8s} {4096:8d} {128:8d}")
     print(f"{'TinyEKF 4 states (notes)':34s} {87000:15d}")
     print(f"{'budget: one 50 ms period':34s} {800000:15d}")
     return 0

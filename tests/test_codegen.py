@@ -1,6 +1,6 @@
-"""`idtool codegen`: the generated C against its float32 reference (host with sanitizers, and an
-ATmega328P under simavr), the reference against the double-precision detectors, robust inputs,
-the frame-level entry point, and a fuzz of it."""
+"""`idtool codegen`: the generated C against its reference, float32 and Q16 fixed point (host with
+sanitizers, and an ATmega328P under simavr); float32 against the double-precision detectors and
+fixed point against float32; robust inputs, the frame-level entry point, and a fuzz of it."""
 
 from __future__ import annotations
 
@@ -15,8 +15,9 @@ from hypothesis import given, settings, strategies as st
 from tests import ids_c
 from toolchain.cli import main
 from toolchain.codegen import ReferenceIds, build_config, render
+from toolchain.codegen.arith import to_q16
 from toolchain.codegen.reference import STATUS_FILLING, STATUS_INVALID, STATUS_JUMP
-from toolchain.codegen.render import c_float
+from toolchain.codegen.render import RAW_SCALE_BITS, c_float
 from toolchain.detect.calibrate import TRANSIENT, load_detectors, load_model, loop_data
 from toolchain.localize.montecarlo import SCENARIOS
 from toolchain.sim import sampled, scenario, simulate
@@ -41,21 +42,25 @@ def _trace(name: str):
     return log
 
 
-def _values(log) -> np.ndarray:
+def _values(log, numeric: str = "float") -> np.ndarray:
+    """The samples as the ECU receives them: float32, or int32 Q16 for --numeric fixed."""
     system, _ = _config()
-    return log.samples[list(system.signals)].to_numpy(float).astype(F32)
+    values = log.samples[list(system.signals)].to_numpy(float)
+    if numeric == "fixed":
+        return np.array([[to_q16(v) for v in row] for row in values], dtype=np.int64)
+    return values.astype(F32)
 
 
-def _reference(values: np.ndarray):
+def _reference(values: np.ndarray, numeric: str = "float"):
     _, cfg = _config()
-    ref = ReferenceIds(cfg)
+    ref = ReferenceIds(cfg, numeric)
     return [ref.step(v) for v in values]
 
 
 def _assert_same(c: ids_c.CResult, outs, what: str) -> None:
     flags = np.array([o.flags for o in outs])
     rows = np.array([o.row for o in outs])
-    power = np.array([o.power for o in outs], F32)
+    power = np.array([o.power for o in outs], F32 if isinstance(outs[0].power[0], np.floating) else np.int32)
     assert np.array_equal(c.flags, flags), f"{what}: flags differ at {np.flatnonzero(c.flags != flags)[:5]}"
     assert np.array_equal(c.row, rows), f"{what}: rows differ at {np.flatnonzero(c.row != rows)[:5]}"
     assert np.array_equal(c.status, [o.status for o in outs]), what
@@ -64,33 +69,40 @@ def _assert_same(c: ids_c.CResult, outs, what: str) -> None:
     assert same_bits.all(), f"{what}: residual powers differ (not bit for bit) at {np.flatnonzero(~same_bits.all(axis=1))[:5]}"
 
 
+NUMERICS = ("float", "fixed")
+
+
 @pytest.fixture(scope="module")
-def source(tmp_path_factory):
+def sources(tmp_path_factory):
+    """numeric -> directory of the generated C (rendered for AVR; the host build ignores __flash)."""
     _, cfg = _config()
-    out = tmp_path_factory.mktemp("ids_c")
-    for name, content in render(cfg, "avr").items():
-        (out / name).write_bytes(content)
+    out = {}
+    for numeric in NUMERICS:
+        d = tmp_path_factory.mktemp(f"ids_c_{numeric}")
+        for name, content in render(cfg, "avr", numeric).items():
+            (d / name).write_bytes(content)
+        out[numeric] = d
     return out
 
 
 @pytest.fixture(scope="module")
-def host(source):
-    return ids_c.build_host(source, source)
+def hosts(sources):
+    return {numeric: ids_c.build_host(src, src) for numeric, src in sources.items()}
 
 
 @pytest.fixture(scope="module")
-def avr(source):
+def avrs(sources):
     missing = ids_c.avr_tools_missing()
     if missing:
         pytest.skip(missing)
-    return ids_c.build_avr(source, source)
+    return {numeric: ids_c.build_avr(src, src) for numeric, src in sources.items()}
 
 
 def test_committed_c_is_what_codegen_renders():
     _, cfg = _config()
-    for target in ("avr", "host"):
-        for name, content in render(cfg, target).items():
-            assert (GEN / target / name).read_bytes() == content, f"generated/{target}/{name} is stale: run idtool codegen"
+    for target, numeric, folder in (("avr", "float", "avr"), ("host", "float", "host"), ("avr", "fixed", "avr-fixed")):
+        for name, content in render(cfg, target, numeric).items():
+            assert (GEN / folder / name).read_bytes() == content, f"generated/{folder}/{name} is stale: run idtool codegen"
 
 
 @given(st.floats(width=32, allow_nan=False))
@@ -101,20 +113,26 @@ def test_float_literals_read_back_bit_for_bit(x):
         assert F32(float(text[:-1])).tobytes() == F32(x).tobytes()
 
 
+@pytest.mark.parametrize("numeric", NUMERICS)
 @pytest.mark.parametrize("name", SCENARIOS)
-def test_host_build_matches_the_float32_reference_bit_for_bit(name, host):
+def test_host_build_matches_the_reference_bit_for_bit(name, numeric, hosts):
     """gcc -std=c99 -Wall -Wextra -Werror -pedantic -Wdouble-promotion -ffp-contract=off with
-    ASan and UBSan: flags, rows, status and residual powers identical on every sample."""
-    values = _values(_trace(name))
-    _assert_same(ids_c.run_host(host, ids_c.step_records(values), len(_config()[1].loops)), _reference(values), name)
+    ASan and UBSan: flags, rows, status and residual powers identical on every sample, in float32
+    and in Q16 fixed point."""
+    values = _values(_trace(name), numeric)
+    outs = _reference(values, numeric)
+    _assert_same(ids_c.run_host(hosts[numeric], ids_c.step_records(values), len(_config()[1].loops)), outs,
+                 f"{numeric} {name}")
 
 
-def test_avr_build_matches_the_float32_reference_bit_for_bit(avr):
+@pytest.mark.parametrize("numeric", NUMERICS)
+def test_avr_build_matches_the_reference_bit_for_bit(numeric, avrs):
     """avr-gcc -mmcu=atmega328p -Os (float is IEEE single there too) under simavr, every scenario."""
     _, cfg = _config()
     for name in SCENARIOS:
-        values = _values(_trace(name))
-        _assert_same(ids_c.run_avr(avr, ids_c.step_records(values), len(cfg.loops)), _reference(values), f"AVR {name}")
+        values = _values(_trace(name), numeric)
+        _assert_same(ids_c.run_avr(avrs[numeric], ids_c.step_records(values), len(cfg.loops)),
+                     _reference(values, numeric), f"AVR {numeric} {name}")
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
@@ -139,6 +157,23 @@ def test_float32_alarms_are_the_double_detectors_alarms(name):
         assert all(abs(z[k] - g[k]) <= MARGIN * g[k] for k in differ), f"{name} {lname}: alarms differ at {differ[:5]}"
 
 
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_fixed_point_alarms_are_the_float_alarms(name):
+    """Q16 against float32: the same alarm on every sample except where the float power lies within
+    MARGIN of its threshold (measured: 2 samples in all traces, both within 0.6 %), the same rows."""
+    MARGIN = 0.01
+    _, cfg = _config()
+    log = _trace(name)
+    fl, fx = _reference(_values(log)), _reference(_values(log, "fixed"), "fixed")
+    for k, (a, b) in enumerate(zip(fl, fx)):
+        differ = (a.flags ^ b.flags) & ((1 << len(cfg.loops)) - 1)
+        for i, lp in enumerate(cfg.loops):
+            if differ >> i & 1:
+                assert not lp.threshold_adaptive, (name, k, lp.name)
+                assert abs(float(a.power[i]) - lp.g) <= MARGIN * lp.g, (name, k, lp.name, a.power[i], b.power[i] / 65536)
+    assert [a.row for a in fl if a.row >= 0][:1] == [b.row for b in fx if b.row >= 0][:1]
+
+
 def test_reference_localizes_the_first_alarm_as_the_table_does():
     """The online lookup (pattern over the window after the first alarm) gives the table's row."""
     import json
@@ -150,33 +185,39 @@ def test_reference_localizes_the_first_alarm_as_the_table_does():
         assert name in loc["rows"][rows[0]]["scenarios"], (name, loc["rows"][rows[0]])
 
 
-def _decoded_f32(log, system) -> np.ndarray:
-    """Samples as the C decodes them: raw * scale + offset in float32."""
+def _decoded(log, system, numeric: str) -> np.ndarray:
+    """Samples as the C decodes them: raw * scale + offset in float32, or in Q16 from the scale
+    with RAW_SCALE_BITS fractional bits (ids_from_raw)."""
     db = system.load_dbc()
     cols = []
     for name, sig in system.signals.items():
         s = db.get_message_by_frame_id(sig.can_id).get_signal_by_name(sig.dbc_signal)
-        raw = np.round((log.samples[name].to_numpy(float) - s.offset) / s.scale)
-        cols.append(raw.astype(F32) * F32(s.scale) + F32(s.offset))
-    return np.column_stack(cols).astype(F32)
+        raw = np.round((log.samples[name].to_numpy(float) - s.offset) / s.scale).astype(np.int64)
+        if numeric == "fixed":
+            scale_raw = round(s.scale * 2 ** RAW_SCALE_BITS)
+            cols.append(np.array([((int(r) * scale_raw) >> (RAW_SCALE_BITS - 16)) + to_q16(s.offset) for r in raw]))
+        else:
+            cols.append(raw.astype(F32) * F32(s.scale) + F32(s.offset))
+    return np.column_stack(cols) if numeric == "fixed" else np.column_stack(cols).astype(F32)
 
 
+@pytest.mark.parametrize("numeric", NUMERICS)
 @pytest.mark.parametrize("name", ["S3", "S4", "S8"])
-def test_frame_entry_point_samples_like_the_log_reader(name, host):
+def test_frame_entry_point_samples_like_the_log_reader(name, numeric, hosts):
     """ids_on_frame over the bus log (masquerades duplicate frames) forms the samples
     frames_to_samples forms: the steps it runs equal the reference fed those samples."""
     system, cfg = _config()
     result = simulate(system, scenario(name, TRACE_DURATION), TRACE_DURATION, 11)
     log = sampled(result)
     frames = [(f.can_id, f.data, f.t_us) for f in result.frames]
-    c = ids_c.run_host(host, ids_c.frame_records(frames), len(cfg.loops))
+    c = ids_c.run_host(hosts[numeric], ids_c.frame_records(frames), len(cfg.loops))
     new = np.flatnonzero(np.diff(np.concatenate([[0], c.steps])) > 0)
     assert (np.diff(np.concatenate([[0], c.steps]))[new] == 1).all()
-    outs = _reference(_decoded_f32(log, system))
+    outs = _reference(_decoded(log, system, numeric), numeric)
     m = len(new)
     assert m >= len(outs) - 1
     sub = ids_c.CResult(c.flags[new], c.row[new], c.status[new] & 0x0F, c.sample[new], c.power[new], c.steps[new], c.cycles[new])
-    _assert_same(sub, outs[:m], f"frames {name}")
+    _assert_same(sub, outs[:m], f"frames {numeric} {name}")
     if name == "S4":  # the attacker's duplicates are visible in the status
         assert (c.status[new] & 32).any()
 
@@ -186,17 +227,18 @@ corrupt = st.lists(st.tuples(st.integers(0, 399), st.integers(0, 3),
 
 
 @settings(max_examples=12, deadline=None)
-@given(corrupt)
-def test_corrupt_inputs_are_flagged_and_never_poison_the_state(host, changes):
+@given(changes=corrupt, numeric=st.sampled_from(NUMERICS))
+def test_corrupt_inputs_are_flagged_and_never_poison_the_state(hosts, changes, numeric):
     """NaN, infinities, out-of-range values and jumps: flagged, judged as the reference does, and
     the filter state stays finite (the powers after the corruption are finite)."""
-    values = _values(_trace("S3"))[:400].copy()
+    values = _values(_trace("S3"), numeric)[:400].copy()
     for k, j, v in changes:
-        values[k, j] = v
-    outs = _reference(values)
-    c = ids_c.run_host(host, ids_c.step_records(values), len(_config()[1].loops))
-    _assert_same(c, outs, "corrupt")
-    assert np.isfinite(c.power).all()
+        values[k, j] = (to_q16(v) if not np.isnan(v) else 2 ** 31 - 1) if numeric == "fixed" else v
+    outs = _reference(values, numeric)
+    c = ids_c.run_host(hosts[numeric], ids_c.step_records(values), len(_config()[1].loops))
+    _assert_same(c, outs, f"corrupt {numeric}")
+    if numeric == "float":
+        assert np.isfinite(c.power).all()
     for k, j, v in changes:
         if not np.isfinite(v) or abs(v) > 1e6:
             k_out = k + _config()[1].lead
@@ -205,17 +247,18 @@ def test_corrupt_inputs_are_flagged_and_never_poison_the_state(host, changes):
 
 
 @settings(max_examples=20, deadline=None)
-@given(st.lists(st.tuples(st.sampled_from([0x110, 0x120, 0x130, 0x140, 0x7FF, 0, 0x1FFFFFFF, 0x111]),
-                          st.binary(max_size=8), st.integers(0, 2 ** 32 - 1)), max_size=300),
-       st.integers(0, 2 ** 32 - 1))
-def test_fuzzed_frames_cause_no_undefined_behaviour(host, frames, t0):
+@given(frames=st.lists(st.tuples(st.sampled_from([0x110, 0x120, 0x130, 0x140, 0x7FF, 0, 0x1FFFFFFF, 0x111]),
+                                 st.binary(max_size=8), st.integers(0, 2 ** 32 - 1)), max_size=300),
+       t0=st.integers(0, 2 ** 32 - 1), numeric=st.sampled_from(NUMERICS))
+def test_fuzzed_frames_cause_no_undefined_behaviour(hosts, frames, t0, numeric):
     """Random ids, lengths, payloads and times (wrapping, going backwards) under ASan/UBSan."""
     records = ids_c.frame_records([(i, d, (t0 + t) & 0xFFFFFFFF) for i, d, t in frames])
     # a length above 8 is refused by the runtime, not read past the payload
     records += b"F" + struct.pack("<IB", 0x110, 200) + bytes(8) + struct.pack("<I", 5)
-    c = ids_c.run_host(host, records, len(_config()[1].loops))
+    c = ids_c.run_host(hosts[numeric], records, len(_config()[1].loops))
     assert len(c.flags) == len(frames) + 1
-    assert np.isfinite(c.power).all()
+    if numeric == "float":
+        assert np.isfinite(c.power).all()
 
 
 def test_codegen_command_writes_reproducible_files_and_refuses_clearly(tmp_path, capsys):
@@ -223,7 +266,9 @@ def test_codegen_command_writes_reproducible_files_and_refuses_clearly(tmp_path,
     assert main(["codegen", "--target", "host", "-o", str(out)]) == 0
     assert sorted(p.name for p in out.iterdir()) == ["ids.c", "ids.h", "ids_config.h"]
     assert (out / "ids.c").read_bytes() == (GEN / "host" / "ids.c").read_bytes()
-    assert main(["codegen", "--numeric", "fixed", "-o", str(tmp_path / "f")]) == 2
+    assert main(["codegen", "--numeric", "fixed", "-o", str(tmp_path / "q")]) == 0
+    assert (tmp_path / "q" / "ids.c").read_bytes() == (GEN / "avr-fixed" / "ids.c").read_bytes()
+    assert main(["codegen", "--calibration", str(tmp_path / "none.json"), "-o", str(tmp_path / "f")]) == 2
     assert main(["codegen", "--localization", str(tmp_path / "none.json"), "-o", str(tmp_path / "g")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all(e.startswith("idtool: error: ") for e in err)

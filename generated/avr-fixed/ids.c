@@ -12,12 +12,34 @@
 #endif
 
 enum { LOC_IDLE = 0, LOC_COLLECT = 1, LOC_REPORT = 2 };
+#if defined(__GNUC__)
+#define IDS_INLINE __attribute__((always_inline)) inline /* constant shifts once inlined */
+#define IDS_CALLED __attribute__((noinline)) /* one copy: flash matters more than the call */
+#else
+#define IDS_INLINE inline
+#define IDS_CALLED
+#endif
 #define IDS_ZERO ((int32_t)0)
 #define IDS_MULC(x, c) ids_mul((x), c##_M, c##_SH)
 #define IDS_POWER(r, loop) ids_power((r), loop##_RSHIFT, loop##_SINV_M, loop##_SINV_SH)
 #define IDS_POWER_DIV(r, sigma, loop) ids_power_div((r), (sigma))
 
 static int ids_finite(int32_t v) { (void)v; return 1; }
+#if defined(__GNUC__) && __GNUC__ >= 5
+/* saturating add and subtract: the overflow flag, not comparisons (a few cycles on AVR) */
+static IDS_CALLED int32_t ids_add(int32_t a, int32_t b)
+{
+    int32_t r;
+    if (__builtin_add_overflow(a, b, &r)) return a < 0 ? INT32_MIN : INT32_MAX;
+    return r;
+}
+static IDS_CALLED int32_t ids_sub(int32_t a, int32_t b)
+{
+    int32_t r;
+    if (__builtin_sub_overflow(a, b, &r)) return a < 0 ? INT32_MIN : INT32_MAX;
+    return r;
+}
+#else
 static int32_t ids_add(int32_t a, int32_t b)
 {
     if (b > 0 && a > INT32_MAX - b) return INT32_MAX;
@@ -30,15 +52,11 @@ static int32_t ids_sub(int32_t a, int32_t b)
     if (b > 0 && a < INT32_MIN + b) return INT32_MIN;
     return a - b;
 }
+#endif
 static int32_t ids_neg(int32_t a) { return a == INT32_MIN ? INT32_MAX : -a; }
 static int32_t ids_sat64(int64_t v) { return v > INT32_MAX ? INT32_MAX : (v < INT32_MIN ? INT32_MIN : (int32_t)v); }
 static int16_t ids_sat16(int32_t v) { return (int16_t)(v > 32767 ? 32767 : (v < -32768 ? -32768 : v)); }
 /* floor(x m / 2^sh), saturated, from two 16x16 -> 32-bit products (the AVR's cheap multiply) */
-#if defined(__GNUC__)
-#define IDS_INLINE __attribute__((always_inline)) inline /* constant shifts once inlined */
-#else
-#define IDS_INLINE inline
-#endif
 static IDS_INLINE int32_t ids_mul(int32_t x, int16_t m, uint8_t sh)
 {
     int32_t hi = (int32_t)(int16_t)(x >> 16) * (int32_t)m; /* 16 x 16 -> 32 bits, |hi| <= 2^30 */
