@@ -26,13 +26,15 @@ class CResult:
     row: np.ndarray
     status: np.ndarray
     sample: np.ndarray
-    power: np.ndarray  # float32, records x loops
+    power: np.ndarray  # float32 (int32 Q16 bits for the fixed-point build), records x loops
     steps: np.ndarray
     cycles: np.ndarray
 
 
 def step_records(values: np.ndarray) -> bytes:
-    values = np.asarray(values, dtype="<f4")
+    """'S' records: float32 values, or int32 Q16 values for the fixed-point build (integer arrays)."""
+    values = np.asarray(values)
+    values = values.astype("<i4") if values.dtype.kind in "iu" else values.astype("<f4")
     return b"".join(b"S" + row.tobytes() for row in values)
 
 
