@@ -232,6 +232,8 @@ def test_corrupt_inputs_are_flagged_and_never_poison_the_state(hosts, changes, n
     """NaN, infinities, out-of-range values and jumps: flagged, judged as the reference does, and
     the filter state stays finite (the powers after the corruption are finite)."""
     values = _values(_trace("S3"), numeric)[:400].copy()
+    changes = list({(k, j): v for k, j, v in changes}.items())  # the last change of a value is what it becomes
+    changes = [(k, j, v) for (k, j), v in changes]
     for k, j, v in changes:
         values[k, j] = (to_q16(v) if not np.isnan(v) else 2 ** 31 - 1) if numeric == "fixed" else v
     outs = _reference(values, numeric)
