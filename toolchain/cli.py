@@ -10,10 +10,10 @@ import argparse
 import sys
 
 from . import __version__
-from .commands import calibrate, codegen, decode, identify, localize, simulate
+from .commands import calibrate, codegen, decode, detect, identify, localize, monitor, replay, simulate
 from .errors import InputError
 
-COMMANDS = (simulate, decode, identify, calibrate, localize, codegen)
+COMMANDS = (simulate, decode, identify, calibrate, localize, codegen, detect, monitor, replay)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -71,6 +71,7 @@ class ReferenceIds:
                 st.x0, st.u0_prev = [z] * lp.n, [z] * (1 if lp.error_input else len(lp.inputs))
             self.loops.append(st)
         self.loc_state, self.acc, self.buf, self.quiet, self.row = "idle", 0, [], 0, ROW_NONE
+        self.pattern: list[int] | None = None  # the last localized pattern, in the table's signal order
         self._coefs: dict[float, object] = {}
         v = a.value
         self.lo = [v(s.minimum) for s in cfg.signals]
@@ -309,6 +310,7 @@ class ReferenceIds:
             bits = [(self.acc >> i) & 1 for i in range(len(self.cfg.loops))]
             if self.cfg.context is not None:
                 bits.append(int(mid > self.a.value(self.cfg.context_band)))
+            self.pattern = bits
             self.row = next((j for j, p in enumerate(self.cfg.patterns) if p == bits), ROW_UNKNOWN)
             self.loc_state, self.quiet = "report", 0
             return self.row

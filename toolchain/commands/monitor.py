@@ -1,0 +1,43 @@
+"""`idtool monitor`: the calibrated IDS on a live CAN bus, printing alarms as they happen."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from ..live import monitor, open_bus
+from ..runtime import FrameSampler, event_json
+from .detect import add_ids_arguments, runtime_of
+
+
+def add_bus_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--interface", required=True, help="python-can interface: socketcan, virtual, pcan, vector, ...")
+    p.add_argument("--channel", required=True, help="the interface's channel, e.g. can0")
+    p.add_argument("--bitrate", type=int, default=None)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("monitor", help="run the IDS live on a CAN bus (any python-can interface)",
+                       description="Receive frames from a bus, sample them as the ECU does and print each alarm "
+                                   "with the residuals that exceeded and the localized target and class. Stops on "
+                                   "Ctrl-C, after --duration, or when no frame comes for --idle-timeout.")
+    add_bus_arguments(p)
+    add_ids_arguments(p)
+    p.add_argument("--duration", type=float, default=None, metavar="S")
+    p.add_argument("--idle-timeout", type=float, default=None, metavar="S")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace, stop=None) -> int:
+    system, ids = runtime_of(args)
+    bus = open_bus(args.interface, args.channel, args.bitrate)
+    try:
+        on_event = (lambda e: print(event_json(e), flush=True)) if args.json else (lambda e: print(e.line(), flush=True))
+        frames = monitor(bus, ids, FrameSampler(system), on_event, args.duration, args.idle_timeout, stop)
+    except KeyboardInterrupt:
+        frames = None
+    finally:
+        bus.shutdown()
+    print(json.dumps(ids.summary()) if args.json else
+          ids.summary_line() + (f" ({frames} frames)" if frames is not None else ""), flush=True)
+    return 0

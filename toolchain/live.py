@@ -1,0 +1,82 @@
+"""The IDS on a live bus (python-can, any interface): monitor a bus, replay a log onto one.
+
+Monitoring samples frames by their timestamps (FrameSampler), so a log replayed faster than real
+time onto a bus that preserves timestamps (python-can's virtual bus, in one process) is judged
+exactly as the log itself; on a hardware bus the timestamps are reception times and a replay
+must run in real time.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Callable
+
+import can
+import pandas as pd
+
+from .errors import InputError
+from .runtime import AlarmEvent, FrameSampler, IdsRuntime
+
+RECV_POLL = 0.05  # s: how often a blocking receive wakes up to check the stop conditions
+
+
+def open_bus(interface: str, channel: str, bitrate: int | None = None, **options) -> can.BusABC:
+    """A python-can bus, or the one-line error saying why it cannot be opened."""
+    kwargs = dict(options)
+    if bitrate:
+        kwargs["bitrate"] = bitrate
+    try:
+        return can.Bus(interface=interface, channel=channel, **kwargs)
+    except (can.CanError, OSError, ValueError, ImportError, NotImplementedError, TypeError) as exc:
+        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise InputError("--interface", f"cannot open {interface} channel {channel!r}: {text}") from None
+
+
+def replay(frames: pd.DataFrame, bus: can.BusABC, speed: float = 1.0, stop: threading.Event | None = None) -> int:
+    """Send a log's frames (t, can_id, data) with their timing scaled by 1/speed (0: at once,
+    in order). Each message carries its log time as timestamp. Returns the frames sent."""
+    if frames.empty:
+        return 0
+    t_first = float(frames["t"].iloc[0])
+    start = time.monotonic()
+    sent = 0
+    for t, can_id, data in zip(frames["t"].tolist(), frames["can_id"].tolist(), frames["data"].tolist()):
+        if stop is not None and stop.is_set():
+            break
+        if speed > 0:
+            delay = (t - t_first) / speed - (time.monotonic() - start)
+            if delay > 0:
+                time.sleep(delay)
+        bus.send(can.Message(arbitration_id=int(can_id), data=bytes(data), is_extended_id=int(can_id) > 0x7FF,
+                             timestamp=float(t)))
+        sent += 1
+    return sent
+
+
+def monitor(bus: can.BusABC, ids: IdsRuntime, sampler: FrameSampler, on_event: Callable[[AlarmEvent], None],
+            duration: float | None = None, idle_timeout: float | None = None,
+            stop: threading.Event | None = None) -> int:
+    """Run the IDS on every frame received until `duration` s pass, no frame comes for
+    `idle_timeout` s, or `stop` is set. Returns the frames received."""
+    start = last = time.monotonic()
+    received = 0
+    while True:
+        now = time.monotonic()
+        if (stop is not None and stop.is_set()) or (duration is not None and now - start >= duration) or \
+                (idle_timeout is not None and now - last >= idle_timeout):
+            break
+        msg = bus.recv(timeout=RECV_POLL)
+        if msg is None or msg.is_error_frame or msg.is_remote_frame:
+            continue
+        last = time.monotonic()
+        received += 1
+        for _, t, values in sampler.on_frame(msg.arbitration_id, bytes(msg.data), msg.timestamp):
+            event = ids.feed(values, t)
+            if event is not None:
+                on_event(event)
+    for _, t, values in sampler.flush():
+        event = ids.feed(values, t)
+        if event is not None:
+            on_event(event)
+    return received
