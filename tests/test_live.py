@@ -1,0 +1,117 @@
+"""`idtool detect`, `monitor` and `replay`: the IDS (the reference of the generated C) over logs
+and on a python-can virtual bus."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from toolchain.cli import build_parser, main
+from toolchain.logs import read_log
+from toolchain.runtime import FrameSampler
+from toolchain.sim import scenario, simulate
+from toolchain.system import load_system
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    """S8 (external controller attack, 10 s to 20 s) and nominal, 30 s each, as CSV and CAN log."""
+    out = tmp_path_factory.mktemp("live")
+    for name, seed in (("S8", 2), ("nominal", 3)):
+        assert main(["simulate", "--scenario", name, "--duration", "30", "--seed", str(seed),
+                     "-o", str(out / f"{name}.csv"), "-o", str(out / f"{name}.log")]) == 0
+    return out
+
+
+def _json_lines(capsys) -> list[dict]:
+    return [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.startswith("{")]
+
+
+def test_detect_finds_and_localizes_the_external_controller_attack(logs, capsys):
+    assert main(["detect", str(logs / "S8.log"), "--json"]) == 0
+    lines = _json_lines(capsys)
+    summary, events = lines[-1], lines[:-1]
+    assert summary["alarm"] is True and summary["samples"] == 600
+    assert 10.0 <= summary["first_alarm_t"] <= 10.0 + 3 * 0.05  # the attack starts at 10 s
+    assert summary["localized"]["target"] == "controller" and "external" in summary["localized"]["class"]
+    assert events and all(e["residuals"] == ["r_controller"] for e in events)
+    assert all(10.0 <= e["t"] <= 22.0 for e in events)  # nothing outside the attack and its aftermath
+
+
+def test_detect_is_quiet_on_nominal_logs_and_the_csv_agrees_with_the_can_log(logs, capsys):
+    assert main(["detect", str(logs / "nominal.log"), "--json"]) == 0
+    assert _json_lines(capsys)[-1]["alarm"] is False
+    assert main(["detect", str(logs / "S8.csv"), "--json"]) == 0
+    from_csv = _json_lines(capsys)[-1]
+    assert main(["detect", str(logs / "S8.log"), "--json"]) == 0
+    from_log = _json_lines(capsys)[-1]
+    assert abs(from_csv["first_alarm_t"] - from_log["first_alarm_t"]) < 0.05 / 2
+    assert from_csv["localized"] == from_log["localized"] and from_csv["alarms"] == from_log["alarms"]
+
+
+def test_fixed_point_ids_detects_the_same(logs, capsys):
+    assert main(["detect", str(logs / "S8.log"), "--json", "--numeric", "fixed"]) == 0
+    fixed = _json_lines(capsys)[-1]
+    assert main(["detect", str(logs / "S8.log"), "--json"]) == 0
+    assert fixed == _json_lines(capsys)[-1]
+
+
+def test_frame_sampler_forms_the_log_readers_samples():
+    """The streaming sampler (what the ECU does) against frames_to_samples, masquerade included."""
+    system = load_system("dc_motor")
+    result = simulate(system, scenario("S4", 12.0), 12.0, 5)
+    from toolchain.sim import sampled
+    want = sampled(result).samples
+    sampler = FrameSampler(system)
+    got = []
+    for f in result.frames:
+        got += sampler.on_frame(f.can_id, f.data, f.t_us / 1e6)
+    got += sampler.flush()
+    got_t = np.array([t for _, t, _ in got])
+    got_v = np.array([[v[n] for n in system.signals] for _, _, v in got])
+    t0 = want.index[0]
+    k = np.array([k for k, _, _ in got])
+    assert k[0] == t0 and len(got) == len(want)
+    assert np.array_equal(got_v, want[list(system.signals)].to_numpy())
+    assert np.allclose(got_t - got_t[0], want["t"].to_numpy() - want["t"].iloc[0])
+
+
+def test_monitor_detects_a_log_replayed_onto_a_virtual_bus(logs):
+    """replay (as fast as possible, timestamps preserved) and monitor share a python-can virtual
+    channel: the live IDS reports what detect reports on the log."""
+    parser = build_parser()
+    mon = parser.parse_args(["monitor", "--interface", "virtual", "--channel", "idtool-test", "--idle-timeout", "1.5",
+                             "--json"])
+    rep = parser.parse_args(["replay", str(logs / "S8.log"), "--interface", "virtual", "--channel", "idtool-test",
+                             "--speed", "0"])
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        thread = threading.Thread(target=mon.run, args=(mon,))
+        thread.start()
+        time.sleep(0.5)  # the monitor's bus is open before the first frame is sent
+        assert rep.run(rep) == 0
+        thread.join(timeout=60)
+    assert not thread.is_alive()
+    lines = [json.loads(x) for x in out.getvalue().splitlines() if x.startswith("{")]
+    summary = lines[-1]
+    assert summary["alarm"] is True and summary["samples"] == 600
+    assert summary["localized"]["target"] == "controller" and "external" in summary["localized"]["class"]
+    assert 10.0 <= summary["first_alarm_t"] <= 10.15
+
+
+def test_bad_input_is_one_line_and_exit_2(logs, tmp_path, capsys):
+    other = tmp_path / "other.log"
+    other.write_text("(0.000000) can0 7FF#0102\n(0.010000) can0 7FF#0102\n")
+    assert main(["detect", str(other)]) == 2
+    assert main(["detect", str(logs / "S8.log"), "--localization", str(tmp_path / "none.json")]) == 2
+    assert main(["monitor", "--interface", "socketcan", "--channel", "no-such-can", "--duration", "0.1"]) == 2
+    assert main(["replay", str(logs / "S8.log"), "--interface", "virtual", "--channel", "x", "--speed", "-1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 4 and all(e.startswith("idtool: error: ") for e in err), err
+    assert "idtool localize" in err[1]
