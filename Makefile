@@ -2,7 +2,7 @@
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
-APT_PACKAGES := gcc-avr avr-libc binutils-avr simavr libsimavr-dev libelf-dev pkg-config
+APT_PACKAGES := gcc-avr avr-libc binutils-avr simavr libsimavr-dev libelf-dev pkg-config chromium
 
 .PHONY: demo test venv test-venv system-packages bench datasets clean
 
@@ -16,7 +16,8 @@ venv: $(BIN)/python
 test-venv: $(BIN)/python
 	$(BIN)/pip install --quiet -e '.[test]'
 
-# Debian packages the tests need (AVR toolchain and simulator for the generated C); only as root.
+# Debian packages the tests need (AVR toolchain and simulator for the generated C, headless
+# Chromium for the report); only as root.
 system-packages:
 	@if [ "$$(id -u)" = "0" ] && command -v apt-get >/dev/null; then \
 	  missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
@@ -26,13 +27,12 @@ system-packages:
 	  fi; \
 	else echo "not root: skipping apt-get of $(APT_PACKAGES)"; fi
 
-# The main job on the embedded default dataset: simulate, identify, calibrate, localize, codegen (into generated/demo/).
+# The main job on the embedded default dataset: the whole pipeline into generated/demo/, then an
+# attacked log (S8, external controller attack) through the IDS.
 demo: venv
+	$(BIN)/idtool pipeline --out generated/demo --runs 4 --jobs 2
 	$(BIN)/idtool simulate --scenario S8 --duration 30 --seed 2 -o generated/demo/S8.csv -o generated/demo/S8.log
-	$(BIN)/idtool identify -o generated/demo/model.json
-	$(BIN)/idtool calibrate --pfa 1e-6 --model generated/demo/model.json -o generated/demo/calibration.json
-	$(BIN)/idtool localize --runs 4 --jobs 2 --model generated/demo/model.json --calibration generated/demo/calibration.json -o generated/demo/localization.json
-	$(BIN)/idtool codegen --target avr --model generated/demo/model.json --calibration generated/demo/calibration.json --localization generated/demo/localization.json -o generated/demo/avr
+	$(BIN)/idtool detect generated/demo/S8.log --calibration generated/demo/calibration.json --model generated/demo/model.json --localization generated/demo/localization.json
 
 test: test-venv system-packages
 	$(BIN)/python -m pytest

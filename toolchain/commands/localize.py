@@ -8,6 +8,7 @@ from pathlib import Path
 from ..artifacts import AtomicOutputs
 from ..errors import InputError
 from ..localize import localize, to_csv, to_json_bytes, to_markdown
+from ..progress import Progress
 from ..system import load_system
 
 
@@ -41,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--jobs", f"must be at least 1, got {args.jobs}")
     system = load_system(args.system)
     result = localize(system, args.system, args.calibration, args.model, args.runs, args.seed, args.jobs,
-                      platform=tuple(args.platform))
+                      platform=tuple(args.platform), progress=Progress("localize: Monte Carlo runs"))
     markdown = to_markdown(result)
     with AtomicOutputs() as out:
         out.write_bytes(out_path, to_json_bytes(result))

@@ -22,7 +22,7 @@ from .table import PAPER_COLUMNS, compare_with_paper, derive, quality
 
 def localize(system: SystemDescription, system_arg: str, calibration: str, model: str, runs: int, seed: int,
              jobs: int = 1, scenarios: tuple[str, ...] = SCENARIOS, duration: float | None = None,
-             platform: tuple[str, ...] = ()) -> dict:
+             platform: tuple[str, ...] = (), progress=None) -> dict:
     """`platform`: KEY=VALUE changes of the platform semantics (system.with_platform); the
     calibration stays the one given (it describes the physics, not how frames are consumed)."""
     if runs < 2:
@@ -30,7 +30,7 @@ def localize(system: SystemDescription, system_arg: str, calibration: str, model
     load_detectors(calibration, system, load_model(model, system))  # bad input fails here, before any run
     specs = plan(runs, seed, scenarios) if duration is None else plan(runs, seed, scenarios, duration)
     system = with_platform(system, list(platform))
-    records = run_all(specs, system_arg, calibration, model, jobs, tuple(platform))
+    records = run_all(specs, system_arg, calibration, model, jobs, tuple(platform), progress)
     table = derive(records, system)
     return {"system": system.name, **table, "pattern_window_samples": PATTERN_WINDOW,
             "quality": quality(records, table, system), "paper_table_ii": compare_with_paper(table, system),

@@ -155,14 +155,20 @@ def _observe(flags: dict[str, np.ndarray], c: np.ndarray | None, attacked: np.nd
 
 
 def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str, jobs: int = 1,
-            platform: tuple[str, ...] = ()) -> list[dict]:
+            platform: tuple[str, ...] = (), progress=None) -> list[dict]:
     """Records in the order of specs (so the result does not depend on --jobs); `platform`:
     KEY=VALUE changes of the platform semantics the runs are simulated and sampled with. With
     jobs > 1 the workers are spawned, so a script calling this must guard its top level with
-    `if __name__ == "__main__":` (the idtool command and pytest do)."""
+    `if __name__ == "__main__":` (the idtool command and pytest do). `progress(done, total)` is
+    called as runs finish."""
+    tick = progress or (lambda done, total: None)
     if jobs <= 1:
         ev = Evaluator(system_path, calibration, model, platform)
-        return [ev(s) for s in specs]
+        out = []
+        for s in specs:
+            out.append(ev(s))
+            tick(len(out), len(specs))
+        return out
     # one BLAS thread per worker: the runs are the parallelism (two processes each running a
     # two-thread BLAS on two cores ran no faster than one process); the variables only take
     # effect in a freshly started interpreter, hence spawn
@@ -171,7 +177,11 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
     try:
         with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_init,
                                  initargs=(system_path, calibration, model, platform)) as pool:
-            return list(pool.map(_run, specs, chunksize=max(1, len(specs) // (4 * jobs))))
+            out = []
+            for record in pool.map(_run, specs, chunksize=max(1, len(specs) // (8 * jobs))):
+                out.append(record)
+                tick(len(out), len(specs))
+            return out
     finally:
         for k, v in saved.items():
             if v is None:

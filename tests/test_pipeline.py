@@ -1,0 +1,71 @@
+"""`idtool pipeline` (stages skipped when up to date) and `idtool report` (checked in headless
+Chromium)."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+
+import pytest
+
+from toolchain.cli import main
+
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+
+
+def _stages(out: str) -> dict[str, str]:
+    return {m.group(1).strip(): m.group(2) for m in re.finditer(r"^  (\w[\w ]*?)\s{2,}(up to date|done)", out, re.M)}
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("pipeline")
+
+
+def test_pipeline_runs_every_stage_then_skips_what_is_up_to_date(run_dir, capsys):
+    args = ["pipeline", "--out", str(run_dir), "--runs", "2", "--jobs", "2"]
+    assert main(args) == 0
+    first = capsys.readouterr().out
+    assert set(_stages(first).values()) == {"done"} and len(_stages(first)) == 6
+    for needle in ("models (simulation fit", "detectors at P = 1e-06", "localization table", "generated C:", "report:"):
+        assert needle in first
+    assert (run_dir / "avr" / "ids.c").is_file() and (run_dir / "avr-fixed" / "ids.c").is_file()
+    assert main(args) == 0
+    assert set(_stages(capsys.readouterr().out).values()) == {"up to date"}
+    # --jobs does not change results, so it does not make a stage stale
+    assert main(args[:-1] + ["1"]) == 0
+    assert set(_stages(capsys.readouterr().out).values()) == {"up to date"}
+    # a new false-alarm target: calibration and everything after it run again, identification does not
+    assert main(args + ["--pfa", "1e-5"]) == 0
+    stages = _stages(capsys.readouterr().out)
+    assert stages["identify"] == "up to date" and stages["calibrate"] == "done" and stages["report"] == "done"
+    assert json.loads((run_dir / "calibration.json").read_text())["pfa"] == 1e-5
+
+
+def test_report_renders_every_figure_in_headless_chromium(run_dir, tmp_path):
+    page = run_dir / "report" / "report.html"
+    if not page.is_file():
+        assert main(["report", "--calibration", str(run_dir / "calibration.json"), "--model", str(run_dir / "model.json"),
+                     "--localization", str(run_dir / "localization.json"), "-o", str(run_dir / "report")]) == 0
+    text = page.read_text()
+    figures = text.count("<img ")
+    assert figures == 3 + 14  # identification per loop, residual powers per scenario
+    assert len(list((run_dir / "report").glob("*.png"))) == figures
+    browser = shutil.which("chromium") or shutil.which("chromium-browser")
+    if browser is None:
+        pytest.skip("chromium not installed (make test installs Debian's chromium as root)")
+    dom = subprocess.run([browser, *CHROMIUM_FLAGS, "--virtual-time-budget=10000", "--dump-dom", page.as_uri()],
+                         capture_output=True, text=True, timeout=120).stdout
+    assert f"figures rendered: {figures} of {figures}" in dom
+    shot = tmp_path / "report.png"
+    subprocess.run([browser, *CHROMIUM_FLAGS, f"--screenshot={shot}", "--window-size=1000,3000", page.as_uri()],
+                   capture_output=True, timeout=120)
+    assert shot.is_file() and shot.stat().st_size > 10_000
+
+
+def test_pipeline_refuses_a_missing_log_in_one_line(tmp_path, capsys):
+    assert main(["pipeline", "--out", str(tmp_path), "--identify-logs", str(tmp_path / "none.csv")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("idtool: error: ") and "none.csv" in err[0]

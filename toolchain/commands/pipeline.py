@@ -1,0 +1,80 @@
+"""`idtool pipeline`: the whole job in one command, each stage skipped when up to date."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from ..errors import InputError
+from ..pipeline import Pipeline
+from ..system import load_system
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("pipeline", help="identify -> calibrate -> localize -> codegen -> report, like a build tool",
+                       description="Run every stage on the system's default logs (datasets/<system>) or on yours, "
+                                   "writing everything under --out; a stage whose inputs, arguments and outputs are "
+                                   "unchanged since its last run (recorded in <out>/pipeline.json) is skipped.")
+    p.add_argument("--system", default="dc_motor", help="built-in system name or path to a system TOML")
+    p.add_argument("--identify-logs", nargs="+", default=None, metavar="LOG")
+    p.add_argument("--nominal", nargs="+", default=None, metavar="LOG", help="nominal logs for calibration")
+    p.add_argument("--load", nargs="*", default=None, metavar="LOG", help="load logs for calibration")
+    p.add_argument("--pfa", type=float, default=1e-6)
+    p.add_argument("--runs", type=int, default=10, help="Monte Carlo runs per scenario for localize")
+    p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--target", action="append", default=None, choices=("avr", "host", "cortex-m"),
+                   help="codegen targets (repeatable; default avr)")
+    p.add_argument("--no-report", action="store_true")
+    p.add_argument("--force", action="store_true", help="rerun every stage")
+    p.add_argument("--out", default="generated", metavar="DIR")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    system = load_system(args.system)
+    if args.jobs < 1:
+        raise InputError("--jobs", f"must be at least 1, got {args.jobs}")
+    pipe = Pipeline(system, args.system, Path(args.out), args.pfa, args.runs, args.jobs, args.seed,
+                    tuple(args.target or ["avr"]), ("float", "fixed"), args.identify_logs, args.nominal, args.load,
+                    not args.no_report)
+    print(f"idtool pipeline: system {system.name!r} -> {args.out}/")
+    pipe.run(force=args.force)
+    print()
+    print(summary(pipe))
+    return 0
+
+
+def summary(pipe: Pipeline) -> str:
+    p = pipe.paths()
+    model = json.loads(p["model"].read_text())
+    cal = json.loads(p["calibration"].read_text())
+    loc = json.loads(p["localization"].read_text())
+    lines = ["models (simulation fit on held-out data):"]
+    for name, v in model["validation"].items():
+        fit = "    -" if v.get("fit_percent") is None else f"{v['fit_percent']:5.1f}"
+        lines.append(f"  {name:12s} {fit} %  structure {v.get('structure')}")
+    lines.append(f"detectors at P = {cal['pfa']:g} per sample:")
+    for name, d in cal["detectors"].items():
+        thr = d["threshold"]
+        g = f"g = {thr['g']:.4g}" if thr["kind"] == "fixed" else f"g = {thr['a']:.4g} max(c, {thr['c0']:.3g}) + {thr['b']:.4g}"
+        lines.append(f"  {name:12s} {d['estimation']['kind']:19s} {g:38s} achieved P {d['achieved_pfa']:.2g} "
+                     f"(95 % bound {d['pfa_upper_95']:.2g})")
+    lines.append(f"localization table ({', '.join(loc['signals'])}):")
+    for r in loc["rows"]:
+        lines.append(f"  {' '.join(map(str, r['pattern']))}  -> {r['attack']:40s} ({', '.join(r['scenarios'])})")
+    q = loc["quality"]["summary"]
+    lines.append(f"  held out: detection >= {100 * q['min_detection_rate']:.0f} %, localization >= "
+                 f"{100 * q['min_localization_accuracy']:.0f} %, false alarms in nominal and S1: "
+                 f"{q['false_alarms_nominal_and_S1']}")
+    lines.append("generated C:")
+    for t in pipe.targets:
+        for n in pipe.numerics:
+            d = pipe.codegen_dir(t, n)
+            sizes = ", ".join(f"{f.name} {f.stat().st_size} B" for f in sorted(d.glob("ids*")))
+            lines.append(f"  {d}/: {sizes}")
+    lines.append("  cycles per step on the ATmega328P: bench/codegen.py (simavr)")
+    if pipe.report:
+        lines.append(f"report: {p['report']}")
+    return "\n".join(lines)

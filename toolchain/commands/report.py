@@ -1,0 +1,43 @@
+"""`idtool report`: the HTML report with the paper's kind of figures."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..artifacts import AtomicOutputs
+from ..errors import InputError
+from ..report import build
+from ..system import load_system
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("report", help="write a self-contained HTML report (figures embedded) and its PNGs",
+                       description="Identification fits and residual tests, residual powers against thresholds "
+                                   "for every scenario (like the paper's Figs. 3-5), the derived localization table "
+                                   "beside Table II, calibration, the baseline and the generated C's footprint.")
+    p.add_argument("--calibration", default="generated/calibration.json")
+    p.add_argument("--model", default="generated/model.json")
+    p.add_argument("--localization", default="generated/localization.json")
+    p.add_argument("--code", nargs="*", default=None, metavar="DIR",
+                   help="generated C folders to measure (default: the avr and avr-fixed folders beside the artifacts)")
+    p.add_argument("--system", default="dc_motor", help="built-in system name or path to a system TOML")
+    p.add_argument("-o", "--output", default="generated/report", metavar="DIR")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    system = load_system(args.system)
+    base = Path(args.calibration).parent
+    code = [Path(d) for d in args.code] if args.code is not None else [base / "avr", base / "avr-fixed"]
+    try:
+        page, pngs = build(system, args.calibration, args.model, args.localization, code)
+    except ValueError as exc:
+        raise InputError(args.calibration, str(exc)) from None
+    out_dir = Path(args.output)
+    with AtomicOutputs() as out:
+        out.write_bytes(out_dir / "report.html", page.encode())
+        for name, png in pngs.items():
+            out.write_bytes(out_dir / name, png)
+    print(f"wrote {out_dir / 'report.html'} and {len(pngs)} figures")
+    return 0

@@ -1,0 +1,173 @@
+"""`idtool pipeline`: identify -> calibrate -> localize -> codegen -> report, like a build tool.
+
+Each stage is the stage's own command (so the pipeline does exactly what a user running them one
+by one does). A stage is skipped when the SHA-256 of its inputs, its arguments and its outputs are
+what generated/pipeline.json recorded the last time it ran (`force` reruns everything). The stamp
+holds no time, so a run that changes nothing writes the same bytes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .artifacts import AtomicOutputs, display_path
+from .errors import InputError
+from .resources import templates_dir
+from .system import SystemDescription
+
+STAMP = "pipeline.json"
+
+
+@dataclass
+class Stage:
+    name: str
+    argv: list[str]
+    inputs: list[Path]
+    outputs: list[Path]
+    skip_args: tuple[str, ...] = ()  # arguments that do not change the result (e.g. --jobs N)
+
+    def key_args(self) -> list[str]:
+        out, skip = [], False
+        for a in self.argv:
+            if skip:
+                skip = False
+                continue
+            if a in self.skip_args:
+                skip = True
+                continue
+            out.append(display_path(a) if Path(a).exists() or a.endswith((".json", ".csv", ".log")) else a)
+        return out
+
+
+@dataclass
+class StageResult:
+    name: str
+    ran: bool
+    seconds: float
+    log: str = ""
+
+
+@dataclass
+class Pipeline:
+    system: SystemDescription
+    system_arg: str
+    out: Path
+    pfa: float = 1e-6
+    runs: int = 10
+    jobs: int = 1
+    seed: int = 0
+    targets: tuple[str, ...] = ("avr",)
+    numerics: tuple[str, ...] = ("float", "fixed")
+    identify_logs: list[Path] | None = None
+    nominal_logs: list[Path] | None = None
+    load_logs: list[Path] | None = None
+    report: bool = True
+    results: list[StageResult] = field(default_factory=list)
+
+    def paths(self) -> dict[str, Path]:
+        o = self.out
+        return {"model": o / "model.json", "calibration": o / "calibration.json", "localization": o / "localization.json",
+                "report": o / "report" / "report.html"}
+
+    def codegen_dir(self, target: str, numeric: str) -> Path:
+        return self.out / (target + ("-fixed" if numeric == "fixed" else ""))
+
+    def stages(self) -> list[Stage]:
+        p, s = self.paths(), self.system
+        system_files = [s.path] + ([s.dbc_path] if s.dbc_path else [])
+        ident = self.identify_logs or s.default_logs("identify")
+        nominal = self.nominal_logs or s.default_logs("nominal")
+        load = self.load_logs if self.load_logs is not None else (s.default_logs("load") if "load" in s.datasets else [])
+        sys_args = ["--system", self.system_arg]
+        stages = [
+            Stage("identify", ["identify", *map(str, ident), *sys_args, "-o", str(p["model"])],
+                  system_files + list(map(Path, ident)), [p["model"]]),
+            Stage("calibrate", ["calibrate", *map(str, nominal), *(["--load", *map(str, load)] if load else []),
+                                "--pfa", repr(self.pfa), "--model", str(p["model"]), "--seed", str(self.seed), *sys_args,
+                                "-o", str(p["calibration"])],
+                  system_files + [p["model"], *map(Path, nominal), *map(Path, load)], [p["calibration"]]),
+            Stage("localize", ["localize", "--runs", str(self.runs), "--seed", str(self.seed), "--jobs", str(self.jobs),
+                               "--calibration", str(p["calibration"]), "--model", str(p["model"]), *sys_args,
+                               "-o", str(p["localization"])],
+                  system_files + [p["calibration"], p["model"]],
+                  [p["localization"], p["localization"].with_suffix(".md"), p["localization"].with_suffix(".csv")],
+                  skip_args=("--jobs",)),
+        ]
+        templates = sorted(templates_dir().glob("*.j2"))
+        for target in self.targets:
+            for numeric in self.numerics:
+                d = self.codegen_dir(target, numeric)
+                stages.append(Stage(f"codegen {target} {numeric}",
+                                    ["codegen", "--target", target, "--numeric", numeric, "--calibration", str(p["calibration"]),
+                                     "--model", str(p["model"]), "--localization", str(p["localization"]), *sys_args,
+                                     "-o", str(d)],
+                                    system_files + [p["calibration"], p["model"], p["localization"], *templates],
+                                    [d / "ids_config.h", d / "ids.h", d / "ids.c"]))
+        if self.report:
+            stages.append(Stage("report", ["report", "--calibration", str(p["calibration"]), "--model", str(p["model"]),
+                                           "--localization", str(p["localization"]), *sys_args,
+                                           "-o", str(p["report"].parent)],
+                                system_files + [p["calibration"], p["model"], p["localization"],
+                                                *[d / "ids.c" for d in (self.codegen_dir(t, n) for t in self.targets
+                                                                        for n in self.numerics)]],
+                                [p["report"]]))
+        return stages
+
+    # --- running --------------------------------------------------------------------------
+    def run(self, force: bool = False, echo=print) -> list[StageResult]:
+        from .cli import main  # the stages are the commands themselves
+
+        stamp_path = self.out / STAMP
+        stamps = _read_stamp(stamp_path)
+        for stage in self.stages():
+            missing = [x for x in stage.inputs if not Path(x).is_file()]
+            if missing and missing[0] not in [o for st in self.stages() for o in st.outputs]:
+                raise InputError(missing[0], f"input of the {stage.name} stage does not exist")
+            record = _record(stage)
+            if not force and record is not None and stamps.get(stage.name) == record:
+                self.results.append(StageResult(stage.name, False, 0.0))
+                echo(f"  {stage.name:22s} up to date")
+                continue
+            t = time.monotonic()
+            buffer = io.StringIO()
+            with contextlib.redirect_stdout(buffer):
+                status = main(stage.argv)
+            seconds = time.monotonic() - t
+            if status != 0:
+                sys.stdout.write(buffer.getvalue())
+                raise InputError(None, f"the {stage.name} stage failed (idtool {' '.join(stage.argv)})")
+            self.results.append(StageResult(stage.name, True, seconds, buffer.getvalue()))
+            echo(f"  {stage.name:22s} done in {seconds:5.1f} s -> {', '.join(display_path(o) for o in stage.outputs[:1])}")
+            stamps[stage.name] = _record(stage)
+            with AtomicOutputs() as out:
+                out.write_bytes(stamp_path, (json.dumps(stamps, indent=1, sort_keys=True) + "\n").encode())
+        return self.results
+
+
+def _sha(path: Path) -> str | None:
+    p = Path(path)
+    return hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else None
+
+
+def _record(stage: Stage) -> dict | None:
+    """What a stage's last run is recognized by; None while an input or output is missing."""
+    inputs = {display_path(x): _sha(x) for x in stage.inputs}
+    outputs = {display_path(x): _sha(x) for x in stage.outputs}
+    if None in inputs.values() or None in outputs.values():
+        return None
+    return {"args": stage.key_args(), "inputs": inputs, "outputs": outputs}
+
+
+def _read_stamp(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text())
+        return data if isinstance(data, dict) else {}
+    except (OSError, json.JSONDecodeError):
+        return {}

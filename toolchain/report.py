@@ -1,0 +1,227 @@
+"""`idtool report`: one self-contained HTML page (figures embedded) plus the PNGs.
+
+What it shows, each from the artifacts (nothing is re-tuned here):
+- identification: each loop's model simulated from the nominal log's input against the measured
+  output, and the detector's innovation autocorrelation (the residual test);
+- per scenario, the residual powers against their (adaptive) thresholds over time with the
+  attack window shaded, like the paper's Figs. 3-5;
+- the derived localization table beside the paper's Table II, and the quality on held-out runs;
+- calibration (Q, R, thresholds, achieved false-alarm bound) and the plant-only baseline;
+- the generated C's footprint (avr-gcc, avr-size) when the AVR toolchain is installed.
+Figures are written with matplotlib's Agg backend and no metadata, so a report is reproducible.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .context import predicted
+from .detect.calibrate import TRANSIENT, context_of, load_detectors, load_model, loop_data, _read_artifact
+from .ident.lti import StateSpaceModel
+from .logs import read_log
+from .sim import sampled, scenario, simulate
+from .system import SystemDescription
+
+REPORT_SCENARIOS = ("nominal", "S1", "S2", "S3", "S4", "S5", "S6", "S7", "S8", "S9", "S10", "S11", "S12", "S13")
+SCENARIO_DURATION = 30.0
+SCENARIO_SEED = 4
+
+CHECK_SCRIPT = """<script>
+window.addEventListener('load', function () {
+  var imgs = document.images, ok = 0;
+  for (var i = 0; i < imgs.length; i++) if (imgs[i].complete && imgs[i].naturalWidth > 0) ok++;
+  document.getElementById('render-check').textContent = 'figures rendered: ' + ok + ' of ' + imgs.length;
+});
+</script>"""
+
+
+def _figure_png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=80, metadata={"Software": None})
+    return buf.getvalue()
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def identification_figures(system: SystemDescription, model_data: dict, detectors: dict) -> list[tuple[str, bytes, str]]:
+    plt = _plt()
+    log = read_log(system.default_logs("nominal")[0], system, require=[])
+    out = []
+    for name, det in detectors.items():
+        m = StateSpaceModel.from_json(model_data["models"][name])
+        d = loop_data(system, det, log, model_data)
+        u, y = d.u[0], d.y[0]
+        sim = predicted(m, u) if u.ndim == 1 else None
+        r = det.residuals(u, y, d.c[0])[TRANSIENT:, 0]
+        fig, axes = plt.subplots(2, 1, figsize=(9, 5.5))
+        t = log.samples["t"].to_numpy()
+        axes[0].plot(t, y, lw=0.7, label="measured")
+        if sim is not None:
+            fit = 100 * (1 - np.linalg.norm(y - sim) / np.linalg.norm(y - y.mean()))
+            axes[0].plot(t, sim, lw=0.7, label="model, simulated from the input")
+            axes[0].set_title(f"{name}: {', '.join(m.outputs)} (nominal log), simulation fit {fit:.1f} %")
+        axes[0].legend(loc="upper right")
+        axes[0].set_xlabel("t (s)")
+        x = r - r.mean()
+        lags = np.arange(1, 21)
+        rho = [float(x[:-k] @ x[k:] / (x @ x)) for k in lags]
+        band = 2.5758 / np.sqrt(len(x))
+        axes[1].stem(lags, rho)
+        axes[1].axhspan(-band, band, alpha=0.2)
+        axes[1].set_title("detector innovation autocorrelation (99 % band of white noise)")
+        axes[1].set_xlabel("lag (samples)")
+        fig.tight_layout()
+        out.append((f"identify_{name}.png", _figure_png(fig), f"Identification and residual test: {name}"))
+        plt.close(fig)
+    return out
+
+
+def scenario_figures(system: SystemDescription, model_data: dict, detectors: dict) -> list[tuple[str, bytes, str]]:
+    plt = _plt()
+    out = []
+    for name in REPORT_SCENARIOS:
+        scen = scenario(name, SCENARIO_DURATION)
+        log = sampled(simulate(system, scen, SCENARIO_DURATION, SCENARIO_SEED))
+        t = log.samples["t"].to_numpy()
+        c = context_of(system, model_data, log.samples)
+        fig, axes = plt.subplots(len(detectors) + (c is not None), 1, figsize=(9, 2.1 * (len(detectors) + 1)), sharex=True)
+        for ax, (lname, det) in zip(axes, detectors.items()):
+            d = loop_data(system, det, log, model_data)
+            z = det.residual_power(d.u[0], d.y[0], d.c[0])
+            g = det.thresholds(d.c[0], len(z))
+            ax.semilogy(t[TRANSIENT:], np.maximum(z[TRANSIENT:], 1e-4), lw=0.7, label=f"r_{lname} power")
+            ax.semilogy(t[TRANSIENT:], g[TRANSIENT:], "r--", lw=0.9, label="threshold")
+            ax.legend(loc="upper left", fontsize=7)
+        if c is not None:
+            axes[-1].plot(t, c, lw=0.7, color="gray", label="context indicator (A)")
+            axes[-1].legend(loc="upper left", fontsize=7)
+        for ax in axes:
+            for a in scen.attacks:
+                ax.axvspan(a.start, a.stop, color="orange", alpha=0.15)
+            for ep in scen.loads:
+                ax.axvspan(ep.start, ep.stop, color="blue", alpha=0.05)
+        axes[0].set_title(f"{name}: {scen.description}" if len(scen.description) < 90 else name)
+        axes[-1].set_xlabel("t (s); orange: attack, blue: load")
+        fig.tight_layout()
+        out.append((f"scenario_{name}.png", _figure_png(fig), f"{name}: residual powers and thresholds"))
+        plt.close(fig)
+    return out
+
+
+def footprint(code_dirs: list[Path]) -> list[dict]:
+    """Flash and RAM of each generated ids.c for the ATmega328P (avr-gcc -Os), when installed."""
+    if shutil.which("avr-gcc") is None or shutil.which("avr-size") is None:
+        return []
+    rows = []
+    for d in code_dirs:
+        if not (d / "ids.c").is_file():
+            continue
+        with tempfile.TemporaryDirectory() as tmp:
+            obj = Path(tmp) / "ids.o"
+            subprocess.run(["avr-gcc", "-mmcu=atmega328p", "-Os", "-std=gnu99", "-c", str(d / "ids.c"), "-o", str(obj)],
+                           check=True, capture_output=True)
+            text = subprocess.run(["avr-size", "-A", str(obj)], check=True, capture_output=True, text=True).stdout
+        sizes = {p[0]: int(p[1]) for p in (line.split() for line in text.splitlines()) if len(p) >= 2 and p[1].isdigit()}
+        rows.append({"dir": d.name, "flash": sizes.get(".text", 0) + sizes.get(".data", 0) + sizes.get(".progmem.data", 0)})
+    return rows
+
+
+def _table(header: list[str], rows: list[list]) -> str:
+    head = "".join(f"<th>{html.escape(str(h))}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r in rows)
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def _bits(p) -> str:
+    return " ".join("-" if b is None else str(b) for b in p)
+
+
+def build(system: SystemDescription, calibration: str | Path, model: str | Path, localization: str | Path,
+          code_dirs: list[Path]) -> tuple[str, dict[str, bytes]]:
+    """(HTML text, {png name: bytes})."""
+    model_data = load_model(model, system)
+    detectors = load_detectors(calibration, system, model_data)
+    cal = _read_artifact(calibration, system, "calibration", "run `idtool calibrate` first")
+    loc = _read_artifact(localization, system, "localization", "run `idtool localize` first")
+    figures = identification_figures(system, model_data, detectors) + scenario_figures(system, model_data, detectors)
+    parts = [f"<h1>idtool report: {html.escape(system.name)}</h1>",
+             f"<p>idtool {__version__}. {html.escape(system.description)}</p>", '<p id="render-check">figures: not checked</p>']
+    parts.append("<h2>Identification</h2>")
+    parts.append(_table(["loop", "structure", "fit % (held-out)", "whiteness", "independence"],
+                        [[n, json.dumps(v.get("structure")), "-" if v.get("fit_percent") is None else f"{v['fit_percent']:.1f}",
+                          "passed" if v.get("whiteness", {}).get("passed") else "failed",
+                          "passed" if v.get("independence", {}).get("passed") else "failed"]
+                         for n, v in model_data["validation"].items()]))
+    figs = {name: (png, caption) for name, png, caption in figures}
+    for name, (png, caption) in figs.items():
+        if name.startswith("identify_"):
+            parts.append(_img(name, png, caption))
+    parts.append("<h2>Calibration</h2>")
+    parts.append(f"<p>per-sample false-alarm probability P = {cal['pfa']:g}</p>")
+    parts.append(_table(["detector", "estimation", "threshold", "Q", "R", "achieved P", "P upper 95 %", "samples"],
+                        [[n, d["estimation"]["kind"], json.dumps(d["threshold"].get("g", d["threshold"].get("b"))) +
+                          (f" + {d['threshold']['a']:.4g} max(c, {d['threshold']['c0']:.3g})" if d["threshold"]["kind"] == "adaptive" else ""),
+                          f"{np.asarray(d['Q']).ravel()[0]:.3g}" + (" ..." if np.asarray(d['Q']).size > 1 else ""),
+                          f"{np.asarray(d['R']).ravel()[0]:.3g}", f"{d['achieved_pfa']:.2g}", f"{d['pfa_upper_95']:.2g}",
+                          d["samples_used"]] for n, d in cal["detectors"].items()]))
+    parts.append("<h2>Scenarios: residual powers against thresholds</h2>")
+    for name, (png, caption) in figs.items():
+        if name.startswith("scenario_"):
+            parts.append(_img(name, png, caption))
+    parts.append("<h2>Localization table</h2>")
+    sig = loc["signals"]
+    parts.append(_table(sig + ["scenarios", "attack (target/class)", "load"],
+                        [r["pattern"] + [", ".join(r["scenarios"]), r["attack"], "/".join(map(str, r["load"]))]
+                         for r in loc["rows"]]))
+    parts.append("<h3>Beside the paper's Table II</h3>")
+    parts.append(_table(["paper pattern (r_speed r_ctrl DC r_DC)", "attack", "load", "ours", "agrees"],
+                        [[_bits(r["paper_pattern"]), r["attack"], r["load"],
+                          "; ".join(f"{_bits(o['pattern'])} ({', '.join(o['scenarios'])})" for o in r["ours"]) or "-",
+                          "yes" if r["agrees"] else "no"] for r in loc["paper_table_ii"]]))
+    q = loc["quality"]
+    parts.append("<h3>Quality on held-out runs, and the plant-only baseline</h3>")
+    parts.append(_table(["scenario", "runs", "detection", "median delay", "p95 delay", "localization", "FA/h",
+                         "baseline detection", "baseline FA/h"],
+                        [[s, e["runs"], _pct(e.get("detection_rate")), e.get("delay_median", "-"), e.get("delay_p95", "-"),
+                          _pct(e.get("localization_accuracy")), f"{e['false_alarms_per_hour']:.0f}",
+                          _pct(e.get("baseline_detection_rate")), f"{e['baseline_false_alarms_per_hour']:.0f}"]
+                         for s, e in q["scenarios"].items()]))
+    foot = footprint(code_dirs)
+    parts.append("<h2>Generated C</h2>")
+    if foot:
+        parts.append(_table(["build", "flash of ids.o on ATmega328P (bytes)"], [[r["dir"], r["flash"]] for r in foot]))
+        parts.append("<p>Cycles per step: <code>bench/codegen.py</code> (simavr).</p>")
+    else:
+        parts.append("<p>avr-gcc not installed: no footprint.</p>")
+    page = ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>idtool report</title><style>"
+            "body{font-family:sans-serif;max-width:1000px;margin:auto}table{border-collapse:collapse;margin:8px 0}"
+            "td,th{border:1px solid #bbb;padding:2px 6px;font-size:13px}img{max-width:100%}</style></head><body>"
+            + "\n".join(parts) + CHECK_SCRIPT + "</body></html>\n")
+    return page, {name: png for name, (png, _) in figs.items()}
+
+
+def _pct(x) -> str:
+    return "-" if x is None else f"{100 * x:.0f} %"
+
+
+def _img(name: str, png: bytes, caption: str) -> str:
+    data = base64.b64encode(png).decode()
+    return (f"<figure><img alt='{html.escape(caption)}' src='data:image/png;base64,{data}'>"
+            f"<figcaption>{html.escape(caption)} ({name})</figcaption></figure>")
