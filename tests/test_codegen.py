@@ -275,3 +275,29 @@ def test_codegen_command_writes_reproducible_files_and_refuses_clearly(tmp_path,
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all(e.startswith("idtool: error: ") for e in err)
     assert not (tmp_path / "f").exists() and not (tmp_path / "g").exists()
+
+
+@pytest.fixture(scope="module")
+def other_calibration(tmp_path_factory):
+    """A second configuration: at P = 1e-5 the speed loop is a plain steady-state filter (no gain
+    schedule, no decision latency), which the templates must render as cleanly."""
+    d = tmp_path_factory.mktemp("other_cal")
+    assert main(["calibrate", "--pfa", "1e-5", "--model", str(GEN / "model.json"), "-o", str(d / "calibration.json")]) == 0
+    return d / "calibration.json"
+
+
+@pytest.mark.parametrize("numeric", NUMERICS)
+def test_another_configuration_renders_compiles_and_matches_its_reference(other_calibration, numeric, tmp_path):
+    system = load_system("dc_motor")
+    cfg = build_config(system, other_calibration, GEN / "model.json", GEN / "localization.json")
+    assert cfg.lead == 0 and all(lp.kind != "scheduled" for lp in cfg.loops)
+    for name, content in render(cfg, "avr", numeric).items():
+        (tmp_path / name).write_bytes(content)
+    exe = ids_c.build_host(tmp_path, tmp_path)
+    for scen in ("S3", "S5"):
+        values = _values(_trace(scen), numeric)
+        ref = ReferenceIds(cfg, numeric)
+        _assert_same(ids_c.run_host(exe, ids_c.step_records(values), len(cfg.loops)), [ref.step(v) for v in values],
+                     f"other {numeric} {scen}")
+    if ids_c.avr_tools_missing() is None:
+        ids_c.build_avr(tmp_path, tmp_path)  # -Werror on the target too

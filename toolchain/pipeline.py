@@ -157,12 +157,27 @@ def _sha(path: Path) -> str | None:
 
 
 def _record(stage: Stage) -> dict | None:
-    """What a stage's last run is recognized by; None while an input or output is missing."""
+    """What a stage's last run is recognized by (its arguments, the SHA-256 of its inputs and
+    outputs, and of idtool's own code: a new idtool reruns); None while a file is missing."""
     inputs = {display_path(x): _sha(x) for x in stage.inputs}
     outputs = {display_path(x): _sha(x) for x in stage.outputs}
     if None in inputs.values() or None in outputs.values():
         return None
-    return {"args": stage.key_args(), "inputs": inputs, "outputs": outputs}
+    return {"args": stage.key_args(), "inputs": inputs, "outputs": outputs, "idtool": _tool_hash()}
+
+
+_TOOL_HASH: list[str] = []
+
+
+def _tool_hash() -> str:
+    if not _TOOL_HASH:
+        h = hashlib.sha256()
+        package = Path(__file__).resolve().parent
+        for path in sorted(package.rglob("*.py")) + sorted(templates_dir().glob("*.j2")):
+            h.update(path.name.encode())
+            h.update(path.read_bytes())
+        _TOOL_HASH.append(h.hexdigest())
+    return _TOOL_HASH[0]
 
 
 def _read_stamp(path: Path) -> dict:

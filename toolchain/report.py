@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .codegen.measure import avr_cycles
 from .context import predicted
 from .detect.calibrate import TRANSIENT, context_of, load_detectors, load_model, loop_data, _read_artifact
 from .ident.lti import StateSpaceModel
@@ -125,7 +126,7 @@ def scenario_figures(system: SystemDescription, model_data: dict, detectors: dic
     return out
 
 
-def footprint(code_dirs: list[Path]) -> list[dict]:
+def footprint(code_dirs: list[Path], system: SystemDescription) -> list[dict]:
     """Flash and RAM of each generated ids.c for the ATmega328P (avr-gcc -Os), when installed."""
     if shutil.which("avr-gcc") is None or shutil.which("avr-size") is None:
         return []
@@ -139,7 +140,10 @@ def footprint(code_dirs: list[Path]) -> list[dict]:
                            check=True, capture_output=True)
             text = subprocess.run(["avr-size", "-A", str(obj)], check=True, capture_output=True, text=True).stdout
         sizes = {p[0]: int(p[1]) for p in (line.split() for line in text.splitlines()) if len(p) >= 2 and p[1].isdigit()}
-        rows.append({"dir": d.name, "flash": sizes.get(".text", 0) + sizes.get(".data", 0) + sizes.get(".progmem.data", 0)})
+        cycles, why = avr_cycles(d, system)
+        rows.append({"dir": d.name, "flash": sizes.get(".text", 0) + sizes.get(".data", 0) + sizes.get(".progmem.data", 0),
+                     "cycles": (f"{cycles['median']} median, {cycles['max']} max ({cycles['trace']} trace); "
+                                f"peak stack {cycles['stack']} B") if cycles else f"not measured: {why}"})
     return rows
 
 
@@ -203,11 +207,11 @@ def build(system: SystemDescription, calibration: str | Path, model: str | Path,
                           _pct(e.get("localization_accuracy")), f"{e['false_alarms_per_hour']:.0f}",
                           _pct(e.get("baseline_detection_rate")), f"{e['baseline_false_alarms_per_hour']:.0f}"]
                          for s, e in q["scenarios"].items()]))
-    foot = footprint(code_dirs)
+    foot = footprint(code_dirs, system)
     parts.append("<h2>Generated C</h2>")
     if foot:
-        parts.append(_table(["build", "flash of ids.o on ATmega328P (bytes)"], [[r["dir"], r["flash"]] for r in foot]))
-        parts.append("<p>Cycles per step: <code>bench/codegen.py</code> (simavr).</p>")
+        parts.append(_table(["build", "flash of ids.o on ATmega328P (bytes)", "cycles per ids_step at 16 MHz (simavr)"],
+                            [[r["dir"], r["flash"], r["cycles"]] for r in foot]))
     else:
         parts.append("<p>avr-gcc not installed: no footprint.</p>")
     page = ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>idtool report</title><style>"

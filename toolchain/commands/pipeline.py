@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from ..errors import InputError
+from ..codegen.measure import avr_cycles
 from ..pipeline import Pipeline
 from ..system import load_system
 
@@ -74,7 +75,11 @@ def summary(pipe: Pipeline) -> str:
             d = pipe.codegen_dir(t, n)
             sizes = ", ".join(f"{f.name} {f.stat().st_size} B" for f in sorted(d.glob("ids*")))
             lines.append(f"  {d}/: {sizes}")
-    lines.append("  cycles per step on the ATmega328P: bench/codegen.py (simavr)")
+            if t == "avr":
+                cycles, why = avr_cycles(d, pipe.system)
+                lines.append(f"    ATmega328P, {n}: " + (f"{cycles['median']} cycles per step (median over {cycles['trace']}, "
+                                                          f"max {cycles['max']}), peak stack {cycles['stack']} B"
+                                                          if cycles else f"cycles not measured ({why})"))
     if pipe.report:
         lines.append(f"report: {p['report']}")
     return "\n".join(lines)
