@@ -69,3 +69,21 @@ def test_pipeline_refuses_a_missing_log_in_one_line(tmp_path, capsys):
     assert main(["pipeline", "--out", str(tmp_path), "--identify-logs", str(tmp_path / "none.csv")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("idtool: error: ") and "none.csv" in err[0]
+
+
+def test_progress_is_drawn_only_on_a_terminal():
+    import io
+
+    from toolchain.progress import Progress
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    quiet, tty = io.StringIO(), Tty()
+    for stream in (quiet, tty):
+        bar = Progress("work", stream)
+        for i in range(1, 4):
+            bar(i, 3)
+    assert quiet.getvalue() == ""
+    assert "work [" in tty.getvalue() and "3/3" in tty.getvalue() and tty.getvalue().endswith("\n")

@@ -8,6 +8,7 @@ from pathlib import Path
 from ..artifacts import AtomicOutputs
 from ..detect.calibrate import ESTIMATIONS, THRESHOLDS, calibrate
 from ..errors import InputError, NumericalError
+from ..progress import Progress
 from ..system import load_system
 
 
@@ -52,7 +53,8 @@ def run(args: argparse.Namespace) -> int:
         choices[loop] = (estimation, threshold)
     nominal = args.logs or system.default_logs("nominal")
     load = args.load if args.load is not None else (system.default_logs("load") if "load" in system.datasets else [])
-    result = calibrate(system, args.model, nominal, load, args.pfa, args.seed, choices=choices)
+    result = calibrate(system, args.model, nominal, load, args.pfa, args.seed, choices=choices,
+                       progress=Progress("calibrate: attack checks and loops"))
     rejected = [name for name, rep in result.reports.items() if not rep["consistency"]["accepted"]]
     if args.require_consistent and rejected:
         verdict = result.reports[rejected[0]]["consistency"]["verdict"]

@@ -10,6 +10,7 @@ from ..artifacts import AtomicOutputs
 from ..errors import InputError
 from ..ident.identify import METHODS, identify
 from ..ident.report import text_report, write_plots
+from ..progress import Progress
 from ..system import load_system
 
 
@@ -37,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(args.output, "the model artifact must be a .json file")
     system = load_system(args.system)
     logs = args.logs or system.default_logs("identify")
-    result = identify(system, logs, args.method, args.detrend)
+    result = identify(system, logs, args.method, args.detrend, progress=Progress("identify: logs and loops"))
     with AtomicOutputs() as out:
         out.write_bytes(args.output, result.to_json_bytes())
     if args.json:

@@ -410,8 +410,9 @@ THRESHOLDS = ("fixed", "adaptive")
 
 def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: list[str | Path],
               load_paths: list[str | Path], pfa: float, seed: int = 0, attack_check: bool = True,
-              choices: dict[str, tuple[str, str]] | None = None) -> Calibration:
-    """`choices` forces a loop's (estimation, threshold) instead of the scored default."""
+              choices: dict[str, tuple[str, str]] | None = None, progress=None) -> Calibration:
+    """`choices` forces a loop's (estimation, threshold) instead of the scored default;
+    `progress(done, total)` counts the simulated attack checks and the loops calibrated."""
     if not 0.0 < pfa < 1.0:
         raise InputError("--pfa", f"must lie strictly between 0 and 1, got {pfa:g}")
     model_data = load_model(model_path, system)
@@ -421,7 +422,10 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
     loaded = [read_log(p, system, require=[]) for p in load_paths]
     rng = np.random.default_rng(seed)
     context = system.roles.context[0] if system.roles.context else None
+    tick = progress or (lambda done, total: None)
+    total = len(system.loops) + 1
     attack_logs = _attack_logs(system, seed) if attack_check and system.simulator else {}
+    tick(1, total)
     detectors, reports = {}, {}
     for name, loop in system.loops.items():
         model = StateSpaceModel.from_json(model_data["models"][name])
@@ -433,6 +437,7 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
         det, rep = _calibrate_loop(system, name, loop.kind, model, amap, limits, context, nominal, loaded,
                                    attack_logs, pfa, rng, model_data, (choices or {}).get(name))
         detectors[name], reports[name] = det, rep
+        tick(1 + len(detectors), total)
     sources = {"model_sha256": hashlib.sha256(Path(model_path).read_bytes()).hexdigest(),
                "nominal": [{"path": display_path(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest()}
                            for p in nominal_paths],

@@ -121,18 +121,25 @@ def sha256_of(path: str | Path) -> str:
 
 
 def identify(system: SystemDescription, paths: list[str | Path], method: str = "auto",
-             detrend: bool = False) -> Identification:
-    """Read the logs and identify every loop (see identify_logs); sources carry each file's SHA-256."""
+             detrend: bool = False, progress=None) -> Identification:
+    """Read the logs and identify every loop (see identify_logs); sources carry each file's SHA-256.
+    `progress(done, total)` counts logs read and loops identified."""
     if not paths:
         raise InputError(None, "no log given")
-    logs = [read_log(p, system, require=[]) for p in paths]
-    result = identify_logs(system, logs, method, detrend)
+    total = len(paths) + len(system.loops)
+    tick = progress or (lambda done, total: None)
+    logs = []
+    for p in paths:
+        logs.append(read_log(p, system, require=[]))
+        tick(len(logs), total)
+    result = identify_logs(system, logs, method, detrend,
+                           progress=lambda done, _: tick(len(paths) + done, total))
     result.sources = [{"path": display_path(p), "sha256": sha256_of(p)} for p in paths]
     return result
 
 
 def identify_logs(system: SystemDescription, logs: list[SampledLog], method: str = "auto",
-                  detrend: bool = False) -> Identification:
+                  detrend: bool = False, progress=None) -> Identification:
     """Identify every loop of the system from already-read logs.
 
     Offsets are estimated with each model (output_offset, restored in model.json). With
@@ -154,6 +161,8 @@ def identify_logs(system: SystemDescription, logs: list[SampledLog], method: str
             results[name] = _subspace_loop(system, loop, logs)
         else:
             results[name], polys[name] = _plant_loop(system, loop, logs, method, warnings)
+        if progress is not None:
+            progress(len(results), len(system.loops))
     adaptive = {}
     for name, loop in system.loops.items():
         if loop.kind != "plant" or not system.roles.context or name not in polys:
