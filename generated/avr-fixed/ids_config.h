@@ -24,10 +24,26 @@
 #define IDS_ROWS 6
 
 /* CAN layout per signal (from the DBC) */
-/* 0 setpoint: id 0x140, bits 0..+16 little-endian unsigned, x 0.01f + ((int32_t)0L), [((int32_t)0L), ((int32_t)42949018L)], jump limit none */
-/* 1 speed: id 0x110, bits 0..+16 little-endian unsigned, x 0.01f + ((int32_t)0L), [((int32_t)0L), ((int32_t)42949018L)], jump limit ((int32_t)6815744L) */
-/* 2 pwm: id 0x120, bits 0..+8 little-endian unsigned, x 1.0f + ((int32_t)0L), [((int32_t)0L), ((int32_t)16711680L)], jump limit none */
-/* 3 current: id 0x130, bits 0..+16 little-endian signed, x 0.001f + ((int32_t)0L), [((int32_t)-2147484L), ((int32_t)2147418L)], jump limit ((int32_t)470548L) */
+/* 0 setpoint: bits 0..+16 little-endian unsigned, x 0.01f + ((int32_t)0L), [((int32_t)0L), ((int32_t)42949018L)], jump limit none */
+#define IDS_SIGNAL_SETPOINT 0
+#define IDS_SIGNAL_SETPOINT_CAN_ID 0x140UL
+#define IDS_SIGNAL_SETPOINT_START_BIT 0
+#define IDS_SIGNAL_SETPOINT_LENGTH 16
+/* 1 speed: bits 0..+16 little-endian unsigned, x 0.01f + ((int32_t)0L), [((int32_t)0L), ((int32_t)42949018L)], jump limit ((int32_t)6815744L) */
+#define IDS_SIGNAL_SPEED 1
+#define IDS_SIGNAL_SPEED_CAN_ID 0x110UL
+#define IDS_SIGNAL_SPEED_START_BIT 0
+#define IDS_SIGNAL_SPEED_LENGTH 16
+/* 2 pwm: bits 0..+8 little-endian unsigned, x 1.0f + ((int32_t)0L), [((int32_t)0L), ((int32_t)16711680L)], jump limit none */
+#define IDS_SIGNAL_PWM 2
+#define IDS_SIGNAL_PWM_CAN_ID 0x120UL
+#define IDS_SIGNAL_PWM_START_BIT 0
+#define IDS_SIGNAL_PWM_LENGTH 8
+/* 3 current: bits 0..+16 little-endian signed, x 0.001f + ((int32_t)0L), [((int32_t)-2147484L), ((int32_t)2147418L)], jump limit ((int32_t)470548L) */
+#define IDS_SIGNAL_CURRENT 3
+#define IDS_SIGNAL_CURRENT_CAN_ID 0x130UL
+#define IDS_SIGNAL_CURRENT_START_BIT 0
+#define IDS_SIGNAL_CURRENT_LENGTH 16
 
 
 /* context indicator: c = current - (C xc + D pwm + offset), xc+ = A xc + B u */

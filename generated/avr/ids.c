@@ -424,7 +424,7 @@ static int ids_decode(uint32_t can_id, const uint8_t *data, uint8_t len, ids_val
     int found = 0;
     *which = 0;
     (void)data;
-    if (can_id == 0x140UL && len >= 2u) {
+    if (can_id == IDS_SIGNAL_SETPOINT_CAN_ID && len >= 2u) {
         uint32_t word = 0;
         uint8_t b;
         for (b = 2u; b > 0u; b--) word = (word << 8) | data[b - 1u];
@@ -433,7 +433,7 @@ static int ids_decode(uint32_t can_id, const uint8_t *data, uint8_t len, ids_val
         *which |= (uint8_t)(1u << 0);
         found = 1;
     }
-    if (can_id == 0x110UL && len >= 2u) {
+    if (can_id == IDS_SIGNAL_SPEED_CAN_ID && len >= 2u) {
         uint32_t word = 0;
         uint8_t b;
         for (b = 2u; b > 0u; b--) word = (word << 8) | data[b - 1u];
@@ -442,7 +442,7 @@ static int ids_decode(uint32_t can_id, const uint8_t *data, uint8_t len, ids_val
         *which |= (uint8_t)(1u << 1);
         found = 1;
     }
-    if (can_id == 0x120UL && len >= 1u) {
+    if (can_id == IDS_SIGNAL_PWM_CAN_ID && len >= 1u) {
         uint32_t word = 0;
         uint8_t b;
         for (b = 1u; b > 0u; b--) word = (word << 8) | data[b - 1u];
@@ -451,7 +451,7 @@ static int ids_decode(uint32_t can_id, const uint8_t *data, uint8_t len, ids_val
         *which |= (uint8_t)(1u << 2);
         found = 1;
     }
-    if (can_id == 0x130UL && len >= 2u) {
+    if (can_id == IDS_SIGNAL_CURRENT_CAN_ID && len >= 2u) {
         uint32_t word = 0;
         uint8_t b;
         for (b = 2u; b > 0u; b--) word = (word << 8) | data[b - 1u];
