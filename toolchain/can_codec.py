@@ -54,7 +54,7 @@ class SignalCodec:
 
     def decode(self, can_id: int, data: bytes) -> dict[str, float]:
         """System signals carried by this frame; raises KeyError / cantools DecodeError."""
-        key = (can_id, bytes(data))
+        key = (can_id, data if type(data) is bytes else bytes(data))
         values = self._decode_cache.get(key)
         if values is None:
             decoded = self.db.decode_message(can_id, key[1], decode_choices=False)
