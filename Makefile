@@ -2,7 +2,7 @@
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
-APT_PACKAGES := gcc-avr avr-libc binutils-avr simavr libsimavr-dev libelf-dev pkg-config chromium
+APT_PACKAGES := gcc-avr avr-libc binutils-avr simavr libsimavr-dev libelf-dev pkg-config chromium gcc-arm-none-eabi
 
 .PHONY: demo test venv test-venv system-packages bench datasets clean
 
@@ -16,8 +16,8 @@ venv: $(BIN)/python
 test-venv: $(BIN)/python
 	$(BIN)/pip install --quiet -e '.[test]'
 
-# Debian packages the tests need (AVR toolchain and simulator for the generated C, headless
-# Chromium for the report); only as root.
+# Debian packages the tests need (AVR toolchain and simulator for the generated C, the Arm
+# cross-compiler for --target cortex-m, headless Chromium for the report); only as root.
 system-packages:
 	@if [ "$$(id -u)" = "0" ] && command -v apt-get >/dev/null; then \
 	  missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \

@@ -5,7 +5,9 @@ fixed point against float32; robust inputs, the frame-level entry point, and a f
 from __future__ import annotations
 
 import functools
+import shutil
 import struct
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -301,3 +303,18 @@ def test_another_configuration_renders_compiles_and_matches_its_reference(other_
                      f"other {numeric} {scen}")
     if ids_c.avr_tools_missing() is None:
         ids_c.build_avr(tmp_path, tmp_path)  # -Werror on the target too
+
+
+@pytest.mark.parametrize("numeric, cpu", [("float", ["-mcpu=cortex-m4", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16"]),
+                                          ("fixed", ["-mcpu=cortex-m0"])])
+def test_cortex_m_build_compiles_warning_free(numeric, cpu, tmp_path):
+    """--target cortex-m: the float build for an M4F, the fixed build for an M0 (no FPU)."""
+    if shutil.which("arm-none-eabi-gcc") is None:
+        pytest.skip("arm-none-eabi-gcc not installed (make test installs gcc-arm-none-eabi as root)")
+    _, cfg = _config()
+    for name, content in render(cfg, "cortex-m", numeric).items():
+        (tmp_path / name).write_bytes(content)
+    subprocess.run(["arm-none-eabi-gcc", *cpu, "-mthumb", "-Os", "-std=c99", "-ffreestanding", "-Wall", "-Wextra", "-Werror",
+                    "-pedantic", "-Wdouble-promotion", "-c", str(tmp_path / "ids.c"), "-o", str(tmp_path / "ids.o")],
+                   check=True, capture_output=True, text=True)
+    assert (tmp_path / "ids.o").stat().st_size > 0
