@@ -11,6 +11,7 @@ here: it is not packaged for this offline machine).
 from __future__ import annotations
 
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -101,6 +102,24 @@ def measure(system, cfg, numeric: str, tmp: Path) -> dict:
             "state": elf_sizes.get(".bss", 0) + elf_sizes.get(".data", 0) - mailbox, "stack": stack}
 
 
+def cortex_m_sizes(cfg) -> list[tuple[str, int]]:
+    """Flash (.text) of --target cortex-m builds: float on an M4F, fixed on an M0 (no FPU)."""
+    if shutil.which("arm-none-eabi-gcc") is None:
+        return []
+    out = []
+    for numeric, cpu in (("float", ["-mcpu=cortex-m4", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16"]), ("fixed", ["-mcpu=cortex-m0"])):
+        with tempfile.TemporaryDirectory() as tmp:
+            src = Path(tmp)
+            for name, content in render(cfg, "cortex-m", numeric).items():
+                (src / name).write_bytes(content)
+            subprocess.run(["arm-none-eabi-gcc", *cpu, "-mthumb", "-Os", "-std=c99", "-ffreestanding", "-c",
+                            str(src / "ids.c"), "-o", str(src / "ids.o")], check=True)
+            text = subprocess.run(["arm-none-eabi-size", str(src / "ids.o")], check=True, capture_output=True,
+                                  text=True).stdout.splitlines()[1].split()
+            out.append((f"cortex-m {numeric} ({cpu[0][6:]}, no cycles)", int(text[0]) + int(text[1])))
+    return out
+
+
 def main() -> int:
     missing = ids_c.avr_tools_missing()
     if missing:
@@ -111,6 +130,7 @@ def main() -> int:
     cfg = build_config(system, gen / "calibration.json", gen / "model.json", gen / "localization.json")
     with tempfile.TemporaryDirectory() as tmp:
         results = {numeric: measure(system, cfg, numeric, Path(tmp)) for numeric in ("float", "fixed")}
+    arm = cortex_m_sizes(cfg)
     mul, add = float_ops(cfg)
     bound = mul * FLOAT_MUL + add * FLOAT_ADD
     n = len(results["float"]["cycles"])
@@ -124,6 +144,8 @@ def main() -> int:
     print(f"{'float-op lower bound (float32)':34s} {bound:15d}   ({mul} mul x {FLOAT_MUL} + {add} add x {FLOAT_ADD})")
     print(f"{'target (issue 6), float':34s} {5000:15d} {'':8s} {'':8s} {4096:8d} {128:8d}")
     print(f"{'target (issue 6), fixed':34s} {2500:15d} {'':8s} {'':8s} {4096:8d} {128:8d}")
+    for label, size in arm:
+        print(f"{label:34s} {'':15s} {'':8s} {'':8s} {size:8d}")
     print(f"{'TinyEKF 4 states (notes)':34s} {87000:15d}")
     print(f"{'budget: one 50 ms period':34s} {800000:15d}")
     return 0
