@@ -23,7 +23,7 @@ FULL_RUNS, DURATION, TARGET_S = 200, 60.0, 30.0
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=2, help="runs per scenario in the measured sample")
+    ap.add_argument("--runs", type=int, default=8, help="runs per scenario in the measured sample (spawning 2 workers costs about 2 s, so a small sample hides the second core)")
     args = ap.parse_args()
     specs = plan(args.runs, 0, ATTACK_SCENARIOS + ("S1",), DURATION)[: 13 * args.runs]
     cal, model = str(REPO / "generated" / "calibration.json"), str(REPO / "generated" / "model.json")
