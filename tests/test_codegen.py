@@ -318,3 +318,15 @@ def test_cortex_m_build_compiles_warning_free(numeric, cpu, tmp_path):
                     "-pedantic", "-Wdouble-promotion", "-c", str(tmp_path / "ids.c"), "-o", str(tmp_path / "ids.o")],
                    check=True, capture_output=True, text=True)
     assert (tmp_path / "ids.o").stat().st_size > 0
+
+
+@given(st.integers(-(2 ** 31), 2 ** 31 - 1), st.integers(-(2 ** 15), 2 ** 15 - 1), st.integers(0, 46))
+def test_fixed_point_product_is_the_floor_of_the_exact_product(x, m, sh):
+    """ids_mul (and its reference) is floor(x m / 2^sh), saturated to int32; within 2^(16-sh) of
+    the limits it may saturate early (the C checks the high half alone), which the test allows."""
+    from toolchain.codegen.arith import INT32_MAX, INT32_MIN, FixedArith, sat32
+
+    got = FixedArith.mul_raw(x, m, sh)
+    exact = sat32((x * m) >> sh)
+    if got != exact:
+        assert sh < 16 and got in (INT32_MAX, INT32_MIN) and abs(exact - got) <= 2 ** (32 - sh)
