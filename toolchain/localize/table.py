@@ -10,6 +10,7 @@ ambiguity the IDS cannot resolve, stated as such.
 
 from __future__ import annotations
 
+import math
 from collections import Counter, defaultdict
 
 import numpy as np
@@ -57,13 +58,27 @@ def label(pairs) -> str:
     return " or ".join(f"{t}/{k}" for t, k in sorted(pairs)) if pairs else "-"
 
 
+MIN_PATTERN_RUNS = 1  # a scenario's pattern becomes (part of) a row only when it recurs ...
+MIN_PATTERN_SHARE = 0.05  # ... in at least this share of the scenario's table-building runs
+
+
 def derive(records: list[dict], system: SystemDescription) -> dict:
-    """Rows from the table-building runs, plus per-scenario detection on those runs."""
+    """Rows from the table-building runs, plus per-scenario detection on those runs. A pattern a
+    scenario shows in fewer than max(MIN_PATTERN_RUNS, MIN_PATTERN_SHARE x runs) runs is not
+    put in the table (it would make its row ambiguous on one outlier); it is reported instead,
+    and the IDS reports it as a pattern not in the table."""
     building = [r for r in records if not r["spec"]["held_out"]]
     band = context_band(building)
     groups: dict[tuple, dict] = defaultdict(lambda: {"scenarios": Counter(), "pairs": set(), "load": set()})
     runs_per_scenario = Counter(r["spec"]["scenario"] for r in building)
     detected = Counter()
+    seen = Counter((r["spec"]["scenario"], pattern_of(r, system, band)) for r in building
+                   if r["target"] is not None and r["pattern"] is not None)
+    rare = {}
+    for (scen, p), count in seen.items():
+        needed = max(MIN_PATTERN_RUNS, math.ceil(MIN_PATTERN_SHARE * runs_per_scenario[scen]))
+        if count < needed:
+            rare[(scen, p)] = (count, needed)
     for r in building:
         if r["target"] is None:
             continue
@@ -71,6 +86,8 @@ def derive(records: list[dict], system: SystemDescription) -> dict:
         if p is None:
             continue
         detected[r["spec"]["scenario"]] += 1
+        if (r["spec"]["scenario"], p) in rare:
+            continue
         g = groups[p]
         g["scenarios"][r["spec"]["scenario"]] += 1
         g["pairs"].add((r["target"], r["class"]))
@@ -86,8 +103,11 @@ def derive(records: list[dict], system: SystemDescription) -> dict:
     detection = {s: {"runs": runs_per_scenario[s], "detected": detected[s],
                      "rate": detected[s] / runs_per_scenario[s] if runs_per_scenario[s] else None}
                  for s in sorted(runs_per_scenario, key=_scenario_key) if s not in ("nominal", "S1")}
+    rare_notes = [f"{scen} showed pattern {list(p)} in {count} of {runs_per_scenario[scen]} table-building runs: "
+                  f"too rare for a row (at least {needed})" for (scen, p), (count, needed) in
+                  sorted(rare.items(), key=lambda kv: (_scenario_key(kv[0][0]), kv[0][1]))]
     return {"signals": signal_names(system), "context_band": band, "rows": rows, "detection": detection,
-            "notes": _notes(rows, detection)}
+            "notes": _notes(rows, detection) + rare_notes}
 
 
 def _scenario_key(name: str) -> int:
