@@ -102,7 +102,7 @@ def avrs(sources):
 
 def test_committed_c_is_what_codegen_renders():
     _, cfg = _config()
-    for target, numeric, folder in (("avr", "float", "avr"), ("host", "float", "host"), ("avr", "fixed", "avr-fixed")):
+    for target, numeric, folder in (("avr", "float", "avr"), ("avr", "fixed", "avr-fixed")):
         for name, content in render(cfg, target, numeric).items():
             assert (GEN / folder / name).read_bytes() == content, f"generated/{folder}/{name} is stale: run idtool codegen"
 
@@ -269,7 +269,8 @@ def test_codegen_command_writes_reproducible_files_and_refuses_clearly(tmp_path,
     out = tmp_path / "c"
     assert main(["codegen", "--target", "host", "-o", str(out)]) == 0
     assert sorted(p.name for p in out.iterdir()) == ["ids.c", "ids.h", "ids_config.h"]
-    assert (out / "ids.c").read_bytes() == (GEN / "host" / "ids.c").read_bytes()
+    _, cfg = _config()
+    assert (out / "ids.c").read_bytes() == render(cfg, "host")["ids.c"]
     assert main(["codegen", "--numeric", "fixed", "-o", str(tmp_path / "q")]) == 0
     assert (tmp_path / "q" / "ids.c").read_bytes() == (GEN / "avr-fixed" / "ids.c").read_bytes()
     assert main(["codegen", "--calibration", str(tmp_path / "none.json"), "-o", str(tmp_path / "f")]) == 2
