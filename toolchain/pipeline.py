@@ -126,9 +126,11 @@ class Pipeline:
 
         stamp_path = self.out / STAMP
         stamps = _read_stamp(stamp_path)
-        for stage in self.stages():
-            missing = [x for x in stage.inputs if not Path(x).is_file()]
-            if missing and missing[0] not in [o for st in self.stages() for o in st.outputs]:
+        stages = self.stages()
+        produced = {o for st in stages for o in st.outputs}
+        for stage in stages:
+            missing = [x for x in stage.inputs if not Path(x).is_file() and x not in produced]
+            if missing:
                 raise InputError(missing[0], f"input of the {stage.name} stage does not exist")
             record = _record(stage)
             if not force and record is not None and stamps.get(stage.name) == record:

@@ -42,7 +42,7 @@ def runtime_of(args: argparse.Namespace):
         raise InputError(args.calibration, str(exc)) from None
 
 
-def report(ids: IdsRuntime, event, as_json: bool) -> None:
+def _print_event(event, as_json: bool) -> None:
     if event is not None:
         print(event_json(event) if as_json else event.line(), flush=True)
 
@@ -58,14 +58,14 @@ def run(args: argparse.Namespace) -> int:
                                        f"{', '.join(f'0x{i:X}' for i in sorted(known))}): a log of another system?")
         for can_id, data, t in zip(frames["can_id"].tolist(), frames["data"].tolist(), frames["t"].tolist()):
             for _, ts, values in sampler.on_frame(can_id, data, t):
-                report(ids, ids.feed(values, ts), args.json)
+                _print_event(ids.feed(values, ts), args.json)
         for _, ts, values in sampler.flush():
-            report(ids, ids.feed(values, ts), args.json)
+            _print_event(ids.feed(values, ts), args.json)
     else:
         log = read_log(args.log, system)
         table = log.samples
         for t, row in zip(table["t"].tolist(), table[ids.signals].itertuples(index=False, name=None)):
-            report(ids, ids.feed(list(row), t), args.json)
+            _print_event(ids.feed(list(row), t), args.json)
     if not ids.times:
         raise InputError(args.log, "no complete sample (every signal of the system) in the log")
     print(json.dumps(ids.summary()) if args.json else ids.summary_line())
