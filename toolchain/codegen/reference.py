@@ -73,6 +73,7 @@ class ReferenceIds:
         self.loc_state, self.acc, self.buf, self.quiet, self.row = "idle", 0, [], 0, ROW_NONE
         self.pattern: list[int] | None = None  # the last localized pattern, in the table's signal order
         self._coefs: dict[float, object] = {}
+        self._terms: dict[bytes, list] = {}
         v = a.value
         self.lo = [v(s.minimum) for s in cfg.signals]
         self.hi = [v(s.maximum) for s in cfg.signals]
@@ -86,10 +87,16 @@ class ReferenceIds:
         return self._coefs[key]
 
     def _dot(self, row, x) -> object:
-        """sum_j row[j] x[j], from 0, left to right (zero terms add nothing)."""
+        """sum_j row[j] x[j], left to right; the zero terms are left out, as in the generated C
+        (adding a zero product changes no value an output shows)."""
+        key = row.tobytes()
+        terms = self._terms.get(key)
+        if terms is None:
+            terms = self._terms[key] = [(j, self.c(v)) for j, v in enumerate(row)
+                                        if v != 0 and self.c(v) is not None]
         a, s = self.a, self.a.zero
-        for cj, xj in zip(row, x):
-            s = a.add(s, a.mul(self.c(cj), xj))
+        for j, cj in terms:
+            s = a.add(s, a.mul(cj, x[j]))
         return s
 
     def _matvec(self, M, x, acc=None) -> list:
