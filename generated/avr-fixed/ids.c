@@ -172,7 +172,7 @@ static void ids_speed_v(const ids_value_t *u, ids_value_t c, ids_value_t *v)
 }
 
 /* Detector.load_context, decided at sample k with the context known up to k + lead */
-static uint8_t ids_speed_load_context(ids_loop_state_t *ls, const ids_value_t *u, ids_value_t y, ids_value_t c, uint32_t k,
+static uint8_t ids_speed_load_context(ids_loop_speed_t *ls, const ids_value_t *u, ids_value_t y, ids_value_t c, uint32_t k,
                                             uint8_t raw_ahead, uint8_t learn)
 {
     ids_value_t r0, rr, level = IDS_SPEED_LEVEL;
@@ -211,7 +211,7 @@ static uint8_t ids_speed_load_context(ids_loop_state_t *ls, const ids_value_t *u
     return !ls->cancelled;
 }
 
-static ids_value_t ids_speed_step(ids_loop_state_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k, uint8_t raw_ahead, uint8_t learn)
+static ids_value_t ids_speed_step(ids_loop_speed_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k, uint8_t raw_ahead, uint8_t learn)
 {
     ids_value_t u[1], v[1], y = sv[1], r;
     uint8_t j, loaded;
@@ -233,7 +233,7 @@ static ids_value_t ids_speed_step(ids_loop_state_t *ls, const ids_value_t *sv, i
 }
 
 /* a missing sample: the time update with the last input, nothing learned */
-static void ids_speed_coast(ids_loop_state_t *ls, uint32_t k)
+static void ids_speed_coast(ids_loop_speed_t *ls, uint32_t k)
 {
     (void)k;
     ids_speed_time_update(ls->x, ls->v_prev);
@@ -262,14 +262,14 @@ static void ids_controller_u(const ids_value_t *sv, ids_value_t *u)
     u[0] = ids_sub(sv[0], sv[1]);
 }
 
-static void ids_controller_propagate(ids_value_t P[3][3])
+static void ids_controller_propagate(ids_value_t P[1][1])
 {
     const ids_value_t ap00 = IDS_MULC(P[0][0], IDS_CONTROLLER_A_0_0);
     P[0][0] = ids_add(IDS_MULC(ap00, IDS_CONTROLLER_A_0_0), IDS_CONTROLLER_Q_0_0);
 }
 
 /* the controller replica that knows the command saturates (calibrate.saturating_residuals) */
-static ids_value_t ids_controller_step(ids_loop_state_t *ls, const ids_value_t *sv, uint8_t learn)
+static ids_value_t ids_controller_step(ids_loop_controller_t *ls, const ids_value_t *sv, uint8_t learn)
 {
     ids_value_t e[1], y, pred, r, pc[1], sigma;
     uint8_t i, j;
@@ -312,7 +312,7 @@ static ids_value_t ids_controller_step(ids_loop_state_t *ls, const ids_value_t *
 }
 
 /* a missing sample: the time update with the last input, nothing learned */
-static void ids_controller_coast(ids_loop_state_t *ls, uint32_t k)
+static void ids_controller_coast(ids_loop_controller_t *ls, uint32_t k)
 {
     (void)k;
     ids_controller_time_update(ls->x, ls->v_prev);
@@ -348,7 +348,7 @@ static void ids_current_v(const ids_value_t *u, ids_value_t c, ids_value_t *v)
     for (j = 0; j < 1; j++) v[j] = u[j];
 }
 
-static ids_value_t ids_current_step(ids_loop_state_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k, uint8_t raw_ahead, uint8_t learn)
+static ids_value_t ids_current_step(ids_loop_current_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k, uint8_t raw_ahead, uint8_t learn)
 {
     ids_value_t u[1], v[1], y = sv[3], r;
     uint8_t j;
@@ -367,7 +367,7 @@ static ids_value_t ids_current_step(ids_loop_state_t *ls, const ids_value_t *sv,
 }
 
 /* a missing sample: the time update with the last input, nothing learned */
-static void ids_current_coast(ids_loop_state_t *ls, uint32_t k)
+static void ids_current_coast(ids_loop_current_t *ls, uint32_t k)
 {
     (void)k;
     ids_current_time_update(ls->x, ls->v_prev);
@@ -452,22 +452,22 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
             if (slot > IDS_LEAD) slot = (uint8_t)(slot - (IDS_LEAD + 1u));
             if (s->delay[slot].raw_loaded & (1u << 0)) ahead |= (uint8_t)(1u << d);
         }
-        if (status & IDS_STATUS_INVALID) ids_speed_coast(&s->loop[0], k);
-        else z = ids_speed_step(&s->loop[0], e->values, c, k, ahead, learn);
+        if (status & IDS_STATUS_INVALID) ids_speed_coast(&s->speed, k);
+        else z = ids_speed_step(&s->speed, e->values, c, k, ahead, learn);
         out->power[0] = z;
         if (z > g && k >= IDS_WARMUP) flags |= (uint8_t)(1u << 0);
     }
     {
         ids_value_t z = IDS_ZERO, g = IDS_CONTROLLER_G;
-        if (status & IDS_STATUS_INVALID) ids_controller_coast(&s->loop[1], k);
-        else z = ids_controller_step(&s->loop[1], e->values, learn);
+        if (status & IDS_STATUS_INVALID) ids_controller_coast(&s->controller, k);
+        else z = ids_controller_step(&s->controller, e->values, learn);
         out->power[1] = z;
         if (z > g && k >= IDS_WARMUP) flags |= (uint8_t)(1u << 1);
     }
     {
         ids_value_t z = IDS_ZERO, g = IDS_CURRENT_G;
-        if (status & IDS_STATUS_INVALID) ids_current_coast(&s->loop[2], k);
-        else z = ids_current_step(&s->loop[2], e->values, c, k, 0, learn);
+        if (status & IDS_STATUS_INVALID) ids_current_coast(&s->current, k);
+        else z = ids_current_step(&s->current, e->values, c, k, 0, learn);
         g = ids_add(IDS_MULC(ids_max(c, IDS_CURRENT_C0_THR), IDS_CURRENT_A_THR), IDS_CURRENT_G);
         out->power[2] = z;
         if (z > g && k >= IDS_WARMUP) flags |= (uint8_t)(1u << 2);

@@ -40,19 +40,33 @@ typedef struct {
     ids_value_t power[IDS_LOOPS]; /* residual power r' Sigma^-1 r per loop (speed, controller, current) */
 } ids_output_t;
 
+/* loop 0 "speed" (scheduled): its filter state, sized to its model */
+typedef struct {
+    ids_value_t x[2];
+    ids_value_t v_prev[1];
+    ids_value_t x0[2];      /* the nominal filter with the model's own B */
+    ids_value_t u0_prev[1];
+    ids_value_t rr_hist[5];
+    ids_value_t c_hist[5];
+    uint8_t hist_count, hist_slot;
+    uint32_t last_loaded;
+    uint32_t since;
+    uint8_t has_loaded, in_context, cancelled;
+} ids_loop_speed_t;
+
+/* loop 1 "controller" (saturating): its filter state, sized to its model */
+typedef struct {
+    ids_value_t x[1];
+    ids_value_t v_prev[1];
+    ids_value_t P[1][1]; /* covariance while re-synchronizing */
+    uint8_t p_active, saturated;
+} ids_loop_controller_t;
+
+/* loop 2 "current" (steady): its filter state, sized to its model */
 typedef struct {
     ids_value_t x[3];
     ids_value_t v_prev[1];
-    ids_value_t x0[3];      /* scheduled: the nominal filter with the model's own B */
-    ids_value_t u0_prev[1];
-    ids_value_t P[3][3]; /* saturating: covariance while re-synchronizing */
-    ids_value_t rr_hist[5];
-    ids_value_t c_hist[5];
-    uint32_t last_loaded;
-    uint32_t since;
-    uint8_t hist_count, hist_slot;
-    uint8_t has_loaded, in_context, cancelled, p_active, saturated;
-} ids_loop_state_t;
+} ids_loop_current_t;
 
 typedef struct {
     ids_value_t values[IDS_SIGNALS];
@@ -68,7 +82,9 @@ typedef struct {
     ids_value_t xc[3];
     ids_delay_entry_t delay[3];
     uint8_t delay_pos; /* slot of the next sample */
-    ids_loop_state_t loop[IDS_LOOPS];
+    ids_loop_speed_t speed;
+    ids_loop_controller_t controller;
+    ids_loop_current_t current;
     /* localization */
     uint8_t loc_state, loc_count, loc_quiet, loc_acc;
     int8_t loc_row;
