@@ -11,7 +11,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-import control
 import numpy as np
 
 from .polynomial import PolyModel
@@ -43,7 +42,9 @@ class StateSpaceModel:
             return np.full((self.C.shape[0], self.B.shape[1]), np.inf)
         return self.C @ np.linalg.solve(eye - self.A, self.B) + self.D if self.n_states else self.D
 
-    def to_control(self) -> control.StateSpace:
+    def to_control(self) -> "control.StateSpace":
+        import control  # imported on use: it pulls in matplotlib.pyplot, 0.4 s on every command
+
         return control.ss(self.A, self.B, self.C, self.D, self.Ts, inputs=self.inputs, outputs=self.outputs)
 
     def simulate(self, u: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
