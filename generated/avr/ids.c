@@ -418,48 +418,43 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
 }
 
 /* ---- frames: decode per the DBC and form samples as idtool's log reader does ---- */
+/* one DBC signal's raw value: `count` bytes from `first` (Intel: least significant first;
+   Motorola: most significant first), shifted and masked, sign-extended when sign_bit != 0 */
+static int32_t ids_field(const uint8_t *data, uint8_t first, uint8_t count, uint8_t big_endian, uint8_t shift,
+                         uint32_t mask, uint32_t sign_bit)
+{
+    uint32_t word = 0, raw;
+    uint8_t b;
+    for (b = 0; b < count; b++) word = (word << 8) | data[big_endian ? first + b : first + count - 1u - b];
+    raw = (word >> shift) & mask;
+    return (int32_t)((raw ^ sign_bit) - sign_bit); /* signals are at most 31 bits: raw fits */
+}
+
 static int ids_decode(uint32_t can_id, const uint8_t *data, uint8_t len, ids_value_t *values, uint8_t *which)
 {
-    uint32_t raw;
     int found = 0;
     *which = 0;
-    (void)data;
     if (can_id == IDS_SIGNAL_SETPOINT_CAN_ID && len >= 2u) {
-        uint32_t word = 0;
-        uint8_t b;
-        for (b = 2u; b > 0u; b--) word = (word << 8) | data[b - 1u];
-        raw = (word >> 0) & 0xFFFFUL;
+        int32_t raw = ids_field(data, 0u, 2u, 0u, 0u, 0xFFFFUL, 0UL);
         values[0] = (float)raw * 0.01f + 0.0f;
         *which |= (uint8_t)(1u << 0);
         found = 1;
     }
     if (can_id == IDS_SIGNAL_SPEED_CAN_ID && len >= 2u) {
-        uint32_t word = 0;
-        uint8_t b;
-        for (b = 2u; b > 0u; b--) word = (word << 8) | data[b - 1u];
-        raw = (word >> 0) & 0xFFFFUL;
+        int32_t raw = ids_field(data, 0u, 2u, 0u, 0u, 0xFFFFUL, 0UL);
         values[1] = (float)raw * 0.01f + 0.0f;
         *which |= (uint8_t)(1u << 1);
         found = 1;
     }
     if (can_id == IDS_SIGNAL_PWM_CAN_ID && len >= 1u) {
-        uint32_t word = 0;
-        uint8_t b;
-        for (b = 1u; b > 0u; b--) word = (word << 8) | data[b - 1u];
-        raw = (word >> 0) & 0xFFUL;
+        int32_t raw = ids_field(data, 0u, 1u, 0u, 0u, 0xFFUL, 0UL);
         values[2] = (float)raw * 1.0f + 0.0f;
         *which |= (uint8_t)(1u << 2);
         found = 1;
     }
     if (can_id == IDS_SIGNAL_CURRENT_CAN_ID && len >= 2u) {
-        uint32_t word = 0;
-        uint8_t b;
-        for (b = 2u; b > 0u; b--) word = (word << 8) | data[b - 1u];
-        raw = (word >> 0) & 0xFFFFUL;
-        {
-            int32_t value = (int32_t)((raw ^ 0x8000UL) - 0x8000UL);
-            values[3] = (float)value * 0.001f + 0.0f;
-        }
+        int32_t raw = ids_field(data, 0u, 2u, 0u, 0u, 0xFFFFUL, 0x8000UL);
+        values[3] = (float)raw * 0.001f + 0.0f;
         *which |= (uint8_t)(1u << 3);
         found = 1;
     }
