@@ -10,7 +10,6 @@ here: it is not packaged for this offline machine).
 
 from __future__ import annotations
 
-import re
 import shutil
 import subprocess
 import sys
@@ -24,9 +23,8 @@ sys.path.insert(0, str(REPO))
 
 from tests import ids_c  # noqa: E402
 from toolchain.codegen import build_config, render  # noqa: E402
-from toolchain.codegen.arith import to_q16  # noqa: E402
+from toolchain.codegen.measure import avr_cycles, avr_flash  # noqa: E402
 from toolchain.localize.montecarlo import SCENARIOS  # noqa: E402
-from toolchain.sim import sampled, scenario, simulate  # noqa: E402
 from toolchain.system import load_system  # noqa: E402
 
 FLOAT_MUL, FLOAT_ADD = 135, 91  # avr-libc median cycles (notes)
@@ -77,29 +75,10 @@ def measure(system, cfg, numeric: str, tmp: Path) -> dict:
     src.mkdir()
     for name, content in render(cfg, "avr", numeric).items():
         (src / name).write_bytes(content)
-    build = ids_c.build_avr(src, src)
-    obj = src / "ids.o"
-    subprocess.run(["avr-gcc", *ids_c.AVR_FLAGS, "-c", str(src / "ids.c"), "-o", str(obj)], check=True)
-
-    def sizes(path: Path) -> dict[str, int]:
-        text = subprocess.run(["avr-size", "-A", str(path)], check=True, capture_output=True, text=True).stdout
-        return {m.group(1): int(m.group(2)) for m in re.finditer(r"^(\.\w+)\s+(\d+)", text, re.M)}
-
-    obj_sizes, elf_sizes = sizes(obj), sizes(build.elf)
-    # the test firmware's .bss is the IDS state plus the mailbox (tests/c/avr_firmware.c)
-    mailbox = 1 + 18 + 7 + 4 * len(cfg.loops) + 8
-    cycles, stack = [], 0
-    for name in SCENARIOS:
-        log = sampled(simulate(system, scenario(name, 30.0), 30.0, 5))
-        values = log.samples[list(system.signals)].to_numpy(float)
-        if numeric == "fixed":
-            values = np.array([[to_q16(v) for v in row] for row in values], dtype=np.int64)
-        res = ids_c.run_avr(build, ids_c.step_records(values), len(cfg.loops), src / "stack.txt")
-        cycles.append(res.cycles[(res.status & 8) == 0])
-        stack = max(stack, int((src / "stack.txt").read_text()))
-    c = np.concatenate(cycles)
-    return {"cycles": c, "flash": obj_sizes.get(".text", 0) + obj_sizes.get(".data", 0) + obj_sizes.get(".progmem.data", 0),
-            "state": elf_sizes.get(".bss", 0) + elf_sizes.get(".data", 0) - mailbox, "stack": stack}
+    result, why = avr_cycles(src, system, SCENARIOS, 30.0, 5)
+    if result is None:
+        raise SystemExit(f"bench/codegen.py: {why}")
+    return {**result, "flash": avr_flash(src)}
 
 
 def cortex_m_sizes(cfg) -> list[tuple[str, int]]:

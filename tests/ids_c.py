@@ -47,6 +47,12 @@ def frame_records(frames) -> bytes:
     return b"".join(out)
 
 
+def mailbox_bytes(loops: int) -> int:
+    """RAM of tests/c/avr_firmware.c's mailbox (command byte, input record, output record): what
+    the firmware's .bss holds besides the IDS state."""
+    return 1 + 18 + 7 + 4 * loops + 8
+
+
 def parse(raw: bytes, loops: int) -> CResult:
     dtype = np.dtype([("flags", "u1"), ("row", "i1"), ("status", "u1"), ("sample", "<u4"),
                       ("power", "<f4", (loops,)), ("steps", "<u4"), ("cycles", "<u4")])

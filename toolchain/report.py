@@ -17,15 +17,12 @@ import base64
 import html
 import io
 import json
-import shutil
-import subprocess
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
-from .codegen.measure import avr_cycles
+from .codegen.measure import avr_cycles, avr_flash
 from .context import predicted
 from .detect.calibrate import TRANSIENT, context_of, load_detectors, load_model, loop_data, _read_artifact
 from .ident.lti import StateSpaceModel
@@ -127,21 +124,16 @@ def scenario_figures(system: SystemDescription, model_data: dict, detectors: dic
 
 
 def footprint(code_dirs: list[Path], system: SystemDescription) -> list[dict]:
-    """Flash and RAM of each generated ids.c for the ATmega328P (avr-gcc -Os), when installed."""
-    if shutil.which("avr-gcc") is None or shutil.which("avr-size") is None:
-        return []
+    """Flash and cycles of each generated ids.c on the ATmega328P, when the toolchain is installed."""
     rows = []
     for d in code_dirs:
         if not (d / "ids.c").is_file():
             continue
-        with tempfile.TemporaryDirectory() as tmp:
-            obj = Path(tmp) / "ids.o"
-            subprocess.run(["avr-gcc", "-mmcu=atmega328p", "-Os", "-std=gnu99", "-c", str(d / "ids.c"), "-o", str(obj)],
-                           check=True, capture_output=True)
-            text = subprocess.run(["avr-size", "-A", str(obj)], check=True, capture_output=True, text=True).stdout
-        sizes = {p[0]: int(p[1]) for p in (line.split() for line in text.splitlines()) if len(p) >= 2 and p[1].isdigit()}
+        flash = avr_flash(d)
+        if flash is None:
+            return []
         cycles, why = avr_cycles(d, system)
-        rows.append({"dir": d.name, "flash": sizes.get(".text", 0) + sizes.get(".data", 0) + sizes.get(".progmem.data", 0),
+        rows.append({"dir": d.name, "flash": flash,
                      "cycles": (f"{cycles['median']} median, {cycles['max']} max ({cycles['trace']} trace); "
                                 f"peak stack {cycles['stack']} B") if cycles else f"not measured: {why}"})
     return rows

@@ -7,7 +7,11 @@ toolchain and libsimavr installed; elsewhere it says so and returns None.
 
 from __future__ import annotations
 
+import hashlib
 import importlib.util
+import re
+import shutil
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -34,22 +38,57 @@ def _driver():
     return (None, missing) if missing else (module, None)
 
 
-def avr_cycles(c_dir: Path, system: SystemDescription, name: str = "S3", duration: float = 30.0,
+def avr_flash(c_dir: Path) -> int | None:
+    """Flash of a generated ids.c on the ATmega328P (avr-gcc -Os, text + data); None without avr-gcc."""
+    if shutil.which("avr-gcc") is None or shutil.which("avr-size") is None:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        obj = Path(tmp) / "ids.o"
+        subprocess.run(["avr-gcc", "-mmcu=atmega328p", "-Os", "-std=gnu99", "-c", str(Path(c_dir) / "ids.c"), "-o", str(obj)],
+                       check=True, capture_output=True)
+        sizes = _sections(obj)
+    return sizes.get(".text", 0) + sizes.get(".data", 0) + sizes.get(".progmem.data", 0)
+
+
+def _sections(path: Path) -> dict[str, int]:
+    text = subprocess.run(["avr-size", "-A", str(path)], check=True, capture_output=True, text=True).stdout
+    return {m.group(1): int(m.group(2)) for m in re.finditer(r"^(\.\w+)\s+(\d+)", text, re.M)}
+
+
+_MEASURED: dict[tuple, dict] = {}
+
+
+def avr_cycles(c_dir: Path, system: SystemDescription, scenarios: tuple[str, ...] = ("S3",), duration: float = 30.0,
                seed: int = 5) -> tuple[dict | None, str | None]:
-    """({min, median, max, stack} of ids_step over one scenario trace, None) or (None, why not)."""
+    """({cycles: every judged step's count, min, median, max, stack, state, trace}, None) over the
+    scenario traces, or (None, why not). Remembered per content of the generated files, so the
+    pipeline's summary does not measure again what its report stage measured."""
     ids_c, why = _driver()
     if ids_c is None:
         return None, why
     c_dir = Path(c_dir)
-    fixed = "IDS_NUMERIC_FIXED" in (c_dir / "ids.h").read_text()
-    log = sampled(simulate(system, scenario(name, duration), duration, seed))
-    values = log.samples[list(system.signals)].to_numpy(float)
-    if fixed:
-        values = np.array([[to_q16(v) for v in row] for row in values], dtype=np.int64)
-    loops = (c_dir / "ids.h").read_text().split("#define IDS_LOOPS ")[1].split()[0]
+    key = (tuple(hashlib.sha256((c_dir / f).read_bytes()).hexdigest() for f in ("ids.h", "ids_config.h", "ids.c")),
+           tuple(scenarios), duration, seed)
+    if key in _MEASURED:
+        return _MEASURED[key], None
+    header = (c_dir / "ids.h").read_text()
+    fixed = "IDS_NUMERIC_FIXED" in header
+    loops = int(header.split("#define IDS_LOOPS ")[1].split()[0])
+    cycles, stack = [], 0
     with tempfile.TemporaryDirectory() as tmp:
         build = ids_c.build_avr(c_dir, Path(tmp))
-        res = ids_c.run_avr(build, ids_c.step_records(values), int(loops), Path(tmp) / "stack.txt")
-        stack = int((Path(tmp) / "stack.txt").read_text())
-    c = res.cycles[(res.status & 8) == 0]
-    return {"min": int(c.min()), "median": int(np.median(c)), "max": int(c.max()), "stack": stack, "trace": name}, None
+        for name in scenarios:
+            log = sampled(simulate(system, scenario(name, duration), duration, seed))
+            values = log.samples[list(system.signals)].to_numpy(float)
+            if fixed:
+                values = np.array([[to_q16(v) for v in row] for row in values], dtype=np.int64)
+            res = ids_c.run_avr(build, ids_c.step_records(values), loops, Path(tmp) / "stack.txt")
+            cycles.append(res.cycles[(res.status & 8) == 0])
+            stack = max(stack, int((Path(tmp) / "stack.txt").read_text()))
+        elf = _sections(build.elf)
+    c = np.concatenate(cycles)
+    result = {"cycles": c, "min": int(c.min()), "median": int(np.median(c)), "max": int(c.max()), "stack": stack,
+              "state": elf.get(".bss", 0) + elf.get(".data", 0) - ids_c.mailbox_bytes(loops),
+              "trace": ", ".join(scenarios)}
+    _MEASURED[key] = result
+    return result, None
