@@ -17,7 +17,6 @@ from .can_codec import DecodeError, SignalCodec
 from .codegen import ReferenceIds, build_config
 from .codegen.arith import to_q16
 from .codegen.reference import ROW_NONE, ROW_PENDING, ROW_UNKNOWN
-from .detect.calibrate import _read_artifact
 from .logs import GUARD
 from .system import SystemDescription
 
@@ -56,7 +55,6 @@ class IdsRuntime:
                  localization: str | Path, numeric: str = "float"):
         self.system = system
         self.cfg = build_config(system, calibration, model, localization)
-        self.rows = _read_artifact(localization, system, "localization", "run `idtool localize` first")["rows"]
         self.numeric = numeric
         self.ref = ReferenceIds(self.cfg, numeric)
         self.signals = list(system.signals)
@@ -90,7 +88,7 @@ class IdsRuntime:
         if out.row == ROW_UNKNOWN:
             event = AlarmEvent(self.times[k], k, residuals, load, None, "unknown pattern", None, None, [])
         else:
-            row = self.rows[out.row]
+            row = self.cfg.rows[out.row]
             event = AlarmEvent(self.times[k], k, residuals, load, out.row, row["attack"], _one(row["target"]),
                                _one(row["class"]), row["pairs"])
         self.events.append(event)

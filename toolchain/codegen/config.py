@@ -130,11 +130,14 @@ class IdsConfig:
     lead: int
     pattern_window: int
     context_band: float
-    patterns: list[list[int]]  # one per localization row, bits in localization.json's "signals" order
-    row_labels: list[str]
+    rows: list[dict]  # localization.json's rows: pattern (bits in its "signals" order), attack, target, class
     flag_names: list[str]
     inputs_sha256: dict[str, str] = field(default_factory=dict)
     version: str = __version__
+
+    @property
+    def patterns(self) -> list[list[int]]:
+        return [list(r["pattern"]) for r in self.rows]
 
     @property
     def max_change_window(self) -> int:
@@ -226,6 +229,6 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
         signals=_layouts(system, logs), loops=loops, context=context, warmup=TRANSIENT,
         lead=max([lp.lead for lp in loops] + [0]), pattern_window=int(loc["pattern_window_samples"]),
         context_band=float(F32(band if band is not None else np.inf)),
-        patterns=[list(r["pattern"]) for r in loc["rows"]], row_labels=[r["attack"] for r in loc["rows"]],
+        rows=loc["rows"],
         flag_names=expected,
         inputs_sha256={display_path(p): _sha(p) for p in (calibration, model, localization, system.path)})

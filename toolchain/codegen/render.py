@@ -183,8 +183,8 @@ def template_context(cfg: IdsConfig, target: str, numeric: str = "float") -> dic
         sample_time_us=cfg.sample_time_us, guard_us=int(round(0.2 * cfg.sample_time_us)),
         ids_sample_last=cfg.ids_sample_last, anchor=cfg.anchor, warmup=cfg.warmup, lead=cfg.lead,
         pattern_window=cfg.pattern_window, context_band=e.val(cfg.context_band),
-        patterns=[dict(bits=sum(b << i for i, b in enumerate(p)), pattern=p, label=label)
-                  for p, label in zip(cfg.patterns, cfg.row_labels)],
+        patterns=[dict(bits=sum(b << i for i, b in enumerate(r["pattern"])), pattern=list(r["pattern"]), label=r["attack"])
+                  for r in cfg.rows],
         max_n=max(lp.n for lp in cfg.loops), max_m=max(lp.m for lp in cfg.loops),
         max_nc=max(ctx["n"] if ctx else 1, 1), max_w=cfg.max_change_window, raw_scale_bits=RAW_SCALE_BITS,
         macros=e.macros, value_macros=e.value_macros, dot=e.dot, add=e.add, term=e.term, c_array=c_array)
