@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from toolchain.cli import build_parser, main
-from toolchain.logs import read_log
 from toolchain.runtime import FrameSampler
 from toolchain.sim import scenario, simulate
 from toolchain.system import load_system

@@ -11,6 +11,7 @@ finer, range +-128 sigma, saturating beyond: far above any threshold) squared, t
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -65,6 +66,15 @@ def residual_shift(sigma_inv: float) -> int:
     sigma = 1.0 / math.sqrt(float(sigma_inv))
     q_r = min(max(math.ceil(math.log2(256.0 / sigma)), 0), Q)
     return Q - q_r
+
+
+@functools.lru_cache(maxsize=None)
+def power_format(sigma_inv: float) -> tuple[int, int, int]:
+    """(residual shift, Sigma^-1 mantissa, product shift) of a Q16 residual power: r >> shift
+    fits 16 bits with resolution sigma / 256, and (r16^2 m) >> product shift is the power in Q16."""
+    s_r = residual_shift(sigma_inv)
+    m, f = quantize(sigma_inv, min_shift=Q - 2 * (Q - s_r))
+    return s_r, m, f + 2 * (Q - s_r) - Q
 
 
 class Float32Arith:
@@ -174,10 +184,9 @@ class FixedArith:
         return sat32(q if (n >= 0) == (b > 0) else -q)
 
     def power(self, r, sigma_inv) -> int:
-        s_r = residual_shift(sigma_inv)
-        m, f = quantize(sigma_inv, min_shift=Q - 2 * (Q - s_r))
+        s_r, m, sh = power_format(float(sigma_inv))
         r16 = sat16(r >> s_r)
-        return self.mul_raw(r16 * r16, m, f + 2 * (Q - s_r) - Q)
+        return self.mul_raw(r16 * r16, m, sh)
 
     def power_div(self, r, sigma, sigma_inv) -> int:
         """r^2 / sigma at full precision (64-bit): right after a reset sigma is 30000 and a

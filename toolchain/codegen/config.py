@@ -11,7 +11,6 @@ float32 reference and the tests read one source. A detector becomes one of three
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 

@@ -15,7 +15,7 @@ import jinja2
 import numpy as np
 
 from ..resources import templates_dir
-from .arith import P_RESET_MAX_FIXED, Q, quantize, residual_shift, to_q16
+from .arith import P_RESET_MAX_FIXED, power_format, quantize, to_q16
 from .config import F32, IdsConfig
 
 API_VERSION = 2
@@ -149,10 +149,8 @@ def _loop_context(lp, e: Emitter) -> dict:
              offset_c=e.val(lp.offset[0]), g_c=e.val(lp.g), g_c0_c=e.val(lp.g_c0), intercept_c=e.val(lp.intercept))
     defines = e.coef_defines(f"{N}_A_THR", lp.a) + e.coef_defines(f"{N}_SLOPE", lp.slope)
     if e.fixed:
-        s_r = residual_shift(lp.sigma_inv[0, 0])
-        m, f = quantize(lp.sigma_inv[0, 0], min_shift=Q - 2 * (Q - s_r))
-        defines += [f"#define {N}_RSHIFT {s_r}", f"#define {N}_SINV_M {m}",
-                    f"#define {N}_SINV_SH {f + 2 * (Q - s_r) - Q}"]
+        s_r, m, sh = power_format(float(lp.sigma_inv[0, 0]))
+        defines += [f"#define {N}_RSHIFT {s_r}", f"#define {N}_SINV_M {m}", f"#define {N}_SINV_SH {sh}"]
     else:
         defines += [f"#define {N}_SIGMA_INV {c_float(lp.sigma_inv[0, 0])}"]
     if lp.kind == "scheduled":

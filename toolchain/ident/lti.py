@@ -9,11 +9,14 @@ x_k = a x_{k-1} + b u_{k-1}, y = x. `to_control()` gives a python-control StateS
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .polynomial import PolyModel
+
+if TYPE_CHECKING:
+    import control
 
 
 @dataclass
