@@ -17,6 +17,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from toolchain.localize.montecarlo import ATTACK_SCENARIOS, plan, run_all  # noqa: E402
+from toolchain.system import load_system  # noqa: E402
 
 FULL_RUNS, DURATION, TARGET_S = 200, 60.0, 30.0
 
@@ -25,7 +26,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=8, help="runs per scenario in the measured sample (spawning 2 workers costs about 2 s, so a small sample hides the second core)")
     args = ap.parse_args()
-    specs = plan(args.runs, 0, ATTACK_SCENARIOS + ("S1",), DURATION)[: 13 * args.runs]
+    specs = plan(args.runs, 0, ATTACK_SCENARIOS + ("S1",), DURATION, load_system("dc_motor"))[: 13 * args.runs]
     cal, model = str(REPO / "generated" / "calibration.json"), str(REPO / "generated" / "model.json")
     rows = []
     for jobs in (1, 2):

@@ -95,7 +95,7 @@ def scenario_figures(system: SystemDescription, model_data: dict, detectors: dic
     plt = _plt()
     out = []
     for name in REPORT_SCENARIOS:
-        scen = scenario(name, SCENARIO_DURATION)
+        scen = scenario(name, SCENARIO_DURATION, system=system)
         log = sampled(simulate(system, scen, SCENARIO_DURATION, SCENARIO_SEED))
         t = log.samples["t"].to_numpy()
         c = context_of(system, model_data, log.samples)

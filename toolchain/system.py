@@ -49,6 +49,11 @@ class Loop:
     inputs: tuple[str, ...]
     outputs: tuple[str, ...]
     structure: tuple[int, int, int] | None = None  # (nb, nf, nk) to fix; None: chosen from the data
+    # a controller whose input is the tracking error inputs[0] - inputs[1] (a PID); False: it
+    # takes its inputs as they are (an LQG controller reading the setpoint and every measurement)
+    tracking_error: bool = False
+    # the plant integrates (a vehicle's lateral position): poles on the unit circle are expected
+    integrating: bool = False
 
 
 @dataclass(frozen=True)
@@ -106,6 +111,7 @@ class SystemDescription:
     simulator: dict[str, Any]
     csv: CsvLayout
     datasets: dict[str, tuple[Path, ...]] = field(default_factory=dict)  # role -> default logs
+    scenarios: dict[str, Any] = field(default_factory=dict)  # what Table I's attacks and load mean here
 
     @property
     def signal_names(self) -> list[str]:
@@ -224,10 +230,11 @@ def parse_system(data: dict, path: Path) -> SystemDescription:
 
     signals = _parse_signals(top.table("signals"), dbc, dbc_path)
     roles = _parse_roles(top.table("roles"), signals)
-    loops = _parse_loops(top.table("loops"), signals)
+    loops = _parse_loops(top.table("loops"), signals, roles)
     ecus = _parse_ecus(top.table("ecus"), signals)
     platform = _parse_platform(top.table("platform", {}))
     simulator = top.get("simulator", dict, {})
+    scenarios = top.get("scenarios", dict, {})
     csv = _parse_csv(top.table("csv", {}))
     datasets_table = top.table("datasets", {})
     datasets = {}
@@ -236,7 +243,7 @@ def parse_system(data: dict, path: Path) -> SystemDescription:
             datasets[role] = tuple((path.parent / n).resolve() for n in datasets_table.names(role))
     datasets_table.reject_unknown()
     top.reject_unknown()
-    return SystemDescription(
+    system = SystemDescription(
         name=name,
         description=description,
         path=path.resolve(),
@@ -250,7 +257,12 @@ def parse_system(data: dict, path: Path) -> SystemDescription:
         simulator=simulator,
         csv=csv,
         datasets=datasets,
+        scenarios=scenarios,
     )
+    from .sim.scenarios import scenario_defaults
+
+    scenario_defaults(system)  # validated on load, like every other table
+    return system
 
 
 def _parse_signals(table: TomlTable, dbc, dbc_path: Path) -> dict[str, Signal]:
@@ -302,7 +314,7 @@ def _parse_roles(table: TomlTable, signals: dict[str, Signal]) -> Roles:
     return Roles(setpoint=setpoint, sample_anchor=anchor, **fields)
 
 
-def _parse_loops(table: TomlTable, signals: dict[str, Signal]) -> dict[str, Loop]:
+def _parse_loops(table: TomlTable, signals: dict[str, Signal], roles: Roles) -> dict[str, Loop]:
     if not table.data:
         raise InputError(table.source, "at least one loop is required", "loops")
     loops = {}
@@ -316,8 +328,15 @@ def _parse_loops(table: TomlTable, signals: dict[str, Signal]) -> dict[str, Loop
             if not names:
                 raise spec.fail(key, "at least one signal is required")
             _check_signals(spec, key, names, signals)
-        if kind == "controller" and len(inputs) != 2:
-            raise spec.fail("inputs", "a controller loop takes [setpoint, measured output]: its input is their difference")
+        if kind == "controller" and roles.setpoint is not None and roles.setpoint not in inputs:
+            raise spec.fail("inputs", f"a controller loop reads the setpoint {roles.setpoint!r} and what it measures: "
+                                      "[setpoint, measured output] (or more measurements)")
+        tracking = spec.get("tracking_error", bool, kind == "controller" and len(inputs) == 2
+                            and inputs[0] == roles.setpoint)
+        if tracking and (kind != "controller" or len(inputs) != 2):
+            raise spec.fail("tracking_error", "only a controller loop with inputs [setpoint, measured output] "
+                                              "takes their difference")
+        integrating = spec.get("integrating", bool, False)
         structure = None
         if "structure" in spec.data:
             structure = spec.get("structure", list)
@@ -325,7 +344,7 @@ def _parse_loops(table: TomlTable, signals: dict[str, Signal]) -> dict[str, Loop
                                                for v in structure) or structure[0] < 1:
                 raise spec.fail("structure", "expected [nb, nf, nk]: integers, nb >= 1, nf >= 0, nk >= 0")
             structure = tuple(structure)
-        loops[name] = Loop(name, kind, inputs, outputs, structure)
+        loops[name] = Loop(name, kind, inputs, outputs, structure, tracking, integrating)
         spec.reject_unknown()
     return loops
 

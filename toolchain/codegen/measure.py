@@ -78,7 +78,7 @@ def avr_cycles(c_dir: Path, system: SystemDescription, scenarios: tuple[str, ...
     with tempfile.TemporaryDirectory() as tmp:
         build = ids_c.build_avr(c_dir, Path(tmp))
         for name in scenarios:
-            log = sampled(simulate(system, scenario(name, duration), duration, seed))
+            log = sampled(simulate(system, scenario(name, duration, system=system), duration, seed))
             values = log.samples[list(system.signals)].to_numpy(float)
             if fixed:
                 values = np.array([[to_q16(v) for v in row] for row in values], dtype=np.int64)

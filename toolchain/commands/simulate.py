@@ -23,8 +23,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--load", action="append", metavar="START:STOP:TORQUE[:RAMP]", default=None,
                    help="load-torque episode in s and N m (repeatable); replaces the scenario's own load")
     p.add_argument("--no-load", action="store_true", help="remove the scenario's load episodes")
-    p.add_argument("--magnitude", type=float, default=0.10,
-                   help="attack bias relative to the signal's current value (default 0.10 = +10 %%)")
+    p.add_argument("--magnitude", type=float, default=None,
+                   help="attack magnitude, of the kind the system's [scenarios] table gives (default: its "
+                        "value; for the DC motor 0.10 = +10 %% of the signal's current value)")
     p.add_argument("--attack-window", nargs=2, type=float, metavar=("START", "STOP"),
                    help="attack start and stop in s (default: the middle third of the run)")
     p.add_argument("-o", "--output", action="append", required=True, metavar="FILE",
@@ -36,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
     check_output_paths(args.output)
     system = load_system(args.system)
     chosen = scenario(args.scenario, args.duration, args.magnitude,
-                      tuple(args.attack_window) if args.attack_window else None)
+                      tuple(args.attack_window) if args.attack_window else None, system=system)
     if args.no_load:
         chosen = with_extra(chosen, loads=())
     if args.load:

@@ -31,6 +31,7 @@ from ..context import indicator as context_indicator
 from ..ident.lti import StateSpaceModel
 from ..logs import SampledLog, read_log
 from ..sim import sampled, scenario, simulate
+from ..sim.scenarios import default_magnitude
 from ..system import SystemDescription
 from . import cusum
 from .kalman import SteadyStateFilter, scheduled_residuals, steady_state
@@ -43,7 +44,12 @@ SCHEDULE_CHANGE_WINDOW = 5  # samples: the span a load change is judged over (ab
 SCHEDULE_QUANTILE = 0.999  # the load gain runs where the context exceeds this quantile of the nominal context
 TRANSIENT = 100  # samples skipped at the start of each log while the filter converges
 DETECTION_WINDOW = 10  # an attack counts as detected when an alarm comes within this many samples
-SMALL_ATTACK = 0.03  # the "small" S2 bias the optional CUSUM is shown on
+SMALL_ATTACK_SHARE = 0.3  # the "small" S2 bias the optional CUSUM is shown on: 30 % of the default
+
+
+def small_attack(system: SystemDescription) -> float:
+    """The small S2 bias (0.03 = 3 % for the DC motor's +10 %), printed to 6 digits."""
+    return float(f"{SMALL_ATTACK_SHARE * default_magnitude('S2', system):.6g}")
 CUSUM_SHIFT = 1.0  # the optional CUSUM is tuned for a mean shift of one innovation standard deviation
 PAPER_HAND_SET = {"speed": {"Q": 0.005, "R": 0.1}, "controller": {"Q": 0.5, "R": 0.0005},
                   "current": {"Q": "1e-5 I", "R": 0.2}}
@@ -448,8 +454,10 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
 
 def _attack_logs(system: SystemDescription, seed: int) -> dict[str, SampledLog]:
     """Simulated S2 (internal sensor attack), S3 (the same under load) and a small S2 (+3 %)."""
-    logs = {name: sampled(simulate(system, scenario(name, 30.0), 30.0, seed + 1000)) for name in ("S2", "S3")}
-    logs["S2_small"] = sampled(simulate(system, scenario("S2", 30.0, magnitude=SMALL_ATTACK), 30.0, seed + 1000))
+    logs = {name: sampled(simulate(system, scenario(name, 30.0, system=system), 30.0, seed + 1000))
+            for name in ("S2", "S3")}
+    small = small_attack(system)
+    logs["S2_small"] = sampled(simulate(system, scenario("S2", 30.0, magnitude=small, system=system), 30.0, seed + 1000))
     return logs
 
 
@@ -709,7 +717,7 @@ def _cusum_report(det: Detector, data_nom: LoopData, data_load: LoopData | None,
         s = det.residuals(d.u[0], d.y[0], d.c[0])[:, 0] / sigma
         hits_c = np.flatnonzero(cusum.run(s, rep["kappa"], rep["h"])[first:])
         hits_x = np.flatnonzero(det.alarms(d.u[0], d.y[0], d.c[0])[first:])
-        rep["small_S2"] = {"bias": SMALL_ATTACK, "cusum_delay_samples": int(hits_c[0]) if hits_c.size else None,
+        rep["small_S2"] = {"bias": small_attack(system), "cusum_delay_samples": int(hits_c[0]) if hits_c.size else None,
                            "chi2_delay_samples": int(hits_x[0]) if hits_x.size else None}
     rep["note"] = ("stateful: alarms come in clusters; the MRL assumes white Gaussian innovations, so the counts "
                    "on the logs are what to trust where the innovations are not white")

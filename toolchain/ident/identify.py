@@ -155,7 +155,7 @@ def identify_logs(system: SystemDescription, logs: list[SampledLog], method: str
     results: dict[str, LoopResult] = {}
     polys: dict[str, PolyModel] = {}
     for name, loop in system.loops.items():
-        if loop.kind == "controller" and len(loop.outputs) == 1 and method != "subspace":
+        if loop.kind == "controller" and loop.tracking_error and len(loop.outputs) == 1 and method != "subspace":
             results[name] = _controller_loop(system, loop, logs)
         elif len(loop.inputs) > 1 or len(loop.outputs) > 1 or method == "subspace":
             results[name] = _subspace_loop(system, loop, logs)
@@ -500,7 +500,7 @@ def _subspace_loop(system: SystemDescription, loop: Loop, logs: list[SampledLog]
     loop fixes it (structure = [_, n, _])."""
     from .subspace import moesp
 
-    error_input = loop.kind == "controller"
+    error_input = loop.tracking_error
     inputs = [f"{loop.inputs[0]} - {loop.inputs[1]}"] if error_input else list(loop.inputs)
     signals = set(loop.inputs) | set(loop.outputs)
     usable = _logs_with(logs, signals)

@@ -16,7 +16,7 @@ from ..artifacts import display_path, json_ready
 from ..detect.calibrate import load_detectors, load_model
 from ..errors import InputError
 from ..system import SystemDescription, with_platform
-from .montecarlo import PATTERN_WINDOW, SCENARIOS, plan, run_all
+from .montecarlo import PATTERN_WINDOW, RUN_DURATION, SCENARIOS, plan, run_all
 from .table import PAPER_COLUMNS, compare_with_paper, derive, quality
 
 
@@ -28,7 +28,7 @@ def localize(system: SystemDescription, system_arg: str, calibration: str, model
     if runs < 2:
         raise InputError("--runs", f"need at least 2 runs per scenario (one builds the table, one is held out), got {runs}")
     load_detectors(calibration, system, load_model(model, system))  # bad input fails here, before any run
-    specs = plan(runs, seed, scenarios) if duration is None else plan(runs, seed, scenarios, duration)
+    specs = plan(runs, seed, scenarios, RUN_DURATION if duration is None else duration, system)
     system = with_platform(system, list(platform))
     records = run_all(specs, system_arg, calibration, model, jobs, tuple(platform), progress)
     table = derive(records, system)

@@ -21,7 +21,7 @@ from scipy import stats
 from ..detect.calibrate import TRANSIENT, Detector, context_of, load_detectors, load_model, loop_data
 from ..detect.kalman import steady_state
 from ..sim import sampled, scenario, simulate
-from ..sim.scenarios import LoadEpisode
+from ..sim.scenarios import LoadEpisode, default_magnitude, scenario_defaults
 from ..system import SystemDescription, load_system, with_platform
 
 ATTACK_SCENARIOS = tuple(f"S{k}" for k in range(2, 14))
@@ -30,8 +30,8 @@ PATTERN_WINDOW = 10  # samples after the first alarm over which the pattern is c
 AFTERMATH = 40  # samples after an attack ends whose alarms are its consequence, not false alarms
 RUN_DURATION = 30.0  # s
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-MAGNITUDE_RANGE = (0.07, 0.13)  # the attack's relative bias, around the paper's +10 %
-LOAD_TORQUE_RANGE = (0.3, 0.5)  # N m
+MAGNITUDE_SPREAD = 0.3  # attack magnitudes within +-30 % of the system's default (the DC motor: 7-13 %)
+LOAD_SPREAD = 0.25  # load magnitudes within +-25 % of S1's (the DC motor: 0.3-0.5 N m)
 
 
 @dataclass(frozen=True)
@@ -45,25 +45,35 @@ class RunSpec:
     held_out: bool  # True: judged by the table the other runs built
 
 
-def plan(runs: int, seed: int, scenarios: tuple[str, ...] = SCENARIOS, duration: float = RUN_DURATION) -> list[RunSpec]:
+def _decimals(value: float, digits: int) -> int:
+    """Decimals that keep `digits` significant digits of numbers near `value` (0.1, 4 -> 4)."""
+    return digits - int(np.floor(np.log10(abs(value)))) - 1 if value else digits
+
+
+def plan(runs: int, seed: int, scenarios: tuple[str, ...] = SCENARIOS, duration: float = RUN_DURATION,
+         system: SystemDescription | None = None) -> list[RunSpec]:
     """`runs` runs per scenario, alternately building the table and held out for judging it."""
     rng = np.random.default_rng(seed)
+    load = scenario_defaults(system).load
+    load_lo, load_hi = load * (1 - LOAD_SPREAD), load * (1 + LOAD_SPREAD)
     out = []
     for name in scenarios:
+        default = default_magnitude(name, system) or 0.10
+        lo, hi = default * (1 - MAGNITUDE_SPREAD), default * (1 + MAGNITUDE_SPREAD)
         for i in range(runs):
             start = float(np.round(rng.uniform(duration / 3.0 - 3.0, duration / 3.0 + 3.0), 2))
             stop = float(np.round(start + duration / 3.0, 2))
             load_start = float(np.round(rng.uniform(duration / 10.0, duration / 5.0), 2))
             out.append(RunSpec(name, int(rng.integers(2 ** 31)), duration,
-                               float(np.round(rng.uniform(*MAGNITUDE_RANGE), 4)), (start, stop),
+                               float(np.round(rng.uniform(lo, hi), _decimals(default, 4))), (start, stop),
                                (load_start, float(np.round(duration - load_start, 2)),
-                                float(np.round(rng.uniform(*LOAD_TORQUE_RANGE), 3))), bool(i % 2)))
+                                float(np.round(rng.uniform(load_lo, load_hi), _decimals(load, 3)))), bool(i % 2)))
     return out
 
 
 def truth(system: SystemDescription, name: str) -> dict:
     """(target, class) of a scenario's attack and whether it runs under load."""
-    scen = scenario(name, RUN_DURATION)
+    scen = scenario(name, RUN_DURATION, system=system)
     if not scen.attacks:
         return {"target": None, "class": None, "load": bool(scen.loads)}
     attack = scen.attacks[0]
@@ -94,10 +104,10 @@ class Evaluator:
         self.baseline = baseline_detector(self.detectors[plant], pfa)
 
     def scenario_of(self, spec: RunSpec):
-        scen = scenario(spec.scenario, spec.duration, spec.magnitude, spec.attack_window)
+        scen = scenario(spec.scenario, spec.duration, spec.magnitude, spec.attack_window, system=self.system)
         if scen.loads:
             start, stop, torque = spec.load
-            scen = replace(scen, loads=(LoadEpisode(start, stop, torque, ramp=0.5),))
+            scen = replace(scen, loads=(LoadEpisode(start, stop, torque, ramp=scen.loads[0].ramp),))
         return scen
 
     def __call__(self, spec: RunSpec) -> dict:

@@ -8,7 +8,7 @@ masquerade (external) attack is an extra node injecting frames under another ECU
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -24,9 +24,14 @@ ATTACK_POINTS = {
 }
 
 
+ATTACK_KINDS = ("relative", "offset", "constant")
+
+
 @dataclass(frozen=True)
 class Attack:
-    """Bias `signal` by `magnitude` (relative: v * (1 + magnitude)) at `point` in [start, stop)."""
+    """Change `signal` at `point` in [start, stop): by `kind`, v * (1 + magnitude) (the paper's
+    +10 % bias), v + magnitude (a bias in the signal's unit: 0.2 m of lateral position) or the
+    constant magnitude (an attacker steering its own way, whatever the controller commands)."""
 
     point: str
     signal: str
@@ -34,11 +39,16 @@ class Attack:
     stop: float
     magnitude: float = 0.10
     rate: float | None = None  # masquerade frames per period; None: the platform's injection_rate
+    kind: str = "relative"
 
     def active(self, t: float) -> bool:
         return self.start <= t < self.stop
 
     def apply(self, value: float) -> float:
+        if self.kind == "offset":
+            return value + self.magnitude
+        if self.kind == "constant":
+            return self.magnitude
         return value * (1.0 + self.magnitude)
 
     def target_and_class(self, victim_role: str) -> tuple[str, str]:
@@ -89,32 +99,112 @@ DEFAULT_DURATION = 30.0
 DEFAULT_LOAD_TORQUE = 0.4  # N m: 1 A more current, 45 rpm less speed open-loop
 
 
+@dataclass(frozen=True)
+class AttackSpec:
+    """How a system's scenarios attack one signal: which signal, how, how much."""
+
+    signal: str
+    kind: str = "relative"
+    magnitude: float = 0.10
+
+
+@dataclass(frozen=True)
+class ScenarioDefaults:
+    """What Table I's scenarios mean for one system (`[scenarios]` of its description): the
+    attacked measurement and command, and the load of S1. Without the table: the first plant
+    output and input, +10 %, and the DC motor's 0.4 N m."""
+
+    sensor: AttackSpec | None = None  # None: the first plant output, +10 %
+    command: AttackSpec | None = None  # None: the first plant input, +10 %
+    injection: dict[str, AttackSpec] = field(default_factory=dict)  # masquerade overrides per signal
+    load: float = DEFAULT_LOAD_TORQUE
+    load_ramp: float = 0.5
+
+    def spec(self, role: str, point: str, system) -> AttackSpec:
+        chosen = self.sensor if role == "sensor" else self.command
+        if chosen is None:
+            roles = system.roles if system is not None else None
+            signal = ("speed" if roles is None else roles.plant_outputs[0]) if role == "sensor" else \
+                     ("pwm" if roles is None else roles.plant_inputs[0])
+            chosen = AttackSpec(signal)
+        if point == "masquerade" and chosen.signal in self.injection:
+            return self.injection[chosen.signal]
+        return chosen
+
+
+def scenario_defaults(system) -> ScenarioDefaults:
+    """The system's `[scenarios]` table, validated (every error names its key)."""
+    if system is None:
+        return ScenarioDefaults()
+    from ..system import TomlTable
+
+    top = TomlTable(system.path, system.scenarios, "scenarios.")
+
+    def attack(table) -> AttackSpec:
+        signal = table.get("signal", str)
+        if signal not in system.signals:
+            raise table.fail("signal", f"unknown signal {signal!r}")
+        kind = table.get("kind", str, "relative")
+        if kind not in ATTACK_KINDS:
+            raise table.fail("kind", f"must be one of {', '.join(ATTACK_KINDS)}, got {kind!r}")
+        out = AttackSpec(signal, kind, table.get("magnitude", float, 0.10))
+        return out
+
+    sensor = attack(top.table("sensor")) if "sensor" in top.data else None
+    command = attack(top.table("command")) if "command" in top.data else None
+    injection = {}
+    if "injection" in top.data:
+        inj = top.table("injection")
+        for name in inj.data:
+            spec = inj.table(name)
+            injection[name] = AttackSpec(name, spec.get("kind", str), spec.get("magnitude", float))
+            if injection[name].kind not in ATTACK_KINDS:
+                raise spec.fail("kind", f"must be one of {', '.join(ATTACK_KINDS)}")
+            spec.used.add("signal")
+            spec.reject_unknown()
+    load = top.get("load", float, DEFAULT_LOAD_TORQUE)
+    ramp = top.get("load_ramp", float, 0.5)
+    top.reject_unknown()
+    return ScenarioDefaults(sensor, command, injection, load, ramp)
+
+
 def _window(duration: float) -> tuple[float, float]:
     """Default attack window: from 1/3 to 2/3 of the run."""
     return round(duration / 3.0, 3), round(2.0 * duration / 3.0, 3)
 
 
-def _load_window(duration: float) -> LoadEpisode:
+def _load_window(duration: float, defaults: ScenarioDefaults) -> LoadEpisode:
     """Default load episode: from 1/6 to 5/6 of the run, so it covers the attack window."""
-    return LoadEpisode(round(duration / 6.0, 3), round(5.0 * duration / 6.0, 3), DEFAULT_LOAD_TORQUE, ramp=0.5)
+    return LoadEpisode(round(duration / 6.0, 3), round(5.0 * duration / 6.0, 3), defaults.load, ramp=defaults.load_ramp)
 
 
 # The base attack of each odd/even pair of Table I; the "with load" twin adds S1's load.
 _TABLE_I = {
-    "S2": ("Speed measurements biased at the sensor ECU before transmission", "sensor_output", "speed"),
-    "S4": ("Biased speed measurements injected into the network by an attacker's ECU", "masquerade", "speed"),
-    "S6": ("Actuation commands biased at the actuator ECU before driving the motor", "actuator_input", "pwm"),
-    "S8": ("Biased actuation commands injected into the network by an attacker's ECU", "masquerade", "pwm"),
-    "S10": ("Sensor measurements biased at the controller ECU after reception", "controller_input", "speed"),
-    "S12": ("Actuation commands biased at the controller ECU before sending", "controller_output", "pwm"),
+    "S2": ("Sensor measurements biased at the sensor ECU before transmission", "sensor_output", "sensor"),
+    "S4": ("Biased sensor measurements injected into the network by an attacker's ECU", "masquerade", "sensor"),
+    "S6": ("Actuation commands biased at the actuator ECU before driving the plant", "actuator_input", "command"),
+    "S8": ("Actuation commands injected into the network by an attacker's ECU", "masquerade", "command"),
+    "S10": ("Sensor measurements biased at the controller ECU after reception", "controller_input", "sensor"),
+    "S12": ("Actuation commands biased at the controller ECU before sending", "controller_output", "command"),
 }
 SCENARIO_NAMES = ("nominal", "openloop", "S1", "S2", "S3", "S4", "S5", "S6", "S7", "S8", "S9",
                   "S10", "S11", "S12", "S13")
 
 
-def scenario(name: str, duration: float = DEFAULT_DURATION, magnitude: float = 0.10,
-             attack_window: tuple[float, float] | None = None) -> Scenario:
-    """The named scenario for a run of `duration` seconds."""
+def default_magnitude(name: str, system=None) -> float | None:
+    """The attack magnitude a scenario uses unless told otherwise (None: no attack)."""
+    number = int(name[1:]) if name[:1] == "S" and name[1:].isdigit() else 0
+    if not 2 <= number <= 13:
+        return None
+    _, point, role = _TABLE_I[f"S{number - (number % 2 == 1)}"]
+    return scenario_defaults(system).spec(role, point, system).magnitude
+
+
+def scenario(name: str, duration: float = DEFAULT_DURATION, magnitude: float | None = None,
+             attack_window: tuple[float, float] | None = None, system=None) -> Scenario:
+    """The named scenario for a run of `duration` seconds, attacking what the system's
+    `[scenarios]` table names (magnitude None: its default)."""
+    defaults = scenario_defaults(system)
     start, stop = attack_window or _window(duration)
     if name == "nominal":
         return Scenario("nominal", "Closed loop, setpoint changes, no load, no attack")
@@ -122,14 +212,17 @@ def scenario(name: str, duration: float = DEFAULT_DURATION, magnitude: float = 0
         return Scenario("openloop", "Controller bypassed: multi-level PWM excitation for identification",
                         mode="open_loop")
     if name == "S1":
-        return Scenario("S1", "Motor shaft loaded", loads=(_load_window(duration),))
+        return Scenario("S1", "Plant under load (disturbance)", loads=(_load_window(duration, defaults),))
     number = int(name[1:]) if name[:1] == "S" and name[1:].isdigit() else 0
     if 2 <= number <= 13:
         base = f"S{number - (number % 2 == 1)}"
-        text, point, signal = _TABLE_I[base]
-        attack = Attack(point, signal, start, stop, magnitude)
+        text, point, role = _TABLE_I[base]
+        spec = defaults.spec(role, point, system)
+        attack = Attack(point, spec.signal, start, stop, spec.magnitude if magnitude is None else magnitude,
+                        kind=spec.kind)
         if number % 2 == 1:
-            return Scenario(name, f"Combination of S1 and {base}: {text}", (attack,), (_load_window(duration),))
+            return Scenario(name, f"Combination of S1 and {base}: {text}", (attack,),
+                            (_load_window(duration, defaults),))
         return Scenario(name, text, (attack,))
     raise InputError(None, f"unknown scenario {name!r} (known: {', '.join(SCENARIO_NAMES)})", None)
 

@@ -60,7 +60,7 @@ class TestbedProfile:
         top = TomlTable(system.path, system.simulator, "simulator.")
         model = top.get("model", str)
         if model != "dc_motor":
-            raise top.fail("model", f"no simulator for model {model!r} (known: dc_motor)")
+            raise top.fail("model", f"no simulator for model {model!r} (known: dc_motor, lane_keeping)")
         motor_t = top.table("motor")
         motor = MotorParameters(**{f: _positive(motor_t, f) for f in MotorParameters.__dataclass_fields__
                                    if f != "torque_noise_std"},
@@ -300,21 +300,14 @@ class MasqueradeAttacker(_Ecu):
             self.tb.scheduler.at(t_us + self.interval_us, self.inject)
 
 
-class Testbed:
-    """Wires plant, ECUs and bus for one run; the plant is evaluated when an ECU reads it."""
+class BusTestbed:
+    """What every simulated testbed shares: the run's clock and bus, the period ticks, the
+    attack hooks and the ground-truth table. A model subclass wires its plant and ECUs."""
 
     __test__ = False
 
     def __init__(self, system: SystemDescription, scenario: Scenario, duration: float, seed: int):
         self.system, self.scenario, self.seed = system, scenario, seed
-        self.profile = TestbedProfile.from_system(system)
-        roles = system.roles
-        self.setpoint_signal = roles.setpoint
-        self.speed_signal = roles.plant_outputs[0]
-        self.command_signal = roles.plant_inputs[0]
-        self.context_signal = roles.context[0] if roles.context else None
-        if self.context_signal is None:
-            raise InputError(system.path, "the DC-motor testbed needs a context (current) signal", "roles.context")
         for attack in scenario.attacks:
             if attack.signal not in system.signals:
                 raise InputError(None, f"attack on unknown signal {attack.signal!r}")
@@ -322,12 +315,63 @@ class Testbed:
         self.n_samples = int(round(duration / system.sample_time))
         if self.n_samples < 2:
             raise InputError("--duration", f"{duration} s is shorter than two sample periods")
-        streams = np.random.SeedSequence(seed).spawn(4)
-        self.rng_plant, rng_current, rng_setpoint, rng_excitation = (np.random.default_rng(s) for s in streams)
         self.codec = SignalCodec(system)
         self.scheduler = Scheduler()
         self.bus = CanBus(self.scheduler, system.platform.bus_bitrate)
         self.end_us = self.n_samples * self.period_us
+        self.actuations: list[tuple[int, float]] = []
+        self._truth: dict[int, dict[str, float]] = {}
+
+    def every_period(self, phase_us: int, action) -> None:
+        """Run action(k, t) at k*T + phase for every sample k of the run."""
+        def tick(t_us: int, k: int = 0) -> None:
+            action(k, t_us)
+            if k + 1 < self.n_samples:
+                self.scheduler.at((k + 1) * self.period_us + phase_us, lambda t: tick(t, k + 1))
+        self.scheduler.at(phase_us, tick)
+
+    def attacked(self, point: str, signal: str, value: float, t_us: int) -> float:
+        for attack in self.scenario.attacks:
+            if attack.point == point and attack.signal == signal and attack.active(t_us * 1e-6):
+                value = attack.apply(value)
+        return value
+
+    def finish(self) -> None:
+        """Called when the bus has run to the end: close the last truth window."""
+
+    def run(self) -> SimulationResult:
+        self.scheduler.run_until(self.end_us)
+        self.finish()
+        truth = pd.DataFrame.from_dict(self._truth, orient="index").sort_index()
+        truth.index.name = "k"
+        ts = self.system.sample_time
+        t0 = self.anchor_phase_us * 1e-6
+        starts = t0 + truth.index.to_numpy() * ts
+        active = []
+        for a in self.scenario.attacks:
+            active.append(((starts + ts > a.start) & (starts < a.stop), f"{a.point}/{a.signal}"))
+        truth["true_attack"] = np.any([m for m, _ in active], axis=0).astype(int) if active else 0
+        truth["true_label"] = [";".join(lbl for m, lbl in active if m[i]) for i in range(len(truth))]
+        return SimulationResult(self.system, self.scenario, self.seed, self.n_samples,
+                                list(self.bus.log), truth, self.actuations)
+
+
+class Testbed(BusTestbed):
+    """Wires plant, ECUs and bus for one run; the plant is evaluated when an ECU reads it."""
+
+    def __init__(self, system: SystemDescription, scenario: Scenario, duration: float, seed: int):
+        super().__init__(system, scenario, duration, seed)
+        self.profile = TestbedProfile.from_system(system)
+        self.anchor_phase_us = self.profile.sensor_phase_us
+        roles = system.roles
+        self.setpoint_signal = roles.setpoint
+        self.speed_signal = roles.plant_outputs[0]
+        self.command_signal = roles.plant_inputs[0]
+        self.context_signal = roles.context[0] if roles.context else None
+        if self.context_signal is None:
+            raise InputError(system.path, "the DC-motor testbed needs a context (current) signal", "roles.context")
+        streams = np.random.SeedSequence(seed).spawn(4)
+        self.rng_plant, rng_current, rng_setpoint, rng_excitation = (np.random.default_rng(s) for s in streams)
         step = self.profile.step_us
         n_cells = -(-self.end_us // step)
         cell_starts = np.arange(n_cells) * step * 1e-6
@@ -337,12 +381,10 @@ class Testbed:
         self.motor = DCMotor(self.profile.motor, step, self.cell_load + ripple)
         self._load_energy = np.concatenate([[0.0], np.cumsum(self.cell_load * step)])  # N m us at step edges
         self.pwm = 0.0
-        self.actuations: list[tuple[int, float]] = []
         self._pwm_since = 0
         self._pwm_integral = 0.0
         self._window_start = 0
         self._last_angle = 0.0
-        self._truth: dict[int, dict[str, float]] = {}
 
         open_loop = scenario.mode == "open_loop"
         setpoints = step_profile(scenario.setpoints or random_setpoints(duration, rng_setpoint),
@@ -362,21 +404,6 @@ class Testbed:
         nodes += [MasqueradeAttacker(self, a) for a in scenario.attacks if a.point == "masquerade"]
         for node in nodes:
             self.bus.attach(node)
-
-    def every_period(self, phase_us: int, action) -> None:
-        """Run action(k, t) at k*T + phase for every sample k of the run."""
-        def tick(t_us: int, k: int = 0) -> None:
-            action(k, t_us)
-            if k + 1 < self.n_samples:
-                self.scheduler.at((k + 1) * self.period_us + phase_us, lambda t: tick(t, k + 1))
-        self.scheduler.at(phase_us, tick)
-
-    # --- attacks -------------------------------------------------------------------------
-    def attacked(self, point: str, signal: str, value: float, t_us: int) -> float:
-        for attack in self.scenario.attacks:
-            if attack.point == point and attack.signal == signal and attack.active(t_us * 1e-6):
-                value = attack.apply(value)
-        return value
 
     # --- physics -------------------------------------------------------------------------
     def apply_pwm(self, pwm: float) -> None:
@@ -422,21 +449,8 @@ class Testbed:
         row["true_load"] = (self._load_integral(t_us) - self._load_integral(self._window_start)) / span
         self._pwm_integral, self._pwm_since = 0.0, t_us
 
-    def run(self) -> SimulationResult:
-        self.scheduler.run_until(self.end_us)
+    def finish(self) -> None:
         self._close_window(self.n_samples - 1, self.end_us)
-        truth = pd.DataFrame.from_dict(self._truth, orient="index").sort_index()
-        truth.index.name = "k"
-        ts = self.system.sample_time
-        t0 = self.profile.sensor_phase_us * 1e-6
-        starts = t0 + truth.index.to_numpy() * ts
-        active = []
-        for a in self.scenario.attacks:
-            active.append(((starts + ts > a.start) & (starts < a.stop), f"{a.point}/{a.signal}"))
-        truth["true_attack"] = np.any([m for m, _ in active], axis=0).astype(int) if active else 0
-        truth["true_label"] = [";".join(lbl for m, lbl in active if m[i]) for i in range(len(truth))]
-        return SimulationResult(self.system, self.scenario, self.seed, self.n_samples,
-                                list(self.bus.log), truth, self.actuations)
 
 
 def random_setpoints(duration: float, rng: np.random.Generator) -> tuple[tuple[float, float], ...]:
@@ -469,7 +483,12 @@ def multilevel_excitation(n: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def simulate(system: SystemDescription, scenario: Scenario, duration: float, seed: int = 0) -> SimulationResult:
-    """Run the testbed for `duration` seconds; same inputs and seed -> identical result."""
+    """Run the system's testbed for `duration` seconds; same inputs and seed -> identical result."""
+    model = system.simulator.get("model")
+    if model == "lane_keeping":
+        from .lane_keeping import LaneKeepingTestbed
+
+        return LaneKeepingTestbed(system, scenario, duration, seed).run()
     return Testbed(system, scenario, duration, seed).run()
 
 
