@@ -32,7 +32,16 @@ def predicted(model: StateSpaceModel, u: np.ndarray) -> np.ndarray:
     return scipy.signal.lfilter(num[0], den, np.asarray(u, float)) + float(model.output_offset[0])
 
 
-def indicator(model: StateSpaceModel | None, u: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Context minus its input-explained part; the raw context where no context model exists."""
+def indicator(model: StateSpaceModel | None, u: np.ndarray, c: np.ndarray, either_way: bool = False) -> np.ndarray:
+    """Context minus its input-explained part; the raw context where no context model exists.
+    `either_way` (a context loop with load_direction = "either": side wind from the left or the
+    right): its magnitude, since a disturbance, not its side, is what the detectors adapt to."""
     c = np.asarray(c, float)
-    return c if model is None else c - predicted(model, u)
+    out = c if model is None else c - predicted(model, u)
+    return np.abs(out) if either_way else out
+
+
+def either_way(system: SystemDescription) -> bool:
+    """Whether the system's context indicator is a magnitude (see indicator)."""
+    name = context_loop(system)
+    return name is not None and system.loops[name].load_direction == "either"

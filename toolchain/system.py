@@ -24,6 +24,8 @@ ECU_ROLES = ("supervisor", "sensor", "context_sensor", "controller", "actuator",
 CONTROLLER_TRIGGERS = ("each_frame", "periodic_latest")
 ACTUATOR_APPLY = ("each_frame", "latest")
 IDS_SAMPLE = ("last", "first")
+LOAD_DIRECTIONS = ("positive", "either")
+LOOP_METHODS = ("auto", "subspace")
 
 
 @dataclass(frozen=True)
@@ -54,6 +56,13 @@ class Loop:
     tracking_error: bool = False
     # the plant integrates (a vehicle's lateral position): poles on the unit circle are expected
     integrating: bool = False
+    # a context loop whose disturbance may push either way (side wind from the left or the
+    # right): the context indicator is the deviation's magnitude; "positive": a load only adds
+    load_direction: str = "positive"
+    # "auto": polynomial (OE/IV) for SISO loops, subspace for MIMO ones; "subspace": always
+    # subspace (closed-loop data: predictor-based), for a SISO loop whose noise is coloured by
+    # the same dynamics as its input (IV is consistent there, but far from efficient)
+    method: str = "auto"
 
 
 @dataclass(frozen=True)
@@ -337,6 +346,9 @@ def _parse_loops(table: TomlTable, signals: dict[str, Signal], roles: Roles) -> 
             raise spec.fail("tracking_error", "only a controller loop with inputs [setpoint, measured output] "
                                               "takes their difference")
         integrating = spec.get("integrating", bool, False)
+        direction = spec.get("load_direction", str, "positive")
+        if direction not in LOAD_DIRECTIONS:
+            raise spec.fail("load_direction", f"must be one of {', '.join(LOAD_DIRECTIONS)}, got {direction!r}")
         structure = None
         if "structure" in spec.data:
             structure = spec.get("structure", list)
@@ -344,7 +356,10 @@ def _parse_loops(table: TomlTable, signals: dict[str, Signal], roles: Roles) -> 
                                                for v in structure) or structure[0] < 1:
                 raise spec.fail("structure", "expected [nb, nf, nk]: integers, nb >= 1, nf >= 0, nk >= 0")
             structure = tuple(structure)
-        loops[name] = Loop(name, kind, inputs, outputs, structure, tracking, integrating)
+        method = spec.get("method", str, "auto")
+        if method not in LOOP_METHODS:
+            raise spec.fail("method", f"must be one of {', '.join(LOOP_METHODS)}, got {method!r}")
+        loops[name] = Loop(name, kind, inputs, outputs, structure, tracking, integrating, direction, method)
         spec.reject_unknown()
     return loops
 

@@ -26,7 +26,7 @@ from scipy import stats
 from .. import __version__
 from ..artifacts import display_path, json_ready
 from ..errors import InputError, NumericalError
-from ..context import context_loop
+from ..context import context_loop, either_way
 from ..context import indicator as context_indicator
 from ..ident.lti import StateSpaceModel
 from ..logs import SampledLog, read_log
@@ -50,6 +50,7 @@ SMALL_ATTACK_SHARE = 0.3  # the "small" S2 bias the optional CUSUM is shown on: 
 def small_attack(system: SystemDescription) -> float:
     """The small S2 bias (0.03 = 3 % for the DC motor's +10 %), printed to 6 digits."""
     return float(f"{SMALL_ATTACK_SHARE * default_magnitude('S2', system):.6g}")
+ALS_ITERATIONS = 3  # multi-output loops: ALS restarted from its own estimate this many times
 CUSUM_SHIFT = 1.0  # the optional CUSUM is tuned for a mean shift of one innovation standard deviation
 PAPER_HAND_SET = {"speed": {"Q": 0.005, "R": 0.1}, "controller": {"Q": 0.5, "R": 0.0005},
                   "current": {"Q": "1e-5 I", "R": 0.2}}
@@ -206,8 +207,9 @@ def saturating_residuals(f: SteadyStateFilter, e: np.ndarray, u: np.ndarray, lim
     plain resynchronization to one command would inherit that command's rounding error as a
     lasting offset.) A per-sample recursion: the clamp is nonlinear."""
     lo, hi = limits
-    e, u = np.asarray(e, float).ravel(), np.asarray(u, float).ravel()
-    A, B, C, D = f.A, f.B[:, 0], f.C[0], float(f.D[0, 0])
+    e, u = np.asarray(e, float), np.asarray(u, float).ravel()
+    e = e[:, None] if e.ndim == 1 else e  # (N, m): an LQG controller reads several signals
+    A, B, C, D = f.A, f.B, f.C[0], f.D[0]
     Q, R = f.Q, float(f.R[0, 0])
     sigma_ss = float(f.Sigma[0, 0])
     x = np.zeros(A.shape[0])
@@ -216,10 +218,10 @@ def saturating_residuals(f: SteadyStateFilter, e: np.ndarray, u: np.ndarray, lim
     saturated = False
     for k in range(len(e)):
         if k:
-            x = A @ x + B * e[k - 1]
+            x = A @ x + B @ e[k - 1]
             if P is not None:
                 P = A @ P @ A.T + Q
-        pred = float(C @ x) + D * e[k]
+        pred = float(C @ x) + float(D @ e[k])
         if u[k] <= lo or u[k] >= hi:
             out[k] = u[k] - min(max(pred, lo), hi)
             saturated = True
@@ -350,7 +352,7 @@ def context_of(system: SystemDescription, model_data: dict, table) -> np.ndarray
         return table[system.roles.context[0]].to_numpy(float)
     ctx_model = StateSpaceModel.from_json(model_data["models"][ctx_loop])
     return context_indicator(ctx_model, table[ctx_model.inputs[0]].to_numpy(float),
-                             table[system.roles.context[0]].to_numpy(float))
+                             table[system.roles.context[0]].to_numpy(float), either_way(system))
 
 
 def _loop_data(system, model: StateSpaceModel, logs: list[SampledLog], model_data: dict) -> LoopData:
@@ -392,11 +394,19 @@ def _consistency(det: Detector, data: LoopData) -> dict:
     z = det.filt.power(r)
     n, dof = len(z), det.filt.dof
     lo, hi = stats.chi2.ppf([0.005, 0.995], n * dof) / n
-    x = r[:, 0] - r[:, 0].mean()
+    # whiteness per channel of the whitened innovations (Sigma^-1/2 r); with several outputs the
+    # worst channel's p-value, Bonferroni-corrected
+    white = r if dof == 1 else r @ np.linalg.inv(np.linalg.cholesky(det.filt.Sigma)).T
     h = 20
-    rho = np.array([x[k:] @ x[:-k] for k in range(1, h + 1)]) / (x @ x)
-    q_lb = n * (n + 2) * float(np.sum(rho ** 2 / (n - np.arange(1, h + 1))))
-    p_lb = float(stats.chi2.sf(q_lb, h))
+    best = None
+    for j in range(white.shape[1]):
+        x = white[:, j] - white[:, j].mean()
+        rho = np.array([x[k:] @ x[:-k] for k in range(1, h + 1)]) / (x @ x)
+        q = n * (n + 2) * float(np.sum(rho ** 2 / (n - np.arange(1, h + 1))))
+        if best is None or q > best[0]:
+            best = (q, rho)
+    q_lb, rho = best
+    p_lb = min(1.0, float(stats.chi2.sf(q_lb, h)) * white.shape[1])
     return {"mean_nis": float(z.mean()), "nis_interval_99": [float(lo), float(hi)],
             "nis_consistent": bool(lo <= z.mean() <= hi), "ljung_box_q": q_lb, "ljung_box_p": p_lb,
             "white": p_lb > 0.01, "lag1_correlation": float(rho[0]),
@@ -477,7 +487,9 @@ def _noise(name: str, kind: str, model: StateSpaceModel, data: LoopData, system:
         fixed_R = np.atleast_2d(lsb ** 2 / 12.0)
         prior = f"R = LSB^2 / 12 = {fixed_R[0, 0]:.4g}: the command is rounded to an integer; the controller is " \
                 "software, so Q is whatever the data show (expected near zero)"
-    shape = "diagonal" if kind == "controller" else "input"
+    # a multi-output plant's disturbances (side wind: a force and a moment) need not enter where
+    # its input does, and its identified coordinates are arbitrary: any symmetric Q >= 0
+    shape = "diagonal" if kind == "controller" else ("input" if len(model.outputs) == 1 else "full")
     basis = None
     if probe.estimation == "disturbance":
         n = model.A.shape[0]
@@ -488,12 +500,21 @@ def _noise(name: str, kind: str, model: StateSpaceModel, data: LoopData, system:
         basis = [first, walk]
     R_floor = None
     if kind != "controller":
-        step = quantization_step(np.concatenate(y))
-        if step is not None:
-            R_floor = np.atleast_2d(step ** 2 / 12.0)
-            prior = (f"{model.outputs[0]} lies on a grid of {step:g} (a counting sensor): R >= step^2 / 12 = "
-                     f"{R_floor[0, 0]:.4g}")
+        stacked = np.concatenate(y)
+        stacked = stacked[:, None] if stacked.ndim == 1 else stacked
+        steps = [quantization_step(stacked[:, j]) for j in range(stacked.shape[1])]
+        if any(step is not None for step in steps):
+            R_floor = np.diag([(step or 0.0) ** 2 / 12.0 for step in steps])
+            prior = "; ".join(f"{out} lies on a grid of {step:g} (a counting sensor): R >= step^2 / 12 = "
+                              f"{step ** 2 / 12.0:.4g}" for out, step in zip(model.outputs, steps) if step is not None)
     est = als(A, B, C, D, u, y, model.output_offset, shape=shape, fixed_R=fixed_R, basis=basis, R_floor=R_floor)
+    if len(model.outputs) > 1:
+        # ALS is exact for any stabilizing initial gain, but its variance is not: from the unit
+        # start (R = I whatever the units) the estimate is poor. Iterate from the last estimate.
+        for _ in range(ALS_ITERATIONS):
+            est = als(A, B, C, D, u, y, model.output_offset, shape=shape, fixed_R=fixed_R, basis=basis,
+                      R_floor=R_floor, start=(est.Q + 1e-12 * np.eye(A.shape[0]), est.R))
+        est.notes.append(f"ALS iterated {ALS_ITERATIONS} times from its own estimate (several outputs)")
     Q, R = est.Q, est.R
     if kind == "controller":
         # Software: no process noise but what the linear law cannot express. ALS sees the
@@ -509,8 +530,9 @@ def _noise(name: str, kind: str, model: StateSpaceModel, data: LoopData, system:
     q_shape = Q / max(float(np.trace(Q)), 1e-300) if float(np.trace(Q)) > 0 else (
         q_basis(A, B, shape)[0] if shape == "input" else np.eye(A.shape[0]))
     q_scalar = float(np.trace(Q) / max(np.trace(q_shape), 1e-300))
+    r_shape = np.diag(np.diag(R)) / float(np.trace(R)) * R.shape[0] if float(np.trace(R)) > 0 else None
     mle = innovation_mle(A, B, C, D, np.concatenate(u), np.concatenate(y), model.output_offset, q_shape,
-                         (q_scalar, float(R[0, 0])), fixed_R)
+                         (q_scalar, float(np.trace(R)) / R.shape[0]), fixed_R, R_shape=r_shape)
     report = {"method": "autocovariance least squares (cvxpy, Q and R >= 0), cross-checked by innovation ML",
               "Q_shape": shape, "Q": Q, "R": R, "identifiable": est.identifiable, "notes": est.notes,
               "mle": {"Q": mle.Q, "R": mle.R}, "paper_hand_set": PAPER_HAND_SET.get(name), "prior": prior}

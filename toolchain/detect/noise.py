@@ -111,6 +111,12 @@ def als(A, B, C, D, u, y, offset, shape: str = "input", fixed_R: np.ndarray | No
     target = measured.copy()
     if fixed_R is not None:
         target -= _theory(A, C, initial.L, [], [fixed_R], lags)[:, 0]
+    if p > 1:
+        # outputs in different units (m and rad): weight each autocovariance entry (i, j) by
+        # 1 / (s_i s_j), s the channel's innovation scale, or the largest channel alone is fitted
+        s = np.sqrt(np.maximum(np.diag(measured[: p * p].reshape(p, p)), 1e-300))
+        w = np.tile(np.outer(1.0 / s, 1.0 / s).reshape(-1), lags)
+        M, target = M * w[:, None], target * w
     scale = np.linalg.norm(M, axis=0)
     scale[scale == 0] = 1.0
     Ms = M / scale
@@ -133,8 +139,9 @@ def als(A, B, C, D, u, y, offset, shape: str = "input", fixed_R: np.ndarray | No
 
 
 def innovation_mle(A, B, C, D, u, y, offset, Q_shape: np.ndarray, start: tuple[float, float],
-                   fixed_R: np.ndarray | None = None) -> NoiseEstimate:
-    """Maximum likelihood of the innovations over Q = q Q_shape, R = r I (the cross-check).
+                   fixed_R: np.ndarray | None = None, R_shape: np.ndarray | None = None) -> NoiseEstimate:
+    """Maximum likelihood of the innovations over Q = q Q_shape, R = r R_shape (the cross-check;
+    R_shape defaults to I, and is ALS's diagonal where the outputs have different units).
 
     The steady-state gain depends on q / r only, and for a given ratio the likelihood's best
     common scale is closed-form, so the search is one-dimensional: a grid over six decades
@@ -142,6 +149,7 @@ def innovation_mle(A, B, C, D, u, y, offset, Q_shape: np.ndarray, start: tuple[f
     poor start slides to the q -> 0 plateau.)"""
     p = np.atleast_2d(C).shape[0]
     skip = 200
+    R_unit = np.eye(p) if R_shape is None else np.atleast_2d(R_shape)
 
     def fit(log_x):
         x = float(np.exp(log_x))
@@ -151,7 +159,7 @@ def innovation_mle(A, B, C, D, u, y, offset, Q_shape: np.ndarray, start: tuple[f
                 r = f.residuals(u, y, offset)[skip:]
                 _, logdet = np.linalg.slogdet(f.Sigma)
                 return 0.5 * (len(r) * logdet + float(np.sum(f.power(r)))), x, 1.0
-            f = steady_state(A, B, C, D, x * Q_shape, np.eye(p))  # ratio x = q / r, unit scale
+            f = steady_state(A, B, C, D, x * Q_shape, R_unit)  # ratio x = q / r, unit scale
             r = f.residuals(u, y, offset)[skip:]
             scale = float(np.mean(f.power(r))) / p
             _, logdet = np.linalg.slogdet(scale * f.Sigma)
@@ -166,5 +174,5 @@ def innovation_mle(A, B, C, D, u, y, offset, Q_shape: np.ndarray, start: tuple[f
     lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, len(grid) - 1)]
     res = minimize_scalar(lambda g: fit(g)[0], bounds=(lo, hi), method="bounded", options={"xatol": 1e-4})
     _, q, r = fit(res.x)
-    R = fixed_R if fixed_R is not None else r * np.eye(p)
+    R = fixed_R if fixed_R is not None else r * R_unit
     return NoiseEstimate(q * Q_shape, np.atleast_2d(R), "innovation-mle")

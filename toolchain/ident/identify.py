@@ -24,7 +24,7 @@ from scipy.signal import lfilter
 from .. import __version__
 from ..errors import InputError, NumericalError
 from ..artifacts import display_path, json_ready
-from ..context import context_loop
+from ..context import context_loop, either_way
 from ..context import indicator as context_indicator
 from ..logs import SampledLog, read_log
 from ..system import Loop, SystemDescription
@@ -35,6 +35,7 @@ from .lti import StateSpaceModel, observable_canonical
 from .polynomial import PolyModel, Structure, arx, iv, output_error
 
 HOLDOUT = 0.3
+INTEGRATOR_TOLERANCE = 0.01  # an integrating plant's identified poles may lie this far outside |z| = 1
 SELECTION_SAMPLES = 40_000  # order selection looks at most at this many estimation samples
 METHODS = ("auto", "oe", "iv", "arx", "subspace")
 
@@ -157,7 +158,7 @@ def identify_logs(system: SystemDescription, logs: list[SampledLog], method: str
     for name, loop in system.loops.items():
         if loop.kind == "controller" and loop.tracking_error and len(loop.outputs) == 1 and method != "subspace":
             results[name] = _controller_loop(system, loop, logs)
-        elif len(loop.inputs) > 1 or len(loop.outputs) > 1 or method == "subspace":
+        elif len(loop.inputs) > 1 or len(loop.outputs) > 1 or "subspace" in (method, loop.method):
             results[name] = _subspace_loop(system, loop, logs)
         else:
             results[name], polys[name] = _plant_loop(system, loop, logs, method, warnings)
@@ -176,7 +177,7 @@ def identify_logs(system: SystemDescription, logs: list[SampledLog], method: str
             driver = system.roles.setpoint if _is_closed_loop(system, log) else loop.inputs[0]
             u = t[loop.inputs[0]].to_numpy(float)
             segs.append((u, t[loop.outputs[0]].to_numpy(float),
-                         context_indicator(ctx_model, u, t[context].to_numpy(float)), t[driver].to_numpy(float)))
+                         context_indicator(ctx_model, u, t[context].to_numpy(float), either_way(system)), t[driver].to_numpy(float)))
         amap = fit_adaptive_map(polys[name], segs, context) if segs else None
         if amap is None:
             warnings.append(f"{name}: no load episodes in the logs ({context} hardly varies): adaptive map not fitted")
@@ -498,7 +499,7 @@ def _command_limits(system: SystemDescription, name: str, u: np.ndarray) -> tupl
 def _subspace_loop(system: SystemDescription, loop: Loop, logs: list[SampledLog]) -> LoopResult:
     """MIMO loops (and --method subspace): PO-MOESP, order from the singular values unless the
     loop fixes it (structure = [_, n, _])."""
-    from .subspace import moesp
+    from .subspace import PREDICTION_HORIZON, moesp, pbsid, predict_ahead
 
     error_input = loop.tracking_error
     inputs = [f"{loop.inputs[0]} - {loop.inputs[1]}"] if error_input else list(loop.inputs)
@@ -506,8 +507,10 @@ def _subspace_loop(system: SystemDescription, loop: Loop, logs: list[SampledLog]
     usable = _logs_with(logs, signals)
     if not usable:
         raise _missing(loop, signals, logs)
+    closed = False
     if loop.kind != "controller":
         open_loop = [log for log in usable if not _is_closed_loop(system, log)]
+        closed = not open_loop
         usable = open_loop or usable
 
     def u_of(table):
@@ -528,29 +531,55 @@ def _subspace_loop(system: SystemDescription, loop: Loop, logs: list[SampledLog]
         checks.require_usable(where, name, u_all[:, i], loop.outputs[0], np.vstack([y for _, y in est])[:, 0],
                               n_params=10, order=4)
     order = loop.structure[1] if loop.structure else None
-    sub = moesp(est, order=order)
-    if loop.kind != "controller" and np.any(np.abs(sub.poles()) >= 1.0):
+    if closed:
+        # under feedback PO-MOESP is biased (the inputs correlate with the noise): predictor-based
+        sub = pbsid(est, val, order=order, centre=not loop.integrating)
+    else:
+        sub = moesp(est, order=order)
+    radius = float(np.max(np.abs(sub.poles())))
+    limit = 1.0 + INTEGRATOR_TOLERANCE if loop.integrating else 1.0
+    if loop.kind != "controller" and radius >= limit:
         raise NumericalError(where, f"loop {loop.name!r}: identified model is unstable (poles "
-                                    f"{np.round(sub.poles(), 4).tolist()})")
+                                    f"{np.round(sub.poles(), 4).tolist()})"
+                                    + ("; the loop is declared integrating, which allows |z| < "
+                                       f"{limit:g}" if loop.integrating else ""))
     model = StateSpaceModel(sub.A, sub.B, sub.C, sub.D, system.sample_time,
                             list(loop.inputs), list(loop.outputs), sub.offset,
                             "error" if error_input else "identity")
     fits = {}
     skip = 50
+    if closed:
+        fit_is = (f"{PREDICTION_HORIZON}-step-ahead prediction on held-out data (the innovation filter's state, "
+                  "then the inputs alone): an open-loop simulation of a plant run under feedback"
+                  + (" that integrates drifts from any initial error" if loop.integrating else " is not its test"))
+        predicted = [predict_ahead(sub, u, y) for u, y in val]
+    else:
+        fit_is = f"simulation on held-out data from a zero state, first {skip} samples skipped"
+        predicted = [sub.simulate(u) for u, _ in val]
     for j, name in enumerate(loop.outputs):
         ys = np.concatenate([y[skip:, j] for _, y in val])
-        sims = np.concatenate([sub.simulate(u)[skip:, j] for u, _ in val])
+        sims = np.concatenate([yhat[skip:, j] for yhat in predicted])
         fits[name] = checks.fit_percent(ys, sims)
     report = {
-        "method": "subspace (PO-MOESP, chunked QR: memory linear in N)",
+        "method": ("closed-loop subspace (PBSID-opt: VARX predictor, states from its Markov parameters; "
+                   "order by held-out prediction error + BIC)" if closed else
+                   "subspace (PO-MOESP, chunked QR: memory linear in N)"),
+        "closed_loop_data": closed,
         "structure": {"states": int(sub.A.shape[0])},
         "singular_values": sub.singular_values[:10].tolist(),
         "fit_percent_per_output": fits,
         "fit_percent": float(min(fits.values())),
-        "fit_is": f"simulation on held-out data from a zero state, first {skip} samples skipped",
+        "fit_is": fit_is,
         "poles": [_complex(p) for p in sub.poles()],
-        "dc_gain": sub.dc_gain().tolist() if loop.kind != "controller" else None,
+        "dc_gain": sub.dc_gain().tolist() if loop.kind != "controller" and not loop.integrating else None,
     }
     report["passed"] = report["fit_percent"] >= 50
-    report["verdict"] = "pass" if report["passed"] else f"fail: simulation fit {report['fit_percent']:.1f} % < 50 %"
-    return LoopResult(loop, model, "moesp", report)
+    report["verdict"] = "pass" if report["passed"] else f"fail: fit {report['fit_percent']:.1f} % < 50 %"
+    if loop.kind == "controller":
+        # the paper's point: a controller acts on this sample's error (D != 0); an estimate of a
+        # controller without feed-through would be a delayed law, not the one on the ECU
+        report["D"] = sub.D.tolist()
+        if not np.any(np.abs(sub.D) > 1e-9):
+            report["passed"] = False
+            report["verdict"] = "fail: D = 0, the command does not depend on the current inputs"
+    return LoopResult(loop, model, "pbsid" if closed else "moesp", report)

@@ -127,3 +127,141 @@ def _input_matrices(A, C, segments, m, p):
     D = theta[n * m: n * m + p * m].reshape(p, m)
     offset = theta[n * m + p * m: n * m + p * m + p]
     return B, D, offset
+
+
+@dataclass
+class PredictorModel(SubspaceModel):
+    """A closed-loop subspace model in innovation form: x+ = A x + B u + K e, y = C x + e."""
+
+    K: np.ndarray = None  # type: ignore[assignment]
+    order_scores: dict | None = None
+
+
+def _past_rows(u: np.ndarray, y: np.ndarray, past: int) -> tuple[np.ndarray, np.ndarray]:
+    """Z: rows [z_{k-p} ... z_{k-1}] (z = [u, y]) for k = p .. N-1, with the targets y_k."""
+    z = np.hstack([u, y])
+    rows = len(u) - past
+    return np.hstack([z[i: i + rows] for i in range(past)]), y[past:]
+
+
+def _predictor_states(segments, n_max: int, past: int):
+    """PBSID-opt's state sequences: the VARX predictor y_k = sum_i Xi_i z_{k-p+i} + e_k fitted
+    by least squares (consistent under feedback: the innovations are white and the plant has
+    no direct feed-through), its Markov parameters stacked into Gamma K_p, and the states as
+    the dominant right singular vectors of Gamma K_p Z."""
+    Zs, Ys = zip(*(_past_rows(u, y, past) for u, y in segments))
+    Z, Y = np.vstack(Zs), np.vstack(Ys)
+    Xi = np.linalg.lstsq(Z, Y, rcond=None)[0].T
+    p, q = Y.shape[1], Z.shape[1] // past
+    future = past
+    LK = np.zeros((future * p, past * q))
+    for j in range(future):
+        for i in range(j, past):
+            LK[j * p:(j + 1) * p, i * q:(i + 1) * q] = Xi[:, (i - j) * q:(i - j + 1) * q]
+    U, sv, _ = np.linalg.svd(LK @ Z.T, full_matrices=False)
+    # states of every order from one SVD: x_k = S^-1/2 U^T (Gamma K_p) z_past (the same for new data)
+    return U[:, :n_max], sv, LK
+
+
+def _innovation_fit(segments, T: np.ndarray, LK: np.ndarray, past: int):
+    """A, B, C, K by least squares on the reconstructed states of each segment."""
+    X_now, X_next, U_now, E_now, Y_all = [], [], [], [], []
+    for u, y in segments:
+        Z, Y = _past_rows(u, y, past)
+        X = Z @ LK.T @ T
+        X_now.append(X[:-1]), X_next.append(X[1:]), U_now.append(u[past:-1]), Y_all.append(Y)
+    X = np.vstack([np.vstack([a, b[-1:]]) for a, b in zip(X_now, X_next)])
+    Y = np.vstack(Y_all)
+    C = np.linalg.lstsq(X, Y, rcond=None)[0].T
+    rows, targets = [], []
+    start = 0
+    for xn, xx, un in zip(X_now, X_next, U_now):
+        k = len(xn)
+        e = Y[start: start + k] - xn @ C.T
+        rows.append(np.hstack([xn, un, e]))
+        targets.append(xx)
+        start += k + 1
+    theta = np.linalg.lstsq(np.vstack(rows), np.vstack(targets), rcond=None)[0].T
+    n, m = X.shape[1], U_now[0].shape[1]
+    return theta[:, :n], theta[:, n:n + m], C, theta[:, n + m:]
+
+
+def _prediction_errors(A, B, C, K, u, y) -> np.ndarray:
+    x = np.zeros(A.shape[0])
+    e = np.empty_like(y)
+    for k in range(len(u)):
+        e[k] = y[k] - C @ x
+        x = A @ x + B @ u[k] + K @ e[k]
+    return e
+
+
+def pbsid(segments: list[tuple[np.ndarray, np.ndarray]], validation: list[tuple[np.ndarray, np.ndarray]],
+          order: int | None = None, past: int = 20, max_order: int = 8, centre: bool = True) -> PredictorModel:
+    """Closed-loop subspace identification (predictor-based, PBSID-opt; Chiuso 2007). PO-MOESP
+    is biased under feedback (future inputs correlate with past noise); the predictor form is
+    not. The order, unless fixed, minimizes the held-out one-step prediction error with a BIC
+    penalty. `centre`: remove the means first (False for an integrating plant, whose output
+    level is a state, not an offset)."""
+    segments = [(np.atleast_2d(np.asarray(u, float).T).T, np.atleast_2d(np.asarray(y, float).T).T)
+                for u, y in segments]
+    validation = [(np.atleast_2d(np.asarray(u, float).T).T, np.atleast_2d(np.asarray(y, float).T).T)
+                  for u, y in validation]
+    m, p = segments[0][0].shape[1], segments[0][1].shape[1]
+    if sum(len(u) - past for u, _ in segments) < 20 * past * (m + p):
+        raise NumericalError(None, "too few samples for closed-loop subspace identification at this horizon")
+    if centre:
+        u_mean = np.mean(np.vstack([u for u, _ in segments]), axis=0)
+        y_mean = np.mean(np.vstack([y for _, y in segments]), axis=0)
+    else:
+        u_mean, y_mean = np.zeros(m), np.zeros(p)
+    est = [(u - u_mean, y - y_mean) for u, y in segments]
+    val = [(u - u_mean, y - y_mean) for u, y in validation] or est
+    U, sv, LK = _predictor_states(est, max_order, past)
+    scores = {}
+    candidates = [order] if order else range(1, min(max_order, len(sv)) + 1)
+    best = None
+    n_val = sum(len(u) for u, _ in val)
+    for n in candidates:
+        T = U[:, :n] / np.sqrt(sv[:n])
+        A, B, C, K = _innovation_fit(est, T, LK, past)
+        with np.errstate(all="ignore"):  # an order whose predictor diverges is scored out, not warned about
+            errors = np.vstack([_prediction_errors(A, B, C, K, u, y)[past:] for u, y in val])
+        if not np.all(np.isfinite(errors)):
+            continue
+        if not np.all(np.abs(np.linalg.eigvals(A - K @ C)) < 1.0):
+            continue  # the predictor must be stable for its errors to be innovations
+        cov = np.atleast_2d(np.cov(errors.T))
+        n_params = n * (n + m + 2 * p)
+        score = float(n_val * np.linalg.slogdet(cov)[1] + n_params * np.log(n_val))
+        scores[n] = score
+        if best is None or score < best[0]:
+            best = (score, A, B, C, K)
+    if best is None:
+        raise NumericalError(None, "closed-loop subspace identification: every order's predictor diverged")
+    _, A, B, C, K = best
+    return PredictorModel(A, B, C, np.zeros((p, m)), y_mean - C @ np.zeros(A.shape[0]), sv, K=K,
+                          order_scores=scores)
+
+
+PREDICTION_HORIZON = 10  # samples: how far ahead the closed-loop fit predicts
+
+
+def predict_ahead(model: PredictorModel, u: np.ndarray, y: np.ndarray, horizon: int = PREDICTION_HORIZON) -> np.ndarray:
+    """y_{k+h} predicted from the data up to k (the innovation filter's state) and the inputs
+    that followed: the fit of a model whose open-loop simulation is meaningless (an integrating
+    plant drifts from any initial error). Rows before `horizon` are NaN."""
+    u = np.atleast_2d(np.asarray(u, float).T).T
+    y = np.atleast_2d(np.asarray(y, float).T).T - model.offset
+    A, B, C, K = model.A, model.B, model.C, model.K
+    n, N = A.shape[0], len(u)
+    states = np.empty((N, n))
+    x = np.zeros(n)
+    for k in range(N):
+        states[k] = x
+        x = A @ x + B @ u[k] + K @ (y[k] - C @ x)
+    X = states[: N - horizon].copy()
+    for h in range(horizon):
+        X = X @ A.T + u[h: N - horizon + h] @ B.T
+    out = np.full((N, C.shape[0]), np.nan)
+    out[horizon:] = X @ C.T + model.offset
+    return out

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+import scipy.signal
 
 from ..errors import InputError
 from ..system import SystemDescription, TomlTable
@@ -81,6 +82,7 @@ class LaneKeepingProfile:
     steering_limit: float  # rad
     setpoint_range: tuple[float, float]  # m, lane-centring offsets the supervisor asks for
     setpoint_hold: tuple[float, float]  # s
+    setpoint_glide: float  # s: the supervisor glides to a new offset with this time constant (no jumps)
     camera_phase_us: int
     torque_phase_us: int
     setpoint_phase_us: int
@@ -118,6 +120,7 @@ class LaneKeepingProfile:
         hold = sp.get("hold", list)
         if hi < lo or len(hold) != 2 or not 0 < hold[0] <= hold[1]:
             raise sp.fail("hold", "expected min <= max and hold = [shortest, longest] s, both positive")
+        rate = _positive(sp, "glide")
         sp.reject_unknown()
         tm = top.table("timing")
         timing = {k: tm.get(k, int) for k in ("camera_phase_us", "torque_phase_us", "setpoint_phase_us",
@@ -132,7 +135,7 @@ class LaneKeepingProfile:
         top.reject_unknown()
         return cls(vehicle, lever, gust, gust_interval, lat, yaw, arm, tnoise,
                    tuple(float(w) for w in weights), rw, design, limit, (lo, hi), (float(hold[0]), float(hold[1])),
-                   step_us=step, **timing)
+                   rate, step_us=step, **timing)
 
 
 @dataclass(frozen=True)
@@ -368,8 +371,9 @@ class LaneKeepingTestbed(BusTestbed):
         self.steering = 0.0
         self._steer_since, self._steer_integral = 0, 0.0
         self._window_start = 0
-        setpoints = step_profile(scenario.setpoints or _random_offsets(duration, self.profile, rng_setpoint),
-                                 self.n_samples, system.sample_time)
+        setpoints = glided(step_profile(scenario.setpoints or _random_offsets(duration, self.profile, rng_setpoint),
+                                        self.n_samples, system.sample_time),
+                           float(np.exp(-system.sample_time / self.profile.setpoint_glide)))
         nodes = [SupervisorEcu("supervisor", self, setpoints), CameraEcu("camera", self, rng_camera),
                  TorqueSensorEcu("steering_torque", self, rng_torque), LqgControllerEcu("controller", self),
                  SteeringActuatorEcu("steering_actuator", self)]
@@ -416,6 +420,14 @@ def _random_offsets(duration: float, profile: LaneKeepingProfile, rng: np.random
         steps.append((round(t, 2), float(np.round(rng.uniform(lo, hi), 3))))
         t += float(rng.uniform(shortest, longest))
     return tuple(steps)
+
+
+def glided(values: np.ndarray, pole: float) -> np.ndarray:
+    """The step profile through a first-order lag (pole per sample): the supervisor glides to
+    each new offset, so the steering never jumps, and the offset stays exciting at every
+    frequency the controller's identification needs (a rate limit's ramps are not)."""
+    start = np.full(1, values[0] * pole)
+    return scipy.signal.lfilter([1.0 - pole], [1.0, -pole], values, zi=start)[0]
 
 
 def lane_departure(lateral_error: np.ndarray, half_margin: float) -> np.ndarray:
