@@ -49,9 +49,9 @@ bench: venv .venv-bench/bin/python
 	$(BIN)/python bench/localize.py
 	$(BIN)/python bench/codegen.py
 
-# Regenerate the committed reference logs with the commands written in datasets/dc_motor/README.md.
+# Regenerate the committed reference logs with the commands written in datasets/*/README.md.
 datasets: venv
-	grep '^    idtool simulate' datasets/dc_motor/README.md | sed 's|^    idtool|$(BIN)/idtool|' | sh -e
+	grep -h "^    idtool simulate" datasets/*/README.md | sed "s|^    idtool|$(BIN)/idtool|" | sh -e
 
 clean:
 	rm -rf $(VENV) .pytest_cache

@@ -10,21 +10,27 @@ import pytest
 from toolchain.cli import main
 from toolchain.logs import read_log
 
-DATASET = Path(__file__).resolve().parents[1] / "datasets" / "dc_motor"
+DATASETS = Path(__file__).resolve().parents[1] / "datasets"
+DATASET = DATASETS / "dc_motor"
 
 
-def _commands() -> list[list[str]]:
-    lines = [l.strip() for l in (DATASET / "README.md").read_text().splitlines()]
+def _commands(name: str = "dc_motor") -> list[list[str]]:
+    lines = [l.strip() for l in (DATASETS / name / "README.md").read_text().splitlines()]
     return [shlex.split(l)[1:] for l in lines if l.startswith("idtool simulate ")]
 
 
 def test_readme_lists_the_three_reference_logs():
     outputs = {Path(a).name for cmd in _commands() for i, a in enumerate(cmd) if cmd[i - 1] == "-o"}
     assert outputs == {"openloop.csv", "nominal.csv", "nominal.log", "load.csv", "load.log"}
+    outputs = {Path(a).name for cmd in _commands("lane_keeping") for i, a in enumerate(cmd) if cmd[i - 1] == "-o"}
+    assert outputs == {"identify.csv", "nominal.csv", "nominal.log", "load.csv", "load.log"}
 
 
-@pytest.mark.parametrize("command", _commands(), ids=lambda c: c[c.index("--scenario") + 1])
+@pytest.mark.parametrize("command", _commands() + _commands("lane_keeping"),
+                         ids=lambda c: ("lane_keeping-" if "lane_keeping" in c else "") + c[c.index("--scenario") + 1]
+                         + ("-" + c[c.index("--duration") + 1] if "lane_keeping" in c else ""))
 def test_each_reference_log_is_regenerated_byte_for_byte(command, tmp_path, capsys):
+    dataset = DATASETS / ("lane_keeping" if "lane_keeping" in command else "dc_motor")
     redirected, targets = [], []
     for i, arg in enumerate(command):
         if i and command[i - 1] == "-o":
@@ -33,7 +39,7 @@ def test_each_reference_log_is_regenerated_byte_for_byte(command, tmp_path, caps
         redirected.append(arg)
     assert main(redirected) == 0
     for target in targets:
-        assert (tmp_path / target.name).read_bytes() == (DATASET / target.name).read_bytes(), target.name
+        assert (tmp_path / target.name).read_bytes() == (dataset / target.name).read_bytes(), target.name
 
 
 def test_reference_logs_are_usable(system):

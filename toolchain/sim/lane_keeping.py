@@ -173,6 +173,21 @@ def lqg_design(profile: LaneKeepingProfile, Ts: float) -> LqgDesign:
     return LqgDesign(Ad, Bd, C, np.asarray(K), np.asarray(L))
 
 
+def controller_model(law: LqgDesign) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The controller ECU's law as one state-space system from [offset, e1, e2] to the steering
+    (its state: the predicted estimate): what identification of the controller should recover.
+    x+ = x- + L (y - C x-);  u = -K (x+ - [r, 0, 0, 0]);  x-' = A x+ + B u."""
+    A, B, C, K, L = law.A, law.B, law.C, law.K, law.L
+    n = A.shape[0]
+    correct = np.eye(n) - L @ C
+    closed = A - B @ K
+    Ac = closed @ correct
+    Bc = np.hstack([B * K[0, 0], closed @ L])
+    Cc = -K @ correct
+    Dc = np.hstack([K[:, :1], -K @ L])
+    return Ac, Bc, Cc, Dc
+
+
 def _zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     n, m = B.shape
     M = np.zeros((n + m, n + m))
@@ -436,5 +451,5 @@ def lane_departure(lateral_error: np.ndarray, half_margin: float) -> np.ndarray:
     return np.abs(np.asarray(lateral_error, float)) > half_margin
 
 
-__all__ = ["LaneKeepingTestbed", "LaneKeepingProfile", "VehicleParameters", "discrete_model", "lqg_design",
-           "lane_departure"]
+__all__ = ["LaneKeepingTestbed", "LaneKeepingProfile", "VehicleParameters", "controller_model", "discrete_model",
+           "lqg_design", "lane_departure"]

@@ -1,0 +1,186 @@
+"""The paper's second system, automated lane keeping, through the same pipeline (issue 8).
+
+Fig. 6 and Fig. 7 of the paper are checked on the physics here and on the detectors in
+test_lane_keeping_pipeline.py; identification and calibration of the 4-state MIMO plant, the LQG
+controller (D != 0) and the steering-torque context are checked against the true models."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from toolchain.cli import main
+from toolchain.errors import InputError
+from toolchain.ident.lti import StateSpaceModel
+from toolchain.ident.subspace import moesp
+from toolchain.logs import read_log
+from toolchain.sim import sampled, scenario, simulate
+from toolchain.sim.lane_keeping import (LaneKeepingProfile, controller_model, discrete_model, lane_departure,
+                                        lqg_design)
+from toolchain.system import load_system
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = REPO / "datasets" / "lane_keeping"
+LANE_MARGIN = 0.95  # m: a 3.7 m lane, a 1.8 m wide car centred in it
+FREQUENCIES = np.array([0.3, 1.0, 3.0, 10.0])  # rad/s, up to a third of Nyquist (31 rad/s)
+
+
+@pytest.fixture(scope="module")
+def lk():
+    return load_system("lane_keeping")
+
+
+@pytest.fixture(scope="module")
+def profile(lk):
+    return LaneKeepingProfile.from_system(lk)
+
+
+def _response(A, B, C, D, w, Ts):
+    z = np.exp(1j * w * Ts)
+    return C @ np.linalg.solve(z * np.eye(A.shape[0]) - A, B) + D
+
+
+def _straight(lk, name, duration, window, seed=4):
+    """A scenario on the lane centre (offset 0) so that the attack's effect is the only one."""
+    scen = replace(scenario(name, duration, attack_window=window, system=lk), setpoints=((0.0, 0.0),))
+    return sampled(simulate(lk, scen, duration, seed)).samples
+
+
+def test_description_declares_a_mimo_plant_an_lqg_controller_and_torque_context(lk, system):
+    assert lk.loops["lateral"].outputs == ("lateral_error", "yaw_error") and lk.loops["lateral"].integrating
+    assert not lk.loops["controller"].tracking_error and len(lk.loops["controller"].inputs) == 3
+    assert system.loops["controller"].tracking_error  # the DC motor's PID acts on setpoint - speed
+    assert lk.loops["torque"].load_direction == "either"
+
+
+def test_bad_scenarios_table_names_the_key(tmp_path):
+    text = (DATA / "system.toml").read_text().replace('kind = "offset"\nmagnitude = 0.2', 'kind = "sideways"\nmagnitude = 0.2')
+    (tmp_path / "system.toml").write_text(text)
+    (tmp_path / "lane_keeping.dbc").write_bytes((DATA / "lane_keeping.dbc").read_bytes())
+    with pytest.raises(InputError) as err:
+        load_system(tmp_path / "system.toml")
+    assert "scenarios.sensor.kind" in str(err.value) and "must be one of" in str(err.value)
+
+
+def test_same_seed_same_bus(lk):
+    a = simulate(lk, scenario("S4", 6.0, system=lk), 6.0, 3)
+    b = simulate(lk, scenario("S4", 6.0, system=lk), 6.0, 3)
+    assert [(f.t_us, f.can_id, f.data) for f in a.frames] == [(f.t_us, f.can_id, f.data) for f in b.frames]
+    assert sum(f.injected for f in a.frames) > 0
+
+
+def test_fig6_internal_sensor_bias_moves_the_vehicle_by_its_size(lk):
+    """Fig. 6(a): a +0.2 m bias on the camera's lateral error after t = 5 s puts the vehicle
+    0.2 m the other way: the controller centres what it is told."""
+    t = _straight(lk, "S2", 20.0, (5.0, 20.0))
+    before = t.true_lateral_error[(t.t > 2) & (t.t < 5)].mean()
+    after = t.true_lateral_error[(t.t > 10) & (t.t < 20)].mean()
+    assert abs(before) < 0.03
+    assert after == pytest.approx(-0.2, abs=0.03)
+    assert t.lateral_error[(t.t > 10)].mean() == pytest.approx(0.0, abs=0.03)  # what the camera reports
+
+
+def test_fig7_injected_steering_drives_the_vehicle_out_of_its_lane(lk):
+    """Fig. 7(a): the attacker's steering frames at 10x the loop rate are all applied (the
+    actuator rejects only commands closer than 10 ms): the vehicle leaves its lane within
+    seconds, while the legitimate controller keeps sending its own commands."""
+    t = _straight(lk, "S8", 12.0, (5.0, 12.0))
+    assert not lane_departure(t.true_lateral_error[t.t < 5], LANE_MARGIN).any()
+    out = np.flatnonzero(lane_departure(t.true_lateral_error, LANE_MARGIN))
+    assert out.size and 5.0 < t.t.iloc[out[0]] < 8.0
+    result = simulate(lk, replace(scenario("S8", 12.0, attack_window=(5.0, 12.0), system=lk),
+                                  setpoints=((0.0, 0.0),)), 12.0, 4)
+    steering_id = lk.signals["steering"].can_id
+    genuine = [f for f in result.frames if f.can_id == steering_id and not f.injected]
+    injected = [f for f in result.frames if f.can_id == steering_id and f.injected]
+    assert len(genuine) == 120 and len(injected) > 9 * 60
+
+
+@pytest.fixture(scope="module")
+def identified(tmp_path_factory):
+    out = tmp_path_factory.mktemp("lk") / "model.json"
+    assert main(["identify", "--system", "lane_keeping", "-o", str(out)]) == 0
+    return json.loads(out.read_text()), out
+
+
+def test_identify_recovers_the_four_state_plant_from_closed_loop_logs(identified, lk, profile):
+    data, _ = identified
+    model = StateSpaceModel.from_json(data["models"]["lateral"])
+    assert data["validation"]["lateral"]["closed_loop_data"] and model.n_states == 4
+    Ad, Bd, C = discrete_model(profile, lk.sample_time)
+    poles = np.sort_complex(model.poles())
+    true = np.sort_complex(np.linalg.eigvals(Ad))
+    assert np.all(np.abs(poles[2:] - 1.0) < 0.01)  # the two integrators (heading, lateral position)
+    assert np.max(np.abs(poles[:2] - true[:2])) < 0.15  # the fast lateral/yaw pair, |z| ~ 0.5: weakly excited
+    for w in FREQUENCIES:
+        ratio = _response(model.A, model.B, model.C, model.D, w, lk.sample_time) / _response(Ad, Bd, C, 0, w, lk.sample_time)
+        assert np.all(np.abs(np.abs(ratio) - 1.0) < 0.15), (w, ratio)
+        assert np.all(np.abs(np.angle(ratio, deg=True)) < 10.0), (w, ratio)
+
+
+def test_po_moesp_on_the_same_closed_loop_data_is_biased(lk, profile):
+    """Why identify uses the predictor-based method: the feedback biases PO-MOESP."""
+    t = read_log(DATA / "identify.csv", lk).samples
+    u, y = t[["steering"]].to_numpy(), t[["lateral_error", "yaw_error"]].to_numpy()
+    biased = moesp([(u, y)], order=4)
+    Ad, Bd, C = discrete_model(profile, lk.sample_time)
+    worst = max(float(np.max(np.abs(np.abs(_response(biased.A, biased.B, biased.C, biased.D, w, lk.sample_time)
+                                            / _response(Ad, Bd, C, 0, w, lk.sample_time)) - 1.0)))
+                for w in FREQUENCIES)
+    assert worst > 0.5
+
+
+def test_identify_recovers_the_lqg_controller_with_feedthrough(identified, lk, profile):
+    data, _ = identified
+    model = StateSpaceModel.from_json(data["models"]["controller"])
+    Ac, Bc, Cc, Dc = controller_model(lqg_design(profile, lk.sample_time))
+    assert model.inputs == ["lane_offset", "lateral_error", "yaw_error"] and model.input_transform == "identity"
+    assert np.max(np.abs(model.D - Dc)) < 0.01 * np.max(np.abs(Dc)) and np.all(np.abs(model.D) > 0.01)
+    assert data["validation"]["controller"]["passed"]
+    assert np.max(np.abs(np.sort_complex(model.poles()) - np.sort_complex(np.linalg.eigvals(Ac)))) < 0.01
+    for w in FREQUENCIES:
+        ratio = _response(model.A, model.B, model.C, model.D, w, lk.sample_time) / _response(Ac, Bc, Cc, Dc, w, lk.sample_time)
+        assert np.all(np.abs(ratio - 1.0) < 0.02), (w, ratio)
+
+
+def test_identify_models_the_steering_torque_from_the_steering(identified, lk, profile):
+    data, _ = identified
+    model = StateSpaceModel.from_json(data["models"]["torque"])
+    Ad, _, _ = discrete_model(profile, lk.sample_time)
+    fast = np.sort_complex(np.linalg.eigvals(Ad))[:2]  # the front-axle force follows the lateral/yaw modes
+    poles = model.poles()
+    assert all(np.min(np.abs(poles - p)) < 0.02 for p in fast)
+
+
+@pytest.fixture(scope="module")
+def calibrated(identified, tmp_path_factory):
+    _, model = identified
+    out = tmp_path_factory.mktemp("lk") / "calibration.json"
+    assert main(["calibrate", "--system", "lane_keeping", "--model", str(model), "--pfa", "1e-6", "-o", str(out)]) == 0
+    return json.loads(out.read_text())
+
+
+def test_calibrate_tunes_a_two_output_chi_square_detector(calibrated, lk, profile):
+    det = calibrated["detectors"]["lateral"]
+    assert det["dof"] == 2
+    assert det["threshold"].get("g", det["threshold"].get("b")) >= stats.chi2.isf(1e-6, 2) - 1e-9
+    report = det["report"]
+    assert report["consistency"]["accepted"]  # mean NIS in its 99 % interval around 2, white
+    R = np.asarray(det["R"])
+    assert R[0, 0] == pytest.approx(profile.lateral_noise_std ** 2, rel=0.1)  # the camera's noise
+    assert R[1, 1] == pytest.approx(profile.yaw_noise_std ** 2, rel=0.1)
+
+
+def test_context_aware_detector_ignores_side_wind(calibrated):
+    """The paper's point on the second system: side wind moves the vehicle as a sensor attack
+    would; the steering torque tells them apart."""
+    options = {(o["estimation"], o["threshold"]): o for o in calibrated["detectors"]["lateral"]["report"]["options"]}
+    chosen = calibrated["detectors"]["lateral"]["report"]["chosen"]
+    assert options[("fixed", "fixed")]["false_alarms_under_load"] > 100
+    assert options[(chosen["estimation"], chosen["threshold"])]["false_alarms_under_load"] == 0
+    assert options[(chosen["estimation"], chosen["threshold"])]["S2_detected"]
