@@ -19,7 +19,7 @@ import numpy as np
 from .. import __version__
 from ..artifacts import display_path
 from ..context import context_loop
-from ..detect.calibrate import TRANSIENT, Detector, load_detectors, load_model, _read_artifact
+from ..detect.calibrate import Detector, load_detectors, load_model, warmup_samples, _read_artifact
 from ..ident.lti import StateSpaceModel
 from ..logs import read_log
 from ..system import SystemDescription
@@ -225,7 +225,7 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
     return IdsConfig(
         system=system.name, sample_time_us=int(round(system.sample_time * 1e6)),
         ids_sample_last=system.platform.ids_sample == "last", anchor=index[system.roles.sample_anchor],
-        signals=_layouts(system, logs), loops=loops, context=context, warmup=TRANSIENT,
+        signals=_layouts(system, logs), loops=loops, context=context, warmup=warmup_samples(system),
         lead=max([lp.lead for lp in loops] + [0]), pattern_window=int(loc["pattern_window_samples"]),
         context_band=float(F32(band if band is not None else np.inf)),
         rows=loc["rows"],

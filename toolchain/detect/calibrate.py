@@ -43,6 +43,13 @@ SCHEDULE_LEAD = 2  # samples the load gain starts before the context crosses c0:
 SCHEDULE_CHANGE_WINDOW = 5  # samples: the span a load change is judged over (about half the plant's time constant)
 SCHEDULE_QUANTILE = 0.999  # the load gain runs where the context exceeds this quantile of the nominal context
 TRANSIENT = 100  # samples skipped at the start of each log while the filter converges
+TRANSIENT_SECONDS = 5.0  # the same for a run the IDS watches (the DC motor's 100 samples at 50 ms)
+
+
+def warmup_samples(system: SystemDescription) -> int:
+    """Samples at the start of a run in which the IDS raises no alarm (filters converging):
+    5 s whatever the sample time, so that an attack at t = 7 s is watched on every system."""
+    return int(round(TRANSIENT_SECONDS / system.sample_time))
 DETECTION_WINDOW = 10  # an attack counts as detected when an alarm comes within this many samples
 SMALL_ATTACK_SHARE = 0.3  # the "small" S2 bias the optional CUSUM is shown on: 30 % of the default
 
@@ -670,6 +677,9 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float
     # hold the load gain until an error of the load-context state would have decayed to 1 %
     # under the model's own dynamics (its slowest pole)
     slowest = float(np.max(np.abs(np.linalg.eigvals(det.model.A))))
+    if not 0 < slowest < 1:  # an integrating plant: the filter's error dynamics set the decay
+        f = det.filt
+        slowest = float(np.max(np.abs(np.linalg.eigvals(f.A - f.L @ f.C))))
     det.schedule_hold = int(np.ceil(np.log(0.01) / np.log(slowest))) if 0 < slowest < 1 else SCHEDULE_MIN_SPAN
     # the way a load moves the output: the mean fixed-B residual over the load episodes; the rule
     # is used only where every episode of the load logs obeys it

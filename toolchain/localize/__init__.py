@@ -17,7 +17,7 @@ from ..detect.calibrate import load_detectors, load_model
 from ..errors import InputError
 from ..system import SystemDescription, with_platform
 from .montecarlo import PATTERN_WINDOW, RUN_DURATION, SCENARIOS, plan, run_all
-from .table import PAPER_COLUMNS, compare_with_paper, derive, quality
+from .table import PAPER_COLUMNS, compare_with_paper, derive, paper_claims, quality
 
 
 def localize(system: SystemDescription, system_arg: str, calibration: str, model: str, runs: int, seed: int,
@@ -34,6 +34,7 @@ def localize(system: SystemDescription, system_arg: str, calibration: str, model
     table = derive(records, system)
     return {"system": system.name, **table, "pattern_window_samples": PATTERN_WINDOW,
             "quality": quality(records, table, system), "paper_table_ii": compare_with_paper(table, system),
+            "paper_claims": paper_claims(records, system),
             "platform": asdict(system.platform), "platform_changes": list(platform),
             "source": {"calibration": display_path(calibration),
                        "calibration_sha256": hashlib.sha256(Path(calibration).read_bytes()).hexdigest(),
@@ -70,6 +71,11 @@ def to_markdown(result: dict) -> str:
         ours = "; ".join(f"[{_bits(o['pattern'])}] {', '.join(o['scenarios'])}" for o in c["ours"]) or "not observed"
         lines.append(f"| {_bits(c['paper_pattern'])} | {c['attack']} | {'yes' if c['load'] else 'no'} | {ours} | "
                      f"{'yes' if c['agrees'] else 'no'} |")
+    lines += ["", "## The paper's claims (Figs. 6 and 7), on every run of the scenario", "",
+              "| figure | claim | holds in |", "|---|---|---|"]
+    for c in result.get("paper_claims", []):
+        extra = f"; median excursion {c['median_excursion']:.3g}" if "median_excursion" in c else ""
+        lines.append(f"| {c['figure']} | {c['claim']} | {c['holds']} of {c['runs']} runs ({c['share']:.0%}){extra} |")
     q = result["quality"]
     lines += ["", f"## Held-out runs ({q['held_out_runs']})", "",
               "| scenario | runs | detected | delay median | delay p95 | localized | false alarms/h | baseline detected | baseline FA/h |",

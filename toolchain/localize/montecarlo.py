@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from ..detect.calibrate import TRANSIENT, Detector, context_of, load_detectors, load_model, loop_data
+from ..detect.calibrate import Detector, context_of, load_detectors, load_model, loop_data, warmup_samples
 from ..detect.kalman import steady_state
 from ..sim import sampled, scenario, simulate
 from ..sim.scenarios import LoadEpisode, default_magnitude, scenario_defaults
@@ -102,6 +102,7 @@ class Evaluator:
         pfa = float(json.loads(Path(calibration).read_text())["pfa"])
         plant = next(n for n, lp in self.system.loops.items() if lp.kind == "plant")
         self.baseline = baseline_detector(self.detectors[plant], pfa)
+        self.warmup = warmup_samples(self.system)
 
     def scenario_of(self, spec: RunSpec):
         scen = scenario(spec.scenario, spec.duration, spec.magnitude, spec.attack_window, system=self.system)
@@ -117,24 +118,27 @@ class Evaluator:
         for name, det in self.detectors.items():
             d = loop_data(self.system, det, log, self.model_data)
             f = det.alarms(d.u[0], d.y[0], d.c[0])
-            f[:TRANSIENT] = False
+            f[:self.warmup] = False
             flags[name] = f
         plant = self.baseline.name
         d = loop_data(self.system, self.baseline, log, self.model_data)
         flags_base = self.baseline.alarms(d.u[0], d.y[0], None)
-        flags_base[:TRANSIENT] = False
+        flags_base[:self.warmup] = False
         c = context_of(self.system, self.model_data, log.samples)
         attacked = log.samples["true_attack"].to_numpy() == 1
         record = {"spec": asdict(spec), **truth(self.system, spec.scenario), "samples": n,
                   "plant_loop": plant}
+        truth_column = f"true_{self.system.roles.plant_outputs[0]}"
+        if attacked.any() and truth_column in log.samples:
+            record["excursion"] = float(np.max(np.abs(log.samples[truth_column].to_numpy()[attacked])))
         latency = max(det.schedule_lead for det in self.detectors.values())
-        record.update(_observe(flags, c, attacked, n, latency))
-        record["baseline"] = _observe({plant: flags_base}, c, attacked, n, 0)
+        record.update(_observe(flags, c, attacked, n, latency, self.warmup))
+        record["baseline"] = _observe({plant: flags_base}, c, attacked, n, 0, self.warmup)
         return record
 
 
 def _observe(flags: dict[str, np.ndarray], c: np.ndarray | None, attacked: np.ndarray, n: int,
-             latency: int) -> dict:
+             latency: int, warmup: int) -> dict:
     """First alarm after the attack starts (within the attack and PATTERN_WINDOW after), the
     pattern over PATTERN_WINDOW samples from it, the context there, and false alarms outside the
     attack and its AFTERMATH (the loop settling back once the bias is gone). The delay counts
@@ -142,7 +146,7 @@ def _observe(flags: dict[str, np.ndarray], c: np.ndarray | None, attacked: np.nd
     detectors' decision latency (a scheduled detector's lead)."""
     any_alarm = np.any(list(flags.values()), axis=0)
     outside = np.ones(n, bool)
-    outside[:TRANSIENT] = False
+    outside[:warmup] = False
     out = {"first_alarm": None, "delay": None, "pattern": None, "context_in_window": None}
     if attacked.any():
         a0, a1 = int(np.argmax(attacked)), int(n - np.argmax(attacked[::-1]))
@@ -159,7 +163,7 @@ def _observe(flags: dict[str, np.ndarray], c: np.ndarray | None, attacked: np.nd
     out["false_alarm_events"] = int(np.count_nonzero(fa[1:] & ~fa[:-1]) + int(fa[0]))
     out["monitored_samples"] = int(outside.sum())
     if c is not None:
-        clean = c[TRANSIENT:]
+        clean = c[warmup:]
         out["context_q999"] = float(np.quantile(clean, 0.999))
     return out
 

@@ -180,6 +180,43 @@ def quality(records: list[dict], table: dict, system: SystemDescription) -> dict
             "confusion": {t: dict(sorted(c.items())) for t, c in sorted(confusion.items())}}
 
 
+def paper_claims(records: list[dict], system: SystemDescription) -> list[dict]:
+    """The paper's two observations (Figs. 6 and 7, made on lane keeping; they hold for any
+    loop by Section IV's reasoning), checked on every run of the scenario: an internal sensor
+    attack (S2) is flagged by the plant residual; an external controller attack (S8) leaves the
+    plant residual quiet -- the plant obeys its physics, fed the attacker's commands -- and is
+    flagged by the controller residual, while (where the system names a safe band) it drives
+    the plant output out of it."""
+    from ..sim.scenarios import scenario_defaults
+
+    kinds = {lp.kind: name for name, lp in system.loops.items()}
+    plant, controller = kinds.get("plant"), kinds.get("controller")
+    band = scenario_defaults(system).safe_band
+    out = []
+
+    def runs_of(name):
+        return [r for r in records if r["spec"]["scenario"] == name]
+
+    s2 = runs_of("S2")
+    if s2 and plant:
+        held = [r for r in s2 if r["pattern"] is not None and r["pattern"][plant]]
+        out.append({"figure": "Fig. 6", "claim": "an internal sensor attack (S2) is flagged by the plant residual",
+                    "runs": len(s2), "holds": len(held), "share": len(held) / len(s2)})
+    s8 = runs_of("S8")
+    if s8 and plant and controller:
+        held = [r for r in s8 if r["pattern"] is not None and not r["pattern"][plant] and r["pattern"][controller]]
+        out.append({"figure": "Fig. 7", "claim": "an external controller attack (S8) leaves the plant residual quiet "
+                                                 "and is flagged by the controller residual",
+                    "runs": len(s8), "holds": len(held), "share": len(held) / len(s8)})
+        if band is not None and all("excursion" in r for r in s8):
+            left = [r for r in s8 if r["excursion"] > band]
+            out.append({"figure": "Fig. 7", "claim": f"... and drives {system.roles.plant_outputs[0]} beyond its safe "
+                                                     f"band of {band:g} (out of the lane)",
+                        "runs": len(s8), "holds": len(left), "share": len(left) / len(s8),
+                        "median_excursion": float(np.median([r["excursion"] for r in s8]))})
+    return out
+
+
 def compare_with_paper(table: dict, system: SystemDescription) -> list[dict]:
     """Each row of the paper's Table II beside the pattern(s) we observe for the same attack
     target/class and load. The column order is mapped by loop kind: plant, controller, context

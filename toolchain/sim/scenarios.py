@@ -119,6 +119,9 @@ class ScenarioDefaults:
     injection: dict[str, AttackSpec] = field(default_factory=dict)  # masquerade overrides per signal
     load: float = DEFAULT_LOAD_TORQUE
     load_ramp: float = 0.5
+    # |first plant output| beyond this means the attack reached its goal (a vehicle out of its
+    # lane); None: the system names no such band
+    safe_band: float | None = None
 
     def spec(self, role: str, point: str, system) -> AttackSpec:
         chosen = self.sensor if role == "sensor" else self.command
@@ -164,8 +167,11 @@ def scenario_defaults(system) -> ScenarioDefaults:
             spec.reject_unknown()
     load = top.get("load", float, DEFAULT_LOAD_TORQUE)
     ramp = top.get("load_ramp", float, 0.5)
+    band = top.get("safe_band", float, None)
+    if band is not None and not band > 0:
+        raise top.fail("safe_band", "must be a positive distance from the output's centre")
     top.reject_unknown()
-    return ScenarioDefaults(sensor, command, injection, load, ramp)
+    return ScenarioDefaults(sensor, command, injection, load, ramp, band)
 
 
 def _window(duration: float) -> tuple[float, float]:
