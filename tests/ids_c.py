@@ -47,10 +47,10 @@ def frame_records(frames) -> bytes:
     return b"".join(out)
 
 
-def mailbox_bytes(loops: int) -> int:
+def mailbox_bytes(loops: int, signals: int = 4) -> int:
     """RAM of tests/c/avr_firmware.c's mailbox (command byte, input record, output record): what
     the firmware's .bss holds besides the IDS state."""
-    return 1 + 18 + 7 + 4 * loops + 8
+    return 1 + max(18, 1 + 4 * signals) + 7 + 4 * loops + 8
 
 
 def parse(raw: bytes, loops: int) -> CResult:

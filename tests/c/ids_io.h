@@ -7,7 +7,7 @@
 #include <string.h>
 #include "ids.h"
 
-#define IDS_IO_IN_MAX 18
+#define IDS_IO_IN_MAX (1 + 4 * IDS_SIGNALS > 18 ? 1 + 4 * IDS_SIGNALS : 18) /* a step record or a frame record */
 #define IDS_IO_OUT_SIZE (7 + 4 * IDS_LOOPS + 8)
 
 static inline void ids_io_put32(uint8_t *p, uint32_t v) { p[0] = (uint8_t)v; p[1] = (uint8_t)(v >> 8); p[2] = (uint8_t)(v >> 16); p[3] = (uint8_t)(v >> 24); }

@@ -116,6 +116,10 @@ class Float32Arith:
     def power_div(self, r, sigma, sigma_inv):
         return F(F(r * r) / sigma)
 
+    def square(self, t):
+        """A whitened residual's share of the power (several outputs)."""
+        return F(t * t)
+
     def scale_input(self, u, scale):
         return F(u * scale)
 
@@ -192,6 +196,12 @@ class FixedArith:
         """r^2 / sigma at full precision (64-bit): right after a reset sigma is 30000 and a
         residual of thousands is what makes the power large; the rare path can afford it."""
         return sat32((r * r) // sigma)
+
+    def square(self, t) -> int:
+        """A whitened residual (in units of its sigma, Q16) squared into a Q16 power: taken to
+        16 bits first (resolution sigma / 256, range +-128 sigma, as `power` does)."""
+        t16 = sat16(t >> 8)
+        return t16 * t16
 
     def scale_input(self, u, scale) -> int:
         return self.mul_raw(u, sat16(scale >> 2), 14)

@@ -18,7 +18,7 @@ import numpy as np
 
 from .. import __version__
 from ..artifacts import display_path
-from ..context import context_loop
+from ..context import context_loop, either_way
 from ..detect.calibrate import Detector, load_detectors, load_model, warmup_samples, _read_artifact
 from ..ident.lti import StateSpaceModel
 from ..logs import read_log
@@ -58,7 +58,7 @@ class Loop:
     kind: str  # steady | scheduled | saturating
     inputs: list[int]  # signal indices of the model inputs
     error_input: bool  # u = s[inputs[0]] - s[inputs[1]] (a controller's tracking error)
-    output: int  # signal index of the measured output
+    outputs: list[int]  # signal indices of the measured outputs
     input_form: str  # plain | scaled (u (slope c + intercept)) | additive ([u, c])
     A: np.ndarray
     B: np.ndarray
@@ -67,6 +67,9 @@ class Loop:
     K: np.ndarray
     offset: np.ndarray
     sigma_inv: np.ndarray  # p x p
+    # p > 1: W with W' W = Sigma^-1 (upper triangular), so the power r' Sigma^-1 r is |W r|^2:
+    # each component is a residual in units of its own sigma (what Q16 holds well)
+    whiten: np.ndarray | None = None
     slope: float = 0.0
     intercept: float = 1.0
     threshold_adaptive: bool = False
@@ -89,6 +92,10 @@ class Loop:
     R: float = 0.0
     P_reset: float = 0.0
     sigma_resync: float = 0.0
+
+    @property
+    def output(self) -> int:
+        return self.outputs[0]
 
     @property
     def n(self) -> int:
@@ -114,6 +121,7 @@ class ContextModel:
     C: np.ndarray
     D: np.ndarray
     offset: float
+    magnitude: bool = False  # the indicator is |deviation| (a disturbance from either side)
 
 
 @dataclass
@@ -166,8 +174,9 @@ def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
     model = det.model
     f = det.filt
     common = dict(name=det.name, inputs=[index[s] for s in model.inputs], error_input=model.input_transform == "error",
-                  output=index[model.outputs[0]], A=f32(f.A), B=f32(f.B), C=f32(f.C), D=f32(f.D), K=f32(f.K),
-                  offset=f32(model.output_offset), sigma_inv=f32(f.Sigma_inv))
+                  outputs=[index[o] for o in model.outputs], A=f32(f.A), B=f32(f.B), C=f32(f.C), D=f32(f.D), K=f32(f.K),
+                  offset=f32(model.output_offset), sigma_inv=f32(f.Sigma_inv),
+                  whiten=f32(np.linalg.cholesky(f.Sigma_inv).T) if f.dof > 1 else None)
     form = {"adaptive": "scaled", "additive": "additive"}.get(det.signal_model, "plain")
     amap = det.adaptive_map or {}
     loop = Loop(kind="steady", input_form=form, **common,
@@ -176,6 +185,8 @@ def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
         loop.threshold_adaptive, loop.a, loop.g_c0 = True, float(F32(det.threshold_a)), float(F32(det.threshold_c0))
     loop.g = float(F32(det.threshold))
     if det.limits is not None:
+        if f.dof != 1:
+            raise ValueError(f"loop {det.name!r}: the saturation-aware controller replica handles one command")
         loop.kind = "saturating"
         loop.lo, loop.hi = (float(F32(v)) for v in det.limits)
         loop.Q, loop.R = f32(f.Q), float(F32(f.R[0, 0]))
@@ -204,8 +215,6 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
     loc = _read_artifact(localization, system, "localization", "run `idtool localize` first")
     names = list(system.signals)
     index = {n: i for i, n in enumerate(names)}
-    if any(det.model.outputs.__len__() != 1 for det in detectors.values()):
-        raise ValueError("codegen supports single-output loops")  # every loop of the systems we ship
     loops = [_loop(det, cal["detectors"][name], index) for name, det in detectors.items()]
     ctx_name = context_loop(system)
     context = None
@@ -214,7 +223,7 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
             raise ValueError("codegen needs a context model loop for the context indicator")
         m = StateSpaceModel.from_json(model_data["models"][ctx_name])
         context = ContextModel(index[system.roles.context[0]], index[m.inputs[0]], f32(m.A), f32(m.B), f32(m.C),
-                               f32(m.D), float(F32(m.output_offset[0])))
+                               f32(m.D), float(F32(m.output_offset[0])), either_way(system))
     expected = [f"r_{lp.name}" for lp in loops] + ([f"{system.roles.context[0]}_context"] if context else [])
     if loc.get("signals") != expected:
         raise ValueError(f"localization signals {loc.get('signals')} do not match the calibration's loops {expected}")

@@ -88,7 +88,7 @@ def avr_cycles(c_dir: Path, system: SystemDescription, scenarios: tuple[str, ...
         elf = _sections(build.elf)
     c = np.concatenate(cycles)
     result = {"cycles": c, "min": int(c.min()), "median": int(np.median(c)), "max": int(c.max()), "stack": stack,
-              "state": elf.get(".bss", 0) + elf.get(".data", 0) - ids_c.mailbox_bytes(loops),
+              "state": elf.get(".bss", 0) + elf.get(".data", 0) - ids_c.mailbox_bytes(loops, len(system.signals)),
               "trace": ", ".join(scenarios)}
     _MEASURED[key] = result
     return result, None

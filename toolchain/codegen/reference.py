@@ -126,7 +126,7 @@ class ReferenceIds:
         pred = a.add(self._dot(ctx.C[0], self.xc), a.mul(self.c(ctx.D[0, 0]), u))
         c = a.sub(a.sub(s[ctx.signal], pred), a.value(ctx.offset))
         self.xc = self._matvec(ctx.A, self.xc, self._matvec(ctx.B, [u]))
-        return c
+        return a.abs(c) if ctx.magnitude else c
 
     def step(self, values) -> Output:
         a = self.a
@@ -181,13 +181,34 @@ class ReferenceIds:
             return u + [c]
         return u
 
-    def _residual(self, lp: Loop, x: list, v: list, y):
+    def _residual(self, lp: Loop, x: list, v: list, y: list) -> list:
         a = self.a
-        acc = a.add(self._dot(lp.D[0], v), self._dot(lp.C[0], x))
-        return a.sub(a.sub(y, a.value(lp.offset[0])), acc)
+        out = []
+        for i, yi in enumerate(y):
+            acc = a.add(self._dot(lp.D[i], v), self._dot(lp.C[i], x))
+            out.append(a.sub(a.sub(yi, a.value(lp.offset[i])), acc))
+        return out
 
-    def _update(self, x: list, gain, r) -> list:
-        return [self.a.add(xi, self.a.mul(self.c(gain[j, 0]), r)) for j, xi in enumerate(x)]
+    def _update(self, x: list, gain, r: list) -> list:
+        """x_j + sum_i gain[j, i] r_i, left to right, the zero gains left out (as in the C)."""
+        a, out = self.a, []
+        for j, xj in enumerate(x):
+            for i, ri in enumerate(r):
+                if gain[j, i] != 0 and self.c(gain[j, i]) is not None:
+                    xj = a.add(xj, a.mul(self.c(gain[j, i]), ri))
+            out.append(xj)
+        return out
+
+    def _power(self, lp: Loop, r: list):
+        """r' Sigma^-1 r: one output as r^2 Sigma^-1; several as |W r|^2 (W' W = Sigma^-1)."""
+        a = self.a
+        if lp.whiten is None:
+            return a.power(r[0], lp.sigma_inv[0, 0])
+        t = self._matvec(lp.whiten, r)
+        z = a.square(t[0])
+        for ti in t[1:]:
+            z = a.add(z, a.square(ti))
+        return z
 
     def _coast(self, lp: Loop, st: _LoopState):
         """A missing sample: the time update with the last input, nothing learned."""
@@ -206,7 +227,7 @@ class ReferenceIds:
 
     def _filter(self, lp: Loop, st: _LoopState, s: list, c, k: int, raw_ahead: list, learn: bool):
         a = self.a
-        u, y = self._u(lp, s), s[lp.output]
+        u, y = self._u(lp, s), [s[o] for o in lp.outputs]
         loaded = False
         if lp.kind == "scheduled":
             loaded = self._load_context(lp, st, u, y, c, k, raw_ahead, learn)
@@ -217,8 +238,8 @@ class ReferenceIds:
             st.x = self._update(st.x, lp.K_load if loaded else lp.K, r)
         st.v_prev = v
         if loaded:
-            r = a.mul(self.c(lp.to_nominal[0, 0]), r)
-        return a.power(r, lp.sigma_inv[0, 0])
+            r = self._matvec(lp.to_nominal, r)
+        return self._power(lp, r)
 
     def _load_context(self, lp: Loop, st: _LoopState, u: list, y, c, k: int, raw_ahead: list, learn: bool) -> bool:
         """Detector.load_context, decided causally at sample k with c known up to k + lead."""
@@ -231,7 +252,7 @@ class ReferenceIds:
         if raw_ahead[0]:
             st.last_loaded = k
         context = (st.last_loaded is not None and k - st.last_loaded <= lp.hold) or any(raw_ahead[: lp.lead + 1])
-        rr = a.neg(r0) if lp.load_sign < 0 else r0
+        rr = a.neg(r0[0]) if lp.load_sign < 0 else r0[0]  # the direction rules: one output only
         level = a.value(lp.level)
         w = lp.change_window
         opposing, restoring = bool(rr < a.neg(level)), False
@@ -286,7 +307,7 @@ class ReferenceIds:
         r = a.sub(y, pred)
         if st.P is None:
             if learn:
-                st.x = self._update(st.x, lp.K, r)
+                st.x = self._update(st.x, lp.K, [r])
             return a.power(r, lp.sigma_inv[0, 0])
         n = lp.n
         pc = [self._dot(lp.C[0], st.P[i]) for i in range(n)]  # P C' (P symmetric)
