@@ -66,22 +66,36 @@ def identification_figures(system: SystemDescription, model_data: dict, detector
         m = StateSpaceModel.from_json(model_data["models"][name])
         d = loop_data(system, det, log, model_data)
         u, y = d.u[0], d.y[0]
-        sim = predicted(m, u) if u.ndim == 1 else None
-        r = det.residuals(u, y, d.c[0])[TRANSIENT:, 0]
+        single = y.ndim == 1
+        loop = system.loops[name]
+        # a model run under feedback that integrates has no meaningful open-loop simulation:
+        # show the filter's one-step prediction instead (labelled as such)
+        sim = predicted(m, u) if single and u.ndim == 1 and not loop.integrating else None
+        residuals = det.residuals(u, y, d.c[0])
         fig, axes = plt.subplots(2, 1, figsize=(9, 5.5))
         t = log.samples["t"].to_numpy()
-        axes[0].plot(t, y, lw=0.7, label="measured")
+        if single:
+            axes[0].plot(t, y, lw=0.7, label="measured")
+        else:
+            for j, out_name in enumerate(m.outputs):
+                axes[0].plot(t, y[:, j], lw=0.7, label=f"{out_name} measured")
+                axes[0].plot(t, y[:, j] - residuals[:, j], lw=0.7, ls="--", label=f"{out_name}, filter's 1-step prediction")
+            axes[0].set_title(f"{name}: {', '.join(m.outputs)} (nominal log)")
         if sim is not None:
             fit = 100 * (1 - np.linalg.norm(y - sim) / np.linalg.norm(y - y.mean()))
             axes[0].plot(t, sim, lw=0.7, label="model, simulated from the input")
             axes[0].set_title(f"{name}: {', '.join(m.outputs)} (nominal log), simulation fit {fit:.1f} %")
-        axes[0].legend(loc="upper right")
+        axes[0].legend(loc="upper right", fontsize=7)
         axes[0].set_xlabel("t (s)")
-        x = r - r.mean()
         lags = np.arange(1, 21)
-        rho = [float(x[:-k] @ x[k:] / (x @ x)) for k in lags]
-        band = 2.5758 / np.sqrt(len(x))
-        axes[1].stem(lags, rho)
+        for j in range(residuals.shape[1]):
+            x = residuals[TRANSIENT:, j] - residuals[TRANSIENT:, j].mean()
+            rho = [float(x[:-k] @ x[k:] / (x @ x)) for k in lags]
+            axes[1].stem(lags + 0.2 * j, rho, markerfmt=f"C{j}o", linefmt=f"C{j}-",
+                         label=m.outputs[j] if residuals.shape[1] > 1 else None)
+        band = 2.5758 / np.sqrt(len(residuals) - TRANSIENT)
+        if residuals.shape[1] > 1:
+            axes[1].legend(fontsize=7)
         axes[1].axhspan(-band, band, alpha=0.2)
         axes[1].set_title("detector innovation autocorrelation (99 % band of white noise)")
         axes[1].set_xlabel("lag (samples)")
@@ -108,7 +122,8 @@ def scenario_figures(system: SystemDescription, model_data: dict, detectors: dic
             ax.semilogy(t[TRANSIENT:], g[TRANSIENT:], "r--", lw=0.9, label="threshold")
             ax.legend(loc="upper left", fontsize=7)
         if c is not None:
-            axes[-1].plot(t, c, lw=0.7, color="gray", label="context indicator (A)")
+            unit = system.signals[system.roles.context[0]].unit
+            axes[-1].plot(t, c, lw=0.7, color="gray", label=f"context indicator ({unit})")
             axes[-1].legend(loc="upper left", fontsize=7)
         for ax in axes:
             for a in scen.attacks:
@@ -119,6 +134,69 @@ def scenario_figures(system: SystemDescription, model_data: dict, detectors: dic
         axes[-1].set_xlabel("t (s); orange: attack, blue: load")
         fig.tight_layout()
         out.append((f"scenario_{name}.png", _figure_png(fig), f"{name}: residual powers and thresholds"))
+        plt.close(fig)
+    return out
+
+
+ATTACK_FIGURES = (("S2", "Fig. 6", "internal sensor attack"), ("S8", "Fig. 7", "external controller attack"))
+ATTACK_FIGURE_START = 5.0  # s, as in the paper's Figs. 6-7
+ATTACK_FIGURE_DURATION = 15.0
+
+
+def attack_figures(system: SystemDescription, model_data: dict, detectors: dict) -> list[tuple[str, bytes, str]]:
+    """The paper's Figs. 6-7 for this system: (a) the plant output the attack moves (true and as
+    measured, with the safe band where the system names one: the lane), (b) the plant residual,
+    (c) the controller residual, each power against its threshold; attack from t = 5 s, on a
+    constant setpoint so that the attack is all that moves the output."""
+    from dataclasses import replace
+
+    from .sim.scenarios import scenario_defaults
+
+    plt = _plt()
+    kinds = {lp.kind: n for n, lp in system.loops.items()}
+    band = scenario_defaults(system).safe_band
+    out_name = system.roles.plant_outputs[0]
+    out = []
+    for name, figure, what in ATTACK_FIGURES:
+        scen = scenario(name, ATTACK_FIGURE_DURATION, attack_window=(ATTACK_FIGURE_START, ATTACK_FIGURE_DURATION),
+                        system=system)
+        if system.roles.setpoint:
+            level = scenario_defaults(system).setpoint
+            if level is None:
+                log0 = sampled(simulate(system, scenario("nominal", 1.0, system=system), 1.0, SCENARIO_SEED))
+                level = float(log0.samples[system.roles.setpoint].iloc[0])
+            scen = replace(scen, setpoints=((0.0, level),))
+        log = sampled(simulate(system, scen, ATTACK_FIGURE_DURATION, SCENARIO_SEED))
+        t = log.samples["t"].to_numpy()
+        fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+        if f"true_{out_name}" in log.samples:
+            axes[0].plot(t, log.samples[f"true_{out_name}"], lw=0.9, label=f"{out_name} (true)")
+        axes[0].plot(t, log.samples[out_name], lw=0.6, alpha=0.7, label=f"{out_name} (as the bus carries it)")
+        if band is not None:
+            for edge in (-band, band):
+                axes[0].axhline(edge, color="k", ls=":", lw=0.8)
+            lo, hi = axes[0].get_ylim()
+            axes[0].set_ylim(max(lo, -4 * band), min(hi, 4 * band))
+        axes[0].set_ylabel(system.signals[out_name].unit)
+        axes[0].legend(loc="upper left", fontsize=7)
+        axes[0].set_title(f"{figure} on {system.name}: {what} ({name}) from t = {ATTACK_FIGURE_START:g} s")
+        for ax, kind in zip(axes[1:], ("plant", "controller")):
+            lname = kinds.get(kind)
+            if lname is None:
+                continue
+            det = detectors[lname]
+            d = loop_data(system, det, log, model_data)
+            z = det.residual_power(d.u[0], d.y[0], d.c[0])
+            g = det.thresholds(d.c[0], len(z))
+            warm = min(TRANSIENT, int(round(ATTACK_FIGURE_START / system.sample_time)) - 5)
+            ax.semilogy(t[warm:], np.maximum(z[warm:], 1e-4), lw=0.7, label=f"r_{lname} power ({kind} residual)")
+            ax.semilogy(t[warm:], g[warm:], "r--", lw=0.9, label="threshold")
+            ax.legend(loc="upper left", fontsize=7)
+        for ax in axes:
+            ax.axvspan(ATTACK_FIGURE_START, ATTACK_FIGURE_DURATION, color="orange", alpha=0.12)
+        axes[-1].set_xlabel("t (s); orange: attack")
+        fig.tight_layout()
+        out.append((f"attack_{name}.png", _figure_png(fig), f"{figure}: {what} ({name}) on {system.name}"))
         plt.close(fig)
     return out
 
@@ -156,7 +234,8 @@ def build(system: SystemDescription, calibration: str | Path, model: str | Path,
     detectors = load_detectors(calibration, system, model_data)
     cal = _read_artifact(calibration, system, "calibration", "run `idtool calibrate` first")
     loc = _read_artifact(localization, system, "localization", "run `idtool localize` first")
-    figures = identification_figures(system, model_data, detectors) + scenario_figures(system, model_data, detectors)
+    figures = (identification_figures(system, model_data, detectors) + attack_figures(system, model_data, detectors)
+               + scenario_figures(system, model_data, detectors))
     parts = [f"<h1>idtool report: {html.escape(system.name)}</h1>",
              f"<p>idtool {__version__}. {html.escape(system.description)}</p>", '<p id="render-check">figures: not checked</p>']
     parts.append("<h2>Identification</h2>")
@@ -177,6 +256,14 @@ def build(system: SystemDescription, calibration: str | Path, model: str | Path,
                           f"{np.asarray(d['Q']).ravel()[0]:.3g}" + (" ..." if np.asarray(d['Q']).size > 1 else ""),
                           f"{np.asarray(d['R']).ravel()[0]:.3g}", f"{d['achieved_pfa']:.2g}", f"{d['pfa_upper_95']:.2g}",
                           d["samples_used"]] for n, d in cal["detectors"].items()]))
+    parts.append("<h2>The paper's Figs. 6-7 on this system</h2>")
+    claims = loc.get("paper_claims", [])
+    if claims:
+        parts.append(_table(["figure", "claim", "holds in (all Monte Carlo runs)"],
+                            [[c["figure"], c["claim"], f"{c['holds']} of {c['runs']}"] for c in claims]))
+    for name, (png, caption) in figs.items():
+        if name.startswith("attack_"):
+            parts.append(_img(name, png, caption))
     parts.append("<h2>Scenarios: residual powers against thresholds</h2>")
     for name, (png, caption) in figs.items():
         if name.startswith("scenario_"):

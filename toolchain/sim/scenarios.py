@@ -122,6 +122,9 @@ class ScenarioDefaults:
     # |first plant output| beyond this means the attack reached its goal (a vehicle out of its
     # lane); None: the system names no such band
     safe_band: float | None = None
+    # the constant setpoint the attack figures run at (the lane centre); None: the first
+    # setpoint of a nominal run
+    setpoint: float | None = None
 
     def spec(self, role: str, point: str, system) -> AttackSpec:
         chosen = self.sensor if role == "sensor" else self.command
@@ -170,8 +173,9 @@ def scenario_defaults(system) -> ScenarioDefaults:
     band = top.get("safe_band", float, None)
     if band is not None and not band > 0:
         raise top.fail("safe_band", "must be a positive distance from the output's centre")
+    setpoint = top.get("setpoint", float, None)
     top.reject_unknown()
-    return ScenarioDefaults(sensor, command, injection, load, ramp, band)
+    return ScenarioDefaults(sensor, command, injection, load, ramp, band, setpoint)
 
 
 def _window(duration: float) -> tuple[float, float]:
