@@ -1,6 +1,8 @@
 """`idtool codegen`: the generated C against its reference, float32 and Q16 fixed point (host with
 sanitizers, and an ATmega328P under simavr); float32 against the double-precision detectors and
-fixed point against float32; robust inputs, the frame-level entry point, and a fuzz of it."""
+fixed point against float32; robust inputs, the frame-level entry point, and a fuzz of it. Every
+check runs on both shipped systems: the DC motor (single-output loops) and lane keeping (a
+two-output plant filter, an LQG controller reading three signals)."""
 
 from __future__ import annotations
 
@@ -20,7 +22,7 @@ from toolchain.codegen import ReferenceIds, build_config, render
 from toolchain.codegen.arith import to_q16
 from toolchain.codegen.reference import STATUS_FILLING, STATUS_INVALID, STATUS_JUMP
 from toolchain.codegen.render import RAW_SCALE_BITS, c_float
-from toolchain.detect.calibrate import TRANSIENT, load_detectors, load_model, loop_data
+from toolchain.detect.calibrate import load_detectors, load_model, loop_data, warmup_samples
 from toolchain.localize.montecarlo import SCENARIOS
 from toolchain.sim import sampled, scenario, simulate
 from toolchain.system import load_system
@@ -29,32 +31,32 @@ REPO = Path(__file__).resolve().parents[1]
 GEN = REPO / "generated"
 TRACE_DURATION = 20.0  # s: attack from 6.7 s to 13.3 s, after the 5 s warm-up
 F32 = np.float32
+SYSTEMS = {"dc_motor": GEN, "lane_keeping": GEN / "lane_keeping"}  # system -> its committed pipeline output
 
 
 @functools.lru_cache(maxsize=None)
-def _config():
-    system = load_system("dc_motor")
-    return system, build_config(system, GEN / "calibration.json", GEN / "model.json", GEN / "localization.json")
+def _config(system_name: str = "dc_motor"):
+    system, base = load_system(system_name), SYSTEMS[system_name]
+    return system, build_config(system, base / "calibration.json", base / "model.json", base / "localization.json")
 
 
 @functools.lru_cache(maxsize=None)
-def _trace(name: str):
-    system, _ = _config()
-    log = sampled(simulate(system, scenario(name, TRACE_DURATION), TRACE_DURATION, 11))
-    return log
+def _trace(name: str, system_name: str = "dc_motor"):
+    system, _ = _config(system_name)
+    return sampled(simulate(system, scenario(name, TRACE_DURATION, system=system), TRACE_DURATION, 11))
 
 
-def _values(log, numeric: str = "float") -> np.ndarray:
+def _values(log, numeric: str = "float", system_name: str = "dc_motor") -> np.ndarray:
     """The samples as the ECU receives them: float32, or int32 Q16 for --numeric fixed."""
-    system, _ = _config()
+    system, _ = _config(system_name)
     values = log.samples[list(system.signals)].to_numpy(float)
     if numeric == "fixed":
         return np.array([[to_q16(v) for v in row] for row in values], dtype=np.int64)
     return values.astype(F32)
 
 
-def _reference(values: np.ndarray, numeric: str = "float"):
-    _, cfg = _config()
+def _reference(values: np.ndarray, numeric: str = "float", system_name: str = "dc_motor"):
+    _, cfg = _config(system_name)
     ref = ReferenceIds(cfg, numeric)
     return [ref.step(v) for v in values]
 
@@ -76,20 +78,22 @@ NUMERICS = ("float", "fixed")
 
 @pytest.fixture(scope="module")
 def sources(tmp_path_factory):
-    """numeric -> directory of the generated C (rendered for AVR; the host build ignores __flash)."""
-    _, cfg = _config()
+    """(system, numeric) -> directory of the generated C (rendered for AVR; the host build ignores
+    __flash)."""
     out = {}
-    for numeric in NUMERICS:
-        d = tmp_path_factory.mktemp(f"ids_c_{numeric}")
-        for name, content in render(cfg, "avr", numeric).items():
-            (d / name).write_bytes(content)
-        out[numeric] = d
+    for system_name in SYSTEMS:
+        _, cfg = _config(system_name)
+        for numeric in NUMERICS:
+            d = tmp_path_factory.mktemp(f"ids_c_{system_name}_{numeric}")
+            for name, content in render(cfg, "avr", numeric).items():
+                (d / name).write_bytes(content)
+            out[system_name, numeric] = d
     return out
 
 
 @pytest.fixture(scope="module")
 def hosts(sources):
-    return {numeric: ids_c.build_host(src, src) for numeric, src in sources.items()}
+    return {key: ids_c.build_host(src, src) for key, src in sources.items()}
 
 
 @pytest.fixture(scope="module")
@@ -97,14 +101,16 @@ def avrs(sources):
     missing = ids_c.avr_tools_missing()
     if missing:
         pytest.skip(missing)
-    return {numeric: ids_c.build_avr(src, src) for numeric, src in sources.items()}
+    return {key: ids_c.build_avr(src, src) for key, src in sources.items()}
 
 
-def test_committed_c_is_what_codegen_renders():
-    _, cfg = _config()
+@pytest.mark.parametrize("system_name", SYSTEMS)
+def test_committed_c_is_what_codegen_renders(system_name):
+    _, cfg = _config(system_name)
     for target, numeric, folder in (("avr", "float", "avr"), ("avr", "fixed", "avr-fixed")):
         for name, content in render(cfg, target, numeric).items():
-            assert (GEN / folder / name).read_bytes() == content, f"generated/{folder}/{name} is stale: run idtool codegen"
+            path = SYSTEMS[system_name] / folder / name
+            assert path.read_bytes() == content, f"{path} is stale: run idtool pipeline"
 
 
 @given(st.floats(width=32, allow_nan=False))
@@ -115,58 +121,72 @@ def test_float_literals_read_back_bit_for_bit(x):
         assert F32(float(text[:-1])).tobytes() == F32(x).tobytes()
 
 
+@pytest.mark.parametrize("system_name", SYSTEMS)
 @pytest.mark.parametrize("numeric", NUMERICS)
 @pytest.mark.parametrize("name", SCENARIOS)
-def test_host_build_matches_the_reference_bit_for_bit(name, numeric, hosts):
+def test_host_build_matches_the_reference_bit_for_bit(name, numeric, system_name, hosts):
     """gcc -std=c99 -Wall -Wextra -Werror -pedantic -Wdouble-promotion -ffp-contract=off with
     ASan and UBSan: flags, rows, status and residual powers identical on every sample, in float32
     and in Q16 fixed point."""
-    values = _values(_trace(name), numeric)
-    outs = _reference(values, numeric)
-    _assert_same(ids_c.run_host(hosts[numeric], ids_c.step_records(values), len(_config()[1].loops)), outs,
-                 f"{numeric} {name}")
+    values = _values(_trace(name, system_name), numeric, system_name)
+    outs = _reference(values, numeric, system_name)
+    _assert_same(ids_c.run_host(hosts[system_name, numeric], ids_c.step_records(values),
+                                len(_config(system_name)[1].loops)), outs, f"{system_name} {numeric} {name}")
 
 
+@pytest.mark.parametrize("system_name", SYSTEMS)
 @pytest.mark.parametrize("numeric", NUMERICS)
-def test_avr_build_matches_the_reference_bit_for_bit(numeric, avrs):
+def test_avr_build_matches_the_reference_bit_for_bit(numeric, system_name, avrs):
     """avr-gcc -mmcu=atmega328p -Os (float is IEEE single there too) under simavr, every scenario."""
-    _, cfg = _config()
+    _, cfg = _config(system_name)
     for name in SCENARIOS:
-        values = _values(_trace(name), numeric)
-        _assert_same(ids_c.run_avr(avrs[numeric], ids_c.step_records(values), len(cfg.loops)),
-                     _reference(values, numeric), f"AVR {numeric} {name}")
+        values = _values(_trace(name, system_name), numeric, system_name)
+        _assert_same(ids_c.run_avr(avrs[system_name, numeric], ids_c.step_records(values), len(cfg.loops)),
+                     _reference(values, numeric, system_name), f"AVR {system_name} {numeric} {name}")
 
 
+@pytest.mark.parametrize("system_name", SYSTEMS)
 @pytest.mark.parametrize("name", SCENARIOS)
-def test_float32_alarms_are_the_double_detectors_alarms(name):
+def test_float32_alarms_are_the_double_detectors_alarms(name, system_name):
     """float32 on the ECU against the calibrated double-precision detectors: the same alarm on every
-    sample except where the double residual power lies within MARGIN of its threshold."""
+    sample except where the double residual power lies within MARGIN of its threshold; up to the
+    first implausible sample, where the ECU stops learning and the offline detector does not. No
+    DC-motor trace has one; lane keeping's S8/S9 throw the vehicle out of its lane (the camera's
+    lateral error then moves faster than any logged step), and the ECU flags it."""
     MARGIN = 1e-3
-    system, cfg = _config()
-    log = _trace(name)
-    outs = _reference(_values(log))[cfg.lead:]
-    model_data = load_model(GEN / "model.json", system)
-    detectors = load_detectors(GEN / "calibration.json", system, model_data)
-    assert not any(o.status & (STATUS_JUMP | STATUS_INVALID) for o in outs), "no sample of a scenario is implausible"
+    system, cfg = _config(system_name)
+    log = _trace(name, system_name)
+    outs = _reference(_values(log, "float", system_name), "float", system_name)[cfg.lead:]
+    model_data = load_model(SYSTEMS[system_name] / "model.json", system)
+    detectors = load_detectors(SYSTEMS[system_name] / "calibration.json", system, model_data)
+    implausible = [k for k, o in enumerate(outs) if o.status & (STATUS_JUMP | STATUS_INVALID)]
+    assert not implausible or (system_name, name) in (("lane_keeping", "S8"), ("lane_keeping", "S9")), implausible[:5]
+    if implausible:
+        assert log.samples["true_attack"].iloc[implausible[0]] == 1  # the attack's doing
+        outs = outs[: implausible[0]]
     for i, (lname, det) in enumerate(detectors.items()):
         d = loop_data(system, det, log, model_data)
         z = det.residual_power(d.u[0], d.y[0], d.c[0])[: len(outs)]
         g = det.thresholds(d.c[0], len(z))[: len(outs)]
         want = z > g
-        want[:TRANSIENT] = False
+        want[:warmup_samples(system)] = False
         got = np.array([bool(o.flags >> i & 1) for o in outs])
         differ = np.flatnonzero(got != want)
         assert all(abs(z[k] - g[k]) <= MARGIN * g[k] for k in differ), f"{name} {lname}: alarms differ at {differ[:5]}"
 
 
+@pytest.mark.parametrize("system_name", SYSTEMS)
 @pytest.mark.parametrize("name", SCENARIOS)
-def test_fixed_point_alarms_are_the_float_alarms(name):
+def test_fixed_point_alarms_are_the_float_alarms(name, system_name):
     """Q16 against float32: the same alarm on every sample except where the float power lies within
-    MARGIN of its threshold (measured: 2 samples in all traces, both within 0.6 %), the same rows."""
-    MARGIN = 0.01
-    _, cfg = _config()
-    log = _trace(name)
-    fl, fx = _reference(_values(log)), _reference(_values(log, "fixed"), "fixed")
+    MARGIN of its threshold, the same rows. Measured over the 14 traces: DC motor 2 samples, both
+    within 0.6 %; lane keeping 2 samples, within 0.4 % (plant) and 1.6 % (controller: the steering
+    residual's sigma, 3.8e-5 rad, is 2.5 Q16 counts, so Q16 resolves it to 0.4 sigma)."""
+    MARGIN = {"dc_motor": 0.01, "lane_keeping": 0.02}[system_name]
+    _, cfg = _config(system_name)
+    log = _trace(name, system_name)
+    fl = _reference(_values(log, "float", system_name), "float", system_name)
+    fx = _reference(_values(log, "fixed", system_name), "fixed", system_name)
     for k, (a, b) in enumerate(zip(fl, fx)):
         differ = (a.flags ^ b.flags) & ((1 << len(cfg.loops)) - 1)
         for i, lp in enumerate(cfg.loops):
@@ -176,12 +196,14 @@ def test_fixed_point_alarms_are_the_float_alarms(name):
     assert [a.row for a in fl if a.row >= 0][:1] == [b.row for b in fx if b.row >= 0][:1]
 
 
-def test_reference_localizes_the_first_alarm_as_the_table_does():
+@pytest.mark.parametrize("system_name, names", [("dc_motor", ("S2", "S5", "S10", "S12")),
+                                                ("lane_keeping", ("S2", "S6", "S10", "S12"))])
+def test_reference_localizes_the_first_alarm_as_the_table_does(system_name, names):
     """The online lookup (pattern over the window after the first alarm) gives the table's row."""
     import json
-    loc = json.loads((GEN / "localization.json").read_text())
-    for name in ("S2", "S5", "S10", "S12"):
-        outs = _reference(_values(_trace(name)))
+    loc = json.loads((SYSTEMS[system_name] / "localization.json").read_text())
+    for name in names:
+        outs = _reference(_values(_trace(name, system_name), "float", system_name), "float", system_name)
         rows = [o.row for o in outs if o.row >= 0]
         assert rows, f"{name} not localized"
         assert name in loc["rows"][rows[0]]["scenarios"], (name, loc["rows"][rows[0]])
@@ -203,23 +225,24 @@ def _decoded(log, system, numeric: str) -> np.ndarray:
     return np.column_stack(cols) if numeric == "fixed" else np.column_stack(cols).astype(F32)
 
 
+@pytest.mark.parametrize("system_name", SYSTEMS)
 @pytest.mark.parametrize("numeric", NUMERICS)
 @pytest.mark.parametrize("name", ["S3", "S4", "S8"])
-def test_frame_entry_point_samples_like_the_log_reader(name, numeric, hosts):
+def test_frame_entry_point_samples_like_the_log_reader(name, numeric, system_name, hosts):
     """ids_on_frame over the bus log (masquerades duplicate frames) forms the samples
     frames_to_samples forms: the steps it runs equal the reference fed those samples."""
-    system, cfg = _config()
-    result = simulate(system, scenario(name, TRACE_DURATION), TRACE_DURATION, 11)
+    system, cfg = _config(system_name)
+    result = simulate(system, scenario(name, TRACE_DURATION, system=system), TRACE_DURATION, 11)
     log = sampled(result)
     frames = [(f.can_id, f.data, f.t_us) for f in result.frames]
-    c = ids_c.run_host(hosts[numeric], ids_c.frame_records(frames), len(cfg.loops))
+    c = ids_c.run_host(hosts[system_name, numeric], ids_c.frame_records(frames), len(cfg.loops))
     new = np.flatnonzero(np.diff(np.concatenate([[0], c.steps])) > 0)
     assert (np.diff(np.concatenate([[0], c.steps]))[new] == 1).all()
-    outs = _reference(_decoded(log, system, numeric), numeric)
+    outs = _reference(_decoded(log, system, numeric), numeric, system_name)
     m = len(new)
     assert m >= len(outs) - 1
     sub = ids_c.CResult(c.flags[new], c.row[new], c.status[new] & 0x0F, c.sample[new], c.power[new], c.steps[new], c.cycles[new])
-    _assert_same(sub, outs[:m], f"frames {numeric} {name}")
+    _assert_same(sub, outs[:m], f"frames {system_name} {numeric} {name}")
     if name == "S4":  # the attacker's duplicates are visible in the status
         assert (c.status[new] & 32).any()
 
@@ -239,7 +262,7 @@ def test_corrupt_inputs_are_flagged_and_never_poison_the_state(hosts, changes, n
     for k, j, v in changes:
         values[k, j] = (to_q16(v) if not np.isnan(v) else 2 ** 31 - 1) if numeric == "fixed" else v
     outs = _reference(values, numeric)
-    c = ids_c.run_host(hosts[numeric], ids_c.step_records(values), len(_config()[1].loops))
+    c = ids_c.run_host(hosts["dc_motor", numeric], ids_c.step_records(values), len(_config()[1].loops))
     _assert_same(c, outs, f"corrupt {numeric}")
     if numeric == "float":
         assert np.isfinite(c.power).all()
@@ -253,13 +276,13 @@ def test_corrupt_inputs_are_flagged_and_never_poison_the_state(hosts, changes, n
 @settings(max_examples=20, deadline=None)
 @given(frames=st.lists(st.tuples(st.sampled_from([0x110, 0x120, 0x130, 0x140, 0x7FF, 0, 0x1FFFFFFF, 0x111]),
                                  st.binary(max_size=8), st.integers(0, 2 ** 32 - 1)), max_size=300),
-       t0=st.integers(0, 2 ** 32 - 1), numeric=st.sampled_from(NUMERICS))
-def test_fuzzed_frames_cause_no_undefined_behaviour(hosts, frames, t0, numeric):
+       t0=st.integers(0, 2 ** 32 - 1), numeric=st.sampled_from(NUMERICS), system_name=st.sampled_from(list(SYSTEMS)))
+def test_fuzzed_frames_cause_no_undefined_behaviour(hosts, frames, t0, numeric, system_name):
     """Random ids, lengths, payloads and times (wrapping, going backwards) under ASan/UBSan."""
     records = ids_c.frame_records([(i, d, (t0 + t) & 0xFFFFFFFF) for i, d, t in frames])
     # a length above 8 is refused by the runtime, not read past the payload
     records += b"F" + struct.pack("<IB", 0x110, 200) + bytes(8) + struct.pack("<I", 5)
-    c = ids_c.run_host(hosts[numeric], records, len(_config()[1].loops))
+    c = ids_c.run_host(hosts[system_name, numeric], records, len(_config(system_name)[1].loops))
     assert len(c.flags) == len(frames) + 1
     if numeric == "float":
         assert np.isfinite(c.power).all()

@@ -14,6 +14,7 @@
 #define GPIOR0_ADDR 0x3E
 #define GPIOR1_ADDR 0x4A
 #define PAINT 0xA7
+#define PAINT_RUN 16
 
 static volatile int ready, done;
 static avr_cycle_count_t mark_start, mark_cycles;
@@ -51,7 +52,7 @@ int main(int argc, char **argv)
     unsigned long cmd, in, outp;
     uint8_t rec[IDS_IO_IN_MAX], o[IDS_IO_OUT_SIZE];
     int type;
-    uint16_t a, lowest;
+    uint16_t a, lowest, run;
     FILE *report;
     if (argc != 6) return 2;
     int saved_stdout;
@@ -86,9 +87,15 @@ int main(int argc, char **argv)
         ids_io_put32(o + 11 + 4 * IDS_LOOPS, (uint32_t)mark_cycles);
         if (fwrite(o, 1, sizeof o, stdout) != sizeof o) return 4;
     }
+    /* the stack grows down from RAMEND: the deepest byte written is just above the first run of
+       PAINT_RUN painted bytes (a single painted byte may be a value the stack held: 0xA7 is the
+       high byte of many floats) */
     lowest = avr->ramend + 1;
-    for (a = avr->ramend; a >= 0x100; a--) { if (avr->data[a] == PAINT) break; lowest = a; }
-    /* the stack grows down from RAMEND: the deepest byte written is just above the first painted one */
+    run = 0;
+    for (a = avr->ramend; a >= 0x100; a--) {
+        if (avr->data[a] != PAINT) { run = 0; lowest = a; continue; }
+        if (++run >= PAINT_RUN) break;
+    }
     report = fopen(argv[5], "w");
     if (report) { fprintf(report, "%u\n", (unsigned)(avr->ramend + 1 - lowest)); fclose(report); }
     return 0;

@@ -207,10 +207,29 @@ def template_context(cfg: IdsConfig, target: str, numeric: str = "float") -> dic
         gain_update=e.gain_update, squares=lambda p: [f"IDS_SQUARE(t{i})" for i in range(p)])
 
 
+MIN_SIGMA_COUNTS = 64  # Q16: a residual's sigma must span this many counts (resolution sigma / 64)
+
+
+def check_fixed_resolution(cfg: IdsConfig) -> None:
+    """Refuse Q16 where it cannot resolve a residual: a sigma of a few counts (an angle in radians
+    beside a 1.5e-5 resolution) makes the fixed-point powers noise. The fix is the signal's unit."""
+    for lp in cfg.loops:
+        sigmas = np.sqrt(np.diag(np.linalg.inv(np.asarray(lp.sigma_inv, float))))
+        for out, sigma in zip(lp.outputs, sigmas):
+            counts = sigma * 2.0 ** 16
+            if counts < MIN_SIGMA_COUNTS:
+                name = cfg.signals[out].name
+                raise ValueError(f"--numeric fixed: loop {lp.name!r} residual of {name} has sigma {sigma:.3g}, "
+                                 f"{counts:.1f} Q16 counts (need {MIN_SIGMA_COUNTS}): carry {name} in a smaller unit "
+                                 "(e.g. mrad for rad) or use --numeric float")
+
+
 def render(cfg: IdsConfig, target: str = "host", numeric: str = "float") -> dict[str, bytes]:
     """{file name: content} of the generated C."""
     if target not in TARGETS:
         raise ValueError(f"unknown target {target!r}")
+    if numeric == "fixed":
+        check_fixed_resolution(cfg)
     if len(cfg.flag_names) > 8 or len(cfg.signals) > 8:
         raise ValueError("the generated runtime packs flags and signals into 8-bit masks (at most 8 each)")
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(templates_dir())), undefined=jinja2.StrictUndefined,

@@ -80,6 +80,7 @@ class LaneKeepingProfile:
     lqr_input_weight: float
     design_force_std: float  # N, the process noise the observer is designed for
     steering_limit: float  # rad
+    angle_unit: float  # rad per unit of the angle signals on the bus (0.001: the DBC carries mrad)
     setpoint_range: tuple[float, float]  # m, lane-centring offsets the supervisor asks for
     setpoint_hold: tuple[float, float]  # s
     setpoint_glide: float  # s: the supervisor glides to a new offset with this time constant (no jumps)
@@ -109,6 +110,9 @@ class LaneKeepingProfile:
         st = top.table("steering")
         arm, tnoise, limit = _positive(st, "aligning_arm"), _non_negative(st, "torque_noise_std"), _positive(st, "limit")
         st.reject_unknown()
+        units = top.table("units", {})
+        angle_unit = _positive(units, "angle") if "angle" in units.data else 1.0
+        units.reject_unknown()
         ctl = top.table("controller")
         weights = ctl.get("state_weights", list)
         if len(weights) != 4 or not all(isinstance(w, (int, float)) and w >= 0 for w in weights):
@@ -134,8 +138,8 @@ class LaneKeepingProfile:
         ph.reject_unknown()
         top.reject_unknown()
         return cls(vehicle, lever, gust, gust_interval, lat, yaw, arm, tnoise,
-                   tuple(float(w) for w in weights), rw, design, limit, (lo, hi), (float(hold[0]), float(hold[1])),
-                   rate, step_us=step, **timing)
+                   tuple(float(w) for w in weights), rw, design, limit, angle_unit, (lo, hi),
+                   (float(hold[0]), float(hold[1])), rate, step_us=step, **timing)
 
 
 @dataclass(frozen=True)
@@ -150,12 +154,15 @@ class LqgDesign:
     L: np.ndarray
 
 
-def discrete_model(profile: LaneKeepingProfile, Ts: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def discrete_model(profile: LaneKeepingProfile, Ts: float, bus_units: bool = False) -> tuple[np.ndarray, ...]:
     """(A, B, C) of the plant at the loop's sample time, steering held (ZOH): the true model
-    identification is compared against."""
+    identification is compared against. `bus_units`: steering in and yaw error out in the bus's
+    angle unit (what the logs hold) instead of radians."""
     A, B, _ = profile.vehicle.continuous()
     Ad, Bd = _zoh(A, B, Ts)
     C = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+    if bus_units:
+        Bd, C = Bd * profile.angle_unit, np.diag([1.0, 1.0 / profile.angle_unit]) @ C
     return Ad, Bd, C
 
 
@@ -173,9 +180,10 @@ def lqg_design(profile: LaneKeepingProfile, Ts: float) -> LqgDesign:
     return LqgDesign(Ad, Bd, C, np.asarray(K), np.asarray(L))
 
 
-def controller_model(law: LqgDesign) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def controller_model(law: LqgDesign, angle_unit: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The controller ECU's law as one state-space system from [offset, e1, e2] to the steering
-    (its state: the predicted estimate): what identification of the controller should recover.
+    (its state: the predicted estimate): what identification of the controller should recover;
+    e2 in and the steering out in units of angle_unit rad (the bus's).
     x+ = x- + L (y - C x-);  u = -K (x+ - [r, 0, 0, 0]);  x-' = A x+ + B u."""
     A, B, C, K, L = law.A, law.B, law.C, law.K, law.L
     n = A.shape[0]
@@ -185,7 +193,8 @@ def controller_model(law: LqgDesign) -> tuple[np.ndarray, np.ndarray, np.ndarray
     Bc = np.hstack([B * K[0, 0], closed @ L])
     Cc = -K @ correct
     Dc = np.hstack([K[:, :1], -K @ L])
-    return Ac, Bc, Cc, Dc
+    scale_in = np.diag([1.0, 1.0, angle_unit])
+    return Ac, Bc @ scale_in, Cc / angle_unit, Dc @ scale_in / angle_unit
 
 
 def _zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -246,7 +255,7 @@ class CameraEcu(_Ecu):
         x = tb.vehicle.state(t_us)
         noise = self.rng.standard_normal(2) * (p.lateral_noise_std, p.yaw_noise_std)
         tb.record_sample(k, t_us, x)
-        for signal, value in zip(tb.output_signals, (x[0] + noise[0], x[2] + noise[1])):
+        for signal, value in zip(tb.output_signals, (x[0] + noise[0], (x[2] + noise[1]) / p.angle_unit)):
             value = tb.attacked("sensor_output", signal, float(value), t_us)
             self.send(signal, value, t_us)
 
@@ -306,15 +315,16 @@ class LqgControllerEcu(_Ecu):
             tb.scheduler.at(t_us + tb.profile.controller_compute_us, self.compute)
 
     def compute(self, t_us: int) -> None:
-        tb, law = self.tb, self.law
-        y = np.array([self.measured[s] for s in tb.output_signals])
+        tb, law, unit = self.tb, self.law, self.tb.profile.angle_unit
+        lateral, yaw = (self.measured[s] for s in tb.output_signals)
+        y = np.array([lateral, yaw * unit])  # the law works in radians
         self.xhat = self.xhat + law.L @ (y - law.C @ self.xhat)
         reference = np.array([self.setpoint, 0.0, 0.0, 0.0])
         limit = tb.profile.steering_limit
-        command = float(min(max(-(law.K @ (self.xhat - reference))[0], -limit), limit))
+        command = float(min(max(-(law.K @ (self.xhat - reference))[0], -limit), limit)) / unit
         command = tb.attacked("controller_output", tb.command_signal, command, t_us)
         # the observer predicts with the command it sent, as the ECU's own software does
-        sent = tb.codec.decode_one(tb.command_signal, *tb.codec.encode(tb.command_signal, command))
+        sent = tb.codec.decode_one(tb.command_signal, *tb.codec.encode(tb.command_signal, command)) * unit
         self.xhat = law.A @ self.xhat + law.B[:, 0] * sent
         self.send(tb.command_signal, command, t_us)
 
@@ -341,7 +351,7 @@ class SteeringActuatorEcu(_Ecu):
         self.last_accepted_us = t_us
         command = tb.attacked("actuator_input", tb.command_signal, values[tb.command_signal], t_us)
         limit = tb.profile.steering_limit
-        command = float(min(max(command, -limit), limit))
+        command = float(min(max(command * tb.profile.angle_unit, -limit), limit))  # rad
         if tb.system.platform.actuator_apply == "each_frame":
             tb.scheduler.at(t_us + tb.profile.actuator_latency_us, lambda t: tb.apply_steering(command))
         else:
@@ -389,9 +399,11 @@ class LaneKeepingTestbed(BusTestbed):
         setpoints = glided(step_profile(scenario.setpoints or _random_offsets(duration, self.profile, rng_setpoint),
                                         self.n_samples, system.sample_time),
                            float(np.exp(-system.sample_time / self.profile.setpoint_glide)))
-        nodes = [SupervisorEcu("supervisor", self, setpoints), CameraEcu("camera", self, rng_camera),
-                 TorqueSensorEcu("steering_torque", self, rng_torque), LqgControllerEcu("controller", self),
-                 SteeringActuatorEcu("steering_actuator", self)]
+        nodes = [CameraEcu("camera", self, rng_camera), TorqueSensorEcu("steering_torque", self, rng_torque),
+                 LqgControllerEcu("controller", self), SteeringActuatorEcu("steering_actuator", self)]
+        # last, as on the DC-motor testbed: its first frame goes out at t = 0, after the camera's
+        # first frames are queued, so that every sample's frames follow its anchor frame
+        nodes.insert(0, SupervisorEcu("supervisor", self, setpoints))
         nodes += [MasqueradeAttacker(self, a) for a in scenario.attacks if a.point == "masquerade"]
         for node in nodes:
             self.bus.attach(node)
@@ -409,14 +421,16 @@ class LaneKeepingTestbed(BusTestbed):
         """At each camera instant: the true state (what the camera measures before noise)."""
         if k > 0:
             self._close_window(k - 1, t_us)
-        self._truth[k] = {"true_lateral_error": float(x[0]), "true_yaw_error": float(x[2]),
-                          "true_lateral_rate": float(x[1]), "true_yaw_rate": float(x[3])}
+        unit = self.profile.angle_unit  # the truth in the bus's units, as the signals
+        self._truth[k] = {"true_lateral_error": float(x[0]), "true_yaw_error": float(x[2]) / unit,
+                          "true_lateral_rate": float(x[1]), "true_yaw_rate": float(x[3]) / unit}
         self._window_start = t_us
 
     def _close_window(self, k: int, t_us: int) -> None:
         span = max(t_us - self._window_start, 1)
         row = self._truth[k]
-        row["true_steering"] = (self._steer_integral + self.steering * (t_us - self._steer_since)) / span
+        row["true_steering"] = ((self._steer_integral + self.steering * (t_us - self._steer_since)) / span
+                                / self.profile.angle_unit)
         step = self.profile.step_us
         cells = self.cell_load[self._window_start // step: max(t_us // step, self._window_start // step + 1)]
         row["true_load"] = float(np.mean(cells)) if len(cells) else 0.0
