@@ -45,6 +45,7 @@ test: test-venv system-packages
 bench: venv .venv-bench/bin/python
 	$(BIN)/python bench/run.py
 	$(BIN)/python bench/identify.py --sippy-python .venv-bench/bin/python
+	$(BIN)/python bench/lane_keeping.py --sippy-python .venv-bench/bin/python
 	$(BIN)/python bench/calibrate.py --bench-python .venv-bench/bin/python
 	$(BIN)/python bench/localize.py
 	$(BIN)/python bench/codegen.py

@@ -98,10 +98,11 @@ def worker_sippy(path: str, method: str) -> dict:
     return {"seconds": time.perf_counter() - start, "pole": pole, "gain": gain, "models": 1, "extra": ""}
 
 
-def run_worker(python: str, args: list[str], timeout: float) -> dict:
-    """Run one tool in a child process; its own peak memory comes from wait4's rusage."""
+def run_worker(python: str, args: list[str], timeout: float, script: str = __file__) -> dict:
+    """Run one tool in a child process (`script --worker ARGS`, printing one JSON line); its
+    own peak memory comes from wait4's rusage."""
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
-        proc = subprocess.Popen([python, __file__, "--worker", *args], stdout=out, stderr=err, cwd=ROOT)
+        proc = subprocess.Popen([python, script, "--worker", *args], stdout=out, stderr=err, cwd=ROOT)
         deadline = time.monotonic() + timeout
         while True:
             pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
