@@ -257,3 +257,20 @@ def test_fixed_point_refuses_a_residual_it_cannot_resolve():
     with pytest.raises(ValueError, match="carry steering in a smaller unit"):
         render(cfg, "avr", "fixed")
     render(cfg, "avr", "float")  # float32 has the range
+
+
+def test_detect_flags_injected_steering_on_a_lane_keeping_can_log(tmp_path, capsys):
+    """The runtime (the generated C's reference) on a candump log of S8: the first alarm comes
+    from the controller residual within a sample of the attack's start."""
+    log = tmp_path / "s8.log"
+    assert main(["simulate", "--system", "lane_keeping", "--scenario", "S8", "--duration", "20", "--seed", "5",
+                 "-o", str(log)]) == 0
+    capsys.readouterr()
+    assert main(["detect", str(log), "--json", "--system", "lane_keeping",
+                 "--calibration", str(GENERATED / "calibration.json"), "--model", str(GENERATED / "model.json"),
+                 "--localization", str(GENERATED / "localization.json")]) == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.strip()]
+    summary = lines[-1]
+    assert summary["alarm"] and 6.6 <= summary["first_alarm_t"] <= 6.8
+    assert "controller" in summary["localized"]["target"]
+    assert lines[0]["residuals"] == ["r_controller"]
