@@ -52,10 +52,11 @@ def summary(pipe: Pipeline) -> str:
     model = json.loads(p["model"].read_text())
     cal = json.loads(p["calibration"].read_text())
     loc = json.loads(p["localization"].read_text())
-    lines = ["models (simulation fit on held-out data):"]
+    lines = ["models (fit on held-out data: simulation; k-step prediction where marked):"]
     for name, v in model["validation"].items():
         fit = "    -" if v.get("fit_percent") is None else f"{v['fit_percent']:5.1f}"
-        lines.append(f"  {name:12s} {fit} %  structure {v.get('structure')}")
+        how = "  (10-step prediction: closed-loop data)" if "prediction" in v.get("fit_is", "") else ""
+        lines.append(f"  {name:12s} {fit} %  structure {v.get('structure')}{how}")
     lines.append(f"detectors at P = {cal['pfa']:g} per sample:")
     for name, d in cal["detectors"].items():
         thr = d["threshold"]

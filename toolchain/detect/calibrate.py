@@ -59,8 +59,8 @@ def small_attack(system: SystemDescription) -> float:
     return float(f"{SMALL_ATTACK_SHARE * default_magnitude('S2', system):.6g}")
 ALS_ITERATIONS = 3  # multi-output loops: ALS restarted from its own estimate this many times
 CUSUM_SHIFT = 1.0  # the optional CUSUM is tuned for a mean shift of one innovation standard deviation
-PAPER_HAND_SET = {"speed": {"Q": 0.005, "R": 0.1}, "controller": {"Q": 0.5, "R": 0.0005},
-                  "current": {"Q": "1e-5 I", "R": 0.2}}
+PAPER_HAND_SET = {"dc_motor": {"speed": {"Q": 0.005, "R": 0.1}, "controller": {"Q": 0.5, "R": 0.0005},
+                               "current": {"Q": "1e-5 I", "R": 0.2}}}  # the paper's Section V values, per system
 
 
 @dataclass
@@ -542,7 +542,7 @@ def _noise(name: str, kind: str, model: StateSpaceModel, data: LoopData, system:
                          (q_scalar, float(np.trace(R)) / R.shape[0]), fixed_R, R_shape=r_shape)
     report = {"method": "autocovariance least squares (cvxpy, Q and R >= 0), cross-checked by innovation ML",
               "Q_shape": shape, "Q": Q, "R": R, "identifiable": est.identifiable, "notes": est.notes,
-              "mle": {"Q": mle.Q, "R": mle.R}, "paper_hand_set": PAPER_HAND_SET.get(name), "prior": prior}
+              "mle": {"Q": mle.Q, "R": mle.R}, "paper_hand_set": PAPER_HAND_SET.get(system.name, {}).get(name), "prior": prior}
     return Q, R, report
 
 

@@ -82,14 +82,14 @@ def truth(system: SystemDescription, name: str) -> dict:
     return {"target": target, "class": klass, "load": bool(scen.loads)}
 
 
-def baseline_detector(speed: Detector, pfa: float) -> Detector:
+def baseline_detector(plant: Detector, pfa: float) -> Detector:
     """What the paper calls the state of the art: the plant residual alone, with the model's
     fixed B and a fixed chi-square threshold; the controller is trusted (not monitored)."""
-    A, B, C, D = speed.model.A, speed.model.B, speed.model.C, speed.model.D
+    A, B, C, D = plant.model.A, plant.model.B, plant.model.C, plant.model.D
     n = A.shape[0]
-    filt = steady_state(A, B, C, D, speed.filt.Q[:n, :n], speed.filt.R)
-    return Detector(speed.name, speed.model, filt, "fixed", None, "fixed",
-                    float(stats.chi2.isf(pfa, filt.dof)), context=speed.context)
+    filt = steady_state(A, B, C, D, plant.filt.Q[:n, :n], plant.filt.R)
+    return Detector(plant.name, plant.model, filt, "fixed", None, "fixed",
+                    float(stats.chi2.isf(pfa, filt.dof)), context=plant.context)
 
 
 class Evaluator:
