@@ -274,3 +274,28 @@ def test_detect_flags_injected_steering_on_a_lane_keeping_can_log(tmp_path, caps
     assert summary["alarm"] and 6.6 <= summary["first_alarm_t"] <= 6.8
     assert "controller" in summary["localized"]["target"]
     assert lines[0]["residuals"] == ["r_controller"]
+
+
+def test_road_banking_is_context_not_an_attack(lk):
+    """A 4 degree banked stretch pulls the vehicle sideways as side wind does (1080 N of gravity
+    across the road): the steering torque shows it, the calibrated detectors stay quiet; the
+    context-blind plant detector (the paper's baseline) does not."""
+    from toolchain.detect.calibrate import context_of, load_detectors, load_model, loop_data
+    from toolchain.localize.montecarlo import baseline_detector
+    from toolchain.sim.scenarios import LoadEpisode, Scenario
+
+    scen = Scenario("banked", "nominal driving onto a banked stretch",
+                    loads=(LoadEpisode(8.0, 22.0, 4.0, ramp=2.0, channel="bank"),))
+    log = sampled(simulate(lk, scen, 30.0, 21))
+    model_data = load_model(GENERATED / "model.json", lk)
+    detectors = load_detectors(GENERATED / "calibration.json", lk, model_data)
+    band = json.loads((GENERATED / "localization.json").read_text())["context_band"]
+    c = context_of(lk, model_data, log.samples)
+    on_bank = (log.samples.t > 12) & (log.samples.t < 21)
+    assert np.median(c[on_bank.to_numpy()]) > band
+    for name, det in detectors.items():
+        d = loop_data(lk, det, log, model_data)
+        assert not det.alarms(d.u[0], d.y[0], d.c[0])[50:].any(), name
+    blind = baseline_detector(detectors["lateral"], 1e-6)
+    d = loop_data(lk, blind, log, model_data)
+    assert blind.alarms(d.u[0], d.y[0], None)[50:].sum() > 0  # where the bank begins and ends (4 samples here)

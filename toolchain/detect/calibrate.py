@@ -94,6 +94,9 @@ class Detector:
     schedule_lead: int = 0  # ... and starts this many samples before it rises above (the decision latency)
     load_sign: int = 0  # +1 / -1: the way a load moves the output (its nominal residual); 0: not used
     load_change_window: int = 0  # samples over which a change against a load's way is judged; 0: not used
+    # the context-blind tuning (fixed B, nominal logs) where this detector's own Q came from
+    # nominal and load logs together: what the paper's baseline runs (localize)
+    nominal_tuning: tuple[np.ndarray, np.ndarray] | None = None
 
     def load_context(self, c: np.ndarray, r_nominal: np.ndarray | None = None) -> np.ndarray:
         """Where a scheduled detector runs its load gain: c > c0, from schedule_lead samples
@@ -305,6 +308,10 @@ class Calibration:
                                "form": "g = a * max(c, c0) + b", "context": d.context}),
                 "estimation": _estimation_json(d),
                 "command_limits": list(d.limits) if d.limits else None,
+                **({"baseline_tuning": {"Q": d.nominal_tuning[0], "R": d.nominal_tuning[1],
+                                        "why": "this detector's Q is tuned on nominal and load logs; the "
+                                               "context-blind baseline keeps the nominal logs' (fixed/fixed option)"}}
+                   if d.nominal_tuning is not None else {}),
                 "achieved_pfa": rep["threshold"]["achieved_pfa"],
                 "pfa_upper_95": rep["threshold"]["pfa_upper_95"],
                 "samples_used": rep["threshold"]["samples_used"],
@@ -647,6 +654,9 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
         chosen = next(e for e in evaluated if (e[2]["estimation"], e[2]["threshold"]) == forced)
         why = f"{forced[0]} estimation + {forced[1]} threshold chosen by the user (--choose); the scored default: {why}"
     det, parts, _ = chosen
+    if kind == "plant" and det.estimation in ("adaptive", "additive", "disturbance"):
+        base = evaluated[0][0].filt  # options[0] is fixed B + fixed threshold, tuned on nominal logs
+        det.nominal_tuning = (base.Q, base.R)
     report = {**parts, "options": [s for _, _, s in evaluated],
               "chosen": {"estimation": det.estimation, "threshold": det.threshold_kind, "why": why},
               "cusum": _cusum_report(det, data_nom, data_load, pfa, rng, system, model_data, attack_logs)}
@@ -834,6 +844,8 @@ def load_detectors(path: str | Path, system: SystemDescription, model_data: dict
                        limits=tuple(spec["command_limits"]) if spec.get("command_limits") else None)
         if thr["kind"] == "adaptive":
             det.threshold_a, det.threshold_c0 = float(thr["a"]), float(thr["c0"])
+        if "baseline_tuning" in spec:
+            det.nominal_tuning = tuple(np.atleast_2d(np.asarray(spec["baseline_tuning"][k], float)) for k in ("Q", "R"))
         if "schedule" in est:
             sch = {k: np.atleast_2d(np.asarray(est["schedule"][k], float)) for k in ("Q", "K", "P", "Sigma")}
             det.load_filt = SteadyStateFilter(filt.A, filt.B, filt.C, filt.D, sch["Q"], filt.R, sch["P"], sch["K"],

@@ -87,7 +87,8 @@ def baseline_detector(plant: Detector, pfa: float) -> Detector:
     fixed B and a fixed chi-square threshold; the controller is trusted (not monitored)."""
     A, B, C, D = plant.model.A, plant.model.B, plant.model.C, plant.model.D
     n = A.shape[0]
-    filt = steady_state(A, B, C, D, plant.filt.Q[:n, :n], plant.filt.R)
+    Q, R = plant.nominal_tuning or (plant.filt.Q[:n, :n], plant.filt.R)  # the nominal logs' tuning
+    filt = steady_state(A, B, C, D, Q, R)
     return Detector(plant.name, plant.model, filt, "fixed", None, "fixed",
                     float(stats.chi2.isf(pfa, filt.dof)), context=plant.context)
 

@@ -363,7 +363,11 @@ class SteeringActuatorEcu(_Ecu):
 
 
 class LaneKeepingTestbed(BusTestbed):
-    """Wires vehicle, ECUs and bus for one run of the lane-keeping system."""
+    """Wires vehicle, ECUs and bus for one run of the lane-keeping system. Disturbances: side
+    wind (the primary load, N, at the wind's lever arm) and road banking ("bank", degrees: the
+    lateral share of gravity, m g sin(bank), at the centre of gravity)."""
+
+    LOAD_CHANNELS = (None, "bank")
 
     def __init__(self, system: SystemDescription, scenario: Scenario, duration: float, seed: int):
         super().__init__(system, scenario, duration, seed)
@@ -387,12 +391,13 @@ class LaneKeepingTestbed(BusTestbed):
         step = self.profile.step_us
         n_cells = -(-self.end_us // step)
         starts = np.arange(n_cells) * step * 1e-6
-        self.cell_load = scenario.load_torque(starts)  # lateral force of side wind / banking, N
+        wind = scenario.load_torque(starts)  # lateral force of side wind, N
+        bank = self.profile.vehicle.mass * GRAVITY * np.sin(np.radians(scenario.load_torque(starts, "bank")))
+        self.cell_load = wind + bank
         gust_cells = max(1, self.profile.gust_interval_us // step)
         n_gusts = -(-n_cells // gust_cells)
         gusts = np.repeat(self.profile.gust_std * rng_gust.standard_normal(n_gusts), gust_cells)[:n_cells]
-        force = self.cell_load + gusts
-        self.vehicle = Vehicle(self.profile, force, force * self.profile.wind_lever_arm)
+        self.vehicle = Vehicle(self.profile, wind + gusts + bank, (wind + gusts) * self.profile.wind_lever_arm)
         self.steering = 0.0
         self._steer_since, self._steer_integral = 0, 0.0
         self._window_start = 0

@@ -58,12 +58,16 @@ class Attack:
 
 @dataclass(frozen=True)
 class LoadEpisode:
-    """Load torque `torque` (N m) on the shaft in [start, stop), with linear ramps of `ramp` s."""
+    """Load torque `torque` (N m) on the shaft in [start, stop), with linear ramps of `ramp` s;
+    in general the system's disturbance in its unit (lane keeping: side-wind force, N). `channel`
+    names another disturbance a testbed knows (lane keeping: "bank", the road's bank angle in
+    degrees); None is the primary one."""
 
     start: float
     stop: float
     torque: float
     ramp: float = 0.0
+    channel: str | None = None
 
     def at(self, t: np.ndarray) -> np.ndarray:
         """Torque at each time of t (s)."""
@@ -87,11 +91,12 @@ class Scenario:
     setpoints: tuple[tuple[float, float], ...] | None = None  # (time, value) steps; None: from the seed
     excitation: tuple[tuple[float, float], ...] | None = None  # open loop: (time, PWM) steps; None: from the seed
 
-    def load_torque(self, t: np.ndarray) -> np.ndarray:
-        """Total load torque (N m) at each time of t (s)."""
+    def load_torque(self, t: np.ndarray, channel: str | None = None) -> np.ndarray:
+        """Total load torque (N m) at each time of t (s), of one disturbance channel."""
         total = np.zeros(np.shape(t))
         for ep in self.loads:
-            total = total + ep.at(t)
+            if ep.channel == channel:
+                total = total + ep.at(t)
         return total
 
 
@@ -244,15 +249,17 @@ def with_extra(base: Scenario, attacks: tuple[Attack, ...] = (), loads: tuple[Lo
 
 
 def parse_load(text: str) -> LoadEpisode:
-    """``START:STOP:TORQUE[:RAMP]`` in seconds and N m, as given to ``--load``."""
+    """``START:STOP:TORQUE[:RAMP[:CHANNEL]]`` in seconds and N m (or the system's unit), as given
+    to ``--load``; CHANNEL names another disturbance the testbed knows (lane keeping: bank)."""
     parts = text.split(":")
+    channel = parts.pop() if len(parts) == 5 else None
     try:
         values = [float(p) for p in parts]
     except ValueError:
         values = []
-    if len(values) not in (3, 4):
-        raise InputError("--load", f"expected START:STOP:TORQUE[:RAMP], got {text!r}")
-    episode = LoadEpisode(*values)
+    if len(values) not in (3, 4) or (channel is not None and not channel.isidentifier()):
+        raise InputError("--load", f"expected START:STOP:TORQUE[:RAMP[:CHANNEL]], got {text!r}")
+    episode = LoadEpisode(*values, channel=channel)
     if episode.stop <= episode.start or episode.ramp < 0:
         raise InputError("--load", f"need START < STOP and RAMP >= 0, got {text!r}")
     return episode

@@ -305,9 +305,14 @@ class BusTestbed:
     attack hooks and the ground-truth table. A model subclass wires its plant and ECUs."""
 
     __test__ = False
+    LOAD_CHANNELS: tuple[str | None, ...] = (None,)  # the disturbances this testbed knows
 
     def __init__(self, system: SystemDescription, scenario: Scenario, duration: float, seed: int):
         self.system, self.scenario, self.seed = system, scenario, seed
+        for ep in scenario.loads:
+            if ep.channel not in self.LOAD_CHANNELS:
+                known = ", ".join(c for c in self.LOAD_CHANNELS if c) or "none but the primary load"
+                raise InputError("--load", f"this testbed has no disturbance {ep.channel!r} (known: {known})")
         for attack in scenario.attacks:
             if attack.signal not in system.signals:
                 raise InputError(None, f"attack on unknown signal {attack.signal!r}")
