@@ -26,7 +26,8 @@ from ..errors import InputError
 from ..system import SystemDescription, TomlTable
 from .bus import Frame
 from .scenarios import Scenario
-from .testbed import BusTestbed, MasqueradeAttacker, _Ecu, _non_negative, _positive, step_profile
+from .testbed import (ActuatorEcu, BusTestbed, MasqueradeAttacker, SupervisorEcu, _Ecu, _non_negative, _positive,
+                      step_profile)
 
 GRAVITY = 9.81
 
@@ -276,20 +277,6 @@ class TorqueSensorEcu(_Ecu):
         self.send(tb.context_signal, float(torque), t_us)
 
 
-class SupervisorEcu(_Ecu):
-    """Sends the lane-centring offset for each coming period ahead of it (the first at t = 0)."""
-
-    def __init__(self, name, testbed, per_sample: np.ndarray):
-        super().__init__(name, testbed)
-        self.per_sample = per_sample
-        self.send(testbed.setpoint_signal, float(per_sample[0]), 0)
-        testbed.every_period(testbed.profile.setpoint_phase_us, self.tick)
-
-    def tick(self, k: int, t_us: int) -> None:
-        if k + 1 < self.tb.n_samples:
-            self.send(self.tb.setpoint_signal, float(self.per_sample[k + 1]), t_us)
-
-
 class LqgControllerEcu(_Ecu):
     """LQR on a current-estimate Kalman observer; runs on each anchor (lateral error) frame
     once the period's camera frames are in (after its compute time), or on its own timer."""
@@ -327,39 +314,6 @@ class LqgControllerEcu(_Ecu):
         sent = tb.codec.decode_one(tb.command_signal, *tb.codec.encode(tb.command_signal, command)) * unit
         self.xhat = law.A @ self.xhat + law.B[:, 0] * sent
         self.send(tb.command_signal, command, t_us)
-
-
-class SteeringActuatorEcu(_Ecu):
-    """Applies each received steering command after its latency (or the latest on its timer),
-    rejecting commands that arrive sooner than the platform's minimum interval."""
-
-    def __init__(self, name, testbed):
-        super().__init__(name, testbed)
-        self.latest: float | None = None
-        self.last_accepted_us: int | None = None
-        if testbed.system.platform.actuator_apply == "latest":
-            testbed.every_period(testbed.profile.actuator_phase_us, self.tick)
-
-    def on_frame(self, frame: Frame, t_us: int) -> None:
-        tb = self.tb
-        values = tb.codec.decode(frame.can_id, frame.data)
-        if tb.command_signal not in values:
-            return
-        min_gap = int(round(tb.system.platform.actuator_min_interval * 1e6))
-        if self.last_accepted_us is not None and t_us - self.last_accepted_us < min_gap:
-            return
-        self.last_accepted_us = t_us
-        command = tb.attacked("actuator_input", tb.command_signal, values[tb.command_signal], t_us)
-        limit = tb.profile.steering_limit
-        command = float(min(max(command * tb.profile.angle_unit, -limit), limit))  # rad
-        if tb.system.platform.actuator_apply == "each_frame":
-            tb.scheduler.at(t_us + tb.profile.actuator_latency_us, lambda t: tb.apply_steering(command))
-        else:
-            self.latest = command
-
-    def tick(self, k: int, t_us: int) -> None:
-        if self.latest is not None:
-            self.tb.apply_steering(self.latest)
 
 
 class LaneKeepingTestbed(BusTestbed):
@@ -405,13 +359,21 @@ class LaneKeepingTestbed(BusTestbed):
                                         self.n_samples, system.sample_time),
                            float(np.exp(-system.sample_time / self.profile.setpoint_glide)))
         nodes = [CameraEcu("camera", self, rng_camera), TorqueSensorEcu("steering_torque", self, rng_torque),
-                 LqgControllerEcu("controller", self), SteeringActuatorEcu("steering_actuator", self)]
+                 LqgControllerEcu("controller", self), ActuatorEcu("steering_actuator", self)]
         # last, as on the DC-motor testbed: its first frame goes out at t = 0, after the camera's
         # first frames are queued, so that every sample's frames follow its anchor frame
         nodes.insert(0, SupervisorEcu("supervisor", self, setpoints))
         nodes += [MasqueradeAttacker(self, a) for a in scenario.attacks if a.point == "masquerade"]
         for node in nodes:
             self.bus.attach(node)
+
+    def actuator_value(self, command: float) -> float:
+        """The steering takes the commanded angle (bus unit -> rad) within its travel."""
+        limit = self.profile.steering_limit
+        return float(min(max(command * self.profile.angle_unit, -limit), limit))
+
+    def apply_command(self, delta: float) -> None:
+        self.apply_steering(delta)
 
     def apply_steering(self, delta: float) -> None:
         t_us = self.scheduler.now_us

@@ -242,7 +242,10 @@ class ControllerEcu(_Ecu):
 
 
 class ActuatorEcu(_Ecu):
-    """Drives the H-bridge with each received command, or the latest one on its own timer."""
+    """Applies each received command after its latency, or the latest one on its own timer;
+    rejects commands closer than the platform's minimum interval. What a command becomes at the
+    plant is the testbed's: `actuator_value(command)`, then `apply_command(value)` (the DC
+    motor's H-bridge duty; the lane keeper's road-wheel angle)."""
 
     def __init__(self, name, testbed):
         super().__init__(name, testbed)
@@ -261,15 +264,15 @@ class ActuatorEcu(_Ecu):
             return
         self.last_accepted_us = t_us
         command = tb.attacked("actuator_input", tb.command_signal, values[tb.command_signal], t_us)
-        command = float(min(max(round(command), tb.profile.output_min), tb.profile.output_max))
+        command = tb.actuator_value(command)
         if tb.system.platform.actuator_apply == "each_frame":
-            tb.scheduler.at(t_us + tb.profile.actuator_latency_us, lambda t: tb.apply_pwm(command))
+            tb.scheduler.at(t_us + tb.profile.actuator_latency_us, lambda t: tb.apply_command(command))
         else:
             self.latest = command
 
     def tick(self, k: int, t_us: int) -> None:
         if self.latest is not None:
-            self.tb.apply_pwm(self.latest)
+            self.tb.apply_command(self.latest)
 
 
 class MasqueradeAttacker(_Ecu):
@@ -411,6 +414,13 @@ class Testbed(BusTestbed):
             self.bus.attach(node)
 
     # --- physics -------------------------------------------------------------------------
+    def actuator_value(self, command: float) -> float:
+        """The H-bridge takes whole duty counts within its range."""
+        return float(min(max(round(command), self.profile.output_min), self.profile.output_max))
+
+    def apply_command(self, pwm: float) -> None:
+        self.apply_pwm(pwm)
+
     def apply_pwm(self, pwm: float) -> None:
         t_us = self.scheduler.now_us
         if pwm != self.pwm:
