@@ -29,7 +29,7 @@ def test_pipeline_runs_every_stage_then_skips_what_is_up_to_date(run_dir, capsys
     assert main(args) == 0
     first = capsys.readouterr().out
     assert set(_stages(first).values()) == {"done"} and len(_stages(first)) == 6
-    for needle in ("models (simulation fit", "detectors at P = 1e-06", "localization table", "generated C:", "report:"):
+    for needle in ("models (fit on held-out data", "detectors at P = 1e-06", "localization table", "generated C:", "report:"):
         assert needle in first
     assert (run_dir / "avr" / "ids.c").is_file() and (run_dir / "avr-fixed" / "ids.c").is_file()
     assert main(args) == 0
