@@ -146,6 +146,9 @@ def test_identify_recovers_the_lqg_controller_with_feedthrough(identified, lk, p
     assert model.inputs == ["lane_offset", "lateral_error", "yaw_error"] and model.input_transform == "identity"
     assert np.all(np.abs(model.D - Dc) < 0.01 * np.abs(Dc))  # each input's feed-through within 1 %, none 0
     assert data["validation"]["controller"]["passed"]
+    against = data["validation"]["controller"]["against_simulator"]  # what identify itself reports
+    assert against["worst_gain_error"] < 0.01 and against["worst_phase_error_deg"] < 1.0
+    assert data["validation"]["lateral"]["against_simulator"]["worst_gain_error"] < 0.15
     assert np.max(np.abs(np.sort_complex(model.poles()) - np.sort_complex(np.linalg.eigvals(Ac)))) < 0.01
     for w in FREQUENCIES:
         ratio = _response(model.A, model.B, model.C, model.D, w, lk.sample_time) / _response(Ac, Bc, Cc, Dc, w, lk.sample_time)

@@ -89,3 +89,24 @@ def robust_outliers(residual: np.ndarray, z: float = 6.0) -> np.ndarray:
     if mad == 0:
         return np.zeros(0, dtype=int)
     return np.flatnonzero(np.abs(residual - med) > z * mad)
+
+
+REFERENCE_BAND = (0.3, 1.0, 3.0, 10.0)  # rad/s at which a model is compared with a known one
+
+
+def against_reference(model, reference, Ts: float, band=REFERENCE_BAND) -> dict:
+    """An identified model beside a known one (A, B, C, D): poles, and the worst gain and phase
+    error of G(e^jwT) over the band (the simulator knows its own models; real plants do not)."""
+    A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in reference)
+    gain, phase = 0.0, 0.0
+    for w in band:
+        if w * Ts >= np.pi:
+            continue
+        z = np.exp(1j * w * Ts)
+        ours = model.C @ np.linalg.solve(z * np.eye(model.A.shape[0]) - model.A, model.B) + model.D
+        true = C @ np.linalg.solve(z * np.eye(A.shape[0]) - A, B) + D
+        ratio = ours[np.abs(true) > 0] / true[np.abs(true) > 0]
+        gain = max(gain, float(np.max(np.abs(np.abs(ratio) - 1.0))))
+        phase = max(phase, float(np.max(np.abs(np.angle(ratio, deg=True)))))
+    return {"poles_true": np.linalg.eigvals(A).tolist(), "worst_gain_error": gain, "worst_phase_error_deg": phase,
+            "band_rad_s": [w for w in band if w * Ts < np.pi]}

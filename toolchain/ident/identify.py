@@ -186,8 +186,25 @@ def identify_logs(system: SystemDescription, logs: list[SampledLog], method: str
             if amap.slope >= 0:
                 warnings.append(f"{name}: adaptive map slope d = {amap.d:.4g} is not negative: more {context} "
                                 "should mean less output per input (load); check the load logs")
+    _compare_with_simulator(system, results)
     sources = [{"path": str(log.source), "sha256": None} for log in logs]
     return Identification(system, system.sample_time, results, adaptive, warnings, sources, trends)
+
+
+def _compare_with_simulator(system: SystemDescription, results: dict[str, LoopResult]) -> None:
+    """Where the system's testbed simulator knows a loop's model in closed form, put the
+    identified one beside it (report key "against_simulator"): whether the method recovers what
+    generated the logs. Only meaningful for logs of that simulator, and said so."""
+    if system.simulator.get("model") != "lane_keeping":
+        return
+    from ..sim.lane_keeping import reference_models
+
+    for name, (A, B, C, D) in reference_models(system).items():
+        if name in results:
+            cmp = checks.against_reference(results[name].model, (A, B, C, D), system.sample_time)
+            cmp["poles_true"] = [_complex(p) for p in cmp["poles_true"]]
+            cmp["note"] = "the testbed simulator's own model: meaningful for logs of `idtool simulate` only"
+            results[name].report["against_simulator"] = cmp
 
 
 def _detrended(system: SystemDescription, logs: list[SampledLog]):

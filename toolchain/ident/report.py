@@ -37,6 +37,13 @@ def text_report(result: Identification) -> str:
                 lines.append(f"  DC gain    {_num(r['dc_gain'])}")
             fits = ", ".join(f"{k} {v:.2f} %" for k, v in r["fit_percent_per_output"].items())
             lines.append(f"  fit        {fits} ({r['fit_is']})")
+            if "D" in r:
+                lines.append(f"  D          {_num(np.asarray(r['D']).ravel().tolist())}")
+            if "against_simulator" in r:
+                a = r["against_simulator"]
+                lines.append(f"  simulator  its model's poles {', '.join(_pole(x) for x in a['poles_true'])}; "
+                             f"worst gain error {100 * a['worst_gain_error']:.1f} %, phase {a['worst_phase_error_deg']:.1f} deg "
+                             f"over {a['band_rad_s'][0]:g}-{a['band_rad_s'][-1]:g} rad/s (logs of idtool simulate only)")
             lines.append(f"  verdict    {r['verdict']}")
             continue
         st = r["structure"]

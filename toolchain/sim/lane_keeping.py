@@ -198,6 +198,21 @@ def controller_model(law: LqgDesign, angle_unit: float = 1.0) -> tuple[np.ndarra
     return Ac, Bc @ scale_in, Cc / angle_unit, Dc @ scale_in / angle_unit
 
 
+def reference_models(system: SystemDescription) -> dict[str, tuple[np.ndarray, ...]]:
+    """The simulator's own models per loop, in the bus's units, as (A, B, C, D): what an
+    identification from its logs is judged against (plant and controller; the torque loop's is
+    not kept in closed form)."""
+    profile = LaneKeepingProfile.from_system(system)
+    out = {}
+    for name, loop in system.loops.items():
+        if loop.kind == "plant":
+            A, B, C = discrete_model(profile, system.sample_time, bus_units=True)
+            out[name] = (A, B, C, np.zeros((C.shape[0], B.shape[1])))
+        elif loop.kind == "controller":
+            out[name] = controller_model(lqg_design(profile, system.sample_time), profile.angle_unit)
+    return out
+
+
 def _zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     n, m = B.shape
     M = np.zeros((n + m, n + m))
