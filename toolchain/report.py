@@ -72,33 +72,36 @@ def identification_figures(system: SystemDescription, model_data: dict, detector
         # show the filter's one-step prediction instead (labelled as such)
         sim = predicted(m, u) if single and u.ndim == 1 and not loop.integrating else None
         residuals = det.residuals(u, y, d.c[0])
-        fig, axes = plt.subplots(2, 1, figsize=(9, 5.5))
+        rows = 1 if single else y.shape[1]  # one panel per output: they have their own units
+        fig, axes = plt.subplots(rows + 1, 1, figsize=(9, 2.75 * (rows + 1)))
         t = log.samples["t"].to_numpy()
         if single:
             axes[0].plot(t, y, lw=0.7, label="measured")
         else:
             for j, out_name in enumerate(m.outputs):
-                axes[0].plot(t, y[:, j], lw=0.7, label=f"{out_name} measured")
-                axes[0].plot(t, y[:, j] - residuals[:, j], lw=0.7, ls="--", label=f"{out_name}, filter's 1-step prediction")
+                axes[j].plot(t, y[:, j], lw=0.7, label=f"{out_name} measured")
+                axes[j].plot(t, y[:, j] - residuals[:, j], lw=0.7, ls="--", label="the filter's 1-step prediction")
+                axes[j].set_ylabel(system.signals[out_name].unit)
+                axes[j].legend(loc="upper right", fontsize=7)
             axes[0].set_title(f"{name}: {', '.join(m.outputs)} (nominal log)")
         if sim is not None:
             fit = 100 * (1 - np.linalg.norm(y - sim) / np.linalg.norm(y - y.mean()))
             axes[0].plot(t, sim, lw=0.7, label="model, simulated from the input")
             axes[0].set_title(f"{name}: {', '.join(m.outputs)} (nominal log), simulation fit {fit:.1f} %")
         axes[0].legend(loc="upper right", fontsize=7)
-        axes[0].set_xlabel("t (s)")
+        axes[rows - 1].set_xlabel("t (s)")
         lags = np.arange(1, 21)
         for j in range(residuals.shape[1]):
             x = residuals[TRANSIENT:, j] - residuals[TRANSIENT:, j].mean()
             rho = [float(x[:-k] @ x[k:] / (x @ x)) for k in lags]
-            axes[1].stem(lags + 0.2 * j, rho, markerfmt=f"C{j}o", linefmt=f"C{j}-",
+            axes[-1].stem(lags + 0.2 * j, rho, markerfmt=f"C{j}o", linefmt=f"C{j}-",
                          label=m.outputs[j] if residuals.shape[1] > 1 else None)
         band = 2.5758 / np.sqrt(len(residuals) - TRANSIENT)
         if residuals.shape[1] > 1:
-            axes[1].legend(fontsize=7)
-        axes[1].axhspan(-band, band, alpha=0.2)
-        axes[1].set_title("detector innovation autocorrelation (99 % band of white noise)")
-        axes[1].set_xlabel("lag (samples)")
+            axes[-1].legend(fontsize=7)
+        axes[-1].axhspan(-band, band, alpha=0.2)
+        axes[-1].set_title("detector innovation autocorrelation (99 % band of white noise)")
+        axes[-1].set_xlabel("lag (samples)")
         fig.tight_layout()
         out.append((f"identify_{name}.png", _figure_png(fig), f"Identification and residual test: {name}"))
         plt.close(fig)
