@@ -49,6 +49,7 @@ bench: venv .venv-bench/bin/python
 	$(BIN)/python bench/calibrate.py --bench-python .venv-bench/bin/python
 	$(BIN)/python bench/localize.py
 	$(BIN)/python bench/codegen.py
+	$(BIN)/python bench/codegen.py --system lane_keeping
 
 # Regenerate the committed reference logs with the commands written in datasets/*/README.md.
 datasets: venv

@@ -1,4 +1,5 @@
-"""IDS ECU cost on an ATmega328P at 16 MHz: `make bench` (or `.venv/bin/python bench/codegen.py`).
+"""IDS ECU cost on an ATmega328P at 16 MHz: `make bench` (or `.venv/bin/python bench/codegen.py
+[--system lane_keeping]`).
 
 Per scenario trace: cycles per ids_step (min/median/max, from simavr, between GPIOR1 marks);
 flash and static RAM of the IDS (avr-size of ids.o; ids_state_t's size), peak stack (RAM
@@ -61,7 +62,11 @@ def float_ops(cfg) -> tuple[int, int]:
         for _ in range(filters):
             count(*_terms(lp.A, lp.B, lp.C, lp.D, lp.K.T))
             count(0, lp.n + int(np.count_nonzero(lp.K)) + 3)  # row combines, K updates, residual
-        count(2, 0)  # power (r r) s
+        if lp.whiten is None:
+            count(2, 0)  # power (r r) s
+        else:  # |W r|^2: W upper triangular
+            count(*_terms(lp.whiten))
+            count(lp.p, lp.p - 1)  # the squares and their sum
         if lp.input_form == "scaled":
             count(1 + lp.m, 1)
         if lp.threshold_adaptive:
@@ -100,12 +105,17 @@ def cortex_m_sizes(cfg) -> list[tuple[str, int]]:
 
 
 def main() -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--system", default="dc_motor", choices=("dc_motor", "lane_keeping"))
+    args = parser.parse_args()
     missing = ids_c.avr_tools_missing()
     if missing:
         print(f"bench/codegen.py: {missing}")
         return 1
-    system = load_system("dc_motor")
-    gen = REPO / "generated"
+    system = load_system(args.system)
+    gen = REPO / "generated" / ("" if args.system == "dc_motor" else args.system)
     cfg = build_config(system, gen / "calibration.json", gen / "model.json", gen / "localization.json")
     with tempfile.TemporaryDirectory() as tmp:
         results = {numeric: measure(system, cfg, numeric, Path(tmp)) for numeric in ("float", "fixed")}
@@ -113,7 +123,7 @@ def main() -> int:
     mul, add = float_ops(cfg)
     bound = mul * FLOAT_MUL + add * FLOAT_ADD
     n = len(results["float"]["cycles"])
-    print(f"ATmega328P @ 16 MHz, {n} ids_step calls over {len(SCENARIOS)} scenario traces; "
+    print(f"{system.name}: ATmega328P @ 16 MHz, {n} ids_step calls over {len(SCENARIOS)} scenario traces; "
           f"{len(cfg.loops)} loops, {sum(lp.n for lp in cfg.loops)} filter states + {cfg.context.A.shape[0]} context states")
     print(f"{'':34s} {'cycles/step min':>15s} {'median':>8s} {'max':>8s} {'flash B':>8s} {'state B':>8s} {'stack B':>8s}")
     for numeric, r in results.items():
@@ -126,7 +136,8 @@ def main() -> int:
     for label, size in arm:
         print(f"{label:34s} {'':15s} {'':8s} {'':8s} {size:8d}")
     print(f"{'TinyEKF 4 states (notes)':34s} {87000:15d}")
-    print(f"{'budget: one 50 ms period':34s} {800000:15d}")
+    period_ms = system.sample_time * 1e3
+    print(f"{f'budget: one {period_ms:g} ms period':34s} {int(round(16e6 * system.sample_time)):15d}")
     return 0
 
 
