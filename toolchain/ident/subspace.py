@@ -164,25 +164,22 @@ def _predictor_states(segments, n_max: int, past: int):
 
 
 def _innovation_fit(segments, T: np.ndarray, LK: np.ndarray, past: int):
-    """A, B, C, K by least squares on the reconstructed states of each segment."""
-    X_now, X_next, U_now, E_now, Y_all = [], [], [], [], []
+    """A, B, C, K by least squares on the reconstructed states of each segment: y = C x + e,
+    then x+ = A x + B u + K e."""
+    states, inputs, outputs = [], [], []
     for u, y in segments:
         Z, Y = _past_rows(u, y, past)
-        X = Z @ LK.T @ T
-        X_now.append(X[:-1]), X_next.append(X[1:]), U_now.append(u[past:-1]), Y_all.append(Y)
-    X = np.vstack([np.vstack([a, b[-1:]]) for a, b in zip(X_now, X_next)])
-    Y = np.vstack(Y_all)
-    C = np.linalg.lstsq(X, Y, rcond=None)[0].T
+        states.append(Z @ LK.T @ T)
+        inputs.append(u[past:])
+        outputs.append(Y)
+    C = np.linalg.lstsq(np.vstack(states), np.vstack(outputs), rcond=None)[0].T
     rows, targets = [], []
-    start = 0
-    for xn, xx, un in zip(X_now, X_next, U_now):
-        k = len(xn)
-        e = Y[start: start + k] - xn @ C.T
-        rows.append(np.hstack([xn, un, e]))
-        targets.append(xx)
-        start += k + 1
+    for x, u, y in zip(states, inputs, outputs):
+        e = y - x @ C.T
+        rows.append(np.hstack([x[:-1], u[:-1], e[:-1]]))
+        targets.append(x[1:])
     theta = np.linalg.lstsq(np.vstack(rows), np.vstack(targets), rcond=None)[0].T
-    n, m = X.shape[1], U_now[0].shape[1]
+    n, m = C.shape[1], inputs[0].shape[1]
     return theta[:, :n], theta[:, n:n + m], C, theta[:, n + m:]
 
 
