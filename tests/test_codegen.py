@@ -247,28 +247,30 @@ def test_frame_entry_point_samples_like_the_log_reader(name, numeric, system_nam
         assert (c.status[new] & 32).any()
 
 
-corrupt = st.lists(st.tuples(st.integers(0, 399), st.integers(0, 3),
+corrupt = st.lists(st.tuples(st.integers(0, 399), st.integers(0, 7),
                              st.sampled_from([np.nan, np.inf, -np.inf, 1e9, -1e9, 700.0, 40.0])), max_size=12)
 
 
 @settings(max_examples=12, deadline=None)
-@given(changes=corrupt, numeric=st.sampled_from(NUMERICS))
-def test_corrupt_inputs_are_flagged_and_never_poison_the_state(hosts, changes, numeric):
+@given(changes=corrupt, numeric=st.sampled_from(NUMERICS), system_name=st.sampled_from(list(SYSTEMS)))
+def test_corrupt_inputs_are_flagged_and_never_poison_the_state(hosts, changes, numeric, system_name):
     """NaN, infinities, out-of-range values and jumps: flagged, judged as the reference does, and
     the filter state stays finite (the powers after the corruption are finite)."""
-    values = _values(_trace("S3"), numeric)[:400].copy()
-    changes = list({(k, j): v for k, j, v in changes}.items())  # the last change of a value is what it becomes
+    _, cfg = _config(system_name)
+    values = _values(_trace("S3", system_name), numeric, system_name)[:400].copy()
+    n, m = values.shape
+    changes = list({(k % n, j % m): v for k, j, v in changes}.items())  # the last change of a value is what it becomes
     changes = [(k, j, v) for (k, j), v in changes]
     for k, j, v in changes:
         values[k, j] = (to_q16(v) if not np.isnan(v) else 2 ** 31 - 1) if numeric == "fixed" else v
-    outs = _reference(values, numeric)
-    c = ids_c.run_host(hosts["dc_motor", numeric], ids_c.step_records(values), len(_config()[1].loops))
-    _assert_same(c, outs, f"corrupt {numeric}")
+    outs = _reference(values, numeric, system_name)
+    c = ids_c.run_host(hosts[system_name, numeric], ids_c.step_records(values), len(cfg.loops))
+    _assert_same(c, outs, f"corrupt {system_name} {numeric}")
     if numeric == "float":
         assert np.isfinite(c.power).all()
     for k, j, v in changes:
         if not np.isfinite(v) or abs(v) > 1e6:
-            k_out = k + _config()[1].lead
+            k_out = k + cfg.lead
             if k_out < len(outs):
                 assert outs[k_out].status & STATUS_INVALID or outs[k_out].status & STATUS_FILLING
 
