@@ -20,8 +20,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--system", default="dc_motor", help="built-in system name or path to a system TOML")
     p.add_argument("--duration", type=float, default=30.0, help="seconds to simulate (default 30)")
     p.add_argument("--seed", type=int, default=0, help="random seed; same seed -> identical files")
-    p.add_argument("--load", action="append", metavar="START:STOP:TORQUE[:RAMP]", default=None,
-                   help="load-torque episode in s and N m (repeatable); replaces the scenario's own load")
+    p.add_argument("--load", action="append", metavar="START:STOP:TORQUE[:RAMP[:CHANNEL]]", default=None,
+                   help="load episode in s and the system's load unit (DC motor: N m of torque; lane keeping: N of "
+                        "side wind, or degrees of road bank with CHANNEL bank); repeatable; replaces the scenario's own load")
     p.add_argument("--no-load", action="store_true", help="remove the scenario's load episodes")
     p.add_argument("--magnitude", type=float, default=None,
                    help="attack magnitude, of the kind the system's [scenarios] table gives (default: its "
