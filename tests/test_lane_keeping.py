@@ -302,3 +302,16 @@ def test_road_banking_is_context_not_an_attack(lk):
     blind = baseline_detector(detectors["lateral"], 1e-6)
     d = loop_data(lk, blind, log, model_data)
     assert blind.alarms(d.u[0], d.y[0], None)[50:].sum() > 0  # where the bank begins and ends (4 samples here)
+
+
+def test_load_channels_parse_and_a_testbed_refuses_one_it_lacks(tmp_path, capsys):
+    from toolchain.sim.scenarios import parse_load
+
+    ep = parse_load("10:20:4:2:bank")
+    assert (ep.start, ep.stop, ep.torque, ep.ramp, ep.channel) == (10.0, 20.0, 4.0, 2.0, "bank")
+    with pytest.raises(InputError, match="START:STOP:TORQUE"):
+        parse_load("10:20:4:2:9x")
+    assert main(["simulate", "--scenario", "S1", "--duration", "5", "--load", "1:2:3:0:bank",
+                 "-o", str(tmp_path / "x.csv")]) == 2  # the DC motor has no road
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no disturbance 'bank'" in err[0] and not (tmp_path / "x.csv").exists()
