@@ -20,13 +20,12 @@ from toolchain.ident.lti import StateSpaceModel
 from toolchain.ident.subspace import moesp
 from toolchain.logs import read_log
 from toolchain.sim import sampled, scenario, simulate
-from toolchain.sim.lane_keeping import (LaneKeepingProfile, controller_model, discrete_model, lane_departure,
-                                        lqg_design)
+from toolchain.sim.lane_keeping import LaneKeepingProfile, controller_model, discrete_model, lqg_design
+from toolchain.sim.scenarios import scenario_defaults
 from toolchain.system import load_system
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "datasets" / "lane_keeping"
-LANE_MARGIN = 0.95  # m: a 3.7 m lane, a 1.8 m wide car centred in it
 FREQUENCIES = np.array([0.3, 1.0, 3.0, 10.0])  # rad/s, up to a third of Nyquist (31 rad/s)
 
 
@@ -90,8 +89,9 @@ def test_fig7_injected_steering_drives_the_vehicle_out_of_its_lane(lk):
     actuator rejects only commands closer than 10 ms): the vehicle leaves its lane within
     seconds, while the legitimate controller keeps sending its own commands."""
     t = _straight(lk, "S8", 12.0, (5.0, 12.0))
-    assert not lane_departure(t.true_lateral_error[t.t < 5], LANE_MARGIN).any()
-    out = np.flatnonzero(lane_departure(t.true_lateral_error, LANE_MARGIN))
+    band = scenario_defaults(lk).safe_band  # 0.95 m: a 1.8 m wide car in a 3.7 m lane
+    assert not (np.abs(t.true_lateral_error[t.t < 5]) > band).any()
+    out = np.flatnonzero(np.abs(t.true_lateral_error.to_numpy()) > band)
     assert out.size and 5.0 < t.t.iloc[out[0]] < 8.0
     result = simulate(lk, replace(scenario("S8", 12.0, attack_window=(5.0, 12.0), system=lk),
                                   setpoints=((0.0, 0.0),)), 12.0, 4)

@@ -441,11 +441,5 @@ def glided(values: np.ndarray, pole: float) -> np.ndarray:
     return scipy.signal.lfilter([1.0 - pole], [1.0, -pole], values, zi=start)[0]
 
 
-def lane_departure(lateral_error: np.ndarray, half_margin: float) -> np.ndarray:
-    """Samples where the vehicle is out of its lane: |e1| beyond the margin between the
-    vehicle's side and the lane marking."""
-    return np.abs(np.asarray(lateral_error, float)) > half_margin
-
-
 __all__ = ["LaneKeepingTestbed", "LaneKeepingProfile", "VehicleParameters", "controller_model", "discrete_model",
-           "lqg_design", "lane_departure"]
+           "lqg_design", "reference_models"]
