@@ -195,9 +195,9 @@ def _compare_with_simulator(system: SystemDescription, results: dict[str, LoopRe
     """Where the system's testbed simulator knows a loop's model in closed form, put the
     identified one beside it (report key "against_simulator"): whether the method recovers what
     generated the logs. Only meaningful for logs of that simulator, and said so."""
-    if system.simulator.get("model") != "lane_keeping":
+    if not system.simulator:
         return
-    from ..sim.lane_keeping import reference_models
+    from ..sim import reference_models
 
     for name, (A, B, C, D) in reference_models(system).items():
         if name in results:

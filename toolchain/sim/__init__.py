@@ -2,7 +2,7 @@
 
 from .outputs import OUTPUT_SUFFIXES, write_outputs
 from .scenarios import SCENARIO_NAMES, Attack, LoadEpisode, Scenario, parse_load, scenario
-from .testbed import SimulationResult, TestbedProfile, sampled, simulate
+from .testbed import SimulationResult, TestbedProfile, reference_models, sampled, simulate
 
 __all__ = ["OUTPUT_SUFFIXES", "SCENARIO_NAMES", "Attack", "LoadEpisode", "Scenario", "SimulationResult",
-           "TestbedProfile", "parse_load", "sampled", "scenario", "simulate", "write_outputs"]
+           "TestbedProfile", "parse_load", "reference_models", "sampled", "scenario", "simulate", "write_outputs"]
