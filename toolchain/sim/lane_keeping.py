@@ -27,7 +27,7 @@ from ..system import SystemDescription, TomlTable
 from .bus import Frame
 from .scenarios import Scenario
 from .testbed import (ActuatorEcu, BusTestbed, MasqueradeAttacker, SupervisorEcu, _Ecu, _non_negative, _positive,
-                      step_profile)
+                      step_profile, timing_tables)
 
 GRAVITY = 9.81
 
@@ -127,16 +127,9 @@ class LaneKeepingProfile:
             raise sp.fail("hold", "expected min <= max and hold = [shortest, longest] s, both positive")
         rate = _positive(sp, "glide")
         sp.reject_unknown()
-        tm = top.table("timing")
-        timing = {k: tm.get(k, int) for k in ("camera_phase_us", "torque_phase_us", "setpoint_phase_us",
-                                              "controller_phase_us", "controller_compute_us",
-                                              "actuator_phase_us", "actuator_latency_us")}
-        tm.reject_unknown()
-        ph = top.table("physics")
-        step = ph.get("step_us", int)
-        if step <= 0:
-            raise ph.fail("step_us", "must be a positive number of microseconds")
-        ph.reject_unknown()
+        timing, step = timing_tables(top, system, ("camera_phase_us", "torque_phase_us", "setpoint_phase_us",
+                                                   "controller_phase_us", "controller_compute_us",
+                                                   "actuator_phase_us", "actuator_latency_us"), 10_000)
         top.reject_unknown()
         return cls(vehicle, lever, gust, gust_interval, lat, yaw, arm, tnoise,
                    tuple(float(w) for w in weights), rw, design, limit, angle_unit, (lo, hi),

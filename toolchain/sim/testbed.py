@@ -80,24 +80,33 @@ class TestbedProfile:
         if out_max <= out_min:
             raise ctl.fail("output_max", "must exceed output_min")
         ctl.reject_unknown()
-        tim = top.table("timing")
-        period_us = int(round(system.sample_time * 1e6))
-        timing = {}
-        for key in ("sensor_phase_us", "current_phase_us", "setpoint_phase_us", "controller_phase_us",
-                    "controller_compute_us", "actuator_phase_us", "actuator_latency_us"):
-            timing[key] = tim.get(key, int)
-            if not 0 <= timing[key] < period_us:
-                raise tim.fail(key, f"must lie in [0, {period_us}) microseconds (one period)")
-        tim.reject_unknown()
-        phys = top.table("physics")
-        step_us = phys.get("step_us", int, 1000)
-        if not 0 < step_us <= period_us:
-            raise phys.fail("step_us", f"must lie in (0, {period_us}] microseconds")
-        phys.reject_unknown()
+        timing, step_us = timing_tables(top, system, ("sensor_phase_us", "current_phase_us", "setpoint_phase_us",
+                                                      "controller_phase_us", "controller_compute_us",
+                                                      "actuator_phase_us", "actuator_latency_us"), 1000)
         top.reject_unknown()
         return cls(
             motor=motor, pulses_per_revolution=ppr, current_noise_std=noise, current_adc_lsb=lsb,
             output_min=out_min, output_max=out_max, step_us=step_us, **gains, **timing)
+
+
+def timing_tables(top: TomlTable, system: SystemDescription, phases: tuple[str, ...],
+                  default_step_us: int) -> tuple[dict[str, int], int]:
+    """A testbed profile's `[simulator.timing]` (each offset within one period, in microseconds)
+    and `[simulator.physics] step_us` (the integration step, at most one period), validated."""
+    period_us = int(round(system.sample_time * 1e6))
+    tim = top.table("timing")
+    timing = {}
+    for key in phases:
+        timing[key] = tim.get(key, int)
+        if not 0 <= timing[key] < period_us:
+            raise tim.fail(key, f"must lie in [0, {period_us}) microseconds (one period)")
+    tim.reject_unknown()
+    phys = top.table("physics")
+    step_us = phys.get("step_us", int, default_step_us)
+    if not 0 < step_us <= period_us:
+        raise phys.fail("step_us", f"must lie in (0, {period_us}] microseconds")
+    phys.reject_unknown()
+    return timing, step_us
 
 
 def _positive(table: TomlTable, key: str) -> float:
