@@ -25,6 +25,7 @@ sys.path.insert(0, str(REPO))
 from tests import ids_c  # noqa: E402
 from toolchain.codegen import build_config, render  # noqa: E402
 from toolchain.codegen.measure import avr_cycles, avr_flash  # noqa: E402
+from toolchain.codegen.scaling import fixed_config  # noqa: E402
 from toolchain.localize.montecarlo import SCENARIOS  # noqa: E402
 from toolchain.system import load_system  # noqa: E402
 
@@ -128,7 +129,7 @@ def main() -> int:
     print(f"{'':34s} {'cycles/step min':>15s} {'median':>8s} {'max':>8s} {'flash B':>8s} {'state B':>8s} {'stack B':>8s}")
     for numeric, r in results.items():
         c = r["cycles"]
-        label = "idtool float32 (measured)" if numeric == "float" else "idtool Q16 fixed (measured)"
+        label = "idtool float32 (measured)" if numeric == "float" else f"idtool fixed, int{fixed_config(cfg).width} (measured)"
         print(f"{label:34s} {int(c.min()):15d} {int(np.median(c)):8d} {int(c.max()):8d} {r['flash']:8d} {r['state']:8d} {r['stack']:8d}")
     print(f"{'float-op lower bound (float32)':34s} {bound:15d}   ({mul} mul x {FLOAT_MUL} + {add} add x {FLOAT_ADD})")
     print(f"{'target (issue 6), float':34s} {5000:15d} {'':8s} {'':8s} {4096:8d} {128:8d}")

@@ -32,9 +32,14 @@ class CResult:
 
 
 def step_records(values: np.ndarray) -> bytes:
-    """'S' records: float32 values, or int32 Q16 values for the fixed-point build (integer arrays)."""
+    """'S' records: float32 values, or counts for the fixed-point build (an int16 or int32 array,
+    the build's width: scaling.encode)."""
     values = np.asarray(values)
-    values = values.astype("<i4") if values.dtype.kind in "iu" else values.astype("<f4")
+    if values.dtype.kind in "iu":
+        assert values.dtype.itemsize in (2, 4), values.dtype
+        values = values.astype(f"<i{values.dtype.itemsize}")
+    else:
+        values = values.astype("<f4")
     return b"".join(b"S" + row.tobytes() for row in values)
 
 
@@ -47,10 +52,10 @@ def frame_records(frames) -> bytes:
     return b"".join(out)
 
 
-def mailbox_bytes(loops: int, signals: int = 4) -> int:
+def mailbox_bytes(loops: int, signals: int = 4, value_bytes: int = 4) -> int:
     """RAM of tests/c/avr_firmware.c's mailbox (command byte, input record, output record): what
     the firmware's .bss holds besides the IDS state."""
-    return 1 + max(18, 1 + 4 * signals) + 7 + 4 * loops + 8
+    return 1 + max(18, 1 + value_bytes * signals) + 7 + 4 * loops + 8
 
 
 def parse(raw: bytes, loops: int) -> CResult:

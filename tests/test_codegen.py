@@ -1,4 +1,4 @@
-"""`idtool codegen`: the generated C against its reference, float32 and Q16 fixed point (host with
+"""`idtool codegen`: the generated C against its reference, float32 and fixed point (host with
 sanitizers, and an ATmega328P under simavr); float32 against the double-precision detectors and
 fixed point against float32; robust inputs, the frame-level entry point, and a fuzz of it. Every
 check runs on both shipped systems: the DC motor (single-output loops) and lane keeping (a
@@ -19,9 +19,10 @@ from hypothesis import given, settings, strategies as st
 from tests import ids_c
 from toolchain.cli import main
 from toolchain.codegen import ReferenceIds, build_config, render
-from toolchain.codegen.arith import to_q16
+from toolchain.codegen.arith import FixedArith, coefficient, decode_counts, mul_raw, quantize, sat16, to_counts
 from toolchain.codegen.reference import STATUS_FILLING, STATUS_INVALID, STATUS_JUMP
-from toolchain.codegen.render import RAW_SCALE_BITS, c_float
+from toolchain.codegen.render import c_float
+from toolchain.codegen.scaling import encode, fixed_config
 from toolchain.detect.calibrate import load_detectors, load_model, loop_data, warmup_samples
 from toolchain.localize.montecarlo import SCENARIOS
 from toolchain.sim import sampled, scenario, simulate
@@ -47,11 +48,11 @@ def _trace(name: str, system_name: str = "dc_motor"):
 
 
 def _values(log, numeric: str = "float", system_name: str = "dc_motor") -> np.ndarray:
-    """The samples as the ECU receives them: float32, or int32 Q16 for --numeric fixed."""
-    system, _ = _config(system_name)
+    """The samples as the ECU receives them: float32, or int16 counts for --numeric fixed."""
+    system, cfg = _config(system_name)
     values = log.samples[list(system.signals)].to_numpy(float)
     if numeric == "fixed":
-        return np.array([[to_q16(v) for v in row] for row in values], dtype=np.int64)
+        return encode(cfg, values)
     return values.astype(F32)
 
 
@@ -127,7 +128,7 @@ def test_float_literals_read_back_bit_for_bit(x):
 def test_host_build_matches_the_reference_bit_for_bit(name, numeric, system_name, hosts):
     """gcc -std=c99 -Wall -Wextra -Werror -pedantic -Wdouble-promotion -ffp-contract=off with
     ASan and UBSan: flags, rows, status and residual powers identical on every sample, in float32
-    and in Q16 fixed point."""
+    and in fixed point."""
     values = _values(_trace(name, system_name), numeric, system_name)
     outs = _reference(values, numeric, system_name)
     _assert_same(ids_c.run_host(hosts[system_name, numeric], ids_c.step_records(values),
@@ -178,11 +179,12 @@ def test_float32_alarms_are_the_double_detectors_alarms(name, system_name):
 @pytest.mark.parametrize("system_name", SYSTEMS)
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_fixed_point_alarms_are_the_float_alarms(name, system_name):
-    """Q16 against float32: the same alarm on every sample except where the float power lies within
-    MARGIN of its threshold, the same rows. Measured over the 14 traces: DC motor 2 samples, both
-    within 0.6 %; lane keeping 2 samples, within 0.4 % (plant) and 1.6 % (controller: the steering
-    residual's sigma, 3.8e-5 rad, is 2.5 Q16 counts, so Q16 resolves it to 0.4 sigma)."""
-    MARGIN = {"dc_motor": 0.01, "lane_keeping": 0.02}[system_name]
+    """Fixed point against float32: the same alarm on every sample except where the float power
+    lies within MARGIN of its threshold, the same rows. Measured over the 14 traces: DC motor
+    (int16) 2 samples, within 2.5 % (the controller residual's sigma is 15 counts, so a power near
+    the threshold moves by 2.7 % per count); lane keeping (int32: its LQG replica's residual would
+    be 2.5 int16 counts) 1 sample, within 0.44 %."""
+    MARGIN = {"dc_motor": 0.03, "lane_keeping": 0.01}[system_name]
     _, cfg = _config(system_name)
     log = _trace(name, system_name)
     fl = _reference(_values(log, "float", system_name), "float", system_name)
@@ -209,20 +211,24 @@ def test_reference_localizes_the_first_alarm_as_the_table_does(system_name, name
         assert name in loc["rows"][rows[0]]["scenarios"], (name, loc["rows"][rows[0]])
 
 
-def _decoded(log, system, numeric: str) -> np.ndarray:
-    """Samples as the C decodes them: raw * scale + offset in float32, or in Q16 from the scale
-    with RAW_SCALE_BITS fractional bits (ids_from_raw)."""
+def _decoded(log, system, numeric: str, cfg) -> np.ndarray:
+    """Samples as the C decodes them: raw * scale + offset in float32, or in counts,
+    floor(raw m / 2^sh) + offset held at +-COUNT_LIMIT (ids_from_raw)."""
     db = system.load_dbc()
     cols = []
-    for name, sig in system.signals.items():
+    for i, (name, sig) in enumerate(system.signals.items()):
         s = db.get_message_by_frame_id(sig.can_id).get_signal_by_name(sig.dbc_signal)
         raw = np.round((log.samples[name].to_numpy(float) - s.offset) / s.scale).astype(np.int64)
         if numeric == "fixed":
-            scale_raw = round(s.scale * 2 ** RAW_SCALE_BITS)
-            cols.append(np.array([((int(r) * scale_raw) >> (RAW_SCALE_BITS - 16)) + to_q16(s.offset) for r in raw]))
+            fixed = fixed_config(cfg)
+            layout = fixed.signals[i]
+            m, sh = quantize(layout.scale)
+            cols.append(np.array([decode_counts(int(r), m, sh, round(layout.offset), fixed.width) for r in raw]))
         else:
             cols.append(raw.astype(F32) * F32(s.scale) + F32(s.offset))
-    return np.column_stack(cols) if numeric == "fixed" else np.column_stack(cols).astype(F32)
+    if numeric == "fixed":
+        return np.column_stack(cols).astype(np.int16 if fixed_config(cfg).width == 16 else np.int32)
+    return np.column_stack(cols).astype(F32)
 
 
 @pytest.mark.parametrize("system_name", SYSTEMS)
@@ -238,7 +244,7 @@ def test_frame_entry_point_samples_like_the_log_reader(name, numeric, system_nam
     c = ids_c.run_host(hosts[system_name, numeric], ids_c.frame_records(frames), len(cfg.loops))
     new = np.flatnonzero(np.diff(np.concatenate([[0], c.steps])) > 0)
     assert (np.diff(np.concatenate([[0], c.steps]))[new] == 1).all()
-    outs = _reference(_decoded(log, system, numeric), numeric, system_name)
+    outs = _reference(_decoded(log, system, numeric, cfg), numeric, system_name)
     m = len(new)
     assert m >= len(outs) - 1
     sub = ids_c.CResult(c.flags[new], c.row[new], c.status[new] & 0x0F, c.sample[new], c.power[new], c.steps[new], c.cycles[new])
@@ -261,8 +267,9 @@ def test_corrupt_inputs_are_flagged_and_never_poison_the_state(hosts, changes, n
     n, m = values.shape
     changes = list({(k % n, j % m): v for k, j, v in changes}.items())  # the last change of a value is what it becomes
     changes = [(k, j, v) for (k, j), v in changes]
+    fixed = fixed_config(cfg)
     for k, j, v in changes:
-        values[k, j] = (to_q16(v) if not np.isnan(v) else 2 ** 31 - 1) if numeric == "fixed" else v
+        values[k, j] = to_counts(v, fixed.signals[j].exp, fixed.width) if numeric == "fixed" else v
     outs = _reference(values, numeric, system_name)
     c = ids_c.run_host(hosts[system_name, numeric], ids_c.step_records(values), len(cfg.loops))
     _assert_same(c, outs, f"corrupt {system_name} {numeric}")
@@ -347,12 +354,27 @@ def test_cortex_m_build_compiles_warning_free(numeric, cpu, tmp_path):
 
 
 @given(st.integers(-(2 ** 31), 2 ** 31 - 1), st.integers(-(2 ** 15), 2 ** 15 - 1), st.integers(0, 46))
-def test_fixed_point_product_is_the_floor_of_the_exact_product(x, m, sh):
-    """ids_mul (and its reference) is floor(x m / 2^sh), saturated to int32; within 2^(16-sh) of
-    the limits it may saturate early (the C checks the high half alone), which the test allows."""
-    from toolchain.codegen.arith import INT32_MAX, INT32_MIN, FixedArith, sat32
+def test_decoder_product_is_the_floor_of_the_exact_product(x, m, sh):
+    """ids_from_raw's product (and its reference) is floor(x m / 2^sh), saturated to int32;
+    within 2^(16-sh) of the limits it may saturate early (the C checks the high half alone)."""
+    from toolchain.codegen.arith import INT32_MAX, INT32_MIN, sat32
 
-    got = FixedArith.mul_raw(x, m, sh)
+    got = mul_raw(x, m, sh)
     exact = sat32((x * m) >> sh)
     if got != exact:
         assert sh < 16 and got in (INT32_MAX, INT32_MIN) and abs(exact - got) <= 2 ** (32 - sh)
+
+
+@given(st.floats(-127.4, 127.4, allow_nan=False), st.integers(-(2 ** 15), 2 ** 15 - 1))
+def test_fixed_point_product_is_the_rounded_product(c, x):
+    """ids_mul (and its reference): c x to within half a count plus c's own rounding, saturated."""
+    q = coefficient(c)
+    got = FixedArith().mul(q, x)
+    if q is None:
+        assert abs(c * x) <= 0.5
+        return
+    k, m, sh = q
+    exact = (k + m / 2.0 ** (16 + sh)) * x
+    assert abs(got - sat16(round(exact))) <= 1
+    error = abs((k + m / 2.0 ** (16 + sh)) - c)
+    assert error <= (2.0 ** -17 if k else max(2.0 ** -14 * abs(c), 2.0 ** -32))  # 15 significant bits under 1/2

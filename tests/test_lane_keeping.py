@@ -247,17 +247,26 @@ def test_report_shows_figs_6_and_7_for_lane_keeping(tmp_path):
     assert "Fig. 7: external controller attack (S8) on lane_keeping" in page
 
 
-def test_fixed_point_refuses_a_residual_it_cannot_resolve():
-    """Radians in Q16 (resolution 1.5e-5): the steering residual's sigma of 4e-5 rad would be 2.5
-    counts. The description carries angles in mrad; a system that did not is told so."""
+def test_fixed_point_widens_to_int32_and_refuses_what_int32_cannot_resolve():
+    """The LQG replica's residual is the steering command's rounding: sigma 0.04 mrad beside
+    commands of 128 mrad, 2.5 counts in int16; the fixed-point build takes int32 counts (the DC
+    motor's fits int16). A residual even int32 cannot resolve is refused, naming it."""
     from toolchain.codegen import build_config, render
+    from toolchain.codegen.scaling import fixed_config
 
-    system = load_system("lane_keeping")
-    cfg = build_config(system, GENERATED / "calibration.json", GENERATED / "model.json", GENERATED / "localization.json")
-    render(cfg, "avr", "fixed")  # mrad: fine
+    def config():
+        return build_config(load_system("lane_keeping"), GENERATED / "calibration.json", GENERATED / "model.json",
+                            GENERATED / "localization.json")
+
+    assert fixed_config(config()).width == 32
+    assert "typedef int32_t ids_value_t" in render(config(), "avr", "fixed")["ids.h"].decode()
+    dc = load_system("dc_motor")
+    root = GENERATED.parent
+    assert fixed_config(build_config(dc, root / "calibration.json", root / "model.json", root / "localization.json")).width == 16
+    cfg = config()
     controller = next(lp for lp in cfg.loops if lp.name == "controller")
-    controller.sigma_inv = controller.sigma_inv * 1e6  # as if the steering were in rad
-    with pytest.raises(ValueError, match="carry steering in a smaller unit"):
+    controller.sigma_inv = controller.sigma_inv * 1e14  # a sigma 1e-7 of what it is
+    with pytest.raises(ValueError, match="residual of steering .* even in int32"):
         render(cfg, "avr", "fixed")
     render(cfg, "avr", "float")  # float32 has the range
 

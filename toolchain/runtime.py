@@ -9,13 +9,12 @@ AlarmEvent is reported once the pattern of an alarm is collected and looked up i
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from .can_codec import DecodeError, SignalCodec
 from .codegen import ReferenceIds, build_config
-from .codegen.arith import to_q16
+from .codegen.scaling import encode
 from .codegen.reference import ROW_NONE, ROW_PENDING, ROW_UNKNOWN
 from .logs import GUARD
 from .system import SystemDescription
@@ -68,7 +67,7 @@ class IdsRuntime:
         if isinstance(values, dict):
             values = [values[n] for n in self.signals]
         if self.numeric == "fixed":
-            values = [to_q16(v) if not math.isnan(v) else 2 ** 31 - 1 for v in values]
+            values = [int(v) for v in encode(self.cfg, [values])[0]]
         self.times.append(t)
         out = self.ref.step(values)
         loops = (1 << len(self.cfg.loops)) - 1

@@ -5,12 +5,16 @@
 
 #include <stdint.h>
 
-#define IDS_API_VERSION 2
+#define IDS_API_VERSION 3
 #define IDS_SIGNALS 4
 #define IDS_LOOPS 3
 #define IDS_NUMERIC_FIXED 1
-/* --numeric fixed: every value is int32 Q16 (value * 65536, saturating): inputs, powers, states */
-typedef int32_t ids_value_t;
+/* --numeric fixed: every value is an int16 count of its own unit (value = count * 2^e, saturating;
+   the exponents are in ids_config.h), every residual power an int32 in Q16 */
+typedef int16_t ids_value_t;
+typedef int32_t ids_power_t;
+#define IDS_MISSING INT16_MIN /* an input without a value (the float build's NaN) */
+#define IDS_COUNT_LIMIT INT16_MAX /* a value beyond its range is held here (and is invalid) */
 
 /* ids_output_t.row */
 #define IDS_ROW_NONE (-1)     /* no alarm */
@@ -26,10 +30,10 @@ typedef int32_t ids_value_t;
 #define IDS_STATUS_FRAME_EXTRA 32u   /* ids_on_frame: a signal had more than one frame this period */
 
 typedef struct {
-    ids_value_t setpoint;
-    ids_value_t speed;
-    ids_value_t pwm;
-    ids_value_t current;
+    ids_value_t setpoint; /* counts of 2^-6 */
+    ids_value_t speed; /* counts of 2^-6 */
+    ids_value_t pwm; /* counts of 2^-6 */
+    ids_value_t current; /* counts of 2^-12 */
 } ids_input_t;
 
 typedef struct {
@@ -37,7 +41,7 @@ typedef struct {
     int8_t row;      /* index of the matched localization row, or IDS_ROW_* */
     uint8_t status;  /* IDS_STATUS_* bits */
     uint32_t sample; /* index of the sample judged (the input of 2 calls ago) */
-    ids_value_t power[IDS_LOOPS]; /* residual power r' Sigma^-1 r per loop (speed, controller, current) */
+    ids_power_t power[IDS_LOOPS]; /* residual power r' Sigma^-1 r per loop (speed, controller, current) */
 } ids_output_t;
 
 /* loop 0 "speed" (scheduled): its filter state, sized to its model */
@@ -49,17 +53,17 @@ typedef struct {
     ids_value_t rr_hist[5];
     ids_value_t c_hist[5];
     uint8_t hist_count, hist_slot;
-    uint32_t last_loaded;
-    uint32_t since;
+    uint16_t age_loaded; /* samples since the context was last above c0 (saturating) */
+    uint16_t age_cancel; /* samples since a deviation no load makes cancelled the load context */
     uint8_t has_loaded, in_context, cancelled;
 } ids_loop_speed_t;
 
 /* loop 1 "controller" (saturating): its filter state, sized to its model */
 typedef struct {
-    ids_value_t x[1];
+    int32_t x[1]; /* int32 in the command's unit: room for the integrator's windup */
     ids_value_t v_prev[1];
-    ids_value_t P[1][1]; /* covariance while re-synchronizing */
-    uint8_t p_active, saturated;
+    uint8_t resync; /* 0: steady; j + 1: sample j of the resynchronization after a saturation */
+    uint8_t saturated;
 } ids_loop_controller_t;
 
 /* loop 2 "current" (steady): its filter state, sized to its model */
@@ -88,7 +92,9 @@ typedef struct {
     /* localization */
     uint8_t loc_state, loc_count, loc_quiet, loc_acc;
     int8_t loc_row;
-    ids_value_t loc_c[10];
+    uint8_t loc_above;          /* context values above the band in the window so far */
+    ids_value_t loc_max_below;  /* the largest at or below it, and the smallest above: the median's */
+    ids_value_t loc_min_above;  /* side of the band needs no more of the window */
     /* ids_on_frame */
     uint8_t started;
     uint32_t period_start_us; /* start of the current period's frame window (sample instant - guard) */

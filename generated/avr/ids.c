@@ -6,33 +6,26 @@
 #include "ids.h"
 #include "ids_config.h"
 
-#if IDS_API_VERSION != 2
+#if IDS_API_VERSION != 3
 #error "ids.h and ids.c come from different idtool codegen runs"
 #endif
 
 enum { LOC_IDLE = 0, LOC_COLLECT = 1, LOC_REPORT = 2 };
 #define IDS_ZERO 0.0f
 #define IDS_MULC(x, c) ((c) * (x))
+#define IDS_WMULC(x, c) ((c) * (x))
+#define IDS_TERM(x, c) ((c) * (x))
 #define IDS_POWER(r, loop) (((r) * (r)) * loop##_SIGMA_INV)
-#define IDS_POWER_DIV(r, sigma, loop) (((r) * (r)) / (sigma))
+#define IDS_SQUARE(t) ((t) * (t))
 
 static int ids_finite(float v) { return v - v == 0.0f; } /* false for NaN and +-inf */
-static float ids_add(float a, float b) { return a + b; }
 static float ids_sub(float a, float b) { return a - b; }
 static float ids_neg(float a) { return -a; }
-static float ids_mulv(float a, float b) { return a * b; }
-static float ids_div(float a, float b) { return a / b; } /* b > 0 */
-static float ids_scale(float u, float scale) { return u * scale; }
-static float ids_downdate(float p, float pc_i, float pc_j, float sigma, float gain_i) { (void)pc_i; (void)sigma; return p - gain_i * pc_j; }
+static float ids_padd(float a, float b) { return a + b; }
+static float ids_scale(float u, float scale, int shift) { (void)shift; return u * scale; }
 static float ids_half_sum(float a, float b) { return (a + b) * 0.5f; }
 static ids_value_t ids_abs(ids_value_t v) { return v < IDS_ZERO ? ids_neg(v) : v; }
 static ids_value_t ids_max(ids_value_t a, ids_value_t b) { return b > a ? b : a; }
-static ids_value_t ids_clamp(ids_value_t v, ids_value_t lo, ids_value_t hi) { return v < lo ? lo : (v > hi ? hi : v); }
-
-static const IDS_FLASH ids_value_t ids_min_value[IDS_SIGNALS] = { 0.0f, 0.0f, 0.0f, -32.768f };
-static const IDS_FLASH ids_value_t ids_max_value[IDS_SIGNALS] = { 655.35f, 655.35f, 255.0f, 32.767f };
-static const IDS_FLASH ids_value_t ids_jump_limit[IDS_SIGNALS] = { IDS_ZERO, 104.0f, IDS_ZERO, 7.18f };
-static const IDS_FLASH uint8_t ids_check_jump[IDS_SIGNALS] = { 0, 1, 0, 1 };
 
 void ids_init(ids_state_t *s)
 {
@@ -42,20 +35,24 @@ void ids_init(ids_state_t *s)
     s->loc_row = IDS_ROW_NONE;
 }
 
-/* 1. a non-finite or out-of-range value: the whole sample is missing; a jump: judged only */
+/* 1. a non-finite or out-of-range value: the whole sample is missing; a jump: judged only
+   (unrolled: each signal's limits are constants) */
 static uint8_t ids_check(ids_state_t *s, ids_value_t *v)
 {
     uint8_t i, status = 0;
-    for (i = 0; i < IDS_SIGNALS; i++)
-        if (!(ids_finite(v[i]) && ids_min_value[i] <= v[i] && v[i] <= ids_max_value[i])) status |= IDS_STATUS_INVALID;
-    if (status) {
+    if (
+        !(ids_finite(v[0]) && 0.0f <= v[0] && v[0] <= 655.35f) ||
+        !(ids_finite(v[1]) && 0.0f <= v[1] && v[1] <= 655.35f) ||
+        !(ids_finite(v[2]) && 0.0f <= v[2] && v[2] <= 255.0f) ||
+        !(ids_finite(v[3]) && -32.768f <= v[3] && v[3] <= 32.767f)) {
         for (i = 0; i < IDS_SIGNALS; i++) v[i] = s->last_valid[i];
-        return status;
+        return IDS_STATUS_INVALID;
     }
-    for (i = 0; i < IDS_SIGNALS; i++) {
-        if (s->have_valid && ids_check_jump[i] && ids_abs(ids_sub(v[i], s->last_valid[i])) > ids_jump_limit[i]) status |= IDS_STATUS_JUMP;
-        s->last_valid[i] = v[i];
+    if (s->have_valid) {
+        if (ids_abs(ids_sub(v[1], s->last_valid[1])) > 104.0f) status = IDS_STATUS_JUMP;
+        if (ids_abs(ids_sub(v[3], s->last_valid[3])) > 7.18f) status = IDS_STATUS_JUMP;
     }
+    for (i = 0; i < IDS_SIGNALS; i++) s->last_valid[i] = v[i];
     s->have_valid = 1;
     return status;
 }
@@ -65,12 +62,11 @@ static ids_value_t ids_context(ids_state_t *s, const ids_value_t *v)
 {
     const ids_value_t u = v[2];
     const ids_value_t *x = s->xc;
-    ids_value_t pred, c;
-    const ids_value_t xn0 = ids_add(IDS_MULC(u, IDS_CTX_B_0), ids_add(IDS_MULC(x[0], IDS_CTX_A_0_0), x[1]));
-    const ids_value_t xn1 = ids_add(IDS_MULC(u, IDS_CTX_B_1), ids_add(IDS_MULC(x[0], IDS_CTX_A_1_0), x[2]));
-    const ids_value_t xn2 = IDS_MULC(x[0], IDS_CTX_A_2_0);
-    pred = x[0];
-    c = ids_sub(ids_sub(v[3], pred), IDS_CTX_OFFSET);
+    ids_value_t c;
+    const ids_value_t xn0 = IDS_TERM(u, IDS_CTX_B_0) + IDS_TERM(x[0], IDS_CTX_A_0_0) + x[1];
+    const ids_value_t xn1 = IDS_TERM(u, IDS_CTX_B_1) + IDS_TERM(x[0], IDS_CTX_A_1_0) + x[2];
+    const ids_value_t xn2 = IDS_TERM(x[0], IDS_CTX_A_2_0);
+    c = v[3] - x[0] - IDS_CTX_OFFSET;
     s->xc[0] = xn0;
     s->xc[1] = xn1;
     s->xc[2] = xn2;
@@ -81,8 +77,8 @@ static ids_value_t ids_context(ids_state_t *s, const ids_value_t *v)
 /* ---- loop 0: speed (scheduled) ---- */
 static void ids_speed_time_update(ids_value_t *x, const ids_value_t *v)
 {
-    const ids_value_t xn0 = ids_add(IDS_MULC(v[0], IDS_SPEED_B_0_0), ids_add(IDS_MULC(x[0], IDS_SPEED_A_0_0), x[1]));
-    const ids_value_t xn1 = IDS_MULC(v[0], IDS_SPEED_B_1_0);
+    const ids_value_t xn0 = IDS_TERM(v[0], IDS_SPEED_B_0_0) + IDS_TERM(x[0], IDS_SPEED_A_0_0) + x[1];
+    const ids_value_t xn1 = IDS_TERM(v[0], IDS_SPEED_B_1_0);
     x[0] = xn0;
     x[1] = xn1;
     (void)v;
@@ -90,7 +86,7 @@ static void ids_speed_time_update(ids_value_t *x, const ids_value_t *v)
 static ids_value_t ids_speed_residual(const ids_value_t *x, const ids_value_t *v, ids_value_t y)
 {
     (void)v;
-    return ids_sub(ids_sub(y, IDS_SPEED_OFFSET), x[0]);
+    return y - IDS_SPEED_OFFSET - x[0];
 }
 
 static void ids_speed_u(const ids_value_t *sv, ids_value_t *u)
@@ -100,13 +96,20 @@ static void ids_speed_u(const ids_value_t *sv, ids_value_t *u)
 
 static void ids_speed_v(const ids_value_t *u, ids_value_t c, ids_value_t *v)
 {
-    ids_value_t scale = ids_add(IDS_MULC(c, IDS_SPEED_SLOPE), IDS_SPEED_INTERCEPT);
+    ids_value_t scale = IDS_TERM(c, IDS_SPEED_SLOPE) + IDS_SPEED_INTERCEPT;
     uint8_t j;
-    for (j = 0; j < 1; j++) v[j] = ids_scale(u[j], scale);
+    for (j = 0; j < 1; j++) v[j] = ids_scale(u[j], scale, IDS_SPEED_SCALE_SHIFT);
+}
+
+/* one sample on: the ages of the last loaded sample and of the last cancel (k - then, saturating) */
+static void ids_speed_age(ids_loop_speed_t *ls)
+{
+    if (ls->age_loaded < UINT16_MAX) ls->age_loaded++;
+    if (ls->age_cancel < UINT16_MAX) ls->age_cancel++;
 }
 
 /* Detector.load_context, decided at sample k with the context known up to k + lead */
-static uint8_t ids_speed_load_context(ids_loop_speed_t *ls, const ids_value_t *u, ids_value_t y, ids_value_t c, uint32_t k,
+static uint8_t ids_speed_load_context(ids_loop_speed_t *ls, const ids_value_t *u, ids_value_t y, ids_value_t c,
                                             uint8_t raw_ahead, uint8_t learn)
 {
     ids_value_t r0, rr, level = IDS_SPEED_LEVEL;
@@ -114,12 +117,13 @@ static uint8_t ids_speed_load_context(ids_loop_speed_t *ls, const ids_value_t *u
     ids_speed_time_update(ls->x0, ls->u0_prev);
     r0 = ids_speed_residual(ls->x0, u, y);
     if (learn) {
-        ls->x0[0] = ids_add(ls->x0[0], IDS_MULC(r0, IDS_SPEED_K_0));
-        ls->x0[1] = ids_add(ls->x0[1], IDS_MULC(r0, IDS_SPEED_K_1));
+        ls->x0[0] = ls->x0[0] + IDS_TERM(r0, IDS_SPEED_K_0);
+        ls->x0[1] = ls->x0[1] + IDS_TERM(r0, IDS_SPEED_K_1);
     }
     for (j = 0; j < 1; j++) ls->u0_prev[j] = u[j];
-    if (raw_ahead & 1u) { ls->last_loaded = k; ls->has_loaded = 1; }
-    context = (ls->has_loaded && k - ls->last_loaded <= IDS_SPEED_HOLD) ||
+    ids_speed_age(ls);
+    if (raw_ahead & 1u) { ls->age_loaded = 0; ls->has_loaded = 1; }
+    context = (ls->has_loaded && ls->age_loaded <= IDS_SPEED_HOLD) ||
               (raw_ahead & (uint8_t)((1u << (IDS_SPEED_LEAD + 1)) - 1u)) != 0;
     rr = ids_neg(r0);
     opposing = rr < ids_neg(level);
@@ -140,26 +144,27 @@ static uint8_t ids_speed_load_context(ids_loop_speed_t *ls, const ids_value_t *u
     if (context && !ls->in_context) ls->cancelled = 0;
     ls->in_context = context;
     if (!context) return 0;
-    if (opposing) { ls->cancelled = 1; ls->since = k; }
-    else if (ls->cancelled && ((restoring && rr >= ids_neg(level)) || k - ls->since > IDS_SPEED_HOLD)) ls->cancelled = 0;
+    if (opposing) { ls->cancelled = 1; ls->age_cancel = 0; }
+    else if (ls->cancelled && ((restoring && rr >= ids_neg(level)) || ls->age_cancel > IDS_SPEED_HOLD)) ls->cancelled = 0;
     return !ls->cancelled;
 }
 
-static ids_value_t ids_speed_step(ids_loop_speed_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k, uint8_t raw_ahead, uint8_t learn)
+static ids_power_t ids_speed_step(ids_loop_speed_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k, uint8_t raw_ahead, uint8_t learn)
 {
     ids_value_t u[1], v[1], y = sv[1], r;
     uint8_t j, loaded;
     ids_speed_u(sv, u);
-    loaded = ids_speed_load_context(ls, u, y, c, k, raw_ahead, learn);
+    (void)k;
+    loaded = ids_speed_load_context(ls, u, y, c, raw_ahead, learn);
     ids_speed_v(u, loaded ? c : IDS_ZERO, v);
     ids_speed_time_update(ls->x, ls->v_prev);
     r = ids_speed_residual(ls->x, v, y);
     if (learn && loaded) {
-        ls->x[0] = ids_add(ls->x[0], IDS_MULC(r, IDS_SPEED_K_load_0));
-        ls->x[1] = ids_add(ls->x[1], IDS_MULC(r, IDS_SPEED_K_load_1));
+        ls->x[0] = ls->x[0] + IDS_TERM(r, IDS_SPEED_K_load_0);
+        ls->x[1] = ls->x[1] + IDS_TERM(r, IDS_SPEED_K_load_1);
     } else if (learn) {
-        ls->x[0] = ids_add(ls->x[0], IDS_MULC(r, IDS_SPEED_K_0));
-        ls->x[1] = ids_add(ls->x[1], IDS_MULC(r, IDS_SPEED_K_1));
+        ls->x[0] = ls->x[0] + IDS_TERM(r, IDS_SPEED_K_0);
+        ls->x[1] = ls->x[1] + IDS_TERM(r, IDS_SPEED_K_1);
     }
     for (j = 0; j < 1; j++) ls->v_prev[j] = v[j];
     if (loaded) r = IDS_MULC(r, IDS_SPEED_TO_NOMINAL);
@@ -172,6 +177,7 @@ static void ids_speed_coast(ids_loop_speed_t *ls, uint32_t k)
     (void)k;
     ids_speed_time_update(ls->x, ls->v_prev);
     ids_speed_time_update(ls->x0, ls->u0_prev);
+    ids_speed_age(ls);
     {
         uint8_t slot = ls->hist_slot;
         uint8_t prev = (uint8_t)(slot == 0u ? IDS_SPEED_W - 1u : slot - 1u);
@@ -186,7 +192,7 @@ static void ids_speed_coast(ids_loop_speed_t *ls, uint32_t k)
 /* ---- loop 1: controller (saturating) ---- */
 static void ids_controller_time_update(ids_value_t *x, const ids_value_t *v)
 {
-    const ids_value_t xn0 = ids_add(IDS_MULC(v[0], IDS_CONTROLLER_B_0_0), IDS_MULC(x[0], IDS_CONTROLLER_A_0_0));
+    const ids_value_t xn0 = IDS_TERM(v[0], IDS_CONTROLLER_B_0_0) + IDS_TERM(x[0], IDS_CONTROLLER_A_0_0);
     x[0] = xn0;
     (void)v;
 }
@@ -196,53 +202,50 @@ static void ids_controller_u(const ids_value_t *sv, ids_value_t *u)
     u[0] = ids_sub(sv[0], sv[1]);
 }
 
-static void ids_controller_propagate(ids_value_t P[1][1])
+static ids_power_t ids_controller_power(ids_value_t r)
 {
-    const ids_value_t ap00 = IDS_MULC(P[0][0], IDS_CONTROLLER_A_0_0);
-    P[0][0] = ids_add(IDS_MULC(ap00, IDS_CONTROLLER_A_0_0), IDS_CONTROLLER_Q_0_0);
+    return IDS_POWER(r, IDS_CONTROLLER);
 }
 
-/* the controller replica that knows the command saturates (calibrate.saturating_residuals) */
-static ids_value_t ids_controller_step(ids_loop_controller_t *ls, const ids_value_t *sv, uint8_t learn)
+/* the controller replica that knows the command saturates (calibrate.saturating_residuals); after
+   an episode, sample j of the resynchronization takes its gain and power weight from the table */
+static ids_power_t ids_controller_step(ids_loop_controller_t *ls, const ids_value_t *sv, uint8_t learn)
 {
-    ids_value_t e[1], y, pred, r, pc[1], sigma;
-    uint8_t i, j;
+    ids_value_t e[1], y, r;
+    ids_value_t pred;
+    uint8_t j;
     ids_controller_u(sv, e);
     ids_controller_time_update(ls->x, ls->v_prev);
     for (j = 0; j < 1; j++) ls->v_prev[j] = e[j];
-    if (ls->p_active) ids_controller_propagate(ls->P);
     y = ids_sub(sv[2], IDS_CONTROLLER_OFFSET);
-    pred = ids_add(IDS_MULC(e[0], IDS_CONTROLLER_D_0), ls->x[0]);
+    pred = IDS_TERM(e[0], IDS_CONTROLLER_D_0) + ls->x[0];
     if (y <= IDS_CONTROLLER_LO || y >= IDS_CONTROLLER_HI) {
-        r = ids_sub(y, ids_clamp(pred, IDS_CONTROLLER_LO, IDS_CONTROLLER_HI));
+        r = ids_sub(y, pred < IDS_CONTROLLER_LO ? IDS_CONTROLLER_LO : (pred > IDS_CONTROLLER_HI ? IDS_CONTROLLER_HI : (ids_value_t)pred));
         ls->saturated = 1;
-        return IDS_POWER(r, IDS_CONTROLLER);
+        return ids_controller_power(r);
     }
     if (ls->saturated) {
-        for (i = 0; i < 1; i++)
-            for (j = 0; j < 1; j++) ls->P[i][j] = i == j ? IDS_CONTROLLER_P_RESET : IDS_ZERO;
-        ls->p_active = 1;
+        ls->resync = 1;
         ls->saturated = 0;
     }
     r = ids_sub(y, pred);
-    if (!ls->p_active) {
+    if (!ls->resync) {
         if (learn) {
-            ls->x[0] = ids_add(ls->x[0], IDS_MULC(r, IDS_CONTROLLER_K_0));
+            ls->x[0] = ls->x[0] + IDS_TERM(r, IDS_CONTROLLER_K_0);
         }
-        return IDS_POWER(r, IDS_CONTROLLER);
+        return ids_controller_power(r);
     }
-    pc[0] = ls->P[0][0];
-    sigma = ids_add(pc[0], IDS_CONTROLLER_R); /* >= R > 0 */
-    if (learn) {
-        ids_value_t gain[1];
-        for (i = 0; i < 1; i++) gain[i] = ids_div(pc[i], sigma);
-        for (j = 0; j < 1; j++) ls->x[j] = ids_add(ls->x[j], ids_mulv(gain[j], r));
-        for (i = 0; i < 1; i++)
-            for (j = 0; j < 1; j++) ls->P[i][j] = ids_downdate(ls->P[i][j], pc[i], pc[j], sigma, gain[i]);
-        pc[0] = ls->P[0][0];
-        if (ids_add(pc[0], IDS_CONTROLLER_R) <= IDS_CONTROLLER_SIGMA_RESYNC) ls->p_active = 0;
+    {
+        const uint8_t i = (uint8_t)(ls->resync - 1u);
+        const ids_power_t z = (r * r) * ids_controller_sched_w[i];
+        if (learn) {
+            for (j = 0; j < 1; j++) {
+                ls->x[j] = ls->x[j] + ids_controller_sched_k[i][j] * r;
+            }
+            ls->resync = (uint8_t)(ls->resync == IDS_CONTROLLER_RESYNC ? 0u : ls->resync + 1u);
+        }
+        return z;
     }
-    return IDS_POWER_DIV(r, sigma, IDS_CONTROLLER);
 }
 
 /* a missing sample: the time update with the last input, nothing learned */
@@ -250,15 +253,14 @@ static void ids_controller_coast(ids_loop_controller_t *ls, uint32_t k)
 {
     (void)k;
     ids_controller_time_update(ls->x, ls->v_prev);
-    if (ls->p_active) ids_controller_propagate(ls->P);
 }
 
 /* ---- loop 2: current (steady) ---- */
 static void ids_current_time_update(ids_value_t *x, const ids_value_t *v)
 {
-    const ids_value_t xn0 = ids_add(IDS_MULC(v[0], IDS_CURRENT_B_0_0), ids_add(IDS_MULC(x[0], IDS_CURRENT_A_0_0), x[1]));
-    const ids_value_t xn1 = ids_add(IDS_MULC(v[0], IDS_CURRENT_B_1_0), ids_add(IDS_MULC(x[0], IDS_CURRENT_A_1_0), x[2]));
-    const ids_value_t xn2 = IDS_MULC(x[0], IDS_CURRENT_A_2_0);
+    const ids_value_t xn0 = IDS_TERM(v[0], IDS_CURRENT_B_0_0) + IDS_TERM(x[0], IDS_CURRENT_A_0_0) + x[1];
+    const ids_value_t xn1 = IDS_TERM(v[0], IDS_CURRENT_B_1_0) + IDS_TERM(x[0], IDS_CURRENT_A_1_0) + x[2];
+    const ids_value_t xn2 = IDS_TERM(x[0], IDS_CURRENT_A_2_0);
     x[0] = xn0;
     x[1] = xn1;
     x[2] = xn2;
@@ -267,7 +269,7 @@ static void ids_current_time_update(ids_value_t *x, const ids_value_t *v)
 static ids_value_t ids_current_residual(const ids_value_t *x, const ids_value_t *v, ids_value_t y)
 {
     (void)v;
-    return ids_sub(ids_sub(y, IDS_CURRENT_OFFSET), x[0]);
+    return y - IDS_CURRENT_OFFSET - x[0];
 }
 
 static void ids_current_u(const ids_value_t *sv, ids_value_t *u)
@@ -282,7 +284,7 @@ static void ids_current_v(const ids_value_t *u, ids_value_t c, ids_value_t *v)
     for (j = 0; j < 1; j++) v[j] = u[j];
 }
 
-static ids_value_t ids_current_step(ids_loop_current_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k, uint8_t raw_ahead, uint8_t learn)
+static ids_power_t ids_current_step(ids_loop_current_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k, uint8_t raw_ahead, uint8_t learn)
 {
     ids_value_t u[1], v[1], y = sv[3], r;
     uint8_t j;
@@ -292,9 +294,9 @@ static ids_value_t ids_current_step(ids_loop_current_t *ls, const ids_value_t *s
     ids_current_time_update(ls->x, ls->v_prev);
     r = ids_current_residual(ls->x, v, y);
     if (learn) {
-        ls->x[0] = ids_add(ls->x[0], IDS_MULC(r, IDS_CURRENT_K_0));
-        ls->x[1] = ids_add(ls->x[1], IDS_MULC(r, IDS_CURRENT_K_1));
-        ls->x[2] = ids_add(ls->x[2], IDS_MULC(r, IDS_CURRENT_K_2));
+        ls->x[0] = ls->x[0] + IDS_TERM(r, IDS_CURRENT_K_0);
+        ls->x[1] = ls->x[1] + IDS_TERM(r, IDS_CURRENT_K_1);
+        ls->x[2] = ls->x[2] + IDS_TERM(r, IDS_CURRENT_K_2);
     }
     for (j = 0; j < 1; j++) ls->v_prev[j] = v[j];
     return IDS_POWER(r, IDS_CURRENT);
@@ -315,22 +317,25 @@ static int8_t ids_localize(ids_state_t *s, uint8_t alarms, ids_value_t c)
         s->loc_state = LOC_COLLECT;
         s->loc_acc = 0;
         s->loc_count = 0;
+        s->loc_above = 0;
     }
     if (s->loc_state == LOC_COLLECT) {
-        ids_value_t b[IDS_PATTERN_WINDOW], mid;
-        uint8_t i, j, bits;
+        uint8_t i, bits;
         s->loc_acc |= alarms;
-        s->loc_c[s->loc_count++] = c;
-        if (s->loc_count < IDS_PATTERN_WINDOW) return IDS_ROW_PENDING;
-        for (i = 0; i < IDS_PATTERN_WINDOW; i++) { /* insertion sort: the median of the window */
-            ids_value_t t = s->loc_c[i];
-            j = i;
-            while (j > 0 && b[j - 1] > t) { b[j] = b[j - 1]; j--; }
-            b[j] = t;
+        if (c > IDS_CONTEXT_BAND) {
+            if (!s->loc_above || c < s->loc_min_above) s->loc_min_above = c;
+            s->loc_above++;
+        } else if (s->loc_count == s->loc_above || c > s->loc_max_below) {
+            s->loc_max_below = c;
         }
-        mid = ids_half_sum(b[(IDS_PATTERN_WINDOW - 1) / 2], b[IDS_PATTERN_WINDOW / 2]);
+        if (++s->loc_count < IDS_PATTERN_WINDOW) return IDS_ROW_PENDING;
         bits = s->loc_acc;
-        if (mid > IDS_CONTEXT_BAND) bits |= (uint8_t)(1u << IDS_LOOPS);
+        { /* the median of the window against the band; first: the sorted window's first value above it */
+            const uint8_t first = (uint8_t)(IDS_PATTERN_WINDOW - s->loc_above);
+            if ((IDS_PATTERN_WINDOW - 1) / 2 >= first ||
+                (IDS_PATTERN_WINDOW / 2 >= first && ids_half_sum(s->loc_max_below, s->loc_min_above) > IDS_CONTEXT_BAND))
+                bits |= (uint8_t)(1u << IDS_LOOPS);
+        }
         s->loc_row = IDS_ROW_UNKNOWN;
         for (i = 0; i < IDS_ROWS; i++)
             if (ids_patterns[i] == bits) { s->loc_row = (int8_t)i; break; }
@@ -367,7 +372,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
     e->status = status;
     e->raw_loaded = raw;
     s->n = n + 1;
-    for (i = 0; i < IDS_LOOPS; i++) out->power[i] = IDS_ZERO;
+    for (i = 0; i < IDS_LOOPS; i++) out->power[i] = 0;
     out->flags = 0;
     out->row = IDS_ROW_NONE;
     out->sample = 0;
@@ -379,7 +384,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
     c = e->c;
     learn = status == 0;
     {
-        ids_value_t z = IDS_ZERO, g = IDS_SPEED_G;
+        ids_power_t z = 0, g = IDS_SPEED_G;
         uint8_t ahead = 0, d;
         for (d = 0; d <= IDS_LEAD; d++) {
             uint8_t slot = (uint8_t)(k_slot + d);
@@ -392,17 +397,17 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
         if (z > g && k >= IDS_WARMUP) flags |= (uint8_t)(1u << 0);
     }
     {
-        ids_value_t z = IDS_ZERO, g = IDS_CONTROLLER_G;
+        ids_power_t z = 0, g = IDS_CONTROLLER_G;
         if (status & IDS_STATUS_INVALID) ids_controller_coast(&s->controller, k);
         else z = ids_controller_step(&s->controller, e->values, learn);
         out->power[1] = z;
         if (z > g && k >= IDS_WARMUP) flags |= (uint8_t)(1u << 1);
     }
     {
-        ids_value_t z = IDS_ZERO, g = IDS_CURRENT_G;
+        ids_power_t z = 0, g = IDS_CURRENT_G;
         if (status & IDS_STATUS_INVALID) ids_current_coast(&s->current, k);
         else z = ids_current_step(&s->current, e->values, c, k, 0, learn);
-        g = ids_add(IDS_MULC(ids_max(c, IDS_CURRENT_C0_THR), IDS_CURRENT_A_THR), IDS_CURRENT_G);
+        g = ids_padd(IDS_WMULC(ids_max(c, IDS_CURRENT_C0_THR), IDS_CURRENT_A_THR), IDS_CURRENT_G);
         out->power[2] = z;
         if (z > g && k >= IDS_WARMUP) flags |= (uint8_t)(1u << 2);
     }

@@ -73,6 +73,7 @@
 #define IDS_SPEED_G 23.928127f
 #define IDS_SPEED_INTERCEPT 1.0013877f
 #define IDS_SPEED_SLOPE -0.28669775f
+#define IDS_SPEED_SCALE_SHIFT 14
 #define IDS_SPEED_SIGMA_INV 1.223868f
 #define IDS_SPEED_TO_NOMINAL 0.5297851f
 /* IDS_SPEED_K_load = {0.7193292f, 6.701936e-08f} */
@@ -98,13 +99,37 @@
 #define IDS_CONTROLLER_G 23.928127f
 #define IDS_CONTROLLER_SLOPE 0.0f
 #define IDS_CONTROLLER_SIGMA_INV 18.22972f
-/* IDS_CONTROLLER_Q = {{0.0006001927f}} */
-#define IDS_CONTROLLER_Q_0_0 0.0006001927f
 #define IDS_CONTROLLER_LO 0.0f
 #define IDS_CONTROLLER_HI 255.0f
-#define IDS_CONTROLLER_R 0.049117293f
-#define IDS_CONTROLLER_P_RESET 49117.293f
-#define IDS_CONTROLLER_SIGMA_RESYNC 0.055404037f
+/* after a saturation: the time-varying filter's gain and 1 / Sigma_j per sample, from
+   P = 1e6 R I until Sigma is within 1 % of steady (data-independent: config.resync_schedule) */
+#define IDS_CONTROLLER_RESYNC 11
+static const IDS_FLASH float ids_controller_sched_k[IDS_CONTROLLER_RESYNC][1] = {
+    {0.999999f},
+    {0.5030387f},
+    {0.3400488f},
+    {0.26050377f},
+    {0.21428496f},
+    {0.18467633f},
+    {0.16450681f},
+    {0.15018602f},
+    {0.13971625f},
+    {0.13189718f},
+    {0.12596439f},
+};
+static const IDS_FLASH float ids_controller_sched_w[IDS_CONTROLLER_RESYNC] = {
+    2.0359408e-05f,
+    10.117848f,
+    13.436229f,
+    15.05572f,
+    15.996709f,
+    16.599524f,
+    17.010162f,
+    17.301727f,
+    17.514885f,
+    17.674076f,
+    17.794865f,
+};
 
 /* loop 2 "current": steady, input plain, threshold g = a max(c, c0) + b */
 /* IDS_CURRENT_A = {{1.6260414f, 1.0f, 0.0f}, {-0.6796587f, 0.0f, 1.0f}, {0.024584593f, 0.0f, 0.0f}} */

@@ -1,26 +1,28 @@
 """The two number systems the generated C computes in, as the reference executes them.
 
 Float32: IEEE single, each operation rounded (numpy.float32), as C with -ffp-contract=off.
-Fixed (--numeric fixed): every value is a saturating int32 in Q16 (16 fractional bits: range
-+-32768, resolution 1.5e-5); every coefficient c is an int16 mantissa m with a shift f,
-c ~ m 2^-f, |m| < 2^15 (15 significant bits), and c x is floor(x m / 2^f) computed from two
-16x16 -> 32-bit products (the 8-bit target's cheap multiply) exactly as ids_mul in the C.
-Residual powers are formed from the residual shifted to 16 bits (resolution sigma / 256 or
-finer, range +-128 sigma, saturating beyond: far above any threshold) squared, times Sigma^-1.
+
+Fixed (--numeric fixed, for 8-bit targets): every value is an int16 count of its own binary unit
+(value = count 2^e, e chosen per signal and per filter state by scaling.py from the logs' ranges;
+int32 counts where 16 bits cannot resolve a residual), saturating; the models are rescaled to those units, so the runtime never converts. A coefficient
+c is an integer part k (int8) and a fraction m 2^-(16+s) (int16; s > 0 only for |c| < 1/2, to
+keep 15 significant bits), and c x is sat16(k x + round(x m 2^-(16+s))): one 16x16 -> 32-bit
+product and shifts by whole bytes (and s bits), what an AVR does in a few dozen cycles. A residual power is the sum of squares of the whitened residual
+t = W r in units of sigma/256 (int16: +-128 sigma), an int32 in Q16.
 """
 
 from __future__ import annotations
 
-import functools
 import math
 
 import numpy as np
 
 F = np.float32
-Q = 16  # fractional bits of every fixed-point value
+Q = 16  # fractional bits of a residual power in the fixed-point build
 INT32_MAX, INT32_MIN = 2 ** 31 - 1, -(2 ** 31)
-MAX_SHIFT = 46  # coefficients below 2^-32 are zero in Q16 arithmetic
-P_RESET_MAX_FIXED = 30000.0  # the controller covariance reset, capped inside the Q16 range (any value >> R resets)
+INT16_MAX, INT16_MIN = 2 ** 15 - 1, -(2 ** 15)
+WIDTHS = (16, 32)  # bits of a fixed-point value: int16 where it resolves every residual, else int32
+WHITE_BITS = 8  # a whitened residual t counts sigma / 2^WHITE_BITS
 
 
 def sat32(v: int) -> int:
@@ -28,53 +30,110 @@ def sat32(v: int) -> int:
 
 
 def sat16(v: int) -> int:
-    return 32767 if v > 32767 else -32768 if v < -32768 else v
+    return INT16_MAX if v > INT16_MAX else INT16_MIN if v < INT16_MIN else v
 
 
-def quantize(value: float, min_shift: int = 0) -> tuple[int, int] | None:
-    """(m, f) with value ~ m 2^-f, |m| < 2^15 as large as possible, f >= min_shift; None for 0."""
+def count_limit(width: int = 16) -> int:
+    """An input beyond its representable range is held here (and is invalid)."""
+    return 2 ** (width - 1) - 1
+
+
+def missing_count(width: int = 16) -> int:
+    """A missing (NaN) fixed-point input."""
+    return -(2 ** (width - 1))
+
+
+def coefficient(value: float) -> tuple[int, int, int] | None:
+    """(k, m, s) with value ~ k + m 2^-(16 + s), as ids_mul takes it: k the nearest integer
+    (int8) and m the rest in 16 fractional bits; a coefficient under 1/2 has k = 0 and the finest
+    s (up to 15) that keeps |m| < 2^15, so a small gain keeps 15 significant bits. None: zero."""
     v = float(value)
-    if v == 0.0 or not math.isfinite(v):
-        if v == 0.0:
-            return None
+    if not math.isfinite(v):
         raise ValueError(f"coefficient {v} is not finite")
-    f = 14 - math.floor(math.log2(abs(v)))
-    f = max(f, min_shift)
-    if f > MAX_SHIFT:
+    k = round(v)
+    if not -128 <= k <= 127:
+        raise ValueError(f"coefficient {v:g} is too large for the fixed-point units (integer part beyond int8)")
+    if abs(v) * 2.0 ** 15 <= 0.5:
+        return None  # |c x| <= 1/2 for every int16 x: the product rounds to 0 whatever x is
+    rest, sh = v - k, 0
+    if k == 0:
+        while sh < 15 and abs(rest) * 2.0 ** (16 + sh + 1) < INT16_MAX:
+            sh += 1
+    m = round(rest * 2.0 ** (16 + sh))
+    if m > INT16_MAX:
+        k, m = k + 1, m - 65536
+    elif m < INT16_MIN:
+        k, m = k - 1, m + 65536
+    return None if k == 0 and m == 0 else (int(k), int(m), int(sh))
+
+
+def wide_coefficient(value: float) -> tuple[int, int] | None:
+    """(m, s) with value ~ m 2^s, |m| < 2^15 as large as possible: a coefficient whose product
+    is a power (int32), such as an adaptive threshold's slope."""
+    v = float(value)
+    if v == 0.0:
         return None
+    s = math.floor(math.log2(abs(v))) - 14
+    m = round(v / 2.0 ** s)
+    if abs(m) > INT16_MAX:
+        s += 1
+        m = round(v / 2.0 ** s)
+    return int(m), int(s)
+
+
+def quantize(value: float) -> tuple[int, int] | None:
+    """(m, f) with value ~ m 2^-f, |m| < 2^15 as large as possible (a DBC scale into counts; f < 0
+    for int32 counts finer than the raw value)."""
+    v = float(value)
+    if v == 0.0:
+        return None
+    f = 14 - math.floor(math.log2(abs(v)))
     m = round(v * 2.0 ** f)
     while abs(m) >= 2 ** 15:
         f -= 1
         m = round(v * 2.0 ** f)
-    if f < min_shift:
-        raise ValueError(f"coefficient {v} does not fit the fixed-point format")
     return int(m), int(f)
 
 
-def to_q16(value: float) -> int:
-    """A value in Q16, rounded to nearest, saturated."""
+def decode_counts(raw: int, m: int, f: int, offset: int, width: int = 16) -> int:
+    """ids_from_raw: a raw DBC value in counts, floor(raw m 2^-f) + offset, held at +-count_limit.
+    int16 builds take the product from two 16x16-bit products (mul_raw); int32 builds exactly."""
+    if width == 16:
+        if f < 0:
+            raise ValueError("an int16 build's DBC scale is under 2^15 counts per raw step")
+        v = sat32(mul_raw(raw, m, f) + offset)
+    else:
+        p = raw * m
+        v = (p >> f if f >= 0 else p << -f) + offset
+    limit = count_limit(width)
+    return max(-limit, min(limit, v))
+
+
+def mul_raw(x: int, m: int, sh: int) -> int:
+    """ids_mul_raw: floor(x m / 2^sh), x int32, from hi = (x >> 16) m and lo = (x & 0xFFFF) m
+    (16x16-bit products), saturated; the decoder's raw value times a DBC scale."""
+    hi, lo = (x >> 16) * m, (x & 0xFFFF) * m
+    if sh >= 16:
+        return (hi + (lo >> 16)) >> (sh - 16)
+    k = 16 - sh
+    if hi > (INT32_MAX >> k):
+        return INT32_MAX
+    if hi < -(1 << (31 - k)):
+        return INT32_MIN
+    return sat32((hi << k) + (lo >> sh))
+
+
+def to_counts(value: float, exponent: int, width: int = 16) -> int:
+    """A physical value as the fixed-point input carries it: round(value 2^-e), held at
+    +-count_limit beyond the representable range, missing_count for NaN."""
     v = float(value)
+    limit = count_limit(width)
     if math.isnan(v):
-        raise ValueError("NaN")
+        return missing_count(width)
     if math.isinf(v):
-        return INT32_MAX if v > 0 else INT32_MIN
-    return sat32(math.floor(v * 2.0 ** Q + 0.5))
-
-
-def residual_shift(sigma_inv: float) -> int:
-    """Bits a Q16 residual is shifted right to fit 16 bits with resolution sigma / 256."""
-    sigma = 1.0 / math.sqrt(float(sigma_inv))
-    q_r = min(max(math.ceil(math.log2(256.0 / sigma)), 0), Q)
-    return Q - q_r
-
-
-@functools.lru_cache(maxsize=None)
-def power_format(sigma_inv: float) -> tuple[int, int, int]:
-    """(residual shift, Sigma^-1 mantissa, product shift) of a Q16 residual power: r >> shift
-    fits 16 bits with resolution sigma / 256, and (r16^2 m) >> product shift is the power in Q16."""
-    s_r = residual_shift(sigma_inv)
-    m, f = quantize(sigma_inv, min_shift=Q - 2 * (Q - s_r))
-    return s_r, m, f + 2 * (Q - s_r) - Q
+        return limit if v > 0 else -limit
+    q = math.floor(v * 2.0 ** -exponent + 0.5)
+    return max(-limit, min(limit, q))
 
 
 class Float32Arith:
@@ -88,6 +147,34 @@ class Float32Arith:
 
     def coef(self, v):
         return F(v)
+
+    def power_value(self, v):
+        return F(v)
+
+    def wide_coef(self, v):
+        return F(v)
+
+    def wide_mul(self, c, x):
+        return F(c * x)
+
+    def power_add(self, a, b):
+        return F(a + b)
+
+    # a row (a sum of products, left to right): each + rounded
+    def term(self, c, x):
+        return F(c * x)
+
+    def neg_term(self, t):
+        return -t
+
+    def acc_add(self, acc, t):
+        return F(acc + t)
+
+    def acc_sub(self, acc, t):
+        return F(acc - t)
+
+    def row_end(self, acc, width=None):
+        return acc
 
     def mul(self, c, x):
         return F(c * x)
@@ -104,120 +191,126 @@ class Float32Arith:
     def abs(self, a):
         return -a if a < 0 else a
 
-    def mulv(self, a, b):
-        return F(a * b)
-
-    def div(self, a, b):
-        return F(a / b)
-
     def power(self, r, sigma_inv):
         return F(F(r * r) * F(sigma_inv))
-
-    def power_div(self, r, sigma, sigma_inv):
-        return F(F(r * r) / sigma)
 
     def square(self, t):
         """A whitened residual's share of the power (several outputs)."""
         return F(t * t)
 
-    def scale_input(self, u, scale):
+    def scale_input(self, u, scale, shift=14):
         return F(u * scale)
 
     def half_sum(self, a, b):
         return F(F(a + b) * F(0.5))
-
-    def p_reset(self, v, R):
-        return F(v)
-
-    def downdate(self, P_ij, pc_i, pc_j, sigma, gain_i):
-        return F(P_ij - F(gain_i * pc_j))
 
     def valid(self, v, lo, hi) -> bool:
         return bool(np.isfinite(v) and lo <= v <= hi)
 
 
 class FixedArith:
-    """Q16 saturating integer arithmetic, as the fixed-point C does it."""
+    """int16 (or int32) counts, saturating, as the fixed-point C does it (the module docstring)."""
 
     name = "fixed"
     zero = 0
 
+    def __init__(self, width: int = 16):
+        self.width = width
+        self.hi, self.lo = 2 ** (width - 1) - 1, -(2 ** (width - 1))
+
+    def sat(self, v: int) -> int:
+        return self.hi if v > self.hi else self.lo if v < self.lo else v
+
     def value(self, v) -> int:
-        return to_q16(v)
+        """A constant already in counts of its variable (scaling.py)."""
+        v = float(v)
+        if math.isinf(v):
+            return self.hi if v > 0 else self.lo
+        return self.sat(math.floor(v + 0.5))
+
+    def power_value(self, v) -> int:
+        """A power constant (a threshold) in Q16."""
+        v = float(v)
+        if math.isinf(v):
+            return INT32_MAX if v > 0 else INT32_MIN
+        return sat32(math.floor(v * 2.0 ** Q + 0.5))
 
     def coef(self, v):
-        return quantize(v)
+        return coefficient(v)
+
+    def wide_coef(self, v):
+        return wide_coefficient(v)
 
     def mul(self, c, x) -> int:
+        """ids_mul: sat(k x + floor((x m + 2^(15 + s)) / 2^(16 + s)))."""
         if c is None:
             return 0
-        m, sh = c
-        return self.mul_raw(x, m, sh)
+        k, m, sh = c
+        return self.sat(k * x + ((x * m + (1 << (15 + sh))) >> (16 + sh)))
 
-    @staticmethod
-    def mul_raw(x: int, m: int, sh: int) -> int:
-        """ids_mul: floor(x m / 2^sh) from hi = (x >> 16) m and lo = (x & 0xFFFF) m."""
-        hi, lo = (x >> 16) * m, (x & 0xFFFF) * m
-        if sh >= 16:
-            return (hi + (lo >> 16)) >> (sh - 16)
-        k = 16 - sh
-        if hi > (INT32_MAX >> k):
+    def wide_mul(self, c, x) -> int:
+        """ids_wmul: x m 2^s into an int32 power, saturated (floor for s < 0)."""
+        if c is None:
+            return 0
+        m, s = c
+        p = x * m
+        if s < 0:
+            return sat32(p >> -s)
+        if p > (INT32_MAX >> s):
             return INT32_MAX
-        if hi < (INT32_MIN >> k):
+        if p < -(1 << (31 - s)):
             return INT32_MIN
-        return sat32((hi << k) + (lo >> sh))
+        return p << s
+
+    # a row: exact terms (int32 for int16 values: |term| < 2^23; int64 for int32), saturated once
+    def term(self, c, x) -> int:
+        """ids_term: k x + floor((floor((x m + 2^(15 + s)) / 2^16)) / 2^s)."""
+        if c is None:
+            return 0
+        k, m, sh = c
+        return k * x + (((x * m + (1 << (15 + sh))) >> 16) >> sh)
+
+    def neg_term(self, t) -> int:
+        return -t
+
+    def acc_add(self, acc, t) -> int:
+        return acc + t
+
+    def acc_sub(self, acc, t) -> int:
+        return acc - t
+
+    def row_end(self, acc, width: int | None = None) -> int:
+        """The row saturated to the values' width, or to `width` (a wide state's)."""
+        if width is None:
+            return self.sat(acc)
+        hi = 2 ** (width - 1) - 1
+        return hi if acc > hi else -hi - 1 if acc < -hi - 1 else acc
 
     def add(self, a, b) -> int:
-        return sat32(a + b)
+        return self.sat(a + b)
 
     def sub(self, a, b) -> int:
-        return sat32(a - b)
+        return self.sat(a - b)
 
     def neg(self, a) -> int:
-        return sat32(-a)
+        return self.sat(-a)
 
     def abs(self, a) -> int:
-        return sat32(-a) if a < 0 else a
-
-    def mulv(self, a, b) -> int:
-        return sat32((a * b) >> Q)
-
-    def div(self, a, b) -> int:
-        n = a << Q
-        q = abs(n) // abs(b)
-        return sat32(q if (n >= 0) == (b > 0) else -q)
-
-    def power(self, r, sigma_inv) -> int:
-        s_r, m, sh = power_format(float(sigma_inv))
-        r16 = sat16(r >> s_r)
-        return self.mul_raw(r16 * r16, m, sh)
-
-    def power_div(self, r, sigma, sigma_inv) -> int:
-        """r^2 / sigma at full precision (64-bit): right after a reset sigma is 30000 and a
-        residual of thousands is what makes the power large; the rare path can afford it."""
-        return sat32((r * r) // sigma)
+        return self.sat(-a) if a < 0 else a
 
     def square(self, t) -> int:
-        """A whitened residual (in units of its sigma, Q16) squared into a Q16 power: taken to
-        16 bits first (resolution sigma / 256, range +-128 sigma, as `power` does)."""
-        t16 = sat16(t >> 8)
-        return t16 * t16
+        """A whitened residual (sigma / 256) squared: its share of the power in Q16."""
+        return sat32(t * t)
 
-    def scale_input(self, u, scale) -> int:
-        return self.mul_raw(u, sat16(scale >> 2), 14)
+    def power_add(self, a, b) -> int:
+        return sat32(a + b)
+
+    def scale_input(self, u, scale, shift=14) -> int:
+        """u times a Q14 scale, rounded, into v's unit (shift = 14 + e_v - e_u)."""
+        return self.sat((u * scale + (1 << (shift - 1))) >> shift)
 
     def half_sum(self, a, b) -> int:
-        return sat32(a + b) >> 1
-
-    def p_reset(self, v, R) -> int:
-        return to_q16(min(float(v), P_RESET_MAX_FIXED))
-
-    def downdate(self, P_ij, pc_i, pc_j, sigma, gain_i) -> int:
-        """P_ij - pc_i pc_j / sigma from the products, not the rounded gain: right after a reset
-        P is 30000 and the result about R = 0.05, which P - gain pc would lose in Q16."""
-        n = pc_i * pc_j
-        q = abs(n) // sigma
-        return sat32(P_ij - sat32(q if n >= 0 else -q))
+        return (a + b) >> 1
 
     def valid(self, v, lo, hi) -> bool:
         return lo <= v <= hi

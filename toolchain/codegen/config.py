@@ -5,7 +5,10 @@ float32 reference and the tests read one source. A detector becomes one of three
 - "steady": a steady-state Kalman filter (fixed, adaptive B(c), additive or disturbance model);
 - "scheduled": the same filter with a second gain in load context, the context decided with a
   lead of `lead` samples and the direction rules of Detector.load_context;
-- "saturating": the controller replica that knows the command saturates (time-varying after).
+- "saturating": the controller replica that knows the command saturates; after an episode it runs
+  the time-varying filter, whose gains do not depend on the data: a table (resync_schedule).
+
+This is the float32 description; scaling.py derives the fixed-point one from it.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ F32 = np.float32
 JUMP_MARGIN = 4.0  # a sensor value moving more than this many times the largest step seen in the logs is implausible
 RESET_SCALE = 1e6  # after saturation the controller state covariance restarts at RESET_SCALE * R * I (calibrate.py)
 RESYNC_TOLERANCE = 1.01  # ... and the filter is steady again when its innovation variance is within 1 %
+MAX_RESYNC = 250  # samples the time-varying filter may take to get there (a table entry each)
 
 
 def f32(x) -> np.ndarray:
@@ -50,6 +54,7 @@ class SignalLayout:
     minimum: float
     maximum: float
     jump_limit: float  # inf: not checked (commands may jump)
+    exp: int = 0  # fixed point: a count of this signal is 2^exp of its unit
 
 
 @dataclass
@@ -85,13 +90,30 @@ class Loop:
     load_sign: int = 0
     change_window: int = 0
     level: float = 0.0
-    # saturating
+    # saturating: the command's limits; after an episode, sample j of the resynchronization uses
+    # gain sched_K[j] and the power weight sched_sinv[j] = 1 / Sigma_j (fixed point: sched_W[j],
+    # the whitening 1 / sqrt(Sigma_j)); past the table the steady filter again
     lo: float = 0.0
     hi: float = 0.0
-    Q: np.ndarray | None = None
-    R: float = 0.0
-    P_reset: float = 0.0
-    sigma_resync: float = 0.0
+    sched_K: np.ndarray | None = None
+    sched_sinv: np.ndarray | None = None
+    sched_W: np.ndarray | None = None
+    state_exp: list[int] = field(default_factory=list)  # fixed point: the filter states' count exponents
+    state_width: int = 16  # fixed point: bits of the state (32 for a controller replica's integrator)
+    # fixed point, scaled input: v = u scale has a unit of its own (scale may exceed 1), so the
+    # nominal filter (input u) has its own B and D; and v = (u scale_q14) >> scale_shift
+    B0: np.ndarray | None = None
+    D0: np.ndarray | None = None
+    scale_shift: int = 14
+
+    @property
+    def nominal_B(self) -> np.ndarray:
+        """B of the scheduled loop's nominal filter, whose input is u itself."""
+        return self.B if self.B0 is None else self.B0
+
+    @property
+    def nominal_D(self) -> np.ndarray:
+        return self.D if self.D0 is None else self.D0
 
     @property
     def output(self) -> int:
@@ -141,6 +163,10 @@ class IdsConfig:
     flag_names: list[str]
     inputs_sha256: dict[str, str] = field(default_factory=dict)
     version: str = __version__
+    numeric: str = "float"  # "fixed": every value in counts (scaling.fixed_config)
+    width: int = 16  # fixed point: bits of a count (int16, or int32 where int16 cannot resolve a residual)
+    context_exp: list[int] = field(default_factory=list)  # fixed point: the context model's state exponents
+    range_samples: list = field(default_factory=list, repr=False, compare=False)  # the logs fixed point is sized on
 
     @property
     def patterns(self) -> list[list[int]]:
@@ -189,9 +215,8 @@ def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
             raise ValueError(f"loop {det.name!r}: the saturation-aware controller replica handles one command")
         loop.kind = "saturating"
         loop.lo, loop.hi = (float(F32(v)) for v in det.limits)
-        loop.Q, loop.R = f32(f.Q), float(F32(f.R[0, 0]))
-        loop.P_reset = float(F32(RESET_SCALE * max(float(f.R[0, 0]), 1e-12)))
-        loop.sigma_resync = float(F32(RESYNC_TOLERANCE * float(f.Sigma[0, 0])))
+        K, sinv = resync_schedule(f.A, f.C[0], f.Q, float(f.R[0, 0]), float(f.Sigma[0, 0]), det.name)
+        loop.sched_K, loop.sched_sinv = f32(K), f32(sinv)
     elif det.load_filt is not None:
         loop.kind = "scheduled"
         loop.K_load = f32(det.load_filt.K)
@@ -200,6 +225,28 @@ def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
         loop.load_sign, loop.change_window = det.load_sign, det.load_change_window
         loop.level = float(F32(np.sqrt(det.threshold * float(f.Sigma[0, 0]))))
     return loop
+
+
+def resync_schedule(A, C, Q, R: float, sigma_ss: float, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """The gains and 1 / Sigma_j of the time-varying filter after a saturation episode, as
+    calibrate.saturating_residuals runs it: P restarts at RESET_SCALE R I, each sample's gain is
+    P C' / Sigma_j, and the table ends at the sample whose updated innovation variance is within
+    RESYNC_TOLERANCE of the steady one. P never depends on the data, so the ECU needs no division."""
+    A, C, Q = np.asarray(A, float), np.asarray(C, float), np.asarray(Q, float)
+    P = np.eye(A.shape[0]) * RESET_SCALE * max(R, 1e-12)
+    gains, sinv = [], []
+    for j in range(MAX_RESYNC):
+        if j:
+            P = A @ P @ A.T + Q
+        sigma = float(C @ P @ C) + R
+        gain = P @ C / sigma
+        gains.append(gain)
+        sinv.append(1.0 / sigma)
+        P = P - np.outer(gain, C @ P)
+        if float(C @ P @ C) + R <= RESYNC_TOLERANCE * sigma_ss:
+            return np.array(gains), np.array(sinv)
+    raise ValueError(f"loop {name!r}: the controller replica does not resynchronize within {MAX_RESYNC} samples "
+                     "after a saturation (its steady filter converges too slowly)")
 
 
 def _sha(path: str | Path) -> str:
@@ -230,6 +277,7 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
     source = cal.get("source", {})
     logs = [read_log(Path(e["path"]), system, require=[]) for key in ("nominal", "load")
             for e in source.get(key, []) if Path(e["path"]).is_file()]
+    range_samples = [log.samples[names].to_numpy(float) for log in logs if all(n in log.samples for n in names)]
     band = loc.get("context_band")
     return IdsConfig(
         system=system.name, sample_time_us=int(round(system.sample_time * 1e6)),
@@ -239,4 +287,5 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
         context_band=float(F32(band if band is not None else np.inf)),
         rows=loc["rows"],
         flag_names=expected,
-        inputs_sha256={display_path(p): _sha(p) for p in (calibration, model, localization, system.path)})
+        inputs_sha256={display_path(p): _sha(p) for p in (calibration, model, localization, system.path)},
+        range_samples=range_samples)

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..sim import sampled, scenario, simulate
 from ..system import SystemDescription
-from .arith import to_q16
+from .arith import to_counts
 
 DRIVER = Path(__file__).resolve().parents[2] / "tests" / "ids_c.py"
 
@@ -58,6 +58,12 @@ def _sections(path: Path) -> dict[str, int]:
 _MEASURED: dict[tuple, dict] = {}
 
 
+def input_exponents(c_dir: Path, system: SystemDescription) -> list[int]:
+    """A fixed-point build's input units, as its ids_config.h states them (IDS_SIGNAL_<NAME>_EXP)."""
+    text = (Path(c_dir) / "ids_config.h").read_text()
+    return [int(re.search(rf"^#define IDS_SIGNAL_{name.upper()}_EXP (-?\d+)$", text, re.M).group(1)) for name in system.signals]
+
+
 def avr_cycles(c_dir: Path, system: SystemDescription, scenarios: tuple[str, ...] = ("S3",), duration: float = 30.0,
                seed: int = 5) -> tuple[dict | None, str | None]:
     """({cycles: every judged step's count, min, median, max, stack, state, trace}, None) over the
@@ -81,14 +87,18 @@ def avr_cycles(c_dir: Path, system: SystemDescription, scenarios: tuple[str, ...
             log = sampled(simulate(system, scenario(name, duration, system=system), duration, seed))
             values = log.samples[list(system.signals)].to_numpy(float)
             if fixed:
-                values = np.array([[to_q16(v) for v in row] for row in values], dtype=np.int64)
+                exps = input_exponents(c_dir, system)
+                width = 16 if "typedef int16_t ids_value_t" in header else 32
+                values = np.array([[to_counts(v, e, width) for v, e in zip(row, exps)] for row in values],
+                                  dtype=np.int16 if width == 16 else np.int32)
             res = ids_c.run_avr(build, ids_c.step_records(values), loops, Path(tmp) / "stack.txt")
             cycles.append(res.cycles[(res.status & 8) == 0])
             stack = max(stack, int((Path(tmp) / "stack.txt").read_text()))
         elf = _sections(build.elf)
     c = np.concatenate(cycles)
     result = {"cycles": c, "min": int(c.min()), "median": int(np.median(c)), "max": int(c.max()), "stack": stack,
-              "state": elf.get(".bss", 0) + elf.get(".data", 0) - ids_c.mailbox_bytes(loops, len(system.signals)),
+              "state": elf.get(".bss", 0) + elf.get(".data", 0)
+              - ids_c.mailbox_bytes(loops, len(system.signals), 2 if "typedef int16_t ids_value_t" in header else 4),
               "trace": ", ".join(scenarios)}
     _MEASURED[key] = result
     return result, None

@@ -13,7 +13,11 @@ host and on AVR, whose float is IEEE single) or in the Q16 fixed point of --nume
    context at sample k from c up to k + lead, so every loop judges sample k = n - lead;
 4. per loop: time update, residual, measurement update, power r' Sigma^-1 r, threshold;
 5. localization: at the first alarm the pattern is collected over `pattern_window` samples
-   (residual bits OR-ed, context bit = median c above the nominal band) and looked up.
+   (residual bits OR-ed, context bit = median c above the nominal band) and looked up. The
+   median needs only how many values lie above the band and the two nearest it (the C keeps
+   those, not the window).
+
+In fixed point the walk runs on scaling.fixed_config(cfg): the same description in counts.
 """
 
 from __future__ import annotations
@@ -50,14 +54,18 @@ class _LoopState:
     since: int = 0
     rr_hist: list = field(default_factory=list)
     c_hist: list = field(default_factory=list)
-    P: list | None = None  # saturating: None = steady state
+    resync: int | None = None  # saturating: the sample of the resynchronization table; None = steady
     saturated: bool = False
 
 
 class ReferenceIds:
     def __init__(self, cfg: IdsConfig, numeric: str = "float"):
+        if numeric == "fixed":
+            from .scaling import fixed_config
+
+            cfg = fixed_config(cfg)
         self.cfg = cfg
-        self.a = a = FixedArith() if numeric == "fixed" else Float32Arith()
+        self.a = a = FixedArith(cfg.width) if numeric == "fixed" else Float32Arith()
         z = a.zero
         self.n = 0
         self.last_valid = [z] * len(cfg.signals)
@@ -70,10 +78,12 @@ class ReferenceIds:
             if lp.kind == "scheduled":
                 st.x0, st.u0_prev = [z] * lp.n, [z] * (1 if lp.error_input else len(lp.inputs))
             self.loops.append(st)
-        self.loc_state, self.acc, self.buf, self.quiet, self.row = "idle", 0, [], 0, ROW_NONE
+        self.loc_state, self.acc, self.quiet, self.row = "idle", 0, 0, ROW_NONE
+        self.count = self.above = 0
+        self.max_below = self.min_above = z
         self.pattern: list[int] | None = None  # the last localized pattern, in the table's signal order
-        self._coefs: dict[float, object] = {}
-        self._terms: dict[bytes, list] = {}
+        self._coefs: dict[tuple, object] = {}
+        self._terms_cache: dict[bytes, list] = {}
         v = a.value
         self.lo = [v(s.minimum) for s in cfg.signals]
         self.hi = [v(s.maximum) for s in cfg.signals]
@@ -81,27 +91,52 @@ class ReferenceIds:
 
     def c(self, value):
         """A coefficient in this arithmetic (cached)."""
-        key = float(value)
+        key = ("c", float(value))
         if key not in self._coefs:
             self._coefs[key] = self.a.coef(value)
         return self._coefs[key]
 
-    def _dot(self, row, x) -> object:
-        """sum_j row[j] x[j], left to right; the zero terms are left out, as in the generated C
-        (adding a zero product changes no value an output shows)."""
-        key = row.tobytes()
-        terms = self._terms.get(key)
-        if terms is None:
-            terms = self._terms[key] = [(j, self.c(v)) for j, v in enumerate(row)
-                                        if v != 0 and self.c(v) is not None]
-        a, s = self.a, self.a.zero
-        for j, cj in terms:
-            s = a.add(s, a.mul(cj, x[j]))
-        return s
+    def wc(self, value):
+        """A coefficient whose products are powers (cached)."""
+        key = ("w", float(value))
+        if key not in self._coefs:
+            self._coefs[key] = self.a.wide_coef(value)
+        return self._coefs[key]
 
-    def _matvec(self, M, x, acc=None) -> list:
-        out = [self._dot(M[i], x) for i in range(M.shape[0])]
-        return out if acc is None else [self.a.add(ai, oi) for ai, oi in zip(acc, out)]
+    def _terms(self, row, x, sign: int = 1) -> list:
+        """The signed terms row[j] x[j] of a sum, the zero ones left out (as in the generated C)."""
+        key = row.tobytes()
+        terms = self._terms_cache.get(key)
+        if terms is None:
+            terms = self._terms_cache[key] = [(j, float(v)) for j, v in enumerate(row)
+                                              if v != 0 and (abs(v) == 1 or self.c(v) is not None)]
+        return [(sign, v, x[j]) for j, v in terms]
+
+    def _row(self, *parts, width: int | None = None) -> object:
+        """A sum of signed terms, left to right: one row of the C's (float32: each + rounded;
+        fixed point: exact int32 terms, saturated to int16 once; a wide (int32) state's row:
+        each term and each + saturated to int32). parts: lists of (sign, coef, operand); coef
+        None: the operand itself (a value or a constant)."""
+        a, acc, first = self.a, self.a.zero, True
+        wide = width is not None and a.name == "fixed"  # a wide state's row: each + saturated (ids_padd)
+        for part in parts:
+            for sign, coef, x in part:
+                if coef == -1:
+                    sign, coef = -sign, None
+                t = x if coef is None or coef == 1 else a.term(self.c(coef), x)
+                if wide:
+                    t = a.row_end(t, width)
+                acc = (t if sign > 0 else a.neg_term(t)) if first else (a.acc_add(acc, t) if sign > 0 else a.acc_sub(acc, t))
+                if wide:
+                    acc = a.row_end(acc, width)
+                first = False
+        return a.row_end(acc, width)
+
+    def _matvec(self, M, x, B=None, u=None, width: int | None = None) -> list:
+        """M x (+ B u first, as the C's time update: B's terms, then A's), one row per entry;
+        width: the rows' saturation when it is not the values' (a wide state)."""
+        return [self._row(self._terms(B[i], u) if B is not None else [], self._terms(M[i], x), width=width)
+                for i in range(M.shape[0])]
 
     # -- 1. inputs -----------------------------------------------------------------------
     def _check(self, values: list) -> tuple[list, int]:
@@ -123,9 +158,9 @@ class ReferenceIds:
         if ctx is None:
             return a.zero
         u = s[ctx.input]
-        pred = a.add(self._dot(ctx.C[0], self.xc), a.mul(self.c(ctx.D[0, 0]), u))
-        c = a.sub(a.sub(s[ctx.signal], pred), a.value(ctx.offset))
-        self.xc = self._matvec(ctx.A, self.xc, self._matvec(ctx.B, [u]))
+        c = self._row([(1, None, s[ctx.signal])], self._terms(ctx.C[0], self.xc, -1), self._terms(ctx.D[0], [u], -1),
+                      [(-1, None, a.value(ctx.offset))])
+        self.xc = self._matvec(ctx.A, self.xc, ctx.B, [u])
         return a.abs(c) if ctx.magnitude else c
 
     def step(self, values) -> Output:
@@ -153,10 +188,10 @@ class ReferenceIds:
             else:
                 z = self._filter(lp, st, s, c, k, [e[3][i] for e in ahead], learn)
             power.append(z)
-            g = a.value(lp.g)
+            g = a.power_value(lp.g)
             if lp.threshold_adaptive:
                 cc = c if c > a.value(lp.g_c0) else a.value(lp.g_c0)
-                g = a.add(a.mul(self.c(lp.a), cc), a.value(lp.g))
+                g = a.power_add(a.wide_mul(self.wc(lp.a), cc), a.power_value(lp.g))
             if z > g and k >= self.cfg.warmup:
                 flags |= 1 << i
         if self.cfg.context is not None and c > a.value(self.cfg.context_band):
@@ -175,54 +210,47 @@ class ReferenceIds:
     def _v(self, lp: Loop, u: list, c) -> list:
         a = self.a
         if lp.input_form == "scaled":
-            scale = a.add(a.mul(self.c(lp.slope), c), a.value(lp.intercept))
-            return [a.scale_input(ui, scale) for ui in u]
+            scale = self._row([(1, lp.slope, c)] if lp.slope != 0 and self.c(lp.slope) is not None else [],
+                              [(1, None, a.value(lp.intercept))])
+            return [a.scale_input(ui, scale, lp.scale_shift) for ui in u]
         if lp.input_form == "additive":
             return u + [c]
         return u
 
-    def _residual(self, lp: Loop, x: list, v: list, y: list) -> list:
+    def _residual(self, lp: Loop, x: list, v: list, y: list, D=None) -> list:
         a = self.a
-        out = []
-        for i, yi in enumerate(y):
-            acc = a.add(self._dot(lp.D[i], v), self._dot(lp.C[i], x))
-            out.append(a.sub(a.sub(yi, a.value(lp.offset[i])), acc))
-        return out
+        D = lp.D if D is None else D
+        return [self._row([(1, None, yi), (-1, None, a.value(lp.offset[i]))], self._terms(D[i], v, -1),
+                          self._terms(lp.C[i], x, -1)) for i, yi in enumerate(y)]
 
-    def _update(self, x: list, gain, r: list) -> list:
-        """x_j + sum_i gain[j, i] r_i, left to right, the zero gains left out (as in the C)."""
-        a, out = self.a, []
-        for j, xj in enumerate(x):
-            for i, ri in enumerate(r):
-                if gain[j, i] != 0 and self.c(gain[j, i]) is not None:
-                    xj = a.add(xj, a.mul(self.c(gain[j, i]), ri))
-            out.append(xj)
-        return out
+    def _update(self, x: list, gain, r: list, width: int | None = None) -> list:
+        """x_j + sum_i gain[j, i] r_i, one row per state (the zero gains left out, as in the C)."""
+        return [self._row([(1, None, xj)], self._terms(np.asarray(gain)[j], r), width=width) for j, xj in enumerate(x)]
 
-    def _power(self, lp: Loop, r: list):
-        """r' Sigma^-1 r: one output as r^2 Sigma^-1; several as |W r|^2 (W' W = Sigma^-1)."""
+    def _power(self, lp: Loop, r: list, resync: int | None = None):
+        """r' Sigma^-1 r: one output in float32 as r^2 Sigma^-1; else |W r|^2 (W' W = Sigma^-1;
+        fixed point always: t = W r counts sigma / 256). `resync`: the saturating loop's table."""
         a = self.a
         if lp.whiten is None:
-            return a.power(r[0], lp.sigma_inv[0, 0])
-        t = self._matvec(lp.whiten, r)
+            return a.power(r[0], lp.sigma_inv[0, 0] if resync is None else lp.sched_sinv[resync])
+        W = lp.whiten if resync is None else np.array([[lp.sched_W[resync]]])
+        t = self._matvec(W, r)
         z = a.square(t[0])
         for ti in t[1:]:
-            z = a.add(z, a.square(ti))
+            z = a.power_add(z, a.square(ti))
         return z
 
     def _coast(self, lp: Loop, st: _LoopState):
         """A missing sample: the time update with the last input, nothing learned."""
         a = self.a
-        st.x = self._matvec(lp.A, st.x, self._matvec(lp.B, st.v_prev))
+        st.x = self._matvec(lp.A, st.x, lp.B, st.v_prev, self._state_width(lp))
         if lp.kind == "scheduled":
-            st.x0 = self._matvec(lp.A, st.x0, self._matvec(lp.B, st.u0_prev))
+            st.x0 = self._matvec(lp.A, st.x0, lp.nominal_B, st.u0_prev)
             st.rr_hist.append(st.rr_hist[-1] if st.rr_hist else a.zero)
             st.c_hist.append(st.c_hist[-1] if st.c_hist else a.zero)
             if len(st.rr_hist) > lp.change_window:
                 st.rr_hist.pop(0)
                 st.c_hist.pop(0)
-        if lp.kind == "saturating" and st.P is not None:
-            st.P = self._propagate(lp, st.P)
         return a.zero
 
     def _filter(self, lp: Loop, st: _LoopState, s: list, c, k: int, raw_ahead: list, learn: bool):
@@ -232,7 +260,7 @@ class ReferenceIds:
         if lp.kind == "scheduled":
             loaded = self._load_context(lp, st, u, y, c, k, raw_ahead, learn)
         v = self._v(lp, u, c if (lp.kind != "scheduled" or loaded) else a.zero)
-        st.x = self._matvec(lp.A, st.x, self._matvec(lp.B, st.v_prev))
+        st.x = self._matvec(lp.A, st.x, lp.B, st.v_prev)
         r = self._residual(lp, st.x, v, y)
         if learn:
             st.x = self._update(st.x, lp.K_load if loaded else lp.K, r)
@@ -244,8 +272,8 @@ class ReferenceIds:
     def _load_context(self, lp: Loop, st: _LoopState, u: list, y, c, k: int, raw_ahead: list, learn: bool) -> bool:
         """Detector.load_context, decided causally at sample k with c known up to k + lead."""
         a = self.a
-        st.x0 = self._matvec(lp.A, st.x0, self._matvec(lp.B, st.u0_prev))
-        r0 = self._residual(lp, st.x0, u, y)
+        st.x0 = self._matvec(lp.A, st.x0, lp.nominal_B, st.u0_prev)
+        r0 = self._residual(lp, st.x0, u, y, lp.nominal_D)
         if learn:
             st.x0 = self._update(st.x0, lp.K, r0)
         st.u0_prev = u
@@ -280,64 +308,70 @@ class ReferenceIds:
             st.cancelled = False
         return not st.cancelled
 
-    def _propagate(self, lp: Loop, P: list) -> list:
-        """A P A' + Q: first AP = A P, then (AP) A' + Q, each sum from 0 over t."""
-        n, a = lp.n, self.a
-        AP = [[self._dot(lp.A[i], [P[t][j] for t in range(n)]) for j in range(n)] for i in range(n)]
-        return [[a.add(self._dot(lp.A[j], AP[i]), a.value(lp.Q[i, j])) for j in range(n)] for i in range(n)]
+    def _state_width(self, lp: Loop) -> int | None:
+        """A fixed-point controller replica keeps its state in int32 (its integrator winds up)."""
+        return lp.state_width if self.a.name == "fixed" and lp.state_width != self.cfg.width else None
 
     def _saturating(self, lp: Loop, st: _LoopState, s: list, learn: bool):
+        """The controller replica; after a saturation episode sample j of the resynchronization
+        uses the table's gain and power weight (config.resync_schedule), then the steady filter."""
         a = self.a
         e, y = self._u(lp, s), s[lp.output]
-        st.x = self._matvec(lp.A, st.x, self._matvec(lp.B, st.v_prev))
+        w = self._state_width(lp)
+        st.x = self._matvec(lp.A, st.x, lp.B, st.v_prev, w)
         st.v_prev = e
-        if st.P is not None:
-            st.P = self._propagate(lp, st.P)
         y = a.sub(y, a.value(lp.offset[0]))
-        pred = a.add(self._dot(lp.D[0], e), self._dot(lp.C[0], st.x))
+        pred = self._row(self._terms(lp.D[0], e), self._terms(lp.C[0], st.x), width=w)
         lo, hi = a.value(lp.lo), a.value(lp.hi)
         if y <= lo or y >= hi:
             r = a.sub(y, lo if pred < lo else hi if pred > hi else pred)
             st.saturated = True
-            return a.power(r, lp.sigma_inv[0, 0])
+            return self._power(lp, [r])
         if st.saturated:
-            reset = a.p_reset(lp.P_reset, lp.R)
-            st.P = [[reset if i == j else a.zero for j in range(lp.n)] for i in range(lp.n)]
-            st.saturated = False
+            st.resync, st.saturated = 0, False
         r = a.sub(y, pred)
-        if st.P is None:
-            if learn:
-                st.x = self._update(st.x, lp.K, [r])
-            return a.power(r, lp.sigma_inv[0, 0])
-        n = lp.n
-        pc = [self._dot(lp.C[0], st.P[i]) for i in range(n)]  # P C' (P symmetric)
-        sigma = a.add(self._dot(lp.C[0], pc), a.value(lp.R))
+        if w is not None:  # the update takes the residual unsaturated: after a windup it is thousands of counts
+            r_state = a.row_end(y - pred, w)
+            r = a.row_end(r_state)
+        else:
+            r_state = r
+        j = st.resync
         if learn:
-            gain = [a.div(pc[i], sigma) for i in range(n)]
-            st.x = [a.add(xi, a.mulv(gain[j], r)) for j, xi in enumerate(st.x)]
-            st.P = [[a.downdate(st.P[i][j], pc[i], pc[j], sigma, gain[i]) for j in range(n)] for i in range(n)]
-            pc2 = [self._dot(lp.C[0], st.P[i]) for i in range(n)]
-            if a.add(self._dot(lp.C[0], pc2), a.value(lp.R)) <= a.value(lp.sigma_resync):
-                st.P = None
-        return a.power_div(r, sigma, lp.sigma_inv[0, 0])
+            st.x = self._update(st.x, lp.K if j is None else lp.sched_K[j][:, None], [r_state], w)
+            if j is not None:
+                st.resync = j + 1 if j + 1 < len(lp.sched_K) else None
+        return self._power(lp, [r_state], j)
 
     # -- 5. localization -----------------------------------------------------------------
     def _localize(self, alarms: int, c) -> int:
         W = self.cfg.pattern_window
+        a = self.a
         if self.loc_state == "idle":
             if not alarms:
                 return ROW_NONE
-            self.loc_state, self.acc, self.buf = "collect", 0, []
+            self.loc_state, self.acc, self.count, self.above = "collect", 0, 0, 0
         if self.loc_state == "collect":
             self.acc |= alarms
-            self.buf.append(c)
-            if len(self.buf) < W:
+            band = a.value(self.cfg.context_band)
+            if self.cfg.context is not None:
+                if c > band:
+                    self.min_above = c if not self.above or c < self.min_above else self.min_above
+                    self.above += 1
+                else:
+                    self.max_below = c if self.count == self.above or c > self.max_below else self.max_below
+            self.count += 1
+            if self.count < W:
                 return ROW_PENDING
-            b = sorted(self.buf)
-            mid = self.a.half_sum(b[(W - 1) // 2], b[W // 2])
             bits = [(self.acc >> i) & 1 for i in range(len(self.cfg.loops))]
             if self.cfg.context is not None:
-                bits.append(int(mid > self.a.value(self.cfg.context_band)))
+                first = W - self.above  # the sorted window's first value above the band
+                if (W - 1) // 2 >= first:
+                    loaded = True  # both middle values above: so is their mean
+                elif W // 2 >= first:
+                    loaded = bool(a.half_sum(self.max_below, self.min_above) > band)
+                else:
+                    loaded = False
+                bits.append(int(loaded))
             self.pattern = bits
             self.row = next((j for j, p in enumerate(self.cfg.patterns) if p == bits), ROW_UNKNOWN)
             self.loc_state, self.quiet = "report", 0

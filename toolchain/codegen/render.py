@@ -1,8 +1,9 @@
 """Fill templates/ (jinja2, StrictUndefined) with an IdsConfig: ids_config.h, ids.h, ids.c.
 
-The templates are written once for both number systems: values are `ids_value_t` (float or
-int32 Q16), sums are ids_add chains, a coefficient product is IDS_MULC(x, NAME) (NAME * x in
-float; ids_mul(x, NAME_M, NAME_SH) in fixed point), and this module writes the constants. A
+The templates are written once for both number systems: values are `ids_value_t` (float, or an
+int16 count of its own unit: scaling.py) and powers `ids_power_t` (float, or int32 Q16), sums
+are ids_add chains, a coefficient product is IDS_MULC(x, NAME) (NAME * x in float;
+ids_mul(x, NAME_K, NAME_M, NAME_S) in fixed point), and this module writes the constants. A
 float is written as the shortest decimal that reads back as the same float32, f-suffixed
 (avr-gcc's double is 32-bit; the host's is not: an unsuffixed literal would differ). Sums are
 unrolled without their zero terms and multiplies by +-1 (the reference's results exactly). No
@@ -15,15 +16,15 @@ import jinja2
 import numpy as np
 
 from ..resources import templates_dir
-from .arith import P_RESET_MAX_FIXED, power_format, quantize, to_q16
+from .arith import FixedArith, coefficient, quantize, wide_coefficient
 from .config import F32, IdsConfig
+from .scaling import fixed_config
 
-API_VERSION = 2
+API_VERSION = 3
 TARGETS = ("avr", "host", "cortex-m")
 NUMERICS = ("float", "fixed")
 FILES = ("ids_config.h", "ids.h", "ids.c")
 FLT_MAX_LITERAL = "3.40282347e+38f"
-RAW_SCALE_BITS = 24  # fixed point: a DBC scale as an int32 with 24 fractional bits
 
 
 def c_float(x) -> str:
@@ -48,6 +49,10 @@ def c_int32(v: int) -> str:
     return "INT32_MIN" if v == -(2 ** 31) else f"((int32_t){v}L)"
 
 
+def c_int16(v: int) -> str:
+    return f"((int16_t){v})"
+
+
 def c_array(a) -> str:
     a = np.asarray(a)
     if a.ndim == 1:
@@ -58,23 +63,44 @@ def c_array(a) -> str:
 class Emitter:
     """C text for one number system."""
 
-    def __init__(self, numeric: str):
+    def __init__(self, numeric: str, width: int = 16):
         if numeric not in NUMERICS:
             raise ValueError(f"unknown numeric {numeric!r}")
         self.numeric = numeric
         self.fixed = numeric == "fixed"
+        self.width = width
+        self.arith = FixedArith(width) if self.fixed else None
+        self.acc_type = "int32_t" if width == 16 else "int64_t"  # a row's exact sum (fixed point)
 
     def val(self, x) -> str:
-        """A value constant."""
-        return c_int32(to_q16(x)) if self.fixed else c_float(x)
+        """A value constant (fixed point: already in counts of its variable)."""
+        if not self.fixed:
+            return c_float(x)
+        return c_int16(self.arith.value(x)) if self.width == 16 else c_int32(self.arith.value(x))
+
+    def pval(self, x) -> str:
+        """A power constant (fixed point: Q16)."""
+        return c_int32(self.arith.power_value(x)) if self.fixed else c_float(x)
 
     def coef_defines(self, name: str, v) -> list[str]:
         if not self.fixed:
             return [f"#define {name} {c_float(v)}"]
-        q = quantize(v)
-        if q is None:
-            return [f"#define {name}_M 0", f"#define {name}_SH 0"]
-        return [f"#define {name}_M {q[0]}", f"#define {name}_SH {q[1]}"]
+        k, m, sh = coefficient(v) or (0, 0, 0)
+        return [f"#define {name}_K {k}", f"#define {name}_M {m}", f"#define {name}_S {sh}"]
+
+    def wide_defines(self, name: str, v) -> list[str]:
+        """A coefficient whose product is a power: m 2^s in fixed point."""
+        if not self.fixed:
+            return [f"#define {name} {c_float(v)}"]
+        m, sh = wide_coefficient(v) or (0, 0)
+        return [f"#define {name}_WM {m}", f"#define {name}_WS {sh}"]
+
+    def coef_entry(self, v) -> str:
+        """A table entry: {k, m} in fixed point, a float literal otherwise."""
+        if not self.fixed:
+            return c_float(v)
+        k, m, sh = coefficient(v) or (0, 0, 0)
+        return f"{{{k}, {m}, {sh}}}"
 
     def macros(self, prefix: str, values) -> list[str]:
         """#defines for the entries the unrolled code multiplies by (not 0, not +-1)."""
@@ -86,17 +112,12 @@ class Emitter:
                 lines += self.coef_defines(f"{prefix}_{'_'.join(map(str, idx))}", v)
         return lines
 
-    def value_macros(self, prefix: str, values) -> list[str]:
-        a = np.asarray(values, dtype=F32)
-        return [f"#define {prefix}_{'_'.join(map(str, idx))} {self.val(a[idx])}" for idx in np.ndindex(a.shape)
-                if a[idx] != 0]
-
     def dot(self, prefix: str, values, operands: list[str], index: tuple[int, ...] = ()) -> str | None:
         """sum_j values[j] * operands[j], left to right, without the zero terms: the reference's
         sum from 0 exactly (adding +-0, or 0 in fixed point, changes no value a test can see)."""
         terms = []
         for j, (v, op) in enumerate(zip(np.asarray(values, dtype=F32), operands)):
-            if v == 0 or (self.fixed and quantize(v) is None):
+            if v == 0 or (self.fixed and coefficient(v) is None):
                 continue
             if v == 1:
                 terms.append(op)
@@ -115,24 +136,81 @@ class Emitter:
         masked = np.where(np.arange(len(values)) == j, np.asarray(values, dtype=F32), F32(0))
         return self.dot(prefix, masked, [operand if k == j else "" for k in range(len(values))], index)
 
-    def gain_update(self, prefix: str, gain, j: int, target: str, r: str, p: int) -> str | None:
-        """target + sum_i gain[j, i] r_i, left to right without the zero gains (the reference's
+    def gain_update(self, prefix: str, gain, j: int, target: str, r: str, p: int, wide: bool = False,
+                    macro: str = "IDS_TERM") -> str | None:
+        """target + sum_i gain[j, i] r_i as one row, without the zero gains (the reference's
         _update); None when every gain of row j is zero. One output: gain is the column K[:, 0]."""
         if p == 1:
-            t = self.term(prefix, gain, j, r)
-            return None if t is None else f"ids_add({target}, {t})"
-        terms = [self.term(prefix, gain[j], i, f"{r}[{i}]", (j,)) for i in range(p)]
-        terms = [t for t in terms if t]
-        return self.add(target, *terms) if terms else None
+            t = self.one(prefix, gain, j, r, macro=macro)
+        else:
+            t = self.terms(prefix, gain[j], [f"{r}[{i}]" for i in range(p)], (j,))
+        return self.row(self.lit(target), t, wide=wide) if t else None
 
-    def add(self, *parts: str | None) -> str:
+    # rows: a sum of signed terms, left to right; in fixed point exact int32 terms (IDS_TERM) and
+    # one saturation at the end, as the reference's _row
+    def _skip(self, v) -> bool:
+        return v == 0 or (self.fixed and abs(v) != 1 and coefficient(v) is None)
+
+    def _term(self, v, op: str, name: str, sign: int, macro: str = "IDS_TERM") -> tuple[int, str, bool]:
+        if v == 1:
+            return (sign, op, True)
+        if v == -1:
+            return (-sign, op, True)
+        return (sign, f"{macro}({op}, {name})", False)
+
+    def terms(self, prefix: str, values, operands: list[str], index: tuple[int, ...] = (), sign: int = 1,
+              macro: str = "IDS_TERM") -> list:
+        """The nonzero terms values[j] operands[j]; macro IDS_TERM32 for a wide (int32) operand."""
+        return [self._term(v, op, f"{prefix}_{'_'.join(map(str, index + (j,)))}", sign, macro)
+                for j, (v, op) in enumerate(zip(np.asarray(values, dtype=F32), operands)) if not self._skip(v)]
+
+    def one(self, prefix: str, values, j: int, operand: str, index: tuple[int, ...] = (), sign: int = 1,
+            macro: str = "IDS_TERM") -> list:
+        """The term of entry j alone (a vector's entry named prefix_j)."""
+        v = np.asarray(values, dtype=F32)[j]
+        return [] if self._skip(v) else [self._term(v, operand, f"{prefix}_{'_'.join(map(str, index + (j,)))}", sign, macro)]
+
+    def scalar(self, name: str, v, operand: str, sign: int = 1) -> list:
+        v = F32(v)
+        return [] if self._skip(v) else [self._term(v, operand, name, sign)]
+
+    def lit(self, expr: str, sign: int = 1) -> list:
+        return [(sign, expr, True)]
+
+    def row(self, *parts: list, wide: bool = False) -> str:
+        """The C of a row. wide: a wide (int32) state's row in an int16 build, a chain of
+        saturating int32 adds (ids_padd / ids_psub) as the reference's _row with a width."""
+        items = [t for part in parts for t in part]
+        if not items:
+            return "IDS_ZERO"
+        if self.fixed and wide:
+            sign, expr, _ = items[0]
+            out = expr if sign > 0 else f"ids_neg32({expr})"
+            for sign, expr, _ in items[1:]:
+                out = f"{'ids_padd' if sign > 0 else 'ids_psub'}({out}, {expr})"
+            return out
+
+        def text(plain: bool, expr: str) -> str:
+            return f"({self.acc_type}){expr}" if self.fixed and plain else expr
+
+        sign, expr, plain = items[0]
+        out = ("-" if sign < 0 else "") + text(plain, expr)
+        for sign, expr, plain in items[1:]:
+            out += (" + " if sign > 0 else " - ") + text(plain, expr)
+        return f"ids_sat({out})" if self.fixed else out
+
+    def add(self, *parts: str | None, op: str = "ids_add") -> str:
         present = [p for p in parts if p]
         if not present:
             return "IDS_ZERO"
         out = present[0]
         for p in present[1:]:
-            out = f"ids_add({out}, {p})"
+            out = f"{op}({out}, {p})"
         return out
+
+    def padd(self, *parts: str | None) -> str:
+        """A sum of powers (int32 in fixed point)."""
+        return self.add(*parts, op="ids_padd")
 
 
 def _signal_context(s, e: Emitter) -> dict:
@@ -145,27 +223,37 @@ def _signal_context(s, e: Emitter) -> dict:
         shift = s.start - first * 8
     if last - first + 1 > 4 or s.length > 31:
         raise ValueError(f"signal {s.name!r} spans more than 4 bytes or 31 bits; the generated decoder handles less")
-    return dict(vars(s), first_byte=first, end_byte=last + 1, n_bytes=last - first + 1, shift=shift,
-                mask=f"0x{(1 << s.length) - 1:X}", sign_bit=f"0x{1 << (s.length - 1):X}",
-                scale_c=c_float(s.scale), offset_c=e.val(s.offset), minimum_c=e.val(s.minimum),
-                maximum_c=e.val(s.maximum), jump_c=e.val(s.jump_limit), check_jump=bool(np.isfinite(s.jump_limit)),
-                scale_raw=round(s.scale * 2 ** RAW_SCALE_BITS))
+    d = dict(vars(s), first_byte=first, end_byte=last + 1, n_bytes=last - first + 1, shift=shift,
+             mask=f"0x{(1 << s.length) - 1:X}", sign_bit=f"0x{1 << (s.length - 1):X}",
+             scale_c=c_float(s.scale), offset_c=e.val(s.offset), minimum_c=e.val(s.minimum),
+             maximum_c=e.val(s.maximum), jump_c=e.val(s.jump_limit), check_jump=bool(np.isfinite(s.jump_limit)))
+    if e.fixed:  # raw -> counts: floor(raw m / 2^sh) + offset (ids_mul_raw)
+        m, sh = quantize(s.scale) or (0, 0)
+        d.update(scale_m=m, scale_sh=sh, offset_raw=c_int32(round(s.offset)))
+    return d
 
 
 def _loop_context(lp, e: Emitter) -> dict:
     d = dict(vars(lp), n=lp.n, m=lp.m, p=lp.p, output=lp.output, NAME=lp.name.upper(), n_u=1 if lp.error_input else len(lp.inputs))
+    wide = e.fixed and lp.state_width != e.width  # an int32 state in an int16 build (a controller replica)
+    d.update(wide=wide, x_type="int32_t" if wide else "ids_value_t", x_term="IDS_TERM32" if wide else "IDS_TERM")
     N = f"IDS_{lp.name.upper()}"
     single = lp.p == 1  # one output: vectors named by one index, as ever; several: matrices
     d.update(A_t=lp.A, B_t=lp.B, C_t=lp.C[0] if single else lp.C, D_t=lp.D[0] if single else lp.D,
              K_t=lp.K[:, 0] if single else lp.K, offset_c=e.val(lp.offset[0]),
-             offsets_c=[e.val(v) for v in lp.offset], g_c=e.val(lp.g), g_c0_c=e.val(lp.g_c0),
+             offsets_c=[e.val(v) for v in lp.offset], g_c=e.pval(lp.g), g_c0_c=e.val(lp.g_c0),
              intercept_c=e.val(lp.intercept))
-    defines = e.coef_defines(f"{N}_A_THR", lp.a) + e.coef_defines(f"{N}_SLOPE", lp.slope)
-    if not single:
+    d["variants"] = [dict(suffix="", B="_B", B_t=lp.B, D="_D", D_t=d["D_t"])]
+    if lp.B0 is not None:
+        d["variants"].append(dict(suffix="_nominal", B="_B0", B_t=lp.B0, D="_D0", D_t=lp.D0[0] if single else lp.D0))
+    defines = e.wide_defines(f"{N}_A_THR", lp.a) + e.coef_defines(f"{N}_SLOPE", lp.slope)
+    if lp.input_form == "scaled":
+        defines.append(f"#define {N}_SCALE_SHIFT {lp.scale_shift}")
+    if lp.B0 is not None:
+        defines += e.macros(f"{N}_B0", lp.B0) + e.macros(f"{N}_D0", lp.D0[0] if single else lp.D0)
+    d["whiten_power"] = lp.whiten is not None  # |W r|^2; float32 with one output: r^2 Sigma^-1
+    if lp.whiten is not None:
         defines += e.macros(f"{N}_W", lp.whiten)
-    elif e.fixed:
-        s_r, m, sh = power_format(float(lp.sigma_inv[0, 0]))
-        defines += [f"#define {N}_RSHIFT {s_r}", f"#define {N}_SINV_M {m}", f"#define {N}_SINV_SH {sh}"]
     else:
         defines += [f"#define {N}_SIGMA_INV {c_float(lp.sigma_inv[0, 0])}"]
     if lp.kind == "scheduled":
@@ -173,15 +261,18 @@ def _loop_context(lp, e: Emitter) -> dict:
         defines += e.coef_defines(f"{N}_TO_NOMINAL", lp.to_nominal[0, 0]) if single else \
             e.macros(f"{N}_TO_NOMINAL", lp.to_nominal)
     if lp.kind == "saturating":
-        P_reset = min(float(lp.P_reset), P_RESET_MAX_FIXED) if e.fixed else lp.P_reset
-        d.update(Q_t=lp.Q, lo_c=e.val(lp.lo), hi_c=e.val(lp.hi), R_c=e.val(lp.R),
-                 P_reset_c=e.val(P_reset), sigma_resync_c=e.val(lp.sigma_resync))
+        weights = lp.sched_W if e.fixed else lp.sched_sinv
+        d.update(lo_c=e.val(lp.lo), hi_c=e.val(lp.hi), sched_len=len(lp.sched_K),
+                 sched_k=["{" + ", ".join(e.coef_entry(v) for v in row) + "}" for row in lp.sched_K],
+                 sched_w=[e.coef_entry(v) for v in weights])
     d["defines"] = [x for x in defines if not x.startswith(f"#define {N}_A_THR") or lp.threshold_adaptive]
     return d
 
 
 def template_context(cfg: IdsConfig, target: str, numeric: str = "float") -> dict:
-    e = Emitter(numeric)
+    if numeric == "fixed":
+        cfg = fixed_config(cfg)
+    e = Emitter(numeric, cfg.width)
     inputs = "; ".join(f"{path} sha256 {sha}" for path, sha in cfg.inputs_sha256.items())
     ctx = None
     if cfg.context is not None:
@@ -191,7 +282,7 @@ def template_context(cfg: IdsConfig, target: str, numeric: str = "float") -> dic
     return dict(
         banner=f"Generated by idtool {cfg.version} (codegen --target {target}, numeric {numeric}) for system "
                f"{cfg.system!r} from: {inputs}. Do not edit.",
-        api_version=API_VERSION, numeric=numeric, fixed=e.fixed,
+        api_version=API_VERSION, numeric=numeric, fixed=e.fixed, width=cfg.width, acc_type=e.acc_type,
         signals=[_signal_context(s, e) for s in cfg.signals],
         loops=[_loop_context(lp, e) for lp in cfg.loops], context=ctx, flag_names=cfg.flag_names,
         sample_time_us=cfg.sample_time_us, guard_us=int(round(0.2 * cfg.sample_time_us)),
@@ -200,36 +291,20 @@ def template_context(cfg: IdsConfig, target: str, numeric: str = "float") -> dic
         patterns=[dict(bits=sum(b << i for i, b in enumerate(r["pattern"])), pattern=list(r["pattern"]), label=r["attack"])
                   for r in cfg.rows],
         has_saturating=any(lp.kind == "saturating" for lp in cfg.loops),
+        has_wide=e.fixed and any(lp.state_width != cfg.width for lp in cfg.loops),
         has_scaled=any(lp.input_form == "scaled" for lp in cfg.loops),
         max_n=max(lp.n for lp in cfg.loops), max_m=max(lp.m for lp in cfg.loops), max_p=max(lp.p for lp in cfg.loops),
-        max_nc=max(ctx["n"] if ctx else 1, 1), max_w=cfg.max_change_window, raw_scale_bits=RAW_SCALE_BITS,
-        macros=e.macros, value_macros=e.value_macros, dot=e.dot, add=e.add, term=e.term, c_array=c_array,
+        max_nc=max(ctx["n"] if ctx else 1, 1), max_w=cfg.max_change_window,
+        signal_exp=[s.exp for s in cfg.signals], context_exp=cfg.context_exp,
+        macros=e.macros, dot=e.dot, add=e.add, padd=e.padd, term=e.term, c_array=c_array,
+        row=e.row, terms=e.terms, one=e.one, scalar=e.scalar, lit=e.lit,
         gain_update=e.gain_update, squares=lambda p: [f"IDS_SQUARE(t{i})" for i in range(p)])
-
-
-MIN_SIGMA_COUNTS = 64  # Q16: a residual's sigma must span this many counts (resolution sigma / 64)
-
-
-def check_fixed_resolution(cfg: IdsConfig) -> None:
-    """Refuse Q16 where it cannot resolve a residual: a sigma of a few counts (an angle in radians
-    beside a 1.5e-5 resolution) makes the fixed-point powers noise. The fix is the signal's unit."""
-    for lp in cfg.loops:
-        sigmas = np.sqrt(np.diag(np.linalg.inv(np.asarray(lp.sigma_inv, float))))
-        for out, sigma in zip(lp.outputs, sigmas):
-            counts = sigma * 2.0 ** 16
-            if counts < MIN_SIGMA_COUNTS:
-                name = cfg.signals[out].name
-                raise ValueError(f"--numeric fixed: loop {lp.name!r} residual of {name} has sigma {sigma:.3g}, "
-                                 f"{counts:.1f} Q16 counts (need {MIN_SIGMA_COUNTS}): carry {name} in a smaller unit "
-                                 "(e.g. mrad for rad) or use --numeric float")
 
 
 def render(cfg: IdsConfig, target: str = "host", numeric: str = "float") -> dict[str, bytes]:
     """{file name: content} of the generated C."""
     if target not in TARGETS:
         raise ValueError(f"unknown target {target!r}")
-    if numeric == "fixed":
-        check_fixed_resolution(cfg)
     if len(cfg.flag_names) > 8 or len(cfg.signals) > 8:
         raise ValueError("the generated runtime packs flags and signals into 8-bit masks (at most 8 each)")
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(templates_dir())), undefined=jinja2.StrictUndefined,

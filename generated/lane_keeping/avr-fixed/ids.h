@@ -5,12 +5,16 @@
 
 #include <stdint.h>
 
-#define IDS_API_VERSION 2
+#define IDS_API_VERSION 3
 #define IDS_SIGNALS 5
 #define IDS_LOOPS 3
 #define IDS_NUMERIC_FIXED 1
-/* --numeric fixed: every value is int32 Q16 (value * 65536, saturating): inputs, powers, states */
+/* --numeric fixed: every value is an int32 count of its own unit (value = count * 2^e, saturating;
+   the exponents are in ids_config.h), every residual power an int32 in Q16 */
 typedef int32_t ids_value_t;
+typedef int32_t ids_power_t;
+#define IDS_MISSING INT32_MIN /* an input without a value (the float build's NaN) */
+#define IDS_COUNT_LIMIT INT32_MAX /* a value beyond its range is held here (and is invalid) */
 
 /* ids_output_t.row */
 #define IDS_ROW_NONE (-1)     /* no alarm */
@@ -26,11 +30,11 @@ typedef int32_t ids_value_t;
 #define IDS_STATUS_FRAME_EXTRA 32u   /* ids_on_frame: a signal had more than one frame this period */
 
 typedef struct {
-    ids_value_t lane_offset;
-    ids_value_t lateral_error;
-    ids_value_t yaw_error;
-    ids_value_t steering;
-    ids_value_t steer_torque;
+    ids_value_t lane_offset; /* counts of 2^-24 */
+    ids_value_t lateral_error; /* counts of 2^-23 */
+    ids_value_t yaw_error; /* counts of 2^-17 */
+    ids_value_t steering; /* counts of 2^-16 */
+    ids_value_t steer_torque; /* counts of 2^-18 */
 } ids_input_t;
 
 typedef struct {
@@ -38,7 +42,7 @@ typedef struct {
     int8_t row;      /* index of the matched localization row, or IDS_ROW_* */
     uint8_t status;  /* IDS_STATUS_* bits */
     uint32_t sample; /* index of the sample judged (the input of 0 calls ago) */
-    ids_value_t power[IDS_LOOPS]; /* residual power r' Sigma^-1 r per loop (lateral, controller, torque) */
+    ids_power_t power[IDS_LOOPS]; /* residual power r' Sigma^-1 r per loop (lateral, controller, torque) */
 } ids_output_t;
 
 /* loop 0 "lateral" (steady): its filter state, sized to its model */
@@ -79,7 +83,9 @@ typedef struct {
     /* localization */
     uint8_t loc_state, loc_count, loc_quiet, loc_acc;
     int8_t loc_row;
-    ids_value_t loc_c[10];
+    uint8_t loc_above;          /* context values above the band in the window so far */
+    ids_value_t loc_max_below;  /* the largest at or below it, and the smallest above: the median's */
+    ids_value_t loc_min_above;  /* side of the band needs no more of the window */
     /* ids_on_frame */
     uint8_t started;
     uint32_t period_start_us; /* start of the current period's frame window (sample instant - guard) */

@@ -6,29 +6,25 @@
 #include "ids.h"
 #include "ids_config.h"
 
-#if IDS_API_VERSION != 2
+#if IDS_API_VERSION != 3
 #error "ids.h and ids.c come from different idtool codegen runs"
 #endif
 
 enum { LOC_IDLE = 0, LOC_COLLECT = 1, LOC_REPORT = 2 };
 #define IDS_ZERO 0.0f
 #define IDS_MULC(x, c) ((c) * (x))
+#define IDS_WMULC(x, c) ((c) * (x))
+#define IDS_TERM(x, c) ((c) * (x))
 #define IDS_POWER(r, loop) (((r) * (r)) * loop##_SIGMA_INV)
-#define IDS_POWER_DIV(r, sigma, loop) (((r) * (r)) / (sigma))
 #define IDS_SQUARE(t) ((t) * (t))
 
 static int ids_finite(float v) { return v - v == 0.0f; } /* false for NaN and +-inf */
-static float ids_add(float a, float b) { return a + b; }
 static float ids_sub(float a, float b) { return a - b; }
 static float ids_neg(float a) { return -a; }
+static float ids_padd(float a, float b) { return a + b; }
 static float ids_half_sum(float a, float b) { return (a + b) * 0.5f; }
 static ids_value_t ids_abs(ids_value_t v) { return v < IDS_ZERO ? ids_neg(v) : v; }
 static ids_value_t ids_max(ids_value_t a, ids_value_t b) { return b > a ? b : a; }
-
-static const IDS_FLASH ids_value_t ids_min_value[IDS_SIGNALS] = { -1.0f, -32.768f, -3276.8f, -500.0f, -327.68f };
-static const IDS_FLASH ids_value_t ids_max_value[IDS_SIGNALS] = { 1.0f, 32.767f, 3276.7f, 500.0f, 327.67f };
-static const IDS_FLASH ids_value_t ids_jump_limit[IDS_SIGNALS] = { IDS_ZERO, 0.68f, 106.0f, IDS_ZERO, 82.44f };
-static const IDS_FLASH uint8_t ids_check_jump[IDS_SIGNALS] = { 0, 1, 1, 0, 1 };
 
 void ids_init(ids_state_t *s)
 {
@@ -38,20 +34,26 @@ void ids_init(ids_state_t *s)
     s->loc_row = IDS_ROW_NONE;
 }
 
-/* 1. a non-finite or out-of-range value: the whole sample is missing; a jump: judged only */
+/* 1. a non-finite or out-of-range value: the whole sample is missing; a jump: judged only
+   (unrolled: each signal's limits are constants) */
 static uint8_t ids_check(ids_state_t *s, ids_value_t *v)
 {
     uint8_t i, status = 0;
-    for (i = 0; i < IDS_SIGNALS; i++)
-        if (!(ids_finite(v[i]) && ids_min_value[i] <= v[i] && v[i] <= ids_max_value[i])) status |= IDS_STATUS_INVALID;
-    if (status) {
+    if (
+        !(ids_finite(v[0]) && -1.0f <= v[0] && v[0] <= 1.0f) ||
+        !(ids_finite(v[1]) && -32.768f <= v[1] && v[1] <= 32.767f) ||
+        !(ids_finite(v[2]) && -3276.8f <= v[2] && v[2] <= 3276.7f) ||
+        !(ids_finite(v[3]) && -500.0f <= v[3] && v[3] <= 500.0f) ||
+        !(ids_finite(v[4]) && -327.68f <= v[4] && v[4] <= 327.67f)) {
         for (i = 0; i < IDS_SIGNALS; i++) v[i] = s->last_valid[i];
-        return status;
+        return IDS_STATUS_INVALID;
     }
-    for (i = 0; i < IDS_SIGNALS; i++) {
-        if (s->have_valid && ids_check_jump[i] && ids_abs(ids_sub(v[i], s->last_valid[i])) > ids_jump_limit[i]) status |= IDS_STATUS_JUMP;
-        s->last_valid[i] = v[i];
+    if (s->have_valid) {
+        if (ids_abs(ids_sub(v[1], s->last_valid[1])) > 0.68f) status = IDS_STATUS_JUMP;
+        if (ids_abs(ids_sub(v[2], s->last_valid[2])) > 106.0f) status = IDS_STATUS_JUMP;
+        if (ids_abs(ids_sub(v[4], s->last_valid[4])) > 82.44f) status = IDS_STATUS_JUMP;
     }
+    for (i = 0; i < IDS_SIGNALS; i++) s->last_valid[i] = v[i];
     s->have_valid = 1;
     return status;
 }
@@ -61,12 +63,11 @@ static ids_value_t ids_context(ids_state_t *s, const ids_value_t *v)
 {
     const ids_value_t u = v[3];
     const ids_value_t *x = s->xc;
-    ids_value_t pred, c;
-    const ids_value_t xn0 = ids_add(IDS_MULC(u, IDS_CTX_B_0), ids_add(ids_add(IDS_MULC(x[0], IDS_CTX_A_0_0), IDS_MULC(x[1], IDS_CTX_A_0_1)), IDS_MULC(x[2], IDS_CTX_A_0_2)));
-    const ids_value_t xn1 = ids_add(IDS_MULC(u, IDS_CTX_B_1), ids_add(ids_add(IDS_MULC(x[0], IDS_CTX_A_1_0), IDS_MULC(x[1], IDS_CTX_A_1_1)), IDS_MULC(x[2], IDS_CTX_A_1_2)));
-    const ids_value_t xn2 = ids_add(IDS_MULC(u, IDS_CTX_B_2), ids_add(ids_add(IDS_MULC(x[0], IDS_CTX_A_2_0), IDS_MULC(x[1], IDS_CTX_A_2_1)), IDS_MULC(x[2], IDS_CTX_A_2_2)));
-    pred = ids_add(ids_add(IDS_MULC(x[0], IDS_CTX_C_0), IDS_MULC(x[1], IDS_CTX_C_1)), IDS_MULC(x[2], IDS_CTX_C_2));
-    c = ids_sub(ids_sub(v[4], pred), IDS_CTX_OFFSET);
+    ids_value_t c;
+    const ids_value_t xn0 = IDS_TERM(u, IDS_CTX_B_0) + IDS_TERM(x[0], IDS_CTX_A_0_0) + IDS_TERM(x[1], IDS_CTX_A_0_1) + IDS_TERM(x[2], IDS_CTX_A_0_2);
+    const ids_value_t xn1 = IDS_TERM(u, IDS_CTX_B_1) + IDS_TERM(x[0], IDS_CTX_A_1_0) + IDS_TERM(x[1], IDS_CTX_A_1_1) + IDS_TERM(x[2], IDS_CTX_A_1_2);
+    const ids_value_t xn2 = IDS_TERM(u, IDS_CTX_B_2) + IDS_TERM(x[0], IDS_CTX_A_2_0) + IDS_TERM(x[1], IDS_CTX_A_2_1) + IDS_TERM(x[2], IDS_CTX_A_2_2);
+    c = v[4] - IDS_TERM(x[0], IDS_CTX_C_0) - IDS_TERM(x[1], IDS_CTX_C_1) - IDS_TERM(x[2], IDS_CTX_C_2) - IDS_CTX_OFFSET;
     s->xc[0] = xn0;
     s->xc[1] = xn1;
     s->xc[2] = xn2;
@@ -77,10 +78,10 @@ static ids_value_t ids_context(ids_state_t *s, const ids_value_t *v)
 /* ---- loop 0: lateral (steady) ---- */
 static void ids_lateral_time_update(ids_value_t *x, const ids_value_t *v)
 {
-    const ids_value_t xn0 = ids_add(IDS_MULC(v[0], IDS_LATERAL_B_0_0), ids_add(ids_add(ids_add(IDS_MULC(x[0], IDS_LATERAL_A_0_0), IDS_MULC(x[1], IDS_LATERAL_A_0_1)), IDS_MULC(x[2], IDS_LATERAL_A_0_2)), IDS_MULC(x[3], IDS_LATERAL_A_0_3)));
-    const ids_value_t xn1 = ids_add(IDS_MULC(v[0], IDS_LATERAL_B_1_0), ids_add(ids_add(ids_add(IDS_MULC(x[0], IDS_LATERAL_A_1_0), IDS_MULC(x[1], IDS_LATERAL_A_1_1)), IDS_MULC(x[2], IDS_LATERAL_A_1_2)), IDS_MULC(x[3], IDS_LATERAL_A_1_3)));
-    const ids_value_t xn2 = ids_add(IDS_MULC(v[0], IDS_LATERAL_B_2_0), ids_add(ids_add(ids_add(IDS_MULC(x[0], IDS_LATERAL_A_2_0), IDS_MULC(x[1], IDS_LATERAL_A_2_1)), IDS_MULC(x[2], IDS_LATERAL_A_2_2)), IDS_MULC(x[3], IDS_LATERAL_A_2_3)));
-    const ids_value_t xn3 = ids_add(IDS_MULC(v[0], IDS_LATERAL_B_3_0), ids_add(ids_add(ids_add(IDS_MULC(x[0], IDS_LATERAL_A_3_0), IDS_MULC(x[1], IDS_LATERAL_A_3_1)), IDS_MULC(x[2], IDS_LATERAL_A_3_2)), IDS_MULC(x[3], IDS_LATERAL_A_3_3)));
+    const ids_value_t xn0 = IDS_TERM(v[0], IDS_LATERAL_B_0_0) + IDS_TERM(x[0], IDS_LATERAL_A_0_0) + IDS_TERM(x[1], IDS_LATERAL_A_0_1) + IDS_TERM(x[2], IDS_LATERAL_A_0_2) + IDS_TERM(x[3], IDS_LATERAL_A_0_3);
+    const ids_value_t xn1 = IDS_TERM(v[0], IDS_LATERAL_B_1_0) + IDS_TERM(x[0], IDS_LATERAL_A_1_0) + IDS_TERM(x[1], IDS_LATERAL_A_1_1) + IDS_TERM(x[2], IDS_LATERAL_A_1_2) + IDS_TERM(x[3], IDS_LATERAL_A_1_3);
+    const ids_value_t xn2 = IDS_TERM(v[0], IDS_LATERAL_B_2_0) + IDS_TERM(x[0], IDS_LATERAL_A_2_0) + IDS_TERM(x[1], IDS_LATERAL_A_2_1) + IDS_TERM(x[2], IDS_LATERAL_A_2_2) + IDS_TERM(x[3], IDS_LATERAL_A_2_3);
+    const ids_value_t xn3 = IDS_TERM(v[0], IDS_LATERAL_B_3_0) + IDS_TERM(x[0], IDS_LATERAL_A_3_0) + IDS_TERM(x[1], IDS_LATERAL_A_3_1) + IDS_TERM(x[2], IDS_LATERAL_A_3_2) + IDS_TERM(x[3], IDS_LATERAL_A_3_3);
     const ids_value_t xn4 = x[4];
     const ids_value_t xn5 = x[5];
     x[0] = xn0;
@@ -95,8 +96,8 @@ static void ids_lateral_time_update(ids_value_t *x, const ids_value_t *v)
 static void ids_lateral_residual(const ids_value_t *x, const ids_value_t *v, const ids_value_t *y, ids_value_t *r)
 {
     (void)v;
-    r[0] = ids_sub(ids_sub(y[0], IDS_LATERAL_OFFSET_0), ids_add(ids_add(ids_add(ids_add(IDS_MULC(x[0], IDS_LATERAL_C_0_0), IDS_MULC(x[1], IDS_LATERAL_C_0_1)), IDS_MULC(x[2], IDS_LATERAL_C_0_2)), IDS_MULC(x[3], IDS_LATERAL_C_0_3)), x[4]));
-    r[1] = ids_sub(ids_sub(y[1], IDS_LATERAL_OFFSET_1), ids_add(ids_add(ids_add(ids_add(IDS_MULC(x[0], IDS_LATERAL_C_1_0), IDS_MULC(x[1], IDS_LATERAL_C_1_1)), IDS_MULC(x[2], IDS_LATERAL_C_1_2)), IDS_MULC(x[3], IDS_LATERAL_C_1_3)), x[5]));
+    r[0] = y[0] - IDS_LATERAL_OFFSET_0 - IDS_TERM(x[0], IDS_LATERAL_C_0_0) - IDS_TERM(x[1], IDS_LATERAL_C_0_1) - IDS_TERM(x[2], IDS_LATERAL_C_0_2) - IDS_TERM(x[3], IDS_LATERAL_C_0_3) - x[4];
+    r[1] = y[1] - IDS_LATERAL_OFFSET_1 - IDS_TERM(x[0], IDS_LATERAL_C_1_0) - IDS_TERM(x[1], IDS_LATERAL_C_1_1) - IDS_TERM(x[2], IDS_LATERAL_C_1_2) - IDS_TERM(x[3], IDS_LATERAL_C_1_3) - x[5];
 }
 
 static void ids_lateral_u(const ids_value_t *sv, ids_value_t *u)
@@ -111,7 +112,7 @@ static void ids_lateral_v(const ids_value_t *u, ids_value_t c, ids_value_t *v)
     for (j = 0; j < 1; j++) v[j] = u[j];
 }
 
-static ids_value_t ids_lateral_step(ids_loop_lateral_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k, uint8_t raw_ahead, uint8_t learn)
+static ids_power_t ids_lateral_step(ids_loop_lateral_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k, uint8_t raw_ahead, uint8_t learn)
 {
     ids_value_t u[1], v[1], y[2], r[2];
     uint8_t j;
@@ -123,18 +124,18 @@ static ids_value_t ids_lateral_step(ids_loop_lateral_t *ls, const ids_value_t *s
     ids_lateral_time_update(ls->x, ls->v_prev);
     ids_lateral_residual(ls->x, v, y, r);
     if (learn) {
-        ls->x[0] = ids_add(ids_add(ls->x[0], IDS_MULC(r[0], IDS_LATERAL_K_0_0)), IDS_MULC(r[1], IDS_LATERAL_K_0_1));
-        ls->x[1] = ids_add(ids_add(ls->x[1], IDS_MULC(r[0], IDS_LATERAL_K_1_0)), IDS_MULC(r[1], IDS_LATERAL_K_1_1));
-        ls->x[2] = ids_add(ids_add(ls->x[2], IDS_MULC(r[0], IDS_LATERAL_K_2_0)), IDS_MULC(r[1], IDS_LATERAL_K_2_1));
-        ls->x[3] = ids_add(ids_add(ls->x[3], IDS_MULC(r[0], IDS_LATERAL_K_3_0)), IDS_MULC(r[1], IDS_LATERAL_K_3_1));
-        ls->x[4] = ids_add(ids_add(ls->x[4], IDS_MULC(r[0], IDS_LATERAL_K_4_0)), IDS_MULC(r[1], IDS_LATERAL_K_4_1));
-        ls->x[5] = ids_add(ids_add(ls->x[5], IDS_MULC(r[0], IDS_LATERAL_K_5_0)), IDS_MULC(r[1], IDS_LATERAL_K_5_1));
+        ls->x[0] = ls->x[0] + IDS_TERM(r[0], IDS_LATERAL_K_0_0) + IDS_TERM(r[1], IDS_LATERAL_K_0_1);
+        ls->x[1] = ls->x[1] + IDS_TERM(r[0], IDS_LATERAL_K_1_0) + IDS_TERM(r[1], IDS_LATERAL_K_1_1);
+        ls->x[2] = ls->x[2] + IDS_TERM(r[0], IDS_LATERAL_K_2_0) + IDS_TERM(r[1], IDS_LATERAL_K_2_1);
+        ls->x[3] = ls->x[3] + IDS_TERM(r[0], IDS_LATERAL_K_3_0) + IDS_TERM(r[1], IDS_LATERAL_K_3_1);
+        ls->x[4] = ls->x[4] + IDS_TERM(r[0], IDS_LATERAL_K_4_0) + IDS_TERM(r[1], IDS_LATERAL_K_4_1);
+        ls->x[5] = ls->x[5] + IDS_TERM(r[0], IDS_LATERAL_K_5_0) + IDS_TERM(r[1], IDS_LATERAL_K_5_1);
     }
     for (j = 0; j < 1; j++) ls->v_prev[j] = v[j];
     { /* r' Sigma^-1 r = |W r|^2, W' W = Sigma^-1: each component a residual in its own sigmas */
-        const ids_value_t t0 = ids_add(IDS_MULC(r[0], IDS_LATERAL_W_0_0), IDS_MULC(r[1], IDS_LATERAL_W_0_1));
-        const ids_value_t t1 = IDS_MULC(r[1], IDS_LATERAL_W_1_1);
-        return ids_add(IDS_SQUARE(t0), IDS_SQUARE(t1));
+        const ids_value_t t0 = IDS_TERM(r[0], IDS_LATERAL_W_0_0) + IDS_TERM(r[1], IDS_LATERAL_W_0_1);
+        const ids_value_t t1 = IDS_TERM(r[1], IDS_LATERAL_W_1_1);
+        return ids_padd(IDS_SQUARE(t0), IDS_SQUARE(t1));
     }
 }
 
@@ -148,10 +149,10 @@ static void ids_lateral_coast(ids_loop_lateral_t *ls, uint32_t k)
 /* ---- loop 1: controller (steady) ---- */
 static void ids_controller_time_update(ids_value_t *x, const ids_value_t *v)
 {
-    const ids_value_t xn0 = ids_add(ids_add(ids_add(IDS_MULC(v[0], IDS_CONTROLLER_B_0_0), IDS_MULC(v[1], IDS_CONTROLLER_B_0_1)), IDS_MULC(v[2], IDS_CONTROLLER_B_0_2)), ids_add(ids_add(ids_add(IDS_MULC(x[0], IDS_CONTROLLER_A_0_0), IDS_MULC(x[1], IDS_CONTROLLER_A_0_1)), IDS_MULC(x[2], IDS_CONTROLLER_A_0_2)), IDS_MULC(x[3], IDS_CONTROLLER_A_0_3)));
-    const ids_value_t xn1 = ids_add(ids_add(ids_add(IDS_MULC(v[0], IDS_CONTROLLER_B_1_0), IDS_MULC(v[1], IDS_CONTROLLER_B_1_1)), IDS_MULC(v[2], IDS_CONTROLLER_B_1_2)), ids_add(ids_add(ids_add(IDS_MULC(x[0], IDS_CONTROLLER_A_1_0), IDS_MULC(x[1], IDS_CONTROLLER_A_1_1)), IDS_MULC(x[2], IDS_CONTROLLER_A_1_2)), IDS_MULC(x[3], IDS_CONTROLLER_A_1_3)));
-    const ids_value_t xn2 = ids_add(ids_add(ids_add(IDS_MULC(v[0], IDS_CONTROLLER_B_2_0), IDS_MULC(v[1], IDS_CONTROLLER_B_2_1)), IDS_MULC(v[2], IDS_CONTROLLER_B_2_2)), ids_add(ids_add(ids_add(IDS_MULC(x[0], IDS_CONTROLLER_A_2_0), IDS_MULC(x[1], IDS_CONTROLLER_A_2_1)), IDS_MULC(x[2], IDS_CONTROLLER_A_2_2)), IDS_MULC(x[3], IDS_CONTROLLER_A_2_3)));
-    const ids_value_t xn3 = ids_add(ids_add(ids_add(IDS_MULC(v[0], IDS_CONTROLLER_B_3_0), IDS_MULC(v[1], IDS_CONTROLLER_B_3_1)), IDS_MULC(v[2], IDS_CONTROLLER_B_3_2)), ids_add(ids_add(ids_add(IDS_MULC(x[0], IDS_CONTROLLER_A_3_0), IDS_MULC(x[1], IDS_CONTROLLER_A_3_1)), IDS_MULC(x[2], IDS_CONTROLLER_A_3_2)), IDS_MULC(x[3], IDS_CONTROLLER_A_3_3)));
+    const ids_value_t xn0 = IDS_TERM(v[0], IDS_CONTROLLER_B_0_0) + IDS_TERM(v[1], IDS_CONTROLLER_B_0_1) + IDS_TERM(v[2], IDS_CONTROLLER_B_0_2) + IDS_TERM(x[0], IDS_CONTROLLER_A_0_0) + IDS_TERM(x[1], IDS_CONTROLLER_A_0_1) + IDS_TERM(x[2], IDS_CONTROLLER_A_0_2) + IDS_TERM(x[3], IDS_CONTROLLER_A_0_3);
+    const ids_value_t xn1 = IDS_TERM(v[0], IDS_CONTROLLER_B_1_0) + IDS_TERM(v[1], IDS_CONTROLLER_B_1_1) + IDS_TERM(v[2], IDS_CONTROLLER_B_1_2) + IDS_TERM(x[0], IDS_CONTROLLER_A_1_0) + IDS_TERM(x[1], IDS_CONTROLLER_A_1_1) + IDS_TERM(x[2], IDS_CONTROLLER_A_1_2) + IDS_TERM(x[3], IDS_CONTROLLER_A_1_3);
+    const ids_value_t xn2 = IDS_TERM(v[0], IDS_CONTROLLER_B_2_0) + IDS_TERM(v[1], IDS_CONTROLLER_B_2_1) + IDS_TERM(v[2], IDS_CONTROLLER_B_2_2) + IDS_TERM(x[0], IDS_CONTROLLER_A_2_0) + IDS_TERM(x[1], IDS_CONTROLLER_A_2_1) + IDS_TERM(x[2], IDS_CONTROLLER_A_2_2) + IDS_TERM(x[3], IDS_CONTROLLER_A_2_3);
+    const ids_value_t xn3 = IDS_TERM(v[0], IDS_CONTROLLER_B_3_0) + IDS_TERM(v[1], IDS_CONTROLLER_B_3_1) + IDS_TERM(v[2], IDS_CONTROLLER_B_3_2) + IDS_TERM(x[0], IDS_CONTROLLER_A_3_0) + IDS_TERM(x[1], IDS_CONTROLLER_A_3_1) + IDS_TERM(x[2], IDS_CONTROLLER_A_3_2) + IDS_TERM(x[3], IDS_CONTROLLER_A_3_3);
     x[0] = xn0;
     x[1] = xn1;
     x[2] = xn2;
@@ -161,7 +162,7 @@ static void ids_controller_time_update(ids_value_t *x, const ids_value_t *v)
 static ids_value_t ids_controller_residual(const ids_value_t *x, const ids_value_t *v, ids_value_t y)
 {
     (void)v;
-    return ids_sub(ids_sub(y, IDS_CONTROLLER_OFFSET), ids_add(ids_add(ids_add(IDS_MULC(v[0], IDS_CONTROLLER_D_0), IDS_MULC(v[1], IDS_CONTROLLER_D_1)), IDS_MULC(v[2], IDS_CONTROLLER_D_2)), ids_add(ids_add(ids_add(IDS_MULC(x[0], IDS_CONTROLLER_C_0), IDS_MULC(x[1], IDS_CONTROLLER_C_1)), IDS_MULC(x[2], IDS_CONTROLLER_C_2)), IDS_MULC(x[3], IDS_CONTROLLER_C_3))));
+    return y - IDS_CONTROLLER_OFFSET - IDS_TERM(v[0], IDS_CONTROLLER_D_0) - IDS_TERM(v[1], IDS_CONTROLLER_D_1) - IDS_TERM(v[2], IDS_CONTROLLER_D_2) - IDS_TERM(x[0], IDS_CONTROLLER_C_0) - IDS_TERM(x[1], IDS_CONTROLLER_C_1) - IDS_TERM(x[2], IDS_CONTROLLER_C_2) - IDS_TERM(x[3], IDS_CONTROLLER_C_3);
 }
 
 static void ids_controller_u(const ids_value_t *sv, ids_value_t *u)
@@ -178,7 +179,7 @@ static void ids_controller_v(const ids_value_t *u, ids_value_t c, ids_value_t *v
     for (j = 0; j < 3; j++) v[j] = u[j];
 }
 
-static ids_value_t ids_controller_step(ids_loop_controller_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k, uint8_t raw_ahead, uint8_t learn)
+static ids_power_t ids_controller_step(ids_loop_controller_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k, uint8_t raw_ahead, uint8_t learn)
 {
     ids_value_t u[3], v[3], y = sv[3], r;
     uint8_t j;
@@ -188,10 +189,10 @@ static ids_value_t ids_controller_step(ids_loop_controller_t *ls, const ids_valu
     ids_controller_time_update(ls->x, ls->v_prev);
     r = ids_controller_residual(ls->x, v, y);
     if (learn) {
-        ls->x[0] = ids_add(ls->x[0], IDS_MULC(r, IDS_CONTROLLER_K_0));
-        ls->x[1] = ids_add(ls->x[1], IDS_MULC(r, IDS_CONTROLLER_K_1));
-        ls->x[2] = ids_add(ls->x[2], IDS_MULC(r, IDS_CONTROLLER_K_2));
-        ls->x[3] = ids_add(ls->x[3], IDS_MULC(r, IDS_CONTROLLER_K_3));
+        ls->x[0] = ls->x[0] + IDS_TERM(r, IDS_CONTROLLER_K_0);
+        ls->x[1] = ls->x[1] + IDS_TERM(r, IDS_CONTROLLER_K_1);
+        ls->x[2] = ls->x[2] + IDS_TERM(r, IDS_CONTROLLER_K_2);
+        ls->x[3] = ls->x[3] + IDS_TERM(r, IDS_CONTROLLER_K_3);
     }
     for (j = 0; j < 3; j++) ls->v_prev[j] = v[j];
     return IDS_POWER(r, IDS_CONTROLLER);
@@ -207,9 +208,9 @@ static void ids_controller_coast(ids_loop_controller_t *ls, uint32_t k)
 /* ---- loop 2: torque (steady) ---- */
 static void ids_torque_time_update(ids_value_t *x, const ids_value_t *v)
 {
-    const ids_value_t xn0 = ids_add(IDS_MULC(v[0], IDS_TORQUE_B_0_0), ids_add(ids_add(IDS_MULC(x[0], IDS_TORQUE_A_0_0), IDS_MULC(x[1], IDS_TORQUE_A_0_1)), IDS_MULC(x[2], IDS_TORQUE_A_0_2)));
-    const ids_value_t xn1 = ids_add(IDS_MULC(v[0], IDS_TORQUE_B_1_0), ids_add(ids_add(IDS_MULC(x[0], IDS_TORQUE_A_1_0), IDS_MULC(x[1], IDS_TORQUE_A_1_1)), IDS_MULC(x[2], IDS_TORQUE_A_1_2)));
-    const ids_value_t xn2 = ids_add(IDS_MULC(v[0], IDS_TORQUE_B_2_0), ids_add(ids_add(IDS_MULC(x[0], IDS_TORQUE_A_2_0), IDS_MULC(x[1], IDS_TORQUE_A_2_1)), IDS_MULC(x[2], IDS_TORQUE_A_2_2)));
+    const ids_value_t xn0 = IDS_TERM(v[0], IDS_TORQUE_B_0_0) + IDS_TERM(x[0], IDS_TORQUE_A_0_0) + IDS_TERM(x[1], IDS_TORQUE_A_0_1) + IDS_TERM(x[2], IDS_TORQUE_A_0_2);
+    const ids_value_t xn1 = IDS_TERM(v[0], IDS_TORQUE_B_1_0) + IDS_TERM(x[0], IDS_TORQUE_A_1_0) + IDS_TERM(x[1], IDS_TORQUE_A_1_1) + IDS_TERM(x[2], IDS_TORQUE_A_1_2);
+    const ids_value_t xn2 = IDS_TERM(v[0], IDS_TORQUE_B_2_0) + IDS_TERM(x[0], IDS_TORQUE_A_2_0) + IDS_TERM(x[1], IDS_TORQUE_A_2_1) + IDS_TERM(x[2], IDS_TORQUE_A_2_2);
     x[0] = xn0;
     x[1] = xn1;
     x[2] = xn2;
@@ -218,7 +219,7 @@ static void ids_torque_time_update(ids_value_t *x, const ids_value_t *v)
 static ids_value_t ids_torque_residual(const ids_value_t *x, const ids_value_t *v, ids_value_t y)
 {
     (void)v;
-    return ids_sub(ids_sub(y, IDS_TORQUE_OFFSET), ids_add(ids_add(IDS_MULC(x[0], IDS_TORQUE_C_0), IDS_MULC(x[1], IDS_TORQUE_C_1)), IDS_MULC(x[2], IDS_TORQUE_C_2)));
+    return y - IDS_TORQUE_OFFSET - IDS_TERM(x[0], IDS_TORQUE_C_0) - IDS_TERM(x[1], IDS_TORQUE_C_1) - IDS_TERM(x[2], IDS_TORQUE_C_2);
 }
 
 static void ids_torque_u(const ids_value_t *sv, ids_value_t *u)
@@ -233,7 +234,7 @@ static void ids_torque_v(const ids_value_t *u, ids_value_t c, ids_value_t *v)
     for (j = 0; j < 1; j++) v[j] = u[j];
 }
 
-static ids_value_t ids_torque_step(ids_loop_torque_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k, uint8_t raw_ahead, uint8_t learn)
+static ids_power_t ids_torque_step(ids_loop_torque_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k, uint8_t raw_ahead, uint8_t learn)
 {
     ids_value_t u[1], v[1], y = sv[4], r;
     uint8_t j;
@@ -243,9 +244,9 @@ static ids_value_t ids_torque_step(ids_loop_torque_t *ls, const ids_value_t *sv,
     ids_torque_time_update(ls->x, ls->v_prev);
     r = ids_torque_residual(ls->x, v, y);
     if (learn) {
-        ls->x[0] = ids_add(ls->x[0], IDS_MULC(r, IDS_TORQUE_K_0));
-        ls->x[1] = ids_add(ls->x[1], IDS_MULC(r, IDS_TORQUE_K_1));
-        ls->x[2] = ids_add(ls->x[2], IDS_MULC(r, IDS_TORQUE_K_2));
+        ls->x[0] = ls->x[0] + IDS_TERM(r, IDS_TORQUE_K_0);
+        ls->x[1] = ls->x[1] + IDS_TERM(r, IDS_TORQUE_K_1);
+        ls->x[2] = ls->x[2] + IDS_TERM(r, IDS_TORQUE_K_2);
     }
     for (j = 0; j < 1; j++) ls->v_prev[j] = v[j];
     return IDS_POWER(r, IDS_TORQUE);
@@ -266,22 +267,25 @@ static int8_t ids_localize(ids_state_t *s, uint8_t alarms, ids_value_t c)
         s->loc_state = LOC_COLLECT;
         s->loc_acc = 0;
         s->loc_count = 0;
+        s->loc_above = 0;
     }
     if (s->loc_state == LOC_COLLECT) {
-        ids_value_t b[IDS_PATTERN_WINDOW], mid;
-        uint8_t i, j, bits;
+        uint8_t i, bits;
         s->loc_acc |= alarms;
-        s->loc_c[s->loc_count++] = c;
-        if (s->loc_count < IDS_PATTERN_WINDOW) return IDS_ROW_PENDING;
-        for (i = 0; i < IDS_PATTERN_WINDOW; i++) { /* insertion sort: the median of the window */
-            ids_value_t t = s->loc_c[i];
-            j = i;
-            while (j > 0 && b[j - 1] > t) { b[j] = b[j - 1]; j--; }
-            b[j] = t;
+        if (c > IDS_CONTEXT_BAND) {
+            if (!s->loc_above || c < s->loc_min_above) s->loc_min_above = c;
+            s->loc_above++;
+        } else if (s->loc_count == s->loc_above || c > s->loc_max_below) {
+            s->loc_max_below = c;
         }
-        mid = ids_half_sum(b[(IDS_PATTERN_WINDOW - 1) / 2], b[IDS_PATTERN_WINDOW / 2]);
+        if (++s->loc_count < IDS_PATTERN_WINDOW) return IDS_ROW_PENDING;
         bits = s->loc_acc;
-        if (mid > IDS_CONTEXT_BAND) bits |= (uint8_t)(1u << IDS_LOOPS);
+        { /* the median of the window against the band; first: the sorted window's first value above it */
+            const uint8_t first = (uint8_t)(IDS_PATTERN_WINDOW - s->loc_above);
+            if ((IDS_PATTERN_WINDOW - 1) / 2 >= first ||
+                (IDS_PATTERN_WINDOW / 2 >= first && ids_half_sum(s->loc_max_below, s->loc_min_above) > IDS_CONTEXT_BAND))
+                bits |= (uint8_t)(1u << IDS_LOOPS);
+        }
         s->loc_row = IDS_ROW_UNKNOWN;
         for (i = 0; i < IDS_ROWS; i++)
             if (ids_patterns[i] == bits) { s->loc_row = (int8_t)i; break; }
@@ -318,7 +322,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
     e->status = status;
     e->raw_loaded = raw;
     s->n = n + 1;
-    for (i = 0; i < IDS_LOOPS; i++) out->power[i] = IDS_ZERO;
+    for (i = 0; i < IDS_LOOPS; i++) out->power[i] = 0;
     out->flags = 0;
     out->row = IDS_ROW_NONE;
     out->sample = 0;
@@ -329,24 +333,24 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
     c = e->c;
     learn = status == 0;
     {
-        ids_value_t z = IDS_ZERO, g = IDS_LATERAL_G;
+        ids_power_t z = 0, g = IDS_LATERAL_G;
         if (status & IDS_STATUS_INVALID) ids_lateral_coast(&s->lateral, k);
         else z = ids_lateral_step(&s->lateral, e->values, c, k, 0, learn);
         out->power[0] = z;
         if (z > g && k >= IDS_WARMUP) flags |= (uint8_t)(1u << 0);
     }
     {
-        ids_value_t z = IDS_ZERO, g = IDS_CONTROLLER_G;
+        ids_power_t z = 0, g = IDS_CONTROLLER_G;
         if (status & IDS_STATUS_INVALID) ids_controller_coast(&s->controller, k);
         else z = ids_controller_step(&s->controller, e->values, c, k, 0, learn);
         out->power[1] = z;
         if (z > g && k >= IDS_WARMUP) flags |= (uint8_t)(1u << 1);
     }
     {
-        ids_value_t z = IDS_ZERO, g = IDS_TORQUE_G;
+        ids_power_t z = 0, g = IDS_TORQUE_G;
         if (status & IDS_STATUS_INVALID) ids_torque_coast(&s->torque, k);
         else z = ids_torque_step(&s->torque, e->values, c, k, 0, learn);
-        g = ids_add(IDS_MULC(ids_max(c, IDS_TORQUE_C0_THR), IDS_TORQUE_A_THR), IDS_TORQUE_G);
+        g = ids_padd(IDS_WMULC(ids_max(c, IDS_TORQUE_C0_THR), IDS_TORQUE_A_THR), IDS_TORQUE_G);
         out->power[2] = z;
         if (z > g && k >= IDS_WARMUP) flags |= (uint8_t)(1u << 2);
     }

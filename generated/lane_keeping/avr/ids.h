@@ -5,11 +5,12 @@
 
 #include <stdint.h>
 
-#define IDS_API_VERSION 2
+#define IDS_API_VERSION 3
 #define IDS_SIGNALS 5
 #define IDS_LOOPS 3
 #define IDS_NUMERIC_FLOAT 1
 typedef float ids_value_t;
+typedef float ids_power_t;
 
 /* ids_output_t.row */
 #define IDS_ROW_NONE (-1)     /* no alarm */
@@ -37,7 +38,7 @@ typedef struct {
     int8_t row;      /* index of the matched localization row, or IDS_ROW_* */
     uint8_t status;  /* IDS_STATUS_* bits */
     uint32_t sample; /* index of the sample judged (the input of 0 calls ago) */
-    ids_value_t power[IDS_LOOPS]; /* residual power r' Sigma^-1 r per loop (lateral, controller, torque) */
+    ids_power_t power[IDS_LOOPS]; /* residual power r' Sigma^-1 r per loop (lateral, controller, torque) */
 } ids_output_t;
 
 /* loop 0 "lateral" (steady): its filter state, sized to its model */
@@ -78,7 +79,9 @@ typedef struct {
     /* localization */
     uint8_t loc_state, loc_count, loc_quiet, loc_acc;
     int8_t loc_row;
-    ids_value_t loc_c[10];
+    uint8_t loc_above;          /* context values above the band in the window so far */
+    ids_value_t loc_max_below;  /* the largest at or below it, and the smallest above: the median's */
+    ids_value_t loc_min_above;  /* side of the band needs no more of the window */
     /* ids_on_frame */
     uint8_t started;
     uint32_t period_start_us; /* start of the current period's frame window (sample instant - guard) */

@@ -1,0 +1,208 @@
+"""--numeric fixed: the ECU's configuration in counts, for 8-bit targets.
+
+Every signal and every filter state is an int16 count of its own binary unit 2^e. The exponent
+is the smallest whose int16 range holds HEADROOM times the largest magnitude the calibration's
+logs show (a state's from a float32 run of the reference detector over those logs). The models are rescaled to these units (a similarity
+transform by powers of two: exact in float32), so the runtime never converts between them:
+    A'_ij = A_ij 2^(e_xj - e_xi),  B'_ij = B_ij 2^(e_vj - e_xi),  C'_ij = C_ij 2^(e_xj - e_yi), ...
+A residual power is built from the whitened residual in sigma / 256 (W' = 256 W 2^e_y), so
+thresholds stay the powers calibrate chose, in Q16.
+
+A value beyond its representable range is held at the limit and its sample is invalid, as a
+value outside its DBC range is in the float build; with HEADROOM = 2 that is twice the largest
+value logged. A controller replica's state is an int32 in its command's unit: while the command
+saturates, the replica's integrator winds up by the law alone (to 3000 PWM counts in S5, beside
+a residual sigma of 0.23), and whether the law still asks for the limit is what the residual
+judges then.
+
+Counts are int16 where that resolves every residual (MIN_SIGMA_COUNTS counts per sigma: the DC
+motor), else int32 (lane keeping: its LQG replica's residual is the steering command's rounding,
+sigma 0.04 mrad beside commands of 128 mrad, 2.5 int16 counts).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from .arith import WHITE_BITS, WIDTHS, count_limit, to_counts
+from .config import ContextModel, IdsConfig, Loop, SignalLayout
+
+HEADROOM = 2.0  # an int16 count's range covers this many times the largest magnitude logged
+
+
+def headroom(width: int) -> float:
+    """How many times the largest logged magnitude a count's range covers: int32 has bits to spare."""
+    return HEADROOM if width == 16 else 256.0
+MIN_SIGMA_COUNTS = 12  # a residual's sigma must span this many counts (rounding noise 1/1700 of its variance)
+
+
+def valid_limit(width: int) -> int:
+    """The largest valid count: count_limit itself marks a held (out-of-range) value."""
+    return count_limit(width) - 1
+
+
+def exponent(magnitude: float, width: int = 16) -> int:
+    """The smallest e with valid_limit 2^e >= magnitude."""
+    limit = valid_limit(width)
+    e = math.ceil(math.log2(magnitude / limit))
+    while limit * 2.0 ** (e - 1) >= magnitude:
+        e -= 1
+    return e
+
+
+def _rescale(M, e_rows, e_cols) -> np.ndarray:
+    """M with row variables in units 2^e_rows and column variables in 2^e_cols."""
+    M = np.atleast_2d(np.asarray(M, dtype=np.float64))
+    return M * np.exp2(np.asarray(e_cols, float)[None, :] - np.asarray(e_rows, float)[:, None])
+
+
+def _signal_exponents(cfg: IdsConfig, width: int) -> list[int]:
+    observed = np.zeros(len(cfg.signals))
+    for samples in cfg.range_samples:
+        observed = np.maximum(observed, np.nanmax(np.abs(samples), axis=0))
+    exps = []
+    for s, seen in zip(cfg.signals, observed):
+        # int16: the logs' range, not the DBC's (a value the loops derive from the signal, a
+        # controller replica's unclamped command, may exceed the DBC range); int32: room for both
+        dbc = max(abs(s.minimum), abs(s.maximum), abs(s.offset))
+        magnitude = headroom(width) * seen if seen > 0 else dbc
+        if width > 16 and np.isfinite(dbc):
+            magnitude = max(magnitude, dbc)
+        if not np.isfinite(magnitude) or magnitude <= 0:
+            raise ValueError(f"--numeric fixed: signal {s.name!r} has no range (no DBC limits, never nonzero in the logs)")
+        exps.append(exponent(magnitude, width))
+    for lp in cfg.loops:  # a tracking error subtracts two signals: one unit for both
+        if lp.error_input:
+            a, b = lp.inputs[:2]
+            exps[a] = exps[b] = max(exps[a], exps[b])
+    return exps
+
+
+def _state_magnitudes(cfg: IdsConfig) -> tuple[np.ndarray, list[np.ndarray], list[float]]:
+    """max |x| of the context model's and each loop's states, and max |v| of each loop's
+    (possibly scaled) input, over the logs, in float32."""
+    from .reference import ReferenceIds
+
+    xc = np.zeros(cfg.context.A.shape[0] if cfg.context else 0)
+    xs = [np.zeros(lp.n) for lp in cfg.loops]
+    vs = [0.0 for _ in cfg.loops]
+    for samples in cfg.range_samples:
+        ref = ReferenceIds(cfg, "float")
+        for row in samples:
+            ref.step(row)
+            if len(xc):
+                xc = np.maximum(xc, np.abs(np.asarray(ref.xc, float)))
+            for i, st in enumerate(ref.loops):
+                xs[i] = np.maximum(xs[i], np.abs(np.asarray(st.x, float)))
+                vs[i] = max([vs[i]] + [abs(float(v)) for v in st.v_prev])
+                if st.x0:
+                    xs[i] = np.maximum(xs[i], np.abs(np.asarray(st.x0, float)))
+    return xc, xs, vs
+
+
+def _state_exponents(magnitudes: np.ndarray, fallback: int, width: int) -> list[int]:
+    """One unit for every state of a model: the largest's. The models are in observable canonical
+    form, whose ones then stay ones (no multiply), and each state's rounding is the output's."""
+    m = float(np.max(magnitudes)) if len(magnitudes) else 0.0
+    return [exponent(headroom(width) * m, width) if m > 0 and np.isfinite(m) else fallback] * len(magnitudes)
+
+
+def _coarsest_residual(cfg: IdsConfig, exps: list[int]) -> tuple[float, str, str, float]:
+    """(counts per sigma, loop, signal, sigma) of the residual the units resolve worst."""
+    worst = (math.inf, "", "", 0.0)
+    for lp in cfg.loops:
+        sigmas = np.sqrt(np.diag(np.linalg.inv(np.asarray(lp.sigma_inv, float))))
+        for out, sigma in zip(lp.outputs, sigmas):
+            worst = min(worst, (sigma / 2.0 ** exps[out], lp.name, cfg.signals[out].name, float(sigma)))
+    return worst
+
+
+def _signal(s: SignalLayout, e: int, width: int) -> SignalLayout:
+    unit, limit = 2.0 ** e, valid_limit(width)
+    lo = max(math.ceil(s.minimum / unit), -limit) if np.isfinite(s.minimum) else -limit
+    hi = min(math.floor(s.maximum / unit), limit) if np.isfinite(s.maximum) else limit
+    return dataclasses.replace(s, scale=s.scale / unit, offset=s.offset / unit, minimum=float(lo), maximum=float(hi),
+                               jump_limit=s.jump_limit / unit, exp=e)
+
+
+def _loop(lp: Loop, e_sig: list[int], e_c: int, e_x: list[int], v_mag: float, width: int) -> Loop:
+    e_in = [e_sig[i] for i in lp.inputs]
+    e_u = e_in[:1] if lp.error_input else e_in
+    e_v = e_u + ([e_c] if lp.input_form == "additive" else [])
+    if lp.input_form == "scaled":  # u times the adaptive scale: a unit of its own where the scale exceeds 1
+        e_v = [max(e, exponent(headroom(width) * v_mag, width)) if v_mag > 0 else e for e in e_u]
+    e_y = [e_sig[o] for o in lp.outputs]
+    unit_y = np.exp2(np.asarray(e_y, float))
+    W = lp.whiten if lp.whiten is not None else np.sqrt(np.asarray(lp.sigma_inv, float))
+    out = dataclasses.replace(
+        lp, A=_rescale(lp.A, e_x, e_x), B=_rescale(lp.B, e_x, e_v), C=_rescale(lp.C, e_y, e_x), D=_rescale(lp.D, e_y, e_v),
+        K=_rescale(lp.K, e_x, e_y), offset=np.asarray(lp.offset, float) / unit_y,
+        whiten=np.asarray(W, float) * unit_y[None, :] * 2.0 ** WHITE_BITS,
+        slope=lp.slope * 2.0 ** (e_c + 14), intercept=lp.intercept * 2.0 ** 14,
+        a=lp.a * 2.0 ** (e_c + 16), g_c0=lp.g_c0 / 2.0 ** e_c, state_exp=list(e_x))
+    if lp.input_form == "scaled":
+        out.scale_shift = 14 + e_v[0] - e_u[0]
+        if lp.kind == "scheduled":
+            out.B0, out.D0 = _rescale(lp.B, e_x, e_u), _rescale(lp.D, e_y, e_u)
+    if lp.kind == "scheduled":
+        out.K_load = _rescale(lp.K_load, e_x, e_y)
+        out.to_nominal = _rescale(lp.to_nominal, e_y, e_y)
+        out.c0, out.level = lp.c0 / 2.0 ** e_c, lp.level / unit_y[0]
+    if lp.kind == "saturating":
+        out.lo, out.hi = lp.lo / unit_y[0], lp.hi / unit_y[0]
+        out.sched_K = _rescale(lp.sched_K.T, e_x, e_y[:1]).T
+        out.sched_W = np.sqrt(np.asarray(lp.sched_sinv, float)) * unit_y[0] * 2.0 ** WHITE_BITS
+    return out
+
+
+def fixed_config(cfg: IdsConfig) -> IdsConfig:
+    """The configuration in counts (remembered on cfg: codegen and its reference share it)."""
+    if cfg.numeric == "fixed":
+        return cfg
+    cached = cfg.__dict__.get("_fixed")
+    if cached is not None:
+        return cached
+    if not cfg.range_samples:
+        raise ValueError("--numeric fixed sizes its units on the calibration's nominal and load logs, "
+                         "which are not readable from here (calibration.json's source paths)")
+    for width in WIDTHS:
+        e_sig = _signal_exponents(cfg, width)
+        counts, loop, signal, sigma = _coarsest_residual(cfg, e_sig)
+        if counts >= MIN_SIGMA_COUNTS:
+            break
+    else:
+        raise ValueError(f"--numeric fixed: loop {loop!r} residual of {signal} has sigma {sigma:.3g}, {counts:.1f} "
+                         f"counts of 2^{e_sig[[s.name for s in cfg.signals].index(signal)]} even in int32 "
+                         f"(need {MIN_SIGMA_COUNTS}); use --numeric float")
+    xc_mag, x_mags, v_mags = _state_magnitudes(cfg)
+    context, e_c, e_xc = None, 0, []
+    if cfg.context is not None:
+        c = cfg.context
+        e_c, e_u = e_sig[c.signal], e_sig[c.input]
+        e_xc = _state_exponents(xc_mag, e_c, width)
+        context = ContextModel(c.signal, c.input, _rescale(c.A, e_xc, e_xc), _rescale(c.B, e_xc, [e_u]),
+                               _rescale(c.C, [e_c], e_xc), _rescale(c.D, [e_c], [e_u]), c.offset / 2.0 ** e_c, c.magnitude)
+    loops = []
+    for lp, mag, v_mag in zip(cfg.loops, x_mags, v_mags):
+        if lp.kind == "saturating":  # int32 state in the command's unit: room for any windup
+            loops.append(dataclasses.replace(_loop(lp, e_sig, e_c, [e_sig[lp.output]] * lp.n, v_mag, width), state_width=32))
+        else:
+            loops.append(dataclasses.replace(_loop(lp, e_sig, e_c, _state_exponents(mag, e_sig[lp.outputs[0]], width), v_mag,
+                                                   width), state_width=width))
+    fixed = dataclasses.replace(cfg, signals=[_signal(s, e, width) for s, e in zip(cfg.signals, e_sig)], loops=loops,
+                                context=context, context_band=cfg.context_band / 2.0 ** e_c, numeric="fixed",
+                                context_exp=e_xc, width=width)
+    cfg.__dict__["_fixed"] = fixed
+    return fixed
+
+
+def encode(cfg: IdsConfig, values) -> np.ndarray:
+    """Physical samples (rows of signal values) as the fixed-point ECU takes them: counts, in an
+    array of the build's width (int16 or int32)."""
+    fixed = fixed_config(cfg)
+    values = np.atleast_2d(np.asarray(values, float))
+    return np.array([[to_counts(v, s.exp, fixed.width) for v, s in zip(row, fixed.signals)] for row in values],
+                    dtype=np.int16 if fixed.width == 16 else np.int32)
