@@ -119,11 +119,14 @@ static IDS_INLINE int32_t ids_psub(int32_t a, int32_t b)
 /* k x + floor((x m + 2^(15+s)) / 2^(16+s)) for an int32 x, from two 16x16-bit products, saturated */
 static IDS_INLINE int32_t ids_term32(int32_t x, int8_t k, int16_t m, uint8_t s)
 {
+    if (x == (int16_t)x) return ids_term((int16_t)x, k, m, s); /* the same value, the fast way */
+    {
     const int32_t hi = (int32_t)(int16_t)(x >> 16) * m; /* |hi| <= 2^30 */
     const int32_t lo = (int32_t)(uint16_t)((uint32_t)x & 0xFFFFu) * m;
     const int32_t mid = s ? (lo >> 16) + ((int32_t)1 << (s - 1)) : (lo + 0x8000L) >> 16;
     const int32_t q = (hi + mid) >> s;
     return k ? ids_sat32((int64_t)x * k + q) : q;
+    }
 }
 #define IDS_TERM32(x, c) ids_term32((x), c##_K, c##_M, c##_S)
 static int32_t ids_padd(int32_t a, int32_t b)
@@ -132,9 +135,10 @@ static int32_t ids_padd(int32_t a, int32_t b)
     if (b < 0 && a < INT32_MIN - b) return INT32_MIN;
     return a + b;
 }
-/* u times a Q14 scale into v's unit: shift = 14 + e_v - e_u */
-static ids_value_t ids_scale(ids_value_t u, ids_value_t scale, uint8_t shift)
+/* u times a Q14 scale into v's unit: shift = 14 + e_v - e_u (from 16 on, the high half of the product) */
+static IDS_INLINE ids_value_t ids_scale(ids_value_t u, ids_value_t scale, uint8_t shift)
 {
+    if (shift >= 16) return ids_mulfrac(u, scale, (uint8_t)(shift - 16)); /* |u scale| / 2^16 < 2^14: no saturation */
     return ids_sat(((int32_t)u * scale + ((int32_t)1 << (shift - 1))) >> shift);
 }
 static ids_value_t ids_half_sum(ids_value_t a, ids_value_t b) { return (ids_value_t)(((int32_t)a + b) >> 1); }
