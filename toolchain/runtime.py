@@ -1,6 +1,6 @@
 """The IDS as it runs on the ECU, in Python: what `detect`, `monitor` and `replay` drive.
 
-The detector is the reference of the generated C (toolchain.codegen.reference, float32 or Q16),
+The detector is the reference of the generated C (toolchain.codegen.reference, float32 or fixed point),
 so an alarm here is an alarm there. Samples come from a sampled log, or from frames through
 FrameSampler, which forms them as the C's ids_on_frame does (and as the log reader does). An
 AlarmEvent is reported once the pattern of an alarm is collected and looked up in the table.

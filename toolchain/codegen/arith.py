@@ -43,27 +43,32 @@ def missing_count(width: int = 16) -> int:
     return -(2 ** (width - 1))
 
 
-def coefficient(value: float) -> tuple[int, int, int] | None:
+def coefficient(value: float, width: int = 16) -> tuple[int, int, int] | None:
     """(k, m, s) with value ~ k + m 2^-(16 + s), as ids_mul takes it: k the nearest integer
-    (int8) and m the rest in 16 fractional bits; a coefficient under 1/2 has k = 0 and the finest
-    s (up to 15) that keeps |m| < 2^15, so a small gain keeps 15 significant bits. None: zero."""
+    (int8), m the rest (int16) at the finest s that keeps |m| < 2^15, so a small gain keeps 15
+    significant bits (int16 values: for a coefficient under 1/2, s up to 15; a larger one's rest
+    at 2^-17 moves a product by under half a count. int32 values: every rest, s up to 30).
+    None: a coefficient whose product rounds to 0 for every value of the width."""
     v = float(value)
     if not math.isfinite(v):
         raise ValueError(f"coefficient {v} is not finite")
     k = round(v)
     if not -128 <= k <= 127:
         raise ValueError(f"coefficient {v:g} is too large for the fixed-point units (integer part beyond int8)")
-    if abs(v) * 2.0 ** 15 <= 0.5:
-        return None  # |c x| <= 1/2 for every int16 x: the product rounds to 0 whatever x is
+    if abs(v) * 2.0 ** (width - 1) <= 0.5:
+        return None  # |c x| <= 1/2 for every x of the width: the product rounds to 0 whatever x is
     rest, sh = v - k, 0
-    if k == 0:
-        while sh < 15 and abs(rest) * 2.0 ** (16 + sh + 1) < INT16_MAX:
+    if k == 0 or width > 16:
+        limit = 15 if width == 16 else 30
+        while sh < limit and rest != 0 and abs(rest) * 2.0 ** (16 + sh + 1) < INT16_MAX:
             sh += 1
     m = round(rest * 2.0 ** (16 + sh))
     if m > INT16_MAX:
-        k, m = k + 1, m - 65536
+        k, m = k + 1, m - 2 ** (16 + sh)
     elif m < INT16_MIN:
-        k, m = k - 1, m + 65536
+        k, m = k - 1, m + 2 ** (16 + sh)
+    if not (INT16_MIN <= m <= INT16_MAX):
+        raise ValueError(f"coefficient {v:g} does not fit the fixed-point format")
     return None if k == 0 and m == 0 else (int(k), int(m), int(sh))
 
 
@@ -236,7 +241,7 @@ class FixedArith:
         return sat32(math.floor(v * 2.0 ** Q + 0.5))
 
     def coef(self, v):
-        return coefficient(v)
+        return coefficient(v, self.width)
 
     def wide_coef(self, v):
         return wide_coefficient(v)

@@ -73,7 +73,7 @@ class Loop:
     offset: np.ndarray
     sigma_inv: np.ndarray  # p x p
     # p > 1: W with W' W = Sigma^-1 (upper triangular), so the power r' Sigma^-1 r is |W r|^2:
-    # each component is a residual in units of its own sigma (what Q16 holds well)
+    # each component is a residual in units of its own sigma
     whiten: np.ndarray | None = None
     slope: float = 0.0
     intercept: float = 1.0

@@ -1,7 +1,7 @@
 """The generated C's arithmetic, one operation at a time, in the C's order: the test oracle.
 
 The same walk runs in float32 (numpy.float32, as C with -ffp-contract=off; bit for bit on the
-host and on AVR, whose float is IEEE single) or in the Q16 fixed point of --numeric fixed
+host and on AVR, whose float is IEEE single) or in the fixed point of --numeric fixed
 (Python integers doing what ids_mul and the saturating adds do; see arith.py). Per sample:
 
 1. check the inputs: a non-finite value or one outside its DBC range makes the sample missing

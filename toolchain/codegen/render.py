@@ -16,7 +16,7 @@ import jinja2
 import numpy as np
 
 from ..resources import templates_dir
-from .arith import FixedArith, coefficient, quantize, wide_coefficient
+from .arith import FixedArith, quantize, wide_coefficient
 from .config import F32, IdsConfig
 from .scaling import fixed_config
 
@@ -85,7 +85,7 @@ class Emitter:
     def coef_defines(self, name: str, v) -> list[str]:
         if not self.fixed:
             return [f"#define {name} {c_float(v)}"]
-        k, m, sh = coefficient(v) or (0, 0, 0)
+        k, m, sh = self.arith.coef(v) or (0, 0, 0)
         return [f"#define {name}_K {k}", f"#define {name}_M {m}", f"#define {name}_S {sh}"]
 
     def wide_defines(self, name: str, v) -> list[str]:
@@ -99,7 +99,7 @@ class Emitter:
         """A table entry: {k, m} in fixed point, a float literal otherwise."""
         if not self.fixed:
             return c_float(v)
-        k, m, sh = coefficient(v) or (0, 0, 0)
+        k, m, sh = self.arith.coef(v) or (0, 0, 0)
         return f"{{{k}, {m}, {sh}}}"
 
     def macros(self, prefix: str, values) -> list[str]:
@@ -111,30 +111,6 @@ class Emitter:
             if v != 0 and abs(v) != 1:
                 lines += self.coef_defines(f"{prefix}_{'_'.join(map(str, idx))}", v)
         return lines
-
-    def dot(self, prefix: str, values, operands: list[str], index: tuple[int, ...] = ()) -> str | None:
-        """sum_j values[j] * operands[j], left to right, without the zero terms: the reference's
-        sum from 0 exactly (adding +-0, or 0 in fixed point, changes no value a test can see)."""
-        terms = []
-        for j, (v, op) in enumerate(zip(np.asarray(values, dtype=F32), operands)):
-            if v == 0 or (self.fixed and coefficient(v) is None):
-                continue
-            if v == 1:
-                terms.append(op)
-            elif v == -1:
-                terms.append(f"ids_neg({op})")
-            else:
-                terms.append(f"IDS_MULC({op}, {prefix}_{'_'.join(map(str, index + (j,)))})")
-        if not terms:
-            return None
-        out = terms[0]
-        for t in terms[1:]:
-            out = f"ids_add({out}, {t})"
-        return out
-
-    def term(self, prefix: str, values, j: int, operand: str, index: tuple[int, ...] = ()) -> str | None:
-        masked = np.where(np.arange(len(values)) == j, np.asarray(values, dtype=F32), F32(0))
-        return self.dot(prefix, masked, [operand if k == j else "" for k in range(len(values))], index)
 
     def gain_update(self, prefix: str, gain, j: int, target: str, r: str, p: int, wide: bool = False,
                     macro: str = "IDS_TERM") -> str | None:
@@ -149,7 +125,7 @@ class Emitter:
     # rows: a sum of signed terms, left to right; in fixed point exact int32 terms (IDS_TERM) and
     # one saturation at the end, as the reference's _row
     def _skip(self, v) -> bool:
-        return v == 0 or (self.fixed and abs(v) != 1 and coefficient(v) is None)
+        return v == 0 or (self.fixed and abs(v) != 1 and self.arith.coef(v) is None)
 
     def _term(self, v, op: str, name: str, sign: int, macro: str = "IDS_TERM") -> tuple[int, str, bool]:
         if v == 1:
@@ -199,18 +175,15 @@ class Emitter:
             out += (" + " if sign > 0 else " - ") + text(plain, expr)
         return f"ids_sat({out})" if self.fixed else out
 
-    def add(self, *parts: str | None, op: str = "ids_add") -> str:
+    def padd(self, *parts: str | None) -> str:
+        """A sum of powers (int32 in fixed point): an ids_padd chain."""
         present = [p for p in parts if p]
         if not present:
-            return "IDS_ZERO"
+            return "0"
         out = present[0]
         for p in present[1:]:
-            out = f"{op}({out}, {p})"
+            out = f"ids_padd({out}, {p})"
         return out
-
-    def padd(self, *parts: str | None) -> str:
-        """A sum of powers (int32 in fixed point)."""
-        return self.add(*parts, op="ids_padd")
 
 
 def _signal_context(s, e: Emitter) -> dict:
@@ -296,7 +269,7 @@ def template_context(cfg: IdsConfig, target: str, numeric: str = "float") -> dic
         max_n=max(lp.n for lp in cfg.loops), max_m=max(lp.m for lp in cfg.loops), max_p=max(lp.p for lp in cfg.loops),
         max_nc=max(ctx["n"] if ctx else 1, 1), max_w=cfg.max_change_window,
         signal_exp=[s.exp for s in cfg.signals], context_exp=cfg.context_exp,
-        macros=e.macros, dot=e.dot, add=e.add, padd=e.padd, term=e.term, c_array=c_array,
+        macros=e.macros, padd=e.padd, c_array=c_array,
         row=e.row, terms=e.terms, one=e.one, scalar=e.scalar, lit=e.lit,
         gain_update=e.gain_update, squares=lambda p: [f"IDS_SQUARE(t{i})" for i in range(p)])
 

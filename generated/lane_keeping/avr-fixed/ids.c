@@ -278,6 +278,9 @@ static ids_power_t ids_torque_step(ids_loop_torque_t *ls, const ids_value_t *sv,
     ids_torque_time_update(ls->x, ls->v_prev);
     r = ids_torque_residual(ls->x, v, y);
     if (learn) {
+        ls->x[0] = ids_sat((int64_t)ls->x[0] + IDS_TERM(r, IDS_TORQUE_K_0));
+        ls->x[1] = ids_sat((int64_t)ls->x[1] + IDS_TERM(r, IDS_TORQUE_K_1));
+        ls->x[2] = ids_sat((int64_t)ls->x[2] + IDS_TERM(r, IDS_TORQUE_K_2));
     }
     for (j = 0; j < 1; j++) ls->v_prev[j] = v[j];
     { /* r' Sigma^-1 r = |W r|^2, W' W = Sigma^-1: each component a residual in its own sigmas (/ 256) */

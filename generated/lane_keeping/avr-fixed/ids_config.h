@@ -110,8 +110,8 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_CTX_B_2_S 1
 /* IDS_CTX_C = {-0.7593312f, 0.08409745f, 0.06485334f} */
 #define IDS_CTX_C_0_K -1
-#define IDS_CTX_C_0_M 15772
-#define IDS_CTX_C_0_S 0
+#define IDS_CTX_C_0_M 31545
+#define IDS_CTX_C_0_S 1
 #define IDS_CTX_C_1_K 0
 #define IDS_CTX_C_1_M 22046
 #define IDS_CTX_C_1_S 2
@@ -125,8 +125,8 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 /* loop 0 "lateral": steady, input plain, threshold fixed; states in counts of 2^[-19, -19, -19, -19, -19, -19] */
 /* IDS_LATERAL_A = {{0.96045655f, 0.06868954f, -0.038645737f, 0.00786137f, 0.0f, 0.0f}, {-0.090236574f, 0.9851701f, 0.49688277f, 0.0032768275f, 0.0f, 0.0f}, {0.08280397f, 0.0670716f, 0.38412258f, -0.2553985f, 0.0f, 0.0f}, {0.00055403245f, -0.05857965f, 0.22400895f, 0.46766186f, 0.0f, 0.0f}, {0.0f, 0.0f, 0.0f, 0.0f, 1.0f, 0.0f}, {0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 1.0f}} */
 #define IDS_LATERAL_A_0_0_K 1
-#define IDS_LATERAL_A_0_0_M -2592
-#define IDS_LATERAL_A_0_0_S 0
+#define IDS_LATERAL_A_0_0_M -20732
+#define IDS_LATERAL_A_0_0_S 3
 #define IDS_LATERAL_A_0_1_K 0
 #define IDS_LATERAL_A_0_1_M 18007
 #define IDS_LATERAL_A_0_1_S 2
@@ -140,8 +140,8 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_LATERAL_A_1_0_M -23655
 #define IDS_LATERAL_A_1_0_S 2
 #define IDS_LATERAL_A_1_1_K 1
-#define IDS_LATERAL_A_1_1_M -972
-#define IDS_LATERAL_A_1_1_S 0
+#define IDS_LATERAL_A_1_1_M -31100
+#define IDS_LATERAL_A_1_1_S 5
 #define IDS_LATERAL_A_1_2_K 0
 #define IDS_LATERAL_A_1_2_M 32564
 #define IDS_LATERAL_A_1_2_S 0
@@ -196,8 +196,8 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_LATERAL_C_0_2_M 19345
 #define IDS_LATERAL_C_0_2_S 0
 #define IDS_LATERAL_C_0_3_K 1
-#define IDS_LATERAL_C_0_3_M 7596
-#define IDS_LATERAL_C_0_3_S 0
+#define IDS_LATERAL_C_0_3_M 30383
+#define IDS_LATERAL_C_0_3_S 2
 #define IDS_LATERAL_C_0_4_K 16
 #define IDS_LATERAL_C_0_4_M 0
 #define IDS_LATERAL_C_0_4_S 0
@@ -208,8 +208,8 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_LATERAL_C_1_1_M -27086
 #define IDS_LATERAL_C_1_1_S 0
 #define IDS_LATERAL_C_1_2_K 2
-#define IDS_LATERAL_C_1_2_M 8260
-#define IDS_LATERAL_C_1_2_S 0
+#define IDS_LATERAL_C_1_2_M 16520
+#define IDS_LATERAL_C_1_2_S 1
 #define IDS_LATERAL_C_1_3_K 0
 #define IDS_LATERAL_C_1_3_M 27000
 #define IDS_LATERAL_C_1_3_S 1
@@ -322,8 +322,8 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_CONTROLLER_A_3_3_S 0
 /* IDS_CONTROLLER_B = {{0.77727556f, -0.033532612f, -0.002002802f}, {0.1898835f, -0.31622487f, -0.10927897f}, {-0.00016133985f, -0.0093076825f, -0.006701565f}, {-0.037889376f, 0.004146191f, 0.0023126123f}} */
 #define IDS_CONTROLLER_B_0_0_K 1
-#define IDS_CONTROLLER_B_0_0_M -14596
-#define IDS_CONTROLLER_B_0_0_S 0
+#define IDS_CONTROLLER_B_0_0_M -29193
+#define IDS_CONTROLLER_B_0_0_S 1
 #define IDS_CONTROLLER_B_0_1_K 0
 #define IDS_CONTROLLER_B_0_1_M -17581
 #define IDS_CONTROLLER_B_0_1_S 3
@@ -359,8 +359,8 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_CONTROLLER_B_3_2_S 7
 /* IDS_CONTROLLER_C = {-0.8227695f, -0.008042225f, -0.04533991f, -0.012418736f} */
 #define IDS_CONTROLLER_C_0_K -1
-#define IDS_CONTROLLER_C_0_M 11615
-#define IDS_CONTROLLER_C_0_S 0
+#define IDS_CONTROLLER_C_0_M 23230
+#define IDS_CONTROLLER_C_0_S 1
 #define IDS_CONTROLLER_C_1_K 0
 #define IDS_CONTROLLER_C_1_M -16866
 #define IDS_CONTROLLER_C_1_S 5
@@ -443,8 +443,8 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_TORQUE_B_2_0_S 1
 /* IDS_TORQUE_C = {-0.7593312f, 0.08409745f, 0.06485334f} */
 #define IDS_TORQUE_C_0_K -1
-#define IDS_TORQUE_C_0_M 15772
-#define IDS_TORQUE_C_0_S 0
+#define IDS_TORQUE_C_0_M 31545
+#define IDS_TORQUE_C_0_S 1
 #define IDS_TORQUE_C_1_K 0
 #define IDS_TORQUE_C_1_M 22046
 #define IDS_TORQUE_C_1_S 2
@@ -454,14 +454,14 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 /* IDS_TORQUE_D = {0.0f} */
 /* IDS_TORQUE_K = {-9.2512266e-07f, 2.3468793e-07f, 1.3419627e-07f} */
 #define IDS_TORQUE_K_0_K 0
-#define IDS_TORQUE_K_0_M 0
-#define IDS_TORQUE_K_0_S 0
+#define IDS_TORQUE_K_0_M -31787
+#define IDS_TORQUE_K_0_S 19
 #define IDS_TORQUE_K_1_K 0
-#define IDS_TORQUE_K_1_M 0
-#define IDS_TORQUE_K_1_S 0
+#define IDS_TORQUE_K_1_M 32255
+#define IDS_TORQUE_K_1_S 21
 #define IDS_TORQUE_K_2_K 0
-#define IDS_TORQUE_K_2_M 0
-#define IDS_TORQUE_K_2_S 0
+#define IDS_TORQUE_K_2_M 18444
+#define IDS_TORQUE_K_2_S 21
 #define IDS_TORQUE_OFFSET ((int32_t)-928L)
 #define IDS_TORQUE_G ((int32_t)-890889L)
 #define IDS_TORQUE_C0_THR ((int32_t)67359L)
