@@ -36,8 +36,9 @@ void ids_init(ids_state_t *s)
 }
 
 /* 1. a non-finite or out-of-range value: the whole sample is missing; a jump: judged only
-   (unrolled: each signal's limits are constants) */
-static uint8_t ids_check(ids_state_t *s, ids_value_t *v)
+   (unrolled: each signal's limits are constants). The last valid values are the delay line's
+   newest entry: a missing sample enters it as the values it held. */
+static uint8_t ids_check(ids_state_t *s, ids_value_t *v, const ids_value_t *last_valid)
 {
     uint8_t i, status = 0;
     if (
@@ -45,14 +46,13 @@ static uint8_t ids_check(ids_state_t *s, ids_value_t *v)
         !(ids_finite(v[1]) && 0.0f <= v[1] && v[1] <= 655.35f) ||
         !(ids_finite(v[2]) && 0.0f <= v[2] && v[2] <= 255.0f) ||
         !(ids_finite(v[3]) && -32.768f <= v[3] && v[3] <= 32.767f)) {
-        for (i = 0; i < IDS_SIGNALS; i++) v[i] = s->last_valid[i];
+        for (i = 0; i < IDS_SIGNALS; i++) v[i] = last_valid[i];
         return IDS_STATUS_INVALID;
     }
     if (s->have_valid) {
-        if (ids_abs(ids_sub(v[1], s->last_valid[1])) > 104.0f) status = IDS_STATUS_JUMP;
-        if (ids_abs(ids_sub(v[3], s->last_valid[3])) > 7.18f) status = IDS_STATUS_JUMP;
+        if (ids_abs(ids_sub(v[1], last_valid[1])) > 104.0f) status = IDS_STATUS_JUMP;
+        if (ids_abs(ids_sub(v[3], last_valid[3])) > 7.18f) status = IDS_STATUS_JUMP;
     }
-    for (i = 0; i < IDS_SIGNALS; i++) s->last_valid[i] = v[i];
     s->have_valid = 1;
     return status;
 }
@@ -361,7 +361,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
     v[1] = in->speed;
     v[2] = in->pwm;
     v[3] = in->current;
-    status = ids_check(s, v);
+    status = ids_check(s, v, s->delay[s->delay_pos == 0 ? IDS_LEAD : s->delay_pos - 1u].values);
     c = ids_context(s, v);
     if (c > IDS_SPEED_C0) raw |= (uint8_t)(1u << 0);
     e = &s->delay[s->delay_pos];
@@ -485,7 +485,6 @@ static void ids_close_period(ids_state_t *s)
         if (extra) s->out.status |= IDS_STATUS_FRAME_EXTRA;
         s->steps++;
     }
-    s->period++;
     s->period_start_us += IDS_SAMPLE_TIME_US;
 }
 

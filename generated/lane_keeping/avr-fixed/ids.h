@@ -72,7 +72,6 @@ typedef struct {
 
 typedef struct {
     uint32_t n; /* samples given to ids_step */
-    ids_value_t last_valid[IDS_SIGNALS];
     uint8_t have_valid;
     ids_value_t xc[3];
     ids_delay_entry_t delay[1];
@@ -89,7 +88,6 @@ typedef struct {
     /* ids_on_frame */
     uint8_t started;
     uint32_t period_start_us; /* start of the current period's frame window (sample instant - guard) */
-    uint32_t period;          /* index of the current period */
     ids_value_t held[IDS_SIGNALS];
     uint8_t seen;             /* bit i: signal i ever received */
     uint8_t frames[IDS_SIGNALS]; /* frames of each signal in the current period */

@@ -35,8 +35,9 @@ void ids_init(ids_state_t *s)
 }
 
 /* 1. a non-finite or out-of-range value: the whole sample is missing; a jump: judged only
-   (unrolled: each signal's limits are constants) */
-static uint8_t ids_check(ids_state_t *s, ids_value_t *v)
+   (unrolled: each signal's limits are constants). The last valid values are the delay line's
+   newest entry: a missing sample enters it as the values it held. */
+static uint8_t ids_check(ids_state_t *s, ids_value_t *v, const ids_value_t *last_valid)
 {
     uint8_t i, status = 0;
     if (
@@ -45,15 +46,14 @@ static uint8_t ids_check(ids_state_t *s, ids_value_t *v)
         !(ids_finite(v[2]) && -3276.8f <= v[2] && v[2] <= 3276.7f) ||
         !(ids_finite(v[3]) && -500.0f <= v[3] && v[3] <= 500.0f) ||
         !(ids_finite(v[4]) && -327.68f <= v[4] && v[4] <= 327.67f)) {
-        for (i = 0; i < IDS_SIGNALS; i++) v[i] = s->last_valid[i];
+        for (i = 0; i < IDS_SIGNALS; i++) v[i] = last_valid[i];
         return IDS_STATUS_INVALID;
     }
     if (s->have_valid) {
-        if (ids_abs(ids_sub(v[1], s->last_valid[1])) > 0.68f) status = IDS_STATUS_JUMP;
-        if (ids_abs(ids_sub(v[2], s->last_valid[2])) > 106.0f) status = IDS_STATUS_JUMP;
-        if (ids_abs(ids_sub(v[4], s->last_valid[4])) > 82.44f) status = IDS_STATUS_JUMP;
+        if (ids_abs(ids_sub(v[1], last_valid[1])) > 0.68f) status = IDS_STATUS_JUMP;
+        if (ids_abs(ids_sub(v[2], last_valid[2])) > 106.0f) status = IDS_STATUS_JUMP;
+        if (ids_abs(ids_sub(v[4], last_valid[4])) > 82.44f) status = IDS_STATUS_JUMP;
     }
-    for (i = 0; i < IDS_SIGNALS; i++) s->last_valid[i] = v[i];
     s->have_valid = 1;
     return status;
 }
@@ -312,7 +312,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
     v[2] = in->yaw_error;
     v[3] = in->steering;
     v[4] = in->steer_torque;
-    status = ids_check(s, v);
+    status = ids_check(s, v, s->delay[s->delay_pos == 0 ? IDS_LEAD : s->delay_pos - 1u].values);
     c = ids_context(s, v);
     e = &s->delay[s->delay_pos];
     k_slot = (uint8_t)(s->delay_pos == IDS_LEAD ? 0u : s->delay_pos + 1u); /* the oldest: sample n - IDS_LEAD */
@@ -435,7 +435,6 @@ static void ids_close_period(ids_state_t *s)
         if (extra) s->out.status |= IDS_STATUS_FRAME_EXTRA;
         s->steps++;
     }
-    s->period++;
     s->period_start_us += IDS_SAMPLE_TIME_US;
 }
 
