@@ -3,10 +3,11 @@
 
 Per scenario trace: cycles per ids_step (min/median/max, from simavr, between GPIOR1 marks);
 flash and static RAM of the IDS (avr-size of ids.o; ids_state_t's size), peak stack (RAM
-painted before start-up); and the float operations of one step as the lower bound. The anchors
-are the issue's targets, the budget of one 50 ms period, and a covariance-propagating filter
-(TinyEKF, 4 states) measured on this machine class (../shared/notes/avr-simavr.md; not rerun
-here: it is not packaged for this offline machine).
+painted before start-up); and the float operations of one step as the lower bound. Beside
+them: the issue's targets, the budget of one period, and the anchor, measured in the same run
+on the same traces: a Kalman filter that propagates its covariance, 4 states, float32, written
+as TinyEKF computes one (bench/anchors/kf4; TinyEKF itself is not packaged for this offline
+machine, and its notes figure, 87 k cycles, is printed too).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from toolchain.codegen import build_config, render  # noqa: E402
 from toolchain.codegen.measure import avr_cycles, avr_flash  # noqa: E402
 from toolchain.codegen.scaling import fixed_config  # noqa: E402
 from toolchain.localize.montecarlo import SCENARIOS  # noqa: E402
+from toolchain.sim import sampled, scenario, simulate  # noqa: E402
 from toolchain.system import load_system  # noqa: E402
 
 FLOAT_MUL, FLOAT_ADD = 135, 91  # avr-libc median cycles (notes)
@@ -87,6 +89,20 @@ def measure(system, cfg, numeric: str, tmp: Path) -> dict:
     return {**result, "flash": avr_flash(src)}
 
 
+ANCHOR = REPO / "bench" / "anchors" / "kf4"  # a covariance-propagating 4-state filter, TinyEKF's computation
+
+
+def measure_anchor(system, tmp: Path) -> dict:
+    """Cycles per step of the anchor on the same traces (it reads pwm and speed: DC motor only)."""
+    build = ids_c.build_avr(ANCHOR, tmp)
+    cycles = []
+    for name in SCENARIOS:
+        log = sampled(simulate(system, scenario(name, 30.0, system=system), 30.0, 5))
+        values = log.samples[list(system.signals)].to_numpy(float).astype(np.float32)
+        cycles.append(ids_c.run_avr(build, ids_c.step_records(values), 1).cycles)
+    return {"cycles": np.concatenate(cycles), "flash": avr_flash(ANCHOR)}
+
+
 def cortex_m_sizes(cfg) -> list[tuple[str, int]]:
     """Flash (.text) of --target cortex-m builds: float on an M4F, fixed on an M0 (no FPU)."""
     if shutil.which("arm-none-eabi-gcc") is None:
@@ -120,6 +136,7 @@ def main() -> int:
     cfg = build_config(system, gen / "calibration.json", gen / "model.json", gen / "localization.json")
     with tempfile.TemporaryDirectory() as tmp:
         results = {numeric: measure(system, cfg, numeric, Path(tmp)) for numeric in ("float", "fixed")}
+        anchor = measure_anchor(system, Path(tmp)) if system.name == "dc_motor" else None
     arm = cortex_m_sizes(cfg)
     mul, add = float_ops(cfg)
     bound = mul * FLOAT_MUL + add * FLOAT_ADD
@@ -136,6 +153,10 @@ def main() -> int:
     print(f"{'target (issue 6), fixed':34s} {2500:15d} {'':8s} {'':8s} {4096:8d} {128:8d}")
     for label, size in arm:
         print(f"{label:34s} {'':15s} {'':8s} {'':8s} {size:8d}")
+    if anchor is not None:
+        c = anchor["cycles"]
+        print(f"{'anchor: covariance-propagating KF':34s} {int(c.min()):15d} {int(np.median(c)):8d} {int(c.max()):8d} "
+              f"{anchor['flash']:8d}   (4 states, float32, measured)")
     print(f"{'TinyEKF 4 states (notes)':34s} {87000:15d}")
     period_ms = system.sample_time * 1e3
     print(f"{f'budget: one {period_ms:g} ms period':34s} {int(round(16e6 * system.sample_time)):15d}")
