@@ -114,6 +114,14 @@ def test_committed_c_is_what_codegen_renders(system_name):
             assert path.read_bytes() == content, f"{path} is stale: run idtool pipeline"
 
 
+def test_the_context_signals_loop_runs_on_the_context_model():
+    """The DC motor's current loop is the context model with a gain: the ECU filters only its
+    correction (no B products, no residual of its own); lane keeping's indicator is a magnitude,
+    so its torque loop keeps its own filter."""
+    assert [lp.on_context for lp in _config("dc_motor")[1].loops] == [False, False, True]
+    assert not any(lp.on_context for lp in _config("lane_keeping")[1].loops)
+
+
 @given(st.floats(width=32, allow_nan=False))
 def test_float_literals_read_back_bit_for_bit(x):
     text = c_float(x)

@@ -236,12 +236,10 @@ static ids_value_t ids_speed_residual_nominal(const ids_value_t *x, const ids_va
     (void)v;
     return ids_sat((int32_t)y - (int32_t)IDS_SPEED_OFFSET - (int32_t)x[0]);
 }
-
 static void ids_speed_u(const ids_value_t *sv, ids_value_t *u)
 {
     u[0] = sv[2];
 }
-
 static void ids_speed_v(const ids_value_t *u, ids_value_t c, ids_value_t *v)
 {
     ids_value_t scale = ids_sat(IDS_TERM(c, IDS_SPEED_SLOPE) + (int32_t)IDS_SPEED_INTERCEPT);
@@ -342,7 +340,6 @@ static void ids_controller_time_update(int32_t *x, const ids_value_t *v)
     x[0] = xn0;
     (void)v;
 }
-
 static void ids_controller_u(const ids_value_t *sv, ids_value_t *u)
 {
     u[0] = ids_sub(sv[0], sv[1]);
@@ -405,51 +402,28 @@ static void ids_controller_coast(ids_loop_controller_t *ls, uint32_t k)
 /* ---- loop 2: current (steady) ---- */
 static void ids_current_time_update(ids_value_t *x, const ids_value_t *v)
 {
-    const ids_value_t xn0 = ids_sat(IDS_TERM(v[0], IDS_CURRENT_B_0_0) + IDS_TERM(x[0], IDS_CURRENT_A_0_0) + (int32_t)x[1]);
-    const ids_value_t xn1 = ids_sat(IDS_TERM(v[0], IDS_CURRENT_B_1_0) + IDS_TERM(x[0], IDS_CURRENT_A_1_0) + (int32_t)x[2]);
+    const ids_value_t xn0 = ids_sat(IDS_TERM(x[0], IDS_CURRENT_A_0_0) + (int32_t)x[1]);
+    const ids_value_t xn1 = ids_sat(IDS_TERM(x[0], IDS_CURRENT_A_1_0) + (int32_t)x[2]);
     const ids_value_t xn2 = ids_sat(IDS_TERM(x[0], IDS_CURRENT_A_2_0));
     x[0] = xn0;
     x[1] = xn1;
     x[2] = xn2;
     (void)v;
 }
-static ids_value_t ids_current_residual(const ids_value_t *x, const ids_value_t *v, ids_value_t y)
-{
-    (void)v;
-    return ids_sat((int32_t)y - (int32_t)IDS_CURRENT_OFFSET - IDS_TERM(x[0], IDS_CURRENT_C_0));
-}
-
-static void ids_current_u(const ids_value_t *sv, ids_value_t *u)
-{
-    u[0] = sv[2];
-}
-
-static void ids_current_v(const ids_value_t *u, ids_value_t c, ids_value_t *v)
-{
-    uint8_t j;
-    (void)c;
-    for (j = 0; j < 1; j++) v[j] = u[j];
-}
 
 static ids_power_t ids_current_step(ids_loop_current_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k, uint8_t raw_ahead, uint8_t learn)
 {
-    ids_value_t u[1], v[1], y = sv[3], r;
-    uint8_t j;
-    ids_current_u(sv, u);
-    (void)k; (void)raw_ahead;
-    ids_current_v(u, c, v);
+    /* the context model with a gain: d = x - xc, d+ = A d, r = c - C d (its time update has no B) */
+    ids_value_t r;
+    (void)sv; (void)k; (void)raw_ahead;
     ids_current_time_update(ls->x, ls->v_prev);
-    r = ids_current_residual(ls->x, v, y);
+    r = ids_sat((int32_t)c - IDS_TERM(ls->x[0], IDS_CURRENT_C_0));
     if (learn) {
         ls->x[0] = ids_sat((int32_t)ls->x[0] + IDS_TERM(r, IDS_CURRENT_K_0));
         ls->x[1] = ids_sat((int32_t)ls->x[1] + IDS_TERM(r, IDS_CURRENT_K_1));
         ls->x[2] = ids_sat((int32_t)ls->x[2] + IDS_TERM(r, IDS_CURRENT_K_2));
     }
-    for (j = 0; j < 1; j++) ls->v_prev[j] = v[j];
-    { /* r' Sigma^-1 r = |W r|^2, W' W = Sigma^-1: each component a residual in its own sigmas (/ 256) */
-        const ids_value_t t0 = ids_sat(IDS_TERM(r, IDS_CURRENT_W_0_0));
-        return IDS_SQUARE(t0);
-    }
+    return IDS_SQUARE(ids_sat(IDS_TERM(r, IDS_CURRENT_W_0_0)));
 }
 
 /* a missing sample: the time update with the last input, nothing learned */

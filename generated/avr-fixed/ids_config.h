@@ -198,7 +198,7 @@ static const IDS_FLASH ids_coef_t ids_controller_sched_w[IDS_CONTROLLER_RESYNC] 
     {17, -8285, 0},
 };
 
-/* loop 2 "current": steady, input plain, threshold g = a max(c, c0) + b; states in counts of 2^[-11, -11, -11] */
+/* loop 2 "current": steady, input plain, threshold g = a max(c, c0) + b; states in counts of 2^[-17, -17, -17] */
 /* IDS_CURRENT_A = {{1.6260414f, 1.0f, 0.0f}, {-0.6796587f, 0.0f, 1.0f}, {0.024584593f, 0.0f, 0.0f}} */
 #define IDS_CURRENT_A_0_0_K 2
 #define IDS_CURRENT_A_0_0_M -24508
@@ -209,28 +209,28 @@ static const IDS_FLASH ids_coef_t ids_controller_sched_w[IDS_CONTROLLER_RESYNC] 
 #define IDS_CURRENT_A_2_0_K 0
 #define IDS_CURRENT_A_2_0_M 25779
 #define IDS_CURRENT_A_2_0_S 4
-/* IDS_CURRENT_B = {{0.22106563f}, {-0.21975769f}, {0.0f}} */
-#define IDS_CURRENT_B_0_0_K 0
-#define IDS_CURRENT_B_0_0_M 28976
-#define IDS_CURRENT_B_0_0_S 1
-#define IDS_CURRENT_B_1_0_K 0
-#define IDS_CURRENT_B_1_0_M -28804
-#define IDS_CURRENT_B_1_0_S 1
-/* IDS_CURRENT_C = {2.0f, 0.0f, 0.0f} */
-#define IDS_CURRENT_C_0_K 2
-#define IDS_CURRENT_C_0_M 0
-#define IDS_CURRENT_C_0_S 0
+/* IDS_CURRENT_B = {{14.1482f}, {-14.064492f}, {0.0f}} */
+#define IDS_CURRENT_B_0_0_K 14
+#define IDS_CURRENT_B_0_0_M 9712
+#define IDS_CURRENT_B_0_0_S 0
+#define IDS_CURRENT_B_1_0_K -14
+#define IDS_CURRENT_B_1_0_M -4227
+#define IDS_CURRENT_B_1_0_S 0
+/* IDS_CURRENT_C = {0.03125f, 0.0f, 0.0f} */
+#define IDS_CURRENT_C_0_K 0
+#define IDS_CURRENT_C_0_M 16384
+#define IDS_CURRENT_C_0_S 3
 /* IDS_CURRENT_D = {0.0f} */
-/* IDS_CURRENT_K = {0.022614293f, -0.0226137f, 0.00033232776f} */
-#define IDS_CURRENT_K_0_K 0
-#define IDS_CURRENT_K_0_M 23713
-#define IDS_CURRENT_K_0_S 4
-#define IDS_CURRENT_K_1_K 0
-#define IDS_CURRENT_K_1_M -23712
-#define IDS_CURRENT_K_1_S 4
+/* IDS_CURRENT_K = {1.4473147f, -1.4472768f, 0.021268977f} */
+#define IDS_CURRENT_K_0_K 1
+#define IDS_CURRENT_K_0_M 29315
+#define IDS_CURRENT_K_0_S 0
+#define IDS_CURRENT_K_1_K -1
+#define IDS_CURRENT_K_1_M -29313
+#define IDS_CURRENT_K_1_S 0
 #define IDS_CURRENT_K_2_K 0
 #define IDS_CURRENT_K_2_M 22302
-#define IDS_CURRENT_K_2_S 10
+#define IDS_CURRENT_K_2_S 4
 #define IDS_CURRENT_OFFSET ((int16_t)5)
 #define IDS_CURRENT_G ((int32_t)-7310647L)
 #define IDS_CURRENT_C0_THR ((int16_t)303)

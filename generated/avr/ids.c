@@ -88,12 +88,10 @@ static ids_value_t ids_speed_residual(const ids_value_t *x, const ids_value_t *v
     (void)v;
     return y - IDS_SPEED_OFFSET - x[0];
 }
-
 static void ids_speed_u(const ids_value_t *sv, ids_value_t *u)
 {
     u[0] = sv[2];
 }
-
 static void ids_speed_v(const ids_value_t *u, ids_value_t c, ids_value_t *v)
 {
     ids_value_t scale = IDS_TERM(c, IDS_SPEED_SLOPE) + IDS_SPEED_INTERCEPT;
@@ -196,7 +194,6 @@ static void ids_controller_time_update(ids_value_t *x, const ids_value_t *v)
     x[0] = xn0;
     (void)v;
 }
-
 static void ids_controller_u(const ids_value_t *sv, ids_value_t *u)
 {
     u[0] = ids_sub(sv[0], sv[1]);
@@ -258,47 +255,27 @@ static void ids_controller_coast(ids_loop_controller_t *ls, uint32_t k)
 /* ---- loop 2: current (steady) ---- */
 static void ids_current_time_update(ids_value_t *x, const ids_value_t *v)
 {
-    const ids_value_t xn0 = IDS_TERM(v[0], IDS_CURRENT_B_0_0) + IDS_TERM(x[0], IDS_CURRENT_A_0_0) + x[1];
-    const ids_value_t xn1 = IDS_TERM(v[0], IDS_CURRENT_B_1_0) + IDS_TERM(x[0], IDS_CURRENT_A_1_0) + x[2];
+    const ids_value_t xn0 = IDS_TERM(x[0], IDS_CURRENT_A_0_0) + x[1];
+    const ids_value_t xn1 = IDS_TERM(x[0], IDS_CURRENT_A_1_0) + x[2];
     const ids_value_t xn2 = IDS_TERM(x[0], IDS_CURRENT_A_2_0);
     x[0] = xn0;
     x[1] = xn1;
     x[2] = xn2;
     (void)v;
 }
-static ids_value_t ids_current_residual(const ids_value_t *x, const ids_value_t *v, ids_value_t y)
-{
-    (void)v;
-    return y - IDS_CURRENT_OFFSET - x[0];
-}
-
-static void ids_current_u(const ids_value_t *sv, ids_value_t *u)
-{
-    u[0] = sv[2];
-}
-
-static void ids_current_v(const ids_value_t *u, ids_value_t c, ids_value_t *v)
-{
-    uint8_t j;
-    (void)c;
-    for (j = 0; j < 1; j++) v[j] = u[j];
-}
 
 static ids_power_t ids_current_step(ids_loop_current_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k, uint8_t raw_ahead, uint8_t learn)
 {
-    ids_value_t u[1], v[1], y = sv[3], r;
-    uint8_t j;
-    ids_current_u(sv, u);
-    (void)k; (void)raw_ahead;
-    ids_current_v(u, c, v);
+    /* the context model with a gain: d = x - xc, d+ = A d, r = c - C d (its time update has no B) */
+    ids_value_t r;
+    (void)sv; (void)k; (void)raw_ahead;
     ids_current_time_update(ls->x, ls->v_prev);
-    r = ids_current_residual(ls->x, v, y);
+    r = c - ls->x[0];
     if (learn) {
         ls->x[0] = ls->x[0] + IDS_TERM(r, IDS_CURRENT_K_0);
         ls->x[1] = ls->x[1] + IDS_TERM(r, IDS_CURRENT_K_1);
         ls->x[2] = ls->x[2] + IDS_TERM(r, IDS_CURRENT_K_2);
     }
-    for (j = 0; j < 1; j++) ls->v_prev[j] = v[j];
     return IDS_POWER(r, IDS_CURRENT);
 }
 

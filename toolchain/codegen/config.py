@@ -105,6 +105,10 @@ class Loop:
     B0: np.ndarray | None = None
     D0: np.ndarray | None = None
     scale_shift: int = 14
+    # the context signal's own loop, whose model is the context model: its filter runs as the
+    # correction d = x - xc of the context model's open-loop simulation, d+ = A d, r = c - C d
+    # (on_context_model), the same filter without B's products or a residual of its own
+    on_context: bool = False
 
     @property
     def nominal_B(self) -> np.ndarray:
@@ -227,6 +231,17 @@ def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
     return loop
 
 
+def on_context_model(lp: Loop, ctx: ContextModel | None) -> bool:
+    """Whether a loop is the context model with a gain: same input, output, A, B, C, D and offset,
+    a plain input and a signed indicator (c is then its open-loop residual)."""
+    if ctx is None or ctx.magnitude or lp.kind != "steady" or lp.input_form != "plain" or lp.error_input:
+        return False
+    if lp.inputs != [ctx.input] or lp.outputs != [ctx.signal] or F32(lp.offset[0]) != F32(ctx.offset):
+        return False
+    return all(np.array_equal(np.asarray(a, F32), np.asarray(b, F32))
+               for a, b in ((lp.A, ctx.A), (lp.B, ctx.B), (lp.C, ctx.C), (lp.D, ctx.D)))
+
+
 def resync_schedule(A, C, Q, R: float, sigma_ss: float, name: str) -> tuple[np.ndarray, np.ndarray]:
     """The gains and 1 / Sigma_j of the time-varying filter after a saturation episode, as
     calibrate.saturating_residuals runs it: P restarts at RESET_SCALE R I, each sample's gain is
@@ -271,6 +286,8 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
         m = StateSpaceModel.from_json(model_data["models"][ctx_name])
         context = ContextModel(index[system.roles.context[0]], index[m.inputs[0]], f32(m.A), f32(m.B), f32(m.C),
                                f32(m.D), float(F32(m.output_offset[0])), either_way(system))
+    for lp in loops:
+        lp.on_context = on_context_model(lp, context)
     expected = [f"r_{lp.name}" for lp in loops] + ([f"{system.roles.context[0]}_context"] if context else [])
     if loc.get("signals") != expected:
         raise ValueError(f"localization signals {loc.get('signals')} do not match the calibration's loops {expected}")

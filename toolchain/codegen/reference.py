@@ -243,7 +243,7 @@ class ReferenceIds:
     def _coast(self, lp: Loop, st: _LoopState):
         """A missing sample: the time update with the last input, nothing learned."""
         a = self.a
-        st.x = self._matvec(lp.A, st.x, lp.B, st.v_prev, self._state_width(lp))
+        st.x = self._matvec(lp.A, st.x, None if lp.on_context else lp.B, st.v_prev, self._state_width(lp))
         if lp.kind == "scheduled":
             st.x0 = self._matvec(lp.A, st.x0, lp.nominal_B, st.u0_prev)
             st.rr_hist.append(st.rr_hist[-1] if st.rr_hist else a.zero)
@@ -255,6 +255,12 @@ class ReferenceIds:
 
     def _filter(self, lp: Loop, st: _LoopState, s: list, c, k: int, raw_ahead: list, learn: bool):
         a = self.a
+        if lp.on_context:  # d = x - xc: d+ = A d, r = c - C d (config.on_context_model)
+            st.x = self._matvec(lp.A, st.x)
+            r = [self._row([(1, None, c)], self._terms(lp.C[0], st.x, -1))]
+            if learn:
+                st.x = self._update(st.x, lp.K, r)
+            return self._power(lp, r)
         u, y = self._u(lp, s), [s[o] for o in lp.outputs]
         loaded = False
         if lp.kind == "scheduled":

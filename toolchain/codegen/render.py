@@ -216,7 +216,8 @@ def _loop_context(lp, e: Emitter) -> dict:
              K_t=lp.K[:, 0] if single else lp.K, offset_c=e.val(lp.offset[0]),
              offsets_c=[e.val(v) for v in lp.offset], g_c=e.pval(lp.g), g_c0_c=e.val(lp.g_c0),
              intercept_c=e.val(lp.intercept))
-    d["variants"] = [dict(suffix="", B="_B", B_t=lp.B, D="_D", D_t=d["D_t"])]
+    # a loop on the context model (config.on_context_model) filters the correction d: no B
+    d["variants"] = [dict(suffix="", B="_B", B_t=np.zeros_like(lp.B) if lp.on_context else lp.B, D="_D", D_t=d["D_t"])]
     if lp.B0 is not None:
         d["variants"].append(dict(suffix="_nominal", B="_B0", B_t=lp.B0, D="_D0", D_t=lp.D0[0] if single else lp.D0))
     defines = e.wide_defines(f"{N}_A_THR", lp.a) + e.coef_defines(f"{N}_SLOPE", lp.slope)

@@ -99,12 +99,10 @@ static void ids_lateral_residual(const ids_value_t *x, const ids_value_t *v, con
     r[0] = y[0] - IDS_LATERAL_OFFSET_0 - IDS_TERM(x[0], IDS_LATERAL_C_0_0) - IDS_TERM(x[1], IDS_LATERAL_C_0_1) - IDS_TERM(x[2], IDS_LATERAL_C_0_2) - IDS_TERM(x[3], IDS_LATERAL_C_0_3) - x[4];
     r[1] = y[1] - IDS_LATERAL_OFFSET_1 - IDS_TERM(x[0], IDS_LATERAL_C_1_0) - IDS_TERM(x[1], IDS_LATERAL_C_1_1) - IDS_TERM(x[2], IDS_LATERAL_C_1_2) - IDS_TERM(x[3], IDS_LATERAL_C_1_3) - x[5];
 }
-
 static void ids_lateral_u(const ids_value_t *sv, ids_value_t *u)
 {
     u[0] = sv[3];
 }
-
 static void ids_lateral_v(const ids_value_t *u, ids_value_t c, ids_value_t *v)
 {
     uint8_t j;
@@ -164,14 +162,12 @@ static ids_value_t ids_controller_residual(const ids_value_t *x, const ids_value
     (void)v;
     return y - IDS_CONTROLLER_OFFSET - IDS_TERM(v[0], IDS_CONTROLLER_D_0) - IDS_TERM(v[1], IDS_CONTROLLER_D_1) - IDS_TERM(v[2], IDS_CONTROLLER_D_2) - IDS_TERM(x[0], IDS_CONTROLLER_C_0) - IDS_TERM(x[1], IDS_CONTROLLER_C_1) - IDS_TERM(x[2], IDS_CONTROLLER_C_2) - IDS_TERM(x[3], IDS_CONTROLLER_C_3);
 }
-
 static void ids_controller_u(const ids_value_t *sv, ids_value_t *u)
 {
     u[0] = sv[0];
     u[1] = sv[1];
     u[2] = sv[2];
 }
-
 static void ids_controller_v(const ids_value_t *u, ids_value_t c, ids_value_t *v)
 {
     uint8_t j;
@@ -221,12 +217,10 @@ static ids_value_t ids_torque_residual(const ids_value_t *x, const ids_value_t *
     (void)v;
     return y - IDS_TORQUE_OFFSET - IDS_TERM(x[0], IDS_TORQUE_C_0) - IDS_TERM(x[1], IDS_TORQUE_C_1) - IDS_TERM(x[2], IDS_TORQUE_C_2);
 }
-
 static void ids_torque_u(const ids_value_t *sv, ids_value_t *u)
 {
     u[0] = sv[3];
 }
-
 static void ids_torque_v(const ids_value_t *u, ids_value_t c, ids_value_t *v)
 {
     uint8_t j;
