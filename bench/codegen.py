@@ -63,6 +63,10 @@ def float_ops(cfg) -> tuple[int, int]:
     for lp in cfg.loops:
         filters = 2 if lp.kind == "scheduled" else 1
         for _ in range(filters):
+            if lp.on_context:  # the correction of the context model: no B or D, r = c - C d
+                count(*_terms(lp.A, lp.C, lp.K.T))
+                count(0, int(np.count_nonzero(lp.K)) + 1)
+                continue
             count(*_terms(lp.A, lp.B, lp.C, lp.D, lp.K.T))
             count(0, lp.n + int(np.count_nonzero(lp.K)) + 3)  # row combines, K updates, residual
         if lp.whiten is None:
