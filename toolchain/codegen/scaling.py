@@ -2,8 +2,9 @@
 
 Every signal and every filter state is an int16 count of its own binary unit 2^e. The exponent
 is the smallest whose int16 range holds HEADROOM times the largest magnitude the calibration's
-logs show (a state's from a float32 run of the reference detector over those logs). The models are rescaled to these units (a similarity
-transform by powers of two: exact in float32), so the runtime never converts between them:
+logs show (a state's from a float32 run of the reference detector over those logs). The models
+are rescaled to these units (a similarity transform by powers of two: exact in float32), so the
+runtime never converts between them:
     A'_ij = A_ij 2^(e_xj - e_xi),  B'_ij = B_ij 2^(e_vj - e_xi),  C'_ij = C_ij 2^(e_xj - e_yi), ...
 A residual power is built from the whitened residual in sigma / 256 (W' = 256 W 2^e_y), so
 thresholds stay the powers calibrate chose, in Q16.
@@ -11,8 +12,8 @@ thresholds stay the powers calibrate chose, in Q16.
 A value beyond its representable range is held at the limit and its sample is invalid, as a
 value outside its DBC range is in the float build; with HEADROOM = 2 that is twice the largest
 value logged. A controller replica's state is an int32 in its command's unit: while the command
-saturates, the replica's integrator winds up by the law alone (to 3000 PWM counts in S5, beside
-a residual sigma of 0.23), and whether the law still asks for the limit is what the residual
+saturates, the replica's integrator winds up by the law alone (to 3000 PWM in S5, beside a
+residual sigma of 0.23), and whether the law still asks for the limit is what the residual
 judges then.
 
 Counts are int16 where that resolves every residual (MIN_SIGMA_COUNTS counts per sigma: the DC
@@ -31,12 +32,12 @@ from .arith import WHITE_BITS, WIDTHS, count_limit, to_counts
 from .config import ContextModel, IdsConfig, Loop, SignalLayout
 
 HEADROOM = 2.0  # an int16 count's range covers this many times the largest magnitude logged
+MIN_SIGMA_COUNTS = 12  # a residual's sigma must span this many counts (rounding noise 1/1700 of its variance)
 
 
 def headroom(width: int) -> float:
     """How many times the largest logged magnitude a count's range covers: int32 has bits to spare."""
     return HEADROOM if width == 16 else 256.0
-MIN_SIGMA_COUNTS = 12  # a residual's sigma must span this many counts (rounding noise 1/1700 of its variance)
 
 
 def valid_limit(width: int) -> int:
