@@ -122,6 +122,23 @@ def test_the_context_signals_loop_runs_on_the_context_model():
     assert not any(lp.on_context for lp in _config("lane_keeping")[1].loops)
 
 
+def test_fixed_point_judges_a_bus_value_beyond_its_unit_at_the_limit():
+    """The DC motor's speed unit ends at 512 rad/s (twice the logs' 234); the DBC carries up to
+    655.35. A spoofed 600 rad/s is judged, held at the limit, and raises the alarm the float build
+    raises, instead of passing as a missing sample; 700 (beyond the DBC range) is invalid in both."""
+    system, cfg = _config()
+    speed = list(system.signals).index("speed")
+    physical = _trace("nominal").samples[list(system.signals)].to_numpy(float)[:200]
+    for value, invalid in ((600.0, False), (700.0, True)):
+        spoofed = physical.copy()
+        spoofed[150:155, speed] = value
+        for numeric, values in (("float", spoofed.astype(F32)), ("fixed", encode(cfg, spoofed))):
+            outs = _reference(values, numeric)[150 + cfg.lead:155 + cfg.lead]
+            assert all(bool(o.status & STATUS_INVALID) == invalid for o in outs), (value, numeric)
+            if not invalid:
+                assert all(o.flags & 1 for o in outs), (value, numeric, [o.power for o in outs])
+
+
 @given(st.floats(width=32, allow_nan=False))
 def test_float_literals_read_back_bit_for_bit(x):
     text = c_float(x)
@@ -231,7 +248,10 @@ def _decoded(log, system, numeric: str, cfg) -> np.ndarray:
             fixed = fixed_config(cfg)
             layout = fixed.signals[i]
             m, sh = quantize(layout.scale)
-            cols.append(np.array([decode_counts(int(r), m, sh, round(layout.offset), fixed.width) for r in raw]))
+            missing = -(2 ** (fixed.width - 1))
+            cols.append(np.array([missing if (layout.raw_lo is not None and r < layout.raw_lo)
+                                  or (layout.raw_hi is not None and r > layout.raw_hi)
+                                  else decode_counts(int(r), m, sh, round(layout.offset), fixed.width) for r in raw]))
         else:
             cols.append(raw.astype(F32) * F32(s.scale) + F32(s.offset))
     if numeric == "fixed":
@@ -275,9 +295,8 @@ def test_corrupt_inputs_are_flagged_and_never_poison_the_state(hosts, changes, n
     n, m = values.shape
     changes = list({(k % n, j % m): v for k, j, v in changes}.items())  # the last change of a value is what it becomes
     changes = [(k, j, v) for (k, j), v in changes]
-    fixed = fixed_config(cfg)
     for k, j, v in changes:
-        values[k, j] = to_counts(v, fixed.signals[j].exp, fixed.width) if numeric == "fixed" else v
+        values[k, j] = encode(cfg, [[v if i == j else 0.0 for i in range(m)]])[0, j] if numeric == "fixed" else v
     outs = _reference(values, numeric, system_name)
     c = ids_c.run_host(hosts[system_name, numeric], ids_c.step_records(values), len(cfg.loops))
     _assert_same(c, outs, f"corrupt {system_name} {numeric}")

@@ -177,10 +177,10 @@ static uint8_t ids_check(ids_state_t *s, ids_value_t *v, const ids_value_t *last
 {
     uint8_t i, status = 0;
     if (
-        !(ids_finite(v[0]) && ((int16_t)0) <= v[0] && v[0] <= ((int16_t)32766)) ||
-        !(ids_finite(v[1]) && ((int16_t)0) <= v[1] && v[1] <= ((int16_t)32766)) ||
+        !(ids_finite(v[0]) && ((int16_t)0) <= v[0]) ||
+        !(ids_finite(v[1]) && ((int16_t)0) <= v[1]) ||
         !(ids_finite(v[2]) && ((int16_t)0) <= v[2] && v[2] <= ((int16_t)16320)) ||
-        !(ids_finite(v[3]) && ((int16_t)-32766) <= v[3] && v[3] <= ((int16_t)32766))) {
+        !(ids_finite(v[3]) && ((int16_t)-32767) <= v[3])) {
         for (i = 0; i < IDS_SIGNALS; i++) v[i] = last_valid[i];
         return IDS_STATUS_INVALID;
     }
@@ -565,25 +565,25 @@ static int ids_decode(uint32_t can_id, const uint8_t *data, uint8_t len, ids_val
     *which = 0;
     if (can_id == IDS_SIGNAL_SETPOINT_CAN_ID && len >= 2u) {
         int32_t raw = ids_field(data, 0u, 2u, 0u, 0u, 0xFFFFUL, 0UL);
-        values[0] = ids_from_raw(raw, IDS_SIGNAL_SETPOINT_SCALE_M, IDS_SIGNAL_SETPOINT_SCALE_SH, ((int32_t)0L));
+        values[0] = raw < 0L || raw > 65535L ? IDS_MISSING /* outside the DBC range */ : ids_from_raw(raw, IDS_SIGNAL_SETPOINT_SCALE_M, IDS_SIGNAL_SETPOINT_SCALE_SH, ((int32_t)0L));
         *which |= (uint8_t)(1u << 0);
         found = 1;
     }
     if (can_id == IDS_SIGNAL_SPEED_CAN_ID && len >= 2u) {
         int32_t raw = ids_field(data, 0u, 2u, 0u, 0u, 0xFFFFUL, 0UL);
-        values[1] = ids_from_raw(raw, IDS_SIGNAL_SPEED_SCALE_M, IDS_SIGNAL_SPEED_SCALE_SH, ((int32_t)0L));
+        values[1] = raw < 0L || raw > 65535L ? IDS_MISSING /* outside the DBC range */ : ids_from_raw(raw, IDS_SIGNAL_SPEED_SCALE_M, IDS_SIGNAL_SPEED_SCALE_SH, ((int32_t)0L));
         *which |= (uint8_t)(1u << 1);
         found = 1;
     }
     if (can_id == IDS_SIGNAL_PWM_CAN_ID && len >= 1u) {
         int32_t raw = ids_field(data, 0u, 1u, 0u, 0u, 0xFFUL, 0UL);
-        values[2] = ids_from_raw(raw, IDS_SIGNAL_PWM_SCALE_M, IDS_SIGNAL_PWM_SCALE_SH, ((int32_t)0L));
+        values[2] = raw < 0L || raw > 255L ? IDS_MISSING /* outside the DBC range */ : ids_from_raw(raw, IDS_SIGNAL_PWM_SCALE_M, IDS_SIGNAL_PWM_SCALE_SH, ((int32_t)0L));
         *which |= (uint8_t)(1u << 2);
         found = 1;
     }
     if (can_id == IDS_SIGNAL_CURRENT_CAN_ID && len >= 2u) {
         int32_t raw = ids_field(data, 0u, 2u, 0u, 0u, 0xFFFFUL, 0x8000UL);
-        values[3] = ids_from_raw(raw, IDS_SIGNAL_CURRENT_SCALE_M, IDS_SIGNAL_CURRENT_SCALE_SH, ((int32_t)0L));
+        values[3] = raw < -32768L || raw > 32767L ? IDS_MISSING /* outside the DBC range */ : ids_from_raw(raw, IDS_SIGNAL_CURRENT_SCALE_M, IDS_SIGNAL_CURRENT_SCALE_SH, ((int32_t)0L));
         *which |= (uint8_t)(1u << 3);
         found = 1;
     }

@@ -27,7 +27,7 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_ROWS 6
 
 /* CAN layout per signal (from the DBC); a value is counts of 2^exp, raw -> counts floor(raw M / 2^SH) + offset */
-/* 0 setpoint: bits 0..+16 little-endian unsigned, x 0.64f + ((int16_t)0), [((int16_t)0), ((int16_t)32766)], jump limit none, counts of 2^-6 */
+/* 0 setpoint: bits 0..+16 little-endian unsigned, x 0.64f + ((int16_t)0), [((int16_t)0), ((int16_t)32767)], jump limit none, counts of 2^-6 */
 #define IDS_SIGNAL_SETPOINT 0
 #define IDS_SIGNAL_SETPOINT_CAN_ID 0x140UL
 #define IDS_SIGNAL_SETPOINT_START_BIT 0
@@ -35,7 +35,7 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_SIGNAL_SETPOINT_EXP -6
 #define IDS_SIGNAL_SETPOINT_SCALE_M 20972
 #define IDS_SIGNAL_SETPOINT_SCALE_SH 15
-/* 1 speed: bits 0..+16 little-endian unsigned, x 0.64f + ((int16_t)0), [((int16_t)0), ((int16_t)32766)], jump limit ((int16_t)6656), counts of 2^-6 */
+/* 1 speed: bits 0..+16 little-endian unsigned, x 0.64f + ((int16_t)0), [((int16_t)0), ((int16_t)32767)], jump limit ((int16_t)6656), counts of 2^-6 */
 #define IDS_SIGNAL_SPEED 1
 #define IDS_SIGNAL_SPEED_CAN_ID 0x110UL
 #define IDS_SIGNAL_SPEED_START_BIT 0
@@ -51,7 +51,7 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_SIGNAL_PWM_EXP -6
 #define IDS_SIGNAL_PWM_SCALE_M 16384
 #define IDS_SIGNAL_PWM_SCALE_SH 8
-/* 3 current: bits 0..+16 little-endian signed, x 4.096f + ((int16_t)0), [((int16_t)-32766), ((int16_t)32766)], jump limit ((int16_t)29409), counts of 2^-12 */
+/* 3 current: bits 0..+16 little-endian signed, x 4.096f + ((int16_t)0), [((int16_t)-32767), ((int16_t)32767)], jump limit ((int16_t)29409), counts of 2^-12 */
 #define IDS_SIGNAL_CURRENT 3
 #define IDS_SIGNAL_CURRENT_CAN_ID 0x130UL
 #define IDS_SIGNAL_CURRENT_START_BIT 0

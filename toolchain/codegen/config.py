@@ -55,6 +55,8 @@ class SignalLayout:
     maximum: float
     jump_limit: float  # inf: not checked (commands may jump)
     exp: int = 0  # fixed point: a count of this signal is 2^exp of its unit
+    raw_lo: int | None = None  # fixed point: the DBC range in raw values (outside it the decoder's value is missing)
+    raw_hi: int | None = None
 
 
 @dataclass

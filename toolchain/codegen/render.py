@@ -200,6 +200,13 @@ def _signal_context(s, e: Emitter) -> dict:
              mask=f"0x{(1 << s.length) - 1:X}", sign_bit=f"0x{1 << (s.length - 1):X}",
              scale_c=c_float(s.scale), offset_c=e.val(s.offset), minimum_c=e.val(s.minimum),
              maximum_c=e.val(s.maximum), jump_c=e.val(s.jump_limit), check_jump=bool(np.isfinite(s.jump_limit)))
+    # the range check's comparisons, those a count's type does not make vacuous
+    if e.fixed:
+        lo, hi = e.arith.value(s.minimum), e.arith.value(s.maximum)
+        d["range_checks"] = ([f"{d['minimum_c']} <= v[{{i}}]"] if lo > e.arith.lo else []) + \
+                            ([f"v[{{i}}] <= {d['maximum_c']}"] if hi < e.arith.hi else [])
+    else:
+        d["range_checks"] = [f"{d['minimum_c']} <= v[{{i}}]", f"v[{{i}}] <= {d['maximum_c']}"]
     if e.fixed:  # raw -> counts: floor(raw m / 2^sh) + offset (ids_mul_raw)
         m, sh = quantize(s.scale) or (0, 0)
         d.update(scale_m=m, scale_sh=sh, offset_raw=c_int32(round(s.offset)))

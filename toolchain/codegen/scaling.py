@@ -9,9 +9,8 @@ runtime never converts between them:
 A residual power is built from the whitened residual in sigma / 256 (W' = 256 W 2^e_y), so
 thresholds stay the powers calibrate chose, in Q16.
 
-A value beyond its representable range is held at the limit and its sample is invalid, as a
-value outside its DBC range is in the float build; with HEADROOM = 2 that is twice the largest
-value logged. A controller replica's state is an int32 in its command's unit: while the command
+A value beyond its unit's range (twice the largest logged, HEADROOM = 2) is held at the limit
+and judged there; a value outside its DBC range is invalid, as in the float build. A controller replica's state is an int32 in its command's unit: while the command
 saturates, the replica's integrator winds up by the law alone (to 3000 PWM in S5, beside a
 residual sigma of 0.23), and whether the law still asks for the limit is what the residual
 judges then.
@@ -28,7 +27,7 @@ import math
 
 import numpy as np
 
-from .arith import WHITE_BITS, WIDTHS, count_limit, to_counts
+from .arith import WHITE_BITS, WIDTHS, count_limit, missing_count, to_counts
 from .config import ContextModel, IdsConfig, Loop, SignalLayout
 
 HEADROOM = 2.0  # an int16 count's range covers this many times the largest magnitude logged
@@ -61,13 +60,14 @@ def _rescale(M, e_rows, e_cols) -> np.ndarray:
 
 
 def _signal_exponents(cfg: IdsConfig, width: int) -> list[int]:
+    """A signal's unit covers twice what the logs show (a value the loops derive from it, a
+    controller replica's unclamped command, may exceed the DBC range); int32 covers the DBC
+    range too. A bus value beyond the unit's range is judged at the limit (_signal)."""
     observed = np.zeros(len(cfg.signals))
     for samples in cfg.range_samples:
         observed = np.maximum(observed, np.nanmax(np.abs(samples), axis=0))
     exps = []
     for s, seen in zip(cfg.signals, observed):
-        # int16: the logs' range, not the DBC's (a value the loops derive from the signal, a
-        # controller replica's unclamped command, may exceed the DBC range); int32: room for both
         dbc = max(abs(s.minimum), abs(s.maximum), abs(s.offset))
         magnitude = headroom(width) * seen if seen > 0 else dbc
         if width > 16 and np.isfinite(dbc):
@@ -122,11 +122,20 @@ def _coarsest_residual(cfg: IdsConfig, exps: list[int]) -> tuple[float, str, str
 
 
 def _signal(s: SignalLayout, e: int, width: int) -> SignalLayout:
-    unit, limit = 2.0 ** e, valid_limit(width)
-    lo = max(math.ceil(s.minimum / unit), -limit) if np.isfinite(s.minimum) else -limit
-    hi = min(math.floor(s.maximum / unit), limit) if np.isfinite(s.maximum) else limit
+    """The layout in counts. A DBC limit beyond the unit's range becomes the held count itself:
+    a value the bus can carry is never invalid for want of range, it is judged at the limit
+    (an attacker cannot hide a speed of 600 rad/s in a unit that ends at 512). A value outside
+    the DBC range is invalid, as in the float build (encode, the decoder)."""
+    unit, limit, held = 2.0 ** e, valid_limit(width), count_limit(width)
+    lo = math.ceil(s.minimum / unit) if np.isfinite(s.minimum) else -held
+    hi = math.floor(s.maximum / unit) if np.isfinite(s.maximum) else held
+    lo = lo if lo >= -limit else -held
+    hi = hi if hi <= limit else held
+    bounds = sorted(((s.minimum - s.offset) / s.scale, (s.maximum - s.offset) / s.scale))
+    raw_lo = math.ceil(bounds[0]) if np.isfinite(bounds[0]) else None
+    raw_hi = math.floor(bounds[1]) if np.isfinite(bounds[1]) else None
     return dataclasses.replace(s, scale=s.scale / unit, offset=s.offset / unit, minimum=float(lo), maximum=float(hi),
-                               jump_limit=s.jump_limit / unit, exp=e)
+                               jump_limit=s.jump_limit / unit, exp=e, raw_lo=raw_lo, raw_hi=raw_hi)
 
 
 def _loop(lp: Loop, e_sig: list[int], e_c: int, e_x: list[int], v_mag: float, width: int) -> Loop:
@@ -205,5 +214,12 @@ def encode(cfg: IdsConfig, values) -> np.ndarray:
     array of the build's width (int16 or int32)."""
     fixed = fixed_config(cfg)
     values = np.atleast_2d(np.asarray(values, float))
-    return np.array([[to_counts(v, s.exp, fixed.width) for v, s in zip(row, fixed.signals)] for row in values],
+    missing = missing_count(fixed.width)
+
+    def count(v: float, physical: SignalLayout, layout: SignalLayout) -> int:
+        if not physical.minimum <= v <= physical.maximum:  # NaN too: outside the DBC range, invalid
+            return missing
+        return to_counts(v, layout.exp, fixed.width)
+
+    return np.array([[count(v, p, f) for v, p, f in zip(row, cfg.signals, fixed.signals)] for row in values],
                     dtype=np.int16 if fixed.width == 16 else np.int32)

@@ -415,31 +415,31 @@ static int ids_decode(uint32_t can_id, const uint8_t *data, uint8_t len, ids_val
     *which = 0;
     if (can_id == IDS_SIGNAL_LANE_OFFSET_CAN_ID && len >= 2u) {
         int32_t raw = ids_field(data, 0u, 2u, 0u, 0u, 0xFFFFUL, 0x8000UL);
-        values[0] = ids_from_raw(raw, IDS_SIGNAL_LANE_OFFSET_SCALE_M, IDS_SIGNAL_LANE_OFFSET_SCALE_SH, ((int32_t)0L));
+        values[0] = raw < -1000L || raw > 1000L ? IDS_MISSING /* outside the DBC range */ : ids_from_raw(raw, IDS_SIGNAL_LANE_OFFSET_SCALE_M, IDS_SIGNAL_LANE_OFFSET_SCALE_SH, ((int32_t)0L));
         *which |= (uint8_t)(1u << 0);
         found = 1;
     }
     if (can_id == IDS_SIGNAL_LATERAL_ERROR_CAN_ID && len >= 2u) {
         int32_t raw = ids_field(data, 0u, 2u, 0u, 0u, 0xFFFFUL, 0x8000UL);
-        values[1] = ids_from_raw(raw, IDS_SIGNAL_LATERAL_ERROR_SCALE_M, IDS_SIGNAL_LATERAL_ERROR_SCALE_SH, ((int32_t)0L));
+        values[1] = raw < -32768L || raw > 32767L ? IDS_MISSING /* outside the DBC range */ : ids_from_raw(raw, IDS_SIGNAL_LATERAL_ERROR_SCALE_M, IDS_SIGNAL_LATERAL_ERROR_SCALE_SH, ((int32_t)0L));
         *which |= (uint8_t)(1u << 1);
         found = 1;
     }
     if (can_id == IDS_SIGNAL_YAW_ERROR_CAN_ID && len >= 2u) {
         int32_t raw = ids_field(data, 0u, 2u, 0u, 0u, 0xFFFFUL, 0x8000UL);
-        values[2] = ids_from_raw(raw, IDS_SIGNAL_YAW_ERROR_SCALE_M, IDS_SIGNAL_YAW_ERROR_SCALE_SH, ((int32_t)0L));
+        values[2] = raw < -32768L || raw > 32766L ? IDS_MISSING /* outside the DBC range */ : ids_from_raw(raw, IDS_SIGNAL_YAW_ERROR_SCALE_M, IDS_SIGNAL_YAW_ERROR_SCALE_SH, ((int32_t)0L));
         *which |= (uint8_t)(1u << 2);
         found = 1;
     }
     if (can_id == IDS_SIGNAL_STEERING_CAN_ID && len >= 2u) {
         int32_t raw = ids_field(data, 0u, 2u, 0u, 0u, 0xFFFFUL, 0x8000UL);
-        values[3] = ids_from_raw(raw, IDS_SIGNAL_STEERING_SCALE_M, IDS_SIGNAL_STEERING_SCALE_SH, ((int32_t)0L));
+        values[3] = raw < -5000L || raw > 5000L ? IDS_MISSING /* outside the DBC range */ : ids_from_raw(raw, IDS_SIGNAL_STEERING_SCALE_M, IDS_SIGNAL_STEERING_SCALE_SH, ((int32_t)0L));
         *which |= (uint8_t)(1u << 3);
         found = 1;
     }
     if (can_id == IDS_SIGNAL_STEER_TORQUE_CAN_ID && len >= 2u) {
         int32_t raw = ids_field(data, 0u, 2u, 0u, 0u, 0xFFFFUL, 0x8000UL);
-        values[4] = ids_from_raw(raw, IDS_SIGNAL_STEER_TORQUE_SCALE_M, IDS_SIGNAL_STEER_TORQUE_SCALE_SH, ((int32_t)0L));
+        values[4] = raw < -32768L || raw > 32767L ? IDS_MISSING /* outside the DBC range */ : ids_from_raw(raw, IDS_SIGNAL_STEER_TORQUE_SCALE_M, IDS_SIGNAL_STEER_TORQUE_SCALE_SH, ((int32_t)0L));
         *which |= (uint8_t)(1u << 4);
         found = 1;
     }
