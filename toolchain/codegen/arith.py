@@ -184,9 +184,6 @@ class Float32Arith:
     def mul(self, c, x):
         return F(c * x)
 
-    def add(self, a, b):
-        return F(a + b)
-
     def sub(self, a, b):
         return F(a - b)
 
@@ -290,9 +287,6 @@ class FixedArith:
             return self.sat(acc)
         hi = 2 ** (width - 1) - 1
         return hi if acc > hi else -hi - 1 if acc < -hi - 1 else acc
-
-    def add(self, a, b) -> int:
-        return self.sat(a + b)
 
     def sub(self, a, b) -> int:
         return self.sat(a - b)
