@@ -6,7 +6,7 @@ float32 reference and the tests read one source. A detector becomes one of three
 - "scheduled": the same filter with a second gain in load context, the context decided with a
   lead of `lead` samples and the direction rules of Detector.load_context;
 - "saturating": the controller replica that knows the command saturates; after an episode it runs
-  the time-varying filter, whose gains do not depend on the data: a table (resync_schedule).
+  the time-varying filter, whose gains do not depend on the data: a table (calibrate.resync_schedule).
 
 This is the float32 description; scaling.py derives the fixed-point one from it.
 """
@@ -22,16 +22,13 @@ import numpy as np
 from .. import __version__
 from ..artifacts import display_path
 from ..context import context_loop, either_way
-from ..detect.calibrate import Detector, load_detectors, load_model, warmup_samples, _read_artifact
+from ..detect.calibrate import Detector, load_detectors, load_model, resync_schedule, warmup_samples, _read_artifact
 from ..ident.lti import StateSpaceModel
 from ..logs import read_log
 from ..system import SystemDescription
 
 F32 = np.float32
 JUMP_MARGIN = 4.0  # a sensor value moving more than this many times the largest step seen in the logs is implausible
-RESET_SCALE = 1e6  # after saturation the controller state covariance restarts at RESET_SCALE * R * I (calibrate.py)
-RESYNC_TOLERANCE = 1.01  # ... and the filter is steady again when its innovation variance is within 1 %
-MAX_RESYNC = 250  # samples the time-varying filter may take to get there (a table entry each)
 
 
 def f32(x) -> np.ndarray:
@@ -221,8 +218,8 @@ def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
             raise ValueError(f"loop {det.name!r}: the saturation-aware controller replica handles one command")
         loop.kind = "saturating"
         loop.lo, loop.hi = (float(F32(v)) for v in det.limits)
-        K, sinv = resync_schedule(f.A, f.C[0], f.Q, float(f.R[0, 0]), float(f.Sigma[0, 0]), det.name)
-        loop.sched_K, loop.sched_sinv = f32(K), f32(sinv)
+        K, sigmas = resync_schedule(f.A, f.C[0], f.Q, float(f.R[0, 0]), float(f.Sigma[0, 0]), det.name)
+        loop.sched_K, loop.sched_sinv = f32(K), f32(1.0 / sigmas)
     elif det.load_filt is not None:
         loop.kind = "scheduled"
         loop.K_load = f32(det.load_filt.K)
@@ -242,28 +239,6 @@ def on_context_model(lp: Loop, ctx: ContextModel | None) -> bool:
         return False
     return all(np.array_equal(np.asarray(a, F32), np.asarray(b, F32))
                for a, b in ((lp.A, ctx.A), (lp.B, ctx.B), (lp.C, ctx.C), (lp.D, ctx.D)))
-
-
-def resync_schedule(A, C, Q, R: float, sigma_ss: float, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """The gains and 1 / Sigma_j of the time-varying filter after a saturation episode, as
-    calibrate.saturating_residuals runs it: P restarts at RESET_SCALE R I, each sample's gain is
-    P C' / Sigma_j, and the table ends at the sample whose updated innovation variance is within
-    RESYNC_TOLERANCE of the steady one. P never depends on the data, so the ECU needs no division."""
-    A, C, Q = np.asarray(A, float), np.asarray(C, float), np.asarray(Q, float)
-    P = np.eye(A.shape[0]) * RESET_SCALE * max(R, 1e-12)
-    gains, sinv = [], []
-    for j in range(MAX_RESYNC):
-        if j:
-            P = A @ P @ A.T + Q
-        sigma = float(C @ P @ C) + R
-        gain = P @ C / sigma
-        gains.append(gain)
-        sinv.append(1.0 / sigma)
-        P = P - np.outer(gain, C @ P)
-        if float(C @ P @ C) + R <= RESYNC_TOLERANCE * sigma_ss:
-            return np.array(gains), np.array(sinv)
-    raise ValueError(f"loop {name!r}: the controller replica does not resynchronize within {MAX_RESYNC} samples "
-                     "after a saturation (its steady filter converges too slowly)")
 
 
 def _sha(path: str | Path) -> str:

@@ -205,6 +205,34 @@ class Detector:
         return z > self.thresholds(c, len(z))
 
 
+RESET_SCALE = 1e6  # after a saturation the controller state covariance restarts at RESET_SCALE R I
+RESYNC_TOLERANCE = 1.01  # ... and the filter is steady again when its innovation variance is within 1 %
+MAX_RESYNC = 250  # samples the time-varying filter may take to get there
+
+
+def resync_schedule(A, C, Q, R: float, sigma_ss: float, name: str = "controller") -> tuple[np.ndarray, np.ndarray]:
+    """The gains and innovation variances Sigma_j of the time-varying filter after a saturation:
+    P restarts at RESET_SCALE R I, sample j's gain is P C' / Sigma_j, and the table ends at the
+    sample whose updated innovation variance is within RESYNC_TOLERANCE of the steady one. P
+    never depends on the data, so the detector and the generated ECU (codegen.config) read one
+    table, and the ECU needs no division."""
+    A, C, Q = np.asarray(A, float), np.asarray(C, float), np.asarray(Q, float)
+    P = np.eye(A.shape[0]) * RESET_SCALE * max(R, 1e-12)
+    gains, sigmas = [], []
+    for j in range(MAX_RESYNC):
+        if j:
+            P = A @ P @ A.T + Q
+        sigma = float(C @ P @ C) + R
+        gain = P @ C / sigma
+        gains.append(gain)
+        sigmas.append(sigma)
+        P = P - np.outer(gain, C @ P)
+        if float(C @ P @ C) + R <= RESYNC_TOLERANCE * sigma_ss:
+            return np.array(gains), np.array(sigmas)
+    raise ValueError(f"loop {name!r}: the controller replica does not resynchronize within {MAX_RESYNC} samples "
+                     "after a saturation (its steady filter converges too slowly)")
+
+
 def saturating_residuals(f: SteadyStateFilter, e: np.ndarray, u: np.ndarray, limits: tuple[float, float]) -> np.ndarray:
     """Controller residuals that know the command saturates.
 
@@ -212,45 +240,41 @@ def saturating_residuals(f: SteadyStateFilter, e: np.ndarray, u: np.ndarray, lim
     the law asks for at least that much) and the state runs on by the law alone, as the
     controller's integrator does. The anti-windup moved the real state meanwhile, by an amount
     the linear law does not know: at the first sample after saturation the state covariance is
-    reset to "unknown" and the filter runs time-varying until it is back at its steady state,
-    each residual scaled by sqrt(Sigma_ss / Sigma_k) so that its power stays chi-square. (A
-    plain resynchronization to one command would inherit that command's rounding error as a
-    lasting offset.) A per-sample recursion: the clamp is nonlinear."""
+    reset to "unknown" and the filter runs time-varying (resync_schedule) until it is back at its
+    steady state, each residual scaled by sqrt(Sigma_ss / Sigma_j) so that its power stays
+    chi-square. (A plain resynchronization to one command would inherit that command's rounding
+    error as a lasting offset.) A per-sample recursion: the clamp is nonlinear."""
     lo, hi = limits
     e, u = np.asarray(e, float), np.asarray(u, float).ravel()
     e = e[:, None] if e.ndim == 1 else e  # (N, m): an LQG controller reads several signals
     A, B, C, D = f.A, f.B, f.C[0], f.D[0]
-    Q, R = f.Q, float(f.R[0, 0])
     sigma_ss = float(f.Sigma[0, 0])
     x = np.zeros(A.shape[0])
-    P = None  # None: steady state (gain f.K); a matrix: time-varying after a saturation episode
+    schedule = None
+    j = None  # None: steady state (gain f.K); an index: sample j of the resynchronization
     out = np.empty(len(e))
     saturated = False
     for k in range(len(e)):
         if k:
             x = A @ x + B @ e[k - 1]
-            if P is not None:
-                P = A @ P @ A.T + Q
         pred = float(C @ x) + float(D @ e[k])
         if u[k] <= lo or u[k] >= hi:
             out[k] = u[k] - min(max(pred, lo), hi)
             saturated = True
             continue
         if saturated:
-            P = np.eye(A.shape[0]) * 1e6 * max(R, 1e-12)
-            saturated = False
+            if schedule is None:
+                schedule = resync_schedule(A, C, f.Q, float(f.R[0, 0]), sigma_ss)
+            j, saturated = 0, False
         r = u[k] - pred
-        if P is None:
+        if j is None:
             out[k] = r
             x = x + f.K[:, 0] * r
             continue
-        sigma = float(C @ P @ C) + R
-        gain = P @ C / sigma
-        x = x + gain * r
-        P = P - np.outer(gain, C @ P)
-        out[k] = r * np.sqrt(sigma_ss / sigma)
-        if float(C @ P @ C) + R <= 1.01 * sigma_ss:
-            P = None
+        gains, sigmas = schedule
+        x = x + gains[j] * r
+        out[k] = r * np.sqrt(sigma_ss / sigmas[j])
+        j = j + 1 if j + 1 < len(gains) else None
     return out[:, None]
 
 
