@@ -76,14 +76,8 @@ class DCMotor:
     """
 
     def __init__(self, params: MotorParameters, step_us: int, cell_torque: np.ndarray):
-        A, B = params.continuous()
-        lam, V = np.linalg.eig(A)
-        if np.linalg.cond(V) > MAX_MODAL_CONDITION:
-            raise NumericalError("the motor parameters give a plant whose modes are (nearly) "
-                                 "repeated; its modal form is ill-conditioned")
+        lam, V, self._b_voltage, b_torque = modal_form(params)
         self.lam, self.V = lam, V
-        Vinv = np.linalg.inv(V)
-        self._b_voltage, b_torque = Vinv @ B[:, 0], Vinv @ B[:, 1]
         self.step_us = step_us
         self.cell_torque = np.asarray(cell_torque, float)
         # modal torque response at each step boundary: q[c+1] = a q[c] + g T[c], q[0] = 0
@@ -133,6 +127,17 @@ class DCMotor:
         state = (self.V @ (self._voltage_response(t_us) + q_torque)).real
         self._read = (t_us, state)
         return state
+
+
+def modal_form(params: MotorParameters) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(lambda, V, V^-1 B_voltage, V^-1 B_torque): the motor in modal coordinates, A = V diag(lambda) V^-1."""
+    A, B = params.continuous()
+    lam, V = np.linalg.eig(A)
+    if np.linalg.cond(V) > MAX_MODAL_CONDITION:
+        raise NumericalError("the motor parameters give a plant whose modes are (nearly) "
+                             "repeated; its modal form is ill-conditioned")
+    Vinv = np.linalg.inv(V)
+    return lam, V, Vinv @ B[:, 0], Vinv @ B[:, 1]
 
 
 def _phi1(x: np.ndarray) -> np.ndarray:

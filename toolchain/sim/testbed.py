@@ -361,16 +361,20 @@ class BusTestbed:
         self.finish()
         truth = pd.DataFrame.from_dict(self._truth, orient="index").sort_index()
         truth.index.name = "k"
-        ts = self.system.sample_time
-        t0 = self.anchor_phase_us * 1e-6
-        starts = t0 + truth.index.to_numpy() * ts
-        active = []
-        for a in self.scenario.attacks:
-            active.append(((starts + ts > a.start) & (starts < a.stop), f"{a.point}/{a.signal}"))
-        truth["true_attack"] = np.any([m for m, _ in active], axis=0).astype(int) if active else 0
-        truth["true_label"] = [";".join(lbl for m, lbl in active if m[i]) for i in range(len(truth))]
+        attack_truth_columns(truth, self.scenario, self.system.sample_time, self.anchor_phase_us * 1e-6)
         return SimulationResult(self.system, self.scenario, self.seed, self.n_samples,
                                 list(self.bus.log), truth, self.actuations)
+
+
+def attack_truth_columns(truth: pd.DataFrame, scenario: Scenario, sample_time: float, t0: float) -> None:
+    """Add true_attack (1 where an attack is on during the sample's period) and true_label
+    (which, as point/signal) to a truth table indexed by sample; t0: sample 0's instant."""
+    starts = t0 + truth.index.to_numpy() * sample_time
+    active = []
+    for a in scenario.attacks:
+        active.append(((starts + sample_time > a.start) & (starts < a.stop), f"{a.point}/{a.signal}"))
+    truth["true_attack"] = np.any([m for m, _ in active], axis=0).astype(int) if active else 0
+    truth["true_label"] = [";".join(lbl for m, lbl in active if m[i]) for i in range(len(truth))]
 
 
 class Testbed(BusTestbed):
