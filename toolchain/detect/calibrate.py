@@ -34,7 +34,7 @@ from ..sim import sampled, scenario, simulate
 from ..sim.scenarios import default_magnitude
 from ..system import SystemDescription
 from . import cusum
-from .kalman import SteadyStateFilter, scheduled_residuals, steady_state
+from .kalman import SteadyStateFilter, as_columns, scheduled_residuals_batch, steady_state
 from .noise import als, innovation_mle, q_basis, quantization_step
 from .thresholds import adaptive_threshold, clopper_pearson_upper, fixed_threshold
 
@@ -184,13 +184,21 @@ class Detector:
         return self.input_signal(u, c)
 
     def residuals(self, u: np.ndarray, y: np.ndarray, c: np.ndarray | None) -> np.ndarray:
+        return self.residuals_batch([u], [y], [c])[0]
+
+    def residuals_batch(self, us: list[np.ndarray], ys: list[np.ndarray], cs: list[np.ndarray | None]) -> list[np.ndarray]:
+        """Residuals of several runs of equal length (u, y, c per run): the time-varying filters'
+        per-sample recursions run once for all of them (a Monte Carlo campaign's cost)."""
         if self.limits is not None:
-            return saturating_residuals(self.filt, u, y, self.limits)
-        if self.load_filt is not None and c is not None:
-            loaded = self.load_context(c, self.fixed_b_residuals(u, y) if self.load_sign else None)
-            return scheduled_residuals(self.filt, self.load_filt, self.filter_input(u, c, loaded), y,
-                                       self.model.output_offset, loaded)
-        return self.filt.residuals(self.filter_input(u, c), y, self.model.output_offset)
+            errors = np.stack([as_columns(u) for u in us])
+            return list(saturating_residuals_batch(self.filt, errors, np.stack([np.ravel(y) for y in ys]), self.limits))
+        if self.load_filt is not None and cs[0] is not None:
+            loaded = [self.load_context(c, self.fixed_b_residuals(u, y) if self.load_sign else None)
+                      for u, y, c in zip(us, ys, cs)]
+            inputs = np.stack([as_columns(self.filter_input(u, c, m)) for u, c, m in zip(us, cs, loaded)])
+            return list(scheduled_residuals_batch(self.filt, self.load_filt, inputs, np.stack([as_columns(y) for y in ys]),
+                                                  self.model.output_offset, np.stack(loaded)))
+        return [self.filt.residuals(self.filter_input(u, c), y, self.model.output_offset) for u, y, c in zip(us, ys, cs)]
 
     def residual_power(self, u, y, c) -> np.ndarray:
         return self.filt.power(self.residuals(u, y, c))
@@ -201,8 +209,15 @@ class Detector:
         return np.full(n, self.threshold)
 
     def alarms(self, u, y, c) -> np.ndarray:
-        z = self.residual_power(u, y, c)
-        return z > self.thresholds(c, len(z))
+        return self.alarms_batch([u], [y], [c])[0]
+
+    def alarms_batch(self, us, ys, cs) -> list[np.ndarray]:
+        """alarms of several runs of equal length (residuals_batch)."""
+        out = []
+        for r, c in zip(self.residuals_batch(us, ys, cs), cs):
+            z = self.filt.power(r)
+            out.append(z > self.thresholds(c, len(z)))
+        return out
 
 
 RESET_SCALE = 1e6  # after a saturation the controller state covariance restarts at RESET_SCALE R I
@@ -243,39 +258,53 @@ def saturating_residuals(f: SteadyStateFilter, e: np.ndarray, u: np.ndarray, lim
     reset to "unknown" and the filter runs time-varying (resync_schedule) until it is back at its
     steady state, each residual scaled by sqrt(Sigma_ss / Sigma_j) so that its power stays
     chi-square. (A plain resynchronization to one command would inherit that command's rounding
-    error as a lasting offset.) A per-sample recursion: the clamp is nonlinear."""
-    lo, hi = limits
-    e, u = np.asarray(e, float), np.asarray(u, float).ravel()
+    error as a lasting offset.) One run: saturating_residuals_batch with a batch of one."""
+    e = np.asarray(e, float)
     e = e[:, None] if e.ndim == 1 else e  # (N, m): an LQG controller reads several signals
+    return saturating_residuals_batch(f, e[None], np.asarray(u, float).ravel()[None], limits)[0]
+
+
+def saturating_residuals_batch(f: SteadyStateFilter, e: np.ndarray, u: np.ndarray,
+                               limits: tuple[float, float]) -> np.ndarray:
+    """saturating_residuals of B runs of equal length: e (B, N, m), u (B, N) -> (B, N, 1). A
+    per-sample recursion (the clamp is nonlinear), vectorized over the runs with masks; stacked
+    matmul does each run's products exactly as one run's would."""
+    lo, hi = limits
+    e, u = np.asarray(e, float), np.asarray(u, float)
     A, B, C, D = f.A, f.B, f.C[0], f.D[0]
     sigma_ss = float(f.Sigma[0, 0])
-    x = np.zeros(A.shape[0])
+    runs, n_samples = u.shape
+    x = np.zeros((runs, A.shape[0], 1))
     schedule = None
-    j = None  # None: steady state (gain f.K); an index: sample j of the resynchronization
-    out = np.empty(len(e))
-    saturated = False
-    for k in range(len(e)):
+    j = np.full(runs, -1)  # -1: steady state (gain f.K); else sample j of the resynchronization
+    saturated = np.zeros(runs, bool)
+    out = np.empty((runs, n_samples))
+    steady_gain = f.K[:, 0][None, :, None]
+    for k in range(n_samples):
         if k:
-            x = A @ x + B @ e[k - 1]
-        pred = float(C @ x) + float(D @ e[k])
-        if u[k] <= lo or u[k] >= hi:
-            out[k] = u[k] - min(max(pred, lo), hi)
-            saturated = True
-            continue
-        if saturated:
-            if schedule is None:
-                schedule = resync_schedule(A, C, f.Q, float(f.R[0, 0]), sigma_ss)
-            j, saturated = 0, False
-        r = u[k] - pred
-        if j is None:
-            out[k] = r
-            x = x + f.K[:, 0] * r
-            continue
-        gains, sigmas = schedule
-        x = x + gains[j] * r
-        out[k] = r * np.sqrt(sigma_ss / sigmas[j])
-        j = j + 1 if j + 1 < len(gains) else None
-    return out[:, None]
+            x = np.matmul(A, x) + np.matmul(B, e[:, k - 1, :, None])
+        pred = np.matmul(C, x)[:, 0] + np.matmul(D, e[:, k, :, None])[:, 0]
+        at_limit = (u[:, k] <= lo) | (u[:, k] >= hi)
+        back = ~at_limit & saturated
+        if back.any() and schedule is None:
+            schedule = resync_schedule(A, C, f.Q, float(f.R[0, 0]), sigma_ss)
+        j = np.where(back, 0, j)
+        saturated = (saturated | at_limit) & ~back
+        r = u[:, k] - pred
+        resyncing = ~at_limit & (j >= 0)
+        if resyncing.any():
+            gains, sigmas = schedule
+            jj = np.maximum(j, 0)
+            gain = np.where(resyncing[:, None, None], gains[jj][:, :, None], steady_gain)
+            scale = np.where(resyncing, np.sqrt(sigma_ss / sigmas[jj]), 1.0)
+            out[:, k] = np.where(resyncing, r * scale, r)
+            j = np.where(resyncing, np.where(j + 1 < len(gains), j + 1, -1), j)
+        else:
+            gain = steady_gain
+            out[:, k] = r
+        x = np.where(at_limit[:, None, None], x, x + gain * r[:, None, None])
+        out[:, k] = np.where(at_limit, u[:, k] - np.minimum(np.maximum(pred, lo), hi), out[:, k])
+    return out[:, :, None]
 
 
 def _estimation_json(d: "Detector") -> dict:

@@ -50,8 +50,8 @@ class SteadyStateFilter:
 
     def residuals(self, u: np.ndarray, y: np.ndarray, offset: np.ndarray | None = None) -> np.ndarray:
         """Innovations r (N x p) of the steady-state filter from a zero initial state."""
-        u = _columns(u)
-        y = _columns(y) - (0.0 if offset is None else np.asarray(offset, float))
+        u = as_columns(u)
+        y = as_columns(y) - (0.0 if offset is None else np.asarray(offset, float))
         n, m, p = self.A.shape[0], u.shape[1], y.shape[1]
         Af = self.A - self.L @ self.C
         Bf = np.hstack([self.B - self.L @ self.D, self.L])
@@ -72,11 +72,11 @@ class SteadyStateFilter:
 
     def power(self, r: np.ndarray) -> np.ndarray:
         """Residual power r' Sigma^-1 r per sample (chi-square with p dof when the model holds)."""
-        r = _columns(r)
+        r = as_columns(r)
         return np.einsum("ki,ij,kj->k", r, self.Sigma_inv, r)
 
 
-def _columns(x: np.ndarray) -> np.ndarray:
+def as_columns(x: np.ndarray) -> np.ndarray:
     x = np.asarray(x, float)
     return x[:, None] if x.ndim == 1 else x
 
@@ -110,26 +110,38 @@ def scheduled_residuals(nominal: SteadyStateFilter, loaded_filter: SteadyStateFi
     where `loaded` is False, the load gain (same model, a larger Q) where it is True; the state
     carries over at a switch. Each loaded-context residual is rescaled to the nominal innovation
     covariance, r <- L_nom L_load^-1 r (Sigma = L L'), so that nominal.power() stays chi-square
-    in both contexts. A per-sample recursion: the filter is time-varying."""
-    u, y = _columns(u), _columns(y) - (0.0 if offset is None else np.asarray(offset, float))
+    in both contexts. One run: scheduled_residuals_batch with a batch of one."""
+    return scheduled_residuals_batch(nominal, loaded_filter, as_columns(u)[None], as_columns(y)[None], offset,
+                                     np.asarray(loaded)[None])[0]
+
+
+def scheduled_residuals_batch(nominal: SteadyStateFilter, loaded_filter: SteadyStateFilter, u: np.ndarray,
+                              y: np.ndarray, offset: np.ndarray | None, loaded: np.ndarray) -> np.ndarray:
+    """scheduled_residuals of B runs of equal length at once: u (B, N, m), y (B, N, p), loaded
+    (B, N) -> (B, N, p). A per-sample recursion (the filter is time-varying), vectorized over the
+    runs; stacked matmul does each run's products exactly as one run's would."""
+    u = np.asarray(u, float)
+    y = np.asarray(y, float) - (0.0 if offset is None else np.asarray(offset, float))
+    loaded = np.asarray(loaded, bool)
     A, B, C, D = nominal.A, nominal.B, nominal.C, nominal.D
     to_nominal = np.linalg.cholesky(nominal.Sigma) @ np.linalg.inv(np.linalg.cholesky(loaded_filter.Sigma))
-    gains = (nominal.K, loaded_filter.K)
-    x = np.zeros(A.shape[0])
-    out = np.empty((len(u), C.shape[0]))
-    for k in range(len(u)):
+    gains = np.stack([nominal.K, loaded_filter.K])
+    runs, n_samples = u.shape[:2]
+    x = np.zeros((runs, A.shape[0], 1))
+    out = np.empty((runs, n_samples, C.shape[0]))
+    for k in range(n_samples):
         if k:
-            x = A @ x + B @ u[k - 1]
-        r = y[k] - C @ x - D @ u[k]
-        x = x + gains[int(loaded[k])] @ r
-        out[k] = to_nominal @ r if loaded[k] else r
+            x = np.matmul(A, x) + np.matmul(B, u[:, k - 1, :, None])
+        r = y[:, k, :, None] - np.matmul(C, x) - np.matmul(D, u[:, k, :, None])
+        x = x + np.matmul(gains[loaded[:, k].astype(int)], r)
+        out[:, k] = np.where(loaded[:, k, None], np.matmul(to_nominal, r)[:, :, 0], r[:, :, 0])
     return out
 
 
 def per_sample_residuals(f: SteadyStateFilter, u: np.ndarray, y: np.ndarray) -> np.ndarray:
     """The same innovations by the paper's two-step recursion, one sample at a time: the
     reference the vectorized path is checked (and benchmarked) against."""
-    u, y = _columns(u), _columns(y)
+    u, y = as_columns(u), as_columns(y)
     x = np.zeros(f.A.shape[0])
     out = np.empty((len(u), f.C.shape[0]))
     u_prev = np.zeros(u.shape[1])

@@ -20,7 +20,9 @@ from scipy import stats
 
 from ..detect.calibrate import Detector, context_of, load_detectors, load_model, loop_data, warmup_samples
 from ..detect.kalman import steady_state
+from ..logs import SampledLog
 from ..sim import sampled, scenario, simulate
+from ..sim.batch import Unsupported, simulate_batch
 from ..sim.scenarios import LoadEpisode, default_magnitude, scenario_defaults
 from ..system import SystemDescription, load_system, with_platform
 
@@ -31,6 +33,7 @@ AFTERMATH = 40  # samples after an attack ends whose alarms are its consequence,
 RUN_DURATION = 30.0  # s
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 MAGNITUDE_SPREAD = 0.3  # attack magnitudes within +-30 % of the system's default (the DC motor: 7-13 %)
+BATCH_RUNS = 100  # runs simulated in lockstep: about 60 MB of plant noise and torque response
 LOAD_SPREAD = 0.25  # load magnitudes within +-25 % of S1's (the DC motor: 0.3-0.5 N m)
 
 
@@ -114,28 +117,48 @@ class Evaluator:
 
     def __call__(self, spec: RunSpec) -> dict:
         log = sampled(simulate(self.system, self.scenario_of(spec), spec.duration, spec.seed))
-        n = len(log.samples)
+        return self.records([spec], [log])[0]
+
+    def batch(self, specs: list[RunSpec]) -> list[dict]:
+        """Records of runs of one scenario, simulated in lockstep (sim/batch.py) where the
+        platform allows and one by one where not: the same records either way."""
+        scenarios = [self.scenario_of(s) for s in specs]
+        try:
+            logs = simulate_batch(self.system, scenarios, specs[0].duration, [s.seed for s in specs])
+        except Unsupported:
+            return [self(s) for s in specs]
+        return self.records(specs, logs)
+
+    def records(self, specs: list[RunSpec], logs: list[SampledLog]) -> list[dict]:
+        """What the IDS observes in each log, the detectors run over all logs at once."""
+        if len({len(log.samples) for log in logs}) > 1:
+            return [r for spec, log in zip(specs, logs) for r in self.records([spec], [log])]
         flags = {}
         for name, det in self.detectors.items():
-            d = loop_data(self.system, det, log, self.model_data)
-            f = det.alarms(d.u[0], d.y[0], d.c[0])
-            f[:self.warmup] = False
-            flags[name] = f
-        plant = self.baseline.name
-        d = loop_data(self.system, self.baseline, log, self.model_data)
-        flags_base = self.baseline.alarms(d.u[0], d.y[0], None)
-        flags_base[:self.warmup] = False
-        c = context_of(self.system, self.model_data, log.samples)
-        attacked = log.samples["true_attack"].to_numpy() == 1
-        record = {"spec": asdict(spec), **truth(self.system, spec.scenario), "samples": n,
-                  "plant_loop": plant}
-        truth_column = f"true_{self.system.roles.plant_outputs[0]}"
-        if attacked.any() and truth_column in log.samples:
-            record["excursion"] = float(np.max(np.abs(log.samples[truth_column].to_numpy()[attacked])))
+            data = [loop_data(self.system, det, log, self.model_data) for log in logs]
+            flags[name] = det.alarms_batch([d.u[0] for d in data], [d.y[0] for d in data], [d.c[0] for d in data])
         latency = max(det.schedule_lead for det in self.detectors.values())
-        record.update(_observe(flags, c, attacked, n, latency, self.warmup))
-        record["baseline"] = _observe({plant: flags_base}, c, attacked, n, 0, self.warmup)
-        return record
+        plant = self.baseline.name
+        out = []
+        for i, (spec, log) in enumerate(zip(specs, logs)):
+            n = len(log.samples)
+            run_flags = {name: f[i] for name, f in flags.items()}
+            for f in run_flags.values():
+                f[:self.warmup] = False
+            d = loop_data(self.system, self.baseline, log, self.model_data)
+            flags_base = self.baseline.alarms(d.u[0], d.y[0], None)
+            flags_base[:self.warmup] = False
+            c = context_of(self.system, self.model_data, log.samples)
+            attacked = log.samples["true_attack"].to_numpy() == 1
+            record = {"spec": asdict(spec), **truth(self.system, spec.scenario), "samples": n,
+                      "plant_loop": plant}
+            truth_column = f"true_{self.system.roles.plant_outputs[0]}"
+            if attacked.any() and truth_column in log.samples:
+                record["excursion"] = float(np.max(np.abs(log.samples[truth_column].to_numpy()[attacked])))
+            record.update(_observe(run_flags, c, attacked, n, latency, self.warmup))
+            record["baseline"] = _observe({plant: flags_base}, c, attacked, n, 0, self.warmup)
+            out.append(record)
+        return out
 
 
 def _observe(flags: dict[str, np.ndarray], c: np.ndarray | None, attacked: np.ndarray, n: int,
@@ -177,11 +200,12 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
     `if __name__ == "__main__":` (the idtool command and pytest do). `progress(done, total)` is
     called as runs finish."""
     tick = progress or (lambda done, total: None)
+    chunks = batches(specs, jobs)
     if jobs <= 1:
         ev = Evaluator(system_path, calibration, model, platform)
         out = []
-        for s in specs:
-            out.append(ev(s))
+        for chunk in chunks:
+            out.extend(ev.batch(chunk))
             tick(len(out), len(specs))
         return out
     # one BLAS thread per worker: the runs are the parallelism (two processes each running a
@@ -193,8 +217,8 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
         with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_init,
                                  initargs=(system_path, calibration, model, platform)) as pool:
             out = []
-            for record in pool.map(_run, specs, chunksize=max(1, len(specs) // (8 * jobs))):
-                out.append(record)
+            for records in pool.map(_run_batch, chunks):
+                out.extend(records)
                 tick(len(out), len(specs))
             return out
     finally:
@@ -205,6 +229,22 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
                 os.environ[k] = v
 
 
+def batches(specs: list[RunSpec], jobs: int = 1) -> list[list[RunSpec]]:
+    """Consecutive runs of one scenario and duration, at most BATCH_RUNS each (numpy's per-call
+    cost is shared by the runs of a batch), and at least one batch per job."""
+    groups: list[list[RunSpec]] = []
+    for spec in specs:
+        if groups and (groups[-1][0].scenario, groups[-1][0].duration) == (spec.scenario, spec.duration):
+            groups[-1].append(spec)
+        else:
+            groups.append([spec])
+    out = []
+    for group in groups:
+        size = min(BATCH_RUNS, -(-len(group) // max(jobs, 1)))
+        out += [group[i:i + size] for i in range(0, len(group), size)]
+    return out
+
+
 _EVALUATOR: Evaluator | None = None
 
 
@@ -213,6 +253,6 @@ def _init(system_path: str, calibration: str, model: str, platform: tuple[str, .
     _EVALUATOR = Evaluator(system_path, calibration, model, platform)
 
 
-def _run(spec: RunSpec) -> dict:
-    return _EVALUATOR(spec)
+def _run_batch(specs: list[RunSpec]) -> list[dict]:
+    return _EVALUATOR.batch(specs)
 

@@ -71,6 +71,8 @@ class _Quantizer:
         self.cache: dict[float, tuple[float, int]] = {}
 
     def __call__(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if not len(values):
+            return np.zeros(0), np.zeros(0, np.int64)
         cache = self.cache
         out = [cache.get(v) or self._add(v) for v in values.tolist()]
         decoded, bits = zip(*out)
@@ -266,7 +268,8 @@ class BatchTestbed:
 
         def transmit(name, mask, queued, values):
             """Frames of `name` queued at `queued` where `mask`: (decoded values, end times)."""
-            decoded, bits = self.q[name](np.where(mask, values, 0.0))
+            decoded, bits = np.zeros(B), np.zeros(B, np.int64)
+            decoded[mask], bits[mask] = self.q[name](values[mask])
             start = np.maximum(queued, busy)
             end = start + np.rint(bits * self.bit_us).astype(np.int64)
             busy[:] = np.where(mask, end, busy)
