@@ -1,0 +1,82 @@
+"""sim/batch.py: many runs in lockstep give the event simulator's logs, bit for bit, or refuse."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import pandas as pd
+import pytest
+
+from toolchain.localize.montecarlo import SCENARIOS, Evaluator, batches, plan
+from toolchain.sim import Attack, sampled, scenario, simulate
+from toolchain.sim.batch import Unsupported, simulate_batch, supports
+from toolchain.system import load_system, with_platform
+
+from .conftest import REPO
+
+CAL, MODEL = str(REPO / "generated" / "calibration.json"), str(REPO / "generated" / "model.json")
+DURATION = 30.0
+
+
+@pytest.fixture(scope="module")
+def evaluator():
+    return Evaluator("dc_motor", CAL, MODEL)
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_every_scenario_equals_the_event_simulator(evaluator, name):
+    """Windows, magnitudes, loads and seeds differ between the runs of a batch, as in a campaign;
+    each run's samples and ground truth equal the event simulator's exactly."""
+    specs = plan(3, 17, (name,), DURATION, evaluator.system)
+    scenarios = [evaluator.scenario_of(s) for s in specs]
+    logs = simulate_batch(evaluator.system, scenarios, DURATION, [s.seed for s in specs])
+    for spec, scen, log in zip(specs, scenarios, logs):
+        reference = sampled(simulate(evaluator.system, scen, DURATION, spec.seed))
+        pd.testing.assert_frame_equal(log.samples, reference.samples, check_exact=True)
+        assert log.t0 == reference.t0
+
+
+def test_first_sample_by_ids_sample_first_equals_too():
+    system = with_platform(load_system("dc_motor"), ["ids_sample=first"])
+    scen = scenario("S4", 20.0, attack_window=(7.0, 13.0), system=system)
+    log = simulate_batch(system, [scen, scen], 20.0, [1, 2])[1]
+    pd.testing.assert_frame_equal(log.samples, sampled(simulate(system, scen, 20.0, 2)).samples, check_exact=True)
+
+
+def test_records_are_those_of_runs_one_by_one(evaluator):
+    specs = plan(2, 5, ("S1", "S4", "S9", "S12"), 20.0, evaluator.system)
+    batched = [r for chunk in batches(specs) for r in evaluator.batch(chunk)]
+    assert json.dumps(batched) == json.dumps([evaluator(s) for s in specs])
+
+
+def test_batches_keep_one_scenario_and_feed_every_job():
+    specs = plan(10, 1, ("S2", "S3"), 20.0)
+    chunks = batches(specs, jobs=2)
+    assert [len(c) for c in chunks] == [5, 5, 5, 5]
+    assert all(len({s.scenario for s in c}) == 1 for c in chunks)
+    assert [s for c in chunks for s in c] == specs
+
+
+def test_other_platform_semantics_are_refused_and_fall_back():
+    """A platform the batch does not replay is simulated one by one, with the same records."""
+    system = with_platform(load_system("dc_motor"), ["actuator_apply=latest"])
+    assert "each_frame" in supports(system, scenario("S8", 20.0, system=system))
+    with pytest.raises(Unsupported):
+        simulate_batch(system, [scenario("S8", 20.0, system=system)], 20.0, [0])
+    ev = Evaluator("dc_motor", CAL, MODEL, ("actuator_apply=latest",))
+    specs = plan(1, 2, ("S8",), 20.0, ev.system)
+    assert ev.batch(specs) == [ev(specs[0])]
+
+
+def test_timing_outside_the_replayed_sequence_is_refused():
+    system = load_system("dc_motor")
+    base = scenario("S4", 20.0, attack_window=(7.0, 13.0), system=system)
+    off_grid = replace(base, attacks=(replace(base.attacks[0], start=7.0025),))  # between injection slots
+    with pytest.raises(Unsupported, match="grid"):
+        simulate_batch(system, [off_grid], 20.0, [0])
+    two = replace(base, attacks=base.attacks + (Attack("sensor_output", "speed", 8.0, 9.0),))
+    with pytest.raises(Unsupported, match="one attack"):
+        simulate_batch(system, [two], 20.0, [0])
+    with pytest.raises(Unsupported, match="one kind"):
+        simulate_batch(system, [base, scenario("S2", 20.0, system=system)], 20.0, [0, 1])
