@@ -1,9 +1,10 @@
 """Localization throughput: `make bench` (or `.venv/bin/python bench/localize.py`).
 
 Issue target: 13 scenarios x 200 runs x 60 s of simulated time in <= 30 s wall on 2 cores.
-Measured here on a sample of that campaign (every scenario, --runs per scenario, 60 s each),
-serially and on 2 processes, and extrapolated to the full campaign; the anchor is the target
-itself and real time (a hardware testbed runs 1 s per simulated second).
+Measured here: the whole campaign, as `idtool localize --runs 200 --jobs 2` runs it (lockstep
+batches of runs, sim/batch.py), and in the same run the path it replaced, each run through the
+event simulator one by one, on a sample of --sample runs per scenario, extrapolated. Real time
+(a hardware testbed: 1 s per simulated second) and the target are printed beside them.
 """
 
 from __future__ import annotations
@@ -16,31 +17,44 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from toolchain.localize.montecarlo import ATTACK_SCENARIOS, plan, run_all  # noqa: E402
+from toolchain.localize.montecarlo import ATTACK_SCENARIOS, Evaluator, plan, run_all  # noqa: E402
 from toolchain.system import load_system  # noqa: E402
 
-FULL_RUNS, DURATION, TARGET_S = 200, 60.0, 30.0
+FULL_RUNS, DURATION, TARGET_S, SCENARIO_COUNT = 200, 60.0, 30.0, 13
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=8, help="runs per scenario in the measured sample (spawning 2 workers costs about 2 s, so a small sample hides the second core)")
+    ap.add_argument("--runs", type=int, default=FULL_RUNS, help="runs per scenario of the measured campaign")
+    ap.add_argument("--sample", type=int, default=2, help="runs per scenario through the event simulator one by one")
+    ap.add_argument("--jobs", type=int, default=2)
     args = ap.parse_args()
-    specs = plan(args.runs, 0, ATTACK_SCENARIOS + ("S1",), DURATION, load_system("dc_motor"))[: 13 * args.runs]
+    system = load_system("dc_motor")
+    scenarios = ATTACK_SCENARIOS + ("S1",)
     cal, model = str(REPO / "generated" / "calibration.json"), str(REPO / "generated" / "model.json")
+    specs = plan(args.runs, 0, scenarios, DURATION, system)
     rows = []
-    for jobs in (1, 2):
-        t = time.perf_counter()
-        run_all(specs, "dc_motor", cal, model, jobs)
-        wall = time.perf_counter() - t
-        rate = len(specs) / wall
-        rows.append((f"idtool, {jobs} process{'es' if jobs > 1 else ''}", rate, 13 * FULL_RUNS / rate,
-                     len(specs) * DURATION / wall))
-    print(f"{'':28s} {'runs/s':>8s} {'13x200x60 s campaign':>22s} {'x real time':>12s}")
-    print(f"{'target (issue 5)':28s} {13 * FULL_RUNS / TARGET_S:8.1f} {TARGET_S:20.0f} s {13 * FULL_RUNS * DURATION / TARGET_S:12.0f}")
-    print(f"{'hardware testbed (real time)':28s} {1 / DURATION:8.3f} {13 * FULL_RUNS * DURATION:20.0f} s {1:12.0f}")
-    for name, rate, campaign, speed in rows:
-        print(f"{name:28s} {rate:8.2f} {campaign:20.0f} s {speed:12.0f}")
+
+    t = time.perf_counter()
+    run_all(specs, "dc_motor", cal, model, args.jobs)
+    wall = time.perf_counter() - t
+    rows.append((f"idtool, batches, {args.jobs} processes", len(specs) / wall, wall * SCENARIO_COUNT * FULL_RUNS / len(specs)))
+
+    sample = plan(args.sample, 0, scenarios, DURATION, system)
+    ev = Evaluator("dc_motor", cal, model)
+    t = time.perf_counter()
+    for spec in sample:
+        ev(spec)
+    rate = len(sample) / (time.perf_counter() - t)
+    rows.append(("event simulator one by one, 1 process", rate, SCENARIO_COUNT * FULL_RUNS / rate))
+
+    total = SCENARIO_COUNT * FULL_RUNS
+    print(f"{'':40s} {'runs/s':>8s} {'13x200x60 s campaign':>22s} {'x real time':>12s}")
+    print(f"{'target (issue 5)':40s} {total / TARGET_S:8.1f} {TARGET_S:20.0f} s {total * DURATION / TARGET_S:12.0f}")
+    print(f"{'hardware testbed (real time)':40s} {1 / DURATION:8.3f} {total * DURATION:20.0f} s {1:12.0f}")
+    for name, rate, campaign in rows:
+        print(f"{name:40s} {rate:8.1f} {campaign:20.1f} s {rate * DURATION:12.0f}")
+    print(f"(idtool measured on {len(specs)} runs of {DURATION:g} s; the one-by-one path on {len(sample)}, extrapolated)")
     return 0
 
 

@@ -8,7 +8,8 @@ from dataclasses import replace
 import pandas as pd
 import pytest
 
-from toolchain.localize.montecarlo import SCENARIOS, Evaluator, batches, plan
+from toolchain.localize import montecarlo
+from toolchain.localize.montecarlo import MIN_BATCH, SCENARIOS, Evaluator, batches, plan
 from toolchain.sim import Attack, sampled, scenario, simulate
 from toolchain.sim.batch import Unsupported, simulate_batch, supports
 from toolchain.system import load_system, with_platform
@@ -44,9 +45,12 @@ def test_first_sample_by_ids_sample_first_equals_too():
     pd.testing.assert_frame_equal(log.samples, sampled(simulate(system, scen, 20.0, 2)).samples, check_exact=True)
 
 
-def test_records_are_those_of_runs_one_by_one(evaluator):
-    specs = plan(2, 5, ("S1", "S4", "S9", "S12"), 20.0, evaluator.system)
+def test_records_are_those_of_runs_one_by_one(evaluator, monkeypatch):
+    simulated = []
+    monkeypatch.setattr(montecarlo, "simulate_batch", lambda *a: simulated.append(len(a[1])) or simulate_batch(*a))
+    specs = plan(MIN_BATCH, 5, ("S1", "S4", "S9", "S12"), 20.0, evaluator.system)
     batched = [r for chunk in batches(specs) for r in evaluator.batch(chunk)]
+    assert simulated == [MIN_BATCH] * 4  # every scenario went through the batch
     assert json.dumps(batched) == json.dumps([evaluator(s) for s in specs])
 
 
@@ -65,8 +69,8 @@ def test_other_platform_semantics_are_refused_and_fall_back():
     with pytest.raises(Unsupported):
         simulate_batch(system, [scenario("S8", 20.0, system=system)], 20.0, [0])
     ev = Evaluator("dc_motor", CAL, MODEL, ("actuator_apply=latest",))
-    specs = plan(1, 2, ("S8",), 20.0, ev.system)
-    assert ev.batch(specs) == [ev(specs[0])]
+    specs = plan(MIN_BATCH, 2, ("S8",), 10.0, ev.system)
+    assert ev.batch(specs) == [ev(s) for s in specs]
 
 
 def test_timing_outside_the_replayed_sequence_is_refused():

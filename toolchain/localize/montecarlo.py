@@ -34,6 +34,7 @@ RUN_DURATION = 30.0  # s
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 MAGNITUDE_SPREAD = 0.3  # attack magnitudes within +-30 % of the system's default (the DC motor: 7-13 %)
 BATCH_RUNS = 100  # runs simulated in lockstep: about 60 MB of plant noise and torque response
+MIN_BATCH = 8  # a lockstep period costs about what 4-6 runs' events do one by one: fewer go one by one
 LOAD_SPREAD = 0.25  # load magnitudes within +-25 % of S1's (the DC motor: 0.3-0.5 N m)
 
 
@@ -122,6 +123,8 @@ class Evaluator:
     def batch(self, specs: list[RunSpec]) -> list[dict]:
         """Records of runs of one scenario, simulated in lockstep (sim/batch.py) where the
         platform allows and one by one where not: the same records either way."""
+        if len(specs) < MIN_BATCH:
+            return [self(s) for s in specs]
         scenarios = [self.scenario_of(s) for s in specs]
         try:
             logs = simulate_batch(self.system, scenarios, specs[0].duration, [s.seed for s in specs])
