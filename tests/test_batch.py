@@ -57,9 +57,12 @@ def test_records_are_those_of_runs_one_by_one(evaluator, monkeypatch):
 def test_batches_keep_one_scenario_and_feed_every_job():
     specs = plan(10, 1, ("S2", "S3"), 20.0)
     chunks = batches(specs, jobs=2)
-    assert [len(c) for c in chunks] == [5, 5, 5, 5]
+    assert [len(c) for c in chunks] == [10, 10]
     assert all(len({s.scenario for s in c}) == 1 for c in chunks)
     assert [s for c in chunks for s in c] == specs
+    assert [len(c) for c in batches(plan(250, 1, ("S2",), 20.0), jobs=2)] == [84, 83, 83]
+    assert [len(c) for c in batches(plan(40, 1, ("S2",), 20.0), jobs=2)] == [20, 20]
+    assert [len(c) for c in batches(plan(12, 1, ("S2",), 20.0), jobs=2)] == [12]  # halves would go one by one
 
 
 def test_other_platform_semantics_are_refused_and_fall_back():

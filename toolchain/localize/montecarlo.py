@@ -233,19 +233,26 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
 
 
 def batches(specs: list[RunSpec], jobs: int = 1) -> list[list[RunSpec]]:
-    """Consecutive runs of one scenario and duration, at most BATCH_RUNS each (numpy's per-call
-    cost is shared by the runs of a batch), and at least one batch per job."""
+    """Consecutive runs of one scenario and duration in near-equal batches of at most
+    BATCH_RUNS (numpy's per-call cost is shared by the runs of a batch); the largest split
+    further while there are fewer batches than jobs."""
     groups: list[list[RunSpec]] = []
     for spec in specs:
         if groups and (groups[-1][0].scenario, groups[-1][0].duration) == (spec.scenario, spec.duration):
             groups[-1].append(spec)
         else:
             groups.append([spec])
-    out = []
-    for group in groups:
-        size = min(BATCH_RUNS, -(-len(group) // max(jobs, 1)))
-        out += [group[i:i + size] for i in range(0, len(group), size)]
+    out = [part for group in groups for part in _split(group, -(-len(group) // BATCH_RUNS))]
+    while len(out) < jobs and len(max(out, key=len)) >= 2 * MIN_BATCH:
+        largest = max(range(len(out)), key=lambda i: len(out[i]))
+        out[largest:largest + 1] = _split(out[largest], 2)
     return out
+
+
+def _split(runs: list[RunSpec], parts: int) -> list[list[RunSpec]]:
+    size, extra = divmod(len(runs), parts)
+    bounds = np.cumsum([0] + [size + (i < extra) for i in range(parts)])
+    return [runs[a:b] for a, b in zip(bounds[:-1], bounds[1:])]
 
 
 _EVALUATOR: Evaluator | None = None
