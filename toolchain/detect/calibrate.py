@@ -280,11 +280,18 @@ def saturating_residuals_batch(f: SteadyStateFilter, e: np.ndarray, u: np.ndarra
     saturated = np.zeros(runs, bool)
     out = np.empty((runs, n_samples))
     steady_gain = f.K[:, 0][None, :, None]
+    limited = (u <= lo) | (u >= hi)
+    any_limited = limited.any(axis=0)
     for k in range(n_samples):
         if k:
             x = np.matmul(A, x) + np.matmul(B, e[:, k - 1, :, None])
         pred = np.matmul(C, x)[:, 0] + np.matmul(D, e[:, k, :, None])[:, 0]
-        at_limit = (u[:, k] <= lo) | (u[:, k] >= hi)
+        if not any_limited[k] and not saturated.any() and (j < 0).all():  # every run steady: the common case
+            r = u[:, k] - pred
+            out[:, k] = r
+            x = x + steady_gain * r[:, None, None]
+            continue
+        at_limit = limited[:, k]
         back = ~at_limit & saturated
         if back.any() and schedule is None:
             schedule = resync_schedule(A, C, f.Q, float(f.R[0, 0]), sigma_ss)

@@ -129,12 +129,20 @@ def scheduled_residuals_batch(nominal: SteadyStateFilter, loaded_filter: SteadyS
     runs, n_samples = u.shape[:2]
     x = np.zeros((runs, A.shape[0], 1))
     out = np.empty((runs, n_samples, C.shape[0]))
+    some, every = loaded.any(axis=0), loaded.all(axis=0)
     for k in range(n_samples):
         if k:
             x = np.matmul(A, x) + np.matmul(B, u[:, k - 1, :, None])
         r = y[:, k, :, None] - np.matmul(C, x) - np.matmul(D, u[:, k, :, None])
-        x = x + np.matmul(gains[loaded[:, k].astype(int)], r)
-        out[:, k] = np.where(loaded[:, k, None], np.matmul(to_nominal, r)[:, :, 0], r[:, :, 0])
+        if not some[k]:  # every run in nominal context (the common case: no gather, no select)
+            x = x + np.matmul(nominal.K, r)
+            out[:, k] = r[:, :, 0]
+        elif every[k]:
+            x = x + np.matmul(loaded_filter.K, r)
+            out[:, k] = np.matmul(to_nominal, r)[:, :, 0]
+        else:
+            x = x + np.matmul(gains[loaded[:, k].astype(int)], r)
+            out[:, k] = np.where(loaded[:, k, None], np.matmul(to_nominal, r)[:, :, 0], r[:, :, 0])
     return out
 
 
