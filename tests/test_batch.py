@@ -38,11 +38,23 @@ def test_every_scenario_equals_the_event_simulator(evaluator, name):
         assert log.t0 == reference.t0
 
 
-def test_first_sample_by_ids_sample_first_equals_too():
-    system = with_platform(load_system("dc_motor"), ["ids_sample=first"])
-    scen = scenario("S4", 20.0, attack_window=(7.0, 13.0), system=system)
-    log = simulate_batch(system, [scen, scen], 20.0, [1, 2])[1]
-    pd.testing.assert_frame_equal(log.samples, sampled(simulate(system, scen, 20.0, 2)).samples, check_exact=True)
+PLATFORMS = [(f"controller_trigger={trigger}", f"actuator_apply={apply}", f"ids_sample={sample}")
+             for trigger in ("each_frame", "periodic_latest") for apply in ("each_frame", "latest")
+             for sample in ("last", "first")]
+
+
+@pytest.mark.parametrize("platform", PLATFORMS[1:], ids=lambda p: ",".join(v.split("=")[1] for v in p))
+def test_every_platform_semantics_equals_the_event_simulator(platform):
+    """How the ECUs consume duplicated frames decides what a masquerade does: each combination,
+    on the masquerades and an internal attack under load, equals the event simulator."""
+    system = with_platform(load_system("dc_motor"), list(platform))
+    for name in ("S4", "S9", "S13"):
+        scen = scenario(name, 20.0, attack_window=(7.0, 13.0), system=system)
+        other = scenario(name, 20.0, attack_window=(8.5, 12.0), magnitude=0.13, system=system)
+        logs = simulate_batch(system, [scen, other], 20.0, [1, 2])
+        for s, seed, log in zip((scen, other), (1, 2), logs):
+            reference = sampled(simulate(system, s, 20.0, seed)).samples
+            pd.testing.assert_frame_equal(log.samples, reference, check_exact=True)
 
 
 def test_records_are_those_of_runs_one_by_one(evaluator, monkeypatch):
@@ -65,13 +77,13 @@ def test_batches_keep_one_scenario_and_feed_every_job():
     assert [len(c) for c in batches(plan(12, 1, ("S2",), 20.0), jobs=2)] == [12]  # halves would go one by one
 
 
-def test_other_platform_semantics_are_refused_and_fall_back():
-    """A platform the batch does not replay is simulated one by one, with the same records."""
-    system = with_platform(load_system("dc_motor"), ["actuator_apply=latest"])
-    assert "each_frame" in supports(system, scenario("S8", 20.0, system=system))
+def test_a_platform_the_batch_does_not_replay_falls_back():
+    """A minimum command interval is simulated one by one, with the same records."""
+    system = with_platform(load_system("dc_motor"), ["actuator_min_interval=0.01"])
+    assert "minimum" in supports(system, scenario("S8", 20.0, system=system))
     with pytest.raises(Unsupported):
         simulate_batch(system, [scenario("S8", 20.0, system=system)], 20.0, [0])
-    ev = Evaluator("dc_motor", CAL, MODEL, ("actuator_apply=latest",))
+    ev = Evaluator("dc_motor", CAL, MODEL, ("actuator_min_interval=0.01",))
     specs = plan(MIN_BATCH, 2, ("S8",), 10.0, ev.system)
     assert ev.batch(specs) == [ev(s) for s in specs]
 

@@ -11,18 +11,20 @@ events, with only times and values differing between runs:
     + frame   actuator receives the command; 50 us later the H-bridge takes it
     t_k + j T/rate   (masquerade) an injected frame, and what it triggers as above
     t_k + 45 ms      setpoint for the next period
+    (with ECU timers: the PID at t_k + 2 ms on the latest values, the H-bridge at t_k + 4 ms)
 
 This module replays that sequence with numpy arrays over the runs: each event of the event
 simulator becomes one vectorized step, masked where a run does not have it (an injection outside
 its attack window), with the same floating-point operations in the same order. Its logs equal the
 event simulator's bit for bit (tests/test_batch.py: every scenario, samples and ground truth).
 
-What it supports (`supports`): the DC-motor testbed; controller_trigger = actuator_apply =
-"each_frame"; no actuator_min_interval; at most one attack, not active in the first period;
-a masquerade whose injection interval divides the period, starting and stopping on its grid.
-Where a run's timing leaves the sequence above (a frame still on the bus when another is
-queued, an injection slot overlapping the next), the batch raises `Unsupported` rather than
-guess, and the caller falls back to the event simulator.
+What it supports (`supports`): the DC-motor testbed under every controller_trigger,
+actuator_apply and ids_sample (an ECU on its own timer is one more slot of the period); no
+actuator_min_interval; at most one attack, not active in the first period; a masquerade whose
+injection interval divides the period, starting and stopping on its grid. Where a run's timing
+leaves the sequence above (a frame still on the bus when another is queued, an injection slot
+overlapping the next, a timer at the instant of another event), the batch raises `Unsupported`
+rather than guess, and the caller falls back to the event simulator.
 """
 
 from __future__ import annotations
@@ -51,8 +53,6 @@ def supports(system: SystemDescription, scenario: Scenario) -> str | None:
     if system.simulator.get("model") != "dc_motor":
         return "only the DC-motor testbed has a batch simulator"
     p = system.platform
-    if p.controller_trigger != "each_frame" or p.actuator_apply != "each_frame":
-        return "the batch replays controller_trigger = actuator_apply = \"each_frame\" only"
     if p.actuator_min_interval > 0:
         return "the batch does not model the actuator's minimum command interval"
     if scenario.mode != "closed_loop":
@@ -265,6 +265,9 @@ class BatchTestbed:
         frames: dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {n: [] for n in self.q}
         truth = {c: np.zeros((self.n, B)) for c in ("true_speed", "true_count", "true_current", "true_pwm", "true_load")}
         always = np.ones(B, bool)
+        each_frame = self.system.platform.controller_trigger == "each_frame"
+        apply_latest = self.system.platform.actuator_apply == "latest"
+        latest = np.full(B, np.nan)  # the command an actuator with its own timer applies next
 
         def transmit(name, mask, queued, values):
             """Frames of `name` queued at `queued` where `mask`: (decoded values, end times)."""
@@ -290,10 +293,23 @@ class BatchTestbed:
             last_event[:] = np.where(mask, t, last_event)
 
         def actuate(mask, received, end):
-            """The actuator: every command received, attacked and rounded, 50 us later."""
+            """The actuator: every command received, attacked and rounded, applied 50 us later
+            or, on its own timer, kept as the latest."""
             command = self._attacked("actuator_input", self.command, received, end)
             value = np.clip(np.round(command), lo, hi).astype(float)
-            apply_pwm(mask, end + p.actuator_latency_us, value)
+            if apply_latest:
+                latest[:] = np.where(mask, value, latest)
+                last_event[:] = np.where(mask, np.maximum(last_event, end), last_event)
+            else:
+                apply_pwm(mask, end + p.actuator_latency_us, value)
+
+        def send_command(mask, t):
+            """The PID runs at t and its command goes on the bus to the actuator."""
+            command = compute(mask, t)
+            received, end = transmit(self.command, mask, t, command)
+            if masq_command:
+                last_genuine[:] = np.where(mask, received, last_genuine)
+            actuate(mask, received, end)
 
         def compute(mask, t):
             """The PID, where `mask`, at t: returns the command it sends."""
@@ -317,13 +333,8 @@ class BatchTestbed:
                 raise Unsupported("a command queued while another ECU's frame is on the bus")
             for m, t in zip(compute_order, times):
                 m = m & mask
-                if not m.any():
-                    continue
-                command = compute(m, t)
-                received, end = transmit(self.command, m, t, command)
-                if masq_command:
-                    last_genuine[:] = np.where(m, received, last_genuine)
-                actuate(m, received, end)
+                if m.any():
+                    send_command(m, t)
 
         for k in range(self.n):
             t_k = k * T
@@ -380,21 +391,36 @@ class BatchTestbed:
             transmit(self.context, always, tk, raw)
             if k == 0:
                 sp, sp_end = transmit(self.setpoint_signal, always, tk, self.setpoints[0])
-                if (sp_end >= first_end + p.controller_compute_us).any():
+                first_run = first_end + p.controller_compute_us if each_frame else t_k + p.controller_phase_us
+                if (sp_end >= first_run).any():
                     raise Unsupported("the first setpoint arrives after the first PID run")
                 setpoint = sp
-            if (last_end >= first_end + p.controller_compute_us).any():
-                raise Unsupported("a speed frame arrives after the PID run it would feed")
-            controller_round(always, speed_ends, speed_masks)
+            if each_frame:
+                if (last_end >= first_end + p.controller_compute_us).any():
+                    raise Unsupported("a speed frame arrives after the PID run it would feed")
+                controller_round(always, speed_ends, speed_masks)
 
-            # masquerade slots within the period, then the setpoint for the next one
+            # masquerade slots within the period, the ECUs' own timers, then the setpoint for the next one
             phases = range(self.interval_us, T, self.interval_us) if masq else ()
             setpoint_phase = p.setpoint_phase_us if k + 1 < self.n else None
-            slots = sorted(set(phases) | ({setpoint_phase} if setpoint_phase is not None else set()))
+            timers = {}
+            if not each_frame:
+                timers[p.controller_phase_us] = "controller"
+            if apply_latest:
+                timers[p.actuator_phase_us] = "actuator"
+            if len(timers) < (not each_frame) + apply_latest or set(timers) & (set(phases) | {p.setpoint_phase_us, 0}):
+                raise Unsupported("an ECU's timer coincides with another event of the period")
+            slots = sorted(set(phases) | set(timers) | ({setpoint_phase} if setpoint_phase is not None else set()))
             for phase in slots:
                 t = t_k + phase
                 if (last_event >= t).any() or (busy > t).any():
                     raise Unsupported("a slot of the period overlaps the next")
+                if timers.get(phase) == "controller":
+                    send_command(always, t)
+                    continue
+                if timers.get(phase) == "actuator":
+                    apply_pwm(~np.isnan(latest), np.full(B, t, np.int64), latest)
+                    continue
                 tv = np.full(B, t, np.int64)
                 inject = (self.inj_start <= t) & (t < self.inj_stop) if masq and phase in phases else np.zeros(B, bool)
                 injected = self._apply(last_genuine) if inject.any() else None
@@ -415,10 +441,11 @@ class BatchTestbed:
                 got = self._attacked("controller_input", self.speed, decoded_i, end_i)
                 measured = np.where(inject, got, measured)
                 if sp_end is not None:
-                    if (inject & (sp_end >= end_i + p.controller_compute_us)).any():
+                    if each_frame and (inject & (sp_end >= end_i + p.controller_compute_us)).any():
                         raise Unsupported("a setpoint arrives after the PID run it would feed")
                     setpoint = sp
-                controller_round(inject, [end_i], [inject])
+                if each_frame:
+                    controller_round(inject, [end_i], [inject])
             if (last_event >= t_k + T).any():
                 raise Unsupported("a command applied after the period's end")
 
