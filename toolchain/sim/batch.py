@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from scipy.signal import lfilter
 
 from ..can_codec import SignalCodec
 from ..logs import GUARD, SampledLog
@@ -87,29 +88,29 @@ class _Quantizer:
 class _Motors:
     """DCMotor (plant.py) for B runs: the same modal arithmetic, element for element."""
 
-    def __init__(self, params: MotorParameters, step_us: int, cell_torque: np.ndarray, read_cells: np.ndarray):
-        from scipy.signal import lfilter
-
+    def __init__(self, params: MotorParameters, step_us: int, runs: int, n_cells: int, read_cells: np.ndarray):
         lam, V, b_voltage, b_torque = modal_form(params)
         self.lam, self.V, self._b_voltage, self._b_torque = lam, V, b_voltage, b_torque
-        self.step_us = step_us
-        h = step_us * 1e-6
-        a, g = np.exp(lam * h), h * _phi1(lam * h) * b_torque
-        runs, n_cells = cell_torque.shape
-        self.n_cells = n_cells
+        self.step_us, self.n_cells = step_us, n_cells
         # the torque response only where the plant is read (at whole cells: every sample instant)
         self.read_cells = read_cells
         self._q_torque = np.zeros((runs, len(read_cells), len(lam)), lam.dtype)
-        for r in range(runs):
-            torque = cell_torque[r].astype(lam.dtype)
-            for i in range(len(lam)):
-                q = np.zeros(n_cells + 1, lam.dtype)
-                q[1:] = lfilter([g[i]], [1.0, -a[i]], torque)
-                self._q_torque[r, :, i] = q[read_cells]
-        self._torque_at_read = cell_torque[:, np.minimum(read_cells, n_cells - 1)]
+        self._torque_at_read = np.zeros((runs, len(read_cells)))
         self._q_voltage = np.zeros((runs, len(lam)), lam.dtype)
         self._t_us = np.zeros(runs, np.int64)
         self._voltage = np.zeros(runs)
+
+    def set_torque(self, run: int, cell_torque: np.ndarray) -> None:
+        """Run `run`'s torque (load plus ripple) per integration step, filtered per mode as
+        DCMotor does; only its values at the reads are kept."""
+        lam, h = self.lam, self.step_us * 1e-6
+        a, g = np.exp(lam * h), h * _phi1(lam * h) * self._b_torque
+        torque = cell_torque.astype(lam.dtype)
+        for i in range(len(lam)):
+            q = np.zeros(self.n_cells + 1, lam.dtype)
+            q[1:] = lfilter([g[i]], [1.0, -a[i]], torque)
+            self._q_torque[run, :, i] = q[self.read_cells]
+        self._torque_at_read[run] = cell_torque[np.minimum(self.read_cells, self.n_cells - 1)]
 
     def _propagator(self, dt_us: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         dt = dt_us * 1e-6
@@ -176,22 +177,24 @@ class BatchTestbed:
         if self.period_us % step:
             raise Unsupported("sample instants off the integration grid")
         read_cells = np.arange(self.n) * (self.period_us // step)
-        torque, self.load_energy, self.cell_load = [], [], []
+        self.motors = _Motors(p.motor, step, self.runs, n_cells, read_cells)
+        # the load's integral at each sample instant and the run's end (Testbed._load_integral)
+        edges = np.append(np.arange(self.n) * self.period_us, self.end_us)
+        edge_cells = np.minimum(edges // step, n_cells - 1)
+        self.load_integral = np.zeros((self.runs, self.n + 1))
         self.noise, self.setpoints = [], []
-        for scen, seed in zip(scenarios, seeds):
+        for r, (scen, seed) in enumerate(zip(scenarios, seeds)):
             streams = np.random.SeedSequence(seed).spawn(4)
             rng_plant, rng_current, rng_setpoint, _ = (np.random.default_rng(s) for s in streams)
             load = scen.load_torque(cell_starts)
             ripple = p.motor.torque_noise_std * rng_plant.standard_normal(n_cells)
-            torque.append(load + ripple)
-            self.cell_load.append(load)
-            self.load_energy.append(np.concatenate([[0.0], np.cumsum(load * step)]))
+            self.motors.set_torque(r, load + ripple)
+            energy = np.concatenate([[0.0], np.cumsum(load * step)])
+            self.load_integral[r] = energy[edge_cells] + load[edge_cells] * (edges - edge_cells * step)
             self.noise.append(rng_current.standard_normal(self.n))
             self.setpoints.append(step_profile(scen.setpoints or random_setpoints(duration, rng_setpoint),
                                                self.n, system.sample_time))
         self.noise, self.setpoints = np.array(self.noise).T, np.array(self.setpoints).T  # (n, B)
-        self.cell_load, self.load_energy = np.array(self.cell_load), np.array(self.load_energy)
-        self.motors = _Motors(p.motor, step, np.array(torque), read_cells)
 
         attacks = [s.attacks[0] if s.attacks else None for s in scenarios]
         self.attack = attacks[0]
@@ -458,15 +461,9 @@ class BatchTestbed:
         """Testbed._close_window for every run: the mean PWM and load of sample k's period."""
         span = np.maximum(t_us - window_start, 1)
         truth["true_pwm"][k] = (pwm_integral + pwm * (t_us - pwm_since)) / span
-        truth["true_load"][k] = (self._load_integral(t_us) - self._load_integral(window_start)) / span
+        truth["true_load"][k] = (self.load_integral[:, k + 1] - self.load_integral[:, k]) / span
         pwm_integral[:] = 0.0
         pwm_since[:] = t_us
-
-    def _load_integral(self, t_us: np.ndarray) -> np.ndarray:
-        step = self.profile.step_us
-        cell = np.minimum(t_us // step, self.cell_load.shape[1] - 1)
-        rows = np.arange(self.runs)
-        return self.load_energy[rows, cell] + self.cell_load[rows, cell] * (t_us - cell * step)
 
     def _log(self, r: int, frames, truth) -> SampledLog:
         """Run r's log as `sampled(simulate(...))` gives it (logs.frames_to_samples' windows)."""
