@@ -33,7 +33,7 @@ AFTERMATH = 40  # samples after an attack ends whose alarms are its consequence,
 RUN_DURATION = 30.0  # s
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 MAGNITUDE_SPREAD = 0.3  # attack magnitudes within +-30 % of the system's default (the DC motor: 7-13 %)
-BATCH_RUNS = 100  # runs simulated in lockstep (a batch of 100 runs of 60 s holds some 30 MB)
+BATCH_RUNS = 100  # runs simulated in lockstep (a campaign worker peaks at 280 MB with 60 s runs)
 MIN_BATCH = 8  # a lockstep period costs about what 4-6 runs' events do one by one: fewer go one by one
 LOAD_SPREAD = 0.25  # load magnitudes within +-25 % of S1's (the DC motor: 0.3-0.5 N m)
 
