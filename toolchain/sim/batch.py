@@ -171,6 +171,29 @@ class BatchTestbed:
         if ids != sorted(ids) or len(set(ids)) < 4:
             raise Unsupported("the batch assumes ids ordered speed < command < context < setpoint")
 
+        attacks = [s.attacks[0] if s.attacks else None for s in scenarios]
+        self.attack = attacks[0]
+        self.inj_start = self.inj_stop = np.zeros(self.runs, np.int64)  # no injection
+        self.interval_us = self.period_us
+        if self.attack is not None:
+            self.a_start = np.array([a.start for a in attacks])
+            self.a_stop = np.array([a.stop for a in attacks])
+            self.a_magnitude = np.array([a.magnitude for a in attacks])
+            if self.attack.point == "masquerade":
+                rates = {a.rate or system.platform.injection_rate for a in attacks}
+                if len(rates) != 1:
+                    raise Unsupported("one injection rate per batch")
+                self.interval_us = max(1, int(round(self.period_us / rates.pop())))
+                self.inj_start = np.array([int(round(a.start * 1e6)) for a in attacks])
+                self.inj_stop = np.array([int(round(a.stop * 1e6)) for a in attacks])
+                if self.period_us % self.interval_us or (self.inj_start % self.interval_us).any() \
+                        or (self.inj_stop % self.interval_us).any():
+                    raise Unsupported("injections off a grid that divides the period")
+                if (self.inj_start < self.period_us).any():
+                    raise Unsupported("an injection in the first period")
+            elif (self.a_start < 2 * system.sample_time).any():
+                raise Unsupported("an attack in the first periods")
+
         step = p.step_us
         n_cells = -(-self.end_us // step)
         cell_starts = np.arange(n_cells) * step * 1e-6
@@ -195,29 +218,6 @@ class BatchTestbed:
             self.setpoints.append(step_profile(scen.setpoints or random_setpoints(duration, rng_setpoint),
                                                self.n, system.sample_time))
         self.noise, self.setpoints = np.array(self.noise).T, np.array(self.setpoints).T  # (n, B)
-
-        attacks = [s.attacks[0] if s.attacks else None for s in scenarios]
-        self.attack = attacks[0]
-        self.inj_start = self.inj_stop = np.zeros(self.runs, np.int64)  # no injection
-        self.interval_us = self.period_us
-        if self.attack is not None:
-            self.a_start = np.array([a.start for a in attacks])
-            self.a_stop = np.array([a.stop for a in attacks])
-            self.a_magnitude = np.array([a.magnitude for a in attacks])
-            if self.attack.point == "masquerade":
-                rates = {a.rate or system.platform.injection_rate for a in attacks}
-                if len(rates) != 1:
-                    raise Unsupported("one injection rate per batch")
-                self.interval_us = max(1, int(round(self.period_us / rates.pop())))
-                self.inj_start = np.array([int(round(a.start * 1e6)) for a in attacks])
-                self.inj_stop = np.array([int(round(a.stop * 1e6)) for a in attacks])
-                if self.period_us % self.interval_us or (self.inj_start % self.interval_us).any() \
-                        or (self.inj_stop % self.interval_us).any():
-                    raise Unsupported("injections off a grid that divides the period")
-                if (self.inj_start < self.period_us).any():
-                    raise Unsupported("an injection in the first period")
-            elif (self.a_start < 2 * system.sample_time).any():
-                raise Unsupported("an attack in the first periods")
 
     # --- attacks ------------------------------------------------------------------------------
     def _active(self, point: str, signal: str, t_us) -> np.ndarray:
