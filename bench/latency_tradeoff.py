@@ -23,6 +23,8 @@ from toolchain.detect import calibrate as calibration  # noqa: E402
 from toolchain.localize import localize  # noqa: E402
 from toolchain.system import load_system  # noqa: E402
 
+from quality import worst  # noqa: E402  (bench/quality.py)
+
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -42,15 +44,11 @@ def main() -> int:
             cal = Path(tmp) / f"calibration-{lead}.json"
             cal.write_bytes(calibration.calibrate(system, model, nominal, load, 1e-6, 0).to_json_bytes())
             result = localize(system, "dc_motor", str(cal), model, args.runs, 0, args.jobs)
-            q = result["quality"]["scenarios"]
-            attacks = {k: v for k, v in q.items() if k not in ("nominal", "S1")}
-            fa = max(v["false_alarms_per_hour"] for v in attacks.values())
-            worst = min(attacks.items(), key=lambda kv: kv[1]["detection_rate"])
-            delays = [v["delay_median"] for v in attacks.values() if v["delay_median"] is not None]
-            local = min(attacks.items(), key=lambda kv: kv[1]["localization_accuracy"] or 0)
-            print(f"{lead:4d} {q['S1']['false_alarms_per_hour']:8.1f} {fa:13.1f} max "
-                  f"{worst[1]['detection_rate']:11.0%} {worst[0]:>4s} {min(delays):9.0f} - {max(delays):<9.0f}"
-                  f" {local[1]['localization_accuracy']:11.0%} {local[0]:>4s}")
+            w = worst(result["quality"])
+            (det_name, det), (loc_name, loc), (d_lo, d_hi) = w["detection_rate"], w["localization_accuracy"], w["delays"]
+            s1 = result["quality"]["scenarios"]["S1"]["false_alarms_per_hour"]
+            print(f"{lead:4d} {s1:8.1f} {w['false_alarms_per_hour']:13.1f} max {det:11.0%} {det_name:>4s} "
+                  f"{d_lo:9.0f} - {d_hi:<9.0f} {loc:11.0%} {loc_name:>4s}")
     return 0
 
 

@@ -22,6 +22,8 @@ sys.path.insert(0, str(REPO))
 from toolchain.localize import localize  # noqa: E402
 from toolchain.system import load_system  # noqa: E402
 
+from quality import worst  # noqa: E402  (bench/quality.py)
+
 COMBINATIONS = [(trigger, apply, sample) for trigger in ("each_frame", "periodic_latest")
                 for apply in ("each_frame", "latest") for sample in ("last", "first")]
 
@@ -41,14 +43,11 @@ def main() -> int:
         result = localize(system, "dc_motor", cal, model, args.runs, 0, args.jobs, platform=platform)
         wall = time.perf_counter() - t
         agrees = [c["agrees"] for c in result["paper_table_ii"]]
-        q = result["quality"]["scenarios"]
-        attacks = {k: v for k, v in q.items() if k not in ("nominal", "S1")}
-        det = min(attacks.items(), key=lambda kv: kv[1]["detection_rate"])
-        loc = min(attacks.items(), key=lambda kv: kv[1]["localization_accuracy"] or 0)
+        w = worst(result["quality"])
+        (det_name, det), (loc_name, loc) = w["detection_rate"], w["localization_accuracy"]
         which = "".join("x" if a else "." for a in agrees)
         print(f"{trigger:18s} {apply:14s} {sample:10s} {sum(agrees):6d} of {len(agrees)} {which:>22s} "
-              f"{det[1]['detection_rate']:10.0%} {det[0]:>5s} {loc[1]['localization_accuracy'] or 0:10.0%} {loc[0]:>5s}"
-              f" {wall:6.1f}s")
+              f"{det:10.0%} {det_name:>5s} {loc:10.0%} {loc_name:>5s} {wall:6.1f}s")
     return 0
 
 
