@@ -280,18 +280,18 @@ def saturating_residuals_batch(f: SteadyStateFilter, e: np.ndarray, u: np.ndarra
     saturated = np.zeros(runs, bool)
     out = np.empty((runs, n_samples))
     steady_gain = f.K[:, 0][None, :, None]
-    limited = (u <= lo) | (u >= hi)
-    any_limited = limited.any(axis=0)
+    limited = ((u <= lo) | (u >= hi)).any(axis=0).tolist()
+    all_steady = True  # no run saturated or resynchronizing: the common case, without masks
     for k in range(n_samples):
         if k:
             x = np.matmul(A, x) + np.matmul(B, e[:, k - 1, :, None])
         pred = np.matmul(C, x)[:, 0] + np.matmul(D, e[:, k, :, None])[:, 0]
-        if not any_limited[k] and not saturated.any() and (j < 0).all():  # every run steady: the common case
+        if all_steady and not limited[k]:
             r = u[:, k] - pred
             out[:, k] = r
             x = x + steady_gain * r[:, None, None]
             continue
-        at_limit = limited[:, k]
+        at_limit = (u[:, k] <= lo) | (u[:, k] >= hi)
         back = ~at_limit & saturated
         if back.any() and schedule is None:
             schedule = resync_schedule(A, C, f.Q, float(f.R[0, 0]), sigma_ss)
@@ -311,6 +311,7 @@ def saturating_residuals_batch(f: SteadyStateFilter, e: np.ndarray, u: np.ndarra
             out[:, k] = r
         x = np.where(at_limit[:, None, None], x, x + gain * r[:, None, None])
         out[:, k] = np.where(at_limit, u[:, k] - np.minimum(np.maximum(pred, lo), hi), out[:, k])
+        all_steady = not saturated.any() and bool((j < 0).all())
     return out[:, :, None]
 
 
