@@ -339,6 +339,18 @@ class BatchTestbed:
                 if m.any():
                     send_command(m, t)
 
+        # the slots of a period after its first frames: injections, the ECUs' own timers, the setpoint
+        phases = set(range(self.interval_us, T, self.interval_us)) if masq else set()
+        timers = {}
+        if not each_frame:
+            timers[p.controller_phase_us] = "controller"
+        if apply_latest:
+            timers[p.actuator_phase_us] = "actuator"
+        if len(timers) < (not each_frame) + apply_latest or set(timers) & (phases | {p.setpoint_phase_us, 0}):
+            raise Unsupported("an ECU's timer coincides with another event of the period")
+        last_slots = sorted(phases | set(timers))  # the last period sends no setpoint
+        slots = sorted(phases | set(timers) | {p.setpoint_phase_us})
+
         for k in range(self.n):
             t_k = k * T
             last_event[:] = t_k
@@ -367,7 +379,6 @@ class BatchTestbed:
             injected = self._apply(last_genuine) if masq else None
 
             # the period's first frames, back to back, lowest id first (equal ids: queueing order)
-            speed_ends, speed_masks = [], []
             if masq_speed:
                 # the first injection is queued before the sensor's frame, later ones after it
                 decoded_i1, end_i1 = transmit(self.speed, first, tk, injected)
@@ -404,17 +415,8 @@ class BatchTestbed:
                 controller_round(always, speed_ends, speed_masks)
 
             # masquerade slots within the period, the ECUs' own timers, then the setpoint for the next one
-            phases = range(self.interval_us, T, self.interval_us) if masq else ()
             setpoint_phase = p.setpoint_phase_us if k + 1 < self.n else None
-            timers = {}
-            if not each_frame:
-                timers[p.controller_phase_us] = "controller"
-            if apply_latest:
-                timers[p.actuator_phase_us] = "actuator"
-            if len(timers) < (not each_frame) + apply_latest or set(timers) & (set(phases) | {p.setpoint_phase_us, 0}):
-                raise Unsupported("an ECU's timer coincides with another event of the period")
-            slots = sorted(set(phases) | set(timers) | ({setpoint_phase} if setpoint_phase is not None else set()))
-            for phase in slots:
+            for phase in slots if setpoint_phase is not None else last_slots:
                 t = t_k + phase
                 if (last_event >= t).any() or (busy > t).any():
                     raise Unsupported("a slot of the period overlaps the next")
