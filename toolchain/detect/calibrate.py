@@ -433,23 +433,29 @@ def context_of(system: SystemDescription, model_data: dict, table) -> np.ndarray
 def _loop_data(system, model: StateSpaceModel, logs: list[SampledLog], model_data: dict) -> LoopData:
     out = LoopData([], [], [])
     for log in logs:
-        t = log.samples
-        needed = set(model.inputs) | set(model.outputs)
-        missing = needed - set(t.columns)
-        if system.roles.context and system.roles.context[0] not in t.columns:
-            missing.add(system.roles.context[0])
-        if missing:
-            raise InputError(log.source, f"log lacks signal {sorted(missing)[0]!r} that the model of "
-                                         f"{', '.join(model.outputs)} needs (a log of another system?)")
-        if model.input_transform == "error":
-            u = (t[model.inputs[0]] - t[model.inputs[1]]).to_numpy(float)
-        else:
-            u = t[model.inputs[0]].to_numpy(float) if len(model.inputs) == 1 else t[model.inputs].to_numpy(float)
-        y = t[model.outputs[0]].to_numpy(float) if len(model.outputs) == 1 else t[model.outputs].to_numpy(float)
+        u, y = loop_signals(system, model, log)
         out.u.append(u)
         out.y.append(y)
-        out.c.append(context_of(system, model_data, t))
+        out.c.append(context_of(system, model_data, log.samples))
     return out
+
+
+def loop_signals(system, model: StateSpaceModel, log: SampledLog) -> tuple[np.ndarray, np.ndarray]:
+    """A log's (u, y) for a loop's model: what its detector reads from the bus."""
+    t = log.samples
+    needed = set(model.inputs) | set(model.outputs)
+    missing = needed - set(t.columns)
+    if system.roles.context and system.roles.context[0] not in t.columns:
+        missing.add(system.roles.context[0])
+    if missing:
+        raise InputError(log.source, f"log lacks signal {sorted(missing)[0]!r} that the model of "
+                                     f"{', '.join(model.outputs)} needs (a log of another system?)")
+    if model.input_transform == "error":
+        u = (t[model.inputs[0]] - t[model.inputs[1]]).to_numpy(float)
+    else:
+        u = t[model.inputs[0]].to_numpy(float) if len(model.inputs) == 1 else t[model.inputs].to_numpy(float)
+    y = t[model.outputs[0]].to_numpy(float) if len(model.outputs) == 1 else t[model.outputs].to_numpy(float)
+    return u, y
 
 
 def _powers(det: Detector, data: LoopData) -> tuple[np.ndarray, np.ndarray | None]:

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from ..detect.calibrate import Detector, context_of, load_detectors, load_model, loop_data, warmup_samples
+from ..detect.calibrate import Detector, context_of, load_detectors, load_model, loop_signals, warmup_samples
 from ..detect.kalman import steady_state
 from ..logs import SampledLog
 from ..sim import sampled, scenario, simulate
@@ -140,22 +140,21 @@ class Evaluator:
         """What the IDS observes in each log, the detectors run over all logs at once."""
         if len({len(log.samples) for log in logs}) > 1:
             return [r for spec, log in zip(specs, logs) for r in self.records([spec], [log])]
-        flags = {}
-        for name, det in self.detectors.items():
-            data = [loop_data(self.system, det, log, self.model_data) for log in logs]
-            flags[name] = det.alarms_batch([d.u[0] for d in data], [d.y[0] for d in data], [d.c[0] for d in data])
+        contexts = [context_of(self.system, self.model_data, log.samples) for log in logs]
+        signals = {name: [loop_signals(self.system, det.model, log) for log in logs]
+                   for name, det in self.detectors.items()}
+        flags = {name: det.alarms_batch([u for u, _ in signals[name]], [y for _, y in signals[name]], contexts)
+                 for name, det in self.detectors.items()}
         latency = max(det.schedule_lead for det in self.detectors.values())
-        plant = self.baseline.name
+        plant = self.baseline.name  # the baseline reads the plant loop's signals
         out = []
         for i, (spec, log) in enumerate(zip(specs, logs)):
-            n = len(log.samples)
+            n, c = len(log.samples), contexts[i]
             run_flags = {name: f[i] for name, f in flags.items()}
             for f in run_flags.values():
                 f[:self.warmup] = False
-            d = loop_data(self.system, self.baseline, log, self.model_data)
-            flags_base = self.baseline.alarms(d.u[0], d.y[0], None)
+            flags_base = self.baseline.alarms(*signals[plant][i], None)
             flags_base[:self.warmup] = False
-            c = context_of(self.system, self.model_data, log.samples)
             attacked = log.samples["true_attack"].to_numpy() == 1
             record = {"spec": asdict(spec), **truth(self.system, spec.scenario), "samples": n,
                       "plant_loop": plant}
