@@ -4,16 +4,14 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections import Counter
 from pathlib import Path
 
 from ..artifacts import AtomicOutputs
 from ..errors import InputError
 from ..localize import localize, to_csv, to_json_bytes, to_markdown
-from ..localize.montecarlo import MIN_BATCH
 from ..progress import Progress
-from ..sim import scenario
-from ..sim.batch import supports
-from ..system import load_system, with_platform
+from ..system import load_system
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -45,9 +43,9 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise InputError("--jobs", f"must be at least 1, got {args.jobs}")
     system = load_system(args.system)
-    started = time.perf_counter()
+    started, how = time.perf_counter(), Counter()
     result = localize(system, args.system, args.calibration, args.model, args.runs, args.seed, args.jobs,
-                      platform=tuple(args.platform), progress=Progress("localize: Monte Carlo runs"))
+                      platform=tuple(args.platform), progress=Progress("localize: Monte Carlo runs"), how=how)
     wall = time.perf_counter() - started
     markdown = to_markdown(result)
     with AtomicOutputs() as out:
@@ -55,11 +53,8 @@ def run(args: argparse.Namespace) -> int:
         out.write_bytes(out_path.with_suffix(".md"), markdown.encode())
         out.write_bytes(out_path.with_suffix(".csv"), to_csv(result).encode())
     print(markdown)
-    runs = len(result["quality"]["scenarios"]) * args.runs
-    why = supports(with_platform(system, list(args.platform)), scenario("S4", system=system))
-    if why is None and args.runs < MIN_BATCH:
-        why = f"fewer than {MIN_BATCH} runs per scenario"
-    how = "in lockstep batches" if why is None else f"one by one: {why}"
-    print(f"{runs} runs in {wall:.1f} s ({runs / wall:.1f} runs/s on {args.jobs} process{'es' if args.jobs > 1 else ''}, {how})")
+    runs = sum(how.values())
+    ways = "; ".join(way if n == runs else f"{n} {way}" for way, n in sorted(how.items()))
+    print(f"{runs} runs in {wall:.1f} s ({runs / wall:.1f} runs/s on {args.jobs} process{'es' if args.jobs > 1 else ''}, {ways})")
     print(f"wrote {out_path}, {out_path.with_suffix('.md')}, {out_path.with_suffix('.csv')}")
     return 0

@@ -22,15 +22,16 @@ from .table import PAPER_COLUMNS, compare_with_paper, derive, paper_claims, qual
 
 def localize(system: SystemDescription, system_arg: str, calibration: str, model: str, runs: int, seed: int,
              jobs: int = 1, scenarios: tuple[str, ...] = SCENARIOS, duration: float | None = None,
-             platform: tuple[str, ...] = (), progress=None) -> dict:
+             platform: tuple[str, ...] = (), progress=None, how=None) -> dict:
     """`platform`: KEY=VALUE changes of the platform semantics (system.with_platform); the
-    calibration stays the one given (it describes the physics, not how frames are consumed)."""
+    calibration stays the one given (it describes the physics, not how frames are consumed).
+    `how` (a Counter), if given, counts how the runs were simulated (montecarlo.run_all)."""
     if runs < 2:
         raise InputError("--runs", f"need at least 2 runs per scenario (one builds the table, one is held out), got {runs}")
     load_detectors(calibration, system, load_model(model, system))  # bad input fails here, before any run
     specs = plan(runs, seed, scenarios, RUN_DURATION if duration is None else duration, system)
     system = with_platform(system, list(platform))
-    records = run_all(specs, system_arg, calibration, model, jobs, tuple(platform), progress)
+    records = run_all(specs, system_arg, calibration, model, jobs, tuple(platform), progress, how)
     table = derive(records, system)
     return {"system": system.name, **table, "pattern_window_samples": PATTERN_WINDOW,
             "quality": quality(records, table, system), "paper_table_ii": compare_with_paper(table, system),

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing
+from collections import Counter
 import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
@@ -26,7 +27,7 @@ from ..detect.calibrate import Detector, context_of, load_detectors, load_model,
 from ..detect.kalman import steady_state
 from ..logs import SampledLog
 from ..sim import sampled, scenario, simulate
-from ..sim.batch import Unsupported, simulate_batch
+from ..sim.batch import Unsupported, simulate_batch, supports
 from ..sim.scenarios import LoadEpisode, default_magnitude, scenario_defaults
 from ..system import SystemDescription, load_system, with_platform
 
@@ -39,6 +40,7 @@ BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THR
 MAGNITUDE_SPREAD = 0.3  # attack magnitudes within +-30 % of the system's default (the DC motor: 7-13 %)
 BATCH_RUNS = 100  # runs simulated in lockstep (a campaign worker peaks at 280 MB with 60 s runs)
 MIN_BATCH = 8  # a lockstep period costs about what 4-6 runs' events do one by one: fewer go one by one
+SIMULATED_IN_LOCKSTEP = "in lockstep batches"
 LOAD_SPREAD = 0.25  # load magnitudes within +-25 % of S1's (the DC motor: 0.3-0.5 N m)
 
 
@@ -112,6 +114,7 @@ class Evaluator:
         plant = next(n for n, lp in self.system.loops.items() if lp.kind == "plant")
         self.baseline = baseline_detector(self.detectors[plant], pfa)
         self.warmup = warmup_samples(self.system)
+        self.how: Counter[str] = Counter()
 
     def scenario_of(self, spec: RunSpec):
         scen = scenario(spec.scenario, spec.duration, spec.magnitude, spec.attack_window, system=self.system)
@@ -126,15 +129,18 @@ class Evaluator:
 
     def batch(self, specs: list[RunSpec]) -> list[dict]:
         """Records of runs of one scenario, simulated in lockstep (sim/batch.py) where the
-        platform allows and one by one where not: the same records either way."""
-        if len(specs) < MIN_BATCH:
-            return [self(s) for s in specs]
+        platform allows and one by one where not: the same records either way. How each run
+        went is counted in self.how (SIMULATED_IN_LOCKSTEP, or "one by one: <why>")."""
         scenarios = [self.scenario_of(s) for s in specs]
-        try:
-            logs = simulate_batch(self.system, scenarios, specs[0].duration, [s.seed for s in specs])
-        except Unsupported:
-            return [self(s) for s in specs]
-        return self.records(specs, logs)
+        why = supports(self.system, scenarios[0]) or (
+            f"fewer than {MIN_BATCH} runs per scenario" if len(specs) < MIN_BATCH else None)
+        if why is None:
+            try:
+                logs = simulate_batch(self.system, scenarios, specs[0].duration, [s.seed for s in specs])
+            except Unsupported as exc:
+                why = str(exc)
+        self.how[SIMULATED_IN_LOCKSTEP if why is None else f"one by one: {why}"] += len(specs)
+        return self.records(specs, logs) if why is None else [self(s) for s in specs]
 
     def records(self, specs: list[RunSpec], logs: list[SampledLog]) -> list[dict]:
         """What the IDS observes in each log, the detectors run over all logs at once."""
@@ -199,13 +205,14 @@ def _observe(flags: dict[str, np.ndarray], c: np.ndarray | None, attacked: np.nd
 
 
 def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str, jobs: int = 1,
-            platform: tuple[str, ...] = (), progress=None) -> list[dict]:
+            platform: tuple[str, ...] = (), progress=None, how: Counter | None = None) -> list[dict]:
     """Records in the order of specs (so the result does not depend on --jobs); `platform`:
     KEY=VALUE changes of the platform semantics the runs are simulated and sampled with. With
     jobs > 1 the workers are spawned, so a script calling this must guard its top level with
     `if __name__ == "__main__":` (the idtool command and pytest do). `progress(done, total)` is
-    called as runs finish."""
+    called as runs finish; `how`, if given, counts how the runs were simulated (Evaluator.batch)."""
     tick = progress or (lambda done, total: None)
+    how = Counter() if how is None else how
     chunks = batches(specs, jobs)
     if jobs <= 1:
         ev = Evaluator(system_path, calibration, model, platform)
@@ -213,6 +220,7 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
         for chunk in chunks:
             out.extend(ev.batch(chunk))
             tick(len(out), len(specs))
+        how.update(ev.how)
         return out
     # one BLAS thread per worker: the runs are the parallelism (two processes each running a
     # two-thread BLAS on two cores ran no faster than one process); the variables only take
@@ -223,8 +231,9 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
         with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_init,
                                  initargs=(system_path, calibration, model, platform)) as pool:
             out = []
-            for records in pool.map(_run_batch, chunks):
+            for records, chunk_how in pool.map(_run_batch, chunks):
                 out.extend(records)
+                how.update(chunk_how)
                 tick(len(out), len(specs))
             return out
     finally:
@@ -266,6 +275,7 @@ def _init(system_path: str, calibration: str, model: str, platform: tuple[str, .
     _EVALUATOR = Evaluator(system_path, calibration, model, platform)
 
 
-def _run_batch(specs: list[RunSpec]) -> list[dict]:
-    return _EVALUATOR.batch(specs)
+def _run_batch(specs: list[RunSpec]) -> tuple[list[dict], Counter]:
+    _EVALUATOR.how.clear()
+    return _EVALUATOR.batch(specs), Counter(_EVALUATOR.how)
 
