@@ -4,7 +4,9 @@ Every number the C uses is here, already rounded to float32, so that the generat
 float32 reference and the tests read one source. A detector becomes one of three loop kinds:
 - "steady": a steady-state Kalman filter (fixed, adaptive B(c), additive or disturbance model);
 - "scheduled": the same filter with a second gain in load context, the context decided with a
-  lead of `lead` samples and the direction rules of Detector.load_context;
+  lead of `lead` samples and the direction rules of Detector.load_context; with confirm_lead, a
+  second copy of it decides `confirm_lead` samples late the alarms whose residual points the
+  load's way, and with guard, no alarm while the input saturates under load and `guard` samples after;
 - "saturating": the controller replica that knows the command saturates; after an episode it runs
   the time-varying filter, whose gains do not depend on the data: a table (calibrate.resync_schedule).
 
@@ -89,6 +91,10 @@ class Loop:
     load_sign: int = 0
     change_window: int = 0
     level: float = 0.0
+    confirm_lead: int = 0  # > lead: the copy deciding the alarms that point the load's way; 0: none
+    guard: int = 0  # alarms dropped while the input (inputs[0]) is at in_lo / in_hi under load, and guard samples after
+    in_lo: float = 0.0
+    in_hi: float = 0.0
     # saturating: the command's limits; after an episode, sample j of the resynchronization uses
     # gain sched_K[j] and the power weight sched_sinv[j] = 1 / Sigma_j (fixed point: sched_W[j],
     # the whitening 1 / sqrt(Sigma_j)); past the table the steady filter again
@@ -176,6 +182,11 @@ class IdsConfig:
         return [list(r["pattern"]) for r in self.rows]
 
     @property
+    def depth(self) -> int:
+        """Samples the delay line holds before the newest: the longest decision latency."""
+        return max([self.lead] + [lp.confirm_lead for lp in self.loops])
+
+    @property
     def max_change_window(self) -> int:
         return max([lp.change_window for lp in self.loops] + [1])
 
@@ -227,6 +238,9 @@ def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
         loop.c0, loop.lead, loop.hold = float(F32(det.schedule_c0)), det.schedule_lead, det.schedule_hold
         loop.load_sign, loop.change_window = det.load_sign, det.load_change_window
         loop.level = float(F32(np.sqrt(det.threshold * float(f.Sigma[0, 0]))))
+        loop.confirm_lead, loop.guard = det.confirm_lead, det.saturation_guard
+        if det.saturation_guard:
+            loop.in_lo, loop.in_hi = (float(F32(v)) for v in det.input_limits)
     return loop
 
 

@@ -9,8 +9,11 @@ host and on AVR, whose float is IEEE single) or in the fixed point of --numeric 
    value moving more than its jump limit is judged (residual and alarm) but not learned from
    (no measurement update), so an implausible value never enters a filter's state;
 2. the context indicator c (context signal minus its model's open-loop prediction);
-3. the sample enters a delay line of `lead` samples: a scheduled detector decides its load
-   context at sample k from c up to k + lead, so every loop judges sample k = n - lead;
+3. the sample enters a delay line of `depth` samples: a scheduled detector decides its load
+   context at sample k from c up to k + lead, so every loop judges sample k = n - lead; a
+   scheduled loop with confirm_lead also runs a second copy of its filter on sample n -
+   confirm_lead, which decides the alarms whose residual points the load's way (the first copy
+   decides the others), and both copies drop their alarms near a saturated input under load;
 4. per loop: time update, residual, measurement update, power r' Sigma^-1 r, threshold;
 5. localization: at the first alarm the pattern is collected over `pattern_window` samples
    (residual bits OR-ed, context bit = median c above the nominal band) and looked up. The
@@ -56,6 +59,8 @@ class _LoopState:
     c_hist: list = field(default_factory=list)
     resync: int | None = None  # saturating: the sample of the resynchronization table; None = steady
     saturated: bool = False
+    r_sign: int = 0  # scheduled: load_sign * the last residual >= 0 (1: it points the load's way)
+    since_saturated: int = 0xFFFF  # scheduled with guard: samples since the input was at a limit under load
 
 
 class ReferenceIds:
@@ -72,12 +77,8 @@ class ReferenceIds:
         self.have_valid = False
         self.xc = [z] * (cfg.context.A.shape[0] if cfg.context else 0)
         self.delay: list[tuple] = []
-        self.loops = []
-        for lp in cfg.loops:
-            st = _LoopState([z] * lp.n, [z] * lp.m)
-            if lp.kind == "scheduled":
-                st.x0, st.u0_prev = [z] * lp.n, [z] * (1 if lp.error_input else len(lp.inputs))
-            self.loops.append(st)
+        self.loops = [self._new_state(lp) for lp in cfg.loops]
+        self.confirms = [self._new_state(lp) if lp.confirm_lead else None for lp in cfg.loops]
         self.loc_state, self.acc, self.quiet, self.row = "idle", 0, 0, ROW_NONE
         self.count = self.above = 0
         self.max_below = self.min_above = z
@@ -88,6 +89,13 @@ class ReferenceIds:
         self.lo = [v(s.minimum) for s in cfg.signals]
         self.hi = [v(s.maximum) for s in cfg.signals]
         self.jump = [v(s.jump_limit) if np.isfinite(s.jump_limit) else None for s in cfg.signals]
+
+    def _new_state(self, lp: Loop) -> _LoopState:
+        z = self.a.zero
+        st = _LoopState([z] * lp.n, [z] * lp.m)
+        if lp.kind == "scheduled":
+            st.x0, st.u0_prev = [z] * lp.n, [z] * (1 if lp.error_input else len(lp.inputs))
+        return st
 
     def c(self, value):
         """A coefficient in this arithmetic (cached)."""
@@ -170,29 +178,25 @@ class ReferenceIds:
         c = self._context(s)
         raw = tuple(bool(c > a.value(lp.c0)) for lp in self.cfg.loops)
         self.delay.append((s, status, c, raw))
+        if len(self.delay) > self.cfg.depth + 1:
+            self.delay.pop(0)
         n, lead = self.n, self.cfg.lead
         self.n += 1
-        if len(self.delay) <= lead:
+        if n < lead:
             return Output(0, ROW_NONE, [a.zero] * len(self.cfg.loops), 0, STATUS_FILLING)
         k = n - lead
-        s, status, c, _ = self.delay[0]
-        ahead = self.delay[: lead + 1]
-        self.delay.pop(0)
-        learn = not status  # a missing or implausible sample updates no state
+        s, status, c, _ = self.delay[-1 - lead]
         flags, power = 0, []
         for i, (lp, st) in enumerate(zip(self.cfg.loops, self.loops)):
-            if status & STATUS_INVALID:
-                z = self._coast(lp, st)
-            elif lp.kind == "saturating":
-                z = self._saturating(lp, st, s, learn)
-            else:
-                z = self._filter(lp, st, s, c, k, [e[3][i] for e in ahead], learn)
+            z, alarm = self._judge(i, lp, st, lead, k)
             power.append(z)
-            g = a.power_value(lp.g)
-            if lp.threshold_adaptive:
-                cc = c if c > a.value(lp.g_c0) else a.value(lp.g_c0)
-                g = a.power_add(a.wide_mul(self.wc(lp.a), cc), a.power_value(lp.g))
-            if z > g and k >= self.cfg.warmup:
+            if lp.confirm_lead:  # the load's way is the confirming copy's to decide
+                alarm = alarm and not st.r_sign
+                if n >= lp.confirm_lead:
+                    confirm = self.confirms[i]
+                    alarm_late = self._judge(i, lp, confirm, lp.confirm_lead, n - lp.confirm_lead)[1]
+                    alarm = alarm or (alarm_late and bool(confirm.r_sign))
+            if alarm and k >= self.cfg.warmup:
                 flags |= 1 << i
         if self.cfg.context is not None and c > a.value(self.cfg.context_band):
             flags |= 1 << len(self.cfg.loops)
@@ -200,6 +204,25 @@ class ReferenceIds:
             status |= STATUS_WARMUP
         row = self._localize(flags & ((1 << len(self.cfg.loops)) - 1), c)
         return Output(flags, row, power, k, status)
+
+    def _judge(self, i: int, lp: Loop, st: _LoopState, lead: int, k: int) -> tuple:
+        """(power, alarm) of one copy of loop i's filter on sample k, the delay line's entry
+        `lead` samples before the newest (its load context decided with c up to k + lead)."""
+        a = self.a
+        ahead = self.delay[-1 - lead:]
+        s, status, c, _ = ahead[0]
+        learn = not status  # a missing or implausible sample updates no state
+        if status & STATUS_INVALID:
+            z = self._coast(lp, st)
+        elif lp.kind == "saturating":
+            z = self._saturating(lp, st, s, learn)
+        else:
+            z = self._filter(lp, st, s, c, k, [e[3][i] for e in ahead], learn, lead)
+        g = a.power_value(lp.g)
+        if lp.threshold_adaptive:
+            cc = c if c > a.value(lp.g_c0) else a.value(lp.g_c0)
+            g = a.power_add(a.wide_mul(self.wc(lp.a), cc), a.power_value(lp.g))
+        return z, bool(z > g) and not (lp.guard and st.since_saturated <= lp.guard)
 
     # -- 4. loops ------------------------------------------------------------------------
     def _u(self, lp: Loop, s: list) -> list:
@@ -245,6 +268,7 @@ class ReferenceIds:
         a = self.a
         st.x = self._matvec(lp.A, st.x, None if lp.on_context else lp.B, st.v_prev, self._state_width(lp))
         if lp.kind == "scheduled":
+            st.since_saturated = min(st.since_saturated + 1, 0xFFFF)
             st.x0 = self._matvec(lp.A, st.x0, lp.nominal_B, st.u0_prev)
             st.rr_hist.append(st.rr_hist[-1] if st.rr_hist else a.zero)
             st.c_hist.append(st.c_hist[-1] if st.c_hist else a.zero)
@@ -253,7 +277,7 @@ class ReferenceIds:
                 st.c_hist.pop(0)
         return a.zero
 
-    def _filter(self, lp: Loop, st: _LoopState, s: list, c, k: int, raw_ahead: list, learn: bool):
+    def _filter(self, lp: Loop, st: _LoopState, s: list, c, k: int, raw_ahead: list, learn: bool, lead: int = 0):
         a = self.a
         if lp.on_context:  # d = x - xc: d+ = A d, r = c - C d (config.on_context_model)
             st.x = self._matvec(lp.A, st.x)
@@ -264,7 +288,9 @@ class ReferenceIds:
         u, y = self._u(lp, s), [s[o] for o in lp.outputs]
         loaded = False
         if lp.kind == "scheduled":
-            loaded = self._load_context(lp, st, u, y, c, k, raw_ahead, learn)
+            loaded = self._load_context(lp, st, u, y, c, k, raw_ahead, learn, lead)
+            at_limit = u[0] <= a.value(lp.in_lo) or u[0] >= a.value(lp.in_hi)
+            st.since_saturated = 0 if lp.guard and loaded and at_limit else min(st.since_saturated + 1, 0xFFFF)
         v = self._v(lp, u, c if (lp.kind != "scheduled" or loaded) else a.zero)
         st.x = self._matvec(lp.A, st.x, lp.B, st.v_prev)
         r = self._residual(lp, st.x, v, y)
@@ -273,9 +299,12 @@ class ReferenceIds:
         st.v_prev = v
         if loaded:
             r = self._matvec(lp.to_nominal, r)
+        if lp.kind == "scheduled":
+            st.r_sign = int((a.neg(r[0]) if lp.load_sign < 0 else r[0]) >= a.zero)
         return self._power(lp, r)
 
-    def _load_context(self, lp: Loop, st: _LoopState, u: list, y, c, k: int, raw_ahead: list, learn: bool) -> bool:
+    def _load_context(self, lp: Loop, st: _LoopState, u: list, y, c, k: int, raw_ahead: list, learn: bool,
+                      lead: int) -> bool:
         """Detector.load_context, decided causally at sample k with c known up to k + lead."""
         a = self.a
         st.x0 = self._matvec(lp.A, st.x0, lp.nominal_B, st.u0_prev)
@@ -285,7 +314,7 @@ class ReferenceIds:
         st.u0_prev = u
         if raw_ahead[0]:
             st.last_loaded = k
-        context = (st.last_loaded is not None and k - st.last_loaded <= lp.hold) or any(raw_ahead[: lp.lead + 1])
+        context = (st.last_loaded is not None and k - st.last_loaded <= lp.hold) or any(raw_ahead[: lead + 1])
         rr = a.neg(r0[0]) if lp.load_sign < 0 else r0[0]  # the direction rules: one output only
         level = a.value(lp.level)
         w = lp.change_window

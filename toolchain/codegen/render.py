@@ -238,7 +238,8 @@ def _loop_context(lp, e: Emitter) -> dict:
     else:
         defines += [f"#define {N}_SIGMA_INV {c_float(lp.sigma_inv[0, 0])}"]
     if lp.kind == "scheduled":
-        d.update(K_load_t=lp.K_load[:, 0] if single else lp.K_load, c0_c=e.val(lp.c0), level_c=e.val(lp.level))
+        d.update(K_load_t=lp.K_load[:, 0] if single else lp.K_load, c0_c=e.val(lp.c0), level_c=e.val(lp.level),
+                 in_lo_c=e.val(lp.in_lo), in_hi_c=e.val(lp.in_hi))
         defines += e.coef_defines(f"{N}_TO_NOMINAL", lp.to_nominal[0, 0]) if single else \
             e.macros(f"{N}_TO_NOMINAL", lp.to_nominal)
     if lp.kind == "saturating":
@@ -267,7 +268,7 @@ def template_context(cfg: IdsConfig, target: str, numeric: str = "float") -> dic
         signals=[_signal_context(s, e) for s in cfg.signals],
         loops=[_loop_context(lp, e) for lp in cfg.loops], context=ctx, flag_names=cfg.flag_names,
         sample_time_us=cfg.sample_time_us, guard_us=int(round(0.2 * cfg.sample_time_us)),
-        ids_sample_last=cfg.ids_sample_last, anchor=cfg.anchor, warmup=cfg.warmup, lead=cfg.lead,
+        ids_sample_last=cfg.ids_sample_last, anchor=cfg.anchor, warmup=cfg.warmup, lead=cfg.lead, depth=cfg.depth,
         pattern_window=cfg.pattern_window, context_band=e.val(cfg.context_band),
         patterns=[dict(bits=sum(b << i for i, b in enumerate(r["pattern"])), pattern=list(r["pattern"]), label=r["attack"])
                   for r in cfg.rows],

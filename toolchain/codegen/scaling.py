@@ -99,8 +99,11 @@ def _state_magnitudes(cfg: IdsConfig) -> tuple[np.ndarray, list[np.ndarray], lis
             for i, st in enumerate(ref.loops):
                 xs[i] = np.maximum(xs[i], np.abs(np.asarray(st.x, float)))
                 vs[i] = max([vs[i]] + [abs(float(v)) for v in st.v_prev])
-                if st.x0:
-                    xs[i] = np.maximum(xs[i], np.abs(np.asarray(st.x0, float)))
+                for copy in (st, ref.confirms[i]):
+                    if copy is not None and copy.x0:
+                        xs[i] = np.maximum(xs[i], np.abs(np.asarray(copy.x0, float)))
+                if ref.confirms[i] is not None:
+                    xs[i] = np.maximum(xs[i], np.abs(np.asarray(ref.confirms[i].x, float)))
     return xc, xs, vs
 
 
@@ -161,6 +164,7 @@ def _loop(lp: Loop, e_sig: list[int], e_c: int, e_x: list[int], v_mag: float, wi
         out.K_load = _rescale(lp.K_load, e_x, e_y)
         out.to_nominal = _rescale(lp.to_nominal, e_y, e_y)
         out.c0, out.level = lp.c0 / 2.0 ** e_c, lp.level / unit_y[0]
+        out.in_lo, out.in_hi = lp.in_lo / 2.0 ** e_in[0], lp.in_hi / 2.0 ** e_in[0]
     if lp.kind == "saturating":
         out.lo, out.hi = lp.lo / unit_y[0], lp.hi / unit_y[0]
         out.sched_K = _rescale(lp.sched_K.T, e_x, e_y[:1]).T

@@ -41,6 +41,11 @@ from .thresholds import adaptive_threshold, clopper_pearson_upper, fixed_thresho
 SCHEDULE_MIN_SPAN = 400  # load samples beyond c0 a load log must have for the load gain to be tuned
 SCHEDULE_LEAD = 2  # samples the load gain starts before the context crosses c0: the decision latency
 SCHEDULE_CHANGE_WINDOW = 5  # samples: the span a load change is judged over (about half the plant's time constant)
+# an alarm pointing the load's way waits this long for the context: the current sensor's lag
+# (RC 0.13 s) and a load ramp's first samples inside the nominal band (S1's false alarms at load
+# onsets were decided 2-4 samples too early)
+CONFIRM_LEAD = 6
+SATURATION_GUARD = 8  # samples after a saturated command under load whose alarms are dropped (the plant's settling)
 SCHEDULE_QUANTILE = 0.999  # the load gain runs where the context exceeds this quantile of the nominal context
 TRANSIENT = 100  # samples skipped at the start of each log while the filter converges
 TRANSIENT_SECONDS = 5.0  # the same for a run the IDS watches (the DC motor's 100 samples at 50 ms)
@@ -94,18 +99,26 @@ class Detector:
     schedule_lead: int = 0  # ... and starts this many samples before it rises above (the decision latency)
     load_sign: int = 0  # +1 / -1: the way a load moves the output (its nominal residual); 0: not used
     load_change_window: int = 0  # samples over which a change against a load's way is judged; 0: not used
+    # an alarm whose residual points the load's way is decided this many samples late (> schedule_lead:
+    # time for the context to show a load arriving), one pointing the other way at schedule_lead; 0: not used
+    confirm_lead: int = 0
+    # alarms dropped in load context while the input sits at one of input_limits, and this many
+    # samples after (a saturated command under load is where B(c) is least true); 0: not used
+    saturation_guard: int = 0
+    input_limits: tuple[float, float] | None = None
     # the context-blind tuning (fixed B, nominal logs) where this detector's own Q came from
     # nominal and load logs together: what the paper's baseline runs (localize)
     nominal_tuning: tuple[np.ndarray, np.ndarray] | None = None
 
-    def load_context(self, c: np.ndarray, r_nominal: np.ndarray | None = None) -> np.ndarray:
+    def load_context(self, c: np.ndarray, r_nominal: np.ndarray | None = None, lead: int | None = None) -> np.ndarray:
         """Where a scheduled detector runs its load gain: c > c0, from schedule_lead samples
         before to schedule_hold after (the load's effect outlasts the context crossing back by
         the plant's settling) -- but not from the first sample of an episode at which the fixed-B
         residual (r_nominal, from fixed_b_residuals) deviates against the load's direction by more
         than the alarm level, until it moves back the load's way by as much or schedule_hold
         samples pass without such evidence: a load cannot do that (an actuator bias also draws more current but
-        drives the output the other way; so does a sensor bias under load). With
+        drives the output the other way; so does a sensor bias under load). `lead`: instead of
+        schedule_lead (the confirming copy of the filter, confirm_lead). With
         load_change_window W, also where, over W samples, that residual moves against the load's
         way by more than the alarm level while the context rises: a load that grows moves it
         with the load's way, one that shrinks lowers the context; an actuator bias appearing
@@ -114,7 +127,8 @@ class Detector:
         k = np.arange(len(c))
         last = np.maximum.accumulate(np.where(loaded, k, -(10 ** 9)))
         following = np.minimum.accumulate(np.where(loaded, k, 10 ** 9)[::-1])[::-1]
-        context = (k - last <= self.schedule_hold) | (following - k <= self.schedule_lead)
+        lead = self.schedule_lead if lead is None else lead
+        context = (k - last <= self.schedule_hold) | (following - k <= lead)
         if self.load_sign and r_nominal is not None:
             level = np.sqrt(self.threshold * float(self.filt.Sigma[0, 0]))
             r = self.load_sign * r_nominal[:, 0]
@@ -193,12 +207,18 @@ class Detector:
             errors = np.stack([as_columns(u) for u in us])
             return list(saturating_residuals_batch(self.filt, errors, np.stack([np.ravel(y) for y in ys]), self.limits))
         if self.load_filt is not None and cs[0] is not None:
-            loaded = [self.load_context(c, self.fixed_b_residuals(u, y) if self.load_sign else None)
-                      for u, y, c in zip(us, ys, cs)]
-            inputs = np.stack([as_columns(self.filter_input(u, c, m)) for u, c, m in zip(us, cs, loaded)])
-            return list(scheduled_residuals_batch(self.filt, self.load_filt, inputs, np.stack([as_columns(y) for y in ys]),
-                                                  self.model.output_offset, np.stack(loaded)))
+            return self._scheduled_batch(us, ys, cs, self.schedule_lead)[0]
         return [self.filt.residuals(self.filter_input(u, c), y, self.model.output_offset) for u, y, c in zip(us, ys, cs)]
+
+    def _scheduled_batch(self, us, ys, cs, lead: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """A scheduled detector's residuals and load contexts, its load context decided `lead`
+        samples late."""
+        loaded = [self.load_context(c, self.fixed_b_residuals(u, y) if self.load_sign else None, lead)
+                  for u, y, c in zip(us, ys, cs)]
+        inputs = np.stack([as_columns(self.filter_input(u, c, m)) for u, c, m in zip(us, cs, loaded)])
+        r = scheduled_residuals_batch(self.filt, self.load_filt, inputs, np.stack([as_columns(y) for y in ys]),
+                                      self.model.output_offset, np.stack(loaded))
+        return list(r), loaded
 
     def residual_power(self, u, y, c) -> np.ndarray:
         return self.filt.power(self.residuals(u, y, c))
@@ -212,11 +232,44 @@ class Detector:
         return self.alarms_batch([u], [y], [c])[0]
 
     def alarms_batch(self, us, ys, cs) -> list[np.ndarray]:
-        """alarms of several runs of equal length (residuals_batch)."""
+        """alarms of several runs of equal length (residuals_batch), as the IDS reports them: at
+        index k, what it reports when it judges sample k at schedule_lead. With confirm_lead,
+        an alarm pointing the load's way is reported confirm_lead - schedule_lead samples later
+        (at the index of the sample judged then), from the filter copy that decided its load
+        context that late."""
+        if self.load_filt is None or cs[0] is None or not (self.confirm_lead or self.saturation_guard):
+            out = []
+            for r, c in zip(self.residuals_batch(us, ys, cs), cs):
+                z = self.filt.power(r)
+                out.append(z > self.thresholds(c, len(z)))
+            return out
+        fast = self._judged_batch(us, ys, cs, self.schedule_lead)
+        if not self.confirm_lead:
+            return [alarm for alarm, _ in fast]
+        late = self.confirm_lead - self.schedule_lead
         out = []
-        for r, c in zip(self.residuals_batch(us, ys, cs), cs):
+        for (alarm, with_load), (alarm_c, with_load_c) in zip(fast, self._judged_batch(us, ys, cs, self.confirm_lead)):
+            reported = alarm & ~with_load
+            reported[late:] |= (alarm_c & with_load_c)[:len(alarm) - late]
+            out.append(reported)
+        return out
+
+    def _judged_batch(self, us, ys, cs, lead: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per run: the alarms of the filter copy deciding its load context `lead` samples late
+        (saturation_guard applied), and where its residual points the load's way."""
+        out = []
+        rs, contexts = self._scheduled_batch(us, ys, cs, lead)
+        for u, r, c, loaded in zip(us, rs, cs, contexts):
             z = self.filt.power(r)
-            out.append(z > self.thresholds(c, len(z)))
+            alarm = z > self.thresholds(c, len(z))
+            if self.saturation_guard:
+                lo, hi = self.input_limits
+                u0 = as_columns(u)[:, 0]
+                k = np.arange(len(u0))
+                saturated = ((u0 <= lo) | (u0 >= hi)) & loaded
+                last = np.maximum.accumulate(np.where(saturated, k, -(10 ** 9)))
+                alarm &= k - last > self.saturation_guard
+            out.append((alarm, self.load_sign * r[:, 0] >= 0))
         return out
 
 
@@ -323,13 +376,19 @@ def _estimation_json(d: "Detector") -> dict:
         f = d.load_filt
         out["schedule"] = {
             "context": d.context, "c0": d.schedule_c0, "lead": d.schedule_lead, "hold": d.schedule_hold,
-            "load_sign": d.load_sign, "change_window": d.load_change_window, "Q": f.Q, "K": f.K, "L": f.L, "P": f.P, "Sigma": f.Sigma,
+            "load_sign": d.load_sign, "change_window": d.load_change_window,
+            "confirm_lead": d.confirm_lead, "saturation_guard": d.saturation_guard,
+            "input_limits": list(d.input_limits) if d.input_limits else None, "Q": f.Q, "K": f.K, "L": f.L, "P": f.P, "Sigma": f.Sigma,
             "form": "where c > c0 (load), from `lead` samples before (the residual at k is final at k + lead) "
                     "to `hold` samples after, the filter runs with gain K of this Q "
                     "(same A, B, C, D, R), the state carried over, and the residual is rescaled by "
                     "chol(Sigma_nominal) chol(Sigma)^-1; not, to the episode's end, from a sample where the nominal "
                     "filter's residual with the model's own B, r0, has load_sign * r0 < -sqrt(g Sigma_nominal) "
-                    "(a deviation no load makes)"}
+                    "(a deviation no load makes). With confirm_lead > 0 an alarm whose residual has load_sign * r >= 0 "
+                    "is decided by a second copy of this filter whose context runs from confirm_lead samples before, "
+                    "and reported confirm_lead - lead samples later; with saturation_guard > 0 a copy raises no alarm "
+                    "from a sample where its context is load and the input is at input_limits to saturation_guard "
+                    "samples after"}
     return out
 
 
@@ -527,12 +586,10 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
     for name, loop in system.loops.items():
         model = StateSpaceModel.from_json(model_data["models"][name])
         amap = model_data.get("adaptive", {}).get(name)
-        limits = None
-        if loop.kind == "controller":
-            limits = model_data["validation"][name].get("command_limits")
-            limits = tuple(limits) if limits else None
+        limits = _command_limits(model_data, name) if loop.kind == "controller" else None
         det, rep = _calibrate_loop(system, name, loop.kind, model, amap, limits, context, nominal, loaded,
-                                   attack_logs, pfa, rng, model_data, (choices or {}).get(name))
+                                   attack_logs, pfa, rng, model_data, (choices or {}).get(name),
+                                   _input_limits(model_data, model) if loop.kind == "plant" else None)
         detectors[name], reports[name] = det, rep
         tick(1 + len(detectors), total)
     sources = {"model_sha256": hashlib.sha256(Path(model_path).read_bytes()).hexdigest(),
@@ -541,6 +598,20 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
                "load": [{"path": display_path(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest()}
                         for p in load_paths], "seed": seed}
     return Calibration(system, pfa, detectors, reports, sources)
+
+
+def _command_limits(model_data: dict, loop: str) -> tuple[float, float] | None:
+    """A controller loop's command limits, as identify found them."""
+    limits = model_data["validation"][loop].get("command_limits")
+    return tuple(limits) if limits else None
+
+
+def _input_limits(model_data: dict, model: StateSpaceModel) -> tuple[float, float] | None:
+    """The limits of a plant's input: those of the controller loop whose command it is."""
+    for loop, spec in model_data["models"].items():
+        if spec.get("outputs") == model.inputs[:1] and loop in model_data.get("validation", {}):
+            return _command_limits(model_data, loop)
+    return None
 
 
 def _attack_logs(system: SystemDescription, seed: int) -> dict[str, SampledLog]:
@@ -644,7 +715,7 @@ def _controller_noise(A, B, C, D, R_prior, e_segments, u_segments, limits) -> tu
 
 
 def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, loaded, attack_logs, pfa, rng,
-                    model_data, forced: tuple[str, str] | None = None):
+                    model_data, forced: tuple[str, str] | None = None, input_limits=None):
     """Evaluate every detector option of this loop and keep the default (see module doc).
 
     Every threshold is calibrated on the nominal logs, so that P holds there. Q and R come from
@@ -686,6 +757,7 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
         base = fixed_threshold(z_nom, filt.dof, pfa, rng)  # P holds on nominal data
         det.threshold, threshold_report = base.threshold, base.report
         if scheduled:  # the threshold again, on the nominal logs as the scheduled detector runs them
+            det.input_limits = input_limits
             noise_report["schedule"] = _schedule(det, data_nom, data_load, pfa)
             z_nom, c_nom = _powers(det, data_nom)
             base = fixed_threshold(z_nom, filt.dof, pfa, rng)
@@ -775,6 +847,8 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float
         for u, y, c in zip(data_load.u, data_load.y, data_load.c):
             if (det.load_context(c) & ~det.load_context(c, det.fixed_b_residuals(u, y)))[TRANSIENT:].any():
                 det.load_change_window = 0
+    det.confirm_lead = CONFIRM_LEAD if det.load_sign else 0
+    det.saturation_guard = SATURATION_GUARD if det.input_limits else 0
     n_load = sum(len(u) - TRANSIENT for u in data_load.u)
     limit = float(stats.chi2.isf(0.01 / n_load, det.filt.dof))
     shape = np.eye(A.shape[0]) / A.shape[0]
@@ -797,7 +871,9 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float
         lo, hi = (lo, mid) if not too_loud(np.exp(mid)) else (mid, hi)
     too_loud(np.exp(hi))
     return {"c0": c0, "load_sign": det.load_sign, "load_change_window": det.load_change_window, "mean_nominal_residual_under_load": mean_load_residual,
-            "lead_samples": det.schedule_lead, "hold_samples": det.schedule_hold, "Q_load": det.load_filt.Q,
+            "lead_samples": det.schedule_lead, "hold_samples": det.schedule_hold,
+            "confirm_lead_samples": det.confirm_lead, "saturation_guard_samples": det.saturation_guard,
+            "Q_load": det.load_filt.Q,
             "K_load": det.load_filt.K, "load_max_power": float(np.max(_powers(det, data_load)[0])),
             "criterion": f"the smallest q without {criterion} on the load logs",
             "form": "Q_load = Q + q I / n"}
@@ -922,6 +998,10 @@ def load_detectors(path: str | Path, system: SystemDescription, model_data: dict
             det.schedule_lead = int(est["schedule"]["lead"])
             det.load_sign = int(est["schedule"]["load_sign"])
             det.load_change_window = int(est["schedule"]["change_window"])
+            det.confirm_lead = int(est["schedule"].get("confirm_lead", 0))
+            det.saturation_guard = int(est["schedule"].get("saturation_guard", 0))
+            limits = est["schedule"].get("input_limits")
+            det.input_limits = tuple(limits) if limits else None
         detectors[name] = det
     return detectors
 
