@@ -345,3 +345,86 @@ def test_the_consistency_gate_accepts_only_consistent_tunings(reference_calibrat
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no tuning accepted" in err[0] and "'speed'" in err[0]
     assert not out.exists()
+
+
+def _speed_signals(system, log):
+    from toolchain.detect.calibrate import _loop_data
+
+    model_data = json.loads((REFERENCE / "generated" / "model.json").read_text())
+    from toolchain.ident.lti import StateSpaceModel as SSM
+
+    d = _loop_data(system, SSM.from_json(model_data["models"]["speed"]), [log], model_data)
+    return d.u[0], d.y[0], d.c[0]
+
+
+def test_an_alarm_pointing_the_loads_way_is_decided_by_the_confirming_copy(reference_calibration, system):
+    """Nominal context throughout, so both copies run the nominal gain: a downward sensor bias (the
+    way a load moves the speed) is reported confirm_lead - lead samples later than without the
+    rule; an upward one (no load does that) at once."""
+    import dataclasses
+
+    det = reference_calibration.detectors["speed"]
+    assert det.load_sign == -1 and det.confirm_lead == 6 and det.schedule_lead == 2
+    plain = dataclasses.replace(det, confirm_lead=0, saturation_guard=0)
+    ruled = dataclasses.replace(det, saturation_guard=0)
+    u, y, c = _speed_signals(system, read_log(DATASET / "nominal.csv", system))
+    c = np.minimum(c, det.schedule_c0)  # no load context anywhere
+    for sign in (-1, 1):
+        y_biased = y.copy()
+        y_biased[800:830] += sign * 15.0
+        before, after = plain.alarms(u, y_biased, c), ruled.alarms(u, y_biased, c)
+        assert before[800:830].any()
+        if sign < 0:
+            np.testing.assert_array_equal(after[4:], before[:-4])
+            assert not after[800:804].any()
+        else:
+            np.testing.assert_array_equal(after, before)
+
+
+def test_no_alarm_near_a_saturated_command_under_load(reference_calibration, system):
+    """The guard only removes alarms, and only within saturation_guard samples of a sample where
+    the command sat at a limit in load context; elsewhere the alarms are the unguarded ones."""
+    import dataclasses
+
+    from toolchain.sim import sampled, scenario, simulate
+
+    det = reference_calibration.detectors["speed"]
+    assert det.saturation_guard == 8 and det.input_limits == (0.0, 255.0)
+    unguarded = dataclasses.replace(det, saturation_guard=0)
+    seen = 0
+    for name in ("S1", "S5"):
+        log = sampled(simulate(system, scenario(name, 30.0, system=system), 30.0, 3))
+        u, y, c = _speed_signals(system, log)
+        guarded, plain = det.alarms(u, y, c), unguarded.alarms(u, y, c)
+        assert not (guarded & ~plain).any()
+        dropped = np.flatnonzero(plain & ~guarded)
+        loaded = det.load_context(c, det.fixed_b_residuals(u, y))
+        at_limit = np.flatnonzero(loaded & ((u <= 0) | (u >= 255)))
+        for k in dropped:  # each within the guard of a saturated command, by either copy's context
+            near = at_limit[(at_limit <= k) & (at_limit >= k - det.saturation_guard - 4)]
+            assert near.size, (name, k)
+        seen += dropped.size
+    assert seen  # the scenarios exercise the guard
+
+
+def test_actuator_attack_under_load_is_not_deferred_once_the_direction_rules_cancel_the_load(reference_calibration,
+                                                                                              system):
+    """S7: the bias draws more current and lifts the speed, the direction rules end the load
+    context, and the alarms that follow point the load's way (the load is no longer modelled):
+    they are the attack's, decided at the short lead, not deferred."""
+    import dataclasses
+
+    from toolchain.localize.montecarlo import plan
+    from toolchain.sim.batch import simulate_batch
+    from toolchain.localize.montecarlo import Evaluator
+
+    det = reference_calibration.detectors["speed"]
+    plain = dataclasses.replace(det, confirm_lead=0)
+    ev = Evaluator("dc_motor", str(REFERENCE / "generated" / "calibration.json"), str(REFERENCE / "generated" / "model.json"))
+    specs = plan(10, 0, ("S7",), 30.0, ev.system)
+    logs = simulate_batch(ev.system, [ev.scenario_of(s) for s in specs], 30.0, [s.seed for s in specs])
+    for log in logs:
+        u, y, c = _speed_signals(system, log)
+        a0 = int(np.argmax(log.samples["true_attack"].to_numpy() == 1))
+        first = [np.flatnonzero(d.alarms(u, y, c)[a0:])[:1].tolist() for d in (det, plain)]
+        assert first[0] == first[1], first

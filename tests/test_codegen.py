@@ -194,32 +194,64 @@ def test_float32_alarms_are_the_double_detectors_alarms(name, system_name):
         d = loop_data(system, det, log, model_data)
         z = det.residual_power(d.u[0], d.y[0], d.c[0])[: len(outs)]
         g = det.thresholds(d.c[0], len(z))[: len(outs)]
-        want = z > g
+        near = np.abs(z - g) <= MARGIN * g
+        if det.confirm_lead:  # an alarm the confirming copy decided is reported `late` samples on
+            late = det.confirm_lead - det.schedule_lead
+            z_late = det.confirming().residual_power(d.u[0], d.y[0], d.c[0])[: len(outs) - late]
+            near[late:] |= np.abs(z_late - g[: len(z_late)]) <= MARGIN * g[: len(z_late)]
+        want = det.alarms(d.u[0], d.y[0], d.c[0])[: len(outs)]
         want[:warmup_samples(system)] = False
         got = np.array([bool(o.flags >> i & 1) for o in outs])
         differ = np.flatnonzero(got != want)
-        assert all(abs(z[k] - g[k]) <= MARGIN * g[k] for k in differ), f"{name} {lname}: alarms differ at {differ[:5]}"
+        assert near[differ].all(), f"{name} {lname}: alarms differ at {differ[:5]}"
+
+
+def _discrete_states(values, numeric: str, system_name: str):
+    """Per output: the reference's outputs, each loop's copies' powers (the output has the first
+    copy's) and the discrete decisions of a scheduled loop's copies (load context, cancelled,
+    guard on, residual the load's way)."""
+    _, cfg = _config(system_name)
+    ref = ReferenceIds(cfg, numeric)
+    scale = 65536.0 if numeric == "fixed" else 1.0
+    outs, powers, states = [], [], []
+    for v in values:
+        outs.append(ref.step(v))
+        copies = [[c for c in (st, confirm) if c is not None] for st, confirm in zip(ref.loops, ref.confirms)]
+        powers.append([[float(c.power) / scale if c.power is not None else 0.0 for c in cs] for cs in copies])
+        states.append([[(c.in_context, c.cancelled, c.since_saturated <= lp.guard, c.r_sign) for c in cs]
+                       for lp, cs in zip(cfg.loops, copies)])
+    return outs, powers, states
 
 
 @pytest.mark.parametrize("system_name", SYSTEMS)
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_fixed_point_alarms_are_the_float_alarms(name, system_name):
-    """Fixed point against float32: the same alarm on every sample except where the float power
-    lies within MARGIN of its threshold, the same rows. Measured over the 14 traces: DC motor
-    (int16) 2 samples, within 2.5 % (the controller residual's sigma is 15 counts, so a power near
-    the threshold moves by 2.7 % per count); lane keeping (int32: its LQG replica's residual would
-    be 2.5 int16 counts) 1 sample, within 0.44 %."""
+    """Fixed point against float32: the same alarm on every sample except where a float power (of
+    either copy of a scheduled loop) lies within MARGIN of its threshold, or where the builds'
+    load-context decisions differ (a context value within the fixed point's error of c0: the
+    guard or the deferral then differs for a few samples); the same rows. Measured over the 14
+    traces: DC motor (int16) 2 samples within 2.5 % (the controller residual's sigma is 15
+    counts, so a power near the threshold moves by 2.7 % per count) and one load-context
+    decision (S6: c = 0.098 in float, 0.091 in counts, c0 0.094) whose guard covers 4 alarmed
+    samples; lane keeping (int32: its LQG replica's residual would be 2.5 int16 counts) 1 sample,
+    within 0.44 %."""
     MARGIN = {"dc_motor": 0.03, "lane_keeping": 0.01}[system_name]
+    MAX_STATE_EXPLAINED = 10  # alarmed samples a differing load-context decision may account for, per trace
     _, cfg = _config(system_name)
     log = _trace(name, system_name)
-    fl = _reference(_values(log, "float", system_name), "float", system_name)
-    fx = _reference(_values(log, "fixed", system_name), "fixed", system_name)
+    fl, fl_powers, fl_states = _discrete_states(_values(log, "float", system_name), "float", system_name)
+    fx, _, fx_states = _discrete_states(_values(log, "fixed", system_name), "fixed", system_name)
+    explained = 0
     for k, (a, b) in enumerate(zip(fl, fx)):
         differ = (a.flags ^ b.flags) & ((1 << len(cfg.loops)) - 1)
         for i, lp in enumerate(cfg.loops):
             if differ >> i & 1:
                 assert not lp.threshold_adaptive, (name, k, lp.name)
-                assert abs(float(a.power[i]) - lp.g) <= MARGIN * lp.g, (name, k, lp.name, a.power[i], b.power[i] / 65536)
+                if any(abs(z - lp.g) <= MARGIN * lp.g for z in fl_powers[k][i]):
+                    continue
+                assert fl_states[k][i] != fx_states[k][i], (name, k, lp.name, a.power[i], b.power[i] / 65536)
+                explained += 1
+    assert explained <= MAX_STATE_EXPLAINED, (name, explained)
     assert [a.row for a in fl if a.row >= 0][:1] == [b.row for b in fx if b.row >= 0][:1]
 
 

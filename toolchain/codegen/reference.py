@@ -61,6 +61,13 @@ class _LoopState:
     saturated: bool = False
     r_sign: int = 0  # scheduled: load_sign * the last residual >= 0 (1: it points the load's way)
     since_saturated: int = 0xFFFF  # scheduled with guard: samples since the input was at a limit under load
+    power: object = None  # the last residual power (of this copy: the output has the first copy's)
+
+
+def _deferred(st: _LoopState) -> bool:
+    """An alarm of this copy is the confirming copy's to decide: its residual points the load's
+    way and the load episode stands (Detector._judged_batch)."""
+    return bool(st.r_sign) and not (st.in_context and st.cancelled)
 
 
 class ReferenceIds:
@@ -191,11 +198,11 @@ class ReferenceIds:
             z, alarm = self._judge(i, lp, st, lead, k)
             power.append(z)
             if lp.confirm_lead:  # the load's way is the confirming copy's to decide
-                alarm = alarm and not st.r_sign
+                alarm = alarm and not _deferred(st)
                 if n >= lp.confirm_lead:
                     confirm = self.confirms[i]
                     alarm_late = self._judge(i, lp, confirm, lp.confirm_lead, n - lp.confirm_lead)[1]
-                    alarm = alarm or (alarm_late and bool(confirm.r_sign))
+                    alarm = alarm or (alarm_late and _deferred(confirm))
             if alarm and k >= self.cfg.warmup:
                 flags |= 1 << i
         if self.cfg.context is not None and c > a.value(self.cfg.context_band):
@@ -222,6 +229,7 @@ class ReferenceIds:
         if lp.threshold_adaptive:
             cc = c if c > a.value(lp.g_c0) else a.value(lp.g_c0)
             g = a.power_add(a.wide_mul(self.wc(lp.a), cc), a.power_value(lp.g))
+        st.power = z
         return z, bool(z > g) and not (lp.guard and st.since_saturated <= lp.guard)
 
     # -- 4. loops ------------------------------------------------------------------------

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -111,6 +111,12 @@ class Detector:
     nominal_tuning: tuple[np.ndarray, np.ndarray] | None = None
 
     def load_context(self, c: np.ndarray, r_nominal: np.ndarray | None = None, lead: int | None = None) -> np.ndarray:
+        return self.load_context_parts(c, r_nominal, lead)[1]
+
+    def load_context_parts(self, c: np.ndarray, r_nominal: np.ndarray | None = None,
+                           lead: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(context, load context): the samples the context alone calls load, and of them those the
+        direction rules leave (load_context); where they differ, evidence no load makes cancelled it."""
         """Where a scheduled detector runs its load gain: c > c0, from schedule_lead samples
         before to schedule_hold after (the load's effect outlasts the context crossing back by
         the plant's settling) -- but not from the first sample of an episode at which the fixed-B
@@ -129,6 +135,7 @@ class Detector:
         following = np.minimum.accumulate(np.where(loaded, k, 10 ** 9)[::-1])[::-1]
         lead = self.schedule_lead if lead is None else lead
         context = (k - last <= self.schedule_hold) | (following - k <= lead)
+        by_context = context.copy()
         if self.load_sign and r_nominal is not None:
             level = np.sqrt(self.threshold * float(self.filt.Sigma[0, 0]))
             r = self.load_sign * r_nominal[:, 0]
@@ -153,7 +160,7 @@ class Detector:
                     elif cancelled and ((restoring[k] and r[k] >= -level) or k - since > self.schedule_hold):
                         cancelled = False
                     context[k] = not cancelled
-        return context
+        return by_context, context
 
     def fixed_b_residuals(self, u: np.ndarray, y: np.ndarray) -> np.ndarray:
         """The nominal filter's residuals with the model's own B (no adaptation): how far the
@@ -210,15 +217,16 @@ class Detector:
             return self._scheduled_batch(us, ys, cs, self.schedule_lead)[0]
         return [self.filt.residuals(self.filter_input(u, c), y, self.model.output_offset) for u, y, c in zip(us, ys, cs)]
 
-    def _scheduled_batch(self, us, ys, cs, lead: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        """A scheduled detector's residuals and load contexts, its load context decided `lead`
-        samples late."""
-        loaded = [self.load_context(c, self.fixed_b_residuals(u, y) if self.load_sign else None, lead)
-                  for u, y, c in zip(us, ys, cs)]
+    def _scheduled_batch(self, us, ys, cs, lead: int) -> tuple[list[np.ndarray], list[tuple[np.ndarray, np.ndarray]]]:
+        """A scheduled detector's residuals and load_context_parts, its load context decided
+        `lead` samples late."""
+        parts = [self.load_context_parts(c, self.fixed_b_residuals(u, y) if self.load_sign else None, lead)
+                 for u, y, c in zip(us, ys, cs)]
+        loaded = [m for _, m in parts]
         inputs = np.stack([as_columns(self.filter_input(u, c, m)) for u, c, m in zip(us, cs, loaded)])
         r = scheduled_residuals_batch(self.filt, self.load_filt, inputs, np.stack([as_columns(y) for y in ys]),
                                       self.model.output_offset, np.stack(loaded))
-        return list(r), loaded
+        return list(r), parts
 
     def residual_power(self, u, y, c) -> np.ndarray:
         return self.filt.power(self.residuals(u, y, c))
@@ -248,18 +256,25 @@ class Detector:
             return [alarm for alarm, _ in fast]
         late = self.confirm_lead - self.schedule_lead
         out = []
-        for (alarm, with_load), (alarm_c, with_load_c) in zip(fast, self._judged_batch(us, ys, cs, self.confirm_lead)):
-            reported = alarm & ~with_load
-            reported[late:] |= (alarm_c & with_load_c)[:len(alarm) - late]
+        for (alarm, deferred), (alarm_c, deferred_c) in zip(fast, self._judged_batch(us, ys, cs, self.confirm_lead)):
+            reported = alarm & ~deferred
+            reported[late:] |= (alarm_c & deferred_c)[:len(alarm) - late]
             out.append(reported)
         return out
 
+    def confirming(self) -> "Detector":
+        """The copy of this detector that decides, confirm_lead samples late, the alarms that
+        point the load's way: its residual_power is that copy's."""
+        return replace(self, schedule_lead=self.confirm_lead, confirm_lead=0)
+
     def _judged_batch(self, us, ys, cs, lead: int) -> list[tuple[np.ndarray, np.ndarray]]:
         """Per run: the alarms of the filter copy deciding its load context `lead` samples late
-        (saturation_guard applied), and where its residual points the load's way."""
+        (saturation_guard applied), and where they are the confirming copy's to decide: the
+        residual points the load's way and the context's load episode stands (where the
+        direction rules cancelled it, the alarm follows from evidence no load makes)."""
         out = []
-        rs, contexts = self._scheduled_batch(us, ys, cs, lead)
-        for u, r, c, loaded in zip(us, rs, cs, contexts):
+        rs, parts = self._scheduled_batch(us, ys, cs, lead)
+        for u, r, c, (by_context, loaded) in zip(us, rs, cs, parts):
             z = self.filt.power(r)
             alarm = z > self.thresholds(c, len(z))
             if self.saturation_guard:
@@ -269,7 +284,7 @@ class Detector:
                 saturated = ((u0 <= lo) | (u0 >= hi)) & loaded
                 last = np.maximum.accumulate(np.where(saturated, k, -(10 ** 9)))
                 alarm &= k - last > self.saturation_guard
-            out.append((alarm, self.load_sign * r[:, 0] >= 0))
+            out.append((alarm, (self.load_sign * r[:, 0] >= 0) & ~(by_context & ~loaded)))
         return out
 
 
@@ -385,7 +400,7 @@ def _estimation_json(d: "Detector") -> dict:
                     "chol(Sigma_nominal) chol(Sigma)^-1; not, to the episode's end, from a sample where the nominal "
                     "filter's residual with the model's own B, r0, has load_sign * r0 < -sqrt(g Sigma_nominal) "
                     "(a deviation no load makes). With confirm_lead > 0 an alarm whose residual has load_sign * r >= 0 "
-                    "is decided by a second copy of this filter whose context runs from confirm_lead samples before, "
+                    "in a load episode those rules have not cancelled is decided by a second copy of this filter whose context runs from confirm_lead samples before, "
                     "and reported confirm_lead - lead samples later; with saturation_guard > 0 a copy raises no alarm "
                     "from a sample where its context is load and the input is at input_limits to saturation_guard "
                     "samples after"}

@@ -22,6 +22,7 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_ANCHOR 1 /* signal whose frames mark the samples (lateral_error) */
 #define IDS_WARMUP 50UL
 #define IDS_LEAD 0
+#define IDS_DEPTH 0 /* samples the delay line holds before the newest: the longest decision latency */
 #define IDS_PATTERN_WINDOW 10
 #define IDS_CONTEXT_BAND ((int32_t)101925L)
 #define IDS_ROWS 11

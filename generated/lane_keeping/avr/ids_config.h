@@ -18,6 +18,7 @@
 #define IDS_ANCHOR 1 /* signal whose frames mark the samples (lateral_error) */
 #define IDS_WARMUP 50UL
 #define IDS_LEAD 0
+#define IDS_DEPTH 0 /* samples the delay line holds before the newest: the longest decision latency */
 #define IDS_PATTERN_WINDOW 10
 #define IDS_CONTEXT_BAND 0.38881394f
 #define IDS_ROWS 11
