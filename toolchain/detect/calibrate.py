@@ -253,13 +253,14 @@ class Detector:
             return out
         fast = self._judged_batch(us, ys, cs, self.schedule_lead)
         if not self.confirm_lead:
-            return [alarm for alarm, _ in fast]
+            return [z > self.thresholds(c, len(z)) for (z, _), c in zip(fast, cs)]
         late = self.confirm_lead - self.schedule_lead
         out = []
-        for (alarm, deferred), (alarm_c, deferred_c) in zip(fast, self._judged_batch(us, ys, cs, self.confirm_lead)):
-            reported = alarm & ~deferred
-            reported[late:] |= (alarm_c & deferred_c)[:len(alarm) - late]
-            out.append(reported)
+        for (z, deferred), (z_c, deferred_c), c in zip(fast, self._judged_batch(us, ys, cs, self.confirm_lead), cs):
+            g = self.thresholds(c, len(z))  # each copy's decision against its own sample's threshold
+            alarm = (z > g) & ~deferred
+            alarm[late:] |= ((z_c > g) & deferred_c)[:len(z) - late]
+            out.append(alarm)
         return out
 
     def confirming(self) -> "Detector":
@@ -268,23 +269,23 @@ class Detector:
         return replace(self, schedule_lead=self.confirm_lead, confirm_lead=0)
 
     def _judged_batch(self, us, ys, cs, lead: int) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Per run: the alarms of the filter copy deciding its load context `lead` samples late
-        (saturation_guard applied), and where they are the confirming copy's to decide: the
-        residual points the load's way and the context's load episode stands (where the
-        direction rules cancelled it, the alarm follows from evidence no load makes)."""
+        """Per run: the residual powers of the filter copy deciding its load context `lead`
+        samples late (0 where saturation_guard drops its decision), and where its decisions are
+        the confirming copy's: the residual points the load's way and the context's load episode
+        stands (where the direction rules cancelled it, the alarm follows from evidence no load
+        makes)."""
         out = []
         rs, parts = self._scheduled_batch(us, ys, cs, lead)
         for u, r, c, (by_context, loaded) in zip(us, rs, cs, parts):
             z = self.filt.power(r)
-            alarm = z > self.thresholds(c, len(z))
             if self.saturation_guard:
                 lo, hi = self.input_limits
                 u0 = as_columns(u)[:, 0]
                 k = np.arange(len(u0))
                 saturated = ((u0 <= lo) | (u0 >= hi)) & loaded
                 last = np.maximum.accumulate(np.where(saturated, k, -(10 ** 9)))
-                alarm &= k - last > self.saturation_guard
-            out.append((alarm, (self.load_sign * r[:, 0] >= 0) & ~(by_context & ~loaded)))
+                z = np.where(k - last > self.saturation_guard, z, 0.0)
+            out.append((z, (self.load_sign * r[:, 0] >= 0) & ~(by_context & ~loaded)))
         return out
 
 
