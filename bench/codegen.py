@@ -61,24 +61,29 @@ def float_ops(cfg) -> tuple[int, int]:
         count(*_terms(c.A, c.B.T, c.C, c.D))
         count(0, c.A.shape[0] + 3)  # B u + A x per row, C x + D u, two subtractions
     for lp in cfg.loops:
-        filters = 2 if lp.kind == "scheduled" else 1
-        for _ in range(filters):
-            if lp.on_context:  # the correction of the context model: no B or D, r = c - C d
-                count(*_terms(lp.A, lp.C, lp.K.T))
-                count(0, int(np.count_nonzero(lp.K)) + 1)
-                continue
-            count(*_terms(lp.A, lp.B, lp.C, lp.D, lp.K.T))
-            count(0, lp.n + int(np.count_nonzero(lp.K)) + 3)  # row combines, K updates, residual
-        if lp.whiten is None:
-            count(2, 0)  # power (r r) s
-        else:  # |W r|^2: W upper triangular
-            count(*_terms(lp.whiten))
-            count(lp.p, lp.p - 1)  # the squares and their sum
-        if lp.input_form == "scaled":
-            count(1 + lp.m, 1)
-        if lp.threshold_adaptive:
-            count(1, 1)
+        for _ in range(2 if lp.confirm_lead else 1):  # a confirming copy runs the whole loop again
+            _loop_ops(lp, count)
     return total[0], total[1]
+
+
+def _loop_ops(lp, count) -> None:
+    """One loop's (or one copy's) multiplies and adds, passed to count(mul, add)."""
+    for _ in range(2 if lp.kind == "scheduled" else 1):  # a scheduled loop's nominal fixed-B filter too
+        if lp.on_context:  # the correction of the context model: no B or D, r = c - C d
+            count(*_terms(lp.A, lp.C, lp.K.T))
+            count(0, int(np.count_nonzero(lp.K)) + 1)
+            continue
+        count(*_terms(lp.A, lp.B, lp.C, lp.D, lp.K.T))
+        count(0, lp.n + int(np.count_nonzero(lp.K)) + 3)  # row combines, K updates, residual
+    if lp.whiten is None:
+        count(2, 0)  # power (r r) s
+    else:  # |W r|^2: W upper triangular
+        count(*_terms(lp.whiten))
+        count(lp.p, lp.p - 1)  # the squares and their sum
+    if lp.input_form == "scaled":
+        count(1 + lp.m, 1)
+    if lp.threshold_adaptive:
+        count(1, 1)
 
 
 def measure(system, cfg, numeric: str, tmp: Path) -> dict:
