@@ -238,7 +238,7 @@ def _alarm_counts(calibration, system, log):
 def test_context_aware_detectors_raise_no_false_alarm_at_1e6(reference_calibration, system):
     for path in (DATASET / "nominal.csv", DATASET / "load.csv"):
         counts = _alarm_counts(reference_calibration, system, read_log(path, system))
-        assert counts == {"speed": 0, "controller": 0, "current": 0}, path.name
+        assert counts == {"speed": 0, "controller": 0, "current": 0, "armature": 0}, path.name
     speed = reference_calibration.reports["speed"]
     assert speed["chosen"]["estimation"] != "fixed" or speed["chosen"]["threshold"] != "fixed"
     baseline = next(o for o in speed["options"] if o["estimation"] == "fixed" and o["threshold"] == "fixed")
@@ -284,7 +284,7 @@ def test_calibration_artifact_is_complete_and_deterministic(tmp_path, capsys):
     assert main(args + ["-o", str(out2)]) == 0
     assert out1.read_bytes() == out2.read_bytes()
     data = json.loads(out1.read_text())
-    assert data["pfa"] == 1e-6 and set(data["detectors"]) == {"speed", "controller", "current"}
+    assert data["pfa"] == 1e-6 and set(data["detectors"]) == {"speed", "controller", "current", "armature"}
     for det in data["detectors"].values():
         assert {"Q", "R", "K", "Sigma", "dof", "threshold", "estimation", "achieved_pfa", "pfa_upper_95",
                 "samples_used"} <= set(det)

@@ -118,7 +118,7 @@ def test_the_context_signals_loop_runs_on_the_context_model():
     """The DC motor's current loop is the context model with a gain: the ECU filters only its
     correction (no B products, no residual of its own); lane keeping's indicator is a magnitude,
     so its torque loop keeps its own filter."""
-    assert [lp.on_context for lp in _config("dc_motor")[1].loops] == [False, False, True]
+    assert [lp.on_context for lp in _config("dc_motor")[1].loops] == [False, False, True, False]
     assert not any(lp.on_context for lp in _config("lane_keeping")[1].loops)
 
 
@@ -207,8 +207,8 @@ def test_float32_alarms_are_the_double_detectors_alarms(name, system_name):
 
 
 def _discrete_states(values, numeric: str, system_name: str):
-    """Per output: the reference's outputs, each loop's copies' powers (the output has the first
-    copy's) and the discrete decisions of a scheduled loop's copies (load context, cancelled,
+    """Per output: the reference's outputs, each loop's copies' (power, threshold) (the output has
+    the first copy's power) and the discrete decisions of a scheduled loop's copies (load context, cancelled,
     guard on, residual the load's way)."""
     _, cfg = _config(system_name)
     ref = ReferenceIds(cfg, numeric)
@@ -217,7 +217,8 @@ def _discrete_states(values, numeric: str, system_name: str):
     for v in values:
         outs.append(ref.step(v))
         copies = [[c for c in (st, confirm) if c is not None] for st, confirm in zip(ref.loops, ref.confirms)]
-        powers.append([[float(c.power) / scale if c.power is not None else 0.0 for c in cs] for cs in copies])
+        powers.append([[(float(c.power) / scale, float(c.threshold) / scale) if c.power is not None else (0.0, 1.0)
+                        for c in cs] for cs in copies])
         states.append([[(c.in_context, c.cancelled, c.since_saturated <= lp.guard, c.r_sign) for c in cs]
                        for lp, cs in zip(cfg.loops, copies)])
     return outs, powers, states
@@ -246,8 +247,7 @@ def test_fixed_point_alarms_are_the_float_alarms(name, system_name):
         differ = (a.flags ^ b.flags) & ((1 << len(cfg.loops)) - 1)
         for i, lp in enumerate(cfg.loops):
             if differ >> i & 1:
-                assert not lp.threshold_adaptive, (name, k, lp.name)
-                if any(abs(z - lp.g) <= MARGIN * lp.g for z in fl_powers[k][i]):
+                if any(abs(z - g) <= MARGIN * g for z, g in fl_powers[k][i]):
                     continue
                 assert fl_states[k][i] != fx_states[k][i], (name, k, lp.name, a.power[i], b.power[i] / 65536)
                 explained += 1

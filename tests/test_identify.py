@@ -140,7 +140,7 @@ def test_model_json_is_deterministic_and_complete(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["models"]["speed"]["method"] == "oe"
     assert out1.read_bytes() == out2.read_bytes()
     data = json.loads(out1.read_text())
-    assert data["Ts"] == 0.05 and set(data["models"]) == {"speed", "controller", "current"}
+    assert data["Ts"] == 0.05 and set(data["models"]) == {"speed", "controller", "current", "armature"}
     for model in data["models"].values():
         assert {"A", "B", "C", "D", "inputs", "outputs", "method", "fit_percent"} <= set(model)
     assert data["models"]["controller"]["D"][0][0] > 3

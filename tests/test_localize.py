@@ -45,7 +45,7 @@ def test_truth_comes_from_the_attack_point_and_the_victim_ecu(system):
 
 def _record(scenario, pattern, context, held_out=False, target=("sensor", "internal"), load=False):
     return {"spec": {"scenario": scenario, "held_out": held_out}, "target": target[0], "class": target[1],
-            "load": load, "pattern": dict(zip(("speed", "controller", "current"), pattern)),
+            "load": load, "pattern": dict(zip(("speed", "controller", "current", "armature"), pattern)),
             "context_in_window": context, "delay": 1, "monitored_samples": 100, "false_alarm_events": 0,
             "baseline": {"delay": None, "false_alarm_events": 0}}
 
@@ -53,19 +53,19 @@ def _record(scenario, pattern, context, held_out=False, target=("sensor", "inter
 def test_rows_follow_the_observations_not_a_fixed_table(system):
     nominal = {"spec": {"scenario": "nominal", "held_out": False}, "target": None, "class": None, "load": False,
                "pattern": None, "context_q999": 0.1}
-    records = [nominal, _record("S2", (1, 0, 0), 0.0), _record("S6", (1, 0, 0), 0.0, target=("actuator", "internal")),
-               _record("S3", (1, 0, 0), 0.5, load=True)]
+    records = [nominal, _record("S2", (1, 0, 0, 1), 0.0), _record("S6", (1, 0, 0, 1), 0.0, target=("actuator", "internal")),
+               _record("S3", (1, 0, 0, 1), 0.5, load=True)]
     table = derive(records, system)
     rows = {tuple(r["pattern"]): r for r in table["rows"]}
-    assert rows[(1, 0, 0, 0)]["ambiguous"] and rows[(1, 0, 0, 0)]["scenarios"] == ["S2", "S6"]
-    assert rows[(1, 0, 0, 1)]["attack"] == "sensor/internal" and rows[(1, 0, 0, 1)]["load"] == [True]
+    assert rows[(1, 0, 0, 1, 0)]["ambiguous"] and rows[(1, 0, 0, 1, 0)]["scenarios"] == ["S2", "S6"]
+    assert rows[(1, 0, 0, 1, 1)]["attack"] == "sensor/internal" and rows[(1, 0, 0, 1, 1)]["load"] == [True]
     assert any("cannot tell" in n for n in table["notes"])
     # the same scenario observed differently gives a different table
-    records[2] = _record("S6", (0, 0, 1), 0.0, target=("actuator", "internal"))
+    records[2] = _record("S6", (0, 0, 0, 1), 0.0, target=("actuator", "internal"))
     rows = {tuple(r["pattern"]): r for r in derive(records, system)["rows"]}
-    assert not rows[(1, 0, 0, 0)]["ambiguous"] and rows[(0, 0, 1, 0)]["attack"] == "actuator/internal"
-    assert lookup((0, 0, 1, 0), derive(records, system)["rows"])[0] == "actuator/internal"
-    assert lookup((1, 1, 1, 1), derive(records, system)["rows"])[0] == "unknown pattern"
+    assert not rows[(1, 0, 0, 1, 0)]["ambiguous"] and rows[(0, 0, 0, 1, 0)]["attack"] == "actuator/internal"
+    assert lookup((0, 0, 0, 1, 0), derive(records, system)["rows"])[0] == "actuator/internal"
+    assert lookup((1, 1, 1, 1, 1), derive(records, system)["rows"])[0] == "unknown pattern"
     assert lookup(None, [])[0] == "not detected"
 
 
@@ -85,7 +85,7 @@ def test_simulated_table_localizes_sensor_and_controller_attacks():
     assert q["S6"]["detection_rate"] == 1.0  # an actuator bias is not taken for load
     assert len(result["paper_table_ii"]) == len(PAPER_TABLE_II)
     md, csv = to_markdown(result), to_csv(result)
-    assert "Beside the paper's Table II" in md and csv.splitlines()[0].startswith("r_speed,r_controller,r_current")
+    assert "Beside the paper's Table II" in md and csv.splitlines()[0].startswith("r_speed,r_controller,r_current,r_armature")
 
 
 def test_jobs_do_not_change_the_result():
@@ -98,7 +98,7 @@ def test_records_do_not_depend_on_the_process_count():
 
 
 def test_context_flag_uses_the_nominal_band(system):
-    rec = _record("S3", (1, 0, 0), 0.3, load=True)
+    rec = _record("S3", (1, 0, 0, 1), 0.3, load=True)
     assert pattern_of(rec, system, 0.2)[-1] == 1 and pattern_of(rec, system, 0.4)[-1] == 0
 
 
@@ -143,11 +143,11 @@ def test_a_pattern_seen_in_under_5_percent_of_a_scenarios_runs_makes_no_row(syst
     """One outlier among 40 runs must not turn a clean row ambiguous; it is reported instead."""
     nominal = {"spec": {"scenario": "nominal", "held_out": False}, "target": None, "class": None, "load": False,
                "pattern": None, "context_q999": 0.1}
-    records = [nominal] + [_record("S5", (1, 1, 0), 0.5, target=("sensor", "external"), load=True)] * 39
-    records += [_record("S5", (0, 1, 0), 0.5, target=("sensor", "external"), load=True)]
-    records += [_record("S9", (0, 1, 0), 0.5, target=("controller", "external"), load=True)] * 40
+    records = [nominal] + [_record("S5", (1, 1, 0, 1), 0.5, target=("sensor", "external"), load=True)] * 39
+    records += [_record("S5", (0, 1, 0, 0), 0.5, target=("sensor", "external"), load=True)]
+    records += [_record("S9", (0, 1, 0, 0), 0.5, target=("controller", "external"), load=True)] * 40
     table = derive(records, system)
     rows = {tuple(r["pattern"]): r for r in table["rows"]}
-    assert rows[(0, 1, 0, 1)]["attack"] == "controller/external" and not rows[(0, 1, 0, 1)]["ambiguous"]
-    assert rows[(1, 1, 0, 1)]["attack"] == "sensor/external"
-    assert any("S5 showed pattern [0, 1, 0, 1] in 1 of 40" in n for n in table["notes"])
+    assert rows[(0, 1, 0, 0, 1)]["attack"] == "controller/external" and not rows[(0, 1, 0, 0, 1)]["ambiguous"]
+    assert rows[(1, 1, 0, 1, 1)]["attack"] == "sensor/external"
+    assert any("S5 showed pattern [0, 1, 0, 0, 1] in 1 of 40" in n for n in table["notes"])

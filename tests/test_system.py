@@ -20,9 +20,10 @@ def test_default_system_declares_the_papers_testbed(system):
     assert list(system.signals) == ["setpoint", "speed", "pwm", "current"]
     assert system.roles.plant_inputs == ("pwm",) and system.roles.plant_outputs == ("speed",)
     assert system.roles.context == ("current",)
-    kinds = {loop.kind: (loop.inputs, loop.outputs) for loop in system.loops.values()}
-    assert kinds == {"plant": (("pwm",), ("speed",)), "controller": (("setpoint", "speed"), ("pwm",)),
-                     "context": (("pwm",), ("current",))}
+    loops = {name: (loop.kind, loop.inputs, loop.outputs) for name, loop in system.loops.items()}
+    assert loops == {"speed": ("plant", ("pwm",), ("speed",)), "controller": ("controller", ("setpoint", "speed"), ("pwm",)),
+                     "current": ("context", ("pwm",), ("current",)),
+                     "armature": ("plant", ("pwm", "speed"), ("current",))}  # the load-free armature equation
     assert system.signals["speed"].message == "Speed" and system.signals["speed"].can_id == 0x110
     assert system.ecu_with_role("controller").receives == ("speed", "setpoint")
     assert system.platform.controller_trigger == "each_frame"

@@ -62,6 +62,7 @@ class _LoopState:
     r_sign: int = 0  # scheduled: load_sign * the last residual >= 0 (1: it points the load's way)
     since_saturated: int = 0xFFFF  # scheduled with guard: samples since the input was at a limit under load
     power: object = None  # the last residual power (of this copy: the output has the first copy's)
+    threshold: object = None  # ... and the threshold it was judged against
 
 
 def _deferred(st: _LoopState) -> bool:
@@ -229,7 +230,7 @@ class ReferenceIds:
         if lp.threshold_adaptive:
             cc = c if c > a.value(lp.g_c0) else a.value(lp.g_c0)
             g = a.power_add(a.wide_mul(self.wc(lp.a), cc), a.power_value(lp.g))
-        st.power = z
+        st.power, st.threshold = z, g
         return z, bool(z > g) and not (lp.guard and st.since_saturated <= lp.guard)
 
     # -- 4. loops ------------------------------------------------------------------------
