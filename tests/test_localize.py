@@ -47,7 +47,7 @@ def _record(scenario, pattern, context, held_out=False, target=("sensor", "inter
     return {"spec": {"scenario": scenario, "held_out": held_out}, "target": target[0], "class": target[1],
             "load": load, "pattern": dict(zip(("speed", "controller", "current", "armature"), pattern)),
             "context_in_window": context, "delay": 1, "monitored_samples": 100, "false_alarm_events": 0,
-            "baseline": {"delay": None, "false_alarm_events": 0}}
+            "baseline": {"delay": None, "false_alarm_events": 0, "monitored_samples": 100}}
 
 
 def test_rows_follow_the_observations_not_a_fixed_table(system):

@@ -10,7 +10,9 @@ host and on AVR, whose float is IEEE single) or in the fixed point of --numeric 
    (no measurement update), so an implausible value never enters a filter's state;
 2. the context indicator c (context signal minus its model's open-loop prediction);
 3. the sample enters a delay line of `depth` samples: a scheduled detector decides its load
-   context at sample k from c up to k + lead, so every loop judges sample k = n - lead; a
+   context at sample k from c up to k + lead, so it judges sample n - lead, and the other loops
+   judge the newest sample n; the output is that of step n, its sample k = n - lead (the
+   longest of the loops' leads) and its context those of sample k; a
    scheduled loop with confirm_lead also runs a second copy of its filter on sample n -
    confirm_lead, which decides the alarms whose residual points the load's way (the first copy
    decides the others), and both copies drop their alarms near a saturated input under load;
@@ -190,13 +192,13 @@ class ReferenceIds:
             self.delay.pop(0)
         n, lead = self.n, self.cfg.lead
         self.n += 1
-        if n < lead:
-            return Output(0, ROW_NONE, [a.zero] * len(self.cfg.loops), 0, STATUS_FILLING)
-        k = n - lead
-        s, status, c, _ = self.delay[-1 - lead]
-        flags, power = 0, []
+        alarms, power = [], []
         for i, (lp, st) in enumerate(zip(self.cfg.loops, self.loops)):
-            z, alarm = self._judge(i, lp, st, lead, k)
+            if n < lp.lead:  # its first sample is not final yet
+                alarms.append(False)
+                power.append(a.zero)
+                continue
+            z, alarm = self._judge(i, lp, st, lp.lead, n - lp.lead)
             power.append(z)
             if lp.confirm_lead:  # the load's way is the confirming copy's to decide
                 alarm = alarm and not _deferred(st)
@@ -204,8 +206,12 @@ class ReferenceIds:
                     confirm = self.confirms[i]
                     alarm_late = self._judge(i, lp, confirm, lp.confirm_lead, n - lp.confirm_lead)[1]
                     alarm = alarm or (alarm_late and _deferred(confirm))
-            if alarm and k >= self.cfg.warmup:
-                flags |= 1 << i
+            alarms.append(alarm)
+        if n < lead:
+            return Output(0, ROW_NONE, [a.zero] * len(self.cfg.loops), 0, STATUS_FILLING)
+        k = n - lead
+        s, status, c, _ = self.delay[-1 - lead]
+        flags = sum(1 << i for i, alarm in enumerate(alarms) if alarm and k >= self.cfg.warmup)
         if self.cfg.context is not None and c > a.value(self.cfg.context_band):
             flags |= 1 << len(self.cfg.loops)
         if k < self.cfg.warmup:

@@ -263,6 +263,12 @@ class Detector:
             out.append(alarm)
         return out
 
+    @property
+    def decision_lead(self) -> int:
+        """Samples after sample k at which the IDS decides it: a scheduled detector's lead (its
+        load context needs the context that far ahead), else 0."""
+        return self.schedule_lead if self.load_filt is not None else 0
+
     def confirming(self) -> "Detector":
         """The copy of this detector that decides, confirm_lead samples late, the alarms that
         point the load's way: its residual_power is that copy's."""
@@ -287,6 +293,22 @@ class Detector:
                 z = np.where(k - last > self.saturation_guard, z, 0.0)
             out.append((z, (self.load_sign * r[:, 0] >= 0) & ~(by_context & ~loaded)))
         return out
+
+
+def decision_latency(detectors: dict[str, Detector]) -> int:
+    """The IDS's output latency: it reports at step n on sample n - this (the longest lead)."""
+    return max(d.decision_lead for d in detectors.values())
+
+
+def output_aligned(detectors: dict[str, Detector], alarms: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Each loop's alarms (indexed by the sample it judged) indexed as the IDS's output: a loop
+    deciding at once reports sample j at step j, whose output index is j - decision_latency."""
+    latency = decision_latency(detectors)
+    out = {}
+    for name, flags in alarms.items():
+        shift = latency - detectors[name].decision_lead
+        out[name] = np.concatenate([flags[shift:], np.zeros(shift, bool)]) if shift else flags
+    return out
 
 
 RESET_SCALE = 1e6  # after a saturation the controller state covariance restarts at RESET_SCALE R I

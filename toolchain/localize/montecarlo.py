@@ -23,7 +23,8 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from ..detect.calibrate import Detector, context_of, load_detectors, load_model, loop_signals, warmup_samples
+from ..detect.calibrate import (Detector, context_of, decision_latency, load_detectors, load_model, loop_signals,
+                                output_aligned, warmup_samples)
 from ..detect.kalman import steady_state
 from ..logs import SampledLog
 from ..sim import sampled, scenario, simulate
@@ -151,12 +152,12 @@ class Evaluator:
                    for name, det in self.detectors.items()}
         flags = {name: det.alarms_batch([u for u, _ in signals[name]], [y for _, y in signals[name]], contexts)
                  for name, det in self.detectors.items()}
-        latency = max(det.schedule_lead for det in self.detectors.values())
+        latency = decision_latency(self.detectors)
         plant = self.baseline.name  # the baseline reads the plant loop's signals
         out = []
         for i, (spec, log) in enumerate(zip(specs, logs)):
             n, c = len(log.samples), contexts[i]
-            run_flags = {name: f[i] for name, f in flags.items()}
+            run_flags = output_aligned(self.detectors, {name: f[i] for name, f in flags.items()})
             for f in run_flags.values():
                 f[:self.warmup] = False
             flags_base = self.baseline.alarms(*signals[plant][i], None)
@@ -177,21 +178,23 @@ def _observe(flags: dict[str, np.ndarray], c: np.ndarray | None, attacked: np.nd
              latency: int, warmup: int) -> dict:
     """First alarm after the attack starts (within the attack and PATTERN_WINDOW after), the
     pattern over PATTERN_WINDOW samples from it, the context there, and false alarms outside the
-    attack and its AFTERMATH (the loop settling back once the bias is gone). The delay counts
-    from the attack's first sample to when the IDS can report: the alarm's sample plus the
-    detectors' decision latency (a scheduled detector's lead)."""
+    attack and its AFTERMATH (the loop settling back once the bias is gone). `flags` are indexed
+    as the IDS's output (calibrate.output_aligned): index k is what it reports at step k +
+    latency, so the attack's reports begin at index a0 - latency, and the delay counts from the
+    attack's first sample to the step of the first report."""
     any_alarm = np.any(list(flags.values()), axis=0)
     outside = np.ones(n, bool)
     outside[:warmup] = False
     out = {"first_alarm": None, "delay": None, "pattern": None, "context_in_window": None}
     if attacked.any():
         a0, a1 = int(np.argmax(attacked)), int(n - np.argmax(attacked[::-1]))
-        outside[a0:min(a1 + AFTERMATH, n)] = False
-        hits = np.flatnonzero(any_alarm[a0:min(a1 + PATTERN_WINDOW, n)])
+        start = max(a0 - latency, 0)  # the first step at or after the attack's first sample
+        outside[start:min(a1 + AFTERMATH, n)] = False
+        hits = np.flatnonzero(any_alarm[start:min(a1 + PATTERN_WINDOW, n)])
         if hits.size:
-            k = a0 + int(hits[0])
+            k = start + int(hits[0])
             window = slice(k, min(k + PATTERN_WINDOW, n))
-            out.update(first_alarm=k, delay=int(hits[0]) + latency,
+            out.update(first_alarm=k, delay=k + latency - a0,
                        pattern={name: bool(f[window].any()) for name, f in flags.items()},
                        context_in_window=None if c is None else float(np.median(c[window])))
     fa = any_alarm & outside

@@ -152,7 +152,8 @@ def quality(records: list[dict], table: dict, system: SystemDescription) -> dict
         hours = sum(r["monitored_samples"] for r in runs) * ts / 3600.0
         entry = {"runs": len(runs), "false_alarms_per_hour": sum(r["false_alarm_events"] for r in runs) / hours,
                  "false_alarm_events": sum(r["false_alarm_events"] for r in runs), "hours": hours,
-                 "baseline_false_alarms_per_hour": sum(r["baseline"]["false_alarm_events"] for r in runs) / hours}
+                 "baseline_false_alarms_per_hour": sum(r["baseline"]["false_alarm_events"] for r in runs)
+                 / (sum(r["baseline"]["monitored_samples"] for r in runs) * ts / 3600.0)}
         if runs[0]["target"] is not None:
             delays = [r["delay"] for r in runs if r["delay"] is not None]
             correct = 0
