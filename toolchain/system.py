@@ -63,6 +63,11 @@ class Loop:
     # subspace (closed-loop data: predictor-based), for a SISO loop whose noise is coloured by
     # the same dynamics as its input (IV is consistent there, but far from efficient)
     method: str = "auto"
+    # its output's noise never reaches its inputs (no controller reads the output, and no
+    # disturbance enters both: the DC motor's armature circuit, current from PWM and speed, where
+    # the load enters the mechanical equation only): identify it from every log, closed-loop ones
+    # too, where they vary its inputs more (the subspace path otherwise prefers open-loop logs)
+    exogenous_inputs: bool = False
 
 
 @dataclass(frozen=True)
@@ -239,8 +244,8 @@ def parse_system(data: dict, path: Path) -> SystemDescription:
 
     signals = _parse_signals(top.table("signals"), dbc, dbc_path)
     roles = _parse_roles(top.table("roles"), signals)
-    loops = _parse_loops(top.table("loops"), signals, roles)
     ecus = _parse_ecus(top.table("ecus"), signals)
+    loops = _parse_loops(top.table("loops"), signals, roles, ecus)
     platform = _parse_platform(top.table("platform", {}))
     simulator = top.get("simulator", dict, {})
     scenarios = top.get("scenarios", dict, {})
@@ -323,7 +328,7 @@ def _parse_roles(table: TomlTable, signals: dict[str, Signal]) -> Roles:
     return Roles(setpoint=setpoint, sample_anchor=anchor, **fields)
 
 
-def _parse_loops(table: TomlTable, signals: dict[str, Signal], roles: Roles) -> dict[str, Loop]:
+def _parse_loops(table: TomlTable, signals: dict[str, Signal], roles: Roles, ecus: dict[str, "Ecu"]) -> dict[str, Loop]:
     if not table.data:
         raise InputError(table.source, "at least one loop is required", "loops")
     loops = {}
@@ -359,7 +364,12 @@ def _parse_loops(table: TomlTable, signals: dict[str, Signal], roles: Roles) -> 
         method = spec.get("method", str, "auto")
         if method not in LOOP_METHODS:
             raise spec.fail("method", f"must be one of {', '.join(LOOP_METHODS)}, got {method!r}")
-        loops[name] = Loop(name, kind, inputs, outputs, structure, tracking, integrating, direction, method)
+        exogenous = spec.get("exogenous_inputs", bool, False)
+        if exogenous and (kind == "controller" or set(outputs) & {s for e in ecus.values() if e.role == "controller"
+                                                                  for s in e.receives}):
+            raise spec.fail("exogenous_inputs", "a loop whose output a controller reads is under feedback: its "
+                                                "inputs see its output's noise")
+        loops[name] = Loop(name, kind, inputs, outputs, structure, tracking, integrating, direction, method, exogenous)
         spec.reject_unknown()
     return loops
 

@@ -240,16 +240,6 @@ def _is_closed_loop(system: SystemDescription, log: SampledLog) -> bool:
     return setpoint is not None and setpoint in log.samples.columns
 
 
-def _fed_back(system: SystemDescription, loop: Loop) -> bool:
-    """Whether a controller reads one of the loop's outputs: only then do closed-loop logs make
-    its inputs correlate with its output noise (the bias open-loop subspace methods have under
-    feedback). The DC motor's armature loop (current from PWM and speed) is not fed back: every
-    log serves it, and the load logs are the ones that part its two inputs (without load the
-    current is near zero and PWM and speed move together)."""
-    readers = {s for ecu in system.ecus.values() if ecu.role == "controller" for s in ecu.receives}
-    return bool(readers & set(loop.outputs))
-
-
 def _candidates(loop: Loop) -> list[Structure]:
     if loop.structure:
         return [Structure(*loop.structure)]
@@ -535,7 +525,7 @@ def _subspace_loop(system: SystemDescription, loop: Loop, logs: list[SampledLog]
     if not usable:
         raise _missing(loop, signals, logs)
     closed = False
-    if loop.kind != "controller" and _fed_back(system, loop):
+    if loop.kind != "controller" and not loop.exogenous_inputs:
         open_loop = [log for log in usable if not _is_closed_loop(system, log)]
         closed = not open_loop
         usable = open_loop or usable
