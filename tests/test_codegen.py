@@ -23,7 +23,7 @@ from toolchain.codegen.arith import FixedArith, coefficient, decode_counts, mul_
 from toolchain.codegen.reference import STATUS_FILLING, STATUS_INVALID, STATUS_JUMP
 from toolchain.codegen.render import c_float
 from toolchain.codegen.scaling import encode, fixed_config
-from toolchain.detect.calibrate import load_detectors, load_model, loop_data, warmup_samples
+from toolchain.detect.calibrate import load_detectors, load_model, loop_data, output_aligned, warmup_samples
 from toolchain.localize.montecarlo import SCENARIOS
 from toolchain.sim import sampled, scenario, simulate
 from toolchain.system import load_system
@@ -190,16 +190,20 @@ def test_float32_alarms_are_the_double_detectors_alarms(name, system_name):
     if implausible:
         assert log.samples["true_attack"].iloc[implausible[0]] == 1  # the attack's doing
         outs = outs[: implausible[0]]
-    for i, (lname, det) in enumerate(detectors.items()):
+    wants, nears = {}, {}
+    for lname, det in detectors.items():
         d = loop_data(system, det, log, model_data)
-        z = det.residual_power(d.u[0], d.y[0], d.c[0])[: len(outs)]
-        g = det.thresholds(d.c[0], len(z))[: len(outs)]
+        z = det.residual_power(d.u[0], d.y[0], d.c[0])
+        g = det.thresholds(d.c[0], len(z))
         near = np.abs(z - g) <= MARGIN * g
         if det.confirm_lead:  # an alarm the confirming copy decided is reported `late` samples on
             late = det.confirm_lead - det.schedule_lead
-            z_late = det.confirming().residual_power(d.u[0], d.y[0], d.c[0])[: len(outs) - late]
+            z_late = det.confirming().residual_power(d.u[0], d.y[0], d.c[0])[: len(z) - late]
             near[late:] |= np.abs(z_late - g[: len(z_late)]) <= MARGIN * g[: len(z_late)]
-        want = det.alarms(d.u[0], d.y[0], d.c[0])[: len(outs)]
+        wants[lname], nears[lname] = det.alarms(d.u[0], d.y[0], d.c[0]), near
+    wants, nears = output_aligned(detectors, wants), output_aligned(detectors, nears)  # as the ECU reports them
+    for i, lname in enumerate(detectors):
+        want, near = wants[lname][: len(outs)].copy(), nears[lname][: len(outs)]
         want[:warmup_samples(system)] = False
         got = np.array([bool(o.flags >> i & 1) for o in outs])
         differ = np.flatnonzero(got != want)

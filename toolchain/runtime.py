@@ -22,8 +22,8 @@ from .system import SystemDescription
 
 @dataclass
 class AlarmEvent:
-    t: float  # s: the sample of the first alarm
-    sample: int
+    t: float  # s: the sample at which the first alarm was raised (a loop without a load schedule
+    sample: int  # judges that sample itself; a scheduled loop the sample `lead` before it)
     residuals: list[str]  # the residuals that exceeded their thresholds over the pattern window
     load: bool  # the context bit of the pattern (load present)
     row: int | None  # index of the localization row; None: a pattern not in the table
@@ -74,7 +74,7 @@ class IdsRuntime:
         if out.flags & loops:
             self.alarm_samples += 1
         if out.row == ROW_PENDING and self._alarm_sample is None:
-            self._alarm_sample = out.sample
+            self._alarm_sample = len(self.times) - 1  # this step: when the IDS knew
         if out.row in (ROW_NONE, ROW_PENDING) or self._alarm_sample is None:
             if out.row == ROW_NONE:
                 self._alarm_sample = None
