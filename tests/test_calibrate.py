@@ -428,3 +428,21 @@ def test_actuator_attack_under_load_is_not_deferred_once_the_direction_rules_can
         a0 = int(np.argmax(log.samples["true_attack"].to_numpy() == 1))
         first = [np.flatnonzero(d.alarms(u, y, c)[a0:])[:1].tolist() for d in (det, plain)]
         assert first[0] == first[1], first
+
+
+def test_the_armature_residual_is_not_moved_by_load(reference_calibration, system):
+    """The armature circuit has no load term: under S1's load its residual keeps a mean within
+    half a sigma (the speed residual without its context handling is many sigma off), and
+    calibrate keeps the context-blind detector for it."""
+    from toolchain.detect.calibrate import loop_data
+    from toolchain.sim import sampled, scenario, simulate
+
+    det = reference_calibration.detectors["armature"]
+    assert (det.estimation, det.threshold_kind) == ("fixed", "fixed")
+    model_data = json.loads((REFERENCE / "generated" / "model.json").read_text())
+    log = sampled(simulate(system, scenario("S1", 30.0, system=system), 30.0, 4))
+    d = loop_data(system, det, log, model_data)
+    r = det.residuals(d.u[0], d.y[0], d.c[0])[:, 0] / np.sqrt(det.filt.Sigma[0, 0])
+    loaded = d.c[0] > 0.5
+    assert loaded.sum() > 200 and abs(r[loaded].mean()) < 0.5 and abs(r[100:][~loaded[100:]].mean()) < 0.5
+    assert not det.alarms(d.u[0], d.y[0], d.c[0])[100:].any()

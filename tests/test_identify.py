@@ -121,6 +121,13 @@ def test_reference_models_match_the_simulators_physics(reference, system):
     assert reference.loops["controller"].report["rows_saturated_excluded"] > 0
     amap = reference.adaptive["speed"]
     assert amap.d < 0 and amap.context_range[1] > 1.2  # c: the load's share of the current, A
+    # the armature circuit: i = (V - K_e w) / R through the current sensor's RC filter, from every
+    # log (exogenous_inputs: the load logs part PWM and speed)
+    armature = reference.loops["armature"].report
+    volts_per_pwm, rad_s_per_rpm = motor.supply_voltage / 255, 2 * math.pi / 60
+    assert armature["dc_gain"][0] == pytest.approx([volts_per_pwm / motor.resistance,
+                                                    -motor.back_emf * rad_s_per_rpm / motor.resistance], rel=0.02)
+    assert armature["poles"][0] == pytest.approx(filter_pole, abs=0.01)
 
 
 def test_closed_loop_plant_uses_the_setpoint_as_instrument(system):

@@ -10,7 +10,7 @@ import pytest
 from toolchain.cli import main
 from toolchain.localize import localize, to_csv, to_markdown
 from toolchain.localize.montecarlo import plan, run_all, truth
-from toolchain.localize.table import PAPER_TABLE_II, derive, localize as lookup, pattern_of
+from toolchain.localize.table import PAPER_TABLE_II, derive, localize as lookup, nearest_rows, pattern_of
 from toolchain.system import load_system
 
 from .conftest import REPO
@@ -151,3 +151,23 @@ def test_a_pattern_seen_in_under_5_percent_of_a_scenarios_runs_makes_no_row(syst
     assert rows[(0, 1, 0, 0, 1)]["attack"] == "controller/external" and not rows[(0, 1, 0, 0, 1)]["ambiguous"]
     assert rows[(1, 1, 0, 1, 1)]["attack"] == "sensor/external"
     assert any("S5 showed pattern [0, 1, 0, 0, 1] in 1 of 40" in n for n in table["notes"])
+
+
+def test_a_pattern_one_bit_from_observed_rows_is_reported_as_their_union():
+    """A residual just under its threshold (or one more just over it) must not leave an attack
+    unlocalized; two bits away, or no residual bit at all, stays unknown."""
+    def row(pattern, pairs, scenarios):
+        return {"pattern": list(pattern), "pairs": [list(p) for p in pairs], "scenarios": scenarios, "load": [False]}
+
+    rows = [row((1, 0, 0, 1, 0), [("sensor", "internal")], ["S2"]),
+            row((0, 0, 0, 1, 1), [("actuator", "internal")], ["S7"]),
+            row((0, 1, 0, 0, 0), [("controller", "internal")], ["S10"])]
+    fallback = {tuple(r["pattern"]): r for r in nearest_rows(rows, 5, 4)}
+    assert fallback[(1, 0, 0, 0, 0)]["attack"] == "sensor/internal"  # the armature just under its threshold
+    both = fallback[(0, 0, 0, 1, 0)]  # one bit from S2's row and from S7's
+    assert both["attack"] == "actuator/internal or sensor/internal" and both["ambiguous"]
+    assert both["nearest"] == [[1, 0, 0, 1, 0], [0, 0, 0, 1, 1]]
+    assert (1, 1, 1, 1, 1) not in fallback and (0, 0, 0, 0, 1) not in fallback  # two bits off; no residual
+    assert not set(fallback) & {tuple(r["pattern"]) for r in rows}
+    assert lookup((1, 0, 0, 0, 0), rows + list(fallback.values()))[0] == "sensor/internal (nearest rows)"
+    assert lookup((1, 1, 1, 1, 1), rows + list(fallback.values()))[0] == "unknown pattern"

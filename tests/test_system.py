@@ -59,6 +59,8 @@ def _variant(tmp_path: Path, old: str, new: str) -> Path:
     ('controller_trigger = "each_frame"', 'controller_trigger = "sometimes"', "platform.controller_trigger", "must be one of"),
     ("injection_rate = 10.0", "injection_rate = 10.0\nrate_limit = 3", "platform.rate_limit", "unknown key"),
     ('dbc = "dc_motor.dbc"', 'dbc = "missing.dbc"', "dbc", "does not exist"),
+    ('outputs = ["speed"]\n\n[loops.controller]', 'outputs = ["speed"]\nexogenous_inputs = true\n\n[loops.controller]',
+     "loops.speed.exogenous_inputs", "under feedback"),
 ])
 def test_bad_description_names_the_key(tmp_path, old, new, key, problem):
     path = _variant(tmp_path, old, new)

@@ -88,7 +88,8 @@ class IdsRuntime:
             event = AlarmEvent(self.times[k], k, residuals, load, None, "unknown pattern", None, None, [])
         else:
             row = self.cfg.rows[out.row]
-            event = AlarmEvent(self.times[k], k, residuals, load, out.row, row["attack"], _one(row["target"]),
+            attack = row["attack"] + (" (nearest rows)" if "nearest" in row else "")  # a fallback row (table.nearest_rows)
+            event = AlarmEvent(self.times[k], k, residuals, load, out.row, attack, _one(row["target"]),
                                _one(row["class"]), row["pairs"])
         self.events.append(event)
         return event

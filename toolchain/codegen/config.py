@@ -297,7 +297,7 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
         signals=_layouts(system, logs), loops=loops, context=context, warmup=warmup_samples(system),
         lead=max([lp.lead for lp in loops] + [0]), pattern_window=int(loc["pattern_window_samples"]),
         context_band=float(F32(band if band is not None else np.inf)),
-        rows=loc["rows"],
+        rows=loc["rows"] + loc.get("fallback_rows", []),  # the lookup's: observed rows, then the fallback ones
         flag_names=expected,
         inputs_sha256={display_path(p): _sha(p) for p in (calibration, model, localization, system.path)},
         range_samples=range_samples)

@@ -66,6 +66,14 @@ def to_markdown(result: dict) -> str:
         lines.append(f"| {_bits(row['pattern'])} | {row['attack']}{' (ambiguous)' if row['ambiguous'] else ''} | "
                      f"{load} | {runs} |")
     lines += ["", "## Notes", ""] + [f"- {n}" for n in result["notes"] or ["none"]]
+    if result.get("fallback_rows"):
+        lines += ["", "## Patterns no run showed, one bit from rows that runs did", "",
+                  "The IDS reports the union of the neighbouring rows' attacks (a residual just under its threshold, "
+                  "or one more just over it).", "",
+                  "| " + " | ".join(sig) + " | reported | nearest rows |", "|" + "---|" * (len(sig) + 2)]
+        for row in result["fallback_rows"]:
+            near = "; ".join(f"[{_bits(p)}]" for p in row["nearest"])
+            lines.append(f"| {_bits(row['pattern'])} | {row['attack']} | {near} |")
     lines += ["", "## Beside the paper's Table II", "",
               "| paper: " + " | ".join(PAPER_COLUMNS) + " | attack | load | ours | agrees |", "|" + "---|" * 8]
     for c in result["paper_table_ii"]:

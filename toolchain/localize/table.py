@@ -5,7 +5,8 @@ A pattern is one bit per monitored residual (it exceeded its threshold within PA
 samples of the first alarm) plus one for the context (the context indicator above the band
 nominal runs stay in: load present). Each observed pattern becomes a row naming the scenarios
 that produced it and their (target, class) pairs; a row with more than one pair is an
-ambiguity the IDS cannot resolve, stated as such.
+ambiguity the IDS cannot resolve, stated as such. A pattern one bit from observed rows and seen
+in no table-building run gets a fallback row, the union of its neighbours (nearest_rows).
 """
 
 from __future__ import annotations
@@ -106,8 +107,32 @@ def derive(records: list[dict], system: SystemDescription) -> dict:
     rare_notes = [f"{scen} showed pattern {list(p)} in {count} of {runs_per_scenario[scen]} table-building runs: "
                   f"too rare for a row (at least {needed})" for (scen, p), (count, needed) in
                   sorted(rare.items(), key=lambda kv: (_scenario_key(kv[0][0]), kv[0][1]))]
-    return {"signals": signal_names(system), "context_band": band, "rows": rows, "detection": detection,
-            "notes": _notes(rows, detection) + rare_notes}
+    fallback = nearest_rows(rows, len(signal_names(system)), len(system.loops))
+    return {"signals": signal_names(system), "context_band": band, "rows": rows, "fallback_rows": fallback,
+            "detection": detection, "notes": _notes(rows, detection) + rare_notes}
+
+
+def nearest_rows(rows: list[dict], bits: int, alarm_bits: int) -> list[dict]:
+    """What the IDS reports for a pattern no run built a row for but one bit away from rows that
+    were: the union of their attacks (a residual that stays just under its threshold, or one
+    more that just crosses it, must not leave an attack unlocalized). Patterns without any
+    residual bit, or two or more bits from every row, stay unknown."""
+    observed = {tuple(r["pattern"]) for r in rows}
+    out = []
+    for code in range(2 ** bits):
+        pattern = tuple((code >> (bits - 1 - i)) & 1 for i in range(bits))
+        if pattern in observed or not any(pattern[:alarm_bits]):
+            continue
+        near = [r for r in rows if sum(a != b for a, b in zip(r["pattern"], pattern)) == 1]
+        if not near:
+            continue
+        pairs = sorted({tuple(p) for r in near for p in r["pairs"]})
+        out.append({"pattern": list(pattern), "nearest": [r["pattern"] for r in near],
+                    "scenarios": sorted({s for r in near for s in r["scenarios"]}, key=_scenario_key),
+                    "target": sorted({t for t, _ in pairs}), "class": sorted({k for _, k in pairs}),
+                    "pairs": [list(x) for x in pairs], "load": sorted({v for r in near for v in r["load"]}),
+                    "ambiguous": len(pairs) > 1, "attack": label(pairs)})
+    return out
 
 
 def _scenario_key(name: str) -> int:
@@ -136,14 +161,14 @@ def localize(pattern: tuple[int, ...] | None, rows: list[dict]) -> tuple[str, se
         return "not detected", set()
     for row in rows:
         if tuple(row["pattern"]) == pattern:
-            return row["attack"], {tuple(p) for p in row["pairs"]}
+            return row["attack"] + (" (nearest rows)" if "nearest" in row else ""), {tuple(p) for p in row["pairs"]}
     return "unknown pattern", set()
 
 
 def quality(records: list[dict], table: dict, system: SystemDescription) -> dict:
     """Detection, false alarms, delay and localization on the held-out runs."""
     held = [r for r in records if r["spec"]["held_out"]]
-    band, rows = table["context_band"], table["rows"]
+    band, rows = table["context_band"], table["rows"] + table["fallback_rows"]
     ts = system.sample_time
     per: dict[str, dict] = {}
     confusion: dict[str, Counter] = defaultdict(Counter)
