@@ -885,7 +885,7 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float
         for u, y, c in zip(data_load.u, data_load.y, data_load.c):
             if (det.load_context(c) & ~det.load_context(c, det.fixed_b_residuals(u, y)))[TRANSIENT:].any():
                 det.load_change_window = 0
-    det.confirm_lead = CONFIRM_LEAD if det.load_sign else 0
+    det.confirm_lead = CONFIRM_LEAD if det.load_sign and CONFIRM_LEAD > det.schedule_lead else 0
     det.saturation_guard = SATURATION_GUARD if det.input_limits else 0
     n_load = sum(len(u) - TRANSIENT for u in data_load.u)
     limit = float(stats.chi2.isf(0.01 / n_load, det.filt.dof))
