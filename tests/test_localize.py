@@ -139,18 +139,22 @@ def test_committed_localization_is_what_the_stage_writes(tmp_path, monkeypatch):
         assert out.with_suffix(suffix).read_bytes() == (REPO / "generated" / f"localization{suffix}").read_bytes()
 
 
-def test_a_pattern_seen_in_under_5_percent_of_a_scenarios_runs_makes_no_row(system):
-    """One outlier among 40 runs must not turn a clean row ambiguous; it is reported instead."""
+def test_one_outlier_in_100_runs_makes_no_row_but_a_recurring_pattern_does(system):
+    """One outlier among 100 runs must not turn a clean row ambiguous (it is reported instead);
+    a pattern that recurs (2 of 100) is part of what the scenario does and makes the row ambiguous."""
     nominal = {"spec": {"scenario": "nominal", "held_out": False}, "target": None, "class": None, "load": False,
                "pattern": None, "context_q999": 0.1}
-    records = [nominal] + [_record("S5", (1, 1, 0, 1), 0.5, target=("sensor", "external"), load=True)] * 39
+    records = [nominal] + [_record("S5", (1, 1, 0, 1), 0.5, target=("sensor", "external"), load=True)] * 99
     records += [_record("S5", (0, 1, 0, 0), 0.5, target=("sensor", "external"), load=True)]
-    records += [_record("S9", (0, 1, 0, 0), 0.5, target=("controller", "external"), load=True)] * 40
+    records += [_record("S9", (0, 1, 0, 0), 0.5, target=("controller", "external"), load=True)] * 100
     table = derive(records, system)
     rows = {tuple(r["pattern"]): r for r in table["rows"]}
     assert rows[(0, 1, 0, 0, 1)]["attack"] == "controller/external" and not rows[(0, 1, 0, 0, 1)]["ambiguous"]
     assert rows[(1, 1, 0, 1, 1)]["attack"] == "sensor/external"
-    assert any("S5 showed pattern [0, 1, 0, 0, 1] in 1 of 40" in n for n in table["notes"])
+    assert any("S5 showed pattern [0, 1, 0, 0, 1] in 1 of 100" in n for n in table["notes"])
+    records[1] = _record("S5", (0, 1, 0, 0), 0.5, target=("sensor", "external"), load=True)  # 2 of 100 now
+    rows = {tuple(r["pattern"]): r for r in derive(records, system)["rows"]}
+    assert rows[(0, 1, 0, 0, 1)]["ambiguous"] and rows[(0, 1, 0, 0, 1)]["scenarios"] == ["S5", "S9"]
 
 
 def test_a_pattern_one_bit_from_observed_rows_is_reported_as_their_union():

@@ -91,6 +91,7 @@ class Loop:
     load_sign: int = 0
     change_window: int = 0
     level: float = 0.0
+    window: int = 1  # the statistic: the sum of the last `window` powers, oldest first
     confirm_lead: int = 0  # > lead: the copy deciding the alarms that point the load's way; 0: none
     guard: int = 0  # alarms dropped while the input (inputs[0]) is at in_lo / in_hi under load, and guard samples after
     in_lo: float = 0.0
@@ -224,6 +225,7 @@ def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
     if det.threshold_kind == "adaptive":
         loop.threshold_adaptive, loop.a, loop.g_c0 = True, float(F32(det.threshold_a)), float(F32(det.threshold_c0))
     loop.g = float(F32(det.threshold))
+    loop.window = det.window
     if det.limits is not None:
         if f.dof != 1:
             raise ValueError(f"loop {det.name!r}: the saturation-aware controller replica handles one command")

@@ -16,7 +16,8 @@ host and on AVR, whose float is IEEE single) or in the fixed point of --numeric 
    scheduled loop with confirm_lead also runs a second copy of its filter on sample n -
    confirm_lead, which decides the alarms whose residual points the load's way (the first copy
    decides the others), and both copies drop their alarms near a saturated input under load;
-4. per loop: time update, residual, measurement update, power r' Sigma^-1 r, threshold;
+4. per loop: time update, residual, measurement update, power r' Sigma^-1 r (summed over the
+   loop's window), threshold;
 5. localization: at the first alarm the pattern is collected over `pattern_window` samples
    (residual bits OR-ed, context bit = median c above the nominal band) and looked up. The
    median needs only how many values lie above the band and the two nearest it (the C keeps
@@ -63,8 +64,14 @@ class _LoopState:
     saturated: bool = False
     r_sign: int = 0  # scheduled: load_sign * the last residual >= 0 (1: it points the load's way)
     since_saturated: int = 0xFFFF  # scheduled with guard: samples since the input was at a limit under load
-    power: object = None  # the last residual power (of this copy: the output has the first copy's)
+    window: list = field(default_factory=list)  # the last window - 1 powers, oldest first
+    power: object = None  # the last statistic (of this copy: the output has the first copy's)
     threshold: object = None  # ... and the threshold it was judged against
+
+
+def a_power_zero(a):
+    """A zero residual power in this arithmetic (Q16 int in fixed point)."""
+    return a.power_value(0.0)
 
 
 def _deferred(st: _LoopState) -> bool:
@@ -102,7 +109,7 @@ class ReferenceIds:
 
     def _new_state(self, lp: Loop) -> _LoopState:
         z = self.a.zero
-        st = _LoopState([z] * lp.n, [z] * lp.m)
+        st = _LoopState([z] * lp.n, [z] * lp.m, window=[a_power_zero(self.a)] * (lp.window - 1))
         if lp.kind == "scheduled":
             st.x0, st.u0_prev = [z] * lp.n, [z] * (1 if lp.error_input else len(lp.inputs))
         return st
@@ -232,6 +239,12 @@ class ReferenceIds:
             z = self._saturating(lp, st, s, learn)
         else:
             z = self._filter(lp, st, s, c, k, [e[3][i] for e in ahead], learn, lead)
+        if lp.window > 1:  # the statistic: the last `window` powers, oldest first
+            total = st.window[0]
+            for earlier in st.window[1:]:
+                total = a.power_add(total, earlier)
+            st.window = st.window[1:] + [z]
+            z = a.power_add(total, z)
         g = a.power_value(lp.g)
         if lp.threshold_adaptive:
             cc = c if c > a.value(lp.g_c0) else a.value(lp.g_c0)

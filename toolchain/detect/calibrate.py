@@ -45,6 +45,7 @@ SCHEDULE_CHANGE_WINDOW = 5  # samples: the span a load change is judged over (ab
 # (RC 0.13 s) and a load ramp's first samples inside the nominal band (S1's false alarms at load
 # onsets were decided 2-4 samples too early)
 CONFIRM_LEAD = 6
+WINDOW = 2  # samples a context-free plant loop may sum its residual powers over (calibrate tries it)
 SATURATION_GUARD = 8  # samples after a saturated command under load whose alarms are dropped (the plant's settling)
 SCHEDULE_QUANTILE = 0.999  # the load gain runs where the context exceeds this quantile of the nominal context
 TRANSIENT = 100  # samples skipped at the start of each log while the filter converges
@@ -106,6 +107,9 @@ class Detector:
     # samples after (a saturated command under load is where B(c) is least true); 0: not used
     saturation_guard: int = 0
     input_limits: tuple[float, float] | None = None
+    # the statistic is the sum of the last `window` residual powers (chi-square with window x dof
+    # degrees of freedom): a bias that builds over a few samples crosses sooner
+    window: int = 1
     # the context-blind tuning (fixed B, nominal logs) where this detector's own Q came from
     # nominal and load logs together: what the paper's baseline runs (localize)
     nominal_tuning: tuple[np.ndarray, np.ndarray] | None = None
@@ -229,7 +233,21 @@ class Detector:
         return list(r), parts
 
     def residual_power(self, u, y, c) -> np.ndarray:
-        return self.filt.power(self.residuals(u, y, c))
+        """The statistic the threshold judges: r' Sigma^-1 r, summed over the window."""
+        return self.windowed(self.filt.power(self.residuals(u, y, c)))
+
+    def windowed(self, z: np.ndarray) -> np.ndarray:
+        """z[k] + ... + z[k - window + 1] (the first samples sum what there is), oldest first."""
+        if self.window == 1:
+            return z
+        out = np.zeros_like(z)
+        for lag in range(self.window - 1, -1, -1):  # oldest first, as the ECU adds them
+            out[lag:] += z[:len(z) - lag]
+        return out
+
+    @property
+    def statistic_dof(self) -> int:
+        return self.filt.dof * self.window
 
     def thresholds(self, c: np.ndarray | None, n: int) -> np.ndarray:
         if self.threshold_kind == "adaptive" and c is not None:
@@ -248,7 +266,7 @@ class Detector:
         if self.load_filt is None or cs[0] is None or not (self.confirm_lead or self.saturation_guard):
             out = []
             for r, c in zip(self.residuals_batch(us, ys, cs), cs):
-                z = self.filt.power(r)
+                z = self.windowed(self.filt.power(r))
                 out.append(z > self.thresholds(c, len(z)))
             return out
         fast = self._judged_batch(us, ys, cs, self.schedule_lead)
@@ -466,6 +484,7 @@ class Calibration:
                                "form": "g = a * max(c, c0) + b", "context": d.context}),
                 "estimation": _estimation_json(d),
                 "command_limits": list(d.limits) if d.limits else None,
+                "window": d.window,
                 **({"baseline_tuning": {"Q": d.nominal_tuning[0], "R": d.nominal_tuning[1],
                                         "why": "this detector's Q is tuned on nominal and load logs; the "
                                                "context-blind baseline keeps the nominal logs' (fixed/fixed option)"}}
@@ -809,19 +828,7 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
         score = {"estimation": estimation, "threshold": threshold_kind, "g": det.threshold, "g_slope": det.threshold_a,
                  "noise_tuned_on": "nominal and load logs" if aware else (
                      "nominal logs; the load gain on the load logs" if scheduled else "nominal logs")}
-        if data_load is not None:
-            alarms = sum(int(det.alarms(u, y, c)[TRANSIENT:].sum()) for u, y, c in zip(data_load.u, data_load.y, data_load.c))
-            n = sum(len(u) - TRANSIENT for u in data_load.u)
-            score.update({"false_alarms_under_load": alarms, "load_samples": n,
-                          "load_false_alarm_rate": alarms / n, "load_fa_upper_95": clopper_pearson_upper(alarms, n)})
-        for scen, (d, attacked) in attack_data.items():
-            flags = det.alarms(d.u[0], d.y[0], d.c[0])
-            first = int(np.argmax(attacked))
-            hits = np.flatnonzero(flags[first:])
-            score[f"{scen}_detection_rate"] = float(flags[attacked].mean()) if attacked.any() else None
-            score[f"{scen}_delay_samples"] = int(hits[0]) if hits.size else None
-            score[f"{scen}_detected"] = bool(hits.size and hits[0] <= DETECTION_WINDOW)
-            score[f"{scen}_false_alarms_outside_attack"] = int(flags[TRANSIENT:][~attacked[TRANSIENT:]].sum())
+        score.update(_alarm_score(det, data_load, attack_data))
         score["consistent"] = consistency["accepted"]
         score["mean_nis"] = consistency["mean_nis"]
         evaluated.append((det, {"noise": noise_report, "threshold": threshold_report, "consistency": consistency},
@@ -834,10 +841,60 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
     if kind == "plant" and det.estimation in ("adaptive", "additive", "disturbance"):
         base = evaluated[0][0].filt  # options[0] is fixed B + fixed threshold, tuned on nominal logs
         det.nominal_tuning = (base.Q, base.R)
+    window = None
+    if (kind == "plant" and det.signal_model == "fixed" and det.threshold_kind == "fixed" and det.load_filt is None
+            and attack_data):
+        window = _try_window(det, parts, data_nom, data_load, attack_data, pfa, rng)
     report = {**parts, "options": [s for _, _, s in evaluated],
               "chosen": {"estimation": det.estimation, "threshold": det.threshold_kind, "why": why},
+              **({"window": window} if window else {}),
               "cusum": _cusum_report(det, data_nom, data_load, pfa, rng, system, model_data, attack_logs)}
     return det, report
+
+
+def _alarm_score(det: Detector, data_load: LoopData | None, attack_data: dict) -> dict:
+    """False alarms on the load logs; detection rate, delay and false alarms on each simulated attack."""
+    score = {}
+    if data_load is not None:
+        alarms = sum(int(det.alarms(u, y, c)[TRANSIENT:].sum()) for u, y, c in zip(data_load.u, data_load.y, data_load.c))
+        n = sum(len(u) - TRANSIENT for u in data_load.u)
+        score.update({"false_alarms_under_load": alarms, "load_samples": n,
+                      "load_false_alarm_rate": alarms / n, "load_fa_upper_95": clopper_pearson_upper(alarms, n)})
+    for scen, (d, attacked) in attack_data.items():
+        flags = det.alarms(d.u[0], d.y[0], d.c[0])
+        first = int(np.argmax(attacked))
+        hits = np.flatnonzero(flags[first:])
+        score[f"{scen}_detection_rate"] = float(flags[attacked].mean()) if attacked.any() else None
+        score[f"{scen}_delay_samples"] = int(hits[0]) if hits.size else None
+        score[f"{scen}_detected"] = bool(hits.size and hits[0] <= DETECTION_WINDOW)
+        score[f"{scen}_false_alarms_outside_attack"] = int(flags[TRANSIENT:][~attacked[TRANSIENT:]].sum())
+    return score
+
+
+def _try_window(det: Detector, parts: dict, data_nom: LoopData, data_load: LoopData | None, attack_data: dict,
+                pfa: float, rng) -> dict:
+    """A context-free plant detector (fixed B, fixed threshold) sums its powers over WINDOW
+    samples where that detects the simulated attacks sooner at no more false alarms under load
+    (the threshold again from the nominal logs, chi-square with WINDOW x dof degrees of
+    freedom); sets det.window and det.threshold, and parts["threshold"], when it does."""
+    trial = replace(det, window=WINDOW)
+    base = fixed_threshold(_powers(trial, data_nom)[0], trial.statistic_dof, pfa, rng)
+    trial.threshold = base.threshold
+    before, after = _alarm_score(det, data_load, attack_data), _alarm_score(trial, data_load, attack_data)
+    delays = [(before.get(f"{s}_delay_samples"), after.get(f"{s}_delay_samples")) for s in attack_data]
+    detected = all(a is not None and b is not None for a, b in delays)
+    sooner = detected and all(b <= a for a, b in delays) and any(b < a for a, b in delays)
+    quiet = after.get("false_alarms_under_load", 0) <= before.get("false_alarms_under_load", 0)
+    adopted = bool(sooner and quiet)
+    if adopted:
+        det.window, det.threshold = WINDOW, trial.threshold
+        parts["threshold"] = base.report
+    return {"window": WINDOW, "adopted": adopted, "g": trial.threshold,
+            "delays_samples": {s: {"window 1": a, f"window {WINDOW}": b} for s, (a, b) in zip(attack_data, delays)},
+            "false_alarms_under_load": {"window 1": before.get("false_alarms_under_load"),
+                                        f"window {WINDOW}": after.get("false_alarms_under_load")},
+            "why": (f"the sum of {WINDOW} powers detects the simulated attacks sooner at no more false alarms "
+                    "under load" if adopted else f"the sum of {WINDOW} powers is not sooner at no more false alarms")}
 
 
 def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float) -> dict:
@@ -1025,6 +1082,7 @@ def load_detectors(path: str | Path, system: SystemDescription, model_data: dict
                        limits=tuple(spec["command_limits"]) if spec.get("command_limits") else None)
         if thr["kind"] == "adaptive":
             det.threshold_a, det.threshold_c0 = float(thr["a"]), float(thr["c0"])
+        det.window = int(spec.get("window", 1))
         if "baseline_tuning" in spec:
             det.nominal_tuning = tuple(np.atleast_2d(np.asarray(spec["baseline_tuning"][k], float)) for k in ("Q", "R"))
         if "schedule" in est:

@@ -60,7 +60,10 @@ def label(pairs) -> str:
 
 
 MIN_PATTERN_RUNS = 1  # a scenario's pattern becomes (part of) a row only when it recurs ...
-MIN_PATTERN_SHARE = 0.05  # ... in at least this share of the scenario's table-building runs
+# ... in at least this share of the scenario's table-building runs: one outlier in 100 runs makes
+# no row, but a pattern a scenario shows in 2 of 100 is part of what it does (at 5 %, S9's 2-3 %
+# of S5's pattern were hidden, and 5 % of held-out S9 runs read "sensor/external")
+MIN_PATTERN_SHARE = 0.02
 
 
 def derive(records: list[dict], system: SystemDescription) -> dict:
