@@ -439,6 +439,9 @@ def test_the_armature_residual_is_not_moved_by_load(reference_calibration, syste
 
     det = reference_calibration.detectors["armature"]
     assert (det.estimation, det.threshold_kind) == ("fixed", "fixed")
+    window = reference_calibration.reports["armature"]["window"]  # its bias builds through the RC filter
+    assert det.window == 2 and window["adopted"] and det.threshold == pytest.approx(stats.chi2.isf(1e-6, 2), rel=1e-6)
+    assert all(d["window 2"] < d["window 1"] for d in window["delays_samples"].values())
     model_data = json.loads((REFERENCE / "generated" / "model.json").read_text())
     log = sampled(simulate(system, scenario("S1", 30.0, system=system), 30.0, 4))
     d = loop_data(system, det, log, model_data)
@@ -446,3 +449,12 @@ def test_the_armature_residual_is_not_moved_by_load(reference_calibration, syste
     loaded = d.c[0] > 0.5
     assert loaded.sum() > 200 and abs(r[loaded].mean()) < 0.5 and abs(r[100:][~loaded[100:]].mean()) < 0.5
     assert not det.alarms(d.u[0], d.y[0], d.c[0])[100:].any()
+
+
+def test_a_windowed_statistic_sums_the_last_powers_oldest_first(reference_calibration):
+    import dataclasses
+
+    det = dataclasses.replace(reference_calibration.detectors["speed"], window=3)
+    z = np.array([1.0, 2.0, 4.0, 8.0, 16.0])
+    np.testing.assert_array_equal(det.windowed(z), [1.0, 3.0, 7.0, 14.0, 28.0])
+    assert det.statistic_dof == 3 and dataclasses.replace(det, window=1).windowed(z) is z
