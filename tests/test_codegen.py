@@ -235,7 +235,7 @@ def test_fixed_point_alarms_are_the_float_alarms(name, system_name):
     either copy of a scheduled loop) lies within MARGIN of its threshold, or where the builds'
     load-context decisions differ (a context value within the fixed point's error of c0: the
     guard or the deferral then differs for a few samples); the same rows. Measured over the 14
-    traces: DC motor (int16) 2 samples within 2.5 % (the controller residual's sigma is 15
+    traces: DC motor (int16) 3 samples within 2.5 % (the controller residual's sigma is 15
     counts, so a power near the threshold moves by 2.7 % per count) and one load-context
     decision (S6: c = 0.098 in float, 0.091 in counts, c0 0.094) whose guard covers 4 alarmed
     samples; lane keeping (int32: its LQG replica's residual would be 2.5 int16 counts) 1 sample,
