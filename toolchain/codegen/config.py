@@ -96,6 +96,7 @@ class Loop:
     guard: int = 0  # alarms dropped while the input (inputs[0]) is at in_lo / in_hi under load, and guard samples after
     in_lo: float = 0.0
     in_hi: float = 0.0
+    in_step: float = 0.0  # ... or moves by more than this in one sample (a setpoint step's kick); 0: not used
     # saturating: the command's limits; after an episode, sample j of the resynchronization uses
     # gain sched_K[j] and the power weight sched_sinv[j] = 1 / Sigma_j (fixed point: sched_W[j],
     # the whitening 1 / sqrt(Sigma_j)); past the table the steady filter again
@@ -243,6 +244,7 @@ def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
         loop.confirm_lead, loop.guard = det.confirm_lead, det.saturation_guard
         if det.saturation_guard:
             loop.in_lo, loop.in_hi = (float(F32(v)) for v in det.input_limits)
+            loop.in_step = float(F32(det.guard_step))
     return loop
 
 

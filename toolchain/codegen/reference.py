@@ -316,8 +316,9 @@ class ReferenceIds:
         u, y = self._u(lp, s), [s[o] for o in lp.outputs]
         loaded = False
         if lp.kind == "scheduled":
+            kick = bool(lp.in_step) and a.abs(a.sub(u[0], st.u0_prev[0])) > a.value(lp.in_step)
             loaded = self._load_context(lp, st, u, y, c, k, raw_ahead, learn, lead)
-            at_limit = u[0] <= a.value(lp.in_lo) or u[0] >= a.value(lp.in_hi)
+            at_limit = u[0] <= a.value(lp.in_lo) or u[0] >= a.value(lp.in_hi) or kick
             st.since_saturated = 0 if lp.guard and loaded and at_limit else min(st.since_saturated + 1, 0xFFFF)
         v = self._v(lp, u, c if (lp.kind != "scheduled" or loaded) else a.zero)
         st.x = self._matvec(lp.A, st.x, lp.B, st.v_prev)

@@ -239,7 +239,7 @@ def _loop_context(lp, e: Emitter) -> dict:
         defines += [f"#define {N}_SIGMA_INV {c_float(lp.sigma_inv[0, 0])}"]
     if lp.kind == "scheduled":
         d.update(K_load_t=lp.K_load[:, 0] if single else lp.K_load, c0_c=e.val(lp.c0), level_c=e.val(lp.level),
-                 in_lo_c=e.val(lp.in_lo), in_hi_c=e.val(lp.in_hi))
+                 in_lo_c=e.val(lp.in_lo), in_hi_c=e.val(lp.in_hi), in_step_c=e.val(lp.in_step))
         defines += e.coef_defines(f"{N}_TO_NOMINAL", lp.to_nominal[0, 0]) if single else \
             e.macros(f"{N}_TO_NOMINAL", lp.to_nominal)
     if lp.kind == "saturating":

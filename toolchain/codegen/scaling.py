@@ -165,6 +165,7 @@ def _loop(lp: Loop, e_sig: list[int], e_c: int, e_x: list[int], v_mag: float, wi
         out.to_nominal = _rescale(lp.to_nominal, e_y, e_y)
         out.c0, out.level = lp.c0 / 2.0 ** e_c, lp.level / unit_y[0]
         out.in_lo, out.in_hi = lp.in_lo / 2.0 ** e_in[0], lp.in_hi / 2.0 ** e_in[0]
+        out.in_step = lp.in_step / 2.0 ** e_in[0]
     if lp.kind == "saturating":
         out.lo, out.hi = lp.lo / unit_y[0], lp.hi / unit_y[0]
         out.sched_K = _rescale(lp.sched_K.T, e_x, e_y[:1]).T

@@ -47,6 +47,9 @@ SCHEDULE_CHANGE_WINDOW = 5  # samples: the span a load change is judged over (ab
 CONFIRM_LEAD = 6
 WINDOW = 2  # samples a context-free plant loop may sum its residual powers over (calibrate tries it)
 SATURATION_GUARD = 8  # samples after a saturated command under load whose alarms are dropped (the plant's settling)
+# ... and a command step of this share of its range in one sample (a setpoint step's kick) starts
+# the guard too: B(c) scales the command, so a large one under load is where it is least true
+GUARD_STEP_SHARE = 0.25
 SCHEDULE_QUANTILE = 0.999  # the load gain runs where the context exceeds this quantile of the nominal context
 TRANSIENT = 100  # samples skipped at the start of each log while the filter converges
 TRANSIENT_SECONDS = 5.0  # the same for a run the IDS watches (the DC motor's 100 samples at 50 ms)
@@ -107,6 +110,7 @@ class Detector:
     # samples after (a saturated command under load is where B(c) is least true); 0: not used
     saturation_guard: int = 0
     input_limits: tuple[float, float] | None = None
+    guard_step: float = 0.0  # ... or moves by more than this in one sample (from 0 before the first); 0: not used
     # the statistic is the sum of the last `window` residual powers (chi-square with window x dof
     # degrees of freedom): a bias that builds over a few samples crosses sooner
     window: int = 1
@@ -306,7 +310,8 @@ class Detector:
                 lo, hi = self.input_limits
                 u0 = as_columns(u)[:, 0]
                 k = np.arange(len(u0))
-                saturated = ((u0 <= lo) | (u0 >= hi)) & loaded
+                kick = np.abs(np.diff(u0, prepend=0.0)) > self.guard_step if self.guard_step else False
+                saturated = ((u0 <= lo) | (u0 >= hi) | kick) & loaded
                 last = np.maximum.accumulate(np.where(saturated, k, -(10 ** 9)))
                 z = np.where(k - last > self.saturation_guard, z, 0.0)
             out.append((z, (self.load_sign * r[:, 0] >= 0) & ~(by_context & ~loaded)))
@@ -433,7 +438,7 @@ def _estimation_json(d: "Detector") -> dict:
         out["schedule"] = {
             "context": d.context, "c0": d.schedule_c0, "lead": d.schedule_lead, "hold": d.schedule_hold,
             "load_sign": d.load_sign, "change_window": d.load_change_window,
-            "confirm_lead": d.confirm_lead, "saturation_guard": d.saturation_guard,
+            "confirm_lead": d.confirm_lead, "saturation_guard": d.saturation_guard, "guard_step": d.guard_step,
             "input_limits": list(d.input_limits) if d.input_limits else None, "Q": f.Q, "K": f.K, "L": f.L, "P": f.P, "Sigma": f.Sigma,
             "form": "where c > c0 (load), from `lead` samples before (the residual at k is final at k + lead) "
                     "to `hold` samples after, the filter runs with gain K of this Q "
@@ -443,8 +448,8 @@ def _estimation_json(d: "Detector") -> dict:
                     "(a deviation no load makes). With confirm_lead > 0 an alarm whose residual has load_sign * r >= 0 "
                     "in a load episode those rules have not cancelled is decided by a second copy of this filter whose context runs from confirm_lead samples before, "
                     "and reported confirm_lead - lead samples later; with saturation_guard > 0 a copy raises no alarm "
-                    "from a sample where its context is load and the input is at input_limits to saturation_guard "
-                    "samples after"}
+                    "from a sample where its context is load and the input is at input_limits, or moved by more than "
+                    "guard_step since the sample before (0 before the first), to saturation_guard samples after"}
     return out
 
 
@@ -944,6 +949,7 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float
                 det.load_change_window = 0
     det.confirm_lead = CONFIRM_LEAD if det.load_sign and CONFIRM_LEAD > det.schedule_lead else 0
     det.saturation_guard = SATURATION_GUARD if det.input_limits else 0
+    det.guard_step = GUARD_STEP_SHARE * (det.input_limits[1] - det.input_limits[0]) if det.input_limits else 0.0
     n_load = sum(len(u) - TRANSIENT for u in data_load.u)
     limit = float(stats.chi2.isf(0.01 / n_load, det.filt.dof))
     shape = np.eye(A.shape[0]) / A.shape[0]
@@ -968,6 +974,7 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float
     return {"c0": c0, "load_sign": det.load_sign, "load_change_window": det.load_change_window, "mean_nominal_residual_under_load": mean_load_residual,
             "lead_samples": det.schedule_lead, "hold_samples": det.schedule_hold,
             "confirm_lead_samples": det.confirm_lead, "saturation_guard_samples": det.saturation_guard,
+            "guard_step": det.guard_step,
             "Q_load": det.load_filt.Q,
             "K_load": det.load_filt.K, "load_max_power": float(np.max(_powers(det, data_load)[0])),
             "criterion": f"the smallest q without {criterion} on the load logs",
@@ -1096,6 +1103,7 @@ def load_detectors(path: str | Path, system: SystemDescription, model_data: dict
             det.load_change_window = int(est["schedule"]["change_window"])
             det.confirm_lead = int(est["schedule"].get("confirm_lead", 0))
             det.saturation_guard = int(est["schedule"].get("saturation_guard", 0))
+            det.guard_step = float(est["schedule"].get("guard_step", 0.0))
             limits = est["schedule"].get("input_limits")
             det.input_limits = tuple(limits) if limits else None
         detectors[name] = det
