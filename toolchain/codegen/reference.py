@@ -69,11 +69,6 @@ class _LoopState:
     threshold: object = None  # ... and the threshold it was judged against
 
 
-def a_power_zero(a):
-    """A zero residual power in this arithmetic (Q16 int in fixed point)."""
-    return a.power_value(0.0)
-
-
 def _deferred(st: _LoopState) -> bool:
     """An alarm of this copy is the confirming copy's to decide: its residual points the load's
     way and the load episode stands (Detector._judged_batch)."""
@@ -109,7 +104,7 @@ class ReferenceIds:
 
     def _new_state(self, lp: Loop) -> _LoopState:
         z = self.a.zero
-        st = _LoopState([z] * lp.n, [z] * lp.m, window=[a_power_zero(self.a)] * (lp.window - 1))
+        st = _LoopState([z] * lp.n, [z] * lp.m, window=[self.a.power_value(0.0)] * (lp.window - 1))
         if lp.kind == "scheduled":
             st.x0, st.u0_prev = [z] * lp.n, [z] * (1 if lp.error_input else len(lp.inputs))
         return st
