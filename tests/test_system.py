@@ -24,6 +24,8 @@ def test_default_system_declares_the_papers_testbed(system):
     assert loops == {"speed": ("plant", ("pwm",), ("speed",)), "controller": ("controller", ("setpoint", "speed"), ("pwm",)),
                      "current": ("context", ("pwm",), ("current",)),
                      "armature": ("plant", ("pwm", "speed"), ("current",))}  # the load-free armature equation
+    # the paper's r_speed, r_ctrl and r_DC: the armature is a second plant loop, not the plant's
+    assert system.loops_by_kind() == {"plant": "speed", "controller": "controller", "context": "current"}
     assert system.signals["speed"].message == "Speed" and system.signals["speed"].can_id == 0x110
     assert system.ecu_with_role("controller").receives == ("speed", "setpoint")
     assert system.platform.controller_trigger == "each_frame"

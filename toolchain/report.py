@@ -156,7 +156,7 @@ def attack_figures(system: SystemDescription, model_data: dict, detectors: dict)
     from .sim.scenarios import scenario_defaults
 
     plt = _plt()
-    kinds = {lp.kind: n for n, lp in system.loops.items()}
+    kinds = system.loops_by_kind()
     band = scenario_defaults(system).safe_band
     out_name = system.roles.plant_outputs[0]
     out = []

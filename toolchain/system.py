@@ -142,6 +142,16 @@ class SystemDescription:
             raise InputError(self.path, f"no log given and the system names no default {role!r} logs", "datasets")
         return list(self.datasets[role])
 
+    def loops_by_kind(self) -> dict[str, str]:
+        """kind -> the loop that stands for it (the paper's r_speed, r_ctrl, r_DC): for "plant"
+        the loop of the plant's outputs (not a further plant loop such as the DC motor's
+        armature), for the other kinds the first declared."""
+        out: dict[str, str] = {}
+        for name, loop in self.loops.items():
+            if loop.kind != "plant" or tuple(loop.outputs) == tuple(self.roles.plant_outputs):
+                out.setdefault(loop.kind, name)
+        return out
+
     def ecu_with_role(self, role: str) -> Ecu:
         for ecu in self.ecus.values():
             if ecu.role == role:

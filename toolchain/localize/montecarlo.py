@@ -112,7 +112,7 @@ class Evaluator:
         self.model_data = load_model(model, self.system)
         self.detectors = load_detectors(calibration, self.system, self.model_data)
         pfa = float(json.loads(Path(calibration).read_text())["pfa"])
-        plant = next(n for n, lp in self.system.loops.items() if lp.kind == "plant")
+        plant = self.system.loops_by_kind()["plant"]
         self.baseline = baseline_detector(self.detectors[plant], pfa)
         self.warmup = warmup_samples(self.system)
         self.how: Counter[str] = Counter()

@@ -218,7 +218,7 @@ def paper_claims(records: list[dict], system: SystemDescription) -> list[dict]:
     the plant output out of it."""
     from ..sim.scenarios import scenario_defaults
 
-    kinds = {lp.kind: name for name, lp in system.loops.items()}
+    kinds = system.loops_by_kind()
     plant, controller = kinds.get("plant"), kinds.get("controller")
     band = scenario_defaults(system).safe_band
     out = []
@@ -248,9 +248,10 @@ def paper_claims(records: list[dict], system: SystemDescription) -> list[dict]:
 
 def compare_with_paper(table: dict, system: SystemDescription) -> list[dict]:
     """Each row of the paper's Table II beside the pattern(s) we observe for the same attack
-    target/class and load. The column order is mapped by loop kind: plant, controller, context
-    signal, context loop."""
-    kinds = {lp.kind: f"r_{name}" for name, lp in system.loops.items()}
+    target/class and load. The column order is mapped by loop kind: plant (the loop of the
+    plant's outputs: the paper's r_speed, not the armature loop, which it does not have),
+    controller, context signal, context loop."""
+    kinds = {kind: f"r_{name}" for kind, name in system.loops_by_kind().items()}
     sig = table["signals"]
     index = [sig.index(kinds["plant"]), sig.index(kinds["controller"]),
              len(sig) - 1 if system.roles.context else None, sig.index(kinds["context"]) if "context" in kinds else None]
