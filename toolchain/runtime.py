@@ -16,6 +16,7 @@ from .can_codec import DecodeError, SignalCodec
 from .codegen import ReferenceIds, build_config
 from .codegen.scaling import encode
 from .codegen.reference import ROW_NONE, ROW_PENDING, ROW_UNKNOWN
+from .localize.table import reported_attack
 from .logs import GUARD
 from .system import SystemDescription
 
@@ -88,7 +89,7 @@ class IdsRuntime:
             event = AlarmEvent(self.times[k], k, residuals, load, None, "unknown pattern", None, None, [])
         else:
             row = self.cfg.rows[out.row]
-            attack = row["attack"] + (" (nearest rows)" if "nearest" in row else "")  # a fallback row (table.nearest_rows)
+            attack = reported_attack(row)
             event = AlarmEvent(self.times[k], k, residuals, load, out.row, attack, _one(row["target"]),
                                _one(row["class"]), row["pairs"])
         self.events.append(event)

@@ -300,7 +300,7 @@ class ReferenceIds:
                 st.c_hist.pop(0)
         return a.zero
 
-    def _filter(self, lp: Loop, st: _LoopState, s: list, c, k: int, raw_ahead: list, learn: bool, lead: int = 0):
+    def _filter(self, lp: Loop, st: _LoopState, s: list, c, k: int, raw_ahead: list, learn: bool, lead: int):
         a = self.a
         if lp.on_context:  # d = x - xc: d+ = A d, r = c - C d (config.on_context_model)
             st.x = self._matvec(lp.A, st.x)

@@ -119,13 +119,15 @@ class Detector:
     nominal_tuning: tuple[np.ndarray, np.ndarray] | None = None
 
     def load_context(self, c: np.ndarray, r_nominal: np.ndarray | None = None, lead: int | None = None) -> np.ndarray:
+        """Where a scheduled detector runs its load gain (load_context_parts)."""
         return self.load_context_parts(c, r_nominal, lead)[1]
 
     def load_context_parts(self, c: np.ndarray, r_nominal: np.ndarray | None = None,
                            lead: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(context, load context): the samples the context alone calls load, and of them those the
-        direction rules leave (load_context); where they differ, evidence no load makes cancelled it."""
-        """Where a scheduled detector runs its load gain: c > c0, from schedule_lead samples
+        direction rules leave; where they differ, evidence no load makes cancelled the episode.
+
+        Where a scheduled detector runs its load gain: c > c0, from schedule_lead samples
         before to schedule_hold after (the load's effect outlasts the context crossing back by
         the plant's settling) -- but not from the first sample of an episode at which the fixed-B
         residual (r_nominal, from fixed_b_residuals) deviates against the load's direction by more
@@ -305,7 +307,7 @@ class Detector:
         out = []
         rs, parts = self._scheduled_batch(us, ys, cs, lead)
         for u, r, c, (by_context, loaded) in zip(us, rs, cs, parts):
-            z = self.filt.power(r)
+            z = self.windowed(self.filt.power(r))
             if self.saturation_guard:
                 lo, hi = self.input_limits
                 u0 = as_columns(u)[:, 0]

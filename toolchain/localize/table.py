@@ -158,13 +158,18 @@ def _notes(rows: list[dict], detection: dict) -> list[str]:
     return notes
 
 
+def reported_attack(row: dict) -> str:
+    """What the IDS says for a row: its attack, marked where it is a fallback row (nearest_rows)."""
+    return row["attack"] + (" (nearest rows)" if "nearest" in row else "")
+
+
 def localize(pattern: tuple[int, ...] | None, rows: list[dict]) -> tuple[str, set]:
     """What the IDS reports for an observed pattern: the row's attack, or why not."""
     if pattern is None:
         return "not detected", set()
     for row in rows:
         if tuple(row["pattern"]) == pattern:
-            return row["attack"] + (" (nearest rows)" if "nearest" in row else ""), {tuple(p) for p in row["pairs"]}
+            return reported_attack(row), {tuple(p) for p in row["pairs"]}
     return "unknown pattern", set()
 
 
