@@ -113,6 +113,19 @@ def test_committed_scheduled_detector_reloads_to_the_same_alarms(reference_calib
                                        det.residual_power(d.u[0], d.y[0], d.c[0]), rtol=1e-6, atol=1e-9)
 
 
+def test_window_weights_that_do_not_fit_the_window_are_refused(system, tmp_path):
+    from toolchain.detect.calibrate import load_detectors
+    from toolchain.errors import InputError
+
+    model_data = json.loads((REFERENCE / "generated" / "model.json").read_text())
+    data = json.loads((REFERENCE / "generated" / "calibration.json").read_text())
+    data["detectors"]["armature"]["window_weights"] = [0.5, 0.5, 0.7]
+    bad = tmp_path / "calibration.json"
+    bad.write_text(json.dumps(data))
+    with pytest.raises(InputError, match="armature.*window_weights"):
+        load_detectors(bad, system, model_data)
+
+
 def test_als_recovers_scalar_q_and_r_at_1e5():
     A, B, C, D = np.array([[0.9]]), np.array([[1.0]]), np.array([[1.0]]), np.zeros((1, 1))
     u, y = _simulate(A, B, C, np.array([[0.01]]), np.array([[0.1]]), 100_000, 0)
@@ -440,8 +453,10 @@ def test_the_armature_residual_is_not_moved_by_load(reference_calibration, syste
     det = reference_calibration.detectors["armature"]
     assert (det.estimation, det.threshold_kind) == ("fixed", "fixed")
     window = reference_calibration.reports["armature"]["window"]  # its bias builds through the RC filter
-    assert det.window == 2 and window["adopted"] and det.threshold == pytest.approx(stats.chi2.isf(1e-6, 2), rel=1e-6)
-    assert all(d["window 2"] < d["window 1"] for d in window["delays_samples"].values())
+    assert det.window == 2 and window["adopted"] and window["statistic"] == "matched window of 2"
+    assert det.threshold == pytest.approx(stats.chi2.isf(1e-6, 1), rel=1e-6) and det.statistic_dof == 1
+    means = {label: c["mean_delay"] for label, c in window["candidates"].items()}
+    assert means["matched window of 2"] == min(means.values()) < means["window 1"] - 0.3, means
     model_data = json.loads((REFERENCE / "generated" / "model.json").read_text())
     log = sampled(simulate(system, scenario("S1", 30.0, system=system), 30.0, 4))
     d = loop_data(system, det, log, model_data)
@@ -458,3 +473,40 @@ def test_a_windowed_statistic_sums_the_last_powers_oldest_first(reference_calibr
     z = np.array([1.0, 2.0, 4.0, 8.0, 16.0])
     np.testing.assert_array_equal(det.windowed(z), [1.0, 3.0, 7.0, 14.0, 28.0])
     assert det.statistic_dof == 3 and dataclasses.replace(det, window=1).windowed(z) is z
+
+
+def test_a_matched_window_weighs_the_residuals_oldest_first_with_a_steps_shape(reference_calibration):
+    """w0 r[k-1] + w1 r[k] (0 before the first sample), its power r^2 / Sigma, 1 degree of freedom;
+    the weights are the armature residual's response to a PWM step: it builds through the RC filter."""
+    import dataclasses
+
+    from toolchain.detect.kalman import step_signature
+
+    det = reference_calibration.detectors["armature"]
+    w = step_signature(det.filt, 0, 2)
+    assert np.linalg.norm(w) == pytest.approx(1.0) and 0 < abs(w[0]) < abs(w[1]) and w[0] * w[1] > 0
+    np.testing.assert_allclose(det.window_weights, w)
+    r = np.array([1.0, 2.0, 4.0])
+    np.testing.assert_allclose(det.matched(r)[:, 0], [w[1], w[0] + 2 * w[1], 2 * w[0] + 4 * w[1]])
+    np.testing.assert_allclose(det.statistic(r), det.matched(r)[:, 0] ** 2 / det.filt.Sigma[0, 0])
+    longer = step_signature(det.filt, 0, 6)  # the shape keeps rising to the circuit's steady state
+    assert np.all(np.diff(np.abs(longer)) > 0)
+    plain = dataclasses.replace(det, window_weights=())
+    assert plain.statistic_dof == 2
+
+
+def test_the_matched_statistic_is_chi_square_1_on_nominal_data(reference_calibration, system):
+    """Unit-norm weights on white innovations: (w . r)^2 / Sigma has mean 1 and the chi-square(1)
+    tail on a nominal run of the testbed (not the logs it was calibrated on)."""
+    from toolchain.detect.calibrate import TRANSIENT, loop_data
+    from toolchain.sim import sampled, scenario, simulate
+
+    det = reference_calibration.detectors["armature"]
+    model_data = json.loads((REFERENCE / "generated" / "model.json").read_text())
+    log = sampled(simulate(system, scenario("nominal", 300.0, system=system), 300.0, 11))
+    d = loop_data(system, det, log, model_data)
+    z = det.residual_power(d.u[0], d.y[0], d.c[0])[TRANSIENT:]
+    assert z.mean() == pytest.approx(1.0, abs=0.1)
+    tail = (z > stats.chi2.isf(1e-2, 1)).mean()
+    assert 0.5e-2 < tail < 2e-2, tail
+    assert not (z > det.threshold).any()

@@ -92,6 +92,8 @@ class Loop:
     change_window: int = 0
     level: float = 0.0
     window: int = 1  # the statistic: the sum of the last `window` powers, oldest first
+    # ... or, with these weights (one output), the power of w . [r(k - window + 1) .. r(k)], oldest first
+    window_weights: list[float] = field(default_factory=list)
     confirm_lead: int = 0  # > lead: the copy deciding the alarms that point the load's way; 0: none
     guard: int = 0  # alarms dropped while the input (inputs[0]) is at in_lo / in_hi under load, and guard samples after
     in_lo: float = 0.0
@@ -227,6 +229,7 @@ def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
         loop.threshold_adaptive, loop.a, loop.g_c0 = True, float(F32(det.threshold_a)), float(F32(det.threshold_c0))
     loop.g = float(F32(det.threshold))
     loop.window = det.window
+    loop.window_weights = [float(F32(w)) for w in det.window_weights]
     if det.limits is not None:
         if f.dof != 1:
             raise ValueError(f"loop {det.name!r}: the saturation-aware controller replica handles one command")

@@ -65,6 +65,7 @@ class _LoopState:
     r_sign: int = 0  # scheduled: load_sign * the last residual >= 0 (1: it points the load's way)
     since_saturated: int = 0xFFFF  # scheduled with guard: samples since the input was at a limit under load
     window: list = field(default_factory=list)  # the last window - 1 powers, oldest first
+    r_hist: list = field(default_factory=list)  # matched window: the last window - 1 residuals, oldest first
     power: object = None  # the last statistic (of this copy: the output has the first copy's)
     threshold: object = None  # ... and the threshold it was judged against
 
@@ -104,7 +105,9 @@ class ReferenceIds:
 
     def _new_state(self, lp: Loop) -> _LoopState:
         z = self.a.zero
-        st = _LoopState([z] * lp.n, [z] * lp.m, window=[self.a.power_value(0.0)] * (lp.window - 1))
+        summed = lp.window - 1 if not lp.window_weights else 0
+        st = _LoopState([z] * lp.n, [z] * lp.m, window=[self.a.power_value(0.0)] * summed,
+                        r_hist=[z] * (len(lp.window_weights) - 1 if lp.window_weights else 0))
         if lp.kind == "scheduled":
             st.x0, st.u0_prev = [z] * lp.n, [z] * (1 if lp.error_input else len(lp.inputs))
         return st
@@ -234,7 +237,7 @@ class ReferenceIds:
             z = self._saturating(lp, st, s, learn)
         else:
             z = self._filter(lp, st, s, c, k, [e[3][i] for e in ahead], learn, lead)
-        if lp.window > 1:  # the statistic: the last `window` powers, oldest first
+        if lp.window > 1 and not lp.window_weights:  # the statistic: the last `window` powers, oldest first
             total = st.window[0]
             for earlier in st.window[1:]:
                 total = a.power_add(total, earlier)
@@ -287,8 +290,11 @@ class ReferenceIds:
         return z
 
     def _coast(self, lp: Loop, st: _LoopState):
-        """A missing sample: the time update with the last input, nothing learned."""
+        """A missing sample: the time update with the last input, nothing learned (a matched
+        window's history takes a zero residual)."""
         a = self.a
+        if lp.window_weights:
+            st.r_hist = st.r_hist[1:] + [a.zero]
         st.x = self._matvec(lp.A, st.x, None if lp.on_context else lp.B, st.v_prev, self._state_width(lp))
         if lp.kind == "scheduled":
             st.since_saturated = min(st.since_saturated + 1, 0xFFFF)
@@ -325,7 +331,15 @@ class ReferenceIds:
             r = self._matvec(lp.to_nominal, r)
         if lp.kind == "scheduled":
             st.r_sign = int((a.neg(r[0]) if lp.load_sign < 0 else r[0]) >= a.zero)
+        if lp.window_weights:
+            r = [self._matched(lp, st, r[0])]
         return self._power(lp, r)
+
+    def _matched(self, lp: Loop, st: _LoopState, r):
+        """The matched window's residual w . [r(k - W + 1) .. r(k)], oldest first; r joins the history."""
+        m = self._row(self._terms(np.asarray(lp.window_weights, dtype=np.float32), st.r_hist + [r]))
+        st.r_hist = st.r_hist[1:] + [r]
+        return m
 
     def _load_context(self, lp: Loop, st: _LoopState, u: list, y, c, k: int, raw_ahead: list, learn: bool,
                       lead: int) -> bool:

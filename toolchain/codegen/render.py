@@ -233,6 +233,8 @@ def _loop_context(lp, e: Emitter) -> dict:
     if lp.B0 is not None:
         defines += e.macros(f"{N}_B0", lp.B0) + e.macros(f"{N}_D0", lp.D0[0] if single else lp.D0)
     d["whiten_power"] = lp.whiten is not None  # |W r|^2; float32 with one output: r^2 Sigma^-1
+    if lp.window_weights:
+        defines += e.macros(f"{N}_MW", lp.window_weights)
     if lp.whiten is not None:
         defines += e.macros(f"{N}_W", lp.whiten)
     else:

@@ -61,7 +61,9 @@ def summary(pipe: Pipeline) -> str:
     for name, d in cal["detectors"].items():
         thr = d["threshold"]
         g = f"g = {thr['g']:.4g}" if thr["kind"] == "fixed" else f"g = {thr['a']:.4g} max(c, {thr['c0']:.3g}) + {thr['b']:.4g}"
-        if d.get("window", 1) > 1:
+        if d.get("window_weights"):
+            g += f" (matched window of {d['window']})"
+        elif d.get("window", 1) > 1:
             g += f" (sum of {d['window']} powers)"
         lines.append(f"  {name:12s} {d['estimation']['kind']:19s} {g:38s} achieved P {d['achieved_pfa']:.2g} "
                      f"(95 % bound {d['pfa_upper_95']:.2g})")

@@ -34,7 +34,7 @@ from ..sim import sampled, scenario, simulate
 from ..sim.scenarios import default_magnitude
 from ..system import SystemDescription
 from . import cusum
-from .kalman import SteadyStateFilter, as_columns, scheduled_residuals_batch, steady_state
+from .kalman import SteadyStateFilter, as_columns, scheduled_residuals_batch, steady_state, step_signature
 from .noise import als, innovation_mle, q_basis, quantization_step
 from .thresholds import adaptive_threshold, clopper_pearson_upper, fixed_threshold
 
@@ -45,7 +45,10 @@ SCHEDULE_CHANGE_WINDOW = 5  # samples: the span a load change is judged over (ab
 # (RC 0.13 s) and a load ramp's first samples inside the nominal band (S1's false alarms at load
 # onsets were decided 2-4 samples too early)
 CONFIRM_LEAD = 6
-WINDOW = 2  # samples a context-free plant loop may sum its residual powers over (calibrate tries it)
+WINDOW = 2  # samples a context-free plant loop may judge at once (calibrate tries it: _try_window)
+WINDOW_TRIAL_SCENARIOS = ("S2", "S3", "S6", "S7")  # internal sensor and actuator attacks, without and with load
+WINDOW_TRIAL_RUNS = 24
+WINDOW_TRIAL_DURATION = 24.0  # s
 SATURATION_GUARD = 8  # samples after a saturated command under load whose alarms are dropped (the plant's settling)
 # ... and a command step of this share of its range in one sample (a setpoint step's kick) starts
 # the guard too: B(c) scales the command, so a large one under load is where it is least true
@@ -114,6 +117,10 @@ class Detector:
     # the statistic is the sum of the last `window` residual powers (chi-square with window x dof
     # degrees of freedom): a bias that builds over a few samples crosses sooner
     window: int = 1
+    # a matched window (one output): the statistic is (w . r[k-window+1..k])^2 / Sigma with these
+    # unit-norm weights, oldest first (kalman.step_signature: the shape of a step on the loop's first
+    # input), chi-square with 1 degree of freedom; empty: the sum of powers above
+    window_weights: tuple[float, ...] = ()
     # the context-blind tuning (fixed B, nominal logs) where this detector's own Q came from
     # nominal and load logs together: what the paper's baseline runs (localize)
     nominal_tuning: tuple[np.ndarray, np.ndarray] | None = None
@@ -239,8 +246,25 @@ class Detector:
         return list(r), parts
 
     def residual_power(self, u, y, c) -> np.ndarray:
-        """The statistic the threshold judges: r' Sigma^-1 r, summed over the window."""
-        return self.windowed(self.filt.power(self.residuals(u, y, c)))
+        """The statistic the threshold judges (statistic)."""
+        return self.statistic(self.residuals(u, y, c))
+
+    def statistic(self, r: np.ndarray) -> np.ndarray:
+        """r' Sigma^-1 r summed over the window, or the matched window's power."""
+        if self.window_weights:
+            return self.filt.power(self.matched(r))
+        return self.windowed(self.filt.power(r))
+
+    def matched(self, r: np.ndarray) -> np.ndarray:
+        """w_0 r[k - W + 1] + ... + w_{W-1} r[k] (before the first sample: 0), oldest first as the ECU adds."""
+        r = np.asarray(r, float).reshape(len(r), -1)[:, 0]
+        w = self.window_weights
+        W = len(w)
+        out = np.zeros_like(r)
+        for j in range(W):
+            lag = W - 1 - j
+            out[lag:] += w[j] * r[:len(r) - lag]
+        return out[:, None]
 
     def windowed(self, z: np.ndarray) -> np.ndarray:
         """z[k] + ... + z[k - window + 1] (the first samples sum what there is), oldest first."""
@@ -253,7 +277,7 @@ class Detector:
 
     @property
     def statistic_dof(self) -> int:
-        return self.filt.dof * self.window
+        return 1 if self.window_weights else self.filt.dof * self.window
 
     def thresholds(self, c: np.ndarray | None, n: int) -> np.ndarray:
         if self.threshold_kind == "adaptive" and c is not None:
@@ -272,7 +296,7 @@ class Detector:
         if self.load_filt is None or cs[0] is None or not (self.confirm_lead or self.saturation_guard):
             out = []
             for r, c in zip(self.residuals_batch(us, ys, cs), cs):
-                z = self.windowed(self.filt.power(r))
+                z = self.statistic(r)
                 out.append(z > self.thresholds(c, len(z)))
             return out
         fast = self._judged_batch(us, ys, cs, self.schedule_lead)
@@ -307,7 +331,7 @@ class Detector:
         out = []
         rs, parts = self._scheduled_batch(us, ys, cs, lead)
         for u, r, c, (by_context, loaded) in zip(us, rs, cs, parts):
-            z = self.windowed(self.filt.power(r))
+            z = self.statistic(r)
             if self.saturation_guard:
                 lo, hi = self.input_limits
                 u0 = as_columns(u)[:, 0]
@@ -492,6 +516,10 @@ class Calibration:
                 "estimation": _estimation_json(d),
                 "command_limits": list(d.limits) if d.limits else None,
                 "window": d.window,
+                **({"window_weights": list(d.window_weights),
+                    "window_form": "statistic (w . [r(k-window+1) .. r(k)])^2 * Sigma_inv, chi-square with 1 "
+                                   "degree of freedom; w: the unit-norm innovations of a step on the first input"}
+                   if d.window_weights else {}),
                 **({"baseline_tuning": {"Q": d.nominal_tuning[0], "R": d.nominal_tuning[1],
                                         "why": "this detector's Q is tuned on nominal and load logs; the "
                                                "context-blind baseline keeps the nominal logs' (fixed/fixed option)"}}
@@ -646,6 +674,13 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
     total = len(system.loops) + 1
     attack_logs = _attack_logs(system, seed) if attack_check and system.simulator else {}
     tick(1, total)
+    trials: dict[str, list[SampledLog]] = {}
+
+    def window_trial() -> dict[str, list[SampledLog]]:  # simulated once, where a loop tries a window
+        if not trials:
+            trials.update(_window_trial_logs(system, seed))
+        return trials
+
     detectors, reports = {}, {}
     for name, loop in system.loops.items():
         model = StateSpaceModel.from_json(model_data["models"][name])
@@ -653,7 +688,7 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
         limits = _command_limits(model_data, name) if loop.kind == "controller" else None
         det, rep = _calibrate_loop(system, name, loop.kind, model, amap, limits, context, nominal, loaded,
                                    attack_logs, pfa, rng, model_data, (choices or {}).get(name),
-                                   _input_limits(model_data, model) if loop.kind == "plant" else None)
+                                   _input_limits(model_data, model) if loop.kind == "plant" else None, window_trial)
         detectors[name], reports[name] = det, rep
         tick(1 + len(detectors), total)
     sources = {"model_sha256": hashlib.sha256(Path(model_path).read_bytes()).hexdigest(),
@@ -779,7 +814,7 @@ def _controller_noise(A, B, C, D, R_prior, e_segments, u_segments, limits) -> tu
 
 
 def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, loaded, attack_logs, pfa, rng,
-                    model_data, forced: tuple[str, str] | None = None, input_limits=None):
+                    model_data, forced: tuple[str, str] | None = None, input_limits=None, window_trial=None):
     """Evaluate every detector option of this loop and keep the default (see module doc).
 
     Every threshold is calibrated on the nominal logs, so that P holds there. Q and R come from
@@ -850,8 +885,8 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
         det.nominal_tuning = (base.Q, base.R)
     window = None
     if (kind == "plant" and det.signal_model == "fixed" and det.threshold_kind == "fixed" and det.load_filt is None
-            and attack_data):
-        window = _try_window(det, parts, data_nom, data_load, attack_data, pfa, rng)
+            and attack_data and window_trial is not None):
+        window = _try_window(det, parts, data_nom, data_load, window_trial(), system, model_data, pfa, rng)
     report = {**parts, "options": [s for _, _, s in evaluated],
               "chosen": {"estimation": det.estimation, "threshold": det.threshold_kind, "why": why},
               **({"window": window} if window else {}),
@@ -878,30 +913,94 @@ def _alarm_score(det: Detector, data_load: LoopData | None, attack_data: dict) -
     return score
 
 
-def _try_window(det: Detector, parts: dict, data_nom: LoopData, data_load: LoopData | None, attack_data: dict,
-                pfa: float, rng) -> dict:
-    """A context-free plant detector (fixed B, fixed threshold) sums its powers over WINDOW
-    samples where that detects the simulated attacks sooner at no more false alarms under load
-    (the threshold again from the nominal logs, chi-square with WINDOW x dof degrees of
-    freedom); sets det.window and det.threshold, and parts["threshold"], when it does."""
-    trial = replace(det, window=WINDOW)
-    base = fixed_threshold(_powers(trial, data_nom)[0], trial.statistic_dof, pfa, rng)
-    trial.threshold = base.threshold
-    before, after = _alarm_score(det, data_load, attack_data), _alarm_score(trial, data_load, attack_data)
-    delays = [(before.get(f"{s}_delay_samples"), after.get(f"{s}_delay_samples")) for s in attack_data]
-    detected = all(a is not None and b is not None for a, b in delays)
-    sooner = detected and all(b <= a for a, b in delays) and any(b < a for a, b in delays)
-    quiet = after.get("false_alarms_under_load", 0) <= before.get("false_alarms_under_load", 0)
-    adopted = bool(sooner and quiet)
-    if adopted:
-        det.window, det.threshold = WINDOW, trial.threshold
-        parts["threshold"] = base.report
-    return {"window": WINDOW, "adopted": adopted, "g": trial.threshold,
-            "delays_samples": {s: {"window 1": a, f"window {WINDOW}": b} for s, (a, b) in zip(attack_data, delays)},
-            "false_alarms_under_load": {"window 1": before.get("false_alarms_under_load"),
-                                        f"window {WINDOW}": after.get("false_alarms_under_load")},
-            "why": (f"the sum of {WINDOW} powers detects the simulated attacks sooner at no more false alarms "
-                    "under load" if adopted else f"the sum of {WINDOW} powers is not sooner at no more false alarms")}
+def _window_trial_logs(system: SystemDescription, seed: int) -> dict[str, list[SampledLog]]:
+    """WINDOW_TRIAL_RUNS runs of each of WINDOW_TRIAL_SCENARIOS (the internal attacks a plant
+    residual is there for), their magnitudes within +-30 % of the default and their starts
+    spread over 6 s: one run per attack decides too little between statistics a sample apart."""
+    from ..sim.batch import Unsupported, simulate_batch, supports
+
+    rng = np.random.default_rng(seed + 2000)
+    out = {}
+    for name in WINDOW_TRIAL_SCENARIOS:
+        default = default_magnitude(name, system) or 0.10
+        scens, seeds = [], []
+        for _ in range(WINDOW_TRIAL_RUNS):
+            start = float(np.round(rng.uniform(7.0, 13.0), 2))
+            scens.append(scenario(name, WINDOW_TRIAL_DURATION, magnitude=float(np.round(default * rng.uniform(0.7, 1.3), 4)),
+                                  attack_window=(start, start + 10.0), system=system))
+            seeds.append(int(rng.integers(2 ** 31)))
+        logs = None
+        if supports(system, scens[0]) is None:
+            try:
+                logs = simulate_batch(system, scens, WINDOW_TRIAL_DURATION, seeds)
+            except Unsupported:
+                logs = None
+        out[name] = logs or [sampled(simulate(system, sc, WINDOW_TRIAL_DURATION, sd)) for sc, sd in zip(scens, seeds)]
+    return out
+
+
+def _trial_delays(det: Detector, trial: dict[str, tuple[list, list, list, list[np.ndarray]]]) -> dict:
+    """Per trial scenario: the delays (samples from the attack's first sample to the first alarm,
+    DETECTION_WINDOW + 1 where none comes within DETECTION_WINDOW) and the alarms outside the attacks."""
+    out = {}
+    for scen, (us, ys, cs, attacked) in trial.items():
+        delays, outside = [], 0
+        for flags, att in zip(det.alarms_batch(us, ys, cs), attacked):
+            first = int(np.argmax(att))
+            hits = np.flatnonzero(flags[first:first + DETECTION_WINDOW + 1])
+            delays.append(int(hits[0]) if hits.size else DETECTION_WINDOW + 1)
+            outside += int(flags[TRANSIENT:first].sum())
+        out[scen] = {"mean_delay": float(np.mean(delays)), "median_delay": float(np.median(delays)),
+                     "false_alarms_before_attack": outside}
+    return out
+
+
+def _try_window(det: Detector, parts: dict, data_nom: LoopData, data_load: LoopData | None,
+                trial_logs: dict[str, list[SampledLog]], system, model_data, pfa: float, rng) -> dict:
+    """A context-free plant detector (fixed B, fixed threshold) judges WINDOW samples at once
+    where that detects the trial attacks sooner on average at no more false alarms: the sum of
+    WINDOW powers (chi-square, WINDOW x dof degrees of freedom) or, with one output, the matched
+    window (the residuals weighted by the shape a step on the first input, the actuator's command,
+    gives them: 1 degree of freedom, so evidence with that shape crosses a lower threshold). Each
+    threshold comes again from the nominal logs. Sets det.window, det.window_weights and
+    det.threshold, and parts["threshold"], for the candidate with the smallest mean delay, when
+    that is smaller than one sample's."""
+    trial = {}
+    for scen, logs in trial_logs.items():
+        d = _loop_data(system, det.model, logs, model_data)
+        trial[scen] = (d.u, d.y, d.c, [log.samples["true_attack"].to_numpy() == 1 for log in logs])
+    candidates = {"window 1": det, f"sum of {WINDOW} powers": replace(det, window=WINDOW)}
+    if det.filt.dof == 1:
+        weights = tuple(float(w) for w in step_signature(det.filt, 0, WINDOW))
+        candidates[f"matched window of {WINDOW}"] = replace(det, window=WINDOW, window_weights=weights)
+    fitted, scores = {}, {}
+    for label, cand in candidates.items():
+        if cand is not det:
+            fitted[label] = fixed_threshold(_powers(cand, data_nom)[0], cand.statistic_dof, pfa, rng)
+            cand.threshold = fitted[label].threshold
+        per = _trial_delays(cand, trial)
+        load = _alarm_score(cand, data_load, {}).get("false_alarms_under_load", 0)
+        scores[label] = {"g": cand.threshold, "mean_delay": float(np.mean([v["mean_delay"] for v in per.values()])),
+                         "false_alarms": load + sum(v["false_alarms_before_attack"] for v in per.values()),
+                         "scenarios": per}
+    one = scores["window 1"]
+    qualified = [label for label in candidates if label != "window 1"
+                 and scores[label]["mean_delay"] < one["mean_delay"] and scores[label]["false_alarms"] <= one["false_alarms"]]
+    chosen = min(qualified, key=lambda label: scores[label]["mean_delay"]) if qualified else None
+    if chosen:
+        cand = candidates[chosen]
+        det.window, det.window_weights, det.threshold = cand.window, cand.window_weights, cand.threshold
+        parts["threshold"] = fitted[chosen].report
+    runs = sum(len(v[3]) for v in trial.values())
+    return {"window": WINDOW, "adopted": chosen is not None, "statistic": chosen or "window 1",
+            **({"weights": list(det.window_weights)} if det.window_weights else {}),
+            "trial": f"{runs} simulated runs of {', '.join(trial)} ({WINDOW_TRIAL_RUNS} each, magnitudes within "
+                     "+-30 % of the default); false alarms: on the load logs and before each trial attack",
+            "candidates": scores,
+            "why": (f"the {chosen} has the smallest mean delay on the trial attacks "
+                    f"({scores[chosen]['mean_delay']:.2f} samples against {one['mean_delay']:.2f} for one sample) "
+                    "at no more false alarms" if chosen else
+                    f"no statistic over {WINDOW} samples detects the trial attacks sooner at no more false alarms")}
 
 
 def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float) -> dict:
@@ -1092,6 +1191,9 @@ def load_detectors(path: str | Path, system: SystemDescription, model_data: dict
         if thr["kind"] == "adaptive":
             det.threshold_a, det.threshold_c0 = float(thr["a"]), float(thr["c0"])
         det.window = int(spec.get("window", 1))
+        det.window_weights = tuple(float(w) for w in spec.get("window_weights", ()))
+        if det.window_weights and (len(det.window_weights) != det.window or filt.dof != 1):
+            raise InputError(path, f"detector {name!r}: window_weights needs one output and `window` weights")
         if "baseline_tuning" in spec:
             det.nominal_tuning = tuple(np.atleast_2d(np.asarray(spec["baseline_tuning"][k], float)) for k in ("Q", "R"))
         if "schedule" in est:

@@ -76,6 +76,29 @@ class SteadyStateFilter:
         return np.einsum("ki,ij,kj->k", r, self.Sigma_inv, r)
 
 
+def step_signature(f: SteadyStateFilter, input_index: int, length: int, lead_in: int = 50) -> np.ndarray:
+    """The first `length` normalized innovations r_k / sqrt(Sigma) after a unit step on input
+    `input_index` that the filter does not see (one output): the shape a bias on that input
+    gives the residual, the samples before it first reaches 1 % of its largest value left out
+    (the model's input delay; an identified D leaves a trace there), scaled to unit norm. This is the signal a matched window looks for (Willsky and Jones' GLR
+    of a jump with its onset at the window's start)."""
+    if f.dof != 1:
+        raise ValueError("a step signature is defined here for one output")
+    n = lead_in + length + 8
+    u = np.zeros((n, f.B.shape[1]))
+    u[:, input_index] = 1.0
+    x, y = np.zeros(f.A.shape[0]), np.zeros((n, 1))
+    for k in range(n):  # the plant's response to the step, which the filter sees only in y
+        y[k] = f.C @ x + f.D @ u[k]
+        x = f.A @ x + f.B @ u[k]
+    r = f.residuals(np.zeros_like(u), y)[:, 0] / np.sqrt(f.Sigma[0, 0])
+    moved = np.flatnonzero(np.abs(r) >= 0.01 * np.max(np.abs(r)))
+    if not moved.size:
+        raise NumericalError(f"input {input_index} does not reach the residual: no step signature")
+    s = r[moved[0]:moved[0] + length]
+    return s / np.linalg.norm(s)
+
+
 def as_columns(x: np.ndarray) -> np.ndarray:
     x = np.asarray(x, float)
     return x[:, None] if x.ndim == 1 else x
