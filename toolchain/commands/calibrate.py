@@ -68,7 +68,9 @@ def run(args: argparse.Namespace) -> int:
         noise = rep["noise"]
         kind = (f"g = {det.threshold:.4g}" if det.threshold_kind == "fixed"
                 else f"g = {det.threshold_a:.4g} * c + {det.threshold:.4g}")
-        if det.window > 1:
+        if det.window_weights:
+            kind += f" on a matched window of {det.window} (weights {', '.join(f'{w:.3f}' for w in det.window_weights)})"
+        elif det.window > 1:
             kind += f" on the sum of {det.window} powers"
         print(f"{name}: Q = {noise['Q'].tolist()}, R = {noise['R'].tolist()} (ML: R = {noise['mle']['R'].tolist()}); "
               f"paper hand-set {noise['paper_hand_set']}")
