@@ -124,6 +124,47 @@ def test_window_weights_that_do_not_fit_the_window_are_refused(system, tmp_path)
     bad.write_text(json.dumps(data))
     with pytest.raises(InputError, match="armature.*window_weights"):
         load_detectors(bad, system, model_data)
+    data["detectors"]["armature"].pop("window_weights")
+    data["detectors"]["armature"]["rounding_deadband"] = 1.0  # a plant loop has no command limits
+    bad.write_text(json.dumps(data))
+    with pytest.raises(InputError, match="armature.*rounding_deadband"):
+        load_detectors(bad, system, model_data)
+
+
+def test_the_controller_judges_what_lies_beyond_its_commands_rounding(reference_calibration, system):
+    """The command is rounded to an integer: after a long steady command the replica's state has
+    absorbed that rounding (PWM 95 for a law's 94.55), and at a 47 rpm setpoint step the step's
+    own rounding comes on top (248 for 248.47): 1.18 counts, 5.0 sigma, a false alarm at
+    P = 1e-6 by the chi-square test. One LSB of deadband takes it, and leaves a +10 % command
+    bias (tens of counts) as it was. This run was a false alarm in a 200-run campaign (seed 6)."""
+    import dataclasses
+
+    from toolchain.detect.calibrate import loop_data, rounding_deadbanded
+    from toolchain.localize.montecarlo import Evaluator, RunSpec
+    from toolchain.sim import sampled, simulate
+
+    np.testing.assert_array_equal(rounding_deadbanded(np.array([-2.5, -1.0, -0.3, 0.0, 0.7, 1.0, 3.0]), 1.0),
+                                  [-1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 2.0])
+    det = reference_calibration.detectors["controller"]
+    assert det.rounding_deadband == 1.0 and reference_calibration.reports["controller"]["rounding_deadband"][
+        "largest_power_with"]["nominal"] < 1.0
+    ev = Evaluator(str(system.path), str(REFERENCE / "generated" / "calibration.json"),
+                   str(REFERENCE / "generated" / "model.json"))
+    spec = RunSpec("S1", 468767458, 30.0, 0.1182, (10.52, 20.52), (4.85, 25.15, 0.432), True)
+    log = sampled(simulate(system, ev.scenario_of(spec), 30.0, spec.seed))
+    model_data = json.loads((REFERENCE / "generated" / "model.json").read_text())
+    d = loop_data(system, det, log, model_data)
+    plain = dataclasses.replace(det, rounding_deadband=0.0)
+    z_plain, z = plain.residual_power(d.u[0], d.y[0], None), det.residual_power(d.u[0], d.y[0], None)
+    step = 580  # t = 29.0 s: setpoint 100 -> 147 rpm after 0.8 s at PWM 95
+    assert z_plain[step] > det.threshold and z_plain[step] == z_plain[100:].max()
+    assert z[100:].max() < 1.0
+    attacked = sampled(simulate(system, ev.scenario_of(dataclasses.replace(spec, scenario="S8")), 30.0, spec.seed))
+    da = loop_data(system, det, attacked, model_data)
+    first = int(np.argmax(attacked.samples["true_attack"].to_numpy() == 1))
+    hits = np.flatnonzero(det.alarms(da.u[0], da.y[0], None)[first:])
+    hits_plain = np.flatnonzero(plain.alarms(da.u[0], da.y[0], None)[first:])
+    assert hits.size and hits[0] == hits_plain[0] <= 1
 
 
 def test_als_recovers_scalar_q_and_r_at_1e5():
@@ -286,7 +327,10 @@ def test_each_detector_meets_p_1e3_on_fresh_nominal_data(tmp_path, system):
     for name, k in totals.items():
         lo = stats.beta.ppf(0.005, k, n - k + 1) if k else 0.0  # 99 % Clopper-Pearson interval
         hi = stats.beta.ppf(0.995, k + 1, n - k)
-        assert lo <= 1e-3 <= hi, (name, k, n)
+        if calibration.detectors[name].rounding_deadband:  # what rounding explains is not judged: P is a bound
+            assert lo <= 1e-3, (name, k, n)
+        else:
+            assert lo <= 1e-3 <= hi, (name, k, n)
 
 
 def test_calibration_artifact_is_complete_and_deterministic(tmp_path, capsys):

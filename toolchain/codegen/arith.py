@@ -187,6 +187,10 @@ class Float32Arith:
     def sub(self, a, b):
         return F(a - b)
 
+    def shrink(self, r, d):
+        """r less d toward 0, 0 within it (a controller's rounding deadband)."""
+        return F(r - d) if r > d else F(r + d) if r < -d else self.zero
+
     def neg(self, a):
         return -a
 
@@ -290,6 +294,10 @@ class FixedArith:
 
     def sub(self, a, b) -> int:
         return self.sat(a - b)
+
+    def shrink(self, r: int, d: int) -> int:
+        """r less d toward 0, 0 within it (exact: |r| only decreases; r may be a wide residual)."""
+        return r - d if r > d else r + d if r < -d else 0
 
     def neg(self, a) -> int:
         return self.sat(-a)

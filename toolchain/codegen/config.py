@@ -104,6 +104,7 @@ class Loop:
     # the whitening 1 / sqrt(Sigma_j)); past the table the steady filter again
     lo: float = 0.0
     hi: float = 0.0
+    deadband: float = 0.0  # the residual judged is the raw one less this toward 0 (calibrate: rounding_deadband)
     sched_K: np.ndarray | None = None
     sched_sinv: np.ndarray | None = None
     sched_W: np.ndarray | None = None
@@ -235,6 +236,7 @@ def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
             raise ValueError(f"loop {det.name!r}: the saturation-aware controller replica handles one command")
         loop.kind = "saturating"
         loop.lo, loop.hi = (float(F32(v)) for v in det.limits)
+        loop.deadband = float(F32(det.rounding_deadband))
         K, sigmas = resync_schedule(f.A, f.C[0], f.Q, float(f.R[0, 0]), float(f.Sigma[0, 0]), det.name)
         loop.sched_K, loop.sched_sinv = f32(K), f32(1.0 / sigmas)
     elif det.load_filt is not None:

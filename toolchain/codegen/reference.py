@@ -399,7 +399,7 @@ class ReferenceIds:
         if y <= lo or y >= hi:
             r = a.sub(y, lo if pred < lo else hi if pred > hi else pred)
             st.saturated = True
-            return self._power(lp, [r])
+            return self._power(lp, [a.shrink(r, a.value(lp.deadband))])
         if st.saturated:
             st.resync, st.saturated = 0, False
         r = a.sub(y, pred)
@@ -413,7 +413,7 @@ class ReferenceIds:
             st.x = self._update(st.x, lp.K if j is None else lp.sched_K[j][:, None], [r_state], w)
             if j is not None:
                 st.resync = j + 1 if j + 1 < len(lp.sched_K) else None
-        return self._power(lp, [r_state], j)
+        return self._power(lp, [a.shrink(r_state, a.value(lp.deadband)) if lp.deadband else r_state], j)
 
     # -- 5. localization -----------------------------------------------------------------
     def _localize(self, alarms: int, c) -> int:

@@ -246,7 +246,7 @@ def _loop_context(lp, e: Emitter) -> dict:
             e.macros(f"{N}_TO_NOMINAL", lp.to_nominal)
     if lp.kind == "saturating":
         weights = lp.sched_W if e.fixed else lp.sched_sinv
-        d.update(lo_c=e.val(lp.lo), hi_c=e.val(lp.hi), sched_len=len(lp.sched_K),
+        d.update(lo_c=e.val(lp.lo), hi_c=e.val(lp.hi), deadband_c=e.val(lp.deadband), sched_len=len(lp.sched_K),
                  sched_k=["{" + ", ".join(e.coef_entry(v) for v in row) + "}" for row in lp.sched_K],
                  sched_w=[e.coef_entry(v) for v in weights])
     d["defines"] = [x for x in defines if not x.startswith(f"#define {N}_A_THR") or lp.threshold_adaptive]

@@ -168,6 +168,7 @@ def _loop(lp: Loop, e_sig: list[int], e_c: int, e_x: list[int], v_mag: float, wi
         out.in_step = lp.in_step / 2.0 ** e_in[0]
     if lp.kind == "saturating":
         out.lo, out.hi = lp.lo / unit_y[0], lp.hi / unit_y[0]
+        out.deadband = lp.deadband / unit_y[0]
         out.sched_K = _rescale(lp.sched_K.T, e_x, e_y[:1]).T
         out.sched_W = np.sqrt(np.asarray(lp.sched_sinv, float)) * unit_y[0] * 2.0 ** WHITE_BITS
     return out

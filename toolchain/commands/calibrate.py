@@ -72,6 +72,8 @@ def run(args: argparse.Namespace) -> int:
             kind += f" on a matched window of {det.window} (weights {', '.join(f'{w:.3f}' for w in det.window_weights)})"
         elif det.window > 1:
             kind += f" on the sum of {det.window} powers"
+        if det.rounding_deadband:
+            kind += f" on the residual beyond the command's rounding ({det.rounding_deadband:g})"
         print(f"{name}: Q = {noise['Q'].tolist()}, R = {noise['R'].tolist()} (ML: R = {noise['mle']['R'].tolist()}); "
               f"paper hand-set {noise['paper_hand_set']}")
         print(f"  K = {det.filt.K.ravel().round(6).tolist()}, Sigma = {det.filt.Sigma.ravel().round(6).tolist()}, "

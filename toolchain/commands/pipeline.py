@@ -65,6 +65,8 @@ def summary(pipe: Pipeline) -> str:
             g += f" (matched window of {d['window']})"
         elif d.get("window", 1) > 1:
             g += f" (sum of {d['window']} powers)"
+        if d.get("rounding_deadband"):
+            g += f" (beyond {d['rounding_deadband']:g} of rounding)"
         lines.append(f"  {name:12s} {d['estimation']['kind']:19s} {g:38s} achieved P {d['achieved_pfa']:.2g} "
                      f"(95 % bound {d['pfa_upper_95']:.2g})")
     lines.append(f"localization table ({', '.join(loc['signals'])}):")

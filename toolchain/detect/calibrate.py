@@ -100,6 +100,10 @@ class Detector:
     threshold_c0: float = 0.0  # adaptive: g = a * max(c, c0) + b (never below the nominal threshold)
     context: str | None = None
     limits: tuple[float, float] | None = None  # command limits (controller loops)
+    # controller loops: the residual magnitude the command's rounding explains (one LSB: the
+    # sample's own rounding and the one the replica's state absorbed while the command stood
+    # still, half an LSB each); the power judged is that of what lies beyond it. 0: not used
+    rounding_deadband: float = 0.0
     load_filt: SteadyStateFilter | None = None  # scheduled estimation: the filter in load context
     schedule_c0: float = 0.0  # scheduled estimation: context above this is load
     schedule_hold: int = 0  # ... and the load gain stays this many samples after it falls below
@@ -247,7 +251,17 @@ class Detector:
 
     def residual_power(self, u, y, c) -> np.ndarray:
         """The statistic the threshold judges (statistic)."""
-        return self.statistic(self.residuals(u, y, c))
+        return self.statistic(self.judged_residuals_batch([u], [y], [c])[0])
+
+    def judged_residuals_batch(self, us, ys, cs) -> list[np.ndarray]:
+        """The residuals the statistic judges: residuals_batch, a controller's beyond its rounding
+        deadband (the raw residual less the deadband toward 0, then scaled as saturating_residuals
+        scales it)."""
+        if self.limits is not None and self.rounding_deadband:
+            errors = np.stack([as_columns(u) for u in us])
+            return list(saturating_residuals_batch(self.filt, errors, np.stack([np.ravel(y) for y in ys]), self.limits,
+                                                   self.rounding_deadband))
+        return self.residuals_batch(us, ys, cs)
 
     def statistic(self, r: np.ndarray) -> np.ndarray:
         """r' Sigma^-1 r summed over the window, or the matched window's power."""
@@ -295,7 +309,7 @@ class Detector:
         context that late."""
         if self.load_filt is None or cs[0] is None or not (self.confirm_lead or self.saturation_guard):
             out = []
-            for r, c in zip(self.residuals_batch(us, ys, cs), cs):
+            for r, c in zip(self.judged_residuals_batch(us, ys, cs), cs):
                 z = self.statistic(r)
                 out.append(z > self.thresholds(c, len(z)))
             return out
@@ -404,12 +418,21 @@ def saturating_residuals(f: SteadyStateFilter, e: np.ndarray, u: np.ndarray, lim
     return saturating_residuals_batch(f, e[None], np.asarray(u, float).ravel()[None], limits)[0]
 
 
+def rounding_deadbanded(r: np.ndarray, deadband: float) -> np.ndarray:
+    """r less `deadband` toward 0 (0 within it): what rounding cannot explain."""
+    if not deadband:
+        return r
+    return np.sign(r) * np.maximum(np.abs(r) - deadband, 0.0)
+
+
 def saturating_residuals_batch(f: SteadyStateFilter, e: np.ndarray, u: np.ndarray,
-                               limits: tuple[float, float]) -> np.ndarray:
+                               limits: tuple[float, float], deadband: float = 0.0) -> np.ndarray:
     """saturating_residuals of B runs of equal length: e (B, N, m), u (B, N) -> (B, N, 1). A
     per-sample recursion (the clamp is nonlinear), vectorized over the runs with masks; stacked
-    matmul does each run's products exactly as one run's would."""
+    matmul does each run's products exactly as one run's would. deadband > 0: the residuals
+    returned are rounding_deadbanded (before any scaling); the filter learns from the raw ones."""
     lo, hi = limits
+    db = lambda r: rounding_deadbanded(r, deadband)  # noqa: E731
     e, u = np.asarray(e, float), np.asarray(u, float)
     A, B, C, D = f.A, f.B, f.C[0], f.D[0]
     sigma_ss = float(f.Sigma[0, 0])
@@ -428,7 +451,7 @@ def saturating_residuals_batch(f: SteadyStateFilter, e: np.ndarray, u: np.ndarra
         pred = np.matmul(C, x)[:, 0] + np.matmul(D, e[:, k, :, None])[:, 0]
         if all_steady and not limited[k]:
             r = u[:, k] - pred
-            out[:, k] = r
+            out[:, k] = db(r)
             x = x + steady_gain * r[:, None, None]
             continue
         at_limit = (u[:, k] <= lo) | (u[:, k] >= hi)
@@ -444,13 +467,13 @@ def saturating_residuals_batch(f: SteadyStateFilter, e: np.ndarray, u: np.ndarra
             jj = np.maximum(j, 0)
             gain = np.where(resyncing[:, None, None], gains[jj][:, :, None], steady_gain)
             scale = np.where(resyncing, np.sqrt(sigma_ss / sigmas[jj]), 1.0)
-            out[:, k] = np.where(resyncing, r * scale, r)
+            out[:, k] = np.where(resyncing, db(r) * scale, db(r))
             j = np.where(resyncing, np.where(j + 1 < len(gains), j + 1, -1), j)
         else:
             gain = steady_gain
-            out[:, k] = r
+            out[:, k] = db(r)
         x = np.where(at_limit[:, None, None], x, x + gain * r[:, None, None])
-        out[:, k] = np.where(at_limit, u[:, k] - np.minimum(np.maximum(pred, lo), hi), out[:, k])
+        out[:, k] = np.where(at_limit, db(u[:, k] - np.minimum(np.maximum(pred, lo), hi)), out[:, k])
         all_steady = not saturated.any() and bool((j < 0).all())
     return out[:, :, None]
 
@@ -515,6 +538,10 @@ class Calibration:
                                "form": "g = a * max(c, c0) + b", "context": d.context}),
                 "estimation": _estimation_json(d),
                 "command_limits": list(d.limits) if d.limits else None,
+                **({"rounding_deadband": d.rounding_deadband,
+                    "rounding_deadband_form": "the residual (before the resynchronization's scaling) less this toward 0, "
+                                              "0 within it, is what the power judges; the filter learns from the raw one"}
+                   if d.rounding_deadband else {}),
                 "window": d.window,
                 **({"window_weights": list(d.window_weights),
                     "window_form": "statistic (w . [r(k-window+1) .. r(k)])^2 * Sigma_inv, chi-square with 1 "
@@ -722,6 +749,40 @@ def _attack_logs(system: SystemDescription, seed: int) -> dict[str, SampledLog]:
     return logs
 
 
+def command_lsb(system: SystemDescription, model: StateSpaceModel) -> float:
+    """The step a controller's command is rounded to: its CAN signal's scale (1 without a DBC)."""
+    sig = system.signals[model.outputs[0]]
+    if system.dbc_path is not None and sig.can_id is not None:
+        return float(system.load_dbc().get_message_by_frame_id(sig.can_id).get_signal_by_name(sig.dbc_signal).scale)
+    return 1.0
+
+
+def _rounding_deadband(det: Detector, system: SystemDescription, data_nom: LoopData,
+                       data_load: LoopData | None) -> dict:
+    """Sets a controller replica's rounding deadband (one LSB of its command) and reports what it
+    removes on the logs: the command is rounded, so the residual's error is bounded, not Gaussian
+    (a step after a long steady command meets the absorbed rounding and its own at once)."""
+    lsb = command_lsb(system, det.model)
+    before = {}
+    for label, data in (("nominal", data_nom), ("load", data_load)):
+        if data is None:
+            continue
+        z = np.concatenate([det.residual_power(u, y, c)[TRANSIENT:] for u, y, c in zip(data.u, data.y, data.c)])
+        before[label] = float(z.max())
+    det.rounding_deadband = lsb
+    after = {}
+    for label, data in (("nominal", data_nom), ("load", data_load)):
+        if data is None:
+            continue
+        z = np.concatenate([det.residual_power(u, y, c)[TRANSIENT:] for u, y, c in zip(data.u, data.y, data.c)])
+        after[label] = float(z.max())
+    return {"deadband": lsb, "largest_power_without": before, "largest_power_with": after,
+            "why": "the command is rounded to its LSB: the replica's residual carries the sample's rounding and the "
+                   "one its state absorbed while the command stood still (half an LSB each), a bounded error the "
+                   "chi-square test would take for Gaussian; the power judged is that of what lies beyond one LSB, "
+                   "so the threshold's P is an upper bound"}
+
+
 def _noise(name: str, kind: str, model: StateSpaceModel, data: LoopData, system: SystemDescription,
            probe: "Detector") -> tuple[np.ndarray, np.ndarray, dict]:
     """Q, R by ALS (cross-checked by innovation MLE), physical priors where they are exact."""
@@ -731,10 +792,7 @@ def _noise(name: str, kind: str, model: StateSpaceModel, data: LoopData, system:
     fixed_R = None
     prior = None
     if kind == "controller":
-        sig = system.signals[model.outputs[0]]
-        lsb = 1.0
-        if system.dbc_path is not None and sig.can_id is not None:
-            lsb = system.load_dbc().get_message_by_frame_id(sig.can_id).get_signal_by_name(sig.dbc_signal).scale
+        lsb = command_lsb(system, model)
         fixed_R = np.atleast_2d(lsb ** 2 / 12.0)
         prior = f"R = LSB^2 / 12 = {fixed_R[0, 0]:.4g}: the command is rounded to an integer; the controller is " \
                 "software, so Q is whatever the data show (expected near zero)"
@@ -883,6 +941,7 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
     if kind == "plant" and det.estimation in ("adaptive", "additive", "disturbance"):
         base = evaluated[0][0].filt  # options[0] is fixed B + fixed threshold, tuned on nominal logs
         det.nominal_tuning = (base.Q, base.R)
+    deadband = _rounding_deadband(det, system, data_nom, data_load) if det.limits is not None else None
     window = None
     if (kind == "plant" and det.signal_model == "fixed" and det.threshold_kind == "fixed" and det.load_filt is None
             and attack_data and window_trial is not None):
@@ -890,6 +949,7 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
     report = {**parts, "options": [s for _, _, s in evaluated],
               "chosen": {"estimation": det.estimation, "threshold": det.threshold_kind, "why": why},
               **({"window": window} if window else {}),
+              **({"rounding_deadband": deadband} if deadband else {}),
               "cusum": _cusum_report(det, data_nom, data_load, pfa, rng, system, model_data, attack_logs)}
     return det, report
 
@@ -1191,6 +1251,9 @@ def load_detectors(path: str | Path, system: SystemDescription, model_data: dict
         if thr["kind"] == "adaptive":
             det.threshold_a, det.threshold_c0 = float(thr["a"]), float(thr["c0"])
         det.window = int(spec.get("window", 1))
+        det.rounding_deadband = float(spec.get("rounding_deadband", 0.0))
+        if det.rounding_deadband < 0 or (det.rounding_deadband and det.limits is None):
+            raise InputError(path, f"detector {name!r}: rounding_deadband needs command_limits and a value >= 0")
         det.window_weights = tuple(float(w) for w in spec.get("window_weights", ()))
         if det.window_weights and (len(det.window_weights) != det.window or filt.dof != 1):
             raise InputError(path, f"detector {name!r}: window_weights needs one output and `window` weights")
