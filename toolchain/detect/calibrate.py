@@ -232,8 +232,7 @@ class Detector:
         """Residuals of several runs of equal length (u, y, c per run): the time-varying filters'
         per-sample recursions run once for all of them (a Monte Carlo campaign's cost)."""
         if self.limits is not None:
-            errors = np.stack([as_columns(u) for u in us])
-            return list(saturating_residuals_batch(self.filt, errors, np.stack([np.ravel(y) for y in ys]), self.limits))
+            return self._saturating_batch(us, ys, 0.0)
         if self.load_filt is not None and cs[0] is not None:
             return self._scheduled_batch(us, ys, cs, self.schedule_lead)[0]
         return [self.filt.residuals(self.filter_input(u, c), y, self.model.output_offset) for u, y, c in zip(us, ys, cs)]
@@ -258,10 +257,13 @@ class Detector:
         deadband (the raw residual less the deadband toward 0, then scaled as saturating_residuals
         scales it)."""
         if self.limits is not None and self.rounding_deadband:
-            errors = np.stack([as_columns(u) for u in us])
-            return list(saturating_residuals_batch(self.filt, errors, np.stack([np.ravel(y) for y in ys]), self.limits,
-                                                   self.rounding_deadband))
+            return self._saturating_batch(us, ys, self.rounding_deadband)
         return self.residuals_batch(us, ys, cs)
+
+    def _saturating_batch(self, us, ys, deadband: float) -> list[np.ndarray]:
+        errors = np.stack([as_columns(u) for u in us])
+        return list(saturating_residuals_batch(self.filt, errors, np.stack([np.ravel(y) for y in ys]), self.limits,
+                                               deadband))
 
     def statistic(self, r: np.ndarray) -> np.ndarray:
         """r' Sigma^-1 r summed over the window, or the matched window's power."""
