@@ -765,19 +765,15 @@ def _rounding_deadband(det: Detector, system: SystemDescription, data_nom: LoopD
     removes on the logs: the command is rounded, so the residual's error is bounded, not Gaussian
     (a step after a long steady command meets the absorbed rounding and its own at once)."""
     lsb = command_lsb(system, det.model)
-    before = {}
-    for label, data in (("nominal", data_nom), ("load", data_load)):
-        if data is None:
-            continue
-        z = np.concatenate([det.residual_power(u, y, c)[TRANSIENT:] for u, y, c in zip(data.u, data.y, data.c)])
-        before[label] = float(z.max())
+
+    def largest() -> dict[str, float]:
+        logs = {"nominal": data_nom, "load": data_load}
+        return {label: float(max(det.residual_power(u, y, c)[TRANSIENT:].max() for u, y, c in zip(d.u, d.y, d.c)))
+                for label, d in logs.items() if d is not None}
+
+    before = largest()
     det.rounding_deadband = lsb
-    after = {}
-    for label, data in (("nominal", data_nom), ("load", data_load)):
-        if data is None:
-            continue
-        z = np.concatenate([det.residual_power(u, y, c)[TRANSIENT:] for u, y, c in zip(data.u, data.y, data.c)])
-        after[label] = float(z.max())
+    after = largest()
     return {"deadband": lsb, "largest_power_without": before, "largest_power_with": after,
             "why": "the command is rounded to its LSB: the replica's residual carries the sample's rounding and the "
                    "one its state absorbed while the command stood still (half an LSB each), a bounded error the "
