@@ -328,6 +328,14 @@ static void ids_armature_v(const ids_value_t *u, ids_value_t c, ids_value_t *v)
     for (j = 0; j < 2; j++) v[j] = u[j];
 }
 
+/* the matched window's history: r joins it as the newest, the oldest leaves */
+static void ids_armature_r_push(ids_loop_armature_t *ls, ids_value_t r)
+{
+    uint8_t j;
+    for (j = 0; j + 1u < 1u; j++) ls->r_hist[j] = ls->r_hist[j + 1u];
+    ls->r_hist[0] = r;
+}
+
 static ids_power_t ids_armature_step(ids_loop_armature_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k, uint8_t raw_ahead, uint8_t learn)
 {
     ids_value_t u[2], v[2], y = sv[3], r;
@@ -344,8 +352,7 @@ static ids_power_t ids_armature_step(ids_loop_armature_t *ls, const ids_value_t 
     for (j = 0; j < 2; j++) ls->v_prev[j] = v[j];
     { /* the matched window: w . [r(k - 1) .. r(k)], oldest first (a step's shape on the first input) */
         const ids_value_t rm = IDS_TERM(ls->r_hist[0], IDS_ARMATURE_MW_0) + IDS_TERM(r, IDS_ARMATURE_MW_1);
-        for (j = 0; j + 1u < 1u; j++) ls->r_hist[j] = ls->r_hist[j + 1u];
-        ls->r_hist[0] = r;
+        ids_armature_r_push(ls, r);
         r = rm;
     }
     return IDS_POWER(r, IDS_ARMATURE);
@@ -355,11 +362,7 @@ static ids_power_t ids_armature_step(ids_loop_armature_t *ls, const ids_value_t 
 static void ids_armature_coast(ids_loop_armature_t *ls, uint32_t k)
 {
     (void)k;
-    { /* the matched window's history takes a zero residual */
-        uint8_t j;
-        for (j = 0; j + 1u < 1u; j++) ls->r_hist[j] = ls->r_hist[j + 1u];
-        ls->r_hist[0] = IDS_ZERO;
-    }
+    ids_armature_r_push(ls, IDS_ZERO); /* the matched window's history takes a zero residual */
     ids_armature_time_update(ls->x, ls->v_prev);
 }
 
