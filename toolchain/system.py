@@ -9,6 +9,7 @@ duplicated frames are consumed. It is validated on load; every error names the o
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -26,6 +27,14 @@ ACTUATOR_APPLY = ("each_frame", "latest")
 IDS_SAMPLE = ("last", "first")
 LOAD_DIRECTIONS = ("positive", "either")
 LOOP_METHODS = ("auto", "subspace")
+# Signal and loop names become C identifiers (struct fields, functions, macros) in the generated
+# code: an identifier of at most IDENTIFIER_MAX characters that is no C keyword, and names that
+# differ in more than case (macros are their upper case).
+IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+IDENTIFIER_MAX = 32
+C_KEYWORDS = frozenset("""auto break case char const continue default do double else enum extern float for goto if
+    inline int long register restrict return short signed sizeof static struct switch typedef union unsigned void
+    volatile while _Bool _Complex _Imaginary""".split())
 
 
 @dataclass(frozen=True)
@@ -203,6 +212,19 @@ class TomlTable:
             raise self.fail(unknown[0], "unknown key")
 
 
+def check_identifier(table: TomlTable, name: str, names_so_far) -> None:
+    """A signal's or loop's key: a C identifier (it is one in the generated code), or the refusal
+    naming the key. Nothing from a description reaches the C unchecked."""
+    if not IDENTIFIER.fullmatch(name) or len(name) > IDENTIFIER_MAX:
+        raise table.fail(name, f"names a C identifier in the generated code: letters, digits and '_', not starting "
+                               f"with a digit, at most {IDENTIFIER_MAX} characters (got {name!r})")
+    if name in C_KEYWORDS or name.startswith("__"):
+        raise table.fail(name, f"{name!r} is reserved in C; choose another name")
+    clash = next((other for other in names_so_far if other.upper() == name.upper()), None)
+    if clash is not None:
+        raise table.fail(name, f"differs from {clash!r} only in case (the generated macros are upper case)")
+
+
 def _kind_name(kind: type | tuple[type, ...]) -> str:
     names = {str: "a string", int: "an integer", float: "a number", list: "a list", dict: "a table"}
     kinds = kind if isinstance(kind, tuple) else (kind,)
@@ -295,6 +317,7 @@ def _parse_signals(table: TomlTable, dbc, dbc_path: Path) -> dict[str, Signal]:
     signals: dict[str, Signal] = {}
     columns: dict[str, str] = {}
     for name in table.data:
+        check_identifier(table, name, signals)
         spec = table.table(name)
         can_id, dbc_signal, message_name = None, None, None
         if dbc is not None:
@@ -343,6 +366,7 @@ def _parse_loops(table: TomlTable, signals: dict[str, Signal], roles: Roles, ecu
         raise InputError(table.source, "at least one loop is required", "loops")
     loops = {}
     for name in table.data:
+        check_identifier(table, name, loops)
         spec = table.table(name)
         kind = spec.get("kind", str)
         if kind not in LOOP_KINDS:
