@@ -295,7 +295,7 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
     paths = [Path(e["path"]) for key in ("nominal", "load") for e in source.get(key, [])]
     for path in paths:  # the jump limits and the fixed-point units come from these logs
         if not path.is_file():
-            raise ValueError(f"{display_path(calibration)}: its source log {path} is not readable from here "
+            raise ValueError(f"its source log {path} is not readable from here "
                              "(the IDS's jump limits and fixed-point units come from it): run where calibrate ran")
     logs = [read_log(path, system, require=[]) for path in paths]
     range_samples = [log.samples[names].to_numpy(float) for log in logs if all(n in log.samples for n in names)]
