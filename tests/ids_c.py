@@ -44,10 +44,14 @@ def step_records(values: np.ndarray) -> bytes:
 
 
 def frame_records(frames) -> bytes:
+    """'F' records of (key, data, t_us[, fd]): the length as ids_on_frame takes it (bit 7 set for a
+    CAN FD frame), the first 8 data bytes (the runtime reads no more of a frame it accepts)."""
     out = []
-    for can_id, data, t_us in frames:
-        data = bytes(data)[:8]
-        out.append(b"F" + struct.pack("<IB", can_id & 0xFFFFFFFF, len(data)) + data.ljust(8, b"\0")
+    for frame in frames:
+        can_id, data, t_us = frame[:3]
+        fd = len(frame) > 3 and frame[3]
+        length = min(len(data), 0x7F) | (0x80 if fd else 0)
+        out.append(b"F" + struct.pack("<IB", can_id & 0xFFFFFFFF, length) + bytes(data)[:8].ljust(8, b"\0")
                    + struct.pack("<I", t_us & 0xFFFFFFFF))
     return b"".join(out)
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from tests.same_output import assert_same_output
 from toolchain.cli import main
 from toolchain.detect.calibrate import saturating_residuals
 from toolchain.detect.kalman import per_sample_residuals, scheduled_residuals, steady_state
@@ -262,9 +263,9 @@ def test_committed_artifacts_are_what_the_stages_write(tmp_path, monkeypatch):
     monkeypatch.chdir(root)
     model, calibration = tmp_path / "model.json", tmp_path / "calibration.json"
     assert main(["identify", "-o", str(model)]) == 0  # default logs: the system's [datasets]
-    assert model.read_bytes() == (root / "generated" / "model.json").read_bytes()
+    assert_same_output(model.read_bytes(), (root / "generated" / "model.json").read_bytes(), "model.json")
     assert main(["calibrate", "--pfa", "1e-6", "--model", "generated/model.json", "-o", str(calibration)]) == 0
-    assert calibration.read_bytes() == (root / "generated" / "calibration.json").read_bytes()
+    assert_same_output(calibration.read_bytes(), (root / "generated" / "calibration.json").read_bytes(), "calibration.json")
 
 
 REFERENCE = Path(__file__).resolve().parents[1]

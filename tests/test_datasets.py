@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.same_output import assert_same_output
 from toolchain.cli import main
 from toolchain.logs import read_log
 
@@ -39,7 +40,7 @@ def test_each_reference_log_is_regenerated_byte_for_byte(command, tmp_path, caps
         redirected.append(arg)
     assert main(redirected) == 0
     for target in targets:
-        assert (tmp_path / target.name).read_bytes() == (dataset / target.name).read_bytes(), target.name
+        assert_same_output((tmp_path / target.name).read_bytes(), (dataset / target.name).read_bytes(), target.name)
 
 
 def test_reference_logs_are_usable(system):

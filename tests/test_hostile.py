@@ -80,6 +80,49 @@ def test_names_that_become_c_identifiers_are_checked_at_load(tmp_path, capsys, k
     assert not (tmp_path / "x.csv").exists()
 
 
+@pytest.mark.parametrize("value", ["1e-9", "0.0", "-0.05", "1e6", "0.0500005"])
+def test_an_absurd_sample_time_is_refused_at_load(tmp_path, capsys, value):
+    """1e-9 s used to make a decode allocate 74 GiB."""
+    path = _system_copy(tmp_path, {"sample_time = 0.05": f"sample_time = {value}"})
+    err = _fail(["decode", str(tmp_path / "nominal.log"), "--system", str(path), "-o", str(tmp_path / "x.csv")], capsys)
+    assert "system.toml:sample_time:" in err, err
+
+
+@pytest.mark.parametrize("edit, problem", [
+    (lambda l: l[:5] + ["(nan) can0 110#0000"] + l[6:], "line 6: timestamp nan"),
+    (lambda l: l[:5] + ["(1e308) can0 110#0000"] + l[6:], "line 6: timestamp 1e+308"),
+    (lambda l: l[:5] + ["(inf) can0 110#0000"] + l[6:], "line 6: timestamp inf"),
+    (lambda l: l[:5] + ["(1000000000.0) can0 110#0000"] + l[6:], "line 7: time goes back"),
+    (lambda l: l[:5] + ["(0.25) can0 110#10270"] + l[6:], "line 6: payload '10270' has an odd number of hex digits"),
+    (lambda l: l[:5] + ["(0.25) can0 000000110#0000"] + l[6:], "line 6: CAN id '000000110' has 9 hex digits"),
+    (lambda l: l[:5] + ["(0.25) can0 810#0000"] + l[6:], "line 6: CAN id 810 is beyond 11 bits"),
+    (lambda l: l[:300] + [l[300].replace("(", "(-", 1)] + l[301:], "line 301: time goes back"),
+])
+def test_hostile_candump_lines_are_refused_by_line(tmp_path, capsys, edit, problem):
+    lines = (DC / "nominal.log").read_text().splitlines()
+    path = tmp_path / "bad.log"
+    path.write_text("\n".join(edit(lines)) + "\n")
+    err = _fail(["decode", str(path), "-o", str(tmp_path / "x.csv")], capsys)
+    assert problem in err, err
+    assert not (tmp_path / "x.csv").exists()
+
+
+def test_error_remote_and_extended_frames_are_skipped_and_counted(tmp_path, capsys):
+    """An error frame used to be read as data id 0x4, an extended 0x00000110 as the speed."""
+    from toolchain.canlog import read_frames
+    lines = (DC / "nominal.log").read_text().splitlines()
+    extra = ["(0.0952) can0 20000004#0004000000000000", "(0.0953) can0 110#R", "(0.0954) can0 00000110#FFFF"]
+    path = tmp_path / "mixed.log"
+    path.write_text("\n".join(lines[:8] + extra + lines[8:]) + "\n")
+    frames = read_frames(path)
+    assert frames.attrs["skipped"] == {"error frames": 1, "remote frames": 1}
+    assert frames["extended"].sum() == 1
+    assert main(["decode", str(path), "-o", str(tmp_path / "x.csv"), "--ignore-unknown-ids"]) == 0
+    ours = (tmp_path / "x.csv").read_text()
+    assert main(["decode", str(DC / "nominal.log"), "-o", str(tmp_path / "y.csv")]) == 0
+    assert ours == (tmp_path / "y.csv").read_text()  # the extended frame's 0xFFFF never became a speed
+
+
 def test_c_comment_text_cannot_close_the_comment():
     for text in ("a */ b", "*/*/", "/*/", "a *\\\n/ b", "??/", "é*/", "x\n*/\r", "*" + "\x00" + "/"):
         safe = c_comment(text)
@@ -120,7 +163,8 @@ def test_a_hostile_system_name_and_paths_give_c_that_defines_only_ids_symbols(tm
 
 def test_the_state_members_list_is_the_headers(tmp_path):
     """STATE_MEMBERS (the names no loop may take) is every member of the rendered ids_state_t."""
-    header = (GEN / "avr" / "ids.h").read_text()
+    assert main(["codegen", "--target", "host", "-o", str(tmp_path)]) == 0
+    header = (tmp_path / "ids.h").read_text()
     body = header.split("typedef struct {", )[-1].split("} ids_state_t;")[0]
     members = set()
     for statement in re.sub(r"/\*.*?\*/", "", body, flags=re.S).split(";"):
@@ -146,3 +190,144 @@ def test_a_loop_named_as_a_runtime_member_is_refused_by_codegen(tmp_path, capsys
                  *[a for k, v in art.items() for a in (f"--{k}", str(v))]], capsys)
     assert "'steps'" in err and "rename the loop" in err, err
     assert not (tmp_path / "c").exists()
+
+
+# --- bus timing, ids and payloads: Python detect is the C, frame for frame ---------------
+
+def _nominal_frames(seconds: float = 20.0) -> list[tuple[int, bytes, int]]:
+    from toolchain.canlog import read_frames
+    frames = read_frames(DC / "nominal.log")
+    frames = frames[frames["t"] < seconds]
+    return [(int(k), bytes(d), int(round(t * 1e6))) for k, d, t in zip(frames["can_id"], frames["data"], frames["t"])]
+
+
+def _shifted(frames, at: float, by_us: int, only: int | None = None, count: int | None = None):
+    """Frames from `at` s on moved by `by_us` (all of them, or `count` frames of id `only`)."""
+    out, moved = [], 0
+    for key, data, t in frames:
+        if t >= at * 1e6 and (only is None or key == only) and (count is None or moved < count):
+            t, moved = t + by_us, moved + 1
+        out.append((key, data, t))
+    return out
+
+
+def _drop(frames, start: float, stop: float, only: int | None = None):
+    return [f for f in frames if not (start * 1e6 <= f[2] < stop * 1e6 and (only is None or f[0] == only))]
+
+
+def _every_nth_dropped(frames, key: int, n: int):
+    seen, out = 0, []
+    for f in frames:
+        if f[0] == key:
+            seen += 1
+            if seen % n == 0:
+                continue
+        out.append(f)
+    return out
+
+
+SPEED, PWM = 0x110, 0x120
+FRAME_CASES = {
+    # time: every jump resynchronizes within a period; bounded work (one frame, at most a gap of steps)
+    "one frame 1e6 s ahead": lambda f: _shifted(f, 10.0, 10 ** 12, only=PWM, count=1),
+    "one anchor frame 1e6 s ahead": lambda f: _shifted(f, 10.0, 10 ** 12, only=SPEED, count=1),
+    "clock back 10 s": lambda f: _shifted(f, 10.0, -10 * 10 ** 6),
+    "clock reset to 0": lambda f: _shifted(f, 10.0, -10 * 10 ** 6 - 136),
+    "jump of 2^31 us": lambda f: _shifted(f, 10.0, 2 ** 31),
+    "30-minute jump": lambda f: _shifted(f, 10.0, 1800 * 10 ** 6),
+    "epoch time": lambda f: [(k, d, t + 1_734_000_000 * 10 ** 6) for k, d, t in f],
+    # losses: a missing anchor frame is a missing sample (coasted); a longer gap restarts
+    "one second lost": lambda f: _drop(f, 9.0, 10.0),
+    "every 20th speed frame lost": lambda f: _every_nth_dropped(f, SPEED, 20),
+    "speed frames lost for 0.09 s": lambda f: _drop(f, 9.0, 9.09, only=SPEED),
+    # ids and payloads that are no DBC message: ignored and counted, never taken for the sensor's
+    "extended 0x00000110 with the speed's payload": lambda f: [(k | (2 ** 31 if k == SPEED and i % 7 == 0 else 0), d, t)
+                                                               for i, (k, d, t) in enumerate(f)],
+    "200-byte payload on 0x110": lambda f: [(k, d + bytes(198) if k == SPEED and i % 11 == 0 else d, t)
+                                            for i, (k, d, t) in enumerate(f)],
+    "short payload on 0x110": lambda f: [(k, d[:1] if k == SPEED and i % 13 == 0 else d, t) for i, (k, d, t) in enumerate(f)],
+    "error frames (SocketCAN flag)": lambda f: [x for fr in f for x in ([fr, (0x20000004, bytes(8), fr[2])]
+                                                                        if fr[0] == PWM else [fr])],
+    "CAN FD frame on a classic id": lambda f: [(k, d, t, k == SPEED and i % 17 == 0) for i, (k, d, t) in enumerate(f)],
+}
+
+
+@pytest.fixture(scope="module")
+def hosts(tmp_path_factory):
+    from tests import ids_c
+    out = {}
+    for numeric in ("float", "fixed"):
+        src = tmp_path_factory.mktemp(f"host-{numeric}")
+        assert main(["codegen", "--target", "host", "--numeric", numeric, "-o", str(src)]) == 0
+        out[numeric] = ids_c.build_host(src, src)
+    return out
+
+
+def _python_outputs(frames, numeric: str):
+    """Per frame: (steps so far, the last step's output) of FrameSampler + the reference."""
+    from toolchain.runtime import FrameSampler, IdsRuntime
+    from toolchain.system import load_system
+    system = load_system("dc_motor")
+    ids = IdsRuntime(system, GEN / "calibration.json", GEN / "model.json", GEN / "localization.json", numeric)
+    sampler = FrameSampler(system)
+    steps, out = 0, []
+    for frame in frames:
+        key, data, t_us = frame[:3]
+        fd = len(frame) > 3 and frame[3]
+        for sample in sampler.on_frame(key, data, t_us / 1e6, fd):
+            ids.feed_sample(sample)
+            steps += 1
+        out.append((steps, ids.last_output if steps else None))
+    return out, sampler
+
+
+# A missing value makes the whole sample invalid, so a loop that does not read the anchor (the
+# current and armature loops) coasts on its stale input too: at a setpoint step that is an alarm.
+# Per-signal validity (each loop coasting only when one of its own signals is missing) is the fix.
+COAST_AT_A_STEP = pytest.mark.xfail(strict=True, reason="a missing anchor sample at a setpoint step: loops that do "
+                                                        "not read the anchor coast on a stale input and alarm")
+KNOWN_LIMITS = {"extended 0x00000110 with the speed's payload": COAST_AT_A_STEP,
+                "CAN FD frame on a classic id": COAST_AT_A_STEP}
+
+
+@pytest.mark.parametrize("numeric", ["float", "fixed"])
+@pytest.mark.parametrize("case", [pytest.param(c, marks=KNOWN_LIMITS[c]) if c in KNOWN_LIMITS else c
+                                  for c in FRAME_CASES])
+def test_hostile_frames_python_detect_is_the_c(case, numeric, hosts):
+    import numpy as np
+    from tests import ids_c
+    frames = FRAME_CASES[case](_nominal_frames())
+    c = ids_c.run_host(hosts[numeric], ids_c.frame_records(frames), 4)
+    py, sampler = _python_outputs(frames, numeric)
+    assert len(c.steps) == len(py)
+    assert np.array_equal(c.steps, [s for s, _ in py]), f"{case}: the samples differ"
+    stepped = [i for i in range(len(py)) if py[i][1] is not None and (i == 0 or py[i][0] != py[i - 1][0])]
+    assert stepped
+    for name, got, want in (("flags", c.flags, [py[i][1].flags for i in stepped]),
+                            ("row", c.row, [py[i][1].row for i in stepped]),
+                            ("sample", c.sample, [py[i][1].sample for i in stepped]),
+                            ("status", c.status & 0x0F, [py[i][1].status for i in stepped])):
+        got = np.asarray(got)[stepped]
+        assert np.array_equal(got, want), f"{case} {numeric}: {name} differ at {np.flatnonzero(got != want)[:5]}"
+    powers = np.array([py[i][1].power for i in stepped], np.float32 if numeric == "float" else np.int32)
+    assert (c.power[stepped].view(np.uint32) == powers.view(np.uint32)).all(), f"{case}: powers differ"
+    # a nominal log stays quiet through all of it: no alarm after the warm-up, whatever the bus did
+    assert not (np.asarray(c.flags)[stepped] & 0x0F).any(), f"{case}: an alarm on a nominal log"
+    report = sampler.report()
+    if "lost" in case and "second" not in case:
+        assert report["missing_samples"] > 0 and report["restarts"] == 0, report
+    if any(w in case for w in ("jump", "clock", "second lost", "anchor frame 1e6")):
+        assert report["restarts"] >= 1, report
+    if any(w in case for w in ("extended", "payload", "FD")):
+        assert report["frames_ignored"], report
+
+
+def test_detect_reports_what_the_bus_did_and_ends_on_a_far_future_frame(tmp_path, capsys):
+    """One frame 1e6 s ahead in a candump log used to make detect close every empty period up to it."""
+    lines = (DC / "nominal.log").read_text().splitlines()
+    lines[2000] = "(1000010.000000) can0 110#0000"  # an anchor frame: restarts there, and again after
+    path = tmp_path / "far.log"
+    path.write_text("\n".join(lines) + "\n")
+    assert main(["detect", str(path), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["alarm"] is False and summary["restarts"] == 2, summary

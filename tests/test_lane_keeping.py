@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from tests.same_output import assert_same_output
 from toolchain.cli import main
 from toolchain.errors import InputError
 from toolchain.ident.lti import StateSpaceModel
@@ -200,10 +201,11 @@ GENERATED = REPO / "generated" / "lane_keeping"
 
 def test_committed_models_and_calibration_are_what_the_stages_produce(identified, calibrated):
     _, model_path = identified
-    assert model_path.read_bytes() == (GENERATED / "model.json").read_bytes(), "run idtool pipeline --system lane_keeping"
+    assert_same_output(model_path.read_bytes(), (GENERATED / "model.json").read_bytes(), "lane_keeping model.json")
     ours = dict(calibrated, source=None)
     theirs = dict(json.loads((GENERATED / "calibration.json").read_text()), source=None)
-    assert ours == theirs  # (the source block names the model file's path, which differs here)
+    # (the source block names the model file's path, which differs here)
+    assert_same_output(json.dumps(ours, indent=1).encode(), json.dumps(theirs, indent=1).encode(), "calibration.json")
 
 
 @pytest.fixture(scope="module")

@@ -72,10 +72,11 @@ def test_frame_sampler_forms_the_log_readers_samples():
     for f in result.frames:
         got += sampler.on_frame(f.can_id, f.data, f.t_us / 1e6)
     got += sampler.flush()
-    got_t = np.array([t for _, t, _ in got])
-    got_v = np.array([[v[n] for n in system.signals] for _, _, v in got])
+    got_t = np.array([s.t for s in got])
+    got_v = np.array([[s.values[n] for n in system.signals] for s in got])
     t0 = want.index[0]
-    k = np.array([k for k, _, _ in got])
+    k = np.array([s.index for s in got])
+    assert not any(s.restart for s in got) and sampler.report()["missing_samples"] == 0
     assert k[0] == t0 and len(got) == len(want)
     assert np.array_equal(got_v, want[list(system.signals)].to_numpy())
     assert np.allclose(got_t - got_t[0], want["t"].to_numpy() - want["t"].iloc[0])

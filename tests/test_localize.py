@@ -7,6 +7,7 @@ import json
 
 import pytest
 
+from tests.same_output import assert_same_output
 from toolchain.cli import main
 from toolchain.localize import localize, to_csv, to_markdown
 from toolchain.localize.montecarlo import plan, run_all, truth
@@ -136,7 +137,8 @@ def test_committed_localization_is_what_the_stage_writes(tmp_path, monkeypatch):
     out = tmp_path / "localization.json"
     assert main(["localize", "--runs", "10", "--jobs", "2", "-o", str(out)]) == 0
     for suffix in (".json", ".md", ".csv"):
-        assert out.with_suffix(suffix).read_bytes() == (REPO / "generated" / f"localization{suffix}").read_bytes()
+        assert_same_output(out.with_suffix(suffix).read_bytes(), (REPO / "generated" / f"localization{suffix}").read_bytes(),
+                           f"localization{suffix}")
 
 
 def test_one_outlier_in_100_runs_makes_no_row_but_a_recurring_pattern_does(system):

@@ -114,7 +114,8 @@ LOG_CASES = {
     "garbage line": (lambda l: l[:20] + ["this is not candump"] + l[21:], "line 21: not a candump frame"),
     "truncated": (lambda l: l[:40] + [l[40][:9]], "line 41: not a candump frame"),
     "empty": (lambda l: [], "no CAN data frames"),
-    "sampling gap": (lambda l: [x for x in l if not (" 110#" in x and x.startswith("(2."))], "non-uniform sampling"),
+    "sampling gap": (lambda l: [x for x in l if not (" 110#" in x and x.startswith("(2."))],
+                     "more than the 2 missing samples a log may have"),
 }
 
 

@@ -1,4 +1,10 @@
-"""Signal values <-> CAN payloads, per the system's DBC (cantools does the bit layout)."""
+"""Signal values <-> CAN payloads, per the system's DBC (cantools does the bit layout).
+
+A frame is named by its key: the id with the IDE flag in bit 31 for a 29-bit id, as SocketCAN's
+can_id and the generated C's ids_on_frame take it, so that an extended frame 0x00000110 is never
+taken for the standard 0x110. A frame is a DBC message's only with the message's frame format:
+at least its DBC length, at most 8 bytes (64 for a CAN FD message).
+"""
 
 from __future__ import annotations
 
@@ -6,32 +12,71 @@ import cantools
 
 from .system import SystemDescription
 
+EFF_FLAG = 0x80000000  # SocketCAN's CAN_EFF_FLAG: the id is 29 bits
+CLASSIC_MAX_BYTES, FD_MAX_BYTES = 8, 64
+FD_KEY_FLAG = 1 << 32  # the decode cache's mark of a CAN FD frame (beyond every key)
+LEN_FD_FLAG = 0x80  # ids_on_frame's len: bit 7 set for a CAN FD frame
+DECODE_CACHE_SIZE = 4096  # distinct payloads remembered (a control loop repeats a few; a flood must not grow it)
+ENCODE_CACHE_SIZE = 100_000
+
+DecodeError = cantools.database.errors.DecodeError
+
+
+def frame_key(can_id: int, extended: bool) -> int:
+    """The id as the IDS names a frame: bit 31 set for a 29-bit id."""
+    return int(can_id) | EFF_FLAG if extended else int(can_id)
+
+
+def key_text(key: int) -> str:
+    """0x110 for a standard id, 0x00000110 (eight digits, as candump writes it) for an extended one."""
+    return f"0x{key & ~EFF_FLAG:08X}" if key & EFF_FLAG else f"0x{key:03X}"
+
+
+def message_key(message) -> int:
+    return frame_key(message.frame_id, message.is_extended_frame)
+
+
+class FrameRejected(ValueError):
+    """A frame that is no DBC message of the system: why (for the counts the reports give)."""
+
+    def __init__(self, reason: str, detail: str):
+        self.reason = reason
+        super().__init__(detail)
+
 
 class SignalCodec:
     """Encodes one system signal into its frame and decodes frames into system signals.
 
     Encoding saturates at the DBC's [minimum, maximum] as ECU firmware does; decoding is cached
-    per payload because a control loop repeats the same few payloads many times.
+    per payload (bounded: a flood of random payloads must not grow the cache) because a control
+    loop repeats the same few payloads many times.
     """
 
     def __init__(self, system: SystemDescription):
         self.db = system.load_dbc()
         self.signals = system.signals
-        self._by_id: dict[int, list[tuple[str, str]]] = {}
+        self.messages = {message_key(m): m for m in self.db.messages}
+        self._by_key: dict[int, list[tuple[str, str]]] = {}
         self._limits: dict[str, tuple[float | None, float | None]] = {}
         for name, sig in system.signals.items():
-            self._by_id.setdefault(sig.can_id, []).append((name, sig.dbc_signal))
-            dbc_sig = self.db.get_message_by_frame_id(sig.can_id).get_signal_by_name(sig.dbc_signal)
+            key = frame_key(sig.can_id, sig.extended)
+            self._by_key.setdefault(key, []).append((name, sig.dbc_signal))
+            dbc_sig = self.messages[key].get_signal_by_name(sig.dbc_signal)
             self._limits[name] = (dbc_sig.minimum, dbc_sig.maximum)
         self._decode_cache: dict[tuple[int, bytes], dict[str, float]] = {}
         self._encode_cache: dict[tuple[str, float], tuple[int, bytes]] = {}
 
     @property
-    def known_ids(self) -> set[int]:
-        return {m.frame_id for m in self.db.messages}
+    def known_keys(self) -> set[int]:
+        """Every frame key the DBC describes."""
+        return set(self.messages)
+
+    def signal_key(self, name: str) -> int:
+        sig = self.signals[name]
+        return frame_key(sig.can_id, sig.extended)
 
     def encode(self, name: str, value: float) -> tuple[int, bytes]:
-        """(can_id, payload) of one signal's frame; memoized on the exact value (a simulation
+        """(frame key, payload) of one signal's frame; memoized on the exact value (a simulation
         sends the same quantized speeds and integer commands over and over)."""
         key = (name, value)
         frame = self._encode_cache.get(key)
@@ -48,24 +93,40 @@ class SignalCodec:
         if hi is not None and value > hi:
             value = hi
         sig = self.signals[name]
-        message = self.db.get_message_by_frame_id(sig.can_id)
+        message = self.messages[self.signal_key(name)]
         data = message.encode({sig.dbc_signal: value}, scaling=True, padding=True, strict=True)
-        return sig.can_id, bytes(data)
+        return self.signal_key(name), bytes(data)
 
-    def decode(self, can_id: int, data: bytes) -> dict[str, float]:
-        """System signals carried by this frame; raises KeyError / cantools DecodeError."""
-        key = (can_id, data if type(data) is bytes else bytes(data))
-        values = self._decode_cache.get(key)
+    def check(self, key: int, data: bytes, fd: bool = False):
+        """The DBC message this frame is, or FrameRejected saying why it is none."""
+        message = self.messages.get(key)
+        if message is None:
+            raise FrameRejected("unknown id", f"id {key_text(key)} is not in the DBC")
+        if fd != bool(message.is_fd):
+            raise FrameRejected("frame format", f"{message.name} ({key_text(key)}) is a "
+                                                f"{'CAN FD' if message.is_fd else 'classic CAN'} message per the DBC; "
+                                                f"this frame is {'CAN FD' if fd else 'classic'}")
+        most = FD_MAX_BYTES if message.is_fd else CLASSIC_MAX_BYTES
+        if not message.length <= len(data) <= most:
+            raise FrameRejected("bad length", f"{message.name} ({key_text(key)}) has {message.length} data bytes "
+                                              f"per the DBC{' (CAN FD)' if message.is_fd else ''}; this frame has "
+                                              f"{len(data)}")
+        return message
+
+    def decode(self, key: int, data: bytes, fd: bool = False) -> dict[str, float]:
+        """System signals carried by this frame (none for a DBC message the system does not use);
+        raises FrameRejected for a frame of no DBC message (unknown key, frame format, length)."""
+        cache_key = (key | FD_KEY_FLAG if fd else key, data if type(data) is bytes else bytes(data))
+        values = self._decode_cache.get(cache_key)
         if values is None:
-            decoded = self.db.decode_message(can_id, key[1], decode_choices=False)
+            message = self.check(key, cache_key[1], fd)
+            decoded = message.decode(cache_key[1], decode_choices=False)
             # 15 significant digits drop the binary noise of raw * scale (0.026000000000000002)
-            values = {name: float(f"{float(decoded[dbc_name]):.15g}") for name, dbc_name in self._by_id.get(can_id, [])}
-            self._decode_cache[key] = values
+            values = {name: float(f"{float(decoded[dbc_name]):.15g}") for name, dbc_name in self._by_key.get(key, [])}
+            if len(self._decode_cache) >= DECODE_CACHE_SIZE:
+                self._decode_cache.clear()
+            self._decode_cache[cache_key] = values
         return values
 
-    def decode_one(self, name: str, can_id: int, data: bytes) -> float:
-        return self.decode(can_id, data)[name]
-
-
-DecodeError = cantools.database.errors.DecodeError
-ENCODE_CACHE_SIZE = 100_000
+    def decode_one(self, name: str, key: int, data: bytes) -> float:
+        return self.decode(key, data)[name]

@@ -15,6 +15,7 @@ from typing import Callable
 import can
 import pandas as pd
 
+from .can_codec import frame_key
 from .errors import InputError
 from .runtime import AlarmEvent, FrameSampler, IdsRuntime
 
@@ -41,14 +42,15 @@ def replay(frames: pd.DataFrame, bus: can.BusABC, speed: float = 1.0, stop: thre
     t_first = float(frames["t"].iloc[0])
     start = time.monotonic()
     sent = 0
-    for t, can_id, data in zip(frames["t"].tolist(), frames["can_id"].tolist(), frames["data"].tolist()):
+    extended = frames["extended"].tolist() if "extended" in frames else [int(i) > 0x7FF for i in frames["can_id"]]
+    for t, can_id, data, ext in zip(frames["t"].tolist(), frames["can_id"].tolist(), frames["data"].tolist(), extended):
         if stop is not None and stop.is_set():
             break
         if speed > 0:
             delay = (t - t_first) / speed - (time.monotonic() - start)
             if delay > 0:
                 time.sleep(delay)
-        bus.send(can.Message(arbitration_id=int(can_id), data=bytes(data), is_extended_id=int(can_id) > 0x7FF,
+        bus.send(can.Message(arbitration_id=int(can_id), data=bytes(data), is_extended_id=bool(ext),
                              timestamp=float(t)))
         sent += 1
     return sent
@@ -56,9 +58,11 @@ def replay(frames: pd.DataFrame, bus: can.BusABC, speed: float = 1.0, stop: thre
 
 def monitor(bus: can.BusABC, ids: IdsRuntime, sampler: FrameSampler, on_event: Callable[[AlarmEvent], None],
             duration: float | None = None, idle_timeout: float | None = None,
-            stop: threading.Event | None = None) -> int:
+            stop: threading.Event | None = None) -> tuple[int, str | None]:
     """Run the IDS on every frame received until `duration` s pass, no frame comes for
-    `idle_timeout` s, or `stop` is set. Returns the frames received."""
+    `idle_timeout` s, `stop` is set, or the bus fails. Returns the frames received and the bus
+    error that ended the run (None: it ended as asked); the open period is judged either way."""
+    error = None
     start = last = time.monotonic()
     received = 0
     while True:
@@ -66,17 +70,25 @@ def monitor(bus: can.BusABC, ids: IdsRuntime, sampler: FrameSampler, on_event: C
         if (stop is not None and stop.is_set()) or (duration is not None and now - start >= duration) or \
                 (idle_timeout is not None and now - last >= idle_timeout):
             break
-        msg = bus.recv(timeout=RECV_POLL)
-        if msg is None or msg.is_error_frame or msg.is_remote_frame:
+        try:
+            msg = bus.recv(timeout=RECV_POLL)
+        except (can.CanError, OSError) as exc:  # a closed or failed bus: end with what was judged
+            error = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            break
+        if msg is None:
             continue
         last = time.monotonic()
         received += 1
-        for _, t, values in sampler.on_frame(msg.arbitration_id, bytes(msg.data), msg.timestamp):
-            event = ids.feed(values, t)
+        if msg.is_error_frame or msg.is_remote_frame:
+            sampler.ignored["error or remote frame"] = sampler.ignored.get("error or remote frame", 0) + 1
+            continue
+        key = frame_key(msg.arbitration_id, msg.is_extended_id)
+        for sample in sampler.on_frame(key, bytes(msg.data), msg.timestamp, bool(msg.is_fd)):
+            event = ids.feed_sample(sample)
             if event is not None:
                 on_event(event)
-    for _, t, values in sampler.flush():
-        event = ids.feed(values, t)
+    for sample in sampler.flush():
+        event = ids.feed_sample(sample)
         if event is not None:
             on_event(event)
-    return received
+    return received, error

@@ -17,13 +17,25 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .can_codec import DecodeError, SignalCodec
+from .can_codec import EFF_FLAG, DecodeError, FrameRejected, SignalCodec, key_text
 from .canlog import is_can_log, read_frames
 from .errors import InputError
 from .system import SystemDescription
 
 GUARD = 0.2  # fraction of a period a frame may arrive before its sample instant
 TOLERANCE = 0.15  # fraction of a period the sampling may deviate from the grid
+# Samples in a row without an anchor frame that the IDS coasts through (filters predicting,
+# nothing learned, no alarm); a longer gap, or a clock that jumps, restarts it at the next anchor
+# frame (filters afresh, warm-up again). A log reader refuses a longer gap: two recordings.
+GAP_SAMPLES = 2
+
+
+def frame_keys(frames: pd.DataFrame) -> np.ndarray:
+    """Each frame's key (can_codec.frame_key): the id, bit 31 set for a 29-bit one."""
+    ids = frames["can_id"].to_numpy(dtype=np.int64)
+    if "extended" not in frames:
+        return ids
+    return np.where(frames["extended"].to_numpy(dtype=bool), ids | EFF_FLAG, ids)
 
 
 @dataclass
@@ -45,8 +57,10 @@ class SampledLog:
         if self.frames is None:
             raise ValueError("a CSV log has no frame table")
         counts = {}
-        for name, sig in self.system.signals.items():
-            ks = self.frames.loc[self.frames["can_id"] == sig.can_id, "k"]
+        keys = frame_keys(self.frames)
+        codec = SignalCodec(self.system)
+        for name in self.system.signals:
+            ks = self.frames.loc[keys == codec.signal_key(name), "k"]
             counts[name] = ks.value_counts().reindex(self.samples.index, fill_value=0)
         return pd.DataFrame(counts, index=self.samples.index)
 
@@ -160,29 +174,33 @@ def samples_to_csv(log_or_table: SampledLog | pd.DataFrame, system: SystemDescri
 
 def frames_to_samples(frames: pd.DataFrame, system: SystemDescription, source: str | Path,
                       require: list[str] | None = None, ignore_unknown_ids: bool = False) -> SampledLog:
-    """Decode a frame table (t, can_id, data[, place]) and align it to the sample grid."""
+    """Decode a frame table (t, can_id[, extended, fd], data[, place]) and align it to the sample grid."""
     source = Path(source)
     required = list(system.signals) if require is None else list(require)
     codec = SignalCodec(system)
-    frames = frames.sort_values("t", kind="stable").reset_index(drop=True)
+    frames = frames.reset_index(drop=True)
     if "place" not in frames:
         frames["place"] = [f"frame {i + 1}" for i in range(len(frames))]
-    known = codec.known_ids
-    unknown = ~frames["can_id"].isin(known)
+    _check_order(source, frames, system.sample_time)
+    frames = frames.sort_values("t", kind="stable").reset_index(drop=True)
+    keys = frame_keys(frames)
+    unknown = ~np.isin(keys, list(codec.known_keys))
     if unknown.any():
         if not ignore_unknown_ids:
-            i = int(np.argmax(unknown.to_numpy()))
-            raise InputError(source, f"frame id 0x{frames['can_id'][i]:X} is not in {system.dbc_path.name} "
+            i = int(np.argmax(unknown))
+            raise InputError(source, f"frame id {key_text(int(keys[i]))} is not in {system.dbc_path.name} "
                                      "(use --ignore-unknown-ids to skip such frames)", frames["place"][i])
-        frames = frames[~unknown].reset_index(drop=True)
+        frames, keys = frames[~unknown].reset_index(drop=True), keys[~unknown]
+    frames["key"] = keys
 
     n_frames = len(frames)
     values = {n: np.full(n_frames, np.nan) for n in system.signals}
-    for i, (can_id, data) in enumerate(zip(frames["can_id"].tolist(), frames["data"].tolist())):
+    fd = frames["fd"].tolist() if "fd" in frames else [False] * n_frames
+    for i, (key, data) in enumerate(zip(keys.tolist(), frames["data"].tolist())):
         try:
-            decoded = codec.decode(can_id, data)
-        except (DecodeError, ValueError) as exc:
-            raise InputError(source, f"frame 0x{can_id:X} with {len(data)} data bytes does not decode "
+            decoded = codec.decode(key, data, fd[i])
+        except (FrameRejected, DecodeError, ValueError) as exc:
+            raise InputError(source, f"frame {key_text(key)} with {len(data)} data bytes does not decode "
                                      f"per {system.dbc_path.name}: {exc}", frames["place"][i]) from None
         for name, value in decoded.items():
             values[name][i] = value
@@ -191,11 +209,19 @@ def frames_to_samples(frames: pd.DataFrame, system: SystemDescription, source: s
 
     period = system.sample_time
     anchor = system.roles.sample_anchor
-    anchor_id = system.signals[anchor].can_id
-    anchor_t = frames.loc[frames["can_id"] == anchor_id, "t"].to_numpy()
+    anchor_key = codec.signal_key(anchor)
+    is_anchor = keys == anchor_key
+    anchor_t = frames.loc[is_anchor, "t"].to_numpy()
     if anchor_t.size == 0:
-        raise InputError(source, f"no {system.signals[anchor].message} frames (id 0x{anchor_id:X}), which mark "
-                                 f"the samples of signal {anchor!r}")
+        raise InputError(source, f"no {system.signals[anchor].message} frames (id {key_text(anchor_key)}), which "
+                                 f"mark the samples of signal {anchor!r}")
+    gaps = np.diff(anchor_t) > (GAP_SAMPLES + 1.5) * period
+    if gaps.any():
+        i = int(np.argmax(gaps))
+        place = frames.loc[is_anchor, "place"].iloc[i + 1]
+        raise InputError(source, f"no {anchor!r} frame for {anchor_t[i + 1] - anchor_t[i]:.6g} s before this one, more "
+                                 f"than the {GAP_SAMPLES} missing samples a log may have: two recordings in one "
+                                 "file? Split it there", place)
     t0 = float(anchor_t[0])
     k_all = np.floor((frames["t"].to_numpy() - t0) / period + GUARD).astype(np.int64)
     frames["k"] = k_all
@@ -206,7 +232,7 @@ def frames_to_samples(frames: pd.DataFrame, system: SystemDescription, source: s
     samples["t"] = np.round(samples.index.to_numpy() * period, 9)
     in_range = (k_all >= 0) & (k_all < n_samples)
     for name in system.signals:
-        sig_rows = frames[in_range & (frames["can_id"] == system.signals[name].can_id).to_numpy()]
+        sig_rows = frames[in_range & (keys == codec.signal_key(name))]
         if sig_rows.empty:
             continue
         groups = sig_rows.groupby("k")[name]
@@ -215,13 +241,27 @@ def frames_to_samples(frames: pd.DataFrame, system: SystemDescription, source: s
     missing = [n for n in required if n not in samples]
     if missing:
         sig = system.signals[missing[0]]
-        raise InputError(source, f"no frames of signal {missing[0]!r} ({sig.message}, id 0x{sig.can_id:X})")
+        raise InputError(source, f"no frames of signal {missing[0]!r} ({sig.message}, id "
+                                 f"{key_text(codec.signal_key(missing[0]))})")
     present = [n for n in system.signals if n in samples]
     first_complete = int(samples[present].notna().all(axis=1).to_numpy().argmax())
     samples = samples.iloc[first_complete:]
     if samples[present].isna().any().any() or samples.empty:
         raise InputError(source, "no sample has a value for every signal")
     return SampledLog(source, system, samples[["t"] + present], frames, t0)
+
+
+def _check_order(source: Path, frames: pd.DataFrame, period: float) -> None:
+    """A logger's buffers may write frames a little out of order (they are sorted); time that
+    goes back by more than a period is a clock reset or a second recording, refused by place."""
+    t = frames["t"].to_numpy(dtype=float)
+    if t.size < 2:
+        return
+    back = t[1:] < np.maximum.accumulate(t)[:-1] - period
+    if back.any():
+        i = int(np.argmax(back)) + 1
+        raise InputError(source, f"time goes back to {float(t[i])!r} s after {float(np.max(t[:i]))!r} s: a clock reset or "
+                                 "a second recording in one file? Split it there", frames["place"].iloc[i])
 
 
 def _check_anchor_grid(source: Path, anchor_t: np.ndarray, t0: float, period: float, n: int, anchor: str) -> None:

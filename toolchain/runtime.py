@@ -12,12 +12,12 @@ import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from .can_codec import DecodeError, SignalCodec
+from .can_codec import DecodeError, FrameRejected, SignalCodec
 from .codegen import ReferenceIds, build_config
-from .codegen.scaling import encode
+from .codegen.scaling import as_decoded, encode
 from .codegen.reference import ROW_NONE, ROW_PENDING, ROW_UNKNOWN
 from .localize.table import reported_attack
-from .logs import GUARD
+from .logs import GAP_SAMPLES, GUARD
 from .system import SystemDescription
 
 
@@ -63,14 +63,20 @@ class IdsRuntime:
         self._alarm_sample: int | None = None
         self.alarm_samples = 0
 
-    def feed(self, values: dict[str, float] | list[float], t: float) -> AlarmEvent | None:
-        """One sample (every signal of the system); returns the event this sample completes."""
+    def feed(self, values: dict[str, float] | list[float], t: float, restart: bool = False,
+             decoded: bool = False) -> AlarmEvent | None:
+        """One sample (every signal of the system); returns the event this sample completes.
+        restart: the IDS starts afresh first (FrameSampler's Sample.restart, the C's ids_restart);
+        decoded: the values are ECU values already (scaling.as_decoded)."""
+        if restart:
+            self.ref = ReferenceIds(self.cfg, self.numeric)
+            self._alarm_sample = None
         if isinstance(values, dict):
             values = [values[n] for n in self.signals]
-        if self.numeric == "fixed":
+        if self.numeric == "fixed" and not decoded:
             values = [int(v) for v in encode(self.cfg, [values])[0]]
         self.times.append(t)
-        out = self.ref.step(values)
+        out = self.last_output = self.ref.step(values)
         loops = (1 << len(self.cfg.loops)) - 1
         if out.flags & loops:
             self.alarm_samples += 1
@@ -95,87 +101,166 @@ class IdsRuntime:
         self.events.append(event)
         return event
 
-    def summary(self) -> dict:
-        first = self.events[0] if self.events else None
-        return {"alarm": bool(self.events), "first_alarm_t": first.t if first else None,
-                "localized": ({"target": first.target, "class": first.klass, "load": first.load}
-                              if first and first.row is not None else None),
-                "alarms": len(self.events), "samples": len(self.times)}
+    def feed_sample(self, sample: "Sample") -> AlarmEvent | None:
+        """A sample formed from frames, its values decoded from their raw fields as the C does."""
+        values = as_decoded(self.cfg, [sample.values[n] for n in self.signals], self.numeric)
+        return self.feed(values, sample.t, sample.restart, decoded=True)
 
-    def summary_line(self) -> str:
+    def summary(self, sampler: "FrameSampler | None" = None) -> dict:
+        first = self.events[0] if self.events else None
+        out = {"alarm": bool(self.events), "first_alarm_t": first.t if first else None,
+               "localized": ({"target": first.target, "class": first.klass, "load": first.load}
+                             if first and first.row is not None else None),
+               "alarms": len(self.events), "samples": len(self.times)}
+        return out | (sampler.report() if sampler is not None else {})
+
+    def summary_line(self, sampler: "FrameSampler | None" = None) -> str:
         s = self.summary()
+        bus = ""
+        if sampler is not None:
+            r = sampler.report()
+            parts = [f"{n} frames ignored ({', '.join(f'{k}: {v}' for k, v in r['frames_ignored'].items())})"
+                     for n in [sum(r["frames_ignored"].values())] if n]
+            parts += [f"{r['missing_samples']} samples without an anchor frame (coasted)"] if r["missing_samples"] else []
+            parts += [f"{r['restarts']} restarts (time jumps or gaps)"] if r["restarts"] else []
+            bus = "; " + "; ".join(parts) if parts else ""
         if not s["alarm"]:
-            return f"{s['samples']} samples, no alarm"
+            return f"{s['samples']} samples, no alarm{bus}"
         loc = s["localized"]
         where = (f"{'/'.join(loc['target']) if isinstance(loc['target'], list) else loc['target']} "
                  f"({'/'.join(loc['class']) if isinstance(loc['class'], list) else loc['class']})"
                  f"{', under load' if loc['load'] else ''}") if loc else "a pattern not in the table"
         return (f"{s['samples']} samples, {s['alarms']} alarm{'s' if s['alarms'] != 1 else ''}; "
-                f"first at t={s['first_alarm_t']:.3f} s, localized: {where}")
+                f"first at t={s['first_alarm_t']:.3f} s, localized: {where}{bus}")
 
 
 def event_json(event: AlarmEvent) -> str:
     return json.dumps(event.to_json())
 
 
+@dataclass
+class Sample:
+    """One period's sample as ids_on_frame forms it; `restart`: the IDS starts afresh before it
+    (the C's ids_restart: a time jump, or more than GAP_SAMPLES samples without an anchor frame)."""
+
+    index: int
+    t: float
+    values: dict[str, float]
+    restart: bool = False
+
+
+def _wrap(us: int) -> int:
+    return us & 0xFFFFFFFF
+
+
 class FrameSampler:
-    """Frames -> samples as the generated ids_on_frame forms them: the first anchor frame opens
-    period 0 (its window starts GUARD periods before), each signal keeps the last (or first) value
-    of a period, a missing frame holds the previous value, and a period closes when a frame of a
-    later one arrives. Frames with unknown ids or undecodable payloads are counted and skipped."""
+    """Frames -> samples exactly as the generated ids_on_frame forms them, in its uint32
+    microseconds: the first anchor frame opens period 0 (its window starts GUARD periods before);
+    each signal keeps the last (or first) value of a period; a signal without a frame holds its
+    value, the anchor's is missing (the IDS coasts); a period closes when a frame of a later one
+    arrives. A frame up to a period late is ignored; an anchor frame after a clock jump back or
+    forward beyond GAP_SAMPLES periods restarts the IDS there (another frame is ignored), and more
+    than GAP_SAMPLES samples in a row without an anchor frame restart it at the next anchor frame. Frames of no DBC message (unknown id, frame format, length)
+    are counted by reason and skipped. Work per frame is at most GAP_SAMPLES + 2 samples."""
 
     def __init__(self, system: SystemDescription):
         self.system = system
         self.codec = SignalCodec(system)
         self.period_us = int(round(system.sample_time * 1e6))
         self.guard_us = int(round(GUARD * self.period_us))
-        self.anchor_id = system.signals[system.roles.sample_anchor].can_id
+        self.gap_us = (GAP_SAMPLES + 2) * self.period_us
+        self.anchor = system.roles.sample_anchor
         self.last = system.platform.ids_sample == "last"
         self.names = list(system.signals)
+        self.ignored: dict[str, int] = {}
+        self.restarts = 0
+        self.missing_samples = 0
+        self._fresh()
+        self.period = 0
+        self.t0: float | None = None
+
+    def _fresh(self) -> None:
         self.held: dict[str, float] = {}
         self.frames_in_period: dict[str, int] = {}
         self.start_us: int | None = None
-        self.period = 0
-        self.t0 = 0.0
-        self.ignored = 0
+        self.missing_run = 0
+        self._restart_next = self.restarts > 0
 
-    def on_frame(self, can_id: int, data: bytes, t: float) -> list[tuple[int, float, dict[str, float]]]:
-        """The samples (index, time, values) this frame closes."""
+    def _ignore(self, reason: str) -> list:
+        self.ignored[reason] = self.ignored.get(reason, 0) + 1
+        return []
+
+    @property
+    def frames_ignored(self) -> int:
+        return sum(self.ignored.values())
+
+    def on_frame(self, key: int, data: bytes, t: float, fd: bool = False) -> list[Sample]:
+        """The samples this frame closes. key: the id, bit 31 set for a 29-bit one."""
         try:
-            values = self.codec.decode(can_id, data)
-        except (KeyError, DecodeError, ValueError):
-            self.ignored += 1
-            return []
+            values = self.codec.decode(key, data, fd)
+        except FrameRejected as exc:
+            return self._ignore(exc.reason)
+        except (DecodeError, ValueError):
+            return self._ignore("does not decode")
         if not values:
-            self.ignored += 1
-            return []
-        t_us = int(round(t * 1e6))
+            return self._ignore("not a system signal")
+        t_us = _wrap(int(round(t * 1e6)))
+        out: list[Sample] = []
+        if self.start_us is not None:
+            since = _wrap(t_us - self.start_us)
+            back = since >= 0x80000000
+            if back and 0x100000000 - since <= self.period_us:
+                return self._ignore("late")
+            if back or since >= self.gap_us:  # the clock jumped back, or beyond the gap bound:
+                if self.anchor not in values:
+                    return self._ignore("out of time")  # a lone frame is ignored, an anchor frame restarts
+                out += self._close()
+                self._restart()
+            else:
+                while since >= self.period_us:
+                    out += self._close()
+                    since -= self.period_us
+                    if self.missing_run > GAP_SAMPLES:
+                        self._restart()
+                        break
         if self.start_us is None:
-            if can_id != self.anchor_id:
-                self.ignored += 1
-                return []
-            self.start_us, self.t0 = t_us - self.guard_us, t
-        if t_us < self.start_us:
-            self.ignored += 1
-            return []
-        out = []
-        while t_us - self.start_us >= self.period_us:
-            out += self._close()
+            if self.anchor not in values:
+                return out + self._ignore("before the first sample")
+            self.start_us = _wrap(t_us - self.guard_us)
+            if self.t0 is None:
+                self.t0 = t
+            self._start_t = t - self.period * self.system.sample_time
         for name, v in values.items():
             if self.last or not self.frames_in_period.get(name):
                 self.held[name] = v
             self.frames_in_period[name] = self.frames_in_period.get(name, 0) + 1
         return out
 
-    def flush(self) -> list[tuple[int, float, dict[str, float]]]:
+    def flush(self) -> list[Sample]:
         """The open period, at the end of a log."""
         return self._close() if self.start_us is not None else []
 
-    def _close(self) -> list[tuple[int, float, dict[str, float]]]:
+    def _restart(self) -> None:
+        self.restarts += 1
+        self._fresh()
+
+    def _close(self) -> list[Sample]:
         out = []
+        no_anchor = not self.frames_in_period.get(self.anchor)
+        if no_anchor:
+            self.held[self.anchor] = float("nan")
+            self.missing_samples += 1
         if all(n in self.held for n in self.names):
-            out.append((self.period, self.t0 + self.period * self.system.sample_time, dict(self.held)))
+            out.append(Sample(self.period, self._start_t + self.period * self.system.sample_time, dict(self.held),
+                              self._restart_next))
+            self._restart_next = False
         self.frames_in_period = {}
         self.period += 1
-        self.start_us += self.period_us
+        self.start_us = _wrap(self.start_us + self.period_us)
+        self.missing_run = self.missing_run + 1 if no_anchor else 0
         return out
+
+    def report(self) -> dict:
+        """What the sampler left out or could not form, for the summary."""
+        return {"frames_ignored": dict(sorted(self.ignored.items())), "missing_samples": self.missing_samples,
+                "restarts": self.restarts}

@@ -27,6 +27,7 @@ ACTUATOR_APPLY = ("each_frame", "latest")
 IDS_SAMPLE = ("last", "first")
 LOAD_DIRECTIONS = ("positive", "either")
 LOOP_METHODS = ("auto", "subspace")
+SAMPLE_TIME_RANGE = (1e-4, 60.0)  # s: 10 kHz to a minute; the ECU counts periods in whole microseconds
 # Signal and loop names become C identifiers (struct fields, functions, macros) in the generated
 # code: an identifier of at most IDENTIFIER_MAX characters that is no C keyword, and names that
 # differ in more than case (macros are their upper case).
@@ -45,6 +46,7 @@ class Signal:
     dbc_signal: str | None
     column: str  # its column name in CSV logs
     message: str | None  # DBC message name, resolved on load
+    extended: bool = False  # the DBC message has a 29-bit id
 
 
 @dataclass(frozen=True)
@@ -261,8 +263,11 @@ def parse_system(data: dict, path: Path) -> SystemDescription:
     name = top.get("name", str)
     description = top.get("description", str, "")
     sample_time = top.get("sample_time", float)
-    if not math.isfinite(sample_time) or sample_time <= 0:
-        raise top.fail("sample_time", f"must be a positive number of seconds, got {sample_time}")
+    if not math.isfinite(sample_time) or not SAMPLE_TIME_RANGE[0] <= sample_time <= SAMPLE_TIME_RANGE[1]:
+        raise top.fail("sample_time", f"must be {SAMPLE_TIME_RANGE[0]:g} to {SAMPLE_TIME_RANGE[1]:g} s (a monitored loop's "
+                                      f"period), got {sample_time}")
+    if abs(sample_time * 1e6 - round(sample_time * 1e6)) > 1e-6:
+        raise top.fail("sample_time", f"must be a whole number of microseconds (the ECU's clock), got {sample_time}")
     dbc_rel = top.get("dbc", str, None)
     dbc_path, dbc = None, None
     if dbc_rel is not None:
@@ -323,10 +328,13 @@ def _parse_signals(table: TomlTable, dbc, dbc_path: Path) -> dict[str, Signal]:
         if dbc is not None:
             can_id = spec.get("can_id", int)
             dbc_signal = spec.get("dbc_signal", str)
-            try:
-                message = dbc.get_message_by_frame_id(can_id)
-            except KeyError:
-                raise spec.fail("can_id", f"frame id 0x{can_id:X} is not in {dbc_path.name}") from None
+            matches = [m for m in dbc.messages if m.frame_id == can_id]
+            if not matches:
+                raise spec.fail("can_id", f"frame id 0x{can_id:X} is not in {dbc_path.name}")
+            if len(matches) > 1:
+                raise spec.fail("can_id", f"{dbc_path.name} has a standard and an extended frame 0x{can_id:X}: "
+                                          "the IDS cannot tell which one the signal is in")
+            message = matches[0]
             if dbc_signal not in [s.name for s in message.signals]:
                 raise spec.fail("dbc_signal", f"message {message.name} has no signal {dbc_signal!r}")
             message_name = message.name
@@ -334,7 +342,8 @@ def _parse_signals(table: TomlTable, dbc, dbc_path: Path) -> dict[str, Signal]:
         if column in columns:
             raise spec.fail("column", f"column {column!r} is also used by signal {columns[column]!r}")
         columns[column] = name
-        signals[name] = Signal(name, spec.get("unit", str, ""), can_id, dbc_signal, column, message_name)
+        signals[name] = Signal(name, spec.get("unit", str, ""), can_id, dbc_signal, column, message_name,
+                               bool(dbc is not None and message.is_extended_frame))
         spec.reject_unknown()
     return signals
 

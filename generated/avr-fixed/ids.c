@@ -23,6 +23,7 @@ enum { LOC_IDLE = 0, LOC_COLLECT = 1, LOC_REPORT = 2 };
 #define IDS_SQUARE(t) ids_square(t)
 
 static int ids_finite(ids_value_t v) { (void)v; return 1; } /* IDS_MISSING lies outside every valid range */
+#define IDS_MISSING_VALUE IDS_MISSING
 static int16_t ids_sat(int32_t v) { return (int16_t)(v > INT16_MAX ? INT16_MAX : (v < INT16_MIN ? INT16_MIN : v)); }
 #if defined(__GNUC__) && __GNUC__ >= 5
 /* saturating subtract (the sums are rows: exact int32, saturated once) */
@@ -413,6 +414,7 @@ static void ids_controller_coast(ids_loop_controller_t *ls, uint32_t k)
 {
     (void)k;
     ids_controller_time_update(ls->x, ls->v_prev);
+    ls->saturated = 1; /* the controller saw a sample the replica did not: its state is unknown, as after a saturation */
 }
 
 /* ---- loop 2: current (steady) ---- */
@@ -700,25 +702,25 @@ static int ids_decode(uint32_t can_id, const uint8_t *data, uint8_t len, ids_val
 {
     int found = 0;
     *which = 0;
-    if (can_id == IDS_SIGNAL_SETPOINT_CAN_ID && len >= 2u) {
+    if (can_id == IDS_SIGNAL_SETPOINT_CAN_ID && len >= 2u && len <= 8u) {
         int32_t raw = ids_field(data, 0u, 2u, 0u, 0u, 0xFFFFUL, 0UL);
         values[0] = raw < 0L || raw > 65535L ? IDS_MISSING /* outside the DBC range */ : ids_from_raw(raw, IDS_SIGNAL_SETPOINT_SCALE_M, IDS_SIGNAL_SETPOINT_SCALE_SH, ((int32_t)0L));
         *which |= (uint8_t)(1u << 0);
         found = 1;
     }
-    if (can_id == IDS_SIGNAL_SPEED_CAN_ID && len >= 2u) {
+    if (can_id == IDS_SIGNAL_SPEED_CAN_ID && len >= 2u && len <= 8u) {
         int32_t raw = ids_field(data, 0u, 2u, 0u, 0u, 0xFFFFUL, 0UL);
         values[1] = raw < 0L || raw > 65535L ? IDS_MISSING /* outside the DBC range */ : ids_from_raw(raw, IDS_SIGNAL_SPEED_SCALE_M, IDS_SIGNAL_SPEED_SCALE_SH, ((int32_t)0L));
         *which |= (uint8_t)(1u << 1);
         found = 1;
     }
-    if (can_id == IDS_SIGNAL_PWM_CAN_ID && len >= 1u) {
+    if (can_id == IDS_SIGNAL_PWM_CAN_ID && len >= 1u && len <= 8u) {
         int32_t raw = ids_field(data, 0u, 1u, 0u, 0u, 0xFFUL, 0UL);
         values[2] = raw < 0L || raw > 255L ? IDS_MISSING /* outside the DBC range */ : ids_from_raw(raw, IDS_SIGNAL_PWM_SCALE_M, IDS_SIGNAL_PWM_SCALE_SH, ((int32_t)0L));
         *which |= (uint8_t)(1u << 2);
         found = 1;
     }
-    if (can_id == IDS_SIGNAL_CURRENT_CAN_ID && len >= 2u) {
+    if (can_id == IDS_SIGNAL_CURRENT_CAN_ID && len >= 2u && len <= 8u) {
         int32_t raw = ids_field(data, 0u, 2u, 0u, 0u, 0xFFFFUL, 0x8000UL);
         values[3] = raw < -32768L || raw > 32767L ? IDS_MISSING /* outside the DBC range */ : ids_from_raw(raw, IDS_SIGNAL_CURRENT_SCALE_M, IDS_SIGNAL_CURRENT_SCALE_SH, ((int32_t)0L));
         *which |= (uint8_t)(1u << 3);
@@ -727,43 +729,74 @@ static int ids_decode(uint32_t can_id, const uint8_t *data, uint8_t len, ids_val
     return found;
 }
 
+/* one period's sample: each signal's held value, the anchor's missing when no anchor frame came
+   (the IDS coasts through it); more than IDS_GAP_SAMPLES of those in a row, and the IDS restarts */
 static void ids_close_period(ids_state_t *s)
 {
     ids_input_t in;
-    uint8_t i, extra = 0, missing = 0;
+    uint8_t i, extra = 0, missing = 0, no_anchor = s->frames[IDS_ANCHOR] == 0u;
     for (i = 0; i < IDS_SIGNALS; i++) {
         if (s->frames[i] == 0) missing = 1;
         if (s->frames[i] > 1) extra = 1;
         s->frames[i] = 0;
     }
+    if (no_anchor) s->held[IDS_ANCHOR] = IDS_MISSING_VALUE;
     in.setpoint = s->held[0];
     in.speed = s->held[1];
     in.pwm = s->held[2];
     in.current = s->held[3];
+    s->period_start_us += IDS_SAMPLE_TIME_US;
     if (s->seen == (uint8_t)((1u << IDS_SIGNALS) - 1u)) {
         ids_step(s, &in, &s->out);
         if (missing) s->out.status |= IDS_STATUS_FRAME_MISSING;
         if (extra) s->out.status |= IDS_STATUS_FRAME_EXTRA;
         s->steps++;
     }
-    s->period_start_us += IDS_SAMPLE_TIME_US;
+    s->missing_run = no_anchor ? (uint8_t)(s->missing_run + 1u) : 0u;
+}
+
+/* the IDS afresh (filters, warm-up, the period grid), its counters kept: after a time jump or a
+   gap the filters' state is stale, and the next anchor frame opens the grid again */
+static void ids_restart(ids_state_t *s)
+{
+    const uint32_t ignored = s->frames_ignored, steps = s->steps, restarts = s->restarts + 1u;
+    const ids_output_t out = s->out;
+    ids_init(s);
+    s->frames_ignored = ignored;
+    s->steps = steps;
+    s->restarts = restarts;
+    s->out = out;
 }
 
 void ids_on_frame(ids_state_t *s, uint32_t can_id, const uint8_t *data, uint8_t len, uint32_t t_us)
 {
     ids_value_t values[IDS_SIGNALS];
     uint8_t which, i;
-    if (data == 0 || len > 8u || !ids_decode(can_id, data, len, values, &which)) {
+    uint32_t since;
+    if (data == 0 || !ids_decode(can_id, data, len, values, &which)) {
         s->frames_ignored++;
         return;
+    }
+    if (s->started) {
+        since = t_us - s->period_start_us; /* modulo 2^32 us: negative when at or above 2^31 */
+        if (since >= 0x80000000UL && 0u - since <= IDS_SAMPLE_TIME_US) { s->frames_ignored++; return; } /* late */
+        if (since >= 0x80000000UL || since >= IDS_GAP_US) { /* the clock jumped back, or beyond the gap bound: */
+            if (!(which & (1u << IDS_ANCHOR))) { s->frames_ignored++; return; } /* a lone frame is ignored, */
+            ids_close_period(s);                                                 /* an anchor frame restarts */
+            ids_restart(s);
+        } else {
+            while (since >= IDS_SAMPLE_TIME_US) { /* at most IDS_GAP_SAMPLES + 1 periods */
+                ids_close_period(s);
+                since -= IDS_SAMPLE_TIME_US;
+                if (s->missing_run > IDS_GAP_SAMPLES) { ids_restart(s); break; }
+            }
+        }
     }
     if (!s->started) {
         if (!(which & (1u << IDS_ANCHOR))) { s->frames_ignored++; return; }
         s->started = 1;
         s->period_start_us = t_us - IDS_GUARD_US; /* the first sample's instant is its anchor frame */
     }
-    if ((uint32_t)(t_us - s->period_start_us) >= 0x80000000UL) { s->frames_ignored++; return; } /* late */
-    while ((uint32_t)(t_us - s->period_start_us) >= IDS_SAMPLE_TIME_US) ids_close_period(s);
     for (i = 0; i < IDS_SIGNALS; i++) {
         if (!(which & (1u << i))) continue;
         if (IDS_SAMPLE_LAST || s->frames[i] == 0) s->held[i] = values[i];

@@ -8,6 +8,8 @@
 #define IDS_API_VERSION 3
 #define IDS_SIGNALS 4
 #define IDS_LOOPS 4
+#define IDS_CAN_EFF_FLAG 0x80000000UL /* ids_on_frame's can_id: a 29-bit (extended) id */
+#define IDS_LEN_FD 0x80u /* ids_on_frame's len: a CAN FD frame */
 #define IDS_NUMERIC_FIXED 1
 /* --numeric fixed: every value is an int16 count of its own unit (value = count * 2^e, saturating;
    the exponents are in ids_config.h), every residual power an int32 in Q16 */
@@ -112,13 +114,22 @@ typedef struct {
     ids_value_t held[IDS_SIGNALS];
     uint8_t seen;             /* bit i: signal i ever received */
     uint8_t frames[IDS_SIGNALS]; /* frames of each signal in the current period */
-    uint32_t frames_ignored;  /* unknown id, short payload, or before the first sample */
+    uint8_t missing_run;      /* samples in a row without an anchor frame */
+    uint32_t frames_ignored;  /* unknown id, a length not the DBC's, late, or before the first sample */
+    uint32_t restarts;        /* times the IDS started afresh: a time jump, or more than IDS_GAP_SAMPLES missing */
     uint32_t steps;           /* ids_step calls made by ids_on_frame */
     ids_output_t out;         /* the last output of an ids_step made by ids_on_frame */
 } ids_state_t;
 
 void ids_init(ids_state_t *s);
 void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out);
+/* One received frame. can_id carries the IDE flag in bit 31 for a 29-bit id, as SocketCAN's can_id
+   does (IDS_CAN_EFF_FLAG); a remote or error frame (SocketCAN's bits 30 and 29) matches no signal
+   and is ignored and counted, as is a frame format or length other than the DBC's (len: the data
+   bytes, up to 8, or 64 | IDS_LEN_FD for a CAN FD frame).
+   t_us: the receiver's clock, any origin, modulo 2^32. A frame up to a period late is ignored; a
+   jump of the clock back, or forward beyond IDS_GAP_SAMPLES periods, restarts the IDS at the next
+   anchor frame. */
 void ids_on_frame(ids_state_t *s, uint32_t can_id, const uint8_t *data, uint8_t len, uint32_t t_us);
 
 #endif

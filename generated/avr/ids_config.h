@@ -14,6 +14,8 @@
 
 #define IDS_SAMPLE_TIME_US 50000UL
 #define IDS_GUARD_US 10000UL /* a frame up to this early belongs to the coming sample */
+#define IDS_GAP_SAMPLES 2u /* samples without an anchor frame the IDS coasts through; more: it restarts */
+#define IDS_GAP_US 200000UL /* a frame this far past its period's start leaves more missing */
 #define IDS_SAMPLE_LAST 1 /* which of a period's frames is the sample: 1 last, 0 first */
 #define IDS_ANCHOR 1 /* signal whose frames mark the samples (speed) */
 #define IDS_WARMUP 100UL

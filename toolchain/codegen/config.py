@@ -23,6 +23,7 @@ import numpy as np
 
 from .. import __version__
 from ..artifacts import display_path
+from ..can_codec import SignalCodec, frame_key
 from ..context import context_loop, either_way
 from ..detect.calibrate import Detector, load_detectors, load_model, resync_schedule, warmup_samples, _read_artifact
 from ..ident.lti import StateSpaceModel
@@ -53,9 +54,16 @@ class SignalLayout:
     minimum: float
     maximum: float
     jump_limit: float  # inf: not checked (commands may jump)
+    extended: bool = False  # a 29-bit id
+    fd: bool = False  # a CAN FD message
     exp: int = 0  # fixed point: a count of this signal is 2^exp of its unit
     raw_lo: int | None = None  # fixed point: the DBC range in raw values (outside it the decoder's value is missing)
     raw_hi: int | None = None
+
+    @property
+    def key(self) -> int:
+        """The id as ids_on_frame takes it (bit 31 set for a 29-bit id)."""
+        return frame_key(self.can_id, self.extended)
 
 
 @dataclass
@@ -197,11 +205,11 @@ class IdsConfig:
 
 
 def _layouts(system: SystemDescription, logs: list) -> list[SignalLayout]:
-    db = system.load_dbc()
+    codec = SignalCodec(system)
     measured = set(system.roles.plant_outputs) | set(system.roles.context)
     out = []
     for name, sig in system.signals.items():
-        msg = db.get_message_by_frame_id(sig.can_id)
+        msg = codec.messages[codec.signal_key(name)]
         s = msg.get_signal_by_name(sig.dbc_signal)
         jump = float("inf")
         if name in measured:
@@ -211,7 +219,8 @@ def _layouts(system: SystemDescription, logs: list) -> list[SignalLayout]:
         lo = s.minimum if s.minimum is not None else -np.inf
         hi = s.maximum if s.maximum is not None else np.inf
         out.append(SignalLayout(name, sig.can_id, msg.length, s.start, s.length, s.byte_order == "big_endian",
-                                s.is_signed, float(s.scale), float(s.offset), float(lo), float(hi), jump))
+                                s.is_signed, float(s.scale), float(s.offset), float(lo), float(hi), jump,
+                                bool(msg.is_extended_frame), bool(msg.is_fd)))
     return out
 
 

@@ -291,8 +291,11 @@ class ReferenceIds:
 
     def _coast(self, lp: Loop, st: _LoopState):
         """A missing sample: the time update with the last input, nothing learned (a matched
-        window's history takes a zero residual)."""
+        window's history takes a zero residual). The controller replica's state is then unknown
+        (the controller saw a sample the replica did not): it resynchronizes as after a saturation."""
         a = self.a
+        if lp.kind == "saturating":
+            st.saturated = True
         if lp.window_weights:
             st.r_hist = st.r_hist[1:] + [a.zero]
         st.x = self._matvec(lp.A, st.x, None if lp.on_context else lp.B, st.v_prev, self._state_width(lp))

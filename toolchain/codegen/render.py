@@ -15,6 +15,7 @@ from __future__ import annotations
 import jinja2
 import numpy as np
 
+from ..logs import GAP_SAMPLES, GUARD
 from ..resources import templates_dir
 from .arith import FixedArith, quantize, wide_coefficient
 from .config import F32, IdsConfig
@@ -29,7 +30,8 @@ FLT_MAX_LITERAL = "3.40282347e+38f"
 # the loop, so no loop may be named as one of these (a test checks the list against the header)
 STATE_MEMBERS = frozenset(("n", "have_valid", "xc", "delay", "delay_pos", "loc_state", "loc_count", "loc_quiet",
                            "loc_acc", "loc_row", "loc_above", "loc_max_below", "loc_min_above", "started",
-                           "period_start_us", "held", "seen", "frames", "frames_ignored", "steps", "out"))
+                           "period_start_us", "held", "seen", "frames", "missing_run", "frames_ignored", "restarts",
+                           "steps", "out"))
 COMMENT_SAFE = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789 _-+.,:;=()[]{}<>'\"#@!%&|^~$/*")
 
 
@@ -212,7 +214,7 @@ def _signal_context(s, e: Emitter) -> dict:
         shift = s.start - first * 8
     if last - first + 1 > 4 or s.length > 31:
         raise ValueError(f"signal {s.name!r} spans more than 4 bytes or 31 bits; the generated decoder handles less")
-    d = dict(vars(s), first_byte=first, end_byte=last + 1, n_bytes=last - first + 1, shift=shift,
+    d = dict(vars(s), key=s.key, first_byte=first, end_byte=last + 1, n_bytes=last - first + 1, shift=shift,
              mask=f"0x{(1 << s.length) - 1:X}", sign_bit=f"0x{1 << (s.length - 1):X}",
              scale_c=c_float(s.scale), offset_c=e.val(s.offset), minimum_c=e.val(s.minimum),
              maximum_c=e.val(s.maximum), jump_c=e.val(s.jump_limit), check_jump=bool(np.isfinite(s.jump_limit)))
@@ -285,7 +287,7 @@ def template_context(cfg: IdsConfig, target: str, numeric: str = "float") -> dic
         api_version=API_VERSION, numeric=numeric, fixed=e.fixed, width=cfg.width, acc_type=e.acc_type,
         signals=[_signal_context(s, e) for s in cfg.signals],
         loops=[_loop_context(lp, e) for lp in cfg.loops], context=ctx, flag_names=cfg.flag_names,
-        sample_time_us=cfg.sample_time_us, guard_us=int(round(0.2 * cfg.sample_time_us)),
+        sample_time_us=cfg.sample_time_us, guard_us=int(round(GUARD * cfg.sample_time_us)), gap_samples=GAP_SAMPLES,
         ids_sample_last=cfg.ids_sample_last, anchor=cfg.anchor, warmup=cfg.warmup, lead=cfg.lead, depth=cfg.depth,
         pattern_window=cfg.pattern_window, context_band=e.val(cfg.context_band),
         patterns=[dict(bits=sum(b << i for i, b in enumerate(r["pattern"])), pattern=list(r["pattern"]),

@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from .arith import WHITE_BITS, WIDTHS, count_limit, missing_count, to_counts
+from .arith import WHITE_BITS, WIDTHS, count_limit, decode_counts, missing_count, quantize, to_counts
 from .config import ContextModel, IdsConfig, Loop, SignalLayout
 
 HEADROOM = 2.0  # an int16 count's range covers this many times the largest magnitude logged
@@ -229,3 +229,27 @@ def encode(cfg: IdsConfig, values) -> np.ndarray:
 
     return np.array([[count(v, p, f) for v, p, f in zip(row, cfg.signals, fixed.signals)] for row in values],
                     dtype=np.int16 if fixed.width == 16 else np.int32)
+
+
+def as_decoded(cfg: IdsConfig, values, numeric: str = "float") -> list:
+    """One sample of physical values (a decoded frame's, NaN where missing) as the generated
+    decoder makes them from the same raw field: raw * scale + offset in float32, or in counts,
+    floor(raw m / 2^sh) + offset (ids_from_raw), missing outside the DBC's raw range. What the
+    frame path of `idtool detect` feeds the reference, so that it is the C bit for bit."""
+    fixed = fixed_config(cfg) if numeric == "fixed" else None
+    out = []
+    for i, (v, s) in enumerate(zip(values, cfg.signals)):
+        if not math.isfinite(v):
+            out.append(missing_count(fixed.width) if fixed else np.float32(np.nan))
+            continue
+        raw = round((v - s.offset) / s.scale)
+        if fixed is None:
+            out.append(np.float32(raw) * np.float32(s.scale) + np.float32(s.offset))
+            continue
+        layout = fixed.signals[i]
+        if (layout.raw_lo is not None and raw < layout.raw_lo) or (layout.raw_hi is not None and raw > layout.raw_hi):
+            out.append(missing_count(fixed.width))
+        else:
+            m, sh = quantize(layout.scale)
+            out.append(decode_counts(int(raw), m, sh, round(layout.offset), fixed.width))
+    return out

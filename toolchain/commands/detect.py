@@ -5,9 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 
+import numpy as np
+
+from ..can_codec import key_text
 from ..canlog import is_can_log, read_frames
 from ..errors import InputError
-from ..logs import read_log
+from ..logs import frame_keys, read_log
 from ..runtime import FrameSampler, IdsRuntime, event_json
 from ..system import load_system
 
@@ -49,18 +52,21 @@ def _print_event(event, as_json: bool) -> None:
 
 def run(args: argparse.Namespace) -> int:
     system, ids = runtime_of(args)
+    sampler = None
     if is_can_log(args.log):
         frames = read_frames(args.log)
         sampler = FrameSampler(system)
-        known = {s.can_id for s in system.signals.values()}
-        if not frames["can_id"].isin(known).any():
+        keys = frame_keys(frames)
+        known = {sampler.codec.signal_key(n) for n in system.signals}
+        if not np.isin(keys, list(known)).any():
             raise InputError(args.log, f"no frame of system {system.name!r} in the log (ids "
-                                       f"{', '.join(f'0x{i:X}' for i in sorted(known))}): a log of another system?")
-        for can_id, data, t in zip(frames["can_id"].tolist(), frames["data"].tolist(), frames["t"].tolist()):
-            for _, ts, values in sampler.on_frame(can_id, data, t):
-                _print_event(ids.feed(values, ts), args.json)
-        for _, ts, values in sampler.flush():
-            _print_event(ids.feed(values, ts), args.json)
+                                       f"{', '.join(key_text(k) for k in sorted(known))}): a log of another system?")
+        # in the log's order, as the ECU receives them
+        for key, data, t, fd in zip(keys.tolist(), frames["data"].tolist(), frames["t"].tolist(), frames["fd"].tolist()):
+            for sample in sampler.on_frame(key, data, t, fd):
+                _print_event(ids.feed_sample(sample), args.json)
+        for sample in sampler.flush():
+            _print_event(ids.feed_sample(sample), args.json)
     else:
         log = read_log(args.log, system)
         table = log.samples
@@ -68,5 +74,5 @@ def run(args: argparse.Namespace) -> int:
             _print_event(ids.feed(list(row), t), args.json)
     if not ids.times:
         raise InputError(args.log, "no complete sample (every signal of the system) in the log")
-    print(json.dumps(ids.summary()) if args.json else ids.summary_line())
+    print(json.dumps(ids.summary(sampler)) if args.json else ids.summary_line(sampler))
     return 0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 from ..live import monitor, open_bus
 from ..runtime import FrameSampler, event_json
@@ -31,13 +32,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace, stop=None) -> int:
     system, ids = runtime_of(args)
     bus = open_bus(args.interface, args.channel, args.bitrate)
+    sampler = FrameSampler(system)
+    error = None
     try:
         on_event = (lambda e: print(event_json(e), flush=True)) if args.json else (lambda e: print(e.line(), flush=True))
-        frames = monitor(bus, ids, FrameSampler(system), on_event, args.duration, args.idle_timeout, stop)
+        frames, error = monitor(bus, ids, sampler, on_event, args.duration, args.idle_timeout, stop)
     except KeyboardInterrupt:
         frames = None
     finally:
         bus.shutdown()
-    print(json.dumps(ids.summary()) if args.json else
-          ids.summary_line() + (f" ({frames} frames)" if frames is not None else ""), flush=True)
-    return 0
+    if error is not None:
+        print(f"idtool: error: --interface {args.interface} channel {args.channel!r}: the bus failed: {error}",
+              file=sys.stderr, flush=True)
+    print(json.dumps(ids.summary(sampler)) if args.json else
+          ids.summary_line(sampler) + (f" ({frames} frames)" if frames is not None else ""), flush=True)
+    return 1 if error is not None else 0

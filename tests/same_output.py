@@ -1,0 +1,27 @@
+"""Committed outputs against what the stages write here: the same text, numbers to 1e-6.
+
+Same inputs and seed give byte-identical outputs on one machine (the tests that run a stage twice
+check that). The committed files were written on another machine, whose OpenBLAS kernel rounds
+a few matrix products differently in the last digits (measured: 2.7e-8 relative at most in the
+DC motor's model.json, nothing else different). So a committed output must be the same text,
+word for word, with every number equal to 1e-6 relative: a real change of a stage still fails.
+"""
+
+from __future__ import annotations
+
+import re
+
+NUMBER = re.compile(r"-?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?")
+RTOL, ATOL = 1e-6, 1e-9
+
+
+def assert_same_output(new: bytes, committed: bytes, what: str) -> None:
+    if new == committed:
+        return
+    a, b = new.decode(), committed.decode()
+    words_a, words_b = NUMBER.split(a), NUMBER.split(b)
+    assert words_a == words_b, f"{what}: the text differs (not only numbers): run the stage and commit its output"
+    for x, y in zip(NUMBER.findall(a), NUMBER.findall(b)):
+        if x != y:
+            fx, fy = float(x), float(y)
+            assert abs(fx - fy) <= ATOL + RTOL * max(abs(fx), abs(fy)), f"{what}: {x} where the committed file has {y}"
