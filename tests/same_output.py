@@ -15,13 +15,16 @@ NUMBER = re.compile(r"-?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?")
 RTOL, ATOL = 1e-6, 1e-9
 
 
-def assert_same_output(new: bytes, committed: bytes, what: str) -> None:
+def assert_same_output(new: bytes, committed: bytes, what: str, rtol: float = RTOL) -> None:
     if new == committed:
         return
     a, b = new.decode(), committed.decode()
     words_a, words_b = NUMBER.split(a), NUMBER.split(b)
     assert words_a == words_b, f"{what}: the text differs (not only numbers): run the stage and commit its output"
+    worst = (0.0, "", "")
     for x, y in zip(NUMBER.findall(a), NUMBER.findall(b)):
         if x != y:
             fx, fy = float(x), float(y)
-            assert abs(fx - fy) <= ATOL + RTOL * max(abs(fx), abs(fy)), f"{what}: {x} where the committed file has {y}"
+            excess = (abs(fx - fy) - ATOL) / max(abs(fx), abs(fy), ATOL)
+            worst = max(worst, (excess, x, y))
+    assert worst[0] <= rtol, f"{what}: {worst[1]} where the committed file has {worst[2]} ({worst[0]:.2g} relative)"

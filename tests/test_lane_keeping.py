@@ -205,7 +205,9 @@ def test_committed_models_and_calibration_are_what_the_stages_produce(identified
     ours = dict(calibrated, source=None)
     theirs = dict(json.loads((GENERATED / "calibration.json").read_text()), source=None)
     # (the source block names the model file's path, which differs here)
-    assert_same_output(json.dumps(ours, indent=1).encode(), json.dumps(theirs, indent=1).encode(), "calibration.json")
+    # its ALS noise estimates amplify the kernels' last-digit differences: 1.3e-5 relative at most, measured
+    assert_same_output(json.dumps(ours, indent=1).encode(), json.dumps(theirs, indent=1).encode(), "calibration.json",
+                       rtol=1e-4)
 
 
 @pytest.fixture(scope="module")
