@@ -331,3 +331,12 @@ def test_detect_reports_what_the_bus_did_and_ends_on_a_far_future_frame(tmp_path
     assert main(["detect", str(path), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["alarm"] is False and summary["restarts"] == 2, summary
+
+
+def test_an_input_error_crosses_a_process_boundary_whole():
+    """A worker's InputError used to break localize's process pool (BrokenProcessPool)."""
+    import pickle
+    from toolchain.errors import InputError, NumericalError
+    for cls in (InputError, NumericalError):
+        err = pickle.loads(pickle.dumps(cls("log.csv", "no excitation", "line 3")))
+        assert type(err) is cls and err.line() == "log.csv:line 3: no excitation"

@@ -19,6 +19,11 @@ class InputError(Exception):
         self.problem = problem
         super().__init__(self.line())
 
+    def __reduce__(self):
+        """Rebuilt from its three parts: an error raised in a worker process reaches the parent
+        whole (the default pickling passes only the message, which __init__ cannot take)."""
+        return type(self), (self.source, self.problem, self.place)
+
     def line(self) -> str:
         parts = [p for p in (self.source, self.place) if p]
         where = ":".join(parts)
