@@ -49,8 +49,8 @@ def _variant(tmp_path: Path, old: str, new: str) -> Path:
     ('outputs = ["speed"]\n\n[loops.controller]', 'outputs = ["sped"]\n\n[loops.controller]',
      "loops.speed.outputs", "unknown signal 'sped'"),
     ('plant_inputs = ["pwm"]', 'plant_inputs = ["torque"]', "roles.plant_inputs", "unknown signal 'torque'"),
-    ("sample_time = 0.05", "sample_time = 0", "sample_time", "must be a positive number"),
-    ("sample_time = 0.05", "sample_time = -1", "sample_time", "must be a positive number"),
+    ("sample_time = 0.05", "sample_time = 0", "sample_time", "must be 0.0001 to 60 s"),
+    ("sample_time = 0.05", "sample_time = -1", "sample_time", "must be 0.0001 to 60 s"),
     ("sample_time = 0.05", 'sample_time = "50ms"', "sample_time", "expected a number"),
     ("sample_time = 0.05", "", "sample_time", "missing"),
     ("can_id = 0x110", "can_id = 0x7FF", "signals.speed.can_id", "not in dc_motor.dbc"),
@@ -79,7 +79,7 @@ def test_bad_description_through_the_cli_is_one_line_and_status_2(tmp_path, caps
     status = main(["simulate", "--scenario", "nominal", "--system", str(path), "-o", str(out)])
     err = capsys.readouterr().err
     assert status == 2
-    assert re.fullmatch(r"idtool: error: .*system\.toml:sample_time: must be a positive number.*\n", err)
+    assert re.fullmatch(r"idtool: error: .*system\.toml:sample_time: must be 0\.0001 to 60 s.*\n", err)
     assert not out.exists()
 
 
