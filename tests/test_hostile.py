@@ -340,3 +340,86 @@ def test_an_input_error_crosses_a_process_boundary_whole():
     for cls in (InputError, NumericalError):
         err = pickle.loads(pickle.dumps(cls("log.csv", "no excitation", "line 3")))
         assert type(err) is cls and err.line() == "log.csv:line 3: no excitation"
+
+
+def test_numerical_errors_raised_with_no_source_are_one_line(monkeypatch):
+    """Two call sites built NumericalError with the message alone: a TypeError traceback instead."""
+    import numpy as np
+    from toolchain.detect.kalman import step_signature
+    from toolchain.errors import NumericalError
+    from toolchain.sim import plant
+    from toolchain.sim.testbed import TestbedProfile
+    from toolchain.system import load_system
+
+    class Deaf:  # a filter whose residual no input reaches
+        dof = 1
+        A, B, C, D = np.eye(1) * 0.5, np.zeros((1, 1)), np.ones((1, 1)), np.zeros((1, 1))
+        Sigma = np.ones((1, 1))
+
+        def residuals(self, u, y):
+            return np.zeros_like(y)
+
+    with pytest.raises(NumericalError, match="^input 0 does not reach the residual"):
+        step_signature(Deaf(), 0, 10)
+    monkeypatch.setattr(plant, "MAX_MODAL_CONDITION", 0.0)  # any plant now counts as ill-conditioned
+    params = TestbedProfile.from_system(load_system("dc_motor")).motor
+    with pytest.raises(NumericalError, match="^the motor parameters give a plant whose modes"):
+        plant.modal_form(params)
+
+
+# --- filesystem faults: one line, nothing left behind ----------------------------------------
+
+def _tree(folder: Path) -> list[str]:
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*"))
+
+
+def test_an_output_under_a_file_is_one_line_and_leaves_nothing(tmp_path, capsys):
+    (tmp_path / "afile").write_text("x")
+    before = _tree(tmp_path)
+    err = _fail(["codegen", "-o", str(tmp_path / "afile" / "c")], capsys)
+    assert "cannot write" in err and "afile" in err
+    assert _tree(tmp_path) == before
+
+
+@pytest.mark.parametrize("fault", ["ENOSPC", "EROFS"])
+def test_a_full_or_read_only_disk_mid_codegen_leaves_no_file_and_no_folder(tmp_path, capsys, monkeypatch, fault):
+    """codegen used to leave an empty folder, and an OSError traceback, when a write failed."""
+    import errno
+    import os
+    real_write = Path.write_bytes
+    calls = []
+
+    def failing_write(self, data):
+        calls.append(self)
+        if len(calls) == 2:  # the second of the three files
+            raise OSError(getattr(errno, fault), os.strerror(getattr(errno, fault)), str(self))
+        return real_write(self, data)
+
+    monkeypatch.setattr(Path, "write_bytes", failing_write)
+    err = _fail(["codegen", "-o", str(tmp_path / "new" / "avr")], capsys)
+    assert os.strerror(getattr(errno, fault)) in err
+    assert _tree(tmp_path) == []
+
+
+def test_a_failing_rename_leaves_no_temporary(tmp_path, capsys, monkeypatch):
+    import os
+
+    def no_replace(src, dst):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", no_replace)
+    out = tmp_path / "n.csv"
+    err = _fail(["simulate", "--scenario", "nominal", "--duration", "2", "-o", str(out)], capsys)
+    assert "No space left on device" in err and str(out) in err
+    assert _tree(tmp_path) == []
+
+
+def test_detect_into_a_closed_pipe_ends_quietly(tmp_path):
+    """`idtool detect LOG | head -1` used to end with a BrokenPipeError traceback."""
+    import sys
+    log = tmp_path / "s3.csv"
+    assert main(["simulate", "--scenario", "S3", "-o", str(log)]) == 0
+    proc = subprocess.run(f"{sys.executable} -m toolchain detect {log} | head -1", shell=True, cwd=REPO,
+                          capture_output=True, text=True, executable="/bin/bash")
+    assert proc.stdout.count("\n") == 1 and "alarm" in proc.stdout, proc.stdout
+    assert proc.stderr == "", proc.stderr

@@ -9,6 +9,8 @@ from typing import Callable
 
 import numpy as np
 
+from .errors import InputError
+
 
 def display_path(path: str | Path) -> str:
     """How an artifact names an input file: relative to the working directory when inside it, so
@@ -29,37 +31,72 @@ class AtomicOutputs:
             out.write_bytes(path, data)
             writer(out.temp_path(other))   # for libraries that want a path
         # on success every target is replaced; on an exception none is touched
+
+    A filesystem fault (read-only, full, no permission) is a one-line `InputError` naming the
+    file, and leaves nothing behind: no temporary, and no directory this object created.
     """
 
     def __init__(self) -> None:
         self._pending: list[tuple[Path, Path]] = []
+        self._created: list[Path] = []  # directories made for the outputs, deepest last
 
     def temp_path(self, target: str | Path) -> Path:
         target = Path(target)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
+        try:
+            self._make_parents(target.parent)
+            fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
+        except OSError as exc:
+            raise _write_error(target, exc) from None
         os.close(fd)
         self._pending.append((Path(tmp), target))
         return Path(tmp)
 
+    def _make_parents(self, folder: Path) -> None:
+        missing = []
+        while not folder.exists() and folder != folder.parent:
+            missing.append(folder)
+            folder = folder.parent
+        for d in reversed(missing):
+            d.mkdir()
+            self._created.append(d)
+
     def write_bytes(self, target: str | Path, data: bytes) -> None:
-        self.temp_path(target).write_bytes(data)
+        tmp = self.temp_path(target)
+        try:
+            tmp.write_bytes(data)
+        except OSError as exc:
+            raise _write_error(Path(target), exc) from None
 
     def write_with(self, target: str | Path, writer: Callable[[Path], None]) -> None:
-        writer(self.temp_path(target))
+        tmp = self.temp_path(target)
+        try:
+            writer(tmp)
+        except OSError as exc:
+            raise _write_error(Path(target), exc) from None
 
     def commit(self) -> None:
         umask = os.umask(0)
         os.umask(umask)
         for tmp, target in self._pending:
-            os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual mode
-            os.replace(tmp, target)
+            try:
+                os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual mode
+                os.replace(tmp, target)
+            except OSError as exc:
+                self.discard()
+                raise _write_error(target, exc) from None
         self._pending.clear()
+        self._created.clear()
 
     def discard(self) -> None:
         for tmp, _ in self._pending:
             tmp.unlink(missing_ok=True)
         self._pending.clear()
+        for d in reversed(self._created):
+            try:
+                d.rmdir()
+            except OSError:  # not empty: something else wrote there meanwhile
+                pass
+        self._created.clear()
 
     def __enter__(self) -> "AtomicOutputs":
         return self
@@ -67,8 +104,14 @@ class AtomicOutputs:
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is None:
             self.commit()
-        else:
-            self.discard()
+            return
+        self.discard()
+        if issubclass(exc_type, OSError) and not isinstance(exc, BrokenPipeError):
+            raise _write_error(Path(exc.filename) if exc.filename else None, exc) from None
+
+
+def _write_error(target: Path | None, exc: OSError) -> InputError:
+    return InputError(target, f"cannot write: {exc.strerror or exc}")
 
 
 def json_ready(value):

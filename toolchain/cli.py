@@ -42,6 +42,22 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("idtool: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `idtool detect ... | head -1`: the reader left, as for any Unix filter
+        _silence_stdout()
+        return 141  # 128 + SIGPIPE, what the shell reports for a filter the pipe ended
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null, so that flushing at exit raises no second BrokenPipeError."""
+    import os
+
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # stdout is not a real file (captured in tests)
+        pass
+    finally:
+        os.close(devnull)
 
 
 if __name__ == "__main__":

@@ -39,15 +39,17 @@ def run(args: argparse.Namespace) -> int:
     system = load_system(args.system)
     logs = args.logs or system.default_logs("identify")
     result = identify(system, logs, args.method, args.detrend, progress=Progress("identify: logs and loops"))
+    plots = []
     with AtomicOutputs() as out:
         out.write_bytes(args.output, result.to_json_bytes())
+        if args.plot:
+            series = {name: res.series for name, res in result.loops.items() if res.series is not None}
+            plots = write_plots(result, Path(args.plot), series, out)
     if args.json:
         print(json.dumps(json.loads(result.to_json_bytes()), indent=1))
     else:
         print(text_report(result))
         print(f"\nwrote {args.output}")
-    if args.plot:
-        series = {name: res.series for name, res in result.loops.items() if res.series is not None}
-        for path in write_plots(result, Path(args.plot), series):
-            print(f"wrote {path}")
+    for path in plots:
+        print(f"wrote {path}")
     return 0

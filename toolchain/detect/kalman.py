@@ -92,9 +92,10 @@ def step_signature(f: SteadyStateFilter, input_index: int, length: int, lead_in:
         y[k] = f.C @ x + f.D @ u[k]
         x = f.A @ x + f.B @ u[k]
     r = f.residuals(np.zeros_like(u), y)[:, 0] / np.sqrt(f.Sigma[0, 0])
-    moved = np.flatnonzero(np.abs(r) >= 0.01 * np.max(np.abs(r)))
-    if not moved.size:
-        raise NumericalError(f"input {input_index} does not reach the residual: no step signature")
+    peak = np.max(np.abs(r))
+    if not peak > 0:  # also NaN
+        raise NumericalError(None, f"input {input_index} does not reach the residual: no step signature")
+    moved = np.flatnonzero(np.abs(r) >= 0.01 * peak)
     s = r[moved[0]:moved[0] + length]
     return s / np.linalg.norm(s)
 

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..artifacts import AtomicOutputs
 from .identify import Identification
 
 
@@ -91,14 +92,14 @@ def text_report(result: Identification) -> str:
     return "\n".join(lines)
 
 
-def write_plots(result: Identification, folder: Path, logs_data: dict) -> list[Path]:
-    """Measured vs simulated output and residual correlations per loop (matplotlib, Agg)."""
+def write_plots(result: Identification, folder: Path, logs_data: dict, out: AtomicOutputs) -> list[Path]:
+    """Measured vs simulated output and residual correlations per loop (matplotlib, Agg), written
+    through `out` so that they appear with the model or not at all."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    folder.mkdir(parents=True, exist_ok=True)
     written = []
     for name, (t, y, sim, residual, u) in logs_data.items():
         fig, axes = plt.subplots(3, 1, figsize=(9, 8))
@@ -120,7 +121,7 @@ def write_plots(result: Identification, folder: Path, logs_data: dict) -> list[P
         axes[2].set_title("input-residual cross-correlation (99 % band)")
         fig.tight_layout()
         path = folder / f"identify_{name}.png"
-        fig.savefig(path, dpi=90, metadata={"Software": None})
+        out.write_with(path, lambda tmp: fig.savefig(tmp, format="png", dpi=90, metadata={"Software": None}))
         plt.close(fig)
         written.append(path)
     return written

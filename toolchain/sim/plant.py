@@ -134,7 +134,7 @@ def modal_form(params: MotorParameters) -> tuple[np.ndarray, np.ndarray, np.ndar
     A, B = params.continuous()
     lam, V = np.linalg.eig(A)
     if np.linalg.cond(V) > MAX_MODAL_CONDITION:
-        raise NumericalError("the motor parameters give a plant whose modes are (nearly) "
+        raise NumericalError(None, "the motor parameters give a plant whose modes are (nearly) "
                              "repeated; its modal form is ill-conditioned")
     Vinv = np.linalg.inv(V)
     return lam, V, Vinv @ B[:, 0], Vinv @ B[:, 1]
