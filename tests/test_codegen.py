@@ -345,6 +345,35 @@ def test_corrupt_inputs_are_flagged_and_never_poison_the_state(hosts, changes, n
                 assert outs[k_out].status & STATUS_INVALID or outs[k_out].status & STATUS_FILLING
 
 
+@pytest.mark.parametrize("system_name", SYSTEMS)
+def test_a_missing_value_coasts_only_the_loops_that_read_it(system_name):
+    """One signal missing for a sample: each loop that reads it coasts (its state moves on its
+    model alone), the others judge the sample as if nothing happened; before, any missing value
+    made the whole sample missing and every loop coasted on stale inputs."""
+    system, cfg = _config(system_name)
+    values = _values(_trace("nominal", system_name), "float", system_name)[:300]
+
+    def states(rows):  # each loop's filter state (and its power) after each sample
+        ref = ReferenceIds(cfg, "float")
+        out = []
+        for v in rows:
+            o = ref.step(v)
+            out.append([(tuple(st.x), o.power[i]) for i, st in enumerate(ref.loops)])
+        return out
+
+    clean = states(values)
+    for j, signal in enumerate(cfg.signals):
+        broken = values.copy()
+        broken[150, j] = np.nan
+        hit = states(broken)
+        for i, lp in enumerate(cfg.loops):
+            same = all(a[i] == b[i] for a, b in zip(clean, hit))
+            if cfg.signals_read(lp) >> j & 1:
+                assert not same, f"{lp.name} reads {signal.name} but did not coast"
+            else:
+                assert same, f"{lp.name} does not read {signal.name} but changed"
+
+
 @settings(max_examples=20, deadline=None)
 @given(frames=st.lists(st.tuples(st.sampled_from([0x110, 0x120, 0x130, 0x140, 0x7FF, 0, 0x1FFFFFFF, 0x111]),
                                  st.binary(max_size=8), st.integers(0, 2 ** 32 - 1)), max_size=300),

@@ -281,18 +281,8 @@ def _python_outputs(frames, numeric: str):
     return out, sampler
 
 
-# A missing value makes the whole sample invalid, so a loop that does not read the anchor (the
-# current and armature loops) coasts on its stale input too: at a setpoint step that is an alarm.
-# Per-signal validity (each loop coasting only when one of its own signals is missing) is the fix.
-COAST_AT_A_STEP = pytest.mark.xfail(strict=True, reason="a missing anchor sample at a setpoint step: loops that do "
-                                                        "not read the anchor coast on a stale input and alarm")
-KNOWN_LIMITS = {"extended 0x00000110 with the speed's payload": COAST_AT_A_STEP,
-                "CAN FD frame on a classic id": COAST_AT_A_STEP}
-
-
 @pytest.mark.parametrize("numeric", ["float", "fixed"])
-@pytest.mark.parametrize("case", [pytest.param(c, marks=KNOWN_LIMITS[c]) if c in KNOWN_LIMITS else c
-                                  for c in FRAME_CASES])
+@pytest.mark.parametrize("case", list(FRAME_CASES))
 def test_hostile_frames_python_detect_is_the_c(case, numeric, hosts):
     import numpy as np
     from tests import ids_c

@@ -173,25 +173,24 @@ void ids_init(ids_state_t *s)
     s->speed_confirm.since_saturated = UINT16_MAX;
 }
 
-/* 1. a non-finite or out-of-range value: the whole sample is missing; a jump: judged only
-   (unrolled: each signal's limits are constants). The last valid values are the delay line's
-   newest entry: a missing sample enters it as the values it held. */
-static uint8_t ids_check(ids_state_t *s, ids_value_t *v, const ids_value_t *last_valid)
+/* 1. a value not finite or outside its DBC range is missing: it takes its last valid value (the
+   delay line's newest entry) and its bit in *invalid, and the loops that read it coast; a jump of
+   a valid value is judged only (unrolled: each signal's limits are constants) */
+static uint8_t ids_check(ids_state_t *s, ids_value_t *v, const ids_value_t *last_valid, ids_signal_mask_t *invalid)
 {
-    uint8_t i, status = 0;
-    if (
-        !(ids_finite(v[0]) && ((int16_t)0) <= v[0]) ||
-        !(ids_finite(v[1]) && ((int16_t)0) <= v[1]) ||
-        !(ids_finite(v[2]) && ((int16_t)0) <= v[2] && v[2] <= ((int16_t)16320)) ||
-        !(ids_finite(v[3]) && ((int16_t)-32767) <= v[3])) {
-        for (i = 0; i < IDS_SIGNALS; i++) v[i] = last_valid[i];
-        return IDS_STATUS_INVALID;
-    }
+    uint8_t status = 0;
+    ids_signal_mask_t bad = 0;
+    if (!(ids_finite(v[0]) && ((int16_t)0) <= v[0])) { v[0] = last_valid[0]; bad |= 0x1UL; }
+    if (!(ids_finite(v[1]) && ((int16_t)0) <= v[1])) { v[1] = last_valid[1]; bad |= 0x2UL; }
+    if (!(ids_finite(v[2]) && ((int16_t)0) <= v[2] && v[2] <= ((int16_t)16320))) { v[2] = last_valid[2]; bad |= 0x4UL; }
+    if (!(ids_finite(v[3]) && ((int16_t)-32767) <= v[3])) { v[3] = last_valid[3]; bad |= 0x8UL; }
     if (s->have_valid) {
-        if (ids_abs(ids_sub(v[1], last_valid[1])) > ((int16_t)6656)) status = IDS_STATUS_JUMP;
-        if (ids_abs(ids_sub(v[3], last_valid[3])) > ((int16_t)29409)) status = IDS_STATUS_JUMP;
+        if (!(bad & 0x2UL) && ids_abs(ids_sub(v[1], last_valid[1])) > ((int16_t)6656)) status = IDS_STATUS_JUMP;
+        if (!(bad & 0x8UL) && ids_abs(ids_sub(v[3], last_valid[3])) > ((int16_t)29409)) status = IDS_STATUS_JUMP;
     }
-    s->have_valid = 1;
+    if (bad) status |= IDS_STATUS_INVALID;
+    else s->have_valid = 1;
+    *invalid = bad;
     return status;
 }
 
@@ -322,12 +321,18 @@ static ids_power_t ids_speed_step(ids_loop_speed_t *ls, const ids_value_t *sv, i
     }
 }
 
-/* a missing sample: the time update with the last input, nothing learned */
-static void ids_speed_coast(ids_loop_speed_t *ls, uint32_t k)
+/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
+   update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
+static void ids_speed_coast(ids_loop_speed_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k)
 {
+    ids_value_t u[1];
+    uint8_t j;
+    ids_value_t v[1];
     (void)k;
     ids_speed_time_update(ls->x, ls->v_prev);
+    ids_speed_u(sv, u);
     ids_speed_time_update_nominal(ls->x0, ls->u0_prev);
+    for (j = 0; j < 1; j++) ls->u0_prev[j] = u[j];
     ids_speed_age(ls);
     if (ls->since_saturated < UINT16_MAX) ls->since_saturated++;
     {
@@ -339,6 +344,8 @@ static void ids_speed_coast(ids_loop_speed_t *ls, uint32_t k)
         ls->rr_hist[slot] = rr;
         ls->c_hist[slot] = cc;
     }
+    ids_speed_v(u, ls->in_context && !ls->cancelled ? c : IDS_ZERO, v);
+    for (j = 0; j < 1; j++) ls->v_prev[j] = v[j];
 }
 
 /* ---- loop 1: controller (saturating) ---- */
@@ -409,12 +416,17 @@ static ids_power_t ids_controller_step(ids_loop_controller_t *ls, const ids_valu
     }
 }
 
-/* a missing sample: the time update with the last input, nothing learned */
-static void ids_controller_coast(ids_loop_controller_t *ls, uint32_t k)
+/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
+   update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
+static void ids_controller_coast(ids_loop_controller_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k)
 {
+    ids_value_t u[1];
     (void)k;
+    (void)c;
     ids_controller_time_update(ls->x, ls->v_prev);
-    ls->saturated = 1; /* the controller saw a sample the replica did not: its state is unknown, as after a saturation */
+    ids_controller_u(sv, u);
+    ls->v_prev[0] = u[0];
+    ls->saturated = 1; /* the controller may have seen the sample: the replica's state is unknown, as after a saturation */
 }
 
 /* ---- loop 2: current (steady) ---- */
@@ -444,11 +456,14 @@ static ids_power_t ids_current_step(ids_loop_current_t *ls, const ids_value_t *s
     return IDS_SQUARE(ids_sat(IDS_TERM(r, IDS_CURRENT_W_0_0)));
 }
 
-/* a missing sample: the time update with the last input, nothing learned */
-static void ids_current_coast(ids_loop_current_t *ls, uint32_t k)
+/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
+   update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
+static void ids_current_coast(ids_loop_current_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k)
 {
     (void)k;
+    (void)c;
     ids_current_time_update(ls->x, ls->v_prev);
+    (void)sv;
 }
 
 /* ---- loop 3: armature (steady) ---- */
@@ -510,12 +525,19 @@ static ids_power_t ids_armature_step(ids_loop_armature_t *ls, const ids_value_t 
     }
 }
 
-/* a missing sample: the time update with the last input, nothing learned */
-static void ids_armature_coast(ids_loop_armature_t *ls, uint32_t k)
+/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
+   update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
+static void ids_armature_coast(ids_loop_armature_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k)
 {
+    ids_value_t u[2];
+    uint8_t j;
+    ids_value_t v[2];
     (void)k;
     ids_armature_r_push(ls, IDS_ZERO); /* the matched window's history takes a zero residual */
     ids_armature_time_update(ls->x, ls->v_prev);
+    ids_armature_u(sv, u);
+    ids_armature_v(u, c, v);
+    for (j = 0; j < 2; j++) ls->v_prev[j] = v[j];
 }
 
 /* 5. localization: collect the first alarm's pattern over IDS_PATTERN_WINDOW samples */
@@ -584,13 +606,14 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
     ids_value_t v[IDS_SIGNALS], c = IDS_ZERO;
     ids_power_t power[IDS_LOOPS];
     uint8_t i, status, raw = 0, alarms = 0, flags, newest;
+    ids_signal_mask_t invalid;
     uint32_t n = s->n, k;
     ids_delay_entry_t *e;
     v[0] = in->setpoint;
     v[1] = in->speed;
     v[2] = in->pwm;
     v[3] = in->current;
-    status = ids_check(s, v, s->delay[s->delay_pos == 0 ? IDS_DEPTH : s->delay_pos - 1u].values);
+    status = ids_check(s, v, s->delay[s->delay_pos == 0 ? IDS_DEPTH : s->delay_pos - 1u].values, &invalid);
     c = ids_context(s, v);
     if (c > IDS_SPEED_C0) raw |= (uint8_t)(1u << 0);
     newest = s->delay_pos;
@@ -599,6 +622,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
     for (i = 0; i < IDS_SIGNALS; i++) e->values[i] = v[i];
     e->c = c;
     e->status = status;
+    e->invalid = invalid;
     e->raw_loaded = raw;
     s->n = n + 1;
     for (i = 0; i < IDS_LOOPS; i++) power[i] = 0;
@@ -608,8 +632,8 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
         const uint32_t kl = n - 2u;
         ids_power_t z = 0, g = IDS_SPEED_G;
         uint8_t alarm;
-        if (el->status & IDS_STATUS_INVALID) ids_speed_coast(&s->speed, kl);
-        else z = ids_speed_step(&s->speed, el->values, el->c, kl, ids_ahead(s, newest, 2, 1u), 2, el->status == 0);
+        if (el->invalid & IDS_SPEED_READS) ids_speed_coast(&s->speed, el->values, el->c, kl); /* a signal it reads is missing */
+        else z = ids_speed_step(&s->speed, el->values, el->c, kl, ids_ahead(s, newest, 2, 1u), 2, !(el->status & IDS_STATUS_JUMP));
         power[0] = z;
         alarm = z > g;
         if (s->speed.since_saturated <= IDS_SPEED_GUARD) alarm = 0; /* a saturated input under load */
@@ -619,9 +643,9 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
             ids_loop_speed_t *lc = &s->speed_confirm;
             const uint32_t kc = n - IDS_SPEED_CONFIRM_LEAD;
             ids_power_t zc = 0, gc = IDS_SPEED_G;
-            if (ec->status & IDS_STATUS_INVALID) ids_speed_coast(lc, kc);
+            if (ec->invalid & IDS_SPEED_READS) ids_speed_coast(lc, ec->values, ec->c, kc);
             else zc = ids_speed_step(lc, ec->values, ec->c, kc, ids_ahead(s, newest, IDS_SPEED_CONFIRM_LEAD, 1u),
-                                        IDS_SPEED_CONFIRM_LEAD, ec->status == 0);
+                                        IDS_SPEED_CONFIRM_LEAD, !(ec->status & IDS_STATUS_JUMP));
             if (zc > gc && IDS_DEFERRED(lc) && lc->since_saturated > IDS_SPEED_GUARD) alarm = 1;
         }
         if (alarm) alarms |= (uint8_t)(1u << 0);
@@ -631,8 +655,8 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
         const uint32_t kl = n;
         ids_power_t z = 0, g = IDS_CONTROLLER_G;
         uint8_t alarm;
-        if (el->status & IDS_STATUS_INVALID) ids_controller_coast(&s->controller, kl);
-        else z = ids_controller_step(&s->controller, el->values, el->status == 0);
+        if (el->invalid & IDS_CONTROLLER_READS) ids_controller_coast(&s->controller, el->values, el->c, kl); /* a signal it reads is missing */
+        else z = ids_controller_step(&s->controller, el->values, !(el->status & IDS_STATUS_JUMP));
         (void)kl;
         power[1] = z;
         alarm = z > g;
@@ -643,8 +667,8 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
         const uint32_t kl = n;
         ids_power_t z = 0, g = IDS_CURRENT_G;
         uint8_t alarm;
-        if (el->status & IDS_STATUS_INVALID) ids_current_coast(&s->current, kl);
-        else z = ids_current_step(&s->current, el->values, el->c, kl, 0, el->status == 0);
+        if (el->invalid & IDS_CURRENT_READS) ids_current_coast(&s->current, el->values, el->c, kl); /* a signal it reads is missing */
+        else z = ids_current_step(&s->current, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP));
         g = ids_padd(IDS_WMULC(ids_max(el->c, IDS_CURRENT_C0_THR), IDS_CURRENT_A_THR), IDS_CURRENT_G);
         power[2] = z;
         alarm = z > g;
@@ -655,8 +679,8 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
         const uint32_t kl = n;
         ids_power_t z = 0, g = IDS_ARMATURE_G;
         uint8_t alarm;
-        if (el->status & IDS_STATUS_INVALID) ids_armature_coast(&s->armature, kl);
-        else z = ids_armature_step(&s->armature, el->values, el->c, kl, 0, el->status == 0);
+        if (el->invalid & IDS_ARMATURE_READS) ids_armature_coast(&s->armature, el->values, el->c, kl); /* a signal it reads is missing */
+        else z = ids_armature_step(&s->armature, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP));
         power[3] = z;
         alarm = z > g;
         if (alarm) alarms |= (uint8_t)(1u << 3);
@@ -698,32 +722,32 @@ static int32_t ids_field(const uint8_t *data, uint8_t first, uint8_t count, uint
     return (int32_t)((raw ^ sign_bit) - sign_bit); /* signals are at most 31 bits: raw fits */
 }
 
-static int ids_decode(uint32_t can_id, const uint8_t *data, uint8_t len, ids_value_t *values, uint8_t *which)
+static int ids_decode(uint32_t can_id, const uint8_t *data, uint8_t len, ids_value_t *values, ids_signal_mask_t *which)
 {
     int found = 0;
     *which = 0;
     if (can_id == IDS_SIGNAL_SETPOINT_CAN_ID && len >= 2u && len <= 8u) {
         int32_t raw = ids_field(data, 0u, 2u, 0u, 0u, 0xFFFFUL, 0UL);
         values[0] = raw < 0L || raw > 65535L ? IDS_MISSING /* outside the DBC range */ : ids_from_raw(raw, IDS_SIGNAL_SETPOINT_SCALE_M, IDS_SIGNAL_SETPOINT_SCALE_SH, ((int32_t)0L));
-        *which |= (uint8_t)(1u << 0);
+        *which |= 0x1UL;
         found = 1;
     }
     if (can_id == IDS_SIGNAL_SPEED_CAN_ID && len >= 2u && len <= 8u) {
         int32_t raw = ids_field(data, 0u, 2u, 0u, 0u, 0xFFFFUL, 0UL);
         values[1] = raw < 0L || raw > 65535L ? IDS_MISSING /* outside the DBC range */ : ids_from_raw(raw, IDS_SIGNAL_SPEED_SCALE_M, IDS_SIGNAL_SPEED_SCALE_SH, ((int32_t)0L));
-        *which |= (uint8_t)(1u << 1);
+        *which |= 0x2UL;
         found = 1;
     }
     if (can_id == IDS_SIGNAL_PWM_CAN_ID && len >= 1u && len <= 8u) {
         int32_t raw = ids_field(data, 0u, 1u, 0u, 0u, 0xFFUL, 0UL);
         values[2] = raw < 0L || raw > 255L ? IDS_MISSING /* outside the DBC range */ : ids_from_raw(raw, IDS_SIGNAL_PWM_SCALE_M, IDS_SIGNAL_PWM_SCALE_SH, ((int32_t)0L));
-        *which |= (uint8_t)(1u << 2);
+        *which |= 0x4UL;
         found = 1;
     }
     if (can_id == IDS_SIGNAL_CURRENT_CAN_ID && len >= 2u && len <= 8u) {
         int32_t raw = ids_field(data, 0u, 2u, 0u, 0u, 0xFFFFUL, 0x8000UL);
         values[3] = raw < -32768L || raw > 32767L ? IDS_MISSING /* outside the DBC range */ : ids_from_raw(raw, IDS_SIGNAL_CURRENT_SCALE_M, IDS_SIGNAL_CURRENT_SCALE_SH, ((int32_t)0L));
-        *which |= (uint8_t)(1u << 3);
+        *which |= 0x8UL;
         found = 1;
     }
     return found;
@@ -746,7 +770,7 @@ static void ids_close_period(ids_state_t *s)
     in.pwm = s->held[2];
     in.current = s->held[3];
     s->period_start_us += IDS_SAMPLE_TIME_US;
-    if (s->seen == (uint8_t)((1u << IDS_SIGNALS) - 1u)) {
+    if (s->seen == IDS_ALL_SIGNALS) {
         ids_step(s, &in, &s->out);
         if (missing) s->out.status |= IDS_STATUS_FRAME_MISSING;
         if (extra) s->out.status |= IDS_STATUS_FRAME_EXTRA;
@@ -771,7 +795,8 @@ static void ids_restart(ids_state_t *s)
 void ids_on_frame(ids_state_t *s, uint32_t can_id, const uint8_t *data, uint8_t len, uint32_t t_us)
 {
     ids_value_t values[IDS_SIGNALS];
-    uint8_t which, i;
+    ids_signal_mask_t which;
+    uint8_t i;
     uint32_t since;
     if (data == 0 || !ids_decode(can_id, data, len, values, &which)) {
         s->frames_ignored++;
@@ -781,7 +806,7 @@ void ids_on_frame(ids_state_t *s, uint32_t can_id, const uint8_t *data, uint8_t 
         since = t_us - s->period_start_us; /* modulo 2^32 us: negative when at or above 2^31 */
         if (since >= 0x80000000UL && 0u - since <= IDS_SAMPLE_TIME_US) { s->frames_ignored++; return; } /* late */
         if (since >= 0x80000000UL || since >= IDS_GAP_US) { /* the clock jumped back, or beyond the gap bound: */
-            if (!(which & (1u << IDS_ANCHOR))) { s->frames_ignored++; return; } /* a lone frame is ignored, */
+            if (!(which & IDS_ANCHOR_BIT)) { s->frames_ignored++; return; } /* a lone frame is ignored, */
             ids_close_period(s);                                                 /* an anchor frame restarts */
             ids_restart(s);
         } else {
@@ -793,14 +818,14 @@ void ids_on_frame(ids_state_t *s, uint32_t can_id, const uint8_t *data, uint8_t 
         }
     }
     if (!s->started) {
-        if (!(which & (1u << IDS_ANCHOR))) { s->frames_ignored++; return; }
+        if (!(which & IDS_ANCHOR_BIT)) { s->frames_ignored++; return; }
         s->started = 1;
         s->period_start_us = t_us - IDS_GUARD_US; /* the first sample's instant is its anchor frame */
     }
     for (i = 0; i < IDS_SIGNALS; i++) {
-        if (!(which & (1u << i))) continue;
+        if (!(which & ((ids_signal_mask_t)1u << i))) continue;
         if (IDS_SAMPLE_LAST || s->frames[i] == 0) s->held[i] = values[i];
         if (s->frames[i] < 255u) s->frames[i]++;
-        s->seen |= (uint8_t)(1u << i);
+        s->seen |= (ids_signal_mask_t)((ids_signal_mask_t)1u << i);
     }
 }

@@ -11,6 +11,8 @@
 #define IDS_CAN_EFF_FLAG 0x80000000UL /* ids_on_frame's can_id: a 29-bit (extended) id */
 #define IDS_LEN_FD 0x80u /* ids_on_frame's len: a CAN FD frame */
 #define IDS_NUMERIC_FIXED 1
+typedef uint8_t ids_signal_mask_t; /* bit i: signal i */
+#define IDS_ALL_SIGNALS 0xFUL
 /* --numeric fixed: every value is an int16 count of its own unit (value = count * 2^e, saturating;
    the exponents are in ids_config.h), every residual power an int32 in Q16 */
 typedef int16_t ids_value_t;
@@ -24,7 +26,7 @@ typedef int32_t ids_power_t;
 #define IDS_ROW_PENDING (-3)  /* alarm raised, pattern still being collected */
 
 /* ids_output_t.status bits */
-#define IDS_STATUS_INVALID 1u        /* a value was not finite or outside its DBC range: sample treated as missing */
+#define IDS_STATUS_INVALID 1u        /* a value was not finite or outside its DBC range: missing (the loops that read it coast) */
 #define IDS_STATUS_JUMP 2u           /* a sensor value moved more than its jump limit: judged, not learned from */
 #define IDS_STATUS_WARMUP 4u         /* filters still converging: no alarms yet */
 #define IDS_STATUS_FILLING 8u        /* the decision delay line is not full yet: no sample judged */
@@ -88,6 +90,7 @@ typedef struct {
     ids_value_t values[IDS_SIGNALS];
     ids_value_t c;
     uint8_t status;
+    ids_signal_mask_t invalid; /* bit i: signal i was missing or out of range (it holds its last valid value) */
     uint8_t raw_loaded; /* bit i: context above loop i's c0 */
 } ids_delay_entry_t;
 
@@ -112,7 +115,7 @@ typedef struct {
     uint8_t started;
     uint32_t period_start_us; /* start of the current period's frame window (sample instant - guard) */
     ids_value_t held[IDS_SIGNALS];
-    uint8_t seen;             /* bit i: signal i ever received */
+    ids_signal_mask_t seen;   /* bit i: signal i ever received */
     uint8_t frames[IDS_SIGNALS]; /* frames of each signal in the current period */
     uint8_t missing_run;      /* samples in a row without an anchor frame */
     uint32_t frames_ignored;  /* unknown id, a length not the DBC's, late, or before the first sample */

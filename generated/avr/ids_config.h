@@ -18,6 +18,7 @@
 #define IDS_GAP_US 200000UL /* a frame this far past its period's start leaves more missing */
 #define IDS_SAMPLE_LAST 1 /* which of a period's frames is the sample: 1 last, 0 first */
 #define IDS_ANCHOR 1 /* signal whose frames mark the samples (speed) */
+#define IDS_ANCHOR_BIT 0x2UL
 #define IDS_WARMUP 100UL
 #define IDS_LEAD 2
 #define IDS_DEPTH 6 /* samples the delay line holds before the newest: the longest decision latency */
@@ -74,6 +75,7 @@
 #define IDS_SPEED_K_1 2.3878152e-07f
 #define IDS_SPEED_OFFSET 0.008887594f
 #define IDS_SPEED_G 23.928127f
+#define IDS_SPEED_READS 0xEUL /* the signals its filter reads: one missing, and it coasts */
 #define IDS_SPEED_INTERCEPT 1.0013877f
 #define IDS_SPEED_SLOPE -0.28669775f
 #define IDS_SPEED_SCALE_SHIFT 14
@@ -105,6 +107,7 @@
 #define IDS_CONTROLLER_K_0 0.104605556f
 #define IDS_CONTROLLER_OFFSET 0.0f
 #define IDS_CONTROLLER_G 23.928127f
+#define IDS_CONTROLLER_READS 0x7UL /* the signals its filter reads: one missing, and it coasts */
 #define IDS_CONTROLLER_SLOPE 0.0f
 #define IDS_CONTROLLER_SIGMA_INV 18.22972f
 #define IDS_CONTROLLER_LO 0.0f
@@ -156,6 +159,7 @@ static const IDS_FLASH float ids_controller_sched_w[IDS_CONTROLLER_RESYNC] = {
 #define IDS_CURRENT_K_2 0.0006646555f
 #define IDS_CURRENT_OFFSET 0.0011931875f
 #define IDS_CURRENT_G -111.55162f
+#define IDS_CURRENT_READS 0xCUL /* the signals its filter reads: one missing, and it coasts */
 #define IDS_CURRENT_C0_THR 0.07394935f
 #define IDS_CURRENT_A_THR 1835.3716f
 #define IDS_CURRENT_SLOPE 0.0f
@@ -183,6 +187,7 @@ static const IDS_FLASH float ids_controller_sched_w[IDS_CONTROLLER_RESYNC] = {
 #define IDS_ARMATURE_K_1 -0.0016751036f
 #define IDS_ARMATURE_OFFSET 0.0014296399f
 #define IDS_ARMATURE_G 23.928127f
+#define IDS_ARMATURE_READS 0xEUL /* the signals its filter reads: one missing, and it coasts */
 #define IDS_ARMATURE_SLOPE 0.0f
 #define IDS_ARMATURE_MW_0 0.50601125f
 #define IDS_ARMATURE_MW_1 0.8625269f

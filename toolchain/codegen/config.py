@@ -194,6 +194,16 @@ class IdsConfig:
     def patterns(self) -> list[list[int]]:
         return [list(r["pattern"]) for r in self.rows]
 
+    def signals_read(self, lp: Loop) -> int:
+        """Bit i set: loop `lp`'s filter reads signal i (its inputs and outputs, and the context
+        indicator's signals when its filter takes the context). A sample where one of these is
+        missing or out of range is coasted through by this loop; the other loops judge it."""
+        read = set(lp.inputs) | set(lp.outputs)
+        takes_context = lp.kind == "scheduled" or lp.input_form != "plain" or lp.on_context
+        if takes_context and self.context is not None:
+            read |= {self.context.signal, self.context.input}
+        return sum(1 << i for i in read)
+
     @property
     def depth(self) -> int:
         """Samples the delay line holds before the newest: the longest decision latency."""

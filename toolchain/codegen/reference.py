@@ -102,6 +102,7 @@ class ReferenceIds:
         self.lo = [v(s.minimum) for s in cfg.signals]
         self.hi = [v(s.maximum) for s in cfg.signals]
         self.jump = [v(s.jump_limit) if np.isfinite(s.jump_limit) else None for s in cfg.signals]
+        self.reads = [cfg.signals_read(lp) for lp in cfg.loops]
 
     def _new_state(self, lp: Loop) -> _LoopState:
         z = self.a.zero
@@ -162,18 +163,24 @@ class ReferenceIds:
                 for i in range(M.shape[0])]
 
     # -- 1. inputs -----------------------------------------------------------------------
-    def _check(self, values: list) -> tuple[list, int]:
-        a, status = self.a, 0
-        for v, lo, hi in zip(values, self.lo, self.hi):
+    def _check(self, values: list) -> tuple[list, int, int]:
+        """(values, status, invalid): a value not finite or outside its range is replaced by its
+        last valid one and marked in `invalid` (bit i: signal i); a jump is judged only."""
+        a, status, invalid = self.a, 0, 0
+        s = list(values)
+        for i, (v, lo, hi) in enumerate(zip(values, self.lo, self.hi)):
             if not a.valid(v, lo, hi):
-                status |= STATUS_INVALID
-        if status:
-            return list(self.last_valid), status
-        for i, v in enumerate(values):
-            if self.have_valid and self.jump[i] is not None and a.abs(a.sub(v, self.last_valid[i])) > self.jump[i]:
+                invalid |= 1 << i
+                s[i] = self.last_valid[i]
+        if invalid:
+            status |= STATUS_INVALID
+        for i, v in enumerate(s):
+            if (self.have_valid and not invalid >> i & 1 and self.jump[i] is not None
+                    and a.abs(a.sub(v, self.last_valid[i])) > self.jump[i]):
                 status |= STATUS_JUMP
-        self.last_valid, self.have_valid = list(values), True
-        return list(values), status
+        self.last_valid = s
+        self.have_valid = self.have_valid or not invalid
+        return s, status, invalid
 
     # -- 2. context ----------------------------------------------------------------------
     def _context(self, s: list):
@@ -189,10 +196,10 @@ class ReferenceIds:
     def step(self, values) -> Output:
         a = self.a
         values = [F(v) for v in values] if a.name == "float" else [int(v) for v in values]
-        s, status = self._check(values)
+        s, status, invalid = self._check(values)
         c = self._context(s)
         raw = tuple(bool(c > a.value(lp.c0)) for lp in self.cfg.loops)
-        self.delay.append((s, status, c, raw))
+        self.delay.append((s, status, c, raw, invalid))
         if len(self.delay) > self.cfg.depth + 1:
             self.delay.pop(0)
         n, lead = self.n, self.cfg.lead
@@ -215,7 +222,7 @@ class ReferenceIds:
         if n < lead:
             return Output(0, ROW_NONE, [a.zero] * len(self.cfg.loops), 0, STATUS_FILLING)
         k = n - lead
-        s, status, c, _ = self.delay[-1 - lead]
+        s, status, c, _, _ = self.delay[-1 - lead]
         flags = sum(1 << i for i, alarm in enumerate(alarms) if alarm and k >= self.cfg.warmup)
         if self.cfg.context is not None and c > a.value(self.cfg.context_band):
             flags |= 1 << len(self.cfg.loops)
@@ -229,10 +236,11 @@ class ReferenceIds:
         `lead` samples before the newest (its load context decided with c up to k + lead)."""
         a = self.a
         ahead = self.delay[-1 - lead:]
-        s, status, c, _ = ahead[0]
-        learn = not status  # a missing or implausible sample updates no state
-        if status & STATUS_INVALID:
-            z = self._coast(lp, st)
+        s, status, c, _, invalid = ahead[0]
+        missing = invalid & self.reads[i]
+        learn = not missing and not status & STATUS_JUMP  # a missing or implausible sample updates no state
+        if missing:
+            z = self._coast(lp, st, s, c)
         elif lp.kind == "saturating":
             z = self._saturating(lp, st, s, learn)
         else:
@@ -289,24 +297,37 @@ class ReferenceIds:
             z = a.power_add(z, a.square(ti))
         return z
 
-    def _coast(self, lp: Loop, st: _LoopState):
-        """A missing sample: the time update with the last input, nothing learned (a matched
-        window's history takes a zero residual). The controller replica's state is then unknown
-        (the controller saw a sample the replica did not): it resynchronizes as after a saturation."""
+    def _coast(self, lp: Loop, st: _LoopState, s: list, c):
+        """A sample where a signal the loop reads is missing: the time update, nothing learned
+        (a matched window's history takes a zero residual). The next time update takes the input
+        as known now, the missing values held at their last valid ones: the ECUs that lost the
+        frame hold it too, and a stale input at a step would itself raise the next residual. The
+        controller replica's state is then unknown (the controller may have seen the sample): it
+        resynchronizes as after a saturation."""
         a = self.a
         if lp.kind == "saturating":
             st.saturated = True
         if lp.window_weights:
             st.r_hist = st.r_hist[1:] + [a.zero]
         st.x = self._matvec(lp.A, st.x, None if lp.on_context else lp.B, st.v_prev, self._state_width(lp))
-        if lp.kind == "scheduled":
+        if lp.on_context:
+            return a.zero
+        u = self._u(lp, s)
+        if lp.kind == "saturating":
+            st.v_prev = u
+        elif lp.kind == "scheduled":
             st.since_saturated = min(st.since_saturated + 1, 0xFFFF)
             st.x0 = self._matvec(lp.A, st.x0, lp.nominal_B, st.u0_prev)
+            st.u0_prev = u
             st.rr_hist.append(st.rr_hist[-1] if st.rr_hist else a.zero)
             st.c_hist.append(st.c_hist[-1] if st.c_hist else a.zero)
             if len(st.rr_hist) > lp.change_window:
                 st.rr_hist.pop(0)
                 st.c_hist.pop(0)
+            loaded = st.in_context and not (lp.load_sign and st.cancelled)
+            st.v_prev = self._v(lp, u, c if loaded else a.zero)
+        else:
+            st.v_prev = self._v(lp, u, c)
         return a.zero
 
     def _filter(self, lp: Loop, st: _LoopState, s: list, c, k: int, raw_ahead: list, learn: bool, lead: int):

@@ -231,8 +231,8 @@ def _signal_context(s, e: Emitter) -> dict:
     return d
 
 
-def _loop_context(lp, e: Emitter) -> dict:
-    d = dict(vars(lp), n=lp.n, m=lp.m, p=lp.p, output=lp.output, NAME=lp.name.upper(), n_u=1 if lp.error_input else len(lp.inputs))
+def _loop_context(lp, e: Emitter, reads: int) -> dict:
+    d = dict(vars(lp), reads=reads, n=lp.n, m=lp.m, p=lp.p, output=lp.output, NAME=lp.name.upper(), n_u=1 if lp.error_input else len(lp.inputs))
     wide = e.fixed and lp.state_width != e.width  # an int32 state in an int16 build (a controller replica)
     d.update(wide=wide, x_type="int32_t" if wide else "ids_value_t", x_term="IDS_TERM32" if wide else "IDS_TERM")
     N = f"IDS_{lp.name.upper()}"
@@ -271,6 +271,14 @@ def _loop_context(lp, e: Emitter) -> dict:
     return d
 
 
+def _unsigned_for_bits(bits: int, what: str) -> str:
+    """The smallest C unsigned type with `bits` bits: a mask with one bit per signal or loop."""
+    for width in (8, 16, 32):
+        if bits <= width:
+            return f"uint{width}_t"
+    raise ValueError(f"{bits} {what}: the generated C holds at most 32")
+
+
 def template_context(cfg: IdsConfig, target: str, numeric: str = "float") -> dict:
     if numeric == "fixed":
         cfg = fixed_config(cfg)
@@ -286,7 +294,8 @@ def template_context(cfg: IdsConfig, target: str, numeric: str = "float") -> dic
                          f"system {cfg.system!r} from: {inputs}. Do not edit."),
         api_version=API_VERSION, numeric=numeric, fixed=e.fixed, width=cfg.width, acc_type=e.acc_type,
         signals=[_signal_context(s, e) for s in cfg.signals],
-        loops=[_loop_context(lp, e) for lp in cfg.loops], context=ctx, flag_names=cfg.flag_names,
+        loops=[_loop_context(lp, e, cfg.signals_read(lp)) for lp in cfg.loops], context=ctx,
+        signal_mask_type=_unsigned_for_bits(len(cfg.signals), "signals"), flag_names=cfg.flag_names,
         sample_time_us=cfg.sample_time_us, guard_us=int(round(GUARD * cfg.sample_time_us)), gap_samples=GAP_SAMPLES,
         ids_sample_last=cfg.ids_sample_last, anchor=cfg.anchor, warmup=cfg.warmup, lead=cfg.lead, depth=cfg.depth,
         pattern_window=cfg.pattern_window, context_band=e.val(cfg.context_band),

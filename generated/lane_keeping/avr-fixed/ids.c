@@ -70,27 +70,26 @@ void ids_init(ids_state_t *s)
     s->loc_row = IDS_ROW_NONE;
 }
 
-/* 1. a non-finite or out-of-range value: the whole sample is missing; a jump: judged only
-   (unrolled: each signal's limits are constants). The last valid values are the delay line's
-   newest entry: a missing sample enters it as the values it held. */
-static uint8_t ids_check(ids_state_t *s, ids_value_t *v, const ids_value_t *last_valid)
+/* 1. a value not finite or outside its DBC range is missing: it takes its last valid value (the
+   delay line's newest entry) and its bit in *invalid, and the loops that read it coast; a jump of
+   a valid value is judged only (unrolled: each signal's limits are constants) */
+static uint8_t ids_check(ids_state_t *s, ids_value_t *v, const ids_value_t *last_valid, ids_signal_mask_t *invalid)
 {
-    uint8_t i, status = 0;
-    if (
-        !(ids_finite(v[0]) && ((int32_t)-16777216L) <= v[0] && v[0] <= ((int32_t)16777216L)) ||
-        !(ids_finite(v[1]) && ((int32_t)-274877906L) <= v[1] && v[1] <= ((int32_t)274869518L)) ||
-        !(ids_finite(v[2]) && ((int32_t)-429496729L) <= v[2] && v[2] <= ((int32_t)429483622L)) ||
-        !(ids_finite(v[3]) && ((int32_t)-32768000L) <= v[3] && v[3] <= ((int32_t)32768000L)) ||
-        !(ids_finite(v[4]) && ((int32_t)-85899345L) <= v[4] && v[4] <= ((int32_t)85896724L))) {
-        for (i = 0; i < IDS_SIGNALS; i++) v[i] = last_valid[i];
-        return IDS_STATUS_INVALID;
-    }
+    uint8_t status = 0;
+    ids_signal_mask_t bad = 0;
+    if (!(ids_finite(v[0]) && ((int32_t)-16777216L) <= v[0] && v[0] <= ((int32_t)16777216L))) { v[0] = last_valid[0]; bad |= 0x1UL; }
+    if (!(ids_finite(v[1]) && ((int32_t)-274877906L) <= v[1] && v[1] <= ((int32_t)274869518L))) { v[1] = last_valid[1]; bad |= 0x2UL; }
+    if (!(ids_finite(v[2]) && ((int32_t)-429496729L) <= v[2] && v[2] <= ((int32_t)429483622L))) { v[2] = last_valid[2]; bad |= 0x4UL; }
+    if (!(ids_finite(v[3]) && ((int32_t)-32768000L) <= v[3] && v[3] <= ((int32_t)32768000L))) { v[3] = last_valid[3]; bad |= 0x8UL; }
+    if (!(ids_finite(v[4]) && ((int32_t)-85899345L) <= v[4] && v[4] <= ((int32_t)85896724L))) { v[4] = last_valid[4]; bad |= 0x10UL; }
     if (s->have_valid) {
-        if (ids_abs(ids_sub(v[1], last_valid[1])) > ((int32_t)5704253L)) status = IDS_STATUS_JUMP;
-        if (ids_abs(ids_sub(v[2], last_valid[2])) > ((int32_t)13893632L)) status = IDS_STATUS_JUMP;
-        if (ids_abs(ids_sub(v[4], last_valid[4])) > ((int32_t)21611151L)) status = IDS_STATUS_JUMP;
+        if (!(bad & 0x2UL) && ids_abs(ids_sub(v[1], last_valid[1])) > ((int32_t)5704253L)) status = IDS_STATUS_JUMP;
+        if (!(bad & 0x4UL) && ids_abs(ids_sub(v[2], last_valid[2])) > ((int32_t)13893632L)) status = IDS_STATUS_JUMP;
+        if (!(bad & 0x10UL) && ids_abs(ids_sub(v[4], last_valid[4])) > ((int32_t)21611151L)) status = IDS_STATUS_JUMP;
     }
-    s->have_valid = 1;
+    if (bad) status |= IDS_STATUS_INVALID;
+    else s->have_valid = 1;
+    *invalid = bad;
     return status;
 }
 
@@ -173,11 +172,18 @@ static ids_power_t ids_lateral_step(ids_loop_lateral_t *ls, const ids_value_t *s
     }
 }
 
-/* a missing sample: the time update with the last input, nothing learned */
-static void ids_lateral_coast(ids_loop_lateral_t *ls, uint32_t k)
+/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
+   update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
+static void ids_lateral_coast(ids_loop_lateral_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k)
 {
+    ids_value_t u[1];
+    uint8_t j;
+    ids_value_t v[1];
     (void)k;
     ids_lateral_time_update(ls->x, ls->v_prev);
+    ids_lateral_u(sv, u);
+    ids_lateral_v(u, c, v);
+    for (j = 0; j < 1; j++) ls->v_prev[j] = v[j];
 }
 
 /* ---- loop 1: controller (steady) ---- */
@@ -229,11 +235,18 @@ static ids_power_t ids_controller_step(ids_loop_controller_t *ls, const ids_valu
     }
 }
 
-/* a missing sample: the time update with the last input, nothing learned */
-static void ids_controller_coast(ids_loop_controller_t *ls, uint32_t k)
+/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
+   update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
+static void ids_controller_coast(ids_loop_controller_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k)
 {
+    ids_value_t u[3];
+    uint8_t j;
+    ids_value_t v[3];
     (void)k;
     ids_controller_time_update(ls->x, ls->v_prev);
+    ids_controller_u(sv, u);
+    ids_controller_v(u, c, v);
+    for (j = 0; j < 3; j++) ls->v_prev[j] = v[j];
 }
 
 /* ---- loop 2: torque (steady) ---- */
@@ -284,11 +297,18 @@ static ids_power_t ids_torque_step(ids_loop_torque_t *ls, const ids_value_t *sv,
     }
 }
 
-/* a missing sample: the time update with the last input, nothing learned */
-static void ids_torque_coast(ids_loop_torque_t *ls, uint32_t k)
+/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
+   update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
+static void ids_torque_coast(ids_loop_torque_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k)
 {
+    ids_value_t u[1];
+    uint8_t j;
+    ids_value_t v[1];
     (void)k;
     ids_torque_time_update(ls->x, ls->v_prev);
+    ids_torque_u(sv, u);
+    ids_torque_v(u, c, v);
+    for (j = 0; j < 1; j++) ls->v_prev[j] = v[j];
 }
 
 /* 5. localization: collect the first alarm's pattern over IDS_PATTERN_WINDOW samples */
@@ -348,6 +368,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
     ids_value_t v[IDS_SIGNALS], c = IDS_ZERO;
     ids_power_t power[IDS_LOOPS];
     uint8_t i, status, raw = 0, alarms = 0, flags, newest;
+    ids_signal_mask_t invalid;
     uint32_t n = s->n, k;
     ids_delay_entry_t *e;
     v[0] = in->lane_offset;
@@ -355,7 +376,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
     v[2] = in->yaw_error;
     v[3] = in->steering;
     v[4] = in->steer_torque;
-    status = ids_check(s, v, s->delay[s->delay_pos == 0 ? IDS_DEPTH : s->delay_pos - 1u].values);
+    status = ids_check(s, v, s->delay[s->delay_pos == 0 ? IDS_DEPTH : s->delay_pos - 1u].values, &invalid);
     c = ids_context(s, v);
     newest = s->delay_pos;
     e = &s->delay[newest];
@@ -363,6 +384,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
     for (i = 0; i < IDS_SIGNALS; i++) e->values[i] = v[i];
     e->c = c;
     e->status = status;
+    e->invalid = invalid;
     e->raw_loaded = raw;
     s->n = n + 1;
     for (i = 0; i < IDS_LOOPS; i++) power[i] = 0;
@@ -372,8 +394,8 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
         const uint32_t kl = n;
         ids_power_t z = 0, g = IDS_LATERAL_G;
         uint8_t alarm;
-        if (el->status & IDS_STATUS_INVALID) ids_lateral_coast(&s->lateral, kl);
-        else z = ids_lateral_step(&s->lateral, el->values, el->c, kl, 0, el->status == 0);
+        if (el->invalid & IDS_LATERAL_READS) ids_lateral_coast(&s->lateral, el->values, el->c, kl); /* a signal it reads is missing */
+        else z = ids_lateral_step(&s->lateral, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP));
         power[0] = z;
         alarm = z > g;
         if (alarm) alarms |= (uint8_t)(1u << 0);
@@ -383,8 +405,8 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
         const uint32_t kl = n;
         ids_power_t z = 0, g = IDS_CONTROLLER_G;
         uint8_t alarm;
-        if (el->status & IDS_STATUS_INVALID) ids_controller_coast(&s->controller, kl);
-        else z = ids_controller_step(&s->controller, el->values, el->c, kl, 0, el->status == 0);
+        if (el->invalid & IDS_CONTROLLER_READS) ids_controller_coast(&s->controller, el->values, el->c, kl); /* a signal it reads is missing */
+        else z = ids_controller_step(&s->controller, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP));
         power[1] = z;
         alarm = z > g;
         if (alarm) alarms |= (uint8_t)(1u << 1);
@@ -394,8 +416,8 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
         const uint32_t kl = n;
         ids_power_t z = 0, g = IDS_TORQUE_G;
         uint8_t alarm;
-        if (el->status & IDS_STATUS_INVALID) ids_torque_coast(&s->torque, kl);
-        else z = ids_torque_step(&s->torque, el->values, el->c, kl, 0, el->status == 0);
+        if (el->invalid & IDS_TORQUE_READS) ids_torque_coast(&s->torque, el->values, el->c, kl); /* a signal it reads is missing */
+        else z = ids_torque_step(&s->torque, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP));
         g = ids_padd(IDS_WMULC(ids_max(el->c, IDS_TORQUE_C0_THR), IDS_TORQUE_A_THR), IDS_TORQUE_G);
         power[2] = z;
         alarm = z > g;
@@ -437,38 +459,38 @@ static int32_t ids_field(const uint8_t *data, uint8_t first, uint8_t count, uint
     return (int32_t)((raw ^ sign_bit) - sign_bit); /* signals are at most 31 bits: raw fits */
 }
 
-static int ids_decode(uint32_t can_id, const uint8_t *data, uint8_t len, ids_value_t *values, uint8_t *which)
+static int ids_decode(uint32_t can_id, const uint8_t *data, uint8_t len, ids_value_t *values, ids_signal_mask_t *which)
 {
     int found = 0;
     *which = 0;
     if (can_id == IDS_SIGNAL_LANE_OFFSET_CAN_ID && len >= 2u && len <= 8u) {
         int32_t raw = ids_field(data, 0u, 2u, 0u, 0u, 0xFFFFUL, 0x8000UL);
         values[0] = raw < -1000L || raw > 1000L ? IDS_MISSING /* outside the DBC range */ : ids_from_raw(raw, IDS_SIGNAL_LANE_OFFSET_SCALE_M, IDS_SIGNAL_LANE_OFFSET_SCALE_SH, ((int32_t)0L));
-        *which |= (uint8_t)(1u << 0);
+        *which |= 0x1UL;
         found = 1;
     }
     if (can_id == IDS_SIGNAL_LATERAL_ERROR_CAN_ID && len >= 2u && len <= 8u) {
         int32_t raw = ids_field(data, 0u, 2u, 0u, 0u, 0xFFFFUL, 0x8000UL);
         values[1] = raw < -32768L || raw > 32767L ? IDS_MISSING /* outside the DBC range */ : ids_from_raw(raw, IDS_SIGNAL_LATERAL_ERROR_SCALE_M, IDS_SIGNAL_LATERAL_ERROR_SCALE_SH, ((int32_t)0L));
-        *which |= (uint8_t)(1u << 1);
+        *which |= 0x2UL;
         found = 1;
     }
     if (can_id == IDS_SIGNAL_YAW_ERROR_CAN_ID && len >= 2u && len <= 8u) {
         int32_t raw = ids_field(data, 0u, 2u, 0u, 0u, 0xFFFFUL, 0x8000UL);
         values[2] = raw < -32768L || raw > 32766L ? IDS_MISSING /* outside the DBC range */ : ids_from_raw(raw, IDS_SIGNAL_YAW_ERROR_SCALE_M, IDS_SIGNAL_YAW_ERROR_SCALE_SH, ((int32_t)0L));
-        *which |= (uint8_t)(1u << 2);
+        *which |= 0x4UL;
         found = 1;
     }
     if (can_id == IDS_SIGNAL_STEERING_CAN_ID && len >= 2u && len <= 8u) {
         int32_t raw = ids_field(data, 0u, 2u, 0u, 0u, 0xFFFFUL, 0x8000UL);
         values[3] = raw < -5000L || raw > 5000L ? IDS_MISSING /* outside the DBC range */ : ids_from_raw(raw, IDS_SIGNAL_STEERING_SCALE_M, IDS_SIGNAL_STEERING_SCALE_SH, ((int32_t)0L));
-        *which |= (uint8_t)(1u << 3);
+        *which |= 0x8UL;
         found = 1;
     }
     if (can_id == IDS_SIGNAL_STEER_TORQUE_CAN_ID && len >= 2u && len <= 8u) {
         int32_t raw = ids_field(data, 0u, 2u, 0u, 0u, 0xFFFFUL, 0x8000UL);
         values[4] = raw < -32768L || raw > 32767L ? IDS_MISSING /* outside the DBC range */ : ids_from_raw(raw, IDS_SIGNAL_STEER_TORQUE_SCALE_M, IDS_SIGNAL_STEER_TORQUE_SCALE_SH, ((int32_t)0L));
-        *which |= (uint8_t)(1u << 4);
+        *which |= 0x10UL;
         found = 1;
     }
     return found;
@@ -492,7 +514,7 @@ static void ids_close_period(ids_state_t *s)
     in.steering = s->held[3];
     in.steer_torque = s->held[4];
     s->period_start_us += IDS_SAMPLE_TIME_US;
-    if (s->seen == (uint8_t)((1u << IDS_SIGNALS) - 1u)) {
+    if (s->seen == IDS_ALL_SIGNALS) {
         ids_step(s, &in, &s->out);
         if (missing) s->out.status |= IDS_STATUS_FRAME_MISSING;
         if (extra) s->out.status |= IDS_STATUS_FRAME_EXTRA;
@@ -517,7 +539,8 @@ static void ids_restart(ids_state_t *s)
 void ids_on_frame(ids_state_t *s, uint32_t can_id, const uint8_t *data, uint8_t len, uint32_t t_us)
 {
     ids_value_t values[IDS_SIGNALS];
-    uint8_t which, i;
+    ids_signal_mask_t which;
+    uint8_t i;
     uint32_t since;
     if (data == 0 || !ids_decode(can_id, data, len, values, &which)) {
         s->frames_ignored++;
@@ -527,7 +550,7 @@ void ids_on_frame(ids_state_t *s, uint32_t can_id, const uint8_t *data, uint8_t 
         since = t_us - s->period_start_us; /* modulo 2^32 us: negative when at or above 2^31 */
         if (since >= 0x80000000UL && 0u - since <= IDS_SAMPLE_TIME_US) { s->frames_ignored++; return; } /* late */
         if (since >= 0x80000000UL || since >= IDS_GAP_US) { /* the clock jumped back, or beyond the gap bound: */
-            if (!(which & (1u << IDS_ANCHOR))) { s->frames_ignored++; return; } /* a lone frame is ignored, */
+            if (!(which & IDS_ANCHOR_BIT)) { s->frames_ignored++; return; } /* a lone frame is ignored, */
             ids_close_period(s);                                                 /* an anchor frame restarts */
             ids_restart(s);
         } else {
@@ -539,14 +562,14 @@ void ids_on_frame(ids_state_t *s, uint32_t can_id, const uint8_t *data, uint8_t 
         }
     }
     if (!s->started) {
-        if (!(which & (1u << IDS_ANCHOR))) { s->frames_ignored++; return; }
+        if (!(which & IDS_ANCHOR_BIT)) { s->frames_ignored++; return; }
         s->started = 1;
         s->period_start_us = t_us - IDS_GUARD_US; /* the first sample's instant is its anchor frame */
     }
     for (i = 0; i < IDS_SIGNALS; i++) {
-        if (!(which & (1u << i))) continue;
+        if (!(which & ((ids_signal_mask_t)1u << i))) continue;
         if (IDS_SAMPLE_LAST || s->frames[i] == 0) s->held[i] = values[i];
         if (s->frames[i] < 255u) s->frames[i]++;
-        s->seen |= (uint8_t)(1u << i);
+        s->seen |= (ids_signal_mask_t)((ids_signal_mask_t)1u << i);
     }
 }

@@ -22,6 +22,7 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_GAP_US 400000UL /* a frame this far past its period's start leaves more missing */
 #define IDS_SAMPLE_LAST 1 /* which of a period's frames is the sample: 1 last, 0 first */
 #define IDS_ANCHOR 1 /* signal whose frames mark the samples (lateral_error) */
+#define IDS_ANCHOR_BIT 0x2UL
 #define IDS_WARMUP 50UL
 #define IDS_LEAD 0
 #define IDS_DEPTH 0 /* samples the delay line holds before the newest: the longest decision latency */
@@ -260,6 +261,7 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_LATERAL_OFFSET_0 ((int32_t)0L)
 #define IDS_LATERAL_OFFSET_1 ((int32_t)0L)
 #define IDS_LATERAL_G ((int32_t)1810827L)
+#define IDS_LATERAL_READS 0xEUL /* the signals its filter reads: one missing, and it coasts */
 #define IDS_LATERAL_SLOPE_K 0
 #define IDS_LATERAL_SLOPE_M 0
 #define IDS_LATERAL_SLOPE_S 0
@@ -398,6 +400,7 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_CONTROLLER_K_3_S 0
 #define IDS_CONTROLLER_OFFSET ((int32_t)-1L)
 #define IDS_CONTROLLER_G ((int32_t)1568154L)
+#define IDS_CONTROLLER_READS 0xFUL /* the signals its filter reads: one missing, and it coasts */
 #define IDS_CONTROLLER_SLOPE_K 0
 #define IDS_CONTROLLER_SLOPE_M 0
 #define IDS_CONTROLLER_SLOPE_S 0
@@ -467,6 +470,7 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_TORQUE_K_2_S 21
 #define IDS_TORQUE_OFFSET ((int32_t)-928L)
 #define IDS_TORQUE_G ((int32_t)-890889L)
+#define IDS_TORQUE_READS 0x18UL /* the signals its filter reads: one missing, and it coasts */
 #define IDS_TORQUE_C0_THR ((int32_t)67359L)
 #define IDS_TORQUE_A_THR_WM 19024
 #define IDS_TORQUE_A_THR_WS -9

@@ -18,6 +18,7 @@
 #define IDS_GAP_US 400000UL /* a frame this far past its period's start leaves more missing */
 #define IDS_SAMPLE_LAST 1 /* which of a period's frames is the sample: 1 last, 0 first */
 #define IDS_ANCHOR 1 /* signal whose frames mark the samples (lateral_error) */
+#define IDS_ANCHOR_BIT 0x2UL
 #define IDS_WARMUP 50UL
 #define IDS_LEAD 0
 #define IDS_DEPTH 0 /* samples the delay line holds before the newest: the longest decision latency */
@@ -125,6 +126,7 @@
 #define IDS_LATERAL_OFFSET_0 0.0f
 #define IDS_LATERAL_OFFSET_1 0.0f
 #define IDS_LATERAL_G 27.631021f
+#define IDS_LATERAL_READS 0xEUL /* the signals its filter reads: one missing, and it coasts */
 #define IDS_LATERAL_SLOPE 0.0f
 #define IDS_LATERAL_W_0_0 40.51441f
 #define IDS_LATERAL_W_0_1 -0.055926543f
@@ -177,6 +179,7 @@
 #define IDS_CONTROLLER_K_3 4.435653e-15f
 #define IDS_CONTROLLER_OFFSET -2.0884987e-05f
 #define IDS_CONTROLLER_G 23.928127f
+#define IDS_CONTROLLER_READS 0xFUL /* the signals its filter reads: one missing, and it coasts */
 #define IDS_CONTROLLER_SLOPE 0.0f
 #define IDS_CONTROLLER_SIGMA_INV 663.0262f
 
@@ -206,6 +209,7 @@
 #define IDS_TORQUE_K_2 8.387267e-09f
 #define IDS_TORQUE_OFFSET -0.0035416668f
 #define IDS_TORQUE_G -13.593894f
+#define IDS_TORQUE_READS 0x18UL /* the signals its filter reads: one missing, and it coasts */
 #define IDS_TORQUE_C0_THR 0.25695586f
 #define IDS_TORQUE_A_THR 148.62685f
 #define IDS_TORQUE_SLOPE 0.0f
