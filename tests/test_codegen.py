@@ -7,6 +7,8 @@ two-output plant filter, an LQG controller reading three signals)."""
 from __future__ import annotations
 
 import functools
+import hashlib
+import json
 import shutil
 import struct
 import subprocess
@@ -421,13 +423,17 @@ def other_calibration(tmp_path_factory):
     schedule, no decision latency), which the templates must render as cleanly."""
     d = tmp_path_factory.mktemp("other_cal")
     assert main(["calibrate", "--pfa", "1e-5", "--model", str(GEN / "model.json"), "-o", str(d / "calibration.json")]) == 0
+    # the committed table, knowingly paired with it (codegen refuses a table of another calibration)
+    loc = json.loads((GEN / "localization.json").read_text())
+    loc["source"]["calibration_sha256"] = hashlib.sha256((d / "calibration.json").read_bytes()).hexdigest()
+    (d / "localization.json").write_text(json.dumps(loc))
     return d / "calibration.json"
 
 
 @pytest.mark.parametrize("numeric", NUMERICS)
 def test_another_configuration_renders_compiles_and_matches_its_reference(other_calibration, numeric, tmp_path):
     system = load_system("dc_motor")
-    cfg = build_config(system, other_calibration, GEN / "model.json", GEN / "localization.json")
+    cfg = build_config(system, other_calibration, GEN / "model.json", other_calibration.parent / "localization.json")
     assert cfg.lead == 0 and all(lp.kind != "scheduled" for lp in cfg.loops)
     for name, content in render(cfg, "avr", numeric).items():
         (tmp_path / name).write_bytes(content)

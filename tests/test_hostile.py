@@ -58,7 +58,19 @@ def _artifacts_of(tmp_path: Path, system_name: str) -> dict[str, Path]:
         path = tmp_path / f"{what}.json"
         path.write_text(json.dumps(data))
         out[what] = path
-    return out
+    return _rechained(out)
+
+
+def _rechained(art: dict[str, Path]) -> dict[str, Path]:
+    """Each artifact's record of the one it was made from, made true again after an edit."""
+    import hashlib
+    sha = {what: lambda w=what: hashlib.sha256(art[w].read_bytes()).hexdigest() for what in art}
+    for what, key, of in (("calibration", "model_sha256", "model"), ("localization", "model_sha256", "model"),
+                          ("localization", "calibration_sha256", "calibration")):
+        data = json.loads(art[what].read_text())
+        data["source"][key] = sha[of]()
+        art[what].write_text(json.dumps(data))
+    return art
 
 
 # --- nothing from the user's files reaches the C unchecked ---------------------------------
@@ -145,6 +157,7 @@ def test_a_hostile_system_name_and_paths_give_c_that_defines_only_ids_symbols(tm
     loc = json.loads(art["localization"].read_text())
     loc["rows"][0]["attack"] = "x */ int ids_label_symbol; /*"
     art["localization"].write_text(json.dumps(loc))
+    _rechained(art)
     out = tmp_path / "c"
     assert main(["codegen", "--system", str(path), "--target", "host", "--numeric", numeric, "-o", str(out),
                  *[a for k, v in art.items() for a in (f"--{k}", str(v))]]) == 0, capsys.readouterr().err
@@ -186,6 +199,7 @@ def test_a_loop_named_as_a_runtime_member_is_refused_by_codegen(tmp_path, capsys
     loc = json.loads(art["localization"].read_text())
     loc["signals"] = [s.replace("r_armature", "r_steps") for s in loc["signals"]]
     art["localization"].write_text(json.dumps(loc))
+    _rechained(art)
     err = _fail(["codegen", "--system", str(path), "--target", "host", "-o", str(tmp_path / "c"),
                  *[a for k, v in art.items() for a in (f"--{k}", str(v))]], capsys)
     assert "'steps'" in err and "rename the loop" in err, err

@@ -15,7 +15,6 @@ This is the float32 description; scaling.py derives the fixed-point one from it.
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,6 +27,7 @@ from ..context import context_loop, either_way
 from ..detect.calibrate import Detector, load_detectors, load_model, resync_schedule, warmup_samples, _read_artifact
 from ..ident.lti import StateSpaceModel
 from ..logs import read_log
+from ..schema import Fields, check_localization, check_made_from, sha256_of
 from ..system import SystemDescription
 
 F32 = np.float32
@@ -283,8 +283,23 @@ def on_context_model(lp: Loop, ctx: ContextModel | None) -> bool:
                for a, b in ((lp.A, ctx.A), (lp.B, ctx.B), (lp.C, ctx.C), (lp.D, ctx.D)))
 
 
-def _sha(path: str | Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+def _source_logs(calibration: str | Path, cal: dict) -> list[Path]:
+    """The logs calibrate ran on, each still the file it read: the IDS's jump limits and
+    fixed-point units come from them, so an edited log would change the C under the same hashes."""
+    source = Fields(calibration, cal).obj("source")
+    paths = []
+    for role in ("nominal", "load"):
+        entries = source.raw(role, [])
+        for i, entry in enumerate(entries if isinstance(entries, list) else [entries]):
+            e = Fields(calibration, entry, source.where(f"{role}[{i}]"))
+            path = Path(e.text("path"))
+            if not path.is_file():
+                raise e.fail("path", f"its source log {path} is not readable from here (the IDS's jump limits and "
+                                     "fixed-point units come from it): run where calibrate ran")
+            if e.has("sha256") and e.text("sha256") != sha256_of(path):
+                raise e.fail("sha256", f"the source log {path} changed since calibrate: run `idtool calibrate` again")
+            paths.append(path)
+    return paths
 
 
 def build_config(system: SystemDescription, calibration: str | Path, model: str | Path,
@@ -294,6 +309,8 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
     detectors = load_detectors(calibration, system, model_data)
     cal = _read_artifact(calibration, system, "calibration", "run `idtool calibrate` first")
     loc = _read_artifact(localization, system, "localization", "run `idtool localize` first")
+    check_made_from(calibration, cal, "model_sha256", model, "model.json", "calibrate")
+    check_made_from(localization, loc, "calibration_sha256", calibration, "calibration.json", "localize")
     names = list(system.signals)
     index = {n: i for i, n in enumerate(names)}
     loops = [_loop(det, cal["detectors"][name], index) for name, det in detectors.items()]
@@ -308,14 +325,8 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
     for lp in loops:
         lp.on_context = on_context_model(lp, context)
     expected = [f"r_{lp.name}" for lp in loops] + ([f"{system.roles.context[0]}_context"] if context else [])
-    if loc.get("signals") != expected:
-        raise ValueError(f"localization signals {loc.get('signals')} do not match the calibration's loops {expected}")
-    source = cal.get("source", {})
-    paths = [Path(e["path"]) for key in ("nominal", "load") for e in source.get(key, [])]
-    for path in paths:  # the jump limits and the fixed-point units come from these logs
-        if not path.is_file():
-            raise ValueError(f"its source log {path} is not readable from here "
-                             "(the IDS's jump limits and fixed-point units come from it): run where calibrate ran")
+    check_localization(localization, loc, expected)
+    paths = _source_logs(calibration, cal)
     logs = [read_log(path, system, require=[]) for path in paths]
     range_samples = [log.samples[names].to_numpy(float) for log in logs if all(n in log.samples for n in names)]
     band = loc.get("context_band")
@@ -327,5 +338,5 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
         context_band=float(F32(band if band is not None else np.inf)),
         rows=loc["rows"] + loc.get("fallback_rows", []),  # the lookup's: observed rows, then the fallback ones
         flag_names=expected,
-        inputs_sha256={display_path(p): _sha(p) for p in (calibration, model, localization, system.path)},
+        inputs_sha256={display_path(p): sha256_of(p) for p in (calibration, model, localization, system.path)},
         range_samples=range_samples)

@@ -14,7 +14,6 @@ Nominal logs give Q, R and the base threshold; load logs, the context-aware part
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -30,6 +29,7 @@ from ..context import context_loop, either_way
 from ..context import indicator as context_indicator
 from ..ident.lti import StateSpaceModel
 from ..logs import SampledLog, read_log
+from ..schema import check_calibration, check_model, sha256_of
 from ..sim import sampled, scenario, simulate
 from ..sim.scenarios import default_magnitude
 from ..system import SystemDescription
@@ -581,6 +581,8 @@ def _read_artifact(path: str | Path, system: SystemDescription, what: str, how: 
         data = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise InputError(path, f"not a {what}.json: {exc}") from None
+    if not isinstance(data, dict):
+        raise InputError(path, f"not a {what}.json: expected an object")
     if data.get("system") != system.name:
         raise InputError(path, f"{what} is of system {data.get('system')!r}, not {system.name!r}: run the stage "
                                "again for this system, or pass --system")
@@ -590,11 +592,10 @@ def _read_artifact(path: str | Path, system: SystemDescription, what: str, how: 
 def load_model(path: str | Path, system: SystemDescription) -> dict:
     data = _read_artifact(path, system, "model", "run `idtool identify LOG ...` first (it writes generated/model.json)")
     path = Path(path)
-    if abs(float(data.get("Ts", -1)) - system.sample_time) > 1e-12:
-        raise InputError(path, f"model sample time {data.get('Ts')} s differs from the system's {system.sample_time} s")
-    missing = [n for n in system.loops if n not in data.get("models", {})]
-    if missing:
-        raise InputError(path, f"model has no loop {missing[0]!r}: identify again with this system")
+    check_model(path, data, system)
+    if abs(float(data["Ts"]) - system.sample_time) > 1e-12:
+        raise InputError(path, f"model sample time {data.get('Ts')} s differs from the system's {system.sample_time} s",
+                         "Ts")
     return data
 
 
@@ -720,10 +721,10 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
                                    _input_limits(model_data, model) if loop.kind == "plant" else None, window_trial)
         detectors[name], reports[name] = det, rep
         tick(1 + len(detectors), total)
-    sources = {"model_sha256": hashlib.sha256(Path(model_path).read_bytes()).hexdigest(),
-               "nominal": [{"path": display_path(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest()}
+    sources = {"model_sha256": sha256_of(model_path),
+               "nominal": [{"path": display_path(p), "sha256": sha256_of(p)}
                            for p in nominal_paths],
-               "load": [{"path": display_path(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest()}
+               "load": [{"path": display_path(p), "sha256": sha256_of(p)}
                         for p in load_paths], "seed": seed}
     return Calibration(system, pfa, detectors, reports, sources)
 
@@ -1229,6 +1230,7 @@ def load_detectors(path: str | Path, system: SystemDescription, model_data: dict
     """The detectors of a calibration.json, as the IDS runs them (the inverse of to_json)."""
     data = _read_artifact(path, system, "calibration", "run `idtool calibrate --pfa P` first (it writes "
                                                       "generated/calibration.json)")
+    check_calibration(path, data, system, model_data)
     detectors = {}
     for name in system.loops:
         spec = data.get("detectors", {}).get(name)

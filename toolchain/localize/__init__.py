@@ -7,14 +7,14 @@ sets it beside the paper's Table II; this module assembles the artifact and its 
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import asdict
 from pathlib import Path
 
 from ..artifacts import display_path, json_ready
-from ..detect.calibrate import load_detectors, load_model
+from ..detect.calibrate import _read_artifact, load_detectors, load_model
 from ..errors import InputError
+from ..schema import check_made_from, sha256_of
 from ..system import SystemDescription, with_platform
 from .montecarlo import PATTERN_WINDOW, RUN_DURATION, SCENARIOS, plan, run_all
 from .table import PAPER_COLUMNS, compare_with_paper, derive, paper_claims, quality
@@ -29,6 +29,8 @@ def localize(system: SystemDescription, system_arg: str, calibration: str, model
     if runs < 2:
         raise InputError("--runs", f"need at least 2 runs per scenario (one builds the table, one is held out), got {runs}")
     load_detectors(calibration, system, load_model(model, system))  # bad input fails here, before any run
+    check_made_from(calibration, _read_artifact(calibration, system, "calibration", "run `idtool calibrate` first"),
+                    "model_sha256", model, "model.json", "calibrate")
     specs = plan(runs, seed, scenarios, RUN_DURATION if duration is None else duration, system)
     system = with_platform(system, list(platform))
     records = run_all(specs, system_arg, calibration, model, jobs, tuple(platform), progress, how)
@@ -38,8 +40,8 @@ def localize(system: SystemDescription, system_arg: str, calibration: str, model
             "paper_claims": paper_claims(records, system),
             "platform": asdict(system.platform), "platform_changes": list(platform),
             "source": {"calibration": display_path(calibration),
-                       "calibration_sha256": hashlib.sha256(Path(calibration).read_bytes()).hexdigest(),
-                       "model_sha256": hashlib.sha256(Path(model).read_bytes()).hexdigest(),
+                       "calibration_sha256": sha256_of(calibration),
+                       "model_sha256": sha256_of(model),
                        "runs_per_scenario": runs, "seed": seed, "run_duration_s": specs[0].duration}}
 
 

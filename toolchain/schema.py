@@ -1,0 +1,324 @@
+"""The artifacts' schemas, checked on read.
+
+model.json, calibration.json and localization.json are files a user can edit, copy between
+machines, or mix from different runs. Each is checked before it is used: shapes, finiteness,
+signs, stability and ranges, and its consistency with the artifacts it was made from (their
+SHA-256). A refusal names the artifact, the key and the problem, as every input error does.
+
+The ranges that come from the generated C (counters, windows, table rows) are stated here once;
+codegen sizes its types from the data within them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError
+
+_MISSING = object()
+
+# what the generated C can hold (ids.h's counter and index types)
+MAX_WINDOW = 255  # a statistic's window, a change window, the localization window: uint8_t indices
+MAX_HOLD = 65534  # a load context's hold and the saturation guard: uint16_t ages that saturate at 65535
+MAX_LEAD = 7  # a scheduled loop's look-ahead (and its confirming copy's): one uint8_t of context bits
+MAX_ROWS = 32767  # localization rows: ids_row_t is int8_t up to 127, int16_t beyond
+# a threshold this many times the Gaussian one at the calibration's P never alarms on any residual
+# a calibration can produce: a hand edit (a Gaussian tail fit gives 1x, measured tails a few x)
+MAX_THRESHOLD_FACTOR = 1e3
+RELATIVE_TOLERANCE = 1e-6  # the artifacts hold 12 significant digits
+
+
+def sha256_of(path: str | Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _type_name(value: Any) -> str:
+    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean", type(None): "null"}.get(
+        type(value), "a number" if isinstance(value, (int, float)) else type(value).__name__)
+
+
+class Fields:
+    """One JSON object of an artifact, read with checks: each accessor returns the value or raises
+    the one-line error naming the artifact and the key's path (``detectors.speed.K``)."""
+
+    def __init__(self, source: str | Path, data: Any, place: str = ""):
+        self.source, self.place = str(source), place
+        if not isinstance(data, dict):
+            raise InputError(source, f"expected an object, got {_type_name(data)}", place or None)
+        self.data = data
+
+    def where(self, key: str) -> str:
+        return f"{self.place}.{key}" if self.place else key
+
+    def fail(self, key: str, problem: str) -> InputError:
+        return InputError(self.source, problem, self.where(key))
+
+    def has(self, key: str) -> bool:
+        return key in self.data and self.data[key] is not None
+
+    def raw(self, key: str, default: Any = _MISSING) -> Any:
+        if key not in self.data:
+            if default is _MISSING:
+                raise self.fail(key, "missing")
+            return default
+        return self.data[key]
+
+    def obj(self, key: str) -> "Fields":
+        return Fields(self.source, self.raw(key), self.where(key))
+
+    def text(self, key: str, choices: tuple[str, ...] | None = None, default: Any = _MISSING) -> str:
+        value = self.raw(key, default)
+        if not isinstance(value, str):
+            raise self.fail(key, f"expected a string, got {_type_name(value)}")
+        if choices is not None and value not in choices:
+            raise self.fail(key, f"must be one of {', '.join(choices)}, got {value!r}")
+        return value
+
+    def number(self, key: str, lo: float = -np.inf, hi: float = np.inf, default: Any = _MISSING,
+               above: bool = False) -> float:
+        """A finite number in [lo, hi] (above: lo excluded)."""
+        value = self.raw(key, default)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.fail(key, f"expected a number, got {_type_name(value)}")
+        value = float(value)
+        if not np.isfinite(value):
+            raise self.fail(key, f"must be finite, got {value}")
+        if value < lo or value > hi or (above and value == lo):
+            low = f"> {lo:g}" if above else f">= {lo:g}"
+            bound = low if hi == np.inf else f"<= {hi:g}" if lo == -np.inf else f"{low} and <= {hi:g}"
+            raise self.fail(key, f"must be {bound}, got {value:g}")
+        return value
+
+    def integer(self, key: str, lo: int, hi: int, default: Any = _MISSING, why: str = "") -> int:
+        value = self.raw(key, default)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value):
+            raise self.fail(key, f"expected an integer, got {value!r}")
+        if not lo <= value <= hi:
+            raise self.fail(key, f"must be {lo} to {hi}{why}, got {int(value)}")
+        return int(value)
+
+    def array(self, key: str, shape: tuple[int | None, ...], default: Any = _MISSING) -> np.ndarray:
+        """A finite numeric array of this shape (None: any length); a matrix may be written as
+        its one row or column (the artifacts' JSON keeps 1 x 1 and vectors flat)."""
+        value = self.raw(key, default)
+        try:
+            a = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise self.fail(key, "expected an array of numbers") from None
+        if a.dtype == object:
+            raise self.fail(key, "expected an array of numbers")
+        if len(shape) == 2:
+            a = np.atleast_2d(a)
+            if a.ndim == 2 and shape[0] not in (None, 1) and a.shape[0] == 1 and shape[1] == 1:
+                a = a.T  # a column written flat
+        elif len(shape) == 1:
+            a = np.atleast_1d(a)
+        if a.ndim != len(shape) or any(want is not None and got != want for got, want in zip(a.shape, shape)):
+            want = " x ".join("n" if s is None else str(s) for s in shape)
+            raise self.fail(key, f"expected shape {want}, got {' x '.join(map(str, a.shape)) or 'a scalar'}")
+        if not np.isfinite(a).all():
+            raise self.fail(key, "contains a value that is not finite")
+        return a
+
+
+def spectral_radius(A: np.ndarray) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
+
+
+def _close(a: np.ndarray, b: np.ndarray) -> bool:
+    return bool(np.allclose(a, b, rtol=RELATIVE_TOLERANCE, atol=RELATIVE_TOLERANCE * max(np.abs(b).max(initial=0), 1e-300)))
+
+
+def _symmetric_psd(f: Fields, key: str, M: np.ndarray, definite: bool) -> None:
+    scale = max(np.abs(M).max(initial=0.0), 1e-300)
+    if not _close(M, M.T):
+        raise f.fail(key, "must be symmetric")
+    lowest = float(np.linalg.eigvalsh((M + M.T) / 2).min())
+    # semidefinite: rounding noise allowed, relative to the matrix (and a floor for one that is 0:
+    # the covariance of a deterministic state, as a controller's is)
+    if (lowest <= 0 if definite else lowest < -(1e-9 * scale + 1e-15)):
+        raise f.fail(key, f"must be positive {'definite' if definite else 'semidefinite'} (eigenvalue {lowest:.3g})")
+
+
+# -- model.json --------------------------------------------------------------------------------
+def check_model(path: str | Path, data: dict, system) -> None:
+    """Each loop's model: A n x n, B n x m, C p x n, D p x m, output_offset p, all finite. The
+    context model's A must be stable: the ECU simulates it open loop for as long as it runs."""
+    from .context import context_loop
+
+    top = Fields(path, data)
+    top.number("Ts", above=True, lo=0.0)
+    models = top.obj("models")
+    radius = {}
+    for name in system.loops:
+        if not models.has(name):
+            raise InputError(path, f"model has no loop {name!r}: identify again with this system")
+        m = models.obj(name)
+        A = m.array("A", (None, None))
+        n = A.shape[0]
+        if A.shape != (n, n) or n == 0:
+            raise m.fail("A", f"must be square, got {A.shape[0]} x {A.shape[1]}")
+        B = m.array("B", (n, None))
+        C = m.array("C", (None, n))
+        p = C.shape[0]
+        D = m.array("D", (p, B.shape[1]))
+        m.array("output_offset", (p,))
+        for key in ("inputs", "outputs"):
+            names = m.raw(key)
+            if not isinstance(names, list) or not all(isinstance(x, str) for x in names):
+                raise m.fail(key, "expected a list of signal names")
+            unknown = [x for x in names if x not in system.signals]
+            if unknown:
+                raise m.fail(key, f"unknown signal {unknown[0]!r}: a model of another system?")
+        radius[name] = spectral_radius(A)
+    ctx = context_loop(system) if system.roles.context else None
+    if ctx is not None and radius[ctx] >= 1.0:
+        raise models.obj(ctx).fail("A", f"the context model must be stable (spectral radius {radius[ctx]:.6g}): "
+                                        "the ECU simulates it open loop")
+
+
+# -- calibration.json --------------------------------------------------------------------------
+def gaussian_threshold(pfa: float, dof: int) -> float:
+    from scipy.stats import chi2
+
+    return float(chi2.isf(pfa, dof))
+
+
+def check_calibration(path: str | Path, data: dict, system, model_data: dict) -> None:
+    """Each detector: its filter's matrices consistent with each other (Sigma = C P C' + R,
+    K = P C' Sigma^-1) and with the model it was built on, its filter stable, its threshold
+    positive and not beyond any a calibration makes, and its counters within the ECU's types."""
+    top = Fields(path, data)
+    pfa = top.number("pfa", lo=0.0, hi=1.0, above=True)
+    if pfa >= 1.0:
+        raise top.fail("pfa", f"must be below 1, got {pfa:g}")
+    detectors = top.obj("detectors")
+    for name in system.loops:
+        if not detectors.has(name):
+            raise InputError(path, f"no detector for loop {name!r}: calibrate again with this system")
+        _check_detector(detectors.obj(name), np.atleast_2d(np.asarray(model_data["models"][name]["A"], float)), pfa)
+
+
+def _check_filter(f: Fields, A: np.ndarray, C: np.ndarray, R: np.ndarray, what: str = "filter") -> None:
+    """A steady Kalman filter's Q, P, K, Sigma in f: they belong together (Sigma = C P C' + R,
+    K = P C' Sigma^-1, as the filter is built) and the filter is stable."""
+    n, p = A.shape[0], C.shape[0]
+    Q, P = f.array("Q", (n, n)), f.array("P", (n, n))
+    K, Sigma = f.array("K", (n, p)), f.array("Sigma", (p, p))
+    _symmetric_psd(f, "Q", Q, definite=False)
+    _symmetric_psd(f, "P", P, definite=False)
+    _symmetric_psd(f, "Sigma", Sigma, definite=True)
+    if not _close(Sigma, C @ P @ C.T + R):
+        raise f.fail("Sigma", f"is not C P C' + R: the {what}'s matrices do not belong together")
+    if not _close(K, P @ C.T @ np.linalg.inv(Sigma)):
+        raise f.fail("K", f"is not P C' Sigma^-1: the {what}'s matrices do not belong together")
+    rho = spectral_radius(A - A @ K @ C)
+    if rho >= 1.0:
+        raise f.fail("K", f"gives an unstable {what} (spectral radius of A - A K C {rho:.6g})")
+
+
+def _check_detector(d: Fields, model_A: np.ndarray, pfa: float) -> None:
+    A = d.array("A", (None, None))
+    n = A.shape[0]
+    if A.shape != (n, n):
+        raise d.fail("A", f"must be square, got {A.shape[0]} x {A.shape[1]}")
+    k = model_A.shape[0]
+    if n < k or not _close(A[:k, :k], model_A):
+        raise d.fail("A", "is not the model's A: model.json changed since calibrate (calibrate again)")
+    B = d.array("B", (n, None))
+    C = d.array("C", (None, n))
+    p = C.shape[0]
+    d.array("D", (p, B.shape[1]))
+    R = d.array("R", (p, p))
+    _symmetric_psd(d, "R", R, definite=True)
+    _check_filter(d, A, C, R)
+    if d.has("Sigma_inv"):
+        Sigma = d.array("Sigma", (p, p))
+        if not _close(d.array("Sigma_inv", (p, p)), np.linalg.inv(Sigma)):
+            raise d.fail("Sigma_inv", "is not the inverse of Sigma")
+    window = d.integer("window", 1, MAX_WINDOW, default=1, why=" (the ECU's window index is 8 bits)")
+    if d.has("window_weights"):
+        d.array("window_weights", (window,))
+        if p != 1:
+            raise d.fail("window_weights", "needs a loop with one output")
+    limits = None
+    if d.has("command_limits"):
+        limits = d.array("command_limits", (2,))
+        if not limits[0] < limits[1]:
+            raise d.fail("command_limits", f"must be [low, high] with low < high, got {limits.tolist()}")
+    if d.has("rounding_deadband"):
+        deadband = d.number("rounding_deadband", lo=0.0)
+        if deadband and limits is None:
+            raise d.fail("rounding_deadband", "needs command_limits")
+    g_max = MAX_THRESHOLD_FACTOR * gaussian_threshold(pfa, p * window)
+    thr = d.obj("threshold")
+    if thr.text("kind", ("fixed", "adaptive")) == "fixed":
+        thr.number("g", lo=0.0, hi=g_max, above=True)
+    else:
+        a, b, c0 = thr.number("a", lo=0.0), thr.number("b", hi=g_max), thr.number("c0")
+        if not a * max(c0, 0.0) + b > 0:
+            raise thr.fail("b", f"the threshold a max(c, c0) + b is {a * max(c0, 0.0) + b:g} at c0: it must be positive")
+    est = d.obj("estimation")
+    kind = est.text("kind", ("fixed", "adaptive", "additive", "disturbance", "scheduled", "adaptive-scheduled"))
+    if kind in ("adaptive", "adaptive-scheduled"):
+        for key in ("slope", "intercept", "d", "e"):
+            est.number(key)
+    if kind == "additive":
+        est.number("gain")
+    if kind.endswith("scheduled"):
+        sch = est.obj("schedule")
+        _check_filter(sch, A, C, R, "load filter")  # the same A, C and R, its own Q
+        sch.number("c0")
+        sch.integer("hold", 0, MAX_HOLD, why=" (the ECU's load age is 16 bits)")
+        lead = sch.integer("lead", 0, MAX_LEAD, why=" (the ECU keeps 8 samples of context bits)")
+        sch.integer("load_sign", -1, 1)
+        sch.integer("change_window", 0, MAX_WINDOW, why=" (the ECU's history index is 8 bits)")
+        confirm = sch.integer("confirm_lead", 0, MAX_LEAD, default=0, why=" (the ECU keeps 8 samples of context bits)")
+        if confirm and confirm <= lead:
+            raise sch.fail("confirm_lead", f"must exceed lead ({lead}) or be 0, got {confirm}")
+        sch.integer("saturation_guard", 0, MAX_HOLD, default=0, why=" (the ECU's guard age is 16 bits)")
+        sch.number("guard_step", lo=0.0, default=0.0)
+        if sch.has("input_limits"):
+            lim = sch.array("input_limits", (2,))
+            if not lim[0] < lim[1]:
+                raise sch.fail("input_limits", f"must be [low, high] with low < high, got {lim.tolist()}")
+
+
+def check_made_from(path: str | Path, data: dict, key: str, other: str | Path, what: str, stage: str) -> None:
+    """An artifact records the SHA-256 of the one it was made from: it must be that file."""
+    source = Fields(path, data).obj("source")
+    recorded = source.text(key)
+    if recorded != sha256_of(other):
+        raise source.fail(key, f"{Path(path).name} was made from another {what} than {other} "
+                               f"(SHA-256 {recorded[:12]}...): run `idtool {stage}` again")
+
+
+# -- localization.json -------------------------------------------------------------------------
+def check_localization(path: str | Path, data: dict, signals: list[str]) -> None:
+    """Rows with a pattern of 0/1 per signal, at most MAX_ROWS of them; the window within the ECU's."""
+    top = Fields(path, data)
+    got = top.raw("signals")
+    if got != signals:
+        raise top.fail("signals", f"{got} do not match the calibration's loops {signals}: localize again")
+    top.integer("pattern_window_samples", 1, MAX_WINDOW, why=" (the ECU's window count is 8 bits)")
+    if top.raw("context_band", None) is not None:
+        top.number("context_band")
+    total = 0
+    for key in ("rows", "fallback_rows"):
+        rows = top.raw(key, [] if key == "fallback_rows" else _MISSING)
+        if not isinstance(rows, list):
+            raise top.fail(key, f"expected a list of rows, got {_type_name(rows)}")
+        for i, row in enumerate(rows):
+            r = Fields(path, row, top.where(f"{key}[{i}]"))
+            pattern = r.raw("pattern")
+            if not isinstance(pattern, list) or len(pattern) != len(signals) or any(b not in (0, 1) or isinstance(b, bool)
+                                                                                  for b in pattern):
+                raise r.fail("pattern", f"must be {len(signals)} bits (0 or 1), one per signal, got {pattern!r}")
+            r.text("attack")
+        total += len(rows)
+    if total > MAX_ROWS:
+        raise top.fail("rows", f"{total} rows: the ECU's row index holds at most {MAX_ROWS}")
