@@ -427,3 +427,128 @@ def test_detect_into_a_closed_pipe_ends_quietly(tmp_path):
                           capture_output=True, text=True, executable="/bin/bash")
     assert proc.stdout.count("\n") == 1 and "alarm" in proc.stdout, proc.stdout
     assert proc.stderr == "", proc.stderr
+
+
+# --- hand-edited or mixed artifacts: refused on read, naming the artifact and the key -----------
+
+def _set(path: list, value):
+    def edit(data):
+        for key in path[:-1]:
+            data = data[key]
+        if value is KeyError:
+            del data[path[-1]]
+        else:
+            data[path[-1]] = value
+    return edit
+
+
+ARTIFACT_EDITS = {
+    "controller threshold -1": ("calibration", _set(["detectors", "controller", "threshold", "g"], -1.0),
+                                "detectors.controller.threshold.g", "must be > 0"),
+    "controller threshold 0": ("calibration", _set(["detectors", "controller", "threshold", "g"], 0.0),
+                               "detectors.controller.threshold.g", "must be > 0"),
+    "threshold 1e300": ("calibration", _set(["detectors", "speed", "threshold", "g"], 1e300),
+                        "detectors.speed.threshold.g", "must be > 0 and <= "),
+    "adaptive threshold negative at c0": ("calibration", _set(["detectors", "current", "threshold", "b"], -1e6),
+                                          "detectors.current.threshold.b", "must be positive"),
+    "unstable A in the calibration": ("calibration", _set(["detectors", "speed", "A"], [[1.5, 0.0], [0.0, 0.5]]),
+                                      "detectors.speed.A", "is not the model's A"),
+    "unstable A in the model": ("model", _set(["models", "speed", "A"], [[1.5, 0.0], [0.0, 0.5]]),
+                                "detectors.speed.A", "model.json changed since calibrate", "calibration"),
+    "unstable context model": ("model", _set(["models", "current", "A"], [[1.5, 0, 0], [0, 0.5, 0], [0, 0, 0.5]]),
+                               "models.current.A", "the context model must be stable"),
+    "unstable filter": ("calibration", _set(["detectors", "controller", "K"], [[-40.0]]),
+                        "detectors.controller.K", "is not P C' Sigma^-1"),
+    "NaN in Sigma_inv": ("calibration", _set(["detectors", "speed", "Sigma_inv"], [[float("nan")]]),
+                         "detectors.speed.Sigma_inv", "not finite"),
+    "NaN in the model's A": ("model", _set(["models", "speed", "A"], [[float("nan"), 0.0], [0.0, 0.5]]),
+                             "models.speed.A", "not finite"),
+    "K of the wrong shape": ("calibration", _set(["detectors", "speed", "K"], [[0.1, 0.2, 0.3]]),
+                             "detectors.speed.K", "expected shape 2 x 1"),
+    "window 1e6": ("calibration", _set(["detectors", "armature", "window"], 1000000),
+                   "detectors.armature.window", "must be 1 to 255"),
+    "hold beyond the ECU's age counter": ("calibration", _set(["detectors", "speed", "estimation", "schedule", "hold"],
+                                                              70000),
+                                          "detectors.speed.estimation.schedule.hold", "must be 0 to 65534"),
+    "a missing key": ("calibration", _set(["detectors", "speed", "K"], KeyError), "detectors.speed.K", "missing"),
+    "a list for an object": ("calibration", _set(["detectors", "speed", "threshold"], [23.9]),
+                             "detectors.speed.threshold", "expected an object, got a list"),
+    "models as a list": ("model", _set(["models"], []), "models", "expected an object, got a list"),
+    "a pattern of the wrong length": ("localization", _set(["rows", 0, "pattern"], [1, 0]), "rows[0].pattern",
+                                      "must be 5 bits"),
+    "40000 rows": ("localization", lambda d: d.__setitem__("rows", d["rows"] * 5000), "rows", "at most 32767"),
+    "pfa 0": ("calibration", _set(["pfa"], 0.0), "pfa", "must be > 0"),
+}
+
+
+@pytest.mark.parametrize("case", list(ARTIFACT_EDITS))
+def test_a_hand_edited_artifact_is_refused_naming_the_key(case, tmp_path, capsys):
+    what, edit, place, problem, *named = ARTIFACT_EDITS[case]
+    art = _artifacts_of(tmp_path, "dc_motor")
+    data = json.loads(art[what].read_text())
+    edit(data)
+    art[what].write_text(json.dumps(data))
+    _rechained(art)  # the hashes agree: the schema itself must catch the edit
+    err = _fail(["codegen", "-o", str(tmp_path / "c"), *[a for k, v in art.items() for a in (f"--{k}", str(v))]],
+                capsys)
+    assert f"{(named or [what])[0]}.json:{place}: " in err and problem in err, err
+    assert not (tmp_path / "c").exists()
+
+
+@pytest.mark.parametrize("stale, made_from, key", [("calibration", "model", "source.model_sha256"),
+                                                   ("localization", "calibration", "source.calibration_sha256")])
+def test_an_artifact_of_another_run_is_refused(stale, made_from, key, tmp_path, capsys):
+    art = _artifacts_of(tmp_path, "dc_motor")
+    data = json.loads(art[made_from].read_text())
+    data["idtool_version"] = "another run"
+    art[made_from].write_text(json.dumps(data))
+    err = _fail(["codegen", "-o", str(tmp_path / "c"), *[a for k, v in art.items() for a in (f"--{k}", str(v))]],
+                capsys)
+    assert f"{stale}.json:{key}: " in err and f"made from another {made_from}.json" in err, err
+
+
+def test_a_source_log_edited_after_calibrate_is_refused(tmp_path, capsys):
+    """It used to change the C (the jump limit 104 -> 792 rpm) under the same banner hashes."""
+    art = _artifacts_of(tmp_path, "dc_motor")
+    log = tmp_path / "nominal.csv"
+    shutil.copy(DC / "nominal.csv", log)
+    with log.open("a") as f:
+        f.write(f"{10 ** 6}," + ",".join(["0"] * (len(log.read_text().splitlines()[0].split(",")) - 1)) + "\n")
+    cal = json.loads(art["calibration"].read_text())
+    cal["source"]["nominal"][0]["path"] = str(log)
+    art["calibration"].write_text(json.dumps(cal))
+    _rechained(art)
+    err = _fail(["codegen", "-o", str(tmp_path / "c"), *[a for k, v in art.items() for a in (f"--{k}", str(v))]],
+                capsys)
+    assert "calibration.json:source.nominal[0].sha256: " in err and "changed since calibrate" in err, err
+
+
+def test_more_rows_than_an_int8_localize_right_in_python_and_c(tmp_path):
+    """154 rows: out.row was an int8_t, so row 136 came out as -120."""
+    import numpy as np
+    from tests import ids_c
+    art = _artifacts_of(tmp_path, "dc_motor")
+    loc = json.loads(art["localization"].read_text())
+    real = loc["rows"] + loc["fallback_rows"]
+    taken = {tuple(r["pattern"]) for r in real}
+    others = [[(b >> i) & 1 for i in range(5)] for b in range(32) if tuple((b >> i) & 1 for i in range(5)) not in taken]
+    filler = [dict(real[0], pattern=others[i % len(others)], attack=f"filler {i}") for i in range(136)]
+    loc["rows"] = filler + loc["rows"]
+    loc["fallback_rows"] = loc["fallback_rows"] + filler[:154 - len(loc["rows"]) - len(loc["fallback_rows"])]
+    art["localization"].write_text(json.dumps(loc))
+    _rechained(art)
+    out = tmp_path / "c"
+    assert main(["codegen", "--target", "host", "-o", str(out), *[a for k, v in art.items() for a in (f"--{k}", str(v))]]) == 0
+    assert "typedef int16_t ids_row_t;" in (out / "ids.h").read_text()
+    exe = ids_c.build_host(out, out)
+    from toolchain.runtime import IdsRuntime
+    from toolchain.sim import sampled, scenario, simulate
+    from toolchain.system import load_system
+    system = load_system("dc_motor")
+    run = sampled(simulate(system, scenario("S3", 20.0, system=system), 20.0, 3))
+    ids = IdsRuntime(system, art["calibration"], art["model"], art["localization"], "float")
+    values = run.samples[list(system.signals)].to_numpy(float).astype(np.float32)
+    py_rows = [ids.ref.step(v).row for v in values]
+    c = ids_c.run_host(exe, ids_c.step_records(values), 4)
+    assert list(c.row) == py_rows
+    assert max(py_rows) >= 136, sorted(set(py_rows))

@@ -84,7 +84,7 @@ int main(int argc, char **argv)
         mark_cycles = 0;
         if (run_until(avr, &done)) { fprintf(stderr, "avr_runner: firmware crashed\n"); return 5; }
         for (i = 0; i < IDS_IO_OUT_SIZE; i++) o[i] = avr->data[outp + i];
-        ids_io_put32(o + 11 + 4 * IDS_LOOPS, (uint32_t)mark_cycles);
+        ids_io_put32(o + 12 + 4 * IDS_LOOPS, (uint32_t)mark_cycles);
         if (fwrite(o, 1, sizeof o, stdout) != sizeof o) return 4;
     }
     /* the stack grows down from RAMEND: the deepest byte written is just above the first run of

@@ -1,14 +1,14 @@
 /* The test harnesses' record format (host and AVR alike), little-endian:
    in:  'S' + ids_input_t (IDS_SIGNALS float32, or int16 counts) -> ids_step
         'F' + id u32 + len u8 + 8 data bytes + t_us u32 -> ids_on_frame
-   out: flags u8, row i8, status u8, sample u32, IDS_LOOPS float32 powers, steps u32, cycles u32 */
+   out: flags u8, row i16, status u8, sample u32, IDS_LOOPS float32 powers, steps u32, cycles u32 */
 #ifndef IDS_IO_H
 #define IDS_IO_H
 #include <string.h>
 #include "ids.h"
 
 #define IDS_IO_IN_MAX (1u + (unsigned)sizeof(ids_input_t) > 18u ? 1u + (unsigned)sizeof(ids_input_t) : 18u) /* a step record or a frame record */
-#define IDS_IO_OUT_SIZE (7 + 4 * IDS_LOOPS + 8)
+#define IDS_IO_OUT_SIZE (8 + 4 * IDS_LOOPS + 8)
 
 static inline void ids_io_put32(uint8_t *p, uint32_t v) { p[0] = (uint8_t)v; p[1] = (uint8_t)(v >> 8); p[2] = (uint8_t)(v >> 16); p[3] = (uint8_t)(v >> 24); }
 static inline uint32_t ids_io_get32(const uint8_t *p) { return (uint32_t)p[0] | ((uint32_t)p[1] << 8) | ((uint32_t)p[2] << 16) | ((uint32_t)p[3] << 24); }
@@ -20,16 +20,17 @@ static inline void ids_io_out(uint8_t *o, const ids_output_t *out, uint32_t step
 {
     uint8_t i;
     o[0] = out->flags;
-    o[1] = (uint8_t)out->row;
-    o[2] = out->status;
-    ids_io_put32(o + 3, out->sample);
+    o[1] = (uint8_t)((uint16_t)out->row & 0xFFu);
+    o[2] = (uint8_t)((uint16_t)out->row >> 8);
+    o[3] = out->status;
+    ids_io_put32(o + 4, out->sample);
     for (i = 0; i < IDS_LOOPS; i++) {
         uint32_t bits;
         memcpy(&bits, &out->power[i], 4);
-        ids_io_put32(o + 7 + 4 * i, bits);
+        ids_io_put32(o + 8 + 4 * i, bits);
     }
-    ids_io_put32(o + 7 + 4 * IDS_LOOPS, steps);
-    ids_io_put32(o + 11 + 4 * IDS_LOOPS, cycles);
+    ids_io_put32(o + 8 + 4 * IDS_LOOPS, steps);
+    ids_io_put32(o + 12 + 4 * IDS_LOOPS, cycles);
 }
 
 #endif

@@ -295,7 +295,9 @@ def template_context(cfg: IdsConfig, target: str, numeric: str = "float") -> dic
         api_version=API_VERSION, numeric=numeric, fixed=e.fixed, width=cfg.width, acc_type=e.acc_type,
         signals=[_signal_context(s, e) for s in cfg.signals],
         loops=[_loop_context(lp, e, cfg.signals_read(lp)) for lp in cfg.loops], context=ctx,
-        signal_mask_type=_unsigned_for_bits(len(cfg.signals), "signals"), flag_names=cfg.flag_names,
+        signal_mask_type=_unsigned_for_bits(len(cfg.signals), "signals"),
+        row_type="int8_t" if len(cfg.rows) <= 127 else "int16_t",  # schema.MAX_ROWS bounds it
+        flag_names=cfg.flag_names,
         sample_time_us=cfg.sample_time_us, guard_us=int(round(GUARD * cfg.sample_time_us)), gap_samples=GAP_SAMPLES,
         ids_sample_last=cfg.ids_sample_last, anchor=cfg.anchor, warmup=cfg.warmup, lead=cfg.lead, depth=cfg.depth,
         pattern_window=cfg.pattern_window, context_band=e.val(cfg.context_band),
@@ -317,8 +319,9 @@ def render(cfg: IdsConfig, target: str = "host", numeric: str = "float") -> dict
     """{file name: content} of the generated C."""
     if target not in TARGETS:
         raise ValueError(f"unknown target {target!r}")
-    if len(cfg.flag_names) > 8 or len(cfg.signals) > 8:
-        raise ValueError("the generated runtime packs flags and signals into 8-bit masks (at most 8 each)")
+    if len(cfg.flag_names) > 8:
+        raise ValueError(f"{len(cfg.flag_names)} alarm flags ({', '.join(cfg.flag_names)}): the generated C's "
+                         "ids_output_t.flags holds 8")
     members = {lp.name for lp in cfg.loops} | {f"{lp.name}_confirm" for lp in cfg.loops if lp.confirm_lead}
     for lp in cfg.loops:
         clash = {lp.name, f"{lp.name}_confirm"} & (STATE_MEMBERS | (members - {lp.name, f"{lp.name}_confirm"}))

@@ -4,6 +4,7 @@
    localization of the first alarm's pattern. Fixed point: saturating int16 counts of
    each variable's own unit, coefficients k + m / 65536, 16x16-bit products (ids_mul); the
    operations and their order are those of toolchain/codegen/reference.py (the test oracle). */
+#include <stddef.h>
 #include "ids.h"
 #include "ids_config.h"
 
@@ -65,7 +66,7 @@ static ids_value_t ids_max(ids_value_t a, ids_value_t b) { return b > a ? b : a;
 void ids_init(ids_state_t *s)
 {
     uint8_t *p = (uint8_t *)s;
-    uint16_t i;
+    size_t i;
     for (i = 0; i < sizeof *s; i++) p[i] = 0; /* every value zero, every flag clear */
     s->loc_row = IDS_ROW_NONE;
 }
@@ -312,7 +313,7 @@ static void ids_torque_coast(ids_loop_torque_t *ls, const ids_value_t *sv, ids_v
 }
 
 /* 5. localization: collect the first alarm's pattern over IDS_PATTERN_WINDOW samples */
-static int8_t ids_localize(ids_state_t *s, uint8_t alarms, ids_value_t c)
+static ids_row_t ids_localize(ids_state_t *s, uint8_t alarms, ids_value_t c)
 {
     if (s->loc_state == LOC_IDLE) {
         if (!alarms) return IDS_ROW_NONE;
@@ -322,7 +323,8 @@ static int8_t ids_localize(ids_state_t *s, uint8_t alarms, ids_value_t c)
         s->loc_above = 0;
     }
     if (s->loc_state == LOC_COLLECT) {
-        uint8_t i, bits;
+        uint16_t i; /* IDS_ROWS may exceed 255 */
+        uint8_t bits;
         s->loc_acc |= alarms;
         if (c > IDS_CONTEXT_BAND) {
             if (!s->loc_above || c < s->loc_min_above) s->loc_min_above = c;
@@ -340,7 +342,7 @@ static int8_t ids_localize(ids_state_t *s, uint8_t alarms, ids_value_t c)
         }
         s->loc_row = IDS_ROW_UNKNOWN;
         for (i = 0; i < IDS_ROWS; i++)
-            if (ids_patterns[i] == bits) { s->loc_row = (int8_t)i; break; }
+            if (ids_patterns[i] == bits) { s->loc_row = (ids_row_t)i; break; }
         s->loc_state = LOC_REPORT;
         s->loc_quiet = 0;
         return s->loc_row;

@@ -12,6 +12,7 @@
 #define IDS_LEN_FD 0x80u /* ids_on_frame's len: a CAN FD frame */
 #define IDS_NUMERIC_FIXED 1
 typedef uint8_t ids_signal_mask_t; /* bit i: signal i */
+typedef int8_t ids_row_t; /* a localization row's index, or IDS_ROW_* */
 #define IDS_ALL_SIGNALS 0x1FUL
 /* --numeric fixed: every value is an int32 count of its own unit (value = count * 2^e, saturating;
    the exponents are in ids_config.h), every residual power an int32 in Q16 */
@@ -43,7 +44,7 @@ typedef struct {
 
 typedef struct {
     uint8_t flags;   /* bit i: signal i of localization.json's "signals" (r_lateral, r_controller, r_torque, steer_torque_context) */
-    int8_t row;      /* index of the matched row in localization.json's "rows" then "fallback_rows", or IDS_ROW_* */
+    ids_row_t row;   /* index of the matched row in localization.json's "rows" then "fallback_rows", or IDS_ROW_* */
     uint8_t status;  /* IDS_STATUS_* bits */
     uint32_t sample; /* index of the sample the status and context bit are of (the input of 0 calls ago):
                         a scheduled loop's flag judges it too, the other loops' flags the newest sample */
@@ -87,7 +88,7 @@ typedef struct {
     ids_loop_torque_t torque;
     /* localization */
     uint8_t loc_state, loc_count, loc_quiet, loc_acc;
-    int8_t loc_row;
+    ids_row_t loc_row;
     uint8_t loc_above;          /* context values above the band in the window so far */
     ids_value_t loc_max_below;  /* the largest at or below it, and the smallest above: the median's */
     ids_value_t loc_min_above;  /* side of the band needs no more of the window */
