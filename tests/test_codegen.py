@@ -24,7 +24,7 @@ from toolchain.codegen import ReferenceIds, build_config, render
 from toolchain.codegen.arith import FixedArith, coefficient, decode_counts, mul_raw, quantize, sat16, to_counts
 from toolchain.codegen.reference import STATUS_FILLING, STATUS_INVALID, STATUS_JUMP
 from toolchain.codegen.render import c_float
-from toolchain.codegen.scaling import encode, fixed_config
+from toolchain.codegen.scaling import as_decoded, encode, fixed_config
 from toolchain.detect.calibrate import load_detectors, load_model, loop_data, output_aligned, warmup_samples
 from toolchain.localize.montecarlo import SCENARIOS
 from toolchain.sim import sampled, scenario, simulate
@@ -275,26 +275,11 @@ def test_reference_localizes_the_first_alarm_as_the_table_does(system_name, name
 
 
 def _decoded(log, system, numeric: str, cfg) -> np.ndarray:
-    """Samples as the C decodes them: raw * scale + offset in float32, or in counts,
-    floor(raw m / 2^sh) + offset held at +-COUNT_LIMIT (ids_from_raw)."""
-    db = system.load_dbc()
-    cols = []
-    for i, (name, sig) in enumerate(system.signals.items()):
-        s = db.get_message_by_frame_id(sig.can_id).get_signal_by_name(sig.dbc_signal)
-        raw = np.round((log.samples[name].to_numpy(float) - s.offset) / s.scale).astype(np.int64)
-        if numeric == "fixed":
-            fixed = fixed_config(cfg)
-            layout = fixed.signals[i]
-            m, sh = quantize(layout.scale)
-            missing = -(2 ** (fixed.width - 1))
-            cols.append(np.array([missing if (layout.raw_lo is not None and r < layout.raw_lo)
-                                  or (layout.raw_hi is not None and r > layout.raw_hi)
-                                  else decode_counts(int(r), m, sh, round(layout.offset), fixed.width) for r in raw]))
-        else:
-            cols.append(raw.astype(F32) * F32(s.scale) + F32(s.offset))
+    """The log's samples as the generated decoder makes them from the frames' raw fields."""
+    rows = [as_decoded(cfg, row, numeric) for row in log.samples[list(system.signals)].to_numpy(float)]
     if numeric == "fixed":
-        return np.column_stack(cols).astype(np.int16 if fixed_config(cfg).width == 16 else np.int32)
-    return np.column_stack(cols).astype(F32)
+        return np.array(rows).astype(np.int16 if fixed_config(cfg).width == 16 else np.int32)
+    return np.array(rows, dtype=F32)
 
 
 @pytest.mark.parametrize("system_name", SYSTEMS)

@@ -129,7 +129,7 @@ def test_error_remote_and_extended_frames_are_skipped_and_counted(tmp_path, caps
     frames = read_frames(path)
     assert frames.attrs["skipped"] == {"error frames": 1, "remote frames": 1}
     assert frames["extended"].sum() == 1
-    assert main(["decode", str(path), "-o", str(tmp_path / "x.csv"), "--ignore-unknown-ids"]) == 0
+    assert main(["decode", str(path), "-o", str(tmp_path / "x.csv")]) == 0
     ours = (tmp_path / "x.csv").read_text()
     assert main(["decode", str(DC / "nominal.log"), "-o", str(tmp_path / "y.csv")]) == 0
     assert ours == (tmp_path / "y.csv").read_text()  # the extended frame's 0xFFFF never became a speed

@@ -107,9 +107,11 @@ def _edit_log(s4_files, tmp_path, edit) -> Path:
     return path
 
 
+def UNKNOWN_ID(lines: list[str]) -> list[str]:
+    return lines[:12] + [re.sub(r" [0-9A-F]{3}#", " 7AB#", lines[12])] + lines[13:]
+
+
 LOG_CASES = {
-    "unknown id": (lambda l: l[:12] + [re.sub(r" [0-9A-F]{3}#", " 7AB#", l[12])] + l[13:],
-                   "frame id 0x7AB is not in dc_motor.dbc"),
     "short frame": (lambda l: l[:8] + [re.sub(r"#(..)..", r"#\1", l[8])] + l[9:], "does not decode"),
     "garbage line": (lambda l: l[:20] + ["this is not candump"] + l[21:], "line 21: not a candump frame"),
     "truncated": (lambda l: l[:40] + [l[40][:9]], "line 41: not a candump frame"),
@@ -131,9 +133,15 @@ def test_bad_can_log_gives_one_line_status_2_and_writes_nothing(case, s4_files, 
     assert not out.exists()
 
 
-def test_unknown_ids_can_be_skipped_on_request(s4_files, tmp_path, system):
-    path = _edit_log(s4_files, tmp_path, LOG_CASES["unknown id"][0])
-    log = read_log(path, system, ignore_unknown_ids=True)
+def test_unknown_ids_are_skipped_and_counted_unless_strict(s4_files, tmp_path, system, capsys):
+    """A DBC of only the monitored messages is the normal case: other ids are skipped, counted."""
+    path = _edit_log(s4_files, tmp_path, UNKNOWN_ID)
+    with pytest.raises(InputError, match="0x7AB is not in .*without --strict"):
+        read_log(path, system, strict=True)
+    log = read_log(path, system)
+    assert log.skipped == {"unknown id": 1} and log.unknown_ids == [0x7AB]
+    assert main(["decode", str(path)]) == 0
+    assert "skipped: 1 frames (unknown id: 1 ids, 0x7AB)" in capsys.readouterr().out
     assert 0x7AB not in set(log.frames.can_id)
     assert len(log.samples) == len(read_log(s4_files[1], system).samples)
 

@@ -41,9 +41,10 @@ def test_real_car_candump_log_decodes_onto_its_sample_grid(tmp_path):
     dbc = log_path.parent / "sample_can_spec.dbc"
     (tmp_path / "system.toml").write_text(MOTEC_SYSTEM.format(dbc=dbc))
     system = load_system(tmp_path / "system.toml")
-    with pytest.raises(InputError, match="is not in sample_can_spec.dbc.*--ignore-unknown-ids"):
-        read_log(log_path, system)
-    log = read_log(log_path, system, ignore_unknown_ids=True)
+    with pytest.raises(InputError, match="is not in sample_can_spec.dbc.*without --strict"):
+        read_log(log_path, system, strict=True)
+    log = read_log(log_path, system)
+    assert log.skipped["unknown id"] > 0 and len(log.unknown_ids) > 1
     assert 4400 < len(log.samples) < 4600  # about 90 s at 20 ms
     assert log.samples.speed.between(0, 100).all()
 

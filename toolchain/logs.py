@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import csv
 import io
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +47,8 @@ class SampledLog:
     samples: pd.DataFrame
     frames: pd.DataFrame | None = None
     t0: float = 0.0  # absolute time of sample 0 in the source
+    skipped: dict[str, int] = field(default_factory=dict)  # CAN logs: frames left out, by reason
+    unknown_ids: list[int] = field(default_factory=list)  # ... the frame keys the DBC does not describe
 
     @property
     def signals(self) -> list[str]:
@@ -66,10 +68,12 @@ class SampledLog:
 
 
 def read_log(path: str | Path, system: SystemDescription, require: list[str] | None = None,
-             ignore_unknown_ids: bool = False) -> SampledLog:
+             strict: bool = False) -> SampledLog:
     """Load a log into sampled signals. `require` names the signals that must be present
     (default: every signal of the system); the system's other signals come along where the log
-    has them. Bad input raises InputError naming file and place."""
+    has them. A CAN log's frames of ids the DBC does not describe are skipped and counted (a DBC
+    of the monitored messages only is the normal case); `strict` refuses them instead. Bad input
+    raises InputError naming file and place."""
     path = Path(path)
     required = list(system.signals) if require is None else list(require)
     for name in required:
@@ -79,7 +83,7 @@ def read_log(path: str | Path, system: SystemDescription, require: list[str] | N
         return _read_csv(path, system, required)
     if is_can_log(path):
         frames = read_frames(path)
-        return frames_to_samples(frames, system, path, required, ignore_unknown_ids)
+        return frames_to_samples(frames, system, path, required, strict)
     raise InputError(path, f"unknown log format {path.suffix or '(no suffix)'!r}: use .csv or a CAN log "
                            "(.log, .asc, .blf, .trc, .mf4)")
 
@@ -173,8 +177,9 @@ def samples_to_csv(log_or_table: SampledLog | pd.DataFrame, system: SystemDescri
 # --- CAN logs -----------------------------------------------------------------------------
 
 def frames_to_samples(frames: pd.DataFrame, system: SystemDescription, source: str | Path,
-                      require: list[str] | None = None, ignore_unknown_ids: bool = False) -> SampledLog:
-    """Decode a frame table (t, can_id[, extended, fd], data[, place]) and align it to the sample grid."""
+                      require: list[str] | None = None, strict: bool = False) -> SampledLog:
+    """Decode a frame table (t, can_id[, extended, fd], data[, place]) and align it to the sample
+    grid; frames of ids the DBC does not describe are skipped and counted (strict: refused)."""
     source = Path(source)
     required = list(system.signals) if require is None else list(require)
     codec = SignalCodec(system)
@@ -184,12 +189,15 @@ def frames_to_samples(frames: pd.DataFrame, system: SystemDescription, source: s
     _check_order(source, frames, system.sample_time)
     frames = frames.sort_values("t", kind="stable").reset_index(drop=True)
     keys = frame_keys(frames)
+    skipped = dict(frames.attrs.get("skipped", {}))
     unknown = ~np.isin(keys, list(codec.known_keys))
+    unknown_ids = [int(k) for k in np.unique(keys[unknown])]
     if unknown.any():
-        if not ignore_unknown_ids:
+        if strict:
             i = int(np.argmax(unknown))
             raise InputError(source, f"frame id {key_text(int(keys[i]))} is not in {system.dbc_path.name} "
-                                     "(use --ignore-unknown-ids to skip such frames)", frames["place"][i])
+                                     "(without --strict such frames are skipped and counted)", frames["place"][i])
+        skipped["unknown id"] = int(unknown.sum())
         frames, keys = frames[~unknown].reset_index(drop=True), keys[~unknown]
     frames["key"] = keys
 
@@ -248,7 +256,7 @@ def frames_to_samples(frames: pd.DataFrame, system: SystemDescription, source: s
     samples = samples.iloc[first_complete:]
     if samples[present].isna().any().any() or samples.empty:
         raise InputError(source, "no sample has a value for every signal")
-    return SampledLog(source, system, samples[["t"] + present], frames, t0)
+    return SampledLog(source, system, samples[["t"] + present], frames, t0, skipped, unknown_ids)
 
 
 def _check_order(source: Path, frames: pd.DataFrame, period: float) -> None:

@@ -49,7 +49,9 @@ def _one(values: list[str]):
 
 
 class IdsRuntime:
-    """Feed samples in order; collect AlarmEvents."""
+    """Feed samples in order; each completed alarm comes back as an AlarmEvent. Its memory does
+    not grow with the samples or the alarms (the monitor runs for days): it keeps counts, the
+    first event and the pending alarm's instant."""
 
     def __init__(self, system: SystemDescription, calibration: str | Path, model: str | Path,
                  localization: str | Path, numeric: str = "float"):
@@ -58,9 +60,10 @@ class IdsRuntime:
         self.numeric = numeric
         self.ref = ReferenceIds(self.cfg, numeric)
         self.signals = list(system.signals)
-        self.times: list[float] = []
-        self.events: list[AlarmEvent] = []
-        self._alarm_sample: int | None = None
+        self.samples = 0  # samples fed
+        self.alarms = 0  # alarm events completed
+        self.first_event: AlarmEvent | None = None
+        self._alarm: tuple[int, float] | None = None  # (sample, t) of the pending alarm: when the IDS knew
         self.alarm_samples = 0
 
     def feed(self, values: dict[str, float] | list[float], t: float, restart: bool = False,
@@ -70,35 +73,36 @@ class IdsRuntime:
         decoded: the values are ECU values already (scaling.as_decoded)."""
         if restart:
             self.ref = ReferenceIds(self.cfg, self.numeric)
-            self._alarm_sample = None
+            self._alarm = None
         if isinstance(values, dict):
             values = [values[n] for n in self.signals]
         if self.numeric == "fixed" and not decoded:
             values = [int(v) for v in encode(self.cfg, [values])[0]]
-        self.times.append(t)
+        self.samples += 1
         out = self.last_output = self.ref.step(values)
         loops = (1 << len(self.cfg.loops)) - 1
         if out.flags & loops:
             self.alarm_samples += 1
-        if out.row == ROW_PENDING and self._alarm_sample is None:
-            self._alarm_sample = len(self.times) - 1  # this step: when the IDS knew
-        if out.row in (ROW_NONE, ROW_PENDING) or self._alarm_sample is None:
+        if out.row == ROW_PENDING and self._alarm is None:
+            self._alarm = (self.samples - 1, t)  # this step: when the IDS knew
+        if out.row in (ROW_NONE, ROW_PENDING) or self._alarm is None:
             if out.row == ROW_NONE:
-                self._alarm_sample = None
+                self._alarm = None
             return None
-        k, self._alarm_sample = self._alarm_sample, None
+        (k, t_alarm), self._alarm = self._alarm, None
         bits = self.ref.pattern or []
         names = self.cfg.flag_names
         residuals = [names[i] for i in range(len(self.cfg.loops)) if i < len(bits) and bits[i]]
         load = bool(self.cfg.context is not None and bits and bits[-1])
         if out.row == ROW_UNKNOWN:
-            event = AlarmEvent(self.times[k], k, residuals, load, None, "unknown pattern", None, None, [])
+            event = AlarmEvent(t_alarm, k, residuals, load, None, "unknown pattern", None, None, [])
         else:
             row = self.cfg.rows[out.row]
             attack = reported_attack(row)
-            event = AlarmEvent(self.times[k], k, residuals, load, out.row, attack, _one(row["target"]),
+            event = AlarmEvent(t_alarm, k, residuals, load, out.row, attack, _one(row["target"]),
                                _one(row["class"]), row["pairs"])
-        self.events.append(event)
+        self.alarms += 1
+        self.first_event = self.first_event or event
         return event
 
     def feed_sample(self, sample: "Sample") -> AlarmEvent | None:
@@ -107,11 +111,11 @@ class IdsRuntime:
         return self.feed(values, sample.t, sample.restart, decoded=True)
 
     def summary(self, sampler: "FrameSampler | None" = None) -> dict:
-        first = self.events[0] if self.events else None
-        out = {"alarm": bool(self.events), "first_alarm_t": first.t if first else None,
+        first = self.first_event
+        out = {"alarm": first is not None, "first_alarm_t": first.t if first else None,
                "localized": ({"target": first.target, "class": first.klass, "load": first.load}
                              if first and first.row is not None else None),
-               "alarms": len(self.events), "samples": len(self.times)}
+               "alarms": self.alarms, "samples": self.samples}
         return out | (sampler.report() if sampler is not None else {})
 
     def summary_line(self, sampler: "FrameSampler | None" = None) -> str:

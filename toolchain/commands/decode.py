@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..artifacts import AtomicOutputs
+from ..can_codec import key_text
 from ..errors import InputError
 from ..logs import read_log, samples_to_csv
 from ..system import load_system
@@ -20,8 +21,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--system", default="dc_motor", help="built-in system name or path to a system TOML")
     p.add_argument("--require", nargs="+", metavar="SIGNAL",
                    help="signals that must be present (default: every signal of the system)")
-    p.add_argument("--ignore-unknown-ids", action="store_true",
-                   help="skip frames whose id is not in the DBC instead of refusing the log")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse a CAN log with frames whose id the DBC does not describe (default: skip and count them)")
+    p.add_argument("--ignore-unknown-ids", action="store_true", help=argparse.SUPPRESS)  # the default now
     p.add_argument("-o", "--output", metavar="FILE.csv", help="sampled signals (default: print a summary only)")
     p.add_argument("--frames", metavar="FILE.csv", help="also write the frame table (CAN logs)")
     p.set_defaults(run=run)
@@ -32,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
         if target and Path(target).suffix.lower() != ".csv":
             raise InputError(target, "output must be a .csv file")
     system = load_system(args.system)
-    log = read_log(args.log, system, require=args.require, ignore_unknown_ids=args.ignore_unknown_ids)
+    log = read_log(args.log, system, require=args.require, strict=args.strict)
     with AtomicOutputs() as out:
         if args.output:
             out.write_bytes(args.output, samples_to_csv(log, system))
@@ -44,6 +46,10 @@ def run(args: argparse.Namespace) -> int:
     n = len(log.samples)
     print(f"{args.log}: {n} samples of {', '.join(log.signals)} at {system.sample_time:g} s"
           + (f", {len(log.frames)} frames" if log.frames is not None else ""))
+    if log.skipped:
+        ids = ", ".join(key_text(k) for k in log.unknown_ids[:5]) + (", ..." if len(log.unknown_ids) > 5 else "")
+        print("  skipped: " + "; ".join(f"{n} frames ({reason}{f': {len(log.unknown_ids)} ids, {ids}' if reason == 'unknown id' else ''})"
+                                        for reason, n in log.skipped.items()))
     if log.frames is not None:
         counts = log.frames_per_sample()
         busy = counts.columns[(counts > 1).any()]

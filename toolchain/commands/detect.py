@@ -72,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
         table = log.samples
         for t, row in zip(table["t"].tolist(), table[ids.signals].itertuples(index=False, name=None)):
             _print_event(ids.feed(list(row), t), args.json)
-    if not ids.times:
+    if not ids.samples:
         raise InputError(args.log, "no complete sample (every signal of the system) in the log")
     print(json.dumps(ids.summary(sampler)) if args.json else ids.summary_line(sampler))
     return 0
