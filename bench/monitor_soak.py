@@ -1,7 +1,8 @@
 """The live monitor's soak: `make bench` (or `.venv/bin/python bench/monitor_soak.py [--hours H]`).
 
 One hour of bus time (default) at 100 % load: the DC motor's own frames (its nominal log,
-replayed end to end on whole periods) and, in every gap between them, a flood of foreign frames
+replayed lap after lap, a pause of a few periods between laps so that the IDS restarts: a lap's
+end is not the next one's start) and, in every gap between them, a flood of foreign frames
 (random 11- and 29-bit ids other than the system's, random lengths and payloads) until the bus
 is full at its bit rate. (Random payloads on the system's own ids would be an injection attack,
 which the IDS rightly reports: that is the attack campaigns' business, not the soak's.)
@@ -32,6 +33,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from toolchain.canlog import read_frames  # noqa: E402
+from toolchain.frameclock import GAP_SAMPLES  # noqa: E402
 from toolchain.live import monitor  # noqa: E402
 from toolchain.runtime import FrameSampler, IdsRuntime  # noqa: E402
 from toolchain.sim.bus import frame_bits  # noqa: E402
@@ -68,14 +70,15 @@ class FloodBus(can.BusABC):
         bitrate = system.platform.bus_bitrate
         own_ids = {k for _, k, _ in own}
         end, lap = hours * 3600.0, 0
+        pause = (GAP_SAMPLES + 3) * period  # between laps: the IDS restarts (the log's end is not its start)
         while True:
-            offset = lap * span
+            offset = lap * (span + pause)
             for i, (t, can_id, data) in enumerate(own):
                 t += offset
                 if t >= end:
                     return
                 yield t, can_id, False, data
-                nxt = (own[i + 1][0] + offset) if i + 1 < len(own) else offset + span
+                nxt = (own[i + 1][0] + offset) if i + 1 < len(own) else offset + span + pause
                 t += frame_bits(can_id, data) / bitrate
                 while True:  # the flood fills the bus up to the next own frame
                     extended = rng.random() < 0.5

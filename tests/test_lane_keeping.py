@@ -277,7 +277,7 @@ def test_fixed_point_widens_to_int32_and_refuses_what_int32_cannot_resolve():
 
 def test_detect_flags_injected_steering_on_a_lane_keeping_can_log(tmp_path, capsys):
     """The runtime (the generated C's reference) on a candump log of S8: the first alarm comes
-    from the controller residual within a sample of the attack's start."""
+    from the controller residual, not the plant's, within two samples of the attack's start."""
     log = tmp_path / "s8.log"
     assert main(["simulate", "--system", "lane_keeping", "--scenario", "S8", "--duration", "20", "--seed", "5",
                  "-o", str(log)]) == 0
@@ -289,7 +289,7 @@ def test_detect_flags_injected_steering_on_a_lane_keeping_can_log(tmp_path, caps
     summary = lines[-1]
     assert summary["alarm"] and 6.6 <= summary["first_alarm_t"] <= 6.8
     assert "controller" in summary["localized"]["target"]
-    assert lines[0]["residuals"] == ["r_controller"]
+    assert "r_controller" in lines[0]["residuals"] and "r_lateral" not in lines[0]["residuals"]  # Fig. 7
 
 
 def test_road_banking_is_context_not_an_attack(lk):

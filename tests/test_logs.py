@@ -13,6 +13,8 @@ from toolchain.errors import InputError
 from toolchain.logs import read_log
 from toolchain.sim import write_outputs
 
+REPO = Path(__file__).resolve().parents[1]
+
 
 @pytest.fixture(scope="module")
 def s4_files(tmp_path_factory, run):
@@ -151,3 +153,44 @@ def test_unknown_format_and_missing_file(tmp_path, system):
         read_log(tmp_path / "x.xlsx", system)
     with pytest.raises(InputError, match="no such file"):
         read_log(tmp_path / "x.csv", system)
+
+
+@pytest.mark.parametrize("compression", [".gz", ".bz2", ".xz"])
+def test_a_compressed_log_reads_as_its_content(compression, tmp_path, system):
+    import bz2
+    import gzip
+    import lzma
+    opener = {".gz": gzip.open, ".bz2": bz2.open, ".xz": lzma.open}[compression]
+    plain = REPO / "datasets" / "dc_motor" / "nominal.log"
+    packed = tmp_path / f"nominal.log{compression}"
+    with opener(packed, "wb") as fh:
+        fh.write(plain.read_bytes())
+    ours, theirs = read_log(packed, system), read_log(plain, system)
+    assert ours.samples.equals(theirs.samples)
+    csv_packed = tmp_path / f"nominal.csv{compression}"
+    with opener(csv_packed, "wb") as fh:
+        fh.write((REPO / "datasets" / "dc_motor" / "nominal.csv").read_bytes())
+    assert read_log(csv_packed, system).samples.equals(read_log(REPO / "datasets" / "dc_motor" / "nominal.csv",
+                                                                  system).samples)
+
+
+def test_a_corrupt_compressed_log_is_one_line(tmp_path, capsys):
+    bad = tmp_path / "nominal.log.gz"
+    bad.write_bytes(b"\x1f\x8b\x08\x00garbage")
+    assert main(["decode", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"idtool: error: {bad}: cannot decompress") and err.count("\n") == 1
+
+
+def test_a_log_of_two_channels_needs_channel(tmp_path, capsys, system):
+    lines = (REPO / "datasets" / "dc_motor" / "nominal.log").read_text().splitlines()
+    other = [line.replace(" can0 ", " can1 ").replace("#", "#", 1) for line in lines[:200]]
+    path = tmp_path / "two.log"
+    path.write_text("\n".join(sorted(lines + other, key=lambda x: float(x[1:x.index(")")]))) + "\n")
+    assert main(["decode", str(path)]) == 2
+    assert "holds 2 channels (can0, can1): choose the system's bus with --channel" in capsys.readouterr().err
+    assert main(["decode", str(path), "--channel", "can2"]) == 2
+    assert "no channel 'can2'" in capsys.readouterr().err
+    log = read_log(path, system, channel="can0")
+    assert log.samples.equals(read_log(REPO / "datasets" / "dc_motor" / "nominal.log", system).samples)
+    assert log.skipped["other channels"] == 200

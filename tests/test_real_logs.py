@@ -67,9 +67,13 @@ def test_labelled_log_with_extra_columns_is_refused_at_its_first_line():
     assert err.value.place == "line 1" and "not a candump frame" in err.value.problem
 
 
-def test_mf4_bus_log_is_read():
-    frames = read_frames(real_data("can", "mf4", "css_2F6913DB.MF4"))
-    assert len(frames) == 5588
+def test_mf4_bus_log_of_two_channels_is_read_one_channel_at_a_time():
+    path = real_data("can", "mf4", "css_2F6913DB.MF4")
+    with pytest.raises(InputError, match="holds 2 channels .*--channel"):
+        read_frames(path)
+    per_channel = {c: read_frames(path, channel=c) for c in ("1", "2")}
+    assert sum(len(f) for f in per_channel.values()) == 5588
+    assert all(f.attrs["skipped"]["other channels"] == 5588 - len(f) for f in per_channel.values())
 
 
 def test_real_motor_csv_with_a_console_banner_is_refused_clearly(system):

@@ -8,9 +8,14 @@ Writing: ``.log`` and ``.asc``, with no wall-clock time in them so that a run is
 
 from __future__ import annotations
 
+import bz2
 import datetime as dt
+import gzip
 import io
+import lzma
 import re
+import shutil
+import tempfile
 from pathlib import Path
 from typing import Iterable
 
@@ -23,33 +28,70 @@ from .errors import InputError
 
 READ_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".mf4", ".txt")
 WRITE_SUFFIXES = (".log", ".asc")
+COMPRESSED = {".gz": gzip.open, ".bz2": bz2.open, ".xz": lzma.open}  # any format may come compressed
+
+
+def log_suffix(path: str | Path) -> str:
+    """A log's format suffix: its own, or the one before a compression suffix (.asc.gz: .asc)."""
+    p = Path(path)
+    if p.suffix.lower() in COMPRESSED:
+        p = p.with_suffix("")
+    return p.suffix.lower()
+
+
+def open_text(path: str | Path):
+    """A log's text, decompressed where its suffix says so."""
+    opener = COMPRESSED.get(Path(path).suffix.lower(), open)
+    return opener(path, "rt", newline="", encoding="utf-8", errors="replace")
 
 
 def is_can_log(path: str | Path) -> bool:
-    return Path(path).suffix.lower() in READ_SUFFIXES
+    return log_suffix(path) in READ_SUFFIXES
 
 
 # --- reading ------------------------------------------------------------------------------
 
-FRAME_COLUMNS = ["t", "can_id", "extended", "fd", "data", "place"]
+FRAME_COLUMNS = ["t", "can_id", "extended", "fd", "data", "place", "channel"]
 TIME_LIMIT = 1e10  # s: a timestamp beyond this (the year 2286 in epoch seconds) is no logger's
 CAN_ERR_FLAG, CAN_RTR_FLAG = 0x20000000, 0x40000000  # candump writes an error frame's id with this flag
 # candump -L: "(1436509052.249713) can0 110#0000", "... 12345678#R", "... 110##1AABB" (CAN FD), "... 110#00 R"
 CANDUMP_L = re.compile(r"\((?P<t>[^)]*)\)\s+(?P<channel>\S+)\s+(?P<id>[0-9A-Fa-f]+)#(?P<rest>\S*)(?:\s+[RT])?\s*$")
 
 
-def read_frames(path: str | Path) -> pd.DataFrame:
+def read_frames(path: str | Path, channel: str | None = None) -> pd.DataFrame:
     """Frame table of a CAN log: columns t (s), can_id (without flags), extended, fd, data
-    (bytes), place (for messages). Error and remote frames are left out and counted in
-    attrs["skipped"]; a timestamp that is not finite or beyond TIME_LIMIT is refused by place."""
+    (bytes), place (for messages), channel. Error and remote frames are left out and counted in
+    attrs["skipped"]; a timestamp that is not finite or beyond TIME_LIMIT is refused by place. A
+    compressed log (.gz, .bz2, .xz after the format's suffix) is read as its content. A log of
+    several channels needs `channel`; the frames of the others are left out and counted."""
     path = Path(path)
     if path.is_dir():
         raise InputError(path, "is a directory, not a log file")
     if not path.is_file():
         raise InputError(path, "no such file")
-    suffix = path.suffix.lower()
+    suffix = log_suffix(path)
     if suffix not in READ_SUFFIXES:
-        raise InputError(path, f"unknown log format {suffix!r} (CAN logs: {', '.join(READ_SUFFIXES)}; or .csv)")
+        raise InputError(path, f"unknown log format {suffix or '(no suffix)'!r} (CAN logs: {', '.join(READ_SUFFIXES)}, "
+                               f"each optionally {', '.join(COMPRESSED)}; or .csv)")
+    opener = COMPRESSED.get(path.suffix.lower())
+    if opener is None:
+        table = _read_plain(path, suffix)
+    else:
+        with tempfile.TemporaryDirectory(prefix="idtool-log-") as tmp:
+            plain = Path(tmp) / f"log{suffix}"
+            try:
+                with opener(path, "rb") as src, open(plain, "wb") as dst:
+                    shutil.copyfileobj(src, dst, 1 << 20)
+            except (OSError, EOFError, lzma.LZMAError) as exc:
+                raise InputError(path, f"cannot decompress: {exc}") from None
+            try:
+                table = _read_plain(plain, suffix)
+            except InputError as exc:  # the decompressed copy's refusal, named by the file the user gave
+                raise InputError(path, exc.problem, exc.place) from None
+    return _select_channel(path, table, channel)
+
+
+def _read_plain(path: Path, suffix: str) -> pd.DataFrame:
     skipped = {"error frames": 0, "remote frames": 0}
     if suffix == ".txt":
         rows = _read_candump_text(path, skipped)
@@ -66,6 +108,23 @@ def read_frames(path: str | Path) -> pd.DataFrame:
     _check_times(path, table)
     table.attrs["skipped"] = {k: v for k, v in skipped.items() if v}
     return table
+
+
+def _select_channel(path: Path, table: pd.DataFrame, channel: str | None) -> pd.DataFrame:
+    channels = sorted(set(table["channel"]))
+    if channel is None:
+        if len(channels) > 1:
+            raise InputError(path, f"the log holds {len(channels)} channels ({', '.join(channels)}): choose the "
+                                   "system's bus with --channel")
+        return table
+    if channel not in channels:
+        raise InputError(path, f"no channel {channel!r} in the log (it holds {', '.join(channels)})")
+    keep = (table["channel"] == channel).to_numpy()
+    out = table[keep].reset_index(drop=True)
+    out.attrs["skipped"] = dict(table.attrs.get("skipped", {}))
+    if (~keep).any():
+        out.attrs["skipped"]["other channels"] = int((~keep).sum())
+    return out
 
 
 def _check_times(path: Path, table: pd.DataFrame) -> None:
@@ -134,13 +193,13 @@ def _candump_frame(path: Path, m: re.Match, line_no: int, skipped: dict):
     if len(data) > (64 if fd else 8):
         raise InputError(path, f"{len(data)} data bytes: a {'CAN FD' if fd else 'classic CAN'} frame has at most "
                                f"{64 if fd else 8}", place)
-    return (t, can_id, extended, fd, data, place)
+    return (t, can_id, extended, fd, data, place, m["channel"])
 
 
 def _read_python_can(path: Path, skipped: dict) -> list:
     rows = []
     try:
-        kwargs = {"relative_timestamp": True} if path.suffix.lower() == ".asc" else {}
+        kwargs = {"relative_timestamp": True} if log_suffix(path) == ".asc" else {}
         reader = can.LogReader(str(path), **kwargs)
         for n, msg in enumerate(reader, start=1):
             if msg.is_error_frame:
@@ -150,11 +209,11 @@ def _read_python_can(path: Path, skipped: dict) -> list:
                 skipped["remote frames"] += 1
                 continue
             rows.append((float(msg.timestamp), int(msg.arbitration_id), bool(msg.is_extended_id), bool(msg.is_fd),
-                         bytes(msg.data), f"frame {n}"))
+                         bytes(msg.data), f"frame {n}", "" if msg.channel is None else str(msg.channel)))
     except Exception as exc:  # python-can raises ValueError, struct.error, BLFParseException, ...
         where = f"after frame {len(rows)}" if rows else "start of file"
         raise InputError(path, f"cannot read {path.suffix} log: {exc}", where) from None
-    if path.suffix.lower() == ".asc":
+    if log_suffix(path) == ".asc":
         _check_asc_end(path, len(rows))
     return rows
 
@@ -203,7 +262,7 @@ def _read_candump_text(path: Path, skipped: dict) -> list:
         if extended and frame.frame_id & CAN_ERR_FLAG:
             skipped["error frames"] += 1
             continue
-        rows.append((t, int(frame.frame_id), extended, False, frame.data, f"line {line_no}"))
+        rows.append((t, int(frame.frame_id), extended, False, frame.data, f"line {line_no}", str(frame.channel or "")))
     return rows
 
 

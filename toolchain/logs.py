@@ -18,16 +18,13 @@ import numpy as np
 import pandas as pd
 
 from .can_codec import EFF_FLAG, DecodeError, FrameRejected, SignalCodec, key_text
-from .canlog import is_can_log, read_frames
+from .canlog import is_can_log, log_suffix, open_text, read_frames
 from .errors import InputError
+from .frameclock import GAP_SAMPLES, GUARD, to_us, windows
 from .system import SystemDescription
 
-GUARD = 0.2  # fraction of a period a frame may arrive before its sample instant
-TOLERANCE = 0.15  # fraction of a period the sampling may deviate from the grid
-# Samples in a row without an anchor frame that the IDS coasts through (filters predicting,
-# nothing learned, no alarm); a longer gap, or a clock that jumps, restarts it at the next anchor
-# frame (filters afresh, warm-up again). A log reader refuses a longer gap: two recordings.
-GAP_SAMPLES = 2
+TOLERANCE = 0.15  # fraction of a period a CSV's sampling may deviate from the grid
+MAX_MISSING_SHARE = 0.25  # a CAN log whose anchor is missing from more samples has another period
 
 
 def frame_keys(frames: pd.DataFrame) -> np.ndarray:
@@ -49,6 +46,9 @@ class SampledLog:
     t0: float = 0.0  # absolute time of sample 0 in the source
     skipped: dict[str, int] = field(default_factory=dict)  # CAN logs: frames left out, by reason
     unknown_ids: list[int] = field(default_factory=list)  # ... the frame keys the DBC does not describe
+    # CAN logs: per signal, True where a sample's window had no frame of it (a lost frame): its
+    # value is held there, where the IDS takes it as missing and coasts (toolchain.frameclock)
+    missing: pd.DataFrame | None = None
 
     @property
     def signals(self) -> list[str]:
@@ -68,21 +68,22 @@ class SampledLog:
 
 
 def read_log(path: str | Path, system: SystemDescription, require: list[str] | None = None,
-             strict: bool = False) -> SampledLog:
+             strict: bool = False, channel: str | None = None) -> SampledLog:
     """Load a log into sampled signals. `require` names the signals that must be present
     (default: every signal of the system); the system's other signals come along where the log
     has them. A CAN log's frames of ids the DBC does not describe are skipped and counted (a DBC
     of the monitored messages only is the normal case); `strict` refuses them instead. Bad input
-    raises InputError naming file and place."""
+    raises InputError naming file and place. Any log may come compressed (.gz, .bz2, .xz); a CAN
+    log of several channels needs `channel`."""
     path = Path(path)
     required = list(system.signals) if require is None else list(require)
     for name in required:
         if name not in system.signals:
             raise InputError(system.path, f"unknown signal {name!r}", "signals")
-    if path.suffix.lower() == ".csv":
+    if log_suffix(path) == ".csv":
         return _read_csv(path, system, required)
     if is_can_log(path):
-        frames = read_frames(path)
+        frames = read_frames(path, channel)
         return frames_to_samples(frames, system, path, required, strict)
     raise InputError(path, f"unknown log format {path.suffix or '(no suffix)'!r}: use .csv or a CAN log "
                            "(.log, .asc, .blf, .trc, .mf4)")
@@ -129,7 +130,7 @@ def _read_csv(path: Path, system: SystemDescription, required: list[str]) -> Sam
 
 def _check_field_counts(path: Path, expected: int, first_line: int) -> None:
     """pandas pads a row with too few fields silently; a truncated file must not pass."""
-    with open(path, newline="", encoding="utf-8", errors="replace") as fh:
+    with open_text(path) as fh:
         for line_no, row in enumerate(csv.reader(fh), start=1):
             if line_no >= first_line and row and len(row) != expected:
                 raise InputError(path, f"row has {len(row)} fields where the header has {expected} "
@@ -231,21 +232,28 @@ def frames_to_samples(frames: pd.DataFrame, system: SystemDescription, source: s
                                  f"than the {GAP_SAMPLES} missing samples a log may have: two recordings in one "
                                  "file? Split it there", place)
     t0 = float(anchor_t[0])
-    k_all = np.floor((frames["t"].to_numpy() - t0) / period + GUARD).astype(np.int64)
+    period_us = int(round(period * 1e6))
+    starts, ends, has_anchor = windows(to_us(anchor_t), period_us)
+    _check_missing(source, has_anchor, t0, period, anchor)
+    t_us = to_us(frames["t"].to_numpy())
+    k_all = np.searchsorted(starts, t_us, side="right").astype(np.int64) - 1
+    k_all[t_us >= ends[-1]] = len(starts)  # after the last window
+    k_all[t_us < to_us(anchor_t[:1])[0]] = -1  # before the first anchor frame: the ECU cannot place them yet
     frames["k"] = k_all
-    n_samples = int(np.floor((anchor_t[-1] - t0) / period + GUARD)) + 1
-    _check_anchor_grid(source, anchor_t, t0, period, n_samples, anchor)
-
+    n_samples = len(starts)
     samples = pd.DataFrame(index=pd.RangeIndex(n_samples, name="k"))
     samples["t"] = np.round(samples.index.to_numpy() * period, 9)
     in_range = (k_all >= 0) & (k_all < n_samples)
+    lost = {}
     for name in system.signals:
         sig_rows = frames[in_range & (keys == codec.signal_key(name))]
         if sig_rows.empty:
             continue
         groups = sig_rows.groupby("k")[name]
         latest = groups.first() if system.platform.ids_sample == "first" else groups.last()
-        samples[name] = latest.reindex(samples.index).ffill()
+        latest = latest.reindex(samples.index)
+        lost[name] = latest.isna().to_numpy()
+        samples[name] = latest.ffill()
     missing = [n for n in required if n not in samples]
     if missing:
         sig = system.signals[missing[0]]
@@ -256,7 +264,9 @@ def frames_to_samples(frames: pd.DataFrame, system: SystemDescription, source: s
     samples = samples.iloc[first_complete:]
     if samples[present].isna().any().any() or samples.empty:
         raise InputError(source, "no sample has a value for every signal")
-    return SampledLog(source, system, samples[["t"] + present], frames, t0, skipped, unknown_ids)
+    missing_frames = pd.DataFrame({n: lost[n] for n in present}, index=pd.RangeIndex(n_samples, name="k"))
+    return SampledLog(source, system, samples[["t"] + present], frames, t0, skipped, unknown_ids,
+                      missing_frames.iloc[first_complete:])
 
 
 def _check_order(source: Path, frames: pd.DataFrame, period: float) -> None:
@@ -272,20 +282,20 @@ def _check_order(source: Path, frames: pd.DataFrame, period: float) -> None:
                                  "a second recording in one file? Split it there", frames["place"].iloc[i])
 
 
-def _check_anchor_grid(source: Path, anchor_t: np.ndarray, t0: float, period: float, n: int, anchor: str) -> None:
-    """Every sample window holds an anchor frame close to its grid instant (extra, injected
-    anchor frames elsewhere in the window are allowed: they are what a masquerade looks like)."""
-    k = np.floor((anchor_t - t0) / period + GUARD).astype(np.int64)
-    deviation = np.abs(anchor_t - (t0 + k * period))
-    best = np.full(n, np.inf)
-    np.minimum.at(best, k, deviation)
-    if np.isinf(best).any():
-        gap = int(np.argmax(np.isinf(best)))
-        raise InputError(source, f"non-uniform sampling: no {anchor!r} frame near t = {t0 + gap * period:.6f} s "
-                                 f"(sample {gap}); the system's sample time is {period:g} s")
-    off = best > TOLERANCE * period
-    if off.any():
-        i = int(np.argmax(off))
-        raise InputError(source, f"non-uniform sampling: the {anchor!r} frame of sample {i} is "
-                                 f"{best[i] * 1e3:.1f} ms off the {period:g} s grid at t = {t0 + i * period:.6f} s "
-                                 f"(tolerance {TOLERANCE:.0%} of a period)")
+def _check_missing(source: Path, has_anchor: np.ndarray, t0: float, period: float, anchor: str) -> None:
+    """Missing samples are what lost frames look like (the IDS coasts through them), but an anchor
+    missing from many of them is an anchor message of another period than the system's."""
+    run, longest, at = 0, 0, 0
+    for k, ok in enumerate(has_anchor.tolist()):
+        run = 0 if ok else run + 1
+        if run > longest:
+            longest, at = run, k
+    if longest > GAP_SAMPLES:
+        raise InputError(source, f"no {anchor!r} frame in {longest} sample windows in a row up to t = "
+                                 f"{t0 + at * period:.6f} s, more than the {GAP_SAMPLES} missing samples a log may "
+                                 "have: two recordings in one file? Split it there")
+    share = 1.0 - float(has_anchor.mean())
+    if share > MAX_MISSING_SHARE:
+        raise InputError(source, f"non-uniform sampling: no {anchor!r} frame in {share:.0%} of the {period:g} s "
+                                 f"sample windows from t = {t0:.6f} s: is the system's sample time its message's "
+                                 "period?")

@@ -17,7 +17,7 @@ from .codegen import ReferenceIds, build_config
 from .codegen.scaling import as_decoded, encode
 from .codegen.reference import ROW_NONE, ROW_PENDING, ROW_UNKNOWN
 from .localize.table import reported_attack
-from .logs import GAP_SAMPLES, GUARD
+from .frameclock import GAP_SAMPLES, correction, guard_us
 from .system import SystemDescription
 
 
@@ -159,19 +159,22 @@ def _wrap(us: int) -> int:
 
 class FrameSampler:
     """Frames -> samples exactly as the generated ids_on_frame forms them, in its uint32
-    microseconds: the first anchor frame opens period 0 (its window starts GUARD periods before);
-    each signal keeps the last (or first) value of a period; a signal without a frame holds its
-    value, the anchor's is missing (the IDS coasts); a period closes when a frame of a later one
-    arrives. A frame up to a period late is ignored; an anchor frame after a clock jump back or
-    forward beyond GAP_SAMPLES periods restarts the IDS there (another frame is ignored), and more
-    than GAP_SAMPLES samples in a row without an anchor frame restart it at the next anchor frame. Frames of no DBC message (unknown id, frame format, length)
-    are counted by reason and skipped. Work per frame is at most GAP_SAMPLES + 2 samples."""
+    microseconds, on the frame clock (toolchain.frameclock): the first anchor frame opens period
+    0, and each window's phase follows the anchor's clock; each signal keeps the last (or first)
+    value of a period; a signal without a frame in a period is missing there (a lost frame is a
+    missing value, not a stale one: the loops that read it coast, and a period without an anchor
+    frame is a missing sample); a period closes when a frame of a later one arrives. A frame up to a period late is
+    ignored; an anchor frame after a clock jump back or forward beyond GAP_SAMPLES periods
+    restarts the IDS there (another frame is ignored), and more than GAP_SAMPLES samples in a row
+    without an anchor frame restart it at the next anchor frame. Frames of no DBC message
+    (unknown id, frame format, length) are counted by reason and skipped. Work per frame is at
+    most GAP_SAMPLES + 2 samples."""
 
     def __init__(self, system: SystemDescription):
         self.system = system
         self.codec = SignalCodec(system)
         self.period_us = int(round(system.sample_time * 1e6))
-        self.guard_us = int(round(GUARD * self.period_us))
+        self.guard_us = guard_us(self.period_us)
         self.gap_us = (GAP_SAMPLES + 2) * self.period_us
         self.anchor = system.roles.sample_anchor
         self.last = system.platform.ids_sample == "last"
@@ -187,6 +190,8 @@ class FrameSampler:
         self.held: dict[str, float] = {}
         self.frames_in_period: dict[str, int] = {}
         self.start_us: int | None = None
+        self.length_us = self.period_us  # this window's: a period plus the phase correction
+        self.best_dev: int | None = None  # the anchor frame nearest the expected instant, its deviation
         self.missing_run = 0
         self._restart_next = self.restarts > 0
 
@@ -221,19 +226,24 @@ class FrameSampler:
                 out += self._close()
                 self._restart()
             else:
-                while since >= self.period_us:
+                while since >= self.length_us:
                     out += self._close()
-                    since -= self.period_us
                     if self.missing_run > GAP_SAMPLES:
                         self._restart()
                         break
+                    since = _wrap(t_us - self.start_us)  # windows are contiguous: still >= 0
         if self.start_us is None:
             if self.anchor not in values:
                 return out + self._ignore("before the first sample")
             self.start_us = _wrap(t_us - self.guard_us)
             if self.t0 is None:
                 self.t0 = t
-            self._start_t = t - self.period * self.system.sample_time
+            self._sample_t = t  # the current sample's instant in log time (follows the anchor's clock)
+        if self.anchor in values:
+            dev = _wrap(t_us - self.start_us - self.guard_us)
+            dev = dev - 0x100000000 if dev >= 0x80000000 else dev
+            if self.best_dev is None or abs(dev) < abs(self.best_dev):
+                self.best_dev = dev
         for name, v in values.items():
             if self.last or not self.frames_in_period.get(name):
                 self.held[name] = v
@@ -252,15 +262,18 @@ class FrameSampler:
         out = []
         no_anchor = not self.frames_in_period.get(self.anchor)
         if no_anchor:
-            self.held[self.anchor] = float("nan")
             self.missing_samples += 1
-        if all(n in self.held for n in self.names):
-            out.append(Sample(self.period, self._start_t + self.period * self.system.sample_time, dict(self.held),
-                              self._restart_next))
+        if all(n in self.held for n in self.names):  # every signal has had a frame
+            # a signal without a frame this period is missing (a lost frame): the loops that read it coast
+            values = {n: v if self.frames_in_period.get(n) else float("nan") for n, v in self.held.items()}
+            out.append(Sample(self.period, self._sample_t, values, self._restart_next))
             self._restart_next = False
         self.frames_in_period = {}
         self.period += 1
-        self.start_us = _wrap(self.start_us + self.period_us)
+        self.start_us = _wrap(self.start_us + self.length_us)
+        self._sample_t += self.length_us / 1e6
+        self.length_us = self.period_us + (correction(self.best_dev) if self.best_dev is not None else 0)
+        self.best_dev = None
         self.missing_run = self.missing_run + 1 if no_anchor else 0
         return out
 

@@ -24,6 +24,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--strict", action="store_true",
                    help="refuse a CAN log with frames whose id the DBC does not describe (default: skip and count them)")
     p.add_argument("--ignore-unknown-ids", action="store_true", help=argparse.SUPPRESS)  # the default now
+    p.add_argument("--channel", help="the system's bus in a CAN log of several channels (as the log names it)")
     p.add_argument("-o", "--output", metavar="FILE.csv", help="sampled signals (default: print a summary only)")
     p.add_argument("--frames", metavar="FILE.csv", help="also write the frame table (CAN logs)")
     p.set_defaults(run=run)
@@ -34,14 +35,14 @@ def run(args: argparse.Namespace) -> int:
         if target and Path(target).suffix.lower() != ".csv":
             raise InputError(target, "output must be a .csv file")
     system = load_system(args.system)
-    log = read_log(args.log, system, require=args.require, strict=args.strict)
+    log = read_log(args.log, system, require=args.require, strict=args.strict, channel=args.channel)
     with AtomicOutputs() as out:
         if args.output:
             out.write_bytes(args.output, samples_to_csv(log, system))
         if args.frames:
             if log.frames is None:
                 raise InputError(args.log, "a CSV log has no frames: --frames needs a CAN log")
-            table = log.frames.drop(columns=["place"]).assign(data=log.frames["data"].map(bytes.hex))
+            table = log.frames.drop(columns=["place", "channel"]).assign(data=log.frames["data"].map(bytes.hex))
             out.write_bytes(args.frames, table.to_csv(index=False, lineterminator="\n").encode())
     n = len(log.samples)
     print(f"{args.log}: {n} samples of {', '.join(log.signals)} at {system.sample_time:g} s"

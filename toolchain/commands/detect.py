@@ -32,7 +32,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                    "frame as ids_on_frame does; a CSV log is already sampled) and print each "
                                    "alarm: time, the residuals that exceeded their thresholds, the localized "
                                    "target and class. Exit status 0 whether or not it alarms.")
-    p.add_argument("log", help="CSV or CAN log (.log .asc .blf .trc .mf4)")
+    p.add_argument("log", help="CSV or CAN log (.log .asc .blf .trc .mf4, each optionally .gz .bz2 .xz)")
+    p.add_argument("--channel", help="the system's bus in a CAN log of several channels (as the log names it)")
     add_ids_arguments(p)
     p.set_defaults(run=run)
 
@@ -54,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     system, ids = runtime_of(args)
     sampler = None
     if is_can_log(args.log):
-        frames = read_frames(args.log)
+        frames = read_frames(args.log, args.channel)
         sampler = FrameSampler(system)
         keys = frame_keys(frames)
         known = {sampler.codec.signal_key(n) for n in system.signals}

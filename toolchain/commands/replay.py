@@ -15,7 +15,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                        description="Send a log's frames with their recorded timing (scaled by --speed; 0 sends "
                                    "them back to back). Each frame carries its log time as timestamp, which a "
                                    "virtual bus preserves.")
-    p.add_argument("log", help="CAN log (.log .asc .blf .trc .mf4)")
+    p.add_argument("log", help="CAN log (.log .asc .blf .trc .mf4, each optionally .gz .bz2 .xz)")
+    p.add_argument("--log-channel", help="the channel to play from a log of several (as the log names it)")
     add_bus_arguments(p)
     p.add_argument("--speed", type=float, default=1.0, help="1 real time, 10 ten times faster, 0 as fast as possible")
     p.set_defaults(run=run)
@@ -24,7 +25,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace, stop=None) -> int:
     if args.speed < 0:
         raise InputError("--speed", f"must be 0 or positive, got {args.speed}")
-    frames = read_frames(args.log)
+    frames = read_frames(args.log, args.log_channel)
     options = {"preserve_timestamps": True} if args.interface == "virtual" else {}
     bus = open_bus(args.interface, args.channel, args.bitrate, **options)
     try:

@@ -37,7 +37,8 @@ import pandas as pd
 from scipy.signal import lfilter
 
 from ..can_codec import SignalCodec
-from ..logs import GUARD, SampledLog
+from ..frameclock import windows
+from ..logs import SampledLog
 from ..system import SystemDescription
 from .bus import frame_bits
 from .plant import MotorParameters, _phi1, modal_form
@@ -474,17 +475,18 @@ class BatchTestbed:
         per_signal = {}
         for name, (mask, end, decoded) in frames.items():
             keep = mask[:, r]
-            per_signal[name] = (end[keep, r] / 1e6, decoded[keep, r])
-        anchor_t = per_signal[system.roles.sample_anchor][0]
-        t0 = float(anchor_t[0])
-        n_samples = int(np.floor((anchor_t[-1] - t0) / period + GUARD)) + 1
+            per_signal[name] = (np.asarray(end[keep, r], dtype=np.int64), decoded[keep, r])
+        anchor_us = per_signal[system.roles.sample_anchor][0]
+        t0 = float(anchor_us[0]) / 1e6
+        starts, ends, _ = windows(anchor_us, int(round(period * 1e6)))  # the frame clock, as the reader's
+        n_samples = len(starts)
         columns = {}
         for name in system.signals:
             if name not in per_signal:
                 continue
-            t, v = per_signal[name]
-            k = np.floor((t - t0) / period + GUARD).astype(np.int64)
-            keep = (k >= 0) & (k < n_samples)
+            t_us, v = per_signal[name]
+            k = np.searchsorted(starts, t_us, side="right").astype(np.int64) - 1
+            keep = (k >= 0) & (t_us < ends[-1])
             k, v = k[keep], v[keep]
             if system.platform.ids_sample == "first":
                 pick = np.flatnonzero(np.diff(np.concatenate([[-1], k])))

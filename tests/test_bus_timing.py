@@ -1,0 +1,149 @@
+"""Real bus timing: the frame clock (toolchain.frameclock) on logs whose ECU clocks drift, whose
+frames jitter and get lost, and whose timestamps are epoch seconds. The generated ids_on_frame,
+FrameSampler and the batch reader form the same samples, sample for sample, and a nominal log
+stays quiet through all of it."""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+import pytest
+
+from tests.test_hostile import DC, GEN, PWM, SPEED, _nominal_frames, _python_outputs, hosts  # noqa: F401 (fixture)
+from toolchain.logs import read_log
+from toolchain.runtime import FrameSampler
+from toolchain.system import load_system
+
+CURRENT, SETPOINT = 0x130, 0x140
+PERIOD_US = 50_000
+
+
+def _retimed(frames, ppm: dict[int, float] | None = None, jitter: dict[int, float] | None = None,
+             loss: float = 0.0, offset_us: int = 0, seed: int = 0):
+    """Frames as ECUs with their own clocks send them: `ppm` per id (drift against the logger),
+    `jitter` per id (uniform, +- that fraction of a period per frame, so twice that between
+    frames), `loss` the share of frames lost, timestamps moved by `offset_us`; in arrival order."""
+    rng = random.Random(seed)
+    ppm, jitter = ppm or {}, jitter or {}
+    t0 = frames[0][2]
+    out = []
+    for key, data, t in frames:
+        if loss and rng.random() < loss:
+            continue
+        t = t0 + (t - t0) * (1.0 + ppm.get(key, 0.0) * 1e-6) + rng.uniform(-1, 1) * jitter.get(key, 0.0) * PERIOD_US
+        out.append((key, data, int(round(t)) + offset_us))
+    out.sort(key=lambda f: f[2])
+    return out
+
+
+ALL = (SPEED, PWM, CURRENT, SETPOINT)
+TIMING_CASES = {
+    "anchor jitter +-50 % between frames": lambda f: _retimed(f, jitter={SPEED: 0.25, CURRENT: 0.02, SETPOINT: 0.02}),
+    "every ECU +1000 ppm": lambda f: _retimed(f, ppm={k: 1000.0 for k in ALL}),
+    "every ECU -1000 ppm": lambda f: _retimed(f, ppm={k: -1000.0 for k in ALL}),
+    "sensor +1000 ppm, supervisor and current -1000 ppm": lambda f: _retimed(
+        f, ppm={SPEED: 1000.0, PWM: 1000.0, CURRENT: -1000.0, SETPOINT: -1000.0}),
+    "drift, jitter and epoch time": lambda f: _retimed(f, ppm={k: 700.0 for k in ALL}, jitter={SPEED: 0.2},
+                                                       offset_us=1_734_000_000 * 10 ** 6),
+    "2 % of frames lost": lambda f: _retimed(f, loss=0.02, seed=3),
+    "lost frames with drift and jitter": lambda f: _retimed(f, ppm={k: -800.0 for k in ALL}, jitter={SPEED: 0.15},
+                                                            loss=0.01, seed=5),
+}
+
+
+@pytest.mark.parametrize("numeric", ["float", "fixed"])
+@pytest.mark.parametrize("case", list(TIMING_CASES))
+def test_the_c_samples_real_bus_timing_as_python_does(case, numeric, hosts):  # noqa: F811
+    from tests import ids_c
+    frames = TIMING_CASES[case](_nominal_frames())
+    c = ids_c.run_host(hosts[numeric], ids_c.frame_records(frames), 4)
+    py, sampler = _python_outputs(frames, numeric)
+    assert np.array_equal(c.steps, [s for s, _ in py]), f"{case}: the samples differ"
+    stepped = [i for i in range(len(py)) if py[i][1] is not None and (i == 0 or py[i][0] != py[i - 1][0])]
+    for name, got, want in (("flags", c.flags, [py[i][1].flags for i in stepped]),
+                            ("status", c.status & 0x0F, [py[i][1].status for i in stepped])):
+        assert np.array_equal(np.asarray(got)[stepped], want), f"{case} {numeric}: {name} differ"
+    powers = np.array([py[i][1].power for i in stepped], np.float32 if numeric == "float" else np.int32)
+    assert (c.power[stepped].view(np.uint32) == powers.view(np.uint32)).all(), f"{case}: powers differ"
+    report = sampler.report()
+    assert report["restarts"] == 0, report
+    assert c.steps[-1] >= 395, "a sample per period, whatever the clocks"  # 20 s at 50 ms
+    if "lost" in case:
+        assert report["missing_samples"] > 0, report
+    elif "jitter" in case:  # the first frame sets the phase alone: an early frame next may miss its window
+        assert report["missing_samples"] <= 0.01 * c.steps[-1], report
+    else:
+        assert report["missing_samples"] == 0, report
+
+
+# Retiming a log moves its frames, not its values: ECUs that drift apart give a log whose values
+# keep the ideal clocks' causality under the new times (a setpoint that arrives before the sample
+# it was sent for, a current ahead of its PWM). That is what a replay or a delay attack looks
+# like, and the IDS rightly alarms: quiet is asserted where the clocks drift together.
+QUIET = [c for c in TIMING_CASES if "supervisor" not in c]
+# A lost input frame in a transient: the loops that read it coast on its held value; two in a
+# row during a PWM ramp leave the current and armature filters far enough off to alarm. The fix
+# is a prediction for a missing value (the controller replica's for its command).
+HELD_INPUT = pytest.mark.xfail(strict=True, reason="two lost PWM frames in a ramp: the filters coast on a held input")
+QUIET_LIMITS = {"2 % of frames lost": HELD_INPUT}
+
+
+@pytest.mark.parametrize("numeric", ["float", "fixed"])
+@pytest.mark.parametrize("case", [pytest.param(c, marks=QUIET_LIMITS[c]) if c in QUIET_LIMITS else c for c in QUIET])
+def test_a_nominal_log_stays_quiet_whatever_the_clocks(case, numeric):
+    frames = TIMING_CASES[case](_nominal_frames())
+    py, _ = _python_outputs(frames, numeric)
+    alarms = [o.sample for _, o in py if o is not None and o.flags & 0x0F]
+    assert not alarms, f"{case}: alarms at samples {sorted(set(alarms))[:5]}"
+
+
+def _write_candump(frames, path) -> None:
+    path.write_text("".join(f"({t / 1e6:.6f}) can0 {k:03X}#{d.hex().upper()}\n" for k, d, t in frames))
+
+
+@pytest.mark.parametrize("case", list(TIMING_CASES))
+def test_the_log_reader_forms_the_samplers_samples(case, tmp_path):
+    """decode / identify / calibrate read a log in one batch; detect and the ECU sample it frame
+    by frame: the same windows, the same values, the same missing samples."""
+    system = load_system("dc_motor")
+    frames = TIMING_CASES[case](_nominal_frames())
+    path = tmp_path / "timed.log"
+    _write_candump(frames, path)
+    log = read_log(path, system)
+    sampler = FrameSampler(system)
+    samples = [s for k, d, t in frames for s in sampler.on_frame(k, d, t / 1e6)] + sampler.flush()
+    names = list(system.signals)
+    ours = np.array([[s.values[n] for n in names] for s in samples])  # NaN: no frame of it in the window
+    table = log.samples[names].to_numpy(float)
+    marked = np.where(log.missing[names].to_numpy(), np.nan, table)  # the reader holds what it marks
+    n = len(table)
+    assert len(ours) in (n, n + 1), (len(ours), n)  # the sampler may close one window past the last anchor frame
+    assert np.array_equal(marked, ours[:n], equal_nan=True), f"{case}: the samples differ"
+    assert log.missing[system.roles.sample_anchor].sum() == sampler.report()["missing_samples"] - (len(ours) - n)
+
+
+def test_the_frame_clock_follows_a_drift_the_fixed_grid_could_not():
+    """1000 ppm for 20 s is 20 ms, 0.4 of a period: a grid fixed at the first frame loses the
+    anchor frames after 7 s; the frame clock keeps them at the windows' expected instants."""
+    from toolchain.frameclock import GUARD, windows
+    anchor = np.array([t for k, _, t in TIMING_CASES["every ECU +1000 ppm"](_nominal_frames()) if k == SPEED])
+    starts, ends, has = windows(anchor, PERIOD_US)
+    assert has.all() and len(starts) == len(anchor)
+    deviation = anchor - (starts + int(GUARD * PERIOD_US))
+    assert np.abs(deviation).max() < 0.03 * PERIOD_US, np.abs(deviation).max()
+    fixed = (anchor - anchor[0]) - PERIOD_US * np.round((anchor - anchor[0]) / PERIOD_US)
+    assert np.abs(fixed).max() > 0.35 * PERIOD_US  # what the ideal grid would have had to absorb
+
+
+@pytest.mark.parametrize("every", [2, 3])
+def test_an_anchor_of_another_period_is_refused(every, tmp_path):
+    """An anchor message sent every 2 or 3 periods is not a lossy log: refused, saying why."""
+    from toolchain.errors import InputError
+    frames = _nominal_frames()
+    speed = [f for f in frames if f[0] == SPEED]
+    kept = {f[2] for f in speed[::every]}
+    path = tmp_path / "slow.log"
+    _write_candump([f for f in frames if f[0] != SPEED or f[2] in kept], path)
+    with pytest.raises(InputError, match="sample windows|missing samples a log may have"):
+        read_log(path, load_system("dc_motor"))

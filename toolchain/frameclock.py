@@ -1,0 +1,72 @@
+"""The frame clock: how frames become samples, in one definition.
+
+The IDS samples on the anchor ECU's own clock, not on an ideal grid fixed at the first frame: a
+real ECU's clock drifts (up to +-1000 ppm against the logger and the other ECUs) and its frames
+jitter (queueing, arbitration). Sample k's window opens GUARD periods before its expected anchor
+frame and lasts a period plus a phase correction: the anchor frame of the window before, nearest
+its expected instant, deviated by `dev` microseconds, and the window after next starts
+`correction(dev)` = dev / 2^PLL_SHIFT (truncated toward zero) later. That is a first-order
+phase-locked loop, delayed one sample so that every window is known when it opens and windows
+never overlap or leave gaps: it follows a drift of d (a fraction of the period) with a lag of
+2^PLL_SHIFT d periods (0.016 periods at 1000 ppm) and averages the jitter over about 2^PLL_SHIFT
+frames.
+
+A window without an anchor frame is a missing sample (the IDS coasts through it); more than
+GAP_SAMPLES of them in a row restart the IDS at the next anchor frame. FrameSampler
+(toolchain.runtime) and the generated ids_on_frame run this frame by frame in uint32
+microseconds; `windows` runs it over a whole log for the batch reader and the testbed, with the
+same integers, so all three form the same samples.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Fraction of a period a sample's window opens before its expected anchor frame. Other ECUs'
+# frames may come that early (a setpoint sent ahead of its period) and the anchor's own jitter
+# up to it: +-25 % per frame, +-50 % between frames, with the loop's lag and noise to spare.
+GUARD = 0.35
+# Samples in a row without an anchor frame that the IDS coasts through (filters predicting,
+# nothing learned, no alarm); a longer gap, or a clock that jumps, restarts it at the next anchor
+# frame (filters afresh, warm-up again). A log reader refuses a longer gap: two recordings.
+GAP_SAMPLES = 2
+PLL_SHIFT = 4  # the phase correction is 1/16 of the anchor frame's deviation
+
+
+def correction(dev_us: int) -> int:
+    """dev / 2^PLL_SHIFT, truncated toward zero (as C's integer division)."""
+    return dev_us // (1 << PLL_SHIFT) if dev_us >= 0 else -((-dev_us) // (1 << PLL_SHIFT))
+
+
+def guard_us(period_us: int) -> int:
+    return int(round(GUARD * period_us))
+
+
+def windows(anchor_us: np.ndarray, period_us: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(start and end of each sample's window in microseconds, whether it holds an anchor frame),
+    for time-sorted anchor frame times in integer microseconds: the windows FrameSampler opens on
+    the same frames. The last window is the one holding the last anchor frame."""
+    a = np.asarray(anchor_us, dtype=np.int64).tolist()
+    if not a:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, bool)
+    guard = guard_us(period_us)
+    starts, has = [], []
+    start, length, i, n = a[0] - guard, period_us, 0, len(a)
+    while i < n:
+        end = start + length
+        best = None
+        while i < n and a[i] < end:
+            dev = a[i] - (start + guard)
+            if best is None or abs(dev) < abs(best):
+                best = dev
+            i += 1
+        starts.append(start)
+        has.append(best is not None)
+        start, length = end, period_us + (correction(best) if best is not None else 0)
+    starts = np.array(starts, np.int64)
+    return starts, np.append(starts[1:], start), np.array(has, bool)
+
+
+def to_us(t: np.ndarray) -> np.ndarray:
+    """Log times in seconds as the integer microseconds the frame clock counts (rounded)."""
+    return np.round(np.asarray(t, dtype=float) * 1e6).astype(np.int64)
