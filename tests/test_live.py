@@ -115,3 +115,46 @@ def test_bad_input_is_one_line_and_exit_2(logs, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 4 and all(e.startswith("idtool: error: ") for e in err), err
     assert "idtool localize" in err[1]
+
+
+def test_the_decode_cache_stays_bounded_under_a_flood_of_payloads():
+    """A flood of random payloads on a monitored id grew the cache without bound (365,644
+    entries, RSS 191 -> 318 MB in 90 s); it holds DECODE_CACHE_SIZE now."""
+    import random
+    from toolchain.can_codec import DECODE_CACHE_SIZE, SignalCodec
+    codec = SignalCodec(load_system("dc_motor"))
+    rng = random.Random(1)
+    key = codec.signal_key("speed")
+    for _ in range(3 * DECODE_CACHE_SIZE):
+        codec.decode(key, rng.randbytes(2))
+    assert len(codec._decode_cache) <= DECODE_CACHE_SIZE
+
+
+def test_a_closed_bus_ends_monitor_with_its_error_and_summary(logs, monkeypatch, capsys):
+    """CanOperationError used to escape with a traceback and no summary."""
+    import can
+    from toolchain.canlog import read_frames
+    from toolchain.commands import monitor as monitor_command
+
+    class ClosingBus(can.BusABC):
+        def __init__(self, frames):
+            super().__init__(channel="test")
+            self.frames = iter(frames)
+
+        def _recv_internal(self, timeout):
+            try:
+                t, key, data = next(self.frames)
+            except StopIteration:
+                raise can.CanOperationError("the bus went down") from None
+            return can.Message(timestamp=t, arbitration_id=key, data=data), False
+
+        def send(self, msg, timeout=None):
+            pass
+
+    table = read_frames(logs / "S8.log")
+    frames = list(zip(table["t"].tolist(), table["can_id"].tolist(), table["data"].tolist()))
+    monkeypatch.setattr(monitor_command, "open_bus", lambda *a, **k: ClosingBus(frames))
+    assert main(["monitor", "--interface", "virtual", "--channel", "x"]) == 1
+    out, err = capsys.readouterr()
+    assert err.strip() == "idtool: error: --interface virtual channel 'x': the bus failed: the bus went down"
+    assert "samples" in out.splitlines()[-1] and "Traceback" not in out + err
