@@ -82,15 +82,8 @@ def test_the_c_samples_real_bus_timing_as_python_does(case, numeric, hosts):  # 
 # it was sent for, a current ahead of its PWM). That is what a replay or a delay attack looks
 # like, and the IDS rightly alarms: quiet is asserted where the clocks drift together.
 QUIET = [c for c in TIMING_CASES if "supervisor" not in c]
-# A lost input frame in a transient: the loops that read it coast on its held value; two in a
-# row during a PWM ramp leave the current and armature filters far enough off to alarm. The fix
-# is a prediction for a missing value (the controller replica's for its command).
-HELD_INPUT = pytest.mark.xfail(strict=True, reason="two lost PWM frames in a ramp: the filters coast on a held input")
-QUIET_LIMITS = {"2 % of frames lost": HELD_INPUT}
-
-
 @pytest.mark.parametrize("numeric", ["float", "fixed"])
-@pytest.mark.parametrize("case", [pytest.param(c, marks=QUIET_LIMITS[c]) if c in QUIET_LIMITS else c for c in QUIET])
+@pytest.mark.parametrize("case", QUIET)
 def test_a_nominal_log_stays_quiet_whatever_the_clocks(case, numeric):
     frames = TIMING_CASES[case](_nominal_frames())
     py, _ = _python_outputs(frames, numeric)

@@ -320,9 +320,7 @@ static ids_power_t ids_speed_step(ids_loop_speed_t *ls, const ids_value_t *sv, i
         const ids_value_t t0 = ids_sat(IDS_TERM(r, IDS_SPEED_W_0_0));
         return IDS_SQUARE(t0);
     }
-}
-
-/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
+}/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
    update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
 static void ids_speed_coast(ids_loop_speed_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k)
 {
@@ -416,6 +414,21 @@ static ids_power_t ids_controller_step(ids_loop_controller_t *ls, const ids_valu
         return z;
     }
 }
+/* the command the controller sends now, as the replica predicts it (the time update and output
+   row of its step, limited to the command's range): a lost command frame's stand-in */
+static ids_value_t ids_controller_predict(const ids_loop_controller_t *ls, const ids_value_t *sv)
+{
+    int32_t x[1], pred;
+    ids_value_t e[1];
+    uint8_t j;
+    for (j = 0; j < 1; j++) x[j] = ls->x[j];
+    ids_controller_u(sv, e);
+    ids_controller_time_update(x, ls->v_prev);
+    pred = ids_padd(IDS_TERM(e[0], IDS_CONTROLLER_D_0), x[0]);
+    if (pred < IDS_CONTROLLER_LO) pred = IDS_CONTROLLER_LO;
+    else if (pred > IDS_CONTROLLER_HI) pred = IDS_CONTROLLER_HI;
+    return ids_sub((ids_value_t)pred, ids_neg(IDS_CONTROLLER_OFFSET));
+}
 
 /* a sample where a signal it reads is missing: the time update, nothing learned; the next time
    update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
@@ -455,9 +468,7 @@ static ids_power_t ids_current_step(ids_loop_current_t *ls, const ids_value_t *s
         ls->x[2] = ids_sat((int32_t)ls->x[2] + IDS_TERM(r, IDS_CURRENT_K_2));
     }
     return IDS_SQUARE(ids_sat(IDS_TERM(r, IDS_CURRENT_W_0_0)));
-}
-
-/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
+}/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
    update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
 static void ids_current_coast(ids_loop_current_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k)
 {
@@ -524,9 +535,7 @@ static ids_power_t ids_armature_step(ids_loop_armature_t *ls, const ids_value_t 
         const ids_value_t t0 = ids_sat(IDS_TERM(r, IDS_ARMATURE_W_0_0));
         return IDS_SQUARE(t0);
     }
-}
-
-/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
+}/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
    update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
 static void ids_armature_coast(ids_loop_armature_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k)
 {
@@ -608,7 +617,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
     ids_value_t v[IDS_SIGNALS], c = IDS_ZERO;
     ids_power_t power[IDS_LOOPS];
     uint8_t i, status, raw = 0, alarms = 0, flags, newest;
-    ids_signal_mask_t invalid;
+    ids_signal_mask_t invalid, predicted = 0;
     uint32_t n = s->n, k;
     ids_delay_entry_t *e;
     v[0] = in->setpoint;
@@ -616,6 +625,10 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
     v[2] = in->pwm;
     v[3] = in->current;
     status = ids_check(s, v, s->delay[s->delay_pos == 0 ? IDS_DEPTH : s->delay_pos - 1u].values, &invalid);
+    if ((invalid & IDS_CONTROLLER_MEASURED) && !(invalid & IDS_CONTROLLER_INPUTS)) { /* a lost command: the replica's prediction */
+        v[2] = ids_controller_predict(&s->controller, v);
+        predicted |= IDS_CONTROLLER_MEASURED;
+    }
     c = ids_context(s, v);
     if (c > IDS_SPEED_C0) raw |= (uint8_t)(1u << 0);
     newest = s->delay_pos;
@@ -625,6 +638,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
     e->c = c;
     e->status = status;
     e->invalid = invalid;
+    e->predicted = predicted;
     e->raw_loaded = raw;
     s->n = n + 1;
     for (i = 0; i < IDS_LOOPS; i++) power[i] = 0;
@@ -634,8 +648,9 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
         const uint32_t kl = n - 2u;
         ids_power_t z = 0, g = IDS_SPEED_G;
         uint8_t alarm;
-        if (el->invalid & IDS_SPEED_READS) ids_speed_coast(&s->speed, el->values, el->c, kl); /* a signal it reads is missing */
-        else z = ids_speed_step(&s->speed, el->values, el->c, kl, ids_ahead(s, newest, 2, 1u), 2, !(el->status & IDS_STATUS_JUMP));
+        if ((el->invalid & ~el->predicted & IDS_SPEED_READS) || (el->invalid & IDS_SPEED_MEASURED))
+            ids_speed_coast(&s->speed, el->values, el->c, kl); /* a signal it reads is missing */
+        else z = ids_speed_step(&s->speed, el->values, el->c, kl, ids_ahead(s, newest, 2, 1u), 2, !(el->status & IDS_STATUS_JUMP) && !(el->invalid & IDS_SPEED_READS));
         power[0] = z;
         alarm = z > g;
         if (s->speed.since_saturated <= IDS_SPEED_GUARD) alarm = 0; /* a saturated input under load */
@@ -645,9 +660,10 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
             ids_loop_speed_t *lc = &s->speed_confirm;
             const uint32_t kc = n - IDS_SPEED_CONFIRM_LEAD;
             ids_power_t zc = 0, gc = IDS_SPEED_G;
-            if (ec->invalid & IDS_SPEED_READS) ids_speed_coast(lc, ec->values, ec->c, kc);
+            if ((ec->invalid & ~ec->predicted & IDS_SPEED_READS) || (ec->invalid & IDS_SPEED_MEASURED))
+                ids_speed_coast(lc, ec->values, ec->c, kc);
             else zc = ids_speed_step(lc, ec->values, ec->c, kc, ids_ahead(s, newest, IDS_SPEED_CONFIRM_LEAD, 1u),
-                                        IDS_SPEED_CONFIRM_LEAD, !(ec->status & IDS_STATUS_JUMP));
+                                        IDS_SPEED_CONFIRM_LEAD, !(ec->status & IDS_STATUS_JUMP) && !(ec->invalid & IDS_SPEED_READS));
             if (zc > gc && IDS_DEFERRED(lc) && lc->since_saturated > IDS_SPEED_GUARD) alarm = 1;
         }
         if (alarm) alarms |= (uint8_t)(1u << 0);
@@ -657,8 +673,9 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
         const uint32_t kl = n;
         ids_power_t z = 0, g = IDS_CONTROLLER_G;
         uint8_t alarm;
-        if (el->invalid & IDS_CONTROLLER_READS) ids_controller_coast(&s->controller, el->values, el->c, kl); /* a signal it reads is missing */
-        else z = ids_controller_step(&s->controller, el->values, !(el->status & IDS_STATUS_JUMP));
+        if ((el->invalid & ~el->predicted & IDS_CONTROLLER_READS) || (el->invalid & IDS_CONTROLLER_MEASURED))
+            ids_controller_coast(&s->controller, el->values, el->c, kl); /* a signal it reads is missing */
+        else z = ids_controller_step(&s->controller, el->values, !(el->status & IDS_STATUS_JUMP) && !(el->invalid & IDS_CONTROLLER_READS));
         (void)kl;
         power[1] = z;
         alarm = z > g;
@@ -669,8 +686,9 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
         const uint32_t kl = n;
         ids_power_t z = 0, g = IDS_CURRENT_G;
         uint8_t alarm;
-        if (el->invalid & IDS_CURRENT_READS) ids_current_coast(&s->current, el->values, el->c, kl); /* a signal it reads is missing */
-        else z = ids_current_step(&s->current, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP));
+        if ((el->invalid & ~el->predicted & IDS_CURRENT_READS) || (el->invalid & IDS_CURRENT_MEASURED))
+            ids_current_coast(&s->current, el->values, el->c, kl); /* a signal it reads is missing */
+        else z = ids_current_step(&s->current, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP) && !(el->invalid & IDS_CURRENT_READS));
         g = ids_padd(IDS_WMULC(ids_max(el->c, IDS_CURRENT_C0_THR), IDS_CURRENT_A_THR), IDS_CURRENT_G);
         power[2] = z;
         alarm = z > g;
@@ -681,8 +699,9 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
         const uint32_t kl = n;
         ids_power_t z = 0, g = IDS_ARMATURE_G;
         uint8_t alarm;
-        if (el->invalid & IDS_ARMATURE_READS) ids_armature_coast(&s->armature, el->values, el->c, kl); /* a signal it reads is missing */
-        else z = ids_armature_step(&s->armature, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP));
+        if ((el->invalid & ~el->predicted & IDS_ARMATURE_READS) || (el->invalid & IDS_ARMATURE_MEASURED))
+            ids_armature_coast(&s->armature, el->values, el->c, kl); /* a signal it reads is missing */
+        else z = ids_armature_step(&s->armature, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP) && !(el->invalid & IDS_ARMATURE_READS));
         power[3] = z;
         alarm = z > g;
         if (alarm) alarms |= (uint8_t)(1u << 3);

@@ -92,6 +92,7 @@ typedef struct {
     ids_value_t c;
     uint8_t status;
     ids_signal_mask_t invalid; /* bit i: signal i was missing or out of range (it holds its last valid value) */
+    ids_signal_mask_t predicted; /* ... and of those, the commands the controller replica predicted */
     uint8_t raw_loaded; /* bit i: context above loop i's c0 */
 } ids_delay_entry_t;
 

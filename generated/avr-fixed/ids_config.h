@@ -115,7 +115,8 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_SPEED_K_1_S 0
 #define IDS_SPEED_OFFSET ((int16_t)1)
 #define IDS_SPEED_G ((int32_t)1568154L)
-#define IDS_SPEED_READS 0xEUL /* the signals its filter reads: one missing, and it coasts */
+#define IDS_SPEED_READS 0xEUL /* the signals its filter reads: one missing (and not predicted), and it coasts */
+#define IDS_SPEED_MEASURED 0x2UL /* its outputs */
 #define IDS_SPEED_INTERCEPT ((int16_t)16407)
 #define IDS_SPEED_SLOPE_K -1
 #define IDS_SPEED_SLOPE_M -9620
@@ -171,7 +172,9 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_CONTROLLER_K_0_S 2
 #define IDS_CONTROLLER_OFFSET ((int16_t)0)
 #define IDS_CONTROLLER_G ((int32_t)1568154L)
-#define IDS_CONTROLLER_READS 0x7UL /* the signals its filter reads: one missing, and it coasts */
+#define IDS_CONTROLLER_READS 0x7UL /* the signals its filter reads: one missing (and not predicted), and it coasts */
+#define IDS_CONTROLLER_MEASURED 0x4UL /* its outputs */
+#define IDS_CONTROLLER_INPUTS 0x3UL /* its inputs: all there, and it predicts a lost command */
 #define IDS_CONTROLLER_SLOPE_K 0
 #define IDS_CONTROLLER_SLOPE_M 0
 #define IDS_CONTROLLER_SLOPE_S 0
@@ -246,7 +249,8 @@ static const IDS_FLASH ids_coef_t ids_controller_sched_w[IDS_CONTROLLER_RESYNC] 
 #define IDS_CURRENT_K_2_S 4
 #define IDS_CURRENT_OFFSET ((int16_t)5)
 #define IDS_CURRENT_G ((int32_t)-7310647L)
-#define IDS_CURRENT_READS 0xCUL /* the signals its filter reads: one missing, and it coasts */
+#define IDS_CURRENT_READS 0xCUL /* the signals its filter reads: one missing (and not predicted), and it coasts */
+#define IDS_CURRENT_MEASURED 0x8UL /* its outputs */
 #define IDS_CURRENT_C0_THR ((int16_t)303)
 #define IDS_CURRENT_A_THR_WM 29366
 #define IDS_CURRENT_A_THR_WS 0
@@ -307,7 +311,8 @@ static const IDS_FLASH ids_coef_t ids_controller_sched_w[IDS_CONTROLLER_RESYNC] 
 #define IDS_ARMATURE_K_1_S 6
 #define IDS_ARMATURE_OFFSET ((int16_t)6)
 #define IDS_ARMATURE_G ((int32_t)1568154L)
-#define IDS_ARMATURE_READS 0xEUL /* the signals its filter reads: one missing, and it coasts */
+#define IDS_ARMATURE_READS 0xEUL /* the signals its filter reads: one missing (and not predicted), and it coasts */
+#define IDS_ARMATURE_MEASURED 0x8UL /* its outputs */
 #define IDS_ARMATURE_SLOPE_K 0
 #define IDS_ARMATURE_SLOPE_M 0
 #define IDS_ARMATURE_SLOPE_S 0

@@ -76,7 +76,8 @@
 #define IDS_SPEED_K_1 2.3878152e-07f
 #define IDS_SPEED_OFFSET 0.008887594f
 #define IDS_SPEED_G 23.928127f
-#define IDS_SPEED_READS 0xEUL /* the signals its filter reads: one missing, and it coasts */
+#define IDS_SPEED_READS 0xEUL /* the signals its filter reads: one missing (and not predicted), and it coasts */
+#define IDS_SPEED_MEASURED 0x2UL /* its outputs */
 #define IDS_SPEED_INTERCEPT 1.0013877f
 #define IDS_SPEED_SLOPE -0.28669775f
 #define IDS_SPEED_SCALE_SHIFT 14
@@ -108,7 +109,9 @@
 #define IDS_CONTROLLER_K_0 0.104605556f
 #define IDS_CONTROLLER_OFFSET 0.0f
 #define IDS_CONTROLLER_G 23.928127f
-#define IDS_CONTROLLER_READS 0x7UL /* the signals its filter reads: one missing, and it coasts */
+#define IDS_CONTROLLER_READS 0x7UL /* the signals its filter reads: one missing (and not predicted), and it coasts */
+#define IDS_CONTROLLER_MEASURED 0x4UL /* its outputs */
+#define IDS_CONTROLLER_INPUTS 0x3UL /* its inputs: all there, and it predicts a lost command */
 #define IDS_CONTROLLER_SLOPE 0.0f
 #define IDS_CONTROLLER_SIGMA_INV 18.22972f
 #define IDS_CONTROLLER_LO 0.0f
@@ -160,7 +163,8 @@ static const IDS_FLASH float ids_controller_sched_w[IDS_CONTROLLER_RESYNC] = {
 #define IDS_CURRENT_K_2 0.0006646555f
 #define IDS_CURRENT_OFFSET 0.0011931875f
 #define IDS_CURRENT_G -111.55162f
-#define IDS_CURRENT_READS 0xCUL /* the signals its filter reads: one missing, and it coasts */
+#define IDS_CURRENT_READS 0xCUL /* the signals its filter reads: one missing (and not predicted), and it coasts */
+#define IDS_CURRENT_MEASURED 0x8UL /* its outputs */
 #define IDS_CURRENT_C0_THR 0.07394935f
 #define IDS_CURRENT_A_THR 1835.3716f
 #define IDS_CURRENT_SLOPE 0.0f
@@ -188,7 +192,8 @@ static const IDS_FLASH float ids_controller_sched_w[IDS_CONTROLLER_RESYNC] = {
 #define IDS_ARMATURE_K_1 -0.0016751036f
 #define IDS_ARMATURE_OFFSET 0.0014296399f
 #define IDS_ARMATURE_G 23.928127f
-#define IDS_ARMATURE_READS 0xEUL /* the signals its filter reads: one missing, and it coasts */
+#define IDS_ARMATURE_READS 0xEUL /* the signals its filter reads: one missing (and not predicted), and it coasts */
+#define IDS_ARMATURE_MEASURED 0x8UL /* its outputs */
 #define IDS_ARMATURE_SLOPE 0.0f
 #define IDS_ARMATURE_MW_0 0.50601125f
 #define IDS_ARMATURE_MW_1 0.8625269f

@@ -204,6 +204,17 @@ class IdsConfig:
             read |= {self.context.signal, self.context.input}
         return sum(1 << i for i in read)
 
+    def signals_measured(self, lp: Loop) -> int:
+        """Bit i set: signal i is one of the loop's outputs (what its residual compares). A loop
+        whose output is missing coasts; one whose input is missing but predicted steps on the
+        prediction and learns nothing."""
+        return sum(1 << i for i in set(lp.outputs))
+
+    def predicts(self, lp: Loop) -> bool:
+        """Whether the loop stands in for its output when that is missing: the controller
+        replica, whose command is the plant loops' input (a lost command frame)."""
+        return lp.kind == "saturating"
+
     @property
     def depth(self) -> int:
         """Samples the delay line holds before the newest: the longest decision latency."""

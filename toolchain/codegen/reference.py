@@ -103,6 +103,7 @@ class ReferenceIds:
         self.hi = [v(s.maximum) for s in cfg.signals]
         self.jump = [v(s.jump_limit) if np.isfinite(s.jump_limit) else None for s in cfg.signals]
         self.reads = [cfg.signals_read(lp) for lp in cfg.loops]
+        self.measured = [cfg.signals_measured(lp) for lp in cfg.loops]
 
     def _new_state(self, lp: Loop) -> _LoopState:
         z = self.a.zero
@@ -182,6 +183,28 @@ class ReferenceIds:
         self.have_valid = self.have_valid or not invalid
         return s, status, invalid
 
+    def _predict_missing(self, s: list, invalid: int) -> int:
+        """A missing command whose controller's inputs are there: the replica's prediction
+        stands in for it (bit i of the result: signal i predicted), and is its last valid value."""
+        predicted = 0
+        for lp, st in zip(self.cfg.loops, self.loops):
+            bit = 1 << lp.output
+            inputs = sum(1 << j for j in lp.inputs)
+            if self.cfg.predicts(lp) and invalid & bit and not invalid & inputs:
+                s[lp.output] = self.last_valid[lp.output] = self._replica_prediction(lp, st, s)
+                predicted |= bit
+        return predicted
+
+    def _replica_prediction(self, lp: Loop, st: _LoopState, s: list):
+        """The command the controller sends now, as its replica predicts it: the time update and
+        the output row of _saturating, limited to the command's range."""
+        a, w = self.a, self._state_width(lp)
+        x = self._matvec(lp.A, st.x, lp.B, st.v_prev, w)
+        pred = self._row(self._terms(lp.D[0], self._u(lp, s)), self._terms(lp.C[0], x), width=w)
+        lo, hi = a.value(lp.lo), a.value(lp.hi)
+        pred = lo if pred < lo else hi if pred > hi else pred
+        return a.sub(pred, a.neg(a.value(lp.offset[0])))
+
     # -- 2. context ----------------------------------------------------------------------
     def _context(self, s: list):
         ctx, a = self.cfg.context, self.a
@@ -197,9 +220,10 @@ class ReferenceIds:
         a = self.a
         values = [F(v) for v in values] if a.name == "float" else [int(v) for v in values]
         s, status, invalid = self._check(values)
+        predicted = self._predict_missing(s, invalid)
         c = self._context(s)
         raw = tuple(bool(c > a.value(lp.c0)) for lp in self.cfg.loops)
-        self.delay.append((s, status, c, raw, invalid))
+        self.delay.append((s, status, c, raw, invalid, predicted))
         if len(self.delay) > self.cfg.depth + 1:
             self.delay.pop(0)
         n, lead = self.n, self.cfg.lead
@@ -222,7 +246,7 @@ class ReferenceIds:
         if n < lead:
             return Output(0, ROW_NONE, [a.zero] * len(self.cfg.loops), 0, STATUS_FILLING)
         k = n - lead
-        s, status, c, _, _ = self.delay[-1 - lead]
+        s, status, c = self.delay[-1 - lead][:3]
         flags = sum(1 << i for i, alarm in enumerate(alarms) if alarm and k >= self.cfg.warmup)
         if self.cfg.context is not None and c > a.value(self.cfg.context_band):
             flags |= 1 << len(self.cfg.loops)
@@ -236,10 +260,10 @@ class ReferenceIds:
         `lead` samples before the newest (its load context decided with c up to k + lead)."""
         a = self.a
         ahead = self.delay[-1 - lead:]
-        s, status, c, _, invalid = ahead[0]
+        s, status, c, _, invalid, predicted = ahead[0]
         missing = invalid & self.reads[i]
         learn = not missing and not status & STATUS_JUMP  # a missing or implausible sample updates no state
-        if missing:
+        if missing & ~predicted or invalid & self.measured[i]:
             z = self._coast(lp, st, s, c)
         elif lp.kind == "saturating":
             z = self._saturating(lp, st, s, learn)

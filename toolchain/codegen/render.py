@@ -231,8 +231,8 @@ def _signal_context(s, e: Emitter) -> dict:
     return d
 
 
-def _loop_context(lp, e: Emitter, reads: int) -> dict:
-    d = dict(vars(lp), reads=reads, n=lp.n, m=lp.m, p=lp.p, output=lp.output, NAME=lp.name.upper(), n_u=1 if lp.error_input else len(lp.inputs))
+def _loop_context(lp, e: Emitter, reads: int, measured: int, predicts: bool) -> dict:
+    d = dict(vars(lp), reads=reads, measured=measured, predicts=predicts, input_mask=sum(1 << i for i in set(lp.inputs)), n=lp.n, m=lp.m, p=lp.p, output=lp.output, NAME=lp.name.upper(), n_u=1 if lp.error_input else len(lp.inputs))
     wide = e.fixed and lp.state_width != e.width  # an int32 state in an int16 build (a controller replica)
     d.update(wide=wide, x_type="int32_t" if wide else "ids_value_t", x_term="IDS_TERM32" if wide else "IDS_TERM")
     N = f"IDS_{lp.name.upper()}"
@@ -294,7 +294,8 @@ def template_context(cfg: IdsConfig, target: str, numeric: str = "float") -> dic
                          f"system {cfg.system!r} from: {inputs}. Do not edit."),
         api_version=API_VERSION, numeric=numeric, fixed=e.fixed, width=cfg.width, acc_type=e.acc_type,
         signals=[_signal_context(s, e) for s in cfg.signals],
-        loops=[_loop_context(lp, e, cfg.signals_read(lp)) for lp in cfg.loops], context=ctx,
+        loops=[_loop_context(lp, e, cfg.signals_read(lp), cfg.signals_measured(lp), cfg.predicts(lp))
+               for lp in cfg.loops], context=ctx,
         signal_mask_type=_unsigned_for_bits(len(cfg.signals), "signals"),
         row_type="int8_t" if len(cfg.rows) <= 127 else "int16_t",  # schema.MAX_ROWS bounds it
         flag_names=cfg.flag_names,

@@ -171,9 +171,7 @@ static ids_power_t ids_lateral_step(ids_loop_lateral_t *ls, const ids_value_t *s
         const ids_value_t t1 = ids_sat(IDS_TERM(r[1], IDS_LATERAL_W_1_1));
         return ids_padd(IDS_SQUARE(t0), IDS_SQUARE(t1));
     }
-}
-
-/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
+}/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
    update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
 static void ids_lateral_coast(ids_loop_lateral_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k)
 {
@@ -234,9 +232,7 @@ static ids_power_t ids_controller_step(ids_loop_controller_t *ls, const ids_valu
         const ids_value_t t0 = ids_sat(IDS_TERM(r, IDS_CONTROLLER_W_0_0));
         return IDS_SQUARE(t0);
     }
-}
-
-/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
+}/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
    update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
 static void ids_controller_coast(ids_loop_controller_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k)
 {
@@ -296,9 +292,7 @@ static ids_power_t ids_torque_step(ids_loop_torque_t *ls, const ids_value_t *sv,
         const ids_value_t t0 = ids_sat(IDS_TERM(r, IDS_TORQUE_W_0_0));
         return IDS_SQUARE(t0);
     }
-}
-
-/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
+}/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
    update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
 static void ids_torque_coast(ids_loop_torque_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k)
 {
@@ -370,7 +364,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
     ids_value_t v[IDS_SIGNALS], c = IDS_ZERO;
     ids_power_t power[IDS_LOOPS];
     uint8_t i, status, raw = 0, alarms = 0, flags, newest;
-    ids_signal_mask_t invalid;
+    ids_signal_mask_t invalid, predicted = 0;
     uint32_t n = s->n, k;
     ids_delay_entry_t *e;
     v[0] = in->lane_offset;
@@ -387,6 +381,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
     e->c = c;
     e->status = status;
     e->invalid = invalid;
+    e->predicted = predicted;
     e->raw_loaded = raw;
     s->n = n + 1;
     for (i = 0; i < IDS_LOOPS; i++) power[i] = 0;
@@ -396,8 +391,9 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
         const uint32_t kl = n;
         ids_power_t z = 0, g = IDS_LATERAL_G;
         uint8_t alarm;
-        if (el->invalid & IDS_LATERAL_READS) ids_lateral_coast(&s->lateral, el->values, el->c, kl); /* a signal it reads is missing */
-        else z = ids_lateral_step(&s->lateral, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP));
+        if ((el->invalid & ~el->predicted & IDS_LATERAL_READS) || (el->invalid & IDS_LATERAL_MEASURED))
+            ids_lateral_coast(&s->lateral, el->values, el->c, kl); /* a signal it reads is missing */
+        else z = ids_lateral_step(&s->lateral, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP) && !(el->invalid & IDS_LATERAL_READS));
         power[0] = z;
         alarm = z > g;
         if (alarm) alarms |= (uint8_t)(1u << 0);
@@ -407,8 +403,9 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
         const uint32_t kl = n;
         ids_power_t z = 0, g = IDS_CONTROLLER_G;
         uint8_t alarm;
-        if (el->invalid & IDS_CONTROLLER_READS) ids_controller_coast(&s->controller, el->values, el->c, kl); /* a signal it reads is missing */
-        else z = ids_controller_step(&s->controller, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP));
+        if ((el->invalid & ~el->predicted & IDS_CONTROLLER_READS) || (el->invalid & IDS_CONTROLLER_MEASURED))
+            ids_controller_coast(&s->controller, el->values, el->c, kl); /* a signal it reads is missing */
+        else z = ids_controller_step(&s->controller, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP) && !(el->invalid & IDS_CONTROLLER_READS));
         power[1] = z;
         alarm = z > g;
         if (alarm) alarms |= (uint8_t)(1u << 1);
@@ -418,8 +415,9 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
         const uint32_t kl = n;
         ids_power_t z = 0, g = IDS_TORQUE_G;
         uint8_t alarm;
-        if (el->invalid & IDS_TORQUE_READS) ids_torque_coast(&s->torque, el->values, el->c, kl); /* a signal it reads is missing */
-        else z = ids_torque_step(&s->torque, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP));
+        if ((el->invalid & ~el->predicted & IDS_TORQUE_READS) || (el->invalid & IDS_TORQUE_MEASURED))
+            ids_torque_coast(&s->torque, el->values, el->c, kl); /* a signal it reads is missing */
+        else z = ids_torque_step(&s->torque, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP) && !(el->invalid & IDS_TORQUE_READS));
         g = ids_padd(IDS_WMULC(ids_max(el->c, IDS_TORQUE_C0_THR), IDS_TORQUE_A_THR), IDS_TORQUE_G);
         power[2] = z;
         alarm = z > g;

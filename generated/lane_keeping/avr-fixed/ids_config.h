@@ -262,7 +262,8 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_LATERAL_OFFSET_0 ((int32_t)0L)
 #define IDS_LATERAL_OFFSET_1 ((int32_t)0L)
 #define IDS_LATERAL_G ((int32_t)1810827L)
-#define IDS_LATERAL_READS 0xEUL /* the signals its filter reads: one missing, and it coasts */
+#define IDS_LATERAL_READS 0xEUL /* the signals its filter reads: one missing (and not predicted), and it coasts */
+#define IDS_LATERAL_MEASURED 0x6UL /* its outputs */
 #define IDS_LATERAL_SLOPE_K 0
 #define IDS_LATERAL_SLOPE_M 0
 #define IDS_LATERAL_SLOPE_S 0
@@ -401,7 +402,8 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_CONTROLLER_K_3_S 0
 #define IDS_CONTROLLER_OFFSET ((int32_t)-1L)
 #define IDS_CONTROLLER_G ((int32_t)1568154L)
-#define IDS_CONTROLLER_READS 0xFUL /* the signals its filter reads: one missing, and it coasts */
+#define IDS_CONTROLLER_READS 0xFUL /* the signals its filter reads: one missing (and not predicted), and it coasts */
+#define IDS_CONTROLLER_MEASURED 0x8UL /* its outputs */
 #define IDS_CONTROLLER_SLOPE_K 0
 #define IDS_CONTROLLER_SLOPE_M 0
 #define IDS_CONTROLLER_SLOPE_S 0
@@ -471,7 +473,8 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_TORQUE_K_2_S 21
 #define IDS_TORQUE_OFFSET ((int32_t)-928L)
 #define IDS_TORQUE_G ((int32_t)-890889L)
-#define IDS_TORQUE_READS 0x18UL /* the signals its filter reads: one missing, and it coasts */
+#define IDS_TORQUE_READS 0x18UL /* the signals its filter reads: one missing (and not predicted), and it coasts */
+#define IDS_TORQUE_MEASURED 0x10UL /* its outputs */
 #define IDS_TORQUE_C0_THR ((int32_t)67359L)
 #define IDS_TORQUE_A_THR_WM 19024
 #define IDS_TORQUE_A_THR_WS -9

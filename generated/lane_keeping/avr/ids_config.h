@@ -127,7 +127,8 @@
 #define IDS_LATERAL_OFFSET_0 0.0f
 #define IDS_LATERAL_OFFSET_1 0.0f
 #define IDS_LATERAL_G 27.631021f
-#define IDS_LATERAL_READS 0xEUL /* the signals its filter reads: one missing, and it coasts */
+#define IDS_LATERAL_READS 0xEUL /* the signals its filter reads: one missing (and not predicted), and it coasts */
+#define IDS_LATERAL_MEASURED 0x6UL /* its outputs */
 #define IDS_LATERAL_SLOPE 0.0f
 #define IDS_LATERAL_W_0_0 40.51441f
 #define IDS_LATERAL_W_0_1 -0.055926543f
@@ -180,7 +181,8 @@
 #define IDS_CONTROLLER_K_3 4.435653e-15f
 #define IDS_CONTROLLER_OFFSET -2.0884987e-05f
 #define IDS_CONTROLLER_G 23.928127f
-#define IDS_CONTROLLER_READS 0xFUL /* the signals its filter reads: one missing, and it coasts */
+#define IDS_CONTROLLER_READS 0xFUL /* the signals its filter reads: one missing (and not predicted), and it coasts */
+#define IDS_CONTROLLER_MEASURED 0x8UL /* its outputs */
 #define IDS_CONTROLLER_SLOPE 0.0f
 #define IDS_CONTROLLER_SIGMA_INV 663.0262f
 
@@ -210,7 +212,8 @@
 #define IDS_TORQUE_K_2 8.387267e-09f
 #define IDS_TORQUE_OFFSET -0.0035416668f
 #define IDS_TORQUE_G -13.593894f
-#define IDS_TORQUE_READS 0x18UL /* the signals its filter reads: one missing, and it coasts */
+#define IDS_TORQUE_READS 0x18UL /* the signals its filter reads: one missing (and not predicted), and it coasts */
+#define IDS_TORQUE_MEASURED 0x10UL /* its outputs */
 #define IDS_TORQUE_C0_THR 0.25695586f
 #define IDS_TORQUE_A_THR 148.62685f
 #define IDS_TORQUE_SLOPE 0.0f
