@@ -194,3 +194,24 @@ def test_a_log_of_two_channels_needs_channel(tmp_path, capsys, system):
     log = read_log(path, system, channel="can0")
     assert log.samples.equals(read_log(REPO / "datasets" / "dc_motor" / "nominal.log", system).samples)
     assert log.skipped["other channels"] == 200
+
+
+def test_identify_and_codegen_take_the_channel_of_a_two_channel_log(tmp_path, capsys):
+    """identify reads the chosen channel; calibrate records it with each log, and codegen reads
+    the calibration's logs on it again."""
+    import hashlib
+    import json
+    from toolchain.codegen.config import _source_logs
+    lines = (REPO / "datasets" / "dc_motor" / "nominal.log").read_text().splitlines()
+    noise = [line.replace(" can0 ", " can1 ") for line in lines[::3]]
+    path = tmp_path / "two.log"
+    path.write_text("\n".join(sorted(lines + noise, key=lambda x: float(x[1:x.index(")")]))) + "\n")
+    assert main(["identify", str(path), "-o", str(tmp_path / "model.json")]) == 2
+    assert "--channel" in capsys.readouterr().err
+    assert main(["identify", str(path), "--channel", "can0", "-o", str(tmp_path / "model.json")]) == 0
+    assert main(["identify", str(REPO / "datasets" / "dc_motor" / "nominal.log"), "-o", str(tmp_path / "ref.json")]) == 0
+    ours, ref = (json.loads((tmp_path / f).read_text()) for f in ("model.json", "ref.json"))
+    assert ours["models"] == ref["models"]
+    cal = {"source": {"nominal": [{"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+                                   "channel": "can0"}]}}
+    assert _source_logs(tmp_path / "calibration.json", cal) == [(path, "can0")]

@@ -294,7 +294,7 @@ def on_context_model(lp: Loop, ctx: ContextModel | None) -> bool:
                for a, b in ((lp.A, ctx.A), (lp.B, ctx.B), (lp.C, ctx.C), (lp.D, ctx.D)))
 
 
-def _source_logs(calibration: str | Path, cal: dict) -> list[Path]:
+def _source_logs(calibration: str | Path, cal: dict) -> list[tuple[Path, str | None]]:
     """The logs calibrate ran on, each still the file it read: the IDS's jump limits and
     fixed-point units come from them, so an edited log would change the C under the same hashes."""
     source = Fields(calibration, cal).obj("source")
@@ -309,7 +309,7 @@ def _source_logs(calibration: str | Path, cal: dict) -> list[Path]:
                                      "fixed-point units come from it): run where calibrate ran")
             if e.has("sha256") and e.text("sha256") != sha256_of(path):
                 raise e.fail("sha256", f"the source log {path} changed since calibrate: run `idtool calibrate` again")
-            paths.append(path)
+            paths.append((path, e.text("channel") if e.has("channel") else None))
     return paths
 
 
@@ -338,7 +338,7 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
     expected = [f"r_{lp.name}" for lp in loops] + ([f"{system.roles.context[0]}_context"] if context else [])
     check_localization(localization, loc, expected)
     paths = _source_logs(calibration, cal)
-    logs = [read_log(path, system, require=[]) for path in paths]
+    logs = [read_log(path, system, require=[], channel=channel) for path, channel in paths]
     range_samples = [log.samples[names].to_numpy(float) for log in logs if all(n in log.samples for n in names)]
     band = loc.get("context_band")
     return IdsConfig(

@@ -34,6 +34,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="fail (exit 2, nothing written) unless every loop's tuning is accepted: mean NIS inside "
                         "its interval and Ljung-Box-white innovations on the nominal logs (without it, an "
                         "unaccepted tuning is kept, marked \"accepted\": false, and warned about)")
+    p.add_argument("--channel", help="the system's bus in CAN logs of several channels (as the logs name it; "
+                                     "recorded with each log, for codegen)")
     p.add_argument("-o", "--output", default="generated/calibration.json", metavar="FILE")
     p.set_defaults(run=run)
 
@@ -54,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     nominal = args.logs or system.default_logs("nominal")
     load = args.load if args.load is not None else (system.default_logs("load") if "load" in system.datasets else [])
     result = calibrate(system, args.model, nominal, load, args.pfa, args.seed, choices=choices,
-                       progress=Progress("calibrate: attack checks and loops"))
+                       progress=Progress("calibrate: attack checks and loops"), channel=args.channel)
     rejected = [name for name, rep in result.reports.items() if not rep["consistency"]["accepted"]]
     if args.require_consistent and rejected:
         verdict = result.reports[rejected[0]]["consistency"]["verdict"]

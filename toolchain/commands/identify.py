@@ -28,6 +28,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--detrend", action="store_true",
                    help="remove each log's linear drift from every signal first (slopes reported, not modelled)")
     p.add_argument("-o", "--output", default="generated/model.json", metavar="FILE", help="model artifact")
+    p.add_argument("--channel", help="the system's bus in CAN logs of several channels (as the logs name it)")
     p.add_argument("--json", action="store_true", help="print the report as JSON instead of text")
     p.add_argument("--plot", metavar="DIR", help="write PNGs of measured vs simulated output and residual tests")
     p.set_defaults(run=run)
@@ -38,7 +39,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(args.output, "the model artifact must be a .json file")
     system = load_system(args.system)
     logs = args.logs or system.default_logs("identify")
-    result = identify(system, logs, args.method, args.detrend, progress=Progress("identify: logs and loops"))
+    result = identify(system, logs, args.method, args.detrend, progress=Progress("identify: logs and loops"),
+                      channel=args.channel)
     plots = []
     with AtomicOutputs() as out:
         out.write_bytes(args.output, result.to_json_bytes())

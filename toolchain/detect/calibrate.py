@@ -688,16 +688,18 @@ THRESHOLDS = ("fixed", "adaptive")
 
 def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: list[str | Path],
               load_paths: list[str | Path], pfa: float, seed: int = 0, attack_check: bool = True,
-              choices: dict[str, tuple[str, str]] | None = None, progress=None) -> Calibration:
+              choices: dict[str, tuple[str, str]] | None = None, progress=None,
+              channel: str | None = None) -> Calibration:
     """`choices` forces a loop's (estimation, threshold) instead of the scored default;
-    `progress(done, total)` counts the simulated attack checks and the loops calibrated."""
+    `progress(done, total)` counts the simulated attack checks and the loops calibrated;
+    `channel`: the system's bus in CAN logs of several channels (recorded with each log)."""
     if not 0.0 < pfa < 1.0:
         raise InputError("--pfa", f"must lie strictly between 0 and 1, got {pfa:g}")
     model_data = load_model(model_path, system)
     if not nominal_paths:
         raise InputError(None, "no nominal log given")
-    nominal = [read_log(p, system, require=[]) for p in nominal_paths]
-    loaded = [read_log(p, system, require=[]) for p in load_paths]
+    nominal = [read_log(p, system, require=[], channel=channel) for p in nominal_paths]
+    loaded = [read_log(p, system, require=[], channel=channel) for p in load_paths]
     rng = np.random.default_rng(seed)
     context = system.roles.context[0] if system.roles.context else None
     tick = progress or (lambda done, total: None)
@@ -721,11 +723,11 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
                                    _input_limits(model_data, model) if loop.kind == "plant" else None, window_trial)
         detectors[name], reports[name] = det, rep
         tick(1 + len(detectors), total)
+    on_channel = {"channel": channel} if channel is not None else {}
     sources = {"model_sha256": sha256_of(model_path),
-               "nominal": [{"path": display_path(p), "sha256": sha256_of(p)}
-                           for p in nominal_paths],
-               "load": [{"path": display_path(p), "sha256": sha256_of(p)}
-                        for p in load_paths], "seed": seed}
+               "nominal": [{"path": display_path(p), "sha256": sha256_of(p)} | on_channel for p in nominal_paths],
+               "load": [{"path": display_path(p), "sha256": sha256_of(p)} | on_channel for p in load_paths],
+               "seed": seed}
     return Calibration(system, pfa, detectors, reports, sources)
 
 

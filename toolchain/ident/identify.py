@@ -122,16 +122,17 @@ def sha256_of(path: str | Path) -> str:
 
 
 def identify(system: SystemDescription, paths: list[str | Path], method: str = "auto",
-             detrend: bool = False, progress=None) -> Identification:
+             detrend: bool = False, progress=None, channel: str | None = None) -> Identification:
     """Read the logs and identify every loop (see identify_logs); sources carry each file's SHA-256.
-    `progress(done, total)` counts logs read and loops identified."""
+    `progress(done, total)` counts logs read and loops identified; `channel`: the system's bus
+    in CAN logs of several channels."""
     if not paths:
         raise InputError(None, "no log given")
     total = len(paths) + len(system.loops)
     tick = progress or (lambda done, total: None)
     logs = []
     for p in paths:
-        logs.append(read_log(p, system, require=[]))
+        logs.append(read_log(p, system, require=[], channel=channel))
         tick(len(logs), total)
     result = identify_logs(system, logs, method, detrend,
                            progress=lambda done, _: tick(len(paths) + done, total))
