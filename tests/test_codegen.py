@@ -275,8 +275,13 @@ def test_reference_localizes_the_first_alarm_as_the_table_does(system_name, name
 
 
 def _decoded(log, system, numeric: str, cfg) -> np.ndarray:
-    """The log's samples as the generated decoder makes them from the frames' raw fields."""
-    rows = [as_decoded(cfg, row, numeric) for row in log.samples[list(system.signals)].to_numpy(float)]
+    """The log's samples as the generated decoder makes them from the frames' raw fields, missing
+    where a window had no frame of a signal (the reader marks what it holds)."""
+    names = list(system.signals)
+    values = log.samples[names].to_numpy(float)
+    if log.missing is not None:
+        values = np.where(log.missing[names].to_numpy(), np.nan, values)
+    rows = [as_decoded(cfg, row, numeric) for row in values]
     if numeric == "fixed":
         return np.array(rows).astype(np.int16 if fixed_config(cfg).width == 16 else np.int32)
     return np.array(rows, dtype=F32)

@@ -66,7 +66,8 @@ def test_frame_sampler_forms_the_log_readers_samples():
     system = load_system("dc_motor")
     result = simulate(system, scenario("S4", 12.0), 12.0, 5)
     from toolchain.sim import sampled
-    want = sampled(result).samples
+    log = sampled(result)
+    want = log.samples
     sampler = FrameSampler(system)
     got = []
     for f in result.frames:
@@ -78,7 +79,9 @@ def test_frame_sampler_forms_the_log_readers_samples():
     k = np.array([s.index for s in got])
     assert not any(s.restart for s in got) and sampler.report()["missing_samples"] == 0
     assert k[0] == t0 and len(got) == len(want)
-    assert np.array_equal(got_v, want[list(system.signals)].to_numpy())
+    names = list(system.signals)
+    marked = np.where(log.missing[names].to_numpy(), np.nan, want[names].to_numpy())  # what the reader holds
+    assert np.array_equal(got_v, marked, equal_nan=True)
     assert np.allclose(got_t - got_t[0], want["t"].to_numpy() - want["t"].iloc[0])
 
 

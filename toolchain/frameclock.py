@@ -33,6 +33,43 @@ GAP_SAMPLES = 2
 PLL_SHIFT = 4  # the phase correction is 1/16 of the anchor frame's deviation
 
 
+def sampled_before(system) -> dict[str, str]:
+    """{signal: reference}: the signal's value for a sample is the one held when the sample's
+    first frame of `reference` arrived; a frame of it later in the window counts for the next
+    sample. That is the setpoint under a controller that computes on each sensor frame (platform
+    controller_trigger = "each_frame"), with its command as the reference: the IDS must see the
+    setpoint the controller computed the command with, also when the setpoint's ECU drifts
+    against the sensor's and its frames come to arrive after the command."""
+    roles = system.roles
+    if system.platform.controller_trigger == "each_frame" and roles.setpoint and roles.plant_inputs:
+        return {roles.setpoint: roles.plant_inputs[0]}
+    return {}
+
+
+def first_in_window(t_us: np.ndarray, k: np.ndarray, n: int) -> np.ndarray:
+    """Per window, the time of the first of these frames in it (int64 max where none)."""
+    first = np.full(n, np.iinfo(np.int64).max, np.int64)
+    inside = (k >= 0) & (k < n)
+    np.minimum.at(first, k[inside], np.asarray(t_us, np.int64)[inside])
+    return first
+
+
+def assign(t_us: np.ndarray, starts: np.ndarray, ends: np.ndarray, first_reference_us: np.ndarray | None = None
+           ) -> np.ndarray:
+    """Each frame's sample (-1 before the first window, len(starts) after the last), for frames
+    of one signal; with `first_reference_us` (first_in_window of its reference, sampled_before),
+    a frame after its window's first reference frame counts for the next sample."""
+    t_us = np.asarray(t_us, dtype=np.int64)
+    k = np.searchsorted(starts, t_us, side="right").astype(np.int64) - 1
+    k[t_us >= ends[-1]] = len(starts)
+    if first_reference_us is not None:
+        inside = (k >= 0) & (k < len(starts))
+        late = np.zeros(len(k), bool)
+        late[inside] = t_us[inside] > first_reference_us[k[inside]]
+        k[late] += 1
+    return k
+
+
 def correction(dev_us: int) -> int:
     """dev / 2^PLL_SHIFT, truncated toward zero (as C's integer division)."""
     return dev_us // (1 << PLL_SHIFT) if dev_us >= 0 else -((-dev_us) // (1 << PLL_SHIFT))

@@ -17,7 +17,7 @@ from .codegen import ReferenceIds, build_config
 from .codegen.scaling import as_decoded, encode
 from .codegen.reference import ROW_NONE, ROW_PENDING, ROW_UNKNOWN
 from .localize.table import reported_attack
-from .frameclock import GAP_SAMPLES, correction, guard_us
+from .frameclock import GAP_SAMPLES, correction, guard_us, sampled_before
 from .system import SystemDescription
 
 
@@ -179,6 +179,7 @@ class FrameSampler:
         self.anchor = system.roles.sample_anchor
         self.last = system.platform.ids_sample == "last"
         self.names = list(system.signals)
+        self.before = sampled_before(system)  # signal -> reference: a frame after the reference's counts next
         self.ignored: dict[str, int] = {}
         self.restarts = 0
         self.missing_samples = 0
@@ -192,6 +193,8 @@ class FrameSampler:
         self.start_us: int | None = None
         self.length_us = self.period_us  # this window's: a period plus the phase correction
         self.best_dev: int | None = None  # the anchor frame nearest the expected instant, its deviation
+        self.pending: dict[str, float] = {}  # frames of the next sample (sampled_before), their value
+        self.pending_frames: dict[str, int] = {}
         self.missing_run = 0
         self._restart_next = self.restarts > 0
 
@@ -245,6 +248,11 @@ class FrameSampler:
             if self.best_dev is None or abs(dev) < abs(self.best_dev):
                 self.best_dev = dev
         for name, v in values.items():
+            if name in self.before and self.frames_in_period.get(self.before[name]):
+                if self.last or not self.pending_frames.get(name):  # after the reference: the next sample's
+                    self.pending[name] = v
+                self.pending_frames[name] = self.pending_frames.get(name, 0) + 1
+                continue
             if self.last or not self.frames_in_period.get(name):
                 self.held[name] = v
             self.frames_in_period[name] = self.frames_in_period.get(name, 0) + 1
@@ -268,7 +276,9 @@ class FrameSampler:
             values = {n: v if self.frames_in_period.get(n) else float("nan") for n, v in self.held.items()}
             out.append(Sample(self.period, self._sample_t, values, self._restart_next))
             self._restart_next = False
-        self.frames_in_period = {}
+        self.frames_in_period = dict(self.pending_frames)
+        self.held.update(self.pending)
+        self.pending, self.pending_frames = {}, {}
         self.period += 1
         self.start_us = _wrap(self.start_us + self.length_us)
         self._sample_t += self.length_us / 1e6

@@ -26,6 +26,7 @@ from ..can_codec import SignalCodec, frame_key
 from ..context import context_loop, either_way
 from ..detect.calibrate import Detector, load_detectors, load_model, resync_schedule, warmup_samples, _read_artifact
 from ..ident.lti import StateSpaceModel
+from ..frameclock import sampled_before
 from ..logs import read_log
 from ..schema import Fields, check_localization, check_made_from, sha256_of
 from ..system import SystemDescription
@@ -189,6 +190,7 @@ class IdsConfig:
     width: int = 16  # fixed point: bits of a count (int16, or int32 where int16 cannot resolve a residual)
     context_exp: list[int] = field(default_factory=list)  # fixed point: the context model's state exponents
     range_samples: list = field(default_factory=list, repr=False, compare=False)  # the logs fixed point is sized on
+    sampled_before: list[tuple[int, int]] = field(default_factory=list)  # (signal, reference): frameclock.sampled_before
 
     @property
     def patterns(self) -> list[list[int]]:
@@ -350,4 +352,5 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
         rows=loc["rows"] + loc.get("fallback_rows", []),  # the lookup's: observed rows, then the fallback ones
         flag_names=expected,
         inputs_sha256={display_path(p): sha256_of(p) for p in (calibration, model, localization, system.path)},
-        range_samples=range_samples)
+        range_samples=range_samples,
+        sampled_before=[(index[n], index[r]) for n, r in sampled_before(system).items()])

@@ -30,7 +30,7 @@ FLT_MAX_LITERAL = "3.40282347e+38f"
 # the loop, so no loop may be named as one of these (a test checks the list against the header)
 STATE_MEMBERS = frozenset(("n", "have_valid", "xc", "delay", "delay_pos", "loc_state", "loc_count", "loc_quiet",
                            "loc_acc", "loc_row", "loc_above", "loc_max_below", "loc_min_above", "started",
-                           "period_start_us", "period_len_us", "best_dev", "held", "seen", "frames", "missing_run", "frames_ignored", "restarts",
+                           "period_start_us", "period_len_us", "best_dev", "pending", "pending_frames", "held", "seen", "frames", "missing_run", "frames_ignored", "restarts",
                            "steps", "out"))
 COMMENT_SAFE = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789 _-+.,:;=()[]{}<>'\"#@!%&|^~$/*")
 
@@ -298,6 +298,7 @@ def template_context(cfg: IdsConfig, target: str, numeric: str = "float") -> dic
                for lp in cfg.loops], context=ctx,
         signal_mask_type=_unsigned_for_bits(len(cfg.signals), "signals"),
         row_type="int8_t" if len(cfg.rows) <= 127 else "int16_t",  # schema.MAX_ROWS bounds it
+        sampled_before=[dict(signal=i, reference=r) for i, r in cfg.sampled_before],
         flag_names=cfg.flag_names,
         sample_time_us=cfg.sample_time_us, guard_us=guard_us(cfg.sample_time_us), gap_samples=GAP_SAMPLES,
         pll_div=1 << PLL_SHIFT,

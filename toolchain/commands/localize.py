@@ -31,6 +31,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="change a platform semantic of the system description for these runs, e.g. "
                         "ids_sample=first, controller_trigger=periodic_latest, actuator_apply=latest, "
                         "injection_rate=1 (repeatable): the derived table follows")
+    p.add_argument("--clocks", metavar="PROFILE", help="simulate the runs on this clock profile of the system's "
+                                                       "testbed (ideal, or one of [simulator.clock_profiles])")
     p.add_argument("-o", "--output", default="generated/localization.json", metavar="FILE",
                    help="the artifact; the same table is written beside it as .md and .csv")
     p.set_defaults(run=run)
@@ -45,7 +47,8 @@ def run(args: argparse.Namespace) -> int:
     system = load_system(args.system)
     started, how = time.perf_counter(), Counter()
     result = localize(system, args.system, args.calibration, args.model, args.runs, args.seed, args.jobs,
-                      platform=tuple(args.platform), progress=Progress("localize: Monte Carlo runs"), how=how)
+                      platform=tuple(args.platform), progress=Progress("localize: Monte Carlo runs"), how=how,
+                      clocks=args.clocks)
     wall = time.perf_counter() - started
     markdown = to_markdown(result)
     with AtomicOutputs() as out:

@@ -7,6 +7,7 @@ import argparse
 from ..sim import SCENARIO_NAMES, parse_load, scenario, simulate, write_outputs
 from ..sim.outputs import check_output_paths
 from ..sim.scenarios import with_extra
+from ..sim.testbed import with_clocks
 from ..system import load_system
 
 
@@ -29,6 +30,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "value; for the DC motor 0.10 = +10 %% of the signal's current value)")
     p.add_argument("--attack-window", nargs=2, type=float, metavar=("START", "STOP"),
                    help="attack start and stop in s (default: the middle third of the run)")
+    p.add_argument("--clocks", metavar="PROFILE", help="the testbed's ECU clocks: ideal, or one of the system's "
+                                                       "[simulator.clock_profiles] (drift, send jitter, frame loss)")
     p.add_argument("-o", "--output", action="append", required=True, metavar="FILE",
                    help="output file, repeatable: .csv (sampled signals + ground truth), .log or .asc (CAN)")
     p.set_defaults(run=run)
@@ -37,6 +40,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     check_output_paths(args.output)
     system = load_system(args.system)
+    if args.clocks is not None:
+        system = with_clocks(system, args.clocks)
     chosen = scenario(args.scenario, args.duration, args.magnitude,
                       tuple(args.attack_window) if args.attack_window else None, system=system)
     if args.no_load:

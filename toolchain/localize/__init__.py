@@ -22,7 +22,7 @@ from .table import PAPER_COLUMNS, compare_with_paper, derive, paper_claims, qual
 
 def localize(system: SystemDescription, system_arg: str, calibration: str, model: str, runs: int, seed: int,
              jobs: int = 1, scenarios: tuple[str, ...] = SCENARIOS, duration: float | None = None,
-             platform: tuple[str, ...] = (), progress=None, how=None) -> dict:
+             platform: tuple[str, ...] = (), progress=None, how=None, clocks: str | None = None) -> dict:
     """`platform`: KEY=VALUE changes of the platform semantics (system.with_platform); the
     calibration stays the one given (it describes the physics, not how frames are consumed).
     `how` (a Counter), if given, counts how the runs were simulated (montecarlo.run_all)."""
@@ -33,12 +33,13 @@ def localize(system: SystemDescription, system_arg: str, calibration: str, model
                     "model_sha256", model, "model.json", "calibrate")
     specs = plan(runs, seed, scenarios, RUN_DURATION if duration is None else duration, system)
     system = with_platform(system, list(platform))
-    records = run_all(specs, system_arg, calibration, model, jobs, tuple(platform), progress, how)
+    records = run_all(specs, system_arg, calibration, model, jobs, tuple(platform), progress, how, clocks)
     table = derive(records, system)
     return {"system": system.name, **table, "pattern_window_samples": PATTERN_WINDOW,
             "quality": quality(records, table, system), "paper_table_ii": compare_with_paper(table, system),
             "paper_claims": paper_claims(records, system),
             "platform": asdict(system.platform), "platform_changes": list(platform),
+            **({"clocks": clocks} if clocks is not None else {}),
             "source": {"calibration": display_path(calibration),
                        "calibration_sha256": sha256_of(calibration),
                        "model_sha256": sha256_of(model),

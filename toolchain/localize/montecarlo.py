@@ -30,6 +30,7 @@ from ..logs import SampledLog
 from ..sim import sampled, scenario, simulate
 from ..sim.batch import Unsupported, simulate_batch, supports
 from ..sim.scenarios import LoadEpisode, default_magnitude, scenario_defaults
+from ..sim.testbed import with_clocks
 from ..system import SystemDescription, load_system, with_platform
 
 ATTACK_SCENARIOS = tuple(f"S{k}" for k in range(2, 14))
@@ -107,8 +108,11 @@ def baseline_detector(plant: Detector, pfa: float) -> Detector:
 class Evaluator:
     """Runs specs through the calibrated detectors (one per process when spread over jobs)."""
 
-    def __init__(self, system_path: str, calibration: str, model: str, platform: tuple[str, ...] = ()):
+    def __init__(self, system_path: str, calibration: str, model: str, platform: tuple[str, ...] = (),
+                 clocks: str | None = None):
         self.system = with_platform(load_system(system_path), list(platform))
+        if clocks is not None:
+            self.system = with_clocks(self.system, clocks)
         self.model_data = load_model(model, self.system)
         self.detectors = load_detectors(calibration, self.system, self.model_data)
         pfa = float(json.loads(Path(calibration).read_text())["pfa"])
@@ -208,9 +212,11 @@ def _observe(flags: dict[str, np.ndarray], c: np.ndarray | None, attacked: np.nd
 
 
 def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str, jobs: int = 1,
-            platform: tuple[str, ...] = (), progress=None, how: Counter | None = None) -> list[dict]:
+            platform: tuple[str, ...] = (), progress=None, how: Counter | None = None,
+            clocks: str | None = None) -> list[dict]:
     """Records in the order of specs (so the result does not depend on --jobs); `platform`:
-    KEY=VALUE changes of the platform semantics the runs are simulated and sampled with. With
+    KEY=VALUE changes of the platform semantics the runs are simulated and sampled with, `clocks`
+    the testbed's clock profile (sim.testbed.with_clocks; None: the description's own). With
     jobs > 1 the workers are spawned, so a script calling this must guard its top level with
     `if __name__ == "__main__":` (the idtool command and pytest do). `progress(done, total)` is
     called as runs finish; `how`, if given, counts how the runs were simulated (Evaluator.batch)."""
@@ -218,7 +224,7 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
     how = Counter() if how is None else how
     chunks = batches(specs, jobs)
     if jobs <= 1:
-        ev = Evaluator(system_path, calibration, model, platform)
+        ev = Evaluator(system_path, calibration, model, platform, clocks)
         out = []
         for chunk in chunks:
             out.extend(ev.batch(chunk))
@@ -232,7 +238,7 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
     os.environ.update({k: "1" for k in BLAS_THREAD_VARIABLES})
     try:
         with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_init,
-                                 initargs=(system_path, calibration, model, platform)) as pool:
+                                 initargs=(system_path, calibration, model, platform, clocks)) as pool:
             out = []
             for records, chunk_how in pool.map(_run_batch, chunks):
                 out.extend(records)
@@ -273,9 +279,9 @@ def _split(runs: list[RunSpec], parts: int) -> list[list[RunSpec]]:
 _EVALUATOR: Evaluator | None = None
 
 
-def _init(system_path: str, calibration: str, model: str, platform: tuple[str, ...]) -> None:
+def _init(system_path: str, calibration: str, model: str, platform: tuple[str, ...], clocks: str | None) -> None:
     global _EVALUATOR
-    _EVALUATOR = Evaluator(system_path, calibration, model, platform)
+    _EVALUATOR = Evaluator(system_path, calibration, model, platform, clocks)
 
 
 def _run_batch(specs: list[RunSpec]) -> tuple[list[dict], Counter]:

@@ -37,13 +37,13 @@ import pandas as pd
 from scipy.signal import lfilter
 
 from ..can_codec import SignalCodec
-from ..frameclock import windows
+from ..frameclock import assign, first_in_window, sampled_before, windows
 from ..logs import SampledLog
 from ..system import SystemDescription
 from .bus import frame_bits
 from .plant import MotorParameters, _phi1, modal_form
 from .scenarios import Scenario
-from .testbed import (RPM_PER_RAD_S, TestbedProfile, attack_truth_columns, random_setpoints, step_profile)
+from .testbed import (RPM_PER_RAD_S, EcuClock, TestbedProfile, attack_truth_columns, random_setpoints, step_profile)
 
 
 class Unsupported(Exception):
@@ -156,6 +156,8 @@ class BatchTestbed:
             raise Unsupported("a batch runs one kind of attack")
         self.system, self.scenarios, self.seeds = system, scenarios, seeds
         self.profile = p = TestbedProfile.from_system(system)
+        if any(c != EcuClock() for c in p.clocks.values()):
+            raise Unsupported("the batch runs ideal clocks (no drift, jitter or loss)")
         roles = system.roles
         self.speed, self.command = roles.plant_outputs[0], roles.plant_inputs[0]
         self.setpoint_signal, self.context = roles.setpoint, roles.context[0]
@@ -480,13 +482,17 @@ class BatchTestbed:
         t0 = float(anchor_us[0]) / 1e6
         starts, ends, _ = windows(anchor_us, int(round(period * 1e6)))  # the frame clock, as the reader's
         n_samples = len(starts)
+        first = {ref: first_in_window(per_signal[ref][0], assign(per_signal[ref][0], starts, ends), n_samples)
+                 for name, ref in sampled_before(system).items() if ref in per_signal}
+        before = {name: first[ref] for name, ref in sampled_before(system).items() if ref in first}
         columns = {}
         for name in system.signals:
             if name not in per_signal:
                 continue
             t_us, v = per_signal[name]
-            k = np.searchsorted(starts, t_us, side="right").astype(np.int64) - 1
-            keep = (k >= 0) & (t_us < ends[-1])
+            k = assign(t_us, starts, ends, before.get(name))
+            k[t_us < anchor_us[0]] = -1
+            keep = (k >= 0) & (k < n_samples)
             k, v = k[keep], v[keep]
             if system.platform.ids_sample == "first":
                 pick = np.flatnonzero(np.diff(np.concatenate([[-1], k])))

@@ -16,7 +16,7 @@ wind and banking). The IDS only listens.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
@@ -27,7 +27,7 @@ from ..system import SystemDescription, TomlTable
 from .bus import Frame
 from .scenarios import Scenario
 from .testbed import (ActuatorEcu, BusTestbed, MasqueradeAttacker, SupervisorEcu, _Ecu, _non_negative, _positive,
-                      step_profile, timing_tables)
+                      ecu_clocks, step_profile, timing_tables)
 
 GRAVITY = 9.81
 
@@ -93,6 +93,7 @@ class LaneKeepingProfile:
     actuator_phase_us: int
     actuator_latency_us: int
     step_us: int
+    clocks: dict = field(default_factory=dict)  # testbed.EcuClock per ECU
 
     @classmethod
     def from_system(cls, system: SystemDescription) -> "LaneKeepingProfile":
@@ -130,10 +131,11 @@ class LaneKeepingProfile:
         timing, step = timing_tables(top, system, ("camera_phase_us", "torque_phase_us", "setpoint_phase_us",
                                                    "controller_phase_us", "controller_compute_us",
                                                    "actuator_phase_us", "actuator_latency_us"), 10_000)
+        clocks = ecu_clocks(top, system)
         top.reject_unknown()
         return cls(vehicle, lever, gust, gust_interval, lat, yaw, arm, tnoise,
                    tuple(float(w) for w in weights), rw, design, limit, angle_unit, (lo, hi),
-                   (float(hold[0]), float(hold[1])), rate, step_us=step, **timing)
+                   (float(hold[0]), float(hold[1])), rate, step_us=step, **timing, clocks=clocks)
 
 
 @dataclass(frozen=True)
@@ -257,7 +259,7 @@ class CameraEcu(_Ecu):
     def __init__(self, name, testbed, rng: np.random.Generator):
         super().__init__(name, testbed)
         self.rng = rng
-        testbed.every_period(testbed.profile.camera_phase_us, self.sample)
+        testbed.every_period(testbed.profile.camera_phase_us, self.sample, self.name)
 
     def sample(self, k: int, t_us: int) -> None:
         tb, p = self.tb, self.tb.profile
@@ -275,7 +277,7 @@ class TorqueSensorEcu(_Ecu):
     def __init__(self, name, testbed, rng: np.random.Generator):
         super().__init__(name, testbed)
         self.rng = rng
-        testbed.every_period(testbed.profile.torque_phase_us, self.sample)
+        testbed.every_period(testbed.profile.torque_phase_us, self.sample, self.name)
 
     def sample(self, k: int, t_us: int) -> None:
         tb, p = self.tb, self.tb.profile
@@ -296,7 +298,7 @@ class LqgControllerEcu(_Ecu):
         self.setpoint = 0.0
         self.measured = {s: 0.0 for s in testbed.output_signals}
         if testbed.system.platform.controller_trigger == "periodic_latest":
-            testbed.every_period(testbed.profile.controller_phase_us, lambda k, t: self.compute(t))
+            testbed.every_period(testbed.profile.controller_phase_us, lambda k, t: self.compute(t), self.name)
 
     def on_frame(self, frame: Frame, t_us: int) -> None:
         tb = self.tb

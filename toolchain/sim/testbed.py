@@ -14,7 +14,8 @@ run with one seed differ only by what the attack causes.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import zlib
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
@@ -54,6 +55,7 @@ class TestbedProfile:
     actuator_phase_us: int
     actuator_latency_us: int
     step_us: int
+    clocks: dict[str, EcuClock] = field(default_factory=dict)
 
     @classmethod
     def from_system(cls, system: SystemDescription) -> "TestbedProfile":
@@ -83,10 +85,11 @@ class TestbedProfile:
         timing, step_us = timing_tables(top, system, ("sensor_phase_us", "current_phase_us", "setpoint_phase_us",
                                                       "controller_phase_us", "controller_compute_us",
                                                       "actuator_phase_us", "actuator_latency_us"), 1000)
+        clocks = ecu_clocks(top, system)
         top.reject_unknown()
         return cls(
             motor=motor, pulses_per_revolution=ppr, current_noise_std=noise, current_adc_lsb=lsb,
-            output_min=out_min, output_max=out_max, step_us=step_us, **gains, **timing)
+            output_min=out_min, output_max=out_max, step_us=step_us, **gains, **timing, clocks=clocks)
 
 
 def timing_tables(top: TomlTable, system: SystemDescription, phases: tuple[str, ...],
@@ -107,6 +110,69 @@ def timing_tables(top: TomlTable, system: SystemDescription, phases: tuple[str, 
         raise phys.fail("step_us", f"must lie in (0, {period_us}] microseconds")
     phys.reject_unknown()
     return timing, step_us
+
+
+@dataclass(frozen=True)
+class EcuClock:
+    """One ECU's clock in the testbed: its drift against true time (its periodic actions, and what
+    it samples, run on it), the delay its frames take to be queued after it computed them (task
+    and queueing jitter, uniform in [0, jitter_us]; what it sampled is not moved), and the share
+    of its frames lost on the bus (for every receiver and the logger alike). Ideal: all zero."""
+
+    ppm: float = 0.0
+    jitter_us: int = 0
+    loss: float = 0.0
+
+    def tick_us(self, k: int, period_us: int, phase_us: int) -> int:
+        """When the ECU's k-th periodic action runs."""
+        return int(round(k * period_us * (1.0 + self.ppm * 1e-6))) + phase_us
+
+
+MAX_DRIFT_PPM = 1000.0  # a CAN ECU's clock (quartz or a trimmed RC oscillator) drifts less
+
+
+def ecu_clocks(top: TomlTable, system: SystemDescription) -> dict[str, EcuClock]:
+    """`[simulator.clocks.<ecu>]` (ppm, jitter_us, loss per testbed ECU), validated; absent: ideal.
+    `[simulator.clock_profiles.<name>]` holds named alternatives (`with_clocks` selects one)."""
+    period_us = int(round(system.sample_time * 1e6))
+    profiles = top.table("clock_profiles", {})
+    for name in profiles.data:
+        _parse_clocks(profiles.table(name), period_us)
+    return _parse_clocks(top.table("clocks", {}), period_us)
+
+
+def _parse_clocks(table: TomlTable, period_us: int) -> dict[str, EcuClock]:
+    clocks = {}
+    for ecu in table.data:
+        t = table.table(ecu)
+        ppm = t.get("ppm", float, 0.0)
+        jitter = t.get("jitter_us", int, 0)
+        loss = t.get("loss", float, 0.0)
+        if not abs(ppm) <= MAX_DRIFT_PPM:
+            raise t.fail("ppm", f"must lie within +-{MAX_DRIFT_PPM:g}, got {ppm}")
+        if not 0 <= jitter <= period_us // 4:
+            raise t.fail("jitter_us", f"must lie in [0, {period_us // 4}] (a quarter period), got {jitter}")
+        if not 0.0 <= loss <= 0.2:
+            raise t.fail("loss", f"must lie in [0, 0.2], got {loss}")
+        t.reject_unknown()
+        clocks[ecu] = EcuClock(ppm, jitter, loss)
+    return clocks
+
+
+def with_clocks(system: SystemDescription, name: str) -> SystemDescription:
+    """The system whose testbed runs the named clock profile ("ideal": every clock exact)."""
+    from dataclasses import replace
+
+    simulator = dict(system.simulator)
+    if name == "ideal":
+        simulator["clocks"] = {}
+    else:
+        profiles = simulator.get("clock_profiles", {})
+        if name not in profiles:
+            raise InputError("--clocks", f"no clock profile {name!r} in {system.path.name} (it has: "
+                                         f"{', '.join(['ideal', *profiles])})")
+        simulator["clocks"] = profiles[name]
+    return replace(system, simulator=simulator)
 
 
 def _positive(table: TomlTable, key: str) -> float:
@@ -146,7 +212,9 @@ class _Ecu:
 
     def send(self, signal: str, value: float, t_us: int) -> None:
         can_id, data = self.tb.codec.encode(signal, value)
-        self.tb.bus.send(self.name, can_id, data, t_us)
+        queued = self.tb.queued_at(self.name, t_us)
+        if queued is not None:
+            self.tb.bus.send(self.name, can_id, data, queued)
 
 
 class SpeedSensorEcu(_Ecu):
@@ -155,7 +223,7 @@ class SpeedSensorEcu(_Ecu):
     def __init__(self, name, testbed):
         super().__init__(name, testbed)
         self.last_pulses = 0
-        testbed.every_period(testbed.profile.sensor_phase_us, self.sample)
+        testbed.every_period(testbed.profile.sensor_phase_us, self.sample, self.name)
 
     def sample(self, k: int, t_us: int) -> None:
         tb = self.tb
@@ -175,7 +243,7 @@ class CurrentSensorEcu(_Ecu):
     def __init__(self, name, testbed, rng: np.random.Generator):
         super().__init__(name, testbed)
         self.rng = rng
-        testbed.every_period(testbed.profile.current_phase_us, self.sample)
+        testbed.every_period(testbed.profile.current_phase_us, self.sample, self.name)
 
     def sample(self, k: int, t_us: int) -> None:
         p = self.tb.profile
@@ -192,7 +260,7 @@ class SupervisorEcu(_Ecu):
         super().__init__(name, testbed)
         self.per_sample = per_sample
         self.send(testbed.setpoint_signal, float(per_sample[0]), 0)
-        testbed.every_period(testbed.profile.setpoint_phase_us, self.tick)
+        testbed.every_period(testbed.profile.setpoint_phase_us, self.tick, self.name)
 
     def tick(self, k: int, t_us: int) -> None:
         if k + 1 < self.tb.n_samples:
@@ -219,7 +287,7 @@ class ControllerEcu(_Ecu):
         self.last_e = 0.0
         self.runs = 0
         if testbed.system.platform.controller_trigger == "periodic_latest":
-            testbed.every_period(testbed.profile.controller_phase_us, lambda k, t: self.compute(t))
+            testbed.every_period(testbed.profile.controller_phase_us, lambda k, t: self.compute(t), self.name)
 
     def on_frame(self, frame: Frame, t_us: int) -> None:
         tb = self.tb
@@ -261,7 +329,7 @@ class ActuatorEcu(_Ecu):
         self.latest: float | None = None
         self.last_accepted_us: int | None = None
         if testbed.system.platform.actuator_apply == "latest":
-            testbed.every_period(testbed.profile.actuator_phase_us, self.tick)
+            testbed.every_period(testbed.profile.actuator_phase_us, self.tick, self.name)
 
     def on_frame(self, frame: Frame, t_us: int) -> None:
         tb = self.tb
@@ -338,14 +406,38 @@ class BusTestbed:
         self.end_us = self.n_samples * self.period_us
         self.actuations: list[tuple[int, float]] = []
         self._truth: dict[int, dict[str, float]] = {}
+        self._clock_rngs: dict[str | None, tuple] = {}
 
-    def every_period(self, phase_us: int, action) -> None:
-        """Run action(k, t) at k*T + phase for every sample k of the run."""
+    def clock(self, ecu: str | None) -> tuple[EcuClock, np.random.Generator | None]:
+        """An ECU's clock (the profile's `clocks`; ideal when absent) and its own random stream
+        (seeded by the run's seed and the ECU's name, so one ECU's draws never shift another's)."""
+        clocks = getattr(getattr(self, "profile", None), "clocks", {})
+        if ecu not in self._clock_rngs:
+            c = clocks.get(ecu, EcuClock())
+            rng = np.random.default_rng([self.seed, zlib.crc32(ecu.encode())]) if ecu and c != EcuClock() else None
+            self._clock_rngs[ecu] = (c, rng)
+        return self._clock_rngs[ecu]
+
+    def every_period(self, phase_us: int, action, ecu: str | None = None) -> None:
+        """Run action(k, t) at the ECU's k-th tick (k*T + phase on an ideal clock) for every
+        sample k of the run."""
+        clock, _ = self.clock(ecu)
+
         def tick(t_us: int, k: int = 0) -> None:
             action(k, t_us)
             if k + 1 < self.n_samples:
-                self.scheduler.at((k + 1) * self.period_us + phase_us, lambda t: tick(t, k + 1))
-        self.scheduler.at(phase_us, tick)
+                self.scheduler.at(clock.tick_us(k + 1, self.period_us, phase_us), lambda t: tick(t, k + 1))
+        self.scheduler.at(clock.tick_us(0, self.period_us, phase_us), tick)
+
+    def queued_at(self, ecu: str, t_us: int) -> int | None:
+        """When the ECU's frame computed at t_us is queued on the bus (its send jitter), or None
+        where it is lost (its loss rate)."""
+        clock, rng = self.clock(ecu)
+        if rng is None:
+            return t_us
+        if clock.loss and rng.random() < clock.loss:
+            return None
+        return t_us + int(rng.integers(0, clock.jitter_us + 1)) if clock.jitter_us else t_us
 
     def attacked(self, point: str, signal: str, value: float, t_us: int) -> float:
         for attack in self.scenario.attacks:

@@ -503,6 +503,7 @@ static void ids_close_period(ids_state_t *s)
 {
     ids_input_t in;
     uint8_t i, extra = 0, missing = 0, no_anchor = s->frames[IDS_ANCHOR] == 0u;
+    const uint8_t ready = s->seen == IDS_ALL_SIGNALS; /* every signal has had a frame (before this period's moves) */
     in.lane_offset = s->frames[0] ? s->held[0] : IDS_MISSING_VALUE; /* a lost frame: missing */
     in.lateral_error = s->frames[1] ? s->held[1] : IDS_MISSING_VALUE; /* a lost frame: missing */
     in.yaw_error = s->frames[2] ? s->held[2] : IDS_MISSING_VALUE; /* a lost frame: missing */
@@ -513,9 +514,15 @@ static void ids_close_period(ids_state_t *s)
         if (s->frames[i] > 1) extra = 1;
         s->frames[i] = 0;
     }
+    if (s->pending_frames[0]) { /* frames that came after the reference's: this period's */
+        s->held[0] = s->pending[0];
+        s->frames[0] = s->pending_frames[0];
+        s->pending_frames[0] = 0;
+        s->seen |= 0x1UL;
+    }
     s->period_start_us += s->period_len_us; /* the frame clock (toolchain/frameclock.py): the next window */
     s->period_len_us = no_anchor ? IDS_SAMPLE_TIME_US : (uint32_t)((int32_t)IDS_SAMPLE_TIME_US + s->best_dev / IDS_PLL_DIV);
-    if (s->seen == IDS_ALL_SIGNALS) {
+    if (ready) {
         ids_step(s, &in, &s->out);
         if (missing) s->out.status |= IDS_STATUS_FRAME_MISSING;
         if (extra) s->out.status |= IDS_STATUS_FRAME_EXTRA;
@@ -576,6 +583,11 @@ void ids_on_frame(ids_state_t *s, uint32_t can_id, const uint8_t *data, uint8_t 
     }
     for (i = 0; i < IDS_SIGNALS; i++) {
         if (!(which & ((ids_signal_mask_t)1u << i))) continue;
+        if (i == 0u && s->frames[3] > 0u) { /* after the reference: the next period's */
+            if (IDS_SAMPLE_LAST || s->pending_frames[i] == 0) s->pending[i] = values[i];
+            if (s->pending_frames[i] < 255u) s->pending_frames[i]++;
+            continue;
+        }
         if (IDS_SAMPLE_LAST || s->frames[i] == 0) s->held[i] = values[i];
         if (s->frames[i] < 255u) s->frames[i]++;
         s->seen |= (ids_signal_mask_t)((ids_signal_mask_t)1u << i);

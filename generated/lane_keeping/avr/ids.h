@@ -97,6 +97,8 @@ typedef struct {
     ids_value_t held[IDS_SIGNALS];
     ids_signal_mask_t seen;   /* bit i: signal i ever received */
     uint8_t frames[IDS_SIGNALS]; /* frames of each signal in the current period */
+    ids_value_t pending[IDS_SIGNALS];   /* a frame after its reference's: the next period's value ... */
+    uint8_t pending_frames[IDS_SIGNALS]; /* ... and count (toolchain/frameclock.sampled_before) */
     uint8_t missing_run;      /* samples in a row without an anchor frame */
     uint32_t frames_ignored;  /* unknown id, a length not the DBC's, late, or before the first sample */
     uint32_t restarts;        /* times the IDS started afresh: a time jump, or more than IDS_GAP_SAMPLES missing */
