@@ -8,10 +8,15 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from pathlib import Path
+
+from toolchain.errors import InputError
 from toolchain.sim import LoadEpisode, Scenario, TestbedProfile, sampled, simulate
 from toolchain.sim.bus import frame_bits
 from toolchain.sim.plant import DCMotor, reference_states
 from toolchain.sim.testbed import step_profile
+
+REPO = Path(__file__).resolve().parents[1]
 
 SPEED, PWM, CURRENT, SETPOINT = 0x110, 0x120, 0x130, 0x140
 
@@ -171,3 +176,55 @@ def test_load_profile_ramps_like_its_definition():
     t = np.array([0.99, 1.0, 1.25, 1.5, 2.0, 3.0, 3.25, 3.5, 4.0])
     assert np.allclose(ep.at(t), [0, 0, 0.2, 0.4, 0.4, 0.4, 0.2, 0, 0])
     assert Scenario("x", "x", loads=(ep, ep)).load_torque(t)[2] == pytest.approx(0.4)
+
+
+# --- the ECUs' clocks ----------------------------------------------------------------------
+
+def _speed_frame_times(system, seconds: float = 60.0, seed: int = 4) -> np.ndarray:
+    from toolchain.sim import scenario
+    result = simulate(system, scenario("nominal", seconds, system=system), seconds, seed)
+    return np.array([f.t_us for f in result.frames if f.can_id == system.signals["speed"].can_id])
+
+
+def test_the_realistic_clocks_drift_jitter_and_lose_frames_as_profiled():
+    from toolchain.sim.testbed import with_clocks
+    from toolchain.system import load_system
+    ideal, real = load_system("dc_motor"), with_clocks(load_system("dc_motor"), "realistic")
+    clock = TestbedProfile.from_system(real).clocks["speed_sensor"]
+    t_ideal, t_real = _speed_frame_times(ideal), _speed_frame_times(real)
+    assert np.ptp(np.diff(t_ideal)) < 200  # only the bus's arbitration moves an ideal sensor's frames
+    n = np.arange(len(t_real))
+    slope = np.polyfit(n, t_real, 1)[0]  # the sensor's period, on its drifting clock
+    assert slope == pytest.approx(50_000 * (1 + clock.ppm * 1e-6), abs=2.0)
+    assert np.ptp(np.diff(t_real)) > clock.jitter_us  # send jitter between frames
+    from dataclasses import replace
+    lossy = replace(ideal, simulator=dict(ideal.simulator, clocks={"speed_sensor": {"loss": 0.05}}))
+    lost = 1 - len(_speed_frame_times(lossy)) / len(t_ideal)
+    assert 0.03 < lost < 0.07, lost  # 5 % of its frames lost on the bus
+    with pytest.raises(InputError, match="no clock profile 'lunar'"):
+        with_clocks(ideal, "lunar")
+
+
+def test_a_clock_beyond_1000_ppm_is_refused_naming_the_key(tmp_path):
+    from toolchain.sim.testbed import with_clocks
+    from toolchain.system import load_system
+    text = (REPO / "datasets" / "dc_motor" / "system.toml").read_text()
+    text = text.replace("speed_sensor = { ppm = 85.0,", "speed_sensor = { ppm = 5000.0,")
+    (tmp_path / "system.toml").write_text(text)
+    for f in (REPO / "datasets" / "dc_motor").glob("*.dbc"):
+        (tmp_path / f.name).write_text(f.read_text())
+    system = with_clocks(load_system(tmp_path / "system.toml"), "realistic")
+    with pytest.raises(InputError) as err:
+        TestbedProfile.from_system(system)
+    assert err.value.place == "simulator.clock_profiles.realistic.speed_sensor.ppm"
+    assert "within +-1000" in err.value.problem
+
+
+def test_the_batch_testbed_leaves_realistic_clocks_to_the_event_testbed():
+    from toolchain.sim.batch import BatchTestbed, Unsupported
+    from toolchain.sim import scenario
+    from toolchain.sim.testbed import with_clocks
+    from toolchain.system import load_system
+    system = with_clocks(load_system("dc_motor"), "realistic")
+    with pytest.raises(Unsupported, match="ideal clocks"):
+        BatchTestbed(system, [scenario("nominal", 5.0, system=system)], 5.0, [1])

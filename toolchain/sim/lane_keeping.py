@@ -414,7 +414,8 @@ class LaneKeepingTestbed(BusTestbed):
         self._steer_integral, self._steer_since = 0.0, t_us
 
     def finish(self) -> None:
-        self._close_window(self.n_samples - 1, self.end_us)
+        if self._truth:  # a sensor whose clock runs slow has its last ticks after the run's end
+            self._close_window(max(self._truth), self.end_us)
 
 
 def _random_offsets(duration: float, profile: LaneKeepingProfile, rng: np.random.Generator):

@@ -570,7 +570,8 @@ class Testbed(BusTestbed):
         self._pwm_integral, self._pwm_since = 0.0, t_us
 
     def finish(self) -> None:
-        self._close_window(self.n_samples - 1, self.end_us)
+        if self._truth:  # a sensor whose clock runs slow has its last ticks after the run's end
+            self._close_window(max(self._truth), self.end_us)
 
 
 def random_setpoints(duration: float, rng: np.random.Generator) -> tuple[tuple[float, float], ...]:
