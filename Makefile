@@ -51,6 +51,7 @@ bench: venv .venv-bench/bin/python
 	$(BIN)/python bench/codegen.py
 	$(BIN)/python bench/codegen.py --system lane_keeping
 	$(BIN)/python bench/monitor_soak.py
+	$(BIN)/python bench/clocks.py
 
 # Regenerate the committed reference logs with the commands written in datasets/*/README.md.
 datasets: venv

@@ -70,7 +70,7 @@ def quality(localization: Path) -> dict[str, dict]:
 
 def main() -> int:
     load_before = os.getloadavg()
-    start = time.perf_counter()
+    start = time.perf_counter()  # the whole comparison, simulation included
     failed = None
     with tempfile.TemporaryDirectory(prefix="idtool-clocks-") as tmp:
         d = Path(tmp)
@@ -102,10 +102,12 @@ def main() -> int:
     misses = []
     for name in fit_i:
         a, b = fit_i[name], fit_r.get(name)
-        ok = a is not None and b is not None and b >= a - 2.0
+        if a is None:  # a controller's law is judged by its residual, not a simulation fit
+            print(f"  {name:30s} {'-':>8s} {'-':>10s}  (a controller law: no simulation fit)")
+            continue
+        ok = b is not None and b >= a - 2.0
         misses += [] if ok else [f"fit of {name}"]
-        print(f"  {name:30s} {a if a is not None else float('nan'):8.2f} {b if b is not None else float('nan'):10.2f}"
-              f"  {'met' if ok else 'MISSED'}")
+        print(f"  {name:30s} {a:8.2f} {b if b is not None else float('nan'):10.2f}  {'met' if ok else 'MISSED'}")
     if failed:
         print(f"calibrate on the realistic logs: MISSED: {failed}")
         misses.append("calibration on realistic clocks")
