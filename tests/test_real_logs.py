@@ -89,3 +89,52 @@ def test_real_motor_csv_reads_with_its_documented_column_mapping():
     assert len(log.samples) == 400
     assert log.samples.t.iloc[0] == pytest.approx(0.01)  # ".010000": the lost leading zero
     assert log.samples.voltage.between(10.0, 12.3).all()
+
+
+def test_a_real_cars_bus_timing_is_sampled_alike_by_the_reader_and_the_ecus_sampler(tmp_path):
+    """The motec car's own ECU clocks and jitter: the batch reader and FrameSampler (which the
+    generated ids_on_frame matches frame for frame, tests/test_bus_timing.py) form the same
+    samples, the same lost frames, from its 82,558 frames."""
+    import numpy as np
+    from toolchain.can_codec import frame_key
+    from toolchain.runtime import FrameSampler
+    log_path = real_data("can", "motec", "can_sample.log")
+    (tmp_path / "system.toml").write_text(MOTEC_SYSTEM.format(dbc=log_path.parent / "sample_can_spec.dbc"))
+    system = load_system(tmp_path / "system.toml")
+    log = read_log(log_path, system)
+    frames = read_frames(log_path)
+    sampler = FrameSampler(system)
+    samples = []
+    for key, data, t, fd in zip([frame_key(int(i), bool(e)) for i, e in zip(frames["can_id"], frames["extended"])],
+                                frames["data"], frames["t"], frames["fd"]):
+        samples += sampler.on_frame(key, bytes(data), float(t), bool(fd))
+    samples += sampler.flush()
+    names = list(system.signals)
+    ours = np.array([[s.values[n] for n in names] for s in samples])
+    marked = np.where(log.missing[names].to_numpy(), np.nan, log.samples[names].to_numpy(float))
+    n = len(marked)
+    assert len(ours) in (n, n + 1) and sampler.report()["restarts"] == 0
+    assert np.array_equal(ours[:n], marked, equal_nan=True)
+
+
+def test_the_committed_real_car_excerpt_is_read_and_sampled_alike(tmp_path):
+    """Always runs (tests/fixtures/real): 1.5 s of the motec car's log, epoch timestamps and about
+    100 ids of which the system reads two; the others are skipped and counted."""
+    import numpy as np
+    from pathlib import Path
+    from toolchain.can_codec import frame_key
+    from toolchain.runtime import FrameSampler
+    fixture = Path(__file__).parent / "fixtures" / "real"
+    (tmp_path / "system.toml").write_text(MOTEC_SYSTEM.format(dbc=fixture / "sample_can_spec.dbc"))
+    system = load_system(tmp_path / "system.toml")
+    log = read_log(fixture / "motec_1s5.log", system)
+    assert 70 <= len(log.samples) <= 76 and log.skipped["unknown id"] > 500 and len(log.unknown_ids) > 20
+    assert log.t0 > 1.6e9  # epoch seconds
+    frames = read_frames(fixture / "motec_1s5.log")
+    sampler = FrameSampler(system)
+    samples = [s for i, e, d, t in zip(frames["can_id"], frames["extended"], frames["data"], frames["t"])
+               for s in sampler.on_frame(frame_key(int(i), bool(e)), bytes(d), float(t))] + sampler.flush()
+    names = list(system.signals)
+    ours = np.array([[s.values[n] for n in names] for s in samples])
+    marked = np.where(log.missing[names].to_numpy(), np.nan, log.samples[names].to_numpy(float))
+    assert np.array_equal(ours[:len(marked)], marked, equal_nan=True)
