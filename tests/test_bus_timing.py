@@ -10,7 +10,7 @@ import random
 import numpy as np
 import pytest
 
-from tests.test_hostile import DC, GEN, PWM, SPEED, _nominal_frames, _python_outputs, hosts  # noqa: F401 (fixture)
+from tests.test_hostile import PWM, SPEED, _nominal_frames, _python_outputs, hosts  # noqa: F401 (fixture)
 from toolchain.logs import read_log
 from toolchain.runtime import FrameSampler
 from toolchain.system import load_system

@@ -281,3 +281,37 @@ def test_detrend_removes_a_sensor_drift_and_reports_it(tmp_path, system):
     assert abs(fixed.loops["speed"].report["dc_gain"] / gain - 1) < 0.01
     assert abs(fixed.loops["speed"].report["dc_gain"] / gain - 1) < abs(plain.loops["speed"].report["dc_gain"] / gain - 1)
     assert fixed.trends[str(drifting)]["speed"] == pytest.approx(0.05, rel=0.2)
+
+
+def test_an_open_loop_log_with_an_idle_setpoint_column_is_taken_as_open_loop(tmp_path, capsys):
+    """An open-loop bench log carrying a constant setpoint column beside a closed-loop log: the
+    decision was "the log has the setpoint column", so the controller's law was fitted on samples
+    where no controller ran (a PI came out as Kp 0.70, Ki 0.19). It is decided from the data now."""
+    root = Path(__file__).resolve().parents[1] / "datasets" / "dc_motor"
+    bench = pd.read_csv(root / "openloop.csv")
+    bench.insert(1, "setpoint", 0.0)  # the supervisor idles while the bench drives the PWM
+    bench_path = tmp_path / "bench.csv"
+    bench.to_csv(bench_path, index=False)
+    out = tmp_path / "model.json"
+    assert main(["identify", str(bench_path), str(root / "nominal.csv"), "-o", str(out)]) == 0
+    report = capsys.readouterr().out
+    assert "bench.csv: open loop despite its setpoint column" in report
+    assert "nominal.csv: closed loop" in report
+    data = json.loads(out.read_text())
+    pid = data["validation"]["controller"]["pid"]
+    assert pid["Kp"] == pytest.approx(2.5, rel=0.02) and pid["Ki"] == pytest.approx(15.5, rel=0.02)
+    assert data["models"]["speed"]["method"] != "iv-setpoint"  # the open-loop log is used alone, by OE
+    # the user's word over the data's: nominal.csv said open loop leaves no log for the controller
+    assert main(["identify", str(bench_path), "--open-loop", str(root / "nominal.csv"), "-o", str(tmp_path / "f.json")]) == 2
+    assert "open loop, as given on the command line" in capsys.readouterr().err
+
+
+def test_only_open_loop_logs_leave_the_controller_unidentified_saying_why(tmp_path, capsys):
+    root = Path(__file__).resolve().parents[1] / "datasets" / "dc_motor"
+    bench = pd.read_csv(root / "openloop.csv")
+    bench.insert(1, "setpoint", 0.0)
+    bench_path = tmp_path / "bench.csv"
+    bench.to_csv(bench_path, index=False)
+    assert main(["identify", str(bench_path), "-o", str(tmp_path / "model.json")]) == 2
+    err = capsys.readouterr().err
+    assert "loop 'controller': no closed-loop log" in err and "open loop despite its setpoint column" in err

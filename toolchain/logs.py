@@ -49,6 +49,7 @@ class SampledLog:
     # CAN logs: per signal, True where a sample's window had no frame of it (a lost frame): its
     # value is held there, where the IDS takes it as missing and coasts (toolchain.frameclock)
     missing: pd.DataFrame | None = None
+    mode: str | None = None  # "open" or "closed": the user's word on its loop mode (ident.mode decides otherwise)
 
     @property
     def signals(self) -> list[str]:

@@ -29,6 +29,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="remove each log's linear drift from every signal first (slopes reported, not modelled)")
     p.add_argument("-o", "--output", default="generated/model.json", metavar="FILE", help="model artifact")
     p.add_argument("--channel", help="the system's bus in CAN logs of several channels (as the logs name it)")
+    p.add_argument("--open-loop", action="append", default=[], metavar="LOG",
+                   help="a log to take as open loop whatever its data say (repeatable; added to the logs)")
+    p.add_argument("--closed-loop", action="append", default=[], metavar="LOG",
+                   help="a log to take as closed loop whatever its data say (repeatable; added to the logs)")
     p.add_argument("--json", action="store_true", help="print the report as JSON instead of text")
     p.add_argument("--plot", metavar="DIR", help="write PNGs of measured vs simulated output and residual tests")
     p.set_defaults(run=run)
@@ -38,9 +42,10 @@ def run(args: argparse.Namespace) -> int:
     if Path(args.output).suffix.lower() != ".json":
         raise InputError(args.output, "the model artifact must be a .json file")
     system = load_system(args.system)
-    logs = args.logs or system.default_logs("identify")
+    modes = {p: "open" for p in args.open_loop} | {p: "closed" for p in args.closed_loop}
+    logs = [*args.logs, *(p for p in modes if p not in args.logs)] or system.default_logs("identify")
     result = identify(system, logs, args.method, args.detrend, progress=Progress("identify: logs and loops"),
-                      channel=args.channel)
+                      channel=args.channel, modes=modes)
     plots = []
     with AtomicOutputs() as out:
         out.write_bytes(args.output, result.to_json_bytes())

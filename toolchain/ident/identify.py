@@ -31,6 +31,7 @@ from ..system import Loop, SystemDescription
 from . import checks
 from .adaptive import AdaptiveMap, fit_adaptive_map
 from .controller import identify_controller
+from .mode import loop_mode
 from .lti import StateSpaceModel, observable_canonical
 from .polynomial import PolyModel, Structure, arx, iv, output_error
 
@@ -58,6 +59,7 @@ class Identification:
     warnings: list[str]
     sources: list[dict[str, str]]
     trends: dict[str, dict[str, float]] = field(default_factory=dict)  # per log: signal -> slope per s
+    modes: dict[str, str] = field(default_factory=dict)  # per log: its loop mode and why (ident.mode), for the report
 
     def to_json(self) -> dict[str, Any]:
         models = {}
@@ -122,10 +124,12 @@ def sha256_of(path: str | Path) -> str:
 
 
 def identify(system: SystemDescription, paths: list[str | Path], method: str = "auto",
-             detrend: bool = False, progress=None, channel: str | None = None) -> Identification:
+             detrend: bool = False, progress=None, channel: str | None = None,
+             modes: dict[str, str] | None = None) -> Identification:
     """Read the logs and identify every loop (see identify_logs); sources carry each file's SHA-256.
     `progress(done, total)` counts logs read and loops identified; `channel`: the system's bus
-    in CAN logs of several channels."""
+    in CAN logs of several channels; `modes`: {path: "open" or "closed"}, the user's word on a
+    log's loop mode over the data's (ident.mode)."""
     if not paths:
         raise InputError(None, "no log given")
     total = len(paths) + len(system.loops)
@@ -133,6 +137,7 @@ def identify(system: SystemDescription, paths: list[str | Path], method: str = "
     logs = []
     for p in paths:
         logs.append(read_log(p, system, require=[], channel=channel))
+        logs[-1].mode = (modes or {}).get(str(p))
         tick(len(logs), total)
     result = identify_logs(system, logs, method, detrend,
                            progress=lambda done, _: tick(len(paths) + done, total))
@@ -189,7 +194,9 @@ def identify_logs(system: SystemDescription, logs: list[SampledLog], method: str
                                 "should mean less output per input (load); check the load logs")
     _compare_with_simulator(system, results)
     sources = [{"path": str(log.source), "sha256": None} for log in logs]
-    return Identification(system, system.sample_time, results, adaptive, warnings, sources, trends)
+    out = Identification(system, system.sample_time, results, adaptive, warnings, sources, trends)
+    out.modes = {str(log.source): loop_mode(system, log).why for log in logs}
+    return out
 
 
 def _compare_with_simulator(system: SystemDescription, results: dict[str, LoopResult]) -> None:
@@ -237,8 +244,8 @@ def _missing(loop: Loop, signals: set[str], logs: list[SampledLog]) -> InputErro
 
 
 def _is_closed_loop(system: SystemDescription, log: SampledLog) -> bool:
-    setpoint = system.roles.setpoint
-    return setpoint is not None and setpoint in log.samples.columns
+    """Decided from the data (ident.mode): the command follows the controller's law."""
+    return loop_mode(system, log).closed
 
 
 def _candidates(loop: Loop) -> list[Structure]:
@@ -466,6 +473,12 @@ def _controller_loop(system: SystemDescription, loop: Loop, logs: list[SampledLo
     usable = _logs_with(logs, {r_name, y_name, u_name})
     if not usable:
         raise _missing(loop, {r_name, y_name, u_name}, logs)
+    closed = [log for log in usable if _is_closed_loop(system, log)]  # where a controller ran
+    if not closed:
+        raise NumericalError(", ".join(str(log.source) for log in usable),
+                             f"loop {loop.name!r}: no closed-loop log: the controller's law is fitted only where "
+                             "it ran (" + "; ".join(loop_mode(system, log).why for log in usable) + ")")
+    usable = closed
     data = _split(usable, lambda t: (t[r_name] - t[y_name]).to_numpy(float), u_name)
     where = ", ".join(data.sources)
     limits = _command_limits(system, u_name, np.concatenate([u for _, u in data.est]))
