@@ -315,3 +315,25 @@ def test_only_open_loop_logs_leave_the_controller_unidentified_saying_why(tmp_pa
     assert main(["identify", str(bench_path), "-o", str(tmp_path / "model.json")]) == 2
     err = capsys.readouterr().err
     assert "loop 'controller': no closed-loop log" in err and "open loop despite its setpoint column" in err
+
+
+def test_a_log_that_switches_from_bench_excitation_to_the_controller_is_split_by_mode(tmp_path, capsys):
+    """60 s of the bench driving the PWM (setpoint idle at 0), then the controller for 120 s, in
+    one file: each stretch is judged on its own, the law fitted on the controller's only."""
+    root = Path(__file__).resolve().parents[1] / "datasets" / "dc_motor"
+    columns = ["t", "setpoint", "speed", "pwm", "current"]
+    bench = pd.read_csv(root / "openloop.csv").head(1200)
+    bench.insert(1, "setpoint", 0.0)
+    closed = pd.read_csv(root / "nominal.csv")[columns].copy()
+    closed["t"] = closed["t"] + 60.0
+    mixed = pd.concat([bench[columns], closed], ignore_index=True)
+    mixed["t"] = (np.arange(len(mixed)) * 0.05).round(9)
+    path = tmp_path / "mixed.csv"
+    mixed.to_csv(path, index=False)
+    out = tmp_path / "model.json"
+    assert main(["identify", str(path), "-o", str(out)]) == 0
+    report = capsys.readouterr().out
+    assert "samples 0-1199: open loop despite its setpoint column" in report, report
+    assert "samples 1200-" in report and "closed loop: the tracking error explains" in report
+    pid = json.loads(out.read_text())["validation"]["controller"]["pid"]
+    assert pid["Kp"] == pytest.approx(2.5, rel=0.02) and pid["Ki"] == pytest.approx(15.5, rel=0.02)

@@ -31,7 +31,7 @@ from ..system import Loop, SystemDescription
 from . import checks
 from .adaptive import AdaptiveMap, fit_adaptive_map
 from .controller import identify_controller
-from .mode import loop_mode
+from .mode import loop_mode, segments, split_by_mode
 from .lti import StateSpaceModel, observable_canonical
 from .polynomial import PolyModel, Structure, arx, iv, output_error
 
@@ -159,6 +159,11 @@ def identify_logs(system: SystemDescription, logs: list[SampledLog], method: str
     trends: dict[str, dict[str, float]] = {}
     if detrend:
         logs, trends = _detrended(system, logs)
+    modes = {str(log.source): "; ".join(f"samples {p.start}-{p.stop - 1}: {p.why}" if len(parts) > 1 else p.why
+                                        for p in parts)
+             for log in logs for parts in [segments(system, log)]}
+    sources = [{"path": str(log.source), "sha256": None} for log in logs]
+    logs = [piece for log in logs for piece in split_by_mode(system, log)]  # each stretch of one loop mode a log
     results: dict[str, LoopResult] = {}
     polys: dict[str, PolyModel] = {}
     for name, loop in system.loops.items():
@@ -193,10 +198,7 @@ def identify_logs(system: SystemDescription, logs: list[SampledLog], method: str
                 warnings.append(f"{name}: adaptive map slope d = {amap.d:.4g} is not negative: more {context} "
                                 "should mean less output per input (load); check the load logs")
     _compare_with_simulator(system, results)
-    sources = [{"path": str(log.source), "sha256": None} for log in logs]
-    out = Identification(system, system.sample_time, results, adaptive, warnings, sources, trends)
-    out.modes = {str(log.source): loop_mode(system, log).why for log in logs}
-    return out
+    return Identification(system, system.sample_time, results, adaptive, warnings, sources, trends, modes)
 
 
 def _compare_with_simulator(system: SystemDescription, results: dict[str, LoopResult]) -> None:

@@ -12,12 +12,14 @@ error explains most of them.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
 CLOSED_LOOP_RATIO = 0.5  # residual RMS over the increments' RMS below this: the error explains the command
 MIN_ROWS = 50  # fewer unsaturated moving samples than this cannot decide
+SEGMENT_SAMPLES = 200  # a log is judged window by window: a bench may switch between excitation and controller
 
 
 @dataclass(frozen=True)
@@ -26,35 +28,96 @@ class LoopMode:
     why: str
 
 
+@dataclass(frozen=True)
+class Segment:
+    start: int  # row of the log's sample table
+    stop: int
+    closed: bool
+    why: str
+
+
 def loop_mode(system, log) -> LoopMode:
-    """The log's loop mode (`log.mode`, when the user gave --open-loop / --closed-loop, decides)."""
+    """The log's loop mode, if one holds throughout (`log.mode`, when the user gave --open-loop or
+    --closed-loop, decides); a log whose segments differ is "mixed" (closed False)."""
+    parts = segments(system, log)
+    if len(parts) == 1:
+        return LoopMode(parts[0].closed, parts[0].why)
+    return LoopMode(False, "mixed: " + "; ".join(f"samples {p.start}-{p.stop - 1} {'closed' if p.closed else 'open'}"
+                                                  for p in parts))
+
+
+def segments(system, log) -> list[Segment]:
+    """The log's stretches of one loop mode, judged SEGMENT_SAMPLES at a time (a window the data
+    cannot decide takes its neighbours' mode)."""
+    n = len(log.samples)
     forced = getattr(log, "mode", None)
     if forced is not None:
-        return LoopMode(forced == "closed", f"{forced} loop, as given on the command line")
+        return [Segment(0, n, forced == "closed", f"{forced} loop, as given on the command line")]
     setpoint = system.roles.setpoint
     t = log.samples
     if setpoint is None or setpoint not in t.columns:
-        return LoopMode(False, "no setpoint column")
+        return [Segment(0, n, False, "no setpoint column")]
     law = [lp for lp in system.loops.values() if lp.kind == "controller" and lp.tracking_error and len(lp.outputs) == 1]
-    if not law or any(n not in t.columns for n in (*law[0].inputs, law[0].outputs[0])):
-        return LoopMode(True, "a setpoint column (no controller law to test the command against)")
+    if not law or any(c not in t.columns for c in (*law[0].inputs, law[0].outputs[0])):
+        return [Segment(0, n, True, "a setpoint column (no controller law to test the command against)")]
     r_name, y_name = law[0].inputs
     e = (t[r_name] - t[y_name]).to_numpy(float)
     u = t[law[0].outputs[0]].to_numpy(float)
+    lo, hi = np.nanmin(u), np.nanmax(u)
+    bounds = list(range(0, n, SEGMENT_SAMPLES))
+    if len(bounds) > 1 and n - bounds[-1] < SEGMENT_SAMPLES // 2:
+        bounds.pop()  # a short tail joins the window before
+    windows = [(a, b) for a, b in zip(bounds, bounds[1:] + [n])]
+    ratios = [_unexplained(e[a:b], u[a:b], lo, hi) for a, b in windows]
+    if all(r is None for r in ratios):
+        return [Segment(0, n, True, "a setpoint column; the command hardly moves off its limits, so the data cannot "
+                                    "tell (give --open-loop to say otherwise)")]
+    decided = [r for r in ratios if r is not None]
+    filled, last = [], decided[0]
+    for r in ratios:
+        last = r if r is not None else last
+        filled.append(last)
+    out: list[tuple[int, int, bool, list[float]]] = []
+    for (a, b), r in zip(windows, filled):
+        closed = r < CLOSED_LOOP_RATIO
+        if out and out[-1][2] == closed:
+            out[-1] = (out[-1][0], b, closed, out[-1][3] + [r])
+        else:
+            out.append((a, b, closed, [r]))
+    parts = []
+    for a, b, closed, rs in out:
+        worst = max(rs) if closed else min(rs)
+        parts.append(Segment(a, b, closed, (
+            f"closed loop: the tracking error explains the command's increments (residual at most {worst:.0%} of "
+            f"their RMS, below {CLOSED_LOOP_RATIO:.0%})") if closed else (
+            f"open loop despite its setpoint column: the tracking error leaves at least "
+            f"{worst:.0%} of the command's increments unexplained (closed loop is below {CLOSED_LOOP_RATIO:.0%})")))
+    return parts
+
+
+def _unexplained(e: np.ndarray, u: np.ndarray, lo: float, hi: float) -> float | None:
+    """The share of the command's increments (RMS) that e_k, e_{k-1}, e_{k-2} and du_{k-1} leave
+    unexplained, on the samples off the command's limits; None where too few move."""
     du = np.diff(u)
     rows = np.arange(3, len(u) - 1)  # du[k] = u[k+1] - u[k] against e[k+1], e[k], e[k-1], du[k-1]
-    lo, hi = np.nanmin(u), np.nanmax(u)
     free = (u[rows + 1] > lo) & (u[rows + 1] < hi) & (u[rows] > lo) & (u[rows] < hi)
     rows = rows[free]
     target = du[rows]
     if len(rows) < MIN_ROWS or not np.any(target):
-        return LoopMode(True, "a setpoint column; the command hardly moves off its limits, so the data cannot "
-                              "tell (give --open-loop to say otherwise)")
+        return None
     X = np.column_stack([e[rows + 1], e[rows], e[rows - 1], du[rows - 1], np.ones(len(rows))])
     theta, *_ = np.linalg.lstsq(X, target, rcond=None)
-    ratio = float(np.sqrt(np.mean((target - X @ theta) ** 2)) / np.sqrt(np.mean(target ** 2)))
-    if ratio < CLOSED_LOOP_RATIO:
-        return LoopMode(True, f"closed loop: the tracking error explains the command's increments (residual "
-                              f"{ratio:.0%} of their RMS, below {CLOSED_LOOP_RATIO:.0%})")
-    return LoopMode(False, f"open loop despite its setpoint column: the tracking error leaves {ratio:.0%} of the "
-                           f"command's increments unexplained (closed loop is below {CLOSED_LOOP_RATIO:.0%})")
+    return float(np.sqrt(np.mean((target - X @ theta) ** 2)) / np.sqrt(np.mean(target ** 2)))
+
+
+def split_by_mode(system, log) -> list:
+    """The log, or its stretches of one loop mode as logs of their own (each with its mode given),
+    where the mode changes within it."""
+    parts = segments(system, log)
+    if len(parts) == 1:
+        return [log]
+    return [replace(log, source=Path(f"{log.source}[samples {p.start}-{p.stop - 1}]"),
+                    samples=log.samples.iloc[p.start:p.stop], frames=None,
+                    missing=None if log.missing is None else log.missing.iloc[p.start:p.stop],
+                    mode="closed" if p.closed else "open")
+            for p in parts]
