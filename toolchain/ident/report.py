@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..artifacts import AtomicOutputs
+from ..artifacts import AtomicOutputs, display_path
 from .identify import Identification
 
 
@@ -25,7 +25,7 @@ def _pole(p) -> str:
 def text_report(result: Identification) -> str:
     lines = [f"identified {len(result.loops)} loops of {result.system.name} at Ts = {result.Ts:g} s "
              f"from {len(result.sources)} log(s)"]
-    lines += [f"  {path}: {why}" for path, why in result.modes.items()]
+    lines += [f"  {display_path(path)}: {why}" for path, why in result.modes.items()]
     for name, res in result.loops.items():
         r = res.report
         loop = res.loop
