@@ -70,6 +70,24 @@ def assign(t_us: np.ndarray, starts: np.ndarray, ends: np.ndarray, first_referen
     return k
 
 
+def samples_of(frame_us: dict[str, np.ndarray], anchor: str, period_us: int, before: dict[str, str]
+               ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """The frame clock over a whole log: (window starts, whether each holds an anchor frame,
+    {signal: each of its frames' sample}), from each signal's frame times in integer
+    microseconds (the anchor's time-sorted). A frame before the first anchor frame gets -1 (the
+    ECU cannot place it yet), one after the last window len(starts); `before` is sampled_before."""
+    anchor_us = np.asarray(frame_us[anchor], np.int64)
+    starts, ends, has = windows(anchor_us, period_us)
+    ks = {name: assign(t, starts, ends) for name, t in frame_us.items()}
+    for name, reference in before.items():
+        if name in frame_us and reference in frame_us:
+            first = first_in_window(frame_us[reference], ks[reference], len(starts))
+            ks[name] = assign(frame_us[name], starts, ends, first)
+    for name, t in frame_us.items():
+        ks[name][np.asarray(t, np.int64) < anchor_us[0]] = -1
+    return starts, has, ks
+
+
 def correction(dev_us: int) -> int:
     """dev / 2^PLL_SHIFT, truncated toward zero (as C's integer division)."""
     return dev_us // (1 << PLL_SHIFT) if dev_us >= 0 else -((-dev_us) // (1 << PLL_SHIFT))

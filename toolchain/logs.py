@@ -20,7 +20,7 @@ import pandas as pd
 from .can_codec import EFF_FLAG, DecodeError, FrameRejected, SignalCodec, key_text
 from .canlog import is_can_log, log_suffix, open_text, read_frames
 from .errors import InputError
-from .frameclock import GAP_SAMPLES, assign, first_in_window, sampled_before, to_us, windows
+from .frameclock import GAP_SAMPLES, sampled_before, samples_of, to_us
 from .system import SystemDescription
 
 TOLERANCE = 0.15  # fraction of a period a CSV's sampling may deviate from the grid
@@ -234,16 +234,14 @@ def frames_to_samples(frames: pd.DataFrame, system: SystemDescription, source: s
                                  "file? Split it there", place)
     t0 = float(anchor_t[0])
     period_us = int(round(period * 1e6))
-    starts, ends, has_anchor = windows(to_us(anchor_t), period_us)
-    _check_missing(source, has_anchor, t0, period, anchor)
     t_us = to_us(frames["t"].to_numpy())
-    k_all = assign(t_us, starts, ends)
-    for name, reference in sampled_before(system).items():
-        ref_rows = keys == codec.signal_key(reference)
-        rows = keys == codec.signal_key(name)
-        first = first_in_window(t_us[ref_rows], k_all[ref_rows], len(starts))
-        k_all[rows] = assign(t_us[rows], starts, ends, first)
-    k_all[t_us < to_us(anchor_t[:1])[0]] = -1  # before the first anchor frame: the ECU cannot place them yet
+    rows = {name: keys == codec.signal_key(name) for name in system.signals}
+    starts, has_anchor, ks = samples_of({name: t_us[r] for name, r in rows.items()}, anchor, period_us,
+                                        sampled_before(system))
+    _check_missing(source, has_anchor, t0, period, anchor)
+    k_all = np.full(len(frames), -1, np.int64)
+    for name, r in rows.items():
+        k_all[r] = ks[name]
     frames["k"] = k_all
     n_samples = len(starts)
     samples = pd.DataFrame(index=pd.RangeIndex(n_samples, name="k"))

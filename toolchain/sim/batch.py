@@ -37,7 +37,7 @@ import pandas as pd
 from scipy.signal import lfilter
 
 from ..can_codec import SignalCodec
-from ..frameclock import assign, first_in_window, sampled_before, windows
+from ..frameclock import sampled_before, samples_of
 from ..logs import SampledLog
 from ..system import SystemDescription
 from .bus import frame_bits
@@ -478,20 +478,15 @@ class BatchTestbed:
         for name, (mask, end, decoded) in frames.items():
             keep = mask[:, r]
             per_signal[name] = (np.asarray(end[keep, r], dtype=np.int64), decoded[keep, r])
-        anchor_us = per_signal[system.roles.sample_anchor][0]
-        t0 = float(anchor_us[0]) / 1e6
-        starts, ends, _ = windows(anchor_us, int(round(period * 1e6)))  # the frame clock, as the reader's
+        t0 = float(per_signal[system.roles.sample_anchor][0][0]) / 1e6
+        starts, _, ks = samples_of({name: t for name, (t, _) in per_signal.items()}, system.roles.sample_anchor,
+                                   int(round(period * 1e6)), sampled_before(system))  # the reader's frame clock
         n_samples = len(starts)
-        first = {ref: first_in_window(per_signal[ref][0], assign(per_signal[ref][0], starts, ends), n_samples)
-                 for name, ref in sampled_before(system).items() if ref in per_signal}
-        before = {name: first[ref] for name, ref in sampled_before(system).items() if ref in first}
         columns = {}
         for name in system.signals:
             if name not in per_signal:
                 continue
-            t_us, v = per_signal[name]
-            k = assign(t_us, starts, ends, before.get(name))
-            k[t_us < anchor_us[0]] = -1
+            v, k = per_signal[name][1], ks[name]
             keep = (k >= 0) & (k < n_samples)
             k, v = k[keep], v[keep]
             if system.platform.ids_sample == "first":
