@@ -50,6 +50,7 @@ class SampledLog:
     # value is held there, where the IDS takes it as missing and coasts (toolchain.frameclock)
     missing: pd.DataFrame | None = None
     mode: str | None = None  # "open" or "closed": the user's word on its loop mode (ident.mode decides otherwise)
+    mode_why: str | None = None  # ... or ident.mode's decision, once made, and why
 
     @property
     def signals(self) -> list[str]:

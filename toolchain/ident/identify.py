@@ -159,11 +159,11 @@ def identify_logs(system: SystemDescription, logs: list[SampledLog], method: str
     trends: dict[str, dict[str, float]] = {}
     if detrend:
         logs, trends = _detrended(system, logs)
-    modes = {str(log.source): "; ".join(f"samples {p.start}-{p.stop - 1}: {p.why}" if len(parts) > 1 else p.why
-                                        for p in parts)
-             for log in logs for parts in [segments(system, log)]}
+    parts = {id(log): segments(system, log) for log in logs}  # each log's loop mode, decided once
+    modes = {str(log.source): "; ".join(f"samples {p.start}-{p.stop - 1}: {p.why}" if len(parts[id(log)]) > 1
+                                        else p.why for p in parts[id(log)]) for log in logs}
     sources = [{"path": str(log.source), "sha256": None} for log in logs]
-    logs = [piece for log in logs for piece in split_by_mode(system, log)]  # each stretch of one loop mode a log
+    logs = [piece for log in logs for piece in split_by_mode(system, log, parts[id(log)])]  # a stretch of one mode each
     results: dict[str, LoopResult] = {}
     polys: dict[str, PolyModel] = {}
     for name, loop in system.loops.items():

@@ -52,7 +52,8 @@ def segments(system, log) -> list[Segment]:
     n = len(log.samples)
     forced = getattr(log, "mode", None)
     if forced is not None:
-        return [Segment(0, n, forced == "closed", f"{forced} loop, as given on the command line")]
+        why = getattr(log, "mode_why", None) or f"{forced} loop, as given on the command line"
+        return [Segment(0, n, forced == "closed", why)]
     setpoint = system.roles.setpoint
     t = log.samples
     if setpoint is None or setpoint not in t.columns:
@@ -110,14 +111,15 @@ def _unexplained(e: np.ndarray, u: np.ndarray, lo: float, hi: float) -> float | 
     return float(np.sqrt(np.mean((target - X @ theta) ** 2)) / np.sqrt(np.mean(target ** 2)))
 
 
-def split_by_mode(system, log) -> list:
-    """The log, or its stretches of one loop mode as logs of their own (each with its mode given),
-    where the mode changes within it."""
-    parts = segments(system, log)
+def split_by_mode(system, log, parts: list[Segment] | None = None) -> list:
+    """The log with its loop mode decided once (mode and mode_why set), or, where the mode
+    changes within it, its stretches of one mode as logs of their own. `parts`: its segments,
+    when already computed."""
+    parts = segments(system, log) if parts is None else parts
     if len(parts) == 1:
-        return [log]
+        return [replace(log, mode="closed" if parts[0].closed else "open", mode_why=parts[0].why)]
     return [replace(log, source=Path(f"{log.source}[samples {p.start}-{p.stop - 1}]"),
                     samples=log.samples.iloc[p.start:p.stop], frames=None,
                     missing=None if log.missing is None else log.missing.iloc[p.start:p.stop],
-                    mode="closed" if p.closed else "open")
+                    mode="closed" if p.closed else "open", mode_why=p.why)
             for p in parts]
