@@ -198,9 +198,8 @@ class ReferenceIds:
     def _replica_prediction(self, lp: Loop, st: _LoopState, s: list):
         """The command the controller sends now, as its replica predicts it: the time update and
         the output row of _saturating, limited to the command's range."""
-        a, w = self.a, self._state_width(lp)
-        x = self._matvec(lp.A, st.x, lp.B, st.v_prev, w)
-        pred = self._row(self._terms(lp.D[0], self._u(lp, s)), self._terms(lp.C[0], x), width=w)
+        a = self.a
+        _, pred = self._replica_output(lp, st, self._u(lp, s))
         lo, hi = a.value(lp.lo), a.value(lp.hi)
         pred = lo if pred < lo else hi if pred > hi else pred
         return a.sub(pred, a.neg(a.value(lp.offset[0])))
@@ -433,16 +432,22 @@ class ReferenceIds:
         """A fixed-point controller replica keeps its state in int32 (its integrator winds up)."""
         return lp.state_width if self.a.name == "fixed" and lp.state_width != self.cfg.width else None
 
+    def _replica_output(self, lp: Loop, st: _LoopState, e: list) -> tuple[list, object]:
+        """(the replica's time-updated state, its command less the offset for error e): what its
+        step compares with the measured command and what stands in for a lost one."""
+        w = self._state_width(lp)
+        x = self._matvec(lp.A, st.x, lp.B, st.v_prev, w)
+        return x, self._row(self._terms(lp.D[0], e), self._terms(lp.C[0], x), width=w)
+
     def _saturating(self, lp: Loop, st: _LoopState, s: list, learn: bool):
         """The controller replica; after a saturation episode sample j of the resynchronization
         uses the table's gain and power weight (calibrate.resync_schedule), then the steady filter."""
         a = self.a
         e, y = self._u(lp, s), s[lp.output]
         w = self._state_width(lp)
-        st.x = self._matvec(lp.A, st.x, lp.B, st.v_prev, w)
+        st.x, pred = self._replica_output(lp, st, e)
         st.v_prev = e
         y = a.sub(y, a.value(lp.offset[0]))
-        pred = self._row(self._terms(lp.D[0], e), self._terms(lp.C[0], st.x), width=w)
         lo, hi = a.value(lp.lo), a.value(lp.hi)
         if y <= lo or y >= hi:
             r = a.sub(y, lo if pred < lo else hi if pred > hi else pred)
