@@ -372,6 +372,13 @@ static int32_t ids_controller_beyond_rounding(int32_t r)
     return 0;
 }
 
+/* the replica's command, less its offset, from its time-updated state x and the error e: what its
+   step compares with the measured command and what stands in for a lost one */
+static int32_t ids_controller_command(const int32_t *x, const ids_value_t *e)
+{
+    return ids_padd(IDS_TERM(e[0], IDS_CONTROLLER_D_0), x[0]);
+}
+
 /* the controller replica that knows the command saturates (calibrate.saturating_residuals); after
    an episode, sample j of the resynchronization takes its gain and power weight from the table */
 static ids_power_t ids_controller_step(ids_loop_controller_t *ls, const ids_value_t *sv, uint8_t learn)
@@ -383,7 +390,7 @@ static ids_power_t ids_controller_step(ids_loop_controller_t *ls, const ids_valu
     ids_controller_time_update(ls->x, ls->v_prev);
     for (j = 0; j < 1; j++) ls->v_prev[j] = e[j];
     y = ids_sub(sv[2], IDS_CONTROLLER_OFFSET);
-    pred = ids_padd(IDS_TERM(e[0], IDS_CONTROLLER_D_0), ls->x[0]);
+    pred = ids_controller_command(ls->x, e);
     if (y <= IDS_CONTROLLER_LO || y >= IDS_CONTROLLER_HI) {
         r = ids_sub(y, pred < IDS_CONTROLLER_LO ? IDS_CONTROLLER_LO : (pred > IDS_CONTROLLER_HI ? IDS_CONTROLLER_HI : (ids_value_t)pred));
         ls->saturated = 1;
@@ -424,7 +431,7 @@ static ids_value_t ids_controller_predict(const ids_loop_controller_t *ls, const
     for (j = 0; j < 1; j++) x[j] = ls->x[j];
     ids_controller_u(sv, e);
     ids_controller_time_update(x, ls->v_prev);
-    pred = ids_padd(IDS_TERM(e[0], IDS_CONTROLLER_D_0), x[0]);
+    pred = ids_controller_command(x, e);
     if (pred < IDS_CONTROLLER_LO) pred = IDS_CONTROLLER_LO;
     else if (pred > IDS_CONTROLLER_HI) pred = IDS_CONTROLLER_HI;
     return ids_sub((ids_value_t)pred, ids_neg(IDS_CONTROLLER_OFFSET));
