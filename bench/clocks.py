@@ -33,10 +33,10 @@ from toolchain.cli import main as idtool  # noqa: E402
 
 GEN = REPO / "generated"
 COMMANDS = [  # datasets/dc_motor/README.md, with --clocks realistic
-    ["simulate", "--scenario", "openloop", "--duration", "600", "--seed", "1", "-o", "openloop.csv"],
-    ["simulate", "--scenario", "nominal", "--duration", "120", "--seed", "2", "-o", "nominal.csv"],
+    ["simulate", "--scenario", "openloop", "--duration", "600", "--seed", "1", "-o", "openloop.log"],
+    ["simulate", "--scenario", "nominal", "--duration", "120", "--seed", "2", "-o", "nominal.log"],
     ["simulate", "--scenario", "S1", "--duration", "120", "--seed", "3", "--load", "10:30:0.2:0.5",
-     "--load", "45:65:0.4:0.5", "--load", "80:100:0.6:0.5", "-o", "load.csv"],
+     "--load", "45:65:0.4:0.5", "--load", "80:100:0.6:0.5", "-o", "load.log"],
 ]
 
 
@@ -83,10 +83,10 @@ def main() -> int:
         real_ids = (d / "calibration.json", d / "model.json", d / "localization.json")
         fa_ideal, fa_real = alarms_on(fresh, *ideal_ids), None
         fit_i, q_i, q_r = fits(GEN / "model.json"), quality(GEN / "localization.json"), {}
-        run(["identify", str(d / "openloop.csv"), str(d / "nominal.csv"), str(d / "load.csv"), "-o", str(d / "model.json")])
+        run(["identify", str(d / "openloop.log"), str(d / "nominal.log"), str(d / "load.log"), "-o", str(d / "model.json")])
         fit_r = fits(d / "model.json")
         try:
-            run(["calibrate", "--pfa", "1e-6", str(d / "nominal.csv"), "--load", str(d / "load.csv"),
+            run(["calibrate", "--pfa", "1e-6", str(d / "nominal.log"), "--load", str(d / "load.log"),
                  "--model", str(d / "model.json"), "-o", str(d / "calibration.json")])
             run(["localize", "--runs", "10", "--jobs", "2", "--clocks", "realistic", "--calibration",
                  str(d / "calibration.json"), "--model", str(d / "model.json"), "-o", str(d / "localization.json")])

@@ -302,7 +302,8 @@ def test_frame_entry_point_samples_like_the_log_reader(name, numeric, system_nam
     assert (np.diff(np.concatenate([[0], c.steps]))[new] == 1).all()
     outs = _reference(_decoded(log, system, numeric, cfg), numeric, system_name)
     m = len(new)
-    assert m >= len(outs) - 1
+    # the last window closes with no frame after it; a resampled signal steps a period later still
+    assert m >= len(outs) - 1 - (1 if cfg.resampled else 0)
     sub = ids_c.CResult(c.flags[new], c.row[new], c.status[new] & 0x0F, c.sample[new], c.power[new], c.steps[new], c.cycles[new])
     _assert_same(sub, outs[:m], f"frames {system_name} {numeric} {name}")
     if name == "S4":  # the attacker's duplicates are visible in the status

@@ -9,6 +9,7 @@ at least its DBC length, at most 8 bytes (64 for a CAN FD message).
 from __future__ import annotations
 
 import cantools
+import numpy as np
 
 from .system import SystemDescription
 
@@ -58,11 +59,13 @@ class SignalCodec:
         self.messages = {message_key(m): m for m in self.db.messages}
         self._by_key: dict[int, list[tuple[str, str]]] = {}
         self._limits: dict[str, tuple[float | None, float | None]] = {}
+        self._scaling: dict[str, tuple[float, float]] = {}
         for name, sig in system.signals.items():
             key = frame_key(sig.can_id, sig.extended)
             self._by_key.setdefault(key, []).append((name, sig.dbc_signal))
             dbc_sig = self.messages[key].get_signal_by_name(sig.dbc_signal)
             self._limits[name] = (dbc_sig.minimum, dbc_sig.maximum)
+            self._scaling[name] = (dbc_sig.scale, dbc_sig.offset)
         self._decode_cache: dict[tuple[int, bytes], dict[str, float]] = {}
         self._encode_cache: dict[tuple[str, float], tuple[int, bytes]] = {}
 
@@ -127,6 +130,19 @@ class SignalCodec:
                 self._decode_cache.clear()
             self._decode_cache[cache_key] = values
         return values
+
+    def raw_of(self, name: str, value):
+        """The raw DBC field a decoded value came from (values: a float or an array)."""
+        scale, offset = self._scaling[name]
+        return np.round((np.asarray(value, dtype=float) - offset) / scale).astype(np.int64)
+
+    def value_of(self, name: str, raw) -> np.ndarray:
+        """Decoded values of raw DBC fields, the very floats decode gives for them."""
+        scale, offset = self._scaling[name]
+        raw = np.asarray(raw, dtype=np.int64)
+        uniques, back = np.unique(raw, return_inverse=True)
+        values = np.array([float(f"{float(r * scale + offset):.15g}") for r in uniques.tolist()])
+        return values[back.reshape(raw.shape)] if raw.size else np.zeros(raw.shape)
 
     def decode_one(self, name: str, key: int, data: bytes) -> float:
         return self.decode(key, data)[name]

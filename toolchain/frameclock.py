@@ -16,6 +16,15 @@ GAP_SAMPLES of them in a row restart the IDS at the next anchor frame. FrameSamp
 (toolchain.runtime) and the generated ids_on_frame run this frame by frame in uint32
 microseconds; `windows` runs it over a whole log for the batch reader and the testbed, with the
 same integers, so all three form the same samples.
+
+A sensor on another ECU than the anchor's samples the plant on its own clock: two clocks 200 ppm
+apart put their instants half a period apart after two minutes, and the models relate values of
+one instant. Such a signal (`interpolated`) is resampled at the sample's instant (its window's
+expected anchor instant, start + GUARD) from its frames just before and after it, linearly in its
+raw DBC field, in integers (`interpolate_raw`); a span over MAX_SPAN periods between them (a
+frame lost) leaves it missing; before its first frame at or before an instant, its first frame
+after it stands in (the first samples, which would otherwise be lost). Its value is known only once its next frame came, so the IDS
+steps a sample at the close of the window after it: one period of delay, on such systems only.
 """
 
 from __future__ import annotations
@@ -31,6 +40,70 @@ GUARD = 0.35
 # frame (filters afresh, warm-up again). A log reader refuses a longer gap: two recordings.
 GAP_SAMPLES = 2
 PLL_SHIFT = 4  # the phase correction is 1/16 of the anchor frame's deviation
+# An interpolated value is taken at a fraction of the span between its frames in 1/2^FRACTION_BITS
+# (fewer for a period so long that the span's fraction would not fit the ECU's 32 bits).
+FRACTION_BITS = 14
+# Periods between the frames around a sample's instant beyond which one was lost (+-25 % jitter
+# per frame leaves a span of 1.5 periods at most): its value there is missing.
+MAX_SPAN = 1.5
+
+
+def interpolated(system) -> list[str]:
+    """The signals resampled at each sample's instant: what sensors on another ECU than the
+    anchor's measure (plant outputs and context), each on that ECU's clock. Commands and
+    setpoints are held values, and signals of the anchor's ECU share its instant."""
+    roles = system.roles
+    measured = set(roles.plant_outputs) | set(roles.context)
+    senders = {name: ecu.name for ecu in system.ecus.values() for name in ecu.sends}
+    anchor_ecu = senders.get(roles.sample_anchor)
+    if anchor_ecu is None:
+        return []
+    return [n for n in system.signals if n in measured and n in senders and senders[n] != anchor_ecu]
+
+
+def max_span_us(period_us: int) -> int:
+    return period_us * 3 // 2
+
+
+def fraction_bits(period_us: int) -> int:
+    """FRACTION_BITS, or fewer where the span in microseconds times 2^bits would pass 2^32."""
+    bits = FRACTION_BITS
+    while bits and max_span_us(period_us) << bits >= 1 << 32:
+        bits -= 1
+    return bits
+
+
+def interpolate_raw(t0: int, r0: int, t1: int, r1: int, at: int, period_us: int) -> int | None:
+    """The raw value at `at` between frames (t0, r0) and (t1, r1), t0 <= at < t1 in microseconds
+    modulo 2^32 (the ECU's clock); None when the span is beyond MAX_SPAN periods (a lost frame).
+    The fraction is truncated to fraction_bits, the step rounded half up: integers only, as the C."""
+    span, into = (t1 - t0) & 0xFFFFFFFF, (at - t0) & 0xFFFFFFFF
+    if span > max_span_us(period_us) or into >= span:
+        return None
+    bits = fraction_bits(period_us)
+    fraction = (into << bits) // span
+    return r0 + (((r1 - r0) * fraction + (1 << bits >> 1)) >> bits)
+
+
+def interpolate_raws(t_us: np.ndarray, raw: np.ndarray, at_us: np.ndarray, period_us: int
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """interpolate_raw at each instant of `at_us` over one signal's time-sorted frames: (raw
+    values, whether each is known), the frames around each instant the last at or before it and
+    the first after it."""
+    t_us, raw, at_us = (np.asarray(a, np.int64) for a in (t_us, raw, at_us))
+    after = np.searchsorted(t_us, at_us, side="right")
+    first = (after == 0) & (len(t_us) > 0)  # no frame before the instant yet: the first one after
+    ok = (after >= 1) & (after < len(t_us))
+    i1, i0 = np.where(ok, after, 0), np.where(ok, after - 1, 0)
+    t0, t1, r0, r1 = t_us[i0], t_us[i1], raw[i0], raw[i1]
+    span = t1 - t0
+    ok &= (span <= max_span_us(period_us)) & (span > 0)
+    bits = fraction_bits(period_us)
+    fraction = ((at_us - t0) << bits) // np.where(ok, span, 1)
+    value = r0 + (((r1 - r0) * fraction + (1 << bits >> 1)) >> bits)
+    value = np.where(first, raw[0] if len(raw) else 0, value)
+    ok |= first
+    return np.where(ok, value, 0), ok
 
 
 def sampled_before(system) -> dict[str, str]:
@@ -39,7 +112,10 @@ def sampled_before(system) -> dict[str, str]:
     sample. That is the setpoint under a controller that computes on each sensor frame (platform
     controller_trigger = "each_frame"), with its command as the reference: the IDS must see the
     setpoint the controller computed the command with, also when the setpoint's ECU drifts
-    against the sensor's and its frames come to arrive after the command."""
+    against the sensor's and its frames come to arrive after the command. (The sensor frame is
+    no better a reference: the controller reads the setpoint when it computes, a little after
+    the sensor frame came; a window whose command frame was lost takes every setpoint frame in
+    it, which the realistic clock profile shows to be wrong at a step, docs/frames.md.)"""
     roles = system.roles
     if system.platform.controller_trigger == "each_frame" and roles.setpoint and roles.plant_inputs:
         return {roles.setpoint: roles.plant_inputs[0]}

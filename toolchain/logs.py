@@ -20,7 +20,7 @@ import pandas as pd
 from .can_codec import EFF_FLAG, DecodeError, FrameRejected, SignalCodec, key_text
 from .canlog import is_can_log, log_suffix, open_text, read_frames
 from .errors import InputError
-from .frameclock import GAP_SAMPLES, sampled_before, samples_of, to_us
+from .frameclock import GAP_SAMPLES, guard_us, interpolate_raws, interpolated, sampled_before, samples_of, to_us
 from .system import SystemDescription
 
 TOLERANCE = 0.15  # fraction of a period a CSV's sampling may deviate from the grid
@@ -249,15 +249,23 @@ def frames_to_samples(frames: pd.DataFrame, system: SystemDescription, source: s
     samples["t"] = np.round(samples.index.to_numpy() * period, 9)
     in_range = (k_all >= 0) & (k_all < n_samples)
     lost = {}
+    resampled = interpolated(system)
+    instants = starts + guard_us(period_us)
     for name in system.signals:
         sig_rows = frames[in_range & (keys == codec.signal_key(name))]
         if sig_rows.empty:
             continue
-        groups = sig_rows.groupby("k")[name]
-        latest = groups.first() if system.platform.ids_sample == "first" else groups.last()
-        latest = latest.reindex(samples.index)
+        if name in resampled:  # at the sample's instant, from the frames around it (frameclock)
+            placed = rows[name] & (t_us >= t_us[is_anchor][0])  # earlier ones the ECU cannot place
+            raw, known = interpolate_raws(t_us[placed], codec.raw_of(name, frames.loc[placed, name].to_numpy()),
+                                          instants, period_us)
+            latest = pd.Series(np.where(known, codec.value_of(name, raw), np.nan), index=samples.index)
+        else:
+            groups = sig_rows.groupby("k")[name]
+            latest = groups.first() if system.platform.ids_sample == "first" else groups.last()
+            latest = latest.reindex(samples.index)
         lost[name] = latest.isna().to_numpy()
-        samples[name] = latest.ffill()
+        samples[name] = fill_missing(system, name, latest)
     missing = [n for n in required if n not in samples]
     if missing:
         sig = system.signals[missing[0]]
@@ -271,6 +279,17 @@ def frames_to_samples(frames: pd.DataFrame, system: SystemDescription, source: s
     missing_frames = pd.DataFrame({n: lost[n] for n in present}, index=pd.RangeIndex(n_samples, name="k"))
     return SampledLog(source, system, samples[["t"] + present], frames, t0, skipped, unknown_ids,
                       missing_frames.iloc[first_complete:])
+
+
+def fill_missing(system: SystemDescription, name: str, values: pd.Series) -> pd.Series:
+    """A signal's samples with its missing values (NaN: a lost frame) filled for the batch stages,
+    which need a value at every sample: a measured signal (plant output, context) linearly between
+    its neighbours, as near the plant's value as a sample can be told offline; a command or a
+    setpoint held, as the ECUs that lost the frame hold it. Leading gaps stay NaN (the sample is
+    dropped); the IDS itself coasts through every missing value (SampledLog.missing marks them)."""
+    if name in system.roles.plant_outputs or name in system.roles.context:
+        values = values.interpolate(method="linear", limit_area="inside")
+    return values.ffill()
 
 
 def _check_order(source: Path, frames: pd.DataFrame, period: float) -> None:

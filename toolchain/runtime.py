@@ -17,7 +17,7 @@ from .codegen import ReferenceIds, build_config
 from .codegen.scaling import as_decoded, encode
 from .codegen.reference import ROW_NONE, ROW_PENDING, ROW_UNKNOWN
 from .localize.table import reported_attack
-from .frameclock import GAP_SAMPLES, correction, guard_us, sampled_before
+from .frameclock import GAP_SAMPLES, correction, guard_us, interpolate_raw, interpolated, sampled_before
 from .system import SystemDescription
 
 
@@ -180,6 +180,8 @@ class FrameSampler:
         self.last = system.platform.ids_sample == "last"
         self.names = list(system.signals)
         self.before = sampled_before(system)  # signal -> reference: a frame after the reference's counts next
+        self.resampled = interpolated(system)  # at each sample's instant, from the frames around it
+        self.held_names = [n for n in self.names if n not in self.resampled]
         self.ignored: dict[str, int] = {}
         self.restarts = 0
         self.missing_samples = 0
@@ -197,6 +199,15 @@ class FrameSampler:
         self.pending_frames: dict[str, int] = {}
         self.missing_run = 0
         self._restart_next = self.restarts > 0
+        # resampled signals (frameclock.interpolated): each one's last frame (t_us, raw), and per
+        # tracked sample (the open window's, and the one staged until its next frames came) the
+        # frames around its instant: (the frame before or None, the first after)
+        self.prev: dict[str, tuple[int, int]] = {}
+        self.open_instant = 0
+        self.open_around: dict[str, tuple] = {}
+        self.staged: Sample | None = None
+        self.staged_instant = 0
+        self.staged_around: dict[str, tuple] = {}
 
     def _ignore(self, reason: str) -> list:
         self.ignored[reason] = self.ignored.get(reason, 0) + 1
@@ -227,18 +238,19 @@ class FrameSampler:
                 if self.anchor not in values:
                     return self._ignore("out of time")  # a lone frame is ignored, an anchor frame restarts
                 out += self._close()
-                self._restart()
+                out += self._restart()
             else:
                 while since >= self.length_us:
                     out += self._close()
                     if self.missing_run > GAP_SAMPLES:
-                        self._restart()
+                        out += self._restart()
                         break
                     since = _wrap(t_us - self.start_us)  # windows are contiguous: still >= 0
         if self.start_us is None:
             if self.anchor not in values:
                 return out + self._ignore("before the first sample")
             self.start_us = _wrap(t_us - self.guard_us)
+            self.open_instant = t_us
             if self.t0 is None:
                 self.t0 = t
             self._sample_t = t  # the current sample's instant in log time (follows the anchor's clock)
@@ -248,6 +260,10 @@ class FrameSampler:
             if self.best_dev is None or abs(dev) < abs(self.best_dev):
                 self.best_dev = dev
         for name, v in values.items():
+            if name in self.resampled:
+                self._note_around(name, t_us, int(self.codec.raw_of(name, v)))
+                self.frames_in_period[name] = self.frames_in_period.get(name, 0) + 1
+                continue
             if name in self.before and self.frames_in_period.get(self.before[name]):
                 if self.last or not self.pending_frames.get(name):  # after the reference: the next sample's
                     self.pending[name] = v
@@ -259,28 +275,70 @@ class FrameSampler:
         return out
 
     def flush(self) -> list[Sample]:
-        """The open period, at the end of a log."""
-        return self._close() if self.start_us is not None else []
+        """The open period, at the end of a log (and the one staged before it)."""
+        return self._close() + self._step_staged() if self.start_us is not None else []
 
-    def _restart(self) -> None:
+    def _restart(self) -> list[Sample]:
+        out = self._step_staged()
         self.restarts += 1
         self._fresh()
+        return out
+
+    def _note_around(self, name: str, t_us: int, raw: int) -> None:
+        """A resampled signal's frame: the first after a tracked sample's instant completes the
+        frames around it."""
+        for instant, around in ((self.staged_instant, self.staged_around if self.staged else None),
+                                (self.open_instant, self.open_around)):
+            if around is not None and name not in around and 0 < _wrap(t_us - instant) < 0x80000000:
+                around[name] = (self.prev.get(name), (t_us, raw))
+        self.prev[name] = (t_us, raw)
+
+    def _step_staged(self) -> list[Sample]:
+        """The staged sample, its resampled signals interpolated at its instant (missing where a
+        frame around it is lost); dropped while one of them never had a value, as the reader drops it."""
+        sample, self.staged = self.staged, None
+        if sample is None:
+            return []
+        for name in self.resampled:
+            before, after = self.staged_around.get(name, (None, None))
+            if after is None:
+                raw = None
+            elif before is None:  # its first frame came after the instant: it stands in
+                raw = after[1]
+            else:
+                raw = interpolate_raw(before[0], before[1], after[0], after[1], self.staged_instant, self.period_us)
+            if raw is None:
+                sample.values[name] = float("nan")
+            else:
+                sample.values[name] = self.held[name] = float(self.codec.value_of(name, raw))
+        if all(n in self.held for n in self.resampled):
+            return [sample]
+        self._restart_next = self._restart_next or sample.restart
+        return []
 
     def _close(self) -> list[Sample]:
         out = []
         no_anchor = not self.frames_in_period.get(self.anchor)
         if no_anchor:
             self.missing_samples += 1
-        if all(n in self.held for n in self.names):  # every signal has had a frame
+        if self.resampled:
+            out += self._step_staged()
+        if all(n in self.held for n in self.held_names):  # every signal has had a frame
             # a signal without a frame this period is missing (a lost frame): the loops that read it coast
-            values = {n: v if self.frames_in_period.get(n) else float("nan") for n, v in self.held.items()}
-            out.append(Sample(self.period, self._sample_t, values, self._restart_next))
+            values = {n: self.held[n] if self.frames_in_period.get(n) else float("nan") for n in self.held_names}
+            sample = Sample(self.period, self._sample_t, values, self._restart_next)
             self._restart_next = False
+            if self.resampled:  # stepped once the frames after its instant came
+                self.staged, self.staged_instant, self.staged_around = sample, self.open_instant, self.open_around
+            else:
+                out.append(sample)
+        self.open_around = {}
         self.frames_in_period = dict(self.pending_frames)
         self.held.update(self.pending)
         self.pending, self.pending_frames = {}, {}
         self.period += 1
         self.start_us = _wrap(self.start_us + self.length_us)
+        self.open_instant = _wrap(self.start_us + self.guard_us)
         self._sample_t += self.length_us / 1e6
         self.length_us = self.period_us + (correction(self.best_dev) if self.best_dev is not None else 0)
         self.best_dev = None

@@ -26,7 +26,7 @@ from ..can_codec import SignalCodec, frame_key
 from ..context import context_loop, either_way
 from ..detect.calibrate import Detector, load_detectors, load_model, resync_schedule, warmup_samples, _read_artifact
 from ..ident.lti import StateSpaceModel
-from ..frameclock import sampled_before
+from ..frameclock import interpolated, sampled_before
 from ..logs import read_log
 from ..schema import Fields, check_localization, check_made_from, sha256_of
 from ..system import SystemDescription
@@ -191,6 +191,7 @@ class IdsConfig:
     context_exp: list[int] = field(default_factory=list)  # fixed point: the context model's state exponents
     range_samples: list = field(default_factory=list, repr=False, compare=False)  # the logs fixed point is sized on
     sampled_before: list[tuple[int, int]] = field(default_factory=list)  # (signal, reference): frameclock.sampled_before
+    resampled: list[int] = field(default_factory=list)  # signals interpolated at each sample's instant (frameclock.interpolated)
 
     @property
     def patterns(self) -> list[list[int]]:
@@ -353,4 +354,5 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
         flag_names=expected,
         inputs_sha256={display_path(p): sha256_of(p) for p in (calibration, model, localization, system.path)},
         range_samples=range_samples,
-        sampled_before=[(index[n], index[r]) for n, r in sampled_before(system).items()])
+        sampled_before=[(index[n], index[r]) for n, r in sampled_before(system).items()],
+        resampled=[index[n] for n in interpolated(system)])

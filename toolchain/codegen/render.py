@@ -15,7 +15,7 @@ from __future__ import annotations
 import jinja2
 import numpy as np
 
-from ..frameclock import GAP_SAMPLES, PLL_SHIFT, guard_us
+from ..frameclock import GAP_SAMPLES, PLL_SHIFT, fraction_bits, guard_us, max_span_us
 from ..resources import templates_dir
 from .arith import FixedArith, quantize, wide_coefficient
 from .config import F32, IdsConfig
@@ -30,8 +30,10 @@ FLT_MAX_LITERAL = "3.40282347e+38f"
 # the loop, so no loop may be named as one of these (a test checks the list against the header)
 STATE_MEMBERS = frozenset(("n", "have_valid", "xc", "delay", "delay_pos", "loc_state", "loc_count", "loc_quiet",
                            "loc_acc", "loc_row", "loc_above", "loc_max_below", "loc_min_above", "started",
-                           "period_start_us", "period_len_us", "best_dev", "pending", "pending_frames", "held", "seen", "frames", "missing_run", "frames_ignored", "restarts",
-                           "steps", "out"))
+                           "period_start_us", "period_len_us", "best_dev", "pending", "pending_frames", "held", "seen",
+                           "frames", "prev_t", "prev_raw", "has_prev", "open_instant", "open_around", "staged",
+                           "staged_instant", "staged_around", "staged_in", "staged_status", "missing_run",
+                           "frames_ignored", "restarts", "steps", "out"))
 COMMENT_SAFE = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789 _-+.,:;=()[]{}<>'\"#@!%&|^~$/*")
 
 
@@ -299,6 +301,9 @@ def template_context(cfg: IdsConfig, target: str, numeric: str = "float") -> dic
         signal_mask_type=_unsigned_for_bits(len(cfg.signals), "signals"),
         row_type="int8_t" if len(cfg.rows) <= 127 else "int16_t",  # schema.MAX_ROWS bounds it
         sampled_before=[dict(signal=i, reference=r) for i, r in cfg.sampled_before],
+        resampled=[dict(signal=i, name=cfg.signals[i].name, mask='0x%XUL' % 2 ** i) for i in cfg.resampled],
+        resampled_mask='0x%XUL' % sum(1 << i for i in cfg.resampled),
+        max_span_us=max_span_us(cfg.sample_time_us), fraction_bits=fraction_bits(cfg.sample_time_us),
         flag_names=cfg.flag_names,
         sample_time_us=cfg.sample_time_us, guard_us=guard_us(cfg.sample_time_us), gap_samples=GAP_SAMPLES,
         pll_div=1 << PLL_SHIFT,

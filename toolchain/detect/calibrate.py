@@ -901,7 +901,7 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
                                      f"logs (available: {available})")
     attack_data = {scen: (_loop_data(system, model, [log], model_data), log.samples["true_attack"].to_numpy() == 1)
                    for scen, log in attack_logs.items() if scen != "S2_small"}
-    evaluated = []
+    evaluated, unavailable = [], []
     for estimation, threshold_kind in options:
         scheduled = estimation.endswith("scheduled")
         aware = estimation not in ("fixed", "scheduled", "adaptive-scheduled")
@@ -916,7 +916,11 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
         det.threshold, threshold_report = base.threshold, base.report
         if scheduled:  # the threshold again, on the nominal logs as the scheduled detector runs them
             det.input_limits = input_limits
-            noise_report["schedule"] = _schedule(det, data_nom, data_load, pfa)
+            try:
+                noise_report["schedule"] = _schedule(det, data_nom, data_load, pfa)
+            except NumericalError as exc:  # an option the logs cannot tune: the others are scored
+                unavailable.append({"estimation": estimation, "threshold": threshold_kind, "unavailable": exc.problem})
+                continue
             z_nom, c_nom = _powers(det, data_nom)
             base = fixed_threshold(z_nom, filt.dof, pfa, rng)
             det.threshold, threshold_report = base.threshold, base.report
@@ -935,6 +939,8 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
         evaluated.append((det, {"noise": noise_report, "threshold": threshold_report, "consistency": consistency},
                           score))
     chosen, why = _choose(evaluated)
+    why += "".join(f"; {u['estimation']} estimation + {u['threshold']} threshold: unavailable ({u['unavailable']})"
+                   for u in unavailable)
     if forced is not None:
         chosen = next(e for e in evaluated if (e[2]["estimation"], e[2]["threshold"]) == forced)
         why = f"{forced[0]} estimation + {forced[1]} threshold chosen by the user (--choose); the scored default: {why}"
@@ -947,7 +953,7 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
     if (kind == "plant" and det.signal_model == "fixed" and det.threshold_kind == "fixed" and det.load_filt is None
             and attack_data and window_trial is not None):
         window = _try_window(det, parts, data_nom, data_load, window_trial(), system, model_data, pfa, rng)
-    report = {**parts, "options": [s for _, _, s in evaluated],
+    report = {**parts, "options": [s for _, _, s in evaluated] + unavailable,
               "chosen": {"estimation": det.estimation, "threshold": det.threshold_kind, "why": why},
               **({"window": window} if window else {}),
               **({"rounding_deadband": deadband} if deadband else {}),
@@ -1064,6 +1070,29 @@ def _try_window(det: Detector, parts: dict, data_nom: LoopData, data_load: LoopD
                     f"no statistic over {WINDOW} samples detects the trial attacks sooner at no more false alarms")}
 
 
+def _load_rules(det: Detector, data_load: LoopData) -> float:
+    """The direction and change rules of the load context at the detector's lead; returns the
+    mean fixed-B residual over the load episodes. The way a load moves the output is their mean
+    residual's sign, used only where every episode of the load logs obeys it."""
+    level = np.sqrt(det.threshold * float(det.filt.Sigma[0, 0]))
+    episodes = []
+    for u, y, c in zip(data_load.u, data_load.y, data_load.c):
+        r = det.fixed_b_residuals(u, y)[:, 0]
+        context = det.load_context(c)
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], context.astype(int), [0]])))
+        episodes += [r[a:b] for a, b in zip(edges[::2], edges[1::2]) if b - a >= det.schedule_hold]
+    mean_load_residual = float(np.mean(np.concatenate(episodes))) if episodes else 0.0
+    sign = int(np.sign(mean_load_residual)) if det.filt.dof == 1 else 0
+    det.load_sign = sign if sign and all(np.min(sign * r) >= -level for r in episodes) else 0
+    det.load_change_window = 0
+    if det.load_sign:  # the change rule too, only if it never ends a load episode of the load logs
+        det.load_change_window = SCHEDULE_CHANGE_WINDOW
+        for u, y, c in zip(data_load.u, data_load.y, data_load.c):
+            if (det.load_context(c) & ~det.load_context(c, det.fixed_b_residuals(u, y)))[TRANSIENT:].any():
+                det.load_change_window = 0
+    return mean_load_residual
+
+
 def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float) -> dict:
     """The load-context gain of a scheduled detector; sets det.load_filt and its schedule.
 
@@ -1084,7 +1113,7 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float
         raise NumericalError(None, f"loop {det.name!r}: fewer than {SCHEDULE_MIN_SPAN} load samples beyond the nominal "
                                    f"context {c0:.4g} in a load log: the load gain cannot be tuned")
     A, B, C, D = det.matrices()
-    det.schedule_c0, det.schedule_lead = c0, SCHEDULE_LEAD
+    det.schedule_c0 = c0
     # hold the load gain until an error of the load-context state would have decayed to 1 %
     # under the model's own dynamics (its slowest pole)
     slowest = float(np.max(np.abs(np.linalg.eigvals(det.model.A))))
@@ -1092,24 +1121,6 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float
         f = det.filt
         slowest = float(np.max(np.abs(np.linalg.eigvals(f.A - f.L @ f.C))))
     det.schedule_hold = int(np.ceil(np.log(0.01) / np.log(slowest))) if 0 < slowest < 1 else SCHEDULE_MIN_SPAN
-    # the way a load moves the output: the mean fixed-B residual over the load episodes; the rule
-    # is used only where every episode of the load logs obeys it
-    episodes = []
-    for u, y, c in zip(data_load.u, data_load.y, data_load.c):
-        r = det.fixed_b_residuals(u, y)[:, 0]
-        context = det.load_context(c)
-        edges = np.flatnonzero(np.diff(np.concatenate([[0], context.astype(int), [0]])))
-        episodes += [r[a:b] for a, b in zip(edges[::2], edges[1::2]) if b - a >= det.schedule_hold]
-    mean_load_residual = float(np.mean(np.concatenate(episodes))) if episodes else 0.0
-    sign = int(np.sign(mean_load_residual)) if det.filt.dof == 1 else 0
-    level = np.sqrt(det.threshold * float(det.filt.Sigma[0, 0]))
-    det.load_sign = sign if sign and all(np.min(sign * r) >= -level for r in episodes) else 0
-    if det.load_sign:  # the change rule too, only if it never ends a load episode of the load logs
-        det.load_change_window = SCHEDULE_CHANGE_WINDOW
-        for u, y, c in zip(data_load.u, data_load.y, data_load.c):
-            if (det.load_context(c) & ~det.load_context(c, det.fixed_b_residuals(u, y)))[TRANSIENT:].any():
-                det.load_change_window = 0
-    det.confirm_lead = CONFIRM_LEAD if det.load_sign and CONFIRM_LEAD > det.schedule_lead else 0
     det.saturation_guard = SATURATION_GUARD if det.input_limits else 0
     det.guard_step = GUARD_STEP_SHARE * (det.input_limits[1] - det.input_limits[0]) if det.input_limits else 0.0
     n_load = sum(len(u) - TRANSIENT for u in data_load.u)
@@ -1127,8 +1138,18 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float
     lo, hi = np.log(1e-8 * scale), np.log(1e4 * scale)
     criterion = (f"a rate above {pfa:g} at the threshold" if resolved else
                  f"a residual power above {limit:.3g} (the largest of {n_load} chi-square samples, 99 %)")
-    if too_loud(np.exp(hi)):
-        raise NumericalError(None, f"loop {det.name!r}: every load-context Q leaves the load logs with {criterion}")
+    # the lead: SCHEDULE_LEAD, or as many more samples (short of CONFIRM_LEAD) as the load logs'
+    # onsets need: a context sensor on another ECU's clock may tell a load a sample later
+    for lead in range(SCHEDULE_LEAD, CONFIRM_LEAD):
+        det.schedule_lead = lead
+        mean_load_residual = _load_rules(det, data_load)
+        det.confirm_lead = CONFIRM_LEAD if det.load_sign and CONFIRM_LEAD > det.schedule_lead else 0
+        if not too_loud(np.exp(hi)):
+            break
+    else:
+        raise NumericalError(None, f"loop {det.name!r}: every load-context Q leaves the load logs with {criterion}, "
+                                   f"with the load gain from {SCHEDULE_LEAD} to {CONFIRM_LEAD - 1} samples ahead of "
+                                   "the context")
     for _ in range(20):
         mid = 0.5 * (lo + hi)
         lo, hi = (lo, mid) if not too_loud(np.exp(mid)) else (mid, hi)

@@ -64,12 +64,16 @@ def segments(system, log) -> list[Segment]:
     r_name, y_name = law[0].inputs
     e = (t[r_name] - t[y_name]).to_numpy(float)
     u = t[law[0].outputs[0]].to_numpy(float)
+    lost = getattr(log, "missing", None)  # a lost frame: the controller may not have run there
+    names = [r_name, y_name, law[0].outputs[0]]
+    bad = (lost[[c for c in names if c in lost.columns]].to_numpy().any(axis=1) if lost is not None
+           else np.zeros(n, bool))
     lo, hi = np.nanmin(u), np.nanmax(u)
     bounds = list(range(0, n, SEGMENT_SAMPLES))
     if len(bounds) > 1 and n - bounds[-1] < SEGMENT_SAMPLES // 2:
         bounds.pop()  # a short tail joins the window before
     windows = [(a, b) for a, b in zip(bounds, bounds[1:] + [n])]
-    ratios = [_unexplained(e[a:b], u[a:b], lo, hi) for a, b in windows]
+    ratios = [_unexplained(e[a:b], u[a:b], lo, hi, bad[a:b]) for a, b in windows]
     if all(r is None for r in ratios):
         return [Segment(0, n, True, "a setpoint column; the command hardly moves off its limits, so the data cannot "
                                     "tell (give --open-loop to say otherwise)")]
@@ -96,12 +100,14 @@ def segments(system, log) -> list[Segment]:
     return parts
 
 
-def _unexplained(e: np.ndarray, u: np.ndarray, lo: float, hi: float) -> float | None:
+def _unexplained(e: np.ndarray, u: np.ndarray, lo: float, hi: float, bad: np.ndarray) -> float | None:
     """The share of the command's increments (RMS) that e_k, e_{k-1}, e_{k-2} and du_{k-1} leave
-    unexplained, on the samples off the command's limits; None where too few move."""
+    unexplained, on the samples off the command's limits and clear of lost frames (`bad`: a
+    signal of the law missing, its value filled); None where too few move."""
     du = np.diff(u)
     rows = np.arange(3, len(u) - 1)  # du[k] = u[k+1] - u[k] against e[k+1], e[k], e[k-1], du[k-1]
     free = (u[rows + 1] > lo) & (u[rows + 1] < hi) & (u[rows] > lo) & (u[rows] < hi)
+    free &= ~(bad[rows + 1] | bad[rows] | bad[rows - 1] | bad[rows - 2])
     rows = rows[free]
     target = du[rows]
     if len(rows) < MIN_ROWS or not np.any(target):

@@ -37,8 +37,8 @@ import pandas as pd
 from scipy.signal import lfilter
 
 from ..can_codec import SignalCodec
-from ..frameclock import sampled_before, samples_of
-from ..logs import SampledLog
+from ..frameclock import guard_us, interpolate_raws, interpolated, sampled_before, samples_of
+from ..logs import SampledLog, fill_missing
 from ..system import SystemDescription
 from .bus import frame_bits
 from .plant import MotorParameters, _phi1, modal_form
@@ -165,7 +165,7 @@ class BatchTestbed:
         self.n = int(round(duration / system.sample_time))
         self.end_us = self.n * self.period_us
         self.runs = len(scenarios)
-        codec = SignalCodec(system)
+        codec = self.codec = SignalCodec(system)
         self.q = {name: _Quantizer(codec, name) for name in (self.speed, self.command, self.setpoint_signal, self.context)}
         self.bit_us = 1e6 / system.platform.bus_bitrate
         if p.sensor_phase_us or p.current_phase_us:
@@ -483,8 +483,19 @@ class BatchTestbed:
                                    int(round(period * 1e6)), sampled_before(system))  # the reader's frame clock
         n_samples = len(starts)
         columns = {}
+        resampled = interpolated(system)
+        period_us = int(round(period * 1e6))
+        anchor_first = per_signal[system.roles.sample_anchor][0][0]
         for name in system.signals:
             if name not in per_signal:
+                continue
+            if name in resampled:  # the reader's resampling at each sample's instant
+                t, v = per_signal[name]
+                placed = t >= anchor_first
+                raw, known = interpolate_raws(t[placed], self.codec.raw_of(name, v[placed]),
+                                              starts + guard_us(period_us), period_us)
+                columns[name] = fill_missing(system, name, pd.Series(np.where(known, self.codec.value_of(name, raw),
+                                                                              np.nan))).to_numpy()
                 continue
             v, k = per_signal[name][1], ks[name]
             keep = (k >= 0) & (k < n_samples)
@@ -495,7 +506,7 @@ class BatchTestbed:
                 pick = np.flatnonzero(np.diff(np.concatenate([k, [n_samples]])))
             col = np.full(n_samples, np.nan)
             col[k[pick]] = v[pick]
-            columns[name] = pd.Series(col).ffill().to_numpy()
+            columns[name] = fill_missing(system, name, pd.Series(col)).to_numpy()
         index = pd.RangeIndex(n_samples, name="k")
         samples = pd.DataFrame({"t": np.round(index.to_numpy() * period, 9), **columns}, index=index)
         present = list(columns)
