@@ -68,7 +68,24 @@ def quality(localization: Path) -> dict[str, dict]:
     return json.loads(localization.read_text())["quality"]["scenarios"]
 
 
+OUTPUT = REPO / "docs" / "measurements" / "clocks.md"  # what README and docs/frames.md cite
+
+
 def main() -> int:
+    lines: list[str] = []
+
+    def say(text: str = "") -> None:  # each line to the terminal and to OUTPUT
+        lines.append(text)
+        print(text)
+
+    status = _run(say)
+    OUTPUT.parent.mkdir(parents=True, exist_ok=True)
+    OUTPUT.write_text("# The pipeline under realistic ECU clocks\n\nWritten by `bench/clocks.py` (`make bench`); "
+                      "do not edit.\n\n```\n" + "\n".join(lines) + "\n```\n")
+    return status
+
+
+def _run(print) -> int:
     load_before = os.getloadavg()
     start = time.perf_counter()  # the whole comparison, simulation included
     failed = None

@@ -140,3 +140,47 @@ def test_an_anchor_of_another_period_is_refused(every, tmp_path):
     _write_candump([f for f in frames if f[0] != SPEED or f[2] in kept], path)
     with pytest.raises(InputError, match="sample windows|missing samples a log may have"):
         read_log(path, load_system("dc_motor"))
+
+
+def test_a_lost_measured_value_is_filled_between_neighbours_and_a_command_held(tmp_path):
+    """The batch stages need a value at every sample: a lost speed or current frame is filled
+    linearly between its neighbours, a lost command held (as the actuator holds it); both stay
+    marked missing, where the IDS coasts."""
+    system = load_system("dc_motor")
+    frames = _nominal_frames()
+    path = tmp_path / "full.log"
+    _write_candump(frames, path)
+    full = read_log(path, system)
+    k = 200
+    t_k = full.t0 + k * system.sample_time
+    dropped = [f for f in frames if not (f[0] in (SPEED, PWM) and abs(f[2] / 1e6 - t_k) < 0.02)]
+    assert len(dropped) == len(frames) - 2
+    path = tmp_path / "lossy.log"
+    _write_candump(dropped, path)
+    lossy = read_log(path, system)
+    assert lossy.missing.loc[k, "speed"] and lossy.missing.loc[k, "pwm"]
+    speed = full.samples["speed"]
+    assert lossy.samples.loc[k, "speed"] == 0.5 * (speed[k - 1] + speed[k + 1])
+    assert lossy.samples.loc[k, "pwm"] == full.samples.loc[k - 1, "pwm"]
+
+
+def test_a_sensor_on_its_own_clock_is_resampled_at_the_anchors_instant(tmp_path):
+    """The current sensor's clock 200 ppm off the speed sensor's puts its frames half a period
+    away after 2.5 min; resampled at each sample's instant, its value stays within a quarter of
+    a period's change of the ideal clocks' (held, it would take the frame half a period away)."""
+    system = load_system("dc_motor")
+    frames = _nominal_frames(20.0)
+    offset = 20_000  # us: the current sensor's frames 0.4 of a period late (a drift accumulated)
+    moved = sorted(((k, d, t + offset) if k == CURRENT else (k, d, t) for k, d, t in frames), key=lambda f: f[2])
+    paths = [tmp_path / "ideal.log", tmp_path / "late.log"]
+    _write_candump(frames, paths[0])
+    _write_candump(moved, paths[1])
+    ideal, late = (read_log(p, system).samples["current"].to_numpy() for p in paths)
+    n = min(len(ideal), len(late)) - 1
+    # the late frame at t + 0.4 T carries the value sampled at t: interpolated at t + 0 it is
+    # 0.6 of it and 0.4 of the one before (the ideal value of the sample before), to 2 LSB (the
+    # ideal frame itself comes a frame time after the instant; the fraction is truncated)
+    expected = np.round((0.6 * ideal[1:n] + 0.4 * ideal[:n - 1]) / 0.001) * 0.001
+    assert np.abs(late[1:n] - expected).max() <= 0.0021
+    held = ideal[1:n]  # what holding the late frame would give: a drift of 0.4 of each change
+    assert np.abs(held - expected).max() > 0.1

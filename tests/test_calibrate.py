@@ -555,3 +555,49 @@ def test_the_matched_statistic_is_chi_square_1_on_nominal_data(reference_calibra
     tail = (z > stats.chi2.isf(1e-2, 1)).mean()
     assert 0.5e-2 < tail < 2e-2, tail
     assert not (z > det.threshold).any()
+
+
+def test_the_batch_replica_coasts_through_a_lost_frame_as_the_ecu_does(system):
+    """A lost command frame is a filled value the controller never sent: without the lost mark
+    the replica's residual there is a spike that sets the threshold; marked, the residual is 0,
+    the replica resynchronizes, and the rest of the log is as without the loss."""
+    model_json = Path(__file__).resolve().parents[1] / "generated" / "model.json"
+    ctrl = StateSpaceModel.from_json(json.loads(model_json.read_text())["models"]["controller"])
+    f = steady_state(ctrl.A, ctrl.B, ctrl.C, ctrl.D, [[1e-5]], [[1 / 12]])
+    log = read_log(DATASET / "nominal.csv", system).samples
+    e, u = (log.setpoint - log.speed).to_numpy(), log.pwm.to_numpy()
+    clean = saturating_residuals(f, e, u, (0.0, 255.0))[:, 0]
+    k = int(np.flatnonzero(np.abs(np.diff(u)) > 20)[5]) + 1  # a lost frame at a moving command: held
+    filled = u.copy()
+    filled[k] = u[k - 1]
+    spiked = saturating_residuals(f, e, filled, (0.0, 255.0))[:, 0]
+    assert np.abs(spiked[k]) > 20 * np.std(clean)
+    lost = np.zeros(len(u), bool)
+    lost[k] = True
+    coasted = saturating_residuals(f, e, filled, (0.0, 255.0), lost)[:, 0]
+    assert coasted[k] == 0.0
+    assert np.abs(coasted[k + 1:]).max() < 3.0 * np.abs(clean[k + 1:]).max()
+    np.testing.assert_allclose(coasted[k + 60:], clean[k + 60:], atol=1e-6)  # resynchronized
+
+
+def test_the_controller_law_is_fitted_without_the_rows_a_lost_frame_filled():
+    """A few lost command frames, held in the log, would bias a PI's least squares; left out
+    (as the lost mask marks them), the law comes out as the controller's."""
+    from toolchain.ident.controller import identify_controller
+    rng = np.random.default_rng(4)
+    n, kp, ki, ts = 6000, 2.5, 15.5, 0.05
+    e = np.cumsum(rng.normal(0, 1, n)) * 0.2 + rng.normal(0, 3, n)
+    v = np.cumsum(ki * ts * e) + kp * e
+    u = np.round(v)
+    lost = np.zeros(n, bool)
+    lost[rng.choice(np.arange(10, n), 60, replace=False)] = True
+    held = u.copy()
+    for k in np.flatnonzero(lost):
+        held[k] = held[k - 1]
+    half = n // 2
+    segments = ([(e[:half], held[:half])], [(e[half:], held[half:])])
+    masks = ([lost[:half]], [lost[half:]])
+    naive = identify_controller(*segments, None, ts, "test").pid
+    fit = identify_controller(*segments, None, ts, "test", lost=masks).pid
+    assert fit is not None and abs(fit["Kp"] - kp) < 0.02 and abs(fit["Ki"] - ki) < 0.1
+    assert naive is None or abs(naive["Kp"] - kp) > 5 * abs(fit["Kp"] - kp)

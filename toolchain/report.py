@@ -71,7 +71,7 @@ def identification_figures(system: SystemDescription, model_data: dict, detector
         # a model run under feedback that integrates has no meaningful open-loop simulation:
         # show the filter's one-step prediction instead (labelled as such)
         sim = predicted(m, u) if single and u.ndim == 1 and not loop.integrating else None
-        residuals = det.residuals(u, y, d.c[0])
+        residuals = det.residuals(u, y, d.c[0], d.lost[0])
         rows = 1 if single else y.shape[1]  # one panel per output: they have their own units
         fig, axes = plt.subplots(rows + 1, 1, figsize=(9, 2.75 * (rows + 1)))
         t = log.samples["t"].to_numpy()
@@ -119,7 +119,7 @@ def scenario_figures(system: SystemDescription, model_data: dict, detectors: dic
         fig, axes = plt.subplots(len(detectors) + (c is not None), 1, figsize=(9, 2.1 * (len(detectors) + 1)), sharex=True)
         for ax, (lname, det) in zip(axes, detectors.items()):
             d = loop_data(system, det, log, model_data)
-            z = det.residual_power(d.u[0], d.y[0], d.c[0])
+            z = det.residual_power(d.u[0], d.y[0], d.c[0], d.lost[0])
             g = det.thresholds(d.c[0], len(z))
             ax.semilogy(t[TRANSIENT:], np.maximum(z[TRANSIENT:], 1e-4), lw=0.7, label=f"r_{lname} power")
             ax.semilogy(t[TRANSIENT:], g[TRANSIENT:], "r--", lw=0.9, label="threshold")
@@ -189,7 +189,7 @@ def attack_figures(system: SystemDescription, model_data: dict, detectors: dict)
                 continue
             det = detectors[lname]
             d = loop_data(system, det, log, model_data)
-            z = det.residual_power(d.u[0], d.y[0], d.c[0])
+            z = det.residual_power(d.u[0], d.y[0], d.c[0], d.lost[0])
             g = det.thresholds(d.c[0], len(z))
             warm = min(TRANSIENT, int(round(ATTACK_FIGURE_START / system.sample_time)) - 5)
             ax.semilogy(t[warm:], np.maximum(z[warm:], 1e-4), lw=0.7, label=f"r_{lname} power ({kind} residual)")

@@ -80,6 +80,13 @@ class LoopData:
     u: list[np.ndarray]
     y: list[np.ndarray]
     c: list[np.ndarray | None]
+    # per log, True where a signal the loop reads was missing (a lost frame, its value filled):
+    # the ECU's loop coasts there, so the batch residual is 0 (None: nothing missing)
+    lost: list[np.ndarray | None] = field(default_factory=list)
+
+    def runs(self):
+        """(u, y, c, lost) of each log."""
+        return zip(self.u, self.y, self.c, self.lost or [None] * len(self.u))
 
 
 @dataclass
@@ -225,19 +232,25 @@ class Detector:
             c = np.where(loaded, c, 0.0) if loaded is not None else np.zeros_like(c)
         return self.input_signal(u, c)
 
-    def residuals(self, u: np.ndarray, y: np.ndarray, c: np.ndarray | None) -> np.ndarray:
-        return self.residuals_batch([u], [y], [c])[0]
+    def residuals(self, u: np.ndarray, y: np.ndarray, c: np.ndarray | None, lost: np.ndarray | None = None
+                  ) -> np.ndarray:
+        return self.residuals_batch([u], [y], [c], [lost])[0]
 
-    def residuals_batch(self, us: list[np.ndarray], ys: list[np.ndarray], cs: list[np.ndarray | None]) -> list[np.ndarray]:
+    def residuals_batch(self, us: list[np.ndarray], ys: list[np.ndarray], cs: list[np.ndarray | None],
+                        losts: list[np.ndarray | None] | None = None) -> list[np.ndarray]:
         """Residuals of several runs of equal length (u, y, c per run): the time-varying filters'
-        per-sample recursions run once for all of them (a Monte Carlo campaign's cost)."""
+        per-sample recursions run once for all of them (a Monte Carlo campaign's cost). `losts`:
+        per run, where a signal the loop reads was missing; the residual is 0 there, as the ECU's
+        coasting loop gives (a controller replica resynchronizes after it, as after a saturation)."""
         if self.limits is not None:
-            return self._saturating_batch(us, ys, 0.0)
+            return self._saturating_batch(us, ys, 0.0, losts)
         if self.load_filt is not None and cs[0] is not None:
-            return self._scheduled_batch(us, ys, cs, self.schedule_lead)[0]
-        return [self.filt.residuals(self.filter_input(u, c), y, self.model.output_offset) for u, y, c in zip(us, ys, cs)]
+            return self._scheduled_batch(us, ys, cs, self.schedule_lead, losts)[0]
+        return coasted([self.filt.residuals(self.filter_input(u, c), y, self.model.output_offset)
+                        for u, y, c in zip(us, ys, cs)], losts)
 
-    def _scheduled_batch(self, us, ys, cs, lead: int) -> tuple[list[np.ndarray], list[tuple[np.ndarray, np.ndarray]]]:
+    def _scheduled_batch(self, us, ys, cs, lead: int, losts=None
+                         ) -> tuple[list[np.ndarray], list[tuple[np.ndarray, np.ndarray]]]:
         """A scheduled detector's residuals and load_context_parts, its load context decided
         `lead` samples late."""
         parts = [self.load_context_parts(c, self.fixed_b_residuals(u, y) if self.load_sign else None, lead)
@@ -246,24 +259,26 @@ class Detector:
         inputs = np.stack([as_columns(self.filter_input(u, c, m)) for u, c, m in zip(us, cs, loaded)])
         r = scheduled_residuals_batch(self.filt, self.load_filt, inputs, np.stack([as_columns(y) for y in ys]),
                                       self.model.output_offset, np.stack(loaded))
-        return list(r), parts
+        return coasted(list(r), losts), parts
 
-    def residual_power(self, u, y, c) -> np.ndarray:
+    def residual_power(self, u, y, c, lost=None) -> np.ndarray:
         """The statistic the threshold judges (statistic)."""
-        return self.statistic(self.judged_residuals_batch([u], [y], [c])[0])
+        return self.statistic(self.judged_residuals_batch([u], [y], [c], [lost])[0])
 
-    def judged_residuals_batch(self, us, ys, cs) -> list[np.ndarray]:
+    def judged_residuals_batch(self, us, ys, cs, losts=None) -> list[np.ndarray]:
         """The residuals the statistic judges: residuals_batch, a controller's beyond its rounding
         deadband (the raw residual less the deadband toward 0, then scaled as saturating_residuals
         scales it)."""
         if self.limits is not None and self.rounding_deadband:
-            return self._saturating_batch(us, ys, self.rounding_deadband)
-        return self.residuals_batch(us, ys, cs)
+            return self._saturating_batch(us, ys, self.rounding_deadband, losts)
+        return self.residuals_batch(us, ys, cs, losts)
 
-    def _saturating_batch(self, us, ys, deadband: float) -> list[np.ndarray]:
+    def _saturating_batch(self, us, ys, deadband: float, losts=None) -> list[np.ndarray]:
         errors = np.stack([as_columns(u) for u in us])
+        lost = None if not losts or all(x is None for x in losts) else np.stack(
+            [np.zeros(len(u), bool) if x is None else x for u, x in zip(us, losts)])
         return list(saturating_residuals_batch(self.filt, errors, np.stack([np.ravel(y) for y in ys]), self.limits,
-                                               deadband))
+                                               deadband, lost))
 
     def statistic(self, r: np.ndarray) -> np.ndarray:
         """r' Sigma^-1 r summed over the window, or the matched window's power."""
@@ -300,10 +315,10 @@ class Detector:
             return self.threshold_a * np.maximum(c, self.threshold_c0) + self.threshold
         return np.full(n, self.threshold)
 
-    def alarms(self, u, y, c) -> np.ndarray:
-        return self.alarms_batch([u], [y], [c])[0]
+    def alarms(self, u, y, c, lost=None) -> np.ndarray:
+        return self.alarms_batch([u], [y], [c], [lost])[0]
 
-    def alarms_batch(self, us, ys, cs) -> list[np.ndarray]:
+    def alarms_batch(self, us, ys, cs, losts=None) -> list[np.ndarray]:
         """alarms of several runs of equal length (residuals_batch), as the IDS reports them: at
         index k, what it reports when it judges sample k at schedule_lead. With confirm_lead,
         an alarm pointing the load's way is reported confirm_lead - schedule_lead samples later
@@ -311,16 +326,16 @@ class Detector:
         context that late."""
         if self.load_filt is None or cs[0] is None or not (self.confirm_lead or self.saturation_guard):
             out = []
-            for r, c in zip(self.judged_residuals_batch(us, ys, cs), cs):
+            for r, c in zip(self.judged_residuals_batch(us, ys, cs, losts), cs):
                 z = self.statistic(r)
                 out.append(z > self.thresholds(c, len(z)))
             return out
-        fast = self._judged_batch(us, ys, cs, self.schedule_lead)
+        fast = self._judged_batch(us, ys, cs, self.schedule_lead, losts)
         if not self.confirm_lead:
             return [z > self.thresholds(c, len(z)) for (z, _), c in zip(fast, cs)]
         late = self.confirm_lead - self.schedule_lead
         out = []
-        for (z, deferred), (z_c, deferred_c), c in zip(fast, self._judged_batch(us, ys, cs, self.confirm_lead), cs):
+        for (z, deferred), (z_c, deferred_c), c in zip(fast, self._judged_batch(us, ys, cs, self.confirm_lead, losts), cs):
             g = self.thresholds(c, len(z))  # each copy's decision against its own sample's threshold
             alarm = (z > g) & ~deferred
             alarm[late:] |= ((z_c > g) & deferred_c)[:len(z) - late]
@@ -338,14 +353,14 @@ class Detector:
         point the load's way: its residual_power is that copy's."""
         return replace(self, schedule_lead=self.confirm_lead, confirm_lead=0)
 
-    def _judged_batch(self, us, ys, cs, lead: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    def _judged_batch(self, us, ys, cs, lead: int, losts=None) -> list[tuple[np.ndarray, np.ndarray]]:
         """Per run: the residual powers of the filter copy deciding its load context `lead`
         samples late (0 where saturation_guard drops its decision), and where its decisions are
         the confirming copy's: the residual points the load's way and the context's load episode
         stands (where the direction rules cancelled it, the alarm follows from evidence no load
         makes)."""
         out = []
-        rs, parts = self._scheduled_batch(us, ys, cs, lead)
+        rs, parts = self._scheduled_batch(us, ys, cs, lead, losts)
         for u, r, c, (by_context, loaded) in zip(us, rs, cs, parts):
             z = self.statistic(r)
             if self.saturation_guard:
@@ -404,7 +419,8 @@ def resync_schedule(A, C, Q, R: float, sigma_ss: float, name: str = "controller"
                      "after a saturation (its steady filter converges too slowly)")
 
 
-def saturating_residuals(f: SteadyStateFilter, e: np.ndarray, u: np.ndarray, limits: tuple[float, float]) -> np.ndarray:
+def saturating_residuals(f: SteadyStateFilter, e: np.ndarray, u: np.ndarray, limits: tuple[float, float],
+                         lost: np.ndarray | None = None) -> np.ndarray:
     """Controller residuals that know the command saturates.
 
     While the command sits at a limit, the law's prediction is clamped to it (no residual when
@@ -417,7 +433,8 @@ def saturating_residuals(f: SteadyStateFilter, e: np.ndarray, u: np.ndarray, lim
     error as a lasting offset.) One run: saturating_residuals_batch with a batch of one."""
     e = np.asarray(e, float)
     e = e[:, None] if e.ndim == 1 else e  # (N, m): an LQG controller reads several signals
-    return saturating_residuals_batch(f, e[None], np.asarray(u, float).ravel()[None], limits)[0]
+    return saturating_residuals_batch(f, e[None], np.asarray(u, float).ravel()[None], limits, 0.0,
+                                      None if lost is None else np.asarray(lost, bool)[None])[0]
 
 
 def rounding_deadbanded(r: np.ndarray, deadband: float) -> np.ndarray:
@@ -427,12 +444,23 @@ def rounding_deadbanded(r: np.ndarray, deadband: float) -> np.ndarray:
     return np.sign(r) * np.maximum(np.abs(r) - deadband, 0.0)
 
 
+def coasted(rs: list[np.ndarray], losts: list[np.ndarray | None] | None) -> list[np.ndarray]:
+    """Residuals with 0 where the run's loop coasts (a signal it reads missing), as the ECU gives."""
+    if not losts:
+        return rs
+    return [r if lost is None else np.where(np.asarray(lost, bool).reshape(len(r), *([1] * (r.ndim - 1))), 0.0, r)
+            for r, lost in zip(rs, losts)]
+
+
 def saturating_residuals_batch(f: SteadyStateFilter, e: np.ndarray, u: np.ndarray,
-                               limits: tuple[float, float], deadband: float = 0.0) -> np.ndarray:
+                               limits: tuple[float, float], deadband: float = 0.0,
+                               lost: np.ndarray | None = None) -> np.ndarray:
     """saturating_residuals of B runs of equal length: e (B, N, m), u (B, N) -> (B, N, 1). A
     per-sample recursion (the clamp is nonlinear), vectorized over the runs with masks; stacked
     matmul does each run's products exactly as one run's would. deadband > 0: the residuals
-    returned are rounding_deadbanded (before any scaling); the filter learns from the raw ones."""
+    returned are rounding_deadbanded (before any scaling); the filter learns from the raw ones.
+    lost (B, N): where the replica coasts (a signal it reads missing): residual 0, the state runs
+    on by the law, and it resynchronizes after, as after a saturation."""
     lo, hi = limits
     db = lambda r: rounding_deadbanded(r, deadband)  # noqa: E731
     e, u = np.asarray(e, float), np.asarray(u, float)
@@ -445,7 +473,8 @@ def saturating_residuals_batch(f: SteadyStateFilter, e: np.ndarray, u: np.ndarra
     saturated = np.zeros(runs, bool)
     out = np.empty((runs, n_samples))
     steady_gain = f.K[:, 0][None, :, None]
-    limited = ((u <= lo) | (u >= hi)).any(axis=0).tolist()
+    lost = np.zeros(u.shape, bool) if lost is None else np.asarray(lost, bool)
+    limited = ((u <= lo) | (u >= hi) | lost).any(axis=0).tolist()
     all_steady = True  # no run saturated or resynchronizing: the common case, without masks
     for k in range(n_samples):
         if k:
@@ -457,13 +486,14 @@ def saturating_residuals_batch(f: SteadyStateFilter, e: np.ndarray, u: np.ndarra
             x = x + steady_gain * r[:, None, None]
             continue
         at_limit = (u[:, k] <= lo) | (u[:, k] >= hi)
-        back = ~at_limit & saturated
+        held = at_limit | lost[:, k]  # the state runs on by the law alone
+        back = ~held & saturated
         if back.any() and schedule is None:
             schedule = resync_schedule(A, C, f.Q, float(f.R[0, 0]), sigma_ss)
         j = np.where(back, 0, j)
-        saturated = (saturated | at_limit) & ~back
+        saturated = (saturated | held) & ~back
         r = u[:, k] - pred
-        resyncing = ~at_limit & (j >= 0)
+        resyncing = ~held & (j >= 0)
         if resyncing.any():
             gains, sigmas = schedule
             jj = np.maximum(j, 0)
@@ -474,8 +504,9 @@ def saturating_residuals_batch(f: SteadyStateFilter, e: np.ndarray, u: np.ndarra
         else:
             gain = steady_gain
             out[:, k] = db(r)
-        x = np.where(at_limit[:, None, None], x, x + gain * r[:, None, None])
+        x = np.where(held[:, None, None], x, x + gain * r[:, None, None])
         out[:, k] = np.where(at_limit, db(u[:, k] - np.minimum(np.maximum(pred, lo), hi)), out[:, k])
+        out[:, k] = np.where(lost[:, k], 0.0, out[:, k])
         all_steady = not saturated.any() and bool((j < 0).all())
     return out[:, :, None]
 
@@ -612,13 +643,24 @@ def context_of(system: SystemDescription, model_data: dict, table) -> np.ndarray
 
 
 def _loop_data(system, model: StateSpaceModel, logs: list[SampledLog], model_data: dict) -> LoopData:
-    out = LoopData([], [], [])
+    out = LoopData([], [], [], [])
     for log in logs:
         u, y = loop_signals(system, model, log)
         out.u.append(u)
         out.y.append(y)
         out.c.append(context_of(system, model_data, log.samples))
+        out.lost.append(lost_samples(system, model, log))
     return out
+
+
+def lost_samples(system, model: StateSpaceModel, log: SampledLog) -> np.ndarray | None:
+    """Where a signal the loop's model reads (its inputs and outputs, and the context sensor's,
+    which a plant loop's context indicator reads) was missing in the log: None where nothing was."""
+    if log.missing is None:
+        return None
+    names = [n for n in (*model.inputs, *model.outputs, *system.roles.context) if n in log.missing.columns]
+    lost = log.missing[names].to_numpy(bool).any(axis=1)
+    return lost if lost.any() else None
 
 
 def loop_signals(system, model: StateSpaceModel, log: SampledLog) -> tuple[np.ndarray, np.ndarray]:
@@ -641,15 +683,18 @@ def loop_signals(system, model: StateSpaceModel, log: SampledLog) -> tuple[np.nd
 
 def _powers(det: Detector, data: LoopData) -> tuple[np.ndarray, np.ndarray | None]:
     zs, cs = [], []
-    for u, y, c in zip(data.u, data.y, data.c):
-        zs.append(det.residual_power(u, y, c)[TRANSIENT:])
+    for u, y, c, lost in data.runs():
+        zs.append(det.residual_power(u, y, c, lost)[TRANSIENT:])
         cs.append(None if c is None else c[TRANSIENT:])
     return np.concatenate(zs), (None if any(c is None for c in cs) else np.concatenate(cs))
 
 
 def _consistency(det: Detector, data: LoopData) -> dict:
     """Mean NIS inside its chi-square interval, and Ljung-Box whiteness of the innovations."""
-    rs = [det.residuals(u, y, c)[TRANSIENT:] for u, y, c in zip(data.u, data.y, data.c)]
+    rs = []
+    for u, y, c, lost in data.runs():
+        r = det.residuals(u, y, c, lost)[TRANSIENT:]
+        rs.append(r if lost is None else r[~lost[TRANSIENT:]])  # a coasting loop's samples are no innovations
     r = np.vstack(rs)
     if det.limits is not None:  # saturated commands carry no innovation (their residual is exactly 0)
         r = r[r[:, 0] != 0.0]
@@ -728,7 +773,14 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
                "nominal": [{"path": display_path(p), "sha256": sha256_of(p)} | on_channel for p in nominal_paths],
                "load": [{"path": display_path(p), "sha256": sha256_of(p)} | on_channel for p in load_paths],
                "seed": seed}
-    return Calibration(system, pfa, detectors, reports, sources)
+    result = Calibration(system, pfa, detectors, reports, sources)
+    try:  # what the next stages will check on read: a calibration they would refuse is a failure here
+        check_calibration("calibration", json.loads(result.to_json_bytes()), system, model_data)
+    except InputError as exc:
+        raise NumericalError(nominal_paths[0], f"the calibration made from these logs fails its own check "
+                                               f"({exc.place or ''}: {exc.problem}): the residuals' tail is "
+                                               "heavier than any detector can be set for") from None
+    return result
 
 
 def _command_limits(model_data: dict, loop: str) -> tuple[float, float] | None:
@@ -771,7 +823,7 @@ def _rounding_deadband(det: Detector, system: SystemDescription, data_nom: LoopD
 
     def largest() -> dict[str, float]:
         logs = {"nominal": data_nom, "load": data_load}
-        return {label: float(max(det.residual_power(u, y, c)[TRANSIENT:].max() for u, y, c in zip(d.u, d.y, d.c)))
+        return {label: float(max(det.residual_power(u, y, c, lost)[TRANSIENT:].max() for u, y, c, lost in d.runs()))
                 for label, d in logs.items() if d is not None}
 
     before = largest()
@@ -831,7 +883,7 @@ def _noise(name: str, kind: str, model: StateSpaceModel, data: LoopData, system:
         # saturation episodes as noise, so its value is reported, not used; Q is instead the
         # innovation-ML value for the saturation-aware residual generator the IDS runs (it
         # absorbs the small errors of the identified gains, which an integrator accumulates).
-        q_ml, r_ml = _controller_noise(A, B, C, D, fixed_R, u, y, probe.limits)
+        q_ml, r_ml = _controller_noise(A, B, C, D, fixed_R, u, y, probe.limits, data.lost)
         est.notes.append(f"ALS gives Q = {float(Q[0, 0]):.3g}, inflated by saturation episodes; the "
                          f"saturation-aware innovation ML gives Q = {q_ml:.3g}, R = {r_ml:.4g} (rounding prior "
                          f"{fixed_R[0, 0]:.4g}), used")
@@ -849,19 +901,20 @@ def _noise(name: str, kind: str, model: StateSpaceModel, data: LoopData, system:
     return Q, R, report
 
 
-def _controller_noise(A, B, C, D, R_prior, e_segments, u_segments, limits) -> tuple[float, float]:
+def _controller_noise(A, B, C, D, R_prior, e_segments, u_segments, limits, lost_segments=None) -> tuple[float, float]:
     """Innovation ML of scalar (Q, R) for the saturation-aware controller residuals.
 
     R starts at the rounding prior LSB^2 / 12, which is exact only when the unrounded command's
     fraction is uniform; a controller fed quantized measurements rounds a lattice of values, so
-    the data decide."""
+    the data decide. Samples where the replica coasts (lost_segments) are left out, as the ECU leaves them."""
     from scipy.optimize import minimize
+    lost_segments = lost_segments or [None] * len(e_segments)
 
     def cost(log_qr):
         f = steady_state(A, B, C, D, np.exp(log_qr[0]) * np.eye(A.shape[0]), [[np.exp(log_qr[1])]])
         total = 0.0
-        for e, u in zip(e_segments, u_segments):
-            res = saturating_residuals(f, e, u, limits or (-np.inf, np.inf))[TRANSIENT:, 0]
+        for e, u, lost in zip(e_segments, u_segments, lost_segments):
+            res = saturating_residuals(f, e, u, limits or (-np.inf, np.inf), lost)[TRANSIENT:, 0]
             res = res[res != 0.0]
             total += float(np.sum(res ** 2)) / float(f.Sigma[0, 0]) + len(res) * np.log(float(f.Sigma[0, 0]))
         return 0.5 * total
@@ -965,7 +1018,7 @@ def _alarm_score(det: Detector, data_load: LoopData | None, attack_data: dict) -
     """False alarms on the load logs; detection rate, delay and false alarms on each simulated attack."""
     score = {}
     if data_load is not None:
-        alarms = sum(int(det.alarms(u, y, c)[TRANSIENT:].sum()) for u, y, c in zip(data_load.u, data_load.y, data_load.c))
+        alarms = sum(int(det.alarms(u, y, c, lost)[TRANSIENT:].sum()) for u, y, c, lost in data_load.runs())
         n = sum(len(u) - TRANSIENT for u in data_load.u)
         score.update({"false_alarms_under_load": alarms, "load_samples": n,
                       "load_false_alarm_rate": alarms / n, "load_fa_upper_95": clopper_pearson_upper(alarms, n)})
@@ -1220,7 +1273,7 @@ def _accepted_tuning(name, model, probe, Q, R, noise_report, nominal, estimation
 
 
 def _merge(a: LoopData, b: LoopData | None) -> LoopData:
-    return a if b is None else LoopData(a.u + b.u, a.y + b.y, a.c + b.c)
+    return a if b is None else LoopData(a.u + b.u, a.y + b.y, a.c + b.c, a.lost + b.lost)
 
 
 def _choose(evaluated):

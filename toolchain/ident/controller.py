@@ -3,7 +3,8 @@
 The controller is software, so its law is exact up to the integer rounding of the command:
 least squares on u_k = -a.u_{k-1..} + b.e_{k..} (no delay) is consistent here. Samples where the
 command sits at its limits (or did within the regression window) are left out: there the
-anti-windup, not the linear law, decides the output.
+anti-windup, not the linear law, decides the output; so are those where a frame of the law's
+signals was lost (the controller may not have run, and the log's value there is filled).
 """
 
 from __future__ import annotations
@@ -30,10 +31,10 @@ class ControllerFit:
     pid: dict | None  # implied parallel PID gains when the model has an integrator
 
 
-def _rows(segments, s: Structure, limits: tuple[float, float] | None):
+def _rows(segments, s: Structure, limits: tuple[float, float] | None, losts=None):
     phis, targets = [], []
     saturated = 0
-    for e, u in segments:
+    for i, (e, u) in enumerate(segments):
         phi, target = _regressors(e, u, s)
         keep = np.ones(len(target), dtype=bool)
         if limits is not None:
@@ -43,6 +44,12 @@ def _rows(segments, s: Structure, limits: tuple[float, float] | None):
                 window[lag:] |= at[:-lag]
             keep &= ~window[len(u) - len(target):]
             saturated += int(np.sum(~keep))
+        if losts is not None and np.any(losts[i]):
+            lost = np.asarray(losts[i], bool)[:len(u)]
+            window = lost.copy()
+            for lag in range(1, max(s.nf, s.nb - 1, 1) + 1):  # a filled value anywhere in the row
+                window[lag:] |= lost[:-lag]
+            keep &= ~window[len(u) - len(target):]
         phis.append(phi[keep])
         targets.append(target[keep])
     return np.vstack(phis), np.concatenate(targets), saturated
@@ -50,19 +57,21 @@ def _rows(segments, s: Structure, limits: tuple[float, float] | None):
 
 def identify_controller(est: list[tuple[np.ndarray, np.ndarray]], val: list[tuple[np.ndarray, np.ndarray]],
                         limits: tuple[float, float] | None, Ts: float, source: str,
-                        structure: Structure | None = None, selection_samples: int = 40_000) -> ControllerFit:
+                        structure: Structure | None = None, selection_samples: int = 40_000,
+                        lost: tuple[list, list] | None = None) -> ControllerFit:
     """Choose the simplest structure whose validation residual is at the floor that rounding the
     command to an integer explains (a richer model can only fit the rounding noise); failing
-    that, the best one."""
+    that, the best one. `lost`: (estimation, validation) masks of samples with a lost frame."""
+    est_lost, val_lost = lost if lost is not None else (None, None)
     results = []
     sel_est = [(e[:selection_samples], u[:selection_samples]) for e, u in est]
     sel_val = [(e[: selection_samples // 2], u[: selection_samples // 2]) for e, u in val]
     for s in ([structure] if structure else CANDIDATES):
-        phi, target, _ = _rows(sel_est, s, limits)
+        phi, target, _ = _rows(sel_est, s, limits, est_lost)
         if len(target) < 10 * (s.nb + s.nf):
             continue
         theta, *_ = np.linalg.lstsq(phi, target, rcond=None)
-        vphi, vtarget, _ = _rows(sel_val, s, limits)
+        vphi, vtarget, _ = _rows(sel_val, s, limits, val_lost)
         if len(vtarget) == 0:
             continue
         rms = float(np.sqrt(np.mean((vtarget - vphi @ theta) ** 2)))
@@ -71,7 +80,7 @@ def identify_controller(est: list[tuple[np.ndarray, np.ndarray]], val: list[tupl
         raise NumericalError(source, "no unsaturated stretch of the command long enough to identify the controller")
     at_floor = [r for r in results if r[2] <= 1.1 * _rounding_floor(r[1][: r[0].nf])]
     s, _, rms = at_floor[0] if at_floor else min(results, key=lambda r: r[2])
-    phi, target, saturated = _rows(est, s, limits)  # the chosen structure, on all the data
+    phi, target, saturated = _rows(est, s, limits, est_lost)  # the chosen structure, on all the data
     theta, *_ = np.linalg.lstsq(phi, target, rcond=None)
     residual = target - phi @ theta
     sigma2 = float(residual @ residual / max(len(target) - theta.size, 1))

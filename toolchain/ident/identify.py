@@ -94,13 +94,16 @@ class _Split:
     est_instrument: list[np.ndarray] = field(default_factory=list)
     est_times: list[np.ndarray] = field(default_factory=list)
     val_times: list[np.ndarray] = field(default_factory=list)
+    est_lost: list[np.ndarray] = field(default_factory=list)  # where a signal of lost_names was missing
+    val_lost: list[np.ndarray] = field(default_factory=list)
 
     @property
     def n_est(self) -> int:
         return sum(len(u) for u, _ in self.est)
 
 
-def _split(logs: list[SampledLog], u_of, y_name: str, instrument: str | None = None) -> _Split:
+def _split(logs: list[SampledLog], u_of, y_name: str, instrument: str | None = None,
+           lost_names: tuple[str, ...] = ()) -> _Split:
     out = _Split()
     for log in logs:
         table = log.samples
@@ -116,6 +119,10 @@ def _split(logs: list[SampledLog], u_of, y_name: str, instrument: str | None = N
         out.val_times.append(table["t"].to_numpy(float)[cut:])
         if instrument is not None:
             out.est_instrument.append(table[instrument].to_numpy(float)[:cut])
+        names = [c for c in lost_names if log.missing is not None and c in log.missing.columns]
+        lost = log.missing[names].to_numpy(bool).any(axis=1) if names else np.zeros(n, bool)
+        out.est_lost.append(lost[:cut])
+        out.val_lost.append(lost[cut:])
     return out
 
 
@@ -481,14 +488,16 @@ def _controller_loop(system: SystemDescription, loop: Loop, logs: list[SampledLo
                              f"loop {loop.name!r}: no closed-loop log: the controller's law is fitted only where "
                              "it ran (" + "; ".join(loop_mode(system, log).why for log in usable) + ")")
     usable = closed
-    data = _split(usable, lambda t: (t[r_name] - t[y_name]).to_numpy(float), u_name)
+    data = _split(usable, lambda t: (t[r_name] - t[y_name]).to_numpy(float), u_name,
+                  lost_names=(r_name, y_name, u_name))
     where = ", ".join(data.sources)
     limits = _command_limits(system, u_name, np.concatenate([u for _, u in data.est]))
     e_all = np.concatenate([e for e, _ in data.est])
     u_all = np.concatenate([u for _, u in data.est])
     checks.require_usable(where, f"{r_name} - {y_name}", e_all, u_name, u_all, n_params=5, order=2)
     structure = Structure(*loop.structure) if loop.structure else None
-    fit = identify_controller(data.est, data.val, limits, system.sample_time, where, structure)
+    fit = identify_controller(data.est, data.val, limits, system.sample_time, where, structure,
+                              lost=(data.est_lost, data.val_lost))
     poly = fit.model
     model = observable_canonical(poly, system.sample_time, [r_name, y_name], [u_name], input_transform="error")
     report = {

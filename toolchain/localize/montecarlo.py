@@ -24,7 +24,7 @@ import numpy as np
 from scipy import stats
 
 from ..detect.calibrate import (Detector, context_of, decision_latency, load_detectors, load_model, loop_signals,
-                                output_aligned, warmup_samples)
+                                lost_samples, output_aligned, warmup_samples)
 from ..detect.kalman import steady_state
 from ..logs import SampledLog
 from ..sim import sampled, scenario, simulate
@@ -154,7 +154,8 @@ class Evaluator:
         contexts = [context_of(self.system, self.model_data, log.samples) for log in logs]
         signals = {name: [loop_signals(self.system, det.model, log) for log in logs]
                    for name, det in self.detectors.items()}
-        flags = {name: det.alarms_batch([u for u, _ in signals[name]], [y for _, y in signals[name]], contexts)
+        flags = {name: det.alarms_batch([u for u, _ in signals[name]], [y for _, y in signals[name]], contexts,
+                                        [lost_samples(self.system, det.model, log) for log in logs])
                  for name, det in self.detectors.items()}
         latency = decision_latency(self.detectors)
         plant = self.baseline.name  # the baseline reads the plant loop's signals
