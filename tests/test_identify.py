@@ -178,10 +178,10 @@ def test_refusals_name_the_reason(tmp_path, system):
     n = 3000
     u, y = _first_order_data(n, 0)
     cases = {
-        "constant": (dict(pwm=np.full(n, 100.0), speed=rng.normal(size=n), current=rng.normal(size=n)),
+        "constant": (dict(pwm=np.full(n, 100.0), speed=100 + rng.normal(size=n), current=rng.normal(size=n)),
                      "input 'pwm' is constant"),
         "few transitions": (dict(pwm=np.r_[np.zeros(n // 2), np.ones(n - n // 2)] * 100,
-                                 speed=rng.normal(size=n), current=rng.normal(size=n)), "changes only 1 times"),
+                                 speed=100 + rng.normal(size=n), current=rng.normal(size=n)), "changes only 1 times"),
         "too short": (dict(pwm=u[:60] * 100, speed=y[:60], current=y[:60]), "too short"),
         "saturated": (dict(pwm=u * 100, speed=np.where(u > 0, 255.0, 0.0), current=y), "saturated or constant"),
     }
@@ -202,7 +202,7 @@ def test_unstable_result_is_refused(tmp_path, system):
 
 def test_missing_loop_signals_and_cli_errors(tmp_path, capsys):
     u, y = _first_order_data(3000, 2)
-    path = _csv(tmp_path, "no_current.csv", pwm=u * 100, speed=y)
+    path = _csv(tmp_path, "no_current.csv", pwm=u * 100, speed=1.0 + y)  # within the DBC's speed range
     out = tmp_path / "m.json"
     assert main(["identify", str(path), "-o", str(out)]) == 2
     err = capsys.readouterr().err

@@ -47,6 +47,9 @@ class Signal:
     column: str  # its column name in CSV logs
     message: str | None  # DBC message name, resolved on load
     extended: bool = False  # the DBC message has a 29-bit id
+    # the values it can physically take ([range] in the TOML, else the DBC's minimum and maximum):
+    # a value outside is no measurement (ident.quirks); None: not known
+    valid_range: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -338,12 +341,23 @@ def _parse_signals(table: TomlTable, dbc, dbc_path: Path) -> dict[str, Signal]:
             if dbc_signal not in [s.name for s in message.signals]:
                 raise spec.fail("dbc_signal", f"message {message.name} has no signal {dbc_signal!r}")
             message_name = message.name
+        valid_range = None
+        if "range" in spec.data:
+            bounds = spec.get("range", list)
+            if (len(bounds) != 2 or not all(isinstance(b, (int, float)) and not isinstance(b, bool) for b in bounds)
+                    or not all(math.isfinite(b) for b in bounds) or not bounds[0] < bounds[1]):
+                raise spec.fail("range", f"expected [low, high], two finite numbers with low < high, got {bounds!r}")
+            valid_range = (float(bounds[0]), float(bounds[1]))
+        elif dbc is not None:
+            dbc_sig = message.get_signal_by_name(dbc_signal)
+            if dbc_sig.minimum is not None and dbc_sig.maximum is not None and dbc_sig.maximum > dbc_sig.minimum:
+                valid_range = (float(dbc_sig.minimum), float(dbc_sig.maximum))
         column = spec.get("column", str, name)
         if column in columns:
             raise spec.fail("column", f"column {column!r} is also used by signal {columns[column]!r}")
         columns[column] = name
         signals[name] = Signal(name, spec.get("unit", str, ""), can_id, dbc_signal, column, message_name,
-                               bool(dbc is not None and message.is_extended_frame))
+                               bool(dbc is not None and message.is_extended_frame), valid_range)
         spec.reject_unknown()
     return signals
 

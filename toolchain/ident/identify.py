@@ -31,6 +31,7 @@ from ..system import Loop, SystemDescription
 from . import checks
 from .adaptive import AdaptiveMap, fit_adaptive_map
 from .controller import identify_controller
+from .quirks import screened
 from .mode import loop_mode, segments, split_by_mode
 from .lti import StateSpaceModel, observable_canonical
 from .polynomial import PolyModel, Structure, arx, iv, output_error
@@ -148,7 +149,8 @@ def identify(system: SystemDescription, paths: list[str | Path], method: str = "
         tick(len(logs), total)
     result = identify_logs(system, logs, method, detrend,
                            progress=lambda done, _: tick(len(paths) + done, total))
-    result.sources = [{"path": display_path(p), "sha256": sha256_of(p)} for p in paths]
+    result.sources = [{"path": display_path(p), "sha256": sha256_of(p), "loop_mode": result.modes.get(str(log.source))}
+                      for p, log in zip(paths, logs)]  # with each log, how identify judged its loop mode
     return result
 
 
@@ -164,6 +166,12 @@ def identify_logs(system: SystemDescription, logs: list[SampledLog], method: str
         raise InputError("--method", f"unknown method {method!r} (one of {', '.join(METHODS)})")
     warnings: list[str] = []
     trends: dict[str, dict[str, float]] = {}
+    screened_logs = []
+    for log in logs:  # values no plant gives (out of range, spikes) left out of every fit, and said so
+        log, quirks = screened(system, log)
+        screened_logs.append(log)
+        warnings += [q.line(log) for q in quirks]
+    logs = screened_logs
     if detrend:
         logs, trends = _detrended(system, logs)
     parts = {id(log): segments(system, log) for log in logs}  # each log's loop mode, decided once

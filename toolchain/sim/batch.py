@@ -482,7 +482,7 @@ class BatchTestbed:
         starts, _, ks = samples_of({name: t for name, (t, _) in per_signal.items()}, system.roles.sample_anchor,
                                    int(round(period * 1e6)), sampled_before(system))  # the reader's frame clock
         n_samples = len(starts)
-        columns = {}
+        columns, lost = {}, {}
         resampled = interpolated(system)
         period_us = int(round(period * 1e6))
         anchor_first = per_signal[system.roles.sample_anchor][0][0]
@@ -496,6 +496,7 @@ class BatchTestbed:
                                               starts + guard_us(period_us), period_us)
                 columns[name] = fill_missing(system, name, pd.Series(np.where(known, self.codec.value_of(name, raw),
                                                                               np.nan))).to_numpy()
+                lost[name] = ~known
                 continue
             v, k = per_signal[name][1], ks[name]
             keep = (k >= 0) & (k < n_samples)
@@ -506,6 +507,7 @@ class BatchTestbed:
                 pick = np.flatnonzero(np.diff(np.concatenate([k, [n_samples]])))
             col = np.full(n_samples, np.nan)
             col[k[pick]] = v[pick]
+            lost[name] = np.isnan(col)
             columns[name] = fill_missing(system, name, pd.Series(col)).to_numpy()
         index = pd.RangeIndex(n_samples, name="k")
         samples = pd.DataFrame({"t": np.round(index.to_numpy() * period, 9), **columns}, index=index)
@@ -514,7 +516,9 @@ class BatchTestbed:
         samples = samples.iloc[first_complete:]
         table = pd.DataFrame({c: truth[c][:, r] for c in truth}, index=pd.Index(np.arange(self.n), name="k"))
         attack_truth_columns(table, self.scenarios[r], system.sample_time, self.profile.sensor_phase_us * 1e-6)
-        return SampledLog(Path(f"<simulation {self.scenarios[r].name}>"), system, samples.join(table), None, t0)
+        missing = pd.DataFrame(lost, index=index).iloc[first_complete:]  # as the reader marks them
+        return SampledLog(Path(f"<simulation {self.scenarios[r].name}>"), system, samples.join(table), None, t0,
+                          missing=missing)
 
 
 def simulate_batch(system: SystemDescription, scenarios: list[Scenario], duration: float,
