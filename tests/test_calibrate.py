@@ -220,12 +220,17 @@ def test_too_few_samples_and_bad_pfa_are_refused():
         fixed_threshold(np.ones(1000), 1, 0.0, rng)
 
 
-def test_controller_residuals_know_the_command_saturates(system):
+def _replica_on_the_nominal_log(system):
+    """The committed controller model's filter, and the reference nominal log's error and command."""
     model_json = Path(__file__).resolve().parents[1] / "generated" / "model.json"
     ctrl = StateSpaceModel.from_json(json.loads(model_json.read_text())["models"]["controller"])
     f = steady_state(ctrl.A, ctrl.B, ctrl.C, ctrl.D, [[1e-5]], [[1 / 12]])
     log = read_log(DATASET / "nominal.csv", system).samples
-    e, u = (log.setpoint - log.speed).to_numpy(), log.pwm.to_numpy()
+    return f, (log.setpoint - log.speed).to_numpy(), log.pwm.to_numpy()
+
+
+def test_controller_residuals_know_the_command_saturates(system):
+    f, e, u = _replica_on_the_nominal_log(system)
     r = saturating_residuals(f, e, u, (0.0, 255.0))[:, 0]
     assert (u == 255).sum() > 5  # the start-up saturates
     assert np.std(r) < 0.35  # what rounding the command to an integer explains: 0.29
@@ -561,11 +566,7 @@ def test_the_batch_replica_coasts_through_a_lost_frame_as_the_ecu_does(system):
     """A lost command frame is a filled value the controller never sent: without the lost mark
     the replica's residual there is a spike that sets the threshold; marked, the residual is 0,
     the replica resynchronizes, and the rest of the log is as without the loss."""
-    model_json = Path(__file__).resolve().parents[1] / "generated" / "model.json"
-    ctrl = StateSpaceModel.from_json(json.loads(model_json.read_text())["models"]["controller"])
-    f = steady_state(ctrl.A, ctrl.B, ctrl.C, ctrl.D, [[1e-5]], [[1 / 12]])
-    log = read_log(DATASET / "nominal.csv", system).samples
-    e, u = (log.setpoint - log.speed).to_numpy(), log.pwm.to_numpy()
+    f, e, u = _replica_on_the_nominal_log(system)
     clean = saturating_residuals(f, e, u, (0.0, 255.0))[:, 0]
     k = int(np.flatnonzero(np.abs(np.diff(u)) > 20)[5]) + 1  # a lost frame at a moving command: held
     filled = u.copy()
