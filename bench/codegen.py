@@ -158,8 +158,8 @@ def main() -> int:
         label = "idtool float32 (measured)" if numeric == "float" else f"idtool fixed, int{fixed_config(cfg).width} (measured)"
         print(f"{label:34s} {int(c.min()):15d} {int(np.median(c)):8d} {int(c.max()):8d} {r['flash']:8d} {r['state']:8d} {r['stack']:8d}")
     print(f"{'float-op lower bound (float32)':34s} {bound:15d}   ({mul} mul x {FLOAT_MUL} + {add} add x {FLOAT_ADD})")
-    print(f"{'target (issue 6), float':34s} {5000:15d} {'':8s} {'':8s} {4096:8d} {128:8d}")
-    print(f"{'target (issue 6), fixed':34s} {2500:15d} {'':8s} {'':8s} {4096:8d} {128:8d}")
+    print(f"{'target, float':34s} {5000:15d} {'':8s} {'':8s} {4096:8d} {128:8d}")
+    print(f"{'target, fixed':34s} {2500:15d} {'':8s} {'':8s} {4096:8d} {128:8d}")
     for label, size in arm:
         print(f"{label:34s} {'':15s} {'':8s} {'':8s} {size:8d}")
     if anchor is not None:

@@ -50,7 +50,7 @@ def main() -> int:
 
     total = SCENARIO_COUNT * FULL_RUNS
     print(f"{'':40s} {'runs/s':>8s} {'13x200x60 s campaign':>22s} {'x real time':>12s}")
-    print(f"{'target (issue 5)':40s} {total / TARGET_S:8.1f} {TARGET_S:20.0f} s {total * DURATION / TARGET_S:12.0f}")
+    print(f"{'target':40s} {total / TARGET_S:8.1f} {TARGET_S:20.0f} s {total * DURATION / TARGET_S:12.0f}")
     print(f"{'hardware testbed (real time)':40s} {1 / DURATION:8.3f} {total * DURATION:20.0f} s {1:12.0f}")
     for name, rate, campaign in rows:
         print(f"{name:40s} {rate:8.1f} {campaign:20.1f} s {rate * DURATION:12.0f}")

@@ -1,4 +1,4 @@
-"""The paper's second system, automated lane keeping, through the same pipeline (issue 8).
+"""The paper's second system, automated lane keeping, through the same pipeline.
 
 Fig. 6 and Fig. 7 of the paper are checked on the physics here and on the detectors in
 test_lane_keeping_pipeline.py; identification and calibration of the 4-state MIMO plant, the LQG
