@@ -131,18 +131,27 @@ class SignalCodec:
             self._decode_cache[cache_key] = values
         return values
 
-    def raw_of(self, name: str, value):
-        """The raw DBC field a decoded value came from (values: a float or an array)."""
+    def raw(self, name: str, value: float) -> int:
+        """The raw DBC field a decoded value came from."""
         scale, offset = self._scaling[name]
-        return np.round((np.asarray(value, dtype=float) - offset) / scale).astype(np.int64)
+        return round((value - offset) / scale)
 
-    def value_of(self, name: str, raw) -> np.ndarray:
-        """Decoded values of raw DBC fields, the very floats decode gives for them."""
+    def value(self, name: str, raw: int) -> float:
+        """The decoded value of a raw DBC field, the very float decode gives for it."""
         scale, offset = self._scaling[name]
-        raw = np.asarray(raw, dtype=np.int64)
-        uniques, back = np.unique(raw, return_inverse=True)
-        values = np.array([float(f"{float(r * scale + offset):.15g}") for r in uniques.tolist()])
-        return values[back.reshape(raw.shape)] if raw.size else np.zeros(raw.shape)
+        return float(f"{float(raw * scale + offset):.15g}")
+
+    def raw_of(self, name: str, values) -> np.ndarray:
+        """raw over an array of decoded values."""
+        scale, offset = self._scaling[name]
+        return np.round((np.asarray(values, dtype=float) - offset) / scale).astype(np.int64)
+
+    def value_of(self, name: str, raws) -> np.ndarray:
+        """value over an array of raw fields (each distinct one formatted once)."""
+        raws = np.asarray(raws, dtype=np.int64)
+        uniques, back = np.unique(raws, return_inverse=True)
+        values = np.array([self.value(name, r) for r in uniques.tolist()])
+        return values[back.reshape(raws.shape)] if raws.size else np.zeros(raws.shape)
 
     def decode_one(self, name: str, key: int, data: bytes) -> float:
         return self.decode(key, data)[name]

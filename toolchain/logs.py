@@ -52,6 +52,14 @@ class SampledLog:
     mode: str | None = None  # "open" or "closed": the user's word on its loop mode (ident.mode decides otherwise)
     mode_why: str | None = None  # ... or ident.mode's decision, once made, and why
 
+    def lost(self, names) -> np.ndarray | None:
+        """Per sample, whether any of these signals was missing there (None: none ever was)."""
+        if self.missing is None:
+            return None
+        names = [n for n in names if n in self.missing.columns]
+        lost = self.missing[names].to_numpy(bool).any(axis=1) if names else np.zeros(len(self.missing), bool)
+        return lost if lost.any() else None
+
     @property
     def signals(self) -> list[str]:
         return [c for c in self.samples.columns if c in self.system.signals]
@@ -256,10 +264,8 @@ def frames_to_samples(frames: pd.DataFrame, system: SystemDescription, source: s
         if sig_rows.empty:
             continue
         if name in resampled:  # at the sample's instant, from the frames around it (frameclock)
-            placed = rows[name] & (t_us >= t_us[is_anchor][0])  # earlier ones the ECU cannot place
-            raw, known = interpolate_raws(t_us[placed], codec.raw_of(name, frames.loc[placed, name].to_numpy()),
-                                          instants, period_us)
-            latest = pd.Series(np.where(known, codec.value_of(name, raw), np.nan), index=samples.index)
+            latest = pd.Series(resampled_at(codec, name, t_us[rows[name]], frames.loc[rows[name], name].to_numpy(),
+                                            t_us[is_anchor][0], instants, period_us), index=samples.index)
         else:
             groups = sig_rows.groupby("k")[name]
             latest = groups.first() if system.platform.ids_sample == "first" else groups.last()
@@ -279,6 +285,17 @@ def frames_to_samples(frames: pd.DataFrame, system: SystemDescription, source: s
     missing_frames = pd.DataFrame({n: lost[n] for n in present}, index=pd.RangeIndex(n_samples, name="k"))
     return SampledLog(source, system, samples[["t"] + present], frames, t0, skipped, unknown_ids,
                       missing_frames.iloc[first_complete:])
+
+
+def resampled_at(codec: SignalCodec, name: str, t_us: np.ndarray, values: np.ndarray, first_anchor_us: int,
+                 instants: np.ndarray, period_us: int) -> np.ndarray:
+    """A resampled signal's value at each sample instant (frameclock.interpolate_raws on its raw
+    field, from its time-sorted frames; those before the first anchor frame the ECU cannot place),
+    NaN where unknown."""
+    placed = np.asarray(t_us) >= first_anchor_us
+    raw, known = interpolate_raws(np.asarray(t_us)[placed], codec.raw_of(name, np.asarray(values)[placed]),
+                                  instants, period_us)
+    return np.where(known, codec.value_of(name, raw), np.nan)
 
 
 def fill_missing(system: SystemDescription, name: str, values: pd.Series) -> pd.Series:

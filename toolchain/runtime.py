@@ -261,7 +261,7 @@ class FrameSampler:
                 self.best_dev = dev
         for name, v in values.items():
             if name in self.resampled:
-                self._note_around(name, t_us, int(self.codec.raw_of(name, v)))
+                self._note_around(name, t_us, self.codec.raw(name, v))
                 self.frames_in_period[name] = self.frames_in_period.get(name, 0) + 1
                 continue
             if name in self.before and self.frames_in_period.get(self.before[name]):
@@ -310,7 +310,7 @@ class FrameSampler:
             if raw is None:
                 sample.values[name] = float("nan")
             else:
-                sample.values[name] = self.held[name] = float(self.codec.value_of(name, raw))
+                sample.values[name] = self.held[name] = self.codec.value(name, raw)
         if all(n in self.held for n in self.resampled):
             return [sample]
         self._restart_next = self._restart_next or sample.restart

@@ -656,11 +656,7 @@ def _loop_data(system, model: StateSpaceModel, logs: list[SampledLog], model_dat
 def lost_samples(system, model: StateSpaceModel, log: SampledLog) -> np.ndarray | None:
     """Where a signal the loop's model reads (its inputs and outputs, and the context sensor's,
     which a plant loop's context indicator reads) was missing in the log: None where nothing was."""
-    if log.missing is None:
-        return None
-    names = [n for n in (*model.inputs, *model.outputs, *system.roles.context) if n in log.missing.columns]
-    lost = log.missing[names].to_numpy(bool).any(axis=1)
-    return lost if lost.any() else None
+    return log.lost((*model.inputs, *model.outputs, *system.roles.context))
 
 
 def loop_signals(system, model: StateSpaceModel, log: SampledLog) -> tuple[np.ndarray, np.ndarray]:

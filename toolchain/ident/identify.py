@@ -120,8 +120,8 @@ def _split(logs: list[SampledLog], u_of, y_name: str, instrument: str | None = N
         out.val_times.append(table["t"].to_numpy(float)[cut:])
         if instrument is not None:
             out.est_instrument.append(table[instrument].to_numpy(float)[:cut])
-        names = [c for c in lost_names if log.missing is not None and c in log.missing.columns]
-        lost = log.missing[names].to_numpy(bool).any(axis=1) if names else np.zeros(n, bool)
+        lost = log.lost(lost_names)
+        lost = np.zeros(n, bool) if lost is None else lost
         out.est_lost.append(lost[:cut])
         out.val_lost.append(lost[cut:])
     return out

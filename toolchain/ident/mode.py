@@ -64,10 +64,8 @@ def segments(system, log) -> list[Segment]:
     r_name, y_name = law[0].inputs
     e = (t[r_name] - t[y_name]).to_numpy(float)
     u = t[law[0].outputs[0]].to_numpy(float)
-    lost = getattr(log, "missing", None)  # a lost frame: the controller may not have run there
-    names = [r_name, y_name, law[0].outputs[0]]
-    bad = (lost[[c for c in names if c in lost.columns]].to_numpy().any(axis=1) if lost is not None
-           else np.zeros(n, bool))
+    bad = log.lost((r_name, y_name, law[0].outputs[0]))  # a lost frame: the controller may not have run there
+    bad = np.zeros(n, bool) if bad is None else bad
     lo, hi = np.nanmin(u), np.nanmax(u)
     bounds = list(range(0, n, SEGMENT_SAMPLES))
     if len(bounds) > 1 and n - bounds[-1] < SEGMENT_SAMPLES // 2:

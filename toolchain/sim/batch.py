@@ -37,8 +37,8 @@ import pandas as pd
 from scipy.signal import lfilter
 
 from ..can_codec import SignalCodec
-from ..frameclock import guard_us, interpolate_raws, interpolated, sampled_before, samples_of
-from ..logs import SampledLog, fill_missing
+from ..frameclock import guard_us, interpolated, sampled_before, samples_of
+from ..logs import SampledLog, fill_missing, resampled_at
 from ..system import SystemDescription
 from .bus import frame_bits
 from .plant import MotorParameters, _phi1, modal_form
@@ -490,13 +490,10 @@ class BatchTestbed:
             if name not in per_signal:
                 continue
             if name in resampled:  # the reader's resampling at each sample's instant
-                t, v = per_signal[name]
-                placed = t >= anchor_first
-                raw, known = interpolate_raws(t[placed], self.codec.raw_of(name, v[placed]),
-                                              starts + guard_us(period_us), period_us)
-                columns[name] = fill_missing(system, name, pd.Series(np.where(known, self.codec.value_of(name, raw),
-                                                                              np.nan))).to_numpy()
-                lost[name] = ~known
+                at = resampled_at(self.codec, name, *per_signal[name], anchor_first, starts + guard_us(period_us),
+                                  period_us)
+                columns[name] = fill_missing(system, name, pd.Series(at)).to_numpy()
+                lost[name] = np.isnan(at)
                 continue
             v, k = per_signal[name][1], ks[name]
             keep = (k >= 0) & (k < n_samples)
