@@ -19,6 +19,7 @@ import pandas as pd
 
 from ..artifacts import display_path
 from ..errors import NumericalError
+from ..logs import fill_missing
 
 SPIKE_Z = 10.0  # robust sigmas of the departure from the neighbours' mean that make a spike ...
 SPIKE_SHARE = 0.25  # ... and at least this share of the signal's spread (smaller ones are dynamics or noise)
@@ -127,8 +128,6 @@ def find_quirks(system, log) -> list[Quirk]:
 def screened(system, log) -> tuple["object", list[Quirk]]:
     """The log with its excluded samples marked missing and filled, and its quirks; refuses a
     signal with more than MAX_EXCLUDED_SHARE of its samples excluded."""
-    from ..logs import fill_missing
-
     quirks = find_quirks(system, log)
     excluded: dict[str, np.ndarray] = {}
     for q in quirks:
