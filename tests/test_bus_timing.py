@@ -184,3 +184,21 @@ def test_a_sensor_on_its_own_clock_is_resampled_at_the_anchors_instant(tmp_path)
     assert np.abs(late[1:n] - expected).max() <= 0.0021
     held = ideal[1:n]  # what holding the late frame would give: a drift of 0.4 of each change
     assert np.abs(held - expected).max() > 0.1
+
+
+@pytest.mark.parametrize("case", list(TIMING_CASES))
+def test_a_log_read_in_blocks_gives_the_samples_of_one_read(case, tmp_path):
+    """The reader holds a block of frames at a time (bounded memory): wherever the blocks end, in
+    the middle of a window, of a lost frame's gap or of a resampled signal's span, the samples,
+    the missing marks, the frame counts and the frame table are those of a read in one block."""
+    from toolchain.logs import read_can_log
+    system = load_system("dc_motor")
+    path = tmp_path / "timed.log"
+    _write_candump(TIMING_CASES[case](_nominal_frames()), path)
+    whole = read_can_log(path, system, keep_frames=True, block_frames=10 ** 9)
+    for block in (1, 7, 64, 1000):
+        part = read_can_log(path, system, keep_frames=True, block_frames=block)
+        assert part.samples.equals(whole.samples), f"{case}: samples differ in blocks of {block}"
+        assert part.missing.equals(whole.missing) and part.frame_counts.equals(whole.frame_counts), block
+        assert part.frames.drop(columns="data").equals(whole.frames.drop(columns="data")), block
+        assert list(part.frames["data"]) == list(whole.frames["data"]), block

@@ -26,7 +26,7 @@ def s4_files(tmp_path_factory, run):
 
 
 def test_csv_and_can_logs_of_one_run_load_into_equal_tables(s4_files, system):
-    csv, log, asc = (read_log(p, system) for p in s4_files)
+    csv, log, asc = (read_log(p, system, keep_frames=True) for p in s4_files)
     signals = ["t", "setpoint", "speed", "pwm", "current"]
     for can_log in (log, asc):
         pd.testing.assert_frame_equal(can_log.samples, csv.samples[signals])
@@ -47,7 +47,7 @@ def test_open_loop_logs_have_no_setpoint_and_say_so(tmp_path, run, system):
 
 
 def test_duplicated_frames_stay_in_the_frame_table(s4_files, system):
-    log = read_log(s4_files[1], system)
+    log = read_log(s4_files[1], system, keep_frames=True)
     counts = log.frames_per_sample()
     assert counts.speed.max() == 11 and counts.speed.min() == 1
     assert len(log.frames) == counts.to_numpy().sum()
@@ -144,7 +144,7 @@ def test_unknown_ids_are_skipped_and_counted_unless_strict(s4_files, tmp_path, s
     assert log.skipped == {"unknown id": 1} and log.unknown_ids == [0x7AB]
     assert main(["decode", str(path)]) == 0
     assert "skipped: 1 frames (unknown id: 1 ids, 0x7AB)" in capsys.readouterr().out
-    assert 0x7AB not in set(log.frames.can_id)
+    assert 0x7AB not in set(read_log(path, system, keep_frames=True).frames.can_id)
     assert len(log.samples) == len(read_log(s4_files[1], system).samples)
 
 

@@ -131,6 +131,54 @@ class SignalCodec:
             self._decode_cache[cache_key] = values
         return values
 
+    def decode_frames(self, key: int, payload: np.ndarray, length: np.ndarray, fd: np.ndarray
+                      ) -> dict[str, np.ndarray]:
+        """decode over many frames of one DBC message, given as rows of `payload` (each its first
+        `length` bytes): {system signal: its values}. The bit fields of a plain message (no
+        multiplexing, integer signals, at most 8 bytes) are cut from the payloads as 64-bit
+        words, each distinct raw value converted once (the very floats decode gives); others go
+        frame by frame. FrameRejected's `index` names the first frame that is no DBC message."""
+        message = self.messages[key]
+        most = FD_MAX_BYTES if message.is_fd else CLASSIC_MAX_BYTES
+        bad = (np.asarray(fd, bool) != bool(message.is_fd)) | (length < message.length) | (length > most)
+        if bad.any():
+            i = int(np.argmax(bad))
+            try:
+                self.check(key, payload[i, :length[i]].tobytes(), bool(fd[i]))
+            except FrameRejected as exc:
+                exc.index = i
+                raise
+        names = self._by_key.get(key, [])
+        if not names:
+            return {}
+        signals = [message.get_signal_by_name(dbc) for _, dbc in names]
+        if message.is_multiplexed() or most > CLASSIC_MAX_BYTES or any(s.is_float or s.length > 63 for s in signals):
+            out = {name: np.empty(len(payload)) for name, _ in names}
+            for i in range(len(payload)):
+                try:
+                    values = self.decode(key, payload[i, :length[i]].tobytes(), bool(fd[i]))
+                except DecodeError as exc:
+                    exc.index = i
+                    raise
+                for name, _ in names:
+                    out[name][i] = values[name]
+            return out
+        words = np.ascontiguousarray(payload[:, :CLASSIC_MAX_BYTES])
+        little, big = words.view("<u8")[:, 0], words.view(">u8")[:, 0]
+        out = {}
+        for (name, _), sig in zip(names, signals):
+            mask = np.uint64((1 << sig.length) - 1)
+            if sig.byte_order == "little_endian":
+                raw = (little >> np.uint64(sig.start)) & mask
+            else:  # cantools' Motorola numbering: the MSB's place counted from the payload's first bit
+                msb = 8 * (sig.start // 8) + (7 - sig.start % 8)
+                raw = (big >> np.uint64(64 - msb - sig.length)) & mask
+            raw = raw.astype(np.int64)
+            if sig.is_signed:
+                raw = np.where(raw >= 1 << (sig.length - 1), raw - (1 << sig.length), raw)
+            out[name] = self.value_of(name, raw)
+        return out
+
     def raw(self, name: str, value: float) -> int:
         """The raw DBC field a decoded value came from."""
         scale, offset = self._scaling[name]

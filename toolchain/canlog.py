@@ -11,11 +11,12 @@ from __future__ import annotations
 import bz2
 import datetime as dt
 import gzip
-import io
 import lzma
 import re
 import shutil
 import tempfile
+import zlib
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
 
@@ -24,6 +25,7 @@ import cantools
 import numpy as np
 import pandas as pd
 
+from .can_codec import CLASSIC_MAX_BYTES, EFF_FLAG, FD_MAX_BYTES
 from .errors import InputError
 
 READ_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".mf4", ".txt")
@@ -58,121 +60,389 @@ CAN_ERR_FLAG, CAN_RTR_FLAG = 0x20000000, 0x40000000  # candump writes an error f
 CANDUMP_L = re.compile(r"\((?P<t>[^)]*)\)\s+(?P<channel>\S+)\s+(?P<id>[0-9A-Fa-f]+)#(?P<rest>\S*)(?:\s+[RT])?\s*$")
 
 
-def read_frames(path: str | Path, channel: str | None = None) -> pd.DataFrame:
-    """Frame table of a CAN log: columns t (s), can_id (without flags), extended, fd, data
-    (bytes), place (for messages), channel. Error and remote frames are left out and counted in
-    attrs["skipped"]; a timestamp that is not finite or beyond TIME_LIMIT is refused by place. A
-    compressed log (.gz, .bz2, .xz after the format's suffix) is read as its content. A log of
-    several channels needs `channel`; the frames of the others are left out and counted."""
-    path = Path(path)
-    if path.is_dir():
-        raise InputError(path, "is a directory, not a log file")
-    if not path.is_file():
-        raise InputError(path, "no such file")
-    suffix = log_suffix(path)
-    if suffix not in READ_SUFFIXES:
-        raise InputError(path, f"unknown log format {suffix or '(no suffix)'!r} (CAN logs: {', '.join(READ_SUFFIXES)}, "
-                               f"each optionally {', '.join(COMPRESSED)}; or .csv)")
-    opener = COMPRESSED.get(path.suffix.lower())
-    if opener is None:
-        table = _read_plain(path, suffix)
-    else:
-        with tempfile.TemporaryDirectory(prefix="idtool-log-") as tmp:
-            plain = Path(tmp) / f"log{suffix}"
+BLOCK_FRAMES = 1 << 16  # frames per block of a streamed read: memory bounded by this, not by the log
+
+
+@dataclass
+class FrameBlock:
+    """A run of a log's frames, in file order: each frame's time (s), key (can_codec.frame_key),
+    whether it is CAN FD, its payload (a row of `payload`, its first `length` bytes), and where
+    it is in the file (`unit` `number`)."""
+
+    t: np.ndarray
+    key: np.ndarray
+    fd: np.ndarray
+    payload: np.ndarray  # (frames, 8 or 64) uint8, zero past each frame's length
+    length: np.ndarray
+    number: np.ndarray
+    unit: str
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def place(self, i: int) -> str:
+        return f"{self.unit} {int(self.number[i])}"
+
+    def data(self, i: int) -> bytes:
+        return self.payload[i, :self.length[i]].tobytes()
+
+    def take(self, rows) -> FrameBlock:
+        return FrameBlock(self.t[rows], self.key[rows], self.fd[rows], self.payload[rows], self.length[rows],
+                          self.number[rows], self.unit)
+
+
+def payload_matrix(data: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
+    """Payloads as FrameBlock holds them: (rows of 8 bytes, or 64 where one is longer, lengths)."""
+    length = np.fromiter(map(len, data), np.int64, len(data))
+    width = CLASSIC_MAX_BYTES if not length.size or length.max() <= CLASSIC_MAX_BYTES else FD_MAX_BYTES
+    joined = b"".join(d.ljust(width, b"\0") for d in data)
+    return np.frombuffer(joined, np.uint8).reshape(len(data), width).copy(), length
+
+
+class FrameStream:
+    """A CAN log's data frames as FrameBlocks of at most `block_frames` frames, read as the file
+    is, so that memory does not grow with the log. Error and remote frames, and frames of other
+    channels than `channel`, are left out and counted in `skipped` (known once iterated). A log of
+    several channels needs `channel`; a timestamp that is not finite or beyond TIME_LIMIT is
+    refused by place. A compressed log (.gz, .bz2, .xz after the format's suffix) is read as its
+    content. `read_frames` gives the same frames as one table."""
+
+    def __init__(self, path: str | Path, channel: str | None = None, block_frames: int = BLOCK_FRAMES):
+        self.path = Path(path)
+        self.channel = channel
+        self.block_frames = block_frames
+        self.skipped: dict[str, int] = {}
+        self.channels: set[str] = set()
+        self.frames = 0
+        if self.path.is_dir():
+            raise InputError(self.path, "is a directory, not a log file")
+        if not self.path.is_file():
+            raise InputError(self.path, "no such file")
+        self.suffix = log_suffix(self.path)
+        if self.suffix not in READ_SUFFIXES:
+            raise InputError(self.path, f"unknown log format {self.suffix or '(no suffix)'!r} (CAN logs: "
+                                        f"{', '.join(READ_SUFFIXES)}, each optionally {', '.join(COMPRESSED)}; or .csv)")
+
+    def __iter__(self):
+        counts = {"error frames": 0, "remote frames": 0, "other channels": 0}
+        self.skipped, self.channels, self.frames = {}, set(), 0
+        batches = self._batches(counts)
+        while True:
             try:
-                with opener(path, "rb") as src, open(plain, "wb") as dst:
+                batch = next(batches, None)
+            except (EOFError, lzma.LZMAError, zlib.error, gzip.BadGzipFile) as exc:
+                raise InputError(self.path, f"cannot decompress: {exc}") from None
+            if batch is None:
+                break
+            block, channels = batch
+            kept = self._select_channel(block, channels, batches, counts)
+            if kept is None:
+                continue
+            block = kept
+            _check_times(self.path, block)
+            for at in range(0, len(block), self.block_frames):
+                piece = block if len(block) <= self.block_frames else block.take(slice(at, at + self.block_frames))
+                self.frames += len(piece)
+                yield piece
+        if self.frames == 0:
+            if self.channel is not None and self.channels and self.channel not in self.channels:
+                raise InputError(self.path, f"no channel {self.channel!r} in the log (it holds "
+                                            f"{', '.join(sorted(self.channels))})")
+            raise InputError(self.path, "no CAN data frames in the log (empty or truncated file)")
+        self.skipped = {k: v for k, v in counts.items() if v}
+
+    def _select_channel(self, block: FrameBlock, channels, batches, counts: dict) -> FrameBlock | None:
+        """The frames of the chosen channel (all where the log has one); `channels` is the
+        batch's one channel (a str) or each frame's."""
+        names = {channels} if isinstance(channels, str) else set(channels)
+        if not names - self.channels:
+            pass
+        else:
+            self.channels |= names
+            if self.channel is None and len(self.channels) > 1:
+                for _, more in batches:  # the refusal names every channel: the rest read for that
+                    self.channels |= {more} if isinstance(more, str) else set(more)
+                found = sorted(self.channels)
+                raise InputError(self.path, f"the log holds {len(found)} channels ({', '.join(found)}): choose "
+                                            "the system's bus with --channel")
+        if self.channel is None or names == {self.channel}:
+            return block
+        keep = np.array([c == self.channel for c in channels], bool) if not isinstance(channels, str) else \
+            np.zeros(len(block), bool)
+        counts["other channels"] += int((~keep).sum())
+        return block.take(keep) if keep.any() else None
+
+    def _batches(self, counts: dict):
+        """(FrameBlock, channel or channels) over the log, in file order."""
+        opener = COMPRESSED.get(self.path.suffix.lower())
+        if self.suffix in (".log", ".txt"):
+            if self.suffix == ".log":
+                batches = _candump_l_batches(self.path, opener, counts, self.block_frames)
+                first = next(batches, None)
+                if first is not _NOT_CANDUMP_L:
+                    if first is not None:
+                        yield first
+                    yield from batches
+                    return
+                counts.update({"error frames": 0, "remote frames": 0})
+            yield from _batched(_candump_text_rows(self.path, opener, counts), "line", self.block_frames)
+            return
+        if opener is None:
+            yield from _batched(_python_can_rows(self.path, self.path, counts), "frame", self.block_frames)
+            return
+        with tempfile.TemporaryDirectory(prefix="idtool-log-") as tmp:  # python-can readers want a plain file
+            plain = Path(tmp) / f"log{self.suffix}"
+            try:
+                with opener(self.path, "rb") as src, open(plain, "wb") as dst:
                     shutil.copyfileobj(src, dst, 1 << 20)
             except (OSError, EOFError, lzma.LZMAError) as exc:
-                raise InputError(path, f"cannot decompress: {exc}") from None
-            try:
-                table = _read_plain(plain, suffix)
-            except InputError as exc:  # the decompressed copy's refusal, named by the file the user gave
-                raise InputError(path, exc.problem, exc.place) from None
-    return _select_channel(path, table, channel)
+                raise InputError(self.path, f"cannot decompress: {exc}") from None
+            yield from _batched(_python_can_rows(plain, self.path, counts), "frame", self.block_frames)
 
 
-def _read_plain(path: Path, suffix: str) -> pd.DataFrame:
-    skipped = {"error frames": 0, "remote frames": 0}
-    if suffix == ".txt":
-        rows = _read_candump_text(path, skipped)
-    elif suffix == ".log":
-        rows = _read_candump_l(path, skipped)
-        if rows is None:  # not candump -L: the other candump styles, through cantools
-            skipped = {"error frames": 0, "remote frames": 0}
-            rows = _read_candump_text(path, skipped)
-    else:
-        rows = _read_python_can(path, skipped)
-    if not rows:
-        raise InputError(path, "no CAN data frames in the log (empty or truncated file)")
-    table = pd.DataFrame(rows, columns=FRAME_COLUMNS)
-    _check_times(path, table)
-    table.attrs["skipped"] = {k: v for k, v in skipped.items() if v}
+def _batched(rows, unit: str, size: int):
+    """(t, key, fd, data, number, channel) rows as (FrameBlock, channels) of `size` rows."""
+    chunk = []
+    for row in rows:
+        chunk.append(row)
+        if len(chunk) >= size:
+            yield _rows_block(chunk, unit)
+            chunk = []
+    if chunk:
+        yield _rows_block(chunk, unit)
+
+
+def _rows_block(rows: list[tuple], unit: str):
+    t, key, fd, data, number, channels = zip(*rows)
+    payload, length = payload_matrix(list(data))
+    block = FrameBlock(np.array(t, dtype=float), np.array(key, dtype=np.int64), np.array(fd, dtype=bool), payload,
+                       length, np.array(number, dtype=np.int64), unit)
+    return block, list(channels)
+
+
+def _check_times(path: Path, block: FrameBlock) -> None:
+    bad = ~np.isfinite(block.t) | (np.abs(block.t) > TIME_LIMIT)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise InputError(path, f"timestamp {float(block.t[i])!r} is not a time a logger writes (finite, within "
+                               f"{TIME_LIMIT:.0e} s)", block.place(i))
+
+
+def read_frames(path: str | Path, channel: str | None = None) -> pd.DataFrame:
+    """Frame table of a CAN log: columns t (s), can_id (without flags), extended, fd, data
+    (bytes), place (for messages), channel; what FrameStream reads, as one table, with its
+    skipped frames counted in attrs["skipped"]. Holds every frame: for long logs, FrameStream."""
+    stream = FrameStream(path, channel)
+    blocks = list(stream)
+    key = np.concatenate([b.key for b in blocks])
+    table = pd.DataFrame({
+        "t": np.concatenate([b.t for b in blocks]),
+        "can_id": key & 0x1FFFFFFF,
+        "extended": (key & EFF_FLAG) != 0,
+        "fd": np.concatenate([b.fd for b in blocks]),
+        "data": [b.data(i) for b in blocks for i in range(len(b))],
+        "place": [f"{b.unit} {n}" for b in blocks for n in b.number.tolist()],
+        "channel": channel if channel is not None else next(iter(stream.channels)),
+    })
+    table.attrs["skipped"] = dict(stream.skipped)
     return table
 
 
-def _select_channel(path: Path, table: pd.DataFrame, channel: str | None) -> pd.DataFrame:
-    channels = sorted(set(table["channel"]))
-    if channel is None:
-        if len(channels) > 1:
-            raise InputError(path, f"the log holds {len(channels)} channels ({', '.join(channels)}): choose the "
-                                   "system's bus with --channel")
-        return table
-    if channel not in channels:
-        raise InputError(path, f"no channel {channel!r} in the log (it holds {', '.join(channels)})")
-    keep = (table["channel"] == channel).to_numpy()
-    out = table[keep].reset_index(drop=True)
-    out.attrs["skipped"] = dict(table.attrs.get("skipped", {}))
-    if (~keep).any():
-        out.attrs["skipped"]["other channels"] = int((~keep).sum())
-    return out
+_NOT_CANDUMP_L = object()  # _candump_l_batches' first item when the file is some other candump style
+CHUNK_BYTES = 1 << 21  # candump -L is read in chunks of whole lines of about this size
 
 
-def _check_times(path: Path, table: pd.DataFrame) -> None:
-    t = table["t"].to_numpy(dtype=float)
-    bad = ~np.isfinite(t) | (np.abs(t) > TIME_LIMIT)
-    if bad.any():
-        i = int(np.argmax(bad))
-        raise InputError(path, f"timestamp {float(t[i])!r} is not a time a logger writes (finite, within "
-                               f"{TIME_LIMIT:.0e} s)", table["place"].iloc[i])
-
-
-def _read_candump_l(path: Path, skipped: dict) -> list | None:
+def _candump_l_batches(path: Path, opener, counts: dict, block_frames: int):
     """candump -L, strictly: every line a frame (an id of 3 or 8 hex digits, whole bytes), or the
-    refusal naming the line. None: the first line is not candump -L at all."""
-    rows = []
+    refusal naming the line. A chunk of plain lines is parsed as arrays (_candump_l_columns);
+    one with anything else (blank lines, CAN FD, remote or error frames, several channels, a bad
+    line) line by line. Yields _NOT_CANDUMP_L first when the first line is no candump -L."""
+    line_base, carry, first = 0, b"", True
+    size = max(256, min(CHUNK_BYTES, block_frames * 40))
     try:
-        with open(path, encoding="utf-8", newline="") as fh:
-            for line_no, line in enumerate(fh, start=1):
-                if not line.strip():
-                    continue
-                m = CANDUMP_L.match(line)
-                if m is None:
-                    if not rows and not any(skipped.values()):
-                        return None
-                    raise InputError(path, f"not a candump frame: {line.strip()[:60]!r}", f"line {line_no}")
-                row = _candump_frame(path, m, line_no, skipped)
-                if row is not None:
-                    rows.append(row)
-    except UnicodeDecodeError as exc:
-        raise InputError(path, f"not a text candump log: {exc}") from None
+        with (opener or open)(path, "rb") as fh:
+            while True:
+                more = fh.read(size)
+                text = carry + more
+                if more:
+                    cut = text.rfind(b"\n") + 1
+                    if cut == 0:
+                        carry = text
+                        continue
+                    text, carry = text[:cut], text[cut:]
+                elif not text:
+                    break
+                else:
+                    carry = b""
+                    if not text.endswith(b"\n"):
+                        text += b"\n"
+                columns = _candump_l_columns(text)
+                if columns is not None:
+                    t, key, payload, length, channel, starts = columns
+                    n = len(t)
+                    yield (FrameBlock(t, key, np.zeros(n, bool), payload, length,
+                                      np.arange(line_base + 1, line_base + n + 1, dtype=np.int64), "line"), channel)
+                    line_base += n
+                else:
+                    rows = list(_candump_l_lines(path, text, line_base, counts, first))
+                    if rows and rows[0] is _NOT_CANDUMP_L:
+                        yield _NOT_CANDUMP_L
+                        return
+                    yield from _batched(rows, "line", block_frames)
+                    line_base += text.count(b"\n")
+                first = False
+                if not more:
+                    break
     except OSError as exc:
         raise InputError(path, f"cannot read: {exc}") from None
-    return rows
 
 
-def _candump_frame(path: Path, m: re.Match, line_no: int, skipped: dict):
+def _candump_l_lines(path: Path, text: bytes, line_base: int, counts: dict, first: bool):
+    """A chunk of candump -L line by line, with its refusals by line."""
+    try:
+        lines = text.decode("utf-8").split("\n")[:-1]
+    except UnicodeDecodeError as exc:
+        raise InputError(path, f"not a text candump log: {exc}") from None
+    seen = not first
+    for line_no, line in enumerate(lines, start=line_base + 1):
+        m = CANDUMP_L.match(line)
+        if m is None:
+            if not line.strip():
+                continue
+            if not seen:
+                yield _NOT_CANDUMP_L
+                return
+            raise InputError(path, f"not a candump frame: {line.strip()[:60]!r}", f"line {line_no}")
+        seen = True
+        row = _candump_frame(path, m, line_no, counts)
+        if row is not None:
+            yield row
+
+
+def _lookup(chars: bytes, values) -> np.ndarray:
+    """A byte's value, 255 for a byte that has none."""
+    table = np.full(256, 255, np.uint8)
+    table[np.frombuffer(chars, np.uint8)] = values
+    return table
+
+
+_NIBBLE = _lookup(b"0123456789abcdefABCDEF", list(range(16)) + list(range(10, 16)))
+_DIGIT = _lookup(b"0123456789", range(10))
+_SECONDS_DIGITS, _FRACTION_DIGITS = 12, 6  # "(1436509052.249713)": epoch time has 10 digits, candump 6 decimals
+_LAST = np.arange(8)[None, :] >= 8 - np.arange(9)[:, None]  # [k]: the last k of 8 places
+_FIRST = np.arange(16)[None, :] < np.arange(17)[:, None]  # [k]: the first k of 16 places
+_TIME_USE = np.concatenate([np.arange(_SECONDS_DIGITS)[None, :] >= _SECONDS_DIGITS - np.arange(_SECONDS_DIGITS + 1)[:, None],
+                            np.ones((_SECONDS_DIGITS + 1, _FRACTION_DIGITS), bool)], axis=1)
+
+
+def _candump_l_columns(chunk: bytes):
+    """The frames of whole lines of candump -L, parsed as arrays: (t, key, payload (n, 8),
+    length, channel, line starts), where every line is a plain one: "(<s>.<6 digits>) <channel>
+    <3 or 8 hex digits>#<up to 16 hex digits>", then nothing or " R" / " T" (and "\\r"), all of
+    one channel, no error frame. None when any line is not: the line-by-line reader then reads
+    the chunk, or refuses it by place. The time is float() of its text: (seconds * 10^6 +
+    fraction) / 10^6, one correctly rounded division of exact integers."""
+    b = np.frombuffer(chunk, np.uint8)
+    ends = np.flatnonzero(b == 10)
+    n = len(ends)
+    if n == 0 or ends[-1] != len(b) - 1:
+        return None
+    starts = np.empty(n, np.int64)
+    starts[0], starts[1:] = 0, ends[:-1] + 1
+    close = np.flatnonzero(b == 41)  # ")"
+    hashes = np.flatnonzero(b == 35)  # "#"
+    if len(close) != n or len(hashes) != n:
+        return None
+    cr = (b[ends - 1] == 13).astype(np.int64)
+    stop = ends - cr  # after the line's last character, trailing blanks (a harmless wart) left out
+    while True:
+        blank = (b[stop - 1] == 32) & (stop > hashes + 1)
+        if not blank.any():
+            break
+        stop -= blank
+    flagged = (b[stop - 2] == 32) & ((b[stop - 1] == 82) | (b[stop - 1] == 84))  # " R" / " T"
+    data_end = stop - 2 * flagged
+    channel = bytes(b[close[0] + 2:hashes[0]]).split(b" ")[0]
+    id_from = close + 3 + len(channel)
+    id_len = hashes - id_from
+    digits = data_end - hashes - 1
+    if not ((b[starts] == 40).all() and (close > starts).all() and (hashes > close).all() and (hashes < ends).all()
+            and (b[close + 1] == 32).all() and (b[id_from - 1] == 32).all()
+            and ((id_len == 3) | (id_len == 8)).all() and (digits >= 0).all() and (digits <= 16).all()
+            and not (digits % 2).any()):
+        return None
+    for j, c in enumerate(channel):
+        if not (b[close + 2 + j] == c).all():
+            return None
+    padded = np.concatenate([np.zeros(_SECONDS_DIGITS + 1, np.uint8), b, np.zeros(32, np.uint8)])
+    rows = np.lib.stride_tricks.sliding_window_view(padded, 32)
+    base = _SECONDS_DIGITS + 1  # padded's offset of b
+    std = id_len == 3
+    width = 3 if std.all() else 8
+    nib = _NIBBLE[rows[hashes + base - width, :width]]
+    use = _LAST[id_len][:, 8 - width:]
+    if (use & (nib == 255)).any():
+        return None
+    nib = nib * use
+    key = np.zeros(n, np.int64)
+    for j in range(width):
+        key = (key << 4) | nib[:, j]
+    if (std & (key > 0x7FF)).any() or (~std & (key & 0x20000000 != 0)).any():
+        return None  # beyond 11 bits, or an error frame: the line-by-line reader says or counts
+    # payload
+    length = digits // 2
+    width = int(digits.max())
+    payload = np.zeros((n, 8), np.uint8)
+    if width:
+        nib = _NIBBLE[rows[hashes + base + 1, :width]]
+        inside = _FIRST[digits][:, :width]
+        if (inside & (nib == 255)).any():
+            return None
+        nib = nib * inside
+        payload[:, :width // 2] = (nib[:, 0::2] << 4) | nib[:, 1::2]
+    # time
+    dot = close - _FRACTION_DIGITS - 1
+    int_len = dot - starts - 1
+    if not ((b[dot] == 46).all() and (int_len >= 1).all() and (int_len <= _SECONDS_DIGITS).all()):
+        return None
+    widest = int(int_len.max())
+    text = rows[dot + base - widest, :widest + 1 + _FRACTION_DIGITS]
+    dig = _DIGIT[text]
+    use = _TIME_USE[int_len][:, _SECONDS_DIGITS - widest:]
+    use = np.concatenate([use[:, :widest], np.zeros((n, 1), bool), use[:, widest:]], axis=1)
+    if (use & (dig == 255)).any():
+        return None
+    dig = dig * use
+    micro = np.zeros(n, np.int64)
+    for j in range(widest + 1 + _FRACTION_DIGITS):
+        if j != widest:  # the dot
+            micro = micro * 10 + dig[:, j]
+    t = micro / 1e6  # one correctly rounded division of exact integers: float() of the text
+    key = np.where(std, key, key | 0x80000000)
+    return t, key, payload.astype(np.uint8), length, channel.decode("utf-8", "replace"), starts
+
+
+def _candump_frame(path: Path, m: re.Match, line_no: int, counts: dict):
+    ident, rest = m["id"], m["rest"]
+    n_id = len(ident)
+    if n_id == 3 and not rest.startswith(("#", "R", "r")) and not len(rest) % 2 and len(rest) <= 16:
+        try:  # the common frame, checked with fewer steps: a classic 11-bit data frame
+            can_id = int(ident, 16)
+            if can_id <= 0x7FF:
+                return (float(m["t"]), can_id, False, bytes.fromhex(rest), line_no, m["channel"])
+        except ValueError:
+            pass  # the full checks below say what is wrong
     place = f"line {line_no}"
     try:
         t = float(m["t"])
     except ValueError:
         raise InputError(path, f"not a timestamp: {m['t']!r}", place) from None
-    ident, rest = m["id"], m["rest"]
-    if len(ident) not in (3, 8):
-        raise InputError(path, f"CAN id {ident!r} has {len(ident)} hex digits: candump writes 3 (11-bit) or 8 (29-bit)",
+    if n_id not in (3, 8):
+        raise InputError(path, f"CAN id {ident!r} has {n_id} hex digits: candump writes 3 (11-bit) or 8 (29-bit)",
                          place)
-    can_id, extended = int(ident, 16), len(ident) == 8
+    can_id, extended = int(ident, 16), n_id == 8
     if extended and can_id & CAN_ERR_FLAG:
-        skipped["error frames"] += 1
+        counts["error frames"] += 1
         return None
     if extended and can_id > 0x1FFFFFFF or not extended and can_id > 0x7FF:
         raise InputError(path, f"CAN id {ident} is beyond {'29' if extended else '11'} bits", place)
@@ -182,7 +452,7 @@ def _candump_frame(path: Path, m: re.Match, line_no: int, skipped: dict):
             raise InputError(path, "CAN FD frame without its flags digit", place)
         rest = rest[2:]  # "##<flags><data>"
     elif rest.startswith(("R", "r")):
-        skipped["remote frames"] += 1
+        counts["remote frames"] += 1
         return None
     if len(rest) % 2:
         raise InputError(path, f"payload {rest!r} has an odd number of hex digits", place)
@@ -193,32 +463,34 @@ def _candump_frame(path: Path, m: re.Match, line_no: int, skipped: dict):
     if len(data) > (64 if fd else 8):
         raise InputError(path, f"{len(data)} data bytes: a {'CAN FD' if fd else 'classic CAN'} frame has at most "
                                f"{64 if fd else 8}", place)
-    return (t, can_id, extended, fd, data, place, m["channel"])
+    return (t, can_id | EFF_FLAG if extended else can_id, fd, data, line_no, m["channel"])
 
 
-def _read_python_can(path: Path, skipped: dict) -> list:
-    rows = []
+def _python_can_rows(path: Path, named: Path, counts: dict):
+    """python-can's reader of the format, frame by frame; errors name the file the user gave."""
+    n = 0
     try:
         kwargs = {"relative_timestamp": True} if log_suffix(path) == ".asc" else {}
-        reader = can.LogReader(str(path), **kwargs)
-        for n, msg in enumerate(reader, start=1):
+        for n, msg in enumerate(can.LogReader(str(path), **kwargs), start=1):
             if msg.is_error_frame:
-                skipped["error frames"] += 1
+                counts["error frames"] += 1
                 continue
             if msg.is_remote_frame:
-                skipped["remote frames"] += 1
+                counts["remote frames"] += 1
                 continue
-            rows.append((float(msg.timestamp), int(msg.arbitration_id), bool(msg.is_extended_id), bool(msg.is_fd),
-                         bytes(msg.data), f"frame {n}", "" if msg.channel is None else str(msg.channel)))
+            key = int(msg.arbitration_id) | EFF_FLAG if msg.is_extended_id else int(msg.arbitration_id)
+            yield (float(msg.timestamp), key, bool(msg.is_fd), bytes(msg.data), n,
+                   "" if msg.channel is None else str(msg.channel))
+    except InputError:
+        raise
     except Exception as exc:  # python-can raises ValueError, struct.error, BLFParseException, ...
-        where = f"after frame {len(rows)}" if rows else "start of file"
-        raise InputError(path, f"cannot read {path.suffix} log: {exc}", where) from None
+        where = f"after frame {n}" if n else "start of file"
+        raise InputError(named, f"cannot read {named.suffix} log: {exc}", where) from None
     if log_suffix(path) == ".asc":
-        _check_asc_end(path, len(rows))
-    return rows
+        _check_asc_end(path, named, n)
 
 
-def _check_asc_end(path: Path, frames: int) -> None:
+def _check_asc_end(path: Path, named: Path, frames: int) -> None:
     """python-can skips a line it cannot parse; a file cut in the middle of a line must not pass
     as a shorter log. An ASC log ends with "End TriggerBlock"."""
     with open(path, "rb") as fh:
@@ -226,44 +498,53 @@ def _check_asc_end(path: Path, frames: int) -> None:
         fh.seek(max(0, fh.tell() - 512))
         tail = fh.read().decode("latin-1").rstrip().splitlines()
     if tail and not tail[-1].strip().lower().startswith("end triggerblock"):
-        raise InputError(path, f"the log ends in the middle (no 'End TriggerBlock' after frame {frames}): "
-                               "truncated file?", f"after frame {frames}")
+        raise InputError(named, f"the log ends in the middle (no 'End TriggerBlock' after frame {frames}): "
+                                "truncated file?", f"after frame {frames}")
 
 
-def _read_candump_text(path: Path, skipped: dict) -> list:
-    """candump text in any of its timestamp styles; the first bad line is reported by number."""
+class _CleanedLines:
+    """A text stream's lines as cantools' parser reads them (readline), rid of the harmless warts
+    its patterns refuse (trailing blanks, lower-case hex); `original` is the last line as written."""
+
+    def __init__(self, fh):
+        self.fh, self.original = fh, ""
+
+    def readline(self) -> str:
+        self.original = self.fh.readline()
+        return self.original.rstrip().upper() + "\n" if self.original else ""
+
+
+def _candump_text_rows(path: Path, opener, counts: dict):
+    """candump text in any of its timestamp styles, through cantools' parser; the first bad line
+    is reported by number."""
     try:
-        text = path.read_text(encoding="utf-8")
+        with (opener or open)(path, "rt", encoding="utf-8", newline="") as fh:
+            cleaned = _CleanedLines(fh)
+            parser = cantools.logreader.Parser(cleaned, tz=dt.timezone.utc)
+            for line_no, (line, frame) in enumerate(parser.iterlines(keep_unknowns=True), start=1):
+                if not line.strip():
+                    continue
+                if frame is None:
+                    raise InputError(path, f"not a candump frame: {cleaned.original.strip()[:60]!r}", f"line {line_no}")
+                if frame.is_remote_frame:
+                    counts["remote frames"] += 1
+                    continue
+                stamp = frame.timestamp
+                if isinstance(stamp, dt.datetime):
+                    t = stamp.timestamp()
+                elif isinstance(stamp, dt.timedelta):
+                    t = stamp.total_seconds()
+                else:
+                    raise InputError(path, "candump line without a timestamp", f"line {line_no}")
+                # these styles write an extended id with 8 hex digits, as -L does
+                extended = bool(re.search(r"(?<![0-9A-F])[0-9A-F]{8}(?![0-9A-F])", line.split("[")[0].split("#")[0][-12:]))
+                if extended and frame.frame_id & CAN_ERR_FLAG:
+                    counts["error frames"] += 1
+                    continue
+                key = int(frame.frame_id) | EFF_FLAG if extended else int(frame.frame_id)
+                yield (t, key, False, bytes(frame.data), line_no, str(frame.channel or ""))
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(path, f"cannot read: {exc}") from None
-    rows = []
-    # trailing blanks and lower-case hex are harmless warts of some loggers; cantools' patterns refuse them
-    original = text.splitlines()
-    text = "\n".join(line.rstrip().upper() for line in original)
-    parser = cantools.logreader.Parser(io.StringIO(text), tz=dt.timezone.utc)
-    for line_no, (line, frame) in enumerate(parser.iterlines(keep_unknowns=True), start=1):
-        if not line.strip():
-            continue
-        if frame is None:
-            shown = original[line_no - 1].strip()[:60]
-            raise InputError(path, f"not a candump frame: {shown!r}", f"line {line_no}")
-        if frame.is_remote_frame:
-            skipped["remote frames"] += 1
-            continue
-        stamp = frame.timestamp
-        if isinstance(stamp, dt.datetime):
-            t = stamp.timestamp()
-        elif isinstance(stamp, dt.timedelta):
-            t = stamp.total_seconds()
-        else:
-            raise InputError(path, "candump line without a timestamp", f"line {line_no}")
-        # these styles write an extended id with 8 hex digits, as -L does
-        extended = bool(re.search(r"(?<![0-9A-F])[0-9A-F]{8}(?![0-9A-F])", line.split("[")[0].split("#")[0][-12:]))
-        if extended and frame.frame_id & CAN_ERR_FLAG:
-            skipped["error frames"] += 1
-            continue
-        rows.append((t, int(frame.frame_id), extended, False, frame.data, f"line {line_no}", str(frame.channel or "")))
-    return rows
 
 
 # --- writing ------------------------------------------------------------------------------

@@ -173,29 +173,53 @@ def guard_us(period_us: int) -> int:
     return int(round(GUARD * period_us))
 
 
+class WindowClock:
+    """The windows FrameSampler opens, over a log's anchor frames as they come: the first opens
+    GUARD before the first anchor frame; `advance` closes the windows that the anchor frames so
+    far decide. Run to the end at once it is `windows`."""
+
+    def __init__(self, first_anchor_us: int, period_us: int):
+        self.period_us, self.guard_us = period_us, guard_us(period_us)
+        self.start, self.length = int(first_anchor_us) - self.guard_us, period_us  # the next window
+
+    def advance(self, anchor_us, horizon_us: int | None = None) -> tuple[list[int], list[bool], int]:
+        """Close windows over these time-sorted anchor frames, none before the next window's
+        start: (their starts, whether each holds an anchor frame, how many frames they took).
+        Without `horizon_us` every window up to the last frame's is closed (the log's end); with
+        it, only those that end by it (every frame before it is known) and before a later frame
+        (the log goes on past them)."""
+        a = np.asarray(anchor_us, dtype=np.int64).tolist()
+        starts, has = [], []
+        i, n = 0, len(a)
+        start, length, guard = self.start, self.length, self.guard_us
+        while i < n:
+            end = start + length
+            if horizon_us is not None and (end > horizon_us or a[-1] < end):
+                break
+            best = None
+            while i < n and a[i] < end:
+                dev = a[i] - (start + guard)
+                if best is None or abs(dev) < abs(best):
+                    best = dev
+                i += 1
+            starts.append(start)
+            has.append(best is not None)
+            start, length = end, self.period_us + (correction(best) if best is not None else 0)
+        self.start, self.length = start, length
+        return starts, has, i
+
+
 def windows(anchor_us: np.ndarray, period_us: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(start and end of each sample's window in microseconds, whether it holds an anchor frame),
     for time-sorted anchor frame times in integer microseconds: the windows FrameSampler opens on
     the same frames. The last window is the one holding the last anchor frame."""
-    a = np.asarray(anchor_us, dtype=np.int64).tolist()
-    if not a:
+    a = np.asarray(anchor_us, dtype=np.int64)
+    if not a.size:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, bool)
-    guard = guard_us(period_us)
-    starts, has = [], []
-    start, length, i, n = a[0] - guard, period_us, 0, len(a)
-    while i < n:
-        end = start + length
-        best = None
-        while i < n and a[i] < end:
-            dev = a[i] - (start + guard)
-            if best is None or abs(dev) < abs(best):
-                best = dev
-            i += 1
-        starts.append(start)
-        has.append(best is not None)
-        start, length = end, period_us + (correction(best) if best is not None else 0)
+    clock = WindowClock(int(a[0]), period_us)
+    starts, has, _ = clock.advance(a)
     starts = np.array(starts, np.int64)
-    return starts, np.append(starts[1:], start), np.array(has, bool)
+    return starts, np.append(starts[1:], clock.start), np.array(has, bool)
 
 
 def to_us(t: np.ndarray) -> np.ndarray:

@@ -11,16 +11,18 @@ from __future__ import annotations
 
 import csv
 import io
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from .can_codec import EFF_FLAG, DecodeError, FrameRejected, SignalCodec, key_text
-from .canlog import is_can_log, log_suffix, open_text, read_frames
+from .can_codec import CLASSIC_MAX_BYTES, EFF_FLAG, DecodeError, FrameRejected, SignalCodec, key_text
+from .canlog import BLOCK_FRAMES, FrameBlock, FrameStream, is_can_log, log_suffix, open_text, payload_matrix
 from .errors import InputError
-from .frameclock import GAP_SAMPLES, guard_us, interpolate_raws, interpolated, sampled_before, samples_of, to_us
+from .frameclock import (GAP_SAMPLES, WindowClock, first_in_window, guard_us, interpolate_raws, interpolated,
+                         max_span_us, sampled_before, to_us)
 from .system import SystemDescription
 
 TOLERANCE = 0.15  # fraction of a period a CSV's sampling may deviate from the grid
@@ -51,6 +53,8 @@ class SampledLog:
     missing: pd.DataFrame | None = None
     mode: str | None = None  # "open" or "closed": the user's word on its loop mode (ident.mode decides otherwise)
     mode_why: str | None = None  # ... or ident.mode's decision, once made, and why
+    # CAN logs: per sample (from sample 0 of the frame clock), how many frames of each signal came
+    frame_counts: pd.DataFrame | None = None
 
     def lost(self, names) -> np.ndarray | None:
         """Per sample, whether any of these signals was missing there (None: none ever was)."""
@@ -66,25 +70,20 @@ class SampledLog:
 
     def frames_per_sample(self) -> pd.DataFrame:
         """How many frames of each signal arrived in each sample window (masquerade shows here)."""
-        if self.frames is None:
-            raise ValueError("a CSV log has no frame table")
-        counts = {}
-        keys = frame_keys(self.frames)
-        codec = SignalCodec(self.system)
-        for name in self.system.signals:
-            ks = self.frames.loc[keys == codec.signal_key(name), "k"]
-            counts[name] = ks.value_counts().reindex(self.samples.index, fill_value=0)
-        return pd.DataFrame(counts, index=self.samples.index)
+        if self.frame_counts is None:
+            raise ValueError("a CSV log has no frames")
+        return self.frame_counts.reindex(self.samples.index)
 
 
 def read_log(path: str | Path, system: SystemDescription, require: list[str] | None = None,
-             strict: bool = False, channel: str | None = None) -> SampledLog:
+             strict: bool = False, channel: str | None = None, keep_frames: bool = False) -> SampledLog:
     """Load a log into sampled signals. `require` names the signals that must be present
     (default: every signal of the system); the system's other signals come along where the log
     has them. A CAN log's frames of ids the DBC does not describe are skipped and counted (a DBC
     of the monitored messages only is the normal case); `strict` refuses them instead. Bad input
     raises InputError naming file and place. Any log may come compressed (.gz, .bz2, .xz); a CAN
-    log of several channels needs `channel`."""
+    log of several channels needs `channel`. A CAN log is read in bounded memory beyond its samples
+    and per-sample frame counts; `keep_frames` keeps its frame table too (every frame)."""
     path = Path(path)
     required = list(system.signals) if require is None else list(require)
     for name in required:
@@ -93,8 +92,7 @@ def read_log(path: str | Path, system: SystemDescription, require: list[str] | N
     if log_suffix(path) == ".csv":
         return _read_csv(path, system, required)
     if is_can_log(path):
-        frames = read_frames(path, channel)
-        return frames_to_samples(frames, system, path, required, strict)
+        return read_can_log(path, system, required, strict, channel, keep_frames)
     raise InputError(path, f"unknown log format {path.suffix or '(no suffix)'!r}: use .csv or a CAN log "
                            "(.log, .asc, .blf, .trc, .mf4)")
 
@@ -173,15 +171,16 @@ def _check_time(path: Path, t: np.ndarray, period: float, first_line: int) -> No
                                f"time is {period:g} s (tolerance {TOLERANCE:.0%})", f"line {i + 1 + first_line}")
 
 
-def samples_to_csv(log_or_table: SampledLog | pd.DataFrame, system: SystemDescription) -> bytes:
-    """CSV bytes of a sample table, signal columns named as the system description maps them.
+def samples_to_csv(log_or_table: SampledLog | pd.DataFrame, system: SystemDescription, header: bool = True) -> bytes:
+    """CSV bytes of a sample table, signal columns named as the system description maps them
+    (`header` False: the rows only, for a table written in pieces).
 
     Floats are written in their shortest round-trip form, so reading the file back gives the
     very same table."""
     table = log_or_table.samples if isinstance(log_or_table, SampledLog) else log_or_table
     renamed = table.rename(columns={n: s.column for n, s in system.signals.items()})
     buf = io.StringIO()
-    renamed.to_csv(buf, index=False, lineterminator="\n")
+    renamed.to_csv(buf, index=False, lineterminator="\n", header=header)
     return buf.getvalue().encode("utf-8")
 
 
@@ -190,101 +189,451 @@ def samples_to_csv(log_or_table: SampledLog | pd.DataFrame, system: SystemDescri
 def frames_to_samples(frames: pd.DataFrame, system: SystemDescription, source: str | Path,
                       require: list[str] | None = None, strict: bool = False) -> SampledLog:
     """Decode a frame table (t, can_id[, extended, fd], data[, place]) and align it to the sample
-    grid; frames of ids the DBC does not describe are skipped and counted (strict: refused)."""
-    source = Path(source)
-    required = list(system.signals) if require is None else list(require)
-    codec = SignalCodec(system)
+    grid; frames of ids the DBC does not describe are skipped and counted (strict: refused). The
+    frame table stays in the SampledLog, with each frame's sample."""
     frames = frames.reset_index(drop=True)
-    if "place" not in frames:
-        frames["place"] = [f"frame {i + 1}" for i in range(len(frames))]
-    _check_order(source, frames, system.sample_time)
-    frames = frames.sort_values("t", kind="stable").reset_index(drop=True)
+    n = len(frames)
     keys = frame_keys(frames)
-    skipped = dict(frames.attrs.get("skipped", {}))
-    unknown = ~np.isin(keys, list(codec.known_keys))
-    unknown_ids = [int(k) for k in np.unique(keys[unknown])]
-    if unknown.any():
-        if strict:
-            i = int(np.argmax(unknown))
-            raise InputError(source, f"frame id {key_text(int(keys[i]))} is not in {system.dbc_path.name} "
-                                     "(without --strict such frames are skipped and counted)", frames["place"][i])
-        skipped["unknown id"] = int(unknown.sum())
-        frames, keys = frames[~unknown].reset_index(drop=True), keys[~unknown]
-    frames["key"] = keys
+    if "place" in frames:
+        units, numbers = zip(*(str(p).rsplit(" ", 1) for p in frames["place"])) if n else ((), ())
+        unit, number = units[0] if n else "frame", np.array([int(x) for x in numbers], np.int64)
+    else:
+        unit, number = "frame", np.arange(1, n + 1, dtype=np.int64)
+    payload, length = payload_matrix([bytes(d) for d in frames["data"]])
+    block = FrameBlock(frames["t"].to_numpy(dtype=float), keys,
+                       frames["fd"].to_numpy(dtype=bool) if "fd" in frames else np.zeros(n, bool),
+                       payload, length, number, unit)
+    sampling = FrameSampling(system, Path(source), strict, keep_frames=True)
+    if n:
+        sampling.feed(block)
+    log = sampling.finish(require, dict(frames.attrs.get("skipped", {})))
+    return log
 
-    n_frames = len(frames)
-    values = {n: np.full(n_frames, np.nan) for n in system.signals}
-    fd = frames["fd"].tolist() if "fd" in frames else [False] * n_frames
-    for i, (key, data) in enumerate(zip(keys.tolist(), frames["data"].tolist())):
-        try:
-            decoded = codec.decode(key, data, fd[i])
-        except (FrameRejected, DecodeError, ValueError) as exc:
-            raise InputError(source, f"frame {key_text(key)} with {len(data)} data bytes does not decode "
-                                     f"per {system.dbc_path.name}: {exc}", frames["place"][i]) from None
-        for name, value in decoded.items():
-            values[name][i] = value
-    for name, column in values.items():
-        frames[name] = column
 
-    period = system.sample_time
-    anchor = system.roles.sample_anchor
-    anchor_key = codec.signal_key(anchor)
-    is_anchor = keys == anchor_key
-    anchor_t = frames.loc[is_anchor, "t"].to_numpy()
-    if anchor_t.size == 0:
-        raise InputError(source, f"no {system.signals[anchor].message} frames (id {key_text(anchor_key)}), which "
-                                 f"mark the samples of signal {anchor!r}")
-    gaps = np.diff(anchor_t) > (GAP_SAMPLES + 1.5) * period
-    if gaps.any():
-        i = int(np.argmax(gaps))
-        place = frames.loc[is_anchor, "place"].iloc[i + 1]
-        raise InputError(source, f"no {anchor!r} frame for {anchor_t[i + 1] - anchor_t[i]:.6g} s before this one, more "
-                                 f"than the {GAP_SAMPLES} missing samples a log may have: two recordings in one "
-                                 "file? Split it there", place)
-    t0 = float(anchor_t[0])
-    period_us = int(round(period * 1e6))
-    t_us = to_us(frames["t"].to_numpy())
-    rows = {name: keys == codec.signal_key(name) for name in system.signals}
-    starts, has_anchor, ks = samples_of({name: t_us[r] for name, r in rows.items()}, anchor, period_us,
-                                        sampled_before(system))
-    _check_missing(source, has_anchor, t0, period, anchor)
-    k_all = np.full(len(frames), -1, np.int64)
-    for name, r in rows.items():
-        k_all[r] = ks[name]
-    frames["k"] = k_all
-    n_samples = len(starts)
-    samples = pd.DataFrame(index=pd.RangeIndex(n_samples, name="k"))
-    samples["t"] = np.round(samples.index.to_numpy() * period, 9)
-    in_range = (k_all >= 0) & (k_all < n_samples)
-    lost = {}
-    resampled = interpolated(system)
-    instants = starts + guard_us(period_us)
-    for name in system.signals:
-        sig_rows = frames[in_range & (keys == codec.signal_key(name))]
-        if sig_rows.empty:
-            continue
-        if name in resampled:  # at the sample's instant, from the frames around it (frameclock)
-            latest = pd.Series(resampled_at(codec, name, t_us[rows[name]], frames.loc[rows[name], name].to_numpy(),
-                                            t_us[is_anchor][0], instants, period_us), index=samples.index)
+def read_can_log(path: str | Path, system: SystemDescription, require: list[str] | None = None,
+                 strict: bool = False, channel: str | None = None, keep_frames: bool = False,
+                 block_frames: int = BLOCK_FRAMES) -> SampledLog:
+    """A CAN log's samples, read block by block (canlog.FrameStream): what it holds beyond the
+    samples is bounded by a block, not by the log; `keep_frames` keeps the frame table too."""
+    stream = FrameStream(path, channel, block_frames)
+    sampling = FrameSampling(system, Path(path), strict, keep_frames)
+    for block in stream:
+        sampling.feed(block)
+    return sampling.finish(require, dict(stream.skipped))
+
+
+@dataclass
+class StreamedLog:
+    """What `stream_can_log` tells of a log whose samples it gave away: their count and columns,
+    the frames of each signal, the samples with more than one frame of a signal (a masquerade
+    shows there), the frames skipped."""
+
+    samples: int
+    signals: list[str]
+    frames: int
+    crowded: dict[str, int]
+    skipped: dict[str, int]
+    unknown_ids: list[int]
+
+
+def stream_can_log(path: str | Path, system: SystemDescription, write, require: list[str] | None = None,
+                   strict: bool = False, channel: str | None = None,
+                   block_frames: int = BLOCK_FRAMES) -> StreamedLog:
+    """read_can_log for a log of any length: its samples (with t, missing values filled) go to
+    `write` piece by piece, as DataFrames, and are held meanwhile in a temporary file, not in
+    memory; memory is bounded by a block of frames whatever the log's length."""
+    stream = FrameStream(path, channel, block_frames)
+    sampling = FrameSampling(system, Path(path), strict, keep_frames=False, on_disk=True)
+    for block in stream:
+        sampling.feed(block)
+    n, frames, crowded, signals = 0, 0, {}, None
+    for samples, _, counts in sampling.chunks(require):
+        write(samples)
+        signals = [c for c in samples.columns if c != "t"]
+        n += len(samples)
+        frames += int(counts.to_numpy().sum())
+        for name in counts.columns:
+            crowded[name] = crowded.get(name, 0) + int((counts[name] > 1).sum())
+    return StreamedLog(n, signals or [], frames, {k: v for k, v in crowded.items() if v},
+                       sampling.skipped(dict(stream.skipped)), sorted(sampling.unknown_ids))
+
+
+UNPLACED = -1  # a frame before the first anchor frame: the ECU cannot place it yet
+
+
+class FrameSampling:
+    """The frame clock over a stream of FrameBlocks (toolchain.frameclock), with bounded memory:
+    frames are decoded per block (SignalCodec.decode_frames), held while a sample they may
+    decide is open, and dropped once every sample they could touch is final. A sample is final
+    when its window is closed (every frame before its end is known: a logger may write frames up
+    to a period out of order, no more), and, for a resampled signal, when the frames up to its
+    instant plus MAX_SPAN are known. The samples are the same whatever the blocks."""
+
+    def __init__(self, system: SystemDescription, source: Path, strict: bool, keep_frames: bool,
+                 on_disk: bool = False):
+        self.system, self.source, self.strict = system, source, strict
+        self.codec = SignalCodec(system)
+        self.names = list(system.signals)
+        self.key_of = {n: self.codec.signal_key(n) for n in self.names}
+        self.known = np.array(sorted(self.codec.known_keys), np.int64)
+        self.period = system.sample_time
+        self.period_us = int(round(self.period * 1e6))
+        self.anchor = system.roles.sample_anchor
+        self.anchor_key = self.key_of[self.anchor]
+        self.before = {n: r for n, r in sampled_before(system).items()}
+        self.resampled = set(interpolated(system))
+        self.first = system.platform.ids_sample == "first"
+        s = len(self.names)
+        self.buf = {"t": np.zeros(0), "us": np.zeros(0, np.int64), "key": np.zeros(0, np.int64),
+                    "vals": np.zeros((0, s)), "number": np.zeros(0, np.int64), "fd": np.zeros(0, bool),
+                    "payload": np.zeros((0, CLASSIC_MAX_BYTES), np.uint8), "length": np.zeros(0, np.int64),
+                    "emitted": np.zeros(0, bool)}
+        self.unit = "frame"
+        self.running_max = -np.inf
+        self.clock: WindowClock | None = None
+        self.first_anchor_us = 0
+        self.t0 = 0.0
+        self.w_starts: list[int] = []  # closed windows from w_base on
+        self.w_base = 0
+        self.next_sample = 0
+        self.checked_us = None  # anchors before this were checked for gaps
+        self.last_anchor: tuple[float, str] | None = None
+        self.run = 0
+        self.has_total = 0
+        self.skipped_unknown = 0
+        self.unknown_ids: set[int] = set()
+        self.spool = _Spool(on_disk)  # per final sample: values (NaN: missing), frame counts
+        self.frames_of = {n: 0 for n in self.names}  # frames placed in a sample, per signal
+        self.first_value: dict[str, int] = {}  # per signal, its first sample with a value
+        self.keep_frames = keep_frames
+        self.frame_rows: list[pd.DataFrame] = []
+
+    # -- input --------------------------------------------------------------------------
+    def feed(self, block: FrameBlock) -> None:
+        self.unit = block.unit
+        t = block.t
+        before = np.maximum.accumulate(np.concatenate([[self.running_max], t]))[:-1]
+        back = t < before - self.period
+        if back.any():
+            i = int(np.argmax(back))
+            raise InputError(self.source, f"time goes back to {float(t[i])!r} s after {float(before[i])!r} s: a clock "
+                                          "reset or a second recording in one file? Split it there", block.place(i))
+        self.running_max = max(self.running_max, float(t.max()))
+        known = np.isin(block.key, self.known)
+        if not known.all():
+            if self.strict:
+                i = int(np.argmax(~known))
+                raise InputError(self.source, f"frame id {key_text(int(block.key[i]))} is not in "
+                                              f"{self.system.dbc_path.name} (without --strict such frames are "
+                                              "skipped and counted)", block.place(i))
+            self.skipped_unknown += int((~known).sum())
+            self.unknown_ids.update(int(k) for k in np.unique(block.key[~known]))
+        sel = np.flatnonzero(known)
+        keys, fd, payload, length = block.key[sel], block.fd[sel], block.payload[sel], block.length[sel]
+        vals = np.full((len(sel), len(self.names)), np.nan)
+        failures = []
+        for key in np.unique(keys).tolist():
+            rows = np.flatnonzero(keys == key)
+            try:
+                decoded = self.codec.decode_frames(key, payload[rows], length[rows], fd[rows])
+            except (FrameRejected, DecodeError, ValueError) as exc:
+                failures.append((int(rows[getattr(exc, "index", 0)]), key, exc))
+                continue
+            for name, values in decoded.items():
+                vals[rows, self.names.index(name)] = values
+        if failures:
+            i, key, exc = min(failures, key=lambda f: f[0])
+            raise InputError(self.source, f"frame {key_text(key)} with {int(length[i])} data bytes does not decode "
+                                          f"per {self.system.dbc_path.name}: {exc}", block.place(int(sel[i])))
+        new = {"t": t[sel], "us": to_us(t[sel]), "key": keys, "vals": vals, "number": block.number[sel], "fd": fd,
+               "payload": payload, "length": length, "emitted": np.zeros(len(sel), bool)}
+        width = max(self.buf["payload"].shape[1], payload.shape[1])
+        for part in (self.buf, new):
+            if part["payload"].shape[1] < width:  # a CAN FD frame's 64 bytes beside classic frames' 8
+                part["payload"] = np.pad(part["payload"], ((0, 0), (0, width - part["payload"].shape[1])))
+        merged = {k: np.concatenate([self.buf[k], new[k]]) for k in self.buf}
+        order = np.argsort(merged["t"], kind="stable")
+        self.buf = {k: v[order] for k, v in merged.items()}
+        self._step(final=False)
+
+    # -- the frame clock -----------------------------------------------------------------
+    def _place(self, number: int) -> str:
+        return f"{self.unit} {int(number)}"
+
+    def _step(self, final: bool) -> None:
+        buf = self.buf
+        horizon = None if final else int(round(self.running_max * 1e6)) - self.period_us - 1
+        is_anchor = buf["key"] == self.anchor_key
+        a_us = buf["us"][is_anchor]
+        if self.clock is None:
+            if a_us.size == 0 or horizon is not None and a_us[0] >= horizon:
+                return
+            self.first_anchor_us, self.t0 = int(a_us[0]), float(buf["t"][is_anchor][0])
+            self.clock = WindowClock(self.first_anchor_us, self.period_us)
+        self._check_gaps(buf["t"][is_anchor], a_us, buf["number"][is_anchor], horizon)
+        starts, has, _ = self.clock.advance(a_us[a_us >= self.clock.start], horizon)
+        self._count_missing(has)
+        self.w_starts += starts
+        if not self.w_starts:
+            return
+        n_closed = self.w_base + len(self.w_starts)
+        w_starts = np.array(self.w_starts, np.int64)
+        ends_last = self.clock.start
+        k_last = n_closed
+        if horizon is not None and self.resampled:  # a resampled value is known once MAX_SPAN after its instant is
+            reach = w_starts + guard_us(self.period_us) + max_span_us(self.period_us)
+            k_last = min(k_last, self.w_base + int(np.searchsorted(reach, horizon, side="left")))
+        ks = self._assign(w_starts, ends_last, n_closed, final)
+        if k_last > self.next_sample:
+            self._finalize(self.next_sample, k_last, ks, w_starts)
+            self.next_sample = k_last
+        self._cut(ks, w_starts, final)
+
+    def _check_gaps(self, a_t, a_us, numbers, horizon) -> None:
+        """Anchor frames further apart than GAP_SAMPLES missing samples: two recordings."""
+        settled = np.ones(len(a_us), bool) if horizon is None else a_us < horizon
+        if self.checked_us is not None:
+            settled &= a_us >= self.checked_us
+        t = a_t[settled]
+        if t.size:
+            chain = t if self.last_anchor is None else np.concatenate([[self.last_anchor], t])
+            gaps = np.diff(chain) > (GAP_SAMPLES + 1.5) * self.period
+            if gaps.any():
+                i = int(np.argmax(gaps))
+                raise InputError(self.source, f"no {self.anchor!r} frame for {chain[i + 1] - chain[i]:.6g} s before this "
+                                              f"one, more than the {GAP_SAMPLES} missing samples a log may have: two "
+                                              "recordings in one file? Split it there",
+                                 self._place(numbers[settled][i + 1 - (len(chain) - len(t))]))
+            self.last_anchor = float(t[-1])
+        if horizon is not None:
+            self.checked_us = horizon
+
+    def _count_missing(self, has: list[bool]) -> None:
+        """Missing samples are what lost frames look like (the IDS coasts through them); more than
+        GAP_SAMPLES in a row are two recordings."""
+        k = self.w_base + len(self.w_starts)
+        for ok in has:
+            if ok:
+                self.has_total += 1
+                self._end_run(k)
+            else:
+                self.run += 1
+            k += 1
+
+    def _end_run(self, k: int) -> None:
+        if self.run > GAP_SAMPLES:
+            raise InputError(self.source, f"no {self.anchor!r} frame in {self.run} sample windows in a row up to t = "
+                                          f"{self.t0 + (k - 1) * self.period:.6f} s, more than the {GAP_SAMPLES} "
+                                          "missing samples a log may have: two recordings in one file? Split it there")
+        self.run = 0
+
+    def _assign(self, w_starts: np.ndarray, ends_last: int, n_closed: int, final: bool) -> dict[str, np.ndarray]:
+        """Each buffered frame's sample, per signal (frameclock.assign over the closed windows):
+        UNPLACED before the first anchor frame, n_closed after the last window at the log's end,
+        and below the first held window for the frames kept from before it; None: not yet known."""
+        us = self.buf["us"]
+        k = np.full(len(us), np.iinfo(np.int64).min, np.int64)
+        inside = us < ends_last
+        k[inside] = np.searchsorted(w_starts, us[inside], side="right") - 1 + self.w_base
+        if final:
+            k[~inside] = n_closed
+        ks = {}
+        for name in self.names:
+            rows = self.buf["key"] == self.key_of[name]
+            ks[name] = k[rows].copy()
+        for name, reference in self.before.items():
+            ref_rows = self.buf["key"] == self.key_of[reference]
+            k_ref = ks[reference] - self.w_base
+            first = first_in_window(us[ref_rows], k_ref, len(w_starts))
+            k_name = ks[name]
+            t_name = us[self.buf["key"] == self.key_of[name]]
+            inside = (k_name >= self.w_base) & (k_name < n_closed)
+            late = np.zeros(len(k_name), bool)
+            late[inside] = t_name[inside] > first[k_name[inside] - self.w_base]
+            k_name[late] += 1
+        for name in self.names:
+            t_name = us[self.buf["key"] == self.key_of[name]]
+            ks[name][t_name < self.first_anchor_us] = UNPLACED
+        return ks
+
+    def _finalize(self, k0: int, k1: int, ks: dict[str, np.ndarray], w_starts: np.ndarray) -> None:
+        m = k1 - k0
+        values = np.full((m, len(self.names)), np.nan)
+        counts = np.zeros((m, len(self.names)), np.int32)
+        instants = w_starts[k0 - self.w_base:k1 - self.w_base] + guard_us(self.period_us)
+        for c, name in enumerate(self.names):
+            rows = self.buf["key"] == self.key_of[name]
+            k = ks[name]
+            v = self.buf["vals"][rows, c]
+            in_range = (k >= k0) & (k < k1)
+            counts[:, c] = np.bincount(k[in_range] - k0, minlength=m)
+            if name in self.resampled:
+                if rows.any():
+                    values[:, c] = resampled_at(self.codec, name, self.buf["us"][rows], v, self.first_anchor_us,
+                                                instants, self.period_us)
+                continue
+            if not in_range.any():
+                continue
+            kr, vr = k[in_range], v[in_range]
+            if self.first:
+                pick = np.concatenate([[True], kr[1:] != kr[:-1]])
+            else:
+                pick = np.concatenate([kr[1:] != kr[:-1], [True]])
+            values[kr[pick] - k0, c] = vr[pick]
+        for c, name in enumerate(self.names):
+            self.frames_of[name] += int(counts[:, c].sum())
+            if name not in self.first_value and not np.isnan(values[:, c]).all():
+                self.first_value[name] = k0 + int(np.argmax(~np.isnan(values[:, c])))
+        self.spool.write(values, counts)
+
+    def _cut(self, ks: dict[str, np.ndarray], w_starts: np.ndarray, final: bool) -> None:
+        """Drop the frames no open sample needs (the frame table takes them), keeping the window
+        before the next sample (its frames may count for it) and, per id, the last frame before
+        that (a resampled signal's frame before an instant)."""
+        buf = self.buf
+        if final:
+            settled = np.ones(len(buf["us"]), bool)
+            drop = settled
         else:
-            groups = sig_rows.groupby("k")[name]
-            latest = groups.first() if system.platform.ids_sample == "first" else groups.last()
-            latest = latest.reindex(samples.index)
-        lost[name] = latest.isna().to_numpy()
-        samples[name] = fill_missing(system, name, latest)
-    missing = [n for n in required if n not in samples]
-    if missing:
-        sig = system.signals[missing[0]]
-        raise InputError(source, f"no frames of signal {missing[0]!r} ({sig.message}, id "
-                                 f"{key_text(codec.signal_key(missing[0]))})")
-    present = [n for n in system.signals if n in samples]
-    first_complete = int(samples[present].notna().all(axis=1).to_numpy().argmax())
-    samples = samples.iloc[first_complete:]
-    if samples[present].isna().any().any() or samples.empty:
-        raise InputError(source, "no sample has a value for every signal")
-    missing_frames = pd.DataFrame({n: lost[n] for n in present}, index=pd.RangeIndex(n_samples, name="k"))
-    return SampledLog(source, system, samples[["t"] + present], frames, t0, skipped, unknown_ids,
-                      missing_frames.iloc[first_complete:])
+            keep_from = self.next_sample - 1
+            if keep_from <= self.w_base:
+                return
+            settled = buf["us"] < int(w_starts[keep_from - self.w_base])  # their samples are final
+            drop = settled.copy()
+            for key in np.unique(buf["key"][settled]).tolist():
+                drop[np.flatnonzero(settled & (buf["key"] == key))[-1]] = False
+            self.w_starts = self.w_starts[keep_from - self.w_base:]
+            self.w_base = keep_from
+        fresh = np.flatnonzero(settled & ~buf["emitted"])
+        self._emit(fresh, ks)
+        buf["emitted"][fresh] = True
+        self.buf = {k: v[~drop] for k, v in buf.items()}
+
+    def _emit(self, rows: np.ndarray, ks: dict[str, np.ndarray]) -> None:
+        """Frames leaving the buffer, into the frame table (each with its sample: the last of
+        its signals', as a frame carries several)."""
+        if not self.keep_frames or not len(rows):
+            return
+        buf = self.buf
+        k = np.full(len(buf["us"]), UNPLACED, np.int64)
+        for name in self.names:
+            k[buf["key"] == self.key_of[name]] = ks[name]
+        table = pd.DataFrame({"t": buf["t"][rows], "can_id": buf["key"][rows] & ~EFF_FLAG,
+                              "extended": (buf["key"][rows] & EFF_FLAG) != 0, "fd": buf["fd"][rows],
+                              "data": [buf["payload"][i, :n].tobytes() for i, n in zip(rows.tolist(),
+                                                                                     buf["length"][rows].tolist())],
+                              "place": [self._place(n) for n in buf["number"][rows].tolist()],
+                              "key": buf["key"][rows]})
+        for c, name in enumerate(self.names):
+            table[name] = buf["vals"][rows, c]
+        table["k"] = k[rows]
+        self.frame_rows.append(table)
+
+    # -- output -------------------------------------------------------------------------
+    def _end(self, require: list[str] | None) -> tuple[list[str], int]:
+        """The checks over the whole log once the last block is in: (the signals present, the
+        first sample with a value of each)."""
+        required = list(self.names) if require is None else list(require)
+        if self.clock is None and not (self.buf["key"] == self.anchor_key).any():
+            anchor = self.anchor
+            raise InputError(self.source, f"no {self.system.signals[anchor].message} frames (id "
+                                          f"{key_text(self.anchor_key)}), which mark the samples of signal {anchor!r}")
+        self._step(final=True)
+        n_samples = self.next_sample
+        self._end_run(n_samples)
+        share = 1.0 - self.has_total / max(n_samples, 1)
+        if share > MAX_MISSING_SHARE:
+            raise InputError(self.source, f"non-uniform sampling: no {self.anchor!r} frame in {share:.0%} of the "
+                                          f"{self.period:g} s sample windows from t = {self.t0:.6f} s: is the system's "
+                                          "sample time its message's period?")
+        present = [n for n in self.names if self.frames_of[n]]
+        absent = [n for n in required if n not in present]
+        if absent:
+            raise InputError(self.source, f"no frames of signal {absent[0]!r} ({self.system.signals[absent[0]].message}, "
+                                          f"id {key_text(self.key_of[absent[0]])})")
+        first = max((self.first_value.get(n, n_samples) for n in present), default=0)
+        if first >= n_samples:
+            raise InputError(self.source, "no sample has a value for every signal")
+        return present, first
+
+    def chunks(self, require: list[str] | None):
+        """The samples once the last block is in, in pieces: (samples with t, missing marks,
+        frame counts), from the first sample with every present signal on, missing values
+        filled (fill_missing, piece by piece)."""
+        present, first = self._end(require)
+        columns = [self.names.index(n) for n in present]
+        fillers = [MissingFiller(self.system, n) for n in present]
+        queued = [[] for _ in present]  # filled values not yet given, per signal
+        raw_queue: list[tuple[np.ndarray, np.ndarray]] = []  # (missing marks, counts) not yet given
+        given = 0
+
+        def ready(final: bool):
+            nonlocal given
+            filled = [np.concatenate(q) if q else np.zeros(0) for q in queued]
+            marks = np.concatenate([m for m, _ in raw_queue]) if raw_queue else np.zeros((0, len(present)), bool)
+            counts = np.concatenate([c for _, c in raw_queue]) if raw_queue else np.zeros((0, len(self.names)), np.int32)
+            m = min([len(f) for f in filled] + [len(marks)])
+            queued[:] = [[f[m:]] for f in filled]
+            raw_queue[:] = [(marks[m:], counts[m:])] if len(marks) > m else []
+            index = pd.RangeIndex(given, given + m, name="k")
+            given += m
+            keep = index >= first
+            samples = pd.DataFrame(index=index)
+            samples["t"] = np.round(index.to_numpy() * self.period, 9)
+            for name, f in zip(present, filled):
+                samples[name] = f[:m]
+            lost = pd.DataFrame(marks[:m], index=index, columns=present)
+            counted = pd.DataFrame(counts[:m], index=index, columns=self.names)
+            return samples[keep], lost[keep], counted[keep]
+
+        for values, counts in self.spool.read():
+            for q, filler, c in zip(queued, fillers, columns):
+                q.append(filler.push(values[:, c]))
+            raw_queue.append((np.isnan(values[:, columns]), counts))
+            yield ready(False)
+        for q, filler in zip(queued, fillers):
+            q.append(filler.close())
+        yield ready(True)
+
+    def finish(self, require: list[str] | None, skipped: dict[str, int]) -> SampledLog:
+        """The SampledLog, once the last block is in."""
+        pieces = list(self.chunks(require))
+        samples, lost, counts = (pd.concat([p[i] for p in pieces]) for i in range(3))
+        index = pd.RangeIndex(int(samples.index[0]), int(samples.index[0]) + len(samples), name="k")
+        samples.index = lost.index = counts.index = index
+        frames = pd.concat(self.frame_rows, ignore_index=True) if self.keep_frames and self.frame_rows else None
+        return SampledLog(self.source, self.system, samples, frames, self.t0, self.skipped(skipped),
+                          sorted(self.unknown_ids), lost, frame_counts=counts)
+
+    def skipped(self, skipped: dict[str, int]) -> dict[str, int]:
+        """The frames left out, by reason: the stream's, and those of ids the DBC does not describe."""
+        return dict(skipped) | ({"unknown id": self.skipped_unknown} if self.skipped_unknown else {})
+
+
+class _Spool:
+    """The reader's final samples until the log's end decides their columns and first row: in
+    memory, or (`on_disk`) in a temporary file, so that a long log's samples need no memory."""
+
+    def __init__(self, on_disk: bool):
+        self.file = tempfile.TemporaryFile(prefix="idtool-samples-") if on_disk else None
+        self.pieces: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def write(self, values: np.ndarray, counts: np.ndarray) -> None:
+        if self.file is None:
+            self.pieces.append((values, counts))
+        else:
+            np.save(self.file, values)
+            np.save(self.file, counts)
+
+    def read(self):
+        if self.file is None:
+            yield from self.pieces
+            return
+        end = self.file.tell()
+        self.file.seek(0)
+        while self.file.tell() < end:
+            yield np.load(self.file), np.load(self.file)
+        self.file.close()
 
 
 def resampled_at(codec: SignalCodec, name: str, t_us: np.ndarray, values: np.ndarray, first_anchor_us: int,
@@ -304,38 +653,60 @@ def fill_missing(system: SystemDescription, name: str, values: pd.Series) -> pd.
     its neighbours, as near the plant's value as a sample can be told offline; a command or a
     setpoint held, as the ECUs that lost the frame hold it. Leading gaps stay NaN (the sample is
     dropped); the IDS itself coasts through every missing value (SampledLog.missing marks them)."""
-    if name in system.roles.plant_outputs or name in system.roles.context:
-        values = values.interpolate(method="linear", limit_area="inside")
-    return values.ffill()
+    filler = MissingFiller(system, name)
+    out = np.concatenate([filler.push(values.to_numpy(dtype=float)), filler.close()])
+    return pd.Series(out, index=values.index, name=values.name)
 
 
-def _check_order(source: Path, frames: pd.DataFrame, period: float) -> None:
-    """A logger's buffers may write frames a little out of order (they are sorted); time that
-    goes back by more than a period is a clock reset or a second recording, refused by place."""
-    t = frames["t"].to_numpy(dtype=float)
-    if t.size < 2:
-        return
-    back = t[1:] < np.maximum.accumulate(t)[:-1] - period
-    if back.any():
-        i = int(np.argmax(back)) + 1
-        raise InputError(source, f"time goes back to {float(t[i])!r} s after {float(np.max(t[:i]))!r} s: a clock reset or "
-                                 "a second recording in one file? Split it there", frames["place"].iloc[i])
+class MissingFiller:
+    """fill_missing over a signal's samples given piece by piece (the reader's blocks): `push`
+    returns the filled values that are final so far, in order; a measured value after the last
+    known one waits for the next known one (or `close`, which holds the last). The values are
+    those of one piece, bit for bit: each missing one interpolated from its two known neighbours
+    by the same np.interp pandas' linear interpolation uses, on positions whose differences are
+    the same integers."""
 
+    def __init__(self, system: SystemDescription, name: str):
+        self.measured = name in system.roles.plant_outputs or name in system.roles.context
+        self.seen = 0  # samples pushed
+        self.last: tuple[int, float] | None = None  # the last known value and its sample
+        self.waiting = 0  # samples after it, not yet returned
 
-def _check_missing(source: Path, has_anchor: np.ndarray, t0: float, period: float, anchor: str) -> None:
-    """Missing samples are what lost frames look like (the IDS coasts through them), but an anchor
-    missing from many of them is an anchor message of another period than the system's."""
-    run, longest, at = 0, 0, 0
-    for k, ok in enumerate(has_anchor.tolist()):
-        run = 0 if ok else run + 1
-        if run > longest:
-            longest, at = run, k
-    if longest > GAP_SAMPLES:
-        raise InputError(source, f"no {anchor!r} frame in {longest} sample windows in a row up to t = "
-                                 f"{t0 + at * period:.6f} s, more than the {GAP_SAMPLES} missing samples a log may "
-                                 "have: two recordings in one file? Split it there")
-    share = 1.0 - float(has_anchor.mean())
-    if share > MAX_MISSING_SHARE:
-        raise InputError(source, f"non-uniform sampling: no {anchor!r} frame in {share:.0%} of the {period:g} s "
-                                 f"sample windows from t = {t0:.6f} s: is the system's sample time its message's "
-                                 "period?")
+    def push(self, values: np.ndarray) -> np.ndarray:
+        values = np.asarray(values, dtype=float)
+        start, self.seen = self.seen, self.seen + len(values)
+        known = np.flatnonzero(~np.isnan(values))
+        if not self.measured:  # held
+            out = values.copy()
+            if self.last is not None:
+                out[:known[0] if known.size else len(out)] = self.last[1]
+            if known.size:
+                out[known[0]:] = pd.Series(out[known[0]:]).ffill().to_numpy()
+                self.last = (start + int(known[-1]), float(values[known[-1]]))
+            return out
+        if not known.size:
+            if self.last is None:
+                return values.copy()  # leading: stays missing
+            self.waiting += len(values)
+            return np.zeros(0)
+        pos = start + known  # every sample from the first waiting one to the last known one is final now
+        first = start - self.waiting
+        out = np.full(int(pos[-1]) - first + 1, np.nan)
+        xp, fp = pos, values[known]
+        if self.last is not None:
+            xp, fp = np.concatenate([[self.last[0]], pos]), np.concatenate([[self.last[1]], fp])
+            lo = first
+        else:
+            lo = int(pos[0])  # before the first known value: stays missing
+        x = np.arange(lo, int(pos[-1]) + 1)
+        out[lo - first:] = np.interp(x.astype(float), xp.astype(float), fp)
+        out[pos - first] = values[known]
+        self.last, self.waiting = (int(pos[-1]), float(values[known[-1]])), len(values) - 1 - int(known[-1])
+        return out
+
+    def close(self) -> np.ndarray:
+        """The values still waiting at the end: the last known one held."""
+        out = np.full(self.waiting, self.last[1] if self.last is not None else np.nan)
+        self.waiting = 0
+        return out
+

@@ -7,8 +7,9 @@ from pathlib import Path
 
 from ..artifacts import AtomicOutputs
 from ..can_codec import key_text
+from ..canlog import is_can_log
 from ..errors import InputError
-from ..logs import read_log, samples_to_csv
+from ..logs import read_log, samples_to_csv, stream_can_log
 from ..system import load_system
 
 
@@ -16,7 +17,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("decode", help="decode and sample a log (CAN or CSV) into a signal table",
                        description="Read a CSV or CAN log (.log, .asc, .blf, .trc, .mf4, candump text), "
                                    "decode it with the system's DBC, align it to the sample grid and write "
-                                   "the sampled signals as CSV; optionally every frame too.")
+                                   "the sampled signals as CSV; optionally every frame too. A CAN log is "
+                                   "read in memory bounded by a block of frames, whatever its length "
+                                   "(with --frames: the frame table is held).")
     p.add_argument("log", help="the log file")
     p.add_argument("--system", default="dc_motor", help="built-in system name or path to a system TOML")
     p.add_argument("--require", nargs="+", metavar="SIGNAL",
@@ -35,29 +38,56 @@ def run(args: argparse.Namespace) -> int:
         if target and Path(target).suffix.lower() != ".csv":
             raise InputError(target, "output must be a .csv file")
     system = load_system(args.system)
-    log = read_log(args.log, system, require=args.require, strict=args.strict, channel=args.channel)
+    if is_can_log(args.log) and not args.frames:
+        return _stream(args, system)
+    log = read_log(args.log, system, require=args.require, strict=args.strict, channel=args.channel,
+                   keep_frames=bool(args.frames))
     with AtomicOutputs() as out:
         if args.output:
             out.write_bytes(args.output, samples_to_csv(log, system))
         if args.frames:
             if log.frames is None:
                 raise InputError(args.log, "a CSV log has no frames: --frames needs a CAN log")
-            table = log.frames.drop(columns=["place", "channel"]).assign(data=log.frames["data"].map(bytes.hex))
+            table = log.frames.drop(columns=["place"]).assign(data=log.frames["data"].map(bytes.hex))
             out.write_bytes(args.frames, table.to_csv(index=False, lineterminator="\n").encode())
     n = len(log.samples)
-    print(f"{args.log}: {n} samples of {', '.join(log.signals)} at {system.sample_time:g} s"
-          + (f", {len(log.frames)} frames" if log.frames is not None else ""))
-    if log.skipped:
-        ids = ", ".join(key_text(k) for k in log.unknown_ids[:5]) + (", ..." if len(log.unknown_ids) > 5 else "")
-        print("  skipped: " + "; ".join(f"{n} frames ({reason}{f': {len(log.unknown_ids)} ids, {ids}' if reason == 'unknown id' else ''})"
-                                        for reason, n in log.skipped.items()))
-    if log.frames is not None:
+    crowded = {}
+    if log.frame_counts is not None:
         counts = log.frames_per_sample()
-        busy = counts.columns[(counts > 1).any()]
-        for name in busy:
-            extra = int((counts[name] > 1).sum())
-            print(f"  {name}: more than one frame in {extra} of {n} samples (duplicates, e.g. a masquerade)")
+        crowded = {name: int((counts[name] > 1).sum()) for name in counts.columns if (counts[name] > 1).any()}
+    frames = int(log.frames_per_sample().to_numpy().sum()) if log.frame_counts is not None else None
+    _summary(args, system, n, log.signals, frames, crowded, log.skipped, log.unknown_ids)
+    return 0
+
+
+def _stream(args: argparse.Namespace, system) -> int:
+    """A CAN log's samples written as they are formed: bounded memory for a log of any length."""
+    with AtomicOutputs() as out:
+        fh = open(out.temp_path(args.output), "wb") if args.output else None
+        try:
+            def write(samples):
+                if fh is not None:
+                    fh.write(samples_to_csv(samples, system, header=fh.tell() == 0))
+
+            got = stream_can_log(args.log, system, write, require=args.require, strict=args.strict,
+                                 channel=args.channel)
+        finally:
+            if fh is not None:
+                fh.close()
+    _summary(args, system, got.samples, got.signals, got.frames, got.crowded, got.skipped, got.unknown_ids)
+    return 0
+
+
+def _summary(args, system, n: int, signals: list[str], frames: int | None, crowded: dict[str, int],
+             skipped: dict[str, int], unknown_ids: list[int]) -> None:
+    print(f"{args.log}: {n} samples of {', '.join(signals)} at {system.sample_time:g} s"
+          + (f", {frames} frames of its signals" if frames is not None else ""))
+    if skipped:
+        ids = ", ".join(key_text(k) for k in unknown_ids[:5]) + (", ..." if len(unknown_ids) > 5 else "")
+        print("  skipped: " + "; ".join(f"{k} frames ({reason}{f': {len(unknown_ids)} ids, {ids}' if reason == 'unknown id' else ''})"
+                                        for reason, k in skipped.items()))
+    for name, extra in crowded.items():
+        print(f"  {name}: more than one frame in {extra} of {n} samples (duplicates, e.g. a masquerade)")
     for target in (args.output, args.frames):
         if target:
             print(f"  wrote {target}")
-    return 0

@@ -1,0 +1,123 @@
+"""Reading long CAN logs: `make bench` (or `.venv/bin/python bench/reader.py`).
+
+A candump -L log of the DC motor's nominal run (datasets/dc_motor/nominal.log, 9,600 frames in
+120 s) is tiled to 1 and 10 million frames (time running on, so the frame clock sees one long
+recording), and read into sampled signals:
+- idtool: `idtool decode LOG -o samples.csv`, the reader every stage uses (toolchain.logs),
+  read block by block with the samples spooled to a temporary file;
+- anchor: python-can's LogReader with cantools' decode_message per frame, collected per signal
+  and joined onto the anchor frames with pandas.merge_asof, as cantools' users write it
+  (notes/can-logs.md). It holds every decoded frame, so it is run on the 1-million-frame log only
+  (at its rate the 10-million one takes minutes).
+
+Each read runs in a fresh process, which reports its own peak RSS. Goals: idtool's frames/s at
+least 5x the anchor's; idtool's peak RSS on 10 million frames within 10 % (or 20 MB) of its peak
+on 1 million, i.e. independent of the log's length.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+OUT = REPO / "docs" / "measurements" / "reader.md"
+SOURCE = REPO / "datasets" / "dc_motor" / "nominal.log"
+SPAN_S = 120.0
+
+
+def write_tiled(path: Path, frames: int) -> None:
+    """The nominal log repeated, each copy SPAN_S later, cut at `frames` frames."""
+    lines = SOURCE.read_text().splitlines()
+    stamps = [float(line[1:line.index(")")]) for line in lines]
+    rests = [line[line.index(")") + 1:] for line in lines]
+    with open(path, "w") as fh:
+        written, tile = 0, 0
+        while written < frames:
+            take = min(len(lines), frames - written)
+            shift = tile * SPAN_S
+            fh.write("".join(f"({s + shift:.6f}){r}\n" for s, r in zip(stamps[:take], rests[:take])))
+            written += take
+            tile += 1
+
+
+CHILD = r"""
+import json, resource, sys, time
+sys.path.insert(0, {repo!r})
+kind, path, out = sys.argv[1:4]
+from toolchain.system import load_system
+system = load_system("dc_motor")
+start = time.perf_counter()
+if kind == "idtool":
+    from toolchain.logs import samples_to_csv, stream_can_log
+    with open(out, "wb") as fh:
+        got = stream_can_log(path, system, lambda s: fh.write(samples_to_csv(s, system, header=fh.tell() == 0)))
+    samples = got.samples
+else:
+    sys.path.insert(0, {bench!r})
+    from run import anchor_read
+    samples = len(anchor_read(path, system))
+elapsed = time.perf_counter() - start
+print(json.dumps({{"seconds": elapsed, "samples": samples,
+                  "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}}))
+"""
+
+
+def measure(kind: str, path: Path, out: Path) -> dict:
+    code = CHILD.format(repo=str(REPO), bench=str(REPO / "bench"))
+    done = subprocess.run([sys.executable, "-c", code, kind, str(path), str(out)], capture_output=True, text=True,
+                          check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, nargs=2, default=[1_000_000, 10_000_000], metavar=("SHORT", "LONG"))
+    args = parser.parse_args()
+    short, long = args.frames
+    load_before = os.getloadavg()
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="idtool-bench-reader-") as tmp:
+        tmp = Path(tmp)
+        paths = {n: tmp / f"{n}.log" for n in (short, long)}
+        for n, p in paths.items():
+            write_tiled(p, n)
+        anchor = measure("anchor", paths[short], tmp / "anchor.csv")
+        ours = {n: measure("idtool", p, tmp / f"ours{n}.csv") for n, p in paths.items()}
+    load_after = os.getloadavg()
+    quiet = max(load_before[0], load_after[0]) < 0.5
+    rate = {n: n / r["seconds"] for n, r in ours.items()}
+    anchor_rate = short / anchor["seconds"]
+    growth = ours[long]["rss_mb"] - ours[short]["rss_mb"]
+    bounded = growth <= max(20.0, 0.10 * ours[short]["rss_mb"])
+    for n in (short, long):
+        rows.append((f"idtool decode, {n:,} frames", f"{rate[n] / 1e3:,.0f} k frames/s", f"{ours[n]['seconds']:.1f} s",
+                     f"{ours[n]['rss_mb']:.0f} MB", f"{ours[n]['samples']:,}"))
+    rows.append((f"anchor: python-can + cantools, {short:,} frames", f"{anchor_rate / 1e3:,.0f} k frames/s",
+                 f"{anchor['seconds']:.1f} s", f"{anchor['rss_mb']:.0f} MB", f"{anchor['samples']:,}"))
+    header = ("read", "rate", "time", "peak RSS", "samples")
+    table = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + ["| " + " | ".join(r) + " |" for r in rows]
+    speedup = rate[short] / anchor_rate
+    goals = [
+        f"- frames/s against the anchor, {short:,} frames: {speedup:.1f}x (goal >= 5x): "
+        f"{'met' if speedup >= 5 else 'MISSED'}",
+        f"- peak RSS from {short:,} to {long:,} frames: {growth:+.0f} MB (goal: within 10 % or 20 MB, "
+        f"independent of the length): {'met' if bounded else 'MISSED'}",
+    ]
+    load = (f"Machine {'quiet' if quiet else 'loaded'}: load average {load_before[0]:.2f} before, "
+            f"{load_after[0]:.2f} after, {os.cpu_count()} cores.")
+    text = "\n".join(["# Reading long CAN logs", "", "Written by `bench/reader.py` (`make bench`); do not edit.", "",
+                      __doc__.split("\n\n", 1)[1].strip(), "", load, "", *table, "", *goals, ""])
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    OUT.write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
