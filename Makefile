@@ -52,6 +52,7 @@ bench: venv .venv-bench/bin/python
 	$(BIN)/python bench/codegen.py --system lane_keeping
 	$(BIN)/python bench/monitor_soak.py
 	$(BIN)/python bench/clocks.py
+	$(BIN)/python bench/reader.py
 
 # Regenerate the committed reference logs with the commands written in datasets/*/README.md.
 datasets: venv

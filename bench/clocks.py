@@ -20,7 +20,6 @@ from __future__ import annotations
 import contextlib
 import io
 import json
-import os
 import sys
 import tempfile
 import time
@@ -30,6 +29,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from toolchain.cli import main as idtool  # noqa: E402
+from machine import load, load_note  # noqa: E402
 
 GEN = REPO / "generated"
 COMMANDS = [  # datasets/dc_motor/README.md, with --clocks realistic
@@ -86,7 +86,7 @@ def main() -> int:
 
 
 def _run(print) -> int:
-    load_before = os.getloadavg()
+    load_before = load()
     start = time.perf_counter()  # the whole comparison, simulation included
     failed = None
     with tempfile.TemporaryDirectory(prefix="idtool-clocks-") as tmp:
@@ -111,10 +111,8 @@ def _run(print) -> int:
         except StageFailed as exc:
             failed = str(exc)
         seconds = time.perf_counter() - start
-    load_after = os.getloadavg()
-    quiet = max(load_before[0], load_after[0]) < 0.5
-    print(f"pipeline under realistic ECU clocks ({seconds:.0f} s), load average {load_before[0]:.2f} -> "
-          f"{load_after[0]:.2f} ({'quiet' if quiet else 'loaded'})")
+    load_after = load()
+    print(f"pipeline under realistic ECU clocks ({seconds:.0f} s), {load_note(load_before, load_after)}")
     print(f"{'identify: fit %':32s} {'ideal':>8s} {'realistic':>10s}  goal: within 2 points")
     misses = []
     for name in fit_i:

@@ -38,6 +38,7 @@ from toolchain.live import monitor  # noqa: E402
 from toolchain.runtime import FrameSampler, IdsRuntime  # noqa: E402
 from toolchain.sim.bus import frame_bits  # noqa: E402
 from toolchain.system import load_system  # noqa: E402
+from machine import load, load_note  # noqa: E402
 
 GEN = REPO / "generated"
 GOAL_GROWTH_MB = 5.0
@@ -161,13 +162,12 @@ def main() -> int:
     ap.add_argument("--hours", type=float, default=1.0, help="bus time to soak (default 1 h)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
-    load_before = os.getloadavg()
+    load_before = load()
     ours = soak_ours(args.hours, args.seed)
     anchor = soak_anchor(args.hours, args.seed)
-    load_after = os.getloadavg()
-    quiet = max(load_before[0], load_after[0]) < 0.5
+    load_after = load()
     print(f"monitor soak: {args.hours:g} h of bus time at 100 % load (500 kbit/s, {ours['frames']:,} frames), "
-          f"load average {load_before[0]:.2f} -> {load_after[0]:.2f} ({'quiet' if quiet else 'loaded'})")
+          f"{load_note(load_before, load_after)}")
     print(f"{'':44s} {'frames/s':>10s} {'x bus':>7s} {'RSS 1 min':>10s} {'RSS end':>8s} {'peak':>7s} {'growth':>7s}")
     rate_bus = ours["frames"] / (args.hours * 3600.0)
     for name, r in (("idtool monitor (frame clock + IDS)", ours), ("anchor: python-can recv + cantools decode", anchor)):

@@ -3,28 +3,30 @@
 A candump -L log of the DC motor's nominal run (datasets/dc_motor/nominal.log, 9,600 frames in
 120 s) is tiled to 1 and 10 million frames (time running on, so the frame clock sees one long
 recording), and read into sampled signals:
-- idtool: `idtool decode LOG -o samples.csv`, the reader every stage uses (toolchain.logs),
-  read block by block with the samples spooled to a temporary file;
+- idtool: the reader every stage uses (toolchain.logs.stream_can_log: blocks of frames, the
+  samples spooled to a temporary file), its samples formed and let go; and the same writing them
+  as `idtool decode LOG -o samples.csv` does;
 - anchor: python-can's LogReader with cantools' decode_message per frame, collected per signal
   and joined onto the anchor frames with pandas.merge_asof, as cantools' users write it
   (notes/can-logs.md). It holds every decoded frame, so it is run on the 1-million-frame log only
   (at its rate the 10-million one takes minutes).
 
-Each read runs in a fresh process, which reports its own peak RSS. Goals: idtool's frames/s at
-least 5x the anchor's; idtool's peak RSS on 10 million frames within 10 % (or 20 MB) of its peak
-on 1 million, i.e. independent of the log's length.
+Each read runs in a fresh process, which reports its own peak RSS (some 200 MB of it is the
+interpreter with numpy, pandas, cantools and python-can loaded). Goals: idtool's reader at least
+5x the anchor's frames/s; idtool's peak RSS on 10 million frames within 10 % (or 20 MB) of its
+peak on 1 million, i.e. independent of the log's length.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
+
+from machine import load, load_note
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "docs" / "measurements" / "reader.md"
@@ -54,7 +56,10 @@ kind, path, out = sys.argv[1:4]
 from toolchain.system import load_system
 system = load_system("dc_motor")
 start = time.perf_counter()
-if kind == "idtool":
+if kind == "idtool":  # the samples formed, piece by piece, and let go (the anchor's stay in memory)
+    from toolchain.logs import stream_can_log
+    samples = stream_can_log(path, system, lambda s: None).samples
+elif kind == "decode":  # idtool decode LOG -o samples.csv
     from toolchain.logs import samples_to_csv, stream_can_log
     with open(out, "wb") as fh:
         got = stream_can_log(path, system, lambda s: fh.write(samples_to_csv(s, system, header=fh.tell() == 0)))
@@ -81,7 +86,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, nargs=2, default=[1_000_000, 10_000_000], metavar=("SHORT", "LONG"))
     args = parser.parse_args()
     short, long = args.frames
-    load_before = os.getloadavg()
+    load_before = load()
     rows = []
     with tempfile.TemporaryDirectory(prefix="idtool-bench-reader-") as tmp:
         tmp = Path(tmp)
@@ -90,15 +95,17 @@ def main() -> None:
             write_tiled(p, n)
         anchor = measure("anchor", paths[short], tmp / "anchor.csv")
         ours = {n: measure("idtool", p, tmp / f"ours{n}.csv") for n, p in paths.items()}
-    load_after = os.getloadavg()
-    quiet = max(load_before[0], load_after[0]) < 0.5
+        decode = {n: measure("decode", p, tmp / f"decode{n}.csv") for n, p in paths.items()}
+    load_after = load()
     rate = {n: n / r["seconds"] for n, r in ours.items()}
     anchor_rate = short / anchor["seconds"]
-    growth = ours[long]["rss_mb"] - ours[short]["rss_mb"]
+    growth = max(runs[long]["rss_mb"] - runs[short]["rss_mb"] for runs in (ours, decode))
     bounded = growth <= max(20.0, 0.10 * ours[short]["rss_mb"])
-    for n in (short, long):
-        rows.append((f"idtool decode, {n:,} frames", f"{rate[n] / 1e3:,.0f} k frames/s", f"{ours[n]['seconds']:.1f} s",
-                     f"{ours[n]['rss_mb']:.0f} MB", f"{ours[n]['samples']:,}"))
+    for what, runs in (("idtool reader", ours), ("idtool decode -o samples.csv", decode)):
+        for n in (short, long):
+            r = runs[n]
+            rows.append((f"{what}, {n:,} frames", f"{n / r['seconds'] / 1e3:,.0f} k frames/s", f"{r['seconds']:.1f} s",
+                         f"{r['rss_mb']:.0f} MB", f"{r['samples']:,}"))
     rows.append((f"anchor: python-can + cantools, {short:,} frames", f"{anchor_rate / 1e3:,.0f} k frames/s",
                  f"{anchor['seconds']:.1f} s", f"{anchor['rss_mb']:.0f} MB", f"{anchor['samples']:,}"))
     header = ("read", "rate", "time", "peak RSS", "samples")
@@ -110,10 +117,9 @@ def main() -> None:
         f"- peak RSS from {short:,} to {long:,} frames: {growth:+.0f} MB (goal: within 10 % or 20 MB, "
         f"independent of the length): {'met' if bounded else 'MISSED'}",
     ]
-    load = (f"Machine {'quiet' if quiet else 'loaded'}: load average {load_before[0]:.2f} before, "
-            f"{load_after[0]:.2f} after, {os.cpu_count()} cores.")
+    machine = f"Machine {load_note(load_before, load_after)}."
     text = "\n".join(["# Reading long CAN logs", "", "Written by `bench/reader.py` (`make bench`); do not edit.", "",
-                      __doc__.split("\n\n", 1)[1].strip(), "", load, "", *table, "", *goals, ""])
+                      __doc__.split("\n\n", 1)[1].strip(), "", machine, "", *table, "", *goals, ""])
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(text)
     print(text)

@@ -387,8 +387,8 @@ def _candump_l_columns(chunk: bytes):
     key = np.zeros(n, np.int64)
     for j in range(width):
         key = (key << 4) | nib[:, j]
-    if (std & (key > 0x7FF)).any() or (~std & (key & 0x20000000 != 0)).any():
-        return None  # beyond 11 bits, or an error frame: the line-by-line reader says or counts
+    if (key > np.where(std, 0x7FF, 0x1FFFFFFF)).any():
+        return None  # beyond 11 or 29 bits, or an error frame's flag: the line-by-line reader says or counts
     # payload
     length = digits // 2
     width = int(digits.max())

@@ -412,13 +412,17 @@ class FrameSampling:
         """Missing samples are what lost frames look like (the IDS coasts through them); more than
         GAP_SAMPLES in a row are two recordings."""
         k = self.w_base + len(self.w_starts)
-        for ok in has:
-            if ok:
-                self.has_total += 1
-                self._end_run(k)
-            else:
-                self.run += 1
-            k += 1
+        held = np.flatnonzero(np.asarray(has, bool))
+        self.has_total += len(held)
+        if not held.size:
+            self.run += len(has)
+            return
+        runs = np.diff(held, prepend=-1) - 1  # the missing samples before each held one
+        runs[0] += self.run
+        for at in np.flatnonzero(runs > GAP_SAMPLES)[:1].tolist():
+            self.run = int(runs[at])
+            self._end_run(k + int(held[at]))
+        self.run = len(has) - 1 - int(held[-1])
 
     def _end_run(self, k: int) -> None:
         if self.run > GAP_SAMPLES:
