@@ -81,7 +81,7 @@ def _stream(args: argparse.Namespace, system) -> int:
 def _summary(args, system, n: int, signals: list[str], frames: int | None, crowded: dict[str, int],
              skipped: dict[str, int], unknown_ids: list[int]) -> None:
     print(f"{args.log}: {n} samples of {', '.join(signals)} at {system.sample_time:g} s"
-          + (f", {frames} frames of its signals" if frames is not None else ""))
+          + (f", {frames} frames" if frames is not None else ""))
     if skipped:
         ids = ", ".join(key_text(k) for k in unknown_ids[:5]) + (", ..." if len(unknown_ids) > 5 else "")
         print("  skipped: " + "; ".join(f"{k} frames ({reason}{f': {len(unknown_ids)} ids, {ids}' if reason == 'unknown id' else ''})"
