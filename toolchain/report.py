@@ -28,6 +28,8 @@ from .detect.calibrate import TRANSIENT, context_of, load_detectors, load_model,
 from .ident.lti import StateSpaceModel
 from .logs import read_log
 from .sim import sampled, scenario, simulate
+from .errors import InputError
+from .schema import Fields
 from .system import SystemDescription
 
 REPORT_SCENARIOS = ("nominal", "S1", "S2", "S3", "S4", "S5", "S6", "S7", "S8", "S9", "S10", "S11", "S12", "S13")
@@ -58,9 +60,10 @@ def _plt():
     return plt
 
 
-def identification_figures(system: SystemDescription, model_data: dict, detectors: dict) -> list[tuple[str, bytes, str]]:
+def identification_figures(system: SystemDescription, model_data: dict, detectors: dict, log_path: Path
+                           ) -> list[tuple[str, bytes, str]]:
     plt = _plt()
-    log = read_log(system.default_logs("nominal")[0], system, require=[])
+    log = read_log(log_path, system, require=[])
     out = []
     for name, det in detectors.items():
         m = StateSpaceModel.from_json(model_data["models"][name])
@@ -204,8 +207,9 @@ def attack_figures(system: SystemDescription, model_data: dict, detectors: dict)
     return out
 
 
-def footprint(code_dirs: list[Path], system: SystemDescription) -> list[dict]:
-    """Flash and cycles of each generated ids.c on the ATmega328P, when the toolchain is installed."""
+def footprint(code_dirs: list[Path], system: SystemDescription, log: Path | None = None) -> list[dict]:
+    """Flash and cycles of each generated ids.c on the ATmega328P, when the toolchain is installed
+    (cycles over a scenario trace on the system's testbed, or over `log` for a system without one)."""
     rows = []
     for d in code_dirs:
         if not (d / "ids.c").is_file():
@@ -213,7 +217,7 @@ def footprint(code_dirs: list[Path], system: SystemDescription) -> list[dict]:
         flash = avr_flash(d)
         if flash is None:
             return []
-        cycles, why = avr_cycles(d, system)
+        cycles, why = avr_cycles(d, system, log=None if system.testbed is not None else log)
         rows.append({"dir": d.name, "flash": flash,
                      "cycles": (f"{cycles['median']} median, {cycles['max']} max ({cycles['trace']} trace); "
                                 f"peak stack {cycles['stack']} B") if cycles else f"not measured: {why}"})
@@ -230,15 +234,19 @@ def _bits(p) -> str:
     return " ".join("-" if b is None else str(b) for b in p)
 
 
-def build(system: SystemDescription, calibration: str | Path, model: str | Path, localization: str | Path,
+def build(system: SystemDescription, calibration: str | Path, model: str | Path, localization: str | Path | None,
           code_dirs: list[Path]) -> tuple[str, dict[str, bytes]]:
-    """(HTML text, {png name: bytes})."""
+    """(HTML text, {png name: bytes}). Without a localization, or a testbed to attack the system
+    in, the report says so where their sections would be."""
     model_data = load_model(model, system)
     detectors = load_detectors(calibration, system, model_data)
     cal = _read_artifact(calibration, system, "calibration", "run `idtool calibrate` first")
-    loc = _read_artifact(localization, system, "localization", "run `idtool localize` first")
-    figures = (identification_figures(system, model_data, detectors) + attack_figures(system, model_data, detectors)
-               + scenario_figures(system, model_data, detectors))
+    loc = None if localization is None else _read_artifact(localization, system, "localization",
+                                                           "run `idtool localize` first")
+    nominal = _nominal_log(calibration, cal)
+    figures = identification_figures(system, model_data, detectors, nominal)
+    if system.testbed is not None:
+        figures += attack_figures(system, model_data, detectors) + scenario_figures(system, model_data, detectors)
     parts = [f"<h1>idtool report: {html.escape(system.name)}</h1>",
              f"<p>idtool {__version__}. {html.escape(system.description)}</p>", '<p id="render-check">figures: not checked</p>']
     parts.append("<h2>Identification</h2>")
@@ -259,6 +267,14 @@ def build(system: SystemDescription, calibration: str | Path, model: str | Path,
                           f"{np.asarray(d['Q']).ravel()[0]:.3g}" + (" ..." if np.asarray(d['Q']).size > 1 else ""),
                           f"{np.asarray(d['R']).ravel()[0]:.3g}", f"{d['achieved_pfa']:.2g}", f"{d['pfa_upper_95']:.2g}",
                           d["samples_used"]] for n, d in cal["detectors"].items()]))
+    if system.testbed is None:
+        parts.append("<h2>Attacks</h2>")
+        parts.append("<p>No testbed simulates this system, so no attack was run on it: no attack figures and no "
+                     "localization table. The IDS detects; its alarms name the residuals that crossed their "
+                     "thresholds, not localized.</p>")
+    if loc is None:
+        parts.append("<h2>Localization</h2><p>not localized: built without a localization table.</p>")
+        return _page(parts, code_dirs, system, figs, nominal)
     parts.append("<h2>The paper's Figs. 6-7 on this system</h2>")
     claims = loc.get("paper_claims", [])
     if claims:
@@ -289,7 +305,12 @@ def build(system: SystemDescription, calibration: str | Path, model: str | Path,
                           _pct(e.get("localization_accuracy")), f"{e['false_alarms_per_hour']:.0f}",
                           _pct(e.get("baseline_detection_rate")), f"{e['baseline_false_alarms_per_hour']:.0f}"]
                          for s, e in q["scenarios"].items()]))
-    foot = footprint(code_dirs, system)
+    return _page(parts, code_dirs, system, figs, nominal)
+
+
+def _page(parts: list[str], code_dirs: list[Path], system: SystemDescription, figs: dict, log: Path
+          ) -> tuple[str, dict[str, bytes]]:
+    foot = footprint(code_dirs, system, log)
     parts.append("<h2>Generated C</h2>")
     if foot:
         parts.append(_table(["build", "flash of ids.o on ATmega328P (bytes)", "cycles per ids_step at 16 MHz (simavr)"],
@@ -301,6 +322,18 @@ def build(system: SystemDescription, calibration: str | Path, model: str | Path,
             "td,th{border:1px solid #bbb;padding:2px 6px;font-size:13px}img{max-width:100%}</style></head><body>"
             + "\n".join(parts) + CHECK_SCRIPT + "</body></html>\n")
     return page, {name: png for name, (png, _) in figs.items()}
+
+
+def _nominal_log(calibration: str | Path, cal: dict) -> Path:
+    """The first nominal log calibrate read (calibration.json's source): what the figures show."""
+    source = Fields(calibration, cal).obj("source")
+    entries = source.raw("nominal", [])
+    entry = (entries if isinstance(entries, list) else [entries])[0]
+    path = Path(Fields(calibration, entry, source.where("nominal[0]")).text("path"))
+    if not path.is_file():
+        raise InputError(calibration, f"its nominal log {path} is not readable from here: run where calibrate ran",
+                         "source.nominal[0].path")
+    return path
 
 
 def _pct(x) -> str:

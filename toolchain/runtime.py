@@ -15,10 +15,13 @@ from pathlib import Path
 from .can_codec import DecodeError, FrameRejected, SignalCodec
 from .codegen import ReferenceIds, build_config
 from .codegen.scaling import as_decoded, encode
-from .codegen.reference import ROW_NONE, ROW_PENDING, ROW_UNKNOWN
+from .codegen.reference import ROW_NONE, ROW_NOT_LOCALIZED, ROW_PENDING, ROW_UNKNOWN
 from .localize.table import reported_attack
 from .frameclock import GAP_SAMPLES, correction, guard_us, interpolate_raw, interpolated, sampled_before
 from .system import SystemDescription
+
+
+NOT_LOCALIZED = "not localized"  # an alarm of an IDS built without a localization table
 
 
 @dataclass
@@ -27,8 +30,8 @@ class AlarmEvent:
     sample: int  # judges that sample itself; a scheduled loop the sample `lead` before it)
     residuals: list[str]  # the residuals that exceeded their thresholds over the pattern window
     load: bool  # the context bit of the pattern (load present)
-    row: int | None  # index of the localization row; None: a pattern not in the table
-    attack: str  # the row's attack, e.g. "sensor/external"; "unknown pattern"
+    row: int | None  # index of the localization row; None: a pattern not in the table, or no table
+    attack: str  # the row's attack, e.g. "sensor/external"; "unknown pattern"; "not localized" (no table)
     target: str | list[str] | None
     klass: str | list[str] | None
     candidates: list[list[str]]  # every (target, class) the row's pattern is produced by
@@ -39,7 +42,8 @@ class AlarmEvent:
         return d
 
     def line(self) -> str:
-        where = self.attack if self.row is not None else "pattern not in the localization table"
+        where = (self.attack if self.row is not None or self.attack == NOT_LOCALIZED
+                 else "pattern not in the localization table")
         return (f"t={self.t:.3f} s  alarm: {', '.join(self.residuals) or '-'}{' (load)' if self.load else ''}"
                 f"  -> {where}")
 
@@ -54,7 +58,7 @@ class IdsRuntime:
     first event and the pending alarm's instant."""
 
     def __init__(self, system: SystemDescription, calibration: str | Path, model: str | Path,
-                 localization: str | Path, numeric: str = "float"):
+                 localization: str | Path | None, numeric: str = "float"):
         self.system = system
         self.cfg = build_config(system, calibration, model, localization)
         self.numeric = numeric
@@ -94,8 +98,9 @@ class IdsRuntime:
         names = self.cfg.flag_names
         residuals = [names[i] for i in range(len(self.cfg.loops)) if i < len(bits) and bits[i]]
         load = bool(self.cfg.context is not None and bits and bits[-1])
-        if out.row == ROW_UNKNOWN:
-            event = AlarmEvent(t_alarm, k, residuals, load, None, "unknown pattern", None, None, [])
+        if out.row in (ROW_UNKNOWN, ROW_NOT_LOCALIZED):
+            attack = "unknown pattern" if out.row == ROW_UNKNOWN else NOT_LOCALIZED
+            event = AlarmEvent(t_alarm, k, residuals, load, None, attack, None, None, [])
         else:
             row = self.cfg.rows[out.row]
             attack = reported_attack(row)
@@ -116,6 +121,9 @@ class IdsRuntime:
                "localized": ({"target": first.target, "class": first.klass, "load": first.load}
                              if first and first.row is not None else None),
                "alarms": self.alarms, "samples": self.samples}
+        if not self.cfg.localized:
+            out["not_localized"] = True
+            out["first_alarm_residuals"] = first.residuals if first else None
         return out | (sampler.report() if sampler is not None else {})
 
     def summary_line(self, sampler: "FrameSampler | None" = None) -> str:
@@ -131,9 +139,14 @@ class IdsRuntime:
         if not s["alarm"]:
             return f"{s['samples']} samples, no alarm{bus}"
         loc = s["localized"]
-        where = (f"{'/'.join(loc['target']) if isinstance(loc['target'], list) else loc['target']} "
-                 f"({'/'.join(loc['class']) if isinstance(loc['class'], list) else loc['class']})"
-                 f"{', under load' if loc['load'] else ''}") if loc else "a pattern not in the table"
+        if not self.cfg.localized:
+            where = f"not localized (no localization table), residuals {', '.join(self.first_event.residuals) or '-'}"
+        elif loc is None:
+            where = "a pattern not in the table"
+        else:
+            where = (f"{'/'.join(loc['target']) if isinstance(loc['target'], list) else loc['target']} "
+                     f"({'/'.join(loc['class']) if isinstance(loc['class'], list) else loc['class']})"
+                     f"{', under load' if loc['load'] else ''}")
         return (f"{s['samples']} samples, {s['alarms']} alarm{'s' if s['alarms'] != 1 else ''}; "
                 f"first at t={s['first_alarm_t']:.3f} s, localized: {where}{bus}")
 

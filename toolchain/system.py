@@ -38,6 +38,9 @@ C_KEYWORDS = frozenset("""auto break case char const continue default do double 
     volatile while _Bool _Complex _Imaginary""".split())
 
 
+PHYSICS_TESTBEDS = ("dc_motor", "lane_keeping")  # the simulators in toolchain.sim
+
+
 @dataclass(frozen=True)
 class Signal:
     name: str
@@ -149,6 +152,13 @@ class SystemDescription:
         if self.dbc_path is None:
             raise InputError(self.path, "this system has no DBC, so it cannot read or write CAN logs", "dbc")
         return cantools.database.load_file(str(self.dbc_path))
+
+    @property
+    def testbed(self) -> str | None:
+        """The physics testbed that simulates this system (`[simulator] model`), or None: a system
+        without one cannot be attacked in simulation, so no localization table is derived."""
+        model = self.simulator.get("model")
+        return model if model in PHYSICS_TESTBEDS else None
 
     def default_logs(self, role: str) -> list[Path]:
         """The logs the system description names for a stage (`[datasets]`), for runs without LOG."""

@@ -15,8 +15,10 @@
 enum { LOC_IDLE = 0, LOC_COLLECT = 1, LOC_REPORT = 2 };
 #if defined(__GNUC__)
 #define IDS_INLINE __attribute__((always_inline)) inline /* constant coefficients once inlined */
+#define IDS_MAYBE_UNUSED __attribute__((unused)) /* a system without CAN or sums may not need it */
 #else
 #define IDS_INLINE inline
+#define IDS_MAYBE_UNUSED
 #endif
 #define IDS_ZERO ((ids_value_t)0)
 #define IDS_MULC(x, c) ids_mul((x), c##_K, c##_M, c##_S)
@@ -131,7 +133,7 @@ static IDS_INLINE int32_t ids_term32(int32_t x, int8_t k, int16_t m, uint8_t s)
     }
 }
 #define IDS_TERM32(x, c) ids_term32((x), c##_K, c##_M, c##_S)
-static int32_t ids_padd(int32_t a, int32_t b)
+static IDS_MAYBE_UNUSED int32_t ids_padd(int32_t a, int32_t b)
 {
     if (b > 0 && a > INT32_MAX - b) return INT32_MAX;
     if (b < 0 && a < INT32_MIN - b) return INT32_MIN;
@@ -143,7 +145,7 @@ static IDS_INLINE ids_value_t ids_scale(ids_value_t u, ids_value_t scale, uint8_
     if (shift >= 16) return ids_mulfrac(u, scale, (uint8_t)(shift - 16)); /* |u scale| / 2^16 < 2^14: no saturation */
     return ids_sat(((int32_t)u * scale + ((int32_t)1 << (shift - 1))) >> shift);
 }
-static ids_value_t ids_half_sum(ids_value_t a, ids_value_t b) { return (ids_value_t)(((int32_t)a + b) >> 1); }
+static inline ids_value_t ids_half_sum(ids_value_t a, ids_value_t b) { return (ids_value_t)(((int32_t)a + b) >> 1); }
 /* raw -> counts: floor(raw m / 2^sh) from two 16x16-bit products, plus the offset, held at +-IDS_COUNT_LIMIT */
 static ids_value_t ids_from_raw(int32_t raw, int16_t m, int8_t sh, int32_t offset)
 {
@@ -162,7 +164,7 @@ static ids_value_t ids_from_raw(int32_t raw, int16_t m, int8_t sh, int32_t offse
     return (ids_value_t)(v > IDS_COUNT_LIMIT ? IDS_COUNT_LIMIT : (v < -IDS_COUNT_LIMIT ? -IDS_COUNT_LIMIT : v));
 }
 static ids_value_t ids_abs(ids_value_t v) { return v < IDS_ZERO ? ids_neg(v) : v; }
-static ids_value_t ids_max(ids_value_t a, ids_value_t b) { return b > a ? b : a; }
+static inline ids_value_t ids_max(ids_value_t a, ids_value_t b) { return b > a ? b : a; }
 
 void ids_init(ids_state_t *s)
 {

@@ -30,7 +30,7 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_PATTERN_WINDOW 10
 #define IDS_CONTEXT_BAND ((int16_t)409)
 #define IDS_ROWS 24
-
+#define IDS_LOCALIZED 1 /* 0: built without a localization table (detection only) */
 /* CAN layout per signal (from the DBC); a value is counts of 2^exp, raw -> counts floor(raw M / 2^SH) + offset */
 /* 0 setpoint: bits 0..+16 little-endian unsigned, x 0.64f + ((int16_t)0), [((int16_t)0), ((int16_t)32767)], jump limit none, counts of 2^-6 */
 #define IDS_SIGNAL_SETPOINT 0

@@ -25,6 +25,7 @@ typedef float ids_power_t;
 #define IDS_ROW_NONE (-1)     /* no alarm */
 #define IDS_ROW_UNKNOWN (-2)  /* an alarm pattern that is not in the localization table */
 #define IDS_ROW_PENDING (-3)  /* alarm raised, pattern still being collected */
+#define IDS_ROW_NOT_LOCALIZED (-4) /* an alarm of an IDS built without a localization table (its flags say which residuals) */
 
 /* ids_output_t.status bits */
 #define IDS_STATUS_INVALID 1u        /* a value was not finite or outside its DBC range: missing (the loops that read it coast) */

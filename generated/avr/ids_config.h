@@ -26,7 +26,7 @@
 #define IDS_PATTERN_WINDOW 10
 #define IDS_CONTEXT_BAND 0.09992829f
 #define IDS_ROWS 24
-
+#define IDS_LOCALIZED 1 /* 0: built without a localization table (detection only) */
 /* CAN layout per signal (from the DBC) */
 /* 0 setpoint: bits 0..+16 little-endian unsigned, x 0.01f + 0.0f, [0.0f, 655.35f], jump limit none */
 #define IDS_SIGNAL_SETPOINT 0

@@ -24,13 +24,18 @@ int main(void)
             GPIOR1 = 1;
             ids_step(&state, &in, &out);
             GPIOR1 = 2;
-        } else {
+        }
+#ifdef IDS_CAN_EFF_FLAG /* a build for a system on CAN: frames too */
+        else {
             GPIOR1 = 1;
             ids_on_frame(&state, ids_io_get32(rec + 1), rec + 6, rec[5], ids_io_get32(rec + 14));
             GPIOR1 = 2;
             out = state.out;
         }
         ids_io_out(o, &out, state.steps, 0);
+#else
+        ids_io_out(o, &out, 0, 0);
+#endif
         for (i = 0; i < IDS_IO_OUT_SIZE; i++) ids_mailbox_out[i] = o[i];
         ids_mailbox_cmd = 0;
         GPIOR0 = 0x5A; /* done */

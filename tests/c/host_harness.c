@@ -16,11 +16,17 @@ int main(void)
             ids_input_t in;
             memcpy(&in, rec + 1, sizeof in);
             ids_step(&state, &in, &out);
-        } else {
+        }
+#ifdef IDS_CAN_EFF_FLAG /* a build for a system on CAN: frames too */
+        else {
             ids_on_frame(&state, ids_io_get32(rec + 1), rec + 6, rec[5], ids_io_get32(rec + 14));
             out = state.out;
         }
         ids_io_out(o, &out, state.steps, 0);
+#else
+        else return 5; /* no frames without CAN */
+        ids_io_out(o, &out, 0, 0);
+#endif
         if (fwrite(o, 1, sizeof o, stdout) != sizeof o) return 4;
     }
     return 0;

@@ -27,6 +27,7 @@ from ..context import context_loop, either_way
 from ..detect.calibrate import Detector, load_detectors, load_model, resync_schedule, warmup_samples, _read_artifact
 from ..ident.lti import StateSpaceModel
 from ..frameclock import interpolated, sampled_before
+from ..localize.table import PATTERN_WINDOW
 from ..logs import read_log
 from ..schema import Fields, check_localization, check_made_from, sha256_of
 from ..system import SystemDescription
@@ -184,6 +185,8 @@ class IdsConfig:
     context_band: float
     rows: list[dict]  # localization.json's rows: pattern (bits in its "signals" order), attack, target, class
     flag_names: list[str]
+    localized: bool = True  # False: built without a localization table (alarms reported with their residuals only)
+    can: bool = True  # False: a system without CAN (no DBC): samples only, no ids_on_frame
     inputs_sha256: dict[str, str] = field(default_factory=dict)
     version: str = __version__
     numeric: str = "float"  # "fixed": every value in counts (scaling.fixed_config)
@@ -229,17 +232,23 @@ class IdsConfig:
 
 
 def _layouts(system: SystemDescription, logs: list) -> list[SignalLayout]:
-    codec = SignalCodec(system)
+    """Each signal's frame layout (the DBC's), its valid range and jump limit. A system without
+    CAN has no layout: its signals' ranges are their declared `range`, unbounded without one."""
+    codec = SignalCodec(system) if system.dbc_path is not None else None
     measured = set(system.roles.plant_outputs) | set(system.roles.context)
     out = []
     for name, sig in system.signals.items():
-        msg = codec.messages[codec.signal_key(name)]
-        s = msg.get_signal_by_name(sig.dbc_signal)
         jump = float("inf")
         if name in measured:
             steps = [np.nanmax(np.abs(np.diff(log.samples[name].to_numpy(float)))) for log in logs if name in log.samples]
             if steps:
                 jump = JUMP_MARGIN * float(max(steps))
+        if codec is None:
+            lo, hi = sig.valid_range if sig.valid_range is not None else (-np.inf, np.inf)
+            out.append(SignalLayout(name, 0, 0, 0, 0, False, True, 1.0, 0.0, float(lo), float(hi), jump))
+            continue
+        msg = codec.messages[codec.signal_key(name)]
+        s = msg.get_signal_by_name(sig.dbc_signal)
         lo = s.minimum if s.minimum is not None else -np.inf
         hi = s.maximum if s.maximum is not None else np.inf
         out.append(SignalLayout(name, sig.can_id, msg.length, s.start, s.length, s.byte_order == "big_endian",
@@ -317,14 +326,17 @@ def _source_logs(calibration: str | Path, cal: dict) -> list[tuple[Path, str | N
 
 
 def build_config(system: SystemDescription, calibration: str | Path, model: str | Path,
-                 localization: str | Path) -> IdsConfig:
-    """The ECU's configuration; every input is checked to be of this system."""
+                 localization: str | Path | None) -> IdsConfig:
+    """The ECU's configuration; every input is checked to be of this system. Without a
+    localization (None) the IDS detects only: its alarms carry their residuals, not localized."""
     model_data = load_model(model, system)
     detectors = load_detectors(calibration, system, model_data)
     cal = _read_artifact(calibration, system, "calibration", "run `idtool calibrate` first")
-    loc = _read_artifact(localization, system, "localization", "run `idtool localize` first")
     check_made_from(calibration, cal, "model_sha256", model, "model.json", "calibrate")
-    check_made_from(localization, loc, "calibration_sha256", calibration, "calibration.json", "localize")
+    loc = None
+    if localization is not None:
+        loc = _read_artifact(localization, system, "localization", "run `idtool localize` first")
+        check_made_from(localization, loc, "calibration_sha256", calibration, "calibration.json", "localize")
     names = list(system.signals)
     index = {n: i for i, n in enumerate(names)}
     loops = [_loop(det, cal["detectors"][name], index) for name, det in detectors.items()]
@@ -339,7 +351,10 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
     for lp in loops:
         lp.on_context = on_context_model(lp, context)
     expected = [f"r_{lp.name}" for lp in loops] + ([f"{system.roles.context[0]}_context"] if context else [])
-    check_localization(localization, loc, expected)
+    if loc is not None:
+        check_localization(localization, loc, expected)
+    else:
+        loc = {"pattern_window_samples": PATTERN_WINDOW, "rows": []}
     paths = _source_logs(calibration, cal)
     logs = [read_log(path, system, require=[], channel=channel) for path, channel in paths]
     range_samples = [log.samples[names].to_numpy(float) for log in logs if all(n in log.samples for n in names)]
@@ -351,8 +366,9 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
         lead=max([lp.lead for lp in loops] + [0]), pattern_window=int(loc["pattern_window_samples"]),
         context_band=float(F32(band if band is not None else np.inf)),
         rows=loc["rows"] + loc.get("fallback_rows", []),  # the lookup's: observed rows, then the fallback ones
-        flag_names=expected,
-        inputs_sha256={display_path(p): sha256_of(p) for p in (calibration, model, localization, system.path)},
+        flag_names=expected, localized=localization is not None, can=system.dbc_path is not None,
+        inputs_sha256={display_path(p): sha256_of(p) for p in (calibration, model, localization, system.path)
+                       if p is not None},
         range_samples=range_samples,
         sampled_before=[(index[n], index[r]) for n, r in sampled_before(system).items()],
         resampled=[index[n] for n in interpolated(system)])

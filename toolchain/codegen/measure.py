@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..logs import read_log
 from ..sim import sampled, scenario, simulate
 from ..system import SystemDescription
 from .arith import to_counts
@@ -65,16 +66,19 @@ def input_exponents(c_dir: Path, system: SystemDescription) -> list[int]:
 
 
 def avr_cycles(c_dir: Path, system: SystemDescription, scenarios: tuple[str, ...] = ("S3",), duration: float = 30.0,
-               seed: int = 5) -> tuple[dict | None, str | None]:
+               seed: int = 5, log: Path | None = None) -> tuple[dict | None, str | None]:
     """({cycles: every judged step's count, min, median, max, stack, state, trace}, None) over the
-    scenario traces, or (None, why not). Remembered per content of the generated files, so the
+    scenario traces (on the system's testbed), or over `log`'s samples (a system without a
+    testbed), or (None, why not). Remembered per content of the generated files, so the
     pipeline's summary does not measure again what its report stage measured."""
     ids_c, why = _driver()
     if ids_c is None:
         return None, why
     c_dir = Path(c_dir)
+    if log is None and system.testbed is None:
+        return None, "no testbed to run a scenario trace on, and no log given"
     key = (tuple(hashlib.sha256((c_dir / f).read_bytes()).hexdigest() for f in ("ids.h", "ids_config.h", "ids.c")),
-           tuple(scenarios), duration, seed)
+           tuple(scenarios), duration, seed, None if log is None else str(log))
     if key in _MEASURED:
         return _MEASURED[key], None
     header = (c_dir / "ids.h").read_text()
@@ -83,9 +87,11 @@ def avr_cycles(c_dir: Path, system: SystemDescription, scenarios: tuple[str, ...
     cycles, stack = [], 0
     with tempfile.TemporaryDirectory() as tmp:
         build = ids_c.build_avr(c_dir, Path(tmp))
-        for name in scenarios:
-            log = sampled(simulate(system, scenario(name, duration, system=system), duration, seed))
-            values = log.samples[list(system.signals)].to_numpy(float)
+        traces = [Path(log).name] if log is not None else list(scenarios)
+        for name in traces:
+            sampled_log = (read_log(log, system, require=list(system.signals)) if log is not None
+                           else sampled(simulate(system, scenario(name, duration, system=system), duration, seed)))
+            values = sampled_log.samples[list(system.signals)].to_numpy(float)
             if fixed:
                 exps = input_exponents(c_dir, system)
                 width = 16 if "typedef int16_t ids_value_t" in header else 32
@@ -99,6 +105,6 @@ def avr_cycles(c_dir: Path, system: SystemDescription, scenarios: tuple[str, ...
     result = {"cycles": c, "min": int(c.min()), "median": int(np.median(c)), "max": int(c.max()), "stack": stack,
               "state": elf.get(".bss", 0) + elf.get(".data", 0)
               - ids_c.mailbox_bytes(loops, len(system.signals), 2 if "typedef int16_t ids_value_t" in header else 4),
-              "trace": ", ".join(scenarios)}
+              "trace": ", ".join(traces)}
     _MEASURED[key] = result
     return result, None

@@ -35,7 +35,7 @@ import numpy as np
 from .arith import F, Float32Arith, FixedArith
 from .config import IdsConfig, Loop
 
-ROW_NONE, ROW_UNKNOWN, ROW_PENDING = -1, -2, -3
+ROW_NONE, ROW_UNKNOWN, ROW_PENDING, ROW_NOT_LOCALIZED = -1, -2, -3, -4  # the C's IDS_ROW_*
 STATUS_INVALID, STATUS_JUMP, STATUS_WARMUP, STATUS_FILLING = 1, 2, 4, 8
 
 
@@ -499,7 +499,8 @@ class ReferenceIds:
                     loaded = False
                 bits.append(int(loaded))
             self.pattern = bits
-            self.row = next((j for j, p in enumerate(self.cfg.patterns) if p == bits), ROW_UNKNOWN)
+            unmatched = ROW_UNKNOWN if self.cfg.localized else ROW_NOT_LOCALIZED
+            self.row = next((j for j, p in enumerate(self.cfg.patterns) if p == bits), unmatched)
             self.loc_state, self.quiet = "report", 0
             return self.row
         self.quiet = 0 if alarms else self.quiet + 1

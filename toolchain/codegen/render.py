@@ -207,7 +207,9 @@ class Emitter:
 
 
 def _signal_context(s, e: Emitter) -> dict:
-    if s.big_endian:
+    if s.length == 0:  # no CAN layout: only the range and jump checks
+        first = last = shift = 0
+    elif s.big_endian:
         msb = (s.start // 8) * 8 + (7 - s.start % 8)
         first, last = msb // 8, (msb + s.length - 1) // 8
         shift = (last + 1) * 8 - (msb + s.length)
@@ -217,7 +219,7 @@ def _signal_context(s, e: Emitter) -> dict:
     if last - first + 1 > 4 or s.length > 31:
         raise ValueError(f"signal {s.name!r} spans more than 4 bytes or 31 bits; the generated decoder handles less")
     d = dict(vars(s), key=s.key, first_byte=first, end_byte=last + 1, n_bytes=last - first + 1, shift=shift,
-             mask=f"0x{(1 << s.length) - 1:X}", sign_bit=f"0x{1 << (s.length - 1):X}",
+             mask=f"0x{(1 << s.length) - 1:X}", sign_bit=f"0x{1 << max(s.length - 1, 0):X}",
              scale_c=c_float(s.scale), offset_c=e.val(s.offset), minimum_c=e.val(s.minimum),
              maximum_c=e.val(s.maximum), jump_c=e.val(s.jump_limit), check_jump=bool(np.isfinite(s.jump_limit)))
     # the range check's comparisons, those a count's type does not make vacuous
@@ -312,6 +314,8 @@ def template_context(cfg: IdsConfig, target: str, numeric: str = "float") -> dic
         patterns=[dict(bits=sum(b << i for i, b in enumerate(r["pattern"])), pattern=list(r["pattern"]),
                        label=c_comment(r["attack"]))
                   for r in cfg.rows],
+        localized=cfg.localized, can=cfg.can,
+        banded=cfg.context is not None and bool(np.isfinite(cfg.context_band)),  # a load band to judge the context by
         has_saturating=any(lp.kind == "saturating" for lp in cfg.loops),
         has_wide=e.fixed and any(lp.state_width != cfg.width for lp in cfg.loops),
         has_scaled=any(lp.input_form == "scaled" for lp in cfg.loops),

@@ -10,6 +10,7 @@ from ..codegen import build_config, render
 from ..codegen.render import TARGETS
 from ..errors import InputError
 from ..system import load_system
+from . import add_localization_argument, localization_of
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -22,7 +23,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="float32, or fixed point for 8-bit targets: int16 counts of per-variable binary units (int32 where 16 bits cannot resolve a residual)")
     p.add_argument("--calibration", default="generated/calibration.json")
     p.add_argument("--model", default="generated/model.json")
-    p.add_argument("--localization", default="generated/localization.json")
+    add_localization_argument(p)
     p.add_argument("--system", default="dc_motor", help="built-in system name or path to a system TOML")
     p.add_argument("-o", "--output", default=None, metavar="DIR",
                    help="default: generated/<target>/ (float) or generated/<target>-fixed/")
@@ -32,7 +33,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     system = load_system(args.system)
     try:
-        cfg = build_config(system, args.calibration, args.model, args.localization)
+        cfg = build_config(system, args.calibration, args.model, localization_of(args))
         files = render(cfg, args.target, args.numeric)
     except ValueError as exc:
         raise InputError(args.calibration, str(exc)) from None
@@ -41,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
         for name, content in files.items():
             out.write_bytes(out_dir / name, content)
     print(f"{len(cfg.loops)} loops ({', '.join(f'{lp.name}: {lp.kind}' for lp in cfg.loops)}), "
-          f"{len(cfg.patterns)} localization rows, decision latency {cfg.lead} samples")
+          + (f"{len(cfg.patterns)} localization rows" if cfg.localized else "no localization (detection only)")
+          + f", decision latency {cfg.lead} samples")
     print(f"wrote {', '.join(str(out_dir / n) for n in files)}")
     return 0

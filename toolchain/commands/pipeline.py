@@ -51,7 +51,7 @@ def summary(pipe: Pipeline) -> str:
     p = pipe.paths()
     model = json.loads(p["model"].read_text())
     cal = json.loads(p["calibration"].read_text())
-    loc = json.loads(p["localization"].read_text())
+    loc = json.loads(p["localization"].read_text()) if pipe.localizes() else None
     lines = ["models (fit on held-out data: simulation; k-step prediction where marked):"]
     for name, v in model["validation"].items():
         fit = "    -" if v.get("fit_percent") is None else f"{v['fit_percent']:5.1f}"
@@ -69,13 +69,16 @@ def summary(pipe: Pipeline) -> str:
             g += f" (beyond {d['rounding_deadband']:g} of rounding)"
         lines.append(f"  {name:12s} {d['estimation']['kind']:19s} {g:38s} achieved P {d['achieved_pfa']:.2g} "
                      f"(95 % bound {d['pfa_upper_95']:.2g})")
-    lines.append(f"localization table ({', '.join(loc['signals'])}):")
-    for r in loc["rows"]:
-        lines.append(f"  {' '.join(map(str, r['pattern']))}  -> {r['attack']:40s} ({', '.join(r['scenarios'])})")
-    q = loc["quality"]["summary"]
-    lines.append(f"  held out: detection >= {100 * q['min_detection_rate']:.0f} %, localization >= "
-                 f"{100 * q['min_localization_accuracy']:.0f} %, false alarms in nominal and S1: "
-                 f"{q['false_alarms_nominal_and_S1']}")
+    if loc is None:
+        lines.append("no localization table (" + "; ".join(why for _, why in pipe.skipped_stages()) + ")")
+    else:
+        lines.append(f"localization table ({', '.join(loc['signals'])}):")
+        for r in loc["rows"]:
+            lines.append(f"  {' '.join(map(str, r['pattern']))}  -> {r['attack']:40s} ({', '.join(r['scenarios'])})")
+        q = loc["quality"]["summary"]
+        lines.append(f"  held out: detection >= {100 * q['min_detection_rate']:.0f} %, localization >= "
+                     f"{100 * q['min_localization_accuracy']:.0f} %, false alarms in nominal and S1: "
+                     f"{q['false_alarms_nominal_and_S1']}")
     lines.append("generated C:")
     for t in pipe.targets:
         for n in pipe.numerics:
@@ -83,7 +86,8 @@ def summary(pipe: Pipeline) -> str:
             sizes = ", ".join(f"{f.name} {f.stat().st_size} B" for f in sorted(d.glob("ids*")))
             lines.append(f"  {d}/: {sizes}")
             if t == "avr":
-                cycles, why = avr_cycles(d, pipe.system)
+                trace = None if pipe.system.testbed is not None else Path(cal["source"]["nominal"][0]["path"])
+                cycles, why = avr_cycles(d, pipe.system, log=trace)
                 lines.append(f"    ATmega328P, {n}: " + (f"{cycles['median']} cycles per step (median over {cycles['trace']}, "
                                                           f"max {cycles['max']}), peak stack {cycles['stack']} B"
                                                           if cycles else f"cycles not measured ({why})"))

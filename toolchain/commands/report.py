@@ -9,6 +9,7 @@ from ..artifacts import AtomicOutputs
 from ..errors import InputError
 from ..report import build
 from ..system import load_system
+from . import add_localization_argument, localization_of
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -18,7 +19,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                    "beside Table II, calibration, the baseline and the generated C's footprint.")
     p.add_argument("--calibration", default="generated/calibration.json")
     p.add_argument("--model", default="generated/model.json")
-    p.add_argument("--localization", default="generated/localization.json")
+    add_localization_argument(p)
     p.add_argument("--code", nargs="*", default=None, metavar="DIR",
                    help="generated C folders to measure (default: the avr and avr-fixed folders beside the artifacts)")
     p.add_argument("--system", default="dc_motor", help="built-in system name or path to a system TOML")
@@ -31,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     base = Path(args.calibration).parent
     code = [Path(d) for d in args.code] if args.code is not None else [base / "avr", base / "avr-fixed"]
     try:
-        page, pngs = build(system, args.calibration, args.model, args.localization, code)
+        page, pngs = build(system, args.calibration, args.model, localization_of(args), code)
     except ValueError as exc:
         raise InputError(args.calibration, str(exc)) from None
     out_dir = Path(args.output)

@@ -16,8 +16,8 @@ from ..detect.calibrate import _read_artifact, load_detectors, load_model
 from ..errors import InputError
 from ..schema import check_made_from, sha256_of
 from ..system import SystemDescription, with_platform
-from .montecarlo import PATTERN_WINDOW, RUN_DURATION, SCENARIOS, plan, run_all
-from .table import PAPER_COLUMNS, compare_with_paper, derive, paper_claims, quality
+from .montecarlo import RUN_DURATION, SCENARIOS, plan, run_all
+from .table import PAPER_COLUMNS, PATTERN_WINDOW, compare_with_paper, derive, paper_claims, quality
 
 
 def localize(system: SystemDescription, system_arg: str, calibration: str, model: str, runs: int, seed: int,

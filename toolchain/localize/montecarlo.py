@@ -32,10 +32,10 @@ from ..sim.batch import Unsupported, simulate_batch, supports
 from ..sim.scenarios import LoadEpisode, default_magnitude, scenario_defaults
 from ..sim.testbed import with_clocks
 from ..system import SystemDescription, load_system, with_platform
+from .table import PATTERN_WINDOW
 
 ATTACK_SCENARIOS = tuple(f"S{k}" for k in range(2, 14))
 SCENARIOS = ("nominal", "S1") + ATTACK_SCENARIOS
-PATTERN_WINDOW = 10  # samples after the first alarm over which the pattern is collected
 AFTERMATH = 40  # samples after an attack ends whose alarms are its consequence, not false alarms
 RUN_DURATION = 30.0  # s
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")

@@ -18,6 +18,8 @@ import numpy as np
 
 from ..system import SystemDescription
 
+PATTERN_WINDOW = 10  # samples after the first alarm over which the pattern is collected
+
 # The paper's Table II: columns r_speed, r_ctrl, DC current (load), r_DC.
 PAPER_COLUMNS = ("r_speed", "r_ctrl", "DC current", "r_DC")
 PAPER_TABLE_II = (

@@ -30,7 +30,7 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_PATTERN_WINDOW 10
 #define IDS_CONTEXT_BAND ((int32_t)102000L)
 #define IDS_ROWS 14
-
+#define IDS_LOCALIZED 1 /* 0: built without a localization table (detection only) */
 /* CAN layout per signal (from the DBC); a value is counts of 2^exp, raw -> counts floor(raw M / 2^SH) + offset */
 /* 0 lane_offset: bits 0..+16 little-endian signed, x 16777.217f + ((int32_t)0L), [((int32_t)-16777216L), ((int32_t)16777216L)], jump limit none, counts of 2^-24 */
 #define IDS_SIGNAL_LANE_OFFSET 0

@@ -24,10 +24,10 @@ static const union { uint32_t bits; float value; } ids_nan = {0x7FC00000UL}; /* 
 #define IDS_MISSING_VALUE (ids_nan.value)
 static float ids_sub(float a, float b) { return a - b; }
 static float ids_neg(float a) { return -a; }
-static float ids_padd(float a, float b) { return a + b; }
-static float ids_half_sum(float a, float b) { return (a + b) * 0.5f; }
+static inline float ids_padd(float a, float b) { return a + b; }
+static inline float ids_half_sum(float a, float b) { return (a + b) * 0.5f; }
 static ids_value_t ids_abs(ids_value_t v) { return v < IDS_ZERO ? ids_neg(v) : v; }
-static ids_value_t ids_max(ids_value_t a, ids_value_t b) { return b > a ? b : a; }
+static inline ids_value_t ids_max(ids_value_t a, ids_value_t b) { return b > a ? b : a; }
 
 void ids_init(ids_state_t *s)
 {

@@ -26,7 +26,7 @@
 #define IDS_PATTERN_WINDOW 10
 #define IDS_CONTEXT_BAND 0.38909808f
 #define IDS_ROWS 14
-
+#define IDS_LOCALIZED 1 /* 0: built without a localization table (detection only) */
 /* CAN layout per signal (from the DBC) */
 /* 0 lane_offset: bits 0..+16 little-endian signed, x 0.001f + 0.0f, [-1.0f, 1.0f], jump limit none */
 #define IDS_SIGNAL_LANE_OFFSET 0

@@ -1,0 +1,142 @@
+"""Every stage runs without the ones that cannot apply: an IDS built without a localization
+table detects, each alarm reported with its residuals as "not localized"; a system without CAN
+(no DBC) gets C with ids_step only; a system without a testbed goes through the pipeline to the
+end, the localize stage said not to apply and why. The C agrees with the Python reference bit
+for bit, on the host and under simavr, as the localized builds do."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+
+import numpy as np
+import pytest
+
+from tests import ids_c
+from tests.test_codegen import GEN, NUMERICS, _assert_same, _trace
+from toolchain.cli import main
+from toolchain.codegen import ReferenceIds, build_config, render
+from toolchain.codegen.reference import ROW_NOT_LOCALIZED
+from toolchain.codegen.scaling import encode
+from toolchain.logs import read_log
+from toolchain.runtime import IdsRuntime
+from toolchain.system import load_system
+
+STM32 = """
+name = "bench_motor"
+description = "a motor on a bench: voltage -> speed, no controller, no CAN"
+sample_time = 0.01
+[csv]
+time_column = "t"
+[signals.voltage]
+unit = "V"
+column = "voltage"
+range = [-12.0, 12.0]
+[signals.speed]
+unit = "rad/s"
+column = "speed"
+[roles]
+plant_inputs = ["voltage"]
+plant_outputs = ["speed"]
+[loops.speed]
+kind = "plant"
+inputs = ["voltage"]
+outputs = ["speed"]
+[ecus]
+"""
+
+
+def _bench_log(path, seed: int, n: int = 3000, bias_from: int | None = None) -> None:
+    """A first-order motor driven by a random voltage, with encoder-like noise; from `bias_from`
+    on, the speed sensor reads 3 rad/s high (a sensor attack)."""
+    rng = np.random.default_rng(seed)
+    u = np.repeat(rng.uniform(-10, 10, n // 25 + 1), 25)[:n]
+    y = np.zeros(n)
+    for k in range(1, n):
+        y[k] = 0.9 * y[k - 1] + 0.5 * u[k - 1]
+    y += rng.normal(0, 0.05, n)
+    if bias_from is not None:
+        y[bias_from:] += 3.0
+    rows = ["t,voltage,speed"] + [f"{k * 0.01:.2f},{u[k]:.4f},{y[k]:.4f}" for k in range(n)]
+    path.write_text("\n".join(rows) + "\n")
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    d = tmp_path_factory.mktemp("bench_motor")
+    (d / "system.toml").write_text(STM32)
+    for name, seed, bias in (("identify.csv", 1, None), ("nominal.csv", 2, None), ("attack.csv", 3, 2000)):
+        _bench_log(d / name, seed, bias_from=bias)
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert main(["pipeline", "--system", str(d / "system.toml"), "--identify-logs", str(d / "identify.csv"),
+                     "--nominal", str(d / "nominal.csv"), "--pfa", "1e-4", "--out", str(d / "out")]) == 0
+    (d / "pipeline.txt").write_text(printed.getvalue())
+    return d
+
+
+def test_a_system_without_testbed_or_can_goes_through_the_pipeline(bench, capsys):
+    system = str(bench / "system.toml")
+    out = (bench / "pipeline.txt").read_text()
+    assert "localize               does not apply: no testbed simulates this system" in out
+    assert "no localization table" in out and "report: " in out
+    for d in ("avr", "avr-fixed"):
+        header = (bench / "out" / d / "ids.h").read_text()
+        assert "void ids_on_frame" not in header and "#define IDS_LOCALIZED 0" in (bench / "out" / d / "ids_config.h").read_text()
+    html = (bench / "out" / "report" / "report.html").read_text()
+    assert "not localized" in html and "No testbed simulates this system" in html
+    assert main(["detect", str(bench / "attack.csv"), "--system", system, "--calibration",
+                 str(bench / "out" / "calibration.json"), "--model", str(bench / "out" / "model.json"),
+                 "--localization", "none", "--json"]) == 0
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    events, summary = lines[:-1], lines[-1]
+    assert events and all(e["attack"] == "not localized" and e["residuals"] == ["r_speed"] for e in events)
+    assert summary["not_localized"] and summary["first_alarm_residuals"] == ["r_speed"]
+    assert any(19.99 <= e["t"] <= 20.2 for e in events), events  # the attack from t = 20 s
+
+
+@pytest.mark.parametrize("numeric", NUMERICS)
+def test_can_less_c_matches_its_reference(bench, numeric, tmp_path):
+    system = load_system(bench / "system.toml")
+    out = bench / "out"
+    cfg = build_config(system, out / "calibration.json", out / "model.json", None)
+    assert not cfg.can and not cfg.localized
+    for name, content in render(cfg, "avr", numeric).items():
+        (tmp_path / name).write_bytes(content)
+    values = read_log(bench / "attack.csv", system).samples[list(system.signals)].to_numpy(float)
+    values = encode(cfg, values) if numeric == "fixed" else values.astype(np.float32)
+    ref = ReferenceIds(cfg, numeric)
+    outs = [ref.step(v) for v in values]
+    assert any(o.row == ROW_NOT_LOCALIZED for o in outs)
+    exe = ids_c.build_host(tmp_path, tmp_path)
+    _assert_same(ids_c.run_host(exe, ids_c.step_records(values), len(cfg.loops)), outs, f"bench {numeric}")
+    if ids_c.avr_tools_missing() is None:
+        avr = ids_c.build_avr(tmp_path, tmp_path)
+        _assert_same(ids_c.run_avr(avr, ids_c.step_records(values[:600]), len(cfg.loops)), outs[:600],
+                     f"bench {numeric} avr")
+
+
+@pytest.mark.parametrize("numeric", NUMERICS)
+def test_an_ids_without_localization_detects_as_the_localized_one(numeric, tmp_path):
+    """The same detectors, alarms and residual powers as with the table; the rows say "not
+    localized" where the localized build names an attack."""
+    system = load_system("dc_motor")
+    with_table = build_config(system, GEN / "calibration.json", GEN / "model.json", GEN / "localization.json")
+    without = build_config(system, GEN / "calibration.json", GEN / "model.json", None)
+    for name, content in render(without, "avr", numeric).items():
+        (tmp_path / name).write_bytes(content)
+    exe = ids_c.build_host(tmp_path, tmp_path)
+    values = _trace("S3").samples[list(system.signals)].to_numpy(float)
+    values = encode(without, values) if numeric == "fixed" else values.astype(np.float32)
+    a, b = ReferenceIds(with_table, numeric), ReferenceIds(without, numeric)
+    outs_a, outs_b = [a.step(v) for v in values], [b.step(v) for v in values]
+    loops = (1 << len(without.loops)) - 1
+    assert [o.flags & loops for o in outs_a] == [o.flags & loops for o in outs_b]
+    assert {o.row for o in outs_b} <= {-1, -3, ROW_NOT_LOCALIZED} and ROW_NOT_LOCALIZED in {o.row for o in outs_b}
+    _assert_same(ids_c.run_host(exe, ids_c.step_records(values), len(without.loops)), outs_b, f"no table {numeric}")
+    ids = IdsRuntime(system, GEN / "calibration.json", GEN / "model.json", None, numeric)
+    events = [e for v, t in zip(_trace("S3").samples[list(system.signals)].to_numpy(float),
+                                _trace("S3").samples["t"]) if (e := ids.feed(list(v), t)) is not None]
+    assert events and all(e.attack == "not localized" and e.residuals for e in events)
+    assert "not localized (no localization table)" in ids.summary_line()
