@@ -17,6 +17,7 @@ import multiprocessing
 from collections import Counter
 import os
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -26,6 +27,7 @@ from scipy import stats
 from ..detect.calibrate import (Detector, context_of, decision_latency, load_detectors, load_model, loop_signals,
                                 lost_samples, output_aligned, warmup_samples)
 from ..detect.kalman import steady_state
+from ..errors import InputError
 from ..logs import SampledLog
 from ..sim import sampled, scenario, simulate
 from ..sim.batch import Unsupported, simulate_batch, supports
@@ -246,6 +248,9 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
                 how.update(chunk_how)
                 tick(len(out), len(specs))
             return out
+    except BrokenProcessPool as exc:  # a worker killed (out of memory, a signal): its error never came back
+        raise InputError(None, f"a localize worker process stopped abruptly ({exc}); with --jobs 1 the runs go in "
+                               "one process, where the cause shows") from None
     finally:
         for k, v in saved.items():
             if v is None:
