@@ -10,11 +10,11 @@ import argparse
 import sys
 
 from . import __version__
-from .commands import (calibrate, codegen, decode, detect, identify, localize, monitor, pipeline, replay, report,
-                       simulate)
+from .commands import (calibrate, codegen, decode, detect, identify, init, localize, monitor, pipeline, replay,
+                       report, simulate)
 from .errors import InputError
 
-COMMANDS = (pipeline, simulate, decode, identify, calibrate, localize, codegen, detect, monitor, replay, report)
+COMMANDS = (pipeline, init, simulate, decode, identify, calibrate, localize, codegen, detect, monitor, replay, report)
 
 
 class _Parser(argparse.ArgumentParser):
