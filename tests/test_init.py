@@ -66,6 +66,16 @@ def test_a_real_car_log_drafts_its_described_messages_and_counts_the_others(tmp_
     assert system.sample_time == 0.02 and len(system.signals) == 20
     log = read_log(FIXTURE / "motec_1s5.log", system, require=["speed", "throttle"])
     assert log.skipped["unknown id"] > 0 and len(log.samples) > 40  # 1.5 s at 20 ms, once every signal came
+    # THROTTLE comes every 10 ms: two frames a sample is its usual, not a masquerade; a third is
+    lines = (FIXTURE / "motec_1s5.log").read_text().splitlines()
+    extra = [line for line in lines if " 140#" in line][100:110:2]
+    (tmp_path / "masq.log").write_text("\n".join(sorted(lines + extra,
+                                                         key=lambda x: float(x[1:x.index(")")]))) + "\n")
+    capsys.readouterr()
+    assert main(["decode", str(FIXTURE / "motec_1s5.log"), "--system", str(out), "--require", "speed"]) == 0
+    assert "throttle:" not in capsys.readouterr().out
+    assert main(["decode", str(tmp_path / "masq.log"), "--system", str(out), "--require", "speed"]) == 0
+    assert "throttle: more than its usual 2 frames in 5 of" in capsys.readouterr().out
 
 
 def test_drafts_are_refused_clearly(tmp_path, capsys):

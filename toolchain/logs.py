@@ -55,6 +55,7 @@ class SampledLog:
     mode_why: str | None = None  # ... or ident.mode's decision, once made, and why
     # CAN logs: per sample (from sample 0 of the frame clock), how many frames of each signal came
     frame_counts: pd.DataFrame | None = None
+    described_frames: int | None = None  # CAN logs: frames of the DBC's messages read
 
     def lost(self, names) -> np.ndarray | None:
         """Per sample, whether any of these signals was missing there (None: none ever was)."""
@@ -225,13 +226,13 @@ def read_can_log(path: str | Path, system: SystemDescription, require: list[str]
 @dataclass
 class StreamedLog:
     """What `stream_can_log` tells of a log whose samples it gave away: their count and columns,
-    the frames of each signal, the samples with more than one frame of a signal (a masquerade
-    shows there), the frames skipped."""
+    the frames of the DBC's messages read, how many frames of each signal its samples had (a
+    masquerade shows there), the frames skipped."""
 
     samples: int
     signals: list[str]
     frames: int
-    crowded: dict[str, int]
+    frames_per_sample: dict[str, np.ndarray]  # per signal: samples with 0, 1, 2, ... frames of it
     skipped: dict[str, int]
     unknown_ids: list[int]
 
@@ -246,16 +247,39 @@ def stream_can_log(path: str | Path, system: SystemDescription, write, require: 
     sampling = FrameSampling(system, Path(path), strict, keep_frames=False, on_disk=True)
     for block in stream:
         sampling.feed(block)
-    n, frames, crowded, signals = 0, 0, {}, None
+    n, histogram, signals = 0, {}, None
     for samples, _, counts in sampling.chunks(require):
         write(samples)
         signals = [c for c in samples.columns if c != "t"]
         n += len(samples)
-        frames += int(counts.to_numpy().sum())
         for name in counts.columns:
-            crowded[name] = crowded.get(name, 0) + int((counts[name] > 1).sum())
-    return StreamedLog(n, signals or [], frames, {k: v for k, v in crowded.items() if v},
+            histogram[name] = _add_counts(histogram.get(name), np.bincount(counts[name].to_numpy()))
+    return StreamedLog(n, signals or [], sampling.described_frames, histogram,
                        sampling.skipped(dict(stream.skipped)), sorted(sampling.unknown_ids))
+
+
+def _add_counts(a: np.ndarray | None, b: np.ndarray) -> np.ndarray:
+    if a is None:
+        return b
+    out = np.zeros(max(len(a), len(b)), np.int64)
+    out[:len(a)] += a
+    out[:len(b)] += b
+    return out
+
+
+def crowded_samples(histogram: dict[str, np.ndarray]) -> dict[str, tuple[int, int]]:
+    """Per signal with samples of more frames than usual: (its usual frames per sample, the median
+    over the log; the samples with more). A message faster than the sample time has several
+    frames in every sample; a masquerade adds frames beyond them."""
+    out = {}
+    for name, hist in histogram.items():
+        total = int(hist.sum())
+        if total:
+            usual = max(1, int(np.searchsorted(np.cumsum(hist), (total + 1) // 2)))
+            extra = int(hist[usual + 1:].sum())
+            if extra:
+                out[name] = (usual, extra)
+    return out
 
 
 UNPLACED = -1  # a frame before the first anchor frame: the ECU cannot place it yet
@@ -301,6 +325,7 @@ class FrameSampling:
         self.run = 0
         self.has_total = 0
         self.skipped_unknown = 0
+        self.described_frames = 0  # frames of the DBC's messages read
         self.unknown_ids: set[int] = set()
         self.spool = _Spool(on_disk)  # per final sample: values (NaN: missing), frame counts
         self.frames_of = {n: 0 for n in self.names}  # frames placed in a sample, per signal
@@ -329,6 +354,7 @@ class FrameSampling:
             self.skipped_unknown += int((~known).sum())
             self.unknown_ids.update(int(k) for k in np.unique(block.key[~known]))
         sel = np.flatnonzero(known)
+        self.described_frames += len(sel)
         keys, fd, payload, length = block.key[sel], block.fd[sel], block.payload[sel], block.length[sel]
         vals = np.full((len(sel), len(self.names)), np.nan)
         failures = []
@@ -607,7 +633,7 @@ class FrameSampling:
         samples.index = lost.index = counts.index = index
         frames = pd.concat(self.frame_rows, ignore_index=True) if self.keep_frames and self.frame_rows else None
         return SampledLog(self.source, self.system, samples, frames, self.t0, self.skipped(skipped),
-                          sorted(self.unknown_ids), lost, frame_counts=counts)
+                          sorted(self.unknown_ids), lost, frame_counts=counts, described_frames=self.described_frames)
 
     def skipped(self, skipped: dict[str, int]) -> dict[str, int]:
         """The frames left out, by reason: the stream's, and those of ids the DBC does not describe."""

@@ -5,11 +5,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
+
 from ..artifacts import AtomicOutputs
 from ..can_codec import key_text
 from ..canlog import is_can_log
 from ..errors import InputError
-from ..logs import read_log, samples_to_csv, stream_can_log
+from ..logs import crowded_samples, read_log, samples_to_csv, stream_can_log
 from ..system import load_system
 
 
@@ -51,12 +53,11 @@ def run(args: argparse.Namespace) -> int:
             table = log.frames.drop(columns=["place"]).assign(data=log.frames["data"].map(bytes.hex))
             out.write_bytes(args.frames, table.to_csv(index=False, lineterminator="\n").encode())
     n = len(log.samples)
-    crowded = {}
+    histogram = {}
     if log.frame_counts is not None:
         counts = log.frames_per_sample()
-        crowded = {name: int((counts[name] > 1).sum()) for name in counts.columns if (counts[name] > 1).any()}
-    frames = int(log.frames_per_sample().to_numpy().sum()) if log.frame_counts is not None else None
-    _summary(args, system, n, log.signals, frames, crowded, log.skipped, log.unknown_ids)
+        histogram = {name: np.bincount(counts[name].to_numpy()) for name in counts.columns}
+    _summary(args, system, n, log.signals, log.described_frames, histogram, log.skipped, log.unknown_ids)
     return 0
 
 
@@ -74,11 +75,11 @@ def _stream(args: argparse.Namespace, system) -> int:
         finally:
             if fh is not None:
                 fh.close()
-    _summary(args, system, got.samples, got.signals, got.frames, got.crowded, got.skipped, got.unknown_ids)
+    _summary(args, system, got.samples, got.signals, got.frames, got.frames_per_sample, got.skipped, got.unknown_ids)
     return 0
 
 
-def _summary(args, system, n: int, signals: list[str], frames: int | None, crowded: dict[str, int],
+def _summary(args, system, n: int, signals: list[str], frames: int | None, histogram: dict[str, np.ndarray],
              skipped: dict[str, int], unknown_ids: list[int]) -> None:
     print(f"{args.log}: {n} samples of {', '.join(signals)} at {system.sample_time:g} s"
           + (f", {frames} frames" if frames is not None else ""))
@@ -86,8 +87,9 @@ def _summary(args, system, n: int, signals: list[str], frames: int | None, crowd
         ids = ", ".join(key_text(k) for k in unknown_ids[:5]) + (", ..." if len(unknown_ids) > 5 else "")
         print("  skipped: " + "; ".join(f"{k} frames ({reason}{f': {len(unknown_ids)} ids, {ids}' if reason == 'unknown id' else ''})"
                                         for reason, k in skipped.items()))
-    for name, extra in crowded.items():
-        print(f"  {name}: more than one frame in {extra} of {n} samples (duplicates, e.g. a masquerade)")
+    for name, (usual, extra) in crowded_samples(histogram).items():
+        more = "more than one frame" if usual == 1 else f"more than its usual {usual} frames"
+        print(f"  {name}: {more} in {extra} of {n} samples (duplicates, e.g. a masquerade)")
     for target in (args.output, args.frames):
         if target:
             print(f"  wrote {target}")
