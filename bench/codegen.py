@@ -23,7 +23,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from tests import ids_c  # noqa: E402
+from toolchain.codegen import harness as ids_c  # noqa: E402
 from toolchain.codegen import build_config, render  # noqa: E402
 from toolchain.codegen.measure import avr_cycles, avr_flash  # noqa: E402
 from toolchain.codegen.scaling import fixed_config  # noqa: E402

@@ -55,7 +55,7 @@ TIMING_CASES = {
 @pytest.mark.parametrize("numeric", ["float", "fixed"])
 @pytest.mark.parametrize("case", list(TIMING_CASES))
 def test_the_c_samples_real_bus_timing_as_python_does(case, numeric, hosts):  # noqa: F811
-    from tests import ids_c
+    from toolchain.codegen import harness as ids_c
     frames = TIMING_CASES[case](_nominal_frames())
     c = ids_c.run_host(hosts[numeric], ids_c.frame_records(frames), 4)
     py, sampler = _python_outputs(frames, numeric)

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from tests import ids_c
+from toolchain.codegen import harness as ids_c
 from toolchain.cli import main
 from toolchain.codegen import ReferenceIds, build_config, render
 from toolchain.codegen.arith import FixedArith, coefficient, decode_counts, mul_raw, quantize, sat16, to_counts

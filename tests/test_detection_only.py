@@ -13,7 +13,7 @@ import json
 import numpy as np
 import pytest
 
-from tests import ids_c
+from toolchain.codegen import harness as ids_c
 from tests.test_codegen import GEN, NUMERICS, _assert_same, _trace
 from toolchain.cli import main
 from toolchain.codegen import ReferenceIds, build_config, render

@@ -268,7 +268,7 @@ FRAME_CASES = {
 
 @pytest.fixture(scope="module")
 def hosts(tmp_path_factory):
-    from tests import ids_c
+    from toolchain.codegen import harness as ids_c
     out = {}
     for numeric in ("float", "fixed"):
         src = tmp_path_factory.mktemp(f"host-{numeric}")
@@ -299,7 +299,7 @@ def _python_outputs(frames, numeric: str):
 @pytest.mark.parametrize("case", list(FRAME_CASES))
 def test_hostile_frames_python_detect_is_the_c(case, numeric, hosts):
     import numpy as np
-    from tests import ids_c
+    from toolchain.codegen import harness as ids_c
     frames = FRAME_CASES[case](_nominal_frames())
     c = ids_c.run_host(hosts[numeric], ids_c.frame_records(frames), 4)
     py, sampler = _python_outputs(frames, numeric)
@@ -526,7 +526,7 @@ def test_a_source_log_edited_after_calibrate_is_refused(tmp_path, capsys):
 def test_more_rows_than_an_int8_localize_right_in_python_and_c(tmp_path):
     """154 rows: out.row was an int8_t, so row 136 came out as -120."""
     import numpy as np
-    from tests import ids_c
+    from toolchain.codegen import harness as ids_c
     art = _artifacts_of(tmp_path, "dc_motor")
     loc = json.loads(art["localization"].read_text())
     real = loc["rows"] + loc["fallback_rows"]

@@ -1,18 +1,16 @@
 """Cycles of the generated C on an ATmega328P under simavr, for the pipeline summary and the report.
 
-The firmware harness and the libsimavr runner live in tests/c (the project keeps the target
-runner beside the tests, as nanopb does), so this works in a source checkout with the AVR
-toolchain and libsimavr installed; elsewhere it says so and returns None.
+The firmware harness and the libsimavr runner ship in the package (codegen/c_harness, driven by
+codegen.harness, which the tests use too); where the AVR toolchain or libsimavr is not
+installed, this says so and returns None.
 """
 
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import re
 import shutil
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
@@ -21,22 +19,12 @@ import numpy as np
 from ..logs import read_log
 from ..sim import sampled, scenario, simulate
 from ..system import SystemDescription
+from . import harness
 from .arith import to_counts
 
-DRIVER = Path(__file__).resolve().parents[2] / "tests" / "ids_c.py"
-
-
 def _driver():
-    if not DRIVER.is_file():
-        return None, "the simavr runner is in a source checkout's tests/c"
-    module = sys.modules.get("idtool_ids_c")
-    if module is None:
-        spec = importlib.util.spec_from_file_location("idtool_ids_c", DRIVER)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[spec.name] = module  # dataclasses look their module up there
-        spec.loader.exec_module(module)
-    missing = module.avr_tools_missing()
-    return (None, missing) if missing else (module, None)
+    missing = harness.avr_tools_missing()
+    return (None, missing) if missing else (harness, None)
 
 
 def avr_flash(c_dir: Path) -> int | None:

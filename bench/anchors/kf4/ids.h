@@ -1,6 +1,6 @@
 /* The anchor of bench/codegen.py: a Kalman filter that propagates its covariance every step, 4
    states and 1 output in float32, written the way TinyEKF computes one (generic matrix loops
-   over RAM arrays), behind the generated IDS's API so that tests/c's AVR firmware and runner
+   over RAM arrays), behind the generated IDS's API so that toolchain/codegen/c_harness's AVR firmware and runner
    measure it the same way. Not part of idtool. */
 #ifndef IDS_H
 #define IDS_H

@@ -1,4 +1,4 @@
-/* AVR test firmware: a mailbox in RAM that tests/c/avr_runner.c fills and reads (no UART, no
+/* AVR test firmware: a mailbox in RAM that avr_runner.c fills and reads (no UART, no
    sleep: simavr paces neither). GPIOR1 marks the IDS call (1 before, 2 after) for cycle counts. */
 #include <avr/io.h>
 #include "ids_io.h"

@@ -1,6 +1,6 @@
 """Build and drive the generated C: on the host (sanitizers) and on an ATmega328P under simavr.
 
-Both speak the record format of tests/c/ids_io.h; records go in on stdin, outputs come back on
+Both speak the record format of c_harness/ids_io.h; records go in on stdin, outputs come back on
 stdout, so one driver serves the tests and bench/codegen.py.
 """
 
@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-HERE = Path(__file__).resolve().parent / "c"
+HERE = Path(__file__).resolve().parent / "c_harness"  # the harness C: records in, outputs out
 HOST_FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wdouble-promotion", "-ffp-contract=off",
               "-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-g"]
 AVR_FLAGS = ["-mmcu=atmega328p", "-Os", "-std=gnu99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wdouble-promotion"]
@@ -57,7 +57,7 @@ def frame_records(frames) -> bytes:
 
 
 def mailbox_bytes(loops: int, signals: int = 4, value_bytes: int = 4) -> int:
-    """RAM of tests/c/avr_firmware.c's mailbox (command byte, input record, output record): what
+    """RAM of c_harness/avr_firmware.c's mailbox (command byte, input record, output record): what
     the firmware's .bss holds besides the IDS state."""
     return 1 + max(18, 1 + value_bytes * signals) + 8 + 4 * loops + 8
 
