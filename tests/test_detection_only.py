@@ -77,23 +77,32 @@ def bench(tmp_path_factory):
 
 
 def test_a_system_without_testbed_or_can_goes_through_the_pipeline(bench, capsys):
+    """Localized on the model-based testbed, with the scenarios its topology rules out said."""
     system = str(bench / "system.toml")
     out = (bench / "pipeline.txt").read_text()
-    assert "localize               does not apply: no testbed simulates this system" in out
-    assert "no localization table" in out and "report: " in out
+    assert "localization from the model-based testbed" in out and "report: " in out
+    loc = json.loads((bench / "out" / "localization.json").read_text())
+    assert loc["testbed"] == "model" and loc["scenarios_run"] == ["nominal", "S2", "S6"]
+    assert loc["scenarios_not_run"]["S4"] == "no CAN: nothing to inject frames into"
+    assert loc["scenarios_not_run"]["S12"].startswith("no controller loop")
+    assert loc["scenarios_not_run"]["S1"].startswith("no load log")
+    assert [r["attack"] for r in loc["rows"]] == ["actuator/internal or sensor/internal"]  # one residual: S2 = S6
     for d in ("avr", "avr-fixed"):
         header = (bench / "out" / d / "ids.h").read_text()
-        assert "void ids_on_frame" not in header and "#define IDS_LOCALIZED 0" in (bench / "out" / d / "ids_config.h").read_text()
+        assert "void ids_on_frame" not in header and "#define IDS_LOCALIZED 1" in (bench / "out" / d / "ids_config.h").read_text()
     html = (bench / "out" / "report" / "report.html").read_text()
-    assert "not localized" in html and "No testbed simulates this system" in html
-    assert main(["detect", str(bench / "attack.csv"), "--system", system, "--calibration",
-                 str(bench / "out" / "calibration.json"), "--model", str(bench / "out" / "model.json"),
-                 "--localization", "none", "--json"]) == 0
+    assert "comes from the model-based testbed" in html and "Scenarios not run" in html
+    artifacts = ["--system", system, "--calibration", str(bench / "out" / "calibration.json"),
+                 "--model", str(bench / "out" / "model.json")]
+    assert main(["detect", str(bench / "attack.csv"), *artifacts, "--localization", "none", "--json"]) == 0
     lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
     events, summary = lines[:-1], lines[-1]
     assert events and all(e["attack"] == "not localized" and e["residuals"] == ["r_speed"] for e in events)
     assert summary["not_localized"] and summary["first_alarm_residuals"] == ["r_speed"]
     assert any(19.99 <= e["t"] <= 20.2 for e in events), events  # the attack from t = 20 s
+    assert main(["detect", str(bench / "attack.csv"), *artifacts, "--localization",
+                 str(bench / "out" / "localization.json")]) == 0
+    assert "localized: actuator/sensor (internal)" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("numeric", NUMERICS)

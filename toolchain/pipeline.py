@@ -76,17 +76,6 @@ class Pipeline:
         return {"model": o / "model.json", "calibration": o / "calibration.json", "localization": o / "localization.json",
                 "report": o / "report" / "report.html"}
 
-    def localizes(self) -> bool:
-        """Whether a localization table can be derived: attack runs need a testbed of the system."""
-        return self.system.testbed is not None
-
-    def skipped_stages(self) -> list[tuple[str, str]]:
-        """The stages that do not apply to this system, and why."""
-        if self.localizes():
-            return []
-        return [("localize", "no testbed simulates this system, so no attack can be run to derive the table: "
-                             "the IDS detects, its alarms not localized")]
-
     def codegen_dir(self, target: str, numeric: str) -> Path:
         return self.out / (target + ("-fixed" if numeric == "fixed" else ""))
 
@@ -97,9 +86,8 @@ class Pipeline:
         nominal = self.nominal_logs or s.default_logs("nominal")
         load = self.load_logs if self.load_logs is not None else (s.default_logs("load") if "load" in s.datasets else [])
         sys_args = ["--system", self.system_arg]
-        localized = self.localizes()
-        loc_args = ["--localization", str(p["localization"]) if localized else "none"]
-        loc_files = [p["localization"]] if localized else []
+        loc_args = ["--localization", str(p["localization"])]
+        loc_files = [p["localization"]]
         stages = [
             Stage("identify", ["identify", *map(str, ident), *sys_args, "-o", str(p["model"])],
                   system_files + list(map(Path, ident)), [p["model"]]),
@@ -114,8 +102,6 @@ class Pipeline:
                   [p["localization"], p["localization"].with_suffix(".md"), p["localization"].with_suffix(".csv")],
                   skip_args=("--jobs",)),
         ]
-        if not localized:
-            stages.pop()
         templates = sorted(templates_dir().glob("*.j2"))
         for target in self.targets:
             for numeric in self.numerics:
@@ -141,8 +127,6 @@ class Pipeline:
         stamp_path = self.out / STAMP
         stamps = _read_stamp(stamp_path)
         stages = self.stages()
-        for name, why in self.skipped_stages():
-            echo(f"  {name:22s} does not apply: {why}")
         produced = {o for st in stages for o in st.outputs}
         for stage in stages:
             missing = [x for x in stage.inputs if not Path(x).is_file() and x not in produced]

@@ -269,12 +269,16 @@ def build(system: SystemDescription, calibration: str | Path, model: str | Path,
                           d["samples_used"]] for n, d in cal["detectors"].items()]))
     if system.testbed is None:
         parts.append("<h2>Attacks</h2>")
-        parts.append("<p>No testbed simulates this system, so no attack was run on it: no attack figures and no "
-                     "localization table. The IDS detects; its alarms name the residuals that crossed their "
-                     "thresholds, not localized.</p>")
+        parts.append("<p>No physics testbed simulates this system: no attack figures. "
+                     + ("Its localization table comes from the model-based testbed (toolchain/sim/model_testbed.py)."
+                        if loc is not None and loc.get("testbed") == "model" else "") + "</p>")
     if loc is None:
-        parts.append("<h2>Localization</h2><p>not localized: built without a localization table.</p>")
+        parts.append("<h2>Localization</h2><p>not localized: built without a localization table. The IDS detects; "
+                     "its alarms name the residuals that crossed their thresholds.</p>")
         return _page(parts, code_dirs, system, figs, nominal)
+    if loc.get("scenarios_not_run"):
+        parts.append("<h3>Scenarios not run</h3>")
+        parts.append(_table(["scenario", "why"], [[k, v] for k, v in loc["scenarios_not_run"].items()]))
     parts.append("<h2>The paper's Figs. 6-7 on this system</h2>")
     claims = loc.get("paper_claims", [])
     if claims:

@@ -33,6 +33,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "injection_rate=1 (repeatable): the derived table follows")
     p.add_argument("--clocks", metavar="PROFILE", help="simulate the runs on this clock profile of the system's "
                                                        "testbed (ideal, or one of [simulator.clock_profiles])")
+    p.add_argument("--testbed", choices=("physics", "model"),
+                   help="where the runs are simulated: the system's physics testbed (default where it has one) or "
+                        "the model-based testbed built from model.json, calibration.json and the calibration's logs")
     p.add_argument("-o", "--output", default="generated/localization.json", metavar="FILE",
                    help="the artifact; the same table is written beside it as .md and .csv")
     p.set_defaults(run=run)
@@ -48,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     started, how = time.perf_counter(), Counter()
     result = localize(system, args.system, args.calibration, args.model, args.runs, args.seed, args.jobs,
                       platform=tuple(args.platform), progress=Progress("localize: Monte Carlo runs"), how=how,
-                      clocks=args.clocks)
+                      clocks=args.clocks, testbed=args.testbed)
     wall = time.perf_counter() - started
     markdown = to_markdown(result)
     with AtomicOutputs() as out:

@@ -51,7 +51,7 @@ def summary(pipe: Pipeline) -> str:
     p = pipe.paths()
     model = json.loads(p["model"].read_text())
     cal = json.loads(p["calibration"].read_text())
-    loc = json.loads(p["localization"].read_text()) if pipe.localizes() else None
+    loc = json.loads(p["localization"].read_text())
     lines = ["models (fit on held-out data: simulation; k-step prediction where marked):"]
     for name, v in model["validation"].items():
         fit = "    -" if v.get("fit_percent") is None else f"{v['fit_percent']:5.1f}"
@@ -69,16 +69,16 @@ def summary(pipe: Pipeline) -> str:
             g += f" (beyond {d['rounding_deadband']:g} of rounding)"
         lines.append(f"  {name:12s} {d['estimation']['kind']:19s} {g:38s} achieved P {d['achieved_pfa']:.2g} "
                      f"(95 % bound {d['pfa_upper_95']:.2g})")
-    if loc is None:
-        lines.append("no localization table (" + "; ".join(why for _, why in pipe.skipped_stages()) + ")")
-    else:
-        lines.append(f"localization table ({', '.join(loc['signals'])}):")
-        for r in loc["rows"]:
-            lines.append(f"  {' '.join(map(str, r['pattern']))}  -> {r['attack']:40s} ({', '.join(r['scenarios'])})")
-        q = loc["quality"]["summary"]
-        lines.append(f"  held out: detection >= {100 * q['min_detection_rate']:.0f} %, localization >= "
-                     f"{100 * q['min_localization_accuracy']:.0f} %, false alarms in nominal and S1: "
-                     f"{q['false_alarms_nominal_and_S1']}")
+    if loc.get("testbed") == "model":
+        lines.append("localization from the model-based testbed (no physics testbed simulates this system)"
+                     + (f"; not run: {', '.join(loc['scenarios_not_run'])}" if loc.get("scenarios_not_run") else ""))
+    lines.append(f"localization table ({', '.join(loc['signals'])}):")
+    for r in loc["rows"]:
+        lines.append(f"  {' '.join(map(str, r['pattern']))}  -> {r['attack']:40s} ({', '.join(r['scenarios'])})")
+    q = loc["quality"]["summary"]
+    lines.append(f"  held out: detection >= {100 * q['min_detection_rate']:.0f} %, localization >= "
+                 f"{100 * q['min_localization_accuracy']:.0f} %, false alarms in nominal and S1: "
+                 f"{q['false_alarms_nominal_and_S1']}")
     lines.append("generated C:")
     for t in pipe.targets:
         for n in pipe.numerics:

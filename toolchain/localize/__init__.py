@@ -16,28 +16,44 @@ from ..detect.calibrate import _read_artifact, load_detectors, load_model
 from ..errors import InputError
 from ..schema import check_made_from, sha256_of
 from ..system import SystemDescription, with_platform
+from ..sim.model_testbed import model_testbed, scenarios_not_run
 from .montecarlo import RUN_DURATION, SCENARIOS, plan, run_all
 from .table import PAPER_COLUMNS, PATTERN_WINDOW, compare_with_paper, derive, paper_claims, quality
 
 
 def localize(system: SystemDescription, system_arg: str, calibration: str, model: str, runs: int, seed: int,
              jobs: int = 1, scenarios: tuple[str, ...] = SCENARIOS, duration: float | None = None,
-             platform: tuple[str, ...] = (), progress=None, how=None, clocks: str | None = None) -> dict:
+             platform: tuple[str, ...] = (), progress=None, how=None, clocks: str | None = None,
+             testbed: str | None = None) -> dict:
     """`platform`: KEY=VALUE changes of the platform semantics (system.with_platform); the
     calibration stays the one given (it describes the physics, not how frames are consumed).
-    `how` (a Counter), if given, counts how the runs were simulated (montecarlo.run_all)."""
+    `how` (a Counter), if given, counts how the runs were simulated (montecarlo.run_all).
+    `testbed`: "physics" (the system's simulator) or "model" (sim.model_testbed, for any system);
+    None: the physics testbed where the system has one. The scenarios a testbed cannot run on
+    the system's topology are left out, and the result says why."""
     if runs < 2:
         raise InputError("--runs", f"need at least 2 runs per scenario (one builds the table, one is held out), got {runs}")
     load_detectors(calibration, system, load_model(model, system))  # bad input fails here, before any run
     check_made_from(calibration, _read_artifact(calibration, system, "calibration", "run `idtool calibrate` first"),
                     "model_sha256", model, "model.json", "calibrate")
+    testbed = testbed or ("physics" if system.testbed is not None else "model")
+    if testbed == "physics" and system.testbed is None:
+        raise InputError("--testbed", f"no physics testbed simulates {system.name!r}: use --testbed model")
+    if testbed == "model" and clocks is not None:
+        raise InputError("--clocks", "clock profiles are the physics testbed's; the model-based testbed has no bus timing")
+    not_run = {}
+    if testbed == "model":
+        model_testbed(system, calibration, model)  # bad input fails here, not in a worker
+        not_run = scenarios_not_run(system, calibration, scenarios)
+    scenarios = tuple(s for s in scenarios if s not in not_run)
     specs = plan(runs, seed, scenarios, RUN_DURATION if duration is None else duration, system)
     system = with_platform(system, list(platform))
-    records = run_all(specs, system_arg, calibration, model, jobs, tuple(platform), progress, how, clocks)
+    records = run_all(specs, system_arg, calibration, model, jobs, tuple(platform), progress, how, clocks, testbed)
     table = derive(records, system)
     return {"system": system.name, **table, "pattern_window_samples": PATTERN_WINDOW,
             "quality": quality(records, table, system), "paper_table_ii": compare_with_paper(table, system),
             "paper_claims": paper_claims(records, system),
+            "testbed": testbed, "scenarios_run": list(scenarios), "scenarios_not_run": not_run,
             "platform": asdict(system.platform), "platform_changes": list(platform),
             **({"clocks": clocks} if clocks is not None else {}),
             "source": {"calibration": display_path(calibration),
@@ -69,6 +85,10 @@ def to_markdown(result: dict) -> str:
         lines.append(f"| {_bits(row['pattern'])} | {row['attack']}{' (ambiguous)' if row['ambiguous'] else ''} | "
                      f"{load} | {runs} |")
     lines += ["", "## Notes", ""] + [f"- {n}" for n in result["notes"] or ["none"]]
+    if result.get("testbed"):
+        lines += ["", f"Runs on the {result['testbed']} testbed."]
+    if result.get("scenarios_not_run"):
+        lines += ["", "## Scenarios not run", ""] + [f"- {k}: {v}" for k, v in result["scenarios_not_run"].items()]
     if result.get("fallback_rows"):
         lines += ["", "## Patterns no run showed, one bit from rows that runs did", "",
                   "The IDS reports the union of the neighbouring rows' attacks (a residual just under its threshold, "

@@ -35,6 +35,7 @@ from ..sim.scenarios import LoadEpisode, default_magnitude, scenario_defaults
 from ..sim.testbed import with_clocks
 from ..system import SystemDescription, load_system, with_platform
 from .table import PATTERN_WINDOW
+from ..sim.model_testbed import model_testbed
 
 ATTACK_SCENARIOS = tuple(f"S{k}" for k in range(2, 14))
 SCENARIOS = ("nominal", "S1") + ATTACK_SCENARIOS
@@ -45,6 +46,7 @@ MAGNITUDE_SPREAD = 0.3  # attack magnitudes within +-30 % of the system's defaul
 BATCH_RUNS = 100  # runs simulated in lockstep (a campaign worker peaks at 280 MB with 60 s runs)
 MIN_BATCH = 8  # a lockstep period costs about what 4-6 runs' events do one by one: fewer go one by one
 SIMULATED_IN_LOCKSTEP = "in lockstep batches"
+MODEL_TESTBED = "on the model-based testbed"
 LOAD_SPREAD = 0.25  # load magnitudes within +-25 % of S1's (the DC motor: 0.3-0.5 N m)
 
 
@@ -91,7 +93,9 @@ def truth(system: SystemDescription, name: str) -> dict:
     if not scen.attacks:
         return {"target": None, "class": None, "load": bool(scen.loads)}
     attack = scen.attacks[0]
-    victim = next(e.role for e in system.ecus.values() if attack.signal in e.sends)
+    measured = attack.signal in system.roles.plant_outputs or attack.signal in system.roles.context
+    victim = next((e.role for e in system.ecus.values() if attack.signal in e.sends),
+                  "sensor" if measured else "actuator")  # a system without ECUs: the attacked signal's kind
     target, klass = attack.target_and_class(victim)
     return {"target": target, "class": klass, "load": bool(scen.loads)}
 
@@ -111,10 +115,11 @@ class Evaluator:
     """Runs specs through the calibrated detectors (one per process when spread over jobs)."""
 
     def __init__(self, system_path: str, calibration: str, model: str, platform: tuple[str, ...] = (),
-                 clocks: str | None = None):
+                 clocks: str | None = None, testbed: str = "physics"):
         self.system = with_platform(load_system(system_path), list(platform))
         if clocks is not None:
             self.system = with_clocks(self.system, clocks)
+        self.model_testbed = model_testbed(self.system, calibration, model) if testbed == "model" else None
         self.model_data = load_model(model, self.system)
         self.detectors = load_detectors(calibration, self.system, self.model_data)
         pfa = float(json.loads(Path(calibration).read_text())["pfa"])
@@ -131,7 +136,10 @@ class Evaluator:
         return scen
 
     def __call__(self, spec: RunSpec) -> dict:
-        log = sampled(simulate(self.system, self.scenario_of(spec), spec.duration, spec.seed))
+        if self.model_testbed is not None:
+            log = self.model_testbed.run(self.scenario_of(spec), spec.duration, spec.seed)
+        else:
+            log = sampled(simulate(self.system, self.scenario_of(spec), spec.duration, spec.seed))
         return self.records([spec], [log])[0]
 
     def batch(self, specs: list[RunSpec]) -> list[dict]:
@@ -139,6 +147,9 @@ class Evaluator:
         platform allows and one by one where not: the same records either way. How each run
         went is counted in self.how (SIMULATED_IN_LOCKSTEP, or "one by one: <why>")."""
         scenarios = [self.scenario_of(s) for s in specs]
+        if self.model_testbed is not None:
+            self.how[MODEL_TESTBED] += len(specs)
+            return [self(s) for s in specs]
         why = supports(self.system, scenarios[0]) or (
             f"fewer than {MIN_BATCH} runs per scenario" if len(specs) < MIN_BATCH else None)
         if why is None:
@@ -216,7 +227,7 @@ def _observe(flags: dict[str, np.ndarray], c: np.ndarray | None, attacked: np.nd
 
 def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str, jobs: int = 1,
             platform: tuple[str, ...] = (), progress=None, how: Counter | None = None,
-            clocks: str | None = None) -> list[dict]:
+            clocks: str | None = None, testbed: str = "physics") -> list[dict]:
     """Records in the order of specs (so the result does not depend on --jobs); `platform`:
     KEY=VALUE changes of the platform semantics the runs are simulated and sampled with, `clocks`
     the testbed's clock profile (sim.testbed.with_clocks; None: the description's own). With
@@ -227,7 +238,7 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
     how = Counter() if how is None else how
     chunks = batches(specs, jobs)
     if jobs <= 1:
-        ev = Evaluator(system_path, calibration, model, platform, clocks)
+        ev = Evaluator(system_path, calibration, model, platform, clocks, testbed)
         out = []
         for chunk in chunks:
             out.extend(ev.batch(chunk))
@@ -241,7 +252,7 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
     os.environ.update({k: "1" for k in BLAS_THREAD_VARIABLES})
     try:
         with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_init,
-                                 initargs=(system_path, calibration, model, platform, clocks)) as pool:
+                                 initargs=(system_path, calibration, model, platform, clocks, testbed)) as pool:
             out = []
             for records, chunk_how in pool.map(_run_batch, chunks):
                 out.extend(records)
@@ -285,9 +296,10 @@ def _split(runs: list[RunSpec], parts: int) -> list[list[RunSpec]]:
 _EVALUATOR: Evaluator | None = None
 
 
-def _init(system_path: str, calibration: str, model: str, platform: tuple[str, ...], clocks: str | None) -> None:
+def _init(system_path: str, calibration: str, model: str, platform: tuple[str, ...], clocks: str | None,
+          testbed: str) -> None:
     global _EVALUATOR
-    _EVALUATOR = Evaluator(system_path, calibration, model, platform, clocks)
+    _EVALUATOR = Evaluator(system_path, calibration, model, platform, clocks, testbed)
 
 
 def _run_batch(specs: list[RunSpec]) -> tuple[list[dict], Counter]:

@@ -259,6 +259,8 @@ def compare_with_paper(table: dict, system: SystemDescription) -> list[dict]:
     plant's outputs: the paper's r_speed, not the armature loop, which it does not have),
     controller, context signal, context loop."""
     kinds = {kind: f"r_{name}" for kind, name in system.loops_by_kind().items()}
+    if "plant" not in kinds or "controller" not in kinds:
+        return []  # the paper's table is of a plant and its controller: nothing to set beside it
     sig = table["signals"]
     index = [sig.index(kinds["plant"]), sig.index(kinds["controller"]),
              len(sig) - 1 if system.roles.context else None, sig.index(kinds["context"]) if "context" in kinds else None]

@@ -1,0 +1,270 @@
+"""A testbed for any system description, built from what every user has: the identified models
+(model.json), the noise calibrate measured (calibration.json), the exogenous signals of the
+user's own logs and the system's topology. No physics, no simulator written for the system.
+
+One sample at a time, in the order the ECUs compute:
+1. each measured signal (plant output, context) from the loop that generates it: the first
+   plant or context loop that outputs it and reads no other measured signal (the DC motor's
+   current from its context loop, pwm -> current, not from the armature loop); its state
+   noise and measurement noise the calibrated Q and R of that loop's filter;
+2. the command from the controller loop's model on [setpoint, measured output], clamped at the
+   calibrated command limits; without a controller the plant inputs replay the nominal log;
+3. every value on the bus quantized to its DBC resolution (encoder counts, integer commands:
+   the non-Gaussian part of the residuals), and the states stepped.
+
+The setpoint (and any input no loop generates) replays the first nominal log, tiled. A load
+episode adds to each measured signal the level by which the load log's values stand above its
+models during the log's loaded stretch (where the context indicator is above its nominal
+spread), scaled by the episode's magnitude against the system's default load, with its ramps.
+
+Attacks (toolchain.sim.scenarios) at the points the topology has: a sensor's output (seen by
+every receiver), the controller's input (seen by the controller only), the controller's output
+(the command sent), the actuator's input (applied to the plant only); a masquerade makes every
+receiver and the IDS see the attacker's value, as an internal attack at the sender would, since
+samples carry no frame timing (what the physics testbeds show of the masquerade beyond that,
+the platform's handling of duplicated frames, the models leave out).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..can_codec import SignalCodec
+from ..detect.calibrate import Detector, context_of, load_detectors, load_model
+from ..errors import InputError
+from ..logs import SampledLog
+from ..system import SystemDescription
+from .scenarios import Attack, Scenario, scenario_defaults
+
+# Context indicator values above this many robust standard deviations of the nominal logs' are
+# the load log's loaded stretch.
+LOADED_SIGMAS = 4.0
+
+
+@dataclass
+class _Generator:
+    """A measured signal's source: one loop's model, driven by its inputs, with its noise."""
+
+    signal: str
+    detector: Detector
+    noise_q: np.ndarray  # state noise covariance
+    noise_r: float  # measurement noise variance
+
+
+def attack_points(system: SystemDescription) -> dict[str, str | None]:
+    """Each attack point, and why it does not apply to this system (None: it applies)."""
+    has_controller = any(loop.kind == "controller" for loop in system.loops.values())
+    return {
+        "sensor_output": None,
+        "actuator_input": None,
+        "controller_input": None if has_controller else "no controller loop: nothing reads the sensor but the IDS",
+        "controller_output": None if has_controller else "no controller loop: no command is computed",
+        "masquerade": None if system.dbc_path is not None else "no CAN: nothing to inject frames into",
+    }
+
+
+class ModelTestbed:
+    """Closed-loop runs of a system from its models; `run` gives what `sampled(simulate(...))`
+    gives for a physics testbed: the IDS's samples, true_<plant output> and true_attack."""
+
+    def __init__(self, system: SystemDescription, calibration: str | Path, model: str | Path,
+                 nominal: list[SampledLog], load: list[SampledLog] = ()):
+        if not nominal:
+            raise InputError(system.path, "the model-based testbed replays a nominal log: give one")
+        self.system = system
+        self.model_data = load_model(model, system)
+        self.detectors = load_detectors(calibration, system, self.model_data)
+        roles = system.roles
+        self.measured = list(roles.plant_outputs) + [c for c in roles.context if c not in roles.plant_outputs]
+        self.generators = [self._generator(name) for name in self.measured]
+        self.controller = next((d for d in self.detectors.values() if system.loops[d.name].kind == "controller"), None)
+        self.commands = list(self.controller.model.outputs) if self.controller is not None else []
+        self.replayed = [n for n in system.signals if n not in self.measured and n not in self.commands]
+        table = nominal[0].samples
+        absent = [n for n in self.replayed if n not in table]
+        if absent:
+            raise InputError(nominal[0].source, f"the model-based testbed replays {absent[0]!r} from the nominal log, "
+                                                "which lacks it")
+        self.replay = {n: table[n].to_numpy(float) for n in self.replayed}
+        codec = SignalCodec(system) if system.dbc_path is not None else None
+        self.resolution = {}
+        if codec is not None:
+            for name in system.signals:
+                scale, _ = codec._scaling[name]
+                self.resolution[name] = abs(float(scale))
+        self.load_level = self._load_level(nominal, list(load))
+
+    def _generator(self, signal: str) -> _Generator:
+        candidates = [d for d in self.detectors.values()
+                      if self.system.loops[d.name].kind in ("plant", "context") and signal in d.model.outputs]
+        plain = [d for d in candidates if not set(d.model.inputs) & set(self.measured)]
+        chosen = (plain or candidates or [None])[0]
+        if chosen is None:
+            raise InputError(self.system.path, f"no plant or context loop outputs {signal!r}: the model-based testbed "
+                                               "cannot generate it")
+        n = chosen.model.n_states
+        Q, R = chosen.nominal_tuning or (chosen.filt.Q[:n, :n], chosen.filt.R)
+        i = list(chosen.model.outputs).index(signal)
+        return _Generator(signal, chosen, np.atleast_2d(Q)[:n, :n], float(np.atleast_2d(R)[i, i]))
+
+    def _load_level(self, nominal: list[SampledLog], load: list[SampledLog]) -> dict[str, float]:
+        """Per measured signal, how far the load log stands above its model in its loaded stretch."""
+        if not load or not self.system.roles.context:
+            return {}
+        spread = np.concatenate([c for log in nominal
+                                 if (c := context_of(self.system, self.model_data, log.samples)) is not None])
+        centre = float(np.median(spread))
+        sigma = 1.4826 * float(np.median(np.abs(spread - centre))) or 1e-12
+        levels: dict[str, list[float]] = {}
+        for log in load:
+            c = context_of(self.system, self.model_data, log.samples)
+            loaded = c is not None and (c - centre > LOADED_SIGMAS * sigma)
+            if c is None or not np.any(loaded):
+                continue
+            for g in self.generators:
+                m = g.detector.model
+                u = log.samples[list(m.inputs)].to_numpy(float)
+                predicted = m.simulate(u)[:, list(m.outputs).index(g.signal)]
+                mismatch = log.samples[g.signal].to_numpy(float) - predicted
+                levels.setdefault(g.signal, []).append(float(np.median(mismatch[loaded]) - np.median(mismatch[~loaded])))
+        return {k: float(np.mean(v)) for k, v in levels.items()}
+
+    def run(self, scenario: Scenario, duration: float, seed: int = 0) -> SampledLog:
+        system, rng = self.system, np.random.default_rng(seed)
+        n = int(round(duration / system.sample_time))
+        t = np.round(np.arange(n) * system.sample_time, 9)
+        for attack in scenario.attacks:
+            why = attack_points(system)[attack.point]
+            if why is not None:
+                raise InputError(None, f"scenario {scenario.name}: attack at {attack.point} does not apply: {why}")
+        load = self._load_profile(scenario, t)
+        states = {g.signal: np.zeros(g.detector.model.n_states) for g in self.generators}
+        xc = np.zeros(self.controller.model.n_states) if self.controller is not None else None
+        seen = {name: np.zeros(n) for name in system.signals}  # what the IDS samples
+        true_out = np.zeros(n)
+        attacked = np.zeros(n, np.int8)
+        applied_prev = {name: self._replayed(name, 0) for name in system.roles.plant_inputs}
+        read_by_controller = set(self.controller.model.inputs) if self.controller is not None else set()
+        for k in range(n):
+            active = [a for a in scenario.attacks if a.active(t[k])]
+            attacked[k] = bool(active)
+            values = {name: self._replayed(name, k) for name in self.replayed}
+            measured: dict[str, float] = {}
+
+            def measure(g: _Generator, commands: dict[str, float]) -> None:
+                m, x = g.detector.model, states[g.signal]
+                i = list(m.outputs).index(g.signal)
+                u = np.array([values.get(s, commands.get(s, measured.get(s, 0.0))) for s in m.inputs])
+                y = float((m.C @ x)[i] + (m.D @ u)[i] + m.output_offset[i])
+                measured[g.signal] = y + rng.normal(0.0, np.sqrt(g.noise_r)) + load.get(g.signal, np.zeros(n))[k]
+
+            # what the controller reads comes first; a direct term on the command (no delay in
+            # the model) takes the command applied the sample before: the loop is computed in order
+            for g in self.generators:
+                if g.signal in read_by_controller:
+                    measure(g, applied_prev)
+            bus = {s: self._on_bus(s, v, active) for s, v in measured.items()}
+            if self.controller is not None:
+                m = self.controller.model
+                at_controller = {s: self._attacked(s, "controller_input", v, active) for s, v in bus.items()}
+                read = [values.get(s, at_controller.get(s)) for s in m.inputs]
+                e = np.array([read[0] - read[1]]) if m.input_transform == "error" else np.array(read, float)
+                command = m.C @ xc + m.D @ e + m.output_offset
+                if self.controller.limits is not None:
+                    command = np.clip(command, *self.controller.limits)
+                xc = m.A @ xc + m.B @ e
+                for j, s in enumerate(m.outputs):
+                    sent = self._attacked(s, "controller_output", float(command[j]), active)
+                    values[s] = self._quantized(s, self._attacked(s, "masquerade", sent, active))
+            applied = {s: self._attacked(s, "actuator_input", values[s], active) for s in system.roles.plant_inputs}
+            for g in self.generators:  # the other sensors measure the plant as this command drives it
+                if g.signal not in read_by_controller:
+                    measure(g, applied)
+                    bus[g.signal] = self._on_bus(g.signal, measured[g.signal], active)
+            true_out[k] = measured[system.roles.plant_outputs[0]]
+            for g in self.generators:
+                m = g.detector.model
+                u = np.array([applied.get(s, values.get(s, measured.get(s, 0.0))) for s in m.inputs])
+                w = rng.multivariate_normal(np.zeros(m.n_states), g.noise_q) if m.n_states else np.zeros(0)
+                states[g.signal] = m.A @ states[g.signal] + m.B @ u + w
+            applied_prev = applied
+            for s in system.signals:
+                seen[s][k] = bus[s] if s in bus else values[s]
+        samples = pd.DataFrame({"t": t, **seen}, index=pd.RangeIndex(n, name="k"))
+        samples[f"true_{system.roles.plant_outputs[0]}"] = true_out
+        samples["true_attack"] = attacked
+        return SampledLog(Path(f"<model testbed {scenario.name}>"), system, samples, None, 0.0)
+
+    def _replayed(self, name: str, k: int) -> float:
+        series = self.replay.get(name)
+        return 0.0 if series is None else float(series[k % len(series)])
+
+    def _attacked(self, signal: str, point: str, value: float, active: list[Attack]) -> float:
+        for a in active:
+            if a.point == point and a.signal == signal:
+                value = a.apply(value)
+        return value
+
+    def _on_bus(self, signal: str, value: float, active: list[Attack]) -> float:
+        """A measured value as its sensor ECU sends it (attacked there, or by a masquerade)."""
+        value = self._attacked(signal, "masquerade", self._attacked(signal, "sensor_output", value, active), active)
+        return self._quantized(signal, value)
+
+    def _quantized(self, signal: str, value: float) -> float:
+        step = self.resolution.get(signal)
+        return float(np.round(value / step) * step) if step else value
+
+    def _load_profile(self, scenario: Scenario, t: np.ndarray) -> dict[str, np.ndarray]:
+        if not scenario.loads or not self.load_level:
+            return {}
+        default = scenario_defaults(self.system).load or 1.0
+        shape = scenario.load_torque(t) / default
+        return {s: level * shape for s, level in self.load_level.items()}
+
+
+def calibration_logs(calibration: str | Path) -> dict[str, list[tuple[Path, str | None]]]:
+    """The logs calibrate read (calibration.json's source), by role: what the testbed replays."""
+    import json
+
+    data = json.loads(Path(calibration).read_text())
+    out: dict[str, list[tuple[Path, str | None]]] = {"nominal": [], "load": []}
+    for role in out:
+        entries = data.get("source", {}).get(role, [])
+        for entry in entries if isinstance(entries, list) else [entries]:
+            out[role].append((Path(entry["path"]), entry.get("channel")))
+    return out
+
+
+def model_testbed(system: SystemDescription, calibration: str | Path, model: str | Path) -> ModelTestbed:
+    """The model-based testbed of a calibrated system, replaying the logs calibrate read."""
+    from ..logs import read_log
+
+    logs = calibration_logs(calibration)
+    for role, entries in logs.items():
+        for path, _ in entries:
+            if not path.is_file():
+                raise InputError(calibration, f"its {role} log {path} is not readable from here: the model-based "
+                                              "testbed replays it", f"source.{role}")
+    read = {role: [read_log(p, system, require=[], channel=c) for p, c in entries] for role, entries in logs.items()}
+    return ModelTestbed(system, calibration, model, read["nominal"], read["load"])
+
+
+def scenarios_not_run(system: SystemDescription, calibration: str | Path, scenarios) -> dict[str, str]:
+    """The scenarios the model-based testbed cannot run on this system, and why."""
+    from .scenarios import scenario as named
+
+    points = attack_points(system)
+    has_load = bool(calibration_logs(calibration)["load"]) and bool(system.roles.context)
+    out = {}
+    for name in scenarios:
+        scen = named(name, 30.0, system=system)
+        why = next((points[a.point] for a in scen.attacks if points[a.point]), None)
+        if why is None and scen.loads and not has_load:
+            why = "no load log with a context sensor to replay a load from"
+        if why is not None:
+            out[name] = why
+    return out
