@@ -53,6 +53,7 @@ bench: venv .venv-bench/bin/python
 	$(BIN)/python bench/monitor_soak.py
 	$(BIN)/python bench/clocks.py
 	$(BIN)/python bench/reader.py
+	$(BIN)/python bench/model_testbed.py
 
 # Regenerate the committed reference logs with the commands written in datasets/*/README.md.
 datasets: venv

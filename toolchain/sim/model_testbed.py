@@ -3,19 +3,24 @@
 user's own logs and the system's topology. No physics, no simulator written for the system.
 
 One sample at a time, in the order the ECUs compute:
-1. each measured signal (plant output, context) from the loop that generates it: the first
-   plant or context loop that outputs it and reads no other measured signal (the DC motor's
-   current from its context loop, pwm -> current, not from the armature loop); its state
-   noise and measurement noise the calibrated Q and R of that loop's filter;
+1. each measured signal (plant output, context) from the loop that generates it: a plant or
+   context loop that outputs it, the one that also reads measured signals generated before
+   it where there is one (the DC motor's current from the armature loop, pwm and speed ->
+   current, so that a load's dip of the speed raises the current as the physics does), else
+   one that reads commands only; its state noise and measurement noise the calibrated Q and R
+   of that loop's filter;
 2. the command from the controller loop's model on [setpoint, measured output], clamped at the
    calibrated command limits; without a controller the plant inputs replay the nominal log;
 3. every value on the bus quantized to its DBC resolution (encoder counts, integer commands:
    the non-Gaussian part of the residuals), and the states stepped.
 
 The setpoint (and any input no loop generates) replays the first nominal log, tiled. A load
-episode adds to each measured signal the level by which the load log's values stand above its
-models during the log's loaded stretch (where the context indicator is above its nominal
-spread), scaled by the episode's magnitude against the system's default load, with its ramps.
+episode acts as the load logs show it, over their loaded stretches (where the context indicator
+is above its nominal spread), scaled by the episode's magnitude against the system's default
+load, with its ramps: on a plant output through its model, as the least-squares constant on
+the model's first input that explains the output's mismatch (a torque, a side wind enter the
+plant, and the controller answers them); on a signal whose generator reads no such path, as
+the level it stands above its model.
 
 Attacks (toolchain.sim.scenarios) at the points the topology has: a sensor's output (seen by
 every receiver), the controller's input (seen by the controller only), the controller's output
@@ -96,13 +101,19 @@ class ModelTestbed:
             for name in system.signals:
                 scale, _ = codec._scaling[name]
                 self.resolution[name] = abs(float(scale))
-        self.load_level = self._load_level(nominal, list(load))
+        self.load_input, self.load_level = self._load_level(nominal, list(load))
 
     def _generator(self, signal: str) -> _Generator:
         candidates = [d for d in self.detectors.values()
                       if self.system.loops[d.name].kind in ("plant", "context") and signal in d.model.outputs]
+        # the richest relation first: a loop that also reads measured signals generated before this
+        # one (the DC motor's armature: pwm and speed -> current) carries a load's effect from
+        # one sensor to the other as the physics does (the speed's dip raises the current)
+        earlier = set(self.measured[:self.measured.index(signal)])
+        coupled = [d for d in candidates if set(d.model.inputs) & set(self.measured) and
+                   set(d.model.inputs) & set(self.measured) <= earlier]
         plain = [d for d in candidates if not set(d.model.inputs) & set(self.measured)]
-        chosen = (plain or candidates or [None])[0]
+        chosen = (coupled or plain or candidates or [None])[0]
         if chosen is None:
             raise InputError(self.system.path, f"no plant or context loop outputs {signal!r}: the model-based testbed "
                                                "cannot generate it")
@@ -111,14 +122,19 @@ class ModelTestbed:
         i = list(chosen.model.outputs).index(signal)
         return _Generator(signal, chosen, np.atleast_2d(Q)[:n, :n], float(np.atleast_2d(R)[i, i]))
 
-    def _load_level(self, nominal: list[SampledLog], load: list[SampledLog]) -> dict[str, float]:
-        """Per measured signal, how far the load log stands above its model in its loaded stretch."""
+    def _load_level(self, nominal: list[SampledLog], load: list[SampledLog]) -> tuple[dict[str, float], dict[str, float]]:
+        """How the load logs' loads act on each measured signal, over their loaded stretches
+        (the context indicator above its nominal spread): a plant output's as an input through
+        its model (a torque, a side wind: the least-squares constant on the model's first input
+        that the output's mismatch shows), a context signal's as the level it stands above its
+        model. ({signal: input}, {signal: level})."""
         if not load or not self.system.roles.context:
-            return {}
+            return {}, {}
         spread = np.concatenate([c for log in nominal
                                  if (c := context_of(self.system, self.model_data, log.samples)) is not None])
         centre = float(np.median(spread))
         sigma = 1.4826 * float(np.median(np.abs(spread - centre))) or 1e-12
+        inputs: dict[str, list[float]] = {}
         levels: dict[str, list[float]] = {}
         for log in load:
             c = context_of(self.system, self.model_data, log.samples)
@@ -127,11 +143,19 @@ class ModelTestbed:
                 continue
             for g in self.generators:
                 m = g.detector.model
+                i = list(m.outputs).index(g.signal)
                 u = log.samples[list(m.inputs)].to_numpy(float)
-                predicted = m.simulate(u)[:, list(m.outputs).index(g.signal)]
-                mismatch = log.samples[g.signal].to_numpy(float) - predicted
-                levels.setdefault(g.signal, []).append(float(np.median(mismatch[loaded]) - np.median(mismatch[~loaded])))
-        return {k: float(np.mean(v)) for k, v in levels.items()}
+                mismatch = log.samples[g.signal].to_numpy(float) - m.simulate(u)[:, i]
+                mismatch = mismatch - np.median(mismatch[~loaded])
+                if g.signal in self.system.roles.plant_outputs:
+                    step = np.zeros_like(u)
+                    step[loaded, 0] = 1.0
+                    response = m.simulate(step)[:, i] - m.simulate(np.zeros_like(u))[:, i]
+                    if response @ response > 0:
+                        inputs.setdefault(g.signal, []).append(float(response @ mismatch / (response @ response)))
+                        continue
+                levels.setdefault(g.signal, []).append(float(np.median(mismatch[loaded])))
+        return ({k: float(np.mean(v)) for k, v in inputs.items()}, {k: float(np.mean(v)) for k, v in levels.items()})
 
     def run(self, scenario: Scenario, duration: float, seed: int = 0) -> SampledLog:
         system, rng = self.system, np.random.default_rng(seed)
@@ -141,7 +165,8 @@ class ModelTestbed:
             why = attack_points(system)[attack.point]
             if why is not None:
                 raise InputError(None, f"scenario {scenario.name}: attack at {attack.point} does not apply: {why}")
-        load = self._load_profile(scenario, t)
+        load = self._load_profile(scenario, t, self.load_level)
+        load_input = self._load_profile(scenario, t, self.load_input)
         states = {g.signal: np.zeros(g.detector.model.n_states) for g in self.generators}
         xc = np.zeros(self.controller.model.n_states) if self.controller is not None else None
         seen = {name: np.zeros(n) for name in system.signals}  # what the IDS samples
@@ -155,10 +180,17 @@ class ModelTestbed:
             values = {name: self._replayed(name, k) for name in self.replayed}
             measured: dict[str, float] = {}
 
+            def inputs_of(g: _Generator, commands: dict[str, float]) -> np.ndarray:
+                u = np.array([commands[s] if s in commands else values.get(s, measured.get(s, 0.0))
+                              for s in g.detector.model.inputs])  # a command as the plant got it
+                if g.signal in load_input:
+                    u[0] += load_input[g.signal][k]  # the load, through the plant
+                return u
+
             def measure(g: _Generator, commands: dict[str, float]) -> None:
                 m, x = g.detector.model, states[g.signal]
                 i = list(m.outputs).index(g.signal)
-                u = np.array([values.get(s, commands.get(s, measured.get(s, 0.0))) for s in m.inputs])
+                u = inputs_of(g, commands)
                 y = float((m.C @ x)[i] + (m.D @ u)[i] + m.output_offset[i])
                 measured[g.signal] = y + rng.normal(0.0, np.sqrt(g.noise_r)) + load.get(g.signal, np.zeros(n))[k]
 
@@ -188,7 +220,7 @@ class ModelTestbed:
             true_out[k] = measured[system.roles.plant_outputs[0]]
             for g in self.generators:
                 m = g.detector.model
-                u = np.array([applied.get(s, values.get(s, measured.get(s, 0.0))) for s in m.inputs])
+                u = inputs_of(g, applied)
                 w = rng.multivariate_normal(np.zeros(m.n_states), g.noise_q) if m.n_states else np.zeros(0)
                 states[g.signal] = m.A @ states[g.signal] + m.B @ u + w
             applied_prev = applied
@@ -218,12 +250,12 @@ class ModelTestbed:
         step = self.resolution.get(signal)
         return float(np.round(value / step) * step) if step else value
 
-    def _load_profile(self, scenario: Scenario, t: np.ndarray) -> dict[str, np.ndarray]:
-        if not scenario.loads or not self.load_level:
+    def _load_profile(self, scenario: Scenario, t: np.ndarray, levels: dict[str, float]) -> dict[str, np.ndarray]:
+        if not scenario.loads or not levels:
             return {}
         default = scenario_defaults(self.system).load or 1.0
         shape = scenario.load_torque(t) / default
-        return {s: level * shape for s, level in self.load_level.items()}
+        return {s: level * shape for s, level in levels.items()}
 
 
 def calibration_logs(calibration: str | Path) -> dict[str, list[tuple[Path, str | None]]]:
