@@ -35,10 +35,11 @@ RUNS, SEED = 10, 0
 # difference of rows can have. Which apply to a difference is the reader's to check against the
 # figures; none of them is a tuning of the model testbed.
 EXPLANATIONS = {
-    "masquerade": "frame timing: the physics testbed's attacker adds frames to the genuine ones; the controller "
-                  "computes on each sensor frame and the actuator applies each command (the platform semantics), so "
-                  "a masquerade also moves the loops that read the victim's frames. Samples carry no frames: on the "
-                  "model testbed a masquerade is the internal attack at the sender",
+    "masquerade": "frame timing within a period: the model testbed adds the attacker's frames to the genuine one "
+                  "and applies the platform semantics (a controller computing on each frame, an actuator applying "
+                  "each accepted frame, one per actuator_min_interval), but with the frames evenly spaced from the "
+                  "genuine one; the physics testbed's attacker starts at its own phase and the actuator answers "
+                  "with its latency, so how much of a period the plant gets the forged command differs",
     "load": "the load's dynamics: the physics load enters through the plant's mechanics (a torque, a side wind) and "
             "the controller answers it; the model testbed adds the level the load log stands above the models, "
             "ramped, to the measured signals",

@@ -55,6 +55,20 @@ def test_each_attack_point_changes_what_its_receivers_see(testbed):
     assert attack_points(system)["masquerade"] is None
 
 
+def test_a_masquerade_is_more_frames_than_an_internal_attack(testbed):
+    """The controller computes on each of the attacker's speed frames (controller_trigger
+    each_frame), so a sensor masquerade moves the commands the IDS sees beyond what the same
+    bias at the sensor does; the speed the IDS samples is the forged one in both."""
+    system, tb = testbed
+    window = (10.0, 20.0)
+    s2, s4 = (tb.run(scenario(name, 30.0, attack_window=window, system=system), 30.0, 3).samples
+              for name in ("S2", "S4"))
+    during = (s2["t"] >= 10.5) & (s2["t"] < 20.0)
+    assert np.median(s4["speed"][during] / s4["true_speed"][during]) == pytest.approx(1.10, abs=0.01)
+    assert (s2["pwm"][~during & (s2["t"] < 10.0)] == s4["pwm"][~during & (s4["t"] < 10.0)]).all()
+    assert np.abs(s4["pwm"][during] - s2["pwm"][during]).mean() > 5  # counts: ten controller steps a period
+
+
 def test_localize_on_the_model_testbed_says_which_testbed_and_what_it_ran(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(REPO)
     out = tmp_path / "loc.json"

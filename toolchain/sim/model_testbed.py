@@ -24,10 +24,14 @@ the level it stands above its model.
 
 Attacks (toolchain.sim.scenarios) at the points the topology has: a sensor's output (seen by
 every receiver), the controller's input (seen by the controller only), the controller's output
-(the command sent), the actuator's input (applied to the plant only); a masquerade makes every
-receiver and the IDS see the attacker's value, as an internal attack at the sender would, since
-samples carry no frame timing (what the physics testbeds show of the masquerade beyond that,
-the platform's handling of duplicated frames, the models leave out).
+(the command sent), the actuator's input (applied to the plant only). A masquerade adds the
+attacker's frames (its injection rate per period) to the genuine one, and the platform
+semantics decide what each receiver makes of them: a controller that computes on each frame
+computes once on its sensor's and once on each forged one; an actuator that applies each frame
+gives the plant their time-weighted mean over the period (of those it accepts, one per
+`actuator_min_interval` at most), one that applies the latest the last; the IDS
+samples the last frame or the first (`ids_sample`). Within a period the frames' order (the
+genuine first) and spacing (even) are the model's: samples carry no frame timing.
 """
 
 from __future__ import annotations
@@ -174,6 +178,9 @@ class ModelTestbed:
         attacked = np.zeros(n, np.int8)
         applied_prev = {name: self._replayed(name, 0) for name in system.roles.plant_inputs}
         read_by_controller = set(self.controller.model.inputs) if self.controller is not None else set()
+        platform = system.platform
+        last_accepted: dict[str, float] = {}
+        self._held = 0.0
         for k in range(n):
             active = [a for a in scenario.attacks if a.active(t[k])]
             attacked[k] = bool(active)
@@ -199,20 +206,36 @@ class ModelTestbed:
             for g in self.generators:
                 if g.signal in read_by_controller:
                     measure(g, applied_prev)
-            bus = {s: self._on_bus(s, v, active) for s, v in measured.items()}
+            genuine = {s: self._quantized(s, self._attacked(s, "sensor_output", v, active)) for s, v in measured.items()}
+            forged = {s: self._on_bus(s, v, active) for s, v in measured.items()}
+            injected = self._injected(active, forged, genuine)
+            bus = forged if not injected or platform.ids_sample == "last" else genuine
+            plant_gets: dict[str, float] = {}
             if self.controller is not None:
                 m = self.controller.model
-                at_controller = {s: self._attacked(s, "controller_input", v, active) for s, v in bus.items()}
-                read = [values.get(s, at_controller.get(s)) for s in m.inputs]
-                e = np.array([read[0] - read[1]]) if m.input_transform == "error" else np.array(read, float)
-                command = m.C @ xc + m.D @ e + m.output_offset
-                if self.controller.limits is not None:
-                    command = np.clip(command, *self.controller.limits)
-                xc = m.A @ xc + m.B @ e
-                for j, s in enumerate(m.outputs):
-                    sent = self._attacked(s, "controller_output", float(command[j]), active)
-                    values[s] = self._quantized(s, self._attacked(s, "masquerade", sent, active))
-            applied = {s: self._attacked(s, "actuator_input", values[s], active) for s in system.roles.plant_inputs}
+                # the frames the controller computes on this period: its sensor's, then an
+                # attacker's as often as it injects them where the controller runs on each frame
+                runs = [genuine] + [forged] * (injected if platform.controller_trigger == "each_frame" else 0)
+                if injected and platform.controller_trigger != "each_frame":
+                    runs = [forged]  # it runs on its own timer, on the latest value
+                sent: dict[str, list[float]] = {s: [] for s in m.outputs}
+                for frame in runs:
+                    at_controller = {s: self._attacked(s, "controller_input", v, active) for s, v in frame.items()}
+                    read = [values.get(s, at_controller.get(s)) for s in m.inputs]
+                    e = np.array([read[0] - read[1]]) if m.input_transform == "error" else np.array(read, float)
+                    command = m.C @ xc + m.D @ e + m.output_offset
+                    if self.controller.limits is not None:
+                        command = np.clip(command, *self.controller.limits)
+                    xc = m.A @ xc + m.B @ e
+                    for j, s in enumerate(m.outputs):
+                        sent[s].append(self._quantized(s, self._attacked(s, "controller_output", float(command[j]), active)))
+                for s, commands in sent.items():
+                    forged_command = self._quantized(s, self._attacked(s, "masquerade", commands[-1], active))
+                    frames = commands + ([forged_command] * self._rate(s, active) if forged_command != commands[-1] else [])
+                    values[s] = frames[-1] if platform.ids_sample == "last" else frames[0]
+                    plant_gets[s], last_accepted[s] = self._actuated(frames, float(t[k]), last_accepted.get(s, -np.inf))
+            applied = {s: self._attacked(s, "actuator_input", plant_gets.get(s, values[s]), active)
+                       for s in system.roles.plant_inputs}
             for g in self.generators:  # the other sensors measure the plant as this command drives it
                 if g.signal not in read_by_controller:
                     measure(g, applied)
@@ -230,6 +253,42 @@ class ModelTestbed:
         samples[f"true_{system.roles.plant_outputs[0]}"] = true_out
         samples["true_attack"] = attacked
         return SampledLog(Path(f"<model testbed {scenario.name}>"), system, samples, None, 0.0)
+
+    def _actuated(self, frames: list[float], start: float, last: float) -> tuple[float, float]:
+        """What the plant gets over the period from `start` of these command frames, evenly
+        spaced from its start: the actuator accepts a frame `actuator_min_interval` after the last
+        it accepted (at `last`, perhaps the period before) at the soonest, and applies each it
+        accepts as it comes (the period's time-weighted mean, the value held before the first)
+        or the latest on its own timer. (The value, the time of the last frame accepted.)"""
+        platform, period = self.system.platform, self.system.sample_time
+        spacing = period / len(frames)
+        accepted = []
+        for j, value in enumerate(frames):
+            at = start + j * spacing
+            if at - last >= platform.actuator_min_interval - 1e-9:
+                accepted.append((at, value))
+                last = at
+        if not accepted:
+            return self._held, last
+        if platform.actuator_apply != "each_frame":
+            self._held = accepted[-1][1]
+            return self._held, last
+        ends = [t for t, _ in accepted[1:]] + [start + period]
+        value = ((accepted[0][0] - start) * self._held
+                 + sum((end - t) * v for (t, v), end in zip(accepted, ends))) / period
+        self._held = accepted[-1][1]
+        return float(value), last
+
+    def _rate(self, signal: str, active: list[Attack]) -> int:
+        """Frames an attacker injects per period on this signal's id (0: none)."""
+        for a in active:
+            if a.point == "masquerade" and a.signal == signal:
+                return max(1, int(round(a.rate if a.rate is not None else self.system.platform.injection_rate)))
+        return 0
+
+    def _injected(self, active: list[Attack], forged: dict, genuine: dict) -> int:
+        """Frames injected this period on a measured signal's id."""
+        return max([self._rate(s, active) for s in forged if forged[s] != genuine[s]] + [0])
 
     def _replayed(self, name: str, k: int) -> float:
         series = self.replay.get(name)
