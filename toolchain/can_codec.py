@@ -179,6 +179,10 @@ class SignalCodec:
             out[name] = self.value_of(name, raw)
         return out
 
+    def resolution(self, name: str) -> float:
+        """The smallest step of a signal's value on the bus (its DBC scale)."""
+        return abs(float(self._scaling[name][0]))
+
     def raw(self, name: str, value: float) -> int:
         """The raw DBC field a decoded value came from."""
         scale, offset = self._scaling[name]

@@ -56,12 +56,13 @@ LOADED_SIGMAS = 4.0
 
 @dataclass
 class _Generator:
-    """A measured signal's source: one loop's model, driven by its inputs, with its noise."""
+    """The source of measured signals: one loop's model, driven by its inputs, with its noise
+    (one state for all the signals it generates: a MIMO model's outputs stay correlated)."""
 
-    signal: str
+    signals: list[str]
     detector: Detector
     noise_q: np.ndarray  # state noise covariance
-    noise_r: float  # measurement noise variance
+    noise_r: np.ndarray  # measurement noise variance of each of its outputs
 
 
 def attack_points(system: SystemDescription) -> dict[str, str | None]:
@@ -89,7 +90,7 @@ class ModelTestbed:
         self.detectors = load_detectors(calibration, system, self.model_data)
         roles = system.roles
         self.measured = list(roles.plant_outputs) + [c for c in roles.context if c not in roles.plant_outputs]
-        self.generators = [self._generator(name) for name in self.measured]
+        self.generators = self._generators()
         self.controller = next((d for d in self.detectors.values() if system.loops[d.name].kind == "controller"), None)
         self.commands = list(self.controller.model.outputs) if self.controller is not None else []
         self.replayed = [n for n in system.signals if n not in self.measured and n not in self.commands]
@@ -100,14 +101,24 @@ class ModelTestbed:
                                                 "which lacks it")
         self.replay = {n: table[n].to_numpy(float) for n in self.replayed}
         codec = SignalCodec(system) if system.dbc_path is not None else None
-        self.resolution = {}
-        if codec is not None:
-            for name in system.signals:
-                scale, _ = codec._scaling[name]
-                self.resolution[name] = abs(float(scale))
+        self.resolution = {name: codec.resolution(name) for name in system.signals} if codec is not None else {}
         self.load_input, self.load_level = self._load_level(nominal, list(load))
 
-    def _generator(self, signal: str) -> _Generator:
+    def _generators(self) -> list[_Generator]:
+        chosen: dict[str, Detector] = {}
+        signals: dict[str, list[str]] = {}
+        for signal in self.measured:
+            det = self._generator_of(signal)
+            chosen.setdefault(det.name, det)
+            signals.setdefault(det.name, []).append(signal)
+        out = []
+        for name, det in chosen.items():
+            n = det.model.n_states
+            Q, R = det.nominal_tuning or (det.filt.Q[:n, :n], det.filt.R)
+            out.append(_Generator(signals[name], det, np.atleast_2d(Q)[:n, :n], np.diag(np.atleast_2d(R)).copy()))
+        return out
+
+    def _generator_of(self, signal: str) -> Detector:
         candidates = [d for d in self.detectors.values()
                       if self.system.loops[d.name].kind in ("plant", "context") and signal in d.model.outputs]
         # the richest relation first: a loop that also reads measured signals generated before this
@@ -121,17 +132,14 @@ class ModelTestbed:
         if chosen is None:
             raise InputError(self.system.path, f"no plant or context loop outputs {signal!r}: the model-based testbed "
                                                "cannot generate it")
-        n = chosen.model.n_states
-        Q, R = chosen.nominal_tuning or (chosen.filt.Q[:n, :n], chosen.filt.R)
-        i = list(chosen.model.outputs).index(signal)
-        return _Generator(signal, chosen, np.atleast_2d(Q)[:n, :n], float(np.atleast_2d(R)[i, i]))
+        return chosen
 
     def _load_level(self, nominal: list[SampledLog], load: list[SampledLog]) -> tuple[dict[str, float], dict[str, float]]:
         """How the load logs' loads act on each measured signal, over their loaded stretches
         (the context indicator above its nominal spread): a plant output's as an input through
         its model (a torque, a side wind: the least-squares constant on the model's first input
         that the output's mismatch shows), a context signal's as the level it stands above its
-        model. ({signal: input}, {signal: level})."""
+        model. ({generating loop: input}, {signal: level})."""
         if not load or not self.system.roles.context:
             return {}, {}
         spread = np.concatenate([c for log in nominal
@@ -147,18 +155,24 @@ class ModelTestbed:
                 continue
             for g in self.generators:
                 m = g.detector.model
-                i = list(m.outputs).index(g.signal)
                 u = log.samples[list(m.inputs)].to_numpy(float)
-                mismatch = log.samples[g.signal].to_numpy(float) - m.simulate(u)[:, i]
-                mismatch = mismatch - np.median(mismatch[~loaded])
-                if g.signal in self.system.roles.plant_outputs:
+                free = m.simulate(u)
+                plant = [s for s in g.signals if s in self.system.roles.plant_outputs]
+                if plant:  # through the plant: one input constant for all its outputs, fitted on the first
+                    i = list(m.outputs).index(plant[0])
+                    mismatch = log.samples[plant[0]].to_numpy(float) - free[:, i]
+                    mismatch = mismatch - np.median(mismatch[~loaded])
                     step = np.zeros_like(u)
                     step[loaded, 0] = 1.0
                     response = m.simulate(step)[:, i] - m.simulate(np.zeros_like(u))[:, i]
                     if response @ response > 0:
-                        inputs.setdefault(g.signal, []).append(float(response @ mismatch / (response @ response)))
+                        inputs.setdefault(g.detector.name, []).append(float(response @ mismatch / (response @ response)))
                         continue
-                levels.setdefault(g.signal, []).append(float(np.median(mismatch[loaded])))
+                for s in g.signals:
+                    i = list(m.outputs).index(s)
+                    mismatch = log.samples[s].to_numpy(float) - free[:, i]
+                    mismatch = mismatch - np.median(mismatch[~loaded])
+                    levels.setdefault(s, []).append(float(np.median(mismatch[loaded])))
         return ({k: float(np.mean(v)) for k, v in inputs.items()}, {k: float(np.mean(v)) for k, v in levels.items()})
 
     def run(self, scenario: Scenario, duration: float, seed: int = 0) -> SampledLog:
@@ -171,7 +185,7 @@ class ModelTestbed:
                 raise InputError(None, f"scenario {scenario.name}: attack at {attack.point} does not apply: {why}")
         load = self._load_profile(scenario, t, self.load_level)
         load_input = self._load_profile(scenario, t, self.load_input)
-        states = {g.signal: np.zeros(g.detector.model.n_states) for g in self.generators}
+        states = {g.detector.name: np.zeros(g.detector.model.n_states) for g in self.generators}
         xc = np.zeros(self.controller.model.n_states) if self.controller is not None else None
         seen = {name: np.zeros(n) for name in system.signals}  # what the IDS samples
         true_out = np.zeros(n)
@@ -190,21 +204,22 @@ class ModelTestbed:
             def inputs_of(g: _Generator, commands: dict[str, float]) -> np.ndarray:
                 u = np.array([commands[s] if s in commands else values.get(s, measured.get(s, 0.0))
                               for s in g.detector.model.inputs])  # a command as the plant got it
-                if g.signal in load_input:
-                    u[0] += load_input[g.signal][k]  # the load, through the plant
+                if g.detector.name in load_input:
+                    u[0] += load_input[g.detector.name][k]  # the load, through the plant
                 return u
 
             def measure(g: _Generator, commands: dict[str, float]) -> None:
-                m, x = g.detector.model, states[g.signal]
-                i = list(m.outputs).index(g.signal)
-                u = inputs_of(g, commands)
-                y = float((m.C @ x)[i] + (m.D @ u)[i] + m.output_offset[i])
-                measured[g.signal] = y + rng.normal(0.0, np.sqrt(g.noise_r)) + load.get(g.signal, np.zeros(n))[k]
+                m, x = g.detector.model, states[g.detector.name]
+                y = m.C @ x + m.D @ inputs_of(g, commands) + m.output_offset
+                for j, s in enumerate(m.outputs):
+                    if s in g.signals:
+                        noise = rng.normal(0.0, np.sqrt(g.noise_r[j]))
+                        measured[s] = float(y[j]) + noise + load.get(s, np.zeros(n))[k]
 
             # what the controller reads comes first; a direct term on the command (no delay in
             # the model) takes the command applied the sample before: the loop is computed in order
             for g in self.generators:
-                if g.signal in read_by_controller:
+                if set(g.signals) & read_by_controller:
                     measure(g, applied_prev)
             genuine = {s: self._quantized(s, self._attacked(s, "sensor_output", v, active)) for s, v in measured.items()}
             forged = {s: self._on_bus(s, v, active) for s, v in measured.items()}
@@ -237,15 +252,16 @@ class ModelTestbed:
             applied = {s: self._attacked(s, "actuator_input", plant_gets.get(s, values[s]), active)
                        for s in system.roles.plant_inputs}
             for g in self.generators:  # the other sensors measure the plant as this command drives it
-                if g.signal not in read_by_controller:
+                if not set(g.signals) & read_by_controller:
                     measure(g, applied)
-                    bus[g.signal] = self._on_bus(g.signal, measured[g.signal], active)
+                    for s in g.signals:
+                        bus[s] = self._on_bus(s, measured[s], active)
             true_out[k] = measured[system.roles.plant_outputs[0]]
             for g in self.generators:
                 m = g.detector.model
                 u = inputs_of(g, applied)
                 w = rng.multivariate_normal(np.zeros(m.n_states), g.noise_q) if m.n_states else np.zeros(0)
-                states[g.signal] = m.A @ states[g.signal] + m.B @ u + w
+                states[g.detector.name] = m.A @ states[g.detector.name] + m.B @ u + w
             applied_prev = applied
             for s in system.signals:
                 seen[s][k] = bus[s] if s in bus else values[s]
