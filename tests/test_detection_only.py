@@ -149,3 +149,58 @@ def test_an_ids_without_localization_detects_as_the_localized_one(numeric, tmp_p
                                 _trace("S3").samples["t"]) if (e := ids.feed(list(v), t)) is not None]
     assert events and all(e.attack == "not localized" and e.residuals for e in events)
     assert "not localized (no localization table)" in ids.summary_line()
+
+
+CONSISTENCY = """
+name = "wheels"
+description = "a vehicle's speed sensor against its two front wheel speeds: sensor consistency, no controller"
+sample_time = 0.02
+[signals.wheel_fl]
+column = "wheel_fl"
+[signals.wheel_fr]
+column = "wheel_fr"
+[signals.speed]
+column = "speed"
+[roles]
+plant_inputs = ["wheel_fl", "wheel_fr"]
+plant_outputs = ["speed"]
+[loops.left]
+kind = "plant"
+inputs = ["wheel_fl"]
+outputs = ["speed"]
+[loops.right]
+kind = "plant"
+inputs = ["wheel_fr"]
+outputs = ["speed"]
+[ecus]
+"""
+
+
+def _wheels_log(path, seed: int, n: int = 4000) -> None:
+    """Wheel speeds of a car changing speed every second; the speed sensor lags them a little."""
+    rng = np.random.default_rng(seed)
+    v = np.repeat(rng.uniform(10.0, 30.0, n // 50 + 1), 50)[:n]
+    fl, fr = v + rng.normal(0, 0.05, n), v + rng.normal(0, 0.05, n)
+    speed = np.zeros(n)
+    for k in range(1, n):
+        speed[k] = 0.8 * speed[k - 1] + 0.2 * v[k - 1]
+    speed += rng.normal(0, 0.03, n)
+    rows = ["t,wheel_fl,wheel_fr,speed"] + [f"{k * 0.02:.2f},{fl[k]:.4f},{fr[k]:.4f},{speed[k]:.4f}" for k in range(n)]
+    path.write_text("\n".join(rows) + "\n")
+
+
+def test_several_plant_loops_and_no_controller_go_through_the_pipeline(tmp_path, capsys):
+    """Sensor consistency (the speed against each wheel speed): two plant loops, no controller,
+    no CAN, no context; localized on the model-based testbed with what its topology allows."""
+    (tmp_path / "wheels.toml").write_text(CONSISTENCY)
+    for name, seed in (("identify.csv", 1), ("nominal.csv", 2)):
+        _wheels_log(tmp_path / name, seed)
+    assert main(["pipeline", "--system", str(tmp_path / "wheels.toml"), "--identify-logs", str(tmp_path / "identify.csv"),
+                 "--nominal", str(tmp_path / "nominal.csv"), "--pfa", "1e-4", "--out", str(tmp_path / "out"),
+                 "--no-report"]) == 0
+    loc = json.loads((tmp_path / "out" / "localization.json").read_text())
+    assert loc["testbed"] == "model" and loc["signals"] == ["r_left", "r_right"]
+    assert loc["scenarios_run"] == ["nominal", "S2", "S6"]
+    s2 = loc["quality"]["scenarios"]["S2"]
+    assert s2["detection_rate"] == 1.0  # a biased speed sensor breaks both relations
+    assert [r["pattern"] for r in loc["rows"] if "S2" in r["scenarios"]] == [[1, 1]]
