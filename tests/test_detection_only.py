@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from toolchain.codegen import harness as ids_c
+from tests.synthetic import first_order
 from tests.test_codegen import GEN, NUMERICS, _assert_same, _trace
 from toolchain.cli import main
 from toolchain.codegen import ReferenceIds, build_config, render
@@ -50,12 +51,7 @@ outputs = ["speed"]
 def _bench_log(path, seed: int, n: int = 3000, bias_from: int | None = None) -> None:
     """A first-order motor driven by a random voltage, with encoder-like noise; from `bias_from`
     on, the speed sensor reads 3 rad/s high (a sensor attack)."""
-    rng = np.random.default_rng(seed)
-    u = np.repeat(rng.uniform(-10, 10, n // 25 + 1), 25)[:n]
-    y = np.zeros(n)
-    for k in range(1, n):
-        y[k] = 0.9 * y[k - 1] + 0.5 * u[k - 1]
-    y += rng.normal(0, 0.05, n)
+    u, y = first_order(n, 0.9, 0.5, (-10, 10), 25, 0.05, seed)
     if bias_from is not None:
         y[bias_from:] += 3.0
     rows = ["t,voltage,speed"] + [f"{k * 0.01:.2f},{u[k]:.4f},{y[k]:.4f}" for k in range(n)]
@@ -178,13 +174,9 @@ outputs = ["speed"]
 
 def _wheels_log(path, seed: int, n: int = 4000) -> None:
     """Wheel speeds of a car changing speed every second; the speed sensor lags them a little."""
-    rng = np.random.default_rng(seed)
-    v = np.repeat(rng.uniform(10.0, 30.0, n // 50 + 1), 50)[:n]
+    v, speed = first_order(n, 0.8, 0.2, (10.0, 30.0), 50, 0.03, seed)
+    rng = np.random.default_rng(seed + 100)
     fl, fr = v + rng.normal(0, 0.05, n), v + rng.normal(0, 0.05, n)
-    speed = np.zeros(n)
-    for k in range(1, n):
-        speed[k] = 0.8 * speed[k - 1] + 0.2 * v[k - 1]
-    speed += rng.normal(0, 0.03, n)
     rows = ["t,wheel_fl,wheel_fr,speed"] + [f"{k * 0.02:.2f},{fl[k]:.4f},{fr[k]:.4f},{speed[k]:.4f}" for k in range(n)]
     path.write_text("\n".join(rows) + "\n")
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from tests.conftest import real_data
+from tests.synthetic import first_order
 from toolchain.cli import main
 from toolchain.errors import NumericalError
 from toolchain.ident.quirks import find_quirks, screened
@@ -21,12 +22,7 @@ STM32 = load_system("stm32_motor")
 
 def _motor_csv(path, n=2000, spikes=(), outside=(), seed=1):
     """A first-order motor as the STM32's (a = 0.84, b = 0.181 rad/s per V), in its export format."""
-    rng = np.random.default_rng(seed)
-    u = np.repeat(rng.uniform(-12, 12, n // 10 + 1), 10)[:n]
-    y = np.zeros(n)
-    for k in range(1, n):
-        y[k] = 0.84 * y[k - 1] + 0.181 * u[k - 1]
-    y += rng.normal(0, 0.05, n)
+    u, y = first_order(n, 0.84, 0.181, (-12, 12), 10, 0.05, seed)
     for k in spikes:
         y[k] += 40.0
     for k in outside:
