@@ -36,10 +36,11 @@ RUNS, SEED = 10, 0
 # figures; none of them is a tuning of the model testbed.
 EXPLANATIONS = {
     "masquerade": "frame timing within a period: the model testbed adds the attacker's frames to the genuine one "
-                  "and applies the platform semantics (a controller computing on each frame, an actuator applying "
-                  "each accepted frame, one per actuator_min_interval), but with the frames evenly spaced from the "
-                  "genuine one; the physics testbed's attacker starts at its own phase and the actuator answers "
-                  "with its latency, so how much of a period the plant gets the forged command differs",
+                  "(from the period's start, evenly spaced, the genuine right after the first) and applies the "
+                  "platform semantics (a controller computing on each frame, an actuator accepting one frame per "
+                  "actuator_min_interval), but gives the plant and every sensor the period's time-weighted mean of "
+                  "the commands; a fast sensor of the physics testbed (lane keeping's steering torque) samples the "
+                  "command held at its own instant",
     "load": "the load's dynamics: the physics load enters through the plant's mechanics (a torque, a side wind) and "
             "the controller answers it; the model testbed adds the level the load log stands above the models, "
             "ramped, to the measured signals",

@@ -30,8 +30,9 @@ semantics decide what each receiver makes of them: a controller that computes on
 computes once on its sensor's and once on each forged one; an actuator that applies each frame
 gives the plant their time-weighted mean over the period (of those it accepts, one per
 `actuator_min_interval` at most), one that applies the latest the last; the IDS
-samples the last frame or the first (`ids_sample`). Within a period the frames' order (the
-genuine first) and spacing (even) are the model's: samples carry no frame timing.
+samples the last frame or the first (`ids_sample`). Within a period the attacker's frames start
+with the period, evenly spaced, and the genuine one comes right after its first: the frames'
+timing is the model's, since samples carry none.
 """
 
 from __future__ import annotations
@@ -52,6 +53,9 @@ from .scenarios import Attack, Scenario, scenario_defaults
 # Context indicator values above this many robust standard deviations of the nominal logs' are
 # the load log's loaded stretch.
 LOADED_SIGMAS = 4.0
+# Into its period, the time of a genuine frame beside an attacker's that starts with the period:
+# right after the attacker's first.
+FRAME_EPSILON = 1e-6
 
 
 @dataclass
@@ -228,13 +232,19 @@ class ModelTestbed:
             plant_gets: dict[str, float] = {}
             if self.controller is not None:
                 m = self.controller.model
-                # the frames the controller computes on this period: its sensor's, then an
-                # attacker's as often as it injects them where the controller runs on each frame
-                runs = [genuine] + [forged] * (injected if platform.controller_trigger == "each_frame" else 0)
-                if injected and platform.controller_trigger != "each_frame":
-                    runs = [forged]  # it runs on its own timer, on the latest value
-                sent: dict[str, list[float]] = {s: [] for s in m.outputs}
-                for frame in runs:
+                period = system.sample_time
+                # this period's sensor frames as (time into the period, values): the genuine one, and
+                # where an attacker injects, its frames from the period's start every period / rate
+                # (the genuine right after its first); a controller that runs on each frame computes
+                # on each, one on its own timer once on the latest
+                timeline = [(FRAME_EPSILON, genuine)]
+                if injected:
+                    timeline += [(j * period / injected, forged) for j in range(injected)]
+                    timeline.sort(key=lambda f: f[0])
+                    if platform.controller_trigger != "each_frame":
+                        timeline = [(FRAME_EPSILON, forged)]
+                sent: dict[str, list[tuple[float, float]]] = {s: [] for s in m.outputs}
+                for at, frame in timeline:
                     at_controller = {s: self._attacked(s, "controller_input", v, active) for s, v in frame.items()}
                     read = [values.get(s, at_controller.get(s)) for s in m.inputs]
                     e = np.array([read[0] - read[1]]) if m.input_transform == "error" else np.array(read, float)
@@ -243,11 +253,15 @@ class ModelTestbed:
                         command = np.clip(command, *self.controller.limits)
                     xc = m.A @ xc + m.B @ e
                     for j, s in enumerate(m.outputs):
-                        sent[s].append(self._quantized(s, self._attacked(s, "controller_output", float(command[j]), active)))
-                for s, commands in sent.items():
-                    forged_command = self._quantized(s, self._attacked(s, "masquerade", commands[-1], active))
-                    frames = commands + ([forged_command] * self._rate(s, active) if forged_command != commands[-1] else [])
-                    values[s] = frames[-1] if platform.ids_sample == "last" else frames[0]
+                        value = self._quantized(s, self._attacked(s, "controller_output", float(command[j]), active))
+                        sent[s].append((at, value))
+                for s, frames in sent.items():
+                    rate = self._rate(s, active)
+                    if rate:  # an attacker's commands, on the same schedule
+                        forged_command = self._quantized(s, self._attacked(s, "masquerade", frames[-1][1], active))
+                        frames = sorted(frames + [(j * period / rate, forged_command) for j in range(rate)],
+                                        key=lambda f: f[0])
+                    values[s] = frames[-1][1] if platform.ids_sample == "last" else frames[0][1]
                     plant_gets[s], last_accepted[s] = self._actuated(frames, float(t[k]), last_accepted.get(s, -np.inf))
             applied = {s: self._attacked(s, "actuator_input", plant_gets.get(s, values[s]), active)
                        for s in system.roles.plant_inputs}
@@ -270,17 +284,16 @@ class ModelTestbed:
         samples["true_attack"] = attacked
         return SampledLog(Path(f"<model testbed {scenario.name}>"), system, samples, None, 0.0)
 
-    def _actuated(self, frames: list[float], start: float, last: float) -> tuple[float, float]:
-        """What the plant gets over the period from `start` of these command frames, evenly
-        spaced from its start: the actuator accepts a frame `actuator_min_interval` after the last
-        it accepted (at `last`, perhaps the period before) at the soonest, and applies each it
-        accepts as it comes (the period's time-weighted mean, the value held before the first)
-        or the latest on its own timer. (The value, the time of the last frame accepted.)"""
+    def _actuated(self, frames: list[tuple[float, float]], start: float, last: float) -> tuple[float, float]:
+        """What the plant gets over the period from `start` of these (time into it, command)
+        frames: the actuator accepts a frame `actuator_min_interval` after the last it accepted
+        (at `last`, perhaps the period before) at the soonest, and applies each it accepts as it
+        comes (the period's time-weighted mean, the value held before the first) or the latest on
+        its own timer. (The value, the time of the last frame accepted.)"""
         platform, period = self.system.platform, self.system.sample_time
-        spacing = period / len(frames)
         accepted = []
-        for j, value in enumerate(frames):
-            at = start + j * spacing
+        for into, value in frames:
+            at = start + into
             if at - last >= platform.actuator_min_interval - 1e-9:
                 accepted.append((at, value))
                 last = at
