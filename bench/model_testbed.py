@@ -38,9 +38,9 @@ EXPLANATIONS = {
     "masquerade": "frame timing within a period: the model testbed adds the attacker's frames to the genuine one "
                   "(from the period's start, evenly spaced, the genuine right after the first) and applies the "
                   "platform semantics (a controller computing on each frame, an actuator accepting one frame per "
-                  "actuator_min_interval), but gives the plant and every sensor the period's time-weighted mean of "
-                  "the commands; a fast sensor of the physics testbed (lane keeping's steering torque) samples the "
-                  "command held at its own instant",
+                  "actuator_min_interval), but it has no ECU phases, latencies or arbitration, and gives the plant "
+                  "the period's time-weighted mean of the commands; which of these makes the difference is not "
+                  "pinned down (giving the sensors the command held at the period's end did not change it)",
     "load": "the load's dynamics: the physics load enters through the plant's mechanics (a torque, a side wind) and "
             "the controller answers it; the model testbed adds the level the load log stands above the models, "
             "ramped, to the measured signals",

@@ -198,7 +198,7 @@ class ModelTestbed:
         read_by_controller = set(self.controller.model.inputs) if self.controller is not None else set()
         platform = system.platform
         last_accepted: dict[str, float] = {}
-        self._held = 0.0
+        self._held: dict[str, float] = {}  # per command: the frame the actuator accepted last
         for k in range(n):
             active = [a for a in scenario.attacks if a.active(t[k])]
             attacked[k] = bool(active)
@@ -262,7 +262,7 @@ class ModelTestbed:
                         frames = sorted(frames + [(j * period / rate, forged_command) for j in range(rate)],
                                         key=lambda f: f[0])
                     values[s] = frames[-1][1] if platform.ids_sample == "last" else frames[0][1]
-                    plant_gets[s], last_accepted[s] = self._actuated(frames, float(t[k]), last_accepted.get(s, -np.inf))
+                    plant_gets[s], last_accepted[s] = self._actuated(s, frames, float(t[k]), last_accepted.get(s, -np.inf))
             applied = {s: self._attacked(s, "actuator_input", plant_gets.get(s, values[s]), active)
                        for s in system.roles.plant_inputs}
             for g in self.generators:  # the other sensors measure the plant as this command drives it
@@ -284,7 +284,8 @@ class ModelTestbed:
         samples["true_attack"] = attacked
         return SampledLog(Path(f"<model testbed {scenario.name}>"), system, samples, None, 0.0)
 
-    def _actuated(self, frames: list[tuple[float, float]], start: float, last: float) -> tuple[float, float]:
+    def _actuated(self, signal: str, frames: list[tuple[float, float]], start: float, last: float
+                  ) -> tuple[float, float]:
         """What the plant gets over the period from `start` of these (time into it, command)
         frames: the actuator accepts a frame `actuator_min_interval` after the last it accepted
         (at `last`, perhaps the period before) at the soonest, and applies each it accepts as it
@@ -297,15 +298,14 @@ class ModelTestbed:
             if at - last >= platform.actuator_min_interval - 1e-9:
                 accepted.append((at, value))
                 last = at
+        held = self._held.get(signal, frames[0][1])
         if not accepted:
-            return self._held, last
+            return held, last
+        self._held[signal] = accepted[-1][1]
         if platform.actuator_apply != "each_frame":
-            self._held = accepted[-1][1]
-            return self._held, last
+            return accepted[-1][1], last
         ends = [t for t, _ in accepted[1:]] + [start + period]
-        value = ((accepted[0][0] - start) * self._held
-                 + sum((end - t) * v for (t, v), end in zip(accepted, ends))) / period
-        self._held = accepted[-1][1]
+        value = ((accepted[0][0] - start) * held + sum((end - t) * v for (t, v), end in zip(accepted, ends))) / period
         return float(value), last
 
     def _rate(self, signal: str, active: list[Attack]) -> int:
