@@ -8,9 +8,9 @@ import json
 import numpy as np
 
 from ..can_codec import key_text
-from ..canlog import is_can_log, read_frames
+from ..canlog import FrameStream, is_can_log
 from ..errors import InputError
-from ..logs import frame_keys, read_log
+from ..logs import read_log
 from ..runtime import FrameSampler, IdsRuntime, event_json
 from ..system import load_system
 from . import add_localization_argument, localization_of
@@ -56,17 +56,17 @@ def run(args: argparse.Namespace) -> int:
     system, ids = runtime_of(args)
     sampler = None
     if is_can_log(args.log):
-        frames = read_frames(args.log, args.channel)
         sampler = FrameSampler(system)
-        keys = frame_keys(frames)
-        known = {sampler.codec.signal_key(n) for n in system.signals}
-        if not np.isin(keys, list(known)).any():
+        known = sorted({sampler.codec.signal_key(n) for n in system.signals})
+        seen = 0
+        for block in FrameStream(args.log, args.channel):  # in the log's order, as the ECU receives them
+            seen += int(np.isin(block.key, known).sum())
+            for i, (key, t, fd) in enumerate(zip(block.key.tolist(), block.t.tolist(), block.fd.tolist())):
+                for sample in sampler.on_frame(key, block.data(i), t, fd):
+                    _print_event(ids.feed_sample(sample), args.json)
+        if not seen:
             raise InputError(args.log, f"no frame of system {system.name!r} in the log (ids "
-                                       f"{', '.join(key_text(k) for k in sorted(known))}): a log of another system?")
-        # in the log's order, as the ECU receives them
-        for key, data, t, fd in zip(keys.tolist(), frames["data"].tolist(), frames["t"].tolist(), frames["fd"].tolist()):
-            for sample in sampler.on_frame(key, data, t, fd):
-                _print_event(ids.feed_sample(sample), args.json)
+                                       f"{', '.join(key_text(k) for k in known)}): a log of another system?")
         for sample in sampler.flush():
             _print_event(ids.feed_sample(sample), args.json)
     else:
