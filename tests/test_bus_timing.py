@@ -202,3 +202,26 @@ def test_a_log_read_in_blocks_gives_the_samples_of_one_read(case, tmp_path):
         assert part.missing.equals(whole.missing) and part.frame_counts.equals(whole.frame_counts), block
         assert part.frames.drop(columns="data").equals(whole.frames.drop(columns="data")), block
         assert list(part.frames["data"]) == list(whole.frames["data"]), block
+
+
+def test_frames_a_logger_wrote_out_of_order_are_read_as_in_one_block(tmp_path):
+    """A logger's buffers may write frames up to a period out of order; blocks that end between
+    a late frame and the ones it belongs before still give the samples of one read."""
+    from toolchain.logs import read_can_log
+    system = load_system("dc_motor")
+    frames = TIMING_CASES["anchor jitter +-50 % between frames"](_nominal_frames())
+    rng = random.Random(4)
+    written = list(frames)
+    for i in range(1, len(written) - 3, 7):  # swap neighbours less than a period apart
+        j = i + rng.randint(1, 3)
+        if abs(written[j][2] - written[i][2]) < 0.9 * PERIOD_US:
+            written[i], written[j] = written[j], written[i]
+    path = tmp_path / "unordered.log"
+    path.write_text("".join(f"({t / 1e6:.6f}) can0 {k:03X}#{d.hex().upper()}\n" for k, d, t in written))
+    whole = read_can_log(path, system, block_frames=10 ** 9)
+    for block in (1, 5, 333):
+        part = read_can_log(path, system, block_frames=block)
+        assert part.samples.equals(whole.samples) and part.missing.equals(whole.missing), block
+    ordered = tmp_path / "ordered.log"
+    _write_candump(frames, ordered)
+    assert whole.samples.equals(read_log(ordered, system).samples)  # the reader sorts what the logger swapped
