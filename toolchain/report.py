@@ -24,12 +24,11 @@ import numpy as np
 from . import __version__
 from .codegen.measure import avr_cycles, avr_flash
 from .context import predicted
-from .detect.calibrate import TRANSIENT, context_of, load_detectors, load_model, loop_data, _read_artifact
+from .detect.calibrate import (TRANSIENT, calibration_logs, context_of, load_detectors, load_model, loop_data,
+                               _read_artifact)
 from .ident.lti import StateSpaceModel
 from .logs import read_log
 from .sim import sampled, scenario, simulate
-from .errors import InputError
-from .schema import Fields
 from .system import SystemDescription
 
 REPORT_SCENARIOS = ("nominal", "S1", "S2", "S3", "S4", "S5", "S6", "S7", "S8", "S9", "S10", "S11", "S12", "S13")
@@ -243,7 +242,7 @@ def build(system: SystemDescription, calibration: str | Path, model: str | Path,
     cal = _read_artifact(calibration, system, "calibration", "run `idtool calibrate` first")
     loc = None if localization is None else _read_artifact(localization, system, "localization",
                                                            "run `idtool localize` first")
-    nominal = _nominal_log(calibration, cal)
+    nominal = calibration_logs(calibration, cal, "the figures show it")["nominal"][0][0]
     figures = identification_figures(system, model_data, detectors, nominal)
     if system.testbed is not None:
         figures += attack_figures(system, model_data, detectors) + scenario_figures(system, model_data, detectors)
@@ -326,18 +325,6 @@ def _page(parts: list[str], code_dirs: list[Path], system: SystemDescription, fi
             "td,th{border:1px solid #bbb;padding:2px 6px;font-size:13px}img{max-width:100%}</style></head><body>"
             + "\n".join(parts) + CHECK_SCRIPT + "</body></html>\n")
     return page, {name: png for name, (png, _) in figs.items()}
-
-
-def _nominal_log(calibration: str | Path, cal: dict) -> Path:
-    """The first nominal log calibrate read (calibration.json's source): what the figures show."""
-    source = Fields(calibration, cal).obj("source")
-    entries = source.raw("nominal", [])
-    entry = (entries if isinstance(entries, list) else [entries])[0]
-    path = Path(Fields(calibration, entry, source.where("nominal[0]")).text("path"))
-    if not path.is_file():
-        raise InputError(calibration, f"its nominal log {path} is not readable from here: run where calibrate ran",
-                         "source.nominal[0].path")
-    return path
 
 
 def _pct(x) -> str:

@@ -24,7 +24,8 @@ from .. import __version__
 from ..artifacts import display_path
 from ..can_codec import SignalCodec, frame_key
 from ..context import context_loop, either_way
-from ..detect.calibrate import Detector, load_detectors, load_model, resync_schedule, warmup_samples, _read_artifact
+from ..detect.calibrate import (Detector, calibration_logs, load_detectors, load_model, resync_schedule,
+                                warmup_samples, _read_artifact)
 from ..ident.lti import StateSpaceModel
 from ..frameclock import interpolated, sampled_before
 from ..localize.table import PATTERN_WINDOW
@@ -307,22 +308,9 @@ def on_context_model(lp: Loop, ctx: ContextModel | None) -> bool:
 
 
 def _source_logs(calibration: str | Path, cal: dict) -> list[tuple[Path, str | None]]:
-    """The logs calibrate ran on, each still the file it read: the IDS's jump limits and
-    fixed-point units come from them, so an edited log would change the C under the same hashes."""
-    source = Fields(calibration, cal).obj("source")
-    paths = []
-    for role in ("nominal", "load"):
-        entries = source.raw(role, [])
-        for i, entry in enumerate(entries if isinstance(entries, list) else [entries]):
-            e = Fields(calibration, entry, source.where(f"{role}[{i}]"))
-            path = Path(e.text("path"))
-            if not path.is_file():
-                raise e.fail("path", f"its source log {path} is not readable from here (the IDS's jump limits and "
-                                     "fixed-point units come from it): run where calibrate ran")
-            if e.has("sha256") and e.text("sha256") != sha256_of(path):
-                raise e.fail("sha256", f"the source log {path} changed since calibrate: run `idtool calibrate` again")
-            paths.append((path, e.text("channel") if e.has("channel") else None))
-    return paths
+    """The logs calibrate ran on: the IDS's jump limits and fixed-point units come from them."""
+    logs = calibration_logs(calibration, cal, "the IDS's jump limits and fixed-point units come from it")
+    return logs["nominal"] + logs["load"]
 
 
 def build_config(system: SystemDescription, calibration: str | Path, model: str | Path,

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from ..errors import InputError
 from ..codegen.measure import avr_cycles
+from ..detect.calibrate import calibration_logs
 from ..pipeline import Pipeline
 from ..system import load_system
 
@@ -86,7 +87,8 @@ def summary(pipe: Pipeline) -> str:
             sizes = ", ".join(f"{f.name} {f.stat().st_size} B" for f in sorted(d.glob("ids*")))
             lines.append(f"  {d}/: {sizes}")
             if t == "avr":
-                trace = None if pipe.system.testbed is not None else Path(cal["source"]["nominal"][0]["path"])
+                trace = (None if pipe.system.testbed is not None else
+                         calibration_logs(p["calibration"], cal, "the cycles run on it")["nominal"][0][0])
                 cycles, why = avr_cycles(d, pipe.system, log=trace)
                 lines.append(f"    ATmega328P, {n}: " + (f"{cycles['median']} cycles per step (median over {cycles['trace']}, "
                                                           f"max {cycles['max']}), peak stack {cycles['stack']} B"

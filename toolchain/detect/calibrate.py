@@ -29,7 +29,7 @@ from ..context import context_loop, either_way
 from ..context import indicator as context_indicator
 from ..ident.lti import StateSpaceModel
 from ..logs import SampledLog, read_log
-from ..schema import check_calibration, check_model, sha256_of
+from ..schema import Fields, check_calibration, check_model, sha256_of
 from ..sim import sampled, scenario, simulate
 from ..sim.scenarios import default_magnitude
 from ..system import SystemDescription
@@ -601,6 +601,27 @@ class Calibration:
 
     def to_json_bytes(self) -> bytes:
         return (json.dumps(json_ready(self.to_json()), indent=1) + "\n").encode()
+
+
+def calibration_logs(calibration: str | Path, cal: dict, why: str) -> dict[str, list[tuple[Path, str | None]]]:
+    """The logs calibrate read (calibration.json's source), by role ("nominal", "load"), each
+    (path, channel) and each still the file it read: a later stage that reads them again (`why`)
+    would otherwise work from other data under the same hashes."""
+    source = Fields(calibration, cal).obj("source")
+    out: dict[str, list[tuple[Path, str | None]]] = {}
+    for role in ("nominal", "load"):
+        entries = source.raw(role, [])
+        out[role] = []
+        for i, entry in enumerate(entries if isinstance(entries, list) else [entries]):
+            e = Fields(calibration, entry, source.where(f"{role}[{i}]"))
+            path = Path(e.text("path"))
+            if not path.is_file():
+                raise e.fail("path", f"its source log {path} is not readable from here ({why}): run where "
+                                     "calibrate ran")
+            if e.has("sha256") and e.text("sha256") != sha256_of(path):
+                raise e.fail("sha256", f"the source log {path} changed since calibrate: run `idtool calibrate` again")
+            out[role].append((path, e.text("channel") if e.has("channel") else None))
+    return out
 
 
 def _read_artifact(path: str | Path, system: SystemDescription, what: str, how: str) -> dict:

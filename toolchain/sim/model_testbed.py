@@ -44,11 +44,11 @@ import numpy as np
 import pandas as pd
 
 from ..can_codec import SignalCodec
-from ..detect.calibrate import Detector, context_of, load_detectors, load_model
+from ..detect.calibrate import Detector, _read_artifact, calibration_logs, context_of, load_detectors, load_model
 from ..errors import InputError
-from ..logs import SampledLog
+from ..logs import SampledLog, read_log
 from ..system import SystemDescription
-from .scenarios import Attack, Scenario, scenario_defaults
+from .scenarios import Attack, Scenario, scenario, scenario_defaults
 
 # Context indicator values above this many robust standard deviations of the nominal logs' are
 # the load log's loaded stretch.
@@ -197,8 +197,8 @@ class ModelTestbed:
         applied_prev = {name: self._replayed(name, 0) for name in system.roles.plant_inputs}
         read_by_controller = set(self.controller.model.inputs) if self.controller is not None else set()
         platform = system.platform
-        last_accepted: dict[str, float] = {}
-        self._held: dict[str, float] = {}  # per command: the frame the actuator accepted last
+        last_accepted: dict[str, float] = {}  # per command: when the actuator accepted a frame last ...
+        held: dict[str, float] = {}  # ... and which
         for k in range(n):
             active = [a for a in scenario.attacks if a.active(t[k])]
             attacked[k] = bool(active)
@@ -262,7 +262,8 @@ class ModelTestbed:
                         frames = sorted(frames + [(j * period / rate, forged_command) for j in range(rate)],
                                         key=lambda f: f[0])
                     values[s] = frames[-1][1] if platform.ids_sample == "last" else frames[0][1]
-                    plant_gets[s], last_accepted[s] = self._actuated(s, frames, float(t[k]), last_accepted.get(s, -np.inf))
+                    plant_gets[s], last_accepted[s], held[s] = self._actuated(
+                        frames, float(t[k]), last_accepted.get(s, -np.inf), held.get(s, frames[0][1]))
             applied = {s: self._attacked(s, "actuator_input", plant_gets.get(s, values[s]), active)
                        for s in system.roles.plant_inputs}
             for g in self.generators:  # the other sensors measure the plant as this command drives it
@@ -284,13 +285,13 @@ class ModelTestbed:
         samples["true_attack"] = attacked
         return SampledLog(Path(f"<model testbed {scenario.name}>"), system, samples, None, 0.0)
 
-    def _actuated(self, signal: str, frames: list[tuple[float, float]], start: float, last: float
-                  ) -> tuple[float, float]:
+    def _actuated(self, frames: list[tuple[float, float]], start: float, last: float, held: float
+                  ) -> tuple[float, float, float]:
         """What the plant gets over the period from `start` of these (time into it, command)
         frames: the actuator accepts a frame `actuator_min_interval` after the last it accepted
-        (at `last`, perhaps the period before) at the soonest, and applies each it accepts as it
-        comes (the period's time-weighted mean, the value held before the first) or the latest on
-        its own timer. (The value, the time of the last frame accepted.)"""
+        (at `last`, perhaps the period before, its value `held`) at the soonest, and applies each it
+        accepts as it comes (the period's time-weighted mean, `held` before the first) or the
+        latest on its own timer. (The value, and the time and value of the last frame accepted.)"""
         platform, period = self.system.platform, self.system.sample_time
         accepted = []
         for into, value in frames:
@@ -298,15 +299,13 @@ class ModelTestbed:
             if at - last >= platform.actuator_min_interval - 1e-9:
                 accepted.append((at, value))
                 last = at
-        held = self._held.get(signal, frames[0][1])
         if not accepted:
-            return held, last
-        self._held[signal] = accepted[-1][1]
+            return held, last, held
         if platform.actuator_apply != "each_frame":
-            return accepted[-1][1], last
+            return accepted[-1][1], last, accepted[-1][1]
         ends = [t for t, _ in accepted[1:]] + [start + period]
         value = ((accepted[0][0] - start) * held + sum((end - t) * v for (t, v), end in zip(accepted, ends))) / period
-        return float(value), last
+        return float(value), last, accepted[-1][1]
 
     def _rate(self, signal: str, active: list[Attack]) -> int:
         """Frames an attacker injects per period on this signal's id (0: none)."""
@@ -346,42 +345,25 @@ class ModelTestbed:
         return {s: level * shape for s, level in levels.items()}
 
 
-def calibration_logs(calibration: str | Path) -> dict[str, list[tuple[Path, str | None]]]:
-    """The logs calibrate read (calibration.json's source), by role: what the testbed replays."""
-    import json
-
-    data = json.loads(Path(calibration).read_text())
-    out: dict[str, list[tuple[Path, str | None]]] = {"nominal": [], "load": []}
-    for role in out:
-        entries = data.get("source", {}).get(role, [])
-        for entry in entries if isinstance(entries, list) else [entries]:
-            out[role].append((Path(entry["path"]), entry.get("channel")))
-    return out
+def _replayed_logs(system: SystemDescription, calibration: str | Path) -> dict[str, list[tuple[Path, str | None]]]:
+    cal = _read_artifact(calibration, system, "calibration", "run `idtool calibrate` first")
+    return calibration_logs(calibration, cal, "the model-based testbed replays it")
 
 
 def model_testbed(system: SystemDescription, calibration: str | Path, model: str | Path) -> ModelTestbed:
     """The model-based testbed of a calibrated system, replaying the logs calibrate read."""
-    from ..logs import read_log
-
-    logs = calibration_logs(calibration)
-    for role, entries in logs.items():
-        for path, _ in entries:
-            if not path.is_file():
-                raise InputError(calibration, f"its {role} log {path} is not readable from here: the model-based "
-                                              "testbed replays it", f"source.{role}")
-    read = {role: [read_log(p, system, require=[], channel=c) for p, c in entries] for role, entries in logs.items()}
+    read = {role: [read_log(p, system, require=[], channel=c) for p, c in entries]
+            for role, entries in _replayed_logs(system, calibration).items()}
     return ModelTestbed(system, calibration, model, read["nominal"], read["load"])
 
 
 def scenarios_not_run(system: SystemDescription, calibration: str | Path, scenarios) -> dict[str, str]:
     """The scenarios the model-based testbed cannot run on this system, and why."""
-    from .scenarios import scenario as named
-
     points = attack_points(system)
-    has_load = bool(calibration_logs(calibration)["load"]) and bool(system.roles.context)
+    has_load = bool(_replayed_logs(system, calibration)["load"]) and bool(system.roles.context)
     out = {}
     for name in scenarios:
-        scen = named(name, 30.0, system=system)
+        scen = scenario(name, 30.0, system=system)
         why = next((points[a.point] for a in scen.attacks if points[a.point]), None)
         if why is None and scen.loads and not has_load:
             why = "no load log with a context sensor to replay a load from"
