@@ -116,7 +116,7 @@ def test_candump_lines_parse_as_arrays_as_line_by_line(chunk):
         assert columns is not None, chunk
     if columns is None:
         return
-    t, key, payload, length, channel, _ = columns
+    t, key, payload, length, channel = columns
     for i, line in enumerate(chunk):
         m = CANDUMP_L.match(line)
         assert m is not None, line

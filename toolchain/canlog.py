@@ -155,9 +155,7 @@ class FrameStream:
         """The frames of the chosen channel (all where the log has one); `channels` is the
         batch's one channel (a str) or each frame's."""
         names = {channels} if isinstance(channels, str) else set(channels)
-        if not names - self.channels:
-            pass
-        else:
+        if names - self.channels:
             self.channels |= names
             if self.channel is None and len(self.channels) > 1:
                 for _, more in batches:  # the refusal names every channel: the rest read for that
@@ -278,7 +276,7 @@ def _candump_l_batches(path: Path, opener, counts: dict, block_frames: int):
                         text += b"\n"
                 columns = _candump_l_columns(text)
                 if columns is not None:
-                    t, key, payload, length, channel, starts = columns
+                    t, key, payload, length, channel = columns
                     n = len(t)
                     yield (FrameBlock(t, key, np.zeros(n, bool), payload, length,
                                       np.arange(line_base + 1, line_base + n + 1, dtype=np.int64), "line"), channel)
@@ -331,13 +329,11 @@ _DIGIT = _lookup(b"0123456789", range(10))
 _SECONDS_DIGITS, _FRACTION_DIGITS = 12, 6  # "(1436509052.249713)": epoch time has 10 digits, candump 6 decimals
 _LAST = np.arange(8)[None, :] >= 8 - np.arange(9)[:, None]  # [k]: the last k of 8 places
 _FIRST = np.arange(16)[None, :] < np.arange(17)[:, None]  # [k]: the first k of 16 places
-_TIME_USE = np.concatenate([np.arange(_SECONDS_DIGITS)[None, :] >= _SECONDS_DIGITS - np.arange(_SECONDS_DIGITS + 1)[:, None],
-                            np.ones((_SECONDS_DIGITS + 1, _FRACTION_DIGITS), bool)], axis=1)
 
 
 def _candump_l_columns(chunk: bytes):
     """The frames of whole lines of candump -L, parsed as arrays: (t, key, payload (n, 8),
-    length, channel, line starts), where every line is a plain one: "(<s>.<6 digits>) <channel>
+    length, channel), where every line is a plain one: "(<s>.<6 digits>) <channel>
     <3 or 8 hex digits>#<up to 16 hex digits>", then nothing or " R" / " T" (and "\\r"), all of
     one channel, no error frame. None when any line is not: the line-by-line reader then reads
     the chunk, or refuses it by place. The time is float() of its text: (seconds * 10^6 +
@@ -406,20 +402,17 @@ def _candump_l_columns(chunk: bytes):
     if not ((b[dot] == 46).all() and (int_len >= 1).all() and (int_len <= _SECONDS_DIGITS).all()):
         return None
     widest = int(int_len.max())
-    text = rows[dot + base - widest, :widest + 1 + _FRACTION_DIGITS]
-    dig = _DIGIT[text]
-    use = _TIME_USE[int_len][:, _SECONDS_DIGITS - widest:]
-    use = np.concatenate([use[:, :widest], np.zeros((n, 1), bool), use[:, widest:]], axis=1)
-    if (use & (dig == 255)).any():
+    seconds = _DIGIT[rows[dot + base - widest, :widest]]  # right-aligned on the dot, shorter ones masked
+    fraction = _DIGIT[rows[dot + base + 1, :_FRACTION_DIGITS]]
+    use = np.arange(widest)[None, :] >= (widest - int_len)[:, None]
+    if (use & (seconds == 255)).any() or (fraction == 255).any():
         return None
-    dig = dig * use
     micro = np.zeros(n, np.int64)
-    for j in range(widest + 1 + _FRACTION_DIGITS):
-        if j != widest:  # the dot
-            micro = micro * 10 + dig[:, j]
+    for column in list((seconds * use).T) + list(fraction.T):  # Horner's rule over the digits
+        micro = micro * 10 + column
     t = micro / 1e6  # one correctly rounded division of exact integers: float() of the text
     key = np.where(std, key, key | 0x80000000)
-    return t, key, payload.astype(np.uint8), length, channel.decode("utf-8", "replace"), starts
+    return t, key, payload.astype(np.uint8), length, channel.decode("utf-8", "replace")
 
 
 def _candump_frame(path: Path, m: re.Match, line_no: int, counts: dict):

@@ -207,8 +207,7 @@ def frames_to_samples(frames: pd.DataFrame, system: SystemDescription, source: s
     sampling = FrameSampling(system, Path(source), strict, keep_frames=True)
     if n:
         sampling.feed(block)
-    log = sampling.finish(require, dict(frames.attrs.get("skipped", {})))
-    return log
+    return sampling.finish(require, dict(frames.attrs.get("skipped", {})))
 
 
 def read_can_log(path: str | Path, system: SystemDescription, require: list[str] | None = None,
@@ -304,7 +303,7 @@ class FrameSampling:
         self.period_us = int(round(self.period * 1e6))
         self.anchor = system.roles.sample_anchor
         self.anchor_key = self.key_of[self.anchor]
-        self.before = {n: r for n, r in sampled_before(system).items()}
+        self.before = sampled_before(system)
         self.resampled = set(interpolated(system))
         self.first = system.platform.ids_sample == "first"
         s = len(self.names)
@@ -321,7 +320,7 @@ class FrameSampling:
         self.w_base = 0
         self.next_sample = 0
         self.checked_us = None  # anchors before this were checked for gaps
-        self.last_anchor: tuple[float, str] | None = None
+        self.last_anchor: float | None = None  # the last anchor frame checked for a gap
         self.run = 0
         self.has_total = 0
         self.skipped_unknown = 0
@@ -409,11 +408,12 @@ class FrameSampling:
         if horizon is not None and self.resampled:  # a resampled value is known once MAX_SPAN after its instant is
             reach = w_starts + guard_us(self.period_us) + max_span_us(self.period_us)
             k_last = min(k_last, self.w_base + int(np.searchsorted(reach, horizon, side="left")))
-        ks = self._assign(w_starts, ends_last, n_closed, final)
+        rows = {name: buf["key"] == self.key_of[name] for name in self.names}  # each signal's frames
+        ks = self._assign(w_starts, ends_last, n_closed, final, rows)
         if k_last > self.next_sample:
-            self._finalize(self.next_sample, k_last, ks, w_starts)
+            self._finalize(self.next_sample, k_last, ks, w_starts, rows)
             self.next_sample = k_last
-        self._cut(ks, w_starts, final)
+        self._cut(ks, w_starts, final, rows)
 
     def _check_gaps(self, a_t, a_us, numbers, horizon) -> None:
         """Anchor frames further apart than GAP_SAMPLES missing samples: two recordings."""
@@ -457,7 +457,8 @@ class FrameSampling:
                                           "missing samples a log may have: two recordings in one file? Split it there")
         self.run = 0
 
-    def _assign(self, w_starts: np.ndarray, ends_last: int, n_closed: int, final: bool) -> dict[str, np.ndarray]:
+    def _assign(self, w_starts: np.ndarray, ends_last: int, n_closed: int, final: bool,
+                rows: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Each buffered frame's sample, per signal (frameclock.assign over the closed windows):
         UNPLACED before the first anchor frame, n_closed after the last window at the log's end,
         and below the first held window for the frames kept from before it; None: not yet known."""
@@ -467,39 +468,32 @@ class FrameSampling:
         k[inside] = np.searchsorted(w_starts, us[inside], side="right") - 1 + self.w_base
         if final:
             k[~inside] = n_closed
-        ks = {}
-        for name in self.names:
-            rows = self.buf["key"] == self.key_of[name]
-            ks[name] = k[rows].copy()
+        ks = {name: k[r] for name, r in rows.items()}  # fancy indexing copies
         for name, reference in self.before.items():
-            ref_rows = self.buf["key"] == self.key_of[reference]
-            k_ref = ks[reference] - self.w_base
-            first = first_in_window(us[ref_rows], k_ref, len(w_starts))
-            k_name = ks[name]
-            t_name = us[self.buf["key"] == self.key_of[name]]
+            first = first_in_window(us[rows[reference]], ks[reference] - self.w_base, len(w_starts))
+            k_name, t_name = ks[name], us[rows[name]]
             inside = (k_name >= self.w_base) & (k_name < n_closed)
             late = np.zeros(len(k_name), bool)
             late[inside] = t_name[inside] > first[k_name[inside] - self.w_base]
             k_name[late] += 1
-        for name in self.names:
-            t_name = us[self.buf["key"] == self.key_of[name]]
-            ks[name][t_name < self.first_anchor_us] = UNPLACED
+        for name, r in rows.items():
+            ks[name][us[r] < self.first_anchor_us] = UNPLACED
         return ks
 
-    def _finalize(self, k0: int, k1: int, ks: dict[str, np.ndarray], w_starts: np.ndarray) -> None:
+    def _finalize(self, k0: int, k1: int, ks: dict[str, np.ndarray], w_starts: np.ndarray,
+                  rows: dict[str, np.ndarray]) -> None:
         m = k1 - k0
         values = np.full((m, len(self.names)), np.nan)
         counts = np.zeros((m, len(self.names)), np.int32)
         instants = w_starts[k0 - self.w_base:k1 - self.w_base] + guard_us(self.period_us)
         for c, name in enumerate(self.names):
-            rows = self.buf["key"] == self.key_of[name]
             k = ks[name]
-            v = self.buf["vals"][rows, c]
+            v = self.buf["vals"][rows[name], c]
             in_range = (k >= k0) & (k < k1)
             counts[:, c] = np.bincount(k[in_range] - k0, minlength=m)
             if name in self.resampled:
-                if rows.any():
-                    values[:, c] = resampled_at(self.codec, name, self.buf["us"][rows], v, self.first_anchor_us,
+                if rows[name].any():
+                    values[:, c] = resampled_at(self.codec, name, self.buf["us"][rows[name]], v, self.first_anchor_us,
                                                 instants, self.period_us)
                 continue
             if not in_range.any():
@@ -516,7 +510,7 @@ class FrameSampling:
                 self.first_value[name] = k0 + int(np.argmax(~np.isnan(values[:, c])))
         self.spool.write(values, counts)
 
-    def _cut(self, ks: dict[str, np.ndarray], w_starts: np.ndarray, final: bool) -> None:
+    def _cut(self, ks: dict[str, np.ndarray], w_starts: np.ndarray, final: bool, rows: dict[str, np.ndarray]) -> None:
         """Drop the frames no open sample needs (the frame table takes them), keeping the window
         before the next sample (its frames may count for it) and, per id, the last frame before
         that (a resampled signal's frame before an instant)."""
@@ -535,19 +529,19 @@ class FrameSampling:
             self.w_starts = self.w_starts[keep_from - self.w_base:]
             self.w_base = keep_from
         fresh = np.flatnonzero(settled & ~buf["emitted"])
-        self._emit(fresh, ks)
+        self._emit(fresh, ks, rows)
         buf["emitted"][fresh] = True
         self.buf = {k: v[~drop] for k, v in buf.items()}
 
-    def _emit(self, rows: np.ndarray, ks: dict[str, np.ndarray]) -> None:
+    def _emit(self, leaving: np.ndarray, ks: dict[str, np.ndarray], signal_rows: dict[str, np.ndarray]) -> None:
         """Frames leaving the buffer, into the frame table (each with its sample: the last of
         its signals', as a frame carries several)."""
-        if not self.keep_frames or not len(rows):
+        if not self.keep_frames or not len(leaving):
             return
-        buf = self.buf
+        buf, rows = self.buf, leaving
         k = np.full(len(buf["us"]), UNPLACED, np.int64)
-        for name in self.names:
-            k[buf["key"] == self.key_of[name]] = ks[name]
+        for name, r in signal_rows.items():
+            k[r] = ks[name]
         table = pd.DataFrame({"t": buf["t"][rows], "can_id": buf["key"][rows] & ~EFF_FLAG,
                               "extended": (buf["key"][rows] & EFF_FLAG) != 0, "fd": buf["fd"][rows],
                               "data": [buf["payload"][i, :n].tobytes() for i, n in zip(rows.tolist(),
