@@ -21,12 +21,18 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 from machine import load, load_note
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from toolchain.cli import main as idtool  # noqa: E402
+from toolchain.detect.calibrate import context_of, lost_samples, loop_signals  # noqa: E402
+from toolchain.localize.montecarlo import Evaluator, plan  # noqa: E402
+from toolchain.localize.table import PATTERN_WINDOW  # noqa: E402
+from toolchain.sim import sampled, simulate  # noqa: E402
 
 OUT = REPO / "docs" / "measurements" / "model_testbed.md"
 SYSTEMS = {"dc_motor": REPO / "generated", "lane_keeping": REPO / "generated" / "lane_keeping"}
@@ -35,12 +41,14 @@ RUNS, SEED = 10, 0
 # difference of rows can have. Which apply to a difference is the reader's to check against the
 # figures; none of them is a tuning of the model testbed.
 EXPLANATIONS = {
-    "masquerade": "frame timing within a period: the model testbed adds the attacker's frames to the genuine one "
-                  "(from the period's start, evenly spaced, the genuine right after the first) and applies the "
-                  "platform semantics (a controller computing on each frame, an actuator accepting one frame per "
-                  "actuator_min_interval), but it has no ECU phases, latencies or arbitration, and gives the plant "
-                  "the period's time-weighted mean of the commands; which of these makes the difference is not "
-                  "pinned down (giving the sensors the command held at the period's end did not change it)",
+    "masquerade": "dynamics within a period: under a masquerade the controller computes on each of the "
+                  "period's frames and the actuator applies each, so the plant moves within the 100 ms it is "
+                  "sampled at; the model testbed steps it through the identified model's continuous-time "
+                  "equivalent, which is all a model fitted on samples can say about what happens between them. "
+                  "The peaks below show where a residual answers that motion on one testbed and not on the "
+                  "other (lane keeping's torque: the tyres' aligning torque answering the steering's 10 ms "
+                  "steps). Dynamics faster than the sample rate are not in the logs, so no model identified "
+                  "from them can carry them",
     "load": "the load's dynamics: the physics load enters through the plant's mechanics (a torque, a side wind) and "
             "the controller answers it; the model testbed adds the level the load log stands above the models, "
             "ramped, to the measured signals",
@@ -74,6 +82,26 @@ def modal_rows(loc: dict) -> dict[str, tuple[tuple[int, ...], int, int]]:
             if scen not in out or n > out[scen][1]:
                 out[scen] = (tuple(row["pattern"]), n, 0)
     return {s: (p, n, totals[s]) for s, (p, n, _) in out.items()}
+
+
+def peak_ratios(system: str, testbed: str, scen: str, loop: str) -> list[float]:
+    """Per held-out run of the plan `localize` ran: the loop's largest statistic over its
+    threshold (the steady filter copy's) within PATTERN_WINDOW samples of the attack's first."""
+    base = SYSTEMS[system]
+    ev = Evaluator(system, str(base / "calibration.json"), str(base / "model.json"), testbed=testbed)
+    det = ev.detectors[loop]
+    out = []
+    for spec in (s for s in plan(RUNS, SEED, system=ev.system) if s.scenario == scen and s.held_out):
+        scenario = ev.scenario_of(spec)
+        log = (ev.model_testbed.run(scenario, spec.duration, spec.seed) if ev.model_testbed is not None
+               else sampled(simulate(ev.system, scenario, spec.duration, spec.seed)))
+        a0 = int(np.argmax(log.samples["true_attack"].to_numpy() == 1))
+        c = context_of(ev.system, ev.model_data, log.samples)
+        u, y = loop_signals(ev.system, det.model, log)
+        z = det.statistic(det.judged_residuals_batch([u], [y], [c], [lost_samples(ev.system, det.model, log)])[0])
+        ratio = z / det.thresholds(c, len(z))
+        out.append(float(np.max(ratio[a0:a0 + PATTERN_WINDOW])))
+    return out
 
 
 def cause_of(scen: str) -> str:
@@ -116,6 +144,13 @@ def compare(system: str, physics: dict, model: dict) -> tuple[list[str], list[st
         if detected and not same:
             misses.append(scen)
             causes.append(f"- {scen}: {EXPLANATIONS[cause_of(scen)]}.")
+            differing = [name for name, a, b in zip(sig, p[0] if p else (), m[0] if m else ()) if a != b]
+            for name in differing:
+                if name.startswith("r_"):
+                    causes.append(f"  - {name}, largest statistic / threshold in the {PATTERN_WINDOW} samples from the "
+                                  f"attack's first, held-out runs: " + "; ".join(
+                                      f"{tb} {', '.join(f'{v:.2f}' for v in peak_ratios(system, tb, scen, name[2:]))}"
+                                      for tb in ("physics", "model")))
     fa = [f"- false alarms per hour on nominal runs: physics {qp['nominal']['false_alarms_per_hour']:.0f}, model "
           f"{qm['nominal']['false_alarms_per_hour']:.0f}; on S1 (load): physics {qp['S1']['false_alarms_per_hour']:.0f}, "
           f"model {qm['S1']['false_alarms_per_hour']:.0f}"]

@@ -149,7 +149,7 @@ class Evaluator:
         scenarios = [self.scenario_of(s) for s in specs]
         if self.model_testbed is not None:
             self.how[MODEL_TESTBED] += len(specs)
-            return [self(s) for s in specs]
+            return self.records(specs, self.model_testbed.run_batch(scenarios, specs[0].duration, [s.seed for s in specs]))
         why = supports(self.system, scenarios[0]) or (
             f"fewer than {MIN_BATCH} runs per scenario" if len(specs) < MIN_BATCH else None)
         if why is None:
