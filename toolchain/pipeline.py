@@ -1,36 +1,42 @@
 """`idtool pipeline`: identify -> calibrate -> localize -> codegen -> report, like a build tool.
 
-Each stage is the stage's own command (so the pipeline does exactly what a user running them one
-by one does). A stage is skipped when the SHA-256 of its inputs, its arguments and its outputs are
+Each stage is the library call its command makes (toolchain.stages), with the arguments that
+command would get: the pipeline does exactly what a user running them one by one does. A stage
+is skipped when the SHA-256 of its inputs, its arguments and its outputs are
 what generated/pipeline.json recorded the last time it ran (`force` reruns everything). The stamp
 holds no time, so a run that changes nothing writes the same bytes.
 """
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
-import io
 import json
-import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from .artifacts import AtomicOutputs, display_path
 from .errors import InputError
 from .resources import templates_dir
+from .stages import calibrate_stage, codegen_stage, identify_stage, localize_stage, report_stage
 from .system import SystemDescription
+
+__all__ = ["STAMP", "Pipeline", "Stage", "StageResult"]
 
 STAMP = "pipeline.json"
 
 
 @dataclass
 class Stage:
+    """One stage: the library call that runs it, and the command line that does the same (what
+    its run is recorded by, and what a user types to run it alone)."""
+
     name: str
     argv: list[str]
     inputs: list[Path]
     outputs: list[Path]
+    call: Callable[[], str]  # writes the outputs; returns what the command prints
     skip_args: tuple[str, ...] = ()  # arguments that do not change the result (e.g. --jobs N)
 
     def key_args(self) -> list[str]:
@@ -88,18 +94,23 @@ class Pipeline:
         sys_args = ["--system", self.system_arg]
         loc_args = ["--localization", str(p["localization"])]
         loc_files = [p["localization"]]
+        ident, nominal, load = list(map(str, ident)), list(map(str, nominal)), list(map(str, load))
         stages = [
-            Stage("identify", ["identify", *map(str, ident), *sys_args, "-o", str(p["model"])],
-                  system_files + list(map(Path, ident)), [p["model"]]),
-            Stage("calibrate", ["calibrate", *map(str, nominal), *(["--load", *map(str, load)] if load else []),
+            Stage("identify", ["identify", *ident, *sys_args, "-o", str(p["model"])],
+                  system_files + list(map(Path, ident)), [p["model"]],
+                  lambda: identify_stage(s, ident, p["model"])),
+            Stage("calibrate", ["calibrate", *nominal, *(["--load", *load] if load else []),
                                 "--pfa", repr(self.pfa), "--model", str(p["model"]), "--seed", str(self.seed), *sys_args,
                                 "-o", str(p["calibration"])],
-                  system_files + [p["model"], *map(Path, nominal), *map(Path, load)], [p["calibration"]]),
+                  system_files + [p["model"], *map(Path, nominal), *map(Path, load)], [p["calibration"]],
+                  lambda: calibrate_stage(s, str(p["model"]), nominal, load, self.pfa, self.seed, p["calibration"])),
             Stage("localize", ["localize", "--runs", str(self.runs), "--seed", str(self.seed), "--jobs", str(self.jobs),
                                "--calibration", str(p["calibration"]), "--model", str(p["model"]), *sys_args,
                                "-o", str(p["localization"])],
                   system_files + [p["calibration"], p["model"]],
                   [p["localization"], p["localization"].with_suffix(".md"), p["localization"].with_suffix(".csv")],
+                  lambda: localize_stage(s, self.system_arg, p["calibration"], p["model"], self.runs, self.seed,
+                                         self.jobs, p["localization"]),
                   skip_args=("--jobs",)),
         ]
         templates = sorted(templates_dir().glob("*.j2"))
@@ -110,20 +121,30 @@ class Pipeline:
                                     ["codegen", "--target", target, "--numeric", numeric, "--calibration", str(p["calibration"]),
                                      "--model", str(p["model"]), *loc_args, *sys_args, "-o", str(d)],
                                     system_files + [p["calibration"], p["model"], *loc_files, *templates],
-                                    [d / "ids_config.h", d / "ids.h", d / "ids.c"]))
+                                    [d / "ids_config.h", d / "ids.h", d / "ids.c"],
+                                    lambda target=target, numeric=numeric, d=d: codegen_stage(
+                                        s, str(p["calibration"]), str(p["model"]), p["localization"], target, numeric, d)))
         if self.report:
+            code = [self.out / "avr", self.out / "avr-fixed"]  # what `idtool report` measures by default
             stages.append(Stage("report", ["report", "--calibration", str(p["calibration"]), "--model", str(p["model"]),
                                            *loc_args, *sys_args, "-o", str(p["report"].parent)],
                                 system_files + [p["calibration"], p["model"], *loc_files,
                                                 *[d / "ids.c" for d in (self.codegen_dir(t, n) for t in self.targets
                                                                         for n in self.numerics)]],
-                                [p["report"]]))
+                                [p["report"]],
+                                lambda: report_stage(s, str(p["calibration"]), str(p["model"]), p["localization"], code,
+                                                     p["report"].parent)))
         return stages
 
     # --- running --------------------------------------------------------------------------
     def run(self, force: bool = False, echo=print) -> list[StageResult]:
-        from .cli import main  # the stages are the commands themselves
+        """Run the stages that are not up to date, in order; `echo` gets a line per stage.
 
+        Returns
+        -------
+        list of StageResult
+            Per stage: whether it ran, how long it took and what its command would have printed.
+        """
         stamp_path = self.out / STAMP
         stamps = _read_stamp(stamp_path)
         stages = self.stages()
@@ -138,14 +159,13 @@ class Pipeline:
                 echo(f"  {stage.name:22s} up to date")
                 continue
             t = time.monotonic()
-            buffer = io.StringIO()
-            with contextlib.redirect_stdout(buffer):
-                status = main(stage.argv)
+            try:
+                log = stage.call()
+            except InputError as exc:  # the stage's own error, said to be the stage's
+                raise type(exc)(exc.source, f"{exc.problem} (the {stage.name} stage: idtool {' '.join(stage.argv)})",
+                                exc.place) from None
             seconds = time.monotonic() - t
-            if status != 0:
-                sys.stdout.write(buffer.getvalue())
-                raise InputError(None, f"the {stage.name} stage failed (idtool {' '.join(stage.argv)})")
-            self.results.append(StageResult(stage.name, True, seconds, buffer.getvalue()))
+            self.results.append(StageResult(stage.name, True, seconds, log))
             echo(f"  {stage.name:22s} done in {seconds:5.1f} s -> {', '.join(display_path(o) for o in stage.outputs[:1])}")
             stamps[stage.name] = _record(stage)
             with AtomicOutputs() as out:

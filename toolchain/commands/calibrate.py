@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from ..artifacts import AtomicOutputs
-from ..detect.calibrate import ESTIMATIONS, THRESHOLDS, calibrate
-from ..errors import InputError, NumericalError
-from ..progress import Progress
+from ..detect.calibrate import ESTIMATIONS, THRESHOLDS
+from ..errors import InputError
+from ..stages import calibrate_stage
 from ..system import load_system
 
 
@@ -41,8 +39,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if Path(args.output).suffix.lower() != ".json":
-        raise InputError(args.output, "the calibration artifact must be a .json file")
     system = load_system(args.system)
     choices = {}
     for text in args.choose:
@@ -55,38 +51,6 @@ def run(args: argparse.Namespace) -> int:
         choices[loop] = (estimation, threshold)
     nominal = args.logs or system.default_logs("nominal")
     load = args.load if args.load is not None else (system.default_logs("load") if "load" in system.datasets else [])
-    result = calibrate(system, args.model, nominal, load, args.pfa, args.seed, choices=choices,
-                       progress=Progress("calibrate: attack checks and loops"), channel=args.channel)
-    rejected = [name for name, rep in result.reports.items() if not rep["consistency"]["accepted"]]
-    if args.require_consistent and rejected:
-        verdict = result.reports[rejected[0]]["consistency"]["verdict"]
-        raise NumericalError(nominal[0], f"loop {rejected[0]!r}: no tuning accepted ({verdict})"
-                                         + (f"; also {', '.join(rejected[1:])}" if rejected[1:] else ""))
-    with AtomicOutputs() as out:
-        out.write_bytes(args.output, result.to_json_bytes())
-    for name, det in result.detectors.items():
-        rep = result.reports[name]
-        thr = rep["threshold"]
-        noise = rep["noise"]
-        kind = (f"g = {det.threshold:.4g}" if det.threshold_kind == "fixed"
-                else f"g = {det.threshold_a:.4g} * c + {det.threshold:.4g}")
-        if det.window_weights:
-            kind += f" on a matched window of {det.window} (weights {', '.join(f'{w:.3f}' for w in det.window_weights)})"
-        elif det.window > 1:
-            kind += f" on the sum of {det.window} powers"
-        if det.rounding_deadband:
-            kind += f" on the residual beyond the command's rounding ({det.rounding_deadband:g})"
-        print(f"{name}: Q = {noise['Q'].tolist()}, R = {noise['R'].tolist()} (ML: R = {noise['mle']['R'].tolist()}); "
-              f"paper hand-set {noise['paper_hand_set']}")
-        print(f"  K = {det.filt.K.ravel().round(6).tolist()}, Sigma = {det.filt.Sigma.ravel().round(6).tolist()}, "
-              f"{det.estimation} estimation, {det.threshold_kind} threshold {kind} ({thr['basis']})")
-        print(f"  false alarms: {thr['alarms_on_calibration_data']} in {thr['samples_used']} nominal samples, rate "
-              f"<= {thr['pfa_upper_95']:.2g} at 95 %; {thr.get('claim', '')}")
-        print(f"  consistency: mean NIS {rep['consistency']['mean_nis']:.3f} in {[round(v, 3) for v in rep['consistency']['nis_interval_99']]}"
-              f", Ljung-Box p = {rep['consistency']['ljung_box_p']:.2g}")
-        print(f"  chosen: {rep['chosen']['why']}")
-        if not rep["consistency"]["accepted"]:
-            print(f"  warning: tuning not accepted ({noise.get('used', 'als')} kept, the closest): "
-                  f"{rep['consistency']['verdict']}")
-    print(f"wrote {args.output}")
+    print(calibrate_stage(system, args.model, nominal, load, args.pfa, args.seed, args.output, choices, args.channel,
+                          args.require_consistent))
     return 0

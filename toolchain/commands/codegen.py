@@ -3,12 +3,9 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from ..artifacts import AtomicOutputs
-from ..codegen import build_config, render
 from ..codegen.render import TARGETS
-from ..errors import InputError
+from ..stages import codegen_stage
 from ..system import load_system
 from . import add_localization_argument, localization_of
 
@@ -32,17 +29,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     system = load_system(args.system)
-    try:
-        cfg = build_config(system, args.calibration, args.model, localization_of(args))
-        files = render(cfg, args.target, args.numeric)
-    except ValueError as exc:
-        raise InputError(args.calibration, str(exc)) from None
-    out_dir = Path(args.output or f"generated/{args.target}" + ("-fixed" if args.numeric == "fixed" else ""))
-    with AtomicOutputs() as out:
-        for name, content in files.items():
-            out.write_bytes(out_dir / name, content)
-    print(f"{len(cfg.loops)} loops ({', '.join(f'{lp.name}: {lp.kind}' for lp in cfg.loops)}), "
-          + (f"{len(cfg.patterns)} localization rows" if cfg.localized else "no localization (detection only)")
-          + f", decision latency {cfg.lead} samples")
-    print(f"wrote {', '.join(str(out_dir / n) for n in files)}")
+    out_dir = args.output or f"generated/{args.target}" + ("-fixed" if args.numeric == "fixed" else "")
+    print(codegen_stage(system, args.calibration, args.model, localization_of(args), args.target, args.numeric, out_dir))
     return 0

@@ -3,14 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
-from pathlib import Path
 
-from ..artifacts import AtomicOutputs
-from ..errors import InputError
-from ..ident.identify import METHODS, identify
-from ..ident.report import text_report, write_plots
-from ..progress import Progress
+from ..ident.identify import METHODS
+from ..stages import identify_stage
 from ..system import load_system
 
 
@@ -39,24 +34,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if Path(args.output).suffix.lower() != ".json":
-        raise InputError(args.output, "the model artifact must be a .json file")
     system = load_system(args.system)
     modes = {p: "open" for p in args.open_loop} | {p: "closed" for p in args.closed_loop}
     logs = [*args.logs, *(p for p in modes if p not in args.logs)] or system.default_logs("identify")
-    result = identify(system, logs, args.method, args.detrend, progress=Progress("identify: logs and loops"),
-                      channel=args.channel, modes=modes)
-    plots = []
-    with AtomicOutputs() as out:
-        out.write_bytes(args.output, result.to_json_bytes())
-        if args.plot:
-            series = {name: res.series for name, res in result.loops.items() if res.series is not None}
-            plots = write_plots(result, Path(args.plot), series, out)
-    if args.json:
-        print(json.dumps(json.loads(result.to_json_bytes()), indent=1))
-    else:
-        print(text_report(result))
-        print(f"\nwrote {args.output}")
-    for path in plots:
-        print(f"wrote {path}")
+    print(identify_stage(system, logs, args.output, args.method, args.detrend, args.channel, modes, args.plot,
+                         args.json))
     return 0

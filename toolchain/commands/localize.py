@@ -3,14 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import time
-from collections import Counter
-from pathlib import Path
 
-from ..artifacts import AtomicOutputs
-from ..errors import InputError
-from ..localize import localize, to_csv, to_json_bytes, to_markdown
-from ..progress import Progress
+from ..stages import localize_stage
 from ..system import load_system
 
 
@@ -42,25 +36,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    out_path = Path(args.output)
-    if out_path.suffix.lower() != ".json":
-        raise InputError(args.output, "the localization artifact must be a .json file")
-    if args.jobs < 1:
-        raise InputError("--jobs", f"must be at least 1, got {args.jobs}")
     system = load_system(args.system)
-    started, how = time.perf_counter(), Counter()
-    result = localize(system, args.system, args.calibration, args.model, args.runs, args.seed, args.jobs,
-                      platform=tuple(args.platform), progress=Progress("localize: Monte Carlo runs"), how=how,
-                      clocks=args.clocks, testbed=args.testbed)
-    wall = time.perf_counter() - started
-    markdown = to_markdown(result)
-    with AtomicOutputs() as out:
-        out.write_bytes(out_path, to_json_bytes(result))
-        out.write_bytes(out_path.with_suffix(".md"), markdown.encode())
-        out.write_bytes(out_path.with_suffix(".csv"), to_csv(result).encode())
-    print(markdown)
-    runs = sum(how.values())
-    ways = "; ".join(way if n == runs else f"{n} {way}" for way, n in sorted(how.items()))
-    print(f"{runs} runs in {wall:.1f} s ({runs / wall:.1f} runs/s on {args.jobs} process{'es' if args.jobs > 1 else ''}, {ways})")
-    print(f"wrote {out_path}, {out_path.with_suffix('.md')}, {out_path.with_suffix('.csv')}")
+    print(localize_stage(system, args.system, args.calibration, args.model, args.runs, args.seed, args.jobs,
+                         args.output, tuple(args.platform), args.clocks, args.testbed))
     return 0

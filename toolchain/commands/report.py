@@ -5,9 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..artifacts import AtomicOutputs
-from ..errors import InputError
-from ..report import build
+from ..stages import report_stage
 from ..system import load_system
 from . import add_localization_argument, localization_of
 
@@ -31,14 +29,5 @@ def run(args: argparse.Namespace) -> int:
     system = load_system(args.system)
     base = Path(args.calibration).parent
     code = [Path(d) for d in args.code] if args.code is not None else [base / "avr", base / "avr-fixed"]
-    try:
-        page, pngs = build(system, args.calibration, args.model, localization_of(args), code)
-    except ValueError as exc:
-        raise InputError(args.calibration, str(exc)) from None
-    out_dir = Path(args.output)
-    with AtomicOutputs() as out:
-        out.write_bytes(out_dir / "report.html", page.encode())
-        for name, png in pngs.items():
-            out.write_bytes(out_dir / name, png)
-    print(f"wrote {out_dir / 'report.html'} and {len(pngs)} figures")
+    print(report_stage(system, args.calibration, args.model, localization_of(args), code, args.output))
     return 0

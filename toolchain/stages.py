@@ -1,0 +1,186 @@
+"""The pipeline's stages as library calls: each reads its inputs, writes its artifacts
+atomically and returns the text it reports. The `idtool` subcommands are these with their
+arguments parsed; `idtool pipeline` runs them in order (toolchain.pipeline)."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections import Counter
+from pathlib import Path
+
+from .artifacts import AtomicOutputs
+from .codegen import build_config, render
+from .detect.calibrate import calibrate
+from .errors import InputError, NumericalError
+from .ident.identify import identify
+from .ident.report import text_report, write_plots
+from .localize import localize, to_csv, to_json_bytes, to_markdown
+from .progress import Progress
+from .report import build
+from .system import SystemDescription
+
+__all__ = ["identify_stage", "calibrate_stage", "localize_stage", "codegen_stage", "report_stage"]
+
+
+def _json_output(path: str | Path, what: str) -> Path:
+    if Path(path).suffix.lower() != ".json":
+        raise InputError(path, f"the {what} artifact must be a .json file")
+    return Path(path)
+
+
+def identify_stage(system: SystemDescription, logs: list, output: str | Path, method: str = "auto",
+                   detrend: bool = False, channel: str | None = None, modes: dict | None = None,
+                   plot: str | Path | None = None, as_json: bool = False) -> str:
+    """Identify every loop from `logs` and write model.json (and the fit plots to `plot`).
+
+    Returns
+    -------
+    str
+        The validation report (text, or JSON with `as_json`) and the files written.
+    """
+    output = _json_output(output, "model")
+    result = identify(system, logs, method, detrend, progress=Progress("identify: logs and loops"),
+                      channel=channel, modes=modes or {})
+    plots = []
+    with AtomicOutputs() as out:
+        out.write_bytes(output, result.to_json_bytes())
+        if plot:
+            series = {name: res.series for name, res in result.loops.items() if res.series is not None}
+            plots = write_plots(result, Path(plot), series, out)
+    lines = ([json.dumps(json.loads(result.to_json_bytes()), indent=1)] if as_json
+             else [text_report(result), f"\nwrote {output}"])
+    return "\n".join(lines + [f"wrote {path}" for path in plots])
+
+
+def calibrate_stage(system: SystemDescription, model: str | Path, nominal: list, load: list, pfa: float,
+                    seed: int, output: str | Path, choices: dict | None = None, channel: str | None = None,
+                    require_consistent: bool = False) -> str:
+    """Calibrate one detector per loop to the false-alarm target `pfa` and write calibration.json.
+
+    Returns
+    -------
+    str
+        Per loop: the noise, the filter, the threshold, its false alarms, the consistency check
+        and why the option was chosen.
+
+    Raises
+    ------
+    NumericalError
+        With `require_consistent`, when a loop's tuning is not accepted (nothing is written).
+    """
+    output = _json_output(output, "calibration")
+    result = calibrate(system, model, nominal, load, pfa, seed, choices=choices or {},
+                       progress=Progress("calibrate: attack checks and loops"), channel=channel)
+    rejected = [name for name, rep in result.reports.items() if not rep["consistency"]["accepted"]]
+    if require_consistent and rejected:
+        verdict = result.reports[rejected[0]]["consistency"]["verdict"]
+        raise NumericalError(nominal[0], f"loop {rejected[0]!r}: no tuning accepted ({verdict})"
+                                         + (f"; also {', '.join(rejected[1:])}" if rejected[1:] else ""))
+    with AtomicOutputs() as out:
+        out.write_bytes(output, result.to_json_bytes())
+    lines = []
+    for name, det in result.detectors.items():
+        rep = result.reports[name]
+        thr, noise = rep["threshold"], rep["noise"]
+        kind = (f"g = {det.threshold:.4g}" if det.threshold_kind == "fixed"
+                else f"g = {det.threshold_a:.4g} * c + {det.threshold:.4g}")
+        if det.window_weights:
+            kind += f" on a matched window of {det.window} (weights {', '.join(f'{w:.3f}' for w in det.window_weights)})"
+        elif det.window > 1:
+            kind += f" on the sum of {det.window} powers"
+        if det.rounding_deadband:
+            kind += f" on the residual beyond the command's rounding ({det.rounding_deadband:g})"
+        consistency = rep["consistency"]
+        lines += [f"{name}: Q = {noise['Q'].tolist()}, R = {noise['R'].tolist()} (ML: R = {noise['mle']['R'].tolist()}); "
+                  f"paper hand-set {noise['paper_hand_set']}",
+                  f"  K = {det.filt.K.ravel().round(6).tolist()}, Sigma = {det.filt.Sigma.ravel().round(6).tolist()}, "
+                  f"{det.estimation} estimation, {det.threshold_kind} threshold {kind} ({thr['basis']})",
+                  f"  false alarms: {thr['alarms_on_calibration_data']} in {thr['samples_used']} nominal samples, rate "
+                  f"<= {thr['pfa_upper_95']:.2g} at 95 %; {thr.get('claim', '')}",
+                  f"  consistency: mean NIS {consistency['mean_nis']:.3f} in "
+                  f"{[round(v, 3) for v in consistency['nis_interval_99']]}, Ljung-Box p = {consistency['ljung_box_p']:.2g}",
+                  f"  chosen: {rep['chosen']['why']}"]
+        if not consistency["accepted"]:
+            lines.append(f"  warning: tuning not accepted ({noise.get('used', 'als')} kept, the closest): "
+                         f"{consistency['verdict']}")
+    return "\n".join(lines + [f"wrote {output}"])
+
+
+def localize_stage(system: SystemDescription, system_arg: str, calibration: str | Path, model: str | Path,
+                   runs: int, seed: int, jobs: int, output: str | Path, platform: tuple[str, ...] = (),
+                   clocks: str | None = None, testbed: str | None = None) -> str:
+    """Derive the localization table from Monte Carlo runs and write it as .json, .md and .csv.
+
+    `system_arg` is the description as the user named it (a built-in name or a path): the
+    worker processes load it again from that.
+
+    Returns
+    -------
+    str
+        The table in Markdown, the runs' throughput and the files written.
+    """
+    out_path = _json_output(output, "localization")
+    if jobs < 1:
+        raise InputError("--jobs", f"must be at least 1, got {jobs}")
+    started, how = time.perf_counter(), Counter()
+    result = localize(system, system_arg, str(calibration), str(model), runs, seed, jobs, platform=tuple(platform),
+                      progress=Progress("localize: Monte Carlo runs"), how=how, clocks=clocks, testbed=testbed)
+    wall = time.perf_counter() - started
+    markdown = to_markdown(result)
+    with AtomicOutputs() as out:
+        out.write_bytes(out_path, to_json_bytes(result))
+        out.write_bytes(out_path.with_suffix(".md"), markdown.encode())
+        out.write_bytes(out_path.with_suffix(".csv"), to_csv(result).encode())
+    total = sum(how.values())
+    ways = "; ".join(way if n == total else f"{n} {way}" for way, n in sorted(how.items()))
+    return "\n".join([markdown,
+                      f"{total} runs in {wall:.1f} s ({total / wall:.1f} runs/s on {jobs} "
+                      f"process{'es' if jobs > 1 else ''}, {ways})",
+                      f"wrote {out_path}, {out_path.with_suffix('.md')}, {out_path.with_suffix('.csv')}"])
+
+
+def codegen_stage(system: SystemDescription, calibration: str | Path, model: str | Path,
+                  localization: Path | None, target: str, numeric: str, out_dir: str | Path) -> str:
+    """Render the IDS ECU's C (ids_config.h, ids.h, ids.c) into `out_dir`.
+
+    Returns
+    -------
+    str
+        The loops, the localization rows (or "detection only"), the decision latency and the
+        files written.
+    """
+    try:
+        cfg = build_config(system, calibration, model, localization)
+        files = render(cfg, target, numeric)
+    except ValueError as exc:
+        raise InputError(calibration, str(exc)) from None
+    out_dir = Path(out_dir)
+    with AtomicOutputs() as out:
+        for name, content in files.items():
+            out.write_bytes(out_dir / name, content)
+    return "\n".join([f"{len(cfg.loops)} loops ({', '.join(f'{lp.name}: {lp.kind}' for lp in cfg.loops)}), "
+                      + (f"{len(cfg.patterns)} localization rows" if cfg.localized else "no localization (detection only)")
+                      + f", decision latency {cfg.lead} samples",
+                      f"wrote {', '.join(str(out_dir / n) for n in files)}"])
+
+
+def report_stage(system: SystemDescription, calibration: str | Path, model: str | Path, localization: Path | None,
+                 code: list[Path], out_dir: str | Path) -> str:
+    """Write the self-contained HTML report and its PNGs into `out_dir`.
+
+    Returns
+    -------
+    str
+        What was written.
+    """
+    try:
+        page, pngs = build(system, calibration, model, localization, code)
+    except ValueError as exc:
+        raise InputError(calibration, str(exc)) from None
+    out_dir = Path(out_dir)
+    with AtomicOutputs() as out:
+        out.write_bytes(out_dir / "report.html", page.encode())
+        for name, png in pngs.items():
+            out.write_bytes(out_dir / name, png)
+    return f"wrote {out_dir / 'report.html'} and {len(pngs)} figures"
