@@ -20,7 +20,7 @@ from hypothesis import given, settings, strategies as st
 
 from toolchain.codegen import harness as ids_c
 from toolchain.cli import main
-from toolchain.codegen import ReferenceIds, build_config, render
+from toolchain.codegen import build_config, reference_ids, render
 from toolchain.codegen.arith import FixedArith, coefficient, decode_counts, mul_raw, quantize, sat16, to_counts
 from toolchain.codegen.reference import STATUS_FILLING, STATUS_INVALID, STATUS_JUMP
 from toolchain.codegen.render import c_float
@@ -60,7 +60,7 @@ def _values(log, numeric: str = "float", system_name: str = "dc_motor") -> np.nd
 
 def _reference(values: np.ndarray, numeric: str = "float", system_name: str = "dc_motor"):
     _, cfg = _config(system_name)
-    ref = ReferenceIds(cfg, numeric)
+    ref = reference_ids(cfg, numeric)
     return [ref.step(v) for v in values]
 
 
@@ -217,7 +217,7 @@ def _discrete_states(values, numeric: str, system_name: str):
     the first copy's power) and the discrete decisions of a scheduled loop's copies (load context, cancelled,
     guard on, residual the load's way)."""
     _, cfg = _config(system_name)
-    ref = ReferenceIds(cfg, numeric)
+    ref = reference_ids(cfg, numeric)
     scale = 65536.0 if numeric == "fixed" else 1.0
     outs, powers, states = [], [], []
     for v in values:
@@ -347,7 +347,7 @@ def test_a_missing_value_coasts_only_the_loops_that_read_it(system_name):
     values = _values(_trace("nominal", system_name), "float", system_name)[:300]
 
     def states(rows):  # each loop's filter state (and its power) after each sample
-        ref = ReferenceIds(cfg, "float")
+        ref = reference_ids(cfg, "float")
         out = []
         for v in rows:
             o = ref.step(v)
@@ -431,7 +431,7 @@ def test_another_configuration_renders_compiles_and_matches_its_reference(other_
     exe = ids_c.build_host(tmp_path, tmp_path)
     for scen in ("S3", "S5"):
         values = _values(_trace(scen), numeric)
-        ref = ReferenceIds(cfg, numeric)
+        ref = reference_ids(cfg, numeric)
         _assert_same(ids_c.run_host(exe, ids_c.step_records(values), len(cfg.loops)), [ref.step(v) for v in values],
                      f"other {numeric} {scen}")
     if ids_c.avr_tools_missing() is None:

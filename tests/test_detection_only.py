@@ -17,7 +17,7 @@ from toolchain.codegen import harness as ids_c
 from tests.synthetic import first_order
 from tests.test_codegen import GEN, NUMERICS, _assert_same, _trace
 from toolchain.cli import main
-from toolchain.codegen import ReferenceIds, build_config, render
+from toolchain.codegen import build_config, reference_ids, render
 from toolchain.codegen.reference import ROW_NOT_LOCALIZED
 from toolchain.codegen.scaling import encode
 from toolchain.logs import read_log
@@ -111,7 +111,7 @@ def test_can_less_c_matches_its_reference(bench, numeric, tmp_path):
         (tmp_path / name).write_bytes(content)
     values = read_log(bench / "attack.csv", system).samples[list(system.signals)].to_numpy(float)
     values = encode(cfg, values) if numeric == "fixed" else values.astype(np.float32)
-    ref = ReferenceIds(cfg, numeric)
+    ref = reference_ids(cfg, numeric)
     outs = [ref.step(v) for v in values]
     assert any(o.row == ROW_NOT_LOCALIZED for o in outs)
     exe = ids_c.build_host(tmp_path, tmp_path)
@@ -134,7 +134,7 @@ def test_an_ids_without_localization_detects_as_the_localized_one(numeric, tmp_p
     exe = ids_c.build_host(tmp_path, tmp_path)
     values = _trace("S3").samples[list(system.signals)].to_numpy(float)
     values = encode(without, values) if numeric == "fixed" else values.astype(np.float32)
-    a, b = ReferenceIds(with_table, numeric), ReferenceIds(without, numeric)
+    a, b = reference_ids(with_table, numeric), reference_ids(without, numeric)
     outs_a, outs_b = [a.step(v) for v in values], [b.step(v) for v in values]
     loops = (1 << len(without.loops)) - 1
     assert [o.flags & loops for o in outs_a] == [o.flags & loops for o in outs_b]

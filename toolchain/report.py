@@ -17,6 +17,7 @@ import base64
 import html
 import io
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +30,7 @@ from .detect.calibrate import (TRANSIENT, calibration_logs, context_of, load_det
 from .ident.lti import StateSpaceModel
 from .logs import read_log
 from .sim import sampled, scenario, simulate
-from .system import SystemDescription
+from .system import SystemDescription, scenario_defaults
 
 REPORT_SCENARIOS = ("nominal", "S1", "S2", "S3", "S4", "S5", "S6", "S7", "S8", "S9", "S10", "S11", "S12", "S13")
 SCENARIO_DURATION = 30.0
@@ -153,10 +154,6 @@ def attack_figures(system: SystemDescription, model_data: dict, detectors: dict)
     measured, with the safe band where the system names one: the lane), (b) the plant residual,
     (c) the controller residual, each power against its threshold; attack from t = 5 s, on a
     constant setpoint so that the attack is all that moves the output."""
-    from dataclasses import replace
-
-    from .sim.scenarios import scenario_defaults
-
     plt = _plt()
     kinds = system.loops_by_kind()
     band = scenario_defaults(system).safe_band

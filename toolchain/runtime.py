@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from .can_codec import DecodeError, FrameRejected, SignalCodec
-from .codegen import ReferenceIds, build_config
+from .codegen import build_config, reference_ids
 from .codegen.scaling import as_decoded, encode
 from .codegen.reference import ROW_NONE, ROW_NOT_LOCALIZED, ROW_PENDING, ROW_UNKNOWN
 from .localize.table import reported_attack
@@ -62,7 +62,7 @@ class IdsRuntime:
         self.system = system
         self.cfg = build_config(system, calibration, model, localization)
         self.numeric = numeric
-        self.ref = ReferenceIds(self.cfg, numeric)
+        self.ref = reference_ids(self.cfg, numeric)
         self.signals = list(system.signals)
         self.samples = 0  # samples fed
         self.alarms = 0  # alarm events completed
@@ -76,7 +76,7 @@ class IdsRuntime:
         restart: the IDS starts afresh first (FrameSampler's Sample.restart, the C's ids_restart);
         decoded: the values are ECU values already (scaling.as_decoded)."""
         if restart:
-            self.ref = ReferenceIds(self.cfg, self.numeric)
+            self.ref = reference_ids(self.cfg, self.numeric)
             self._alarm = None
         if isinstance(values, dict):
             values = [values[n] for n in self.signals]

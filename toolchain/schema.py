@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from .context import context_loop
 from .errors import InputError
 
 _MISSING = object()
@@ -148,8 +149,6 @@ def _symmetric_psd(f: Fields, key: str, M: np.ndarray, definite: bool) -> None:
 def check_model(path: str | Path, data: dict, system) -> None:
     """Each loop's model: A n x n, B n x m, C p x n, D p x m, output_offset p, all finite. The
     context model's A must be stable: the ECU simulates it open loop for as long as it runs."""
-    from .context import context_loop
-
     top = Fields(path, data)
     top.number("Ts", above=True, lo=0.0)
     models = top.obj("models")
@@ -165,7 +164,7 @@ def check_model(path: str | Path, data: dict, system) -> None:
         B = m.array("B", (n, None))
         C = m.array("C", (None, n))
         p = C.shape[0]
-        D = m.array("D", (p, B.shape[1]))
+        m.array("D", (p, B.shape[1]))  # checked: shape and finite
         m.array("output_offset", (p,))
         for key in ("inputs", "outputs"):
             names = m.raw(key)

@@ -18,6 +18,7 @@ from .ident.report import text_report, write_plots
 from .localize import localize, to_csv, to_json_bytes, to_markdown
 from .progress import Progress
 from .report import build
+from .sim.reference import compare_with_simulator
 from .system import SystemDescription
 
 __all__ = ["identify_stage", "calibrate_stage", "localize_stage", "codegen_stage", "report_stage"]
@@ -42,6 +43,7 @@ def identify_stage(system: SystemDescription, logs: list, output: str | Path, me
     output = _json_output(output, "model")
     result = identify(system, logs, method, detrend, progress=Progress("identify: logs and loops"),
                       channel=channel, modes=modes or {})
+    compare_with_simulator(result)
     plots = []
     with AtomicOutputs() as out:
         out.write_bytes(output, result.to_json_bytes())

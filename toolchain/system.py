@@ -323,8 +323,6 @@ def parse_system(data: dict, path: Path) -> SystemDescription:
         datasets=datasets,
         scenarios=scenarios,
     )
-    from .sim.scenarios import scenario_defaults
-
     scenario_defaults(system)  # validated on load, like every other table
     return system
 
@@ -505,3 +503,85 @@ def with_platform(system: SystemDescription, settings: list[str]) -> SystemDescr
             data[key.strip()] = value.strip()  # a bare word: a string
     platform = _parse_platform(TomlTable(Path("--platform"), data, "platform."))
     return replace(system, platform=platform)
+
+
+# -- [scenarios]: what Table I's scenarios attack on this system ---------------------------------
+ATTACK_KINDS = ("relative", "offset", "constant")
+DEFAULT_LOAD_TORQUE = 0.4  # N m: 1 A more current, 45 rpm less speed open-loop
+
+
+@dataclass(frozen=True)
+class AttackSpec:
+    """How a system's scenarios attack one signal: which signal, how, how much."""
+
+    signal: str
+    kind: str = "relative"
+    magnitude: float = 0.10
+
+
+@dataclass(frozen=True)
+class ScenarioDefaults:
+    """What Table I's scenarios mean for one system (`[scenarios]` of its description): the
+    attacked measurement and command, and the load of S1. Without the table: the first plant
+    output and input, +10 %, and the DC motor's 0.4 N m."""
+
+    sensor: AttackSpec | None = None  # None: the first plant output, +10 %
+    command: AttackSpec | None = None  # None: the first plant input, +10 %
+    injection: dict[str, AttackSpec] = field(default_factory=dict)  # masquerade overrides per signal
+    load: float = DEFAULT_LOAD_TORQUE
+    load_ramp: float = 0.5
+    # |first plant output| beyond this means the attack reached its goal (a vehicle out of its
+    # lane); None: the system names no such band
+    safe_band: float | None = None
+    # the constant setpoint the attack figures run at (the lane centre); None: the first
+    # setpoint of a nominal run
+    setpoint: float | None = None
+
+    def spec(self, role: str, point: str, system) -> AttackSpec:
+        chosen = self.sensor if role == "sensor" else self.command
+        if chosen is None:
+            roles = system.roles if system is not None else None
+            signal = ("speed" if roles is None else roles.plant_outputs[0]) if role == "sensor" else \
+                     ("pwm" if roles is None else roles.plant_inputs[0])
+            chosen = AttackSpec(signal)
+        if point == "masquerade" and chosen.signal in self.injection:
+            return self.injection[chosen.signal]
+        return chosen
+
+
+def scenario_defaults(system) -> ScenarioDefaults:
+    """The system's `[scenarios]` table, validated (every error names its key)."""
+    if system is None:
+        return ScenarioDefaults()
+    top = TomlTable(system.path, system.scenarios, "scenarios.")
+
+    def attack(table) -> AttackSpec:
+        signal = table.get("signal", str)
+        if signal not in system.signals:
+            raise table.fail("signal", f"unknown signal {signal!r}")
+        kind = table.get("kind", str, "relative")
+        if kind not in ATTACK_KINDS:
+            raise table.fail("kind", f"must be one of {', '.join(ATTACK_KINDS)}, got {kind!r}")
+        out = AttackSpec(signal, kind, table.get("magnitude", float, 0.10))
+        return out
+
+    sensor = attack(top.table("sensor")) if "sensor" in top.data else None
+    command = attack(top.table("command")) if "command" in top.data else None
+    injection = {}
+    if "injection" in top.data:
+        inj = top.table("injection")
+        for name in inj.data:
+            spec = inj.table(name)
+            injection[name] = AttackSpec(name, spec.get("kind", str), spec.get("magnitude", float))
+            if injection[name].kind not in ATTACK_KINDS:
+                raise spec.fail("kind", f"must be one of {', '.join(ATTACK_KINDS)}")
+            spec.used.add("signal")
+            spec.reject_unknown()
+    load = top.get("load", float, DEFAULT_LOAD_TORQUE)
+    ramp = top.get("load_ramp", float, 0.5)
+    band = top.get("safe_band", float, None)
+    if band is not None and not band > 0:
+        raise top.fail("safe_band", "must be a positive distance from the output's centre")
+    setpoint = top.get("setpoint", float, None)
+    top.reject_unknown()
+    return ScenarioDefaults(sensor, command, injection, load, ramp, band, setpoint)

@@ -10,5 +10,6 @@ arithmetic of arith.py; render.py fills templates/ with it.
 from .config import IdsConfig, build_config
 from .reference import ReferenceIds
 from .render import render
+from .scaling import reference_ids
 
-__all__ = ["IdsConfig", "ReferenceIds", "build_config", "render"]
+__all__ = ["IdsConfig", "ReferenceIds", "build_config", "reference_ids", "render"]

@@ -30,7 +30,7 @@ from ..ident.lti import StateSpaceModel
 from ..frameclock import interpolated, sampled_before
 from ..localize.table import PATTERN_WINDOW
 from ..logs import read_log
-from ..schema import Fields, check_localization, check_made_from, sha256_of
+from ..schema import check_localization, check_made_from, sha256_of
 from ..system import SystemDescription
 
 F32 = np.float32

@@ -78,10 +78,10 @@ def _deferred(st: _LoopState) -> bool:
 
 class ReferenceIds:
     def __init__(self, cfg: IdsConfig, numeric: str = "float"):
-        if numeric == "fixed":
-            from .scaling import fixed_config
-
-            cfg = fixed_config(cfg)
+        """`cfg` in the arithmetic asked for: for "fixed", the configuration in counts
+        (scaling.fixed_config; scaling.reference_ids makes either from the float one)."""
+        if (numeric == "fixed") != (cfg.numeric == "fixed"):
+            raise ValueError(f"a {numeric} reference IDS runs on a {numeric} configuration, got a {cfg.numeric} one")
         self.cfg = cfg
         self.a = a = FixedArith(cfg.width) if numeric == "fixed" else Float32Arith()
         z = a.zero

@@ -29,6 +29,7 @@ import numpy as np
 
 from .arith import WHITE_BITS, WIDTHS, count_limit, decode_counts, missing_count, quantize, to_counts
 from .config import ContextModel, IdsConfig, Loop, SignalLayout
+from .reference import ReferenceIds
 
 HEADROOM = 2.0  # an int16 count's range covers this many times the largest magnitude logged
 MIN_SIGMA_COUNTS = 12  # a residual's sigma must span this many counts (rounding noise 1/1700 of its variance)
@@ -85,8 +86,6 @@ def _signal_exponents(cfg: IdsConfig, width: int) -> list[int]:
 def _state_magnitudes(cfg: IdsConfig) -> tuple[np.ndarray, list[np.ndarray], list[float]]:
     """max |x| of the context model's and each loop's states, and max |v| of each loop's
     (possibly scaled) input, over the logs, in float32."""
-    from .reference import ReferenceIds
-
     xc = np.zeros(cfg.context.A.shape[0] if cfg.context else 0)
     xs = [np.zeros(lp.n) for lp in cfg.loops]
     vs = [0.0 for _ in cfg.loops]
@@ -172,6 +171,17 @@ def _loop(lp: Loop, e_sig: list[int], e_c: int, e_x: list[int], v_mag: float, wi
         out.sched_K = _rescale(lp.sched_K.T, e_x, e_y[:1]).T
         out.sched_W = np.sqrt(np.asarray(lp.sched_sinv, float)) * unit_y[0] * 2.0 ** WHITE_BITS
     return out
+
+
+def reference_ids(cfg: IdsConfig, numeric: str = "float") -> ReferenceIds:
+    """The reference IDS of a float configuration, in float32 or in counts (on fixed_config).
+
+    Returns
+    -------
+    ReferenceIds
+        What the generated C of `numeric` computes, one sample at a time.
+    """
+    return ReferenceIds(fixed_config(cfg) if numeric == "fixed" else cfg, numeric)
 
 
 def fixed_config(cfg: IdsConfig) -> IdsConfig:

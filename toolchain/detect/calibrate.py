@@ -30,8 +30,7 @@ from ..context import indicator as context_indicator
 from ..ident.lti import StateSpaceModel
 from ..logs import SampledLog, read_log
 from ..schema import Fields, check_calibration, check_model, sha256_of
-from ..sim import sampled, scenario, simulate
-from ..sim.scenarios import default_magnitude
+from . import trials as simulated
 from ..system import SystemDescription
 from . import cusum
 from .kalman import SteadyStateFilter, as_columns, scheduled_residuals_batch, steady_state, step_signature
@@ -46,9 +45,6 @@ SCHEDULE_CHANGE_WINDOW = 5  # samples: the span a load change is judged over (ab
 # onsets were decided 2-4 samples too early)
 CONFIRM_LEAD = 6
 WINDOW = 2  # samples a context-free plant loop may judge at once (calibrate tries it: _try_window)
-WINDOW_TRIAL_SCENARIOS = ("S2", "S3", "S6", "S7")  # internal sensor and actuator attacks, without and with load
-WINDOW_TRIAL_RUNS = 24
-WINDOW_TRIAL_DURATION = 24.0  # s
 SATURATION_GUARD = 8  # samples after a saturated command under load whose alarms are dropped (the plant's settling)
 # ... and a command step of this share of its range in one sample (a setpoint step's kick) starts
 # the guard too: B(c) scales the command, so a large one under load is where it is least true
@@ -63,12 +59,9 @@ def warmup_samples(system: SystemDescription) -> int:
     5 s whatever the sample time, so that an attack at t = 7 s is watched on every system."""
     return int(round(TRANSIENT_SECONDS / system.sample_time))
 DETECTION_WINDOW = 10  # an attack counts as detected when an alarm comes within this many samples
-SMALL_ATTACK_SHARE = 0.3  # the "small" S2 bias the optional CUSUM is shown on: 30 % of the default
 
 
-def small_attack(system: SystemDescription) -> float:
-    """The small S2 bias (0.03 = 3 % for the DC motor's +10 %), printed to 6 digits."""
-    return float(f"{SMALL_ATTACK_SHARE * default_magnitude('S2', system):.6g}")
+
 ALS_ITERATIONS = 3  # multi-output loops: ALS restarted from its own estimate this many times
 CUSUM_SHIFT = 1.0  # the optional CUSUM is tuned for a mean shift of one innovation standard deviation
 PAPER_HAND_SET = {"dc_motor": {"speed": {"Q": 0.005, "R": 0.1}, "controller": {"Q": 0.5, "R": 0.0005},
@@ -766,13 +759,13 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
     context = system.roles.context[0] if system.roles.context else None
     tick = progress or (lambda done, total: None)
     total = len(system.loops) + 1
-    attack_logs = _attack_logs(system, seed) if attack_check and system.simulator else {}
+    attack_logs = simulated.attack_logs(system, seed) if attack_check and system.simulator else {}
     tick(1, total)
     trials: dict[str, list[SampledLog]] = {}
 
     def window_trial() -> dict[str, list[SampledLog]]:  # simulated once, where a loop tries a window
         if not trials:
-            trials.update(_window_trial_logs(system, seed))
+            trials.update(simulated.window_trial_logs(system, seed))
         return trials
 
     detectors, reports = {}, {}
@@ -813,14 +806,6 @@ def _input_limits(model_data: dict, model: StateSpaceModel) -> tuple[float, floa
             return _command_limits(model_data, loop)
     return None
 
-
-def _attack_logs(system: SystemDescription, seed: int) -> dict[str, SampledLog]:
-    """Simulated S2 (internal sensor attack), S3 (the same under load) and a small S2 (+3 %)."""
-    logs = {name: sampled(simulate(system, scenario(name, 30.0, system=system), 30.0, seed + 1000))
-            for name in ("S2", "S3")}
-    small = small_attack(system)
-    logs["S2_small"] = sampled(simulate(system, scenario("S2", 30.0, magnitude=small, system=system), 30.0, seed + 1000))
-    return logs
 
 
 def command_lsb(system: SystemDescription, model: StateSpaceModel) -> float:
@@ -1050,31 +1035,6 @@ def _alarm_score(det: Detector, data_load: LoopData | None, attack_data: dict) -
     return score
 
 
-def _window_trial_logs(system: SystemDescription, seed: int) -> dict[str, list[SampledLog]]:
-    """WINDOW_TRIAL_RUNS runs of each of WINDOW_TRIAL_SCENARIOS (the internal attacks a plant
-    residual is there for), their magnitudes within +-30 % of the default and their starts
-    spread over 6 s: one run per attack decides too little between statistics a sample apart."""
-    from ..sim.batch import Unsupported, simulate_batch, supports
-
-    rng = np.random.default_rng(seed + 2000)
-    out = {}
-    for name in WINDOW_TRIAL_SCENARIOS:
-        default = default_magnitude(name, system) or 0.10
-        scens, seeds = [], []
-        for _ in range(WINDOW_TRIAL_RUNS):
-            start = float(np.round(rng.uniform(7.0, 13.0), 2))
-            scens.append(scenario(name, WINDOW_TRIAL_DURATION, magnitude=float(np.round(default * rng.uniform(0.7, 1.3), 4)),
-                                  attack_window=(start, start + 10.0), system=system))
-            seeds.append(int(rng.integers(2 ** 31)))
-        logs = None
-        if supports(system, scens[0]) is None:
-            try:
-                logs = simulate_batch(system, scens, WINDOW_TRIAL_DURATION, seeds)
-            except Unsupported:
-                logs = None
-        out[name] = logs or [sampled(simulate(system, sc, WINDOW_TRIAL_DURATION, sd)) for sc, sd in zip(scens, seeds)]
-    return out
-
 
 def _trial_delays(det: Detector, trial: dict[str, tuple[list, list, list, list[np.ndarray]]]) -> dict:
     """Per trial scenario: the delays (samples from the attack's first sample to the first alarm,
@@ -1131,7 +1091,7 @@ def _try_window(det: Detector, parts: dict, data_nom: LoopData, data_load: LoopD
     runs = sum(len(v[3]) for v in trial.values())
     return {"window": WINDOW, "adopted": chosen is not None, "statistic": chosen or "window 1",
             **({"weights": list(det.window_weights)} if det.window_weights else {}),
-            "trial": f"{runs} simulated runs of {', '.join(trial)} ({WINDOW_TRIAL_RUNS} each, magnitudes within "
+            "trial": f"{runs} simulated runs of {', '.join(trial)} ({simulated.WINDOW_TRIAL_RUNS} each, magnitudes within "
                      "+-30 % of the default); false alarms: on the load logs and before each trial attack",
             "candidates": scores,
             "why": (f"the {chosen} has the smallest mean delay on the trial attacks "
@@ -1257,7 +1217,7 @@ def _cusum_report(det: Detector, data_nom: LoopData, data_load: LoopData | None,
         s = det.residuals(d.u[0], d.y[0], d.c[0])[:, 0] / sigma
         hits_c = np.flatnonzero(cusum.run(s, rep["kappa"], rep["h"])[first:])
         hits_x = np.flatnonzero(det.alarms(d.u[0], d.y[0], d.c[0])[first:])
-        rep["small_S2"] = {"bias": small_attack(system), "cusum_delay_samples": int(hits_c[0]) if hits_c.size else None,
+        rep["small_S2"] = {"bias": simulated.small_attack(system), "cusum_delay_samples": int(hits_c[0]) if hits_c.size else None,
                            "chi2_delay_samples": int(hits_x[0]) if hits_x.size else None}
     rep["note"] = ("stateful: alarms come in clusters; the MRL assumes white Gaussian innovations, so the counts "
                    "on the logs are what to trust where the innovations are not white")

@@ -35,6 +35,7 @@ from .quirks import screened
 from .mode import loop_mode, segments, split_by_mode
 from .lti import StateSpaceModel, observable_canonical
 from .polynomial import PolyModel, Structure, arx, iv, output_error
+from .subspace import PREDICTION_HORIZON, moesp, pbsid, predict_ahead
 
 HOLDOUT = 0.3
 INTEGRATOR_TOLERANCE = 0.01  # an integrating plant's identified poles may lie this far outside |z| = 1
@@ -212,24 +213,7 @@ def identify_logs(system: SystemDescription, logs: list[SampledLog], method: str
             if amap.slope >= 0:
                 warnings.append(f"{name}: adaptive map slope d = {amap.d:.4g} is not negative: more {context} "
                                 "should mean less output per input (load); check the load logs")
-    _compare_with_simulator(system, results)
     return Identification(system, system.sample_time, results, adaptive, warnings, sources, trends, modes)
-
-
-def _compare_with_simulator(system: SystemDescription, results: dict[str, LoopResult]) -> None:
-    """Where the system's testbed simulator knows a loop's model in closed form, put the
-    identified one beside it (report key "against_simulator"): whether the method recovers what
-    generated the logs. Only meaningful for logs of that simulator, and said so."""
-    if not system.simulator:
-        return
-    from ..sim import reference_models
-
-    for name, (A, B, C, D) in reference_models(system).items():
-        if name in results:
-            cmp = checks.against_reference(results[name].model, (A, B, C, D), system.sample_time)
-            cmp["poles_true"] = [_complex(p) for p in cmp["poles_true"]]
-            cmp["note"] = "the testbed simulator's own model: meaningful for logs of `idtool simulate` only"
-            results[name].report["against_simulator"] = cmp
 
 
 def _detrended(system: SystemDescription, logs: list[SampledLog]):
@@ -393,7 +377,7 @@ def _validate_poly(poly: PolyModel, data: _Split, u_name: str, y_name: str, clos
         "parameters": {"b": poly.b.tolist(), "f": poly.f.tolist(), "offset": poly.offset,
                        "b_std": poly.std()[: poly.structure.nb].tolist(),
                        "f_std": poly.std()[poly.structure.nb:].tolist()},
-        "poles": [_complex(p) for p in poly.poles()],
+        "poles": [complex_json(p) for p in poly.poles()],
         "dc_gain": poly.dc_gain(),
         "selection": [{"structure": s.label(), "bic": float(b), "validation_mse": float(m)} for b, s, m, _ in scored[:6]],
     }
@@ -420,7 +404,7 @@ def _validate_poly(poly: PolyModel, data: _Split, u_name: str, y_name: str, clos
     return report, (np.concatenate(data.val_times), y, sim, residual, u)
 
 
-def _complex(p: complex) -> float | list[float]:
+def complex_json(p: complex) -> float | list[float]:
     p = complex(p)
     return p.real if abs(p.imag) < 1e-12 else [p.real, p.imag]
 
@@ -514,7 +498,7 @@ def _controller_loop(system: SystemDescription, loop: Loop, logs: list[SampledLo
         "parameters": {"b": poly.b.tolist(), "f": poly.f.tolist(), "b_std": poly.std()[: poly.structure.nb].tolist(),
                        "f_std": poly.std()[poly.structure.nb:].tolist()},
         "D": float(model.D[0, 0]),
-        "poles": [_complex(p) for p in poly.poles()],
+        "poles": [complex_json(p) for p in poly.poles()],
         "pid": fit.pid,
         "rows_used": fit.rows_used,
         "rows_saturated_excluded": fit.rows_saturated,
@@ -549,8 +533,6 @@ def _command_limits(system: SystemDescription, name: str, u: np.ndarray) -> tupl
 def _subspace_loop(system: SystemDescription, loop: Loop, logs: list[SampledLog]) -> LoopResult:
     """MIMO loops (and --method subspace): PO-MOESP, order from the singular values unless the
     loop fixes it (structure = [_, n, _])."""
-    from .subspace import PREDICTION_HORIZON, moesp, pbsid, predict_ahead
-
     error_input = loop.tracking_error
     inputs = [f"{loop.inputs[0]} - {loop.inputs[1]}"] if error_input else list(loop.inputs)
     signals = set(loop.inputs) | set(loop.outputs)
@@ -620,7 +602,7 @@ def _subspace_loop(system: SystemDescription, loop: Loop, logs: list[SampledLog]
         "fit_percent_per_output": fits,
         "fit_percent": float(min(fits.values())),
         "fit_is": fit_is,
-        "poles": [_complex(p) for p in sub.poles()],
+        "poles": [complex_json(p) for p in sub.poles()],
         "dc_gain": sub.dc_gain().tolist() if loop.kind != "controller" and not loop.integrating else None,
     }
     report["passed"] = report["fit_percent"] >= 50

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict
-from pathlib import Path
 
 from ..artifacts import display_path, json_ready
 from ..detect.calibrate import _read_artifact, load_detectors, load_model

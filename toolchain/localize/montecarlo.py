@@ -31,9 +31,9 @@ from ..errors import InputError
 from ..logs import SampledLog
 from ..sim import sampled, scenario, simulate
 from ..sim.batch import Unsupported, simulate_batch, supports
-from ..sim.scenarios import LoadEpisode, default_magnitude, scenario_defaults
+from ..sim.scenarios import LoadEpisode, default_magnitude
 from ..sim.testbed import with_clocks
-from ..system import SystemDescription, load_system, with_platform
+from ..system import SystemDescription, load_system, scenario_defaults, with_platform
 from .table import PATTERN_WINDOW
 from ..sim.model_testbed import model_testbed
 

@@ -16,7 +16,7 @@ from collections import Counter, defaultdict
 
 import numpy as np
 
-from ..system import SystemDescription
+from ..system import SystemDescription, scenario_defaults
 
 PATTERN_WINDOW = 10  # samples after the first alarm over which the pattern is collected
 
@@ -223,8 +223,6 @@ def paper_claims(records: list[dict], system: SystemDescription) -> list[dict]:
     plant residual quiet -- the plant obeys its physics, fed the attacker's commands -- and is
     flagged by the controller residual, while (where the system names a safe band) it drives
     the plant output out of it."""
-    from ..sim.scenarios import scenario_defaults
-
     kinds = system.loops_by_kind()
     plant, controller = kinds.get("plant"), kinds.get("controller")
     band = scenario_defaults(system).safe_band

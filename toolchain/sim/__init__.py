@@ -2,7 +2,8 @@
 
 from .outputs import OUTPUT_SUFFIXES, write_outputs
 from .scenarios import SCENARIO_NAMES, Attack, LoadEpisode, Scenario, parse_load, scenario
-from .testbed import SimulationResult, TestbedProfile, reference_models, sampled, simulate
+from .run import reference_models, simulate
+from .testbed import SimulationResult, TestbedProfile, sampled
 
 __all__ = ["OUTPUT_SUFFIXES", "SCENARIO_NAMES", "Attack", "LoadEpisode", "Scenario", "SimulationResult",
            "TestbedProfile", "parse_load", "reference_models", "sampled", "scenario", "simulate", "write_outputs"]

@@ -52,8 +52,8 @@ from ..can_codec import SignalCodec
 from ..detect.calibrate import Detector, _read_artifact, calibration_logs, context_of, load_detectors, load_model
 from ..errors import InputError
 from ..logs import SampledLog, read_log
-from ..system import SystemDescription
-from .scenarios import Attack, Scenario, scenario, scenario_defaults
+from ..system import SystemDescription, scenario_defaults
+from .scenarios import Scenario, scenario
 
 # Context indicator values above this many robust standard deviations of the nominal logs' are
 # the load log's loaded stretch.

@@ -603,31 +603,6 @@ def multilevel_excitation(n: int, rng: np.random.Generator) -> np.ndarray:
     return out
 
 
-def _testbed_module(system: SystemDescription):
-    """The module of the system's testbed (`[simulator] model`): this one for the DC motor
-    (its profile names the models it knows when given another)."""
-    if system.simulator.get("model") == "lane_keeping":
-        from . import lane_keeping
-
-        return lane_keeping
-    return None
-
-
-def simulate(system: SystemDescription, scenario: Scenario, duration: float, seed: int = 0) -> SimulationResult:
-    """Run the system's testbed for `duration` seconds; same inputs and seed -> identical result."""
-    module = _testbed_module(system)
-    testbed = module.LaneKeepingTestbed if module is not None else Testbed
-    return testbed(system, scenario, duration, seed).run()
-
-
-def reference_models(system: SystemDescription) -> dict[str, tuple[np.ndarray, ...]]:
-    """The testbed's own linear models per loop (A, B, C, D) where it has them in closed form:
-    what identification from its logs is judged against. The DC-motor testbed has none (its
-    encoder and anti-windup make the sampled loops only approximately linear)."""
-    module = _testbed_module(system)
-    return module.reference_models(system) if module is not None else {}
-
-
 def sampled(result: SimulationResult) -> SampledLog:
     """What the IDS sees (the bus, sampled exactly as a CAN log of the run would be read),
     joined with the ground truth columns."""
