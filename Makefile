@@ -34,7 +34,9 @@ demo: venv
 	$(BIN)/idtool simulate --scenario S8 --duration 30 --seed 2 -o generated/demo/S8.csv -o generated/demo/S8.log
 	$(BIN)/idtool detect generated/demo/S8.log --calibration generated/demo/calibration.json --model generated/demo/model.json --localization generated/demo/localization.json
 
+# ruff (configured in pyproject.toml) first: a finding fails the run before the suite starts.
 test: test-venv system-packages
+	$(BIN)/ruff check .
 	$(BIN)/python -m pytest
 
 # The anchors run in a venv of their own so that their pins never touch idtool's.

@@ -28,8 +28,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from toolchain.cli import main as idtool  # noqa: E402
 from machine import load, load_note  # noqa: E402
+
+from toolchain.cli import main as idtool  # noqa: E402
 
 GEN = REPO / "generated"
 COMMANDS = [  # datasets/dc_motor/README.md, with --clocks realistic

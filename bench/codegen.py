@@ -23,8 +23,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from toolchain.codegen import harness as ids_c  # noqa: E402
 from toolchain.codegen import build_config, render  # noqa: E402
+from toolchain.codegen import harness as ids_c  # noqa: E402
 from toolchain.codegen.measure import avr_cycles, avr_flash  # noqa: E402
 from toolchain.codegen.scaling import fixed_config  # noqa: E402
 from toolchain.localize.montecarlo import SCENARIOS  # noqa: E402
@@ -156,7 +156,8 @@ def main() -> int:
     for numeric, r in results.items():
         c = r["cycles"]
         label = "idtool float32 (measured)" if numeric == "float" else f"idtool fixed, int{fixed_config(cfg).width} (measured)"
-        print(f"{label:34s} {int(c.min()):15d} {int(np.median(c)):8d} {int(c.max()):8d} {r['flash']:8d} {r['state']:8d} {r['stack']:8d}")
+        print(f"{label:34s} {int(c.min()):15d} {int(np.median(c)):8d} {int(c.max()):8d} {r['flash']:8d} {r['state']:8d} "
+              f"{r['stack']:8d}")
     print(f"{'float-op lower bound (float32)':34s} {bound:15d}   ({mul} mul x {FLOAT_MUL} + {add} add x {FLOAT_ADD})")
     print(f"{'target, float':34s} {5000:15d} {'':8s} {'':8s} {4096:8d} {128:8d}")
     print(f"{'target, fixed':34s} {2500:15d} {'':8s} {'':8s} {4096:8d} {128:8d}")

@@ -138,7 +138,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         path = str(Path(tmp) / "data.npz")
         np.savez(path, **make_data(args.samples))
-        rows = [("idtool (OE + controller LS + OE, all three models)", run_worker(sys.executable, ["idtool", path], args.timeout))]
+        rows = [("idtool (OE + controller LS + OE, all three models)",
+                 run_worker(sys.executable, ["idtool", path], args.timeout))]
         if Path(args.sippy_python).exists():
             for method in ("N4SID", "OE"):
                 rows.append((f"SIPPY 1.0.1 {method} (speed model only)",

@@ -4,7 +4,8 @@ Issue target: 13 scenarios x 200 runs x 60 s of simulated time in <= 30 s wall o
 Measured here: the whole campaign, as `idtool localize --runs 200 --jobs 2` runs it, on the
 physics testbed (lockstep batches of runs, sim/batch.py) and on the model-based testbed (its runs
 stepped together, sim/model_testbed.py; goal: no slower than the physics batches), and in the
-same run the path they replaced, each run through the event simulator one by one, on a sample of --sample runs per scenario, extrapolated. Real time
+same run the path they replaced, each run through the event simulator one by one, on a sample of
+--sample runs per scenario, extrapolated. Real time
 (a hardware testbed: 1 s per simulated second) and the target are printed beside them.
 """
 
@@ -19,6 +20,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from machine import load, load_note  # noqa: E402
+
 from toolchain.localize.montecarlo import ATTACK_SCENARIOS, Evaluator, plan, run_all  # noqa: E402
 from toolchain.system import load_system  # noqa: E402
 

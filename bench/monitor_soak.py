@@ -32,13 +32,14 @@ import can
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from machine import load, load_note  # noqa: E402
+
 from toolchain.canlog import read_frames  # noqa: E402
 from toolchain.frameclock import GAP_SAMPLES  # noqa: E402
 from toolchain.live import monitor  # noqa: E402
 from toolchain.runtime import FrameSampler, IdsRuntime  # noqa: E402
 from toolchain.sim.bus import frame_bits  # noqa: E402
 from toolchain.system import load_system  # noqa: E402
-from machine import load, load_note  # noqa: E402
 
 GEN = REPO / "generated"
 GOAL_GROWTH_MB = 5.0

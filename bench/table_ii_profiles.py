@@ -19,10 +19,10 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from quality import worst  # noqa: E402  (bench/quality.py)
+
 from toolchain.localize import localize  # noqa: E402
 from toolchain.system import load_system  # noqa: E402
-
-from quality import worst  # noqa: E402  (bench/quality.py)
 
 COMBINATIONS = [(trigger, apply, sample) for trigger in ("each_frame", "periodic_latest")
                 for apply in ("each_frame", "latest") for sample in ("last", "first")]

@@ -477,9 +477,8 @@ def test_actuator_attack_under_load_is_not_deferred_once_the_direction_rules_can
     they are the attack's, decided at the short lead, not deferred."""
     import dataclasses
 
-    from toolchain.localize.montecarlo import plan
+    from toolchain.localize.montecarlo import Evaluator, plan
     from toolchain.sim.batch import simulate_batch
-    from toolchain.localize.montecarlo import Evaluator
 
     det = reference_calibration.detectors["speed"]
     plain = dataclasses.replace(det, confirm_lead=0)

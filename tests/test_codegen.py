@@ -16,12 +16,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from toolchain.codegen import harness as ids_c
 from toolchain.cli import main
 from toolchain.codegen import build_config, reference_ids, render
-from toolchain.codegen.arith import FixedArith, coefficient, decode_counts, mul_raw, quantize, sat16, to_counts
+from toolchain.codegen import harness as ids_c
+from toolchain.codegen.arith import FixedArith, coefficient, mul_raw, sat16
 from toolchain.codegen.reference import STATUS_FILLING, STATUS_INVALID, STATUS_JUMP
 from toolchain.codegen.render import c_float
 from toolchain.codegen.scaling import as_decoded, encode, fixed_config

@@ -16,8 +16,8 @@ DATASET = DATASETS / "dc_motor"
 
 
 def _commands(name: str = "dc_motor") -> list[list[str]]:
-    lines = [l.strip() for l in (DATASETS / name / "README.md").read_text().splitlines()]
-    return [shlex.split(l)[1:] for l in lines if l.startswith("idtool simulate ")]
+    lines = [line.strip() for line in (DATASETS / name / "README.md").read_text().splitlines()]
+    return [shlex.split(line)[1:] for line in lines if line.startswith("idtool simulate ")]
 
 
 def test_readme_lists_the_three_reference_logs():

@@ -13,11 +13,11 @@ import json
 import numpy as np
 import pytest
 
-from toolchain.codegen import harness as ids_c
 from tests.synthetic import first_order
 from tests.test_codegen import GEN, NUMERICS, _assert_same, _trace
 from toolchain.cli import main
 from toolchain.codegen import build_config, reference_ids, render
+from toolchain.codegen import harness as ids_c
 from toolchain.codegen.reference import ROW_NOT_LOCALIZED
 from toolchain.codegen.scaling import encode
 from toolchain.logs import read_log

@@ -101,14 +101,14 @@ def test_an_absurd_sample_time_is_refused_at_load(tmp_path, capsys, value):
 
 
 @pytest.mark.parametrize("edit, problem", [
-    (lambda l: l[:5] + ["(nan) can0 110#0000"] + l[6:], "line 6: timestamp nan"),
-    (lambda l: l[:5] + ["(1e308) can0 110#0000"] + l[6:], "line 6: timestamp 1e+308"),
-    (lambda l: l[:5] + ["(inf) can0 110#0000"] + l[6:], "line 6: timestamp inf"),
-    (lambda l: l[:5] + ["(1000000000.0) can0 110#0000"] + l[6:], "line 7: time goes back"),
-    (lambda l: l[:5] + ["(0.25) can0 110#10270"] + l[6:], "line 6: payload '10270' has an odd number of hex digits"),
-    (lambda l: l[:5] + ["(0.25) can0 000000110#0000"] + l[6:], "line 6: CAN id '000000110' has 9 hex digits"),
-    (lambda l: l[:5] + ["(0.25) can0 810#0000"] + l[6:], "line 6: CAN id 810 is beyond 11 bits"),
-    (lambda l: l[:300] + [l[300].replace("(", "(-", 1)] + l[301:], "line 301: time goes back"),
+    (lambda lines: lines[:5] + ["(nan) can0 110#0000"] + lines[6:], "line 6: timestamp nan"),
+    (lambda lines: lines[:5] + ["(1e308) can0 110#0000"] + lines[6:], "line 6: timestamp 1e+308"),
+    (lambda lines: lines[:5] + ["(inf) can0 110#0000"] + lines[6:], "line 6: timestamp inf"),
+    (lambda lines: lines[:5] + ["(1000000000.0) can0 110#0000"] + lines[6:], "line 7: time goes back"),
+    (lambda lines: lines[:5] + ["(0.25) can0 110#10270"] + lines[6:], "line 6: payload '10270' has an odd number of hex digits"),
+    (lambda lines: lines[:5] + ["(0.25) can0 000000110#0000"] + lines[6:], "line 6: CAN id '000000110' has 9 hex digits"),
+    (lambda lines: lines[:5] + ["(0.25) can0 810#0000"] + lines[6:], "line 6: CAN id 810 is beyond 11 bits"),
+    (lambda lines: lines[:300] + [lines[300].replace("(", "(-", 1)] + lines[301:], "line 301: time goes back"),
 ])
 def test_hostile_candump_lines_are_refused_by_line(tmp_path, capsys, edit, problem):
     lines = (DC / "nominal.log").read_text().splitlines()
@@ -299,6 +299,7 @@ def _python_outputs(frames, numeric: str):
 @pytest.mark.parametrize("case", list(FRAME_CASES))
 def test_hostile_frames_python_detect_is_the_c(case, numeric, hosts):
     import numpy as np
+
     from toolchain.codegen import harness as ids_c
     frames = FRAME_CASES[case](_nominal_frames())
     c = ids_c.run_host(hosts[numeric], ids_c.frame_records(frames), 4)
@@ -340,6 +341,7 @@ def test_detect_reports_what_the_bus_did_and_ends_on_a_far_future_frame(tmp_path
 def test_an_input_error_crosses_a_process_boundary_whole():
     """A worker's InputError used to break localize's process pool (BrokenProcessPool)."""
     import pickle
+
     from toolchain.errors import InputError, NumericalError
     for cls in (InputError, NumericalError):
         err = pickle.loads(pickle.dumps(cls("log.csv", "no excitation", "line 3")))
@@ -349,6 +351,7 @@ def test_an_input_error_crosses_a_process_boundary_whole():
 def test_numerical_errors_raised_with_no_source_are_one_line(monkeypatch):
     """Two call sites built NumericalError with the message alone: a TypeError traceback instead."""
     import numpy as np
+
     from toolchain.detect.kalman import step_signature
     from toolchain.errors import NumericalError
     from toolchain.sim import plant
@@ -526,6 +529,7 @@ def test_a_source_log_edited_after_calibrate_is_refused(tmp_path, capsys):
 def test_more_rows_than_an_int8_localize_right_in_python_and_c(tmp_path):
     """154 rows: out.row was an int8_t, so row 136 came out as -120."""
     import numpy as np
+
     from toolchain.codegen import harness as ids_c
     art = _artifacts_of(tmp_path, "dc_motor")
     loc = json.loads(art["localization"].read_text())

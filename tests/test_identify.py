@@ -11,17 +11,16 @@ import pandas as pd
 import pytest
 from scipy.signal import lfilter
 
+from tests.conftest import real_data
 from toolchain.cli import main
 from toolchain.errors import NumericalError
 from toolchain.ident.checks import require_usable
 from toolchain.ident.identify import identify
 from toolchain.ident.lti import StateSpaceModel, observable_canonical
 from toolchain.ident.polynomial import Structure, arx, iv, output_error
-from toolchain.sim import Attack, TestbedProfile, write_outputs, scenario, simulate
+from toolchain.sim import Attack, TestbedProfile, scenario, simulate, write_outputs
 from toolchain.sim.scenarios import with_extra
 from toolchain.system import load_system
-
-from tests.conftest import real_data
 
 DATASET = Path(__file__).resolve().parents[1] / "datasets" / "dc_motor"
 REFERENCE_LOGS = [DATASET / "openloop.csv", DATASET / "nominal.csv", DATASET / "load.csv"]

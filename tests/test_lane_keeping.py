@@ -22,8 +22,7 @@ from toolchain.ident.subspace import moesp
 from toolchain.logs import read_log
 from toolchain.sim import sampled, scenario, simulate
 from toolchain.sim.lane_keeping import LaneKeepingProfile, controller_model, discrete_model, lqg_design
-from toolchain.system import scenario_defaults
-from toolchain.system import load_system
+from toolchain.system import load_system, scenario_defaults
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "datasets" / "lane_keeping"

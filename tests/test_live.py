@@ -124,6 +124,7 @@ def test_the_decode_cache_stays_bounded_under_a_flood_of_payloads():
     """A flood of random payloads on a monitored id grew the cache without bound (365,644
     entries, RSS 191 -> 318 MB in 90 s); it holds DECODE_CACHE_SIZE now."""
     import random
+
     from toolchain.can_codec import DECODE_CACHE_SIZE, SignalCodec
     codec = SignalCodec(load_system("dc_motor"))
     rng = random.Random(1)
@@ -136,6 +137,7 @@ def test_the_decode_cache_stays_bounded_under_a_flood_of_payloads():
 def test_a_closed_bus_ends_monitor_with_its_error_and_summary(logs, monkeypatch, capsys):
     """CanOperationError used to escape with a traceback and no summary."""
     import can
+
     from toolchain.canlog import read_frames
     from toolchain.commands import monitor as monitor_command
 

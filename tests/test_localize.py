@@ -11,7 +11,8 @@ from tests.same_output import assert_same_output
 from toolchain.cli import main
 from toolchain.localize import localize, to_csv, to_markdown
 from toolchain.localize.montecarlo import plan, run_all, truth
-from toolchain.localize.table import PAPER_TABLE_II, derive, localize as lookup, nearest_rows, pattern_of
+from toolchain.localize.table import PAPER_TABLE_II, derive, nearest_rows, pattern_of
+from toolchain.localize.table import localize as lookup
 from toolchain.system import load_system
 
 from .conftest import REPO

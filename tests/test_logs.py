@@ -71,17 +71,18 @@ def _cell(line: str, col: int, value: str) -> str:
 
 
 CSV_CASES = {
-    "missing column": (lambda l: [l[0].replace("speed", "velocity", 1)] + l[1:], "line 1", "missing column 'speed'"),
-    "empty cell": (lambda l: l[:5] + [_cell(l[5], 2, "")] + l[6:], "line 6", "column 'speed': empty cell"),
-    "NaN cell": (lambda l: l[:5] + [_cell(l[5], 3, "nan")] + l[6:], "line 6", "column 'pwm': not a finite number"),
-    "non-numeric": (lambda l: l[:7] + [_cell(l[7], 4, "1.2A")] + l[8:], "line 8", "not a finite number: '1.2A'"),
-    "time backwards": (lambda l: l[:9] + [l[10], l[9]] + l[11:], "line 11", "time goes backwards"),
-    "duplicated time": (lambda l: l[:9] + [l[9], l[9]] + l[10:], "line 11", "duplicated time"),
-    "non-uniform": (lambda l: l[:20] + l[22:], "line 21", "non-uniform sampling"),
-    "truncated": (lambda l: l[:30] + [l[30][: len(l[30]) // 3]], "line 31", "truncated file?"),
-    "truncated in a required column": (lambda l: l[:30] + [l[30][:8]], "line 31", "truncated file?"),
-    "header only": (lambda l: l[:1], "line 2", "no data rows"),
-    "empty": (lambda l: [], None, "empty file"),
+    "missing column": (lambda lines: [lines[0].replace("speed", "velocity", 1)] + lines[1:], "line 1", "missing column 'speed'"),
+    "empty cell": (lambda lines: lines[:5] + [_cell(lines[5], 2, "")] + lines[6:], "line 6", "column 'speed': empty cell"),
+    "NaN cell": (lambda lines: lines[:5] + [_cell(lines[5], 3, "nan")] + lines[6:], "line 6",
+                 "column 'pwm': not a finite number"),
+    "non-numeric": (lambda lines: lines[:7] + [_cell(lines[7], 4, "1.2A")] + lines[8:], "line 8", "not a finite number: '1.2A'"),
+    "time backwards": (lambda lines: lines[:9] + [lines[10], lines[9]] + lines[11:], "line 11", "time goes backwards"),
+    "duplicated time": (lambda lines: lines[:9] + [lines[9], lines[9]] + lines[10:], "line 11", "duplicated time"),
+    "non-uniform": (lambda lines: lines[:20] + lines[22:], "line 21", "non-uniform sampling"),
+    "truncated": (lambda lines: lines[:30] + [lines[30][: len(lines[30]) // 3]], "line 31", "truncated file?"),
+    "truncated in a required column": (lambda lines: lines[:30] + [lines[30][:8]], "line 31", "truncated file?"),
+    "header only": (lambda lines: lines[:1], "line 2", "no data rows"),
+    "empty": (lambda lines: [], None, "empty file"),
 }
 
 
@@ -114,11 +115,11 @@ def UNKNOWN_ID(lines: list[str]) -> list[str]:
 
 
 LOG_CASES = {
-    "short frame": (lambda l: l[:8] + [re.sub(r"#(..)..", r"#\1", l[8])] + l[9:], "does not decode"),
-    "garbage line": (lambda l: l[:20] + ["this is not candump"] + l[21:], "line 21: not a candump frame"),
-    "truncated": (lambda l: l[:40] + [l[40][:9]], "line 41: not a candump frame"),
-    "empty": (lambda l: [], "no CAN data frames"),
-    "sampling gap": (lambda l: [x for x in l if not (" 110#" in x and x.startswith("(2."))],
+    "short frame": (lambda lines: lines[:8] + [re.sub(r"#(..)..", r"#\1", lines[8])] + lines[9:], "does not decode"),
+    "garbage line": (lambda lines: lines[:20] + ["this is not candump"] + lines[21:], "line 21: not a candump frame"),
+    "truncated": (lambda lines: lines[:40] + [lines[40][:9]], "line 41: not a candump frame"),
+    "empty": (lambda lines: [], "no CAN data frames"),
+    "sampling gap": (lambda lines: [x for x in lines if not (" 110#" in x and x.startswith("(2."))],
                      "more than the 2 missing samples a log may have"),
 }
 
@@ -201,6 +202,7 @@ def test_identify_and_codegen_take_the_channel_of_a_two_channel_log(tmp_path, ca
     the calibration's logs on it again."""
     import hashlib
     import json
+
     from toolchain.codegen.config import _source_logs
     lines = (REPO / "datasets" / "dc_motor" / "nominal.log").read_text().splitlines()
     noise = [line.replace(" can0 ", " can1 ") for line in lines[::3]]

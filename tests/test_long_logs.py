@@ -10,16 +10,16 @@ import re
 import numpy as np
 import pandas as pd
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from toolchain.can_codec import SignalCodec
 import toolchain.canlog as canlog
+from tests.conftest import REPO
+from toolchain.can_codec import SignalCodec
 from toolchain.canlog import CANDUMP_L, _candump_frame, _candump_l_columns, read_frames
 from toolchain.cli import main
 from toolchain.logs import read_log, stream_can_log
 from toolchain.system import load_system
-
-from tests.conftest import REPO
 
 REPO_LOG = REPO / "datasets" / "dc_motor" / "nominal.log"
 # Signals of every layout cantools knows: both byte orders, signed and not, odd starts and

@@ -38,5 +38,7 @@ def test_the_wheel_installs_and_runs_a_stage_from_an_empty_directory(tmp_path):
     # the committed artifacts name their logs relative to the checkout; the templates come from the wheel
     codegen = run("codegen", "--target", "host", "-o", str(work / "c"), cwd=REPO)
     assert codegen.returncode == 0, codegen.stderr
-    body = lambda path: path.read_bytes().split(b"\n", 1)[1]  # past the banner, which names the inputs' paths
+    def body(path: Path) -> bytes:  # past the banner, which names the inputs' paths
+        return path.read_bytes().split(b"\n", 1)[1]
+
     assert body(work / "c" / "ids.c") == body(REPO / "generated" / "avr" / "ids.c")

@@ -7,12 +7,11 @@ from __future__ import annotations
 
 import pytest
 
+from tests.conftest import real_data
 from toolchain.canlog import read_frames
 from toolchain.errors import InputError
 from toolchain.logs import read_log
 from toolchain.system import load_system
-
-from tests.conftest import real_data
 
 MOTEC_SYSTEM = """
 name = "motec_car"
@@ -96,6 +95,7 @@ def test_a_real_cars_bus_timing_is_sampled_alike_by_the_reader_and_the_ecus_samp
     generated ids_on_frame matches frame for frame, tests/test_bus_timing.py) form the same
     samples, the same lost frames, from its 82,558 frames."""
     import numpy as np
+
     from toolchain.can_codec import frame_key
     from toolchain.runtime import FrameSampler
     log_path = real_data("can", "motec", "can_sample.log")
@@ -120,8 +120,10 @@ def test_a_real_cars_bus_timing_is_sampled_alike_by_the_reader_and_the_ecus_samp
 def test_the_committed_real_car_excerpt_is_read_and_sampled_alike(tmp_path):
     """Always runs (tests/fixtures/real): 1.5 s of the motec car's log, epoch timestamps and about
     100 ids of which the system reads two; the others are skipped and counted."""
-    import numpy as np
     from pathlib import Path
+
+    import numpy as np
+
     from toolchain.can_codec import frame_key
     from toolchain.runtime import FrameSampler
     fixture = Path(__file__).parent / "fixtures" / "real"

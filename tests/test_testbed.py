@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
-
-from pathlib import Path
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from toolchain.errors import InputError
 from toolchain.sim import LoadEpisode, Scenario, TestbedProfile, sampled, simulate
@@ -221,8 +221,8 @@ def test_a_clock_beyond_1000_ppm_is_refused_naming_the_key(tmp_path):
 
 
 def test_the_batch_testbed_leaves_realistic_clocks_to_the_event_testbed():
-    from toolchain.sim.batch import BatchTestbed, Unsupported
     from toolchain.sim import scenario
+    from toolchain.sim.batch import BatchTestbed, Unsupported
     from toolchain.sim.testbed import with_clocks
     from toolchain.system import load_system
     system = with_clocks(load_system("dc_motor"), "realistic")

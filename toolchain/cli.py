@@ -10,8 +10,7 @@ import argparse
 import sys
 
 from . import __version__
-from .commands import (calibrate, codegen, decode, detect, identify, init, localize, monitor, pipeline, replay,
-                       report, simulate)
+from .commands import calibrate, codegen, decode, detect, identify, init, localize, monitor, pipeline, replay, report, simulate
 from .errors import InputError
 
 COMMANDS = (pipeline, init, simulate, decode, identify, calibrate, localize, codegen, detect, monitor, replay, report)

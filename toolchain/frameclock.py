@@ -23,7 +23,8 @@ one instant. Such a signal (`interpolated`) is resampled at the sample's instant
 expected anchor instant, start + GUARD) from its frames just before and after it, linearly in its
 raw DBC field, in integers (`interpolate_raw`); a span over MAX_SPAN periods between them (a
 frame lost) leaves it missing; before its first frame at or before an instant, its first frame
-after it stands in (the first samples, which would otherwise be lost). Its value is known only once its next frame came, so the IDS
+after it stands in (the first samples, which would otherwise be lost). Its value is known only once
+its next frame came, so the IDS
 steps a sample at the close of the window after it: one period of delay, on such systems only.
 """
 

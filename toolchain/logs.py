@@ -21,8 +21,17 @@ import pandas as pd
 from .can_codec import CLASSIC_MAX_BYTES, EFF_FLAG, DecodeError, FrameRejected, SignalCodec, key_text
 from .canlog import BLOCK_FRAMES, FrameBlock, FrameStream, is_can_log, log_suffix, open_text, payload_matrix
 from .errors import InputError
-from .frameclock import (GAP_SAMPLES, WindowClock, first_in_window, guard_us, interpolate_raws, interpolated,
-                         max_span_us, sampled_before, to_us)
+from .frameclock import (
+    GAP_SAMPLES,
+    WindowClock,
+    first_in_window,
+    guard_us,
+    interpolate_raws,
+    interpolated,
+    max_span_us,
+    sampled_before,
+    to_us,
+)
 from .system import SystemDescription
 
 TOLERANCE = 0.15  # fraction of a period a CSV's sampling may deviate from the grid

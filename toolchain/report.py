@@ -25,8 +25,7 @@ import numpy as np
 from . import __version__
 from .codegen.measure import avr_cycles, avr_flash
 from .context import predicted
-from .detect.calibrate import (TRANSIENT, calibration_logs, context_of, load_detectors, load_model, loop_data,
-                               _read_artifact)
+from .detect.calibrate import TRANSIENT, _read_artifact, calibration_logs, context_of, load_detectors, load_model, loop_data
 from .ident.lti import StateSpaceModel
 from .logs import read_log
 from .sim import sampled, scenario, simulate
@@ -259,7 +258,8 @@ def build(system: SystemDescription, calibration: str | Path, model: str | Path,
     parts.append(f"<p>per-sample false-alarm probability P = {cal['pfa']:g}</p>")
     parts.append(_table(["detector", "estimation", "threshold", "Q", "R", "achieved P", "P upper 95 %", "samples"],
                         [[n, d["estimation"]["kind"], json.dumps(d["threshold"].get("g", d["threshold"].get("b"))) +
-                          (f" + {d['threshold']['a']:.4g} max(c, {d['threshold']['c0']:.3g})" if d["threshold"]["kind"] == "adaptive" else ""),
+                          (f" + {d['threshold']['a']:.4g} max(c, {d['threshold']['c0']:.3g})"
+                           if d["threshold"]["kind"] == "adaptive" else ""),
                           f"{np.asarray(d['Q']).ravel()[0]:.3g}" + (" ..." if np.asarray(d['Q']).size > 1 else ""),
                           f"{np.asarray(d['R']).ravel()[0]:.3g}", f"{d['achieved_pfa']:.2g}", f"{d['pfa_upper_95']:.2g}",
                           d["samples_used"]] for n, d in cal["detectors"].items()]))

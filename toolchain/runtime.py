@@ -14,12 +14,11 @@ from pathlib import Path
 
 from .can_codec import DecodeError, FrameRejected, SignalCodec
 from .codegen import build_config, reference_ids
-from .codegen.scaling import as_decoded, encode
 from .codegen.reference import ROW_NONE, ROW_NOT_LOCALIZED, ROW_PENDING, ROW_UNKNOWN
-from .localize.table import reported_attack
+from .codegen.scaling import as_decoded, encode
 from .frameclock import GAP_SAMPLES, correction, guard_us, interpolate_raw, interpolated, sampled_before
+from .localize.table import reported_attack
 from .system import SystemDescription
-
 
 NOT_LOCALIZED = "not localized"  # an alarm of an IDS built without a localization table
 

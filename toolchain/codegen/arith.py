@@ -4,10 +4,12 @@ Float32: IEEE single, each operation rounded (numpy.float32), as C with -ffp-con
 
 Fixed (--numeric fixed, for 8-bit targets): every value is an int16 count of its own binary unit
 (value = count 2^e, e chosen per signal and per filter state by scaling.py from the logs' ranges;
-int32 counts where 16 bits cannot resolve a residual), saturating; the models are rescaled to those units, so the runtime never converts. A coefficient
+int32 counts where 16 bits cannot resolve a residual), saturating; the models are rescaled to those
+units, so the runtime never converts. A coefficient
 c is an integer part k (int8) and a fraction m 2^-(16+s) (int16; s > 0 only for |c| < 1/2, to
 keep 15 significant bits), and c x is sat16(k x + round(x m 2^-(16+s))): one 16x16 -> 32-bit
-product and shifts by whole bytes (and s bits), what an AVR does in a few dozen cycles. A residual power is the sum of squares of the whitened residual
+product and shifts by whole bytes (and s bits), what an AVR does in a few dozen cycles. A residual
+power is the sum of squares of the whitened residual
 t = W r in units of sigma/256 (int16: +-128 sigma), an int32 in Q16.
 """
 

@@ -24,10 +24,17 @@ from .. import __version__
 from ..artifacts import display_path
 from ..can_codec import SignalCodec, frame_key
 from ..context import context_loop, either_way
-from ..detect.calibrate import (Detector, calibration_logs, load_detectors, load_model, resync_schedule,
-                                warmup_samples, _read_artifact)
-from ..ident.lti import StateSpaceModel
+from ..detect.calibrate import (
+    Detector,
+    _read_artifact,
+    calibration_logs,
+    load_detectors,
+    load_model,
+    resync_schedule,
+    warmup_samples,
+)
 from ..frameclock import interpolated, sampled_before
+from ..ident.lti import StateSpaceModel
 from ..localize.table import PATTERN_WINDOW
 from ..logs import read_log
 from ..schema import check_localization, check_made_from, sha256_of

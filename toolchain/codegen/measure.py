@@ -22,6 +22,7 @@ from ..system import SystemDescription
 from . import harness
 from .arith import to_counts
 
+
 def _driver():
     missing = harness.avr_tools_missing()
     return (None, missing) if missing else (harness, None)

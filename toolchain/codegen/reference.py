@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .arith import F, Float32Arith, FixedArith
+from .arith import F, FixedArith, Float32Arith
 from .config import IdsConfig, Loop
 
 ROW_NONE, ROW_UNKNOWN, ROW_PENDING, ROW_NOT_LOCALIZED = -1, -2, -3, -4  # the C's IDS_ROW_*

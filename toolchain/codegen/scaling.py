@@ -10,7 +10,8 @@ A residual power is built from the whitened residual in sigma / 256 (W' = 256 W 
 thresholds stay the powers calibrate chose, in Q16.
 
 A value beyond its unit's range (twice the largest logged, HEADROOM = 2) is held at the limit
-and judged there; a value outside its DBC range is invalid, as in the float build. A controller replica's state is an int32 in its command's unit: while the command
+and judged there; a value outside its DBC range is invalid, as in the float build. A controller
+replica's state is an int32 in its command's unit: while the command
 saturates, the replica's integrator winds up by the law alone (to 3000 PWM in S5, beside a
 residual sigma of 0.23), and whether the law still asks for the limit is what the residual
 judges then.

@@ -17,7 +17,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                    "flash on AVR. Identical inputs give byte-identical files.")
     p.add_argument("--target", choices=TARGETS, default="avr")
     p.add_argument("--numeric", choices=("float", "fixed"), default="float",
-                   help="float32, or fixed point for 8-bit targets: int16 counts of per-variable binary units (int32 where 16 bits cannot resolve a residual)")
+                   help="float32, or fixed point for 8-bit targets: int16 counts of per-variable binary units (int32 "
+                        "where 16 bits cannot resolve a residual)")
     p.add_argument("--calibration", default="generated/calibration.json")
     p.add_argument("--model", default="generated/model.json")
     add_localization_argument(p)

@@ -85,8 +85,8 @@ def _summary(args, system, n: int, signals: list[str], frames: int | None, histo
           + (f", {frames} frames" if frames is not None else ""))
     if skipped:
         ids = ", ".join(key_text(k) for k in unknown_ids[:5]) + (", ..." if len(unknown_ids) > 5 else "")
-        print("  skipped: " + "; ".join(f"{k} frames ({reason}{f': {len(unknown_ids)} ids, {ids}' if reason == 'unknown id' else ''})"
-                                        for reason, k in skipped.items()))
+        which = {reason: f": {len(unknown_ids)} ids, {ids}" if reason == "unknown id" else "" for reason in skipped}
+        print("  skipped: " + "; ".join(f"{k} frames ({reason}{which[reason]})" for reason, k in skipped.items()))
     for name, (usual, extra) in crowded_samples(histogram).items():
         more = "more than one frame" if usual == 1 else f"more than its usual {usual} frames"
         print(f"  {name}: {more} in {extra} of {n} samples (duplicates, e.g. a masquerade)")

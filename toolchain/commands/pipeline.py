@@ -6,9 +6,9 @@ import argparse
 import json
 from pathlib import Path
 
-from ..errors import InputError
 from ..codegen.measure import avr_cycles
 from ..detect.calibrate import calibration_logs
+from ..errors import InputError
 from ..pipeline import Pipeline
 from ..system import load_system
 

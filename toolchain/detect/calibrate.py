@@ -24,15 +24,15 @@ from scipy import stats
 
 from .. import __version__
 from ..artifacts import display_path, json_ready
-from ..errors import InputError, NumericalError
 from ..context import context_loop, either_way
 from ..context import indicator as context_indicator
+from ..errors import InputError, NumericalError
 from ..ident.lti import StateSpaceModel
 from ..logs import SampledLog, read_log
 from ..schema import Fields, check_calibration, check_model, sha256_of
-from . import trials as simulated
 from ..system import SystemDescription
 from . import cusum
+from . import trials as simulated
 from .kalman import SteadyStateFilter, as_columns, scheduled_residuals_batch, steady_state, step_signature
 from .noise import als, innovation_mle, q_basis, quantization_step
 from .thresholds import adaptive_threshold, clopper_pearson_upper, fixed_threshold
@@ -514,14 +514,16 @@ def _estimation_json(d: "Detector") -> dict:
             "context": d.context, "c0": d.schedule_c0, "lead": d.schedule_lead, "hold": d.schedule_hold,
             "load_sign": d.load_sign, "change_window": d.load_change_window,
             "confirm_lead": d.confirm_lead, "saturation_guard": d.saturation_guard, "guard_step": d.guard_step,
-            "input_limits": list(d.input_limits) if d.input_limits else None, "Q": f.Q, "K": f.K, "L": f.L, "P": f.P, "Sigma": f.Sigma,
+            "input_limits": list(d.input_limits) if d.input_limits else None,
+            "Q": f.Q, "K": f.K, "L": f.L, "P": f.P, "Sigma": f.Sigma,
             "form": "where c > c0 (load), from `lead` samples before (the residual at k is final at k + lead) "
                     "to `hold` samples after, the filter runs with gain K of this Q "
                     "(same A, B, C, D, R), the state carried over, and the residual is rescaled by "
                     "chol(Sigma_nominal) chol(Sigma)^-1; not, to the episode's end, from a sample where the nominal "
                     "filter's residual with the model's own B, r0, has load_sign * r0 < -sqrt(g Sigma_nominal) "
                     "(a deviation no load makes). With confirm_lead > 0 an alarm whose residual has load_sign * r >= 0 "
-                    "in a load episode those rules have not cancelled is decided by a second copy of this filter whose context runs from confirm_lead samples before, "
+                    "in a load episode those rules have not cancelled is decided by a second copy of this filter "
+                    "whose context runs from confirm_lead samples before, "
                     "and reported confirm_lead - lead samples later; with saturation_guard > 0 a copy raises no alarm "
                     "from a sample where its context is load and the input is at input_limits, or moved by more than "
                     "guard_step since the sample before (0 before the first), to saturation_guard samples after"}
@@ -1184,7 +1186,8 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float
         mid = 0.5 * (lo + hi)
         lo, hi = (lo, mid) if not too_loud(np.exp(mid)) else (mid, hi)
     too_loud(np.exp(hi))
-    return {"c0": c0, "load_sign": det.load_sign, "load_change_window": det.load_change_window, "mean_nominal_residual_under_load": mean_load_residual,
+    return {"c0": c0, "load_sign": det.load_sign, "load_change_window": det.load_change_window,
+            "mean_nominal_residual_under_load": mean_load_residual,
             "lead_samples": det.schedule_lead, "hold_samples": det.schedule_hold,
             "confirm_lead_samples": det.confirm_lead, "saturation_guard_samples": det.saturation_guard,
             "guard_step": det.guard_step,
@@ -1241,11 +1244,11 @@ def _accepted_tuning(name, model, probe, Q, R, noise_report, nominal, estimation
         tried.append((label, det, verdict))
         if verdict["accepted"]:
             break
-    label, det, verdict = next(((l, d, v) for l, d, v in tried if v["accepted"]), None) or \
+    label, det, verdict = next(((name, d, v) for name, d, v in tried if v["accepted"]), None) or \
         min(tried, key=lambda t: abs(t[2]["mean_nis"] - 1.0))
     noise_report["used"] = label
     noise_report["accepted"] = verdict["accepted"]
-    noise_report["tunings_tried"] = {l: v["verdict"] for l, _, v in tried}
+    noise_report["tunings_tried"] = {name: v["verdict"] for name, _, v in tried}
     return det, verdict
 
 

@@ -80,7 +80,8 @@ def step_signature(f: SteadyStateFilter, input_index: int, length: int, lead_in:
     """The first `length` normalized innovations r_k / sqrt(Sigma) after a unit step on input
     `input_index` that the filter does not see (one output): the shape a bias on that input
     gives the residual, the samples before it first reaches 1 % of its largest value left out
-    (the model's input delay; an identified D leaves a trace there), scaled to unit norm. This is the signal a matched window looks for (Willsky and Jones' GLR
+    (the model's input delay; an identified D leaves a trace there), scaled to unit norm. This is
+    the signal a matched window looks for (Willsky and Jones' GLR
     of a jump with its onset at the window's start)."""
     if f.dof != 1:
         raise ValueError("a step signature is defined here for one output")

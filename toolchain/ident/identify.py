@@ -22,19 +22,19 @@ import numpy as np
 from scipy.signal import lfilter
 
 from .. import __version__
-from ..errors import InputError, NumericalError
 from ..artifacts import display_path, json_ready
 from ..context import context_loop, either_way
 from ..context import indicator as context_indicator
+from ..errors import InputError, NumericalError
 from ..logs import SampledLog, read_log
 from ..system import Loop, SystemDescription
 from . import checks
 from .adaptive import AdaptiveMap, fit_adaptive_map
 from .controller import identify_controller
-from .quirks import screened
-from .mode import loop_mode, segments, split_by_mode
 from .lti import StateSpaceModel, observable_canonical
+from .mode import loop_mode, segments, split_by_mode
 from .polynomial import PolyModel, Structure, arx, iv, output_error
+from .quirks import screened
 from .subspace import PREDICTION_HORIZON, moesp, pbsid, predict_ahead
 
 HOLDOUT = 0.3
@@ -204,7 +204,8 @@ def identify_logs(system: SystemDescription, logs: list[SampledLog], method: str
             driver = system.roles.setpoint if _is_closed_loop(system, log) else loop.inputs[0]
             u = t[loop.inputs[0]].to_numpy(float)
             segs.append((u, t[loop.outputs[0]].to_numpy(float),
-                         context_indicator(ctx_model, u, t[context].to_numpy(float), either_way(system)), t[driver].to_numpy(float)))
+                         context_indicator(ctx_model, u, t[context].to_numpy(float), either_way(system)),
+                         t[driver].to_numpy(float)))
         amap = fit_adaptive_map(polys[name], segs, context) if segs else None
         if amap is None:
             warnings.append(f"{name}: no load episodes in the logs ({context} hardly varies): adaptive map not fitted")

@@ -115,8 +115,8 @@ def _input_matrices(A, C, segments, m, p):
         for out in range(p):
             cols = np.zeros((N, width))
             for i, (num, den) in enumerate(tfs):
-                for l in range(m):
-                    cols[:, i * m + l] = scipy.signal.lfilter(num[out], den, u[:, l])
+                for j in range(m):
+                    cols[:, i * m + j] = scipy.signal.lfilter(num[out], den, u[:, j])
                 cols[:, n * m + p * m + p + idx * n + i] = scipy.signal.lfilter(num[out], den, impulse)[1:]
             cols[:, n * m + out * m: n * m + (out + 1) * m] = u
             cols[:, n * m + p * m + out] = 1.0

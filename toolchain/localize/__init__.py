@@ -14,8 +14,8 @@ from ..artifacts import display_path, json_ready
 from ..detect.calibrate import _read_artifact, load_detectors, load_model
 from ..errors import InputError
 from ..schema import check_made_from, sha256_of
-from ..system import SystemDescription, with_platform
 from ..sim.model_testbed import model_testbed, scenarios_not_run
+from ..system import SystemDescription, with_platform
 from .montecarlo import RUN_DURATION, SCENARIOS, plan, run_all
 from .table import PAPER_COLUMNS, PATTERN_WINDOW, compare_with_paper, derive, paper_claims, quality
 
@@ -109,7 +109,8 @@ def to_markdown(result: dict) -> str:
         lines.append(f"| {c['figure']} | {c['claim']} | {c['holds']} of {c['runs']} runs ({c['share']:.0%}){extra} |")
     q = result["quality"]
     lines += ["", f"## Held-out runs ({q['held_out_runs']})", "",
-              "| scenario | runs | detected | delay median | delay p95 | localized | false alarms/h | baseline detected | baseline FA/h |",
+              "| scenario | runs | detected | delay median | delay p95 | localized | false alarms/h | baseline detected "
+              "| baseline FA/h |",
               "|" + "---|" * 9]
     for s, e in q["scenarios"].items():
         def f(key, fmt="{:.2f}"):

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import json
 import multiprocessing
-from collections import Counter
 import os
+from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, replace
@@ -24,18 +24,27 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from ..detect.calibrate import (Detector, context_of, decision_latency, load_detectors, load_model, loop_signals,
-                                lost_samples, output_aligned, warmup_samples)
+from ..detect.calibrate import (
+    Detector,
+    context_of,
+    decision_latency,
+    load_detectors,
+    load_model,
+    loop_signals,
+    lost_samples,
+    output_aligned,
+    warmup_samples,
+)
 from ..detect.kalman import steady_state
 from ..errors import InputError
 from ..logs import SampledLog
 from ..sim import sampled, scenario, simulate
 from ..sim.batch import Unsupported, simulate_batch, supports
+from ..sim.model_testbed import model_testbed
 from ..sim.scenarios import LoadEpisode, default_magnitude
 from ..sim.testbed import with_clocks
 from ..system import SystemDescription, load_system, scenario_defaults, with_platform
 from .table import PATTERN_WINDOW
-from ..sim.model_testbed import model_testbed
 
 ATTACK_SCENARIOS = tuple(f"S{k}" for k in range(2, 14))
 SCENARIOS = ("nominal", "S1") + ATTACK_SCENARIOS

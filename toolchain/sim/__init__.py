@@ -1,8 +1,8 @@
 """The networked testbed simulator behind `idtool simulate`."""
 
 from .outputs import OUTPUT_SUFFIXES, write_outputs
-from .scenarios import SCENARIO_NAMES, Attack, LoadEpisode, Scenario, parse_load, scenario
 from .run import reference_models, simulate
+from .scenarios import SCENARIO_NAMES, Attack, LoadEpisode, Scenario, parse_load, scenario
 from .testbed import SimulationResult, TestbedProfile, sampled
 
 __all__ = ["OUTPUT_SUFFIXES", "SCENARIO_NAMES", "Attack", "LoadEpisode", "Scenario", "SimulationResult",

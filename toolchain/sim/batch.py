@@ -43,7 +43,7 @@ from ..system import SystemDescription
 from .bus import frame_bits
 from .plant import MotorParameters, _phi1, modal_form
 from .scenarios import Scenario
-from .testbed import (RPM_PER_RAD_S, EcuClock, TestbedProfile, attack_truth_columns, random_setpoints, step_profile)
+from .testbed import RPM_PER_RAD_S, EcuClock, TestbedProfile, attack_truth_columns, random_setpoints, step_profile
 
 
 class Unsupported(Exception):

@@ -26,8 +26,18 @@ from ..errors import InputError
 from ..system import SystemDescription, TomlTable
 from .bus import Frame
 from .scenarios import Scenario
-from .testbed import (ActuatorEcu, BusTestbed, MasqueradeAttacker, SupervisorEcu, _Ecu, _non_negative, _positive,
-                      ecu_clocks, step_profile, timing_tables)
+from .testbed import (
+    ActuatorEcu,
+    BusTestbed,
+    MasqueradeAttacker,
+    SupervisorEcu,
+    _Ecu,
+    _non_negative,
+    _positive,
+    ecu_clocks,
+    step_profile,
+    timing_tables,
+)
 
 GRAVITY = 9.81
 

@@ -429,7 +429,9 @@ class ModelTestbed:
                     log = scipy.linalg.logm(aug) / self.system.sample_time
                 except (ValueError, np.linalg.LinAlgError):
                     log = None
-            if log is not None and (not np.all(np.isfinite(log)) or np.max(np.abs(np.imag(log))) > 1e-8 * max(1.0, np.max(np.abs(log)))):
+            real = log is not None and np.all(np.isfinite(log)) and (
+                np.max(np.abs(np.imag(log))) <= 1e-8 * max(1.0, np.max(np.abs(log))))
+            if not real:
                 log = None
             self._continuous_cache[key] = None if log is None else np.real(log)
         return self._continuous_cache[key]
