@@ -5,4 +5,6 @@ Control Systems": Kalman residuals for the plant and the (untrusted) controller,
 thresholds, and localization of an attack's target and class from the residual pattern.
 """
 
+__all__ = ["__version__"]
+
 __version__ = "0.1.0"

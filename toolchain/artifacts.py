@@ -11,6 +11,8 @@ import numpy as np
 
 from .errors import InputError
 
+__all__ = ["AtomicOutputs", "display_path", "json_ready"]
+
 
 def display_path(path: str | Path) -> str:
     """How an artifact names an input file: relative to the working directory when inside it, so

@@ -13,6 +13,9 @@ import numpy as np
 
 from .system import SystemDescription
 
+__all__ = ["DECODE_CACHE_SIZE", "EFF_FLAG", "ENCODE_CACHE_SIZE", "FD_KEY_FLAG", "LEN_FD_FLAG", "DecodeError",
+           "FrameRejected", "SignalCodec", "frame_key", "key_text", "message_key"]
+
 EFF_FLAG = 0x80000000  # SocketCAN's CAN_EFF_FLAG: the id is 29 bits
 CLASSIC_MAX_BYTES, FD_MAX_BYTES = 8, 64
 FD_KEY_FLAG = 1 << 32  # the decode cache's mark of a CAN FD frame (beyond every key)

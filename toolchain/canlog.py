@@ -28,6 +28,10 @@ import pandas as pd
 from .can_codec import CLASSIC_MAX_BYTES, EFF_FLAG, FD_MAX_BYTES
 from .errors import InputError
 
+__all__ = ["BLOCK_FRAMES", "CANDUMP_L", "CHUNK_BYTES", "COMPRESSED", "FRAME_COLUMNS", "READ_SUFFIXES", "TIME_LIMIT",
+           "WRITE_SUFFIXES", "FrameBlock", "FrameStream", "is_can_log", "log_suffix", "open_text", "payload_matrix",
+           "read_frames", "write_frames"]
+
 READ_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".mf4", ".txt")
 WRITE_SUFFIXES = (".log", ".asc")
 COMPRESSED = {".gz": gzip.open, ".bz2": bz2.open, ".xz": lzma.open}  # any format may come compressed

@@ -13,6 +13,8 @@ from . import __version__
 from .commands import calibrate, codegen, decode, detect, identify, init, localize, monitor, pipeline, replay, report, simulate
 from .errors import InputError
 
+__all__ = ["COMMANDS", "build_parser", "main"]
+
 COMMANDS = (pipeline, init, simulate, decode, identify, calibrate, localize, codegen, detect, monitor, replay, report)
 
 

@@ -15,6 +15,8 @@ import scipy.signal
 from .ident.lti import StateSpaceModel
 from .system import SystemDescription
 
+__all__ = ["context_loop", "either_way", "indicator", "predicted"]
+
 
 def context_loop(system: SystemDescription) -> str | None:
     """The loop that models the context sensor from the plant input, if the system has one."""

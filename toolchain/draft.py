@@ -29,6 +29,9 @@ from .canlog import FrameStream
 from .errors import InputError
 from .system import ECU_ROLES, SAMPLE_TIME_RANGE
 
+__all__ = ["MIN_FRAMES", "ROLE_HINTS", "MessageSeen", "draft", "guessed_role", "identifier", "messages_seen",
+           "round_period"]
+
 MIN_FRAMES = 3  # frames of a message below which its period is not estimated
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+__all__ = ["InputError", "NumericalError"]
+
 
 class InputError(Exception):
     """Bad input: a file, the place in it (line, column, key) and what is wrong.

@@ -32,6 +32,10 @@ from __future__ import annotations
 
 import numpy as np
 
+__all__ = ["FRACTION_BITS", "GAP_SAMPLES", "GUARD", "MAX_SPAN", "PLL_SHIFT", "WindowClock", "assign", "correction",
+           "first_in_window", "fraction_bits", "guard_us", "interpolate_raw", "interpolate_raws", "interpolated",
+           "max_span_us", "sampled_before", "samples_of", "to_us", "windows"]
+
 # Fraction of a period a sample's window opens before its expected anchor frame. Other ECUs'
 # frames may come that early (a setpoint sent ahead of its period) and the anchor's own jitter
 # up to it: +-25 % per frame, +-50 % between frames, with the loop's lag and noise to spare.

@@ -19,6 +19,8 @@ from .can_codec import frame_key
 from .errors import InputError
 from .runtime import AlarmEvent, FrameSampler, IdsRuntime
 
+__all__ = ["RECV_POLL", "monitor", "open_bus", "replay"]
+
 RECV_POLL = 0.05  # s: how often a blocking receive wakes up to check the stop conditions
 
 

@@ -34,6 +34,10 @@ from .frameclock import (
 )
 from .system import SystemDescription
 
+__all__ = ["MAX_MISSING_SHARE", "TOLERANCE", "UNPLACED", "FrameSampling", "MissingFiller", "SampledLog",
+           "StreamedLog", "crowded_samples", "fill_missing", "frame_keys", "frames_to_samples", "read_can_log",
+           "read_log", "resampled_at", "samples_to_csv", "stream_can_log"]
+
 TOLERANCE = 0.15  # fraction of a period a CSV's sampling may deviate from the grid
 MAX_MISSING_SHARE = 0.25  # a CAN log whose anchor is missing from more samples has another period
 

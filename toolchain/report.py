@@ -31,6 +31,10 @@ from .logs import read_log
 from .sim import sampled, scenario, simulate
 from .system import SystemDescription, scenario_defaults
 
+__all__ = ["ATTACK_FIGURES", "ATTACK_FIGURE_DURATION", "ATTACK_FIGURE_START", "CHECK_SCRIPT", "REPORT_SCENARIOS",
+           "SCENARIO_DURATION", "SCENARIO_SEED", "attack_figures", "build", "footprint", "identification_figures",
+           "scenario_figures"]
+
 REPORT_SCENARIOS = ("nominal", "S1", "S2", "S3", "S4", "S5", "S6", "S7", "S8", "S9", "S10", "S11", "S12", "S13")
 SCENARIO_DURATION = 30.0
 SCENARIO_SEED = 4

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+__all__ = ["builtin_systems", "datasets_dir", "templates_dir"]
+
 _PACKAGE = Path(__file__).resolve().parent
 
 

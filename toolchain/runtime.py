@@ -20,6 +20,8 @@ from .frameclock import GAP_SAMPLES, correction, guard_us, interpolate_raw, inte
 from .localize.table import reported_attack
 from .system import SystemDescription
 
+__all__ = ["NOT_LOCALIZED", "AlarmEvent", "FrameSampler", "IdsRuntime", "Sample", "event_json"]
+
 NOT_LOCALIZED = "not localized"  # an alarm of an IDS built without a localization table
 
 

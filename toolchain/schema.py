@@ -20,6 +20,10 @@ import numpy as np
 from .context import context_loop
 from .errors import InputError
 
+__all__ = ["MAX_HOLD", "MAX_LEAD", "MAX_ROWS", "MAX_THRESHOLD_FACTOR", "MAX_WINDOW", "RELATIVE_TOLERANCE", "Fields",
+           "check_calibration", "check_localization", "check_made_from", "check_model", "gaussian_threshold",
+           "sha256_of", "spectral_radius"]
+
 _MISSING = object()
 
 # what the generated C can hold (ids.h's counter and index types)

@@ -20,6 +20,12 @@ import cantools
 from .errors import InputError
 from .resources import builtin_systems, datasets_dir
 
+__all__ = ["ACTUATOR_APPLY", "ATTACK_KINDS", "CONTROLLER_TRIGGERS", "C_KEYWORDS", "DEFAULT_LOAD_TORQUE", "ECU_ROLES",
+           "IDENTIFIER", "IDENTIFIER_MAX", "IDS_SAMPLE", "LOAD_DIRECTIONS", "LOOP_KINDS", "LOOP_METHODS",
+           "PHYSICS_TESTBEDS", "SAMPLE_TIME_RANGE", "AttackSpec", "CsvLayout", "Ecu", "Loop", "Platform", "Roles",
+           "ScenarioDefaults", "Signal", "SystemDescription", "TomlTable", "check_identifier", "load_system",
+           "parse_system", "resolve_system_path", "scenario_defaults", "with_platform"]
+
 LOOP_KINDS = ("plant", "controller", "context")
 ECU_ROLES = ("supervisor", "sensor", "context_sensor", "controller", "actuator", "ids")
 CONTROLLER_TRIGGERS = ("each_frame", "periodic_latest")

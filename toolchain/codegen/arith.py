@@ -19,6 +19,9 @@ import math
 
 import numpy as np
 
+__all__ = ["F", "Q", "WHITE_BITS", "WIDTHS", "FixedArith", "Float32Arith", "coefficient", "count_limit",
+           "decode_counts", "missing_count", "mul_raw", "quantize", "sat16", "sat32", "to_counts", "wide_coefficient"]
+
 F = np.float32
 Q = 16  # fractional bits of a residual power in the fixed-point build
 INT32_MAX, INT32_MIN = 2 ** 31 - 1, -(2 ** 31)

@@ -40,6 +40,9 @@ from ..logs import read_log
 from ..schema import check_localization, check_made_from, sha256_of
 from ..system import SystemDescription
 
+__all__ = ["F32", "JUMP_MARGIN", "ContextModel", "IdsConfig", "Loop", "SignalLayout", "build_config", "f32",
+           "on_context_model"]
+
 F32 = np.float32
 JUMP_MARGIN = 4.0  # a sensor value moving more than this many times the largest step seen in the logs is implausible
 

@@ -14,6 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
+__all__ = ["AVR_FLAGS", "HERE", "HOST_FLAGS", "AvrBuild", "CResult", "avr_tools_missing", "build_avr", "build_host",
+           "frame_records", "mailbox_bytes", "parse", "run_avr", "run_host", "step_records"]
+
 HERE = Path(__file__).resolve().parent / "c_harness"  # the harness C: records in, outputs out
 HOST_FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wdouble-promotion", "-ffp-contract=off",
               "-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-g"]

@@ -22,6 +22,8 @@ from ..system import SystemDescription
 from . import harness
 from .arith import to_counts
 
+__all__ = ["avr_cycles", "avr_flash", "input_exponents"]
+
 
 def _driver():
     missing = harness.avr_tools_missing()

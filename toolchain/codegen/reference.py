@@ -35,6 +35,8 @@ import numpy as np
 from .arith import F, FixedArith, Float32Arith
 from .config import IdsConfig, Loop
 
+__all__ = ["Output", "ReferenceIds"]
+
 ROW_NONE, ROW_UNKNOWN, ROW_PENDING, ROW_NOT_LOCALIZED = -1, -2, -3, -4  # the C's IDS_ROW_*
 STATUS_INVALID, STATUS_JUMP, STATUS_WARMUP, STATUS_FILLING = 1, 2, 4, 8
 

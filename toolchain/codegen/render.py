@@ -21,6 +21,9 @@ from .arith import FixedArith, quantize, wide_coefficient
 from .config import F32, IdsConfig
 from .scaling import fixed_config
 
+__all__ = ["API_VERSION", "COMMENT_SAFE", "FILES", "FLT_MAX_LITERAL", "NUMERICS", "STATE_MEMBERS", "TARGETS",
+           "Emitter", "c_array", "c_comment", "c_float", "c_int16", "c_int32", "render", "template_context"]
+
 API_VERSION = 3
 TARGETS = ("avr", "host", "cortex-m")
 NUMERICS = ("float", "fixed")

@@ -32,6 +32,9 @@ from .arith import WHITE_BITS, WIDTHS, count_limit, decode_counts, missing_count
 from .config import ContextModel, IdsConfig, Loop, SignalLayout
 from .reference import ReferenceIds
 
+__all__ = ["HEADROOM", "MIN_SIGMA_COUNTS", "as_decoded", "encode", "exponent", "fixed_config", "headroom",
+           "reference_ids", "valid_limit"]
+
 HEADROOM = 2.0  # an int16 count's range covers this many times the largest magnitude logged
 MIN_SIGMA_COUNTS = 12  # a residual's sigma must span this many counts (rounding noise 1/1700 of its variance)
 

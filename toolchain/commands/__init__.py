@@ -5,6 +5,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+__all__ = ["DEFAULT_LOCALIZATION", "add_localization_argument", "localization_of"]
+
 DEFAULT_LOCALIZATION = "generated/localization.json"
 
 

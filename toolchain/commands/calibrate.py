@@ -9,6 +9,8 @@ from ..errors import InputError
 from ..stages import calibrate_stage
 from ..system import load_system
 
+__all__ = ["add_parser", "run"]
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("calibrate", help="tune the Kalman filters and thresholds to a false-alarm target",

@@ -9,6 +9,8 @@ from ..stages import codegen_stage
 from ..system import load_system
 from . import add_localization_argument, localization_of
 
+__all__ = ["add_parser", "run"]
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("codegen", help="generate the IDS ECU's C (ids_config.h, ids.h, ids.c)",

@@ -14,6 +14,8 @@ from ..errors import InputError
 from ..logs import crowded_samples, read_log, samples_to_csv, stream_can_log
 from ..system import load_system
 
+__all__ = ["add_parser", "run"]
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("decode", help="decode and sample a log (CAN or CSV) into a signal table",

@@ -15,6 +15,8 @@ from ..runtime import FrameSampler, IdsRuntime, event_json
 from ..system import load_system
 from . import add_localization_argument, localization_of
 
+__all__ = ["add_ids_arguments", "add_parser", "run", "runtime_of"]
+
 
 def add_ids_arguments(p: argparse.ArgumentParser) -> None:
     """The artifacts an IDS is made of (shared by detect and monitor)."""

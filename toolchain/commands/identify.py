@@ -8,6 +8,8 @@ from ..ident.identify import METHODS
 from ..stages import identify_stage
 from ..system import load_system
 
+__all__ = ["add_parser", "run"]
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("identify", help="identify the plant, controller and context models from logs",

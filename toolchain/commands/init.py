@@ -9,6 +9,8 @@ from ..artifacts import AtomicOutputs
 from ..draft import draft
 from ..errors import InputError
 
+__all__ = ["add_parser", "run"]
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("init", help="draft a system TOML from a DBC (and a CAN log of the bus)",

@@ -7,6 +7,8 @@ import argparse
 from ..stages import localize_stage
 from ..system import load_system
 
+__all__ = ["add_parser", "run"]
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("localize", help="derive the attack localization table from Monte Carlo runs of S1-S13",

@@ -10,6 +10,8 @@ from ..live import monitor, open_bus
 from ..runtime import FrameSampler, event_json
 from .detect import add_ids_arguments, runtime_of
 
+__all__ = ["add_bus_arguments", "add_parser", "run"]
+
 
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--interface", required=True, help="python-can interface: socketcan, virtual, pcan, vector, ...")

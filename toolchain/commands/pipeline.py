@@ -12,6 +12,8 @@ from ..errors import InputError
 from ..pipeline import Pipeline
 from ..system import load_system
 
+__all__ = ["add_parser", "run", "summary"]
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("pipeline", help="identify -> calibrate -> localize -> codegen -> report, like a build tool",

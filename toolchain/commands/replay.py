@@ -9,6 +9,8 @@ from ..errors import InputError
 from ..live import open_bus, replay
 from .monitor import add_bus_arguments
 
+__all__ = ["add_parser", "run"]
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("replay", help="play a CAN log onto a bus (any python-can interface)",

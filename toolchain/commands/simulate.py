@@ -10,6 +10,8 @@ from ..sim.scenarios import with_extra
 from ..sim.testbed import with_clocks
 from ..system import load_system
 
+__all__ = ["add_parser", "run"]
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate", help="simulate the networked testbed for a scenario",

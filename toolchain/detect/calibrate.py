@@ -37,6 +37,14 @@ from .kalman import SteadyStateFilter, as_columns, scheduled_residuals_batch, st
 from .noise import als, innovation_mle, q_basis, quantization_step
 from .thresholds import adaptive_threshold, clopper_pearson_upper, fixed_threshold
 
+__all__ = ["ALS_ITERATIONS", "CONFIRM_LEAD", "CUSUM_SHIFT", "DETECTION_WINDOW", "ESTIMATIONS", "GUARD_STEP_SHARE",
+           "MAX_RESYNC", "PAPER_HAND_SET", "RESET_SCALE", "RESYNC_TOLERANCE", "SATURATION_GUARD",
+           "SCHEDULE_CHANGE_WINDOW", "SCHEDULE_LEAD", "SCHEDULE_MIN_SPAN", "SCHEDULE_QUANTILE", "THRESHOLDS",
+           "TRANSIENT", "TRANSIENT_SECONDS", "WINDOW", "Calibration", "Detector", "LoopData", "calibrate",
+           "calibration_logs", "coasted", "command_lsb", "context_of", "decision_latency", "load_detectors",
+           "load_model", "loop_data", "loop_signals", "lost_samples", "output_aligned", "resync_schedule",
+           "rounding_deadbanded", "saturating_residuals", "saturating_residuals_batch", "warmup_samples"]
+
 SCHEDULE_MIN_SPAN = 400  # load samples beyond c0 a load log must have for the load gain to be tuned
 SCHEDULE_LEAD = 2  # samples the load gain starts before the context crosses c0: the decision latency
 SCHEDULE_CHANGE_WINDOW = 5  # samples: the span a load change is judged over (about half the plant's time constant)

@@ -16,6 +16,8 @@ import math
 import numpy as np
 from scipy.optimize import brentq
 
+__all__ = ["monte_carlo_mrl", "run", "siegmund_mrl", "threshold_for_mrl", "tune"]
+
 
 def siegmund_mrl(h: float, kappa: float) -> float:
     """In-control mean run length of the two-sided CUSUM with N(0, 1) increments: Siegmund's

@@ -22,6 +22,9 @@ import scipy.signal
 
 from ..errors import NumericalError
 
+__all__ = ["SteadyStateFilter", "as_columns", "per_sample_residuals", "scheduled_residuals",
+           "scheduled_residuals_batch", "steady_state", "step_signature"]
+
 
 @dataclass
 class SteadyStateFilter:

@@ -20,6 +20,8 @@ from scipy.optimize import minimize_scalar
 
 from .kalman import steady_state
 
+__all__ = ["LAGS", "NoiseEstimate", "als", "innovation_mle", "q_basis", "quantization_step"]
+
 LAGS = 15
 
 

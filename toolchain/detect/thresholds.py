@@ -23,6 +23,9 @@ from scipy import stats
 
 from ..errors import NumericalError
 
+__all__ = ["MC_SAMPLES", "MIN_EXCEEDANCES", "TAIL_FRACTION", "ThresholdFit", "adaptive_threshold",
+           "clopper_pearson_upper", "fixed_threshold", "gpd_threshold", "monte_carlo_rate", "samples_to_confirm"]
+
 TAIL_FRACTION = 0.02  # peaks over the 98th percentile feed the generalized-Pareto fit
 MIN_EXCEEDANCES = 30
 MC_SAMPLES = 10_000_000

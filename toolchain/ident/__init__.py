@@ -1,1 +1,3 @@
 """System identification of the monitored loops (`idtool identify`)."""
+
+__all__: list[str] = []

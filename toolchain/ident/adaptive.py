@@ -17,6 +17,8 @@ from scipy.signal import lfilter
 
 from .polynomial import PolyModel
 
+__all__ = ["SETTLE", "WINDOW", "AdaptiveMap", "fit_adaptive_map"]
+
 WINDOW = 20  # samples: 1 s at 50 ms
 SETTLE = 40  # samples the driving signal must have been constant before a window counts
 

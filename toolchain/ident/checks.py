@@ -11,6 +11,9 @@ from scipy.linalg import toeplitz
 
 from ..errors import NumericalError
 
+__all__ = ["BAND_Z", "MAX_LAG", "REFERENCE_BAND", "against_reference", "fit_percent", "independence",
+           "require_usable", "robust_outliers", "whiteness"]
+
 MAX_LAG = 25
 BAND_Z = 2.5758  # 99 % two-sided normal quantile
 

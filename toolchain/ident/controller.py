@@ -16,6 +16,8 @@ import numpy as np
 from ..errors import NumericalError
 from .polynomial import PolyModel, Structure, _regressors
 
+__all__ = ["CANDIDATES", "ControllerFit", "identify_controller", "implied_pid"]
+
 # simplest first: the first one whose residual is at the rounding floor is the controller's law
 CANDIDATES = sorted((Structure(nb, nf, 0) for nf in (0, 1, 2) for nb in (1, 2, 3)), key=lambda s: (s.nb + s.nf, s.nf))
 

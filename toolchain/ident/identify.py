@@ -37,6 +37,9 @@ from .polynomial import PolyModel, Structure, arx, iv, output_error
 from .quirks import screened
 from .subspace import PREDICTION_HORIZON, moesp, pbsid, predict_ahead
 
+__all__ = ["HOLDOUT", "INTEGRATOR_TOLERANCE", "METHODS", "SELECTION_SAMPLES", "Identification", "LoopResult",
+           "complex_json", "identify", "identify_logs", "sha256_of"]
+
 HOLDOUT = 0.3
 INTEGRATOR_TOLERANCE = 0.01  # an integrating plant's identified poles may lie this far outside |z| = 1
 SELECTION_SAMPLES = 40_000  # order selection looks at most at this many estimation samples

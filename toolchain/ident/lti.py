@@ -15,6 +15,8 @@ import numpy as np
 
 from .polynomial import PolyModel
 
+__all__ = ["StateSpaceModel", "observable_canonical"]
+
 if TYPE_CHECKING:
     import control
 

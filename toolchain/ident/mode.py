@@ -17,6 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+__all__ = ["CLOSED_LOOP_RATIO", "MIN_ROWS", "SEGMENT_SAMPLES", "LoopMode", "Segment", "loop_mode", "segments",
+           "split_by_mode"]
+
 CLOSED_LOOP_RATIO = 0.5  # residual RMS over the increments' RMS below this: the error explains the command
 MIN_ROWS = 50  # fewer unsaturated moving samples than this cannot decide
 SEGMENT_SAMPLES = 200  # a log is judged window by window: a bench may switch between excitation and controller

@@ -24,6 +24,8 @@ from scipy.signal import lfilter
 
 from ..errors import NumericalError
 
+__all__ = ["PolyModel", "Structure", "arx", "iv", "output_error"]
+
 
 @dataclass(frozen=True)
 class Structure:

@@ -21,6 +21,9 @@ from ..artifacts import display_path
 from ..errors import NumericalError
 from ..logs import fill_missing
 
+__all__ = ["MAX_EXCLUDED_SHARE", "SPIKE_SHARE", "SPIKE_Z", "STUCK_MIN_SAMPLES", "WRAP_SHARE", "Quirk", "find_quirks",
+           "screened", "spikes"]
+
 SPIKE_Z = 10.0  # robust sigmas of the departure from the neighbours' mean that make a spike ...
 SPIKE_SHARE = 0.25  # ... and at least this share of the signal's spread (smaller ones are dynamics or noise)
 MAX_EXCLUDED_SHARE = 0.01  # beyond this share of excluded samples a signal is refused

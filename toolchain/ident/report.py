@@ -9,6 +9,8 @@ import numpy as np
 from ..artifacts import AtomicOutputs, display_path
 from .identify import Identification
 
+__all__ = ["text_report", "write_plots"]
+
 
 def _num(x, digits=4) -> str:
     if x is None:

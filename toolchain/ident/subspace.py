@@ -20,6 +20,8 @@ import scipy.signal
 
 from ..errors import NumericalError
 
+__all__ = ["CHUNK", "PREDICTION_HORIZON", "PredictorModel", "SubspaceModel", "moesp", "pbsid", "predict_ahead"]
+
 CHUNK = 20_000
 
 

@@ -19,6 +19,8 @@ from ..system import SystemDescription, with_platform
 from .montecarlo import RUN_DURATION, SCENARIOS, plan, run_all
 from .table import PAPER_COLUMNS, PATTERN_WINDOW, compare_with_paper, derive, paper_claims, quality
 
+__all__ = ["localize", "to_csv", "to_json_bytes", "to_markdown"]
+
 
 def localize(system: SystemDescription, system_arg: str, calibration: str, model: str, runs: int, seed: int,
              jobs: int = 1, scenarios: tuple[str, ...] = SCENARIOS, duration: float | None = None,

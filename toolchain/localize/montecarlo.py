@@ -46,6 +46,10 @@ from ..sim.testbed import with_clocks
 from ..system import SystemDescription, load_system, scenario_defaults, with_platform
 from .table import PATTERN_WINDOW
 
+__all__ = ["AFTERMATH", "ATTACK_SCENARIOS", "BATCH_RUNS", "BLAS_THREAD_VARIABLES", "LOAD_SPREAD", "MAGNITUDE_SPREAD",
+           "MIN_BATCH", "MODEL_TESTBED", "RUN_DURATION", "SCENARIOS", "SIMULATED_IN_LOCKSTEP", "Evaluator",
+           "RunSpec", "baseline_detector", "batches", "plan", "run_all", "truth"]
+
 ATTACK_SCENARIOS = tuple(f"S{k}" for k in range(2, 14))
 SCENARIOS = ("nominal", "S1") + ATTACK_SCENARIOS
 AFTERMATH = 40  # samples after an attack ends whose alarms are its consequence, not false alarms

@@ -18,6 +18,10 @@ import numpy as np
 
 from ..system import SystemDescription, scenario_defaults
 
+__all__ = ["MIN_PATTERN_RUNS", "MIN_PATTERN_SHARE", "PAPER_COLUMNS", "PAPER_TABLE_II", "PATTERN_WINDOW",
+           "compare_with_paper", "context_band", "derive", "label", "localize", "nearest_rows", "paper_claims",
+           "pattern_of", "quality", "reported_attack", "signal_names"]
+
 PATTERN_WINDOW = 10  # samples after the first alarm over which the pattern is collected
 
 # The paper's Table II: columns r_speed, r_ctrl, DC current (load), r_DC.

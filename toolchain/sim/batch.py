@@ -45,6 +45,8 @@ from .plant import MotorParameters, _phi1, modal_form
 from .scenarios import Scenario
 from .testbed import RPM_PER_RAD_S, EcuClock, TestbedProfile, attack_truth_columns, random_setpoints, step_profile
 
+__all__ = ["BatchTestbed", "Unsupported", "simulate_batch", "supports"]
+
 
 class Unsupported(Exception):
     """The batch cannot reproduce the event simulator for these runs; run them one by one."""

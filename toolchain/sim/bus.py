@@ -12,6 +12,8 @@ import heapq
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
+__all__ = ["INTERFRAME_BITS", "CanBus", "Frame", "Node", "Scheduler", "frame_bits"]
+
 INTERFRAME_BITS = 3
 
 

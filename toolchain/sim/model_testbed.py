@@ -55,6 +55,8 @@ from ..logs import SampledLog, read_log
 from ..system import SystemDescription, scenario_defaults
 from .scenarios import Scenario, scenario
 
+__all__ = ["FRAME_EPSILON", "LOADED_SIGMAS", "ModelTestbed", "attack_points", "model_testbed", "scenarios_not_run"]
+
 # Context indicator values above this many robust standard deviations of the nominal logs' are
 # the load log's loaded stretch.
 LOADED_SIGMAS = 4.0

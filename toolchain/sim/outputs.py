@@ -10,6 +10,8 @@ from ..errors import InputError
 from ..logs import samples_to_csv
 from .testbed import SimulationResult, sampled
 
+__all__ = ["OUTPUT_SUFFIXES", "check_output_paths", "write_outputs"]
+
 OUTPUT_SUFFIXES = (".csv",) + WRITE_SUFFIXES
 
 

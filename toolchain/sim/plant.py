@@ -25,6 +25,9 @@ from scipy.signal import lfilter
 
 from ..errors import NumericalError
 
+__all__ = ["MAX_MODAL_CONDITION", "PROPAGATOR_CACHE_SIZE", "STATE_NAMES", "DCMotor", "MotorParameters", "modal_form",
+           "reference_states"]
+
 STATE_NAMES = ("current", "speed", "angle", "filtered_current")
 
 

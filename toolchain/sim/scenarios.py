@@ -15,6 +15,9 @@ import numpy as np
 from ..errors import InputError
 from ..system import ScenarioDefaults, scenario_defaults
 
+__all__ = ["ATTACK_POINTS", "DEFAULT_DURATION", "SCENARIO_NAMES", "Attack", "LoadEpisode", "Scenario",
+           "default_magnitude", "parse_load", "scenario", "with_extra"]
+
 # Where an internal attack modifies a value, and what the paper calls it (target, class).
 ATTACK_POINTS = {
     "sensor_output": ("sensor", "internal"),  # at the sensor ECU, before transmission
