@@ -42,3 +42,66 @@ def test_the_wheel_installs_and_runs_a_stage_from_an_empty_directory(tmp_path):
         return path.read_bytes().split(b"\n", 1)[1]
 
     assert body(work / "c" / "ids.c") == body(REPO / "generated" / "avr" / "ids.c")
+
+
+def _imports_of_the_package() -> tuple[dict[str, set[str]], list[str]]:
+    """toolchain's modules -> the toolchain modules they import at their top level, and the
+    imports of toolchain modules made anywhere else (inside a function or a class)."""
+    import ast
+
+    package = REPO / "toolchain"
+    modules = {}
+    for path in package.rglob("*.py"):
+        name = ".".join(path.relative_to(REPO).with_suffix("").parts)
+        modules[name.removesuffix(".__init__")] = path
+    graph: dict[str, set[str]] = {m: set() for m in modules}
+    hidden = []
+    for name, path in modules.items():
+        tree = ast.parse(path.read_text())
+        parent = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+        top = {id(node) for node in tree.body}
+        for node in ast.walk(tree):
+            if not isinstance(node, (ast.Import, ast.ImportFrom)):
+                continue
+            if isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    parts = parent.split(".")[:len(parent.split(".")) - node.level + 1]
+                    base = ".".join(parts + ([node.module] if node.module else []))
+                targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in modules else base for a in node.names]
+            else:
+                targets = [a.name for a in node.names]
+            for target in (t for t in targets if t in modules and t != name):
+                if id(node) in top:
+                    graph[name].add(target)
+                else:
+                    hidden.append(f"{name}:{node.lineno} imports {target}")
+    return graph, hidden
+
+
+def test_dependencies_point_one_way_with_no_cycle_and_no_import_hidden_in_a_function():
+    graph, hidden = _imports_of_the_package()
+    assert not hidden, hidden
+    done, on_path = set(), []
+
+    def visit(module: str) -> None:
+        if module in on_path:
+            raise AssertionError("import cycle: " + " -> ".join(on_path[on_path.index(module):] + [module]))
+        if module in done:
+            return
+        on_path.append(module)
+        for target in sorted(graph[module]):
+            visit(target)
+        on_path.pop()
+        done.add(module)
+
+    for module in sorted(graph):
+        visit(module)
+    # the library never reaches the CLI, and only the stages that simulate reach the simulator
+    library = [m for m in graph if not m.startswith(("toolchain.cli", "toolchain.commands", "toolchain.__main__"))]
+    assert not [m for m in library if any(t.startswith(("toolchain.cli", "toolchain.commands")) for t in graph[m])]
+    simulating = {"toolchain.detect.trials", "toolchain.localize", "toolchain.localize.montecarlo", "toolchain.codegen.measure",
+                  "toolchain.report", "toolchain.stages", "toolchain.sim.reference"}
+    reach = {m for m in library if not m.startswith("toolchain.sim") and
+             any(t.startswith("toolchain.sim") for t in graph[m])}
+    assert reach <= simulating, reach - simulating

@@ -125,7 +125,7 @@ def test_step_profile():
 
 
 def test_identified_models_are_close_to_the_papers(system):
-    """The design notes' claim (docs/design.md): an output-error fit of the open-loop reference log lands near the
+    """The design notes' claim (docs/simulation.md): an output-error fit of the open-loop reference log lands near the
     paper's models (speed a = 0.91, b = 0.095; current poles near 0.94 and 0.68)."""
     from pathlib import Path
 
