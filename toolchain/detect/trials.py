@@ -8,14 +8,15 @@ import numpy as np
 from ..logs import SampledLog
 from ..sim import sampled, scenario, simulate
 from ..sim.batch import Unsupported, simulate_batch, supports
-from ..sim.scenarios import default_magnitude
+from ..sim.scenarios import default_magnitude, scenarios_attacking_at
 from ..system import SystemDescription
 
 __all__ = ["SMALL_ATTACK_SHARE", "WINDOW_TRIAL_DURATION", "WINDOW_TRIAL_RUNS", "WINDOW_TRIAL_SCENARIOS", "attack_logs",
            "small_attack", "window_trial_logs"]
 
 SMALL_ATTACK_SHARE = 0.3  # the "small" S2 bias the optional CUSUM is shown on: 30 % of the default
-WINDOW_TRIAL_SCENARIOS = ("S2", "S3", "S6", "S7")  # internal sensor and actuator attacks, without and with load
+# the internal attacks at the sensor and at the actuator, without and with load: what a plant residual is there for
+WINDOW_TRIAL_SCENARIOS = scenarios_attacking_at("sensor_output", "actuator_input")
 WINDOW_TRIAL_RUNS = 24
 WINDOW_TRIAL_DURATION = 24.0  # s
 

@@ -16,7 +16,7 @@ from ..errors import InputError
 from ..system import ScenarioDefaults, scenario_defaults
 
 __all__ = ["ATTACK_POINTS", "DEFAULT_DURATION", "SCENARIO_NAMES", "Attack", "LoadEpisode", "Scenario",
-           "default_magnitude", "parse_load", "scenario", "with_extra"]
+           "default_magnitude", "parse_load", "scenario", "scenarios_attacking_at", "with_extra"]
 
 # Where an internal attack modifies a value, and what the paper calls it (target, class).
 ATTACK_POINTS = {
@@ -133,6 +133,17 @@ def default_magnitude(name: str, system=None) -> float | None:
         return None
     _, point, role = _TABLE_I[f"S{number - (number % 2 == 1)}"]
     return scenario_defaults(system).spec(role, point, system).magnitude
+
+
+def scenarios_attacking_at(*points: str) -> tuple[str, ...]:
+    """The scenarios of Table I whose attack acts at one of these points, each without and with
+    its load twin, in Table I's order ("sensor_output", "actuator_input": S2, S3, S6, S7)."""
+    out = []
+    for base, (_, point, _) in _TABLE_I.items():
+        if point in points:
+            number = int(base[1:])
+            out += [base, f"S{number + 1}"]
+    return tuple(out)
 
 
 def scenario(name: str, duration: float = DEFAULT_DURATION, magnitude: float | None = None,
