@@ -43,6 +43,7 @@ __all__ = ["HOLDOUT", "INTEGRATOR_TOLERANCE", "METHODS", "SELECTION_SAMPLES", "I
 HOLDOUT = 0.3
 INTEGRATOR_TOLERANCE = 0.01  # an integrating plant's identified poles may lie this far outside |z| = 1
 SELECTION_SAMPLES = 40_000  # order selection looks at most at this many estimation samples
+INTEGRITY_ITERATIONS = 3  # LM iterations of each chunk's fit in the integrity check
 METHODS = ("auto", "oe", "iv", "arx", "subspace")
 
 
@@ -185,6 +186,7 @@ def identify_logs(system: SystemDescription, logs: list[SampledLog], method: str
     logs = [piece for log in logs for piece in split_by_mode(system, log, parts[id(log)])]  # a stretch of one mode each
     results: dict[str, LoopResult] = {}
     polys: dict[str, PolyModel] = {}
+
     for name, loop in system.loops.items():
         if loop.kind == "controller" and loop.tracking_error and len(loop.outputs) == 1 and method != "subspace":
             results[name] = _controller_loop(system, loop, logs)
@@ -321,7 +323,12 @@ def _plant_loop(system: SystemDescription, loop: Loop, logs: list[SampledLog], m
 
     use = method if method != "auto" else ("iv" if closed else "oe")
     if use == "oe":
-        poly = output_error(data.est, structure, start=selection_fit)  # started from the selection's IV fit
+        # started from the selection's IV fit, converged on the selection's samples first: from
+        # there the whole estimation data need a step or two, each a pass over all of them
+        start = selection_fit
+        if sum(len(u) for u, _ in data.est) > SELECTION_SAMPLES:
+            start = output_error(sel_est, structure, start=selection_fit)
+        poly = output_error(data.est, structure, start=start, damping=1e-3 if start is selection_fit else 1e-8)
     elif use == "iv":
         poly = iv(data.est, structure, data.est_instrument if closed else None)
     else:
@@ -431,7 +438,8 @@ def _integrity(poly: PolyModel, data: _Split, use: str, warnings: list[str], nam
     if use == "oe" and chunks:
         for source, t0, t1, u, y in chunks:
             try:
-                m = output_error([(u, y)], poly.structure, start=poly, max_iterations=10)
+                # from the whole data's fit, a chunk's optimum is a few Gauss-Newton steps away
+                m = output_error([(u, y)], poly.structure, start=poly, max_iterations=INTEGRITY_ITERATIONS)
             except NumericalError:
                 flagged.append({"file": source, "t": [t0, t1], "reason": "unstable on its own"})
                 continue

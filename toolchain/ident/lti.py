@@ -12,10 +12,11 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import scipy.signal
 
 from .polynomial import PolyModel
 
-__all__ = ["StateSpaceModel", "observable_canonical"]
+__all__ = ["StateSpaceModel", "impulse_response", "observable_canonical", "simulate_state_space"]
 
 if TYPE_CHECKING:
     import control
@@ -54,13 +55,7 @@ class StateSpaceModel:
 
     def simulate(self, u: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
         """Output for input u (N x m or N), from x0 (default zero)."""
-        u = np.atleast_2d(np.asarray(u, float).T).T if np.ndim(u) == 1 else np.asarray(u, float)
-        x = np.zeros(self.n_states) if x0 is None else np.asarray(x0, float)
-        y = np.empty((len(u), self.C.shape[0]))
-        for k in range(len(u)):
-            y[k] = self.C @ x + self.D @ u[k]
-            x = self.A @ x + self.B @ u[k]
-        return y + self.output_offset
+        return simulate_state_space(self.A, self.B, self.C, self.D, u, x0) + self.output_offset
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -101,3 +96,57 @@ def observable_canonical(model: PolyModel, Ts: float, inputs: list[str], outputs
         C[0, 0] = 1.0
     return StateSpaceModel(A, B, C, np.array([[d]]), Ts, inputs, outputs,
                            np.array([model.offset]), input_transform)
+
+
+def simulate_state_space(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, u: np.ndarray,
+                         x0: np.ndarray | None = None) -> np.ndarray:
+    """y_k = C x_k + D u_k, x_{k+1} = A x_k + B u_k from x_0 = x0 (default zero), for u (N x m or N).
+
+    Returns
+    -------
+    ndarray (N x p)
+        The outputs. Each state is run as the transfer functions from the inputs (and from its
+        initial value) through scipy.signal.lfilter: linear in N at C speed, where a loop over
+        the samples in Python costs microseconds each.
+    """
+    u = np.atleast_2d(np.asarray(u, float).T).T if np.ndim(u) == 1 else np.asarray(u, float)
+    n, N = A.shape[0], len(u)
+    y = u @ np.asarray(D, float).T
+    if n == 0 or N == 0:
+        return y
+    den = np.poly(A)
+    x = np.zeros((N, n))
+    for j in range(u.shape[1]):  # the states' response to input j: num_i(z) / det(zI - A)
+        num, _ = scipy.signal.ss2tf(A, B[:, [j]], np.eye(n), np.zeros((n, 1)))
+        for i in range(n):
+            x[:, i] += scipy.signal.lfilter(num[i], den, u[:, j])
+    if x0 is not None and np.any(x0):  # A^k x0: the impulse response of (zI - A)^-1 x0, a sample on
+        num, _ = scipy.signal.ss2tf(A, np.asarray(x0, float)[:, None], np.eye(n), np.zeros((n, 1)))
+        for i in range(n):
+            x[:, i] += impulse_response(num[i], den, N + 1)[1:]
+    return y + x @ np.asarray(C, float).T
+
+
+# an impulse response is computed until it falls below this share of 1 (then it is exactly 0):
+# the rest would be subnormal numbers, on which the processor's arithmetic is tens of times slower
+NEGLIGIBLE = 1e-30
+
+
+def impulse_response(num: np.ndarray, den: np.ndarray, length: int) -> np.ndarray:
+    """The first `length` samples of num(z) / den(z)'s response to a unit impulse at k = 0.
+
+    Returns
+    -------
+    ndarray
+        The response; for a stable den, 0 from where the slowest pole has decayed below
+        NEGLIGIBLE (the samples past it would only be subnormal numbers).
+    """
+    out = np.zeros(length)
+    radius = float(np.max(np.abs(np.roots(den)))) if len(den) > 1 else 0.0
+    span = length if radius >= 1.0 else int(min(length, len(num) + len(den) + 10
+                                                + np.log(NEGLIGIBLE) / np.log(max(radius, 1e-6))))
+    impulse = np.zeros(span)
+    impulse[:1] = 1.0
+    out[:span] = scipy.signal.lfilter(num, den, impulse)
+    return out
+

@@ -74,7 +74,7 @@ def segments(system, log) -> list[Segment]:
     if len(bounds) > 1 and n - bounds[-1] < SEGMENT_SAMPLES // 2:
         bounds.pop()  # a short tail joins the window before
     windows = [(a, b) for a, b in zip(bounds, bounds[1:] + [n])]
-    ratios = [_unexplained(e[a:b], u[a:b], lo, hi, bad[a:b]) for a, b in windows]
+    ratios = _unexplained_per_window(e, u, lo, hi, bad, windows)
     if all(r is None for r in ratios):
         return [Segment(0, n, True, "a setpoint column; the command hardly moves off its limits, so the data cannot "
                                     "tell (give --open-loop to say otherwise)")]
@@ -105,17 +105,48 @@ def _unexplained(e: np.ndarray, u: np.ndarray, lo: float, hi: float, bad: np.nda
     """The share of the command's increments (RMS) that e_k, e_{k-1}, e_{k-2} and du_{k-1} leave
     unexplained, on the samples off the command's limits and clear of lost frames (`bad`: a
     signal of the law missing, its value filled); None where too few move."""
-    du = np.diff(u)
-    rows = np.arange(3, len(u) - 1)  # du[k] = u[k+1] - u[k] against e[k+1], e[k], e[k-1], du[k-1]
-    free = (u[rows + 1] > lo) & (u[rows + 1] < hi) & (u[rows] > lo) & (u[rows] < hi)
-    free &= ~(bad[rows + 1] | bad[rows] | bad[rows - 1] | bad[rows - 2])
-    rows = rows[free]
-    target = du[rows]
-    if len(rows) < MIN_ROWS or not np.any(target):
-        return None
-    X = np.column_stack([e[rows + 1], e[rows], e[rows - 1], du[rows - 1], np.ones(len(rows))])
-    theta, *_ = np.linalg.lstsq(X, target, rcond=None)
-    return float(np.sqrt(np.mean((target - X @ theta) ** 2)) / np.sqrt(np.mean(target ** 2)))
+    return _unexplained_per_window(e, u, lo, hi, bad, [(0, len(u))])[0]
+
+
+def _unexplained_per_window(e: np.ndarray, u: np.ndarray, lo: float, hi: float, bad: np.ndarray,
+                            windows: list[tuple[int, int]]) -> list[float | None]:
+    """`_unexplained` of each [a, b) window, every window's least squares at once: the rows of
+    a window that do not count are zeroed (they add nothing to its normal equations), and each
+    entry of the normal equations is one product of columns summed window by window."""
+    n = len(u)
+    X = np.zeros((5, n))  # row k: du[k] = u[k+1] - u[k] against e[k+1], e[k], e[k-1], du[k-1], 1
+    target = np.zeros(n)
+    free = np.zeros(n, bool)
+    if n >= 4:
+        du = np.diff(u)
+        X[0, 2:n - 1], X[1, 2:n - 1], X[2, 2:n - 1] = e[3:], e[2:n - 1], e[1:n - 2]
+        X[3, 2:n - 1], X[4, 2:n - 1] = du[1:n - 2], 1.0
+        target[2:n - 1] = du[2:]
+        off_limits = (u > lo) & (u < hi)
+        free[2:n - 1] = off_limits[3:] & off_limits[2:n - 1] & ~(bad[3:] | bad[2:n - 1] | bad[1:n - 2] | bad[:n - 3])
+    first = np.zeros(n, bool)  # a window's own first 3 rows and last one do not count
+    for a, b in windows:
+        first[a:a + 3] = True
+        first[max(b - 1, a):b] = True
+    use = free & ~first
+    X *= use
+    target *= use
+    starts = np.array([a for a, _ in windows])
+    sums = lambda x: np.add.reduceat(x, starts) if len(starts) else np.zeros(0)  # noqa: E731
+    gram = np.empty((len(windows), 5, 5))
+    for i in range(5):
+        for j in range(i, 5):
+            gram[:, i, j] = gram[:, j, i] = sums(X[i] * X[j])
+    cross = np.stack([sums(X[i] * target) for i in range(5)], axis=1)
+    power, counts = sums(target * target), sums(use.astype(float))
+    theta = (np.linalg.pinv(gram) @ cross[..., None])[..., 0]
+    # the residual's sum of squares from the normal equations: y'y - 2 theta'X'y + theta'G theta
+    residual = power - 2 * np.einsum("wi,wi->w", theta, cross) + np.einsum("wi,wij,wj->w", theta, gram, theta)
+    out: list[float | None] = []
+    for w in range(len(windows)):
+        ok = counts[w] >= MIN_ROWS and power[w] > 0
+        out.append(float(np.sqrt(max(residual[w], 0.0) / power[w])) if ok else None)
+    return out
 
 
 def split_by_mode(system, log, parts: list[Segment] | None = None) -> list:

@@ -97,6 +97,14 @@ def _shift(x: np.ndarray, n: int) -> np.ndarray:
     return out
 
 
+def _shift_into(out: np.ndarray, x: np.ndarray, n: int, sign: float = 1.0) -> None:
+    """out = sign * _shift(x, n), written in place (out starts zeroed)."""
+    if n == 0:
+        np.multiply(x, sign, out=out)
+    else:
+        np.multiply(x[:-n], sign, out=out[n:])
+
+
 def _init_basis(den: np.ndarray, n: int, n_init: int) -> np.ndarray:
     """Responses of 1/F to unit impulses at k = 0..n_init-1: they span every start-up transient.
 
@@ -203,12 +211,13 @@ def _stabilize(den: np.ndarray) -> np.ndarray:
 
 def output_error(segments: list[tuple[np.ndarray, np.ndarray]], s: Structure,
                  start: PolyModel | None = None, max_iterations: int = 100,
-                 estimate_offset: bool = True) -> PolyModel:
+                 estimate_offset: bool = True, damping: float = 1e-3) -> PolyModel:
     """Output-error model by Levenberg-Marquardt on the simulation error.
 
     Parameters: b, f, one output offset, and n_init initial-condition terms per segment. The
     Jacobian comes from filtering: d yhat/d b_i = q^-(nk+i) u / F, d yhat/d f_i = -q^-i (yhat - d)/F,
-    d yhat/d c_j = q^-j impulse / F. Steps that would make F unstable are rejected.
+    d yhat/d c_j = q^-j impulse / F. Steps that would make F unstable are rejected. `damping`: the
+    first step's Levenberg-Marquardt damping (small from a start already near the optimum).
     """
     start = start or iv(segments, s)
     f0 = _stabilize(start.den)[1:]
@@ -224,30 +233,37 @@ def output_error(segments: list[tuple[np.ndarray, np.ndarray]], s: Structure,
         inits.append(np.linalg.lstsq(basis, (y - forced)[: len(basis)], rcond=None)[0])
     theta = np.concatenate([theta, np.concatenate(inits)])
     n_total = sum(len(u) for u, _ in segments)
+    filtered: dict[bytes, list[np.ndarray]] = {}  # u / F per segment, for the last F evaluated
 
     def evaluate(th: np.ndarray, with_jacobian: bool):
         """Cost, and the normal equations J'J, J'r accumulated segment by segment (the full
-        Jacobian is never held: memory stays at one segment's columns)."""
+        Jacobian is never held: memory stays at one segment's columns). The forced response is
+        B (u / F): u / F, the one recursive filter it needs, serves the Jacobian too, and is
+        kept for the evaluation that follows an accepted step (the same F)."""
         b, f, d = th[: s.nb], th[s.nb: p_core], th[p_core]
         den = np.concatenate([[1.0], f])
         num = np.concatenate([np.zeros(s.nk), b])
+        key = den.tobytes()
+        if key not in filtered:
+            filtered.clear()
+            filtered[key] = [lfilter([1.0], den, u) for u, _ in segments]
         cost, H, g = 0.0, np.zeros((th.size, th.size)), np.zeros(th.size)
         for idx, (u, y) in enumerate(segments):
             lo = p_core + 1 + idx * n_init
             basis = _init_basis(den, len(u), n_init)
             L = len(basis)
-            yhat0 = lfilter(num, den, u)  # yhat - d: forced response ...
+            uf = filtered[key][idx]
+            yhat0 = lfilter(num, [1.0], uf)  # yhat - d: forced response ...
             yhat0[:L] += basis @ th[lo: lo + n_init]  # ... plus the start-up transient
             r = y - yhat0 - d
             cost += float(r @ r)
             if with_jacobian:
-                core = np.empty((len(u), p_core + 1))
-                uf = lfilter([1.0], den, u)
+                core = np.zeros((len(u), p_core + 1), order="F")  # filled column by column
                 for i in range(s.nb):
-                    core[:, i] = _shift(uf, s.nk + i)
+                    _shift_into(core[:, i], uf, s.nk + i)
                 yf = lfilter([1.0], den, yhat0)
                 for i in range(s.nf):
-                    core[:, s.nb + i] = -_shift(yf, i + 1)
+                    _shift_into(core[:, s.nb + i], yf, i + 1, -1.0)
                 core[:, p_core] = 1.0 if estimate_offset else 0.0
                 ic, ii = np.arange(p_core + 1), np.arange(lo, lo + n_init)
                 H[np.ix_(ic, ic)] += core.T @ core
@@ -260,7 +276,7 @@ def output_error(segments: list[tuple[np.ndarray, np.ndarray]], s: Structure,
         return cost, H, g
 
     cost, H, g = evaluate(theta, True)
-    lam, it = 1e-3, 0
+    lam, it = damping, 0  # Levenberg-Marquardt's start; a start near the optimum needs little
     for it in range(1, max_iterations + 1):
         diag = np.diag(H).copy()
         diag[diag <= 0] = 1.0

@@ -78,10 +78,12 @@ def _pulses(u: np.ndarray) -> np.ndarray:
     return (d != 0.0) & (np.abs(u[2:] - u[:-2]) < np.abs(d))
 
 
-def _runs(x: np.ndarray) -> list[tuple[int, int]]:
+def _runs(x: np.ndarray, at_least: float = 0) -> list[tuple[int, int]]:
+    """The [start, stop) rows over which x holds one value, of at least `at_least` rows."""
     edges = np.flatnonzero(np.diff(x) != 0.0) + 1
     bounds = np.concatenate([[0], edges, [len(x)]])
-    return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+    long = np.flatnonzero(np.diff(bounds) >= at_least)
+    return [(int(bounds[i]), int(bounds[i + 1])) for i in long]
 
 
 def find_quirks(system, log) -> list[Quirk]:
@@ -92,6 +94,7 @@ def find_quirks(system, log) -> list[Quirk]:
     measured = set(system.roles.plant_outputs) | set(system.roles.context)
     inputs_of = {o: [i for lp in system.loops.values() if o in lp.outputs for i in lp.inputs if i in table]
                  for o in measured}
+    spread = {}  # each signal's _spread, computed once
     for name in (n_ for n_ in system.signals if n_ in table):
         x = table[name].to_numpy(float)
         rng = system.signals[name].valid_range
@@ -109,7 +112,9 @@ def find_quirks(system, log) -> list[Quirk]:
             for i in inputs_of.get(name, []):
                 u = table[i].to_numpy(float)
                 moved[1:-1] |= _pulses(u)
-                moved[1:] |= np.abs(np.diff(u)) > SPIKE_SHARE * _spread(u)  # a step the output may answer fast
+                if i not in spread:
+                    spread[i] = _spread(u)
+                moved[1:] |= np.abs(np.diff(u)) > SPIKE_SHARE * spread[i]  # a step the output may answer fast
             explained = moved | np.roll(moved, 1) | np.roll(moved, -1)
             spiked = spiked[~explained[spiked]]
         if spiked.size:
@@ -120,11 +125,10 @@ def find_quirks(system, log) -> list[Quirk]:
             if jumps.size:
                 out.append(Quirk(name, "wrap", jumps, False))
         if name in measured and inputs_of.get(name):
-            for a, b in _runs(x):
-                if b - a >= max(STUCK_MIN_SAMPLES, 0.05 * n):
-                    moved = any(np.count_nonzero(np.diff(table[i].to_numpy(float)[a:b])) >= 5 for i in inputs_of[name])
-                    if moved:
-                        out.append(Quirk(name, "stuck", np.arange(a, b), False))
+            for a, b in _runs(x, max(STUCK_MIN_SAMPLES, 0.05 * n)):
+                moved = any(np.count_nonzero(np.diff(table[i].to_numpy(float)[a:b])) >= 5 for i in inputs_of[name])
+                if moved:
+                    out.append(Quirk(name, "stuck", np.arange(a, b), False))
     return out
 
 

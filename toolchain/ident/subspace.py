@@ -19,6 +19,7 @@ import scipy.linalg
 import scipy.signal
 
 from ..errors import NumericalError
+from .lti import impulse_response, simulate_state_space
 
 __all__ = ["CHUNK", "PREDICTION_HORIZON", "PredictorModel", "SubspaceModel", "moesp", "pbsid", "predict_ahead"]
 
@@ -42,23 +43,37 @@ class SubspaceModel:
         return self.C @ np.linalg.solve(np.eye(n) - self.A, self.B) + self.D
 
     def simulate(self, u: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
-        x = np.zeros(self.A.shape[0]) if x0 is None else x0
-        out = np.empty((len(u), self.C.shape[0]))
-        for k in range(len(u)):
-            out[k] = self.C @ x + self.D @ u[k]
-            x = self.A @ x + self.B @ u[k]
-        return out + self.offset
+        """Output for input u (N x m) from x0 (default zero), offset included."""
+        return simulate_state_space(self.A, self.B, self.C, self.D, u, x0) + self.offset
 
 
 def _hankel_rows(u: np.ndarray, y: np.ndarray, s: int, start: int, stop: int) -> np.ndarray:
     """Rows j in [start, stop) of H^T = [U_f; U_p; Y_p; Y_f]^T for horizon s."""
-    j = np.arange(start, stop)
-    def block(x, first):
-        return np.hstack([x[j + first + i] for i in range(s)])
-    return np.hstack([block(u, s), block(u, 0), block(y, 0), block(y, s)])
+    m, p = u.shape[1], y.shape[1]
+    out = np.empty((stop - start, 2 * s * (m + p)))
+    column = 0
+    for x, first in ((u, s), (u, 0), (y, 0), (y, s)):  # row j: x[j + first], ..., x[j + first + s - 1]
+        windows = np.lib.stride_tricks.sliding_window_view(x, s, axis=0)[start + first: stop + first]
+        width = s * x.shape[1]
+        out[:, column: column + width].reshape(stop - start, s, x.shape[1])[:] = windows.transpose(0, 2, 1)
+        column += width
+    return out
 
 
 def _r_factor(segments, s: int) -> np.ndarray:
+    """The triangular factor R of H^T = Q R, from H H^T accumulated chunk by chunk (memory
+    linear in the horizon, not in N) and its Cholesky factor; where H H^T is too ill-conditioned
+    for that, from the QR of the data itself, chunk by chunk."""
+    gram = None
+    for u, y in segments:
+        columns = len(u) - 2 * s + 1
+        for start in range(0, columns, CHUNK):
+            rows = _hankel_rows(u, y, s, start, min(start + CHUNK, columns))
+            gram = rows.T @ rows if gram is None else gram + rows.T @ rows
+    try:
+        return scipy.linalg.cholesky(gram, lower=False, check_finite=False)
+    except np.linalg.LinAlgError:
+        pass
     R = None
     for u, y in segments:
         columns = len(u) - 2 * s + 1
@@ -87,6 +102,9 @@ def moesp(segments: list[tuple[np.ndarray, np.ndarray]], order: int | None = Non
     sm, sp = s * m, s * p
     L32 = L[2 * sm + sp:, sm: 2 * sm + sp]
     U, sv, _ = np.linalg.svd(L32, full_matrices=False)
+    # R's row signs are the factorization's choice: each singular vector's largest entry made
+    # positive gives the same state basis whichever factorization made R
+    U = U * np.where(U[np.argmax(np.abs(U), axis=0), np.arange(U.shape[1])] < 0, -1.0, 1.0)
     if order is None:
         limit = min(max_order, s - 1, len(sv) - 1)
         ratios = sv[:limit] / np.maximum(sv[1: limit + 1], 1e-300)
@@ -112,14 +130,12 @@ def _input_matrices(A, C, segments, m, p):
     rhs = np.zeros(width)
     for idx, (u, y) in enumerate(segments):
         N = len(u)
-        impulse = np.zeros(N + 1)
-        impulse[0] = 1.0
         for out in range(p):
-            cols = np.zeros((N, width))
+            cols = np.zeros((N, width), order="F")  # filled column by column
             for i, (num, den) in enumerate(tfs):
                 for j in range(m):
                     cols[:, i * m + j] = scipy.signal.lfilter(num[out], den, u[:, j])
-                cols[:, n * m + p * m + p + idx * n + i] = scipy.signal.lfilter(num[out], den, impulse)[1:]
+                cols[:, n * m + p * m + p + idx * n + i] = impulse_response(num[out], den, N + 1)[1:]
             cols[:, n * m + out * m: n * m + (out + 1) * m] = u
             cols[:, n * m + p * m + out] = 1.0
             gram += cols.T @ cols
