@@ -56,6 +56,8 @@ bench: venv .venv-bench/bin/python
 	$(BIN)/python bench/clocks.py
 	$(BIN)/python bench/reader.py
 	$(BIN)/python bench/model_testbed.py
+	$(BIN)/python bench/measurements.py
+	$(BIN)/python bench/check.py || true  # lists the figures that miss their goals
 
 # Regenerate the committed reference logs with the commands written in datasets/*/README.md.
 datasets: venv

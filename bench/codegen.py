@@ -4,7 +4,7 @@
 Per scenario trace: cycles per ids_step (min/median/max, from simavr, between GPIOR1 marks);
 flash and static RAM of the IDS (avr-size of ids.o; ids_state_t's size), peak stack (RAM
 painted before start-up); and the float operations of one step as the lower bound. Beside
-them: the issue's targets, the budget of one period, and the anchor, measured in the same run
+them: the targets, the budget of one period, and the anchor, measured in the same run
 on the same traces: a Kalman filter that propagates its covariance, 4 states, float32, written
 as TinyEKF computes one (bench/anchors/kf4; TinyEKF itself is not packaged for this offline
 machine, and its notes figure, 87 k cycles, is printed too).
@@ -22,6 +22,9 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+from figures import Figure, at_most, write  # noqa: E402
+from machine import load  # noqa: E402
 
 from toolchain.codegen import build_config, render  # noqa: E402
 from toolchain.codegen import harness as ids_c  # noqa: E402
@@ -140,6 +143,7 @@ def main() -> int:
     if missing:
         print(f"bench/codegen.py: {missing}")
         return 1
+    before = load()
     system = load_system(args.system)
     gen = REPO / "generated" / ("" if args.system == "dc_motor" else args.system)
     cfg = build_config(system, gen / "calibration.json", gen / "model.json", gen / "localization.json")
@@ -170,6 +174,17 @@ def main() -> int:
     print(f"{'TinyEKF 4 states (notes)':34s} {87000:15d}")
     period_ms = system.sample_time * 1e3
     print(f"{f'budget: one {period_ms:g} ms period':34s} {int(round(16e6 * system.sample_time)):15d}")
+    after = load()
+    median = float(np.median(results["float"]["cycles"]))
+    kf = "" if anchor is None else f"covariance-propagating KF {int(np.median(anchor['cycles'])):,} cycles, {anchor['flash']:,} B"
+    write("codegen" if system.name == "dc_motor" else f"codegen_{system.name}",
+          f"The generated C on the ATmega328P ({system.name})", [
+              at_most("float32 ids_step, median cycles over the float-operation floor", median / bound, 1.2, "x",
+                      f"floor {bound:,} cycles; {kf}" if kf else f"floor {bound:,} cycles"),
+              Figure("float32 ids_step, median", median, "cycles", kf),
+              at_most("flash, float build", results["float"]["flash"], 8192, "B", kf),
+              Figure("fixed-point ids_step, median", float(np.median(results["fixed"]["cycles"])), "cycles"),
+          ], before, after)
     return 0
 
 

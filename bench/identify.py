@@ -25,6 +25,9 @@ from scipy.signal import lfilter
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from figures import Figure, at_least, at_most, write  # noqa: E402
+from machine import load, load_note  # noqa: E402
+
 TRUE_POLE, TRUE_B = 0.9054, (0.0453, 0.0545)  # PWM -> speed (rpm), the testbed's identified model
 TRUE_GAIN = sum(TRUE_B) / (1 - TRUE_POLE)
 
@@ -126,8 +129,10 @@ def run_worker(python: str, args: list[str], timeout: float, script: str = __fil
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--samples", type=int, default=1_000_000)
+    parser.add_argument("--scaling", type=int, nargs="*", default=[100_000, 10_000_000],
+                        help="further sizes idtool alone runs at, for the scaling figures")
     parser.add_argument("--sippy-python", default=str(ROOT / ".venv-bench" / "bin" / "python"))
-    parser.add_argument("--timeout", type=float, default=300.0)
+    parser.add_argument("--timeout", type=float, default=600.0)
     parser.add_argument("--worker", nargs="+")
     args = parser.parse_args()
     if args.worker:
@@ -135,17 +140,24 @@ def main() -> None:
         out = worker_idtool(path) if tool == "idtool" else worker_sippy(path, rest[0])
         print(json.dumps(out))
         return
+    before = load()
+    sized: dict[int, dict] = {}
     with tempfile.TemporaryDirectory() as tmp:
         path = str(Path(tmp) / "data.npz")
         np.savez(path, **make_data(args.samples))
         rows = [("idtool (OE + controller LS + OE, all three models)",
                  run_worker(sys.executable, ["idtool", path], args.timeout))]
+        sized[args.samples] = rows[0][1]
         if Path(args.sippy_python).exists():
             for method in ("N4SID", "OE"):
                 rows.append((f"SIPPY 1.0.1 {method} (speed model only)",
                              run_worker(args.sippy_python, ["sippy", path, method], args.timeout)))
         else:
             rows.append(("SIPPY", {"error": f"no bench venv at {args.sippy_python} (make bench creates it)"}))
+        for n in args.scaling:
+            np.savez(path, **make_data(n))
+            sized[n] = run_worker(sys.executable, ["idtool", path], args.timeout)
+    after = load()
     print(f"identification of {args.samples:,} samples; true speed pole {TRUE_POLE}, DC gain {TRUE_GAIN:.4f} rpm/PWM")
     print(f"{'tool':55s} {'time':>9s} {'peak RSS':>9s} {'pole':>8s} {'DC gain':>8s}  notes")
     for name, r in rows:
@@ -153,6 +165,36 @@ def main() -> None:
             print(f"{name:55s} {r['error']}")
             continue
         print(f"{name:55s} {r['seconds']:8.2f}s {r['peak_mb']:7.0f}MB {r['pole']:8.4f} {r['gain']:8.4f}  {r['extra']}")
+    print("idtool alone, by size:")
+    for n, r in sorted(sized.items()):
+        print(f"  {n:>12,} samples: " + (r["error"] if "error" in r else
+                                         f"{r['seconds']:8.2f} s, {r['peak_mb']:6.0f} MB peak RSS"))
+    print(f"Machine {load_note(before, after)}.")
+    write("identify", "Identification of the DC motor's loops", figures_of(args.samples, rows, sized), before, after)
+
+
+def figures_of(samples: int, rows: list[tuple[str, dict]], sized: dict[int, dict]) -> list[Figure]:
+    """The identification figures against their goals: time and memory at `samples`, the speed
+    against SIPPY's N4SID (one model to our four), and linear scaling in time and memory."""
+    ours = rows[0][1]
+    n4sid = next((r for name, r in rows if "N4SID" in name), {"error": "not run"})
+    anchor = "" if "error" in n4sid else f"SIPPY N4SID {n4sid['seconds']:.2f} s, {n4sid['peak_mb']:.0f} MB (speed model only)"
+    if "error" in ours:
+        return [Figure(f"identify, {samples:,} samples", float("nan"), "s", ours["error"], "runs", False)]
+    out = [at_most(f"identify, every loop, {samples:,} samples: time", ours["seconds"], 2.0, "s", anchor),
+           at_most(f"identify, {samples:,} samples: peak RSS", ours["peak_mb"], 400.0, "MB", anchor)]
+    if "error" not in n4sid:
+        out.append(at_least("speed-up over SIPPY N4SID, same data and run", n4sid["seconds"] / ours["seconds"], 10.0, "x",
+                            anchor))
+    ok = {n: r for n, r in sized.items() if "error" not in r}
+    if len(ok) >= 2:
+        large = max(ok)
+        small = samples if samples in ok and samples != large else min(ok)
+        per_sample = (ok[large]["seconds"] / large) / (ok[small]["seconds"] / small)
+        out.append(at_most(f"time per sample at {large:,} over that at {small:,}", per_sample, 1.5, "x"))
+        out.append(at_most(f"identify, {large:,} samples: peak RSS", ok[large]["peak_mb"], 2048.0, "MB"))
+    out += [Figure(f"identify, {n:,} samples: time", r["seconds"], "s") for n, r in sorted(ok.items()) if n != samples]
+    return out
 
 
 if __name__ == "__main__":

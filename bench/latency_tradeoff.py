@@ -4,9 +4,9 @@ The scheduled speed detector runs its load gain from `lead` samples before the c
 current) rises above its nominal band, so an alarm is final `lead` samples late. A load shows
 in the speed before the current sensor's RC filter (0.13 s, 2.6 samples) lets the context
 cross the band: a short lead leaves load onsets as false alarms, a long one delays every
-detection. This recalibrates with each lead (calibrate's SCHEDULE_LEAD) and runs the issue's
+detection. This recalibrates with each lead (calibrate's SCHEDULE_LEAD) and runs the
 campaign on every scenario (--runs per scenario, half held out), printing what each lead gives
-beside the issue's goals.
+beside the goals.
 """
 
 from __future__ import annotations

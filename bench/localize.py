@@ -19,6 +19,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from figures import at_most, write  # noqa: E402
 from machine import load, load_note  # noqa: E402
 
 from toolchain.localize.montecarlo import ATTACK_SCENARIOS, Evaluator, plan, run_all  # noqa: E402
@@ -40,12 +41,14 @@ def main() -> int:
     rows = []
     before = load()
 
-    for testbed in ("physics", "model"):
+    campaigns = {}
+    for testbed, clocks in (("physics", None), ("physics", "realistic"), ("model", None)):
         t = time.perf_counter()
-        run_all(specs, "dc_motor", cal, model, args.jobs, testbed=testbed)
+        run_all(specs, "dc_motor", cal, model, args.jobs, testbed=testbed, clocks=clocks)
         wall = time.perf_counter() - t
-        rows.append((f"idtool, {testbed} testbed, batches, {args.jobs} processes", len(specs) / wall,
-                     wall * SCENARIO_COUNT * FULL_RUNS / len(specs)))
+        label = f"idtool, {testbed} testbed{', realistic clocks' if clocks else ''}, batches, {args.jobs} processes"
+        campaigns[(testbed, clocks)] = wall * SCENARIO_COUNT * FULL_RUNS / len(specs)
+        rows.append((label, len(specs) / wall, campaigns[(testbed, clocks)]))
 
     sample = plan(args.sample, 0, scenarios, DURATION, system)
     ev = Evaluator("dc_motor", cal, model)
@@ -64,6 +67,15 @@ def main() -> int:
         print(f"{name:48s} {rate:8.1f} {campaign:20.1f} s {rate * DURATION:12.0f}")
     print(f"Machine {load_note(before, after)}.")
     print(f"(idtool measured on {len(specs)} runs of {DURATION:g} s; the one-by-one path on {len(sample)}, extrapolated)")
+    one_by_one = (f"event simulator one by one {SCENARIO_COUNT * FULL_RUNS / rate:.0f} s; "
+                  f"a hardware testbed {total * DURATION:.0f} s")
+    write("localize", f"The localization campaign ({SCENARIO_COUNT} x {FULL_RUNS} x {DURATION:g} s)", [
+        at_most("campaign, physics testbed, ideal clocks", campaigns[("physics", None)], TARGET_S, "s", one_by_one),
+        at_most("campaign, physics testbed, realistic ECU clocks", campaigns[("physics", "realistic")], TARGET_S, "s",
+                one_by_one),
+        at_most("campaign, model-based testbed, over the physics one's", campaigns[("model", None)]
+                / campaigns[("physics", None)], 1.0, "x", f"physics testbed {campaigns[('physics', None)]:.1f} s"),
+    ], before, after)
     return 0
 
 

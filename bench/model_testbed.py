@@ -22,6 +22,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from figures import Figure, write
 from machine import load, load_note
 
 REPO = Path(__file__).resolve().parents[1]
@@ -179,6 +180,9 @@ def main() -> None:
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(text.rstrip() + "\n")
     print(text)
+    write("model_testbed", "The model-based testbed against the physics testbeds", [
+        Figure(f"{system}: scenarios detected in >= 90 % of physics runs with another row on the model testbed",
+               len(m), "", "the physics rows", "0", not m) for system, m in all_misses.items()], before, after)
 
 
 if __name__ == "__main__":

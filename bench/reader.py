@@ -26,6 +26,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from figures import Figure, at_least, write
 from machine import load, load_note
 
 REPO = Path(__file__).resolve().parents[1]
@@ -123,6 +124,13 @@ def main() -> None:
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(text)
     print(text)
+    anchor_text = f"python-can + cantools {anchor_rate / 1e3:,.0f} k frames/s, {anchor['rss_mb']:.0f} MB"
+    write("reader", "Reading long CAN logs", [
+        at_least(f"reader over the anchor, {short:,} frames", speedup, 5.0, "x", anchor_text),
+        Figure(f"reader, {long:,} frames", rate[long] / 1e3, "k frames/s", anchor_text),
+        Figure(f"peak RSS growth from {short:,} to {long:,} frames", growth, "MB", "",
+               f"<= {max(20.0, 0.10 * ours[short]['rss_mb']):.0f} MB", bool(bounded)),
+    ], load_before, load_after)
 
 
 if __name__ == "__main__":
