@@ -10,12 +10,26 @@ import argparse
 import sys
 
 from . import __version__
-from .commands import calibrate, codegen, decode, detect, identify, init, localize, monitor, pipeline, replay, report, simulate
+from .commands import (
+    calibrate,
+    check,
+    codegen,
+    decode,
+    detect,
+    identify,
+    init,
+    localize,
+    monitor,
+    pipeline,
+    replay,
+    report,
+    simulate,
+)
 from .errors import InputError
 
 __all__ = ["COMMANDS", "build_parser", "main"]
 
-COMMANDS = (pipeline, init, simulate, decode, identify, calibrate, localize, codegen, detect, monitor, replay, report)
+COMMANDS = (pipeline, init, check, simulate, decode, identify, calibrate, localize, codegen, detect, monitor, replay, report)
 
 
 class _Parser(argparse.ArgumentParser):

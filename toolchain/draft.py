@@ -113,7 +113,7 @@ def draft(dbc_path: Path, log: Path | None = None, name: str | None = None, toml
            "# Filled in: the signals, their ids and units, the ECUs from the DBC" +
            (", the sample time and anchor from the log's frame periods." if log else "."),
            "# Yours to fill in: [roles] and [loops] (commented below, with the choices), and each ECU's role.",
-           "# Check it with `idtool decode LOG --system THIS.toml`; then `idtool pipeline --system THIS.toml`.", "",
+           "# Check it with `idtool check --system THIS.toml LOG`; then `idtool pipeline --system THIS.toml`.", "",
            f'name = "{identifier(name or dbc_path.stem, set())}"',
            f'description = "{_quote(name or dbc_path.stem)}: drafted from {_quote(dbc_path.name)}"',
            f"sample_time = {sample_time!r:<14} # s: {why_time}",

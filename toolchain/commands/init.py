@@ -40,5 +40,5 @@ def run(args: argparse.Namespace) -> int:
     signals = sum(1 for line in text.splitlines() if line.startswith("[signals."))
     print(f"wrote {target}: {signals} signals, {sample.split('#')[0].strip()}")
     print("  next: fill in [roles] and [loops] (and each ECU's role), then check it with "
-          f"`idtool decode LOG --system {target}`")
+          f"`idtool check --system {target} LOG`")
     return 0

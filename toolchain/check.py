@@ -1,0 +1,87 @@
+"""`idtool check`: a system description validated against its DBC and logs, and what each
+stage will be able to do with them, before any stage runs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .errors import InputError
+from .ident.mode import loop_mode
+from .logs import read_log
+from .sim.model_testbed import attack_points
+from .sim.scenarios import SCENARIO_NAMES, scenario
+from .system import SystemDescription
+
+__all__ = ["check_system"]
+
+
+def check_system(system: SystemDescription, logs: list[str | Path], channel: str | None = None) -> list[str]:
+    """Read the logs as the stages will, and say what each stage can do with them.
+
+    The description itself is validated when it is loaded (load_system: every key, the DBC's
+    messages and signals); a log the stages would refuse raises InputError here the same way.
+
+    Returns
+    -------
+    list of str
+        The report's lines: the description, each log (its samples, its signals, its loop mode),
+        then per stage what it will run and what it cannot, and why.
+    """
+    read = [read_log(p, system, require=[], channel=channel) for p in logs]
+    roles = system.roles
+    dbc = f"DBC {system.dbc_path.name}" if system.dbc_path is not None else "no DBC (CSV logs)"
+    lines = [f"system {system.name}: {len(system.signals)} signals, sample time {system.sample_time:g} s, {dbc}; "
+             f"loops: " + ", ".join(f"{name} ({loop.kind}: {', '.join(loop.inputs)} -> {', '.join(loop.outputs)})"
+                                    for name, loop in system.loops.items())]
+    lines.append("logs:" if read else "logs: none given (the stages would read the description's [datasets])")
+    for log in read:
+        present = [s for s in system.signals if s in log.samples.columns]
+        absent = [s for s in system.signals if s not in log.samples.columns]
+        mode = loop_mode(system, log)
+        lines.append(f"  {log.source}: {len(log.samples)} samples; signals {', '.join(present) or 'none'}"
+                     + (f"; absent {', '.join(absent)}" if absent else "")
+                     + f"; {'closed' if mode.closed else 'open'} loop ({mode.why})")
+    lines.append("stages:")
+    for name, loop in system.loops.items():
+        needs = set(loop.inputs) | set(loop.outputs)
+        having = [str(log.source) for log in read if needs <= set(log.samples.columns)]
+        if read and not having:
+            lines.append(f"  identify {name}: cannot: no log has all of {', '.join(sorted(needs))}")
+        else:
+            lines.append(f"  identify {name}: from " + (", ".join(having) if having else "the [datasets] identify logs"))
+    if roles.context:
+        lines.append(f"  calibrate: context-aware detectors on {roles.context[0]} (give load logs with --load to "
+                     "score them under load)")
+    else:
+        lines.append("  calibrate: fixed thresholds only (no context signal: no load awareness)")
+    lines.append("  localize: " + (f"the physics testbed ({system.testbed})" if system.testbed is not None
+                                   else "the model-based testbed (no physics testbed simulates this system)"))
+    for scen, why in _scenarios_not_run(system).items():
+        lines.append(f"    {scen} not run: {why}")
+    if system.dbc_path is not None:
+        lines.append("  codegen: the IDS in C, fed samples (ids_step) or raw frames (ids_on_frame); detect and "
+                     "monitor read CAN logs and buses")
+    else:
+        lines.append("  codegen: the IDS in C, fed samples (ids_step; no DBC, no frames); detect reads CSV logs")
+    return lines
+
+
+def _scenarios_not_run(system: SystemDescription) -> dict[str, str]:
+    """Table I's scenarios the system's topology rules out, and why (loads need a context signal
+    and load logs, which calibrate is given later: said, not judged, here)."""
+    points = attack_points(system)
+    out = {}
+    for name in SCENARIO_NAMES:
+        if name in ("nominal", "openloop"):
+            continue
+        try:
+            scen = scenario(name, 30.0, system=system)
+        except InputError as exc:
+            out[name] = exc.problem
+            continue
+        why = next((points[a.point] for a in scen.attacks if points[a.point]), None)
+        if why is None and scen.loads and not system.roles.context and system.testbed is None:
+            why = "no context signal: the model-based testbed replays a load from load logs through one"
+        if why is not None:
+            out[name] = why
+    return out

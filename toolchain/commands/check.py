@@ -1,0 +1,29 @@
+"""`idtool check --system FILE [LOG ...]`: validate a description against its DBC and logs."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..check import check_system
+from ..system import load_system
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("check", help="validate a system TOML against its DBC and logs; say what each stage can do",
+                       description="Load the system description (every key, the DBC's messages and signals), read "
+                                   "the logs as the stages will (refusing what they would refuse, with the file and "
+                                   "the place), and say what each stage will be able to do: the loops it can "
+                                   "identify from them, the detectors calibrate can build, the testbed localize "
+                                   "will use and the scenarios it cannot run, the C codegen will write.")
+    p.add_argument("logs", nargs="*", metavar="LOG", help="logs the stages will read (CSV or CAN)")
+    p.add_argument("--system", required=True, help="built-in system name or path to a system TOML")
+    p.add_argument("--channel", help="the system's bus in CAN logs of several channels")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    for line in check_system(load_system(args.system), args.logs, args.channel):
+        print(line)
+    return 0
