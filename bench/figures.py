@@ -9,6 +9,7 @@ the figures that miss their goals.
 from __future__ import annotations
 
 import json
+import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -42,7 +43,8 @@ def write(bench: str, title: str, figures: list[Figure], before: float, after: f
     """docs/measurements/<bench>.json: the figures of one bench run and the machine's load."""
     OUT.mkdir(parents=True, exist_ok=True)
     path = OUT / f"{bench}.json"
-    data = {"bench": bench, "title": title, "machine": load_note(before, after),
+    script = " ".join([f"bench/{Path(sys.argv[0]).name}", *sys.argv[1:]])
+    data = {"bench": bench, "title": title, "script": script, "machine": load_note(before, after),
             "figures": [asdict(f) for f in figures]}
     path.write_text(json.dumps(data, indent=1) + "\n")
     return path

@@ -30,6 +30,7 @@ from machine import load, load_note  # noqa: E402
 
 TRUE_POLE, TRUE_B = 0.9054, (0.0453, 0.0545)  # PWM -> speed (rpm), the testbed's identified model
 TRUE_GAIN = sum(TRUE_B) / (1 - TRUE_POLE)
+SIPPY_OE_TIMEOUT = 120.0  # s: SIPPY's OE has never finished 1e6 samples in 10 minutes here
 
 
 def make_data(n: int, seed: int = 0) -> dict[str, np.ndarray]:
@@ -71,6 +72,7 @@ def worker_idtool(path: str) -> dict:
     t = np.round(np.arange(n) * 0.05, 9)
     open_loop = pd.DataFrame({"t": t, "speed": data["speed"], "pwm": data["u"], "current": data["current"]})
     closed = pd.DataFrame({"t": t, "setpoint": data["setpoint"], "speed": data["cl_speed"], "pwm": data["cl_pwm"]})
+    del data, t  # the worker holds the logs as idtool reads them, nothing more
     logs = [SampledLog(Path("open.npz"), system, open_loop), SampledLog(Path("closed.npz"), system, closed)]
     start = time.perf_counter()
     result = identify_logs(system, logs)
@@ -149,9 +151,9 @@ def main() -> None:
                  run_worker(sys.executable, ["idtool", path], args.timeout))]
         sized[args.samples] = rows[0][1]
         if Path(args.sippy_python).exists():
-            for method in ("N4SID", "OE"):
+            for method, timeout in (("N4SID", args.timeout), ("OE", SIPPY_OE_TIMEOUT)):
                 rows.append((f"SIPPY 1.0.1 {method} (speed model only)",
-                             run_worker(args.sippy_python, ["sippy", path, method], args.timeout)))
+                             run_worker(args.sippy_python, ["sippy", path, method], timeout)))
         else:
             rows.append(("SIPPY", {"error": f"no bench venv at {args.sippy_python} (make bench creates it)"}))
         for n in args.scaling:

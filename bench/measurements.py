@@ -26,7 +26,7 @@ def main() -> None:
     if missing:
         lines += [f"Not run: {', '.join(missing)}.", ""]
     for bench, run in runs.items():
-        lines += [f"## {run['title']} (`bench/{bench}.py`)", "", f"Machine {run['machine']}.", "",
+        lines += [f"## {run['title']} (`{run.get('script', f'bench/{bench}.py')}`)", "", f"Machine {run['machine']}.", "",
                   "| figure | idtool | anchor, same run | goal | met |", "|---|---|---|---|---|"]
         for f in run["figures"]:
             met = "" if f["met"] is None else ("yes" if f["met"] else "**no**")

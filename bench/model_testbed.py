@@ -2,7 +2,7 @@
 `.venv/bin/python bench/model_testbed.py`).
 
 For the DC motor and lane keeping, the localization table is derived on both testbeds from the
-committed pipeline's model and calibration (10 runs per scenario, seed 0, the same plan), and
+committed pipeline's model and calibration (20 runs per scenario, seed 0, the same plan), and
 compared scenario by scenario: the pattern most of its runs show (its row), detection, median
 delay and localization on the held-out runs.
 
@@ -36,7 +36,7 @@ from toolchain.sim import sampled, simulate  # noqa: E402
 
 OUT = REPO / "docs" / "measurements" / "model_testbed.md"
 SYSTEMS = {"dc_motor": REPO / "generated", "lane_keeping": REPO / "generated" / "lane_keeping"}
-RUNS, SEED = 10, 0
+RUNS, SEED = 20, 0
 # What the models leave out, by the attack point (and load) of a scenario: the causes a
 # difference of rows can have. Which apply to a difference is the reader's to check against the
 # figures; none of them is a tuning of the model testbed.
@@ -104,6 +104,19 @@ def peak_ratios(system: str, testbed: str, scen: str, loop: str) -> list[float]:
     return out
 
 
+def bit_shares(loc: dict, scen: str) -> list[float]:
+    """Per signal of the table: the share of the scenario's table-building runs whose pattern
+    shows it (a row is the pattern most runs show; where a signal shows in about half, the row
+    is the sample's choice)."""
+    counts, total = None, 0
+    for row in loc["rows"]:
+        n = row["runs"].get(scen, 0)
+        bits = [n * b for b in row["pattern"]]
+        counts = bits if counts is None else [c + b for c, b in zip(counts, bits)]
+        total += n
+    return [c / total for c in counts] if total else []
+
+
 def cause_of(scen: str) -> str:
     """The first thing the models leave out that a scenario meets (EXPLANATIONS' key): its attack
     point's, else its load's, else the coupling of generated signals."""
@@ -145,6 +158,10 @@ def compare(system: str, physics: dict, model: dict) -> tuple[list[str], list[st
             misses.append(scen)
             causes.append(f"- {scen}: {EXPLANATIONS[cause_of(scen)]}.")
             differing = [name for name, a, b in zip(sig, p[0] if p else (), m[0] if m else ()) if a != b]
+            shares = {tb: bit_shares(loc, scen) for tb, loc in (("physics", physics), ("model", model))}
+            causes.append("  - share of the table-building runs showing each differing signal: " + "; ".join(
+                f"{name}: physics {100 * shares['physics'][sig.index(name)]:.0f} %, model "
+                f"{100 * shares['model'][sig.index(name)]:.0f} %" for name in differing))
             for name in differing:
                 if name.startswith("r_"):
                     causes.append(f"  - {name}, largest statistic / threshold in the {PATTERN_WINDOW} samples from the "

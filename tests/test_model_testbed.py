@@ -10,8 +10,8 @@ import pytest
 
 from tests.conftest import REPO
 from toolchain.cli import main
-from toolchain.sim.model_testbed import _BatchAttacks, attack_points, model_testbed
-from toolchain.sim.scenarios import scenario
+from toolchain.sim.model_testbed import _BatchAttacks, model_testbed
+from toolchain.sim.scenarios import attack_points, scenario
 from toolchain.system import load_system
 
 GEN = REPO / "generated"

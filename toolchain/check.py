@@ -8,8 +8,7 @@ from pathlib import Path
 from .errors import InputError
 from .ident.mode import loop_mode
 from .logs import read_log
-from .sim.model_testbed import attack_points
-from .sim.scenarios import SCENARIO_NAMES, scenario
+from .sim.scenarios import SCENARIO_NAMES, attack_points, scenario
 from .system import SystemDescription
 
 __all__ = ["check_system"]

@@ -53,7 +53,7 @@ from ..detect.calibrate import Detector, _read_artifact, calibration_logs, conte
 from ..errors import InputError
 from ..logs import SampledLog, read_log
 from ..system import SystemDescription, scenario_defaults
-from .scenarios import Scenario, scenario
+from .scenarios import Scenario, attack_points, scenario
 
 __all__ = ["FRAME_EPSILON", "LOADED_SIGMAS", "ModelTestbed", "attack_points", "model_testbed", "scenarios_not_run"]
 
@@ -74,18 +74,6 @@ class _Generator:
     detector: Detector
     noise_q: np.ndarray  # state noise covariance
     noise_r: np.ndarray  # measurement noise variance of each of its outputs
-
-
-def attack_points(system: SystemDescription) -> dict[str, str | None]:
-    """Each attack point, and why it does not apply to this system (None: it applies)."""
-    has_controller = any(loop.kind == "controller" for loop in system.loops.values())
-    return {
-        "sensor_output": None,
-        "actuator_input": None,
-        "controller_input": None if has_controller else "no controller loop: nothing reads the sensor but the IDS",
-        "controller_output": None if has_controller else "no controller loop: no command is computed",
-        "masquerade": None if system.dbc_path is not None else "no CAN: nothing to inject frames into",
-    }
 
 
 class ModelTestbed:

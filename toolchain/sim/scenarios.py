@@ -13,10 +13,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import InputError
-from ..system import ScenarioDefaults, scenario_defaults
+from ..system import ScenarioDefaults, SystemDescription, scenario_defaults
 
 __all__ = ["ATTACK_POINTS", "DEFAULT_DURATION", "SCENARIO_NAMES", "Attack", "LoadEpisode", "Scenario",
-           "default_magnitude", "parse_load", "scenario", "scenarios_attacking_at", "with_extra"]
+           "attack_points", "default_magnitude", "parse_load", "scenario", "scenarios_attacking_at", "with_extra"]
 
 # Where an internal attack modifies a value, and what the paper calls it (target, class).
 ATTACK_POINTS = {
@@ -133,6 +133,18 @@ def default_magnitude(name: str, system=None) -> float | None:
         return None
     _, point, role = _TABLE_I[f"S{number - (number % 2 == 1)}"]
     return scenario_defaults(system).spec(role, point, system).magnitude
+
+
+def attack_points(system: SystemDescription) -> dict[str, str | None]:
+    """Each attack point, and why it does not apply to this system (None: it applies)."""
+    has_controller = any(loop.kind == "controller" for loop in system.loops.values())
+    return {
+        "sensor_output": None,
+        "actuator_input": None,
+        "controller_input": None if has_controller else "no controller loop: nothing reads the sensor but the IDS",
+        "controller_output": None if has_controller else "no controller loop: no command is computed",
+        "masquerade": None if system.dbc_path is not None else "no CAN: nothing to inject frames into",
+    }
 
 
 def scenarios_attacking_at(*points: str) -> tuple[str, ...]:
