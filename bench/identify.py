@@ -104,28 +104,42 @@ def worker_sippy(path: str, method: str) -> dict:
 
 
 def run_worker(python: str, args: list[str], timeout: float, script: str = __file__) -> dict:
-    """Run one tool in a child process (`script --worker ARGS`, printing one JSON line); its
-    own peak memory comes from wait4's rusage."""
+    """Run one tool in a child process (`script --worker ARGS`, printing one JSON line). Its peak
+    memory is the child's own high-water mark (VmHWM in /proc, read as it runs): wait4's
+    ru_maxrss would also count the parent's pages at the fork (this process holds the data)."""
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
         proc = subprocess.Popen([python, script, "--worker", *args], stdout=out, stderr=err, cwd=ROOT)
         deadline = time.monotonic() + timeout
+        peak_kb = 0
         while True:
-            pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+            peak_kb = max(peak_kb, _high_water_kb(proc.pid))
+            pid, status, _ = os.wait4(proc.pid, os.WNOHANG)
             if pid:
                 break
             if time.monotonic() > deadline:
                 proc.kill()
                 os.wait4(proc.pid, 0)
                 return {"error": f"did not finish in {timeout:.0f} s"}
-            time.sleep(0.1)
+            time.sleep(0.02)
         proc.returncode = os.waitstatus_to_exitcode(status)
         out.seek(0)
         err.seek(0)
         if proc.returncode != 0:
             return {"error": (err.read().strip().splitlines() or ["failed"])[-1][:90]}
         result = json.loads(out.read().strip().splitlines()[-1])
-    result["peak_mb"] = usage.ru_maxrss / 1024.0  # Linux: kilobytes
+    result["peak_mb"] = peak_kb / 1024.0
     return result
+
+
+def _high_water_kb(pid: int) -> int:
+    """The process's peak resident memory so far (Linux: VmHWM of /proc/PID/status), kB."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
 
 
 def main() -> None:

@@ -44,6 +44,7 @@ HOLDOUT = 0.3
 INTEGRATOR_TOLERANCE = 0.01  # an integrating plant's identified poles may lie this far outside |z| = 1
 SELECTION_SAMPLES = 40_000  # order selection looks at most at this many estimation samples
 INTEGRITY_ITERATIONS = 3  # LM iterations of each chunk's fit in the integrity check
+PLOT_SAMPLES = 20_000  # held-out samples `identify --plot` shows (and takes the residual correlations of)
 METHODS = ("auto", "oe", "iv", "arx", "subspace")
 
 
@@ -412,7 +413,8 @@ def _validate_poly(poly: PolyModel, data: _Split, u_name: str, y_name: str, clos
     report["passed"] = report["fit_percent"] >= 50
     report["verdict"] = ("pass" if not reasons else ("pass with warnings: " if report["passed"] else "fail: ")
                          + "; ".join(reasons))
-    return report, (np.concatenate(data.val_times), y, sim, residual, u)
+    plotted = slice(0, PLOT_SAMPLES)  # kept for `identify --plot` while the other loops are identified
+    return report, tuple(x[plotted].copy() for x in (np.concatenate(data.val_times), y, sim, residual, u))
 
 
 def complex_json(p: complex) -> float | list[float]:

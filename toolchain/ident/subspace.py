@@ -94,10 +94,10 @@ def moesp(segments: list[tuple[np.ndarray, np.ndarray]], order: int | None = Non
     s = horizon
     if sum(len(u) for u, _ in segments) < 10 * 2 * s * (m + p):
         raise NumericalError(None, "too few samples for subspace identification at this horizon")
-    u_mean = np.mean(np.vstack([u for u, _ in segments]), axis=0)
-    y_mean = np.mean(np.vstack([y for _, y in segments]), axis=0)
-    centred = [(u - u_mean, y - y_mean) for u, y in segments]
-    R = _r_factor(centred, s)
+    total = sum(len(u) for u, _ in segments)
+    u_mean = sum(u.sum(axis=0) for u, _ in segments) / total
+    y_mean = sum(y.sum(axis=0) for _, y in segments) / total
+    R = _r_factor([(u - u_mean, y - y_mean) for u, y in segments], s)  # the centred copies live only here
     L = R.T
     sm, sp = s * m, s * p
     L32 = L[2 * sm + sp:, sm: 2 * sm + sp]
