@@ -11,8 +11,9 @@ from tests.same_output import assert_same_output
 from toolchain.cli import main
 from toolchain.localize import localize, to_csv, to_markdown
 from toolchain.localize.montecarlo import plan, run_all, truth
-from toolchain.localize.table import PAPER_TABLE_II, derive, nearest_rows, pattern_of
+from toolchain.localize.table import derive, nearest_rows, pattern_of
 from toolchain.localize.table import localize as lookup
+from toolchain.paper import PAPER_TABLE_II
 from toolchain.system import load_system
 
 from .conftest import REPO

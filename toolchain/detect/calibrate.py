@@ -29,6 +29,7 @@ from ..context import indicator as context_indicator
 from ..errors import InputError, NumericalError
 from ..ident.lti import StateSpaceModel
 from ..logs import SampledLog, read_log
+from ..paper import PAPER_HAND_SET
 from ..schema import Fields, check_calibration, check_model, sha256_of
 from ..system import SystemDescription
 from . import cusum
@@ -38,7 +39,7 @@ from .noise import als, innovation_mle, q_basis, quantization_step
 from .thresholds import adaptive_threshold, clopper_pearson_upper, fixed_threshold
 
 __all__ = ["ALS_ITERATIONS", "CONFIRM_LEAD", "CUSUM_SHIFT", "DETECTION_WINDOW", "ESTIMATIONS", "GUARD_STEP_SHARE",
-           "MAX_RESYNC", "PAPER_HAND_SET", "RESET_SCALE", "RESYNC_TOLERANCE", "SATURATION_GUARD",
+           "MAX_RESYNC", "RESET_SCALE", "RESYNC_TOLERANCE", "SATURATION_GUARD",
            "SCHEDULE_CHANGE_WINDOW", "SCHEDULE_LEAD", "SCHEDULE_MIN_SPAN", "SCHEDULE_QUANTILE", "THRESHOLDS",
            "TRANSIENT", "TRANSIENT_SECONDS", "WINDOW", "Calibration", "Detector", "LoopData", "calibrate",
            "calibration_logs", "coasted", "command_lsb", "context_of", "decision_latency", "load_detectors",
@@ -72,8 +73,6 @@ DETECTION_WINDOW = 10  # an attack counts as detected when an alarm comes within
 
 ALS_ITERATIONS = 3  # multi-output loops: ALS restarted from its own estimate this many times
 CUSUM_SHIFT = 1.0  # the optional CUSUM is tuned for a mean shift of one innovation standard deviation
-PAPER_HAND_SET = {"dc_motor": {"speed": {"Q": 0.005, "R": 0.1}, "controller": {"Q": 0.5, "R": 0.0005},
-                               "current": {"Q": "1e-5 I", "R": 0.2}}}  # the paper's Section V values, per system
 
 
 @dataclass

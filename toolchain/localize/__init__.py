@@ -13,11 +13,12 @@ from dataclasses import asdict
 from ..artifacts import display_path, json_ready
 from ..detect.calibrate import _read_artifact, load_detectors, load_model
 from ..errors import InputError
+from ..paper import PAPER_COLUMNS
 from ..schema import check_made_from, sha256_of
 from ..sim.model_testbed import model_testbed, scenarios_not_run
 from ..system import SystemDescription, with_platform
 from .montecarlo import RUN_DURATION, SCENARIOS, plan, run_all
-from .table import PAPER_COLUMNS, PATTERN_WINDOW, compare_with_paper, derive, paper_claims, quality
+from .table import PATTERN_WINDOW, compare_with_paper, derive, paper_claims, quality
 
 __all__ = ["localize", "to_csv", "to_json_bytes", "to_markdown"]
 

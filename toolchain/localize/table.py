@@ -16,26 +16,14 @@ from collections import Counter, defaultdict
 
 import numpy as np
 
+from ..paper import PAPER_TABLE_II
 from ..system import SystemDescription, scenario_defaults
 
-__all__ = ["MIN_PATTERN_RUNS", "MIN_PATTERN_SHARE", "PAPER_COLUMNS", "PAPER_TABLE_II", "PATTERN_WINDOW",
+__all__ = ["MIN_PATTERN_RUNS", "MIN_PATTERN_SHARE", "PATTERN_WINDOW",
            "compare_with_paper", "context_band", "derive", "label", "localize", "nearest_rows", "paper_claims",
            "pattern_of", "quality", "reported_attack", "signal_names"]
 
 PATTERN_WINDOW = 10  # samples after the first alarm over which the pattern is collected
-
-# The paper's Table II: columns r_speed, r_ctrl, DC current (load), r_DC.
-PAPER_COLUMNS = ("r_speed", "r_ctrl", "DC current", "r_DC")
-PAPER_TABLE_II = (
-    ((1, 0, 0, 0), (("sensor", "internal"), ("actuator", "internal")), False),
-    ((1, 0, 1, 0), (("sensor", "internal"), ("actuator", "internal")), True),
-    ((0, 1, 0, 1), (("sensor", "external"),), False),
-    ((0, 1, 1, 1), (("sensor", "external"),), True),
-    ((0, 1, 0, 0), (("controller", "internal"),), False),
-    ((1, 1, 1, 0), (("controller", "internal"),), True),
-    ((1, 1, 0, 1), (("controller", "external"),), False),
-    ((1, 1, 1, 1), (("controller", "external"),), True),
-)
 
 
 def signal_names(system: SystemDescription) -> list[str]:
