@@ -5,10 +5,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .errors import InputError
 from .ident.mode import loop_mode
 from .logs import read_log
-from .sim.scenarios import SCENARIO_NAMES, attack_points, scenario
+from .sim.scenarios import SCENARIO_NAMES, scenarios_ruled_out
 from .system import SystemDescription
 
 __all__ = ["check_system"]
@@ -55,7 +54,11 @@ def check_system(system: SystemDescription, logs: list[str | Path], channel: str
         lines.append("  calibrate: fixed thresholds only (no context signal: no load awareness)")
     lines.append("  localize: " + (f"the physics testbed ({system.testbed})" if system.testbed is not None
                                    else "the model-based testbed (no physics testbed simulates this system)"))
-    for scen, why in _scenarios_not_run(system).items():
+    # loads need a context signal and load logs, which calibrate is given later: said, not judged, here
+    no_context = "no context signal: the model-based testbed replays a load from load logs through one"
+    attacks = [name for name in SCENARIO_NAMES if name not in ("nominal", "openloop")]
+    ruled_out = scenarios_ruled_out(system, attacks, no_context if not roles.context and system.testbed is None else None)
+    for scen, why in ruled_out.items():
         lines.append(f"    {scen} not run: {why}")
     if system.dbc_path is not None:
         lines.append("  codegen: the IDS in C, fed samples (ids_step) or raw frames (ids_on_frame); detect and "
@@ -63,24 +66,3 @@ def check_system(system: SystemDescription, logs: list[str | Path], channel: str
     else:
         lines.append("  codegen: the IDS in C, fed samples (ids_step; no DBC, no frames); detect reads CSV logs")
     return lines
-
-
-def _scenarios_not_run(system: SystemDescription) -> dict[str, str]:
-    """Table I's scenarios the system's topology rules out, and why (loads need a context signal
-    and load logs, which calibrate is given later: said, not judged, here)."""
-    points = attack_points(system)
-    out = {}
-    for name in SCENARIO_NAMES:
-        if name in ("nominal", "openloop"):
-            continue
-        try:
-            scen = scenario(name, 30.0, system=system)
-        except InputError as exc:
-            out[name] = exc.problem
-            continue
-        why = next((points[a.point] for a in scen.attacks if points[a.point]), None)
-        if why is None and scen.loads and not system.roles.context and system.testbed is None:
-            why = "no context signal: the model-based testbed replays a load from load logs through one"
-        if why is not None:
-            out[name] = why
-    return out

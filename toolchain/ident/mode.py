@@ -101,18 +101,14 @@ def segments(system, log) -> list[Segment]:
     return parts
 
 
-def _unexplained(e: np.ndarray, u: np.ndarray, lo: float, hi: float, bad: np.ndarray) -> float | None:
-    """The share of the command's increments (RMS) that e_k, e_{k-1}, e_{k-2} and du_{k-1} leave
-    unexplained, on the samples off the command's limits and clear of lost frames (`bad`: a
-    signal of the law missing, its value filled); None where too few move."""
-    return _unexplained_per_window(e, u, lo, hi, bad, [(0, len(u))])[0]
-
-
 def _unexplained_per_window(e: np.ndarray, u: np.ndarray, lo: float, hi: float, bad: np.ndarray,
                             windows: list[tuple[int, int]]) -> list[float | None]:
-    """`_unexplained` of each [a, b) window, every window's least squares at once: the rows of
-    a window that do not count are zeroed (they add nothing to its normal equations), and each
-    entry of the normal equations is one product of columns summed window by window."""
+    """Per [a, b) window: the share of the command's increments (RMS) that e_k, e_{k-1}, e_{k-2}
+    and du_{k-1} leave unexplained, on the samples off the command's limits and clear of lost
+    frames (`bad`: a signal of the law missing, its value filled); None where too few move.
+    Every window's least squares at once: the rows of a window that do not count are zeroed
+    (they add nothing to its normal equations), and each entry of the normal equations is one
+    product of columns summed window by window."""
     n = len(u)
     X = np.zeros((5, n))  # row k: du[k] = u[k+1] - u[k] against e[k+1], e[k], e[k-1], du[k-1], 1
     target = np.zeros(n)

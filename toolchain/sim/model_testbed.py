@@ -53,9 +53,9 @@ from ..detect.calibrate import Detector, _read_artifact, calibration_logs, conte
 from ..errors import InputError
 from ..logs import SampledLog, read_log
 from ..system import SystemDescription, scenario_defaults
-from .scenarios import Scenario, attack_points, scenario
+from .scenarios import Scenario, attack_points, scenarios_ruled_out
 
-__all__ = ["FRAME_EPSILON", "LOADED_SIGMAS", "ModelTestbed", "attack_points", "model_testbed", "scenarios_not_run"]
+__all__ = ["FRAME_EPSILON", "LOADED_SIGMAS", "ModelTestbed", "model_testbed", "scenarios_not_run"]
 
 # Context indicator values above this many robust standard deviations of the nominal logs' are
 # the load log's loaded stretch.
@@ -479,9 +479,7 @@ class _BatchAttacks:
     def apply(self, signal: str, point: str, value: np.ndarray, active: list[np.ndarray]) -> np.ndarray:
         for a, on, magnitude in zip(self.attacks, active, self.magnitude):
             if a.point == point and a.signal == signal and on.any():
-                changed = (value + magnitude if a.kind == "offset" else magnitude if a.kind == "constant"
-                           else value * (1.0 + magnitude))
-                value = np.where(on, changed, value)
+                value = np.where(on, a.apply(value, magnitude), value)
         return value
 
     def frames(self, signal: str, active: list[np.ndarray], t: float, period: float, default_rate: float) -> np.ndarray:
@@ -534,14 +532,6 @@ def model_testbed(system: SystemDescription, calibration: str | Path, model: str
 
 def scenarios_not_run(system: SystemDescription, calibration: str | Path, scenarios) -> dict[str, str]:
     """The scenarios the model-based testbed cannot run on this system, and why."""
-    points = attack_points(system)
     has_load = bool(_replayed_logs(system, calibration)["load"]) and bool(system.roles.context)
-    out = {}
-    for name in scenarios:
-        scen = scenario(name, 30.0, system=system)
-        why = next((points[a.point] for a in scen.attacks if points[a.point]), None)
-        if why is None and scen.loads and not has_load:
-            why = "no load log with a context sensor to replay a load from"
-        if why is not None:
-            out[name] = why
-    return out
+    return scenarios_ruled_out(system, scenarios,
+                               None if has_load else "no load log with a context sensor to replay a load from")

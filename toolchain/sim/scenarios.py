@@ -16,7 +16,8 @@ from ..errors import InputError
 from ..system import ScenarioDefaults, SystemDescription, scenario_defaults
 
 __all__ = ["ATTACK_POINTS", "DEFAULT_DURATION", "SCENARIO_NAMES", "Attack", "LoadEpisode", "Scenario",
-           "attack_points", "default_magnitude", "parse_load", "scenario", "scenarios_attacking_at", "with_extra"]
+           "attack_points", "default_magnitude", "parse_load", "scenario", "scenarios_attacking_at", "scenarios_ruled_out",
+           "with_extra"]
 
 # Where an internal attack modifies a value, and what the paper calls it (target, class).
 ATTACK_POINTS = {
@@ -46,12 +47,15 @@ class Attack:
     def active(self, t: float) -> bool:
         return self.start <= t < self.stop
 
-    def apply(self, value: float) -> float:
+    def apply(self, value, magnitude=None):
+        """The attacked value; `magnitude` stands in for the attack's own (an array of one per
+        run where runs are stepped together)."""
+        magnitude = self.magnitude if magnitude is None else magnitude
         if self.kind == "offset":
-            return value + self.magnitude
+            return value + magnitude
         if self.kind == "constant":
-            return self.magnitude
-        return value * (1.0 + self.magnitude)
+            return magnitude
+        return value * (1.0 + magnitude)
 
     def target_and_class(self, victim_role: str) -> tuple[str, str]:
         target, klass = ATTACK_POINTS[self.point]
@@ -145,6 +149,21 @@ def attack_points(system: SystemDescription) -> dict[str, str | None]:
         "controller_output": None if has_controller else "no controller loop: no command is computed",
         "masquerade": None if system.dbc_path is not None else "no CAN: nothing to inject frames into",
     }
+
+
+def scenarios_ruled_out(system: SystemDescription, names, load_why: str | None = None) -> dict[str, str]:
+    """The scenarios of `names` an attack point of this system's topology rules out, and why; a
+    scenario with a load, where `load_why` is given, for that reason."""
+    points = attack_points(system)
+    out = {}
+    for name in names:
+        scen = scenario(name, 30.0, system=system)
+        why = next((points[a.point] for a in scen.attacks if points[a.point]), None)
+        if why is None and scen.loads and load_why is not None:
+            why = load_why
+        if why is not None:
+            out[name] = why
+    return out
 
 
 def scenarios_attacking_at(*points: str) -> tuple[str, ...]:
