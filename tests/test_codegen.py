@@ -9,6 +9,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import re
 import shutil
 import struct
 import subprocess
@@ -24,10 +25,11 @@ from toolchain.codegen import build_config, reference_ids, render
 from toolchain.codegen import harness as ids_c
 from toolchain.codegen.arith import FixedArith, coefficient, mul_raw, sat16
 from toolchain.codegen.reference import STATUS_FILLING, STATUS_INVALID, STATUS_JUMP
-from toolchain.codegen.render import c_float
+from toolchain.codegen.render import FILES, c_float
 from toolchain.codegen.scaling import as_decoded, encode, fixed_config
 from toolchain.detect.calibrate import load_detectors, load_model, loop_data, output_aligned, warmup_samples
 from toolchain.localize.montecarlo import SCENARIOS
+from toolchain.resources import templates_dir
 from toolchain.sim import sampled, scenario, simulate
 from toolchain.system import load_system
 
@@ -115,6 +117,21 @@ def test_committed_c_is_what_codegen_renders(system_name):
         for name, content in render(cfg, target, numeric).items():
             path = SYSTEMS[system_name] / folder / name
             assert path.read_bytes() == content, f"{path} is stale: run idtool pipeline"
+
+
+def test_the_arithmetic_is_the_hand_written_runtime_not_generated():
+    """ids_arith.h is written as it is (one file for every system and number system), and no
+    rendered file defines an arithmetic function of its own."""
+    shipped = (templates_dir() / "runtime" / "ids_arith.h").read_bytes()
+    for system_name in SYSTEMS:
+        _, cfg = _config(system_name)
+        for numeric in NUMERICS:
+            files = render(cfg, "avr", numeric)
+            assert files["ids_arith.h"] == shipped
+            for name in FILES:
+                defined = re.findall(r"^static[^(=]*\b(ids_(?:sat|sub|neg|mul\w*|term\w*|wmul|square|padd|scale|abs|max|"
+                                     r"half_sum|from_raw|finite))\(", files[name].decode(), re.M)
+                assert not defined, f"{system_name} {numeric} {name} defines {defined}"
 
 
 def test_the_context_signals_loop_runs_on_the_context_model():
@@ -386,7 +403,7 @@ def test_fuzzed_frames_cause_no_undefined_behaviour(hosts, frames, t0, numeric, 
 def test_codegen_command_writes_reproducible_files_and_refuses_clearly(tmp_path, capsys):
     out = tmp_path / "c"
     assert main(["codegen", "--target", "host", "-o", str(out)]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["ids.c", "ids.h", "ids_config.h"]
+    assert sorted(p.name for p in out.iterdir()) == ["ids.c", "ids.h", "ids_arith.h", "ids_config.h"]
     _, cfg = _config()
     assert (out / "ids.c").read_bytes() == render(cfg, "host")["ids.c"]
     assert main(["codegen", "--numeric", "fixed", "-o", str(tmp_path / "q")]) == 0

@@ -7,164 +7,13 @@
 #include <stddef.h>
 #include "ids.h"
 #include "ids_config.h"
+#include "ids_arith.h" /* hand-written: the number system ids.h selects */
 
 #if IDS_API_VERSION != 3
 #error "ids.h and ids.c come from different idtool codegen runs"
 #endif
 
 enum { LOC_IDLE = 0, LOC_COLLECT = 1, LOC_REPORT = 2 };
-#if defined(__GNUC__)
-#define IDS_INLINE __attribute__((always_inline)) inline /* constant coefficients once inlined */
-#define IDS_MAYBE_UNUSED __attribute__((unused)) /* a system without CAN or sums may not need it */
-#else
-#define IDS_INLINE inline
-#define IDS_MAYBE_UNUSED
-#endif
-#define IDS_ZERO ((ids_value_t)0)
-#define IDS_MULC(x, c) ids_mul((x), c##_K, c##_M, c##_S)
-#define IDS_WMULC(x, c) ids_wmul((x), c##_WM, c##_WS)
-#define IDS_SQUARE(t) ids_square(t)
-
-static int ids_finite(ids_value_t v) { (void)v; return 1; } /* IDS_MISSING lies outside every valid range */
-#define IDS_MISSING_VALUE IDS_MISSING
-static int16_t ids_sat(int32_t v) { return (int16_t)(v > INT16_MAX ? INT16_MAX : (v < INT16_MIN ? INT16_MIN : v)); }
-#if defined(__GNUC__) && __GNUC__ >= 5
-/* saturating subtract (the sums are rows: exact int32, saturated once) */
-static IDS_INLINE int16_t ids_sub(int16_t a, int16_t b)
-{
-    int16_t r;
-    if (__builtin_sub_overflow(a, b, &r)) return a < 0 ? INT16_MIN : INT16_MAX;
-    return r;
-}
-#else
-static int16_t ids_sub(int16_t a, int16_t b) { return ids_sat((int32_t)a - b); }
-#endif
-static int16_t ids_neg(int16_t a) { return a == INT16_MIN ? INT16_MAX : (int16_t)-a; }
-/* The high half of a 16x16-bit product: floor(x m / 2^16), or rounded, floor((x m + 2^15) / 2^16).
-   On an AVR with MUL the four 8x8 products of Atmel's AVR201 (muls16x16_32), inline; elsewhere C. */
-#if defined(__AVR__) && defined(__AVR_HAVE_MUL__)
-#define IDS_MULHI_ASM(rounding)                                                                           \
-    __asm__("clr   %[z]\n\t"                                                                            \
-            "muls  %B[x], %B[m]\n\t"                                                                    \
-            "movw  %A[q], r0\n\t"                                                                       \
-            "mul   %A[x], %A[m]\n\t"                                                                    \
-            "mov   %[b1], r1\n\t"                                                                       \
-            "mulsu %B[x], %A[m]\n\t"                                                                    \
-            "sbc   %B[q], %[z]\n\t"                                                                     \
-            "add   %[b1], r0\n\t"                                                                       \
-            "adc   %A[q], r1\n\t"                                                                       \
-            "adc   %B[q], %[z]\n\t"                                                                     \
-            "mulsu %B[m], %A[x]\n\t"                                                                    \
-            "sbc   %B[q], %[z]\n\t"                                                                     \
-            "add   %[b1], r0\n\t"                                                                       \
-            "adc   %A[q], r1\n\t"                                                                       \
-            "adc   %B[q], %[z]\n\t" rounding "clr   __zero_reg__"                                        \
-            : [q] "=&d"(q), [b1] "=&d"(b1), [z] "=&r"(z)                                                 \
-            : [x] "a"(x), [m] "a"(m)                                                                     \
-            : "r0")
-static IDS_INLINE int16_t ids_mulhi_round(int16_t x, int16_t m)
-{
-    int16_t q;
-    uint8_t b1, z;
-    IDS_MULHI_ASM("subi  %[b1], 0x80\n\tsbci  %A[q], 0xFF\n\tsbci  %B[q], 0xFF\n\t"); /* + 2^15 */
-    return q;
-}
-static IDS_INLINE int16_t ids_mulhi_floor(int16_t x, int16_t m)
-{
-    int16_t q;
-    uint8_t b1, z;
-    IDS_MULHI_ASM("");
-    (void)b1;
-    return q;
-}
-#else
-static IDS_INLINE int16_t ids_mulhi_round(int16_t x, int16_t m) { return (int16_t)(((int32_t)x * m + 0x8000L) >> 16); }
-static IDS_INLINE int16_t ids_mulhi_floor(int16_t x, int16_t m) { return (int16_t)(((int32_t)x * m) >> 16); }
-#endif
-/* round(x m 2^-(16+s)): for s > 0 the floor of the high half plus 2^(s-1) (|sum| < 2^15), then s bits */
-static IDS_INLINE int16_t ids_mulfrac(int16_t x, int16_t m, uint8_t s)
-{
-    if (s == 0) return ids_mulhi_round(x, m);
-    return (int16_t)((int16_t)(ids_mulhi_floor(x, m) + (int16_t)(1 << (s - 1))) >> s);
-}
-/* c x for c = k + m 2^-(16+s): k x + round(x m 2^-(16+s)) (s > 0 only for a coefficient under 1/2) */
-static IDS_INLINE int16_t ids_mul(int16_t x, int8_t k, int16_t m, uint8_t s)
-{
-    const int16_t q = ids_mulfrac(x, m, s);
-    if (k == 0) return q; /* a coefficient under 1/2: no saturation possible */
-    return ids_sat((int32_t)x * k + q);
-}
-/* one term of a row, exact in int32 (|term| < 2^23): the row saturates once, at its end */
-static IDS_INLINE int32_t ids_term(int16_t x, int8_t k, int16_t m, uint8_t s)
-{
-    return (int32_t)x * k + ids_mulfrac(x, m, s);
-}
-#define IDS_TERM(x, c) ids_term((x), c##_K, c##_M, c##_S)
-/* a power's coefficient m 2^s times a count: int32, saturated (floor for s < 0) */
-static IDS_INLINE int32_t ids_wmul(int16_t x, int16_t m, int8_t s)
-{
-    int32_t p = (int32_t)x * m;
-    if (s < 0) return p >> -s;
-    if (s == 0) return p; /* 16 x 16 bits: no overflow */
-    if (p > (INT32_MAX >> s)) return INT32_MAX;
-    if (p < -(int32_t)(1UL << (31 - s))) return INT32_MIN;
-    return p * ((int32_t)1 << s);
-}
-static int32_t ids_square(int16_t t) { return (int32_t)t * t; } /* t counts sigma / 256: Q16 */
-/* a controller replica's int32 state: its rows are chains of saturating int32 adds */
-static int32_t ids_sat32(int64_t v) { return (int32_t)(v > INT32_MAX ? INT32_MAX : (v < INT32_MIN ? INT32_MIN : v)); }
-static IDS_INLINE int32_t ids_neg32(int32_t a) { return a == INT32_MIN ? INT32_MAX : -a; }
-static IDS_INLINE int32_t ids_psub(int32_t a, int32_t b)
-{
-    if (b < 0 && a > INT32_MAX + b) return INT32_MAX;
-    if (b > 0 && a < INT32_MIN + b) return INT32_MIN;
-    return a - b;
-}
-/* k x + floor((x m + 2^(15+s)) / 2^(16+s)) for an int32 x, from two 16x16-bit products, saturated */
-static IDS_INLINE int32_t ids_term32(int32_t x, int8_t k, int16_t m, uint8_t s)
-{
-    if (x == (int16_t)x) return ids_term((int16_t)x, k, m, s); /* the same value, the fast way */
-    {
-    const int32_t hi = (int32_t)(int16_t)(x >> 16) * m; /* |hi| <= 2^30 */
-    const int32_t lo = (int32_t)(uint16_t)((uint32_t)x & 0xFFFFu) * m;
-    const int32_t mid = s ? (lo >> 16) + ((int32_t)1 << (s - 1)) : (lo + 0x8000L) >> 16;
-    const int32_t q = (hi + mid) >> s;
-    return k ? ids_sat32((int64_t)x * k + q) : q;
-    }
-}
-#define IDS_TERM32(x, c) ids_term32((x), c##_K, c##_M, c##_S)
-static IDS_MAYBE_UNUSED int32_t ids_padd(int32_t a, int32_t b)
-{
-    if (b > 0 && a > INT32_MAX - b) return INT32_MAX;
-    if (b < 0 && a < INT32_MIN - b) return INT32_MIN;
-    return a + b;
-}
-/* u times a Q14 scale into v's unit: shift = 14 + e_v - e_u (from 16 on, the high half of the product) */
-static IDS_INLINE ids_value_t ids_scale(ids_value_t u, ids_value_t scale, uint8_t shift)
-{
-    if (shift >= 16) return ids_mulfrac(u, scale, (uint8_t)(shift - 16)); /* |u scale| / 2^16 < 2^14: no saturation */
-    return ids_sat(((int32_t)u * scale + ((int32_t)1 << (shift - 1))) >> shift);
-}
-static inline ids_value_t ids_half_sum(ids_value_t a, ids_value_t b) { return (ids_value_t)(((int32_t)a + b) >> 1); }
-/* raw -> counts: floor(raw m / 2^sh) from two 16x16-bit products, plus the offset, held at +-IDS_COUNT_LIMIT */
-static ids_value_t ids_from_raw(int32_t raw, int16_t m, int8_t sh, int32_t offset)
-{
-    int32_t hi = (int32_t)(int16_t)(raw >> 16) * (int32_t)m;
-    int32_t lo = (int32_t)(uint16_t)((uint32_t)raw & 0xFFFFu) * (int32_t)m;
-    int32_t v;
-    if (sh >= 16) {
-        v = (hi + (lo >> 16)) >> (sh - 16);
-    } else {
-        uint8_t k = (uint8_t)(16 - sh);
-        if (hi > (INT32_MAX >> k)) v = INT32_MAX;
-        else if (hi < -(int32_t)(1UL << (31 - k))) v = INT32_MIN;
-        else v = ids_padd(hi * ((int32_t)1 << k), lo >> sh);
-    }
-    v = ids_padd(v, offset);
-    return (ids_value_t)(v > IDS_COUNT_LIMIT ? IDS_COUNT_LIMIT : (v < -IDS_COUNT_LIMIT ? -IDS_COUNT_LIMIT : v));
-}
-static ids_value_t ids_abs(ids_value_t v) { return v < IDS_ZERO ? ids_neg(v) : v; }
-static inline ids_value_t ids_max(ids_value_t a, ids_value_t b) { return b > a ? b : a; }
 
 void ids_init(ids_state_t *s)
 {
@@ -203,10 +52,10 @@ static ids_value_t ids_context(ids_state_t *s, const ids_value_t *v)
     const ids_value_t u = v[2];
     const ids_value_t *x = s->xc;
     ids_value_t c;
-    const ids_value_t xn0 = ids_sat(IDS_TERM(u, IDS_CTX_B_0) + IDS_TERM(x[0], IDS_CTX_A_0_0) + (int32_t)x[1]);
-    const ids_value_t xn1 = ids_sat(IDS_TERM(u, IDS_CTX_B_1) + IDS_TERM(x[0], IDS_CTX_A_1_0) + (int32_t)x[2]);
+    const ids_value_t xn0 = ids_sat(IDS_TERM(u, IDS_CTX_B_0) + IDS_TERM(x[0], IDS_CTX_A_0_0) + (ids_acc_t)x[1]);
+    const ids_value_t xn1 = ids_sat(IDS_TERM(u, IDS_CTX_B_1) + IDS_TERM(x[0], IDS_CTX_A_1_0) + (ids_acc_t)x[2]);
     const ids_value_t xn2 = ids_sat(IDS_TERM(x[0], IDS_CTX_A_2_0));
-    c = ids_sat((int32_t)v[3] - IDS_TERM(x[0], IDS_CTX_C_0) - (int32_t)IDS_CTX_OFFSET);
+    c = ids_sat((ids_acc_t)v[3] - IDS_TERM(x[0], IDS_CTX_C_0) - (ids_acc_t)IDS_CTX_OFFSET);
     s->xc[0] = xn0;
     s->xc[1] = xn1;
     s->xc[2] = xn2;
@@ -217,7 +66,7 @@ static ids_value_t ids_context(ids_state_t *s, const ids_value_t *v)
 /* ---- loop 0: speed (scheduled) ---- */
 static void ids_speed_time_update(ids_value_t *x, const ids_value_t *v)
 {
-    const ids_value_t xn0 = ids_sat(IDS_TERM(v[0], IDS_SPEED_B_0_0) + IDS_TERM(x[0], IDS_SPEED_A_0_0) + (int32_t)x[1]);
+    const ids_value_t xn0 = ids_sat(IDS_TERM(v[0], IDS_SPEED_B_0_0) + IDS_TERM(x[0], IDS_SPEED_A_0_0) + (ids_acc_t)x[1]);
     const ids_value_t xn1 = ids_sat(IDS_TERM(v[0], IDS_SPEED_B_1_0));
     x[0] = xn0;
     x[1] = xn1;
@@ -226,11 +75,11 @@ static void ids_speed_time_update(ids_value_t *x, const ids_value_t *v)
 static ids_value_t ids_speed_residual(const ids_value_t *x, const ids_value_t *v, ids_value_t y)
 {
     (void)v;
-    return ids_sat((int32_t)y - (int32_t)IDS_SPEED_OFFSET - (int32_t)x[0]);
+    return ids_sat((ids_acc_t)y - (ids_acc_t)IDS_SPEED_OFFSET - (ids_acc_t)x[0]);
 }
 static void ids_speed_time_update_nominal(ids_value_t *x, const ids_value_t *v)
 {
-    const ids_value_t xn0 = ids_sat(IDS_TERM(v[0], IDS_SPEED_B0_0_0) + IDS_TERM(x[0], IDS_SPEED_A_0_0) + (int32_t)x[1]);
+    const ids_value_t xn0 = ids_sat(IDS_TERM(v[0], IDS_SPEED_B0_0_0) + IDS_TERM(x[0], IDS_SPEED_A_0_0) + (ids_acc_t)x[1]);
     const ids_value_t xn1 = ids_sat(IDS_TERM(v[0], IDS_SPEED_B0_1_0));
     x[0] = xn0;
     x[1] = xn1;
@@ -239,7 +88,7 @@ static void ids_speed_time_update_nominal(ids_value_t *x, const ids_value_t *v)
 static ids_value_t ids_speed_residual_nominal(const ids_value_t *x, const ids_value_t *v, ids_value_t y)
 {
     (void)v;
-    return ids_sat((int32_t)y - (int32_t)IDS_SPEED_OFFSET - (int32_t)x[0]);
+    return ids_sat((ids_acc_t)y - (ids_acc_t)IDS_SPEED_OFFSET - (ids_acc_t)x[0]);
 }
 static void ids_speed_u(const ids_value_t *sv, ids_value_t *u)
 {
@@ -247,7 +96,7 @@ static void ids_speed_u(const ids_value_t *sv, ids_value_t *u)
 }
 static void ids_speed_v(const ids_value_t *u, ids_value_t c, ids_value_t *v)
 {
-    ids_value_t scale = ids_sat(IDS_TERM(c, IDS_SPEED_SLOPE) + (int32_t)IDS_SPEED_INTERCEPT);
+    ids_value_t scale = ids_sat(IDS_TERM(c, IDS_SPEED_SLOPE) + (ids_acc_t)IDS_SPEED_INTERCEPT);
     uint8_t j;
     for (j = 0; j < 1; j++) v[j] = ids_scale(u[j], scale, IDS_SPEED_SCALE_SHIFT);
 }
@@ -312,7 +161,7 @@ static ids_power_t ids_speed_step(ids_loop_speed_t *ls, const ids_value_t *sv, i
     ids_speed_time_update(ls->x, ls->v_prev);
     r = ids_speed_residual(ls->x, v, y);
     if (learn && loaded) {
-        ls->x[0] = ids_sat((int32_t)ls->x[0] + IDS_TERM(r, IDS_SPEED_K_load_0));
+        ls->x[0] = ids_sat((ids_acc_t)ls->x[0] + IDS_TERM(r, IDS_SPEED_K_load_0));
     } else if (learn) {
     }
     for (j = 0; j < 1; j++) ls->v_prev[j] = v[j];
@@ -455,8 +304,8 @@ static void ids_controller_coast(ids_loop_controller_t *ls, const ids_value_t *s
 /* ---- loop 2: current (steady) ---- */
 static void ids_current_time_update(ids_value_t *x, const ids_value_t *v)
 {
-    const ids_value_t xn0 = ids_sat(IDS_TERM(x[0], IDS_CURRENT_A_0_0) + (int32_t)x[1]);
-    const ids_value_t xn1 = ids_sat(IDS_TERM(x[0], IDS_CURRENT_A_1_0) + (int32_t)x[2]);
+    const ids_value_t xn0 = ids_sat(IDS_TERM(x[0], IDS_CURRENT_A_0_0) + (ids_acc_t)x[1]);
+    const ids_value_t xn1 = ids_sat(IDS_TERM(x[0], IDS_CURRENT_A_1_0) + (ids_acc_t)x[2]);
     const ids_value_t xn2 = ids_sat(IDS_TERM(x[0], IDS_CURRENT_A_2_0));
     x[0] = xn0;
     x[1] = xn1;
@@ -470,11 +319,11 @@ static ids_power_t ids_current_step(ids_loop_current_t *ls, const ids_value_t *s
     ids_value_t r;
     (void)sv; (void)k; (void)raw_ahead;
     ids_current_time_update(ls->x, ls->v_prev);
-    r = ids_sat((int32_t)c - IDS_TERM(ls->x[0], IDS_CURRENT_C_0));
+    r = ids_sat((ids_acc_t)c - IDS_TERM(ls->x[0], IDS_CURRENT_C_0));
     if (learn) {
-        ls->x[0] = ids_sat((int32_t)ls->x[0] + IDS_TERM(r, IDS_CURRENT_K_0));
-        ls->x[1] = ids_sat((int32_t)ls->x[1] + IDS_TERM(r, IDS_CURRENT_K_1));
-        ls->x[2] = ids_sat((int32_t)ls->x[2] + IDS_TERM(r, IDS_CURRENT_K_2));
+        ls->x[0] = ids_sat((ids_acc_t)ls->x[0] + IDS_TERM(r, IDS_CURRENT_K_0));
+        ls->x[1] = ids_sat((ids_acc_t)ls->x[1] + IDS_TERM(r, IDS_CURRENT_K_1));
+        ls->x[2] = ids_sat((ids_acc_t)ls->x[2] + IDS_TERM(r, IDS_CURRENT_K_2));
     }
     return IDS_SQUARE(ids_sat(IDS_TERM(r, IDS_CURRENT_W_0_0)));
 }/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
@@ -499,7 +348,7 @@ static void ids_armature_time_update(ids_value_t *x, const ids_value_t *v)
 static ids_value_t ids_armature_residual(const ids_value_t *x, const ids_value_t *v, ids_value_t y)
 {
     (void)v;
-    return ids_sat((int32_t)y - (int32_t)IDS_ARMATURE_OFFSET - IDS_TERM(v[0], IDS_ARMATURE_D_0) - IDS_TERM(v[1], IDS_ARMATURE_D_1) - IDS_TERM(x[0], IDS_ARMATURE_C_0) - IDS_TERM(x[1], IDS_ARMATURE_C_1));
+    return ids_sat((ids_acc_t)y - (ids_acc_t)IDS_ARMATURE_OFFSET - IDS_TERM(v[0], IDS_ARMATURE_D_0) - IDS_TERM(v[1], IDS_ARMATURE_D_1) - IDS_TERM(x[0], IDS_ARMATURE_C_0) - IDS_TERM(x[1], IDS_ARMATURE_C_1));
 }
 static void ids_armature_u(const ids_value_t *sv, ids_value_t *u)
 {
@@ -531,8 +380,8 @@ static ids_power_t ids_armature_step(ids_loop_armature_t *ls, const ids_value_t 
     ids_armature_time_update(ls->x, ls->v_prev);
     r = ids_armature_residual(ls->x, v, y);
     if (learn) {
-        ls->x[0] = ids_sat((int32_t)ls->x[0] + IDS_TERM(r, IDS_ARMATURE_K_0));
-        ls->x[1] = ids_sat((int32_t)ls->x[1] + IDS_TERM(r, IDS_ARMATURE_K_1));
+        ls->x[0] = ids_sat((ids_acc_t)ls->x[0] + IDS_TERM(r, IDS_ARMATURE_K_0));
+        ls->x[1] = ids_sat((ids_acc_t)ls->x[1] + IDS_TERM(r, IDS_ARMATURE_K_1));
     }
     for (j = 0; j < 2; j++) ls->v_prev[j] = v[j];
     { /* the matched window: w . [r(k - 1) .. r(k)], oldest first (a step's shape on the first input) */

@@ -6,29 +6,13 @@
 #include <stddef.h>
 #include "ids.h"
 #include "ids_config.h"
+#include "ids_arith.h" /* hand-written: the number system ids.h selects */
 
 #if IDS_API_VERSION != 3
 #error "ids.h and ids.c come from different idtool codegen runs"
 #endif
 
 enum { LOC_IDLE = 0, LOC_COLLECT = 1, LOC_REPORT = 2 };
-#define IDS_ZERO 0.0f
-#define IDS_MULC(x, c) ((c) * (x))
-#define IDS_WMULC(x, c) ((c) * (x))
-#define IDS_TERM(x, c) ((c) * (x))
-#define IDS_POWER(r, loop) (((r) * (r)) * loop##_SIGMA_INV)
-#define IDS_SQUARE(t) ((t) * (t))
-
-static int ids_finite(float v) { return v - v == 0.0f; } /* false for NaN and +-inf */
-static const union { uint32_t bits; float value; } ids_nan = {0x7FC00000UL}; /* a quiet NaN: a missing value */
-#define IDS_MISSING_VALUE (ids_nan.value)
-static float ids_sub(float a, float b) { return a - b; }
-static float ids_neg(float a) { return -a; }
-static inline float ids_padd(float a, float b) { return a + b; }
-static float ids_scale(float u, float scale, int shift) { (void)shift; return u * scale; }
-static inline float ids_half_sum(float a, float b) { return (a + b) * 0.5f; }
-static ids_value_t ids_abs(ids_value_t v) { return v < IDS_ZERO ? ids_neg(v) : v; }
-static inline ids_value_t ids_max(ids_value_t a, ids_value_t b) { return b > a ? b : a; }
 
 void ids_init(ids_state_t *s)
 {

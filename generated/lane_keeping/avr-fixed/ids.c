@@ -7,63 +7,13 @@
 #include <stddef.h>
 #include "ids.h"
 #include "ids_config.h"
+#include "ids_arith.h" /* hand-written: the number system ids.h selects */
 
 #if IDS_API_VERSION != 3
 #error "ids.h and ids.c come from different idtool codegen runs"
 #endif
 
 enum { LOC_IDLE = 0, LOC_COLLECT = 1, LOC_REPORT = 2 };
-#if defined(__GNUC__)
-#define IDS_INLINE __attribute__((always_inline)) inline /* constant coefficients once inlined */
-#define IDS_MAYBE_UNUSED __attribute__((unused)) /* a system without CAN or sums may not need it */
-#else
-#define IDS_INLINE inline
-#define IDS_MAYBE_UNUSED
-#endif
-#define IDS_ZERO ((ids_value_t)0)
-#define IDS_MULC(x, c) ids_mul((x), c##_K, c##_M, c##_S)
-#define IDS_WMULC(x, c) ids_wmul((x), c##_WM, c##_WS)
-#define IDS_SQUARE(t) ids_square(t)
-
-static int ids_finite(ids_value_t v) { (void)v; return 1; } /* IDS_MISSING lies outside every valid range */
-#define IDS_MISSING_VALUE IDS_MISSING
-/* int32 counts: each product exact in int64, a row saturated to int32 once */
-static int32_t ids_sat(int64_t v) { return (int32_t)(v > INT32_MAX ? INT32_MAX : (v < INT32_MIN ? INT32_MIN : v)); }
-static int32_t ids_sub(int32_t a, int32_t b) { return ids_sat((int64_t)a - b); }
-static int32_t ids_neg(int32_t a) { return a == INT32_MIN ? INT32_MAX : -a; }
-/* one term of a row: k x + floor((x m + 2^(15+s)) / 2^(16+s)), exact */
-static IDS_INLINE int64_t ids_term(int32_t x, int8_t k, int16_t m, uint8_t s)
-{
-    return (int64_t)x * k + (((int64_t)x * m + ((int64_t)1 << (15 + s))) >> (16 + s));
-}
-#define IDS_TERM(x, c) ids_term((x), c##_K, c##_M, c##_S)
-static IDS_INLINE int32_t ids_mul(int32_t x, int8_t k, int16_t m, uint8_t s) { return ids_sat(ids_term(x, k, m, s)); }
-static IDS_INLINE int32_t ids_wmul(int32_t x, int16_t m, int8_t s)
-{
-    int64_t p = (int64_t)x * m;
-    if (s < 0) return ids_sat(p >> -s);
-    if (p > ((int64_t)INT32_MAX >> s)) return INT32_MAX;
-    if (p < ((int64_t)INT32_MIN >> s)) return INT32_MIN;
-    return (int32_t)(p * ((int64_t)1 << s));
-}
-static int32_t ids_square(int32_t t) { return ids_sat((int64_t)t * t); } /* t counts sigma / 256: Q16 */
-static IDS_MAYBE_UNUSED int32_t ids_padd(int32_t a, int32_t b)
-{
-    if (b > 0 && a > INT32_MAX - b) return INT32_MAX;
-    if (b < 0 && a < INT32_MIN - b) return INT32_MIN;
-    return a + b;
-}
-static inline ids_value_t ids_half_sum(ids_value_t a, ids_value_t b) { return (ids_value_t)(((int64_t)a + b) >> 1); }
-/* raw -> counts: floor(raw m 2^-sh) exactly (sh < 0: finer than the raw value), plus the offset, held at +-IDS_COUNT_LIMIT */
-static ids_value_t ids_from_raw(int32_t raw, int16_t m, int8_t sh, int32_t offset)
-{
-    int64_t v = (int64_t)raw * m;
-    v = sh >= 0 ? v >> sh : v * ((int64_t)1 << -sh);
-    v += offset;
-    return (ids_value_t)(v > IDS_COUNT_LIMIT ? IDS_COUNT_LIMIT : (v < -IDS_COUNT_LIMIT ? -IDS_COUNT_LIMIT : v));
-}
-static ids_value_t ids_abs(ids_value_t v) { return v < IDS_ZERO ? ids_neg(v) : v; }
-static inline ids_value_t ids_max(ids_value_t a, ids_value_t b) { return b > a ? b : a; }
 
 void ids_init(ids_state_t *s)
 {
@@ -105,7 +55,7 @@ static ids_value_t ids_context(ids_state_t *s, const ids_value_t *v)
     const ids_value_t xn0 = ids_sat(IDS_TERM(u, IDS_CTX_B_0) + IDS_TERM(x[0], IDS_CTX_A_0_0) + IDS_TERM(x[1], IDS_CTX_A_0_1) + IDS_TERM(x[2], IDS_CTX_A_0_2));
     const ids_value_t xn1 = ids_sat(IDS_TERM(u, IDS_CTX_B_1) + IDS_TERM(x[0], IDS_CTX_A_1_0) + IDS_TERM(x[1], IDS_CTX_A_1_1) + IDS_TERM(x[2], IDS_CTX_A_1_2));
     const ids_value_t xn2 = ids_sat(IDS_TERM(u, IDS_CTX_B_2) + IDS_TERM(x[0], IDS_CTX_A_2_0) + IDS_TERM(x[1], IDS_CTX_A_2_1) + IDS_TERM(x[2], IDS_CTX_A_2_2));
-    c = ids_sat((int64_t)v[4] - IDS_TERM(x[0], IDS_CTX_C_0) - IDS_TERM(x[1], IDS_CTX_C_1) - IDS_TERM(x[2], IDS_CTX_C_2) - (int64_t)IDS_CTX_OFFSET);
+    c = ids_sat((ids_acc_t)v[4] - IDS_TERM(x[0], IDS_CTX_C_0) - IDS_TERM(x[1], IDS_CTX_C_1) - IDS_TERM(x[2], IDS_CTX_C_2) - (ids_acc_t)IDS_CTX_OFFSET);
     s->xc[0] = xn0;
     s->xc[1] = xn1;
     s->xc[2] = xn2;
@@ -120,8 +70,8 @@ static void ids_lateral_time_update(ids_value_t *x, const ids_value_t *v)
     const ids_value_t xn1 = ids_sat(IDS_TERM(v[0], IDS_LATERAL_B_1_0) + IDS_TERM(x[0], IDS_LATERAL_A_1_0) + IDS_TERM(x[1], IDS_LATERAL_A_1_1) + IDS_TERM(x[2], IDS_LATERAL_A_1_2) + IDS_TERM(x[3], IDS_LATERAL_A_1_3));
     const ids_value_t xn2 = ids_sat(IDS_TERM(v[0], IDS_LATERAL_B_2_0) + IDS_TERM(x[0], IDS_LATERAL_A_2_0) + IDS_TERM(x[1], IDS_LATERAL_A_2_1) + IDS_TERM(x[2], IDS_LATERAL_A_2_2) + IDS_TERM(x[3], IDS_LATERAL_A_2_3));
     const ids_value_t xn3 = ids_sat(IDS_TERM(v[0], IDS_LATERAL_B_3_0) + IDS_TERM(x[0], IDS_LATERAL_A_3_0) + IDS_TERM(x[1], IDS_LATERAL_A_3_1) + IDS_TERM(x[2], IDS_LATERAL_A_3_2) + IDS_TERM(x[3], IDS_LATERAL_A_3_3));
-    const ids_value_t xn4 = ids_sat((int64_t)x[4]);
-    const ids_value_t xn5 = ids_sat((int64_t)x[5]);
+    const ids_value_t xn4 = ids_sat((ids_acc_t)x[4]);
+    const ids_value_t xn5 = ids_sat((ids_acc_t)x[5]);
     x[0] = xn0;
     x[1] = xn1;
     x[2] = xn2;
@@ -134,8 +84,8 @@ static void ids_lateral_time_update(ids_value_t *x, const ids_value_t *v)
 static void ids_lateral_residual(const ids_value_t *x, const ids_value_t *v, const ids_value_t *y, ids_value_t *r)
 {
     (void)v;
-    r[0] = ids_sat((int64_t)y[0] - (int64_t)IDS_LATERAL_OFFSET_0 - IDS_TERM(x[0], IDS_LATERAL_C_0_0) - IDS_TERM(x[1], IDS_LATERAL_C_0_1) - IDS_TERM(x[2], IDS_LATERAL_C_0_2) - IDS_TERM(x[3], IDS_LATERAL_C_0_3) - IDS_TERM(x[4], IDS_LATERAL_C_0_4));
-    r[1] = ids_sat((int64_t)y[1] - (int64_t)IDS_LATERAL_OFFSET_1 - IDS_TERM(x[0], IDS_LATERAL_C_1_0) - IDS_TERM(x[1], IDS_LATERAL_C_1_1) - IDS_TERM(x[2], IDS_LATERAL_C_1_2) - IDS_TERM(x[3], IDS_LATERAL_C_1_3) - IDS_TERM(x[5], IDS_LATERAL_C_1_5));
+    r[0] = ids_sat((ids_acc_t)y[0] - (ids_acc_t)IDS_LATERAL_OFFSET_0 - IDS_TERM(x[0], IDS_LATERAL_C_0_0) - IDS_TERM(x[1], IDS_LATERAL_C_0_1) - IDS_TERM(x[2], IDS_LATERAL_C_0_2) - IDS_TERM(x[3], IDS_LATERAL_C_0_3) - IDS_TERM(x[4], IDS_LATERAL_C_0_4));
+    r[1] = ids_sat((ids_acc_t)y[1] - (ids_acc_t)IDS_LATERAL_OFFSET_1 - IDS_TERM(x[0], IDS_LATERAL_C_1_0) - IDS_TERM(x[1], IDS_LATERAL_C_1_1) - IDS_TERM(x[2], IDS_LATERAL_C_1_2) - IDS_TERM(x[3], IDS_LATERAL_C_1_3) - IDS_TERM(x[5], IDS_LATERAL_C_1_5));
 }
 static void ids_lateral_u(const ids_value_t *sv, ids_value_t *u)
 {
@@ -160,12 +110,12 @@ static ids_power_t ids_lateral_step(ids_loop_lateral_t *ls, const ids_value_t *s
     ids_lateral_time_update(ls->x, ls->v_prev);
     ids_lateral_residual(ls->x, v, y, r);
     if (learn) {
-        ls->x[0] = ids_sat((int64_t)ls->x[0] + IDS_TERM(r[0], IDS_LATERAL_K_0_0) + IDS_TERM(r[1], IDS_LATERAL_K_0_1));
-        ls->x[1] = ids_sat((int64_t)ls->x[1] + IDS_TERM(r[0], IDS_LATERAL_K_1_0) + IDS_TERM(r[1], IDS_LATERAL_K_1_1));
-        ls->x[2] = ids_sat((int64_t)ls->x[2] + IDS_TERM(r[0], IDS_LATERAL_K_2_0) + IDS_TERM(r[1], IDS_LATERAL_K_2_1));
-        ls->x[3] = ids_sat((int64_t)ls->x[3] + IDS_TERM(r[0], IDS_LATERAL_K_3_0) + IDS_TERM(r[1], IDS_LATERAL_K_3_1));
-        ls->x[4] = ids_sat((int64_t)ls->x[4] + IDS_TERM(r[0], IDS_LATERAL_K_4_0) + IDS_TERM(r[1], IDS_LATERAL_K_4_1));
-        ls->x[5] = ids_sat((int64_t)ls->x[5] + IDS_TERM(r[0], IDS_LATERAL_K_5_0) + IDS_TERM(r[1], IDS_LATERAL_K_5_1));
+        ls->x[0] = ids_sat((ids_acc_t)ls->x[0] + IDS_TERM(r[0], IDS_LATERAL_K_0_0) + IDS_TERM(r[1], IDS_LATERAL_K_0_1));
+        ls->x[1] = ids_sat((ids_acc_t)ls->x[1] + IDS_TERM(r[0], IDS_LATERAL_K_1_0) + IDS_TERM(r[1], IDS_LATERAL_K_1_1));
+        ls->x[2] = ids_sat((ids_acc_t)ls->x[2] + IDS_TERM(r[0], IDS_LATERAL_K_2_0) + IDS_TERM(r[1], IDS_LATERAL_K_2_1));
+        ls->x[3] = ids_sat((ids_acc_t)ls->x[3] + IDS_TERM(r[0], IDS_LATERAL_K_3_0) + IDS_TERM(r[1], IDS_LATERAL_K_3_1));
+        ls->x[4] = ids_sat((ids_acc_t)ls->x[4] + IDS_TERM(r[0], IDS_LATERAL_K_4_0) + IDS_TERM(r[1], IDS_LATERAL_K_4_1));
+        ls->x[5] = ids_sat((ids_acc_t)ls->x[5] + IDS_TERM(r[0], IDS_LATERAL_K_5_0) + IDS_TERM(r[1], IDS_LATERAL_K_5_1));
     }
     for (j = 0; j < 1; j++) ls->v_prev[j] = v[j];
     { /* r' Sigma^-1 r = |W r|^2, W' W = Sigma^-1: each component a residual in its own sigmas (/ 256) */
@@ -203,7 +153,7 @@ static void ids_controller_time_update(ids_value_t *x, const ids_value_t *v)
 static ids_value_t ids_controller_residual(const ids_value_t *x, const ids_value_t *v, ids_value_t y)
 {
     (void)v;
-    return ids_sat((int64_t)y - (int64_t)IDS_CONTROLLER_OFFSET - IDS_TERM(v[0], IDS_CONTROLLER_D_0) - IDS_TERM(v[1], IDS_CONTROLLER_D_1) - IDS_TERM(v[2], IDS_CONTROLLER_D_2) - IDS_TERM(x[0], IDS_CONTROLLER_C_0) - IDS_TERM(x[1], IDS_CONTROLLER_C_1) - IDS_TERM(x[2], IDS_CONTROLLER_C_2) - IDS_TERM(x[3], IDS_CONTROLLER_C_3));
+    return ids_sat((ids_acc_t)y - (ids_acc_t)IDS_CONTROLLER_OFFSET - IDS_TERM(v[0], IDS_CONTROLLER_D_0) - IDS_TERM(v[1], IDS_CONTROLLER_D_1) - IDS_TERM(v[2], IDS_CONTROLLER_D_2) - IDS_TERM(x[0], IDS_CONTROLLER_C_0) - IDS_TERM(x[1], IDS_CONTROLLER_C_1) - IDS_TERM(x[2], IDS_CONTROLLER_C_2) - IDS_TERM(x[3], IDS_CONTROLLER_C_3));
 }
 static void ids_controller_u(const ids_value_t *sv, ids_value_t *u)
 {
@@ -262,7 +212,7 @@ static void ids_torque_time_update(ids_value_t *x, const ids_value_t *v)
 static ids_value_t ids_torque_residual(const ids_value_t *x, const ids_value_t *v, ids_value_t y)
 {
     (void)v;
-    return ids_sat((int64_t)y - (int64_t)IDS_TORQUE_OFFSET - IDS_TERM(x[0], IDS_TORQUE_C_0) - IDS_TERM(x[1], IDS_TORQUE_C_1) - IDS_TERM(x[2], IDS_TORQUE_C_2));
+    return ids_sat((ids_acc_t)y - (ids_acc_t)IDS_TORQUE_OFFSET - IDS_TERM(x[0], IDS_TORQUE_C_0) - IDS_TERM(x[1], IDS_TORQUE_C_1) - IDS_TERM(x[2], IDS_TORQUE_C_2));
 }
 static void ids_torque_u(const ids_value_t *sv, ids_value_t *u)
 {
@@ -285,9 +235,9 @@ static ids_power_t ids_torque_step(ids_loop_torque_t *ls, const ids_value_t *sv,
     ids_torque_time_update(ls->x, ls->v_prev);
     r = ids_torque_residual(ls->x, v, y);
     if (learn) {
-        ls->x[0] = ids_sat((int64_t)ls->x[0] + IDS_TERM(r, IDS_TORQUE_K_0));
-        ls->x[1] = ids_sat((int64_t)ls->x[1] + IDS_TERM(r, IDS_TORQUE_K_1));
-        ls->x[2] = ids_sat((int64_t)ls->x[2] + IDS_TERM(r, IDS_TORQUE_K_2));
+        ls->x[0] = ids_sat((ids_acc_t)ls->x[0] + IDS_TERM(r, IDS_TORQUE_K_0));
+        ls->x[1] = ids_sat((ids_acc_t)ls->x[1] + IDS_TERM(r, IDS_TORQUE_K_1));
+        ls->x[2] = ids_sat((ids_acc_t)ls->x[2] + IDS_TERM(r, IDS_TORQUE_K_2));
     }
     for (j = 0; j < 1; j++) ls->v_prev[j] = v[j];
     { /* r' Sigma^-1 r = |W r|^2, W' W = Sigma^-1: each component a residual in its own sigmas (/ 256) */

@@ -20,6 +20,7 @@ typedef int8_t ids_row_t; /* a localization row's index, or IDS_ROW_* */
 #define IDS_FRACTION_BITS 14 /* the instant's place between them, in 1 / 2^IDS_FRACTION_BITS */
 /* --numeric fixed: every value is an int32 count of its own unit (value = count * 2^e, saturating;
    the exponents are in ids_config.h), every residual power an int32 in Q16 */
+#define IDS_WIDTH 32 /* ids_arith.h's arithmetic: int32 counts */
 typedef int32_t ids_value_t;
 typedef int32_t ids_power_t;
 #define IDS_MISSING INT32_MIN /* an input without a value (the float build's NaN) */
