@@ -171,7 +171,9 @@ static ids_power_t ids_speed_step(ids_loop_speed_t *ls, const ids_value_t *sv, i
         const ids_value_t t0 = ids_sat(IDS_TERM(r, IDS_SPEED_W_0_0));
         return IDS_SQUARE(t0);
     }
-}/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
+}
+
+/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
    update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
 static void ids_speed_coast(ids_loop_speed_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k)
 {
@@ -272,6 +274,7 @@ static ids_power_t ids_controller_step(ids_loop_controller_t *ls, const ids_valu
         return z;
     }
 }
+
 /* the command the controller sends now, as the replica predicts it (the time update and output
    row of its step, limited to the command's range): a lost command frame's stand-in */
 static ids_value_t ids_controller_predict(const ids_loop_controller_t *ls, const ids_value_t *sv)
@@ -326,7 +329,9 @@ static ids_power_t ids_current_step(ids_loop_current_t *ls, const ids_value_t *s
         ls->x[2] = ids_sat((ids_acc_t)ls->x[2] + IDS_TERM(r, IDS_CURRENT_K_2));
     }
     return IDS_SQUARE(ids_sat(IDS_TERM(r, IDS_CURRENT_W_0_0)));
-}/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
+}
+
+/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
    update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
 static void ids_current_coast(ids_loop_current_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k)
 {
@@ -393,7 +398,9 @@ static ids_power_t ids_armature_step(ids_loop_armature_t *ls, const ids_value_t 
         const ids_value_t t0 = ids_sat(IDS_TERM(r, IDS_ARMATURE_W_0_0));
         return IDS_SQUARE(t0);
     }
-}/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
+}
+
+/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
    update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
 static void ids_armature_coast(ids_loop_armature_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k)
 {

@@ -159,7 +159,9 @@ static ids_power_t ids_speed_step(ids_loop_speed_t *ls, const ids_value_t *sv, i
     if (loaded) r = IDS_MULC(r, IDS_SPEED_TO_NOMINAL);
     ls->r_sign = ids_neg(r) >= IDS_ZERO;
     return IDS_POWER(r, IDS_SPEED);
-}/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
+}
+
+/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
    update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
 static void ids_speed_coast(ids_loop_speed_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k)
 {
@@ -259,6 +261,7 @@ static ids_power_t ids_controller_step(ids_loop_controller_t *ls, const ids_valu
         return z;
     }
 }
+
 /* the command the controller sends now, as the replica predicts it (the time update and output
    row of its step, limited to the command's range): a lost command frame's stand-in */
 static ids_value_t ids_controller_predict(const ids_loop_controller_t *ls, const ids_value_t *sv)
@@ -313,7 +316,9 @@ static ids_power_t ids_current_step(ids_loop_current_t *ls, const ids_value_t *s
         ls->x[2] = ls->x[2] + IDS_TERM(r, IDS_CURRENT_K_2);
     }
     return IDS_POWER(r, IDS_CURRENT);
-}/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
+}
+
+/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
    update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
 static void ids_current_coast(ids_loop_current_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k)
 {
@@ -377,7 +382,9 @@ static ids_power_t ids_armature_step(ids_loop_armature_t *ls, const ids_value_t 
         r = rm;
     }
     return IDS_POWER(r, IDS_ARMATURE);
-}/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
+}
+
+/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
    update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
 static void ids_armature_coast(ids_loop_armature_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k)
 {

@@ -123,7 +123,9 @@ static ids_power_t ids_lateral_step(ids_loop_lateral_t *ls, const ids_value_t *s
         const ids_value_t t1 = ids_sat(IDS_TERM(r[1], IDS_LATERAL_W_1_1));
         return ids_padd(IDS_SQUARE(t0), IDS_SQUARE(t1));
     }
-}/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
+}
+
+/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
    update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
 static void ids_lateral_coast(ids_loop_lateral_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k)
 {
@@ -184,7 +186,9 @@ static ids_power_t ids_controller_step(ids_loop_controller_t *ls, const ids_valu
         const ids_value_t t0 = ids_sat(IDS_TERM(r, IDS_CONTROLLER_W_0_0));
         return IDS_SQUARE(t0);
     }
-}/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
+}
+
+/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
    update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
 static void ids_controller_coast(ids_loop_controller_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k)
 {
@@ -244,7 +248,9 @@ static ids_power_t ids_torque_step(ids_loop_torque_t *ls, const ids_value_t *sv,
         const ids_value_t t0 = ids_sat(IDS_TERM(r, IDS_TORQUE_W_0_0));
         return IDS_SQUARE(t0);
     }
-}/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
+}
+
+/* a sample where a signal it reads is missing: the time update, nothing learned; the next time
    update takes the input as known now (the missing values held, as the ECUs that lost the frame hold them) */
 static void ids_torque_coast(ids_loop_torque_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k)
 {
