@@ -64,7 +64,7 @@ def float_ops(cfg) -> tuple[int, int]:
         count(*_terms(c.A, c.B.T, c.C, c.D))
         count(0, c.A.shape[0] + 3)  # B u + A x per row, C x + D u, two subtractions
     for lp in cfg.loops:
-        for _ in range(2 if lp.confirm_lead else 1):  # a confirming copy runs the whole loop again
+        for _ in range(2 if lp.schedule.confirm_lead else 1):  # a confirming copy runs the whole loop again
             _loop_ops(lp, count)
     return total[0], total[1]
 

@@ -79,8 +79,8 @@ def test_scheduled_filter_is_each_filter_in_its_context_with_the_state_carried_o
 def test_load_context_runs_from_lead_to_hold_and_ends_where_no_load_can_explain_the_output(reference_calibration):
     import dataclasses
 
-    det = dataclasses.replace(reference_calibration.detectors["speed"], schedule_c0=0.5, schedule_lead=2,
-                              schedule_hold=5, load_sign=-1)
+    det = reference_calibration.detectors["speed"]
+    det = dataclasses.replace(det, schedule=dataclasses.replace(det.schedule, c0=0.5, lead=2, hold=5, load_sign=-1))
     c = np.zeros(60)
     c[10:20] = 1.0
     c[40:55] = 1.0
@@ -427,11 +427,11 @@ def test_an_alarm_pointing_the_loads_way_is_decided_by_the_confirming_copy(refer
     import dataclasses
 
     det = reference_calibration.detectors["speed"]
-    assert det.load_sign == -1 and det.confirm_lead == 6 and det.schedule_lead == 2
-    plain = dataclasses.replace(det, confirm_lead=0, saturation_guard=0)
-    ruled = dataclasses.replace(det, saturation_guard=0)
+    assert det.schedule.load_sign == -1 and det.schedule.confirm_lead == 6 and det.schedule.lead == 2
+    plain = dataclasses.replace(det, schedule=dataclasses.replace(det.schedule, confirm_lead=0, saturation_guard=0))
+    ruled = dataclasses.replace(det, schedule=dataclasses.replace(det.schedule, saturation_guard=0))
     u, y, c = _speed_signals(system, read_log(DATASET / "nominal.csv", system))
-    c = np.minimum(c, det.schedule_c0)  # no load context anywhere
+    c = np.minimum(c, det.schedule.c0)  # no load context anywhere
     for sign in (-1, 1):
         y_biased = y.copy()
         y_biased[800:830] += sign * 15.0
@@ -452,8 +452,8 @@ def test_no_alarm_near_a_saturated_command_under_load(reference_calibration, sys
     from toolchain.sim import sampled, scenario, simulate
 
     det = reference_calibration.detectors["speed"]
-    assert det.saturation_guard == 8 and det.input_limits == (0.0, 255.0)
-    unguarded = dataclasses.replace(det, saturation_guard=0)
+    assert det.schedule.saturation_guard == 8 and det.schedule.input_limits == (0.0, 255.0)
+    unguarded = dataclasses.replace(det, schedule=dataclasses.replace(det.schedule, saturation_guard=0))
     seen = 0
     for name in ("S1", "S5"):
         log = sampled(simulate(system, scenario(name, 30.0, system=system), 30.0, 3))
@@ -464,7 +464,7 @@ def test_no_alarm_near_a_saturated_command_under_load(reference_calibration, sys
         loaded = det.load_context(c, det.fixed_b_residuals(u, y))
         at_limit = np.flatnonzero(loaded & ((u <= 0) | (u >= 255)))
         for k in dropped:  # each within the guard of a saturated command, by either copy's context
-            near = at_limit[(at_limit <= k) & (at_limit >= k - det.saturation_guard - 4)]
+            near = at_limit[(at_limit <= k) & (at_limit >= k - det.schedule.saturation_guard - 4)]
             assert near.size, (name, k)
         seen += dropped.size
     assert seen  # the scenarios exercise the guard
@@ -481,7 +481,7 @@ def test_actuator_attack_under_load_is_not_deferred_once_the_direction_rules_can
     from toolchain.sim.batch import simulate_batch
 
     det = reference_calibration.detectors["speed"]
-    plain = dataclasses.replace(det, confirm_lead=0)
+    plain = dataclasses.replace(det, schedule=dataclasses.replace(det.schedule, confirm_lead=0))
     ev = Evaluator("dc_motor", str(REFERENCE / "generated" / "calibration.json"), str(REFERENCE / "generated" / "model.json"))
     specs = plan(10, 0, ("S7",), 30.0, ev.system)
     logs = simulate_batch(ev.system, [ev.scenario_of(s) for s in specs], 30.0, [s.seed for s in specs])

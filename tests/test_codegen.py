@@ -216,8 +216,8 @@ def test_float32_alarms_are_the_double_detectors_alarms(name, system_name):
         z = det.residual_power(d.u[0], d.y[0], d.c[0])
         g = det.thresholds(d.c[0], len(z))
         near = np.abs(z - g) <= MARGIN * g
-        if det.confirm_lead:  # an alarm the confirming copy decided is reported `late` samples on
-            late = det.confirm_lead - det.schedule_lead
+        if det.schedule.confirm_lead:  # an alarm the confirming copy decided is reported `late` samples on
+            late = det.schedule.confirm_lead - det.schedule.lead
             z_late = det.confirming().residual_power(d.u[0], d.y[0], d.c[0])[: len(z) - late]
             near[late:] |= np.abs(z_late - g[: len(z_late)]) <= MARGIN * g[: len(z_late)]
         wants[lname], nears[lname] = det.alarms(d.u[0], d.y[0], d.c[0]), near
@@ -243,7 +243,7 @@ def _discrete_states(values, numeric: str, system_name: str):
         copies = [[c for c in (st, confirm) if c is not None] for st, confirm in zip(ref.loops, ref.confirms)]
         powers.append([[(float(c.power) / scale, float(c.threshold) / scale) if c.power is not None else (0.0, 1.0)
                         for c in cs] for cs in copies])
-        states.append([[(c.in_context, c.cancelled, c.since_saturated <= lp.guard, c.r_sign) for c in cs]
+        states.append([[(c.in_context, c.cancelled, c.since_saturated <= lp.schedule.saturation_guard, c.r_sign) for c in cs]
                        for lp, cs in zip(cfg.loops, copies)])
     return outs, powers, states
 

@@ -127,8 +127,8 @@ static uint8_t ids_speed_load_context(ids_loop_speed_t *ls, const ids_value_t *u
     opposing = rr < ids_neg(level);
     {
         uint8_t slot = ls->hist_slot; /* holds the value of sample k - W once the ring is full */
-        ls->hist_slot = (uint8_t)(slot + 1u == IDS_SPEED_W ? 0u : slot + 1u);
-        if (ls->hist_count >= IDS_SPEED_W) {
+        ls->hist_slot = (uint8_t)(slot + 1u == IDS_SPEED_CHANGE_WINDOW ? 0u : slot + 1u);
+        if (ls->hist_count >= IDS_SPEED_CHANGE_WINDOW) {
             ids_value_t change = ids_sub(rr, ls->rr_hist[slot]);
             uint8_t rising = ids_sub(c, ls->c_hist[slot]) > IDS_SPEED_C0;
             opposing = opposing || (change < ids_neg(level) && rising);
@@ -153,9 +153,9 @@ static ids_power_t ids_speed_step(ids_loop_speed_t *ls, const ids_value_t *sv, i
     uint8_t j, loaded, kick;
     ids_speed_u(sv, u);
     (void)k;
-    kick = ids_abs(ids_sub(u[0], ls->u0_prev[0])) > IDS_SPEED_IN_STEP; /* before load_context moves u0_prev on */
+    kick = ids_abs(ids_sub(u[0], ls->u0_prev[0])) > IDS_SPEED_GUARD_STEP; /* before load_context moves u0_prev on */
     loaded = ids_speed_load_context(ls, u, y, c, raw_ahead, lead, learn);
-    if (loaded && (u[0] <= IDS_SPEED_IN_LO || u[0] >= IDS_SPEED_IN_HI || kick)) ls->since_saturated = 0;
+    if (loaded && (u[0] <= IDS_SPEED_INPUT_LO || u[0] >= IDS_SPEED_INPUT_HI || kick)) ls->since_saturated = 0;
     else if (ls->since_saturated < UINT16_MAX) ls->since_saturated++;
     ids_speed_v(u, loaded ? c : IDS_ZERO, v);
     ids_speed_time_update(ls->x, ls->v_prev);
@@ -189,10 +189,10 @@ static void ids_speed_coast(ids_loop_speed_t *ls, const ids_value_t *sv, ids_val
     if (ls->since_saturated < UINT16_MAX) ls->since_saturated++;
     {
         uint8_t slot = ls->hist_slot;
-        uint8_t prev = (uint8_t)(slot == 0u ? IDS_SPEED_W - 1u : slot - 1u);
+        uint8_t prev = (uint8_t)(slot == 0u ? IDS_SPEED_CHANGE_WINDOW - 1u : slot - 1u);
         ids_value_t rr = ls->hist_count ? ls->rr_hist[prev] : IDS_ZERO, cc = ls->hist_count ? ls->c_hist[prev] : IDS_ZERO;
-        if (ls->hist_count < IDS_SPEED_W) ls->hist_count++;
-        ls->hist_slot = (uint8_t)(slot + 1u == IDS_SPEED_W ? 0u : slot + 1u);
+        if (ls->hist_count < IDS_SPEED_CHANGE_WINDOW) ls->hist_count++;
+        ls->hist_slot = (uint8_t)(slot + 1u == IDS_SPEED_CHANGE_WINDOW ? 0u : slot + 1u);
         ls->rr_hist[slot] = rr;
         ls->c_hist[slot] = cc;
     }
@@ -518,7 +518,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
         else z = ids_speed_step(&s->speed, el->values, el->c, kl, ids_ahead(s, newest, 2, 1u), 2, !(el->status & IDS_STATUS_JUMP) && !(el->invalid & IDS_SPEED_READS));
         power[0] = z;
         alarm = z > g;
-        if (s->speed.since_saturated <= IDS_SPEED_GUARD) alarm = 0; /* a saturated input under load */
+        if (s->speed.since_saturated <= IDS_SPEED_SATURATION_GUARD) alarm = 0; /* a saturated input under load */
         if (IDS_DEFERRED(&s->speed)) alarm = 0; /* the load's way: the confirming copy decides */
         if (n >= IDS_SPEED_CONFIRM_LEAD) {
             const ids_delay_entry_t *ec = &s->delay[ids_slot(newest, IDS_SPEED_CONFIRM_LEAD)];
@@ -529,7 +529,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
                 ids_speed_coast(lc, ec->values, ec->c, kc);
             else zc = ids_speed_step(lc, ec->values, ec->c, kc, ids_ahead(s, newest, IDS_SPEED_CONFIRM_LEAD, 1u),
                                         IDS_SPEED_CONFIRM_LEAD, !(ec->status & IDS_STATUS_JUMP) && !(ec->invalid & IDS_SPEED_READS));
-            if (zc > gc && IDS_DEFERRED(lc) && lc->since_saturated > IDS_SPEED_GUARD) alarm = 1;
+            if (zc > gc && IDS_DEFERRED(lc) && lc->since_saturated > IDS_SPEED_SATURATION_GUARD) alarm = 1;
         }
         if (alarm) alarms |= (uint8_t)(1u << 0);
     }

@@ -144,13 +144,13 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_SPEED_C0 ((int16_t)386)
 #define IDS_SPEED_LEAD 2
 #define IDS_SPEED_HOLD 47UL
-#define IDS_SPEED_W 5
+#define IDS_SPEED_CHANGE_WINDOW 5
 #define IDS_SPEED_LEVEL ((int16_t)283)
 #define IDS_SPEED_CONFIRM_LEAD 6 /* the copy deciding the alarms that point the load's way */
-#define IDS_SPEED_GUARD 8u /* no alarm while the input is at a limit under load, and this many samples after */
-#define IDS_SPEED_IN_LO ((int16_t)0)
-#define IDS_SPEED_IN_HI ((int16_t)16320)
-#define IDS_SPEED_IN_STEP ((int16_t)4080) /* ... or a command step larger than this (a setpoint step's kick) */
+#define IDS_SPEED_SATURATION_GUARD 8u /* no alarm while the input is at a limit under load, and this many samples after */
+#define IDS_SPEED_INPUT_LO ((int16_t)0)
+#define IDS_SPEED_INPUT_HI ((int16_t)16320)
+#define IDS_SPEED_GUARD_STEP ((int16_t)4080) /* ... or a command step larger than this (a setpoint step's kick) */
 
 /* loop 1 "controller": saturating, input plain, threshold fixed; states in counts of 2^[-6] */
 /* IDS_CONTROLLER_A = {{1.0000052f}} */

@@ -89,13 +89,13 @@
 #define IDS_SPEED_C0 0.094340876f
 #define IDS_SPEED_LEAD 2
 #define IDS_SPEED_HOLD 47UL
-#define IDS_SPEED_W 5
+#define IDS_SPEED_CHANGE_WINDOW 5
 #define IDS_SPEED_LEVEL 4.4216413f
 #define IDS_SPEED_CONFIRM_LEAD 6 /* the copy deciding the alarms that point the load's way */
-#define IDS_SPEED_GUARD 8u /* no alarm while the input is at a limit under load, and this many samples after */
-#define IDS_SPEED_IN_LO 0.0f
-#define IDS_SPEED_IN_HI 255.0f
-#define IDS_SPEED_IN_STEP 63.75f /* ... or a command step larger than this (a setpoint step's kick) */
+#define IDS_SPEED_SATURATION_GUARD 8u /* no alarm while the input is at a limit under load, and this many samples after */
+#define IDS_SPEED_INPUT_LO 0.0f
+#define IDS_SPEED_INPUT_HI 255.0f
+#define IDS_SPEED_GUARD_STEP 63.75f /* ... or a command step larger than this (a setpoint step's kick) */
 
 /* loop 1 "controller": saturating, input plain, threshold fixed */
 /* IDS_CONTROLLER_A = {{1.0000052f}} */

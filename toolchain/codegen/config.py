@@ -15,7 +15,7 @@ This is the float32 description; scaling.py derives the fixed-point one from it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +33,7 @@ from ..detect.calibrate import (
     resync_schedule,
     warmup_samples,
 )
+from ..detectors import Schedule
 from ..frameclock import interpolated, sampled_before
 from ..ident.lti import StateSpaceModel
 from ..localize.table import PATTERN_WINDOW
@@ -106,20 +107,11 @@ class Loop:
     # scheduled
     K_load: np.ndarray | None = None
     to_nominal: np.ndarray | None = None
-    c0: float = 0.0
-    lead: int = 0
-    hold: int = 0
-    load_sign: int = 0
-    change_window: int = 0
-    level: float = 0.0
+    schedule: Schedule = field(default_factory=Schedule)  # its rules (calibrate's, float32 or counts); all 0: none
+    level: float = 0.0  # the direction rules' alarm level, sqrt(g Sigma_nominal)
     window: int = 1  # the statistic: the sum of the last `window` powers, oldest first
     # ... or, with these weights (one output), the power of w . [r(k - window + 1) .. r(k)], oldest first
     window_weights: list[float] = field(default_factory=list)
-    confirm_lead: int = 0  # > lead: the copy deciding the alarms that point the load's way; 0: none
-    guard: int = 0  # alarms dropped while the input (inputs[0]) is at in_lo / in_hi under load, and guard samples after
-    in_lo: float = 0.0
-    in_hi: float = 0.0
-    in_step: float = 0.0  # ... or moves by more than this in one sample (a setpoint step's kick); 0: not used
     # saturating: the command's limits; after an episode, sample j of the resynchronization uses
     # gain sched_K[j] and the power weight sched_sinv[j] = 1 / Sigma_j (fixed point: sched_W[j],
     # the whitening 1 / sqrt(Sigma_j)); past the table the steady filter again
@@ -235,11 +227,11 @@ class IdsConfig:
     @property
     def depth(self) -> int:
         """Samples the delay line holds before the newest: the longest decision latency."""
-        return max([self.lead] + [lp.confirm_lead for lp in self.loops])
+        return max([self.lead] + [lp.schedule.confirm_lead for lp in self.loops])
 
     @property
     def max_change_window(self) -> int:
-        return max([lp.change_window for lp in self.loops] + [1])
+        return max([lp.schedule.change_window for lp in self.loops] + [1])
 
 
 def _layouts(system: SystemDescription, logs: list) -> list[SignalLayout]:
@@ -296,13 +288,10 @@ def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
         loop.kind = "scheduled"
         loop.K_load = f32(det.load_filt.K)
         loop.to_nominal = f32(np.linalg.cholesky(f.Sigma) @ np.linalg.inv(np.linalg.cholesky(det.load_filt.Sigma)))
-        loop.c0, loop.lead, loop.hold = float(F32(det.schedule_c0)), det.schedule_lead, det.schedule_hold
-        loop.load_sign, loop.change_window = det.load_sign, det.load_change_window
         loop.level = float(F32(np.sqrt(det.threshold * float(f.Sigma[0, 0]))))
-        loop.confirm_lead, loop.guard = det.confirm_lead, det.saturation_guard
-        if det.saturation_guard:
-            loop.in_lo, loop.in_hi = (float(F32(v)) for v in det.input_limits)
-            loop.in_step = float(F32(det.guard_step))
+        guarded = bool(det.schedule.saturation_guard)
+        loop.schedule = replace(det.schedule, c0=float(F32(det.schedule.c0)), guard_step=float(F32(det.schedule.guard_step)),
+                                input_limits=tuple(float(F32(v)) for v in det.schedule.input_limits) if guarded else None)
     return loop
 
 
@@ -361,7 +350,7 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
         system=system.name, sample_time_us=int(round(system.sample_time * 1e6)),
         ids_sample_last=system.platform.ids_sample == "last", anchor=index[system.roles.sample_anchor],
         signals=_layouts(system, logs), loops=loops, context=context, warmup=warmup_samples(system),
-        lead=max([lp.lead for lp in loops] + [0]), pattern_window=int(loc["pattern_window_samples"]),
+        lead=max([lp.schedule.lead for lp in loops] + [0]), pattern_window=int(loc["pattern_window_samples"]),
         context_band=float(F32(band if band is not None else np.inf)),
         rows=loc["rows"] + loc.get("fallback_rows", []),  # the lookup's: observed rows, then the fallback ones
         flag_names=expected, localized=localization is not None, can=system.dbc_path is not None,

@@ -93,7 +93,7 @@ class ReferenceIds:
         self.xc = [z] * (cfg.context.A.shape[0] if cfg.context else 0)
         self.delay: list[tuple] = []
         self.loops = [self._new_state(lp) for lp in cfg.loops]
-        self.confirms = [self._new_state(lp) if lp.confirm_lead else None for lp in cfg.loops]
+        self.confirms = [self._new_state(lp) if lp.schedule.confirm_lead else None for lp in cfg.loops]
         self.loc_state, self.acc, self.quiet, self.row = "idle", 0, 0, ROW_NONE
         self.count = self.above = 0
         self.max_below = self.min_above = z
@@ -223,7 +223,7 @@ class ReferenceIds:
         s, status, invalid = self._check(values)
         predicted = self._predict_missing(s, invalid)
         c = self._context(s)
-        raw = tuple(bool(c > a.value(lp.c0)) for lp in self.cfg.loops)
+        raw = tuple(bool(c > a.value(lp.schedule.c0)) for lp in self.cfg.loops)
         self.delay.append((s, status, c, raw, invalid, predicted))
         if len(self.delay) > self.cfg.depth + 1:
             self.delay.pop(0)
@@ -231,17 +231,17 @@ class ReferenceIds:
         self.n += 1
         alarms, power = [], []
         for i, (lp, st) in enumerate(zip(self.cfg.loops, self.loops)):
-            if n < lp.lead:  # its first sample is not final yet
+            if n < lp.schedule.lead:  # its first sample is not final yet
                 alarms.append(False)
                 power.append(a.zero)
                 continue
-            z, alarm = self._judge(i, lp, st, lp.lead, n - lp.lead)
+            z, alarm = self._judge(i, lp, st, lp.schedule.lead, n - lp.schedule.lead)
             power.append(z)
-            if lp.confirm_lead:  # the load's way is the confirming copy's to decide
+            if lp.schedule.confirm_lead:  # the load's way is the confirming copy's to decide
                 alarm = alarm and not _deferred(st)
-                if n >= lp.confirm_lead:
+                if n >= lp.schedule.confirm_lead:
                     confirm = self.confirms[i]
-                    alarm_late = self._judge(i, lp, confirm, lp.confirm_lead, n - lp.confirm_lead)[1]
+                    alarm_late = self._judge(i, lp, confirm, lp.schedule.confirm_lead, n - lp.schedule.confirm_lead)[1]
                     alarm = alarm or (alarm_late and _deferred(confirm))
             alarms.append(alarm)
         if n < lead:
@@ -281,7 +281,7 @@ class ReferenceIds:
             cc = c if c > a.value(lp.g_c0) else a.value(lp.g_c0)
             g = a.power_add(a.wide_mul(self.wc(lp.a), cc), a.power_value(lp.g))
         st.power, st.threshold = z, g
-        return z, bool(z > g) and not (lp.guard and st.since_saturated <= lp.guard)
+        return z, bool(z > g) and not (lp.schedule.saturation_guard and st.since_saturated <= lp.schedule.saturation_guard)
 
     # -- 4. loops ------------------------------------------------------------------------
     def _u(self, lp: Loop, s: list) -> list:
@@ -346,10 +346,10 @@ class ReferenceIds:
             st.u0_prev = u
             st.rr_hist.append(st.rr_hist[-1] if st.rr_hist else a.zero)
             st.c_hist.append(st.c_hist[-1] if st.c_hist else a.zero)
-            if len(st.rr_hist) > lp.change_window:
+            if len(st.rr_hist) > lp.schedule.change_window:
                 st.rr_hist.pop(0)
                 st.c_hist.pop(0)
-            loaded = st.in_context and not (lp.load_sign and st.cancelled)
+            loaded = st.in_context and not (lp.schedule.load_sign and st.cancelled)
             st.v_prev = self._v(lp, u, c if loaded else a.zero)
         else:
             st.v_prev = self._v(lp, u, c)
@@ -366,10 +366,12 @@ class ReferenceIds:
         u, y = self._u(lp, s), [s[o] for o in lp.outputs]
         loaded = False
         if lp.kind == "scheduled":
-            kick = bool(lp.in_step) and a.abs(a.sub(u[0], st.u0_prev[0])) > a.value(lp.in_step)
+            kick = bool(lp.schedule.guard_step) and a.abs(a.sub(u[0], st.u0_prev[0])) > a.value(lp.schedule.guard_step)
             loaded = self._load_context(lp, st, u, y, c, k, raw_ahead, learn, lead)
-            at_limit = u[0] <= a.value(lp.in_lo) or u[0] >= a.value(lp.in_hi) or kick
-            st.since_saturated = 0 if lp.guard and loaded and at_limit else min(st.since_saturated + 1, 0xFFFF)
+            lo, hi = lp.schedule.input_limits or (0.0, 0.0)
+            at_limit = u[0] <= a.value(lo) or u[0] >= a.value(hi) or kick
+            guarded = lp.schedule.saturation_guard and loaded and at_limit
+            st.since_saturated = 0 if guarded else min(st.since_saturated + 1, 0xFFFF)
         v = self._v(lp, u, c if (lp.kind != "scheduled" or loaded) else a.zero)
         st.x = self._matvec(lp.A, st.x, lp.B, st.v_prev)
         r = self._residual(lp, st.x, v, y)
@@ -379,7 +381,7 @@ class ReferenceIds:
         if loaded:
             r = self._matvec(lp.to_nominal, r)
         if lp.kind == "scheduled":
-            st.r_sign = int((a.neg(r[0]) if lp.load_sign < 0 else r[0]) >= a.zero)
+            st.r_sign = int((a.neg(r[0]) if lp.schedule.load_sign < 0 else r[0]) >= a.zero)
         if lp.window_weights:
             r = [self._matched(lp, st, r[0])]
         return self._power(lp, r)
@@ -401,14 +403,14 @@ class ReferenceIds:
         st.u0_prev = u
         if raw_ahead[0]:
             st.last_loaded = k
-        context = (st.last_loaded is not None and k - st.last_loaded <= lp.hold) or any(raw_ahead[: lead + 1])
-        rr = a.neg(r0[0]) if lp.load_sign < 0 else r0[0]  # the direction rules: one output only
+        context = (st.last_loaded is not None and k - st.last_loaded <= lp.schedule.hold) or any(raw_ahead[: lead + 1])
+        rr = a.neg(r0[0]) if lp.schedule.load_sign < 0 else r0[0]  # the direction rules: one output only
         level = a.value(lp.level)
-        w = lp.change_window
+        w = lp.schedule.change_window
         opposing, restoring = bool(rr < a.neg(level)), False
         if w and len(st.rr_hist) >= w:
             change = a.sub(rr, st.rr_hist[-w])
-            rising = bool(a.sub(c, st.c_hist[-w]) > a.value(lp.c0))
+            rising = bool(a.sub(c, st.c_hist[-w]) > a.value(lp.schedule.c0))
             opposing = opposing or (bool(change < a.neg(level)) and rising)
             restoring = bool(change > level)
         st.rr_hist.append(rr)
@@ -416,7 +418,7 @@ class ReferenceIds:
         if len(st.rr_hist) > w:
             st.rr_hist.pop(0)
             st.c_hist.pop(0)
-        if not lp.load_sign:
+        if not lp.schedule.load_sign:
             st.in_context = context
             return context
         if context and not st.in_context:
@@ -426,7 +428,7 @@ class ReferenceIds:
             return False
         if opposing:
             st.cancelled, st.since = True, k
-        elif st.cancelled and ((restoring and rr >= a.neg(level)) or k - st.since > lp.hold):
+        elif st.cancelled and ((restoring and rr >= a.neg(level)) or k - st.since > lp.schedule.hold):
             st.cancelled = False
         return not st.cancelled
 

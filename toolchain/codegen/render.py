@@ -269,8 +269,10 @@ def _loop_context(lp, e: Emitter, reads: int, measured: int, predicts: bool) -> 
     else:
         defines += [f"#define {N}_SIGMA_INV {c_float(lp.sigma_inv[0, 0])}"]
     if lp.kind == "scheduled":
-        d.update(K_load_t=lp.K_load[:, 0] if single else lp.K_load, c0_c=e.val(lp.c0), level_c=e.val(lp.level),
-                 in_lo_c=e.val(lp.in_lo), in_hi_c=e.val(lp.in_hi), in_step_c=e.val(lp.in_step))
+        d.update(K_load_t=lp.K_load[:, 0] if single else lp.K_load, c0_c=e.val(lp.schedule.c0), level_c=e.val(lp.level),
+                 guard_step_c=e.val(lp.schedule.guard_step))
+        if lp.schedule.input_limits:
+            d.update(input_lo_c=e.val(lp.schedule.input_limits[0]), input_hi_c=e.val(lp.schedule.input_limits[1]))
         defines += e.coef_defines(f"{N}_TO_NOMINAL", lp.to_nominal[0, 0]) if single else \
             e.macros(f"{N}_TO_NOMINAL", lp.to_nominal)
     if lp.kind == "saturating":
@@ -341,7 +343,7 @@ def render(cfg: IdsConfig, target: str = "host", numeric: str = "float") -> dict
     if len(cfg.flag_names) > 8:
         raise ValueError(f"{len(cfg.flag_names)} alarm flags ({', '.join(cfg.flag_names)}): the generated C's "
                          "ids_output_t.flags holds 8")
-    members = {lp.name for lp in cfg.loops} | {f"{lp.name}_confirm" for lp in cfg.loops if lp.confirm_lead}
+    members = {lp.name for lp in cfg.loops} | {f"{lp.name}_confirm" for lp in cfg.loops if lp.schedule.confirm_lead}
     for lp in cfg.loops:
         clash = {lp.name, f"{lp.name}_confirm"} & (STATE_MEMBERS | (members - {lp.name, f"{lp.name}_confirm"}))
         if clash:

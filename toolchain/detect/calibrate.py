@@ -26,6 +26,7 @@ from .. import __version__
 from ..artifacts import display_path, json_ready
 from ..context import context_loop, either_way
 from ..context import indicator as context_indicator
+from ..detectors import Schedule
 from ..errors import InputError, NumericalError
 from ..ident.lti import StateSpaceModel
 from ..logs import SampledLog, read_log
@@ -112,19 +113,7 @@ class Detector:
     # still, half an LSB each); the power judged is that of what lies beyond it. 0: not used
     rounding_deadband: float = 0.0
     load_filt: SteadyStateFilter | None = None  # scheduled estimation: the filter in load context
-    schedule_c0: float = 0.0  # scheduled estimation: context above this is load
-    schedule_hold: int = 0  # ... and the load gain stays this many samples after it falls below
-    schedule_lead: int = 0  # ... and starts this many samples before it rises above (the decision latency)
-    load_sign: int = 0  # +1 / -1: the way a load moves the output (its nominal residual); 0: not used
-    load_change_window: int = 0  # samples over which a change against a load's way is judged; 0: not used
-    # an alarm whose residual points the load's way is decided this many samples late (> schedule_lead:
-    # time for the context to show a load arriving), one pointing the other way at schedule_lead; 0: not used
-    confirm_lead: int = 0
-    # alarms dropped in load context while the input sits at one of input_limits, and this many
-    # samples after (a saturated command under load is where B(c) is least true); 0: not used
-    saturation_guard: int = 0
-    input_limits: tuple[float, float] | None = None
-    guard_step: float = 0.0  # ... or moves by more than this in one sample (from 0 before the first); 0: not used
+    schedule: Schedule = field(default_factory=Schedule)  # ... and the rules for where it runs (all 0: not scheduled)
     # the statistic is the sum of the last `window` residual powers (chi-square with window x dof
     # degrees of freedom): a bias that builds over a few samples crosses sooner
     window: int = 1
@@ -157,24 +146,24 @@ class Detector:
         way by more than the alarm level while the context rises: a load that grows moves it
         with the load's way, one that shrinks lowers the context; an actuator bias appearing
         under load does neither."""
-        loaded = c > self.schedule_c0
+        loaded = c > self.schedule.c0
         k = np.arange(len(c))
         last = np.maximum.accumulate(np.where(loaded, k, -(10 ** 9)))
         following = np.minimum.accumulate(np.where(loaded, k, 10 ** 9)[::-1])[::-1]
-        lead = self.schedule_lead if lead is None else lead
-        context = (k - last <= self.schedule_hold) | (following - k <= lead)
+        lead = self.schedule.lead if lead is None else lead
+        context = (k - last <= self.schedule.hold) | (following - k <= lead)
         by_context = context.copy()
-        if self.load_sign and r_nominal is not None:
+        if self.schedule.load_sign and r_nominal is not None:
             level = np.sqrt(self.threshold * float(self.filt.Sigma[0, 0]))
-            r = self.load_sign * r_nominal[:, 0]
+            r = self.schedule.load_sign * r_nominal[:, 0]
             opposing = r < -level
             restoring = np.zeros(len(r), bool)
-            w = self.load_change_window
+            w = self.schedule.change_window
             if w:
                 change = np.zeros(len(r))
                 change[w:] = r[w:] - r[:-w]
                 rising = np.zeros(len(r), bool)
-                rising[w:] = c[w:] - c[:-w] > self.schedule_c0  # beyond the nominal band: not noise
+                rising[w:] = c[w:] - c[:-w] > self.schedule.c0  # beyond the nominal band: not noise
                 opposing |= (change < -level) & rising
                 restoring = change > level  # back the load's way: what pushed against it is gone
             edges = np.flatnonzero(np.diff(np.concatenate([[0], context.astype(int), [0]])))
@@ -185,7 +174,7 @@ class Detector:
                 for k in range(start, stop):
                     if opposing[k]:
                         cancelled, since = True, k
-                    elif cancelled and ((restoring[k] and r[k] >= -level) or k - since > self.schedule_hold):
+                    elif cancelled and ((restoring[k] and r[k] >= -level) or k - since > self.schedule.hold):
                         cancelled = False
                     context[k] = not cancelled
         return by_context, context
@@ -245,7 +234,7 @@ class Detector:
         if self.limits is not None:
             return self._saturating_batch(us, ys, 0.0, losts)
         if self.load_filt is not None and cs[0] is not None:
-            return self._scheduled_batch(us, ys, cs, self.schedule_lead, losts)[0]
+            return self._scheduled_batch(us, ys, cs, self.schedule.lead, losts)[0]
         return coasted([self.filt.residuals(self.filter_input(u, c), y, self.model.output_offset)
                         for u, y, c in zip(us, ys, cs)], losts)
 
@@ -253,7 +242,7 @@ class Detector:
                          ) -> tuple[list[np.ndarray], list[tuple[np.ndarray, np.ndarray]]]:
         """A scheduled detector's residuals and load_context_parts, its load context decided
         `lead` samples late."""
-        parts = [self.load_context_parts(c, self.fixed_b_residuals(u, y) if self.load_sign else None, lead)
+        parts = [self.load_context_parts(c, self.fixed_b_residuals(u, y) if self.schedule.load_sign else None, lead)
                  for u, y, c in zip(us, ys, cs)]
         loaded = [m for _, m in parts]
         inputs = np.stack([as_columns(self.filter_input(u, c, m)) for u, c, m in zip(us, cs, loaded)])
@@ -324,18 +313,19 @@ class Detector:
         an alarm pointing the load's way is reported confirm_lead - schedule_lead samples later
         (at the index of the sample judged then), from the filter copy that decided its load
         context that late."""
-        if self.load_filt is None or cs[0] is None or not (self.confirm_lead or self.saturation_guard):
+        if self.load_filt is None or cs[0] is None or not (self.schedule.confirm_lead or self.schedule.saturation_guard):
             out = []
             for r, c in zip(self.judged_residuals_batch(us, ys, cs, losts), cs):
                 z = self.statistic(r)
                 out.append(z > self.thresholds(c, len(z)))
             return out
-        fast = self._judged_batch(us, ys, cs, self.schedule_lead, losts)
-        if not self.confirm_lead:
+        fast = self._judged_batch(us, ys, cs, self.schedule.lead, losts)
+        if not self.schedule.confirm_lead:
             return [z > self.thresholds(c, len(z)) for (z, _), c in zip(fast, cs)]
-        late = self.confirm_lead - self.schedule_lead
+        late = self.schedule.confirm_lead - self.schedule.lead
         out = []
-        for (z, deferred), (z_c, deferred_c), c in zip(fast, self._judged_batch(us, ys, cs, self.confirm_lead, losts), cs):
+        confirmed = self._judged_batch(us, ys, cs, self.schedule.confirm_lead, losts)
+        for (z, deferred), (z_c, deferred_c), c in zip(fast, confirmed, cs):
             g = self.thresholds(c, len(z))  # each copy's decision against its own sample's threshold
             alarm = (z > g) & ~deferred
             alarm[late:] |= ((z_c > g) & deferred_c)[:len(z) - late]
@@ -346,12 +336,12 @@ class Detector:
     def decision_lead(self) -> int:
         """Samples after sample k at which the IDS decides it: a scheduled detector's lead (its
         load context needs the context that far ahead), else 0."""
-        return self.schedule_lead if self.load_filt is not None else 0
+        return self.schedule.lead if self.load_filt is not None else 0
 
     def confirming(self) -> "Detector":
         """The copy of this detector that decides, confirm_lead samples late, the alarms that
         point the load's way: its residual_power is that copy's."""
-        return replace(self, schedule_lead=self.confirm_lead, confirm_lead=0)
+        return replace(self, schedule=self.schedule.confirming())
 
     def _judged_batch(self, us, ys, cs, lead: int, losts=None) -> list[tuple[np.ndarray, np.ndarray]]:
         """Per run: the residual powers of the filter copy deciding its load context `lead`
@@ -363,15 +353,15 @@ class Detector:
         rs, parts = self._scheduled_batch(us, ys, cs, lead, losts)
         for u, r, c, (by_context, loaded) in zip(us, rs, cs, parts):
             z = self.statistic(r)
-            if self.saturation_guard:
-                lo, hi = self.input_limits
+            if self.schedule.saturation_guard:
+                lo, hi = self.schedule.input_limits
                 u0 = as_columns(u)[:, 0]
                 k = np.arange(len(u0))
-                kick = np.abs(np.diff(u0, prepend=0.0)) > self.guard_step if self.guard_step else False
+                kick = np.abs(np.diff(u0, prepend=0.0)) > self.schedule.guard_step if self.schedule.guard_step else False
                 saturated = ((u0 <= lo) | (u0 >= hi) | kick) & loaded
                 last = np.maximum.accumulate(np.where(saturated, k, -(10 ** 9)))
-                z = np.where(k - last > self.saturation_guard, z, 0.0)
-            out.append((z, (self.load_sign * r[:, 0] >= 0) & ~(by_context & ~loaded)))
+                z = np.where(k - last > self.schedule.saturation_guard, z, 0.0)
+            out.append((z, (self.schedule.load_sign * r[:, 0] >= 0) & ~(by_context & ~loaded)))
         return out
 
 
@@ -518,10 +508,7 @@ def _estimation_json(d: "Detector") -> dict:
     if d.load_filt is not None:
         f = d.load_filt
         out["schedule"] = {
-            "context": d.context, "c0": d.schedule_c0, "lead": d.schedule_lead, "hold": d.schedule_hold,
-            "load_sign": d.load_sign, "change_window": d.load_change_window,
-            "confirm_lead": d.confirm_lead, "saturation_guard": d.saturation_guard, "guard_step": d.guard_step,
-            "input_limits": list(d.input_limits) if d.input_limits else None,
+            "context": d.context, **d.schedule.to_json(),
             "Q": f.Q, "K": f.K, "L": f.L, "P": f.P, "Sigma": f.Sigma,
             "form": "where c > c0 (load), from `lead` samples before (the residual at k is final at k + lead) "
                     "to `hold` samples after, the filter runs with gain K of this Q "
@@ -979,7 +966,7 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
         base = fixed_threshold(z_nom, filt.dof, pfa, rng)  # P holds on nominal data
         det.threshold, threshold_report = base.threshold, base.report
         if scheduled:  # the threshold again, on the nominal logs as the scheduled detector runs them
-            det.input_limits = input_limits
+            det.schedule = replace(det.schedule, input_limits=input_limits)
             try:
                 noise_report["schedule"] = _schedule(det, data_nom, data_load, pfa)
             except NumericalError as exc:  # an option the logs cannot tune: the others are scored
@@ -1119,16 +1106,16 @@ def _load_rules(det: Detector, data_load: LoopData) -> float:
         r = det.fixed_b_residuals(u, y)[:, 0]
         context = det.load_context(c)
         edges = np.flatnonzero(np.diff(np.concatenate([[0], context.astype(int), [0]])))
-        episodes += [r[a:b] for a, b in zip(edges[::2], edges[1::2]) if b - a >= det.schedule_hold]
+        episodes += [r[a:b] for a, b in zip(edges[::2], edges[1::2]) if b - a >= det.schedule.hold]
     mean_load_residual = float(np.mean(np.concatenate(episodes))) if episodes else 0.0
     sign = int(np.sign(mean_load_residual)) if det.filt.dof == 1 else 0
-    det.load_sign = sign if sign and all(np.min(sign * r) >= -level for r in episodes) else 0
-    det.load_change_window = 0
-    if det.load_sign:  # the change rule too, only if it never ends a load episode of the load logs
-        det.load_change_window = SCHEDULE_CHANGE_WINDOW
+    det.schedule = replace(det.schedule, load_sign=sign if sign and all(np.min(sign * r) >= -level for r in episodes) else 0)
+    det.schedule = replace(det.schedule, change_window=0)
+    if det.schedule.load_sign:  # the change rule too, only if it never ends a load episode of the load logs
+        det.schedule = replace(det.schedule, change_window=SCHEDULE_CHANGE_WINDOW)
         for u, y, c in zip(data_load.u, data_load.y, data_load.c):
             if (det.load_context(c) & ~det.load_context(c, det.fixed_b_residuals(u, y)))[TRANSIENT:].any():
-                det.load_change_window = 0
+                det.schedule = replace(det.schedule, change_window=0)
     return mean_load_residual
 
 
@@ -1152,16 +1139,17 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float
         raise NumericalError(None, f"loop {det.name!r}: fewer than {SCHEDULE_MIN_SPAN} load samples beyond the nominal "
                                    f"context {c0:.4g} in a load log: the load gain cannot be tuned")
     A, B, C, D = det.matrices()
-    det.schedule_c0 = c0
+    det.schedule = replace(det.schedule, c0=c0)
     # hold the load gain until an error of the load-context state would have decayed to 1 %
     # under the model's own dynamics (its slowest pole)
     slowest = float(np.max(np.abs(np.linalg.eigvals(det.model.A))))
     if not 0 < slowest < 1:  # an integrating plant: the filter's error dynamics set the decay
         f = det.filt
         slowest = float(np.max(np.abs(np.linalg.eigvals(f.A - f.L @ f.C))))
-    det.schedule_hold = int(np.ceil(np.log(0.01) / np.log(slowest))) if 0 < slowest < 1 else SCHEDULE_MIN_SPAN
-    det.saturation_guard = SATURATION_GUARD if det.input_limits else 0
-    det.guard_step = GUARD_STEP_SHARE * (det.input_limits[1] - det.input_limits[0]) if det.input_limits else 0.0
+    hold = int(np.ceil(np.log(0.01) / np.log(slowest))) if 0 < slowest < 1 else SCHEDULE_MIN_SPAN
+    limits = det.schedule.input_limits
+    det.schedule = replace(det.schedule, hold=hold, saturation_guard=SATURATION_GUARD if limits else 0,
+                           guard_step=GUARD_STEP_SHARE * (limits[1] - limits[0]) if limits else 0.0)
     n_load = sum(len(u) - TRANSIENT for u in data_load.u)
     limit = float(stats.chi2.isf(0.01 / n_load, det.filt.dof))
     shape = np.eye(A.shape[0]) / A.shape[0]
@@ -1180,9 +1168,10 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float
     # the lead: SCHEDULE_LEAD, or as many more samples (short of CONFIRM_LEAD) as the load logs'
     # onsets need: a context sensor on another ECU's clock may tell a load a sample later
     for lead in range(SCHEDULE_LEAD, CONFIRM_LEAD):
-        det.schedule_lead = lead
+        det.schedule = replace(det.schedule, lead=lead)
         mean_load_residual = _load_rules(det, data_load)
-        det.confirm_lead = CONFIRM_LEAD if det.load_sign and CONFIRM_LEAD > det.schedule_lead else 0
+        confirming = det.schedule.load_sign and CONFIRM_LEAD > det.schedule.lead
+        det.schedule = replace(det.schedule, confirm_lead=CONFIRM_LEAD if confirming else 0)
         if not too_loud(np.exp(hi)):
             break
     else:
@@ -1193,11 +1182,11 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float
         mid = 0.5 * (lo + hi)
         lo, hi = (lo, mid) if not too_loud(np.exp(mid)) else (mid, hi)
     too_loud(np.exp(hi))
-    return {"c0": c0, "load_sign": det.load_sign, "load_change_window": det.load_change_window,
+    return {"c0": c0, "load_sign": det.schedule.load_sign, "load_change_window": det.schedule.change_window,
             "mean_nominal_residual_under_load": mean_load_residual,
-            "lead_samples": det.schedule_lead, "hold_samples": det.schedule_hold,
-            "confirm_lead_samples": det.confirm_lead, "saturation_guard_samples": det.saturation_guard,
-            "guard_step": det.guard_step,
+            "lead_samples": det.schedule.lead, "hold_samples": det.schedule.hold,
+            "confirm_lead_samples": det.schedule.confirm_lead, "saturation_guard_samples": det.schedule.saturation_guard,
+            "guard_step": det.schedule.guard_step,
             "Q_load": det.load_filt.Q,
             "K_load": det.load_filt.K, "load_max_power": float(np.max(_powers(det, data_load)[0])),
             "criterion": f"the smallest q without {criterion} on the load logs",
@@ -1326,16 +1315,7 @@ def load_detectors(path: str | Path, system: SystemDescription, model_data: dict
             sch = {k: np.atleast_2d(np.asarray(est["schedule"][k], float)) for k in ("Q", "K", "P", "Sigma")}
             det.load_filt = SteadyStateFilter(filt.A, filt.B, filt.C, filt.D, sch["Q"], filt.R, sch["P"], sch["K"],
                                               sch["Sigma"])
-            det.schedule_c0 = float(est["schedule"]["c0"])
-            det.schedule_hold = int(est["schedule"]["hold"])
-            det.schedule_lead = int(est["schedule"]["lead"])
-            det.load_sign = int(est["schedule"]["load_sign"])
-            det.load_change_window = int(est["schedule"]["change_window"])
-            det.confirm_lead = int(est["schedule"].get("confirm_lead", 0))
-            det.saturation_guard = int(est["schedule"].get("saturation_guard", 0))
-            det.guard_step = float(est["schedule"].get("guard_step", 0.0))
-            limits = est["schedule"].get("input_limits")
-            det.input_limits = tuple(limits) if limits else None
+            det.schedule = Schedule.from_json(est["schedule"])
         detectors[name] = det
     return detectors
 
