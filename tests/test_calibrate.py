@@ -147,7 +147,7 @@ def test_the_controller_judges_what_lies_beyond_its_commands_rounding(reference_
     np.testing.assert_array_equal(rounding_deadbanded(np.array([-2.5, -1.0, -0.3, 0.0, 0.7, 1.0, 3.0]), 1.0),
                                   [-1.5, 0.0, 0.0, 0.0, 0.0, 0.0, 2.0])
     det = reference_calibration.detectors["controller"]
-    assert det.rounding_deadband == 1.0 and reference_calibration.reports["controller"]["rounding_deadband"][
+    assert det.replica.rounding_deadband == 1.0 and reference_calibration.reports["controller"]["rounding_deadband"][
         "largest_power_with"]["nominal"] < 1.0
     ev = Evaluator(str(system.path), str(REFERENCE / "generated" / "calibration.json"),
                    str(REFERENCE / "generated" / "model.json"))
@@ -155,7 +155,7 @@ def test_the_controller_judges_what_lies_beyond_its_commands_rounding(reference_
     log = sampled(simulate(system, ev.scenario_of(spec), 30.0, spec.seed))
     model_data = json.loads((REFERENCE / "generated" / "model.json").read_text())
     d = loop_data(system, det, log, model_data)
-    plain = dataclasses.replace(det, rounding_deadband=0.0)
+    plain = dataclasses.replace(det, replica=dataclasses.replace(det.replica, rounding_deadband=0.0))
     z_plain, z = plain.residual_power(d.u[0], d.y[0], None), det.residual_power(d.u[0], d.y[0], None)
     step = 580  # t = 29.0 s: setpoint 100 -> 147 rpm after 0.8 s at PWM 95
     assert z_plain[step] > det.threshold and z_plain[step] == z_plain[100:].max()
@@ -333,7 +333,8 @@ def test_each_detector_meets_p_1e3_on_fresh_nominal_data(tmp_path, system):
     for name, k in totals.items():
         lo = stats.beta.ppf(0.005, k, n - k + 1) if k else 0.0  # 99 % Clopper-Pearson interval
         hi = stats.beta.ppf(0.995, k + 1, n - k)
-        if calibration.detectors[name].rounding_deadband:  # what rounding explains is not judged: P is a bound
+        replica = calibration.detectors[name].replica
+        if replica is not None and replica.rounding_deadband:  # what rounding explains is not judged: P is a bound
             assert lo <= 1e-3, (name, k, n)
         else:
             assert lo <= 1e-3 <= hi, (name, k, n)

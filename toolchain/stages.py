@@ -91,8 +91,8 @@ def calibrate_stage(system: SystemDescription, model: str | Path, nominal: list,
             kind += f" on a matched window of {det.window} (weights {', '.join(f'{w:.3f}' for w in det.window_weights)})"
         elif det.window > 1:
             kind += f" on the sum of {det.window} powers"
-        if det.rounding_deadband:
-            kind += f" on the residual beyond the command's rounding ({det.rounding_deadband:g})"
+        if det.replica is not None and det.replica.rounding_deadband:
+            kind += f" on the residual beyond the command's rounding ({det.replica.rounding_deadband:g})"
         consistency = rep["consistency"]
         lines += [f"{name}: Q = {noise['Q'].tolist()}, R = {noise['R'].tolist()} (ML: R = {noise['mle']['R'].tolist()}); "
                   f"paper hand-set {noise['paper_hand_set']}",

@@ -208,8 +208,8 @@ static ids_power_t ids_controller_power(ids_value_t r)
 /* the residual less the command's rounding toward 0 (calibrate.rounding_deadbanded) */
 static ids_value_t ids_controller_beyond_rounding(ids_value_t r)
 {
-    if (r > IDS_CONTROLLER_DEADBAND) return (ids_value_t)(r - IDS_CONTROLLER_DEADBAND);
-    if (r < -IDS_CONTROLLER_DEADBAND) return (ids_value_t)(r + IDS_CONTROLLER_DEADBAND);
+    if (r > IDS_CONTROLLER_ROUNDING_DEADBAND) return (ids_value_t)(r - IDS_CONTROLLER_ROUNDING_DEADBAND);
+    if (r < -IDS_CONTROLLER_ROUNDING_DEADBAND) return (ids_value_t)(r + IDS_CONTROLLER_ROUNDING_DEADBAND);
     return 0;
 }
 
@@ -232,8 +232,8 @@ static ids_power_t ids_controller_step(ids_loop_controller_t *ls, const ids_valu
     for (j = 0; j < 1; j++) ls->v_prev[j] = e[j];
     y = ids_sub(sv[2], IDS_CONTROLLER_OFFSET);
     pred = ids_controller_command(ls->x, e);
-    if (y <= IDS_CONTROLLER_LO || y >= IDS_CONTROLLER_HI) {
-        r = ids_sub(y, pred < IDS_CONTROLLER_LO ? IDS_CONTROLLER_LO : (pred > IDS_CONTROLLER_HI ? IDS_CONTROLLER_HI : (ids_value_t)pred));
+    if (y <= IDS_CONTROLLER_COMMAND_LO || y >= IDS_CONTROLLER_COMMAND_HI) {
+        r = ids_sub(y, pred < IDS_CONTROLLER_COMMAND_LO ? IDS_CONTROLLER_COMMAND_LO : (pred > IDS_CONTROLLER_COMMAND_HI ? IDS_CONTROLLER_COMMAND_HI : (ids_value_t)pred));
         ls->saturated = 1;
         return ids_controller_power(ids_controller_beyond_rounding(r));
     }
@@ -273,8 +273,8 @@ static ids_value_t ids_controller_predict(const ids_loop_controller_t *ls, const
     ids_controller_u(sv, e);
     ids_controller_time_update(x, ls->v_prev);
     pred = ids_controller_command(x, e);
-    if (pred < IDS_CONTROLLER_LO) pred = IDS_CONTROLLER_LO;
-    else if (pred > IDS_CONTROLLER_HI) pred = IDS_CONTROLLER_HI;
+    if (pred < IDS_CONTROLLER_COMMAND_LO) pred = IDS_CONTROLLER_COMMAND_LO;
+    else if (pred > IDS_CONTROLLER_COMMAND_HI) pred = IDS_CONTROLLER_COMMAND_HI;
     return ids_sub((ids_value_t)pred, ids_neg(IDS_CONTROLLER_OFFSET));
 }
 

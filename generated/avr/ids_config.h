@@ -114,9 +114,9 @@
 #define IDS_CONTROLLER_INPUTS 0x3UL /* its inputs: all there, and it predicts a lost command */
 #define IDS_CONTROLLER_SLOPE 0.0f
 #define IDS_CONTROLLER_SIGMA_INV 18.22972f
-#define IDS_CONTROLLER_LO 0.0f
-#define IDS_CONTROLLER_HI 255.0f
-#define IDS_CONTROLLER_DEADBAND 1.0f /* the command's rounding: the residual judged is what lies beyond it */
+#define IDS_CONTROLLER_COMMAND_LO 0.0f
+#define IDS_CONTROLLER_COMMAND_HI 255.0f
+#define IDS_CONTROLLER_ROUNDING_DEADBAND 1.0f /* the command's rounding: the residual judged is what lies beyond it */
 /* after a saturation: the time-varying filter's gain and 1 / Sigma_j per sample, from
    P = 1e6 R I until Sigma is within 1 % of steady (data-independent: calibrate.resync_schedule) */
 #define IDS_CONTROLLER_RESYNC 11

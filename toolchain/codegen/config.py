@@ -33,7 +33,7 @@ from ..detect.calibrate import (
     resync_schedule,
     warmup_samples,
 )
-from ..detectors import Schedule
+from ..detectors import Replica, Schedule
 from ..frameclock import interpolated, sampled_before
 from ..ident.lti import StateSpaceModel
 from ..localize.table import PATTERN_WINDOW
@@ -112,12 +112,10 @@ class Loop:
     window: int = 1  # the statistic: the sum of the last `window` powers, oldest first
     # ... or, with these weights (one output), the power of w . [r(k - window + 1) .. r(k)], oldest first
     window_weights: list[float] = field(default_factory=list)
-    # saturating: the command's limits; after an episode, sample j of the resynchronization uses
+    replica: Replica | None = None  # saturating: its command limits and rounding deadband (float32 or counts)
+    # saturating: after an episode, sample j of the resynchronization uses
     # gain sched_K[j] and the power weight sched_sinv[j] = 1 / Sigma_j (fixed point: sched_W[j],
     # the whitening 1 / sqrt(Sigma_j)); past the table the steady filter again
-    lo: float = 0.0
-    hi: float = 0.0
-    deadband: float = 0.0  # the residual judged is the raw one less this toward 0 (calibrate: rounding_deadband)
     sched_K: np.ndarray | None = None
     sched_sinv: np.ndarray | None = None
     sched_W: np.ndarray | None = None
@@ -276,12 +274,11 @@ def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
     loop.g = float(F32(det.threshold))
     loop.window = det.window
     loop.window_weights = [float(F32(w)) for w in det.window_weights]
-    if det.limits is not None:
+    if det.replica is not None:
         if f.dof != 1:
             raise ValueError(f"loop {det.name!r}: the saturation-aware controller replica handles one command")
         loop.kind = "saturating"
-        loop.lo, loop.hi = (float(F32(v)) for v in det.limits)
-        loop.deadband = float(F32(det.rounding_deadband))
+        loop.replica = det.replica.mapped(lambda v: float(F32(v)))
         K, sigmas = resync_schedule(f.A, f.C[0], f.Q, float(f.R[0, 0]), float(f.Sigma[0, 0]), det.name)
         loop.sched_K, loop.sched_sinv = f32(K), f32(1.0 / sigmas)
     elif det.load_filt is not None:

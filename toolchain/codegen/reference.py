@@ -202,7 +202,7 @@ class ReferenceIds:
         the output row of _saturating, limited to the command's range."""
         a = self.a
         _, pred = self._replica_output(lp, st, self._u(lp, s))
-        lo, hi = a.value(lp.lo), a.value(lp.hi)
+        lo, hi = (a.value(v) for v in lp.replica.command_limits)
         pred = lo if pred < lo else hi if pred > hi else pred
         return a.sub(pred, a.neg(a.value(lp.offset[0])))
 
@@ -452,11 +452,11 @@ class ReferenceIds:
         st.x, pred = self._replica_output(lp, st, e)
         st.v_prev = e
         y = a.sub(y, a.value(lp.offset[0]))
-        lo, hi = a.value(lp.lo), a.value(lp.hi)
+        lo, hi = (a.value(v) for v in lp.replica.command_limits)
         if y <= lo or y >= hi:
             r = a.sub(y, lo if pred < lo else hi if pred > hi else pred)
             st.saturated = True
-            return self._power(lp, [a.shrink(r, a.value(lp.deadband))])
+            return self._power(lp, [a.shrink(r, a.value(lp.replica.rounding_deadband))])
         if st.saturated:
             st.resync, st.saturated = 0, False
         r = a.sub(y, pred)
@@ -470,7 +470,8 @@ class ReferenceIds:
             st.x = self._update(st.x, lp.K if j is None else lp.sched_K[j][:, None], [r_state], w)
             if j is not None:
                 st.resync = j + 1 if j + 1 < len(lp.sched_K) else None
-        return self._power(lp, [a.shrink(r_state, a.value(lp.deadband)) if lp.deadband else r_state], j)
+        deadband = lp.replica.rounding_deadband
+        return self._power(lp, [a.shrink(r_state, a.value(deadband)) if deadband else r_state], j)
 
     # -- 5. localization -----------------------------------------------------------------
     def _localize(self, alarms: int, c) -> int:

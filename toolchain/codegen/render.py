@@ -277,7 +277,9 @@ def _loop_context(lp, e: Emitter, reads: int, measured: int, predicts: bool) -> 
             e.macros(f"{N}_TO_NOMINAL", lp.to_nominal)
     if lp.kind == "saturating":
         weights = lp.sched_W if e.fixed else lp.sched_sinv
-        d.update(lo_c=e.val(lp.lo), hi_c=e.val(lp.hi), deadband_c=e.val(lp.deadband), sched_len=len(lp.sched_K),
+        lo, hi = lp.replica.command_limits
+        d.update(command_lo_c=e.val(lo), command_hi_c=e.val(hi), rounding_deadband_c=e.val(lp.replica.rounding_deadband),
+                 sched_len=len(lp.sched_K),
                  sched_k=["{" + ", ".join(e.coef_entry(v) for v in row) + "}" for row in lp.sched_K],
                  sched_w=[e.coef_entry(v) for v in weights])
     d["defines"] = [x for x in defines if not x.startswith(f"#define {N}_A_THR") or lp.threshold_adaptive]

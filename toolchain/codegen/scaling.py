@@ -173,8 +173,7 @@ def _loop(lp: Loop, e_sig: list[int], e_c: int, e_x: list[int], v_mag: float, wi
                                            input_limits=(limits[0] / unit_in, limits[1] / unit_in) if limits else None)
         out.level = lp.level / unit_y[0]
     if lp.kind == "saturating":
-        out.lo, out.hi = lp.lo / unit_y[0], lp.hi / unit_y[0]
-        out.deadband = lp.deadband / unit_y[0]
+        out.replica = lp.replica.mapped(lambda v: v / unit_y[0])
         out.sched_K = _rescale(lp.sched_K.T, e_x, e_y[:1]).T
         out.sched_W = np.sqrt(np.asarray(lp.sched_sinv, float)) * unit_y[0] * 2.0 ** WHITE_BITS
     return out

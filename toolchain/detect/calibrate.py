@@ -26,7 +26,7 @@ from .. import __version__
 from ..artifacts import display_path, json_ready
 from ..context import context_loop, either_way
 from ..context import indicator as context_indicator
-from ..detectors import Schedule
+from ..detectors import Replica, Schedule
 from ..errors import InputError, NumericalError
 from ..ident.lti import StateSpaceModel
 from ..logs import SampledLog, read_log
@@ -107,11 +107,10 @@ class Detector:
     threshold_a: float = 0.0
     threshold_c0: float = 0.0  # adaptive: g = a * max(c, c0) + b (never below the nominal threshold)
     context: str | None = None
-    limits: tuple[float, float] | None = None  # command limits (controller loops)
-    # controller loops: the residual magnitude the command's rounding explains (one LSB: the
-    # sample's own rounding and the one the replica's state absorbed while the command stood
-    # still, half an LSB each); the power judged is that of what lies beyond it. 0: not used
-    rounding_deadband: float = 0.0
+    # controller loops: the replica that knows its command saturates, with the residual magnitude
+    # the command's rounding explains (one LSB: the sample's own rounding and the one the replica's
+    # state absorbed while the command stood still, half an LSB each); None: a plant loop
+    replica: Replica | None = None
     load_filt: SteadyStateFilter | None = None  # scheduled estimation: the filter in load context
     schedule: Schedule = field(default_factory=Schedule)  # ... and the rules for where it runs (all 0: not scheduled)
     # the statistic is the sum of the last `window` residual powers (chi-square with window x dof
@@ -231,7 +230,7 @@ class Detector:
         per-sample recursions run once for all of them (a Monte Carlo campaign's cost). `losts`:
         per run, where a signal the loop reads was missing; the residual is 0 there, as the ECU's
         coasting loop gives (a controller replica resynchronizes after it, as after a saturation)."""
-        if self.limits is not None:
+        if self.replica is not None:
             return self._saturating_batch(us, ys, 0.0, losts)
         if self.load_filt is not None and cs[0] is not None:
             return self._scheduled_batch(us, ys, cs, self.schedule.lead, losts)[0]
@@ -258,15 +257,16 @@ class Detector:
         """The residuals the statistic judges: residuals_batch, a controller's beyond its rounding
         deadband (the raw residual less the deadband toward 0, then scaled as saturating_residuals
         scales it)."""
-        if self.limits is not None and self.rounding_deadband:
-            return self._saturating_batch(us, ys, self.rounding_deadband, losts)
+        if self.replica is not None and self.replica.rounding_deadband:
+            return self._saturating_batch(us, ys, self.replica.rounding_deadband, losts)
         return self.residuals_batch(us, ys, cs, losts)
 
     def _saturating_batch(self, us, ys, deadband: float, losts=None) -> list[np.ndarray]:
         errors = np.stack([as_columns(u) for u in us])
         lost = None if not losts or all(x is None for x in losts) else np.stack(
             [np.zeros(len(u), bool) if x is None else x for u, x in zip(us, losts)])
-        return list(saturating_residuals_batch(self.filt, errors, np.stack([np.ravel(y) for y in ys]), self.limits,
+        return list(saturating_residuals_batch(self.filt, errors, np.stack([np.ravel(y) for y in ys]),
+                                               self.replica.command_limits,
                                                deadband, lost))
 
     def statistic(self, r: np.ndarray) -> np.ndarray:
@@ -559,11 +559,7 @@ class Calibration:
                               {"kind": "adaptive", "a": d.threshold_a, "b": d.threshold, "c0": d.threshold_c0,
                                "form": "g = a * max(c, c0) + b", "context": d.context}),
                 "estimation": _estimation_json(d),
-                "command_limits": list(d.limits) if d.limits else None,
-                **({"rounding_deadband": d.rounding_deadband,
-                    "rounding_deadband_form": "the residual (before the resynchronization's scaling) less this toward 0, "
-                                              "0 within it, is what the power judges; the filter learns from the raw one"}
-                   if d.rounding_deadband else {}),
+                **Replica.json_fields(d.replica),
                 "window": d.window,
                 **({"window_weights": list(d.window_weights),
                     "window_form": "statistic (w . [r(k-window+1) .. r(k)])^2 * Sigma_inv, chi-square with 1 "
@@ -702,7 +698,7 @@ def _consistency(det: Detector, data: LoopData) -> dict:
         r = det.residuals(u, y, c, lost)[TRANSIENT:]
         rs.append(r if lost is None else r[~lost[TRANSIENT:]])  # a coasting loop's samples are no innovations
     r = np.vstack(rs)
-    if det.limits is not None:  # saturated commands carry no innovation (their residual is exactly 0)
+    if det.replica is not None:  # saturated commands carry no innovation (their residual is exactly 0)
         r = r[r[:, 0] != 0.0]
     z = det.filt.power(r)
     n, dof = len(z), det.filt.dof
@@ -825,7 +821,7 @@ def _rounding_deadband(det: Detector, system: SystemDescription, data_nom: LoopD
                 for label, d in logs.items() if d is not None}
 
     before = largest()
-    det.rounding_deadband = lsb
+    det.replica = replace(det.replica, rounding_deadband=lsb)
     after = largest()
     return {"deadband": lsb, "largest_power_without": before, "largest_power_with": after,
             "why": "the command is rounded to its LSB: the replica's residual carries the sample's rounding and the "
@@ -881,7 +877,8 @@ def _noise(name: str, kind: str, model: StateSpaceModel, data: LoopData, system:
         # saturation episodes as noise, so its value is reported, not used; Q is instead the
         # innovation-ML value for the saturation-aware residual generator the IDS runs (it
         # absorbs the small errors of the identified gains, which an integrator accumulates).
-        q_ml, r_ml = _controller_noise(A, B, C, D, fixed_R, u, y, probe.limits, data.lost)
+        limits = probe.replica.command_limits if probe.replica else None
+        q_ml, r_ml = _controller_noise(A, B, C, D, fixed_R, u, y, limits, data.lost)
         est.notes.append(f"ALS gives Q = {float(Q[0, 0]):.3g}, inflated by saturation episodes; the "
                          f"saturation-aware innovation ML gives Q = {q_ml:.3g}, R = {r_ml:.4g} (rounding prior "
                          f"{fixed_R[0, 0]:.4g}), used")
@@ -957,7 +954,8 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
         scheduled = estimation.endswith("scheduled")
         aware = estimation not in ("fixed", "scheduled", "adaptive-scheduled")
         tuning = _merge(data_nom, data_load) if aware else data_nom
-        probe = Detector(name, model, None, estimation, amap, "fixed", 0.0, context=context, limits=limits)
+        probe = Detector(name, model, None, estimation, amap, "fixed", 0.0, context=context,
+                         replica=Replica(limits) if limits else None)
         Q, R, noise_report = _noise(name, kind, model, tuning, system, probe)
         det, consistency = _accepted_tuning(name, model, probe, Q, R, noise_report, data_nom, estimation, amap,
                                             context, limits)
@@ -999,7 +997,7 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
     if kind == "plant" and det.estimation in ("adaptive", "additive", "disturbance"):
         base = evaluated[0][0].filt  # options[0] is fixed B + fixed threshold, tuned on nominal logs
         det.nominal_tuning = (base.Q, base.R)
-    deadband = _rounding_deadband(det, system, data_nom, data_load) if det.limits is not None else None
+    deadband = _rounding_deadband(det, system, data_nom, data_load) if det.replica is not None else None
     window = None
     if (kind == "plant" and det.signal_model == "fixed" and det.threshold_kind == "fixed" and det.load_filt is None
             and attack_data and window_trial is not None):
@@ -1235,7 +1233,8 @@ def _accepted_tuning(name, model, probe, Q, R, noise_report, nominal, estimation
             filt = steady_state(*probe.matrices(), q, r)
         except Exception:  # an ML value can be degenerate for the augmented models
             continue
-        det = Detector(name, model, filt, estimation, amap, "fixed", 0.0, context=context, limits=limits)
+        det = Detector(name, model, filt, estimation, amap, "fixed", 0.0, context=context,
+                       replica=Replica(limits) if limits else None)
         verdict = _consistency(det, nominal)
         tried.append((label, det, verdict))
         if verdict["accepted"]:
@@ -1299,13 +1298,10 @@ def load_detectors(path: str | Path, system: SystemDescription, model_data: dict
         det = Detector(name, StateSpaceModel.from_json(model_data["models"][name]), filt, est["kind"], amap,
                        thr["kind"], float(thr["g"] if thr["kind"] == "fixed" else thr["b"]),
                        context=system.roles.context[0] if system.roles.context else None,
-                       limits=tuple(spec["command_limits"]) if spec.get("command_limits") else None)
+                       replica=_replica_json(path, name, spec))
         if thr["kind"] == "adaptive":
             det.threshold_a, det.threshold_c0 = float(thr["a"]), float(thr["c0"])
         det.window = int(spec.get("window", 1))
-        det.rounding_deadband = float(spec.get("rounding_deadband", 0.0))
-        if det.rounding_deadband < 0 or (det.rounding_deadband and det.limits is None):
-            raise InputError(path, f"detector {name!r}: rounding_deadband needs command_limits and a value >= 0")
         det.window_weights = tuple(float(w) for w in spec.get("window_weights", ()))
         if det.window_weights and (len(det.window_weights) != det.window or filt.dof != 1):
             raise InputError(path, f"detector {name!r}: window_weights needs one output and `window` weights")
@@ -1318,6 +1314,16 @@ def load_detectors(path: str | Path, system: SystemDescription, model_data: dict
             det.schedule = Schedule.from_json(est["schedule"])
         detectors[name] = det
     return detectors
+
+
+def _replica_json(path, name: str, spec: dict) -> Replica | None:
+    deadband = float(spec.get("rounding_deadband", 0.0))
+    if deadband < 0 or (deadband and not spec.get("command_limits")):
+        raise InputError(path, f"detector {name!r}: rounding_deadband needs command_limits and a value >= 0")
+    if not spec.get("command_limits"):
+        return None
+    lo, hi = spec["command_limits"]
+    return Replica((float(lo), float(hi)), deadband)
 
 
 def loop_data(system: SystemDescription, detector: Detector, log: SampledLog, model_data: dict) -> LoopData:

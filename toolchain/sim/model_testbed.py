@@ -276,8 +276,8 @@ class ModelTestbed:
                     read = np.stack([values[s] if s in values else at_controller[s] for s in m.inputs], axis=1)
                     e = read[:, :1] - read[:, 1:2] if m.input_transform == "error" else read
                     command = xc @ m.C.T + e @ m.D.T + m.output_offset
-                    if self.controller.limits is not None:
-                        command = np.clip(command, *self.controller.limits)
+                    if self.controller.replica is not None:
+                        command = np.clip(command, *self.controller.replica.command_limits)
                     xc = np.where(present[:, None], xc @ m.A.T + e @ m.B.T, xc)
                     for i, s in enumerate(m.outputs):
                         value = self._quantized(s, attacks.apply(s, "controller_output", command[:, i], active))
