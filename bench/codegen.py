@@ -85,7 +85,7 @@ def _loop_ops(lp, count) -> None:
         count(lp.p, lp.p - 1)  # the squares and their sum
     if lp.input_form == "scaled":
         count(1 + lp.m, 1)
-    if lp.threshold_adaptive:
+    if lp.threshold.adaptive:
         count(1, 1)
 
 

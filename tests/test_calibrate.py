@@ -86,7 +86,7 @@ def test_load_context_runs_from_lead_to_hold_and_ends_where_no_load_can_explain_
     c[40:55] = 1.0
     ctx = det.load_context(c)
     assert ctx[8:25].all() and not ctx[7] and not ctx[25] and ctx[38:60].all()
-    level = np.sqrt(det.threshold * det.filt.Sigma[0, 0])
+    level = np.sqrt(det.threshold.g * det.filt.Sigma[0, 0])
     r = np.zeros((60, 1))
     r[44:, 0] = 10 * level  # upward from 44 on: against a load's direction, and it stays
     r[12, 0] = -10 * level  # downward: what a load does
@@ -158,7 +158,7 @@ def test_the_controller_judges_what_lies_beyond_its_commands_rounding(reference_
     plain = dataclasses.replace(det, replica=dataclasses.replace(det.replica, rounding_deadband=0.0))
     z_plain, z = plain.residual_power(d.u[0], d.y[0], None), det.residual_power(d.u[0], d.y[0], None)
     step = 580  # t = 29.0 s: setpoint 100 -> 147 rpm after 0.8 s at PWM 95
-    assert z_plain[step] > det.threshold and z_plain[step] == z_plain[100:].max()
+    assert z_plain[step] > det.threshold.g and z_plain[step] == z_plain[100:].max()
     assert z[100:].max() < 1.0
     attacked = sampled(simulate(system, ev.scenario_of(dataclasses.replace(spec, scenario="S8")), 30.0, spec.seed))
     da = loop_data(system, det, attacked, model_data)
@@ -501,10 +501,10 @@ def test_the_armature_residual_is_not_moved_by_load(reference_calibration, syste
     from toolchain.sim import sampled, scenario, simulate
 
     det = reference_calibration.detectors["armature"]
-    assert (det.estimation, det.threshold_kind) == ("fixed", "fixed")
+    assert (det.estimation, det.threshold.kind) == ("fixed", "fixed")
     window = reference_calibration.reports["armature"]["window"]  # its bias builds through the RC filter
     assert det.window == 2 and window["adopted"] and window["statistic"] == "matched window of 2"
-    assert det.threshold == pytest.approx(stats.chi2.isf(1e-6, 1), rel=1e-6) and det.statistic_dof == 1
+    assert det.threshold.g == pytest.approx(stats.chi2.isf(1e-6, 1), rel=1e-6) and det.statistic_dof == 1
     means = {label: c["mean_delay"] for label, c in window["candidates"].items()}
     assert means["matched window of 2"] == min(means.values()) < means["window 1"] - 0.3, means
     model_data = json.loads((REFERENCE / "generated" / "model.json").read_text())
@@ -559,7 +559,7 @@ def test_the_matched_statistic_is_chi_square_1_on_nominal_data(reference_calibra
     assert z.mean() == pytest.approx(1.0, abs=0.1)
     tail = (z > stats.chi2.isf(1e-2, 1)).mean()
     assert 0.5e-2 < tail < 2e-2, tail
-    assert not (z > det.threshold).any()
+    assert not (z > det.threshold.g).any()
 
 
 def test_the_batch_replica_coasts_through_a_lost_frame_as_the_ecu_does(system):

@@ -85,8 +85,8 @@ def calibrate_stage(system: SystemDescription, model: str | Path, nominal: list,
     for name, det in result.detectors.items():
         rep = result.reports[name]
         thr, noise = rep["threshold"], rep["noise"]
-        kind = (f"g = {det.threshold:.4g}" if det.threshold_kind == "fixed"
-                else f"g = {det.threshold_a:.4g} * c + {det.threshold:.4g}")
+        g = det.threshold
+        kind = f"g = {g.g:.4g}" if g.kind == "fixed" else f"g = {g.a:.4g} * c + {g.g:.4g}"
         if det.window_weights:
             kind += f" on a matched window of {det.window} (weights {', '.join(f'{w:.3f}' for w in det.window_weights)})"
         elif det.window > 1:
@@ -97,7 +97,7 @@ def calibrate_stage(system: SystemDescription, model: str | Path, nominal: list,
         lines += [f"{name}: Q = {noise['Q'].tolist()}, R = {noise['R'].tolist()} (ML: R = {noise['mle']['R'].tolist()}); "
                   f"paper hand-set {noise['paper_hand_set']}",
                   f"  K = {det.filt.K.ravel().round(6).tolist()}, Sigma = {det.filt.Sigma.ravel().round(6).tolist()}, "
-                  f"{det.estimation} estimation, {det.threshold_kind} threshold {kind} ({thr['basis']})",
+                  f"{det.estimation} estimation, {det.threshold.kind} threshold {kind} ({thr['basis']})",
                   f"  false alarms: {thr['alarms_on_calibration_data']} in {thr['samples_used']} nominal samples, rate "
                   f"<= {thr['pfa_upper_95']:.2g} at 95 %; {thr.get('claim', '')}",
                   f"  consistency: mean NIS {consistency['mean_nis']:.3f} in "

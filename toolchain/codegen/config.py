@@ -33,7 +33,7 @@ from ..detect.calibrate import (
     resync_schedule,
     warmup_samples,
 )
-from ..detectors import Replica, Schedule
+from ..detectors import Replica, Schedule, Threshold
 from ..frameclock import interpolated, sampled_before
 from ..ident.lti import StateSpaceModel
 from ..localize.table import PATTERN_WINDOW
@@ -100,10 +100,7 @@ class Loop:
     whiten: np.ndarray | None = None
     slope: float = 0.0
     intercept: float = 1.0
-    threshold_adaptive: bool = False
-    g: float = 0.0  # fixed threshold, or b of g = a max(c, c0) + b
-    a: float = 0.0
-    g_c0: float = 0.0
+    threshold: Threshold = field(default_factory=Threshold)  # calibrate's (float32; fixed point: a, c0 in counts)
     # scheduled
     K_load: np.ndarray | None = None
     to_nominal: np.ndarray | None = None
@@ -269,9 +266,7 @@ def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
     amap = det.adaptive_map or {}
     loop = Loop(kind="steady", input_form=form, **common,
                 slope=float(F32(amap.get("slope", 0.0))), intercept=float(F32(amap.get("intercept", 1.0))))
-    if det.threshold_kind == "adaptive":
-        loop.threshold_adaptive, loop.a, loop.g_c0 = True, float(F32(det.threshold_a)), float(F32(det.threshold_c0))
-    loop.g = float(F32(det.threshold))
+    loop.threshold = det.threshold.mapped(lambda v: float(F32(v)))
     loop.window = det.window
     loop.window_weights = [float(F32(w)) for w in det.window_weights]
     if det.replica is not None:
@@ -285,7 +280,7 @@ def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
         loop.kind = "scheduled"
         loop.K_load = f32(det.load_filt.K)
         loop.to_nominal = f32(np.linalg.cholesky(f.Sigma) @ np.linalg.inv(np.linalg.cholesky(det.load_filt.Sigma)))
-        loop.level = float(F32(np.sqrt(det.threshold * float(f.Sigma[0, 0]))))
+        loop.level = float(F32(np.sqrt(det.threshold.g * float(f.Sigma[0, 0]))))
         guarded = bool(det.schedule.saturation_guard)
         loop.schedule = replace(det.schedule, c0=float(F32(det.schedule.c0)), guard_step=float(F32(det.schedule.guard_step)),
                                 input_limits=tuple(float(F32(v)) for v in det.schedule.input_limits) if guarded else None)

@@ -276,10 +276,11 @@ class ReferenceIds:
                 total = a.power_add(total, earlier)
             st.window = st.window[1:] + [z]
             z = a.power_add(total, z)
-        g = a.power_value(lp.g)
-        if lp.threshold_adaptive:
-            cc = c if c > a.value(lp.g_c0) else a.value(lp.g_c0)
-            g = a.power_add(a.wide_mul(self.wc(lp.a), cc), a.power_value(lp.g))
+        thr = lp.threshold
+        g = a.power_value(thr.g)
+        if thr.adaptive:
+            cc = c if c > a.value(thr.c0) else a.value(thr.c0)
+            g = a.power_add(a.wide_mul(self.wc(thr.a), cc), a.power_value(thr.g))
         st.power, st.threshold = z, g
         return z, bool(z > g) and not (lp.schedule.saturation_guard and st.since_saturated <= lp.schedule.saturation_guard)
 

@@ -250,13 +250,13 @@ def _loop_context(lp, e: Emitter, reads: int, measured: int, predicts: bool) -> 
     single = lp.p == 1  # one output: vectors named by one index, as ever; several: matrices
     d.update(A_t=lp.A, B_t=lp.B, C_t=lp.C[0] if single else lp.C, D_t=lp.D[0] if single else lp.D,
              K_t=lp.K[:, 0] if single else lp.K, offset_c=e.val(lp.offset[0]),
-             offsets_c=[e.val(v) for v in lp.offset], g_c=e.pval(lp.g), g_c0_c=e.val(lp.g_c0),
+             offsets_c=[e.val(v) for v in lp.offset], g_c=e.pval(lp.threshold.g), threshold_c0_c=e.val(lp.threshold.c0),
              intercept_c=e.val(lp.intercept))
     # a loop on the context model (config.on_context_model) filters the correction d: no B
     d["variants"] = [dict(suffix="", B="_B", B_t=np.zeros_like(lp.B) if lp.on_context else lp.B, D="_D", D_t=d["D_t"])]
     if lp.B0 is not None:
         d["variants"].append(dict(suffix="_nominal", B="_B0", B_t=lp.B0, D="_D0", D_t=lp.D0[0] if single else lp.D0))
-    defines = e.wide_defines(f"{N}_A_THR", lp.a) + e.coef_defines(f"{N}_SLOPE", lp.slope)
+    defines = e.wide_defines(f"{N}_A_THR", lp.threshold.a) + e.coef_defines(f"{N}_SLOPE", lp.slope)
     if lp.input_form == "scaled":
         defines.append(f"#define {N}_SCALE_SHIFT {lp.scale_shift}")
     if lp.B0 is not None:
@@ -282,7 +282,7 @@ def _loop_context(lp, e: Emitter, reads: int, measured: int, predicts: bool) -> 
                  sched_len=len(lp.sched_K),
                  sched_k=["{" + ", ".join(e.coef_entry(v) for v in row) + "}" for row in lp.sched_K],
                  sched_w=[e.coef_entry(v) for v in weights])
-    d["defines"] = [x for x in defines if not x.startswith(f"#define {N}_A_THR") or lp.threshold_adaptive]
+    d["defines"] = [x for x in defines if not x.startswith(f"#define {N}_A_THR") or lp.threshold.adaptive]
     return d
 
 

@@ -158,7 +158,8 @@ def _loop(lp: Loop, e_sig: list[int], e_c: int, e_x: list[int], v_mag: float, wi
         K=_rescale(lp.K, e_x, e_y), offset=np.asarray(lp.offset, float) / unit_y,
         whiten=np.asarray(W, float) * unit_y[None, :] * 2.0 ** WHITE_BITS,
         slope=lp.slope * 2.0 ** (e_c + 14), intercept=lp.intercept * 2.0 ** 14,
-        a=lp.a * 2.0 ** (e_c + 16), g_c0=lp.g_c0 / 2.0 ** e_c, state_exp=list(e_x))
+        threshold=dataclasses.replace(lp.threshold, a=lp.threshold.a * 2.0 ** (e_c + 16), c0=lp.threshold.c0 / 2.0 ** e_c),
+        state_exp=list(e_x))
     if lp.input_form == "scaled":
         out.scale_shift = 14 + e_v[0] - e_u[0]
         if lp.kind == "scheduled":

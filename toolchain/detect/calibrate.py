@@ -26,7 +26,7 @@ from .. import __version__
 from ..artifacts import display_path, json_ready
 from ..context import context_loop, either_way
 from ..context import indicator as context_indicator
-from ..detectors import Replica, Schedule
+from ..detectors import Replica, Schedule, Threshold
 from ..errors import InputError, NumericalError
 from ..ident.lti import StateSpaceModel
 from ..logs import SampledLog, read_log
@@ -102,10 +102,7 @@ class Detector:
     # B(c), with the gain of a larger Q where the context says load: load_filt, schedule_c0)
     estimation: str
     adaptive_map: dict | None
-    threshold_kind: str  # "fixed" or "adaptive"
-    threshold: float
-    threshold_a: float = 0.0
-    threshold_c0: float = 0.0  # adaptive: g = a * max(c, c0) + b (never below the nominal threshold)
+    threshold: Threshold  # g, or adaptive g = a * max(c, c0) + g (never below the nominal threshold)
     context: str | None = None
     # controller loops: the replica that knows its command saturates, with the residual magnitude
     # the command's rounding explains (one LSB: the sample's own rounding and the one the replica's
@@ -153,7 +150,7 @@ class Detector:
         context = (k - last <= self.schedule.hold) | (following - k <= lead)
         by_context = context.copy()
         if self.schedule.load_sign and r_nominal is not None:
-            level = np.sqrt(self.threshold * float(self.filt.Sigma[0, 0]))
+            level = np.sqrt(self.threshold.g * float(self.filt.Sigma[0, 0]))
             r = self.schedule.load_sign * r_nominal[:, 0]
             opposing = r < -level
             restoring = np.zeros(len(r), bool)
@@ -300,9 +297,7 @@ class Detector:
         return 1 if self.window_weights else self.filt.dof * self.window
 
     def thresholds(self, c: np.ndarray | None, n: int) -> np.ndarray:
-        if self.threshold_kind == "adaptive" and c is not None:
-            return self.threshold_a * np.maximum(c, self.threshold_c0) + self.threshold
-        return np.full(n, self.threshold)
+        return self.threshold.values(c, n)
 
     def alarms(self, u, y, c, lost=None) -> np.ndarray:
         return self.alarms_batch([u], [y], [c], [lost])[0]
@@ -555,9 +550,7 @@ class Calibration:
                 "A": d.filt.A, "B": d.filt.B, "C": d.filt.C, "D": d.filt.D, "output_offset": d.model.output_offset,
                 "Q": d.filt.Q, "R": d.filt.R, "K": d.filt.K, "L": d.filt.L, "P": d.filt.P,
                 "Sigma": d.filt.Sigma, "Sigma_inv": d.filt.Sigma_inv, "dof": d.filt.dof,
-                "threshold": ({"kind": "fixed", "g": d.threshold} if d.threshold_kind == "fixed" else
-                              {"kind": "adaptive", "a": d.threshold_a, "b": d.threshold, "c0": d.threshold_c0,
-                               "form": "g = a * max(c, c0) + b", "context": d.context}),
+                "threshold": d.threshold.to_json(d.context),
                 "estimation": _estimation_json(d),
                 **Replica.json_fields(d.replica),
                 "window": d.window,
@@ -954,7 +947,7 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
         scheduled = estimation.endswith("scheduled")
         aware = estimation not in ("fixed", "scheduled", "adaptive-scheduled")
         tuning = _merge(data_nom, data_load) if aware else data_nom
-        probe = Detector(name, model, None, estimation, amap, "fixed", 0.0, context=context,
+        probe = Detector(name, model, None, estimation, amap, Threshold(), context=context,
                          replica=Replica(limits) if limits else None)
         Q, R, noise_report = _noise(name, kind, model, tuning, system, probe)
         det, consistency = _accepted_tuning(name, model, probe, Q, R, noise_report, data_nom, estimation, amap,
@@ -962,7 +955,7 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
         filt = det.filt
         z_nom, c_nom = _powers(det, data_nom)
         base = fixed_threshold(z_nom, filt.dof, pfa, rng)  # P holds on nominal data
-        det.threshold, threshold_report = base.threshold, base.report
+        det.threshold, threshold_report = Threshold("fixed", base.threshold), base.report
         if scheduled:  # the threshold again, on the nominal logs as the scheduled detector runs them
             det.schedule = replace(det.schedule, input_limits=input_limits)
             try:
@@ -972,14 +965,13 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
                 continue
             z_nom, c_nom = _powers(det, data_nom)
             base = fixed_threshold(z_nom, filt.dof, pfa, rng)
-            det.threshold, threshold_report = base.threshold, base.report
+            det.threshold, threshold_report = Threshold("fixed", base.threshold), base.report
         if threshold_kind == "adaptive":
             z_load, c_load = _powers(det, data_load)
             a, b, lp = adaptive_threshold(z_load, c_load, c_nom, pfa, base.threshold, z_nominal=z_nom)
-            det.threshold_kind, det.threshold_a, det.threshold = "adaptive", a, b
-            det.threshold_c0 = lp["nominal_context_edge"]
+            det.threshold = Threshold("adaptive", b, a, lp["nominal_context_edge"])
             threshold_report = dict(base.report, adaptive={"a": a, "b": b, "context": context, **lp})
-        score = {"estimation": estimation, "threshold": threshold_kind, "g": det.threshold, "g_slope": det.threshold_a,
+        score = {"estimation": estimation, "threshold": threshold_kind, "g": det.threshold.g, "g_slope": det.threshold.a,
                  "noise_tuned_on": "nominal and load logs" if aware else (
                      "nominal logs; the load gain on the load logs" if scheduled else "nominal logs")}
         score.update(_alarm_score(det, data_load, attack_data))
@@ -999,11 +991,11 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
         det.nominal_tuning = (base.Q, base.R)
     deadband = _rounding_deadband(det, system, data_nom, data_load) if det.replica is not None else None
     window = None
-    if (kind == "plant" and det.signal_model == "fixed" and det.threshold_kind == "fixed" and det.load_filt is None
+    if (kind == "plant" and det.signal_model == "fixed" and det.threshold.kind == "fixed" and det.load_filt is None
             and attack_data and window_trial is not None):
         window = _try_window(det, parts, data_nom, data_load, window_trial(), system, model_data, pfa, rng)
     report = {**parts, "options": [s for _, _, s in evaluated] + unavailable,
-              "chosen": {"estimation": det.estimation, "threshold": det.threshold_kind, "why": why},
+              "chosen": {"estimation": det.estimation, "threshold": det.threshold.kind, "why": why},
               **({"window": window} if window else {}),
               **({"rounding_deadband": deadband} if deadband else {}),
               "cusum": _cusum_report(det, data_nom, data_load, pfa, rng, system, model_data, attack_logs)}
@@ -1068,10 +1060,10 @@ def _try_window(det: Detector, parts: dict, data_nom: LoopData, data_load: LoopD
     for label, cand in candidates.items():
         if cand is not det:
             fitted[label] = fixed_threshold(_powers(cand, data_nom)[0], cand.statistic_dof, pfa, rng)
-            cand.threshold = fitted[label].threshold
+            cand.threshold = replace(cand.threshold, g=fitted[label].threshold)
         per = _trial_delays(cand, trial)
         load = _alarm_score(cand, data_load, {}).get("false_alarms_under_load", 0)
-        scores[label] = {"g": cand.threshold, "mean_delay": float(np.mean([v["mean_delay"] for v in per.values()])),
+        scores[label] = {"g": cand.threshold.g, "mean_delay": float(np.mean([v["mean_delay"] for v in per.values()])),
                          "false_alarms": load + sum(v["false_alarms_before_attack"] for v in per.values()),
                          "scenarios": per}
     one = scores["window 1"]
@@ -1098,7 +1090,7 @@ def _load_rules(det: Detector, data_load: LoopData) -> float:
     """The direction and change rules of the load context at the detector's lead; returns the
     mean fixed-B residual over the load episodes. The way a load moves the output is their mean
     residual's sign, used only where every episode of the load logs obeys it."""
-    level = np.sqrt(det.threshold * float(det.filt.Sigma[0, 0]))
+    level = np.sqrt(det.threshold.g * float(det.filt.Sigma[0, 0]))
     episodes = []
     for u, y, c in zip(data_load.u, data_load.y, data_load.c):
         r = det.fixed_b_residuals(u, y)[:, 0]
@@ -1157,7 +1149,7 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float
         """Sets the load filter for Q + q I / n; True when the load logs do not look nominal."""
         det.load_filt = steady_state(A, B, C, D, det.filt.Q + q * shape, det.filt.R)
         z = _powers(det, data_load)[0]
-        return bool(np.mean(z > det.threshold) > pfa) if resolved else bool(np.max(z) > limit)
+        return bool(np.mean(z > det.threshold.g) > pfa) if resolved else bool(np.max(z) > limit)
 
     scale = float(np.trace(np.atleast_2d(det.filt.R)))  # q searched over 1e-8 .. 1e4 times R
     lo, hi = np.log(1e-8 * scale), np.log(1e4 * scale)
@@ -1233,7 +1225,7 @@ def _accepted_tuning(name, model, probe, Q, R, noise_report, nominal, estimation
             filt = steady_state(*probe.matrices(), q, r)
         except Exception:  # an ML value can be degenerate for the augmented models
             continue
-        det = Detector(name, model, filt, estimation, amap, "fixed", 0.0, context=context,
+        det = Detector(name, model, filt, estimation, amap, Threshold(), context=context,
                        replica=Replica(limits) if limits else None)
         verdict = _consistency(det, nominal)
         tried.append((label, det, verdict))
@@ -1296,11 +1288,9 @@ def load_detectors(path: str | Path, system: SystemDescription, model_data: dict
         elif est["kind"] == "additive":
             amap = {"additive": est["gain"]}
         det = Detector(name, StateSpaceModel.from_json(model_data["models"][name]), filt, est["kind"], amap,
-                       thr["kind"], float(thr["g"] if thr["kind"] == "fixed" else thr["b"]),
+                       Threshold.from_json(thr),
                        context=system.roles.context[0] if system.roles.context else None,
                        replica=_replica_json(path, name, spec))
-        if thr["kind"] == "adaptive":
-            det.threshold_a, det.threshold_c0 = float(thr["a"]), float(thr["c0"])
         det.window = int(spec.get("window", 1))
         det.window_weights = tuple(float(w) for w in spec.get("window_weights", ()))
         if det.window_weights and (len(det.window_weights) != det.window or filt.dof != 1):

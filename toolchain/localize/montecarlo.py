@@ -36,6 +36,7 @@ from ..detect.calibrate import (
     warmup_samples,
 )
 from ..detect.kalman import steady_state
+from ..detectors import Threshold
 from ..errors import InputError
 from ..logs import SampledLog
 from ..sim import sampled, scenario, simulate
@@ -120,8 +121,8 @@ def baseline_detector(plant: Detector, pfa: float) -> Detector:
     n = A.shape[0]
     Q, R = plant.nominal_tuning or (plant.filt.Q[:n, :n], plant.filt.R)  # the nominal logs' tuning
     filt = steady_state(A, B, C, D, Q, R)
-    return Detector(plant.name, plant.model, filt, "fixed", None, "fixed",
-                    float(stats.chi2.isf(pfa, filt.dof)), context=plant.context)
+    return Detector(plant.name, plant.model, filt, "fixed", None, Threshold("fixed", float(stats.chi2.isf(pfa, filt.dof))),
+                    context=plant.context)
 
 
 class Evaluator:
