@@ -65,8 +65,8 @@ def main() -> None:
     if args.filterpy_worker:
         print(json.dumps(filterpy_worker(args.filterpy_worker)))
         return
-    from toolchain.detect.kalman import per_sample_residuals, steady_state
-    from toolchain.detect.thresholds import monte_carlo_rate
+    from toolchain.calibrate.thresholds import monte_carlo_rate
+    from toolchain.detectors.kalman import per_sample_residuals, steady_state
 
     n = args.samples
     u, y = data(n)

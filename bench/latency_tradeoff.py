@@ -21,7 +21,7 @@ sys.path.insert(0, str(REPO))
 
 from quality import worst  # noqa: E402  (bench/quality.py)
 
-from toolchain.detect import calibrate as calibration  # noqa: E402
+from toolchain.calibrate import search as calibration  # noqa: E402
 from toolchain.localize import localize  # noqa: E402
 from toolchain.system import load_system  # noqa: E402
 

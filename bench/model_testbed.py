@@ -29,7 +29,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from toolchain.cli import main as idtool  # noqa: E402
-from toolchain.detect.calibrate import context_of, loop_signals, lost_samples  # noqa: E402
+from toolchain.detectors.artifact import context_of, loop_signals, lost_samples  # noqa: E402
 from toolchain.localize.montecarlo import Evaluator, plan  # noqa: E402
 from toolchain.localize.table import PATTERN_WINDOW  # noqa: E402
 from toolchain.sim import sampled, simulate  # noqa: E402

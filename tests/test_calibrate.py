@@ -11,11 +11,11 @@ import pytest
 from scipy import stats
 
 from tests.same_output import assert_same_output
+from toolchain.calibrate.noise import als, innovation_mle
+from toolchain.calibrate.thresholds import clopper_pearson_upper, fixed_threshold, samples_to_confirm
 from toolchain.cli import main
-from toolchain.detect.calibrate import saturating_residuals
-from toolchain.detect.kalman import per_sample_residuals, scheduled_residuals, steady_state
-from toolchain.detect.noise import als, innovation_mle
-from toolchain.detect.thresholds import clopper_pearson_upper, fixed_threshold, samples_to_confirm
+from toolchain.detectors.kalman import per_sample_residuals, scheduled_residuals, steady_state
+from toolchain.detectors.replica import saturating_residuals
 from toolchain.ident.lti import StateSpaceModel
 from toolchain.logs import read_log
 
@@ -99,7 +99,7 @@ def test_load_context_runs_from_lead_to_hold_and_ends_where_no_load_can_explain_
 
 def test_committed_scheduled_detector_reloads_to_the_same_alarms(reference_calibration, system):
     """load_detectors (what localize and the IDS run) gives the alarms calibrate's detectors give."""
-    from toolchain.detect.calibrate import load_detectors
+    from toolchain.detectors.artifact import load_detectors
 
     model_data = json.loads((REFERENCE / "generated" / "model.json").read_text())
     loaded = load_detectors(REFERENCE / "generated" / "calibration.json", system, model_data)
@@ -107,7 +107,7 @@ def test_committed_scheduled_detector_reloads_to_the_same_alarms(reference_calib
     for path in (DATASET / "load.csv", DATASET / "nominal.csv"):
         log = read_log(path, system)
         for name, det in reference_calibration.detectors.items():
-            from toolchain.detect.calibrate import loop_data
+            from toolchain.detectors.artifact import loop_data
 
             d = loop_data(system, det, log, model_data)
             np.testing.assert_allclose(loaded[name].residual_power(d.u[0], d.y[0], d.c[0]),
@@ -115,7 +115,7 @@ def test_committed_scheduled_detector_reloads_to_the_same_alarms(reference_calib
 
 
 def test_window_weights_that_do_not_fit_the_window_are_refused(system, tmp_path):
-    from toolchain.detect.calibrate import load_detectors
+    from toolchain.detectors.artifact import load_detectors
     from toolchain.errors import InputError
 
     model_data = json.loads((REFERENCE / "generated" / "model.json").read_text())
@@ -140,7 +140,8 @@ def test_the_controller_judges_what_lies_beyond_its_commands_rounding(reference_
     bias (tens of counts) as it was. This run was a false alarm in a 200-run campaign (seed 6)."""
     import dataclasses
 
-    from toolchain.detect.calibrate import loop_data, rounding_deadbanded
+    from toolchain.detectors.artifact import loop_data
+    from toolchain.detectors.replica import rounding_deadbanded
     from toolchain.localize.montecarlo import Evaluator, RunSpec
     from toolchain.sim import sampled, simulate
 
@@ -278,19 +279,20 @@ REFERENCE = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def reference_calibration(system):
-    from toolchain.detect.calibrate import calibrate
+    from toolchain.calibrate.search import calibrate
 
     return calibrate(system, REFERENCE / "generated" / "model.json", [DATASET / "nominal.csv"],
                      [DATASET / "load.csv"], 1e-6)
 
 
 def _alarm_counts(calibration, system, log):
-    from toolchain.detect.calibrate import TRANSIENT, _loop_data
+    from toolchain.calibrate.search import TRANSIENT
+    from toolchain.detectors.artifact import loop_data_of
 
     model_data = json.loads((REFERENCE / "generated" / "model.json").read_text())
     counts = {}
     for name, det in calibration.detectors.items():
-        d = _loop_data(system, det.model, [log], model_data)
+        d = loop_data_of(system, det.model, [log], model_data)
         counts[name] = int(det.alarms(d.u[0], d.y[0], d.c[0])[TRANSIENT:].sum())
     return counts
 
@@ -311,7 +313,7 @@ def test_context_aware_detectors_raise_no_false_alarm_at_1e6(reference_calibrati
 
 
 def test_each_detector_meets_p_1e3_on_fresh_nominal_data(tmp_path, system):
-    from toolchain.detect.calibrate import calibrate
+    from toolchain.calibrate.search import calibrate
     from toolchain.sim import sampled, scenario, simulate, write_outputs
     from toolchain.sim.scenarios import parse_load, with_extra
 
@@ -358,7 +360,7 @@ def test_calibration_artifact_is_complete_and_deterministic(tmp_path, capsys):
 
 
 def test_cusum_threshold_meets_its_mean_run_length():
-    from toolchain.detect import cusum
+    from toolchain.calibrate import cusum
 
     rng = np.random.default_rng(0)
     tuned = cusum.tune(1e-3, 1.0, rng)
@@ -412,12 +414,12 @@ def test_the_consistency_gate_accepts_only_consistent_tunings(reference_calibrat
 
 
 def _speed_signals(system, log):
-    from toolchain.detect.calibrate import _loop_data
+    from toolchain.detectors.artifact import loop_data_of
 
     model_data = json.loads((REFERENCE / "generated" / "model.json").read_text())
     from toolchain.ident.lti import StateSpaceModel as SSM
 
-    d = _loop_data(system, SSM.from_json(model_data["models"]["speed"]), [log], model_data)
+    d = loop_data_of(system, SSM.from_json(model_data["models"]["speed"]), [log], model_data)
     return d.u[0], d.y[0], d.c[0]
 
 
@@ -497,7 +499,7 @@ def test_the_armature_residual_is_not_moved_by_load(reference_calibration, syste
     """The armature circuit has no load term: under S1's load its residual keeps a mean within
     half a sigma (the speed residual without its context handling is many sigma off), and
     calibrate keeps the context-blind detector for it."""
-    from toolchain.detect.calibrate import loop_data
+    from toolchain.detectors.artifact import loop_data
     from toolchain.sim import sampled, scenario, simulate
 
     det = reference_calibration.detectors["armature"]
@@ -530,7 +532,7 @@ def test_a_matched_window_weighs_the_residuals_oldest_first_with_a_steps_shape(r
     the weights are the armature residual's response to a PWM step: it builds through the RC filter."""
     import dataclasses
 
-    from toolchain.detect.kalman import step_signature
+    from toolchain.detectors.kalman import step_signature
 
     det = reference_calibration.detectors["armature"]
     w = step_signature(det.filt, 0, 2)
@@ -548,7 +550,8 @@ def test_a_matched_window_weighs_the_residuals_oldest_first_with_a_steps_shape(r
 def test_the_matched_statistic_is_chi_square_1_on_nominal_data(reference_calibration, system):
     """Unit-norm weights on white innovations: (w . r)^2 / Sigma has mean 1 and the chi-square(1)
     tail on a nominal run of the testbed (not the logs it was calibrated on)."""
-    from toolchain.detect.calibrate import TRANSIENT, loop_data
+    from toolchain.calibrate.search import TRANSIENT
+    from toolchain.detectors.artifact import loop_data
     from toolchain.sim import sampled, scenario, simulate
 
     det = reference_calibration.detectors["armature"]

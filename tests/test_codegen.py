@@ -27,7 +27,8 @@ from toolchain.codegen.arith import FixedArith, coefficient, mul_raw, sat16
 from toolchain.codegen.reference import STATUS_FILLING, STATUS_INVALID, STATUS_JUMP
 from toolchain.codegen.render import FILES, c_float
 from toolchain.codegen.scaling import as_decoded, encode, fixed_config
-from toolchain.detect.calibrate import load_detectors, load_model, loop_data, output_aligned, warmup_samples
+from toolchain.detectors.artifact import load_detectors, load_model, loop_data
+from toolchain.detectors.detector import output_aligned, warmup_samples
 from toolchain.localize.montecarlo import SCENARIOS
 from toolchain.resources import templates_dir
 from toolchain.sim import sampled, scenario, simulate

@@ -352,7 +352,7 @@ def test_numerical_errors_raised_with_no_source_are_one_line(monkeypatch):
     """Two call sites built NumericalError with the message alone: a TypeError traceback instead."""
     import numpy as np
 
-    from toolchain.detect.kalman import step_signature
+    from toolchain.detectors.kalman import step_signature
     from toolchain.errors import NumericalError
     from toolchain.sim import plant
     from toolchain.sim.testbed import TestbedProfile

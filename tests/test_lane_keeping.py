@@ -295,7 +295,7 @@ def test_road_banking_is_context_not_an_attack(lk):
     """A 4 degree banked stretch pulls the vehicle sideways as side wind does (1080 N of gravity
     across the road): the steering torque shows it, the calibrated detectors stay quiet; the
     context-blind plant detector (the paper's baseline) does not."""
-    from toolchain.detect.calibrate import context_of, load_detectors, load_model, loop_data
+    from toolchain.detectors.artifact import context_of, load_detectors, load_model, loop_data
     from toolchain.localize.montecarlo import baseline_detector
     from toolchain.sim.scenarios import LoadEpisode, Scenario
 

@@ -100,8 +100,8 @@ def test_dependencies_point_one_way_with_no_cycle_and_no_import_hidden_in_a_func
     # the library never reaches the CLI, and only the stages that simulate reach the simulator
     library = [m for m in graph if not m.startswith(("toolchain.cli", "toolchain.commands", "toolchain.__main__"))]
     assert not [m for m in library if any(t.startswith(("toolchain.cli", "toolchain.commands")) for t in graph[m])]
-    simulating = {"toolchain.detect.trials", "toolchain.localize", "toolchain.localize.montecarlo", "toolchain.codegen.measure",
-                  "toolchain.report", "toolchain.stages", "toolchain.sim.reference"}
+    simulating = {"toolchain.calibrate.trials", "toolchain.localize", "toolchain.localize.montecarlo",
+                  "toolchain.codegen.measure", "toolchain.report", "toolchain.stages", "toolchain.sim.reference"}
     # (sim.scenarios is Table I's scenarios and the attack points a topology has: data, no simulation)
     reach = {m for m in library if not m.startswith("toolchain.sim") and
              any(t.startswith("toolchain.sim") and t != "toolchain.sim.scenarios" for t in graph[m])}

@@ -23,9 +23,10 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .calibrate.search import TRANSIENT
 from .codegen.measure import avr_cycles, avr_flash
 from .context import predicted
-from .detect.calibrate import TRANSIENT, _read_artifact, calibration_logs, context_of, load_detectors, load_model, loop_data
+from .detectors.artifact import calibration_logs, context_of, load_detectors, load_model, loop_data, read_artifact
 from .ident.lti import StateSpaceModel
 from .logs import read_log
 from .sim import sampled, scenario, simulate
@@ -239,8 +240,8 @@ def build(system: SystemDescription, calibration: str | Path, model: str | Path,
     in, the report says so where their sections would be."""
     model_data = load_model(model, system)
     detectors = load_detectors(calibration, system, model_data)
-    cal = _read_artifact(calibration, system, "calibration", "run `idtool calibrate` first")
-    loc = None if localization is None else _read_artifact(localization, system, "localization",
+    cal = read_artifact(calibration, system, "calibration", "run `idtool calibrate` first")
+    loc = None if localization is None else read_artifact(localization, system, "localization",
                                                            "run `idtool localize` first")
     nominal = calibration_logs(calibration, cal, "the figures show it")["nominal"][0][0]
     figures = identification_figures(system, model_data, detectors, nominal)

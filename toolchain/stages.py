@@ -10,8 +10,8 @@ from collections import Counter
 from pathlib import Path
 
 from .artifacts import AtomicOutputs
+from .calibrate.search import calibrate
 from .codegen import build_config, render
-from .detect.calibrate import calibrate
 from .errors import InputError, NumericalError
 from .ident.identify import identify
 from .ident.report import text_report, write_plots

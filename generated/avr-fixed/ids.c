@@ -217,7 +217,7 @@ static ids_power_t ids_controller_power(int32_t r)
     return IDS_SQUARE(ids_sat(IDS_TERM32(r, IDS_CONTROLLER_W_0_0)));
 }
 
-/* the residual less the command's rounding toward 0 (calibrate.rounding_deadbanded) */
+/* the residual less the command's rounding toward 0 (detectors.replica.rounding_deadbanded) */
 static int32_t ids_controller_beyond_rounding(int32_t r)
 {
     if (r > IDS_CONTROLLER_ROUNDING_DEADBAND) return (int32_t)(r - IDS_CONTROLLER_ROUNDING_DEADBAND);
@@ -232,7 +232,7 @@ static int32_t ids_controller_command(const int32_t *x, const ids_value_t *e)
     return ids_padd(IDS_TERM(e[0], IDS_CONTROLLER_D_0), x[0]);
 }
 
-/* the controller replica that knows the command saturates (calibrate.saturating_residuals); after
+/* the controller replica that knows the command saturates (detectors.replica.saturating_residuals); after
    an episode, sample j of the resynchronization takes its gain and power weight from the table */
 static ids_power_t ids_controller_step(ids_loop_controller_t *ls, const ids_value_t *sv, uint8_t learn)
 {

@@ -185,7 +185,7 @@ typedef struct { int8_t k; int16_t m; uint8_t s; } ids_coef_t; /* k + m 2^-(16+s
 #define IDS_CONTROLLER_COMMAND_HI ((int16_t)16320)
 #define IDS_CONTROLLER_ROUNDING_DEADBAND ((int16_t)64) /* the command's rounding: the residual judged is what lies beyond it */
 /* after a saturation: the time-varying filter's gain and whitening 1 / sqrt(Sigma_j) per sample, from
-   P = 1e6 R I until Sigma is within 1 % of steady (data-independent: calibrate.resync_schedule) */
+   P = 1e6 R I until Sigma is within 1 % of steady (data-independent: detectors.replica.resync_schedule) */
 #define IDS_CONTROLLER_RESYNC 11
 static const IDS_FLASH ids_coef_t ids_controller_sched_k[IDS_CONTROLLER_RESYNC][1] = {
     {{1, 0, 0}},

@@ -205,7 +205,7 @@ static ids_power_t ids_controller_power(ids_value_t r)
     return IDS_POWER(r, IDS_CONTROLLER);
 }
 
-/* the residual less the command's rounding toward 0 (calibrate.rounding_deadbanded) */
+/* the residual less the command's rounding toward 0 (detectors.replica.rounding_deadbanded) */
 static ids_value_t ids_controller_beyond_rounding(ids_value_t r)
 {
     if (r > IDS_CONTROLLER_ROUNDING_DEADBAND) return (ids_value_t)(r - IDS_CONTROLLER_ROUNDING_DEADBAND);
@@ -220,7 +220,7 @@ static ids_value_t ids_controller_command(const ids_value_t *x, const ids_value_
     return IDS_TERM(e[0], IDS_CONTROLLER_D_0) + x[0];
 }
 
-/* the controller replica that knows the command saturates (calibrate.saturating_residuals); after
+/* the controller replica that knows the command saturates (detectors.replica.saturating_residuals); after
    an episode, sample j of the resynchronization takes its gain and power weight from the table */
 static ids_power_t ids_controller_step(ids_loop_controller_t *ls, const ids_value_t *sv, uint8_t learn)
 {

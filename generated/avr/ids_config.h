@@ -118,7 +118,7 @@
 #define IDS_CONTROLLER_COMMAND_HI 255.0f
 #define IDS_CONTROLLER_ROUNDING_DEADBAND 1.0f /* the command's rounding: the residual judged is what lies beyond it */
 /* after a saturation: the time-varying filter's gain and 1 / Sigma_j per sample, from
-   P = 1e6 R I until Sigma is within 1 % of steady (data-independent: calibrate.resync_schedule) */
+   P = 1e6 R I until Sigma is within 1 % of steady (data-independent: detectors.replica.resync_schedule) */
 #define IDS_CONTROLLER_RESYNC 11
 static const IDS_FLASH float ids_controller_sched_k[IDS_CONTROLLER_RESYNC][1] = {
     {0.999999f},

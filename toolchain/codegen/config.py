@@ -8,7 +8,7 @@ float32 reference and the tests read one source. A detector becomes one of three
   second copy of it decides `confirm_lead` samples late the alarms whose residual points the
   load's way, and with guard, no alarm while the input saturates under load and `guard` samples after;
 - "saturating": the controller replica that knows the command saturates; after an episode it runs
-  the time-varying filter, whose gains do not depend on the data: a table (calibrate.resync_schedule).
+  the time-varying filter, whose gains do not depend on the data: a table (detectors.replica.resync_schedule).
 
 This is the float32 description; scaling.py derives the fixed-point one from it.
 """
@@ -24,16 +24,10 @@ from .. import __version__
 from ..artifacts import display_path
 from ..can_codec import SignalCodec, frame_key
 from ..context import context_loop, either_way
-from ..detect.calibrate import (
-    Detector,
-    _read_artifact,
-    calibration_logs,
-    load_detectors,
-    load_model,
-    resync_schedule,
-    warmup_samples,
-)
 from ..detectors import Replica, Schedule, Threshold
+from ..detectors.artifact import calibration_logs, load_detectors, load_model, read_artifact
+from ..detectors.detector import Detector, warmup_samples
+from ..detectors.replica import resync_schedule
 from ..frameclock import interpolated, sampled_before
 from ..ident.lti import StateSpaceModel
 from ..localize.table import PATTERN_WINDOW
@@ -310,11 +304,11 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
     localization (None) the IDS detects only: its alarms carry their residuals, not localized."""
     model_data = load_model(model, system)
     detectors = load_detectors(calibration, system, model_data)
-    cal = _read_artifact(calibration, system, "calibration", "run `idtool calibrate` first")
+    cal = read_artifact(calibration, system, "calibration", "run `idtool calibrate` first")
     check_made_from(calibration, cal, "model_sha256", model, "model.json", "calibrate")
     loc = None
     if localization is not None:
-        loc = _read_artifact(localization, system, "localization", "run `idtool localize` first")
+        loc = read_artifact(localization, system, "localization", "run `idtool localize` first")
         check_made_from(localization, loc, "calibration_sha256", calibration, "calibration.json", "localize")
     names = list(system.signals)
     index = {n: i for i, n in enumerate(names)}

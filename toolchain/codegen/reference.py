@@ -446,7 +446,7 @@ class ReferenceIds:
 
     def _saturating(self, lp: Loop, st: _LoopState, s: list, learn: bool):
         """The controller replica; after a saturation episode sample j of the resynchronization
-        uses the table's gain and power weight (calibrate.resync_schedule), then the steady filter."""
+        uses the table's gain and power weight (detectors.replica.resync_schedule), then the steady filter."""
         a = self.a
         e, y = self._u(lp, s), s[lp.output]
         w = self._state_width(lp)

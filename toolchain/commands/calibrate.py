@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..detect.calibrate import ESTIMATIONS, THRESHOLDS
+from ..calibrate.search import ESTIMATIONS, THRESHOLDS
 from ..errors import InputError
 from ..stages import calibrate_stage
 from ..system import load_system

@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from ..codegen.measure import avr_cycles
-from ..detect.calibrate import calibration_logs
+from ..detectors.artifact import calibration_logs
 from ..errors import InputError
 from ..pipeline import Pipeline
 from ..system import load_system

@@ -11,7 +11,7 @@ import json
 from dataclasses import asdict
 
 from ..artifacts import display_path, json_ready
-from ..detect.calibrate import _read_artifact, load_detectors, load_model
+from ..detectors.artifact import load_detectors, load_model, read_artifact
 from ..errors import InputError
 from ..paper import PAPER_COLUMNS
 from ..schema import check_made_from, sha256_of
@@ -36,7 +36,7 @@ def localize(system: SystemDescription, system_arg: str, calibration: str, model
     if runs < 2:
         raise InputError("--runs", f"need at least 2 runs per scenario (one builds the table, one is held out), got {runs}")
     load_detectors(calibration, system, load_model(model, system))  # bad input fails here, before any run
-    check_made_from(calibration, _read_artifact(calibration, system, "calibration", "run `idtool calibrate` first"),
+    check_made_from(calibration, read_artifact(calibration, system, "calibration", "run `idtool calibrate` first"),
                     "model_sha256", model, "model.json", "calibrate")
     testbed = testbed or ("physics" if system.testbed is not None else "model")
     if testbed == "physics" and system.testbed is None:

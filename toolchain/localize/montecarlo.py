@@ -24,19 +24,10 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from ..detect.calibrate import (
-    Detector,
-    context_of,
-    decision_latency,
-    load_detectors,
-    load_model,
-    loop_signals,
-    lost_samples,
-    output_aligned,
-    warmup_samples,
-)
-from ..detect.kalman import steady_state
 from ..detectors import Threshold
+from ..detectors.artifact import context_of, load_detectors, load_model, loop_signals, lost_samples
+from ..detectors.detector import Detector, decision_latency, output_aligned, warmup_samples
+from ..detectors.kalman import steady_state
 from ..errors import InputError
 from ..logs import SampledLog
 from ..sim import sampled, scenario, simulate

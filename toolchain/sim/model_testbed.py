@@ -49,7 +49,8 @@ import pandas as pd
 import scipy.linalg
 
 from ..can_codec import SignalCodec
-from ..detect.calibrate import Detector, _read_artifact, calibration_logs, context_of, load_detectors, load_model
+from ..detectors.artifact import calibration_logs, context_of, load_detectors, load_model, read_artifact
+from ..detectors.detector import Detector
 from ..errors import InputError
 from ..logs import SampledLog, read_log
 from ..system import SystemDescription, scenario_defaults
@@ -519,7 +520,7 @@ class _BatchAttacks:
 
 
 def _replayed_logs(system: SystemDescription, calibration: str | Path) -> dict[str, list[tuple[Path, str | None]]]:
-    cal = _read_artifact(calibration, system, "calibration", "run `idtool calibrate` first")
+    cal = read_artifact(calibration, system, "calibration", "run `idtool calibrate` first")
     return calibration_logs(calibration, cal, "the model-based testbed replays it")
 
 

@@ -24,28 +24,26 @@ from scipy import stats
 
 from .. import __version__
 from ..artifacts import display_path, json_ready
-from ..context import context_loop, either_way
-from ..context import indicator as context_indicator
-from ..detectors import Replica, Schedule, Threshold
+from ..context import context_loop
+from ..detectors.artifact import load_model, loop_data_of
+from ..detectors.detector import Detector, LoopData, detector_json
+from ..detectors.kalman import steady_state, step_signature
+from ..detectors.params import Replica, Threshold
+from ..detectors.replica import saturating_residuals
 from ..errors import InputError, NumericalError
 from ..ident.lti import StateSpaceModel
 from ..logs import SampledLog, read_log
 from ..paper import PAPER_HAND_SET
-from ..schema import Fields, check_calibration, check_model, sha256_of
+from ..schema import check_calibration, sha256_of
 from ..system import SystemDescription
 from . import cusum
 from . import trials as simulated
-from .kalman import SteadyStateFilter, as_columns, scheduled_residuals_batch, steady_state, step_signature
 from .noise import als, innovation_mle, q_basis, quantization_step
 from .thresholds import adaptive_threshold, clopper_pearson_upper, fixed_threshold
 
 __all__ = ["ALS_ITERATIONS", "CONFIRM_LEAD", "CUSUM_SHIFT", "DETECTION_WINDOW", "ESTIMATIONS", "GUARD_STEP_SHARE",
-           "MAX_RESYNC", "RESET_SCALE", "RESYNC_TOLERANCE", "SATURATION_GUARD",
-           "SCHEDULE_CHANGE_WINDOW", "SCHEDULE_LEAD", "SCHEDULE_MIN_SPAN", "SCHEDULE_QUANTILE", "THRESHOLDS",
-           "TRANSIENT", "TRANSIENT_SECONDS", "WINDOW", "Calibration", "Detector", "LoopData", "calibrate",
-           "calibration_logs", "coasted", "command_lsb", "context_of", "decision_latency", "load_detectors",
-           "load_model", "loop_data", "loop_signals", "lost_samples", "output_aligned", "resync_schedule",
-           "rounding_deadbanded", "saturating_residuals", "saturating_residuals_batch", "warmup_samples"]
+           "SATURATION_GUARD", "SCHEDULE_CHANGE_WINDOW", "SCHEDULE_LEAD", "SCHEDULE_MIN_SPAN", "SCHEDULE_QUANTILE",
+           "THRESHOLDS", "TRANSIENT", "WINDOW", "Calibration", "calibrate", "command_lsb"]
 
 SCHEDULE_MIN_SPAN = 400  # load samples beyond c0 a load log must have for the load gain to be tuned
 SCHEDULE_LEAD = 2  # samples the load gain starts before the context crosses c0: the decision latency
@@ -61,476 +59,13 @@ SATURATION_GUARD = 8  # samples after a saturated command under load whose alarm
 GUARD_STEP_SHARE = 0.25
 SCHEDULE_QUANTILE = 0.999  # the load gain runs where the context exceeds this quantile of the nominal context
 TRANSIENT = 100  # samples skipped at the start of each log while the filter converges
-TRANSIENT_SECONDS = 5.0  # the same for a run the IDS watches (the DC motor's 100 samples at 50 ms)
 
 
-def warmup_samples(system: SystemDescription) -> int:
-    """Samples at the start of a run in which the IDS raises no alarm (filters converging):
-    5 s whatever the sample time, so that an attack at t = 7 s is watched on every system."""
-    return int(round(TRANSIENT_SECONDS / system.sample_time))
 DETECTION_WINDOW = 10  # an attack counts as detected when an alarm comes within this many samples
-
 
 
 ALS_ITERATIONS = 3  # multi-output loops: ALS restarted from its own estimate this many times
 CUSUM_SHIFT = 1.0  # the optional CUSUM is tuned for a mean shift of one innovation standard deviation
-
-
-@dataclass
-class LoopData:
-    u: list[np.ndarray]
-    y: list[np.ndarray]
-    c: list[np.ndarray | None]
-    # per log, True where a signal the loop reads was missing (a lost frame, its value filled):
-    # the ECU's loop coasts there, so the batch residual is 0 (None: nothing missing)
-    lost: list[np.ndarray | None] = field(default_factory=list)
-
-    def runs(self):
-        """(u, y, c, lost) of each log."""
-        return zip(self.u, self.y, self.c, self.lost or [None] * len(self.u))
-
-
-@dataclass
-class Detector:
-    """What the IDS runs for one loop; `residual_power` is the Python reference of the C."""
-
-    name: str
-    model: StateSpaceModel
-    filt: SteadyStateFilter
-    # "fixed", "adaptive" (the paper's B(c)), "additive" (c as an extra input), "disturbance"
-    # (a random-walk output disturbance state), "scheduled" / "adaptive-scheduled" (fixed B or
-    # B(c), with the gain of a larger Q where the context says load: load_filt, schedule_c0)
-    estimation: str
-    adaptive_map: dict | None
-    threshold: Threshold  # g, or adaptive g = a * max(c, c0) + g (never below the nominal threshold)
-    context: str | None = None
-    # controller loops: the replica that knows its command saturates, with the residual magnitude
-    # the command's rounding explains (one LSB: the sample's own rounding and the one the replica's
-    # state absorbed while the command stood still, half an LSB each); None: a plant loop
-    replica: Replica | None = None
-    load_filt: SteadyStateFilter | None = None  # scheduled estimation: the filter in load context
-    schedule: Schedule = field(default_factory=Schedule)  # ... and the rules for where it runs (all 0: not scheduled)
-    # the statistic is the sum of the last `window` residual powers (chi-square with window x dof
-    # degrees of freedom): a bias that builds over a few samples crosses sooner
-    window: int = 1
-    # a matched window (one output): the statistic is (w . r[k-window+1..k])^2 / Sigma with these
-    # unit-norm weights, oldest first (kalman.step_signature: the shape of a step on the loop's first
-    # input), chi-square with 1 degree of freedom; empty: the sum of powers above
-    window_weights: tuple[float, ...] = ()
-    # the context-blind tuning (fixed B, nominal logs) where this detector's own Q came from
-    # nominal and load logs together: what the paper's baseline runs (localize)
-    nominal_tuning: tuple[np.ndarray, np.ndarray] | None = None
-
-    def load_context(self, c: np.ndarray, r_nominal: np.ndarray | None = None, lead: int | None = None) -> np.ndarray:
-        """Where a scheduled detector runs its load gain (load_context_parts)."""
-        return self.load_context_parts(c, r_nominal, lead)[1]
-
-    def load_context_parts(self, c: np.ndarray, r_nominal: np.ndarray | None = None,
-                           lead: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(context, load context): the samples the context alone calls load, and of them those the
-        direction rules leave; where they differ, evidence no load makes cancelled the episode.
-
-        Where a scheduled detector runs its load gain: c > c0, from schedule_lead samples
-        before to schedule_hold after (the load's effect outlasts the context crossing back by
-        the plant's settling) -- but not from the first sample of an episode at which the fixed-B
-        residual (r_nominal, from fixed_b_residuals) deviates against the load's direction by more
-        than the alarm level, until it moves back the load's way by as much or schedule_hold
-        samples pass without such evidence: a load cannot do that (an actuator bias also draws more current but
-        drives the output the other way; so does a sensor bias under load). `lead`: instead of
-        schedule_lead (the confirming copy of the filter, confirm_lead). With
-        load_change_window W, also where, over W samples, that residual moves against the load's
-        way by more than the alarm level while the context rises: a load that grows moves it
-        with the load's way, one that shrinks lowers the context; an actuator bias appearing
-        under load does neither."""
-        loaded = c > self.schedule.c0
-        k = np.arange(len(c))
-        last = np.maximum.accumulate(np.where(loaded, k, -(10 ** 9)))
-        following = np.minimum.accumulate(np.where(loaded, k, 10 ** 9)[::-1])[::-1]
-        lead = self.schedule.lead if lead is None else lead
-        context = (k - last <= self.schedule.hold) | (following - k <= lead)
-        by_context = context.copy()
-        if self.schedule.load_sign and r_nominal is not None:
-            level = np.sqrt(self.threshold.g * float(self.filt.Sigma[0, 0]))
-            r = self.schedule.load_sign * r_nominal[:, 0]
-            opposing = r < -level
-            restoring = np.zeros(len(r), bool)
-            w = self.schedule.change_window
-            if w:
-                change = np.zeros(len(r))
-                change[w:] = r[w:] - r[:-w]
-                rising = np.zeros(len(r), bool)
-                rising[w:] = c[w:] - c[:-w] > self.schedule.c0  # beyond the nominal band: not noise
-                opposing |= (change < -level) & rising
-                restoring = change > level  # back the load's way: what pushed against it is gone
-            edges = np.flatnonzero(np.diff(np.concatenate([[0], context.astype(int), [0]])))
-            for start, stop in zip(edges[::2], edges[1::2]):
-                if not opposing[start:stop].any():
-                    continue
-                cancelled, since = False, 0
-                for k in range(start, stop):
-                    if opposing[k]:
-                        cancelled, since = True, k
-                    elif cancelled and ((restoring[k] and r[k] >= -level) or k - since > self.schedule.hold):
-                        cancelled = False
-                    context[k] = not cancelled
-        return by_context, context
-
-    def fixed_b_residuals(self, u: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """The nominal filter's residuals with the model's own B (no adaptation): how far the
-        output is from what the commands alone explain, whose sign tells a load (always below)
-        from what pushes the output the other way."""
-        return self.filt.residuals(u, y, self.model.output_offset)
-
-    @property
-    def signal_model(self) -> str:
-        """The estimation without its gain schedule: what the matrices and the input are."""
-        return {"scheduled": "fixed", "adaptive-scheduled": "adaptive"}.get(self.estimation, self.estimation)
-
-    def input_signal(self, u: np.ndarray, c: np.ndarray | None) -> np.ndarray:
-        if self.signal_model == "adaptive" and c is not None:
-            return u * (self.adaptive_map["slope"] * c + self.adaptive_map["intercept"])
-        return u
-
-    def matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(A, B, C, D) the filter runs: the additive form adds the context indicator as an
-        input; the disturbance form adds a random-walk output disturbance state (it tracks what
-        the model misses, a load among it, and lets a sudden change through)."""
-        A, B, C, D = self.model.A, self.model.B, self.model.C, self.model.D
-        if self.estimation == "additive":
-            gain = np.zeros((A.shape[0], 1))
-            gain[0, 0] = self.adaptive_map["additive"]
-            return A, np.hstack([B, gain]), C, np.hstack([D, np.zeros((D.shape[0], 1))])
-        if self.estimation == "disturbance":
-            n, p = A.shape[0], C.shape[0]
-            A2 = np.block([[A, np.zeros((n, p))], [np.zeros((p, n)), np.eye(p)]])
-            return A2, np.vstack([B, np.zeros((p, B.shape[1]))]), np.hstack([C, np.eye(p)]), D
-        return A, B, C, D
-
-    def filter_input(self, u: np.ndarray, c: np.ndarray | None, loaded: np.ndarray | None = None) -> np.ndarray:
-        """The input the filter is driven by: u, u scaled by B(c), or [u, c]. The scheduled form
-        of adaptive estimation takes B(c) only where the context is load (`loaded`; nowhere
-        when not given) and B(0) elsewhere: in nominal context c is sensor noise, which B(c)
-        would feed into the prediction."""
-        if self.estimation == "additive":
-            return np.column_stack([u, c])
-        if self.estimation == "adaptive-scheduled" and c is not None:
-            c = np.where(loaded, c, 0.0) if loaded is not None else np.zeros_like(c)
-        return self.input_signal(u, c)
-
-    def residuals(self, u: np.ndarray, y: np.ndarray, c: np.ndarray | None, lost: np.ndarray | None = None
-                  ) -> np.ndarray:
-        return self.residuals_batch([u], [y], [c], [lost])[0]
-
-    def residuals_batch(self, us: list[np.ndarray], ys: list[np.ndarray], cs: list[np.ndarray | None],
-                        losts: list[np.ndarray | None] | None = None) -> list[np.ndarray]:
-        """Residuals of several runs of equal length (u, y, c per run): the time-varying filters'
-        per-sample recursions run once for all of them (a Monte Carlo campaign's cost). `losts`:
-        per run, where a signal the loop reads was missing; the residual is 0 there, as the ECU's
-        coasting loop gives (a controller replica resynchronizes after it, as after a saturation)."""
-        if self.replica is not None:
-            return self._saturating_batch(us, ys, 0.0, losts)
-        if self.load_filt is not None and cs[0] is not None:
-            return self._scheduled_batch(us, ys, cs, self.schedule.lead, losts)[0]
-        return coasted([self.filt.residuals(self.filter_input(u, c), y, self.model.output_offset)
-                        for u, y, c in zip(us, ys, cs)], losts)
-
-    def _scheduled_batch(self, us, ys, cs, lead: int, losts=None
-                         ) -> tuple[list[np.ndarray], list[tuple[np.ndarray, np.ndarray]]]:
-        """A scheduled detector's residuals and load_context_parts, its load context decided
-        `lead` samples late."""
-        parts = [self.load_context_parts(c, self.fixed_b_residuals(u, y) if self.schedule.load_sign else None, lead)
-                 for u, y, c in zip(us, ys, cs)]
-        loaded = [m for _, m in parts]
-        inputs = np.stack([as_columns(self.filter_input(u, c, m)) for u, c, m in zip(us, cs, loaded)])
-        r = scheduled_residuals_batch(self.filt, self.load_filt, inputs, np.stack([as_columns(y) for y in ys]),
-                                      self.model.output_offset, np.stack(loaded))
-        return coasted(list(r), losts), parts
-
-    def residual_power(self, u, y, c, lost=None) -> np.ndarray:
-        """The statistic the threshold judges (statistic)."""
-        return self.statistic(self.judged_residuals_batch([u], [y], [c], [lost])[0])
-
-    def judged_residuals_batch(self, us, ys, cs, losts=None) -> list[np.ndarray]:
-        """The residuals the statistic judges: residuals_batch, a controller's beyond its rounding
-        deadband (the raw residual less the deadband toward 0, then scaled as saturating_residuals
-        scales it)."""
-        if self.replica is not None and self.replica.rounding_deadband:
-            return self._saturating_batch(us, ys, self.replica.rounding_deadband, losts)
-        return self.residuals_batch(us, ys, cs, losts)
-
-    def _saturating_batch(self, us, ys, deadband: float, losts=None) -> list[np.ndarray]:
-        errors = np.stack([as_columns(u) for u in us])
-        lost = None if not losts or all(x is None for x in losts) else np.stack(
-            [np.zeros(len(u), bool) if x is None else x for u, x in zip(us, losts)])
-        return list(saturating_residuals_batch(self.filt, errors, np.stack([np.ravel(y) for y in ys]),
-                                               self.replica.command_limits,
-                                               deadband, lost))
-
-    def statistic(self, r: np.ndarray) -> np.ndarray:
-        """r' Sigma^-1 r summed over the window, or the matched window's power."""
-        if self.window_weights:
-            return self.filt.power(self.matched(r))
-        return self.windowed(self.filt.power(r))
-
-    def matched(self, r: np.ndarray) -> np.ndarray:
-        """w_0 r[k - W + 1] + ... + w_{W-1} r[k] (before the first sample: 0), oldest first as the ECU adds."""
-        r = np.asarray(r, float).reshape(len(r), -1)[:, 0]
-        w = self.window_weights
-        W = len(w)
-        out = np.zeros_like(r)
-        for j in range(W):
-            lag = W - 1 - j
-            out[lag:] += w[j] * r[:len(r) - lag]
-        return out[:, None]
-
-    def windowed(self, z: np.ndarray) -> np.ndarray:
-        """z[k] + ... + z[k - window + 1] (the first samples sum what there is), oldest first."""
-        if self.window == 1:
-            return z
-        out = np.zeros_like(z)
-        for lag in range(self.window - 1, -1, -1):  # oldest first, as the ECU adds them
-            out[lag:] += z[:len(z) - lag]
-        return out
-
-    @property
-    def statistic_dof(self) -> int:
-        return 1 if self.window_weights else self.filt.dof * self.window
-
-    def thresholds(self, c: np.ndarray | None, n: int) -> np.ndarray:
-        return self.threshold.values(c, n)
-
-    def alarms(self, u, y, c, lost=None) -> np.ndarray:
-        return self.alarms_batch([u], [y], [c], [lost])[0]
-
-    def alarms_batch(self, us, ys, cs, losts=None) -> list[np.ndarray]:
-        """alarms of several runs of equal length (residuals_batch), as the IDS reports them: at
-        index k, what it reports when it judges sample k at schedule_lead. With confirm_lead,
-        an alarm pointing the load's way is reported confirm_lead - schedule_lead samples later
-        (at the index of the sample judged then), from the filter copy that decided its load
-        context that late."""
-        if self.load_filt is None or cs[0] is None or not (self.schedule.confirm_lead or self.schedule.saturation_guard):
-            out = []
-            for r, c in zip(self.judged_residuals_batch(us, ys, cs, losts), cs):
-                z = self.statistic(r)
-                out.append(z > self.thresholds(c, len(z)))
-            return out
-        fast = self._judged_batch(us, ys, cs, self.schedule.lead, losts)
-        if not self.schedule.confirm_lead:
-            return [z > self.thresholds(c, len(z)) for (z, _), c in zip(fast, cs)]
-        late = self.schedule.confirm_lead - self.schedule.lead
-        out = []
-        confirmed = self._judged_batch(us, ys, cs, self.schedule.confirm_lead, losts)
-        for (z, deferred), (z_c, deferred_c), c in zip(fast, confirmed, cs):
-            g = self.thresholds(c, len(z))  # each copy's decision against its own sample's threshold
-            alarm = (z > g) & ~deferred
-            alarm[late:] |= ((z_c > g) & deferred_c)[:len(z) - late]
-            out.append(alarm)
-        return out
-
-    @property
-    def decision_lead(self) -> int:
-        """Samples after sample k at which the IDS decides it: a scheduled detector's lead (its
-        load context needs the context that far ahead), else 0."""
-        return self.schedule.lead if self.load_filt is not None else 0
-
-    def confirming(self) -> "Detector":
-        """The copy of this detector that decides, confirm_lead samples late, the alarms that
-        point the load's way: its residual_power is that copy's."""
-        return replace(self, schedule=self.schedule.confirming())
-
-    def _judged_batch(self, us, ys, cs, lead: int, losts=None) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Per run: the residual powers of the filter copy deciding its load context `lead`
-        samples late (0 where saturation_guard drops its decision), and where its decisions are
-        the confirming copy's: the residual points the load's way and the context's load episode
-        stands (where the direction rules cancelled it, the alarm follows from evidence no load
-        makes)."""
-        out = []
-        rs, parts = self._scheduled_batch(us, ys, cs, lead, losts)
-        for u, r, c, (by_context, loaded) in zip(us, rs, cs, parts):
-            z = self.statistic(r)
-            if self.schedule.saturation_guard:
-                lo, hi = self.schedule.input_limits
-                u0 = as_columns(u)[:, 0]
-                k = np.arange(len(u0))
-                kick = np.abs(np.diff(u0, prepend=0.0)) > self.schedule.guard_step if self.schedule.guard_step else False
-                saturated = ((u0 <= lo) | (u0 >= hi) | kick) & loaded
-                last = np.maximum.accumulate(np.where(saturated, k, -(10 ** 9)))
-                z = np.where(k - last > self.schedule.saturation_guard, z, 0.0)
-            out.append((z, (self.schedule.load_sign * r[:, 0] >= 0) & ~(by_context & ~loaded)))
-        return out
-
-
-def decision_latency(detectors: dict[str, Detector]) -> int:
-    """The IDS's output latency: it reports at step n on sample n - this (the longest lead)."""
-    return max(d.decision_lead for d in detectors.values())
-
-
-def output_aligned(detectors: dict[str, Detector], alarms: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Each loop's alarms (indexed by the sample it judged) indexed as the IDS's output: a loop
-    deciding at once reports sample j at step j, whose output index is j - decision_latency."""
-    latency = decision_latency(detectors)
-    out = {}
-    for name, flags in alarms.items():
-        shift = latency - detectors[name].decision_lead
-        out[name] = np.concatenate([flags[shift:], np.zeros(shift, bool)]) if shift else flags
-    return out
-
-
-RESET_SCALE = 1e6  # after a saturation the controller state covariance restarts at RESET_SCALE R I
-RESYNC_TOLERANCE = 1.01  # ... and the filter is steady again when its innovation variance is within 1 %
-MAX_RESYNC = 250  # samples the time-varying filter may take to get there
-
-
-def resync_schedule(A, C, Q, R: float, sigma_ss: float, name: str = "controller") -> tuple[np.ndarray, np.ndarray]:
-    """The gains and innovation variances Sigma_j of the time-varying filter after a saturation:
-    P restarts at RESET_SCALE R I, sample j's gain is P C' / Sigma_j, and the table ends at the
-    sample whose updated innovation variance is within RESYNC_TOLERANCE of the steady one. P
-    never depends on the data, so the detector and the generated ECU (codegen.config) read one
-    table, and the ECU needs no division."""
-    A, C, Q = np.asarray(A, float), np.asarray(C, float), np.asarray(Q, float)
-    P = np.eye(A.shape[0]) * RESET_SCALE * max(R, 1e-12)
-    gains, sigmas = [], []
-    for j in range(MAX_RESYNC):
-        if j:
-            P = A @ P @ A.T + Q
-        sigma = float(C @ P @ C) + R
-        gain = P @ C / sigma
-        gains.append(gain)
-        sigmas.append(sigma)
-        P = P - np.outer(gain, C @ P)
-        if float(C @ P @ C) + R <= RESYNC_TOLERANCE * sigma_ss:
-            return np.array(gains), np.array(sigmas)
-    raise ValueError(f"loop {name!r}: the controller replica does not resynchronize within {MAX_RESYNC} samples "
-                     "after a saturation (its steady filter converges too slowly)")
-
-
-def saturating_residuals(f: SteadyStateFilter, e: np.ndarray, u: np.ndarray, limits: tuple[float, float],
-                         lost: np.ndarray | None = None) -> np.ndarray:
-    """Controller residuals that know the command saturates.
-
-    While the command sits at a limit, the law's prediction is clamped to it (no residual when
-    the law asks for at least that much) and the state runs on by the law alone, as the
-    controller's integrator does. The anti-windup moved the real state meanwhile, by an amount
-    the linear law does not know: at the first sample after saturation the state covariance is
-    reset to "unknown" and the filter runs time-varying (resync_schedule) until it is back at its
-    steady state, each residual scaled by sqrt(Sigma_ss / Sigma_j) so that its power stays
-    chi-square. (A plain resynchronization to one command would inherit that command's rounding
-    error as a lasting offset.) One run: saturating_residuals_batch with a batch of one."""
-    e = np.asarray(e, float)
-    e = e[:, None] if e.ndim == 1 else e  # (N, m): an LQG controller reads several signals
-    return saturating_residuals_batch(f, e[None], np.asarray(u, float).ravel()[None], limits, 0.0,
-                                      None if lost is None else np.asarray(lost, bool)[None])[0]
-
-
-def rounding_deadbanded(r: np.ndarray, deadband: float) -> np.ndarray:
-    """r less `deadband` toward 0 (0 within it): what rounding cannot explain."""
-    if not deadband:
-        return r
-    return np.sign(r) * np.maximum(np.abs(r) - deadband, 0.0)
-
-
-def coasted(rs: list[np.ndarray], losts: list[np.ndarray | None] | None) -> list[np.ndarray]:
-    """Residuals with 0 where the run's loop coasts (a signal it reads missing), as the ECU gives."""
-    if not losts:
-        return rs
-    return [r if lost is None else np.where(np.asarray(lost, bool).reshape(len(r), *([1] * (r.ndim - 1))), 0.0, r)
-            for r, lost in zip(rs, losts)]
-
-
-def saturating_residuals_batch(f: SteadyStateFilter, e: np.ndarray, u: np.ndarray,
-                               limits: tuple[float, float], deadband: float = 0.0,
-                               lost: np.ndarray | None = None) -> np.ndarray:
-    """saturating_residuals of B runs of equal length: e (B, N, m), u (B, N) -> (B, N, 1). A
-    per-sample recursion (the clamp is nonlinear), vectorized over the runs with masks; stacked
-    matmul does each run's products exactly as one run's would. deadband > 0: the residuals
-    returned are rounding_deadbanded (before any scaling); the filter learns from the raw ones.
-    lost (B, N): where the replica coasts (a signal it reads missing): residual 0, the state runs
-    on by the law, and it resynchronizes after, as after a saturation."""
-    lo, hi = limits
-    db = lambda r: rounding_deadbanded(r, deadband)  # noqa: E731
-    e, u = np.asarray(e, float), np.asarray(u, float)
-    A, B, C, D = f.A, f.B, f.C[0], f.D[0]
-    sigma_ss = float(f.Sigma[0, 0])
-    runs, n_samples = u.shape
-    x = np.zeros((runs, A.shape[0], 1))
-    schedule = None
-    j = np.full(runs, -1)  # -1: steady state (gain f.K); else sample j of the resynchronization
-    saturated = np.zeros(runs, bool)
-    out = np.empty((runs, n_samples))
-    steady_gain = f.K[:, 0][None, :, None]
-    lost = np.zeros(u.shape, bool) if lost is None else np.asarray(lost, bool)
-    limited = ((u <= lo) | (u >= hi) | lost).any(axis=0).tolist()
-    all_steady = True  # no run saturated or resynchronizing: the common case, without masks
-    for k in range(n_samples):
-        if k:
-            x = np.matmul(A, x) + np.matmul(B, e[:, k - 1, :, None])
-        pred = np.matmul(C, x)[:, 0] + np.matmul(D, e[:, k, :, None])[:, 0]
-        if all_steady and not limited[k]:
-            r = u[:, k] - pred
-            out[:, k] = db(r)
-            x = x + steady_gain * r[:, None, None]
-            continue
-        at_limit = (u[:, k] <= lo) | (u[:, k] >= hi)
-        held = at_limit | lost[:, k]  # the state runs on by the law alone
-        back = ~held & saturated
-        if back.any() and schedule is None:
-            schedule = resync_schedule(A, C, f.Q, float(f.R[0, 0]), sigma_ss)
-        j = np.where(back, 0, j)
-        saturated = (saturated | held) & ~back
-        r = u[:, k] - pred
-        resyncing = ~held & (j >= 0)
-        if resyncing.any():
-            gains, sigmas = schedule
-            jj = np.maximum(j, 0)
-            gain = np.where(resyncing[:, None, None], gains[jj][:, :, None], steady_gain)
-            scale = np.where(resyncing, np.sqrt(sigma_ss / sigmas[jj]), 1.0)
-            out[:, k] = np.where(resyncing, db(r) * scale, db(r))
-            j = np.where(resyncing, np.where(j + 1 < len(gains), j + 1, -1), j)
-        else:
-            gain = steady_gain
-            out[:, k] = db(r)
-        x = np.where(held[:, None, None], x, x + gain * r[:, None, None])
-        out[:, k] = np.where(at_limit, db(u[:, k] - np.minimum(np.maximum(pred, lo), hi)), out[:, k])
-        out[:, k] = np.where(lost[:, k], 0.0, out[:, k])
-        all_steady = not saturated.any() and bool((j < 0).all())
-    return out[:, :, None]
-
-
-def _estimation_json(d: "Detector") -> dict:
-    """How the detector's model adapts: the filter matrices above already include it."""
-    out = _signal_model_json(d)
-    out["kind"] = d.estimation
-    if d.load_filt is not None:
-        f = d.load_filt
-        out["schedule"] = {
-            "context": d.context, **d.schedule.to_json(),
-            "Q": f.Q, "K": f.K, "L": f.L, "P": f.P, "Sigma": f.Sigma,
-            "form": "where c > c0 (load), from `lead` samples before (the residual at k is final at k + lead) "
-                    "to `hold` samples after, the filter runs with gain K of this Q "
-                    "(same A, B, C, D, R), the state carried over, and the residual is rescaled by "
-                    "chol(Sigma_nominal) chol(Sigma)^-1; not, to the episode's end, from a sample where the nominal "
-                    "filter's residual with the model's own B, r0, has load_sign * r0 < -sqrt(g Sigma_nominal) "
-                    "(a deviation no load makes). With confirm_lead > 0 an alarm whose residual has load_sign * r >= 0 "
-                    "in a load episode those rules have not cancelled is decided by a second copy of this filter "
-                    "whose context runs from confirm_lead samples before, "
-                    "and reported confirm_lead - lead samples later; with saturation_guard > 0 a copy raises no alarm "
-                    "from a sample where its context is load and the input is at input_limits, or moved by more than "
-                    "guard_step since the sample before (0 before the first), to saturation_guard samples after"}
-    return out
-
-
-def _signal_model_json(d: "Detector") -> dict:
-    if d.signal_model == "fixed":
-        return {"kind": "fixed"}
-    if d.signal_model == "disturbance":
-        return {"kind": "disturbance", "form": "model augmented with a random-walk output disturbance "
-                                                "(the last state); C has a 1 for it"}
-    amap = d.adaptive_map
-    if d.signal_model == "additive":
-        return {"kind": "additive", "context": d.context, "gain": amap["additive"],
-                "form": "the context indicator is a second input, B[:, 1] = [gain, 0, ...]"}
-    return {"kind": "adaptive", "context": d.context, "slope": amap["slope"], "intercept": amap["intercept"],
-            "d": amap["d"], "e": amap["e"], "form": "u is scaled by (slope * c + intercept): B(c) = B0 (slope c + intercept)"}
 
 
 @dataclass
@@ -546,22 +81,7 @@ class Calibration:
         for name, d in self.detectors.items():
             rep = self.reports[name]
             out["detectors"][name] = {
-                "inputs": d.model.inputs, "outputs": d.model.outputs, "input_transform": d.model.input_transform,
-                "A": d.filt.A, "B": d.filt.B, "C": d.filt.C, "D": d.filt.D, "output_offset": d.model.output_offset,
-                "Q": d.filt.Q, "R": d.filt.R, "K": d.filt.K, "L": d.filt.L, "P": d.filt.P,
-                "Sigma": d.filt.Sigma, "Sigma_inv": d.filt.Sigma_inv, "dof": d.filt.dof,
-                "threshold": d.threshold.to_json(d.context),
-                "estimation": _estimation_json(d),
-                **Replica.json_fields(d.replica),
-                "window": d.window,
-                **({"window_weights": list(d.window_weights),
-                    "window_form": "statistic (w . [r(k-window+1) .. r(k)])^2 * Sigma_inv, chi-square with 1 "
-                                   "degree of freedom; w: the unit-norm innovations of a step on the first input"}
-                   if d.window_weights else {}),
-                **({"baseline_tuning": {"Q": d.nominal_tuning[0], "R": d.nominal_tuning[1],
-                                        "why": "this detector's Q is tuned on nominal and load logs; the "
-                                               "context-blind baseline keeps the nominal logs' (fixed/fixed option)"}}
-                   if d.nominal_tuning is not None else {}),
+                **detector_json(d),
                 "achieved_pfa": rep["threshold"]["achieved_pfa"],
                 "pfa_upper_95": rep["threshold"]["pfa_upper_95"],
                 "samples_used": rep["threshold"]["samples_used"],
@@ -579,101 +99,6 @@ class Calibration:
 
     def to_json_bytes(self) -> bytes:
         return (json.dumps(json_ready(self.to_json()), indent=1) + "\n").encode()
-
-
-def calibration_logs(calibration: str | Path, cal: dict, why: str) -> dict[str, list[tuple[Path, str | None]]]:
-    """The logs calibrate read (calibration.json's source), by role ("nominal", "load"), each
-    (path, channel) and each still the file it read: a later stage that reads them again (`why`)
-    would otherwise work from other data under the same hashes."""
-    source = Fields(calibration, cal).obj("source")
-    out: dict[str, list[tuple[Path, str | None]]] = {}
-    for role in ("nominal", "load"):
-        entries = source.raw(role, [])
-        out[role] = []
-        for i, entry in enumerate(entries if isinstance(entries, list) else [entries]):
-            e = Fields(calibration, entry, source.where(f"{role}[{i}]"))
-            path = Path(e.text("path"))
-            if not path.is_file():
-                raise e.fail("path", f"its source log {path} is not readable from here ({why}): run where "
-                                     "calibrate ran")
-            if e.has("sha256") and e.text("sha256") != sha256_of(path):
-                raise e.fail("sha256", f"the source log {path} changed since calibrate: run `idtool calibrate` again")
-            out[role].append((path, e.text("channel") if e.has("channel") else None))
-    return out
-
-
-def _read_artifact(path: str | Path, system: SystemDescription, what: str, how: str) -> dict:
-    """A JSON artifact of this system, or the one-line error saying which stage to run."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(path, f"no {what}: {how}")
-    try:
-        data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(path, f"not a {what}.json: {exc}") from None
-    if not isinstance(data, dict):
-        raise InputError(path, f"not a {what}.json: expected an object")
-    if data.get("system") != system.name:
-        raise InputError(path, f"{what} is of system {data.get('system')!r}, not {system.name!r}: run the stage "
-                               "again for this system, or pass --system")
-    return data
-
-
-def load_model(path: str | Path, system: SystemDescription) -> dict:
-    data = _read_artifact(path, system, "model", "run `idtool identify LOG ...` first (it writes generated/model.json)")
-    path = Path(path)
-    check_model(path, data, system)
-    if abs(float(data["Ts"]) - system.sample_time) > 1e-12:
-        raise InputError(path, f"model sample time {data.get('Ts')} s differs from the system's {system.sample_time} s",
-                         "Ts")
-    return data
-
-
-def context_of(system: SystemDescription, model_data: dict, table) -> np.ndarray | None:
-    """The context indicator of a log (toolchain.context), or None without a context signal."""
-    if not system.roles.context or system.roles.context[0] not in table:
-        return None
-    ctx_loop = context_loop(system)
-    if ctx_loop is None:
-        return table[system.roles.context[0]].to_numpy(float)
-    ctx_model = StateSpaceModel.from_json(model_data["models"][ctx_loop])
-    return context_indicator(ctx_model, table[ctx_model.inputs[0]].to_numpy(float),
-                             table[system.roles.context[0]].to_numpy(float), either_way(system))
-
-
-def _loop_data(system, model: StateSpaceModel, logs: list[SampledLog], model_data: dict) -> LoopData:
-    out = LoopData([], [], [], [])
-    for log in logs:
-        u, y = loop_signals(system, model, log)
-        out.u.append(u)
-        out.y.append(y)
-        out.c.append(context_of(system, model_data, log.samples))
-        out.lost.append(lost_samples(system, model, log))
-    return out
-
-
-def lost_samples(system, model: StateSpaceModel, log: SampledLog) -> np.ndarray | None:
-    """Where a signal the loop's model reads (its inputs and outputs, and the context sensor's,
-    which a plant loop's context indicator reads) was missing in the log: None where nothing was."""
-    return log.lost((*model.inputs, *model.outputs, *system.roles.context))
-
-
-def loop_signals(system, model: StateSpaceModel, log: SampledLog) -> tuple[np.ndarray, np.ndarray]:
-    """A log's (u, y) for a loop's model: what its detector reads from the bus."""
-    t = log.samples
-    needed = set(model.inputs) | set(model.outputs)
-    missing = needed - set(t.columns)
-    if system.roles.context and system.roles.context[0] not in t.columns:
-        missing.add(system.roles.context[0])
-    if missing:
-        raise InputError(log.source, f"log lacks signal {sorted(missing)[0]!r} that the model of "
-                                     f"{', '.join(model.outputs)} needs (a log of another system?)")
-    if model.input_transform == "error":
-        u = (t[model.inputs[0]] - t[model.inputs[1]]).to_numpy(float)
-    else:
-        u = t[model.inputs[0]].to_numpy(float) if len(model.inputs) == 1 else t[model.inputs].to_numpy(float)
-    y = t[model.outputs[0]].to_numpy(float) if len(model.outputs) == 1 else t[model.outputs].to_numpy(float)
-    return u, y
 
 
 def _powers(det: Detector, data: LoopData) -> tuple[np.ndarray, np.ndarray | None]:
@@ -790,7 +215,6 @@ def _input_limits(model_data: dict, model: StateSpaceModel) -> tuple[float, floa
         if spec.get("outputs") == model.inputs[:1] and loop in model_data.get("validation", {}):
             return _command_limits(model_data, loop)
     return None
-
 
 
 def command_lsb(system: SystemDescription, model: StateSpaceModel) -> float:
@@ -923,8 +347,8 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
     scheduled gains, whose load gain they give); the options that change the model itself
     (adaptive, additive, disturbance) take Q and R from nominal and load logs together: both are
     normal operation, and the load logs are where the context matters."""
-    data_nom = _loop_data(system, model, nominal, model_data)
-    data_load = _loop_data(system, model, loaded, model_data) if loaded else None
+    data_nom = loop_data_of(system, model, nominal, model_data)
+    data_load = loop_data_of(system, model, loaded, model_data) if loaded else None
     options = [("fixed", "fixed")]
     if kind != "controller" and data_load is not None:
         if kind == "plant" and amap is not None and context:
@@ -940,7 +364,7 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
         available = ", ".join(f"{e}/{t}" for e, t in options)
         raise InputError("--choose", f"loop {name!r} cannot use {forced[0]}/{forced[1]} with these models and "
                                      f"logs (available: {available})")
-    attack_data = {scen: (_loop_data(system, model, [log], model_data), log.samples["true_attack"].to_numpy() == 1)
+    attack_data = {scen: (loop_data_of(system, model, [log], model_data), log.samples["true_attack"].to_numpy() == 1)
                    for scen, log in attack_logs.items() if scen != "S2_small"}
     evaluated, unavailable = [], []
     for estimation, threshold_kind in options:
@@ -1021,7 +445,6 @@ def _alarm_score(det: Detector, data_load: LoopData | None, attack_data: dict) -
     return score
 
 
-
 def _trial_delays(det: Detector, trial: dict[str, tuple[list, list, list, list[np.ndarray]]]) -> dict:
     """Per trial scenario: the delays (samples from the attack's first sample to the first alarm,
     DETECTION_WINDOW + 1 where none comes within DETECTION_WINDOW) and the alarms outside the attacks."""
@@ -1050,7 +473,7 @@ def _try_window(det: Detector, parts: dict, data_nom: LoopData, data_load: LoopD
     that is smaller than one sample's."""
     trial = {}
     for scen, logs in trial_logs.items():
-        d = _loop_data(system, det.model, logs, model_data)
+        d = loop_data_of(system, det.model, logs, model_data)
         trial[scen] = (d.u, d.y, d.c, [log.samples["true_attack"].to_numpy() == 1 for log in logs])
     candidates = {"window 1": det, f"sum of {WINDOW} powers": replace(det, window=WINDOW)}
     if det.filt.dof == 1:
@@ -1200,7 +623,7 @@ def _cusum_report(det: Detector, data_nom: LoopData, data_load: LoopData | None,
         rep[f"alarms_on_{label}_logs"] = alarms
     small = (attack_logs or {}).get("S2_small")
     if small is not None:
-        d = _loop_data(system, det.model, [small], model_data)
+        d = loop_data_of(system, det.model, [small], model_data)
         attacked = small.samples["true_attack"].to_numpy() == 1
         first = int(np.argmax(attacked))
         s = det.residuals(d.u[0], d.y[0], d.c[0])[:, 0] / sigma
@@ -1269,53 +692,3 @@ def _choose(evaluated):
     return chosen, why
 
 
-def load_detectors(path: str | Path, system: SystemDescription, model_data: dict) -> dict[str, Detector]:
-    """The detectors of a calibration.json, as the IDS runs them (the inverse of to_json)."""
-    data = _read_artifact(path, system, "calibration", "run `idtool calibrate --pfa P` first (it writes "
-                                                      "generated/calibration.json)")
-    check_calibration(path, data, system, model_data)
-    detectors = {}
-    for name in system.loops:
-        spec = data.get("detectors", {}).get(name)
-        if spec is None:
-            raise InputError(path, f"no detector for loop {name!r}: calibrate again with this system")
-        m = {k: np.atleast_2d(np.asarray(spec[k], float)) for k in ("A", "B", "C", "D", "Q", "R", "P", "K", "Sigma")}
-        filt = SteadyStateFilter(m["A"], m["B"], m["C"], m["D"], m["Q"], m["R"], m["P"], m["K"], m["Sigma"])
-        est, thr = spec["estimation"], spec["threshold"]
-        amap = None
-        if est["kind"] in ("adaptive", "adaptive-scheduled"):
-            amap = {"slope": est["slope"], "intercept": est["intercept"], "d": est["d"], "e": est["e"]}
-        elif est["kind"] == "additive":
-            amap = {"additive": est["gain"]}
-        det = Detector(name, StateSpaceModel.from_json(model_data["models"][name]), filt, est["kind"], amap,
-                       Threshold.from_json(thr),
-                       context=system.roles.context[0] if system.roles.context else None,
-                       replica=_replica_json(path, name, spec))
-        det.window = int(spec.get("window", 1))
-        det.window_weights = tuple(float(w) for w in spec.get("window_weights", ()))
-        if det.window_weights and (len(det.window_weights) != det.window or filt.dof != 1):
-            raise InputError(path, f"detector {name!r}: window_weights needs one output and `window` weights")
-        if "baseline_tuning" in spec:
-            det.nominal_tuning = tuple(np.atleast_2d(np.asarray(spec["baseline_tuning"][k], float)) for k in ("Q", "R"))
-        if "schedule" in est:
-            sch = {k: np.atleast_2d(np.asarray(est["schedule"][k], float)) for k in ("Q", "K", "P", "Sigma")}
-            det.load_filt = SteadyStateFilter(filt.A, filt.B, filt.C, filt.D, sch["Q"], filt.R, sch["P"], sch["K"],
-                                              sch["Sigma"])
-            det.schedule = Schedule.from_json(est["schedule"])
-        detectors[name] = det
-    return detectors
-
-
-def _replica_json(path, name: str, spec: dict) -> Replica | None:
-    deadband = float(spec.get("rounding_deadband", 0.0))
-    if deadband < 0 or (deadband and not spec.get("command_limits")):
-        raise InputError(path, f"detector {name!r}: rounding_deadband needs command_limits and a value >= 0")
-    if not spec.get("command_limits"):
-        return None
-    lo, hi = spec["command_limits"]
-    return Replica((float(lo), float(hi)), deadband)
-
-
-def loop_data(system: SystemDescription, detector: Detector, log: SampledLog, model_data: dict) -> LoopData:
-    """One log's (u, y, c) for a detector: what it reads from the bus."""
-    return _loop_data(system, detector.model, [log], model_data)

@@ -18,7 +18,7 @@ import cvxpy as cp
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from .kalman import steady_state
+from ..detectors.kalman import steady_state
 
 __all__ = ["LAGS", "NoiseEstimate", "als", "innovation_mle", "q_basis", "quantization_step"]
 

@@ -1,0 +1,171 @@
+"""Reading what a detector is made from: model.json, calibration.json (its detectors, the
+inverse of Detector's JSON) and a log's signals as a loop reads them (u, y, the context
+indicator, the samples lost)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..context import context_loop, either_way
+from ..context import indicator as context_indicator
+from ..errors import InputError
+from ..ident.lti import StateSpaceModel
+from ..logs import SampledLog
+from ..schema import Fields, check_calibration, check_model, sha256_of
+from ..system import SystemDescription
+from .detector import Detector, LoopData
+from .kalman import SteadyStateFilter
+from .params import Replica, Schedule, Threshold
+
+__all__ = ["calibration_logs", "context_of", "load_detectors", "load_model", "loop_data", "loop_data_of",
+           "loop_signals", "lost_samples", "read_artifact"]
+
+
+def read_artifact(path: str | Path, system: SystemDescription, what: str, how: str) -> dict:
+    """A JSON artifact of this system, or the one-line error saying which stage to run."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, f"no {what}: {how}")
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(path, f"not a {what}.json: {exc}") from None
+    if not isinstance(data, dict):
+        raise InputError(path, f"not a {what}.json: expected an object")
+    if data.get("system") != system.name:
+        raise InputError(path, f"{what} is of system {data.get('system')!r}, not {system.name!r}: run the stage "
+                               "again for this system, or pass --system")
+    return data
+
+
+def load_model(path: str | Path, system: SystemDescription) -> dict:
+    data = read_artifact(path, system, "model", "run `idtool identify LOG ...` first (it writes generated/model.json)")
+    path = Path(path)
+    check_model(path, data, system)
+    if abs(float(data["Ts"]) - system.sample_time) > 1e-12:
+        raise InputError(path, f"model sample time {data.get('Ts')} s differs from the system's {system.sample_time} s",
+                         "Ts")
+    return data
+
+
+def calibration_logs(calibration: str | Path, cal: dict, why: str) -> dict[str, list[tuple[Path, str | None]]]:
+    """The logs calibrate read (calibration.json's source), by role ("nominal", "load"), each
+    (path, channel) and each still the file it read: a later stage that reads them again (`why`)
+    would otherwise work from other data under the same hashes."""
+    source = Fields(calibration, cal).obj("source")
+    out: dict[str, list[tuple[Path, str | None]]] = {}
+    for role in ("nominal", "load"):
+        entries = source.raw(role, [])
+        out[role] = []
+        for i, entry in enumerate(entries if isinstance(entries, list) else [entries]):
+            e = Fields(calibration, entry, source.where(f"{role}[{i}]"))
+            path = Path(e.text("path"))
+            if not path.is_file():
+                raise e.fail("path", f"its source log {path} is not readable from here ({why}): run where "
+                                     "calibrate ran")
+            if e.has("sha256") and e.text("sha256") != sha256_of(path):
+                raise e.fail("sha256", f"the source log {path} changed since calibrate: run `idtool calibrate` again")
+            out[role].append((path, e.text("channel") if e.has("channel") else None))
+    return out
+
+
+def load_detectors(path: str | Path, system: SystemDescription, model_data: dict) -> dict[str, Detector]:
+    """The detectors of a calibration.json, as the IDS runs them (the inverse of to_json)."""
+    data = read_artifact(path, system, "calibration", "run `idtool calibrate --pfa P` first (it writes "
+                                                      "generated/calibration.json)")
+    check_calibration(path, data, system, model_data)
+    detectors = {}
+    for name in system.loops:
+        spec = data.get("detectors", {}).get(name)
+        if spec is None:
+            raise InputError(path, f"no detector for loop {name!r}: calibrate again with this system")
+        m = {k: np.atleast_2d(np.asarray(spec[k], float)) for k in ("A", "B", "C", "D", "Q", "R", "P", "K", "Sigma")}
+        filt = SteadyStateFilter(m["A"], m["B"], m["C"], m["D"], m["Q"], m["R"], m["P"], m["K"], m["Sigma"])
+        est, thr = spec["estimation"], spec["threshold"]
+        amap = None
+        if est["kind"] in ("adaptive", "adaptive-scheduled"):
+            amap = {"slope": est["slope"], "intercept": est["intercept"], "d": est["d"], "e": est["e"]}
+        elif est["kind"] == "additive":
+            amap = {"additive": est["gain"]}
+        det = Detector(name, StateSpaceModel.from_json(model_data["models"][name]), filt, est["kind"], amap,
+                       Threshold.from_json(thr),
+                       context=system.roles.context[0] if system.roles.context else None,
+                       replica=_replica_json(path, name, spec))
+        det.window = int(spec.get("window", 1))
+        det.window_weights = tuple(float(w) for w in spec.get("window_weights", ()))
+        if det.window_weights and (len(det.window_weights) != det.window or filt.dof != 1):
+            raise InputError(path, f"detector {name!r}: window_weights needs one output and `window` weights")
+        if "baseline_tuning" in spec:
+            det.nominal_tuning = tuple(np.atleast_2d(np.asarray(spec["baseline_tuning"][k], float)) for k in ("Q", "R"))
+        if "schedule" in est:
+            sch = {k: np.atleast_2d(np.asarray(est["schedule"][k], float)) for k in ("Q", "K", "P", "Sigma")}
+            det.load_filt = SteadyStateFilter(filt.A, filt.B, filt.C, filt.D, sch["Q"], filt.R, sch["P"], sch["K"],
+                                              sch["Sigma"])
+            det.schedule = Schedule.from_json(est["schedule"])
+        detectors[name] = det
+    return detectors
+
+
+def _replica_json(path, name: str, spec: dict) -> Replica | None:
+    deadband = float(spec.get("rounding_deadband", 0.0))
+    if deadband < 0 or (deadband and not spec.get("command_limits")):
+        raise InputError(path, f"detector {name!r}: rounding_deadband needs command_limits and a value >= 0")
+    if not spec.get("command_limits"):
+        return None
+    lo, hi = spec["command_limits"]
+    return Replica((float(lo), float(hi)), deadband)
+
+
+def context_of(system: SystemDescription, model_data: dict, table) -> np.ndarray | None:
+    """The context indicator of a log (toolchain.context), or None without a context signal."""
+    if not system.roles.context or system.roles.context[0] not in table:
+        return None
+    ctx_loop = context_loop(system)
+    if ctx_loop is None:
+        return table[system.roles.context[0]].to_numpy(float)
+    ctx_model = StateSpaceModel.from_json(model_data["models"][ctx_loop])
+    return context_indicator(ctx_model, table[ctx_model.inputs[0]].to_numpy(float),
+                             table[system.roles.context[0]].to_numpy(float), either_way(system))
+
+
+def loop_data_of(system, model: StateSpaceModel, logs: list[SampledLog], model_data: dict) -> LoopData:
+    out = LoopData([], [], [], [])
+    for log in logs:
+        u, y = loop_signals(system, model, log)
+        out.u.append(u)
+        out.y.append(y)
+        out.c.append(context_of(system, model_data, log.samples))
+        out.lost.append(lost_samples(system, model, log))
+    return out
+
+
+def lost_samples(system, model: StateSpaceModel, log: SampledLog) -> np.ndarray | None:
+    """Where a signal the loop's model reads (its inputs and outputs, and the context sensor's,
+    which a plant loop's context indicator reads) was missing in the log: None where nothing was."""
+    return log.lost((*model.inputs, *model.outputs, *system.roles.context))
+
+
+def loop_signals(system, model: StateSpaceModel, log: SampledLog) -> tuple[np.ndarray, np.ndarray]:
+    """A log's (u, y) for a loop's model: what its detector reads from the bus."""
+    t = log.samples
+    needed = set(model.inputs) | set(model.outputs)
+    missing = needed - set(t.columns)
+    if system.roles.context and system.roles.context[0] not in t.columns:
+        missing.add(system.roles.context[0])
+    if missing:
+        raise InputError(log.source, f"log lacks signal {sorted(missing)[0]!r} that the model of "
+                                     f"{', '.join(model.outputs)} needs (a log of another system?)")
+    if model.input_transform == "error":
+        u = (t[model.inputs[0]] - t[model.inputs[1]]).to_numpy(float)
+    else:
+        u = t[model.inputs[0]].to_numpy(float) if len(model.inputs) == 1 else t[model.inputs].to_numpy(float)
+    y = t[model.outputs[0]].to_numpy(float) if len(model.outputs) == 1 else t[model.outputs].to_numpy(float)
+    return u, y
+
+
+def loop_data(system: SystemDescription, detector: Detector, log: SampledLog, model_data: dict) -> LoopData:
+    """One log's (u, y, c) for a detector: what it reads from the bus."""
+    return loop_data_of(system, detector.model, [log], model_data)

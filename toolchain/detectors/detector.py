@@ -1,0 +1,403 @@
+"""A detector: what the IDS runs for one loop, in batch over whole logs (calibrate and localize
+judge options and campaigns with it); toolchain/codegen/reference.py is its per-sample form, the
+ECU's, and templates/loops/ its C.
+
+Its kind follows from its parameters: a controller loop with a Replica is the saturating
+replica (replica.py); a plant loop with a load filter is scheduled (its rules: params.Schedule);
+otherwise the steady filter (kalman.py), with its input model (fixed B, B(c), c as an input, or a
+disturbance state).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from ..ident.lti import StateSpaceModel
+from ..system import SystemDescription
+from .kalman import SteadyStateFilter, as_columns, scheduled_residuals_batch
+from .params import Replica, Schedule, Threshold
+from .replica import saturating_residuals_batch
+
+__all__ = ["TRANSIENT_SECONDS", "Detector", "LoopData", "coasted", "decision_latency", "detector_json", "output_aligned",
+           "warmup_samples"]
+
+
+@dataclass
+class LoopData:
+    u: list[np.ndarray]
+    y: list[np.ndarray]
+    c: list[np.ndarray | None]
+    # per log, True where a signal the loop reads was missing (a lost frame, its value filled):
+    # the ECU's loop coasts there, so the batch residual is 0 (None: nothing missing)
+    lost: list[np.ndarray | None] = field(default_factory=list)
+
+    def runs(self):
+        """(u, y, c, lost) of each log."""
+        return zip(self.u, self.y, self.c, self.lost or [None] * len(self.u))
+
+
+@dataclass
+class Detector:
+    """What the IDS runs for one loop; `residual_power` is the Python reference of the C."""
+
+    name: str
+    model: StateSpaceModel
+    filt: SteadyStateFilter
+    # "fixed", "adaptive" (the paper's B(c)), "additive" (c as an extra input), "disturbance"
+    # (a random-walk output disturbance state), "scheduled" / "adaptive-scheduled" (fixed B or
+    # B(c), with the gain of a larger Q where the context says load: load_filt, schedule_c0)
+    estimation: str
+    adaptive_map: dict | None
+    threshold: Threshold  # g, or adaptive g = a * max(c, c0) + g (never below the nominal threshold)
+    context: str | None = None
+    # controller loops: the replica that knows its command saturates, with the residual magnitude
+    # the command's rounding explains (one LSB: the sample's own rounding and the one the replica's
+    # state absorbed while the command stood still, half an LSB each); None: a plant loop
+    replica: Replica | None = None
+    load_filt: SteadyStateFilter | None = None  # scheduled estimation: the filter in load context
+    schedule: Schedule = field(default_factory=Schedule)  # ... and the rules for where it runs (all 0: not scheduled)
+    # the statistic is the sum of the last `window` residual powers (chi-square with window x dof
+    # degrees of freedom): a bias that builds over a few samples crosses sooner
+    window: int = 1
+    # a matched window (one output): the statistic is (w . r[k-window+1..k])^2 / Sigma with these
+    # unit-norm weights, oldest first (kalman.step_signature: the shape of a step on the loop's first
+    # input), chi-square with 1 degree of freedom; empty: the sum of powers above
+    window_weights: tuple[float, ...] = ()
+    # the context-blind tuning (fixed B, nominal logs) where this detector's own Q came from
+    # nominal and load logs together: what the paper's baseline runs (localize)
+    nominal_tuning: tuple[np.ndarray, np.ndarray] | None = None
+
+    def load_context(self, c: np.ndarray, r_nominal: np.ndarray | None = None, lead: int | None = None) -> np.ndarray:
+        """Where a scheduled detector runs its load gain (load_context_parts)."""
+        return self.load_context_parts(c, r_nominal, lead)[1]
+
+    def load_context_parts(self, c: np.ndarray, r_nominal: np.ndarray | None = None,
+                           lead: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(context, load context): the samples the context alone calls load, and of them those the
+        direction rules leave; where they differ, evidence no load makes cancelled the episode.
+
+        Where a scheduled detector runs its load gain: c > c0, from schedule_lead samples
+        before to schedule_hold after (the load's effect outlasts the context crossing back by
+        the plant's settling) -- but not from the first sample of an episode at which the fixed-B
+        residual (r_nominal, from fixed_b_residuals) deviates against the load's direction by more
+        than the alarm level, until it moves back the load's way by as much or schedule_hold
+        samples pass without such evidence: a load cannot do that (an actuator bias also draws more current but
+        drives the output the other way; so does a sensor bias under load). `lead`: instead of
+        schedule_lead (the confirming copy of the filter, confirm_lead). With
+        load_change_window W, also where, over W samples, that residual moves against the load's
+        way by more than the alarm level while the context rises: a load that grows moves it
+        with the load's way, one that shrinks lowers the context; an actuator bias appearing
+        under load does neither."""
+        loaded = c > self.schedule.c0
+        k = np.arange(len(c))
+        last = np.maximum.accumulate(np.where(loaded, k, -(10 ** 9)))
+        following = np.minimum.accumulate(np.where(loaded, k, 10 ** 9)[::-1])[::-1]
+        lead = self.schedule.lead if lead is None else lead
+        context = (k - last <= self.schedule.hold) | (following - k <= lead)
+        by_context = context.copy()
+        if self.schedule.load_sign and r_nominal is not None:
+            level = np.sqrt(self.threshold.g * float(self.filt.Sigma[0, 0]))
+            r = self.schedule.load_sign * r_nominal[:, 0]
+            opposing = r < -level
+            restoring = np.zeros(len(r), bool)
+            w = self.schedule.change_window
+            if w:
+                change = np.zeros(len(r))
+                change[w:] = r[w:] - r[:-w]
+                rising = np.zeros(len(r), bool)
+                rising[w:] = c[w:] - c[:-w] > self.schedule.c0  # beyond the nominal band: not noise
+                opposing |= (change < -level) & rising
+                restoring = change > level  # back the load's way: what pushed against it is gone
+            edges = np.flatnonzero(np.diff(np.concatenate([[0], context.astype(int), [0]])))
+            for start, stop in zip(edges[::2], edges[1::2]):
+                if not opposing[start:stop].any():
+                    continue
+                cancelled, since = False, 0
+                for k in range(start, stop):
+                    if opposing[k]:
+                        cancelled, since = True, k
+                    elif cancelled and ((restoring[k] and r[k] >= -level) or k - since > self.schedule.hold):
+                        cancelled = False
+                    context[k] = not cancelled
+        return by_context, context
+
+    def fixed_b_residuals(self, u: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """The nominal filter's residuals with the model's own B (no adaptation): how far the
+        output is from what the commands alone explain, whose sign tells a load (always below)
+        from what pushes the output the other way."""
+        return self.filt.residuals(u, y, self.model.output_offset)
+
+    @property
+    def signal_model(self) -> str:
+        """The estimation without its gain schedule: what the matrices and the input are."""
+        return {"scheduled": "fixed", "adaptive-scheduled": "adaptive"}.get(self.estimation, self.estimation)
+
+    def input_signal(self, u: np.ndarray, c: np.ndarray | None) -> np.ndarray:
+        if self.signal_model == "adaptive" and c is not None:
+            return u * (self.adaptive_map["slope"] * c + self.adaptive_map["intercept"])
+        return u
+
+    def matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, C, D) the filter runs: the additive form adds the context indicator as an
+        input; the disturbance form adds a random-walk output disturbance state (it tracks what
+        the model misses, a load among it, and lets a sudden change through)."""
+        A, B, C, D = self.model.A, self.model.B, self.model.C, self.model.D
+        if self.estimation == "additive":
+            gain = np.zeros((A.shape[0], 1))
+            gain[0, 0] = self.adaptive_map["additive"]
+            return A, np.hstack([B, gain]), C, np.hstack([D, np.zeros((D.shape[0], 1))])
+        if self.estimation == "disturbance":
+            n, p = A.shape[0], C.shape[0]
+            A2 = np.block([[A, np.zeros((n, p))], [np.zeros((p, n)), np.eye(p)]])
+            return A2, np.vstack([B, np.zeros((p, B.shape[1]))]), np.hstack([C, np.eye(p)]), D
+        return A, B, C, D
+
+    def filter_input(self, u: np.ndarray, c: np.ndarray | None, loaded: np.ndarray | None = None) -> np.ndarray:
+        """The input the filter is driven by: u, u scaled by B(c), or [u, c]. The scheduled form
+        of adaptive estimation takes B(c) only where the context is load (`loaded`; nowhere
+        when not given) and B(0) elsewhere: in nominal context c is sensor noise, which B(c)
+        would feed into the prediction."""
+        if self.estimation == "additive":
+            return np.column_stack([u, c])
+        if self.estimation == "adaptive-scheduled" and c is not None:
+            c = np.where(loaded, c, 0.0) if loaded is not None else np.zeros_like(c)
+        return self.input_signal(u, c)
+
+    def residuals(self, u: np.ndarray, y: np.ndarray, c: np.ndarray | None, lost: np.ndarray | None = None
+                  ) -> np.ndarray:
+        return self.residuals_batch([u], [y], [c], [lost])[0]
+
+    def residuals_batch(self, us: list[np.ndarray], ys: list[np.ndarray], cs: list[np.ndarray | None],
+                        losts: list[np.ndarray | None] | None = None) -> list[np.ndarray]:
+        """Residuals of several runs of equal length (u, y, c per run): the time-varying filters'
+        per-sample recursions run once for all of them (a Monte Carlo campaign's cost). `losts`:
+        per run, where a signal the loop reads was missing; the residual is 0 there, as the ECU's
+        coasting loop gives (a controller replica resynchronizes after it, as after a saturation)."""
+        if self.replica is not None:
+            return self._saturating_batch(us, ys, 0.0, losts)
+        if self.load_filt is not None and cs[0] is not None:
+            return self._scheduled_batch(us, ys, cs, self.schedule.lead, losts)[0]
+        return coasted([self.filt.residuals(self.filter_input(u, c), y, self.model.output_offset)
+                        for u, y, c in zip(us, ys, cs)], losts)
+
+    def _scheduled_batch(self, us, ys, cs, lead: int, losts=None
+                         ) -> tuple[list[np.ndarray], list[tuple[np.ndarray, np.ndarray]]]:
+        """A scheduled detector's residuals and load_context_parts, its load context decided
+        `lead` samples late."""
+        parts = [self.load_context_parts(c, self.fixed_b_residuals(u, y) if self.schedule.load_sign else None, lead)
+                 for u, y, c in zip(us, ys, cs)]
+        loaded = [m for _, m in parts]
+        inputs = np.stack([as_columns(self.filter_input(u, c, m)) for u, c, m in zip(us, cs, loaded)])
+        r = scheduled_residuals_batch(self.filt, self.load_filt, inputs, np.stack([as_columns(y) for y in ys]),
+                                      self.model.output_offset, np.stack(loaded))
+        return coasted(list(r), losts), parts
+
+    def residual_power(self, u, y, c, lost=None) -> np.ndarray:
+        """The statistic the threshold judges (statistic)."""
+        return self.statistic(self.judged_residuals_batch([u], [y], [c], [lost])[0])
+
+    def judged_residuals_batch(self, us, ys, cs, losts=None) -> list[np.ndarray]:
+        """The residuals the statistic judges: residuals_batch, a controller's beyond its rounding
+        deadband (the raw residual less the deadband toward 0, then scaled as saturating_residuals
+        scales it)."""
+        if self.replica is not None and self.replica.rounding_deadband:
+            return self._saturating_batch(us, ys, self.replica.rounding_deadband, losts)
+        return self.residuals_batch(us, ys, cs, losts)
+
+    def _saturating_batch(self, us, ys, deadband: float, losts=None) -> list[np.ndarray]:
+        errors = np.stack([as_columns(u) for u in us])
+        lost = None if not losts or all(x is None for x in losts) else np.stack(
+            [np.zeros(len(u), bool) if x is None else x for u, x in zip(us, losts)])
+        return list(saturating_residuals_batch(self.filt, errors, np.stack([np.ravel(y) for y in ys]),
+                                               self.replica.command_limits,
+                                               deadband, lost))
+
+    def statistic(self, r: np.ndarray) -> np.ndarray:
+        """r' Sigma^-1 r summed over the window, or the matched window's power."""
+        if self.window_weights:
+            return self.filt.power(self.matched(r))
+        return self.windowed(self.filt.power(r))
+
+    def matched(self, r: np.ndarray) -> np.ndarray:
+        """w_0 r[k - W + 1] + ... + w_{W-1} r[k] (before the first sample: 0), oldest first as the ECU adds."""
+        r = np.asarray(r, float).reshape(len(r), -1)[:, 0]
+        w = self.window_weights
+        W = len(w)
+        out = np.zeros_like(r)
+        for j in range(W):
+            lag = W - 1 - j
+            out[lag:] += w[j] * r[:len(r) - lag]
+        return out[:, None]
+
+    def windowed(self, z: np.ndarray) -> np.ndarray:
+        """z[k] + ... + z[k - window + 1] (the first samples sum what there is), oldest first."""
+        if self.window == 1:
+            return z
+        out = np.zeros_like(z)
+        for lag in range(self.window - 1, -1, -1):  # oldest first, as the ECU adds them
+            out[lag:] += z[:len(z) - lag]
+        return out
+
+    @property
+    def statistic_dof(self) -> int:
+        return 1 if self.window_weights else self.filt.dof * self.window
+
+    def thresholds(self, c: np.ndarray | None, n: int) -> np.ndarray:
+        return self.threshold.values(c, n)
+
+    def alarms(self, u, y, c, lost=None) -> np.ndarray:
+        return self.alarms_batch([u], [y], [c], [lost])[0]
+
+    def alarms_batch(self, us, ys, cs, losts=None) -> list[np.ndarray]:
+        """alarms of several runs of equal length (residuals_batch), as the IDS reports them: at
+        index k, what it reports when it judges sample k at schedule_lead. With confirm_lead,
+        an alarm pointing the load's way is reported confirm_lead - schedule_lead samples later
+        (at the index of the sample judged then), from the filter copy that decided its load
+        context that late."""
+        if self.load_filt is None or cs[0] is None or not (self.schedule.confirm_lead or self.schedule.saturation_guard):
+            out = []
+            for r, c in zip(self.judged_residuals_batch(us, ys, cs, losts), cs):
+                z = self.statistic(r)
+                out.append(z > self.thresholds(c, len(z)))
+            return out
+        fast = self._judged_batch(us, ys, cs, self.schedule.lead, losts)
+        if not self.schedule.confirm_lead:
+            return [z > self.thresholds(c, len(z)) for (z, _), c in zip(fast, cs)]
+        late = self.schedule.confirm_lead - self.schedule.lead
+        out = []
+        confirmed = self._judged_batch(us, ys, cs, self.schedule.confirm_lead, losts)
+        for (z, deferred), (z_c, deferred_c), c in zip(fast, confirmed, cs):
+            g = self.thresholds(c, len(z))  # each copy's decision against its own sample's threshold
+            alarm = (z > g) & ~deferred
+            alarm[late:] |= ((z_c > g) & deferred_c)[:len(z) - late]
+            out.append(alarm)
+        return out
+
+    @property
+    def decision_lead(self) -> int:
+        """Samples after sample k at which the IDS decides it: a scheduled detector's lead (its
+        load context needs the context that far ahead), else 0."""
+        return self.schedule.lead if self.load_filt is not None else 0
+
+    def confirming(self) -> "Detector":
+        """The copy of this detector that decides, confirm_lead samples late, the alarms that
+        point the load's way: its residual_power is that copy's."""
+        return replace(self, schedule=self.schedule.confirming())
+
+    def _judged_batch(self, us, ys, cs, lead: int, losts=None) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per run: the residual powers of the filter copy deciding its load context `lead`
+        samples late (0 where saturation_guard drops its decision), and where its decisions are
+        the confirming copy's: the residual points the load's way and the context's load episode
+        stands (where the direction rules cancelled it, the alarm follows from evidence no load
+        makes)."""
+        out = []
+        rs, parts = self._scheduled_batch(us, ys, cs, lead, losts)
+        for u, r, c, (by_context, loaded) in zip(us, rs, cs, parts):
+            z = self.statistic(r)
+            if self.schedule.saturation_guard:
+                lo, hi = self.schedule.input_limits
+                u0 = as_columns(u)[:, 0]
+                k = np.arange(len(u0))
+                kick = np.abs(np.diff(u0, prepend=0.0)) > self.schedule.guard_step if self.schedule.guard_step else False
+                saturated = ((u0 <= lo) | (u0 >= hi) | kick) & loaded
+                last = np.maximum.accumulate(np.where(saturated, k, -(10 ** 9)))
+                z = np.where(k - last > self.schedule.saturation_guard, z, 0.0)
+            out.append((z, (self.schedule.load_sign * r[:, 0] >= 0) & ~(by_context & ~loaded)))
+        return out
+
+
+def decision_latency(detectors: dict[str, Detector]) -> int:
+    """The IDS's output latency: it reports at step n on sample n - this (the longest lead)."""
+    return max(d.decision_lead for d in detectors.values())
+
+
+def output_aligned(detectors: dict[str, Detector], alarms: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Each loop's alarms (indexed by the sample it judged) indexed as the IDS's output: a loop
+    deciding at once reports sample j at step j, whose output index is j - decision_latency."""
+    latency = decision_latency(detectors)
+    out = {}
+    for name, flags in alarms.items():
+        shift = latency - detectors[name].decision_lead
+        out[name] = np.concatenate([flags[shift:], np.zeros(shift, bool)]) if shift else flags
+    return out
+
+
+def coasted(rs: list[np.ndarray], losts: list[np.ndarray | None] | None) -> list[np.ndarray]:
+    """Residuals with 0 where the run's loop coasts (a signal it reads missing), as the ECU gives."""
+    if not losts:
+        return rs
+    return [r if lost is None else np.where(np.asarray(lost, bool).reshape(len(r), *([1] * (r.ndim - 1))), 0.0, r)
+            for r, lost in zip(rs, losts)]
+
+
+def _estimation_json(d: "Detector") -> dict:
+    """How the detector's model adapts: the filter matrices above already include it."""
+    out = _signal_model_json(d)
+    out["kind"] = d.estimation
+    if d.load_filt is not None:
+        f = d.load_filt
+        out["schedule"] = {
+            "context": d.context, **d.schedule.to_json(),
+            "Q": f.Q, "K": f.K, "L": f.L, "P": f.P, "Sigma": f.Sigma,
+            "form": "where c > c0 (load), from `lead` samples before (the residual at k is final at k + lead) "
+                    "to `hold` samples after, the filter runs with gain K of this Q "
+                    "(same A, B, C, D, R), the state carried over, and the residual is rescaled by "
+                    "chol(Sigma_nominal) chol(Sigma)^-1; not, to the episode's end, from a sample where the nominal "
+                    "filter's residual with the model's own B, r0, has load_sign * r0 < -sqrt(g Sigma_nominal) "
+                    "(a deviation no load makes). With confirm_lead > 0 an alarm whose residual has load_sign * r >= 0 "
+                    "in a load episode those rules have not cancelled is decided by a second copy of this filter "
+                    "whose context runs from confirm_lead samples before, "
+                    "and reported confirm_lead - lead samples later; with saturation_guard > 0 a copy raises no alarm "
+                    "from a sample where its context is load and the input is at input_limits, or moved by more than "
+                    "guard_step since the sample before (0 before the first), to saturation_guard samples after"}
+    return out
+
+
+def _signal_model_json(d: "Detector") -> dict:
+    if d.signal_model == "fixed":
+        return {"kind": "fixed"}
+    if d.signal_model == "disturbance":
+        return {"kind": "disturbance", "form": "model augmented with a random-walk output disturbance "
+                                                "(the last state); C has a 1 for it"}
+    amap = d.adaptive_map
+    if d.signal_model == "additive":
+        return {"kind": "additive", "context": d.context, "gain": amap["additive"],
+                "form": "the context indicator is a second input, B[:, 1] = [gain, 0, ...]"}
+    return {"kind": "adaptive", "context": d.context, "slope": amap["slope"], "intercept": amap["intercept"],
+            "d": amap["d"], "e": amap["e"], "form": "u is scaled by (slope * c + intercept): B(c) = B0 (slope c + intercept)"}
+
+
+TRANSIENT_SECONDS = 5.0  # the start of a run the IDS watches without alarms, while its filters converge
+
+
+def warmup_samples(system: SystemDescription) -> int:
+    """Samples at the start of a run in which the IDS raises no alarm (filters converging):
+    5 s whatever the sample time, so that an attack at t = 7 s is watched on every system."""
+    return int(round(TRANSIENT_SECONDS / system.sample_time))
+
+
+def detector_json(d: Detector) -> dict[str, Any]:
+    """What calibration.json holds of a detector (artifact.load_detectors reads it back): its
+    model's signals, its filter, threshold, estimation (with a schedule's rules and load filter),
+    replica and statistic. calibrate adds its evidence beside it."""
+    return {
+        "inputs": d.model.inputs, "outputs": d.model.outputs, "input_transform": d.model.input_transform,
+        "A": d.filt.A, "B": d.filt.B, "C": d.filt.C, "D": d.filt.D, "output_offset": d.model.output_offset,
+        "Q": d.filt.Q, "R": d.filt.R, "K": d.filt.K, "L": d.filt.L, "P": d.filt.P,
+        "Sigma": d.filt.Sigma, "Sigma_inv": d.filt.Sigma_inv, "dof": d.filt.dof,
+        "threshold": d.threshold.to_json(d.context),
+        "estimation": _estimation_json(d),
+        **Replica.json_fields(d.replica),
+        "window": d.window,
+        **({"window_weights": list(d.window_weights),
+            "window_form": "statistic (w . [r(k-window+1) .. r(k)])^2 * Sigma_inv, chi-square with 1 "
+                           "degree of freedom; w: the unit-norm innovations of a step on the first input"}
+           if d.window_weights else {}),
+        **({"baseline_tuning": {"Q": d.nominal_tuning[0], "R": d.nominal_tuning[1],
+                                "why": "this detector's Q is tuned on nominal and load logs; the "
+                                       "context-blind baseline keeps the nominal logs' (fixed/fixed option)"}}
+           if d.nominal_tuning is not None else {}),
+    }

@@ -1,0 +1,128 @@
+"""The saturating controller replica (detector kind "saturating"): the controller's law run
+beside it, which knows its command saturates, resynchronizes after an episode by a fixed table
+of time-varying gains, and judges what lies beyond the command's rounding."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .kalman import SteadyStateFilter
+
+__all__ = ["MAX_RESYNC", "RESET_SCALE", "RESYNC_TOLERANCE", "resync_schedule", "rounding_deadbanded",
+           "saturating_residuals", "saturating_residuals_batch"]
+
+
+RESET_SCALE = 1e6  # after a saturation the controller state covariance restarts at RESET_SCALE R I
+
+
+RESYNC_TOLERANCE = 1.01  # ... and the filter is steady again when its innovation variance is within 1 %
+
+
+MAX_RESYNC = 250  # samples the time-varying filter may take to get there
+
+
+def resync_schedule(A, C, Q, R: float, sigma_ss: float, name: str = "controller") -> tuple[np.ndarray, np.ndarray]:
+    """The gains and innovation variances Sigma_j of the time-varying filter after a saturation:
+    P restarts at RESET_SCALE R I, sample j's gain is P C' / Sigma_j, and the table ends at the
+    sample whose updated innovation variance is within RESYNC_TOLERANCE of the steady one. P
+    never depends on the data, so the detector and the generated ECU (codegen.config) read one
+    table, and the ECU needs no division."""
+    A, C, Q = np.asarray(A, float), np.asarray(C, float), np.asarray(Q, float)
+    P = np.eye(A.shape[0]) * RESET_SCALE * max(R, 1e-12)
+    gains, sigmas = [], []
+    for j in range(MAX_RESYNC):
+        if j:
+            P = A @ P @ A.T + Q
+        sigma = float(C @ P @ C) + R
+        gain = P @ C / sigma
+        gains.append(gain)
+        sigmas.append(sigma)
+        P = P - np.outer(gain, C @ P)
+        if float(C @ P @ C) + R <= RESYNC_TOLERANCE * sigma_ss:
+            return np.array(gains), np.array(sigmas)
+    raise ValueError(f"loop {name!r}: the controller replica does not resynchronize within {MAX_RESYNC} samples "
+                     "after a saturation (its steady filter converges too slowly)")
+
+
+def saturating_residuals(f: SteadyStateFilter, e: np.ndarray, u: np.ndarray, limits: tuple[float, float],
+                         lost: np.ndarray | None = None) -> np.ndarray:
+    """Controller residuals that know the command saturates.
+
+    While the command sits at a limit, the law's prediction is clamped to it (no residual when
+    the law asks for at least that much) and the state runs on by the law alone, as the
+    controller's integrator does. The anti-windup moved the real state meanwhile, by an amount
+    the linear law does not know: at the first sample after saturation the state covariance is
+    reset to "unknown" and the filter runs time-varying (resync_schedule) until it is back at its
+    steady state, each residual scaled by sqrt(Sigma_ss / Sigma_j) so that its power stays
+    chi-square. (A plain resynchronization to one command would inherit that command's rounding
+    error as a lasting offset.) One run: saturating_residuals_batch with a batch of one."""
+    e = np.asarray(e, float)
+    e = e[:, None] if e.ndim == 1 else e  # (N, m): an LQG controller reads several signals
+    return saturating_residuals_batch(f, e[None], np.asarray(u, float).ravel()[None], limits, 0.0,
+                                      None if lost is None else np.asarray(lost, bool)[None])[0]
+
+
+def rounding_deadbanded(r: np.ndarray, deadband: float) -> np.ndarray:
+    """r less `deadband` toward 0 (0 within it): what rounding cannot explain."""
+    if not deadband:
+        return r
+    return np.sign(r) * np.maximum(np.abs(r) - deadband, 0.0)
+
+
+def saturating_residuals_batch(f: SteadyStateFilter, e: np.ndarray, u: np.ndarray,
+                               limits: tuple[float, float], deadband: float = 0.0,
+                               lost: np.ndarray | None = None) -> np.ndarray:
+    """saturating_residuals of B runs of equal length: e (B, N, m), u (B, N) -> (B, N, 1). A
+    per-sample recursion (the clamp is nonlinear), vectorized over the runs with masks; stacked
+    matmul does each run's products exactly as one run's would. deadband > 0: the residuals
+    returned are rounding_deadbanded (before any scaling); the filter learns from the raw ones.
+    lost (B, N): where the replica coasts (a signal it reads missing): residual 0, the state runs
+    on by the law, and it resynchronizes after, as after a saturation."""
+    lo, hi = limits
+    db = lambda r: rounding_deadbanded(r, deadband)  # noqa: E731
+    e, u = np.asarray(e, float), np.asarray(u, float)
+    A, B, C, D = f.A, f.B, f.C[0], f.D[0]
+    sigma_ss = float(f.Sigma[0, 0])
+    runs, n_samples = u.shape
+    x = np.zeros((runs, A.shape[0], 1))
+    schedule = None
+    j = np.full(runs, -1)  # -1: steady state (gain f.K); else sample j of the resynchronization
+    saturated = np.zeros(runs, bool)
+    out = np.empty((runs, n_samples))
+    steady_gain = f.K[:, 0][None, :, None]
+    lost = np.zeros(u.shape, bool) if lost is None else np.asarray(lost, bool)
+    limited = ((u <= lo) | (u >= hi) | lost).any(axis=0).tolist()
+    all_steady = True  # no run saturated or resynchronizing: the common case, without masks
+    for k in range(n_samples):
+        if k:
+            x = np.matmul(A, x) + np.matmul(B, e[:, k - 1, :, None])
+        pred = np.matmul(C, x)[:, 0] + np.matmul(D, e[:, k, :, None])[:, 0]
+        if all_steady and not limited[k]:
+            r = u[:, k] - pred
+            out[:, k] = db(r)
+            x = x + steady_gain * r[:, None, None]
+            continue
+        at_limit = (u[:, k] <= lo) | (u[:, k] >= hi)
+        held = at_limit | lost[:, k]  # the state runs on by the law alone
+        back = ~held & saturated
+        if back.any() and schedule is None:
+            schedule = resync_schedule(A, C, f.Q, float(f.R[0, 0]), sigma_ss)
+        j = np.where(back, 0, j)
+        saturated = (saturated | held) & ~back
+        r = u[:, k] - pred
+        resyncing = ~held & (j >= 0)
+        if resyncing.any():
+            gains, sigmas = schedule
+            jj = np.maximum(j, 0)
+            gain = np.where(resyncing[:, None, None], gains[jj][:, :, None], steady_gain)
+            scale = np.where(resyncing, np.sqrt(sigma_ss / sigmas[jj]), 1.0)
+            out[:, k] = np.where(resyncing, db(r) * scale, db(r))
+            j = np.where(resyncing, np.where(j + 1 < len(gains), j + 1, -1), j)
+        else:
+            gain = steady_gain
+            out[:, k] = db(r)
+        x = np.where(held[:, None, None], x, x + gain * r[:, None, None])
+        out[:, k] = np.where(at_limit, db(u[:, k] - np.minimum(np.maximum(pred, lo), hi)), out[:, k])
+        out[:, k] = np.where(lost[:, k], 0.0, out[:, k])
+        all_steady = not saturated.any() and bool((j < 0).all())
+    return out[:, :, None]
