@@ -28,12 +28,13 @@ In fixed point the walk runs on scaling.fixed_config(cfg): the same description 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from .arith import F, FixedArith, Float32Arith
 from .config import IdsConfig, Loop
+from .loops import CoastStep, FilterSteps, LoopState, ReplicaStep, ScheduledStep, SteadyStep, deferred
 
 __all__ = ["Output", "ReferenceIds"]
 
@@ -50,35 +51,10 @@ class Output:
     status: int
 
 
-@dataclass
-class _LoopState:
-    x: list
-    v_prev: list
-    x0: list = field(default_factory=list)  # scheduled: the nominal fixed-B filter
-    u0_prev: list = field(default_factory=list)
-    last_loaded: int | None = None
-    in_context: bool = False
-    cancelled: bool = False
-    since: int = 0
-    rr_hist: list = field(default_factory=list)
-    c_hist: list = field(default_factory=list)
-    resync: int | None = None  # saturating: the sample of the resynchronization table; None = steady
-    saturated: bool = False
-    r_sign: int = 0  # scheduled: load_sign * the last residual >= 0 (1: it points the load's way)
-    since_saturated: int = 0xFFFF  # scheduled with guard: samples since the input was at a limit under load
-    window: list = field(default_factory=list)  # the last window - 1 powers, oldest first
-    r_hist: list = field(default_factory=list)  # matched window: the last window - 1 residuals, oldest first
-    power: object = None  # the last statistic (of this copy: the output has the first copy's)
-    threshold: object = None  # ... and the threshold it was judged against
+class ReferenceIds(FilterSteps, SteadyStep, ScheduledStep, ReplicaStep, CoastStep):
+    """The generated C, one operation at a time: the oracle the C is held to, bit for bit. Each
+    loop kind's steps are the mixins of codegen/loops/, twins of templates/loops/."""
 
-
-def _deferred(st: _LoopState) -> bool:
-    """An alarm of this copy is the confirming copy's to decide: its residual points the load's
-    way and the load episode stands (Detector._judged_batch)."""
-    return bool(st.r_sign) and not (st.in_context and st.cancelled)
-
-
-class ReferenceIds:
     def __init__(self, cfg: IdsConfig, numeric: str = "float"):
         """`cfg` in the arithmetic asked for: for "fixed", the configuration in counts
         (scaling.fixed_config; scaling.reference_ids makes either from the float one)."""
@@ -106,15 +82,6 @@ class ReferenceIds:
         self.jump = [v(s.jump_limit) if np.isfinite(s.jump_limit) else None for s in cfg.signals]
         self.reads = [cfg.signals_read(lp) for lp in cfg.loops]
         self.measured = [cfg.signals_measured(lp) for lp in cfg.loops]
-
-    def _new_state(self, lp: Loop) -> _LoopState:
-        z = self.a.zero
-        summed = lp.window - 1 if not lp.window_weights else 0
-        st = _LoopState([z] * lp.n, [z] * lp.m, window=[self.a.power_value(0.0)] * summed,
-                        r_hist=[z] * (len(lp.window_weights) - 1 if lp.window_weights else 0))
-        if lp.kind == "scheduled":
-            st.x0, st.u0_prev = [z] * lp.n, [z] * (1 if lp.error_input else len(lp.inputs))
-        return st
 
     def c(self, value):
         """A coefficient in this arithmetic (cached)."""
@@ -197,14 +164,6 @@ class ReferenceIds:
                 predicted |= bit
         return predicted
 
-    def _replica_prediction(self, lp: Loop, st: _LoopState, s: list):
-        """The command the controller sends now, as its replica predicts it: the time update and
-        the output row of _saturating, limited to the command's range."""
-        a = self.a
-        _, pred = self._replica_output(lp, st, self._u(lp, s))
-        lo, hi = (a.value(v) for v in lp.replica.command_limits)
-        pred = lo if pred < lo else hi if pred > hi else pred
-        return a.sub(pred, a.neg(a.value(lp.offset[0])))
 
     # -- 2. context ----------------------------------------------------------------------
     def _context(self, s: list):
@@ -238,11 +197,11 @@ class ReferenceIds:
             z, alarm = self._judge(i, lp, st, lp.schedule.lead, n - lp.schedule.lead)
             power.append(z)
             if lp.schedule.confirm_lead:  # the load's way is the confirming copy's to decide
-                alarm = alarm and not _deferred(st)
+                alarm = alarm and not deferred(st)
                 if n >= lp.schedule.confirm_lead:
                     confirm = self.confirms[i]
                     alarm_late = self._judge(i, lp, confirm, lp.schedule.confirm_lead, n - lp.schedule.confirm_lead)[1]
-                    alarm = alarm or (alarm_late and _deferred(confirm))
+                    alarm = alarm or (alarm_late and deferred(confirm))
             alarms.append(alarm)
         if n < lead:
             return Output(0, ROW_NONE, [a.zero] * len(self.cfg.loops), 0, STATUS_FILLING)
@@ -256,7 +215,7 @@ class ReferenceIds:
         row = self._localize(flags & ((1 << len(self.cfg.loops)) - 1), c)
         return Output(flags, row, power, k, status)
 
-    def _judge(self, i: int, lp: Loop, st: _LoopState, lead: int, k: int) -> tuple:
+    def _judge(self, i: int, lp: Loop, st: LoopState, lead: int, k: int) -> tuple:
         """(power, alarm) of one copy of loop i's filter on sample k, the delay line's entry
         `lead` samples before the newest (its load context decided with c up to k + lead)."""
         a = self.a
@@ -285,194 +244,7 @@ class ReferenceIds:
         return z, bool(z > g) and not (lp.schedule.saturation_guard and st.since_saturated <= lp.schedule.saturation_guard)
 
     # -- 4. loops ------------------------------------------------------------------------
-    def _u(self, lp: Loop, s: list) -> list:
-        if lp.error_input:
-            return [self.a.sub(s[lp.inputs[0]], s[lp.inputs[1]])]
-        return [s[i] for i in lp.inputs]
 
-    def _v(self, lp: Loop, u: list, c) -> list:
-        a = self.a
-        if lp.input_form == "scaled":
-            scale = self._row([(1, lp.slope, c)] if lp.slope != 0 and self.c(lp.slope) is not None else [],
-                              [(1, None, a.value(lp.intercept))])
-            return [a.scale_input(ui, scale, lp.scale_shift) for ui in u]
-        if lp.input_form == "additive":
-            return u + [c]
-        return u
-
-    def _residual(self, lp: Loop, x: list, v: list, y: list, D=None) -> list:
-        a = self.a
-        D = lp.D if D is None else D
-        return [self._row([(1, None, yi), (-1, None, a.value(lp.offset[i]))], self._terms(D[i], v, -1),
-                          self._terms(lp.C[i], x, -1)) for i, yi in enumerate(y)]
-
-    def _update(self, x: list, gain, r: list, width: int | None = None) -> list:
-        """x_j + sum_i gain[j, i] r_i, one row per state (the zero gains left out, as in the C)."""
-        return [self._row([(1, None, xj)], self._terms(np.asarray(gain)[j], r), width=width) for j, xj in enumerate(x)]
-
-    def _power(self, lp: Loop, r: list, resync: int | None = None):
-        """r' Sigma^-1 r: one output in float32 as r^2 Sigma^-1; else |W r|^2 (W' W = Sigma^-1;
-        fixed point always: t = W r counts sigma / 256). `resync`: the saturating loop's table."""
-        a = self.a
-        if lp.whiten is None:
-            return a.power(r[0], lp.sigma_inv[0, 0] if resync is None else lp.sched_sinv[resync])
-        W = lp.whiten if resync is None else np.array([[lp.sched_W[resync]]])
-        t = self._matvec(W, r)
-        z = a.square(t[0])
-        for ti in t[1:]:
-            z = a.power_add(z, a.square(ti))
-        return z
-
-    def _coast(self, lp: Loop, st: _LoopState, s: list, c):
-        """A sample where a signal the loop reads is missing: the time update, nothing learned
-        (a matched window's history takes a zero residual). The next time update takes the input
-        as known now, the missing values held at their last valid ones: the ECUs that lost the
-        frame hold it too, and a stale input at a step would itself raise the next residual. The
-        controller replica's state is then unknown (the controller may have seen the sample): it
-        resynchronizes as after a saturation."""
-        a = self.a
-        if lp.kind == "saturating":
-            st.saturated = True
-        if lp.window_weights:
-            st.r_hist = st.r_hist[1:] + [a.zero]
-        st.x = self._matvec(lp.A, st.x, None if lp.on_context else lp.B, st.v_prev, self._state_width(lp))
-        if lp.on_context:
-            return a.zero
-        u = self._u(lp, s)
-        if lp.kind == "saturating":
-            st.v_prev = u
-        elif lp.kind == "scheduled":
-            st.since_saturated = min(st.since_saturated + 1, 0xFFFF)
-            st.x0 = self._matvec(lp.A, st.x0, lp.nominal_B, st.u0_prev)
-            st.u0_prev = u
-            st.rr_hist.append(st.rr_hist[-1] if st.rr_hist else a.zero)
-            st.c_hist.append(st.c_hist[-1] if st.c_hist else a.zero)
-            if len(st.rr_hist) > lp.schedule.change_window:
-                st.rr_hist.pop(0)
-                st.c_hist.pop(0)
-            loaded = st.in_context and not (lp.schedule.load_sign and st.cancelled)
-            st.v_prev = self._v(lp, u, c if loaded else a.zero)
-        else:
-            st.v_prev = self._v(lp, u, c)
-        return a.zero
-
-    def _filter(self, lp: Loop, st: _LoopState, s: list, c, k: int, raw_ahead: list, learn: bool, lead: int):
-        a = self.a
-        if lp.on_context:  # d = x - xc: d+ = A d, r = c - C d (config.on_context_model)
-            st.x = self._matvec(lp.A, st.x)
-            r = [self._row([(1, None, c)], self._terms(lp.C[0], st.x, -1))]
-            if learn:
-                st.x = self._update(st.x, lp.K, r)
-            return self._power(lp, r)
-        u, y = self._u(lp, s), [s[o] for o in lp.outputs]
-        loaded = False
-        if lp.kind == "scheduled":
-            kick = bool(lp.schedule.guard_step) and a.abs(a.sub(u[0], st.u0_prev[0])) > a.value(lp.schedule.guard_step)
-            loaded = self._load_context(lp, st, u, y, c, k, raw_ahead, learn, lead)
-            lo, hi = lp.schedule.input_limits or (0.0, 0.0)
-            at_limit = u[0] <= a.value(lo) or u[0] >= a.value(hi) or kick
-            guarded = lp.schedule.saturation_guard and loaded and at_limit
-            st.since_saturated = 0 if guarded else min(st.since_saturated + 1, 0xFFFF)
-        v = self._v(lp, u, c if (lp.kind != "scheduled" or loaded) else a.zero)
-        st.x = self._matvec(lp.A, st.x, lp.B, st.v_prev)
-        r = self._residual(lp, st.x, v, y)
-        if learn:
-            st.x = self._update(st.x, lp.K_load if loaded else lp.K, r)
-        st.v_prev = v
-        if loaded:
-            r = self._matvec(lp.to_nominal, r)
-        if lp.kind == "scheduled":
-            st.r_sign = int((a.neg(r[0]) if lp.schedule.load_sign < 0 else r[0]) >= a.zero)
-        if lp.window_weights:
-            r = [self._matched(lp, st, r[0])]
-        return self._power(lp, r)
-
-    def _matched(self, lp: Loop, st: _LoopState, r):
-        """The matched window's residual w . [r(k - W + 1) .. r(k)], oldest first; r joins the history."""
-        m = self._row(self._terms(np.asarray(lp.window_weights, dtype=np.float32), st.r_hist + [r]))
-        st.r_hist = st.r_hist[1:] + [r]
-        return m
-
-    def _load_context(self, lp: Loop, st: _LoopState, u: list, y, c, k: int, raw_ahead: list, learn: bool,
-                      lead: int) -> bool:
-        """Detector.load_context, decided causally at sample k with c known up to k + lead."""
-        a = self.a
-        st.x0 = self._matvec(lp.A, st.x0, lp.nominal_B, st.u0_prev)
-        r0 = self._residual(lp, st.x0, u, y, lp.nominal_D)
-        if learn:
-            st.x0 = self._update(st.x0, lp.K, r0)
-        st.u0_prev = u
-        if raw_ahead[0]:
-            st.last_loaded = k
-        context = (st.last_loaded is not None and k - st.last_loaded <= lp.schedule.hold) or any(raw_ahead[: lead + 1])
-        rr = a.neg(r0[0]) if lp.schedule.load_sign < 0 else r0[0]  # the direction rules: one output only
-        level = a.value(lp.level)
-        w = lp.schedule.change_window
-        opposing, restoring = bool(rr < a.neg(level)), False
-        if w and len(st.rr_hist) >= w:
-            change = a.sub(rr, st.rr_hist[-w])
-            rising = bool(a.sub(c, st.c_hist[-w]) > a.value(lp.schedule.c0))
-            opposing = opposing or (bool(change < a.neg(level)) and rising)
-            restoring = bool(change > level)
-        st.rr_hist.append(rr)
-        st.c_hist.append(c)
-        if len(st.rr_hist) > w:
-            st.rr_hist.pop(0)
-            st.c_hist.pop(0)
-        if not lp.schedule.load_sign:
-            st.in_context = context
-            return context
-        if context and not st.in_context:
-            st.cancelled = False
-        st.in_context = context
-        if not context:
-            return False
-        if opposing:
-            st.cancelled, st.since = True, k
-        elif st.cancelled and ((restoring and rr >= a.neg(level)) or k - st.since > lp.schedule.hold):
-            st.cancelled = False
-        return not st.cancelled
-
-    def _state_width(self, lp: Loop) -> int | None:
-        """A fixed-point controller replica keeps its state in int32 (its integrator winds up)."""
-        return lp.state_width if self.a.name == "fixed" and lp.state_width != self.cfg.width else None
-
-    def _replica_output(self, lp: Loop, st: _LoopState, e: list) -> tuple[list, object]:
-        """(the replica's time-updated state, its command less the offset for error e): what its
-        step compares with the measured command and what stands in for a lost one."""
-        w = self._state_width(lp)
-        x = self._matvec(lp.A, st.x, lp.B, st.v_prev, w)
-        return x, self._row(self._terms(lp.D[0], e), self._terms(lp.C[0], x), width=w)
-
-    def _saturating(self, lp: Loop, st: _LoopState, s: list, learn: bool):
-        """The controller replica; after a saturation episode sample j of the resynchronization
-        uses the table's gain and power weight (detectors.replica.resync_schedule), then the steady filter."""
-        a = self.a
-        e, y = self._u(lp, s), s[lp.output]
-        w = self._state_width(lp)
-        st.x, pred = self._replica_output(lp, st, e)
-        st.v_prev = e
-        y = a.sub(y, a.value(lp.offset[0]))
-        lo, hi = (a.value(v) for v in lp.replica.command_limits)
-        if y <= lo or y >= hi:
-            r = a.sub(y, lo if pred < lo else hi if pred > hi else pred)
-            st.saturated = True
-            return self._power(lp, [a.shrink(r, a.value(lp.replica.rounding_deadband))])
-        if st.saturated:
-            st.resync, st.saturated = 0, False
-        r = a.sub(y, pred)
-        if w is not None:  # the update takes the residual unsaturated: after a windup it is thousands of counts
-            r_state = a.row_end(y - pred, w)
-            r = a.row_end(r_state)
-        else:
-            r_state = r
-        j = st.resync
-        if learn:
-            st.x = self._update(st.x, lp.K if j is None else lp.sched_K[j][:, None], [r_state], w)
-            if j is not None:
-                st.resync = j + 1 if j + 1 < len(lp.sched_K) else None
-        deadband = lp.replica.rounding_deadband
-        return self._power(lp, [a.shrink(r_state, a.value(deadband)) if deadband else r_state], j)
 
     # -- 5. localization -----------------------------------------------------------------
     def _localize(self, alarms: int, c) -> int:

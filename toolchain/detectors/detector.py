@@ -17,6 +17,7 @@ import numpy as np
 
 from ..ident.lti import StateSpaceModel
 from ..system import SystemDescription
+from . import scheduled
 from .kalman import SteadyStateFilter, as_columns, scheduled_residuals_batch
 from .params import Replica, Schedule, Threshold
 from .replica import saturating_residuals_batch
@@ -48,7 +49,7 @@ class Detector:
     filt: SteadyStateFilter
     # "fixed", "adaptive" (the paper's B(c)), "additive" (c as an extra input), "disturbance"
     # (a random-walk output disturbance state), "scheduled" / "adaptive-scheduled" (fixed B or
-    # B(c), with the gain of a larger Q where the context says load: load_filt, schedule_c0)
+    # B(c), with the gain of a larger Q where the context says load: load_filt, schedule)
     estimation: str
     adaptive_map: dict | None
     threshold: Threshold  # g, or adaptive g = a * max(c, c0) + g (never below the nominal threshold)
@@ -76,53 +77,8 @@ class Detector:
 
     def load_context_parts(self, c: np.ndarray, r_nominal: np.ndarray | None = None,
                            lead: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(context, load context): the samples the context alone calls load, and of them those the
-        direction rules leave; where they differ, evidence no load makes cancelled the episode.
-
-        Where a scheduled detector runs its load gain: c > c0, from schedule_lead samples
-        before to schedule_hold after (the load's effect outlasts the context crossing back by
-        the plant's settling) -- but not from the first sample of an episode at which the fixed-B
-        residual (r_nominal, from fixed_b_residuals) deviates against the load's direction by more
-        than the alarm level, until it moves back the load's way by as much or schedule_hold
-        samples pass without such evidence: a load cannot do that (an actuator bias also draws more current but
-        drives the output the other way; so does a sensor bias under load). `lead`: instead of
-        schedule_lead (the confirming copy of the filter, confirm_lead). With
-        load_change_window W, also where, over W samples, that residual moves against the load's
-        way by more than the alarm level while the context rises: a load that grows moves it
-        with the load's way, one that shrinks lowers the context; an actuator bias appearing
-        under load does neither."""
-        loaded = c > self.schedule.c0
-        k = np.arange(len(c))
-        last = np.maximum.accumulate(np.where(loaded, k, -(10 ** 9)))
-        following = np.minimum.accumulate(np.where(loaded, k, 10 ** 9)[::-1])[::-1]
-        lead = self.schedule.lead if lead is None else lead
-        context = (k - last <= self.schedule.hold) | (following - k <= lead)
-        by_context = context.copy()
-        if self.schedule.load_sign and r_nominal is not None:
-            level = np.sqrt(self.threshold.g * float(self.filt.Sigma[0, 0]))
-            r = self.schedule.load_sign * r_nominal[:, 0]
-            opposing = r < -level
-            restoring = np.zeros(len(r), bool)
-            w = self.schedule.change_window
-            if w:
-                change = np.zeros(len(r))
-                change[w:] = r[w:] - r[:-w]
-                rising = np.zeros(len(r), bool)
-                rising[w:] = c[w:] - c[:-w] > self.schedule.c0  # beyond the nominal band: not noise
-                opposing |= (change < -level) & rising
-                restoring = change > level  # back the load's way: what pushed against it is gone
-            edges = np.flatnonzero(np.diff(np.concatenate([[0], context.astype(int), [0]])))
-            for start, stop in zip(edges[::2], edges[1::2]):
-                if not opposing[start:stop].any():
-                    continue
-                cancelled, since = False, 0
-                for k in range(start, stop):
-                    if opposing[k]:
-                        cancelled, since = True, k
-                    elif cancelled and ((restoring[k] and r[k] >= -level) or k - since > self.schedule.hold):
-                        cancelled = False
-                    context[k] = not cancelled
-        return by_context, context
+        """(context, load context) of a scheduled detector (scheduled.load_context_parts)."""
+        return scheduled.load_context_parts(self, c, r_nominal, lead)
 
     def fixed_b_residuals(self, u: np.ndarray, y: np.ndarray) -> np.ndarray:
         """The nominal filter's residuals with the model's own B (no adaptation): how far the
@@ -179,11 +135,11 @@ class Detector:
         if self.replica is not None:
             return self._saturating_batch(us, ys, 0.0, losts)
         if self.load_filt is not None and cs[0] is not None:
-            return self._scheduled_batch(us, ys, cs, self.schedule.lead, losts)[0]
+            return self.scheduled_batch(us, ys, cs, self.schedule.lead, losts)[0]
         return coasted([self.filt.residuals(self.filter_input(u, c), y, self.model.output_offset)
                         for u, y, c in zip(us, ys, cs)], losts)
 
-    def _scheduled_batch(self, us, ys, cs, lead: int, losts=None
+    def scheduled_batch(self, us, ys, cs, lead: int, losts=None
                          ) -> tuple[list[np.ndarray], list[tuple[np.ndarray, np.ndarray]]]:
         """A scheduled detector's residuals and load_context_parts, its load context decided
         `lead` samples late."""
@@ -253,8 +209,8 @@ class Detector:
 
     def alarms_batch(self, us, ys, cs, losts=None) -> list[np.ndarray]:
         """alarms of several runs of equal length (residuals_batch), as the IDS reports them: at
-        index k, what it reports when it judges sample k at schedule_lead. With confirm_lead,
-        an alarm pointing the load's way is reported confirm_lead - schedule_lead samples later
+        index k, what it reports when it judges sample k at the schedule's lead. With confirm_lead,
+        an alarm pointing the load's way is reported confirm_lead - lead samples later
         (at the index of the sample judged then), from the filter copy that decided its load
         context that late."""
         if self.load_filt is None or cs[0] is None or not (self.schedule.confirm_lead or self.schedule.saturation_guard):
@@ -288,25 +244,7 @@ class Detector:
         return replace(self, schedule=self.schedule.confirming())
 
     def _judged_batch(self, us, ys, cs, lead: int, losts=None) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Per run: the residual powers of the filter copy deciding its load context `lead`
-        samples late (0 where saturation_guard drops its decision), and where its decisions are
-        the confirming copy's: the residual points the load's way and the context's load episode
-        stands (where the direction rules cancelled it, the alarm follows from evidence no load
-        makes)."""
-        out = []
-        rs, parts = self._scheduled_batch(us, ys, cs, lead, losts)
-        for u, r, c, (by_context, loaded) in zip(us, rs, cs, parts):
-            z = self.statistic(r)
-            if self.schedule.saturation_guard:
-                lo, hi = self.schedule.input_limits
-                u0 = as_columns(u)[:, 0]
-                k = np.arange(len(u0))
-                kick = np.abs(np.diff(u0, prepend=0.0)) > self.schedule.guard_step if self.schedule.guard_step else False
-                saturated = ((u0 <= lo) | (u0 >= hi) | kick) & loaded
-                last = np.maximum.accumulate(np.where(saturated, k, -(10 ** 9)))
-                z = np.where(k - last > self.schedule.saturation_guard, z, 0.0)
-            out.append((z, (self.schedule.load_sign * r[:, 0] >= 0) & ~(by_context & ~loaded)))
-        return out
+        return scheduled.judged_batch(self, us, ys, cs, lead, losts)
 
 
 def decision_latency(detectors: dict[str, Detector]) -> int:

@@ -1,0 +1,42 @@
+"""The steady and the scheduled filter's step in the reference (templates/loops/steady.c.j2):
+the scheduled options (load gain, direction rules, saturation guard) in their branches."""
+
+from __future__ import annotations
+
+from ..config import Loop
+from .filter import LoopState
+
+__all__ = ["SteadyStep"]
+
+
+class SteadyStep:
+    def _filter(self, lp: Loop, st: LoopState, s: list, c, k: int, raw_ahead: list, learn: bool, lead: int):
+        a = self.a
+        if lp.on_context:  # d = x - xc: d+ = A d, r = c - C d (config.on_context_model)
+            st.x = self._matvec(lp.A, st.x)
+            r = [self._row([(1, None, c)], self._terms(lp.C[0], st.x, -1))]
+            if learn:
+                st.x = self._update(st.x, lp.K, r)
+            return self._power(lp, r)
+        u, y = self._u(lp, s), [s[o] for o in lp.outputs]
+        loaded = False
+        if lp.kind == "scheduled":
+            kick = bool(lp.schedule.guard_step) and a.abs(a.sub(u[0], st.u0_prev[0])) > a.value(lp.schedule.guard_step)
+            loaded = self._load_context(lp, st, u, y, c, k, raw_ahead, learn, lead)
+            lo, hi = lp.schedule.input_limits or (0.0, 0.0)
+            at_limit = u[0] <= a.value(lo) or u[0] >= a.value(hi) or kick
+            guarded = lp.schedule.saturation_guard and loaded and at_limit
+            st.since_saturated = 0 if guarded else min(st.since_saturated + 1, 0xFFFF)
+        v = self._v(lp, u, c if (lp.kind != "scheduled" or loaded) else a.zero)
+        st.x = self._matvec(lp.A, st.x, lp.B, st.v_prev)
+        r = self._residual(lp, st.x, v, y)
+        if learn:
+            st.x = self._update(st.x, lp.K_load if loaded else lp.K, r)
+        st.v_prev = v
+        if loaded:
+            r = self._matvec(lp.to_nominal, r)
+        if lp.kind == "scheduled":
+            st.r_sign = int((a.neg(r[0]) if lp.schedule.load_sign < 0 else r[0]) >= a.zero)
+        if lp.window_weights:
+            r = [self._matched(lp, st, r[0])]
+        return self._power(lp, r)
