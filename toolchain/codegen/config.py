@@ -15,7 +15,7 @@ This is the float32 description; scaling.py derives the fixed-point one from it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -249,6 +249,11 @@ def _layouts(system: SystemDescription, logs: list) -> list[SignalLayout]:
     return out
 
 
+def _f32(value: float) -> float:
+    """A parameter as the float32 the ECU holds."""
+    return float(F32(value))
+
+
 def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
     model = det.model
     f = det.filt
@@ -260,14 +265,14 @@ def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
     amap = det.adaptive_map or {}
     loop = Loop(kind="steady", input_form=form, **common,
                 slope=float(F32(amap.get("slope", 0.0))), intercept=float(F32(amap.get("intercept", 1.0))))
-    loop.threshold = det.threshold.mapped(lambda v: float(F32(v)))
+    loop.threshold = det.threshold.mapped(_f32)
     loop.window = det.window
     loop.window_weights = [float(F32(w)) for w in det.window_weights]
     if det.replica is not None:
         if f.dof != 1:
             raise ValueError(f"loop {det.name!r}: the saturation-aware controller replica handles one command")
         loop.kind = "saturating"
-        loop.replica = det.replica.mapped(lambda v: float(F32(v)))
+        loop.replica = det.replica.mapped(_f32)
         K, sigmas = resync_schedule(f.A, f.C[0], f.Q, float(f.R[0, 0]), float(f.Sigma[0, 0]), det.name)
         loop.sched_K, loop.sched_sinv = f32(K), f32(1.0 / sigmas)
     elif det.load_filt is not None:
@@ -275,9 +280,7 @@ def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
         loop.K_load = f32(det.load_filt.K)
         loop.to_nominal = f32(np.linalg.cholesky(f.Sigma) @ np.linalg.inv(np.linalg.cholesky(det.load_filt.Sigma)))
         loop.level = float(F32(np.sqrt(det.threshold.g * float(f.Sigma[0, 0]))))
-        guarded = bool(det.schedule.saturation_guard)
-        loop.schedule = replace(det.schedule, c0=float(F32(det.schedule.c0)), guard_step=float(F32(det.schedule.guard_step)),
-                                input_limits=tuple(float(F32(v)) for v in det.schedule.input_limits) if guarded else None)
+        loop.schedule = det.schedule.mapped(_f32, _f32)
     return loop
 
 

@@ -167,11 +167,7 @@ def _loop(lp: Loop, e_sig: list[int], e_c: int, e_x: list[int], v_mag: float, wi
     if lp.kind == "scheduled":
         out.K_load = _rescale(lp.K_load, e_x, e_y)
         out.to_nominal = _rescale(lp.to_nominal, e_y, e_y)
-        unit_in = 2.0 ** e_in[0]
-        limits = lp.schedule.input_limits
-        out.schedule = dataclasses.replace(lp.schedule, c0=lp.schedule.c0 / 2.0 ** e_c,
-                                           guard_step=lp.schedule.guard_step / unit_in,
-                                           input_limits=(limits[0] / unit_in, limits[1] / unit_in) if limits else None)
+        out.schedule = lp.schedule.mapped(lambda v: v / 2.0 ** e_c, lambda v: v / 2.0 ** e_in[0])
         out.level = lp.level / unit_y[0]
     if lp.kind == "saturating":
         out.replica = lp.replica.mapped(lambda v: v / unit_y[0])

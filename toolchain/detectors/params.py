@@ -90,6 +90,13 @@ class Schedule:
                    int(d.get("confirm_lead", 0)), int(d.get("saturation_guard", 0)), float(d.get("guard_step", 0.0)),
                    (float(limits[0]), float(limits[1])) if limits else None)
 
+    def mapped(self, context: Callable[[float], float], input_value: Callable[[float], float]) -> "Schedule":
+        """The same rules with c0 through `context` and guard_step and input_limits through
+        `input_value` (float32, or the context's and the loop's first input's counts)."""
+        limits = self.input_limits
+        return replace(self, c0=context(self.c0), guard_step=input_value(self.guard_step),
+                       input_limits=(input_value(limits[0]), input_value(limits[1])) if limits else None)
+
     def confirming(self) -> "Schedule":
         """The confirming copy's rules: its context decided confirm_lead samples late."""
         return replace(self, lead=self.confirm_lead, confirm_lead=0)
