@@ -46,7 +46,7 @@ def test_the_wheel_installs_and_runs_a_stage_from_an_empty_directory(tmp_path):
 
 def _imports_of_the_package() -> tuple[dict[str, set[str]], list[str]]:
     """toolchain's modules -> the toolchain modules they import at their top level, and the
-    imports of toolchain modules made anywhere else (inside a function or a class)."""
+    imports made anywhere else (inside a function or a class), but of LAZY_IMPORTS."""
     import ast
 
     package = REPO / "toolchain"
@@ -71,12 +71,17 @@ def _imports_of_the_package() -> tuple[dict[str, set[str]], list[str]]:
                 targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in modules else base for a in node.names]
             else:
                 targets = [a.name for a in node.names]
+            if id(node) not in top and not all(t.split(".")[0] in LAZY_IMPORTS for t in targets):
+                hidden.append(f"{name}:{node.lineno} imports {', '.join(targets)}")
             for target in (t for t in targets if t in modules and t != name):
                 if id(node) in top:
                     graph[name].add(target)
-                else:
-                    hidden.append(f"{name}:{node.lineno} imports {target}")
     return graph, hidden
+
+
+# the only imports allowed inside a function: heavy libraries pulled in on use, so that every
+# idtool command does not pay for them (python-control brings matplotlib.pyplot: 0.4 s)
+LAZY_IMPORTS = {"control", "matplotlib"}
 
 
 def test_dependencies_point_one_way_with_no_cycle_and_no_import_hidden_in_a_function():
@@ -106,3 +111,20 @@ def test_dependencies_point_one_way_with_no_cycle_and_no_import_hidden_in_a_func
     reach = {m for m in library if not m.startswith("toolchain.sim") and
              any(t.startswith("toolchain.sim") and t != "toolchain.sim.scenarios" for t in graph[m])}
     assert reach <= simulating, reach - simulating
+
+
+def test_every_public_function_and_class_of_the_library_says_what_it_is():
+    """Each public module-level function and class of the library has a docstring (the CLI's
+    subcommand modules are argument parsing and printing)."""
+    import ast
+
+    missing = []
+    for path in sorted((REPO / "toolchain").rglob("*.py")):
+        rel = path.relative_to(REPO)
+        if {"commands", "c_harness"} & set(rel.parts) or rel.name in ("cli.py", "__main__.py"):
+            continue
+        for node in ast.parse(path.read_text()).body:
+            if isinstance(node, (ast.FunctionDef, ast.ClassDef)) and not node.name.startswith("_") \
+                    and ast.get_docstring(node) is None:
+                missing.append(f"{rel}:{node.lineno} {node.name}")
+    assert not missing, missing

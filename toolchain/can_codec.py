@@ -37,6 +37,9 @@ def key_text(key: int) -> str:
 
 
 def message_key(message) -> int:
+    """A cantools message's frame key (`frame_key`: the id, bit 31 set for a 29-bit one), the
+    key the readers and the generated C look frames up by.
+    """
     return frame_key(message.frame_id, message.is_extended_frame)
 
 

@@ -52,6 +52,9 @@ def open_text(path: str | Path):
 
 
 def is_can_log(path: str | Path) -> bool:
+    """Whether a path names a CAN log format idtool reads (by its suffix, compression included);
+    otherwise the log is read as CSV.
+    """
     return log_suffix(path) in READ_SUFFIXES
 
 

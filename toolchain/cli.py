@@ -7,6 +7,7 @@ status 2; no traceback, nothing half-written.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from . import __version__
@@ -64,8 +65,6 @@ def main(argv: list[str] | None = None) -> int:
 
 def _silence_stdout() -> None:
     """Point stdout at /dev/null, so that flushing at exit raises no second BrokenPipeError."""
-    import os
-
     devnull = os.open(os.devnull, os.O_WRONLY)
     try:
         os.dup2(devnull, sys.stdout.fileno())

@@ -220,6 +220,7 @@ ROLE_HINTS = (("ids", "ids"), ("actuat", "actuator"), ("control", "controller"),
 
 
 def guessed_role(node: str) -> str | None:
+    """The ECU role a DBC node's name suggests (ROLE_HINTS), or None: what `idtool init` drafts."""
     lowered = node.lower()
     return next((role for hint, role in ROLE_HINTS if (lowered == hint if hint == "ids" else hint in lowered)), None)
 

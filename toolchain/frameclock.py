@@ -67,6 +67,9 @@ def interpolated(system) -> list[str]:
 
 
 def max_span_us(period_us: int) -> int:
+    """The widest gap between the two frames a resampled value is interpolated from: further
+    apart, one was lost (1.5 periods).
+    """
     return period_us * 3 // 2
 
 
@@ -175,6 +178,9 @@ def correction(dev_us: int) -> int:
 
 
 def guard_us(period_us: int) -> int:
+    """The guard before a period's expected anchor frame in which a frame still counts as this
+    period's (GUARD of a period).
+    """
     return int(round(GUARD * period_us))
 
 

@@ -54,6 +54,8 @@ class Stage:
 
 @dataclass
 class StageResult:
+    """One stage of a pipeline run: whether it ran (or its outputs were current) and how long."""
+
     name: str
     ran: bool
     seconds: float
@@ -62,6 +64,10 @@ class StageResult:
 
 @dataclass
 class Pipeline:
+    """The whole job (`idtool pipeline`): each stage rerun only when its inputs changed since its
+    last outputs.
+    """
+
     system: SystemDescription
     system_arg: str
     out: Path

@@ -9,6 +9,7 @@ __all__ = ["Progress"]
 
 
 class Progress:
+    """A one-line progress counter on a terminal (nothing when the stream is not a tty)."""
     def __init__(self, label: str, stream=None):
         self.label = label
         self.stream = stream or sys.stderr

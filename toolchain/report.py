@@ -66,6 +66,12 @@ def _plt():
 
 def identification_figures(system: SystemDescription, model_data: dict, detectors: dict, log_path: Path
                            ) -> list[tuple[str, bytes, str]]:
+    """The report's figures of each loop on a log: fit, residuals and their whiteness.
+
+    Returns
+    -------
+    list of (name, png bytes, caption)
+    """
     plt = _plt()
     log = read_log(log_path, system, require=[])
     out = []
@@ -116,6 +122,13 @@ def identification_figures(system: SystemDescription, model_data: dict, detector
 
 
 def scenario_figures(system: SystemDescription, model_data: dict, detectors: dict) -> list[tuple[str, bytes, str]]:
+    """The report's figures of each report scenario on the physics testbed: residual powers
+    against thresholds, the attack window marked.
+
+    Returns
+    -------
+    list of (name, png bytes, caption)
+    """
     plt = _plt()
     out = []
     for name in REPORT_SCENARIOS:

@@ -19,10 +19,12 @@ def _shipped(top_level: str, packaged: str) -> Path:
 
 
 def datasets_dir() -> Path:
+    """Where the built-in systems are: datasets/ in a checkout, toolchain/_datasets in a wheel."""
     return _shipped("datasets", "_datasets")
 
 
 def templates_dir() -> Path:
+    """Where the C templates are: templates/ in a checkout, toolchain/_templates in a wheel."""
     return _shipped("templates", "_templates")
 
 

@@ -27,6 +27,10 @@ NOT_LOCALIZED = "not localized"  # an alarm of an IDS built without a localizati
 
 @dataclass
 class AlarmEvent:
+    """One localized alarm of `idtool detect`/`monitor`: when, the residuals that crossed, the
+    load bit and the table's row and attack.
+    """
+
     t: float  # s: the sample at which the first alarm was raised (a loop without a load schedule
     sample: int  # judges that sample itself; a scheduled loop the sample `lead` before it)
     residuals: list[str]  # the residuals that exceeded their thresholds over the pattern window
@@ -153,6 +157,7 @@ class IdsRuntime:
 
 
 def event_json(event: AlarmEvent) -> str:
+    """An alarm event as one JSON line (`--json`)."""
     return json.dumps(event.to_json())
 
 

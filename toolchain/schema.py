@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.stats import chi2
 
 from .context import context_loop
 from .errors import InputError
@@ -38,6 +39,7 @@ RELATIVE_TOLERANCE = 1e-6  # the artifacts hold 12 significant digits
 
 
 def sha256_of(path: str | Path) -> str:
+    """The SHA-256 of a file's bytes: how each artifact names what it was made from."""
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
@@ -131,6 +133,7 @@ class Fields:
 
 
 def spectral_radius(A: np.ndarray) -> float:
+    """The largest pole magnitude of A (0 for an empty model): what the stability checks read."""
     return float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
 
 
@@ -186,8 +189,9 @@ def check_model(path: str | Path, data: dict, system) -> None:
 
 # -- calibration.json --------------------------------------------------------------------------
 def gaussian_threshold(pfa: float, dof: int) -> float:
-    from scipy.stats import chi2
-
+    """The chi-square threshold with `dof` degrees of freedom at false-alarm probability `pfa`:
+    the floor a calibrated threshold is checked against.
+    """
     return float(chi2.isf(pfa, dof))
 
 

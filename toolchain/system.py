@@ -49,6 +49,10 @@ PHYSICS_TESTBEDS = ("dc_motor", "lane_keeping")  # the simulators in toolchain.s
 
 @dataclass(frozen=True)
 class Signal:
+    """One signal of a system: its unit, where it travels (CAN id and DBC signal, or CSV column)
+    and its valid range.
+    """
+
     name: str
     unit: str
     can_id: int | None  # None: the signal is only ever logged as CSV (no DBC)
@@ -95,6 +99,8 @@ class Loop:
 
 @dataclass(frozen=True)
 class Ecu:
+    """An ECU of the system: its role and the signals it sends and receives."""
+
     name: str
     role: str
     sends: tuple[str, ...]
@@ -126,6 +132,10 @@ class CsvLayout:
 
 @dataclass(frozen=True)
 class Roles:
+    """Which signals are the setpoint, the plant's inputs and outputs, the context, and the anchor
+    the IDS samples on.
+    """
+
     setpoint: str | None
     plant_inputs: tuple[str, ...]
     plant_outputs: tuple[str, ...]
@@ -135,6 +145,10 @@ class Roles:
 
 @dataclass(frozen=True)
 class SystemDescription:
+    """A parsed system description (system.toml with its DBC): signals, roles, loops, ECUs,
+    platform semantics and default logs; what every stage reads first.
+    """
+
     name: str
     description: str
     path: Path
@@ -267,6 +281,17 @@ def resolve_system_path(system: str | Path) -> Path:
 
 
 def load_system(system: str | Path = "dc_motor") -> SystemDescription:
+    """The system description of a built-in name or a TOML path, validated with its DBC.
+
+    Returns
+    -------
+    SystemDescription
+
+    Raises
+    ------
+    InputError
+        Naming the file and key of what is wrong.
+    """
     path = resolve_system_path(system)
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
@@ -278,6 +303,12 @@ def load_system(system: str | Path = "dc_motor") -> SystemDescription:
 
 
 def parse_system(data: dict, path: Path) -> SystemDescription:
+    """A system description from parsed TOML `data` read from `path` (load_system's core).
+
+    Returns
+    -------
+    SystemDescription
+    """
     top = TomlTable(path, data)
     name = top.get("name", str)
     description = top.get("description", str, "")

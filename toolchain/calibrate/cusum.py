@@ -28,6 +28,14 @@ def siegmund_mrl(h: float, kappa: float) -> float:
 
 
 def threshold_for_mrl(mrl: float, kappa: float) -> float:
+    """The CUSUM threshold h whose mean run length between false alarms is `mrl` samples for
+    reference value kappa (Siegmund's approximation, solved by brentq).
+
+    Returns
+    -------
+    float
+        h, in the units of the normalized innovation.
+    """
     return float(brentq(lambda h: np.log(siegmund_mrl(h, kappa)) - np.log(mrl), 1e-6, 50.0 / max(kappa, 1e-3)))
 
 

@@ -27,6 +27,10 @@ LAGS = 15
 
 @dataclass
 class NoiseEstimate:
+    """A loop's estimated process and measurement noise (Q, R), the method that gave them, and
+    whether the logs could identify them at all (otherwise the priors stand, said in `notes`).
+    """
+
     Q: np.ndarray
     R: np.ndarray
     method: str

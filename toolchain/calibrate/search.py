@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 from scipy import stats
+from scipy.optimize import minimize
 
 from .. import __version__
 from ..artifacts import display_path, json_ready
@@ -58,7 +59,11 @@ SATURATION_GUARD = 8  # samples after a saturated command under load whose alarm
 # the guard too: B(c) scales the command, so a large one under load is where it is least true
 GUARD_STEP_SHARE = 0.25
 SCHEDULE_QUANTILE = 0.999  # the load gain runs where the context exceeds this quantile of the nominal context
-TRANSIENT = 100  # samples skipped at the start of each log while the filter converges
+# samples skipped at the start of each log while the filter converges: the built-in systems'
+# steady filters bring their initial error to 1e-3 within 81 samples (the slowest eigenvalue of
+# A - L C, 0.918 for the DC motor's current loop); a random-walk disturbance state never settles
+# that way and is judged from here too
+TRANSIENT = 100
 
 
 DETECTION_WINDOW = 10  # an attack counts as detected when an alarm comes within this many samples
@@ -70,6 +75,10 @@ CUSUM_SHIFT = 1.0  # the optional CUSUM is tuned for a mean shift of one innovat
 
 @dataclass
 class Calibration:
+    """What `idtool calibrate` found: one detector per loop with the report of how it was chosen,
+    at false-alarm target `pfa`; `to_json_bytes` is calibration.json.
+    """
+
     system: SystemDescription
     pfa: float
     detectors: dict[str, Detector]
@@ -319,7 +328,6 @@ def _controller_noise(A, B, C, D, R_prior, e_segments, u_segments, limits, lost_
     R starts at the rounding prior LSB^2 / 12, which is exact only when the unrounded command's
     fraction is uniform; a controller fed quantized measurements rounds a lattice of values, so
     the data decide. Samples where the replica coasts (lost_segments) are left out, as the ECU leaves them."""
-    from scipy.optimize import minimize
     lost_segments = lost_segments or [None] * len(e_segments)
 
     def cost(log_qr):

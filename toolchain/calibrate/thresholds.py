@@ -46,6 +46,14 @@ def samples_to_confirm(pfa: float, alarms: int = 0, confidence: float = 0.95) ->
 
 
 def clopper_pearson_upper(alarms: int, n: int, confidence: float = 0.95) -> float:
+    """The one-sided Clopper-Pearson upper bound on a false-alarm rate from `alarms` in `n`
+    samples: what the calibration data can claim, not the point estimate.
+
+    Returns
+    -------
+    float
+        The rate bound at `confidence` (1.0 when every sample alarmed).
+    """
     return 1.0 if n == alarms else float(stats.beta.ppf(confidence, alarms + 1, n - alarms))
 
 
@@ -76,11 +84,30 @@ def monte_carlo_rate(dof: int, threshold: float, rng: np.random.Generator, n: in
 
 @dataclass
 class ThresholdFit:
+    """A fitted threshold and the evidence behind it (rate on the calibration data, its bound, the
+    tail fit used below 1/N).
+    """
+
     threshold: float
     report: dict
 
 
 def fixed_threshold(z: np.ndarray, dof: int, pfa: float, rng: np.random.Generator) -> ThresholdFit:
+    """The threshold on the statistic z (chi-square with `dof` degrees of freedom under nominal
+    operation) for the per-sample false-alarm probability `pfa`, from the calibration samples
+    themselves: their empirical quantile where they resolve `pfa`, else a tail fit extrapolated
+    at most three decades below 1/N, never below the chi-square value.
+
+    Returns
+    -------
+    ThresholdFit
+        The threshold and its report.
+
+    Raises
+    ------
+    NumericalError
+        When `pfa` is outside (0, 1) or the samples cannot support it.
+    """
     if not 0.0 < pfa < 1.0:
         raise NumericalError("--pfa", f"must lie strictly between 0 and 1, got {pfa}")
     n = z.size

@@ -31,10 +31,12 @@ WHITE_BITS = 8  # a whitened residual t counts sigma / 2^WHITE_BITS
 
 
 def sat32(v: int) -> int:
+    """v held to the int32 range: the C's saturating int32 arithmetic."""
     return INT32_MAX if v > INT32_MAX else INT32_MIN if v < INT32_MIN else v
 
 
 def sat16(v: int) -> int:
+    """v held to the int16 range: the C's saturating int16 arithmetic."""
     return INT16_MAX if v > INT16_MAX else INT16_MIN if v < INT16_MIN else v
 
 

@@ -43,6 +43,7 @@ JUMP_MARGIN = 4.0  # a sensor value moving more than this many times the largest
 
 
 def f32(x) -> np.ndarray:
+    """An array as float32 (through float64): the values the generated C holds."""
     return np.asarray(x, dtype=np.float64).astype(F32)
 
 
@@ -76,6 +77,11 @@ class SignalLayout:
 
 @dataclass
 class Loop:
+    """One loop of the generated IDS, as the templates and the reference run it: its filter in
+    float32 (or, after scaling.fixed_config, in fixed-point counts), its kind's parameter
+    records (detectors.params) and the signal indices it reads.
+    """
+
     name: str
     kind: str  # steady | scheduled | saturating
     inputs: list[int]  # signal indices of the model inputs
@@ -164,6 +170,11 @@ class ContextModel:
 
 @dataclass
 class IdsConfig:
+    """Everything the generated C is made from: the signals and their CAN layouts, the loops, the
+    context model, the decision latency and the localization table (build_config makes it from
+    the artifacts; render and the reference read it).
+    """
+
     system: str
     sample_time_us: int
     ids_sample_last: bool

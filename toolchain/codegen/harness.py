@@ -25,6 +25,10 @@ AVR_FLAGS = ["-mmcu=atmega328p", "-Os", "-std=gnu99", "-Wall", "-Wextra", "-Werr
 
 @dataclass
 class CResult:
+    """The per-sample outputs of a C harness run (host or simavr), as arrays: what the tests hold
+    to the Python reference.
+    """
+
     flags: np.ndarray
     row: np.ndarray
     status: np.ndarray
@@ -66,6 +70,7 @@ def mailbox_bytes(loops: int, signals: int = 4, value_bytes: int = 4) -> int:
 
 
 def parse(raw: bytes, loops: int) -> CResult:
+    """The harness's binary output records (one per step) as a CResult for `loops` loops."""
     dtype = np.dtype([("flags", "u1"), ("row", "<i2"), ("status", "u1"), ("sample", "<u4"),
                       ("power", "<f4", (loops,)), ("steps", "<u4"), ("cycles", "<u4")])
     a = np.frombuffer(raw, dtype=dtype)
@@ -73,6 +78,14 @@ def parse(raw: bytes, loops: int) -> CResult:
 
 
 def build_host(src: Path, out: Path) -> Path:
+    """Compiles the generated C in `src` with the host harness (HOST_FLAGS: warnings as errors,
+    sanitizers) into `out`.
+
+    Returns
+    -------
+    Path
+        The executable.
+    """
     exe = out / "host_harness"
     subprocess.run(["gcc", *HOST_FLAGS, f"-I{src}", f"-I{HERE}", str(HERE / "host_harness.c"), str(src / "ids.c"),
                     "-o", str(exe)], check=True, capture_output=True, text=True)
@@ -80,6 +93,12 @@ def build_host(src: Path, out: Path) -> Path:
 
 
 def run_host(exe: Path, records: bytes, loops: int) -> CResult:
+    """Runs the host harness on input records; a sanitizer finding or non-zero exit fails.
+
+    Returns
+    -------
+    CResult
+    """
     proc = subprocess.run([str(exe)], input=records, capture_output=True,
                           env={"ASAN_OPTIONS": "detect_leaks=0:abort_on_error=1", "UBSAN_OPTIONS": "halt_on_error=1"})
     if proc.returncode != 0 or proc.stderr:
@@ -88,6 +107,9 @@ def run_host(exe: Path, records: bytes, loops: int) -> CResult:
 
 
 def avr_tools_missing() -> str | None:
+    """What is missing to build and simulate the AVR firmware (avr-gcc, simavr...), or None: the
+    reason a test skips.
+    """
     for tool in ("avr-gcc", "avr-nm", "avr-size", "gcc", "pkg-config"):
         if shutil.which(tool) is None:
             return f"{tool} not installed (make test installs gcc-avr, avr-libc, simavr, libsimavr-dev as root)"
@@ -98,12 +120,22 @@ def avr_tools_missing() -> str | None:
 
 @dataclass
 class AvrBuild:
+    """An AVR firmware image of the generated C and the simavr runner that drives it, with the
+    firmware's buffer addresses.
+    """
+
     elf: Path
     runner: Path
     addresses: tuple[int, int, int]
 
 
 def build_avr(src: Path, out: Path) -> AvrBuild:
+    """Compiles the generated C in `src` into ATmega328P firmware and builds its libsimavr runner.
+
+    Returns
+    -------
+    AvrBuild
+    """
     elf = out / "ids_fw.elf"
     subprocess.run(["avr-gcc", *AVR_FLAGS, f"-I{src}", f"-I{HERE}", str(HERE / "avr_firmware.c"), str(src / "ids.c"),
                     "-o", str(elf)], check=True, capture_output=True, text=True)
@@ -120,6 +152,13 @@ def build_avr(src: Path, out: Path) -> AvrBuild:
 
 
 def run_avr(build: AvrBuild, records: bytes, loops: int, stack_file: Path | None = None) -> CResult:
+    """Runs the firmware under simavr on input records, writing its peak stack to `stack_file`.
+
+    Returns
+    -------
+    CResult
+        The outputs, with the cycles of each ids_step.
+    """
     stack_file = stack_file or build.elf.with_suffix(".stack")
     proc = subprocess.run([str(build.runner), str(build.elf), *map(str, build.addresses), str(stack_file)],
                           input=records, capture_output=True)

@@ -44,6 +44,10 @@ STATUS_INVALID, STATUS_JUMP, STATUS_WARMUP, STATUS_FILLING = 1, 2, 4, 8
 
 @dataclass
 class Output:
+    """What ids_step returns for one step: alarm flags, localization row, each loop's residual
+    power, the sample judged and its status bits (ids.h's ids_output_t).
+    """
+
     flags: int
     row: int
     power: list

@@ -73,14 +73,17 @@ def c_float(x) -> str:
 
 
 def c_int32(v: int) -> str:
+    """An int32 C literal that compiles warning-free on 16-bit int targets (INT32_MIN spelled out)."""
     return "INT32_MIN" if v == -(2 ** 31) else f"((int32_t){v}L)"
 
 
 def c_int16(v: int) -> str:
+    """An int16 C literal."""
     return f"((int16_t){v})"
 
 
 def c_array(a) -> str:
+    """A C initializer of float32 literals for a vector or a matrix."""
     a = np.asarray(a)
     if a.ndim == 1:
         return "{" + ", ".join(c_float(v) for v in a) + "}"
@@ -295,6 +298,14 @@ def _unsigned_for_bits(bits: int, what: str) -> str:
 
 
 def template_context(cfg: IdsConfig, target: str, numeric: str = "float") -> dict:
+    """The jinja2 context the templates render `cfg` with, for `target` and `numeric` (fixed
+    point: the configuration in counts, scaling.fixed_config).
+
+    Returns
+    -------
+    dict
+        The templates' variables; StrictUndefined makes a missing one an error.
+    """
     if numeric == "fixed":
         cfg = fixed_config(cfg)
     e = Emitter(numeric, cfg.width)

@@ -42,6 +42,18 @@ def read_artifact(path: str | Path, system: SystemDescription, what: str, how: s
 
 
 def load_model(path: str | Path, system: SystemDescription) -> dict:
+    """model.json of this system, checked (shapes, stability, sample time).
+
+    Returns
+    -------
+    dict
+        The parsed artifact.
+
+    Raises
+    ------
+    InputError
+        Naming the file and key of what is wrong, or the stage to run first.
+    """
     data = read_artifact(path, system, "model", "run `idtool identify LOG ...` first (it writes generated/model.json)")
     path = Path(path)
     check_model(path, data, system)
@@ -132,6 +144,12 @@ def context_of(system: SystemDescription, model_data: dict, table) -> np.ndarray
 
 
 def loop_data_of(system, model: StateSpaceModel, logs: list[SampledLog], model_data: dict) -> LoopData:
+    """Several logs' (u, y, c, lost) for a loop's model: what its detector reads, log by log.
+
+    Returns
+    -------
+    LoopData
+    """
     out = LoopData([], [], [], [])
     for log in logs:
         u, y = loop_signals(system, model, log)

@@ -28,6 +28,10 @@ __all__ = ["TRANSIENT_SECONDS", "Detector", "LoopData", "coasted", "decision_lat
 
 @dataclass
 class LoopData:
+    """A loop's signals over several logs, one array per log: inputs u, outputs y, the context
+    indicator c (None without one) and the samples where a value was missing.
+    """
+
     u: list[np.ndarray]
     y: list[np.ndarray]
     c: list[np.ndarray | None]

@@ -28,6 +28,11 @@ __all__ = ["SteadyStateFilter", "as_columns", "per_sample_residuals", "scheduled
 
 @dataclass
 class SteadyStateFilter:
+    """A steady-state Kalman filter of a model (A, B, C, D) with noise (Q, R): prior covariance P,
+    gain K (L = A K, the predictor gain) and innovation covariance Sigma; its residuals over a
+    whole log come from lfilter.
+    """
+
     A: np.ndarray
     B: np.ndarray
     C: np.ndarray
@@ -105,6 +110,7 @@ def step_signature(f: SteadyStateFilter, input_index: int, length: int, lead_in:
 
 
 def as_columns(x: np.ndarray) -> np.ndarray:
+    """A signal as a 2-D array, one column per channel (a 1-D signal becomes one column)."""
     x = np.asarray(x, float)
     return x[:, None] if x.ndim == 1 else x
 

@@ -25,6 +25,10 @@ SETTLE = 40  # samples the driving signal must have been constant before a windo
 
 @dataclass
 class AdaptiveMap:
+    """The identified map from the context to the plant's input gain, B(c) = B0 (slope c +
+    intercept): the paper's adaptive estimation, with the context range it was fitted on.
+    """
+
     d: float  # B = d * context + e, in the units of the model's B (first entry)
     e: float
     slope: float  # d' of the relative gain kappa = d' * context + e'

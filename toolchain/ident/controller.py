@@ -24,6 +24,10 @@ CANDIDATES = sorted((Structure(nb, nf, 0) for nf in (0, 1, 2) for nb in (1, 2, 3
 
 @dataclass
 class ControllerFit:
+    """The identified controller law with the evidence for it: rows used and saturated,
+    validation RMS against the floor the command's rounding explains, and the candidates tried.
+    """
+
     model: PolyModel
     rows_used: int
     rows_saturated: int

@@ -27,6 +27,7 @@ from ..context import context_loop, either_way
 from ..context import indicator as context_indicator
 from ..errors import InputError, NumericalError
 from ..logs import SampledLog, read_log
+from ..schema import sha256_of
 from ..system import Loop, SystemDescription
 from . import checks
 from .adaptive import AdaptiveMap, fit_adaptive_map
@@ -38,7 +39,7 @@ from .quirks import screened
 from .subspace import PREDICTION_HORIZON, moesp, pbsid, predict_ahead
 
 __all__ = ["HOLDOUT", "INTEGRATOR_TOLERANCE", "METHODS", "SELECTION_SAMPLES", "Identification", "LoopResult",
-           "complex_json", "identify", "identify_logs", "sha256_of"]
+           "complex_json", "identify", "identify_logs"]
 
 HOLDOUT = 0.3
 INTEGRATOR_TOLERANCE = 0.01  # an integrating plant's identified poles may lie this far outside |z| = 1
@@ -50,6 +51,10 @@ METHODS = ("auto", "oe", "iv", "arx", "subspace")
 
 @dataclass
 class LoopResult:
+    """One loop's identified model, the method that chose it and its report (fits, residual
+    tests, verdict); `series` is the held-out data the report plots.
+    """
+
     loop: Loop
     model: StateSpaceModel
     method: str
@@ -59,6 +64,10 @@ class LoopResult:
 
 @dataclass
 class Identification:
+    """What `idtool identify` found: one model per loop, the adaptive maps, the warnings and the
+    logs they came from; `to_json_bytes` is model.json.
+    """
+
     system: SystemDescription
     Ts: float
     loops: dict[str, LoopResult]
@@ -132,9 +141,6 @@ def _split(logs: list[SampledLog], u_of, y_name: str, instrument: str | None = N
         out.val_lost.append(lost[cut:])
     return out
 
-
-def sha256_of(path: str | Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def identify(system: SystemDescription, paths: list[str | Path], method: str = "auto",
@@ -418,6 +424,7 @@ def _validate_poly(poly: PolyModel, data: _Split, u_name: str, y_name: str, clos
 
 
 def complex_json(p: complex) -> float | list[float]:
+    """A pole for JSON: its real part when it is real, else [re, im]."""
     p = complex(p)
     return p.real if abs(p.imag) < 1e-12 else [p.real, p.imag]
 

@@ -24,6 +24,11 @@ if TYPE_CHECKING:
 
 @dataclass
 class StateSpaceModel:
+    """A discrete LTI model of one loop, x+ = A x + B u, y = C x + D u + output_offset, at sample
+    time Ts, with the signal names of its inputs and outputs and how its input is formed (a
+    controller's tracking error). `to_control` gives the python-control object.
+    """
+
     A: np.ndarray
     B: np.ndarray
     C: np.ndarray

@@ -27,12 +27,16 @@ SEGMENT_SAMPLES = 200  # a log is judged window by window: a bench may switch be
 
 @dataclass(frozen=True)
 class LoopMode:
+    """Whether a log (or a stretch of it) runs in closed loop, and why the data say so."""
+
     closed: bool
     why: str
 
 
 @dataclass(frozen=True)
 class Segment:
+    """A stretch of a log's sample table [start, stop) in one loop mode."""
+
     start: int  # row of the log's sample table
     stop: int
     closed: bool

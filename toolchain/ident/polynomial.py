@@ -46,6 +46,10 @@ class Structure:
 
 @dataclass
 class PolyModel:
+    """An output-error polynomial model y = q^-nk B(q)/F(q) u + offset, with the covariance of its
+    parameters where the fit gives one.
+    """
+
     structure: Structure
     b: np.ndarray  # b_1..b_nb (coefficients of q^-nk .. q^-(nk+nb-1))
     f: np.ndarray  # f_1..f_nf (F = 1 + f_1 q^-1 + ...)

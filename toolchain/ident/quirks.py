@@ -33,6 +33,10 @@ WRAP_SHARE = 0.9  # a one-sample jump over this share of the signal's range that
 
 @dataclass(frozen=True)
 class Quirk:
+    """A run of implausible samples of one signal (out of range, spike, stuck, wrap) found in a
+    log, and whether the fits excluded them.
+    """
+
     signal: str
     kind: str  # "out of range", "spike", "stuck", "wrap"
     samples: np.ndarray  # rows of the log's sample table

@@ -25,6 +25,7 @@ def _pole(p) -> str:
 
 
 def text_report(result: Identification) -> str:
+    """The report `idtool identify` prints: each loop's model, fit, residual tests and verdict."""
     lines = [f"identified {len(result.loops)} loops of {result.system.name} at Ts = {result.Ts:g} s "
              f"from {len(result.sources)} log(s)"]
     lines += [f"  {display_path(path)}: {why}" for path, why in result.modes.items()]

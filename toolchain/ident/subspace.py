@@ -28,6 +28,10 @@ CHUNK = 20_000
 
 @dataclass
 class SubspaceModel:
+    """A state-space model from PO-MOESP with its output offset and the singular values that
+    chose its order.
+    """
+
     A: np.ndarray
     B: np.ndarray
     C: np.ndarray

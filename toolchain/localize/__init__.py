@@ -65,6 +65,7 @@ def localize(system: SystemDescription, system_arg: str, calibration: str, model
 
 
 def to_json_bytes(result: dict) -> bytes:
+    """localization.json's bytes (stable formatting: byte-identical for the same inputs)."""
     return (json.dumps(json_ready(result), indent=1) + "\n").encode()
 
 
@@ -73,6 +74,7 @@ def _bits(pattern) -> str:
 
 
 def to_markdown(result: dict) -> str:
+    """localization.md: the pattern table and the held-out figures, for people."""
     sig = result["signals"]
     lines = [f"# Attack characterization: {result['system']}", "",
              f"Derived from {result['source']['runs_per_scenario']} Monte Carlo runs per scenario (half build the "
@@ -130,6 +132,7 @@ def to_markdown(result: dict) -> str:
 
 
 def to_csv(result: dict) -> str:
+    """localization.csv: one row per pattern, for spreadsheets."""
     head = ",".join(result["signals"] + ["attack", "ambiguous", "load", "scenarios"])
     rows = [",".join([str(b) for b in row["pattern"]] + [f"\"{row['attack']}\"", str(row["ambiguous"]).lower(),
                                                          "/".join(str(x).lower() for x in row["load"]),

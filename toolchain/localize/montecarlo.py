@@ -57,6 +57,8 @@ LOAD_SPREAD = 0.25  # load magnitudes within +-25 % of S1's (the DC motor: 0.3-0
 
 @dataclass(frozen=True)
 class RunSpec:
+    """One Monte Carlo run: scenario, seed, duration, attack magnitude and window, and load."""
+
     scenario: str
     seed: int
     duration: float

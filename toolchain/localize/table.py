@@ -27,6 +27,7 @@ PATTERN_WINDOW = 10  # samples after the first alarm over which the pattern is c
 
 
 def signal_names(system: SystemDescription) -> list[str]:
+    """The pattern's signals in table order: one residual per loop, then the context bit."""
     names = [f"r_{loop}" for loop in system.loops]
     if system.roles.context:
         names.append(f"{system.roles.context[0]}_context")
@@ -40,6 +41,9 @@ def context_band(records: list[dict]) -> float | None:
 
 
 def pattern_of(record: dict, system: SystemDescription, band: float | None) -> tuple[int, ...] | None:
+    """A run's alarm pattern as bits in table order (the context bit against `band`), or None
+    without an alarm.
+    """
     if record["pattern"] is None:
         return None
     bits = [int(record["pattern"][loop]) for loop in system.loops]
@@ -50,6 +54,7 @@ def pattern_of(record: dict, system: SystemDescription, band: float | None) -> t
 
 
 def label(pairs) -> str:
+    """A row's attack label, e.g. 'sensor/external or sensor/internal' ('-' for none)."""
     return " or ".join(f"{t}/{k}" for t, k in sorted(pairs)) if pairs else "-"
 
 

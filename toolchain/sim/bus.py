@@ -32,6 +32,8 @@ class Frame:
 
 
 class Node(Protocol):
+    """What the simulated bus delivers frames to (an ECU of a testbed)."""
+
     name: str
 
     def on_frame(self, frame: Frame, t_us: int) -> None: ...

@@ -44,6 +44,8 @@ GRAVITY = 9.81
 
 @dataclass(frozen=True)
 class VehicleParameters:
+    """The bicycle model's vehicle: mass, yaw inertia, axle distances and cornering stiffnesses."""
+
     mass: float  # kg
     yaw_inertia: float  # kg m^2
     lf: float  # m, centre of gravity to front axle
@@ -173,6 +175,13 @@ def discrete_model(profile: LaneKeepingProfile, Ts: float, bus_units: bool = Fal
 
 
 def lqg_design(profile: LaneKeepingProfile, Ts: float) -> LqgDesign:
+    """The lane-keeping ECU's LQG controller for `profile` at sample time Ts: the LQR gain and
+    the Kalman observer (python-control), discretized by zero-order hold.
+
+    Returns
+    -------
+    LqgDesign
+    """
     import control
 
     Ad, Bd, C = discrete_model(profile, Ts)

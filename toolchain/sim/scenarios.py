@@ -89,6 +89,8 @@ class LoadEpisode:
 
 @dataclass(frozen=True)
 class Scenario:
+    """A testbed run's attacks and loads (Table I's S1-S13, or a user's), its mode and setpoints."""
+
     name: str
     description: str
     attacks: tuple[Attack, ...] = ()

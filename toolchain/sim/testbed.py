@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pandas as pd
@@ -166,8 +166,6 @@ def _parse_clocks(table: TomlTable, period_us: int) -> dict[str, EcuClock]:
 
 def with_clocks(system: SystemDescription, name: str) -> SystemDescription:
     """The system whose testbed runs the named clock profile ("ideal": every clock exact)."""
-    from dataclasses import replace
-
     simulator = dict(system.simulator)
     if name == "ideal":
         simulator["clocks"] = {}
@@ -196,6 +194,8 @@ def _non_negative(table: TomlTable, key: str) -> float:
 
 @dataclass
 class SimulationResult:
+    """A simulated run: the frames on the bus and the ground truth per sample (true_ columns)."""
+
     system: SystemDescription
     scenario: Scenario
     seed: int

@@ -9,6 +9,7 @@ __all__ = ["CoastStep"]
 
 
 class CoastStep:
+    """The reference's step for a sample a loop cannot use (templates/loops/coast.c.j2)."""
     def _coast(self, lp: Loop, st: LoopState, s: list, c):
         """A sample where a signal the loop reads is missing: the time update, nothing learned
         (a matched window's history takes a zero residual). The next time update takes the input

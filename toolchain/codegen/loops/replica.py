@@ -11,6 +11,7 @@ __all__ = ["ReplicaStep"]
 
 
 class ReplicaStep:
+    """The reference's saturating controller replica (templates/loops/replica.c.j2)."""
     def _replica_prediction(self, lp: Loop, st: LoopState, s: list):
         """The command the controller sends now, as its replica predicts it: the time update and
         the output row of _saturating, limited to the command's range."""

@@ -10,6 +10,7 @@ __all__ = ["ScheduledStep"]
 
 
 class ScheduledStep:
+    """The reference's load context of a scheduled loop (templates/loops/scheduled.c.j2)."""
     def _load_context(self, lp: Loop, st: LoopState, u: list, y, c, k: int, raw_ahead: list, learn: bool,
                       lead: int) -> bool:
         """Detector.load_context, decided causally at sample k with c known up to k + lead."""

@@ -10,6 +10,7 @@ __all__ = ["SteadyStep"]
 
 
 class SteadyStep:
+    """The reference's step of a steady or scheduled filter (templates/loops/steady.c.j2)."""
     def _filter(self, lp: Loop, st: LoopState, s: list, c, k: int, raw_ahead: list, learn: bool, lead: int):
         a = self.a
         if lp.on_context:  # d = x - xc: d+ = A d, r = c - C d (config.on_context_model)
