@@ -114,7 +114,7 @@ def test_dependencies_point_one_way_with_no_cycle_and_no_import_hidden_in_a_func
 
 
 def test_every_public_function_and_class_of_the_library_says_what_it_is():
-    """Each public module-level function and class of the library has a docstring (the CLI's
+    """Each public function, class and method of the library has a docstring (the CLI's
     subcommand modules are argument parsing and printing)."""
     import ast
 
@@ -124,7 +124,11 @@ def test_every_public_function_and_class_of_the_library_says_what_it_is():
         if {"commands", "c_harness"} & set(rel.parts) or rel.name in ("cli.py", "__main__.py"):
             continue
         for node in ast.parse(path.read_text()).body:
-            if isinstance(node, (ast.FunctionDef, ast.ClassDef)) and not node.name.startswith("_") \
-                    and ast.get_docstring(node) is None:
-                missing.append(f"{rel}:{node.lineno} {node.name}")
+            public = [node] if isinstance(node, (ast.FunctionDef, ast.ClassDef)) else []
+            if isinstance(node, ast.ClassDef) and not node.name.startswith("_"):
+                public += [m for m in node.body if isinstance(m, ast.FunctionDef)
+                           and not (len(m.body) == 1 and isinstance(m.body[0], ast.Expr)
+                                    and getattr(m.body[0].value, "value", None) is Ellipsis)]  # a Protocol's stub
+            missing += [f"{rel}:{n.lineno} {n.name}" for n in public
+                        if not n.name.startswith("_") and ast.get_docstring(n) is None]
     assert not missing, missing

@@ -43,6 +43,7 @@ class AtomicOutputs:
         self._created: list[Path] = []  # directories made for the outputs, deepest last
 
     def temp_path(self, target: str | Path) -> Path:
+        """A temporary file beside `target`, to be renamed onto it at commit (its folder made)."""
         target = Path(target)
         try:
             self._make_parents(target.parent)
@@ -63,6 +64,7 @@ class AtomicOutputs:
             self._created.append(d)
 
     def write_bytes(self, target: str | Path, data: bytes) -> None:
+        """Stages `data` for `target`; nothing appears until commit."""
         tmp = self.temp_path(target)
         try:
             tmp.write_bytes(data)
@@ -70,6 +72,7 @@ class AtomicOutputs:
             raise _write_error(Path(target), exc) from None
 
     def write_with(self, target: str | Path, writer: Callable[[Path], None]) -> None:
+        """Stages what `writer` writes into a temporary path for `target` (a library that writes files itself)."""
         tmp = self.temp_path(target)
         try:
             writer(tmp)
@@ -77,6 +80,7 @@ class AtomicOutputs:
             raise _write_error(Path(target), exc) from None
 
     def commit(self) -> None:
+        """Renames every staged file onto its target, with the permissions a plain write would give."""
         umask = os.umask(0)
         os.umask(umask)
         for tmp, target in self._pending:
@@ -90,6 +94,7 @@ class AtomicOutputs:
         self._created.clear()
 
     def discard(self) -> None:
+        """Removes every staged file: a failed stage leaves nothing half-written."""
         for tmp, _ in self._pending:
             tmp.unlink(missing_ok=True)
         self._pending.clear()

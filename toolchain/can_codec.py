@@ -81,6 +81,7 @@ class SignalCodec:
         return set(self.messages)
 
     def signal_key(self, name: str) -> int:
+        """The frame key (frame_key) of the message carrying signal `name`."""
         sig = self.signals[name]
         return frame_key(sig.can_id, sig.extended)
 
@@ -212,4 +213,5 @@ class SignalCodec:
         return values[back.reshape(raws.shape)] if raws.size else np.zeros(raws.shape)
 
     def decode_one(self, name: str, key: int, data: bytes) -> float:
+        """Signal `name`'s physical value from one frame's payload."""
         return self.decode(key, data)[name]

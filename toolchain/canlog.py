@@ -88,12 +88,15 @@ class FrameBlock:
         return len(self.t)
 
     def place(self, i: int) -> str:
+        """Where frame i stood in its log (line or record number), for error messages."""
         return f"{self.unit} {int(self.number[i])}"
 
     def data(self, i: int) -> bytes:
+        """Frame i's payload, its length as logged."""
         return self.payload[i, :self.length[i]].tobytes()
 
     def take(self, rows) -> FrameBlock:
+        """The block of the frames at `rows` (a mask or indices)."""
         return FrameBlock(self.t[rows], self.key[rows], self.fd[rows], self.payload[rows], self.length[rows],
                           self.number[rows], self.unit)
 

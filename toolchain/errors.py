@@ -27,6 +27,7 @@ class InputError(Exception):
         return type(self), (self.source, self.problem, self.place)
 
     def line(self) -> str:
+        """The one-line message: `<file>:<place>: <problem>`."""
         parts = [p for p in (self.source, self.place) if p]
         where = ":".join(parts)
         return f"{where}: {self.problem}" if where else self.problem

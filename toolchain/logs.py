@@ -80,6 +80,7 @@ class SampledLog:
 
     @property
     def signals(self) -> list[str]:
+        """The system's signals the log has, in column order."""
         return [c for c in self.samples.columns if c in self.system.signals]
 
     def frames_per_sample(self) -> pd.DataFrame:
@@ -347,6 +348,7 @@ class FrameSampling:
 
     # -- input --------------------------------------------------------------------------
     def feed(self, block: FrameBlock) -> None:
+        """Takes the next block of frames (in log order) into the sampling."""
         self.unit = block.unit
         t = block.t
         before = np.maximum.accumulate(np.concatenate([[self.running_max], t]))[:-1]
@@ -710,6 +712,7 @@ class MissingFiller:
         self.waiting = 0  # samples after it, not yet returned
 
     def push(self, values: np.ndarray) -> np.ndarray:
+        """The next values with the missing ones filled as the ECU holds them; a value still unknown waits for the next push."""
         values = np.asarray(values, dtype=float)
         start, self.seen = self.seen, self.seen + len(values)
         known = np.flatnonzero(~np.isnan(values))

@@ -40,6 +40,7 @@ class Stage:
     skip_args: tuple[str, ...] = ()  # arguments that do not change the result (e.g. --jobs N)
 
     def key_args(self) -> list[str]:
+        """The stage's arguments that decide its outputs (paths of inputs left out: their hashes count)."""
         out, skip = [], False
         for a in self.argv:
             if skip:
@@ -84,14 +85,17 @@ class Pipeline:
     results: list[StageResult] = field(default_factory=list)
 
     def paths(self) -> dict[str, Path]:
+        """Where each artifact of the run goes."""
         o = self.out
         return {"model": o / "model.json", "calibration": o / "calibration.json", "localization": o / "localization.json",
                 "report": o / "report" / "report.html"}
 
     def codegen_dir(self, target: str, numeric: str) -> Path:
+        """Where the C of `target` and `numeric` goes, e.g. avr-fixed/."""
         return self.out / (target + ("-fixed" if numeric == "fixed" else ""))
 
     def stages(self) -> list[Stage]:
+        """The run's stages in order, with their inputs and outputs."""
         p, s = self.paths(), self.system
         system_files = [s.path] + ([s.dbc_path] if s.dbc_path else [])
         ident = self.identify_logs or s.default_logs("identify")

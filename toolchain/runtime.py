@@ -42,11 +42,13 @@ class AlarmEvent:
     candidates: list[list[str]]  # every (target, class) the row's pattern is produced by
 
     def to_json(self) -> dict:
+        """The event as `idtool detect --json` writes it."""
         d = asdict(self)
         d["class"] = d.pop("klass")
         return d
 
     def line(self) -> str:
+        """The event as `idtool detect` prints it."""
         where = (self.attack if self.row is not None or self.attack == NOT_LOCALIZED
                  else "pattern not in the localization table")
         return (f"t={self.t:.3f} s  alarm: {', '.join(self.residuals) or '-'}{' (load)' if self.load else ''}"
@@ -121,6 +123,7 @@ class IdsRuntime:
         return self.feed(values, sample.t, sample.restart, decoded=True)
 
     def summary(self, sampler: "FrameSampler | None" = None) -> dict:
+        """What the run found: the first alarm, its localization, and the counts."""
         first = self.first_event
         out = {"alarm": first is not None, "first_alarm_t": first.t if first else None,
                "localized": ({"target": first.target, "class": first.klass, "load": first.load}
@@ -132,6 +135,7 @@ class IdsRuntime:
         return out | (sampler.report() if sampler is not None else {})
 
     def summary_line(self, sampler: "FrameSampler | None" = None) -> str:
+        """The summary as `idtool detect` prints it, with the bus's counts where frames were read."""
         s = self.summary()
         bus = ""
         if sampler is not None:
@@ -234,6 +238,7 @@ class FrameSampler:
 
     @property
     def frames_ignored(self) -> int:
+        """Frames skipped: ids the DBC lacks, error and remote frames."""
         return sum(self.ignored.values())
 
     def on_frame(self, key: int, data: bytes, t: float, fd: bool = False) -> list[Sample]:

@@ -59,15 +59,19 @@ class Fields:
         self.data = data
 
     def where(self, key: str) -> str:
+        """The dotted place of `key` in the artifact, for error messages."""
         return f"{self.place}.{key}" if self.place else key
 
     def fail(self, key: str, problem: str) -> InputError:
+        """The InputError naming the file and `key`'s place."""
         return InputError(self.source, problem, self.where(key))
 
     def has(self, key: str) -> bool:
+        """Whether `key` is present and not null."""
         return key in self.data and self.data[key] is not None
 
     def raw(self, key: str, default: Any = _MISSING) -> Any:
+        """`key`'s value as it is, or `default`; missing without a default fails."""
         if key not in self.data:
             if default is _MISSING:
                 raise self.fail(key, "missing")
@@ -75,9 +79,11 @@ class Fields:
         return self.data[key]
 
     def obj(self, key: str) -> "Fields":
+        """`key`'s object, as Fields."""
         return Fields(self.source, self.raw(key), self.where(key))
 
     def text(self, key: str, choices: tuple[str, ...] | None = None, default: Any = _MISSING) -> str:
+        """`key`'s string, one of `choices` where given."""
         value = self.raw(key, default)
         if not isinstance(value, str):
             raise self.fail(key, f"expected a string, got {_type_name(value)}")
@@ -101,6 +107,7 @@ class Fields:
         return value
 
     def integer(self, key: str, lo: int, hi: int, default: Any = _MISSING, why: str = "") -> int:
+        """`key`'s integer within [lo, hi] (`why` says where the bound comes from)."""
         value = self.raw(key, default)
         if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value):
             raise self.fail(key, f"expected an integer, got {value!r}")

@@ -166,9 +166,17 @@ class SystemDescription:
 
     @property
     def signal_names(self) -> list[str]:
+        """The signals' names, in the description's order."""
         return list(self.signals)
 
     def load_dbc(self) -> cantools.database.can.Database:
+        """The system's DBC (cantools).
+
+        Raises
+        ------
+        InputError
+            For a system without a DBC.
+        """
         if self.dbc_path is None:
             raise InputError(self.path, "this system has no DBC, so it cannot read or write CAN logs", "dbc")
         return cantools.database.load_file(str(self.dbc_path))
@@ -197,6 +205,7 @@ class SystemDescription:
         return out
 
     def ecu_with_role(self, role: str) -> Ecu:
+        """The ECU of a role (sensor, controller, actuator, ids)."""
         for ecu in self.ecus.values():
             if ecu.role == role:
                 return ecu
@@ -211,12 +220,15 @@ class TomlTable:
         self.used: set[str] = set()
 
     def key(self, name: str) -> str:
+        """The dotted key of `name` in the file, for error messages."""
         return f"{self.prefix}{name}"
 
     def fail(self, name: str, problem: str) -> InputError:
+        """The InputError naming the file and `name`'s key."""
         return InputError(self.source, problem, self.key(name))
 
     def get(self, name: str, kind: type | tuple[type, ...], default: Any = ...) -> Any:
+        """`name`'s value of type `kind`, or `default`; marks it used (reject_unknown)."""
         self.used.add(name)
         if name not in self.data:
             if default is ...:
@@ -232,16 +244,19 @@ class TomlTable:
         return value
 
     def table(self, name: str, default: Any = ...) -> "TomlTable":
+        """`name`'s subtable, as a TomlTable."""
         value = self.get(name, dict, {} if default is not ... else ...)
         return TomlTable(self.source, value, f"{self.key(name)}.")
 
     def names(self, name: str, default: Any = ...) -> tuple[str, ...]:
+        """`name`'s list of signal names."""
         value = self.get(name, list, default)
         if not all(isinstance(v, str) for v in value):
             raise self.fail(name, "expected a list of signal names")
         return tuple(value)
 
     def reject_unknown(self) -> None:
+        """Fails on the first key no get asked for: a misspelt key is an error, not ignored."""
         unknown = sorted(set(self.data) - self.used)
         if unknown:
             raise self.fail(unknown[0], "unknown key")
@@ -575,6 +590,7 @@ class ScenarioDefaults:
     setpoint: float | None = None
 
     def spec(self, role: str, point: str, system) -> AttackSpec:
+        """The attack spec a scenario at `point` on a `role` signal takes by default."""
         chosen = self.sensor if role == "sensor" else self.command
         if chosen is None:
             roles = system.roles if system is not None else None

@@ -86,6 +86,7 @@ class Calibration:
     sources: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
+        """calibration.json as a dict: each detector (detector_json) with its evidence, the context indicator and the sources."""
         out = {"idtool_version": __version__, "system": self.system.name, "pfa": self.pfa, "detectors": {}}
         for name, d in self.detectors.items():
             rep = self.reports[name]
@@ -107,6 +108,7 @@ class Calibration:
         return out
 
     def to_json_bytes(self) -> bytes:
+        """calibration.json's bytes (stable formatting: byte-identical for the same inputs)."""
         return (json.dumps(json_ready(self.to_json()), indent=1) + "\n").encode()
 
 
@@ -603,7 +605,7 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float
         mid = 0.5 * (lo + hi)
         lo, hi = (lo, mid) if not too_loud(np.exp(mid)) else (mid, hi)
     too_loud(np.exp(hi))
-    return {"c0": c0, "load_sign": det.schedule.load_sign, "load_change_window": det.schedule.change_window,
+    return {"c0": c0, "load_sign": det.schedule.load_sign, "change_window": det.schedule.change_window,
             "mean_nominal_residual_under_load": mean_load_residual,
             "lead_samples": det.schedule.lead, "hold_samples": det.schedule.hold,
             "confirm_lead_samples": det.schedule.confirm_lead, "saturation_guard_samples": det.schedule.saturation_guard,

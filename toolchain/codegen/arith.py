@@ -155,43 +155,56 @@ class Float32Arith:
     zero = F(0.0)
 
     def value(self, v):
+        """A signal or state value: float32."""
         return F(v)
 
     def coef(self, v):
+        """A model coefficient: float32."""
         return F(v)
 
     def power_value(self, v):
+        """A residual power or threshold: float32."""
         return F(v)
 
     def wide_coef(self, v):
+        """A coefficient of a power (the adaptive threshold's slope): float32."""
         return F(v)
 
     def wide_mul(self, c, x):
+        """c x for a power's coefficient, as IDS_WMULC."""
         return F(c * x)
 
     def power_add(self, a, b):
+        """The sum of two powers."""
         return F(a + b)
 
     # a row (a sum of products, left to right): each + rounded
     def term(self, c, x):
+        """One product of a row, as IDS_TERM."""
         return F(c * x)
 
     def neg_term(self, t):
+        """A row's product with its sign changed."""
         return -t
 
     def acc_add(self, acc, t):
+        """A row's running sum plus a product, left to right as the C adds."""
         return F(acc + t)
 
     def acc_sub(self, acc, t):
+        """A row's running sum less a product."""
         return F(acc - t)
 
     def row_end(self, acc, width=None):
+        """A row's value at its end (float32 needs no saturation)."""
         return acc
 
     def mul(self, c, x):
+        """c x, as IDS_MULC."""
         return F(c * x)
 
     def sub(self, a, b):
+        """a - b, as ids_sub."""
         return F(a - b)
 
     def shrink(self, r, d):
@@ -199,12 +212,15 @@ class Float32Arith:
         return F(r - d) if r > d else F(r + d) if r < -d else self.zero
 
     def neg(self, a):
+        """-a, as ids_neg."""
         return -a
 
     def abs(self, a):
+        """|a|, as ids_abs."""
         return -a if a < 0 else a
 
     def power(self, r, sigma_inv):
+        """r^2 Sigma^-1 of one output, as IDS_POWER."""
         return F(F(r * r) * F(sigma_inv))
 
     def square(self, t):
@@ -212,12 +228,15 @@ class Float32Arith:
         return F(t * t)
 
     def scale_input(self, u, scale, shift=14):
+        """u times the adaptive scale, as ids_scale (the shift is fixed point's)."""
         return F(u * scale)
 
     def half_sum(self, a, b):
+        """(a + b) / 2, as ids_half_sum."""
         return F(F(a + b) * F(0.5))
 
     def valid(self, v, lo, hi) -> bool:
+        """Whether v is finite and within [lo, hi]: the input check."""
         return bool(np.isfinite(v) and lo <= v <= hi)
 
 
@@ -232,6 +251,7 @@ class FixedArith:
         self.hi, self.lo = 2 ** (width - 1) - 1, -(2 ** (width - 1))
 
     def sat(self, v: int) -> int:
+        """v held to the build's count range, as ids_sat."""
         return self.hi if v > self.hi else self.lo if v < self.lo else v
 
     def value(self, v) -> int:
@@ -249,9 +269,11 @@ class FixedArith:
         return sat32(math.floor(v * 2.0 ** Q + 0.5))
 
     def coef(self, v):
+        """A coefficient's (k, m, s) of k + m 2^-(16+s), or None where it rounds to 0."""
         return coefficient(v, self.width)
 
     def wide_coef(self, v):
+        """A power's coefficient (m, s) of m 2^s, or None where it rounds to 0."""
         return wide_coefficient(v)
 
     def mul(self, c, x) -> int:
@@ -284,12 +306,15 @@ class FixedArith:
         return k * x + (((x * m + (1 << (15 + sh))) >> 16) >> sh)
 
     def neg_term(self, t) -> int:
+        """A row's exact product with its sign changed."""
         return -t
 
     def acc_add(self, acc, t) -> int:
+        """A row's exact running sum plus a product (saturated once, at row_end)."""
         return acc + t
 
     def acc_sub(self, acc, t) -> int:
+        """A row's exact running sum less a product."""
         return acc - t
 
     def row_end(self, acc, width: int | None = None) -> int:
@@ -300,6 +325,7 @@ class FixedArith:
         return hi if acc > hi else -hi - 1 if acc < -hi - 1 else acc
 
     def sub(self, a, b) -> int:
+        """a - b, saturated, as ids_sub."""
         return self.sat(a - b)
 
     def shrink(self, r: int, d: int) -> int:
@@ -307,9 +333,11 @@ class FixedArith:
         return r - d if r > d else r + d if r < -d else 0
 
     def neg(self, a) -> int:
+        """-a, saturated (INT_MIN gives INT_MAX), as ids_neg."""
         return self.sat(-a)
 
     def abs(self, a) -> int:
+        """|a|, saturated, as ids_abs."""
         return self.sat(-a) if a < 0 else a
 
     def square(self, t) -> int:
@@ -317,6 +345,7 @@ class FixedArith:
         return sat32(t * t)
 
     def power_add(self, a, b) -> int:
+        """The sum of two powers, saturated to int32, as ids_padd."""
         return sat32(a + b)
 
     def scale_input(self, u, scale, shift=14) -> int:
@@ -324,7 +353,9 @@ class FixedArith:
         return self.sat((u * scale + (1 << (shift - 1))) >> shift)
 
     def half_sum(self, a, b) -> int:
+        """floor((a + b) / 2), as ids_half_sum."""
         return (a + b) >> 1
 
     def valid(self, v, lo, hi) -> bool:
+        """Whether count v is within [lo, hi] (IDS_MISSING lies outside every range)."""
         return lo <= v <= hi

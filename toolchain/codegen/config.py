@@ -135,22 +135,27 @@ class Loop:
 
     @property
     def nominal_D(self) -> np.ndarray:
+        """D of the scheduled loop's nominal filter, whose input is u itself."""
         return self.D if self.D0 is None else self.D0
 
     @property
     def output(self) -> int:
+        """The signal index of the loop's (first) output."""
         return self.outputs[0]
 
     @property
     def n(self) -> int:
+        """States of the loop's filter."""
         return self.A.shape[0]
 
     @property
     def m(self) -> int:
+        """Inputs of the loop's filter (the context among them in the additive form)."""
         return self.B.shape[1]
 
     @property
     def p(self) -> int:
+        """Outputs of the loop: the residual's components."""
         return self.C.shape[0]
 
 
@@ -201,6 +206,7 @@ class IdsConfig:
 
     @property
     def patterns(self) -> list[list[int]]:
+        """The localization table's patterns, row by row, in table order."""
         return [list(r["pattern"]) for r in self.rows]
 
     def signals_read(self, lp: Loop) -> int:
@@ -231,6 +237,7 @@ class IdsConfig:
 
     @property
     def max_change_window(self) -> int:
+        """The longest change window of a scheduled loop (1 without one): the C's history size."""
         return max([lp.schedule.change_window for lp in self.loops] + [1])
 
 

@@ -181,6 +181,13 @@ class ReferenceIds(FilterSteps, SteadyStep, ScheduledStep, ReplicaStep, CoastSte
         return a.abs(c) if ctx.magnitude else c
 
     def step(self, values) -> Output:
+        """One ids_step on the sample's signal values (physical, or counts in fixed point).
+
+        Returns
+        -------
+        Output
+            What the C returns for that step, bit for bit.
+        """
         a = self.a
         values = [F(v) for v in values] if a.name == "float" else [int(v) for v in values]
         s, status, invalid = self._check(values)

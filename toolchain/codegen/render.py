@@ -112,6 +112,7 @@ class Emitter:
         return c_int32(self.arith.power_value(x)) if self.fixed else c_float(x)
 
     def coef_defines(self, name: str, v) -> list[str]:
+        """The #defines of one coefficient: a float32 literal, or its K, M and S in fixed point."""
         if not self.fixed:
             return [f"#define {name} {c_float(v)}"]
         k, m, sh = self.arith.coef(v) or (0, 0, 0)
@@ -176,10 +177,12 @@ class Emitter:
         return [] if self._skip(v) else [self._term(v, operand, f"{prefix}_{'_'.join(map(str, index + (j,)))}", sign, macro)]
 
     def scalar(self, name: str, v, operand: str, sign: int = 1) -> list:
+        """The row term of coefficient macro `name` (value v) times `operand`; none where v rounds to 0."""
         v = F32(v)
         return [] if self._skip(v) else [self._term(v, operand, name, sign)]
 
     def lit(self, expr: str, sign: int = 1) -> list:
+        """A row term that is a C expression added as it is (a value, not a product)."""
         return [(sign, expr, True)]
 
     def row(self, *parts: list, wide: bool = False) -> str:

@@ -96,6 +96,7 @@ class Detector:
         return {"scheduled": "fixed", "adaptive-scheduled": "adaptive"}.get(self.estimation, self.estimation)
 
     def input_signal(self, u: np.ndarray, c: np.ndarray | None) -> np.ndarray:
+        """u as the filter's model takes it: scaled by B(c) in adaptive estimation, else u."""
         if self.signal_model == "adaptive" and c is not None:
             return u * (self.adaptive_map["slope"] * c + self.adaptive_map["intercept"])
         return u
@@ -128,6 +129,7 @@ class Detector:
 
     def residuals(self, u: np.ndarray, y: np.ndarray, c: np.ndarray | None, lost: np.ndarray | None = None
                   ) -> np.ndarray:
+        """One log's residuals (residuals_batch of one run)."""
         return self.residuals_batch([u], [y], [c], [lost])[0]
 
     def residuals_batch(self, us: list[np.ndarray], ys: list[np.ndarray], cs: list[np.ndarray | None],
@@ -203,12 +205,15 @@ class Detector:
 
     @property
     def statistic_dof(self) -> int:
+        """Degrees of freedom of the chi-square the statistic follows under nominal operation."""
         return 1 if self.window_weights else self.filt.dof * self.window
 
     def thresholds(self, c: np.ndarray | None, n: int) -> np.ndarray:
+        """The threshold at each of n samples of context c (Threshold.values)."""
         return self.threshold.values(c, n)
 
     def alarms(self, u, y, c, lost=None) -> np.ndarray:
+        """One log's alarms, indexed by the sample judged (alarms_batch of one run)."""
         return self.alarms_batch([u], [y], [c], [lost])[0]
 
     def alarms_batch(self, us, ys, cs, losts=None) -> list[np.ndarray]:

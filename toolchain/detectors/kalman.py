@@ -50,10 +50,12 @@ class SteadyStateFilter:
 
     @property
     def Sigma_inv(self) -> np.ndarray:
+        """Sigma^-1: the weight of the residual power r' Sigma^-1 r."""
         return np.linalg.inv(self.Sigma)
 
     @property
     def dof(self) -> int:
+        """Outputs of the filter: the residual power's chi-square degrees of freedom."""
         return self.C.shape[0]
 
     def residuals(self, u: np.ndarray, y: np.ndarray, offset: np.ndarray | None = None) -> np.ndarray:

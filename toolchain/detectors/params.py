@@ -28,6 +28,7 @@ class Threshold:
 
     @property
     def adaptive(self) -> bool:
+        """Whether the threshold follows the context."""
         return self.kind == "adaptive"
 
     def values(self, c: np.ndarray | None, n: int) -> np.ndarray:
@@ -37,6 +38,7 @@ class Threshold:
         return np.full(n, self.g)
 
     def to_json(self, context: str | None = None) -> dict[str, Any]:
+        """calibration.json's `threshold` (`context`: the signal an adaptive one follows)."""
         if not self.adaptive:
             return {"kind": "fixed", "g": self.g}
         return {"kind": "adaptive", "a": self.a, "b": self.g, "c0": self.c0, "form": "g = a * max(c, c0) + b",
@@ -44,6 +46,7 @@ class Threshold:
 
     @classmethod
     def from_json(cls, d: dict) -> "Threshold":
+        """The threshold of calibration.json's `threshold` (checked by schema.check_calibration)."""
         if d["kind"] == "fixed":
             return cls("fixed", float(d["g"]))
         return cls("adaptive", float(d["b"]), float(d["a"]), float(d["c0"]))
@@ -78,6 +81,7 @@ class Schedule:
     input_limits: tuple[float, float] | None = None
 
     def to_json(self) -> dict[str, Any]:
+        """calibration.json's estimation.schedule, without the load filter's matrices."""
         return {"c0": self.c0, "lead": self.lead, "hold": self.hold, "load_sign": self.load_sign,
                 "change_window": self.change_window, "confirm_lead": self.confirm_lead,
                 "saturation_guard": self.saturation_guard, "guard_step": self.guard_step,
@@ -85,6 +89,7 @@ class Schedule:
 
     @classmethod
     def from_json(cls, d: dict) -> "Schedule":
+        """The rules of calibration.json's estimation.schedule (checked by schema.check_calibration)."""
         limits = d.get("input_limits")
         return cls(float(d["c0"]), int(d["lead"]), int(d["hold"]), int(d["load_sign"]), int(d["change_window"]),
                    int(d.get("confirm_lead", 0)), int(d.get("saturation_guard", 0)), float(d.get("guard_step", 0.0)),

@@ -41,6 +41,7 @@ class AdaptiveMap:
     additive_r_squared: float = float("nan")
 
     def to_json(self) -> dict:
+        """model.json's adaptive map of the loop."""
         return {"form": "B(c) = B0 * (slope * c + intercept); first-order: B = d * c + e; c is the context "
                         "indicator (context minus what the context model predicts from the input)",
                 "context": self.context, "d": self.d, "e": self.e, "slope": self.slope,

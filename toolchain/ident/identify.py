@@ -78,6 +78,7 @@ class Identification:
     modes: dict[str, str] = field(default_factory=dict)  # per log: its loop mode and why (ident.mode), for the report
 
     def to_json(self) -> dict[str, Any]:
+        """model.json as a dict: each loop's model and report, the adaptive maps and the sources."""
         models = {}
         for name, res in self.loops.items():
             entry = res.model.to_json()
@@ -98,6 +99,7 @@ class Identification:
         }
 
     def to_json_bytes(self) -> bytes:
+        """model.json's bytes (stable formatting: byte-identical for the same inputs)."""
         return (json.dumps(json_ready(self.to_json()), indent=1, allow_nan=True) + "\n").encode()
 
 

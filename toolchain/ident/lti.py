@@ -41,9 +41,11 @@ class StateSpaceModel:
 
     @property
     def n_states(self) -> int:
+        """The model's order."""
         return self.A.shape[0]
 
     def poles(self) -> np.ndarray:
+        """The eigenvalues of A (none for a static model)."""
         return np.linalg.eigvals(self.A) if self.n_states else np.zeros(0)
 
     def dc_gain(self) -> np.ndarray:
@@ -54,6 +56,7 @@ class StateSpaceModel:
         return self.C @ np.linalg.solve(eye - self.A, self.B) + self.D if self.n_states else self.D
 
     def to_control(self) -> "control.StateSpace":
+        """The model as python-control's StateSpace (discrete, Ts, named signals)."""
         import control  # imported on use: it pulls in matplotlib.pyplot, 0.4 s on every command
 
         return control.ss(self.A, self.B, self.C, self.D, self.Ts, inputs=self.inputs, outputs=self.outputs)
@@ -63,6 +66,7 @@ class StateSpaceModel:
         return simulate_state_space(self.A, self.B, self.C, self.D, u, x0) + self.output_offset
 
     def to_json(self) -> dict[str, Any]:
+        """model.json's entry of the model."""
         return {
             "A": self.A.tolist(), "B": self.B.tolist(), "C": self.C.tolist(), "D": self.D.tolist(),
             "Ts": self.Ts, "inputs": list(self.inputs), "outputs": list(self.outputs),
@@ -71,6 +75,7 @@ class StateSpaceModel:
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> "StateSpaceModel":
+        """The model of a model.json entry (checked by schema.check_model)."""
         arr = {k: np.atleast_2d(np.array(data[k], dtype=float)) for k in ("A", "B", "C", "D")}
         n = len(data["A"])
         if n == 0:

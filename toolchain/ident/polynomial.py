@@ -41,6 +41,7 @@ class Structure:
         return max(self.nf, self.nk + self.nb - 1, 1)
 
     def label(self) -> str:
+        """The structure as the report prints it, e.g. 'nb=1 nf=1 nk=1'."""
         return f"nb={self.nb} nf={self.nf} nk={self.nk}"
 
 
@@ -67,15 +68,19 @@ class PolyModel:
 
     @property
     def den(self) -> np.ndarray:
+        """F(q)'s coefficients, [1, f_1, ...]."""
         return np.concatenate([[1.0], self.f])
 
     def poles(self) -> np.ndarray:
+        """The roots of F (none for an FIR model)."""
         return np.roots(self.den) if self.structure.nf else np.zeros(0)
 
     def dc_gain(self) -> float:
+        """B(1) / F(1): the static gain."""
         return float(np.sum(self.b) / np.sum(self.den))
 
     def std(self) -> np.ndarray:
+        """The standard deviations of [b, f] (NaN where the fit gave no covariance)."""
         if self.covariance is None:
             return np.full(self.structure.nb + self.structure.nf, np.nan)
         return np.sqrt(np.clip(np.diag(self.covariance), 0, None))

@@ -43,6 +43,7 @@ class Quirk:
     excluded: bool  # marked missing and filled for the fits
 
     def line(self, log) -> str:
+        """The quirk as identify reports it, with the times of its first samples in `log`."""
         t = log.samples["t"].to_numpy(float)[self.samples]
         shown = ", ".join(f"{x:.3f}" for x in t[:5]) + (", ..." if len(t) > 5 else "")
         what = {"out of range": f"{len(t)} values outside its range",

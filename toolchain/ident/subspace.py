@@ -40,9 +40,11 @@ class SubspaceModel:
     singular_values: np.ndarray
 
     def poles(self) -> np.ndarray:
+        """The eigenvalues of A."""
         return np.linalg.eigvals(self.A)
 
     def dc_gain(self) -> np.ndarray:
+        """C (I - A)^-1 B + D: the static gain."""
         n = self.A.shape[0]
         return self.C @ np.linalg.solve(np.eye(n) - self.A, self.B) + self.D
 

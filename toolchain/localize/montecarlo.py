@@ -136,6 +136,7 @@ class Evaluator:
         self.how: Counter[str] = Counter()
 
     def scenario_of(self, spec: RunSpec):
+        """The testbed scenario of a run: its attack's magnitude and window, and its load."""
         scen = scenario(spec.scenario, spec.duration, spec.magnitude, spec.attack_window, system=self.system)
         if scen.loads:
             start, stop, torque = spec.load

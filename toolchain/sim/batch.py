@@ -248,6 +248,13 @@ class BatchTestbed:
 
     # --- the run ------------------------------------------------------------------------------
     def run(self) -> list[SampledLog]:
+        """Steps every run of the batch together over the scenario.
+
+        Returns
+        -------
+        list of SampledLog
+            One sampled log per run, as the one-run testbed writes them.
+        """
         p, B = self.profile, self.runs
         lo, hi = p.output_min, p.output_max
         ts = self.system.sample_time

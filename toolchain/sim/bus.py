@@ -28,6 +28,7 @@ class Frame:
 
     @property
     def injected(self) -> bool:
+        """Whether the attacker sent the frame."""
         return self.sender == "attacker"
 
 
@@ -80,6 +81,7 @@ class Scheduler:
         self.now_us = 0
 
     def at(self, t_us: int, action: Callable[[int], None]) -> None:
+        """Runs `action` at t_us (not in the past), after the actions already set for then."""
         if t_us < self.now_us:
             raise ValueError(f"event scheduled in the past: {t_us} < {self.now_us}")
         heapq.heappush(self._queue, (t_us, self._seq, action))
@@ -110,6 +112,7 @@ class CanBus:
         self._bits_cache: dict[tuple[int, bytes], int] = {}
 
     def attach(self, node: Node) -> None:
+        """Connects a node: it receives every frame from then on."""
         self.nodes.append(node)
 
     def send(self, sender: str, can_id: int, data: bytes, t_us: int) -> None:

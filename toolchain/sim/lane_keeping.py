@@ -109,6 +109,7 @@ class LaneKeepingProfile:
 
     @classmethod
     def from_system(cls, system: SystemDescription) -> "LaneKeepingProfile":
+        """The testbed's parameters from the system's [simulator] table."""
         top = TomlTable(system.path, system.simulator, "simulator.")
         top.get("model", str)
         vt = top.table("vehicle")
@@ -264,10 +265,12 @@ class Vehicle:
             self.t_us = edge
 
     def state(self, t_us: int) -> np.ndarray:
+        """The vehicle's state at t_us (the dynamics advanced to it)."""
         self._advance(t_us)
         return self.x
 
     def set_steering(self, t_us: int, delta: float) -> None:
+        """Sets the steering angle from t_us on."""
         self._advance(t_us)
         self.delta = delta
 
@@ -281,6 +284,7 @@ class CameraEcu(_Ecu):
         testbed.every_period(testbed.profile.camera_phase_us, self.sample, self.name)
 
     def sample(self, k: int, t_us: int) -> None:
+        """Measures lateral error and yaw at sample k (its clock's t_us) and sends them."""
         tb, p = self.tb, self.tb.profile
         x = tb.vehicle.state(t_us)
         noise = self.rng.standard_normal(2) * (p.lateral_noise_std, p.yaw_noise_std)
@@ -299,6 +303,7 @@ class TorqueSensorEcu(_Ecu):
         testbed.every_period(testbed.profile.torque_phase_us, self.sample, self.name)
 
     def sample(self, k: int, t_us: int) -> None:
+        """Measures the aligning torque at sample k and sends it."""
         tb, p = self.tb, self.tb.profile
         x = tb.vehicle.state(t_us)
         torque = p.aligning_arm * p.vehicle.front_force(x, tb.vehicle.delta)
@@ -320,6 +325,7 @@ class LqgControllerEcu(_Ecu):
             testbed.every_period(testbed.profile.controller_phase_us, lambda k, t: self.compute(t), self.name)
 
     def on_frame(self, frame: Frame, t_us: int) -> None:
+        """Takes the measurements and setpoint a frame carries."""
         tb = self.tb
         values = tb.codec.decode(frame.can_id, frame.data)
         if tb.setpoint_signal in values:
@@ -331,6 +337,7 @@ class LqgControllerEcu(_Ecu):
             tb.scheduler.at(t_us + tb.profile.controller_compute_us, self.compute)
 
     def compute(self, t_us: int) -> None:
+        """Runs the LQG law on what it last received and sends the steering command."""
         tb, law, unit = self.tb, self.law, self.tb.profile.angle_unit
         lateral, yaw = (self.measured[s] for s in tb.output_signals)
         y = np.array([lateral, yaw * unit])  # the law works in radians
@@ -402,9 +409,11 @@ class LaneKeepingTestbed(BusTestbed):
         return float(min(max(command * self.profile.angle_unit, -limit), limit))
 
     def apply_command(self, delta: float) -> None:
+        """The actuator applies a command (the steering angle)."""
         self.apply_steering(delta)
 
     def apply_steering(self, delta: float) -> None:
+        """Sets the steering from now on, recording the actuation."""
         t_us = self.scheduler.now_us
         if delta != self.steering:
             self.actuations.append((t_us, delta))
@@ -433,6 +442,7 @@ class LaneKeepingTestbed(BusTestbed):
         self._steer_integral, self._steer_since = 0.0, t_us
 
     def finish(self) -> None:
+        """Closes the last sample's ground truth at the run's end."""
         if self._truth:  # a sensor whose clock runs slow has its last ticks after the run's end
             self._close_window(max(self._truth), self.end_us)
 

@@ -45,6 +45,7 @@ class Attack:
     kind: str = "relative"
 
     def active(self, t: float) -> bool:
+        """Whether the attack runs at time t."""
         return self.start <= t < self.stop
 
     def apply(self, value, magnitude=None):
@@ -58,6 +59,7 @@ class Attack:
         return value * (1.0 + magnitude)
 
     def target_and_class(self, victim_role: str) -> tuple[str, str]:
+        """(target, class) of the attack as the paper's Table I names them, the victim's role filling an unnamed target."""
         target, klass = ATTACK_POINTS[self.point]
         return (target or victim_role), klass
 

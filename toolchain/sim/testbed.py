@@ -64,6 +64,7 @@ class TestbedProfile:
 
     @classmethod
     def from_system(cls, system: SystemDescription) -> "TestbedProfile":
+        """The testbed's parameters from the system's [simulator] table."""
         top = TomlTable(system.path, system.simulator, "simulator.")
         model = top.get("model", str)
         if model != "dc_motor":
@@ -231,6 +232,7 @@ class SpeedSensorEcu(_Ecu):
         testbed.every_period(testbed.profile.sensor_phase_us, self.sample, self.name)
 
     def sample(self, k: int, t_us: int) -> None:
+        """Counts the encoder's pulses at sample k and sends the speed."""
         tb = self.tb
         ppr = tb.profile.pulses_per_revolution
         pulses = math.floor(tb.plant_state(t_us)[2] * ppr / (2.0 * math.pi))
@@ -251,6 +253,7 @@ class CurrentSensorEcu(_Ecu):
         testbed.every_period(testbed.profile.current_phase_us, self.sample, self.name)
 
     def sample(self, k: int, t_us: int) -> None:
+        """Measures the current (noise, ADC quantization) at sample k and sends it."""
         p = self.tb.profile
         raw = self.tb.plant_state(t_us)[3] + p.current_noise_std * self.rng.standard_normal()
         if p.current_adc_lsb > 0:
@@ -268,6 +271,7 @@ class SupervisorEcu(_Ecu):
         testbed.every_period(testbed.profile.setpoint_phase_us, self.tick, self.name)
 
     def tick(self, k: int, t_us: int) -> None:
+        """Sends the next sample's setpoint."""
         if k + 1 < self.tb.n_samples:
             self.send(self.tb.setpoint_signal, float(self.per_sample[k + 1]), t_us)
 
@@ -295,6 +299,7 @@ class ControllerEcu(_Ecu):
             testbed.every_period(testbed.profile.controller_phase_us, lambda k, t: self.compute(t), self.name)
 
     def on_frame(self, frame: Frame, t_us: int) -> None:
+        """Takes the measurement and setpoint a frame carries."""
         tb = self.tb
         values = tb.codec.decode(frame.can_id, frame.data)
         if tb.setpoint_signal in values:
@@ -305,6 +310,7 @@ class ControllerEcu(_Ecu):
                 tb.scheduler.at(t_us + tb.profile.controller_compute_us, self.compute)
 
     def compute(self, t_us: int) -> None:
+        """Runs the control law (or the open-loop excitation) and sends the command."""
         tb, p = self.tb, self.tb.profile
         if self.excitation is not None:
             k = min(max((t_us - p.sensor_phase_us) // tb.period_us, 0), len(self.excitation) - 1)
@@ -337,6 +343,7 @@ class ActuatorEcu(_Ecu):
             testbed.every_period(testbed.profile.actuator_phase_us, self.tick, self.name)
 
     def on_frame(self, frame: Frame, t_us: int) -> None:
+        """Takes a command frame, as the platform's actuator semantics accept it."""
         tb = self.tb
         values = tb.codec.decode(frame.can_id, frame.data)
         if tb.command_signal not in values:
@@ -353,6 +360,7 @@ class ActuatorEcu(_Ecu):
             self.latest = command
 
     def tick(self, k: int, t_us: int) -> None:
+        """Applies the latest accepted command at the period's start."""
         if self.latest is not None:
             self.tb.apply_command(self.latest)
 
@@ -373,10 +381,12 @@ class MasqueradeAttacker(_Ecu):
         testbed.scheduler.at(self.start_us, self.inject)
 
     def on_frame(self, frame: Frame, t_us: int) -> None:
+        """Watches the genuine frames of the attacked signal."""
         if frame.can_id == self.can_id:
             self.last_genuine = self.tb.codec.decode_one(self.attack.signal, frame.can_id, frame.data)
 
     def inject(self, t_us: int) -> None:
+        """Sends a forged frame at t_us within the attack window."""
         if not self.start_us <= t_us < self.stop_us:
             return
         if self.last_genuine is not None:
@@ -445,6 +455,7 @@ class BusTestbed:
         return t_us + int(rng.integers(0, clock.jitter_us + 1)) if clock.jitter_us else t_us
 
     def attacked(self, point: str, signal: str, value: float, t_us: int) -> float:
+        """`value` after the attacks at `point` on `signal` active at t_us."""
         for attack in self.scenario.attacks:
             if attack.point == point and attack.signal == signal and attack.active(t_us * 1e-6):
                 value = attack.apply(value)
@@ -454,6 +465,13 @@ class BusTestbed:
         """Called when the bus has run to the end: close the last truth window."""
 
     def run(self) -> SimulationResult:
+        """Runs the scenario to its end.
+
+        Returns
+        -------
+        SimulationResult
+            The frames and the ground truth.
+        """
         self.scheduler.run_until(self.end_us)
         self.finish()
         truth = pd.DataFrame.from_dict(self._truth, orient="index").sort_index()
@@ -529,9 +547,11 @@ class Testbed(BusTestbed):
         return float(min(max(round(command), self.profile.output_min), self.profile.output_max))
 
     def apply_command(self, pwm: float) -> None:
+        """The actuator applies a command (the PWM duty)."""
         self.apply_pwm(pwm)
 
     def apply_pwm(self, pwm: float) -> None:
+        """Sets the PWM from now on, recording the actuation."""
         t_us = self.scheduler.now_us
         if pwm != self.pwm:
             self.actuations.append((t_us, pwm))
@@ -575,6 +595,7 @@ class Testbed(BusTestbed):
         self._pwm_integral, self._pwm_since = 0.0, t_us
 
     def finish(self) -> None:
+        """Closes the last sample's ground truth at the run's end."""
         if self._truth:  # a sensor whose clock runs slow has its last ticks after the run's end
             self._close_window(max(self._truth), self.end_us)
 
