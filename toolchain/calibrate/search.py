@@ -26,10 +26,10 @@ from scipy.optimize import minimize
 from .. import __version__
 from ..artifacts import display_path, json_ready
 from ..context import context_loop
+from ..detectors import Replica, Threshold
 from ..detectors.artifact import load_model, loop_data_of
 from ..detectors.detector import Detector, LoopData, detector_json
 from ..detectors.kalman import steady_state, step_signature
-from ..detectors.params import Replica, Threshold
 from ..detectors.replica import saturating_residuals
 from ..errors import InputError, NumericalError
 from ..ident.lti import StateSpaceModel

@@ -79,7 +79,7 @@ class SignalLayout:
 class Loop:
     """One loop of the generated IDS, as the templates and the reference run it: its filter in
     float32 (or, after scaling.fixed_config, in fixed-point counts), its kind's parameter
-    records (detectors.params) and the signal indices it reads.
+    records (detectors.Threshold, Schedule, Replica) and the signal indices it reads.
     """
 
     name: str

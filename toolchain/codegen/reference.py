@@ -32,9 +32,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..detectors.base import CoastStep, FilterSteps, LoopState, deferred
+from ..detectors.replica import ReplicaStep
+from ..detectors.scheduled import ScheduledStep
+from ..detectors.steady import SteadyStep
 from .arith import F, FixedArith, Float32Arith
 from .config import IdsConfig, Loop
-from .loops import CoastStep, FilterSteps, LoopState, ReplicaStep, ScheduledStep, SteadyStep, deferred
 
 __all__ = ["Output", "ReferenceIds"]
 
@@ -57,7 +60,7 @@ class Output:
 
 class ReferenceIds(FilterSteps, SteadyStep, ScheduledStep, ReplicaStep, CoastStep):
     """The generated C, one operation at a time: the oracle the C is held to, bit for bit. Each
-    loop kind's steps are the mixins of codegen/loops/, twins of templates/loops/."""
+    loop kind's steps are the mixins of its module in toolchain/detectors/, twins of templates/loops/."""
 
     def __init__(self, cfg: IdsConfig, numeric: str = "float"):
         """`cfg` in the arithmetic asked for: for "fixed", the configuration in counts

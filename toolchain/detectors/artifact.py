@@ -16,9 +16,11 @@ from ..ident.lti import StateSpaceModel
 from ..logs import SampledLog
 from ..schema import Fields, check_calibration, check_model, sha256_of
 from ..system import SystemDescription
+from .base import Threshold
 from .detector import Detector, LoopData
 from .kalman import SteadyStateFilter
-from .params import Replica, Schedule, Threshold
+from .replica import Replica
+from .scheduled import Schedule
 
 __all__ = ["calibration_logs", "context_of", "load_detectors", "load_model", "loop_data", "loop_data_of",
            "loop_signals", "lost_samples", "read_artifact"]

@@ -18,9 +18,10 @@ import numpy as np
 from ..ident.lti import StateSpaceModel
 from ..system import SystemDescription
 from . import scheduled
+from .base import Threshold
 from .kalman import SteadyStateFilter, as_columns, scheduled_residuals_batch
-from .params import Replica, Schedule, Threshold
-from .replica import saturating_residuals_batch
+from .replica import Replica, saturating_residuals_batch
+from .scheduled import Schedule
 
 __all__ = ["TRANSIENT_SECONDS", "Detector", "LoopData", "coasted", "decision_latency", "detector_json", "output_aligned",
            "warmup_samples"]

@@ -1,15 +1,46 @@
-"""The saturating controller replica (detector kind "saturating"): the controller's law run
-beside it, which knows its command saturates, resynchronizes after an episode by a fixed table
-of time-varying gains, and judges what lies beyond the command's rounding."""
+"""The saturating controller replica (detector kind "saturating"), defined here whole: its
+parameters (Replica), its batch residuals and its per-sample reference (ReplicaStep); its C is
+templates/loops/replica.c.j2. The replica is the controller's law run beside it, which knows its
+command saturates, resynchronizes after an episode by a fixed table of time-varying gains, and
+judges what lies beyond the command's rounding."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Any, Callable
+
 import numpy as np
 
+from .base import LoopState
 from .kalman import SteadyStateFilter
 
-__all__ = ["MAX_RESYNC", "RESET_SCALE", "RESYNC_TOLERANCE", "resync_schedule", "rounding_deadbanded",
-           "saturating_residuals", "saturating_residuals_batch"]
+__all__ = ["MAX_RESYNC", "RESET_SCALE", "RESYNC_TOLERANCE", "Replica", "ReplicaStep", "resync_schedule",
+           "rounding_deadbanded", "saturating_residuals", "saturating_residuals_batch"]
+
+
+@dataclass(frozen=True)
+class Replica:
+    """A controller replica that knows its command saturates at command_limits. Its judged
+    residual is the raw one less rounding_deadband toward 0: what the command's integer rounding
+    explains (0: not used)."""
+
+    command_limits: tuple[float, float]
+    rounding_deadband: float = 0.0
+
+    @staticmethod
+    def json_fields(replica: "Replica | None") -> dict[str, Any]:
+        """calibration.json's command_limits (None: no replica) and rounding_deadband (where used)."""
+        out: dict[str, Any] = {"command_limits": list(replica.command_limits) if replica else None}
+        if replica and replica.rounding_deadband:
+            out["rounding_deadband"] = replica.rounding_deadband
+            out["rounding_deadband_form"] = ("the residual (before the resynchronization's scaling) less this toward "
+                                             "0, 0 within it, is what the power judges; the filter learns from the raw one")
+        return out
+
+    def mapped(self, value: Callable[[float], float]) -> "Replica":
+        """The same replica with its levels through `value` (float32, or the command's counts)."""
+        lo, hi = self.command_limits
+        return Replica((value(lo), value(hi)), value(self.rounding_deadband))
 
 
 RESET_SCALE = 1e6  # after a saturation the controller state covariance restarts at RESET_SCALE R I
@@ -126,3 +157,52 @@ def saturating_residuals_batch(f: SteadyStateFilter, e: np.ndarray, u: np.ndarra
         out[:, k] = np.where(lost[:, k], 0.0, out[:, k])
         all_steady = not saturated.any() and bool((j < 0).all())
     return out[:, :, None]
+
+
+class ReplicaStep:
+    """The reference's saturating controller replica (templates/loops/replica.c.j2)."""
+    def _replica_prediction(self, lp, st: LoopState, s: list):
+        """The command the controller sends now, as its replica predicts it: the time update and
+        the output row of _saturating, limited to the command's range."""
+        a = self.a
+        _, pred = self._replica_output(lp, st, self._u(lp, s))
+        lo, hi = (a.value(v) for v in lp.replica.command_limits)
+        pred = lo if pred < lo else hi if pred > hi else pred
+        return a.sub(pred, a.neg(a.value(lp.offset[0])))
+
+    def _replica_output(self, lp, st: LoopState, e: list) -> tuple[list, object]:
+        """(the replica's time-updated state, its command less the offset for error e): what its
+        step compares with the measured command and what stands in for a lost one."""
+        w = self._state_width(lp)
+        x = self._matvec(lp.A, st.x, lp.B, st.v_prev, w)
+        return x, self._row(self._terms(lp.D[0], e), self._terms(lp.C[0], x), width=w)
+
+    def _saturating(self, lp, st: LoopState, s: list, learn: bool):
+        """The controller replica; after a saturation episode sample j of the resynchronization
+        uses the table's gain and power weight (detectors.replica.resync_schedule), then the steady filter."""
+        a = self.a
+        e, y = self._u(lp, s), s[lp.output]
+        w = self._state_width(lp)
+        st.x, pred = self._replica_output(lp, st, e)
+        st.v_prev = e
+        y = a.sub(y, a.value(lp.offset[0]))
+        lo, hi = (a.value(v) for v in lp.replica.command_limits)
+        if y <= lo or y >= hi:
+            r = a.sub(y, lo if pred < lo else hi if pred > hi else pred)
+            st.saturated = True
+            return self._power(lp, [a.shrink(r, a.value(lp.replica.rounding_deadband))])
+        if st.saturated:
+            st.resync, st.saturated = 0, False
+        r = a.sub(y, pred)
+        if w is not None:  # the update takes the residual unsaturated: after a windup it is thousands of counts
+            r_state = a.row_end(y - pred, w)
+            r = a.row_end(r_state)
+        else:
+            r_state = r
+        j = st.resync
+        if learn:
+            st.x = self._update(st.x, lp.K if j is None else lp.sched_K[j][:, None], [r_state], w)
+            if j is not None:
+                st.resync = j + 1 if j + 1 < len(lp.sched_K) else None
+        deadband = lp.replica.rounding_deadband
+        return self._power(lp, [a.shrink(r_state, a.value(deadband)) if deadband else r_state], j)

@@ -1,18 +1,75 @@
-"""The scheduled detector (kind "scheduled"): where the context says load, the filter runs the
+"""The scheduled detector (kind "scheduled"), defined here whole: its parameters (Schedule), its
+batch rules and its per-sample reference (ScheduledStep); its C is templates/loops/scheduled.c.j2.
+
+The scheduled filter: where the context says load, the filter runs the
 gain of a larger Q; the direction rules end a load episode where the output moves a way no
 load moves it; a confirming copy decides late the alarms that point the load's way; the
-saturation guard drops alarms near a saturated input under load. Its parameters are
-params.Schedule; its per-sample form is codegen/loops/scheduled.py, its C
-templates/loops/scheduled.c.j2. `det` is the Detector (detector.py) these are methods of.
+saturation guard drops alarms near a saturated input under load. `det` is the Detector
+(detector.py) the batch functions are methods of.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, replace
+from typing import Any, Callable
+
 import numpy as np
 
+from .base import LoopState
 from .kalman import as_columns
 
-__all__ = ["judged_batch", "load_context_parts"]
+__all__ = ["Schedule", "ScheduledStep", "judged_batch", "load_context_parts"]
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """A scheduled detector's rules for its load gain (calibration.json's estimation.schedule,
+    without the load filter's matrices). All zero: not scheduled.
+
+    Where c > c0 (load), from `lead` samples before to `hold` after, the filter runs its load
+    gain. With load_sign (+1 / -1, the way a load moves the output) a deviation the other way
+    cancels the episode, and with change_window W so does a change against it over W samples
+    while the context rises. With confirm_lead (> lead) an alarm pointing the load's way is
+    decided by a copy whose context runs from confirm_lead samples before. With
+    saturation_guard a copy raises no alarm from a sample in load context where the input is
+    at input_limits, or moves by more than guard_step in one sample, to saturation_guard samples
+    after."""
+
+    c0: float = 0.0
+    lead: int = 0
+    hold: int = 0
+    load_sign: int = 0
+    change_window: int = 0
+    confirm_lead: int = 0
+    saturation_guard: int = 0
+    guard_step: float = 0.0
+    input_limits: tuple[float, float] | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        """calibration.json's estimation.schedule, without the load filter's matrices."""
+        return {"c0": self.c0, "lead": self.lead, "hold": self.hold, "load_sign": self.load_sign,
+                "change_window": self.change_window, "confirm_lead": self.confirm_lead,
+                "saturation_guard": self.saturation_guard, "guard_step": self.guard_step,
+                "input_limits": list(self.input_limits) if self.input_limits else None}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Schedule":
+        """The rules of calibration.json's estimation.schedule (checked by schema.check_calibration)."""
+        limits = d.get("input_limits")
+        return cls(float(d["c0"]), int(d["lead"]), int(d["hold"]), int(d["load_sign"]), int(d["change_window"]),
+                   int(d.get("confirm_lead", 0)), int(d.get("saturation_guard", 0)), float(d.get("guard_step", 0.0)),
+                   (float(limits[0]), float(limits[1])) if limits else None)
+
+    def mapped(self, context: Callable[[float], float], input_value: Callable[[float], float]) -> "Schedule":
+        """The same rules with c0 through `context` and guard_step and input_limits through
+        `input_value` (float32, or the context's and the loop's first input's counts)."""
+        limits = self.input_limits
+        return replace(self, c0=context(self.c0), guard_step=input_value(self.guard_step),
+                       input_limits=(input_value(limits[0]), input_value(limits[1])) if limits else None)
+
+    def confirming(self) -> "Schedule":
+        """The confirming copy's rules: its context decided confirm_lead samples late."""
+        return replace(self, lead=self.confirm_lead, confirm_lead=0)
 
 
 def load_context_parts(det, c: np.ndarray, r_nominal: np.ndarray | None = None,
@@ -86,3 +143,46 @@ def judged_batch(det, us, ys, cs, lead: int, losts=None) -> list[tuple[np.ndarra
             z = np.where(k - last > det.schedule.saturation_guard, z, 0.0)
         out.append((z, (det.schedule.load_sign * r[:, 0] >= 0) & ~(by_context & ~loaded)))
     return out
+
+
+class ScheduledStep:
+    """The reference's load context of a scheduled loop (templates/loops/scheduled.c.j2)."""
+    def _load_context(self, lp, st: LoopState, u: list, y, c, k: int, raw_ahead: list, learn: bool,
+                      lead: int) -> bool:
+        """Detector.load_context, decided causally at sample k with c known up to k + lead."""
+        a = self.a
+        st.x0 = self._matvec(lp.A, st.x0, lp.nominal_B, st.u0_prev)
+        r0 = self._residual(lp, st.x0, u, y, lp.nominal_D)
+        if learn:
+            st.x0 = self._update(st.x0, lp.K, r0)
+        st.u0_prev = u
+        if raw_ahead[0]:
+            st.last_loaded = k
+        context = (st.last_loaded is not None and k - st.last_loaded <= lp.schedule.hold) or any(raw_ahead[: lead + 1])
+        rr = a.neg(r0[0]) if lp.schedule.load_sign < 0 else r0[0]  # the direction rules: one output only
+        level = a.value(lp.level)
+        w = lp.schedule.change_window
+        opposing, restoring = bool(rr < a.neg(level)), False
+        if w and len(st.rr_hist) >= w:
+            change = a.sub(rr, st.rr_hist[-w])
+            rising = bool(a.sub(c, st.c_hist[-w]) > a.value(lp.schedule.c0))
+            opposing = opposing or (bool(change < a.neg(level)) and rising)
+            restoring = bool(change > level)
+        st.rr_hist.append(rr)
+        st.c_hist.append(c)
+        if len(st.rr_hist) > w:
+            st.rr_hist.pop(0)
+            st.c_hist.pop(0)
+        if not lp.schedule.load_sign:
+            st.in_context = context
+            return context
+        if context and not st.in_context:
+            st.cancelled = False
+        st.in_context = context
+        if not context:
+            return False
+        if opposing:
+            st.cancelled, st.since = True, k
+        elif st.cancelled and ((restoring and rr >= a.neg(level)) or k - st.since > lp.schedule.hold):
+            st.cancelled = False
+        return not st.cancelled

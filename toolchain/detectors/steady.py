@@ -1,17 +1,17 @@
-"""The steady and the scheduled filter's step in the reference (templates/loops/steady.c.j2):
-the scheduled options (load gain, direction rules, saturation guard) in their branches."""
+"""The steady filter (kind "steady", with its input models: fixed B, B(c), c as an input, a
+disturbance state): its filter is kalman.SteadyStateFilter in batch; its per-sample step here
+(templates/loops/steady.c.j2), which the scheduled filter shares, its options in branches."""
 
 from __future__ import annotations
 
-from ..config import Loop
-from .filter import LoopState
+from .base import LoopState
 
 __all__ = ["SteadyStep"]
 
 
 class SteadyStep:
     """The reference's step of a steady or scheduled filter (templates/loops/steady.c.j2)."""
-    def _filter(self, lp: Loop, st: LoopState, s: list, c, k: int, raw_ahead: list, learn: bool, lead: int):
+    def _filter(self, lp, st: LoopState, s: list, c, k: int, raw_ahead: list, learn: bool, lead: int):
         a = self.a
         if lp.on_context:  # d = x - xc: d+ = A d, r = c - C d (config.on_context_model)
             st.x = self._matvec(lp.A, st.x)
