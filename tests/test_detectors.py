@@ -16,6 +16,8 @@ from toolchain.artifacts import json_ready
 from toolchain.detectors import Replica, Schedule, Threshold
 from toolchain.detectors.artifact import load_detectors, load_model
 from toolchain.detectors.detector import detector_json
+from toolchain.errors import InputError
+from toolchain.schema import Fields
 from toolchain.system import load_system
 
 GENERATED = Path(__file__).resolve().parents[1] / "generated"
@@ -28,14 +30,20 @@ counts = st.integers(0, 1000)
 @given(kind=st.sampled_from(["fixed", "adaptive"]), g=positive, a=positive, c0=finite)
 def test_a_threshold_reads_back_as_written(kind, g, a, c0):
     thr = Threshold(kind, g, a if kind == "adaptive" else 0.0, c0 if kind == "adaptive" else 0.0)
-    assert Threshold.from_json(thr.to_json("current")) == thr
+    assert Threshold.from_fields(Fields("calibration.json", thr.to_json("current"))) == thr
 
 
 @given(c0=finite, lead=st.integers(0, 7), hold=counts, sign=st.sampled_from([-1, 0, 1]), window=st.integers(0, 20),
        confirm=st.integers(0, 7), guard=counts, step=st.floats(0, 1e3), limits=st.none() | st.tuples(finite, finite))
-def test_a_schedule_reads_back_as_written(c0, lead, hold, sign, window, confirm, guard, step, limits):
+def test_a_schedule_reads_back_as_written_or_is_refused_saying_why(c0, lead, hold, sign, window, confirm, guard, step,
+                                                                     limits):
     sch = Schedule(c0, lead, hold, sign, window, confirm, guard, step, limits)
-    assert Schedule.from_json(sch.to_json()) == sch
+    valid = (not confirm or confirm > lead) and (limits is None or limits[0] < limits[1])
+    if valid:
+        assert Schedule.from_fields(Fields("calibration.json", sch.to_json())) == sch
+    else:
+        with pytest.raises(InputError, match="calibration.json:(confirm_lead|input_limits): must"):
+            Schedule.from_fields(Fields("calibration.json", sch.to_json()))
 
 
 def test_an_adaptive_threshold_never_falls_below_its_nominal_level():

@@ -19,18 +19,18 @@ import numpy as np
 from scipy.stats import chi2
 
 from .context import context_loop
+from .detectors.base import MAX_WINDOW, Threshold
+from .detectors.replica import Replica
+from .detectors.scheduled import Schedule
 from .errors import InputError
 
-__all__ = ["MAX_HOLD", "MAX_LEAD", "MAX_ROWS", "MAX_THRESHOLD_FACTOR", "MAX_WINDOW", "RELATIVE_TOLERANCE", "Fields",
+__all__ = ["MAX_ROWS", "MAX_THRESHOLD_FACTOR", "RELATIVE_TOLERANCE", "Fields",
            "check_calibration", "check_localization", "check_made_from", "check_model", "gaussian_threshold",
            "sha256_of", "spectral_radius"]
 
 _MISSING = object()
 
 # what the generated C can hold (ids.h's counter and index types)
-MAX_WINDOW = 255  # a statistic's window, a change window, the localization window: uint8_t indices
-MAX_HOLD = 65534  # a load context's hold and the saturation guard: uint16_t ages that saturate at 65535
-MAX_LEAD = 7  # a scheduled loop's look-ahead (and its confirming copy's): one uint8_t of context bits
 MAX_ROWS = 32767  # localization rows: ids_row_t is int8_t up to 127, int16_t beyond
 # a threshold this many times the Gaussian one at the calibration's P never alarms on any residual
 # a calibration can produce: a hand edit (a Gaussian tail fit gives 1x, measured tails a few x)
@@ -259,23 +259,8 @@ def _check_detector(d: Fields, model_A: np.ndarray, pfa: float) -> None:
         d.array("window_weights", (window,))
         if p != 1:
             raise d.fail("window_weights", "needs a loop with one output")
-    limits = None
-    if d.has("command_limits"):
-        limits = d.array("command_limits", (2,))
-        if not limits[0] < limits[1]:
-            raise d.fail("command_limits", f"must be [low, high] with low < high, got {limits.tolist()}")
-    if d.has("rounding_deadband"):
-        deadband = d.number("rounding_deadband", lo=0.0)
-        if deadband and limits is None:
-            raise d.fail("rounding_deadband", "needs command_limits")
-    g_max = MAX_THRESHOLD_FACTOR * gaussian_threshold(pfa, p * window)
-    thr = d.obj("threshold")
-    if thr.text("kind", ("fixed", "adaptive")) == "fixed":
-        thr.number("g", lo=0.0, hi=g_max, above=True)
-    else:
-        a, b, c0 = thr.number("a", lo=0.0), thr.number("b", hi=g_max), thr.number("c0")
-        if not a * max(c0, 0.0) + b > 0:
-            raise thr.fail("b", f"the threshold a max(c, c0) + b is {a * max(c0, 0.0) + b:g} at c0: it must be positive")
+    Replica.from_fields(d)
+    Threshold.from_fields(d.obj("threshold"), MAX_THRESHOLD_FACTOR * gaussian_threshold(pfa, p * window))
     est = d.obj("estimation")
     kind = est.text("kind", ("fixed", "adaptive", "additive", "disturbance", "scheduled", "adaptive-scheduled"))
     if kind in ("adaptive", "adaptive-scheduled"):
@@ -286,20 +271,7 @@ def _check_detector(d: Fields, model_A: np.ndarray, pfa: float) -> None:
     if kind.endswith("scheduled"):
         sch = est.obj("schedule")
         _check_filter(sch, A, C, R, "load filter")  # the same A, C and R, its own Q
-        sch.number("c0")
-        sch.integer("hold", 0, MAX_HOLD, why=" (the ECU's load age is 16 bits)")
-        lead = sch.integer("lead", 0, MAX_LEAD, why=" (the ECU keeps 8 samples of context bits)")
-        sch.integer("load_sign", -1, 1)
-        sch.integer("change_window", 0, MAX_WINDOW, why=" (the ECU's history index is 8 bits)")
-        confirm = sch.integer("confirm_lead", 0, MAX_LEAD, default=0, why=" (the ECU keeps 8 samples of context bits)")
-        if confirm and confirm <= lead:
-            raise sch.fail("confirm_lead", f"must exceed lead ({lead}) or be 0, got {confirm}")
-        sch.integer("saturation_guard", 0, MAX_HOLD, default=0, why=" (the ECU's guard age is 16 bits)")
-        sch.number("guard_step", lo=0.0, default=0.0)
-        if sch.has("input_limits"):
-            lim = sch.array("input_limits", (2,))
-            if not lim[0] < lim[1]:
-                raise sch.fail("input_limits", f"must be [low, high] with low < high, got {lim.tolist()}")
+        Schedule.from_fields(sch)
 
 
 def check_made_from(path: str | Path, data: dict, key: str, other: str | Path, what: str, stage: str) -> None:

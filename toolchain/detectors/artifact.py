@@ -98,16 +98,17 @@ def load_detectors(path: str | Path, system: SystemDescription, model_data: dict
             raise InputError(path, f"no detector for loop {name!r}: calibrate again with this system")
         m = {k: np.atleast_2d(np.asarray(spec[k], float)) for k in ("A", "B", "C", "D", "Q", "R", "P", "K", "Sigma")}
         filt = SteadyStateFilter(m["A"], m["B"], m["C"], m["D"], m["Q"], m["R"], m["P"], m["K"], m["Sigma"])
-        est, thr = spec["estimation"], spec["threshold"]
+        est = spec["estimation"]
+        fields = Fields(path, spec, f"detectors.{name}")  # the records read as check_calibration checked them
         amap = None
         if est["kind"] in ("adaptive", "adaptive-scheduled"):
             amap = {"slope": est["slope"], "intercept": est["intercept"], "d": est["d"], "e": est["e"]}
         elif est["kind"] == "additive":
             amap = {"additive": est["gain"]}
         det = Detector(name, StateSpaceModel.from_json(model_data["models"][name]), filt, est["kind"], amap,
-                       Threshold.from_json(thr),
+                       Threshold.from_fields(fields.obj("threshold")),
                        context=system.roles.context[0] if system.roles.context else None,
-                       replica=_replica_json(path, name, spec))
+                       replica=Replica.from_fields(fields))
         det.window = int(spec.get("window", 1))
         det.window_weights = tuple(float(w) for w in spec.get("window_weights", ()))
         if det.window_weights and (len(det.window_weights) != det.window or filt.dof != 1):
@@ -118,19 +119,9 @@ def load_detectors(path: str | Path, system: SystemDescription, model_data: dict
             sch = {k: np.atleast_2d(np.asarray(est["schedule"][k], float)) for k in ("Q", "K", "P", "Sigma")}
             det.load_filt = SteadyStateFilter(filt.A, filt.B, filt.C, filt.D, sch["Q"], filt.R, sch["P"], sch["K"],
                                               sch["Sigma"])
-            det.schedule = Schedule.from_json(est["schedule"])
+            det.schedule = Schedule.from_fields(fields.obj("estimation").obj("schedule"))
         detectors[name] = det
     return detectors
-
-
-def _replica_json(path, name: str, spec: dict) -> Replica | None:
-    deadband = float(spec.get("rounding_deadband", 0.0))
-    if deadband < 0 or (deadband and not spec.get("command_limits")):
-        raise InputError(path, f"detector {name!r}: rounding_deadband needs command_limits and a value >= 0")
-    if not spec.get("command_limits"):
-        return None
-    lo, hi = spec["command_limits"]
-    return Replica((float(lo), float(hi)), deadband)
 
 
 def context_of(system: SystemDescription, model_data: dict, table) -> np.ndarray | None:

@@ -15,7 +15,12 @@ from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ["CoastStep", "FilterSteps", "LoopState", "Threshold", "deferred"]
+__all__ = ["MAX_HOLD", "MAX_LEAD", "MAX_WINDOW", "CoastStep", "FilterSteps", "LoopState", "Threshold", "deferred"]
+
+# what the generated C's types hold: a calibration beyond them is refused, not truncated
+MAX_WINDOW = 255  # a statistic's window, a change window, the localization window: uint8_t indices
+MAX_HOLD = 65534  # a load context's hold and the saturation guard: uint16_t ages that saturate at 65535
+MAX_LEAD = 7  # a scheduled loop's look-ahead (and its confirming copy's): one uint8_t of context bits
 
 
 @dataclass(frozen=True)
@@ -47,11 +52,20 @@ class Threshold:
                 "context": context}
 
     @classmethod
-    def from_json(cls, d: dict) -> "Threshold":
-        """The threshold of calibration.json's `threshold` (checked by schema.check_calibration)."""
-        if d["kind"] == "fixed":
-            return cls("fixed", float(d["g"]))
-        return cls("adaptive", float(d["b"]), float(d["a"]), float(d["c0"]))
+    def from_fields(cls, thr: Any, g_max: float = np.inf) -> "Threshold":
+        """The threshold of calibration.json's `threshold`, checked (`thr`: a schema.Fields of it):
+        positive, at most g_max.
+
+        Raises
+        ------
+        InputError
+            Naming the artifact and the key."""
+        if thr.text("kind", ("fixed", "adaptive")) == "fixed":
+            return cls("fixed", thr.number("g", lo=0.0, hi=g_max, above=True))
+        a, b, c0 = thr.number("a", lo=0.0), thr.number("b", hi=g_max), thr.number("c0")
+        if not a * max(c0, 0.0) + b > 0:
+            raise thr.fail("b", f"the threshold a max(c, c0) + b is {a * max(c0, 0.0) + b:g} at c0: it must be positive")
+        return cls("adaptive", b, a, c0)
 
     def mapped(self, value: Callable[[float], float]) -> "Threshold":
         """The same threshold with its levels through `value` (float32, or a unit's counts); c0 is a context."""

@@ -27,6 +27,27 @@ class Replica:
     command_limits: tuple[float, float]
     rounding_deadband: float = 0.0
 
+    @classmethod
+    def from_fields(cls, d: Any) -> "Replica | None":
+        """A detector's replica from its calibration.json entry (`d`: a schema.Fields of it),
+        checked; None for a plant loop (no command_limits).
+
+        Raises
+        ------
+        InputError
+            Naming the artifact and the key."""
+        limits = None
+        if d.has("command_limits"):
+            limits = d.array("command_limits", (2,))
+            if not limits[0] < limits[1]:
+                raise d.fail("command_limits", f"must be [low, high] with low < high, got {limits.tolist()}")
+        deadband = 0.0
+        if d.has("rounding_deadband"):
+            deadband = d.number("rounding_deadband", lo=0.0)
+            if deadband and limits is None:
+                raise d.fail("rounding_deadband", "needs command_limits")
+        return cls((float(limits[0]), float(limits[1])), float(deadband)) if limits is not None else None
+
     @staticmethod
     def json_fields(replica: "Replica | None") -> dict[str, Any]:
         """calibration.json's command_limits (None: no replica) and rounding_deadband (where used)."""

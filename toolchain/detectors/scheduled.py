@@ -15,7 +15,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .base import LoopState
+from .base import MAX_HOLD, MAX_LEAD, MAX_WINDOW, LoopState
 from .kalman import as_columns
 
 __all__ = ["Schedule", "ScheduledStep", "judged_batch", "load_context_parts"]
@@ -53,12 +53,31 @@ class Schedule:
                 "input_limits": list(self.input_limits) if self.input_limits else None}
 
     @classmethod
-    def from_json(cls, d: dict) -> "Schedule":
-        """The rules of calibration.json's estimation.schedule (checked by schema.check_calibration)."""
-        limits = d.get("input_limits")
-        return cls(float(d["c0"]), int(d["lead"]), int(d["hold"]), int(d["load_sign"]), int(d["change_window"]),
-                   int(d.get("confirm_lead", 0)), int(d.get("saturation_guard", 0)), float(d.get("guard_step", 0.0)),
-                   (float(limits[0]), float(limits[1])) if limits else None)
+    def from_fields(cls, sch: Any) -> "Schedule":
+        """The rules of calibration.json's estimation.schedule, checked against what the ECU's
+        types hold (`sch`: a schema.Fields of it).
+
+        Raises
+        ------
+        InputError
+            Naming the artifact and the key."""
+        c0 = sch.number("c0")
+        hold = sch.integer("hold", 0, MAX_HOLD, why=" (the ECU's load age is 16 bits)")
+        lead = sch.integer("lead", 0, MAX_LEAD, why=" (the ECU keeps 8 samples of context bits)")
+        load_sign = sch.integer("load_sign", -1, 1)
+        change_window = sch.integer("change_window", 0, MAX_WINDOW, why=" (the ECU's history index is 8 bits)")
+        confirm = sch.integer("confirm_lead", 0, MAX_LEAD, default=0, why=" (the ECU keeps 8 samples of context bits)")
+        if confirm and confirm <= lead:
+            raise sch.fail("confirm_lead", f"must exceed lead ({lead}) or be 0, got {confirm}")
+        guard = sch.integer("saturation_guard", 0, MAX_HOLD, default=0, why=" (the ECU's guard age is 16 bits)")
+        step = sch.number("guard_step", lo=0.0, default=0.0)
+        limits = None
+        if sch.has("input_limits"):
+            lim = sch.array("input_limits", (2,))
+            if not lim[0] < lim[1]:
+                raise sch.fail("input_limits", f"must be [low, high] with low < high, got {lim.tolist()}")
+            limits = (float(lim[0]), float(lim[1]))
+        return cls(float(c0), lead, hold, load_sign, change_window, confirm, guard, float(step), limits)
 
     def mapped(self, context: Callable[[float], float], input_value: Callable[[float], float]) -> "Schedule":
         """The same rules with c0 through `context` and guard_step and input_limits through
