@@ -15,19 +15,21 @@ from __future__ import annotations
 import jinja2
 import numpy as np
 
+from ..detectors import replica, scheduled, steady
 from ..frameclock import GAP_SAMPLES, PLL_SHIFT, fraction_bits, guard_us, max_span_us
 from ..resources import templates_dir
 from .arith import FixedArith, quantize, wide_coefficient
 from .config import F32, IdsConfig
 from .scaling import fixed_config
 
-__all__ = ["API_VERSION", "COMMENT_SAFE", "FILES", "FLT_MAX_LITERAL", "NUMERICS", "RUNTIME_FILES", "STATE_MEMBERS",
-           "TARGETS",
-           "Emitter", "c_array", "c_comment", "c_float", "c_int16", "c_int32", "render", "template_context"]
+__all__ = ["API_VERSION", "COMMENT_SAFE", "FILES", "FLT_MAX_LITERAL", "KIND_FRAGMENTS", "NUMERICS", "RUNTIME_FILES",
+           "STATE_MEMBERS", "TARGETS", "Emitter", "c_array", "c_comment", "c_float", "c_int16", "c_int32", "render",
+           "template_context"]
 
 API_VERSION = 3
 TARGETS = ("avr", "host", "cortex-m")
 NUMERICS = ("float", "fixed")
+KIND_FRAGMENTS = {"steady": steady.FRAGMENT, "scheduled": scheduled.FRAGMENT, "saturating": replica.FRAGMENT}
 FILES = ("ids_config.h", "ids.h", "ids.c")  # rendered from templates/<name>.j2
 # hand-written C every IDS shares (templates/runtime/), written beside the rendered files as it is:
 # the generated files are data and the loops over it, these the arithmetic (as nanopb's pb.h)
@@ -251,6 +253,7 @@ def _loop_context(lp, e: Emitter, reads: int, measured: int, predicts: bool) -> 
     d = dict(vars(lp), reads=reads, measured=measured, predicts=predicts, input_mask=sum(1 << i for i in set(lp.inputs)),
              n=lp.n, m=lp.m, p=lp.p, output=lp.output, NAME=lp.name.upper(), n_u=1 if lp.error_input else len(lp.inputs))
     wide = e.fixed and lp.state_width != e.width  # an int32 state in an int16 build (a controller replica)
+    d["fragment"] = KIND_FRAGMENTS[lp.kind]  # templates/loops/: the kind's state, constants and functions
     d.update(wide=wide, x_type="int32_t" if wide else "ids_value_t", x_term="IDS_TERM32" if wide else "IDS_TERM")
     N = f"IDS_{lp.name.upper()}"
     single = lp.p == 1  # one output: vectors named by one index, as ever; several: matrices
@@ -275,17 +278,12 @@ def _loop_context(lp, e: Emitter, reads: int, measured: int, predicts: bool) -> 
     else:
         defines += [f"#define {N}_SIGMA_INV {c_float(lp.sigma_inv[0, 0])}"]
     if lp.kind == "scheduled":
-        d.update(K_load_t=lp.K_load[:, 0] if single else lp.K_load, c0_c=e.val(lp.schedule.c0), level_c=e.val(lp.level),
-                 guard_step_c=e.val(lp.schedule.guard_step))
-        if lp.schedule.input_limits:
-            d.update(input_lo_c=e.val(lp.schedule.input_limits[0]), input_hi_c=e.val(lp.schedule.input_limits[1]))
+        d.update(K_load_t=lp.K_load[:, 0] if single else lp.K_load)
         defines += e.coef_defines(f"{N}_TO_NOMINAL", lp.to_nominal[0, 0]) if single else \
             e.macros(f"{N}_TO_NOMINAL", lp.to_nominal)
     if lp.kind == "saturating":
         weights = lp.sched_W if e.fixed else lp.sched_sinv
-        lo, hi = lp.replica.command_limits
-        d.update(command_lo_c=e.val(lo), command_hi_c=e.val(hi), rounding_deadband_c=e.val(lp.replica.rounding_deadband),
-                 sched_len=len(lp.sched_K),
+        d.update(sched_len=len(lp.sched_K),
                  sched_k=["{" + ", ".join(e.coef_entry(v) for v in row) + "}" for row in lp.sched_K],
                  sched_w=[e.coef_entry(v) for v in weights])
     d["defines"] = [x for x in defines if not x.startswith(f"#define {N}_A_THR") or lp.threshold.adaptive]
@@ -347,7 +345,7 @@ def template_context(cfg: IdsConfig, target: str, numeric: str = "float") -> dic
         max_n=max(lp.n for lp in cfg.loops), max_m=max(lp.m for lp in cfg.loops), max_p=max(lp.p for lp in cfg.loops),
         max_nc=max(ctx["n"] if ctx else 1, 1), max_w=cfg.max_change_window,
         signal_exp=[s.exp for s in cfg.signals], context_exp=cfg.context_exp,
-        macros=e.macros, padd=e.padd, c_array=c_array,
+        macros=e.macros, padd=e.padd, c_array=c_array, val=e.val, pval=e.pval,
         row=e.row, terms=e.terms, one=e.one, scalar=e.scalar, lit=e.lit,
         gain_update=e.gain_update, squares=lambda p: [f"IDS_SQUARE(t{i})" for i in range(p)])
 

@@ -14,8 +14,10 @@ import numpy as np
 from .base import LoopState
 from .kalman import SteadyStateFilter
 
-__all__ = ["MAX_RESYNC", "RESET_SCALE", "RESYNC_TOLERANCE", "Replica", "ReplicaStep", "resync_schedule",
+__all__ = ["FRAGMENT", "MAX_RESYNC", "RESET_SCALE", "RESYNC_TOLERANCE", "Replica", "ReplicaStep", "resync_schedule",
            "rounding_deadbanded", "saturating_residuals", "saturating_residuals_batch"]
+
+FRAGMENT = "replica.c.j2"  # its C in templates/loops/: state fields, constants and functions
 
 
 @dataclass(frozen=True)

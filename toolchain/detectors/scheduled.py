@@ -18,7 +18,9 @@ import numpy as np
 from .base import MAX_HOLD, MAX_LEAD, MAX_WINDOW, LoopState
 from .kalman import as_columns
 
-__all__ = ["Schedule", "ScheduledStep", "judged_batch", "load_context_parts"]
+__all__ = ["FRAGMENT", "Schedule", "ScheduledStep", "judged_batch", "load_context_parts"]
+
+FRAGMENT = "scheduled.c.j2"  # its C in templates/loops/: state fields, constants and functions
 
 
 @dataclass(frozen=True)

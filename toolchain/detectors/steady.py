@@ -6,7 +6,9 @@ from __future__ import annotations
 
 from .base import LoopState
 
-__all__ = ["SteadyStep"]
+__all__ = ["FRAGMENT", "SteadyStep"]
+
+FRAGMENT = "steady.c.j2"  # its C in templates/loops/: its step (the scheduled filter's too)
 
 
 class SteadyStep:
