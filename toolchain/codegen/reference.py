@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..detectors.base import CoastStep, FilterSteps, LoopState, deferred
+from ..detectors.base import CoastStep, FilterSteps, LoopState
 from ..detectors.replica import ReplicaStep
 from ..detectors.scheduled import ScheduledStep
 from ..detectors.steady import SteadyStep
@@ -210,12 +210,8 @@ class ReferenceIds(FilterSteps, SteadyStep, ScheduledStep, ReplicaStep, CoastSte
                 continue
             z, alarm = self._judge(i, lp, st, lp.schedule.lead, n - lp.schedule.lead)
             power.append(z)
-            if lp.schedule.confirm_lead:  # the load's way is the confirming copy's to decide
-                alarm = alarm and not deferred(st)
-                if n >= lp.schedule.confirm_lead:
-                    confirm = self.confirms[i]
-                    alarm_late = self._judge(i, lp, confirm, lp.schedule.confirm_lead, n - lp.schedule.confirm_lead)[1]
-                    alarm = alarm or (alarm_late and deferred(confirm))
+            if lp.kind == "scheduled":
+                alarm = self._scheduled_alarm(i, lp, st, n, alarm)
             alarms.append(alarm)
         if n < lead:
             return Output(0, ROW_NONE, [a.zero] * len(self.cfg.loops), 0, STATUS_FILLING)
@@ -255,7 +251,7 @@ class ReferenceIds(FilterSteps, SteadyStep, ScheduledStep, ReplicaStep, CoastSte
             cc = c if c > a.value(thr.c0) else a.value(thr.c0)
             g = a.power_add(a.wide_mul(self.wc(thr.a), cc), a.power_value(thr.g))
         st.power, st.threshold = z, g
-        return z, bool(z > g) and not (lp.schedule.saturation_guard and st.since_saturated <= lp.schedule.saturation_guard)
+        return z, bool(z > g) and not (lp.kind == "scheduled" and self._guarded(lp, st))
 
     # -- 4. loops ------------------------------------------------------------------------
 

@@ -15,7 +15,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .base import MAX_HOLD, MAX_LEAD, MAX_WINDOW, LoopState
+from .base import MAX_HOLD, MAX_LEAD, MAX_WINDOW, LoopState, deferred
 from .kalman import as_columns
 
 __all__ = ["FRAGMENT", "Schedule", "ScheduledStep", "judged_batch", "load_context_parts"]
@@ -167,7 +167,27 @@ def judged_batch(det, us, ys, cs, lead: int, losts=None) -> list[tuple[np.ndarra
 
 
 class ScheduledStep:
-    """The reference's load context of a scheduled loop (templates/loops/scheduled.c.j2)."""
+    """The reference's scheduled filter: its load context (the step itself is SteadyStep's,
+    with the scheduled branches), the saturation guard and the confirming copy's say in the
+    alarm (templates/loops/scheduled.c.j2, parts 'judge' and the functions)."""
+
+    def _guarded(self, lp, st: LoopState) -> bool:
+        """Whether this copy's alarm is dropped: its input was at a limit (or kicked) in load
+        context within saturation_guard samples."""
+        return bool(lp.schedule.saturation_guard) and st.since_saturated <= lp.schedule.saturation_guard
+
+    def _scheduled_alarm(self, i: int, lp, st: LoopState, n: int, alarm: bool) -> bool:
+        """Loop i's alarm at step n: an alarm pointing the load's way is the confirming copy's to
+        decide, confirm_lead samples late (judged on sample n - confirm_lead)."""
+        if not lp.schedule.confirm_lead:
+            return alarm
+        alarm = alarm and not deferred(st)
+        if n >= lp.schedule.confirm_lead:
+            confirm = self.confirms[i]
+            alarm_late = self._judge(i, lp, confirm, lp.schedule.confirm_lead, n - lp.schedule.confirm_lead)[1]
+            alarm = alarm or (alarm_late and deferred(confirm))
+        return alarm
+
     def _load_context(self, lp, st: LoopState, u: list, y, c, k: int, raw_ahead: list, learn: bool,
                       lead: int) -> bool:
         """Detector.load_context, decided causally at sample k with c known up to k + lead."""
