@@ -12,6 +12,7 @@ import sys
 
 from . import __version__
 from .commands import (
+    assess,
     calibrate,
     check,
     codegen,
@@ -30,7 +31,8 @@ from .errors import InputError
 
 __all__ = ["COMMANDS", "build_parser", "main"]
 
-COMMANDS = (pipeline, init, check, simulate, decode, identify, calibrate, localize, codegen, detect, monitor, replay, report)
+COMMANDS = (pipeline, init, check, simulate, decode, identify, calibrate, localize, assess, codegen, detect, monitor, replay,
+            report)
 
 
 class _Parser(argparse.ArgumentParser):

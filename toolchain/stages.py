@@ -9,7 +9,8 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from .artifacts import AtomicOutputs
+from .artifacts import AtomicOutputs, json_ready
+from .assess import assess
 from .calibrate.search import calibrate
 from .codegen import build_config, render
 from .errors import InputError, NumericalError
@@ -21,7 +22,7 @@ from .report import build
 from .sim.reference import compare_with_simulator
 from .system import SystemDescription
 
-__all__ = ["identify_stage", "calibrate_stage", "localize_stage", "codegen_stage", "report_stage"]
+__all__ = ["identify_stage", "calibrate_stage", "localize_stage", "codegen_stage", "report_stage", "assess_stage"]
 
 
 def _json_output(path: str | Path, what: str) -> Path:
@@ -186,3 +187,28 @@ def report_stage(system: SystemDescription, calibration: str | Path, model: str 
         for name, png in pngs.items():
             out.write_bytes(out_dir / name, png)
     return f"wrote {out_dir / 'report.html'} and {len(pngs)} figures"
+
+
+def assess_stage(system: SystemDescription, calibration: str | Path, model: str | Path, output: str | Path,
+                 horizon_s: float = 60.0, points: tuple[str, ...] | None = None, margin: float = 0.0) -> str:
+    """Bound what a stealthy attacker reaches at each attack point and write assessment.json.
+
+    Returns
+    -------
+    str
+        One line per attack point, signal and plant output: the bound at the horizon.
+    """
+    out_path = _json_output(output, "assessment")
+    started = time.perf_counter()
+    result = assess(system, calibration, model, horizon_s, **({"points": points} if points else {}), margin=margin)
+    wall = time.perf_counter() - started
+    with AtomicOutputs() as out:
+        out.write_bytes(out_path, (json.dumps(json_ready(result), indent=1) + "\n").encode())
+    unit = {name: system.signals[name].unit for name in system.signals}
+    lines = [f"largest deviation a stealthy attacker reaches in {horizon_s:g} s (noise margin {margin:g}), "
+             "every residual below its threshold:"]
+    for e in result["entries"]:
+        bound = "unbounded" if e["unbounded"] else f"{e['bound']:.4g} {unit.get(e['output'], '')}".rstrip()
+        lines.append(f"  {e['point']:17s} {e['signal']:14s} -> {e['output']}: {bound}")
+    lines.append(f"{len(result['entries'])} bounds in {wall:.1f} s; wrote {out_path}")
+    return "\n".join(lines)

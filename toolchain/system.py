@@ -21,7 +21,7 @@ from .errors import InputError
 from .resources import builtin_systems, datasets_dir
 
 __all__ = ["ACTUATOR_APPLY", "ATTACK_KINDS", "CONTROLLER_TRIGGERS", "C_KEYWORDS", "DEFAULT_LOAD_TORQUE", "ECU_ROLES",
-           "IDENTIFIER", "IDENTIFIER_MAX", "IDS_SAMPLE", "LOAD_DIRECTIONS", "LOOP_KINDS", "LOOP_METHODS",
+           "measured_signals", "IDENTIFIER", "IDENTIFIER_MAX", "IDS_SAMPLE", "LOAD_DIRECTIONS", "LOOP_KINDS", "LOOP_METHODS",
            "PHYSICS_TESTBEDS", "SAMPLE_TIME_RANGE", "AttackSpec", "CsvLayout", "Ecu", "Loop", "Platform", "Roles",
            "ScenarioDefaults", "Signal", "SystemDescription", "TomlTable", "check_identifier", "load_system",
            "parse_system", "resolve_system_path", "scenario_defaults", "with_platform"]
@@ -638,3 +638,10 @@ def scenario_defaults(system) -> ScenarioDefaults:
     setpoint = top.get("setpoint", float, None)
     top.reject_unknown()
     return ScenarioDefaults(sensor, command, injection, load, ramp, band, setpoint)
+
+
+def measured_signals(system: SystemDescription) -> list[str]:
+    """The signals a plant or context loop generates, in the order they are generated: the
+    plant outputs, then the context signals."""
+    roles = system.roles
+    return list(roles.plant_outputs) + [c for c in roles.context if c not in roles.plant_outputs]

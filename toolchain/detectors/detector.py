@@ -15,15 +15,17 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import InputError
 from ..ident.lti import StateSpaceModel
-from ..system import SystemDescription
+from ..system import SystemDescription, measured_signals
 from . import scheduled
 from .base import Threshold
 from .kalman import SteadyStateFilter, as_columns, scheduled_residuals_batch
 from .replica import Replica, saturating_residuals_batch
 from .scheduled import Schedule
 
-__all__ = ["TRANSIENT_SECONDS", "Detector", "LoopData", "coasted", "decision_latency", "detector_json", "output_aligned",
+__all__ = ["TRANSIENT_SECONDS", "Detector", "LoopData", "coasted", "decision_latency", "detector_json", "generating_loops",
+           "output_aligned",
            "warmup_samples"]
 
 
@@ -349,3 +351,31 @@ def detector_json(d: Detector) -> dict[str, Any]:
                                        "context-blind baseline keeps the nominal logs' (fixed/fixed option)"}}
            if d.nominal_tuning is not None else {}),
     }
+
+
+def generating_loops(system: SystemDescription, detectors: dict[str, Detector]) -> dict[str, Detector]:
+    """Each measured signal's generating loop: a plant or context loop that outputs it, the one
+    that also reads measured signals generated before it where there is one, else one that reads
+    commands only. The richest relation first: the DC motor's armature (pwm and speed -> current)
+    carries a load's effect from one sensor to the other as the physics does (the speed's dip
+    raises the current). What the model-based testbed simulates and `idtool assess` analyses.
+
+    Raises
+    ------
+    InputError
+        For a measured signal no plant or context loop outputs."""
+    measured = measured_signals(system)
+    out = {}
+    for i, signal in enumerate(measured):
+        candidates = [d for d in detectors.values()
+                      if system.loops[d.name].kind in ("plant", "context") and signal in d.model.outputs]
+        earlier = set(measured[:i])
+        coupled = [d for d in candidates if set(d.model.inputs) & set(measured) and
+                   set(d.model.inputs) & set(measured) <= earlier]
+        plain = [d for d in candidates if not set(d.model.inputs) & set(measured)]
+        chosen = (coupled or plain or candidates or [None])[0]
+        if chosen is None:
+            raise InputError(system.path, f"no plant or context loop outputs {signal!r}: the model-based testbed "
+                                          "cannot generate it")
+        out[signal] = chosen
+    return out

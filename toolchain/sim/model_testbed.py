@@ -50,10 +50,10 @@ import scipy.linalg
 
 from ..can_codec import SignalCodec
 from ..detectors.artifact import calibration_logs, context_of, load_detectors, load_model, read_artifact
-from ..detectors.detector import Detector
+from ..detectors.detector import Detector, generating_loops
 from ..errors import InputError
 from ..logs import SampledLog, read_log
-from ..system import SystemDescription, scenario_defaults
+from ..system import SystemDescription, measured_signals, scenario_defaults
 from .scenarios import Scenario, attack_points, scenarios_ruled_out
 
 __all__ = ["FRAME_EPSILON", "LOADED_SIGMAS", "ModelTestbed", "model_testbed", "scenarios_not_run"]
@@ -88,8 +88,7 @@ class ModelTestbed:
         self.system = system
         self.model_data = load_model(model, system)
         self.detectors = load_detectors(calibration, system, self.model_data)
-        roles = system.roles
-        self.measured = list(roles.plant_outputs) + [c for c in roles.context if c not in roles.plant_outputs]
+        self.measured = measured_signals(system)
         self.generators = self._generators()
         self.controller = next((d for d in self.detectors.values() if system.loops[d.name].kind == "controller"), None)
         self.commands = list(self.controller.model.outputs) if self.controller is not None else []
@@ -121,20 +120,7 @@ class ModelTestbed:
         return out
 
     def _generator_of(self, signal: str) -> Detector:
-        candidates = [d for d in self.detectors.values()
-                      if self.system.loops[d.name].kind in ("plant", "context") and signal in d.model.outputs]
-        # the richest relation first: a loop that also reads measured signals generated before this
-        # one (the DC motor's armature: pwm and speed -> current) carries a load's effect from
-        # one sensor to the other as the physics does (the speed's dip raises the current)
-        earlier = set(self.measured[:self.measured.index(signal)])
-        coupled = [d for d in candidates if set(d.model.inputs) & set(self.measured) and
-                   set(d.model.inputs) & set(self.measured) <= earlier]
-        plain = [d for d in candidates if not set(d.model.inputs) & set(self.measured)]
-        chosen = (coupled or plain or candidates or [None])[0]
-        if chosen is None:
-            raise InputError(self.system.path, f"no plant or context loop outputs {signal!r}: the model-based testbed "
-                                               "cannot generate it")
-        return chosen
+        return generating_loops(self.system, self.detectors)[signal]
 
     def _load_level(self, nominal: list[SampledLog], load: list[SampledLog]) -> tuple[dict[str, float], dict[str, float]]:
         """How the load logs' loads act on each measured signal, over their loaded stretches

@@ -1,0 +1,366 @@
+"""How far a stealthy attacker can push the plant without an alarm (`idtool assess`).
+
+The attacker knows the models, the filters' gains and the thresholds, and chooses the whole
+attack sequence a_0 .. a_{N-1} at one attack point. The closed loop (the plant as its generating
+loops' models, the controller's model, every detector's filter) answers linearly, so the
+deviation it causes, noise-free, is that of one LTI system from a to (every residual, the true
+plant outputs): `deviation_model`, assembled with python-control's interconnect. The largest
+deviation of a plant output at sample N subject to every statistic the IDS computes staying
+below its threshold at every sample is then a second-order cone program (cvxpy): linear
+dynamics, one cone per sample and residual (Urbina et al., CCS 2016; Murguia and Ruths, 2017).
+
+A noise margin m leaves the share m of each threshold's sqrt to the noise: the attacker keeps
+|W r| <= (1 - m) sqrt(g), so that with noise the statistic still stays below g in most runs.
+
+Approximations, each erring the way it says:
+- a scheduled filter runs its nominal gain (its context never says load): an attacker who also
+  fakes a load faces the load gain, which tolerates more (the bound errs low for him);
+- adaptive estimation's B(c) is taken at c = 0, and an additive context input at no deviation
+  (the attack's effect on the context indicator is left out);
+- an adaptive threshold at the largest context its calibration logs show (the attacker's best
+  case among the contexts seen: the bound errs high where the context is lower);
+- the controller replica's saturation is not modelled (the attack keeps the command inside its
+  limits); its rounding deadband is granted to the attacker on top of the threshold;
+- quantization and saturation of the real loop are left out (linear, noise-free).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import control
+import cvxpy as cp
+import numpy as np
+
+from . import __version__
+from .detectors.artifact import calibration_logs, context_of, load_detectors, load_model, read_artifact
+from .detectors.detector import Detector, generating_loops
+from .errors import InputError, NumericalError
+from .logs import read_log
+from .schema import sha256_of
+from .sim.scenarios import attack_points
+from .system import SystemDescription, measured_signals
+
+__all__ = ["APPROXIMATIONS", "ATTACK_POINTS", "DEFAULT_BOX", "NO_EFFECT", "Bound", "DeviationModel", "assess", "attack_box",
+           "attack_targets", "deviation_model", "horizon_grid", "stealthy_bound", "worst_context"]
+
+# where an attack enters the deviation model (toolchain.sim.scenarios' points): a sensor's output
+# (the value every receiver reads), the controller's input (what it alone reads), its output (the
+# command on the bus), the actuator's input (what the plant alone receives). A masquerade's
+# forged frames replace the value for every receiver: a sensor's output or a controller's output
+ATTACK_POINTS = ("sensor_output", "controller_input", "controller_output", "actuator_input")
+DEFAULT_BOX = 1e4  # |attack| at most, for a signal without a valid range
+NO_EFFECT = 1e-12  # a bound below this share of the attack's box is the solver's rounding: 0
+APPROXIMATIONS = [
+    "noise-free and linear: quantization and the plant's saturation are left out",
+    "a scheduled filter runs its nominal gain (an attacker who also fakes a load faces the load gain: the bound errs "
+    "low for him)",
+    "adaptive estimation's B(c) at c = 0; an additive context input without deviation",
+    "an adaptive threshold at the largest context of the calibration logs (the bound errs high where it is lower)",
+    "the controller replica without its saturation; its rounding deadband granted to the attacker",
+    "a masquerade as the sensor's or the controller's output it forges for every receiver",
+]
+
+
+@dataclass
+class DeviationModel:
+    """The closed loop's noise-free response to one attack input: x+ = A x + B a,
+    [residuals; true outputs] = C x + D a. `residuals[loop]` are its rows of the output."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    residuals: dict[str, list[int]]
+    true_outputs: dict[str, int]
+    point: str
+    signal: str
+    bus: dict[str, int]  # rows of the values on the bus (what the detectors read), for checking
+
+
+@dataclass
+class Bound:
+    """The largest deviation of `output` a stealthy attacker reaches at each horizon, and the
+    attack sequence that reaches it at the longest."""
+
+    point: str
+    signal: str
+    output: str
+    horizons: list[int]  # samples
+    deviation: list[float]  # the bound at each horizon (inf: no bound, the residuals miss it)
+    attack: np.ndarray  # the worst attack over the longest horizon, one value per sample
+    trajectory: np.ndarray  # the true output's deviation under it, samples 0 .. N
+    margin: float
+    inaccurate: bool = False  # the solver reached its tolerance only approximately at some horizon
+
+
+def _detector_block(det: Detector, bus: dict[str, str], Ts: float) -> control.StateSpace:
+    """A detector's filter as an LTI system from the bus values it reads to its residual:
+    x+ = (A - L C) x + (B - L D) u + L y, r = y - C x - D u (kalman.SteadyStateFilter's form)."""
+    f = det.filt
+    A, B, C, D = f.A, f.B, f.C, f.D
+    if det.signal_model == "adaptive":  # B(c) = B0 (slope c + intercept), at c = 0
+        B, D = B * det.adaptive_map["intercept"], D * det.adaptive_map["intercept"]
+    m = len(det.model.inputs) if det.model.input_transform != "error" else 1
+    B, D = B[:, :m], D[:, :m]  # an additive context input: no deviation (module docstring)
+    L = f.L
+    p = C.shape[0]
+    inputs = [f"det_{det.name}__u{j}" for j in range(m)] + [bus[o] for o in det.model.outputs]
+    return control.ss(A - L @ C, np.hstack([B - L @ D, L]), -C, np.hstack([-D, np.eye(p)]), Ts,
+                      inputs=inputs, outputs=[f"r__{det.name}__{i}" for i in range(p)], name=f"filter_{det.name}")
+
+
+def _input_block(name: str, model, sources: list[str], Ts: float) -> control.StateSpace:
+    """A model's input u from the signals it reads: as they are, or a tracking error (setpoint
+    - output: the setpoint does not move, so -output)."""
+    if model.input_transform == "error":
+        return control.ss([], [], [], [[-1.0]], Ts, inputs=[sources[1]], outputs=[f"{name}__u0"], name=f"in_{name}")
+    k = len(sources)
+    return control.ss([], [], [], np.eye(k), Ts, inputs=sources, outputs=[f"{name}__u{j}" for j in range(k)],
+                      name=f"in_{name}")
+
+
+def deviation_model(system: SystemDescription, detectors: dict[str, Detector], point: str, signal: str,
+                    generators: dict[str, Detector]) -> DeviationModel:
+    """The closed loop's LTI response to an attack on `signal` at `point` (ATTACK_POINTS).
+
+    `generators` maps each measured signal to the loop whose model makes it (the model-based
+    testbed's choice, detectors.detector.generating_loops). The plant's truth is those models on
+    the applied commands; the bus carries the measured values and the commands; the controller
+    and every detector read the bus (the controller its own input, under a controller-input
+    attack)."""
+    if point not in ATTACK_POINTS:
+        raise ValueError(f"unknown attack point {point!r}")
+    Ts = system.sample_time
+    controller = next((d for d in detectors.values() if system.loops[d.name].kind == "controller"), None)
+    commands = list(controller.model.outputs) if controller is not None else []
+    blocks, junctions = [], []
+
+    def junction(out: str, base: str, attacked: bool) -> None:
+        ins = [base, "attack"] if attacked else [base]
+        junctions.append(control.summing_junction(inputs=ins, output=out, name=f"sum_{out}", dt=Ts))
+
+    measured = list(generators)
+    # the plant's truth: each generating loop's model on what the plant receives
+    for det in {d.name: d for d in generators.values()}.values():
+        m = det.model
+        src = [f"applied__{s}" if s in commands else f"true__{s}" for s in m.inputs]
+        blocks.append(_input_block(f"gen_{det.name}", m, src, Ts))
+        blocks.append(control.ss(m.A, m.B, m.C, m.D, Ts, inputs=[f"gen_{det.name}__u{j}" for j in range(m.B.shape[1])],
+                                 outputs=[f"gen__{det.name}__{o}" for o in m.outputs], name=f"gen_model_{det.name}"))
+    for s in measured:
+        g = generators[s]
+        junctions.append(control.summing_junction(inputs=[f"gen__{g.name}__{s}"], output=f"true__{s}", dt=Ts,
+                                                  name=f"truth_{s}"))
+        junction(f"bus__{s}", f"true__{s}", point == "sensor_output" and signal == s)
+    if controller is not None:
+        m = controller.model
+        reads = [f"ctrl__{s}" if s in measured else f"bus__{s}" for s in m.inputs]
+        for s in m.inputs:
+            if s in measured:
+                junction(f"ctrl__{s}", f"bus__{s}", point == "controller_input" and signal == s)
+        blocks.append(_input_block("law", m, reads, Ts))
+        blocks.append(control.ss(m.A, m.B, m.C, m.D, Ts, inputs=[f"law__u{j}" for j in range(m.B.shape[1])],
+                                 outputs=[f"law__{o}" for o in m.outputs], name="law_model"))
+        for c in commands:
+            junction(f"bus__{c}", f"law__{c}", point == "controller_output" and signal == c)
+            junction(f"applied__{c}", f"bus__{c}", point == "actuator_input" and signal == c)
+    bus = {s: f"bus__{s}" for s in measured + commands}
+    residuals, outlist = {}, []
+    for det in detectors.values():
+        m = det.model
+        sources = [bus.get(s) for s in m.inputs]
+        if any(s is None for s in sources):  # an input nothing generates (a setpoint): no deviation
+            sources = [s or "zero" for s in sources]
+        blocks.append(_input_block(f"det_{det.name}", m, sources, Ts))
+        blocks.append(_detector_block(det, bus, Ts))
+        rows = [f"r__{det.name}__{i}" for i in range(det.filt.dof)]
+        residuals[det.name] = list(range(len(outlist), len(outlist) + len(rows)))
+        outlist += rows
+    true_rows, bus_rows = {}, {}
+    for s in system.roles.plant_outputs:
+        true_rows[s] = len(outlist)
+        outlist.append(f"true__{s}")
+    for s, label in bus.items():
+        bus_rows[s] = len(outlist)
+        outlist.append(label)
+    systems = blocks + junctions
+    if any("zero" in sys_.input_labels for sys_ in systems):
+        systems.append(control.ss([], [], [], [[0.0]], Ts, inputs=["attack"], outputs=["zero"], name="zero"))
+    closed = control.interconnect(systems, inplist=["attack"], outlist=outlist, dt=Ts, check_unused=False)
+    A, B, C, D = (np.atleast_2d(np.asarray(M, float)) for M in (closed.A, closed.B, closed.C, closed.D))
+    return DeviationModel(A, B, C, D, residuals, true_rows, point, signal, bus_rows)
+
+
+def _limits(det: Detector, worst_context: float | None, margin: float) -> tuple[np.ndarray, float, float]:
+    """(W: the whitening W' W = Sigma^-1, the bound on |W r| the attacker keeps to, the
+    deadband granted on top, in the residual's unit)."""
+    thr = det.threshold
+    if thr.adaptive:  # at the worst context seen, or, without one, at its floor c0 (the bound errs low)
+        c = thr.c0 if worst_context is None else max(worst_context, thr.c0)
+        g = thr.a * c + thr.g
+    else:
+        g = thr.g
+    W = np.linalg.cholesky(det.filt.Sigma_inv).T
+    deadband = det.replica.rounding_deadband if det.replica is not None else 0.0
+    return W, (1.0 - margin) * np.sqrt(g), deadband
+
+
+def stealthy_bound(model: DeviationModel, detectors: dict[str, Detector], output: str, horizons: list[int],
+                   margin: float = 0.0, worst_context: float | None = None, box: float = 1e6) -> Bound:
+    """The largest deviation of true `output` at each horizon (samples) with every statistic
+    below its threshold at every sample (window sums and matched windows as the IDS computes
+    them), and the attack that reaches it at the longest horizon. `box` bounds |a| (far beyond
+    any signal's range): a bound whose attack reaches it is reported as inf.
+
+    Returns
+    -------
+    Bound
+
+    Raises
+    ------
+    NumericalError
+        When the solver fails (not when the bound is infinite: that is reported as inf)."""
+    n, y_row = model.A.shape[0], model.true_outputs[output]
+    out_deviation, attack, trajectory, inaccurate = [], np.zeros(0), np.zeros(0), False
+    for N in sorted(horizons):
+        a = cp.Variable(N)
+        x = cp.Variable((N + 1, n))
+        cons = [x[0] == 0, x[1:].T == model.A @ x[:-1].T + model.B @ cp.reshape(a, (1, N), order="C")]
+        a_all = cp.hstack([a, np.zeros(1)])  # the residuals are judged up to sample N, the attack over
+        for name, rows in model.residuals.items():
+            det = detectors[name]
+            W, level, deadband = _limits(det, worst_context, margin)
+            r = model.C[rows] @ x.T + model.D[rows] @ cp.reshape(a_all, (1, N + 1), order="C")  # (p, N + 1)
+            if deadband:  # |r| beyond the rounding: the judged residual is |r| - deadband
+                cons.append(cp.abs(r) <= deadband + level / W[0, 0])
+                continue
+            z = W @ r
+            if det.window_weights:
+                w = np.asarray(det.window_weights)
+                k = len(w)
+                matched = sum(w[j] * z[0, j:N + 2 - k + j] for j in range(k)) if N + 1 >= k else z[0]
+                cons.append(cp.abs(matched) <= level)
+                cons.append(cp.abs(z[0, :k - 1]) <= level)  # the first samples: a shorter sum
+            elif det.window > 1:
+                k = det.window
+                for lag in range(N + 1):
+                    cons.append(cp.norm(z[:, max(0, lag - k + 1):lag + 1], "fro") <= level)
+            else:
+                cons.append(cp.norm(z, 2, axis=0) <= level)
+        # the attack within a box far beyond any signal's range: the program stays bounded and well
+        # posed where a direction no residual sees would let it grow; an attack at the box is unbounded
+        cons.append(cp.abs(a) <= box)
+        problem = cp.Problem(cp.Maximize(model.C[y_row] @ x[N]), cons)  # y_N: the attack has ended
+        try:
+            with warnings.catch_warnings():  # an inaccurate solution is reported in the Bound, not printed
+                warnings.simplefilter("ignore", UserWarning)
+                problem.solve(solver=cp.CLARABEL)
+        except cp.SolverError as exc:
+            raise NumericalError(None, f"{model.point} attack on {model.signal}: the solver failed ({exc})") from None
+        if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            raise NumericalError(None, f"{model.point} attack on {model.signal}, horizon {N}: {problem.status}")
+        inaccurate |= problem.status == cp.OPTIMAL_INACCURATE
+        if np.max(np.abs(a.value)) >= 0.99 * box:
+            out_deviation.append(float("inf"))
+            continue
+        value = float(problem.value)
+        out_deviation.append(value if abs(value) > NO_EFFECT * box else 0.0)  # solver noise is no deviation
+        attack = np.asarray(a.value, float)
+        trajectory = np.asarray(x.value, float) @ model.C[y_row]
+    return Bound(model.point, model.signal, output, sorted(horizons), out_deviation, attack, trajectory, margin,
+                 inaccurate)
+
+
+def attack_targets(system: SystemDescription, detectors: dict[str, Detector], points: tuple[str, ...]
+                   ) -> list[tuple[str, str]]:
+    """(point, signal) pairs to assess: each point of `points` the topology has (a masquerade,
+    where the system has CAN, as a sensor's or a controller's output), on each signal it reaches."""
+    allowed = attack_points(system)
+    measured = measured_signals(system)
+    controller = next((d for d in detectors.values() if system.loops[d.name].kind == "controller"), None)
+    commands = list(controller.model.outputs) if controller is not None else list(system.roles.plant_inputs)
+    out = []
+    for point in points:
+        if point not in allowed:
+            raise InputError("--points", f"unknown attack point {point!r} (one of {', '.join(allowed)})")
+        if allowed[point] is not None:
+            continue
+        if point in ("sensor_output", "masquerade"):
+            out += [("sensor_output", s) for s in measured]
+        if point == "controller_input" and controller is not None:
+            out += [(point, s) for s in controller.model.inputs if s in measured]
+        if point in ("controller_output", "masquerade") and controller is not None:
+            out += [("controller_output", c) for c in commands]
+        if point == "actuator_input":
+            out += [(point, c) for c in commands]
+    return list(dict.fromkeys(out))
+
+
+def attack_box(system: SystemDescription, signal: str) -> float:
+    """The largest attack on `signal` worth considering: its valid range's span (the IDS flags a
+    value outside the range as invalid), or DEFAULT_BOX without one."""
+    rng = system.signals[signal].valid_range
+    return float(rng[1] - rng[0]) if rng and np.isfinite(rng[1] - rng[0]) else DEFAULT_BOX
+
+
+def horizon_grid(samples: int) -> list[int]:
+    """The horizons the bound is computed at: a dozen, log-spaced from one sample to `samples`."""
+    return sorted({int(round(x)) for x in np.geomspace(1, samples, 12)})
+
+
+def worst_context(system: SystemDescription, calibration: str | Path, cal: dict, model_data: dict) -> float | None:
+    """The largest context indicator the calibration's logs show (None without a context):
+    where an adaptive threshold is at its most tolerant."""
+    if not system.roles.context:
+        return None
+    worst = None
+    for role, logs in calibration_logs(calibration, cal, "the worst context comes from them").items():
+        for path, channel in logs:
+            log = read_log(path, system, channel=channel, require=[])
+            c = context_of(system, model_data, log.samples)
+            if c is not None and np.isfinite(c).any():
+                top = float(np.nanmax(c))
+                worst = top if worst is None else max(worst, top)
+    return worst
+
+
+def assess(system: SystemDescription, calibration: str | Path, model: str | Path, horizon_s: float = 60.0,
+           points: tuple[str, ...] = ("sensor_output", "actuator_input", "controller_input", "controller_output",
+                                      "masquerade"), margin: float = 0.0) -> dict:
+    """assessment.json: for every attack point the topology has and every plant output, the
+    largest deviation a stealthy attacker reaches over `horizon_s` (the curve over time), and the
+    worst attack sequence.
+
+    Returns
+    -------
+    dict
+        The artifact, ready for json_ready."""
+    if not 0.0 <= margin < 1.0:
+        raise InputError("--margin", f"must be in [0, 1), got {margin}")
+    samples = int(round(horizon_s / system.sample_time))
+    if samples < 1:
+        raise InputError("--horizon", f"must be at least one sample ({system.sample_time:g} s), got {horizon_s:g} s")
+    model_data = load_model(model, system)
+    detectors = load_detectors(calibration, system, model_data)
+    cal = read_artifact(calibration, system, "calibration", "run `idtool calibrate` first")
+    context = worst_context(system, calibration, cal, model_data)
+    generators = generating_loops(system, detectors)
+    horizons = horizon_grid(samples)
+    entries = []
+    for point, signal in attack_targets(system, detectors, points):
+        dev = deviation_model(system, detectors, point, signal, generators)
+        for output in system.roles.plant_outputs:
+            b = stealthy_bound(dev, detectors, output, horizons, margin, context, attack_box(system, signal))
+            finite = [v if np.isfinite(v) else None for v in b.deviation]  # JSON has no inf: null, unbounded
+            entries.append({"point": point, "signal": signal, "output": output,
+                            "bound": finite[-1], "unbounded": finite[-1] is None, "inaccurate": b.inaccurate,
+                            "horizon_s": samples * system.sample_time,
+                            "curve": {"t_s": [h * system.sample_time for h in b.horizons], "deviation": finite},
+                            "attack": b.attack.tolist(), "trajectory": b.trajectory.tolist()})
+    return {"idtool_version": __version__, "system": system.name, "sample_time": system.sample_time,
+            "margin": margin, "worst_context": context, "entries": entries, "approximations": APPROXIMATIONS,
+            "source": {"model_sha256": sha256_of(model), "calibration_sha256": sha256_of(calibration)}}
+
