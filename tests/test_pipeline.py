@@ -28,8 +28,9 @@ def test_pipeline_runs_every_stage_then_skips_what_is_up_to_date(run_dir, capsys
     args = ["pipeline", "--out", str(run_dir), "--runs", "2", "--jobs", "2"]
     assert main(args) == 0
     first = capsys.readouterr().out
-    assert set(_stages(first).values()) == {"done"} and len(_stages(first)) == 6
-    for needle in ("models (fit on held-out data", "detectors at P = 1e-06", "localization table", "generated C:", "report:"):
+    assert set(_stages(first).values()) == {"done"} and len(_stages(first)) == 7
+    for needle in ("models (fit on held-out data", "detectors at P = 1e-06", "localization table", "stealthy attacks",
+                   "generated C:", "report:"):
         assert needle in first
     assert (run_dir / "avr" / "ids.c").is_file() and (run_dir / "avr-fixed" / "ids.c").is_file()
     assert main(args) == 0
@@ -41,6 +42,7 @@ def test_pipeline_runs_every_stage_then_skips_what_is_up_to_date(run_dir, capsys
     assert main(args + ["--pfa", "1e-5"]) == 0
     stages = _stages(capsys.readouterr().out)
     assert stages["identify"] == "up to date" and stages["calibrate"] == "done" and stages["report"] == "done"
+    assert stages["assess"] == "done" and json.loads((run_dir / "assessment.json").read_text())["entries"]
     assert json.loads((run_dir / "calibration.json").read_text())["pfa"] == 1e-5
 
 

@@ -43,7 +43,8 @@ from .schema import sha256_of
 from .sim.scenarios import attack_points
 from .system import SystemDescription, measured_signals
 
-__all__ = ["APPROXIMATIONS", "ATTACK_POINTS", "DEFAULT_BOX", "NO_EFFECT", "Bound", "DeviationModel", "assess", "attack_box",
+__all__ = ["APPROXIMATIONS", "ATTACK_POINTS", "DEFAULT_BOX", "NO_EFFECT", "SOLVERS", "Bound", "DeviationModel", "assess",
+           "attack_box",
            "attack_targets", "deviation_model", "horizon_grid", "stealthy_bound", "worst_context"]
 
 # where an attack enters the deviation model (toolchain.sim.scenarios' points): a sensor's output
@@ -254,15 +255,7 @@ def stealthy_bound(model: DeviationModel, detectors: dict[str, Detector], output
         # posed where a direction no residual sees would let it grow; an attack at the box is unbounded
         cons.append(cp.abs(a) <= box)
         problem = cp.Problem(cp.Maximize(model.C[y_row] @ x[N]), cons)  # y_N: the attack has ended
-        try:
-            with warnings.catch_warnings():  # an inaccurate solution is reported in the Bound, not printed
-                warnings.simplefilter("ignore", UserWarning)
-                problem.solve(solver=cp.CLARABEL)
-        except cp.SolverError as exc:
-            raise NumericalError(None, f"{model.point} attack on {model.signal}: the solver failed ({exc})") from None
-        if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-            raise NumericalError(None, f"{model.point} attack on {model.signal}, horizon {N}: {problem.status}")
-        inaccurate |= problem.status == cp.OPTIMAL_INACCURATE
+        inaccurate |= _solve(problem, f"{model.point} attack on {model.signal}, horizon {N}")
         if np.max(np.abs(a.value)) >= 0.99 * box:
             out_deviation.append(float("inf"))
             continue
@@ -272,6 +265,36 @@ def stealthy_bound(model: DeviationModel, detectors: dict[str, Detector], output
         trajectory = np.asarray(x.value, float) @ model.C[y_row]
     return Bound(model.point, model.signal, output, sorted(horizons), out_deviation, attack, trajectory, margin,
                  inaccurate)
+
+
+# the solvers tried in turn: Clarabel, Clarabel with more iterations and a little regularization
+# (a long horizon's program is ill-conditioned where the bound has long levelled off), SCS
+SOLVERS = ((cp.CLARABEL, {}),
+           (cp.CLARABEL, {"max_iter": 1000, "static_regularization_constant": 1e-7, "tol_gap_rel": 1e-7}),
+           (cp.SCS, {"eps": 1e-9, "max_iters": 200_000}))
+
+
+def _solve(problem: cp.Problem, what: str) -> bool:
+    """Solves `problem` with the first of SOLVERS that succeeds; True when only approximately
+    (an inaccurate optimum, or a fallback solver).
+
+    Raises
+    ------
+    NumericalError
+        When no solver reaches an optimum."""
+    failures = []
+    for i, (solver, options) in enumerate(SOLVERS):
+        try:
+            with warnings.catch_warnings():  # an inaccurate solution is reported in the Bound, not printed
+                warnings.simplefilter("ignore", UserWarning)
+                problem.solve(solver=solver, **options)
+        except cp.SolverError as exc:
+            failures.append(f"{solver}: {str(exc).split('.')[0]}")
+            continue
+        if problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            return problem.status == cp.OPTIMAL_INACCURATE or i > 0
+        failures.append(f"{solver}: {problem.status}")
+    raise NumericalError(None, f"{what}: no solver reached an optimum ({'; '.join(failures)})")
 
 
 def attack_targets(system: SystemDescription, detectors: dict[str, Detector], points: tuple[str, ...]

@@ -17,9 +17,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .artifacts import AtomicOutputs, display_path
+from .codegen.render import RUNTIME_FILES
 from .errors import InputError
 from .resources import templates_dir
-from .stages import calibrate_stage, codegen_stage, identify_stage, localize_stage, report_stage
+from .stages import assess_stage, calibrate_stage, codegen_stage, identify_stage, localize_stage, report_stage
 from .system import SystemDescription
 
 __all__ = ["STAMP", "Pipeline", "Stage", "StageResult"]
@@ -88,7 +89,7 @@ class Pipeline:
         """Where each artifact of the run goes."""
         o = self.out
         return {"model": o / "model.json", "calibration": o / "calibration.json", "localization": o / "localization.json",
-                "report": o / "report" / "report.html"}
+                "assessment": o / "assessment.json", "report": o / "report" / "report.html"}
 
     def codegen_dir(self, target: str, numeric: str) -> Path:
         """Where the C of `target` and `numeric` goes, e.g. avr-fixed/."""
@@ -122,8 +123,12 @@ class Pipeline:
                   lambda: localize_stage(s, self.system_arg, p["calibration"], p["model"], self.runs, self.seed,
                                          self.jobs, p["localization"]),
                   skip_args=("--jobs",)),
+            Stage("assess", ["assess", "--calibration", str(p["calibration"]), "--model", str(p["model"]), *sys_args,
+                             "-o", str(p["assessment"])],
+                  system_files + [p["calibration"], p["model"]], [p["assessment"]],
+                  lambda: assess_stage(s, p["calibration"], p["model"], p["assessment"])),
         ]
-        templates = sorted(templates_dir().glob("*.j2"))
+        templates = _template_files()
         for target in self.targets:
             for numeric in self.numerics:
                 d = self.codegen_dir(target, numeric)
@@ -131,7 +136,7 @@ class Pipeline:
                                     ["codegen", "--target", target, "--numeric", numeric, "--calibration", str(p["calibration"]),
                                      "--model", str(p["model"]), *loc_args, *sys_args, "-o", str(d)],
                                     system_files + [p["calibration"], p["model"], *loc_files, *templates],
-                                    [d / "ids_config.h", d / "ids.h", d / "ids.c"],
+                                    [d / "ids_config.h", d / "ids.h", d / "ids.c", *(d / f for f in RUNTIME_FILES)],
                                     lambda target=target, numeric=numeric, d=d: codegen_stage(
                                         s, str(p["calibration"]), str(p["model"]), p["localization"], target, numeric, d)))
         if self.report:
@@ -183,6 +188,11 @@ class Pipeline:
         return self.results
 
 
+def _template_files() -> list[Path]:
+    """Every file the C is made from: the templates, their per-kind fragments and the runtime."""
+    return sorted(p for p in templates_dir().rglob("*") if p.is_file() and p.suffix in (".j2", ".h"))
+
+
 def _sha(path: Path) -> str | None:
     p = Path(path)
     return hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else None
@@ -205,7 +215,7 @@ def _tool_hash() -> str:
     if not _TOOL_HASH:
         h = hashlib.sha256()
         package = Path(__file__).resolve().parent
-        for path in sorted(package.rglob("*.py")) + sorted(templates_dir().glob("*.j2")):
+        for path in sorted(package.rglob("*.py")) + _template_files():
             h.update(path.name.encode())
             h.update(path.read_bytes())
         _TOOL_HASH.append(h.hexdigest())

@@ -82,6 +82,13 @@ def summary(pipe: Pipeline) -> str:
     lines.append(f"  held out: detection >= {100 * q['min_detection_rate']:.0f} %, localization >= "
                  f"{100 * q['min_localization_accuracy']:.0f} %, false alarms in nominal and S1: "
                  f"{q['false_alarms_nominal_and_S1']}")
+    assessment = json.loads(p["assessment"].read_text())
+    lines.append(f"stealthy attacks (idtool assess, {assessment['entries'][0]['horizon_s']:g} s, noise-free): the largest "
+                 "deviation with every residual below its threshold" if assessment["entries"] else "stealthy attacks: none")
+    for e in assessment["entries"]:
+        unit = pipe.system.signals[e["output"]].unit
+        bound = "unbounded" if e["unbounded"] else f"{e['bound']:.4g} {unit}"
+        lines.append(f"  {e['point']:17s} {e['signal']:14s} -> {e['output']}: {bound}")
     lines.append("generated C:")
     for t in pipe.targets:
         for n in pipe.numerics:
