@@ -53,7 +53,8 @@ def test_report_renders_every_figure_in_headless_chromium(run_dir, tmp_path):
                      "--localization", str(run_dir / "localization.json"), "-o", str(run_dir / "report")]) == 0
     text = page.read_text()
     figures = text.count("<img ")
-    assert figures == 4 + 2 + 14  # identification per loop, Figs. 6-7, residual powers per scenario
+    assert figures == 4 + 1 + 2 + 14  # identification per loop, the stealthy bounds, Figs. 6-7, residual powers per scenario
+    assert "<h2>Stealthy attacks</h2>" in text
     assert len(list((run_dir / "report").glob("*.png"))) == figures
     browser = shutil.which("chromium") or shutil.which("chromium-browser")
     if browser is None:

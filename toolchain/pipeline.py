@@ -142,13 +142,14 @@ class Pipeline:
         if self.report:
             code = [self.out / "avr", self.out / "avr-fixed"]  # what `idtool report` measures by default
             stages.append(Stage("report", ["report", "--calibration", str(p["calibration"]), "--model", str(p["model"]),
-                                           *loc_args, *sys_args, "-o", str(p["report"].parent)],
-                                system_files + [p["calibration"], p["model"], *loc_files,
+                                           *loc_args, "--assessment", str(p["assessment"]), *sys_args,
+                                           "-o", str(p["report"].parent)],
+                                system_files + [p["calibration"], p["model"], *loc_files, p["assessment"],
                                                 *[d / "ids.c" for d in (self.codegen_dir(t, n) for t in self.targets
                                                                         for n in self.numerics)]],
                                 [p["report"]],
                                 lambda: report_stage(s, str(p["calibration"]), str(p["model"]), p["localization"], code,
-                                                     p["report"].parent)))
+                                                     p["report"].parent, p["assessment"])))
         return stages
 
     # --- running --------------------------------------------------------------------------

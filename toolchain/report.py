@@ -247,10 +247,56 @@ def _bits(p) -> str:
     return " ".join("-" if b is None else str(b) for b in p)
 
 
+def assessment_section(system: SystemDescription, assessment: dict) -> tuple[list[str], list[tuple[str, bytes, str]]]:
+    """The report's stealthy-attack section (`idtool assess`): each point's bound on the first
+    plant output against time, beside the safe band where the system declares one, and whether a
+    stealthy attacker leaves it within the horizon.
+
+    Returns
+    -------
+    (list of HTML parts, list of (name, png bytes, caption))"""
+    output = system.roles.plant_outputs[0]
+    unit = system.signals[output].unit
+    band = scenario_defaults(system).safe_band
+    entries = [e for e in assessment["entries"] if e["output"] == output]
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    for e in entries:
+        ys = [np.nan if v is None else v for v in e["curve"]["deviation"]]
+        ax.plot(e["curve"]["t_s"], ys, marker=".", lw=1, label=f"{e['point']} {e['signal']}")
+    if band is not None:
+        ax.axhline(band, color="r", ls="--", lw=1, label=f"safe band {band:g} {unit}")
+    ax.set_xscale("log")
+    ax.set_xlabel("attack duration (s)")
+    ax.set_ylabel(f"largest {output} deviation ({unit})")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    name = "assess_bounds.png"
+    caption = (f"the largest deviation of {output} a stealthy attacker reaches (every residual below its threshold, "
+               f"noise margin {assessment['margin']:g}), by attack point, against the attack's duration")
+    figure = (name, _figure_png(fig), caption)
+    plt.close(fig)
+    parts = ["<h2>Stealthy attacks</h2>",
+             "<p>The largest deviation an attacker who knows the models, gains and thresholds reaches with no alarm "
+             "(idtool assess, noise-free; the approximations are listed in assessment.json).</p>",
+             _table(["point", "signal", "output", f"bound at {entries[0]['horizon_s']:g} s" if entries else "bound"],
+                    [[e["point"], e["signal"], e["output"], "unbounded" if e["unbounded"] else f"{e['bound']:.4g} {unit}"]
+                     for e in assessment["entries"]])]
+    if band is not None and entries:
+        worst = max(entries, key=lambda e: np.inf if e["unbounded"] else e["bound"])
+        leaves = worst["unbounded"] or worst["bound"] > band
+        when = next((t for t, v in zip(worst["curve"]["t_s"], worst["curve"]["deviation"]) if v is None or v > band), None)
+        parts.append(f"<p>Safe band |{output}| &lt;= {band:g} {unit}: a stealthy attacker "
+                     + (f"leaves it ({worst['point']} on {worst['signal']}, within {when:g} s)." if leaves else
+                        f"does not leave it within {worst['horizon_s']:g} s (at most {worst['bound']:.3g} {unit}, "
+                        f"{worst['point']} on {worst['signal']}).") + "</p>")
+    return parts, [figure]
+
+
 def build(system: SystemDescription, calibration: str | Path, model: str | Path, localization: str | Path | None,
-          code_dirs: list[Path]) -> tuple[str, dict[str, bytes]]:
+          code_dirs: list[Path], assessment: str | Path | None = None) -> tuple[str, dict[str, bytes]]:
     """(HTML text, {png name: bytes}). Without a localization, or a testbed to attack the system
-    in, the report says so where their sections would be."""
+    in, the report says so where their sections would be; with an assessment, its section."""
     model_data = load_model(model, system)
     detectors = load_detectors(calibration, system, model_data)
     cal = read_artifact(calibration, system, "calibration", "run `idtool calibrate` first")
@@ -272,6 +318,11 @@ def build(system: SystemDescription, calibration: str | Path, model: str | Path,
     for name, (png, caption) in figs.items():
         if name.startswith("identify_"):
             parts.append(_img(name, png, caption))
+    if assessment is not None:
+        assessed = read_artifact(assessment, system, "assessment", "run `idtool assess` first")
+        more, extra = assessment_section(system, assessed)
+        figs.update({name: (png, caption) for name, png, caption in extra})
+        parts += more[:1] + [_img(name, png, caption) for name, png, caption in extra] + more[1:]
     parts.append("<h2>Calibration</h2>")
     parts.append(f"<p>per-sample false-alarm probability P = {cal['pfa']:g}</p>")
     parts.append(_table(["detector", "estimation", "threshold", "Q", "R", "achieved P", "P upper 95 %", "samples"],

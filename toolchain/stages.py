@@ -169,7 +169,7 @@ def codegen_stage(system: SystemDescription, calibration: str | Path, model: str
 
 
 def report_stage(system: SystemDescription, calibration: str | Path, model: str | Path, localization: Path | None,
-                 code: list[Path], out_dir: str | Path) -> str:
+                 code: list[Path], out_dir: str | Path, assessment: Path | None = None) -> str:
     """Write the self-contained HTML report and its PNGs into `out_dir`.
 
     Returns
@@ -178,7 +178,7 @@ def report_stage(system: SystemDescription, calibration: str | Path, model: str 
         What was written.
     """
     try:
-        page, pngs = build(system, calibration, model, localization, code)
+        page, pngs = build(system, calibration, model, localization, code, assessment)
     except ValueError as exc:
         raise InputError(calibration, str(exc)) from None
     out_dir = Path(out_dir)

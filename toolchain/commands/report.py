@@ -22,6 +22,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_localization_argument(p)
     p.add_argument("--code", nargs="*", default=None, metavar="DIR",
                    help="generated C folders to measure (default: the avr and avr-fixed folders beside the artifacts)")
+    p.add_argument("--assessment", default=None, metavar="FILE",
+                   help="idtool assess's assessment.json (default: the one beside the calibration, where it exists)")
     p.add_argument("--system", default="dc_motor", help="built-in system name or path to a system TOML")
     p.add_argument("-o", "--output", default="generated/report", metavar="DIR")
     p.set_defaults(run=run)
@@ -31,5 +33,7 @@ def run(args: argparse.Namespace) -> int:
     system = load_system(args.system)
     base = Path(args.calibration).parent
     code = [Path(d) for d in args.code] if args.code is not None else [base / "avr", base / "avr-fixed"]
-    print(report_stage(system, args.calibration, args.model, localization_of(args), code, args.output))
+    assessment = Path(args.assessment) if args.assessment else base / "assessment.json"
+    print(report_stage(system, args.calibration, args.model, localization_of(args), code, args.output,
+                       assessment if args.assessment or assessment.is_file() else None))
     return 0
