@@ -11,6 +11,8 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
+from tests.conftest import real_data
+from tests.synthetic import first_order
 from toolchain.assess import _limits, deviation_model, stealthy_bound
 from toolchain.cli import main
 from toolchain.detectors.artifact import load_detectors, load_model
@@ -163,3 +165,34 @@ def test_the_deviation_models_residuals_are_the_detectors_own_on_its_bus_values(
             y = np.column_stack([bus[s] for s in m.outputs])
             expected = det.filt.residuals(u, y)
             np.testing.assert_allclose(out[dev.residuals[name]].T, expected, rtol=1e-7, atol=1e-9, err_msg=name)
+
+
+def _stm32_bounds(tmp_path, csv) -> dict[str, float]:
+    """identify, calibrate and assess the STM32 motor (no controller, no CAN) on one log."""
+    model, cal, out = tmp_path / "model.json", tmp_path / "calibration.json", tmp_path / "assessment.json"
+    assert main(["identify", "--system", "stm32_motor", str(csv), "-o", str(model)]) == 0
+    assert main(["calibrate", "--system", "stm32_motor", str(csv), "--pfa", "1e-3", "--model", str(model),
+                 "-o", str(cal)]) == 0
+    assert main(["assess", "--system", "stm32_motor", "--horizon", "5", "--calibration", str(cal), "--model", str(model),
+                 "-o", str(out)]) == 0
+    return {e["point"]: e["bound"] for e in json.loads(out.read_text())["entries"]}
+
+
+def _assert_open_loop_bounds(bounds: dict[str, float]) -> None:
+    # no controller: a sensor attack fools the IDS but never moves the plant; an actuator attack
+    # moves it as far as the speed residual lets it
+    assert bounds["sensor_output"] == 0.0
+    assert 0.0 < bounds["actuator_input"] < np.inf
+
+
+def test_without_a_controller_an_actuator_attack_moves_the_plant_and_a_sensor_attack_does_not(tmp_path, capsys):
+    csv = tmp_path / "motor.csv"
+    u, y = first_order(3000, 0.84, 0.181, (-12, 12), 10, 0.05, 1)  # the STM32 motor's identified pole and gain
+    csv.write_text("SWV ITM Data Console - ITM Port: 0\n"
+                   + "".join(f"{(k + 1) * 0.01:.6f}, {u[k]:.6f}, {y[k]:.6f}\n" for k in range(len(u))))
+    _assert_open_loop_bounds(_stm32_bounds(tmp_path, csv))
+
+
+def test_the_real_stm32_motor_has_an_actuator_bound_and_no_sensor_one(tmp_path, capsys):
+    """Measured data nobody here made (github.com/guanlunlu/motor_system_identification)."""
+    _assert_open_loop_bounds(_stm32_bounds(tmp_path, real_data("dc-motor-stm32", "random_input_rsp.csv")))

@@ -113,14 +113,22 @@ def _detector_block(det: Detector, bus: dict[str, str], Ts: float) -> control.St
                       inputs=inputs, outputs=[f"r__{det.name}__{i}" for i in range(p)], name=f"filter_{det.name}")
 
 
-def _input_block(name: str, model, sources: list[str], Ts: float) -> control.StateSpace:
+def _input_block(name: str, model, sources: list[str], made: set[str], Ts: float) -> control.StateSpace:
     """A model's input u from the signals it reads: as they are, or a tracking error (setpoint
-    - output: the setpoint does not move, so -output)."""
+    - output: the setpoint does not move, so -output). A source no block makes (a setpoint, a
+    command without a controller) does not deviate: its column is left out. The attack input
+    with gain 0 keeps a block with no source well formed."""
     if model.input_transform == "error":
-        return control.ss([], [], [], [[-1.0]], Ts, inputs=[sources[1]], outputs=[f"{name}__u0"], name=f"in_{name}")
-    k = len(sources)
-    return control.ss([], [], [], np.eye(k), Ts, inputs=sources, outputs=[f"{name}__u{j}" for j in range(k)],
-                      name=f"in_{name}")
+        gains = {sources[1]: -1.0}
+        outputs = [f"{name}__u0"]
+    else:
+        gains = {}
+        outputs = [f"{name}__u{j}" for j in range(len(sources))]
+    columns = [(s, j) for j, s in enumerate(sources[1:2] if model.input_transform == "error" else sources) if s in made]
+    D = np.zeros((len(outputs), len(columns) + 1))
+    for col, (s, j) in enumerate(columns):
+        D[j, col] = gains.get(s, 1.0)
+    return control.ss([], [], [], D, Ts, inputs=[s for s, _ in columns] + ["attack"], outputs=outputs, name=f"in_{name}")
 
 
 def deviation_model(system: SystemDescription, detectors: dict[str, Detector], point: str, signal: str,
@@ -136,60 +144,60 @@ def deviation_model(system: SystemDescription, detectors: dict[str, Detector], p
         raise ValueError(f"unknown attack point {point!r}")
     Ts = system.sample_time
     controller = next((d for d in detectors.values() if system.loops[d.name].kind == "controller"), None)
-    commands = list(controller.model.outputs) if controller is not None else []
-    blocks, junctions = [], []
+    commands = list(controller.model.outputs) if controller is not None else list(system.roles.plant_inputs)
+    measured = list(generators)
+    made = {"attack"}  # the signals some block makes; any other does not deviate (a setpoint, a replayed input)
+    systems, inputs = [], []  # inputs: (block name, model, sources), made once every signal is known
+
+    def add(sys_: control.StateSpace) -> None:
+        systems.append(sys_)
+        made.update(sys_.output_labels)
 
     def junction(out: str, base: str, attacked: bool) -> None:
-        ins = [base, "attack"] if attacked else [base]
-        junctions.append(control.summing_junction(inputs=ins, output=out, name=f"sum_{out}", dt=Ts))
+        """out = base (+ the attack where attacked); nothing where neither deviates."""
+        ins = [x for x in (base, "attack" if attacked else None) if x is not None and (x == "attack" or x in made)]
+        if ins:
+            add(control.summing_junction(inputs=ins, output=out, name=f"sum_{out}", dt=Ts))
 
-    measured = list(generators)
+    def model_block(name: str, m, sources: list[str], outputs: list[str]) -> None:
+        inputs.append((name, m, sources))
+        add(control.ss(m.A, m.B, m.C, m.D, Ts, inputs=[f"{name}__u{j}" for j in range(m.B.shape[1])], outputs=outputs,
+                       name=f"model_{name}"))
+
     # the plant's truth: each generating loop's model on what the plant receives
     for det in {d.name: d for d in generators.values()}.values():
         m = det.model
-        src = [f"applied__{s}" if s in commands else f"true__{s}" for s in m.inputs]
-        blocks.append(_input_block(f"gen_{det.name}", m, src, Ts))
-        blocks.append(control.ss(m.A, m.B, m.C, m.D, Ts, inputs=[f"gen_{det.name}__u{j}" for j in range(m.B.shape[1])],
-                                 outputs=[f"gen__{det.name}__{o}" for o in m.outputs], name=f"gen_model_{det.name}"))
+        model_block(f"gen_{det.name}", m, [f"applied__{s}" if s in commands else f"true__{s}" for s in m.inputs],
+                    [f"gen__{det.name}__{o}" for o in m.outputs])
     for s in measured:
-        g = generators[s]
-        junctions.append(control.summing_junction(inputs=[f"gen__{g.name}__{s}"], output=f"true__{s}", dt=Ts,
-                                                  name=f"truth_{s}"))
+        junction(f"true__{s}", f"gen__{generators[s].name}__{s}", False)
         junction(f"bus__{s}", f"true__{s}", point == "sensor_output" and signal == s)
     if controller is not None:
         m = controller.model
-        reads = [f"ctrl__{s}" if s in measured else f"bus__{s}" for s in m.inputs]
         for s in m.inputs:
-            if s in measured:
-                junction(f"ctrl__{s}", f"bus__{s}", point == "controller_input" and signal == s)
-        blocks.append(_input_block("law", m, reads, Ts))
-        blocks.append(control.ss(m.A, m.B, m.C, m.D, Ts, inputs=[f"law__u{j}" for j in range(m.B.shape[1])],
-                                 outputs=[f"law__{o}" for o in m.outputs], name="law_model"))
-        for c in commands:
-            junction(f"bus__{c}", f"law__{c}", point == "controller_output" and signal == c)
-            junction(f"applied__{c}", f"bus__{c}", point == "actuator_input" and signal == c)
+            junction(f"ctrl__{s}", f"bus__{s}", point == "controller_input" and signal == s)
+        model_block("law", m, [f"ctrl__{s}" for s in m.inputs], [f"law__{o}" for o in m.outputs])
+    for c in commands:  # without a controller the command replays its log: only an attack moves it
+        junction(f"bus__{c}", f"law__{c}" if controller is not None else None, point == "controller_output" and signal == c)
+        junction(f"applied__{c}", f"bus__{c}", point == "actuator_input" and signal == c)
     bus = {s: f"bus__{s}" for s in measured + commands}
     residuals, outlist = {}, []
     for det in detectors.values():
-        m = det.model
-        sources = [bus.get(s) for s in m.inputs]
-        if any(s is None for s in sources):  # an input nothing generates (a setpoint): no deviation
-            sources = [s or "zero" for s in sources]
-        blocks.append(_input_block(f"det_{det.name}", m, sources, Ts))
-        blocks.append(_detector_block(det, bus, Ts))
+        inputs.append((f"det_{det.name}", det.model, [bus.get(s, "") for s in det.model.inputs]))
+        add(_detector_block(det, bus, Ts))
         rows = [f"r__{det.name}__{i}" for i in range(det.filt.dof)]
         residuals[det.name] = list(range(len(outlist), len(outlist) + len(rows)))
         outlist += rows
+    for name, m, sources in inputs:
+        systems.append(_input_block(name, m, sources, made, Ts))
     true_rows, bus_rows = {}, {}
     for s in system.roles.plant_outputs:
         true_rows[s] = len(outlist)
         outlist.append(f"true__{s}")
     for s, label in bus.items():
-        bus_rows[s] = len(outlist)
-        outlist.append(label)
-    systems = blocks + junctions
-    if any("zero" in sys_.input_labels for sys_ in systems):
-        systems.append(control.ss([], [], [], [[0.0]], Ts, inputs=["attack"], outputs=["zero"], name="zero"))
+        if label in made:
+            bus_rows[s] = len(outlist)
+            outlist.append(label)
     closed = control.interconnect(systems, inplist=["attack"], outlist=outlist, dt=Ts, check_unused=False)
     A, B, C, D = (np.atleast_2d(np.asarray(M, float)) for M in (closed.A, closed.B, closed.C, closed.D))
     return DeviationModel(A, B, C, D, residuals, true_rows, point, signal, bus_rows)
