@@ -20,59 +20,20 @@ import sys
 import time
 from pathlib import Path
 
-import cvxpy as cp
 import numpy as np
-import scipy.linalg
 from figures import Figure, at_most, write
 from machine import load
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from toolchain.assess import _limits, assess, attack_box, attack_targets, deviation_model  # noqa: E402
+from toolchain.assess import assess, attack_box, attack_targets, dense_bound, deviation_model  # noqa: E402
 from toolchain.detectors.artifact import load_detectors, load_model  # noqa: E402
 from toolchain.detectors.detector import generating_loops  # noqa: E402
 from toolchain.system import load_system  # noqa: E402
 
 HORIZON_S = 60.0
 GOAL_S = 10.0
-
-
-def dense_bound(dev, detectors, output: str, N: int, box: float, context: float | None) -> float:
-    """The bound at horizon N from one dense program over the attack alone."""
-    impulse = np.zeros((N + 1, dev.C.shape[0]))
-    impulse[0] = dev.D[:, 0]
-    x = dev.B[:, 0].copy()
-    for k in range(1, N + 1):
-        impulse[k] = dev.C @ x
-        x = dev.A @ x
-
-    def toeplitz(row: int) -> np.ndarray:
-        return np.tril(scipy.linalg.toeplitz(impulse[:, row]))
-
-    a = cp.Variable(N + 1)
-    cons = [a[N] == 0, cp.abs(a) <= box]
-    for name, rows in dev.residuals.items():
-        det = detectors[name]
-        W, level, deadband = _limits(det, context, 0.0)
-        r = [toeplitz(i) @ a for i in rows]
-        if deadband:
-            cons.append(cp.abs(r[0]) <= deadband + level / W[0, 0])
-            continue
-        z = [sum(W[i, j] * r[j] for j in range(len(rows))) for i in range(len(rows))]
-        if det.window_weights:
-            w, k = np.asarray(det.window_weights), len(det.window_weights)
-            cons.append(cp.abs(sum(w[j] * z[0][j:N + 2 - k + j] for j in range(k))) <= level)
-            cons.append(cp.abs(z[0][:k - 1]) <= level)
-        elif det.window > 1:
-            stacked = cp.vstack(z)
-            for lag in range(N + 1):
-                cons.append(cp.norm(stacked[:, max(0, lag - det.window + 1):lag + 1], "fro") <= level)
-        else:
-            cons.append(cp.norm(cp.vstack(z), 2, axis=0) <= level)
-    problem = cp.Problem(cp.Maximize(toeplitz(dev.true_outputs[output])[N] @ a), cons)
-    problem.solve(solver=cp.CLARABEL)
-    return float(problem.value)
 
 
 def main() -> None:
@@ -93,8 +54,8 @@ def main() -> None:
                                                              "controller_output", "masquerade")):
         dev = deviation_model(system, detectors, point, signal, generators)
         for output in system.roles.plant_outputs:
-            dense[point, signal, output] = dense_bound(dev, detectors, output, N, attack_box(system, signal),
-                                                       result["worst_context"])
+            dense[point, signal, output] = dense_bound(dev, detectors, output, N, 0.0, result["worst_context"],
+                                                       attack_box(system, signal))
     naive = time.perf_counter() - start
     after = load()
 

@@ -7,13 +7,12 @@ import json
 from pathlib import Path
 
 import control
-import cvxpy as cp
 import numpy as np
 import pytest
 
 from tests.conftest import real_data
 from tests.synthetic import first_order
-from toolchain.assess import _limits, deviation_model, stealthy_bound
+from toolchain.assess import dense_bound, deviation_model, statistic_limits, stealthy_bound
 from toolchain.cli import main
 from toolchain.detectors.artifact import load_detectors, load_model
 from toolchain.detectors.detector import generating_loops
@@ -41,7 +40,7 @@ def _statistics(dev, detectors, attack):
     stats = {}
     for name, rows in dev.residuals.items():
         det = detectors[name]
-        W, level, deadband = _limits(det, None, 0.0)
+        W, level, deadband = statistic_limits(det, None, 0.0)
         r = out[rows]
         if deadband:
             stats[name] = (np.abs(r[0]) - deadband, level / W[0, 0])
@@ -77,36 +76,14 @@ def test_the_worst_attack_raises_no_alarm_reaches_the_bound_and_alarms_scaled_by
 
 
 def test_the_structured_program_equals_a_dense_solve_over_the_impulse_response():
-    """The naive formulation: the attack alone as the variable, every residual a dense
-    lower-triangular Toeplitz of the impulse response; the same optimum."""
+    """The naive formulation (assess.dense_bound): the attack alone as the variable, every
+    residual a dense lower-triangular Toeplitz of the impulse response; the same optimum."""
     system, detectors, generators = _setup("dc_motor")
     dev = deviation_model(system, detectors, "sensor_output", "speed", generators)
     N = 25
     structured = stealthy_bound(dev, detectors, "speed", [N]).deviation[-1]
-    h = [dev.D[:, 0]] + [dev.C @ np.linalg.matrix_power(dev.A, k - 1) @ dev.B[:, 0] for k in range(1, N + 2)]
-    T = np.zeros((N + 1, N + 1, dev.C.shape[0]))  # T[k, j]: the outputs at k of a unit attack at j
-    for k in range(N + 1):
-        for j in range(min(k + 1, N)):
-            T[k, j] = h[k - j]
-    a = cp.Variable(N + 1)
-    cons = [a[N] == 0, cp.abs(a) <= 1e4]
-    for name, rows in dev.residuals.items():
-        det = detectors[name]
-        W, level, deadband = _limits(det, None, 0.0)
-        r = [T[:, :, i] @ a for i in rows]
-        if deadband:
-            cons.append(cp.abs(r[0]) <= deadband + level / W[0, 0])
-        elif det.window_weights:
-            w, k = np.asarray(det.window_weights), len(det.window_weights)
-            z = W[0, 0] * r[0]
-            cons.append(cp.abs(sum(w[j] * z[j:N + 2 - k + j] for j in range(k))) <= level)
-            cons.append(cp.abs(z[:k - 1]) <= level)
-        else:
-            cons.append(cp.abs(W[0, 0] * r[0]) <= level)
-    y = T[N, :, dev.true_outputs["speed"]] @ a
-    dense = cp.Problem(cp.Maximize(y), cons)
-    dense.solve(solver=cp.CLARABEL)
-    assert structured == pytest.approx(dense.value, rel=1e-4)
+    dense = dense_bound(dev, detectors, "speed", N, box=1e4)
+    assert structured == pytest.approx(dense, rel=1e-4)
 
 
 def test_an_attack_the_output_does_not_feel_gives_no_deviation():

@@ -33,6 +33,7 @@ from pathlib import Path
 import control
 import cvxpy as cp
 import numpy as np
+import scipy.linalg
 
 from . import __version__
 from .detectors.artifact import calibration_logs, context_of, load_detectors, load_model, read_artifact
@@ -44,7 +45,7 @@ from .sim.scenarios import attack_points
 from .system import SystemDescription, measured_signals
 
 __all__ = ["APPROXIMATIONS", "ATTACK_POINTS", "DEFAULT_BOX", "NO_EFFECT", "SOLVERS", "Bound", "DeviationModel", "assess",
-           "attack_box",
+           "attack_box", "dense_bound", "stealth_constraints", "statistic_limits",
            "attack_targets", "deviation_model", "horizon_grid", "stealthy_bound", "worst_context"]
 
 # where an attack enters the deviation model (toolchain.sim.scenarios' points): a sensor's output
@@ -203,7 +204,7 @@ def deviation_model(system: SystemDescription, detectors: dict[str, Detector], p
     return DeviationModel(A, B, C, D, residuals, true_rows, point, signal, bus_rows)
 
 
-def _limits(det: Detector, worst_context: float | None, margin: float) -> tuple[np.ndarray, float, float]:
+def statistic_limits(det: Detector, worst_context: float | None, margin: float) -> tuple[np.ndarray, float, float]:
     """(W: the whitening W' W = Sigma^-1, the bound on |W r| the attacker keeps to, the
     deadband granted on top, in the residual's unit)."""
     thr = det.threshold
@@ -217,12 +218,43 @@ def _limits(det: Detector, worst_context: float | None, margin: float) -> tuple[
     return W, (1.0 - margin) * np.sqrt(g), deadband
 
 
+def stealth_constraints(det: Detector, r, worst_context: float | None, margin: float) -> list:
+    """The constraints that keep a detector silent, r (p x samples, a cvxpy expression) its
+    residual deviation: its statistic as the IDS computes it (one power, the sum over `window`,
+    or the matched window) below its threshold at every sample; a replica's residual beyond its
+    rounding deadband."""
+    W, level, deadband = statistic_limits(det, worst_context, margin)
+    if deadband:  # |r| beyond the rounding: the judged residual is |r| - deadband
+        return [cp.abs(r) <= deadband + level / W[0, 0]]
+    z = W @ r
+    n = r.shape[1]
+    if det.window_weights:
+        w = np.asarray(det.window_weights)
+        k = len(w)
+        matched = sum(w[j] * z[0, j:n + 1 - k + j] for j in range(k)) if n >= k else z[0]
+        return [cp.abs(matched) <= level, cp.abs(z[0, :k - 1]) <= level]  # the first samples: a shorter sum
+    if det.window > 1:
+        k = det.window
+        return [cp.norm(z[:, max(0, lag - k + 1):lag + 1], "fro") <= level for lag in range(n)]
+    return [cp.norm(z, 2, axis=0) <= level]
+
+
+def _attained(problem: cp.Problem, a: cp.Variable, box: float) -> float:
+    """The program's optimum as a bound: inf where the attack reached its box, 0 for the solver's
+    noise around no deviation."""
+    if np.max(np.abs(a.value)) >= 0.99 * box:
+        return float("inf")
+    value = float(problem.value)
+    return value if abs(value) > NO_EFFECT * box else 0.0
+
+
 def stealthy_bound(model: DeviationModel, detectors: dict[str, Detector], output: str, horizons: list[int],
                    margin: float = 0.0, worst_context: float | None = None, box: float = 1e6) -> Bound:
     """The largest deviation of true `output` at each horizon (samples) with every statistic
-    below its threshold at every sample (window sums and matched windows as the IDS computes
-    them), and the attack that reaches it at the longest horizon. `box` bounds |a| (far beyond
-    any signal's range): a bound whose attack reaches it is reported as inf.
+    below its threshold at every sample (stealth_constraints), and the attack that reaches it at
+    the longest horizon. The states are variables and each sample's dynamics one equality, so
+    the program stays sparse. `box` bounds |a| (far beyond any signal's range): a bound whose
+    attack reaches it is reported as inf.
 
     Returns
     -------
@@ -238,41 +270,42 @@ def stealthy_bound(model: DeviationModel, detectors: dict[str, Detector], output
         a = cp.Variable(N)
         x = cp.Variable((N + 1, n))
         cons = [x[0] == 0, x[1:].T == model.A @ x[:-1].T + model.B @ cp.reshape(a, (1, N), order="C")]
-        a_all = cp.hstack([a, np.zeros(1)])  # the residuals are judged up to sample N, the attack over
+        a_all = cp.reshape(cp.hstack([a, np.zeros(1)]), (1, N + 1), order="C")  # judged up to N, the attack over
         for name, rows in model.residuals.items():
-            det = detectors[name]
-            W, level, deadband = _limits(det, worst_context, margin)
-            r = model.C[rows] @ x.T + model.D[rows] @ cp.reshape(a_all, (1, N + 1), order="C")  # (p, N + 1)
-            if deadband:  # |r| beyond the rounding: the judged residual is |r| - deadband
-                cons.append(cp.abs(r) <= deadband + level / W[0, 0])
-                continue
-            z = W @ r
-            if det.window_weights:
-                w = np.asarray(det.window_weights)
-                k = len(w)
-                matched = sum(w[j] * z[0, j:N + 2 - k + j] for j in range(k)) if N + 1 >= k else z[0]
-                cons.append(cp.abs(matched) <= level)
-                cons.append(cp.abs(z[0, :k - 1]) <= level)  # the first samples: a shorter sum
-            elif det.window > 1:
-                k = det.window
-                for lag in range(N + 1):
-                    cons.append(cp.norm(z[:, max(0, lag - k + 1):lag + 1], "fro") <= level)
-            else:
-                cons.append(cp.norm(z, 2, axis=0) <= level)
+            cons += stealth_constraints(detectors[name], model.C[rows] @ x.T + model.D[rows] @ a_all, worst_context,
+                                        margin)
         # the attack within a box far beyond any signal's range: the program stays bounded and well
         # posed where a direction no residual sees would let it grow; an attack at the box is unbounded
         cons.append(cp.abs(a) <= box)
         problem = cp.Problem(cp.Maximize(model.C[y_row] @ x[N]), cons)  # y_N: the attack has ended
         inaccurate |= _solve(problem, f"{model.point} attack on {model.signal}, horizon {N}")
-        if np.max(np.abs(a.value)) >= 0.99 * box:
-            out_deviation.append(float("inf"))
-            continue
-        value = float(problem.value)
-        out_deviation.append(value if abs(value) > NO_EFFECT * box else 0.0)  # solver noise is no deviation
-        attack = np.asarray(a.value, float)
-        trajectory = np.asarray(x.value, float) @ model.C[y_row]
+        out_deviation.append(_attained(problem, a, box))
+        if np.isfinite(out_deviation[-1]):
+            attack = np.asarray(a.value, float)
+            trajectory = np.asarray(x.value, float) @ model.C[y_row]
     return Bound(model.point, model.signal, output, sorted(horizons), out_deviation, attack, trajectory, margin,
                  inaccurate)
+
+
+def dense_bound(model: DeviationModel, detectors: dict[str, Detector], output: str, N: int, margin: float = 0.0,
+                worst_context: float | None = None, box: float = 1e6) -> float:
+    """stealthy_bound at one horizon the naive way: the attack alone as the variable, every
+    residual a dense lower-triangular Toeplitz matrix of the closed loop's impulse response (no
+    structure exploited). What the structured program is checked and benched against."""
+    impulse = np.zeros((N + 1, model.C.shape[0]))
+    impulse[0] = model.D[:, 0]
+    x = model.B[:, 0].copy()
+    for k in range(1, N + 1):
+        impulse[k] = model.C @ x
+        x = model.A @ x
+    T = [np.tril(scipy.linalg.toeplitz(impulse[:, row])) for row in range(impulse.shape[1])]
+    a = cp.Variable(N + 1)
+    cons = [a[N] == 0, cp.abs(a) <= box]
+    for name, rows in model.residuals.items():
+        cons += stealth_constraints(detectors[name], cp.vstack([T[i] @ a for i in rows]), worst_context, margin)
+    problem = cp.Problem(cp.Maximize(T[model.true_outputs[output]][N] @ a), cons)
+    _solve(problem, f"{model.point} attack on {model.signal}, horizon {N} (dense)")
+    return _attained(problem, a, box)
 
 
 # the solvers tried in turn: Clarabel, Clarabel with more iterations and a little regularization
