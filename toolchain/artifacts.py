@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -11,7 +12,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["AtomicOutputs", "display_path", "json_ready"]
+__all__ = ["AtomicOutputs", "artifact_bytes", "display_path", "json_ready"]
 
 
 def display_path(path: str | Path) -> str:
@@ -119,6 +120,12 @@ class AtomicOutputs:
 
 def _write_error(target: Path | None, exc: OSError) -> InputError:
     return InputError(target, f"cannot write: {exc.strerror or exc}")
+
+
+def artifact_bytes(data, allow_nan: bool = False) -> bytes:
+    """An artifact's bytes: json_ready, one space of indent, a final newline. The one form every
+    JSON artifact is written in, so that the same inputs give the same bytes."""
+    return (json.dumps(json_ready(data), indent=1, allow_nan=allow_nan) + "\n").encode()
 
 
 def json_ready(value):

@@ -45,7 +45,7 @@ from .sim.scenarios import attack_points
 from .system import SystemDescription, measured_signals
 
 __all__ = ["APPROXIMATIONS", "ATTACK_POINTS", "DEFAULT_BOX", "NO_EFFECT", "SOLVERS", "Bound", "DeviationModel", "assess",
-           "attack_box", "dense_bound", "stealth_constraints", "statistic_limits",
+           "attack_box", "bound_lines", "dense_bound", "stealth_constraints", "statistic_limits",
            "attack_targets", "deviation_model", "horizon_grid", "stealthy_bound", "worst_context"]
 
 # where an attack enters the deviation model (toolchain.sim.scenarios' points): a sensor's output
@@ -361,6 +361,15 @@ def attack_targets(system: SystemDescription, detectors: dict[str, Detector], po
         if point == "actuator_input":
             out += [(point, c) for c in commands]
     return list(dict.fromkeys(out))
+
+
+def bound_lines(system: SystemDescription, assessment: dict) -> list[str]:
+    """assessment.json's bounds as idtool prints them, one line per point, signal and output."""
+    lines = []
+    for e in assessment["entries"]:
+        bound = "unbounded" if e["unbounded"] else f"{e['bound']:.4g} {system.signals[e['output']].unit}".rstrip()
+        lines.append(f"  {e['point']:17s} {e['signal']:14s} -> {e['output']}: {bound}")
+    return lines
 
 
 def attack_box(system: SystemDescription, signal: str) -> float:

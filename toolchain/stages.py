@@ -9,8 +9,8 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from .artifacts import AtomicOutputs, json_ready
-from .assess import assess
+from .artifacts import AtomicOutputs, artifact_bytes
+from .assess import assess, bound_lines
 from .calibrate.search import calibrate
 from .codegen import build_config, render
 from .errors import InputError, NumericalError
@@ -203,12 +203,8 @@ def assess_stage(system: SystemDescription, calibration: str | Path, model: str 
     result = assess(system, calibration, model, horizon_s, **({"points": points} if points else {}), margin=margin)
     wall = time.perf_counter() - started
     with AtomicOutputs() as out:
-        out.write_bytes(out_path, (json.dumps(json_ready(result), indent=1) + "\n").encode())
-    unit = {name: system.signals[name].unit for name in system.signals}
+        out.write_bytes(out_path, artifact_bytes(result))
     lines = [f"largest deviation a stealthy attacker reaches in {horizon_s:g} s (noise margin {margin:g}), "
-             "every residual below its threshold:"]
-    for e in result["entries"]:
-        bound = "unbounded" if e["unbounded"] else f"{e['bound']:.4g} {unit.get(e['output'], '')}".rstrip()
-        lines.append(f"  {e['point']:17s} {e['signal']:14s} -> {e['output']}: {bound}")
+             "every residual below its threshold:", *bound_lines(system, result)]
     lines.append(f"{len(result['entries'])} bounds in {wall:.1f} s; wrote {out_path}")
     return "\n".join(lines)

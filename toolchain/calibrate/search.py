@@ -24,7 +24,7 @@ from scipy import stats
 from scipy.optimize import minimize
 
 from .. import __version__
-from ..artifacts import display_path, json_ready
+from ..artifacts import artifact_bytes, display_path
 from ..context import context_loop
 from ..detectors import Replica, Threshold
 from ..detectors.artifact import load_model, loop_data_of
@@ -109,7 +109,7 @@ class Calibration:
 
     def to_json_bytes(self) -> bytes:
         """calibration.json's bytes (stable formatting: byte-identical for the same inputs)."""
-        return (json.dumps(json_ready(self.to_json()), indent=1) + "\n").encode()
+        return artifact_bytes(self.to_json())
 
 
 def _powers(det: Detector, data: LoopData) -> tuple[np.ndarray, np.ndarray | None]:

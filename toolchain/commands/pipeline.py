@@ -6,6 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
+from ..assess import bound_lines
 from ..codegen.measure import avr_cycles
 from ..detectors.artifact import calibration_logs
 from ..errors import InputError
@@ -85,10 +86,7 @@ def summary(pipe: Pipeline) -> str:
     assessment = json.loads(p["assessment"].read_text())
     lines.append(f"stealthy attacks (idtool assess, {assessment['entries'][0]['horizon_s']:g} s, noise-free): the largest "
                  "deviation with every residual below its threshold" if assessment["entries"] else "stealthy attacks: none")
-    for e in assessment["entries"]:
-        unit = pipe.system.signals[e["output"]].unit
-        bound = "unbounded" if e["unbounded"] else f"{e['bound']:.4g} {unit}"
-        lines.append(f"  {e['point']:17s} {e['signal']:14s} -> {e['output']}: {bound}")
+    lines += bound_lines(pipe.system, assessment)
     lines.append("generated C:")
     for t in pipe.targets:
         for n in pipe.numerics:

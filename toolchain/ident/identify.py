@@ -13,7 +13,6 @@ B(context) where the logs contain load episodes.
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,7 +21,7 @@ import numpy as np
 from scipy.signal import lfilter
 
 from .. import __version__
-from ..artifacts import display_path, json_ready
+from ..artifacts import artifact_bytes, display_path
 from ..context import context_loop, either_way
 from ..context import indicator as context_indicator
 from ..errors import InputError, NumericalError
@@ -100,7 +99,7 @@ class Identification:
 
     def to_json_bytes(self) -> bytes:
         """model.json's bytes (stable formatting: byte-identical for the same inputs)."""
-        return (json.dumps(json_ready(self.to_json()), indent=1, allow_nan=True) + "\n").encode()
+        return artifact_bytes(self.to_json(), allow_nan=True)
 
 
 @dataclass

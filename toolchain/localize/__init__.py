@@ -7,10 +7,9 @@ sets it beside the paper's Table II; this module assembles the artifact and its 
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict
 
-from ..artifacts import display_path, json_ready
+from ..artifacts import artifact_bytes, display_path
 from ..detectors.artifact import load_detectors, load_model, read_artifact
 from ..errors import InputError
 from ..paper import PAPER_COLUMNS
@@ -66,7 +65,7 @@ def localize(system: SystemDescription, system_arg: str, calibration: str, model
 
 def to_json_bytes(result: dict) -> bytes:
     """localization.json's bytes (stable formatting: byte-identical for the same inputs)."""
-    return (json.dumps(json_ready(result), indent=1) + "\n").encode()
+    return artifact_bytes(result)
 
 
 def _bits(pattern) -> str:
