@@ -38,11 +38,11 @@ def test_a_threshold_reads_back_as_written(kind, g, a, c0):
 def test_a_schedule_reads_back_as_written_or_is_refused_saying_why(c0, lead, hold, sign, window, confirm, guard, step,
                                                                      limits):
     sch = Schedule(c0, lead, hold, sign, window, confirm, guard, step, limits)
-    valid = (not confirm or confirm > lead) and (limits is None or limits[0] < limits[1])
+    valid = (not confirm or confirm > lead) and (limits is None or limits[0] < limits[1]) and (limits or not guard)
     if valid:
         assert Schedule.from_fields(Fields("calibration.json", sch.to_json())) == sch
     else:
-        with pytest.raises(InputError, match="calibration.json:(confirm_lead|input_limits): must"):
+        with pytest.raises(InputError, match="calibration.json:(confirm_lead|input_limits): (must|missing)"):
             Schedule.from_fields(Fields("calibration.json", sch.to_json()))
 
 

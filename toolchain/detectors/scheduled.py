@@ -79,6 +79,8 @@ class Schedule:
             if not lim[0] < lim[1]:
                 raise sch.fail("input_limits", f"must be [low, high] with low < high, got {lim.tolist()}")
             limits = (float(lim[0]), float(lim[1]))
+        elif guard:
+            raise sch.fail("input_limits", "missing: saturation_guard judges the input against them")
         return cls(float(c0), lead, hold, load_sign, change_window, confirm, guard, float(step), limits)
 
     def mapped(self, context: Callable[[float], float], input_value: Callable[[float], float]) -> "Schedule":
@@ -170,6 +172,21 @@ class ScheduledStep:
     """The reference's scheduled filter: its load context (the step itself is SteadyStep's,
     with the scheduled branches), the saturation guard and the confirming copy's say in the
     alarm (templates/loops/scheduled.c.j2, parts 'judge' and the functions)."""
+
+    def _kicked(self, lp, st: LoopState, u: list) -> bool:
+        """Whether a guarded loop's input moved by more than guard_step since the sample before
+        (a setpoint step's kick starts the guard too)."""
+        a, sch = self.a, lp.schedule
+        return bool(sch.saturation_guard and sch.guard_step) and a.abs(a.sub(u[0], st.u0_prev[0])) > a.value(sch.guard_step)
+
+    def _age_guard(self, lp, st: LoopState, u: list, loaded: bool, kick: bool) -> None:
+        """since_saturated: 0 at a sample in load context whose input is at input_limits (or
+        kicked), else one sample older."""
+        guarded = False
+        if lp.schedule.saturation_guard and loaded:
+            lo, hi = (self.a.value(v) for v in lp.schedule.input_limits)
+            guarded = u[0] <= lo or u[0] >= hi or kick
+        st.since_saturated = 0 if guarded else min(st.since_saturated + 1, 0xFFFF)
 
     def _guarded(self, lp, st: LoopState) -> bool:
         """Whether this copy's alarm is dropped: its input was at a limit (or kicked) in load

@@ -24,12 +24,9 @@ class SteadyStep:
         u, y = self._u(lp, s), [s[o] for o in lp.outputs]
         loaded = False
         if lp.kind == "scheduled":
-            kick = bool(lp.schedule.guard_step) and a.abs(a.sub(u[0], st.u0_prev[0])) > a.value(lp.schedule.guard_step)
+            kick = self._kicked(lp, st, u)  # before the load context moves u0_prev on
             loaded = self._load_context(lp, st, u, y, c, k, raw_ahead, learn, lead)
-            lo, hi = lp.schedule.input_limits or (0.0, 0.0)
-            at_limit = u[0] <= a.value(lo) or u[0] >= a.value(hi) or kick
-            guarded = lp.schedule.saturation_guard and loaded and at_limit
-            st.since_saturated = 0 if guarded else min(st.since_saturated + 1, 0xFFFF)
+            self._age_guard(lp, st, u, loaded, kick)
         v = self._v(lp, u, c if (lp.kind != "scheduled" or loaded) else a.zero)
         st.x = self._matvec(lp.A, st.x, lp.B, st.v_prev)
         r = self._residual(lp, st.x, v, y)
