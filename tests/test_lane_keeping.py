@@ -296,7 +296,7 @@ def test_road_banking_is_context_not_an_attack(lk):
     across the road): the steering torque shows it, the calibrated detectors stay quiet; the
     context-blind plant detector (the paper's baseline) does not."""
     from toolchain.detectors.artifact import context_of, load_detectors, load_model, loop_data
-    from toolchain.localize.montecarlo import baseline_detector
+    from toolchain.detectors.detector import baseline_detector
     from toolchain.sim.scenarios import LoadEpisode, Scenario
 
     scen = Scenario("banked", "nominal driving onto a banked stretch",

@@ -36,16 +36,20 @@ import numpy as np
 import scipy.linalg
 
 from . import __version__
+from .calibrate import cusum
+from .calibrate.cusum import CUSUM_SHIFT
 from .detectors.artifact import calibration_logs, context_of, load_detectors, load_model, read_artifact
 from .detectors.detector import Detector, generating_loops
 from .errors import InputError, NumericalError
 from .logs import read_log
 from .schema import sha256_of
-from .sim.scenarios import attack_points
+from .sim.scenarios import attack_file_text, attack_points
 from .system import SystemDescription, measured_signals
 
-__all__ = ["APPROXIMATIONS", "ATTACK_POINTS", "DEFAULT_BOX", "NO_EFFECT", "SOLVERS", "Bound", "DeviationModel", "assess",
-           "attack_box", "bound_lines", "dense_bound", "stealth_constraints", "statistic_limits",
+__all__ = ["APPROXIMATIONS", "ATTACKS_FOLDER", "ATTACK_POINTS", "DEFAULT_BOX", "NO_EFFECT", "SOLVERS", "Bound",
+           "DeviationModel", "assess",
+           "ATTACK_TARGET_POINTS", "attack_box", "attack_files", "bound_lines", "controller_of", "cusum_constraints",
+           "cusum_threshold", "has_cusum", "worst_bound", "dense_bound", "stealth_constraints", "statistic_limits",
            "attack_targets", "deviation_model", "horizon_grid", "stealthy_bound", "worst_context"]
 
 # where an attack enters the deviation model (toolchain.sim.scenarios' points): a sensor's output
@@ -53,6 +57,10 @@ __all__ = ["APPROXIMATIONS", "ATTACK_POINTS", "DEFAULT_BOX", "NO_EFFECT", "SOLVE
 # command on the bus), the actuator's input (what the plant alone receives). A masquerade's
 # forged frames replace the value for every receiver: a sensor's output or a controller's output
 ATTACK_POINTS = ("sensor_output", "controller_input", "controller_output", "actuator_input")
+# where beside assessment.json the worst attacks go, one CSV each (what simulate --attack-file reads)
+ATTACKS_FOLDER = "attacks"
+# every point an attacker may hold (a masquerade is a sensor's or a controller's output)
+ATTACK_TARGET_POINTS = ("sensor_output", "actuator_input", "controller_input", "controller_output")
 DEFAULT_BOX = 1e4  # |attack| at most, for a signal without a valid range
 NO_EFFECT = 1e-12  # a bound below this share of the attack's box is the solver's rounding: 0
 APPROXIMATIONS = [
@@ -133,18 +141,19 @@ def _input_block(name: str, model, sources: list[str], made: set[str], Ts: float
 
 
 def deviation_model(system: SystemDescription, detectors: dict[str, Detector], point: str, signal: str,
-                    generators: dict[str, Detector]) -> DeviationModel:
+                    generators: dict[str, Detector], law: Detector | None = None) -> DeviationModel:
     """The closed loop's LTI response to an attack on `signal` at `point` (ATTACK_POINTS).
 
     `generators` maps each measured signal to the loop whose model makes it (the model-based
     testbed's choice, detectors.detector.generating_loops). The plant's truth is those models on
     the applied commands; the bus carries the measured values and the commands; the controller
     and every detector read the bus (the controller its own input, under a controller-input
-    attack)."""
+    attack). `law` is the controller loop's detector whose model is the control law, where
+    `detectors` (the ones monitoring) leave the controller unmonitored."""
     if point not in ATTACK_POINTS:
         raise ValueError(f"unknown attack point {point!r}")
     Ts = system.sample_time
-    controller = next((d for d in detectors.values() if system.loops[d.name].kind == "controller"), None)
+    controller = law or controller_of(system, detectors)
     commands = list(controller.model.outputs) if controller is not None else list(system.roles.plant_inputs)
     measured = list(generators)
     made = {"attack"}  # the signals some block makes; any other does not deviate (a setpoint, a replayed input)
@@ -218,11 +227,47 @@ def statistic_limits(det: Detector, worst_context: float | None, margin: float) 
     return W, (1.0 - margin) * np.sqrt(g), deadband
 
 
-def stealth_constraints(det: Detector, r, worst_context: float | None, margin: float) -> list:
+def controller_of(system: SystemDescription, detectors: dict[str, Detector]) -> Detector | None:
+    """The controller loop's detector among `detectors` (None: no controller monitored)."""
+    return next((d for d in detectors.values() if system.loops[d.name].kind == "controller"), None)
+
+
+def cusum_constraints(det: Detector, r, cusum_h: float, margin: float) -> list:
+    """The constraints that keep a two-sided CUSUM on a single-output loop's normalized residual
+    s = r / sqrt(Sigma) silent (calibrate.cusum: S+ = max(0, S+ + s - kappa) <= h, S- likewise):
+    exactly, as linear constraints on upper envelopes of S+ and S- (an envelope that stays below
+    h keeps the true statistic below it). The noise margin leaves the share m of kappa and h."""
+    s = r[0] / np.sqrt(det.filt.Sigma[0, 0])
+    n = r.shape[1]
+    kappa, h = (1.0 - margin) * CUSUM_SHIFT / 2.0, (1.0 - margin) * cusum_h
+    up, down = cp.Variable(n), cp.Variable(n)
+    return [up >= 0, down >= 0, up <= h, down <= h, up[0] >= s[0] - kappa, down[0] >= -s[0] - kappa,
+            up[1:] >= up[:-1] + s[1:] - kappa, down[1:] >= down[:-1] - s[1:] - kappa]
+
+
+def cusum_threshold(pfa: float) -> float:
+    """The CUSUM's h at the calibration's false-alarm probability (calibrate.cusum.tune's)."""
+    return cusum.threshold_for_mrl(1.0 / pfa, CUSUM_SHIFT / 2.0)
+
+
+def has_cusum(det: Detector) -> bool:
+    """Whether the optional CUSUM runs on this loop: a single-output plant residual (calibrate
+    offers it on single-output loops; a controller replica's residual is judged beyond its
+    rounding, not accumulated)."""
+    return det.filt.dof == 1 and det.replica is None
+
+
+def stealth_constraints(det: Detector, r, worst_context: float | None, margin: float,
+                        cusum_h: float | None = None) -> list:
     """The constraints that keep a detector silent, r (p x samples, a cvxpy expression) its
     residual deviation: its statistic as the IDS computes it (one power, the sum over `window`,
     or the matched window) below its threshold at every sample; a replica's residual beyond its
-    rounding deadband."""
+    rounding deadband; with `cusum_h`, the optional CUSUM on top (cusum_constraints)."""
+    extra = cusum_constraints(det, r, cusum_h, margin) if cusum_h is not None and has_cusum(det) else []
+    return extra + _statistic_constraints(det, r, worst_context, margin)
+
+
+def _statistic_constraints(det: Detector, r, worst_context: float | None, margin: float) -> list:
     W, level, deadband = statistic_limits(det, worst_context, margin)
     if deadband:  # |r| beyond the rounding: the judged residual is |r| - deadband
         return [cp.abs(r) <= deadband + level / W[0, 0]]
@@ -249,7 +294,8 @@ def _attained(problem: cp.Problem, a: cp.Variable, box: float) -> float:
 
 
 def stealthy_bound(model: DeviationModel, detectors: dict[str, Detector], output: str, horizons: list[int],
-                   margin: float = 0.0, worst_context: float | None = None, box: float = 1e6) -> Bound:
+                   margin: float = 0.0, worst_context: float | None = None, box: float = 1e6,
+                   cusum_h: float | None = None) -> Bound:
     """The largest deviation of true `output` at each horizon (samples) with every statistic
     below its threshold at every sample (stealth_constraints), and the attack that reaches it at
     the longest horizon. The states are variables and each sample's dynamics one equality, so
@@ -273,7 +319,7 @@ def stealthy_bound(model: DeviationModel, detectors: dict[str, Detector], output
         a_all = cp.reshape(cp.hstack([a, np.zeros(1)]), (1, N + 1), order="C")  # judged up to N, the attack over
         for name, rows in model.residuals.items():
             cons += stealth_constraints(detectors[name], model.C[rows] @ x.T + model.D[rows] @ a_all, worst_context,
-                                        margin)
+                                        margin, cusum_h)
         # the attack within a box far beyond any signal's range: the program stays bounded and well
         # posed where a direction no residual sees would let it grow; an attack at the box is unbounded
         cons.append(cp.abs(a) <= box)
@@ -338,13 +384,40 @@ def _solve(problem: cp.Problem, what: str) -> bool:
     raise NumericalError(None, f"{what}: no solver reached an optimum ({'; '.join(failures)})")
 
 
+def worst_bound(system: SystemDescription, monitoring: dict[str, Detector], calibrated: dict[str, Detector],
+                samples: int, margin: float = 0.0, worst_context: float | None = None,
+                cusum_h: float | None = None) -> dict:
+    """The largest deviation of the first plant output a stealthy attacker reaches in `samples`
+    at any attack point the topology has, against the detectors `monitoring` (a comparison's
+    set: the paper's baseline, an option of calibrate's), the closed loop made of `calibrated`
+    (its plant models and control law). What calibrate prints per option and `--choose-by
+    impact` chooses by.
+
+    Returns
+    -------
+    dict
+        bound (None: unbounded), point and signal of the worst attack, inaccurate."""
+    generators = generating_loops(system, calibrated)
+    output = system.roles.plant_outputs[0]
+    worst = {"bound": 0.0, "point": None, "signal": None, "inaccurate": False}
+    for point, signal in attack_targets(system, calibrated, ATTACK_TARGET_POINTS):
+        dev = deviation_model(system, monitoring, point, signal, generators, controller_of(system, calibrated))
+        b = stealthy_bound(dev, monitoring, output, [samples], margin, worst_context, attack_box(system, signal),
+                           cusum_h)
+        worst["inaccurate"] |= b.inaccurate
+        if worst["bound"] is not None and (not np.isfinite(b.deviation[-1]) or b.deviation[-1] > worst["bound"]):
+            worst.update(bound=float(b.deviation[-1]) if np.isfinite(b.deviation[-1]) else None, point=point,
+                         signal=signal)
+    return worst
+
+
 def attack_targets(system: SystemDescription, detectors: dict[str, Detector], points: tuple[str, ...]
                    ) -> list[tuple[str, str]]:
     """(point, signal) pairs to assess: each point of `points` the topology has (a masquerade,
     where the system has CAN, as a sensor's or a controller's output), on each signal it reaches."""
     allowed = attack_points(system)
     measured = measured_signals(system)
-    controller = next((d for d in detectors.values() if system.loops[d.name].kind == "controller"), None)
+    controller = controller_of(system, detectors)
     commands = list(controller.model.outputs) if controller is not None else list(system.roles.plant_inputs)
     out = []
     for point in points:
@@ -370,6 +443,15 @@ def bound_lines(system: SystemDescription, assessment: dict) -> list[str]:
         bound = "unbounded" if e["unbounded"] else f"{e['bound']:.4g} {system.signals[e['output']].unit}".rstrip()
         lines.append(f"  {e['point']:17s} {e['signal']:14s} -> {e['output']}: {bound}")
     return lines
+
+
+def attack_files(assessment: dict, folder: str | Path) -> dict[Path, str]:
+    """Each entry's worst attack as the CSV `idtool simulate --attack-file` reads, by its path
+    under `folder` (assessment.json's): a bound with no attack (unbounded, or none at all) has
+    an empty sequence and no file."""
+    step = assessment["sample_time"]
+    return {Path(folder) / e["attack_file"]: attack_file_text(e["point"], e["signal"], e["attack"], step)
+            for e in assessment["entries"] if e["attack"]}
 
 
 def attack_box(system: SystemDescription, signal: str) -> float:
@@ -432,7 +514,8 @@ def assess(system: SystemDescription, calibration: str | Path, model: str | Path
                             "bound": finite[-1], "unbounded": finite[-1] is None, "inaccurate": b.inaccurate,
                             "horizon_s": samples * system.sample_time,
                             "curve": {"t_s": [h * system.sample_time for h in b.horizons], "deviation": finite},
-                            "attack": b.attack.tolist(), "trajectory": b.trajectory.tolist()})
+                            "attack": b.attack.tolist(), "trajectory": b.trajectory.tolist(),
+                            "attack_file": f"{ATTACKS_FOLDER}/{point}.{signal}.{output}.csv"})
     return {"idtool_version": __version__, "system": system.name, "sample_time": system.sample_time,
             "margin": margin, "worst_context": context, "entries": entries, "approximations": APPROXIMATIONS,
             "source": {"model_sha256": sha256_of(model), "calibration_sha256": sha256_of(calibration)}}

@@ -10,7 +10,8 @@ from collections import Counter
 from pathlib import Path
 
 from .artifacts import AtomicOutputs, artifact_bytes
-from .assess import assess, bound_lines
+from .assess import ATTACKS_FOLDER, assess, attack_files, bound_lines
+from .calibrate.impact import IMPACT_HORIZON
 from .calibrate.search import calibrate
 from .codegen import build_config, render
 from .errors import InputError, NumericalError
@@ -58,7 +59,8 @@ def identify_stage(system: SystemDescription, logs: list, output: str | Path, me
 
 def calibrate_stage(system: SystemDescription, model: str | Path, nominal: list, load: list, pfa: float,
                     seed: int, output: str | Path, choices: dict | None = None, channel: str | None = None,
-                    require_consistent: bool = False) -> str:
+                    require_consistent: bool = False, impact_horizon: float | None = IMPACT_HORIZON,
+                    choose_by: str = "alarms") -> str:
     """Calibrate one detector per loop to the false-alarm target `pfa` and write calibration.json.
 
     Returns
@@ -74,7 +76,8 @@ def calibrate_stage(system: SystemDescription, model: str | Path, nominal: list,
     """
     output = _json_output(output, "calibration")
     result = calibrate(system, model, nominal, load, pfa, seed, choices=choices or {},
-                       progress=Progress("calibrate: attack checks and loops"), channel=channel)
+                       progress=Progress("calibrate: attack checks and loops"), channel=channel,
+                       impact_horizon=impact_horizon, choose_by=choose_by)
     rejected = [name for name, rep in result.reports.items() if not rep["consistency"]["accepted"]]
     if require_consistent and rejected:
         verdict = result.reports[rejected[0]]["consistency"]["verdict"]
@@ -95,6 +98,10 @@ def calibrate_stage(system: SystemDescription, model: str | Path, nominal: list,
         if det.replica is not None and det.replica.rounding_deadband:
             kind += f" on the residual beyond the command's rounding ({det.replica.rounding_deadband:g})"
         consistency = rep["consistency"]
+        unit = system.signals[system.roles.plant_outputs[0]].unit
+        option_lines = [f"  option {o['estimation']}/{o['threshold']}: {o.get('false_alarms_under_load', '-')} false alarms "
+                        f"under load, S2 delay {o.get('S2_delay_samples')}, stealthy bound "
+                        f"{_deviation(o['stealthy_bound']['bound'], unit)}" for o in rep["options"] if "stealthy_bound" in o]
         lines += [f"{name}: Q = {noise['Q'].tolist()}, R = {noise['R'].tolist()} (ML: R = {noise['mle']['R'].tolist()}); "
                   f"paper hand-set {noise['paper_hand_set']}",
                   f"  K = {det.filt.K.ravel().round(6).tolist()}, Sigma = {det.filt.Sigma.ravel().round(6).tolist()}, "
@@ -103,11 +110,28 @@ def calibrate_stage(system: SystemDescription, model: str | Path, nominal: list,
                   f"<= {thr['pfa_upper_95']:.2g} at 95 %; {thr.get('claim', '')}",
                   f"  consistency: mean NIS {consistency['mean_nis']:.3f} in "
                   f"{[round(v, 3) for v in consistency['nis_interval_99']]}, Ljung-Box p = {consistency['ljung_box_p']:.2g}",
-                  f"  chosen: {rep['chosen']['why']}"]
+                  f"  chosen: {rep['chosen']['why']}", *option_lines]
         if not consistency["accepted"]:
             lines.append(f"  warning: tuning not accepted ({noise.get('used', 'als')} kept, the closest): "
                          f"{consistency['verdict']}")
+    if result.impact is not None:
+        lines += impact_lines(system, result.impact)
     return "\n".join(lines + [f"wrote {output}"])
+
+
+def _deviation(value: float | None, unit: str) -> str:
+    return "unbounded" if value is None else f"{value:.4g} {unit}".rstrip()
+
+
+def impact_lines(system: SystemDescription, impact: dict) -> list[str]:
+    """calibration.json's comparison of detectors as idtool prints it: each set's stealthy bound."""
+    unit = system.signals[impact["output"]].unit
+    lines = [f"stealthy bound on {impact['output']} over {impact['horizon_s']:g} s at the same P, noise-free "
+             "(worst attack point):"]
+    for row in impact["rows"]:
+        lines.append(f"  {_deviation(row['bound'], unit):>12s} ({_deviation(row['with_cusum'], unit)} with CUSUM), "
+                     f"{row['point'] or '-'} {row['signal'] or ''}: {row['detectors']}")
+    return lines
 
 
 def localize_stage(system: SystemDescription, system_arg: str, calibration: str | Path, model: str | Path,
@@ -202,9 +226,13 @@ def assess_stage(system: SystemDescription, calibration: str | Path, model: str 
     started = time.perf_counter()
     result = assess(system, calibration, model, horizon_s, **({"points": points} if points else {}), margin=margin)
     wall = time.perf_counter() - started
+    attacks = attack_files(result, out_path.parent)
     with AtomicOutputs() as out:
         out.write_bytes(out_path, artifact_bytes(result))
+        for path, text in attacks.items():
+            out.write_bytes(path, text.encode())
     lines = [f"largest deviation a stealthy attacker reaches in {horizon_s:g} s (noise margin {margin:g}), "
              "every residual below its threshold:", *bound_lines(system, result)]
-    lines.append(f"{len(result['entries'])} bounds in {wall:.1f} s; wrote {out_path}")
+    lines.append(f"{len(result['entries'])} bounds in {wall:.1f} s; wrote {out_path} and {len(attacks)} worst attacks "
+                 f"in {out_path.parent / ATTACKS_FOLDER} (for simulate --attack-file)")
     return "\n".join(lines)

@@ -16,7 +16,9 @@ import math
 import numpy as np
 from scipy.optimize import brentq
 
-__all__ = ["monte_carlo_mrl", "run", "siegmund_mrl", "threshold_for_mrl", "tune"]
+__all__ = ["CUSUM_SHIFT", "monte_carlo_mrl", "run", "siegmund_mrl", "threshold_for_mrl", "tune"]
+
+CUSUM_SHIFT = 1.0  # the optional CUSUM is tuned for a mean shift of one innovation standard deviation
 
 
 def siegmund_mrl(h: float, kappa: float) -> float:

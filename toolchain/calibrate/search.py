@@ -27,7 +27,7 @@ from .. import __version__
 from ..artifacts import artifact_bytes, display_path
 from ..context import context_loop
 from ..detectors import Replica, Threshold
-from ..detectors.artifact import load_model, loop_data_of
+from ..detectors.artifact import context_of, load_model, loop_data_of
 from ..detectors.detector import Detector, LoopData, detector_json
 from ..detectors.kalman import steady_state, step_signature
 from ..detectors.replica import saturating_residuals
@@ -37,12 +37,12 @@ from ..logs import SampledLog, read_log
 from ..paper import PAPER_HAND_SET
 from ..schema import check_calibration, sha256_of
 from ..system import SystemDescription
-from . import cusum
+from . import cusum, impact
 from . import trials as simulated
 from .noise import als, innovation_mle, q_basis, quantization_step
 from .thresholds import adaptive_threshold, clopper_pearson_upper, fixed_threshold
 
-__all__ = ["ALS_ITERATIONS", "CONFIRM_LEAD", "CUSUM_SHIFT", "DETECTION_WINDOW", "ESTIMATIONS", "GUARD_STEP_SHARE",
+__all__ = ["ALS_ITERATIONS", "CHOOSE_BY", "CONFIRM_LEAD", "DETECTION_WINDOW", "ESTIMATIONS", "GUARD_STEP_SHARE",
            "SATURATION_GUARD", "SCHEDULE_CHANGE_WINDOW", "SCHEDULE_LEAD", "SCHEDULE_MIN_SPAN", "SCHEDULE_QUANTILE",
            "THRESHOLDS", "TRANSIENT", "WINDOW", "Calibration", "calibrate", "command_lsb"]
 
@@ -70,7 +70,6 @@ DETECTION_WINDOW = 10  # an attack counts as detected when an alarm comes within
 
 
 ALS_ITERATIONS = 3  # multi-output loops: ALS restarted from its own estimate this many times
-CUSUM_SHIFT = 1.0  # the optional CUSUM is tuned for a mean shift of one innovation standard deviation
 
 
 @dataclass
@@ -84,6 +83,7 @@ class Calibration:
     detectors: dict[str, Detector]
     reports: dict[str, dict]
     sources: dict[str, Any] = field(default_factory=dict)
+    impact: dict | None = None  # calibrate.impact.comparison, where the bounds were computed
 
     def to_json(self) -> dict[str, Any]:
         """calibration.json as a dict: each detector (detector_json) with its evidence, the context indicator and the sources."""
@@ -104,6 +104,8 @@ class Calibration:
                 "form": (f"c = {self.system.roles.context[0]} - the open-loop simulation of detector {ctx!r}'s "
                          "model (A, B, C, D, output_offset, without its disturbance state) from its input")
                 if ctx else "c = the context signal itself"}
+        if self.impact is not None:
+            out["impact"] = self.impact
         out["source"] = self.sources
         return out
 
@@ -158,6 +160,7 @@ def _consistency(det: Detector, data: LoopData) -> dict:
                                 + ")"] if p_lb <= 0.01 else [])))}
 
 
+CHOOSE_BY = ("alarms", "impact")  # how a loop's option is chosen: _choose's order, or the stealthy bound first
 ESTIMATIONS = ("fixed", "adaptive", "additive", "disturbance", "scheduled", "adaptive-scheduled")
 THRESHOLDS = ("fixed", "adaptive")
 
@@ -165,10 +168,18 @@ THRESHOLDS = ("fixed", "adaptive")
 def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: list[str | Path],
               load_paths: list[str | Path], pfa: float, seed: int = 0, attack_check: bool = True,
               choices: dict[str, tuple[str, str]] | None = None, progress=None,
-              channel: str | None = None) -> Calibration:
+              channel: str | None = None, impact_horizon: float | None = None,
+              choose_by: str = "alarms") -> Calibration:
     """`choices` forces a loop's (estimation, threshold) instead of the scored default;
     `progress(done, total)` counts the simulated attack checks and the loops calibrated;
-    `channel`: the system's bus in CAN logs of several channels (recorded with each log)."""
+    `channel`: the system's bus in CAN logs of several channels (recorded with each log);
+    `impact_horizon` (s): each option's stealthy bound over it, and the comparison of the
+    paper's detectors with the chosen ones (calibrate.impact); `choose_by` "impact" makes the
+    bound the criterion among the options that meet the false-alarm target."""
+    if choose_by not in CHOOSE_BY:
+        raise InputError("--choose-by", f"must be one of {', '.join(CHOOSE_BY)}, got {choose_by!r}")
+    if choose_by == "impact" and not impact_horizon:
+        raise InputError("--choose-by", "impact needs the stealthy bounds: give an impact horizon above 0")
     if not 0.0 < pfa < 1.0:
         raise InputError("--pfa", f"must lie strictly between 0 and 1, got {pfa:g}")
     model_data = load_model(model_path, system)
@@ -189,22 +200,45 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
             trials.update(simulated.window_trial_logs(system, seed))
         return trials
 
-    detectors, reports = {}, {}
-    for name, loop in system.loops.items():
+    detectors, reports, options = {}, {}, {}
+
+    def calibrate_loop(name: str, forced: tuple[str, str] | None) -> None:
+        loop = system.loops[name]
         model = StateSpaceModel.from_json(model_data["models"][name])
         amap = model_data.get("adaptive", {}).get(name)
         limits = _command_limits(model_data, name) if loop.kind == "controller" else None
-        det, rep = _calibrate_loop(system, name, loop.kind, model, amap, limits, context, nominal, loaded,
-                                   attack_logs, pfa, rng, model_data, (choices or {}).get(name),
-                                   _input_limits(model_data, model) if loop.kind == "plant" else None, window_trial)
-        detectors[name], reports[name] = det, rep
+        detectors[name], reports[name], options[name] = _calibrate_loop(
+            system, name, loop.kind, model, amap, limits, context, nominal, loaded, attack_logs, pfa, rng, model_data,
+            forced, _input_limits(model_data, model) if loop.kind == "plant" else None, window_trial)
+
+    for name in system.loops:
+        calibrate_loop(name, (choices or {}).get(name))
         tick(1 + len(detectors), total)
+    comparison = None
+    if impact_horizon:
+        samples = max(1, int(round(impact_horizon / system.sample_time)))
+        worst = _largest_context(system, model_data, loaded)
+        impact.option_bounds(system, detectors, options, samples, worst)
+        if choose_by == "impact":
+            for name in [n for n in system.loops if n not in (choices or {}) and len(options[n]) > 1]:
+                best = impact.impact_choice(options[name], pfa)
+                if best is None or best[0] is detectors[name]:
+                    continue
+                scored = options[name]
+                calibrate_loop(name, (best[1]["estimation"], best[1]["threshold"]))
+                for (_, old), (_, new) in zip(scored, options[name]):
+                    new["stealthy_bound"] = old["stealthy_bound"]
+                reports[name]["chosen"]["why"] = (
+                    f"{best[1]['estimation']} estimation + {best[1]['threshold']} threshold has the smallest stealthy "
+                    "bound among the options that detect S2 and S3 with no more false alarms under load than P "
+                    f"(--choose-by impact)")
+        comparison = impact.comparison(system, detectors, options, pfa, samples, worst)
     on_channel = {"channel": channel} if channel is not None else {}
     sources = {"model_sha256": sha256_of(model_path),
                "nominal": [{"path": display_path(p), "sha256": sha256_of(p)} | on_channel for p in nominal_paths],
                "load": [{"path": display_path(p), "sha256": sha256_of(p)} | on_channel for p in load_paths],
                "seed": seed}
-    result = Calibration(system, pfa, detectors, reports, sources)
+    result = Calibration(system, pfa, detectors, reports, sources, comparison)
     try:  # what the next stages will check on read: a calibration they would refuse is a failure here
         check_calibration("calibration", json.loads(result.to_json_bytes()), system, model_data)
     except InputError as exc:
@@ -212,6 +246,14 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
                                                f"({exc.place or ''}: {exc.problem}): the residuals' tail is "
                                                "heavier than any detector can be set for") from None
     return result
+
+
+def _largest_context(system: SystemDescription, model_data: dict, logs: list[SampledLog]) -> float | None:
+    """The largest context indicator of the load logs (None without a context or logs): where
+    an adaptive threshold is at its most tolerant, for the stealthy bounds."""
+    tops = [float(np.nanmax(c)) for log in logs
+            if (c := context_of(system, model_data, log.samples)) is not None and np.isfinite(c).any()]
+    return max(tops) if tops else None
 
 
 def _command_limits(model_data: dict, loop: str) -> tuple[float, float] | None:
@@ -433,7 +475,7 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
               **({"window": window} if window else {}),
               **({"rounding_deadband": deadband} if deadband else {}),
               "cusum": _cusum_report(det, data_nom, data_load, pfa, rng, system, model_data, attack_logs)}
-    return det, report
+    return det, report, [(d, score) for d, _, score in evaluated]
 
 
 def _alarm_score(det: Detector, data_load: LoopData | None, attack_data: dict) -> dict:
@@ -621,7 +663,7 @@ def _cusum_report(det: Detector, data_nom: LoopData, data_load: LoopData | None,
     """The optional CUSUM on this loop's normalized residual: tuning and what it does on the logs."""
     if det.filt.dof != 1:
         return {"note": "CUSUM is offered for single-output loops"}
-    rep = cusum.tune(pfa, CUSUM_SHIFT, rng)
+    rep = cusum.tune(pfa, cusum.CUSUM_SHIFT, rng)
     sigma = float(np.sqrt(det.filt.Sigma[0, 0]))
     for label, data in (("nominal", data_nom), ("load", data_load)):
         if data is None:

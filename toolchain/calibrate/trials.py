@@ -7,7 +7,7 @@ import numpy as np
 
 from ..logs import SampledLog
 from ..sim import sampled, scenario, simulate
-from ..sim.batch import Unsupported, simulate_batch, supports
+from ..sim.batch import simulate_runs
 from ..sim.scenarios import default_magnitude, scenarios_attacking_at
 from ..system import SystemDescription
 
@@ -49,11 +49,5 @@ def window_trial_logs(system: SystemDescription, seed: int) -> dict[str, list[Sa
             scens.append(scenario(name, WINDOW_TRIAL_DURATION, magnitude=float(np.round(default * rng.uniform(0.7, 1.3), 4)),
                                   attack_window=(start, start + 10.0), system=system))
             seeds.append(int(rng.integers(2 ** 31)))
-        logs = None
-        if supports(system, scens[0]) is None:
-            try:
-                logs = simulate_batch(system, scens, WINDOW_TRIAL_DURATION, seeds)
-            except Unsupported:
-                logs = None
-        out[name] = logs or [sampled(simulate(system, sc, WINDOW_TRIAL_DURATION, sd)) for sc, sd in zip(scens, seeds)]
+        out[name] = simulate_runs(system, scens, WINDOW_TRIAL_DURATION, seeds)
     return out

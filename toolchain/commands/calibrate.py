@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from ..calibrate.search import ESTIMATIONS, THRESHOLDS
+from ..calibrate.impact import IMPACT_HORIZON
+from ..calibrate.search import CHOOSE_BY, ESTIMATIONS, THRESHOLDS
 from ..errors import InputError
 from ..stages import calibrate_stage
 from ..system import load_system
@@ -34,6 +35,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="fail (exit 2, nothing written) unless every loop's tuning is accepted: mean NIS inside "
                         "its interval and Ljung-Box-white innovations on the nominal logs (without it, an "
                         "unaccepted tuning is kept, marked \"accepted\": false, and warned about)")
+    p.add_argument("--impact-horizon", type=float, default=IMPACT_HORIZON, metavar="S",
+                   help="seconds over which each option's stealthy bound is computed (idtool assess's program, "
+                        f"noise-free; default {IMPACT_HORIZON:g}; 0: none)")
+    p.add_argument("--choose-by", choices=CHOOSE_BY, default="alarms",
+                   help="alarms (default): the fewest false alarms under load among the options that detect the "
+                        "simulated attacks; impact: the smallest stealthy bound among those with no more false "
+                        "alarms under load than --pfa")
     p.add_argument("--channel", help="the system's bus in CAN logs of several channels (as the logs name it; "
                                      "recorded with each log, for codegen)")
     p.add_argument("-o", "--output", default="generated/calibration.json", metavar="FILE")
@@ -53,6 +61,8 @@ def run(args: argparse.Namespace) -> int:
         choices[loop] = (estimation, threshold)
     nominal = args.logs or system.default_logs("nominal")
     load = args.load if args.load is not None else (system.default_logs("load") if "load" in system.datasets else [])
+    if args.impact_horizon < 0:
+        raise InputError("--impact-horizon", f"must be >= 0, got {args.impact_horizon:g}")
     print(calibrate_stage(system, args.model, nominal, load, args.pfa, args.seed, args.output, choices, args.channel,
-                          args.require_consistent))
+                          args.require_consistent, args.impact_horizon or None, args.choose_by))
     return 0

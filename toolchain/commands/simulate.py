@@ -6,7 +6,7 @@ import argparse
 
 from ..sim import SCENARIO_NAMES, parse_load, scenario, simulate, write_outputs
 from ..sim.outputs import check_output_paths
-from ..sim.scenarios import with_extra
+from ..sim.scenarios import read_attack_file, with_extra
 from ..sim.testbed import with_clocks
 from ..system import load_system
 
@@ -32,6 +32,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "value; for the DC motor 0.10 = +10 %% of the signal's current value)")
     p.add_argument("--attack-window", nargs=2, type=float, metavar=("START", "STOP"),
                    help="attack start and stop in s (default: the middle third of the run)")
+    p.add_argument("--attack-file", metavar="CSV",
+                   help="add the attack sequences of this file (point,signal,t_s,offset: what `idtool assess` "
+                        "writes as the worst stealthy attacks) to the scenario, scaled by --magnitude (default 1)")
+    p.add_argument("--attack-start", type=float, default=None, metavar="S",
+                   help="when the --attack-file sequence starts, in s (default: a third into the run)")
     p.add_argument("--clocks", metavar="PROFILE", help="the testbed's ECU clocks: ideal, or one of the system's "
                                                        "[simulator.clock_profiles] (drift, send jitter, frame loss)")
     p.add_argument("-o", "--output", action="append", required=True, metavar="FILE",
@@ -44,12 +49,16 @@ def run(args: argparse.Namespace) -> int:
     system = load_system(args.system)
     if args.clocks is not None:
         system = with_clocks(system, args.clocks)
-    chosen = scenario(args.scenario, args.duration, args.magnitude,
+    chosen = scenario(args.scenario, args.duration, None if args.attack_file else args.magnitude,
                       tuple(args.attack_window) if args.attack_window else None, system=system)
     if args.no_load:
         chosen = with_extra(chosen, loads=())
     if args.load:
         chosen = with_extra(chosen, loads=tuple(parse_load(text) for text in args.load))
+    if args.attack_file:
+        start = args.attack_start if args.attack_start is not None else round(args.duration / 3.0, 3)
+        scale = 1.0 if args.magnitude is None else args.magnitude
+        chosen = with_extra(chosen, attacks=read_attack_file(args.attack_file, system, start, scale))
     result = simulate(system, chosen, args.duration, args.seed)
     written = write_outputs(result, args.output)
     injected = sum(f.injected for f in result.frames)

@@ -17,12 +17,12 @@ from ..logs import SampledLog
 from ..schema import Fields, check_calibration, check_model, sha256_of
 from ..system import SystemDescription
 from .base import Threshold
-from .detector import Detector, LoopData
+from .detector import Detector, LoopData, output_aligned, warmup_samples
 from .kalman import SteadyStateFilter
 from .replica import Replica
 from .scheduled import Schedule
 
-__all__ = ["calibration_logs", "context_of", "load_detectors", "load_model", "loop_data", "loop_data_of",
+__all__ = ["calibration_logs", "context_of", "ids_alarms", "load_detectors", "load_model", "loop_data", "loop_data_of",
            "loop_signals", "lost_samples", "read_artifact"]
 
 
@@ -180,3 +180,23 @@ def loop_signals(system, model: StateSpaceModel, log: SampledLog) -> tuple[np.nd
 def loop_data(system: SystemDescription, detector: Detector, log: SampledLog, model_data: dict) -> LoopData:
     """One log's (u, y, c) for a detector: what it reads from the bus."""
     return loop_data_of(system, detector.model, [log], model_data)
+
+
+def ids_alarms(system: SystemDescription, detectors: dict[str, Detector], model_data: dict,
+               logs: list[SampledLog]) -> tuple[list[np.ndarray | None], list[dict[str, np.ndarray]]]:
+    """What the IDS reports on each of several logs of equal length, its detectors run over all
+    at once: (each log's context indicator, each log's alarms per loop indexed as the IDS's
+    output, none in the warm-up)."""
+    contexts = [context_of(system, model_data, log.samples) for log in logs]
+    signals = {name: [loop_signals(system, det.model, log) for log in logs] for name, det in detectors.items()}
+    flags = {name: det.alarms_batch([u for u, _ in signals[name]], [y for _, y in signals[name]], contexts,
+                                    [lost_samples(system, det.model, log) for log in logs])
+             for name, det in detectors.items()}
+    warmup = warmup_samples(system)
+    out = []
+    for i in range(len(logs)):
+        run = output_aligned(detectors, {name: f[i] for name, f in flags.items()})
+        for f in run.values():
+            f[:warmup] = False
+        out.append(run)
+    return contexts, out

@@ -14,19 +14,19 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from scipy import stats
 
 from ..errors import InputError
 from ..ident.lti import StateSpaceModel
 from ..system import SystemDescription, measured_signals
 from . import scheduled
 from .base import Threshold
-from .kalman import SteadyStateFilter, as_columns, scheduled_residuals_batch
+from .kalman import SteadyStateFilter, as_columns, scheduled_residuals_batch, steady_state
 from .replica import Replica, saturating_residuals_batch
 from .scheduled import Schedule
 
-__all__ = ["TRANSIENT_SECONDS", "Detector", "LoopData", "coasted", "decision_latency", "detector_json", "generating_loops",
-           "output_aligned",
-           "warmup_samples"]
+__all__ = ["TRANSIENT_SECONDS", "Detector", "LoopData", "baseline_detector", "coasted", "decision_latency",
+           "detector_json", "generating_loops", "output_aligned", "warmup_samples"]
 
 
 @dataclass
@@ -379,3 +379,14 @@ def generating_loops(system: SystemDescription, detectors: dict[str, Detector]) 
                                           "cannot generate it")
         out[signal] = chosen
     return out
+
+
+def baseline_detector(plant: Detector, pfa: float) -> Detector:
+    """What the paper calls the state of the art: the plant residual alone, with the model's
+    fixed B and a fixed chi-square threshold; the controller is trusted (not monitored)."""
+    A, B, C, D = plant.model.A, plant.model.B, plant.model.C, plant.model.D
+    n = A.shape[0]
+    Q, R = plant.nominal_tuning or (plant.filt.Q[:n, :n], plant.filt.R)  # the nominal logs' tuning
+    filt = steady_state(A, B, C, D, Q, R)
+    return Detector(plant.name, plant.model, filt, "fixed", None, Threshold("fixed", float(stats.chi2.isf(pfa, filt.dof))),
+                    context=plant.context)

@@ -22,12 +22,9 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
 
-from ..detectors import Threshold
-from ..detectors.artifact import context_of, load_detectors, load_model, loop_signals, lost_samples
-from ..detectors.detector import Detector, decision_latency, output_aligned, warmup_samples
-from ..detectors.kalman import steady_state
+from ..detectors.artifact import ids_alarms, load_detectors, load_model, loop_signals
+from ..detectors.detector import baseline_detector, decision_latency, warmup_samples
 from ..errors import InputError
 from ..logs import SampledLog
 from ..sim import sampled, scenario, simulate
@@ -40,7 +37,7 @@ from .table import PATTERN_WINDOW
 
 __all__ = ["AFTERMATH", "ATTACK_SCENARIOS", "BATCH_RUNS", "BLAS_THREAD_VARIABLES", "LOAD_SPREAD", "MAGNITUDE_SPREAD",
            "MIN_BATCH", "MODEL_TESTBED", "RUN_DURATION", "SCENARIOS", "SIMULATED_IN_LOCKSTEP", "Evaluator",
-           "RunSpec", "baseline_detector", "batches", "plan", "run_all", "truth"]
+           "RunSpec", "batches", "plan", "run_all", "truth"]
 
 ATTACK_SCENARIOS = tuple(f"S{k}" for k in range(2, 14))
 SCENARIOS = ("nominal", "S1") + ATTACK_SCENARIOS
@@ -107,17 +104,6 @@ def truth(system: SystemDescription, name: str) -> dict:
     return {"target": target, "class": klass, "load": bool(scen.loads)}
 
 
-def baseline_detector(plant: Detector, pfa: float) -> Detector:
-    """What the paper calls the state of the art: the plant residual alone, with the model's
-    fixed B and a fixed chi-square threshold; the controller is trusted (not monitored)."""
-    A, B, C, D = plant.model.A, plant.model.B, plant.model.C, plant.model.D
-    n = A.shape[0]
-    Q, R = plant.nominal_tuning or (plant.filt.Q[:n, :n], plant.filt.R)  # the nominal logs' tuning
-    filt = steady_state(A, B, C, D, Q, R)
-    return Detector(plant.name, plant.model, filt, "fixed", None, Threshold("fixed", float(stats.chi2.isf(pfa, filt.dof))),
-                    context=plant.context)
-
-
 class Evaluator:
     """Runs specs through the calibrated detectors (one per process when spread over jobs)."""
 
@@ -172,21 +158,13 @@ class Evaluator:
         """What the IDS observes in each log, the detectors run over all logs at once."""
         if len({len(log.samples) for log in logs}) > 1:
             return [r for spec, log in zip(specs, logs) for r in self.records([spec], [log])]
-        contexts = [context_of(self.system, self.model_data, log.samples) for log in logs]
-        signals = {name: [loop_signals(self.system, det.model, log) for log in logs]
-                   for name, det in self.detectors.items()}
-        flags = {name: det.alarms_batch([u for u, _ in signals[name]], [y for _, y in signals[name]], contexts,
-                                        [lost_samples(self.system, det.model, log) for log in logs])
-                 for name, det in self.detectors.items()}
+        contexts, alarms = ids_alarms(self.system, self.detectors, self.model_data, logs)
         latency = decision_latency(self.detectors)
         plant = self.baseline.name  # the baseline reads the plant loop's signals
         out = []
         for i, (spec, log) in enumerate(zip(specs, logs)):
-            n, c = len(log.samples), contexts[i]
-            run_flags = output_aligned(self.detectors, {name: f[i] for name, f in flags.items()})
-            for f in run_flags.values():
-                f[:self.warmup] = False
-            flags_base = self.baseline.alarms(*signals[plant][i], None)
+            n, c, run_flags = len(log.samples), contexts[i], alarms[i]
+            flags_base = self.baseline.alarms(*loop_signals(self.system, self.baseline.model, log), None)
             flags_base[:self.warmup] = False
             attacked = log.samples["true_attack"].to_numpy() == 1
             record = {"spec": asdict(spec), **truth(self.system, spec.scenario), "samples": n,

@@ -42,10 +42,11 @@ from ..logs import SampledLog, fill_missing, resampled_at
 from ..system import SystemDescription
 from .bus import frame_bits
 from .plant import MotorParameters, _phi1, modal_form
+from .run import simulate
 from .scenarios import Scenario
-from .testbed import RPM_PER_RAD_S, EcuClock, TestbedProfile, attack_truth_columns, random_setpoints, step_profile
+from .testbed import RPM_PER_RAD_S, EcuClock, TestbedProfile, attack_truth_columns, random_setpoints, sampled, step_profile
 
-__all__ = ["BatchTestbed", "Unsupported", "simulate_batch", "supports"]
+__all__ = ["BatchTestbed", "Unsupported", "simulate_batch", "simulate_runs", "supports"]
 
 
 class Unsupported(Exception):
@@ -233,9 +234,11 @@ class BatchTestbed:
         t = np.asarray(t_us) * 1e-6
         return (self.a_start <= t) & (t < self.a_stop)
 
-    def _apply(self, value: np.ndarray) -> np.ndarray:
-        """Attack.apply with each run's magnitude."""
+    def _apply(self, value: np.ndarray, t_us) -> np.ndarray:
+        """Attack.apply with each run's magnitude (and a sequence's offsets from its start)."""
         kind = self.attack.kind
+        if kind == "sequence":
+            return value + self.a_magnitude * self.attack.profile_at(np.asarray(t_us) * 1e-6, self.a_start)
         if kind == "offset":
             return value + self.a_magnitude
         if kind == "constant":
@@ -244,7 +247,7 @@ class BatchTestbed:
 
     def _attacked(self, point: str, signal: str, value: np.ndarray, t_us) -> np.ndarray:
         on = self._active(point, signal, t_us)
-        return np.where(on, self._apply(value), value) if on.any() else value
+        return np.where(on, self._apply(value, t_us), value) if on.any() else value
 
     # --- the run ------------------------------------------------------------------------------
     def run(self) -> list[SampledLog]:
@@ -388,7 +391,7 @@ class BatchTestbed:
                 raw = np.round(raw / p.current_adc_lsb) * p.current_adc_lsb
             inject = (self.inj_start <= t_k) & (t_k < self.inj_stop) if masq else np.zeros(B, bool)
             first = inject & (self.inj_start == t_k)
-            injected = self._apply(last_genuine) if masq else None
+            injected = self._apply(last_genuine, t_k) if masq else None
 
             # the period's first frames, back to back, lowest id first (equal ids: queueing order)
             if masq_speed:
@@ -440,7 +443,7 @@ class BatchTestbed:
                     continue
                 tv = np.full(B, t, np.int64)
                 inject = (self.inj_start <= t) & (t < self.inj_stop) if masq and phase in phases else np.zeros(B, bool)
-                injected = self._apply(last_genuine) if inject.any() else None
+                injected = self._apply(last_genuine, t) if inject.any() else None
                 if inject.any():
                     decoded_i, end_i = transmit(self.attack.signal, inject, tv, injected)
                 if phase == setpoint_phase:
@@ -532,3 +535,15 @@ def simulate_batch(system: SystemDescription, scenarios: list[Scenario], duratio
     """`sampled(simulate(system, s, duration, seed))` for each (s, seed), in one lockstep run;
     raises Unsupported where that cannot be reproduced exactly."""
     return BatchTestbed(system, scenarios, duration, seeds).run()
+
+
+def simulate_runs(system: SystemDescription, scenarios: list[Scenario], duration: float,
+                  seeds: list[int]) -> list[SampledLog]:
+    """`sampled(simulate(system, s, duration, seed))` for each (s, seed): in one lockstep run
+    where the batch reproduces them, else one by one (the same logs either way)."""
+    if all(supports(system, s) is None for s in scenarios):
+        try:
+            return simulate_batch(system, scenarios, duration, seeds)
+        except Unsupported:
+            pass
+    return [sampled(simulate(system, s, duration, seed)) for s, seed in zip(scenarios, seeds)]

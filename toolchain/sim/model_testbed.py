@@ -459,14 +459,21 @@ class _BatchAttacks:
 
     def active(self, t: float, period: float) -> list[np.ndarray]:
         """Per attack, the runs it acts in for the sample at t: a masquerade during the period,
-        an internal attack at the sample's instant."""
+        an internal attack at the sample's instant. The sample's t is kept for a sequence's
+        offsets (apply)."""
+        self.t = t
         return [((start < t + period) & (stop > t)) if a.point == "masquerade" else ((start <= t) & (t < stop))
                 for a, start, stop in zip(self.attacks, self.start, self.stop)]
 
     def apply(self, signal: str, point: str, value: np.ndarray, active: list[np.ndarray]) -> np.ndarray:
-        for a, on, magnitude in zip(self.attacks, active, self.magnitude):
+        """`value` after the attacks at `point` on `signal` in the runs they act in (`active`,
+        at the sample's t)."""
+        for a, on, magnitude, start in zip(self.attacks, active, self.magnitude, self.start):
             if a.point == point and a.signal == signal and on.any():
-                value = np.where(on, a.apply(value, magnitude), value)
+                if a.kind == "sequence":
+                    value = np.where(on, value + magnitude * a.profile_at(self.t, start), value)
+                else:
+                    value = np.where(on, a.apply(value, magnitude), value)
         return value
 
     def frames(self, signal: str, active: list[np.ndarray], t: float, period: float, default_rate: float) -> np.ndarray:

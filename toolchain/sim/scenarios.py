@@ -8,15 +8,19 @@ masquerade (external) attack is an extra node injecting frames under another ECU
 
 from __future__ import annotations
 
+import csv
+import io
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
 from ..system import ScenarioDefaults, SystemDescription, scenario_defaults
 
-__all__ = ["ATTACK_POINTS", "DEFAULT_DURATION", "SCENARIO_NAMES", "Attack", "LoadEpisode", "Scenario",
-           "attack_points", "default_magnitude", "parse_load", "scenario", "scenarios_attacking_at", "scenarios_ruled_out",
+__all__ = ["ATTACK_FILE_COLUMNS", "ATTACK_POINTS", "DEFAULT_DURATION", "SCENARIO_NAMES", "Attack", "LoadEpisode", "Scenario",
+           "attack_file_text", "attack_points", "default_magnitude", "parse_load", "read_attack_file",
+           "scenario", "scenarios_attacking_at", "scenarios_ruled_out",
            "with_extra"]
 
 # Where an internal attack modifies a value, and what the paper calls it (target, class).
@@ -33,8 +37,10 @@ ATTACK_POINTS = {
 @dataclass(frozen=True)
 class Attack:
     """Change `signal` at `point` in [start, stop): by `kind`, v * (1 + magnitude) (the paper's
-    +10 % bias), v + magnitude (a bias in the signal's unit: 0.2 m of lateral position) or the
-    constant magnitude (an attacker steering its own way, whatever the controller commands)."""
+    +10 % bias), v + magnitude (a bias in the signal's unit: 0.2 m of lateral position), the
+    constant magnitude (an attacker steering its own way, whatever the controller commands), or
+    v + magnitude * profile[i] over the i-th `step` from the start (a sequence: the worst
+    stealthy attack `idtool assess` writes, scaled by the magnitude)."""
 
     point: str
     signal: str
@@ -43,20 +49,31 @@ class Attack:
     magnitude: float = 0.10
     rate: float | None = None  # masquerade frames per period; None: the platform's injection_rate
     kind: str = "relative"
+    profile: tuple[float, ...] = ()  # a sequence's offsets, one per step
+    step: float = 0.0  # s
 
     def active(self, t: float) -> bool:
         """Whether the attack runs at time t."""
         return self.start <= t < self.stop
 
-    def apply(self, value, magnitude=None):
-        """The attacked value; `magnitude` stands in for the attack's own (an array of one per
-        run where runs are stepped together)."""
+    def apply(self, value, magnitude=None, t=None):
+        """The attacked value at time t (s; a sequence needs it); `magnitude` stands in for the
+        attack's own (an array of one per run where runs are stepped together)."""
         magnitude = self.magnitude if magnitude is None else magnitude
+        if self.kind == "sequence":
+            return value + magnitude * self.profile_at(t)
         if self.kind == "offset":
             return value + magnitude
         if self.kind == "constant":
             return magnitude
         return value * (1.0 + magnitude)
+
+    def profile_at(self, t, start=None):
+        """A sequence's offset at time t (s), its rows counted from `start` (per run where runs
+        are stepped together; default its own start)."""
+        start = self.start if start is None else start
+        i = np.floor((np.asarray(t, float) - start) / self.step + 1e-9).astype(int)
+        return np.asarray(self.profile)[np.clip(i, 0, len(self.profile) - 1)]
 
     def target_and_class(self, victim_role: str) -> tuple[str, str]:
         """(target, class) of the attack as the paper's Table I names them, the victim's role filling an unnamed target."""
@@ -229,3 +246,70 @@ def parse_load(text: str) -> LoadEpisode:
     if episode.stop <= episode.start or episode.ramp < 0:
         raise InputError("--load", f"need START < STOP and RAMP >= 0, got {text!r}")
     return episode
+
+
+# an attack file: one row per sample of the sequence, t_s from the attack's start (the sample's
+# instant), the offset added to the signal at the point from then to the next row
+ATTACK_FILE_COLUMNS = ("point", "signal", "t_s", "offset")
+
+
+def attack_file_text(point: str, signal: str, offsets, step: float) -> str:
+    """The CSV `idtool simulate --attack-file` reads: the sequence `offsets`, one per `step` s."""
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(ATTACK_FILE_COLUMNS)
+    for i, value in enumerate(offsets):
+        writer.writerow([point, signal, f"{i * step:.9g}", repr(float(value))])
+    return out.getvalue()
+
+
+def read_attack_file(path: str | Path, system: SystemDescription, start: float, scale: float = 1.0
+                     ) -> tuple[Attack, ...]:
+    """The sequence attacks of an attack file (ATTACK_FILE_COLUMNS), from `start` s on, their
+    offsets times `scale`: one per (point, signal), its rows evenly spaced by the system's sample
+    time from 0.
+
+    Raises
+    ------
+    InputError
+        Naming the file and line: a missing column, an unknown point or signal, a value that is
+        not a finite number, rows off the sample grid."""
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise InputError(path, f"cannot read the attack file: {exc.strerror or exc}") from None
+    rows = list(csv.reader(io.StringIO(text)))
+    if not rows or tuple(c.strip() for c in rows[0]) != ATTACK_FILE_COLUMNS:
+        raise InputError(path, f"expected the header {','.join(ATTACK_FILE_COLUMNS)}", "line 1")
+    points = attack_points(system)
+    sequences: dict[tuple[str, str], list[tuple[float, float]]] = {}
+    for line, row in enumerate(rows[1:], start=2):
+        if not row:
+            continue
+        if len(row) != len(ATTACK_FILE_COLUMNS):
+            raise InputError(path, f"expected {len(ATTACK_FILE_COLUMNS)} fields, got {len(row)}", f"line {line}")
+        point, signal, t_text, value_text = (c.strip() for c in row)
+        if point not in points:
+            raise InputError(path, f"unknown attack point {point!r} (one of {', '.join(points)})", f"line {line}")
+        if points[point] is not None:
+            raise InputError(path, f"attack point {point} does not apply: {points[point]}", f"line {line}")
+        if signal not in system.signals:
+            raise InputError(path, f"unknown signal {signal!r} of system {system.name}", f"line {line}")
+        try:
+            t, value = float(t_text), float(value_text)
+        except ValueError:
+            raise InputError(path, f"t_s and offset must be numbers, got {t_text!r} and {value_text!r}",
+                             f"line {line}") from None
+        if not (np.isfinite(t) and np.isfinite(value)):
+            raise InputError(path, "t_s and offset must be finite", f"line {line}")
+        seq = sequences.setdefault((point, signal), [])
+        expected = len(seq) * system.sample_time
+        if abs(t - expected) > 1e-6 * max(1.0, expected):
+            raise InputError(path, f"t_s must step by the sample time {system.sample_time:g} s from 0: "
+                                   f"expected {expected:.9g}, got {t_text}", f"line {line}")
+        seq.append((t, value))
+    if not sequences:
+        raise InputError(path, "no attack rows")
+    return tuple(Attack(point, signal, start, start + len(seq) * system.sample_time, scale, kind="sequence",
+                        profile=tuple(v for _, v in seq), step=system.sample_time)
+                 for (point, signal), seq in sequences.items())

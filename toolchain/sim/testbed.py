@@ -390,7 +390,7 @@ class MasqueradeAttacker(_Ecu):
         if not self.start_us <= t_us < self.stop_us:
             return
         if self.last_genuine is not None:
-            self.send(self.attack.signal, self.attack.apply(self.last_genuine), t_us)
+            self.send(self.attack.signal, self.attack.apply(self.last_genuine, t=t_us * 1e-6), t_us)
         if t_us + self.interval_us < self.tb.n_samples * self.tb.period_us:
             self.tb.scheduler.at(t_us + self.interval_us, self.inject)
 
@@ -458,7 +458,7 @@ class BusTestbed:
         """`value` after the attacks at `point` on `signal` active at t_us."""
         for attack in self.scenario.attacks:
             if attack.point == point and attack.signal == signal and attack.active(t_us * 1e-6):
-                value = attack.apply(value)
+                value = attack.apply(value, t=t_us * 1e-6)
         return value
 
     def finish(self) -> None:
