@@ -345,7 +345,7 @@ def test_each_detector_meets_p_1e3_on_fresh_nominal_data(tmp_path, system):
 def test_calibration_artifact_is_complete_and_deterministic(tmp_path, capsys):
     out1, out2 = tmp_path / "a.json", tmp_path / "b.json"
     args = ["calibrate", str(DATASET / "nominal.csv"), "--load", str(DATASET / "load.csv"), "--pfa", "1e-6",
-            "--model", str(REFERENCE / "generated" / "model.json")]
+            "--model", str(REFERENCE / "generated" / "model.json"), "--impact-horizon", "0"]
     assert main(args + ["-o", str(out1)]) == 0
     assert main(args + ["-o", str(out2)]) == 0
     assert out1.read_bytes() == out2.read_bytes()
@@ -380,7 +380,7 @@ def test_a_loop_can_be_forced_to_a_context_option(reference_calibration, system,
     out = tmp_path / "c.json"
     assert main(["calibrate", "--pfa", "1e-6", str(DATASET / "nominal.csv"), "--load", str(DATASET / "load.csv"),
                  "--model", str(REFERENCE / "generated" / "model.json"), "--choose", "speed=fixed/adaptive",
-                 "-o", str(out)]) == 0
+                 "--impact-horizon", "0", "-o", str(out)]) == 0
     forced = json.loads(out.read_text())["detectors"]["speed"]
     assert forced["threshold"]["kind"] == "adaptive" and forced["estimation"]["kind"] == "fixed"
     assert "chosen by the user" in forced["report"]["chosen"]["why"]

@@ -432,7 +432,8 @@ def other_calibration(tmp_path_factory):
     """A second configuration: at P = 1e-5 the speed loop is a plain steady-state filter (no gain
     schedule, no decision latency), which the templates must render as cleanly."""
     d = tmp_path_factory.mktemp("other_cal")
-    assert main(["calibrate", "--pfa", "1e-5", "--model", str(GEN / "model.json"), "-o", str(d / "calibration.json")]) == 0
+    assert main(["calibrate", "--pfa", "1e-5", "--model", str(GEN / "model.json"), "--impact-horizon", "0",
+                 "-o", str(d / "calibration.json")]) == 0
     # the committed table, knowingly paired with it (codegen refuses a table of another calibration)
     loc = json.loads((GEN / "localization.json").read_text())
     loc["source"]["calibration_sha256"] = hashlib.sha256((d / "calibration.json").read_bytes()).hexdigest()

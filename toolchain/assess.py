@@ -38,19 +38,20 @@ import scipy.linalg
 from . import __version__
 from .calibrate import cusum
 from .calibrate.cusum import CUSUM_SHIFT
-from .detectors.artifact import calibration_logs, context_of, load_detectors, load_model, read_artifact
-from .detectors.detector import Detector, generating_loops
+from .detectors.artifact import calibration_logs, context_of, load_detectors, load_model, loop_data_of, read_artifact
+from .detectors.detector import Detector, generating_loops, warmup_samples
 from .errors import InputError, NumericalError
 from .logs import read_log
 from .schema import sha256_of
 from .sim.scenarios import attack_file_text, attack_points
 from .system import SystemDescription, measured_signals
 
-__all__ = ["APPROXIMATIONS", "ATTACKS_FOLDER", "ATTACK_POINTS", "DEFAULT_BOX", "NO_EFFECT", "SOLVERS", "Bound",
-           "DeviationModel", "assess",
-           "ATTACK_TARGET_POINTS", "attack_box", "attack_files", "bound_lines", "controller_of", "cusum_constraints",
-           "cusum_threshold", "has_cusum", "worst_bound", "dense_bound", "stealth_constraints", "statistic_limits",
-           "attack_targets", "deviation_model", "horizon_grid", "stealthy_bound", "worst_context"]
+__all__ = ["APPROXIMATIONS", "ATTACKS_FOLDER", "ATTACK_POINTS", "ATTACK_TARGET_POINTS", "AUTO_MARGIN_STEP",
+           "AUTO_SILENT", "CONTEXTS", "DEFAULT_BOX", "NOISE_WINDOWS", "NO_EFFECT", "SOLVERS", "Bound", "DeviationModel",
+           "NoiseWindows", "assess", "attack_box", "attack_files", "attack_residuals", "attack_targets",
+           "auto_margin", "bound_lines", "controller_of", "cusum_constraints", "cusum_threshold", "dense_bound",
+           "deviation_model", "has_cusum", "horizon_grid", "margin_text", "statistic_limits", "stealth_constraints",
+           "stealthy_bound", "worst_bound", "worst_context"]
 
 # where an attack enters the deviation model (toolchain.sim.scenarios' points): a sensor's output
 # (the value every receiver reads), the controller's input (what it alone reads), its output (the
@@ -61,6 +62,12 @@ ATTACK_POINTS = ("sensor_output", "controller_input", "controller_output", "actu
 ATTACKS_FOLDER = "attacks"
 # every point an attacker may hold (a masquerade is a sensor's or a controller's output)
 ATTACK_TARGET_POINTS = ("sensor_output", "actuator_input", "controller_input", "controller_output")
+# --margin auto: the worst attack on the measured nominal noise is silent in this share of its
+# windows (the verification's target); the margin found to this step, over this many windows
+AUTO_SILENT = 0.95
+CONTEXTS = ("worst", "nominal")  # where assess takes the adaptive thresholds: see assess()
+AUTO_MARGIN_STEP = 0.01
+NOISE_WINDOWS = 200
 DEFAULT_BOX = 1e4  # |attack| at most, for a signal without a valid range
 NO_EFFECT = 1e-12  # a bound below this share of the attack's box is the solver's rounding: 0
 APPROXIMATIONS = [
@@ -436,12 +443,19 @@ def attack_targets(system: SystemDescription, detectors: dict[str, Detector], po
     return list(dict.fromkeys(out))
 
 
+def margin_text(margin: float | str) -> str:
+    """A noise margin as idtool says it: the number, or auto (each bound's own)."""
+    return margin if isinstance(margin, str) else f"{margin:g}"
+
+
 def bound_lines(system: SystemDescription, assessment: dict) -> list[str]:
-    """assessment.json's bounds as idtool prints them, one line per point, signal and output."""
+    """assessment.json's bounds as idtool prints them, one line per point, signal and output
+    (with its margin where each has its own)."""
     lines = []
     for e in assessment["entries"]:
         bound = "unbounded" if e["unbounded"] else f"{e['bound']:.4g} {system.signals[e['output']].unit}".rstrip()
-        lines.append(f"  {e['point']:17s} {e['signal']:14s} -> {e['output']}: {bound}")
+        own = f" (margin {e['margin']:g})" if assessment["margin"] == "auto" else ""
+        lines.append(f"  {e['point']:17s} {e['signal']:14s} -> {e['output']}: {bound}{own}")
     return lines
 
 
@@ -482,41 +496,139 @@ def worst_context(system: SystemDescription, calibration: str | Path, cal: dict,
     return worst
 
 
+def attack_residuals(model: DeviationModel, attack: np.ndarray) -> dict[str, np.ndarray]:
+    """Each detector's residual deviation under `attack` (then one sample more, as the program
+    judges), samples x outputs: the deviation model stepped."""
+    x = np.zeros(model.A.shape[0])
+    out = np.zeros((len(attack) + 1, model.C.shape[0]))
+    for k, a in enumerate(np.append(attack, 0.0)):
+        out[k] = model.C @ x + model.D[:, 0] * a
+        x = model.A @ x + model.B[:, 0] * a
+    return {name: out[:, rows] for name, rows in model.residuals.items()}
+
+
+@dataclass(frozen=True)
+class NoiseWindows:
+    """The calibration's nominal residuals, as windows of one length: what the IDS's statistics
+    see without an attack, measured (its tails and correlations as they are)."""
+
+    residuals: dict[str, np.ndarray]  # per detector: windows x samples x outputs, one set of windows for all
+
+    @classmethod
+    def of(cls, system: SystemDescription, calibration: str | Path, cal: dict, model_data: dict,
+           detectors: dict[str, Detector], length: int, count: int = NOISE_WINDOWS) -> "NoiseWindows":
+        """`count` windows of `length` samples spread over the nominal logs after their warm-up,
+        wrapping around a log shorter than the window (the noise is taken as stationary).
+
+        Raises
+        ------
+        InputError
+            Without nominal logs long enough for a window's start."""
+        logs = [read_log(path, system, channel=channel, require=[])
+                for path, channel in calibration_logs(calibration, cal, "--margin auto measures their noise")["nominal"]]
+        warmup = warmup_samples(system)
+        per_log = {name: [r[warmup:] for r in det.judged_residuals_batch(*_loop_columns(system, det, logs, model_data))]
+                   for name, det in detectors.items()}
+        usable = [i for i, log in enumerate(logs) if len(log.samples) > warmup + 1]
+        if not usable:
+            raise InputError(calibration, "--margin auto: no nominal log is longer than the warm-up "
+                                          f"({warmup} samples): give the margin")
+        out = {name: [] for name in detectors}
+        each = -(-count // len(usable))
+        for i in usable:
+            n = len(logs[i].samples) - warmup
+            for start in (np.arange(each) * n) // each:
+                idx = (start + np.arange(length)) % n
+                for name in detectors:
+                    out[name].append(np.asarray(per_log[name][i]).reshape(n, -1)[idx])
+        return cls({name: np.stack(w[:count]) for name, w in out.items()})
+
+    def silent_share(self, detectors: dict[str, Detector], attacked: dict[str, np.ndarray], worst_context: float | None
+                     ) -> float:
+        """The share of windows in which every detector's statistic of noise plus the attack's
+        residual stays below the threshold the program kept to (margin 0)."""
+        silent = None
+        for name, r_attack in attacked.items():
+            det = detectors[name]
+            _, level, deadband = statistic_limits(det, worst_context, 0.0)
+            r = self.residuals[name][:, :len(r_attack)] + r_attack[None]
+            if deadband:
+                r = np.sign(r) * np.maximum(np.abs(r) - deadband, 0.0)
+            ok = np.array([np.max(det.statistic(w)) <= level ** 2 for w in r])
+            silent = ok if silent is None else silent & ok
+        return float(np.mean(silent)) if silent is not None else 1.0
+
+
+def _loop_columns(system, det: Detector, logs, model_data) -> tuple[list, list, list, list]:
+    data = loop_data_of(system, det.model, logs, model_data)
+    return data.u, data.y, data.c, data.lost
+
+
+def auto_margin(model: DeviationModel, detectors: dict[str, Detector], output: str, samples: int,
+                noise: NoiseWindows, worst_context: float | None, box: float) -> float:
+    """The smallest noise margin (to AUTO_MARGIN_STEP) at which the worst attack over `samples`,
+    added to the measured nominal residuals, keeps every detector silent in AUTO_SILENT of the
+    windows: the margin this system's own noise asks for. Bisection (silence grows with the
+    margin)."""
+    def silent(m: float) -> bool:
+        b = stealthy_bound(model, detectors, output, [samples], m, worst_context, box)
+        if not np.isfinite(b.deviation[-1]) or not b.attack.size:
+            return True  # unbounded, or no attack moves the output: no margin to find
+        return noise.silent_share(detectors, attack_residuals(model, b.attack), worst_context) >= AUTO_SILENT
+
+    steps = int(round(1.0 / AUTO_MARGIN_STEP))  # the margins k / steps, k = 0 .. steps - 1
+    if silent(0.0):
+        return 0.0
+    lo, hi = 0, steps - 1  # silent(lo / steps) fails; hi: the largest margin, taken when none is enough
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (lo, mid) if silent(mid / steps) else (mid, hi)
+    return hi / steps
+
+
 def assess(system: SystemDescription, calibration: str | Path, model: str | Path, horizon_s: float = 60.0,
            points: tuple[str, ...] = ("sensor_output", "actuator_input", "controller_input", "controller_output",
-                                      "masquerade"), margin: float = 0.0) -> dict:
+                                      "masquerade"), margin: float | str = 0.0, context: str = "worst") -> dict:
     """assessment.json: for every attack point the topology has and every plant output, the
     largest deviation a stealthy attacker reaches over `horizon_s` (the curve over time), and the
-    worst attack sequence.
+    worst attack sequence. `margin` "auto": each entry's from the calibration's measured noise
+    (auto_margin). `context` "worst": the adaptive thresholds at the largest context of the
+    calibration logs (the attacker's best case among those seen); "nominal": at their floor,
+    as they stand without a load.
 
     Returns
     -------
     dict
         The artifact, ready for json_ready."""
-    if not 0.0 <= margin < 1.0:
-        raise InputError("--margin", f"must be in [0, 1), got {margin}")
+    if margin != "auto" and not (isinstance(margin, (int, float)) and 0.0 <= margin < 1.0):
+        raise InputError("--margin", f"must be in [0, 1) or auto, got {margin}")
     samples = int(round(horizon_s / system.sample_time))
     if samples < 1:
         raise InputError("--horizon", f"must be at least one sample ({system.sample_time:g} s), got {horizon_s:g} s")
     model_data = load_model(model, system)
     detectors = load_detectors(calibration, system, model_data)
     cal = read_artifact(calibration, system, "calibration", "run `idtool calibrate` first")
-    context = worst_context(system, calibration, cal, model_data)
+    if context not in CONTEXTS:
+        raise InputError("--context", f"must be one of {', '.join(CONTEXTS)}, got {context!r}")
+    seen = worst_context(system, calibration, cal, model_data) if context == "worst" else None
     generators = generating_loops(system, detectors)
     horizons = horizon_grid(samples)
+    noise = NoiseWindows.of(system, calibration, cal, model_data, detectors, samples + 1) if margin == "auto" else None
     entries = []
     for point, signal in attack_targets(system, detectors, points):
         dev = deviation_model(system, detectors, point, signal, generators)
         for output in system.roles.plant_outputs:
-            b = stealthy_bound(dev, detectors, output, horizons, margin, context, attack_box(system, signal))
+            box = attack_box(system, signal)
+            m = auto_margin(dev, detectors, output, samples, noise, seen, box) if noise is not None else margin
+            b = stealthy_bound(dev, detectors, output, horizons, m, seen, box)
             finite = [v if np.isfinite(v) else None for v in b.deviation]  # JSON has no inf: null, unbounded
-            entries.append({"point": point, "signal": signal, "output": output,
+            entries.append({"point": point, "signal": signal, "output": output, "margin": m,
                             "bound": finite[-1], "unbounded": finite[-1] is None, "inaccurate": b.inaccurate,
                             "horizon_s": samples * system.sample_time,
                             "curve": {"t_s": [h * system.sample_time for h in b.horizons], "deviation": finite},
                             "attack": b.attack.tolist(), "trajectory": b.trajectory.tolist(),
                             "attack_file": f"{ATTACKS_FOLDER}/{point}.{signal}.{output}.csv"})
     return {"idtool_version": __version__, "system": system.name, "sample_time": system.sample_time,
-            "margin": margin, "worst_context": context, "entries": entries, "approximations": APPROXIMATIONS,
+            "margin": margin, "context": context, "worst_context": seen, "entries": entries, "approximations": APPROXIMATIONS,
             "source": {"model_sha256": sha256_of(model), "calibration_sha256": sha256_of(calibration)}}
 

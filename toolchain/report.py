@@ -23,12 +23,14 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .assess import margin_text
 from .calibrate.search import TRANSIENT
 from .codegen.measure import avr_cycles, avr_flash
 from .context import predicted
 from .detectors.artifact import calibration_logs, context_of, load_detectors, load_model, loop_data, read_artifact
 from .ident.lti import StateSpaceModel
 from .logs import read_log
+from .schema import check_assessment, check_made_from
 from .sim import sampled, scenario, simulate
 from .system import SystemDescription, scenario_defaults
 
@@ -273,7 +275,7 @@ def assessment_section(system: SystemDescription, assessment: dict) -> tuple[lis
     fig.tight_layout()
     name = "assess_bounds.png"
     caption = (f"the largest deviation of {output} a stealthy attacker reaches (every residual below its threshold, "
-               f"noise margin {assessment['margin']:g}), by attack point, against the attack's duration")
+               f"noise margin {margin_text(assessment['margin'])}), by attack point, against the attack's duration")
     figure = (name, _figure_png(fig), caption)
     plt.close(fig)
     parts = ["<h2>Stealthy attacks</h2>",
@@ -293,6 +295,19 @@ def assessment_section(system: SystemDescription, assessment: dict) -> tuple[lis
     return parts, [figure]
 
 
+def comparison_section(system: SystemDescription, impact: dict) -> list[str]:
+    """The detectors compared by how far a stealthy attacker gets past them, at the same P
+    (calibration.json's impact: the paper's baseline, its context-aware methods, idtool's)."""
+    unit = system.signals[impact["output"]].unit
+    text = lambda v: "unbounded" if v is None else f"{v:.4g} {unit}"  # noqa: E731
+    return ["<h3>Detectors compared by the stealthy attacker's reach</h3>",
+            f"<p>The largest deviation of {impact['output']} an attacker reaches in {impact['horizon_s']:g} s with no "
+            "alarm, at the calibration's P, noise-free, at the worst attack point (idtool calibrate).</p>",
+            _table(["detectors", "bound", "with CUSUM on top", "worst point"],
+                   [[r["detectors"], text(r["bound"]), text(r["with_cusum"]), f"{r['point'] or '-'} {r['signal'] or ''}"]
+                    for r in impact["rows"]])]
+
+
 def build(system: SystemDescription, calibration: str | Path, model: str | Path, localization: str | Path | None,
           code_dirs: list[Path], assessment: str | Path | None = None) -> tuple[str, dict[str, bytes]]:
     """(HTML text, {png name: bytes}). Without a localization, or a testbed to attack the system
@@ -302,6 +317,11 @@ def build(system: SystemDescription, calibration: str | Path, model: str | Path,
     cal = read_artifact(calibration, system, "calibration", "run `idtool calibrate` first")
     loc = None if localization is None else read_artifact(localization, system, "localization",
                                                            "run `idtool localize` first")
+    assessed = None
+    if assessment is not None:  # read first: a bad one is refused before the figures are drawn
+        assessed = read_artifact(assessment, system, "assessment", "run `idtool assess` first")
+        check_assessment(assessment, assessed, system)
+        check_made_from(assessment, assessed, "calibration_sha256", calibration, "calibration", "assess")
     nominal = calibration_logs(calibration, cal, "the figures show it")["nominal"][0][0]
     figures = identification_figures(system, model_data, detectors, nominal)
     if system.testbed is not None:
@@ -318,8 +338,7 @@ def build(system: SystemDescription, calibration: str | Path, model: str | Path,
     for name, (png, caption) in figs.items():
         if name.startswith("identify_"):
             parts.append(_img(name, png, caption))
-    if assessment is not None:
-        assessed = read_artifact(assessment, system, "assessment", "run `idtool assess` first")
+    if assessed is not None:
         more, extra = assessment_section(system, assessed)
         figs.update({name: (png, caption) for name, png, caption in extra})
         parts += more[:1] + [_img(name, png, caption) for name, png, caption in extra] + more[1:]
@@ -332,6 +351,8 @@ def build(system: SystemDescription, calibration: str | Path, model: str | Path,
                           f"{np.asarray(d['Q']).ravel()[0]:.3g}" + (" ..." if np.asarray(d['Q']).size > 1 else ""),
                           f"{np.asarray(d['R']).ravel()[0]:.3g}", f"{d['achieved_pfa']:.2g}", f"{d['pfa_upper_95']:.2g}",
                           d["samples_used"]] for n, d in cal["detectors"].items()]))
+    if cal.get("impact"):
+        parts += comparison_section(system, cal["impact"])
     if system.testbed is None:
         parts.append("<h2>Attacks</h2>")
         parts.append("<p>No physics testbed simulates this system: no attack figures. "

@@ -1,6 +1,6 @@
 """The artifacts' schemas, checked on read.
 
-model.json, calibration.json and localization.json are files a user can edit, copy between
+model.json, calibration.json, localization.json and assessment.json are files a user can edit, copy between
 machines, or mix from different runs. Each is checked before it is used: shapes, finiteness,
 signs, stability and ranges, and its consistency with the artifacts it was made from (their
 SHA-256). A refusal names the artifact, the key and the problem, as every input error does.
@@ -25,7 +25,7 @@ from .detectors.scheduled import Schedule
 from .errors import InputError
 
 __all__ = ["MAX_ROWS", "MAX_THRESHOLD_FACTOR", "RELATIVE_TOLERANCE", "Fields",
-           "check_calibration", "check_localization", "check_made_from", "check_model", "gaussian_threshold",
+           "check_assessment", "check_calibration", "check_localization", "check_made_from", "check_model", "gaussian_threshold",
            "sha256_of", "spectral_radius"]
 
 _MISSING = object()
@@ -308,3 +308,40 @@ def check_localization(path: str | Path, data: dict, signals: list[str]) -> None
         total += len(rows)
     if total > MAX_ROWS:
         raise top.fail("rows", f"{total} rows: the ECU's row index holds at most {MAX_ROWS}")
+
+
+# -- assessment.json ---------------------------------------------------------------------------
+def check_assessment(path: str | Path, data: dict, system) -> None:
+    """Entries of (point, signal, output) with a bound >= 0 (null: unbounded, and then said so),
+    its curve over horizons, its margin in [0, 1) (the artifact's: a number, or auto), the worst
+    attack and the file beside the artifact it was written to."""
+    top = Fields(path, data)
+    if top.raw("margin") != "auto":
+        top.number("margin", 0.0, 1.0)
+    entries = top.raw("entries")
+    if not isinstance(entries, list):
+        raise top.fail("entries", f"expected a list, got {_type_name(entries)}")
+    for i, entry in enumerate(entries):
+        e = Fields(path, entry, top.where(f"entries[{i}]"))
+        e.text("point")
+        if e.text("signal") not in system.signals:
+            raise e.fail("signal", f"unknown signal {e.raw('signal')!r} of system {system.name}")
+        if e.text("output") not in system.roles.plant_outputs:
+            raise e.fail("output", f"must be a plant output ({', '.join(system.roles.plant_outputs)})")
+        unbounded = e.raw("unbounded")
+        if not isinstance(unbounded, bool) or unbounded != (e.raw("bound") is None):
+            raise e.fail("unbounded", "must be true exactly where the bound is null")
+        if not unbounded:
+            e.number("bound", 0.0)
+        e.number("margin", 0.0, 1.0)
+        curve = e.obj("curve")
+        t = curve.array("t_s", (None,))
+        deviation = curve.raw("deviation")
+        if not isinstance(deviation, list) or len(deviation) != len(t) or any(
+                v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v))
+                for v in deviation):
+            raise curve.fail("deviation", f"expected {len(t)} numbers or nulls, one per horizon")
+        e.array("attack", (None,))
+        name = e.text("attack_file")
+        if Path(name).is_absolute() or ".." in Path(name).parts:
+            raise e.fail("attack_file", f"must be a path beside the artifact, got {name!r}")

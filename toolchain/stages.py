@@ -10,11 +10,11 @@ from collections import Counter
 from pathlib import Path
 
 from .artifacts import AtomicOutputs, artifact_bytes
-from .assess import ATTACKS_FOLDER, assess, attack_files, bound_lines
+from .assess import ATTACKS_FOLDER, assess, attack_files, bound_lines, margin_text
 from .calibrate.impact import IMPACT_HORIZON
 from .calibrate.search import calibrate
 from .codegen import build_config, render
-from .errors import InputError, NumericalError
+from .errors import InputError
 from .ident.identify import identify
 from .ident.report import text_report, write_plots
 from .localize import localize, to_csv, to_json_bytes, to_markdown
@@ -77,12 +77,7 @@ def calibrate_stage(system: SystemDescription, model: str | Path, nominal: list,
     output = _json_output(output, "calibration")
     result = calibrate(system, model, nominal, load, pfa, seed, choices=choices or {},
                        progress=Progress("calibrate: attack checks and loops"), channel=channel,
-                       impact_horizon=impact_horizon, choose_by=choose_by)
-    rejected = [name for name, rep in result.reports.items() if not rep["consistency"]["accepted"]]
-    if require_consistent and rejected:
-        verdict = result.reports[rejected[0]]["consistency"]["verdict"]
-        raise NumericalError(nominal[0], f"loop {rejected[0]!r}: no tuning accepted ({verdict})"
-                                         + (f"; also {', '.join(rejected[1:])}" if rejected[1:] else ""))
+                       impact_horizon=impact_horizon, choose_by=choose_by, require_consistent=require_consistent)
     with AtomicOutputs() as out:
         out.write_bytes(output, result.to_json_bytes())
     lines = []
@@ -214,7 +209,8 @@ def report_stage(system: SystemDescription, calibration: str | Path, model: str 
 
 
 def assess_stage(system: SystemDescription, calibration: str | Path, model: str | Path, output: str | Path,
-                 horizon_s: float = 60.0, points: tuple[str, ...] | None = None, margin: float = 0.0) -> str:
+                 horizon_s: float = 60.0, points: tuple[str, ...] | None = None, margin: float | str = 0.0,
+                 context: str = "worst") -> str:
     """Bound what a stealthy attacker reaches at each attack point and write assessment.json.
 
     Returns
@@ -224,14 +220,15 @@ def assess_stage(system: SystemDescription, calibration: str | Path, model: str 
     """
     out_path = _json_output(output, "assessment")
     started = time.perf_counter()
-    result = assess(system, calibration, model, horizon_s, **({"points": points} if points else {}), margin=margin)
+    result = assess(system, calibration, model, horizon_s, **({"points": points} if points else {}), margin=margin,
+                    context=context)
     wall = time.perf_counter() - started
     attacks = attack_files(result, out_path.parent)
     with AtomicOutputs() as out:
         out.write_bytes(out_path, artifact_bytes(result))
         for path, text in attacks.items():
             out.write_bytes(path, text.encode())
-    lines = [f"largest deviation a stealthy attacker reaches in {horizon_s:g} s (noise margin {margin:g}), "
+    lines = [f"largest deviation a stealthy attacker reaches in {horizon_s:g} s (noise margin {margin_text(margin)}), "
              "every residual below its threshold:", *bound_lines(system, result)]
     lines.append(f"{len(result['entries'])} bounds in {wall:.1f} s; wrote {out_path} and {len(attacks)} worst attacks "
                  f"in {out_path.parent / ATTACKS_FOLDER} (for simulate --attack-file)")

@@ -169,13 +169,20 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
               load_paths: list[str | Path], pfa: float, seed: int = 0, attack_check: bool = True,
               choices: dict[str, tuple[str, str]] | None = None, progress=None,
               channel: str | None = None, impact_horizon: float | None = None,
-              choose_by: str = "alarms") -> Calibration:
+              choose_by: str = "alarms", require_consistent: bool = False) -> Calibration:
     """`choices` forces a loop's (estimation, threshold) instead of the scored default;
     `progress(done, total)` counts the simulated attack checks and the loops calibrated;
     `channel`: the system's bus in CAN logs of several channels (recorded with each log);
     `impact_horizon` (s): each option's stealthy bound over it, and the comparison of the
     paper's detectors with the chosen ones (calibrate.impact); `choose_by` "impact" makes the
-    bound the criterion among the options that meet the false-alarm target."""
+    bound the criterion among the options that meet the false-alarm target; `require_consistent`
+    refuses a loop whose tuning is not accepted (before the bounds are computed).
+
+    Raises
+    ------
+    NumericalError
+        With `require_consistent`, when a loop's tuning is not accepted; or when the calibration
+        fails its own check."""
     if choose_by not in CHOOSE_BY:
         raise InputError("--choose-by", f"must be one of {', '.join(CHOOSE_BY)}, got {choose_by!r}")
     if choose_by == "impact" and not impact_horizon:
@@ -214,6 +221,11 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
     for name in system.loops:
         calibrate_loop(name, (choices or {}).get(name))
         tick(1 + len(detectors), total)
+    rejected = [name for name, rep in reports.items() if not rep["consistency"]["accepted"]]
+    if require_consistent and rejected:
+        verdict = reports[rejected[0]]["consistency"]["verdict"]
+        raise NumericalError(nominal_paths[0], f"loop {rejected[0]!r}: no tuning accepted ({verdict})"
+                                               + (f"; also {', '.join(rejected[1:])}" if rejected[1:] else ""))
     comparison = None
     if impact_horizon:
         samples = max(1, int(round(impact_horizon / system.sample_time)))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from ..errors import InputError
 from ..stages import assess_stage
 from ..system import load_system
 
@@ -21,8 +22,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--points", default=None, metavar="P,P",
                    help="attack points: sensor_output, actuator_input, controller_input, controller_output, "
                         "masquerade (default: every one the topology has)")
-    p.add_argument("--margin", type=float, default=0.0,
-                   help="the share of each threshold's square root left to the noise, 0 to < 1 (default 0)")
+    p.add_argument("--margin", default="0",
+                   help="the share of each threshold's square root left to the noise, 0 to < 1 (default 0); auto: "
+                        "per bound, the smallest that keeps the worst attack silent on 95 %% of windows of the "
+                        "calibration's own nominal residuals")
+    p.add_argument("--context", choices=("worst", "nominal"), default="worst",
+                   help="where the adaptive thresholds stand: worst (default), at the largest context of the "
+                        "calibration logs; nominal, at their floor, as without a load")
     p.add_argument("--calibration", default="generated/calibration.json")
     p.add_argument("--model", default="generated/model.json")
     p.add_argument("--system", default="dc_motor", help="built-in system name or path to a system TOML")
@@ -33,5 +39,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     system = load_system(args.system)
     points = tuple(p.strip() for p in args.points.split(",") if p.strip()) if args.points else None
-    print(assess_stage(system, args.calibration, args.model, args.output, args.horizon, points, args.margin))
+    if args.margin == "auto":
+        margin = "auto"
+    else:
+        try:
+            margin = float(args.margin)
+        except ValueError:
+            raise InputError("--margin", f"must be a number in [0, 1) or auto, got {args.margin!r}") from None
+    print(assess_stage(system, args.calibration, args.model, args.output, args.horizon, points, margin, args.context))
     return 0
