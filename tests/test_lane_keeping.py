@@ -168,8 +168,7 @@ def test_identify_models_the_steering_torque_from_the_steering(identified, lk, p
 def calibrated(identified, tmp_path_factory):
     _, model = identified
     out = tmp_path_factory.mktemp("lk") / "calibration.json"
-    assert main(["calibrate", "--system", "lane_keeping", "--model", str(model), "--pfa", "1e-6", "--impact-horizon", "0",
-                 "-o", str(out)]) == 0
+    assert main(["calibrate", "--system", "lane_keeping", "--model", str(model), "--pfa", "1e-6", "-o", str(out)]) == 0
     return json.loads(out.read_text())
 
 
