@@ -276,6 +276,9 @@ def test_impact_chooses_the_smallest_bound_among_the_options_that_meet_the_targe
                       "stealthy_bound": {"bound": None}})]  # unbounded
     assert impact_choice(options, 1e-6)[0] == "d"
     assert impact_choice(options[1:3], 1e-6) is None
+    tie = ("f", {**options[3][1], "stealthy_bound": {"bound": 4.0 * (1 + 1e-5)}})  # the solver's rounding
+    assert impact_choice([options[3], tie], 1e-6, current="f")[0] == "f"  # the default keeps a tie
+    assert impact_choice([tie, options[3]], 1e-6)[0] == "f"
 
 
 def test_calibrate_refuses_choosing_by_impact_without_bounds(capsys):
@@ -336,3 +339,27 @@ def test_the_report_refuses_a_hand_edited_assessment(tmp_path, capsys, edit, pro
                  "-o", str(tmp_path / "r")]) == 2
     err = capsys.readouterr().err
     assert f"{out}:{problem}" in err and "Traceback" not in err
+
+
+def test_choose_by_impact_keeps_the_smallest_bound_among_the_options_that_meet_the_target(tmp_path, capsys):
+    out = tmp_path / "calibration.json"
+    assert main(["calibrate", "--pfa", "1e-6", "--model", str(GENERATED["dc_motor"] / "model.json"),
+                 "--choose-by", "impact", "-o", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert "stealthy bound" in said and "the paper's baseline" in said
+    data = json.loads(out.read_text())
+    checked = 0
+    for name, det in data["detectors"].items():
+        options = det["report"]["options"]
+        if len(options) < 2:
+            continue
+        eligible = [o for o in options if o.get("S2_detected", True) and o.get("S3_detected", True)
+                    and o["load_false_alarm_rate"] <= 1e-6]
+        chosen = next(o for o in options if (o["estimation"], o["threshold"]) == (det["estimation"]["kind"],
+                                                                                   det["threshold"]["kind"]))
+        if eligible:
+            assert chosen in eligible, name
+            assert all(chosen["stealthy_bound"]["bound"] <= o["stealthy_bound"]["bound"] * (1 + 1e-3) + 1e-12
+                       for o in eligible if o["stealthy_bound"]["bound"] is not None), name
+            checked += 1
+    assert checked >= 2

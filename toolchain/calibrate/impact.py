@@ -15,8 +15,9 @@ from ..assess import cusum_threshold, worst_bound
 from ..detectors.detector import Detector, baseline_detector
 from ..system import SystemDescription
 
-__all__ = ["IMPACT_HORIZON", "PAPER_OPTIONS", "comparison", "impact_choice", "option_bounds"]
+__all__ = ["IMPACT_HORIZON", "IMPACT_TIE", "PAPER_OPTIONS", "comparison", "impact_choice", "option_bounds"]
 
+IMPACT_TIE = 1e-3  # relative: bounds closer than this are the solver's rounding of one bound
 IMPACT_HORIZON = 10.0  # s: the DC motor's bounds level off within it (docs/assess.md)
 # the paper's context-aware methods, as (estimation, threshold) options of a plant loop
 PAPER_OPTIONS = {("adaptive", "fixed"): "the paper's adaptive estimation",
@@ -68,16 +69,22 @@ def comparison(system: SystemDescription, detectors: dict[str, Detector], option
             "margin": 0.0, "worst_context": context, "cusum_h": h, "rows": rows}
 
 
-def impact_choice(evaluated: list, pfa: float):
+def impact_choice(evaluated: list, pfa: float, current=None):
     """`--choose-by impact`: among a loop's options that detect the simulated S2 and S3 and
     raise no more false alarms under load than the target, the one with the smallest stealthy
-    bound (None: no option qualifies, or no bound was computed)."""
+    bound; bounds within IMPACT_TIE of the smallest are a tie, which the `current` choice (the
+    default's detector) wins, else the first in order (None: no option qualifies)."""
     def meets(score):
         return (all(score.get(f"{k}_detected", True) for k in ("S2", "S3"))
                 and score.get("load_false_alarm_rate", 0.0) <= pfa and "stealthy_bound" in score)
 
+    def bound(e):
+        value = e[1]["stealthy_bound"]["bound"]
+        return np.inf if value is None else value
+
     eligible = [e for e in evaluated if meets(e[1])]
     if not eligible:
         return None
-    bound = lambda e: e[1]["stealthy_bound"]["bound"]  # noqa: E731
-    return min(eligible, key=lambda e: np.inf if bound(e) is None else bound(e))
+    least = min(bound(e) for e in eligible)
+    tied = [e for e in eligible if bound(e) <= least * (1 + IMPACT_TIE) + 1e-12]
+    return next((e for e in tied if e[0] is current), tied[0])

@@ -233,7 +233,7 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
         impact.option_bounds(system, detectors, options, samples, worst)
         if choose_by == "impact":
             for name in [n for n in system.loops if n not in (choices or {}) and len(options[n]) > 1]:
-                best = impact.impact_choice(options[name], pfa)
+                best = impact.impact_choice(options[name], pfa, detectors[name])
                 if best is None or best[0] is detectors[name]:
                     continue
                 scored = options[name]
