@@ -21,7 +21,9 @@ Approximations, each erring the way it says:
   case among the contexts seen: the bound errs high where the context is lower);
 - the controller replica's saturation is not modelled (the attack keeps the command inside its
   limits); its rounding deadband is granted to the attacker on top of the threshold;
-- quantization and saturation of the real loop are left out (linear, noise-free).
+- quantization and saturation of the real loop are left out (linear, noise-free): where the
+  command saturates during the attack, the controller cannot counter it and the deviation
+  exceeds the bound (the bound errs low).
 """
 
 from __future__ import annotations
@@ -71,7 +73,8 @@ NOISE_WINDOWS = 200
 DEFAULT_BOX = 1e4  # |attack| at most, for a signal without a valid range
 NO_EFFECT = 1e-12  # a bound below this share of the attack's box is the solver's rounding: 0
 APPROXIMATIONS = [
-    "noise-free and linear: quantization and the plant's saturation are left out",
+    "noise-free and linear: quantization and saturation are left out; where the command saturates during the "
+    "attack the controller cannot counter it and the deviation exceeds the bound (the bound errs low)",
     "a scheduled filter runs its nominal gain (an attacker who also fakes a load faces the load gain: the bound errs "
     "low for him)",
     "adaptive estimation's B(c) at c = 0; an additive context input without deviation",
