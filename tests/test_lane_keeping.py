@@ -6,6 +6,7 @@ controller (D != 0) and the steering-torque context are checked against the true
 
 from __future__ import annotations
 
+import html
 import json
 from dataclasses import replace
 from pathlib import Path
@@ -248,6 +249,8 @@ def test_report_shows_figs_6_and_7_for_lane_keeping(tmp_path):
     assert page.count("<img ") == 3 + 2 + 14
     assert (out / "attack_S2.png").stat().st_size > 10_000 and (out / "attack_S8.png").stat().st_size > 10_000
     assert "Fig. 7: external controller attack (S8) on lane_keeping" in page
+    shown = html.unescape(page)
+    assert "the stealthy attacker's reach" in shown and "the paper's adaptive thresholding" in shown
 
 
 def test_fixed_point_widens_to_int32_and_refuses_what_int32_cannot_resolve():

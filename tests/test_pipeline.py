@@ -3,6 +3,7 @@ Chromium)."""
 
 from __future__ import annotations
 
+import html
 import json
 import re
 import shutil
@@ -55,6 +56,8 @@ def test_report_renders_every_figure_in_headless_chromium(run_dir, tmp_path):
     figures = text.count("<img ")
     assert figures == 4 + 1 + 2 + 14  # identification per loop, the stealthy bounds, Figs. 6-7, residual powers per scenario
     assert "<h2>Stealthy attacks</h2>" in text
+    shown = html.unescape(text)
+    assert "the stealthy attacker's reach" in shown and "the paper's baseline" in shown  # calibrate's comparison
     assert len(list((run_dir / "report").glob("*.png"))) == figures
     browser = shutil.which("chromium") or shutil.which("chromium-browser")
     if browser is None:
