@@ -33,7 +33,7 @@ from .adaptive import AdaptiveMap, fit_adaptive_map
 from .controller import identify_controller
 from .lti import StateSpaceModel, observable_canonical
 from .mode import loop_mode, segments, split_by_mode
-from .polynomial import PolyModel, Structure, arx, iv, output_error
+from .polynomial import PolyModel, Structure, arx, chunk_steps, iv, output_error
 from .quirks import screened
 from .subspace import PREDICTION_HORIZON, moesp, pbsid, predict_ahead
 
@@ -43,7 +43,6 @@ __all__ = ["HOLDOUT", "INTEGRATOR_TOLERANCE", "METHODS", "SELECTION_SAMPLES", "I
 HOLDOUT = 0.3
 INTEGRATOR_TOLERANCE = 0.01  # an integrating plant's identified poles may lie this far outside |z| = 1
 SELECTION_SAMPLES = 40_000  # order selection looks at most at this many estimation samples
-INTEGRITY_ITERATIONS = 3  # LM iterations of each chunk's fit in the integrity check
 PLOT_SAMPLES = 20_000  # held-out samples `identify --plot` shows (and takes the residual correlations of)
 METHODS = ("auto", "oe", "iv", "arx", "subspace")
 
@@ -434,23 +433,23 @@ def _integrity(poly: PolyModel, data: _Split, use: str, warnings: list[str], nam
     """Secure model identification: identify each chunk of the training logs on its own and flag
     chunks whose DC gain or slowest pole stands out from the other chunks (more than 8 robust
     standard deviations and more than 2 %), and residual outliers."""
-    chunks = []
+    flagged = []
+    worst = 0.0
+    fits = []
+    n_chunks_total = 0
     for (u, y), t, source in zip(data.est, data.est_times, data.sources):
         n_chunks = int(min(8, max(1, len(u) // 400)))
         if n_chunks < 2:
             continue
         edges = np.linspace(0, len(u), n_chunks + 1).astype(int)
-        for lo, hi in zip(edges[:-1], edges[1:]):
-            chunks.append((source, float(t[lo]), float(t[hi - 1]), u[lo:hi], y[lo:hi]))
-    flagged = []
-    worst = 0.0
-    fits = []
-    if use == "oe" and chunks:
-        for source, t0, t1, u, y in chunks:
-            try:
-                # from the whole data's fit, a chunk's optimum is a few Gauss-Newton steps away
-                m = output_error([(u, y)], poly.structure, start=poly, max_iterations=INTEGRITY_ITERATIONS)
-            except NumericalError:
+        n_chunks_total += n_chunks
+        if use != "oe":
+            continue
+        # from the whole data's fit a chunk's optimum is a Gauss-Newton step away, and every
+        # chunk's step comes from one pass over the segment (polynomial.chunk_steps)
+        for (lo, hi), m in zip(zip(edges[:-1], edges[1:]), chunk_steps(poly, u, y, edges)):
+            t0, t1 = float(t[lo]), float(t[hi - 1])
+            if m is None:
                 flagged.append({"file": source, "t": [t0, t1], "reason": "unstable on its own"})
                 continue
             fits.append((source, t0, t1, m.dc_gain(), float(np.max(np.abs(m.poles())))))
@@ -486,7 +485,7 @@ def _integrity(poly: PolyModel, data: _Split, use: str, warnings: list[str], nam
         if o["count"] > 0.001 * data.n_est:
             warnings.append(f"{name}: {o['count']} residual outliers (> 6 robust sigma) in {o['file']}, "
                             f"first at t = {o['first_t']:.2f} s")
-    return {"chunks": len(chunks), "max_robust_z": worst, "flagged_chunks": flagged,
+    return {"chunks": n_chunks_total, "max_robust_z": worst, "flagged_chunks": flagged,
             "residual_outliers": residual_outliers}
 
 

@@ -24,7 +24,7 @@ from scipy.signal import lfilter
 
 from ..errors import NumericalError
 
-__all__ = ["PolyModel", "Structure", "arx", "iv", "output_error"]
+__all__ = ["PolyModel", "Structure", "arx", "chunk_steps", "iv", "output_error"]
 
 
 @dataclass(frozen=True)
@@ -325,3 +325,48 @@ def output_error(segments: list[tuple[np.ndarray, np.ndarray]], s: Structure,
     if not _stable(model.den):
         raise NumericalError(None, f"output-error estimate is unstable (poles {np.round(model.poles(), 4)})")
     return model
+
+
+def chunk_steps(model: PolyModel, u: np.ndarray, y: np.ndarray, edges: np.ndarray) -> list[PolyModel | None]:
+    """Each chunk [edges[i], edges[i+1]) of one segment refitted by one Gauss-Newton step from
+    `model`, on the statistics of a single pass over the whole segment: the simulation error and
+    its sensitivities to b, f and the offset at `model` (the segment's start-up transient fitted
+    once, as output_error fits it), their normal equations summed chunk by chunk. A chunk's own
+    optimum lies a step away from the whole data's when it agrees with them; a chunk that does
+    not (a poisoned stretch) steps away. None where the step gives an unstable F.
+
+    Returns
+    -------
+    list of PolyModel or None
+        One per chunk, method "oe-step"."""
+    s = model.structure
+    p_core = s.nb + s.nf
+    den, num = model.den, model.num
+    uf = lfilter([1.0], den, u)
+    yhat = lfilter(np.concatenate([np.zeros(s.nk), model.b]), [1.0], uf)
+    basis = _init_basis(den, len(u), s.n_init)
+    L = len(basis)
+    forced = lfilter(num, den, u) + model.offset
+    yhat[:L] += basis @ np.linalg.lstsq(basis, (y - forced)[:L], rcond=None)[0]
+    r = y - yhat - model.offset
+    core = np.zeros((len(u), p_core + 1), order="F")
+    for i in range(s.nb):
+        _shift_into(core[:, i], uf, s.nk + i)
+    yf = lfilter([1.0], den, yhat)
+    for i in range(s.nf):
+        _shift_into(core[:, s.nb + i], yf, i + 1, -1.0)
+    core[:, p_core] = 1.0
+    theta = np.concatenate([model.b, model.f, [model.offset]])
+    out = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        J = core[lo:hi]
+        try:
+            step = np.linalg.solve(J.T @ J, J.T @ r[lo:hi])
+        except np.linalg.LinAlgError:
+            out.append(None)
+            continue
+        th = theta + step
+        f = th[s.nb:p_core]
+        out.append(PolyModel(s, th[:s.nb].copy(), f.copy(), float(th[p_core]), "oe-step")
+                   if _stable(np.concatenate([[1.0], f])) else None)
+    return out

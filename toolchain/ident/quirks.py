@@ -21,14 +21,18 @@ from ..artifacts import display_path
 from ..errors import NumericalError
 from ..logs import fill_missing
 
-__all__ = ["MAX_EXCLUDED_SHARE", "SPIKE_SHARE", "SPIKE_Z", "STUCK_MIN_SAMPLES", "WRAP_SHARE", "Quirk", "find_quirks",
-           "screened", "spikes"]
+__all__ = ["MAX_EXCLUDED_SHARE", "SCALE_SAMPLES", "SPIKE_SHARE", "SPIKE_Z", "STUCK_MIN_SAMPLES", "WRAP_SHARE", "Quirk",
+           "find_quirks", "screened", "spikes"]
 
 SPIKE_Z = 10.0  # robust sigmas of the departure from the neighbours' mean that make a spike ...
 SPIKE_SHARE = 0.25  # ... and at least this share of the signal's spread (smaller ones are dynamics or noise)
 MAX_EXCLUDED_SHARE = 0.01  # beyond this share of excluded samples a signal is refused
 STUCK_MIN_SAMPLES = 100  # a run of one value at least this long (and 5 % of the log) is reported
 WRAP_SHARE = 0.9  # a one-sample jump over this share of the signal's range that stays: a wrap
+# the robust scales (median, MAD, the 1 % and 99 % quantiles) of a longer signal come from every
+# k-th sample, this many at least: their relative standard error is then about 0.3 %, and a
+# threshold at 10 robust sigmas does not move a spike across it
+SCALE_SAMPLES = 200_000
 
 
 @dataclass(frozen=True)
@@ -59,9 +63,10 @@ def spikes(x: np.ndarray) -> np.ndarray:
     if len(x) < 5:
         return np.zeros(0, int)
     d = x[1:-1] - 0.5 * (x[:-2] + x[2:])
-    sigma = 1.4826 * float(np.median(np.abs(d - np.median(d))))
+    ds = _strided(d)
+    sigma = 1.4826 * float(np.median(np.abs(ds - np.median(ds))))
     if sigma == 0.0:  # a signal that mostly holds: the departures of the samples that move
-        moving = d[d != 0.0]
+        moving = ds[ds != 0.0]
         sigma = 1.4826 * float(np.median(np.abs(moving))) if moving.size else 0.0
     if sigma == 0.0:
         return np.zeros(0, int)
@@ -72,8 +77,14 @@ def spikes(x: np.ndarray) -> np.ndarray:
 
 def _spread(x: np.ndarray) -> float:
     """The span of the signal's values but its outer 1 % on each side."""
-    lo, hi = np.quantile(x, [0.01, 0.99])
+    lo, hi = np.quantile(_strided(x), [0.01, 0.99])
     return float(hi - lo)
+
+
+def _strided(x: np.ndarray) -> np.ndarray:
+    """Every k-th value of x, SCALE_SAMPLES of them at least (all of a shorter x): what its
+    robust scales are read from."""
+    return x[::max(1, len(x) // SCALE_SAMPLES)]
 
 
 def _pulses(u: np.ndarray) -> np.ndarray:
