@@ -218,6 +218,18 @@ def _stabilize(den: np.ndarray) -> np.ndarray:
     return np.real(np.poly(roots))
 
 
+def _converged(H: np.ndarray, g: np.ndarray, cost: float) -> bool:
+    """Whether the Gauss-Newton step's predicted decrease of the cost, g' H^-1 g, is below the
+    tolerance the accepted steps are judged by (1e-12 of the cost): there, a trial step's change
+    is the rounding of the cost's sum, and Levenberg-Marquardt would only reject step after step
+    (each a pass over the data) before one rounding error passes for an improvement."""
+    try:
+        predicted = float(g @ np.linalg.solve(H, g))
+    except np.linalg.LinAlgError:
+        return False
+    return 0.0 <= predicted <= 1e-12 * max(cost, 1e-300)
+
+
 def output_error(segments: list[tuple[np.ndarray, np.ndarray]], s: Structure,
                  start: PolyModel | None = None, max_iterations: int = 100,
                  estimate_offset: bool = True, damping: float = 1e-3) -> PolyModel:
@@ -289,6 +301,8 @@ def output_error(segments: list[tuple[np.ndarray, np.ndarray]], s: Structure,
     for it in range(1, max_iterations + 1):
         diag = np.diag(H).copy()
         diag[diag <= 0] = 1.0
+        if _converged(H, g, cost):
+            break
         improved = False
         for _ in range(30):
             try:
