@@ -214,7 +214,12 @@ static IDS_MAYBE_UNUSED ids_value_t ids_from_raw(int32_t raw, int16_t m, int8_t 
 #define IDS_POWER(r, loop) (((r) * (r)) * loop##_SIGMA_INV)
 #define IDS_SQUARE(t) ((t) * (t))
 
-static IDS_MAYBE_UNUSED int ids_finite(float v) { return v - v == 0.0f; } /* false for NaN and +-inf */
+static IDS_MAYBE_UNUSED int ids_finite(float v) /* false for NaN and +-inf: the exponent all ones */
+{
+    union { float value; uint32_t bits; } u;
+    u.value = v;
+    return (u.bits & 0x7F800000UL) != 0x7F800000UL; /* a bit test, where v - v == 0 was a soft-float subtract */
+}
 static IDS_MAYBE_UNUSED const union { uint32_t bits; float value; } ids_nan = {0x7FC00000UL}; /* a quiet NaN: a missing value */
 #define IDS_MISSING_VALUE (ids_nan.value)
 static IDS_MAYBE_UNUSED float ids_sub(float a, float b) { return a - b; }
