@@ -25,7 +25,7 @@ from toolchain.codegen import build_config, reference_ids, render
 from toolchain.codegen import harness as ids_c
 from toolchain.codegen.arith import FixedArith, coefficient, mul_raw, sat16
 from toolchain.codegen.reference import STATUS_FILLING, STATUS_INVALID, STATUS_JUMP
-from toolchain.codegen.render import FILES, c_float
+from toolchain.codegen.render import FILES, c_float, float_key
 from toolchain.codegen.scaling import as_decoded, encode, fixed_config
 from toolchain.detectors.artifact import load_detectors, load_model, loop_data
 from toolchain.detectors.detector import output_aligned, warmup_samples
@@ -166,6 +166,32 @@ def test_float_literals_read_back_bit_for_bit(x):
     assert text.endswith("f")
     if np.isfinite(x):
         assert F32(float(text[:-1])).tobytes() == F32(x).tobytes()
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(width=32, allow_nan=False), st.floats(width=32, allow_nan=False))
+def test_a_float_keys_order_is_the_floats_order(a, b):
+    """The range and jump checks compare float_key's int32 keys (ids_key in C): their order is
+    the floats', -0 and +0 alike, infinities as the largest finite float as c_float writes them."""
+    a, b = (float(np.clip(F32(x), -np.finfo(np.float32).max, np.finfo(np.float32).max)) for x in (a, b))
+    assert np.sign(float_key(a) - float_key(b)) == np.sign(a - b)
+
+
+def test_ids_key_in_c_is_float_key(tmp_path):
+    """ids_arith.h's ids_key, compiled on the host, gives float_key's key for every bit pattern
+    class: zeros, subnormals, normals of both signs, the largest."""
+    if shutil.which("gcc") is None:
+        pytest.skip("gcc not installed")
+    values = [0.0, -0.0, 1e-45, -1e-45, 1.17549435e-38, 1.0, -1.0, 0.68, -32.768, 3.4028235e38, -3.4028235e38]
+    (tmp_path / "ids.h").write_text("#define IDS_NUMERIC_FLOAT 1\ntypedef float ids_value_t;\n")
+    (tmp_path / "ids_arith.h").write_bytes((templates_dir() / "runtime" / "ids_arith.h").read_bytes())
+    (tmp_path / "main.c").write_text('#include <stdio.h>\n#include "ids_arith.h"\nint main(void) {\n'
+                                     + "".join(f'    printf("%ld\\n", (long)ids_key({v!r}f));\n' for v in values)
+                                     + "    return 0;\n}\n")
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-o", str(tmp_path / "key"),
+                    str(tmp_path / "main.c")], check=True, cwd=tmp_path)
+    got = [int(x) for x in subprocess.run([str(tmp_path / "key")], capture_output=True, text=True).stdout.split()]
+    assert got == [float_key(v) for v in values]
 
 
 @pytest.mark.parametrize("system_name", SYSTEMS)

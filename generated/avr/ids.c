@@ -31,13 +31,13 @@ static uint8_t ids_check(ids_state_t *s, ids_value_t *v, const ids_value_t *last
 {
     uint8_t status = 0;
     ids_signal_mask_t bad = 0;
-    if (!(ids_finite(v[0]) && 0.0f <= v[0] && v[0] <= 655.35f)) { v[0] = last_valid[0]; bad |= 0x1UL; }
-    if (!(ids_finite(v[1]) && 0.0f <= v[1] && v[1] <= 655.35f)) { v[1] = last_valid[1]; bad |= 0x2UL; }
-    if (!(ids_finite(v[2]) && 0.0f <= v[2] && v[2] <= 255.0f)) { v[2] = last_valid[2]; bad |= 0x4UL; }
-    if (!(ids_finite(v[3]) && -32.768f <= v[3] && v[3] <= 32.767f)) { v[3] = last_valid[3]; bad |= 0x8UL; }
+    if (!(ids_finite(v[0]) && ids_key(v[0]) >= 0L /* 0.0f */ && ids_key(v[0]) <= 1143199334L /* 655.35f */)) { v[0] = last_valid[0]; bad |= 0x1UL; }
+    if (!(ids_finite(v[1]) && ids_key(v[1]) >= 0L /* 0.0f */ && ids_key(v[1]) <= 1143199334L /* 655.35f */)) { v[1] = last_valid[1]; bad |= 0x2UL; }
+    if (!(ids_finite(v[2]) && ids_key(v[2]) >= 0L /* 0.0f */ && ids_key(v[2]) <= 1132396544L /* 255.0f */)) { v[2] = last_valid[2]; bad |= 0x4UL; }
+    if (!(ids_finite(v[3]) && ids_key(v[3]) >= -1107497583L /* -32.768f */ && ids_key(v[3]) <= 1107497320L /* 32.767f */)) { v[3] = last_valid[3]; bad |= 0x8UL; }
     if (s->have_valid) {
-        if (!(bad & 0x2UL) && ids_abs(ids_sub(v[1], last_valid[1])) > 104.0f) status = IDS_STATUS_JUMP;
-        if (!(bad & 0x8UL) && ids_abs(ids_sub(v[3], last_valid[3])) > 7.164f) status = IDS_STATUS_JUMP;
+        if (!(bad & 0x2UL) && ids_key(ids_abs(ids_sub(v[1], last_valid[1]))) > 1120927744L /* 104.0f */) status = IDS_STATUS_JUMP;
+        if (!(bad & 0x8UL) && ids_key(ids_abs(ids_sub(v[3], last_valid[3]))) > 1088765821L /* 7.164f */) status = IDS_STATUS_JUMP;
     }
     if (bad) status |= IDS_STATUS_INVALID;
     else s->have_valid = 1;

@@ -220,6 +220,12 @@ static IDS_MAYBE_UNUSED int ids_finite(float v) /* false for NaN and +-inf: the 
     u.value = v;
     return (u.bits & 0x7F800000UL) != 0x7F800000UL; /* a bit test, where v - v == 0 was a soft-float subtract */
 }
+static IDS_MAYBE_UNUSED int32_t ids_key(float v) /* float order as int32 order (not for NaN; -0 and +0 one key) */
+{
+    union { float value; uint32_t bits; } u;
+    u.value = v;
+    return (u.bits & 0x80000000UL) ? -(int32_t)(u.bits & 0x7FFFFFFFUL) : (int32_t)u.bits;
+}
 static IDS_MAYBE_UNUSED const union { uint32_t bits; float value; } ids_nan = {0x7FC00000UL}; /* a quiet NaN: a missing value */
 #define IDS_MISSING_VALUE (ids_nan.value)
 static IDS_MAYBE_UNUSED float ids_sub(float a, float b) { return a - b; }

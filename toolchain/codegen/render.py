@@ -23,7 +23,7 @@ from .config import F32, IdsConfig
 from .scaling import fixed_config
 
 __all__ = ["API_VERSION", "COMMENT_SAFE", "FILES", "FLT_MAX_LITERAL", "KIND_FRAGMENTS", "NUMERICS", "RUNTIME_FILES",
-           "STATE_MEMBERS", "TARGETS", "Emitter", "c_array", "c_comment", "c_float", "c_int16", "c_int32", "render",
+           "STATE_MEMBERS", "TARGETS", "Emitter", "c_array", "c_comment", "c_float", "float_key", "c_int16", "c_int32", "render",
            "template_context"]
 
 API_VERSION = 3
@@ -54,6 +54,17 @@ def c_comment(text: str) -> str:
     while "*/" in out or "/*" in out:
         out = out.replace("*/", "* /").replace("/*", "/ *")
     return out
+
+
+def float_key(x) -> int:
+    """The int32 whose order among keys is float32(x)'s among floats (templates/runtime/ids_arith.h's
+    ids_key: the bits for a positive value, minus its magnitude's bits for a negative one, so -0
+    and +0 are one key); an infinite x as the largest finite float, as c_float writes it."""
+    v = np.clip(F32(x), -np.finfo(np.float32).max, np.finfo(np.float32).max).astype(np.float32)
+    if np.isnan(v):
+        raise ValueError("NaN in the IDS configuration")
+    bits = int(np.array(v, np.float32).view(np.uint32))
+    return -(bits & 0x7FFFFFFF) if bits & 0x80000000 else bits
 
 
 def c_float(x) -> str:
@@ -241,8 +252,14 @@ def _signal_context(s, e: Emitter) -> dict:
         lo, hi = e.arith.value(s.minimum), e.arith.value(s.maximum)
         d["range_checks"] = ([f"{d['minimum_c']} <= v[{{i}}]"] if lo > e.arith.lo else []) + \
                             ([f"v[{{i}}] <= {d['maximum_c']}"] if hi < e.arith.hi else [])
-    else:
-        d["range_checks"] = [f"{d['minimum_c']} <= v[{{i}}]", f"v[{{i}}] <= {d['maximum_c']}"]
+    else:  # as int32 compares of the values' order keys (ids_key): no soft-float compare per limit
+        d["range_checks"] = [f"ids_key(v[{{i}}]) >= {float_key(s.minimum)}L /* {d['minimum_c']} */",
+                             f"ids_key(v[{{i}}]) <= {float_key(s.maximum)}L /* {d['maximum_c']} */"]
+    # a jump of a valid value from the last valid one (both finite: their distance is no NaN, and
+    # its key compares as the float would)
+    jump = "ids_abs(ids_sub(v[{i}], last_valid[{i}]))"
+    d["jump_check"] = (f"{jump} > {d['jump_c']}" if e.fixed or not d["check_jump"] else
+                       f"ids_key({jump}) > {float_key(s.jump_limit)}L /* {d['jump_c']} */")
     if e.fixed:  # raw -> counts: floor(raw m / 2^sh) + offset (ids_mul_raw)
         m, sh = quantize(s.scale) or (0, 0)
         d.update(scale_m=m, scale_sh=sh, offset_raw=c_int32(round(s.offset)))

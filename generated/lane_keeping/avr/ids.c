@@ -29,15 +29,15 @@ static uint8_t ids_check(ids_state_t *s, ids_value_t *v, const ids_value_t *last
 {
     uint8_t status = 0;
     ids_signal_mask_t bad = 0;
-    if (!(ids_finite(v[0]) && -1.0f <= v[0] && v[0] <= 1.0f)) { v[0] = last_valid[0]; bad |= 0x1UL; }
-    if (!(ids_finite(v[1]) && -32.768f <= v[1] && v[1] <= 32.767f)) { v[1] = last_valid[1]; bad |= 0x2UL; }
-    if (!(ids_finite(v[2]) && -3276.8f <= v[2] && v[2] <= 3276.7f)) { v[2] = last_valid[2]; bad |= 0x4UL; }
-    if (!(ids_finite(v[3]) && -500.0f <= v[3] && v[3] <= 500.0f)) { v[3] = last_valid[3]; bad |= 0x8UL; }
-    if (!(ids_finite(v[4]) && -327.68f <= v[4] && v[4] <= 327.67f)) { v[4] = last_valid[4]; bad |= 0x10UL; }
+    if (!(ids_finite(v[0]) && ids_key(v[0]) >= -1065353216L /* -1.0f */ && ids_key(v[0]) <= 1065353216L /* 1.0f */)) { v[0] = last_valid[0]; bad |= 0x1UL; }
+    if (!(ids_finite(v[1]) && ids_key(v[1]) >= -1107497583L /* -32.768f */ && ids_key(v[1]) <= 1107497320L /* 32.767f */)) { v[1] = last_valid[1]; bad |= 0x2UL; }
+    if (!(ids_finite(v[2]) && ids_key(v[2]) >= -1162661069L /* -3276.8f */ && ids_key(v[2]) <= 1162660659L /* 3276.7f */)) { v[2] = last_valid[2]; bad |= 0x4UL; }
+    if (!(ids_finite(v[3]) && ids_key(v[3]) >= -1140457472L /* -500.0f */ && ids_key(v[3]) <= 1140457472L /* 500.0f */)) { v[3] = last_valid[3]; bad |= 0x8UL; }
+    if (!(ids_finite(v[4]) && ids_key(v[4]) >= -1134810890L /* -327.68f */ && ids_key(v[4]) <= 1134810563L /* 327.67f */)) { v[4] = last_valid[4]; bad |= 0x10UL; }
     if (s->have_valid) {
-        if (!(bad & 0x2UL) && ids_abs(ids_sub(v[1], last_valid[1])) > 0.68f) status = IDS_STATUS_JUMP;
-        if (!(bad & 0x4UL) && ids_abs(ids_sub(v[2], last_valid[2])) > 106.0f) status = IDS_STATUS_JUMP;
-        if (!(bad & 0x10UL) && ids_abs(ids_sub(v[4], last_valid[4])) > 82.24f) status = IDS_STATUS_JUMP;
+        if (!(bad & 0x2UL) && ids_key(ids_abs(ids_sub(v[1], last_valid[1]))) > 1059984507L /* 0.68f */) status = IDS_STATUS_JUMP;
+        if (!(bad & 0x4UL) && ids_key(ids_abs(ids_sub(v[2], last_valid[2]))) > 1121189888L /* 106.0f */) status = IDS_STATUS_JUMP;
+        if (!(bad & 0x10UL) && ids_key(ids_abs(ids_sub(v[4], last_valid[4]))) > 1118075617L /* 82.24f */) status = IDS_STATUS_JUMP;
     }
     if (bad) status |= IDS_STATUS_INVALID;
     else s->have_valid = 1;
