@@ -214,17 +214,18 @@ static IDS_MAYBE_UNUSED ids_value_t ids_from_raw(int32_t raw, int16_t m, int8_t 
 #define IDS_POWER(r, loop) (((r) * (r)) * loop##_SIGMA_INV)
 #define IDS_SQUARE(t) ((t) * (t))
 
-static IDS_MAYBE_UNUSED int ids_finite(float v) /* false for NaN and +-inf: the exponent all ones */
+static IDS_MAYBE_UNUSED uint32_t ids_bits(float v) /* the float's IEEE 754 bits: checks as integer work */
 {
     union { float value; uint32_t bits; } u;
     u.value = v;
-    return (u.bits & 0x7F800000UL) != 0x7F800000UL; /* a bit test, where v - v == 0 was a soft-float subtract */
+    return u.bits;
 }
+/* false for NaN and +-inf (the exponent all ones): a bit test, where v - v == 0 was a soft-float subtract */
+static IDS_MAYBE_UNUSED int ids_finite(float v) { return (ids_bits(v) & 0x7F800000UL) != 0x7F800000UL; }
 static IDS_MAYBE_UNUSED int32_t ids_key(float v) /* float order as int32 order (not for NaN; -0 and +0 one key) */
 {
-    union { float value; uint32_t bits; } u;
-    u.value = v;
-    return (u.bits & 0x80000000UL) ? -(int32_t)(u.bits & 0x7FFFFFFFUL) : (int32_t)u.bits;
+    const uint32_t b = ids_bits(v);
+    return (b & 0x80000000UL) ? -(int32_t)(b & 0x7FFFFFFFUL) : (int32_t)b;
 }
 static IDS_MAYBE_UNUSED const union { uint32_t bits; float value; } ids_nan = {0x7FC00000UL}; /* a quiet NaN: a missing value */
 #define IDS_MISSING_VALUE (ids_nan.value)
