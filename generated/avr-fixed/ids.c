@@ -517,7 +517,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
             ids_speed_coast(&s->speed, el->values, el->c, kl); /* a signal it reads is missing */
         else z = ids_speed_step(&s->speed, el->values, el->c, kl, ids_ahead(s, newest, 2, 1u), 2, !(el->status & IDS_STATUS_JUMP) && !(el->invalid & IDS_SPEED_READS));
         power[0] = z;
-        alarm = z > g;
+        alarm = IDS_ABOVE(z, g);
         if (s->speed.since_saturated <= IDS_SPEED_SATURATION_GUARD) alarm = 0; /* a saturated input under load */
         if (IDS_DEFERRED(&s->speed)) alarm = 0; /* the load's way: the confirming copy decides */
         if (n >= IDS_SPEED_CONFIRM_LEAD) {
@@ -529,7 +529,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
                 ids_speed_coast(lc, ec->values, ec->c, kc);
             else zc = ids_speed_step(lc, ec->values, ec->c, kc, ids_ahead(s, newest, IDS_SPEED_CONFIRM_LEAD, 1u),
                                         IDS_SPEED_CONFIRM_LEAD, !(ec->status & IDS_STATUS_JUMP) && !(ec->invalid & IDS_SPEED_READS));
-            if (zc > gc && IDS_DEFERRED(lc) && lc->since_saturated > IDS_SPEED_SATURATION_GUARD) alarm = 1;
+            if (IDS_ABOVE(zc, gc) && IDS_DEFERRED(lc) && lc->since_saturated > IDS_SPEED_SATURATION_GUARD) alarm = 1;
         }
         if (alarm) alarms |= (uint8_t)(1u << 0);
     }
@@ -543,7 +543,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
         else z = ids_controller_step(&s->controller, el->values, !(el->status & IDS_STATUS_JUMP) && !(el->invalid & IDS_CONTROLLER_READS));
         (void)kl;
         power[1] = z;
-        alarm = z > g;
+        alarm = IDS_ABOVE(z, g);
         if (alarm) alarms |= (uint8_t)(1u << 1);
     }
     { /* loop 2 "current": the newest sample */
@@ -556,7 +556,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
         else z = ids_current_step(&s->current, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP) && !(el->invalid & IDS_CURRENT_READS));
         g = ids_padd(IDS_WMULC(ids_max(el->c, IDS_CURRENT_C0_THR), IDS_CURRENT_A_THR), IDS_CURRENT_G);
         power[2] = z;
-        alarm = z > g;
+        alarm = IDS_ABOVE(z, g);
         if (alarm) alarms |= (uint8_t)(1u << 2);
     }
     { /* loop 3 "armature": the newest sample */
@@ -568,7 +568,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
             ids_armature_coast(&s->armature, el->values, el->c, kl); /* a signal it reads is missing */
         else z = ids_armature_step(&s->armature, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP) && !(el->invalid & IDS_ARMATURE_READS));
         power[3] = z;
-        alarm = z > g;
+        alarm = IDS_ABOVE(z, g);
         if (alarm) alarms |= (uint8_t)(1u << 3);
     }
     out->flags = 0;

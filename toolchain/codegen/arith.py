@@ -216,8 +216,8 @@ class Float32Arith:
         return -a
 
     def abs(self, a):
-        """|a|, as ids_abs."""
-        return -a if a < 0 else a
+        """|a|, as ids_abs: the sign bit cleared (-0 gives +0)."""
+        return F(abs(F(a)))
 
     def power(self, r, sigma_inv):
         """r^2 Sigma^-1 of one output, as IDS_POWER."""

@@ -255,6 +255,9 @@ def _signal_context(s, e: Emitter) -> dict:
     else:  # as int32 compares of the values' order keys (ids_key): no soft-float compare per limit
         d["range_checks"] = [f"ids_key(v[{{i}}]) >= {float_key(s.minimum)}L /* {d['minimum_c']} */",
                              f"ids_key(v[{{i}}]) <= {float_key(s.maximum)}L /* {d['maximum_c']} */"]
+    # a valid value: finite and within its limits. In float32 the two finite limits' keys reject
+    # NaN and +-inf too (their keys lie beyond every finite float's), so no test of its own
+    d["valid_checks"] = (["ids_finite(v[{i}])"] if e.fixed else []) + d["range_checks"]
     # a jump of a valid value from the last valid one (both finite: their distance is no NaN, and
     # its key compares as the float would)
     jump = "ids_abs(ids_sub(v[{i}], last_valid[{i}]))"

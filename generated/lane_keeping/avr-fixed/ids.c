@@ -353,7 +353,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
             ids_lateral_coast(&s->lateral, el->values, el->c, kl); /* a signal it reads is missing */
         else z = ids_lateral_step(&s->lateral, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP) && !(el->invalid & IDS_LATERAL_READS));
         power[0] = z;
-        alarm = z > g;
+        alarm = IDS_ABOVE(z, g);
         if (alarm) alarms |= (uint8_t)(1u << 0);
     }
     { /* loop 1 "controller": the newest sample */
@@ -365,7 +365,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
             ids_controller_coast(&s->controller, el->values, el->c, kl); /* a signal it reads is missing */
         else z = ids_controller_step(&s->controller, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP) && !(el->invalid & IDS_CONTROLLER_READS));
         power[1] = z;
-        alarm = z > g;
+        alarm = IDS_ABOVE(z, g);
         if (alarm) alarms |= (uint8_t)(1u << 1);
     }
     { /* loop 2 "torque": the newest sample */
@@ -378,7 +378,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
         else z = ids_torque_step(&s->torque, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP) && !(el->invalid & IDS_TORQUE_READS));
         g = ids_padd(IDS_WMULC(ids_max(el->c, IDS_TORQUE_C0_THR), IDS_TORQUE_A_THR), IDS_TORQUE_G);
         power[2] = z;
-        alarm = z > g;
+        alarm = IDS_ABOVE(z, g);
         if (alarm) alarms |= (uint8_t)(1u << 2);
     }
     out->flags = 0;

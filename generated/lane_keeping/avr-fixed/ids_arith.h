@@ -24,6 +24,7 @@
 #define IDS_MULC(x, c) ids_mul((x), c##_K, c##_M, c##_S)
 #define IDS_WMULC(x, c) ids_wmul((x), c##_WM, c##_WS)
 #define IDS_SQUARE(t) ids_square(t)
+#define IDS_ABOVE(z, g) ((z) > (g)) /* a statistic above its threshold */
 
 static IDS_MAYBE_UNUSED int ids_finite(ids_value_t v) { (void)v; return 1; } /* IDS_MISSING lies outside every valid range */
 #define IDS_MISSING_VALUE IDS_MISSING
@@ -213,6 +214,7 @@ static IDS_MAYBE_UNUSED ids_value_t ids_from_raw(int32_t raw, int16_t m, int8_t 
 #define IDS_TERM(x, c) ((c) * (x))
 #define IDS_POWER(r, loop) (((r) * (r)) * loop##_SIGMA_INV)
 #define IDS_SQUARE(t) ((t) * (t))
+#define IDS_ABOVE(z, g) ids_above((z), (g))
 
 static IDS_MAYBE_UNUSED uint32_t ids_bits(float v) /* the float's IEEE 754 bits: checks as integer work */
 {
@@ -227,6 +229,20 @@ static IDS_MAYBE_UNUSED int32_t ids_key(float v) /* float order as int32 order (
     const uint32_t b = ids_bits(v);
     return (b & 0x80000000UL) ? -(int32_t)(b & 0x7FFFFFFFUL) : (int32_t)b;
 }
+/* z > g for a statistic z >= +0 (a power, or NaN) and its threshold g > 0: non-negative floats
+   order as their bits do, and a NaN statistic (bits above the infinity's) is not above, as the
+   float compare says */
+static IDS_MAYBE_UNUSED int ids_above(float z, float g)
+{
+    const uint32_t bz = ids_bits(z);
+    return bz <= 0x7F800000UL && bz > ids_bits(g);
+}
+static IDS_MAYBE_UNUSED float ids_abs(float v) /* |v| by the sign bit, as fabsf (-0 gives +0) */
+{
+    union { uint32_t bits; float value; } u;
+    u.bits = ids_bits(v) & 0x7FFFFFFFUL;
+    return u.value;
+}
 static IDS_MAYBE_UNUSED const union { uint32_t bits; float value; } ids_nan = {0x7FC00000UL}; /* a quiet NaN: a missing value */
 #define IDS_MISSING_VALUE (ids_nan.value)
 static IDS_MAYBE_UNUSED float ids_sub(float a, float b) { return a - b; }
@@ -238,7 +254,9 @@ static inline float ids_half_sum(float a, float b) { return (a + b) * 0.5f; }
 #error "ids.h defines neither IDS_NUMERIC_FIXED nor IDS_NUMERIC_FLOAT"
 #endif
 
+#if defined(IDS_NUMERIC_FIXED)
 static IDS_MAYBE_UNUSED ids_value_t ids_abs(ids_value_t v) { return v < IDS_ZERO ? ids_neg(v) : v; }
+#endif
 static inline ids_value_t ids_max(ids_value_t a, ids_value_t b) { return b > a ? b : a; }
 
 #endif /* IDS_ARITH_H */

@@ -29,11 +29,11 @@ static uint8_t ids_check(ids_state_t *s, ids_value_t *v, const ids_value_t *last
 {
     uint8_t status = 0;
     ids_signal_mask_t bad = 0;
-    if (!(ids_finite(v[0]) && ids_key(v[0]) >= -1065353216L /* -1.0f */ && ids_key(v[0]) <= 1065353216L /* 1.0f */)) { v[0] = last_valid[0]; bad |= 0x1UL; }
-    if (!(ids_finite(v[1]) && ids_key(v[1]) >= -1107497583L /* -32.768f */ && ids_key(v[1]) <= 1107497320L /* 32.767f */)) { v[1] = last_valid[1]; bad |= 0x2UL; }
-    if (!(ids_finite(v[2]) && ids_key(v[2]) >= -1162661069L /* -3276.8f */ && ids_key(v[2]) <= 1162660659L /* 3276.7f */)) { v[2] = last_valid[2]; bad |= 0x4UL; }
-    if (!(ids_finite(v[3]) && ids_key(v[3]) >= -1140457472L /* -500.0f */ && ids_key(v[3]) <= 1140457472L /* 500.0f */)) { v[3] = last_valid[3]; bad |= 0x8UL; }
-    if (!(ids_finite(v[4]) && ids_key(v[4]) >= -1134810890L /* -327.68f */ && ids_key(v[4]) <= 1134810563L /* 327.67f */)) { v[4] = last_valid[4]; bad |= 0x10UL; }
+    if (!(ids_key(v[0]) >= -1065353216L /* -1.0f */ && ids_key(v[0]) <= 1065353216L /* 1.0f */)) { v[0] = last_valid[0]; bad |= 0x1UL; }
+    if (!(ids_key(v[1]) >= -1107497583L /* -32.768f */ && ids_key(v[1]) <= 1107497320L /* 32.767f */)) { v[1] = last_valid[1]; bad |= 0x2UL; }
+    if (!(ids_key(v[2]) >= -1162661069L /* -3276.8f */ && ids_key(v[2]) <= 1162660659L /* 3276.7f */)) { v[2] = last_valid[2]; bad |= 0x4UL; }
+    if (!(ids_key(v[3]) >= -1140457472L /* -500.0f */ && ids_key(v[3]) <= 1140457472L /* 500.0f */)) { v[3] = last_valid[3]; bad |= 0x8UL; }
+    if (!(ids_key(v[4]) >= -1134810890L /* -327.68f */ && ids_key(v[4]) <= 1134810563L /* 327.67f */)) { v[4] = last_valid[4]; bad |= 0x10UL; }
     if (s->have_valid) {
         if (!(bad & 0x2UL) && ids_key(ids_abs(ids_sub(v[1], last_valid[1]))) > 1059984507L /* 0.68f */) status = IDS_STATUS_JUMP;
         if (!(bad & 0x4UL) && ids_key(ids_abs(ids_sub(v[2], last_valid[2]))) > 1121189888L /* 106.0f */) status = IDS_STATUS_JUMP;
@@ -350,7 +350,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
             ids_lateral_coast(&s->lateral, el->values, el->c, kl); /* a signal it reads is missing */
         else z = ids_lateral_step(&s->lateral, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP) && !(el->invalid & IDS_LATERAL_READS));
         power[0] = z;
-        alarm = z > g;
+        alarm = IDS_ABOVE(z, g);
         if (alarm) alarms |= (uint8_t)(1u << 0);
     }
     { /* loop 1 "controller": the newest sample */
@@ -362,7 +362,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
             ids_controller_coast(&s->controller, el->values, el->c, kl); /* a signal it reads is missing */
         else z = ids_controller_step(&s->controller, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP) && !(el->invalid & IDS_CONTROLLER_READS));
         power[1] = z;
-        alarm = z > g;
+        alarm = IDS_ABOVE(z, g);
         if (alarm) alarms |= (uint8_t)(1u << 1);
     }
     { /* loop 2 "torque": the newest sample */
@@ -375,7 +375,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
         else z = ids_torque_step(&s->torque, el->values, el->c, kl, 0, !(el->status & IDS_STATUS_JUMP) && !(el->invalid & IDS_TORQUE_READS));
         g = ids_padd(IDS_WMULC(ids_max(el->c, IDS_TORQUE_C0_THR), IDS_TORQUE_A_THR), IDS_TORQUE_G);
         power[2] = z;
-        alarm = z > g;
+        alarm = IDS_ABOVE(z, g);
         if (alarm) alarms |= (uint8_t)(1u << 2);
     }
     out->flags = 0;
