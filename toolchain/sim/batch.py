@@ -235,15 +235,8 @@ class BatchTestbed:
         return (self.a_start <= t) & (t < self.a_stop)
 
     def _apply(self, value: np.ndarray, t_us) -> np.ndarray:
-        """Attack.apply with each run's magnitude (and a sequence's offsets from its start)."""
-        kind = self.attack.kind
-        if kind == "sequence":
-            return value + self.a_magnitude * self.attack.profile_at(np.asarray(t_us) * 1e-6, self.a_start)
-        if kind == "offset":
-            return value + self.a_magnitude
-        if kind == "constant":
-            return self.a_magnitude.copy()
-        return value * (1.0 + self.a_magnitude)
+        """Attack.apply with each run's magnitude and start."""
+        return self.attack.apply(value, self.a_magnitude, np.asarray(t_us) * 1e-6, self.a_start)
 
     def _attacked(self, point: str, signal: str, value: np.ndarray, t_us) -> np.ndarray:
         on = self._active(point, signal, t_us)

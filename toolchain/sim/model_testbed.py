@@ -470,10 +470,7 @@ class _BatchAttacks:
         at the sample's t)."""
         for a, on, magnitude, start in zip(self.attacks, active, self.magnitude, self.start):
             if a.point == point and a.signal == signal and on.any():
-                if a.kind == "sequence":
-                    value = np.where(on, value + magnitude * a.profile_at(self.t, start), value)
-                else:
-                    value = np.where(on, a.apply(value, magnitude), value)
+                value = np.where(on, a.apply(value, magnitude, self.t, start), value)
         return value
 
     def frames(self, signal: str, active: list[np.ndarray], t: float, period: float, default_rate: float) -> np.ndarray:

@@ -56,12 +56,12 @@ class Attack:
         """Whether the attack runs at time t."""
         return self.start <= t < self.stop
 
-    def apply(self, value, magnitude=None, t=None):
-        """The attacked value at time t (s; a sequence needs it); `magnitude` stands in for the
-        attack's own (an array of one per run where runs are stepped together)."""
+    def apply(self, value, magnitude=None, t=None, start=None):
+        """The attacked value at time t (s; a sequence needs it); `magnitude` and `start` stand in
+        for the attack's own (arrays of one per run where runs are stepped together)."""
         magnitude = self.magnitude if magnitude is None else magnitude
         if self.kind == "sequence":
-            return value + magnitude * self.profile_at(t)
+            return value + magnitude * self.profile_at(t, start)
         if self.kind == "offset":
             return value + magnitude
         if self.kind == "constant":
