@@ -28,7 +28,7 @@ from machine import load
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from toolchain.assess import assess  # noqa: E402
+from toolchain.assess import assess, deviation_text  # noqa: E402
 from toolchain.stealth_check import check_entry  # noqa: E402
 from toolchain.system import load_system  # noqa: E402
 
@@ -74,14 +74,14 @@ def main() -> None:
         unit = system.signals[impact["output"]].unit
         print(f"\n{name}: stealthy bound on {impact['output']} over {impact['horizon_s']:g} s at the same P (noise-free)")
         for row in impact["rows"]:
-            text = lambda v: "unbounded" if v is None else f"{v:.4g} {unit}"  # noqa: E731
-            print(f"  {text(row['bound']):>14s}  {text(row['with_cusum']):>14s} with CUSUM  {row['detectors']}")
+            print(f"  {deviation_text(row['bound'], unit):>14s}  {deviation_text(row['with_cusum'], unit):>14s} with CUSUM  "
+                  f"{row['detectors']}")
         rows = {r["detectors"]: r for r in impact["rows"]}
         chosen = rows["idtool's chosen detectors"]
         baseline = next(r for k, r in rows.items() if k.startswith("the paper's baseline"))
         paper = [r for k, r in rows.items() if k.startswith("the paper's adaptive")]
-        anchor = "; ".join([f"paper's baseline {text(baseline['bound'])}"]
-                           + [f"{r['detectors'].split(' (')[0][len('the paper'):].strip()} {text(r['bound'])}"
+        anchor = "; ".join([f"paper's baseline {deviation_text(baseline['bound'], unit)}"]
+                           + [f"{r['detectors'].split(' (')[0][len('the paper'):].strip()} {deviation_text(r['bound'], unit)}"
                               for r in paper])
         figures += [at_most(f"{name}: stealthy bound, idtool's chosen detectors", chosen["bound"],
                             min(r["bound"] for r in paper) if paper else chosen["bound"], unit, anchor),

@@ -52,8 +52,9 @@ __all__ = ["APPROXIMATIONS", "ATTACKS_FOLDER", "ATTACK_POINTS", "ATTACK_TARGET_P
            "AUTO_SILENT", "CONTEXTS", "DEFAULT_BOX", "NOISE_WINDOWS", "NO_EFFECT", "SOLVERS", "Bound", "DeviationModel",
            "NoiseWindows", "assess", "attack_box", "attack_files", "attack_residuals", "attack_targets",
            "auto_margin", "bound_lines", "controller_of", "cusum_constraints", "cusum_threshold", "dense_bound",
-           "deviation_model", "has_cusum", "horizon_grid", "margin_text", "statistic_limits", "stealth_constraints",
-           "stealthy_bound", "worst_bound", "worst_context"]
+           "deviation_model", "deviation_text", "has_cusum", "horizon_grid", "largest_context", "margin_text",
+           "read_calibration_logs", "statistic_limits", "stealth_constraints",
+           "stealthy_bound", "worst_bound"]
 
 # where an attack enters the deviation model (toolchain.sim.scenarios' points): a sensor's output
 # (the value every receiver reads), the controller's input (what it alone reads), its output (the
@@ -456,7 +457,7 @@ def bound_lines(system: SystemDescription, assessment: dict) -> list[str]:
     (with its margin where each has its own)."""
     lines = []
     for e in assessment["entries"]:
-        bound = "unbounded" if e["unbounded"] else f"{e['bound']:.4g} {system.signals[e['output']].unit}".rstrip()
+        bound = deviation_text(e["bound"], system.signals[e["output"]].unit)
         own = f" (margin {e['margin']:g})" if assessment["margin"] == "auto" else ""
         lines.append(f"  {e['point']:17s} {e['signal']:14s} -> {e['output']}: {bound}{own}")
     return lines
@@ -483,30 +484,32 @@ def horizon_grid(samples: int) -> list[int]:
     return sorted({int(round(x)) for x in np.geomspace(1, samples, 12)})
 
 
-def worst_context(system: SystemDescription, calibration: str | Path, cal: dict, model_data: dict) -> float | None:
-    """The largest context indicator the calibration's logs show (None without a context):
+def read_calibration_logs(system: SystemDescription, calibration: str | Path, cal: dict) -> dict[str, list]:
+    """The logs calibrate read, by role ("nominal", "load"), read once for assess: the worst
+    context comes from them all, --margin auto's noise from the nominal ones."""
+    return {role: [read_log(path, system, channel=channel, require=[]) for path, channel in logs]
+            for role, logs in calibration_logs(calibration, cal, "assess reads the context and the noise in them").items()}
+
+
+def largest_context(system: SystemDescription, model_data: dict, logs: list) -> float | None:
+    """The largest context indicator these logs show (None without a context, or logs):
     where an adaptive threshold is at its most tolerant."""
-    if not system.roles.context:
-        return None
-    worst = None
-    for role, logs in calibration_logs(calibration, cal, "the worst context comes from them").items():
-        for path, channel in logs:
-            log = read_log(path, system, channel=channel, require=[])
-            c = context_of(system, model_data, log.samples)
-            if c is not None and np.isfinite(c).any():
-                top = float(np.nanmax(c))
-                worst = top if worst is None else max(worst, top)
-    return worst
+    tops = [float(np.nanmax(c)) for log in logs
+            if (c := context_of(system, model_data, log.samples)) is not None and np.isfinite(c).any()]
+    return max(tops) if tops and system.roles.context else None
+
+
+def deviation_text(value: float | None, unit: str) -> str:
+    """A bound as idtool prints it: the value in the output's unit, or unbounded (None)."""
+    return "unbounded" if value is None else f"{value:.4g} {unit}".rstrip()
 
 
 def attack_residuals(model: DeviationModel, attack: np.ndarray) -> dict[str, np.ndarray]:
     """Each detector's residual deviation under `attack` (then one sample more, as the program
-    judges), samples x outputs: the deviation model stepped."""
-    x = np.zeros(model.A.shape[0])
-    out = np.zeros((len(attack) + 1, model.C.shape[0]))
-    for k, a in enumerate(np.append(attack, 0.0)):
-        out[k] = model.C @ x + model.D[:, 0] * a
-        x = model.A @ x + model.B[:, 0] * a
+    judges), samples x outputs: python-control's simulation of the deviation model."""
+    u = np.append(attack, 0.0)
+    out = np.atleast_2d(control.forced_response(control.ss(model.A, model.B, model.C, model.D, True),
+                                                T=np.arange(len(u)), U=u).outputs).T
     return {name: out[:, rows] for name, rows in model.residuals.items()}
 
 
@@ -518,17 +521,16 @@ class NoiseWindows:
     residuals: dict[str, np.ndarray]  # per detector: windows x samples x outputs, one set of windows for all
 
     @classmethod
-    def of(cls, system: SystemDescription, calibration: str | Path, cal: dict, model_data: dict,
+    def of(cls, system: SystemDescription, calibration: str | Path, logs: list, model_data: dict,
            detectors: dict[str, Detector], length: int, count: int = NOISE_WINDOWS) -> "NoiseWindows":
-        """`count` windows of `length` samples spread over the nominal logs after their warm-up,
-        wrapping around a log shorter than the window (the noise is taken as stationary).
+        """`count` windows of `length` samples spread over the calibration's nominal `logs`
+        after their warm-up, wrapping around a log shorter than the window (the noise is taken as
+        stationary).
 
         Raises
         ------
         InputError
             Without nominal logs long enough for a window's start."""
-        logs = [read_log(path, system, channel=channel, require=[])
-                for path, channel in calibration_logs(calibration, cal, "--margin auto measures their noise")["nominal"]]
         warmup = warmup_samples(system)
         per_log = {name: [r[warmup:] for r in det.judged_residuals_batch(*_loop_columns(system, det, logs, model_data))]
                    for name, det in detectors.items()}
@@ -613,10 +615,13 @@ def assess(system: SystemDescription, calibration: str | Path, model: str | Path
     cal = read_artifact(calibration, system, "calibration", "run `idtool calibrate` first")
     if context not in CONTEXTS:
         raise InputError("--context", f"must be one of {', '.join(CONTEXTS)}, got {context!r}")
-    seen = worst_context(system, calibration, cal, model_data) if context == "worst" else None
+    logs = read_calibration_logs(system, calibration, cal)
+    seen = largest_context(system, model_data, [log for role in logs.values() for log in role]) \
+        if context == "worst" else None
     generators = generating_loops(system, detectors)
     horizons = horizon_grid(samples)
-    noise = NoiseWindows.of(system, calibration, cal, model_data, detectors, samples + 1) if margin == "auto" else None
+    noise = NoiseWindows.of(system, calibration, logs["nominal"], model_data, detectors, samples + 1) \
+        if margin == "auto" else None
     entries = []
     for point, signal in attack_targets(system, detectors, points):
         dev = deviation_model(system, detectors, point, signal, generators)

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .assess import margin_text
+from .assess import deviation_text, margin_text
 from .calibrate.search import TRANSIENT
 from .codegen.measure import avr_cycles, avr_flash
 from .context import predicted
@@ -282,7 +282,7 @@ def assessment_section(system: SystemDescription, assessment: dict) -> tuple[lis
              "<p>The largest deviation an attacker who knows the models, gains and thresholds reaches with no alarm "
              "(idtool assess, noise-free; the approximations are listed in assessment.json).</p>",
              _table(["point", "signal", "output", f"bound at {entries[0]['horizon_s']:g} s" if entries else "bound"],
-                    [[e["point"], e["signal"], e["output"], "unbounded" if e["unbounded"] else f"{e['bound']:.4g} {unit}"]
+                    [[e["point"], e["signal"], e["output"], deviation_text(e["bound"], unit)]
                      for e in assessment["entries"]])]
     if band is not None and entries:
         worst = max(entries, key=lambda e: np.inf if e["unbounded"] else e["bound"])
@@ -299,12 +299,12 @@ def comparison_section(system: SystemDescription, impact: dict) -> list[str]:
     """The detectors compared by how far a stealthy attacker gets past them, at the same P
     (calibration.json's impact: the paper's baseline, its context-aware methods, idtool's)."""
     unit = system.signals[impact["output"]].unit
-    text = lambda v: "unbounded" if v is None else f"{v:.4g} {unit}"  # noqa: E731
     return ["<h3>Detectors compared by the stealthy attacker's reach</h3>",
             f"<p>The largest deviation of {impact['output']} an attacker reaches in {impact['horizon_s']:g} s with no "
             "alarm, at the calibration's P, noise-free, at the worst attack point (idtool calibrate).</p>",
             _table(["detectors", "bound", "with CUSUM on top", "worst point"],
-                   [[r["detectors"], text(r["bound"]), text(r["with_cusum"]), f"{r['point'] or '-'} {r['signal'] or ''}"]
+                   [[r["detectors"], deviation_text(r["bound"], unit), deviation_text(r["with_cusum"], unit),
+                     f"{r['point'] or '-'} {r['signal'] or ''}"]
                     for r in impact["rows"]])]
 
 

@@ -10,7 +10,7 @@ from collections import Counter
 from pathlib import Path
 
 from .artifacts import AtomicOutputs, artifact_bytes
-from .assess import ATTACKS_FOLDER, assess, attack_files, bound_lines, margin_text
+from .assess import ATTACKS_FOLDER, assess, attack_files, bound_lines, deviation_text, margin_text
 from .calibrate.impact import IMPACT_HORIZON
 from .calibrate.search import calibrate
 from .codegen import build_config, render
@@ -96,7 +96,7 @@ def calibrate_stage(system: SystemDescription, model: str | Path, nominal: list,
         unit = system.signals[system.roles.plant_outputs[0]].unit
         option_lines = [f"  option {o['estimation']}/{o['threshold']}: {o.get('false_alarms_under_load', '-')} false alarms "
                         f"under load, S2 delay {o.get('S2_delay_samples')}, stealthy bound "
-                        f"{_deviation(o['stealthy_bound']['bound'], unit)}" for o in rep["options"] if "stealthy_bound" in o]
+                        f"{deviation_text(o['stealthy_bound']['bound'], unit)}" for o in rep["options"] if "stealthy_bound" in o]
         lines += [f"{name}: Q = {noise['Q'].tolist()}, R = {noise['R'].tolist()} (ML: R = {noise['mle']['R'].tolist()}); "
                   f"paper hand-set {noise['paper_hand_set']}",
                   f"  K = {det.filt.K.ravel().round(6).tolist()}, Sigma = {det.filt.Sigma.ravel().round(6).tolist()}, "
@@ -114,17 +114,13 @@ def calibrate_stage(system: SystemDescription, model: str | Path, nominal: list,
     return "\n".join(lines + [f"wrote {output}"])
 
 
-def _deviation(value: float | None, unit: str) -> str:
-    return "unbounded" if value is None else f"{value:.4g} {unit}".rstrip()
-
-
 def impact_lines(system: SystemDescription, impact: dict) -> list[str]:
     """calibration.json's comparison of detectors as idtool prints it: each set's stealthy bound."""
     unit = system.signals[impact["output"]].unit
     lines = [f"stealthy bound on {impact['output']} over {impact['horizon_s']:g} s at the same P, noise-free "
              "(worst attack point):"]
     for row in impact["rows"]:
-        lines.append(f"  {_deviation(row['bound'], unit):>12s} ({_deviation(row['with_cusum'], unit)} with CUSUM), "
+        lines.append(f"  {deviation_text(row['bound'], unit):>12s} ({deviation_text(row['with_cusum'], unit)} with CUSUM), "
                      f"{row['point'] or '-'} {row['signal'] or ''}: {row['detectors']}")
     return lines
 

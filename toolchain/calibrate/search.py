@@ -25,9 +25,10 @@ from scipy.optimize import minimize
 
 from .. import __version__
 from ..artifacts import artifact_bytes, display_path
+from ..assess import largest_context
 from ..context import context_loop
 from ..detectors import Replica, Threshold
-from ..detectors.artifact import context_of, load_model, loop_data_of
+from ..detectors.artifact import load_model, loop_data_of
 from ..detectors.detector import Detector, LoopData, detector_json
 from ..detectors.kalman import steady_state, step_signature
 from ..detectors.replica import saturating_residuals
@@ -229,7 +230,7 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
     comparison = None
     if impact_horizon:
         samples = max(1, int(round(impact_horizon / system.sample_time)))
-        worst = _largest_context(system, model_data, loaded)
+        worst = largest_context(system, model_data, loaded)
         impact.option_bounds(system, detectors, options, samples, worst)
         if choose_by == "impact":
             for name in [n for n in system.loops if n not in (choices or {}) and len(options[n]) > 1]:
@@ -258,14 +259,6 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
                                                f"({exc.place or ''}: {exc.problem}): the residuals' tail is "
                                                "heavier than any detector can be set for") from None
     return result
-
-
-def _largest_context(system: SystemDescription, model_data: dict, logs: list[SampledLog]) -> float | None:
-    """The largest context indicator of the load logs (None without a context or logs): where
-    an adaptive threshold is at its most tolerant, for the stealthy bounds."""
-    tops = [float(np.nanmax(c)) for log in logs
-            if (c := context_of(system, model_data, log.samples)) is not None and np.isfinite(c).any()]
-    return max(tops) if tops else None
 
 
 def _command_limits(model_data: dict, loop: str) -> tuple[float, float] | None:
