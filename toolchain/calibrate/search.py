@@ -237,10 +237,10 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
                 best = impact.impact_choice(options[name], pfa, detectors[name])
                 if best is None or best[0] is detectors[name]:
                     continue
-                scored = options[name]
+                bounds = {(o["estimation"], o["threshold"]): o["stealthy_bound"] for _, o in options[name]}
                 calibrate_loop(name, (best[1]["estimation"], best[1]["threshold"]))
-                for (_, old), (_, new) in zip(scored, options[name]):
-                    new["stealthy_bound"] = old["stealthy_bound"]
+                for _, score in options[name]:  # the same options again: their bounds stand
+                    score["stealthy_bound"] = bounds[score["estimation"], score["threshold"]]
                 reports[name]["chosen"]["why"] = (
                     f"{best[1]['estimation']} estimation + {best[1]['threshold']} threshold has the smallest stealthy "
                     "bound among the options that detect S2 and S3 with no more false alarms under load than P "
