@@ -81,7 +81,7 @@ def main() -> None:
         baseline = next(r for k, r in rows.items() if k.startswith("the paper's baseline"))
         paper = [r for k, r in rows.items() if k.startswith("the paper's adaptive")]
         anchor = "; ".join([f"paper's baseline {deviation_text(baseline['bound'], unit)}"]
-                           + [f"{r['detectors'].split(' (')[0][len('the paper'):].strip()} {deviation_text(r['bound'], unit)}"
+                           + [f"{r['detectors'].split(' (')[0].removeprefix('the ')} {deviation_text(r['bound'], unit)}"
                               for r in paper])
         figures += [at_most(f"{name}: stealthy bound, idtool's chosen detectors", chosen["bound"],
                             min(r["bound"] for r in paper) if paper else chosen["bound"], unit, anchor),

@@ -44,7 +44,7 @@ def avr_flash(c_dir: Path) -> int | None:
 
 def _sections(path: Path) -> dict[str, int]:
     text = subprocess.run(["avr-size", "-A", str(path)], check=True, capture_output=True, text=True).stdout
-    return {m.group(1): int(m.group(2)) for m in re.finditer(r"^(\.\w+)\s+(\d+)", text, re.M)}
+    return {m.group(1): int(m.group(2)) for m in re.finditer(r"^(\.[\w.]+)\s+(\d+)", text, re.M)}
 
 
 _MEASURED: dict[tuple, dict] = {}
