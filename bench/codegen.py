@@ -3,7 +3,8 @@
 
 Per scenario trace: cycles per ids_step (min/median/max, from simavr, between GPIOR1 marks);
 flash and static RAM of the IDS (avr-size of ids.o; ids_state_t's size), peak stack (RAM
-painted before start-up); and the float operations of one step as the lower bound. Beside
+painted before start-up); the float operations of one step as the lower bound, and where the
+float build's cycles go, function by function (simavr's count per program address). Beside
 them: the targets, the budget of one period, and the anchor, measured in the same run
 on the same traces: a Kalman filter that propagates its covariance, 4 states, float32, written
 as TinyEKF computes one (bench/anchors/kf4; TinyEKF itself is not packaged for this offline
@@ -12,6 +13,7 @@ machine, and its notes figure, 87 k cycles, is printed too).
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 import sys
@@ -35,6 +37,7 @@ from toolchain.sim import sampled, scenario, simulate  # noqa: E402
 from toolchain.system import load_system  # noqa: E402
 
 FLOAT_MUL, FLOAT_ADD = 135, 91  # avr-libc median cycles (notes)
+SOFT_FLOAT = re.compile(r"^__(fp_|\w*sf)")  # libgcc/avr-libc float routines: __mulsf3, __addsf3x, __fp_round...
 
 
 def _terms(*matrices) -> tuple[int, int]:
@@ -95,7 +98,7 @@ def measure(system, cfg, numeric: str, tmp: Path) -> dict:
     src.mkdir()
     for name, content in render(cfg, "avr", numeric).items():
         (src / name).write_bytes(content)
-    result, why = avr_cycles(src, system, SCENARIOS, 30.0, 5)
+    result, why = avr_cycles(src, system, SCENARIOS, 30.0, 5, profile=numeric == "float")
     if result is None:
         raise SystemExit(f"bench/codegen.py: {why}")
     return {**result, "flash": avr_flash(src)}
@@ -172,6 +175,13 @@ def main() -> int:
         print(f"{'anchor: covariance-propagating KF':34s} {int(c.min()):15d} {int(np.median(c)):8d} {int(c.max()):8d} "
               f"{anchor['flash']:8d}   (4 states, float32, measured)")
     print(f"{'TinyEKF 4 states (notes)':34s} {87000:15d}")
+    by_function = results["float"]["by_function"]
+    float_lib = sum(c for name, c in by_function.items() if SOFT_FLOAT.match(name))
+    ids_code = sum(by_function.values()) - float_lib
+    print(f"where a float32 step's cycles go (mean over every step, simavr's count per address): the soft-float "
+          f"library {float_lib:,.0f} (the floor counts {bound:,}), the IDS's own code {ids_code:,.0f}:")
+    for name, c in list(by_function.items())[:12]:
+        print(f"  {name:32s} {c:8.0f}")
     period_ms = system.sample_time * 1e3
     print(f"{f'budget: one {period_ms:g} ms period':34s} {int(round(16e6 * system.sample_time)):15d}")
     after = load()
@@ -182,6 +192,9 @@ def main() -> int:
               at_most("float32 ids_step, median cycles over the float-operation floor", median / bound, 1.2, "x",
                       f"floor {bound:,} cycles; {kf}" if kf else f"floor {bound:,} cycles"),
               Figure("float32 ids_step, median", median, "cycles", kf),
+              Figure("float32 ids_step, mean cycles in the soft-float library (measured)", float_lib, "cycles",
+                     f"floor {bound:,} cycles"),
+              Figure("float32 ids_step, mean cycles in the IDS's own code (measured)", ids_code, "cycles"),
               at_most("flash, float build", results["float"]["flash"], 8192, "B", kf),
               Figure("fixed-point ids_step, median", float(np.median(results["fixed"]["cycles"])), "cycles"),
           ], before, after)

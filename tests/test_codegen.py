@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 from toolchain.cli import main
 from toolchain.codegen import build_config, reference_ids, render
 from toolchain.codegen import harness as ids_c
+from toolchain.codegen import measure
 from toolchain.codegen.arith import FixedArith, coefficient, mul_raw, sat16
 from toolchain.codegen.reference import STATUS_FILLING, STATUS_INVALID, STATUS_JUMP
 from toolchain.codegen.render import FILES, c_float, float_key
@@ -216,6 +217,24 @@ def test_avr_build_matches_the_reference_bit_for_bit(numeric, system_name, avrs)
         values = _values(_trace(name, system_name), numeric, system_name)
         _assert_same(ids_c.run_avr(avrs[system_name, numeric], ids_c.step_records(values), len(cfg.loops)),
                      _reference(values, numeric, system_name), f"AVR {system_name} {numeric} {name}")
+
+
+def test_avr_profile_accounts_for_every_cycle_of_the_steps(avrs, tmp_path):
+    """The runner's count per program address covers the marked steps and nothing else: its sum
+    is the steps' cycles (to the mark instructions themselves), and the float build's time falls
+    in ids_step's functions and libgcc's soft-float routines."""
+    _, cfg = _config("dc_motor")
+    values = _values(_trace("S3"), "float")
+    profile = tmp_path / "profile.txt"
+    res = ids_c.run_avr(avrs["dc_motor", "float"], ids_c.step_records(values), len(cfg.loops), profile_file=profile)
+    spent = {}
+    for line in profile.read_text().splitlines():
+        address, cycles = map(int, line.split())
+        spent[address] = cycles
+    assert abs(sum(spent.values()) - int(res.cycles.sum())) <= 4 * len(res.cycles)
+    by_function = measure.cycles_by_function(avrs["dc_motor", "float"].elf, spent, len(res.cycles))
+    assert "ids_step" in by_function and "__mulsf3x" in by_function and "(before the first symbol)" not in by_function
+    assert sum(by_function.values()) == pytest.approx(sum(spent.values()) / len(res.cycles))
 
 
 @pytest.mark.parametrize("system_name", SYSTEMS)

@@ -151,8 +151,10 @@ def build_avr(src: Path, out: Path) -> AvrBuild:
     return AvrBuild(elf, runner, tuple(symbols[n] for n in ("ids_mailbox_cmd", "ids_mailbox_in", "ids_mailbox_out")))
 
 
-def run_avr(build: AvrBuild, records: bytes, loops: int, stack_file: Path | None = None) -> CResult:
-    """Runs the firmware under simavr on input records, writing its peak stack to `stack_file`.
+def run_avr(build: AvrBuild, records: bytes, loops: int, stack_file: Path | None = None,
+            profile_file: Path | None = None) -> CResult:
+    """Runs the firmware under simavr on input records, writing its peak stack to `stack_file`
+    and, with `profile_file`, the cycles within the steps per program address.
 
     Returns
     -------
@@ -160,8 +162,8 @@ def run_avr(build: AvrBuild, records: bytes, loops: int, stack_file: Path | None
         The outputs, with the cycles of each ids_step.
     """
     stack_file = stack_file or build.elf.with_suffix(".stack")
-    proc = subprocess.run([str(build.runner), str(build.elf), *map(str, build.addresses), str(stack_file)],
-                          input=records, capture_output=True)
+    proc = subprocess.run([str(build.runner), str(build.elf), *map(str, build.addresses), str(stack_file),
+                           *([str(profile_file)] if profile_file else [])], input=records, capture_output=True)
     if proc.returncode != 0:
         raise AssertionError(f"avr runner failed ({proc.returncode}): {proc.stderr.decode()[:2000]}")
     return parse(proc.stdout, loops)

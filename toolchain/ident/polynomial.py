@@ -127,19 +127,29 @@ def _init_basis(den: np.ndarray, n: int, n_init: int) -> np.ndarray:
     return np.column_stack([_shift(h, j) for j in range(n_init)])
 
 
-def _regressors(u: np.ndarray, y: np.ndarray, s: Structure) -> tuple[np.ndarray, np.ndarray]:
-    """ARX regression y_k = -f.y_{k-1..} + b.u_{k-nk..}, dropping the first samples."""
+def _regressors(u: np.ndarray, y: np.ndarray, s: Structure, constant: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """ARX regression y_k = -f.y_{k-1..} + b.u_{k-nk..} (+ c with `constant`), dropping the first
+    samples (those whose regressors would reach before the data). One array, each column written
+    once from a slice: the regressors of a long log are its largest copies."""
     start = max(s.nf, s.nk + s.nb - 1)
-    cols = [-_shift(y, i) for i in range(1, s.nf + 1)] + [_shift(u, s.nk + i) for i in range(s.nb)]
-    return np.column_stack(cols)[start:], y[start:]
+    n = len(y)
+    phi = np.empty((n - start, s.nf + s.nb + constant))
+    for i in range(1, s.nf + 1):
+        np.negative(y[start - i: n - i], out=phi[:, i - 1])
+    for i in range(s.nb):
+        lag = s.nk + i
+        phi[:, s.nf + i] = u[start - lag: n - lag]
+    if constant:
+        phi[:, -1] = 1.0
+    return phi, y[start:]
 
 
 def arx(segments: list[tuple[np.ndarray, np.ndarray]], s: Structure) -> PolyModel:
     """Least-squares ARX with a constant term; biased under output noise (a starting point)."""
     rows, targets = [], []
     for u, y in segments:
-        phi, target = _regressors(u, y, s)
-        rows.append(np.column_stack([phi, np.ones(len(target))]))
+        phi, target = _regressors(u, y, s, constant=True)
+        rows.append(phi)
         targets.append(target)
     theta = _solve(np.vstack(rows), np.concatenate(targets), "ARX")
     return _from_theta(theta, s, "arx")
@@ -151,18 +161,16 @@ def iv(segments: list[tuple[np.ndarray, np.ndarray]], s: Structure,
     output simulated from the previous estimate as instrument, started from ARX. With one
     instrument signal per segment (closed loop: the setpoint), its delayed copies are used."""
     model = arx(segments, s)
+    designs = [_regressors(u, y, s, constant=True) for u, y in segments]  # the same in every iteration
     for _ in range(iterations if instruments is None else 1):
         ZtP, Zty, ZtZ, pieces = [], [], [], []
-        for idx, (u, y) in enumerate(segments):
-            phi, target = _regressors(u, y, s)
+        for idx, ((u, y), (phi, target)) in enumerate(zip(segments, designs)):
             if instruments is None:
                 x = lfilter(model.num, model.den, u) if _stable(model.den) else y
-                zeta, _ = _regressors(u, x, s)
+                zeta, _ = _regressors(u, x, s, constant=True)
             else:
                 r = instruments[idx]
-                zeta = np.column_stack([_shift(r, i) for i in range(1, s.nf + s.nb + 1)])[-len(target):]
-            zeta = np.column_stack([zeta, np.ones(len(target))])
-            phi = np.column_stack([phi, np.ones(len(target))])
+                zeta = np.column_stack([_shift(r, i) for i in range(1, s.nf + s.nb + 1)] + [np.ones(len(r))])[-len(target):]
             ZtP.append(zeta.T @ phi)
             Zty.append(zeta.T @ target)
             ZtZ.append(zeta.T @ zeta)

@@ -1,8 +1,9 @@
 """Subspace identification (PO-MOESP) for MIMO state-space models, memory linear in N.
 
-The block-Hankel data matrix is never formed whole: its transpose is fed to a QR factorization
-chunk by chunk (R of [R_prev; chunk]), so memory is that of one chunk plus a square R with
-2 s (m + p) rows, whatever the log length. This is where nfoursid (full SVD of an N x N matrix)
+The block-Hankel data matrix is never formed whole: its transpose is a strided view of the
+signals, whose Gram matrix is summed chunk by chunk and factored by Cholesky (or, where that is
+too ill-conditioned, a QR of [R_prev; chunk] chunk by chunk), so memory is that of one chunk
+plus a square R with 2 s (m + p) rows, whatever the log length. This is where nfoursid (full SVD of an N x N matrix)
 and SIPPY (dense Hankel matrices) run out of memory on long logs.
 
 After the LQ step: the column space of L32 is the extended observability matrix (order from the
@@ -23,7 +24,7 @@ from .lti import impulse_response, simulate_state_space
 
 __all__ = ["CHUNK", "PREDICTION_HORIZON", "PredictorModel", "SubspaceModel", "moesp", "pbsid", "predict_ahead"]
 
-CHUNK = 20_000
+CHUNK = 2_000  # rows of the block-Hankel data per Gram update: a chunk stays in cache
 
 
 @dataclass
@@ -53,38 +54,47 @@ class SubspaceModel:
         return simulate_state_space(self.A, self.B, self.C, self.D, u, x0) + self.offset
 
 
-def _hankel_rows(u: np.ndarray, y: np.ndarray, s: int, start: int, stop: int) -> np.ndarray:
-    """Rows j in [start, stop) of H^T = [U_f; U_p; Y_p; Y_f]^T for horizon s."""
-    m, p = u.shape[1], y.shape[1]
-    out = np.empty((stop - start, 2 * s * (m + p)))
-    column = 0
-    for x, first in ((u, s), (u, 0), (y, 0), (y, s)):  # row j: x[j + first], ..., x[j + first + s - 1]
-        windows = np.lib.stride_tricks.sliding_window_view(x, s, axis=0)[start + first: stop + first]
-        width = s * x.shape[1]
-        out[:, column: column + width].reshape(stop - start, s, x.shape[1])[:] = windows.transpose(0, 2, 1)
-        column += width
-    return out
+def _hankel_view(z: np.ndarray, s: int) -> np.ndarray:
+    """H^T of one segment as a read-only view, without a copy: row j is z[j: j + 2 s] flattened,
+    for z = [u y] (N x (m + p), C order), so its columns run lag by lag, each lag's signals
+    together (u then y). `_hankel_order` takes them to PO-MOESP's [U_f; U_p; Y_p; Y_f]."""
+    z = np.ascontiguousarray(z)  # the strides below read row-major data (hstack keeps Fortran order)
+    width = z.shape[1]
+    rows = len(z) - 2 * s + 1
+    return np.lib.stride_tricks.as_strided(z, shape=(rows, 2 * s * width), strides=(z.strides[0], z.strides[1]),
+                                           writeable=False)
 
 
-def _r_factor(segments, s: int) -> np.ndarray:
+def _hankel_order(s: int, m: int, p: int) -> np.ndarray:
+    """The view's columns in the order of H^T = [U_f; U_p; Y_p; Y_f]^T, each block lag-major."""
+    w = m + p
+    blocks = ((range(s, 2 * s), range(m)), (range(s), range(m)), (range(s), range(m, w)), (range(s, 2 * s), range(m, w)))
+    return np.array([lag * w + j for lags, signals in blocks for lag in lags for j in signals])
+
+
+def _r_factor(segments: list[np.ndarray], s: int, m: int) -> np.ndarray:
     """The triangular factor R of H^T = Q R, from H H^T accumulated chunk by chunk (memory
     linear in the horizon, not in N) and its Cholesky factor; where H H^T is too ill-conditioned
-    for that, from the QR of the data itself, chunk by chunk."""
-    gram = None
-    for u, y in segments:
-        columns = len(u) - 2 * s + 1
-        for start in range(0, columns, CHUNK):
-            rows = _hankel_rows(u, y, s, start, min(start + CHUNK, columns))
-            gram = rows.T @ rows if gram is None else gram + rows.T @ rows
+    for that, from the QR of the data itself, chunk by chunk. segments: [u y] per segment.
+
+    The Gram matrix is summed in the view's column order and reordered once: a chunk of the
+    view is a copy of contiguous rows, where gathering [U_f; U_p; Y_p; Y_f] per chunk was not."""
+    order = _hankel_order(s, m, segments[0].shape[1] - m)
+    gram = np.zeros((len(order), len(order)))
+    for z in segments:
+        view = _hankel_view(z, s)
+        for start in range(0, len(view), CHUNK):
+            rows = np.ascontiguousarray(view[start: start + CHUNK])
+            gram += rows.T @ rows
     try:
-        return scipy.linalg.cholesky(gram, lower=False, check_finite=False)
+        return scipy.linalg.cholesky(gram[np.ix_(order, order)], lower=False, check_finite=False)
     except np.linalg.LinAlgError:
         pass
     R = None
-    for u, y in segments:
-        columns = len(u) - 2 * s + 1
-        for start in range(0, columns, CHUNK):
-            rows = _hankel_rows(u, y, s, start, min(start + CHUNK, columns))
+    for z in segments:
+        view = _hankel_view(z, s)
+        for start in range(0, len(view), CHUNK):
+            rows = view[start: start + CHUNK][:, order]
             stacked = rows if R is None else np.vstack([R, rows])
             R = scipy.linalg.qr(stacked, mode="r", overwrite_a=True, check_finite=False)[0]
             R = R[: stacked.shape[1]]
@@ -103,7 +113,7 @@ def moesp(segments: list[tuple[np.ndarray, np.ndarray]], order: int | None = Non
     total = sum(len(u) for u, _ in segments)
     u_mean = sum(u.sum(axis=0) for u, _ in segments) / total
     y_mean = sum(y.sum(axis=0) for _, y in segments) / total
-    R = _r_factor([(u - u_mean, y - y_mean) for u, y in segments], s)  # the centred copies live only here
+    R = _r_factor([np.hstack([u - u_mean, y - y_mean]) for u, y in segments], s, m)  # the centred copies live only here
     L = R.T
     sm, sp = s * m, s * p
     L32 = L[2 * sm + sp:, sm: 2 * sm + sp]

@@ -1,7 +1,9 @@
 /* libsimavr runner: loads the firmware into an ATmega328P at 16 MHz, streams records from
    stdin into its mailbox, writes its outputs (with the cycles between the GPIOR1 marks) to
    stdout, and reports the peak stack from RAM painted before start-up.
-   usage: avr_runner FW.elf CMD_ADDR IN_ADDR OUT_ADDR STACK_REPORT_FILE */
+   usage: avr_runner FW.elf CMD_ADDR IN_ADDR OUT_ADDR STACK_REPORT_FILE [PROFILE_FILE]
+   With PROFILE_FILE, the cycles spent between the marks are also written per program address
+   ("byte-address cycles" lines): where a step's time goes, function by function. */
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -18,6 +20,8 @@
 
 static volatile int ready, done;
 static avr_cycle_count_t mark_start, mark_cycles;
+static int marked; /* between the marks */
+static avr_cycle_count_t *profile; /* cycles per program word, when profiling */
 
 static void on_gpior0(struct avr_t *avr, avr_io_addr_t addr, uint8_t v, void *param)
 {
@@ -31,14 +35,17 @@ static void on_gpior1(struct avr_t *avr, avr_io_addr_t addr, uint8_t v, void *pa
 {
     (void)param;
     avr->data[addr] = v;
-    if (v == 1) mark_start = avr->cycle;
-    if (v == 2) mark_cycles = avr->cycle - mark_start;
+    if (v == 1) { mark_start = avr->cycle; marked = 1; }
+    if (v == 2) { mark_cycles = avr->cycle - mark_start; marked = 0; }
 }
 
 static int run_until(avr_t *avr, volatile int *flag)
 {
     while (!*flag) {
+        const avr_flashaddr_t pc = avr->pc;
+        const avr_cycle_count_t before = avr->cycle;
         int state = avr_run(avr);
+        if (profile && marked) profile[(pc >> 1) & 0xFFFFu] += avr->cycle - before;
         if (state == cpu_Done || state == cpu_Crashed) return -1;
     }
     *flag = 0;
@@ -54,7 +61,8 @@ int main(int argc, char **argv)
     int type;
     uint16_t a, lowest, run;
     FILE *report;
-    if (argc != 6) return 2;
+    if (argc != 6 && argc != 7) return 2;
+    if (argc == 7 && !(profile = calloc(0x10000u, sizeof *profile))) return 2;
     int saved_stdout;
     memset(&fw, 0, sizeof fw);
     fflush(stdout);
@@ -95,6 +103,14 @@ int main(int argc, char **argv)
     for (a = avr->ramend; a >= 0x100; a--) {
         if (avr->data[a] != PAINT) { run = 0; lowest = a; continue; }
         if (++run >= PAINT_RUN) break;
+    }
+    if (profile) {
+        unsigned long word;
+        report = fopen(argv[6], "w");
+        if (!report) return 4;
+        for (word = 0; word < 0x10000u; word++)
+            if (profile[word]) fprintf(report, "%lu %llu\n", word * 2u, (unsigned long long)profile[word]);
+        fclose(report);
     }
     report = fopen(argv[5], "w");
     if (report) { fprintf(report, "%u\n", (unsigned)(avr->ramend + 1 - lowest)); fclose(report); }
