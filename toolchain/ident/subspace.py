@@ -3,8 +3,8 @@
 The block-Hankel data matrix is never formed whole: its transpose is a strided view of the
 signals, whose Gram matrix is summed chunk by chunk and factored by Cholesky (or, where that is
 too ill-conditioned, a QR of [R_prev; chunk] chunk by chunk), so memory is that of one chunk
-plus a square R with 2 s (m + p) rows, whatever the log length. This is where nfoursid (full SVD of an N x N matrix)
-and SIPPY (dense Hankel matrices) run out of memory on long logs.
+plus a square R with 2 s (m + p) rows, whatever the log length. This is where nfoursid (full SVD
+of an N x N matrix) and SIPPY (dense Hankel matrices) run out of memory on long logs.
 
 After the LQ step: the column space of L32 is the extended observability matrix (order from the
 singular values, or fixed); A and C follow from its shift invariance; B, D and each segment's
@@ -60,7 +60,7 @@ def _hankel_view(z: np.ndarray, s: int) -> np.ndarray:
     together (u then y). `_hankel_order` takes them to PO-MOESP's [U_f; U_p; Y_p; Y_f]."""
     z = np.ascontiguousarray(z)  # the strides below read row-major data (hstack keeps Fortran order)
     width = z.shape[1]
-    rows = len(z) - 2 * s + 1
+    rows = max(len(z) - 2 * s + 1, 0)  # a segment shorter than the window adds no row
     return np.lib.stride_tricks.as_strided(z, shape=(rows, 2 * s * width), strides=(z.strides[0], z.strides[1]),
                                            writeable=False)
 
