@@ -117,7 +117,7 @@ def cycles_by_function(elf: Path, by_address: dict[int, int], steps: int) -> dic
     symbols = []
     for line in subprocess.run(["avr-nm", str(elf)], check=True, capture_output=True, text=True).stdout.splitlines():
         parts = line.split()
-        if len(parts) == 3 and parts[1] in "tTW":
+        if len(parts) == 3 and parts[1] in "tT":  # code only: __stack and the like are weak absolute symbols
             symbols.append((int(parts[0], 16), parts[2].split(".")[0]))
     symbols.sort()
     starts = [address for address, _ in symbols]
