@@ -3,8 +3,9 @@
     .venv/bin/python bench/identify.py [--samples 1000000] [--sippy-python .venv-bench/bin/python]
 
 Each tool runs in its own process on the same data (an .npz written here), so time and peak
-memory (max RSS) are measured alike. SIPPY (sippy_unipi==1.0.1, in its own venv: `make bench`
-makes it) identifies the speed model only, by N4SID and by OE; idtool identifies speed, current
+memory (max RSS) are measured alike; idtool and SIPPY's N4SID run --repeats times each,
+alternated, and the median time is reported. SIPPY (sippy_unipi==1.0.1, in its own venv:
+`make bench` makes it) identifies the speed model only, by N4SID and by OE; idtool identifies speed, current
 and controller. Accuracy: the speed model's pole and DC gain against the generating model.
 """
 
@@ -131,6 +132,22 @@ def run_worker(python: str, args: list[str], timeout: float, script: str = __fil
     return result
 
 
+def median_run(runs: list[dict]) -> dict:
+    """The run of median time among fresh-process runs of one tool, with the largest peak RSS of
+    them all (a single run's time varies by some 10 % here); the first error if one failed."""
+    failed = [r for r in runs if "error" in r]
+    if failed:
+        return failed[0]
+    ordered = sorted(runs, key=lambda r: r["seconds"])
+    return {**ordered[(len(ordered) - 1) // 2], "peak_mb": max(r["peak_mb"] for r in runs),
+            "all_seconds": [r["seconds"] for r in runs]}
+
+
+def repeated(n: int) -> str:
+    """The label's note of how many runs a median is of."""
+    return f", median of {n} runs" if n > 1 else ""
+
+
 def _high_water_kb(pid: int) -> int:
     """The process's peak resident memory so far (Linux: VmHWM of /proc/PID/status), kB."""
     try:
@@ -149,6 +166,7 @@ def main() -> None:
                         help="further sizes idtool alone runs at, for the scaling figures")
     parser.add_argument("--sippy-python", default=str(ROOT / ".venv-bench" / "bin" / "python"))
     parser.add_argument("--timeout", type=float, default=600.0)
+    parser.add_argument("--repeats", type=int, default=3, help="fresh-process runs of idtool and SIPPY N4SID (median)")
     parser.add_argument("--worker", nargs="+")
     args = parser.parse_args()
     if args.worker:
@@ -161,13 +179,18 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         path = str(Path(tmp) / "data.npz")
         np.savez(path, **make_data(args.samples))
-        rows = [("idtool (OE + controller LS + OE, all three models)",
-                 run_worker(sys.executable, ["idtool", path], args.timeout))]
+        ours, n4sid = [], []
+        have_sippy = Path(args.sippy_python).exists()
+        for _ in range(args.repeats):  # alternated, so that a change of load falls on both
+            ours.append(run_worker(sys.executable, ["idtool", path], args.timeout))
+            if have_sippy:
+                n4sid.append(run_worker(args.sippy_python, ["sippy", path, "N4SID"], args.timeout))
+        rows = [(f"idtool (OE + controller LS + OE, all three models){repeated(args.repeats)}", median_run(ours))]
         sized[args.samples] = rows[0][1]
-        if Path(args.sippy_python).exists():
-            for method, timeout in (("N4SID", args.timeout), ("OE", SIPPY_OE_TIMEOUT)):
-                rows.append((f"SIPPY 1.0.1 {method} (speed model only)",
-                             run_worker(args.sippy_python, ["sippy", path, method], timeout)))
+        if have_sippy:
+            rows.append((f"SIPPY 1.0.1 N4SID (speed model only){repeated(args.repeats)}", median_run(n4sid)))
+            rows.append(("SIPPY 1.0.1 OE (speed model only)",
+                         run_worker(args.sippy_python, ["sippy", path, "OE"], SIPPY_OE_TIMEOUT)))
         else:
             rows.append(("SIPPY", {"error": f"no bench venv at {args.sippy_python} (make bench creates it)"}))
         for n in args.scaling:
@@ -180,7 +203,8 @@ def main() -> None:
         if "error" in r:
             print(f"{name:55s} {r['error']}")
             continue
-        print(f"{name:55s} {r['seconds']:8.2f}s {r['peak_mb']:7.0f}MB {r['pole']:8.4f} {r['gain']:8.4f}  {r['extra']}")
+        runs = f" (runs: {', '.join(f'{x:.2f}' for x in r['all_seconds'])} s)" if "all_seconds" in r else ""
+        print(f"{name:55s} {r['seconds']:8.2f}s {r['peak_mb']:7.0f}MB {r['pole']:8.4f} {r['gain']:8.4f}  {r['extra']}{runs}")
     print("idtool alone, by size:")
     for n, r in sorted(sized.items()):
         print(f"  {n:>12,} samples: " + (r["error"] if "error" in r else
