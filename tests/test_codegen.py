@@ -21,9 +21,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from toolchain.cli import main
-from toolchain.codegen import build_config, reference_ids, render
+from toolchain.codegen import build_config, measure, reference_ids, render
 from toolchain.codegen import harness as ids_c
-from toolchain.codegen import measure
 from toolchain.codegen.arith import FixedArith, coefficient, mul_raw, sat16
 from toolchain.codegen.reference import STATUS_FILLING, STATUS_INVALID, STATUS_JUMP
 from toolchain.codegen.render import FILES, c_float, float_key
