@@ -111,11 +111,11 @@ def _unexplained_per_window(e: np.ndarray, u: np.ndarray, lo: float, hi: float, 
     and du_{k-1} leave unexplained, on the samples off the command's limits and clear of lost
     frames (`bad`: a signal of the law missing, its value filled); None where too few move.
     Every window's least squares at once: the rows of a window that do not count are zeroed
-    (they add nothing to its normal equations), and each entry of the normal equations is one
-    product of columns summed window by window."""
+    (they add nothing to its normal equations), and the normal equations of all the windows are
+    one batched matrix product (`_window_grams`)."""
     n = len(u)
-    X = np.zeros((5, n))  # row k: du[k] = u[k+1] - u[k] against e[k+1], e[k], e[k-1], du[k-1], 1
-    target = np.zeros(n)
+    Z = np.zeros((7, n))  # the regressors X, the target du and the rows that count, one array
+    X, target = Z[:5], Z[5]  # row k: du[k] = u[k+1] - u[k] against e[k+1], e[k], e[k-1], du[k-1], 1
     free = np.zeros(n, bool)
     if n >= 4:
         du = np.diff(u)
@@ -129,16 +129,10 @@ def _unexplained_per_window(e: np.ndarray, u: np.ndarray, lo: float, hi: float, 
         first[a:a + 3] = True
         first[max(b - 1, a):b] = True
     use = free & ~first
-    X *= use
-    target *= use
-    starts = np.array([a for a, _ in windows])
-    sums = lambda x: np.add.reduceat(x, starts) if len(starts) else np.zeros(0)  # noqa: E731
-    gram = np.empty((len(windows), 5, 5))
-    for i in range(5):
-        for j in range(i, 5):
-            gram[:, i, j] = gram[:, j, i] = sums(X[i] * X[j])
-    cross = np.stack([sums(X[i] * target) for i in range(5)], axis=1)
-    power, counts = sums(target * target), sums(use.astype(float))
+    Z[6] = use
+    Z[:6] *= use
+    products = _window_grams(Z, windows)  # [X; du; use] [X; du; use]' per window
+    gram, cross, power, counts = products[:, :5, :5], products[:, :5, 5], products[:, 5, 5], products[:, 6, 6]
     theta = (np.linalg.pinv(gram) @ cross[..., None])[..., 0]
     # the residual's sum of squares from the normal equations: y'y - 2 theta'X'y + theta'G theta
     residual = power - 2 * np.einsum("wi,wi->w", theta, cross) + np.einsum("wi,wij,wj->w", theta, gram, theta)
@@ -146,6 +140,24 @@ def _unexplained_per_window(e: np.ndarray, u: np.ndarray, lo: float, hi: float, 
     for w in range(len(windows)):
         ok = counts[w] >= MIN_ROWS and power[w] > 0
         out.append(float(np.sqrt(max(residual[w], 0.0) / power[w])) if ok else None)
+    return out
+
+
+def _window_grams(Z: np.ndarray, windows: list[tuple[int, int]]) -> np.ndarray:
+    """Z[:, a:b] Z[:, a:b]' for every [a, b) window, as one batched product over the windows of
+    equal length (all but a longer last one), where summing each product of rows window by
+    window was a pass over the log per pair of rows."""
+    out = np.empty((len(windows), len(Z), len(Z)))
+    if not windows:
+        return out
+    length = windows[0][1] - windows[0][0]
+    equal = next((w for w, (a, b) in enumerate(windows) if b - a != length), len(windows))
+    stop = windows[equal - 1][1] if equal else windows[0][0]
+    blocks = Z[:, windows[0][0]: stop].reshape(len(Z), equal, length).transpose(1, 0, 2)
+    out[:equal] = blocks @ blocks.transpose(0, 2, 1)
+    for w in range(equal, len(windows)):
+        a, b = windows[w]
+        out[w] = Z[:, a:b] @ Z[:, a:b].T
     return out
 
 

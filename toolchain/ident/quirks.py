@@ -110,7 +110,7 @@ def find_quirks(system, log) -> list[Quirk]:
     measured = set(system.roles.plant_outputs) | set(system.roles.context)
     inputs_of = {o: [i for lp in system.loops.values() if o in lp.outputs for i in lp.inputs if i in table]
                  for o in measured}
-    spread = {}  # each signal's _spread, computed once
+    answered = {}  # per input, the rows its output may answer: its steps and pulses, computed once
     for name in (n_ for n_ in system.signals if n_ in table):
         x = table[name].to_numpy(float)
         rng = system.signals[name].valid_range
@@ -126,11 +126,13 @@ def find_quirks(system, log) -> list[Quirk]:
             spiked = np.setdiff1d(spikes(inside), outside)
             moved = np.zeros(n, bool)
             for i in inputs_of.get(name, []):
-                u = table[i].to_numpy(float)
-                moved[1:-1] |= _pulses(u)
-                if i not in spread:
-                    spread[i] = _spread(u)
-                moved[1:] |= np.abs(np.diff(u)) > SPIKE_SHARE * spread[i]  # a step the output may answer fast
+                if i not in answered:
+                    u = table[i].to_numpy(float)
+                    rows = np.zeros(n, bool)
+                    rows[1:] = np.abs(np.diff(u)) > SPIKE_SHARE * _spread(u)  # a step the output may answer fast
+                    rows[1:-1] |= _pulses(u)
+                    answered[i] = rows
+                moved |= answered[i]
             explained = moved | np.roll(moved, 1) | np.roll(moved, -1)
             spiked = spiked[~explained[spiked]]
         if spiked.size:
