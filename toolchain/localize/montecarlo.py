@@ -130,11 +130,13 @@ class Evaluator:
         return scen
 
     def __call__(self, spec: RunSpec) -> dict:
+        return self.records([spec], [self.simulated(spec)])[0]
+
+    def simulated(self, spec: RunSpec) -> SampledLog:
+        """One run's log, through the event simulator (or the model-based testbed)."""
         if self.model_testbed is not None:
-            log = self.model_testbed.run(self.scenario_of(spec), spec.duration, spec.seed)
-        else:
-            log = sampled(simulate(self.system, self.scenario_of(spec), spec.duration, spec.seed))
-        return self.records([spec], [log])[0]
+            return self.model_testbed.run(self.scenario_of(spec), spec.duration, spec.seed)
+        return sampled(simulate(self.system, self.scenario_of(spec), spec.duration, spec.seed))
 
     def batch(self, specs: list[RunSpec]) -> list[dict]:
         """Records of runs of one scenario, simulated in lockstep (sim/batch.py) where the
@@ -152,12 +154,21 @@ class Evaluator:
             except Unsupported as exc:
                 why = str(exc)
         self.how[SIMULATED_IN_LOCKSTEP if why is None else f"one by one: {why}"] += len(specs)
-        return self.records(specs, logs) if why is None else [self(s) for s in specs]
+        if why is not None:  # simulated one by one, judged together
+            logs = [self.simulated(s) for s in specs]
+        return self.records(specs, logs)
 
     def records(self, specs: list[RunSpec], logs: list[SampledLog]) -> list[dict]:
-        """What the IDS observes in each log, the detectors run over all logs at once."""
-        if len({len(log.samples) for log in logs}) > 1:
-            return [r for spec, log in zip(specs, logs) for r in self.records([spec], [log])]
+        """What the IDS observes in each log, the detectors run over all logs of one length at
+        once (a drifting clock makes some runs a sample shorter)."""
+        lengths = [len(log.samples) for log in logs]
+        if len(set(lengths)) > 1:
+            out: list[dict] = [{}] * len(logs)
+            for n in sorted(set(lengths)):
+                same = [i for i, m in enumerate(lengths) if m == n]
+                for i, record in zip(same, self.records([specs[i] for i in same], [logs[i] for i in same])):
+                    out[i] = record
+            return out
         contexts, alarms = ids_alarms(self.system, self.detectors, self.model_data, logs)
         latency = decision_latency(self.detectors)
         plant = self.baseline.name  # the baseline reads the plant loop's signals
