@@ -93,12 +93,13 @@ class DCMotor:
         self._q_voltage = np.zeros(len(lam), lam.dtype)
         self._t_us = 0
         self._voltage = 0.0
-        self._propagators: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        # shared by every motor with these modes: a campaign's runs repeat one another's intervals
+        self._propagators = _PROPAGATORS.setdefault(lam.tobytes(), {})
         self._read: tuple[int, np.ndarray] | None = None
 
     def _propagator(self, dt_us: int) -> tuple[np.ndarray, np.ndarray]:
         """(exp(lambda dt), dt phi1(lambda dt)) per mode; cached, as a periodic schedule
-        repeats the same few intervals."""
+        repeats the same few intervals (and jittered clocks the same few thousand)."""
         found = self._propagators.get(dt_us)
         if found is None:
             if len(self._propagators) > PROPAGATOR_CACHE_SIZE:
@@ -152,6 +153,7 @@ def _phi1(x: np.ndarray) -> np.ndarray:
 
 MAX_MODAL_CONDITION = 1e8
 PROPAGATOR_CACHE_SIZE = 100_000
+_PROPAGATORS: dict[bytes, dict[int, tuple[np.ndarray, np.ndarray]]] = {}  # per motor's modes, by interval
 
 
 def reference_states(params: MotorParameters, step_us: int, cell_torque: np.ndarray,
