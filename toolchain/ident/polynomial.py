@@ -146,12 +146,12 @@ def _regressors(u: np.ndarray, y: np.ndarray, s: Structure, constant: bool = Fal
 
 def arx(segments: list[tuple[np.ndarray, np.ndarray]], s: Structure) -> PolyModel:
     """Least-squares ARX with a constant term; biased under output noise (a starting point)."""
-    rows, targets = [], []
-    for u, y in segments:
-        phi, target = _regressors(u, y, s, constant=True)
-        rows.append(phi)
-        targets.append(target)
-    theta = _solve(np.vstack(rows), np.concatenate(targets), "ARX")
+    return _arx_of([_regressors(u, y, s, constant=True) for u, y in segments], s)
+
+
+def _arx_of(designs: list[tuple[np.ndarray, np.ndarray]], s: Structure) -> PolyModel:
+    """ARX from each segment's (regressors with the constant, target)."""
+    theta = _solve(np.vstack([phi for phi, _ in designs]), np.concatenate([t for _, t in designs]), "ARX")
     return _from_theta(theta, s, "arx")
 
 
@@ -160,8 +160,8 @@ def iv(segments: list[tuple[np.ndarray, np.ndarray]], s: Structure,
     """Instrumental variables. Without `instruments` (open loop): the classic IV with the
     output simulated from the previous estimate as instrument, started from ARX. With one
     instrument signal per segment (closed loop: the setpoint), its delayed copies are used."""
-    model = arx(segments, s)
-    designs = [_regressors(u, y, s, constant=True) for u, y in segments]  # the same in every iteration
+    designs = [_regressors(u, y, s, constant=True) for u, y in segments]  # ARX's, and the same in every iteration
+    model = _arx_of(designs, s)
     for _ in range(iterations if instruments is None else 1):
         ZtP, Zty, ZtZ, pieces = [], [], [], []
         for idx, ((u, y), (phi, target)) in enumerate(zip(segments, designs)):
@@ -226,6 +226,21 @@ def _stabilize(den: np.ndarray) -> np.ndarray:
     return np.real(np.poly(roots))
 
 
+def _sensitivities(uf: np.ndarray, yhat: np.ndarray, den: np.ndarray, s: Structure, offset: float) -> np.ndarray:
+    """The simulation error's sensitivities to b, f and the offset, one column each (N x (nb +
+    nf + 1), Fortran order): d yhat/d b_i = q^-(nk+i) u / F, d yhat/d f_i = -q^-i yhat / F (yhat
+    without the offset), and `offset` (1, or 0 where the offset is not estimated)."""
+    p_core = s.nb + s.nf
+    core = np.zeros((len(uf), p_core + 1), order="F")  # filled column by column
+    for i in range(s.nb):
+        _shift_into(core[:, i], uf, s.nk + i)
+    yf = lfilter([1.0], den, yhat)
+    for i in range(s.nf):
+        _shift_into(core[:, s.nb + i], yf, i + 1, -1.0)
+    core[:, p_core] = offset
+    return core
+
+
 def _converged(H: np.ndarray, g: np.ndarray, cost: float) -> bool:
     """Whether the Gauss-Newton step's predicted decrease of the cost, g' H^-1 g, is below the
     tolerance the accepted steps are judged by (1e-12 of the cost): there, a trial step's change
@@ -287,13 +302,7 @@ def output_error(segments: list[tuple[np.ndarray, np.ndarray]], s: Structure,
             r = y - yhat0 - d
             cost += float(r @ r)
             if with_jacobian:
-                core = np.zeros((len(u), p_core + 1), order="F")  # filled column by column
-                for i in range(s.nb):
-                    _shift_into(core[:, i], uf, s.nk + i)
-                yf = lfilter([1.0], den, yhat0)
-                for i in range(s.nf):
-                    _shift_into(core[:, s.nb + i], yf, i + 1, -1.0)
-                core[:, p_core] = 1.0 if estimate_offset else 0.0
+                core = _sensitivities(uf, yhat0, den, s, 1.0 if estimate_offset else 0.0)
                 ic, ii = np.arange(p_core + 1), np.arange(lo, lo + n_init)
                 H[np.ix_(ic, ic)] += core.T @ core
                 cross = core[:L].T @ basis
@@ -371,13 +380,7 @@ def chunk_steps(model: PolyModel, u: np.ndarray, y: np.ndarray, edges: np.ndarra
     forced = lfilter(num, den, u) + model.offset
     yhat[:L] += basis @ np.linalg.lstsq(basis, (y - forced)[:L], rcond=None)[0]
     r = y - yhat - model.offset
-    core = np.zeros((len(u), p_core + 1), order="F")
-    for i in range(s.nb):
-        _shift_into(core[:, i], uf, s.nk + i)
-    yf = lfilter([1.0], den, yhat)
-    for i in range(s.nf):
-        _shift_into(core[:, s.nb + i], yf, i + 1, -1.0)
-    core[:, p_core] = 1.0
+    core = _sensitivities(uf, yhat, den, s, 1.0)
     theta = np.concatenate([model.b, model.f, [model.offset]])
     out = []
     for lo, hi in zip(edges[:-1], edges[1:]):
