@@ -226,10 +226,7 @@ def test_avr_profile_accounts_for_every_cycle_of_the_steps(avrs, tmp_path):
     values = _values(_trace("S3"), "float")
     profile = tmp_path / "profile.txt"
     res = ids_c.run_avr(avrs["dc_motor", "float"], ids_c.step_records(values), len(cfg.loops), profile_file=profile)
-    spent = {}
-    for line in profile.read_text().splitlines():
-        address, cycles = map(int, line.split())
-        spent[address] = cycles
+    spent = ids_c.read_profile(profile)
     assert abs(sum(spent.values()) - int(res.cycles.sum())) <= 4 * len(res.cycles)
     by_function = measure.cycles_by_function(avrs["dc_motor", "float"].elf, spent, len(res.cycles))
     assert "ids_step" in by_function and "__mulsf3x" in by_function and "(before the first symbol)" not in by_function

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["AVR_FLAGS", "HERE", "HOST_FLAGS", "AvrBuild", "CResult", "avr_tools_missing", "build_avr", "build_host",
-           "frame_records", "mailbox_bytes", "parse", "run_avr", "run_host", "step_records"]
+           "frame_records", "mailbox_bytes", "parse", "read_profile", "run_avr", "run_host", "step_records"]
 
 HERE = Path(__file__).resolve().parent / "c_harness"  # the harness C: records in, outputs out
 HOST_FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wdouble-promotion", "-ffp-contract=off",
@@ -149,6 +149,15 @@ def build_avr(src: Path, out: Path) -> AvrBuild:
         if len(parts) == 3:
             symbols[parts[2]] = int(parts[0], 16) & 0xFFFF
     return AvrBuild(elf, runner, tuple(symbols[n] for n in ("ids_mailbox_cmd", "ids_mailbox_in", "ids_mailbox_out")))
+
+
+def read_profile(path: Path) -> dict[int, int]:
+    """The runner's profile file: cycles within the steps per program byte address."""
+    spent = {}
+    for line in Path(path).read_text().splitlines():
+        address, cycles = map(int, line.split())
+        spent[address] = cycles
+    return spent
 
 
 def run_avr(build: AvrBuild, records: bytes, loops: int, stack_file: Path | None = None,

@@ -97,8 +97,7 @@ def avr_cycles(c_dir: Path, system: SystemDescription, scenarios: tuple[str, ...
             steps += len(res.cycles)
             stack = max(stack, int((Path(tmp) / "stack.txt").read_text()))
             if profile:
-                for line in (Path(tmp) / "profile.txt").read_text().splitlines():
-                    address, spent = map(int, line.split())
+                for address, spent in ids_c.read_profile(Path(tmp) / "profile.txt").items():
                     by_address[address] = by_address.get(address, 0) + spent
         elf = _sections(build.elf)
         by_function = cycles_by_function(build.elf, by_address, steps) if profile else None
