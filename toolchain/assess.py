@@ -615,7 +615,8 @@ def assess(system: SystemDescription, calibration: str | Path, model: str | Path
     cal = read_artifact(calibration, system, "calibration", "run `idtool calibrate` first")
     if context not in CONTEXTS:
         raise InputError("--context", f"must be one of {', '.join(CONTEXTS)}, got {context!r}")
-    logs = read_calibration_logs(system, calibration, cal)
+    # the calibration's logs, read only where the worst context or the noise is wanted of them
+    logs = read_calibration_logs(system, calibration, cal) if context == "worst" or margin == "auto" else {}
     seen = largest_context(system, model_data, [log for role in logs.values() for log in role]) \
         if context == "worst" else None
     generators = generating_loops(system, detectors)
