@@ -30,7 +30,7 @@ from machine import load  # noqa: E402
 
 from toolchain.codegen import build_config, render  # noqa: E402
 from toolchain.codegen import harness as ids_c  # noqa: E402
-from toolchain.codegen.measure import avr_cycles, avr_flash  # noqa: E402
+from toolchain.codegen.measure import avr_cycles, avr_flash, avr_object  # noqa: E402
 from toolchain.codegen.scaling import fixed_config  # noqa: E402
 from toolchain.localize.montecarlo import SCENARIOS  # noqa: E402
 from toolchain.sim import sampled, scenario, simulate  # noqa: E402
@@ -92,6 +92,45 @@ def _loop_ops(lp, count) -> None:
         count(1, 1)
 
 
+def time_update_cost(cfg, by_function: dict[str, float]) -> tuple[float, int]:
+    """(own cycles, float operations) per step in the filters' time updates that the compiler
+    kept as functions: pure arithmetic (x+ = B v + A x, unrolled), so their own cycles per
+    operation are what compiled C spends moving operands and calling the soft-float routines,
+    before any check or rule. Calls per step on the nominal path: a scheduled loop runs two
+    filters (the loaded and the nominal), a confirming copy both again."""
+    cycles, ops = 0.0, 0
+    for lp in cfg.loops:
+        name = f"ids_{lp.name}_time_update"
+        if name not in by_function:  # inlined where it is called
+            continue
+        rows = np.asarray(lp.A, np.float32) if lp.on_context else np.hstack([np.asarray(lp.B, np.float32).reshape(lp.n, -1),
+                                                                            np.asarray(lp.A, np.float32)])
+        per_call = sum(2 * int(np.count_nonzero(row)) - 1 - int(np.count_nonzero(np.abs(row) == 1))
+                       for row in rows if np.count_nonzero(row))  # nnz - 1 adds, a multiply per entry not +-1
+        calls = (2 if lp.kind == "scheduled" else 1) * (2 if lp.schedule.confirm_lead else 1)
+        cycles += by_function[name]
+        ops += per_call * calls
+    return cycles, ops
+
+
+FRAME_SIDE = re.compile(r"^ids_(on_frame|close_period|note_around|interpolate|decode|restart|step_staged|field|value_)")
+
+
+def flash_split(obj: Path) -> tuple[int, int]:
+    """(bytes of CAN frame handling, bytes of the rest) in an ids.o: ids_on_frame and what only
+    it calls (the decoder, the frame clock, the resampling), against the step and its loops."""
+    frame = rest = 0
+    for line in subprocess.run(["avr-nm", "-S", str(obj)], check=True, capture_output=True, text=True).stdout.splitlines():
+        parts = line.split()
+        if len(parts) == 4 and parts[2] in "tTrRdD":
+            size = int(parts[1], 16)
+            if FRAME_SIDE.match(parts[3]):
+                frame += size
+            else:
+                rest += size
+    return frame, rest
+
+
 def measure(system, cfg, numeric: str, tmp: Path) -> dict:
     """Cycles per ids_step over every scenario trace, sizes and peak stack of one build."""
     src = tmp / numeric
@@ -101,7 +140,7 @@ def measure(system, cfg, numeric: str, tmp: Path) -> dict:
     result, why = avr_cycles(src, system, SCENARIOS, 30.0, 5, profile=numeric == "float")
     if result is None:
         raise SystemExit(f"bench/codegen.py: {why}")
-    return {**result, "flash": avr_flash(src)}
+    return {**result, "flash": avr_flash(src), "flash_split": flash_split(avr_object(src, src))}
 
 
 ANCHOR = REPO / "bench" / "anchors" / "kf4"  # a covariance-propagating 4-state filter, TinyEKF's computation
@@ -182,6 +221,17 @@ def main() -> int:
           f"library {float_lib:,.0f} (the floor counts {bound:,}), the IDS's own code {ids_code:,.0f}:")
     for name, c in list(by_function.items())[:12]:
         print(f"  {name:32s} {c:8.0f}")
+    # what 1.2x of the floor leaves the IDS's own code, per float operation, against what compiled
+    # C spends per operation where it does nothing but arithmetic
+    allowed = (1.2 * bound - float_lib) / (mul + add)
+    tu_cycles, tu_ops = time_update_cost(cfg, by_function)
+    per_op = tu_cycles / tu_ops if tu_ops else float("nan")
+    print(f"own code per float operation: {allowed:.1f} cycles left at 1.2x the floor ({mul + add} operations); "
+          f"{per_op:.1f} spent in the filters' time updates, which are pure arithmetic ({tu_cycles:,.0f} cycles, "
+          f"{tu_ops} operations a step)")
+    frame_b, step_b = results["float"]["flash_split"]
+    print(f"flash, float build: {frame_b:,} B of CAN frame handling (ids_on_frame, the decoder, the frame clock, "
+          f"resampling), {step_b:,} B of the step and its loops")
     period_ms = system.sample_time * 1e3
     print(f"{f'budget: one {period_ms:g} ms period':34s} {int(round(16e6 * system.sample_time)):15d}")
     after = load()
@@ -195,7 +245,11 @@ def main() -> int:
               Figure("float32 ids_step, mean cycles in the soft-float library (measured)", float_lib, "cycles",
                      f"floor {bound:,} cycles"),
               Figure("float32 ids_step, mean cycles in the IDS's own code (measured)", ids_code, "cycles"),
+              Figure("float32, own cycles per float operation that 1.2x of the floor leaves", allowed, "cycles",
+                     f"pure-arithmetic time updates spend {per_op:.1f}"),
+              Figure("float32, own cycles per float operation in the time updates (measured)", per_op, "cycles"),
               at_most("flash, float build", results["float"]["flash"], 8192, "B", kf),
+              Figure("flash, float build: CAN frame handling", frame_b, "B", f"the step and its loops {step_b:,} B"),
               Figure("fixed-point ids_step, median", float(np.median(results["fixed"]["cycles"])), "cycles"),
           ], before, after)
     return 0

@@ -23,7 +23,7 @@ from ..system import SystemDescription
 from . import harness
 from .arith import to_counts
 
-__all__ = ["avr_cycles", "avr_flash", "cycles_by_function", "input_exponents"]
+__all__ = ["avr_cycles", "avr_flash", "avr_object", "cycles_by_function", "input_exponents"]
 
 
 def _driver():
@@ -31,15 +31,20 @@ def _driver():
     return (None, missing) if missing else (harness, None)
 
 
+def avr_object(c_dir: Path, out: Path) -> Path:
+    """A generated ids.c compiled for the ATmega328P as the flash figures count it (avr-gcc -Os)."""
+    obj = Path(out) / "ids.o"
+    subprocess.run(["avr-gcc", "-mmcu=atmega328p", "-Os", "-std=gnu99", "-c", str(Path(c_dir) / "ids.c"), "-o", str(obj)],
+                   check=True, capture_output=True)
+    return obj
+
+
 def avr_flash(c_dir: Path) -> int | None:
     """Flash of a generated ids.c on the ATmega328P (avr-gcc -Os, text + data); None without avr-gcc."""
     if shutil.which("avr-gcc") is None or shutil.which("avr-size") is None:
         return None
     with tempfile.TemporaryDirectory() as tmp:
-        obj = Path(tmp) / "ids.o"
-        subprocess.run(["avr-gcc", "-mmcu=atmega328p", "-Os", "-std=gnu99", "-c", str(Path(c_dir) / "ids.c"), "-o", str(obj)],
-                       check=True, capture_output=True)
-        sizes = _sections(obj)
+        sizes = _sections(avr_object(c_dir, Path(tmp)))
     return sizes.get(".text", 0) + sizes.get(".data", 0) + sizes.get(".progmem.data", 0)
 
 
