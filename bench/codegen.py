@@ -205,8 +205,8 @@ def main() -> int:
         print(f"{label:34s} {int(c.min()):15d} {int(np.median(c)):8d} {int(c.max()):8d} {r['flash']:8d} {r['state']:8d} "
               f"{r['stack']:8d}")
     print(f"{'float-op lower bound (float32)':34s} {bound:15d}   ({mul} mul x {FLOAT_MUL} + {add} add x {FLOAT_ADD})")
-    print(f"{'target, float':34s} {5000:15d} {'':8s} {'':8s} {4096:8d} {128:8d}")
-    print(f"{'target, fixed':34s} {2500:15d} {'':8s} {'':8s} {4096:8d} {128:8d}")
+    print(f"{'first codegen target, float':34s} {5000:15d} {'':8s} {'':8s} {4096:8d} {128:8d}")
+    print(f"{'first codegen target, fixed':34s} {2500:15d} {'':8s} {'':8s} {4096:8d} {128:8d}")
     for label, size in arm:
         print(f"{label:34s} {'':15s} {'':8s} {'':8s} {size:8d}")
     if anchor is not None:
