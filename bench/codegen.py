@@ -96,20 +96,25 @@ def time_update_cost(cfg, by_function: dict[str, float]) -> tuple[float, int]:
     """(own cycles, float operations) per step in the filters' time updates that the compiler
     kept as functions: pure arithmetic (x+ = B v + A x, unrolled), so their own cycles per
     operation are what compiled C spends moving operands and calling the soft-float routines,
-    before any check or rule. Calls per step on the nominal path: a scheduled loop runs two
-    filters (the loaded and the nominal), a confirming copy both again."""
+    before any check or rule. Calls per step on the nominal path: a scheduled loop runs its
+    filter and its nominal one (a function of its own where it has its own B), a confirming copy
+    all of them again."""
+    def per_call(A, B) -> int:  # nnz - 1 adds a row, a multiply per entry not +-1
+        rows = np.hstack([np.asarray(B, np.float32).reshape(len(A), -1), np.asarray(A, np.float32)])
+        return sum(2 * int(np.count_nonzero(r)) - 1 - int(np.count_nonzero(np.abs(r) == 1)) for r in rows if r.any())
+
     cycles, ops = 0.0, 0
     for lp in cfg.loops:
-        name = f"ids_{lp.name}_time_update"
-        if name not in by_function:  # inlined where it is called
-            continue
-        rows = np.asarray(lp.A, np.float32) if lp.on_context else np.hstack([np.asarray(lp.B, np.float32).reshape(lp.n, -1),
-                                                                            np.asarray(lp.A, np.float32)])
-        per_call = sum(2 * int(np.count_nonzero(row)) - 1 - int(np.count_nonzero(np.abs(row) == 1))
-                       for row in rows if np.count_nonzero(row))  # nnz - 1 adds, a multiply per entry not +-1
-        calls = (2 if lp.kind == "scheduled" else 1) * (2 if lp.schedule.confirm_lead else 1)
-        cycles += by_function[name]
-        ops += per_call * calls
+        copies = 2 if lp.schedule.confirm_lead else 1
+        B = np.zeros_like(lp.B) if lp.on_context else lp.B
+        shared = lp.kind == "scheduled" and lp.B0 is None  # the nominal filter calls the same function
+        functions = [(f"ids_{lp.name}_time_update", B, copies * (2 if shared else 1))]
+        if lp.B0 is not None:
+            functions.append((f"ids_{lp.name}_time_update_nominal", lp.B0, copies))
+        for name, B_v, calls in functions:
+            if name in by_function:  # else inlined where it is called
+                cycles += by_function[name]
+                ops += per_call(lp.A, B_v) * calls
     return cycles, ops
 
 
@@ -118,16 +123,21 @@ FRAME_SIDE = re.compile(r"^ids_(on_frame|close_period|note_around|interpolate|de
 
 def flash_split(obj: Path) -> tuple[int, int]:
     """(bytes of CAN frame handling, bytes of the rest) in an ids.o: ids_on_frame and what only
-    it calls (the decoder, the frame clock, the resampling), against the step and its loops."""
+    it calls (the decoder, the frame clock, the resampling), against the step and its loops.
+    From the symbol table (avr-objdump -t), each (section, offset) once: identical functions the
+    compiler folded into one share it."""
     frame = rest = 0
-    for line in subprocess.run(["avr-nm", "-S", str(obj)], check=True, capture_output=True, text=True).stdout.splitlines():
-        parts = line.split()
-        if len(parts) == 4 and parts[2] in "tTrRdD":
-            size = int(parts[1], 16)
-            if FRAME_SIDE.match(parts[3]):
-                frame += size
-            else:
-                rest += size
+    counted = set()
+    table = subprocess.run(["avr-objdump", "-t", str(obj)], check=True, capture_output=True, text=True).stdout
+    for m in re.finditer(r"^([0-9a-f]+) \S.{6} (\.text|\.data|\.progmem\.data)\s+([0-9a-f]+) (\S+)$", table, re.M):
+        offset, section, size, name = m.group(1), m.group(2), int(m.group(3), 16), m.group(4)
+        if size == 0 or (section, offset) in counted:
+            continue
+        counted.add((section, offset))
+        if FRAME_SIDE.match(name):
+            frame += size
+        else:
+            rest += size
     return frame, rest
 
 
