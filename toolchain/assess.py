@@ -40,7 +40,7 @@ import scipy.linalg
 from . import __version__
 from .calibrate import cusum
 from .calibrate.cusum import CUSUM_SHIFT
-from .detectors.artifact import calibration_logs, context_of, load_detectors, load_model, loop_data_of, read_artifact
+from .detectors.artifact import calibration_logs, largest_context, load_detectors, load_model, loop_data_of, read_artifact
 from .detectors.detector import Detector, generating_loops, warmup_samples
 from .errors import InputError, NumericalError
 from .logs import read_log
@@ -52,7 +52,7 @@ __all__ = ["APPROXIMATIONS", "ATTACKS_FOLDER", "ATTACK_POINTS", "ATTACK_TARGET_P
            "AUTO_SILENT", "CONTEXTS", "DEFAULT_BOX", "NOISE_WINDOWS", "NO_EFFECT", "SOLVERS", "Bound", "DeviationModel",
            "NoiseWindows", "assess", "attack_box", "attack_files", "attack_residuals", "attack_targets",
            "auto_margin", "bound_lines", "controller_of", "cusum_constraints", "cusum_threshold", "dense_bound",
-           "deviation_model", "deviation_text", "has_cusum", "horizon_grid", "largest_context", "margin_text",
+           "deviation_model", "deviation_text", "has_cusum", "horizon_grid", "margin_text",
            "read_calibration_logs", "statistic_limits", "stealth_constraints",
            "stealthy_bound", "worst_bound"]
 
@@ -489,14 +489,6 @@ def read_calibration_logs(system: SystemDescription, calibration: str | Path, ca
     context comes from them all, --margin auto's noise from the nominal ones."""
     return {role: [read_log(path, system, channel=channel, require=[]) for path, channel in logs]
             for role, logs in calibration_logs(calibration, cal, "assess reads the context and the noise in them").items()}
-
-
-def largest_context(system: SystemDescription, model_data: dict, logs: list) -> float | None:
-    """The largest context indicator these logs show (None without a context, or logs):
-    where an adaptive threshold is at its most tolerant."""
-    tops = [float(np.nanmax(c)) for log in logs
-            if (c := context_of(system, model_data, log.samples)) is not None and np.isfinite(c).any()]
-    return max(tops) if tops and system.roles.context else None
 
 
 def deviation_text(value: float | None, unit: str) -> str:

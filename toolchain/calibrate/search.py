@@ -25,10 +25,9 @@ from scipy.optimize import minimize
 
 from .. import __version__
 from ..artifacts import artifact_bytes, display_path
-from ..assess import largest_context
 from ..context import context_loop
 from ..detectors import Replica, Threshold
-from ..detectors.artifact import load_model, loop_data_of
+from ..detectors.artifact import largest_context, load_model, loop_data_of
 from ..detectors.detector import Detector, LoopData, detector_json
 from ..detectors.kalman import steady_state, step_signature
 from ..detectors.replica import saturating_residuals

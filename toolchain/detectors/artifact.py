@@ -22,8 +22,8 @@ from .kalman import SteadyStateFilter
 from .replica import Replica
 from .scheduled import Schedule
 
-__all__ = ["calibration_logs", "context_of", "ids_alarms", "load_detectors", "load_model", "loop_data", "loop_data_of",
-           "loop_signals", "lost_samples", "read_artifact"]
+__all__ = ["calibration_logs", "context_of", "ids_alarms", "largest_context", "load_detectors", "load_model", "loop_data",
+           "loop_data_of", "loop_signals", "lost_samples", "read_artifact"]
 
 
 def read_artifact(path: str | Path, system: SystemDescription, what: str, how: str) -> dict:
@@ -134,6 +134,14 @@ def context_of(system: SystemDescription, model_data: dict, table) -> np.ndarray
     ctx_model = StateSpaceModel.from_json(model_data["models"][ctx_loop])
     return context_indicator(ctx_model, table[ctx_model.inputs[0]].to_numpy(float),
                              table[system.roles.context[0]].to_numpy(float), either_way(system))
+
+
+def largest_context(system: SystemDescription, model_data: dict, logs: list[SampledLog]) -> float | None:
+    """The largest context indicator these logs show (None without a context, or logs): where an
+    adaptive threshold is at its most tolerant (calibrate's stealthy bounds, assess's worst context)."""
+    tops = [float(np.nanmax(c)) for log in logs
+            if (c := context_of(system, model_data, log.samples)) is not None and np.isfinite(c).any()]
+    return max(tops) if tops else None
 
 
 def loop_data_of(system, model: StateSpaceModel, logs: list[SampledLog], model_data: dict) -> LoopData:
