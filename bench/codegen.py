@@ -99,9 +99,8 @@ def time_update_cost(cfg, by_function: dict[str, float]) -> tuple[float, int]:
     before any check or rule. Calls per step on the nominal path: a scheduled loop runs its
     filter and its nominal one (a function of its own where it has its own B), a confirming copy
     all of them again."""
-    def per_call(A, B) -> int:  # nnz - 1 adds a row, a multiply per entry not +-1
-        rows = np.hstack([np.asarray(B, np.float32).reshape(len(A), -1), np.asarray(A, np.float32)])
-        return sum(2 * int(np.count_nonzero(r)) - 1 - int(np.count_nonzero(np.abs(r) == 1)) for r in rows if r.any())
+    def per_call(A, B) -> int:  # each row x+_i = B_i v + A_i x, one unrolled sum
+        return sum(_terms(np.hstack([np.asarray(B).reshape(len(A), -1), A])))
 
     cycles, ops = 0.0, 0
     for lp in cfg.loops:

@@ -60,10 +60,10 @@ def float_key(x) -> int:
     """The int32 whose order among keys is float32(x)'s among floats (templates/runtime/ids_arith.h's
     ids_key: the bits for a positive value, minus its magnitude's bits for a negative one, so -0
     and +0 are one key); an infinite x as the largest finite float, as c_float writes it."""
-    v = np.clip(F32(x), -np.finfo(np.float32).max, np.finfo(np.float32).max).astype(np.float32)
+    v = np.clip(np.float32(F32(x)), -np.finfo(np.float32).max, np.finfo(np.float32).max)
     if np.isnan(v):
         raise ValueError("NaN in the IDS configuration")
-    bits = int(np.array(v, np.float32).view(np.uint32))
+    bits = int(v.view(np.uint32))
     return -(bits & 0x7FFFFFFF) if bits & 0x80000000 else bits
 
 
