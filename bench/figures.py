@@ -13,7 +13,7 @@ import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from machine import load_note
+from machine import Load, load_note
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "measurements"
 
@@ -39,7 +39,7 @@ def at_least(name: str, ours: float, limit: float, unit: str, anchor: str = "") 
     return Figure(name, ours, unit, anchor, f">= {limit:g} {unit}".strip(), bool(ours >= limit))
 
 
-def write(bench: str, title: str, figures: list[Figure], before: float, after: float) -> Path:
+def write(bench: str, title: str, figures: list[Figure], before: Load, after: Load) -> Path:
     """docs/measurements/<bench>.json: the figures of one bench run and the machine's load."""
     OUT.mkdir(parents=True, exist_ok=True)
     path = OUT / f"{bench}.json"
