@@ -193,7 +193,7 @@ def test_the_realistic_clocks_drift_jitter_and_lose_frames_as_profiled():
     clock = TestbedProfile.from_system(real).clocks["speed_sensor"]
     t_ideal, t_real = _speed_frame_times(ideal), _speed_frame_times(real)
     assert np.ptp(np.diff(t_ideal)) < 200  # only the bus's arbitration moves an ideal sensor's frames
-    n = np.arange(len(t_real))
+    n = np.round((t_real - t_real[0]) / 50_000)  # the tick each frame came from (a lost one leaves a gap)
     slope = np.polyfit(n, t_real, 1)[0]  # the sensor's period, on its drifting clock
     assert slope == pytest.approx(50_000 * (1 + clock.ppm * 1e-6), abs=2.0)
     assert np.ptp(np.diff(t_real)) > clock.jitter_us  # send jitter between frames

@@ -46,7 +46,7 @@ from .run import simulate
 from .scenarios import Scenario
 from .testbed import RPM_PER_RAD_S, EcuClock, TestbedProfile, attack_truth_columns, random_setpoints, sampled, step_profile
 
-__all__ = ["BatchTestbed", "Unsupported", "simulate_batch", "simulate_runs", "supports"]
+__all__ = ["BatchTestbed", "Unsupported", "sampled_log", "simulate_batch", "simulate_runs", "supports"]
 
 
 class Unsupported(Exception):
@@ -132,6 +132,22 @@ class _Motors:
         self._q_voltage = np.where(mask[:, None], q, self._q_voltage)
         self._t_us = np.where(mask, t_us, self._t_us)
         self._voltage = np.where(mask, voltage, self._voltage)
+
+    def set_voltage_of(self, runs: np.ndarray, t_us: np.ndarray, voltage: np.ndarray) -> None:
+        """DCMotor.set_voltage for `runs`, each at its own t_us."""
+        decay, gain = self._propagator(t_us - self._t_us[runs])
+        self._q_voltage[runs] = decay * self._q_voltage[runs] + gain * (self._b_voltage[None, :] * self._voltage[runs][:, None])
+        self._t_us[runs] = t_us
+        self._voltage[runs] = voltage
+
+    def read(self, runs: np.ndarray, reads: np.ndarray, t_us: np.ndarray) -> np.ndarray:
+        """DCMotor.state for `runs`, each at its own t_us within its read's cell (read_cells[reads])."""
+        decay, gain = self._propagator(t_us - self.read_cells[reads] * self.step_us)
+        q_torque = (decay * self._q_torque[runs, reads]
+                    + gain * (self._b_torque[None, :] * self._torque_at_read[runs, reads][:, None]))
+        decay, gain = self._propagator(t_us - self._t_us[runs])
+        q = decay * self._q_voltage[runs] + gain * (self._b_voltage[None, :] * self._voltage[runs][:, None]) + q_torque
+        return np.matmul(self.V[None], q[:, :, None])[:, :, 0].real
 
     def state(self, k: int, t_us: int) -> np.ndarray:
         """(B, 4) states at the k-th read, at t_us (a whole cell: the torque propagator is the identity)."""
@@ -477,50 +493,59 @@ class BatchTestbed:
 
     def _log(self, r: int, frames, truth) -> SampledLog:
         """Run r's log as `sampled(simulate(...))` gives it (logs.frames_to_samples' windows)."""
-        system = self.system
-        period = system.sample_time
         per_signal = {}
         for name, (mask, end, decoded) in frames.items():
             keep = mask[:, r]
             per_signal[name] = (np.asarray(end[keep, r], dtype=np.int64), decoded[keep, r])
-        t0 = float(per_signal[system.roles.sample_anchor][0][0]) / 1e6
-        starts, _, ks = samples_of({name: t for name, (t, _) in per_signal.items()}, system.roles.sample_anchor,
-                                   int(round(period * 1e6)), sampled_before(system))  # the reader's frame clock
-        n_samples = len(starts)
-        columns, lost = {}, {}
-        resampled = interpolated(system)
-        period_us = int(round(period * 1e6))
-        anchor_first = per_signal[system.roles.sample_anchor][0][0]
-        for name in system.signals:
-            if name not in per_signal:
-                continue
-            if name in resampled:  # the reader's resampling at each sample's instant
-                at = resampled_at(self.codec, name, *per_signal[name], anchor_first, starts + guard_us(period_us),
-                                  period_us)
-                columns[name] = fill_missing(system, name, pd.Series(at)).to_numpy()
-                lost[name] = np.isnan(at)
-                continue
-            v, k = per_signal[name][1], ks[name]
-            keep = (k >= 0) & (k < n_samples)
-            k, v = k[keep], v[keep]
-            if system.platform.ids_sample == "first":
-                pick = np.flatnonzero(np.diff(np.concatenate([[-1], k])))
-            else:
-                pick = np.flatnonzero(np.diff(np.concatenate([k, [n_samples]])))
-            col = np.full(n_samples, np.nan)
-            col[k[pick]] = v[pick]
-            lost[name] = np.isnan(col)
-            columns[name] = fill_missing(system, name, pd.Series(col)).to_numpy()
-        index = pd.RangeIndex(n_samples, name="k")
-        samples = pd.DataFrame({"t": np.round(index.to_numpy() * period, 9), **columns}, index=index)
-        present = list(columns)
-        first_complete = int(samples[present].notna().all(axis=1).to_numpy().argmax())
-        samples = samples.iloc[first_complete:]
         table = pd.DataFrame({c: truth[c][:, r] for c in truth}, index=pd.Index(np.arange(self.n), name="k"))
-        attack_truth_columns(table, self.scenarios[r], system.sample_time, self.profile.sensor_phase_us * 1e-6)
-        missing = pd.DataFrame(lost, index=index).iloc[first_complete:]  # as the reader marks them
-        return SampledLog(Path(f"<simulation {self.scenarios[r].name}>"), system, samples.join(table), None, t0,
-                          missing=missing)
+        return sampled_log(self.system, self.codec, self.scenarios[r], per_signal, table,
+                           self.profile.sensor_phase_us)
+
+
+def sampled_log(system: SystemDescription, codec: SignalCodec, scen: Scenario,
+                per_signal: dict[str, tuple[np.ndarray, np.ndarray]], table: pd.DataFrame,
+                anchor_phase_us: int) -> SampledLog:
+    """A run's log as `sampled(simulate(...))` gives it (logs.frames_to_samples' windows), from
+    each signal's frames on the bus (end times in us, decoded values) and its ground truth per
+    sample (true_ columns, indexed by k)."""
+    period = system.sample_time
+    t0 = float(per_signal[system.roles.sample_anchor][0][0]) / 1e6
+    starts, _, ks = samples_of({name: t for name, (t, _) in per_signal.items()}, system.roles.sample_anchor,
+                               int(round(period * 1e6)), sampled_before(system))  # the reader's frame clock
+    n_samples = len(starts)
+    columns, lost = {}, {}
+    resampled = interpolated(system)
+    period_us = int(round(period * 1e6))
+    anchor_first = per_signal[system.roles.sample_anchor][0][0]
+    for name in system.signals:
+        if name not in per_signal:
+            continue
+        if name in resampled:  # the reader's resampling at each sample's instant
+            at = resampled_at(codec, name, *per_signal[name], anchor_first, starts + guard_us(period_us),
+                              period_us)
+            columns[name] = fill_missing(system, name, pd.Series(at)).to_numpy()
+            lost[name] = np.isnan(at)
+            continue
+        v, k = per_signal[name][1], ks[name]
+        keep = (k >= 0) & (k < n_samples)
+        k, v = k[keep], v[keep]
+        if system.platform.ids_sample == "first":
+            pick = np.flatnonzero(np.diff(np.concatenate([[-1], k])))
+        else:
+            pick = np.flatnonzero(np.diff(np.concatenate([k, [n_samples]])))
+        col = np.full(n_samples, np.nan)
+        col[k[pick]] = v[pick]
+        lost[name] = np.isnan(col)
+        columns[name] = fill_missing(system, name, pd.Series(col)).to_numpy()
+    index = pd.RangeIndex(n_samples, name="k")
+    samples = pd.DataFrame({"t": np.round(index.to_numpy() * period, 9), **columns}, index=index)
+    present = list(columns)
+    first_complete = int(samples[present].notna().all(axis=1).to_numpy().argmax())
+    samples = samples.iloc[first_complete:]
+    attack_truth_columns(table, scen, system.sample_time, anchor_phase_us * 1e-6)
+    missing = pd.DataFrame(lost, index=index).iloc[first_complete:]  # as the reader marks them
+    return SampledLog(Path(f"<simulation {scen.name}>"), system, samples.join(table), None, t0,
+                      missing=missing)
 
 
 def simulate_batch(system: SystemDescription, scenarios: list[Scenario], duration: float,

@@ -29,7 +29,7 @@ from .plant import DCMotor, MotorParameters
 from .scenarios import Attack, Scenario
 
 __all__ = ["MAX_DRIFT_PPM", "RPM_PER_RAD_S", "ActuatorEcu", "BusTestbed", "ControllerEcu", "CurrentSensorEcu",
-           "EcuClock", "MasqueradeAttacker", "SimulationResult", "SpeedSensorEcu", "SupervisorEcu", "Testbed",
+           "EcuClock", "MasqueradeAttacker", "SimulationResult", "SpeedSensorEcu", "SEND_DRAW_BLOCK", "SendDraws", "SupervisorEcu", "Testbed",
            "TestbedProfile", "attack_truth_columns", "ecu_clocks", "multilevel_excitation", "random_setpoints",
            "sampled", "step_profile", "timing_tables", "with_clocks"]
 
@@ -132,6 +132,35 @@ class EcuClock:
     def tick_us(self, k: int, period_us: int, phase_us: int) -> int:
         """When the ECU's k-th periodic action runs."""
         return int(round(k * period_us * (1.0 + self.ppm * 1e-6))) + phase_us
+
+
+SEND_DRAW_BLOCK = 1024  # sends whose loss and jitter an ECU draws at once
+
+
+class SendDraws:
+    """One ECU's per-send draws from its clock's stream: whether each send is lost and how late
+    it is queued. They come SEND_DRAW_BLOCK sends at a time (the losses, then the jitters), so
+    the i-th send of a run gets the i-th pair however the run went, and many runs' draws can be
+    made as arrays (sim/event_batch.py) with the same values."""
+
+    def __init__(self, clock: EcuClock, rng: np.random.Generator):
+        self.clock, self.rng = clock, rng
+        self._lost, self._jitter, self._next = np.zeros(0, bool), np.zeros(0, np.int64), 0
+
+    def block(self) -> tuple[np.ndarray, np.ndarray]:
+        """The next SEND_DRAW_BLOCK sends' (lost, jitter_us)."""
+        c, n = self.clock, SEND_DRAW_BLOCK
+        lost = self.rng.random(n) < c.loss if c.loss else np.zeros(n, bool)
+        jitter = self.rng.integers(0, c.jitter_us + 1, n) if c.jitter_us else np.zeros(n, np.int64)
+        return lost, jitter
+
+    def next(self) -> tuple[bool, int]:
+        """The next send's (lost, jitter_us)."""
+        i = self._next % SEND_DRAW_BLOCK
+        if i == 0:
+            self._lost, self._jitter = self.block()
+        self._next += 1
+        return bool(self._lost[i]), int(self._jitter[i])
 
 
 MAX_DRIFT_PPM = 1000.0  # a CAN ECU's clock (quartz or a trimmed RC oscillator) drifts less
@@ -422,6 +451,7 @@ class BusTestbed:
         self.actuations: list[tuple[int, float]] = []
         self._truth: dict[int, dict[str, float]] = {}
         self._clock_rngs: dict[str | None, tuple] = {}
+        self._send_draws: dict[str, SendDraws] = {}
 
     def clock(self, ecu: str | None) -> tuple[EcuClock, np.random.Generator | None]:
         """An ECU's clock (the profile's `clocks`; ideal when absent) and its own random stream
@@ -446,13 +476,15 @@ class BusTestbed:
 
     def queued_at(self, ecu: str, t_us: int) -> int | None:
         """When the ECU's frame computed at t_us is queued on the bus (its send jitter), or None
-        where it is lost (its loss rate)."""
+        where it is lost (its loss rate): its next send's draws (SendDraws)."""
         clock, rng = self.clock(ecu)
         if rng is None:
             return t_us
-        if clock.loss and rng.random() < clock.loss:
-            return None
-        return t_us + int(rng.integers(0, clock.jitter_us + 1)) if clock.jitter_us else t_us
+        draws = self._send_draws.get(ecu)
+        if draws is None:
+            draws = self._send_draws[ecu] = SendDraws(clock, rng)
+        lost, jitter = draws.next()
+        return None if lost else t_us + jitter
 
     def attacked(self, point: str, signal: str, value: float, t_us: int) -> float:
         """`value` after the attacks at `point` on `signal` active at t_us."""
