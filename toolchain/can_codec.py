@@ -186,6 +186,10 @@ class SignalCodec:
             out[name] = self.value_of(name, raw)
         return out
 
+    def limits(self, name: str) -> tuple[float | None, float | None]:
+        """The DBC's [minimum, maximum] of a signal, where encoding saturates (None: unbounded)."""
+        return self._limits[name]
+
     def resolution(self, name: str) -> float:
         """The smallest step of a signal's value on the bus (its DBC scale)."""
         return abs(float(self._scaling[name][0]))

@@ -142,7 +142,8 @@ class _Motors:
 
     def read(self, runs: np.ndarray, reads: np.ndarray, t_us: np.ndarray) -> np.ndarray:
         """DCMotor.state for `runs`, each at its own t_us within its read's cell (read_cells[reads])."""
-        decay, gain = self._propagator(t_us - self.read_cells[reads] * self.step_us)
+        dt = t_us - self.read_cells[reads] * self.step_us
+        decay, gain = self._propagator(dt[:1] if (dt == dt[0]).all() else dt)  # one tick, one propagator
         q_torque = (decay * self._q_torque[runs, reads]
                     + gain * (self._b_torque[None, :] * self._torque_at_read[runs, reads][:, None]))
         decay, gain = self._propagator(t_us - self._t_us[runs])
@@ -550,9 +551,18 @@ def sampled_log(system: SystemDescription, codec: SignalCodec, scen: Scenario,
 
 def simulate_batch(system: SystemDescription, scenarios: list[Scenario], duration: float,
                    seeds: list[int]) -> list[SampledLog]:
-    """`sampled(simulate(system, s, duration, seed))` for each (s, seed), in one lockstep run;
-    raises Unsupported where that cannot be reproduced exactly."""
-    return BatchTestbed(system, scenarios, duration, seeds).run()
+    """`sampled(simulate(system, s, duration, seed))` for each (s, seed), in one run of many:
+    the lockstep of one period's sequence where the runs' timing keeps to it (ideal clocks),
+    else each run on its own calendar (event_batch.py, any clocks); raises Unsupported where
+    neither reproduces the event simulator exactly."""
+    from .event_batch import MIN_RUNS, EventBatch  # it builds on this module's plant, frames and logs
+
+    try:
+        return BatchTestbed(system, scenarios, duration, seeds).run()
+    except Unsupported as lockstep:
+        if len(scenarios) < MIN_RUNS:
+            raise Unsupported(f"{lockstep}; fewer than {MIN_RUNS} runs on their own calendars go faster one by one")
+        return EventBatch(system, scenarios, duration, seeds).run()
 
 
 def simulate_runs(system: SystemDescription, scenarios: list[Scenario], duration: float,

@@ -27,10 +27,13 @@ import pandas as pd
 from ..can_codec import SignalCodec
 from ..system import SystemDescription
 from .batch import Unsupported, _Motors, _Quantizer, sampled_log
+from .bus import frame_bits
 from .scenarios import Scenario
 from .testbed import RPM_PER_RAD_S, EcuClock, SendDraws, TestbedProfile, random_setpoints, step_profile
 
-__all__ = ["EventBatch", "supports"]
+__all__ = ["MIN_RUNS", "EventBatch", "supports"]
+
+MIN_RUNS = 32  # a step costs about what one run's event does alone: fewer runs go faster one by one
 
 NEVER = np.iinfo(np.int64).max
 SEQ_BITS = 24  # a calendar key is (time << SEQ_BITS) + insertion number: heap order, as one integer
@@ -82,6 +85,40 @@ class _Draws:
         return self.lost[runs, i], self.jitter[runs, i]
 
 
+class _FramesByRaw:
+    """_Quantizer by the raw field the codec puts on the bus: each raw's decoded value and frame
+    bits looked up as arrays, each raw encoded once (the first time a run sends it)."""
+
+    def __init__(self, codec: SignalCodec, name: str):
+        self.codec, self.name = codec, name
+        self.lo, self.hi = codec.limits(name)
+        raw_lo, raw_hi = np.sort(codec.raw_of(name, [self.lo, self.hi]))
+        self.raw_lo = int(raw_lo)
+        self.decoded = np.full(int(raw_hi) - self.raw_lo + 1, np.nan)
+        self.bits = np.zeros(len(self.decoded), np.int64)
+
+    def __call__(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        at = self.codec.raw_of(self.name, np.clip(values, self.lo, self.hi)) - self.raw_lo
+        new = self.bits[at] == 0
+        if new.any():
+            for value, i in zip(values[new].tolist(), at[new].tolist()):
+                if not self.bits[i]:
+                    can_id, data = self.codec.encode(self.name, value)
+                    decoded = self.codec.decode_one(self.name, can_id, data)
+                    if self.codec.raw(self.name, decoded) - self.raw_lo != i:
+                        raise Unsupported(f"{self.name}: the codec's raw field of {value!r} is not raw_of's")
+                    self.decoded[i], self.bits[i] = decoded, frame_bits(can_id, data)
+        return self.decoded[at], self.bits[at]
+
+
+def _frames_of(codec: SignalCodec, name: str):
+    """The fastest exact quantizer of a signal: by raw field where its DBC bounds the field."""
+    lo, hi = codec.limits(name)
+    if lo is None or hi is None or abs(codec.raw(name, hi) - codec.raw(name, lo)) > 1 << 20:
+        return _Quantizer(codec, name)
+    return _FramesByRaw(codec, name)
+
+
 class EventBatch:
     """B closed-loop runs of one scenario's kind (same attack point and signal; windows,
     magnitudes, loads and seeds per run), each on its own calendar."""
@@ -105,7 +142,7 @@ class EventBatch:
         self.end_us = self.n * T
         B = self.runs = len(scenarios)
         self.codec = SignalCodec(system)
-        self.q = [_Quantizer(self.codec, name) for name in self.signals]
+        self.q = [_frames_of(self.codec, name) for name in self.signals]
         self.bit_us = 1e6 / system.platform.bus_bitrate
 
         def clock(ecu: str) -> EcuClock:
@@ -164,9 +201,10 @@ class EventBatch:
     # --- the calendar -------------------------------------------------------------------------
     def _at(self, runs: np.ndarray, slot, t_us: np.ndarray) -> None:
         """Schedule an event of `slot` (one, or one per run) at t_us, after those already set
-        for then (Scheduler.at)."""
-        self.keys[runs, slot] = (t_us << SEQ_BITS) + self.seq[runs]
-        self.seq[runs] += 1
+        for then (Scheduler.at). One insertion counter serves every run: it orders each run's
+        insertions as the run's own counter would."""
+        self.keys[runs, slot] = (t_us << SEQ_BITS) + self.seq
+        self.seq += 1
 
     def _free(self, runs: np.ndarray, slots: tuple[int, ...], what: str) -> np.ndarray:
         free = self.keys[np.ix_(runs, slots)] == NEVER
@@ -224,15 +262,16 @@ class EventBatch:
         none ready: wait for the first (CanBus._arbitrate)."""
         self.arbitration[runs] = False
         key, ready_at = self.pend_key[runs], self.pend_ready[runs]
-        ready = (key != NEVER) & (ready_at <= t_us[:, None])
-        go = ready.any(axis=1)
-        wait = ~go & (key != NEVER).any(axis=1)
-        if wait.any():
-            self._schedule_arbitration(runs[wait], np.where(key[wait] != NEVER, ready_at[wait], NEVER).min(axis=1))
-        runs, t_us = runs[go], t_us[go]
-        if not len(runs):
-            return
-        winner = np.where(ready[go], key[go], NEVER).argmin(axis=1)
+        ready_key = np.where(ready_at <= t_us[:, None], key, NEVER)
+        winner = ready_key.argmin(axis=1)
+        go = ready_key[np.arange(len(runs)), winner] != NEVER
+        if not go.all():
+            wait = ~go & (key != NEVER).any(axis=1)
+            if wait.any():
+                self._schedule_arbitration(runs[wait], np.where(key[wait] != NEVER, ready_at[wait], NEVER).min(axis=1))
+            runs, t_us, winner = runs[go], t_us[go], winner[go]
+            if not len(runs):
+                return
         end = t_us + np.rint(self.pend_bits[runs, winner] * self.bit_us).astype(np.int64)
         self.busy[runs] = end
         for dst, src in ((self.wire_signal, self.pend_signal), (self.wire_value, self.pend_value),
@@ -376,7 +415,7 @@ class EventBatch:
         """
         B, n = self.runs, self.n
         self.keys = np.full((B, SLOTS), NEVER, np.int64)
-        self.seq = np.zeros(B, np.int64)
+        self.seq = 0
         self.k = np.zeros((B, SLOTS), np.int64)
         self.pend_key = np.full((B, PENDING), NEVER, np.int64)
         self.pend_ready = np.zeros((B, PENDING), np.int64)
@@ -419,16 +458,20 @@ class EventBatch:
         end_key = self.end_us << SEQ_BITS
         keys = self.keys
         while True:
+            if self.seq >= 1 << SEQ_BITS:
+                raise Unsupported("more events than a calendar key holds")
             slot = keys.argmin(axis=1)
             first = keys[every, slot]
-            live = first < end_key
-            if not live.any():
+            earliest = first.argmin()
+            if first[earliest] >= end_key:
                 break
-            for kind in np.flatnonzero(np.bincount(slot[live], minlength=SLOTS)):
-                runs = np.flatnonzero(live & (slot == kind))
-                t_us = first[runs] >> SEQ_BITS
-                keys[runs, kind] = NEVER
-                handlers[kind](runs, t_us)
+            # the kind of the earliest event of all, for every run whose next event it is: the
+            # runs keep together in time, so one kind's step takes most of them
+            kind = slot[earliest]
+            runs = np.flatnonzero((slot == kind) & (first < end_key))
+            t_us = first[runs] >> SEQ_BITS
+            keys[runs, kind] = NEVER
+            handlers[kind](runs, t_us)
 
         last = self.n_truth - 1  # Testbed.finish: the last sample's window closes at the run's end
         self._close_window(every, np.full(B, last), np.full(B, self.end_us, np.int64))

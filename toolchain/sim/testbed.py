@@ -28,10 +28,10 @@ from .bus import CanBus, Frame, Scheduler
 from .plant import DCMotor, MotorParameters
 from .scenarios import Attack, Scenario
 
-__all__ = ["MAX_DRIFT_PPM", "RPM_PER_RAD_S", "ActuatorEcu", "BusTestbed", "ControllerEcu", "CurrentSensorEcu",
-           "EcuClock", "MasqueradeAttacker", "SimulationResult", "SpeedSensorEcu", "SEND_DRAW_BLOCK", "SendDraws", "SupervisorEcu", "Testbed",
-           "TestbedProfile", "attack_truth_columns", "ecu_clocks", "multilevel_excitation", "random_setpoints",
-           "sampled", "step_profile", "timing_tables", "with_clocks"]
+__all__ = ["MAX_DRIFT_PPM", "RPM_PER_RAD_S", "SEND_DRAW_BLOCK", "ActuatorEcu", "BusTestbed", "ControllerEcu",
+           "CurrentSensorEcu", "EcuClock", "MasqueradeAttacker", "SendDraws", "SimulationResult", "SpeedSensorEcu",
+           "SupervisorEcu", "Testbed", "TestbedProfile", "attack_truth_columns", "ecu_clocks",
+           "multilevel_excitation", "random_setpoints", "sampled", "step_profile", "timing_tables", "with_clocks"]
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 
