@@ -74,6 +74,7 @@ class SignalCodec:
             self._scaling[name] = (dbc_sig.scale, dbc_sig.offset)
         self._decode_cache: dict[tuple[int, bytes], dict[str, float]] = {}
         self._encode_cache: dict[tuple[str, float], tuple[int, bytes]] = {}
+        self._values: dict[str, dict[int, float]] = {}  # per signal, value() of each raw met
 
     @property
     def known_keys(self) -> set[int]:
@@ -210,10 +211,14 @@ class SignalCodec:
         return np.round((np.asarray(values, dtype=float) - offset) / scale).astype(np.int64)
 
     def value_of(self, name: str, raws) -> np.ndarray:
-        """value over an array of raw fields (each distinct one formatted once)."""
+        """value over an array of raw fields (each distinct one formatted once, and remembered:
+        a simulation campaign decodes the same few hundred raws run after run)."""
         raws = np.asarray(raws, dtype=np.int64)
         uniques, back = np.unique(raws, return_inverse=True)
-        values = np.array([self.value(name, r) for r in uniques.tolist()])
+        known = self._values.setdefault(name, {})
+        if len(known) > ENCODE_CACHE_SIZE:
+            known.clear()
+        values = np.array([known[r] if r in known else known.setdefault(r, self.value(name, r)) for r in uniques.tolist()])
         return values[back.reshape(raws.shape)] if raws.size else np.zeros(raws.shape)
 
     def decode_one(self, name: str, key: int, data: bytes) -> float:

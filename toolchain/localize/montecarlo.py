@@ -31,12 +31,12 @@ from ..sim import sampled, scenario, simulate
 from ..sim.batch import Unsupported, simulate_batch, supports
 from ..sim.model_testbed import model_testbed
 from ..sim.scenarios import LoadEpisode, default_magnitude
-from ..sim.testbed import with_clocks
+from ..sim.testbed import ideal_clocks, with_clocks
 from ..system import SystemDescription, load_system, scenario_defaults, with_platform
 from .table import PATTERN_WINDOW
 
-__all__ = ["AFTERMATH", "ATTACK_SCENARIOS", "BATCH_RUNS", "BLAS_THREAD_VARIABLES", "LOAD_SPREAD", "MAGNITUDE_SPREAD",
-           "MIN_BATCH", "MODEL_TESTBED", "RUN_DURATION", "SCENARIOS", "SIMULATED_IN_LOCKSTEP", "Evaluator",
+__all__ = ["AFTERMATH", "ATTACK_SCENARIOS", "BATCH_RUNS", "BLAS_THREAD_VARIABLES", "CALENDAR_BATCH_RUNS", "LOAD_SPREAD",
+           "MAGNITUDE_SPREAD", "MIN_BATCH", "MODEL_TESTBED", "RUN_DURATION", "SCENARIOS", "SIMULATED_IN_LOCKSTEP", "Evaluator",
            "RunSpec", "batches", "plan", "run_all", "truth"]
 
 ATTACK_SCENARIOS = tuple(f"S{k}" for k in range(2, 14))
@@ -46,6 +46,8 @@ RUN_DURATION = 30.0  # s
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 MAGNITUDE_SPREAD = 0.3  # attack magnitudes within +-30 % of the system's default (the DC motor: 7-13 %)
 BATCH_RUNS = 100  # runs simulated in lockstep (a campaign worker peaks at 280 MB with 60 s runs)
+CALENDAR_BATCH_RUNS = 200  # runs each on its own calendar (drifting clocks): a step's numpy cost is
+# theirs to share, and twice the runs take 30 % less time each (a worker peaks at 530 MB with 60 s runs)
 MIN_BATCH = 8  # a lockstep period costs about what 4-6 runs' events do one by one: fewer go one by one
 SIMULATED_IN_LOCKSTEP = "in lockstep batches"
 MODEL_TESTBED = "on the model-based testbed"
@@ -233,7 +235,10 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
     called as runs finish; `how`, if given, counts how the runs were simulated (Evaluator.batch)."""
     tick = progress or (lambda done, total: None)
     how = Counter() if how is None else how
-    chunks = batches(specs, jobs)
+    system = with_platform(load_system(system_path), list(platform))
+    system = with_clocks(system, clocks) if clocks is not None else system
+    own_calendars = testbed == "physics" and not ideal_clocks(system)
+    chunks = batches(specs, jobs, CALENDAR_BATCH_RUNS if own_calendars else BATCH_RUNS)
     if jobs <= 1:
         ev = Evaluator(system_path, calibration, model, platform, clocks, testbed)
         out = []
@@ -267,17 +272,17 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
                 os.environ[k] = v
 
 
-def batches(specs: list[RunSpec], jobs: int = 1) -> list[list[RunSpec]]:
-    """Consecutive runs of one scenario and duration in near-equal batches of at most
-    BATCH_RUNS (numpy's per-call cost is shared by the runs of a batch); the largest split
-    further while there are fewer batches than jobs."""
+def batches(specs: list[RunSpec], jobs: int = 1, size: int = BATCH_RUNS) -> list[list[RunSpec]]:
+    """Consecutive runs of one scenario and duration in near-equal batches of at most `size`
+    (numpy's per-call cost is shared by the runs of a batch); the largest split further while
+    there are fewer batches than jobs."""
     groups: list[list[RunSpec]] = []
     for spec in specs:
         if groups and (groups[-1][0].scenario, groups[-1][0].duration) == (spec.scenario, spec.duration):
             groups[-1].append(spec)
         else:
             groups.append([spec])
-    out = [part for group in groups for part in _split(group, -(-len(group) // BATCH_RUNS))]
+    out = [part for group in groups for part in _split(group, -(-len(group) // size))]
     while len(out) < jobs and len(max(out, key=len)) >= 2 * MIN_BATCH:
         largest = max(range(len(out)), key=lambda i: len(out[i]))
         out[largest:largest + 1] = _split(out[largest], 2)

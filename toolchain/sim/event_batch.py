@@ -77,7 +77,7 @@ class _Draws:
     def take(self, runs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The next send's (lost, jitter) of each of `runs`."""
         i = self.used[runs]
-        if len(i) and i.max() >= self.lost.shape[1]:
+        if i.max() >= self.lost.shape[1]:
             blocks = [d.block() for d in self.draws]
             self.lost = np.hstack([self.lost, np.array([b[0] for b in blocks])])
             self.jitter = np.hstack([self.jitter, np.array([b[1] for b in blocks])])
@@ -228,34 +228,33 @@ class EventBatch:
         """The sender's frame of `signal`, computed at t_us: queued after its jitter unless lost
         (BusTestbed.queued_at), then CanBus.send."""
         draws = self.draws[sender]
-        if draws is not None:
+        if draws is not None and len(runs):
             lost, jitter = draws.take(runs)
-            keep = ~lost
-            runs, value, t_us = runs[keep], value[keep], t_us[keep] + jitter[keep]
+            t_us = t_us + jitter
+            if lost.any():
+                keep = ~lost
+                runs, value, t_us = runs[keep], value[keep], t_us[keep]
         if not len(runs):
             return
         decoded, bits = self.q[signal](value)
-        slot = self._free_pending(runs)
-        self.pend_key[runs, slot] = (self.can_ids[signal] << 32) + self.bus_seq[runs]
-        self.bus_seq[runs] += 1
-        self.pend_ready[runs, slot] = t_us
-        self.pend_bits[runs, slot] = bits
-        self.pend_value[runs, slot] = decoded
-        self.pend_signal[runs, slot] = signal
-        self.pend_sender[runs, slot] = sender
-        self._schedule_arbitration(runs, np.maximum(t_us, self.busy[runs]))
-
-    def _free_pending(self, runs: np.ndarray) -> np.ndarray:
-        free = self.pend_key[runs] == NEVER
-        if not free.any(axis=1).all():
+        number = self.bus_seq[runs]
+        self.bus_seq[runs] = number + 1
+        slot = number % PENDING  # a frame's place on the bus; free unless PENDING frames wait
+        if (self.pend_key[runs, slot] != NEVER).any():
             raise Unsupported("more frames queued at once than the batch holds")
-        return free.argmax(axis=1)
+        self.pend_key[runs, slot] = (self.can_ids[signal] << 32) + number
+        self.pend_ready[runs, slot] = t_us
+        self.pend_duration[runs, slot] = np.rint(bits * self.bit_us).astype(np.int64)
+        self.pend_value[runs, slot] = decoded
+        self.pend_what[runs, slot] = signal * len(SENDER_NAMES) + sender
+        self._schedule_arbitration(runs, np.maximum(t_us, self.busy[runs]))
 
     def _schedule_arbitration(self, runs: np.ndarray, t_us: np.ndarray) -> None:
         need = ~self.arbitration[runs]
-        runs = runs[need]
+        if not need.all():
+            runs, t_us = runs[need], t_us[need]
         self.arbitration[runs] = True
-        self._at(runs, ARBITRATE, t_us[need])
+        self._at(runs, ARBITRATE, t_us)
 
     def _arbitrate(self, runs: np.ndarray, t_us: np.ndarray) -> None:
         """The lowest id of the frames ready goes on the wire (equal ids in queueing order);
@@ -272,11 +271,10 @@ class EventBatch:
             runs, t_us, winner = runs[go], t_us[go], winner[go]
             if not len(runs):
                 return
-        end = t_us + np.rint(self.pend_bits[runs, winner] * self.bit_us).astype(np.int64)
+        end = t_us + self.pend_duration[runs, winner]
         self.busy[runs] = end
-        for dst, src in ((self.wire_signal, self.pend_signal), (self.wire_value, self.pend_value),
-                         (self.wire_sender, self.pend_sender)):
-            dst[runs] = src[runs, winner]
+        self.wire_value[runs] = self.pend_value[runs, winner]
+        self.wire_what[runs] = self.pend_what[runs, winner]
         self.pend_key[runs, winner] = NEVER
         self._at(runs, DELIVER, end)
         more = (self.pend_key[runs] != NEVER).any(axis=1)
@@ -284,7 +282,8 @@ class EventBatch:
 
     def _deliver(self, runs: np.ndarray, t_us: np.ndarray) -> None:
         """The frame's end: the logger, then every node but its sender (CanBus._deliver)."""
-        signal, value, sender = self.wire_signal[runs], self.wire_value[runs], self.wire_sender[runs]
+        signal, sender = np.divmod(self.wire_what[runs], len(SENDER_NAMES))
+        value = self.wire_value[runs]
         self.log.append((runs, t_us, signal, value))
         not_controller = sender != CONTROLLER
         m = (signal == self.SETPOINT) & not_controller
@@ -419,16 +418,14 @@ class EventBatch:
         self.k = np.zeros((B, SLOTS), np.int64)
         self.pend_key = np.full((B, PENDING), NEVER, np.int64)
         self.pend_ready = np.zeros((B, PENDING), np.int64)
-        self.pend_bits = np.zeros((B, PENDING), np.int64)
-        self.pend_value = np.zeros((B, PENDING))
-        self.pend_signal = np.zeros((B, PENDING), np.int64)
-        self.pend_sender = np.zeros((B, PENDING), np.int64)
+        self.pend_duration = np.zeros((B, PENDING), np.int64)  # on the wire, us
+        self.pend_value = np.zeros((B, PENDING))  # as decoded
+        self.pend_what = np.zeros((B, PENDING), np.int64)  # signal * senders + sender
         self.bus_seq = np.zeros(B, np.int64)
         self.busy = np.zeros(B, np.int64)
         self.arbitration = np.zeros(B, bool)
-        self.wire_signal = np.zeros(B, np.int64)
-        self.wire_value = np.zeros(B)
-        self.wire_sender = np.zeros(B, np.int64)
+        self.wire_value = np.zeros(B)  # the frame on the wire
+        self.wire_what = np.zeros(B, np.int64)
         self.log: list[tuple[np.ndarray, ...]] = []
         self.setpoint, self.measured = np.zeros(B), np.zeros(B)
         self.integral, self.last_v, self.last_e = np.zeros(B), np.zeros(B), np.zeros(B)

@@ -30,7 +30,7 @@ from .scenarios import Attack, Scenario
 
 __all__ = ["MAX_DRIFT_PPM", "RPM_PER_RAD_S", "SEND_DRAW_BLOCK", "ActuatorEcu", "BusTestbed", "ControllerEcu",
            "CurrentSensorEcu", "EcuClock", "MasqueradeAttacker", "SendDraws", "SimulationResult", "SpeedSensorEcu",
-           "SupervisorEcu", "Testbed", "TestbedProfile", "attack_truth_columns", "ecu_clocks",
+           "SupervisorEcu", "Testbed", "TestbedProfile", "attack_truth_columns", "ecu_clocks", "ideal_clocks",
            "multilevel_excitation", "random_setpoints", "sampled", "step_profile", "timing_tables", "with_clocks"]
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
@@ -192,6 +192,12 @@ def _parse_clocks(table: TomlTable, period_us: int) -> dict[str, EcuClock]:
         t.reject_unknown()
         clocks[ecu] = EcuClock(ppm, jitter, loss)
     return clocks
+
+
+def ideal_clocks(system: SystemDescription) -> bool:
+    """Whether every ECU clock of the system's testbed is exact (no drift, jitter or loss)."""
+    table = TomlTable(system.path, system.simulator.get("clocks", {}), "simulator.clocks.")
+    return all(c == EcuClock() for c in _parse_clocks(table, int(round(system.sample_time * 1e6))).values())
 
 
 def with_clocks(system: SystemDescription, name: str) -> SystemDescription:
@@ -521,7 +527,10 @@ def attack_truth_columns(truth: pd.DataFrame, scenario: Scenario, sample_time: f
     for a in scenario.attacks:
         active.append(((starts + sample_time > a.start) & (starts < a.stop), f"{a.point}/{a.signal}"))
     truth["true_attack"] = np.any([m for m, _ in active], axis=0).astype(int) if active else 0
-    truth["true_label"] = [";".join(lbl for m, lbl in active if m[i]) for i in range(len(truth))]
+    labels = np.full(len(truth), "", dtype=object)
+    for m, lbl in active:  # each row's attacks joined by ";", in the scenario's order
+        labels[m] = [f"{held};{lbl}" if held else lbl for held in labels[m]]
+    truth["true_label"] = labels
 
 
 class Testbed(BusTestbed):
