@@ -206,11 +206,15 @@ class EventBatch:
         self.keys[runs, slot] = (t_us << SEQ_BITS) + self.seq
         self.seq += 1
 
-    def _free(self, runs: np.ndarray, slots: tuple[int, ...], what: str) -> np.ndarray:
-        free = self.keys[np.ix_(runs, slots)] == NEVER
-        if not free.any(axis=1).all():
+    def _next_of(self, runs: np.ndarray, slots: tuple[int, ...], count: np.ndarray, what: str) -> np.ndarray:
+        """The slot of each run's next event of a kind that comes due in the order it is
+        scheduled (a PID run, a command): the slots in turn, as a ring."""
+        number = count[runs]
+        count[runs] = number + 1
+        slot = np.asarray(slots)[number % len(slots)]
+        if (self.keys[runs, slot] != NEVER).any():
             raise Unsupported(f"more {what} due at once than the batch holds")
-        return np.asarray(slots)[free.argmax(axis=1)]
+        return slot
 
     # --- attacks ------------------------------------------------------------------------------
     def _attacked(self, point: str, signal: int, runs: np.ndarray, value: np.ndarray, t_us: np.ndarray) -> np.ndarray:
@@ -243,6 +247,7 @@ class EventBatch:
         if (self.pend_key[runs, slot] != NEVER).any():
             raise Unsupported("more frames queued at once than the batch holds")
         self.pend_key[runs, slot] = (self.can_ids[signal] << 32) + number
+        self.queued[runs] += 1
         self.pend_ready[runs, slot] = t_us
         self.pend_duration[runs, slot] = np.rint(bits * self.bit_us).astype(np.int64)
         self.pend_value[runs, slot] = decoded
@@ -276,8 +281,9 @@ class EventBatch:
         self.wire_value[runs] = self.pend_value[runs, winner]
         self.wire_what[runs] = self.pend_what[runs, winner]
         self.pend_key[runs, winner] = NEVER
+        self.queued[runs] -= 1
         self._at(runs, DELIVER, end)
-        more = (self.pend_key[runs] != NEVER).any(axis=1)
+        more = self.queued[runs] > 0
         self._schedule_arbitration(runs[more], end[more])
 
     def _deliver(self, runs: np.ndarray, t_us: np.ndarray) -> None:
@@ -285,26 +291,26 @@ class EventBatch:
         signal, sender = np.divmod(self.wire_what[runs], len(SENDER_NAMES))
         value = self.wire_value[runs]
         self.log.append((runs, t_us, signal, value))
-        not_controller = sender != CONTROLLER
-        m = (signal == self.SETPOINT) & not_controller
+        # the controller (which sends neither) takes setpoints and speeds
+        m = signal == self.SETPOINT
         self.setpoint[runs[m]] = value[m]
-        m = (signal == self.SPEED) & not_controller
+        m = signal == self.SPEED
         if m.any():  # the controller: the speed, and its PID compute_us later
             r, t = runs[m], t_us[m]
             self.measured[r] = self._attacked("controller_input", self.SPEED, r, value[m], t)
-            self._at(r, self._free(r, COMPUTE, "PID runs"), t + self.profile.controller_compute_us)
+            self._at(r, self._next_of(r, COMPUTE, self.computes, "PID runs"), t + self.profile.controller_compute_us)
         m = signal == self.COMMAND
         if m.any():  # the actuator: the command, on the H-bridge latency_us later
             r, t = runs[m], t_us[m]
             command = self._attacked("actuator_input", self.COMMAND, r, value[m], t)
-            slot = self._free(r, APPLY, "commands")
+            slot = self._next_of(r, APPLY, self.applies, "commands")
             self.apply_value[r, slot - APPLY[0]] = np.clip(np.round(command), self.profile.output_min,
                                                             self.profile.output_max)
             self._at(r, slot, t + self.profile.actuator_latency_us)
         if self.masquerade:  # the attacker watches the genuine frames of its victim
             m = (signal == self.victim) & (sender != ATTACKER)
             self.last_genuine[runs[m]] = value[m]
-        more = (self.pend_key[runs] != NEVER).any(axis=1)
+        more = self.queued[runs] > 0
         self._schedule_arbitration(runs[more], np.maximum(t_us[more], self.busy[runs[more]]))
 
     # --- the ECUs -----------------------------------------------------------------------------
@@ -371,8 +377,8 @@ class EventBatch:
         command = self._attacked("controller_output", self.COMMAND, runs, command, t_us)
         self._send(CONTROLLER, self.COMMAND, runs, command, t_us)
 
-    def _apply(self, runs: np.ndarray, t_us: np.ndarray, slot: int) -> None:
-        """The H-bridge takes a command (Testbed.apply_pwm)."""
+    def _apply(self, runs: np.ndarray, t_us: np.ndarray, slot: np.ndarray) -> None:
+        """The H-bridge takes a command (Testbed.apply_pwm); `slot`: each run's APPLY slot."""
         value = self.apply_value[runs, slot - APPLY[0]]
         changed = value != self.pwm[runs]
         r, t = runs[changed], t_us[changed]
@@ -422,6 +428,8 @@ class EventBatch:
         self.pend_value = np.zeros((B, PENDING))  # as decoded
         self.pend_what = np.zeros((B, PENDING), np.int64)  # signal * senders + sender
         self.bus_seq = np.zeros(B, np.int64)
+        self.queued = np.zeros(B, np.int64)  # frames pending on the bus
+        self.computes, self.applies = np.zeros(B, np.int64), np.zeros(B, np.int64)  # scheduled so far
         self.busy = np.zeros(B, np.int64)
         self.arbitration = np.zeros(B, bool)
         self.wire_value = np.zeros(B)  # the frame on the wire
@@ -450,8 +458,8 @@ class EventBatch:
 
         handlers = {TICK_SPEED: self._tick_speed, TICK_CURRENT: self._tick_current,
                     TICK_SETPOINT: self._tick_setpoint, INJECT: self._inject, ARBITRATE: self._arbitrate,
-                    DELIVER: self._deliver, **{s: self._compute for s in COMPUTE},
-                    **{s: (lambda r, t, s=s: self._apply(r, t, s)) for s in APPLY}}
+                    DELIVER: self._deliver, COMPUTE[0]: self._compute, APPLY[0]: self._apply}
+        kind_of = np.array([COMPUTE[0] if s in COMPUTE else APPLY[0] if s in APPLY else s for s in range(SLOTS)])
         end_key = self.end_us << SEQ_BITS
         keys = self.keys
         while True:
@@ -464,10 +472,15 @@ class EventBatch:
                 break
             # the kind of the earliest event of all, for every run whose next event it is: the
             # runs keep together in time, so one kind's step takes most of them
-            kind = slot[earliest]
-            runs = np.flatnonzero((slot == kind) & (first < end_key))
+            kind = kind_of[slot[earliest]]
+            runs = np.flatnonzero((kind_of[slot] == kind) & (first < end_key))
             t_us = first[runs] >> SEQ_BITS
-            keys[runs, kind] = NEVER
+            if kind == APPLY[0]:
+                taken = slot[runs]
+                keys[runs, taken] = NEVER
+                self._apply(runs, t_us, taken)
+                continue
+            keys[runs, slot[runs] if kind == COMPUTE[0] else kind] = NEVER
             handlers[kind](runs, t_us)
 
         last = self.n_truth - 1  # Testbed.finish: the last sample's window closes at the run's end
