@@ -63,22 +63,35 @@ class SteadyStateFilter:
         u = as_columns(u)
         y = as_columns(y) - (0.0 if offset is None else np.asarray(offset, float))
         n, m, p = self.A.shape[0], u.shape[1], y.shape[1]
-        Af = self.A - self.L @ self.C
-        Bf = np.hstack([self.B - self.L @ self.D, self.L])
-        Cf = -self.C
-        Df = np.hstack([-self.D, np.eye(p)])
         inputs = np.hstack([u, y])
         out = np.zeros((len(u), p))
+        transfers, Df = self._transfers()
         for j in range(m + p):
             if not np.any(inputs[:, j]):
                 continue
             if n:
-                num, den = scipy.signal.ss2tf(Af, Bf[:, [j]], Cf, Df[:, [j]])
+                num, den = transfers[j]
                 for i in range(p):
                     out[:, i] += scipy.signal.lfilter(num[i], den, inputs[:, j])
             else:
                 out += np.outer(inputs[:, j], Df[:, j])
         return out
+
+    def _transfers(self) -> tuple[list, np.ndarray]:
+        """The filter from each input of (u, y) to r as a transfer function (ss2tf), and its
+        feedthrough; worked out once per set of matrices (a campaign filters thousands of logs
+        with one filter), again if they change."""
+        key = b"".join(np.ascontiguousarray(a, float).tobytes() for a in (self.A, self.B, self.C, self.D, self.K))
+        cached = self.__dict__.get("_transfer_cache")
+        if cached is None or cached[0] != key:
+            p = self.C.shape[0]
+            Af = self.A - self.L @ self.C
+            Bf = np.hstack([self.B - self.L @ self.D, self.L])
+            Df = np.hstack([-self.D, np.eye(p)])
+            transfers = ([scipy.signal.ss2tf(Af, Bf[:, [j]], -self.C, Df[:, [j]]) for j in range(Bf.shape[1])]
+                         if self.A.shape[0] else [])
+            cached = self.__dict__["_transfer_cache"] = (key, (transfers, Df))
+        return cached[1]
 
     def power(self, r: np.ndarray) -> np.ndarray:
         """Residual power r' Sigma^-1 r per sample (chi-square with p dof when the model holds)."""
