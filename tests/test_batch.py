@@ -11,7 +11,8 @@ import pytest
 from toolchain.localize import montecarlo
 from toolchain.localize.montecarlo import MIN_BATCH, SCENARIOS, Evaluator, batches, plan
 from toolchain.sim import Attack, sampled, scenario, simulate
-from toolchain.sim.batch import Unsupported, simulate_batch, supports
+from toolchain.sim.batch import Unsupported, supports
+from toolchain.sim.many import simulate_batch
 from toolchain.system import load_system, with_platform
 
 from .conftest import REPO

@@ -481,7 +481,7 @@ def test_actuator_attack_under_load_is_not_deferred_once_the_direction_rules_can
     import dataclasses
 
     from toolchain.localize.montecarlo import Evaluator, plan
-    from toolchain.sim.batch import simulate_batch
+    from toolchain.sim.many import simulate_batch
 
     det = reference_calibration.detectors["speed"]
     plain = dataclasses.replace(det, schedule=dataclasses.replace(det.schedule, confirm_lead=0))

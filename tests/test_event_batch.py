@@ -10,8 +10,9 @@ import pytest
 from toolchain.can_codec import SignalCodec
 from toolchain.localize.montecarlo import SCENARIOS, Evaluator, plan
 from toolchain.sim import sampled, scenario, simulate
-from toolchain.sim.batch import Unsupported, _Quantizer, simulate_batch
+from toolchain.sim.batch import Unsupported, _Quantizer
 from toolchain.sim.event_batch import MIN_RUNS, EventBatch, _FramesByRaw
+from toolchain.sim.many import simulate_batch
 from toolchain.sim.testbed import SEND_DRAW_BLOCK, EcuClock, SendDraws, with_clocks
 from toolchain.system import load_system, with_platform
 

@@ -24,7 +24,7 @@ from .detectors.artifact import ids_alarms, load_detectors, load_model
 from .detectors.detector import decision_latency
 from .errors import InputError
 from .localize.montecarlo import AFTERMATH
-from .sim.batch import simulate_runs
+from .sim.many import simulate_runs
 from .sim.model_testbed import model_testbed
 from .sim.scenarios import Attack, scenario, with_extra
 from .system import SystemDescription

@@ -7,7 +7,7 @@ import numpy as np
 
 from ..logs import SampledLog
 from ..sim import sampled, scenario, simulate
-from ..sim.batch import simulate_runs
+from ..sim.many import simulate_runs
 from ..sim.scenarios import default_magnitude, scenarios_attacking_at
 from ..system import SystemDescription
 

@@ -28,7 +28,8 @@ from ..detectors.detector import baseline_detector, decision_latency, warmup_sam
 from ..errors import InputError
 from ..logs import SampledLog
 from ..sim import sampled, scenario, simulate
-from ..sim.batch import Unsupported, simulate_batch, supports
+from ..sim.batch import Unsupported, supports
+from ..sim.many import simulate_batch
 from ..sim.model_testbed import model_testbed
 from ..sim.scenarios import LoadEpisode, default_magnitude
 from ..sim.testbed import ideal_clocks, with_clocks

@@ -42,11 +42,10 @@ from ..logs import SampledLog, fill_missing, resampled_at
 from ..system import SystemDescription
 from .bus import frame_bits
 from .plant import MotorParameters, _phi1, modal_form
-from .run import simulate
 from .scenarios import Scenario
-from .testbed import RPM_PER_RAD_S, EcuClock, TestbedProfile, attack_truth_columns, random_setpoints, sampled, step_profile
+from .testbed import RPM_PER_RAD_S, EcuClock, TestbedProfile, attack_truth_columns, random_setpoints, step_profile
 
-__all__ = ["BatchTestbed", "Unsupported", "sampled_log", "simulate_batch", "simulate_runs", "supports"]
+__all__ = ["BatchTestbed", "Unsupported", "sampled_log", "supports"]
 
 
 class Unsupported(Exception):
@@ -547,31 +546,3 @@ def sampled_log(system: SystemDescription, codec: SignalCodec, scen: Scenario,
     missing = pd.DataFrame(lost, index=index).iloc[first_complete:]  # as the reader marks them
     return SampledLog(Path(f"<simulation {scen.name}>"), system, samples.join(table), None, t0,
                       missing=missing)
-
-
-def simulate_batch(system: SystemDescription, scenarios: list[Scenario], duration: float,
-                   seeds: list[int]) -> list[SampledLog]:
-    """`sampled(simulate(system, s, duration, seed))` for each (s, seed), in one run of many:
-    the lockstep of one period's sequence where the runs' timing keeps to it (ideal clocks),
-    else each run on its own calendar (event_batch.py, any clocks); raises Unsupported where
-    neither reproduces the event simulator exactly."""
-    from .event_batch import MIN_RUNS, EventBatch  # it builds on this module's plant, frames and logs
-
-    try:
-        return BatchTestbed(system, scenarios, duration, seeds).run()
-    except Unsupported as lockstep:
-        if len(scenarios) < MIN_RUNS:
-            raise Unsupported(f"{lockstep}; fewer than {MIN_RUNS} runs on their own calendars go faster one by one")
-        return EventBatch(system, scenarios, duration, seeds).run()
-
-
-def simulate_runs(system: SystemDescription, scenarios: list[Scenario], duration: float,
-                  seeds: list[int]) -> list[SampledLog]:
-    """`sampled(simulate(system, s, duration, seed))` for each (s, seed): in one lockstep run
-    where the batch reproduces them, else one by one (the same logs either way)."""
-    if all(supports(system, s) is None for s in scenarios):
-        try:
-            return simulate_batch(system, scenarios, duration, seeds)
-        except Unsupported:
-            pass
-    return [sampled(simulate(system, s, duration, seed)) for s, seed in zip(scenarios, seeds)]
