@@ -5,6 +5,9 @@ check that). The committed files were written on another machine, whose OpenBLAS
 a few matrix products differently in the last digits (measured: 2.7e-8 relative at most in the
 DC motor's model.json, nothing else different). So a committed output must be the same text,
 word for word, with every number equal to 1e-6 relative: a real change of a stage still fails.
+calibration.json is held to SOLVER_RTOL: its stealthy bounds are convex programs' optima, as
+exact as the solver's tolerances (Clarabel's 1e-8 gaps); a fresh install's cvxpy and Clarabel
+moved them by up to 1.9e-6 relative (2026-12-24), its thresholds and noise by 8e-8 at most.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import re
 
 NUMBER = re.compile(r"-?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?")
 RTOL, ATOL = 1e-6, 1e-9
+SOLVER_RTOL = 1e-5  # numbers that come out of a convex solver
 
 
 def assert_same_output(new: bytes, committed: bytes, what: str, rtol: float = RTOL) -> None:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from tests.same_output import assert_same_output
+from tests.same_output import SOLVER_RTOL, assert_same_output
 from toolchain.calibrate.noise import als, innovation_mle
 from toolchain.calibrate.thresholds import clopper_pearson_upper, fixed_threshold, samples_to_confirm
 from toolchain.cli import main
@@ -271,7 +271,8 @@ def test_committed_artifacts_are_what_the_stages_write(tmp_path, monkeypatch):
     assert main(["identify", "-o", str(model)]) == 0  # default logs: the system's [datasets]
     assert_same_output(model.read_bytes(), (root / "generated" / "model.json").read_bytes(), "model.json")
     assert main(["calibrate", "--pfa", "1e-6", "--model", "generated/model.json", "-o", str(calibration)]) == 0
-    assert_same_output(calibration.read_bytes(), (root / "generated" / "calibration.json").read_bytes(), "calibration.json")
+    assert_same_output(calibration.read_bytes(), (root / "generated" / "calibration.json").read_bytes(), "calibration.json",
+                       SOLVER_RTOL)
 
 
 REFERENCE = Path(__file__).resolve().parents[1]
