@@ -35,9 +35,10 @@ demo: venv
 	$(BIN)/idtool detect generated/demo/S8.log --calibration generated/demo/calibration.json --model generated/demo/model.json --localization generated/demo/localization.json
 
 # ruff (configured in pyproject.toml) first: a finding fails the run before the suite starts.
+# The suite on two workers, a test file each at a time (a file's fixtures are built once).
 test: test-venv system-packages
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n 2 --dist loadfile
 
 # The anchors run in a venv of their own so that their pins never touch idtool's.
 .venv-bench/bin/python:
