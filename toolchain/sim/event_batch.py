@@ -6,8 +6,9 @@ for another one's on the bus at instants of that run only, the setpoint drifts a
 sensors' instants, a lost frame leaves a hole. This module keeps, per run, the calendar the
 event simulator (testbed.py and bus.py) keeps: the same events at the same microseconds, ties
 broken by the order they were scheduled in, the bus's pending frames and its arbitration. A
-step takes every run's next event together, and handles each kind of event for the runs whose
-next event it is as arrays. A run's draws (sensor noise, send loss and jitter) come from its
+step takes the kind of the earliest event of all and handles it, as arrays, for every run whose
+next event is of that kind: each run still goes through its own events in its own order, and
+the runs keep together in time. A run's draws (sensor noise, send loss and jitter) come from its
 own streams in blocks (testbed.SendDraws), so they are those of the run simulated alone.
 
 Its logs equal the event simulator's bit for bit (tests/test_event_batch.py). What it supports
