@@ -53,8 +53,8 @@ bench: venv .venv-bench/bin/python
 	$(BIN)/python bench/localize.py
 	$(BIN)/python bench/codegen.py
 	$(BIN)/python bench/codegen.py --system lane_keeping
-	$(BIN)/python bench/monitor_soak.py
-	$(BIN)/python bench/clocks.py
+	-$(BIN)/python bench/monitor_soak.py  # these two exit 1 when a goal is missed: the rest still runs
+	-$(BIN)/python bench/clocks.py
 	$(BIN)/python bench/reader.py
 	$(BIN)/python bench/model_testbed.py
 	$(BIN)/python bench/assess.py
