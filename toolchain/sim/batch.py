@@ -45,7 +45,7 @@ from .plant import MotorParameters, _phi1, modal_form
 from .scenarios import Scenario
 from .testbed import RPM_PER_RAD_S, EcuClock, TestbedProfile, attack_truth_columns, random_setpoints, step_profile
 
-__all__ = ["BatchTestbed", "Unsupported", "sampled_log", "supports"]
+__all__ = ["BatchTestbed", "Unsupported", "refuse_unless_one_kind", "run_inputs", "sampled_log", "supports"]
 
 
 class Unsupported(Exception):
@@ -64,6 +64,40 @@ def supports(system: SystemDescription, scenario: Scenario) -> str | None:
     if len(scenario.attacks) > 1:
         return "the batch replays at most one attack"
     return None
+
+
+def refuse_unless_one_kind(supports, system: SystemDescription, scenarios: list[Scenario]) -> None:
+    """Raise Unsupported unless `supports` takes every scenario and they share one kind of
+    attack (point, signal and kind; windows, magnitudes, loads and seeds may differ)."""
+    for scen in scenarios:
+        why = supports(system, scen)
+        if why:
+            raise Unsupported(why)
+    if len({tuple((a.point, a.signal, a.kind) for a in s.attacks) for s in scenarios}) != 1:
+        raise Unsupported("a batch runs one kind of attack")
+
+
+def run_inputs(p: TestbedProfile, motors: "_Motors", scenarios: list[Scenario], seeds: list[int], duration: float,
+               sample_time: float, n: int, edges: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What each run draws before it starts, from its streams as Testbed draws them: its torque
+    (load and ripple, put in `motors`), the load's integral at `edges` (us), the current sensor's
+    noise and the setpoints per sample ((n, B) each)."""
+    step, n_cells = motors.step_us, motors.n_cells
+    cell_starts = np.arange(n_cells) * step * 1e-6
+    edge_cells = np.minimum(edges // step, n_cells - 1)
+    load_integral = np.zeros((len(scenarios), len(edges)))
+    noise, setpoints = [], []
+    for r, (scen, seed) in enumerate(zip(scenarios, seeds)):
+        streams = np.random.SeedSequence(seed).spawn(4)
+        rng_plant, rng_current, rng_setpoint, _ = (np.random.default_rng(s) for s in streams)
+        load = scen.load_torque(cell_starts)
+        ripple = p.motor.torque_noise_std * rng_plant.standard_normal(n_cells)
+        motors.set_torque(r, load + ripple)
+        energy = np.concatenate([[0.0], np.cumsum(load * step)])
+        load_integral[r] = energy[edge_cells] + load[edge_cells] * (edges - edge_cells * step)
+        noise.append(rng_current.standard_normal(n))
+        setpoints.append(step_profile(scen.setpoints or random_setpoints(duration, rng_setpoint), n, sample_time))
+    return load_integral, np.array(noise).T, np.array(setpoints).T
 
 
 class _Quantizer:
@@ -166,13 +200,7 @@ class BatchTestbed:
     magnitudes, loads and seeds per run), period by period."""
 
     def __init__(self, system: SystemDescription, scenarios: list[Scenario], duration: float, seeds: list[int]):
-        for scen in scenarios:
-            why = supports(system, scen)
-            if why:
-                raise Unsupported(why)
-        kinds = {tuple((a.point, a.signal, a.kind) for a in s.attacks) for s in scenarios}
-        if len(kinds) != 1:
-            raise Unsupported("a batch runs one kind of attack")
+        refuse_unless_one_kind(supports, system, scenarios)
         self.system, self.scenarios, self.seeds = system, scenarios, seeds
         self.profile = p = TestbedProfile.from_system(system)
         if any(c != EcuClock() for c in p.clocks.values()):
@@ -218,28 +246,14 @@ class BatchTestbed:
 
         step = p.step_us
         n_cells = -(-self.end_us // step)
-        cell_starts = np.arange(n_cells) * step * 1e-6
         if self.period_us % step:
             raise Unsupported("sample instants off the integration grid")
         read_cells = np.arange(self.n) * (self.period_us // step)
         self.motors = _Motors(p.motor, step, self.runs, n_cells, read_cells)
         # the load's integral at each sample instant and the run's end (Testbed._load_integral)
         edges = np.append(np.arange(self.n) * self.period_us, self.end_us)
-        edge_cells = np.minimum(edges // step, n_cells - 1)
-        self.load_integral = np.zeros((self.runs, self.n + 1))
-        self.noise, self.setpoints = [], []
-        for r, (scen, seed) in enumerate(zip(scenarios, seeds)):
-            streams = np.random.SeedSequence(seed).spawn(4)
-            rng_plant, rng_current, rng_setpoint, _ = (np.random.default_rng(s) for s in streams)
-            load = scen.load_torque(cell_starts)
-            ripple = p.motor.torque_noise_std * rng_plant.standard_normal(n_cells)
-            self.motors.set_torque(r, load + ripple)
-            energy = np.concatenate([[0.0], np.cumsum(load * step)])
-            self.load_integral[r] = energy[edge_cells] + load[edge_cells] * (edges - edge_cells * step)
-            self.noise.append(rng_current.standard_normal(self.n))
-            self.setpoints.append(step_profile(scen.setpoints or random_setpoints(duration, rng_setpoint),
-                                               self.n, system.sample_time))
-        self.noise, self.setpoints = np.array(self.noise).T, np.array(self.setpoints).T  # (n, B)
+        self.load_integral, self.noise, self.setpoints = run_inputs(p, self.motors, scenarios, seeds, duration,
+                                                                    system.sample_time, self.n, edges)
 
     # --- attacks ------------------------------------------------------------------------------
     def _active(self, point: str, signal: str, t_us) -> np.ndarray:

@@ -27,10 +27,11 @@ import pandas as pd
 
 from ..can_codec import SignalCodec
 from ..system import SystemDescription
-from .batch import Unsupported, _Motors, _Quantizer, sampled_log
+from .batch import Unsupported, _Motors, _Quantizer, refuse_unless_one_kind, run_inputs, sampled_log
+from .batch import supports as lockstep_supports
 from .bus import frame_bits
 from .scenarios import Scenario
-from .testbed import RPM_PER_RAD_S, EcuClock, SendDraws, TestbedProfile, random_setpoints, step_profile
+from .testbed import RPM_PER_RAD_S, EcuClock, SendDraws, TestbedProfile
 
 __all__ = ["MIN_RUNS", "EventBatch", "supports"]
 
@@ -50,19 +51,13 @@ SENDER_NAMES = ("supervisor", "speed_sensor", "current_sensor", "controller", "a
 
 
 def supports(system: SystemDescription, scenario: Scenario) -> str | None:
-    """None when runs of `scenario` can be simulated here, else why not."""
-    if system.simulator.get("model") != "dc_motor":
-        return "only the DC-motor testbed has a batch simulator"
+    """None when runs of `scenario` can be simulated here, else why not: the lockstep's
+    conditions but its timing (batch.supports), with ECUs that act on each frame."""
+    why = lockstep_supports(system, scenario)
     p = system.platform
-    if p.controller_trigger != "each_frame" or p.actuator_apply != "each_frame":
+    if why is None and (p.controller_trigger != "each_frame" or p.actuator_apply != "each_frame"):
         return "the event batch runs ECUs that act on each frame"
-    if p.actuator_min_interval > 0:
-        return "the batch does not model the actuator's minimum command interval"
-    if scenario.mode != "closed_loop":
-        return "open-loop runs are simulated one by one"
-    if len(scenario.attacks) > 1:
-        return "the batch replays at most one attack"
-    return None
+    return why
 
 
 class _Draws:
@@ -125,13 +120,7 @@ class EventBatch:
     magnitudes, loads and seeds per run), each on its own calendar."""
 
     def __init__(self, system: SystemDescription, scenarios: list[Scenario], duration: float, seeds: list[int]):
-        for scen in scenarios:
-            why = supports(system, scen)
-            if why:
-                raise Unsupported(why)
-        kinds = {tuple((a.point, a.signal, a.kind) for a in s.attacks) for s in scenarios}
-        if len(kinds) != 1:
-            raise Unsupported("a batch runs one kind of attack")
+        refuse_unless_one_kind(supports, system, scenarios)
         self.system, self.scenarios, self.seeds = system, scenarios, seeds
         self.profile = p = TestbedProfile.from_system(system)
         roles = system.roles
@@ -175,7 +164,6 @@ class EventBatch:
         # the plant: the torque response at every sensor read (a whole run's reads are known)
         step = p.step_us
         n_cells = -(-self.end_us // step)
-        cell_starts = np.arange(n_cells) * step * 1e-6
         reads = np.concatenate([self.ticks[TICK_SPEED], self.ticks[TICK_CURRENT]])
         read_cells, self.read_of = np.unique(np.minimum(reads // step, n_cells - 1), return_inverse=True)
         self.read_of = self.read_of.reshape(2, self.n)  # [speed, current] x k -> index of the read's cell
@@ -183,21 +171,8 @@ class EventBatch:
         speed_ticks = self.ticks[TICK_SPEED]
         self.n_truth = int(np.count_nonzero(speed_ticks < self.end_us))  # the speed sensor's ticks in the run
         edges = np.append(speed_ticks[:self.n_truth], self.end_us)  # its windows' bounds, for the truth
-        edge_cells = np.minimum(edges // step, n_cells - 1)
-        self.load_integral = np.zeros((B, len(edges)))
-        noise, setpoints = [], []
-        for r, (scen, seed) in enumerate(zip(scenarios, seeds)):
-            streams = np.random.SeedSequence(seed).spawn(4)
-            rng_plant, rng_current, rng_setpoint, _ = (np.random.default_rng(s) for s in streams)
-            load = scen.load_torque(cell_starts)
-            ripple = p.motor.torque_noise_std * rng_plant.standard_normal(n_cells)
-            self.motors.set_torque(r, load + ripple)
-            energy = np.concatenate([[0.0], np.cumsum(load * step)])
-            self.load_integral[r] = energy[edge_cells] + load[edge_cells] * (edges - edge_cells * step)
-            noise.append(rng_current.standard_normal(self.n))
-            setpoints.append(step_profile(scen.setpoints or random_setpoints(duration, rng_setpoint),
-                                          self.n, system.sample_time))
-        self.noise, self.setpoints = np.array(noise).T, np.array(setpoints).T  # (n, B)
+        self.load_integral, self.noise, self.setpoints = run_inputs(p, self.motors, scenarios, seeds, duration,
+                                                                    system.sample_time, self.n, edges)
 
     # --- the calendar -------------------------------------------------------------------------
     def _at(self, runs: np.ndarray, slot, t_us: np.ndarray) -> None:
