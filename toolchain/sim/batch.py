@@ -43,7 +43,7 @@ from ..system import SystemDescription
 from .bus import frame_bits
 from .plant import MotorParameters, _phi1, modal_form
 from .scenarios import Scenario
-from .testbed import RPM_PER_RAD_S, EcuClock, TestbedProfile, attack_truth_columns, random_setpoints, step_profile
+from .testbed import RPM_PER_RAD_S, TestbedProfile, attack_truth_columns, ideal_clocks, random_setpoints, step_profile
 
 __all__ = ["BatchTestbed", "Unsupported", "refuse_unless_one_kind", "run_inputs", "sampled_log", "supports"]
 
@@ -154,9 +154,10 @@ class _Motors:
         x = self.lam[None, :] * dt[:, None]
         return np.exp(x), dt[:, None] * _phi1(x)
 
-    def _voltage_response(self, t_us: np.ndarray) -> np.ndarray:
-        decay, gain = self._propagator(t_us - self._t_us)
-        return decay * self._q_voltage + gain * (self._b_voltage[None, :] * self._voltage[:, None])
+    def _voltage_response(self, t_us: np.ndarray, runs=slice(None)) -> np.ndarray:
+        """The modal voltage response at t_us of `runs` (all by default)."""
+        decay, gain = self._propagator(t_us - self._t_us[runs])
+        return decay * self._q_voltage[runs] + gain * (self._b_voltage[None, :] * self._voltage[runs][:, None])
 
     def set_voltage(self, mask: np.ndarray, t_us: np.ndarray, voltage: np.ndarray) -> None:
         if not mask.any():
@@ -168,8 +169,7 @@ class _Motors:
 
     def set_voltage_of(self, runs: np.ndarray, t_us: np.ndarray, voltage: np.ndarray) -> None:
         """DCMotor.set_voltage for `runs`, each at its own t_us."""
-        decay, gain = self._propagator(t_us - self._t_us[runs])
-        self._q_voltage[runs] = decay * self._q_voltage[runs] + gain * (self._b_voltage[None, :] * self._voltage[runs][:, None])
+        self._q_voltage[runs] = self._voltage_response(t_us, runs)
         self._t_us[runs] = t_us
         self._voltage[runs] = voltage
 
@@ -179,8 +179,7 @@ class _Motors:
         decay, gain = self._propagator(dt[:1] if (dt == dt[0]).all() else dt)  # one tick, one propagator
         q_torque = (decay * self._q_torque[runs, reads]
                     + gain * (self._b_torque[None, :] * self._torque_at_read[runs, reads][:, None]))
-        decay, gain = self._propagator(t_us - self._t_us[runs])
-        q = decay * self._q_voltage[runs] + gain * (self._b_voltage[None, :] * self._voltage[runs][:, None]) + q_torque
+        q = self._voltage_response(t_us, runs) + q_torque
         return np.matmul(self.V[None], q[:, :, None])[:, :, 0].real
 
     def state(self, k: int, t_us: int) -> np.ndarray:
@@ -203,7 +202,7 @@ class BatchTestbed:
         refuse_unless_one_kind(supports, system, scenarios)
         self.system, self.scenarios, self.seeds = system, scenarios, seeds
         self.profile = p = TestbedProfile.from_system(system)
-        if any(c != EcuClock() for c in p.clocks.values()):
+        if not ideal_clocks(system):
             raise Unsupported("the batch runs ideal clocks (no drift, jitter or loss)")
         roles = system.roles
         self.speed, self.command = roles.plant_outputs[0], roles.plant_inputs[0]
