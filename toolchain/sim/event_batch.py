@@ -20,7 +20,6 @@ attack. Elsewhere it raises batch.Unsupported and the caller runs the event simu
 from __future__ import annotations
 
 import math
-import zlib
 
 import numpy as np
 import pandas as pd
@@ -31,7 +30,7 @@ from .batch import Unsupported, _Motors, _Quantizer, refuse_unless_one_kind, run
 from .batch import supports as lockstep_supports
 from .bus import frame_bits
 from .scenarios import Scenario
-from .testbed import RPM_PER_RAD_S, EcuClock, SendDraws, TestbedProfile
+from .testbed import RPM_PER_RAD_S, EcuClock, SendDraws, TestbedProfile, clock_stream
 
 __all__ = ["MIN_RUNS", "EventBatch", "supports"]
 
@@ -65,7 +64,7 @@ class _Draws:
     lost[r, i] and queued jitter[r, i] us late."""
 
     def __init__(self, clock: EcuClock, ecu: str, seeds: list[int]):
-        self.draws = [SendDraws(clock, np.random.default_rng([seed, zlib.crc32(ecu.encode())])) for seed in seeds]
+        self.draws = [SendDraws(clock, clock_stream(seed, ecu)) for seed in seeds]
         self.lost = np.zeros((len(seeds), 0), bool)
         self.jitter = np.zeros((len(seeds), 0), np.int64)
         self.used = np.zeros(len(seeds), np.int64)

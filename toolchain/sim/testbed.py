@@ -30,7 +30,7 @@ from .scenarios import Attack, Scenario
 
 __all__ = ["MAX_DRIFT_PPM", "RPM_PER_RAD_S", "SEND_DRAW_BLOCK", "ActuatorEcu", "BusTestbed", "ControllerEcu",
            "CurrentSensorEcu", "EcuClock", "MasqueradeAttacker", "SendDraws", "SimulationResult", "SpeedSensorEcu",
-           "SupervisorEcu", "Testbed", "TestbedProfile", "attack_truth_columns", "ecu_clocks", "ideal_clocks",
+           "SupervisorEcu", "Testbed", "TestbedProfile", "attack_truth_columns", "clock_stream", "ecu_clocks", "ideal_clocks",
            "multilevel_excitation", "random_setpoints", "sampled", "step_profile", "timing_tables", "with_clocks"]
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
@@ -132,6 +132,12 @@ class EcuClock:
     def tick_us(self, k: int, period_us: int, phase_us: int) -> int:
         """When the ECU's k-th periodic action runs."""
         return int(round(k * period_us * (1.0 + self.ppm * 1e-6))) + phase_us
+
+
+def clock_stream(seed: int, ecu: str) -> np.random.Generator:
+    """An ECU clock's random stream in a run: seeded by the run's seed and the ECU's name, so one
+    ECU's draws never shift another's."""
+    return np.random.default_rng([seed, zlib.crc32(ecu.encode())])
 
 
 SEND_DRAW_BLOCK = 1024  # sends whose loss and jitter an ECU draws at once
@@ -465,7 +471,7 @@ class BusTestbed:
         clocks = getattr(getattr(self, "profile", None), "clocks", {})
         if ecu not in self._clock_rngs:
             c = clocks.get(ecu, EcuClock())
-            rng = np.random.default_rng([self.seed, zlib.crc32(ecu.encode())]) if ecu and c != EcuClock() else None
+            rng = clock_stream(self.seed, ecu) if ecu and c != EcuClock() else None
             self._clock_rngs[ecu] = (c, rng)
         return self._clock_rngs[ecu]
 
