@@ -35,10 +35,11 @@ demo: venv
 	$(BIN)/idtool detect generated/demo/S8.log --calibration generated/demo/calibration.json --model generated/demo/model.json --localization generated/demo/localization.json
 
 # ruff (configured in pyproject.toml) first: a finding fails the run before the suite starts.
-# The suite on two workers, a test file each at a time (a file's fixtures are built once).
+# The suite on two workers, a test file each at a time (a file's fixtures are built once), the
+# longest files first (tests/conftest.py).
 test: test-venv system-packages
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -n 2 --dist loadfile
+	$(BIN)/python -m pytest -n 2 --dist loadfile --no-loadscope-reorder
 
 # The anchors run in a venv of their own so that their pins never touch idtool's.
 .venv-bench/bin/python:

@@ -37,3 +37,18 @@ def real_data(*parts: str) -> Path:
     if not path.exists():
         pytest.skip(f"real dataset not available here: {path}")
     return path
+
+
+# The files that take the longest (pytest --durations=0 on two workers), longest first. make test
+# hands files to its two workers in collection order (--no-loadscope-reorder): started first, the
+# long ones do not leave one worker finishing alone while the other waits.
+LONGEST_FILES = ("test_calibrate.py", "test_pipeline.py", "test_lane_keeping.py", "test_assess.py",
+                 "test_bus_timing.py", "test_codegen.py")
+
+
+def pytest_collection_modifyitems(items):
+    def rank(item) -> int:
+        name = item.path.name
+        return LONGEST_FILES.index(name) if name in LONGEST_FILES else len(LONGEST_FILES)
+
+    items.sort(key=rank)  # stable: each file's tests keep their order

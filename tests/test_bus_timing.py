@@ -20,19 +20,20 @@ PERIOD_US = 50_000
 
 
 def _retimed(frames, ppm: dict[int, float] | None = None, jitter: dict[int, float] | None = None,
-             loss: float = 0.0, offset_us: int = 0, seed: int = 0):
+             loss: float = 0.0, offset_us: int = 0, seed: int = 0, shift_us: dict[int, int] | None = None):
     """Frames as ECUs with their own clocks send them: `ppm` per id (drift against the logger),
     `jitter` per id (uniform, +- that fraction of a period per frame, so twice that between
-    frames), `loss` the share of frames lost, timestamps moved by `offset_us`; in arrival order."""
+    frames), `shift_us` per id (a constant delay), `loss` the share of frames lost, timestamps moved
+    by `offset_us`; in arrival order."""
     rng = random.Random(seed)
-    ppm, jitter = ppm or {}, jitter or {}
+    ppm, jitter, shift_us = ppm or {}, jitter or {}, shift_us or {}
     t0 = frames[0][2]
     out = []
     for key, data, t in frames:
         if loss and rng.random() < loss:
             continue
         t = t0 + (t - t0) * (1.0 + ppm.get(key, 0.0) * 1e-6) + rng.uniform(-1, 1) * jitter.get(key, 0.0) * PERIOD_US
-        out.append((key, data, int(round(t)) + offset_us))
+        out.append((key, data, int(round(t)) + offset_us + shift_us.get(key, 0)))
     out.sort(key=lambda f: f[2])
     return out
 
@@ -49,6 +50,9 @@ TIMING_CASES = {
     "2 % of frames lost": lambda f: _retimed(f, loss=0.02, seed=3),
     "lost frames with drift and jitter": lambda f: _retimed(f, ppm={k: -800.0 for k in ALL}, jitter={SPEED: 0.15},
                                                             loss=0.01, seed=5),
+    # a supervisor whose frames come between the sensor frame and the command (logged 5 ms ahead
+    # of the sensor frame, moved 5.15 ms on): at a step the controller may or may not have read it
+    "setpoint between the sensor frame and the command": lambda f: _retimed(f, shift_us={SETPOINT: 5_150}),
 }
 
 
@@ -114,6 +118,26 @@ def test_the_log_reader_forms_the_samplers_samples(case, tmp_path):
     assert len(ours) in (n, n + 1), (len(ours), n)  # the sampler may close one window past the last anchor frame
     assert np.array_equal(marked, ours[:n], equal_nan=True), f"{case}: the samples differ"
     assert log.missing[system.roles.sample_anchor].sum() == sampler.report()["missing_samples"] - (len(ours) - n)
+
+
+def test_a_setpoint_step_the_controller_may_not_have_read_is_missing(tmp_path):
+    """A setpoint frame between the sensor frame (the controller computes on it) and the command:
+    the bus does not say whether the controller read it. At a step the sample's setpoint is
+    missing (the loops that read it coast, the value held), the next sample has the new value;
+    a frame that repeats the setpoint is no ambiguity."""
+    system = load_system("dc_motor")
+    for case, ambiguous in (("setpoint between the sensor frame and the command", True), (None, False)):
+        frames = TIMING_CASES[case](_nominal_frames()) if case else _nominal_frames()
+        path = tmp_path / "timed.log"
+        _write_candump(frames, path)
+        log = read_log(path, system)
+        setpoint, missing = log.samples["setpoint"].to_numpy(), log.missing["setpoint"].to_numpy()
+        steps = np.flatnonzero(np.diff(setpoint)) + 1  # the first sample with the new value
+        if not ambiguous:
+            assert not missing.any() and len(steps) >= 3
+            continue
+        assert len(steps) >= 3 and np.array_equal(np.flatnonzero(missing), steps - 1), (steps, np.flatnonzero(missing))
+        assert (setpoint[steps - 1] == setpoint[steps - 2]).all()  # held at the step
 
 
 def test_the_frame_clock_follows_a_drift_the_fixed_grid_could_not():

@@ -32,9 +32,10 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["FRACTION_BITS", "GAP_SAMPLES", "GUARD", "MAX_SPAN", "PLL_SHIFT", "WindowClock", "assign", "correction",
+__all__ = ["FRACTION_BITS", "GAP_SAMPLES", "GUARD", "MAX_SPAN", "PLL_SHIFT", "WindowClock", "assign",
+           "changed_after_trigger", "correction",
            "first_in_window", "fraction_bits", "guard_us", "interpolate_raw", "interpolate_raws", "interpolated",
-           "max_span_us", "sampled_before", "samples_of", "to_us", "windows"]
+           "max_span_us", "sampled_before", "samples_of", "to_us", "unsure_after_anchor", "windows"]
 
 # Fraction of a period a sample's window opens before its expected anchor frame. Other ECUs'
 # frames may come that early (a setpoint sent ahead of its period) and the anchor's own jitter
@@ -130,6 +131,41 @@ def sampled_before(system) -> dict[str, str]:
     return {}
 
 
+def unsure_after_anchor(system) -> list[str]:
+    """The sampled_before signals whose frames after the window's first anchor frame the
+    controller may not have read (changed_after_trigger): all but the anchor itself, whose
+    frames open the windows."""
+    return [name for name in sampled_before(system) if name != system.roles.sample_anchor]
+
+
+def changed_after_trigger(t_us: np.ndarray, raw: np.ndarray, k: np.ndarray, trigger_us: np.ndarray) -> np.ndarray:
+    """Per sample, whether a frame of a sampled_before signal counted for it came after the
+    window's first anchor frame with another raw value than the signal's last frame at or before
+    that anchor frame: then the sample's value is missing.
+
+    The controller computes on the sensor frame (the anchor) a little after it came, and sends
+    its command after that, so a frame between the two may or may not have been read. The bus
+    does not say which: a setpoint step landing there would be judged against the wrong law
+    (a drifting supervisor's frames pass the sensor's every few minutes; docs/frames.md). The
+    loops that read the signal coast one sample, and the next sample takes the new value, which
+    the controller read for certain. A frame that repeats the value read is no ambiguity.
+
+    t_us, raw, k: the signal's frames (any order; k their samples, as `assign` with the
+    reference gives them); trigger_us: per window its first anchor frame (first_in_window of the
+    anchor's frames in their windows, int64 max where none)."""
+    t_us, raw, k = (np.asarray(a, np.int64) for a in (t_us, raw, k))
+    n = len(trigger_us)
+    order = np.argsort(t_us, kind="stable")
+    t_us, raw, k = t_us[order], raw[order], k[order]
+    inside = np.flatnonzero((k >= 0) & (k < n))
+    after = inside[t_us[inside] > trigger_us[k[inside]]]
+    last_before = np.searchsorted(t_us, trigger_us[k[after]], side="right") - 1  # at or before the anchor frame
+    changed = (last_before >= 0) & (raw[after] != raw[np.maximum(last_before, 0)])
+    out = np.zeros(n, bool)
+    out[k[after[changed]]] = True
+    return out
+
+
 def first_in_window(t_us: np.ndarray, k: np.ndarray, n: int) -> np.ndarray:
     """Per window, the time of the first of these frames in it (int64 max where none)."""
     first = np.full(n, np.iinfo(np.int64).max, np.int64)
@@ -155,21 +191,23 @@ def assign(t_us: np.ndarray, starts: np.ndarray, ends: np.ndarray, first_referen
 
 
 def samples_of(frame_us: dict[str, np.ndarray], anchor: str, period_us: int, before: dict[str, str]
-               ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+               ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray], np.ndarray]:
     """The frame clock over a whole log: (window starts, whether each holds an anchor frame,
-    {signal: each of its frames' sample}), from each signal's frame times in integer
-    microseconds (the anchor's time-sorted). A frame before the first anchor frame gets -1 (the
-    ECU cannot place it yet), one after the last window len(starts); `before` is sampled_before."""
+    {signal: each of its frames' sample}, each window's first anchor frame), from each signal's
+    frame times in integer microseconds (the anchor's time-sorted). A frame before the first
+    anchor frame gets -1 (the ECU cannot place it yet), one after the last window len(starts);
+    `before` is sampled_before."""
     anchor_us = np.asarray(frame_us[anchor], np.int64)
     starts, ends, has = windows(anchor_us, period_us)
     ks = {name: assign(t, starts, ends) for name, t in frame_us.items()}
+    anchor_first = first_in_window(anchor_us, ks[anchor], len(starts))
     for name, reference in before.items():
         if name in frame_us and reference in frame_us:
             first = first_in_window(frame_us[reference], ks[reference], len(starts))
             ks[name] = assign(frame_us[name], starts, ends, first)
     for name, t in frame_us.items():
         ks[name][np.asarray(t, np.int64) < anchor_us[0]] = -1
-    return starts, has, ks
+    return starts, has, ks, anchor_first
 
 
 def correction(dev_us: int) -> int:

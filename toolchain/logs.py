@@ -24,6 +24,7 @@ from .errors import InputError
 from .frameclock import (
     GAP_SAMPLES,
     WindowClock,
+    changed_after_trigger,
     first_in_window,
     guard_us,
     interpolate_raws,
@@ -31,6 +32,7 @@ from .frameclock import (
     max_span_us,
     sampled_before,
     to_us,
+    unsure_after_anchor,
 )
 from .system import SystemDescription
 
@@ -318,6 +320,7 @@ class FrameSampling:
         self.anchor = system.roles.sample_anchor
         self.anchor_key = self.key_of[self.anchor]
         self.before = sampled_before(system)
+        self.unsure = unsure_after_anchor(system)
         self.resampled = set(interpolated(system))
         self.first = system.platform.ids_sample == "first"
         s = len(self.names)
@@ -424,9 +427,9 @@ class FrameSampling:
             reach = w_starts + guard_us(self.period_us) + max_span_us(self.period_us)
             k_last = min(k_last, self.w_base + int(np.searchsorted(reach, horizon, side="left")))
         rows = {name: buf["key"] == self.key_of[name] for name in self.names}  # each signal's frames
-        ks = self._assign(w_starts, ends_last, n_closed, final, rows)
+        ks, anchor_first = self._assign(w_starts, ends_last, n_closed, final, rows)
         if k_last > self.next_sample:
-            self._finalize(self.next_sample, k_last, ks, w_starts, rows)
+            self._finalize(self.next_sample, k_last, ks, w_starts, rows, anchor_first)
             self.next_sample = k_last
         self._cut(ks, w_starts, final, rows)
 
@@ -473,10 +476,11 @@ class FrameSampling:
         self.run = 0
 
     def _assign(self, w_starts: np.ndarray, ends_last: int, n_closed: int, final: bool,
-                rows: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+                rows: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """Each buffered frame's sample, per signal (frameclock.assign over the closed windows):
         UNPLACED before the first anchor frame, n_closed after the last window at the log's end,
-        and below the first held window for the frames kept from before it; None: not yet known."""
+        and below the first held window for the frames kept from before it; and each closed
+        window's first anchor frame (int64 max where none)."""
         us = self.buf["us"]
         k = np.full(len(us), np.iinfo(np.int64).min, np.int64)
         inside = us < ends_last
@@ -484,6 +488,7 @@ class FrameSampling:
         if final:
             k[~inside] = n_closed
         ks = {name: k[r] for name, r in rows.items()}  # fancy indexing copies
+        anchor_first = first_in_window(us[rows[self.anchor]], ks[self.anchor] - self.w_base, len(w_starts))
         for name, reference in self.before.items():
             first = first_in_window(us[rows[reference]], ks[reference] - self.w_base, len(w_starts))
             k_name, t_name = ks[name], us[rows[name]]
@@ -493,10 +498,10 @@ class FrameSampling:
             k_name[late] += 1
         for name, r in rows.items():
             ks[name][us[r] < self.first_anchor_us] = UNPLACED
-        return ks
+        return ks, anchor_first
 
     def _finalize(self, k0: int, k1: int, ks: dict[str, np.ndarray], w_starts: np.ndarray,
-                  rows: dict[str, np.ndarray]) -> None:
+                  rows: dict[str, np.ndarray], anchor_first: np.ndarray) -> None:
         m = k1 - k0
         values = np.full((m, len(self.names)), np.nan)
         counts = np.zeros((m, len(self.names)), np.int32)
@@ -519,6 +524,12 @@ class FrameSampling:
             else:
                 pick = np.concatenate([kr[1:] != kr[:-1], [True]])
             values[kr[pick] - k0, c] = vr[pick]
+        for name in self.unsure:  # a sampled_before value the controller may not have read: missing
+            c = self.names.index(name)
+            unsure = changed_after_trigger(self.buf["us"][rows[name]],
+                                           self.codec.raw_of(name, self.buf["vals"][rows[name], c]),
+                                           ks[name] - self.w_base, anchor_first)
+            values[unsure[k0 - self.w_base:k1 - self.w_base], c] = np.nan
         for c, name in enumerate(self.names):
             self.frames_of[name] += int(counts[:, c].sum())
             if name not in self.first_value and not np.isnan(values[:, c]).all():

@@ -16,7 +16,7 @@ from .can_codec import DecodeError, FrameRejected, SignalCodec
 from .codegen import build_config, reference_ids
 from .codegen.reference import ROW_NONE, ROW_NOT_LOCALIZED, ROW_PENDING, ROW_UNKNOWN
 from .codegen.scaling import as_decoded, encode
-from .frameclock import GAP_SAMPLES, correction, guard_us, interpolate_raw, interpolated, sampled_before
+from .frameclock import GAP_SAMPLES, correction, guard_us, interpolate_raw, interpolated, sampled_before, unsure_after_anchor
 from .localize.table import reported_attack
 from .system import SystemDescription
 
@@ -203,6 +203,7 @@ class FrameSampler:
         self.last = system.platform.ids_sample == "last"
         self.names = list(system.signals)
         self.before = sampled_before(system)  # signal -> reference: a frame after the reference's counts next
+        self.unsure_signals = unsure_after_anchor(system)  # ... and one after the anchor's may not have been read
         self.resampled = interpolated(system)  # at each sample's instant, from the frames around it
         self.held_names = [n for n in self.names if n not in self.resampled]
         self.ignored: dict[str, int] = {}
@@ -220,6 +221,13 @@ class FrameSampler:
         self.best_dev: int | None = None  # the anchor frame nearest the expected instant, its deviation
         self.pending: dict[str, float] = {}  # frames of the next sample (sampled_before), their value
         self.pending_frames: dict[str, int] = {}
+        # sampled_before signals (frameclock.changed_after_trigger): each one's last raw value, the
+        # one at or before this window's first anchor frame (at its time), and whether a frame
+        # after that anchor frame counted for this sample with another (the value is then missing)
+        self.last_raw: dict[str, int] = {}
+        self.trigger_us: int | None = None
+        self.raw_at_trigger: dict[str, int] = {}
+        self.unsure: set[str] = set()
         self.missing_run = 0
         self._restart_next = self.restarts > 0
         # resampled signals (frameclock.interpolated): each one's last frame (t_us, raw), and per
@@ -279,6 +287,9 @@ class FrameSampler:
                 self.t0 = t
             self._sample_t = t  # the current sample's instant in log time (follows the anchor's clock)
         if self.anchor in values:
+            if self.trigger_us is None:
+                self.trigger_us = t_us
+                self.raw_at_trigger = dict(self.last_raw)
             dev = _wrap(t_us - self.start_us - self.guard_us)
             dev = dev - 0x100000000 if dev >= 0x80000000 else dev
             if self.best_dev is None or abs(dev) < abs(self.best_dev):
@@ -288,11 +299,20 @@ class FrameSampler:
                 self._note_around(name, t_us, self.codec.raw(name, v))
                 self.frames_in_period[name] = self.frames_in_period.get(name, 0) + 1
                 continue
-            if name in self.before and self.frames_in_period.get(self.before[name]):
-                if self.last or not self.pending_frames.get(name):  # after the reference: the next sample's
-                    self.pending[name] = v
-                self.pending_frames[name] = self.pending_frames.get(name, 0) + 1
-                continue
+            if name in self.before:
+                raw = self.codec.raw(name, v)
+                self.last_raw[name] = raw
+                if self.frames_in_period.get(self.before[name]):
+                    if self.last or not self.pending_frames.get(name):  # after the reference: the next sample's
+                        self.pending[name] = v
+                    self.pending_frames[name] = self.pending_frames.get(name, 0) + 1
+                    continue
+                if self.trigger_us is not None and name in self.unsure_signals:
+                    if 0 < _wrap(t_us - self.trigger_us) < 0x80000000:  # after the anchor frame: read or not?
+                        if name in self.raw_at_trigger and raw != self.raw_at_trigger[name]:
+                            self.unsure.add(name)
+                    else:  # logged at or before the anchor frame's time
+                        self.raw_at_trigger[name] = raw
             if self.last or not self.frames_in_period.get(name):
                 self.held[name] = v
             self.frames_in_period[name] = self.frames_in_period.get(name, 0) + 1
@@ -349,7 +369,8 @@ class FrameSampler:
             out += self._step_staged()
         if all(n in self.held for n in self.held_names):  # every signal has had a frame
             # a signal without a frame this period is missing (a lost frame): the loops that read it coast
-            values = {n: self.held[n] if self.frames_in_period.get(n) else float("nan") for n in self.held_names}
+            values = {n: self.held[n] if self.frames_in_period.get(n) and n not in self.unsure else float("nan")
+                      for n in self.held_names}
             sample = Sample(self.period, self._sample_t, values, self._restart_next)
             self._restart_next = False
             if self.resampled:  # stepped once the frames after its instant came
@@ -357,6 +378,7 @@ class FrameSampler:
             else:
                 out.append(sample)
         self.open_around = {}
+        self.trigger_us, self.unsure = None, set()
         self.frames_in_period = dict(self.pending_frames)
         self.held.update(self.pending)
         self.pending, self.pending_frames = {}, {}

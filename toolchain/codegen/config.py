@@ -28,7 +28,7 @@ from ..detectors import Replica, Schedule, Threshold
 from ..detectors.artifact import calibration_logs, load_detectors, load_model, read_artifact
 from ..detectors.detector import Detector, warmup_samples
 from ..detectors.replica import resync_schedule
-from ..frameclock import interpolated, sampled_before
+from ..frameclock import interpolated, sampled_before, unsure_after_anchor
 from ..ident.lti import StateSpaceModel
 from ..localize.table import PATTERN_WINDOW
 from ..logs import read_log
@@ -202,6 +202,7 @@ class IdsConfig:
     context_exp: list[int] = field(default_factory=list)  # fixed point: the context model's state exponents
     range_samples: list = field(default_factory=list, repr=False, compare=False)  # the logs fixed point is sized on
     sampled_before: list[tuple[int, int]] = field(default_factory=list)  # (signal, reference): frameclock.sampled_before
+    unsure_after_anchor: list[int] = field(default_factory=list)  # frameclock.unsure_after_anchor
     resampled: list[int] = field(default_factory=list)  # signals interpolated at each sample's instant (frameclock.interpolated)
 
     @property
@@ -365,4 +366,5 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
                        if p is not None},
         range_samples=range_samples,
         sampled_before=[(index[n], index[r]) for n, r in sampled_before(system).items()],
+        unsure_after_anchor=[index[n] for n in unsure_after_anchor(system)],
         resampled=[index[n] for n in interpolated(system)])

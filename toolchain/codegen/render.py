@@ -39,7 +39,9 @@ FLT_MAX_LITERAL = "3.40282347e+38f"
 # the loop, so no loop may be named as one of these (a test checks the list against the header)
 STATE_MEMBERS = frozenset(("n", "have_valid", "xc", "delay", "delay_pos", "loc_state", "loc_count", "loc_quiet",
                            "loc_acc", "loc_row", "loc_above", "loc_max_below", "loc_min_above", "started",
-                           "period_start_us", "period_len_us", "best_dev", "pending", "pending_frames", "held", "seen",
+                           "period_start_us", "period_len_us", "best_dev", "pending", "pending_frames", "last_raw",
+                           "raw_at_trigger", "raw_known", "raw_known_at_trigger", "unsure", "trigger_us",
+                           "trigger_seen", "held", "seen",
                            "frames", "prev_t", "prev_raw", "has_prev", "open_instant", "open_around", "staged",
                            "staged_instant", "staged_around", "staged_in", "staged_status", "missing_run",
                            "frames_ignored", "restarts", "steps", "out"))
@@ -346,6 +348,7 @@ def template_context(cfg: IdsConfig, target: str, numeric: str = "float") -> dic
         signal_mask_type=_unsigned_for_bits(len(cfg.signals), "signals"),
         row_type="int8_t" if len(cfg.rows) <= 127 else "int16_t",  # schema.MAX_ROWS bounds it
         sampled_before=[dict(signal=i, reference=r) for i, r in cfg.sampled_before],
+        unsure_signals=cfg.unsure_after_anchor,
         resampled=[dict(signal=i, name=cfg.signals[i].name, mask='0x%XUL' % 2 ** i) for i in cfg.resampled],
         resampled_mask='0x%XUL' % sum(1 << i for i in cfg.resampled),
         max_span_us=max_span_us(cfg.sample_time_us), fraction_bits=fraction_bits(cfg.sample_time_us),

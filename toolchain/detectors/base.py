@@ -88,6 +88,7 @@ class LoopState:
     c_hist: list = field(default_factory=list)
     resync: int | None = None  # saturating: the sample of the resynchronization table; None = steady
     saturated: bool = False
+    coasted: bool = False  # saturating: a coast since the last resynchronization began (the state is unknown)
     r_sign: int = 0  # scheduled: load_sign * the last residual >= 0 (1: it points the load's way)
     since_saturated: int = 0xFFFF  # scheduled with guard: samples since the input was at a limit under load
     window: list = field(default_factory=list)  # the last window - 1 powers, oldest first
@@ -171,10 +172,10 @@ class CoastStep:
         as known now, the missing values held at their last valid ones: the ECUs that lost the
         frame hold it too, and a stale input at a step would itself raise the next residual. The
         controller replica's state is then unknown (the controller may have seen the sample): it
-        resynchronizes as after a saturation."""
+        resynchronizes as after a saturation, and a command at its limit before that is not judged."""
         a = self.a
         if lp.kind == "saturating":
-            st.saturated = True
+            st.saturated = st.coasted = True
         if lp.window_weights:
             st.r_hist = st.r_hist[1:] + [a.zero]
         st.x = self._matvec(lp.A, st.x, None if lp.on_context else lp.B, st.v_prev, self._state_width(lp))

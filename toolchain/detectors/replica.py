@@ -131,7 +131,8 @@ def saturating_residuals_batch(f: SteadyStateFilter, e: np.ndarray, u: np.ndarra
     matmul does each run's products exactly as one run's would. deadband > 0: the residuals
     returned are rounding_deadbanded (before any scaling); the filter learns from the raw ones.
     lost (B, N): where the replica coasts (a signal it reads missing): residual 0, the state runs
-    on by the law, and it resynchronizes after, as after a saturation."""
+    on by the law, and it resynchronizes after, as after a saturation; until then its state is
+    unknown, and a command at its limit is not judged (residual 0)."""
     lo, hi = limits
     db = lambda r: rounding_deadbanded(r, deadband)  # noqa: E731
     e, u = np.asarray(e, float), np.asarray(u, float)
@@ -142,6 +143,7 @@ def saturating_residuals_batch(f: SteadyStateFilter, e: np.ndarray, u: np.ndarra
     schedule = None
     j = np.full(runs, -1)  # -1: steady state (gain f.K); else sample j of the resynchronization
     saturated = np.zeros(runs, bool)
+    coasted = np.zeros(runs, bool)  # a coast since the last resynchronization began
     out = np.empty((runs, n_samples))
     steady_gain = f.K[:, 0][None, :, None]
     lost = np.zeros(u.shape, bool) if lost is None else np.asarray(lost, bool)
@@ -176,8 +178,10 @@ def saturating_residuals_batch(f: SteadyStateFilter, e: np.ndarray, u: np.ndarra
             gain = steady_gain
             out[:, k] = db(r)
         x = np.where(held[:, None, None], x, x + gain * r[:, None, None])
-        out[:, k] = np.where(at_limit, db(u[:, k] - np.minimum(np.maximum(pred, lo), hi)), out[:, k])
+        out[:, k] = np.where(at_limit & ~coasted, db(u[:, k] - np.minimum(np.maximum(pred, lo), hi)),
+                             np.where(at_limit, 0.0, out[:, k]))
         out[:, k] = np.where(lost[:, k], 0.0, out[:, k])
+        coasted = (coasted | lost[:, k]) & ~back
         all_steady = not saturated.any() and bool((j < 0).all())
     return out[:, :, None]
 
@@ -213,9 +217,11 @@ class ReplicaStep:
         if y <= lo or y >= hi:
             r = a.sub(y, lo if pred < lo else hi if pred > hi else pred)
             st.saturated = True
+            if st.coasted:  # after a coast the law's state is unknown: a command at its limit is not judged
+                return self._power(lp, [a.zero])
             return self._power(lp, [a.shrink(r, a.value(lp.replica.rounding_deadband))])
         if st.saturated:
-            st.resync, st.saturated = 0, False
+            st.resync, st.saturated, st.coasted = 0, False, False
         r = a.sub(y, pred)
         if w is not None:  # the update takes the residual unsaturated: after a windup it is thousands of counts
             r_state = a.row_end(y - pred, w)

@@ -37,7 +37,7 @@ import pandas as pd
 from scipy.signal import lfilter
 
 from ..can_codec import SignalCodec
-from ..frameclock import guard_us, interpolated, sampled_before, samples_of
+from ..frameclock import changed_after_trigger, guard_us, interpolated, sampled_before, samples_of, unsure_after_anchor
 from ..logs import SampledLog, fill_missing, resampled_at
 from ..system import SystemDescription
 from .bus import frame_bits
@@ -523,8 +523,10 @@ def sampled_log(system: SystemDescription, codec: SignalCodec, scen: Scenario,
     sample (true_ columns, indexed by k)."""
     period = system.sample_time
     t0 = float(per_signal[system.roles.sample_anchor][0][0]) / 1e6
-    starts, _, ks = samples_of({name: t for name, (t, _) in per_signal.items()}, system.roles.sample_anchor,
-                               int(round(period * 1e6)), sampled_before(system))  # the reader's frame clock
+    starts, _, ks, window_anchor_us = samples_of({name: t for name, (t, _) in per_signal.items()},
+                                             system.roles.sample_anchor, int(round(period * 1e6)),
+                                             sampled_before(system))  # the reader's frame clock
+    unsure = unsure_after_anchor(system)
     n_samples = len(starts)
     columns, lost = {}, {}
     resampled = interpolated(system)
@@ -548,6 +550,9 @@ def sampled_log(system: SystemDescription, codec: SignalCodec, scen: Scenario,
             pick = np.flatnonzero(np.diff(np.concatenate([k, [n_samples]])))
         col = np.full(n_samples, np.nan)
         col[k[pick]] = v[pick]
+        if name in unsure:  # a value the controller may not have read: missing, as the reader marks it
+            col[changed_after_trigger(per_signal[name][0], codec.raw_of(name, per_signal[name][1]), ks[name],
+                                      window_anchor_us)] = np.nan
         lost[name] = np.isnan(col)
         columns[name] = fill_missing(system, name, pd.Series(col)).to_numpy()
     index = pd.RangeIndex(n_samples, name="k")
