@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["FRACTION_BITS", "GAP_SAMPLES", "GUARD", "MAX_SPAN", "PLL_SHIFT", "WindowClock", "assign",
-           "changed_after_trigger", "correction",
+           "changed_after_anchor", "correction",
            "first_in_window", "fraction_bits", "guard_us", "interpolate_raw", "interpolate_raws", "interpolated",
            "max_span_us", "sampled_before", "samples_of", "to_us", "unsure_after_anchor", "windows"]
 
@@ -133,12 +133,12 @@ def sampled_before(system) -> dict[str, str]:
 
 def unsure_after_anchor(system) -> list[str]:
     """The sampled_before signals whose frames after the window's first anchor frame the
-    controller may not have read (changed_after_trigger): all but the anchor itself, whose
+    controller may not have read (changed_after_anchor): all but the anchor itself, whose
     frames open the windows."""
     return [name for name in sampled_before(system) if name != system.roles.sample_anchor]
 
 
-def changed_after_trigger(t_us: np.ndarray, raw: np.ndarray, k: np.ndarray, trigger_us: np.ndarray) -> np.ndarray:
+def changed_after_anchor(t_us: np.ndarray, raw: np.ndarray, k: np.ndarray, anchor_first_us: np.ndarray) -> np.ndarray:
     """Per sample, whether a frame of a sampled_before signal counted for it came after the
     window's first anchor frame with another raw value than the signal's last frame at or before
     that anchor frame: then the sample's value is missing.
@@ -151,15 +151,15 @@ def changed_after_trigger(t_us: np.ndarray, raw: np.ndarray, k: np.ndarray, trig
     the controller read for certain. A frame that repeats the value read is no ambiguity.
 
     t_us, raw, k: the signal's frames (any order; k their samples, as `assign` with the
-    reference gives them); trigger_us: per window its first anchor frame (first_in_window of the
+    reference gives them); anchor_first_us: per window its first anchor frame (first_in_window of the
     anchor's frames in their windows, int64 max where none)."""
     t_us, raw, k = (np.asarray(a, np.int64) for a in (t_us, raw, k))
-    n = len(trigger_us)
+    n = len(anchor_first_us)
     order = np.argsort(t_us, kind="stable")
     t_us, raw, k = t_us[order], raw[order], k[order]
     inside = np.flatnonzero((k >= 0) & (k < n))
-    after = inside[t_us[inside] > trigger_us[k[inside]]]
-    last_before = np.searchsorted(t_us, trigger_us[k[after]], side="right") - 1  # at or before the anchor frame
+    after = inside[t_us[inside] > anchor_first_us[k[inside]]]
+    last_before = np.searchsorted(t_us, anchor_first_us[k[after]], side="right") - 1  # at or before the anchor frame
     changed = (last_before >= 0) & (raw[after] != raw[np.maximum(last_before, 0)])
     out = np.zeros(n, bool)
     out[k[after[changed]]] = True

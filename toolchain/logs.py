@@ -24,7 +24,7 @@ from .errors import InputError
 from .frameclock import (
     GAP_SAMPLES,
     WindowClock,
-    changed_after_trigger,
+    changed_after_anchor,
     first_in_window,
     guard_us,
     interpolate_raws,
@@ -526,7 +526,7 @@ class FrameSampling:
             values[kr[pick] - k0, c] = vr[pick]
         for name in self.unsure:  # a sampled_before value the controller may not have read: missing
             c = self.names.index(name)
-            unsure = changed_after_trigger(self.buf["us"][rows[name]],
+            unsure = changed_after_anchor(self.buf["us"][rows[name]],
                                            self.codec.raw_of(name, self.buf["vals"][rows[name], c]),
                                            ks[name] - self.w_base, anchor_first)
             values[unsure[k0 - self.w_base:k1 - self.w_base], c] = np.nan

@@ -221,12 +221,12 @@ class FrameSampler:
         self.best_dev: int | None = None  # the anchor frame nearest the expected instant, its deviation
         self.pending: dict[str, float] = {}  # frames of the next sample (sampled_before), their value
         self.pending_frames: dict[str, int] = {}
-        # sampled_before signals (frameclock.changed_after_trigger): each one's last raw value, the
+        # sampled_before signals (frameclock.changed_after_anchor): each one's last raw value, the
         # one at or before this window's first anchor frame (at its time), and whether a frame
         # after that anchor frame counted for this sample with another (the value is then missing)
         self.last_raw: dict[str, int] = {}
-        self.trigger_us: int | None = None
-        self.raw_at_trigger: dict[str, int] = {}
+        self.anchor_first_us: int | None = None
+        self.raw_at_anchor: dict[str, int] = {}
         self.unsure: set[str] = set()
         self.missing_run = 0
         self._restart_next = self.restarts > 0
@@ -287,9 +287,9 @@ class FrameSampler:
                 self.t0 = t
             self._sample_t = t  # the current sample's instant in log time (follows the anchor's clock)
         if self.anchor in values:
-            if self.trigger_us is None:
-                self.trigger_us = t_us
-                self.raw_at_trigger = dict(self.last_raw)
+            if self.anchor_first_us is None:
+                self.anchor_first_us = t_us
+                self.raw_at_anchor = dict(self.last_raw)
             dev = _wrap(t_us - self.start_us - self.guard_us)
             dev = dev - 0x100000000 if dev >= 0x80000000 else dev
             if self.best_dev is None or abs(dev) < abs(self.best_dev):
@@ -299,20 +299,20 @@ class FrameSampler:
                 self._note_around(name, t_us, self.codec.raw(name, v))
                 self.frames_in_period[name] = self.frames_in_period.get(name, 0) + 1
                 continue
-            if name in self.before:
-                raw = self.codec.raw(name, v)
-                self.last_raw[name] = raw
-                if self.frames_in_period.get(self.before[name]):
-                    if self.last or not self.pending_frames.get(name):  # after the reference: the next sample's
-                        self.pending[name] = v
-                    self.pending_frames[name] = self.pending_frames.get(name, 0) + 1
-                    continue
-                if self.trigger_us is not None and name in self.unsure_signals:
-                    if 0 < _wrap(t_us - self.trigger_us) < 0x80000000:  # after the anchor frame: read or not?
-                        if name in self.raw_at_trigger and raw != self.raw_at_trigger[name]:
-                            self.unsure.add(name)
-                    else:  # logged at or before the anchor frame's time
-                        self.raw_at_trigger[name] = raw
+            unsure = name in self.unsure_signals
+            if unsure:  # its last value, whichever sample it counts for
+                raw = self.last_raw[name] = self.codec.raw(name, v)
+            if name in self.before and self.frames_in_period.get(self.before[name]):
+                if self.last or not self.pending_frames.get(name):  # after the reference: the next sample's
+                    self.pending[name] = v
+                self.pending_frames[name] = self.pending_frames.get(name, 0) + 1
+                continue
+            if unsure and self.anchor_first_us is not None:  # this sample's, after its first anchor frame: read or not?
+                if 0 < _wrap(t_us - self.anchor_first_us) < 0x80000000:
+                    if name in self.raw_at_anchor and raw != self.raw_at_anchor[name]:
+                        self.unsure.add(name)
+                else:  # logged at or before the anchor frame's time
+                    self.raw_at_anchor[name] = raw
             if self.last or not self.frames_in_period.get(name):
                 self.held[name] = v
             self.frames_in_period[name] = self.frames_in_period.get(name, 0) + 1
@@ -378,7 +378,7 @@ class FrameSampler:
             else:
                 out.append(sample)
         self.open_around = {}
-        self.trigger_us, self.unsure = None, set()
+        self.anchor_first_us, self.unsure = None, set()
         self.frames_in_period = dict(self.pending_frames)
         self.held.update(self.pending)
         self.pending, self.pending_frames = {}, {}

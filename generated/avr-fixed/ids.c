@@ -729,8 +729,7 @@ static void ids_close_period(ids_state_t *s)
     uint8_t i, extra = 0, missing = 0, no_anchor = s->frames[IDS_ANCHOR] == 0u;
     /* every held signal has had a frame (before this period's moves); the resampled ones, a value */
     const uint8_t ready = (s->seen | IDS_RESAMPLED_SIGNALS) == IDS_ALL_SIGNALS;
-    /* a lost frame, or a value the controller may not have read: missing */
-    in.setpoint = s->frames[0] && !(s->unsure & 0x1UL) ? s->held[0] : IDS_MISSING_VALUE;
+    in.setpoint = s->frames[0] && !(s->unsure & 0x1UL) ? s->held[0] : IDS_MISSING_VALUE; /* a lost frame, or a value the controller may not have read: missing */
     in.speed = s->frames[1] ? s->held[1] : IDS_MISSING_VALUE; /* a lost frame: missing */
     in.pwm = s->frames[2] ? s->held[2] : IDS_MISSING_VALUE; /* a lost frame: missing */
     in.current = s->frames[3] ? s->held[3] : IDS_MISSING_VALUE; /* a lost frame: missing */
@@ -741,7 +740,7 @@ static void ids_close_period(ids_state_t *s)
     }
     if (s->unsure) missing = 1;
     s->unsure = 0;
-    s->trigger_seen = 0;
+    s->anchor_seen = 0;
     if (s->pending_frames[0]) { /* frames that came after the reference's: this period's */
         s->held[0] = s->pending[0];
         s->frames[0] = s->pending_frames[0];
@@ -816,15 +815,15 @@ void ids_on_frame(ids_state_t *s, uint32_t can_id, const uint8_t *data, uint8_t 
     }
     if (which & IDS_ANCHOR_BIT) { /* the phase: the anchor frame nearest the window's expected instant */
         const uint32_t d = t_us - s->period_start_us - IDS_GUARD_US;
-        if (!s->trigger_seen) { /* the period's first: what the controller has read for certain */
-            s->trigger_seen = 1;
-            s->trigger_us = t_us;
-            s->raw_known_at_trigger = s->raw_known;
-            for (i = 0; i < IDS_SIGNALS; i++) s->raw_at_trigger[i] = s->last_raw[i];
-        }
         const int32_t dev = d >= 0x80000000UL ? -(int32_t)((0u - d) & 0x7FFFFFFFUL) : (int32_t)d;
         if (s->frames[IDS_ANCHOR] == 0u || (dev < 0 ? -dev : dev) < (s->best_dev < 0 ? -s->best_dev : s->best_dev))
             s->best_dev = dev;
+        if (!s->anchor_seen) { /* the period's first: what the controller has read for certain */
+            s->anchor_seen = 1;
+            s->anchor_first_us = t_us;
+            s->raw_known_at_anchor = s->raw_known;
+            for (i = 0; i < IDS_SIGNALS; i++) s->raw_at_anchor[i] = s->last_raw[i];
+        }
     }
     for (i = 0; i < IDS_SIGNALS; i++) {
         if (!(which & ((ids_signal_mask_t)1u << i))) continue;
@@ -833,23 +832,22 @@ void ids_on_frame(ids_state_t *s, uint32_t can_id, const uint8_t *data, uint8_t 
             if (s->frames[i] < 255u) s->frames[i]++;
             continue;
         }
-        if (i == 0u) {
-            const ids_signal_mask_t bit = 0x1UL;
+        if (i == 0u) { /* its last value, whichever sample it counts for */
             s->last_raw[i] = raws[i];
-            s->raw_known |= bit;
-            if (s->frames[2] > 0u) { /* after the reference: the next period's */
-                if (IDS_SAMPLE_LAST || s->pending_frames[i] == 0) s->pending[i] = values[i];
-                if (s->pending_frames[i] < 255u) s->pending_frames[i]++;
-                continue;
-            }
-            if (s->trigger_seen) {
-                const uint32_t after = t_us - s->trigger_us; /* modulo 2^32 */
-                if (after != 0u && after < 0x80000000UL) { /* after the anchor frame: read or not? */
-                    if ((s->raw_known_at_trigger & bit) && raws[i] != s->raw_at_trigger[i]) s->unsure |= bit;
-                } else { /* logged at or before the anchor frame's time */
-                    s->raw_at_trigger[i] = raws[i];
-                    s->raw_known_at_trigger |= bit;
-                }
+            s->raw_known |= 0x1UL;
+        }
+        if (i == 0u && s->frames[2] > 0u) { /* after the reference: the next period's */
+            if (IDS_SAMPLE_LAST || s->pending_frames[i] == 0) s->pending[i] = values[i];
+            if (s->pending_frames[i] < 255u) s->pending_frames[i]++;
+            continue;
+        }
+        if (i == 0u && s->anchor_seen) { /* this period's, after its first anchor frame: read or not? */
+            const uint32_t after = t_us - s->anchor_first_us; /* modulo 2^32 */
+            if (after != 0u && after < 0x80000000UL) {
+                if ((s->raw_known_at_anchor & 0x1UL) && raws[i] != s->raw_at_anchor[i]) s->unsure |= 0x1UL;
+            } else { /* logged at or before the anchor frame's time */
+                s->raw_at_anchor[i] = raws[i];
+                s->raw_known_at_anchor |= 0x1UL;
             }
         }
         if (IDS_SAMPLE_LAST || s->frames[i] == 0) s->held[i] = values[i];

@@ -136,12 +136,12 @@ typedef struct {
     ids_value_t pending[IDS_SIGNALS];   /* a frame after its reference's: the next period's value ... */
     uint8_t pending_frames[IDS_SIGNALS]; /* ... and count (toolchain/frameclock.sampled_before) */
     /* a frame after the period's first anchor frame with another value than the one at or before
-       it: the controller may not have read it, the value is missing (frameclock.changed_after_trigger) */
+       it: the controller may not have read it, the value is missing (frameclock.changed_after_anchor) */
     int32_t last_raw[IDS_SIGNALS];       /* each such signal's last raw value ... */
-    int32_t raw_at_trigger[IDS_SIGNALS]; /* ... and the one at or before the first anchor frame */
-    ids_signal_mask_t raw_known, raw_known_at_trigger, unsure;
-    uint32_t trigger_us;      /* the time of the period's first anchor frame ... */
-    uint8_t trigger_seen;     /* ... once it came */
+    int32_t raw_at_anchor[IDS_SIGNALS]; /* ... and the one at or before the first anchor frame */
+    ids_signal_mask_t raw_known, raw_known_at_anchor, unsure;
+    uint32_t anchor_first_us;      /* the time of the period's first anchor frame ... */
+    uint8_t anchor_seen;     /* ... once it came */
     /* resampled signals (IDS_RESAMPLED_SIGNALS): each one's last frame, and per tracked sample (the
        open period's, and the one staged until the frames after its instant came) the frames around
        its instant (toolchain/frameclock.py) */

@@ -40,8 +40,8 @@ FLT_MAX_LITERAL = "3.40282347e+38f"
 STATE_MEMBERS = frozenset(("n", "have_valid", "xc", "delay", "delay_pos", "loc_state", "loc_count", "loc_quiet",
                            "loc_acc", "loc_row", "loc_above", "loc_max_below", "loc_min_above", "started",
                            "period_start_us", "period_len_us", "best_dev", "pending", "pending_frames", "last_raw",
-                           "raw_at_trigger", "raw_known", "raw_known_at_trigger", "unsure", "trigger_us",
-                           "trigger_seen", "held", "seen",
+                           "raw_at_anchor", "raw_known", "raw_known_at_anchor", "unsure", "anchor_first_us",
+                           "anchor_seen", "held", "seen",
                            "frames", "prev_t", "prev_raw", "has_prev", "open_instant", "open_around", "staged",
                            "staged_instant", "staged_around", "staged_in", "staged_status", "missing_run",
                            "frames_ignored", "restarts", "steps", "out"))

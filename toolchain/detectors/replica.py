@@ -178,9 +178,8 @@ def saturating_residuals_batch(f: SteadyStateFilter, e: np.ndarray, u: np.ndarra
             gain = steady_gain
             out[:, k] = db(r)
         x = np.where(held[:, None, None], x, x + gain * r[:, None, None])
-        out[:, k] = np.where(at_limit & ~coasted, db(u[:, k] - np.minimum(np.maximum(pred, lo), hi)),
-                             np.where(at_limit, 0.0, out[:, k]))
-        out[:, k] = np.where(lost[:, k], 0.0, out[:, k])
+        out[:, k] = np.where(at_limit, db(u[:, k] - np.minimum(np.maximum(pred, lo), hi)), out[:, k])
+        out[:, k] = np.where(lost[:, k] | at_limit & coasted, 0.0, out[:, k])  # coasting, or its state unknown
         coasted = (coasted | lost[:, k]) & ~back
         all_steady = not saturated.any() and bool((j < 0).all())
     return out[:, :, None]

@@ -37,7 +37,7 @@ import pandas as pd
 from scipy.signal import lfilter
 
 from ..can_codec import SignalCodec
-from ..frameclock import changed_after_trigger, guard_us, interpolated, sampled_before, samples_of, unsure_after_anchor
+from ..frameclock import changed_after_anchor, guard_us, interpolated, sampled_before, samples_of, unsure_after_anchor
 from ..logs import SampledLog, fill_missing, resampled_at
 from ..system import SystemDescription
 from .bus import frame_bits
@@ -551,7 +551,7 @@ def sampled_log(system: SystemDescription, codec: SignalCodec, scen: Scenario,
         col = np.full(n_samples, np.nan)
         col[k[pick]] = v[pick]
         if name in unsure:  # a value the controller may not have read: missing, as the reader marks it
-            col[changed_after_trigger(per_signal[name][0], codec.raw_of(name, per_signal[name][1]), ks[name],
+            col[changed_after_anchor(per_signal[name][0], codec.raw_of(name, per_signal[name][1]), ks[name],
                                       window_anchor_us)] = np.nan
         lost[name] = np.isnan(col)
         columns[name] = fill_missing(system, name, pd.Series(col)).to_numpy()
