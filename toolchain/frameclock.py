@@ -35,7 +35,7 @@ import numpy as np
 __all__ = ["FRACTION_BITS", "GAP_SAMPLES", "GUARD", "MAX_SPAN", "PLL_SHIFT", "WindowClock", "assign",
            "changed_after_anchor", "correction",
            "first_in_window", "fraction_bits", "guard_us", "interpolate_raw", "interpolate_raws", "interpolated",
-           "max_span_us", "sampled_before", "samples_of", "to_us", "unsure_after_anchor", "windows"]
+           "max_span_us", "sampled_before", "samples_of", "taken_frames", "to_us", "unsure_after_anchor", "windows"]
 
 # Fraction of a period a sample's window opens before its expected anchor frame. Other ECUs'
 # frames may come that early (a setpoint sent ahead of its period) and the anchor's own jitter
@@ -164,6 +164,16 @@ def changed_after_anchor(t_us: np.ndarray, raw: np.ndarray, k: np.ndarray, ancho
     out = np.zeros(n, bool)
     out[k[after[changed]]] = True
     return out
+
+
+def taken_frames(k: np.ndarray, first: bool) -> np.ndarray:
+    """Of a held signal's frames in time order (k: their samples), the one each sample takes:
+    its first, or its last (the platform's ids_sample), as a mask."""
+    k = np.asarray(k)
+    if not len(k):
+        return np.zeros(0, bool)
+    change = k[1:] != k[:-1]
+    return np.concatenate([[True], change]) if first else np.concatenate([change, [True]])
 
 
 def first_in_window(t_us: np.ndarray, k: np.ndarray, n: int) -> np.ndarray:

@@ -31,6 +31,7 @@ from .frameclock import (
     interpolated,
     max_span_us,
     sampled_before,
+    taken_frames,
     to_us,
     unsure_after_anchor,
 )
@@ -519,10 +520,7 @@ class FrameSampling:
             if not in_range.any():
                 continue
             kr, vr = k[in_range], v[in_range]
-            if self.first:
-                pick = np.concatenate([[True], kr[1:] != kr[:-1]])
-            else:
-                pick = np.concatenate([kr[1:] != kr[:-1], [True]])
+            pick = taken_frames(kr, self.first)
             values[kr[pick] - k0, c] = vr[pick]
         for name in self.unsure:  # a sampled_before value the controller may not have read: missing
             c = self.names.index(name)

@@ -37,7 +37,15 @@ import pandas as pd
 from scipy.signal import lfilter
 
 from ..can_codec import SignalCodec
-from ..frameclock import changed_after_anchor, guard_us, interpolated, sampled_before, samples_of, unsure_after_anchor
+from ..frameclock import (
+    changed_after_anchor,
+    guard_us,
+    interpolated,
+    sampled_before,
+    samples_of,
+    taken_frames,
+    unsure_after_anchor,
+)
 from ..logs import SampledLog, fill_missing, resampled_at
 from ..system import SystemDescription
 from .bus import frame_bits
@@ -544,10 +552,7 @@ def sampled_log(system: SystemDescription, codec: SignalCodec, scen: Scenario,
         v, k = per_signal[name][1], ks[name]
         keep = (k >= 0) & (k < n_samples)
         k, v = k[keep], v[keep]
-        if system.platform.ids_sample == "first":
-            pick = np.flatnonzero(np.diff(np.concatenate([[-1], k])))
-        else:
-            pick = np.flatnonzero(np.diff(np.concatenate([k, [n_samples]])))
+        pick = taken_frames(k, system.platform.ids_sample == "first")
         col = np.full(n_samples, np.nan)
         col[k[pick]] = v[pick]
         if name in unsure:  # a value the controller may not have read: missing, as the reader marks it
