@@ -96,7 +96,7 @@ def peak_ratios(system: str, testbed: str, scen: str, loop: str) -> list[float]:
         log = (ev.model_testbed.run(scenario, spec.duration, spec.seed) if ev.model_testbed is not None
                else sampled(simulate(ev.system, scenario, spec.duration, spec.seed)))
         a0 = int(np.argmax(log.samples["true_attack"].to_numpy() == 1))
-        c = context_of(ev.system, ev.model_data, log.samples)
+        c = context_of(ev.system, ev.model_data, log)
         u, y = loop_signals(ev.system, det.model, log)
         z = det.statistic(det.judged_residuals_batch([u], [y], [c], [lost_samples(ev.system, det.model, log)])[0])
         ratio = z / det.thresholds(c, len(z))

@@ -308,7 +308,7 @@ def test_road_banking_is_context_not_an_attack(lk):
     model_data = load_model(GENERATED / "model.json", lk)
     detectors = load_detectors(GENERATED / "calibration.json", lk, model_data)
     band = json.loads((GENERATED / "localization.json").read_text())["context_band"]
-    c = context_of(lk, model_data, log.samples)
+    c = context_of(lk, model_data, log)
     on_bank = (log.samples.t > 12) & (log.samples.t < 21)
     assert np.median(c[on_bank.to_numpy()]) > band
     for name, det in detectors.items():

@@ -38,7 +38,7 @@ from .frameclock import (
 from .system import SystemDescription
 
 __all__ = ["MAX_MISSING_SHARE", "TOLERANCE", "UNPLACED", "FrameSampling", "MissingFiller", "SampledLog",
-           "StreamedLog", "crowded_samples", "fill_missing", "frame_keys", "frames_to_samples", "read_can_log",
+           "StreamedLog", "crowded_samples", "fill_missing", "filled", "frame_keys", "frames_to_samples", "read_can_log",
            "read_log", "resampled_at", "samples_to_csv", "stream_can_log"]
 
 TOLERANCE = 0.15  # fraction of a period a CSV's sampling may deviate from the grid
@@ -72,13 +72,31 @@ class SampledLog:
     # CAN logs: per sample (from sample 0 of the frame clock), how many frames of each signal came
     frame_counts: pd.DataFrame | None = None
     described_frames: int | None = None  # CAN logs: frames of the DBC's messages read
+    # columns as read-only arrays, each taken from its table once: a campaign's detectors read
+    # the same few columns of thousands of logs, and a pandas column access costs more than the
+    # detector's arithmetic on it (the tables are complete when the log is made)
+    _arrays: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def values(self, name: str) -> np.ndarray:
+        """Column `name` of the samples as floats (read-only)."""
+        return self._array(("samples", name), lambda: self.samples[name].to_numpy(float))
+
+    def _array(self, key: tuple[str, str], make) -> np.ndarray:
+        out = self._arrays.get(key)
+        if out is None:
+            out = np.array(make())  # a copy: the cache must not share the table's memory
+            out.flags.writeable = False
+            self._arrays[key] = out
+        return out
 
     def lost(self, names) -> np.ndarray | None:
         """Per sample, whether any of these signals was missing there (None: none ever was)."""
         if self.missing is None:
             return None
-        names = [n for n in names if n in self.missing.columns]
-        lost = self.missing[names].to_numpy(bool).any(axis=1) if names else np.zeros(len(self.missing), bool)
+        lost = np.zeros(len(self.missing), bool)
+        for name in names:
+            if name in self.missing.columns:
+                lost |= self._array(("missing", name), lambda: self.missing[name].to_numpy(bool))
         return lost if lost.any() else None
 
     @property
@@ -701,9 +719,13 @@ def fill_missing(system: SystemDescription, name: str, values: pd.Series) -> pd.
     its neighbours, as near the plant's value as a sample can be told offline; a command or a
     setpoint held, as the ECUs that lost the frame hold it. Leading gaps stay NaN (the sample is
     dropped); the IDS itself coasts through every missing value (SampledLog.missing marks them)."""
+    return pd.Series(filled(system, name, values.to_numpy(dtype=float)), index=values.index, name=values.name)
+
+
+def filled(system: SystemDescription, name: str, values: np.ndarray) -> np.ndarray:
+    """fill_missing over an array."""
     filler = MissingFiller(system, name)
-    out = np.concatenate([filler.push(values.to_numpy(dtype=float)), filler.close()])
-    return pd.Series(out, index=values.index, name=values.name)
+    return np.concatenate([filler.push(values), filler.close()])
 
 
 class MissingFiller:

@@ -137,7 +137,7 @@ def scenario_figures(system: SystemDescription, model_data: dict, detectors: dic
         scen = scenario(name, SCENARIO_DURATION, system=system)
         log = sampled(simulate(system, scen, SCENARIO_DURATION, SCENARIO_SEED))
         t = log.samples["t"].to_numpy()
-        c = context_of(system, model_data, log.samples)
+        c = context_of(system, model_data, log)
         fig, axes = plt.subplots(len(detectors) + (c is not None), 1, figsize=(9, 2.1 * (len(detectors) + 1)), sharex=True)
         for ax, (lname, det) in zip(axes, detectors.items()):
             d = loop_data(system, det, log, model_data)

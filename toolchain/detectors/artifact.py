@@ -124,23 +124,23 @@ def load_detectors(path: str | Path, system: SystemDescription, model_data: dict
     return detectors
 
 
-def context_of(system: SystemDescription, model_data: dict, table) -> np.ndarray | None:
+def context_of(system: SystemDescription, model_data: dict, log: SampledLog) -> np.ndarray | None:
     """The context indicator of a log (toolchain.context), or None without a context signal."""
-    if not system.roles.context or system.roles.context[0] not in table:
+    if not system.roles.context or system.roles.context[0] not in log.samples:
         return None
     ctx_loop = context_loop(system)
     if ctx_loop is None:
-        return table[system.roles.context[0]].to_numpy(float)
+        return log.values(system.roles.context[0]).copy()
     ctx_model = StateSpaceModel.from_json(model_data["models"][ctx_loop])
-    return context_indicator(ctx_model, table[ctx_model.inputs[0]].to_numpy(float),
-                             table[system.roles.context[0]].to_numpy(float), either_way(system))
+    return context_indicator(ctx_model, log.values(ctx_model.inputs[0]), log.values(system.roles.context[0]),
+                             either_way(system))
 
 
 def largest_context(system: SystemDescription, model_data: dict, logs: list[SampledLog]) -> float | None:
     """The largest context indicator these logs show (None without a context, or logs): where an
     adaptive threshold is at its most tolerant (calibrate's stealthy bounds, assess's worst context)."""
     tops = [float(np.nanmax(c)) for log in logs
-            if (c := context_of(system, model_data, log.samples)) is not None and np.isfinite(c).any()]
+            if (c := context_of(system, model_data, log)) is not None and np.isfinite(c).any()]
     return max(tops) if tops else None
 
 
@@ -156,7 +156,7 @@ def loop_data_of(system, model: StateSpaceModel, logs: list[SampledLog], model_d
         u, y = loop_signals(system, model, log)
         out.u.append(u)
         out.y.append(y)
-        out.c.append(context_of(system, model_data, log.samples))
+        out.c.append(context_of(system, model_data, log))
         out.lost.append(lost_samples(system, model, log))
     return out
 
@@ -178,11 +178,17 @@ def loop_signals(system, model: StateSpaceModel, log: SampledLog) -> tuple[np.nd
         raise InputError(log.source, f"log lacks signal {sorted(missing)[0]!r} that the model of "
                                      f"{', '.join(model.outputs)} needs (a log of another system?)")
     if model.input_transform == "error":
-        u = (t[model.inputs[0]] - t[model.inputs[1]]).to_numpy(float)
+        u = log.values(model.inputs[0]) - log.values(model.inputs[1])
     else:
-        u = t[model.inputs[0]].to_numpy(float) if len(model.inputs) == 1 else t[model.inputs].to_numpy(float)
-    y = t[model.outputs[0]].to_numpy(float) if len(model.outputs) == 1 else t[model.outputs].to_numpy(float)
-    return u, y
+        u = _columns(log, model.inputs)
+    return u, _columns(log, model.outputs)
+
+
+def _columns(log: SampledLog, names) -> np.ndarray:
+    """One signal as a vector, several as the columns of a matrix (a fresh array)."""
+    if len(names) == 1:
+        return log.values(names[0]).copy()
+    return np.column_stack([log.values(n) for n in names])
 
 
 def loop_data(system: SystemDescription, detector: Detector, log: SampledLog, model_data: dict) -> LoopData:
@@ -195,7 +201,7 @@ def ids_alarms(system: SystemDescription, detectors: dict[str, Detector], model_
     """What the IDS reports on each of several logs of equal length, its detectors run over all
     at once: (each log's context indicator, each log's alarms per loop indexed as the IDS's
     output, none in the warm-up)."""
-    contexts = [context_of(system, model_data, log.samples) for log in logs]
+    contexts = [context_of(system, model_data, log) for log in logs]
     signals = {name: [loop_signals(system, det.model, log) for log in logs] for name, det in detectors.items()}
     flags = {name: det.alarms_batch([u for u, _ in signals[name]], [y for _, y in signals[name]], contexts,
                                     [lost_samples(system, det.model, log) for log in logs])

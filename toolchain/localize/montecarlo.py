@@ -28,10 +28,10 @@ from ..detectors.detector import baseline_detector, decision_latency, warmup_sam
 from ..errors import InputError
 from ..logs import SampledLog
 from ..sim import sampled, scenario, simulate
-from ..sim.batch import Unsupported, supports
+from ..sim.batch import Unsupported, attack_kind, supports
 from ..sim.many import simulate_batch
 from ..sim.model_testbed import model_testbed
-from ..sim.scenarios import LoadEpisode, default_magnitude
+from ..sim.scenarios import LoadEpisode, Scenario, default_magnitude
 from ..sim.testbed import ideal_clocks, with_clocks
 from ..system import SystemDescription, load_system, scenario_defaults, with_platform
 from .table import PATTERN_WINDOW
@@ -47,7 +47,7 @@ RUN_DURATION = 30.0  # s
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 MAGNITUDE_SPREAD = 0.3  # attack magnitudes within +-30 % of the system's default (the DC motor: 7-13 %)
 BATCH_RUNS = 100  # runs simulated in lockstep (a campaign worker peaks at 280 MB with 60 s runs)
-CALENDAR_BATCH_RUNS = 200  # runs each on its own calendar (drifting clocks): a step's numpy cost is
+CALENDAR_BATCH_RUNS = 400  # runs each on its own calendar (drifting clocks): a step's numpy cost is
 # theirs to share, and twice the runs take 30 % less time each (a worker peaks at 530 MB with 60 s runs)
 MIN_BATCH = 8  # a lockstep period costs about what 4-6 runs' events do one by one: fewer go one by one
 SIMULATED_IN_LOCKSTEP = "in lockstep batches"
@@ -142,7 +142,7 @@ class Evaluator:
         return sampled(simulate(self.system, self.scenario_of(spec), spec.duration, spec.seed))
 
     def batch(self, specs: list[RunSpec]) -> list[dict]:
-        """Records of runs of one scenario, simulated in lockstep (sim/batch.py) where the
+        """Records of runs of one attack_kind, simulated in lockstep (sim/batch.py) where the
         platform allows and one by one where not: the same records either way. How each run
         went is counted in self.how (SIMULATED_IN_LOCKSTEP, or "one by one: <why>")."""
         scenarios = [self.scenario_of(s) for s in specs]
@@ -180,12 +180,12 @@ class Evaluator:
             n, c, run_flags = len(log.samples), contexts[i], alarms[i]
             flags_base = self.baseline.alarms(*loop_signals(self.system, self.baseline.model, log), None)
             flags_base[:self.warmup] = False
-            attacked = log.samples["true_attack"].to_numpy() == 1
+            attacked = log.values("true_attack") == 1
             record = {"spec": asdict(spec), **truth(self.system, spec.scenario), "samples": n,
                       "plant_loop": plant}
             truth_column = f"true_{self.system.roles.plant_outputs[0]}"
             if attacked.any() and truth_column in log.samples:
-                record["excursion"] = float(np.max(np.abs(log.samples[truth_column].to_numpy()[attacked])))
+                record["excursion"] = float(np.max(np.abs(log.values(truth_column)[attacked])))
             record.update(_observe(run_flags, c, attacked, n, latency, self.warmup))
             record["baseline"] = _observe({plant: flags_base}, c, attacked, n, 0, self.warmup)
             out.append(record)
@@ -239,7 +239,9 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
     system = with_platform(load_system(system_path), list(platform))
     system = with_clocks(system, clocks) if clocks is not None else system
     own_calendars = testbed == "physics" and not ideal_clocks(system)
-    chunks = batches(specs, jobs, CALENDAR_BATCH_RUNS if own_calendars else BATCH_RUNS)
+    scenario_of = _scenarios(system)
+    chunks = batches(specs, jobs, CALENDAR_BATCH_RUNS if own_calendars else BATCH_RUNS,
+                     lambda spec: attack_kind(scenario_of(spec)))
     if jobs <= 1:
         ev = Evaluator(system_path, calibration, model, platform, clocks, testbed)
         out = []
@@ -256,12 +258,13 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
     try:
         with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_init,
                                  initargs=(system_path, calibration, model, platform, clocks, testbed)) as pool:
-            out = []
-            for records, chunk_how in pool.map(_run_batch, chunks):
-                out.extend(records)
+            order = sorted(range(len(chunks)), key=lambda i: -_bus_frames(system, scenario_of, chunks[i]))
+            done: dict[int, list[dict]] = {}
+            for i, (records, chunk_how) in zip(order, pool.map(_run_batch, [chunks[i] for i in order])):
+                done[i] = records
                 how.update(chunk_how)
-                tick(len(out), len(specs))
-            return out
+                tick(sum(len(r) for r in done.values()), len(specs))
+            return [record for i in range(len(chunks)) for record in done[i]]
     except BrokenProcessPool as exc:  # a worker killed (out of memory, a signal): its error never came back
         raise InputError(None, f"a localize worker process stopped abruptly ({exc}); with --jobs 1 the runs go in "
                                "one process, where the cause shows") from None
@@ -273,13 +276,42 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
                 os.environ[k] = v
 
 
-def batches(specs: list[RunSpec], jobs: int = 1, size: int = BATCH_RUNS) -> list[list[RunSpec]]:
-    """Consecutive runs of one scenario and duration in near-equal batches of at most `size`
+def _scenarios(system: SystemDescription):
+    """spec -> its scenario with the default magnitude and window (each built once)."""
+    known: dict[tuple[str, float], Scenario] = {}
+
+    def of(spec: RunSpec) -> Scenario:
+        key = (spec.scenario, spec.duration)
+        if key not in known:
+            known[key] = scenario(spec.scenario, spec.duration, system=system)
+        return known[key]
+    return of
+
+
+def _bus_frames(system: SystemDescription, scenario_of, chunk: list[RunSpec]) -> float:
+    """The frames a batch's runs put on the bus: each signal's once a period, and a masquerade's
+    forged ones through its window. A testbed batch's cost grows with them, so the workers take
+    the batches in this order, largest first (the campaign ends when the last batch does)."""
+    total = 0.0
+    for spec in chunk:
+        frames = float(len(system.signals))
+        for a in scenario_of(spec).attacks:
+            if a.point == "masquerade":
+                start, stop = spec.attack_window
+                frames += (a.rate or system.platform.injection_rate) * (stop - start) / spec.duration
+        total += frames * spec.duration / system.sample_time
+    return total
+
+
+def batches(specs: list[RunSpec], jobs: int = 1, size: int = BATCH_RUNS, kind=None) -> list[list[RunSpec]]:
+    """Consecutive runs of one kind and duration in near-equal batches of at most `size`
     (numpy's per-call cost is shared by the runs of a batch); the largest split further while
-    there are fewer batches than jobs."""
+    there are fewer batches than jobs. `kind(spec)`: what the runs of a batch share (default:
+    the scenario; the testbeds batch runs of one attack_kind, with or without load)."""
+    kind = kind or (lambda spec: spec.scenario)
     groups: list[list[RunSpec]] = []
     for spec in specs:
-        if groups and (groups[-1][0].scenario, groups[-1][0].duration) == (spec.scenario, spec.duration):
+        if groups and (kind(groups[-1][0]), groups[-1][0].duration) == (kind(spec), spec.duration):
             groups[-1].append(spec)
         else:
             groups.append([spec])

@@ -46,14 +46,14 @@ from ..frameclock import (
     taken_frames,
     unsure_after_anchor,
 )
-from ..logs import SampledLog, fill_missing, resampled_at
+from ..logs import SampledLog, filled, resampled_at
 from ..system import SystemDescription
 from .bus import frame_bits
 from .plant import MotorParameters, _phi1, modal_form
 from .scenarios import Scenario
 from .testbed import RPM_PER_RAD_S, TestbedProfile, attack_truth_columns, ideal_clocks, random_setpoints, step_profile
 
-__all__ = ["BatchTestbed", "Unsupported", "refuse_unless_one_kind", "run_inputs", "sampled_log", "supports"]
+__all__ = ["BatchTestbed", "Unsupported", "attack_kind", "refuse_unless_one_kind", "run_inputs", "sampled_log", "supports"]
 
 
 class Unsupported(Exception):
@@ -74,14 +74,19 @@ def supports(system: SystemDescription, scenario: Scenario) -> str | None:
     return None
 
 
+def attack_kind(scenario: Scenario) -> tuple[tuple[str, str, str], ...]:
+    """What runs of one batch share: their attacks' points, signals and kinds (windows,
+    magnitudes, loads and seeds may differ from run to run)."""
+    return tuple((a.point, a.signal, a.kind) for a in scenario.attacks)
+
+
 def refuse_unless_one_kind(supports, system: SystemDescription, scenarios: list[Scenario]) -> None:
-    """Raise Unsupported unless `supports` takes every scenario and they share one kind of
-    attack (point, signal and kind; windows, magnitudes, loads and seeds may differ)."""
+    """Raise Unsupported unless `supports` takes every scenario and they share one attack_kind."""
     for scen in scenarios:
         why = supports(system, scen)
         if why:
             raise Unsupported(why)
-    if len({tuple((a.point, a.signal, a.kind) for a in s.attacks) for s in scenarios}) != 1:
+    if len({attack_kind(s) for s in scenarios}) != 1:
         raise Unsupported("a batch runs one kind of attack")
 
 
@@ -546,7 +551,7 @@ def sampled_log(system: SystemDescription, codec: SignalCodec, scen: Scenario,
         if name in resampled:  # the reader's resampling at each sample's instant
             at = resampled_at(codec, name, *per_signal[name], anchor_first, starts + guard_us(period_us),
                               period_us)
-            columns[name] = fill_missing(system, name, pd.Series(at)).to_numpy()
+            columns[name] = filled(system, name, at)
             lost[name] = np.isnan(at)
             continue
         v, k = per_signal[name][1], ks[name]
@@ -559,11 +564,10 @@ def sampled_log(system: SystemDescription, codec: SignalCodec, scen: Scenario,
             col[changed_after_anchor(per_signal[name][0], codec.raw_of(name, per_signal[name][1]), ks[name],
                                       window_anchor_us)] = np.nan
         lost[name] = np.isnan(col)
-        columns[name] = fill_missing(system, name, pd.Series(col)).to_numpy()
+        columns[name] = filled(system, name, col)
     index = pd.RangeIndex(n_samples, name="k")
     samples = pd.DataFrame({"t": np.round(index.to_numpy() * period, 9), **columns}, index=index)
-    present = list(columns)
-    first_complete = int(samples[present].notna().all(axis=1).to_numpy().argmax())
+    first_complete = int(np.logical_and.reduce([~np.isnan(c) for c in columns.values()]).argmax())
     samples = samples.iloc[first_complete:]
     attack_truth_columns(table, scen, system.sample_time, anchor_phase_us * 1e-6)
     missing = pd.DataFrame(lost, index=index).iloc[first_complete:]  # as the reader marks them

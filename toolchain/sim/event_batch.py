@@ -230,6 +230,8 @@ class EventBatch:
         self._schedule_arbitration(runs, np.maximum(t_us, self.busy[runs]))
 
     def _schedule_arbitration(self, runs: np.ndarray, t_us: np.ndarray) -> None:
+        if not len(runs):
+            return
         need = ~self.arbitration[runs]
         if not need.all():
             runs, t_us = runs[need], t_us[need]
@@ -243,7 +245,7 @@ class EventBatch:
         key, ready_at = self.pend_key[runs], self.pend_ready[runs]
         ready_key = np.where(ready_at <= t_us[:, None], key, NEVER)
         winner = ready_key.argmin(axis=1)
-        go = ready_key[np.arange(len(runs)), winner] != NEVER
+        go = ready_key.min(axis=1) != NEVER
         if not go.all():
             wait = ~go & (key != NEVER).any(axis=1)
             if wait.any():
@@ -256,10 +258,12 @@ class EventBatch:
         self.wire_value[runs] = self.pend_value[runs, winner]
         self.wire_what[runs] = self.pend_what[runs, winner]
         self.pend_key[runs, winner] = NEVER
-        self.queued[runs] -= 1
+        queued = self.queued[runs] - 1
+        self.queued[runs] = queued
         self._at(runs, DELIVER, end)
-        more = self.queued[runs] > 0
-        self._schedule_arbitration(runs[more], end[more])
+        more = queued > 0
+        if more.any():
+            self._schedule_arbitration(runs[more], end[more])
 
     def _deliver(self, runs: np.ndarray, t_us: np.ndarray) -> None:
         """The frame's end: the logger, then every node but its sender (CanBus._deliver)."""
@@ -268,7 +272,8 @@ class EventBatch:
         self.log.append((runs, t_us, signal, value))
         # the controller (which sends neither) takes setpoints and speeds
         m = signal == self.SETPOINT
-        self.setpoint[runs[m]] = value[m]
+        if m.any():
+            self.setpoint[runs[m]] = value[m]
         m = signal == self.SPEED
         if m.any():  # the controller: the speed, and its PID compute_us later
             r, t = runs[m], t_us[m]
@@ -286,7 +291,8 @@ class EventBatch:
             m = (signal == self.victim) & (sender != ATTACKER)
             self.last_genuine[runs[m]] = value[m]
         more = self.queued[runs] > 0
-        self._schedule_arbitration(runs[more], np.maximum(t_us[more], self.busy[runs[more]]))
+        if more.any():
+            self._schedule_arbitration(runs[more], np.maximum(t_us[more], self.busy[runs[more]]))
 
     # --- the ECUs -----------------------------------------------------------------------------
     def _tick_speed(self, runs: np.ndarray, t_us: np.ndarray) -> None:

@@ -131,13 +131,13 @@ class ModelTestbed:
         if not load or not self.system.roles.context:
             return {}, {}
         spread = np.concatenate([c for log in nominal
-                                 if (c := context_of(self.system, self.model_data, log.samples)) is not None])
+                                 if (c := context_of(self.system, self.model_data, log)) is not None])
         centre = float(np.median(spread))
         sigma = 1.4826 * float(np.median(np.abs(spread - centre))) or 1e-12
         inputs: dict[str, list[float]] = {}
         levels: dict[str, list[float]] = {}
         for log in load:
-            c = context_of(self.system, self.model_data, log.samples)
+            c = context_of(self.system, self.model_data, log)
             loaded = c is not None and (c - centre > LOADED_SIGMAS * sigma)
             if c is None or not np.any(loaded):
                 continue

@@ -535,7 +535,7 @@ def attack_truth_columns(truth: pd.DataFrame, scenario: Scenario, sample_time: f
     truth["true_attack"] = np.any([m for m, _ in active], axis=0).astype(int) if active else 0
     labels = np.full(len(truth), "", dtype=object)
     for m, lbl in active:  # each row's attacks joined by ";", in the scenario's order
-        labels[m] = [f"{held};{lbl}" if held else lbl for held in labels[m]]
+        labels[m] = np.where(labels[m] == "", lbl, labels[m] + ";" + lbl)
     truth["true_label"] = labels
 
 
