@@ -198,7 +198,7 @@ def loop_data(system: SystemDescription, detector: Detector, log: SampledLog, mo
 
 def ids_alarms(system: SystemDescription, detectors: dict[str, Detector], model_data: dict,
                logs: list[SampledLog]) -> tuple[list[np.ndarray | None], list[dict[str, np.ndarray]]]:
-    """What the IDS reports on each of several logs of equal length, its detectors run over all
+    """What the IDS reports on each of several logs (of any lengths), its detectors run over all
     at once: (each log's context indicator, each log's alarms per loop indexed as the IDS's
     output, none in the warm-up)."""
     contexts = [context_of(system, model_data, log) for log in logs]

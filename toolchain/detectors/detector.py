@@ -137,7 +137,7 @@ class Detector:
 
     def residuals_batch(self, us: list[np.ndarray], ys: list[np.ndarray], cs: list[np.ndarray | None],
                         losts: list[np.ndarray | None] | None = None) -> list[np.ndarray]:
-        """Residuals of several runs of equal length (u, y, c per run): the time-varying filters'
+        """Residuals of several runs (u, y, c per run; of any lengths): the time-varying filters'
         per-sample recursions run once for all of them (a Monte Carlo campaign's cost). `losts`:
         per run, where a signal the loop reads was missing; the residual is 0 there, as the ECU's
         coasting loop gives (a controller replica resynchronizes after it, as after a saturation)."""
@@ -155,10 +155,10 @@ class Detector:
         parts = [self.load_context_parts(c, self.fixed_b_residuals(u, y) if self.schedule.load_sign else None, lead)
                  for u, y, c in zip(us, ys, cs)]
         loaded = [m for _, m in parts]
-        inputs = np.stack([as_columns(self.filter_input(u, c, m)) for u, c, m in zip(us, cs, loaded)])
-        r = scheduled_residuals_batch(self.filt, self.load_filt, inputs, np.stack([as_columns(y) for y in ys]),
-                                      self.model.output_offset, np.stack(loaded))
-        return coasted(list(r), losts), parts
+        inputs = _padded([as_columns(self.filter_input(u, c, m)) for u, c, m in zip(us, cs, loaded)])
+        r = scheduled_residuals_batch(self.filt, self.load_filt, inputs, _padded([as_columns(y) for y in ys]),
+                                      self.model.output_offset, _padded(loaded))
+        return coasted([r_i[:len(y)] for r_i, y in zip(r, ys)], losts), parts
 
     def residual_power(self, u, y, c, lost=None) -> np.ndarray:
         """The statistic the threshold judges (statistic)."""
@@ -173,12 +173,12 @@ class Detector:
         return self.residuals_batch(us, ys, cs, losts)
 
     def _saturating_batch(self, us, ys, deadband: float, losts=None) -> list[np.ndarray]:
-        errors = np.stack([as_columns(u) for u in us])
-        lost = None if not losts or all(x is None for x in losts) else np.stack(
+        errors = _padded([as_columns(u) for u in us])
+        lost = None if not losts or all(x is None for x in losts) else _padded(
             [np.zeros(len(u), bool) if x is None else x for u, x in zip(us, losts)])
-        return list(saturating_residuals_batch(self.filt, errors, np.stack([np.ravel(y) for y in ys]),
-                                               self.replica.command_limits,
-                                               deadband, lost))
+        r = saturating_residuals_batch(self.filt, errors, _padded([np.ravel(y) for y in ys]),
+                                       self.replica.command_limits, deadband, lost)
+        return [r_i[:len(u)] for r_i, u in zip(r, us)]
 
     def statistic(self, r: np.ndarray) -> np.ndarray:
         """r' Sigma^-1 r summed over the window, or the matched window's power."""
@@ -220,7 +220,7 @@ class Detector:
         return self.alarms_batch([u], [y], [c], [lost])[0]
 
     def alarms_batch(self, us, ys, cs, losts=None) -> list[np.ndarray]:
-        """alarms of several runs of equal length (residuals_batch), as the IDS reports them: at
+        """alarms of several runs (residuals_batch), as the IDS reports them: at
         index k, what it reports when it judges sample k at the schedule's lead. With confirm_lead,
         an alarm pointing the load's way is reported confirm_lead - lead samples later
         (at the index of the sample judged then), from the filter copy that decided its load
@@ -281,6 +281,17 @@ def coasted(rs: list[np.ndarray], losts: list[np.ndarray | None] | None) -> list
         return rs
     return [r if lost is None else np.where(np.asarray(lost, bool).reshape(len(r), *([1] * (r.ndim - 1))), 0.0, r)
             for r, lost in zip(rs, losts)]
+
+
+def _padded(runs: list[np.ndarray]) -> np.ndarray:
+    """Runs of any length as one array, each zero-padded (False-padded) at its end: a causal
+    recursion's outputs at a run's own samples never see the padding, so runs of several
+    lengths (a drifting clock makes some a sample shorter) share one batch."""
+    runs = [np.asarray(r) for r in runs]
+    out = np.zeros((len(runs), max(len(r) for r in runs), *runs[0].shape[1:]), runs[0].dtype)
+    for i, r in enumerate(runs):
+        out[i, :len(r)] = r
+    return out
 
 
 def _estimation_json(d: "Detector") -> dict:

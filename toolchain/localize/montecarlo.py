@@ -162,16 +162,7 @@ class Evaluator:
         return self.records(specs, logs)
 
     def records(self, specs: list[RunSpec], logs: list[SampledLog]) -> list[dict]:
-        """What the IDS observes in each log, the detectors run over all logs of one length at
-        once (a drifting clock makes some runs a sample shorter)."""
-        lengths = [len(log.samples) for log in logs]
-        if len(set(lengths)) > 1:
-            out: list[dict] = [{}] * len(logs)
-            for n in sorted(set(lengths)):
-                same = [i for i, m in enumerate(lengths) if m == n]
-                for i, record in zip(same, self.records([specs[i] for i in same], [logs[i] for i in same])):
-                    out[i] = record
-            return out
+        """What the IDS observes in each log, the detectors run over all logs at once."""
         contexts, alarms = ids_alarms(self.system, self.detectors, self.model_data, logs)
         latency = decision_latency(self.detectors)
         plant = self.baseline.name  # the baseline reads the plant loop's signals
