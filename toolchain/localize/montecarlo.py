@@ -48,7 +48,8 @@ BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THR
 MAGNITUDE_SPREAD = 0.3  # attack magnitudes within +-30 % of the system's default (the DC motor: 7-13 %)
 BATCH_RUNS = 100  # runs simulated in lockstep (a campaign worker peaks at 280 MB with 60 s runs)
 CALENDAR_BATCH_RUNS = 400  # runs each on its own calendar (drifting clocks): a step's numpy cost is
-# theirs to share, and twice the runs take 30 % less time each (a worker peaks at 530 MB with 60 s runs)
+# theirs to share; a batch of 400 takes a quarter less time a run than one of 200 (a worker peaks at 850 MB
+# with 60 s masquerade runs, 460 MB with others)
 MIN_BATCH = 8  # a lockstep period costs about what 4-6 runs' events do one by one: fewer go one by one
 SIMULATED_IN_LOCKSTEP = "in lockstep batches"
 MODEL_TESTBED = "on the model-based testbed"
