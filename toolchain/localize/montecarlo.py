@@ -5,7 +5,7 @@ attack's magnitude around +10 % and its start, and the load's torque and timing.
 holds only observations (alarm flags, delays, the context indicator around the first alarm) and
 the ground truth it is judged by; the table is derived from records (table.py), never written.
 
-Runs of one scenario go through the testbed in lockstep batches (sim/batch.py, equal to the
+Runs of one kind of attack go through the testbed in lockstep batches (sim/batch.py, equal to the
 event simulator bit for bit) and their detectors' recursions run once per batch; where the
 batch does not apply, runs go one by one, with the same records.
 """

@@ -168,8 +168,8 @@ class ModelTestbed:
         return self.run_batch([scenario], duration, [seed])[0]
 
     def run_batch(self, scenarios: list[Scenario], duration: float, seeds: list[int]) -> list[SampledLog]:
-        """Runs of one scenario (its attacks alike but for their windows and magnitudes, its
-        loads alike but for theirs), stepped together: the same logs as `run` of each, at a
+        """Runs of one kind of attack (alike but for their windows and magnitudes, with loads of
+        their own or none), stepped together: the same logs as `run` of each, at a
         fraction of the cost (the arrays hold one row per run)."""
         shape = [(a.point, a.signal, a.kind, a.rate) for a in scenarios[0].attacks]
         if any([(a.point, a.signal, a.kind, a.rate) for a in s.attacks] != shape for s in scenarios):
