@@ -45,7 +45,7 @@ def write(bench: str, title: str, figures: list[Figure], before: Load, after: Lo
     path = OUT / f"{bench}.json"
     script = " ".join([f"bench/{Path(sys.argv[0]).name}", *sys.argv[1:]])
     data = {"bench": bench, "title": title, "script": script, "machine": load_note(before, after),
-            "figures": [asdict(f) for f in figures]}
+            "probe_s": [before.probe_s, after.probe_s], "figures": [asdict(f) for f in figures]}
     path.write_text(json.dumps(data, indent=1) + "\n")
     return path
 

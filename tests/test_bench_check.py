@@ -59,3 +59,24 @@ def test_a_run_is_loaded_when_other_processes_ran_whatever_the_load_average(benc
     assert machine.load_note(machine.Load(2.0, 100.0, 5.0, 0.0), after_busy).startswith("quiet: other processes 0.05")
     beside = machine.Load(0.3, 125.0, 14.5, 10.0)  # 15 s of another process's CPU in 10 s
     assert machine.load_note(machine.Load(0.1, 100.0, 5.0, 0.0), beside).startswith("loaded: other processes 1.55")
+
+
+def test_a_machine_that_ran_slower_is_told_by_its_speed_probe(bench, capsys):
+    """A host can run this VM slower with nothing else on it (neither the load average nor the
+    other processes' CPU time shows it): a run whose speed probe changed over it is loaded, and
+    check names the runs whose probe is slower than the fastest run's."""
+    figures, _, check = bench
+    machine = importlib.import_module("machine")
+    assert machine.probe_s() > 0
+    (before, after), probe = _quiet(figures), lambda load, s: machine.Load(*QUIET_RUN[load], s)
+    assert machine.load_note(probe(0, 0.08), probe(1, 0.09)).startswith("quiet: other processes 0.05")
+    slowed = machine.load_note(probe(0, 0.08), probe(1, 0.12))
+    assert slowed.startswith("loaded: other processes 0.05") and "speed probe 0.080 s before, 0.120 s after" in slowed
+    figures.write("identify", "Identification", [figures.at_most("time", 1.8, 2.0, "s")], probe(0, 0.08), probe(1, 0.08))
+    figures.write("reader", "Reading", [figures.Figure("rate", 1000.0, "k frames/s")], probe(0, 0.13), probe(1, 0.13))
+    assert check.main() == 0  # a slowed run is told, not a missed goal
+    out = capsys.readouterr().out
+    assert "reader: measured on a machine 1.62x slower than the fastest run's (speed probe 0.130 s against 0.080 s)" in out
+    assert "identify: measured" not in out
+    figures.write("reader", "Reading", [figures.Figure("rate", 1000.0, "k frames/s")], before, after)  # no probe taken
+    assert "measured on a machine" not in (check.main(), capsys.readouterr().out)[1]
