@@ -81,7 +81,8 @@ def main() -> int:
                 one_by_one),
         at_most("campaign, model-based testbed, over the physics one's", campaigns[("model", None)]
                 / campaigns[("physics", None)], 1.0, "x", f"physics testbed {campaigns[('physics', None)]:.1f} s"),
-        Figure("realistic clocks: one 60 s run of S3 in a batch of 200 on their own calendars", per_run["batch"],
+        Figure(f"realistic clocks: one 60 s run of S3 in a batch of {CALENDAR_BATCH_RUNS} on their own calendars",
+               per_run["batch"],
                "ms", f"the same runs through the event simulator one by one {per_run['event']:.0f} ms"),
         Figure("realistic clocks, S3 batch: its log, a run (sampled as a CAN log is read)", per_run["logs"], "ms"),
         Figure("realistic clocks, S3 batch: its plant's noise and load, a run", per_run["init"], "ms"),
