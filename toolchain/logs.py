@@ -84,7 +84,7 @@ class SampledLog:
     def _array(self, key: tuple[str, str], make) -> np.ndarray:
         out = self._arrays.get(key)
         if out is None:
-            out = np.array(make())  # a copy: the cache must not share the table's memory
+            out = np.asarray(make()).view()  # read-only through this view only, the table's own array untouched
             out.flags.writeable = False
             self._arrays[key] = out
         return out
@@ -499,7 +499,7 @@ class FrameSampling:
         """Each buffered frame's sample, per signal (frameclock.assign over the closed windows):
         UNPLACED before the first anchor frame, n_closed after the last window at the log's end,
         and below the first held window for the frames kept from before it; and each closed
-        window's first anchor frame (int64 max where none)."""
+        window's first anchor frame (int64 max where none; None without unsure_after_anchor signals)."""
         us = self.buf["us"]
         k = np.full(len(us), np.iinfo(np.int64).min, np.int64)
         inside = us < ends_last
@@ -507,7 +507,8 @@ class FrameSampling:
         if final:
             k[~inside] = n_closed
         ks = {name: k[r] for name, r in rows.items()}  # fancy indexing copies
-        anchor_first = first_in_window(us[rows[self.anchor]], ks[self.anchor] - self.w_base, len(w_starts))
+        anchor_first = (first_in_window(us[rows[self.anchor]], ks[self.anchor] - self.w_base, len(w_starts))
+                        if self.unsure else None)  # only changed_after_anchor reads it
         for name, reference in self.before.items():
             first = first_in_window(us[rows[reference]], ks[reference] - self.w_base, len(w_starts))
             k_name, t_name = ks[name], us[rows[name]]
@@ -520,7 +521,7 @@ class FrameSampling:
         return ks, anchor_first
 
     def _finalize(self, k0: int, k1: int, ks: dict[str, np.ndarray], w_starts: np.ndarray,
-                  rows: dict[str, np.ndarray], anchor_first: np.ndarray) -> None:
+                  rows: dict[str, np.ndarray], anchor_first: np.ndarray | None) -> None:
         m = k1 - k0
         values = np.full((m, len(self.names)), np.nan)
         counts = np.zeros((m, len(self.names)), np.int32)

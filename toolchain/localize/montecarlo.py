@@ -12,6 +12,7 @@ batch does not apply, runs go one by one, with the same records.
 
 from __future__ import annotations
 
+import functools
 import json
 import multiprocessing
 import os
@@ -31,7 +32,7 @@ from ..sim import sampled, scenario, simulate
 from ..sim.batch import Unsupported, attack_kind, supports
 from ..sim.many import simulate_batch
 from ..sim.model_testbed import model_testbed
-from ..sim.scenarios import LoadEpisode, Scenario, default_magnitude
+from ..sim.scenarios import LoadEpisode, default_magnitude
 from ..sim.testbed import ideal_clocks, with_clocks
 from ..system import SystemDescription, load_system, scenario_defaults, with_platform
 from .table import PATTERN_WINDOW
@@ -231,9 +232,9 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
     system = with_platform(load_system(system_path), list(platform))
     system = with_clocks(system, clocks) if clocks is not None else system
     own_calendars = testbed == "physics" and not ideal_clocks(system)
-    scenario_of = _scenarios(system)
+    scenario_of = functools.cache(lambda name, duration: scenario(name, duration, system=system))
     chunks = batches(specs, jobs, CALENDAR_BATCH_RUNS if own_calendars else BATCH_RUNS,
-                     lambda spec: attack_kind(scenario_of(spec)))
+                     lambda spec: attack_kind(scenario_of(spec.scenario, spec.duration)))
     if jobs <= 1:
         ev = Evaluator(system_path, calibration, model, platform, clocks, testbed)
         out = []
@@ -252,10 +253,12 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
                                  initargs=(system_path, calibration, model, platform, clocks, testbed)) as pool:
             order = sorted(range(len(chunks)), key=lambda i: -_bus_frames(system, scenario_of, chunks[i]))
             done: dict[int, list[dict]] = {}
+            finished = 0
             for i, (records, chunk_how) in zip(order, pool.map(_run_batch, [chunks[i] for i in order])):
                 done[i] = records
                 how.update(chunk_how)
-                tick(sum(len(r) for r in done.values()), len(specs))
+                finished += len(records)
+                tick(finished, len(specs))
             return [record for i in range(len(chunks)) for record in done[i]]
     except BrokenProcessPool as exc:  # a worker killed (out of memory, a signal): its error never came back
         raise InputError(None, f"a localize worker process stopped abruptly ({exc}); with --jobs 1 the runs go in "
@@ -268,26 +271,15 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
                 os.environ[k] = v
 
 
-def _scenarios(system: SystemDescription):
-    """spec -> its scenario with the default magnitude and window (each built once)."""
-    known: dict[tuple[str, float], Scenario] = {}
-
-    def of(spec: RunSpec) -> Scenario:
-        key = (spec.scenario, spec.duration)
-        if key not in known:
-            known[key] = scenario(spec.scenario, spec.duration, system=system)
-        return known[key]
-    return of
-
-
 def _bus_frames(system: SystemDescription, scenario_of, chunk: list[RunSpec]) -> float:
-    """The frames a batch's runs put on the bus: each signal's once a period, and a masquerade's
-    forged ones through its window. A testbed batch's cost grows with them, so the workers take
-    the batches in this order, largest first (the campaign ends when the last batch does)."""
+    """The frames a batch's runs put on the bus (scenario_of(name, duration): a scenario with its
+    defaults): each signal's once a period, and a masquerade's forged ones through its window. A
+    testbed batch's cost grows with them, so the workers take the batches in this order, largest
+    first (the campaign ends when the last batch does)."""
     total = 0.0
     for spec in chunk:
         frames = float(len(system.signals))
-        for a in scenario_of(spec).attacks:
+        for a in scenario_of(spec.scenario, spec.duration).attacks:
             if a.point == "masquerade":
                 start, stop = spec.attack_window
                 frames += (a.rate or system.platform.injection_rate) * (stop - start) / spec.duration

@@ -54,6 +54,7 @@ from ..detectors.detector import Detector, generating_loops
 from ..errors import InputError
 from ..logs import SampledLog, read_log
 from ..system import SystemDescription, measured_signals, scenario_defaults
+from .batch import attack_kind
 from .scenarios import Scenario, attack_points, scenarios_ruled_out
 
 __all__ = ["FRAME_EPSILON", "LOADED_SIGMAS", "ModelTestbed", "model_testbed", "scenarios_not_run"]
@@ -171,8 +172,9 @@ class ModelTestbed:
         """Runs of one kind of attack (alike but for their windows and magnitudes, with loads of
         their own or none), stepped together: the same logs as `run` of each, at a
         fraction of the cost (the arrays hold one row per run)."""
-        shape = [(a.point, a.signal, a.kind, a.rate) for a in scenarios[0].attacks]
-        if any([(a.point, a.signal, a.kind, a.rate) for a in s.attacks] != shape for s in scenarios):
+        def shape(s: Scenario) -> tuple:  # the physics batches' attack_kind, and one injection rate
+            return attack_kind(s), tuple(a.rate for a in s.attacks)
+        if any(shape(s) != shape(scenarios[0]) for s in scenarios):
             return [log for s, seed in zip(scenarios, seeds) for log in self.run_batch([s], duration, [seed])]
         system, platform, period = self.system, self.system.platform, self.system.sample_time
         for attack in scenarios[0].attacks:
