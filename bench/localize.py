@@ -24,12 +24,13 @@ sys.path.insert(0, str(REPO))
 from figures import Figure, at_most, write  # noqa: E402
 from machine import load, load_note  # noqa: E402
 
-from toolchain.localize.montecarlo import ATTACK_SCENARIOS, CALENDAR_BATCH_RUNS, Evaluator, plan, run_all  # noqa: E402
+from toolchain.localize.montecarlo import ATTACK_SCENARIOS, Evaluator, plan, run_all  # noqa: E402
 from toolchain.sim import sampled, simulate  # noqa: E402
 from toolchain.sim.event_batch import EventBatch  # noqa: E402
 from toolchain.system import load_system  # noqa: E402
 
 FULL_RUNS, DURATION, TARGET_S, SCENARIO_COUNT = 200, 60.0, 30.0, 13
+S3_BATCH_RUNS = 2 * FULL_RUNS  # S2's and S3's runs: one batch of the campaign on realistic clocks
 
 
 def main() -> int:
@@ -81,7 +82,7 @@ def main() -> int:
                 one_by_one),
         at_most("campaign, model-based testbed, over the physics one's", campaigns[("model", None)]
                 / campaigns[("physics", None)], 1.0, "x", f"physics testbed {campaigns[('physics', None)]:.1f} s"),
-        Figure(f"realistic clocks: one 60 s run of S3 in a batch of {CALENDAR_BATCH_RUNS} on their own calendars",
+        Figure(f"realistic clocks: one 60 s run of S3 in a batch of {S3_BATCH_RUNS} on their own calendars",
                per_run["batch"],
                "ms", f"the same runs through the event simulator one by one {per_run['event']:.0f} ms"),
         Figure("realistic clocks, S3 batch: its log, a run (sampled as a CAN log is read)", per_run["logs"], "ms"),
@@ -90,7 +91,7 @@ def main() -> int:
     return 0
 
 
-def calendar_cost(cal: str, model: str, runs: int = CALENDAR_BATCH_RUNS, one_by_one: int = 4) -> dict[str, float]:
+def calendar_cost(cal: str, model: str, runs: int = S3_BATCH_RUNS, one_by_one: int = 4) -> dict[str, float]:
     """Per run, in ms: a batch of S3 runs on realistic clocks (sim/event_batch.py) and two of
     its parts (the plant's set-up: noise, load, torque response; the sampled logs), and the
     same runs through the event simulator."""

@@ -11,7 +11,7 @@ import pytest
 from toolchain.localize import montecarlo
 from toolchain.localize.montecarlo import MIN_BATCH, SCENARIOS, Evaluator, batches, plan
 from toolchain.sim import Attack, sampled, scenario, simulate
-from toolchain.sim.batch import Unsupported, supports
+from toolchain.sim.batch import Unsupported, attack_kind, supports, takes_unattacked
 from toolchain.sim.many import simulate_batch
 from toolchain.system import load_system, with_platform
 
@@ -76,6 +76,20 @@ def test_batches_keep_one_scenario_and_feed_every_job():
     assert [len(c) for c in batches(plan(250, 1, ("S2",), 20.0), jobs=2)] == [84, 83, 83]
     assert [len(c) for c in batches(plan(40, 1, ("S2",), 20.0), jobs=2)] == [20, 20]
     assert [len(c) for c in batches(plan(12, 1, ("S2",), 20.0), jobs=2)] == [12]  # halves would go one by one
+
+
+def test_unattacked_runs_join_the_batch_of_a_bias_before_them():
+    """On their own calendars (takes_unattacked) S1's runs go with a bias's, not a masquerade's;
+    the lockstep keeps every scenario's kind apart."""
+    system = load_system("dc_motor")
+    kind = lambda spec: attack_kind(scenario(spec.scenario, spec.duration, system=system))  # noqa: E731
+    specs = plan(10, 1, ("S12", "S1", "S4", "S1"), 20.0)
+    joined = batches(specs, 1, 100, kind, takes_unattacked)
+    assert [sorted({s.scenario for s in c}) for c in joined] == [["S1", "S12"], ["S4"], ["S1"]]
+    assert [s for c in joined for s in c] == specs
+    assert len(batches(specs, 1, 100, kind)) == 4
+    with pytest.raises(Unsupported, match="one kind"):
+        simulate_batch(system, [scenario(s.scenario, 20.0, system=system) for s in joined[0][8:12]], 20.0, [0] * 4)
 
 
 def test_a_platform_the_batch_does_not_replay_falls_back():

@@ -68,6 +68,20 @@ def test_rough_clocks_and_ties_equal_the_event_simulator(name):
     _same_as_the_event_simulator(system, scens, [3, 4])
 
 
+def test_runs_without_an_attack_beside_a_bias_equal_the_event_simulator(evaluator):
+    """An unattacked run (S1) shares a bias's batch, its window never opening; a masquerade's
+    injections are every run's events, so its batch refuses them."""
+    system = evaluator.system
+    nominal = scenario("S1", DURATION, system=system)
+    bias = scenario("S13", DURATION, attack_window=(4.0, 8.0), system=system)
+    _same_as_the_event_simulator(system, [bias, nominal, bias, nominal], [1, 2, 3, 4])
+    masquerade = scenario("S4", DURATION, attack_window=(4.0, 8.0), system=system)
+    with pytest.raises(Unsupported, match="one kind"):
+        EventBatch(system, [masquerade, nominal], DURATION, [1, 2])
+    with pytest.raises(Unsupported, match="one kind"):
+        EventBatch(system, [bias, nominal, scenario("S2", DURATION, system=system)], DURATION, [1, 2, 3])
+
+
 def test_ideal_clocks_on_their_own_calendars_equal_the_event_simulator():
     system = load_system("dc_motor")
     _same_as_the_event_simulator(system, [scenario("S8", DURATION, attack_window=(4.0, 8.0), system=system)] * 2, [5, 6])

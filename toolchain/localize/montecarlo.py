@@ -29,7 +29,7 @@ from ..detectors.detector import baseline_detector, decision_latency, warmup_sam
 from ..errors import InputError
 from ..logs import SampledLog
 from ..sim import sampled, scenario, simulate
-from ..sim.batch import Unsupported, attack_kind, supports
+from ..sim.batch import Unsupported, attack_kind, supports, takes_unattacked
 from ..sim.many import simulate_batch
 from ..sim.model_testbed import model_testbed
 from ..sim.scenarios import LoadEpisode, default_magnitude
@@ -48,9 +48,10 @@ RUN_DURATION = 30.0  # s
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 MAGNITUDE_SPREAD = 0.3  # attack magnitudes within +-30 % of the system's default (the DC motor: 7-13 %)
 BATCH_RUNS = 100  # runs simulated in lockstep (a campaign worker peaks at 280 MB with 60 s runs)
-CALENDAR_BATCH_RUNS = 400  # runs each on its own calendar (drifting clocks): a step's numpy cost is
-# theirs to share; a batch of 400 takes a quarter less time a run than one of 200 (a worker peaks at 850 MB
-# with 60 s masquerade runs, 460 MB with others)
+CALENDAR_BATCH_RUNS = 600  # runs each on its own calendar (drifting clocks): a step's numpy cost is
+# theirs to share; a batch of 400 takes a quarter less time a run than one of 200, and the unattacked
+# runs joining a bias's 400 save a tenth more (a worker peaks at 1.1 GB with 600 masquerade runs of 60 s,
+# 850 MB with 400, 610 MB with 600 others)
 MIN_BATCH = 8  # a lockstep period costs about what 4-6 runs' events do one by one: fewer go one by one
 SIMULATED_IN_LOCKSTEP = "in lockstep batches"
 MODEL_TESTBED = "on the model-based testbed"
@@ -144,7 +145,8 @@ class Evaluator:
         return sampled(simulate(self.system, self.scenario_of(spec), spec.duration, spec.seed))
 
     def batch(self, specs: list[RunSpec]) -> list[dict]:
-        """Records of runs of one attack_kind, simulated in lockstep (sim/batch.py) where the
+        """Records of runs of one attack_kind (on their own calendars, with runs without an
+        attack beside a bias: batches' `joins`), simulated in lockstep (sim/batch.py) where the
         platform allows and one by one where not: the same records either way. How each run
         went is counted in self.how (SIMULATED_IN_LOCKSTEP, or "one by one: <why>")."""
         scenarios = [self.scenario_of(s) for s in specs]
@@ -234,7 +236,8 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
     own_calendars = testbed == "physics" and not ideal_clocks(system)
     scenario_of = functools.cache(lambda name, duration: scenario(name, duration, system=system))
     chunks = batches(specs, jobs, CALENDAR_BATCH_RUNS if own_calendars else BATCH_RUNS,
-                     lambda spec: attack_kind(scenario_of(spec.scenario, spec.duration)))
+                     lambda spec: attack_kind(scenario_of(spec.scenario, spec.duration)),
+                     takes_unattacked if own_calendars else None)
     if jobs <= 1:
         ev = Evaluator(system_path, calibration, model, platform, clocks, testbed)
         out = []
@@ -287,15 +290,19 @@ def _bus_frames(system: SystemDescription, scenario_of, chunk: list[RunSpec]) ->
     return total
 
 
-def batches(specs: list[RunSpec], jobs: int = 1, size: int = BATCH_RUNS, kind=None) -> list[list[RunSpec]]:
+def batches(specs: list[RunSpec], jobs: int = 1, size: int = BATCH_RUNS, kind=None, joins=None
+            ) -> list[list[RunSpec]]:
     """Consecutive runs of one kind and duration in near-equal batches of at most `size`
     (numpy's per-call cost is shared by the runs of a batch); the largest split further while
     there are fewer batches than jobs. `kind(spec)`: what the runs of a batch share (default:
-    the scenario; the testbeds batch runs of one attack_kind, with or without load)."""
+    the scenario; the testbeds batch runs of one attack_kind, with or without load); `joins(k)`:
+    whether runs without an attack (kind ()) after those of kind k go in their batches."""
     kind = kind or (lambda spec: spec.scenario)
     groups: list[list[RunSpec]] = []
     for spec in specs:
-        if groups and (kind(groups[-1][0]), groups[-1][0].duration) == (kind(spec), spec.duration):
+        if groups and groups[-1][0].duration == spec.duration and (
+                kind(groups[-1][0]) == kind(spec)
+                or (joins is not None and kind(spec) == () and joins(kind(groups[-1][0])))):
             groups[-1].append(spec)
         else:
             groups.append([spec])

@@ -53,7 +53,8 @@ from .plant import MotorParameters, _phi1, modal_form
 from .scenarios import Scenario
 from .testbed import RPM_PER_RAD_S, TestbedProfile, attack_truth_columns, ideal_clocks, random_setpoints, step_profile
 
-__all__ = ["BatchTestbed", "Unsupported", "attack_kind", "refuse_unless_one_kind", "run_inputs", "sampled_log", "supports"]
+__all__ = ["BatchTestbed", "Unsupported", "attack_kind", "refuse_unless_one_kind", "run_inputs", "sampled_log", "supports",
+           "takes_unattacked"]
 
 
 class Unsupported(Exception):
@@ -80,14 +81,27 @@ def attack_kind(scenario: Scenario) -> tuple[tuple[str, str, str], ...]:
     return tuple((a.point, a.signal, a.kind) for a in scenario.attacks)
 
 
-def refuse_unless_one_kind(supports, system: SystemDescription, scenarios: list[Scenario]) -> None:
-    """Raise Unsupported unless `supports` takes every scenario and they share one attack_kind."""
+def takes_unattacked(kind: tuple[tuple[str, str, str], ...]) -> bool:
+    """Whether runs without an attack may share an event batch with runs of this attack_kind: a
+    bias is applied only where a run's window is open, so a run without one is simulated as it
+    would be alone; a masquerade's injections are events of every run of its batch."""
+    return bool(kind) and all(point != "masquerade" for point, _, _ in kind)
+
+
+def refuse_unless_one_kind(supports, system: SystemDescription, scenarios: list[Scenario],
+                           unattacked: bool = False) -> None:
+    """Raise Unsupported unless `supports` takes every scenario and they share one attack_kind;
+    with `unattacked`, runs without an attack may go beside those of a kind that takes_unattacked."""
     for scen in scenarios:
         why = supports(system, scen)
         if why:
             raise Unsupported(why)
-    if len({attack_kind(s) for s in scenarios}) != 1:
-        raise Unsupported("a batch runs one kind of attack")
+    kinds = {attack_kind(s) for s in scenarios}
+    if unattacked and len(kinds) == 2 and () in kinds and takes_unattacked(max(kinds)):
+        return
+    if len(kinds) != 1:
+        raise Unsupported("a batch runs one kind of attack" + (" (and runs without an attack beside a bias)"
+                                                               if unattacked else ""))
 
 
 def run_inputs(p: TestbedProfile, motors: "_Motors", scenarios: list[Scenario], seeds: list[int], duration: float,

@@ -116,10 +116,11 @@ def _frames_of(codec: SignalCodec, name: str):
 
 class EventBatch:
     """B closed-loop runs of one scenario's kind (same attack point and signal; windows,
-    magnitudes, loads and seeds per run), each on its own calendar."""
+    magnitudes, loads and seeds per run; runs without an attack may join a bias's), each on its
+    own calendar."""
 
     def __init__(self, system: SystemDescription, scenarios: list[Scenario], duration: float, seeds: list[int]):
-        refuse_unless_one_kind(supports, system, scenarios)
+        refuse_unless_one_kind(supports, system, scenarios, unattacked=True)
         self.system, self.scenarios, self.seeds = system, scenarios, seeds
         self.profile = p = TestbedProfile.from_system(system)
         roles = system.roles
@@ -142,13 +143,14 @@ class EventBatch:
                                                (TICK_CURRENT, "current_sensor", p.current_phase_us),
                                                (TICK_SETPOINT, "supervisor", p.setpoint_phase_us))}
 
-        self.attack = scenarios[0].attacks[0] if scenarios[0].attacks else None
-        attacks = [s.attacks[0] for s in scenarios] if self.attack else []
-        if self.attack is not None:
-            self.a_start = np.array([a.start for a in attacks])
-            self.a_stop = np.array([a.stop for a in attacks])
-            self.a_magnitude = np.array([a.magnitude for a in attacks])
+        self.attack = next((s.attacks[0] for s in scenarios if s.attacks), None)
+        if self.attack is not None:  # a run without an attack (beside a bias): a window after its end
+            after_end = duration + 1.0
+            self.a_start = np.array([s.attacks[0].start if s.attacks else after_end for s in scenarios])
+            self.a_stop = np.array([s.attacks[0].stop if s.attacks else after_end for s in scenarios])
+            self.a_magnitude = np.array([s.attacks[0].magnitude if s.attacks else 0.0 for s in scenarios])
         self.masquerade = self.attack is not None and self.attack.point == "masquerade"
+        attacks = [s.attacks[0] for s in scenarios if s.attacks]
         if self.masquerade:
             if self.attack.signal not in (self.signals[self.SPEED], self.signals[self.COMMAND]):
                 raise Unsupported("the batch replays masquerades of the speed or the command only")
