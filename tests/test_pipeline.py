@@ -39,12 +39,15 @@ def test_pipeline_runs_every_stage_then_skips_what_is_up_to_date(run_dir, capsys
     # --jobs does not change results, so it does not make a stage stale
     assert main(args[:-1] + ["1"]) == 0
     assert set(_stages(capsys.readouterr().out).values()) == {"up to date"}
-    # a new false-alarm target: calibration and everything after it run again, identification does not
-    assert main(args + ["--pfa", "1e-5"]) == 0
+    assert json.loads((run_dir / "assessment.json").read_text())["entries"]
+    # more localization runs: localize and what reads its table run again; the stages before it,
+    # and assess, which does not read the table, do not
+    table = (run_dir / "localization.json").read_bytes()
+    assert main(["pipeline", "--out", str(run_dir), "--runs", "3", "--jobs", "2"]) == 0
     stages = _stages(capsys.readouterr().out)
-    assert stages["identify"] == "up to date" and stages["calibrate"] == "done" and stages["report"] == "done"
-    assert stages["assess"] == "done" and json.loads((run_dir / "assessment.json").read_text())["entries"]
-    assert json.loads((run_dir / "calibration.json").read_text())["pfa"] == 1e-5
+    assert {name for name, how in stages.items() if how == "done"} == {"localize", "codegen avr float",
+                                                                      "codegen avr fixed", "report"}
+    assert (run_dir / "localization.json").read_bytes() != table
 
 
 def test_report_renders_every_figure_in_headless_chromium(run_dir, tmp_path):
