@@ -299,13 +299,15 @@ def batches(specs: list[RunSpec], jobs: int = 1, size: int = BATCH_RUNS, kind=No
     whether runs without an attack (kind ()) after those of kind k go in their batches."""
     kind = kind or (lambda spec: spec.scenario)
     groups: list[list[RunSpec]] = []
+    group_kind = None
     for spec in specs:
-        if groups and groups[-1][0].duration == spec.duration and (
-                kind(groups[-1][0]) == kind(spec)
-                or (joins is not None and kind(spec) == () and joins(kind(groups[-1][0])))):
+        k = kind(spec)
+        joining = joins is not None and k == () and joins(group_kind)
+        if groups and groups[-1][0].duration == spec.duration and (k == group_kind or joining):
             groups[-1].append(spec)
         else:
             groups.append([spec])
+            group_kind = k
     out = [part for group in groups for part in _split(group, -(-len(group) // size))]
     while len(out) < jobs and len(max(out, key=len)) >= 2 * MIN_BATCH:
         largest = max(range(len(out)), key=lambda i: len(out[i]))

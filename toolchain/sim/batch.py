@@ -97,7 +97,8 @@ def refuse_unless_one_kind(supports, system: SystemDescription, scenarios: list[
         if why:
             raise Unsupported(why)
     kinds = {attack_kind(s) for s in scenarios}
-    if unattacked and len(kinds) == 2 and () in kinds and takes_unattacked(max(kinds)):
+    attacked = kinds - {()}
+    if unattacked and len(attacked) == 1 and takes_unattacked(next(iter(attacked))):
         return
     if len(kinds) != 1:
         raise Unsupported("a batch runs one kind of attack" + (" (and runs without an attack beside a bias)"

@@ -20,6 +20,7 @@ attack. Elsewhere it raises batch.Unsupported and the caller runs the event simu
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pandas as pd
@@ -144,13 +145,14 @@ class EventBatch:
                                                (TICK_SETPOINT, "supervisor", p.setpoint_phase_us))}
 
         self.attack = next((s.attacks[0] for s in scenarios if s.attacks), None)
-        if self.attack is not None:  # a run without an attack (beside a bias): a window after its end
-            after_end = duration + 1.0
-            self.a_start = np.array([s.attacks[0].start if s.attacks else after_end for s in scenarios])
-            self.a_stop = np.array([s.attacks[0].stop if s.attacks else after_end for s in scenarios])
-            self.a_magnitude = np.array([s.attacks[0].magnitude if s.attacks else 0.0 for s in scenarios])
+        attacks = []
+        if self.attack is not None:  # a run without an attack (beside a bias): the bias, its window after the run's end
+            idle = replace(self.attack, start=duration + 1.0, stop=duration + 1.0, magnitude=0.0)
+            attacks = [s.attacks[0] if s.attacks else idle for s in scenarios]
+            self.a_start = np.array([a.start for a in attacks])
+            self.a_stop = np.array([a.stop for a in attacks])
+            self.a_magnitude = np.array([a.magnitude for a in attacks])
         self.masquerade = self.attack is not None and self.attack.point == "masquerade"
-        attacks = [s.attacks[0] for s in scenarios if s.attacks]
         if self.masquerade:
             if self.attack.signal not in (self.signals[self.SPEED], self.signals[self.COMMAND]):
                 raise Unsupported("the batch replays masquerades of the speed or the command only")
