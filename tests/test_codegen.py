@@ -28,7 +28,7 @@ from toolchain.codegen.reference import STATUS_FILLING, STATUS_INVALID, STATUS_J
 from toolchain.codegen.render import FILES, c_float, float_key
 from toolchain.codegen.scaling import as_decoded, encode, fixed_config
 from toolchain.detectors.artifact import load_detectors, load_model, loop_data
-from toolchain.detectors.detector import output_aligned, warmup_samples
+from toolchain.detectors.detector import output_aligned
 from toolchain.localize.montecarlo import SCENARIOS
 from toolchain.resources import templates_dir
 from toolchain.sim import sampled, scenario, simulate
@@ -266,7 +266,6 @@ def test_float32_alarms_are_the_double_detectors_alarms(name, system_name):
     wants, nears = output_aligned(detectors, wants), output_aligned(detectors, nears)  # as the ECU reports them
     for i, lname in enumerate(detectors):
         want, near = wants[lname][: len(outs)].copy(), nears[lname][: len(outs)]
-        want[:warmup_samples(system)] = False
         got = np.array([bool(o.flags >> i & 1) for o in outs])
         differ = np.flatnonzero(got != want)
         assert near[differ].all(), f"{name} {lname}: alarms differ at {differ[:5]}"

@@ -41,7 +41,7 @@ from . import __version__
 from .calibrate import cusum
 from .calibrate.cusum import CUSUM_SHIFT
 from .detectors.artifact import calibration_logs, largest_context, load_detectors, load_model, loop_data_of, read_artifact
-from .detectors.detector import Detector, generating_loops, warmup_samples
+from .detectors.detector import Detector, generating_loops, longest_warmup
 from .errors import InputError, NumericalError
 from .logs import read_log
 from .schema import sha256_of
@@ -523,7 +523,7 @@ class NoiseWindows:
         ------
         InputError
             Without nominal logs long enough for a window's start."""
-        warmup = warmup_samples(system)
+        warmup = longest_warmup(detectors)  # past every filter's initial error
         per_log = {name: [r[warmup:] for r in det.judged_residuals_batch(*_loop_columns(system, det, logs, model_data))]
                    for name, det in detectors.items()}
         usable = [i for i, log in enumerate(logs) if len(log.samples) > warmup + 1]

@@ -41,10 +41,12 @@ __all__ = ["FRACTION_BITS", "GAP_SAMPLES", "GUARD", "MAX_SPAN", "PLL_SHIFT", "Wi
 # frames may come that early (a setpoint sent ahead of its period) and the anchor's own jitter
 # up to it: +-25 % per frame, +-50 % between frames, with the loop's lag and noise to spare.
 GUARD = 0.35
-# Samples in a row without an anchor frame that the IDS coasts through (filters predicting,
-# nothing learned, no alarm); a longer gap, or a clock that jumps, restarts it at the next anchor
-# frame (filters afresh, warm-up again). A log reader refuses a longer gap: two recordings.
-GAP_SAMPLES = 2
+# Samples in a row without an anchor frame that the IDS coasts through (filters predicting across
+# the gap, nothing learned): an attacker who suppresses frames buys no fresh start. A longer gap,
+# or a clock that jumps, restarts it at the next anchor frame, its filters afresh under their
+# start-up allowance (detectors/startup.py: judged from the first sample, never muted). A log
+# reader takes a longer gap for two recordings.
+GAP_SAMPLES = 10
 PLL_SHIFT = 4  # the phase correction is 1/16 of the anchor frame's deviation
 # An interpolated value is taken at a fraction of the span between its frames in 1/2^FRACTION_BITS
 # (fewer for a period so long that the span's fraction would not fit the ECU's 32 bits).

@@ -22,6 +22,7 @@ from .context import context_loop
 from .detectors.base import MAX_WINDOW, Threshold
 from .detectors.replica import Replica
 from .detectors.scheduled import Schedule
+from .detectors.startup import Startup
 from .errors import InputError
 
 __all__ = ["MAX_ROWS", "MAX_THRESHOLD_FACTOR", "RELATIVE_TOLERANCE", "Fields",
@@ -260,6 +261,7 @@ def _check_detector(d: Fields, model_A: np.ndarray, pfa: float) -> None:
         if p != 1:
             raise d.fail("window_weights", "needs a loop with one output")
     Replica.from_fields(d)
+    Startup.from_fields(d)
     Threshold.from_fields(d.obj("threshold"), MAX_THRESHOLD_FACTOR * gaussian_threshold(pfa, p * window))
     est = d.obj("estimation")
     kind = est.text("kind", ("fixed", "adaptive", "additive", "disturbance", "scheduled", "adaptive-scheduled"))

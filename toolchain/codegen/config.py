@@ -15,7 +15,7 @@ This is the float32 description; scaling.py derives the fixed-point one from it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -26,8 +26,9 @@ from ..can_codec import SignalCodec, frame_key
 from ..context import context_loop, either_way
 from ..detectors import Replica, Schedule, Threshold
 from ..detectors.artifact import calibration_logs, load_detectors, load_model, read_artifact
-from ..detectors.detector import Detector, warmup_samples
+from ..detectors.detector import Detector
 from ..detectors.replica import resync_schedule
+from ..detectors.startup import Startup
 from ..frameclock import interpolated, sampled_before, unsure_after_anchor
 from ..ident.lti import StateSpaceModel
 from ..localize.table import PATTERN_WINDOW
@@ -110,6 +111,7 @@ class Loop:
     # ... or, with these weights (one output), the power of w . [r(k - window + 1) .. r(k)], oldest first
     window_weights: list[float] = field(default_factory=list)
     replica: Replica | None = None  # saturating: its command limits and rounding deadband (float32 or counts)
+    startup: Startup = field(default_factory=Startup)  # the start-up allowance (a power, as the threshold)
     # saturating: after an episode, sample j of the resynchronization uses
     # gain sched_K[j] and the power weight sched_sinv[j] = 1 / Sigma_j (fixed point: sched_W[j],
     # the whitening 1 / sqrt(Sigma_j)); past the table the steady filter again
@@ -187,7 +189,7 @@ class IdsConfig:
     signals: list[SignalLayout]
     loops: list[Loop]
     context: ContextModel | None
-    warmup: int
+    warmup: int  # the longest start-up allowance's samples: IDS_STATUS_WARMUP until then
     lead: int
     pattern_window: int
     context_band: float
@@ -286,6 +288,7 @@ def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
                 slope=float(F32(amap.get("slope", 0.0))), intercept=float(F32(amap.get("intercept", 1.0))))
     loop.threshold = det.threshold.mapped(_f32)
     loop.window = det.window
+    loop.startup = replace(det.startup, excess=_f32(det.startup.excess))
     loop.window_weights = [float(F32(w)) for w in det.window_weights]
     if det.replica is not None:
         if f.dof != 1:
@@ -357,7 +360,7 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
     return IdsConfig(
         system=system.name, sample_time_us=int(round(system.sample_time * 1e6)),
         ids_sample_last=system.platform.ids_sample == "last", anchor=index[system.roles.sample_anchor],
-        signals=_layouts(system, logs), loops=loops, context=context, warmup=warmup_samples(system),
+        signals=_layouts(system, logs), loops=loops, context=context, warmup=max([lp.startup.samples for lp in loops] + [0]),
         lead=max([lp.schedule.lead for lp in loops] + [0]), pattern_window=int(loc["pattern_window_samples"]),
         context_band=float(F32(band if band is not None else np.inf)),
         rows=loc["rows"] + loc.get("fallback_rows", []),  # the lookup's: observed rows, then the fallback ones

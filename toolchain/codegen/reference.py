@@ -217,7 +217,7 @@ class ReferenceIds(FilterSteps, SteadyStep, ScheduledStep, ReplicaStep, CoastSte
             return Output(0, ROW_NONE, [a.zero] * len(self.cfg.loops), 0, STATUS_FILLING)
         k = n - lead
         s, status, c = self.delay[-1 - lead][:3]
-        flags = sum(1 << i for i, alarm in enumerate(alarms) if alarm and k >= self.cfg.warmup)
+        flags = sum(1 << i for i, alarm in enumerate(alarms) if alarm)
         if self.cfg.context is not None and c > a.value(self.cfg.context_band):
             flags |= 1 << len(self.cfg.loops)
         if k < self.cfg.warmup:
@@ -250,6 +250,9 @@ class ReferenceIds(FilterSteps, SteadyStep, ScheduledStep, ReplicaStep, CoastSte
         if thr.adaptive:
             cc = c if c > a.value(thr.c0) else a.value(thr.c0)
             g = a.power_add(a.wide_mul(self.wc(thr.a), cc), a.power_value(thr.g))
+        allowance = self._startup(lp, st, k)
+        if allowance is not None:
+            g = a.power_add(g, allowance)
         st.power, st.threshold = z, g
         return z, bool(z > g) and not (lp.kind == "scheduled" and self._guarded(lp, st))
 

@@ -275,6 +275,8 @@ def _loop_context(lp, e: Emitter, reads: int, measured: int, predicts: bool) -> 
     d = dict(vars(lp), reads=reads, measured=measured, predicts=predicts, input_mask=sum(1 << i for i in set(lp.inputs)),
              n=lp.n, m=lp.m, p=lp.p, output=lp.output, NAME=lp.name.upper(), n_u=1 if lp.error_input else len(lp.inputs))
     wide = e.fixed and lp.state_width != e.width  # an int32 state in an int16 build (a controller replica)
+    d["startup_allowance"] = bool(lp.startup.samples and lp.startup.excess)  # a replica's start needs none
+    d["startup_c"] = e.pval(lp.startup.excess)
     d["fragment"] = KIND_FRAGMENTS[lp.kind]  # templates/loops/: the kind's state, constants and functions
     d.update(wide=wide, x_type="int32_t" if wide else "ids_value_t", x_term="IDS_TERM32" if wide else "IDS_TERM")
     N = f"IDS_{lp.name.upper()}"

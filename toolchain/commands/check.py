@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..check import check_system
+from ..check import check_system, startup_lines
 from ..system import load_system
 
 __all__ = ["add_parser", "run"]
@@ -20,10 +20,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("logs", nargs="*", metavar="LOG", help="logs the stages will read (CSV or CAN)")
     p.add_argument("--system", required=True, help="built-in system name or path to a system TOML")
     p.add_argument("--channel", help="the system's bus in CAN logs of several channels")
+    p.add_argument("--calibration", help="a calibration.json of this system: also say how long each detector's "
+                                         "start-up allowance lasts (its warm-up) and how much it allows")
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    for line in check_system(load_system(args.system), args.logs, args.channel):
+    system = load_system(args.system)
+    lines = check_system(system, args.logs, args.channel)
+    if args.calibration:
+        lines += startup_lines(system, args.calibration)
+    for line in lines:
         print(line)
     return 0

@@ -17,10 +17,11 @@ from ..logs import SampledLog
 from ..schema import Fields, check_calibration, check_model, sha256_of
 from ..system import SystemDescription
 from .base import Threshold
-from .detector import Detector, LoopData, output_aligned, warmup_samples
+from .detector import Detector, LoopData, output_aligned
 from .kalman import SteadyStateFilter
 from .replica import Replica
 from .scheduled import Schedule
+from .startup import Startup
 
 __all__ = ["calibration_logs", "context_of", "ids_alarms", "largest_context", "load_detectors", "load_model", "loop_data",
            "loop_data_of", "loop_signals", "lost_samples", "read_artifact"]
@@ -110,6 +111,7 @@ def load_detectors(path: str | Path, system: SystemDescription, model_data: dict
                        context=system.roles.context[0] if system.roles.context else None,
                        replica=Replica.from_fields(fields))
         det.window = int(spec.get("window", 1))
+        det.startup = Startup.from_fields(fields)
         det.window_weights = tuple(float(w) for w in spec.get("window_weights", ()))
         if det.window_weights and (len(det.window_weights) != det.window or filt.dof != 1):
             raise InputError(path, f"detector {name!r}: window_weights needs one output and `window` weights")
@@ -200,17 +202,10 @@ def ids_alarms(system: SystemDescription, detectors: dict[str, Detector], model_
                logs: list[SampledLog]) -> tuple[list[np.ndarray | None], list[dict[str, np.ndarray]]]:
     """What the IDS reports on each of several logs (of any lengths), its detectors run over all
     at once: (each log's context indicator, each log's alarms per loop indexed as the IDS's
-    output, none in the warm-up)."""
+    output; the first samples judged with the start-up allowance, not muted)."""
     contexts = [context_of(system, model_data, log) for log in logs]
     signals = {name: [loop_signals(system, det.model, log) for log in logs] for name, det in detectors.items()}
     flags = {name: det.alarms_batch([u for u, _ in signals[name]], [y for _, y in signals[name]], contexts,
                                     [lost_samples(system, det.model, log) for log in logs])
              for name, det in detectors.items()}
-    warmup = warmup_samples(system)
-    out = []
-    for i in range(len(logs)):
-        run = output_aligned(detectors, {name: f[i] for name, f in flags.items()})
-        for f in run.values():
-            f[:warmup] = False
-        out.append(run)
-    return contexts, out
+    return contexts, [output_aligned(detectors, {name: f[i] for name, f in flags.items()}) for i in range(len(logs))]

@@ -93,6 +93,8 @@ class LoopState:
     since_saturated: int = 0xFFFF  # scheduled with guard: samples since the input was at a limit under load
     window: list = field(default_factory=list)  # the last window - 1 powers, oldest first
     r_hist: list = field(default_factory=list)  # matched window: the last window - 1 residuals, oldest first
+    startup: object = None  # the start-up allowance this copy's next judged sample gets (startup.py)
+    halve_in: int = 1  # ... and its judged samples until it halves
     power: object = None  # the last statistic (of this copy: the output has the first copy's)
     threshold: object = None  # ... and the threshold it was judged against
 
@@ -113,7 +115,21 @@ class FilterSteps:
                         r_hist=[z] * (len(lp.window_weights) - 1 if lp.window_weights else 0))
         if lp.kind == "scheduled":
             st.x0, st.u0_prev = [z] * lp.n, [z] * (1 if lp.error_input else len(lp.inputs))
+        if lp.kind == "saturating":  # the replica starts as after a saturation: its state unknown
+            st.saturated = st.coasted = True
+        st.startup, st.halve_in = self.a.power_value(lp.startup.excess), lp.startup.halve_every
         return st
+
+    def _startup(self, lp, st: LoopState, k: int):
+        """The start-up allowance of judged sample k (detectors.startup), then one sample on: it
+        halves every halve_every samples (exactly, in float32 and in counts) and ends at the warm-up."""
+        if k >= lp.startup.samples or not lp.startup.excess:
+            return None
+        allowance = st.startup
+        st.halve_in -= 1
+        if not st.halve_in:
+            st.halve_in, st.startup = lp.startup.halve_every, self.a.power_half(st.startup)
+        return allowance
 
     def _u(self, lp, s: list) -> list:
         if lp.error_input:

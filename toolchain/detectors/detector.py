@@ -22,11 +22,12 @@ from ..system import SystemDescription, measured_signals
 from . import scheduled
 from .base import Threshold
 from .kalman import SteadyStateFilter, as_columns, scheduled_residuals_batch, steady_state
-from .replica import Replica, saturating_residuals_batch
+from .replica import Replica, resync_schedule, saturating_residuals_batch
 from .scheduled import Schedule
+from .startup import Startup, filter_states, startup_allowance
 
-__all__ = ["TRANSIENT_SECONDS", "Detector", "LoopData", "baseline_detector", "coasted", "decision_latency",
-           "detector_json", "generating_loops", "output_aligned", "warmup_samples"]
+__all__ = ["Detector", "LoopData", "baseline_detector", "coasted", "decision_latency", "detector_json",
+           "generating_loops", "longest_warmup", "output_aligned", "startup_of"]
 
 
 @dataclass
@@ -77,6 +78,8 @@ class Detector:
     # the context-blind tuning (fixed B, nominal logs) where this detector's own Q came from
     # nominal and load logs together: what the paper's baseline runs (localize)
     nominal_tuning: tuple[np.ndarray, np.ndarray] | None = None
+    # what its first samples' thresholds allow for the filter's initial error (startup.py): no blind warm-up
+    startup: Startup = field(default_factory=Startup)
 
     def load_context(self, c: np.ndarray, r_nominal: np.ndarray | None = None, lead: int | None = None) -> np.ndarray:
         """Where a scheduled detector runs its load gain (load_context_parts)."""
@@ -212,8 +215,9 @@ class Detector:
         return 1 if self.window_weights else self.filt.dof * self.window
 
     def thresholds(self, c: np.ndarray | None, n: int) -> np.ndarray:
-        """The threshold at each of n samples of context c (Threshold.values)."""
-        return self.threshold.values(c, n)
+        """The threshold at each of n samples of context c (Threshold.values), with the start-up
+        allowance on the first ones (a run's first sample is the IDS's first)."""
+        return self.threshold.values(c, n) + self.startup.values(n)
 
     def alarms(self, u, y, c, lost=None) -> np.ndarray:
         """One log's alarms, indexed by the sample judged (alarms_batch of one run)."""
@@ -331,13 +335,28 @@ def _signal_model_json(d: "Detector") -> dict:
             "d": amap["d"], "e": amap["e"], "form": "u is scaled by (slope * c + intercept): B(c) = B0 (slope c + intercept)"}
 
 
-TRANSIENT_SECONDS = 5.0  # the start of a run the IDS watches without alarms, while its filters converge
+def longest_warmup(detectors: dict[str, "Detector"]) -> int:
+    """The longest of the detectors' warm-ups (their start-up allowances' samples): where a
+    run's start may still hold a filter's initial error (the ECU's IDS_STATUS_WARMUP)."""
+    return max((d.startup.samples for d in detectors.values()), default=0)
 
 
-def warmup_samples(system: SystemDescription) -> int:
-    """Samples at the start of a run in which the IDS raises no alarm (filters converging):
-    5 s whatever the sample time, so that an attack at t = 7 s is watched on every system."""
-    return int(round(TRANSIENT_SECONDS / system.sample_time))
+def startup_of(det: "Detector", data: list[LoopData]) -> Startup:
+    """A detector's start-up allowance (startup.py), its initial error one of the states its
+    filter takes on `data` (the calibration logs). A controller replica starts as after a
+    saturation, from an unknown state: no allowance, its warm-up the resynchronization's length."""
+    f = det.filt
+    if det.replica is not None:
+        gains, _ = resync_schedule(f.A, f.C[0], f.Q, float(f.R[0, 0]), float(f.Sigma[0, 0]), det.name)
+        return Startup(0.0, 1, len(gains))
+    runs = [(det.filter_input(u, c), y) for d in data for u, y, c, _ in d.runs()]
+    states = filter_states(f.A, f.B, f.C, f.D, f.K, det.model.output_offset, runs)
+    g_low = float(det.threshold.values(np.array([-np.inf]), 1)[0])  # the threshold where it is lowest
+    g_high = max([float(np.max(det.threshold.values(c, len(y)))) for d in data for _, y, c, _ in d.runs()],
+                 default=g_low)
+    filters = [f] + ([det.load_filt] if det.load_filt is not None else [])
+    return startup_allowance(filters, states, g_high, g_low, 1 if det.window_weights else det.window,
+                             det.window_weights, det.name)
 
 
 def detector_json(d: Detector) -> dict[str, Any]:
@@ -353,6 +372,8 @@ def detector_json(d: Detector) -> dict[str, Any]:
         "estimation": _estimation_json(d),
         **Replica.json_fields(d.replica),
         "window": d.window,
+        "warmup_samples": d.startup.samples,
+        "startup": d.startup.to_json(),
         **({"window_weights": list(d.window_weights),
             "window_form": "statistic (w . [r(k-window+1) .. r(k)])^2 * Sigma_inv, chi-square with 1 "
                            "degree of freedom; w: the unit-norm innovations of a step on the first input"}

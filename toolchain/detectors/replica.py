@@ -142,13 +142,14 @@ def saturating_residuals_batch(f: SteadyStateFilter, e: np.ndarray, u: np.ndarra
     x = np.zeros((runs, A.shape[0], 1))
     schedule = None
     j = np.full(runs, -1)  # -1: steady state (gain f.K); else sample j of the resynchronization
-    saturated = np.zeros(runs, bool)
-    coasted = np.zeros(runs, bool)  # a coast since the last resynchronization began
+    # the replica starts as after a saturation: its state unknown until it resynchronized (startup.py)
+    saturated = np.ones(runs, bool)
+    coasted = np.ones(runs, bool)  # a coast since the last resynchronization began
     out = np.empty((runs, n_samples))
     steady_gain = f.K[:, 0][None, :, None]
     lost = np.zeros(u.shape, bool) if lost is None else np.asarray(lost, bool)
     limited = ((u <= lo) | (u >= hi) | lost).any(axis=0).tolist()
-    all_steady = True  # no run saturated or resynchronizing: the common case, without masks
+    all_steady = False  # no run saturated or resynchronizing: the common case, without masks
     for k in range(n_samples):
         if k:
             x = np.matmul(A, x) + np.matmul(B, e[:, k - 1, :, None])

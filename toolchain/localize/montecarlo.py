@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..detectors.artifact import ids_alarms, load_detectors, load_model, loop_signals
-from ..detectors.detector import baseline_detector, decision_latency, warmup_samples
+from ..detectors.detector import baseline_detector, decision_latency
 from ..errors import InputError
 from ..logs import SampledLog
 from ..sim import sampled, scenario, simulate
@@ -43,6 +43,10 @@ __all__ = ["AFTERMATH", "ATTACK_SCENARIOS", "BATCH_RUNS", "BLAS_THREAD_VARIABLES
 
 ATTACK_SCENARIOS = tuple(f"S{k}" for k in range(2, 14))
 SCENARIOS = ("nominal", "S1") + ATTACK_SCENARIOS
+# the paper's baseline is run as it always was: its first 5 s muted while its filter converges (the
+# IDS itself is judged from the first sample, under its start-up allowance); the context's quantile
+# leaves the same start out (the context model's own transient)
+BASELINE_WARMUP_SECONDS = 5.0
 AFTERMATH = 40  # samples after an attack ends whose alarms are its consequence, not false alarms
 RUN_DURATION = 30.0  # s
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
@@ -124,7 +128,7 @@ class Evaluator:
         pfa = float(json.loads(Path(calibration).read_text())["pfa"])
         plant = self.system.loops_by_kind()["plant"]
         self.baseline = baseline_detector(self.detectors[plant], pfa)
-        self.warmup = warmup_samples(self.system)
+        self.warmup = int(round(BASELINE_WARMUP_SECONDS / self.system.sample_time))
         self.how: Counter[str] = Counter()
 
     def scenario_of(self, spec: RunSpec):
@@ -181,23 +185,25 @@ class Evaluator:
             truth_column = f"true_{self.system.roles.plant_outputs[0]}"
             if attacked.any() and truth_column in log.samples:
                 record["excursion"] = float(np.max(np.abs(log.values(truth_column)[attacked])))
-            record.update(_observe(run_flags, c, attacked, n, latency, self.warmup))
-            record["baseline"] = _observe({plant: flags_base}, c, attacked, n, 0, self.warmup)
+            record.update(_observe(run_flags, c, attacked, n, latency, 0, self.warmup))
+            record["baseline"] = _observe({plant: flags_base}, c, attacked, n, 0, self.warmup, self.warmup)
             out.append(record)
         return out
 
 
 def _observe(flags: dict[str, np.ndarray], c: np.ndarray | None, attacked: np.ndarray, n: int,
-             latency: int, warmup: int) -> dict:
+             latency: int, muted: int, warmup: int) -> dict:
     """First alarm after the attack starts (within the attack and PATTERN_WINDOW after), the
     pattern over PATTERN_WINDOW samples from it, the context there, and false alarms outside the
     attack and its AFTERMATH (the loop settling back once the bias is gone). `flags` are indexed
     as the IDS's output (calibrate.output_aligned): index k is what it reports at step k +
     latency, so the attack's reports begin at index a0 - latency, and the delay counts from the
-    attack's first sample to the step of the first report."""
+    attack's first sample to the step of the first report. `muted`: the first samples, where the
+    detector raises no alarm (the baseline's warm-up; the IDS judges every sample); `warmup`: the
+    start left out of the context's quantile (the context model's own transient)."""
     any_alarm = np.any(list(flags.values()), axis=0)
     outside = np.ones(n, bool)
-    outside[:warmup] = False
+    outside[:muted] = False
     out = {"first_alarm": None, "delay": None, "pattern": None, "context_in_window": None}
     if attacked.any():
         a0, a1 = int(np.argmax(attacked)), int(n - np.argmax(attacked[::-1]))
