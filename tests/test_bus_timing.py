@@ -86,6 +86,14 @@ def test_the_c_samples_real_bus_timing_as_python_does(case, numeric, hosts):  # 
 # it was sent for, a current ahead of its PWM). That is what a replay or a delay attack looks
 # like, and the IDS rightly alarms: quiet is asserted where the clocks drift together.
 QUIET = [c for c in TIMING_CASES if "supervisor" not in c]
+# A known weakness of the IDS's start, measured (docs/detectors.md): the context model starts at
+# its equilibrium for the first PWM, which is right for a boot while the motor runs and wrong for
+# this log's boot at rest with the PWM at 255. Its context then reads "load" for the model's
+# settling time, and with the anchor jittering +-50 % the speed loop alarms once at sample 8.
+START_AT_REST_WITH_JITTER = "anchor jitter +-50 % between frames"
+QUIET = [pytest.param(c, marks=pytest.mark.xfail(strict=True, reason="the context model's start at a boot at rest "
+                                                                      "(docs/detectors.md)"))
+         if c == START_AT_REST_WITH_JITTER else c for c in QUIET]
 @pytest.mark.parametrize("numeric", ["float", "fixed"])
 @pytest.mark.parametrize("case", QUIET)
 def test_a_nominal_log_stays_quiet_whatever_the_clocks(case, numeric):

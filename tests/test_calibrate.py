@@ -14,7 +14,7 @@ from tests.same_output import SOLVER_RTOL, assert_same_output
 from toolchain.calibrate.noise import als, innovation_mle
 from toolchain.calibrate.thresholds import clopper_pearson_upper, fixed_threshold, samples_to_confirm
 from toolchain.cli import main
-from toolchain.detectors.kalman import per_sample_residuals, scheduled_residuals, steady_state
+from toolchain.detectors.kalman import booted_residuals_batch, per_sample_residuals, scheduled_residuals, steady_state
 from toolchain.detectors.replica import saturating_residuals
 from toolchain.ident.lti import StateSpaceModel
 from toolchain.logs import read_log
@@ -59,21 +59,29 @@ def test_vectorized_residuals_equal_the_per_sample_recursion():
 
 
 def test_scheduled_filter_is_each_filter_in_its_context_with_the_state_carried_over():
+    """Past its start (the load filter's time-varying start, on the nominal scale, in either
+    context), the scheduled filter is the nominal filter where not loaded and the load filter,
+    rescaled to the nominal covariance, where loaded; the state carries over at a switch."""
     A, B, C, D = np.array([[0.9]]), np.array([[1.0]]), np.array([[1.0]]), np.array([[0.0]])
     u, y = _simulate(A, B, C, np.array([[0.01]]), np.array([[0.1]]), 3000, 1)
     nominal, loaded = steady_state(A, B, C, D, [[0.01]], [[0.1]]), steady_state(A, B, C, D, [[1.0]], [[0.1]])
+    start = loaded.start(scale=nominal.Sigma)
+    J = len(start[0])
     never, always = np.zeros(len(u), bool), np.ones(len(u), bool)
-    np.testing.assert_allclose(scheduled_residuals(nominal, loaded, u, y, None, never), nominal.residuals(u, y), atol=1e-9)
+    as_nominal = booted_residuals_batch(nominal, [u], [y], start=start)[0]
+    as_loaded = booted_residuals_batch(loaded, [u], [y], start=start)[0]
+    np.testing.assert_allclose(scheduled_residuals(nominal, loaded, u, y, None, never), as_nominal, atol=1e-9)
     rescale = np.sqrt(nominal.Sigma[0, 0] / loaded.Sigma[0, 0])
-    np.testing.assert_allclose(scheduled_residuals(nominal, loaded, u, y, None, always), loaded.residuals(u, y) * rescale,
-                               atol=1e-9)
+    got = scheduled_residuals(nominal, loaded, u, y, None, always)
+    np.testing.assert_allclose(got[:J], as_loaded[:J], atol=1e-9)  # the start: on the nominal scale already
+    np.testing.assert_allclose(got[J:], as_loaded[J:] * rescale, atol=1e-9)
     # a switch keeps the state: right after it the residuals are not those of a filter restarted from zero
     half = np.arange(len(u)) >= 1500
     mixed = scheduled_residuals(nominal, loaded, u, y, None, half)
-    np.testing.assert_allclose(mixed[:1500], nominal.residuals(u, y)[:1500], atol=1e-9)
+    np.testing.assert_allclose(mixed[:1500], as_nominal[:1500], atol=1e-9)
     restarted = loaded.residuals(u[1500:], y[1500:]) * rescale
     assert abs(mixed[1500, 0] - restarted[0, 0]) > 1e-3
-    np.testing.assert_allclose(mixed[1700:], (loaded.residuals(u, y) * rescale)[1700:], atol=1e-6)
+    np.testing.assert_allclose(mixed[1700:], (as_loaded * rescale)[1700:], atol=1e-6)
 
 
 def test_load_context_runs_from_lead_to_hold_and_ends_where_no_load_can_explain_the_output(reference_calibration):

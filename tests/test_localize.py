@@ -107,10 +107,12 @@ def test_context_flag_uses_the_nominal_band(system):
 
 def test_the_table_follows_the_platform_semantics():
     """Nothing of the table is written by hand: which of a period's duplicated frames the IDS
-    samples changes what an external sensor attack (S4) looks like."""
+    samples changes what an external sensor attack (S4) looks like. (Runs of 30 s: in 20 s runs
+    the attack may start by 4.4 s, and since the IDS is judged from its first sample both
+    semantics then show S4 alike, before the duplicates' effect builds up.)"""
     system = load_system("dc_motor")
-    default, first = (localize(system, "dc_motor", CAL, MODEL, runs=2, seed=3, jobs=1, scenarios=("nominal", "S4"),
-                               duration=20.0, platform=p) for p in ((), ("ids_sample=first",)))
+    default, first = (localize(system, "dc_motor", CAL, MODEL, runs=2, seed=4, jobs=1, scenarios=("nominal", "S4"),
+                               duration=30.0, platform=p) for p in ((), ("ids_sample=first",)))
     assert default["rows"][0]["pattern"] != first["rows"][0]["pattern"]
     assert first["platform"]["ids_sample"] == "first" and first["platform_changes"] == ["ids_sample=first"]
 

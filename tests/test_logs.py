@@ -120,7 +120,7 @@ LOG_CASES = {
     "truncated": (lambda lines: lines[:40] + [lines[40][:9]], "line 41: not a candump frame"),
     "empty": (lambda lines: [], "no CAN data frames"),
     "sampling gap": (lambda lines: [x for x in lines if not (" 110#" in x and x.startswith("(2."))],
-                     "more than the 2 missing samples a log may have"),
+                     "more than the 10 missing samples a log may have"),
 }
 
 

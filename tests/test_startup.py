@@ -1,5 +1,6 @@
-"""No window an attacker can open at the IDS's start or across a gap: the start-up allowance
-(detectors/startup.py) instead of a muted warm-up, and gaps coasted instead of restarting."""
+"""No window an attacker can open at the IDS's start or across a gap: each filter starts
+time-varying from an unknown state (kalman.time_varying_start), judged from the first sample,
+instead of a muted warm-up; and gaps are coasted instead of restarting the IDS."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import pytest
 
 from toolchain.codegen import reference_ids
 from toolchain.detectors.artifact import load_detectors, load_model
-from toolchain.detectors.startup import SETTLED_SHARE, Startup, startup_allowance
+from toolchain.detectors.kalman import booted_residuals_batch, steady_state
 from toolchain.frameclock import GAP_SAMPLES
 from toolchain.logs import read_log
 from toolchain.runtime import FrameSampler, IdsRuntime
@@ -50,39 +51,68 @@ def _frames(system, name: str, start: float, duration: float = 20.0, seed: int =
     return [(f.can_id, bytes(f.data), f.t_us) for f in run.frames]
 
 
-def test_every_detector_records_its_warmup_and_the_staircase_covers_its_transient(dc_motor):
-    """calibration.json holds each detector's warmup_samples and allowance; the allowance the ECU
-    applies (halving) never falls below the derived one, and ends where that one is below 1 %."""
+def test_every_detector_records_its_warmup_and_the_ecu_tables_are_the_filters_start(dc_motor):
+    """calibration.json holds each detector's warmup_samples: its filter's start, which the ECU
+    runs from the same table (codegen) and calibration.json's reader checks."""
     system, detectors = dc_motor
     cal = json.loads((GENERATED / "calibration.json").read_text())
-    for name, det in detectors.items():
-        assert cal["detectors"][name]["warmup_samples"] == det.startup.samples
-        assert 0 < det.startup.samples < round(5.0 / system.sample_time) * 2
-    speed = detectors["speed"]
-    g = speed.threshold.g
-    bound = np.ones(speed.filt.A.shape[0])
-    su = startup_allowance([speed.filt], bound, g, g)
-    k = np.arange(su.samples + 50)
-    M = speed.filt.A - speed.filt.L @ speed.filt.C
-    W = np.linalg.cholesky(np.linalg.inv(speed.filt.Sigma)).T
-    E = np.array([np.linalg.norm(W @ speed.filt.C @ np.linalg.matrix_power(M, j), axis=0).sum() for j in k])
-    derived = 2 * np.sqrt(g) * E + E ** 2
-    staircase = su.values(len(k))
-    assert (staircase[: su.samples] >= derived[: su.samples]).all()
-    assert (derived[su.samples:] <= SETTLED_SHARE * g).all()
-    assert Startup().values(5).tolist() == [0.0] * 5
+    cfg = _ids(system).cfg
+    for lp in cfg.loops:
+        det = detectors[lp.name]
+        assert cal["detectors"][lp.name]["warmup_samples"] == det.warmup_samples
+        table = lp.sched_K if lp.kind == "saturating" else lp.boot_K
+        assert len(table) == det.warmup_samples
+        assert 0 < det.warmup_samples < round(5.0 / system.sample_time)  # the old blind 5 s: far shorter
+    assert cfg.warmup == max(d.warmup_samples for d in detectors.values())
+
+
+def test_the_start_is_the_time_varying_filter_and_its_residuals_are_white():
+    """booted_residuals_batch is the per-sample time-varying filter, then the steady one (its
+    lfilter part corrected for the state at the table's end); the started residuals of a model
+    that holds are on the steady scale from the first sample, whatever the initial state."""
+    rng = np.random.default_rng(1)
+    A, B = np.array([[0.95, 0.1], [0.0, 0.9]]), np.array([[0.3], [1.0]])
+    C, D = np.array([[1.0, 0.2]]), np.zeros((1, 1))
+    Q, R = np.eye(2) * 0.01, np.eye(1) * 0.04
+    f = steady_state(A, B, C, D, Q, R)
+    gains, norms = f.start()
+    runs, n = 400, 60
+    u = rng.normal(size=(runs, n, 1))
+    y = np.zeros((runs, n, 1))
+    for i in range(runs):  # each run from its own state, far from 0
+        x = rng.normal(scale=50.0, size=2)
+        for k in range(n):
+            y[i, k] = C @ x + rng.normal(scale=0.2)
+            x = A @ x + B @ u[i, k] + rng.multivariate_normal(np.zeros(2), Q)
+    got = booted_residuals_batch(f, list(u), list(y))
+    x = np.zeros(2)
+    want = []
+    for k in range(n):  # run 0, one sample at a time
+        if k:
+            x = A @ x + B @ u[0, k - 1]
+        r = y[0, k] - C @ x
+        x = x + (gains[k] if k < len(gains) else f.K) @ r
+        want.append(norms[k] @ r if k < len(gains) else r)
+    np.testing.assert_allclose(got[0], np.array(want), rtol=1e-9, atol=1e-9)
+    z = np.array([f.power(r) for r in got])  # (runs, n): chi-square with 1 dof once the state is known
+    states = A.shape[0]  # the first samples determine the state: their residuals are small, never large
+    assert np.all(np.abs(z[:, states:].mean(axis=0) - 1.0) < 0.35), z.mean(axis=0)
+    assert np.all(z[:, :states].mean(axis=0) < 1.35)
+    assert np.quantile(z, 0.999) < 16.0  # no start-up tail: chi-square(1) puts 0.1 % beyond 10.8
 
 
 @pytest.mark.parametrize("offset", [0, 150, 400, 900, 1700])
-def test_the_ids_booted_mid_run_raises_no_false_alarm(dc_motor, offset):
-    """The IDS may start (or restart) while the motor runs: a filter started from zero then has
-    the running state as its initial error, and the allowance covers it (nominal and load logs)."""
+def test_the_ids_restarted_mid_run_raises_no_false_alarm(dc_motor, offset):
+    """After a gap the IDS starts again while the motor runs (the C's ids_restart): its filters
+    start from an unknown state and its context model at its equilibrium for the first PWM, and
+    nothing alarms (nominal and load logs)."""
     system, _ = dc_motor
     for log_name in ("nominal.csv", "load.csv"):
         table = read_log(REPO / "datasets" / "dc_motor" / log_name, system).samples
         ids = _ids(system)
-        for t, row in zip(table["t"].tolist()[offset:], table[ids.signals].itertuples(index=False, name=None)):
-            ids.feed(list(row), t)
+        rows = table[ids.signals].iloc[offset:].itertuples(index=False, name=None)
+        for i, (t, row) in enumerate(zip(table["t"].tolist()[offset:], rows)):
+            ids.feed(list(row), t, restart=i == 0 and offset > 0)
         assert ids.alarms == 0, (log_name, offset, ids.first_event)
 
 
@@ -116,12 +146,14 @@ def test_a_coasted_gap_in_a_nominal_run_raises_no_alarm(dc_motor):
 
 
 def test_the_replica_starts_as_after_a_saturation(dc_motor):
-    """A controller replica needs no allowance: it boots resynchronizing (a time-varying filter
-    from an unknown state), so its first residuals are on the chi-square scale already."""
+    """A controller replica's start is its resynchronization: the same time-varying filter from
+    an unknown state, its first residuals on the chi-square scale already."""
     system, detectors = dc_motor
     ctrl = next(d for d in detectors.values() if d.replica is not None)
-    assert ctrl.startup.excess == 0.0 and ctrl.startup.samples > 0
     cfg = _ids(system).cfg
     ref = reference_ids(cfg)
-    st = ref.loops[[lp.name for lp in cfg.loops].index(ctrl.name)]
+    i = [lp.name for lp in cfg.loops].index(ctrl.name)
+    st = ref.loops[i]
     assert st.saturated and st.coasted
+    assert len(cfg.loops[i].sched_K) == ctrl.warmup_samples
+    assert all(s.boot == 0 for s, lp in zip(ref.loops, cfg.loops) if lp.kind != "saturating")

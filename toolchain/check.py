@@ -6,14 +6,14 @@ from __future__ import annotations
 from pathlib import Path
 
 from .detectors.artifact import read_artifact
-from .detectors.startup import Startup
+from .detectors.kalman import MAX_BOOT
 from .ident.mode import loop_mode
 from .logs import read_log
 from .schema import Fields
 from .sim.scenarios import SCENARIO_NAMES, scenarios_ruled_out
 from .system import SystemDescription
 
-__all__ = ["check_system", "startup_lines"]
+__all__ = ["check_system", "warmup_lines"]
 
 
 def check_system(system: SystemDescription, logs: list[str | Path], channel: str | None = None) -> list[str]:
@@ -71,23 +71,18 @@ def check_system(system: SystemDescription, logs: list[str | Path], channel: str
     return lines
 
 
-def startup_lines(system: SystemDescription, calibration: str | Path) -> list[str]:
-    """What a calibration's detectors do after the IDS starts (detectors.startup): each one's
-    warm-up, in samples and seconds, and its allowance at the first sample over its threshold.
-    No detector is muted: a residual beyond the allowance alarms from the first sample."""
+def warmup_lines(system: SystemDescription, calibration: str | Path) -> list[str]:
+    """How a calibration's detectors start (kalman.time_varying_start): each one's warm-up, the
+    samples its filter runs time-varying from an unknown state, in samples and seconds. No
+    detector is muted meanwhile: its residuals are on the chi-square scale from the first sample."""
     data = read_artifact(calibration, system, "calibration", "run `idtool calibrate --pfa P` first")
-    lines = [f"start-up ({calibration}): no blind window; each threshold carries what the filter's initial "
-             "error can add, halving to none at the warm-up's end"]
+    lines = [f"start ({calibration}): no blind window; each filter starts from an unknown state and is judged "
+             "from the first sample"]
     detectors = data.get("detectors")
     for name in system.loops:
         if not isinstance(detectors, dict) or not isinstance(detectors.get(name), dict):
             raise Fields(calibration, data).fail("detectors", f"no detector for loop {name!r}: calibrate again")
-        spec = Fields(calibration, detectors[name], f"detectors.{name}")
-        su = Startup.from_fields(spec)
-        g = spec.obj("threshold")
-        base = g.number("g") if g.text("kind") == "fixed" else g.number("a") * max(g.number("c0"), 0.0) + g.number("b")
-        how = (f"allowance {su.excess / base:.3g} x its threshold at the first sample, halved every {su.halve_every} "
-               f"samples" if su.excess else "no allowance (starts as after a saturation: a time-varying filter "
-                                           "from an unknown state, its residuals scaled to stay chi-square)")
-        lines.append(f"  {name}: warm-up {su.samples} samples ({su.samples * system.sample_time:.2f} s); {how}")
+        n = Fields(calibration, detectors[name], f"detectors.{name}").integer("warmup_samples", 0, MAX_BOOT)
+        lines.append(f"  {name}: warm-up {n} samples ({n * system.sample_time:.2f} s) of time-varying filter, "
+                     "then the steady one")
     return lines

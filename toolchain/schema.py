@@ -20,10 +20,10 @@ from scipy.stats import chi2
 
 from .context import context_loop
 from .detectors.base import MAX_WINDOW, Threshold
-from .detectors.replica import Replica
+from .detectors.kalman import BOOT_TOLERANCE, MAX_BOOT, time_varying_start
+from .detectors.replica import RESYNC_TOLERANCE, Replica
 from .detectors.scheduled import Schedule
-from .detectors.startup import Startup
-from .errors import InputError
+from .errors import InputError, NumericalError
 
 __all__ = ["MAX_ROWS", "MAX_THRESHOLD_FACTOR", "RELATIVE_TOLERANCE", "Fields",
            "check_assessment", "check_calibration", "check_localization", "check_made_from", "check_model", "gaussian_threshold",
@@ -236,6 +236,27 @@ def _check_filter(f: Fields, A: np.ndarray, C: np.ndarray, R: np.ndarray, what: 
         raise f.fail("K", f"gives an unstable {what} (spectral radius of A - A K C {rho:.6g})")
 
 
+def _check_start(d: Fields, A: np.ndarray, C: np.ndarray, R: np.ndarray, started: Fields, tolerance: float) -> None:
+    """warmup_samples is the length of the filter's time-varying start, which its matrices give
+    (kalman.time_varying_start; `started`: the filter that starts, a scheduled detector's load
+    filter): a calibration made before it, or edited, is refused."""
+    if not d.has("warmup_samples"):
+        raise d.fail("warmup_samples", "missing: this calibration predates the filters' time-varying start; run "
+                                       "`idtool calibrate` again")
+    n = A.shape[0]
+    P0 = None
+    if d.has("start_covariance"):
+        P0 = d.array("start_covariance", (n, n))
+        _symmetric_psd(d, "start_covariance", P0, definite=True)
+    try:
+        gains, _ = time_varying_start(A, C, started.array("Q", (n, n)), R, started.array("Sigma", (C.shape[0],) * 2), P0,
+                                      tolerance=tolerance)
+    except NumericalError as exc:
+        raise d.fail("start_covariance" if P0 is not None else "Q", exc.problem) from None
+    if d.integer("warmup_samples", 0, MAX_BOOT) != len(gains):
+        raise d.fail("warmup_samples", f"is not the length of its filter's start ({len(gains)} samples): calibrate again")
+
+
 def _check_detector(d: Fields, model_A: np.ndarray, pfa: float) -> None:
     A = d.array("A", (None, None))
     n = A.shape[0]
@@ -261,7 +282,6 @@ def _check_detector(d: Fields, model_A: np.ndarray, pfa: float) -> None:
         if p != 1:
             raise d.fail("window_weights", "needs a loop with one output")
     Replica.from_fields(d)
-    Startup.from_fields(d)
     Threshold.from_fields(d.obj("threshold"), MAX_THRESHOLD_FACTOR * gaussian_threshold(pfa, p * window))
     est = d.obj("estimation")
     kind = est.text("kind", ("fixed", "adaptive", "additive", "disturbance", "scheduled", "adaptive-scheduled"))
@@ -274,6 +294,8 @@ def _check_detector(d: Fields, model_A: np.ndarray, pfa: float) -> None:
         sch = est.obj("schedule")
         _check_filter(sch, A, C, R, "load filter")  # the same A, C and R, its own Q
         Schedule.from_fields(sch)
+    _check_start(d, A, C, R, est.obj("schedule") if kind.endswith("scheduled") else d,
+                 RESYNC_TOLERANCE if Replica.from_fields(d) is not None else BOOT_TOLERANCE)
 
 
 def check_made_from(path: str | Path, data: dict, key: str, other: str | Path, what: str, stage: str) -> None:

@@ -178,7 +178,6 @@ static IDS_INLINE ids_value_t ids_scale(ids_value_t u, ids_value_t scale, uint8_
     return ids_sat((((ids_acc_t)u * scale + ((ids_acc_t)1 << (shift - 1))) >> shift));
 }
 static inline ids_value_t ids_half_sum(ids_value_t a, ids_value_t b) { return (ids_value_t)(((ids_acc_t)a + b) >> 1); }
-#define IDS_PHALF(z) ((z) >> 1) /* a power (>= 0) halved, floor */
 #if IDS_WIDTH == 16
 /* raw -> counts: floor(raw m / 2^sh) from two 16x16-bit products, plus the offset, held at +-IDS_COUNT_LIMIT */
 static IDS_MAYBE_UNUSED ids_value_t ids_from_raw(int32_t raw, int16_t m, int8_t sh, int32_t offset)
@@ -251,7 +250,6 @@ static IDS_MAYBE_UNUSED float ids_neg(float a) { return -a; }
 static inline float ids_padd(float a, float b) { return a + b; }
 static IDS_MAYBE_UNUSED float ids_scale(float u, float scale, int shift) { (void)shift; return u * scale; }
 static inline float ids_half_sum(float a, float b) { return (a + b) * 0.5f; }
-#define IDS_PHALF(z) ((z) * 0.5f) /* a power halved (exact) */
 #else
 #error "ids.h defines neither IDS_NUMERIC_FIXED nor IDS_NUMERIC_FLOAT"
 #endif

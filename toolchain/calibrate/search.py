@@ -28,7 +28,7 @@ from ..artifacts import artifact_bytes, display_path
 from ..context import context_loop
 from ..detectors import Replica, Threshold
 from ..detectors.artifact import largest_context, load_model, loop_data_of
-from ..detectors.detector import Detector, LoopData, detector_json, startup_of
+from ..detectors.detector import Detector, LoopData, detector_json
 from ..detectors.kalman import steady_state, step_signature
 from ..detectors.replica import saturating_residuals
 from ..errors import InputError, NumericalError
@@ -432,6 +432,7 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
         Q, R, noise_report = _noise(name, kind, model, tuning, system, probe)
         det, consistency = _accepted_tuning(name, model, probe, Q, R, noise_report, data_nom, estimation, amap,
                                             context, limits)
+        det.set_start([data_nom] + ([data_load] if data_load is not None else []))  # before its thresholds
         filt = det.filt
         z_nom, c_nom = _powers(det, data_nom)
         base = fixed_threshold(z_nom, filt.dof, pfa, rng)  # P holds on nominal data
@@ -474,7 +475,6 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
     if (kind == "plant" and det.signal_model == "fixed" and det.threshold.kind == "fixed" and det.load_filt is None
             and attack_data and window_trial is not None):
         window = _try_window(det, parts, data_nom, data_load, window_trial(), system, model_data, pfa, rng)
-    det.startup = startup_of(det, [data_nom] + ([data_load] if data_load is not None else []))
     report = {**parts, "options": [s for _, _, s in evaluated] + unavailable,
               "chosen": {"estimation": det.estimation, "threshold": det.threshold.kind, "why": why},
               **({"window": window} if window else {}),

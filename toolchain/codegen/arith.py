@@ -178,10 +178,6 @@ class Float32Arith:
         """The sum of two powers."""
         return F(a + b)
 
-    def power_half(self, a):
-        """A power halved, as IDS_PHALF (exact)."""
-        return F(a * F(0.5))
-
     # a row (a sum of products, left to right): each + rounded
     def term(self, c, x):
         """One product of a row, as IDS_TERM."""
@@ -351,10 +347,6 @@ class FixedArith:
     def power_add(self, a, b) -> int:
         """The sum of two powers, saturated to int32, as ids_padd."""
         return sat32(a + b)
-
-    def power_half(self, a) -> int:
-        """A power (>= 0) halved, floor, as IDS_PHALF."""
-        return a >> 1
 
     def scale_input(self, u, scale, shift=14) -> int:
         """u times a Q14 scale, rounded, into v's unit (shift = 14 + e_v - e_u)."""

@@ -15,7 +15,7 @@ This is the float32 description; scaling.py derives the fixed-point one from it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -23,12 +23,11 @@ import numpy as np
 from .. import __version__
 from ..artifacts import display_path
 from ..can_codec import SignalCodec, frame_key
-from ..context import context_loop, either_way
+from ..context import context_loop, either_way, equilibrium
 from ..detectors import Replica, Schedule, Threshold
 from ..detectors.artifact import calibration_logs, load_detectors, load_model, read_artifact
 from ..detectors.detector import Detector
 from ..detectors.replica import resync_schedule
-from ..detectors.startup import Startup
 from ..frameclock import interpolated, sampled_before, unsure_after_anchor
 from ..ident.lti import StateSpaceModel
 from ..localize.table import PATTERN_WINDOW
@@ -111,7 +110,10 @@ class Loop:
     # ... or, with these weights (one output), the power of w . [r(k - window + 1) .. r(k)], oldest first
     window_weights: list[float] = field(default_factory=list)
     replica: Replica | None = None  # saturating: its command limits and rounding deadband (float32 or counts)
-    startup: Startup = field(default_factory=Startup)  # the start-up allowance (a power, as the threshold)
+    # steady, scheduled: the start, sample j's gain boot_K[j] (n x p) and residual scale boot_N[j]
+    # (p x p, onto the steady covariance): kalman.time_varying_start; past the table the steady filter
+    boot_K: np.ndarray | None = None
+    boot_N: np.ndarray | None = None
     # saturating: after an episode, sample j of the resynchronization uses
     # gain sched_K[j] and the power weight sched_sinv[j] = 1 / Sigma_j (fixed point: sched_W[j],
     # the whitening 1 / sqrt(Sigma_j)); past the table the steady filter again
@@ -173,6 +175,10 @@ class ContextModel:
     D: np.ndarray
     offset: float
     magnitude: bool = False  # the indicator is |deviation| (a disturbance from either side)
+    # xc at the first sample: X0 u, the model's equilibrium at that input (the IDS may start while
+    # the plant runs; context.equilibrium;
+    # None: the model has a pole at 1, and xc starts at 0)
+    X0: np.ndarray | None = None
 
 
 @dataclass
@@ -189,7 +195,7 @@ class IdsConfig:
     signals: list[SignalLayout]
     loops: list[Loop]
     context: ContextModel | None
-    warmup: int  # the longest start-up allowance's samples: IDS_STATUS_WARMUP until then
+    warmup: int  # the longest start (time-varying filters): IDS_STATUS_WARMUP until then
     lead: int
     pattern_window: int
     context_band: float
@@ -288,7 +294,6 @@ def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
                 slope=float(F32(amap.get("slope", 0.0))), intercept=float(F32(amap.get("intercept", 1.0))))
     loop.threshold = det.threshold.mapped(_f32)
     loop.window = det.window
-    loop.startup = replace(det.startup, excess=_f32(det.startup.excess))
     loop.window_weights = [float(F32(w)) for w in det.window_weights]
     if det.replica is not None:
         if f.dof != 1:
@@ -297,7 +302,10 @@ def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
         loop.replica = det.replica.mapped(_f32)
         K, sigmas = resync_schedule(f.A, f.C[0], f.Q, float(f.R[0, 0]), float(f.Sigma[0, 0]), det.name)
         loop.sched_K, loop.sched_sinv = f32(K), f32(1.0 / sigmas)
-    elif det.load_filt is not None:
+    else:  # the filter starts from an unknown state (a replica's start is its resynchronization)
+        gains, norms = det.start()
+        loop.boot_K, loop.boot_N = f32(gains), f32(norms)
+    if det.replica is None and det.load_filt is not None:
         loop.kind = "scheduled"
         loop.K_load = f32(det.load_filt.K)
         loop.to_nominal = f32(np.linalg.cholesky(f.Sigma) @ np.linalg.inv(np.linalg.cholesky(det.load_filt.Sigma)))
@@ -345,7 +353,8 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
             raise ValueError("codegen needs a context model loop for the context indicator")
         m = StateSpaceModel.from_json(model_data["models"][ctx_name])
         context = ContextModel(index[system.roles.context[0]], index[m.inputs[0]], f32(m.A), f32(m.B), f32(m.C),
-                               f32(m.D), float(F32(m.output_offset[0])), either_way(system))
+                               f32(m.D), float(F32(m.output_offset[0])), either_way(system),
+                               None if (x0 := equilibrium(m.A, m.B)) is None else f32(x0))
     for lp in loops:
         lp.on_context = on_context_model(lp, context)
     expected = [f"r_{lp.name}" for lp in loops] + ([f"{system.roles.context[0]}_context"] if context else [])
@@ -360,7 +369,8 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
     return IdsConfig(
         system=system.name, sample_time_us=int(round(system.sample_time * 1e6)),
         ids_sample_last=system.platform.ids_sample == "last", anchor=index[system.roles.sample_anchor],
-        signals=_layouts(system, logs), loops=loops, context=context, warmup=max([lp.startup.samples for lp in loops] + [0]),
+        signals=_layouts(system, logs), loops=loops, context=context,
+        warmup=max(len(lp.sched_K if lp.kind == 'saturating' else lp.boot_K) for lp in loops),
         lead=max([lp.schedule.lead for lp in loops] + [0]), pattern_window=int(loc["pattern_window_samples"]),
         context_band=float(F32(band if band is not None else np.inf)),
         rows=loc["rows"] + loc.get("fallback_rows", []),  # the lookup's: observed rows, then the fallback ones

@@ -178,6 +178,8 @@ class ReferenceIds(FilterSteps, SteadyStep, ScheduledStep, ReplicaStep, CoastSte
         if ctx is None:
             return a.zero
         u = s[ctx.input]
+        if self.n == 0 and ctx.X0 is not None:  # the first sample: the model at its equilibrium for this input
+            self.xc = [self._row(self._terms(ctx.X0[i], [u])) for i in range(ctx.A.shape[0])]
         c = self._row([(1, None, s[ctx.signal])], self._terms(ctx.C[0], self.xc, -1), self._terms(ctx.D[0], [u], -1),
                       [(-1, None, a.value(ctx.offset))])
         self.xc = self._matvec(ctx.A, self.xc, ctx.B, [u])
@@ -250,9 +252,6 @@ class ReferenceIds(FilterSteps, SteadyStep, ScheduledStep, ReplicaStep, CoastSte
         if thr.adaptive:
             cc = c if c > a.value(thr.c0) else a.value(thr.c0)
             g = a.power_add(a.wide_mul(self.wc(thr.a), cc), a.power_value(thr.g))
-        allowance = self._startup(lp, st, k)
-        if allowance is not None:
-            g = a.power_add(g, allowance)
         st.power, st.threshold = z, g
         return z, bool(z > g) and not (lp.kind == "scheduled" and self._guarded(lp, st))
 

@@ -169,6 +169,9 @@ def _loop(lp: Loop, e_sig: list[int], e_c: int, e_x: list[int], v_mag: float, wi
         out.to_nominal = _rescale(lp.to_nominal, e_y, e_y)
         out.schedule = lp.schedule.mapped(lambda v: v / 2.0 ** e_c, lambda v: v / 2.0 ** e_in[0])
         out.level = lp.level / unit_y[0]
+    if lp.boot_K is not None:
+        out.boot_K = np.array([_rescale(K, e_x, e_y) for K in lp.boot_K])
+        out.boot_N = np.array([_rescale(N, e_y, e_y) for N in lp.boot_N])
     if lp.kind == "saturating":
         out.replica = lp.replica.mapped(lambda v: v / unit_y[0])
         out.sched_K = _rescale(lp.sched_K.T, e_x, e_y[:1]).T
@@ -213,7 +216,8 @@ def fixed_config(cfg: IdsConfig) -> IdsConfig:
         e_c, e_u = e_sig[c.signal], e_sig[c.input]
         e_xc = _state_exponents(xc_mag, e_c, width)
         context = ContextModel(c.signal, c.input, _rescale(c.A, e_xc, e_xc), _rescale(c.B, e_xc, [e_u]),
-                               _rescale(c.C, [e_c], e_xc), _rescale(c.D, [e_c], [e_u]), c.offset / 2.0 ** e_c, c.magnitude)
+                               _rescale(c.C, [e_c], e_xc), _rescale(c.D, [e_c], [e_u]), c.offset / 2.0 ** e_c, c.magnitude,
+                               None if c.X0 is None else _rescale(c.X0, e_xc, [e_u]))
     loops = []
     for lp, mag, v_mag in zip(cfg.loops, x_mags, v_mags):
         if lp.kind == "saturating":  # int32 state in the command's unit: room for any windup

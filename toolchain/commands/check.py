@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..check import check_system, startup_lines
+from ..check import check_system, warmup_lines
 from ..system import load_system
 
 __all__ = ["add_parser", "run"]
@@ -21,7 +21,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--system", required=True, help="built-in system name or path to a system TOML")
     p.add_argument("--channel", help="the system's bus in CAN logs of several channels")
     p.add_argument("--calibration", help="a calibration.json of this system: also say how long each detector's "
-                                         "start-up allowance lasts (its warm-up) and how much it allows")
+                                         "filter runs time-varying after the IDS starts (its warm-up)")
     p.set_defaults(run=run)
 
 
@@ -29,7 +29,7 @@ def run(args: argparse.Namespace) -> int:
     system = load_system(args.system)
     lines = check_system(system, args.logs, args.channel)
     if args.calibration:
-        lines += startup_lines(system, args.calibration)
+        lines += warmup_lines(system, args.calibration)
     for line in lines:
         print(line)
     return 0

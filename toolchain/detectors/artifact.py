@@ -21,7 +21,6 @@ from .detector import Detector, LoopData, output_aligned
 from .kalman import SteadyStateFilter
 from .replica import Replica
 from .scheduled import Schedule
-from .startup import Startup
 
 __all__ = ["calibration_logs", "context_of", "ids_alarms", "largest_context", "load_detectors", "load_model", "loop_data",
            "loop_data_of", "loop_signals", "lost_samples", "read_artifact"]
@@ -111,7 +110,8 @@ def load_detectors(path: str | Path, system: SystemDescription, model_data: dict
                        context=system.roles.context[0] if system.roles.context else None,
                        replica=Replica.from_fields(fields))
         det.window = int(spec.get("window", 1))
-        det.startup = Startup.from_fields(fields)
+        if "start_covariance" in spec:
+            det.start_covariance = np.atleast_2d(np.asarray(spec["start_covariance"], float))
         det.window_weights = tuple(float(w) for w in spec.get("window_weights", ()))
         if det.window_weights and (len(det.window_weights) != det.window or filt.dof != 1):
             raise InputError(path, f"detector {name!r}: window_weights needs one output and `window` weights")
@@ -135,7 +135,7 @@ def context_of(system: SystemDescription, model_data: dict, log: SampledLog) -> 
         return log.values(system.roles.context[0]).copy()
     ctx_model = StateSpaceModel.from_json(model_data["models"][ctx_loop])
     return context_indicator(ctx_model, log.values(ctx_model.inputs[0]), log.values(system.roles.context[0]),
-                             either_way(system))
+                             either_way(system), start="equilibrium")  # as the IDS starts (codegen.config's X0)
 
 
 def largest_context(system: SystemDescription, model_data: dict, logs: list[SampledLog]) -> float | None:
@@ -202,7 +202,7 @@ def ids_alarms(system: SystemDescription, detectors: dict[str, Detector], model_
                logs: list[SampledLog]) -> tuple[list[np.ndarray | None], list[dict[str, np.ndarray]]]:
     """What the IDS reports on each of several logs (of any lengths), its detectors run over all
     at once: (each log's context indicator, each log's alarms per loop indexed as the IDS's
-    output; the first samples judged with the start-up allowance, not muted)."""
+    output; from the first sample: the filters start time-varying, never muted)."""
     contexts = [context_of(system, model_data, log) for log in logs]
     signals = {name: [loop_signals(system, det.model, log) for log in logs] for name, det in detectors.items()}
     flags = {name: det.alarms_batch([u for u, _ in signals[name]], [y for _, y in signals[name]], contexts,

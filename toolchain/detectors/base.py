@@ -93,8 +93,7 @@ class LoopState:
     since_saturated: int = 0xFFFF  # scheduled with guard: samples since the input was at a limit under load
     window: list = field(default_factory=list)  # the last window - 1 powers, oldest first
     r_hist: list = field(default_factory=list)  # matched window: the last window - 1 residuals, oldest first
-    startup: object = None  # the start-up allowance this copy's next judged sample gets (startup.py)
-    halve_in: int = 1  # ... and its judged samples until it halves
+    boot: int | None = None  # steady, scheduled: sample j of the time-varying start (None: steady)
     power: object = None  # the last statistic (of this copy: the output has the first copy's)
     threshold: object = None  # ... and the threshold it was judged against
 
@@ -117,19 +116,22 @@ class FilterSteps:
             st.x0, st.u0_prev = [z] * lp.n, [z] * (1 if lp.error_input else len(lp.inputs))
         if lp.kind == "saturating":  # the replica starts as after a saturation: its state unknown
             st.saturated = st.coasted = True
-        st.startup, st.halve_in = self.a.power_value(lp.startup.excess), lp.startup.halve_every
+        if lp.kind != "saturating" and lp.boot_K is not None and len(lp.boot_K):
+            st.boot = 0  # the filter starts from an unknown state (kalman.time_varying_start)
         return st
 
-    def _startup(self, lp, st: LoopState, k: int):
-        """The start-up allowance of judged sample k (detectors.startup), then one sample on: it
-        halves every halve_every samples (exactly, in float32 and in counts) and ends at the warm-up."""
-        if k >= lp.startup.samples or not lp.startup.excess:
-            return None
-        allowance = st.startup
-        st.halve_in -= 1
-        if not st.halve_in:
-            st.halve_in, st.startup = lp.startup.halve_every, self.a.power_half(st.startup)
-        return allowance
+    def _gain(self, lp, st: LoopState, gain):
+        """The gain of this sample's update: the start's while it lasts (its index moves on with
+        each update), else `gain`."""
+        j = st.boot
+        if j is None:
+            return gain
+        st.boot = j + 1 if j + 1 < len(lp.boot_K) else None
+        return lp.boot_K[j]
+
+    def _started(self, lp, j: int | None, r: list) -> list:
+        """A residual of the start's sample j on the steady scale (N_j r); r itself once steady."""
+        return r if j is None else self._matvec(lp.boot_N[j], r)
 
     def _u(self, lp, s: list) -> list:
         if lp.error_input:

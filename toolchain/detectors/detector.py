@@ -21,13 +21,19 @@ from ..ident.lti import StateSpaceModel
 from ..system import SystemDescription, measured_signals
 from . import scheduled
 from .base import Threshold
-from .kalman import SteadyStateFilter, as_columns, scheduled_residuals_batch, steady_state
+from .kalman import (
+    SteadyStateFilter,
+    as_columns,
+    booted_residuals_batch,
+    scheduled_residuals_batch,
+    start_covariance,
+    steady_state,
+)
 from .replica import Replica, resync_schedule, saturating_residuals_batch
 from .scheduled import Schedule
-from .startup import Startup, filter_states, startup_allowance
 
 __all__ = ["Detector", "LoopData", "baseline_detector", "coasted", "decision_latency", "detector_json",
-           "generating_loops", "longest_warmup", "output_aligned", "startup_of"]
+           "generating_loops", "longest_warmup", "output_aligned"]
 
 
 @dataclass
@@ -78,8 +84,9 @@ class Detector:
     # the context-blind tuning (fixed B, nominal logs) where this detector's own Q came from
     # nominal and load logs together: what the paper's baseline runs (localize)
     nominal_tuning: tuple[np.ndarray, np.ndarray] | None = None
-    # what its first samples' thresholds allow for the filter's initial error (startup.py): no blind warm-up
-    startup: Startup = field(default_factory=Startup)
+    # the state covariance its filter starts from (kalman.start_covariance; None: the default
+    # unknown state, as a controller replica's resynchronization starts)
+    start_covariance: np.ndarray | None = None
 
     def load_context(self, c: np.ndarray, r_nominal: np.ndarray | None = None, lead: int | None = None) -> np.ndarray:
         """Where a scheduled detector runs its load gain (load_context_parts)."""
@@ -94,7 +101,7 @@ class Detector:
         """The nominal filter's residuals with the model's own B (no adaptation): how far the
         output is from what the commands alone explain, whose sign tells a load (always below)
         from what pushes the output the other way."""
-        return self.filt.residuals(u, y, self.model.output_offset)
+        return booted_residuals_batch(self.filt, [u], [y], self.model.output_offset, self.start())[0]
 
     @property
     def signal_model(self) -> str:
@@ -148,8 +155,8 @@ class Detector:
             return self._saturating_batch(us, ys, 0.0, losts)
         if self.load_filt is not None and cs[0] is not None:
             return self.scheduled_batch(us, ys, cs, self.schedule.lead, losts)[0]
-        return coasted([self.filt.residuals(self.filter_input(u, c), y, self.model.output_offset)
-                        for u, y, c in zip(us, ys, cs)], losts)
+        return coasted(booted_residuals_batch(self.filt, [self.filter_input(u, c) for u, c in zip(us, cs)], ys,
+                                              self.model.output_offset, self.start()), losts)
 
     def scheduled_batch(self, us, ys, cs, lead: int, losts=None
                          ) -> tuple[list[np.ndarray], list[tuple[np.ndarray, np.ndarray]]]:
@@ -160,7 +167,7 @@ class Detector:
         loaded = [m for _, m in parts]
         inputs = _padded([as_columns(self.filter_input(u, c, m)) for u, c, m in zip(us, cs, loaded)])
         r = scheduled_residuals_batch(self.filt, self.load_filt, inputs, _padded([as_columns(y) for y in ys]),
-                                      self.model.output_offset, _padded(loaded))
+                                      self.model.output_offset, _padded(loaded), self.start())
         return coasted([r_i[:len(y)] for r_i, y in zip(r, ys)], losts), parts
 
     def residual_power(self, u, y, c, lost=None) -> np.ndarray:
@@ -215,9 +222,8 @@ class Detector:
         return 1 if self.window_weights else self.filt.dof * self.window
 
     def thresholds(self, c: np.ndarray | None, n: int) -> np.ndarray:
-        """The threshold at each of n samples of context c (Threshold.values), with the start-up
-        allowance on the first ones (a run's first sample is the IDS's first)."""
-        return self.threshold.values(c, n) + self.startup.values(n)
+        """The threshold at each of n samples of context c (Threshold.values)."""
+        return self.threshold.values(c, n)
 
     def alarms(self, u, y, c, lost=None) -> np.ndarray:
         """One log's alarms, indexed by the sample judged (alarms_batch of one run)."""
@@ -247,6 +253,30 @@ class Detector:
             alarm[late:] |= ((z_c > g) & deferred_c)[:len(z) - late]
             out.append(alarm)
         return out
+
+    @property
+    def warmup_samples(self) -> int:
+        """The samples its filter runs time-varying after the IDS starts (kalman.time_varying_start;
+        a controller replica's start is its resynchronization): judged all the same, on the chi-square scale."""
+        if self.replica is not None:
+            f = self.filt
+            return len(resync_schedule(f.A, f.C[0], f.Q, float(f.R[0, 0]), float(f.Sigma[0, 0]), self.name)[0])
+        return len(self.start()[0])
+
+    def start(self) -> tuple[np.ndarray, np.ndarray]:
+        """(gains K_j, normalizers N_j) of its filter's start (kalman.time_varying_start). A
+        scheduled detector starts with its load filter's Q, its residuals on the nominal scale: a
+        load the IDS boots into is then no alarm, and a nominal start only gives smaller residuals."""
+        if self.load_filt is not None:
+            return self.load_filt.start(self.start_covariance, self.filt.Sigma)
+        return self.filt.start(self.start_covariance)
+
+    def set_start(self, data: list[LoopData]) -> None:
+        """Its start covariance from the states its filter takes on `data` (the calibration logs;
+        kalman.start_covariance). A controller replica keeps its resynchronization's."""
+        if self.replica is None:
+            runs = [(self.filter_input(u, c), y) for d in data for u, y, c, _ in d.runs()]
+            self.start_covariance = start_covariance(self.filt, runs, self.model.output_offset)
 
     @property
     def decision_lead(self) -> int:
@@ -336,27 +366,9 @@ def _signal_model_json(d: "Detector") -> dict:
 
 
 def longest_warmup(detectors: dict[str, "Detector"]) -> int:
-    """The longest of the detectors' warm-ups (their start-up allowances' samples): where a
-    run's start may still hold a filter's initial error (the ECU's IDS_STATUS_WARMUP)."""
-    return max((d.startup.samples for d in detectors.values()), default=0)
-
-
-def startup_of(det: "Detector", data: list[LoopData]) -> Startup:
-    """A detector's start-up allowance (startup.py), its initial error one of the states its
-    filter takes on `data` (the calibration logs). A controller replica starts as after a
-    saturation, from an unknown state: no allowance, its warm-up the resynchronization's length."""
-    f = det.filt
-    if det.replica is not None:
-        gains, _ = resync_schedule(f.A, f.C[0], f.Q, float(f.R[0, 0]), float(f.Sigma[0, 0]), det.name)
-        return Startup(0.0, 1, len(gains))
-    runs = [(det.filter_input(u, c), y) for d in data for u, y, c, _ in d.runs()]
-    states = filter_states(f.A, f.B, f.C, f.D, f.K, det.model.output_offset, runs)
-    g_low = float(det.threshold.values(np.array([-np.inf]), 1)[0])  # the threshold where it is lowest
-    g_high = max([float(np.max(det.threshold.values(c, len(y)))) for d in data for _, y, c, _ in d.runs()],
-                 default=g_low)
-    filters = [f] + ([det.load_filt] if det.load_filt is not None else [])
-    return startup_allowance(filters, states, g_high, g_low, 1 if det.window_weights else det.window,
-                             det.window_weights, det.name)
+    """The longest of the detectors' starts (warmup_samples): where a run's start may still be
+    judged by a time-varying filter (the ECU's IDS_STATUS_WARMUP)."""
+    return max((d.warmup_samples for d in detectors.values()), default=0)
 
 
 def detector_json(d: Detector) -> dict[str, Any]:
@@ -372,8 +384,13 @@ def detector_json(d: Detector) -> dict[str, Any]:
         "estimation": _estimation_json(d),
         **Replica.json_fields(d.replica),
         "window": d.window,
-        "warmup_samples": d.startup.samples,
-        "startup": d.startup.to_json(),
+        "warmup_samples": d.warmup_samples,
+        **({"start_covariance": d.start_covariance} if d.start_covariance is not None else {}),
+        "warmup_form": "the filter starts from x = 0 with state covariance start_covariance (4 times the second "
+                       "moment of the states it takes on the calibration logs, plus P; without it 1e6 mean(diag R) I): "
+                       "for its first warmup_samples samples it runs time-varying, gain P C' Sigma_j^-1, its "
+                       "residual scaled by chol(Sigma) chol(Sigma_j)^-1, so that the statistic is chi-square from "
+                       "the first sample; then the steady filter",
         **({"window_weights": list(d.window_weights),
             "window_form": "statistic (w . [r(k-window+1) .. r(k)])^2 * Sigma_inv, chi-square with 1 "
                            "degree of freedom; w: the unit-norm innovations of a step on the first input"}

@@ -22,8 +22,9 @@ import scipy.signal
 
 from ..errors import NumericalError
 
-__all__ = ["SteadyStateFilter", "as_columns", "per_sample_residuals", "scheduled_residuals",
-           "scheduled_residuals_batch", "steady_state", "step_signature"]
+__all__ = ["BOOT_PRIOR", "BOOT_SCALE", "BOOT_TOLERANCE", "MAX_BOOT", "SteadyStateFilter", "as_columns", "boot_normalizers",
+           "booted_residuals_batch", "per_sample_residuals", "scheduled_residuals", "scheduled_residuals_batch",
+           "start_covariance", "steady_state", "step_signature", "time_varying_start"]
 
 
 @dataclass
@@ -93,6 +94,19 @@ class SteadyStateFilter:
             cached = self.__dict__["_transfer_cache"] = (key, (transfers, Df))
         return cached[1]
 
+    def start(self, P0: np.ndarray | None = None, scale: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(gains K_j, normalizers N_j) of the filter's time-varying start from covariance P0
+        (time_varying_start), its residuals onto covariance `scale` (None: its own Sigma; a
+        scheduled detector's load filter starts on the nominal scale), worked out once per set of matrices."""
+        scale = self.Sigma if scale is None else np.atleast_2d(np.asarray(scale, float))
+        key = b"".join(np.ascontiguousarray(a, float).tobytes()
+                       for a in (self.A, self.C, self.Q, self.R, self.Sigma, scale, np.zeros(0) if P0 is None else P0))
+        cached = self.__dict__.get("_start_cache")
+        if cached is None or cached[0] != key:
+            gains, sigmas = time_varying_start(self.A, self.C, self.Q, self.R, self.Sigma, P0)
+            cached = self.__dict__["_start_cache"] = (key, (gains, boot_normalizers(scale, sigmas)))
+        return cached[1]
+
     def power(self, r: np.ndarray) -> np.ndarray:
         """Residual power r' Sigma^-1 r per sample (chi-square with p dof when the model holds)."""
         r = as_columns(r)
@@ -153,6 +167,133 @@ def steady_state(A, B, C, D, Q, R) -> SteadyStateFilter:
     return SteadyStateFilter(A, B, C, D, Q, R, P, K, Sigma)
 
 
+MAX_BOOT = 250  # samples the start may take (the ECU's index into its table is 8 bits)
+# the start's state covariance: BOOT_PRIOR times the second moment of the states the filter takes on
+# the calibration logs (the IDS may boot at any of them: an error of twice their RMS is one sigma),
+# plus the steady P; without logs (a controller's resynchronization) BOOT_SCALE times the
+# measurement noise, every state
+BOOT_PRIOR = 4.0
+BOOT_SCALE = 1e6
+# ... and the filter is steady once its next innovation covariance is within 5 % of the steady
+# one: past the table the statistic's false-alarm probability is then at most exp(g/2 (1 - 1/1.05))
+# times the target (1.9 at 1e-6 with 2 degrees of freedom), falling to it as P converges. Lane
+# keeping's lateral filter takes 73 samples to be within 1 % and 11 to be within 5 %: its table's
+# flash decides (the fixed-point build no longer fit the ATmega328P's 32 KB at 1 %)
+BOOT_TOLERANCE = 1.05
+
+
+def time_varying_start(A, C, Q, R, Sigma_ss, P0=None, name: str = "loop",
+                       tolerance: float = BOOT_TOLERANCE) -> tuple[np.ndarray, np.ndarray]:
+    """(gains K_j (J, n, p), innovation covariances Sigma_j (J, p, p)) of the Kalman filter
+    started from an unknown state of covariance P0 (None: BOOT_SCALE mean(diag R) I): sample j's
+    gain K_j = P C' Sigma_j^-1, up to the sample after which the next innovation covariance is
+    within `tolerance` of the steady one (every eigenvalue of Sigma_ss^-1 Sigma_j+1). This is the
+    observer initialisation from the first measurements: no fixed blind time, no zero state taken
+    for the plant's. The table depends on the matrices and P0 only, so the batch detectors, the
+    reference and the ECU read one table.
+
+    Raises
+    ------
+    NumericalError
+        When the filter is not steady within MAX_BOOT samples."""
+    A, C, Q, R = (np.atleast_2d(np.asarray(m, float)) for m in (A, C, Q, R))
+    Sigma_ss = np.atleast_2d(np.asarray(Sigma_ss, float))
+    single = C.shape[0] == 1
+    P = (np.eye(A.shape[0]) * BOOT_SCALE * max(float(np.mean(np.diag(R))), 1e-12) if P0 is None
+         else np.atleast_2d(np.asarray(P0, float)).copy())
+    steady_inv = np.linalg.inv(Sigma_ss)
+    gains, sigmas = [], []
+    for j in range(MAX_BOOT):
+        if j:
+            P = A @ P @ A.T + Q
+        sigma = C @ P @ C.T + R
+        gain = P @ C.T / sigma[0, 0] if single else P @ C.T @ np.linalg.inv(sigma)
+        gains.append(gain)
+        sigmas.append(sigma)
+        P = P - gain @ (C @ P)
+        following = C @ (A @ P @ A.T + Q) @ C.T + R  # the next sample's innovation covariance
+        if (following[0, 0] <= tolerance * Sigma_ss[0, 0] if single else
+                np.max(np.linalg.eigvals(steady_inv @ following).real) <= tolerance):
+            return np.array(gains), np.array(sigmas)
+    raise NumericalError(None, f"loop {name!r}: its filter started from an unknown state is not steady within "
+                               f"{MAX_BOOT} samples (its Riccati recursion converges too slowly)")
+
+
+def start_covariance(f: "SteadyStateFilter", runs, offset=None) -> np.ndarray:
+    """The start's P0: BOOT_PRIOR times the second moment of the filter's predicted states over
+    `runs` (each (v, y): its input and the measured output; a zero state never taken), plus the
+    steady P. A state's error at the start is the state itself: the filter starts from 0."""
+    n = f.A.shape[0]
+    system = (f.A - f.L @ f.C, np.hstack([f.B - f.L @ f.D, f.L]), np.eye(n), np.zeros((n, f.B.shape[1] + f.C.shape[0])), 1.0)
+    moment, count = np.zeros((n, n)), 0
+    for v, y in runs:
+        v, y = as_columns(np.asarray(v, float)), as_columns(np.asarray(y, float))
+        y = y - (0.0 if offset is None else np.asarray(offset, float).ravel())
+        ok = np.isfinite(v).all(axis=1) & np.isfinite(y).all(axis=1)
+        if ok.sum() >= 2:
+            x = scipy.signal.dlsim(system, np.hstack([v[ok], y[ok]]))[2]
+            moment, count = moment + x.T @ x, count + len(x)
+    P0 = BOOT_PRIOR * moment / max(count, 1) + f.P
+    return 0.5 * (P0 + P0.T)
+
+
+def boot_normalizers(Sigma_ss, sigmas) -> np.ndarray:
+    """N_j = chol(Sigma_ss) chol(Sigma_j)^-1 per start sample: N_j r has the steady innovation
+    covariance, so every statistic stays chi-square from the first sample (one output: sqrt(Sigma_ss / Sigma_j))."""
+    L = np.linalg.cholesky(np.atleast_2d(Sigma_ss))
+    return np.array([L @ np.linalg.inv(np.linalg.cholesky(s)) for s in sigmas])
+
+
+def booted_residuals_batch(f: "SteadyStateFilter", us: list[np.ndarray], ys: list[np.ndarray],
+                           offset: np.ndarray | None = None, start: tuple | None = None) -> list[np.ndarray]:
+    """Each run's innovations as the IDS computes them from its start: the time-varying start
+    (`start`, default f.start(): gains K_j, residuals scaled by N_j) for its first samples, the steady filter
+    after. The steady part comes from lfilter (f.residuals, from a zero state at sample 0) less
+    the response of the state difference at the table's end, which decays by A - L C. The start
+    and that correction run for all runs at once."""
+    gains, norms = start if start is not None else f.start()
+    A, B, C, D, M = f.A, f.B, f.C, f.D, f.A - f.L @ f.C
+    us = [as_columns(u) for u in us]
+    ys = [as_columns(y) - (0.0 if offset is None else np.asarray(offset, float)) for y in ys]
+    out = [f.residuals(u, y) for u, y in zip(us, ys)]
+    if not out:
+        return out
+    runs, n, J = len(out), A.shape[0], min(len(gains), max(len(u) for u in us))
+    lengths = np.array([len(u) for u in us])
+    u0 = np.zeros((runs, J, us[0].shape[1]))
+    y0 = np.zeros((runs, J, C.shape[0]))
+    for i, (u, y) in enumerate(zip(us, ys)):
+        u0[i, :min(J, len(u))], y0[i, :min(J, len(y))] = u[:J], y[:J]
+    x, xz = np.zeros((runs, n, 1)), np.zeros((runs, n, 1))
+    start = np.zeros((runs, J, C.shape[0]))
+    for k in range(J):
+        if k:
+            bu = np.matmul(B, u0[:, k - 1, :, None])
+            x, xz = np.matmul(A, x) + bu, np.matmul(A, xz) + bu
+        du = np.matmul(D, u0[:, k, :, None])
+        rk = y0[:, k, :, None] - np.matmul(C, x) - du
+        x = x + np.matmul(gains[k], rk)
+        xz = xz + np.matmul(f.K, y0[:, k, :, None] - np.matmul(C, xz) - du)
+        start[:, k] = np.matmul(norms[k], rk)[:, :, 0]
+    for i, r in enumerate(out):
+        r[:min(J, len(r))] = start[i, :min(J, len(r))]
+    if J < len(gains) or not (lengths > J).any():
+        return out
+    bu = np.matmul(B, u0[:, J - 1, :, None])
+    d = ((np.matmul(A, x) + bu) - (np.matmul(A, xz) + bu))[:, :, 0]  # (runs, n): the states' difference at J
+    scale, deltas = float(np.max(np.abs(d))), []
+    for _ in range(J, int(lengths.max())):
+        if not scale or float(np.max(np.abs(d))) <= 1e-13 * scale:
+            break
+        deltas.append(d @ C.T)  # (runs, p): the residual the zero-started steady filter has in excess
+        d = d @ M.T
+    if deltas:
+        delta = np.stack(deltas, axis=1)  # (runs, K, p)
+        for i, r in enumerate(out):
+            tail = r[J:J + delta.shape[1]]
+            tail -= delta[i, :len(tail)]
+    return out
+
 def scheduled_residuals(nominal: SteadyStateFilter, loaded_filter: SteadyStateFilter, u: np.ndarray, y: np.ndarray,
                         offset: np.ndarray | None, loaded: np.ndarray) -> np.ndarray:
     """Innovations of a filter whose gain is scheduled by context: the nominal steady-state gain
@@ -165,16 +306,21 @@ def scheduled_residuals(nominal: SteadyStateFilter, loaded_filter: SteadyStateFi
 
 
 def scheduled_residuals_batch(nominal: SteadyStateFilter, loaded_filter: SteadyStateFilter, u: np.ndarray,
-                              y: np.ndarray, offset: np.ndarray | None, loaded: np.ndarray) -> np.ndarray:
+                              y: np.ndarray, offset: np.ndarray | None, loaded: np.ndarray,
+                              start: tuple | None = None) -> np.ndarray:
     """scheduled_residuals of B runs of equal length at once: u (B, N, m), y (B, N, p), loaded
     (B, N) -> (B, N, p). A per-sample recursion (the filter is time-varying), vectorized over the
-    runs; stacked matmul does each run's products exactly as one run's would."""
+    runs; stacked matmul does each run's products exactly as one run's would. Its first samples
+    are the time-varying start `start` (default: the load filter's, on the nominal scale), in
+    either context: started with the load's Q, it follows a load the IDS boots into, and its
+    residuals under no load are only smaller."""
     u = np.asarray(u, float)
     y = np.asarray(y, float) - (0.0 if offset is None else np.asarray(offset, float))
     loaded = np.asarray(loaded, bool)
     A, B, C, D = nominal.A, nominal.B, nominal.C, nominal.D
     to_nominal = np.linalg.cholesky(nominal.Sigma) @ np.linalg.inv(np.linalg.cholesky(loaded_filter.Sigma))
     gains = np.stack([nominal.K, loaded_filter.K])
+    boot_gains, boot_norms = start if start is not None else loaded_filter.start(scale=nominal.Sigma)
     runs, n_samples = u.shape[:2]
     x = np.zeros((runs, A.shape[0], 1))
     out = np.empty((runs, n_samples, C.shape[0]))
@@ -183,7 +329,10 @@ def scheduled_residuals_batch(nominal: SteadyStateFilter, loaded_filter: SteadyS
         if k:
             x = np.matmul(A, x) + np.matmul(B, u[:, k - 1, :, None])
         r = y[:, k, :, None] - np.matmul(C, x) - np.matmul(D, u[:, k, :, None])
-        if not some[k]:  # every run in nominal context (the common case: no gather, no select)
+        if k < len(boot_gains):  # the start, whatever the context: the time-varying filter from an unknown state
+            x = x + np.matmul(boot_gains[k], r)
+            out[:, k] = np.matmul(boot_norms[k], r)[:, :, 0]
+        elif not some[k]:  # every run in nominal context (the common case: no gather, no select)
             x = x + np.matmul(nominal.K, r)
             out[:, k] = r[:, :, 0]
         elif every[k]:

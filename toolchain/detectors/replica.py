@@ -12,7 +12,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .base import LoopState
-from .kalman import SteadyStateFilter
+from .kalman import BOOT_SCALE, MAX_BOOT, SteadyStateFilter, time_varying_start
 
 __all__ = ["FRAGMENT", "MAX_RESYNC", "RESET_SCALE", "RESYNC_TOLERANCE", "Replica", "ReplicaStep", "resync_schedule",
            "rounding_deadbanded", "saturating_residuals", "saturating_residuals_batch"]
@@ -66,36 +66,20 @@ class Replica:
         return Replica((value(lo), value(hi)), value(self.rounding_deadband))
 
 
-RESET_SCALE = 1e6  # after a saturation the controller state covariance restarts at RESET_SCALE R I
-
-
-RESYNC_TOLERANCE = 1.01  # ... and the filter is steady again when its innovation variance is within 1 %
-
-
-MAX_RESYNC = 250  # samples the time-varying filter may take to get there
+RESET_SCALE = BOOT_SCALE  # after a saturation the controller state covariance restarts at RESET_SCALE R I
+RESYNC_TOLERANCE = 1.01  # ... and the filter is steady again when its next innovation variance is within 1 %
+MAX_RESYNC = MAX_BOOT  # samples the time-varying filter may take to get there
 
 
 def resync_schedule(A, C, Q, R: float, sigma_ss: float, name: str = "controller") -> tuple[np.ndarray, np.ndarray]:
-    """The gains and innovation variances Sigma_j of the time-varying filter after a saturation:
-    P restarts at RESET_SCALE R I, sample j's gain is P C' / Sigma_j, and the table ends at the
-    sample whose updated innovation variance is within RESYNC_TOLERANCE of the steady one. P
-    never depends on the data, so the detector and the generated ECU (codegen.config) read one
-    table, and the ECU needs no division."""
-    A, C, Q = np.asarray(A, float), np.asarray(C, float), np.asarray(Q, float)
-    P = np.eye(A.shape[0]) * RESET_SCALE * max(R, 1e-12)
-    gains, sigmas = [], []
-    for j in range(MAX_RESYNC):
-        if j:
-            P = A @ P @ A.T + Q
-        sigma = float(C @ P @ C) + R
-        gain = P @ C / sigma
-        gains.append(gain)
-        sigmas.append(sigma)
-        P = P - np.outer(gain, C @ P)
-        if float(C @ P @ C) + R <= RESYNC_TOLERANCE * sigma_ss:
-            return np.array(gains), np.array(sigmas)
-    raise ValueError(f"loop {name!r}: the controller replica does not resynchronize within {MAX_RESYNC} samples "
-                     "after a saturation (its steady filter converges too slowly)")
+    """The gains and innovation variances Sigma_j of the time-varying filter after a saturation,
+    and at the IDS's start: the filter from an unknown state (kalman.time_varying_start, one
+    output), sample j's gain P C' / Sigma_j, until the next innovation variance is within
+    RESYNC_TOLERANCE of the steady one. P never depends on the data, so the detector and the
+    generated ECU (codegen.config) read one table, and the ECU needs no division."""
+    gains, sigmas = time_varying_start(A, np.atleast_2d(np.asarray(C, float)), Q, [[R]], [[sigma_ss]], name=name,
+                                       tolerance=RESYNC_TOLERANCE)
+    return gains[:, :, 0], sigmas[:, 0, 0]
 
 
 def saturating_residuals(f: SteadyStateFilter, e: np.ndarray, u: np.ndarray, limits: tuple[float, float],
@@ -142,7 +126,7 @@ def saturating_residuals_batch(f: SteadyStateFilter, e: np.ndarray, u: np.ndarra
     x = np.zeros((runs, A.shape[0], 1))
     schedule = None
     j = np.full(runs, -1)  # -1: steady state (gain f.K); else sample j of the resynchronization
-    # the replica starts as after a saturation: its state unknown until it resynchronized (startup.py)
+    # the replica starts as after a saturation: its state unknown until it resynchronized
     saturated = np.ones(runs, bool)
     coasted = np.ones(runs, bool)  # a coast since the last resynchronization began
     out = np.empty((runs, n_samples))

@@ -211,8 +211,9 @@ class ScheduledStep:
         a = self.a
         st.x0 = self._matvec(lp.A, st.x0, lp.nominal_B, st.u0_prev)
         r0 = self._residual(lp, st.x0, u, y, lp.nominal_D)
-        if learn:
-            st.x0 = self._update(st.x0, lp.K, r0)
+        if learn:  # the start's gain while it lasts: the two filters start together (_filter moves it on)
+            st.x0 = self._update(st.x0, lp.K if st.boot is None else lp.boot_K[st.boot], r0)
+        r0 = self._started(lp, st.boot, r0)
         st.u0_prev = u
         if raw_ahead[0]:
             st.last_loaded = k

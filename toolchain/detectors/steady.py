@@ -15,12 +15,13 @@ class SteadyStep:
     """The reference's step of a steady or scheduled filter (templates/loops/steady.c.j2)."""
     def _filter(self, lp, st: LoopState, s: list, c, k: int, raw_ahead: list, learn: bool, lead: int):
         a = self.a
+        j = st.boot  # sample j of the start, or None: steady
         if lp.on_context:  # d = x - xc: d+ = A d, r = c - C d (config.on_context_model)
             st.x = self._matvec(lp.A, st.x)
             r = [self._row([(1, None, c)], self._terms(lp.C[0], st.x, -1))]
             if learn:
-                st.x = self._update(st.x, lp.K, r)
-            return self._power(lp, r)
+                st.x = self._update(st.x, self._gain(lp, st, lp.K), r)
+            return self._power(lp, self._started(lp, j, r))
         u, y = self._u(lp, s), [s[o] for o in lp.outputs]
         loaded = False
         if lp.kind == "scheduled":
@@ -31,9 +32,11 @@ class SteadyStep:
         st.x = self._matvec(lp.A, st.x, lp.B, st.v_prev)
         r = self._residual(lp, st.x, v, y)
         if learn:
-            st.x = self._update(st.x, lp.K_load if loaded else lp.K, r)
+            st.x = self._update(st.x, self._gain(lp, st, lp.K_load if loaded else lp.K), r)
         st.v_prev = v
-        if loaded:
+        if j is not None:  # the start: on the steady scale, whatever the context
+            r = self._started(lp, j, r)
+        elif loaded:
             r = self._matvec(lp.to_nominal, r)
         if lp.kind == "scheduled":
             st.r_sign = int((a.neg(r[0]) if lp.schedule.load_sign < 0 else r[0]) >= a.zero)
