@@ -43,8 +43,8 @@ __all__ = ["FRACTION_BITS", "GAP_SAMPLES", "GUARD", "MAX_SPAN", "PLL_SHIFT", "Wi
 GUARD = 0.35
 # Samples in a row without an anchor frame that the IDS coasts through (filters predicting across
 # the gap, nothing learned): an attacker who suppresses frames buys no fresh start. A longer gap,
-# or a clock that jumps, restarts it at the next anchor frame, its filters afresh under their
-# start-up allowance (detectors/startup.py: judged from the first sample, never muted). A log
+# or a clock that jumps, restarts it at the next anchor frame, its filters starting time-varying
+# from an unknown state (kalman.time_varying_start: judged from the first sample, never muted). A log
 # reader takes a longer gap for two recordings.
 GAP_SAMPLES = 10
 PLL_SHIFT = 4  # the phase correction is 1/16 of the anchor frame's deviation

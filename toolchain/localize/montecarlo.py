@@ -44,7 +44,7 @@ __all__ = ["AFTERMATH", "ATTACK_SCENARIOS", "BATCH_RUNS", "BLAS_THREAD_VARIABLES
 ATTACK_SCENARIOS = tuple(f"S{k}" for k in range(2, 14))
 SCENARIOS = ("nominal", "S1") + ATTACK_SCENARIOS
 # the paper's baseline is run as it always was: its first 5 s muted while its filter converges (the
-# IDS itself is judged from the first sample, under its start-up allowance); the context's quantile
+# IDS itself is judged from the first sample, its filters starting time-varying); the context's quantile
 # leaves the same start out (the context model's own transient)
 BASELINE_WARMUP_SECONDS = 5.0
 AFTERMATH = 40  # samples after an attack ends whose alarms are its consequence, not false alarms
