@@ -73,6 +73,36 @@ static ids_value_t ids_context(ids_state_t *s, const ids_value_t *v)
     return c;
 }
 
+/* a filter's start (detectors/kalman.py, time_varying_start), one row of its table for every loop:
+   x_j + sum_i K[j p + i] r_i over n states and p outputs, every entry in the reference's order */
+static void ids_boot_update(ids_value_t *x, const ids_value_t *r, const IDS_FLASH ids_coef_t *k, uint8_t n, uint8_t p)
+{
+    uint8_t j, i;
+    for (j = 0; j < n; j++) {
+        ids_acc_t acc = x[j];
+        for (i = 0; i < p; i++) { /* the fields read from flash one by one: a whole entry copied out of __flash comes out wrong */
+            const uint8_t e = (uint8_t)(j * p + i);
+            acc += ids_term(r[i], k[e].k, k[e].m, k[e].s);
+        }
+        x[j] = ids_sat(acc);
+    }
+}
+
+/* ... and its residual onto the steady covariance: r <- N r (p x p, row by row) */
+static void ids_boot_scale(ids_value_t *r, const IDS_FLASH ids_coef_t *nr, uint8_t p)
+{
+    ids_value_t t[1];
+    uint8_t i, l;
+    for (i = 0; i < p; i++) {
+        ids_acc_t acc = 0;
+        for (l = 0; l < p; l++) {
+            const uint8_t e = (uint8_t)(i * p + l);
+            acc += ids_term(r[l], nr[e].k, nr[e].m, nr[e].s);
+        }
+        t[i] = ids_sat(acc);
+    }
+    for (i = 0; i < p; i++) r[i] = t[i];
+}
 
 /* ---- loop 0: speed (scheduled) ---- */
 static void ids_speed_time_update(ids_value_t *x, const ids_value_t *v)
@@ -112,42 +142,6 @@ static void ids_speed_v(const ids_value_t *u, ids_value_t c, ids_value_t *v)
     for (j = 0; j < 1; j++) v[j] = ids_scale(u[j], scale, IDS_SPEED_SCALE_SHIFT);
 }
 
-/* the start's update, sample b of its table: x_j + sum_i K_b[j][i] r_i (every entry, in the reference's order) */
-static void ids_speed_boot_update(ids_value_t *x, const ids_value_t *r, uint8_t b)
-{
-    uint8_t j, i;
-    for (j = 0; j < 2u; j++) {
-        ids_acc_t acc = x[j];
-        for (i = 0; i < 1u; i++) { /* the fields read from flash one by one, as the other tables are */
-            const uint8_t e = (uint8_t)(j * 1u + i);
-            acc += ids_term(r[i], ids_speed_boot_k[b][e].k, ids_speed_boot_k[b][e].m, ids_speed_boot_k[b][e].s);
-        }
-        x[j] = ids_sat(acc);
-    }
-}
-
-/* the start's residual onto the steady covariance, sample b: r <- N_b r */
-static void ids_speed_boot_scale(ids_value_t *r, uint8_t b)
-{
-    ids_value_t t[1];
-    uint8_t i, l;
-    for (i = 0; i < 1u; i++) {
-        ids_acc_t acc = 0;
-        for (l = 0; l < 1u; l++) {
-            const uint8_t e = (uint8_t)(i * 1u + l);
-            acc += ids_term(r[l], ids_speed_boot_n[b][e].k, ids_speed_boot_n[b][e].m, ids_speed_boot_n[b][e].s);
-        }
-        t[i] = ids_sat(acc);
-    }
-    for (i = 0; i < 1u; i++) r[i] = t[i];
-}
-
-/* one learned sample of the start on: the steady filter after its last */
-static void ids_speed_boot_next(uint8_t *boot)
-{
-    *boot = (uint8_t)(*boot == IDS_SPEED_BOOT ? 0u : *boot + 1u);
-}
-
 /* one sample on: the ages of the last loaded sample and of the last cancel (k - then, saturating) */
 static void ids_speed_age(ids_loop_speed_t *ls)
 {
@@ -164,8 +158,8 @@ static uint8_t ids_speed_load_context(ids_loop_speed_t *ls, const ids_value_t *u
     ids_speed_time_update_nominal(ls->x0, ls->u0_prev);
     r0 = ids_speed_residual_nominal(ls->x0, u, y);
     if (ls->boot) { /* the start's gain while it lasts: the two filters start together (the step moves it on) */
-        if (learn) ids_speed_boot_update(ls->x0, &r0, (uint8_t)(ls->boot - 1u));
-        ids_speed_boot_scale(&r0, (uint8_t)(ls->boot - 1u));
+        if (learn) ids_boot_update(ls->x0, &r0, ids_speed_boot_k[ls->boot - 1u], 2u, 1u);
+        ids_boot_scale(&r0, ids_speed_boot_n[ls->boot - 1u], 1u);
     } else if (learn) {
     }
     for (j = 0; j < 1; j++) ls->u0_prev[j] = u[j];
@@ -213,8 +207,8 @@ static ids_power_t ids_speed_step(ids_loop_speed_t *ls, const ids_value_t *sv, i
     r = ids_speed_residual(ls->x, v, y);
     if (boot) { /* the start: sample boot - 1 of the time-varying filter, whatever the context */
         if (learn) {
-            ids_speed_boot_update(ls->x, &r, (uint8_t)(boot - 1u));
-            ids_speed_boot_next(&ls->boot);
+            ids_boot_update(ls->x, &r, ids_speed_boot_k[boot - 1u], 2u, 1u);
+            ls->boot = (uint8_t)(boot == IDS_SPEED_BOOT ? 0u : boot + 1u);
         }
     } else
     if (learn && loaded) {
@@ -222,7 +216,7 @@ static ids_power_t ids_speed_step(ids_loop_speed_t *ls, const ids_value_t *sv, i
     } else if (learn) {
     }
     for (j = 0; j < 1; j++) ls->v_prev[j] = v[j];
-    if (boot) ids_speed_boot_scale(&r, (uint8_t)(boot - 1u)); /* on the steady scale */
+    if (boot) ids_boot_scale(&r, ids_speed_boot_n[boot - 1u], 1u); /* on the steady scale */
     else if (loaded) r = IDS_MULC(r, IDS_SPEED_TO_NOMINAL);
     ls->r_sign = ids_neg(r) >= IDS_ZERO;
     { /* r' Sigma^-1 r = |W r|^2, W' W = Sigma^-1: each component a residual in its own sigmas (/ 256) */
@@ -377,42 +371,6 @@ static void ids_current_time_update(ids_value_t *x, const ids_value_t *v)
     (void)v;
 }
 
-/* the start's update, sample b of its table: x_j + sum_i K_b[j][i] r_i (every entry, in the reference's order) */
-static void ids_current_boot_update(ids_value_t *x, const ids_value_t *r, uint8_t b)
-{
-    uint8_t j, i;
-    for (j = 0; j < 3u; j++) {
-        ids_acc_t acc = x[j];
-        for (i = 0; i < 1u; i++) { /* the fields read from flash one by one, as the other tables are */
-            const uint8_t e = (uint8_t)(j * 1u + i);
-            acc += ids_term(r[i], ids_current_boot_k[b][e].k, ids_current_boot_k[b][e].m, ids_current_boot_k[b][e].s);
-        }
-        x[j] = ids_sat(acc);
-    }
-}
-
-/* the start's residual onto the steady covariance, sample b: r <- N_b r */
-static void ids_current_boot_scale(ids_value_t *r, uint8_t b)
-{
-    ids_value_t t[1];
-    uint8_t i, l;
-    for (i = 0; i < 1u; i++) {
-        ids_acc_t acc = 0;
-        for (l = 0; l < 1u; l++) {
-            const uint8_t e = (uint8_t)(i * 1u + l);
-            acc += ids_term(r[l], ids_current_boot_n[b][e].k, ids_current_boot_n[b][e].m, ids_current_boot_n[b][e].s);
-        }
-        t[i] = ids_sat(acc);
-    }
-    for (i = 0; i < 1u; i++) r[i] = t[i];
-}
-
-/* one learned sample of the start on: the steady filter after its last */
-static void ids_current_boot_next(uint8_t *boot)
-{
-    *boot = (uint8_t)(*boot == IDS_CURRENT_BOOT ? 0u : *boot + 1u);
-}
-
 static ids_power_t ids_current_step(ids_loop_current_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k, uint8_t raw_ahead, uint8_t learn)
 {
     /* the context model with a gain: d = x - xc, d+ = A d, r = c - C d (its time update has no B) */
@@ -423,10 +381,10 @@ static ids_power_t ids_current_step(ids_loop_current_t *ls, const ids_value_t *s
     r = ids_sat((ids_acc_t)c - (ids_acc_t)ls->x[0]);
     if (boot) { /* the start: sample boot - 1 of the time-varying filter, its residual on the steady scale */
         if (learn) {
-            ids_current_boot_update(ls->x, &r, (uint8_t)(boot - 1u));
-            ids_current_boot_next(&ls->boot);
+            ids_boot_update(ls->x, &r, ids_current_boot_k[boot - 1u], 3u, 1u);
+            ls->boot = (uint8_t)(boot == IDS_CURRENT_BOOT ? 0u : boot + 1u);
         }
-        ids_current_boot_scale(&r, (uint8_t)(boot - 1u));
+        ids_boot_scale(&r, ids_current_boot_n[boot - 1u], 1u);
     } else if (learn) {
         ls->x[0] = ids_sat((ids_acc_t)ls->x[0] + IDS_TERM(r, IDS_CURRENT_K_0));
         ls->x[1] = ids_sat((ids_acc_t)ls->x[1] + IDS_TERM(r, IDS_CURRENT_K_1));
@@ -471,42 +429,6 @@ static void ids_armature_v(const ids_value_t *u, ids_value_t c, ids_value_t *v)
     for (j = 0; j < 2; j++) v[j] = u[j];
 }
 
-/* the start's update, sample b of its table: x_j + sum_i K_b[j][i] r_i (every entry, in the reference's order) */
-static void ids_armature_boot_update(ids_value_t *x, const ids_value_t *r, uint8_t b)
-{
-    uint8_t j, i;
-    for (j = 0; j < 2u; j++) {
-        ids_acc_t acc = x[j];
-        for (i = 0; i < 1u; i++) { /* the fields read from flash one by one, as the other tables are */
-            const uint8_t e = (uint8_t)(j * 1u + i);
-            acc += ids_term(r[i], ids_armature_boot_k[b][e].k, ids_armature_boot_k[b][e].m, ids_armature_boot_k[b][e].s);
-        }
-        x[j] = ids_sat(acc);
-    }
-}
-
-/* the start's residual onto the steady covariance, sample b: r <- N_b r */
-static void ids_armature_boot_scale(ids_value_t *r, uint8_t b)
-{
-    ids_value_t t[1];
-    uint8_t i, l;
-    for (i = 0; i < 1u; i++) {
-        ids_acc_t acc = 0;
-        for (l = 0; l < 1u; l++) {
-            const uint8_t e = (uint8_t)(i * 1u + l);
-            acc += ids_term(r[l], ids_armature_boot_n[b][e].k, ids_armature_boot_n[b][e].m, ids_armature_boot_n[b][e].s);
-        }
-        t[i] = ids_sat(acc);
-    }
-    for (i = 0; i < 1u; i++) r[i] = t[i];
-}
-
-/* one learned sample of the start on: the steady filter after its last */
-static void ids_armature_boot_next(uint8_t *boot)
-{
-    *boot = (uint8_t)(*boot == IDS_ARMATURE_BOOT ? 0u : *boot + 1u);
-}
-
 /* the matched window's history: r joins it as the newest, the oldest leaves */
 static void ids_armature_r_push(ids_loop_armature_t *ls, ids_value_t r)
 {
@@ -527,8 +449,8 @@ static ids_power_t ids_armature_step(ids_loop_armature_t *ls, const ids_value_t 
     r = ids_armature_residual(ls->x, v, y);
     if (boot) { /* the start: sample boot - 1 of the time-varying filter, whatever the context */
         if (learn) {
-            ids_armature_boot_update(ls->x, &r, (uint8_t)(boot - 1u));
-            ids_armature_boot_next(&ls->boot);
+            ids_boot_update(ls->x, &r, ids_armature_boot_k[boot - 1u], 2u, 1u);
+            ls->boot = (uint8_t)(boot == IDS_ARMATURE_BOOT ? 0u : boot + 1u);
         }
     } else
     if (learn) {
@@ -536,7 +458,7 @@ static ids_power_t ids_armature_step(ids_loop_armature_t *ls, const ids_value_t 
         ls->x[1] = ids_sat((ids_acc_t)ls->x[1] + IDS_TERM(r, IDS_ARMATURE_K_1));
     }
     for (j = 0; j < 2; j++) ls->v_prev[j] = v[j];
-    if (boot) ids_armature_boot_scale(&r, (uint8_t)(boot - 1u)); /* on the steady scale */
+    if (boot) ids_boot_scale(&r, ids_armature_boot_n[boot - 1u], 1u); /* on the steady scale */
     { /* the matched window: w . [r(k - 1) .. r(k)], oldest first (a step's shape on the first input) */
         const ids_value_t rm = ids_sat(IDS_TERM(ls->r_hist[0], IDS_ARMATURE_MW_0) + IDS_TERM(r, IDS_ARMATURE_MW_1));
         ids_armature_r_push(ls, r);

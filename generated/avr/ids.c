@@ -72,6 +72,30 @@ static ids_value_t ids_context(ids_state_t *s, const ids_value_t *v)
     return c;
 }
 
+/* a filter's start (detectors/kalman.py, time_varying_start), one row of its table for every loop:
+   x_j + sum_i K[j p + i] r_i over n states and p outputs, every entry in the reference's order */
+static void ids_boot_update(ids_value_t *x, const ids_value_t *r, const IDS_FLASH float *k, uint8_t n, uint8_t p)
+{
+    uint8_t j, i;
+    for (j = 0; j < n; j++) {
+        float v = x[j];
+        for (i = 0; i < p; i++) v = v + k[j * p + i] * r[i];
+        x[j] = v;
+    }
+}
+
+/* ... and its residual onto the steady covariance: r <- N r (p x p, row by row) */
+static void ids_boot_scale(ids_value_t *r, const IDS_FLASH float *nr, uint8_t p)
+{
+    ids_value_t t[1];
+    uint8_t i, l;
+    for (i = 0; i < p; i++) {
+        float v = nr[i * p] * r[0];
+        for (l = 1; l < p; l++) v = v + nr[i * p + l] * r[l];
+        t[i] = v;
+    }
+    for (i = 0; i < p; i++) r[i] = t[i];
+}
 
 /* ---- loop 0: speed (scheduled) ---- */
 static void ids_speed_time_update(ids_value_t *x, const ids_value_t *v)
@@ -98,36 +122,6 @@ static void ids_speed_v(const ids_value_t *u, ids_value_t c, ids_value_t *v)
     for (j = 0; j < 1; j++) v[j] = ids_scale(u[j], scale, IDS_SPEED_SCALE_SHIFT);
 }
 
-/* the start's update, sample b of its table: x_j + sum_i K_b[j][i] r_i (every entry, in the reference's order) */
-static void ids_speed_boot_update(ids_value_t *x, const ids_value_t *r, uint8_t b)
-{
-    uint8_t j, i;
-    for (j = 0; j < 2u; j++) {
-        float v = x[j];
-        for (i = 0; i < 1u; i++) v = v + ids_speed_boot_k[b][j * 1u + i] * r[i];
-        x[j] = v;
-    }
-}
-
-/* the start's residual onto the steady covariance, sample b: r <- N_b r */
-static void ids_speed_boot_scale(ids_value_t *r, uint8_t b)
-{
-    ids_value_t t[1];
-    uint8_t i, l;
-    for (i = 0; i < 1u; i++) {
-        float v = ids_speed_boot_n[b][i * 1u] * r[0];
-        for (l = 1; l < 1u; l++) v = v + ids_speed_boot_n[b][i * 1u + l] * r[l];
-        t[i] = v;
-    }
-    for (i = 0; i < 1u; i++) r[i] = t[i];
-}
-
-/* one learned sample of the start on: the steady filter after its last */
-static void ids_speed_boot_next(uint8_t *boot)
-{
-    *boot = (uint8_t)(*boot == IDS_SPEED_BOOT ? 0u : *boot + 1u);
-}
-
 /* one sample on: the ages of the last loaded sample and of the last cancel (k - then, saturating) */
 static void ids_speed_age(ids_loop_speed_t *ls)
 {
@@ -144,8 +138,8 @@ static uint8_t ids_speed_load_context(ids_loop_speed_t *ls, const ids_value_t *u
     ids_speed_time_update(ls->x0, ls->u0_prev);
     r0 = ids_speed_residual(ls->x0, u, y);
     if (ls->boot) { /* the start's gain while it lasts: the two filters start together (the step moves it on) */
-        if (learn) ids_speed_boot_update(ls->x0, &r0, (uint8_t)(ls->boot - 1u));
-        ids_speed_boot_scale(&r0, (uint8_t)(ls->boot - 1u));
+        if (learn) ids_boot_update(ls->x0, &r0, ids_speed_boot_k[ls->boot - 1u], 2u, 1u);
+        ids_boot_scale(&r0, ids_speed_boot_n[ls->boot - 1u], 1u);
     } else if (learn) {
         ls->x0[0] = ls->x0[0] + IDS_TERM(r0, IDS_SPEED_K_0);
         ls->x0[1] = ls->x0[1] + IDS_TERM(r0, IDS_SPEED_K_1);
@@ -195,8 +189,8 @@ static ids_power_t ids_speed_step(ids_loop_speed_t *ls, const ids_value_t *sv, i
     r = ids_speed_residual(ls->x, v, y);
     if (boot) { /* the start: sample boot - 1 of the time-varying filter, whatever the context */
         if (learn) {
-            ids_speed_boot_update(ls->x, &r, (uint8_t)(boot - 1u));
-            ids_speed_boot_next(&ls->boot);
+            ids_boot_update(ls->x, &r, ids_speed_boot_k[boot - 1u], 2u, 1u);
+            ls->boot = (uint8_t)(boot == IDS_SPEED_BOOT ? 0u : boot + 1u);
         }
     } else
     if (learn && loaded) {
@@ -207,7 +201,7 @@ static ids_power_t ids_speed_step(ids_loop_speed_t *ls, const ids_value_t *sv, i
         ls->x[1] = ls->x[1] + IDS_TERM(r, IDS_SPEED_K_1);
     }
     for (j = 0; j < 1; j++) ls->v_prev[j] = v[j];
-    if (boot) ids_speed_boot_scale(&r, (uint8_t)(boot - 1u)); /* on the steady scale */
+    if (boot) ids_boot_scale(&r, ids_speed_boot_n[boot - 1u], 1u); /* on the steady scale */
     else if (loaded) r = IDS_MULC(r, IDS_SPEED_TO_NOMINAL);
     ls->r_sign = ids_neg(r) >= IDS_ZERO;
     return IDS_POWER(r, IDS_SPEED);
@@ -358,36 +352,6 @@ static void ids_current_time_update(ids_value_t *x, const ids_value_t *v)
     (void)v;
 }
 
-/* the start's update, sample b of its table: x_j + sum_i K_b[j][i] r_i (every entry, in the reference's order) */
-static void ids_current_boot_update(ids_value_t *x, const ids_value_t *r, uint8_t b)
-{
-    uint8_t j, i;
-    for (j = 0; j < 3u; j++) {
-        float v = x[j];
-        for (i = 0; i < 1u; i++) v = v + ids_current_boot_k[b][j * 1u + i] * r[i];
-        x[j] = v;
-    }
-}
-
-/* the start's residual onto the steady covariance, sample b: r <- N_b r */
-static void ids_current_boot_scale(ids_value_t *r, uint8_t b)
-{
-    ids_value_t t[1];
-    uint8_t i, l;
-    for (i = 0; i < 1u; i++) {
-        float v = ids_current_boot_n[b][i * 1u] * r[0];
-        for (l = 1; l < 1u; l++) v = v + ids_current_boot_n[b][i * 1u + l] * r[l];
-        t[i] = v;
-    }
-    for (i = 0; i < 1u; i++) r[i] = t[i];
-}
-
-/* one learned sample of the start on: the steady filter after its last */
-static void ids_current_boot_next(uint8_t *boot)
-{
-    *boot = (uint8_t)(*boot == IDS_CURRENT_BOOT ? 0u : *boot + 1u);
-}
-
 static ids_power_t ids_current_step(ids_loop_current_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k, uint8_t raw_ahead, uint8_t learn)
 {
     /* the context model with a gain: d = x - xc, d+ = A d, r = c - C d (its time update has no B) */
@@ -398,10 +362,10 @@ static ids_power_t ids_current_step(ids_loop_current_t *ls, const ids_value_t *s
     r = c - ls->x[0];
     if (boot) { /* the start: sample boot - 1 of the time-varying filter, its residual on the steady scale */
         if (learn) {
-            ids_current_boot_update(ls->x, &r, (uint8_t)(boot - 1u));
-            ids_current_boot_next(&ls->boot);
+            ids_boot_update(ls->x, &r, ids_current_boot_k[boot - 1u], 3u, 1u);
+            ls->boot = (uint8_t)(boot == IDS_CURRENT_BOOT ? 0u : boot + 1u);
         }
-        ids_current_boot_scale(&r, (uint8_t)(boot - 1u));
+        ids_boot_scale(&r, ids_current_boot_n[boot - 1u], 1u);
     } else if (learn) {
         ls->x[0] = ls->x[0] + IDS_TERM(r, IDS_CURRENT_K_0);
         ls->x[1] = ls->x[1] + IDS_TERM(r, IDS_CURRENT_K_1);
@@ -446,36 +410,6 @@ static void ids_armature_v(const ids_value_t *u, ids_value_t c, ids_value_t *v)
     for (j = 0; j < 2; j++) v[j] = u[j];
 }
 
-/* the start's update, sample b of its table: x_j + sum_i K_b[j][i] r_i (every entry, in the reference's order) */
-static void ids_armature_boot_update(ids_value_t *x, const ids_value_t *r, uint8_t b)
-{
-    uint8_t j, i;
-    for (j = 0; j < 2u; j++) {
-        float v = x[j];
-        for (i = 0; i < 1u; i++) v = v + ids_armature_boot_k[b][j * 1u + i] * r[i];
-        x[j] = v;
-    }
-}
-
-/* the start's residual onto the steady covariance, sample b: r <- N_b r */
-static void ids_armature_boot_scale(ids_value_t *r, uint8_t b)
-{
-    ids_value_t t[1];
-    uint8_t i, l;
-    for (i = 0; i < 1u; i++) {
-        float v = ids_armature_boot_n[b][i * 1u] * r[0];
-        for (l = 1; l < 1u; l++) v = v + ids_armature_boot_n[b][i * 1u + l] * r[l];
-        t[i] = v;
-    }
-    for (i = 0; i < 1u; i++) r[i] = t[i];
-}
-
-/* one learned sample of the start on: the steady filter after its last */
-static void ids_armature_boot_next(uint8_t *boot)
-{
-    *boot = (uint8_t)(*boot == IDS_ARMATURE_BOOT ? 0u : *boot + 1u);
-}
-
 /* the matched window's history: r joins it as the newest, the oldest leaves */
 static void ids_armature_r_push(ids_loop_armature_t *ls, ids_value_t r)
 {
@@ -496,8 +430,8 @@ static ids_power_t ids_armature_step(ids_loop_armature_t *ls, const ids_value_t 
     r = ids_armature_residual(ls->x, v, y);
     if (boot) { /* the start: sample boot - 1 of the time-varying filter, whatever the context */
         if (learn) {
-            ids_armature_boot_update(ls->x, &r, (uint8_t)(boot - 1u));
-            ids_armature_boot_next(&ls->boot);
+            ids_boot_update(ls->x, &r, ids_armature_boot_k[boot - 1u], 2u, 1u);
+            ls->boot = (uint8_t)(boot == IDS_ARMATURE_BOOT ? 0u : boot + 1u);
         }
     } else
     if (learn) {
@@ -505,7 +439,7 @@ static ids_power_t ids_armature_step(ids_loop_armature_t *ls, const ids_value_t 
         ls->x[1] = ls->x[1] + IDS_TERM(r, IDS_ARMATURE_K_1);
     }
     for (j = 0; j < 2; j++) ls->v_prev[j] = v[j];
-    if (boot) ids_armature_boot_scale(&r, (uint8_t)(boot - 1u)); /* on the steady scale */
+    if (boot) ids_boot_scale(&r, ids_armature_boot_n[boot - 1u], 1u); /* on the steady scale */
     { /* the matched window: w . [r(k - 1) .. r(k)], oldest first (a step's shape on the first input) */
         const ids_value_t rm = IDS_TERM(ls->r_hist[0], IDS_ARMATURE_MW_0) + IDS_TERM(r, IDS_ARMATURE_MW_1);
         ids_armature_r_push(ls, r);

@@ -70,6 +70,36 @@ static ids_value_t ids_context(ids_state_t *s, const ids_value_t *v)
     return ids_abs(c); /* a disturbance from either side: its size is the context */
 }
 
+/* a filter's start (detectors/kalman.py, time_varying_start), one row of its table for every loop:
+   x_j + sum_i K[j p + i] r_i over n states and p outputs, every entry in the reference's order */
+static void ids_boot_update(ids_value_t *x, const ids_value_t *r, const IDS_FLASH ids_coef_t *k, uint8_t n, uint8_t p)
+{
+    uint8_t j, i;
+    for (j = 0; j < n; j++) {
+        ids_acc_t acc = x[j];
+        for (i = 0; i < p; i++) { /* the fields read from flash one by one: a whole entry copied out of __flash comes out wrong */
+            const uint8_t e = (uint8_t)(j * p + i);
+            acc += ids_term(r[i], k[e].k, k[e].m, k[e].s);
+        }
+        x[j] = ids_sat(acc);
+    }
+}
+
+/* ... and its residual onto the steady covariance: r <- N r (p x p, row by row) */
+static void ids_boot_scale(ids_value_t *r, const IDS_FLASH ids_coef_t *nr, uint8_t p)
+{
+    ids_value_t t[2];
+    uint8_t i, l;
+    for (i = 0; i < p; i++) {
+        ids_acc_t acc = 0;
+        for (l = 0; l < p; l++) {
+            const uint8_t e = (uint8_t)(i * p + l);
+            acc += ids_term(r[l], nr[e].k, nr[e].m, nr[e].s);
+        }
+        t[i] = ids_sat(acc);
+    }
+    for (i = 0; i < p; i++) r[i] = t[i];
+}
 
 /* ---- loop 0: lateral (steady) ---- */
 static void ids_lateral_time_update(ids_value_t *x, const ids_value_t *v)
@@ -106,42 +136,6 @@ static void ids_lateral_v(const ids_value_t *u, ids_value_t c, ids_value_t *v)
     for (j = 0; j < 1; j++) v[j] = u[j];
 }
 
-/* the start's update, sample b of its table: x_j + sum_i K_b[j][i] r_i (every entry, in the reference's order) */
-static void ids_lateral_boot_update(ids_value_t *x, const ids_value_t *r, uint8_t b)
-{
-    uint8_t j, i;
-    for (j = 0; j < 6u; j++) {
-        ids_acc_t acc = x[j];
-        for (i = 0; i < 2u; i++) { /* the fields read from flash one by one, as the other tables are */
-            const uint8_t e = (uint8_t)(j * 2u + i);
-            acc += ids_term(r[i], ids_lateral_boot_k[b][e].k, ids_lateral_boot_k[b][e].m, ids_lateral_boot_k[b][e].s);
-        }
-        x[j] = ids_sat(acc);
-    }
-}
-
-/* the start's residual onto the steady covariance, sample b: r <- N_b r */
-static void ids_lateral_boot_scale(ids_value_t *r, uint8_t b)
-{
-    ids_value_t t[2];
-    uint8_t i, l;
-    for (i = 0; i < 2u; i++) {
-        ids_acc_t acc = 0;
-        for (l = 0; l < 2u; l++) {
-            const uint8_t e = (uint8_t)(i * 2u + l);
-            acc += ids_term(r[l], ids_lateral_boot_n[b][e].k, ids_lateral_boot_n[b][e].m, ids_lateral_boot_n[b][e].s);
-        }
-        t[i] = ids_sat(acc);
-    }
-    for (i = 0; i < 2u; i++) r[i] = t[i];
-}
-
-/* one learned sample of the start on: the steady filter after its last */
-static void ids_lateral_boot_next(uint8_t *boot)
-{
-    *boot = (uint8_t)(*boot == IDS_LATERAL_BOOT ? 0u : *boot + 1u);
-}
-
 static ids_power_t ids_lateral_step(ids_loop_lateral_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k, uint8_t raw_ahead, uint8_t learn)
 {
     ids_value_t u[1], v[1], y[2], r[2];
@@ -156,8 +150,8 @@ static ids_power_t ids_lateral_step(ids_loop_lateral_t *ls, const ids_value_t *s
     ids_lateral_residual(ls->x, v, y, r);
     if (boot) { /* the start: sample boot - 1 of the time-varying filter, whatever the context */
         if (learn) {
-            ids_lateral_boot_update(ls->x, r, (uint8_t)(boot - 1u));
-            ids_lateral_boot_next(&ls->boot);
+            ids_boot_update(ls->x, r, ids_lateral_boot_k[boot - 1u], 6u, 2u);
+            ls->boot = (uint8_t)(boot == IDS_LATERAL_BOOT ? 0u : boot + 1u);
         }
     } else
     if (learn) {
@@ -169,7 +163,7 @@ static ids_power_t ids_lateral_step(ids_loop_lateral_t *ls, const ids_value_t *s
         ls->x[5] = ids_sat((ids_acc_t)ls->x[5] + IDS_TERM(r[0], IDS_LATERAL_K_5_0) + IDS_TERM(r[1], IDS_LATERAL_K_5_1));
     }
     for (j = 0; j < 1; j++) ls->v_prev[j] = v[j];
-    if (boot) ids_lateral_boot_scale(r, (uint8_t)(boot - 1u)); /* on the steady scale */
+    if (boot) ids_boot_scale(r, ids_lateral_boot_n[boot - 1u], 2u); /* on the steady scale */
     { /* r' Sigma^-1 r = |W r|^2, W' W = Sigma^-1: each component a residual in its own sigmas (/ 256) */
         const ids_value_t t0 = ids_sat(IDS_TERM(r[0], IDS_LATERAL_W_0_0) + IDS_TERM(r[1], IDS_LATERAL_W_0_1));
         const ids_value_t t1 = ids_sat(IDS_TERM(r[1], IDS_LATERAL_W_1_1));
@@ -222,42 +216,6 @@ static void ids_controller_v(const ids_value_t *u, ids_value_t c, ids_value_t *v
     for (j = 0; j < 3; j++) v[j] = u[j];
 }
 
-/* the start's update, sample b of its table: x_j + sum_i K_b[j][i] r_i (every entry, in the reference's order) */
-static void ids_controller_boot_update(ids_value_t *x, const ids_value_t *r, uint8_t b)
-{
-    uint8_t j, i;
-    for (j = 0; j < 4u; j++) {
-        ids_acc_t acc = x[j];
-        for (i = 0; i < 1u; i++) { /* the fields read from flash one by one, as the other tables are */
-            const uint8_t e = (uint8_t)(j * 1u + i);
-            acc += ids_term(r[i], ids_controller_boot_k[b][e].k, ids_controller_boot_k[b][e].m, ids_controller_boot_k[b][e].s);
-        }
-        x[j] = ids_sat(acc);
-    }
-}
-
-/* the start's residual onto the steady covariance, sample b: r <- N_b r */
-static void ids_controller_boot_scale(ids_value_t *r, uint8_t b)
-{
-    ids_value_t t[1];
-    uint8_t i, l;
-    for (i = 0; i < 1u; i++) {
-        ids_acc_t acc = 0;
-        for (l = 0; l < 1u; l++) {
-            const uint8_t e = (uint8_t)(i * 1u + l);
-            acc += ids_term(r[l], ids_controller_boot_n[b][e].k, ids_controller_boot_n[b][e].m, ids_controller_boot_n[b][e].s);
-        }
-        t[i] = ids_sat(acc);
-    }
-    for (i = 0; i < 1u; i++) r[i] = t[i];
-}
-
-/* one learned sample of the start on: the steady filter after its last */
-static void ids_controller_boot_next(uint8_t *boot)
-{
-    *boot = (uint8_t)(*boot == IDS_CONTROLLER_BOOT ? 0u : *boot + 1u);
-}
-
 static ids_power_t ids_controller_step(ids_loop_controller_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k, uint8_t raw_ahead, uint8_t learn)
 {
     ids_value_t u[3], v[3], y = sv[3], r;
@@ -270,14 +228,14 @@ static ids_power_t ids_controller_step(ids_loop_controller_t *ls, const ids_valu
     r = ids_controller_residual(ls->x, v, y);
     if (boot) { /* the start: sample boot - 1 of the time-varying filter, whatever the context */
         if (learn) {
-            ids_controller_boot_update(ls->x, &r, (uint8_t)(boot - 1u));
-            ids_controller_boot_next(&ls->boot);
+            ids_boot_update(ls->x, &r, ids_controller_boot_k[boot - 1u], 4u, 1u);
+            ls->boot = (uint8_t)(boot == IDS_CONTROLLER_BOOT ? 0u : boot + 1u);
         }
     } else
     if (learn) {
     }
     for (j = 0; j < 3; j++) ls->v_prev[j] = v[j];
-    if (boot) ids_controller_boot_scale(&r, (uint8_t)(boot - 1u)); /* on the steady scale */
+    if (boot) ids_boot_scale(&r, ids_controller_boot_n[boot - 1u], 1u); /* on the steady scale */
     { /* r' Sigma^-1 r = |W r|^2, W' W = Sigma^-1: each component a residual in its own sigmas (/ 256) */
         const ids_value_t t0 = ids_sat(IDS_TERM(r, IDS_CONTROLLER_W_0_0));
         return IDS_SQUARE(t0);
@@ -325,42 +283,6 @@ static void ids_torque_v(const ids_value_t *u, ids_value_t c, ids_value_t *v)
     for (j = 0; j < 1; j++) v[j] = u[j];
 }
 
-/* the start's update, sample b of its table: x_j + sum_i K_b[j][i] r_i (every entry, in the reference's order) */
-static void ids_torque_boot_update(ids_value_t *x, const ids_value_t *r, uint8_t b)
-{
-    uint8_t j, i;
-    for (j = 0; j < 3u; j++) {
-        ids_acc_t acc = x[j];
-        for (i = 0; i < 1u; i++) { /* the fields read from flash one by one, as the other tables are */
-            const uint8_t e = (uint8_t)(j * 1u + i);
-            acc += ids_term(r[i], ids_torque_boot_k[b][e].k, ids_torque_boot_k[b][e].m, ids_torque_boot_k[b][e].s);
-        }
-        x[j] = ids_sat(acc);
-    }
-}
-
-/* the start's residual onto the steady covariance, sample b: r <- N_b r */
-static void ids_torque_boot_scale(ids_value_t *r, uint8_t b)
-{
-    ids_value_t t[1];
-    uint8_t i, l;
-    for (i = 0; i < 1u; i++) {
-        ids_acc_t acc = 0;
-        for (l = 0; l < 1u; l++) {
-            const uint8_t e = (uint8_t)(i * 1u + l);
-            acc += ids_term(r[l], ids_torque_boot_n[b][e].k, ids_torque_boot_n[b][e].m, ids_torque_boot_n[b][e].s);
-        }
-        t[i] = ids_sat(acc);
-    }
-    for (i = 0; i < 1u; i++) r[i] = t[i];
-}
-
-/* one learned sample of the start on: the steady filter after its last */
-static void ids_torque_boot_next(uint8_t *boot)
-{
-    *boot = (uint8_t)(*boot == IDS_TORQUE_BOOT ? 0u : *boot + 1u);
-}
-
 static ids_power_t ids_torque_step(ids_loop_torque_t *ls, const ids_value_t *sv, ids_value_t c, uint32_t k, uint8_t raw_ahead, uint8_t learn)
 {
     ids_value_t u[1], v[1], y = sv[4], r;
@@ -373,8 +295,8 @@ static ids_power_t ids_torque_step(ids_loop_torque_t *ls, const ids_value_t *sv,
     r = ids_torque_residual(ls->x, v, y);
     if (boot) { /* the start: sample boot - 1 of the time-varying filter, whatever the context */
         if (learn) {
-            ids_torque_boot_update(ls->x, &r, (uint8_t)(boot - 1u));
-            ids_torque_boot_next(&ls->boot);
+            ids_boot_update(ls->x, &r, ids_torque_boot_k[boot - 1u], 3u, 1u);
+            ls->boot = (uint8_t)(boot == IDS_TORQUE_BOOT ? 0u : boot + 1u);
         }
     } else
     if (learn) {
@@ -383,7 +305,7 @@ static ids_power_t ids_torque_step(ids_loop_torque_t *ls, const ids_value_t *sv,
         ls->x[2] = ids_sat((ids_acc_t)ls->x[2] + IDS_TERM(r, IDS_TORQUE_K_2));
     }
     for (j = 0; j < 1; j++) ls->v_prev[j] = v[j];
-    if (boot) ids_torque_boot_scale(&r, (uint8_t)(boot - 1u)); /* on the steady scale */
+    if (boot) ids_boot_scale(&r, ids_torque_boot_n[boot - 1u], 1u); /* on the steady scale */
     { /* r' Sigma^-1 r = |W r|^2, W' W = Sigma^-1: each component a residual in its own sigmas (/ 256) */
         const ids_value_t t0 = ids_sat(IDS_TERM(r, IDS_TORQUE_W_0_0));
         return IDS_SQUARE(t0);
