@@ -288,10 +288,13 @@ def test_detect_flags_injected_steering_on_a_lane_keeping_can_log(tmp_path, caps
                  "--calibration", str(GENERATED / "calibration.json"), "--model", str(GENERATED / "model.json"),
                  "--localization", str(GENERATED / "localization.json")]) == 0
     lines = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.strip()]
-    summary = lines[-1]
+    summary, events = lines[-1], lines[:-1]
     assert summary["alarm"] and 6.6 <= summary["first_alarm_t"] <= 6.8
-    assert "controller" in summary["localized"]["target"]
-    assert "r_controller" in lines[0]["residuals"] and "r_lateral" not in lines[0]["residuals"]  # Fig. 7
+    assert "controller" in summary["localized"]["target"] and summary["localized"]["class"] == "external"
+    timing = [e for e in events if e["kind"] == "timing"]  # the injected frames themselves, sent as the controller's
+    assert "timing:steering:extra" in timing[0]["residuals"] and timing[0]["target"] == "controller"
+    first = next(e for e in events if e["kind"] != "timing")
+    assert "r_controller" in first["residuals"] and "r_lateral" not in first["residuals"]  # Fig. 7
 
 
 def test_road_banking_is_context_not_an_attack(lk):

@@ -39,7 +39,11 @@ def test_detect_finds_and_localizes_the_external_controller_attack(logs, capsys)
     assert summary["alarm"] is True and summary["samples"] == 600
     assert 10.0 <= summary["first_alarm_t"] <= 10.0 + 3 * 0.05  # the attack starts at 10 s
     assert summary["localized"]["target"] == "controller" and "external" in summary["localized"]["class"]
-    assert events and all(e["residuals"] == ["r_controller"] for e in events)
+    residual = [e for e in events if e["kind"] != "timing"]
+    assert residual and all(e["residuals"] == ["r_controller"] for e in residual)
+    timing = [e for e in events if e["kind"] == "timing"]  # the injected command frames themselves
+    assert timing and timing[0]["residuals"] == ["timing:pwm:extra"] and timing[0]["target"] == "controller"
+    assert summary["timing_alarms"] == len(timing)
     assert all(10.0 <= e["t"] <= 22.0 for e in events)  # nothing outside the attack and its aftermath
 
 
@@ -51,7 +55,9 @@ def test_detect_is_quiet_on_nominal_logs_and_the_csv_agrees_with_the_can_log(log
     assert main(["detect", str(logs / "S8.log"), "--json"]) == 0
     from_log = _json_lines(capsys)[-1]
     assert abs(from_csv["first_alarm_t"] - from_log["first_alarm_t"]) < 0.05 / 2
-    assert from_csv["localized"] == from_log["localized"] and from_csv["alarms"] == from_log["alarms"]
+    # a CSV has no frames: the same residual alarms, without the timing ones
+    assert from_csv["alarms"] == from_log["alarms"] - from_log["timing_alarms"] and from_csv["timing_alarms"] == 0
+    assert from_csv["localized"]["target"] == from_log["localized"]["target"] == "controller"
 
 
 def test_fixed_point_ids_detects_the_same(logs, capsys):

@@ -107,7 +107,10 @@ def test_dependencies_point_one_way_with_no_cycle_and_no_import_hidden_in_a_func
     assert not [m for m in library if any(t.startswith(("toolchain.cli", "toolchain.commands")) for t in graph[m])]
     simulating = {"toolchain.calibrate.trials", "toolchain.localize", "toolchain.localize.montecarlo",
                   "toolchain.codegen.measure", "toolchain.report", "toolchain.stages", "toolchain.sim.reference",
-                  "toolchain.stealth_check"}
+                  "toolchain.stealth_check",
+                  # the timing residuals of a system whose logs hold no frames, the localization's
+                  # timing column and the red team's tactics run on the event testbed
+                  "toolchain.calibrate.timing", "toolchain.localize.timing", "toolchain.redteam"}
     # (sim.scenarios is Table I's scenarios and the attack points a topology has: data, no simulation)
     reach = {m for m in library if not m.startswith("toolchain.sim") and
              any(t.startswith("toolchain.sim") and t != "toolchain.sim.scenarios" for t in graph[m])}

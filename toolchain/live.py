@@ -86,11 +86,9 @@ def monitor(bus: can.BusABC, ids: IdsRuntime, sampler: FrameSampler, on_event: C
             continue
         key = frame_key(msg.arbitration_id, msg.is_extended_id)
         for sample in sampler.on_frame(key, bytes(msg.data), msg.timestamp, bool(msg.is_fd)):
-            event = ids.feed_sample(sample)
-            if event is not None:
+            for event in ids.feed_sample(sample):
                 on_event(event)
     for sample in sampler.flush():
-        event = ids.feed_sample(sample)
-        if event is not None:
+        for event in ids.feed_sample(sample):
             on_event(event)
     return received, error

@@ -29,6 +29,7 @@ from .codegen.measure import avr_cycles, avr_flash
 from .context import predicted
 from .detectors.artifact import calibration_logs, context_of, load_detectors, load_model, loop_data, read_artifact
 from .ident.lti import StateSpaceModel
+from .localize.timing import row_timing
 from .logs import read_log
 from .schema import check_assessment, check_made_from
 from .sim import sampled, scenario, simulate
@@ -379,9 +380,10 @@ def build(system: SystemDescription, calibration: str | Path, model: str | Path,
             parts.append(_img(name, png, caption))
     parts.append("<h2>Localization table</h2>")
     sig = loc["signals"]
-    parts.append(_table(sig + ["scenarios", "attack (target/class)", "load"],
+    timing = loc.get("timing")
+    parts.append(_table(sig + ["scenarios", "attack (target/class)", "load"] + (["frame timing (runs)"] if timing else []),
                         [r["pattern"] + [", ".join(r["scenarios"]), r["attack"], "/".join(map(str, r["load"]))]
-                         for r in loc["rows"]]))
+                         + ([row_timing(r, timing["scenarios"])] if timing else []) for r in loc["rows"]]))
     parts.append("<h3>Beside the paper's Table II</h3>")
     parts.append(_table(["paper pattern (r_speed r_ctrl DC r_DC)", "attack", "load", "ours", "agrees"],
                         [[_bits(r["paper_pattern"]), r["attack"], r["load"],

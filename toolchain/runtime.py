@@ -12,17 +12,19 @@ import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from .can_codec import DecodeError, FrameRejected, SignalCodec
 from .codegen import build_config, reference_ids
 from .codegen.reference import ROW_NONE, ROW_NOT_LOCALIZED, ROW_PENDING, ROW_UNKNOWN
 from .codegen.scaling import as_decoded, encode
-from .frameclock import GAP_SAMPLES, correction, guard_us, interpolate_raw, interpolated, sampled_before, unsure_after_anchor
 from .localize.table import reported_attack
+from .sampler import FrameSampler, Sample
 from .system import SystemDescription
+from .timing import KINDS, flag_bit, flag_names
 
 __all__ = ["NOT_LOCALIZED", "AlarmEvent", "FrameSampler", "IdsRuntime", "Sample", "event_json"]
 
 NOT_LOCALIZED = "not localized"  # an alarm of an IDS built without a localization table
+TIMING_WORDS = {"extra": "frames of {} too soon (injected)", "missing": "frames of {} missing (suppressed)",
+                "phase": "frames of {} off their sender's clock (another sender)"}
 
 
 @dataclass
@@ -40,6 +42,7 @@ class AlarmEvent:
     target: str | list[str] | None
     klass: str | list[str] | None
     candidates: list[list[str]]  # every (target, class) the row's pattern is produced by
+    kind: str = "residual"  # "timing": frames of a message came too soon, too late or off their sender's clock
 
     def to_json(self) -> dict:
         """The event as `idtool detect --json` writes it."""
@@ -49,7 +52,7 @@ class AlarmEvent:
 
     def line(self) -> str:
         """The event as `idtool detect` prints it."""
-        where = (self.attack if self.row is not None or self.attack == NOT_LOCALIZED
+        where = (self.attack if self.row is not None or self.attack == NOT_LOCALIZED or self.kind == "timing"
                  else "pattern not in the localization table")
         return (f"t={self.t:.3f} s  alarm: {', '.join(self.residuals) or '-'}{' (load)' if self.load else ''}"
                 f"  -> {where}")
@@ -76,6 +79,10 @@ class IdsRuntime:
         self.first_event: AlarmEvent | None = None
         self._alarm: tuple[int, float] | None = None  # (sample, t) of the pending alarm: when the IDS knew
         self.alarm_samples = 0
+        self.timing_alarms = 0  # timing alarm events
+        # a timing alarm's target: the role of the ECU that sends the message (its victim)
+        self._senders = {name: ecu.role for ecu in system.ecus.values() for name in ecu.sends}
+        self._last_timing = 0  # the timing flags of the sample before
 
     def feed(self, values: dict[str, float] | list[float], t: float, restart: bool = False,
              decoded: bool = False) -> AlarmEvent | None:
@@ -117,18 +124,39 @@ class IdsRuntime:
         self.first_event = self.first_event or event
         return event
 
-    def feed_sample(self, sample: "Sample") -> AlarmEvent | None:
-        """A sample formed from frames, its values decoded from their raw fields as the C does."""
+    def feed_sample(self, sample: "Sample") -> list[AlarmEvent]:
+        """A sample formed from frames, its values decoded from their raw fields as the C does:
+        the events it completes, its timing alarm first (toolchain.timing)."""
+        # a timing alarm is reported when a flag comes that the sample before did not carry (a
+        # masquerade raises its flags every sample: one event while it lasts); each sample counts
+        fresh = sample.timing & ~self._last_timing
+        self._last_timing = sample.timing
+        events = [self._timing_event(sample, fresh)] if fresh else []
         values = as_decoded(self.cfg, [sample.values[n] for n in self.signals], self.numeric)
-        return self.feed(values, sample.t, sample.restart, decoded=True)
+        event = self.feed(values, sample.t, sample.restart, decoded=True)
+        return events + ([event] if event is not None else [])
+
+    def _timing_event(self, sample: "Sample", flags: int) -> AlarmEvent:
+        """A sample's new timing flags as an event: the role of the message's sender is the
+        target, external the class (an attacker's frames on the network, or a sender silenced)."""
+        messages = self.cfg.timing
+        hit = [(m, KINDS[k]) for j, m in enumerate(messages) for k in range(len(KINDS)) if flags & flag_bit(j, k)]
+        targets = list(dict.fromkeys(self._senders.get(m.signals[0], m.signals[0]) for m, _ in hit))
+        attack = "network: " + "; ".join(TIMING_WORDS[kind].format(m.signals[0]) for m, kind in hit)
+        event = AlarmEvent(sample.timing_t, self.samples, flag_names(messages, flags), False, None, attack,
+                           _one(targets), "external", [[t, "external"] for t in targets], kind="timing")
+        self.alarms += 1
+        self.timing_alarms += 1
+        self.first_event = self.first_event or event
+        return event
 
     def summary(self, sampler: "FrameSampler | None" = None) -> dict:
         """What the run found: the first alarm, its localization, and the counts."""
         first = self.first_event
         out = {"alarm": first is not None, "first_alarm_t": first.t if first else None,
                "localized": ({"target": first.target, "class": first.klass, "load": first.load}
-                             if first and first.row is not None else None),
-               "alarms": self.alarms, "samples": self.samples}
+                             if first and (first.row is not None or first.kind == "timing") else None),
+               "alarms": self.alarms, "timing_alarms": self.timing_alarms, "samples": self.samples}
         if not self.cfg.localized:
             out["not_localized"] = True
             out["first_alarm_residuals"] = first.residuals if first else None
@@ -144,11 +172,16 @@ class IdsRuntime:
                      for n in [sum(r["frames_ignored"].values())] if n]
             parts += [f"{r['missing_samples']} samples without an anchor frame (coasted)"] if r["missing_samples"] else []
             parts += [f"{r['restarts']} restarts (time jumps or gaps)"] if r["restarts"] else []
+            parts += [f"{r['timing_samples']} samples with a timing alarm"] if r.get("timing_samples") else []
             bus = "; " + "; ".join(parts) if parts else ""
         if not s["alarm"]:
             return f"{s['samples']} samples, no alarm{bus}"
         loc = s["localized"]
-        if not self.cfg.localized:
+        if self.first_event.kind == "timing":
+            target = self.first_event.target
+            where = (f"{'/'.join(target) if isinstance(target, list) else target} (external), "
+                     f"{self.first_event.attack.removeprefix('network: ')} (frame timing)")
+        elif not self.cfg.localized:
             where = f"not localized (no localization table), residuals {', '.join(self.first_event.residuals) or '-'}"
         elif loc is None:
             where = "a pattern not in the table"
@@ -163,235 +196,3 @@ class IdsRuntime:
 def event_json(event: AlarmEvent) -> str:
     """An alarm event as one JSON line (`--json`)."""
     return json.dumps(event.to_json())
-
-
-@dataclass
-class Sample:
-    """One period's sample as ids_on_frame forms it; `restart`: the IDS starts afresh before it
-    (the C's ids_restart: a time jump, or more than GAP_SAMPLES samples without an anchor frame)."""
-
-    index: int
-    t: float
-    values: dict[str, float]
-    restart: bool = False
-
-
-def _wrap(us: int) -> int:
-    return us & 0xFFFFFFFF
-
-
-class FrameSampler:
-    """Frames -> samples exactly as the generated ids_on_frame forms them, in its uint32
-    microseconds, on the frame clock (toolchain.frameclock): the first anchor frame opens period
-    0, and each window's phase follows the anchor's clock; each signal keeps the last (or first)
-    value of a period; a signal without a frame in a period is missing there (a lost frame is a
-    missing value, not a stale one: the loops that read it coast, and a period without an anchor
-    frame is a missing sample); a period closes when a frame of a later one arrives. A frame up to a period late is
-    ignored; an anchor frame after a clock jump back or forward beyond GAP_SAMPLES periods
-    restarts the IDS there (another frame is ignored), and more than GAP_SAMPLES samples in a row
-    without an anchor frame restart it at the next anchor frame. Frames of no DBC message
-    (unknown id, frame format, length) are counted by reason and skipped. Work per frame is at
-    most GAP_SAMPLES + 2 samples."""
-
-    def __init__(self, system: SystemDescription):
-        self.system = system
-        self.codec = SignalCodec(system)
-        self.period_us = int(round(system.sample_time * 1e6))
-        self.guard_us = guard_us(self.period_us)
-        self.gap_us = (GAP_SAMPLES + 2) * self.period_us
-        self.anchor = system.roles.sample_anchor
-        self.last = system.platform.ids_sample == "last"
-        self.names = list(system.signals)
-        self.before = sampled_before(system)  # signal -> reference: a frame after the reference's counts next
-        self.unsure_signals = unsure_after_anchor(system)  # ... and one after the anchor's may not have been read
-        self.resampled = interpolated(system)  # at each sample's instant, from the frames around it
-        self.held_names = [n for n in self.names if n not in self.resampled]
-        self.ignored: dict[str, int] = {}
-        self.restarts = 0
-        self.missing_samples = 0
-        self._fresh()
-        self.period = 0
-        self.t0: float | None = None
-
-    def _fresh(self) -> None:
-        self.held: dict[str, float] = {}
-        self.frames_in_period: dict[str, int] = {}
-        self.start_us: int | None = None
-        self.length_us = self.period_us  # this window's: a period plus the phase correction
-        self.best_dev: int | None = None  # the anchor frame nearest the expected instant, its deviation
-        self.pending: dict[str, float] = {}  # frames of the next sample (sampled_before), their value
-        self.pending_frames: dict[str, int] = {}
-        # sampled_before signals (frameclock.changed_after_anchor): each one's last raw value, the
-        # one at or before this window's first anchor frame (at its time), and whether a frame
-        # after that anchor frame counted for this sample with another (the value is then missing)
-        self.last_raw: dict[str, int] = {}
-        self.anchor_first_us: int | None = None
-        self.raw_at_anchor: dict[str, int] = {}
-        self.unsure: set[str] = set()
-        self.missing_run = 0
-        self._restart_next = self.restarts > 0
-        # resampled signals (frameclock.interpolated): each one's last frame (t_us, raw), and per
-        # tracked sample (the open window's, and the one staged until its next frames came) the
-        # frames around its instant: (the frame before or None, the first after)
-        self.prev: dict[str, tuple[int, int]] = {}
-        self.open_instant = 0
-        self.open_around: dict[str, tuple] = {}
-        self.staged: Sample | None = None
-        self.staged_instant = 0
-        self.staged_around: dict[str, tuple] = {}
-
-    def _ignore(self, reason: str) -> list:
-        self.ignored[reason] = self.ignored.get(reason, 0) + 1
-        return []
-
-    @property
-    def frames_ignored(self) -> int:
-        """Frames skipped: ids the DBC lacks, error and remote frames."""
-        return sum(self.ignored.values())
-
-    def on_frame(self, key: int, data: bytes, t: float, fd: bool = False) -> list[Sample]:
-        """The samples this frame closes. key: the id, bit 31 set for a 29-bit one."""
-        try:
-            values = self.codec.decode(key, data, fd)
-        except FrameRejected as exc:
-            return self._ignore(exc.reason)
-        except (DecodeError, ValueError):
-            return self._ignore("does not decode")
-        if not values:
-            return self._ignore("not a system signal")
-        t_us = _wrap(int(round(t * 1e6)))
-        out: list[Sample] = []
-        if self.start_us is not None:
-            since = _wrap(t_us - self.start_us)
-            back = since >= 0x80000000
-            if back and 0x100000000 - since <= self.period_us:
-                return self._ignore("late")
-            if back or since >= self.gap_us:  # the clock jumped back, or beyond the gap bound:
-                if self.anchor not in values:
-                    return self._ignore("out of time")  # a lone frame is ignored, an anchor frame restarts
-                out += self._close()
-                out += self._restart()
-            else:
-                while since >= self.length_us:
-                    out += self._close()
-                    if self.missing_run > GAP_SAMPLES:
-                        out += self._restart()
-                        break
-                    since = _wrap(t_us - self.start_us)  # windows are contiguous: still >= 0
-        if self.start_us is None:
-            if self.anchor not in values:
-                return out + self._ignore("before the first sample")
-            self.start_us = _wrap(t_us - self.guard_us)
-            self.open_instant = t_us
-            if self.t0 is None:
-                self.t0 = t
-            self._sample_t = t  # the current sample's instant in log time (follows the anchor's clock)
-        if self.anchor in values:
-            if self.anchor_first_us is None:
-                self.anchor_first_us = t_us
-                self.raw_at_anchor = dict(self.last_raw)
-            dev = _wrap(t_us - self.start_us - self.guard_us)
-            dev = dev - 0x100000000 if dev >= 0x80000000 else dev
-            if self.best_dev is None or abs(dev) < abs(self.best_dev):
-                self.best_dev = dev
-        for name, v in values.items():
-            if name in self.resampled:
-                self._note_around(name, t_us, self.codec.raw(name, v))
-                self.frames_in_period[name] = self.frames_in_period.get(name, 0) + 1
-                continue
-            unsure = name in self.unsure_signals
-            if unsure:  # its last value, whichever sample it counts for
-                raw = self.last_raw[name] = self.codec.raw(name, v)
-            if name in self.before and self.frames_in_period.get(self.before[name]):
-                if self.last or not self.pending_frames.get(name):  # after the reference: the next sample's
-                    self.pending[name] = v
-                self.pending_frames[name] = self.pending_frames.get(name, 0) + 1
-                continue
-            if unsure and self.anchor_first_us is not None:  # this sample's, after its first anchor frame: read or not?
-                if 0 < _wrap(t_us - self.anchor_first_us) < 0x80000000:
-                    if name in self.raw_at_anchor and raw != self.raw_at_anchor[name]:
-                        self.unsure.add(name)
-                else:  # logged at or before the anchor frame's time
-                    self.raw_at_anchor[name] = raw
-            if self.last or not self.frames_in_period.get(name):
-                self.held[name] = v
-            self.frames_in_period[name] = self.frames_in_period.get(name, 0) + 1
-        return out
-
-    def flush(self) -> list[Sample]:
-        """The open period, at the end of a log (and the one staged before it)."""
-        return self._close() + self._step_staged() if self.start_us is not None else []
-
-    def _restart(self) -> list[Sample]:
-        out = self._step_staged()
-        self.restarts += 1
-        self._fresh()
-        return out
-
-    def _note_around(self, name: str, t_us: int, raw: int) -> None:
-        """A resampled signal's frame: the first after a tracked sample's instant completes the
-        frames around it."""
-        for instant, around in ((self.staged_instant, self.staged_around if self.staged else None),
-                                (self.open_instant, self.open_around)):
-            if around is not None and name not in around and 0 < _wrap(t_us - instant) < 0x80000000:
-                around[name] = (self.prev.get(name), (t_us, raw))
-        self.prev[name] = (t_us, raw)
-
-    def _step_staged(self) -> list[Sample]:
-        """The staged sample, its resampled signals interpolated at its instant (missing where a
-        frame around it is lost); dropped while one of them never had a value, as the reader drops it."""
-        sample, self.staged = self.staged, None
-        if sample is None:
-            return []
-        for name in self.resampled:
-            before, after = self.staged_around.get(name, (None, None))
-            if after is None:
-                raw = None
-            elif before is None:  # its first frame came after the instant: it stands in
-                raw = after[1]
-            else:
-                raw = interpolate_raw(before[0], before[1], after[0], after[1], self.staged_instant, self.period_us)
-            if raw is None:
-                sample.values[name] = float("nan")
-            else:
-                sample.values[name] = self.held[name] = self.codec.value(name, raw)
-        if all(n in self.held for n in self.resampled):
-            return [sample]
-        self._restart_next = self._restart_next or sample.restart
-        return []
-
-    def _close(self) -> list[Sample]:
-        out = []
-        no_anchor = not self.frames_in_period.get(self.anchor)
-        if no_anchor:
-            self.missing_samples += 1
-        if self.resampled:
-            out += self._step_staged()
-        if all(n in self.held for n in self.held_names):  # every signal has had a frame
-            # a signal without a frame this period is missing (a lost frame): the loops that read it coast
-            values = {n: self.held[n] if self.frames_in_period.get(n) and n not in self.unsure else float("nan")
-                      for n in self.held_names}
-            sample = Sample(self.period, self._sample_t, values, self._restart_next)
-            self._restart_next = False
-            if self.resampled:  # stepped once the frames after its instant came
-                self.staged, self.staged_instant, self.staged_around = sample, self.open_instant, self.open_around
-            else:
-                out.append(sample)
-        self.open_around = {}
-        self.anchor_first_us, self.unsure = None, set()
-        self.frames_in_period = dict(self.pending_frames)
-        self.held.update(self.pending)
-        self.pending, self.pending_frames = {}, {}
-        self.period += 1
-        self.start_us = _wrap(self.start_us + self.length_us)
-        self.open_instant = _wrap(self.start_us + self.guard_us)
-        self._sample_t += self.length_us / 1e6
-        self.length_us = self.period_us + (correction(self.best_dev) if self.best_dev is not None else 0)
-        self.best_dev = None
-        self.missing_run = self.missing_run + 1 if no_anchor else 0
-        return out
-
-    def report(self) -> dict:
-        """What the sampler left out or could not form, for the summary."""
-        return {"frames_ignored": dict(sorted(self.ignored.items())), "missing_samples": self.missing_samples,
-                "restarts": self.restarts}

@@ -18,12 +18,14 @@ from typing import Any
 import numpy as np
 from scipy.stats import chi2
 
+from .can_codec import frame_key
 from .context import context_loop
 from .detectors.base import MAX_WINDOW, Threshold
 from .detectors.kalman import BOOT_TOLERANCE, MAX_BOOT, time_varying_start
 from .detectors.replica import RESYNC_TOLERANCE, Replica
 from .detectors.scheduled import Schedule
 from .errors import InputError, NumericalError
+from .timing import MAX_MESSAGES
 
 __all__ = ["MAX_ROWS", "MAX_THRESHOLD_FACTOR", "RELATIVE_TOLERANCE", "Fields",
            "check_assessment", "check_calibration", "check_localization", "check_made_from", "check_model", "gaussian_threshold",
@@ -216,6 +218,31 @@ def check_calibration(path: str | Path, data: dict, system, model_data: dict) ->
         if not detectors.has(name):
             raise InputError(path, f"no detector for loop {name!r}: calibrate again with this system")
         _check_detector(detectors.obj(name), np.atleast_2d(np.asarray(model_data["models"][name]["A"], float)), pfa)
+    if top.has("timing"):
+        _check_timing(top.obj("timing"), system)
+
+
+def _check_timing(timing: "Fields", system) -> None:
+    """calibration.json's timing residuals (toolchain.timing): each message one of the system's,
+    once, with thresholds that fit the ECU's uint32 microseconds and order against the period."""
+    keys = {frame_key(sig.can_id, sig.extended) for sig in system.signals.values()}
+    messages = timing.raw("messages")
+    if not isinstance(messages, list) or len(messages) > MAX_MESSAGES:
+        raise timing.fail("messages", f"expected a list of at most {MAX_MESSAGES} messages")
+    seen = set()
+    for i, entry in enumerate(messages):
+        m = Fields(timing.source, entry, timing.where(f"messages[{i}]"))
+        key = m.integer("key", 0, 0xFFFFFFFF)
+        if key not in keys or key in seen:
+            raise m.fail("key", f"{key:#x} is {'listed twice' if key in seen else 'no message of this system'}")
+        seen.add(key)
+        signals = m.raw("signals")
+        if not isinstance(signals, list) or not signals or any(n not in system.signals for n in signals):
+            raise m.fail("signals", "expected the system's signals the message carries")
+        period = m.integer("period_us", 1, 0x7FFFFFFF)
+        m.integer("min_gap_us", 0, period, why=" (at most the period)")
+        m.integer("max_gap_us", period, 0x7FFFFFFF, why=" (at least the period)")
+        m.integer("max_dev_us", 0, period // 2, why=" (at most half the period)")
 
 
 def _check_filter(f: Fields, A: np.ndarray, C: np.ndarray, R: np.ndarray, what: str = "filter") -> None:

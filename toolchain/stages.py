@@ -111,6 +111,9 @@ def calibrate_stage(system: SystemDescription, model: str | Path, nominal: list,
                          f"{consistency['verdict']}")
     if result.impact is not None:
         lines += impact_lines(system, result.impact)
+    lines += (result.timing.lines() if result.timing is not None
+              else ["timing residuals: none (no frames in the logs, and no testbed to simulate them on)"]
+              if system.dbc_path is not None else [])
     return "\n".join(lines + [f"wrote {output}"])
 
 

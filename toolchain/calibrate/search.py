@@ -41,6 +41,7 @@ from . import cusum, impact
 from . import trials as simulated
 from .noise import als, innovation_mle, q_basis, quantization_step
 from .thresholds import adaptive_threshold, clopper_pearson_upper, fixed_threshold
+from .timing import TimingCalibration, calibrate_timing, frame_logs, monitored_messages
 
 __all__ = ["ALS_ITERATIONS", "CHOOSE_BY", "CONFIRM_LEAD", "DETECTION_WINDOW", "ESTIMATIONS", "GUARD_STEP_SHARE",
            "SATURATION_GUARD", "SCHEDULE_CHANGE_WINDOW", "SCHEDULE_LEAD", "SCHEDULE_MIN_SPAN", "SCHEDULE_QUANTILE",
@@ -84,6 +85,7 @@ class Calibration:
     reports: dict[str, dict]
     sources: dict[str, Any] = field(default_factory=dict)
     impact: dict | None = None  # calibrate.impact.comparison, where the bounds were computed
+    timing: TimingCalibration | None = None  # the timing residuals (calibrate.timing), where frames were had
 
     def to_json(self) -> dict[str, Any]:
         """calibration.json as a dict: each detector (detector_json) with its evidence, the context indicator and the sources."""
@@ -106,6 +108,8 @@ class Calibration:
                 if ctx else "c = the context signal itself"}
         if self.impact is not None:
             out["impact"] = self.impact
+        if self.timing is not None:
+            out["timing"] = self.timing.to_json()
         out["source"] = self.sources
         return out
 
@@ -250,7 +254,12 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
                "nominal": [{"path": display_path(p), "sha256": sha256_of(p)} | on_channel for p in nominal_paths],
                "load": [{"path": display_path(p), "sha256": sha256_of(p)} | on_channel for p in load_paths],
                "seed": seed}
-    result = Calibration(system, pfa, detectors, reports, sources, comparison)
+    timing = None
+    if system.dbc_path is not None:
+        timing = calibrate_timing(monitored_messages(system),
+                                  frame_logs(list(nominal_paths) + list(load_paths), system, channel, seed), pfa,
+                                  system.platform.bus_bitrate)
+    result = Calibration(system, pfa, detectors, reports, sources, comparison, timing)
     try:  # what the next stages will check on read: a calibration they would refuse is a failure here
         check_calibration("calibration", json.loads(result.to_json_bytes()), system, model_data)
     except InputError as exc:

@@ -34,6 +34,7 @@ from ..localize.table import PATTERN_WINDOW
 from ..logs import read_log
 from ..schema import check_localization, check_made_from, sha256_of
 from ..system import SystemDescription
+from ..timing import MessageTiming
 
 __all__ = ["F32", "JUMP_MARGIN", "ContextModel", "IdsConfig", "Loop", "SignalLayout", "build_config", "f32",
            "on_context_model"]
@@ -212,6 +213,7 @@ class IdsConfig:
     sampled_before: list[tuple[int, int]] = field(default_factory=list)  # (signal, reference): frameclock.sampled_before
     unsure_after_anchor: list[int] = field(default_factory=list)  # frameclock.unsure_after_anchor
     resampled: list[int] = field(default_factory=list)  # signals interpolated at each sample's instant (frameclock.interpolated)
+    timing: list[MessageTiming] = field(default_factory=list)  # the timing residuals' messages (toolchain.timing)
 
     @property
     def patterns(self) -> list[list[int]]:
@@ -380,4 +382,5 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
         range_samples=range_samples,
         sampled_before=[(index[n], index[r]) for n, r in sampled_before(system).items()],
         unsure_after_anchor=[index[n] for n in unsure_after_anchor(system)],
-        resampled=[index[n] for n in interpolated(system)])
+        resampled=[index[n] for n in interpolated(system)],
+        timing=[MessageTiming.from_json(m) for m in cal.get("timing", {}).get("messages", [])])

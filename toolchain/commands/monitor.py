@@ -34,7 +34,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace, stop=None) -> int:
     system, ids = runtime_of(args)
     bus = open_bus(args.interface, args.channel, args.bitrate)
-    sampler = FrameSampler(system)
+    sampler = FrameSampler(system, ids.cfg.timing)
     error = None
     try:
         on_event = (lambda e: print(event_json(e), flush=True)) if args.json else (lambda e: print(e.line(), flush=True))

@@ -16,8 +16,15 @@ from ..paper import PAPER_COLUMNS
 from ..schema import check_made_from, sha256_of
 from ..sim.model_testbed import model_testbed, scenarios_not_run
 from ..system import SystemDescription, with_platform
-from .montecarlo import RUN_DURATION, SCENARIOS, plan, run_all
+from ..timing import MessageTiming
+from .montecarlo import AFTERMATH, RUN_DURATION, SCENARIOS, Evaluator, plan, run_all
 from .table import PATTERN_WINDOW, compare_with_paper, derive, paper_claims, quality
+from .timing import TIMING_RUNS, row_timing, timing_signatures
+
+
+def build_timing(calibration: dict) -> list[MessageTiming]:
+    """The timing residuals' messages of a calibration (none where it has no timing)."""
+    return [MessageTiming.from_json(m) for m in calibration.get("timing", {}).get("messages", [])]
 
 __all__ = ["localize", "to_csv", "to_json_bytes", "to_markdown"]
 
@@ -51,12 +58,20 @@ def localize(system: SystemDescription, system_arg: str, calibration: str, model
     system = with_platform(system, list(platform))
     records = run_all(specs, system_arg, calibration, model, jobs, tuple(platform), progress, how, clocks, testbed)
     table = derive(records, system)
+    messages = build_timing(read_artifact(calibration, system, "calibration", "run `idtool calibrate` first"))
+    timing = None
+    if testbed == "physics" and messages:  # the model-based testbed has no bus
+        evaluator = Evaluator(system_arg, calibration, model, tuple(platform), clocks, testbed)
+        timing = {"runs_per_scenario": TIMING_RUNS, "form": "per scenario, the runs in which each '<signal> <kind>' "
+                  "timing flag was raised during its attack (toolchain/localize/timing.py)",
+                  "scenarios": timing_signatures(evaluator.system, messages, specs, evaluator.scenario_of, AFTERMATH)}
     return {"system": system.name, **table, "pattern_window_samples": PATTERN_WINDOW,
             "quality": quality(records, table, system), "paper_table_ii": compare_with_paper(table, system),
             "paper_claims": paper_claims(records, system),
             "testbed": testbed, "scenarios_run": list(scenarios), "scenarios_not_run": not_run,
             "platform": asdict(system.platform), "platform_changes": list(platform),
             **({"clocks": clocks} if clocks is not None else {}),
+            **({"timing": timing} if timing is not None else {}),
             "source": {"calibration": display_path(calibration),
                        "calibration_sha256": sha256_of(calibration),
                        "model_sha256": sha256_of(model),
@@ -75,18 +90,25 @@ def _bits(pattern) -> str:
 def to_markdown(result: dict) -> str:
     """localization.md: the pattern table and the held-out figures, for people."""
     sig = result["signals"]
+    timing = result.get("timing")
     lines = [f"# Attack characterization: {result['system']}", "",
              f"Derived from {result['source']['runs_per_scenario']} Monte Carlo runs per scenario (half build the "
              f"table, half are held out), seed {result['source']['seed']}; pattern over {result['pattern_window_samples']} "
              f"samples from the first alarm; context band (nominal runs' 99.9 % quantile) "
              f"{result['context_band']:.4g}." if result["context_band"] is not None else "", "",
-             "| " + " | ".join(sig) + " | attack | load | scenarios (runs) |",
-             "|" + "---|" * (len(sig) + 3)]
+             "| " + " | ".join(sig) + " | attack | load | scenarios (runs) |" + (" timing (runs) |" if timing else ""),
+             "|" + "---|" * (len(sig) + 3 + bool(timing))]
     for row in result["rows"]:
         runs = ", ".join(f"{s} ({n})" for s, n in row["runs"].items())
         load = "/".join("with load" if x else "no load" for x in row["load"])
         lines.append(f"| {_bits(row['pattern'])} | {row['attack']}{' (ambiguous)' if row['ambiguous'] else ''} | "
-                     f"{load} | {runs} |")
+                     f"{load} | {runs} |" + (f" {row_timing(row, timing['scenarios'])} |" if timing else ""))
+    if timing:
+        lines += ["", f"Timing: the frame-timing alarms (toolchain/timing.py) each row's scenarios raised during their "
+                      f"attack, in {timing['runs_per_scenario']} event-testbed runs per scenario; false timing alarms "
+                      "outside the attacks: " + (", ".join(f"{k} {v['false_alarm_samples']} of {v['samples']} samples"
+                                                         for k, v in timing["scenarios"].items()
+                                                         if v["false_alarm_samples"]) or "none") + "."]
     lines += ["", "## Notes", ""] + [f"- {n}" for n in result["notes"] or ["none"]]
     if result.get("testbed"):
         lines += ["", f"Runs on the {result['testbed']} testbed."]

@@ -50,7 +50,7 @@ from ..logs import SampledLog, filled, resampled_at
 from ..system import SystemDescription
 from .bus import frame_bits
 from .plant import MotorParameters, _phi1, modal_form
-from .scenarios import Scenario
+from .scenarios import NETWORK_POINTS, Scenario
 from .testbed import RPM_PER_RAD_S, TestbedProfile, attack_truth_columns, ideal_clocks, random_setpoints, step_profile
 
 __all__ = ["BatchTestbed", "Unsupported", "attack_kind", "refuse_unless_one_kind", "run_inputs", "sampled_log", "supports",
@@ -72,6 +72,8 @@ def supports(system: SystemDescription, scenario: Scenario) -> str | None:
         return "open-loop runs are simulated one by one"
     if len(scenario.attacks) > 1:
         return "the batch replays at most one attack"
+    if any(a.point in NETWORK_POINTS for a in scenario.attacks):
+        return "network tactics run on the event simulator"
     return None
 
 

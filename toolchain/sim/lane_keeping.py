@@ -30,6 +30,7 @@ from .testbed import (
     ActuatorEcu,
     BusTestbed,
     MasqueradeAttacker,
+    ReplayAttacker,
     SupervisorEcu,
     _Ecu,
     _non_negative,
@@ -400,6 +401,7 @@ class LaneKeepingTestbed(BusTestbed):
         # first frames are queued, so that every sample's frames follow its anchor frame
         nodes.insert(0, SupervisorEcu("supervisor", self, setpoints))
         nodes += [MasqueradeAttacker(self, a) for a in scenario.attacks if a.point == "masquerade"]
+        nodes += [ReplayAttacker(self, a) for a in scenario.attacks if a.point == "replay"]
         for node in nodes:
             self.bus.attach(node)
 

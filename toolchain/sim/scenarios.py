@@ -18,8 +18,8 @@ import numpy as np
 from ..errors import InputError
 from ..system import ScenarioDefaults, SystemDescription, scenario_defaults
 
-__all__ = ["ATTACK_FILE_COLUMNS", "ATTACK_POINTS", "DEFAULT_DURATION", "SCENARIO_NAMES", "Attack", "LoadEpisode", "Scenario",
-           "attack_file_text", "attack_points", "default_magnitude", "parse_load", "read_attack_file",
+__all__ = ["ATTACK_FILE_COLUMNS", "ATTACK_POINTS", "DEFAULT_DURATION", "NETWORK_POINTS", "SCENARIO_NAMES", "Attack",
+           "LoadEpisode", "Scenario", "attack_file_text", "attack_points", "default_magnitude", "parse_load", "read_attack_file",
            "scenario", "scenarios_attacking_at", "scenarios_ruled_out",
            "with_extra"]
 
@@ -30,7 +30,14 @@ ATTACK_POINTS = {
     "controller_output": ("controller", "internal"),  # at the controller ECU, before sending
     "actuator_input": ("actuator", "internal"),  # at the actuator ECU, before applying
     "masquerade": (None, "external"),  # an attacker node injecting frames; target = victim
+    # the network tactics (bench/red_team.py), on the event testbed only: the genuine sender's
+    # frames of the signal never reach the bus (suppressed, or the sender driven bus-off), and an
+    # attacker node that sends, once per period at the genuine frames' phase, the values it
+    # recorded in the `magnitude` seconds before its start, over and over (a replay)
+    "suppress": (None, "external"),
+    "replay": (None, "external"),
 }
+NETWORK_POINTS = ("suppress", "replay")  # what the batched simulators refuse
 
 
 
@@ -169,6 +176,8 @@ def attack_points(system: SystemDescription) -> dict[str, str | None]:
         "controller_input": None if has_controller else "no controller loop: nothing reads the sensor but the IDS",
         "controller_output": None if has_controller else "no controller loop: no command is computed",
         "masquerade": None if system.dbc_path is not None else "no CAN: nothing to inject frames into",
+        **{point: None if system.dbc_path is not None and system.simulator.get("model") in ("dc_motor", "lane_keeping")
+           else "a network tactic runs on the event testbeds only" for point in NETWORK_POINTS},
     }
 
 

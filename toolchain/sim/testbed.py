@@ -258,6 +258,8 @@ class _Ecu:
         pass
 
     def send(self, signal: str, value: float, t_us: int) -> None:
+        if self.name != "attacker" and self.tb.suppressed(signal, t_us):
+            return  # the frame never reaches the bus: no receiver, the controller included, gets it
         can_id, data = self.tb.codec.encode(signal, value)
         queued = self.tb.queued_at(self.name, t_us)
         if queued is not None:
@@ -436,6 +438,47 @@ class MasqueradeAttacker(_Ecu):
             self.tb.scheduler.at(t_us + self.interval_us, self.inject)
 
 
+class ReplayAttacker(_Ecu):
+    """An extra node that records the genuine frames of `signal` for `magnitude` seconds before
+    its start, then sends those values again, once per period at the genuine frames' phase (the
+    last genuine frame plus whole periods), over and over until its stop: with `suppress` on the
+    same window, the bus-off and masquerade of a sender with plausible values."""
+
+    def __init__(self, testbed, attack: Attack):
+        super().__init__("attacker", testbed)
+        self.attack = attack
+        self.can_id = testbed.system.signals[attack.signal].can_id
+        self.start_us, self.stop_us = int(round(attack.start * 1e6)), int(round(attack.stop * 1e6))
+        self.record_from_us = self.start_us - int(round(attack.magnitude * 1e6))
+        self.recorded: list[float] = []
+        self.last_genuine_us: int | None = None
+        self.sent = 0
+        testbed.scheduler.at(self.start_us, self.begin)
+
+    def on_frame(self, frame: Frame, t_us: int) -> None:
+        """Records the genuine frames of the signal before the start."""
+        if frame.can_id == self.can_id and frame.sender != "attacker" and t_us < self.start_us:
+            self.last_genuine_us = t_us
+            if t_us >= self.record_from_us:
+                self.recorded.append(self.tb.codec.decode_one(self.attack.signal, frame.can_id, frame.data))
+
+    def begin(self, t_us: int) -> None:
+        """The first replayed frame: a period after the last genuine one, or the next of its periods."""
+        if not self.recorded or self.last_genuine_us is None:
+            return
+        period = self.tb.period_us
+        at = self.last_genuine_us + period * max(1, -(-(t_us - self.last_genuine_us) // period))
+        self.tb.scheduler.at(at, self.replay)
+
+    def replay(self, t_us: int) -> None:
+        """Sends the next recorded value and schedules the one after."""
+        if t_us >= self.stop_us or t_us >= self.tb.end_us:
+            return
+        self.send(self.attack.signal, self.recorded[self.sent % len(self.recorded)], t_us)
+        self.sent += 1
+        self.tb.scheduler.at(t_us + self.tb.period_us, self.replay)
+
+
 class BusTestbed:
     """What every simulated testbed shares: the run's clock and bus, the period ticks, the
     attack hooks and the ground-truth table. A model subclass wires its plant and ECUs."""
@@ -497,6 +540,10 @@ class BusTestbed:
             draws = self._send_draws[ecu] = SendDraws(clock, rng)
         lost, jitter = draws.next()
         return None if lost else t_us + jitter
+
+    def suppressed(self, signal: str, t_us: int) -> bool:
+        """Whether a genuine frame of `signal` computed at t_us is kept off the bus (a `suppress` attack)."""
+        return any(a.point == "suppress" and a.signal == signal and a.active(t_us * 1e-6) for a in self.scenario.attacks)
 
     def attacked(self, point: str, signal: str, value: float, t_us: int) -> float:
         """`value` after the attacks at `point` on `signal` active at t_us."""
@@ -585,6 +632,7 @@ class Testbed(BusTestbed):
         if not open_loop:
             nodes.insert(0, SupervisorEcu("supervisor", self, setpoints))
         nodes += [MasqueradeAttacker(self, a) for a in scenario.attacks if a.point == "masquerade"]
+        nodes += [ReplayAttacker(self, a) for a in scenario.attacks if a.point == "replay"]
         for node in nodes:
             self.bus.attach(node)
 

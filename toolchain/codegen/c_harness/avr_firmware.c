@@ -32,9 +32,9 @@ int main(void)
             GPIOR1 = 2;
             out = state.out;
         }
-        ids_io_out(o, &out, state.steps, 0);
+        ids_io_out(o, &out, state.steps, 0, IDS_IO_TIMING(state));
 #else
-        ids_io_out(o, &out, 0, 0);
+        ids_io_out(o, &out, 0, 0, 0);
 #endif
         for (i = 0; i < IDS_IO_OUT_SIZE; i++) ids_mailbox_out[i] = o[i];
         ids_mailbox_cmd = 0;

@@ -22,10 +22,10 @@ int main(void)
             ids_on_frame(&state, ids_io_get32(rec + 1), rec + 6, rec[5], ids_io_get32(rec + 14));
             out = state.out;
         }
-        ids_io_out(o, &out, state.steps, 0);
+        ids_io_out(o, &out, state.steps, 0, IDS_IO_TIMING(state));
 #else
         else return 5; /* no frames without CAN */
-        ids_io_out(o, &out, 0, 0);
+        ids_io_out(o, &out, 0, 0, 0);
 #endif
         if (fwrite(o, 1, sizeof o, stdout) != sizeof o) return 4;
     }

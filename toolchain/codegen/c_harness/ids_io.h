@@ -1,14 +1,21 @@
 /* The test harnesses' record format (host and AVR alike), little-endian:
    in:  'S' + ids_input_t (IDS_SIGNALS float32, or int16 counts) -> ids_step
         'F' + id u32 + len u8 + 8 data bytes + t_us u32 -> ids_on_frame
-   out: flags u8, row i16, status u8, sample u32, IDS_LOOPS float32 powers, steps u32, cycles u32 */
+   out: flags u8, row i16, status u8, sample u32, IDS_LOOPS float32 powers, steps u32, cycles u32,
+        timing u32 (ids_on_frame's flags of the last step; 0 without timing residuals) */
 #ifndef IDS_IO_H
 #define IDS_IO_H
 #include <string.h>
 #include "ids.h"
 
+#ifdef IDS_MESSAGES /* a build with timing residuals */
+#define IDS_IO_TIMING(s) ((s).timing_out)
+#else
+#define IDS_IO_TIMING(s) 0u
+#endif
+
 #define IDS_IO_IN_MAX (1u + (unsigned)sizeof(ids_input_t) > 18u ? 1u + (unsigned)sizeof(ids_input_t) : 18u) /* a step record or a frame record */
-#define IDS_IO_OUT_SIZE (8 + 4 * IDS_LOOPS + 8)
+#define IDS_IO_OUT_SIZE (8 + 4 * IDS_LOOPS + 12)
 
 static inline void ids_io_put32(uint8_t *p, uint32_t v) { p[0] = (uint8_t)v; p[1] = (uint8_t)(v >> 8); p[2] = (uint8_t)(v >> 16); p[3] = (uint8_t)(v >> 24); }
 static inline uint32_t ids_io_get32(const uint8_t *p) { return (uint32_t)p[0] | ((uint32_t)p[1] << 8) | ((uint32_t)p[2] << 16) | ((uint32_t)p[3] << 24); }
@@ -16,7 +23,7 @@ static inline uint32_t ids_io_get32(const uint8_t *p) { return (uint32_t)p[0] | 
 /* runs one record; returns the number of input bytes it has (0: unknown type) */
 static inline uint8_t ids_io_in_size(uint8_t type) { return type == 'S' ? (uint8_t)(1 + sizeof(ids_input_t)) : (type == 'F' ? 18u : 0u); }
 
-static inline void ids_io_out(uint8_t *o, const ids_output_t *out, uint32_t steps, uint32_t cycles)
+static inline void ids_io_out(uint8_t *o, const ids_output_t *out, uint32_t steps, uint32_t cycles, uint32_t timing)
 {
     uint8_t i;
     o[0] = out->flags;
@@ -31,6 +38,7 @@ static inline void ids_io_out(uint8_t *o, const ids_output_t *out, uint32_t step
     }
     ids_io_put32(o + 8 + 4 * IDS_LOOPS, steps);
     ids_io_put32(o + 12 + 4 * IDS_LOOPS, cycles);
+    ids_io_put32(o + 16 + 4 * IDS_LOOPS, timing);
 }
 
 #endif

@@ -1,0 +1,199 @@
+"""The timing residuals' thresholds (toolchain.timing), per monitored message, from nominal frames.
+
+Jitter is bounded, not Gaussian: a sender's frames come late by its task's and the bus's
+queueing, never by an unbounded tail. So each threshold lies MARGIN beyond the widest the nominal
+frames went (and floor_us more: two frames' time on the bus), and the evidence for the false-alarm
+target is the count of nominal frames judged without an alarm, as a Clopper-Pearson bound. Lost
+frames are the exception: a bus loses frames at random, so the ``missing`` threshold is the
+shortest run of lost frames whose probability, at the 95 % bound on the loss rate the logs show,
+is within the target (and longer than any run they hold).
+
+Where the logs hold no frames (CSV logs), a system with a testbed is calibrated on nominal runs
+of it under each of its clock profiles (the realistic jitter and loss); otherwise there are no
+timing residuals, and calibrate says so.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..can_codec import SignalCodec
+from ..canlog import FrameStream, is_can_log
+from ..frameclock import to_us
+from ..sim import scenario, simulate
+from ..sim.testbed import with_clocks
+from ..timing import MAX_MESSAGES, MessageTiming, TimingMonitor
+from .thresholds import clopper_pearson_upper
+
+__all__ = ["FRAME_BITS", "MARGIN", "SIMULATED_DURATION", "SIMULATED_RUNS", "TimingCalibration", "calibrate_timing",
+           "floor_us", "frame_logs", "log_frame_times", "monitored_messages", "simulated_frame_times"]
+
+MARGIN = 1.0  # thresholds lie as far again beyond the nominal spread
+# and two frames' time on the bus more: a frame waits for one being sent and may lose arbitration
+# to another, whichever frames happen to be queued (a lost frame of another id moves the rest)
+FRAME_BITS = 160  # a classic 8-byte frame with its worst-case stuff bits and interframe space
+SIMULATED_RUNS = 4  # nominal testbed runs per clock profile, where the logs hold no frames
+SIMULATED_DURATION = 60.0  # s each
+
+
+def monitored_messages(system) -> list[tuple[int, tuple[str, ...]]]:
+    """(key, signals) of every message that carries a system signal, in the signals' order."""
+    codec = SignalCodec(system)
+    out: dict[int, list[str]] = {}
+    for name in system.signals:
+        out.setdefault(codec.signal_key(name), []).append(name)
+    return [(key, tuple(names)) for key, names in out.items()]
+
+
+def log_frame_times(path: str | Path, system, channel: str | None = None) -> dict[int, np.ndarray]:
+    """{key: the times (integer us, sorted) of the frames of each monitored message} in a CAN
+    log, the frames the IDS decodes (the DBC's length at least)."""
+    codec = SignalCodec(system)
+    lengths = {key: codec.messages[key].length for key, _ in monitored_messages(system)}
+    parts: dict[int, list[np.ndarray]] = {key: [] for key in lengths}
+    for block in FrameStream(path, channel):
+        for key, length in lengths.items():
+            rows = (block.key == key) & (block.length >= length)
+            if rows.any():
+                parts[key].append(to_us(block.t[rows]))
+    return {key: np.sort(np.concatenate(p)) if p else np.zeros(0, np.int64) for key, p in parts.items()}
+
+
+def simulated_frame_times(system, seed: int) -> list[tuple[str, dict[int, np.ndarray]]]:
+    """Nominal testbed runs under every clock profile the system has (the ideal clocks where it
+    has none): (what each run is, its frame times as log_frame_times gives them)."""
+    profiles = list(system.simulator.get("clock_profiles", {})) or ["ideal"]
+    keys = [key for key, _ in monitored_messages(system)]
+    out = []
+    for profile in profiles:
+        clocked = with_clocks(system, profile)
+        for run in range(SIMULATED_RUNS):
+            s = seed + 3000 + run
+            result = simulate(clocked, scenario("nominal", SIMULATED_DURATION, system=clocked), SIMULATED_DURATION, s)
+            times = {key: np.array(sorted(f.t_us for f in result.frames if f.can_id == key), np.int64) for key in keys}
+            out.append((f"testbed nominal, {profile} clocks, {SIMULATED_DURATION:g} s, seed {s}", times))
+    return out
+
+
+class TimingCalibration:
+    """The calibrated messages (toolchain.timing.MessageTiming) with the evidence behind each
+    threshold; ``to_json`` is calibration.json's ``timing``."""
+
+    def __init__(self, messages: list[MessageTiming], evidence: list[dict], source: list[str], pfa: float):
+        self.messages, self.evidence, self.source, self.pfa = messages, evidence, source, pfa
+
+    def to_json(self) -> dict:
+        """calibration.json's ``timing``: per message its thresholds and their evidence."""
+        return {"source": self.source,
+                "form": ("per message: extra = a frame sooner than min_gap_us after the last accepted one; missing = "
+                         "no frame for longer than max_gap_us; phase = a frame further than max_dev_us from its "
+                         "sender's tracked instant (0: not judged); toolchain/timing.py"),
+                "messages": [m.to_json() | {"evidence": e} for m, e in zip(self.messages, self.evidence)]}
+
+    def lines(self) -> list[str]:
+        """What calibrate prints of it."""
+        out = [f"timing residuals, from {len(self.source)} frame log(s):"]
+        for m, e in zip(self.messages, self.evidence):
+            phase = f"phase > {m.max_dev_us} us" if m.max_dev_us else "phase not judged (aperiodic)"
+            out.append(f"  {m.signals[0]} (0x{m.key & 0x1FFFFFFF:X}, period {m.period_us} us): extra < {m.min_gap_us} us, "
+                       f"missing > {m.max_gap_us} us ({e['missing_frames_alarmed']} frames in a row), {phase}; "
+                       f"{e['frames']} nominal frames, {e['alarms']} alarms, rate <= {e['pfa_upper_95']:.2g} at 95 %")
+            out += [f"    weak: {w}" for w in e["weak"]]
+        return out
+
+
+def _period(times: list[np.ndarray]) -> int | None:
+    gaps = np.concatenate([np.diff(t) for t in times if len(t) > 1]) if times else np.zeros(0)
+    if not len(gaps):
+        return None
+    rough = float(np.median(gaps))
+    if rough <= 0:
+        return None
+    per_log = []
+    for t in times:
+        if len(t) > 1:
+            span = float(t[-1] - t[0])
+            periods = max(1, int(round(span / rough)))
+            per_log.append(span / periods)
+    return max(1, int(round(float(np.median(per_log)))))
+
+
+def floor_us(bitrate: float) -> int:
+    """What every threshold adds to the nominal spread: two frames' time on a bus of `bitrate`."""
+    return 2 * int(math.ceil(FRAME_BITS / bitrate * 1e6))
+
+
+def calibrate_timing(messages: list[tuple[int, tuple[str, ...]]], logs: list[tuple[str, dict[int, np.ndarray]]],
+                     pfa: float, bitrate: float = 500_000.0) -> TimingCalibration | None:
+    """Thresholds for each (key, signals) of `messages` (monitored_messages; MAX_MESSAGES at most)
+    from nominal frame times (log_frame_times per log) on a bus of `bitrate` bit/s; None when no
+    message has two frames in any log."""
+    messages = messages[:MAX_MESSAGES]
+    floor = floor_us(bitrate)
+    out, evidence = [], []
+    for key, signals in messages:
+        times = [log[key] for _, log in logs if len(log.get(key, ())) > 1]
+        period = _period(times)
+        if period is None:
+            continue
+        gaps = np.concatenate([np.diff(t) for t in times])
+        expected = int(sum(round(float(t[-1] - t[0]) / period) + 1 for t in times))
+        lost_per_gap = np.maximum(np.round(gaps / period).astype(np.int64) - 1, 0)
+        lost, longest = int(lost_per_gap.sum()), int(lost_per_gap.max(initial=0))
+        on_time = gaps[np.abs(gaps - period) < period / 2]
+        shortest = int(on_time.min()) if len(on_time) else int(gaps.min())
+        # the phase: the sender's tracked instant over the nominal frames, unjudged
+        free = MessageTiming(key, signals, period, 0, 1 << 31, 0)
+        devs = []
+        for t in times:
+            mon = TimingMonitor([free])
+            for i, x in enumerate(t.tolist()):
+                mon.on_frame(key, x)
+                if i:
+                    devs.append(mon.trackers[0].dev_us)
+        jitter = int(np.abs(devs).max()) if devs else 0
+        weak = []
+        max_dev = int(math.ceil((1 + MARGIN) * jitter)) + floor
+        if max_dev >= period // 2:
+            weak.append(f"its jitter ({jitter} us) is a large share of its period: its phase is not judged "
+                        "(a masquerader's clock is not seen in its timing)")
+            max_dev = 0
+        # two frames each within max_dev of instants a period apart: no frame the phase accepts is extra
+        min_gap = (period - 2 * max_dev if max_dev
+                   else max(0, int(math.floor(period - (1 + MARGIN) * (period - shortest))) - floor))
+        if not max_dev and min_gap <= period // 2:  # with its phase judged, a frame inserted anywhere alarms
+            weak.append(f"its shortest nominal gap ({shortest} us of {period}) leaves min_gap {min_gap} us at most half "
+                        "a period: a frame inserted halfway between two genuine ones is not seen")
+        # missing: the shortest run of lost frames as unlikely as the target at the 95 % bound of the loss rate
+        loss_upper = clopper_pearson_upper(lost, max(expected, lost + 1))
+        run = longest + 1
+        while loss_upper ** run > pfa and run < 1000:
+            run += 1
+        max_gap = run * period + max(period // 2, 2 * max_dev)
+        msg = MessageTiming(key, signals, period, min_gap, max_gap, max_dev)
+        alarms = 0
+        for t in times:
+            mon = TimingMonitor([msg])
+            for x in t.tolist():
+                alarms += bool(mon.on_frame(key, x))
+        judged = int(sum(len(t) - 1 for t in times))
+        out.append(msg)
+        evidence.append({"frames": judged, "alarms": alarms, "pfa_upper_95": clopper_pearson_upper(alarms, max(judged, 1)),
+                         "shortest_gap_us": shortest, "largest_deviation_us": jitter, "lost_frames": lost,
+                         "expected_frames": expected, "longest_loss_run": longest, "loss_rate_upper_95": loss_upper,
+                         "missing_frames_alarmed": run, "missing_probability_bound": loss_upper ** run, "weak": weak})
+    if not out:
+        return None
+    return TimingCalibration(out, evidence, [name for name, _ in logs], pfa)
+
+
+def frame_logs(paths: list, system, channel: str | None, seed: int) -> list[tuple[str, dict[int, np.ndarray]]]:
+    """The frame times to calibrate on: the CAN logs among `paths`, or, where there are none and
+    the system has a testbed, simulated nominal runs (simulated_frame_times)."""
+    logs = [(Path(p).name, log_frame_times(p, system, channel)) for p in paths if is_can_log(p)]
+    if logs or not system.simulator or system.dbc_path is None:
+        return logs
+    return simulated_frame_times(system, seed)

@@ -1,0 +1,158 @@
+"""Frame timing as evidence: the timing residuals, in one definition.
+
+The value residuals judge what frames say; an attacker who plays the network changes when and how
+often they come. For every monitored message (each CAN id that carries a system signal) the IDS
+tracks its sender's clock, frame by frame, in the same uint32 microseconds as the frame clock
+(toolchain.frameclock), and raises three kinds of timing alarm:
+
+- ``extra``: a frame sooner than ``min_gap_us`` after the message's last accepted frame: an
+  injected or fabricated frame, a second sender on the id, a duplicate. The flagged frame is not
+  accepted (the genuine sender's clock is not pulled by it). A frame inserted between two genuine
+  ones alarms wherever it lies: near its sender's instant the genuine frame after it is extra,
+  away from it the inserted frame is off its sender's clock (``phase``), or extra itself. Only a
+  sender whose phase is not judged relies on ``min_gap_us`` alone, which then needs to lie above
+  half a period.
+- ``missing``: no frame for longer than ``max_gap_us`` (suppressed frames, a sender driven
+  bus-off, a flood that starves the id). It is judged when a sample's window closes (silence the
+  IDS already knows of) and when the next frame comes, once per silence.
+- ``phase``: a frame further than ``max_dev_us`` from its sender's tracked instant (a
+  masquerader's own clock after a take-over, a sender restarted). The instant follows the sender
+  as the frame clock follows the anchor's: a first-order loop, corrected by 1/2^PHASE_SHIFT of
+  each accepted frame's deviation, that steps whole periods over lost frames; a frame off its
+  instant moves it to that frame at once (two senders on an id then alarm at every frame of
+  either, and the genuine one alone again, once).
+
+The thresholds are calibrated per message from nominal frame logs (toolchain.calibrate.timing)
+and written to calibration.json; ``TimingMonitor`` is the reference the generated C
+(ids_on_frame) reproduces bit for bit. The trackers survive a restart of the IDS (a gap or a
+forward time jump: silence is what the ``missing`` alarm is for) and start afresh only when the
+clock goes back (logs joined out of order: no gap can be measured across it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["EXTRA", "KINDS", "MAX_MESSAGES", "MISSING", "PHASE", "PHASE_SHIFT", "MessageTiming", "TimingMonitor",
+           "flag_bit", "flag_names", "phase_correction"]
+
+EXTRA, MISSING, PHASE = 0, 1, 2  # a message's kinds: bit 3 * message + kind of the flags word
+KINDS = ("extra", "missing", "phase")
+PHASE_SHIFT = 4  # a sender's tracked instant moves by 1/16 of each accepted frame's deviation
+MAX_MESSAGES = 10  # 3 kinds each in the C's uint32 flags word
+
+
+def flag_bit(message: int, kind: int) -> int:
+    """The bit of (message, kind) in a timing flags word."""
+    return 1 << (3 * message + kind)
+
+
+def phase_correction(dev_us: int) -> int:
+    """dev / 2^PHASE_SHIFT, truncated toward zero (as C's integer division)."""
+    return dev_us // (1 << PHASE_SHIFT) if dev_us >= 0 else -((-dev_us) // (1 << PHASE_SHIFT))
+
+
+def _signed(us: int) -> int:
+    us &= 0xFFFFFFFF
+    return us - 0x100000000 if us >= 0x80000000 else us
+
+
+@dataclass(frozen=True)
+class MessageTiming:
+    """One monitored message's calibrated timing: its key (the id, bit 31 for a 29-bit one), the
+    signals it carries, its sender's period in the IDS's clock and the three thresholds
+    (``max_dev_us`` 0: an aperiodic sender, its phase is not judged)."""
+
+    key: int
+    signals: tuple[str, ...]
+    period_us: int
+    min_gap_us: int
+    max_gap_us: int
+    max_dev_us: int
+
+    def to_json(self) -> dict:
+        """The message's entry in calibration.json's ``timing.messages``."""
+        return {"key": self.key, "signals": list(self.signals), "period_us": self.period_us,
+                "min_gap_us": self.min_gap_us, "max_gap_us": self.max_gap_us, "max_dev_us": self.max_dev_us}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "MessageTiming":
+        """An entry written by to_json (schema.check_timing has checked it)."""
+        return cls(int(d["key"]), tuple(d["signals"]), int(d["period_us"]), int(d["min_gap_us"]),
+                   int(d["max_gap_us"]), int(d["max_dev_us"]))
+
+
+def flag_names(messages: list[MessageTiming], flags: int) -> list[str]:
+    """A flags word as residual names: ``timing:<first signal>:<kind>``."""
+    return [f"timing:{m.signals[0]}:{KINDS[k]}" for j, m in enumerate(messages) for k in range(3)
+            if flags & flag_bit(j, k)]
+
+
+class _Tracker:
+    __slots__ = ("frames", "last_us", "expected_us", "silent", "dev_us")
+
+    def __init__(self):
+        self.frames = 0  # accepted frames (0, 1, or 2 meaning "2 or more")
+        self.last_us = 0  # the last accepted frame
+        self.expected_us = 0  # the sender's next instant
+        self.silent = False  # a `missing` alarm raised for the silence since last_us
+        self.dev_us = 0  # the last accepted frame's deviation from its instant (what max_dev_us judges)
+
+
+class TimingMonitor:
+    """The timing residuals of a system's monitored messages, fed frame by frame in uint32
+    microseconds; each call returns the flags word it raises (flag_bit)."""
+
+    def __init__(self, messages: list[MessageTiming]):
+        self.messages = list(messages)
+        self.index = {m.key: j for j, m in enumerate(self.messages)}
+        self.trackers = [_Tracker() for _ in self.messages]
+
+    def reset(self) -> None:
+        """Every tracker afresh: the clock went back."""
+        self.trackers = [_Tracker() for _ in self.messages]
+
+    def on_frame(self, key: int, t_us: int) -> int:
+        """A decoded frame of `key` at t_us (modulo 2^32): the flags it raises."""
+        j = self.index.get(key)
+        if j is None:
+            return 0
+        m, tr = self.messages[j], self.trackers[j]
+        t_us &= 0xFFFFFFFF
+        if tr.frames == 0:
+            tr.frames, tr.last_us, tr.expected_us = 1, t_us, (t_us + m.period_us) & 0xFFFFFFFF
+            return 0
+        gap = (t_us - tr.last_us) & 0xFFFFFFFF
+        if gap >= 0x80000000:  # before the last accepted frame: the clock went back
+            tr.frames, tr.last_us, tr.expected_us, tr.silent = 1, t_us, (t_us + m.period_us) & 0xFFFFFFFF, False
+            return 0
+        if gap < m.min_gap_us:
+            return flag_bit(j, EXTRA)  # not accepted: the genuine sender's clock stays its own
+        flags = flag_bit(j, MISSING) if gap > m.max_gap_us and not tr.silent else 0
+        dev = _signed(t_us - tr.expected_us)
+        half = m.period_us // 2
+        if dev > half:  # frames lost since: the instant steps whole periods
+            periods = (dev + half) // m.period_us
+            tr.expected_us = (tr.expected_us + periods * m.period_us) & 0xFFFFFFFF
+            dev -= periods * m.period_us
+        tr.dev_us = dev
+        off = bool(m.max_dev_us) and abs(dev) > m.max_dev_us
+        if off:
+            flags |= flag_bit(j, PHASE)
+        # off its instant the tracker locks onto the frame at once: a sender back after a
+        # take-over alarms once, not for as long as a 1/16 correction takes to reach it
+        tr.expected_us = (tr.expected_us + m.period_us + (dev if off else phase_correction(dev))) & 0xFFFFFFFF
+        tr.frames, tr.last_us, tr.silent = 2, t_us, False
+        return flags
+
+    def at(self, now_us: int) -> int:
+        """The silences longer than their max_gap_us at now_us (a sample's window closing), each
+        raised once."""
+        flags = 0
+        for j, (m, tr) in enumerate(zip(self.messages, self.trackers)):
+            if tr.frames and not tr.silent:
+                since = (now_us - tr.last_us) & 0xFFFFFFFF
+                if m.max_gap_us < since < 0x80000000:
+                    tr.silent = True
+                    flags |= flag_bit(j, MISSING)
+        return flags
