@@ -18,13 +18,13 @@ from toolchain.canlog import read_frames
 from toolchain.errors import InputError
 from toolchain.frameclock import to_us
 from toolchain.redteam import ATTACK_AT, run_tactic, tactics
-from toolchain.runtime import FrameSampler, IdsRuntime
+from toolchain.runtime import IdsRuntime
 from toolchain.schema import check_calibration
 from toolchain.sim import simulate
 from toolchain.sim.scenarios import Attack, Scenario
 from toolchain.sim.testbed import with_clocks
 from toolchain.system import load_system
-from toolchain.timing import EXTRA, MISSING, PHASE, MessageTiming, TimingMonitor, flag_bit
+from toolchain.timing import BUS_ERRORS_BIT, EXTRA, MISSING, PHASE, MessageTiming, TimingMonitor, flag_bit
 
 REPO = Path(__file__).resolve().parents[1]
 GENERATED = REPO / "generated"
@@ -73,6 +73,23 @@ def test_a_sender_that_steps_its_phase_is_seen_and_lost_frames_are_not_a_phase_s
     assert not any(_run(lossy, [i * PERIOD + (i % 3) * 500 for i in range(40) if i % 7 != 3]))
 
 
+def test_a_burst_of_error_frames_beyond_the_windows_allowance_alarms_once_per_window():
+    mon = TimingMonitor([MSG], max_bus_errors=1)
+    assert mon.on_error() == 0 and mon.on_error() == BUS_ERRORS_BIT and mon.on_error() == 0
+    assert mon.at(PERIOD) == 0 and mon.on_error() == 0  # the next window counts afresh
+    assert TimingMonitor([MSG]).on_error() == 0  # no allowance calibrated: not judged
+
+
+def test_error_frames_are_calibrated_from_their_nominal_rate():
+    from toolchain.calibrate.timing import SPAN, bus_error_allowance
+    from toolchain.can_codec import CAN_ERR_FLAG
+    quiet = [("log", {SPAN: np.array([0, 4_800 * PERIOD]), CAN_ERR_FLAG: np.zeros(0, np.int64)})]
+    assert bus_error_allowance(quiet, PERIOD, 1e-6)["max_per_sample"] == 1  # 0 in 4800 windows: a rate below 6.3e-4
+    noisy = [("log", {SPAN: np.array([0, 4_800 * PERIOD]), CAN_ERR_FLAG: np.arange(0, 4_800 * PERIOD, 20 * PERIOD)})]
+    allowance = bus_error_allowance(noisy, PERIOD, 1e-6)
+    assert allowance["max_per_sample"] >= 3 and allowance["evidence"]["error_frames"] == 240
+
+
 def test_the_clock_going_back_starts_a_tracker_afresh_and_other_ids_are_not_judged():
     mon = TimingMonitor([MSG])
     _run(mon, [10 * PERIOD, 11 * PERIOD])
@@ -115,7 +132,7 @@ def _ids(name):
 def _alarms(name, frames):
     """(timing events, residual events) of the IDS on (key, data, t_us) frames, as `idtool detect` runs it."""
     system, ids = _ids(name)
-    sampler = FrameSampler(system, ids.cfg.timing)
+    sampler = ids.sampler()
     events = []
     for key, data, t_us in frames:
         for sample in sampler.on_frame(key, data, t_us / 1e6):
@@ -157,8 +174,8 @@ def test_each_tactic_is_seen_on_the_testbed(name):
             k = int(tactic.name.split()[0])
             if k >= 3:
                 assert o.kind == "timing" and o.first_timing_alarm - tactic.trick_at < 4 * period, (tactic.name, o)
-        if tactic.name.startswith("frames fabricated"):
-            assert o.kind == "timing" and o.first_alarm - tactic.trick_at < period, o
+        if tactic.name.startswith("frames fabricated") or tactic.name.startswith("sensor bus-off"):
+            assert o.kind == "timing" and o.first_alarm - tactic.trick_at < period, (tactic.name, o)
 
 
 def _c_timing(exe, frames, loops):
@@ -189,7 +206,7 @@ def _tactic_frames(name):
     T = system.sample_time
     attacks = (Attack("suppress", anchor, 4.0 - 0.5 * T, 4.0 + 4.5 * T),
                Attack("masquerade", output, 6.0, 7.0, 0.0, rate=2.0, kind="offset"),
-               Attack("suppress", anchor, 9.0, 12.0), Attack("replay", anchor, 9.0, 12.0, 1.0))
+               Attack("bus_off", anchor, 9.0, 12.0), Attack("replay", anchor, 9.0, 12.0, 1.0))
     run = simulate(with_clocks(system, SYSTEMS[name][1]), Scenario("tricks", "", attacks), 12.0, 5)
     return [(f.can_id, f.data, f.t_us) for f in run.frames]
 
@@ -201,7 +218,7 @@ def test_the_c_raises_the_timing_alarms_python_does(name, numeric, hosts):
     system, ids = _ids(name)
     frames = _tactic_frames(name)
     c = _c_timing(hosts[name, numeric], frames, len(ids.cfg.loops))
-    sampler = FrameSampler(system, ids.cfg.timing)
+    sampler = ids.sampler()
     steps, last, want = 0, 0, []
     for key, data, t_us in frames:
         for sample in sampler.on_frame(key, data, t_us / 1e6):
@@ -213,6 +230,7 @@ def test_the_c_raises_the_timing_alarms_python_does(name, numeric, hosts):
     extra = sum(flag_bit(j, EXTRA) for j in range(len(ids.cfg.timing)))
     missing = sum(flag_bit(j, MISSING) for j in range(len(ids.cfg.timing)))
     assert any(w & extra for w in words) and any(w & missing for w in words), words
+    assert any(w & BUS_ERRORS_BIT for w in words), words  # the bus-off's error frames
 
 
 def test_the_avr_raises_the_timing_alarms_python_does(tmp_path):
@@ -226,7 +244,7 @@ def test_the_avr_raises_the_timing_alarms_python_does(tmp_path):
     system, ids = _ids("dc_motor")
     frames = [f for f in _tactic_frames("dc_motor") if 3_500_000 <= f[2] < 7_500_000]
     c = ids_c.run_avr(build, ids_c.frame_records(frames), len(ids.cfg.loops))
-    sampler = FrameSampler(system, ids.cfg.timing)
+    sampler = ids.sampler()
     last, want = 0, []
     for key, data, t_us in frames:
         for sample in sampler.on_frame(key, data, t_us / 1e6):
@@ -270,3 +288,19 @@ def test_the_committed_real_excerpt_has_its_timing_calibrated(tmp_path):
     cal = calibrate_timing(monitored_messages(system), [("excerpt", times)], 1e-6)
     assert [round(m.period_us / 1000) for m in cal.messages] == [20, 10]  # SPEED 0xD1 at 20 ms, THROTTLE 0x140 at 10 ms
     assert all(e["alarms"] == 0 and e["frames"] > 60 for e in cal.evidence)
+
+
+def test_the_readers_keep_error_frames_for_the_timing_residuals_and_skip_them_otherwise(tmp_path):
+    """candump -L (line by line where a chunk holds one), candump text and python-can's .asc:
+    an error frame is CAN_ERR_FLAG | its class with keep_errors, and skipped and counted without."""
+    from toolchain.can_codec import CAN_ERR_FLAG
+    from toolchain.canlog import FrameStream, write_frames
+    frames = [(i * PERIOD, 0x110, bytes(2)) for i in range(5)] + [(2 * PERIOD + 100, CAN_ERR_FLAG | 0x80, bytes(8))]
+    frames.sort()
+    for suffix in (".log", ".asc"):
+        path = tmp_path / f"errors{suffix}"
+        write_frames(frames, path, suffix)
+        kept = [int(k) for b in FrameStream(path, keep_errors=True) for k in b.key]
+        assert sum(bool(k & CAN_ERR_FLAG) for k in kept) == 1 and len(kept) == 6, (suffix, kept)  # ASC: no class
+        stream = FrameStream(path)
+        assert sum(len(b) for b in stream) == 5 and stream.skipped == {"error frames": 1}, suffix

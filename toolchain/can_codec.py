@@ -13,10 +13,11 @@ import numpy as np
 
 from .system import SystemDescription
 
-__all__ = ["DECODE_CACHE_SIZE", "EFF_FLAG", "ENCODE_CACHE_SIZE", "FD_KEY_FLAG", "LEN_FD_FLAG", "DecodeError",
+__all__ = ["CAN_ERR_FLAG", "DECODE_CACHE_SIZE", "EFF_FLAG", "ENCODE_CACHE_SIZE", "FD_KEY_FLAG", "LEN_FD_FLAG", "DecodeError",
            "FrameRejected", "SignalCodec", "frame_key", "key_text", "message_key"]
 
 EFF_FLAG = 0x80000000  # SocketCAN's CAN_EFF_FLAG: the id is 29 bits
+CAN_ERR_FLAG = 0x20000000  # SocketCAN's CAN_ERR_FLAG: an error frame (no data frame's key has bit 29)
 CLASSIC_MAX_BYTES, FD_MAX_BYTES = 8, 64
 FD_KEY_FLAG = 1 << 32  # the decode cache's mark of a CAN FD frame (beyond every key)
 LEN_FD_FLAG = 0x80  # ids_on_frame's len: bit 7 set for a CAN FD frame

@@ -25,7 +25,7 @@ import cantools
 import numpy as np
 import pandas as pd
 
-from .can_codec import CLASSIC_MAX_BYTES, EFF_FLAG, FD_MAX_BYTES
+from .can_codec import CAN_ERR_FLAG, CLASSIC_MAX_BYTES, EFF_FLAG, FD_MAX_BYTES
 from .errors import InputError
 
 __all__ = ["BLOCK_FRAMES", "CANDUMP_L", "CHUNK_BYTES", "COMPRESSED", "FRAME_COLUMNS", "READ_SUFFIXES", "TIME_LIMIT",
@@ -62,7 +62,7 @@ def is_can_log(path: str | Path) -> bool:
 
 FRAME_COLUMNS = ["t", "can_id", "extended", "fd", "data", "place", "channel"]
 TIME_LIMIT = 1e10  # s: a timestamp beyond this (the year 2286 in epoch seconds) is no logger's
-CAN_ERR_FLAG, CAN_RTR_FLAG = 0x20000000, 0x40000000  # candump writes an error frame's id with this flag
+CAN_RTR_FLAG = 0x40000000
 # candump -L: "(1436509052.249713) can0 110#0000", "... 12345678#R", "... 110##1AABB" (CAN FD), "... 110#00 R"
 CANDUMP_L = re.compile(r"\((?P<t>[^)]*)\)\s+(?P<channel>\S+)\s+(?P<id>[0-9A-Fa-f]+)#(?P<rest>\S*)(?:\s+[RT])?\s*$")
 
@@ -112,14 +112,18 @@ def payload_matrix(data: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
 class FrameStream:
     """A CAN log's data frames as FrameBlocks of at most `block_frames` frames, read as the file
     is, so that memory does not grow with the log. Error and remote frames, and frames of other
-    channels than `channel`, are left out and counted in `skipped` (known once iterated). A log of
+    channels than `channel`, are left out and counted in `skipped` (known once iterated); with
+    `keep_errors` an error frame is kept, its key CAN_ERR_FLAG | its error class (what detect's
+    timing residuals count). A log of
     several channels needs `channel`; a timestamp that is not finite or beyond TIME_LIMIT is
     refused by place. A compressed log (.gz, .bz2, .xz after the format's suffix) is read as its
     content. `read_frames` gives the same frames as one table."""
 
-    def __init__(self, path: str | Path, channel: str | None = None, block_frames: int = BLOCK_FRAMES):
+    def __init__(self, path: str | Path, channel: str | None = None, block_frames: int = BLOCK_FRAMES,
+                 keep_errors: bool = False):
         self.path = Path(path)
         self.channel = channel
+        self.keep_errors = keep_errors
         self.block_frames = block_frames
         self.skipped: dict[str, int] = {}
         self.channels: set[str] = set()
@@ -185,7 +189,7 @@ class FrameStream:
         opener = COMPRESSED.get(self.path.suffix.lower())
         if self.suffix in (".log", ".txt"):
             if self.suffix == ".log":
-                batches = _candump_l_batches(self.path, opener, counts, self.block_frames)
+                batches = _candump_l_batches(self.path, opener, counts, self.block_frames, self.keep_errors)
                 first = next(batches, None)
                 if first is not _NOT_CANDUMP_L:
                     if first is not None:
@@ -193,10 +197,12 @@ class FrameStream:
                     yield from batches
                     return
                 counts.update({"error frames": 0, "remote frames": 0})
-            yield from _batched(_candump_text_rows(self.path, opener, counts), "line", self.block_frames)
+            yield from _batched(_candump_text_rows(self.path, opener, counts, self.keep_errors), "line",
+                                self.block_frames)
             return
         if opener is None:
-            yield from _batched(_python_can_rows(self.path, self.path, counts), "frame", self.block_frames)
+            yield from _batched(_python_can_rows(self.path, self.path, counts, self.keep_errors), "frame",
+                                self.block_frames)
             return
         with tempfile.TemporaryDirectory(prefix="idtool-log-") as tmp:  # python-can readers want a plain file
             plain = Path(tmp) / f"log{self.suffix}"
@@ -205,7 +211,8 @@ class FrameStream:
                     shutil.copyfileobj(src, dst, 1 << 20)
             except (OSError, EOFError, lzma.LZMAError) as exc:
                 raise InputError(self.path, f"cannot decompress: {exc}") from None
-            yield from _batched(_python_can_rows(plain, self.path, counts), "frame", self.block_frames)
+            yield from _batched(_python_can_rows(plain, self.path, counts, self.keep_errors), "frame",
+                                self.block_frames)
 
 
 def _batched(rows, unit: str, size: int):
@@ -260,7 +267,7 @@ _NOT_CANDUMP_L = object()  # _candump_l_batches' first item when the file is som
 CHUNK_BYTES = 1 << 21  # candump -L is read in chunks of whole lines of about this size
 
 
-def _candump_l_batches(path: Path, opener, counts: dict, block_frames: int):
+def _candump_l_batches(path: Path, opener, counts: dict, block_frames: int, keep_errors: bool = False):
     """candump -L, strictly: every line a frame (an id of 3 or 8 hex digits, whole bytes), or the
     refusal naming the line. A chunk of plain lines is parsed as arrays (_candump_l_columns);
     one with anything else (blank lines, CAN FD, remote or error frames, several channels, a bad
@@ -292,7 +299,7 @@ def _candump_l_batches(path: Path, opener, counts: dict, block_frames: int):
                                       np.arange(line_base + 1, line_base + n + 1, dtype=np.int64), "line"), channel)
                     line_base += n
                 else:
-                    rows = list(_candump_l_lines(path, text, line_base, counts, first))
+                    rows = list(_candump_l_lines(path, text, line_base, counts, first, keep_errors))
                     if rows and rows[0] is _NOT_CANDUMP_L:
                         yield _NOT_CANDUMP_L
                         return
@@ -305,7 +312,7 @@ def _candump_l_batches(path: Path, opener, counts: dict, block_frames: int):
         raise InputError(path, f"cannot read: {exc}") from None
 
 
-def _candump_l_lines(path: Path, text: bytes, line_base: int, counts: dict, first: bool):
+def _candump_l_lines(path: Path, text: bytes, line_base: int, counts: dict, first: bool, keep_errors: bool = False):
     """A chunk of candump -L line by line, with its refusals by line."""
     try:
         lines = text.decode("utf-8").split("\n")[:-1]
@@ -322,7 +329,7 @@ def _candump_l_lines(path: Path, text: bytes, line_base: int, counts: dict, firs
                 return
             raise InputError(path, f"not a candump frame: {line.strip()[:60]!r}", f"line {line_no}")
         seen = True
-        row = _candump_frame(path, m, line_no, counts)
+        row = _candump_frame(path, m, line_no, counts, keep_errors)
         if row is not None:
             yield row
 
@@ -425,7 +432,11 @@ def _candump_l_columns(chunk: bytes):
     return t, key, payload.astype(np.uint8), length, channel.decode("utf-8", "replace")
 
 
-def _candump_frame(path: Path, m: re.Match, line_no: int, counts: dict):
+def _is_hex(text: str) -> bool:
+    return all(c in "0123456789abcdefABCDEF" for c in text)
+
+
+def _candump_frame(path: Path, m: re.Match, line_no: int, counts: dict, keep_errors: bool = False):
     ident, rest = m["id"], m["rest"]
     n_id = len(ident)
     if n_id == 3 and not rest.startswith(("#", "R", "r")) and not len(rest) % 2 and len(rest) <= 16:
@@ -445,6 +456,9 @@ def _candump_frame(path: Path, m: re.Match, line_no: int, counts: dict):
                          place)
     can_id, extended = int(ident, 16), n_id == 8
     if extended and can_id & CAN_ERR_FLAG:
+        if keep_errors:
+            data = bytes.fromhex(rest) if rest and not len(rest) % 2 and len(rest) <= 16 and _is_hex(rest) else b""
+            return (t, CAN_ERR_FLAG | (can_id & 0x1FFFFFFF), False, data, line_no, m["channel"])
         counts["error frames"] += 1
         return None
     if extended and can_id > 0x1FFFFFFF or not extended and can_id > 0x7FF:
@@ -469,14 +483,18 @@ def _candump_frame(path: Path, m: re.Match, line_no: int, counts: dict):
     return (t, can_id | EFF_FLAG if extended else can_id, fd, data, line_no, m["channel"])
 
 
-def _python_can_rows(path: Path, named: Path, counts: dict):
+def _python_can_rows(path: Path, named: Path, counts: dict, keep_errors: bool = False):
     """python-can's reader of the format, frame by frame; errors name the file the user gave."""
     n = 0
     try:
         kwargs = {"relative_timestamp": True} if log_suffix(path) == ".asc" else {}
         for n, msg in enumerate(can.LogReader(str(path), **kwargs), start=1):
             if msg.is_error_frame:
-                counts["error frames"] += 1
+                if keep_errors:
+                    yield (float(msg.timestamp), CAN_ERR_FLAG | (int(msg.arbitration_id) & 0x1FFFFFFF), False,
+                           bytes(msg.data)[:8], n, "" if msg.channel is None else str(msg.channel))
+                else:
+                    counts["error frames"] += 1
                 continue
             if msg.is_remote_frame:
                 counts["remote frames"] += 1
@@ -517,7 +535,7 @@ class _CleanedLines:
         return self.original.rstrip().upper() + "\n" if self.original else ""
 
 
-def _candump_text_rows(path: Path, opener, counts: dict):
+def _candump_text_rows(path: Path, opener, counts: dict, keep_errors: bool = False):
     """candump text in any of its timestamp styles, through cantools' parser; the first bad line
     is reported by number."""
     try:
@@ -542,7 +560,11 @@ def _candump_text_rows(path: Path, opener, counts: dict):
                 # these styles write an extended id with 8 hex digits, as -L does
                 extended = bool(re.search(r"(?<![0-9A-F])[0-9A-F]{8}(?![0-9A-F])", line.split("[")[0].split("#")[0][-12:]))
                 if extended and frame.frame_id & CAN_ERR_FLAG:
-                    counts["error frames"] += 1
+                    if keep_errors:
+                        yield (t, CAN_ERR_FLAG | (int(frame.frame_id) & 0x1FFFFFFF), False, bytes(frame.data)[:8],
+                               line_no, str(frame.channel or ""))
+                    else:
+                        counts["error frames"] += 1
                     continue
                 key = int(frame.frame_id) | EFF_FLAG if extended else int(frame.frame_id)
                 yield (t, key, False, bytes(frame.data), line_no, str(frame.channel or ""))
@@ -575,9 +597,11 @@ def write_frames(frames: Iterable[tuple[int, int, bytes]], path: str | Path, tar
             writer = _ReproducibleASCWriter(fh, start=frames[0][0] * 1e-6 if frames else 0.0, channel=1)
         else:
             raise InputError(path, f"cannot write CAN log format {suffix!r} (use one of {', '.join(WRITE_SUFFIXES)})")
-        for t_us, key, data in frames:  # key: the id, bit 31 set for a 29-bit one (can_codec.frame_key)
+        for t_us, key, data in frames:  # key: the id, bit 31 set for a 29-bit one (can_codec.frame_key);
+            # CAN_ERR_FLAG set: an error frame (the testbed's bus-off)
             writer.on_message_received(can.Message(timestamp=t_us * 1e-6, arbitration_id=key & 0x1FFFFFFF,
                                                    is_extended_id=bool(key & 0x80000000), data=data,
+                                                   is_error_frame=bool(key & CAN_ERR_FLAG),
                                                    channel=channel if suffix == ".log" else 0,
                                                    is_rx=True))
         writer.stop()

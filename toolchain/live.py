@@ -15,7 +15,7 @@ from typing import Callable
 import can
 import pandas as pd
 
-from .can_codec import frame_key
+from .can_codec import CAN_ERR_FLAG, frame_key
 from .errors import InputError
 from .runtime import AlarmEvent, FrameSampler, IdsRuntime
 
@@ -81,10 +81,12 @@ def monitor(bus: can.BusABC, ids: IdsRuntime, sampler: FrameSampler, on_event: C
             continue
         last = time.monotonic()
         received += 1
-        if msg.is_error_frame or msg.is_remote_frame:
+        if msg.is_remote_frame:
             sampler.ignored["error or remote frame"] = sampler.ignored.get("error or remote frame", 0) + 1
             continue
-        key = frame_key(msg.arbitration_id, msg.is_extended_id)
+        # an error frame goes to the sampler's timing residuals (a burst is a bus-off attack)
+        key = CAN_ERR_FLAG | (msg.arbitration_id & 0x1FFFFFFF) if msg.is_error_frame else \
+            frame_key(msg.arbitration_id, msg.is_extended_id)
         for sample in sampler.on_frame(key, bytes(msg.data), msg.timestamp, bool(msg.is_fd)):
             for event in ids.feed_sample(sample):
                 on_event(event)

@@ -17,7 +17,7 @@ import numpy as np
 
 from .can_codec import frame_key
 from .logs import read_log
-from .runtime import FrameSampler, IdsRuntime
+from .runtime import IdsRuntime
 from .sim import scenario, simulate
 from .sim.scenarios import Attack, LoadEpisode, Scenario, default_magnitude, with_extra
 from .sim.testbed import with_clocks
@@ -98,7 +98,11 @@ def tactics(system: SystemDescription) -> list[Tactic]:
     out.append(Tactic("slow ramp inside the sensor", Scenario("ramp", "", (ramp_inside,)), ATTACK_AT, ATTACK_AT, None))
     out.append(Tactic("frames fabricated at twice the rate, then a slow ramp", Scenario("fabricated", "", (fabricated,)),
                       ATTACK_AT, ATTACK_AT, "slow ramp inside the sensor", timing_only=True))
-    busoff = (Attack("suppress", anchor, ATTACK_AT, end), Attack("replay", anchor, ATTACK_AT, end, REPLAY_SECONDS))
+    # the sensor ECU silenced, every message of it replayed on time: by a gateway (no trace on the
+    # bus but the values), and driven bus-off (a burst of error frames first)
+    muted = (Attack("suppress", anchor, ATTACK_AT, end), Attack("replay", anchor, ATTACK_AT, end, REPLAY_SECONDS))
+    out.append(Tactic("sensor silenced, its frames replayed", Scenario("silenced", "", muted), ATTACK_AT, None, None))
+    busoff = (Attack("bus_off", anchor, ATTACK_AT, end), Attack("replay", anchor, ATTACK_AT, end, REPLAY_SECONDS))
     out.append(Tactic("sensor bus-off, its frames replayed", Scenario("bus-off", "", busoff), ATTACK_AT, None, None,
                       timing_only=True))
     return out
@@ -158,7 +162,7 @@ def run_tactic(system: SystemDescription, tactic: Tactic, seed: int, artifacts: 
     localization = artifacts / "localization.json"
     ids = IdsRuntime(system, artifacts / "calibration.json", artifacts / "model.json",
                      localization if localization.exists() else None, numeric)
-    sampler = FrameSampler(system, ids.cfg.timing)
+    sampler = ids.sampler()
     first = first_timing = None
     kind = None
     frames = _frames(result)

@@ -18,7 +18,7 @@ from .codegen.scaling import as_decoded, encode
 from .localize.table import reported_attack
 from .sampler import FrameSampler, Sample
 from .system import SystemDescription
-from .timing import KINDS, flag_bit, flag_names
+from .timing import BUS_ERRORS_BIT, KINDS, flag_bit, flag_names
 
 __all__ = ["NOT_LOCALIZED", "AlarmEvent", "FrameSampler", "IdsRuntime", "Sample", "event_json"]
 
@@ -84,6 +84,10 @@ class IdsRuntime:
         self._senders = {name: ecu.role for ecu in system.ecus.values() for name in ecu.sends}
         self._last_timing = 0  # the timing flags of the sample before
 
+    def sampler(self) -> FrameSampler:
+        """A FrameSampler that judges the calibration's timing residuals, to feed this IDS with."""
+        return FrameSampler(self.system, self.cfg.timing, self.cfg.max_bus_errors)
+
     def feed(self, values: dict[str, float] | list[float], t: float, restart: bool = False,
              decoded: bool = False) -> AlarmEvent | None:
         """One sample (every signal of the system); returns the event this sample completes.
@@ -142,7 +146,11 @@ class IdsRuntime:
         messages = self.cfg.timing
         hit = [(m, KINDS[k]) for j, m in enumerate(messages) for k in range(len(KINDS)) if flags & flag_bit(j, k)]
         targets = list(dict.fromkeys(self._senders.get(m.signals[0], m.signals[0]) for m, _ in hit))
-        attack = "network: " + "; ".join(TIMING_WORDS[kind].format(m.signals[0]) for m, kind in hit)
+        words = [TIMING_WORDS[kind].format(m.signals[0]) for m, kind in hit]
+        if flags & BUS_ERRORS_BIT:  # error frames name no sender: the bus
+            targets.append("bus")
+            words.append("error frames on the bus (a sender driven bus-off)")
+        attack = "network: " + "; ".join(words)
         event = AlarmEvent(sample.timing_t, self.samples, flag_names(messages, flags), False, None, attack,
                            _one(targets), "external", [[t, "external"] for t in targets], kind="timing")
         self.alarms += 1

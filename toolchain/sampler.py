@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .can_codec import DecodeError, FrameRejected, SignalCodec
+from .can_codec import CAN_ERR_FLAG, DecodeError, FrameRejected, SignalCodec
 from .frameclock import GAP_SAMPLES, correction, guard_us, interpolate_raw, interpolated, sampled_before, unsure_after_anchor
 from .system import SystemDescription
 from .timing import MessageTiming, TimingMonitor
@@ -44,13 +44,14 @@ class FrameSampler:
     (unknown id, frame format, length) are counted by reason and skipped. Work per frame is at
     most GAP_SAMPLES + 2 samples."""
 
-    def __init__(self, system: SystemDescription, timing: list[MessageTiming] | None = None):
+    def __init__(self, system: SystemDescription, timing: list[MessageTiming] | None = None,
+                 max_bus_errors: int | None = None):
         self.system = system
         self.codec = SignalCodec(system)
         # the timing residuals: judged on every decoded frame of a monitored message, before the
         # frame clock places it, and on each window's close; they outlive a restart (a gap is what
         # they see) and their flags go with the next sample stepped
-        self.timing = TimingMonitor(timing or [])
+        self.timing = TimingMonitor(timing or [], max_bus_errors)
         self.timing_pending = 0
         self.timing_t = 0.0  # when the first pending flag was raised (log time, s)
         self.timing_samples = 0  # samples stepped with a timing flag
@@ -108,7 +109,11 @@ class FrameSampler:
         return sum(self.ignored.values())
 
     def on_frame(self, key: int, data: bytes, t: float, fd: bool = False) -> list[Sample]:
-        """The samples this frame closes. key: the id, bit 31 set for a 29-bit one."""
+        """The samples this frame closes. key: the id, bit 31 set for a 29-bit one; CAN_ERR_FLAG
+        set: an error frame (counted by the timing residuals, then ignored)."""
+        if key & CAN_ERR_FLAG:
+            self._note_timing(self.timing.on_error(), t)
+            return self._ignore("error frame")
         try:
             values = self.codec.decode(key, data, fd)
         except FrameRejected as exc:

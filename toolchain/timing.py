@@ -33,13 +33,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["EXTRA", "KINDS", "MAX_MESSAGES", "MISSING", "PHASE", "PHASE_SHIFT", "MessageTiming", "TimingMonitor",
-           "flag_bit", "flag_names", "phase_correction"]
+__all__ = ["BUS_ERRORS_BIT", "EXTRA", "KINDS", "MAX_MESSAGES", "MISSING", "PHASE", "PHASE_SHIFT",
+           "MessageTiming", "TimingMonitor", "flag_bit", "flag_names", "phase_correction"]
 
 EXTRA, MISSING, PHASE = 0, 1, 2  # a message's kinds: bit 3 * message + kind of the flags word
 KINDS = ("extra", "missing", "phase")
 PHASE_SHIFT = 4  # a sender's tracked instant moves by 1/16 of each accepted frame's deviation
 MAX_MESSAGES = 10  # 3 kinds each in the C's uint32 flags word
+BUS_ERRORS_BIT = 1 << (3 * MAX_MESSAGES)  # more error frames in a sample's window than the nominal bus shows
 
 
 def flag_bit(message: int, kind: int) -> int:
@@ -83,9 +84,9 @@ class MessageTiming:
 
 
 def flag_names(messages: list[MessageTiming], flags: int) -> list[str]:
-    """A flags word as residual names: ``timing:<first signal>:<kind>``."""
+    """A flags word as residual names: ``timing:<first signal>:<kind>``, and ``timing:bus:errors``."""
     return [f"timing:{m.signals[0]}:{KINDS[k]}" for j, m in enumerate(messages) for k in range(3)
-            if flags & flag_bit(j, k)]
+            if flags & flag_bit(j, k)] + (["timing:bus:errors"] if flags & BUS_ERRORS_BIT else [])
 
 
 class _Tracker:
@@ -101,16 +102,28 @@ class _Tracker:
 
 class TimingMonitor:
     """The timing residuals of a system's monitored messages, fed frame by frame in uint32
-    microseconds; each call returns the flags word it raises (flag_bit)."""
+    microseconds; each call returns the flags word it raises (flag_bit). With `max_bus_errors`,
+    error frames are judged too: more of them in one sample's window raise BUS_ERRORS_BIT (a
+    bus-off attack drives its victim off the bus with a burst of them)."""
 
-    def __init__(self, messages: list[MessageTiming]):
+    def __init__(self, messages: list[MessageTiming], max_bus_errors: int | None = None):
         self.messages = list(messages)
+        self.max_bus_errors = max_bus_errors
         self.index = {m.key: j for j, m in enumerate(self.messages)}
         self.trackers = [_Tracker() for _ in self.messages]
+        self.bus_errors = 0  # error frames in the open window (255 at most, the C's uint8)
 
     def reset(self) -> None:
         """Every tracker afresh: the clock went back."""
         self.trackers = [_Tracker() for _ in self.messages]
+        self.bus_errors = 0
+
+    def on_error(self) -> int:
+        """An error frame: BUS_ERRORS_BIT when it is the first beyond the window's allowance."""
+        if self.max_bus_errors is None:
+            return 0
+        self.bus_errors = min(self.bus_errors + 1, 255)
+        return BUS_ERRORS_BIT if self.bus_errors == self.max_bus_errors + 1 else 0
 
     def on_frame(self, key: int, t_us: int) -> int:
         """A decoded frame of `key` at t_us (modulo 2^32): the flags it raises."""
@@ -147,8 +160,8 @@ class TimingMonitor:
 
     def at(self, now_us: int) -> int:
         """The silences longer than their max_gap_us at now_us (a sample's window closing), each
-        raised once."""
-        flags = 0
+        raised once; the window's error frames are counted afresh after it."""
+        flags, self.bus_errors = 0, 0
         for j, (m, tr) in enumerate(zip(self.messages, self.trackers)):
             if tr.frames and not tr.silent:
                 since = (now_us - tr.last_us) & 0xFFFFFFFF

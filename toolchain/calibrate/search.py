@@ -258,7 +258,7 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
     if system.dbc_path is not None:
         timing = calibrate_timing(monitored_messages(system),
                                   frame_logs(list(nominal_paths) + list(load_paths), system, channel, seed), pfa,
-                                  system.platform.bus_bitrate)
+                                  system.platform.bus_bitrate, int(round(system.sample_time * 1e6)))
     result = Calibration(system, pfa, detectors, reports, sources, comparison, timing)
     try:  # what the next stages will check on read: a calibration they would refuse is a failure here
         check_calibration("calibration", json.loads(result.to_json_bytes()), system, model_data)

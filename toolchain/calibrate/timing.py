@@ -19,8 +19,9 @@ import math
 from pathlib import Path
 
 import numpy as np
+from scipy import stats
 
-from ..can_codec import SignalCodec
+from ..can_codec import CAN_ERR_FLAG, SignalCodec
 from ..canlog import FrameStream, is_can_log
 from ..frameclock import to_us
 from ..sim import scenario, simulate
@@ -28,7 +29,8 @@ from ..sim.testbed import with_clocks
 from ..timing import MAX_MESSAGES, MessageTiming, TimingMonitor
 from .thresholds import clopper_pearson_upper
 
-__all__ = ["FRAME_BITS", "MARGIN", "SIMULATED_DURATION", "SIMULATED_RUNS", "TimingCalibration", "calibrate_timing",
+__all__ = ["FRAME_BITS", "MARGIN", "SIMULATED_DURATION", "SIMULATED_RUNS", "SPAN", "TimingCalibration",
+           "bus_error_allowance", "calibrate_timing",
            "floor_us", "frame_logs", "log_frame_times", "monitored_messages", "simulated_frame_times"]
 
 MARGIN = 1.0  # thresholds lie as far again beyond the nominal spread
@@ -37,6 +39,7 @@ MARGIN = 1.0  # thresholds lie as far again beyond the nominal spread
 FRAME_BITS = 160  # a classic 8-byte frame with its worst-case stuff bits and interframe space
 SIMULATED_RUNS = 4  # nominal testbed runs per clock profile, where the logs hold no frames
 SIMULATED_DURATION = 60.0  # s each
+SPAN = -1  # log_frame_times' key of a log's first and last frame time
 
 
 def monitored_messages(system) -> list[tuple[int, tuple[str, ...]]]:
@@ -50,16 +53,27 @@ def monitored_messages(system) -> list[tuple[int, tuple[str, ...]]]:
 
 def log_frame_times(path: str | Path, system, channel: str | None = None) -> dict[int, np.ndarray]:
     """{key: the times (integer us, sorted) of the frames of each monitored message} in a CAN
-    log, the frames the IDS decodes (the DBC's length at least)."""
+    log, the frames the IDS decodes (the DBC's length at least); under CAN_ERR_FLAG the error
+    frames', and under SPAN the log's first and last frame."""
     codec = SignalCodec(system)
     lengths = {key: codec.messages[key].length for key, _ in monitored_messages(system)}
-    parts: dict[int, list[np.ndarray]] = {key: [] for key in lengths}
-    for block in FrameStream(path, channel):
+    parts: dict[int, list[np.ndarray]] = {key: [] for key in [*lengths, CAN_ERR_FLAG]}
+    first = last = None
+    for block in FrameStream(path, channel, keep_errors=True):
+        t = to_us(block.t)
+        if len(t):
+            first = int(t.min()) if first is None else min(first, int(t.min()))
+            last = int(t.max()) if last is None else max(last, int(t.max()))
         for key, length in lengths.items():
             rows = (block.key == key) & (block.length >= length)
             if rows.any():
-                parts[key].append(to_us(block.t[rows]))
-    return {key: np.sort(np.concatenate(p)) if p else np.zeros(0, np.int64) for key, p in parts.items()}
+                parts[key].append(t[rows])
+        errors = (block.key & CAN_ERR_FLAG) != 0
+        if errors.any():
+            parts[CAN_ERR_FLAG].append(t[errors])
+    out = {key: np.sort(np.concatenate(p)) if p else np.zeros(0, np.int64) for key, p in parts.items()}
+    out[SPAN] = np.array([first, last] if first is not None else [], np.int64)
+    return out
 
 
 def simulated_frame_times(system, seed: int) -> list[tuple[str, dict[int, np.ndarray]]]:
@@ -73,7 +87,9 @@ def simulated_frame_times(system, seed: int) -> list[tuple[str, dict[int, np.nda
         for run in range(SIMULATED_RUNS):
             s = seed + 3000 + run
             result = simulate(clocked, scenario("nominal", SIMULATED_DURATION, system=clocked), SIMULATED_DURATION, s)
-            times = {key: np.array(sorted(f.t_us for f in result.frames if f.can_id == key), np.int64) for key in keys}
+            times = {key: np.array(sorted(f.t_us for f in result.frames if f.can_id == key), np.int64)
+                     for key in [*keys, CAN_ERR_FLAG]}
+            times[SPAN] = np.array([result.frames[0].t_us, result.frames[-1].t_us], np.int64)
             out.append((f"testbed nominal, {profile} clocks, {SIMULATED_DURATION:g} s, seed {s}", times))
     return out
 
@@ -82,16 +98,20 @@ class TimingCalibration:
     """The calibrated messages (toolchain.timing.MessageTiming) with the evidence behind each
     threshold; ``to_json`` is calibration.json's ``timing``."""
 
-    def __init__(self, messages: list[MessageTiming], evidence: list[dict], source: list[str], pfa: float):
+    def __init__(self, messages: list[MessageTiming], evidence: list[dict], source: list[str], pfa: float,
+                 bus_errors: dict | None = None):
         self.messages, self.evidence, self.source, self.pfa = messages, evidence, source, pfa
+        self.bus_errors = bus_errors  # {"max_per_sample", "evidence"}, or None: error frames not judged
 
     def to_json(self) -> dict:
         """calibration.json's ``timing``: per message its thresholds and their evidence."""
         return {"source": self.source,
                 "form": ("per message: extra = a frame sooner than min_gap_us after the last accepted one; missing = "
                          "no frame for longer than max_gap_us; phase = a frame further than max_dev_us from its "
-                         "sender's tracked instant (0: not judged); toolchain/timing.py"),
-                "messages": [m.to_json() | {"evidence": e} for m, e in zip(self.messages, self.evidence)]}
+                         "sender's tracked instant (0: not judged); bus errors = more error frames in a sample's "
+                         "window than max_per_sample; toolchain/timing.py"),
+                "messages": [m.to_json() | {"evidence": e} for m, e in zip(self.messages, self.evidence)],
+                **({"bus_errors": self.bus_errors} if self.bus_errors is not None else {})}
 
     def lines(self) -> list[str]:
         """What calibrate prints of it."""
@@ -102,6 +122,10 @@ class TimingCalibration:
                        f"missing > {m.max_gap_us} us ({e['missing_frames_alarmed']} frames in a row), {phase}; "
                        f"{e['frames']} nominal frames, {e['alarms']} alarms, rate <= {e['pfa_upper_95']:.2g} at 95 %")
             out += [f"    weak: {w}" for w in e["weak"]]
+        if self.bus_errors is not None:
+            e = self.bus_errors["evidence"]
+            out.append(f"  error frames: more than {self.bus_errors['max_per_sample']} in a sample's window alarm; "
+                       f"{e['error_frames']} in {e['windows']} nominal windows (at most {e['most_in_a_window']} in one)")
         return out
 
 
@@ -126,11 +150,38 @@ def floor_us(bitrate: float) -> int:
     return 2 * int(math.ceil(FRAME_BITS / bitrate * 1e6))
 
 
+def bus_error_allowance(logs: list[tuple[str, dict[int, np.ndarray]]], sample_us: int, pfa: float) -> dict | None:
+    """The error frames a sample's window may hold: the fewest whose count in one window, Poisson
+    at the 95 % bound on the nominal rate per window, is as unlikely as `pfa`, and no fewer than
+    the most one nominal window held (None where the logs say nothing of their span)."""
+    windows, errors, most = 0, 0, 0
+    for _, log in logs:
+        span = log.get(SPAN, np.zeros(0))
+        if len(span) != 2:
+            continue
+        windows += max(1, int((span[1] - span[0]) // sample_us) + 1)
+        t = log.get(CAN_ERR_FLAG, np.zeros(0, np.int64))
+        errors += len(t)
+        if len(t):
+            most = max(most, int(np.bincount((t - span[0]) // sample_us).max()))
+    if not windows:
+        return None
+    rate_upper = float(stats.chi2.ppf(0.95, 2 * (errors + 1)) / 2 / windows)
+    allowed = most
+    while stats.poisson.sf(allowed, rate_upper) > pfa and allowed < 254:  # P(more than `allowed` in a window)
+        allowed += 1
+    return {"max_per_sample": allowed,
+            "evidence": {"error_frames": errors, "windows": windows, "most_in_a_window": most,
+                         "rate_per_window_upper_95": rate_upper,
+                         "alarm_probability_bound": float(stats.poisson.sf(allowed, rate_upper))}}
+
+
 def calibrate_timing(messages: list[tuple[int, tuple[str, ...]]], logs: list[tuple[str, dict[int, np.ndarray]]],
-                     pfa: float, bitrate: float = 500_000.0) -> TimingCalibration | None:
+                     pfa: float, bitrate: float = 500_000.0, sample_us: int | None = None) -> TimingCalibration | None:
     """Thresholds for each (key, signals) of `messages` (monitored_messages; MAX_MESSAGES at most)
-    from nominal frame times (log_frame_times per log) on a bus of `bitrate` bit/s; None when no
-    message has two frames in any log."""
+    from nominal frame times (log_frame_times per log) on a bus of `bitrate` bit/s, and with
+    `sample_us` (the sample period) the error frames a window may hold; None when no message has
+    two frames in any log."""
     messages = messages[:MAX_MESSAGES]
     floor = floor_us(bitrate)
     out, evidence = [], []
@@ -187,7 +238,8 @@ def calibrate_timing(messages: list[tuple[int, tuple[str, ...]]], logs: list[tup
                          "missing_frames_alarmed": run, "missing_probability_bound": loss_upper ** run, "weak": weak})
     if not out:
         return None
-    return TimingCalibration(out, evidence, [name for name, _ in logs], pfa)
+    errors = bus_error_allowance(logs, sample_us, pfa) if sample_us else None
+    return TimingCalibration(out, evidence, [name for name, _ in logs], pfa, errors)
 
 
 def frame_logs(paths: list, system, channel: str | None, seed: int) -> list[tuple[str, dict[int, np.ndarray]]]:

@@ -214,6 +214,7 @@ class IdsConfig:
     unsure_after_anchor: list[int] = field(default_factory=list)  # frameclock.unsure_after_anchor
     resampled: list[int] = field(default_factory=list)  # signals interpolated at each sample's instant (frameclock.interpolated)
     timing: list[MessageTiming] = field(default_factory=list)  # the timing residuals' messages (toolchain.timing)
+    max_bus_errors: int | None = None  # error frames a sample's window may hold (None: not judged)
 
     @property
     def patterns(self) -> list[list[int]]:
@@ -383,4 +384,5 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
         sampled_before=[(index[n], index[r]) for n, r in sampled_before(system).items()],
         unsure_after_anchor=[index[n] for n in unsure_after_anchor(system)],
         resampled=[index[n] for n in interpolated(system)],
-        timing=[MessageTiming.from_json(m) for m in cal.get("timing", {}).get("messages", [])])
+        timing=[MessageTiming.from_json(m) for m in cal.get("timing", {}).get("messages", [])],
+        max_bus_errors=cal.get("timing", {}).get("bus_errors", {}).get("max_per_sample"))

@@ -18,7 +18,7 @@ import numpy as np
 from ..detectors import replica, scheduled, steady
 from ..frameclock import GAP_SAMPLES, PLL_SHIFT, fraction_bits, guard_us, max_span_us
 from ..resources import templates_dir
-from ..timing import PHASE_SHIFT
+from ..timing import BUS_ERRORS_BIT, PHASE_SHIFT
 from .arith import FixedArith, quantize, wide_coefficient
 from .config import F32, IdsConfig
 from .scaling import fixed_config
@@ -46,7 +46,7 @@ STATE_MEMBERS = frozenset(("n", "have_valid", "xc", "delay", "delay_pos", "loc_s
                            "frames", "prev_t", "prev_raw", "has_prev", "open_instant", "open_around", "staged",
                            "staged_instant", "staged_around", "staged_in", "staged_status", "missing_run",
                            "frames_ignored", "restarts", "steps", "out", "timing", "timing_pending",
-                           "timing_out"))
+                           "timing_out", "bus_errors"))
 COMMENT_SAFE = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789 _-+.,:;=()[]{}<>'\"#@!%&|^~$/*")
 
 
@@ -362,6 +362,7 @@ def template_context(cfg: IdsConfig, target: str, numeric: str = "float") -> dic
         flag_names=cfg.flag_names,
         sample_time_us=cfg.sample_time_us, guard_us=guard_us(cfg.sample_time_us), gap_samples=GAP_SAMPLES,
         pll_div=1 << PLL_SHIFT, timing=cfg.timing if cfg.can else [], timing_div=1 << PHASE_SHIFT,
+        bus_errors=cfg.max_bus_errors if cfg.can and cfg.timing else None, bus_errors_bit=BUS_ERRORS_BIT,
         ids_sample_last=cfg.ids_sample_last, anchor=cfg.anchor, warmup=cfg.warmup, lead=cfg.lead, depth=cfg.depth,
         pattern_window=cfg.pattern_window, context_band=e.val(cfg.context_band),
         patterns=[dict(bits=sum(b << i for i, b in enumerate(r["pattern"])), pattern=list(r["pattern"]),

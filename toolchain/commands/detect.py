@@ -11,7 +11,7 @@ from ..can_codec import key_text
 from ..canlog import FrameStream, is_can_log
 from ..errors import InputError
 from ..logs import read_log
-from ..runtime import FrameSampler, IdsRuntime, event_json
+from ..runtime import IdsRuntime, event_json
 from ..system import load_system
 from . import add_localization_argument, localization_of
 
@@ -58,10 +58,10 @@ def run(args: argparse.Namespace) -> int:
     system, ids = runtime_of(args)
     sampler = None
     if is_can_log(args.log):
-        sampler = FrameSampler(system, ids.cfg.timing)
+        sampler = ids.sampler()
         known = sorted({sampler.codec.signal_key(n) for n in system.signals})
         seen = 0
-        for block in FrameStream(args.log, args.channel):  # in the log's order, as the ECU receives them
+        for block in FrameStream(args.log, args.channel, keep_errors=True):  # in the log's order, as the ECU receives them
             seen += int(np.isin(block.key, known).sum())
             for i, (key, t, fd) in enumerate(zip(block.key.tolist(), block.t.tolist(), block.fd.tolist())):
                 for sample in sampler.on_frame(key, block.data(i), t, fd):

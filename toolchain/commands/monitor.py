@@ -7,7 +7,7 @@ import json
 import sys
 
 from ..live import monitor, open_bus
-from ..runtime import FrameSampler, event_json
+from ..runtime import event_json
 from .detect import add_ids_arguments, runtime_of
 
 __all__ = ["add_bus_arguments", "add_parser", "run"]
@@ -34,7 +34,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace, stop=None) -> int:
     system, ids = runtime_of(args)
     bus = open_bus(args.interface, args.channel, args.bitrate)
-    sampler = FrameSampler(system, ids.cfg.timing)
+    sampler = ids.sampler()
     error = None
     try:
         on_event = (lambda e: print(event_json(e), flush=True)) if args.json else (lambda e: print(e.line(), flush=True))

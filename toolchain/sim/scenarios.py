@@ -36,8 +36,11 @@ ATTACK_POINTS = {
     # recorded in the `magnitude` seconds before its start, over and over (a replay)
     "suppress": (None, "external"),
     "replay": (None, "external"),
+    # the genuine sender driven bus-off: its first frame in the window collides with the
+    # attacker's and fails, ERROR_BURST error frames on the bus, then its frames are suppressed
+    "bus_off": (None, "external"),
 }
-NETWORK_POINTS = ("suppress", "replay")  # what the batched simulators refuse
+NETWORK_POINTS = ("suppress", "replay", "bus_off")  # what the batched simulators refuse
 
 
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pandas as pd
 
-from ..can_codec import SignalCodec
+from ..can_codec import CAN_ERR_FLAG, SignalCodec
 from ..errors import InputError
 from ..logs import SampledLog, frames_to_samples
 from ..system import SystemDescription, TomlTable
@@ -28,10 +28,14 @@ from .bus import CanBus, Frame, Scheduler
 from .plant import DCMotor, MotorParameters
 from .scenarios import Attack, Scenario
 
-__all__ = ["MAX_DRIFT_PPM", "RPM_PER_RAD_S", "SEND_DRAW_BLOCK", "ActuatorEcu", "BusTestbed", "ControllerEcu",
-           "CurrentSensorEcu", "EcuClock", "MasqueradeAttacker", "SendDraws", "SimulationResult", "SpeedSensorEcu",
-           "SupervisorEcu", "Testbed", "TestbedProfile", "attack_truth_columns", "clock_stream", "ecu_clocks", "ideal_clocks",
-           "multilevel_excitation", "random_setpoints", "sampled", "step_profile", "timing_tables", "with_clocks"]
+__all__ = ["ERROR_BURST", "MAX_DRIFT_PPM", "RPM_PER_RAD_S", "SEND_DRAW_BLOCK", "ActuatorEcu", "BusTestbed",
+           "ControllerEcu", "CurrentSensorEcu", "EcuClock", "MasqueradeAttacker", "ReplayAttacker", "SendDraws",
+           "SimulationResult", "SpeedSensorEcu", "SupervisorEcu", "Testbed", "TestbedProfile",
+           "attack_truth_columns", "clock_stream", "ecu_clocks", "ideal_clocks", "multilevel_excitation",
+           "random_setpoints", "sampled", "step_profile", "timing_tables", "with_clocks"]
+
+ERROR_BURST = 32  # error frames of a bus-off: each failed transmission adds 8 to the victim's error counter, 256 is bus-off
+CAN_ERR_BUSERROR = 0x80  # SocketCAN's error class of a bus error (what python-can writes an error frame as)
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 
@@ -260,6 +264,8 @@ class _Ecu:
     def send(self, signal: str, value: float, t_us: int) -> None:
         if self.name != "attacker" and self.tb.suppressed(signal, t_us):
             return  # the frame never reaches the bus: no receiver, the controller included, gets it
+        if self.name != "attacker" and self.tb.driven_off(self.name, t_us):
+            return
         can_id, data = self.tb.codec.encode(signal, value)
         queued = self.tb.queued_at(self.name, t_us)
         if queued is not None:
@@ -439,44 +445,50 @@ class MasqueradeAttacker(_Ecu):
 
 
 class ReplayAttacker(_Ecu):
-    """An extra node that records the genuine frames of `signal` for `magnitude` seconds before
-    its start, then sends those values again, once per period at the genuine frames' phase (the
-    last genuine frame plus whole periods), over and over until its stop: with `suppress` on the
-    same window, the bus-off and masquerade of a sender with plausible values."""
+    """An extra node that records the genuine frames of every signal the victim ECU (the sender
+    of `signal`) sends, for `magnitude` seconds before its start, then sends those values again,
+    each once per period at its genuine frames' phase (its last genuine frame plus whole periods),
+    over and over until its stop: with `suppress` or `bus_off` on the same window, the take-over
+    of a sender with plausible values, every message of it on time."""
 
     def __init__(self, testbed, attack: Attack):
         super().__init__("attacker", testbed)
         self.attack = attack
-        self.can_id = testbed.system.signals[attack.signal].can_id
+        victim = testbed.victim_of(attack.signal)
+        self.signals = list(testbed.system.ecus[victim].sends) if victim else [attack.signal]
+        self.by_id = {testbed.system.signals[n].can_id: n for n in self.signals}
         self.start_us, self.stop_us = int(round(attack.start * 1e6)), int(round(attack.stop * 1e6))
         self.record_from_us = self.start_us - int(round(attack.magnitude * 1e6))
-        self.recorded: list[float] = []
-        self.last_genuine_us: int | None = None
-        self.sent = 0
+        self.recorded: dict[str, list[float]] = {n: [] for n in self.signals}
+        self.last_genuine_us: dict[str, int] = {}
+        self.sent: dict[str, int] = {n: 0 for n in self.signals}
         testbed.scheduler.at(self.start_us, self.begin)
 
     def on_frame(self, frame: Frame, t_us: int) -> None:
-        """Records the genuine frames of the signal before the start."""
-        if frame.can_id == self.can_id and frame.sender != "attacker" and t_us < self.start_us:
-            self.last_genuine_us = t_us
+        """Records the genuine frames of the victim's signals before the start."""
+        name = self.by_id.get(frame.can_id)
+        if name is not None and frame.sender != "attacker" and t_us < self.start_us:
+            self.last_genuine_us[name] = t_us
             if t_us >= self.record_from_us:
-                self.recorded.append(self.tb.codec.decode_one(self.attack.signal, frame.can_id, frame.data))
+                self.recorded[name].append(self.tb.codec.decode_one(name, frame.can_id, frame.data))
 
     def begin(self, t_us: int) -> None:
-        """The first replayed frame: a period after the last genuine one, or the next of its periods."""
-        if not self.recorded or self.last_genuine_us is None:
-            return
+        """Each signal's first replayed frame: the next of its periods after the start."""
         period = self.tb.period_us
-        at = self.last_genuine_us + period * max(1, -(-(t_us - self.last_genuine_us) // period))
-        self.tb.scheduler.at(at, self.replay)
+        for name in self.signals:
+            last = self.last_genuine_us.get(name)
+            if self.recorded[name] and last is not None:
+                at = last + period * max(1, -(-(t_us - last) // period))
+                self.tb.scheduler.at(at, lambda t, n=name: self.replay(n, t))
 
-    def replay(self, t_us: int) -> None:
-        """Sends the next recorded value and schedules the one after."""
+    def replay(self, name: str, t_us: int) -> None:
+        """Sends a signal's next recorded value and schedules the one after."""
         if t_us >= self.stop_us or t_us >= self.tb.end_us:
             return
-        self.send(self.attack.signal, self.recorded[self.sent % len(self.recorded)], t_us)
-        self.sent += 1
-        self.tb.scheduler.at(t_us + self.tb.period_us, self.replay)
+        values = self.recorded[name]
+        self.send(name, values[self.sent[name] % len(values)], t_us)
+        self.sent[name] += 1
+        self.tb.scheduler.at(t_us + self.tb.period_us, lambda t: self.replay(name, t))
 
 
 class BusTestbed:
@@ -507,6 +519,10 @@ class BusTestbed:
         self._truth: dict[int, dict[str, float]] = {}
         self._clock_rngs: dict[str | None, tuple] = {}
         self._send_draws: dict[str, SendDraws] = {}
+        self._driven_off: set = set()  # the bus_off attacks whose burst of error frames is sent
+        # an error frame: the failed frame up to its error (about its arbitration and control
+        # fields) and the error flag and delimiter, about 50 bits
+        self.error_frame_us = max(1, int(round(50 / system.platform.bus_bitrate * 1e6)))
 
     def clock(self, ecu: str | None) -> tuple[EcuClock, np.random.Generator | None]:
         """An ECU's clock (the profile's `clocks`; ideal when absent) and its own random stream
@@ -544,6 +560,25 @@ class BusTestbed:
     def suppressed(self, signal: str, t_us: int) -> bool:
         """Whether a genuine frame of `signal` computed at t_us is kept off the bus (a `suppress` attack)."""
         return any(a.point == "suppress" and a.signal == signal and a.active(t_us * 1e-6) for a in self.scenario.attacks)
+
+    def victim_of(self, signal: str) -> str | None:
+        """The ECU that sends `signal` (None: the system names none)."""
+        return next((name for name, ecu in self.system.ecus.items() if signal in ecu.sends), None)
+
+    def driven_off(self, ecu: str, t_us: int) -> bool:
+        """Whether the ECU is bus-off at t_us (a `bus_off` attack on a signal it sends): its first
+        frame in the window fails in a burst of error frames (each retransmission collides with
+        the attacker's frame) and none of its frames reaches the bus after it."""
+        for a in self.scenario.attacks:
+            if a.point == "bus_off" and self.victim_of(a.signal) == ecu and a.active(t_us * 1e-6):
+                if a not in self._driven_off:
+                    self._driven_off.add(a)
+                    for i in range(ERROR_BURST):
+                        at = t_us + i * self.error_frame_us
+                        self.scheduler.at(at, lambda t: self.bus.log.append(Frame(t, CAN_ERR_FLAG | CAN_ERR_BUSERROR,
+                                                                                  bytes(8), "bus")))
+                return True
+        return False
 
     def attacked(self, point: str, signal: str, value: float, t_us: int) -> float:
         """`value` after the attacks at `point` on `signal` active at t_us."""
@@ -727,10 +762,11 @@ def multilevel_excitation(n: int, rng: np.random.Generator) -> np.ndarray:
 def sampled(result: SimulationResult) -> SampledLog:
     """What the IDS sees (the bus, sampled exactly as a CAN log of the run would be read),
     joined with the ground truth columns."""
-    frames = pd.DataFrame({"t": [f.t_us / 1e6 for f in result.frames],
-                           "can_id": [f.can_id for f in result.frames],
-                           "data": [f.data for f in result.frames]})
-    sent = {f.can_id for f in result.frames}
+    data_frames = [f for f in result.frames if not f.can_id & CAN_ERR_FLAG]  # a bus-off's error frames are no data
+    frames = pd.DataFrame({"t": [f.t_us / 1e6 for f in data_frames],
+                           "can_id": [f.can_id for f in data_frames],
+                           "data": [f.data for f in data_frames]})
+    sent = {f.can_id for f in data_frames}
     present = [n for n, s in result.system.signals.items() if s.can_id in sent]
     log = frames_to_samples(frames, result.system, f"<simulation {result.scenario.name}>", present)
     log.samples = log.samples.join(result.truth)
