@@ -109,6 +109,14 @@ def test_the_thresholds_are_beyond_the_nominal_spread_and_fail_plainly_where_jit
     assert b.max_dev_us == 0 and any("not judged" in w for w in eb["weak"]) and eb["alarms"] == 0
 
 
+def test_a_sender_whose_frames_come_in_bursts_is_judged_by_its_gaps_alone_and_quiet_on_its_own_log():
+    """J1939's 0x18FEDF00-like senders: a few frames 20 ms apart, then 100 ms (a real log's start)."""
+    times = np.array([0, 20_000, 40_000] + [40_000 + 100_000 * i for i in range(1, 300)], np.int64)
+    cal = calibrate_timing([(1, ("a",))], [("log", {1: times})], 1e-6)
+    m, e = cal.messages[0], cal.evidence[0]
+    assert m.max_dev_us == 0 and m.min_gap_us < 20_000 and e["alarms"] == 0, (m, e)
+
+
 def test_the_committed_calibrations_hold_the_timing_residuals_and_an_edited_one_is_refused():
     from toolchain.detectors.artifact import load_model
     for name, (root, _) in SYSTEMS.items():

@@ -152,9 +152,11 @@ class TimingMonitor:
         off = bool(m.max_dev_us) and abs(dev) > m.max_dev_us
         if off:
             flags |= flag_bit(j, PHASE)
-        # off its instant the tracker locks onto the frame at once: a sender back after a
-        # take-over alarms once, not for as long as a 1/16 correction takes to reach it
-        tr.expected_us = (tr.expected_us + m.period_us + (dev if off else phase_correction(dev))) & 0xFFFFFFFF
+        # off its instant (or half a period early, whatever is judged) the tracker locks onto the
+        # frame at once: a sender back after a take-over alarms once, not for as long as a 1/16
+        # correction takes to reach it
+        relock = off or dev < -half
+        tr.expected_us = (tr.expected_us + m.period_us + (dev if relock else phase_correction(dev))) & 0xFFFFFFFF
         tr.frames, tr.last_us, tr.silent = 2, t_us, False
         return flags
 

@@ -814,8 +814,8 @@ static uint32_t ids_timing_on_frame(ids_state_t *s, uint32_t can_id, uint32_t t_
             d = (uint32_t)dev - step; /* within half a period: the conversion below is exact */
             dev = d >= 0x80000000UL ? -(int32_t)((0u - d) & 0x7FFFFFFFUL) : (int32_t)d;
         }
-        if (max_dev && (dev < 0 ? -dev : dev) > max_dev) { /* off its instant: locked onto this frame at once */
-            flags |= IDS_TIMING_BIT(j, 2u);
+        if (max_dev && (dev < 0 ? -dev : dev) > max_dev) flags |= IDS_TIMING_BIT(j, 2u);
+        if ((max_dev && (dev < 0 ? -dev : dev) > max_dev) || dev < -(int32_t)half) { /* locked onto this frame at once */
             tr->expected_us += period + (uint32_t)dev;
         } else {
             tr->expected_us += period + (uint32_t)(dev / IDS_TIMING_DIV);

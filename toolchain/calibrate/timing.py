@@ -212,18 +212,20 @@ def calibrate_timing(messages: list[tuple[int, tuple[str, ...]]], logs: list[tup
             weak.append(f"its jitter ({jitter} us) is a large share of its period: its phase is not judged "
                         "(a masquerader's clock is not seen in its timing)")
             max_dev = 0
-        # two frames each within max_dev of instants a period apart: no frame the phase accepts is extra
+        # two frames each within max_dev of instants a period apart: no frame the phase accepts is
+        # extra; an aperiodic sender's frames may come as close as its closest nominal pair
         min_gap = (period - 2 * max_dev if max_dev
-                   else max(0, int(math.floor(period - (1 + MARGIN) * (period - shortest))) - floor))
+                   else max(0, int(math.floor(int(gaps.min()) / (1 + MARGIN))) - floor))
         if not max_dev and min_gap <= period // 2:  # with its phase judged, a frame inserted anywhere alarms
-            weak.append(f"its shortest nominal gap ({shortest} us of {period}) leaves min_gap {min_gap} us at most half "
-                        "a period: a frame inserted halfway between two genuine ones is not seen")
+            weak.append(f"its shortest nominal gap ({int(gaps.min())} us of {period}) leaves min_gap {min_gap} us at most "
+                        "half a period: a frame inserted halfway between two genuine ones is not seen")
         # missing: the shortest run of lost frames as unlikely as the target at the 95 % bound of the loss rate
         loss_upper = clopper_pearson_upper(lost, max(expected, lost + 1))
         run = longest + 1
         while loss_upper ** run > pfa and run < 1000:
             run += 1
-        max_gap = run * period + max(period // 2, 2 * max_dev)
+        max_gap = (run * period + max(period // 2, 2 * max_dev) if max_dev
+                   else int(math.ceil((1 + MARGIN) * int(gaps.max()))) + floor)  # aperiodic: no loss model holds
         msg = MessageTiming(key, signals, period, min_gap, max_gap, max_dev)
         alarms = 0
         for t in times:

@@ -445,17 +445,23 @@ class MasqueradeAttacker(_Ecu):
 
 
 class ReplayAttacker(_Ecu):
-    """An extra node that records the genuine frames of every signal the victim ECU (the sender
-    of `signal`) sends, for `magnitude` seconds before its start, then sends those values again,
-    each once per period at its genuine frames' phase (its last genuine frame plus whole periods),
-    over and over until its stop: with `suppress` or `bus_off` on the same window, the take-over
-    of a sender with plausible values, every message of it on time."""
+    """An extra node that records the genuine frames of `signal` and of every other signal the
+    scenario silences (`suppress`: that signal; `bus_off`: every message of its sender ECU), for
+    `magnitude` seconds before its start, then sends those values again, each once per period at
+    its genuine frames' phase (its last genuine frame plus whole periods), over and over until its
+    stop: the take-over of a sender with plausible values, every silenced message of it on time."""
 
     def __init__(self, testbed, attack: Attack):
         super().__init__("attacker", testbed)
         self.attack = attack
-        victim = testbed.victim_of(attack.signal)
-        self.signals = list(testbed.system.ecus[victim].sends) if victim else [attack.signal]
+        silenced = {attack.signal}
+        for a in testbed.scenario.attacks:
+            victim = testbed.victim_of(a.signal)
+            if a.point == "suppress":
+                silenced.add(a.signal)
+            elif a.point == "bus_off" and victim:
+                silenced |= set(testbed.system.ecus[victim].sends)
+        self.signals = [n for n in testbed.system.signals if n in silenced]
         self.by_id = {testbed.system.signals[n].can_id: n for n in self.signals}
         self.start_us, self.stop_us = int(round(attack.start * 1e6)), int(round(attack.stop * 1e6))
         self.record_from_us = self.start_us - int(round(attack.magnitude * 1e6))
