@@ -44,6 +44,9 @@ def test_detect_finds_and_localizes_the_external_controller_attack(logs, capsys)
     timing = [e for e in events if e["kind"] == "timing"]  # the injected command frames themselves
     assert timing and timing[0]["residuals"] == ["timing:pwm:extra"] and timing[0]["target"] == "controller"
     assert summary["timing_alarms"] == len(timing)
+    # the pattern alone is ambiguous (S8, S10, S12: external or internal); the injected frames say which
+    assert residual[0]["attack"] == "controller/external (frame timing)"
+    assert residual[0]["candidates"] == [["controller", "external"]]
     assert all(10.0 <= e["t"] <= 22.0 for e in events)  # nothing outside the attack and its aftermath
 
 

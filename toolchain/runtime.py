@@ -83,6 +83,7 @@ class IdsRuntime:
         # a timing alarm's target: the role of the ECU that sends the message (its victim)
         self._senders = {name: ecu.role for ecu in system.ecus.values() for name in ecu.sends}
         self._last_timing = 0  # the timing flags of the sample before
+        self._recent_timing: list[tuple[int, set[str]]] = []  # (sample, targets) of the recent timing alarms
 
     def sampler(self) -> FrameSampler:
         """A FrameSampler that judges the calibration's timing residuals, to feed this IDS with."""
@@ -121,12 +122,25 @@ class IdsRuntime:
             event = AlarmEvent(t_alarm, k, residuals, load, None, attack, None, None, [])
         else:
             row = self.cfg.rows[out.row]
-            attack = reported_attack(row)
-            event = AlarmEvent(t_alarm, k, residuals, load, out.row, attack, _one(row["target"]),
-                               _one(row["class"]), row["pairs"])
+            pairs = [list(p) for p in row["pairs"]]
+            # the timing residuals tell an external attack (frames on the network) from an internal
+            # one the pattern alone cannot: a timing alarm on the target's own messages within
+            # the pattern's window narrows an ambiguous row to its external pair
+            external = [p for p in pairs if p[1] == "external" and p[0] in self._timing_targets_since(k)]
+            if len(pairs) > 1 and len(external) == 1:
+                pairs = external
+            attack = (reported_attack(row) if pairs == [list(p) for p in row["pairs"]]
+                      else f"{pairs[0][0]}/{pairs[0][1]} (frame timing)")
+            event = AlarmEvent(t_alarm, k, residuals, load, out.row, attack, _one([p[0] for p in pairs]) if
+                               len(pairs) == 1 else _one(row["target"]), _one([p[1] for p in pairs]) if
+                               len(pairs) == 1 else _one(row["class"]), pairs)
         self.alarms += 1
         self.first_event = self.first_event or event
         return event
+
+    def _timing_targets_since(self, k: int) -> set[str]:
+        """The targets of the timing alarms raised from PATTERN_WINDOW samples before sample k on."""
+        return {target for at, targets in self._recent_timing if at >= k - self.cfg.pattern_window for target in targets}
 
     def feed_sample(self, sample: "Sample") -> list[AlarmEvent]:
         """A sample formed from frames, its values decoded from their raw fields as the C does:
@@ -156,6 +170,8 @@ class IdsRuntime:
         self.alarms += 1
         self.timing_alarms += 1
         self.first_event = self.first_event or event
+        self._recent_timing = [(at, ts) for at, ts in self._recent_timing if at >= self.samples - 4 * self.cfg.pattern_window]
+        self._recent_timing.append((self.samples, set(targets)))
         return event
 
     def summary(self, sampler: "FrameSampler | None" = None) -> dict:
