@@ -54,6 +54,7 @@ class FrameSampler:
         self.timing = TimingMonitor(timing or [], max_bus_errors)
         self.timing_pending = 0
         self.timing_t = 0.0  # when the first pending flag was raised (log time, s)
+        self._frame_t: float | None = None  # the frame being placed (None: the log's end)
         self.timing_samples = 0  # samples stepped with a timing flag
         self.period_us = int(round(system.sample_time * 1e6))
         self.guard_us = guard_us(self.period_us)
@@ -123,6 +124,7 @@ class FrameSampler:
         if not values:
             return self._ignore("not a system signal")
         t_us = _wrap(int(round(t * 1e6)))
+        self._frame_t = t  # when what this frame closes is known
         self._note_timing(self.timing.on_frame(key, t_us), t)
         out: list[Sample] = []
         if self.start_us is not None:
@@ -186,6 +188,7 @@ class FrameSampler:
 
     def flush(self) -> list[Sample]:
         """The open period, at the end of a log (and the one staged before it)."""
+        self._frame_t = None
         return self._close() + self._step_staged() if self.start_us is not None else []
 
     def _restart(self) -> list[Sample]:
@@ -242,8 +245,10 @@ class FrameSampler:
 
     def _close(self) -> list[Sample]:
         out = []
+        # a silence is known when the window closes: at the frame that closes it (the log's end: its end)
         self._note_timing(self.timing.at(_wrap(self.start_us + self.length_us)),
-                          self._sample_t + (self.length_us - self.guard_us) / 1e6)
+                          self._sample_t + (self.length_us - self.guard_us) / 1e6 if self._frame_t is None
+                          else self._frame_t)
         no_anchor = not self.frames_in_period.get(self.anchor)
         if no_anchor:
             self.missing_samples += 1
