@@ -100,6 +100,29 @@ def test_an_absurd_sample_time_is_refused_at_load(tmp_path, capsys, value):
     assert "system.toml:sample_time:" in err, err
 
 
+def test_a_three_digit_id_above_7ff_is_read_as_loggers_write_it_and_skipped_as_unknown(tmp_path):
+    """can0 FFF#0000000000000000 in a real car's log: python-can and can-utils read a standard id
+    0xFFF. So does every reader here (the fast candump -L path, line by line, and decode), and as
+    no DBC message has it, it is skipped and counted like any unknown id."""
+    from toolchain.canlog import read_frames
+    from toolchain.logs import read_log
+    from toolchain.system import load_system
+    lines = (DC / "nominal.log").read_text().splitlines()
+    def after(i):  # a time just after line i's
+        return f"({float(lines[i].split(')')[0][1:]) + 1e-4:.6f})"
+    odd = lines[:5] + [f"{after(4)} can0 FFF#0000000000000000"] + lines[5:40] + [f"{after(39)} can0 810#00"] + lines[40:]
+    plain = read_log(DC / "nominal.log", load_system("dc_motor"))
+    for name, text in (("fast", odd), ("by line", odd[:3] + [""] + odd[3:])):  # a blank line: the line reader
+        path = tmp_path / "fff.log"
+        path.write_text("\n".join(text) + "\n")
+        frames = read_frames(path)
+        assert sorted(int(k) for k in frames["can_id"] if k > 0x7FF) == [0x810, 0xFFF], name
+        assert not frames["extended"].any(), name
+        log = read_log(path, load_system("dc_motor"))
+        assert log.skipped.get("unknown id") == 2 and sorted(log.unknown_ids) == [0x810, 0xFFF], name
+        assert log.samples.equals(plain.samples), name
+
+
 @pytest.mark.parametrize("edit, problem", [
     (lambda lines: lines[:5] + ["(nan) can0 110#0000"] + lines[6:], "line 6: timestamp nan"),
     (lambda lines: lines[:5] + ["(1e308) can0 110#0000"] + lines[6:], "line 6: timestamp 1e+308"),
@@ -107,7 +130,7 @@ def test_an_absurd_sample_time_is_refused_at_load(tmp_path, capsys, value):
     (lambda lines: lines[:5] + ["(1000000000.0) can0 110#0000"] + lines[6:], "line 7: time goes back"),
     (lambda lines: lines[:5] + ["(0.25) can0 110#10270"] + lines[6:], "line 6: payload '10270' has an odd number of hex digits"),
     (lambda lines: lines[:5] + ["(0.25) can0 000000110#0000"] + lines[6:], "line 6: CAN id '000000110' has 9 hex digits"),
-    (lambda lines: lines[:5] + ["(0.25) can0 810#0000"] + lines[6:], "line 6: CAN id 810 is beyond 11 bits"),
+    (lambda lines: lines[:5] + ["(0.25) can0 9FFFFFFF#0000"] + lines[6:], "line 6: CAN id 9FFFFFFF is beyond 29 bits"),
     (lambda lines: lines[:300] + [lines[300].replace("(", "(-", 1)] + lines[301:], "line 301: time goes back"),
 ])
 def test_hostile_candump_lines_are_refused_by_line(tmp_path, capsys, edit, problem):

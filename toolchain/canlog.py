@@ -63,6 +63,10 @@ def is_can_log(path: str | Path) -> bool:
 FRAME_COLUMNS = ["t", "can_id", "extended", "fd", "data", "place", "channel"]
 TIME_LIMIT = 1e10  # s: a timestamp beyond this (the year 2286 in epoch seconds) is no logger's
 CAN_RTR_FLAG = 0x40000000
+# a 3-digit id above 0x7FF is no valid 11-bit id, but loggers write it (can0 FFF#...) and
+# python-can and can-utils read it as written, a standard frame: so does idtool, and as no DBC
+# message has it, the frame is skipped and counted as an unknown id (it aliases no 29-bit key)
+MAX_STANDARD_KEY = 0xFFF
 # candump -L: "(1436509052.249713) can0 110#0000", "... 12345678#R", "... 110##1AABB" (CAN FD), "... 110#00 R"
 CANDUMP_L = re.compile(r"\((?P<t>[^)]*)\)\s+(?P<channel>\S+)\s+(?P<id>[0-9A-Fa-f]+)#(?P<rest>\S*)(?:\s+[RT])?\s*$")
 
@@ -400,8 +404,8 @@ def _candump_l_columns(chunk: bytes):
     key = np.zeros(n, np.int64)
     for j in range(width):
         key = (key << 4) | nib[:, j]
-    if (key > np.where(std, 0x7FF, 0x1FFFFFFF)).any():
-        return None  # beyond 11 or 29 bits, or an error frame's flag: the line-by-line reader says or counts
+    if (key > np.where(std, MAX_STANDARD_KEY, 0x1FFFFFFF)).any():
+        return None  # beyond 29 bits, or an error frame's flag: the line-by-line reader says or counts
     # payload
     length = digits // 2
     width = int(digits.max())
@@ -442,7 +446,7 @@ def _candump_frame(path: Path, m: re.Match, line_no: int, counts: dict, keep_err
     if n_id == 3 and not rest.startswith(("#", "R", "r")) and not len(rest) % 2 and len(rest) <= 16:
         try:  # the common frame, checked with fewer steps: a classic 11-bit data frame
             can_id = int(ident, 16)
-            if can_id <= 0x7FF:
+            if can_id <= MAX_STANDARD_KEY:
                 return (float(m["t"]), can_id, False, bytes.fromhex(rest), line_no, m["channel"])
         except ValueError:
             pass  # the full checks below say what is wrong
@@ -461,8 +465,8 @@ def _candump_frame(path: Path, m: re.Match, line_no: int, counts: dict, keep_err
             return (t, CAN_ERR_FLAG | (can_id & 0x1FFFFFFF), False, data, line_no, m["channel"])
         counts["error frames"] += 1
         return None
-    if extended and can_id > 0x1FFFFFFF or not extended and can_id > 0x7FF:
-        raise InputError(path, f"CAN id {ident} is beyond {'29' if extended else '11'} bits", place)
+    if extended and can_id > 0x1FFFFFFF:
+        raise InputError(path, f"CAN id {ident} is beyond 29 bits", place)
     fd = rest.startswith("#")
     if fd:
         if len(rest) < 2:
