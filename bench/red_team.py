@@ -8,7 +8,8 @@ as the ECU runs it (frames -> FrameSampler -> the reference of the generated C).
 time to the first alarm (median and 95th percentile, in samples) from the attack's start, or for
 a trick that only touches timing from the trick's start, and the plant output's largest deviation
 from a twin run without the attack before that alarm; beside the same attack without the trick,
-run on the same seeds.
+run on the same seeds. A run whose nominal part raised a false alarm before the trick is left out
+(and counted): the IDS may still be in alarm when the trick comes.
 
 Goals: no tactic delays detection by more than one sample over its plain attack (median and 95th
 percentile); a tactic that only touches timing is detected within 2 samples of its trick.
@@ -106,17 +107,20 @@ def main() -> None:
         figures += [at_most(f"{name}: samples with a timing alarm in {samples} nominal samples", timing, 0, "samples"),
                     Figure(f"{name}: 95 % bound on the timing false-alarm rate per sample",
                            clopper_pearson_upper(timing, samples), "")]
-        by_name = {t.name: (t, results[name, i]) for i, t in enumerate(ts)}
+        # a run whose nominal part alarmed before the trick says nothing of the tactic (the IDS may
+        # still be in alarm when it comes): left out of the statistics, and counted
+        by_name = {t.name: (t, [o for o in results[name, i] if not o.alarms_before]) for i, t in enumerate(ts)}
         for tactic, outcomes in by_name.values():
             start = tactic.trick_at if tactic.timing_only or tactic.attack_at is None else tactic.attack_at
             d = _delays(outcomes, start, period)
             detected = float(np.isfinite(d).mean())
             deviation = float(np.median([o.deviation for o in outcomes]))
+            early = args.runs - len(outcomes)  # runs with a false alarm before the trick
             plain = by_name.get(tactic.plain)
             pd_ = _delays(plain[1], plain[0].attack_at, period) if plain else None
             plain_text = f"{_q(pd_, 0.5):5.1f}/{_q(pd_, 0.95):5.1f}" if plain else "-"
             print(f"{name:13s} {tactic.name:92s} {detected:8.0%} {_q(d, 0.5):7.1f} {_q(d, 0.95):7.1f} {plain_text:>13s} "
-                  f"{deviation:10.4g} {unit}")
+                  f"{deviation:10.4g} {unit}" + (f"  ({early} runs left out: a false alarm before the trick)" if early else ""))
             what = f"{name}: {tactic.name}"
             if plain is not None:
                 anchor = f"the same attack without the trick: median {_q(pd_, 0.5):.1f}, p95 {_q(pd_, 0.95):.1f} samples"

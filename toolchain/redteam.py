@@ -50,9 +50,9 @@ class Tactic:
 
 @dataclass(frozen=True)
 class Outcome:
-    """One run of a tactic: the first alarm (s; None: none), its kind (residual or timing), the
-    first timing alarm, and the largest deviation of the plant's output from the twin run
-    without the attack until the alarm (or the run's end)."""
+    """One run of a tactic: the first alarm from the trick's start on (s; None: none), its kind
+    (residual or timing), the first timing alarm, and the largest deviation of the plant's output
+    from the twin run without the attack until the alarm (or the run's end)."""
 
     first_alarm: float | None
     kind: str | None
@@ -60,6 +60,7 @@ class Outcome:
     deviation: float
     timing_samples: int = 0  # samples stepped with a timing flag
     samples: int = 0
+    alarms_before: int = 0  # alarms before the trick (false alarms of the nominal part; not counted above)
 
 
 def _sensor_attack(system: SystemDescription, start: float, stop: float) -> Attack:
@@ -165,11 +166,15 @@ def run_tactic(system: SystemDescription, tactic: Tactic, seed: int, artifacts: 
     sampler = ids.sampler()
     first = first_timing = None
     kind = None
+    before = 0  # alarms before the trick: false alarms of the run's nominal part, not the tactic's
     frames = _frames(result)
     for i in range(len(frames) + 1):
         samples = sampler.on_frame(*frames[i]) if i < len(frames) else sampler.flush()
         for sample in samples:
             for event in ids.feed_sample(sample):
+                if tactic.scenario.attacks and event.t < tactic.trick_at:
+                    before += 1
+                    continue
                 if first is None:
                     first, kind = event.t, event.kind
                 if event.kind == "timing" and first_timing is None:
@@ -182,4 +187,4 @@ def run_tactic(system: SystemDescription, tactic: Tactic, seed: int, artifacts: 
     b = twin.truth[output].to_numpy(float)[k0:k1]
     n = min(len(a), len(b))
     deviation = float(np.max(np.abs(a[:n] - b[:n]))) if n else 0.0
-    return Outcome(first, kind, first_timing, deviation, sampler.timing_samples, ids.samples)
+    return Outcome(first, kind, first_timing, deviation, sampler.timing_samples, ids.samples, before)
