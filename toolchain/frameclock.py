@@ -13,7 +13,7 @@ frames.
 
 A window without an anchor frame is a missing sample (the IDS coasts through it); more than
 GAP_SAMPLES of them in a row restart the IDS at the next anchor frame. FrameSampler
-(toolchain.runtime) and the generated ids_on_frame run this frame by frame in uint32
+(toolchain.sampler) and the generated ids_on_frame run this frame by frame in uint32
 microseconds; `windows` runs it over a whole log for the batch reader and the testbed, with the
 same integers, so all three form the same samples.
 
