@@ -167,18 +167,15 @@ def run_tactic(system: SystemDescription, tactic: Tactic, seed: int, artifacts: 
     first = first_timing = None
     kind = None
     before = 0  # alarms before the trick: false alarms of the run's nominal part, not the tactic's
-    frames = _frames(result)
-    for i in range(len(frames) + 1):
-        samples = sampler.on_frame(*frames[i]) if i < len(frames) else sampler.flush()
-        for sample in samples:
-            for event in ids.feed_sample(sample):
-                if tactic.scenario.attacks and event.t < tactic.trick_at:
-                    before += 1
-                    continue
-                if first is None:
-                    first, kind = event.t, event.kind
-                if event.kind == "timing" and first_timing is None:
-                    first_timing = event.t
+    for sample in sampler.run(_frames(result)):
+        for event in ids.feed_sample(sample):
+            if tactic.scenario.attacks and event.t < tactic.trick_at:
+                before += 1
+                continue
+            if first is None:
+                first, kind = event.t, event.kind
+            if event.kind == "timing" and first_timing is None:
+                first_timing = event.t
     output = f"true_{system.roles.plant_outputs[0]}"
     dt = system.sample_time
     k0 = int(round(tactic.trick_at / dt))

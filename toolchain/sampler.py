@@ -4,6 +4,7 @@ the red team and the localization's timing column feed the IDS with."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 from .can_codec import CAN_ERR_FLAG, DecodeError, FrameRejected, SignalCodec
@@ -185,6 +186,12 @@ class FrameSampler:
                 self.held[name] = v
             self.frames_in_period[name] = self.frames_in_period.get(name, 0) + 1
         return out
+
+    def run(self, frames) -> Iterator[Sample]:
+        """Every sample of (key, data, t) frames in arrival order, the log's end included."""
+        for key, data, t in frames:
+            yield from self.on_frame(key, data, t)
+        yield from self.flush()
 
     def flush(self) -> list[Sample]:
         """The open period, at the end of a log (and the one staged before it)."""

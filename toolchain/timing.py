@@ -34,7 +34,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 __all__ = ["BUS_ERRORS_BIT", "EXTRA", "KINDS", "MAX_MESSAGES", "MISSING", "PHASE", "PHASE_SHIFT",
-           "MessageTiming", "TimingMonitor", "flag_bit", "flag_names", "phase_correction"]
+           "MessageTiming", "TimingMonitor", "flag_bit", "flag_names", "max_bus_errors_of", "messages_of",
+           "phase_correction"]
 
 EXTRA, MISSING, PHASE = 0, 1, 2  # a message's kinds: bit 3 * message + kind of the flags word
 KINDS = ("extra", "missing", "phase")
@@ -81,6 +82,17 @@ class MessageTiming:
         """An entry written by to_json (schema.check_timing has checked it)."""
         return cls(int(d["key"]), tuple(d["signals"]), int(d["period_us"]), int(d["min_gap_us"]),
                    int(d["max_gap_us"]), int(d["max_dev_us"]))
+
+
+def messages_of(calibration: dict) -> list[MessageTiming]:
+    """The monitored messages of a calibration.json (read and checked: schema.check_timing); none
+    where it has no timing residuals."""
+    return [MessageTiming.from_json(m) for m in calibration.get("timing", {}).get("messages", [])]
+
+
+def max_bus_errors_of(calibration: dict) -> int | None:
+    """The error frames a sample's window may hold in a calibration.json (None: not judged)."""
+    return calibration.get("timing", {}).get("bus_errors", {}).get("max_per_sample")
 
 
 def flag_names(messages: list[MessageTiming], flags: int) -> list[str]:
@@ -132,11 +144,8 @@ class TimingMonitor:
             return 0
         m, tr = self.messages[j], self.trackers[j]
         t_us &= 0xFFFFFFFF
-        if tr.frames == 0:
-            tr.frames, tr.last_us, tr.expected_us = 1, t_us, (t_us + m.period_us) & 0xFFFFFFFF
-            return 0
         gap = (t_us - tr.last_us) & 0xFFFFFFFF
-        if gap >= 0x80000000:  # before the last accepted frame: the clock went back
+        if tr.frames == 0 or gap >= 0x80000000:  # the first frame, or before the last accepted one: the clock went back
             tr.frames, tr.last_us, tr.expected_us, tr.silent = 1, t_us, (t_us + m.period_us) & 0xFFFFFFFF, False
             return 0
         if gap < m.min_gap_us:

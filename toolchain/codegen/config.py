@@ -34,7 +34,7 @@ from ..localize.table import PATTERN_WINDOW
 from ..logs import read_log
 from ..schema import check_localization, check_made_from, sha256_of
 from ..system import SystemDescription
-from ..timing import MessageTiming
+from ..timing import MessageTiming, max_bus_errors_of, messages_of
 
 __all__ = ["F32", "JUMP_MARGIN", "ContextModel", "IdsConfig", "Loop", "SignalLayout", "build_config", "f32",
            "on_context_model"]
@@ -384,5 +384,4 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
         sampled_before=[(index[n], index[r]) for n, r in sampled_before(system).items()],
         unsure_after_anchor=[index[n] for n in unsure_after_anchor(system)],
         resampled=[index[n] for n in interpolated(system)],
-        timing=[MessageTiming.from_json(m) for m in cal.get("timing", {}).get("messages", [])],
-        max_bus_errors=cal.get("timing", {}).get("bus_errors", {}).get("max_per_sample"))
+        timing=messages_of(cal), max_bus_errors=max_bus_errors_of(cal))

@@ -16,15 +16,10 @@ from ..paper import PAPER_COLUMNS
 from ..schema import check_made_from, sha256_of
 from ..sim.model_testbed import model_testbed, scenarios_not_run
 from ..system import SystemDescription, with_platform
-from ..timing import MessageTiming
+from ..timing import messages_of
 from .montecarlo import AFTERMATH, RUN_DURATION, SCENARIOS, Evaluator, plan, run_all
 from .table import PATTERN_WINDOW, compare_with_paper, derive, paper_claims, quality
 from .timing import TIMING_RUNS, row_timing, timing_signatures
-
-
-def build_timing(calibration: dict) -> list[MessageTiming]:
-    """The timing residuals' messages of a calibration (none where it has no timing)."""
-    return [MessageTiming.from_json(m) for m in calibration.get("timing", {}).get("messages", [])]
 
 __all__ = ["localize", "to_csv", "to_json_bytes", "to_markdown"]
 
@@ -58,7 +53,7 @@ def localize(system: SystemDescription, system_arg: str, calibration: str, model
     system = with_platform(system, list(platform))
     records = run_all(specs, system_arg, calibration, model, jobs, tuple(platform), progress, how, clocks, testbed)
     table = derive(records, system)
-    messages = build_timing(read_artifact(calibration, system, "calibration", "run `idtool calibrate` first"))
+    messages = messages_of(read_artifact(calibration, system, "calibration", "run `idtool calibrate` first"))
     timing = None
     if testbed == "physics" and messages:  # the model-based testbed has no bus
         evaluator = Evaluator(system_arg, calibration, model, tuple(platform), clocks, testbed)

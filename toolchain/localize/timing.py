@@ -22,14 +22,8 @@ TIMING_RUNS = 2  # event-testbed runs per scenario
 
 def _flags_of(system: SystemDescription, messages: list[MessageTiming], frames, period: float):
     """Per sample stepped: (its instant, the timing flags that went with it)."""
-    sampler = FrameSampler(system, messages)
-    out = []
-    for f in frames:
-        for sample in sampler.on_frame(f.can_id, f.data, f.t_us * 1e-6):
-            out.append((sample.timing_t if sample.timing else sample.t, sample.timing))
-    for sample in sampler.flush():
-        out.append((sample.timing_t if sample.timing else sample.t, sample.timing))
-    return out
+    samples = FrameSampler(system, messages).run((f.can_id, f.data, f.t_us * 1e-6) for f in frames)
+    return [(s.timing_t if s.timing else s.t, s.timing) for s in samples]
 
 
 def timing_signatures(system: SystemDescription, messages: list[MessageTiming], specs, scenario_of,

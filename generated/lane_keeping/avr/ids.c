@@ -587,6 +587,12 @@ static void ids_step_staged(ids_state_t *s)
     s->timing_out = s->timing_pending;
     s->timing_pending = 0;
 }
+
+/* a difference of two uint32 microsecond times as a signed one (modulo 2^32: at or above 2^31 is before) */
+static int32_t ids_signed_us(uint32_t d)
+{
+    return d >= 0x80000000UL ? -(int32_t)((0u - d) & 0x7FFFFFFFUL) : (int32_t)d;
+}
 /* a decoded frame's timing residuals (toolchain/timing.py's TimingMonitor.on_frame) */
 static uint32_t ids_timing_on_frame(ids_state_t *s, uint32_t can_id, uint32_t t_us)
 {
@@ -597,8 +603,9 @@ static uint32_t ids_timing_on_frame(ids_state_t *s, uint32_t can_id, uint32_t t_
         ids_timing_t *tr = &s->timing[j];
         const uint32_t period = ids_msg_period[j], half = period / 2u, gap = t_us - tr->last_us;
         const int32_t max_dev = ids_msg_max_dev[j];
-        uint32_t flags = 0, d;
+        uint32_t flags = 0;
         int32_t dev;
+        uint8_t off;
         if (tr->frames == 0u || gap >= 0x80000000UL) { /* the first frame, or the clock went back */
             tr->frames = 1;
             tr->last_us = t_us;
@@ -608,16 +615,15 @@ static uint32_t ids_timing_on_frame(ids_state_t *s, uint32_t can_id, uint32_t t_
         }
         if (gap < ids_msg_min_gap[j]) return IDS_TIMING_BIT(j, 0u); /* not accepted: the sender's clock stays its own */
         if (gap > ids_msg_max_gap[j] && !tr->silent) flags |= IDS_TIMING_BIT(j, 1u);
-        d = t_us - tr->expected_us;
-        dev = d >= 0x80000000UL ? -(int32_t)((0u - d) & 0x7FFFFFFFUL) : (int32_t)d;
+        dev = ids_signed_us(t_us - tr->expected_us);
         if (dev > (int32_t)half) { /* frames lost since: the instant steps whole periods */
             const uint32_t step = (((uint32_t)dev + half) / period) * period;
             tr->expected_us += step;
-            d = (uint32_t)dev - step; /* within half a period: the conversion below is exact */
-            dev = d >= 0x80000000UL ? -(int32_t)((0u - d) & 0x7FFFFFFFUL) : (int32_t)d;
+            dev = ids_signed_us((uint32_t)dev - step); /* within half a period: exact */
         }
-        if (max_dev && (dev < 0 ? -dev : dev) > max_dev) flags |= IDS_TIMING_BIT(j, 2u);
-        if ((max_dev && (dev < 0 ? -dev : dev) > max_dev) || dev < -(int32_t)half) { /* locked onto this frame at once */
+        off = max_dev && (dev < 0 ? -dev : dev) > max_dev;
+        if (off) flags |= IDS_TIMING_BIT(j, 2u);
+        if (off || dev < -(int32_t)half) { /* locked onto this frame at once */
             tr->expected_us += period + (uint32_t)dev;
         } else {
             tr->expected_us += period + (uint32_t)(dev / IDS_TIMING_DIV);
@@ -765,8 +771,7 @@ void ids_on_frame(ids_state_t *s, uint32_t can_id, const uint8_t *data, uint8_t 
         s->open_instant = t_us;
     }
     if (which & IDS_ANCHOR_BIT) { /* the phase: the anchor frame nearest the window's expected instant */
-        const uint32_t d = t_us - s->period_start_us - IDS_GUARD_US;
-        const int32_t dev = d >= 0x80000000UL ? -(int32_t)((0u - d) & 0x7FFFFFFFUL) : (int32_t)d;
+        const int32_t dev = ids_signed_us(t_us - s->period_start_us - IDS_GUARD_US);
         if (s->frames[IDS_ANCHOR] == 0u || (dev < 0 ? -dev : dev) < (s->best_dev < 0 ? -s->best_dev : s->best_dev))
             s->best_dev = dev;
         if (!s->anchor_seen) { /* the period's first: what the controller has read for certain */
