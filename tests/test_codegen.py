@@ -457,17 +457,6 @@ def test_codegen_command_writes_reproducible_files_and_refuses_clearly(tmp_path,
     assert not (tmp_path / "f").exists() and not (tmp_path / "g").exists()
 
 
-def test_codegen_refuses_when_the_calibration_logs_are_not_readable(tmp_path, monkeypatch, capsys):
-    """The jump limits and the fixed-point units come from calibrate's logs: run elsewhere, the
-    IDS would silently differ, so codegen says which log it cannot read, and writes nothing."""
-    monkeypatch.chdir(tmp_path)
-    assert main(["codegen", "--calibration", str(GEN / "calibration.json"), "--model", str(GEN / "model.json"),
-                 "--localization", str(GEN / "localization.json"), "-o", str(tmp_path / "c")]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "source log datasets/dc_motor/nominal.csv is not readable from here" in err[0], err
-    assert not (tmp_path / "c").exists()
-
-
 @pytest.fixture(scope="module")
 def other_calibration(tmp_path_factory):
     """A second configuration: at P = 1e-5 the speed loop is a plain steady-state filter (no gain

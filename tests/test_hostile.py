@@ -218,6 +218,9 @@ def test_a_loop_named_as_a_runtime_member_is_refused_by_codegen(tmp_path, capsys
         data = json.loads(art[what].read_text())
         key = "detectors" if what == "calibration" else "models"
         data[key]["steps"] = data[key].pop("armature")
+        if what == "calibration":
+            loops = data["ids_ranges"]["states"]["loops"]
+            loops["steps"] = loops.pop("armature")
         art[what].write_text(json.dumps(data))
     loc = json.loads(art["localization"].read_text())
     loc["signals"] = [s.replace("r_armature", "r_steps") for s in loc["signals"]]
@@ -533,8 +536,10 @@ def test_an_artifact_of_another_run_is_refused(stale, made_from, key, tmp_path, 
     assert f"{stale}.json:{key}: " in err and f"made from another {made_from}.json" in err, err
 
 
-def test_a_source_log_edited_after_calibrate_is_refused(tmp_path, capsys):
-    """It used to change the C (the jump limit 104 -> 792 rpm) under the same banner hashes."""
+def test_a_source_log_edited_after_calibrate_is_refused_where_it_is_read(tmp_path, capsys):
+    """It used to change the C (the jump limit 104 -> 792 rpm) under the same banner hashes. The
+    C now comes from the artifacts alone (ids_ranges), so the edit cannot reach it; a stage that
+    reads the log again (assess: the context in it) refuses it."""
     art = _artifacts_of(tmp_path, "dc_motor")
     log = tmp_path / "nominal.csv"
     shutil.copy(DC / "nominal.csv", log)
@@ -544,8 +549,11 @@ def test_a_source_log_edited_after_calibrate_is_refused(tmp_path, capsys):
     cal["source"]["nominal"][0]["path"] = str(log)
     art["calibration"].write_text(json.dumps(cal))
     _rechained(art)
-    err = _fail(["codegen", "-o", str(tmp_path / "c"), *[a for k, v in art.items() for a in (f"--{k}", str(v))]],
-                capsys)
+    assert main(["codegen", "-o", str(tmp_path / "c"), *[a for k, v in art.items() for a in (f"--{k}", str(v))]]) == 0
+    config = (tmp_path / "c" / "ids_config.h").read_text()
+    assert config.split("\n", 1)[1] == (REPO / "generated" / "avr" / "ids_config.h").read_text().split("\n", 1)[1]
+    err = _fail(["assess", "--calibration", str(art["calibration"]), "--model", str(art["model"]),
+                 "-o", str(tmp_path / "assessment.json")], capsys)
     assert "calibration.json:source.nominal[0].sha256: " in err and "changed since calibrate" in err, err
 
 

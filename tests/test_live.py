@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import shutil
 import threading
 import time
 
@@ -16,6 +17,8 @@ from toolchain.cli import build_parser, main
 from toolchain.runtime import FrameSampler
 from toolchain.sim import scenario, simulate
 from toolchain.system import load_system
+
+from .conftest import REPO
 
 
 @pytest.fixture(scope="module")
@@ -68,6 +71,36 @@ def test_fixed_point_ids_detects_the_same(logs, capsys):
     fixed = _json_lines(capsys)[-1]
     assert main(["detect", str(logs / "S8.log"), "--json"]) == 0
     assert fixed == _json_lines(capsys)[-1]
+
+
+def test_detect_and_codegen_run_from_an_empty_folder_on_the_committed_artifacts(logs, tmp_path, monkeypatch, capsys):
+    """A gateway carries the artifacts, not the training logs: what the IDS needs of them (jump
+    limits, fixed-point units) is in calibration.json's ids_ranges. The IDS built in a folder
+    holding only the artifacts and the log it judges is the committed one, bit for bit."""
+    artifacts = []
+    for name in ("model", "calibration", "localization"):
+        shutil.copy(REPO / "generated" / f"{name}.json", tmp_path / f"{name}.json")
+        artifacts += [f"--{name}", f"{name}.json"]
+    shutil.copy(logs / "S8.log", tmp_path / "S8.log")
+    assert main(["detect", str(logs / "S8.log"), "--json", "--numeric", "fixed"]) == 0
+    in_repo = _json_lines(capsys)
+    monkeypatch.chdir(tmp_path)
+    assert main(["detect", "S8.log", "--json", "--numeric", "fixed", *artifacts]) == 0
+    assert _json_lines(capsys) == in_repo and in_repo[-1]["alarm"] is True
+    assert main(["codegen", "--target", "avr", "--numeric", "fixed", *artifacts, "-o", "c"]) == 0
+    for name in ("ids.c", "ids.h", "ids_config.h", "ids_arith.h"):
+        body = (tmp_path / "c" / name).read_text().split("\n", 1)[1]  # past the header naming the inputs' paths
+        assert body == (REPO / "generated" / "avr-fixed" / name).read_text().split("\n", 1)[1], name
+
+
+def test_a_calibration_without_the_ids_ranges_is_refused_saying_to_calibrate_again(tmp_path, capsys):
+    cal = json.loads((REPO / "generated" / "calibration.json").read_text())
+    del cal["ids_ranges"]
+    (tmp_path / "calibration.json").write_text(json.dumps(cal))
+    assert main(["codegen", "--target", "host", "--calibration", str(tmp_path / "calibration.json"),
+                 "--localization", "none", "-o", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err
+    assert "ids_ranges" in err and "calibrate` again" in err and "Traceback" not in err
 
 
 def test_frame_sampler_forms_the_log_readers_samples():

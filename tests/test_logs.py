@@ -198,12 +198,12 @@ def test_a_log_of_two_channels_needs_channel(tmp_path, capsys, system):
 
 
 def test_identify_and_codegen_take_the_channel_of_a_two_channel_log(tmp_path, capsys):
-    """identify reads the chosen channel; calibrate records it with each log, and codegen reads
-    the calibration's logs on it again."""
+    """identify reads the chosen channel; calibrate records it with each log, and the stages
+    that read the calibration's logs again (localize, assess, the report) read them on it."""
     import hashlib
     import json
 
-    from toolchain.codegen.config import _source_logs
+    from toolchain.detectors.artifact import calibration_logs
     lines = (REPO / "datasets" / "dc_motor" / "nominal.log").read_text().splitlines()
     noise = [line.replace(" can0 ", " can1 ") for line in lines[::3]]
     path = tmp_path / "two.log"
@@ -216,4 +216,4 @@ def test_identify_and_codegen_take_the_channel_of_a_two_channel_log(tmp_path, ca
     assert ours["models"] == ref["models"]
     cal = {"source": {"nominal": [{"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
                                    "channel": "can0"}]}}
-    assert _source_logs(tmp_path / "calibration.json", cal) == [(path, "can0")]
+    assert calibration_logs(tmp_path / "calibration.json", cal, "the test")["nominal"] == [(path, "can0")]

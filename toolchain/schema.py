@@ -220,6 +220,40 @@ def check_calibration(path: str | Path, data: dict, system, model_data: dict) ->
         _check_detector(detectors.obj(name), np.atleast_2d(np.asarray(model_data["models"][name]["A"], float)), pfa)
     if top.has("timing"):
         _check_timing(top.obj("timing"), system)
+    if "ids_ranges" not in data:
+        raise top.fail("ids_ranges", "missing (what the IDS's jump limits and fixed-point units are sized on): made "
+                                     "by an older idtool, run `idtool calibrate` again")
+    _check_ranges(top.obj("ids_ranges"), system, detectors)
+
+
+def _check_ranges(ranges: "Fields", system, detectors: "Fields") -> None:
+    """calibration.json's ids_ranges (codegen.config.IdsRanges): a magnitude and a step for
+    each signal of the system, and one magnitude per filter state of each loop."""
+    signals = ranges.obj("signals")
+    for name in system.signals:
+        if not signals.has(name):
+            raise signals.fail(name, "missing: every signal of the system has its range")
+        sig = signals.obj(name)
+        sig.number("max_abs", lo=0.0)
+        if sig.has("max_step"):
+            sig.number("max_step", lo=0.0)
+        else:
+            sig.raw("max_step")  # null (not judged) must still be written
+    if not ranges.has("states"):
+        ranges.raw("states")
+        return
+    states = ranges.obj("states")
+    states.array("context", (None,))
+    loops = states.obj("loops")
+    for name in system.loops:
+        if not loops.has(name):
+            raise loops.fail(name, "missing: every loop has its state magnitudes")
+        entry = loops.obj(name)
+        n = np.atleast_2d(np.asarray(detectors.obj(name).raw("A"), float)).shape[0]
+        x = entry.array("states", (None,))
+        if x.shape[0] != n or (x < 0).any():
+            raise entry.fail("states", f"expected {n} magnitudes (the filter's states), each >= 0")
+        entry.number("input", lo=0.0)
 
 
 def _check_timing(timing: "Fields", system) -> None:

@@ -25,6 +25,8 @@ from scipy.optimize import minimize
 
 from .. import __version__
 from ..artifacts import artifact_bytes, display_path
+from ..codegen.config import IdsRanges
+from ..codegen.ranges import measure_ranges
 from ..context import context_loop
 from ..detectors import Replica, Threshold
 from ..detectors.artifact import largest_context, load_model, loop_data_of
@@ -86,6 +88,7 @@ class Calibration:
     sources: dict[str, Any] = field(default_factory=dict)
     impact: dict | None = None  # calibrate.impact.comparison, where the bounds were computed
     timing: TimingCalibration | None = None  # the timing residuals (calibrate.timing), where frames were had
+    ranges: IdsRanges | None = None  # what the IDS's limits are sized on (codegen.ranges)
 
     def to_json(self) -> dict[str, Any]:
         """calibration.json as a dict: each detector (detector_json) with its evidence, the context indicator and the sources."""
@@ -110,6 +113,8 @@ class Calibration:
             out["impact"] = self.impact
         if self.timing is not None:
             out["timing"] = self.timing.to_json()
+        if self.ranges is not None:
+            out["ids_ranges"] = self.ranges.to_json()
         out["source"] = self.sources
         return out
 
@@ -260,6 +265,7 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
                                   frame_logs(list(nominal_paths) + list(load_paths), system, channel, seed), pfa,
                                   system.platform.bus_bitrate, int(round(system.sample_time * 1e6)))
     result = Calibration(system, pfa, detectors, reports, sources, comparison, timing)
+    result.ranges = measure_ranges(system, model_data, detectors, result.to_json(), nominal + loaded)
     try:  # what the next stages will check on read: a calibration they would refuse is a failure here
         check_calibration("calibration", json.loads(result.to_json_bytes()), system, model_data)
     except InputError as exc:

@@ -25,19 +25,18 @@ from ..artifacts import display_path
 from ..can_codec import SignalCodec, frame_key
 from ..context import context_loop, either_way, equilibrium
 from ..detectors import Replica, Schedule, Threshold
-from ..detectors.artifact import calibration_logs, load_detectors, load_model, read_artifact
+from ..detectors.artifact import load_detectors, load_model, read_artifact
 from ..detectors.detector import Detector
 from ..detectors.replica import resync_schedule
 from ..frameclock import interpolated, sampled_before, unsure_after_anchor
 from ..ident.lti import StateSpaceModel
 from ..localize.table import PATTERN_WINDOW
-from ..logs import read_log
 from ..schema import check_localization, check_made_from, sha256_of
 from ..system import SystemDescription
 from ..timing import MessageTiming, max_bus_errors_of, messages_of
 
-__all__ = ["F32", "JUMP_MARGIN", "ContextModel", "IdsConfig", "Loop", "SignalLayout", "build_config", "f32",
-           "on_context_model"]
+__all__ = ["F32", "JUMP_MARGIN", "ContextModel", "IdsConfig", "IdsRanges", "Loop", "SignalLayout", "assemble_config",
+           "build_config", "f32", "on_context_model"]
 
 F32 = np.float32
 JUMP_MARGIN = 4.0  # a sensor value moving more than this many times the largest step seen in the logs is implausible
@@ -46,6 +45,57 @@ JUMP_MARGIN = 4.0  # a sensor value moving more than this many times the largest
 def f32(x) -> np.ndarray:
     """An array as float32 (through float64): the values the generated C holds."""
     return np.asarray(x, dtype=np.float64).astype(F32)
+
+
+@dataclass(frozen=True)
+class IdsRanges:
+    """What the calibration's logs showed that the IDS's fixed limits are sized on, measured once
+    by calibrate (codegen.ranges) and stored in calibration.json's `ids_ranges`: the IDS is built
+    from the artifacts alone, on a gateway that does not carry the training logs.
+
+    `signals`: each signal's largest magnitude in the logs that hold every signal (0: never
+    seen there) and its largest step between samples (None: not judged, a command or setpoint,
+    or never logged); the jump limit is JUMP_MARGIN times the step. `context_states`,
+    `loop_states`, `loop_inputs`: the largest magnitudes of the context model's and each loop's
+    states and (scaled) input in a float32 run of the reference IDS over those logs, which
+    `--numeric fixed` sizes its units on; None where no log holds every signal.
+    """
+
+    signals: dict[str, tuple[float, float | None]]
+    context_states: tuple[float, ...] | None = None
+    loop_states: dict[str, tuple[float, ...]] | None = None
+    loop_inputs: dict[str, float] | None = None
+
+    FORM = ("the largest magnitude and step of each signal in the calibration's logs, and of each filter state in a "
+            "float32 run of the reference IDS over them: the IDS's jump limits and fixed-point units")
+
+    @property
+    def has_states(self) -> bool:
+        """Whether the state magnitudes were measured (a log held every signal)."""
+        return self.loop_states is not None
+
+    def to_json(self) -> dict:
+        """calibration.json's `ids_ranges`."""
+        out: dict = {"form": self.FORM,
+                     "signals": {n: {"max_abs": a, "max_step": s} for n, (a, s) in self.signals.items()}, "states": None}
+        if self.has_states:
+            out["states"] = {"context": list(self.context_states),
+                             "loops": {n: {"states": list(x), "input": self.loop_inputs[n]}
+                                       for n, x in self.loop_states.items()}}
+        return out
+
+    @classmethod
+    def from_json(cls, data: dict) -> "IdsRanges":
+        """The inverse of to_json, on a calibration.json the schema checked."""
+        signals = {n: (float(v["max_abs"]), None if v["max_step"] is None else float(v["max_step"]))
+                   for n, v in data["signals"].items()}
+        states = data.get("states")
+        if states is None:
+            return cls(signals)
+        loops = states["loops"]
+        return cls(signals, tuple(float(v) for v in states["context"]),
+                   {n: tuple(float(v) for v in e["states"]) for n, e in loops.items()},
+                   {n: float(e["input"]) for n, e in loops.items()})
 
 
 @dataclass
@@ -209,7 +259,7 @@ class IdsConfig:
     numeric: str = "float"  # "fixed": every value in counts (scaling.fixed_config)
     width: int = 16  # fixed point: bits of a count (int16, or int32 where int16 cannot resolve a residual)
     context_exp: list[int] = field(default_factory=list)  # fixed point: the context model's state exponents
-    range_samples: list = field(default_factory=list, repr=False, compare=False)  # the logs fixed point is sized on
+    ranges: IdsRanges | None = field(default=None, repr=False, compare=False)  # what fixed point is sized on
     sampled_before: list[tuple[int, int]] = field(default_factory=list)  # (signal, reference): frameclock.sampled_before
     unsure_after_anchor: list[int] = field(default_factory=list)  # frameclock.unsure_after_anchor
     resampled: list[int] = field(default_factory=list)  # signals interpolated at each sample's instant (frameclock.interpolated)
@@ -253,18 +303,14 @@ class IdsConfig:
         return max([lp.schedule.change_window for lp in self.loops] + [1])
 
 
-def _layouts(system: SystemDescription, logs: list) -> list[SignalLayout]:
+def _layouts(system: SystemDescription, ranges: IdsRanges) -> list[SignalLayout]:
     """Each signal's frame layout (the DBC's), its valid range and jump limit. A system without
     CAN has no layout: its signals' ranges are their declared `range`, unbounded without one."""
     codec = SignalCodec(system) if system.dbc_path is not None else None
-    measured = set(system.roles.plant_outputs) | set(system.roles.context)
     out = []
     for name, sig in system.signals.items():
-        jump = float("inf")
-        if name in measured:
-            steps = [np.nanmax(np.abs(np.diff(log.samples[name].to_numpy(float)))) for log in logs if name in log.samples]
-            if steps:
-                jump = JUMP_MARGIN * float(max(steps))
+        step = ranges.signals[name][1]
+        jump = JUMP_MARGIN * step if step is not None else float("inf")
         if codec is None:
             lo, hi = sig.valid_range if sig.valid_range is not None else (-np.inf, np.inf)
             out.append(SignalLayout(name, 0, 0, 0, 0, False, True, 1.0, 0.0, float(lo), float(hi), jump))
@@ -328,16 +374,11 @@ def on_context_model(lp: Loop, ctx: ContextModel | None) -> bool:
                for a, b in ((lp.A, ctx.A), (lp.B, ctx.B), (lp.C, ctx.C), (lp.D, ctx.D)))
 
 
-def _source_logs(calibration: str | Path, cal: dict) -> list[tuple[Path, str | None]]:
-    """The logs calibrate ran on: the IDS's jump limits and fixed-point units come from them."""
-    logs = calibration_logs(calibration, cal, "the IDS's jump limits and fixed-point units come from it")
-    return logs["nominal"] + logs["load"]
-
-
 def build_config(system: SystemDescription, calibration: str | Path, model: str | Path,
                  localization: str | Path | None) -> IdsConfig:
-    """The ECU's configuration; every input is checked to be of this system. Without a
-    localization (None) the IDS detects only: its alarms carry their residuals, not localized."""
+    """The ECU's configuration from the artifacts alone (no training log is read); every input is
+    checked to be of this system. Without a localization (None) the IDS detects only: its alarms
+    carry their residuals, not localized."""
     model_data = load_model(model, system)
     detectors = load_detectors(calibration, system, model_data)
     cal = read_artifact(calibration, system, "calibration", "run `idtool calibrate` first")
@@ -346,6 +387,16 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
     if localization is not None:
         loc = read_artifact(localization, system, "localization", "run `idtool localize` first")
         check_made_from(localization, loc, "calibration_sha256", calibration, "calibration.json", "localize")
+    hashes = {display_path(p): sha256_of(p) for p in (calibration, model, localization, system.path) if p is not None}
+    return assemble_config(system, model_data, detectors, cal, loc, IdsRanges.from_json(cal["ids_ranges"]), hashes,
+                           localization)
+
+
+def assemble_config(system: SystemDescription, model_data: dict, detectors: dict[str, Detector], cal: dict,
+                    loc: dict | None, ranges: IdsRanges, inputs_sha256: dict[str, str] | None = None,
+                    localization: str | Path | None = None) -> IdsConfig:
+    """The configuration of read (or, in calibrate, just made) artifacts: `cal` is calibration.json
+    as a dict, `loc` localization.json's (None: detection only)."""
     names = list(system.signals)
     index = {n: i for i, n in enumerate(names)}
     loops = [_loop(det, cal["detectors"][name], index) for name, det in detectors.items()]
@@ -361,26 +412,22 @@ def build_config(system: SystemDescription, calibration: str | Path, model: str 
     for lp in loops:
         lp.on_context = on_context_model(lp, context)
     expected = [f"r_{lp.name}" for lp in loops] + ([f"{system.roles.context[0]}_context"] if context else [])
+    localized = loc is not None
     if loc is not None:
         check_localization(localization, loc, expected)
     else:
         loc = {"pattern_window_samples": PATTERN_WINDOW, "rows": []}
-    paths = _source_logs(calibration, cal)
-    logs = [read_log(path, system, require=[], channel=channel) for path, channel in paths]
-    range_samples = [log.samples[names].to_numpy(float) for log in logs if all(n in log.samples for n in names)]
     band = loc.get("context_band")
     return IdsConfig(
         system=system.name, sample_time_us=int(round(system.sample_time * 1e6)),
         ids_sample_last=system.platform.ids_sample == "last", anchor=index[system.roles.sample_anchor],
-        signals=_layouts(system, logs), loops=loops, context=context,
+        signals=_layouts(system, ranges), loops=loops, context=context,
         warmup=max(len(lp.sched_K if lp.kind == 'saturating' else lp.boot_K) for lp in loops),
         lead=max([lp.schedule.lead for lp in loops] + [0]), pattern_window=int(loc["pattern_window_samples"]),
         context_band=float(F32(band if band is not None else np.inf)),
         rows=loc["rows"] + loc.get("fallback_rows", []),  # the lookup's: observed rows, then the fallback ones
-        flag_names=expected, localized=localization is not None, can=system.dbc_path is not None,
-        inputs_sha256={display_path(p): sha256_of(p) for p in (calibration, model, localization, system.path)
-                       if p is not None},
-        range_samples=range_samples,
+        flag_names=expected, localized=localized, can=system.dbc_path is not None,
+        inputs_sha256=dict(inputs_sha256 or {}), ranges=ranges,
         sampled_before=[(index[n], index[r]) for n, r in sampled_before(system).items()],
         unsure_after_anchor=[index[n] for n in unsure_after_anchor(system)],
         resampled=[index[n] for n in interpolated(system)],

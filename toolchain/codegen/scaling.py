@@ -68,11 +68,9 @@ def _signal_exponents(cfg: IdsConfig, width: int) -> list[int]:
     """A signal's unit covers twice what the logs show (a value the loops derive from it, a
     controller replica's unclamped command, may exceed the DBC range); int32 covers the DBC
     range too. A bus value beyond the unit's range is judged at the limit (_signal)."""
-    observed = np.zeros(len(cfg.signals))
-    for samples in cfg.range_samples:
-        observed = np.maximum(observed, np.nanmax(np.abs(samples), axis=0))
     exps = []
-    for s, seen in zip(cfg.signals, observed):
+    for s in cfg.signals:
+        seen = cfg.ranges.signals[s.name][0]
         dbc = max(abs(s.minimum), abs(s.maximum), abs(s.offset))
         magnitude = headroom(width) * seen if seen > 0 else dbc
         if width > 16 and np.isfinite(dbc):
@@ -89,25 +87,10 @@ def _signal_exponents(cfg: IdsConfig, width: int) -> list[int]:
 
 def _state_magnitudes(cfg: IdsConfig) -> tuple[np.ndarray, list[np.ndarray], list[float]]:
     """max |x| of the context model's and each loop's states, and max |v| of each loop's
-    (possibly scaled) input, over the logs, in float32."""
-    xc = np.zeros(cfg.context.A.shape[0] if cfg.context else 0)
-    xs = [np.zeros(lp.n) for lp in cfg.loops]
-    vs = [0.0 for _ in cfg.loops]
-    for samples in cfg.range_samples:
-        ref = ReferenceIds(cfg, "float")
-        for row in samples:
-            ref.step(row)
-            if len(xc):
-                xc = np.maximum(xc, np.abs(np.asarray(ref.xc, float)))
-            for i, st in enumerate(ref.loops):
-                xs[i] = np.maximum(xs[i], np.abs(np.asarray(st.x, float)))
-                vs[i] = max([vs[i]] + [abs(float(v)) for v in st.v_prev])
-                for copy in (st, ref.confirms[i]):
-                    if copy is not None and copy.x0:
-                        xs[i] = np.maximum(xs[i], np.abs(np.asarray(copy.x0, float)))
-                if ref.confirms[i] is not None:
-                    xs[i] = np.maximum(xs[i], np.abs(np.asarray(ref.confirms[i].x, float)))
-    return xc, xs, vs
+    (possibly scaled) input, as calibrate measured them (codegen.ranges)."""
+    r = cfg.ranges
+    return (np.asarray(r.context_states, float), [np.asarray(r.loop_states[lp.name], float) for lp in cfg.loops],
+            [r.loop_inputs[lp.name] for lp in cfg.loops])
 
 
 def _state_exponents(magnitudes: np.ndarray, fallback: int, width: int) -> list[int]:
@@ -197,9 +180,9 @@ def fixed_config(cfg: IdsConfig) -> IdsConfig:
     cached = cfg.__dict__.get("_fixed")
     if cached is not None:
         return cached
-    if not cfg.range_samples:
-        raise ValueError("--numeric fixed sizes its units on the calibration's nominal and load logs, "
-                         "which are not readable from here (calibration.json's source paths)")
+    if cfg.ranges is None or not cfg.ranges.has_states:
+        raise ValueError("--numeric fixed sizes its units on the calibration's logs, and none of them holds every "
+                         "signal (calibration.json's ids_ranges.states is null)")
     for width in WIDTHS:
         e_sig = _signal_exponents(cfg, width)
         counts, loop, signal, sigma = _coarsest_residual(cfg, e_sig)
