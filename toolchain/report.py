@@ -28,10 +28,11 @@ from .calibrate.search import TRANSIENT
 from .codegen.measure import avr_cycles, avr_flash
 from .context import predicted
 from .detectors.artifact import calibration_logs, context_of, load_detectors, load_model, loop_data, read_artifact
+from .detectors.regime import Regime
 from .ident.lti import StateSpaceModel
 from .localize.timing import row_timing
 from .logs import read_log
-from .schema import check_assessment, check_made_from
+from .schema import check_assessment, check_made_from, gaussian_threshold
 from .sim import sampled, scenario, simulate
 from .system import SystemDescription, scenario_defaults
 
@@ -296,6 +297,40 @@ def assessment_section(system: SystemDescription, assessment: dict) -> tuple[lis
     return parts, [figure]
 
 
+def regime_rows(system: SystemDescription, cal: dict) -> list[list]:
+    """Per detector and regime (detectors/regime.py): the rule, its share of the nominal
+    samples, the threshold, the Gaussian one at the same P and degrees of freedom, their ratio."""
+    rows = []
+    for name, d in cal["detectors"].items():
+        dof = 1 if d.get("window_weights") else int(d["dof"]) * int(d.get("window", 1))
+        chi2 = d["report"]["threshold"].get("chi2_isf") or gaussian_threshold(cal["pfa"], dof)
+        g = d["threshold"].get("g", d["threshold"].get("b"))
+        regime = d.get("regime")
+        if regime is None:
+            rows.append([name, "all samples", "100 %", f"{g:.4g}", f"{chi2:.4g}", f"{g / chi2:.3g}"])
+            continue
+        unit = system.signals[regime["signal"]].unit if regime["signal"] in system.signals else ""
+        share = regime["evidence"]["share"] if regime.get("evidence") else None
+        rule = Regime(regime["signal"], regime["low"], regime["high"], regime["hold"], regime["g"]).text(unit)
+        rows.append([name, rule, _pct(share), f"{regime['g']:.4g}", f"{chi2:.4g}", f"{regime['g'] / chi2:.3g}"])
+        rows.append([name, "elsewhere", _pct(None if share is None else 1 - share), f"{g:.4g}", f"{chi2:.4g}",
+                     f"{g / chi2:.3g}"])
+    return rows
+
+
+def regime_section(system: SystemDescription, cal: dict) -> list[str]:
+    """The thresholds against the Gaussian ones, per detector and regime: where a relation does
+    not hold as elsewhere, and what it costs there."""
+    return ["<h3>Thresholds against the Gaussian, per regime</h3>",
+            "<p>A threshold far above the Gaussian one at the same P means residuals with a heavy tail: "
+            "the IDS is that much less sensitive there. A regime (calibrate: a signal at a bound or a value "
+            "it sits at, where the residuals that set the threshold are confined) has its own, so that it "
+            "does not set every other sample's; an attacker who can hold the signal there is judged "
+            "against the regime's.</p>",
+            _table(["detector", "regime", "share of nominal samples", "threshold", "Gaussian", "ratio"],
+                   regime_rows(system, cal))]
+
+
 def comparison_section(system: SystemDescription, impact: dict) -> list[str]:
     """The detectors compared by how far a stealthy attacker gets past them, at the same P
     (calibration.json's impact: the paper's baseline, its context-aware methods, idtool's)."""
@@ -352,6 +387,7 @@ def build(system: SystemDescription, calibration: str | Path, model: str | Path,
                           f"{np.asarray(d['Q']).ravel()[0]:.3g}" + (" ..." if np.asarray(d['Q']).size > 1 else ""),
                           f"{np.asarray(d['R']).ravel()[0]:.3g}", f"{d['achieved_pfa']:.2g}", f"{d['pfa_upper_95']:.2g}",
                           d["samples_used"]] for n, d in cal["detectors"].items()]))
+    parts += regime_section(system, cal)
     if cal.get("impact"):
         parts += comparison_section(system, cal["impact"])
     if system.testbed is None:

@@ -21,6 +21,7 @@ from scipy.stats import chi2
 from .can_codec import frame_key
 from .context import context_loop
 from .detectors.base import MAX_WINDOW, Threshold
+from .detectors.regime import Regime
 from .detectors.kalman import BOOT_TOLERANCE, MAX_BOOT, time_varying_start
 from .detectors.replica import RESYNC_TOLERANCE, Replica
 from .detectors.scheduled import Schedule
@@ -320,6 +321,14 @@ def _check_start(d: Fields, A: np.ndarray, C: np.ndarray, R: np.ndarray, started
         raise d.fail("warmup_samples", f"is not the length of its filter's start ({len(gains)} samples): calibrate again")
 
 
+def loop_signals_of(d: Fields) -> tuple[str, ...]:
+    """The signals a calibration.json detector reads: its inputs and outputs."""
+    names = [*d.raw("inputs", []), *d.raw("outputs", [])]
+    if not all(isinstance(n, str) for n in names):
+        raise d.fail("inputs", "expected the names of the loop's signals")
+    return tuple(names)
+
+
 def _check_detector(d: Fields, model_A: np.ndarray, pfa: float) -> None:
     A = d.array("A", (None, None))
     n = A.shape[0]
@@ -345,9 +354,15 @@ def _check_detector(d: Fields, model_A: np.ndarray, pfa: float) -> None:
         if p != 1:
             raise d.fail("window_weights", "needs a loop with one output")
     Replica.from_fields(d)
-    Threshold.from_fields(d.obj("threshold"), MAX_THRESHOLD_FACTOR * gaussian_threshold(pfa, p * window))
+    g_max = MAX_THRESHOLD_FACTOR * gaussian_threshold(pfa, p * window)
+    Threshold.from_fields(d.obj("threshold"), g_max)
     est = d.obj("estimation")
     kind = est.text("kind", ("fixed", "adaptive", "additive", "disturbance", "scheduled", "adaptive-scheduled"))
+    if d.has("regime"):
+        Regime.from_fields(d.obj("regime"), loop_signals_of(d), g_max)
+        if kind.endswith("scheduled") or Replica.from_fields(d) is not None:
+            raise d.fail("regime", "only a steady plant loop has a regime (a scheduled loop's load context and a "
+                                   "controller replica's saturation play that part)")
     if kind in ("adaptive", "adaptive-scheduled"):
         for key in ("slope", "intercept", "d", "e"):
             est.number(key)

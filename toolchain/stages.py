@@ -106,6 +106,8 @@ def calibrate_stage(system: SystemDescription, model: str | Path, nominal: list,
                   f"  consistency: mean NIS {consistency['mean_nis']:.3f} in "
                   f"{[round(v, 3) for v in consistency['nis_interval_99']]}, Ljung-Box p = {consistency['ljung_box_p']:.2g}",
                   f"  chosen: {rep['chosen']['why']}", *option_lines]
+        if rep.get("regime", {}).get("adopted"):
+            lines += [f"  regime: {rep['regime']['rule']}", f"    {rep['regime']['why']}"]
         if not consistency["accepted"]:
             lines.append(f"  warning: tuning not accepted ({noise.get('used', 'als')} kept, the closest): "
                          f"{consistency['verdict']}")

@@ -32,6 +32,7 @@ from ..detectors import Replica, Threshold
 from ..detectors.artifact import largest_context, load_model, loop_data_of
 from ..detectors.detector import Detector, LoopData, detector_json
 from ..detectors.kalman import steady_state, step_signature
+from ..detectors.regime import Regime
 from ..detectors.replica import saturating_residuals
 from ..errors import InputError, NumericalError
 from ..ident.lti import StateSpaceModel
@@ -71,6 +72,17 @@ TRANSIENT = 100
 
 DETECTION_WINDOW = 10  # an attack counts as detected when an alarm comes within this many samples
 
+
+# a regime (detectors/regime.py): a signal at its floor or ceiling in at least MIN_SHARE and at
+# most MAX_SHARE of the nominal samples, adopted where the other samples' threshold is at most
+# 1/GAIN of the one all samples ask for
+REGIME_MIN_SHARE = 0.002
+REGIME_MAX_SHARE = 0.5
+REGIME_GAIN = 2.0
+REGIME_SETTLE = 0.01  # a regime holds until the filter's error on leaving it has decayed to this share
+REGIME_MAX_HOLD = 50
+REGIME_ATOM = 10.0  # a value read this many times more often than the median value's count is a place of its own
+REGIME_MAX_ATOMS = 3
 
 ALS_ITERATIONS = 3  # multi-output loops: ALS restarted from its own estimate this many times
 
@@ -490,12 +502,121 @@ def _calibrate_loop(system, name, kind, model, amap, limits, context, nominal, l
     if (kind == "plant" and det.signal_model == "fixed" and det.threshold.kind == "fixed" and det.load_filt is None
             and attack_data and window_trial is not None):
         window = _try_window(det, parts, data_nom, data_load, window_trial(), system, model_data, pfa, rng)
+    regime = None
+    if kind == "plant" and det.load_filt is None and det.threshold.kind == "fixed":
+        regime = _find_regime(det, parts, data_nom, system, pfa, rng)
     report = {**parts, "options": [s for _, _, s in evaluated] + unavailable,
+              **({"regime": regime} if regime else {}),
               "chosen": {"estimation": det.estimation, "threshold": det.threshold.kind, "why": why},
               **({"window": window} if window else {}),
               **({"rounding_deadband": deadband} if deadband else {}),
               "cusum": _cusum_report(det, data_nom, data_load, pfa, rng, system, model_data, attack_logs)}
     return det, report, [(d, score) for d, _, score in evaluated]
+
+
+def _regime_hold(det: Detector) -> int:
+    """Samples the filter's error takes to decay to REGIME_SETTLE of itself (the spectral radius
+    of its error dynamics A (I - K C)): how long a regime's transient outlives it."""
+    f = det.filt
+    rho = float(np.max(np.abs(np.linalg.eigvals(f.A @ (np.eye(f.A.shape[0]) - f.K @ f.C)))))
+    if rho <= 0.0:
+        return 1
+    return int(min(REGIME_MAX_HOLD, max(1, np.ceil(np.log(REGIME_SETTLE) / np.log(min(rho, 0.999))))))
+
+
+def _regime_candidates(det: Detector, data: LoopData) -> list[tuple[str, float | None, float | None]]:
+    """(signal, low, high) of each place a signal the loop reads as it is on the bus (its
+    outputs, and its inputs unless it takes a tracking error) sits in a share of the samples: its
+    floor, its ceiling, and a value it reads far more often than its others (a dead zone's 0, a
+    sensor stuck), each half a quantum wide (the grid its values lie on, a DBC's scale, else the
+    smallest step between them)."""
+    names = list(det.model.outputs) + ([] if det.model.input_transform == "error" else list(det.model.inputs))
+    out = []
+    for name in names:
+        probe = replace(det, regime=Regime(name, None, 0.0, 0, 1.0))
+        v = np.concatenate([probe.regime_values(u, y) for u, y in zip(data.u, data.y)])
+        v = v[np.isfinite(v)]
+        if v.size == 0:
+            continue
+        levels, counts = np.unique(v, return_counts=True)
+        quantum = quantization_step(v)
+        if quantum is None:
+            quantum = float(np.min(np.diff(levels))) if levels.size > 1 else 0.0
+        half = quantum / 2
+        places = [(None, float(levels[0]) + half), (float(levels[-1]) - half, None)]
+        atoms = np.flatnonzero(counts >= max(REGIME_MIN_SHARE * v.size, REGIME_ATOM * np.median(counts)))
+        for i in atoms[np.argsort(-counts[atoms])][:REGIME_MAX_ATOMS]:
+            if 0 < i < levels.size - 1:  # the extremes are the floor and the ceiling above
+                places.append((float(levels[i]) - half, float(levels[i]) + half))
+        for low, high in places:
+            inside = np.ones(v.size, bool)
+            if low is not None:
+                inside &= v >= low
+            if high is not None:
+                inside &= v <= high
+            if REGIME_MIN_SHARE <= inside.mean() <= REGIME_MAX_SHARE:
+                out.append((name, low, high))
+    return out
+
+
+def _find_regime(det: Detector, parts: dict, data: LoopData, system: SystemDescription, pfa: float, rng) -> dict | None:
+    """A regime where the loop's structured error is confined (detectors/regime.py): among the
+    candidates (_regime_candidates), the one whose other samples ask for the
+    lowest threshold, adopted where that is at most 1/REGIME_GAIN of the threshold all samples
+    ask for and the regime's samples do need more. Sets det.regime (its threshold: the one all
+    samples ask for) and det.threshold (the other samples'), and parts["threshold"]; returns
+    the evidence, the candidates tried included (None: no candidate)."""
+    candidates = _regime_candidates(det, data)
+    if not candidates:
+        return None
+    hold = _regime_hold(det)
+    g_all = det.threshold.g
+    dof = det.statistic_dof
+    chi2 = float(stats.chi2.isf(pfa, dof))
+    z_runs = [det.residual_power(u, y, c, lost) for u, y, c, lost in data.runs()]
+    tried, best = [], None
+    for name, low, high in candidates:
+        regime = Regime(name, low, high, hold, g_all)
+        probe = replace(det, regime=regime)
+        masks = [probe.regime_mask(u, y, lost)[TRANSIENT:] for u, y, c, lost in data.runs()]
+        z = np.concatenate([zr[TRANSIENT:] for zr in z_runs])
+        inside = np.concatenate(masks)
+        entry = {"signal": name, "low": low, "high": high, "share": float(inside.mean()),
+                 "samples": int(inside.sum()), "max_power_inside": float(z[inside].max()) if inside.any() else 0.0}
+        if entry["share"] > REGIME_MAX_SHARE:
+            entry["unavailable"] = f"with its hold it covers {entry['share']:.0%} of the samples: not a regime"
+            tried.append(entry)
+            continue
+        try:
+            fit = fixed_threshold(z[~inside], dof, pfa, rng)
+        except NumericalError as exc:
+            entry["unavailable"] = exc.problem
+            tried.append(entry)
+            continue
+        entry["g_outside"] = fit.threshold
+        tried.append(entry)
+        if fit.threshold * REGIME_GAIN <= g_all and entry["max_power_inside"] > fit.threshold and (
+                best is None or fit.threshold < best[1].threshold):
+            best = (regime, fit, entry)
+    evidence = {"hold": hold, "hold_why": f"the filter's error decays to {REGIME_SETTLE:g} of itself in {hold} samples",
+                "chi2_isf": chi2, "g_all_samples": g_all, "candidates": tried}
+    if best is None:
+        return evidence | {"adopted": False,
+                           "why": "no signal at its floor, its ceiling or a value it sits at confines the residuals that set the threshold "
+                                  f"(none leaves the other samples a threshold {REGIME_GAIN:g} times lower)"}
+    regime, fit, entry = best
+    summary = {"share": entry["share"], "samples": entry["samples"], "g_outside": fit.threshold,
+               "ratio_inside": g_all / chi2, "ratio_outside": fit.threshold / chi2}
+    det.regime = replace(regime, evidence=summary)
+    det.threshold = Threshold("fixed", fit.threshold)
+    parts["threshold"] = fit.report
+    unit = system.signals[regime.signal].unit if regime.signal in system.signals else ""
+    return evidence | {"adopted": True, **entry, **summary,
+                       "rule": f"{regime.text(unit)}: threshold {g_all:.4g} ({g_all / chi2:.3g} x the Gaussian "
+                               f"{chi2:.4g}); elsewhere {fit.threshold:.4g} ({fit.threshold / chi2:.3g} x)",
+                       "why": (f"{entry['share']:.1%} of the nominal samples set the threshold of all: the others ask "
+                               f"for {fit.threshold:.4g}, {g_all / fit.threshold:.3g} times lower. An attacker who can "
+                               f"hold {regime.signal} there is judged against {g_all:.4g}")}
 
 
 def _alarm_score(det: Detector, data_load: LoopData | None, attack_data: dict) -> dict:

@@ -27,6 +27,7 @@ from ..context import context_loop, either_way, equilibrium
 from ..detectors import Replica, Schedule, Threshold
 from ..detectors.artifact import load_detectors, load_model, read_artifact
 from ..detectors.detector import Detector
+from ..detectors.regime import Regime
 from ..detectors.replica import resync_schedule
 from ..frameclock import interpolated, sampled_before, unsure_after_anchor
 from ..ident.lti import StateSpaceModel
@@ -182,6 +183,11 @@ class Loop:
     # correction d = x - xc of the context model's open-loop simulation, d+ = A d, r = c - C d
     # (on_context_model), the same filter without B's products or a residual of its own
     on_context: bool = False
+    # where the relation does not hold as elsewhere (detectors/regime.py): while signal
+    # regime_signal is within the regime's bounds, and `hold` samples after, the threshold is at
+    # least the regime's g (float32; fixed point: the bounds in the signal's counts)
+    regime: Regime | None = None
+    regime_signal: int = -1
 
     @property
     def nominal_B(self) -> np.ndarray:
@@ -344,6 +350,9 @@ def _loop(det: Detector, entry: dict, index: dict[str, int]) -> Loop:
     loop.threshold = det.threshold.mapped(_f32)
     loop.window = det.window
     loop.window_weights = [float(F32(w)) for w in det.window_weights]
+    if det.regime is not None:
+        loop.regime = det.regime.mapped(_f32, _f32, _f32)
+        loop.regime_signal = index[det.regime.signal]
     if det.replica is not None:
         if f.dof != 1:
             raise ValueError(f"loop {det.name!r}: the saturation-aware controller replica handles one command")

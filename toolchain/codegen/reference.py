@@ -252,8 +252,20 @@ class ReferenceIds(FilterSteps, SteadyStep, ScheduledStep, ReplicaStep, CoastSte
         if thr.adaptive:
             cc = c if c > a.value(thr.c0) else a.value(thr.c0)
             g = a.power_add(a.wide_mul(self.wc(thr.a), cc), a.power_value(thr.g))
+        if lp.regime is not None:
+            g = self._regime(lp, st, s, invalid, g)
         st.power, st.threshold = z, g
         return z, bool(z > g) and not (lp.kind == "scheduled" and self._guarded(lp, st))
+
+    def _regime(self, lp: Loop, st: LoopState, s, invalid: int, g):
+        """The threshold of the judged sample under the loop's regime (detectors/regime.py): its
+        signal's own value within the bounds (and present) starts hold + 1 samples of it."""
+        rg, value = lp.regime, s[lp.regime_signal]
+        inside = (not (invalid >> lp.regime_signal) & 1 and (rg.low is None or value >= self.a.value(rg.low))
+                  and (rg.high is None or value <= self.a.value(rg.high)))
+        st.regime_left = rg.hold + 1 if inside else max(st.regime_left - 1, 0)
+        g_regime = self.a.power_value(rg.g)
+        return g_regime if st.regime_left and g_regime > g else g
 
     # -- 4. loops ------------------------------------------------------------------------
 

@@ -289,6 +289,17 @@ def _loop_context(lp, e: Emitter, reads: int, measured: int, predicts: bool) -> 
              K_t=lp.K[:, 0] if single else lp.K, offset_c=e.val(lp.offset[0]),
              offsets_c=[e.val(v) for v in lp.offset], g_c=e.pval(lp.threshold.g), threshold_c0_c=e.val(lp.threshold.c0),
              intercept_c=e.val(lp.intercept))
+    if lp.regime is not None:  # the signal's own value against the bounds: counts, or float32 order keys
+        value = f"el->values[{lp.regime_signal}]"
+        tests = []
+        for bound, op, macro in ((lp.regime.low, ">=", "LOW"), (lp.regime.high, "<=", "HIGH")):
+            if bound is not None:
+                tests.append(f"{value} {op} {N}_REGIME_{macro}" if e.fixed else
+                             f"ids_key({value}) {op} {float_key(bound)}L /* {N}_REGIME_{macro} */")
+        d["regime_test"] = " && ".join(tests)
+        d["regime_bounds"] = [(macro, e.val(bound)) for bound, macro in ((lp.regime.low, "LOW"), (lp.regime.high, "HIGH"))
+                              if bound is not None]
+        d.update(regime_g_c=e.pval(lp.regime.g), regime_rule=c_comment(lp.regime.text()))
     # a loop on the context model (config.on_context_model) filters the correction d: no B
     d["variants"] = [dict(suffix="", B="_B", B_t=np.zeros_like(lp.B) if lp.on_context else lp.B, D="_D", D_t=d["D_t"])]
     if lp.B0 is not None:

@@ -143,6 +143,10 @@ def _loop(lp: Loop, e_sig: list[int], e_c: int, e_x: list[int], v_mag: float, wi
         slope=lp.slope * 2.0 ** (e_c + 14), intercept=lp.intercept * 2.0 ** 14,
         threshold=dataclasses.replace(lp.threshold, a=lp.threshold.a * 2.0 ** (e_c + 16), c0=lp.threshold.c0 / 2.0 ** e_c),
         state_exp=list(e_x))
+    if lp.regime is not None:  # the bounds in the signal's counts, rounded the way that keeps the rule
+        unit = 2.0 ** e_sig[lp.regime_signal]
+        out.regime = lp.regime.mapped(lambda g: g, lambda b: float(math.ceil(b / unit)),
+                                      lambda b: float(math.floor(b / unit)))
     if lp.input_form == "scaled":
         out.scale_shift = 14 + e_v[0] - e_u[0]
         if lp.kind == "scheduled":

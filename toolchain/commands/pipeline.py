@@ -73,6 +73,8 @@ def summary(pipe: Pipeline) -> str:
             g += f" (beyond {d['rounding_deadband']:g} of rounding)"
         lines.append(f"  {name:12s} {d['estimation']['kind']:19s} {g:38s} achieved P {d['achieved_pfa']:.2g} "
                      f"(95 % bound {d['pfa_upper_95']:.2g})")
+        if d["report"].get("regime", {}).get("adopted"):
+            lines.append(f"  {'':12s} regime: {d['report']['regime']['rule']}")
     if loc.get("testbed") == "model":
         lines.append("localization from the model-based testbed (no physics testbed simulates this system)"
                      + (f"; not run: {', '.join(loc['scenarios_not_run'])}" if loc.get("scenarios_not_run") else ""))

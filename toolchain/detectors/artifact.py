@@ -14,11 +14,12 @@ from ..context import indicator as context_indicator
 from ..errors import InputError
 from ..ident.lti import StateSpaceModel
 from ..logs import SampledLog
-from ..schema import Fields, check_calibration, check_model, sha256_of
+from ..schema import Fields, check_calibration, check_model, loop_signals_of, sha256_of
 from ..system import SystemDescription
 from .base import Threshold
 from .detector import Detector, LoopData, output_aligned
 from .kalman import SteadyStateFilter
+from .regime import Regime
 from .replica import Replica
 from .scheduled import Schedule
 
@@ -110,6 +111,8 @@ def load_detectors(path: str | Path, system: SystemDescription, model_data: dict
                        context=system.roles.context[0] if system.roles.context else None,
                        replica=Replica.from_fields(fields))
         det.window = int(spec.get("window", 1))
+        if "regime" in spec:
+            det.regime = Regime.from_fields(fields.obj("regime"), loop_signals_of(fields))
         if "start_covariance" in spec:
             det.start_covariance = np.atleast_2d(np.asarray(spec["start_covariance"], float))
         det.window_weights = tuple(float(w) for w in spec.get("window_weights", ()))

@@ -96,6 +96,7 @@ class LoopState:
     boot: int | None = None  # steady, scheduled: sample j of the time-varying start (None: steady)
     power: object = None  # the last statistic (of this copy: the output has the first copy's)
     threshold: object = None  # ... and the threshold it was judged against
+    regime_left: int = 0  # samples the loop's regime still holds (hold + 1 at a sample inside it; 0: outside)
 
 
 def deferred(st: LoopState) -> bool:

@@ -21,6 +21,7 @@ from ..ident.lti import StateSpaceModel
 from ..system import SystemDescription, measured_signals
 from . import scheduled
 from .base import Threshold
+from .regime import Regime
 from .kalman import (
     SteadyStateFilter,
     as_columns,
@@ -87,6 +88,22 @@ class Detector:
     # the state covariance its filter starts from (kalman.start_covariance; None: the default
     # unknown state, as a controller replica's resynchronization starts)
     start_covariance: np.ndarray | None = None
+    # where the relation does not hold as elsewhere (a dead zone, an input at its limit): there
+    # the threshold is at least the regime's, elsewhere `threshold` (regime.py); None: no regime
+    regime: Regime | None = None
+
+    def regime_values(self, u: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """The regime's signal in one run, from the loop's own inputs and outputs."""
+        name = self.regime.signal
+        if name in self.model.outputs:
+            return as_columns(y)[:, self.model.outputs.index(name)]
+        return as_columns(u)[:, self.model.inputs.index(name)]
+
+    def regime_mask(self, u: np.ndarray, y: np.ndarray, lost: np.ndarray | None = None) -> np.ndarray | None:
+        """Where one run's samples are judged against the regime's threshold (None: no regime)."""
+        if self.regime is None:
+            return None
+        return self.regime.mask(self.regime_values(u, y), lost)
 
     def load_context(self, c: np.ndarray, r_nominal: np.ndarray | None = None, lead: int | None = None) -> np.ndarray:
         """Where a scheduled detector runs its load gain (load_context_parts)."""
@@ -221,9 +238,13 @@ class Detector:
         """Degrees of freedom of the chi-square the statistic follows under nominal operation."""
         return 1 if self.window_weights else self.filt.dof * self.window
 
-    def thresholds(self, c: np.ndarray | None, n: int) -> np.ndarray:
-        """The threshold at each of n samples of context c (Threshold.values)."""
-        return self.threshold.values(c, n)
+    def thresholds(self, c: np.ndarray | None, n: int, in_regime: np.ndarray | None = None) -> np.ndarray:
+        """The threshold at each of n samples of context c (Threshold.values), at least the
+        regime's where `in_regime` (regime_mask) says so."""
+        g = self.threshold.values(c, n)
+        if in_regime is not None:
+            g = np.where(in_regime[:n], np.maximum(g, self.regime.g), g)
+        return g
 
     def alarms(self, u, y, c, lost=None) -> np.ndarray:
         """One log's alarms, indexed by the sample judged (alarms_batch of one run)."""
@@ -237,9 +258,10 @@ class Detector:
         context that late."""
         if self.load_filt is None or cs[0] is None or not (self.schedule.confirm_lead or self.schedule.saturation_guard):
             out = []
-            for r, c in zip(self.judged_residuals_batch(us, ys, cs, losts), cs):
+            for r, u, y, c, lost in zip(self.judged_residuals_batch(us, ys, cs, losts), us, ys, cs,
+                                        losts or [None] * len(us)):
                 z = self.statistic(r)
-                out.append(z > self.thresholds(c, len(z)))
+                out.append(z > self.thresholds(c, len(z), self.regime_mask(u, y, lost)))
             return out
         fast = self._judged_batch(us, ys, cs, self.schedule.lead, losts)
         if not self.schedule.confirm_lead:
@@ -383,6 +405,7 @@ def detector_json(d: Detector) -> dict[str, Any]:
         "threshold": d.threshold.to_json(d.context),
         "estimation": _estimation_json(d),
         **Replica.json_fields(d.replica),
+        **({"regime": d.regime.to_json()} if d.regime is not None else {}),
         "window": d.window,
         "warmup_samples": d.warmup_samples,
         **({"start_covariance": d.start_covariance} if d.start_covariance is not None else {}),
