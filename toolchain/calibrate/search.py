@@ -73,12 +73,13 @@ TRANSIENT = 100
 DETECTION_WINDOW = 10  # an attack counts as detected when an alarm comes within this many samples
 
 
-# a regime (detectors/regime.py): a signal at its floor or ceiling in at least MIN_SHARE and at
-# most MAX_SHARE of the nominal samples, adopted where the other samples' threshold is at most
-# 1/GAIN of the one all samples ask for
+# a regime (detectors/regime.py): a place a signal sits in at least MIN_SHARE and at most
+# MAX_SHARE of the nominal samples, adopted where its samples would alarm at the other samples'
+# threshold and that threshold is at most 1/GAIN of the regime's own
 REGIME_MIN_SHARE = 0.002
 REGIME_MAX_SHARE = 0.5
 REGIME_GAIN = 2.0
+REGIME_MARGIN = 2.0  # a regime's threshold is at least this many times the largest power its samples show
 REGIME_SETTLE = 0.01  # a regime holds until the filter's error on leaving it has decayed to this share
 REGIME_MAX_HOLD = 50
 REGIME_ATOM = 10.0  # a value read this many times more often than the median value's count is a place of its own
@@ -560,27 +561,31 @@ def _regime_candidates(det: Detector, data: LoopData) -> list[tuple[str, float |
 
 
 def _find_regime(det: Detector, parts: dict, data: LoopData, system: SystemDescription, pfa: float, rng) -> dict | None:
-    """A regime where the loop's structured error is confined (detectors/regime.py): among the
-    candidates (_regime_candidates), the one whose other samples ask for the
-    lowest threshold, adopted where that is at most 1/REGIME_GAIN of the threshold all samples
-    ask for and the regime's samples do need more. Sets det.regime (its threshold: the one all
-    samples ask for) and det.threshold (the other samples'), and parts["threshold"]; returns
-    the evidence, the candidates tried included (None: no candidate)."""
+    """A regime where the loop's structured error is confined (detectors/regime.py), over every
+    sample the IDS judges (its start included): among the candidates (_regime_candidates), the
+    one whose other samples ask for the lowest threshold, adopted where its own samples reach
+    above that threshold and it is at most 1/REGIME_GAIN of the regime's. The regime's threshold
+    is what all samples ask for, and at least REGIME_MARGIN times its samples' largest power.
+    Sets det.regime and det.threshold (the other samples'), and parts["threshold"]; returns the
+    evidence, the candidates tried included (None: no candidate)."""
     candidates = _regime_candidates(det, data)
     if not candidates:
         return None
     hold = _regime_hold(det)
-    g_all = det.threshold.g
     dof = det.statistic_dof
     chi2 = float(stats.chi2.isf(pfa, dof))
-    z_runs = [det.residual_power(u, y, c, lost) for u, y, c, lost in data.runs()]
+    # every sample the IDS judges, its start included (the filter's time-varying start makes its
+    # statistic chi-square from the first sample): a motor leaving standstill at boot is a regime too
+    z = np.concatenate([det.residual_power(u, y, c, lost) for u, y, c, lost in data.runs()])
+    g_all = det.threshold.g
+    try:
+        g_all = max(g_all, fixed_threshold(z, dof, pfa, rng).threshold)
+    except NumericalError:
+        pass
     tried, best = [], None
     for name, low, high in candidates:
-        regime = Regime(name, low, high, hold, g_all)
-        probe = replace(det, regime=regime)
-        masks = [probe.regime_mask(u, y, lost)[TRANSIENT:] for u, y, c, lost in data.runs()]
-        z = np.concatenate([zr[TRANSIENT:] for zr in z_runs])
-        inside = np.concatenate(masks)
+        probe = replace(det, regime=Regime(name, low, high, hold, g_all))
+        inside = np.concatenate([probe.regime_mask(u, y, lost) for u, y, c, lost in data.runs()])
         entry = {"signal": name, "low": low, "high": high, "share": float(inside.mean()),
                  "samples": int(inside.sum()), "max_power_inside": float(z[inside].max()) if inside.any() else 0.0}
         if entry["share"] > REGIME_MAX_SHARE:
@@ -593,30 +598,38 @@ def _find_regime(det: Detector, parts: dict, data: LoopData, system: SystemDescr
             entry["unavailable"] = exc.problem
             tried.append(entry)
             continue
-        entry["g_outside"] = fit.threshold
+        # inside: what every sample asks for, and never less than REGIME_MARGIN times the largest
+        # power the regime's samples show (too few of them, as a rule, for a tail fit of their own)
+        g_inside = max(g_all, REGIME_MARGIN * entry["max_power_inside"])
+        entry.update(g_outside=fit.threshold, g_inside=g_inside)
         tried.append(entry)
-        if fit.threshold * REGIME_GAIN <= g_all and entry["max_power_inside"] > fit.threshold and (
+        if entry["max_power_inside"] > fit.threshold and fit.threshold * REGIME_GAIN <= g_inside and (
                 best is None or fit.threshold < best[1].threshold):
-            best = (regime, fit, entry)
+            best = (replace(probe.regime, g=g_inside), fit, entry)
     evidence = {"hold": hold, "hold_why": f"the filter's error decays to {REGIME_SETTLE:g} of itself in {hold} samples",
                 "chi2_isf": chi2, "g_all_samples": g_all, "candidates": tried}
     if best is None:
         return evidence | {"adopted": False,
-                           "why": "no signal at its floor, its ceiling or a value it sits at confines the residuals that set the threshold "
-                                  f"(none leaves the other samples a threshold {REGIME_GAIN:g} times lower)"}
+                           "why": "no signal at its floor, its ceiling or a value it sits at holds residuals the other "
+                                  f"samples' threshold would alarm on, with that threshold {REGIME_GAIN:g} times lower"}
     regime, fit, entry = best
-    summary = {"share": entry["share"], "samples": entry["samples"], "g_outside": fit.threshold,
-               "ratio_inside": g_all / chi2, "ratio_outside": fit.threshold / chi2}
+    g_in, g_out = regime.g, fit.threshold
+    basis = ("the threshold every nominal sample asks for" if g_in == g_all else
+             f"{REGIME_MARGIN:g} times the largest power of its {entry['samples']} samples (too few for a tail fit: "
+             "its false-alarm rate there is not confirmed)")
+    summary = {"share": entry["share"], "samples": entry["samples"], "g_outside": g_out, "g_inside_basis": basis,
+               "ratio_inside": g_in / chi2, "ratio_outside": g_out / chi2}
     det.regime = replace(regime, evidence=summary)
-    det.threshold = Threshold("fixed", fit.threshold)
+    det.threshold = Threshold("fixed", g_out)
     parts["threshold"] = fit.report
     unit = system.signals[regime.signal].unit if regime.signal in system.signals else ""
     return evidence | {"adopted": True, **entry, **summary,
-                       "rule": f"{regime.text(unit)}: threshold {g_all:.4g} ({g_all / chi2:.3g} x the Gaussian "
-                               f"{chi2:.4g}); elsewhere {fit.threshold:.4g} ({fit.threshold / chi2:.3g} x)",
-                       "why": (f"{entry['share']:.1%} of the nominal samples set the threshold of all: the others ask "
-                               f"for {fit.threshold:.4g}, {g_all / fit.threshold:.3g} times lower. An attacker who can "
-                               f"hold {regime.signal} there is judged against {g_all:.4g}")}
+                       "rule": f"{regime.text(unit)}: threshold {g_in:.4g} ({g_in / chi2:.3g} x the Gaussian "
+                               f"{chi2:.4g}); elsewhere {g_out:.4g} ({g_out / chi2:.3g} x)",
+                       "why": (f"{entry['share']:.1%} of the nominal samples (largest power {entry['max_power_inside']:.4g}) "
+                               f"would set the threshold of all; the others ask for {g_out:.4g}, {g_in / g_out:.3g} times "
+                               f"lower. Inside, the threshold is {basis}. An attacker who can hold {regime.signal} "
+                               f"there is judged against {g_in:.4g}")}
 
 
 def _alarm_score(det: Detector, data_load: LoopData | None, attack_data: dict) -> dict:
