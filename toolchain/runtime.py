@@ -9,18 +9,26 @@ AlarmEvent is reported once the pattern of an alarm is collected and looked up i
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import numpy as np
+
+from .can_codec import frame_key, key_text
+from .canlog import FrameStream, is_can_log
 from .codegen import build_config, reference_ids
 from .codegen.reference import ROW_NONE, ROW_NOT_LOCALIZED, ROW_PENDING, ROW_UNKNOWN
 from .codegen.scaling import as_decoded, encode
+from .errors import InputError
 from .localize.table import reported_attack
+from .logs import read_log
 from .sampler import FrameSampler, Sample
 from .system import SystemDescription
 from .timing import BUS_ERRORS_BIT, KINDS, flag_bit, flag_names
 
-__all__ = ["NOT_LOCALIZED", "AlarmEvent", "FrameSampler", "IdsRuntime", "Sample", "event_json"]
+__all__ = ["NOT_LOCALIZED", "AlarmEvent", "FrameSampler", "IdsRuntime", "Sample", "event_json", "frame_events",
+           "log_events"]
 
 NOT_LOCALIZED = "not localized"  # an alarm of an IDS built without a localization table
 TIMING_WORDS = {"extra": "frames of {} too soon (injected)", "missing": "frames of {} missing (suppressed)",
@@ -75,6 +83,7 @@ class IdsRuntime:
         self.ref = reference_ids(self.cfg, numeric)
         self.signals = list(system.signals)
         self.samples = 0  # samples fed
+        self.log_sampler: FrameSampler | None = None  # the CAN log's sampler, after log_events or frame_events
         self.alarms = 0  # alarm events completed
         self.first_event: AlarmEvent | None = None
         self._alarm: tuple[int, float] | None = None  # (sample, t) of the pending alarm: when the IDS knew
@@ -220,3 +229,51 @@ class IdsRuntime:
 def event_json(event: AlarmEvent) -> str:
     """An alarm event as one JSON line (`--json`)."""
     return json.dumps(event.to_json())
+
+
+def log_events(ids: IdsRuntime, path: str | Path, channel: str | None = None) -> Iterator[AlarmEvent]:
+    """The IDS's alarms over a log, as they come, as the ECU raises them: a CAN log sampled frame
+    by frame (its error frames kept: the timing residuals count them), a CSV log sample by
+    sample. ids.log_sampler is the CAN log's FrameSampler afterwards (None for a CSV), for
+    ids.summary.
+
+    Raises
+    ------
+    InputError
+        When no frame of the system, or no complete sample, is in the log."""
+    ids.log_sampler = None
+    if is_can_log(path):
+        sampler = ids.log_sampler = ids.sampler()
+        known = sorted({sampler.codec.signal_key(n) for n in ids.system.signals})
+        seen = 0
+        for block in FrameStream(path, channel, keep_errors=True):  # in the log's order, as the ECU receives them
+            seen += int(np.isin(block.key, known).sum())
+            for i, (key, t, fd) in enumerate(zip(block.key.tolist(), block.t.tolist(), block.fd.tolist())):
+                for sample in sampler.on_frame(key, block.data(i), t, fd):
+                    yield from ids.feed_sample(sample)
+        if not seen:
+            raise InputError(path, f"no frame of system {ids.system.name!r} in the log (ids "
+                                   f"{', '.join(key_text(k) for k in known)}): a log of another system?")
+        for sample in sampler.flush():
+            yield from ids.feed_sample(sample)
+    else:
+        table = read_log(path, ids.system).samples
+        for t, row in zip(table["t"].tolist(), table[ids.signals].itertuples(index=False, name=None)):
+            if (event := ids.feed(list(row), t)) is not None:
+                yield event
+    if not ids.samples:
+        raise InputError(path, "no complete sample (every signal of the system) in the log")
+
+
+def frame_events(ids: IdsRuntime, frames) -> list[AlarmEvent]:
+    """The IDS's alarms over a frame table (canlog.read_frames, or one tamper.tamper changed);
+    ids.log_sampler is its FrameSampler afterwards."""
+    sampler = ids.log_sampler = ids.sampler()
+    keys = [frame_key(int(i), bool(e)) for i, e in zip(frames["can_id"], frames["extended"])]
+    events = []
+    for key, data, t, fd in zip(keys, frames["data"], frames["t"].tolist(), frames["fd"]):
+        for sample in sampler.on_frame(key, data, t, bool(fd)):
+            events += ids.feed_sample(sample)
+    for sample in sampler.flush():
+        events += ids.feed_sample(sample)
+    return events

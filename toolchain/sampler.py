@@ -56,6 +56,7 @@ class FrameSampler:
         self.timing_pending = 0
         self.timing_t = 0.0  # when the first pending flag was raised (log time, s)
         self._frame_t: float | None = None  # the frame being placed (None: the log's end)
+        self._last_seen = 0.0  # the latest frame time seen (any id): how far a log is known at its end
         self.timing_samples = 0  # samples stepped with a timing flag
         self.period_us = int(round(system.sample_time * 1e6))
         self.guard_us = guard_us(self.period_us)
@@ -113,6 +114,7 @@ class FrameSampler:
     def on_frame(self, key: int, data: bytes, t: float, fd: bool = False) -> list[Sample]:
         """The samples this frame closes. key: the id, bit 31 set for a 29-bit one; CAN_ERR_FLAG
         set: an error frame (counted by the timing residuals, then ignored)."""
+        self._last_seen = t  # the latest time the log is known to: a silence is judged up to it at its end
         if key & CAN_ERR_FLAG:
             self._note_timing(self.timing.on_error(), t)
             return self._ignore("error frame")
@@ -252,10 +254,16 @@ class FrameSampler:
 
     def _close(self) -> list[Sample]:
         out = []
-        # a silence is known when the window closes: at the frame that closes it (the log's end: its end)
-        self._note_timing(self.timing.at(_wrap(self.start_us + self.length_us)),
-                          self._sample_t + (self.length_us - self.guard_us) / 1e6 if self._frame_t is None
-                          else self._frame_t)
+        # a silence is known when the window closes: at the frame that closes it. At a log's end
+        # (flush) the log says nothing past its last frame, so a silence is judged up to that
+        # frame only: the ECU, which never flushes, judges it when its window closes
+        if self._frame_t is None:
+            end = _wrap(int(round(self._last_seen * 1e6)))
+            window_end = _wrap(self.start_us + self.length_us)
+            now = end if _wrap(window_end - end) < 0x80000000 else window_end
+            self._note_timing(self.timing.at(now), self._last_seen)
+        else:
+            self._note_timing(self.timing.at(_wrap(self.start_us + self.length_us)), self._frame_t)
         no_anchor = not self.frames_in_period.get(self.anchor)
         if no_anchor:
             self.missing_samples += 1

@@ -21,8 +21,8 @@ from scipy.stats import chi2
 from .can_codec import frame_key
 from .context import context_loop
 from .detectors.base import MAX_WINDOW, Threshold
-from .detectors.regime import Regime
 from .detectors.kalman import BOOT_TOLERANCE, MAX_BOOT, time_varying_start
+from .detectors.regime import Regime
 from .detectors.replica import RESYNC_TOLERANCE, Replica
 from .detectors.scheduled import Schedule
 from .errors import InputError, NumericalError

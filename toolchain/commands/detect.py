@@ -5,13 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
-import numpy as np
-
-from ..can_codec import key_text
-from ..canlog import FrameStream, is_can_log
 from ..errors import InputError
-from ..logs import read_log
-from ..runtime import IdsRuntime, event_json
+from ..runtime import IdsRuntime, event_json, log_events
 from ..system import load_system
 from . import add_localization_argument, localization_of
 
@@ -49,34 +44,9 @@ def runtime_of(args: argparse.Namespace):
         raise InputError(args.calibration, str(exc)) from None
 
 
-def _print_events(events, as_json: bool) -> None:
-    for event in events:
-        print(event_json(event) if as_json else event.line(), flush=True)
-
-
 def run(args: argparse.Namespace) -> int:
-    system, ids = runtime_of(args)
-    sampler = None
-    if is_can_log(args.log):
-        sampler = ids.sampler()
-        known = sorted({sampler.codec.signal_key(n) for n in system.signals})
-        seen = 0
-        for block in FrameStream(args.log, args.channel, keep_errors=True):  # in the log's order, as the ECU receives them
-            seen += int(np.isin(block.key, known).sum())
-            for i, (key, t, fd) in enumerate(zip(block.key.tolist(), block.t.tolist(), block.fd.tolist())):
-                for sample in sampler.on_frame(key, block.data(i), t, fd):
-                    _print_events(ids.feed_sample(sample), args.json)
-        if not seen:
-            raise InputError(args.log, f"no frame of system {system.name!r} in the log (ids "
-                                       f"{', '.join(key_text(k) for k in known)}): a log of another system?")
-        for sample in sampler.flush():
-            _print_events(ids.feed_sample(sample), args.json)
-    else:
-        log = read_log(args.log, system)
-        table = log.samples
-        for t, row in zip(table["t"].tolist(), table[ids.signals].itertuples(index=False, name=None)):
-            _print_events([e] if (e := ids.feed(list(row), t)) else [], args.json)
-    if not ids.samples:
-        raise InputError(args.log, "no complete sample (every signal of the system) in the log")
-    print(json.dumps(ids.summary(sampler)) if args.json else ids.summary_line(sampler))
+    _, ids = runtime_of(args)
+    for event in log_events(ids, args.log, args.channel):
+        print(event_json(event) if args.json else event.line(), flush=True)
+    print(json.dumps(ids.summary(ids.log_sampler)) if args.json else ids.summary_line(ids.log_sampler))
     return 0

@@ -21,7 +21,6 @@ from ..ident.lti import StateSpaceModel
 from ..system import SystemDescription, measured_signals
 from . import scheduled
 from .base import Threshold
-from .regime import Regime
 from .kalman import (
     SteadyStateFilter,
     as_columns,
@@ -30,6 +29,7 @@ from .kalman import (
     start_covariance,
     steady_state,
 )
+from .regime import Regime
 from .replica import Replica, resync_schedule, saturating_residuals_batch
 from .scheduled import Schedule
 
