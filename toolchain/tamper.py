@@ -24,7 +24,7 @@ from .can_codec import frame_key
 from .errors import InputError
 from .system import SystemDescription
 
-__all__ = ["ATTACKS", "OfflineAttack", "tamper"]
+__all__ = ["ATTACKS", "OfflineAttack", "first_alarm_after", "smallest_detected", "tamper"]
 
 ATTACKS = ("bias", "freeze", "ramp", "replay")
 
@@ -45,6 +45,24 @@ class OfflineAttack:
         what = {"bias": f"{self.magnitude:+g}{unit}", "ramp": f"{self.magnitude:+g}{unit}/s",
                 "replay": f"of {self.magnitude:g} s before", "freeze": "at its first value"}[self.kind]
         return f"{self.signal} {self.kind} {what}"
+
+
+def _message_of(system: SystemDescription, name: str):
+    """The DBC message (cantools) that carries system signal `name`, and the signal in it."""
+    sig = system.signals[name]
+    key = frame_key(sig.can_id, sig.extended)
+    message = next(m for m in system.load_dbc().messages if frame_key(m.frame_id, m.is_extended_frame) == key)
+    return message, message.get_signal_by_name(sig.dbc_signal)
+
+
+def _values(frames: pd.DataFrame, system: SystemDescription, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """(frame indices, values) of signal `name` in a frame table, decoded as the IDS decodes them."""
+    sig = system.signals[name]
+    message, field = _message_of(system, name)
+    ours = np.flatnonzero((frames["can_id"].to_numpy() == sig.can_id) & (frames["extended"].to_numpy() == sig.extended))
+    values = np.array([message.decode(frames["data"].iat[i], decode_choices=False, scaling=True,
+                                      allow_truncated=True)[field.name] for i in ours], float)
+    return ours, values
 
 
 def _field(message, signal):
@@ -71,11 +89,9 @@ def tamper(system: SystemDescription, frames: pd.DataFrame, attack: OfflineAttac
     sig = system.signals.get(attack.signal)
     if sig is None or sig.can_id is None:
         raise InputError("attack", f"{attack.signal!r} is not a CAN signal of system {system.name!r}")
-    db = system.load_dbc()
-    message = next(m for m in db.messages if frame_key(m.frame_id, m.is_extended_frame) == frame_key(sig.can_id, sig.extended))
+    message, field = _message_of(system, attack.signal)
     if message.is_multiplexed():
         raise InputError("attack", f"{message.name} is multiplexed: offline attacks take plain messages")
-    field = message.get_signal_by_name(sig.dbc_signal)
     mask, lo_raw, hi_raw = _field(message, field)
     scale, offset = float(field.scale), float(field.offset)
     if field.minimum is not None:
@@ -83,10 +99,8 @@ def tamper(system: SystemDescription, frames: pd.DataFrame, attack: OfflineAttac
     if field.maximum is not None:
         hi_raw = min(hi_raw, int(np.floor((field.maximum - offset) / scale + 1e-9)))
     t0 = float(frames["t"].iloc[0])
-    ours = np.flatnonzero((frames["can_id"].to_numpy() == sig.can_id) & (frames["extended"].to_numpy() == sig.extended))
+    ours, values = _values(frames, system, attack.signal)
     t = frames["t"].to_numpy()[ours] - t0
-    values = np.array([message.decode(frames["data"].iat[i], decode_choices=False, scaling=True,
-                                      allow_truncated=True)[sig.dbc_signal] for i in ours], float)
     hit = (t >= attack.start) & (t < attack.end)
     if not hit.any():
         raise InputError("attack", f"no {message.name} frame between {attack.start:g} s and {attack.end:g} s of the log")
@@ -117,3 +131,56 @@ def tamper(system: SystemDescription, frames: pd.DataFrame, attack: OfflineAttac
         data[i] = tampered
     out["data"] = data
     return out, changed
+
+
+def first_alarm_after(events, t: float, kinds: tuple[str, ...] = ("residual", "timing")) -> float | None:
+    """The time of the first of `events` (runtime.AlarmEvent) at or after `t` (log time, s)."""
+    times = [e.t for e in events if e.t >= t - 1e-9 and e.kind in kinds]
+    return min(times) if times else None
+
+
+def smallest_detected(system: SystemDescription, make_ids, frames: pd.DataFrame, signal: str, starts: list[float],
+                      duration: float, within: int, share: float = 0.95, high: float | None = None,
+                      steps: int = 8) -> dict:
+    """The smallest bias on `signal` that the IDS detects within `within` samples of its start in
+    at least `share` of the attacks started at `starts` (s into the log), each `duration` long:
+    bisection between 0 and `high` (default: a tenth of the signal's spread in the log, doubled
+    until detected, up to its DBC range). `make_ids()` gives a fresh runtime.IdsRuntime.
+
+    Returns
+    -------
+    dict
+        magnitude (None: not detected within the range), its share of the signal's spread in
+        the log, the range tried and the runs per magnitude."""
+    from .runtime import frame_events  # the runtime reads artifacts; tamper itself needs none
+
+    t0 = float(frames["t"].iloc[0])
+    _, values = _values(frames, system, signal)
+    spread = float(np.max(values) - np.min(values)) or 1.0
+    _, field = _message_of(system, signal)
+    ceiling = (field.maximum - field.minimum) if field.maximum is not None and field.minimum is not None else 100 * spread
+    period = system.sample_time
+
+    def detected(magnitude: float) -> float:
+        hits = 0
+        for start in starts:
+            attacked, _ = tamper(system, frames, OfflineAttack(signal, "bias", start, start + duration, magnitude))
+            first = first_alarm_after(frame_events(make_ids(), attacked), t0 + start, ("residual",))
+            hits += first is not None and first - (t0 + start) <= (within + 0.5) * period
+        return hits / len(starts)
+
+    hi = high if high is not None else spread / 10
+    while detected(hi) < share:
+        if hi >= ceiling:
+            return {"magnitude": None, "share_of_spread": None, "spread": spread, "tried_up_to": hi,
+                    "runs": len(starts)}
+        hi = min(2 * hi, ceiling)
+    lo = 0.0
+    for _ in range(steps):
+        mid = (lo + hi) / 2
+        if detected(mid) >= share:
+            hi = mid
+        else:
+            lo = mid
+    return {"magnitude": hi, "share_of_spread": hi / spread, "spread": spread, "tried_up_to": None,
+            "runs": len(starts), "resolution": hi - lo}

@@ -125,6 +125,10 @@ def fixed_threshold(z: np.ndarray, dof: int, pfa: float, rng: np.random.Generato
     else:  # far beyond the data: never below the chi-square value
         threshold = max(g0, g_tail) if g_tail is not None else g0
         basis = "chi-square tail" if threshold == g0 else "generalized-Pareto tail (above the chi-square value)"
+        if g_tail is None and np.any(z > threshold):  # the data exceed it, and are too few for a tail fit
+            threshold = float(z.max())
+            basis = ("the largest nominal power: more nominal samples exceed the chi-square value than P allows, "
+                     "too few for a tail fit (its rate below 1/N is not confirmed)")
     k = int(np.count_nonzero(z > threshold))
     report = {
         "chi2_isf": g0, "empirical_rate_at_chi2": empirical_rate_g0, "tail": tail, "tail_threshold": g_tail,
