@@ -94,7 +94,9 @@ def test_calibrate_confines_the_dead_zone_to_a_regime_of_its_own(crawl):
     assert det["threshold"]["g"] * 2 <= regime["g"] == found["g_all_samples"]
     assert 0.02 < found["share"] < 0.5 and found["ratio_inside"] > 2 * found["ratio_outside"]
     assert "judged against" in found["why"]  # the attacker's gain, said
-    assert "regime: while speed reads between" in (crawl / "pipeline.txt").read_text()
+    printed = (crawl / "pipeline.txt").read_text()
+    assert "regime: while speed reads between" in printed
+    assert "health of each detector" in printed and "  speed        weak" in printed  # the regime costs detection
 
 
 def test_the_regime_leaves_the_other_samples_their_own_sensitivity(crawl, capsys):

@@ -29,6 +29,7 @@ from .codegen.measure import avr_cycles, avr_flash
 from .context import predicted
 from .detectors.artifact import calibration_logs, context_of, load_detectors, load_model, loop_data, read_artifact
 from .detectors.regime import Regime
+from .health import health
 from .ident.lti import StateSpaceModel
 from .localize.timing import row_timing
 from .logs import read_log
@@ -318,6 +319,23 @@ def regime_rows(system: SystemDescription, cal: dict) -> list[list]:
     return rows
 
 
+def health_section(system: SystemDescription, model_data: dict, cal: dict) -> list[str]:
+    """Each detector's health verdict (toolchain.health): its figures and its weak points."""
+    rows, notes = [], []
+    for h in health(system, model_data, cal).values():
+        f = h.figures
+        rows.append([h.loop, h.verdict, f"{f['threshold_ratio']:.3g}",
+                     "-" if f["mean_nis"] is None else f"{f['mean_nis']:.3f}",
+                     "-" if f["ljung_box_p"] is None else f"{f['ljung_box_p']:.2g}",
+                     "-" if f["fit_percent"] is None else f"{f['fit_percent']:.1f} %"])
+        notes += [f"<li><b>{html.escape(h.loop)}</b>: {html.escape(w.text())}</li>" for w in h.weaknesses]
+        if h.unconfirmed:
+            notes.append(f"<li><b>{html.escape(h.loop)}</b>: {html.escape(h.unconfirmed)}</li>")
+    return (["<h3>Health of each detector</h3>",
+             _table(["detector", "verdict", "threshold / Gaussian", "mean NIS", "Ljung-Box p", "held-out fit"], rows)]
+            + ([f"<ul>{''.join(notes)}</ul>"] if notes else []))
+
+
 def regime_section(system: SystemDescription, cal: dict) -> list[str]:
     """The thresholds against the Gaussian ones, per detector and regime: where a relation does
     not hold as elsewhere, and what it costs there."""
@@ -388,6 +406,7 @@ def build(system: SystemDescription, calibration: str | Path, model: str | Path,
                           f"{np.asarray(d['R']).ravel()[0]:.3g}", f"{d['achieved_pfa']:.2g}", f"{d['pfa_upper_95']:.2g}",
                           d["samples_used"]] for n, d in cal["detectors"].items()]))
     parts += regime_section(system, cal)
+    parts += health_section(system, model_data, cal)
     if cal.get("impact"):
         parts += comparison_section(system, cal["impact"])
     if system.testbed is None:

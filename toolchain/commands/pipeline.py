@@ -10,6 +10,7 @@ from ..assess import bound_lines
 from ..codegen.measure import avr_cycles
 from ..detectors.artifact import calibration_logs
 from ..errors import InputError
+from ..health import health, health_lines
 from ..pipeline import Pipeline
 from ..system import load_system
 
@@ -75,6 +76,8 @@ def summary(pipe: Pipeline) -> str:
                      f"(95 % bound {d['pfa_upper_95']:.2g})")
         if d["report"].get("regime", {}).get("adopted"):
             lines.append(f"  {'':12s} regime: {d['report']['regime']['rule']}")
+    lines.append("health of each detector (what its evidence says of the IDS's sensitivity):")
+    lines += health_lines(health(pipe.system, model, cal))
     if loc.get("testbed") == "model":
         lines.append("localization from the model-based testbed (no physics testbed simulates this system)"
                      + (f"; not run: {', '.join(loc['scenarios_not_run'])}" if loc.get("scenarios_not_run") else ""))
