@@ -120,7 +120,8 @@ def test_localize_says_how_its_runs_were_simulated(tmp_path, capsys, monkeypatch
     from toolchain.cli import main
 
     monkeypatch.chdir(REPO)
-    assert main(["localize", "--runs", str(MIN_BATCH), "-o", str(tmp_path / "a.json")]) == 0
+    assert main(["localize", "--runs", str(MIN_BATCH), "--sensitivity-runs", "0", "-o", str(tmp_path / "a.json")]) == 0
     assert "runs/s on 1 process, in lockstep batches)" in capsys.readouterr().out
-    assert main(["localize", "--runs", "2", "--platform", "actuator_min_interval=0.01", "-o", str(tmp_path / "b.json")]) == 0
+    assert main(["localize", "--runs", "2", "--sensitivity-runs", "0", "--platform", "actuator_min_interval=0.01",
+                 "-o", str(tmp_path / "b.json")]) == 0
     assert "one by one: the batch does not model the actuator's minimum command interval" in capsys.readouterr().out

@@ -7,6 +7,7 @@ for bit, on the host and under simavr, as the localized builds do."""
 from __future__ import annotations
 
 import contextlib
+import importlib
 import io
 import json
 
@@ -78,7 +79,7 @@ def test_a_system_without_testbed_or_can_goes_through_the_pipeline(bench, capsys
     out = (bench / "pipeline.txt").read_text()
     assert "localization from the model-based testbed" in out and "report: " in out
     loc = json.loads((bench / "out" / "localization.json").read_text())
-    assert loc["testbed"] == "model" and loc["scenarios_run"] == ["nominal", "S2", "S6"]
+    assert loc["testbed"] == "model" and loc["scenarios_run"] == ["nominal", "S2", "S6"]  # S6 at 90 %: a row still
     assert loc["scenarios_not_run"]["S4"] == "no CAN: nothing to inject frames into"
     assert loc["scenarios_not_run"]["S12"].startswith("no controller loop")
     assert loc["scenarios_not_run"]["S1"].startswith("no load log")
@@ -196,3 +197,32 @@ def test_several_plant_loops_and_no_controller_go_through_the_pipeline(tmp_path,
     s2 = loc["quality"]["scenarios"]["S2"]
     assert s2["detection_rate"] == 1.0  # a biased speed sensor breaks both relations
     assert [r["pattern"] for r in loc["rows"] if "S2" in r["scenarios"]] == [[1, 1]]
+
+
+def test_the_smallest_detected_attack_is_found_and_an_undetectable_one_is_no_row(bench, tmp_path, monkeypatch):
+    """localize's sensitivity: S2 has a minimum below what the table is built at (twice it: the
+    description declares none). A scenario no run detects at any magnitude is no row: with every
+    search run undetected (an IDS blind to every attack), the pipeline says there is no table,
+    and why, instead of printing an empty one."""
+    from toolchain.commands.pipeline import localization_lines
+    search = importlib.import_module("toolchain.localize.sensitivity")  # the package exports its function
+    loc = json.loads((bench / "out" / "localization.json").read_text())
+    s2 = loc["sensitivity"]["S2"]
+    assert 0 < s2["minimum"] < 0.10 and s2["table_magnitude"] == pytest.approx(2 * s2["minimum"])
+    assert s2["table_from"].startswith("2 x the minimum")
+    shares = dict((m, share) for m, share in s2["tried"])
+    assert all(shares[m] >= 0.95 for m in shares if m >= s2["minimum"])  # detected from there up
+    assert shares[max(m for m in shares if m < s2["minimum"])] < 0.95
+    assert max(shares) == 1.0  # up to +100 %
+    real = search.run_all
+    monkeypatch.setattr(search, "run_all", lambda specs, *a, **k: [dict(r, delay=None) for r in real(specs, *a, **k)])
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main(["localize", "--system", str(bench / "system.toml"), "--calibration", str(bench / "out" / "calibration.json"),
+                     "--model", str(bench / "out" / "model.json"), "--runs", "2", "-o",
+                     str(tmp_path / "localization.json")]) == 0
+    blind = json.loads((tmp_path / "localization.json").read_text())
+    assert set(blind["scenarios_undetected"]) == {"S2", "S6"} and blind["scenarios_run"] == ["nominal"]
+    assert not blind["rows"] and "most the signal allows" in blind["scenarios_undetected"]["S2"]
+    lines = localization_lines(blind)
+    assert lines[-1].startswith("localization table: none. No scenario's attack was detected at any magnitude")
+    assert any(line.startswith("  S2   not detected in 95% at any magnitude") for line in lines)

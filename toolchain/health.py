@@ -36,6 +36,7 @@ class Weakness:
     costs_detection: bool = True
 
     def text(self) -> str:
+        """The weak point in one sentence each: what, why, what to try."""
         return f"{self.what}. Likely cause: {self.cause}. Try: {self.change}."
 
 

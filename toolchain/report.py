@@ -298,6 +298,33 @@ def assessment_section(system: SystemDescription, assessment: dict) -> tuple[lis
     return parts, [figure]
 
 
+def sensitivity_section(loc: dict) -> list[str]:
+    """The smallest attack of each scenario the IDS detects (localize.sensitivity), and what the
+    table was built at."""
+    found = loc.get("sensitivity")
+    if not found:
+        return ["<h2>What the IDS detects</h2><p>Not searched (localize --sensitivity-runs 0).</p>"]
+    first = next(iter(found.values()))
+    rows = []
+    for name, e in found.items():
+        if e["minimum"] is None:
+            scale = 100.0 if e["kind"] == "relative" else 1.0
+            table = "-" if e["table_magnitude"] is None else f"{scale * e['table_magnitude']:.4g}"
+            rows.append([name, e["signal"], f"not in {e['share_required']:.0%} of runs", "-", table, e["why"]])
+            continue
+        unit = "%" if e["kind"] == "relative" else e["unit"]
+        scale = 100.0 if e["kind"] == "relative" else 1.0
+        rows.append([name, e["signal"], f"{scale * e['minimum']:.4g} {unit}",
+                     "-" if e["kind"] == "relative" else f"{e['share_of_range']:.1%}",
+                     f"{scale * e['table_magnitude']:.4g} {unit}", e["table_from"]])
+    return ["<h2>What the IDS detects</h2>",
+            f"<p>The smallest attack of each scenario detected within {first['within_samples']} samples of its start in "
+            f"{first['share_required']:.0%} of {first['runs']} runs, on the testbed localize used (bisection on the "
+            "magnitude), beside what the localization table was built at. A relative attack is a share of the "
+            "signal's value; an offset is also given as a share of the signal's spread in a nominal run.</p>",
+            _table(["scenario", "signal", "smallest detected", "of the nominal spread", "table built at", "why"], rows)]
+
+
 def regime_rows(system: SystemDescription, cal: dict) -> list[list]:
     """Per detector and regime (detectors/regime.py): the rule, its share of the nominal
     samples, the threshold, the Gaussian one at the same P and degrees of freedom, their ratio."""
@@ -433,9 +460,14 @@ def build(system: SystemDescription, calibration: str | Path, model: str | Path,
     for name, (png, caption) in figs.items():
         if name.startswith("scenario_"):
             parts.append(_img(name, png, caption))
+    parts += sensitivity_section(loc)
     parts.append("<h2>Localization table</h2>")
     sig = loc["signals"]
     timing = loc.get("timing")
+    if not any(any(s != "S1" for s in r["scenarios"]) for r in loc["rows"]):
+        parts.append("<p>None: no scenario's attack was detected (above), so the IDS's alarms will read "
+                     "\"pattern not in the localization table\".</p>")
+        return _page(parts, code_dirs, system, figs, nominal)
     parts.append(_table(sig + ["scenarios", "attack (target/class)", "load"] + (["frame timing (runs)"] if timing else []),
                         [r["pattern"] + [", ".join(r["scenarios"]), r["attack"], "/".join(map(str, r["load"]))]
                          + ([row_timing(r, timing["scenarios"])] if timing else []) for r in loc["rows"]]))

@@ -132,7 +132,7 @@ def impact_lines(system: SystemDescription, impact: dict) -> list[str]:
 
 def localize_stage(system: SystemDescription, system_arg: str, calibration: str | Path, model: str | Path,
                    runs: int, seed: int, jobs: int, output: str | Path, platform: tuple[str, ...] = (),
-                   clocks: str | None = None, testbed: str | None = None) -> str:
+                   clocks: str | None = None, testbed: str | None = None, sensitivity_runs: int | None = None) -> str:
     """Derive the localization table from Monte Carlo runs and write it as .json, .md and .csv.
 
     `system_arg` is the description as the user named it (a built-in name or a path): the
@@ -148,7 +148,10 @@ def localize_stage(system: SystemDescription, system_arg: str, calibration: str 
         raise InputError("--jobs", f"must be at least 1, got {jobs}")
     started, how = time.perf_counter(), Counter()
     result = localize(system, system_arg, str(calibration), str(model), runs, seed, jobs, platform=tuple(platform),
-                      progress=Progress("localize: Monte Carlo runs"), how=how, clocks=clocks, testbed=testbed)
+                      progress=Progress("localize: Monte Carlo runs"), how=how, clocks=clocks, testbed=testbed,
+                      sensitivity_runs=sensitivity_runs)
+    if sensitivity_runs is not None and sensitivity_runs < 0:
+        raise InputError("--sensitivity-runs", f"must be 0 or more, got {sensitivity_runs}")
     wall = time.perf_counter() - started
     markdown = to_markdown(result)
     with AtomicOutputs() as out:

@@ -22,6 +22,7 @@ import pandas as pd
 
 from .can_codec import frame_key
 from .errors import InputError
+from .runtime import frame_events
 from .system import SystemDescription
 
 __all__ = ["ATTACKS", "OfflineAttack", "first_alarm_after", "smallest_detected", "tamper"]
@@ -152,8 +153,6 @@ def smallest_detected(system: SystemDescription, make_ids, frames: pd.DataFrame,
     dict
         magnitude (None: not detected within the range), its share of the signal's spread in
         the log, the range tried and the runs per magnitude."""
-    from .runtime import frame_events  # the runtime reads artifacts; tamper itself needs none
-
     t0 = float(frames["t"].iloc[0])
     _, values = _values(frames, system, signal)
     spread = float(np.max(values) - np.min(values)) or 1.0

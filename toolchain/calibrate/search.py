@@ -38,7 +38,7 @@ from ..errors import InputError, NumericalError
 from ..ident.lti import StateSpaceModel
 from ..logs import SampledLog, read_log
 from ..paper import PAPER_HAND_SET
-from ..schema import check_calibration, sha256_of
+from ..schema import MAX_THRESHOLD_FACTOR, check_calibration, sha256_of
 from ..system import SystemDescription
 from . import cusum, impact
 from . import trials as simulated
@@ -603,6 +603,10 @@ def _find_regime(det: Detector, parts: dict, data: LoopData, system: SystemDescr
         g_inside = max(g_all, REGIME_MARGIN * entry["max_power_inside"])
         entry.update(g_outside=fit.threshold, g_inside=g_inside)
         tried.append(entry)
+        if g_inside > MAX_THRESHOLD_FACTOR * chi2:  # no threshold the IDS may hold covers it
+            entry["unavailable"] = (f"its samples need a threshold of {g_inside:.4g}, beyond {MAX_THRESHOLD_FACTOR:g} x "
+                                    "the Gaussian one: no regime hides them")
+            continue
         if entry["max_power_inside"] > fit.threshold and fit.threshold * REGIME_GAIN <= g_inside and (
                 best is None or fit.threshold < best[1].threshold):
             best = (replace(probe.regime, g=g_inside), fit, entry)

@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 
 from ..check import check_system, warmup_lines
+from ..detectors.artifact import load_model, read_artifact
+from ..health import health, health_lines
+from ..localize.sensitivity import sensitivity_lines
 from ..system import load_system
 
 __all__ = ["add_parser", "run"]
@@ -21,7 +24,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--system", required=True, help="built-in system name or path to a system TOML")
     p.add_argument("--channel", help="the system's bus in CAN logs of several channels")
     p.add_argument("--calibration", help="a calibration.json of this system: also say how long each detector's "
-                                         "filter runs time-varying after the IDS starts (its warm-up)")
+                                         "filter runs time-varying after the IDS starts (its warm-up), and with "
+                                         "--model, each detector's health")
+    p.add_argument("--model", help="the model.json the calibration was made from (for the health verdicts)")
+    p.add_argument("--localization", help="a localization.json of this system: also say the smallest attack of each "
+                                          "scenario the IDS detects")
     p.set_defaults(run=run)
 
 
@@ -30,6 +37,13 @@ def run(args: argparse.Namespace) -> int:
     lines = check_system(system, args.logs, args.channel)
     if args.calibration:
         lines += warmup_lines(system, args.calibration)
+        if args.model:
+            cal = read_artifact(args.calibration, system, "calibration", "run `idtool calibrate` first")
+            model = load_model(args.model, system)
+            lines += ["health of each detector:", *health_lines(health(system, model, cal))]
+    if args.localization:
+        loc = read_artifact(args.localization, system, "localization", "run `idtool localize` first")
+        lines += sensitivity_lines(loc.get("sensitivity"))
     for line in lines:
         print(line)
     return 0

@@ -19,6 +19,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                    "on held-out runs, beside the paper's Table II and a plant-only baseline.")
     p.add_argument("--runs", type=int, default=10, help="runs per scenario; half build the table, half are held out")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--sensitivity-runs", type=int, metavar="N",
+                   help="runs per magnitude in the search for each attack's smallest detected magnitude (default: "
+                        "--runs; 0: not searched, the table at the description's magnitudes)")
     p.add_argument("--jobs", type=int, default=1, help="processes to spread the runs over")
     p.add_argument("--calibration", default="generated/calibration.json")
     p.add_argument("--model", default="generated/model.json")
@@ -40,5 +43,5 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     system = load_system(args.system)
     print(localize_stage(system, args.system, args.calibration, args.model, args.runs, args.seed, args.jobs,
-                         args.output, tuple(args.platform), args.clocks, args.testbed))
+                         args.output, tuple(args.platform), args.clocks, args.testbed, args.sensitivity_runs))
     return 0

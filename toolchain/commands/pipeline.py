@@ -11,6 +11,7 @@ from ..codegen.measure import avr_cycles
 from ..detectors.artifact import calibration_logs
 from ..errors import InputError
 from ..health import health, health_lines
+from ..localize.sensitivity import sensitivity_lines
 from ..pipeline import Pipeline
 from ..system import load_system
 
@@ -52,6 +53,24 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def localization_lines(loc: dict) -> list[str]:
+    """What the IDS detects and the localization table, as the pipeline prints them; no table
+    of attacks is said as such, not printed empty as a result."""
+    lines = sensitivity_lines(loc.get("sensitivity"))
+    attacked = [r for r in loc["rows"] if any(s != "S1" for s in r["scenarios"])]
+    if not attacked:
+        return lines + ["localization table: none. No scenario's attack was detected "
+                        + ("at any magnitude its signal allows (above)" if loc.get("scenarios_undetected") else
+                           "in the runs") + ": the IDS's alarms will read \"pattern not in the localization table\""]
+    lines.append(f"localization table ({', '.join(loc['signals'])}):")
+    for r in loc["rows"]:
+        lines.append(f"  {' '.join(map(str, r['pattern']))}  -> {r['attack']:40s} ({', '.join(r['scenarios'])})")
+    q = loc["quality"]["summary"]
+    return lines + [f"  held out: detection >= {100 * q['min_detection_rate']:.0f} %, localization >= "
+                    f"{100 * q['min_localization_accuracy']:.0f} %, false alarms in nominal and S1: "
+                    f"{q['false_alarms_nominal_and_S1']}"]
+
+
 def summary(pipe: Pipeline) -> str:
     p = pipe.paths()
     model = json.loads(p["model"].read_text())
@@ -81,13 +100,7 @@ def summary(pipe: Pipeline) -> str:
     if loc.get("testbed") == "model":
         lines.append("localization from the model-based testbed (no physics testbed simulates this system)"
                      + (f"; not run: {', '.join(loc['scenarios_not_run'])}" if loc.get("scenarios_not_run") else ""))
-    lines.append(f"localization table ({', '.join(loc['signals'])}):")
-    for r in loc["rows"]:
-        lines.append(f"  {' '.join(map(str, r['pattern']))}  -> {r['attack']:40s} ({', '.join(r['scenarios'])})")
-    q = loc["quality"]["summary"]
-    lines.append(f"  held out: detection >= {100 * q['min_detection_rate']:.0f} %, localization >= "
-                 f"{100 * q['min_localization_accuracy']:.0f} %, false alarms in nominal and S1: "
-                 f"{q['false_alarms_nominal_and_S1']}")
+    lines += localization_lines(loc)
     assessment = json.loads(p["assessment"].read_text())
     lines.append(f"stealthy attacks (idtool assess, {assessment['entries'][0]['horizon_s']:g} s, noise-free): the largest "
                  "deviation with every residual below its threshold" if assessment["entries"] else "stealthy attacks: none")

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import asdict
 
+import numpy as np
+
 from ..artifacts import artifact_bytes, display_path
 from ..detectors.artifact import load_detectors, load_model, read_artifact
 from ..errors import InputError
@@ -17,7 +19,8 @@ from ..schema import check_made_from, sha256_of
 from ..sim.model_testbed import model_testbed, scenarios_not_run
 from ..system import SystemDescription, with_platform
 from ..timing import messages_of
-from .montecarlo import AFTERMATH, RUN_DURATION, SCENARIOS, Evaluator, plan, run_all
+from .montecarlo import AFTERMATH, RUN_DURATION, SCENARIOS, Evaluator, RunSpec, plan, run_all
+from .sensitivity import sensitivity, sensitivity_lines
 from .table import PATTERN_WINDOW, compare_with_paper, derive, paper_claims, quality
 from .timing import TIMING_RUNS, row_timing, timing_signatures
 
@@ -27,13 +30,16 @@ __all__ = ["localize", "to_csv", "to_json_bytes", "to_markdown"]
 def localize(system: SystemDescription, system_arg: str, calibration: str, model: str, runs: int, seed: int,
              jobs: int = 1, scenarios: tuple[str, ...] = SCENARIOS, duration: float | None = None,
              platform: tuple[str, ...] = (), progress=None, how=None, clocks: str | None = None,
-             testbed: str | None = None) -> dict:
+             testbed: str | None = None, sensitivity_runs: int | None = None) -> dict:
     """`platform`: KEY=VALUE changes of the platform semantics (system.with_platform); the
     calibration stays the one given (it describes the physics, not how frames are consumed).
     `how` (a Counter), if given, counts how the runs were simulated (montecarlo.run_all).
     `testbed`: "physics" (the system's simulator) or "model" (sim.model_testbed, for any system);
     None: the physics testbed where the system has one. The scenarios a testbed cannot run on
-    the system's topology are left out, and the result says why."""
+    the system's topology are left out, and the result says why. `sensitivity_runs` (None:
+    `runs`; 0: not measured): the runs per magnitude of the search for each attack's smallest
+    detected magnitude (localize.sensitivity); the table is built at magnitudes the IDS detects,
+    and a scenario it detects at none is left out, with why."""
     if runs < 2:
         raise InputError("--runs", f"need at least 2 runs per scenario (one builds the table, one is held out), got {runs}")
     load_detectors(calibration, system, load_model(model, system))  # bad input fails here, before any run
@@ -49,7 +55,17 @@ def localize(system: SystemDescription, system_arg: str, calibration: str, model
         model_testbed(system, calibration, model)  # bad input fails here, not in a worker
         not_run = scenarios_not_run(system, calibration, scenarios)
     scenarios = tuple(s for s in scenarios if s not in not_run)
-    specs = plan(runs, seed, scenarios, RUN_DURATION if duration is None else duration, system)
+    duration = RUN_DURATION if duration is None else duration
+    sens_runs = runs if sensitivity_runs is None else sensitivity_runs
+    found = {}
+    if sens_runs:
+        spreads = nominal_spreads(system, system_arg, calibration, model, duration, seed, platform, clocks, testbed)
+        found = sensitivity(with_platform(system, list(platform)), system_arg, calibration, model, scenarios, sens_runs,
+                            seed, duration, spreads, jobs, tuple(platform), clocks, testbed)
+    undetected = {n: e["why"] for n, e in found.items() if e["table_magnitude"] is None}
+    scenarios = tuple(s for s in scenarios if s not in undetected)
+    specs = plan(runs, seed, scenarios, duration, system,
+                 {n: e["table_magnitude"] for n, e in found.items() if e["table_magnitude"] is not None})
     system = with_platform(system, list(platform))
     records = run_all(specs, system_arg, calibration, model, jobs, tuple(platform), progress, how, clocks, testbed)
     table = derive(records, system)
@@ -64,6 +80,7 @@ def localize(system: SystemDescription, system_arg: str, calibration: str, model
             "quality": quality(records, table, system), "paper_table_ii": compare_with_paper(table, system),
             "paper_claims": paper_claims(records, system),
             "testbed": testbed, "scenarios_run": list(scenarios), "scenarios_not_run": not_run,
+            "sensitivity": found if sens_runs else None, "scenarios_undetected": undetected,
             "platform": asdict(system.platform), "platform_changes": list(platform),
             **({"clocks": clocks} if clocks is not None else {}),
             **({"timing": timing} if timing is not None else {}),
@@ -71,6 +88,16 @@ def localize(system: SystemDescription, system_arg: str, calibration: str, model
                        "calibration_sha256": sha256_of(calibration),
                        "model_sha256": sha256_of(model),
                        "runs_per_scenario": runs, "seed": seed, "run_duration_s": specs[0].duration}}
+
+
+def nominal_spreads(system: SystemDescription, system_arg: str, calibration: str, model: str, duration: float, seed: int,
+                    platform: tuple[str, ...] = (), clocks: str | None = None, testbed: str = "physics") -> dict[str, float]:
+    """Each signal's spread (max - min) in one nominal run of the testbed: the scale the
+    sensitivity's "share of range" is measured on."""
+    log = Evaluator(system_arg, calibration, model, tuple(platform), clocks, testbed).simulated(
+        RunSpec("nominal", seed, duration, 0.0, (0.0, 0.0), (0.0, 0.0, 0.0), True))
+    return {n: float(np.nanmax(v) - np.nanmin(v)) for n in system.signals if n in log.samples
+            for v in [log.values(n)]}
 
 
 def to_json_bytes(result: dict) -> bytes:
@@ -104,6 +131,10 @@ def to_markdown(result: dict) -> str:
                       "outside the attacks: " + (", ".join(f"{k} {v['false_alarm_samples']} of {v['samples']} samples"
                                                          for k, v in timing["scenarios"].items()
                                                          if v["false_alarm_samples"]) or "none") + "."]
+    lines += ["", "## What the IDS detects", ""] + [f"    {line}" for line in sensitivity_lines(result.get("sensitivity"))]
+    if result.get("scenarios_undetected"):
+        lines += ["", "Not in the table (no magnitude the signal allows is detected): "
+                  + "; ".join(f"{k}: {v}" for k, v in result["scenarios_undetected"].items())]
     lines += ["", "## Notes", ""] + [f"- {n}" for n in result["notes"] or ["none"]]
     if result.get("testbed"):
         lines += ["", f"Runs on the {result['testbed']} testbed."]

@@ -81,14 +81,16 @@ def _decimals(value: float, digits: int) -> int:
 
 
 def plan(runs: int, seed: int, scenarios: tuple[str, ...] = SCENARIOS, duration: float = RUN_DURATION,
-         system: SystemDescription | None = None) -> list[RunSpec]:
-    """`runs` runs per scenario, alternately building the table and held out for judging it."""
+         system: SystemDescription | None = None, magnitudes: dict[str, float] | None = None) -> list[RunSpec]:
+    """`runs` runs per scenario, alternately building the table and held out for judging it;
+    each attack's magnitude spread around `magnitudes`' (localize.sensitivity), else the system's
+    default."""
     rng = np.random.default_rng(seed)
     load = scenario_defaults(system).load
     load_lo, load_hi = load * (1 - LOAD_SPREAD), load * (1 + LOAD_SPREAD)
     out = []
     for name in scenarios:
-        default = default_magnitude(name, system) or 0.10
+        default = (magnitudes or {}).get(name) or default_magnitude(name, system) or 0.10
         lo, hi = default * (1 - MAGNITUDE_SPREAD), default * (1 + MAGNITUDE_SPREAD)
         for i in range(runs):
             start = float(np.round(rng.uniform(duration / 3.0 - 3.0, duration / 3.0 + 3.0), 2))

@@ -19,9 +19,8 @@ from ..errors import InputError
 from ..system import ScenarioDefaults, SystemDescription, scenario_defaults
 
 __all__ = ["ATTACK_FILE_COLUMNS", "ATTACK_POINTS", "DEFAULT_DURATION", "NETWORK_POINTS", "SCENARIO_NAMES", "Attack",
-           "LoadEpisode", "Scenario", "attack_file_text", "attack_points", "default_magnitude", "parse_load", "read_attack_file",
-           "scenario", "scenarios_attacking_at", "scenarios_ruled_out",
-           "with_extra"]
+           "LoadEpisode", "Scenario", "attack_file_text", "attack_points", "declared_magnitude", "default_magnitude",
+           "parse_load", "read_attack_file", "scenario", "scenarios_attacking_at", "scenarios_ruled_out", "with_extra"]
 
 # Where an internal attack modifies a value, and what the paper calls it (target, class).
 ATTACK_POINTS = {
@@ -161,13 +160,33 @@ SCENARIO_NAMES = ("nominal", "openloop", "S1", "S2", "S3", "S4", "S5", "S6", "S7
                   "S10", "S11", "S12", "S13")
 
 
-def default_magnitude(name: str, system=None) -> float | None:
-    """The attack magnitude a scenario uses unless told otherwise (None: no attack)."""
+def _point_and_role(name: str) -> tuple[str, str] | None:
     number = int(name[1:]) if name[:1] == "S" and name[1:].isdigit() else 0
     if not 2 <= number <= 13:
         return None
     _, point, role = _TABLE_I[f"S{number - (number % 2 == 1)}"]
-    return scenario_defaults(system).spec(role, point, system).magnitude
+    return point, role
+
+
+def default_magnitude(name: str, system=None) -> float | None:
+    """The attack magnitude a scenario uses unless told otherwise (None: no attack)."""
+    where = _point_and_role(name)
+    return None if where is None else scenario_defaults(system).spec(where[1], where[0], system).magnitude
+
+
+def declared_magnitude(name: str, system) -> float | None:
+    """The magnitude the system's description declares (`[scenarios]`) for scenario `name`'s
+    attack; None: no attack, or the built-in default (+10 %), not the user's."""
+    where = _point_and_role(name)
+    if where is None:
+        return None
+    point, role = where
+    defaults = scenario_defaults(system)
+    declared = defaults.sensor if role == "sensor" else defaults.command
+    if declared is None:
+        return None
+    spec = defaults.spec(role, point, system)  # a masquerade's injection override included
+    return spec.magnitude
 
 
 def attack_points(system: SystemDescription) -> dict[str, str | None]:
