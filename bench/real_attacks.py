@@ -25,12 +25,14 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+import json
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 from figures import Figure, at_most, write
 from machine import load
 
@@ -85,7 +87,6 @@ def _false_alarms(events, t_start: float, duration: float, attacks: list[tuple[f
 
 
 def _threshold_line(out: Path, loop: str) -> tuple[float, str]:
-    import json
     det = json.loads((out / "calibration.json").read_text())["detectors"][loop]
     chi2 = det["report"]["threshold"]["chi2_isf"]
     g = det["threshold"]["g"]
@@ -183,13 +184,21 @@ def crysys(work: Path, figures: list[Figure]) -> None:
             labelled.append(float(fields[0].strip("()")))
     clean = work / "crysys_malicious.log"
     clean.write_text("\n".join(lines) + "\n")
-    events = list(log_events(_ids(system, out)(), clean))
     start, end = min(labelled), max(labelled)
-    _labelled(figures, "crysys", f"0x410 speed pinned at 37.89 km/h, {start:.2f}-{end:.2f} s", events, start, end,
-              float(lines[-1].split()[0].strip("()")), system.sample_time)
-    found = smallest_detected(system, _ids(system, out), read_frames(benign), "speed",
+    _labelled_case(figures, "crysys", system, out, clean, f"0x410 speed pinned at 37.89 km/h, {start:.2f}-{end:.2f} s",
+                   (start, end), float(lines[-1].split()[0].strip("()")), benign, "speed", "km/h")
+
+
+def _labelled_case(figures, case: str, system, out: Path, attacked: Path, what: str, window: tuple[float, float],
+                   duration: float, benign: Path, signal: str, unit: str) -> None:
+    """A labelled real attack: detect over its log, then the smallest bias on `signal` detected
+    across the benign log."""
+    start, end = window
+    _labelled(figures, case, what, list(log_events(_ids(system, out)(), attacked)), start, end, duration,
+              system.sample_time)
+    found = smallest_detected(system, _ids(system, out), read_frames(benign), signal,
                               [3.0 + 3 * k for k in range(8)], 2.0, WITHIN)
-    _smallest(figures, "crysys", "speed", found, "km/h")
+    _smallest(figures, case, signal, found, unit)
 
 
 def _labelled(figures, case, what, events, start, end, duration, period) -> None:
@@ -213,16 +222,11 @@ def j1939(work: Path, figures: list[Figure]) -> None:
     _pipeline(str(system_path), [normal], [normal], 1e-4, out)
     print(f"J1939 truck (actual engine torque against the driver's demand), P = 1e-4, trained on its normal 30 s: "
           f"{_threshold_line(out, 'torque')[1]}")
-    import pandas as pd
     labels = pd.read_csv(folder / "labeled_TSC1.csv", usecols=["timestamp", "label"])
     injected = labels["timestamp"][labels["label"] != "normal"]
-    events = list(log_events(_ids(system, out)(), folder / "tsc1.log"))
-    _labelled(figures, "j1939", f"{len(injected)} injected TSC1 torque commands, {injected.min():.2f}-{injected.max():.2f} s",
-              events, float(injected.min()), float(injected.max()), float(labels["timestamp"].iloc[-1]),
-              system.sample_time)
-    found = smallest_detected(system, _ids(system, out), read_frames(normal), "torque",
-                              [3.0 + 3 * k for k in range(8)], 2.0, WITHIN)
-    _smallest(figures, "j1939", "torque", found, "%")
+    _labelled_case(figures, "j1939", system, out, folder / "tsc1.log",
+                   f"{len(injected)} injected TSC1 torque commands, {injected.min():.2f}-{injected.max():.2f} s",
+                   (float(injected.min()), float(injected.max())), float(labels["timestamp"].iloc[-1]), normal, "torque", "%")
 
 
 def main() -> None:

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from tests.test_codegen import NUMERICS, _assert_same
+from tests.test_detection_only import STM32
 from toolchain.cli import main
 from toolchain.codegen import build_config, reference_ids, render
 from toolchain.codegen import harness as ids_c
@@ -19,28 +20,9 @@ from toolchain.codegen.scaling import encode
 from toolchain.logs import read_log
 from toolchain.system import load_system
 
-SYSTEM = """
-name = "crawl_motor"
-description = "a motor whose speed sensor reads 0 below a crawl (a wheel-speed sensor's dead zone)"
-sample_time = 0.01
-[csv]
-time_column = "t"
-[signals.voltage]
-unit = "V"
-column = "voltage"
-range = [-12.0, 12.0]
-[signals.speed]
-unit = "rad/s"
-column = "speed"
-[roles]
-plant_inputs = ["voltage"]
-plant_outputs = ["speed"]
-[loops.speed]
-kind = "plant"
-inputs = ["voltage"]
-outputs = ["speed"]
-[ecus]
-"""
+SYSTEM = STM32.replace('name = "bench_motor"', 'name = "crawl_motor"').replace(
+    "a motor on a bench: voltage -> speed, no controller, no CAN",
+    "a motor whose speed sensor reads 0 below a crawl (a wheel-speed sensor's dead zone)")
 
 DEAD_ZONE = 1.5  # rad/s: the sensor reads 0 below it
 STEP = 0.05  # the sensor's grid
