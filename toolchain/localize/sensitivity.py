@@ -170,7 +170,7 @@ def sensitivity(system: SystemDescription, system_arg: str, calibration: str, mo
             entry.update(minimum=minimum, share_of_range=share_of_range, detected_share=st["tried"][minimum],
                          table_magnitude=declared if declared is not None else TABLE_MULTIPLE * minimum,
                          table_from=("the system's [scenarios]" if declared is not None
-                                     else f"{TABLE_MULTIPLE:g} x the minimum (the description declares none)"))
+                                     else f"{TABLE_MULTIPLE:g} x the minimum: the description declares none"))
         out[n] = entry
     return out
 
