@@ -214,7 +214,8 @@ def test_committed_models_and_calibration_are_what_the_stages_produce(identified
 def localized(tmp_path_factory):
     out = tmp_path_factory.mktemp("lk") / "localization.json"
     assert main(["localize", "--system", "lane_keeping", "--calibration", str(GENERATED / "calibration.json"),
-                 "--model", str(GENERATED / "model.json"), "--runs", "10", "--jobs", "2", "-o", str(out)]) == 0
+                 "--model", str(GENERATED / "model.json"), "--runs", "10", "--sensitivity-runs", "4", "--jobs", "2",
+                 "-o", str(out)]) == 0  # as the committed table was made (its attacks are declared: the search informs)
     return json.loads(out.read_text()), out
 
 
