@@ -167,15 +167,20 @@ def stm32(work: Path, figures: list[Figure]) -> None:
                         np.inf if first is None else round((first - 2.01) / system.sample_time, 6), 2, "samples")]
 
 
+def _trained(work: Path, name: str, benign: Path, pfa: float, loop: str, what: str):
+    """(system, artifacts folder) of a committed real system's pipeline on its benign log."""
+    system_path = FIXTURES / f"{name}.toml"
+    out = work / name
+    _pipeline(str(system_path), [benign], [benign], pfa, out)
+    print(f"{what}: {_threshold_line(out, loop)[1]}")
+    return load_system(system_path), out
+
+
 def crysys(work: Path, figures: list[Figure]) -> None:
     folder = REAL / "can" / "crysys"
-    system_path = FIXTURES / "crysys_car.toml"
-    system = load_system(system_path)
-    out = work / "crysys"
     benign = folder / "S-1-1-benign.log"
-    _pipeline(str(system_path), [benign], [benign], 1e-3, out)
-    print(f"CrySyS car (speed against engine speed), P = 1e-3, trained on its benign 30 s: "
-          f"{_threshold_line(out, 'speed')[1]}")
+    system, out = _trained(work, "crysys_car", benign, 1e-3, "speed",
+                           "CrySyS car (speed against engine speed), P = 1e-3, trained on its benign 30 s")
     lines, labelled = [], []
     for line in (folder / "S-1-1-malicious-CONST-msg-mod-0x410.log").read_text().splitlines():
         fields = line.split()
@@ -215,13 +220,9 @@ def _labelled(figures, case, what, events, start, end, duration, period) -> None
 
 def j1939(work: Path, figures: list[Figure]) -> None:
     folder = REAL / "can" / "j1939"
-    system_path = FIXTURES / "j1939_truck.toml"
-    system = load_system(system_path)
-    out = work / "j1939"
     normal = folder / "normal.log"
-    _pipeline(str(system_path), [normal], [normal], 1e-4, out)
-    print(f"J1939 truck (actual engine torque against the driver's demand), P = 1e-4, trained on its normal 30 s: "
-          f"{_threshold_line(out, 'torque')[1]}")
+    system, out = _trained(work, "j1939_truck", normal, 1e-4, "torque", "J1939 truck (actual engine torque against "
+                           "the driver's demand), P = 1e-4, trained on its normal 30 s")
     labels = pd.read_csv(folder / "labeled_TSC1.csv", usecols=["timestamp", "label"])
     injected = labels["timestamp"][labels["label"] != "normal"]
     _labelled_case(figures, "j1939", system, out, folder / "tsc1.log",

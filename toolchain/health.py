@@ -18,7 +18,7 @@ import numpy as np
 from .detectors.regime import Regime
 from .schema import gaussian_threshold
 
-__all__ = ["FIT_WEAK", "RATIO_WEAK", "Health", "Weakness", "detector_health", "health", "health_lines"]
+__all__ = ["FIT_WEAK", "RATIO_WEAK", "Health", "Weakness", "detector_health", "gaussian_of", "health", "health_lines"]
 
 RATIO_WEAK = 3.0  # a threshold this many times the Gaussian one (a residual sqrt(3) = 1.7 times larger to alarm)
 FIT_WEAK = 80.0  # % held-out fit below which the model leaves dynamics unexplained
@@ -55,15 +55,18 @@ class Health:
     unconfirmed: str = ""
 
 
-def _statistic_dof(d: dict) -> int:
-    return 1 if d.get("window_weights") else int(d["dof"]) * int(d.get("window", 1))
+def gaussian_of(d: dict, pfa: float) -> float:
+    """The Gaussian threshold of calibration.json's detector `d` at `pfa`: the chi-square value
+    its statistic (window, matched window) follows, as calibrate recorded it."""
+    dof = 1 if d.get("window_weights") else int(d["dof"]) * int(d.get("window", 1))
+    return d["report"]["threshold"].get("chi2_isf") or gaussian_threshold(pfa, dof)
 
 
 def detector_health(loop: str, d: dict, validation: dict, pfa: float, sample_time: float, unit: str = "") -> Health:
     """The verdict of calibration.json's detector `d` (loop `loop`), with model.json's validation
     of its model."""
     rep = d["report"]
-    chi2 = rep["threshold"].get("chi2_isf") or gaussian_threshold(pfa, _statistic_dof(d))
+    chi2 = gaussian_of(d, pfa)
     thr = d["threshold"]
     g = thr.get("g", thr.get("b"))
     ratio = g / chi2
@@ -81,7 +84,7 @@ def detector_health(loop: str, d: dict, validation: dict, pfa: float, sample_tim
     if regime is not None:
         figures["regime_ratio"] = regime["g"] / chi2
         share = (regime.get("evidence") or {}).get("share")
-        rule = Regime(regime["signal"], regime["low"], regime["high"], regime["hold"], regime["g"]).text(unit)
+        rule = Regime.from_json(regime).text(unit)
         weak.append(Weakness(
             f"{rule[0].upper()}{rule[1:]} ({'' if share is None else f'{share:.1%} of the nominal samples'}), the "
             f"threshold is {regime['g']:.4g}, {regime['g'] / chi2:.3g} times the Gaussian one",

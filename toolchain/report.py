@@ -29,11 +29,11 @@ from .codegen.measure import avr_cycles, avr_flash
 from .context import predicted
 from .detectors.artifact import calibration_logs, context_of, load_detectors, load_model, loop_data, read_artifact
 from .detectors.regime import Regime
-from .health import health
+from .health import gaussian_of, health
 from .ident.lti import StateSpaceModel
 from .localize.timing import row_timing
 from .logs import read_log
-from .schema import check_assessment, check_made_from, gaussian_threshold
+from .schema import check_assessment, check_made_from
 from .sim import sampled, scenario, simulate
 from .system import SystemDescription, scenario_defaults
 
@@ -330,8 +330,7 @@ def regime_rows(system: SystemDescription, cal: dict) -> list[list]:
     samples, the threshold, the Gaussian one at the same P and degrees of freedom, their ratio."""
     rows = []
     for name, d in cal["detectors"].items():
-        dof = 1 if d.get("window_weights") else int(d["dof"]) * int(d.get("window", 1))
-        chi2 = d["report"]["threshold"].get("chi2_isf") or gaussian_threshold(cal["pfa"], dof)
+        chi2 = gaussian_of(d, cal["pfa"])
         g = d["threshold"].get("g", d["threshold"].get("b"))
         regime = d.get("regime")
         if regime is None:
@@ -339,7 +338,7 @@ def regime_rows(system: SystemDescription, cal: dict) -> list[list]:
             continue
         unit = system.signals[regime["signal"]].unit if regime["signal"] in system.signals else ""
         share = regime["evidence"]["share"] if regime.get("evidence") else None
-        rule = Regime(regime["signal"], regime["low"], regime["high"], regime["hold"], regime["g"]).text(unit)
+        rule = Regime.from_json(regime).text(unit)
         rows.append([name, rule, _pct(share), f"{regime['g']:.4g}", f"{chi2:.4g}", f"{regime['g'] / chi2:.3g}"])
         rows.append([name, "elsewhere", _pct(None if share is None else 1 - share), f"{g:.4g}", f"{chi2:.4g}",
                      f"{g / chi2:.3g}"])

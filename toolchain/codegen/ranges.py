@@ -18,11 +18,12 @@ from .reference import ReferenceIds
 __all__ = ["measure_ranges"]
 
 
-def _signal_ranges(system: SystemDescription, logs: list[SampledLog]) -> dict[str, tuple[float, float | None]]:
-    """Each signal's largest magnitude over the logs that hold every signal, and, for a measured
-    signal (plant output, context), its largest step over every log that holds it."""
+def _signal_ranges(system: SystemDescription, logs: list[SampledLog],
+                   complete: list[np.ndarray]) -> dict[str, tuple[float, float | None]]:
+    """Each signal's largest magnitude over `complete` (the logs that hold every signal, as
+    arrays), and, for a measured signal (plant output, context), its largest step over every
+    log that holds it."""
     names = list(system.signals)
-    complete = [log.samples[names].to_numpy(float) for log in logs if all(n in log.samples for n in names)]
     measured = set(system.roles.plant_outputs) | set(system.roles.context)
     out = {}
     for i, name in enumerate(names):
@@ -42,9 +43,9 @@ def measure_ranges(system: SystemDescription, model_data: dict, detectors: dict[
     """The ranges of `logs` (the calibration's nominal and load logs) for the IDS that `cal`
     (calibration.json as a dict, without its ids_ranges) describes: the signals' first, then the
     states' from a float32 run of the reference IDS, whose jump limits come from the former."""
-    signals = IdsRanges(_signal_ranges(system, logs))
     names = list(system.signals)
     complete = [log.samples[names].to_numpy(float) for log in logs if all(n in log.samples for n in names)]
+    signals = IdsRanges(_signal_ranges(system, logs, complete))
     if not complete:
         return signals
     cfg = assemble_config(system, model_data, detectors, cal, None, signals)

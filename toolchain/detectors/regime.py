@@ -79,6 +79,11 @@ class Regime:
         return out
 
     @classmethod
+    def from_json(cls, data: dict) -> "Regime":
+        """The regime of a calibration.json entry already checked (from_fields checks one)."""
+        return cls(data["signal"], data["low"], data["high"], int(data["hold"]), float(data["g"]), data.get("evidence"))
+
+    @classmethod
     def from_fields(cls, f: Any, signals: tuple[str, ...], g_max: float = np.inf) -> "Regime":
         """The regime of a calibration.json entry (schema.Fields); `signals` are those the loop reads.
 
