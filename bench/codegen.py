@@ -117,7 +117,8 @@ def time_update_cost(cfg, by_function: dict[str, float]) -> tuple[float, int]:
     return cycles, ops
 
 
-FRAME_SIDE = re.compile(r"^ids_(on_frame|close_period|note_around|interpolate|decode|restart|step_staged|field|value_)")
+FRAME_SIDE = re.compile(r"^ids_(on_frame|close_period|note_around|interpolate|decode|restart|step_staged|stepped|timing_"
+                        r"|field|value_)")
 
 
 def flash_split(obj: Path) -> tuple[int, int]:

@@ -364,7 +364,7 @@ def test_frame_entry_point_samples_like_the_log_reader(name, numeric, system_nam
     # the last window closes with no frame after it; a resampled signal steps a period later still
     assert m >= len(outs) - 1 - (1 if cfg.resampled else 0)
     sub = ids_c.CResult(c.flags[new], c.row[new], c.status[new] & 0x0F, c.sample[new], c.power[new], c.steps[new], c.cycles[new],
-                         c.timing[new])
+                         c.timing[new], c.pair[new])
     _assert_same(sub, outs[:m], f"frames {system_name} {numeric} {name}")
     if name == "S4":  # the attacker's duplicates are visible in the status
         assert (c.status[new] & 32).any()

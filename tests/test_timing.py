@@ -241,6 +241,43 @@ def test_the_c_raises_the_timing_alarms_python_does(name, numeric, hosts):
     assert any(w & BUS_ERRORS_BIT for w in words), words  # the bus-off's error frames
 
 
+def _command_masquerade_frames(name, seed):
+    """Frames of a run whose command is fabricated at twice its rate, +30 %: an external attack on
+    the controller's output, whose pattern the controller's own compromise would also give."""
+    system = load_system(name)
+    attacks = (Attack("masquerade", system.roles.plant_inputs[0], 6.0, 8.0, 0.3, rate=2.0),)
+    run = simulate(with_clocks(system, SYSTEMS[name][1]), Scenario("command masquerade", "", attacks), 10.0, seed)
+    return [(f.can_id, f.data, f.t_us) for f in run.frames]
+
+
+@pytest.mark.parametrize("numeric", ["float", "fixed"])
+@pytest.mark.parametrize("name", list(SYSTEMS))
+def test_the_c_narrows_an_ambiguous_row_by_frame_timing_as_python_does(name, numeric, hosts):
+    """A row that an internal and an external attack share is narrowed to the external pair when
+    the target's own frames raised a timing alarm (timing.narrowed_pair): the C's out.pair at the
+    step that reports the row is Python's event.pair + 1, 0 where it stands as it is."""
+    system, ids = _ids(name)
+    narrowed = 0
+    for seed in (0, 1):
+        frames = _command_masquerade_frames(name, seed)
+        c = _c_timing(hosts[name, numeric], frames, len(ids.cfg.loops))
+        system, ids = _ids(name)
+        sampler = ids.sampler()
+        want = {}  # the step (count of samples) that completed each residual event: its pair
+        for key, data, t_us in frames:
+            for sample in sampler.on_frame(key, data, t_us / 1e6):
+                for event in ids.feed_sample(sample):
+                    if event.kind == "residual" and event.row is not None:
+                        want[ids.samples] = 0 if event.pair is None else event.pair + 1
+        assert want, f"{name} seed {seed}: no alarm"
+        for steps, pair in want.items():
+            first = int(np.flatnonzero(c.steps == steps)[0])
+            assert c.pair[first] == pair, (name, numeric, seed, steps, c.pair[first], pair)
+        narrowed += sum(1 for p in want.values() if p)
+    if name == "lane_keeping":  # its command attack's row is shared by controller/internal and external
+        assert narrowed, "frame timing narrowed no row"
+
+
 def test_the_avr_raises_the_timing_alarms_python_does(tmp_path):
     from toolchain.cli import main
     from toolchain.codegen import harness as ids_c
@@ -259,6 +296,32 @@ def test_the_avr_raises_the_timing_alarms_python_does(tmp_path):
             last = sample.timing
         want.append(last)
     assert np.array_equal(c.timing, want) and any(want)
+
+
+def test_the_avr_narrows_a_row_by_frame_timing_as_python_does(tmp_path):
+    """Lane keeping's command fabricated at twice its rate, under simavr: out.pair as Python's."""
+    from toolchain.cli import main
+    from toolchain.codegen import harness as ids_c
+    missing = ids_c.avr_tools_missing()
+    if missing:
+        pytest.skip(missing)
+    root = SYSTEMS["lane_keeping"][0]
+    assert main(["codegen", "--system", "lane_keeping", "--target", "avr", "--calibration", str(root / "calibration.json"),
+                 "--model", str(root / "model.json"), "--localization", str(root / "localization.json"),
+                 "-o", str(tmp_path / "src")]) == 0
+    build = ids_c.build_avr(tmp_path / "src", tmp_path)
+    system, ids = _ids("lane_keeping")
+    frames = [f for f in _command_masquerade_frames("lane_keeping", 0) if f[2] < 7_500_000]
+    c = ids_c.run_avr(build, ids_c.frame_records(frames), len(ids.cfg.loops))
+    sampler, want = ids.sampler(), {}
+    for key, data, t_us in frames:
+        for sample in sampler.on_frame(key, data, t_us / 1e6):
+            for event in ids.feed_sample(sample):
+                if event.kind == "residual" and event.row is not None:
+                    want[ids.samples] = 0 if event.pair is None else event.pair + 1
+    assert any(want.values()), want
+    for steps, pair in want.items():
+        assert c.pair[int(np.flatnonzero(c.steps == steps)[0])] == pair, (steps, pair)
 
 
 REAL_BENIGN = {"motec": ("motec", "can_sample.log"), "crysys": ("crysys", "S-1-1-benign.log"),

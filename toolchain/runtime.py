@@ -25,7 +25,7 @@ from .localize.table import reported_attack
 from .logs import read_log
 from .sampler import FrameSampler, Sample
 from .system import SystemDescription
-from .timing import BUS_ERRORS_BIT, KINDS, flag_bit, flag_names
+from .timing import BUS_ERRORS_BIT, KINDS, flag_bit, flag_names, narrowed_pair, sender_roles
 
 __all__ = ["NOT_LOCALIZED", "AlarmEvent", "FrameSampler", "IdsRuntime", "Sample", "event_json", "frame_events",
            "log_events"]
@@ -51,6 +51,7 @@ class AlarmEvent:
     klass: str | list[str] | None
     candidates: list[list[str]]  # every (target, class) the row's pattern is produced by
     kind: str = "residual"  # "timing": frames of a message came too soon, too late or off their sender's clock
+    pair: int | None = None  # the row's pair the frame timing narrowed it to (timing.narrowed_pair; the C's out.pair - 1)
 
     def to_json(self) -> dict:
         """The event as `idtool detect --json` writes it."""
@@ -90,7 +91,7 @@ class IdsRuntime:
         self.alarm_samples = 0
         self.timing_alarms = 0  # timing alarm events
         # a timing alarm's target: the role of the ECU that sends the message (its victim)
-        self._senders = {name: ecu.role for ecu in system.ecus.values() for name in ecu.sends}
+        self._targets = sender_roles(system, self.cfg.timing)
         self._last_timing = 0  # the timing flags of the sample before
         self._recent_timing: list[tuple[int, set[str]]] = []  # (sample, targets) of the recent timing alarms
 
@@ -135,14 +136,13 @@ class IdsRuntime:
             # the timing residuals tell an external attack (frames on the network) from an internal
             # one the pattern alone cannot: a timing alarm on the target's own messages within
             # the pattern's window narrows an ambiguous row to its external pair
-            external = [p for p in pairs if p[1] == "external" and p[0] in self._timing_targets_since(k)]
-            if len(pairs) > 1 and len(external) == 1:
-                pairs = external
-            attack = (reported_attack(row) if pairs == [list(p) for p in row["pairs"]]
-                      else f"{pairs[0][0]}/{pairs[0][1]} (frame timing)")
+            narrowed = narrowed_pair(pairs, self._timing_targets_since(k))
+            if narrowed is not None:
+                pairs = [pairs[narrowed]]
+            attack = (reported_attack(row) if narrowed is None else f"{pairs[0][0]}/{pairs[0][1]} (frame timing)")
             event = AlarmEvent(t_alarm, k, residuals, load, out.row, attack, _one([p[0] for p in pairs]) if
                                len(pairs) == 1 else _one(row["target"]), _one([p[1] for p in pairs]) if
-                               len(pairs) == 1 else _one(row["class"]), pairs)
+                               len(pairs) == 1 else _one(row["class"]), pairs, pair=narrowed)
         self.alarms += 1
         self.first_event = self.first_event or event
         return event
@@ -167,9 +167,9 @@ class IdsRuntime:
         """A sample's new timing flags as an event: the role of the message's sender is the
         target, external the class (an attacker's frames on the network, or a sender silenced)."""
         messages = self.cfg.timing
-        hit = [(m, KINDS[k]) for j, m in enumerate(messages) for k in range(len(KINDS)) if flags & flag_bit(j, k)]
-        targets = list(dict.fromkeys(self._senders.get(m.signals[0], m.signals[0]) for m, _ in hit))
-        words = [TIMING_WORDS[kind].format(m.signals[0]) for m, kind in hit]
+        hit = [(j, m, KINDS[k]) for j, m in enumerate(messages) for k in range(len(KINDS)) if flags & flag_bit(j, k)]
+        targets = list(dict.fromkeys(self._targets[j] for j, _, _ in hit))
+        words = [TIMING_WORDS[kind].format(m.signals[0]) for _, m, kind in hit]
         if flags & BUS_ERRORS_BIT:  # error frames name no sender: the bus
             targets.append("bus")
             words.append("error frames on the bus (a sender driven bus-off)")

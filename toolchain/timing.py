@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 __all__ = ["BUS_ERRORS_BIT", "EXTRA", "KINDS", "MAX_MESSAGES", "MISSING", "PHASE", "PHASE_SHIFT",
            "MessageTiming", "TimingMonitor", "flag_bit", "flag_names", "max_bus_errors_of", "messages_of",
-           "phase_correction"]
+           "narrowed_pair", "phase_correction", "sender_roles"]
 
 EXTRA, MISSING, PHASE = 0, 1, 2  # a message's kinds: bit 3 * message + kind of the flags word
 KINDS = ("extra", "missing", "phase")
@@ -52,6 +52,25 @@ def flag_bit(message: int, kind: int) -> int:
 def phase_correction(dev_us: int) -> int:
     """dev / 2^PHASE_SHIFT, truncated toward zero (as C's integer division)."""
     return dev_us // (1 << PHASE_SHIFT) if dev_us >= 0 else -((-dev_us) // (1 << PHASE_SHIFT))
+
+
+def sender_roles(system, messages: list["MessageTiming"]) -> list[str]:
+    """Each monitored message's timing-alarm target: the role of the ECU that sends it (its first
+    signal's sender; the signal's own name where no ECU is declared to send it)."""
+    senders = {name: ecu.role for ecu in system.ecus.values() for name in ecu.sends}
+    return [senders.get(m.signals[0], m.signals[0]) for m in messages]
+
+
+def narrowed_pair(pairs: list, timed: set[str]) -> int | None:
+    """The pair of a localization row that frame timing points to: a row that several (target,
+    class) pairs share is narrowed to its one external pair whose target raised a timing alarm
+    within the pattern's window (``timed``: those targets). None: the row stands as it is (one
+    pair, or no external pair timed, or more than one). The generated C applies the same rule
+    (ids_stepped, from codegen's per-row message masks)."""
+    if len(pairs) < 2:
+        return None
+    hits = [q for q, (target, klass) in enumerate(pairs) if klass == "external" and target in timed]
+    return hits[0] if len(hits) == 1 else None
 
 
 def _signed(us: int) -> int:

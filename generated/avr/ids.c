@@ -624,6 +624,7 @@ void ids_step(ids_state_t *s, const ids_input_t *in, ids_output_t *out)
     out->sample = 0;
     out->status = IDS_STATUS_FILLING;
     for (i = 0; i < IDS_LOOPS; i++) out->power[i] = 0;
+    out->pair = 0; /* ids_on_frame's: frame timing */
     if (n < IDS_LEAD) return;
     /* the output: step n's alarms, on sample k = n - IDS_LEAD (its status and context) */
     k = n - IDS_LEAD;
@@ -703,6 +704,40 @@ static int ids_decode(uint32_t can_id, const uint8_t *data, uint8_t len, ids_val
     return found;
 }
 
+/* after a step of ids_on_frame: the timing flags that went with it, and (IdsRuntime.feed's rule,
+   toolchain/timing.py's narrowed_pair) the pair of an ambiguous row that a fresh timing alarm on
+   its target's messages, from IDS_PATTERN_WINDOW samples before the alarm on, points to */
+static void ids_stepped(ids_state_t *s)
+{
+    uint8_t j, q, hits = 0, pick = 0;
+    uint32_t fresh;
+    s->timing_out = s->timing_pending;
+    s->timing_pending = 0;
+    fresh = s->timing_out & ~s->timing_last;
+    s->timing_last = s->timing_out;
+    for (j = 0; j < IDS_MESSAGES; j++)
+        if (fresh & (IDS_TIMING_BIT(j, 0) | IDS_TIMING_BIT(j, 1) | IDS_TIMING_BIT(j, 2))) s->timing_seen[j] = s->steps;
+    if (s->out.row == IDS_ROW_PENDING) {
+        if (!s->alarm_at) s->alarm_at = s->steps;
+    } else if (s->out.row == IDS_ROW_NONE) {
+        s->alarm_at = 0;
+        s->loc_pair = 0;
+    } else if (s->alarm_at) { /* the alarm's row, just looked up */
+        s->loc_pair = 0;
+        if (s->out.row >= 0)
+            for (q = 0; q < IDS_MAX_PAIRS; q++) {
+                const uint16_t msgs = ids_pair_messages[s->out.row][q];
+                uint8_t timed = 0;
+                for (j = 0; j < IDS_MESSAGES; j++)
+                    if ((msgs >> j) & 1u && s->timing_seen[j] && s->timing_seen[j] + IDS_PATTERN_WINDOW >= s->alarm_at) timed = 1;
+                if (timed) { hits++; pick = (uint8_t)(q + 1u); }
+            }
+        if (hits == 1u) s->loc_pair = pick;
+        s->alarm_at = 0;
+    }
+    s->out.pair = s->loc_pair;
+}
+
 /* the raw value at `at` between the frames around it, in integers as toolchain/frameclock.py's
    interpolate_raw: the fraction truncated, the step rounded half up; 0 when they are further apart
    than IDS_MAX_SPAN_US (a frame between them was lost); the first frame after it where none came before */
@@ -760,8 +795,7 @@ static void ids_step_staged(ids_state_t *s)
     ids_step(s, &s->staged_in, &s->out);
     s->out.status |= status;
     s->steps++;
-    s->timing_out = s->timing_pending;
-    s->timing_pending = 0;
+    ids_stepped(s);
 }
 
 /* a difference of two uint32 microsecond times as a signed one (modulo 2^32: at or above 2^31 is before) */
@@ -880,6 +914,7 @@ static void ids_restart(ids_state_t *s)
     ids_output_t out;
     ids_timing_t timing[IDS_MESSAGES];
     uint32_t timing_pending, timing_out;
+    uint32_t timing_seen[IDS_MESSAGES], timing_last;
     uint8_t j;
     const uint8_t bus_errors = s->bus_errors;
     ids_step_staged(s); /* the last sample before the restart, with what came after it */
@@ -890,6 +925,8 @@ static void ids_restart(ids_state_t *s)
     for (j = 0; j < IDS_MESSAGES; j++) timing[j] = s->timing[j];
     timing_pending = s->timing_pending;
     timing_out = s->timing_out;
+    for (j = 0; j < IDS_MESSAGES; j++) timing_seen[j] = s->timing_seen[j];
+    timing_last = s->timing_last;
     ids_init(s);
     s->frames_ignored = ignored;
     s->steps = steps;
@@ -898,6 +935,8 @@ static void ids_restart(ids_state_t *s)
     for (j = 0; j < IDS_MESSAGES; j++) s->timing[j] = timing[j];
     s->timing_pending = timing_pending;
     s->timing_out = timing_out;
+    for (j = 0; j < IDS_MESSAGES; j++) s->timing_seen[j] = timing_seen[j];
+    s->timing_last = timing_last;
     s->bus_errors = bus_errors;
 }
 

@@ -42,6 +42,7 @@ typedef struct {
     ids_value_t pwm;
     ids_value_t current;
 } ids_input_t;
+#define IDS_OUTPUT_PAIR 1 /* ids_output_t has .pair: frame timing narrows a shared row to its external pair */
 
 typedef struct {
     uint8_t flags;   /* bit i: signal i of localization.json's "signals" (r_speed, r_controller, r_current, r_armature, current_context) */
@@ -50,6 +51,8 @@ typedef struct {
     uint32_t sample; /* index of the sample the status and context bit are of (the input of 2 calls ago):
                         a scheduled loop's flag judges it too, the other loops' flags the newest sample */
     ids_power_t power[IDS_LOOPS]; /* residual power r' Sigma^-1 r per loop (speed, controller, current, armature) */
+    uint8_t pair;    /* ids_on_frame, while a row is reported: 0, or q + 1 when frame timing narrows it to its
+                        external pair q of localization.json's "pairs" (toolchain/timing.py's narrowed_pair); ids_step: 0 */
 } ids_output_t;
 
 /* loop 0 "speed" (scheduled): its filter state, sized to its model */
@@ -166,6 +169,10 @@ typedef struct {
     uint8_t bus_errors;       /* error frames in the open window */
     uint32_t timing_pending;  /* IDS_TIMING_BIT flags raised since the last step ... */
     uint32_t timing_out;      /* ... and those that went with it */
+    uint32_t timing_last;     /* the step before's timing_out: a flag it lacks is a fresh timing alarm */
+    uint32_t timing_seen[IDS_MESSAGES]; /* per message, the step (index + 1) of its last fresh timing alarm; 0: none */
+    uint32_t alarm_at;        /* the step (index + 1) whose output went IDS_ROW_PENDING; 0: none pending */
+    uint8_t loc_pair;         /* out.pair of the reported row */
     uint8_t missing_run;      /* samples in a row without an anchor frame */
     uint32_t frames_ignored;  /* unknown id, a length not the DBC's, late, or before the first sample */
     uint32_t restarts;        /* times the IDS started afresh: a time jump, or more than IDS_GAP_SAMPLES missing */

@@ -314,5 +314,34 @@ static const IDS_FLASH uint8_t ids_patterns[IDS_ROWS] = {
     7u, /* row 22: [1, 1, 1, 0, 0] -> sensor/external */
     31u, /* row 23: [1, 1, 1, 1, 1] -> sensor/external */
 };
+#define IDS_MAX_PAIRS 3u
+/* per row, per (target, class) pair of localization.json's "pairs": the timing messages (bit j) whose
+   alarm within the pattern's window narrows the row to that pair (an external pair of a shared row) */
+static const IDS_FLASH uint16_t ids_pair_messages[IDS_ROWS][IDS_MAX_PAIRS] = {
+    { 0x0u, 0x0u, 0x0u }, /* row 0 */
+    { 0x0u, 0x0u, 0x0u }, /* row 1 */
+    { 0x0u, 0x0u, 0x0u }, /* row 2 */
+    { 0x0u, 0x0u, 0x0u }, /* row 3 */
+    { 0x0u, 0x0u, 0x0u }, /* row 4 */
+    { 0x0u, 0x0u, 0x0u }, /* row 5 */
+    { 0x0u, 0x0u, 0x0u }, /* row 6 */
+    { 0x4u, 0x0u, 0x0u }, /* row 7 */
+    { 0x4u, 0x0u, 0x0u }, /* row 8 */
+    { 0x0u, 0x0u, 0x0u }, /* row 9 */
+    { 0x0u, 0x0u, 0x0u }, /* row 10 */
+    { 0x4u, 0x0u, 0x2u }, /* row 11 */
+    { 0x4u, 0x0u, 0x0u }, /* row 12 */
+    { 0x4u, 0x0u, 0x0u }, /* row 13 */
+    { 0x0u, 0x0u, 0x0u }, /* row 14 */
+    { 0x0u, 0x0u, 0x0u }, /* row 15 */
+    { 0x0u, 0x0u, 0x0u }, /* row 16 */
+    { 0x0u, 0x0u, 0x0u }, /* row 17 */
+    { 0x2u, 0x0u, 0x0u }, /* row 18 */
+    { 0x0u, 0x0u, 0x0u }, /* row 19 */
+    { 0x4u, 0x0u, 0x2u }, /* row 20 */
+    { 0x4u, 0x0u, 0x2u }, /* row 21 */
+    { 0x0u, 0x0u, 0x0u }, /* row 22 */
+    { 0x0u, 0x0u, 0x0u }, /* row 23 */
+};
 
 #endif

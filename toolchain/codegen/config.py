@@ -34,7 +34,7 @@ from ..ident.lti import StateSpaceModel
 from ..localize.table import PATTERN_WINDOW
 from ..schema import check_localization, check_made_from, sha256_of
 from ..system import SystemDescription
-from ..timing import MessageTiming, max_bus_errors_of, messages_of
+from ..timing import MessageTiming, max_bus_errors_of, messages_of, sender_roles
 
 __all__ = ["F32", "JUMP_MARGIN", "ContextModel", "IdsConfig", "IdsRanges", "Loop", "SignalLayout", "assemble_config",
            "build_config", "f32", "on_context_model"]
@@ -271,6 +271,15 @@ class IdsConfig:
     resampled: list[int] = field(default_factory=list)  # signals interpolated at each sample's instant (frameclock.interpolated)
     timing: list[MessageTiming] = field(default_factory=list)  # the timing residuals' messages (toolchain.timing)
     max_bus_errors: int | None = None  # error frames a sample's window may hold (None: not judged)
+    timing_targets: list[str] = field(default_factory=list)  # per timing message, its alarm's target (timing.sender_roles)
+
+    def pair_messages(self) -> list[list[int]]:
+        """Per row, per (target, class) pair: the monitored messages (bit j: timing message j)
+        whose timing alarm narrows the row to that pair (timing.narrowed_pair): those sent by its
+        target, for an external pair of a row that several pairs share; 0 otherwise."""
+        return [[sum(1 << j for j, t in enumerate(self.timing_targets) if t == target)
+                 if klass == "external" and len(r["pairs"]) > 1 else 0 for target, klass in r["pairs"]]
+                for r in self.rows]
 
     @property
     def patterns(self) -> list[list[int]]:
@@ -427,6 +436,7 @@ def assemble_config(system: SystemDescription, model_data: dict, detectors: dict
     else:
         loc = {"pattern_window_samples": PATTERN_WINDOW, "rows": []}
     band = loc.get("context_band")
+    messages = messages_of(cal)
     return IdsConfig(
         system=system.name, sample_time_us=int(round(system.sample_time * 1e6)),
         ids_sample_last=system.platform.ids_sample == "last", anchor=index[system.roles.sample_anchor],
@@ -440,4 +450,4 @@ def assemble_config(system: SystemDescription, model_data: dict, detectors: dict
         sampled_before=[(index[n], index[r]) for n, r in sampled_before(system).items()],
         unsure_after_anchor=[index[n] for n in unsure_after_anchor(system)],
         resampled=[index[n] for n in interpolated(system)],
-        timing=messages_of(cal), max_bus_errors=max_bus_errors_of(cal))
+        timing=messages, max_bus_errors=max_bus_errors_of(cal), timing_targets=sender_roles(system, messages))

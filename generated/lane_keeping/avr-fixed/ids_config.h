@@ -601,5 +601,24 @@ static const IDS_FLASH uint8_t ids_patterns[IDS_ROWS] = {
     5u, /* row 12: [1, 0, 1, 0] -> actuator/internal or sensor/external or sensor/internal */
     3u, /* row 13: [1, 1, 0, 0] -> controller/external or controller/internal or sensor/external or sensor/internal */
 };
+#define IDS_MAX_PAIRS 4u
+/* per row, per (target, class) pair of localization.json's "pairs": the timing messages (bit j) whose
+   alarm within the pattern's window narrows the row to that pair (an external pair of a shared row) */
+static const IDS_FLASH uint16_t ids_pair_messages[IDS_ROWS][IDS_MAX_PAIRS] = {
+    { 0x0u, 0x0u, 0x0u, 0x0u }, /* row 0 */
+    { 0x0u, 0x0u, 0x0u, 0x0u }, /* row 1 */
+    { 0x8u, 0x0u, 0x6u, 0x0u }, /* row 2 */
+    { 0x0u, 0x0u, 0x0u, 0x0u }, /* row 3 */
+    { 0x0u, 0x0u, 0x0u, 0x0u }, /* row 4 */
+    { 0x0u, 0x0u, 0x0u, 0x0u }, /* row 5 */
+    { 0x0u, 0x0u, 0x0u, 0x0u }, /* row 6 */
+    { 0x0u, 0x0u, 0x0u, 0x0u }, /* row 7 */
+    { 0x0u, 0x0u, 0x0u, 0x0u }, /* row 8 */
+    { 0x8u, 0x0u, 0x0u, 0x0u }, /* row 9 */
+    { 0x0u, 0x0u, 0x0u, 0x0u }, /* row 10 */
+    { 0x0u, 0x8u, 0x0u, 0x0u }, /* row 11 */
+    { 0x0u, 0x6u, 0x0u, 0x0u }, /* row 12 */
+    { 0x8u, 0x0u, 0x6u, 0x0u }, /* row 13 */
+};
 
 #endif

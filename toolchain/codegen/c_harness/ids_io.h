@@ -2,7 +2,8 @@
    in:  'S' + ids_input_t (IDS_SIGNALS float32, or int16 counts) -> ids_step
         'F' + id u32 + len u8 + 8 data bytes + t_us u32 -> ids_on_frame
    out: flags u8, row i16, status u8, sample u32, IDS_LOOPS float32 powers, steps u32, cycles u32,
-        timing u32 (ids_on_frame's flags of the last step; 0 without timing residuals) */
+        timing u32 (ids_on_frame's flags of the last step; 0 without timing residuals),
+        pair u8 (ids_output_t.pair: frame timing's narrowing of the row; 0 in a build without it) */
 #ifndef IDS_IO_H
 #define IDS_IO_H
 #include <string.h>
@@ -15,7 +16,13 @@
 #endif
 
 #define IDS_IO_IN_MAX (1u + (unsigned)sizeof(ids_input_t) > 18u ? 1u + (unsigned)sizeof(ids_input_t) : 18u) /* a step record or a frame record */
-#define IDS_IO_OUT_SIZE (8 + 4 * IDS_LOOPS + 12)
+#ifdef IDS_OUTPUT_PAIR /* a build whose frame timing narrows rows */
+#define IDS_IO_PAIR(out) ((out)->pair)
+#else
+#define IDS_IO_PAIR(out) 0u
+#endif
+
+#define IDS_IO_OUT_SIZE (8 + 4 * IDS_LOOPS + 13)
 
 static inline void ids_io_put32(uint8_t *p, uint32_t v) { p[0] = (uint8_t)v; p[1] = (uint8_t)(v >> 8); p[2] = (uint8_t)(v >> 16); p[3] = (uint8_t)(v >> 24); }
 static inline uint32_t ids_io_get32(const uint8_t *p) { return (uint32_t)p[0] | ((uint32_t)p[1] << 8) | ((uint32_t)p[2] << 16) | ((uint32_t)p[3] << 24); }
@@ -39,6 +46,7 @@ static inline void ids_io_out(uint8_t *o, const ids_output_t *out, uint32_t step
     ids_io_put32(o + 8 + 4 * IDS_LOOPS, steps);
     ids_io_put32(o + 12 + 4 * IDS_LOOPS, cycles);
     ids_io_put32(o + 16 + 4 * IDS_LOOPS, timing);
+    o[20 + 4 * IDS_LOOPS] = (uint8_t)IDS_IO_PAIR(out);
 }
 
 #endif
