@@ -587,3 +587,61 @@ def test_more_rows_than_an_int8_localize_right_in_python_and_c(tmp_path):
     c = ids_c.run_host(exe, ids_c.step_records(values), 4)
     assert list(c.row) == py_rows
     assert max(py_rows) >= 136, sorted(set(py_rows))
+
+
+# --- bombs and endless lines: every reader bounds what it holds (toolchain/bounded.py) ---------
+
+def _compressed(path: Path, head: bytes, block: bytes, times: int) -> Path:
+    """`head`, then `block` `times` times, compressed by the path's suffix."""
+    import bz2
+    import gzip
+    import lzma
+    opener = {".gz": gzip.open, ".bz2": bz2.open, ".xz": lzma.open}[path.suffix]
+    with opener(path, "wb") as fh:
+        fh.write(head)
+        for _ in range(times):
+            fh.write(block)
+    return path
+
+
+_HEAD = (DC / "nominal.log").read_bytes()[:20_000].rsplit(b"\n", 1)[0] + b"\n"  # valid lines in front
+_FRAME = (DC / "nominal.log").read_bytes().split(b"\n", 1)[0] + b"\n"
+BOMBS = {  # name: (file, what the refusal says)
+    "NUL bytes without a newline, gzipped": ("nul.log.gz", b"", b"\0" * (1 << 20), 64, "a line longer than"),
+    "valid lines, then NUL bytes": ("head.log.gz", _HEAD, b"\0" * (1 << 20), 64, "a line longer than"),
+    "gigabytes of newlines, gzipped": ("nl.log.gz", b"", b"\n" * (1 << 20), 64, "blank lines in a row"),
+    "newlines in an ASC, gzipped": ("nl.asc.gz", b"", b"\n" * (1 << 20), 64, "blank lines in a row"),
+    "newlines in a CSV, bzip2": ("nl.csv.bz2", b"", b"\n" * (1 << 20), 64, "blank lines in a row"),
+    "NUL bytes, xz": ("nul.log.xz", b"", b"\0" * (1 << 20), 64, "a line longer than"),
+    "one frame a million times, gzipped": ("same.log.gz", b"", _FRAME * 20_000, 100, "decompression bomb"),
+}
+
+
+@pytest.mark.parametrize(("case", "command"), [(case, command) for case in BOMBS for command in ("decode", "detect", "init")
+                                               if not (command == "init" and ".csv" in BOMBS[case][0])])  # init: CAN logs
+def test_a_bomb_is_refused_in_one_line_by_every_reader(case, command, tmp_path, capsys):
+    name, head, block, times, says = BOMBS[case]
+    bomb = _compressed(tmp_path / name, head, block, times)
+    argv = {"decode": ["decode", str(bomb), "-o", str(tmp_path / "out.csv")],
+            "detect": ["detect", str(bomb)],
+            "init": ["init", "--dbc", str(DC / "dc_motor.dbc"), str(bomb), "-o", str(tmp_path / "d.toml")]}[command]
+    err = _fail(argv, capsys)
+    assert says in err and str(bomb) in err, err
+    assert not (tmp_path / "out.csv").exists() and not (tmp_path / "d.toml").exists()
+
+
+def test_an_endless_line_and_a_directory_are_refused_by_name(tmp_path, capsys):
+    endless = tmp_path / "endless.log"
+    endless.write_bytes(_HEAD + b"x" * (3 << 20))
+    assert "a line longer than" in _fail(["decode", str(endless)], capsys)
+    folder = tmp_path / "folder.log"
+    folder.mkdir()
+    for argv in (["decode", str(folder)], ["detect", str(folder)], ["identify", str(folder), "-o", str(tmp_path / "m.json")]):
+        assert "is a directory, not a log file" in _fail(argv, capsys), argv
+
+
+def test_a_corrupt_compressed_asc_says_what_the_decompressor_said(tmp_path, capsys):
+    bad = tmp_path / "bad.asc.gz"
+    bad.write_bytes(b"\x1f\x8b\x08\x00\x00\x00\x00\x00\x00\x03" + b"\xff" * 64)
+    err = _fail(["decode", str(bad)], capsys)
+    assert "cannot decompress: " in err and not err.endswith("cannot decompress:"), err

@@ -4,8 +4,12 @@ it reads the log as the hand-written description does."""
 from __future__ import annotations
 
 import re
+import tomllib
 
+import cantools
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from tests.conftest import REPO
 from toolchain.cli import main
@@ -108,3 +112,49 @@ def test_names_and_periods_as_a_system_description_takes_them():
     assert [identifier(n, taken) for n in ("SpeedSensor", "WS_FL", "class", "2nd", "SpeedSensor")] == [
         "speed_sensor", "ws_fl", "s_class", "s_2nd", "speed_sensor_2"]
     assert round_period(0.009983) == 0.01 and round_period(0.0500004) == 0.05 and round_period(0.0123456) == 0.0123
+
+
+# hostile text: anything a DBC, a file name or --name may hold, but what each cannot (a DBC
+# string has no '"'; a file name no '/' or NUL; no lone surrogates, which no TOML can hold)
+_TRICKS = st.sampled_from(list("\n\r\t\x01\x1b\x7f[]=#'\\. é"))  # what breaks a quoted TOML string or a comment
+_UNIT = st.text(_TRICKS | st.characters(max_codepoint=0x7E, blacklist_characters='"'), min_size=1, max_size=24)
+_NAME = st.text(_TRICKS | st.characters(blacklist_categories=("Cs",), blacklist_characters='"/\0'), min_size=1, max_size=24)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(unit=_UNIT, name=st.text(_TRICKS | st.just('"'), min_size=1) | _NAME, file_name=_NAME)
+def test_a_draft_parses_back_to_what_was_meant_whatever_the_names(tmp_path_factory, unit, name, file_name):
+    """Units with newlines or control characters, a --name or a DBC file name that would close a
+    string and open a table: the draft is valid TOML whose values are the DBC's and the user's,
+    with nothing injected, and `check` reads it (and asks for what a draft leaves out)."""
+    folder = tmp_path_factory.mktemp("draft")
+    dbc = folder / f"{file_name}.dbc"  # cantools knows a DBC by its suffix
+    text = (DC / "dc_motor.dbc").read_text().replace('"rpm"', f'"{unit}"', 1)
+    try:
+        dbc.write_text(text, encoding="cp1252")  # cantools reads a DBC as cp1252
+    except OSError:
+        return  # a name this file system refuses (too long): nothing to draft from
+    out = folder / "draft.toml"
+    assert main(["init", "--dbc", str(dbc), "--name", name, "-o", str(out)]) == 0
+    draft = tomllib.loads(out.read_text(encoding="utf-8"))
+    read = cantools.database.load_file(str(dbc))
+    speed_unit = next(s.unit for m in read.messages for s in m.signals if s.name == "Speed")
+    assert set(draft) == {"name", "description", "sample_time", "dbc", "signals", "ecus"}
+    assert draft["name"] == identifier(name, set())
+    assert draft["description"] == f"{name}: drafted from {dbc.name}"
+    assert (folder / draft["dbc"]).resolve() == dbc.resolve()
+    assert draft["signals"]["speed"]["unit"] == (speed_unit or "")
+    assert set(draft["signals"]) == {"speed", "pwm", "current", "setpoint"}
+    with pytest.raises(Exception) as refused:  # the draft's roles are the user's to fill in
+        load_system(out)
+    assert "roles" in str(refused.value)
+
+
+def test_a_log_named_to_inject_tables_only_names_itself_in_a_comment(tmp_path):
+    log = tmp_path / 'n\n[roles]\nplant_inputs = ["x"]\n.log'
+    log.write_bytes((DC / "nominal.log").read_bytes())
+    out = tmp_path / "draft.toml"
+    assert main(["init", "--dbc", str(DC / "dc_motor.dbc"), str(log), "-o", str(out)]) == 0
+    draft = tomllib.loads(out.read_text(encoding="utf-8"))
+    assert set(draft) == {"name", "description", "sample_time", "dbc", "signals", "ecus"}
+    assert draft["sample_time"] == load_system("dc_motor").sample_time

@@ -180,7 +180,9 @@ def test_a_corrupt_compressed_log_is_one_line(tmp_path, capsys):
     bad.write_bytes(b"\x1f\x8b\x08\x00garbage")
     assert main(["decode", str(bad)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith(f"idtool: error: {bad}: cannot decompress") and err.count("\n") == 1
+    # the place is where in the content it failed, the reason the decompressor's own
+    assert err.startswith(f"idtool: error: {bad}:byte 0 of its content: cannot decompress: Compressed file ended")
+    assert err.count("\n") == 1
 
 
 def test_a_log_of_two_channels_needs_channel(tmp_path, capsys, system):

@@ -8,14 +8,8 @@ Writing: ``.log`` and ``.asc``, with no wall-clock time in them so that a run is
 
 from __future__ import annotations
 
-import bz2
 import datetime as dt
-import gzip
-import lzma
 import re
-import shutil
-import tempfile
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
@@ -25,6 +19,7 @@ import cantools
 import numpy as np
 import pandas as pd
 
+from .bounded import DECOMPRESSORS, BoundedLog, open_log
 from .can_codec import CAN_ERR_FLAG, CLASSIC_MAX_BYTES, EFF_FLAG, FD_MAX_BYTES
 from .errors import InputError
 
@@ -34,7 +29,7 @@ __all__ = ["BLOCK_FRAMES", "CANDUMP_L", "CHUNK_BYTES", "COMPRESSED", "FRAME_COLU
 
 READ_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".mf4", ".txt")
 WRITE_SUFFIXES = (".log", ".asc")
-COMPRESSED = {".gz": gzip.open, ".bz2": bz2.open, ".xz": lzma.open}  # any format may come compressed
+COMPRESSED = tuple(DECOMPRESSORS)  # any format may come compressed (but MF4, read through its own index)
 
 
 def log_suffix(path: str | Path) -> str:
@@ -46,9 +41,8 @@ def log_suffix(path: str | Path) -> str:
 
 
 def open_text(path: str | Path):
-    """A log's text, decompressed where its suffix says so."""
-    opener = COMPRESSED.get(Path(path).suffix.lower(), open)
-    return opener(path, "rt", newline="", encoding="utf-8", errors="replace")
+    """A log's text, decompressed where its suffix says so, its lines bounded (bounded.open_log)."""
+    return open_log(path, text=True)
 
 
 def is_can_log(path: str | Path) -> bool:
@@ -146,10 +140,7 @@ class FrameStream:
         self.skipped, self.channels, self.frames = {}, set(), 0
         batches = self._batches(counts)
         while True:
-            try:
-                batch = next(batches, None)
-            except (EOFError, lzma.LZMAError, zlib.error, gzip.BadGzipFile) as exc:
-                raise InputError(self.path, f"cannot decompress: {exc}") from None
+            batch = next(batches, None)  # a decompressor's failure is bounded.BoundedLog's InputError
             if batch is None:
                 break
             block, channels = batch
@@ -190,10 +181,9 @@ class FrameStream:
 
     def _batches(self, counts: dict):
         """(FrameBlock, channel or channels) over the log, in file order."""
-        opener = COMPRESSED.get(self.path.suffix.lower())
         if self.suffix in (".log", ".txt"):
             if self.suffix == ".log":
-                batches = _candump_l_batches(self.path, opener, counts, self.block_frames, self.keep_errors)
+                batches = _candump_l_batches(self.path, counts, self.block_frames, self.keep_errors)
                 first = next(batches, None)
                 if first is not _NOT_CANDUMP_L:
                     if first is not None:
@@ -201,22 +191,9 @@ class FrameStream:
                     yield from batches
                     return
                 counts.update({"error frames": 0, "remote frames": 0})
-            yield from _batched(_candump_text_rows(self.path, opener, counts, self.keep_errors), "line",
-                                self.block_frames)
+            yield from _batched(_candump_text_rows(self.path, counts, self.keep_errors), "line", self.block_frames)
             return
-        if opener is None:
-            yield from _batched(_python_can_rows(self.path, self.path, counts, self.keep_errors), "frame",
-                                self.block_frames)
-            return
-        with tempfile.TemporaryDirectory(prefix="idtool-log-") as tmp:  # python-can readers want a plain file
-            plain = Path(tmp) / f"log{self.suffix}"
-            try:
-                with opener(self.path, "rb") as src, open(plain, "wb") as dst:
-                    shutil.copyfileobj(src, dst, 1 << 20)
-            except (OSError, EOFError, lzma.LZMAError) as exc:
-                raise InputError(self.path, f"cannot decompress: {exc}") from None
-            yield from _batched(_python_can_rows(plain, self.path, counts, self.keep_errors), "frame",
-                                self.block_frames)
+        yield from _batched(_python_can_rows(self.path, counts, self.keep_errors), "frame", self.block_frames)
 
 
 def _batched(rows, unit: str, size: int):
@@ -271,7 +248,7 @@ _NOT_CANDUMP_L = object()  # _candump_l_batches' first item when the file is som
 CHUNK_BYTES = 1 << 21  # candump -L is read in chunks of whole lines of about this size
 
 
-def _candump_l_batches(path: Path, opener, counts: dict, block_frames: int, keep_errors: bool = False):
+def _candump_l_batches(path: Path, counts: dict, block_frames: int, keep_errors: bool = False):
     """candump -L, strictly: every line a frame (an id of 3 or 8 hex digits, whole bytes), or the
     refusal naming the line. A chunk of plain lines is parsed as arrays (_candump_l_columns);
     one with anything else (blank lines, CAN FD, remote or error frames, several channels, a bad
@@ -279,7 +256,7 @@ def _candump_l_batches(path: Path, opener, counts: dict, block_frames: int, keep
     line_base, carry, first = 0, b"", True
     size = max(256, min(CHUNK_BYTES, block_frames * 40))
     try:
-        with (opener or open)(path, "rb") as fh:
+        with open_log(path) as fh:
             while True:
                 more = fh.read(size)
                 text = carry + more
@@ -324,10 +301,10 @@ def _candump_l_lines(path: Path, text: bytes, line_base: int, counts: dict, firs
         raise InputError(path, f"not a text candump log: {exc}") from None
     seen = not first
     for line_no, line in enumerate(lines, start=line_base + 1):
+        if not line or line.isspace():  # blank lines (a run of them costs no regex)
+            continue
         m = CANDUMP_L.match(line)
         if m is None:
-            if not line.strip():
-                continue
             if not seen:
                 yield _NOT_CANDUMP_L
                 return
@@ -487,12 +464,31 @@ def _candump_frame(path: Path, m: re.Match, line_no: int, counts: dict, keep_err
     return (t, can_id | EFF_FLAG if extended else can_id, fd, data, line_no, m["channel"])
 
 
-def _python_can_rows(path: Path, named: Path, counts: dict, keep_errors: bool = False):
-    """python-can's reader of the format, frame by frame; errors name the file the user gave."""
-    n = 0
+PYTHON_CAN_READERS = {".asc": (can.ASCReader, True), ".trc": (can.TRCReader, True), ".blf": (can.BLFReader, False),
+                      ".mf4": (can.MF4Reader, False)}  # suffix: (python-can's reader, a text format)
+
+
+def _python_can_reader(path: Path):
+    """python-can's reader of the log's format, on its content as bounded.open_log streams it; an
+    MF4 file is read through its own index, so from the file itself (a compressed one is refused)."""
+    suffix = log_suffix(path)
+    reader, text = PYTHON_CAN_READERS[suffix]
+    if suffix == ".mf4":
+        if path.suffix.lower() in COMPRESSED:
+            raise InputError(path, "an MF4 log is read through its own index, which a compressed file hides: "
+                                   "decompress it first (MF4 compresses its data blocks itself)")
+        return reader(str(path)), None
+    stream = open_log(path, text=text, lines=text)
+    bounded = (stream.buffer if text else stream).raw
+    return reader(stream, **({"relative_timestamp": True} if suffix == ".asc" else {})), bounded
+
+
+def _python_can_rows(path: Path, counts: dict, keep_errors: bool = False):
+    """python-can's reader of the format, frame by frame; errors name the file."""
+    n, reader, bounded = 0, None, None
     try:
-        kwargs = {"relative_timestamp": True} if log_suffix(path) == ".asc" else {}
-        for n, msg in enumerate(can.LogReader(str(path), **kwargs), start=1):
+        reader, bounded = _python_can_reader(path)
+        for n, msg in enumerate(reader, start=1):
             if msg.is_error_frame:
                 if keep_errors:
                     yield (float(msg.timestamp), CAN_ERR_FLAG | (int(msg.arbitration_id) & 0x1FFFFFFF), False,
@@ -510,21 +506,21 @@ def _python_can_rows(path: Path, named: Path, counts: dict, keep_errors: bool = 
         raise
     except Exception as exc:  # python-can raises ValueError, struct.error, BLFParseException, ...
         where = f"after frame {n}" if n else "start of file"
-        raise InputError(named, f"cannot read {named.suffix} log: {exc}", where) from None
+        raise InputError(path, f"cannot read {log_suffix(path)} log: {str(exc) or type(exc).__name__}", where) from None
+    finally:
+        if reader is not None:
+            reader.stop()
     if log_suffix(path) == ".asc":
-        _check_asc_end(path, named, n)
+        _check_asc_end(path, bounded, n)
 
 
-def _check_asc_end(path: Path, named: Path, frames: int) -> None:
+def _check_asc_end(path: Path, bounded: BoundedLog, frames: int) -> None:
     """python-can skips a line it cannot parse; a file cut in the middle of a line must not pass
-    as a shorter log. An ASC log ends with "End TriggerBlock"."""
-    with open(path, "rb") as fh:
-        fh.seek(0, 2)
-        fh.seek(max(0, fh.tell() - 512))
-        tail = fh.read().decode("latin-1").rstrip().splitlines()
+    as a shorter log. An ASC log ends with "End TriggerBlock" (in the content's last bytes)."""
+    tail = bounded.tail.decode("latin-1").rstrip().splitlines()
     if tail and not tail[-1].strip().lower().startswith("end triggerblock"):
-        raise InputError(named, f"the log ends in the middle (no 'End TriggerBlock' after frame {frames}): "
-                                "truncated file?", f"after frame {frames}")
+        raise InputError(path, f"the log ends in the middle (no 'End TriggerBlock' after frame {frames}): "
+                               "truncated file?", f"after frame {frames}")
 
 
 class _CleanedLines:
@@ -539,11 +535,11 @@ class _CleanedLines:
         return self.original.rstrip().upper() + "\n" if self.original else ""
 
 
-def _candump_text_rows(path: Path, opener, counts: dict, keep_errors: bool = False):
+def _candump_text_rows(path: Path, counts: dict, keep_errors: bool = False):
     """candump text in any of its timestamp styles, through cantools' parser; the first bad line
     is reported by number."""
     try:
-        with (opener or open)(path, "rt", encoding="utf-8", newline="") as fh:
+        with open_log(path, text=True) as fh:
             cleaned = _CleanedLines(fh)
             parser = cantools.logreader.Parser(cleaned, tz=dt.timezone.utc)
             for line_no, (line, frame) in enumerate(parser.iterlines(keep_unknowns=True), start=1):

@@ -45,7 +45,7 @@ class MessageSeen:
 
 def identifier(text: str, taken: set[str]) -> str:
     """A signal or ECU name as the system description takes it (a C identifier, lower case)."""
-    name = re.sub(r"\W+", "_", re.sub(r"(?<=[a-z0-9])(?=[A-Z])", "_", text)).strip("_").lower() or "signal"
+    name = re.sub(r"\W+", "_", re.sub(r"(?<=[a-z0-9])(?=[A-Z])", "_", text), flags=re.ASCII).strip("_").lower() or "signal"
     if name[0].isdigit() or keyword.iskeyword(name):
         name = f"s_{name}"
     base, k = name, 2
@@ -100,6 +100,15 @@ def draft(dbc_path: Path, log: Path | None = None, name: str | None = None, toml
     seen, other = messages_seen(log, set(by_key), channel) if log is not None else ({}, 0)
     if log is not None and not seen:
         raise InputError(log, f"no frame of a message {dbc_path.name} describes: a log of another bus?")
+    try:
+        return _draft_text(db, dbc_path, log, name, toml_dir, seen, other, by_key)
+    except ValueError as exc:  # toml_string: a name with no TOML form
+        raise InputError(dbc_path, f"cannot be written into a TOML draft: {exc}") from None
+
+
+def _draft_text(db, dbc_path: Path, log: Path | None, name: str | None, toml_dir: Path | None, seen: dict, other: int,
+                by_key: dict) -> str:
+    """draft's text, once the DBC and the log are read."""
     messages = [m for k, m in by_key.items() if log is None or k in seen]
     anchor_key, sample_time, why_time = _sample_time(messages, seen)
     taken: set[str] = set()
@@ -109,17 +118,18 @@ def draft(dbc_path: Path, log: Path | None = None, name: str | None = None, toml
             signal_names[message_key(m), s.name] = identifier(s.name, taken)
     anchor_signals = [signal_names[anchor_key, s.name] for s in by_key[anchor_key].signals] if anchor_key else []
     rel = _relative(dbc_path, toml_dir)
-    out = [f"# Drafted by `idtool init` from {dbc_path.name}" + (f" and {Path(log).name}" if log else "") + ".",
+    out = [f"# Drafted by `idtool init` from {comment(dbc_path.name)}" + (f" and {comment(Path(log).name)}" if log else "")
+           + ".",
            "# Filled in: the signals, their ids and units, the ECUs from the DBC" +
            (", the sample time and anchor from the log's frame periods." if log else "."),
            "# Yours to fill in: [roles] and [loops] (commented below, with the choices), and each ECU's role.",
            "# Check it with `idtool check --system THIS.toml LOG`; then `idtool pipeline --system THIS.toml`.", "",
-           f'name = "{identifier(name or dbc_path.stem, set())}"',
-           f'description = "{_quote(name or dbc_path.stem)}: drafted from {_quote(dbc_path.name)}"',
+           f"name = {toml_string(identifier(name or dbc_path.stem, set()))}",
+           f"description = {toml_string(f'{name or dbc_path.stem}: drafted from {dbc_path.name}')}",
            f"sample_time = {sample_time!r:<14} # s: {why_time}",
-           f'dbc = "{_quote(rel)}"', ""]
+           f"dbc = {toml_string(rel)}", ""]
     if log is not None:
-        out += [f"# In {Path(log).name}: {sum(v.frames for v in seen.values())} frames of {len(seen)} described "
+        out += [f"# In {comment(Path(log).name)}: {sum(v.frames for v in seen.values())} frames of {len(seen)} described "
                 f"messages, {other} frames of ids the DBC does not describe (skipped and counted when read).", ""]
     out += ["# One entry per DBC signal. `range` (optional, [lo, hi]) narrows the DBC's limits: identify leaves",
             "# values outside it, and isolated sensor spikes, out of the fits. Delete the signals no loop uses.", ""]
@@ -127,17 +137,17 @@ def draft(dbc_path: Path, log: Path | None = None, name: str | None = None, toml
         k = message_key(m)
         period = seen[k].period if k in seen else (m.cycle_time / 1000 if m.cycle_time else None)
         where = (f", {seen[k].frames} frames in the log" if k in seen else "")
-        out.append(f"# message {m.name} (id 0x{m.frame_id:X}{', 29-bit' if m.is_extended_frame else ''}"
+        out.append(f"# message {comment(m.name)} (id 0x{m.frame_id:X}{', 29-bit' if m.is_extended_frame else ''}"
                    f"{', CAN FD' if m.is_fd else ''}, {m.length} bytes, "
                    + (f"period {period * 1e3:.4g} ms" if period else "period unknown") + f"{where}), sent by "
-                   + (", ".join(m.senders) or "no node") + ("; the sample anchor" if k == anchor_key else ""))
+                   + (comment(", ".join(m.senders)) or "no node") + ("; the sample anchor" if k == anchor_key else ""))
         for s in m.signals:
             lo = "" if s.minimum is None else f"{s.minimum:g}"
             hi = "" if s.maximum is None else f"{s.maximum:g}"
             out += [f"[signals.{signal_names[k, s.name]}]",
-                    f'unit = "{_quote(s.unit or "")}"' + (f"  # DBC range [{lo}, {hi}]" if lo or hi else ""),
+                    f"unit = {toml_string(s.unit or '')}" + (f"  # DBC range [{lo}, {hi}]" if lo or hi else ""),
                     f"can_id = 0x{m.frame_id:X}",
-                    f'dbc_signal = "{_quote(s.name)}"', ""]
+                    f"dbc_signal = {toml_string(s.name)}", ""]
     out += _roles_section(list(signal_names.values()), anchor_signals)
     out += _loops_section()
     out += _ecus_section(db, messages, signal_names)
@@ -160,8 +170,8 @@ def _sample_time(messages, seen: dict[int, MessageSeen]) -> tuple[int | None, fl
 
 
 def _roles_section(names: list[str], anchor_signals: list[str]) -> list[str]:
-    listed = ", ".join(f'"{n}"' for n in names)
-    anchor = f'"{anchor_signals[0]}"' if anchor_signals else '"..."'
+    listed = ", ".join(map(toml_string, names))
+    anchor = toml_string(anchor_signals[0]) if anchor_signals else '"..."'
     return ["# What each signal is, among: " + listed + ".",
             "# - plant_inputs: what drives the plant (a command, a PWM, a torque request); plant_outputs: what a",
             "#   sensor measures of it. Both are required.",
@@ -201,8 +211,8 @@ def _ecus_section(db, messages, signal_names: dict) -> list[str]:
         guess = guessed_role(node)
         role = (f'role = "{guess}"  # guessed from the name; one of ' if guess else 'role = "..."  # one of ')
         out += [f"[ecus.{identifier(node, taken)}]", role + " | ".join(ECU_ROLES),
-                "sends = [" + ", ".join(f'"{n}"' for n in sends) + "]",
-                "receives = [" + ", ".join(f'"{n}"' for n in receives) + "]", ""]
+                "sends = [" + ", ".join(map(toml_string, sends)) + "]",
+                "receives = [" + ", ".join(map(toml_string, receives)) + "]", ""]
     return out
 
 
@@ -225,5 +235,27 @@ def guessed_role(node: str) -> str | None:
     return next((role for hint, role in ROLE_HINTS if (lowered == hint if hint == "ids" else hint in lowered)), None)
 
 
-def _quote(text: str) -> str:
-    return str(text).replace("\\", "\\\\").replace('"', '\\"')
+TOML_ESCAPES = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}
+
+
+def toml_string(text: str) -> str:
+    """`text` as a TOML basic string that tomllib reads back as `text`: quotes, backslashes and
+    every control character escaped. A lone surrogate (a file name that is not UTF-8) has no TOML
+    form: ValueError, which the caller turns into a refusal naming the thing."""
+    out = []
+    for ch in str(text):
+        if ch in TOML_ESCAPES:
+            out.append(TOML_ESCAPES[ch])
+        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+            out.append(f"\\u{ord(ch):04X}")
+        elif 0xD800 <= ord(ch) <= 0xDFFF:
+            raise ValueError(f"{text!r} is not valid Unicode (a name that is not UTF-8?)")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
+
+
+def comment(text: str) -> str:
+    """Free text made safe on one line of a TOML comment: every control character (a newline would
+    end the comment and start live TOML) and lone surrogate shown as '?'."""
+    return "".join("?" if ord(ch) < 0x20 or ord(ch) == 0x7F or 0xD800 <= ord(ch) <= 0xDFFF else ch for ch in str(text))

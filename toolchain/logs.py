@@ -121,6 +121,8 @@ def read_log(path: str | Path, system: SystemDescription, require: list[str] | N
     log of several channels needs `channel`. A CAN log is read in bounded memory beyond its samples
     and per-sample frame counts; `keep_frames` keeps its frame table too (every frame)."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError(path, "is a directory, not a log file")
     required = list(system.signals) if require is None else list(require)
     for name in required:
         if name not in system.signals:
@@ -142,9 +144,10 @@ def _read_csv(path: Path, system: SystemDescription, required: list[str]) -> Sam
     header_line = layout.skip_rows + 1  # 1-based line of the header (or of the first row, with names)
     first_line = header_line if layout.names else header_line + 1
     try:
-        raw = pd.read_csv(path, dtype=str, keep_default_na=False, skiprows=layout.skip_rows,
-                          header=None if layout.names else 0, names=list(layout.names) if layout.names else None,
-                          skipinitialspace=True)
+        with open_text(path) as fh:  # decompressed and bounded (toolchain.bounded)
+            raw = pd.read_csv(fh, dtype=str, keep_default_na=False, skiprows=layout.skip_rows,
+                              header=None if layout.names else 0, names=list(layout.names) if layout.names else None,
+                              skipinitialspace=True)
     except pd.errors.EmptyDataError:
         raise InputError(path, "empty file: no header and no rows") from None
     except (pd.errors.ParserError, UnicodeDecodeError) as exc:

@@ -1,0 +1,136 @@
+"""A log file's bytes as every reader takes them: decompressed where the suffix says so, and
+bounded, so that no input makes idtool hold or churn through more than a log can be.
+
+Two limits, each refused in one line naming the file and the place, within seconds:
+
+- ``MAX_LINE_BYTES``: a line of a text log (candump, ASC, TRC, CSV) longer than this is no
+  logger's line (a CAN FD candump line is under 200 bytes; a CSV of 200 signals a few kB). A
+  file of NUL bytes or one endless line would otherwise be held whole by the line reader.
+- ``MAX_BLANK_LINES``: as many blank lines in a row are no logger's either (a reader skips each,
+  and a run of gigabytes would take minutes to skip).
+- ``MAX_EXPANSION``: a compressed log that decompresses to more than this many times its
+  compressed bytes so far (beyond ``EXPANSION_ALLOWANCE``) is a decompression bomb. Real logs
+  compress 5 to 11 times (gzip, bzip2, xz -9 on the real CAN logs of ../shared).
+
+A decompressor's failure is said with its own words (``cannot decompress: ...``). Nothing is
+copied to a temporary file: the readers stream.
+"""
+
+from __future__ import annotations
+
+import bz2
+import gzip
+import io
+import lzma
+import zlib
+from pathlib import Path
+
+from .errors import InputError
+
+__all__ = ["DECOMPRESSORS", "EXPANSION_ALLOWANCE", "MAX_BLANK_LINES", "MAX_EXPANSION", "MAX_LINE_BYTES", "BoundedLog",
+           "open_log"]
+
+# any format may come compressed: suffix -> the decompressing reader over the raw file
+DECOMPRESSORS = {".gz": lambda raw: gzip.GzipFile(fileobj=raw, mode="rb"), ".bz2": lambda raw: bz2.BZ2File(raw, "rb"),
+                 ".xz": lambda raw: lzma.LZMAFile(raw, "rb")}
+MAX_LINE_BYTES = 1 << 20
+MAX_BLANK_LINES = 1 << 16
+MAX_EXPANSION = 50
+EXPANSION_ALLOWANCE = 4 << 20  # what a small compressed file may expand to whatever its ratio
+DECOMPRESS_ERRORS = (EOFError, OSError, lzma.LZMAError, zlib.error, gzip.BadGzipFile)
+
+
+class BoundedLog(io.RawIOBase):
+    """A log's content (decompressed where compressed) that refuses, as an InputError, a line
+    beyond MAX_LINE_BYTES (when ``lines``) and an expansion beyond MAX_EXPANSION; it keeps the
+    last TAIL_BYTES it gave (a format's end marker, checked without seeking back)."""
+
+    TAIL_BYTES = 512
+
+    def __init__(self, path: Path, lines: bool):
+        super().__init__()
+        self.path = path
+        self.lines = lines
+        self.raw = open(path, "rb")
+        decompressor = DECOMPRESSORS.get(path.suffix.lower())
+        self.stream = decompressor(self.raw) if decompressor else self.raw
+        self.compressed = decompressor is not None
+        self.given = 0  # bytes of content given
+        self.line = 1  # the line being read (1-based)
+        self.line_bytes = 0  # bytes of it so far
+        self.blank = 0  # blank lines in a row before it
+        self.tail = b""
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, buffer) -> int:
+        view = memoryview(buffer)[:MAX_LINE_BYTES]  # so that a line inside one read is within the bound
+        try:
+            n = self.stream.readinto(view)
+        except DECOMPRESS_ERRORS as exc:
+            if not self.compressed:
+                raise InputError(self.path, f"cannot read: {exc}") from None
+            why = str(exc) or type(exc).__name__
+            raise InputError(self.path, f"cannot decompress: {why}", f"byte {self.given} of its content") from None
+        if not n:
+            return 0
+        chunk = bytes(view[:n])
+        self.given += n
+        if self.compressed and self.given > MAX_EXPANSION * max(self.raw.tell(), 1) + EXPANSION_ALLOWANCE:
+            raise InputError(self.path, f"decompresses to more than {MAX_EXPANSION} times its size ({self.given >> 20} MiB "
+                                        f"from {self.raw.tell() >> 10} KiB so far): a decompression bomb, not a log",
+                             f"byte {self.given} of its content")
+        if self.lines:
+            first = chunk.find(b"\n")
+            if first >= 0:
+                self._check_line(self.line_bytes + first)
+                self._check_blank(chunk)
+                self.line += chunk.count(b"\n")
+                self.line_bytes = n - chunk.rfind(b"\n") - 1
+            else:
+                self.line_bytes += n
+                self.blank = self.blank if chunk.isspace() else 0
+            self._check_line(self.line_bytes)
+        self.tail = (self.tail + chunk)[-self.TAIL_BYTES:]
+        return n
+
+    def _check_line(self, length: int) -> None:
+        if length > MAX_LINE_BYTES:
+            raise InputError(self.path, f"a line longer than {MAX_LINE_BYTES} bytes: no logger writes one (a binary "
+                                        "file, or one line without end?)", f"line {self.line}")
+
+    def _check_blank(self, chunk: bytes) -> None:
+        """The run of blank lines through this chunk: its leading run joins the one before, its
+        trailing run starts the next (a run inside one read is within its size)."""
+        body = chunk.strip()
+        if not body:
+            self.blank += chunk.count(b"\n")
+        else:
+            self.blank += chunk[:chunk.index(body[:1])].count(b"\n")
+        if self.blank > MAX_BLANK_LINES:
+            raise InputError(self.path, f"more than {MAX_BLANK_LINES} blank lines in a row: no logger writes them",
+                             f"line {self.line}")
+        if body:
+            self.blank = chunk[len(chunk.rstrip()):].count(b"\n")
+
+    def close(self) -> None:
+        if not self.closed:
+            try:
+                if self.stream is not self.raw:
+                    self.stream.close()
+            finally:
+                self.raw.close()
+        super().close()
+
+
+def open_log(path: str | Path, text: bool = False, lines: bool = True):
+    """A log's content, bounded (BoundedLog): binary, or with ``text`` UTF-8 text (undecodable
+    bytes replaced, newlines as written). ``lines``: a line-based format (the line bound holds)."""
+    path = Path(path)
+    try:
+        bounded = BoundedLog(path, lines)
+    except OSError as exc:
+        raise InputError(path, f"cannot read: {exc.strerror or exc}") from None
+    buffered = io.BufferedReader(bounded, 1 << 16)
+    return io.TextIOWrapper(buffered, encoding="utf-8", errors="replace", newline="") if text else buffered
