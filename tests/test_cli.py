@@ -55,3 +55,51 @@ def test_console_script_runs_without_traceback_on_bad_input(tmp_path):
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     assert proc.stderr.strip() == f"idtool: error: {bad}:line 2: column 'pwm': not a finite number: 'x'"
+
+
+def _children(pid: int) -> list[int]:
+    """The live child processes of `pid` (from /proc: Linux, where the suite runs)."""
+    import os
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as fh:
+                    fields = fh.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid and fields[0] != "Z":
+                out.append(int(entry))
+    return out
+
+
+@pytest.mark.parametrize(("signal_name", "whom", "when"), [
+    ("SIGINT", "group", "importing"),  # Ctrl-C while the libraries load
+    ("SIGINT", "group", "workers"),  # Ctrl-C reaches the workers too: a terminal signals the whole group
+    ("SIGTERM", "parent", "workers"),  # a service manager stops idtool: its workers must not outlive it
+])
+def test_a_signal_ends_any_stage_with_one_line_status_130_and_no_worker_left(signal_name, whom, when, tmp_path):
+    import os
+    import signal
+    import time
+    out = tmp_path / "loc.json"
+    proc = subprocess.Popen([sys.executable, "-m", "toolchain", "localize", "--runs", "6", "--jobs", "2", "-o", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    workers: list[int] = []
+    deadline = time.monotonic() + 120
+    if when == "importing":
+        time.sleep(0.3)
+    else:  # until both workers are spawned and importing or running
+        while len(workers) < 2 and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+            workers = _children(proc.pid)
+        time.sleep(1.0)
+        assert proc.poll() is None, "the campaign ended before the signal"
+    sig = getattr(signal, signal_name)
+    os.killpg(proc.pid, sig) if whom == "group" else os.kill(proc.pid, sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and err.decode() == "idtool: interrupted\n", (proc.returncode, err.decode()[-2000:])
+    time.sleep(0.2)
+    assert not [w for w in workers if os.path.exists(f"/proc/{w}") and open(f"/proc/{w}/stat").read().split()[2] != "Z"]
+    assert not list(tmp_path.iterdir()), "something was written"

@@ -27,6 +27,7 @@ from .commands import (
     report,
     simulate,
 )
+from .entry import INTERRUPTED
 from .errors import InputError
 
 __all__ = ["COMMANDS", "build_parser", "main"]
@@ -51,15 +52,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run one command; the exit status (2: bad input, 130: interrupted, 141: the reader of stdout
+    left). The console script is toolchain.entry.main, which takes SIGTERM as Ctrl-C first."""
     try:
+        args = build_parser().parse_args(argv)
         return int(args.run(args) or 0)
     except InputError as exc:
         print(f"idtool: error: {exc.line()}", file=sys.stderr)
         return exc.exit_status
     except KeyboardInterrupt:
         print("idtool: interrupted", file=sys.stderr)
-        return 130
+        return INTERRUPTED
     except BrokenPipeError:  # `idtool detect ... | head -1`: the reader left, as for any Unix filter
         _silence_stdout()
         return 141  # 128 + SIGPIPE, what the shell reports for a filter the pipe ended

@@ -12,10 +12,13 @@ batch does not apply, runs go one by one, with the same records.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import multiprocessing
 import os
+import signal
+import threading
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -259,27 +262,63 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
     # effect in a freshly started interpreter, hence spawn
     saved = {k: os.environ.get(k) for k in BLAS_THREAD_VARIABLES}
     os.environ.update({k: "1" for k in BLAS_THREAD_VARIABLES})
+    pool = None
     try:
-        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_init,
-                                 initargs=(system_path, calibration, model, platform, clocks, testbed)) as pool:
-            order = sorted(range(len(chunks)), key=lambda i: -_bus_frames(system, scenario_of, chunks[i]))
-            done: dict[int, list[dict]] = {}
-            finished = 0
-            for i, (records, chunk_how) in zip(order, pool.map(_run_batch, [chunks[i] for i in order])):
-                done[i] = records
-                how.update(chunk_how)
-                finished += len(records)
-                tick(finished, len(specs))
-            return [record for i in range(len(chunks)) for record in done[i]]
+        order = sorted(range(len(chunks)), key=lambda i: -_bus_frames(system, scenario_of, chunks[i]))
+        with _workers_ignore_sigint():  # submitting spawns them: they inherit the ignored SIGINT
+            pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_init,
+                                       initargs=(system_path, calibration, model, platform, clocks, testbed))
+            results = pool.map(_run_batch, [chunks[i] for i in order])
+        done: dict[int, list[dict]] = {}
+        finished = 0
+        for i, (records, chunk_how) in zip(order, results):
+            done[i] = records
+            how.update(chunk_how)
+            finished += len(records)
+            tick(finished, len(specs))
+        pool.shutdown()
+        return [record for i in range(len(chunks)) for record in done[i]]
     except BrokenProcessPool as exc:  # a worker killed (out of memory, a signal): its error never came back
+        _end_workers(pool)
         raise InputError(None, f"a localize worker process stopped abruptly ({exc}); with --jobs 1 the runs go in "
                                "one process, where the cause shows") from None
+    except BaseException:  # Ctrl-C (or SIGTERM, which idtool takes as one), or a failure: no worker outlives it
+        if pool is not None:
+            _end_workers(pool)
+        raise
     finally:
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+@contextlib.contextmanager
+def _workers_ignore_sigint():
+    """SIGINT ignored while the workers are spawned: an ignored signal stays ignored across exec,
+    and Python then installs no KeyboardInterrupt handler, so a Ctrl-C (which the terminal sends to
+    the whole process group) reaches the parent alone, which ends the workers (_end_workers)
+    instead of each printing a traceback. Elsewhere than the main thread, nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _end_workers(pool: ProcessPoolExecutor) -> None:
+    """The campaign's workers ended now, their queued runs cancelled (shutdown alone would wait
+    for the runs under way; the executor has no public call that ends a running worker)."""
+    workers = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for worker in workers:
+        worker.terminate()
+    for worker in workers:
+        worker.join(5)
 
 
 def _bus_frames(system: SystemDescription, scenario_of, chunk: list[RunSpec]) -> float:

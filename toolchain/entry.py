@@ -1,0 +1,28 @@
+"""The `idtool` console script: signals first, then the command line.
+
+It installs the signal handling before anything heavy is imported (numpy, scipy, cvxpy and
+python-control take seconds), so that Ctrl-C at any moment, the imports included, ends with
+`idtool: interrupted` and exit status 130, as toolchain.cli.main reports it. SIGTERM is taken as
+Ctrl-C: the same unwinding (temporary outputs removed, worker processes ended), not a kill.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+
+INTERRUPTED = 130  # 128 + SIGINT, what the shell reports for a command ended by Ctrl-C
+
+
+def _terminate(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+def main() -> int:
+    signal.signal(signal.SIGTERM, _terminate)
+    try:
+        from .cli import main as cli_main
+    except KeyboardInterrupt:
+        print("idtool: interrupted", file=sys.stderr)
+        return INTERRUPTED
+    return cli_main()
