@@ -22,8 +22,13 @@ HOSTILE_NAME = 'dc_motor */ int ids_injected_symbol; /*'
 
 
 def _fail(argv: list[str], capsys) -> str:
-    """The one line an `idtool` refusal prints (exit status 2, no traceback)."""
-    assert main(argv) == 2, argv
+    """The one line an `idtool` refusal prints (exit status 2, no traceback; argparse's own
+    refusals exit through SystemExit)."""
+    try:
+        status = main(argv)
+    except SystemExit as stop:
+        status = stop.code
+    assert status == 2, argv
     err = capsys.readouterr().err.strip()
     assert err.startswith("idtool: error: ") and "\n" not in err and "Traceback" not in err, err
     return err
@@ -645,3 +650,80 @@ def test_a_corrupt_compressed_asc_says_what_the_decompressor_said(tmp_path, caps
     bad.write_bytes(b"\x1f\x8b\x08\x00\x00\x00\x00\x00\x00\x03" + b"\xff" * 64)
     err = _fail(["decode", str(bad)], capsys)
     assert "cannot decompress: " in err and not err.endswith("cannot decompress:"), err
+
+
+# --- concurrent runs: an output folder is one run's at a time (artifacts.folder_lock) -----------
+
+def test_a_second_run_into_a_folder_in_use_is_refused_naming_the_holder(tmp_path, capsys):
+    import subprocess
+    import sys
+    out = tmp_path / "out"
+    holder = subprocess.Popen([sys.executable, "-c", "import sys; from toolchain.artifacts import folder_lock\n"
+                               f"with folder_lock({str(out)!r}):\n    print('held', flush=True); sys.stdin.read()"],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=REPO)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        for argv in (["calibrate", "--pfa", "1e-6", "-o", str(out / "calibration.json")], ["codegen", "-o", str(out / "avr")],
+                     ["pipeline", "--out", str(out)]):
+            err = _fail(argv, capsys)
+            assert f"{out}: in use by pid {holder.pid}" in err, err
+        assert sorted(p.name for p in out.iterdir()) == [".idtool.lock"]  # nothing of the refused runs
+    finally:
+        holder.communicate("")
+    assert not out.joinpath(".idtool.lock").exists() and holder.returncode == 0
+    assert main(["codegen", "-o", str(out / "avr")]) == 0  # free again
+    assert not out.joinpath(".idtool.lock").exists()
+
+
+# --- arguments: finite, in range, sized against memory, and never a quiet no-op ---------------
+
+_ATTACK_FILE = "point,signal,t_s,offset\nsensor_output,speed,0,0.5\nsensor_output,speed,0.05,0.5\n"
+
+
+@pytest.mark.parametrize(("args", "says"), [
+    (["--duration", "1e9"], "beyond half the memory free"),
+    (["--duration", "nan"], "a finite number is needed"),
+    (["--duration", "inf"], "a finite number is needed"),
+    (["--duration", "-5"], "must be above 0"),
+    (["--magnitude", "nan"], "a finite number is needed"),
+    (["--seed", "-1"], "must be from 0"),
+    (["--attack-window", "40", "50"], "outside the run"),
+    (["--attack-window", "20", "10"], "the stop must come after the start"),
+    (["--attack-start", "nan", "--attack-file", "ATTACK"], "a finite number is needed"),
+    (["--attack-start", "-100", "--attack-file", "ATTACK"], "must be at least 0"),
+    (["--attack-start", "1e300", "--attack-file", "ATTACK"], "outside the run"),
+    (["--attack-file", "LATIN1"], "not UTF-8 text"),
+])
+def test_simulate_refuses_an_argument_that_cannot_give_what_it_asks(args, says, tmp_path, capsys):
+    (tmp_path / "attack.csv").write_text(_ATTACK_FILE)
+    (tmp_path / "latin1.csv").write_bytes(_ATTACK_FILE.replace("0.5", "0,5\xe9").encode("latin-1"))
+    args = [{"ATTACK": str(tmp_path / "attack.csv"), "LATIN1": str(tmp_path / "latin1.csv")}.get(a, a) for a in args]
+    err = _fail(["simulate", "--scenario", "S2", *args, "-o", str(tmp_path / "run.csv")], capsys)
+    assert says in err, err
+    assert not (tmp_path / "run.csv").exists()
+
+
+@pytest.mark.parametrize(("argv", "says"), [
+    (["localize", "--runs", "0"], "--runs"), (["localize", "--jobs", "0"], "--jobs"),
+    (["calibrate", "--pfa", "nan"], "a finite number"), (["calibrate", "--pfa", "0"], "must be above 0"),
+    (["pipeline", "--pfa", "2"], "must be at most 0.5"), (["assess", "--horizon", "inf"], "a finite number"),
+    (["replay", "x.log", "--speed", "-1"], "must be at least 0"),
+])
+def test_every_numeric_argument_is_checked_before_anything_runs(argv, says, capsys):
+    assert says in _fail(argv, capsys)
+
+
+def test_a_loop_that_reads_its_own_output_is_refused_by_name(tmp_path, capsys):
+    path = _system_copy(tmp_path, {'[loops.speed]\nkind = "plant"\ninputs = ["pwm"]':
+                                   '[loops.speed]\nkind = "plant"\ninputs = ["pwm", "speed"]'})
+    err = _fail(["check", "--system", str(path)], capsys)
+    assert "loop 'speed' reads its own output 'speed'" in err, err
+
+
+def test_a_detector_whose_dof_is_not_its_outputs_is_refused(tmp_path, capsys):
+    data = json.loads((GEN / "calibration.json").read_text())
+    data["detectors"]["speed"]["dof"] = 0
+    bad = tmp_path / "calibration.json"
+    bad.write_text(json.dumps(data))
+    err = _fail(["codegen", "--calibration", str(bad), "-o", str(tmp_path / "c")], capsys)
+    assert "dof" in err and "degrees of freedom" in err, err

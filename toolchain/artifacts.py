@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
+import functools
+import inspect
 import json
 import os
+import sys
 import tempfile
 from pathlib import Path
 from typing import Callable
@@ -12,7 +17,11 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["AtomicOutputs", "artifact_bytes", "display_path", "json_ready"]
+__all__ = ["LOCK_NAME", "AtomicOutputs", "artifact_bytes", "display_path", "folder_lock", "holds_output_folder",
+           "json_ready"]
+
+LOCK_NAME = ".idtool.lock"  # in an output folder while a run writes there (folder_lock)
+_HELD: dict[Path, int] = {}  # the folders this process holds, with how many holders (re-entrant)
 
 
 def display_path(path: str | Path) -> str:
@@ -145,3 +154,93 @@ def json_ready(value):
     if isinstance(value, np.bool_):
         return bool(value)
     return value
+
+
+@contextlib.contextmanager
+def folder_lock(folder: str | Path):
+    """The output folder taken for a run's length: a second idtool run into it or into a folder
+    inside it (another process) is refused in one line naming the holder, so that two runs never mix their artifacts or
+    silently replace each other's. Re-entrant within a process (a pipeline's stages take the
+    pipeline's folder again). The lock is an flock on LOCK_NAME, removed when the run ends; a run
+    killed outright leaves the file but not the lock (the kernel releases it)."""
+    folder = Path(folder).resolve()
+    if _HELD.get(folder):
+        _HELD[folder] += 1
+        try:
+            yield
+        finally:
+            _HELD[folder] -= 1
+        return
+    for above in folder.parents:  # a run into a folder holds its subfolders too (a pipeline's avr/)
+        if above not in _HELD and (above / LOCK_NAME).is_file():
+            _take(above / LOCK_NAME, claim=False).close()  # refused while its run goes on
+    created = []
+    probe = folder
+    while not probe.exists() and probe != probe.parent:
+        created.append(probe)
+        probe = probe.parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise _write_error(folder, exc) from None
+    path = folder / LOCK_NAME
+    fh = _take(path)
+    _HELD[folder] = 1
+    try:
+        yield
+    finally:
+        del _HELD[folder]
+        with contextlib.suppress(OSError):
+            path.unlink()
+        fh.close()
+        for d in created:  # the folders the lock made, left empty by a failed run
+            with contextlib.suppress(OSError):
+                d.rmdir()
+
+
+def _take(path: Path, claim: bool = True):
+    """The lock file, opened and flock-ed exclusively, its holder written in it (with `claim`);
+    refused when another process holds it (a file replaced as we opened it is taken again)."""
+    while True:
+        try:
+            fh = open(path, "a+", encoding="utf-8")
+        except OSError as exc:
+            raise _write_error(path, exc) from None
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            holder = fh.read().strip() or "another idtool run"
+            fh.close()
+            raise InputError(path.parent, f"in use by {holder}: wait for it to end, or write elsewhere "
+                                          "(--out / -o)") from None
+        try:
+            same = os.fstat(fh.fileno()).st_ino == os.stat(path).st_ino
+        except FileNotFoundError:  # its holder removed it as we opened it
+            same = False
+        if same:
+            break
+        fh.close()
+    if not claim:
+        return fh
+    fh.seek(0)
+    fh.truncate()
+    command = "".join(ch if ch.isprintable() else "?" for ch in " ".join(sys.argv[1:]))
+    fh.write(f"pid {os.getpid()} (idtool {command})"[:500] + "\n")
+    fh.flush()
+    return fh
+
+
+def holds_output_folder(param: str, folder: bool = False):
+    """A stage function decorated so that it holds the folder of its argument `param` (the
+    folder itself with `folder`) for its whole run (folder_lock)."""
+    def wrap(fn):
+        signature = inspect.signature(fn)
+
+        @functools.wraps(fn)
+        def run(*args, **kwargs):
+            target = Path(signature.bind(*args, **kwargs).arguments[param])
+            with folder_lock(target if folder else target.parent):
+                return fn(*args, **kwargs)
+        return run
+    return wrap

@@ -24,5 +24,21 @@ def main() -> int:
         from .cli import main as cli_main
     except KeyboardInterrupt:
         print("idtool: interrupted", file=sys.stderr)
+        _forget_interrupt()
         return INTERRUPTED
-    return cli_main()
+    status = cli_main()
+    if status == INTERRUPTED:
+        _forget_interrupt()
+    return status
+
+
+def _forget_interrupt() -> None:
+    """Clear CPython's note of an unhandled KeyboardInterrupt, once idtool has handled it.
+    CPython sets it when a KeyboardInterrupt ends code run through PyRun_* (which C extensions
+    use while they import), and would then kill itself with SIGINT at exit: a status of -2 in
+    place of 130. Running code through PyRun_* again clears it (documented C API, via ctypes)."""
+    try:
+        import ctypes
+        ctypes.pythonapi.PyRun_SimpleString(b"pass")
+    except (ImportError, AttributeError, OSError):  # no ctypes: the status may read as SIGINT's
+        pass

@@ -16,7 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .artifacts import AtomicOutputs, display_path
+from .artifacts import AtomicOutputs, display_path, folder_lock
 from .codegen.render import RUNTIME_FILES
 from .errors import InputError
 from .resources import templates_dir
@@ -161,6 +161,10 @@ class Pipeline:
         list of StageResult
             Per stage: whether it ran, how long it took and what its command would have printed.
         """
+        with folder_lock(self.out):  # the whole run: another pipeline into the folder is refused
+            return self._run(force, echo)
+
+    def _run(self, force: bool, echo) -> list[StageResult]:
         stamp_path = self.out / STAMP
         stamps = _read_stamp(stamp_path)
         stages = self.stages()

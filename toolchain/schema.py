@@ -341,6 +341,7 @@ def _check_detector(d: Fields, model_A: np.ndarray, pfa: float) -> None:
     C = d.array("C", (None, n))
     p = C.shape[0]
     d.array("D", (p, B.shape[1]))
+    d.integer("dof", p, p, default=p, why=" (the residual's degrees of freedom are the detector's outputs)")
     R = d.array("R", (p, p))
     _symmetric_psd(d, "R", R, definite=True)
     _check_filter(d, A, C, R)

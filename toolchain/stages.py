@@ -9,7 +9,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from .artifacts import AtomicOutputs, artifact_bytes
+from .artifacts import AtomicOutputs, artifact_bytes, holds_output_folder
 from .assess import ATTACKS_FOLDER, assess, attack_files, bound_lines, deviation_text, margin_text
 from .calibrate.impact import IMPACT_HORIZON
 from .calibrate.search import calibrate
@@ -32,6 +32,7 @@ def _json_output(path: str | Path, what: str) -> Path:
     return Path(path)
 
 
+@holds_output_folder("output")
 def identify_stage(system: SystemDescription, logs: list, output: str | Path, method: str = "auto",
                    detrend: bool = False, channel: str | None = None, modes: dict | None = None,
                    plot: str | Path | None = None, as_json: bool = False) -> str:
@@ -57,6 +58,7 @@ def identify_stage(system: SystemDescription, logs: list, output: str | Path, me
     return "\n".join(lines + [f"wrote {path}" for path in plots])
 
 
+@holds_output_folder("output")
 def calibrate_stage(system: SystemDescription, model: str | Path, nominal: list, load: list, pfa: float,
                     seed: int, output: str | Path, choices: dict | None = None, channel: str | None = None,
                     require_consistent: bool = False, impact_horizon: float | None = IMPACT_HORIZON,
@@ -130,6 +132,7 @@ def impact_lines(system: SystemDescription, impact: dict) -> list[str]:
     return lines
 
 
+@holds_output_folder("output")
 def localize_stage(system: SystemDescription, system_arg: str, calibration: str | Path, model: str | Path,
                    runs: int, seed: int, jobs: int, output: str | Path, platform: tuple[str, ...] = (),
                    clocks: str | None = None, testbed: str | None = None, sensitivity_runs: int | None = None) -> str:
@@ -166,6 +169,7 @@ def localize_stage(system: SystemDescription, system_arg: str, calibration: str 
                       f"wrote {out_path}, {out_path.with_suffix('.md')}, {out_path.with_suffix('.csv')}"])
 
 
+@holds_output_folder("out_dir", folder=True)
 def codegen_stage(system: SystemDescription, calibration: str | Path, model: str | Path,
                   localization: Path | None, target: str, numeric: str, out_dir: str | Path) -> str:
     """Render the IDS ECU's C (ids_config.h, ids.h, ids.c) into `out_dir`.
@@ -191,6 +195,7 @@ def codegen_stage(system: SystemDescription, calibration: str | Path, model: str
                       f"wrote {', '.join(str(out_dir / n) for n in files)}"])
 
 
+@holds_output_folder("out_dir", folder=True)
 def report_stage(system: SystemDescription, calibration: str | Path, model: str | Path, localization: Path | None,
                  code: list[Path], out_dir: str | Path, assessment: Path | None = None) -> str:
     """Write the self-contained HTML report and its PNGs into `out_dir`.
@@ -212,6 +217,7 @@ def report_stage(system: SystemDescription, calibration: str | Path, model: str 
     return f"wrote {out_dir / 'report.html'} and {len(pngs)} figures"
 
 
+@holds_output_folder("output")
 def assess_stage(system: SystemDescription, calibration: str | Path, model: str | Path, output: str | Path,
                  horizon_s: float = 60.0, points: tuple[str, ...] | None = None, margin: float | str = 0.0,
                  context: str = "worst") -> str:

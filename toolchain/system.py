@@ -459,6 +459,9 @@ def _parse_loops(table: TomlTable, signals: dict[str, Signal], roles: Roles, ecu
             if not names:
                 raise spec.fail(key, "at least one signal is required")
             _check_signals(spec, key, names, signals)
+        if own := [n for n in outputs if n in inputs]:
+            raise spec.fail("inputs", f"loop {name!r} reads its own output {own[0]!r}: a residual of a signal against "
+                                      "itself is 0 whatever an attacker does")
         if kind == "controller" and roles.setpoint is not None and roles.setpoint not in inputs:
             raise spec.fail("inputs", f"a controller loop reads the setpoint {roles.setpoint!r} and what it measures: "
                                       "[setpoint, measured output] (or more measurements)")

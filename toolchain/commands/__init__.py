@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import argparse
+import math
 import sys
 from pathlib import Path
 
-__all__ = ["DEFAULT_LOCALIZATION", "add_localization_argument", "localization_of"]
+__all__ = ["DEFAULT_LOCALIZATION", "add_localization_argument", "count", "localization_of", "real"]
 
 DEFAULT_LOCALIZATION = "generated/localization.json"
 
@@ -27,3 +29,34 @@ def localization_of(args) -> Path | None:
               file=sys.stderr)
         return None
     return None if args.localization.lower() == "none" else Path(args.localization)
+
+
+def real(low: float | None = None, high: float | None = None, above: bool = False):
+    """An argparse type: a finite number in [low, high] (low excluded with `above`); nan, inf and
+    anything outside are refused by argparse in one line (exit status 2)."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{text!r}: a finite number is needed")
+        if low is not None and (value <= low if above else value < low):
+            raise argparse.ArgumentTypeError(f"{text!r}: must be {'above' if above else 'at least'} {low:g}")
+        if high is not None and value > high:
+            raise argparse.ArgumentTypeError(f"{text!r}: must be at most {high:g}")
+        return value
+    return parse
+
+
+def count(low: int = 0, high: int = 2**63 - 1):
+    """An argparse type: a whole number in [low, high]."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{text!r}: must be from {low} to {high}")
+        return value
+    return parse

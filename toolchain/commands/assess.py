@@ -7,6 +7,7 @@ import argparse
 from ..errors import InputError
 from ..stages import assess_stage
 from ..system import load_system
+from . import real
 
 __all__ = ["add_parser", "run"]
 
@@ -18,7 +19,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                    "thresholds reaches with every residual below its threshold at every sample: a "
                                    "second-order cone program over the attack sequence (cvxpy), noise-free, with a "
                                    "noise margin. Writes the bound, its curve over time and the worst attack.")
-    p.add_argument("--horizon", type=float, default=60.0, metavar="S", help="seconds of attack (default 60)")
+    p.add_argument("--horizon", type=real(0, 86_400, above=True), default=60.0, metavar="S",
+                   help="seconds of attack (default 60)")
     p.add_argument("--points", default=None, metavar="P,P",
                    help="attack points: sensor_output, actuator_input, controller_input, controller_output, "
                         "masquerade (default: every one the topology has)")

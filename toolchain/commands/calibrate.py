@@ -9,6 +9,7 @@ from ..calibrate.search import CHOOSE_BY, ESTIMATIONS, THRESHOLDS
 from ..errors import InputError
 from ..stages import calibrate_stage
 from ..system import load_system
+from . import count, real
 
 __all__ = ["add_parser", "run"]
 
@@ -21,12 +22,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                    "awareness (adaptive estimation or adaptive thresholding) scored on load logs.")
     p.add_argument("logs", nargs="*", metavar="LOG",
                    help="nominal logs, no load and no attack (default: the system's [datasets] nominal logs)")
-    p.add_argument("--pfa", type=float, required=True, help="per-sample false-alarm probability, e.g. 1e-6")
+    p.add_argument("--pfa", type=real(0, 0.5, above=True), required=True, help="per-sample false-alarm probability, e.g. 1e-6")
     p.add_argument("--load", nargs="+", default=None, metavar="LOG",
                    help="logs with load episodes, for context awareness (default: the system's [datasets] load logs)")
     p.add_argument("--model", default="generated/model.json", help="from idtool identify")
     p.add_argument("--system", default="dc_motor", help="built-in system name or path to a system TOML")
-    p.add_argument("--seed", type=int, default=0, help="seed of the Monte Carlo and of the simulated S2 check")
+    p.add_argument("--seed", type=count(), default=0, help="seed of the Monte Carlo and of the simulated S2 check")
     p.add_argument("--choose", action="append", default=[], metavar="LOOP=ESTIMATION/THRESHOLD",
                    help="force a loop's context handling, e.g. speed=adaptive/fixed (the paper's adaptive "
                         "estimation) or speed=fixed/adaptive (adaptive thresholding); estimation: fixed, adaptive, "
@@ -35,7 +36,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="fail (exit 2, nothing written) unless every loop's tuning is accepted: mean NIS inside "
                         "its interval and Ljung-Box-white innovations on the nominal logs (without it, an "
                         "unaccepted tuning is kept, marked \"accepted\": false, and warned about)")
-    p.add_argument("--impact-horizon", type=float, default=IMPACT_HORIZON, metavar="S",
+    p.add_argument("--impact-horizon", type=real(0, 86_400, above=True), default=IMPACT_HORIZON, metavar="S",
                    help="seconds over which each option's stealthy bound is computed (idtool assess's program, "
                         f"noise-free; default {IMPACT_HORIZON:g}; 0: none)")
     p.add_argument("--choose-by", choices=CHOOSE_BY, default="alarms",

@@ -6,6 +6,7 @@ import argparse
 
 from ..stages import localize_stage
 from ..system import load_system
+from . import count
 
 __all__ = ["add_parser", "run"]
 
@@ -17,12 +18,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                    "derive the table of residual patterns -> attack target and class from what "
                                    "they show, and report detection, delay, false alarms and localization accuracy "
                                    "on held-out runs, beside the paper's Table II and a plant-only baseline.")
-    p.add_argument("--runs", type=int, default=10, help="runs per scenario; half build the table, half are held out")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--sensitivity-runs", type=int, metavar="N",
+    p.add_argument("--runs", type=count(2, 1_000_000), default=10,
+                   help="runs per scenario; half build the table, half are held out")
+    p.add_argument("--seed", type=count(), default=0)
+    p.add_argument("--sensitivity-runs", type=count(0, 1_000_000), metavar="N",
                    help="runs per magnitude in the search for each attack's smallest detected magnitude (default: "
                         "--runs; 0: not searched, the table at the description's magnitudes)")
-    p.add_argument("--jobs", type=int, default=1, help="processes to spread the runs over")
+    p.add_argument("--jobs", type=count(1, 256), default=1, help="processes to spread the runs over")
     p.add_argument("--calibration", default="generated/calibration.json")
     p.add_argument("--model", default="generated/model.json")
     p.add_argument("--system", default="dc_motor", help="built-in system name or path to a system TOML")

@@ -8,6 +8,7 @@ import sys
 
 from ..live import monitor, open_bus
 from ..runtime import event_json
+from . import count, real
 from .detect import add_ids_arguments, runtime_of
 
 __all__ = ["add_bus_arguments", "add_parser", "run"]
@@ -16,7 +17,7 @@ __all__ = ["add_bus_arguments", "add_parser", "run"]
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--interface", required=True, help="python-can interface: socketcan, virtual, pcan, vector, ...")
     p.add_argument("--channel", required=True, help="the interface's channel, e.g. can0")
-    p.add_argument("--bitrate", type=int, default=None)
+    p.add_argument("--bitrate", type=count(1, 10_000_000), default=None)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -26,8 +27,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                    "Ctrl-C, after --duration, or when no frame comes for --idle-timeout.")
     add_bus_arguments(p)
     add_ids_arguments(p)
-    p.add_argument("--duration", type=float, default=None, metavar="S")
-    p.add_argument("--idle-timeout", type=float, default=None, metavar="S")
+    p.add_argument("--duration", type=real(0, above=True), default=None, metavar="S")
+    p.add_argument("--idle-timeout", type=real(0, above=True), default=None, metavar="S")
     p.set_defaults(run=run)
 
 

@@ -14,6 +14,7 @@ from ..health import health, health_lines
 from ..localize.sensitivity import sensitivity_lines
 from ..pipeline import Pipeline
 from ..system import load_system
+from . import count, real
 
 __all__ = ["add_parser", "run", "summary"]
 
@@ -27,10 +28,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--identify-logs", nargs="+", default=None, metavar="LOG")
     p.add_argument("--nominal", nargs="+", default=None, metavar="LOG", help="nominal logs for calibration")
     p.add_argument("--load", nargs="*", default=None, metavar="LOG", help="load logs for calibration")
-    p.add_argument("--pfa", type=float, default=1e-6)
-    p.add_argument("--runs", type=int, default=10, help="Monte Carlo runs per scenario for localize")
-    p.add_argument("--jobs", type=int, default=2)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--pfa", type=real(0, 0.5, above=True), default=1e-6)
+    p.add_argument("--runs", type=count(2, 1_000_000), default=10, help="Monte Carlo runs per scenario for localize")
+    p.add_argument("--jobs", type=count(1, 256), default=2)
+    p.add_argument("--seed", type=count(), default=0)
     p.add_argument("--target", action="append", default=None, choices=("avr", "host", "cortex-m"),
                    help="codegen targets (repeatable; default avr)")
     p.add_argument("--no-report", action="store_true")

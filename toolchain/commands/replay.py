@@ -7,6 +7,7 @@ import argparse
 from ..canlog import read_frames
 from ..errors import InputError
 from ..live import open_bus, replay
+from . import real
 from .monitor import add_bus_arguments
 
 __all__ = ["add_parser", "run"]
@@ -20,7 +21,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("log", help="CAN log (.log .asc .blf .trc .mf4, each optionally .gz .bz2 .xz)")
     p.add_argument("--log-channel", help="the channel to play from a log of several (as the log names it)")
     add_bus_arguments(p)
-    p.add_argument("--speed", type=float, default=1.0, help="1 real time, 10 ten times faster, 0 as fast as possible")
+    p.add_argument("--speed", type=real(0), default=1.0, help="1 real time, 10 ten times faster, 0 as fast as possible")
     p.set_defaults(run=run)
 
 

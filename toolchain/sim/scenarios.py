@@ -305,10 +305,16 @@ def read_attack_file(path: str | Path, system: SystemDescription, start: float, 
     InputError
         Naming the file and line: a missing column, an unknown point or signal, a value that is
         not a finite number, rows off the sample grid."""
+    if Path(path).is_dir():
+        raise InputError(path, "is a directory, not an attack file")
     try:
-        text = Path(path).read_text()
+        text = Path(path).read_text(encoding="utf-8")
     except OSError as exc:
         raise InputError(path, f"cannot read the attack file: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        line = Path(path).read_bytes()[:exc.start].count(b"\n") + 1
+        raise InputError(path, f"not UTF-8 text (byte {exc.object[exc.start]:#04x}): an attack file is a CSV",
+                         f"line {line}") from None
     rows = list(csv.reader(io.StringIO(text)))
     if not rows or tuple(c.strip() for c in rows[0]) != ATTACK_FILE_COLUMNS:
         raise InputError(path, f"expected the header {','.join(ATTACK_FILE_COLUMNS)}", "line 1")
