@@ -11,6 +11,12 @@ recording), and read into sampled signals:
   (notes/can-logs.md). It holds every decoded frame, so it is run on the 1-million-frame log only
   (at its rate the 10-million one takes minutes).
 
+Decompression bombs (gzip, 2 GiB each when decompressed: NUL bytes with no newline, newlines,
+one frame repeated) are read the same way, each in a fresh process, to their refusal
+(toolchain/bounded.py), beside the time Python's gzip takes merely to decompress the same bomb
+(the least a reader without a bound spends before it could refuse). Goal: refused within 10 s
+and 500 MB.
+
 Each read runs in a fresh process, which reports its own peak RSS (some 200 MB of it is the
 interpreter with numpy, pandas, cantools and python-can loaded). Goals: idtool's reader at least
 5x the anchor's frames/s; idtool's peak RSS on 10 million frames within 10 % (or 20 MB) of its
@@ -65,6 +71,20 @@ elif kind == "decode":  # idtool decode LOG -o samples.csv
     with open(out, "wb") as fh:
         got = stream_can_log(path, system, lambda s: fh.write(samples_to_csv(s, system, header=fh.tell() == 0)))
     samples = got.samples
+elif kind == "bomb":  # to its refusal
+    from toolchain.errors import InputError
+    from toolchain.logs import stream_can_log
+    try:
+        stream_can_log(path, system, lambda s: None)
+        samples = "read (not refused)"
+    except InputError as exc:
+        samples = exc.problem
+elif kind == "gunzip":  # the bomb decompressed, nothing more
+    import gzip
+    with gzip.open(path, "rb") as fh:
+        while fh.read(1 << 20):
+            pass
+    samples = 0
 else:
     sys.path.insert(0, {bench!r})
     from run import anchor_read
@@ -82,6 +102,24 @@ def measure(kind: str, path: Path, out: Path) -> dict:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+BOMB_BYTES = 2 << 30
+
+
+def write_bombs(folder: Path) -> dict[str, Path]:
+    """The gzip bombs, each BOMB_BYTES of content."""
+    import gzip
+    frame = SOURCE.read_text().splitlines()[0].encode() + b"\n"
+    blocks = {"NUL bytes, no newline": b"\0" * (1 << 20), "newlines": b"\n" * (1 << 20),
+              "one frame repeated": frame * ((1 << 20) // len(frame))}
+    out = {}
+    for i, (name, block) in enumerate(blocks.items()):
+        path = out[name] = folder / f"bomb{i}.log.gz"
+        with gzip.open(path, "wb", compresslevel=1) as fh:
+            for _ in range(BOMB_BYTES // len(block)):
+                fh.write(block)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, nargs=2, default=[1_000_000, 10_000_000], metavar=("SHORT", "LONG"))
@@ -97,6 +135,10 @@ def main() -> None:
         anchor = measure("anchor", paths[short], tmp / "anchor.csv")
         ours = {n: measure("idtool", p, tmp / f"ours{n}.csv") for n, p in paths.items()}
         decode = {n: measure("decode", p, tmp / f"decode{n}.csv") for n, p in paths.items()}
+        bombs = write_bombs(tmp)
+        refused = {name: measure("bomb", p, tmp / "bomb.csv") for name, p in bombs.items()}
+        unzipped = {name: measure("gunzip", p, tmp / "bomb.csv") for name, p in bombs.items()}
+        sizes = {name: p.stat().st_size for name, p in bombs.items()}
     load_after = load()
     rate = {n: n / r["seconds"] for n, r in ours.items()}
     anchor_rate = short / anchor["seconds"]
@@ -111,16 +153,26 @@ def main() -> None:
                  f"{anchor['seconds']:.1f} s", f"{anchor['rss_mb']:.0f} MB", f"{anchor['samples']:,}"))
     header = ("read", "rate", "time", "peak RSS", "samples")
     table = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + ["| " + " | ".join(r) + " |" for r in rows]
+    bomb_rows = ["| bomb (gzip, 2 GiB of content) | compressed | refused after | peak RSS | refusal | gzip alone: "
+                 "decompressing it |", "|---|---|---|---|---|---|"]
+    bombs_ok = True
+    for name, r in refused.items():
+        ok = isinstance(r["samples"], str) and r["samples"] != "read (not refused)" and r["seconds"] <= 10 \
+            and r["rss_mb"] <= 500
+        bombs_ok &= ok
+        bomb_rows.append(f"| {name} | {sizes[name] / 2**20:.1f} MiB | {r['seconds']:.2f} s | {r['rss_mb']:.0f} MB | "
+                         f"{str(r['samples'])[:70]} | {unzipped[name]['seconds']:.1f} s |")
     speedup = rate[short] / anchor_rate
     goals = [
         f"- frames/s against the anchor, {short:,} frames: {speedup:.1f}x (goal >= 5x): "
         f"{'met' if speedup >= 5 else 'MISSED'}",
         f"- peak RSS from {short:,} to {long:,} frames: {growth:+.0f} MB (goal: within 10 % or 20 MB, "
         f"independent of the length): {'met' if bounded else 'MISSED'}",
+        f"- every bomb refused within 10 s and 500 MB: {'met' if bombs_ok else 'MISSED'}",
     ]
     machine = f"Machine {load_note(load_before, load_after)}."
     text = "\n".join(["# Reading long CAN logs", "", "Written by `bench/reader.py` (`make bench`); do not edit.", "",
-                      __doc__.split("\n\n", 1)[1].strip(), "", machine, "", *table, "", *goals, ""])
+                      __doc__.split("\n\n", 1)[1].strip(), "", machine, "", *table, "", *bomb_rows, "", *goals, ""])
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(text)
     print(text)
@@ -130,6 +182,8 @@ def main() -> None:
         Figure(f"reader, {long:,} frames", rate[long] / 1e3, "k frames/s", anchor_text),
         Figure(f"peak RSS growth from {short:,} to {long:,} frames", growth, "MB", "",
                f"<= {max(20.0, 0.10 * ours[short]['rss_mb']):.0f} MB", bool(bounded)),
+        Figure("slowest bomb refusal", max(r["seconds"] for r in refused.values()), "s",
+               f"gzip alone {max(u['seconds'] for u in unzipped.values()):.1f} s", "<= 10 s within 500 MB", bool(bombs_ok)),
     ], load_before, load_after)
 
 
