@@ -248,8 +248,8 @@ def test_controller_residuals_know_the_command_saturates(system):
 
 
 @pytest.mark.parametrize("args, problem", [
-    (["--pfa", "0"], "strictly between 0 and 1"),
-    (["--pfa", "1"], "strictly between 0 and 1"),
+    (["--pfa", "0"], "argument --pfa: '0': must be above 0"),
+    (["--pfa", "1"], "argument --pfa: '1': must be at most 0.5"),
     (["--pfa", "1e-6", "--model", "{tmp}/none.json"], "no model: run `idtool identify"),
     (["--pfa", "1e-9"], "cannot support P"),
 ])

@@ -132,12 +132,14 @@ def test_a_draft_parses_back_to_what_was_meant_whatever_the_names(tmp_path_facto
     text = (DC / "dc_motor.dbc").read_text().replace('"rpm"', f'"{unit}"', 1)
     try:
         dbc.write_text(text, encoding="cp1252")  # cantools reads a DBC as cp1252
+        read = cantools.database.load_file(str(dbc))
     except OSError:
         return  # a name this file system refuses (too long): nothing to draft from
+    except Exception:  # a unit the DBC grammar cannot hold (a trailing backslash escapes the quote)
+        return
     out = folder / "draft.toml"
     assert main(["init", "--dbc", str(dbc), "--name", name, "-o", str(out)]) == 0
     draft = tomllib.loads(out.read_text(encoding="utf-8"))
-    read = cantools.database.load_file(str(dbc))
     speed_unit = next(s.unit for m in read.messages for s in m.signals if s.name == "Speed")
     assert set(draft) == {"name", "description", "sample_time", "dbc", "signals", "ecus"}
     assert draft["name"] == identifier(name, set())

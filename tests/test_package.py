@@ -71,7 +71,8 @@ def _imports_of_the_package() -> tuple[dict[str, set[str]], list[str]]:
                 targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in modules else base for a in node.names]
             else:
                 targets = [a.name for a in node.names]
-            if id(node) not in top and not all(t.split(".")[0] in LAZY_IMPORTS for t in targets):
+            if id(node) not in top and not all(t.split(".")[0] in LAZY_IMPORTS for t in targets) and (
+                    name, targets) != ENTRY_IMPORT:
                 hidden.append(f"{name}:{node.lineno} imports {', '.join(targets)}")
             for target in (t for t in targets if t in modules and t != name):
                 if id(node) in top:
@@ -82,6 +83,8 @@ def _imports_of_the_package() -> tuple[dict[str, set[str]], list[str]]:
 # the only imports allowed inside a function: heavy libraries pulled in on use, so that every
 # idtool command does not pay for them (python-control brings matplotlib.pyplot: 0.4 s)
 LAZY_IMPORTS = {"control", "matplotlib"}
+# and the console script's import of the CLI, which it makes once its signal handling is in place
+ENTRY_IMPORT = ("toolchain.entry", ["toolchain.cli"])
 
 
 def test_dependencies_point_one_way_with_no_cycle_and_no_import_hidden_in_a_function():

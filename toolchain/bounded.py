@@ -62,9 +62,11 @@ class BoundedLog(io.RawIOBase):
         self.tail = b""
 
     def readable(self) -> bool:
+        """Always: the content is read, never written."""
         return True
 
     def readinto(self, buffer) -> int:
+        """Fills `buffer` with the next content (at most MAX_LINE_BYTES), the bounds checked."""
         view = memoryview(buffer)[:MAX_LINE_BYTES]  # so that a line inside one read is within the bound
         try:
             n = self.stream.readinto(view)
@@ -115,6 +117,7 @@ class BoundedLog(io.RawIOBase):
             self.blank = chunk[len(chunk.rstrip()):].count(b"\n")
 
     def close(self) -> None:
+        """Closes the decompressor and the file."""
         if not self.closed:
             try:
                 if self.stream is not self.raw:

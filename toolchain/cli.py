@@ -55,7 +55,12 @@ def main(argv: list[str] | None = None) -> int:
     """Run one command; the exit status (2: bad input, 130: interrupted, 141: the reader of stdout
     left). The console script is toolchain.entry.main, which takes SIGTERM as Ctrl-C first."""
     try:
-        args = build_parser().parse_args(argv)
+        try:
+            args = build_parser().parse_args(argv)
+        except SystemExit as stop:  # argparse's own one-line refusal (printed) is a status like ours
+            if stop.code == 2:
+                return 2
+            raise
         return int(args.run(args) or 0)
     except InputError as exc:
         print(f"idtool: error: {exc.line()}", file=sys.stderr)

@@ -8,6 +8,7 @@ Ctrl-C: the same unwinding (temporary outputs removed, worker processes ended), 
 
 from __future__ import annotations
 
+import ctypes
 import signal
 import sys
 
@@ -19,6 +20,8 @@ def _terminate(signum, frame) -> None:
 
 
 def main() -> int:
+    """The console script: the signal handling, then toolchain.cli.main (imported here, so that
+    an interrupt during its imports is handled too); the exit status."""
     signal.signal(signal.SIGTERM, _terminate)
     try:
         from .cli import main as cli_main
@@ -38,7 +41,6 @@ def _forget_interrupt() -> None:
     use while they import), and would then kill itself with SIGINT at exit: a status of -2 in
     place of 130. Running code through PyRun_* again clears it (documented C API, via ctypes)."""
     try:
-        import ctypes
         ctypes.pythonapi.PyRun_SimpleString(b"pass")
-    except (ImportError, AttributeError, OSError):  # no ctypes: the status may read as SIGINT's
+    except (AttributeError, OSError):  # no C API through ctypes here: the status may read as SIGINT's
         pass

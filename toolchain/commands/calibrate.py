@@ -36,7 +36,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="fail (exit 2, nothing written) unless every loop's tuning is accepted: mean NIS inside "
                         "its interval and Ljung-Box-white innovations on the nominal logs (without it, an "
                         "unaccepted tuning is kept, marked \"accepted\": false, and warned about)")
-    p.add_argument("--impact-horizon", type=real(0, 86_400, above=True), default=IMPACT_HORIZON, metavar="S",
+    p.add_argument("--impact-horizon", type=real(0, 86_400), default=IMPACT_HORIZON, metavar="S",
                    help="seconds over which each option's stealthy bound is computed (idtool assess's program, "
                         f"noise-free; default {IMPACT_HORIZON:g}; 0: none)")
     p.add_argument("--choose-by", choices=CHOOSE_BY, default="alarms",
@@ -62,8 +62,6 @@ def run(args: argparse.Namespace) -> int:
         choices[loop] = (estimation, threshold)
     nominal = args.logs or system.default_logs("nominal")
     load = args.load if args.load is not None else (system.default_logs("load") if "load" in system.datasets else [])
-    if args.impact_horizon < 0:
-        raise InputError("--impact-horizon", f"must be >= 0, got {args.impact_horizon:g}")
     print(calibrate_stage(system, args.model, nominal, load, args.pfa, args.seed, args.output, choices, args.channel,
                           args.require_consistent, args.impact_horizon or None, args.choose_by))
     return 0
