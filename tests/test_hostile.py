@@ -727,3 +727,24 @@ def test_a_detector_whose_dof_is_not_its_outputs_is_refused(tmp_path, capsys):
     bad.write_text(json.dumps(data))
     err = _fail(["codegen", "--calibration", str(bad), "-o", str(tmp_path / "c")], capsys)
     assert "dof" in err and "degrees of freedom" in err, err
+
+
+def test_a_zlib_bomb_inside_a_blf_container_is_refused(tmp_path, capsys):
+    """A BLF's log containers are zlib streams of their own: one that inflates to 256 MiB."""
+    import zlib
+
+    import can
+    from can.io import blf
+    path = tmp_path / "bomb.blf"
+    with can.BLFWriter(str(path)) as writer:
+        for k in range(20):
+            writer.on_message_received(can.Message(timestamp=k * 0.05, arbitration_id=0x110, data=bytes(8),
+                                                   is_extended_id=False))
+    packed = zlib.compress(bytes(256 << 20), 9)
+    body = blf.LOG_CONTAINER_STRUCT.pack(blf.ZLIB_DEFLATE, 256 << 20) + packed
+    size = blf.OBJ_HEADER_BASE_STRUCT.size + len(body)
+    with open(path, "ab") as fh:
+        fh.write(blf.OBJ_HEADER_BASE_STRUCT.pack(b"LOBJ", blf.OBJ_HEADER_BASE_STRUCT.size, 1, size, blf.LOG_CONTAINER)
+                 + body + bytes(size % 4))
+    err = _fail(["decode", str(path), "-o", str(tmp_path / "out.csv")], capsys)
+    assert "zlib bomb" in err and str(path) in err, err

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import datetime as dt
 import re
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
@@ -464,7 +465,49 @@ def _candump_frame(path: Path, m: re.Match, line_no: int, counts: dict, keep_err
     return (t, can_id | EFF_FLAG if extended else can_id, fd, data, line_no, m["channel"])
 
 
-PYTHON_CAN_READERS = {".asc": (can.ASCReader, True), ".trc": (can.TRCReader, True), ".blf": (can.BLFReader, False),
+MAX_BLF_CONTAINER = 16 << 20  # bytes a BLF log container may inflate to (Vector's loggers write 128 kB ones)
+
+
+class BoundedBLFReader(can.BLFReader):
+    """python-can's BLF reader with what it holds bounded: a log container (zlib) inflates to at
+    most MAX_BLF_CONTAINER bytes, and an object left over between containers to no more (a zlib
+    bomb inside a BLF, or an object header claiming gigabytes, would otherwise be held whole).
+    The loop is python-can's own (BLFReader.__iter__), the inflation bounded; past a bound a
+    ValueError, which _python_can_rows names by file and frame."""
+
+    def __iter__(self):
+        """The log's messages, as BLFReader yields them; an InputError past a bound."""
+        from can.io import blf
+        header = blf.OBJ_HEADER_BASE_STRUCT
+        while True:
+            data = self.file.read(header.size)
+            if not data:
+                break
+            signature, _, _, obj_size, obj_type = header.unpack(data)
+            if signature != b"LOBJ":
+                raise blf.BLFParseError()
+            obj_data = self.file.read(obj_size - header.size)
+            self.file.read(obj_size % 4)
+            if obj_type != blf.LOG_CONTAINER:
+                continue
+            method, _ = blf.LOG_CONTAINER_STRUCT.unpack_from(obj_data)
+            container = obj_data[blf.LOG_CONTAINER_STRUCT.size:]
+            if method == blf.ZLIB_DEFLATE:
+                inflate = zlib.decompressobj()
+                container = inflate.decompress(container, MAX_BLF_CONTAINER)
+                if inflate.unconsumed_tail:  # said with the file and place by _python_can_rows
+                    raise ValueError(f"a log container inflates beyond {MAX_BLF_CONTAINER >> 20} MiB: a zlib bomb, "
+                                     "not a logger's container (128 kB)")
+            elif method != blf.NO_COMPRESSION:
+                continue  # python-can skips an unknown compression too (with a warning)
+            if len(self._tail) > MAX_BLF_CONTAINER:
+                raise ValueError(f"an object spans more than {MAX_BLF_CONTAINER >> 20} MiB of containers: not a "
+                                 "logger's object")
+            yield from self._parse_container(container)
+        self.stop()
+
+
+PYTHON_CAN_READERS = {".asc": (can.ASCReader, True), ".trc": (can.TRCReader, True), ".blf": (BoundedBLFReader, False),
                       ".mf4": (can.MF4Reader, False)}  # suffix: (python-can's reader, a text format)
 
 
