@@ -11,6 +11,7 @@ import json
 import numpy as np
 import pytest
 
+from tests.conftest import REPO
 from tests.test_codegen import NUMERICS, _assert_same
 from tests.test_detection_only import STM32
 from toolchain.cli import main
@@ -155,3 +156,23 @@ def test_an_edited_regime_is_refused_naming_its_key(crawl, tmp_path, capsys, edi
                  "-o", str(tmp_path / "c")]) == 2
     err = capsys.readouterr().err
     assert "detectors.speed.regime" in err and problem in err, err
+
+
+def test_identify_fits_the_loop_again_without_the_dead_zone_and_says_so(crawl):
+    """The model fitted over every sample errs most in the dead zone: identify leaves it out
+    (ident/regime.py), fits the stretches outside it, and model.json's report says where and why."""
+    model = json.loads((crawl / "out" / "model.json").read_text())
+    excluded = model["validation"]["speed"]["regime_excluded"]
+    assert excluded["signal"] == "speed" and excluded["low"] == pytest.approx(-STEP / 2)
+    assert excluded["high"] == pytest.approx(STEP / 2)
+    assert excluded["mse_inside"] >= 10 * excluded["mse_outside"] and excluded["share_of_error"] > 0.5
+    assert excluded["fit_percent_outside"] > excluded["fit_percent_all_samples"]
+    assert any("identified without the samples where speed" in w for w in model["warnings"])
+
+
+def test_identify_leaves_a_relation_that_holds_everywhere_as_it_is():
+    """The built-in systems' relations hold on all their samples: nothing is left out (their
+    committed models are fitted on every sample)."""
+    for path in ("generated/model.json", "generated/lane_keeping/model.json"):
+        model = json.loads((REPO / path).read_text())
+        assert not any("regime_excluded" in v for v in model["validation"].values()), path

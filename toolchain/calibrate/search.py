@@ -32,7 +32,7 @@ from ..detectors import Replica, Threshold
 from ..detectors.artifact import largest_context, load_model, loop_data_of
 from ..detectors.detector import Detector, LoopData, detector_json
 from ..detectors.kalman import steady_state, step_signature
-from ..detectors.regime import Regime
+from ..detectors.regime import REGIME_MAX_SHARE, Regime, regime_places
 from ..detectors.replica import saturating_residuals
 from ..errors import InputError, NumericalError
 from ..ident.lti import StateSpaceModel
@@ -76,14 +76,10 @@ DETECTION_WINDOW = 10  # an attack counts as detected when an alarm comes within
 # a regime (detectors/regime.py): a place a signal sits in at least MIN_SHARE and at most
 # MAX_SHARE of the nominal samples, adopted where its samples would alarm at the other samples'
 # threshold and that threshold is at most 1/GAIN of the regime's own
-REGIME_MIN_SHARE = 0.002
-REGIME_MAX_SHARE = 0.5
 REGIME_GAIN = 2.0
 REGIME_MARGIN = 2.0  # a regime's threshold is at least this many times the largest power its samples show
 REGIME_SETTLE = 0.01  # a regime holds until the filter's error on leaving it has decayed to this share
 REGIME_MAX_HOLD = 50
-REGIME_ATOM = 10.0  # a value read this many times more often than the median value's count is a place of its own
-REGIME_MAX_ATOMS = 3
 
 ALS_ITERATIONS = 3  # multi-output loops: ALS restarted from its own estimate this many times
 
@@ -526,37 +522,17 @@ def _regime_hold(det: Detector) -> int:
 
 
 def _regime_candidates(det: Detector, data: LoopData) -> list[tuple[str, float | None, float | None]]:
-    """(signal, low, high) of each place a signal the loop reads as it is on the bus (its
-    outputs, and its inputs unless it takes a tracking error) sits in a share of the samples: its
-    floor, its ceiling, and a value it reads far more often than its others (a dead zone's 0, a
-    sensor stuck), each half a quantum wide (the grid its values lie on, a DBC's scale, else the
-    smallest step between them)."""
+    """(signal, low, high) of each place (regime.regime_places) a signal the loop reads as it is
+    on the bus (its outputs, and its inputs unless it takes a tracking error) sits at, on the
+    grid its values lie on (a DBC's scale, else the smallest step between them)."""
     names = list(det.model.outputs) + ([] if det.model.input_transform == "error" else list(det.model.inputs))
     out = []
     for name in names:
         probe = replace(det, regime=Regime(name, None, 0.0, 0, 1.0))
         v = np.concatenate([probe.regime_values(u, y) for u, y in zip(data.u, data.y)])
         v = v[np.isfinite(v)]
-        if v.size == 0:
-            continue
-        levels, counts = np.unique(v, return_counts=True)
-        quantum = quantization_step(v)
-        if quantum is None:
-            quantum = float(np.min(np.diff(levels))) if levels.size > 1 else 0.0
-        half = quantum / 2
-        places = [(None, float(levels[0]) + half), (float(levels[-1]) - half, None)]
-        atoms = np.flatnonzero(counts >= max(REGIME_MIN_SHARE * v.size, REGIME_ATOM * np.median(counts)))
-        for i in atoms[np.argsort(-counts[atoms])][:REGIME_MAX_ATOMS]:
-            if 0 < i < levels.size - 1:  # the extremes are the floor and the ceiling above
-                places.append((float(levels[i]) - half, float(levels[i]) + half))
-        for low, high in places:
-            inside = np.ones(v.size, bool)
-            if low is not None:
-                inside &= v >= low
-            if high is not None:
-                inside &= v <= high
-            if REGIME_MIN_SHARE <= inside.mean() <= REGIME_MAX_SHARE:
-                out.append((name, low, high))
+        if v.size:
+            out += [(name, low, high) for low, high in regime_places(v, quantization_step(v))]
     return out
 
 

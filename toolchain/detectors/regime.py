@@ -22,9 +22,46 @@ from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ["MAX_HOLD", "Regime"]
+__all__ = ["MAX_HOLD", "REGIME_ATOM", "REGIME_MAX_ATOMS", "REGIME_MAX_SHARE", "REGIME_MIN_SHARE", "Regime",
+           "inside_band", "regime_places"]
 
 MAX_HOLD = 254  # the ECU counts the samples left in a uint8 (hold + 1)
+REGIME_MIN_SHARE = 0.002  # a place holds at least this share of the samples ...
+REGIME_MAX_SHARE = 0.5  # ... and at most this (more is the loop's normal, not a regime)
+REGIME_ATOM = 10.0  # a value read this many times more often than the median value's count is a place of its own
+REGIME_MAX_ATOMS = 3
+
+
+def inside_band(v: np.ndarray, low: float | None, high: float | None) -> np.ndarray:
+    """Where v lies within [low, high] (None: open on that side)."""
+    inside = np.ones(np.shape(v), bool)
+    if low is not None:
+        inside &= v >= low
+    if high is not None:
+        inside &= v <= high
+    return inside
+
+
+def regime_places(v: np.ndarray, quantum: float | None = None) -> list[tuple[float | None, float | None]]:
+    """(low, high) of each place a signal's values `v` sit at in a share of the samples
+    (REGIME_MIN_SHARE to REGIME_MAX_SHARE): its floor, its ceiling, and up to REGIME_MAX_ATOMS
+    values it reads REGIME_ATOM times more often than its median value (a dead zone's 0, a
+    sensor stuck), each half a quantum wide (`quantum`: the grid its values lie on; default the
+    smallest step between them). What calibrate and identify search for a regime."""
+    v = np.asarray(v, float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return []
+    levels, counts = np.unique(v, return_counts=True)
+    if quantum is None:
+        quantum = float(np.min(np.diff(levels))) if levels.size > 1 else 0.0
+    half = quantum / 2
+    places = [(None, float(levels[0]) + half), (float(levels[-1]) - half, None)]
+    atoms = np.flatnonzero(counts >= max(REGIME_MIN_SHARE * v.size, REGIME_ATOM * np.median(counts)))
+    for i in atoms[np.argsort(-counts[atoms])][:REGIME_MAX_ATOMS]:
+        if 0 < i < levels.size - 1:  # the extremes are the floor and the ceiling above
+            places.append((float(levels[i]) - half, float(levels[i]) + half))
+    return [(low, high) for low, high in places if REGIME_MIN_SHARE <= inside_band(v, low, high).mean() <= REGIME_MAX_SHARE]
 
 
 @dataclass(frozen=True)

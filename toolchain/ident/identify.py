@@ -35,6 +35,7 @@ from .lti import StateSpaceModel, observable_canonical
 from .mode import loop_mode, segments, split_by_mode
 from .polynomial import PolyModel, Structure, arx, chunk_steps, iv, output_error
 from .quirks import screened
+from .regime import outside_pieces, regime_to_exclude
 from .subspace import PREDICTION_HORIZON, moesp, pbsid, predict_ahead
 
 __all__ = ["HOLDOUT", "INTEGRATOR_TOLERANCE", "METHODS", "SELECTION_SAMPLES", "Identification", "LoopResult",
@@ -194,13 +195,22 @@ def identify_logs(system: SystemDescription, logs: list[SampledLog], method: str
     results: dict[str, LoopResult] = {}
     polys: dict[str, PolyModel] = {}
 
-    for name, loop in system.loops.items():
+    def fit(loop: Loop, logs: list[SampledLog]) -> tuple[LoopResult, PolyModel | None]:
         if loop.kind == "controller" and loop.tracking_error and len(loop.outputs) == 1 and method != "subspace":
-            results[name] = _controller_loop(system, loop, logs)
-        elif len(loop.inputs) > 1 or len(loop.outputs) > 1 or "subspace" in (method, loop.method):
-            results[name] = _subspace_loop(system, loop, logs)
-        else:
-            results[name], polys[name] = _plant_loop(system, loop, logs, method, warnings)
+            return _controller_loop(system, loop, logs), None
+        if len(loop.inputs) > 1 or len(loop.outputs) > 1 or "subspace" in (method, loop.method):
+            return _subspace_loop(system, loop, logs), None
+        return _plant_loop(system, loop, logs, method, warnings)
+
+    for name, loop in system.loops.items():
+        results[name], poly = fit(loop, logs)
+        regime = regime_to_exclude(loop, results[name].model, _logs_with(logs, set(loop.inputs) | set(loop.outputs)))
+        if regime is not None:  # fitted again without it (ident/regime.py)
+            refit = _without_regime(loop, logs, regime, results[name], fit, warnings)
+            if refit is not None:
+                results[name], poly = refit
+        if poly is not None:
+            polys[name] = poly
         if progress is not None:
             progress(len(results), len(system.loops))
     adaptive = {}
@@ -227,6 +237,33 @@ def identify_logs(system: SystemDescription, logs: list[SampledLog], method: str
                 warnings.append(f"{name}: adaptive map slope d = {amap.d:.4g} is not negative: more {context} "
                                 "should mean less output per input (load); check the load logs")
     return Identification(system, system.sample_time, results, adaptive, warnings, sources, trends, modes)
+
+
+def _without_regime(loop: Loop, logs: list[SampledLog], regime: dict, first: LoopResult, fit,
+                    warnings: list[str]) -> tuple[LoopResult, PolyModel | None] | None:
+    """The loop fitted again on the stretches outside `regime` (ident/regime.py), its report
+    saying so; None (and a warning) where those stretches cannot be fitted."""
+    usable = _logs_with(logs, set(loop.inputs) | set(loop.outputs))
+    pieces = outside_pieces(usable, regime)
+    where = f"{regime['signal']} in [{regime['low']}, {regime['high']}] and {regime['hold']} samples after"
+    try:
+        result, poly = fit(loop, pieces) if pieces else (None, None)
+    except (InputError, NumericalError) as exc:
+        warnings.append(f"{loop.name}: its error is confined where {where}, but the samples outside it cannot be "
+                        f"fitted alone ({exc.problem}): fitted on every sample")
+        return None
+    if result is None:
+        return None
+    fits = {"fit_percent_all_samples": first.report.get("fit_percent"), "fit_percent_outside": result.report.get("fit_percent")}
+    result.report["regime_excluded"] = regime | fits | {
+        "why": (f"the model fitted on every sample erred {regime['mse_inside'] / regime['mse_outside']:.3g} times more "
+                f"(mean square) where {where} ({regime['share']:.1%} of the samples, {regime['share_of_error']:.0%} of "
+                f"the error): fitted again on the {len(pieces)} stretches outside it; calibrate gives it a threshold "
+                "of its own")}
+    warnings.append(f"{loop.name}: identified without the samples where {where} ({regime['share']:.1%}), where the "
+                    f"relation does not hold as elsewhere (error {regime['mse_inside'] / regime['mse_outside']:.3g} times "
+                    "the others')")
+    return result, poly
 
 
 def _detrended(system: SystemDescription, logs: list[SampledLog]):
