@@ -19,6 +19,7 @@ import can
 import cantools
 import numpy as np
 import pandas as pd
+from can.io import blf
 
 from .bounded import DECOMPRESSORS, BoundedLog, open_log
 from .can_codec import CAN_ERR_FLAG, CLASSIC_MAX_BYTES, EFF_FLAG, FD_MAX_BYTES
@@ -476,8 +477,7 @@ class BoundedBLFReader(can.BLFReader):
     ValueError, which _python_can_rows names by file and frame."""
 
     def __iter__(self):
-        """The log's messages, as BLFReader yields them; an InputError past a bound."""
-        from can.io import blf
+        """The log's messages, as BLFReader yields them; a ValueError past a bound."""
         header = blf.OBJ_HEADER_BASE_STRUCT
         while True:
             data = self.file.read(header.size)
