@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from toolchain.cli import main
 from toolchain.errors import InputError
@@ -219,3 +221,42 @@ def test_identify_and_codegen_take_the_channel_of_a_two_channel_log(tmp_path, ca
     cal = {"source": {"nominal": [{"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
                                    "channel": "can0"}]}}
     assert calibration_logs(tmp_path / "calibration.json", cal, "the test")["nominal"] == [(path, "can0")]
+
+
+# --- the bounds every reader holds (toolchain/bounded.py), at any place a read ends ------------
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(lines=st.lists(st.tuples(st.integers(0, 90), st.sampled_from([b"x", b" ", b"\r", b"\t"])), max_size=40),
+       reads=st.lists(st.integers(1, 200), min_size=1), blank_limit=st.integers(2, 6))
+def test_a_line_or_a_run_of_blank_lines_past_its_bound_is_refused_wherever_the_reads_end(
+        tmp_path, monkeypatch, lines, reads, blank_limit):
+    """Lines of these lengths and bytes (blank: empty or white space only), read in these
+    sizes: refused exactly when a line is longer than the bound or more blank lines than the
+    bound come in a row; else the content passes unchanged."""
+    from toolchain import bounded
+    monkeypatch.setattr(bounded, "MAX_LINE_BYTES", 64)
+    monkeypatch.setattr(bounded, "MAX_BLANK_LINES", blank_limit)
+    content = b"".join(byte * n + b"\n" for n, byte in lines)
+    path = tmp_path / "lines.log"
+    path.write_bytes(content)
+    run, longest_run = 0, 0
+    for n, byte in lines:
+        run = run + 1 if n == 0 or byte != b"x" else 0
+        longest_run = max(longest_run, run)
+    refused = max((n for n, _ in lines), default=0) > 64 or longest_run > blank_limit
+    got, k = b"", 0
+    raw = bounded.BoundedLog(path, lines=True)  # its reads end where the sizes say (no buffer between)
+    try:
+        while True:
+            buffer = bytearray(reads[k % len(reads)])
+            n = raw.readinto(buffer)
+            if not n:
+                break
+            got += bytes(buffer[:n])
+            k += 1
+    except InputError as exc:
+        assert refused, (lines, exc)
+        return
+    finally:
+        raw.close()
+    assert not refused and got == content, lines

@@ -25,6 +25,8 @@ import lzma
 import zlib
 from pathlib import Path
 
+import numpy as np
+
 from .errors import InputError
 
 __all__ = ["DECOMPRESSORS", "EXPANSION_ALLOWANCE", "MAX_BLANK_LINES", "MAX_EXPANSION", "MAX_LINE_BYTES", "BoundedLog",
@@ -38,6 +40,8 @@ MAX_BLANK_LINES = 1 << 16
 MAX_EXPANSION = 50
 EXPANSION_ALLOWANCE = 4 << 20  # what a small compressed file may expand to whatever its ratio
 DECOMPRESS_ERRORS = (EOFError, OSError, lzma.LZMAError, zlib.error, gzip.BadGzipFile)
+NEWLINE = ord("\n")
+WHITE_SPACE = np.frombuffer(b" \t\r\x0b\x0c\n", np.uint8)  # what a blank line may hold
 
 
 class BoundedLog(io.RawIOBase):
@@ -59,6 +63,7 @@ class BoundedLog(io.RawIOBase):
         self.line = 1  # the line being read (1-based)
         self.line_bytes = 0  # bytes of it so far
         self.blank = 0  # blank lines in a row before it
+        self.partial_blank = True  # the line being read holds nothing but white space so far
         self.tail = b""
 
     def readable(self) -> bool:
@@ -66,8 +71,8 @@ class BoundedLog(io.RawIOBase):
         return True
 
     def readinto(self, buffer) -> int:
-        """Fills `buffer` with the next content (at most MAX_LINE_BYTES), the bounds checked."""
-        view = memoryview(buffer)[:MAX_LINE_BYTES]  # so that a line inside one read is within the bound
+        """Fills `buffer` with the next content, the bounds checked."""
+        view = memoryview(buffer)
         try:
             n = self.stream.readinto(view)
         except DECOMPRESS_ERRORS as exc:
@@ -84,37 +89,67 @@ class BoundedLog(io.RawIOBase):
                                         f"from {self.raw.tell() >> 10} KiB so far): a decompression bomb, not a log",
                              f"byte {self.given} of its content")
         if self.lines:
-            first = chunk.find(b"\n")
-            if first >= 0:
-                self._check_line(self.line_bytes + first)
-                self._check_blank(chunk)
-                self.line += chunk.count(b"\n")
-                self.line_bytes = n - chunk.rfind(b"\n") - 1
-            else:
-                self.line_bytes += n
-                self.blank = self.blank if chunk.isspace() else 0
-            self._check_line(self.line_bytes)
+            self._check_lines(chunk)
         self.tail = (self.tail + chunk)[-self.TAIL_BYTES:]
         return n
 
-    def _check_line(self, length: int) -> None:
-        if length > MAX_LINE_BYTES:
-            raise InputError(self.path, f"a line longer than {MAX_LINE_BYTES} bytes: no logger writes one (a binary "
-                                        "file, or one line without end?)", f"line {self.line}")
-
-    def _check_blank(self, chunk: bytes) -> None:
-        """The run of blank lines through this chunk: its leading run joins the one before, its
-        trailing run starts the next (a run inside one read is within its size)."""
-        body = chunk.strip()
-        if not body:
-            self.blank += chunk.count(b"\n")
+    def _check_lines(self, chunk: bytes) -> None:
+        """The lines this read ends or continues: none longer than MAX_LINE_BYTES, and no more
+        than MAX_BLANK_LINES blank ones (empty or white space) in a row, counted across reads."""
+        b = np.frombuffer(chunk, np.uint8)
+        ends = np.flatnonzero(b == NEWLINE)
+        if not ends.size:
+            self.line_bytes += len(b)
+            self.partial_blank &= not chunk.strip()
+            if self.line_bytes > MAX_LINE_BYTES:
+                self._refuse_line(self.line)
+            return
+        lengths = np.diff(ends, prepend=-1) - 1
+        lengths[0] += self.line_bytes
+        if lengths.max() > MAX_LINE_BYTES:
+            self._refuse_line(self.line + int(np.argmax(lengths > MAX_LINE_BYTES)))
+        if not chunk.strip():  # white space only: its lines continue the run (the first with what came before)
+            run = self.blank + int(ends.size) if self.partial_blank else int(ends.size) - 1
+            if run > MAX_BLANK_LINES:
+                raise InputError(self.path, f"more than {MAX_BLANK_LINES} blank lines in a row: no logger writes "
+                                            "them", f"line {self.line + int(ends.size) - run}")
+            self.blank = run
+        elif not any(b"\n" + bytes([w]) in chunk for w in WHITE_SPACE.tolist()):
+            # every line after the first starts with a byte that is not white space (a logger's
+            # chunk, as a rule): only the first, which the last read began, can be blank
+            first_blank = self.partial_blank and not chunk[:ends[0]].strip()
+            run = self.blank + 1 if first_blank else 0
+            if run > MAX_BLANK_LINES:
+                raise InputError(self.path, f"more than {MAX_BLANK_LINES} blank lines in a row: no logger writes "
+                                            "them", f"line {self.line - run + 1}")
+            self.blank = run if ends.size == 1 else 0
         else:
-            self.blank += chunk[:chunk.index(body[:1])].count(b"\n")
-        if self.blank > MAX_BLANK_LINES:
+            self._check_blank_runs(b, ends)
+        self.line += int(ends.size)
+        self.line_bytes = len(b) - int(ends[-1]) - 1
+        self.partial_blank = not chunk[ends[-1] + 1:].strip()
+        if self.line_bytes > MAX_LINE_BYTES:
+            self._refuse_line(self.line)
+
+    def _check_blank_runs(self, b: np.ndarray, ends: np.ndarray) -> None:
+        """The runs of blank lines in a read that holds some (the slow path of _check_lines)."""
+        solid = ~np.isin(b, WHITE_SPACE)
+        solid_before = np.concatenate([[0], np.cumsum(solid, dtype=np.int32)])  # solid bytes before each place
+        starts = np.concatenate([[0], ends[:-1] + 1])
+        blank = solid_before[ends] == solid_before[starts]
+        blank[0] &= self.partial_blank
+        index = np.arange(blank.size)
+        last_solid = np.maximum.accumulate(np.where(blank, -1, index))
+        run = np.where(blank, index - last_solid + np.where(last_solid < 0, self.blank, 0), 0)
+        if run.max() > MAX_BLANK_LINES:
+            first = int(np.argmax(run > MAX_BLANK_LINES))
             raise InputError(self.path, f"more than {MAX_BLANK_LINES} blank lines in a row: no logger writes them",
-                             f"line {self.line}")
-        if body:
-            self.blank = chunk[len(chunk.rstrip()):].count(b"\n")
+                             f"line {self.line + first - int(run[first]) + 1}")  # where the run began
+        self.blank = int(run[-1])
+
+    def _refuse_line(self, line: int) -> None:
+        raise InputError(self.path, f"a line longer than {MAX_LINE_BYTES} bytes: no logger writes one (a binary file, "
+                                    "or one line without end?)", f"line {line}")
 
     def close(self) -> None:
         """Closes the decompressor and the file."""
