@@ -1,16 +1,14 @@
-"""Calibration end to end: the committed artifacts regenerated, the false-alarm target met on
-fresh data, the artifact deterministic. Apart from test_calibrate.py's building blocks so that
-the suite's two workers share the heavy ones."""
+"""Calibration end to end: the committed artifacts regenerated, and the artifact deterministic.
+Apart from test_calibrate.py's building blocks (and test_calibrate_rate.py) so that the suite's
+two workers share the heavy tests."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from scipy import stats
-
 from tests.same_output import SOLVER_RTOL, assert_same_output
-from tests.test_calibrate import DATASET, REFERENCE, _alarm_counts
+from tests.test_calibrate import DATASET, REFERENCE
 from toolchain.cli import main
 
 
@@ -24,36 +22,6 @@ def test_committed_artifacts_are_what_the_stages_write(tmp_path, monkeypatch):
     assert main(["calibrate", "--pfa", "1e-6", "--model", "generated/model.json", "-o", str(calibration)]) == 0
     assert_same_output(calibration.read_bytes(), (root / "generated" / "calibration.json").read_bytes(), "calibration.json",
                        SOLVER_RTOL)
-
-
-def test_each_detector_meets_p_1e3_on_fresh_nominal_data(tmp_path, system):
-    from toolchain.calibrate.search import calibrate
-    from toolchain.sim import sampled, scenario, simulate, write_outputs
-    from toolchain.sim.scenarios import parse_load, with_extra
-
-    nominal, load = tmp_path / "nominal.csv", tmp_path / "load.csv"
-    # 1500 s: the 1e-3 quantile rests on about 30 exceedances, so the calibration's own sampling
-    # error stays well inside the test's interval
-    write_outputs(simulate(system, scenario("nominal", 1500.0), 1500.0, 21), [nominal])
-    loads = tuple(parse_load(t) for t in ("50:150:0.3:0.5", "250:350:0.5:0.5", "450:550:0.6:0.5"))
-    write_outputs(simulate(system, with_extra(scenario("S1", 600.0), loads=loads), 600.0, 22), [load])
-    calibration = calibrate(system, REFERENCE / "generated" / "model.json", [nominal], [load], 1e-3)
-    # alarms cluster at setpoint steps (and the encoder makes the residual power lumpy), so one
-    # run's count is overdispersed: pool three independent fresh runs
-    totals, n = {}, 0
-    for seed in (77, 78, 79):
-        fresh = sampled(simulate(system, scenario("nominal", 1000.0), 1000.0, seed))
-        n += len(fresh.samples) - 100
-        for name, k in _alarm_counts(calibration, system, fresh).items():
-            totals[name] = totals.get(name, 0) + k
-    for name, k in totals.items():
-        lo = stats.beta.ppf(0.005, k, n - k + 1) if k else 0.0  # 99 % Clopper-Pearson interval
-        hi = stats.beta.ppf(0.995, k + 1, n - k)
-        replica = calibration.detectors[name].replica
-        if replica is not None and replica.rounding_deadband:  # what rounding explains is not judged: P is a bound
-            assert lo <= 1e-3, (name, k, n)
-        else:
-            assert lo <= 1e-3 <= hi, (name, k, n)
 
 
 def test_calibration_artifact_is_complete_and_deterministic(tmp_path, capsys):

@@ -611,14 +611,14 @@ def _compressed(path: Path, head: bytes, block: bytes, times: int) -> Path:
 
 _HEAD = (DC / "nominal.log").read_bytes()[:20_000].rsplit(b"\n", 1)[0] + b"\n"  # valid lines in front
 _FRAME = (DC / "nominal.log").read_bytes().split(b"\n", 1)[0] + b"\n"
-BOMBS = {  # name: (file, what the refusal says)
-    "NUL bytes without a newline, gzipped": ("nul.log.gz", b"", b"\0" * (1 << 20), 64, "a line longer than"),
-    "valid lines, then NUL bytes": ("head.log.gz", _HEAD, b"\0" * (1 << 20), 64, "a line longer than"),
-    "gigabytes of newlines, gzipped": ("nl.log.gz", b"", b"\n" * (1 << 20), 64, "blank lines in a row"),
-    "newlines in an ASC, gzipped": ("nl.asc.gz", b"", b"\n" * (1 << 20), 64, "blank lines in a row"),
-    "newlines in a CSV, bzip2": ("nl.csv.bz2", b"", b"\n" * (1 << 20), 64, "blank lines in a row"),
-    "NUL bytes, xz": ("nul.log.xz", b"", b"\0" * (1 << 20), 64, "a line longer than"),
-    "one frame a million times, gzipped": ("same.log.gz", b"", _FRAME * 20_000, 100, "decompression bomb"),
+BOMBS = {  # name: (file, head, block, times, what the refusal says); each just past its bound (the bench: 2 GiB)
+    "NUL bytes without a newline, gzipped": ("nul.log.gz", b"", b"\0" * (1 << 20), 4, "a line longer than"),
+    "valid lines, then NUL bytes": ("head.log.gz", _HEAD, b"\0" * (1 << 20), 4, "a line longer than"),
+    "gigabytes of newlines, gzipped": ("nl.log.gz", b"", b"\n" * (1 << 20), 2, "blank lines in a row"),
+    "newlines in an ASC, gzipped": ("nl.asc.gz", b"", b"\n" * (1 << 20), 2, "blank lines in a row"),
+    "newlines in a CSV, bzip2": ("nl.csv.bz2", b"", b"\n" * (1 << 20), 2, "blank lines in a row"),
+    "NUL bytes, xz": ("nul.log.xz", b"", b"\0" * (1 << 20), 4, "a line longer than"),
+    "one frame repeated, gzipped": ("same.log.gz", b"", _FRAME * 20_000, 12, "decompression bomb"),
 }
 
 
