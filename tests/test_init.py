@@ -8,7 +8,7 @@ import tomllib
 
 import cantools
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from tests.conftest import REPO
@@ -123,6 +123,7 @@ _NAME = st.text(_TRICKS | st.characters(blacklist_categories=("Cs",), blacklist_
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(unit=_UNIT, name=st.text(_TRICKS | st.just('"'), min_size=1) | _NAME, file_name=_NAME)
+@example(unit="a\n[roles]", name="-:", file_name='x"\n[x]')  # a name like an option, a newline in each
 def test_a_draft_parses_back_to_what_was_meant_whatever_the_names(tmp_path_factory, unit, name, file_name):
     """Units with newlines or control characters, a --name or a DBC file name that would close a
     string and open a table: the draft is valid TOML whose values are the DBC's and the user's,
@@ -138,7 +139,7 @@ def test_a_draft_parses_back_to_what_was_meant_whatever_the_names(tmp_path_facto
     except Exception:  # a unit the DBC grammar cannot hold (a trailing backslash escapes the quote)
         return
     out = folder / "draft.toml"
-    assert main(["init", "--dbc", str(dbc), "--name", name, "-o", str(out)]) == 0
+    assert main(["init", "--dbc", str(dbc), f"--name={name}", "-o", str(out)]) == 0  # (a name may start with "-")
     draft = tomllib.loads(out.read_text(encoding="utf-8"))
     speed_unit = next(s.unit for m in read.messages for s in m.signals if s.name == "Speed")
     assert set(draft) == {"name", "description", "sample_time", "dbc", "signals", "ecus"}
