@@ -90,7 +90,7 @@ class BoundedLog(io.RawIOBase):
                              f"byte {self.given} of its content")
         if self.lines:
             self._check_lines(chunk)
-        self.tail = (self.tail + chunk)[-self.TAIL_BYTES:]
+        self.tail = (self.tail + chunk[-self.TAIL_BYTES:])[-self.TAIL_BYTES:]  # not a copy of every read
         return n
 
     def _check_lines(self, chunk: bytes) -> None:

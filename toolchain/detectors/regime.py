@@ -79,12 +79,7 @@ class Regime:
 
     def condition(self, values: np.ndarray, missing: np.ndarray | None = None) -> np.ndarray:
         """Where the signal's own value is in the regime (a missing value is not)."""
-        v = np.asarray(values, float)
-        inside = np.ones(v.shape, bool)
-        if self.low is not None:
-            inside &= v >= self.low
-        if self.high is not None:
-            inside &= v <= self.high
+        inside = inside_band(np.asarray(values, float), self.low, self.high)
         if missing is not None:
             inside &= ~np.asarray(missing, bool)
         return inside

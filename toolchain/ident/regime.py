@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..detectors.regime import inside_band, regime_places
+from ..detectors.regime import Regime, regime_places
 from ..logs import SampledLog
 from ..system import Loop
 from .lti import StateSpaceModel
@@ -37,13 +37,6 @@ def _hold(model: StateSpaceModel) -> int:
     if not 0 < radius < 1:
         return MAX_HOLD
     return int(min(MAX_HOLD, np.ceil(np.log(SETTLE) / np.log(radius))))
-
-
-def _held(mask: np.ndarray, hold: int) -> np.ndarray:
-    out = mask.copy()
-    for k in range(1, hold + 1):
-        out[k:] |= mask[:-k]
-    return out
 
 
 def _errors(loop: Loop, model: StateSpaceModel, log: SampledLog) -> np.ndarray:
@@ -67,18 +60,17 @@ def regime_to_exclude(loop: Loop, model: StateSpaceModel, logs: list[SampledLog]
     others'. Returns its signal, low, high, hold, share and the two mean squared errors."""
     if loop.kind != "plant" or model.input_transform != "identity":
         return None
-    errors = [_errors(loop, model, log) for log in logs]
-    e = np.concatenate(errors)
-    if not np.isfinite(e).any() or not np.all(np.isfinite(e[np.isfinite(e)])):
+    e = np.concatenate([_errors(loop, model, log) for log in logs])
+    judged = np.isfinite(e)  # (NaN: each log's first samples, or a model that diverged)
+    if not judged.any():
         return None
     hold = _hold(model)
     best = None
     for name in list(loop.outputs) + list(loop.inputs):
         values = np.concatenate([log.samples[name].to_numpy(float) for log in logs])
         for low, high in regime_places(values):
-            inside = np.concatenate([_held(inside_band(log.samples[name].to_numpy(float), low, high), hold)
-                                     for log in logs])
-            judged = np.isfinite(e)
+            place = Regime(name, low, high, hold, 1.0)
+            inside = np.concatenate([place.mask(log.samples[name].to_numpy(float)) for log in logs])
             if not (inside & judged).any() or not (~inside & judged).any():
                 continue
             mse_in, mse_out = float(np.mean(e[inside & judged])), float(np.mean(e[~inside & judged]))
@@ -94,8 +86,8 @@ def outside_pieces(logs: list[SampledLog], regime: dict) -> list[SampledLog]:
     samples, as logs of their own (sources named by their sample range)."""
     pieces = []
     for log in logs:
-        values = log.samples[regime["signal"]].to_numpy(float)
-        keep = ~_held(inside_band(values, regime["low"], regime["high"]), regime["hold"])
+        place = Regime(regime["signal"], regime["low"], regime["high"], regime["hold"], 1.0)
+        keep = ~place.mask(log.samples[regime["signal"]].to_numpy(float))
         edges = np.flatnonzero(np.diff(np.concatenate([[0], keep.astype(np.int8), [0]])))
         for start, stop in zip(edges[::2], edges[1::2]):
             if stop - start >= MIN_PIECE:
