@@ -12,7 +12,9 @@ run on the same seeds. A run whose nominal part raised a false alarm before the 
 (and counted): the IDS may still be in alarm when the trick comes.
 
 Goals: no tactic delays detection by more than one sample over its plain attack (median and 95th
-percentile); a tactic that only touches timing is detected within 2 samples of its trick.
+percentile); a tactic that only touches timing is detected within 2 samples of its trick, but
+for a take-over that changes nothing but the sender's clock (the relay), which no pair of frames
+can show: within the blocks the rate is judged by (toolchain.timing.RATE_PERIODS).
 """
 
 from __future__ import annotations
@@ -130,7 +132,7 @@ def main() -> None:
                                     _q(pd_, 0.95) + 1, "samples", anchor)]
             elif tactic.timing_only:
                 figures.append(at_most(f"{what}: 95th percentile samples from the trick to the first alarm",
-                                       _q(d, 0.95), 2, "samples"))
+                                       _q(d, 0.95), tactic.within, "samples"))
             else:
                 figures.append(Figure(f"{what}: median samples to the first alarm", _q(d, 0.5), "samples"))
             if tactic.name.endswith("suppressed, then the attack"):

@@ -24,7 +24,20 @@ from toolchain.sim import simulate
 from toolchain.sim.scenarios import Attack, Scenario
 from toolchain.sim.testbed import with_clocks
 from toolchain.system import load_system
-from toolchain.timing import BUS_ERRORS_BIT, EXTRA, MISSING, PHASE, MessageTiming, TimingMonitor, flag_bit
+from toolchain.timing import (
+    BUS_ERRORS_BIT,
+    EXTRA,
+    MISSING,
+    PHASE,
+    RATE,
+    RATE_BITS,
+    RATE_LAGS,
+    RATE_PERIODS,
+    MessageTiming,
+    TimingMonitor,
+    block_rate,
+    flag_bit,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 GENERATED = REPO / "generated"
@@ -99,8 +112,9 @@ def test_the_clock_going_back_starts_a_tracker_afresh_and_other_ids_are_not_judg
 
 def test_the_thresholds_are_beyond_the_nominal_spread_and_fail_plainly_where_jitter_hides_an_insertion():
     rng = np.random.default_rng(1)
-    steady = (np.arange(2_000) * PERIOD + rng.integers(0, 2_000, 2_000)).astype(np.int64)  # a delay within 2 ms
-    jittery = (np.arange(2_000) * PERIOD + rng.integers(0, 30_000, 2_000)).astype(np.int64)
+    n = 10_000  # 39 rate blocks: enough steps between them to judge the rate by
+    steady = (np.arange(n) * PERIOD + rng.integers(0, 2_000, n)).astype(np.int64)  # a delay within 2 ms
+    jittery = (np.arange(n) * PERIOD + rng.integers(0, 30_000, n)).astype(np.int64)
     cal = calibrate_timing([(1, ("a",)), (2, ("b",))], [("log", {1: steady, 2: np.sort(jittery)})], 1e-6)
     a, b = cal.messages
     ea, eb = cal.evidence
@@ -115,6 +129,48 @@ def test_a_sender_whose_frames_come_in_bursts_is_judged_by_its_gaps_alone_and_qu
     cal = calibrate_timing([(1, ("a",))], [("log", {1: times})], 1e-6)
     m, e = cal.messages[0], cal.evidence[0]
     assert m.max_dev_us == 0 and m.min_gap_us < 20_000 and e["alarms"] == 0, (m, e)
+
+
+def _sender(rng, n, ppm, jitter_us, first=0, start_us=0.0):
+    """Frames first..first+n-1 of a sender whose clock runs `ppm` fast, each up to jitter_us late."""
+    k = np.arange(first, first + n)
+    return (start_us + k * PERIOD * (1 + ppm * 1e-6) + rng.uniform(0, jitter_us, n)).astype(np.int64)
+
+
+def test_a_second_clock_taking_over_at_the_genuine_phase_is_seen_in_its_rate_and_nothing_else():
+    """A gateway relaying the sender's frames on its own crystal (0 ppm against the sender's 85):
+    the phase loop follows it, the rate of the block after the take-over's does not."""
+    rng = np.random.default_rng(3)
+    cal = calibrate_timing([(0x110, ("speed",))], [(f"log {i}", {0x110: _sender(rng, 3_000, 85, 1_500)}) for i in range(4)],
+                           1e-6)
+    msg, evidence = cal.messages[0], cal.evidence[0]
+    assert msg.max_rate_step and evidence["rate"]["steps"] >= 30 and not evidence["weak"], evidence
+    assert 10 < evidence["rate"]["smallest_step_alarmed_ppm"] < 85, evidence["rate"]
+    for take_over in (300, 400, 500):  # anywhere in a block
+        genuine = _sender(rng, take_over, 85, 1_500)
+        relayed = (genuine[-1] + np.arange(1, 1_200) * PERIOD).astype(np.int64)
+        flags = _run(TimingMonitor([msg]), np.concatenate([genuine, relayed]).tolist())
+        raised = [i for i, f in enumerate(flags) if f]
+        assert raised and all(flags[i] == flag_bit(0, RATE) for i in raised), (take_over, raised)
+        assert take_over < raised[0] <= take_over + RATE_LAGS * RATE_PERIODS + RATE_PERIODS // 4, (take_over, raised)
+    # the sender itself, fresh, with a frame lost now and then: no alarm of any kind
+    fresh = _sender(rng, 20_000, 85, 1_500)
+    assert not any(_run(TimingMonitor([msg]), [t for i, t in enumerate(fresh.tolist()) if i % 97 != 5]))
+
+
+def test_the_rate_is_not_judged_from_too_few_blocks_and_calibrate_says_why():
+    """The benign real logs (30-90 s) hold too few blocks to bound a rate step: not judged, said."""
+    rng = np.random.default_rng(4)
+    cal = calibrate_timing([(0x110, ("speed",))], [("short", {0x110: _sender(rng, 2_000, 85, 1_500)})], 1e-6)
+    assert cal.messages[0].max_rate_step == 0
+    assert any("clock rate is not judged" in w and "30 are needed" in w for w in cal.evidence[0]["weak"])
+    assert "rate step" not in cal.lines()[1] and "weak: its clock rate is not judged" in "\n".join(cal.lines())
+
+
+def test_block_rate_is_the_slope_between_the_earliest_frames_truncated_as_c():
+    assert block_rate((0, 0), (200, 100)) == (100 << RATE_BITS) // 200
+    assert block_rate((10, 50), (210, -50)) == -((100 << RATE_BITS) // 200)  # toward zero, not floor
+    assert block_rate((0, 0), (192, -7)) == -((7 << RATE_BITS) // 192)
 
 
 def test_the_committed_calibrations_hold_the_timing_residuals_and_an_edited_one_is_refused():
@@ -175,7 +231,9 @@ def test_each_tactic_is_seen_on_the_testbed(name):
     plain = outcomes["plain sensor attack"][1].first_alarm
     assert plain is not None and plain - ATTACK_AT < 3 * period
     for tactic, o in outcomes.values():
-        assert o.first_alarm is not None or tactic.name == "slow ramp inside the sensor", tactic.name
+        # a relay on ideal clocks is the genuine sender again, frame for frame: nothing can tell it
+        unseen = tactic.name == "slow ramp inside the sensor" or tactic.name.startswith("sensor relayed") and clocks == "ideal"
+        assert o.first_alarm is not None or unseen, tactic.name
         if tactic.plain == "plain sensor attack":
             assert o.first_alarm - tactic.attack_at <= plain - ATTACK_AT + period + 1e-6, (tactic.name, o)
         if tactic.name.endswith("suppressed, then the attack"):
@@ -184,6 +242,8 @@ def test_each_tactic_is_seen_on_the_testbed(name):
                 assert o.kind == "timing" and o.first_timing_alarm - tactic.trick_at < 4 * period, (tactic.name, o)
         if tactic.name.startswith("frames fabricated") or tactic.name.startswith("sensor bus-off"):
             assert o.kind == "timing" and o.first_alarm - tactic.trick_at < period, (tactic.name, o)
+        if tactic.name.startswith("sensor relayed") and clocks == "realistic":  # ideal clocks: nothing to tell
+            assert o.first_timing_alarm is not None and o.first_timing_alarm - tactic.trick_at <= tactic.within * period, o
 
 
 def _c_timing(exe, frames, loops):
@@ -239,6 +299,33 @@ def test_the_c_raises_the_timing_alarms_python_does(name, numeric, hosts):
     missing = sum(flag_bit(j, MISSING) for j in range(len(ids.cfg.timing)))
     assert any(w & extra for w in words) and any(w & missing for w in words), words
     assert any(w & BUS_ERRORS_BIT for w in words), words  # the bus-off's error frames
+
+
+def _relayed_frames(seed):
+    """Frames of the DC motor's relay tactic (its realistic clocks): the sensor's id taken over at its
+    phase by a gateway on its own clock, long enough for the rate to see it."""
+    system = load_system("dc_motor")
+    tactic = next(t for t in tactics(system) if t.name.startswith("sensor relayed"))
+    run = simulate(with_clocks(system, "realistic"), tactic.scenario, tactic.duration, seed)
+    return tactic, [(f.can_id, f.data, f.t_us) for f in run.frames]
+
+
+@pytest.mark.parametrize("numeric", ["float", "fixed"])
+def test_the_c_raises_the_rate_alarm_python_does(numeric, hosts):
+    """A take-over only the sender's clock rate shows: host C == FrameSampler, per frame, and the
+    rate alarm is among the flags."""
+    system, ids = _ids("dc_motor")
+    _, frames = _relayed_frames(7)
+    c = _c_timing(hosts["dc_motor", numeric], frames, len(ids.cfg.loops))
+    sampler = ids.sampler()
+    last, want = 0, []
+    for key, data, t_us in frames:
+        for sample in sampler.on_frame(key, data, t_us / 1e6):
+            last = sample.timing
+        want.append(last)
+    assert np.array_equal(c.timing, want), f"{numeric}: the timing flags differ"
+    anchor = [j for j, m in enumerate(ids.cfg.timing) if system.roles.sample_anchor in m.signals][0]
+    assert any(w & flag_bit(anchor, RATE) for w in want)
 
 
 def _command_masquerade_frames(name, seed):

@@ -22,6 +22,7 @@ from .sim import scenario, simulate
 from .sim.scenarios import Attack, LoadEpisode, Scenario, default_magnitude, with_extra
 from .sim.testbed import with_clocks
 from .system import SystemDescription, scenario_defaults
+from .timing import RATE_LAGS, RATE_PERIODS
 
 __all__ = ["ATTACK_AT", "BOOT_AT", "DURATION", "REPLAY_SECONDS", "SUPPRESSED", "Outcome", "Tactic", "nominal",
            "run_tactic", "stealthy_tactics", "tactics"]
@@ -46,6 +47,8 @@ class Tactic:
     attack_at: float | None
     plain: str | None
     timing_only: bool = False  # the trick alone shows in frame timing, not in values
+    duration: float = DURATION  # s: the run's length
+    within: float = 2.0  # samples from the trick a timing-only tactic is to be seen within (bench/red_team.py)
 
 
 @dataclass(frozen=True)
@@ -106,6 +109,15 @@ def tactics(system: SystemDescription) -> list[Tactic]:
     busoff = (Attack("bus_off", anchor, ATTACK_AT, end), Attack("replay", anchor, ATTACK_AT, end, REPLAY_SECONDS))
     out.append(Tactic("sensor bus-off, its frames replayed", Scenario("bus-off", "", busoff), ATTACK_AT, None, None,
                       timing_only=True))
+    # a gateway takes the sensor's frames off the bus and relays each value, fresh, at the genuine
+    # phase on its own clock: only the sender's clock rate changed (toolchain.timing's rate), seen
+    # once a block after the take-over is judged against one before it
+    blocks = RATE_LAGS * RATE_PERIODS + RATE_PERIODS // 4  # the block after the take-over's, closed
+    relay_end = max(DURATION, ATTACK_AT + (blocks + 2 * RATE_PERIODS) * period)
+    relayed = (Attack("suppress", anchor, ATTACK_AT, relay_end), Attack("relay", anchor, ATTACK_AT, relay_end, 0.0))
+    out.append(Tactic("sensor relayed by a gateway on its own clock", Scenario("relayed", "", relayed), ATTACK_AT, None, None,
+                      timing_only=True, duration=relay_end,
+                      within=float(blocks)))
     return out
 
 
@@ -152,11 +164,12 @@ def nominal() -> Tactic:
 
 
 def run_tactic(system: SystemDescription, tactic: Tactic, seed: int, artifacts: Path, clocks: str = "ideal",
-               numeric: str = "float", duration: float = DURATION) -> Outcome:
+               numeric: str = "float", duration: float | None = None) -> Outcome:
     """One noisy run of `tactic` on the event testbed (the clock profile `clocks`) through the IDS
     of `artifacts` (calibration.json, model.json and localization.json where there is one), and
     its twin without attacks."""
     clocked = with_clocks(system, clocks)
+    duration = tactic.duration if duration is None else duration
     result = simulate(clocked, tactic.scenario, duration, seed)
     twin = (result if not tactic.scenario.attacks
             else simulate(clocked, Scenario("twin", "", (), tactic.scenario.loads), duration, seed))

@@ -32,7 +32,8 @@ __all__ = ["NOT_LOCALIZED", "AlarmEvent", "FrameSampler", "IdsRuntime", "Sample"
 
 NOT_LOCALIZED = "not localized"  # an alarm of an IDS built without a localization table
 TIMING_WORDS = {"extra": "frames of {} too soon (injected)", "missing": "frames of {} missing (suppressed)",
-                "phase": "frames of {} off their sender's clock (another sender)"}
+                "phase": "frames of {} off their sender's clock (another sender)",
+                "rate": "frames of {} on another clock rate (another ECU's crystal)"}
 
 
 @dataclass

@@ -278,6 +278,7 @@ def _check_timing(timing: "Fields", system) -> None:
         m.integer("min_gap_us", 0, period, why=" (at most the period)")
         m.integer("max_gap_us", period, 0x7FFFFFFF, why=" (at least the period)")
         m.integer("max_dev_us", 0, period // 2, why=" (at most half the period)")
+        m.integer("max_rate_step", 0, 0x7FFFFFFF, default=0)
     if timing.has("bus_errors"):
         timing.obj("bus_errors").integer("max_per_sample", 0, 254, why=" (the ECU counts error frames in a uint8)")
 

@@ -21,6 +21,12 @@ tracks its sender's clock, frame by frame, in the same uint32 microseconds as th
   each accepted frame's deviation, that steps whole periods over lost frames; a frame off its
   instant moves it to that frame at once (two senders on an id then alarm at every frame of
   either, and the genuine one alone again, once).
+- ``rate``: a step in the sender's clock rate (its skew against the IDS's clock) between two
+  blocks of RATE_PERIODS periods: another ECU's crystal sending on the id at the genuine phase,
+  which the phase loop follows (Cho and Shin's clock-skew fingerprinting, USENIX Security 2016).
+  Each block's rate is the slope between the earliest frames of its first and last quarters, in
+  integers (`block_rate`), judged against each of the RATE_LAGS blocks before it; the first
+  block of a sender only sets its reference.
 
 The thresholds are calibrated per message from nominal frame logs (toolchain.calibrate.timing)
 and written to calibration.json; ``TimingMonitor`` is the reference the generated C
@@ -33,25 +39,61 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["BUS_ERRORS_BIT", "EXTRA", "KINDS", "MAX_MESSAGES", "MISSING", "PHASE", "PHASE_SHIFT",
-           "MessageTiming", "TimingMonitor", "flag_bit", "flag_names", "max_bus_errors_of", "messages_of",
-           "narrowed_pair", "phase_correction", "sender_roles"]
+__all__ = ["BUS_ERRORS_BIT", "EXTRA", "KINDS", "MAX_MESSAGES", "MISSING", "PHASE", "PHASE_SHIFT", "RATE", "RATE_BITS",
+           "RATE_LAGS", "RATE_MAX_DEV_US", "RATE_PERIODS", "MessageTiming", "TimingMonitor", "block_rate", "flag_bit",
+           "flag_names", "max_bus_errors_of", "message_bits", "messages_of", "narrowed_pair", "phase_correction",
+           "rate_ppm", "sender_roles"]
 
-EXTRA, MISSING, PHASE = 0, 1, 2  # a message's kinds: bit 3 * message + kind of the flags word
-KINDS = ("extra", "missing", "phase")
+EXTRA, MISSING, PHASE, RATE = 0, 1, 2, 3  # a message's kinds: bit 4 * message + kind of the flags word
+KINDS = ("extra", "missing", "phase", "rate")
 PHASE_SHIFT = 4  # a sender's tracked instant moves by 1/16 of each accepted frame's deviation
-MAX_MESSAGES = 10  # 3 kinds each in the C's uint32 flags word
-BUS_ERRORS_BIT = 1 << (3 * MAX_MESSAGES)  # more error frames in a sample's window than the nominal bus shows
+MAX_MESSAGES = 10  # 4 kinds each in the C's uint64 flags word
+BUS_ERRORS_BIT = 1 << (len(KINDS) * MAX_MESSAGES)  # more error frames in a sample's window than the nominal bus shows
+# A sender's rate is judged per block of this many of its periods: the slope's noise falls as the
+# block's length to the power 1.5 (0.7 ms of jitter at a 50 ms period: about 7 ppm over 256
+# periods), and a block must be short enough that a take-over is seen while the attack lasts.
+RATE_PERIODS = 256
+# Each block's rate is judged against the two blocks before it: a take-over inside a block splits
+# the step between that block and the next, but the block after it against the one before it
+# holds the whole step.
+RATE_LAGS = 2
+RATE_BITS = 8  # a block's rate: microseconds per period, in 1/2^RATE_BITS (int32 all through)
+RATE_MAX_DEV_US = 1 << 20  # a frame further than this off its block's grid starts a new block (the rate fits int32)
 
 
 def flag_bit(message: int, kind: int) -> int:
     """The bit of (message, kind) in a timing flags word."""
-    return 1 << (3 * message + kind)
+    return 1 << (len(KINDS) * message + kind)
+
+
+def message_bits(message: int) -> int:
+    """Every kind's bit of one message in a timing flags word."""
+    return ((1 << len(KINDS)) - 1) << (len(KINDS) * message)
+
+
+def rate_ppm(rate_q: int, period_us: int) -> float:
+    """A rate in 1/2^RATE_BITS microseconds per period, as parts per million of the period."""
+    return rate_q / (1 << RATE_BITS) / period_us * 1e6
+
+
+def _truncated_div(a: int, b: int) -> int:
+    """a / b truncated toward zero (C's integer division), b > 0."""
+    return a // b if a >= 0 else -((-a) // b)
+
+
+def block_rate(early: tuple[int, int], late: tuple[int, int]) -> int:
+    """A block's rate from the earliest frame (period index, deviation from the block's grid in
+    microseconds) of its first and of its last quarter: microseconds per period in
+    1/2^RATE_BITS, truncated toward zero. Queueing, arbitration and the sender's task only delay
+    a frame, so the earliest frames lie on the sender's own clock: a collision with another
+    sender's frames, which the least-squares slope takes for a rate (tens of ppm over a block
+    where two clocks beat), does not move them. int32 all through, as the C."""
+    return _truncated_div((late[1] - early[1]) << RATE_BITS, late[0] - early[0])
 
 
 def phase_correction(dev_us: int) -> int:
     """dev / 2^PHASE_SHIFT, truncated toward zero (as C's integer division)."""
-    return dev_us // (1 << PHASE_SHIFT) if dev_us >= 0 else -((-dev_us) // (1 << PHASE_SHIFT))
+    return _truncated_div(dev_us, 1 << PHASE_SHIFT)
 
 
 def sender_roles(system, messages: list["MessageTiming"]) -> list[str]:
@@ -81,8 +123,9 @@ def _signed(us: int) -> int:
 @dataclass(frozen=True)
 class MessageTiming:
     """One monitored message's calibrated timing: its key (the id, bit 31 for a 29-bit one), the
-    signals it carries, its sender's period in the IDS's clock and the three thresholds
-    (``max_dev_us`` 0: an aperiodic sender, its phase is not judged)."""
+    signals it carries, its sender's period in the IDS's clock and the thresholds
+    (``max_dev_us`` 0: an aperiodic sender, its phase is not judged; ``max_rate_step`` 0: its
+    rate is not judged, else in 1/2^RATE_BITS microseconds per period)."""
 
     key: int
     signals: tuple[str, ...]
@@ -90,17 +133,20 @@ class MessageTiming:
     min_gap_us: int
     max_gap_us: int
     max_dev_us: int
+    max_rate_step: int = 0
 
     def to_json(self) -> dict:
         """The message's entry in calibration.json's ``timing.messages``."""
         return {"key": self.key, "signals": list(self.signals), "period_us": self.period_us,
-                "min_gap_us": self.min_gap_us, "max_gap_us": self.max_gap_us, "max_dev_us": self.max_dev_us}
+                "min_gap_us": self.min_gap_us, "max_gap_us": self.max_gap_us, "max_dev_us": self.max_dev_us,
+                "max_rate_step": self.max_rate_step}
 
     @classmethod
     def from_json(cls, d: dict) -> "MessageTiming":
-        """An entry written by to_json (schema.check_timing has checked it)."""
+        """An entry written by to_json (schema.check_timing has checked it); one written before
+        rates were judged has none."""
         return cls(int(d["key"]), tuple(d["signals"]), int(d["period_us"]), int(d["min_gap_us"]),
-                   int(d["max_gap_us"]), int(d["max_dev_us"]))
+                   int(d["max_gap_us"]), int(d["max_dev_us"]), int(d.get("max_rate_step", 0)))
 
 
 def messages_of(calibration: dict) -> list[MessageTiming]:
@@ -116,12 +162,13 @@ def max_bus_errors_of(calibration: dict) -> int | None:
 
 def flag_names(messages: list[MessageTiming], flags: int) -> list[str]:
     """A flags word as residual names: ``timing:<first signal>:<kind>``, and ``timing:bus:errors``."""
-    return [f"timing:{m.signals[0]}:{KINDS[k]}" for j, m in enumerate(messages) for k in range(3)
+    return [f"timing:{m.signals[0]}:{KINDS[k]}" for j, m in enumerate(messages) for k in range(len(KINDS))
             if flags & flag_bit(j, k)] + (["timing:bus:errors"] if flags & BUS_ERRORS_BIT else [])
 
 
 class _Tracker:
-    __slots__ = ("frames", "last_us", "expected_us", "silent", "dev_us")
+    __slots__ = ("frames", "last_us", "expected_us", "silent", "dev_us", "block_us", "slot", "n", "early", "late",
+                 "refs", "blocks", "rate_steps")
 
     def __init__(self):
         self.frames = 0  # accepted frames (0, 1, or 2 meaning "2 or more")
@@ -129,6 +176,31 @@ class _Tracker:
         self.expected_us = 0  # the sender's next instant
         self.silent = False  # a `missing` alarm raised for the silence since last_us
         self.dev_us = 0  # the last accepted frame's deviation from its instant (what max_dev_us judges)
+        self.refs: tuple[int, ...] = ()  # the last RATE_LAGS whole blocks' rates (block_rate), the latest first
+        self.blocks = 0  # blocks closed, and of the last one (what calibrate reads) ...
+        self.rate_steps: tuple[int, ...] = ()  # ... its rate's steps from each of them
+        self.open_block(0)
+
+    def open_block(self, t_us: int) -> None:
+        """A rate block starting at this accepted frame (period index 0 of its grid)."""
+        self.block_us, self.slot, self.n = t_us, 0, 1
+        self.early, self.late = (0, 0), None  # the earliest frame of the first and the last quarter: (index, deviation)
+
+    def add(self, slot: int, d: int) -> None:
+        """An accepted frame at period index `slot` of the block, `d` us off its grid."""
+        self.slot, self.n = slot, self.n + 1
+        if slot < RATE_PERIODS // 4:
+            if d < self.early[1]:
+                self.early = (slot, d)
+        elif slot >= RATE_PERIODS - RATE_PERIODS // 4 and (self.late is None or d < self.late[1]):
+            self.late = (slot, d)
+
+    def close_block(self) -> int | None:
+        """The block's rate joins the references: its largest step from those before (None: none)."""
+        rate = block_rate(self.early, self.late)
+        self.rate_steps = tuple(abs(rate - r) for r in self.refs)
+        self.refs, self.blocks = (rate, *self.refs)[:RATE_LAGS], self.blocks + 1
+        return max(self.rate_steps) if self.rate_steps else None
 
 
 class TimingMonitor:
@@ -166,16 +238,20 @@ class TimingMonitor:
         gap = (t_us - tr.last_us) & 0xFFFFFFFF
         if tr.frames == 0 or gap >= 0x80000000:  # the first frame, or before the last accepted one: the clock went back
             tr.frames, tr.last_us, tr.expected_us, tr.silent = 1, t_us, (t_us + m.period_us) & 0xFFFFFFFF, False
+            tr.refs = ()
+            tr.open_block(t_us)
             return 0
         if gap < m.min_gap_us:
             return flag_bit(j, EXTRA)  # not accepted: the genuine sender's clock stays its own
         flags = flag_bit(j, MISSING) if gap > m.max_gap_us and not tr.silent else 0
         dev = _signed(t_us - tr.expected_us)
         half = m.period_us // 2
+        slots = 1
         if dev > half:  # frames lost since: the instant steps whole periods
             periods = (dev + half) // m.period_us
             tr.expected_us = (tr.expected_us + periods * m.period_us) & 0xFFFFFFFF
             dev -= periods * m.period_us
+            slots += periods
         tr.dev_us = dev
         off = bool(m.max_dev_us) and abs(dev) > m.max_dev_us
         if off:
@@ -186,7 +262,25 @@ class TimingMonitor:
         relock = off or dev < -half
         tr.expected_us = (tr.expected_us + m.period_us + (dev if relock else phase_correction(dev))) & 0xFFFFFFFF
         tr.frames, tr.last_us, tr.silent = 2, t_us, False
-        return flags
+        return flags | self._rate(j, m, tr, t_us, slots, relock)
+
+    @staticmethod
+    def _rate(j: int, m: MessageTiming, tr: _Tracker, t_us: int, slots: int, relock: bool) -> int:
+        """An accepted frame `slots` periods after the one before, into its sender's rate block:
+        the RATE flag when it closes a block whose rate steps beyond max_rate_step from the
+        block's before. A relock (the sender's phase jumped), a frame far off the block's grid
+        or a block stretched by a long silence opens a new block; the reference stays."""
+        slot = tr.slot + slots
+        d = _signed(t_us - tr.block_us - slot * m.period_us) if slot <= 2 * RATE_PERIODS else RATE_MAX_DEV_US
+        if relock or abs(d) >= RATE_MAX_DEV_US:
+            tr.open_block(t_us)
+            return 0
+        tr.add(slot, d)
+        if slot < RATE_PERIODS:
+            return 0
+        step = tr.close_block() if 2 * tr.n >= RATE_PERIODS else None  # a block mostly lost says nothing
+        tr.open_block(t_us)
+        return flag_bit(j, RATE) if step is not None and m.max_rate_step and step > m.max_rate_step else 0
 
     def at(self, now_us: int) -> int:
         """The silences longer than their max_gap_us at now_us (a sample's window closing), each

@@ -16,6 +16,7 @@ timing residuals, and calibrate says so.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -26,20 +27,24 @@ from ..canlog import FrameStream, is_can_log
 from ..frameclock import to_us
 from ..sim import scenario, simulate
 from ..sim.testbed import with_clocks
-from ..timing import MAX_MESSAGES, MessageTiming, TimingMonitor
+from ..timing import MAX_MESSAGES, RATE_BITS, RATE_LAGS, RATE_PERIODS, MessageTiming, TimingMonitor, rate_ppm
 from .thresholds import clopper_pearson_upper
 
-__all__ = ["FRAME_BITS", "MARGIN", "SIMULATED_DURATION", "SIMULATED_RUNS", "SPAN", "TimingCalibration",
-           "bus_error_allowance", "calibrate_timing",
-           "floor_us", "frame_logs", "log_frame_times", "monitored_messages", "simulated_frame_times"]
+__all__ = ["FRAME_BITS", "MARGIN", "MIN_RATE_STEPS", "SIMULATED_DURATION", "SIMULATED_RUNS", "SPAN", "WEAK_RATE_PPM",
+           "TimingCalibration", "bus_error_allowance", "calibrate_timing", "floor_us", "frame_logs", "log_frame_times",
+           "monitored_messages", "rate_threshold", "simulated_frame_times"]
 
 MARGIN = 1.0  # thresholds lie as far again beyond the nominal spread
 # and two frames' time on the bus more: a frame waits for one being sent and may lose arbitration
 # to another, whichever frames happen to be queued (a lost frame of another id moves the rest)
 FRAME_BITS = 160  # a classic 8-byte frame with its worst-case stuff bits and interframe space
 SIMULATED_RUNS = 4  # nominal testbed runs per clock profile, where the logs hold no frames
-SIMULATED_DURATION = 60.0  # s each
+SIMULATED_DURATION = 120.0  # s each: two or more whole rate blocks (timing.RATE_PERIODS) at the DC motor's 50 ms
 SPAN = -1  # log_frame_times' key of a log's first and last frame time
+# Crystals of ECUs differ by tens to a few hundred ppm: a rate threshold beyond this leaves most
+# masqueraders unseen in the rate, and calibrate says so
+WEAK_RATE_PPM = 200.0
+MIN_RATE_STEPS = 30  # steps between consecutive whole rate blocks in the nominal logs, to judge a rate by
 
 
 def monitored_messages(system) -> list[tuple[int, tuple[str, ...]]]:
@@ -108,8 +113,10 @@ class TimingCalibration:
         return {"source": self.source,
                 "form": ("per message: extra = a frame sooner than min_gap_us after the last accepted one; missing = "
                          "no frame for longer than max_gap_us; phase = a frame further than max_dev_us from its "
-                         "sender's tracked instant (0: not judged); bus errors = more error frames in a sample's "
-                         "window than max_per_sample; toolchain/timing.py"),
+                         "sender's tracked instant (0: not judged); rate = a step beyond max_rate_step "
+                         f"(1/2^{RATE_BITS} us per period; 0: not judged) between the clock rate of a block of "
+                         f"{RATE_PERIODS} periods and each of the {RATE_LAGS} blocks before it; bus errors = more "
+                         "error frames in a sample's window than max_per_sample; toolchain/timing.py"),
                 "messages": [m.to_json() | {"evidence": e} for m, e in zip(self.messages, self.evidence)],
                 **({"bus_errors": self.bus_errors} if self.bus_errors is not None else {})}
 
@@ -118,6 +125,8 @@ class TimingCalibration:
         out = [f"timing residuals, from {len(self.source)} frame log(s):"]
         for m, e in zip(self.messages, self.evidence):
             phase = f"phase > {m.max_dev_us} us" if m.max_dev_us else "phase not judged (aperiodic)"
+            if m.max_rate_step:
+                phase += f", rate step > {rate_ppm(m.max_rate_step, m.period_us):.0f} ppm"
             out.append(f"  {m.signals[0]} (0x{m.key & 0x1FFFFFFF:X}, period {m.period_us} us): extra < {m.min_gap_us} us, "
                        f"missing > {m.max_gap_us} us ({e['missing_frames_alarmed']} frames in a row), {phase}; "
                        f"{e['frames']} nominal frames, {e['alarms']} alarms, rate <= {e['pfa_upper_95']:.2g} at 95 %")
@@ -176,6 +185,55 @@ def bus_error_allowance(logs: list[tuple[str, dict[int, np.ndarray]]], sample_us
                          "alarm_probability_bound": float(stats.poisson.sf(allowed, rate_upper))}}
 
 
+def rate_threshold(msg: MessageTiming, times: list[np.ndarray], pfa: float) -> tuple[int, dict]:
+    """A message's max_rate_step (0: not judged) and its evidence, from its nominal frames.
+
+    A block's rate rests on its earliest frames (timing.block_rate): its error is the difference
+    of how late the least delayed frame of two quarter blocks came, whose tail is exponential (the
+    minimum of many bounded delays), not Gaussian. So the steps between blocks beyond their median
+    (at every lag judged) are taken as exponential, at the 95 % upper bound of their scale, out to
+    the probability pfa * RATE_PERIODS / RATE_LAGS per block and lag (a block closes once in
+    RATE_PERIODS samples), and never below
+    (1 + MARGIN) times the largest step the nominal blocks show. With
+    fewer than MIN_RATE_STEPS steps between whole blocks the largest says too little of the tail
+    (the benign real logs, 30-90 s, hold 1-16, and a threshold twice their largest raised alarms
+    on their other halves): the rate is not judged, and the evidence says why."""
+    steps, blocks = [], 0
+    if msg.max_dev_us:  # an aperiodic sender has no rate to judge
+        for t in times:
+            mon = TimingMonitor([msg])
+            tracker, seen = mon.trackers[0], 0
+            for x in t.tolist():
+                mon.on_frame(msg.key, x)
+                if tracker.blocks != seen:
+                    seen = tracker.blocks
+                    steps += tracker.rate_steps
+            blocks += tracker.blocks
+    evidence = {"blocks": blocks, "block_periods": RATE_PERIODS, "steps": len(steps), "weak": []}
+    if len(steps) < MIN_RATE_STEPS:
+        why = ("its sender is aperiodic" if not msg.max_dev_us
+               else f"the logs hold {len(steps)} steps between whole blocks of {RATE_PERIODS} periods "
+                    f"({RATE_PERIODS * msg.period_us / 1e6:.1f} s each) where {MIN_RATE_STEPS} are needed")
+        evidence["weak"].append(f"its clock rate is not judged: {why} (a masquerader's clock is not seen in its rate)")
+        return 0, evidence
+    x = np.sort(np.asarray(steps, float))
+    u = float(np.median(x))
+    excess = x[x > u] - u
+    # the exponential tail beyond the median, its scale at its 95 % upper bound (2 n b / scale ~ chi2(2 n))
+    scale = 2 * len(excess) * float(excess.mean()) / float(stats.chi2.ppf(0.05, 2 * len(excess))) if len(excess) else 0.0
+    per_block = min(0.5, pfa * RATE_PERIODS / RATE_LAGS)  # a block's alarm is one of RATE_PERIODS samples, on any lag
+    tail = u + scale * math.log(len(excess) / len(x) / per_block) if len(excess) else u
+    threshold = max(1, int(math.ceil(max(tail, (1 + MARGIN) * float(x[-1])))))
+    ppm = rate_ppm(threshold, msg.period_us)
+    evidence |= {"largest_step_ppm": rate_ppm(float(x[-1]), msg.period_us), "median_step_ppm": rate_ppm(u, msg.period_us),
+                 "tail_scale_upper_95_ppm": rate_ppm(scale, msg.period_us), "smallest_step_alarmed_ppm": ppm,
+                 "tail_probability_per_block": per_block}
+    if ppm > WEAK_RATE_PPM:
+        evidence["weak"].append(f"a step in its clock rate alarms beyond {ppm:.0f} ppm only: a masquerader whose crystal "
+                                f"is within that of its sender's is not seen in its rate")
+    return threshold, evidence
+
+
 def calibrate_timing(messages: list[tuple[int, tuple[str, ...]]], logs: list[tuple[str, dict[int, np.ndarray]]],
                      pfa: float, bitrate: float = 500_000.0, sample_us: int | None = None) -> TimingCalibration | None:
     """Thresholds for each (key, signals) of `messages` (monitored_messages; MAX_MESSAGES at most)
@@ -227,6 +285,9 @@ def calibrate_timing(messages: list[tuple[int, tuple[str, ...]]], logs: list[tup
         max_gap = (run * period + max(period // 2, 2 * max_dev) if max_dev
                    else int(math.ceil((1 + MARGIN) * int(gaps.max()))) + floor)  # aperiodic: no loss model holds
         msg = MessageTiming(key, signals, period, min_gap, max_gap, max_dev)
+        max_step, rate_evidence = rate_threshold(msg, times, pfa)
+        weak += rate_evidence.pop("weak")
+        msg = replace(msg, max_rate_step=max_step)
         alarms = 0
         for t in times:
             mon = TimingMonitor([msg])
@@ -237,7 +298,8 @@ def calibrate_timing(messages: list[tuple[int, tuple[str, ...]]], logs: list[tup
         evidence.append({"frames": judged, "alarms": alarms, "pfa_upper_95": clopper_pearson_upper(alarms, max(judged, 1)),
                          "shortest_gap_us": shortest, "largest_deviation_us": jitter, "lost_frames": lost,
                          "expected_frames": expected, "longest_loss_run": longest, "loss_rate_upper_95": loss_upper,
-                         "missing_frames_alarmed": run, "missing_probability_bound": loss_upper ** run, "weak": weak})
+                         "missing_frames_alarmed": run, "missing_probability_bound": loss_upper ** run,
+                         "rate": rate_evidence, "weak": weak})
     if not out:
         return None
     errors = bus_error_allowance(logs, sample_us, pfa) if sample_us else None

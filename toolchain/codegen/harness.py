@@ -68,13 +68,13 @@ def frame_records(frames) -> bytes:
 def mailbox_bytes(loops: int, signals: int = 4, value_bytes: int = 4) -> int:
     """RAM of c_harness/avr_firmware.c's mailbox (command byte, input record, output record): what
     the firmware's .bss holds besides the IDS state."""
-    return 1 + max(18, 1 + value_bytes * signals) + 8 + 4 * loops + 13
+    return 1 + max(18, 1 + value_bytes * signals) + 8 + 4 * loops + 17
 
 
 def parse(raw: bytes, loops: int) -> CResult:
     """The harness's binary output records (one per step) as a CResult for `loops` loops."""
     dtype = np.dtype([("flags", "u1"), ("row", "<i2"), ("status", "u1"), ("sample", "<u4"),
-                      ("power", "<f4", (loops,)), ("steps", "<u4"), ("cycles", "<u4"), ("timing", "<u4"),
+                      ("power", "<f4", (loops,)), ("steps", "<u4"), ("cycles", "<u4"), ("timing", "<u8"),
                       ("pair", "u1")])
     a = np.frombuffer(raw, dtype=dtype)
     return CResult(a["flags"], a["row"], a["status"], a["sample"], a["power"], a["steps"], a["cycles"], a["timing"], a["pair"])

@@ -18,7 +18,7 @@ import numpy as np
 from ..detectors import replica, scheduled, steady
 from ..frameclock import GAP_SAMPLES, PLL_SHIFT, fraction_bits, guard_us, max_span_us
 from ..resources import templates_dir
-from ..timing import BUS_ERRORS_BIT, PHASE_SHIFT
+from ..timing import BUS_ERRORS_BIT, KINDS, PHASE_SHIFT, RATE_BITS, RATE_LAGS, RATE_MAX_DEV_US, RATE_PERIODS
 from .arith import FixedArith, quantize, wide_coefficient
 from .config import F32, IdsConfig
 from .scaling import fixed_config
@@ -378,6 +378,8 @@ def template_context(cfg: IdsConfig, target: str, numeric: str = "float") -> dic
         flag_names=cfg.flag_names,
         sample_time_us=cfg.sample_time_us, guard_us=guard_us(cfg.sample_time_us), gap_samples=GAP_SAMPLES,
         pll_div=1 << PLL_SHIFT, timing=cfg.timing if cfg.can else [], timing_div=1 << PHASE_SHIFT,
+        kinds=len(KINDS), kind_mask=(1 << len(KINDS)) - 1, rate_periods=RATE_PERIODS, rate_bits=RATE_BITS,
+        rate_lags=RATE_LAGS, rate_max_dev=RATE_MAX_DEV_US,
         bus_errors=cfg.max_bus_errors if cfg.can and cfg.timing else None, bus_errors_bit=BUS_ERRORS_BIT,
         ids_sample_last=cfg.ids_sample_last, anchor=cfg.anchor, warmup=cfg.warmup, lead=cfg.lead, depth=cfg.depth,
         pattern_window=cfg.pattern_window, context_band=e.val(cfg.context_band),

@@ -401,7 +401,7 @@ class LaneKeepingTestbed(BusTestbed):
         # first frames are queued, so that every sample's frames follow its anchor frame
         nodes.insert(0, SupervisorEcu("supervisor", self, setpoints))
         nodes += [MasqueradeAttacker(self, a) for a in scenario.attacks if a.point == "masquerade"]
-        nodes += [ReplayAttacker(self, a) for a in scenario.attacks if a.point == "replay"]
+        nodes += [ReplayAttacker(self, a) for a in scenario.attacks if a.point in ("replay", "relay")]
         for node in nodes:
             self.bus.attach(node)
 

@@ -35,11 +35,15 @@ ATTACK_POINTS = {
     # recorded in the `magnitude` seconds before its start, over and over (a replay)
     "suppress": (None, "external"),
     "replay": (None, "external"),
+    # a gateway the attacker owns keeps the genuine frames of the signal off the bus (with a
+    # `suppress` attack) and sends each one's value again, once per period at the genuine phase
+    # on its own clock: a take-over that changes nothing but the sender's clock
+    "relay": (None, "external"),
     # the genuine sender driven bus-off: its first frame in the window collides with the
     # attacker's and fails, ERROR_BURST error frames on the bus, then its frames are suppressed
     "bus_off": (None, "external"),
 }
-NETWORK_POINTS = ("suppress", "replay", "bus_off")  # what the batched simulators refuse
+NETWORK_POINTS = ("suppress", "replay", "relay", "bus_off")  # what the batched simulators refuse
 
 
 

@@ -263,6 +263,7 @@ class _Ecu:
 
     def send(self, signal: str, value: float, t_us: int) -> None:
         if self.name != "attacker" and self.tb.suppressed(signal, t_us):
+            self.tb.intercepted[signal] = value  # what a gateway that keeps it off the bus saw of it (`relay`)
             return  # the frame never reaches the bus: no receiver, the controller included, gets it
         if self.name != "attacker" and self.tb.driven_off(self.name, t_us):
             return
@@ -449,7 +450,9 @@ class ReplayAttacker(_Ecu):
     scenario silences (`suppress`: that signal; `bus_off`: every message of its sender ECU), for
     `magnitude` seconds before its start, then sends those values again, each once per period at
     its genuine frames' phase (its last genuine frame plus whole periods), over and over until its
-    stop: the take-over of a sender with plausible values, every silenced message of it on time."""
+    stop: the take-over of a sender with plausible values, every silenced message of it on time.
+    As a `relay` it sends instead the last value its gateway kept off the bus (the genuine
+    sender's own, fresh), on the same grid: its clock is all that changed."""
 
     def __init__(self, testbed, attack: Attack):
         super().__init__("attacker", testbed)
@@ -483,13 +486,18 @@ class ReplayAttacker(_Ecu):
         period = self.tb.period_us
         for name in self.signals:
             last = self.last_genuine_us.get(name)
-            if self.recorded[name] and last is not None:
+            if (self.recorded[name] or self.attack.point == "relay") and last is not None:
                 at = last + period * max(1, -(-(t_us - last) // period))
                 self.tb.scheduler.at(at, lambda t, n=name: self.replay(n, t))
 
     def replay(self, name: str, t_us: int) -> None:
         """Sends a signal's next recorded value and schedules the one after."""
         if t_us >= self.stop_us or t_us >= self.tb.end_us:
+            return
+        if self.attack.point == "relay":
+            if name in self.tb.intercepted:
+                self.send(name, self.tb.intercepted[name], t_us)
+            self.tb.scheduler.at(t_us + self.tb.period_us, lambda t: self.replay(name, t))
             return
         values = self.recorded[name]
         self.send(name, values[self.sent[name] % len(values)], t_us)
@@ -518,6 +526,7 @@ class BusTestbed:
         if self.n_samples < 2:
             raise InputError("--duration", f"{duration} s is shorter than two sample periods")
         self.codec = SignalCodec(system)
+        self.intercepted: dict[str, float] = {}  # each suppressed signal's last value kept off the bus
         self.scheduler = Scheduler()
         self.bus = CanBus(self.scheduler, system.platform.bus_bitrate)
         self.end_us = self.n_samples * self.period_us
@@ -673,7 +682,7 @@ class Testbed(BusTestbed):
         if not open_loop:
             nodes.insert(0, SupervisorEcu("supervisor", self, setpoints))
         nodes += [MasqueradeAttacker(self, a) for a in scenario.attacks if a.point == "masquerade"]
-        nodes += [ReplayAttacker(self, a) for a in scenario.attacks if a.point == "replay"]
+        nodes += [ReplayAttacker(self, a) for a in scenario.attacks if a.point in ("replay", "relay")]
         for node in nodes:
             self.bus.attach(node)
 
