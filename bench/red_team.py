@@ -130,6 +130,9 @@ def main() -> None:
                                     anchor),
                             at_most(f"{what}: 95th percentile samples to the first alarm", _q(d, 0.95),
                                     _q(pd_, 0.95) + 1, "samples", anchor)]
+            elif tactic.clock_only and SYSTEMS[name][1] == "ideal":
+                figures.append(Figure(f"{what}: 95th percentile samples from the trick to the first alarm (ideal clocks: "
+                                      "the relay is the genuine sender, frame for frame)", _q(d, 0.95), "samples"))
             elif tactic.timing_only:
                 figures.append(at_most(f"{what}: 95th percentile samples from the trick to the first alarm",
                                        _q(d, 0.95), tactic.within, "samples"))

@@ -3,6 +3,8 @@ able to do, said before any stage runs."""
 
 from __future__ import annotations
 
+import json
+
 import pandas as pd
 
 from tests.conftest import REPO
@@ -33,3 +35,20 @@ def test_check_names_a_loop_no_log_can_identify_and_refuses_a_bad_log(tmp_path, 
     assert main(["check", "--system", "dc_motor", str(tmp_path / "bad.csv")]) == 2
     err = capsys.readouterr().err
     assert "bad.csv:line 3" in err and "Traceback" not in err
+
+
+def test_check_says_what_the_frame_timing_catches_per_message_and_where_it_is_weak(tmp_path, capsys):
+    """From calibration.json alone: each message's thresholds, the clock-rate step it alarms
+    beyond (DC motor) or why its rate is not judged (lane keeping: too few blocks)."""
+    assert main(["check", "--system", "dc_motor", "--calibration", str(REPO / "generated" / "calibration.json")]) == 0
+    out = capsys.readouterr().out
+    assert out.count("rate step > ") == 4 and "speed (0x110, period" in out and "error frames: more than 1" in out
+    lane = REPO / "generated" / "lane_keeping" / "calibration.json"
+    assert main(["check", "--system", "lane_keeping", "--calibration", str(lane)]) == 0
+    assert "weak: its clock rate is not judged: the logs hold" in capsys.readouterr().out
+    bare = json.loads(lane.read_text())
+    del bare["timing"]
+    (tmp_path / "c.json").write_text(json.dumps(bare))
+    assert main(["check", "--system", "lane_keeping", "--calibration", str(tmp_path / "c.json")]) == 0
+    out = capsys.readouterr().out
+    assert "frame timing (" in out and "not judged (calibrated without frames" in out

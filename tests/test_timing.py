@@ -232,7 +232,7 @@ def test_each_tactic_is_seen_on_the_testbed(name):
     assert plain is not None and plain - ATTACK_AT < 3 * period
     for tactic, o in outcomes.values():
         # a relay on ideal clocks is the genuine sender again, frame for frame: nothing can tell it
-        unseen = tactic.name == "slow ramp inside the sensor" or tactic.name.startswith("sensor relayed") and clocks == "ideal"
+        unseen = tactic.name == "slow ramp inside the sensor" or tactic.clock_only and clocks == "ideal"
         assert o.first_alarm is not None or unseen, tactic.name
         if tactic.plain == "plain sensor attack":
             assert o.first_alarm - tactic.attack_at <= plain - ATTACK_AT + period + 1e-6, (tactic.name, o)
@@ -242,7 +242,7 @@ def test_each_tactic_is_seen_on_the_testbed(name):
                 assert o.kind == "timing" and o.first_timing_alarm - tactic.trick_at < 4 * period, (tactic.name, o)
         if tactic.name.startswith("frames fabricated") or tactic.name.startswith("sensor bus-off"):
             assert o.kind == "timing" and o.first_alarm - tactic.trick_at < period, (tactic.name, o)
-        if tactic.name.startswith("sensor relayed") and clocks == "realistic":  # ideal clocks: nothing to tell
+        if tactic.clock_only and clocks == "realistic":  # ideal clocks: nothing to tell
             assert o.first_timing_alarm is not None and o.first_timing_alarm - tactic.trick_at <= tactic.within * period, o
 
 

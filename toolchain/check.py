@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .calibrate.timing import TimingCalibration
 from .detectors.artifact import read_artifact
 from .detectors.kalman import MAX_BOOT
 from .ident.mode import loop_mode
@@ -13,7 +14,7 @@ from .schema import Fields
 from .sim.scenarios import SCENARIO_NAMES, scenarios_ruled_out
 from .system import SystemDescription
 
-__all__ = ["check_system", "warmup_lines"]
+__all__ = ["check_system", "timing_lines", "warmup_lines"]
 
 
 def check_system(system: SystemDescription, logs: list[str | Path], channel: str | None = None) -> list[str]:
@@ -69,6 +70,14 @@ def check_system(system: SystemDescription, logs: list[str | Path], channel: str
     else:
         lines.append("  codegen: the IDS in C, fed samples (ids_step; no DBC, no frames); detect reads CSV logs")
     return lines
+
+
+def timing_lines(calibration: str | Path, data: dict) -> list[str]:
+    """What a calibration's frame timing residuals catch, per monitored message, in numbers, and
+    where each is weak (calibrate.timing's lines, from calibration.json)."""
+    if not isinstance(data.get("timing"), dict):
+        return [f"frame timing ({calibration}): not judged (calibrated without frames: no CAN logs, no testbed)"]
+    return TimingCalibration.from_json(data["timing"], float(data.get("pfa", 0.0))).lines()
 
 
 def warmup_lines(system: SystemDescription, calibration: str | Path) -> list[str]:

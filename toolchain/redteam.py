@@ -49,6 +49,7 @@ class Tactic:
     timing_only: bool = False  # the trick alone shows in frame timing, not in values
     duration: float = DURATION  # s: the run's length
     within: float = 2.0  # samples from the trick a timing-only tactic is to be seen within (bench/red_team.py)
+    clock_only: bool = False  # it changes nothing but a sender's clock: on ideal clocks it is the genuine sender
 
 
 @dataclass(frozen=True)
@@ -116,8 +117,7 @@ def tactics(system: SystemDescription) -> list[Tactic]:
     relay_end = max(DURATION, ATTACK_AT + (blocks + 2 * RATE_PERIODS) * period)
     relayed = (Attack("suppress", anchor, ATTACK_AT, relay_end), Attack("relay", anchor, ATTACK_AT, relay_end, 0.0))
     out.append(Tactic("sensor relayed by a gateway on its own clock", Scenario("relayed", "", relayed), ATTACK_AT, None, None,
-                      timing_only=True, duration=relay_end,
-                      within=float(blocks)))
+                      timing_only=True, duration=relay_end, within=float(blocks), clock_only=True))
     return out
 
 

@@ -120,21 +120,30 @@ class TimingCalibration:
                 "messages": [m.to_json() | {"evidence": e} for m, e in zip(self.messages, self.evidence)],
                 **({"bus_errors": self.bus_errors} if self.bus_errors is not None else {})}
 
+    @classmethod
+    def from_json(cls, timing: dict, pfa: float) -> "TimingCalibration":
+        """calibration.json's ``timing`` (schema.check_timing has checked it), for `idtool check`."""
+        return cls([MessageTiming.from_json(m) for m in timing["messages"]], [m.get("evidence", {}) for m in timing["messages"]],
+                   list(timing.get("source", [])), pfa, timing.get("bus_errors"))
+
     def lines(self) -> list[str]:
-        """What calibrate prints of it."""
+        """What calibrate prints of it, and `idtool check`."""
         out = [f"timing residuals, from {len(self.source)} frame log(s):"]
         for m, e in zip(self.messages, self.evidence):
             phase = f"phase > {m.max_dev_us} us" if m.max_dev_us else "phase not judged (aperiodic)"
             if m.max_rate_step:
-                phase += f", rate step > {rate_ppm(m.max_rate_step, m.period_us):.0f} ppm"
+                phase += (f", rate step > {rate_ppm(m.max_rate_step, m.period_us):.0f} ppm (seen within "
+                          f"{RATE_LAGS * RATE_PERIODS + RATE_PERIODS // 4} frames of a take-over)")
             out.append(f"  {m.signals[0]} (0x{m.key & 0x1FFFFFFF:X}, period {m.period_us} us): extra < {m.min_gap_us} us, "
-                       f"missing > {m.max_gap_us} us ({e['missing_frames_alarmed']} frames in a row), {phase}; "
-                       f"{e['frames']} nominal frames, {e['alarms']} alarms, rate <= {e['pfa_upper_95']:.2g} at 95 %")
-            out += [f"    weak: {w}" for w in e["weak"]]
+                       f"missing > {m.max_gap_us} us ({e.get('missing_frames_alarmed', '?')} frames in a row), {phase}; "
+                       f"{e.get('frames', 0)} nominal frames, {e.get('alarms', 0)} alarms, "
+                       f"rate <= {e.get('pfa_upper_95', 1.0):.2g} at 95 %")
+            out += [f"    weak: {w}" for w in e.get("weak", [])]
         if self.bus_errors is not None:
-            e = self.bus_errors["evidence"]
+            e = self.bus_errors.get("evidence", {})
             out.append(f"  error frames: more than {self.bus_errors['max_per_sample']} in a sample's window alarm; "
-                       f"{e['error_frames']} in {e['windows']} nominal windows (at most {e['most_in_a_window']} in one)")
+                       f"{e.get('error_frames', '?')} in {e.get('windows', '?')} nominal windows "
+                       f"(at most {e.get('most_in_a_window', '?')} in one)")
         return out
 
 

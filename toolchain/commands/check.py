@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..check import check_system, warmup_lines
+from ..check import check_system, timing_lines, warmup_lines
 from ..detectors.artifact import load_model, read_artifact
 from ..health import health, health_lines
 from ..localize.sensitivity import sensitivity_lines
@@ -37,8 +37,9 @@ def run(args: argparse.Namespace) -> int:
     lines = check_system(system, args.logs, args.channel)
     if args.calibration:
         lines += warmup_lines(system, args.calibration)
+        cal = read_artifact(args.calibration, system, "calibration", "run `idtool calibrate` first")
+        lines += timing_lines(args.calibration, cal)
         if args.model:
-            cal = read_artifact(args.calibration, system, "calibration", "run `idtool calibrate` first")
             model = load_model(args.model, system)
             lines += ["health of each detector:", *health_lines(health(system, model, cal))]
     if args.localization:
