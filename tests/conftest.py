@@ -42,8 +42,9 @@ def real_data(*parts: str) -> Path:
 # The files that take the longest (pytest --durations=0 on two workers), longest first. make test
 # hands files to its two workers in collection order (--no-loadscope-reorder): started first, the
 # long ones do not leave one worker finishing alone while the other waits.
-LONGEST_FILES = ("test_calibrate.py", "test_pipeline.py", "test_lane_keeping.py", "test_assess.py",
-                 "test_bus_timing.py", "test_codegen.py")
+LONGEST_FILES = ("test_pipeline.py", "test_lane_keeping.py", "test_calibrate_rate.py", "test_calibrate_evidence.py",
+                 "test_localize.py", "test_calibrate.py", "test_assess.py", "test_codegen.py", "test_bus_timing.py",
+                 "test_package.py", "test_detection_only.py")
 
 
 def pytest_collection_modifyitems(items):

@@ -797,7 +797,8 @@ static void ids_restart(ids_state_t *s)
     uint32_t ignored, steps, restarts;
     ids_output_t out;
     ids_timing_t timing[IDS_MESSAGES];
-    uint64_t timing_pending, timing_out, timing_last;
+    uint64_t timing_pending, timing_out;
+    uint64_t timing_last;
     uint32_t timing_seen[IDS_MESSAGES];
     uint8_t j;
     const uint8_t bus_errors = s->bus_errors;
