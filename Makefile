@@ -62,6 +62,7 @@ bench: venv .venv-bench/bin/python
 	$(BIN)/python bench/stealth.py
 	$(BIN)/python bench/red_team.py
 	$(BIN)/python bench/real_attacks.py
+	$(BIN)/python bench/startup.py
 	$(BIN)/python bench/measurements.py
 	$(BIN)/python bench/check.py || true  # lists the figures that miss their goals
 

@@ -59,7 +59,18 @@ def _imports_of_the_package() -> tuple[dict[str, set[str]], list[str]]:
     for name, path in modules.items():
         tree = ast.parse(path.read_text())
         parent = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
-        top = {id(node) for node in tree.body}
+        top = set()  # imports the module runs as it loads: in its body or a try or if of it, not a function's
+        typing_only = set()  # under `if TYPE_CHECKING:`: for annotations, never run
+        blocks = [(node, False) for node in tree.body]
+        while blocks:
+            node, typing = blocks.pop()
+            (typing_only if typing else top).add(id(node))
+            if isinstance(node, ast.If):
+                typing = typing or (isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING")
+            if isinstance(node, (ast.If, ast.Try)):
+                blocks += [(child, typing) for part in (node.body, node.orelse, getattr(node, "finalbody", []),
+                                                        *[h.body for h in getattr(node, "handlers", [])])
+                           for child in part]
         for node in ast.walk(tree):
             if not isinstance(node, (ast.Import, ast.ImportFrom)):
                 continue
@@ -71,6 +82,8 @@ def _imports_of_the_package() -> tuple[dict[str, set[str]], list[str]]:
                 targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in modules else base for a in node.names]
             else:
                 targets = [a.name for a in node.names]
+            if id(node) in typing_only:
+                continue
             if id(node) not in top and not all(t.split(".")[0] in LAZY_IMPORTS for t in targets) and (
                     name, targets) != ENTRY_IMPORT:
                 hidden.append(f"{name}:{node.lineno} imports {', '.join(targets)}")
@@ -81,8 +94,9 @@ def _imports_of_the_package() -> tuple[dict[str, set[str]], list[str]]:
 
 
 # the only imports allowed inside a function: heavy libraries pulled in on use, so that every
-# idtool command does not pay for them (python-control brings matplotlib.pyplot: 0.4 s)
-LAZY_IMPORTS = {"control", "matplotlib"}
+# idtool command does not pay for them (python-control brings matplotlib.pyplot: 0.4 s; scipy.signal
+# 1.5 s, which detect and check do not need)
+LAZY_IMPORTS = {"control", "matplotlib", "scipy"}
 # and the console script's import of the CLI, which it makes once its signal handling is in place
 ENTRY_IMPORT = ("toolchain.entry", ["toolchain.cli"])
 
@@ -108,7 +122,7 @@ def test_dependencies_point_one_way_with_no_cycle_and_no_import_hidden_in_a_func
     # the library never reaches the CLI, and only the stages that simulate reach the simulator
     library = [m for m in graph if not m.startswith(("toolchain.cli", "toolchain.commands", "toolchain.__main__"))]
     assert not [m for m in library if any(t.startswith(("toolchain.cli", "toolchain.commands")) for t in graph[m])]
-    simulating = {"toolchain.calibrate.trials", "toolchain.localize", "toolchain.localize.montecarlo",
+    simulating = {"toolchain.calibrate.trials", "toolchain.localize.campaign", "toolchain.localize.montecarlo",
                   "toolchain.codegen.measure", "toolchain.report", "toolchain.stages", "toolchain.sim.reference",
                   "toolchain.stealth_check",
                   # the timing residuals of a system whose logs hold no frames, the localization's
@@ -139,3 +153,19 @@ def test_every_public_function_and_class_of_the_library_says_what_it_is():
             missing += [f"{rel}:{n.lineno} {n.name}" for n in public
                         if not n.name.startswith("_") and ast.get_docstring(n) is None]
     assert not missing, missing
+
+
+def test_python_can_and_cantools_are_imported_through_one_module():
+    """toolchain.pycan imports them with python-can's MF4 support (asammdf, 0.5 s) held back; a
+    module importing either directly, first, would load it on every command."""
+    import ast
+
+    direct = []
+    for path in sorted((REPO / "toolchain").rglob("*.py")):
+        if path.name == "pycan.py":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else [])
+            direct += [f"{path.relative_to(REPO)}:{node.lineno} {n}" for n in names if n.split(".")[0] in ("can", "cantools")]
+    assert not direct, direct

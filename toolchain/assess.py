@@ -31,9 +31,8 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import control
-import cvxpy as cp
 import numpy as np
 import scipy.linalg
 
@@ -47,6 +46,10 @@ from .logs import read_log
 from .schema import sha256_of
 from .sim.scenarios import attack_file_text, attack_points
 from .system import SystemDescription, measured_signals
+
+if TYPE_CHECKING:
+    import control
+    import cvxpy as cp
 
 __all__ = ["APPROXIMATIONS", "ATTACKS_FOLDER", "ATTACK_POINTS", "ATTACK_TARGET_POINTS", "AUTO_MARGIN_STEP",
            "AUTO_SILENT", "CONTEXTS", "DEFAULT_BOX", "NOISE_WINDOWS", "NO_EFFECT", "SOLVERS", "Bound", "DeviationModel",
@@ -120,6 +123,8 @@ class Bound:
 def _detector_block(det: Detector, bus: dict[str, str], Ts: float) -> control.StateSpace:
     """A detector's filter as an LTI system from the bus values it reads to its residual:
     x+ = (A - L C) x + (B - L D) u + L y, r = y - C x - D u (kalman.SteadyStateFilter's form)."""
+    import control  # on use: python-control loads matplotlib.pyplot, 4 s with scipy.signal
+
     f = det.filt
     A, B, C, D = f.A, f.B, f.C, f.D
     if det.signal_model == "adaptive":  # B(c) = B0 (slope c + intercept), at c = 0
@@ -138,6 +143,8 @@ def _input_block(name: str, model, sources: list[str], made: set[str], Ts: float
     - output: the setpoint does not move, so -output). A source no block makes (a setpoint, a
     command without a controller) does not deviate: its column is left out. The attack input
     with gain 0 keeps a block with no source well formed."""
+    import control  # on use: python-control loads matplotlib.pyplot, 4 s with scipy.signal
+
     if model.input_transform == "error":
         gains = {sources[1]: -1.0}
         outputs = [f"{name}__u0"]
@@ -161,6 +168,8 @@ def deviation_model(system: SystemDescription, detectors: dict[str, Detector], p
     and every detector read the bus (the controller its own input, under a controller-input
     attack). `law` is the controller loop's detector whose model is the control law, where
     `detectors` (the ones monitoring) leave the controller unmonitored."""
+    import control  # on use: python-control loads matplotlib.pyplot, 4 s with scipy.signal
+
     if point not in ATTACK_POINTS:
         raise ValueError(f"unknown attack point {point!r}")
     Ts = system.sample_time
@@ -248,6 +257,8 @@ def cusum_constraints(det: Detector, r, cusum_h: float, margin: float) -> list:
     s = r / sqrt(Sigma) silent (calibrate.cusum: S+ = max(0, S+ + s - kappa) <= h, S- likewise):
     exactly, as linear constraints on upper envelopes of S+ and S- (an envelope that stays below
     h keeps the true statistic below it). The noise margin leaves the share m of kappa and h."""
+    import cvxpy as cp  # on use: 0.5 s that the commands without a convex program do not need
+
     s = r[0] / np.sqrt(det.filt.Sigma[0, 0])
     n = r.shape[1]
     kappa, h = (1.0 - margin) * CUSUM_SHIFT / 2.0, (1.0 - margin) * cusum_h
@@ -279,6 +290,8 @@ def stealth_constraints(det: Detector, r, worst_context: float | None, margin: f
 
 
 def _statistic_constraints(det: Detector, r, worst_context: float | None, margin: float) -> list:
+    import cvxpy as cp  # on use: 0.5 s that the commands without a convex program do not need
+
     W, level, deadband = statistic_limits(det, worst_context, margin)
     if deadband:  # |r| beyond the rounding: the judged residual is |r| - deadband
         return [cp.abs(r) <= deadband + level / W[0, 0]]
@@ -321,6 +334,8 @@ def stealthy_bound(model: DeviationModel, detectors: dict[str, Detector], output
     ------
     NumericalError
         When the solver fails (not when the bound is infinite: that is reported as inf)."""
+    import cvxpy as cp  # on use: 0.5 s that the commands without a convex program do not need
+
     n, y_row = model.A.shape[0], model.true_outputs[output]
     out_deviation, attack, trajectory, inaccurate = [], np.zeros(0), np.zeros(0), False
     for N in sorted(horizons):
@@ -349,6 +364,8 @@ def dense_bound(model: DeviationModel, detectors: dict[str, Detector], output: s
     """stealthy_bound at one horizon the naive way: the attack alone as the variable, every
     residual a dense lower-triangular Toeplitz matrix of the closed loop's impulse response (no
     structure exploited). What the structured program is checked and benched against."""
+    import cvxpy as cp  # on use: 0.5 s that the commands without a convex program do not need
+
     impulse = np.zeros((N + 1, model.C.shape[0]))
     impulse[0] = model.D[:, 0]
     x = model.B[:, 0].copy()
@@ -367,9 +384,9 @@ def dense_bound(model: DeviationModel, detectors: dict[str, Detector], output: s
 
 # the solvers tried in turn: Clarabel, Clarabel with more iterations and a little regularization
 # (a long horizon's program is ill-conditioned where the bound has long levelled off), SCS
-SOLVERS = ((cp.CLARABEL, {}),
-           (cp.CLARABEL, {"max_iter": 1000, "static_regularization_constant": 1e-7, "tol_gap_rel": 1e-7}),
-           (cp.SCS, {"eps": 1e-9, "max_iters": 200_000}))
+SOLVERS = (("CLARABEL", {}),  # cvxpy's solver names
+           ("CLARABEL", {"max_iter": 1000, "static_regularization_constant": 1e-7, "tol_gap_rel": 1e-7}),
+           ("SCS", {"eps": 1e-9, "max_iters": 200_000}))
 
 
 def _solve(problem: cp.Problem, what: str) -> bool:
@@ -380,6 +397,8 @@ def _solve(problem: cp.Problem, what: str) -> bool:
     ------
     NumericalError
         When no solver reaches an optimum."""
+    import cvxpy as cp  # on use: 0.5 s that the commands without a convex program do not need
+
     failures = []
     for i, (solver, options) in enumerate(SOLVERS):
         try:
@@ -499,6 +518,8 @@ def deviation_text(value: float | None, unit: str) -> str:
 def attack_residuals(model: DeviationModel, attack: np.ndarray) -> dict[str, np.ndarray]:
     """Each detector's residual deviation under `attack` (then one sample more, as the program
     judges), samples x outputs: python-control's simulation of the deviation model."""
+    import control  # on use: python-control loads matplotlib.pyplot, 4 s with scipy.signal
+
     u = np.append(attack, 0.0)
     out = np.atleast_2d(control.forced_response(control.ss(model.A, model.B, model.C, model.D, True),
                                                 T=np.arange(len(u)), U=u).outputs).T

@@ -8,9 +8,9 @@ at least its DBC length, at most 8 bytes (64 for a CAN FD message).
 
 from __future__ import annotations
 
-import cantools
 import numpy as np
 
+from .pycan import cantools
 from .system import SystemDescription
 
 __all__ = ["CAN_ERR_FLAG", "DECODE_CACHE_SIZE", "EFF_FLAG", "ENCODE_CACHE_SIZE", "FD_KEY_FLAG", "LEN_FD_FLAG", "DecodeError",

@@ -15,15 +15,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
 
-import can
-import cantools
 import numpy as np
 import pandas as pd
-from can.io import blf
 
 from .bounded import DECOMPRESSORS, BoundedLog, open_log
 from .can_codec import CAN_ERR_FLAG, CLASSIC_MAX_BYTES, EFF_FLAG, FD_MAX_BYTES
 from .errors import InputError
+from .pycan import blf, can, cantools, mf4_reader
 
 __all__ = ["BLOCK_FRAMES", "CANDUMP_L", "CHUNK_BYTES", "COMPRESSED", "FRAME_COLUMNS", "READ_SUFFIXES", "TIME_LIMIT",
            "WRITE_SUFFIXES", "FrameBlock", "FrameStream", "is_can_log", "log_suffix", "open_text", "payload_matrix",
@@ -508,7 +506,7 @@ class BoundedBLFReader(can.BLFReader):
 
 
 PYTHON_CAN_READERS = {".asc": (can.ASCReader, True), ".trc": (can.TRCReader, True), ".blf": (BoundedBLFReader, False),
-                      ".mf4": (can.MF4Reader, False)}  # suffix: (python-can's reader, a text format)
+                      ".mf4": (mf4_reader, False)}  # suffix: (python-can's reader or, for MF4, what loads it; a text format)
 
 
 def _python_can_reader(path: Path):
@@ -520,7 +518,7 @@ def _python_can_reader(path: Path):
         if path.suffix.lower() in COMPRESSED:
             raise InputError(path, "an MF4 log is read through its own index, which a compressed file hides: "
                                    "decompress it first (MF4 compresses its data blocks itself)")
-        return reader(str(path)), None
+        return reader()(str(path)), None
     stream = open_log(path, text=text, lines=text)
     bounded = (stream.buffer if text else stream).raw
     return reader(stream, **({"relative_timestamp": True} if suffix == ".asc" else {})), bounded

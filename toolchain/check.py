@@ -5,7 +5,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .calibrate.timing import TimingCalibration
 from .detectors.artifact import read_artifact
 from .detectors.kalman import MAX_BOOT
 from .ident.mode import loop_mode
@@ -13,6 +12,7 @@ from .logs import read_log
 from .schema import Fields
 from .sim.scenarios import SCENARIO_NAMES, scenarios_ruled_out
 from .system import SystemDescription
+from .timing import TimingCalibration
 
 __all__ = ["check_system", "timing_lines", "warmup_lines"]
 

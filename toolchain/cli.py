@@ -7,33 +7,35 @@ status 2; no traceback, nothing half-written.
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import sys
 
 from . import __version__
-from .commands import (
-    assess,
-    calibrate,
-    check,
-    codegen,
-    decode,
-    detect,
-    identify,
-    init,
-    localize,
-    monitor,
-    pipeline,
-    replay,
-    report,
-    simulate,
-)
 from .entry import INTERRUPTED
 from .errors import InputError
 
 __all__ = ["COMMANDS", "build_parser", "main"]
 
-COMMANDS = (pipeline, init, check, simulate, decode, identify, calibrate, localize, assess, codegen, detect, monitor, replay,
-            report)
+# name: the line `idtool --help` shows. A command's module (toolchain.commands.<name>) and the
+# library behind it are imported only when it runs, so that no command pays for another's
+# libraries (python-control, cvxpy, matplotlib: seconds) and `idtool --help` loads none.
+COMMANDS = {
+    "pipeline": "identify -> calibrate -> localize -> codegen -> report, like a build tool",
+    "init": "draft a system TOML from a DBC (and a CAN log of the bus)",
+    "check": "validate a system TOML against its DBC and logs; say what each stage can do",
+    "simulate": "simulate the networked testbed for a scenario",
+    "decode": "decode and sample a log (CAN or CSV) into a signal table",
+    "identify": "identify the plant, controller and context models from logs",
+    "calibrate": "tune the Kalman filters and thresholds to a false-alarm target",
+    "localize": "derive the attack localization table from Monte Carlo runs of S1-S13",
+    "assess": "bound the deviation a stealthy attacker reaches at each attack point",
+    "codegen": "generate the IDS ECU's C (ids_config.h, ids.h, ids.c)",
+    "detect": "run the calibrated IDS over a CSV or CAN log and print its alarms",
+    "monitor": "run the IDS live on a CAN bus (any python-can interface)",
+    "replay": "play a CAN log onto a bus (any python-can interface)",
+    "report": "write a self-contained HTML report (figures embedded) and its PNGs",
+}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -41,13 +43,19 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"idtool: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser for `argv`: the arguments of the command it names (of every command when argv
+    is None), the others by name and help line only."""
     parser = _Parser(prog="idtool", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"idtool {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for module in COMMANDS:
-        module.add_parser(sub)
+    named = set(COMMANDS) if argv is None else {next((a for a in argv if not a.startswith("-")), None)}
+    for name, summary in COMMANDS.items():
+        if name in named:
+            importlib.import_module(f"{__package__}.commands.{name}").add_parser(sub, summary)
+        else:
+            sub.add_parser(name, help=summary)
     return parser
 
 
@@ -56,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     left). The console script is toolchain.entry.main, which takes SIGTERM as Ctrl-C first."""
     try:
         try:
-            args = build_parser().parse_args(argv)
+            argv = sys.argv[1:] if argv is None else argv
+            args = build_parser(argv).parse_args(argv)
         except SystemExit as stop:  # argparse's own one-line refusal (printed) is a status like ours
             if stop.code == 2:
                 return 2

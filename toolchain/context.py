@@ -10,7 +10,6 @@ estimation and adaptive thresholding both use this indicator; the IDS computes i
 from __future__ import annotations
 
 import numpy as np
-import scipy.signal
 
 from .ident.lti import StateSpaceModel
 from .system import SystemDescription
@@ -44,6 +43,8 @@ def predicted(model: StateSpaceModel, u: np.ndarray, start: str = "rest") -> np.
     a log that begins where its recording began, as identify fits it) or from its equilibrium
     at the first input ("equilibrium": as the IDS starts, which may be while the plant runs;
     from rest where the model has none)."""
+    import scipy.signal  # on use: 1.5 s that detect and check do not need
+
     num, den = scipy.signal.ss2tf(model.A, model.B, model.C, model.D)
     u = np.asarray(u, float)
     zi = None

@@ -21,12 +21,12 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-import cantools
 import numpy as np
 
 from .can_codec import message_key
 from .canlog import FrameStream
 from .errors import InputError
+from .pycan import cantools
 from .system import ECU_ROLES, SAMPLE_TIME_RANGE
 
 __all__ = ["MIN_FRAMES", "ROLE_HINTS", "MessageSeen", "draft", "guessed_role", "identifier", "messages_seen",

@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .detectors.base import gaussian_threshold
 from .detectors.regime import Regime
-from .schema import gaussian_threshold
 
 __all__ = ["FIT_WEAK", "RATIO_WEAK", "Health", "Weakness", "detector_health", "gaussian_of", "health", "health_lines"]
 

@@ -12,11 +12,11 @@ import threading
 import time
 from typing import Callable
 
-import can
 import pandas as pd
 
 from .can_codec import CAN_ERR_FLAG, frame_key
 from .errors import InputError
+from .pycan import can
 from .runtime import AlarmEvent, FrameSampler, IdsRuntime
 
 __all__ = ["RECV_POLL", "monitor", "open_bus", "replay"]

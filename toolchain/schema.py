@@ -16,11 +16,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.stats import chi2
 
 from .can_codec import frame_key
 from .context import context_loop
-from .detectors.base import MAX_WINDOW, Threshold
+from .detectors.base import MAX_WINDOW, Threshold, gaussian_threshold
 from .detectors.kalman import BOOT_TOLERANCE, MAX_BOOT, time_varying_start
 from .detectors.regime import Regime
 from .detectors.replica import RESYNC_TOLERANCE, Replica
@@ -29,7 +28,7 @@ from .errors import InputError, NumericalError
 from .timing import MAX_MESSAGES
 
 __all__ = ["MAX_ROWS", "MAX_THRESHOLD_FACTOR", "RELATIVE_TOLERANCE", "Fields",
-           "check_assessment", "check_calibration", "check_localization", "check_made_from", "check_model", "gaussian_threshold",
+           "check_assessment", "check_calibration", "check_localization", "check_made_from", "check_model",
            "sha256_of", "spectral_radius"]
 
 _MISSING = object()
@@ -199,13 +198,6 @@ def check_model(path: str | Path, data: dict, system) -> None:
 
 
 # -- calibration.json --------------------------------------------------------------------------
-def gaussian_threshold(pfa: float, dof: int) -> float:
-    """The chi-square threshold with `dof` degrees of freedom at false-alarm probability `pfa`:
-    the floor a calibrated threshold is checked against.
-    """
-    return float(chi2.isf(pfa, dof))
-
-
 def check_calibration(path: str | Path, data: dict, system, model_data: dict) -> None:
     """Each detector: its filter's matrices consistent with each other (Sigma = C P C' + R,
     K = P C' Sigma^-1) and with the model it was built on, its filter stable, its threshold

@@ -15,9 +15,8 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import cantools
-
 from .errors import InputError
+from .pycan import cantools
 from .resources import builtin_systems, datasets_dir
 
 __all__ = ["ACTUATOR_APPLY", "ATTACK_KINDS", "CONTROLLER_TRIGGERS", "C_KEYWORDS", "DEFAULT_LOAD_TORQUE", "ECU_ROLES",

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import cvxpy as cp
 import numpy as np
 from scipy.optimize import minimize_scalar
 
@@ -101,6 +100,8 @@ def als(A, B, C, D, u, y, offset, shape: str = "input", fixed_R: np.ndarray | No
         basis: list[np.ndarray] | None = None, R_floor: np.ndarray | None = None) -> NoiseEstimate:
     """ALS estimate of Q (and R unless fixed by a physical prior). `basis` (nonnegative weights)
     overrides `shape`. u, y may be lists of segments: autocovariances are pooled over them."""
+    import cvxpy as cp  # on use: 0.5 s that the commands without a convex program do not need
+
     A, B, C = (np.atleast_2d(M) for M in (A, B, C))
     n, p = A.shape[0], C.shape[0]
     Q0, R0 = start or (np.eye(n) * 1e-2, np.eye(p))

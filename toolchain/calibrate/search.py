@@ -30,6 +30,7 @@ from ..codegen.ranges import measure_ranges
 from ..context import context_loop
 from ..detectors import Replica, Threshold
 from ..detectors.artifact import largest_context, load_model, loop_data_of
+from ..detectors.base import gaussian_threshold
 from ..detectors.detector import Detector, LoopData, detector_json
 from ..detectors.kalman import steady_state, step_signature
 from ..detectors.regime import REGIME_MAX_SHARE, Regime, regime_places
@@ -40,11 +41,12 @@ from ..logs import SampledLog, read_log
 from ..paper import PAPER_HAND_SET
 from ..schema import MAX_THRESHOLD_FACTOR, check_calibration, sha256_of
 from ..system import SystemDescription
+from ..timing import TimingCalibration
 from . import cusum, impact
 from . import trials as simulated
 from .noise import als, innovation_mle, q_basis, quantization_step
 from .thresholds import adaptive_threshold, clopper_pearson_upper, fixed_threshold
-from .timing import TimingCalibration, calibrate_timing, frame_logs, monitored_messages
+from .timing import calibrate_timing, frame_logs, monitored_messages
 
 __all__ = ["ALS_ITERATIONS", "CHOOSE_BY", "CONFIRM_LEAD", "DETECTION_WINDOW", "ESTIMATIONS", "GUARD_STEP_SHARE",
            "SATURATION_GUARD", "SCHEDULE_CHANGE_WINDOW", "SCHEDULE_LEAD", "SCHEDULE_MIN_SPAN", "SCHEDULE_QUANTILE",
@@ -549,7 +551,7 @@ def _find_regime(det: Detector, parts: dict, data: LoopData, system: SystemDescr
         return None
     hold = _regime_hold(det)
     dof = det.statistic_dof
-    chi2 = float(stats.chi2.isf(pfa, dof))
+    chi2 = gaussian_threshold(pfa, dof)
     # every sample the IDS judges, its start included (the filter's time-varying start makes its
     # statistic chi-square from the first sample): a motor leaving standstill at boot is a regime too
     z = np.concatenate([det.residual_power(u, y, c, lost) for u, y, c, lost in data.runs()])
@@ -750,7 +752,7 @@ def _schedule(det: Detector, data_nom: LoopData, data_load: LoopData, pfa: float
     det.schedule = replace(det.schedule, hold=hold, saturation_guard=SATURATION_GUARD if limits else 0,
                            guard_step=GUARD_STEP_SHARE * (limits[1] - limits[0]) if limits else 0.0)
     n_load = sum(len(u) - TRANSIENT for u in data_load.u)
-    limit = float(stats.chi2.isf(0.01 / n_load, det.filt.dof))
+    limit = gaussian_threshold(0.01 / n_load, det.filt.dof)
     shape = np.eye(A.shape[0]) / A.shape[0]
     resolved = n_load * pfa >= 10  # the load logs show P itself: their rate at the threshold is the test
 

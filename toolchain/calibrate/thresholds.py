@@ -17,10 +17,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cvxpy as cp
 import numpy as np
 from scipy import stats
 
+from ..detectors.base import gaussian_threshold
 from ..errors import NumericalError
 
 __all__ = ["MC_SAMPLES", "MIN_EXCEEDANCES", "TAIL_FRACTION", "ThresholdFit", "adaptive_threshold",
@@ -115,7 +115,7 @@ def fixed_threshold(z: np.ndarray, dof: int, pfa: float, rng: np.random.Generato
         raise NumericalError(None, f"{n} calibration samples cannot support P = {pfa:g}: the tail fit may "
                                    f"extrapolate at most 3 decades below 1/N (P >= {1e-3 / max(n, 1):.2g}); "
                                    f"give more nominal data")
-    g0 = float(stats.chi2.isf(pfa, dof))
+    g0 = gaussian_threshold(pfa, dof)
     g_tail, tail = gpd_threshold(z, pfa)
     empirical_rate_g0 = float(np.mean(z > g0))
     if pfa * n >= 10:  # the data resolve P: their quantile, Gaussian or not
@@ -150,6 +150,8 @@ def adaptive_threshold(z_load: np.ndarray, c_load: np.ndarray, c_nominal: np.nda
     so P still holds in nominal operation; beyond c0 at least the threshold each context bin
     needs at its middle (its own tail fit on the load logs): the smallest such line on average
     over the load samples beyond c0, a linear program in cvxpy."""
+    import cvxpy as cp  # on use: 0.5 s that the commands without a convex program do not need
+
     c_edge = float(np.quantile(c_nominal, 0.99))
     beyond = c_load > c_edge
     needs = []

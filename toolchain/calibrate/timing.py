@@ -27,11 +27,11 @@ from ..canlog import FrameStream, is_can_log
 from ..frameclock import to_us
 from ..sim import scenario, simulate
 from ..sim.testbed import with_clocks
-from ..timing import MAX_MESSAGES, RATE_BITS, RATE_LAGS, RATE_PERIODS, MessageTiming, TimingMonitor, rate_ppm
+from ..timing import MAX_MESSAGES, RATE_LAGS, RATE_PERIODS, MessageTiming, TimingCalibration, TimingMonitor, rate_ppm
 from .thresholds import clopper_pearson_upper
 
 __all__ = ["FRAME_BITS", "MARGIN", "MIN_RATE_STEPS", "SIMULATED_DURATION", "SIMULATED_RUNS", "SPAN", "WEAK_RATE_PPM",
-           "TimingCalibration", "bus_error_allowance", "calibrate_timing", "floor_us", "frame_logs", "log_frame_times",
+           "bus_error_allowance", "calibrate_timing", "floor_us", "frame_logs", "log_frame_times",
            "monitored_messages", "rate_threshold", "simulated_frame_times"]
 
 MARGIN = 1.0  # thresholds lie as far again beyond the nominal spread
@@ -97,54 +97,6 @@ def simulated_frame_times(system, seed: int) -> list[tuple[str, dict[int, np.nda
             times[SPAN] = np.array([result.frames[0].t_us, result.frames[-1].t_us], np.int64)
             out.append((f"testbed nominal, {profile} clocks, {SIMULATED_DURATION:g} s, seed {s}", times))
     return out
-
-
-class TimingCalibration:
-    """The calibrated messages (toolchain.timing.MessageTiming) with the evidence behind each
-    threshold; ``to_json`` is calibration.json's ``timing``."""
-
-    def __init__(self, messages: list[MessageTiming], evidence: list[dict], source: list[str], pfa: float,
-                 bus_errors: dict | None = None):
-        self.messages, self.evidence, self.source, self.pfa = messages, evidence, source, pfa
-        self.bus_errors = bus_errors  # {"max_per_sample", "evidence"}, or None: error frames not judged
-
-    def to_json(self) -> dict:
-        """calibration.json's ``timing``: per message its thresholds and their evidence."""
-        return {"source": self.source,
-                "form": ("per message: extra = a frame sooner than min_gap_us after the last accepted one; missing = "
-                         "no frame for longer than max_gap_us; phase = a frame further than max_dev_us from its "
-                         "sender's tracked instant (0: not judged); rate = a step beyond max_rate_step "
-                         f"(1/2^{RATE_BITS} us per period; 0: not judged) between the clock rate of a block of "
-                         f"{RATE_PERIODS} periods and each of the {RATE_LAGS} blocks before it; bus errors = more "
-                         "error frames in a sample's window than max_per_sample; toolchain/timing.py"),
-                "messages": [m.to_json() | {"evidence": e} for m, e in zip(self.messages, self.evidence)],
-                **({"bus_errors": self.bus_errors} if self.bus_errors is not None else {})}
-
-    @classmethod
-    def from_json(cls, timing: dict, pfa: float) -> "TimingCalibration":
-        """calibration.json's ``timing`` (schema.check_timing has checked it), for `idtool check`."""
-        return cls([MessageTiming.from_json(m) for m in timing["messages"]], [m.get("evidence", {}) for m in timing["messages"]],
-                   list(timing.get("source", [])), pfa, timing.get("bus_errors"))
-
-    def lines(self) -> list[str]:
-        """What calibrate prints of it, and `idtool check`."""
-        out = [f"timing residuals, from {len(self.source)} frame log(s):"]
-        for m, e in zip(self.messages, self.evidence):
-            phase = f"phase > {m.max_dev_us} us" if m.max_dev_us else "phase not judged (aperiodic)"
-            if m.max_rate_step:
-                phase += (f", rate step > {rate_ppm(m.max_rate_step, m.period_us):.0f} ppm (seen within "
-                          f"{RATE_LAGS * RATE_PERIODS + RATE_PERIODS // 4} frames of a take-over)")
-            out.append(f"  {m.signals[0]} (0x{m.key & 0x1FFFFFFF:X}, period {m.period_us} us): extra < {m.min_gap_us} us, "
-                       f"missing > {m.max_gap_us} us ({e.get('missing_frames_alarmed', '?')} frames in a row), {phase}; "
-                       f"{e.get('frames', 0)} nominal frames, {e.get('alarms', 0)} alarms, "
-                       f"rate <= {e.get('pfa_upper_95', 1.0):.2g} at 95 %")
-            out += [f"    weak: {w}" for w in e.get("weak", [])]
-        if self.bus_errors is not None:
-            e = self.bus_errors.get("evidence", {})
-            out.append(f"  error frames: more than {self.bus_errors['max_per_sample']} in a sample's window alarm; "
-                       f"{e.get('error_frames', '?')} in {e.get('windows', '?')} nominal windows "
-                       f"(at most {e.get('most_in_a_window', '?')} in one)")
-        return out
 
 
 def _period(times: list[np.ndarray]) -> int | None:

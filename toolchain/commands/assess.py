@@ -12,8 +12,8 @@ from . import real
 __all__ = ["add_parser", "run"]
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("assess", help="bound the deviation a stealthy attacker reaches at each attack point",
+def add_parser(sub: argparse._SubParsersAction, summary: str) -> None:
+    p = sub.add_parser("assess", help=summary,
                        description="For every attack point the system's topology has, the largest deviation of "
                                    "each plant output that an attacker who knows the models, the filters and the "
                                    "thresholds reaches with every residual below its threshold at every sample: a "

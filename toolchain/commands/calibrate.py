@@ -14,8 +14,8 @@ from . import count, real
 __all__ = ["add_parser", "run"]
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("calibrate", help="tune the Kalman filters and thresholds to a false-alarm target",
+def add_parser(sub: argparse._SubParsersAction, summary: str) -> None:
+    p = sub.add_parser("calibrate", help=summary,
                        description="Configure one detector per monitored loop: steady-state Kalman filter with "
                                    "Q, R from the data (ALS, cross-checked by innovation ML), a threshold on the "
                                    "residual power for the per-sample false-alarm probability --pfa, and context "

@@ -13,8 +13,8 @@ from ..system import load_system
 __all__ = ["add_parser", "run"]
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("check", help="validate a system TOML against its DBC and logs; say what each stage can do",
+def add_parser(sub: argparse._SubParsersAction, summary: str) -> None:
+    p = sub.add_parser("check", help=summary,
                        description="Load the system description (every key, the DBC's messages and signals), read "
                                    "the logs as the stages will (refusing what they would refuse, with the file and "
                                    "the place), and say what each stage will be able to do: the loops it can "

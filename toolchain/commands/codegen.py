@@ -12,8 +12,8 @@ from . import add_localization_argument, localization_of
 __all__ = ["add_parser", "run"]
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("codegen", help="generate the IDS ECU's C (ids_config.h, ids.h, ids.c)",
+def add_parser(sub: argparse._SubParsersAction, summary: str) -> None:
+    p = sub.add_parser("codegen", help=summary,
                        description="Render the calibrated detectors, the context indicator, the localization "
                                    "table and the CAN layouts into C: float32, no heap, no stdio, tables in "
                                    "flash on AVR. Identical inputs give byte-identical files.")

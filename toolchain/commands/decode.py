@@ -17,8 +17,8 @@ from ..system import load_system
 __all__ = ["add_parser", "run"]
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("decode", help="decode and sample a log (CAN or CSV) into a signal table",
+def add_parser(sub: argparse._SubParsersAction, summary: str) -> None:
+    p = sub.add_parser("decode", help=summary,
                        description="Read a CSV or CAN log (.log, .asc, .blf, .trc, .mf4, candump text), "
                                    "decode it with the system's DBC, align it to the sample grid and write "
                                    "the sampled signals as CSV; optionally every frame too. A CAN log is "

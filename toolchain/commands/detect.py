@@ -24,8 +24,8 @@ def add_ids_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="one JSON object per alarm and a final summary line")
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("detect", help="run the calibrated IDS over a CSV or CAN log and print its alarms",
+def add_parser(sub: argparse._SubParsersAction, summary: str) -> None:
+    p = sub.add_parser("detect", help=summary,
                        description="Run the IDS exactly as the generated C does (a CAN log is sampled frame by "
                                    "frame as ids_on_frame does; a CSV log is already sampled) and print each "
                                    "alarm: time, the residuals that exceeded their thresholds, the localized "

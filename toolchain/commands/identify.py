@@ -11,8 +11,8 @@ from ..system import load_system
 __all__ = ["add_parser", "run"]
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("identify", help="identify the plant, controller and context models from logs",
+def add_parser(sub: argparse._SubParsersAction, summary: str) -> None:
+    p = sub.add_parser("identify", help=summary,
                        description="Identify every loop of the system description (plant, controller, "
                                    "context) as discrete state space from one or more logs, with a "
                                    "validation report; write generated/model.json.")

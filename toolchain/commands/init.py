@@ -12,8 +12,8 @@ from ..errors import InputError
 __all__ = ["add_parser", "run"]
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("init", help="draft a system TOML from a DBC (and a CAN log of the bus)",
+def add_parser(sub: argparse._SubParsersAction, summary: str) -> None:
+    p = sub.add_parser("init", help=summary,
                        description="Draft a commented system description: the DBC's signals, ids, units and "
                                    "ECUs; with a CAN log, which messages the bus carries, their periods, the "
                                    "sample time and the sample anchor. The roles and loops are left for you to "

@@ -11,8 +11,8 @@ from . import count
 __all__ = ["add_parser", "run"]
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("localize", help="derive the attack localization table from Monte Carlo runs of S1-S13",
+def add_parser(sub: argparse._SubParsersAction, summary: str) -> None:
+    p = sub.add_parser("localize", help=summary,
                        description="Run the calibrated detectors on simulations of nominal operation and of every "
                                    "scenario S1-S13 (varying seed, setpoints, load, attack start and magnitude), "
                                    "derive the table of residual patterns -> attack target and class from what "

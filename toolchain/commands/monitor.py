@@ -20,8 +20,8 @@ def add_bus_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bitrate", type=count(1, 10_000_000), default=None)
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("monitor", help="run the IDS live on a CAN bus (any python-can interface)",
+def add_parser(sub: argparse._SubParsersAction, summary: str) -> None:
+    p = sub.add_parser("monitor", help=summary,
                        description="Receive frames from a bus, sample them as the ECU does and print each alarm "
                                    "with the residuals that exceeded and the localized target and class. Stops on "
                                    "Ctrl-C, after --duration, or when no frame comes for --idle-timeout.")

@@ -19,8 +19,8 @@ from . import count, real
 __all__ = ["add_parser", "run", "summary"]
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("pipeline", help="identify -> calibrate -> localize -> codegen -> report, like a build tool",
+def add_parser(sub: argparse._SubParsersAction, summary: str) -> None:
+    p = sub.add_parser("pipeline", help=summary,
                        description="Run every stage on the system's default logs (datasets/<system>) or on yours, "
                                    "writing everything under --out; a stage whose inputs, arguments and outputs are "
                                    "unchanged since its last run (recorded in <out>/pipeline.json) is skipped.")

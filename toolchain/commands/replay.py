@@ -13,8 +13,8 @@ from .monitor import add_bus_arguments
 __all__ = ["add_parser", "run"]
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("replay", help="play a CAN log onto a bus (any python-can interface)",
+def add_parser(sub: argparse._SubParsersAction, summary: str) -> None:
+    p = sub.add_parser("replay", help=summary,
                        description="Send a log's frames with their recorded timing (scaled by --speed; 0 sends "
                                    "them back to back). Each frame carries its log time as timestamp, which a "
                                    "virtual bus preserves.")

@@ -12,8 +12,8 @@ from . import add_localization_argument, localization_of
 __all__ = ["add_parser", "run"]
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("report", help="write a self-contained HTML report (figures embedded) and its PNGs",
+def add_parser(sub: argparse._SubParsersAction, summary: str) -> None:
+    p = sub.add_parser("report", help=summary,
                        description="Identification fits and residual tests, residual powers against thresholds "
                                    "for every scenario (like the paper's Figs. 3-5), the derived localization table "
                                    "beside Table II, calibration, the baseline and the generated C's footprint.")

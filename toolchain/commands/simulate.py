@@ -16,8 +16,8 @@ from . import count, real
 __all__ = ["add_parser", "run"]
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("simulate", help="simulate the networked testbed for a scenario",
+def add_parser(sub: argparse._SubParsersAction, summary: str) -> None:
+    p = sub.add_parser("simulate", help=summary,
                        description="Simulate the networked closed loop (each ECU on a simulated CAN bus) "
                                    "for one scenario of the paper's Table I, and write the sampled CSV "
                                    "and/or the raw CAN log (the suffix chooses: .csv, .log, .asc).")

@@ -14,8 +14,10 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Callable
 
 import numpy as np
+import scipy.special
 
-__all__ = ["MAX_HOLD", "MAX_LEAD", "MAX_WINDOW", "CoastStep", "FilterSteps", "LoopState", "Threshold", "deferred"]
+__all__ = ["MAX_HOLD", "MAX_LEAD", "MAX_WINDOW", "CoastStep", "FilterSteps", "LoopState", "Threshold", "deferred",
+           "gaussian_threshold"]
 
 # what the generated C's types hold: a calibration beyond them is refused, not truncated
 MAX_WINDOW = 255  # a statistic's window, a change window, the localization window: uint8_t indices
@@ -217,3 +219,11 @@ class CoastStep:
         else:
             st.v_prev = self._v(lp, u, c)
         return a.zero
+
+
+def gaussian_threshold(pfa: float, dof: int) -> float:
+    """The chi-square threshold with `dof` degrees of freedom at false-alarm probability `pfa`
+    (isf: ppf(1 - pfa) loses the digits that a small pfa needs): the Gaussian floor a calibrated
+    threshold starts from and is checked against. scipy.special's chdtri is what
+    scipy.stats.chi2.isf computes, without the 0.6 s that importing scipy.stats costs every command."""
+    return float(scipy.special.chdtri(dof, pfa))

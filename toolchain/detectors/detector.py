@@ -14,13 +14,12 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 from ..errors import InputError
 from ..ident.lti import StateSpaceModel
 from ..system import SystemDescription, measured_signals
 from . import scheduled
-from .base import Threshold
+from .base import Threshold, gaussian_threshold
 from .kalman import (
     SteadyStateFilter,
     as_columns,
@@ -460,5 +459,5 @@ def baseline_detector(plant: Detector, pfa: float) -> Detector:
     n = A.shape[0]
     Q, R = plant.nominal_tuning or (plant.filt.Q[:n, :n], plant.filt.R)  # the nominal logs' tuning
     filt = steady_state(A, B, C, D, Q, R)
-    return Detector(plant.name, plant.model, filt, "fixed", None, Threshold("fixed", float(stats.chi2.isf(pfa, filt.dof))),
+    return Detector(plant.name, plant.model, filt, "fixed", None, Threshold("fixed", gaussian_threshold(pfa, filt.dof)),
                     context=plant.context)

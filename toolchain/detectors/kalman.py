@@ -17,8 +17,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
-import scipy.signal
 
 from ..errors import NumericalError
 
@@ -61,6 +59,8 @@ class SteadyStateFilter:
 
     def residuals(self, u: np.ndarray, y: np.ndarray, offset: np.ndarray | None = None) -> np.ndarray:
         """Innovations r (N x p) of the steady-state filter from a zero initial state."""
+        import scipy.signal  # on use: 1.5 s that detect and check do not need
+
         u = as_columns(u)
         y = as_columns(y) - (0.0 if offset is None else np.asarray(offset, float))
         n, m, p = self.A.shape[0], u.shape[1], y.shape[1]
@@ -82,6 +82,8 @@ class SteadyStateFilter:
         """The filter from each input of (u, y) to r as a transfer function (ss2tf), and its
         feedthrough; worked out once per set of matrices (a campaign filters thousands of logs
         with one filter), again if they change."""
+        import scipy.signal  # on use: 1.5 s that detect and check do not need
+
         key = b"".join(np.ascontiguousarray(a, float).tobytes() for a in (self.A, self.B, self.C, self.D, self.K))
         cached = self.__dict__.get("_transfer_cache")
         if cached is None or cached[0] != key:
@@ -146,6 +148,8 @@ def as_columns(x: np.ndarray) -> np.ndarray:
 
 def steady_state(A, B, C, D, Q, R) -> SteadyStateFilter:
     """Steady-state filter for x+ = A x + B u + w (cov Q), y = C x + D u + v (cov R)."""
+    import scipy.linalg  # on use: the IDS reads its filters' gains from calibration.json
+
     A, B, C, D = (np.atleast_2d(np.asarray(M, float)) for M in (A, B, C, D))
     Q, R = np.atleast_2d(np.asarray(Q, float)), np.atleast_2d(np.asarray(R, float))
     n = A.shape[0]
@@ -223,6 +227,8 @@ def start_covariance(f: "SteadyStateFilter", runs, offset=None) -> np.ndarray:
     """The start's P0: BOOT_PRIOR times the second moment of the filter's predicted states over
     `runs` (each (v, y): its input and the measured output; a zero state never taken), plus the
     steady P. A state's error at the start is the state itself: the filter starts from 0."""
+    import scipy.signal  # on use: 1.5 s that detect and check do not need
+
     n = f.A.shape[0]
     system = (f.A - f.L @ f.C, np.hstack([f.B - f.L @ f.D, f.L]), np.eye(n), np.zeros((n, f.B.shape[1] + f.C.shape[0])), 1.0)
     moment, count = np.zeros((n, n)), 0

@@ -12,14 +12,13 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import scipy.signal
-
-from .polynomial import PolyModel
 
 __all__ = ["StateSpaceModel", "impulse_response", "observable_canonical", "simulate_state_space"]
 
 if TYPE_CHECKING:
     import control
+
+    from .polynomial import PolyModel
 
 
 @dataclass
@@ -119,6 +118,8 @@ def simulate_state_space(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndar
         initial value) through scipy.signal.lfilter: linear in N at C speed, where a loop over
         the samples in Python costs microseconds each.
     """
+    import scipy.signal  # on use: 1.5 s that detect and check do not need
+
     u = np.atleast_2d(np.asarray(u, float).T).T if np.ndim(u) == 1 else np.asarray(u, float)
     n, N = A.shape[0], len(u)
     y = u @ np.asarray(D, float).T
@@ -151,6 +152,8 @@ def impulse_response(num: np.ndarray, den: np.ndarray, length: int) -> np.ndarra
         The response; for a stable den, 0 from where the slowest pole has decayed below
         NEGLIGIBLE (the samples past it would only be subnormal numbers).
     """
+    import scipy.signal  # on use: 1.5 s that detect and check do not need
+
     out = np.zeros(length)
     radius = float(np.max(np.abs(np.roots(den)))) if len(den) > 1 else 0.0
     span = length if radius >= 1.0 else int(min(length, len(num) + len(den) + 10
