@@ -19,6 +19,7 @@ LIBRARIES = HEAVY | {"numpy", "scipy", "pandas", "can", "cantools", "jinja2"}
 
 RUN = """
 import json, sys
+{preload}
 from toolchain.cli import main
 try:
     status = main(json.loads(sys.argv[1]))
@@ -28,11 +29,11 @@ print(json.dumps({"status": status, "modules": sorted(m for m in sys.modules if 
 """
 
 
-def loaded(argv: list[str] | None, cwd: Path = REPO) -> set[str]:
-    """The top-level modules an interpreter holds after `idtool argv` (after `import
-    toolchain.cli` only, for None)."""
+def loaded(argv: list[str] | None, preload: str = "", cwd: Path = REPO) -> set[str]:
+    """The top-level modules an interpreter holds after `preload` and `idtool argv` (after
+    `import toolchain.cli` only, for None)."""
     code = "import sys, toolchain.cli; print(__import__('json').dumps({'status': 0, 'modules': sorted(sys.modules)}), " \
-           "file=sys.stderr)" if argv is None else RUN
+           "file=sys.stderr)" if argv is None else RUN.replace("{preload}", preload)
     done = subprocess.run([sys.executable, "-c", code, *([] if argv is None else [json.dumps(argv)])], cwd=cwd,
                           capture_output=True, text=True, timeout=120)
     report = json.loads(done.stderr.strip().splitlines()[-1])
@@ -68,11 +69,7 @@ def test_check_with_the_artifacts_loads_no_heavy_library(can_log):
                        "--model", "generated/model.json", "--localization", "generated/localization.json"]) & HEAVY
 
 
-def test_a_stage_that_needs_a_heavy_library_still_loads_it():
-    """The other side of the test above: the assertion can fail (calibrate's help loads nothing,
-    calibrate itself needs cvxpy; assess's library needs python-control)."""
-    import importlib
-
-    for module in ("toolchain.calibrate.search", "toolchain.assess"):
-        importlib.import_module(module)
-    assert {"cvxpy", "control"} <= set(sys.modules)
+def test_what_a_command_loads_is_seen():
+    """The other side of the tests above, so that they can fail: a library a command imports
+    (here one the interpreter imports before --help) is in what `loaded` reports."""
+    assert {"cvxpy", "control"} <= loaded(["--help"], preload="import cvxpy, control")

@@ -10,8 +10,8 @@ import pytest
 from toolchain.can_codec import SignalCodec
 from toolchain.localize.montecarlo import SCENARIOS, Evaluator, plan
 from toolchain.sim import sampled, scenario, simulate
-from toolchain.sim.batch import Unsupported, _Quantizer
-from toolchain.sim.event_batch import MIN_RUNS, EventBatch, _FramesByRaw
+from toolchain.sim.batch import SignalQuantizer, Unsupported
+from toolchain.sim.event_batch import MIN_RUNS, EventBatch, FramesByRaw
 from toolchain.sim.many import simulate_batch
 from toolchain.sim.testbed import SEND_DRAW_BLOCK, EcuClock, SendDraws, with_clocks
 from toolchain.system import load_system, with_platform
@@ -119,6 +119,6 @@ def test_frames_by_raw_field_equal_the_codec_value_by_value():
         lo, hi = codec.limits(name)
         values = np.concatenate([rng.uniform(lo - 5, hi + 5, 2000), codec.value_of(name, rng.integers(0, 400, 200)),
                                  np.round(rng.uniform(lo, hi, 200)) + 0.5])
-        fast, slow = _FramesByRaw(codec, name)(values), _Quantizer(codec, name)(values)
+        fast, slow = FramesByRaw(codec, name)(values), SignalQuantizer(codec, name)(values)
         np.testing.assert_array_equal(fast[0], slow[0])
         np.testing.assert_array_equal(fast[1], slow[1])

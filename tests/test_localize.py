@@ -12,7 +12,7 @@ from toolchain.cli import main
 from toolchain.localize import localize, to_csv, to_markdown
 from toolchain.localize.montecarlo import plan, run_all, truth
 from toolchain.localize.table import derive, nearest_rows, pattern_of
-from toolchain.localize.table import localize as lookup
+from toolchain.localize.table import lookup_pattern as lookup
 from toolchain.paper import PAPER_TABLE_II
 from toolchain.system import load_system
 

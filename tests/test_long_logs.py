@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 import toolchain.canlog as canlog
 from tests.conftest import REPO
 from toolchain.can_codec import SignalCodec
-from toolchain.canlog import CANDUMP_L, _candump_frame, _candump_l_columns, read_frames
+from toolchain.canlog import CANDUMP_L, candump_frame, candump_l_columns, read_frames
 from toolchain.cli import main
 from toolchain.logs import read_log, stream_can_log
 from toolchain.system import load_system
@@ -111,7 +111,7 @@ def test_candump_lines_parse_as_arrays_as_line_by_line(chunk):
     """Where the array parser takes a chunk, every frame is the line parser's; it takes every
     chunk of plain lines; where it does not (anything else), the line parser reads or refuses."""
     text = ("\n".join(chunk) + "\n").encode()
-    columns = _candump_l_columns(text)
+    columns = candump_l_columns(text)
     if all(PLAIN.match(line) for line in chunk):
         assert columns is not None, chunk
     if columns is None:
@@ -120,7 +120,7 @@ def test_candump_lines_parse_as_arrays_as_line_by_line(chunk):
     for i, line in enumerate(chunk):
         m = CANDUMP_L.match(line)
         assert m is not None, line
-        frame = _candump_frame("x.log", m, i + 1, {"error frames": 0, "remote frames": 0})
+        frame = candump_frame("x.log", m, i + 1, {"error frames": 0, "remote frames": 0})
         assert frame is not None, line
         want_t, want_key, want_fd, want_data, _, want_channel = frame
         assert (t[i], key[i], payload[i, :length[i]].tobytes(), channel) == (want_t, want_key, want_data, want_channel)

@@ -10,7 +10,7 @@ import pytest
 
 from tests.conftest import REPO
 from toolchain.cli import main
-from toolchain.sim.model_testbed import _BatchAttacks, model_testbed
+from toolchain.sim.model_testbed import BatchAttacks, model_testbed
 from toolchain.sim.scenarios import attack_points, scenario
 from toolchain.system import load_system
 
@@ -89,7 +89,7 @@ def test_an_attacker_sends_from_the_attack_start_not_from_a_period_start(testbed
     attacked."""
     system, tb = testbed
     s4 = scenario("S4", 30.0, attack_window=(10.035, 20.0), system=system)
-    attacks = _BatchAttacks([s4])
+    attacks = BatchAttacks([s4])
     period = system.sample_time
     k = int(10.035 // period)
     on = attacks.active(k * period, period)

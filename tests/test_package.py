@@ -95,8 +95,8 @@ def _imports_of_the_package() -> tuple[dict[str, set[str]], list[str]]:
 
 # the only imports allowed inside a function: heavy libraries pulled in on use, so that every
 # idtool command does not pay for them (python-control brings matplotlib.pyplot: 0.4 s; scipy.signal
-# 1.5 s, which detect and check do not need)
-LAZY_IMPORTS = {"control", "matplotlib", "scipy"}
+# 1.5 s, cvxpy 0.5 s and jinja2, which detect and check do not need)
+LAZY_IMPORTS = {"control", "cvxpy", "matplotlib", "scipy", "jinja2"}
 # and the console script's import of the CLI, which it makes once its signal handling is in place
 ENTRY_IMPORT = ("toolchain.entry", ["toolchain.cli"])
 
@@ -169,3 +169,17 @@ def test_python_can_and_cantools_are_imported_through_one_module():
                      else [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else [])
             direct += [f"{path.relative_to(REPO)}:{node.lineno} {n}" for n in names if n.split(".")[0] in ("can", "cantools")]
     assert not direct, direct
+
+
+def test_no_module_imports_a_private_name_of_another():
+    """A name with a leading underscore is its module's own: another module that needs it, a test
+    or a bench included, needs a public name for it."""
+    import ast
+
+    private = []
+    for path in sorted([*(REPO / "toolchain").rglob("*.py"), *(REPO / "tests").glob("*.py"), *(REPO / "bench").glob("*.py")]):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and (node.level or (node.module or "").startswith("toolchain")):
+                private += [f"{path.relative_to(REPO)}:{node.lineno} {a.name}" for a in node.names
+                            if a.name.startswith("_") and not a.name.startswith("__")]
+    assert not private, private

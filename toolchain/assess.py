@@ -51,7 +51,7 @@ if TYPE_CHECKING:
     import control
     import cvxpy as cp
 
-__all__ = ["APPROXIMATIONS", "ATTACKS_FOLDER", "ATTACK_POINTS", "ATTACK_TARGET_POINTS", "AUTO_MARGIN_STEP",
+__all__ = ["APPROXIMATIONS", "ATTACKS_FOLDER", "ATTACK_TARGET_POINTS", "AUTO_MARGIN_STEP",
            "AUTO_SILENT", "CONTEXTS", "DEFAULT_BOX", "NOISE_WINDOWS", "NO_EFFECT", "SOLVERS", "Bound", "DeviationModel",
            "NoiseWindows", "assess", "attack_box", "attack_files", "attack_residuals", "attack_targets",
            "auto_margin", "bound_lines", "controller_of", "cusum_constraints", "cusum_threshold", "dense_bound",
@@ -59,14 +59,13 @@ __all__ = ["APPROXIMATIONS", "ATTACKS_FOLDER", "ATTACK_POINTS", "ATTACK_TARGET_P
            "read_calibration_logs", "statistic_limits", "stealth_constraints",
            "stealthy_bound", "worst_bound"]
 
-# where an attack enters the deviation model (toolchain.sim.scenarios' points): a sensor's output
-# (the value every receiver reads), the controller's input (what it alone reads), its output (the
-# command on the bus), the actuator's input (what the plant alone receives). A masquerade's
-# forged frames replace the value for every receiver: a sensor's output or a controller's output
-ATTACK_POINTS = ("sensor_output", "controller_input", "controller_output", "actuator_input")
 # where beside assessment.json the worst attacks go, one CSV each (what simulate --attack-file reads)
 ATTACKS_FOLDER = "attacks"
-# every point an attacker may hold (a masquerade is a sensor's or a controller's output)
+# every point an attacker may hold, where it enters the deviation model (toolchain.sim.scenarios'
+# ATTACK_POINTS): a sensor's output (the value every receiver reads), the actuator's input (what
+# the plant alone receives), the controller's input (what it alone reads), its output (the command
+# on the bus). A masquerade's forged frames replace the value for every receiver: a sensor's
+# output or a controller's output
 ATTACK_TARGET_POINTS = ("sensor_output", "actuator_input", "controller_input", "controller_output")
 # --margin auto: the worst attack on the measured nominal noise is silent in this share of its
 # windows (the verification's target); the margin found to this step, over this many windows
@@ -160,7 +159,7 @@ def _input_block(name: str, model, sources: list[str], made: set[str], Ts: float
 
 def deviation_model(system: SystemDescription, detectors: dict[str, Detector], point: str, signal: str,
                     generators: dict[str, Detector], law: Detector | None = None) -> DeviationModel:
-    """The closed loop's LTI response to an attack on `signal` at `point` (ATTACK_POINTS).
+    """The closed loop's LTI response to an attack on `signal` at `point` (ATTACK_TARGET_POINTS).
 
     `generators` maps each measured signal to the loop whose model makes it (the model-based
     testbed's choice, detectors.detector.generating_loops). The plant's truth is those models on
@@ -170,7 +169,7 @@ def deviation_model(system: SystemDescription, detectors: dict[str, Detector], p
     `detectors` (the ones monitoring) leave the controller unmonitored."""
     import control  # on use: python-control loads matplotlib.pyplot, 4 s with scipy.signal
 
-    if point not in ATTACK_POINTS:
+    if point not in ATTACK_TARGET_POINTS:
         raise ValueError(f"unknown attack point {point!r}")
     Ts = system.sample_time
     controller = law or controller_of(system, detectors)

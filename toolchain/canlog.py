@@ -24,8 +24,8 @@ from .errors import InputError
 from .pycan import blf, can, cantools, mf4_reader
 
 __all__ = ["BLOCK_FRAMES", "CANDUMP_L", "CHUNK_BYTES", "COMPRESSED", "FRAME_COLUMNS", "READ_SUFFIXES", "TIME_LIMIT",
-           "WRITE_SUFFIXES", "FrameBlock", "FrameStream", "is_can_log", "log_suffix", "open_text", "payload_matrix",
-           "read_frames", "write_frames"]
+           "WRITE_SUFFIXES", "FrameBlock", "FrameStream", "candump_frame", "candump_l_columns", "is_can_log", "log_suffix",
+           "open_text", "payload_matrix", "read_frames", "write_frames"]
 
 READ_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".mf4", ".txt")
 WRITE_SUFFIXES = (".log", ".asc")
@@ -250,7 +250,7 @@ CHUNK_BYTES = 1 << 21  # candump -L is read in chunks of whole lines of about th
 
 def _candump_l_batches(path: Path, counts: dict, block_frames: int, keep_errors: bool = False):
     """candump -L, strictly: every line a frame (an id of 3 or 8 hex digits, whole bytes), or the
-    refusal naming the line. A chunk of plain lines is parsed as arrays (_candump_l_columns);
+    refusal naming the line. A chunk of plain lines is parsed as arrays (candump_l_columns);
     one with anything else (blank lines, CAN FD, remote or error frames, several channels, a bad
     line) line by line. Yields _NOT_CANDUMP_L first when the first line is no candump -L."""
     line_base, carry, first = 0, b"", True
@@ -272,7 +272,7 @@ def _candump_l_batches(path: Path, counts: dict, block_frames: int, keep_errors:
                     carry = b""
                     if not text.endswith(b"\n"):
                         text += b"\n"
-                columns = _candump_l_columns(text)
+                columns = candump_l_columns(text)
                 if columns is not None:
                     t, key, payload, length, channel = columns
                     n = len(t)
@@ -310,7 +310,7 @@ def _candump_l_lines(path: Path, text: bytes, line_base: int, counts: dict, firs
                 return
             raise InputError(path, f"not a candump frame: {line.strip()[:60]!r}", f"line {line_no}")
         seen = True
-        row = _candump_frame(path, m, line_no, counts, keep_errors)
+        row = candump_frame(path, m, line_no, counts, keep_errors)
         if row is not None:
             yield row
 
@@ -329,7 +329,7 @@ _LAST = np.arange(8)[None, :] >= 8 - np.arange(9)[:, None]  # [k]: the last k of
 _FIRST = np.arange(16)[None, :] < np.arange(17)[:, None]  # [k]: the first k of 16 places
 
 
-def _candump_l_columns(chunk: bytes):
+def candump_l_columns(chunk: bytes):
     """The frames of whole lines of candump -L, parsed as arrays: (t, key, payload (n, 8),
     length, channel), where every line is a plain one: "(<s>.<6 digits>) <channel>
     <3 or 8 hex digits>#<up to 16 hex digits>", then nothing or " R" / " T" (and "\\r"), all of
@@ -417,7 +417,10 @@ def _is_hex(text: str) -> bool:
     return all(c in "0123456789abcdefABCDEF" for c in text)
 
 
-def _candump_frame(path: Path, m: re.Match, line_no: int, counts: dict, keep_errors: bool = False):
+def candump_frame(path: Path, m: re.Match, line_no: int, counts: dict, keep_errors: bool = False):
+    """One candump line's frame from its match (id, flags, payload), or None for a line skipped
+    and counted in `counts` (a remote frame; an error frame unless `keep_errors`); a malformed one
+    names the line."""
     ident, rest = m["id"], m["rest"]
     n_id = len(ident)
     if n_id == 3 and not rest.startswith(("#", "R", "r")) and not len(rest) % 2 and len(rest) <= 16:

@@ -233,7 +233,7 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
         loop = system.loops[name]
         model = StateSpaceModel.from_json(model_data["models"][name])
         amap = model_data.get("adaptive", {}).get(name)
-        limits = _command_limits(model_data, name) if loop.kind == "controller" else None
+        limits = _identified_command_limits(model_data, name) if loop.kind == "controller" else None
         detectors[name], reports[name], options[name] = _calibrate_loop(
             system, name, loop.kind, model, amap, limits, context, nominal, loaded, attack_logs, pfa, rng, model_data,
             forced, _input_limits(model_data, model) if loop.kind == "plant" else None, window_trial)
@@ -286,7 +286,7 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
     return result
 
 
-def _command_limits(model_data: dict, loop: str) -> tuple[float, float] | None:
+def _identified_command_limits(model_data: dict, loop: str) -> tuple[float, float] | None:
     """A controller loop's command limits, as identify found them."""
     limits = model_data["validation"][loop].get("command_limits")
     return tuple(limits) if limits else None
@@ -296,7 +296,7 @@ def _input_limits(model_data: dict, model: StateSpaceModel) -> tuple[float, floa
     """The limits of a plant's input: those of the controller loop whose command it is."""
     for loop, spec in model_data["models"].items():
         if spec.get("outputs") == model.inputs[:1] and loop in model_data.get("validation", {}):
-            return _command_limits(model_data, loop)
+            return _identified_command_limits(model_data, loop)
     return None
 
 

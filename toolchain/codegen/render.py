@@ -12,7 +12,6 @@ timestamp: the banner names the idtool version and the SHA-256 of each input.
 
 from __future__ import annotations
 
-import jinja2
 import numpy as np
 
 from ..detectors import replica, scheduled, steady
@@ -414,6 +413,8 @@ def render(cfg: IdsConfig, target: str = "host", numeric: str = "float") -> dict
         if clash:
             raise ValueError(f"loop {lp.name!r}: its filter state would be ids_state_t's member {sorted(clash)[0]!r}, "
                              "which the runtime uses; rename the loop")
+    import jinja2  # on use: the IDS runtime imports this package for its configuration, not to render
+
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(templates_dir())), undefined=jinja2.StrictUndefined,
                              keep_trailing_newline=True, autoescape=False)
     context = template_context(cfg, target, numeric)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import NumericalError
-from .polynomial import PolyModel, Structure, _regressors
+from .polynomial import PolyModel, Structure, arx_regressors
 
 __all__ = ["CANDIDATES", "ControllerFit", "identify_controller", "implied_pid"]
 
@@ -41,7 +41,7 @@ def _rows(segments, s: Structure, limits: tuple[float, float] | None, losts=None
     phis, targets = [], []
     saturated = 0
     for i, (e, u) in enumerate(segments):
-        phi, target = _regressors(e, u, s)
+        phi, target = arx_regressors(e, u, s)
         keep = np.ones(len(target), dtype=bool)
         if limits is not None:
             at = (u <= limits[0]) | (u >= limits[1])

@@ -541,7 +541,7 @@ def _controller_loop(system: SystemDescription, loop: Loop, logs: list[SampledLo
     data = _split(usable, lambda t: (t[r_name] - t[y_name]).to_numpy(float), u_name,
                   lost_names=(r_name, y_name, u_name))
     where = ", ".join(data.sources)
-    limits = _command_limits(system, u_name, np.concatenate([u for _, u in data.est]))
+    limits = _find_command_limits(system, u_name, np.concatenate([u for _, u in data.est]))
     e_all = np.concatenate([e for e, _ in data.est])
     u_all = np.concatenate([u for _, u in data.est])
     checks.require_usable(where, f"{r_name} - {y_name}", e_all, u_name, u_all, n_params=5, order=2)
@@ -575,7 +575,7 @@ def _controller_loop(system: SystemDescription, loop: Loop, logs: list[SampledLo
     return LoopResult(loop, model, poly.method, report)
 
 
-def _command_limits(system: SystemDescription, name: str, u: np.ndarray) -> tuple[float, float] | None:
+def _find_command_limits(system: SystemDescription, name: str, u: np.ndarray) -> tuple[float, float] | None:
     """Saturation limits of a command: the DBC range where there is one, else the observed
     extremes when the command dwells there."""
     sig = system.signals[name]

@@ -24,7 +24,7 @@ from scipy.signal import lfilter
 
 from ..errors import NumericalError
 
-__all__ = ["PolyModel", "Structure", "arx", "chunk_steps", "iv", "output_error"]
+__all__ = ["PolyModel", "Structure", "arx", "arx_regressors", "chunk_steps", "iv", "output_error"]
 
 
 @dataclass(frozen=True)
@@ -127,7 +127,7 @@ def _init_basis(den: np.ndarray, n: int, n_init: int) -> np.ndarray:
     return np.column_stack([_shift(h, j) for j in range(n_init)])
 
 
-def _regressors(u: np.ndarray, y: np.ndarray, s: Structure, constant: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def arx_regressors(u: np.ndarray, y: np.ndarray, s: Structure, constant: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """ARX regression y_k = -f.y_{k-1..} + b.u_{k-nk..} (+ c with `constant`), dropping the first
     samples (those whose regressors would reach before the data). One array, each column written
     once from a slice: the regressors of a long log are its largest copies."""
@@ -146,7 +146,7 @@ def _regressors(u: np.ndarray, y: np.ndarray, s: Structure, constant: bool = Fal
 
 def arx(segments: list[tuple[np.ndarray, np.ndarray]], s: Structure) -> PolyModel:
     """Least-squares ARX with a constant term; biased under output noise (a starting point)."""
-    return _arx_of([_regressors(u, y, s, constant=True) for u, y in segments], s)
+    return _arx_of([arx_regressors(u, y, s, constant=True) for u, y in segments], s)
 
 
 def _arx_of(designs: list[tuple[np.ndarray, np.ndarray]], s: Structure) -> PolyModel:
@@ -160,14 +160,14 @@ def iv(segments: list[tuple[np.ndarray, np.ndarray]], s: Structure,
     """Instrumental variables. Without `instruments` (open loop): the classic IV with the
     output simulated from the previous estimate as instrument, started from ARX. With one
     instrument signal per segment (closed loop: the setpoint), its delayed copies are used."""
-    designs = [_regressors(u, y, s, constant=True) for u, y in segments]  # ARX's, and the same in every iteration
+    designs = [arx_regressors(u, y, s, constant=True) for u, y in segments]  # ARX's, and the same in every iteration
     model = _arx_of(designs, s)
     for _ in range(iterations if instruments is None else 1):
         ZtP, Zty, ZtZ, pieces = [], [], [], []
         for idx, ((u, y), (phi, target)) in enumerate(zip(segments, designs)):
             if instruments is None:
                 x = lfilter(model.num, model.den, u) if _stable(model.den) else y
-                zeta, _ = _regressors(u, x, s, constant=True)
+                zeta, _ = arx_regressors(u, x, s, constant=True)
             else:
                 r = instruments[idx]
                 zeta = np.column_stack([_shift(r, i) for i in range(1, s.nf + s.nb + 1)] + [np.ones(len(r))])[-len(target):]

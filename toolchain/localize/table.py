@@ -20,7 +20,7 @@ from ..paper import PAPER_TABLE_II
 from ..system import SystemDescription, scenario_defaults
 
 __all__ = ["MIN_PATTERN_RUNS", "MIN_PATTERN_SHARE", "PATTERN_WINDOW",
-           "compare_with_paper", "context_band", "derive", "label", "localize", "nearest_rows", "paper_claims",
+           "compare_with_paper", "context_band", "derive", "label", "lookup_pattern", "nearest_rows", "paper_claims",
            "pattern_of", "quality", "reported_attack", "signal_names"]
 
 PATTERN_WINDOW = 10  # samples after the first alarm over which the pattern is collected
@@ -162,7 +162,7 @@ def reported_attack(row: dict) -> str:
     return row["attack"] + (" (nearest rows)" if "nearest" in row else "")
 
 
-def localize(pattern: tuple[int, ...] | None, rows: list[dict]) -> tuple[str, set]:
+def lookup_pattern(pattern: tuple[int, ...] | None, rows: list[dict]) -> tuple[str, set]:
     """What the IDS reports for an observed pattern: the row's attack, or why not."""
     if pattern is None:
         return "not detected", set()
@@ -190,7 +190,7 @@ def quality(records: list[dict], table: dict, system: SystemDescription) -> dict
             delays = [r["delay"] for r in runs if r["delay"] is not None]
             correct = 0
             for r in runs:
-                reported, pairs = localize(pattern_of(r, system, band), rows)
+                reported, pairs = lookup_pattern(pattern_of(r, system, band), rows)
                 confusion[label([(r["target"], r["class"])])][reported] += 1
                 correct += (r["target"], r["class"]) in pairs
             base = [r["baseline"]["delay"] for r in runs if r["baseline"]["delay"] is not None]

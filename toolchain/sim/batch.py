@@ -49,12 +49,12 @@ from ..frameclock import (
 from ..logs import SampledLog, filled, resampled_at
 from ..system import SystemDescription
 from .bus import frame_bits
-from .plant import MotorParameters, _phi1, modal_form
+from .plant import MotorParameters, modal_form, phi1
 from .scenarios import NETWORK_POINTS, Scenario
 from .testbed import RPM_PER_RAD_S, TestbedProfile, attack_truth_columns, ideal_clocks, random_setpoints, step_profile
 
-__all__ = ["BatchTestbed", "Unsupported", "attack_kind", "refuse_unless_one_kind", "run_inputs", "sampled_log", "supports",
-           "takes_unattacked"]
+__all__ = ["BatchMotors", "BatchTestbed", "SignalQuantizer", "Unsupported", "attack_kind", "refuse_unless_one_kind",
+           "run_inputs", "sampled_log", "supports", "takes_unattacked"]
 
 
 class Unsupported(Exception):
@@ -107,7 +107,7 @@ def refuse_unless_one_kind(supports, system: SystemDescription, scenarios: list[
                                                                if unattacked else ""))
 
 
-def run_inputs(p: TestbedProfile, motors: "_Motors", scenarios: list[Scenario], seeds: list[int], duration: float,
+def run_inputs(p: TestbedProfile, motors: "BatchMotors", scenarios: list[Scenario], seeds: list[int], duration: float,
                sample_time: float, n: int, edges: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """What each run draws before it starts, from its streams as Testbed draws them: its torque
     (load and ripple, put in `motors`), the load's integral at `edges` (us), the current sensor's
@@ -130,7 +130,7 @@ def run_inputs(p: TestbedProfile, motors: "_Motors", scenarios: list[Scenario], 
     return load_integral, np.array(noise).T, np.array(setpoints).T
 
 
-class _Quantizer:
+class SignalQuantizer:
     """One signal through the codec, as a frame on the bus: the value a receiver decodes and the
     frame's length in bits. Memoized per value, as the simulator's codec and bus are."""
 
@@ -152,7 +152,7 @@ class _Quantizer:
         return found
 
 
-class _Motors:
+class BatchMotors:
     """DCMotor (plant.py) for B runs: the same modal arithmetic, element for element."""
 
     def __init__(self, params: MotorParameters, step_us: int, runs: int, n_cells: int, read_cells: np.ndarray):
@@ -171,7 +171,7 @@ class _Motors:
         """Run `run`'s torque (load plus ripple) per integration step, filtered per mode as
         DCMotor does; only its values at the reads are kept."""
         lam, h = self.lam, self.step_us * 1e-6
-        a, g = np.exp(lam * h), h * _phi1(lam * h) * self._b_torque
+        a, g = np.exp(lam * h), h * phi1(lam * h) * self._b_torque
         torque = cell_torque.astype(lam.dtype)
         for i in range(len(lam)):
             q = np.zeros(self.n_cells + 1, lam.dtype)
@@ -182,7 +182,7 @@ class _Motors:
     def _propagator(self, dt_us: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         dt = dt_us * 1e-6
         x = self.lam[None, :] * dt[:, None]
-        return np.exp(x), dt[:, None] * _phi1(x)
+        return np.exp(x), dt[:, None] * phi1(x)
 
     def _voltage_response(self, t_us: np.ndarray, runs=slice(None)) -> np.ndarray:
         """The modal voltage response at t_us of `runs` (all by default)."""
@@ -190,6 +190,7 @@ class _Motors:
         return decay * self._q_voltage[runs] + gain * (self._b_voltage[None, :] * self._voltage[runs][:, None])
 
     def set_voltage(self, mask: np.ndarray, t_us: np.ndarray, voltage: np.ndarray) -> None:
+        """The runs of `mask` see `voltage` from `t_us` on (each advanced to that instant first)."""
         if not mask.any():
             return
         q = self._voltage_response(t_us)
@@ -242,7 +243,7 @@ class BatchTestbed:
         self.end_us = self.n * self.period_us
         self.runs = len(scenarios)
         codec = self.codec = SignalCodec(system)
-        self.q = {name: _Quantizer(codec, name) for name in (self.speed, self.command, self.setpoint_signal, self.context)}
+        self.q = {name: SignalQuantizer(codec, name) for name in (self.speed, self.command, self.setpoint_signal, self.context)}
         self.bit_us = 1e6 / system.platform.bus_bitrate
         if p.sensor_phase_us or p.current_phase_us:
             raise Unsupported("the batch samples speed and current at the period's start")
@@ -278,7 +279,7 @@ class BatchTestbed:
         if self.period_us % step:
             raise Unsupported("sample instants off the integration grid")
         read_cells = np.arange(self.n) * (self.period_us // step)
-        self.motors = _Motors(p.motor, step, self.runs, n_cells, read_cells)
+        self.motors = BatchMotors(p.motor, step, self.runs, n_cells, read_cells)
         # the load's integral at each sample instant and the run's end (Testbed._load_integral)
         edges = np.append(np.arange(self.n) * self.period_us, self.end_us)
         self.load_integral, self.noise, self.setpoints = run_inputs(p, self.motors, scenarios, seeds, duration,

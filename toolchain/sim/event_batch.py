@@ -27,13 +27,13 @@ import pandas as pd
 
 from ..can_codec import SignalCodec
 from ..system import SystemDescription
-from .batch import Unsupported, _Motors, _Quantizer, refuse_unless_one_kind, run_inputs, sampled_log
+from .batch import BatchMotors, SignalQuantizer, Unsupported, refuse_unless_one_kind, run_inputs, sampled_log
 from .batch import supports as lockstep_supports
 from .bus import frame_bits
 from .scenarios import Scenario
 from .testbed import RPM_PER_RAD_S, EcuClock, SendDraws, TestbedProfile, clock_stream
 
-__all__ = ["MIN_RUNS", "EventBatch", "supports"]
+__all__ = ["MIN_RUNS", "EventBatch", "FramesByRaw", "supports"]
 
 MIN_RUNS = 32  # a step costs about what one run's event does alone: fewer runs go faster one by one
 
@@ -81,8 +81,8 @@ class _Draws:
         return self.lost[runs, i], self.jitter[runs, i]
 
 
-class _FramesByRaw:
-    """_Quantizer by the raw field the codec puts on the bus: each raw's decoded value and frame
+class FramesByRaw:
+    """SignalQuantizer by the raw field the codec puts on the bus: each raw's decoded value and frame
     bits looked up as arrays, each raw encoded once (the first time a run sends it)."""
 
     def __init__(self, codec: SignalCodec, name: str):
@@ -111,8 +111,8 @@ def _frames_of(codec: SignalCodec, name: str):
     """The fastest exact quantizer of a signal: by raw field where its DBC bounds the field."""
     lo, hi = codec.limits(name)
     if lo is None or hi is None or abs(codec.raw(name, hi) - codec.raw(name, lo)) > 1 << 20:
-        return _Quantizer(codec, name)
-    return _FramesByRaw(codec, name)
+        return SignalQuantizer(codec, name)
+    return FramesByRaw(codec, name)
 
 
 class EventBatch:
@@ -170,7 +170,7 @@ class EventBatch:
         reads = np.concatenate([self.ticks[TICK_SPEED], self.ticks[TICK_CURRENT]])
         read_cells, self.read_of = np.unique(np.minimum(reads // step, n_cells - 1), return_inverse=True)
         self.read_of = self.read_of.reshape(2, self.n)  # [speed, current] x k -> index of the read's cell
-        self.motors = _Motors(p.motor, step, B, n_cells, read_cells)
+        self.motors = BatchMotors(p.motor, step, B, n_cells, read_cells)
         speed_ticks = self.ticks[TICK_SPEED]
         self.n_truth = int(np.count_nonzero(speed_ticks < self.end_us))  # the speed sensor's ticks in the run
         edges = np.append(speed_ticks[:self.n_truth], self.end_us)  # its windows' bounds, for the truth

@@ -31,11 +31,11 @@ from .testbed import (
     BusTestbed,
     MasqueradeAttacker,
     ReplayAttacker,
+    SimulatedEcu,
     SupervisorEcu,
-    _Ecu,
-    _non_negative,
-    _positive,
     ecu_clocks,
+    non_negative_number,
+    positive_number,
     step_profile,
     timing_tables,
 )
@@ -114,33 +114,34 @@ class LaneKeepingProfile:
         top = TomlTable(system.path, system.simulator, "simulator.")
         top.get("model", str)
         vt = top.table("vehicle")
-        vehicle = VehicleParameters(**{f: _positive(vt, f) for f in VehicleParameters.__dataclass_fields__})
+        vehicle = VehicleParameters(**{f: positive_number(vt, f) for f in VehicleParameters.__dataclass_fields__})
         vt.reject_unknown()
         dist = top.table("disturbance")
         lever = dist.get("wind_lever_arm", float, 0.0)
-        gust, gust_interval = _non_negative(dist, "gust_std"), dist.get("gust_interval_us", int, 100_000)
+        gust, gust_interval = non_negative_number(dist, "gust_std"), dist.get("gust_interval_us", int, 100_000)
         dist.reject_unknown()
         cam = top.table("camera")
-        lat, yaw = _non_negative(cam, "lateral_noise_std"), _non_negative(cam, "yaw_noise_std")
+        lat, yaw = non_negative_number(cam, "lateral_noise_std"), non_negative_number(cam, "yaw_noise_std")
         cam.reject_unknown()
         st = top.table("steering")
-        arm, tnoise, limit = _positive(st, "aligning_arm"), _non_negative(st, "torque_noise_std"), _positive(st, "limit")
+        arm, tnoise = positive_number(st, "aligning_arm"), non_negative_number(st, "torque_noise_std")
+        limit = positive_number(st, "limit")
         st.reject_unknown()
         units = top.table("units", {})
-        angle_unit = _positive(units, "angle") if "angle" in units.data else 1.0
+        angle_unit = positive_number(units, "angle") if "angle" in units.data else 1.0
         units.reject_unknown()
         ctl = top.table("controller")
         weights = ctl.get("state_weights", list)
         if len(weights) != 4 or not all(isinstance(w, (int, float)) and w >= 0 for w in weights):
             raise ctl.fail("state_weights", "expected 4 non-negative numbers (e1, e1', e2, e2')")
-        rw, design = _positive(ctl, "input_weight"), _positive(ctl, "design_force_std")
+        rw, design = positive_number(ctl, "input_weight"), positive_number(ctl, "design_force_std")
         ctl.reject_unknown()
         sp = top.table("setpoint")
         lo, hi = sp.get("min", float), sp.get("max", float)
         hold = sp.get("hold", list)
         if hi < lo or len(hold) != 2 or not 0 < hold[0] <= hold[1]:
             raise sp.fail("hold", "expected min <= max and hold = [shortest, longest] s, both positive")
-        rate = _positive(sp, "glide")
+        rate = positive_number(sp, "glide")
         sp.reject_unknown()
         timing, step = timing_tables(top, system, ("camera_phase_us", "torque_phase_us", "setpoint_phase_us",
                                                    "controller_phase_us", "controller_compute_us",
@@ -276,7 +277,7 @@ class Vehicle:
         self.delta = delta
 
 
-class CameraEcu(_Ecu):
+class CameraEcu(SimulatedEcu):
     """Lateral and yaw error of the vehicle to the lane centre, each period, with noise."""
 
     def __init__(self, name, testbed, rng: np.random.Generator):
@@ -295,7 +296,7 @@ class CameraEcu(_Ecu):
             self.send(signal, value, t_us)
 
 
-class TorqueSensorEcu(_Ecu):
+class TorqueSensorEcu(SimulatedEcu):
     """The steering motor torque the electrically assisted steering reports each period."""
 
     def __init__(self, name, testbed, rng: np.random.Generator):
@@ -312,7 +313,7 @@ class TorqueSensorEcu(_Ecu):
         self.send(tb.context_signal, float(torque), t_us)
 
 
-class LqgControllerEcu(_Ecu):
+class LqgControllerEcu(SimulatedEcu):
     """LQR on a current-estimate Kalman observer; runs on each anchor (lateral error) frame
     once the period's camera frames are in (after its compute time), or on its own timer."""
 

@@ -57,7 +57,7 @@ from ..system import SystemDescription, measured_signals, scenario_defaults
 from .batch import attack_kind
 from .scenarios import Scenario, attack_points, scenarios_ruled_out
 
-__all__ = ["FRAME_EPSILON", "LOADED_SIGMAS", "ModelTestbed", "model_testbed", "scenarios_not_run"]
+__all__ = ["FRAME_EPSILON", "LOADED_SIGMAS", "BatchAttacks", "ModelTestbed", "model_testbed", "scenarios_not_run"]
 
 # Context indicator values above this many robust standard deviations of the nominal logs' are
 # the load log's loaded stretch.
@@ -183,7 +183,7 @@ class ModelTestbed:
                 raise InputError(None, f"scenario {scenarios[0].name}: attack at {attack.point} does not apply: {why}")
         runs, n = len(scenarios), int(round(duration / period))
         t = np.round(np.arange(n) * period, 9)
-        attacks = _BatchAttacks(scenarios)
+        attacks = BatchAttacks(scenarios)
         load = [self._load_profile(s, t, self.load_level) for s in scenarios]
         load = {name: np.array([lp.get(name, np.zeros(n)) for lp in load]) for name in self.load_level}
         load_input = [self._load_profile(s, t, self.load_input) for s in scenarios]
@@ -425,7 +425,7 @@ class ModelTestbed:
         series = self.replay.get(name)
         return 0.0 if series is None else float(series[k % len(series)])
 
-    def _on_bus(self, signal: str, value: np.ndarray, attacks: "_BatchAttacks", active: list[np.ndarray]) -> np.ndarray:
+    def _on_bus(self, signal: str, value: np.ndarray, attacks: "BatchAttacks", active: list[np.ndarray]) -> np.ndarray:
         """A measured value as its sensor ECU sends it (attacked there, or by a masquerade)."""
         value = attacks.apply(signal, "masquerade", attacks.apply(signal, "sensor_output", value, active), active)
         return self._quantized(signal, value)
@@ -442,7 +442,7 @@ class ModelTestbed:
         return {s: level * shape for s, level in levels.items()}
 
 
-class _BatchAttacks:
+class BatchAttacks:
     """A scenario's attacks over runs alike but for their windows and magnitudes: per attack,
     arrays over the runs."""
 

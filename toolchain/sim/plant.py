@@ -25,7 +25,7 @@ from scipy.signal import lfilter
 
 from ..errors import NumericalError
 
-__all__ = ["MAX_MODAL_CONDITION", "PROPAGATOR_CACHE_SIZE", "STATE_NAMES", "DCMotor", "MotorParameters", "modal_form",
+__all__ = ["MAX_MODAL_CONDITION", "PROPAGATOR_CACHE_SIZE", "STATE_NAMES", "DCMotor", "MotorParameters", "modal_form", "phi1",
            "reference_states"]
 
 STATE_NAMES = ("current", "speed", "angle", "filtered_current")
@@ -85,7 +85,7 @@ class DCMotor:
         self.cell_torque = np.asarray(cell_torque, float)
         # modal torque response at each step boundary: q[c+1] = a q[c] + g T[c], q[0] = 0
         h = step_us * 1e-6
-        a, g = np.exp(lam * h), h * _phi1(lam * h) * b_torque
+        a, g = np.exp(lam * h), h * phi1(lam * h) * b_torque
         self._q_torque = np.zeros((len(self.cell_torque) + 1, len(lam)), lam.dtype)
         for i in range(len(lam)):
             self._q_torque[1:, i] = lfilter([g[i]], [1.0, -a[i]], self.cell_torque.astype(lam.dtype))
@@ -106,7 +106,7 @@ class DCMotor:
                 self._propagators.clear()
             dt = dt_us * 1e-6
             x = self.lam * dt
-            found = self._propagators[dt_us] = (np.exp(x), dt * _phi1(x))
+            found = self._propagators[dt_us] = (np.exp(x), dt * phi1(x))
         return found
 
     def _voltage_response(self, t_us: int) -> np.ndarray:
@@ -144,7 +144,7 @@ def modal_form(params: MotorParameters) -> tuple[np.ndarray, np.ndarray, np.ndar
     return lam, V, Vinv @ B[:, 0], Vinv @ B[:, 1]
 
 
-def _phi1(x: np.ndarray) -> np.ndarray:
+def phi1(x: np.ndarray) -> np.ndarray:
     """(exp(x) - 1) / x, with its limit 1 at x = 0 (the angle's integrator mode)."""
     x = np.asarray(x)
     small = np.abs(x) < 1e-10

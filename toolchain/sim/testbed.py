@@ -28,10 +28,10 @@ from .bus import CanBus, Frame, Scheduler
 from .plant import DCMotor, MotorParameters
 from .scenarios import Attack, Scenario
 
-__all__ = ["ERROR_BURST", "MAX_DRIFT_PPM", "RPM_PER_RAD_S", "SEND_DRAW_BLOCK", "ActuatorEcu", "BusTestbed",
-           "ControllerEcu", "CurrentSensorEcu", "EcuClock", "MasqueradeAttacker", "ReplayAttacker", "SendDraws",
-           "SimulationResult", "SpeedSensorEcu", "SupervisorEcu", "Testbed", "TestbedProfile",
-           "attack_truth_columns", "clock_stream", "ecu_clocks", "ideal_clocks", "multilevel_excitation",
+__all__ = ["ERROR_BURST", "MAX_DRIFT_PPM", "RPM_PER_RAD_S", "SEND_DRAW_BLOCK", "ActuatorEcu", "BusTestbed", "ControllerEcu",
+           "CurrentSensorEcu", "EcuClock", "MasqueradeAttacker", "ReplayAttacker", "SendDraws", "SimulatedEcu",
+           "SimulationResult", "SpeedSensorEcu", "SupervisorEcu", "Testbed", "TestbedProfile", "attack_truth_columns",
+           "clock_stream", "ecu_clocks", "ideal_clocks", "multilevel_excitation", "non_negative_number", "positive_number",
            "random_setpoints", "sampled", "step_profile", "timing_tables", "with_clocks"]
 
 ERROR_BURST = 32  # error frames of a bus-off: each failed transmission adds 8 to the victim's error counter, 256 is bus-off
@@ -74,9 +74,9 @@ class TestbedProfile:
         if model != "dc_motor":
             raise top.fail("model", f"no simulator for model {model!r} (known: dc_motor, lane_keeping)")
         motor_t = top.table("motor")
-        motor = MotorParameters(**{f: _positive(motor_t, f) for f in MotorParameters.__dataclass_fields__
+        motor = MotorParameters(**{f: positive_number(motor_t, f) for f in MotorParameters.__dataclass_fields__
                                    if f != "torque_noise_std"},
-                                torque_noise_std=_non_negative(motor_t, "torque_noise_std"))
+                                torque_noise_std=non_negative_number(motor_t, "torque_noise_std"))
         motor_t.reject_unknown()
         enc = top.table("encoder")
         ppr = enc.get("pulses_per_revolution", int)
@@ -84,10 +84,10 @@ class TestbedProfile:
             raise enc.fail("pulses_per_revolution", "must be positive")
         enc.reject_unknown()
         cs = top.table("current_sensor")
-        noise, lsb = _non_negative(cs, "noise_std"), _non_negative(cs, "adc_lsb")
+        noise, lsb = non_negative_number(cs, "noise_std"), non_negative_number(cs, "adc_lsb")
         cs.reject_unknown()
         ctl = top.table("controller")
-        gains = {k: _non_negative(ctl, k) for k in ("kp", "ki", "kd", "kb")}
+        gains = {k: non_negative_number(ctl, k) for k in ("kp", "ki", "kd", "kb")}
         out_min, out_max = ctl.get("output_min", int), ctl.get("output_max", int)
         if out_max <= out_min:
             raise ctl.fail("output_max", "must exceed output_min")
@@ -224,14 +224,16 @@ def with_clocks(system: SystemDescription, name: str) -> SystemDescription:
     return replace(system, simulator=simulator)
 
 
-def _positive(table: TomlTable, key: str) -> float:
+def positive_number(table: TomlTable, key: str) -> float:
+    """`key` of a testbed table, refused (naming the key) unless a finite number above 0."""
     value = table.get(key, float)
     if not math.isfinite(value) or value <= 0:
         raise table.fail(key, f"must be a positive number, got {value}")
     return value
 
 
-def _non_negative(table: TomlTable, key: str) -> float:
+def non_negative_number(table: TomlTable, key: str) -> float:
+    """`key` of a testbed table, refused (naming the key) unless a finite number of at least 0."""
     value = table.get(key, float)
     if not math.isfinite(value) or value < 0:
         raise table.fail(key, f"must be a non-negative number, got {value}")
@@ -251,7 +253,7 @@ class SimulationResult:
     actuations: list[tuple[int, float]]  # (t_us, PWM) each time the H-bridge duty changed
 
 
-class _Ecu:
+class SimulatedEcu:
     """Common plumbing: a name on the bus and the attacks that hook into this ECU."""
 
     def __init__(self, name: str, testbed: "Testbed"):
@@ -259,9 +261,10 @@ class _Ecu:
         self.tb = testbed
 
     def on_frame(self, frame: Frame, t_us: int) -> None:
-        pass
+        """A frame on the bus reached this ECU at `t_us` (most ECUs read none)."""
 
     def send(self, signal: str, value: float, t_us: int) -> None:
+        """Queue `signal`'s frame at `t_us`, unless an attack keeps this ECU off the bus."""
         if self.name != "attacker" and self.tb.suppressed(signal, t_us):
             self.tb.intercepted[signal] = value  # what a gateway that keeps it off the bus saw of it (`relay`)
             return  # the frame never reaches the bus: no receiver, the controller included, gets it
@@ -273,7 +276,7 @@ class _Ecu:
             self.tb.bus.send(self.name, can_id, data, queued)
 
 
-class SpeedSensorEcu(_Ecu):
+class SpeedSensorEcu(SimulatedEcu):
     """Counts encoder pulses over each period and sends the speed they imply."""
 
     def __init__(self, name, testbed):
@@ -294,7 +297,7 @@ class SpeedSensorEcu(_Ecu):
         self.send(tb.speed_signal, speed, t_us)
 
 
-class CurrentSensorEcu(_Ecu):
+class CurrentSensorEcu(SimulatedEcu):
     """Samples the filtered shunt-amplifier voltage with noise and ADC quantization."""
 
     def __init__(self, name, testbed, rng: np.random.Generator):
@@ -311,7 +314,7 @@ class CurrentSensorEcu(_Ecu):
         self.send(self.tb.context_signal, raw, t_us)
 
 
-class SupervisorEcu(_Ecu):
+class SupervisorEcu(SimulatedEcu):
     """Sends the setpoint for each coming period ahead of it (and the first one at t = 0)."""
 
     def __init__(self, name, testbed, per_sample: np.ndarray):
@@ -326,7 +329,7 @@ class SupervisorEcu(_Ecu):
             self.send(self.tb.setpoint_signal, float(self.per_sample[k + 1]), t_us)
 
 
-class ControllerEcu(_Ecu):
+class ControllerEcu(SimulatedEcu):
     """Parallel PID with back-calculation anti-windup; integer output clamped to 0..255.
 
     e_k = r_k - y_k
@@ -379,7 +382,7 @@ class ControllerEcu(_Ecu):
         self.send(tb.command_signal, command, t_us)
 
 
-class ActuatorEcu(_Ecu):
+class ActuatorEcu(SimulatedEcu):
     """Applies each received command after its latency, or the latest one on its own timer;
     rejects commands closer than the platform's minimum interval. What a command becomes at the
     plant is the testbed's: `actuator_value(command)`, then `apply_command(value)` (the DC
@@ -415,7 +418,7 @@ class ActuatorEcu(_Ecu):
             self.tb.apply_command(self.latest)
 
 
-class MasqueradeAttacker(_Ecu):
+class MasqueradeAttacker(SimulatedEcu):
     """An extra node sending frames with the victim's id: (1 + magnitude) x the last genuine value."""
 
     def __init__(self, testbed, attack: Attack):
@@ -445,7 +448,7 @@ class MasqueradeAttacker(_Ecu):
             self.tb.scheduler.at(t_us + self.interval_us, self.inject)
 
 
-class ReplayAttacker(_Ecu):
+class ReplayAttacker(SimulatedEcu):
     """An extra node that records the genuine frames of `signal` and of every other signal the
     scenario silences (`suppress`: that signal; `bus_off`: every message of its sender ECU), for
     `magnitude` seconds before its start, then sends those values again, each once per period at
