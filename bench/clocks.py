@@ -17,41 +17,16 @@ clocks (every held-out attack run detected where the ideal pipeline detects it).
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from machine import load, load_note  # noqa: E402
-
-from toolchain.cli import main as idtool  # noqa: E402
+from machine import load, load_note
+from realistic import REPO, StageFailed, calibrate_and_localize, identify, run, simulate_logs
 
 GEN = REPO / "generated"
-COMMANDS = [  # datasets/dc_motor/README.md, with --clocks realistic
-    ["simulate", "--scenario", "openloop", "--duration", "600", "--seed", "1", "-o", "openloop.log"],
-    ["simulate", "--scenario", "nominal", "--duration", "120", "--seed", "2", "-o", "nominal.log"],
-    ["simulate", "--scenario", "S1", "--duration", "120", "--seed", "3", "--load", "10:30:0.2:0.5",
-     "--load", "45:65:0.4:0.5", "--load", "80:100:0.6:0.5", "-o", "load.log"],
-]
-
-
-class StageFailed(Exception):
-    pass
-
-
-def run(argv: list[str]) -> str:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        status = idtool(argv)
-    if status != 0:
-        raise StageFailed(f"idtool {argv[0]} refused: {err.getvalue().strip().splitlines()[-1]}")
-    return out.getvalue()
 
 
 def alarms_on(log: Path, calibration: Path, model: Path, localization: Path) -> int:
@@ -92,8 +67,7 @@ def _run(print) -> int:
     failed = None
     with tempfile.TemporaryDirectory(prefix="idtool-clocks-") as tmp:
         d = Path(tmp)
-        for argv in COMMANDS:
-            run(argv[:-1] + [str(d / argv[-1])] + ["--clocks", "realistic"])
+        simulate_logs(d)
         fresh = d / "fresh.log"
         run(["simulate", "--scenario", "nominal", "--duration", "300", "--seed", "7", "--clocks", "realistic",
              "-o", str(fresh)])
@@ -101,13 +75,10 @@ def _run(print) -> int:
         real_ids = (d / "calibration.json", d / "model.json", d / "localization.json")
         fa_ideal, fa_real = alarms_on(fresh, *ideal_ids), None
         fit_i, q_i, q_r = fits(GEN / "model.json"), quality(GEN / "localization.json"), {}
-        run(["identify", str(d / "openloop.log"), str(d / "nominal.log"), str(d / "load.log"), "-o", str(d / "model.json")])
+        identify(d)
         fit_r = fits(d / "model.json")
         try:
-            run(["calibrate", "--pfa", "1e-6", str(d / "nominal.log"), "--load", str(d / "load.log"),
-                 "--model", str(d / "model.json"), "-o", str(d / "calibration.json")])
-            run(["localize", "--runs", "10", "--jobs", "2", "--clocks", "realistic", "--calibration",
-                 str(d / "calibration.json"), "--model", str(d / "model.json"), "-o", str(d / "localization.json")])
+            calibrate_and_localize(d)
             fa_real, q_r = alarms_on(fresh, *real_ids), quality(d / "localization.json")
         except StageFailed as exc:
             failed = str(exc)
