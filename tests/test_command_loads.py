@@ -16,6 +16,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 HEAVY = {"control", "cvxpy", "matplotlib", "asammdf"}
 LIBRARIES = HEAVY | {"numpy", "scipy", "pandas", "can", "cantools", "jinja2"}
+SLOW = {"scipy.signal", "scipy.stats"}  # 1.5 s of scipy that the IDS and check do not need (the simulators do)
 
 RUN = """
 import json, sys
@@ -25,7 +26,7 @@ try:
     status = main(json.loads(sys.argv[1]))
 except SystemExit as stop:  # --help
     status = stop.code
-print(json.dumps({"status": status, "modules": sorted(m for m in sys.modules if '.' not in m)}), file=sys.stderr)
+print(json.dumps({"status": status, "modules": sorted(sys.modules)}), file=sys.stderr)
 """
 
 
@@ -38,7 +39,7 @@ def loaded(argv: list[str] | None, preload: str = "", cwd: Path = REPO) -> set[s
                           capture_output=True, text=True, timeout=120)
     report = json.loads(done.stderr.strip().splitlines()[-1])
     assert report["status"] == 0, done.stderr
-    return {m.split(".")[0] for m in report["modules"]}
+    return {m.split(".")[0] for m in report["modules"]} | {m for m in report["modules"] if m in SLOW}
 
 
 @pytest.mark.parametrize("argv", [None, ["--help"], ["--version"]], ids=["import", "help", "version"])
@@ -57,7 +58,7 @@ def can_log(tmp_path_factory) -> Path:
 
 
 def test_detect_on_a_can_log_loads_no_heavy_library(can_log):
-    assert not loaded(["detect", str(can_log)]) & HEAVY
+    assert not loaded(["detect", str(can_log)]) & (HEAVY | SLOW)
 
 
 def test_decode_of_a_can_log_loads_no_heavy_library(can_log, tmp_path):
@@ -66,7 +67,7 @@ def test_decode_of_a_can_log_loads_no_heavy_library(can_log, tmp_path):
 
 def test_check_with_the_artifacts_loads_no_heavy_library(can_log):
     assert not loaded(["check", "--system", "dc_motor", str(can_log), "--calibration", "generated/calibration.json",
-                       "--model", "generated/model.json", "--localization", "generated/localization.json"]) & HEAVY
+                       "--model", "generated/model.json", "--localization", "generated/localization.json"]) & (HEAVY | SLOW)
 
 
 def test_what_a_command_loads_is_seen():

@@ -7,7 +7,7 @@ import argparse
 from ..check import check_system, timing_lines, warmup_lines
 from ..detectors.artifact import load_model, read_artifact
 from ..health import health, health_lines
-from ..localize.sensitivity import sensitivity_lines
+from ..localize.sensitivity_report import sensitivity_lines
 from ..system import load_system
 
 __all__ = ["add_parser", "run"]

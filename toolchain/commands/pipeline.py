@@ -11,7 +11,7 @@ from ..codegen.measure import avr_cycles
 from ..detectors.artifact import calibration_logs
 from ..errors import InputError
 from ..health import health, health_lines
-from ..localize.sensitivity import sensitivity_lines
+from ..localize.sensitivity_report import sensitivity_lines
 from ..pipeline import Pipeline
 from ..system import load_system
 from . import count, real

@@ -16,7 +16,8 @@ from ..sim.model_testbed import model_testbed, scenarios_not_run
 from ..system import SystemDescription, with_platform
 from ..timing import messages_of
 from .montecarlo import AFTERMATH, RUN_DURATION, SCENARIOS, Evaluator, RunSpec, plan, run_all
-from .sensitivity import sensitivity, sensitivity_lines
+from .sensitivity import sensitivity
+from .sensitivity_report import sensitivity_lines
 from .table import PATTERN_WINDOW, compare_with_paper, derive, paper_claims, quality
 from .timing import TIMING_RUNS, row_timing, timing_signatures
 

@@ -23,8 +23,9 @@ import numpy as np
 from ..sim.scenarios import declared_magnitude, scenario
 from ..system import SystemDescription, scenario_defaults
 from .montecarlo import RunSpec, run_all
+from .sensitivity_report import magnitude_text
 
-__all__ = ["COARSE_DEPTH", "FINE_STEPS", "SHARE", "TABLE_MULTIPLE", "WITHIN", "sensitivity", "sensitivity_lines"]
+__all__ = ["COARSE_DEPTH", "FINE_STEPS", "SHARE", "TABLE_MULTIPLE", "WITHIN", "sensitivity"]
 
 WITHIN = 10  # samples from the attack's start: what "detected" means here
 SHARE = 0.95  # of the runs
@@ -155,7 +156,7 @@ def sensitivity(system: SystemDescription, system_arg: str, calibration: str, mo
             if best < TABLE_SHARE:  # not a row: the table would hold what the IDS does not see
                 entry.update(table_magnitude=None, table_from=None,
                              why=(f"detected within {WITHIN} samples in {best:.0%} of the runs at most, even at "
-                                  f"{_size(st['kind'], st['unit'], st['ceiling'])} (the most the signal allows): the "
+                                  f"{magnitude_text(st['kind'], st['unit'], st['ceiling'])} (the most the signal allows): the "
                                   "attack's effect stays inside what the residuals' thresholds let through"))
             else:
                 entry.update(table_magnitude=declared if declared is not None else min(TABLE_MULTIPLE * at_best,
@@ -163,7 +164,7 @@ def sensitivity(system: SystemDescription, system_arg: str, calibration: str, mo
                              table_from=("the system's [scenarios]" if declared is not None else
                                          f"{TABLE_MULTIPLE:g} x the smallest magnitude detected in {best:.0%}"),
                              why=(f"detected within {WITHIN} samples in {best:.0%} of the runs at most, from "
-                                  f"{_size(st['kind'], st['unit'], at_best)} on: the runs it misses are ones the attack "
+                                  f"{magnitude_text(st['kind'], st['unit'], at_best)} on: the runs it misses are ones the attack "
                                   "hardly moves (a relative bias on a signal near 0) or the thresholds let through"))
         else:
             share_of_range = minimum if st["kind"] == "relative" else minimum / st["spread"]
@@ -173,31 +174,3 @@ def sensitivity(system: SystemDescription, system_arg: str, calibration: str, mo
                                      else f"{TABLE_MULTIPLE:g} x the minimum: the description declares none"))
         out[n] = entry
     return out
-
-
-def _size(kind: str, unit: str, magnitude: float) -> str:
-    """A magnitude as the user reads it: a relative one in % of the value, an offset in units."""
-    return f"{100 * magnitude:+.3g} %" if kind == "relative" else f"{magnitude:+.4g} {unit}".rstrip()
-
-
-def _amount(entry: dict, magnitude: float) -> str:
-    return f"{entry['signal']} {_size(entry['kind'], entry['unit'], magnitude)}"
-
-
-def sensitivity_lines(found: dict[str, dict] | None) -> list[str]:
-    """The sensitivity table as the pipeline prints it (localization.json's "sensitivity")."""
-    if not found:
-        return ["what the IDS detects: not searched (localize --sensitivity-runs 0)"]
-    runs = next(iter(found.values()))["runs"]
-    lines = [f"what the IDS detects: the smallest attack detected within {WITHIN} samples in {SHARE:.0%} of {runs} runs"]
-    for name, e in found.items():
-        if e["minimum"] is None:
-            table = (f"; table at {_amount(e, e['table_magnitude'])} ({e['table_from']})"
-                     if e["table_magnitude"] is not None else "; not in the table")
-            lines.append(f"  {name:4s} not detected in {SHARE:.0%} at any magnitude: {e['why']}{table}")
-            continue
-        share = "" if e["kind"] == "relative" else f" ({e['share_of_range']:.1%} of its nominal spread)"
-        below = "; below the minimum: not every run is detected" if e["table_magnitude"] < e["minimum"] else ""
-        lines.append(f"  {name:4s} {_amount(e, e['minimum']) + share:48s} table at {_amount(e, e['table_magnitude'])} "
-                     f"({e['table_from']}{below})")
-    return lines
