@@ -22,7 +22,7 @@ sys.path.insert(0, str(REPO))
 from quality import worst  # noqa: E402  (bench/quality.py)
 
 from toolchain.calibrate import search as calibration  # noqa: E402
-from toolchain.localize import localize  # noqa: E402
+from toolchain.localize import LocalizeOptions, localize  # noqa: E402
 from toolchain.system import load_system  # noqa: E402
 
 
@@ -42,8 +42,9 @@ def main() -> int:
         for lead in args.leads:
             calibration.SCHEDULE_LEAD = lead
             cal = Path(tmp) / f"calibration-{lead}.json"
-            cal.write_bytes(calibration.calibrate(system, model, nominal, load, 1e-6, 0).to_json_bytes())
-            result = localize(system, "dc_motor", str(cal), model, args.runs, 0, args.jobs)
+            options = calibration.CalibrateOptions(pfa=1e-6)
+            cal.write_bytes(calibration.calibrate(system, model, nominal, load, options).to_json_bytes())
+            result = localize(system, "dc_motor", str(cal), model, LocalizeOptions(runs=args.runs, jobs=args.jobs))
             w = worst(result["quality"])
             (det_name, det), (loc_name, loc), (d_lo, d_hi) = w["detection_rate"], w["localization_accuracy"], w["delays"]
             s1 = result["quality"]["scenarios"]["S1"]["false_alarms_per_hour"]

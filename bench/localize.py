@@ -24,7 +24,7 @@ sys.path.insert(0, str(REPO))
 from figures import Figure, at_most, write  # noqa: E402
 from machine import load, load_note  # noqa: E402
 
-from toolchain.localize.montecarlo import ATTACK_SCENARIOS, Evaluator, plan, run_all  # noqa: E402
+from toolchain.localize.montecarlo import ATTACK_SCENARIOS, Campaign, Evaluator, plan, run_all  # noqa: E402
 from toolchain.sim import sampled, simulate  # noqa: E402
 from toolchain.sim.event_batch import EventBatch  # noqa: E402
 from toolchain.system import load_system  # noqa: E402
@@ -49,7 +49,7 @@ def main() -> int:
     campaigns = {}
     for testbed, clocks in (("physics", None), ("physics", "realistic"), ("model", None)):
         t = time.perf_counter()
-        run_all(specs, "dc_motor", cal, model, args.jobs, testbed=testbed, clocks=clocks)
+        run_all(specs, Campaign("dc_motor", cal, model, clocks=clocks, testbed=testbed), args.jobs)
         wall = time.perf_counter() - t
         label = f"idtool, {testbed} testbed{', realistic clocks' if clocks else ''}, batches, {args.jobs} processes"
         campaigns[(testbed, clocks)] = wall * SCENARIO_COUNT * FULL_RUNS / len(specs)

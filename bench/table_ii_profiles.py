@@ -21,7 +21,7 @@ sys.path.insert(0, str(REPO))
 
 from quality import worst  # noqa: E402  (bench/quality.py)
 
-from toolchain.localize import localize  # noqa: E402
+from toolchain.localize import LocalizeOptions, localize  # noqa: E402
 from toolchain.system import load_system  # noqa: E402
 
 COMBINATIONS = [(trigger, apply, sample) for trigger in ("each_frame", "periodic_latest")
@@ -40,7 +40,7 @@ def main() -> int:
     for trigger, apply, sample in COMBINATIONS:
         platform = (f"controller_trigger={trigger}", f"actuator_apply={apply}", f"ids_sample={sample}")
         t = time.perf_counter()
-        result = localize(system, "dc_motor", cal, model, args.runs, 0, args.jobs, platform=platform)
+        result = localize(system, "dc_motor", cal, model, LocalizeOptions(runs=args.runs, jobs=args.jobs, platform=platform))
         wall = time.perf_counter() - t
         agrees = [c["agrees"] for c in result["paper_table_ii"]]
         w = worst(result["quality"])

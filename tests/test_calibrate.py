@@ -275,10 +275,10 @@ REFERENCE = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def reference_calibration(system):
-    from toolchain.calibrate.search import calibrate
+    from toolchain.calibrate.search import CalibrateOptions, calibrate
 
     return calibrate(system, REFERENCE / "generated" / "model.json", [DATASET / "nominal.csv"],
-                     [DATASET / "load.csv"], 1e-6)
+                     [DATASET / "load.csv"], CalibrateOptions(pfa=1e-6))
 
 
 def _alarm_counts(calibration, system, log):

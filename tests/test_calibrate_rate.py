@@ -10,7 +10,7 @@ from tests.test_calibrate import REFERENCE, _alarm_counts
 
 
 def test_each_detector_meets_p_1e3_on_fresh_nominal_data(tmp_path, system):
-    from toolchain.calibrate.search import calibrate
+    from toolchain.calibrate.search import CalibrateOptions, calibrate
     from toolchain.sim import sampled, scenario, simulate, write_outputs
     from toolchain.sim.scenarios import parse_load, with_extra
 
@@ -20,7 +20,7 @@ def test_each_detector_meets_p_1e3_on_fresh_nominal_data(tmp_path, system):
     write_outputs(simulate(system, scenario("nominal", 1500.0), 1500.0, 21), [nominal])
     loads = tuple(parse_load(t) for t in ("50:150:0.3:0.5", "250:350:0.5:0.5", "450:550:0.6:0.5"))
     write_outputs(simulate(system, with_extra(scenario("S1", 600.0), loads=loads), 600.0, 22), [load])
-    calibration = calibrate(system, REFERENCE / "generated" / "model.json", [nominal], [load], 1e-3)
+    calibration = calibrate(system, REFERENCE / "generated" / "model.json", [nominal], [load], CalibrateOptions(pfa=1e-3))
     # alarms cluster at setpoint steps (and the encoder makes the residual power lumpy), so one
     # run's count is overdispersed: pool three independent fresh runs
     totals, n = {}, 0

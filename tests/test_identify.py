@@ -15,7 +15,7 @@ from tests.conftest import real_data
 from toolchain.cli import main
 from toolchain.errors import NumericalError
 from toolchain.ident.checks import require_usable
-from toolchain.ident.identify import identify
+from toolchain.ident.identify import IdentifyOptions, identify
 from toolchain.ident.lti import StateSpaceModel, observable_canonical
 from toolchain.ident.polynomial import Structure, arx, iv, output_error
 from toolchain.sim import Attack, TestbedProfile, scenario, simulate, write_outputs
@@ -263,7 +263,7 @@ def test_subspace_recovers_a_mimo_system():
 
 
 def test_subspace_method_through_identify_gives_the_second_order_current_model(system):
-    result = identify(system, [DATASET / "openloop.csv", DATASET / "nominal.csv"], method="subspace")
+    result = identify(system, [DATASET / "openloop.csv", DATASET / "nominal.csv"], IdentifyOptions(method="subspace"))
     current = result.loops["current"]
     assert current.model.n_states == 2 and current.method == "moesp"
     np.testing.assert_allclose(sorted(np.real(current.report["poles"])), [0.69, 0.905], atol=0.015)
@@ -275,7 +275,7 @@ def test_detrend_removes_a_sensor_drift_and_reports_it(tmp_path, system):
     drifting = tmp_path / "drift.csv"
     table.to_csv(drifting, index=False)
     logs = [drifting, DATASET / "nominal.csv"]
-    plain, fixed = identify(system, logs), identify(system, logs, detrend=True)
+    plain, fixed = identify(system, logs), identify(system, logs, IdentifyOptions(detrend=True))
     gain = 1.0556
     assert abs(fixed.loops["speed"].report["dc_gain"] / gain - 1) < 0.01
     assert abs(fixed.loops["speed"].report["dc_gain"] / gain - 1) < abs(plain.loops["speed"].report["dc_gain"] / gain - 1)

@@ -9,8 +9,8 @@ import pytest
 
 from tests.same_output import assert_same_output
 from toolchain.cli import main
-from toolchain.localize import localize, to_csv, to_markdown
-from toolchain.localize.montecarlo import plan, run_all, truth
+from toolchain.localize import LocalizeOptions, localize, to_csv, to_markdown
+from toolchain.localize.montecarlo import Campaign, plan, run_all, truth
 from toolchain.localize.table import derive, nearest_rows, pattern_of
 from toolchain.localize.table import lookup_pattern as lookup
 from toolchain.paper import PAPER_TABLE_II
@@ -24,8 +24,8 @@ SMALL = ("nominal", "S1", "S2", "S3", "S6", "S10")
 
 @functools.lru_cache(maxsize=None)
 def _small(jobs: int = 1) -> dict:
-    return localize(load_system("dc_motor"), "dc_motor", CAL, MODEL, runs=2, seed=3, jobs=jobs,
-                    scenarios=SMALL, duration=20.0)
+    return localize(load_system("dc_motor"), "dc_motor", CAL, MODEL,
+                    LocalizeOptions(runs=2, seed=3, jobs=jobs, scenarios=SMALL, duration=20.0))
 
 
 def test_plan_is_deterministic_and_varies_the_runs():
@@ -97,7 +97,8 @@ def test_jobs_do_not_change_the_result():
 
 def test_records_do_not_depend_on_the_process_count():
     specs = [s for s in plan(2, 5, ("S2", "S12"), 15.0)]
-    assert run_all(specs, "dc_motor", CAL, MODEL, 1) == run_all(specs, "dc_motor", CAL, MODEL, 2)
+    campaign = Campaign("dc_motor", CAL, MODEL)
+    assert run_all(specs, campaign, 1) == run_all(specs, campaign, 2)
 
 
 def test_context_flag_uses_the_nominal_band(system):
@@ -111,8 +112,9 @@ def test_the_table_follows_the_platform_semantics():
     the attack may start by 4.4 s, and since the IDS is judged from its first sample both
     semantics then show S4 alike, before the duplicates' effect builds up.)"""
     system = load_system("dc_motor")
-    default, first = (localize(system, "dc_motor", CAL, MODEL, runs=2, seed=4, jobs=1, scenarios=("nominal", "S4"),
-                               duration=30.0, platform=p) for p in ((), ("ids_sample=first",)))
+    default, first = (localize(system, "dc_motor", CAL, MODEL, LocalizeOptions(runs=2, seed=4, scenarios=("nominal", "S4"),
+                                                                                duration=30.0, platform=p))
+                      for p in ((), ("ids_sample=first",)))
     assert default["rows"][0]["pattern"] != first["rows"][0]["pattern"]
     assert first["platform"]["ids_sample"] == "first" and first["platform_changes"] == ["ids_sample=first"]
 

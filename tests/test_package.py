@@ -183,3 +183,29 @@ def test_no_module_imports_a_private_name_of_another():
                 private += [f"{path.relative_to(REPO)}:{node.lineno} {a.name}" for a in node.names
                             if a.name.startswith("_") and not a.name.startswith("__")]
     assert not private, private
+
+
+# the library functions that still take more than 8 parameters, each with its count: this list
+# only shrinks (options travel as keyword-built dataclasses: CalibrateOptions, LocalizeOptions,
+# IdentifyOptions, Campaign)
+WIDE_FUNCTIONS = {"calibrate.search._calibrate_loop": 16, "calibrate.noise.als": 13, "calibrate.search._accepted_tuning": 11,
+                  "calibrate.noise.innovation_mle": 11, "tamper.smallest_detected": 10, "detectors.scheduled._load_context": 9,
+                  "calibrate.search._try_window": 9, "calibrate.search._controller_noise": 9}
+
+
+def test_no_library_function_takes_more_than_8_parameters():
+    import ast
+
+    wide = {}
+    for path in sorted((REPO / "toolchain").rglob("*.py")):
+        module = ".".join(path.relative_to(REPO / "toolchain").with_suffix("").parts)
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                a = node.args
+                n = len(a.posonlyargs) + len(a.args) + len(a.kwonlyargs) + bool(a.vararg) + bool(a.kwarg)
+                n -= bool(a.args and a.args[0].arg in ("self", "cls"))
+                if n > 8:
+                    wide[f"{module}.{node.name}"] = n
+    grown = {name: n for name, n in wide.items() if n > WIDE_FUNCTIONS.get(name, 8)}
+    assert not grown, grown
+    assert set(wide) == set(WIDE_FUNCTIONS), set(WIDE_FUNCTIONS) - set(wide)  # one made narrower: drop it from the list

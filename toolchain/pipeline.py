@@ -17,8 +17,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .artifacts import AtomicOutputs, display_path, folder_lock
+from .calibrate.impact import IMPACT_HORIZON
+from .calibrate.search import CalibrateOptions
 from .codegen.render import RUNTIME_FILES
 from .errors import InputError
+from .localize import LocalizeOptions
 from .resources import templates_dir
 from .stages import assess_stage, calibrate_stage, codegen_stage, identify_stage, localize_stage, report_stage
 from .system import SystemDescription
@@ -114,14 +117,15 @@ class Pipeline:
                                 "--pfa", repr(self.pfa), "--model", str(p["model"]), "--seed", str(self.seed), *sys_args,
                                 "-o", str(p["calibration"])],
                   system_files + [p["model"], *map(Path, nominal), *map(Path, load)], [p["calibration"]],
-                  lambda: calibrate_stage(s, str(p["model"]), nominal, load, self.pfa, self.seed, p["calibration"])),
+                  lambda: calibrate_stage(s, str(p["model"]), nominal, load, p["calibration"],
+                                          CalibrateOptions(pfa=self.pfa, seed=self.seed, impact_horizon=IMPACT_HORIZON))),
             Stage("localize", ["localize", "--runs", str(self.runs), "--seed", str(self.seed), "--jobs", str(self.jobs),
                                "--calibration", str(p["calibration"]), "--model", str(p["model"]), *sys_args,
                                "-o", str(p["localization"])],
                   system_files + [p["calibration"], p["model"]],
                   [p["localization"], p["localization"].with_suffix(".md"), p["localization"].with_suffix(".csv")],
-                  lambda: localize_stage(s, self.system_arg, p["calibration"], p["model"], self.runs, self.seed,
-                                         self.jobs, p["localization"]),
+                  lambda: localize_stage(s, self.system_arg, p["calibration"], p["model"], p["localization"],
+                                         LocalizeOptions(runs=self.runs, seed=self.seed, jobs=self.jobs)),
                   skip_args=("--jobs",)),
             Stage("assess", ["assess", "--calibration", str(p["calibration"]), "--model", str(p["model"]), *sys_args,
                              "-o", str(p["assessment"])],

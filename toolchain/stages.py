@@ -11,13 +11,12 @@ from pathlib import Path
 
 from .artifacts import AtomicOutputs, artifact_bytes, holds_output_folder
 from .assess import ATTACKS_FOLDER, assess, attack_files, bound_lines, deviation_text, margin_text
-from .calibrate.impact import IMPACT_HORIZON
-from .calibrate.search import calibrate
+from .calibrate.search import CalibrateOptions, calibrate
 from .codegen import build_config, render
 from .errors import InputError
-from .ident.identify import identify
+from .ident.identify import IdentifyOptions, identify
 from .ident.report import text_report, write_plots
-from .localize import localize, to_csv, to_json_bytes, to_markdown
+from .localize import LocalizeOptions, localize, to_csv, to_json_bytes, to_markdown
 from .progress import Progress
 from .report import build
 from .sim.reference import compare_with_simulator
@@ -33,10 +32,9 @@ def _json_output(path: str | Path, what: str) -> Path:
 
 
 @holds_output_folder("output")
-def identify_stage(system: SystemDescription, logs: list, output: str | Path, method: str = "auto",
-                   detrend: bool = False, channel: str | None = None, modes: dict | None = None,
+def identify_stage(system: SystemDescription, logs: list, output: str | Path, options: IdentifyOptions = IdentifyOptions(),
                    plot: str | Path | None = None, as_json: bool = False) -> str:
-    """Identify every loop from `logs` and write model.json (and the fit plots to `plot`).
+    """Identify every loop from `logs` by `options` and write model.json (and the fit plots to `plot`).
 
     Returns
     -------
@@ -44,8 +42,7 @@ def identify_stage(system: SystemDescription, logs: list, output: str | Path, me
         The validation report (text, or JSON with `as_json`) and the files written.
     """
     output = _json_output(output, "model")
-    result = identify(system, logs, method, detrend, progress=Progress("identify: logs and loops"),
-                      channel=channel, modes=modes or {})
+    result = identify(system, logs, options, progress=Progress("identify: logs and loops"))
     compare_with_simulator(result)
     plots = []
     with AtomicOutputs() as out:
@@ -59,11 +56,10 @@ def identify_stage(system: SystemDescription, logs: list, output: str | Path, me
 
 
 @holds_output_folder("output")
-def calibrate_stage(system: SystemDescription, model: str | Path, nominal: list, load: list, pfa: float,
-                    seed: int, output: str | Path, choices: dict | None = None, channel: str | None = None,
-                    require_consistent: bool = False, impact_horizon: float | None = IMPACT_HORIZON,
-                    choose_by: str = "alarms") -> str:
-    """Calibrate one detector per loop to the false-alarm target `pfa` and write calibration.json.
+def calibrate_stage(system: SystemDescription, model: str | Path, nominal: list, load: list, output: str | Path,
+                    options: CalibrateOptions) -> str:
+    """Calibrate one detector per loop to the false-alarm target `options.pfa` and write
+    calibration.json.
 
     Returns
     -------
@@ -77,9 +73,7 @@ def calibrate_stage(system: SystemDescription, model: str | Path, nominal: list,
         With `require_consistent`, when a loop's tuning is not accepted (nothing is written).
     """
     output = _json_output(output, "calibration")
-    result = calibrate(system, model, nominal, load, pfa, seed, choices=choices or {},
-                       progress=Progress("calibrate: attack checks and loops"), channel=channel,
-                       impact_horizon=impact_horizon, choose_by=choose_by, require_consistent=require_consistent)
+    result = calibrate(system, model, nominal, load, options, progress=Progress("calibrate: attack checks and loops"))
     with AtomicOutputs() as out:
         out.write_bytes(output, result.to_json_bytes())
     lines = []
@@ -134,8 +128,7 @@ def impact_lines(system: SystemDescription, impact: dict) -> list[str]:
 
 @holds_output_folder("output")
 def localize_stage(system: SystemDescription, system_arg: str, calibration: str | Path, model: str | Path,
-                   runs: int, seed: int, jobs: int, output: str | Path, platform: tuple[str, ...] = (),
-                   clocks: str | None = None, testbed: str | None = None, sensitivity_runs: int | None = None) -> str:
+                   output: str | Path, options: LocalizeOptions) -> str:
     """Derive the localization table from Monte Carlo runs and write it as .json, .md and .csv.
 
     `system_arg` is the description as the user named it (a built-in name or a path): the
@@ -147,14 +140,13 @@ def localize_stage(system: SystemDescription, system_arg: str, calibration: str 
         The table in Markdown, the runs' throughput and the files written.
     """
     out_path = _json_output(output, "localization")
-    if jobs < 1:
-        raise InputError("--jobs", f"must be at least 1, got {jobs}")
+    if options.jobs < 1:
+        raise InputError("--jobs", f"must be at least 1, got {options.jobs}")
     started, how = time.perf_counter(), Counter()
-    result = localize(system, system_arg, str(calibration), str(model), runs, seed, jobs, platform=tuple(platform),
-                      progress=Progress("localize: Monte Carlo runs"), how=how, clocks=clocks, testbed=testbed,
-                      sensitivity_runs=sensitivity_runs)
-    if sensitivity_runs is not None and sensitivity_runs < 0:
-        raise InputError("--sensitivity-runs", f"must be 0 or more, got {sensitivity_runs}")
+    result = localize(system, system_arg, str(calibration), str(model), options,
+                      progress=Progress("localize: Monte Carlo runs"), how=how)
+    if options.sensitivity_runs is not None and options.sensitivity_runs < 0:
+        raise InputError("--sensitivity-runs", f"must be 0 or more, got {options.sensitivity_runs}")
     wall = time.perf_counter() - started
     markdown = to_markdown(result)
     with AtomicOutputs() as out:
@@ -164,8 +156,8 @@ def localize_stage(system: SystemDescription, system_arg: str, calibration: str 
     total = sum(how.values())
     ways = "; ".join(way if n == total else f"{n} {way}" for way, n in sorted(how.items()))
     return "\n".join([markdown,
-                      f"{total} runs in {wall:.1f} s ({total / wall:.1f} runs/s on {jobs} "
-                      f"process{'es' if jobs > 1 else ''}, {ways})",
+                      f"{total} runs in {wall:.1f} s ({total / wall:.1f} runs/s on {options.jobs} "
+                      f"process{'es' if options.jobs > 1 else ''}, {ways})",
                       f"wrote {out_path}, {out_path.with_suffix('.md')}, {out_path.with_suffix('.csv')}"])
 
 

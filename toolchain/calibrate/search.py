@@ -50,7 +50,8 @@ from .timing import calibrate_timing, frame_logs, monitored_messages
 
 __all__ = ["ALS_ITERATIONS", "CHOOSE_BY", "CONFIRM_LEAD", "DETECTION_WINDOW", "ESTIMATIONS", "GUARD_STEP_SHARE",
            "SATURATION_GUARD", "SCHEDULE_CHANGE_WINDOW", "SCHEDULE_LEAD", "SCHEDULE_MIN_SPAN", "SCHEDULE_QUANTILE",
-           "THRESHOLDS", "TRANSIENT", "WINDOW", "Calibration", "calibrate", "command_lsb"]
+           "THRESHOLDS", "TRANSIENT", "WINDOW", "Calibration", "CalibrateOptions", "calibrate",
+           "command_lsb"]
 
 SCHEDULE_MIN_SPAN = 400  # load samples beyond c0 a load log must have for the load gain to be tuned
 SCHEDULE_LEAD = 2  # samples the load gain starts before the context crosses c0: the decision latency
@@ -185,24 +186,35 @@ ESTIMATIONS = ("fixed", "adaptive", "additive", "disturbance", "scheduled", "ada
 THRESHOLDS = ("fixed", "adaptive")
 
 
+@dataclass(frozen=True)
+class CalibrateOptions:
+    """What calibrate is asked for beyond the system, its model and its logs: keyword-built, as
+    `idtool calibrate`'s options are (its impact horizon defaults to IMPACT_HORIZON; here none)."""
+
+    pfa: float  # the per-sample false-alarm probability every threshold is set for
+    seed: int = 0
+    attack_check: bool = True  # score each option on simulated attacks (a system with a testbed)
+    choices: dict[str, tuple[str, str]] | None = None  # loop: the (estimation, threshold) forced on it
+    channel: str | None = None  # the system's bus in CAN logs of several channels (recorded with each log)
+    # s: each option's stealthy bound over it, and the comparison of the paper's detectors with the
+    # chosen ones (calibrate.impact); None or 0: not computed
+    impact_horizon: float | None = None
+    choose_by: str = "alarms"  # "impact": the bound decides among the options that meet the target
+    require_consistent: bool = False  # refuse a loop whose tuning is not accepted (before the bounds)
+
+
 def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: list[str | Path],
-              load_paths: list[str | Path], pfa: float, seed: int = 0, attack_check: bool = True,
-              choices: dict[str, tuple[str, str]] | None = None, progress=None,
-              channel: str | None = None, impact_horizon: float | None = None,
-              choose_by: str = "alarms", require_consistent: bool = False) -> Calibration:
-    """`choices` forces a loop's (estimation, threshold) instead of the scored default;
-    `progress(done, total)` counts the simulated attack checks and the loops calibrated;
-    `channel`: the system's bus in CAN logs of several channels (recorded with each log);
-    `impact_horizon` (s): each option's stealthy bound over it, and the comparison of the
-    paper's detectors with the chosen ones (calibrate.impact); `choose_by` "impact" makes the
-    bound the criterion among the options that meet the false-alarm target; `require_consistent`
-    refuses a loop whose tuning is not accepted (before the bounds are computed).
+              load_paths: list[str | Path], options: CalibrateOptions, progress=None) -> Calibration:
+    """One detector per loop, each option scored and the default chosen (module doc), by
+    `options`; `progress(done, total)` counts the simulated attack checks and the loops calibrated.
 
     Raises
     ------
     NumericalError
         With `require_consistent`, when a loop's tuning is not accepted; or when the calibration
         fails its own check."""
+    pfa, seed, choices, channel = options.pfa, options.seed, options.choices, options.channel
+    impact_horizon, choose_by = options.impact_horizon, options.choose_by
     if choose_by not in CHOOSE_BY:
         raise InputError("--choose-by", f"must be one of {', '.join(CHOOSE_BY)}, got {choose_by!r}")
     if choose_by == "impact" and not impact_horizon:
@@ -218,7 +230,7 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
     context = system.roles.context[0] if system.roles.context else None
     tick = progress or (lambda done, total: None)
     total = len(system.loops) + 1
-    attack_logs = simulated.attack_logs(system, seed) if attack_check and system.simulator else {}
+    attack_logs = simulated.attack_logs(system, seed) if options.attack_check and system.simulator else {}
     tick(1, total)
     trials: dict[str, list[SampledLog]] = {}
 
@@ -242,7 +254,7 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
         calibrate_loop(name, (choices or {}).get(name))
         tick(1 + len(detectors), total)
     rejected = [name for name, rep in reports.items() if not rep["consistency"]["accepted"]]
-    if require_consistent and rejected:
+    if options.require_consistent and rejected:
         verdict = reports[rejected[0]]["consistency"]["verdict"]
         raise NumericalError(nominal_paths[0], f"loop {rejected[0]!r}: no tuning accepted ({verdict})"
                                                + (f"; also {', '.join(rejected[1:])}" if rejected[1:] else ""))

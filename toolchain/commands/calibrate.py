@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ..calibrate.impact import IMPACT_HORIZON
-from ..calibrate.search import CHOOSE_BY, ESTIMATIONS, THRESHOLDS
+from ..calibrate.search import CHOOSE_BY, ESTIMATIONS, THRESHOLDS, CalibrateOptions
 from ..errors import InputError
 from ..stages import calibrate_stage
 from ..system import load_system
@@ -62,6 +62,8 @@ def run(args: argparse.Namespace) -> int:
         choices[loop] = (estimation, threshold)
     nominal = args.logs or system.default_logs("nominal")
     load = args.load if args.load is not None else (system.default_logs("load") if "load" in system.datasets else [])
-    print(calibrate_stage(system, args.model, nominal, load, args.pfa, args.seed, args.output, choices, args.channel,
-                          args.require_consistent, args.impact_horizon or None, args.choose_by))
+    options = CalibrateOptions(pfa=args.pfa, seed=args.seed, choices=choices, channel=args.channel,
+                               impact_horizon=args.impact_horizon or None, choose_by=args.choose_by,
+                               require_consistent=args.require_consistent)
+    print(calibrate_stage(system, args.model, nominal, load, args.output, options))
     return 0

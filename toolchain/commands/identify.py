@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..ident.identify import METHODS
+from ..ident.identify import METHODS, IdentifyOptions
 from ..stages import identify_stage
 from ..system import load_system
 
@@ -39,6 +39,6 @@ def run(args: argparse.Namespace) -> int:
     system = load_system(args.system)
     modes = {p: "open" for p in args.open_loop} | {p: "closed" for p in args.closed_loop}
     logs = [*args.logs, *(p for p in modes if p not in args.logs)] or system.default_logs("identify")
-    print(identify_stage(system, logs, args.output, args.method, args.detrend, args.channel, modes, args.plot,
-                         args.json))
+    options = IdentifyOptions(method=args.method, detrend=args.detrend, channel=args.channel, modes=modes)
+    print(identify_stage(system, logs, args.output, options, args.plot, args.json))
     return 0

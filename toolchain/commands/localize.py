@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from ..localize import LocalizeOptions
 from ..stages import localize_stage
 from ..system import load_system
 from . import count
@@ -44,6 +45,7 @@ def add_parser(sub: argparse._SubParsersAction, summary: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     system = load_system(args.system)
-    print(localize_stage(system, args.system, args.calibration, args.model, args.runs, args.seed, args.jobs,
-                         args.output, tuple(args.platform), args.clocks, args.testbed, args.sensitivity_runs))
+    options = LocalizeOptions(runs=args.runs, seed=args.seed, jobs=args.jobs, platform=tuple(args.platform),
+                              clocks=args.clocks, testbed=args.testbed, sensitivity_runs=args.sensitivity_runs)
+    print(localize_stage(system, args.system, args.calibration, args.model, args.output, options))
     return 0

@@ -38,8 +38,8 @@ from .quirks import screened
 from .regime import outside_pieces, regime_to_exclude
 from .subspace import PREDICTION_HORIZON, moesp, pbsid, predict_ahead
 
-__all__ = ["HOLDOUT", "INTEGRATOR_TOLERANCE", "METHODS", "SELECTION_SAMPLES", "Identification", "LoopResult",
-           "complex_json", "identify", "identify_logs"]
+__all__ = ["HOLDOUT", "INTEGRATOR_TOLERANCE", "METHODS", "SELECTION_SAMPLES", "IdentifyOptions", "Identification",
+           "LoopResult", "complex_json", "identify", "identify_logs"]
 
 HOLDOUT = 0.3
 INTEGRATOR_TOLERANCE = 0.01  # an integrating plant's identified poles may lie this far outside |z| = 1
@@ -144,13 +144,22 @@ def _split(logs: list[SampledLog], u_of, y_name: str, instrument: str | None = N
 
 
 
-def identify(system: SystemDescription, paths: list[str | Path], method: str = "auto",
-             detrend: bool = False, progress=None, channel: str | None = None,
-             modes: dict[str, str] | None = None) -> Identification:
-    """Read the logs and identify every loop (see identify_logs); sources carry each file's SHA-256.
-    `progress(done, total)` counts logs read and loops identified; `channel`: the system's bus
-    in CAN logs of several channels; `modes`: {path: "open" or "closed"}, the user's word on a
-    log's loop mode over the data's (ident.mode)."""
+@dataclass(frozen=True)
+class IdentifyOptions:
+    """What identify is asked for beyond the system and its logs: keyword-built, as `idtool
+    identify`'s options are."""
+
+    method: str = "auto"  # one of METHODS, for every loop that does not choose its own
+    detrend: bool = False  # remove each log's linear drift from every signal first
+    channel: str | None = None  # the system's bus in CAN logs of several channels
+    modes: dict[str, str] | None = None  # {path: "open" or "closed"}: the user's word on a log's loop mode
+
+
+def identify(system: SystemDescription, paths: list[str | Path], options: IdentifyOptions = IdentifyOptions(),
+             progress=None) -> Identification:
+    """Read the logs and identify every loop (see identify_logs) by `options`; sources carry each
+    file's SHA-256. `progress(done, total)` counts logs read and loops identified."""
+    method, detrend, channel, modes = options.method, options.detrend, options.channel, options.modes
     if not paths:
         raise InputError(None, "no log given")
     total = len(paths) + len(system.loops)

@@ -11,5 +11,5 @@ from __future__ import annotations
 
 from ..lazy import lazy_names
 
-__all__ = ["localize", "to_csv", "to_json_bytes", "to_markdown"]
-__getattr__ = lazy_names(__name__, dict.fromkeys(__all__, "campaign"))
+__all__ = ["LocalizeOptions", "localize", "to_csv", "to_json_bytes", "to_markdown"]
+__getattr__ = lazy_names(__name__, dict.fromkeys(__all__, "campaign") | {"LocalizeOptions": "montecarlo"})

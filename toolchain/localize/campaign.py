@@ -3,7 +3,7 @@ runs, and its Markdown and CSV."""
 
 from __future__ import annotations
 
-from dataclasses import asdict
+from dataclasses import asdict, replace
 
 import numpy as np
 
@@ -15,7 +15,7 @@ from ..schema import check_made_from, sha256_of
 from ..sim.model_testbed import model_testbed, scenarios_not_run
 from ..system import SystemDescription, with_platform
 from ..timing import messages_of
-from .montecarlo import AFTERMATH, RUN_DURATION, SCENARIOS, Evaluator, RunSpec, plan, run_all
+from .montecarlo import AFTERMATH, RUN_DURATION, Campaign, LocalizeOptions, RunSpec, plan, run_all
 from .sensitivity import sensitivity
 from .sensitivity_report import sensitivity_lines
 from .table import PATTERN_WINDOW, compare_with_paper, derive, paper_claims, quality
@@ -24,19 +24,14 @@ from .timing import TIMING_RUNS, row_timing, timing_signatures
 __all__ = ["localize", "to_csv", "to_json_bytes", "to_markdown"]
 
 
-def localize(system: SystemDescription, system_arg: str, calibration: str, model: str, runs: int, seed: int,
-             jobs: int = 1, scenarios: tuple[str, ...] = SCENARIOS, duration: float | None = None,
-             platform: tuple[str, ...] = (), progress=None, how=None, clocks: str | None = None,
-             testbed: str | None = None, sensitivity_runs: int | None = None) -> dict:
-    """`platform`: KEY=VALUE changes of the platform semantics (system.with_platform); the
-    calibration stays the one given (it describes the physics, not how frames are consumed).
-    `how` (a Counter), if given, counts how the runs were simulated (montecarlo.run_all).
-    `testbed`: "physics" (the system's simulator) or "model" (sim.model_testbed, for any system);
-    None: the physics testbed where the system has one. The scenarios a testbed cannot run on
-    the system's topology are left out, and the result says why. `sensitivity_runs` (None:
-    `runs`; 0: not measured): the runs per magnitude of the search for each attack's smallest
-    detected magnitude (localize.sensitivity); the table is built at magnitudes the IDS detects,
-    and a scenario it detects at none is left out, with why."""
+def localize(system: SystemDescription, system_arg: str, calibration: str, model: str, options: LocalizeOptions,
+             progress=None, how=None) -> dict:
+    """The localization artifact from Monte Carlo runs, by `options`. `how` (a Counter), if given,
+    counts how the runs were simulated (montecarlo.run_all). The scenarios a testbed cannot run
+    on the system's topology are left out, and the result says why; the table is built at
+    magnitudes the IDS detects, and a scenario it detects at none is left out, with why."""
+    runs, seed, jobs, scenarios, duration = options.runs, options.seed, options.jobs, options.scenarios, options.duration
+    platform, clocks, testbed, sensitivity_runs = options.platform, options.clocks, options.testbed, options.sensitivity_runs
     if runs < 2:
         raise InputError("--runs", f"need at least 2 runs per scenario (one builds the table, one is held out), got {runs}")
     load_detectors(calibration, system, load_model(model, system))  # bad input fails here, before any run
@@ -53,23 +48,24 @@ def localize(system: SystemDescription, system_arg: str, calibration: str, model
         not_run = scenarios_not_run(system, calibration, scenarios)
     scenarios = tuple(s for s in scenarios if s not in not_run)
     duration = RUN_DURATION if duration is None else duration
+    campaign = Campaign(system_arg, calibration, model, tuple(platform), clocks, testbed)
     sens_runs = runs if sensitivity_runs is None else sensitivity_runs
     found = {}
     if sens_runs:
-        spreads = nominal_spreads(system, system_arg, calibration, model, duration, seed, platform, clocks, testbed)
-        found = sensitivity(with_platform(system, list(platform)), system_arg, calibration, model, scenarios, sens_runs,
-                            seed, duration, spreads, jobs, tuple(platform), clocks, testbed)
+        spreads = nominal_spreads(system, campaign, duration, seed)
+        found = sensitivity(with_platform(system, list(platform)), campaign,
+                            replace(options, scenarios=scenarios, duration=duration, sensitivity_runs=sens_runs), spreads)
     undetected = {n: e["why"] for n, e in found.items() if e["table_magnitude"] is None}
     scenarios = tuple(s for s in scenarios if s not in undetected)
     specs = plan(runs, seed, scenarios, duration, system,
                  {n: e["table_magnitude"] for n, e in found.items() if e["table_magnitude"] is not None})
     system = with_platform(system, list(platform))
-    records = run_all(specs, system_arg, calibration, model, jobs, tuple(platform), progress, how, clocks, testbed)
+    records = run_all(specs, campaign, jobs, progress, how)
     table = derive(records, system)
     messages = messages_of(read_artifact(calibration, system, "calibration", "run `idtool calibrate` first"))
     timing = None
     if testbed == "physics" and messages:  # the model-based testbed has no bus
-        evaluator = Evaluator(system_arg, calibration, model, tuple(platform), clocks, testbed)
+        evaluator = campaign.evaluator()
         timing = {"runs_per_scenario": TIMING_RUNS, "form": "per scenario, the runs in which each '<signal> <kind>' "
                   "timing flag was raised during its attack (toolchain/localize/timing.py)",
                   "scenarios": timing_signatures(evaluator.system, messages, specs, evaluator.scenario_of, AFTERMATH)}
@@ -87,11 +83,10 @@ def localize(system: SystemDescription, system_arg: str, calibration: str, model
                        "runs_per_scenario": runs, "seed": seed, "run_duration_s": specs[0].duration}}
 
 
-def nominal_spreads(system: SystemDescription, system_arg: str, calibration: str, model: str, duration: float, seed: int,
-                    platform: tuple[str, ...] = (), clocks: str | None = None, testbed: str = "physics") -> dict[str, float]:
+def nominal_spreads(system: SystemDescription, campaign: Campaign, duration: float, seed: int) -> dict[str, float]:
     """Each signal's spread (max - min) in one nominal run of the testbed: the scale the
     sensitivity's "share of range" is measured on."""
-    log = Evaluator(system_arg, calibration, model, tuple(platform), clocks, testbed).simulated(
+    log = campaign.evaluator().simulated(
         RunSpec("nominal", seed, duration, 0.0, (0.0, 0.0), (0.0, 0.0, 0.0), True))
     return {n: float(np.nanmax(v) - np.nanmin(v)) for n in system.signals if n in log.samples
             for v in [log.values(n)]}

@@ -41,8 +41,8 @@ from ..system import SystemDescription, load_system, scenario_defaults, with_pla
 from .table import PATTERN_WINDOW
 
 __all__ = ["AFTERMATH", "ATTACK_SCENARIOS", "BATCH_RUNS", "BLAS_THREAD_VARIABLES", "CALENDAR_BATCH_RUNS", "LOAD_SPREAD",
-           "MAGNITUDE_SPREAD", "MIN_BATCH", "MODEL_TESTBED", "RUN_DURATION", "SCENARIOS", "SIMULATED_IN_LOCKSTEP", "Evaluator",
-           "RunSpec", "batches", "plan", "run_all", "truth"]
+           "MAGNITUDE_SPREAD", "MIN_BATCH", "MODEL_TESTBED", "RUN_DURATION", "SCENARIOS", "SIMULATED_IN_LOCKSTEP", "Campaign",
+           "Evaluator", "LocalizeOptions", "RunSpec", "batches", "plan", "run_all", "truth"]
 
 ATTACK_SCENARIOS = tuple(f"S{k}" for k in range(2, 14))
 SCENARIOS = ("nominal", "S1") + ATTACK_SCENARIOS
@@ -231,17 +231,56 @@ def _observe(flags: dict[str, np.ndarray], c: np.ndarray | None, attacked: np.nd
     return out
 
 
-def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str, jobs: int = 1,
-            platform: tuple[str, ...] = (), progress=None, how: Counter | None = None,
-            clocks: str | None = None, testbed: str = "physics") -> list[dict]:
-    """Records in the order of specs (so the result does not depend on --jobs); `platform`:
-    KEY=VALUE changes of the platform semantics the runs are simulated and sampled with, `clocks`
-    the testbed's clock profile (sim.testbed.with_clocks; None: the description's own). With
+@dataclass(frozen=True)
+class LocalizeOptions:
+    """What localize is asked for beyond the system and its artifacts: keyword-built, as
+    `idtool localize`'s options are."""
+
+    runs: int  # per scenario (at least 2: one builds the table, one is held out)
+    seed: int = 0
+    jobs: int = 1  # worker processes
+    scenarios: tuple[str, ...] = SCENARIOS
+    duration: float | None = None  # s per run; None: RUN_DURATION
+    # KEY=VALUE changes of the platform semantics (system.with_platform); the calibration stays the
+    # one given (it describes the physics, not how frames are consumed)
+    platform: tuple[str, ...] = ()
+    clocks: str | None = None  # a clock profile of the system's testbed; None: its ideal clocks
+    # "physics" (the system's simulator) or "model" (sim.model_testbed, for any system); None: the
+    # physics testbed where the system has one
+    testbed: str | None = None
+    # the runs per magnitude of the search for each attack's smallest detected magnitude
+    # (localize.sensitivity); None: `runs`; 0: not measured
+    sensitivity_runs: int | None = None
+
+
+@dataclass(frozen=True)
+class Campaign:
+    """Where a campaign's runs are simulated and judged: the system as the worker processes load
+    it again (a built-in name or a path), the IDS's artifacts, and the testbed's platform changes
+    (KEY=VALUE, system.with_platform), clock profile (None: the description's own) and kind."""
+
+    system_path: str
+    calibration: str
+    model: str
+    platform: tuple[str, ...] = ()
+    clocks: str | None = None
+    testbed: str = "physics"
+
+    def evaluator(self) -> "Evaluator":
+        """An Evaluator of these runs in this process."""
+        return Evaluator(self.system_path, self.calibration, self.model, self.platform, self.clocks, self.testbed)
+
+
+def run_all(specs: list[RunSpec], campaign: Campaign, jobs: int = 1, progress=None,
+            how: Counter | None = None) -> list[dict]:
+    """Records in the order of specs (so the result does not depend on --jobs), each run on
+    `campaign`'s testbed through its IDS. With
     jobs > 1 the workers are spawned, so a script calling this must guard its top level with
     `if __name__ == "__main__":` (the idtool command and pytest do). `progress(done, total)` is
     called as runs finish; `how`, if given, counts how the runs were simulated (Evaluator.batch)."""
     tick = progress or (lambda done, total: None)
     how = Counter() if how is None else how
+    system_path, platform, clocks, testbed = campaign.system_path, campaign.platform, campaign.clocks, campaign.testbed
     system = with_platform(load_system(system_path), list(platform))
     system = with_clocks(system, clocks) if clocks is not None else system
     own_calendars = testbed == "physics" and not ideal_clocks(system)
@@ -250,7 +289,7 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
                      lambda spec: attack_kind(scenario_of(spec.scenario, spec.duration)),
                      takes_unattacked if own_calendars else None)
     if jobs <= 1:
-        ev = Evaluator(system_path, calibration, model, platform, clocks, testbed)
+        ev = campaign.evaluator()
         out = []
         for chunk in chunks:
             out.extend(ev.batch(chunk))
@@ -267,7 +306,7 @@ def run_all(specs: list[RunSpec], system_path: str, calibration: str, model: str
         order = sorted(range(len(chunks)), key=lambda i: -_bus_frames(system, scenario_of, chunks[i]))
         with _workers_ignore_sigint():  # submitting spawns them: they inherit the ignored SIGINT
             pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_init,
-                                       initargs=(system_path, calibration, model, platform, clocks, testbed))
+                                       initargs=(campaign,))
             results = pool.map(_run_batch, [chunks[i] for i in order])
         done: dict[int, list[dict]] = {}
         finished = 0
@@ -371,10 +410,9 @@ def _split(runs: list[RunSpec], parts: int) -> list[list[RunSpec]]:
 _EVALUATOR: Evaluator | None = None
 
 
-def _init(system_path: str, calibration: str, model: str, platform: tuple[str, ...], clocks: str | None,
-          testbed: str) -> None:
+def _init(campaign: Campaign) -> None:
     global _EVALUATOR
-    _EVALUATOR = Evaluator(system_path, calibration, model, platform, clocks, testbed)
+    _EVALUATOR = campaign.evaluator()
 
 
 def _run_batch(specs: list[RunSpec]) -> tuple[list[dict], Counter]:

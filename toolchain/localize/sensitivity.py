@@ -22,7 +22,7 @@ import numpy as np
 
 from ..sim.scenarios import declared_magnitude, scenario
 from ..system import SystemDescription, scenario_defaults
-from .montecarlo import RunSpec, run_all
+from .montecarlo import Campaign, LocalizeOptions, RunSpec, run_all
 from .sensitivity_report import magnitude_text
 
 __all__ = ["COARSE_DEPTH", "FINE_STEPS", "SHARE", "TABLE_MULTIPLE", "WITHIN", "sensitivity"]
@@ -89,12 +89,11 @@ def _smallest(shares: dict[float, float]) -> float | None:
     return found
 
 
-def sensitivity(system: SystemDescription, system_arg: str, calibration: str, model: str, scenarios: tuple[str, ...],
-                runs: int, seed: int, duration: float, spreads: dict[str, float], jobs: int = 1,
-                platform: tuple[str, ...] = (), clocks: str | None = None, testbed: str = "physics",
+def sensitivity(system: SystemDescription, campaign: Campaign, options: LocalizeOptions, spreads: dict[str, float],
                 progress=None) -> dict[str, dict]:
-    """Per scenario with an attack (relative or offset: a constant injection's magnitude is a
-    value, not a size), its smallest detected magnitude and what the table takes; `spreads`:
+    """Per scenario of `options` with an attack (relative or offset: a constant injection's
+    magnitude is a value, not a size), its smallest detected magnitude and what the table takes,
+    from `options.sensitivity_runs` runs per magnitude of `options.duration` s; `spreads`:
     each attacked signal's spread (max - min) in a nominal run, the scale of "share of range".
     Two campaigns: every scenario at every doubling from the most the signal allows down to
     1/32 of its default, then FINE_STEPS magnitudes inside the bracket the first found.
@@ -104,6 +103,8 @@ def sensitivity(system: SystemDescription, system_arg: str, calibration: str, mo
     dict
         scenario -> {signal, kind, unit, minimum (None: not detected within the ceiling),
         share_of_range, detected_share, ceiling, tried, table_magnitude, table_from, why}."""
+    runs, seed, duration, jobs = options.sensitivity_runs, options.seed, options.duration, options.jobs
+    scenarios = options.scenarios
     load = scenario_defaults(system).load
     state: dict[str, dict] = {}
     for name in scenarios:
@@ -117,20 +118,19 @@ def sensitivity(system: SystemDescription, system_arg: str, calibration: str, mo
                        "unit": "of the signal's value" if attack.kind == "relative" else system.signals[attack.signal].unit,
                        "tried": {}, "next": _coarse(min(attack.magnitude, ceiling), ceiling)}
 
-    def campaign() -> None:
+    def search_round() -> None:
         plan_ = [(n, m) for n, st in state.items() for m in st["next"]]
         specs = [spec for n, m in plan_ for spec in _specs(n, m, runs, seed, duration, load, system.sample_time)]
         if not specs:
             return
         # a process pool starts in seconds: below POOL_MIN_RUNS one process is sooner (the same records)
-        records = run_all(specs, system_arg, calibration, model, jobs if len(specs) >= POOL_MIN_RUNS else 1, platform,
-                          None, None, clocks, testbed)
+        records = run_all(specs, campaign, jobs if len(specs) >= POOL_MIN_RUNS else 1)
         for i, (n, m) in enumerate(plan_):
             state[n]["tried"][m] = _detected(records[i * runs:(i + 1) * runs])
         for st in state.values():
             st["next"] = []
 
-    campaign()
+    search_round()
     if progress is not None:
         progress(1, 2)
     for st in state.values():  # the finer magnitudes inside the bracket: between the doubling below and the found one
@@ -139,7 +139,7 @@ def sensitivity(system: SystemDescription, system_arg: str, calibration: str, mo
         if below:
             lo = max(below)
             st["next"] = [float(lo * (found / lo) ** (k / (FINE_STEPS + 1))) for k in range(1, FINE_STEPS + 1)]
-    campaign()
+    search_round()
     if progress is not None:
         progress(2, 2)
     out = {}
