@@ -215,6 +215,7 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
         fails its own check."""
     pfa, seed, choices, channel = options.pfa, options.seed, options.choices, options.channel
     impact_horizon, choose_by = options.impact_horizon, options.choose_by
+    attack_check, require_consistent = options.attack_check, options.require_consistent
     if choose_by not in CHOOSE_BY:
         raise InputError("--choose-by", f"must be one of {', '.join(CHOOSE_BY)}, got {choose_by!r}")
     if choose_by == "impact" and not impact_horizon:
@@ -230,7 +231,7 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
     context = system.roles.context[0] if system.roles.context else None
     tick = progress or (lambda done, total: None)
     total = len(system.loops) + 1
-    attack_logs = simulated.attack_logs(system, seed) if options.attack_check and system.simulator else {}
+    attack_logs = simulated.attack_logs(system, seed) if attack_check and system.simulator else {}
     tick(1, total)
     trials: dict[str, list[SampledLog]] = {}
 
@@ -239,14 +240,14 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
             trials.update(simulated.window_trial_logs(system, seed))
         return trials
 
-    detectors, reports, options = {}, {}, {}
+    detectors, reports, scored = {}, {}, {}  # per loop: the detector, its report, its options and scores
 
     def calibrate_loop(name: str, forced: tuple[str, str] | None) -> None:
         loop = system.loops[name]
         model = StateSpaceModel.from_json(model_data["models"][name])
         amap = model_data.get("adaptive", {}).get(name)
         limits = _identified_command_limits(model_data, name) if loop.kind == "controller" else None
-        detectors[name], reports[name], options[name] = _calibrate_loop(
+        detectors[name], reports[name], scored[name] = _calibrate_loop(
             system, name, loop.kind, model, amap, limits, context, nominal, loaded, attack_logs, pfa, rng, model_data,
             forced, _input_limits(model_data, model) if loop.kind == "plant" else None, window_trial)
 
@@ -254,7 +255,7 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
         calibrate_loop(name, (choices or {}).get(name))
         tick(1 + len(detectors), total)
     rejected = [name for name, rep in reports.items() if not rep["consistency"]["accepted"]]
-    if options.require_consistent and rejected:
+    if require_consistent and rejected:
         verdict = reports[rejected[0]]["consistency"]["verdict"]
         raise NumericalError(nominal_paths[0], f"loop {rejected[0]!r}: no tuning accepted ({verdict})"
                                                + (f"; also {', '.join(rejected[1:])}" if rejected[1:] else ""))
@@ -262,21 +263,21 @@ def calibrate(system: SystemDescription, model_path: str | Path, nominal_paths: 
     if impact_horizon:
         samples = max(1, int(round(impact_horizon / system.sample_time)))
         worst = largest_context(system, model_data, loaded)
-        impact.option_bounds(system, detectors, options, samples, worst)
+        impact.option_bounds(system, detectors, scored, samples, worst)
         if choose_by == "impact":
-            for name in [n for n in system.loops if n not in (choices or {}) and len(options[n]) > 1]:
-                best = impact.impact_choice(options[name], pfa, detectors[name])
+            for name in [n for n in system.loops if n not in (choices or {}) and len(scored[n]) > 1]:
+                best = impact.impact_choice(scored[name], pfa, detectors[name])
                 if best is None or best[0] is detectors[name]:
                     continue
-                bounds = {(o["estimation"], o["threshold"]): o["stealthy_bound"] for _, o in options[name]}
+                bounds = {(o["estimation"], o["threshold"]): o["stealthy_bound"] for _, o in scored[name]}
                 calibrate_loop(name, (best[1]["estimation"], best[1]["threshold"]))
-                for _, score in options[name]:  # the same options again: their bounds stand
+                for _, score in scored[name]:  # the same options again: their bounds stand
                     score["stealthy_bound"] = bounds[score["estimation"], score["threshold"]]
                 reports[name]["chosen"]["why"] = (
                     f"{best[1]['estimation']} estimation + {best[1]['threshold']} threshold has the smallest stealthy "
                     "bound among the options that detect S2 and S3 with no more false alarms under load than P "
                     f"(--choose-by impact)")
-        comparison = impact.comparison(system, detectors, options, pfa, samples, worst)
+        comparison = impact.comparison(system, detectors, scored, pfa, samples, worst)
     on_channel = {"channel": channel} if channel is not None else {}
     sources = {"model_sha256": sha256_of(model_path),
                "nominal": [{"path": display_path(p), "sha256": sha256_of(p)} | on_channel for p in nominal_paths],
