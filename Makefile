@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 APT_PACKAGES := gcc-avr avr-libc binutils-avr simavr libsimavr-dev libelf-dev pkg-config chromium gcc-arm-none-eabi
 
-.PHONY: demo test venv test-venv system-packages bench datasets clean
+.PHONY: demo test venv test-venv system-packages bench datasets reference clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -69,6 +69,10 @@ bench: venv .venv-bench/bin/python
 # Regenerate the committed reference logs with the commands written in datasets/*/README.md.
 datasets: venv
 	grep -h "^    idtool simulate" datasets/*/README.md | sed "s|^    idtool|$(BIN)/idtool|" | sh -e
+
+# Rewrite docs/reference/cli.md from the parsers (tests/test_reference.py holds the page to them).
+reference: venv
+	$(BIN)/python docs/reference/write_cli.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache

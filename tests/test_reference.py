@@ -76,3 +76,25 @@ def test_every_key_the_parser_names_is_in_the_reference(source):
     assert named  # the parser still reads through TomlTable
     missing = sorted(named - _documented())
     assert not missing, missing
+
+
+CLI_REFERENCE = REPO / "docs" / "reference" / "cli.md"
+
+
+def test_the_cli_reference_names_every_command_and_option():
+    """docs/reference/cli.md is each command's --help: a command, an option or a choice added to
+    a parser and not to the page fails here."""
+    import argparse
+
+    from toolchain.cli import COMMANDS, build_parser
+
+    text = CLI_REFERENCE.read_text()
+    sub = next(a for a in build_parser(None)._actions if isinstance(a, argparse._SubParsersAction))
+    missing = [f"idtool {name}" for name in COMMANDS if f"## `idtool {name}`" not in text]
+    for name in COMMANDS:
+        section = text.split(f"## `idtool {name}`", 1)[-1].split("\n## ", 1)[0]
+        for action in (a for a in sub.choices[name]._actions if a.help != argparse.SUPPRESS):  # not the hidden
+            missing += [f"{name} {s}" for s in action.option_strings if s not in section]
+            missing += [f"{name} {s} choice {c}" for s in action.option_strings[:1] for c in (action.choices or [])
+                        if str(c) not in section]
+    assert not missing, missing
