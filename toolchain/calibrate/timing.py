@@ -32,7 +32,7 @@ from .thresholds import clopper_pearson_upper
 
 __all__ = ["FRAME_BITS", "MARGIN", "MIN_RATE_STEPS", "SIMULATED_DURATION", "SIMULATED_RUNS", "SPAN", "WEAK_RATE_PPM",
            "bus_error_allowance", "calibrate_timing", "floor_us", "frame_logs", "log_frame_times",
-           "monitored_messages", "rate_threshold", "simulated_frame_times"]
+           "monitored_messages", "rate_threshold", "replay_frames", "simulated_frame_times"]
 
 MARGIN = 1.0  # thresholds lie as far again beyond the nominal spread
 # and two frames' time on the bus more: a frame waits for one being sent and may lose arbitration
@@ -146,8 +146,27 @@ def bus_error_allowance(logs: list[tuple[str, dict[int, np.ndarray]]], sample_us
                          "alarm_probability_bound": float(stats.poisson.sf(allowed, rate_upper))}}
 
 
-def rate_threshold(msg: MessageTiming, times: list[np.ndarray], pfa: float) -> tuple[int, dict]:
-    """A message's max_rate_step (0: not judged) and its evidence, from its nominal frames.
+def replay_frames(msg: MessageTiming, times: list[np.ndarray]) -> list[tuple[int, tuple[int, ...] | None]]:
+    """Each log's frames of `msg` through a tracker of its thresholds, once: per frame its flags and,
+    where it closed a rate block, that block's steps from the blocks before it. The tracker's state
+    does not depend on max_rate_step (only its RATE flag does), so one pass serves the rate's
+    threshold and the alarm count."""
+    out = []
+    for t in times:
+        mon = TimingMonitor([msg])
+        tracker, seen = mon.trackers[0], 0
+        for x in t.tolist():
+            flags = mon.on_frame(msg.key, x)
+            closed = None
+            if tracker.blocks != seen:
+                seen, closed = tracker.blocks, tracker.rate_steps
+            out.append((flags, closed))
+    return out
+
+
+def rate_threshold(msg: MessageTiming, closed: list[tuple[int, ...]], pfa: float) -> tuple[int, dict]:
+    """A message's max_rate_step (0: not judged) and its evidence, from the rate blocks its nominal
+    frames closed (each block's steps from the blocks before it: replay_frames).
 
     A block's rate rests on its earliest frames (timing.block_rate): its error is the difference
     of how late the least delayed frame of two quarter blocks came, whose tail is exponential (the
@@ -159,17 +178,8 @@ def rate_threshold(msg: MessageTiming, times: list[np.ndarray], pfa: float) -> t
     fewer than MIN_RATE_STEPS steps between whole blocks the largest says too little of the tail
     (the benign real logs, 30-90 s, hold 1-16, and a threshold twice their largest raised alarms
     on their other halves): the rate is not judged, and the evidence says why."""
-    steps, blocks = [], 0
-    if msg.max_dev_us:  # an aperiodic sender has no rate to judge
-        for t in times:
-            mon = TimingMonitor([msg])
-            tracker, seen = mon.trackers[0], 0
-            for x in t.tolist():
-                mon.on_frame(msg.key, x)
-                if tracker.blocks != seen:
-                    seen = tracker.blocks
-                    steps += tracker.rate_steps
-            blocks += tracker.blocks
+    closed = closed if msg.max_dev_us else []  # an aperiodic sender has no rate to judge
+    steps, blocks = [step for block in closed for step in block], len(closed)
     evidence = {"blocks": blocks, "block_periods": RATE_PERIODS, "steps": len(steps), "weak": []}
     if len(steps) < MIN_RATE_STEPS:
         why = ("its sender is aperiodic" if not msg.max_dev_us
@@ -246,14 +256,11 @@ def calibrate_timing(messages: list[tuple[int, tuple[str, ...]]], logs: list[tup
         max_gap = (run * period + max(period // 2, 2 * max_dev) if max_dev
                    else int(math.ceil((1 + MARGIN) * int(gaps.max()))) + floor)  # aperiodic: no loss model holds
         msg = MessageTiming(key, signals, period, min_gap, max_gap, max_dev)
-        max_step, rate_evidence = rate_threshold(msg, times, pfa)
+        replayed = replay_frames(msg, times)  # its rate not judged yet: the RATE flags are counted below
+        max_step, rate_evidence = rate_threshold(msg, [c for _, c in replayed if c is not None], pfa)
         weak += rate_evidence.pop("weak")
         msg = replace(msg, max_rate_step=max_step)
-        alarms = 0
-        for t in times:
-            mon = TimingMonitor([msg])
-            for x in t.tolist():
-                alarms += bool(mon.on_frame(key, x))
+        alarms = sum(bool(flags) or bool(max_step and closed and max(closed) > max_step) for flags, closed in replayed)
         judged = int(sum(len(t) - 1 for t in times))
         out.append(msg)
         evidence.append({"frames": judged, "alarms": alarms, "pfa_upper_95": clopper_pearson_upper(alarms, max(judged, 1)),
